@@ -1,0 +1,36 @@
+# The whole set-up is `make demo` or `make test`: each creates .venv when needed,
+# installs the project with its dependencies, then runs.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# The CPU build of torch: on the project's machines this wheel lies on disk, and
+# asking for it first stops an unpinned resolver from pulling a multi-GB CUDA
+# build. Override elsewhere, e.g. `make test TORCH_SPEC='torch'`.
+TORCH_SPEC ?= torch==2.13.0
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test test-fast bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)" || $(PY) -m pip install -q torch
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(VENV)/bin/mjrescue demo --out runs/demo
+
+test: $(STAMP)
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -n 2 --timeout 900
+
+test-fast: $(STAMP)
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	$(VENV)/bin/mjrescue bench --out runs/bench
+
+clean:
+	rm -rf $(VENV) build *.egg-info

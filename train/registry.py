@@ -1,0 +1,100 @@
+"""Presets and reports as data: one registry each, looked up by name.
+
+Modules register into these dicts at import; :func:`load_all` imports every
+module that registers (the list below), so the CLI and the tests see them all.
+Unknown names raise a ``ValueError`` that lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named training/evaluation set-up (e.g. one experiment of a seed's table)."""
+
+    name: str
+    description: str
+    env_id: str
+    """A Gymnasium id or ``pz:<module>`` for a PettingZoo parallel env."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    algo: str = "ppo"
+    """Default learner: a key of the trainer's algorithm table."""
+    algo_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Hyper-parameters per algorithm name (the study's values)."""
+    timesteps: int = 100_000
+    """Default training budget (agent-steps)."""
+    n_copies: int = 1
+    """Env copies in the parameter-sharing VecEnv."""
+    tags: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Report:
+    """A reproduction report: ``run(out_dir, quick=..., backend=..., seed=...) -> metrics``.
+
+    ``run`` writes ``report.md``, ``results.csv`` and figures under ``out_dir`` and
+    returns the flat metrics dict that the CLI writes to ``metrics.json``.
+    """
+
+    name: str
+    description: str
+    run: Callable[..., dict[str, float]]
+
+
+PRESETS: dict[str, Preset] = {}
+REPORTS: dict[str, Report] = {}
+
+# Modules that register presets or reports. Add yours here.
+_MODULES: list[str] = []
+
+
+def register_preset(preset: Preset) -> Preset:
+    if preset.name in PRESETS:
+        raise ValueError(f"preset {preset.name!r} registered twice")
+    PRESETS[preset.name] = preset
+    return preset
+
+
+def register_report(name: str, description: str):
+    """Decorator: ``@register_report("evacuation-table-2", "...")`` on the run function."""
+
+    def deco(fn):
+        if name in REPORTS:
+            raise ValueError(f"report {name!r} registered twice")
+        REPORTS[name] = Report(name=name, description=description, run=fn)
+        return fn
+
+    return deco
+
+
+def load_all() -> None:
+    for mod in _MODULES:
+        importlib.import_module(mod)
+
+
+def _lookup(table: dict, kind: str, name: str):
+    load_all()
+    if name not in table:
+        valid = ", ".join(sorted(table)) or "(none registered)"
+        raise ValueError(f"unknown {kind} {name!r}; valid {kind}s: {valid}")
+    return table[name]
+
+
+def get_preset(name: str) -> Preset:
+    return _lookup(PRESETS, "preset", name)
+
+
+def get_report(name: str) -> Report:
+    return _lookup(REPORTS, "report", name)
+
+
+def out_dir(path: str | Path) -> Path:
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
