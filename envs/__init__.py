@@ -1,0 +1,45 @@
+"""Gymnasium and PettingZoo environments of mjrescue.
+
+Importing this package registers the Gymnasium ids and fills
+:data:`PARALLEL_ENVS`, the PettingZoo modules the conformance suite iterates::
+
+    import gymnasium as gym
+    import mjrescue.envs
+    env = gym.make("mjrescue/Formation-v0", n_agents=3)
+
+    from mjrescue.envs import formation_v0
+    par = formation_v0.parallel_env(n_agents=3)
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import gymnasium
+
+import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+
+from . import formation_v0
+
+#: PettingZoo modules (name -> module with ``parallel_env(**config)``).
+PARALLEL_ENVS: dict[str, object] = {
+    "formation_v0": formation_v0,
+}
+
+#: Gymnasium ids registered by mjrescue (id -> entry point).
+GYM_IDS: dict[str, str] = {
+    "mjrescue/Formation-v0": "mjrescue.envs.registration:make_formation",
+}
+
+#: Optional modules that register more envs when they exist (other tasks land
+#: here: each module appends to PARALLEL_ENVS / GYM_IDS on import).
+_OPTIONAL: list[str] = []
+
+for _mod in _OPTIONAL:
+    importlib.import_module(_mod)
+
+for _id, _entry in GYM_IDS.items():
+    if _id not in gymnasium.registry:
+        gymnasium.register(id=_id, entry_point=_entry, disable_env_checker=False)
+
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "formation_v0"]

@@ -179,6 +179,8 @@ def build_spec(
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.visual.map.znear = 0.01
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.3, 0.3, 0.3]
     ar = scene.arena
     extent = max(ar.width, ar.height)
     spec.stat.extent = extent
@@ -186,17 +188,17 @@ def build_spec(
     wb = spec.worldbody
 
     wb.add_light(name="sun", pos=[ar.width / 2, ar.height / 2, 2 * extent], dir=[0, 0, -1],
-                 type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.8, 0.8, 0.8],
+                 type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.4, 0.4, 0.4],
                  castshadow=0)
-    fov = 45.0
-    cam_h = 0.5 * max(ar.width, ar.height * 4 / 3) / math.tan(math.radians(fov / 2)) / (4 / 3) * 1.08
-    cam_h = max(cam_h, 0.5 * ar.height / math.tan(math.radians(fov / 2)) * 1.08)
-    wb.add_camera(name="top", pos=[ar.width / 2, ar.height / 2, cam_h], fovy=fov,
-                  quat=[1, 0, 0, 0])
+    # orthographic top-down view: fovy is the visible height in metres (4:3 frames)
+    margin = 2 * ar.wall_thickness + 0.04 * extent
+    span = max(ar.height + margin, (ar.width + margin) * 3 / 4)
+    wb.add_camera(name="top", pos=[ar.width / 2, ar.height / 2, 2 * extent + 10], fovy=span,
+                  quat=[1, 0, 0, 0], proj=mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC)
     wb.add_geom(
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[ar.width / 2 + ar.wall_thickness, ar.height / 2 + ar.wall_thickness, 0.05],
-        pos=[ar.width / 2, ar.height / 2, 0], rgba=[0.92, 0.92, 0.9, 1],
+        pos=[ar.width / 2, ar.height / 2, 0], rgba=[0.85, 0.85, 0.82, 1],
         contype=0, conaffinity=0, group=0,
     )
     wall_rgba = (0.3, 0.3, 0.35, 1.0)
@@ -218,7 +220,7 @@ def build_spec(
         body = wb.add_body(name=c.name, pos=[c.x, c.y, c.height / 2], mocap=True)
         body.add_geom(
             name=f"{c.name}/geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[c.radius, c.height / 2, 0], rgba=[0.45, 0.45, 0.45, 1],
+            size=[c.radius, c.height / 2, 0], rgba=[0.35, 0.35, 0.38, 1],
             group=OBSTACLE_GROUP, contype=1, conaffinity=1, condim=1, friction=[0, 0, 0],
         )
     for b in scene.boxes:
@@ -272,6 +274,9 @@ def build_spec(
         frame = wb.add_frame(pos=[a.x, a.y, 0.0])
         body = frame.attach_body(child.body("agent"), f"{a.name}/", "")
         body.name = a.name
+        # slide joints measure world coordinates: qpos == (x, y) of the robot
+        spec.joint(f"{a.name}/slide_x").ref = a.x
+        spec.joint(f"{a.name}/slide_y").ref = a.y
     return spec
 
 

@@ -1,0 +1,323 @@
+"""PettingZoo ``ParallelEnv`` base for the physical multi-agent tasks.
+
+A task subclasses :class:`PhysicalParallelEnv` and supplies
+
+required hooks
+    ``config_cls``                 a frozen dataclass (see :mod:`mjrescue.envs.config`)
+    ``_build_scene()``             the task's :class:`~mjrescue.models.scene.Scene`
+                                   (its structure; compiled once per env)
+    ``_reset_task(options)``       place robots / obstacles / threats for a new
+                                   episode through ``self.data`` (``qpos``,
+                                   ``mocap_pos``) -- never a recompile
+    ``_observe(i)``                observation of robot ``i`` (a fresh array)
+    ``_controls(actions)``         ``(n_agents, 2)`` motor commands in [-1, 1] for
+                                   the validated action dict
+    ``_evaluate()``                after physics: ``(rewards, terminations, infos)``
+                                   dicts for the active agents
+
+optional hooks
+    ``_agent_spec()``              the robot's :class:`~mjrescue.models.builder.AgentSpec`
+    ``_before_physics()``          e.g. move mocap threats along their path
+    ``_overlays()``                extra drawing for ``render()``
+    ``_observation_space()`` / ``_action_space()``
+
+The base owns the MuJoCo model and data, the generator ``self.np_random`` (all
+task randomness must come from it), action validation, ``frame_skip`` physics
+steps per env step, the time limit (``truncations``), physics-fault containment
+(a diverging simulation ends the episode as truncated with
+``info["physics_error"]``), removal of agents that finish early (they are parked
+outside the arena and leave ``self.agents`` for good), and rendering.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from mjrescue.models.builder import AgentSpec, build_scene
+from mjrescue.models.scene import Scene
+
+from .config import make_config
+from .rendering import Overlays, SceneRenderer
+from .sensing import RaySensor
+
+_BAD_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+)
+
+
+class PhysicalParallelEnv(ParallelEnv):
+    """Common machinery of the MuJoCo point-mass tasks (see the module docstring)."""
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "base"}
+    config_cls: type = None  # set by subclasses
+
+    #: physics step (s) and physics steps per env step; dt = timestep * frame_skip
+    timestep: float = 0.01
+    frame_skip: int = 10
+
+    def __init__(self, config=None, *, render_mode: str | None = None, **kwargs):
+        if self.config_cls is None:
+            raise TypeError(f"{type(self).__name__} must set config_cls")
+        self.config = make_config(self.config_cls, config, **kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r}; valid: {self.metadata['render_modes']} or None"
+            )
+        self.render_mode = render_mode
+        self.scene: Scene = self._build_scene()
+        self.agent_spec: AgentSpec = self._agent_spec()
+        self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep)
+        self.data = mujoco.MjData(self.model)
+        self.possible_agents: list[str] = list(self.index.agent_names)
+        self.agent_id = {a: i for i, a in enumerate(self.possible_agents)}
+        self.n = len(self.possible_agents)
+        self.sensor = RaySensor(
+            self.model, self.index.agent_body, self.agent_spec.ray_directions(),
+            self.agent_spec.radius, self._sensor_range(),
+        )
+        obs_space = self._observation_space()
+        act_space = self._action_space()
+        # PettingZoo's API test wants the same space object on every call.
+        self._obs_spaces = {a: obs_space for a in self.possible_agents}
+        self._act_spaces = {a: act_space for a in self.possible_agents}
+        self.agents: list[str] = []
+        self.active = np.zeros(self.n, dtype=bool)
+        self.steps = 0
+        self._np_random = None
+        self._np_random_seed = None
+        self._renderer: SceneRenderer | None = None
+        self._parked = np.zeros((self.n, 2))
+        for i in range(self.n):
+            self._parked[i] = (-1000.0 - 10.0 * i, -1000.0)
+
+    # ------------------------------------------------------------------ hooks
+    def _build_scene(self) -> Scene:
+        raise NotImplementedError
+
+    def _agent_spec(self) -> AgentSpec:
+        return AgentSpec()
+
+    def _sensor_range(self) -> float:
+        return float(getattr(self.config, "sensor_range", 1.0))
+
+    def _observation_space(self) -> gymnasium.Space:
+        raise NotImplementedError
+
+    def _action_space(self) -> gymnasium.Space:
+        return gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def _reset_task(self, options: dict | None) -> None:
+        raise NotImplementedError
+
+    def _before_physics(self) -> None:
+        pass
+
+    def _controls(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        u = np.zeros((self.n, 2))
+        for a, act in actions.items():
+            u[self.agent_id[a]] = act
+        return u
+
+    def _observe(self, i: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def _evaluate(self) -> tuple[dict, dict, dict]:
+        raise NotImplementedError
+
+    def _overlays(self) -> Overlays | None:
+        return None
+
+    # ------------------------------------------------------------ properties
+    @property
+    def np_random(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    @property
+    def dt(self) -> float:
+        """Seconds of simulated time per env step."""
+        return self.timestep * self.frame_skip
+
+    def observation_space(self, agent: str) -> gymnasium.Space:
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.Space:
+        return self._act_spaces[agent]
+
+    def positions(self) -> np.ndarray:
+        """Robot positions ``(n, 2)`` (a copy)."""
+        return self.data.qpos[self.index.agent_qpos].copy()
+
+    def velocities(self) -> np.ndarray:
+        return self.data.qvel[self.index.agent_qvel].copy()
+
+    def set_positions(self, xy: np.ndarray) -> None:
+        self.data.qpos[self.index.agent_qpos] = xy
+        self.data.qvel[self.index.agent_qvel] = 0.0
+
+    # ------------------------------------------------------------------- API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        mujoco.mj_resetData(self.model, self.data)
+        self.agents = list(self.possible_agents)
+        self.active[:] = True
+        self.steps = 0
+        self._reset_task(options)
+        mujoco.mj_forward(self.model, self.data)
+        self._warn_counts = self._warning_counts()
+        self._sense()
+        obs = {a: self._observe(self.agent_id[a]) for a in self.agents}
+        infos = {a: self._reset_info(self.agent_id[a]) for a in self.agents}
+        return obs, infos
+
+    def _reset_info(self, i: int) -> dict:
+        return {}
+
+    def validate_actions(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Check one action per active agent; continuous actions are clipped to the box."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        extra = sorted(set(actions) - set(self.agents))
+        if extra:
+            raise ValueError(f"actions given for agents that are not active: {extra}")
+        out = {}
+        for a in self.agents:
+            if a not in actions:
+                raise ValueError(f"missing action for agent {a!r}")
+            out[a] = validate_action(self._act_spaces[a], actions[a], a)
+        return out
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called with no active agents; call reset() first")
+        acts = self.validate_actions(actions)
+        self._last_actions = acts
+        u = np.clip(self._controls(acts), -1.0, 1.0)
+        u[~self.active] = 0.0
+        self.data.ctrl[self.index.agent_ctrl] = u
+        self._before_physics()
+        error = None
+        for _ in range(self.frame_skip):
+            mujoco.mj_step(self.model, self.data)
+        error = self._physics_error()
+        self.steps += 1
+        if error is None:
+            self._sense()
+            rewards, terms, infos = self._evaluate()
+        else:
+            warnings.warn(f"{type(self).__name__}: physics error, episode truncated: {error}",
+                          RuntimeWarning, stacklevel=2)
+            mujoco.mj_resetData(self.model, self.data)
+            mujoco.mj_forward(self.model, self.data)
+            rewards = {a: 0.0 for a in self.agents}
+            terms = {a: False for a in self.agents}
+            infos = {a: {"physics_error": error} for a in self.agents}
+        limit = self.steps >= self._max_steps()
+        truncs = {a: bool(limit or error is not None) and not terms[a] for a in self.agents}
+        obs = {}
+        for a in self.agents:
+            i = self.agent_id[a]
+            o = self._observe(i) if error is None else np.zeros(
+                self._obs_spaces[a].shape, self._obs_spaces[a].dtype)
+            obs[a] = o
+        for a in list(self.agents):
+            if terms[a] or truncs[a]:
+                self._remove(a)
+        return obs, rewards, terms, truncs, infos
+
+    def _max_steps(self) -> int:
+        return int(getattr(self.config, "max_steps", 1000))
+
+    def _remove(self, agent: str) -> None:
+        i = self.agent_id[agent]
+        self.agents.remove(agent)
+        self.active[i] = False
+        self.data.qpos[self.index.agent_qpos[i]] = self._parked[i]
+        self.data.qvel[self.index.agent_qvel[i]] = 0.0
+        self.data.ctrl[self.index.agent_ctrl[i]] = 0.0
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def _sense(self) -> None:
+        self.powers = self.sensor.sense(self.data, self.active)
+
+    def _warning_counts(self) -> np.ndarray:
+        return np.array([self.data.warning[w].number for w in _BAD_WARNINGS])
+
+    def _physics_error(self) -> str | None:
+        counts = self._warning_counts()
+        grew = counts > self._warn_counts
+        self._warn_counts = counts
+        if grew.any():
+            names = [w.name for w, g in zip(_BAD_WARNINGS, grew) if g]
+            return f"MuJoCo instability warning {', '.join(names)} at t={self.data.time:.3f}s"
+        if not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all()):
+            return f"non-finite state at t={self.data.time:.3f}s"
+        return None
+
+    # -------------------------------------------------------------- rendering
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called with render_mode=None")
+            return None
+        return self.render_frame()
+
+    def render_frame(self, camera: str | None = None, overlays: bool | None = None) -> np.ndarray:
+        """An RGB frame ``(H, W, 3)`` uint8 of the current state."""
+        if self._renderer is None:
+            w, h = getattr(self.config, "render_size", (640, 480))
+            self._renderer = SceneRenderer(self.model, width=w, height=h)
+        cam = camera or getattr(self.config, "render_camera", "top")
+        show = getattr(self.config, "render_overlays", True) if overlays is None else overlays
+        ov = self._overlays() if show else None
+        return self._renderer.render(self.data, camera=cam, overlays=ov)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarray:
+    """One agent's action, checked against its space (clear errors, Box clipped)."""
+    if isinstance(space, gymnasium.spaces.Discrete):
+        arr = np.asarray(action)
+        if arr.shape not in ((), (1,)) or not np.issubdtype(arr.dtype, np.integer):
+            if arr.shape in ((), (1,)) and np.issubdtype(arr.dtype, np.floating) and \
+                    np.isfinite(arr).all() and float(arr.reshape(-1)[0]).is_integer():
+                arr = arr.astype(np.int64)
+            else:
+                raise ValueError(
+                    f"agent {agent!r}: discrete action must be an integer in "
+                    f"[0, {space.n - 1}], got {action!r}"
+                )
+        a = int(arr.reshape(-1)[0])
+        if not (space.start <= a < space.start + space.n):
+            raise ValueError(
+                f"agent {agent!r}: discrete action {a} outside [{space.start}, "
+                f"{space.start + space.n - 1}]"
+            )
+        return np.int64(a)
+    if isinstance(space, gymnasium.spaces.Box):
+        arr = np.asarray(action)
+        if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+            raise ValueError(f"agent {agent!r}: action dtype {arr.dtype} is not numeric")
+        if arr.shape != space.shape:
+            raise ValueError(
+                f"agent {agent!r}: action shape {arr.shape} != expected {space.shape}"
+            )
+        arr = arr.astype(np.float64)
+        if not np.isfinite(arr).all():
+            raise ValueError(f"agent {agent!r}: action has NaN or infinite values: {arr}")
+        return np.clip(arr, space.low, space.high)
+    return action

@@ -1,0 +1,123 @@
+"""Offscreen rendering through ``mujoco.Renderer`` and MP4 writing.
+
+``MUJOCO_GL`` defaults to ``egl`` (set in ``mjrescue/__init__.py`` before MuJoCo
+is imported). With Mesa's EGL it renders on the CPU (llvmpipe); on a GPU machine
+the same code uses the GPU.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+GL_HELP = (
+    "MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL={gl!r}): {err}. "
+    "Choose a backend with MUJOCO_GL=egl (headless; needs the system packages "
+    "libegl1 and libgl1-mesa-dri, or an NVIDIA driver), MUJOCO_GL=osmesa (software; "
+    "needs libosmesa6) or MUJOCO_GL=glfw (needs a display and libglfw3), set before "
+    "Python imports mujoco (import mjrescue before mujoco, or export the variable)."
+)
+
+
+@dataclass
+class Overlays:
+    """Extra primitives drawn over the scene: line segments and dots (world coords)."""
+
+    segments: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]] = field(
+        default_factory=list
+    )
+    points: list[tuple[np.ndarray, tuple[float, float, float, float], float]] = field(
+        default_factory=list
+    )
+    width: float = 0.01
+
+    def segment(self, p0, p1, rgba=(1, 1, 0, 0.8)) -> None:
+        self.segments.append((np.asarray(p0, float), np.asarray(p1, float), rgba))
+
+    def point(self, p, rgba=(1, 1, 1, 0.8), size=0.02) -> None:
+        self.points.append((np.asarray(p, float), rgba, size))
+
+
+class SceneRenderer:
+    """A ``mujoco.Renderer`` with named cameras and overlays.
+
+    ``render(data, camera="top")`` returns an ``(height, width, 3)`` uint8 frame.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int = 640, height: int = 480):
+        self.model = model
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as err:  # noqa: BLE001 - re-raised with the fix
+            raise RuntimeError(GL_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=err)) from err
+        self._opt = mujoco.MjvOption()
+        for g in range(6):
+            self._opt.geomgroup[g] = 1
+            self._opt.sitegroup[g] = 1 if g < 4 else 0
+
+    def render(self, data: mujoco.MjData, camera: str | int = "top",
+               overlays: Overlays | None = None) -> np.ndarray:
+        self._renderer.update_scene(data, camera=camera, scene_option=self._opt)
+        if overlays is not None:
+            self._draw(overlays)
+        return self._renderer.render().copy()
+
+    def _draw(self, ov: Overlays) -> None:
+        scn = self._renderer.scene
+        for p0, p1, rgba in ov.segments:
+            if scn.ngeom >= scn.maxgeom:
+                break
+            g = scn.geoms[scn.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3),
+                                np.eye(3).reshape(-1), np.asarray(rgba, np.float32))
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, ov.width, p0, p1)
+            scn.ngeom += 1
+        for p, rgba, size in ov.points:
+            if scn.ngeom >= scn.maxgeom:
+                break
+            g = scn.geoms[scn.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([size, 0, 0]), p,
+                                np.eye(3).reshape(-1), np.asarray(rgba, np.float32))
+            scn.ngeom += 1
+
+    def close(self) -> None:
+        r, self._renderer = getattr(self, "_renderer", None), None
+        if r is not None:
+            r.close()
+
+    def __del__(self):  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def write_mp4(frames, path: str | Path, fps: float) -> Path:
+    """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial.mp4")
+    frames = list(frames)
+    if not frames:
+        raise ValueError("write_mp4: no frames")
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8,
+                            ffmpeg_log_level="error") as w:
+        for f in frames:
+            w.append_data(np.asarray(f, dtype=np.uint8))
+    os.replace(tmp, path)
+    return path
+
+
+def write_png(frame: np.ndarray, path: str | Path) -> Path:
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(path, np.asarray(frame, dtype=np.uint8))
+    return path

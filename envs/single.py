@@ -1,0 +1,71 @@
+"""A Gymnasium single-agent view of a PettingZoo parallel env.
+
+One robot (``agent``, default the first) is controlled through ``step(action)``;
+the others act by ``teammates``, a callable ``(env, observations) -> {agent:
+action}``. The default sends every teammate the action ``teammate_action``
+(e.g. zero: for residual-force tasks this leaves them to the built-in
+controller). For parameter sharing with one learned policy, train through
+:class:`mjrescue.envs.vec.ParallelVecEnv` instead.
+
+The episode ends when the controlled robot terminates or is truncated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+
+class SingleAgentEnv(gymnasium.Env):
+    def __init__(self, parallel_env, agent: str | None = None,
+                 teammates: Callable[[Any, dict], dict] | None = None):
+        self.par = parallel_env
+        self.agent = agent or parallel_env.possible_agents[0]
+        if self.agent not in parallel_env.possible_agents:
+            raise ValueError(
+                f"agent {self.agent!r} not in possible_agents {parallel_env.possible_agents}"
+            )
+        self.teammates = teammates
+        self.observation_space = parallel_env.observation_space(self.agent)
+        self.action_space = parallel_env.action_space(self.agent)
+        self.metadata = dict(parallel_env.metadata)
+        self.render_mode = parallel_env.render_mode
+        self._obs: dict = {}
+
+    @property
+    def unwrapped_parallel(self):
+        return self.par
+
+    def _teammate_actions(self) -> dict:
+        others = [a for a in self.par.agents if a != self.agent]
+        if not others:
+            return {}
+        if self.teammates is not None:
+            acts = self.teammates(self.par, self._obs)
+            return {a: acts[a] for a in others}
+        sp = self.par.action_space(others[0])
+        zero = 0 if isinstance(sp, gymnasium.spaces.Discrete) else np.zeros(sp.shape, sp.dtype)
+        return {a: zero for a in others}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, infos = self.par.reset(seed=seed, options=options)
+        self._obs = obs
+        return obs[self.agent], infos[self.agent]
+
+    def step(self, action):
+        acts = self._teammate_actions()
+        acts[self.agent] = action
+        obs, rew, term, trunc, infos = self.par.step(acts)
+        self._obs = obs
+        return (obs[self.agent], float(rew[self.agent]), bool(term[self.agent]),
+                bool(trunc[self.agent]), infos[self.agent])
+
+    def render(self):
+        return self.par.render()
+
+    def close(self):
+        self.par.close()

@@ -1,0 +1,472 @@
+"""The rescue city: a seeded generator over the one :class:`~mjrescue.models.scene.Scene`.
+
+:func:`generate_city` lays out a Manhattan grid of blocks separated by roads, cuts
+every block into lots and puts one building per lot (floors 1/2/3 at 50/25/25 %,
+material wood/steel/concrete at 75/20/5 % by default), then places refuges, a fire
+station and hydrants. The result is a :class:`City`: the frozen :class:`Scene`
+(what the MuJoCo builder compiles and renders) plus the *discrete layer* derived
+from it once:
+
+- per-building arrays (centre, half extents, floors, material, area, inflammable),
+- the road graph (a :mod:`scipy.sparse.csgraph` graph of road nodes every
+  ``node_spacing`` metres, all-pairs shortest path lengths and next hops),
+- each building's access node (the nearest road node) and the buildings a
+  brigade standing on a node can reach with its hose.
+
+Per-episode things (which buildings ignite, where civilians are) are *not* part of
+the map: the environment draws them from its own generator at reset.
+
+The fire model's radiation weights are cast in the MuJoCo scene with
+:func:`wall_ray_weights` (``mujoco.mj_multiRay`` against the building geoms), once
+per map, and cached on the :class:`City`.
+
+Defaults are the BonabRescue 2010 study's map (seed 000): 740 buildings (plus
+4 refuges and 1 fire station, which do not burn), 72 civilians, 3 ignition points,
+5 fire brigades, 300 cycles.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from .scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
+
+MATERIAL_CODE = {"wood": 0, "steel": 1, "concrete": 2}
+
+
+@dataclass(frozen=True)
+class CityConfig:
+    """Parameters of the generated map (not of an episode)."""
+
+    n_buildings: int = 740
+    """Ordinary (inflammable) buildings; the study's map has 740."""
+    n_refuges: int = 4
+    """Refuges (non-inflammable buildings where brigades refill 500 water/cycle)."""
+    n_hydrants: int = 12
+    """Hydrants on road nodes (refill 150 water/cycle)."""
+    n_brigades: int = 5
+    """Fire brigades, starting at the fire station (the study: 5; online phase 10)."""
+    block_size: float = 80.0
+    """Distance between parallel road centre lines, metres."""
+    road_width: float = 6.0
+    """Road width, metres."""
+    lots_per_side: int = 3
+    """Each block is cut into ``lots_per_side x lots_per_side`` lots."""
+    setback: float = 3.0
+    """Free strip between road edge and the first lot, metres."""
+    fill_min: float = 0.55
+    """Smallest building side as a share of its lot side."""
+    fill_max: float = 0.9
+    """Largest building side as a share of its lot side."""
+    floor_probs: tuple[float, float, float] = (0.5, 0.25, 0.25)
+    """Probability of 1, 2 and 3 floors."""
+    material_probs: tuple[float, float, float] = (0.75, 0.20, 0.05)
+    """Probability of wood, steel frame and reinforced concrete."""
+    node_spacing: float = 20.0
+    """Road graph nodes are placed every ``node_spacing`` metres along each road."""
+    hose_reach: float = 50.0
+    """A brigade reaches buildings whose centre is within this distance, metres."""
+
+    def __post_init__(self) -> None:
+        for name in ("n_buildings", "n_brigades", "lots_per_side"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"CityConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("n_refuges", "n_hydrants"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"CityConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.n_refuges < 1:
+            raise ValueError("CityConfig.n_refuges must be >= 1 (brigades refill there)")
+        for name in ("block_size", "road_width", "node_spacing", "hose_reach"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"CityConfig.{name} must be a finite number > 0, got {v!r}")
+        if not (0 <= self.setback and 2 * self.setback + self.road_width < self.block_size):
+            raise ValueError("CityConfig.setback leaves no room for lots in a block")
+        if not (0 < self.fill_min <= self.fill_max <= 1):
+            raise ValueError("CityConfig.fill_min/fill_max must satisfy 0 < min <= max <= 1")
+        for name in ("floor_probs", "material_probs"):
+            p = np.asarray(getattr(self, name), dtype=float)
+            if p.shape != (3,) or np.any(p < 0) or not math.isclose(p.sum(), 1.0, abs_tol=1e-6):
+                raise ValueError(f"CityConfig.{name} must be 3 probabilities summing to 1")
+
+
+@dataclass(eq=False)
+class City:
+    """A generated map: the scene plus its discrete layer (see the module docstring)."""
+
+    config: CityConfig
+    seed: int
+    scene: Scene
+    # buildings, in scene.buildings order (ordinary buildings, then refuges, station)
+    bx: np.ndarray
+    by: np.ndarray
+    half_x: np.ndarray
+    half_y: np.ndarray
+    floors: np.ndarray
+    material: np.ndarray  # MATERIAL_CODE
+    inflammable: np.ndarray  # bool: False for refuges and the fire station
+    # road graph
+    node_xy: np.ndarray  # (n_nodes, 2)
+    graph: sp.csr_matrix
+    node_dist: np.ndarray  # (n_nodes, n_nodes) shortest road distance, metres
+    next_hop: np.ndarray  # (n_nodes, n_nodes): next_hop[target, here] = next node toward target
+    access_node: np.ndarray  # (n_buildings,) nearest road node of each building
+    refuge_nodes: np.ndarray
+    hydrant_nodes: np.ndarray
+    station_node: int
+    reach: sp.csr_matrix  # (n_nodes, n_buildings) bool: building within hose reach of node
+    _ray_cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_buildings(self) -> int:
+        return len(self.bx)
+
+    @property
+    def area(self) -> np.ndarray:
+        """Ground area of each building, m²."""
+        return 4.0 * self.half_x * self.half_y
+
+    @property
+    def ordinary(self) -> np.ndarray:
+        """Indices of the ordinary (inflammable) buildings."""
+        return np.flatnonzero(self.inflammable)
+
+    def building_node_dist(self, node: int | np.ndarray) -> np.ndarray:
+        """Road distance from ``node`` to every building's access node (metres)."""
+        return self.node_dist[node][..., self.access_node]
+
+    def attack_node(self, building: int, here: int) -> int:
+        """The road node within hose reach of ``building`` nearest to ``here`` by road."""
+        col = self.reach_t[building]
+        cand = col.indices
+        if len(cand) == 0:
+            return int(self.access_node[building])
+        return int(cand[np.argmin(self.node_dist[here, cand])])
+
+    @functools.cached_property
+    def reach_t(self) -> sp.csr_matrix:
+        return self.reach.T.tocsr()
+
+    def ray_weights(self, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
+                    seed: int | None = None) -> sp.csr_matrix:
+        """The radiation share matrix ``W[i, j]`` (cached per map, see :func:`wall_ray_weights`)."""
+        key = (ray_rate, max_distance, self.seed if seed is None else seed)
+        if key not in self._ray_cache:
+            self._ray_cache[key] = wall_ray_weights(self, model=model, ray_rate=ray_rate,
+                                                    max_distance=max_distance, seed=key[2])
+        return self._ray_cache[key]
+
+
+@functools.lru_cache(maxsize=8)
+def cached_city(config: CityConfig | None = None, seed: int = 0) -> City:
+    """:func:`generate_city`, memoized per ``(config, seed)`` (the map, its graph and,
+    once asked for, its ray weights are built once per process)."""
+    return generate_city(config, seed)
+
+
+def _choose(rng: np.random.Generator, n: int, p) -> np.ndarray:
+    return rng.choice(len(p), size=n, p=np.asarray(p, dtype=float))
+
+
+def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
+    """Lay out a city from ``config`` with the generator seeded by ``seed``."""
+    cfg = config or CityConfig()
+    rng = np.random.default_rng(seed)
+    k = cfg.lots_per_side
+    n_lots_needed = cfg.n_buildings + cfg.n_refuges + 1
+    n_blocks = math.ceil(n_lots_needed / (k * k))
+    nbx = max(1, math.ceil(math.sqrt(n_blocks * 1.1)))
+    nby = max(1, math.ceil(n_blocks / nbx))
+    P = float(cfg.block_size)
+    W, H = nbx * P, nby * P
+    inner = P - cfg.road_width - 2 * cfg.setback
+    lot = inner / k
+
+    lots = []  # (cx, cy)
+    for bi in range(nbx):
+        for bj in range(nby):
+            x0 = bi * P + cfg.road_width / 2 + cfg.setback
+            y0 = bj * P + cfg.road_width / 2 + cfg.setback
+            for li in range(k):
+                for lj in range(k):
+                    lots.append((x0 + (li + 0.5) * lot, y0 + (lj + 0.5) * lot))
+    lots = np.asarray(lots)
+    order = rng.permutation(len(lots))[:n_lots_needed]
+    # refuges and the station go on lots spread over the map: pick them from the chosen lots
+    chosen = lots[order]
+    special = _spread_pick(chosen, cfg.n_refuges + 1, rng)
+    is_special = np.zeros(len(chosen), bool)
+    is_special[special] = True
+    ordinary_lots = chosen[~is_special]
+    special_lots = chosen[special]
+
+    n = cfg.n_buildings
+    fill = rng.uniform(cfg.fill_min, cfg.fill_max, size=(n, 2))
+    hx, hy = fill[:, 0] * lot / 2, fill[:, 1] * lot / 2
+    slack_x, slack_y = lot / 2 - hx, lot / 2 - hy
+    cx = ordinary_lots[:, 0] + rng.uniform(-1, 1, n) * slack_x * 0.8
+    cy = ordinary_lots[:, 1] + rng.uniform(-1, 1, n) * slack_y * 0.8
+    floors = _choose(rng, n, cfg.floor_probs) + 1
+    materials = _choose(rng, n, cfg.material_probs)
+    names = ("wood", "steel", "concrete")
+    buildings = [
+        Building(name=f"building_{i:03d}", x=float(cx[i]), y=float(cy[i]), half_x=float(hx[i]),
+                 half_y=float(hy[i]), floors=int(floors[i]), material=names[materials[i]])
+        for i in range(n)
+    ]
+    refuges = []
+    for r in range(cfg.n_refuges):
+        x, y = special_lots[r]
+        buildings.append(Building(name=f"refuge_{r}_bldg", x=float(x), y=float(y),
+                                  half_x=lot * 0.4, half_y=lot * 0.4, floors=1,
+                                  material="concrete", kind="refuge"))
+    x, y = special_lots[-1]
+    buildings.append(Building(name="fire_station", x=float(x), y=float(y), half_x=lot * 0.4,
+                              half_y=lot * 0.4, floors=1, material="concrete",
+                              kind="fire_station"))
+
+    # roads along every grid line, one Road per block edge
+    roads = []
+    for i in range(nbx + 1):
+        for j in range(nby):
+            roads.append(Road(name=f"road_v{i}_{j}", x0=i * P, y0=j * P, x1=i * P, y1=(j + 1) * P,
+                              width=cfg.road_width))
+    for j in range(nby + 1):
+        for i in range(nbx):
+            roads.append(Road(name=f"road_h{i}_{j}", x0=i * P, y0=j * P, x1=(i + 1) * P, y1=j * P,
+                              width=cfg.road_width))
+    node_xy, edges = _road_nodes(roads, cfg.node_spacing)
+    nn = len(node_xy)
+    lengths = np.linalg.norm(node_xy[edges[:, 0]] - node_xy[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((np.r_[lengths, lengths], (np.r_[edges[:, 0], edges[:, 1]],
+                                                      np.r_[edges[:, 1], edges[:, 0]])),
+                          shape=(nn, nn)).tocsr()
+    dist, pred = csgraph.shortest_path(graph, method="D", directed=False,
+                                       return_predecessors=True)
+    # pred[t, h] is the node before h on the path t -> h: the next hop from h toward t
+    next_hop = pred.astype(np.int32)
+    np.fill_diagonal(next_hop, np.arange(nn, dtype=np.int32))
+
+    bx = np.array([b.x for b in buildings])
+    by = np.array([b.y for b in buildings])
+    d_bn = np.hypot(bx[:, None] - node_xy[None, :, 0], by[:, None] - node_xy[None, :, 1])
+    access = np.argmin(d_bn, axis=1).astype(np.int32)
+    reach = sp.csr_matrix(d_bn.T <= cfg.hose_reach)
+
+    refuge_nodes = access[n:n + cfg.n_refuges].copy()
+    station_node = int(access[-1])
+    hyd_nodes = _spread_pick(node_xy, cfg.n_hydrants, rng) if cfg.n_hydrants else np.zeros(0, int)
+    hydrants = [Hydrant(name=f"hydrant_{h}", x=float(node_xy[v, 0]), y=float(node_xy[v, 1]))
+                for h, v in enumerate(hyd_nodes)]
+    refuge_sites = [Refuge(name=f"refuge_{r}", x=float(node_xy[v, 0]), y=float(node_xy[v, 1]))
+                    for r, v in enumerate(refuge_nodes)]
+    sx, sy = node_xy[station_node]
+    agents = tuple(AgentStart(name=f"brigade_{i}", x=float(sx), y=float(sy))
+                   for i in range(cfg.n_brigades))
+    scene = Scene(
+        name=f"rescue_city_{seed}",
+        arena=Arena(width=W, height=H, border_walls=True, wall_thickness=1.0, wall_height=2.0),
+        buildings=tuple(buildings), roads=tuple(roads), refuges=tuple(refuge_sites),
+        hydrants=tuple(hydrants), agents=agents,
+    )
+    return City(
+        config=cfg, seed=seed, scene=scene, bx=bx, by=by,
+        half_x=np.array([b.half_x for b in buildings]),
+        half_y=np.array([b.half_y for b in buildings]),
+        floors=np.array([b.floors for b in buildings], dtype=np.int32),
+        material=np.array([MATERIAL_CODE[b.material] for b in buildings], dtype=np.int32),
+        inflammable=np.array([b.kind == "building" for b in buildings]),
+        node_xy=node_xy, graph=graph, node_dist=dist.astype(np.float32), next_hop=next_hop,
+        access_node=access, refuge_nodes=refuge_nodes.astype(np.int32),
+        hydrant_nodes=np.asarray(hyd_nodes, dtype=np.int32), station_node=station_node,
+        reach=reach,
+    )
+
+
+def _spread_pick(points: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """``m`` indices of ``points`` spread out (greedy farthest-point from a random start)."""
+    if m <= 0:
+        return np.zeros(0, dtype=int)
+    idx = [int(rng.integers(len(points)))]
+    d = np.linalg.norm(points - points[idx[0]], axis=1)
+    for _ in range(m - 1):
+        j = int(np.argmax(d))
+        idx.append(j)
+        d = np.minimum(d, np.linalg.norm(points - points[j], axis=1))
+    return np.asarray(idx)
+
+
+def _road_nodes(roads, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes every ``spacing`` metres along the roads (shared at crossings) and edges."""
+    key_to_id: dict[tuple[int, int], int] = {}
+    xy: list[tuple[float, float]] = []
+    edges: list[tuple[int, int]] = []
+
+    def nid(x: float, y: float) -> int:
+        key = (round(x * 100), round(y * 100))
+        if key not in key_to_id:
+            key_to_id[key] = len(xy)
+            xy.append((x, y))
+        return key_to_id[key]
+
+    for r in roads:
+        m = max(1, math.ceil(r.length / spacing))
+        prev = nid(r.x0, r.y0)
+        for s in range(1, m + 1):
+            t = s / m
+            cur = nid(r.x0 + t * (r.x1 - r.x0), r.y0 + t * (r.y1 - r.y0))
+            edges.append((prev, cur))
+            prev = cur
+    return np.asarray(xy, dtype=float), np.asarray(edges, dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------
+# geometry shared with the fire model
+
+
+def build_city_model(city: City, agent=None):
+    """Compile the city's scene with :func:`mjrescue.models.builder.build_spec`.
+
+    The top camera is made a perspective camera high enough to see the whole map
+    (MuJoCo rejects a ``fovy`` over 180, which an orthographic camera over a city of
+    several hundred metres would need). Returns ``(model, SceneIndex)``.
+    """
+    import mujoco
+
+    from .builder import AgentSpec, build_spec, index_model
+
+    agent = agent or AgentSpec(radius=4.0, n_rays=1)
+    spec = build_spec(city.scene, agent)
+    ar = city.scene.arena
+    cam = spec.camera("top")
+    fov = 45.0
+    h = 0.5 * max(ar.height, ar.width * 3 / 4) / math.tan(math.radians(fov / 2)) * 1.06
+    cam.proj = mujoco.mjtProjection.mjPROJ_PERSPECTIVE
+    cam.fovy = fov
+    cam.pos = [ar.width / 2, ar.height / 2, h]
+    spec.visual.map.zfar = 4.0
+    model = spec.compile()
+    return model, index_model(model, city.scene)
+
+
+def wall_segments(city: City) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every building's four walls: ``(owner, a, b, outward_normal)``, axis-aligned boxes."""
+    owners, a, b, nrm = [], [], [], []
+    for i in range(city.n_buildings):
+        x, y, hx, hy = city.bx[i], city.by[i], city.half_x[i], city.half_y[i]
+        corners = [(x - hx, y - hy), (x + hx, y - hy), (x + hx, y + hy), (x - hx, y + hy)]
+        normals = [(0, -1), (1, 0), (0, 1), (-1, 0)]
+        for k in range(4):
+            owners.append(i)
+            a.append(corners[k])
+            b.append(corners[(k + 1) % 4])
+            nrm.append(normals[k])
+    return (np.asarray(owners), np.asarray(a, float), np.asarray(b, float),
+            np.asarray(nrm, float))
+
+
+def wall_ray_weights(city: City, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
+                     seed: int = 0, rays_per_point: int = 16) -> sp.csr_matrix:
+    """Radiation shares ``W[i, j]``: of the rays leaving building ``i``'s walls, the share
+    whose first hit is a wall of building ``j`` (ResQ's ``connectedValues``).
+
+    As in ResQ, each wall emits ``ceil(length * ray_rate)`` rays (``ray_rate`` per metre;
+    the RCRS maps use 0.0025 per mm) from random points on the wall in uniformly random
+    directions, up to ``max_distance`` metres. The rays are cast in the MuJoCo scene
+    (``mujoco.mj_multiRay``, geom group 2, 1.5 m above the ground) against the building
+    box geoms; a ray pointing into its own building is a self hit (counted in the
+    denominator, giving nothing), as is a ray that leaves the map or hits the border.
+    ``rays_per_point`` rays share one start point so that one ``mj_multiRay`` call
+    casts several.
+    """
+    import mujoco
+
+    from .builder import OBSTACLE_GROUP
+
+    if model is None:
+        model, _ = build_city_model(city)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    geom_to_b = np.full(model.ngeom, -1, dtype=np.int64)
+    for i, b in enumerate(city.scene.buildings):
+        geom_to_b[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, b.name)] = i
+    mask = np.zeros(6, dtype=np.uint8)
+    mask[OBSTACLE_GROUP] = 1
+    rng = np.random.default_rng(seed)
+    owners, a, b, nrm = wall_segments(city)
+    lengths = np.linalg.norm(b - a, axis=1)
+    nb = city.n_buildings
+    counts: dict[tuple[int, int], int] = {}
+    total = np.zeros(nb)
+    z = 1.5
+    dist = np.empty(rays_per_point)
+    gid = np.empty(rays_per_point, dtype=np.int32)
+    for w in range(len(owners)):
+        i = int(owners[w])
+        n_rays = int(math.ceil(lengths[w] * ray_rate))
+        total[i] += n_rays
+        n_pts = int(math.ceil(n_rays / rays_per_point))
+        left = n_rays
+        for _ in range(n_pts):
+            m = min(rays_per_point, left)
+            left -= m
+            p = a[w] + rng.uniform() * (b[w] - a[w]) + nrm[w] * 1e-3
+            ang = rng.uniform(0, 2 * np.pi, m)
+            vec = np.stack([np.cos(ang), np.sin(ang), np.zeros(m)], axis=1)
+            out = vec[:, :2] @ nrm[w] > 0
+            if not out.any():
+                continue
+            vec = np.ascontiguousarray(vec[out])
+            k = len(vec)
+            mujoco.mj_multiRay(m=model, d=data, pnt=np.array([p[0], p[1], z]),
+                               vec=vec.reshape(-1), geomgroup=mask, flg_static=1,
+                               bodyexclude=-1, geomid=gid[:k], dist=dist[:k], normal=None,
+                               nray=k, cutoff=max_distance)
+            for g, d in zip(gid[:k], dist[:k]):
+                if g < 0 or d < 0:
+                    continue
+                j = int(geom_to_b[g])
+                if j < 0 or j == i:
+                    continue
+                counts[(i, j)] = counts.get((i, j), 0) + 1
+    if counts:
+        ij = np.array(list(counts.keys()))
+        v = np.array(list(counts.values()), dtype=float) / total[ij[:, 0]]
+        return sp.csr_matrix((v, (ij[:, 0], ij[:, 1])), shape=(nb, nb))
+    return sp.csr_matrix((nb, nb))
+
+
+def cell_cover(city: City, cell_size: float = 5.0) -> tuple[sp.csr_matrix, tuple[int, int]]:
+    """Share of each air cell covered by each building: ``C[i, c]`` in [0, 1].
+
+    Cells are ``cell_size`` squares over the arena, flattened row-major as
+    ``c = ix * ny + iy``; returns ``(C, (nx, ny))``.
+    """
+    ar = city.scene.arena
+    nx = int(math.ceil(ar.width / cell_size))
+    ny = int(math.ceil(ar.height / cell_size))
+    rows, cols, vals = [], [], []
+    for i in range(city.n_buildings):
+        x0, x1 = city.bx[i] - city.half_x[i], city.bx[i] + city.half_x[i]
+        y0, y1 = city.by[i] - city.half_y[i], city.by[i] + city.half_y[i]
+        ix = np.arange(max(0, int(x0 // cell_size)), min(nx, int(x1 // cell_size) + 1))
+        iy = np.arange(max(0, int(y0 // cell_size)), min(ny, int(y1 // cell_size) + 1))
+        ox = np.clip(np.minimum(x1, (ix + 1) * cell_size) - np.maximum(x0, ix * cell_size), 0, None)
+        oy = np.clip(np.minimum(y1, (iy + 1) * cell_size) - np.maximum(y0, iy * cell_size), 0, None)
+        cov = np.outer(ox, oy) / (cell_size * cell_size)
+        gx, gy = np.meshgrid(ix, iy, indexing="ij")
+        keep = cov > 0
+        rows.append(np.full(keep.sum(), i))
+        cols.append((gx * ny + gy)[keep])
+        vals.append(cov[keep])
+    C = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(city.n_buildings, nx * ny))
+    return C, (nx, ny)
