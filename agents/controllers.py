@@ -1,0 +1,74 @@
+"""Scripted controllers as data: baselines for ``mjrescue evaluate --controller NAME``.
+
+A controller factory takes a PettingZoo parallel env and returns a policy
+``act(obs: dict[agent, obs]) -> dict[agent, action]`` for the env's active
+agents. Tasks register theirs (e.g. ``bb`` for the behavior-based formation
+controller); ``random`` and ``zero`` work for every env.
+
+Episode metrics convention: an env reports a task's per-agent episode metrics
+in ``info["episode_metrics"]`` (a flat dict of numbers) at that agent's last
+step; evaluators and :class:`mjrescue.envs.vec.ParallelVecEnv` average them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+Policy = Callable[[dict], dict]
+ControllerFactory = Callable[[Any], Policy]
+
+CONTROLLERS: dict[str, ControllerFactory] = {}
+
+
+def register_controller(name: str):
+    def deco(factory: ControllerFactory) -> ControllerFactory:
+        if name in CONTROLLERS:
+            raise ValueError(f"controller {name!r} registered twice")
+        CONTROLLERS[name] = factory
+        return factory
+
+    return deco
+
+
+def get_controller(name: str, env) -> Policy:
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(sorted(CONTROLLERS))}")
+    return CONTROLLERS[name](env)
+
+
+@register_controller("random")
+def random_controller(env) -> Policy:
+    """Uniform random actions from each agent's action space, seeded by the env."""
+    rng = np.random.default_rng(int(env.np_random.integers(2**31)) if hasattr(env, "np_random")
+                                else 0)
+
+    def act(obs: dict) -> dict:
+        out = {}
+        for a in env.agents:
+            sp = env.action_space(a)
+            if isinstance(sp, gymnasium.spaces.Discrete):
+                out[a] = int(rng.integers(sp.start, sp.start + sp.n))
+            else:
+                out[a] = rng.uniform(sp.low, sp.high).astype(sp.dtype)
+        return out
+
+    return act
+
+
+@register_controller("zero")
+def zero_controller(env) -> Policy:
+    """The zero action (no residual force; the no-op move for discrete spaces)."""
+
+    def act(obs: dict) -> dict:
+        out = {}
+        for a in env.agents:
+            sp = env.action_space(a)
+            out[a] = 0 if isinstance(sp, gymnasium.spaces.Discrete) else np.zeros(sp.shape,
+                                                                                sp.dtype)
+        return out
+
+    return act
