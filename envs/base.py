@@ -175,6 +175,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self.steps = 0
         self._reset_task(options)
         mujoco.mj_forward(self.model, self.data)
+        self.trail: list[np.ndarray] = [self.positions()] if self.render_mode else []
         self._warn_counts = self._warning_counts()
         self._sense()
         obs = {a: self._observe(self.agent_id[a]) for a in self.agents}
@@ -212,6 +213,8 @@ class PhysicalParallelEnv(ParallelEnv):
             mujoco.mj_step(self.model, self.data)
         error = self._physics_error()
         self.steps += 1
+        if self.render_mode:
+            self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         if error is None:
             self._sense()
             rewards, terms, infos = self._evaluate()
@@ -279,8 +282,25 @@ class PhysicalParallelEnv(ParallelEnv):
             self._renderer = SceneRenderer(self.model, width=w, height=h)
         cam = camera or getattr(self.config, "render_camera", "top")
         show = getattr(self.config, "render_overlays", True) if overlays is None else overlays
-        ov = self._overlays() if show else None
+        ov = None
+        if show:
+            ov = self._overlays() or Overlays()
+            self._trail_overlays(ov)
         return self._renderer.render(self.data, camera=cam, overlays=ov)
+
+    def _trail_overlays(self, ov: Overlays, every: int = 2) -> None:
+        """Trajectories so far: one dotted path per robot, in the robot's colour."""
+        trail = getattr(self, "trail", [])
+        if len(trail) < 2:
+            return
+        pts = np.asarray(trail[::every])
+        z = 0.02
+        for i in range(self.n):
+            rgba = tuple(float(c) for c in self.model.geom_rgba[self.index.agent_geom[i]])
+            rgba = (rgba[0], rgba[1], rgba[2], 0.6)
+            for p in pts[:, i]:
+                if np.all(np.isfinite(p)):
+                    ov.point(np.array([p[0], p[1], z]), rgba, size=0.25 * self.agent_spec.radius)
 
     def close(self):
         if self._renderer is not None:

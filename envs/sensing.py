@@ -38,7 +38,8 @@ class RaySensor:
 
     ``sense(data)`` returns an array ``(n_agents, n_rays, 2)``: ``[..., 0]`` the
     neighbour power, ``[..., 1]`` the obstacle power. Raw distances of the last
-    call stay in ``self.dist`` (same shape, -1 on a miss) for overlays and tests.
+    call stay in ``self.dist`` (same shape, -1 on a miss or beyond range) for
+    overlays and tests.
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,
@@ -74,4 +75,9 @@ class RaySensor:
                 )
                 self.dist[i, :, j] = self._d
                 self.geomid[i, :, j] = self._g
+        # mj_multiRay's cutoff prunes by bounding volume, so a far hit can still
+        # come back: everything beyond range reads as a miss
+        far = self.dist > self.cutoff
+        self.dist[far] = -1.0
+        self.geomid[far] = -1
         return power_from_distance(self.dist, self.radius, self.sensor_range)
