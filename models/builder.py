@@ -372,3 +372,10 @@ def unnamed_elements(model: mujoco.MjModel) -> list[str]:
             if not mujoco.mj_id2name(model, kind, i):
                 out.append(f"{kind.name}[{i}]")
     return out
+
+
+def scene_xml(scene: Scene, agent: AgentSpec | None = None, *, timestep: float = 0.01) -> str:
+    """The scene as an MJCF document (for MuJoCo's viewer, dm_control's ``mjcf``...)."""
+    spec = build_spec(scene, agent, timestep=timestep)
+    spec.compile()
+    return spec.to_xml()

@@ -97,3 +97,22 @@ def test_mocap_obstacles_move_without_recompile():
     p = sensor.sense(data)
     assert abs(sensor.dist[0, 2, 1] - 0.7) < 1e-6  # now straight up (ray 2)
     assert p[0, 0, 1] == 0.0
+
+
+def test_scene_xml_loads_in_dm_control_with_named_access():
+    from dm_control import mujoco as dm_mujoco
+
+    from mjrescue.envs import formation_v0
+    from mjrescue.models.builder import scene_xml
+
+    env = formation_v0.parallel_env()
+    xml = scene_xml(env.scene, env.agent_spec)
+    # dm_control's Physics gives named access (its mjcf parser reserves '/' for
+    # its own scoping, which our 'agent_0/range_3' names follow)
+    physics = dm_mujoco.Physics.from_xml_string(xml)
+    names = physics.named.data.xpos.axes.row.names
+    assert "agent_0" in names and "obstacle_0" in names
+    np.testing.assert_allclose(physics.named.data.xpos["agent_0"][:2],
+                               [env.scene.agents[0].x, env.scene.agents[0].y])
+    m2 = mujoco.MjModel.from_xml_string(xml)
+    assert m2.ngeom == env.model.ngeom and unnamed_elements(m2) == []
