@@ -21,6 +21,18 @@ from mjrescue.models.grid import N_ACTIONS, Grid, try_move
 UNREACHABLE = -1
 
 
+def _moves(grid: Grid, avoid_danger: bool, x: int, y: int):
+    """Cells reachable in one move: the env's rule, then danger cells dropped (a diagonal
+    may pass the corner of a danger cell, as in the env; only walls stop corner cuts)."""
+    for a in range(N_ACTIONS):
+        x2, y2 = try_move(grid.blocked, x, y, a)
+        if (x2, y2) == (x, y) or grid.blocked[y2, x2]:
+            continue
+        if avoid_danger and grid.danger[y2, x2]:
+            continue
+        yield a, x2, y2
+
+
 def distance_map(grid: Grid, avoid_danger: bool = True) -> np.ndarray:
     """Moves from every cell to the nearest exit, ``(ny, nx)`` int; -1 where no safe path."""
     blocked = grid.blocked | (grid.danger if avoid_danger else np.zeros_like(grid.danger))
@@ -33,9 +45,8 @@ def distance_map(grid: Grid, avoid_danger: bool = True) -> np.ndarray:
     # BFS from the exits gives the distance *to* them.
     while q:
         x, y = q.popleft()
-        for a in range(N_ACTIONS):
-            x2, y2 = try_move(blocked, x, y, a)
-            if (x2, y2) != (x, y) and dist[y2, x2] == UNREACHABLE:
+        for _a, x2, y2 in _moves(grid, avoid_danger, x, y):
+            if dist[y2, x2] == UNREACHABLE:
                 dist[y2, x2] = dist[y, x] + 1
                 q.append((x2, y2))
     return dist
@@ -48,15 +59,13 @@ def shortest_safe_path(grid: Grid, start: tuple[int, int] | None = None,
     Empty if no safe path exists. Ties are broken by the lowest action index.
     """
     dist = distance_map(grid, avoid_danger)
-    blocked = grid.blocked | (grid.danger if avoid_danger else np.zeros_like(grid.danger))
     x, y = start if start is not None else (int(grid.starts[0, 0]), int(grid.starts[0, 1]))
     if dist[y, x] == UNREACHABLE:
         return []
     path = [(x, y)]
     while dist[y, x] > 0:
-        for a in range(N_ACTIONS):
-            x2, y2 = try_move(blocked, x, y, a)
-            if (x2, y2) != (x, y) and dist[y2, x2] == dist[y, x] - 1:
+        for _a, x2, y2 in _moves(grid, avoid_danger, x, y):
+            if dist[y2, x2] == dist[y, x] - 1:
                 x, y = x2, y2
                 break
         path.append((x, y))
@@ -74,14 +83,12 @@ def shortest_length(grid: Grid, start: tuple[int, int] | None = None,
 def optimal_actions(grid: Grid, avoid_danger: bool = True) -> np.ndarray:
     """``(ny, nx, 8)`` bool: which actions start a shortest safe path from each cell."""
     dist = distance_map(grid, avoid_danger)
-    blocked = grid.blocked | (grid.danger if avoid_danger else np.zeros_like(grid.danger))
     out = np.zeros((grid.ny, grid.nx, N_ACTIONS), dtype=bool)
     for y in range(grid.ny):
         for x in range(grid.nx):
             if dist[y, x] <= 0:
                 continue
-            for a in range(N_ACTIONS):
-                x2, y2 = try_move(blocked, x, y, a)
-                if (x2, y2) != (x, y) and dist[y2, x2] == dist[y, x] - 1:
+            for a, x2, y2 in _moves(grid, avoid_danger, x, y):
+                if dist[y2, x2] == dist[y, x] - 1:
                     out[y, x, a] = True
     return out

@@ -145,8 +145,9 @@ def study2_room(seed: int = 0, n_agents: int = 2) -> Scene:
 
 
 # ------------------------------------------------------------------ airport terminals
-# Interior walls are 1 m thick and run through cell centres (x = k + 0.5), so the grid
-# and the MJCF agree cell for cell. Doors are gaps of at least one cell.
+# Interior walls are 1 m thick and run through cell centres (x = k + 0.5), and box edges
+# lie on cell borders, so the grid and the MJCF agree cell for cell. Doors are gaps of at
+# least one cell.
 
 
 def _hwall(name: str, y: float, x0: float, x1: float) -> Wall:
@@ -195,11 +196,11 @@ def airport_pier(seed: int = 0, n_agents: int = 2) -> Scene:
         _hwall("gate_e_sep_0", 11.5, 21, 29), _hwall("gate_e_sep_1", 15.5, 21, 32),
     )
     boxes = (
-        BoxObstacle("checkin_0", 4.0, 3.0, 2.0, 0.5), BoxObstacle("checkin_1", 9.0, 3.0, 2.0, 0.5),
-        BoxObstacle("checkin_2", 24.0, 3.0, 2.0, 0.5),
-        BoxObstacle("checkin_3", 29.0, 3.0, 2.0, 0.5),
+        BoxObstacle("checkin_0", 4.0, 3.5, 2.0, 0.5), BoxObstacle("checkin_1", 9.0, 3.5, 2.0, 0.5),
+        BoxObstacle("checkin_2", 24.0, 3.5, 2.0, 0.5),
+        BoxObstacle("checkin_3", 29.0, 3.5, 2.0, 0.5),
         BoxObstacle("xray_0", 14.5, 6.0, 0.5, 1.0), BoxObstacle("xray_1", 16.5, 6.0, 0.5, 1.0),
-        BoxObstacle("seats_w", 5.0, 10.0, 3.0, 0.5), BoxObstacle("seats_e", 26.0, 9.5, 3.0, 0.5),
+        BoxObstacle("seats_w", 5.0, 10.5, 3.0, 0.5), BoxObstacle("seats_e", 26.0, 9.5, 3.0, 0.5),
         BoxObstacle("shop_0", 16.0, 12.0, 1.0, 1.0),
     )
     tx, ty = _free_threat_start(walls, boxes, W, H, seed)
@@ -230,10 +231,10 @@ def airport_linear(seed: int = 0, n_agents: int = 2) -> Scene:
         _hwall("gate_front_2", 14.5, 14, 15), _hwall("gate_front_3", 14.5, 20, 21),
     )
     boxes = (
-        BoxObstacle("checkin_0", 3.0, 4.0, 2.0, 0.5), BoxObstacle("checkin_1", 10.0, 4.0, 2.0, 0.5),
-        BoxObstacle("belt_0", 24.0, 3.0, 3.0, 0.5),
+        BoxObstacle("checkin_0", 3.0, 4.5, 2.0, 0.5), BoxObstacle("checkin_1", 10.0, 4.5, 2.0, 0.5),
+        BoxObstacle("belt_0", 24.0, 3.5, 3.0, 0.5),
         BoxObstacle("xray_0", 6.5, 8.0, 0.5, 1.0), BoxObstacle("xray_1", 24.5, 8.0, 0.5, 1.0),
-        BoxObstacle("seats_0", 14.0, 12.0, 3.0, 0.5), BoxObstacle("seats_1", 27.0, 12.0, 2.0, 0.5),
+        BoxObstacle("seats_0", 14.0, 12.5, 3.0, 0.5), BoxObstacle("seats_1", 27.0, 12.5, 2.0, 0.5),
         BoxObstacle("duty_free", 3.0, 12.0, 2.0, 1.0),
     )
     tx, ty = _free_threat_start(walls, boxes, W, H, seed + 1)
@@ -266,9 +267,9 @@ def airport_satellite(seed: int = 0, n_agents: int = 2) -> Scene:
         _hwall("sat_core_s", 7.5, 23, 29), _hwall("sat_core_n", 12.5, 22, 28),
     )
     boxes = (
-        BoxObstacle("checkin_0", 3.0, 3.0, 2.0, 0.5), BoxObstacle("checkin_1", 9.0, 3.0, 2.0, 0.5),
+        BoxObstacle("checkin_0", 3.0, 3.5, 2.0, 0.5), BoxObstacle("checkin_1", 9.0, 3.5, 2.0, 0.5),
         BoxObstacle("lounge_0", 6.0, 11.0, 3.0, 1.0), BoxObstacle("shops_0", 5.0, 16.0, 2.0, 1.0),
-        BoxObstacle("sat_seats_0", 26.0, 10.0, 2.0, 0.5),
+        BoxObstacle("sat_seats_0", 26.0, 10.5, 2.0, 0.5),
     )
     tx, ty = _free_threat_start(walls, boxes, W, H, seed + 2)
     return Scene(

@@ -1,0 +1,363 @@
+"""Tabular Q-learning for the evacuation study (seed 001), compiled with numba.
+
+Three ways for ``n`` agents to hold their knowledge (``sharing``):
+
+``independent``
+    one table per agent; each agent updates and acts on its own (the study's
+    "no collaboration": every agent is a single agent with a single Q-table).
+``shared``
+    ONE table; every agent updates it and acts on it (the study's Algorithm 2:
+    "agents would examine the environment jointly and renew the same Q-table").
+``summary``
+    one table per agent, each agent updates its own, and every agent acts on the
+    **summary table**, the element-wise mean of all tables (the study's
+    "Each agent would update its own Q table, and the final Q-table would be the
+    average of the two individual Q-learning tables"). This is the reports'
+    ``collab`` condition.
+
+Update (the study's eq. 8), per agent and step, on the agent's update table::
+
+    Q(s, a) <- Q(s, a) + alpha * (r + gamma * max_a' Q(s', a') * (1 - terminal) - Q(s, a))
+
+Exploration: epsilon-greedy with ``epsilon = eps0 * eps_decay ** episode``
+(the study: 0.5 * 0.9999^episode); greedy ties are broken uniformly at random
+while learning and by the lowest action index in :func:`greedy_rollout`.
+Time-limit truncation bootstraps (it is not a terminal state).
+
+:func:`train` runs whole trials inside one compiled loop over episodes and steps,
+stepping the world with the env's own :func:`~mjrescue.envs.evacuation_grid.step_world`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from mjrescue.envs.evacuation_grid import (
+    EvacuationGridConfig,
+    GridTask,
+    encode_state,
+    make_task,
+    reset_threats,
+    step_world,
+)
+
+SHARING = ("independent", "shared", "summary")
+_SHARING_CODE = {"independent": 0, "shared": 1, "summary": 2}
+
+
+@dataclass(frozen=True)
+class QConfig:
+    """Learner hyper-parameters (kept apart from the task config)."""
+
+    alpha: float = 0.1
+    """Learning rate (the study does not state it; 0.1 is ours)."""
+    gamma: float = 0.9
+    """Discount factor (not stated in the study; 0.9 is ours)."""
+    eps0: float = 0.5
+    """Initial exploration rate (the study: 0.5)."""
+    eps_decay: float = 0.9999
+    """Per-episode decay of the exploration rate (the study: 0.9999)."""
+    q_init: float = 0.0
+    """Initial value of every table entry ("initialize Q(s, a) arbitrarily")."""
+
+    def __post_init__(self) -> None:
+        for key, lo, hi in (("alpha", 0.0, 1.0), ("gamma", 0.0, 1.0), ("eps0", 0.0, 1.0),
+                            ("eps_decay", 0.0, 1.0)):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"QConfig.{key} must be in [{lo}, {hi}], got {v!r}")
+        if not math.isfinite(self.q_init):
+            raise ValueError(f"QConfig.q_init must be finite, got {self.q_init!r}")
+
+    def epsilon(self, episode: int) -> float:
+        return self.eps0 * self.eps_decay**episode
+
+
+class TabularQ:
+    """Q-tables of ``n_agents`` agents with an explicit sharing mode.
+
+    ``tables`` holds the distinct tables (1 for ``shared``, ``n_agents`` otherwise);
+    ``table(i)`` is the table agent ``i`` updates (the *same object* for every agent
+    when shared); ``acting_table(i)`` is what agent ``i`` acts on (its own table, the
+    shared one, or the summary mean).
+    """
+
+    def __init__(self, n_states: int, n_actions: int = 8, n_agents: int = 2,
+                 sharing: str = "summary", config: QConfig | None = None):
+        if sharing not in SHARING:
+            raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
+        if n_agents < 1 or n_states < 1 or n_actions < 1:
+            raise ValueError("n_states, n_actions and n_agents must be >= 1")
+        self.config = config or QConfig()
+        self.sharing = sharing
+        self.n_agents = n_agents
+        n_tables = 1 if sharing == "shared" else n_agents
+        self.q = np.full((n_tables, n_states, n_actions), self.config.q_init, dtype=np.float64)
+        self.tables: tuple[np.ndarray, ...] = tuple(self.q[t] for t in range(n_tables))
+        self._agent_table = tuple(self.tables[0 if sharing == "shared" else i]
+                                  for i in range(n_agents))
+
+    @property
+    def sharing_code(self) -> int:
+        return _SHARING_CODE[self.sharing]
+
+    def table(self, i: int) -> np.ndarray:
+        return self._agent_table[i]
+
+    @property
+    def summary_table(self) -> np.ndarray:
+        """The element-wise mean of the tables (the study's collaborative table)."""
+        return self.q.mean(axis=0)
+
+    def acting_table(self, i: int) -> np.ndarray:
+        if self.sharing == "summary":
+            return self.summary_table
+        return self.table(i)
+
+    def act(self, i: int, state: int, epsilon: float, rng: np.random.Generator) -> int:
+        """Epsilon-greedy action of agent ``i`` (random tie-break)."""
+        n_actions = self.q.shape[2]
+        if rng.random() < epsilon:
+            return int(rng.integers(n_actions))
+        if self.sharing == "summary":
+            row = self.q[:, state, :].mean(axis=0)
+        else:
+            row = self.table(i)[state]
+        best = np.flatnonzero(row == row.max())
+        return int(best[rng.integers(len(best))])
+
+    def update(self, i: int, s: int, a: int, r: float, s2: int, terminal: bool) -> float:
+        """One Q-learning update of agent ``i``'s table; returns the TD error."""
+        q = self.table(i)
+        target = r + (0.0 if terminal else self.config.gamma * q[s2].max())
+        delta = target - q[s, a]
+        q[s, a] += self.config.alpha * delta
+        return float(delta)
+
+
+# ------------------------------------------------------------------ compiled kernels
+
+
+@numba.njit(cache=True)
+def _argmax_row(q, sharing, tbl, s, random_ties):
+    A = q.shape[2]
+    T = q.shape[0]
+    best = -1e300
+    count = 0
+    choice = 0
+    for a in range(A):
+        if sharing == 2:
+            v = 0.0
+            for t in range(T):
+                v += q[t, s, a]
+            v /= T
+        else:
+            v = q[tbl, s, a]
+        if v > best + 1e-12:
+            best = v
+            choice = a
+            count = 1
+        elif random_ties and abs(v - best) <= 1e-12:
+            count += 1
+            if np.random.randint(count) == 0:
+                choice = a
+    return choice
+
+
+@numba.njit(cache=True)
+def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
+                  rparams, iparams, q, sharing, alpha, gamma, eps0, eps_decay, ep0,
+                  n_episodes, max_steps, seed, out_time, out_deaths, out_reward, out_exit,
+                  visits):
+    np.random.seed(seed)
+    ny, nx = blocked.shape
+    n = starts.shape[0]
+    K = mv_geom.shape[0]
+    pos = starts.copy()
+    active = np.ones(n, dtype=np.bool_)
+    mv_pos = np.zeros((K, 2), dtype=np.int64)
+    mv_phase = np.zeros(K, dtype=np.int64)
+    picks = np.zeros(K, dtype=np.int64)
+    dirs = np.zeros(K, dtype=np.int64)
+    actions = np.zeros(n, dtype=np.int64)
+    states = np.zeros(n, dtype=np.int64)
+    rew = np.zeros(n)
+    event = np.zeros(n, dtype=np.int64)
+    on_death_end = iparams[0] == 0
+    for ep in range(n_episodes):
+        eps = eps0 * eps_decay ** (ep0 + ep)
+        for i in range(n):
+            pos[i, 0] = starts[i, 0]
+            pos[i, 1] = starts[i, 1]
+            active[i] = True
+            visits[pos[i, 1], pos[i, 0]] += 1
+        for k in range(K):
+            picks[k] = np.random.randint(mv_cands.shape[0])
+        reset_threats(mv_geom, mv_path, mv_cands, mv_pos, mv_phase, picks)
+        for t in range(max_steps):
+            n_active = 0
+            for i in range(n):
+                if active[i]:
+                    n_active += 1
+                    s = encode_state(iparams, nx, ny, pos[i, 0], pos[i, 1], mv_pos, mv_geom)
+                    states[i] = s
+                    tbl = 0 if sharing == 1 else i
+                    if np.random.random() < eps:
+                        actions[i] = np.random.randint(8)
+                    else:
+                        actions[i] = _argmax_row(q, sharing, tbl, s, True)
+            if n_active == 0:
+                break
+            for k in range(K):
+                dirs[k] = np.random.randint(8)
+            was_active = active.copy()
+            step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparams,
+                       iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event)
+            for i in range(n):
+                if not was_active[i]:
+                    continue
+                out_time[ep, i] += 1
+                out_reward[ep, i] += rew[i]
+                terminal = event[i] == 2 or (event[i] == 1 and on_death_end)
+                if event[i] == 1:
+                    out_deaths[ep, i] += 1
+                if event[i] == 2:
+                    out_exit[ep, i] = True
+                s2 = encode_state(iparams, nx, ny, pos[i, 0], pos[i, 1], mv_pos, mv_geom)
+                u = 0 if sharing == 1 else i
+                s = states[i]
+                a = actions[i]
+                target = rew[i]
+                if not terminal:
+                    m = q[u, s2, 0]
+                    for b in range(1, q.shape[2]):
+                        if q[u, s2, b] > m:
+                            m = q[u, s2, b]
+                    target += gamma * m
+                q[u, s, a] += alpha * (target - q[u, s, a])
+                if terminal:
+                    active[i] = False
+                visits[pos[i, 1], pos[i, 0]] += 1
+
+
+@numba.njit(cache=True)
+def _greedy_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
+                   rparams, iparams, q, sharing, agent, max_steps, seed, path_out):
+    np.random.seed(seed)
+    ny, nx = blocked.shape
+    K = mv_geom.shape[0]
+    pos = starts[agent: agent + 1].copy()
+    one_start = starts[agent: agent + 1].copy()
+    active = np.ones(1, dtype=np.bool_)
+    mv_pos = np.zeros((K, 2), dtype=np.int64)
+    mv_phase = np.zeros(K, dtype=np.int64)
+    picks = np.zeros(K, dtype=np.int64)
+    for k in range(K):
+        picks[k] = np.random.randint(mv_cands.shape[0])
+    reset_threats(mv_geom, mv_path, mv_cands, mv_pos, mv_phase, picks)
+    dirs = np.zeros(K, dtype=np.int64)
+    actions = np.zeros(1, dtype=np.int64)
+    rew = np.zeros(1)
+    event = np.zeros(1, dtype=np.int64)
+    tbl = 0 if sharing == 1 else agent
+    path_out[0, 0] = pos[0, 0]
+    path_out[0, 1] = pos[0, 1]
+    deaths = 0
+    total = 0.0
+    for t in range(max_steps):
+        s = encode_state(iparams, nx, ny, pos[0, 0], pos[0, 1], mv_pos, mv_geom)
+        actions[0] = _argmax_row(q, sharing, tbl, s, False)
+        for k in range(K):
+            dirs[k] = np.random.randint(8)
+        step_world(blocked, danger, exits, one_start, mv_geom, mv_path, mv_plen, rparams,
+                   iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event)
+        total += rew[0]
+        path_out[t + 1, 0] = pos[0, 0]
+        path_out[t + 1, 1] = pos[0, 1]
+        if event[0] == 1:
+            deaths += 1
+            if iparams[0] == 0:
+                return t + 1, False, deaths, total
+        if event[0] == 2:
+            return t + 1, True, deaths, total
+    return max_steps, False, deaths, total
+
+
+# ------------------------------------------------------------------ Python front end
+
+
+@dataclass
+class TrainResult:
+    """Per-episode records of one trial (arrays ``(episodes, n_agents)``) and the learner."""
+
+    learner: TabularQ
+    time_s: np.ndarray
+    deaths: np.ndarray
+    reward: np.ndarray
+    exited: np.ndarray
+    visits: np.ndarray
+    wall_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: str = "summary",
+          n_agents: int | None = None, config: QConfig | None = None, seed: int = 0,
+          learner: TabularQ | None = None, start_episode: int = 0) -> TrainResult:
+    """Run ``n_episodes`` of Q-learning for ``n_agents`` agents in one compiled loop.
+
+    Metrics per episode and agent: ``time_s`` (moves = seconds walked until the agent
+    exits, dies under study-1 rules, or the episode is truncated), ``deaths``,
+    ``reward`` (undiscounted return) and ``exited``. ``visits`` counts the cells
+    occupied after every move (for heat maps).
+    """
+    import time
+
+    if isinstance(task, EvacuationGridConfig):
+        task = make_task(task, n_agents)
+    elif n_agents is not None and n_agents != task.n_agents:
+        task = make_task(task.config, n_agents)
+    n = task.n_agents
+    if learner is None:
+        learner = TabularQ(task.n_states, 8, n, sharing, config)
+    if learner.n_agents != n or learner.q.shape[1] != task.n_states:
+        raise ValueError("learner does not match the task (agents or states)")
+    cfg = learner.config
+    shape = (n_episodes, n)
+    time_s = np.zeros(shape, dtype=np.int64)
+    deaths = np.zeros(shape, dtype=np.int64)
+    reward = np.zeros(shape, dtype=np.float64)
+    exited = np.zeros(shape, dtype=np.bool_)
+    visits = np.zeros(task.blocked.shape, dtype=np.int64)
+    t0 = time.perf_counter()
+    _train_kernel(task.blocked, task.danger, task.exits, task.starts, task.mv_geom,
+                  task.mv_path, task.mv_plen, task.mv_cands, task.rparams, task.iparams,
+                  learner.q, learner.sharing_code, cfg.alpha, cfg.gamma, cfg.eps0,
+                  cfg.eps_decay, start_episode, n_episodes, task.config.max_steps,
+                  int(seed) % (2**32), time_s, deaths, reward, exited, visits)
+    return TrainResult(learner=learner, time_s=time_s, deaths=deaths, reward=reward,
+                       exited=exited, visits=visits, wall_s=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class Rollout:
+    steps: int
+    exited: bool
+    deaths: int
+    reward: float
+    path: np.ndarray  # (steps + 1, 2) cells
+
+
+def greedy_rollout(task: GridTask, learner: TabularQ, agent: int = 0, seed: int = 0,
+                   max_steps: int | None = None) -> Rollout:
+    """Follow the greedy policy of agent ``agent`` (epsilon = 0) for one episode."""
+    max_steps = task.config.max_steps if max_steps is None else max_steps
+    path = np.zeros((max_steps + 1, 2), dtype=np.int64)
+    steps, ok, deaths, total = _greedy_kernel(
+        task.blocked, task.danger, task.exits, task.starts, task.mv_geom, task.mv_path,
+        task.mv_plen, task.mv_cands, task.rparams, task.iparams, learner.q,
+        learner.sharing_code, agent, max_steps, int(seed) % (2**32), path)
+    return Rollout(int(steps), bool(ok), int(deaths), float(total), path[: steps + 1].copy())
