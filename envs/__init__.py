@@ -19,18 +19,20 @@ import gymnasium
 
 import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 
-from . import evacuation_grid_v0, formation_v0
+from . import evacuation_grid_v0, formation_v0, rescue_city_v0
 
 #: PettingZoo modules (name -> module with ``parallel_env(**config)``).
 PARALLEL_ENVS: dict[str, object] = {
     "formation_v0": formation_v0,
     "evacuation_grid_v0": evacuation_grid_v0,
+    "rescue_city_v0": rescue_city_v0,
 }
 
 #: Gymnasium ids registered by mjrescue (id -> entry point).
 GYM_IDS: dict[str, str] = {
     "mjrescue/Formation-v0": "mjrescue.envs.registration:make_formation",
     "mjrescue/EvacuationGrid-v0": "mjrescue.envs.evacuation_grid:EvacuationGridEnv",
+    "mjrescue/RescueCity-v0": "mjrescue.envs.rescue_city:RescueCityEnv",
 }
 
 #: Optional modules that register more envs when they exist (other tasks land
@@ -44,4 +46,4 @@ for _id, _entry in GYM_IDS.items():
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, disable_env_checker=False)
 
-__all__ = ["PARALLEL_ENVS", "GYM_IDS", "evacuation_grid_v0", "formation_v0"]
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "evacuation_grid_v0", "formation_v0", "rescue_city_v0"]

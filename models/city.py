@@ -155,11 +155,23 @@ class City:
     def reach_t(self) -> sp.csr_matrix:
         return self.reach.T.tocsr()
 
+    def model(self):
+        """``(MjModel, SceneIndex)`` of the city, compiled once (see :func:`build_city_model`).
+
+        Shared by every env on this map: treat it as read-only, or copy it
+        (``copy.copy(model)``) before changing e.g. ``geom_rgba``.
+        """
+        if "model" not in self._ray_cache:
+            self._ray_cache["model"] = build_city_model(self)
+        return self._ray_cache["model"]
+
     def ray_weights(self, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
                     seed: int | None = None) -> sp.csr_matrix:
         """The radiation share matrix ``W[i, j]`` (cached per map, see :func:`wall_ray_weights`)."""
         key = (ray_rate, max_distance, self.seed if seed is None else seed)
         if key not in self._ray_cache:
+            if model is None:
+                model = self.model()[0]
             self._ray_cache[key] = wall_ray_weights(self, model=model, ray_rate=ray_rate,
                                                     max_distance=max_distance, seed=key[2])
         return self._ray_cache[key]
@@ -343,7 +355,7 @@ def build_city_model(city: City, agent=None):
 
     from .builder import AgentSpec, build_spec, index_model
 
-    agent = agent or AgentSpec(radius=4.0, n_rays=1)
+    agent = agent or AgentSpec(radius=6.0, n_rays=1)
     spec = build_spec(city.scene, agent)
     ar = city.scene.arena
     cam = spec.camera("top")
@@ -353,6 +365,10 @@ def build_city_model(city: City, agent=None):
     cam.fovy = fov
     cam.pos = [ar.width / 2, ar.height / 2, h]
     spec.visual.map.zfar = 4.0
+    # a city seen from far above: no specular glare from the lights
+    spec.visual.headlight.specular = [0.0, 0.0, 0.0]
+    for light in spec.lights:
+        light.specular = [0.0, 0.0, 0.0]
     model = spec.compile()
     return model, index_model(model, city.scene)
 

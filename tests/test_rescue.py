@@ -1,0 +1,261 @@
+"""Rescue city (seed 000): generator, ResQ fire calibration, brigades, behaviours, envs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjrescue.agents.brigades import BEHAVIORS, RANDOM_TARGET, behavior_id, select_target
+from mjrescue.envs.rescue_fire import FireParams, burn_curve, isolated_building
+from mjrescue.envs.rescue_sim import REFILL, RescueConfig, RescueSim
+from mjrescue.models.city import CityConfig, cached_city, generate_city
+
+
+# ------------------------------------------------------------------ fire calibration
+def test_isolated_wooden_building_calibration():
+    """10 x 10 m, one floor, wood, no water: peak within 25 % of 305 °C around cycle 14,
+    burnt out near cycle 95 (reference, *derived*)."""
+    peaks, t_peak, t_out = [], [], []
+    for seed in range(5):
+        T, F = burn_curve(isolated_building("wood"), np.random.default_rng(seed), 200)
+        peaks.append(T.max())
+        t_peak.append(int(T.argmax()) + 1)
+        t_out.append(int(np.flatnonzero(F == 8)[0]) + 1)
+        assert F[-1] == 8
+    assert 0.75 * 305 <= np.mean(peaks) <= 1.25 * 305
+    assert 8 <= np.mean(t_peak) <= 24
+    assert 75 <= np.mean(t_out) <= 115
+
+
+@pytest.mark.parametrize("material", ["steel", "concrete"])
+def test_isolated_steel_and_concrete_go_out_by_themselves(material):
+    T, F = burn_curve(isolated_building(material), np.random.default_rng(0), 60)
+    out = np.flatnonzero(T < 47.0)
+    assert len(out) and out[0] < 15, "should drop below ignition within about 10 cycles"
+    assert np.all(T[out[0]:] < 47.0)
+    assert F[-1] == 5  # extinguished, minor damage (most fuel left)
+
+
+def test_early_water_saves_the_fuel():
+    fm = isolated_building("wood")
+    rng = np.random.default_rng(0)
+    fm.reset()
+    fm.ignite(0)
+    for t in range(60):
+        if t == 3:
+            fm.add_water([0], [2000.0])
+        fm.step(rng)
+    assert fm.fuel[0] / fm.fuel0[0] > 0.9
+    assert fm.fieryness()[0] == 5
+
+
+def test_fieryness_codes():
+    fm = isolated_building("wood")
+    assert fm.fieryness()[0] == 0
+    fm.add_water([0], [10.0])
+    assert fm.fieryness()[0] == 4
+    fm.reset()
+    fm.ignite(0)
+    assert fm.fieryness()[0] == 1
+    fm.fuel[0] = 0.5 * fm.fuel0[0]
+    assert fm.fieryness()[0] == 2
+    fm.fuel[0] = 0.1 * fm.fuel0[0]
+    assert fm.fieryness()[0] == 3
+    fm.energy[0] = 0.0
+    assert fm.fieryness()[0] == 7
+    fm.fuel[0] = 0.0
+    assert fm.fieryness()[0] == 8
+
+
+def test_fire_params_reject_bad_values():
+    with pytest.raises(ValueError, match="water_coefficient"):
+        FireParams(water_coefficient=0.0)
+
+
+# ------------------------------------------------------------------ city generator
+def test_default_city_is_the_studys_map():
+    city = cached_city(None, 0)
+    ordinary = city.ordinary
+    assert len(ordinary) == 740
+    assert (~city.inflammable).sum() == 5  # 4 refuges + the fire station
+    floors = np.bincount(city.floors[ordinary], minlength=4)[1:] / 740
+    np.testing.assert_allclose(floors, [0.5, 0.25, 0.25], atol=0.06)
+    mats = np.bincount(city.material[ordinary], minlength=3) / 740
+    np.testing.assert_allclose(mats, [0.75, 0.20, 0.05], atol=0.05)
+    assert len(city.scene.agents) == 5
+    # every building can be reached with the hose from some road node
+    assert city.reach.sum(axis=0).min() >= 1
+    # the road graph is connected
+    assert np.isfinite(city.node_dist).all()
+    # footprints do not overlap
+    b = city
+    ox = np.abs(b.bx[:, None] - b.bx[None, :]) < (b.half_x[:, None] + b.half_x[None, :])
+    oy = np.abs(b.by[:, None] - b.by[None, :]) < (b.half_y[:, None] + b.half_y[None, :])
+    overlap = ox & oy
+    np.fill_diagonal(overlap, False)
+    assert not overlap.any()
+
+
+def test_generator_is_seeded():
+    cfg = CityConfig(n_buildings=60, n_brigades=2)
+    a, b, c = generate_city(cfg, 3), generate_city(cfg, 3), generate_city(cfg, 4)
+    np.testing.assert_array_equal(a.bx, b.bx)
+    np.testing.assert_array_equal(a.floors, b.floors)
+    assert not np.array_equal(a.bx, c.bx)
+    names = a.scene.element_names
+    assert len(names) == len(set(names))
+
+
+def test_city_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="floor_probs"):
+        CityConfig(floor_probs=(0.5, 0.5, 0.5))
+    with pytest.raises(ValueError, match="n_buildings"):
+        CityConfig(n_buildings=0)
+
+
+def test_ray_weights_cast_in_mujoco():
+    city = cached_city(None, 0)
+    W = city.ray_weights()
+    rows = np.asarray(W.sum(axis=1)).ravel()
+    assert W.shape == (city.n_buildings, city.n_buildings)
+    assert np.all(rows <= 1.0 + 1e-9)
+    assert 0.2 < rows[city.ordinary].mean() < 0.7  # about half the rays go into the walls
+    assert W.diagonal().sum() == 0
+    # the nearest building of a building receives some of its rays
+    i = 0
+    d = np.hypot(city.bx - city.bx[i], city.by - city.by[i])
+    d[i] = np.inf
+    assert W[i, int(np.argmin(d))] > 0
+    assert city.ray_weights() is W  # cast once per map
+
+
+# ------------------------------------------------------------------ brigades
+@pytest.fixture(scope="module")
+def sim():
+    return RescueSim(RescueConfig())
+
+
+def test_brigade_limits(sim):
+    cfg = sim.config
+    sim.reset(np.random.default_rng(0), behaviors=[0] * cfg.n_brigades)
+    pos = sim.br_node.copy()
+    refilled = False
+    for _ in range(120):
+        before = sim.br_water.copy()
+        sim.step_cycle()
+        assert np.all(sim.br_sent <= cfg.water_per_cycle + 1e-9)
+        assert np.all(sim.br_water <= cfg.tank + 1e-9) and np.all(sim.br_water >= 0)
+        gain = sim.br_water - before
+        assert np.all(gain <= cfg.refuge_refill + 1e-9)
+        refilled |= bool((gain > 0).any())
+        # at most 2 x 40 m of road per cycle (budget carry-over of one cycle)
+        moved = sim.city.node_dist[pos, sim.br_node]
+        assert np.all(moved <= 2 * cfg.speed + 1e-6)
+        pos = sim.br_node.copy()
+    assert sim.water_used > 0
+    assert refilled, "a brigade should have emptied its 7500 tank and refilled"
+
+
+def test_behaviours_pick_what_they_say(sim):
+    sim.reset(np.random.default_rng(1), behaviors=[0] * sim.n_brigades)
+    sim.run(40)
+    idx = sim.burning_idx
+    assert len(idx) > 3
+    dist = sim.road_distance(0, idx)
+    rng = np.random.default_rng(0)
+    assert select_target(sim, 0, behavior_id("nearest"), rng) in idx[dist == dist.min()]
+    fa = sim.floor_area[idx]
+    assert select_target(sim, 0, behavior_id("biggest"), rng) in idx[fa == fa.max()]
+    assert select_target(sim, 0, behavior_id("smallest"), rng) in idx[fa == fa.min()]
+    e = sim.fire.energy[idx]
+    assert select_target(sim, 0, behavior_id("most-difficult"), rng) == idx[np.argmax(e)]
+    assert select_target(sim, 0, behavior_id("easiest"), rng) == idx[np.argmin(e)]
+    for b in range(len(BEHAVIORS)):
+        assert select_target(sim, 0, b, rng) in idx
+    assert select_target(sim, 0, RANDOM_TARGET, rng) in idx
+    with pytest.raises(ValueError, match="unknown behaviour"):
+        behavior_id("bravest")
+
+
+def test_refill_goes_to_a_refill_point(sim):
+    sim.reset(np.random.default_rng(2))
+    sim.br_water[0] = 0.0
+    sim.step_cycle()
+    assert sim.br_mode[0] == REFILL
+    goal = sim.br_goal[0]
+    assert goal in set(sim.city.refuge_nodes) | set(sim.city.hydrant_nodes)
+
+
+def test_civilians_burn_inside_burning_buildings(sim):
+    sim.reset(np.random.default_rng(3))
+    b = int(sim.ignited[0])
+    sim.civ_building[0] = b
+    sim.br_water[:] = 0  # brigades busy refilling
+    sim.run(40)
+    assert sim.civ_burned[0]
+    assert sim.civ_hp[0] < 10000 - 1000
+
+
+def test_episode_is_seeded(sim):
+    out = []
+    for _ in range(2):
+        sim.reset(np.random.default_rng(9), behaviors=[5] * sim.n_brigades)
+        sim.run(60)
+        out.append((sim.metrics(), sim.fire.energy.copy()))
+    assert out[0][0] == out[1][0]
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+def test_teams_clear_blockades_and_carry_civilians():
+    sim = RescueSim(RescueConfig(teams=True, blockade_prob=0.2))
+    sim.reset(np.random.default_rng(0))
+    blocked0 = (sim.blocked > 0).sum()
+    assert blocked0 > 0
+    sim.run(120)
+    assert (sim.blocked > 0).sum() < blocked0
+    assert sim.civ_saved.sum() > 0
+
+
+def test_rescue_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="tank"):
+        RescueConfig(tank=-1.0)
+    with pytest.raises(ValueError, match="n_cycles"):
+        RescueConfig(n_cycles=0)
+
+
+# ------------------------------------------------------------------ envs
+def test_gym_env_decisions_and_end():
+    import gymnasium as gym
+
+    import mjrescue.envs  # noqa: F401
+
+    env = gym.make("mjrescue/RescueCity-v0", n_cycles=30, decision_period=5)
+    obs, info = env.reset(seed=0)
+    assert info["brigade"] == 0 and info["cycle"] == 0
+    steps, total = 0, 0.0
+    while True:
+        obs, r, term, trunc, info = env.step(steps % 8)
+        steps += 1
+        total += r
+        assert not trunc
+        if steps % 5:
+            assert info["cycle"] == 5 * (steps // 5)
+        if term:
+            break
+    assert info["cycle"] == 30
+    assert steps <= 30  # 6 rounds x 5 brigades at most
+    assert total == pytest.approx(-(info["fiery_buildings"] - 3) - 10 * info["burned_civilians"])
+    env.close()
+
+
+def test_parallel_env_rewards_shared():
+    from mjrescue.envs import rescue_city_v0
+
+    env = rescue_city_v0.parallel_env(n_cycles=20, n_brigades=3)
+    obs, infos = env.reset(seed=1)
+    assert sorted(obs) == ["brigade_0", "brigade_1", "brigade_2"]
+    obs, rew, term, trunc, infos = env.step({a: 5 for a in env.agents})
+    assert len(set(rew.values())) == 1
+    assert all(infos[a]["cycle"] == 5 for a in infos)
+    with pytest.raises(ValueError, match="valid"):
+        rescue_city_v0.parallel_env(bogus=1)
