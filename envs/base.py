@@ -31,6 +31,7 @@ outside the arena and leave ``self.agents`` for good), and rendering.
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -52,6 +53,7 @@ _BAD_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
+_BAD_WARNING_IDS = np.array([int(w) for w in _BAD_WARNINGS])
 
 
 class PhysicalParallelEnv(ParallelEnv):
@@ -200,6 +202,16 @@ class PhysicalParallelEnv(ParallelEnv):
         return out
 
     def step(self, actions: dict[str, Any]):
+        self._apply_actions(actions)
+        for _ in range(self.frame_skip):
+            mujoco.mj_step(self.model, self.data)
+        return self._finish_step(self._physics_error())
+
+    # The two halves of ``step`` around the physics, shared with the batched
+    # VecEnv (:mod:`mjrescue.envs.batched`), which steps many copies' physics in
+    # one ``mujoco.rollout`` call between them.
+    def _apply_actions(self, actions: dict[str, Any]) -> np.ndarray:
+        """Validate ``actions``, set ``data.ctrl``; returns the control rows ``(n, 2)``."""
         if not self.agents:
             raise RuntimeError("step() called with no active agents; call reset() first")
         acts = self.validate_actions(actions)
@@ -208,10 +220,10 @@ class PhysicalParallelEnv(ParallelEnv):
         u[~self.active] = 0.0
         self.data.ctrl[self.index.agent_ctrl] = u
         self._before_physics()
-        error = None
-        for _ in range(self.frame_skip):
-            mujoco.mj_step(self.model, self.data)
-        error = self._physics_error()
+        return u
+
+    def _finish_step(self, error: str | None):
+        """Everything after the physics: sensing, rewards, time limit, removals."""
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
@@ -220,7 +232,7 @@ class PhysicalParallelEnv(ParallelEnv):
             rewards, terms, infos = self._evaluate()
         else:
             warnings.warn(f"{type(self).__name__}: physics error, episode truncated: {error}",
-                          RuntimeWarning, stacklevel=2)
+                          RuntimeWarning, stacklevel=3)
             mujoco.mj_resetData(self.model, self.data)
             mujoco.mj_forward(self.model, self.data)
             rewards = {a: 0.0 for a in self.agents}
@@ -255,7 +267,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self.powers = self.sensor.sense(self.data, self.active)
 
     def _warning_counts(self) -> np.ndarray:
-        return np.array([self.data.warning[w].number for w in _BAD_WARNINGS])
+        return self.data.warning.number[_BAD_WARNING_IDS]
 
     def _physics_error(self) -> str | None:
         counts = self._warning_counts()
@@ -264,7 +276,8 @@ class PhysicalParallelEnv(ParallelEnv):
         if grew.any():
             names = [w.name for w, g in zip(_BAD_WARNINGS, grew) if g]
             return f"MuJoCo instability warning {', '.join(names)} at t={self.data.time:.3f}s"
-        if not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all()):
+        # a sum is finite only if every term is (one reduction instead of two)
+        if not (math.isfinite(self.data.qpos.sum()) and math.isfinite(self.data.qvel.sum())):
             return f"non-finite state at t={self.data.time:.3f}s"
         return None
 
@@ -329,6 +342,13 @@ def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarr
             )
         return np.int64(a)
     if isinstance(space, gymnasium.spaces.Box):
+        if type(action) is np.ndarray and action.dtype.kind == "f" and \
+                action.shape == space.shape:
+            # fast path (the common case, a float array from a policy): same result
+            arr = action.astype(np.float64)
+            if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+                raise ValueError(f"agent {agent!r}: action has NaN or infinite values: {arr}")
+            return np.minimum(np.maximum(arr, space.low), space.high)
         arr = np.asarray(action)
         if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
             raise ValueError(f"agent {agent!r}: action dtype {arr.dtype} is not numeric")

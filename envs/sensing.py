@@ -1,20 +1,35 @@
-"""Range sensing in C: ``mujoco.mj_multiRay`` with geom-group masks.
+"""Range sensing with geom-group masks: neighbours and obstacles kept apart.
 
-Each robot casts ``n_rays`` planar rays from its centre. One call per robot sees
-only robots (geom group 1, its own body excluded), a second only obstacles
-(group 2: walls, circles, boxes, threats, buildings). A hit at distance ``d``
-from the centre leaves a gap ``g = d - radius`` to the robot's surface, turned
-into a *power*
+Each robot casts ``n_rays`` planar rays from its centre. One pass sees only
+robots (geom group 1, its own body excluded), another only obstacles (group 2:
+walls, circles, boxes, threats, buildings) -- two masks, never one cast split by
+geom id afterwards, since a neighbour in front of an obstacle would hide it. A hit
+at distance ``d`` from the centre leaves a gap ``g = d - radius`` to the robot's
+surface, turned into a *power*
 
     power = clip(1 - g / range, 0, 1)
 
 1 at contact, falling linearly with the gap, 0 at ``range`` and beyond (and on a
-miss, which ``mj_multiRay`` reports as -1).
+miss, reported as distance -1; hits beyond the cutoff ``radius + range`` count
+as misses).
+
+Two back ends compute the same thing:
+
+``"numba"`` (default when every sensed geom is a sphere, box or cylinder, as in
+    all mjrescue scenes): one compiled kernel casts all rays of all robots -- and,
+    through :func:`cast_rays`, of many env copies at once -- against the geoms'
+    current poses (``geom_xpos`` / ``geom_xmat``), with MuJoCo's own exclusion
+    rules (geom group, own body, invisible geoms) and a bounding-sphere cull;
+``"mujoco"``: ``mujoco.mj_multiRay``, two C calls per robot (one per mask).
+    About 8 us of Python-binding overhead per call made this the env's largest
+    cost after ``mj_step`` itself; it stays as the reference the kernel is tested
+    against and as the fallback for other geom types (meshes, capsules, ...).
 """
 
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 
 from mjrescue.models.builder import AGENT_GROUP, OBSTACLE_GROUP
@@ -23,6 +38,11 @@ _MASK_AGENTS = np.zeros(6, dtype=np.uint8)
 _MASK_AGENTS[AGENT_GROUP] = 1
 _MASK_OBSTACLES = np.zeros(6, dtype=np.uint8)
 _MASK_OBSTACLES[OBSTACLE_GROUP] = 1
+
+_SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+_CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
+_KERNEL_TYPES = (_SPHERE, _CYLINDER, _BOX)
 
 
 def power_from_distance(dist: np.ndarray, radius: float, sensor_range: float) -> np.ndarray:
@@ -33,33 +53,209 @@ def power_from_distance(dist: np.ndarray, radius: float, sensor_range: float) ->
     return np.where(dist < 0, 0.0, power)
 
 
+def sensed_geoms(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Geoms a ray can hit and their channel (0 neighbour, 1 obstacle).
+
+    MuJoCo's ray rules: the geom's group must be in the mask, and geoms that are
+    invisible (alpha 0, of the geom or of its material) are skipped.
+    """
+    ids, chan = [], []
+    for g in range(model.ngeom):
+        grp = int(model.geom_group[g])
+        if grp == AGENT_GROUP:
+            c = 0
+        elif grp == OBSTACLE_GROUP:
+            c = 1
+        else:
+            continue
+        mat = int(model.geom_matid[g])
+        alpha = model.mat_rgba[mat, 3] if mat >= 0 else model.geom_rgba[g, 3]
+        if alpha == 0:
+            continue
+        ids.append(g)
+        chan.append(c)
+    return np.array(ids, dtype=np.int32), np.array(chan, dtype=np.int32)
+
+
+@numba.njit(cache=True, inline="always")
+def _local(px, py, pz, vx, vy, vz, cx, cy, cz, R):
+    # world -> geom frame: R is row-major, world = R @ local, so local = R^T @ world
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    lx = R[0] * dx + R[3] * dy + R[6] * dz
+    ly = R[1] * dx + R[4] * dy + R[7] * dz
+    lz = R[2] * dx + R[5] * dy + R[8] * dz
+    ux = R[0] * vx + R[3] * vy + R[6] * vz
+    uy = R[1] * vx + R[4] * vy + R[7] * vz
+    uz = R[2] * vx + R[5] * vy + R[8] * vz
+    return lx, ly, lz, ux, uy, uz
+
+
+@numba.njit(cache=True, inline="always")
+def _quad(a, b, c):
+    # smallest t >= 0 of a t^2 + 2 b t + c = 0, else -1 (MuJoCo's ray_quad)
+    det = b * b - a * c
+    if det < 1e-15 or a < 1e-15:
+        return -1.0
+    det = np.sqrt(det)
+    x1 = (-b - det) / a
+    if x1 >= 0:
+        return x1
+    x2 = (-b + det) / a
+    if x2 >= 0:
+        return x2
+    return -1.0
+
+
+@numba.njit(cache=True)
+def _ray_geom(gtype, size, lx, ly, lz, ux, uy, uz):
+    if gtype == 2:  # sphere
+        r = size[0]
+        return _quad(ux * ux + uy * uy + uz * uz, lx * ux + ly * uy + lz * uz,
+                     lx * lx + ly * ly + lz * lz - r * r)
+    if gtype == 5:  # cylinder along local z
+        r, h = size[0], size[1]
+        best = -1.0
+        if abs(uz) > 1e-15:  # caps
+            for side in (-1.0, 1.0):
+                t = (side * h - lz) / uz
+                if t >= 0:
+                    x, y = lx + t * ux, ly + t * uy
+                    if x * x + y * y <= r * r and (best < 0 or t < best):
+                        best = t
+        t = _quad(ux * ux + uy * uy, lx * ux + ly * uy, lx * lx + ly * ly - r * r)
+        if t >= 0 and abs(lz + t * uz) <= h and (best < 0 or t < best):
+            best = t
+        return best
+    if gtype == 6:  # box: slab test
+        tmin, tmax = -1e300, 1e300
+        for k in range(3):
+            o = lx if k == 0 else (ly if k == 1 else lz)
+            u = ux if k == 0 else (uy if k == 1 else uz)
+            s = size[k]
+            if abs(u) < 1e-15:
+                if o < -s or o > s:
+                    return -1.0
+                continue
+            t1, t2 = (-s - o) / u, (s - o) / u
+            if t1 > t2:
+                t1, t2 = t2, t1
+            if t1 > tmin:
+                tmin = t1
+            if t2 < tmax:
+                tmax = t2
+        if tmax < tmin or tmax < 0:
+            return -1.0
+        return tmin if tmin >= 0 else tmax
+    return -1.0
+
+
+@numba.njit(cache=True)
+def cast_rays(pnt, active, agent_body, vec, geoms, chan, gtype, gsize, gbody, grbound,
+              gxpos, gxmat, cutoff, radius, sensor_range, dist, geomid, power):
+    """Cast every robot's rays in ``B`` scene copies at once.
+
+    ``pnt (B, n, 3)`` ray origins, ``active (B, n)``, ``agent_body (n,)`` body
+    excluded per robot, ``vec (R, 3)``, ``geoms``/``chan`` from
+    :func:`sensed_geoms`, per-geom model arrays ``gtype, gsize, gbody, grbound``,
+    poses ``gxpos (B, G, 3)``, ``gxmat (B, G, 9)``. Writes ``dist``/``geomid``
+    ``(B, n, R, 2)`` (-1 on a miss) and ``power`` (same shape).
+    """
+    B, n = pnt.shape[0], pnt.shape[1]
+    R = vec.shape[0]
+    for b in range(B):
+        for i in range(n):
+            for r in range(R):
+                for c in range(2):
+                    dist[b, i, r, c] = -1.0
+                    geomid[b, i, r, c] = -1
+                    power[b, i, r, c] = 0.0
+            if not active[b, i]:
+                continue
+            px, py, pz = pnt[b, i, 0], pnt[b, i, 1], pnt[b, i, 2]
+            for k in range(geoms.shape[0]):
+                g = geoms[k]
+                if gbody[g] == agent_body[i]:
+                    continue
+                cx, cy, cz = gxpos[b, g, 0], gxpos[b, g, 1], gxpos[b, g, 2]
+                dc = np.sqrt((px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2)
+                if dc - grbound[g] > cutoff:
+                    continue
+                c = chan[k]
+                Rm = gxmat[b, g]
+                for r in range(R):
+                    lx, ly, lz, ux, uy, uz = _local(px, py, pz, vec[r, 0], vec[r, 1], vec[r, 2],
+                                                    cx, cy, cz, Rm)
+                    t = _ray_geom(gtype[g], gsize[g], lx, ly, lz, ux, uy, uz)
+                    if t >= 0 and t <= cutoff and (dist[b, i, r, c] < 0 or t < dist[b, i, r, c]):
+                        dist[b, i, r, c] = t
+                        geomid[b, i, r, c] = g
+            for r in range(R):
+                for c in range(2):
+                    d = dist[b, i, r, c]
+                    if d >= 0:
+                        gap = d - radius
+                        if gap < 0:
+                            gap = 0.0
+                        p = 1.0 - gap / sensor_range
+                        power[b, i, r, c] = 0.0 if p < 0 else (1.0 if p > 1 else p)
+
+
 class RaySensor:
     """Neighbour and obstacle powers for every robot of a model.
 
     ``sense(data)`` returns an array ``(n_agents, n_rays, 2)``: ``[..., 0]`` the
     neighbour power, ``[..., 1]`` the obstacle power. Raw distances of the last
-    call stay in ``self.dist`` (same shape, -1 on a miss or beyond range) for
-    overlays and tests.
+    call stay in ``self.dist`` (same shape, -1 on a miss or beyond the cutoff) and
+    the hit geoms in ``self.geomid``, for overlays and tests. ``backend`` is
+    ``"auto"`` (the numba kernel where it covers the scene's geoms, else
+    MuJoCo), ``"numba"`` or ``"mujoco"``.
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,
-                 radius: float, sensor_range: float = 1.0):
+                 radius: float, sensor_range: float = 1.0, backend: str = "auto"):
         if not (np.isfinite(sensor_range) and sensor_range > 0):
             raise ValueError(f"sensor_range must be > 0, got {sensor_range!r}")
+        if backend not in ("auto", "numba", "mujoco"):
+            raise ValueError(f"backend must be 'auto', 'numba' or 'mujoco', got {backend!r}")
         self.model = model
         self.agent_body = np.asarray(agent_body, dtype=np.int32)
-        self.vec = np.ascontiguousarray(np.asarray(directions, dtype=np.float64).reshape(-1))
+        self.directions = np.ascontiguousarray(np.asarray(directions, dtype=np.float64))
+        self.vec = np.ascontiguousarray(self.directions.reshape(-1))
         self.n_rays = len(directions)
         self.radius = float(radius)
         self.sensor_range = float(sensor_range)
         self.cutoff = self.radius + self.sensor_range
         n = len(self.agent_body)
-        self.dist = np.full((n, self.n_rays, 2), -1.0)
-        self.geomid = np.full((n, self.n_rays, 2), -1, dtype=np.int32)
+        self.geoms, self.chan = sensed_geoms(model)
+        covered = bool(np.isin(model.geom_type[self.geoms], _KERNEL_TYPES).all())
+        if backend == "numba" and not covered:
+            raise ValueError("backend='numba' covers sphere, box and cylinder geoms only")
+        self.backend = "numba" if backend == "numba" or (backend == "auto" and covered) \
+            else "mujoco"
+        self.gtype = np.ascontiguousarray(model.geom_type, dtype=np.int32)
+        self.gsize = np.ascontiguousarray(model.geom_size, dtype=np.float64)
+        self.gbody = np.ascontiguousarray(model.geom_bodyid, dtype=np.int32)
+        self.grbound = np.ascontiguousarray(model.geom_rbound, dtype=np.float64)
+        self._dist4 = np.full((1, n, self.n_rays, 2), -1.0)
+        self._gid4 = np.full((1, n, self.n_rays, 2), -1, dtype=np.int32)
+        self._pow4 = np.zeros((1, n, self.n_rays, 2))
+        self.dist = self._dist4[0]
+        self.geomid = self._gid4[0]
+        self._all_active = np.ones((1, n), dtype=bool)
         self._d = np.empty(self.n_rays)
         self._g = np.empty(self.n_rays, dtype=np.int32)
 
     def sense(self, data: mujoco.MjData, active: np.ndarray | None = None) -> np.ndarray:
+        if self.backend == "numba":
+            act = self._all_active if active is None else np.asarray(active, bool)[None]
+            cast_rays(data.xpos[self.agent_body][None], act, self.agent_body, self.directions,
+                      self.geoms, self.chan, self.gtype, self.gsize, self.gbody, self.grbound,
+                      data.geom_xpos[None], data.geom_xmat[None], self.cutoff, self.radius,
+                      self.sensor_range, self._dist4, self._gid4, self._pow4)
+            return self._pow4[0].copy()
+        return self._sense_mujoco(data, active)
+
+    def _sense_mujoco(self, data: mujoco.MjData, active: np.ndarray | None) -> np.ndarray:
         m = self.model
         for i, body in enumerate(self.agent_body):
             if active is not None and not active[i]:
@@ -73,11 +269,9 @@ class RaySensor:
                     bodyexclude=int(body), geomid=self._g, dist=self._d, normal=None,
                     nray=self.n_rays, cutoff=self.cutoff,
                 )
+                far = self._d > self.cutoff
+                self._d[far] = -1.0
+                self._g[far] = -1
                 self.dist[i, :, j] = self._d
                 self.geomid[i, :, j] = self._g
-        # mj_multiRay's cutoff prunes by bounding volume, so a far hit can still
-        # come back: everything beyond range reads as a miss
-        far = self.dist > self.cutoff
-        self.dist[far] = -1.0
-        self.geomid[far] = -1
         return power_from_distance(self.dist, self.radius, self.sensor_range)

@@ -1,0 +1,119 @@
+"""The batched VecEnv and the compiled ray kernel: same results as the single env."""
+
+import mujoco
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+from mjrescue.envs import formation_v0
+from mjrescue.envs.batched import BatchedVecEnv
+from mjrescue.envs.sensing import RaySensor
+from mjrescue.envs.vec import ParallelVecEnv
+from mjrescue.models.builder import AgentSpec, build_scene
+from mjrescue.models.scene import (AgentStart, Arena, BoxObstacle, CircleObstacle, Scene,
+                                   Wall)
+
+
+def _sensors(model, idx, spec):
+    return [RaySensor(model, idx.agent_body, spec.ray_directions(), spec.radius, 1.0,
+                      backend=b) for b in ("mujoco", "numba")]
+
+
+def test_ray_kernel_matches_mj_multiray_on_random_states():
+    env = formation_v0.parallel_env(random_obstacles=True)
+    rng = np.random.default_rng(0)
+    hits = 0
+    for ep in range(4):
+        env.reset(seed=ep)
+        s_mj, s_nb = _sensors(env.model, env.index, env.agent_spec)
+        for _ in range(25):
+            env.data.qpos[:] = rng.uniform(0, env.config.arena_size, env.model.nq)
+            mujoco.mj_kinematics(env.model, env.data)
+            active = rng.random(env.n) > 0.2
+            p_mj, p_nb = s_mj.sense(env.data, active), s_nb.sense(env.data, active)
+            np.testing.assert_allclose(p_nb, p_mj, atol=1e-12)
+            np.testing.assert_allclose(s_nb.dist, s_mj.dist, atol=1e-12)
+            np.testing.assert_array_equal(s_nb.geomid, s_mj.geomid)
+            hits += int((s_mj.dist >= 0).sum())
+    assert hits > 100  # the states exercise real hits, not only misses
+
+
+def test_ray_kernel_on_rotated_boxes_walls_and_neighbours():
+    spec = AgentSpec()
+    rng = np.random.default_rng(1)
+    boxes = tuple(BoxObstacle(f"box_{k}", *rng.uniform(1, 7, 2), *rng.uniform(0.1, 0.6, 2),
+                              yaw=float(rng.uniform(0, np.pi))) for k in range(6))
+    scene = Scene("boxes", Arena(8, 8), boxes=boxes,
+                  walls=(Wall("wall_a", 2.0, 1.0, 2.0, 6.0, 0.1),),
+                  circles=(CircleObstacle("obstacle_0", 5.0, 5.0, 0.4),),
+                  agents=tuple(AgentStart(f"agent_{i}", 1.0 + i, 1.0) for i in range(4)))
+    model, idx = build_scene(scene, spec)
+    data = mujoco.MjData(model)
+    s_mj, s_nb = _sensors(model, idx, spec)
+    assert s_nb.backend == "numba"
+    for _ in range(60):
+        data.qpos[:] = rng.uniform(0.2, 7.8, model.nq)
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(s_nb.sense(data), s_mj.sense(data), atol=1e-12)
+        np.testing.assert_array_equal(s_nb.geomid, s_mj.geomid)
+
+
+def _pair(n_copies, **kw):
+    def make():
+        return formation_v0.parallel_env(**kw)
+    return ParallelVecEnv([make] * n_copies), BatchedVecEnv(make, n_copies)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(max_steps=40, random_start_goal=True, random_obstacles=True),
+    # raw forces towards the goal: the robots run into the obstacle on the diagonal
+    dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
+         formation_spacing=0.5),
+    dict(max_steps=25, discrete=True),
+])
+def test_batched_trajectories_match_single_envs(kw):
+    single, batched = _pair(3, **kw)
+    single.seed(11)
+    batched.seed(11)
+    np.testing.assert_array_equal(single.reset(), batched.reset())
+    rng = np.random.default_rng(2)
+    ends = collisions = 0
+    for _ in range(90):
+        if kw.get("discrete"):
+            act = rng.integers(0, 5, single.num_envs)
+        else:
+            act = (0.7 + 0.3 * rng.uniform(-1, 1, (single.num_envs, 2))).astype(np.float32)
+        o1, r1, d1, i1 = single.step(act)
+        o2, r2, d2, i2 = batched.step(act)
+        np.testing.assert_array_equal(d1, d2)
+        np.testing.assert_allclose(o2, o1, atol=1e-6)
+        np.testing.assert_allclose(r2, r1, atol=1e-6)
+        for a, b in zip(i1, i2):
+            assert a.keys() == b.keys()
+            if "terminal_observation" in a:
+                np.testing.assert_allclose(b["terminal_observation"], a["terminal_observation"],
+                                           atol=1e-6)
+                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+            collisions += bool(a.get("collision"))
+        ends += int(d1.sum())
+    assert ends > 0
+    if kw.get("residual") is False:
+        assert collisions > 0
+
+
+def test_batched_copies_are_independent_and_share_one_model():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(random_start_goal=True), 3)
+    assert all(e.model is venv.model for e in venv.envs)
+    assert len({id(e.data) for e in venv.envs}) == 3
+    venv.seed(0)
+    obs = venv.reset()
+    n = venv.n_agents
+    assert not np.allclose(obs[:n], obs[n:2 * n])  # different seeds, different episodes
+
+
+def test_sb3_ppo_trains_through_batched_env():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(max_steps=20), 2)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=2 * 16 * venv.num_envs)
+    assert model.num_timesteps >= 2 * 16 * venv.num_envs
+    venv.close()
