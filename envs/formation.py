@@ -1,285 +1,513 @@
-"""Formation control through circular obstacles (seed 002) -- the physical scene.
+"""Formation control through circular obstacles (seed 002).
 
-``FormationParallelEnv`` (PettingZoo) / ``mjrescue/Formation-v0`` (Gymnasium, one
-agent's view).
-
-Scene
-    A square arena ``arena_size`` m wide with border walls, circular obstacles
-    (mocap cylinders, named ``obstacle_k``) covering ``obstacle_coverage`` of the
-    floor, a goal site ``goal`` and ``n_agents`` point-mass robots ``agent_i``
-    (see :class:`mjrescue.models.builder.AgentSpec` for the dynamics:
-    ``m dv/dt = gear * u - damping * v``; per env step of ``dt = 0.1`` s this is
-    the study's ``v <- beta v + F/m`` with ``beta = 0.75``).
-
-Action (per agent)
-    ``Box(-1, 1, (2,))``: the force command ``(u_x, u_y)`` (N per unit gear).
-    Values outside [-1, 1] are clipped. ``discrete=True`` gives ``Discrete(5)``:
-    0 none, 1 left (-x), 2 up (+y), 3 right (+x), 4 down (-y).
-
-Observation (per agent, float32)
-    ====  ===========================================================
-    0-1   goal position relative to the robot, divided by arena_size
-    2-3   robot velocity divided by the terminal speed
-    4-19  8 rays x (neighbour power, obstacle power), ray k at k*45 deg
-    20    agent id / max(n_agents - 1, 1)
-    ====  ===========================================================
-
-Reward (per agent, terms also in ``info``)
-    ``reward_progress``: decrease of the distance to the goal (m) x 10;
-    ``reward_goal``: +10 when the robot reaches the goal (its centre within
-    ``goal_radius``), after which it leaves the episode;
-    ``reward_collision``: -1 per step touching an obstacle or wall.
-
-Episode end
-    an agent terminates on reaching the goal; all are truncated after
-    ``max_steps`` env steps.
+``FormationParallelEnv`` (PettingZoo, ``formation_v0.parallel_env``) and
+``mjrescue/Formation-v0`` (Gymnasium, one robot's view). See the class docstring.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium
-import mujoco
 import numpy as np
 
+from mjrescue.agents.formation_control import (
+    ASSIGNMENTS,
+    BEHAVIORS,
+    FORMATIONS,
+    REFERENCES,
+    BBParams,
+    behavior_vectors,
+    clip_norm,
+    combine_forces,
+    formation_offsets,
+)
 from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from .base import PhysicalParallelEnv
 from .rendering import Overlays
 
+#: The study's five discrete residual forces: do-nothing, left, up, right, down.
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
+
+OBS_LIMIT = 10.0
 
 
 @dataclass(frozen=True)
 class FormationConfig:
-    """Configuration of the formation task."""
+    """Configuration of the formation task (metres, seconds, newtons)."""
 
     n_agents: int = 3
-    """Robots in the formation (2-16)."""
-    arena_size: float = 4.0
-    """Side of the square arena, m."""
+    """Robots in the formation (2-16; the study: 3)."""
+    arena_size: float = 10.0
+    """Side of the square arena, m (border walls outside it)."""
     obstacle_coverage: float = 0.11
     """Share of the floor covered by circular obstacles (the study: 11 %)."""
-    obstacle_radius: float = 0.2
+    obstacle_radius: float = 0.5
     """Radius of each obstacle, m."""
+    obstacle_gap: float = 0.4
+    """Least free gap between two obstacles, m (keeps passages open)."""
     random_obstacles: bool = False
-    """Draw new obstacle positions every episode (else fixed by ``layout_seed``)."""
+    """Draw new obstacle positions every episode (else the layout of ``layout_seed``)."""
     random_start_goal: bool = False
-    """Draw the start centre and goal every episode (else lower-left to upper-right)."""
-    layout_seed: int = 0
-    """Seed of the fixed obstacle layout."""
-    agent_radius: float = 0.05
+    """Draw the start centre and the goal every episode (else the fixed diagonal)."""
+    layout_seed: int = 1
+    """Seed of the fixed obstacle layout. Seed 1 was picked from seeds 0-15 as the
+    layout where the FC baseline comes closest to the study's fixed world
+    (549 iterations, 2.1 % obstacle contact)."""
+    block_direct_path: bool = True
+    """Put one obstacle near the middle of the straight start-goal segment (the
+    study: "a goal which had its direct path blocked by obstacles")."""
+    agent_radius: float = 0.1
     """Robot radius, m."""
-    agent_spacing: float = 0.3
-    """Distance between neighbouring robots at the start, m."""
-    sensor_range: float = 1.0
-    """Range of the 8 rays beyond the robot's surface, m."""
-    goal_radius: float = 0.15
-    """A robot whose centre is this close to the goal has reached it, m."""
-    max_steps: int = 500
-    """Env steps before truncation (dt = 0.1 s each)."""
+    agent_mass: float = 1.0
+    """Robot mass, kg."""
+    agent_damping: float = 2.88
+    """Viscous damping, N s/m: ``beta = exp(-damping * dt / mass) = 0.75`` per 0.1 s."""
+    agent_gear: float = 1.3
+    """Force of a unit control, N: terminal speed ``gear / damping`` = 0.45 m/s
+    (calibrated so that FC needs the study's ~549 steps on the fixed world)."""
+    formation: str = "line"
+    """Formation: line (the study's), column, wedge or diamond."""
+    formation_spacing: float = 1.0
+    """Distance between neighbouring slots, m."""
+    reference: str = "unit-center"
+    """Formation reference: unit-center (the study's), leader or neighbor."""
+    assignment: str = "fixed"
+    """Slot assignment: fixed by robot id (the study's) or hungarian (per step)."""
+    bb: BBParams = field(default_factory=BBParams)
+    """Gains and zones of the behavior-based controller."""
+    residual: bool = True
+    """The action is the RL residual ``F_rl`` added to ``F_bb`` by Algorithm 2; if
+    False the action is the whole control force (no behavior-based part)."""
     discrete: bool = False
     """Use the study's Discrete(5) actions instead of Box(-1, 1, (2,))."""
+    sensor_range: float = 1.0
+    """Range of the 8 rays beyond the robot's surface, m (the study: 1)."""
+    goal_radius: float = 0.3
+    """A robot whose centre is this close to the goal has reached it, m."""
+    max_steps: int = 1000
+    """Env steps (0.1 s each) before truncation."""
+    k_arg: float = 0.0
+    """Reward for the robot that reaches the goal (R_ARG)."""
+    k_grg: float = 100.0
+    """Reward for every robot when any robot reaches the goal (R_GRG)."""
+    k_oc: float = 0.0
+    """Penalty per step touching an obstacle or wall (R_OC = -k_oc)."""
+    k_fd: float = 0.0
+    """Weight of the formation-displacement penalty R_FD, paid at the episode end."""
+    fd_reduction: str = "sum"
+    """R_FD = -k_fd * (sum | mean) over the episode's steps of the robots' mean
+    slot distance (m). ``sum`` matches the study's reported mean rewards."""
     render_size: tuple[int, int] = (640, 480)
     """Width and height of rgb_array frames."""
     render_camera: str = "top"
     """Camera for render(): 'top' or 'agent_<i>/track'."""
     render_overlays: bool = True
-    """Draw sensor rays and goal links in rendered frames."""
+    """Draw sensor circles, rays, formation links and slots in rendered frames."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.n_agents, int) or not 2 <= self.n_agents <= 16:
             raise ValueError(f"n_agents must be an integer in [2, 16], got {self.n_agents!r}")
-        for key in ("arena_size", "obstacle_radius", "agent_radius", "agent_spacing",
-                    "sensor_range", "goal_radius"):
+        for key in ("arena_size", "obstacle_radius", "agent_radius", "agent_mass",
+                    "agent_damping", "agent_gear", "formation_spacing", "sensor_range",
+                    "goal_radius"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be a finite number > 0, got {v!r}")
-        if not (0.0 <= self.obstacle_coverage < 0.5):
+        for key in ("k_arg", "k_grg", "k_oc", "k_fd", "obstacle_gap"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{key} must be a finite number >= 0, got {v!r}")
+        if not (0.0 <= self.obstacle_coverage < 0.4):
             raise ValueError(
-                f"obstacle_coverage must be in [0, 0.5), got {self.obstacle_coverage!r}"
-            )
+                f"obstacle_coverage must be in [0, 0.4), got {self.obstacle_coverage!r}")
         if not isinstance(self.max_steps, int) or self.max_steps < 2:
             raise ValueError(f"max_steps must be an integer >= 2, got {self.max_steps!r}")
-        if self.agent_spacing * (self.n_agents - 1) > 0.6 * self.arena_size:
-            raise ValueError("agent_spacing * (n_agents - 1) does not fit in the arena")
+        if self.formation not in FORMATIONS:
+            raise ValueError(f"formation={self.formation!r}; valid: {', '.join(FORMATIONS)}")
+        if self.reference not in REFERENCES:
+            raise ValueError(f"reference={self.reference!r}; valid: {', '.join(REFERENCES)}")
+        if self.assignment not in ASSIGNMENTS:
+            raise ValueError(f"assignment={self.assignment!r}; valid: {', '.join(ASSIGNMENTS)}")
+        if self.assignment == "hungarian" and self.reference != "unit-center":
+            raise ValueError("assignment='hungarian' needs reference='unit-center'")
+        if self.fd_reduction not in ("sum", "mean"):
+            raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: sum, mean")
+        if not isinstance(self.bb, BBParams):
+            raise ValueError(f"bb must be a BBParams, got {type(self.bb).__name__}")
+        if self.formation_width > 0.5 * self.arena_size:
+            raise ValueError("formation_spacing * (n_agents - 1) does not fit in the arena")
 
     @property
     def n_obstacles(self) -> int:
+        """Number of circles that covers ``obstacle_coverage`` of the floor."""
         return int(round(self.obstacle_coverage * self.arena_size**2
                          / (math.pi * self.obstacle_radius**2)))
 
+    @property
+    def formation_width(self) -> float:
+        off = formation_offsets(self.formation, self.n_agents, self.formation_spacing)
+        return float(np.ptp(off, axis=0).max())
+
 
 class FormationParallelEnv(PhysicalParallelEnv):
-    """Point-mass robots crossing a field of circular obstacles to a goal.
+    """Point-mass robots crossing a field of circular obstacles to a goal in formation.
 
-    See the module docstring for the action, observation and reward tables.
+    The seed-002 study's world (its sections 3.2-3.6) in MuJoCo, SI units.
+
+    **Scene.** A square arena ``arena_size`` m wide (default 10 m) closed by border
+    walls ``wall_*``; ``n_obstacles`` circular obstacles ``obstacle_k`` (radius
+    ``obstacle_radius``, together ``obstacle_coverage`` = 11 % of the floor), one of
+    them near the middle of the straight start-goal segment; the goal site ``goal``;
+    robots ``agent_i`` (spheres of radius 0.1 m, 1 kg). Obstacles are mocap bodies,
+    so per-episode layouts never recompile the model.
+
+    **Dynamics.** Each robot is a planar point mass with viscous damping:
+    ``m dv/dt = gear * F_control - c v`` (``m = 1`` kg, ``c = 2.88`` N s/m,
+    ``gear = 1`` N). Over one env step (``dt = 0.1`` s = 10 physics steps of
+    0.01 s) this is the study's eq. 3.1 ``v <- beta v + F/m`` with
+    ``beta = exp(-c dt / m) = 0.75`` (MPE's damping, on which the study was built);
+    a held ``|F_control| = 1`` gives the terminal speed ``gear / c = 0.347`` m/s.
+    ``F_collision`` comes from MuJoCo's contacts (frictionless soft contacts with
+    walls, obstacles and other robots).
+
+    **Action** (per robot). ``F_control = combine_forces(F_bb, F_rl)``, the study's
+    Algorithm 2 (clip ``F_bb`` and ``F_rl`` to norm 1, add, clip the sum to norm 1),
+    where ``F_bb`` is the behavior-based force of
+    :mod:`mjrescue.agents.formation_control` and ``F_rl`` the action:
+
+    ==================  ===============================================
+    default             ``Box(-1, 1, (2,))``: ``F_rl = (f_x, f_y)``
+    ``discrete=True``   ``Discrete(5)``: 0 none, 1 left (-x), 2 up (+y),
+                        3 right (+x), 4 down (-y), unit forces
+    ``residual=False``  ``F_control = clip_norm(F_rl)`` (no ``F_bb``)
+    ==================  ===============================================
+
+    The zero action therefore is the study's FC baseline (controller ``bb``).
+
+    **Observation** (per robot, float32, the study's section 3.6.4; vectors in the
+    world frame, components clipped to ±10):
+
+    =====  ===========================================================
+    0-1    move-to-goal vector (``goal_gain`` towards the goal)
+    2-3    maintain-formation-position vector
+    4-5    avoid-obstacle vector (circles and walls)
+    6-7    avoid-neighbor-collision vector
+    8-23   8 rays at ``k * 45`` deg (ray 0 along +x), each (neighbour power,
+           obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
+           0 when nothing is within ``sensor_range`` of the robot's surface
+    24     robot id / (n_agents - 1)
+    =====  ===========================================================
+
+    **Reward** (per robot, eq. 3.2-3.6; each term in ``info``):
+    ``reward_arg`` = ``k_arg`` to the robot that reaches the goal;
+    ``reward_grg`` = ``k_grg`` to every robot when any robot reaches the goal;
+    ``reward_oc`` = ``-k_oc`` on each step the robot touches an obstacle or wall;
+    ``reward_fd`` = ``-k_fd * FD`` on the last step, ``FD`` the sum (or mean, see
+    ``fd_reduction``) over the episode's steps of the robots' mean distance to
+    their slots (m). The study gave FD at the episode end; its mean rewards
+    (e.g. FC on experiment 6: -0.12 per step) imply the sum over steps.
+
+    **Start.** The robots stand in their slots around the start centre, the
+    formation facing the goal. Fixed world: start centre ``(0.15, 0.15) * L``,
+    goal ``(0.85, 0.85) * L``; ``random_start_goal`` draws both (at least
+    ``0.4 * L`` apart, clear of obstacles); ``random_obstacles`` draws a new layout
+    per episode, all from ``self.np_random``.
+
+    **Episode end.** When any robot's centre comes within ``goal_radius`` of the
+    goal, every robot terminates (the group reached the goal, as in the study);
+    otherwise all are truncated after ``max_steps`` steps. At its last step each
+    robot's ``info["episode_metrics"]`` holds ``success``, ``path_ratio``
+    (distance travelled / straight start-centre-to-goal distance),
+    ``obstacle_collision_frequency`` (share of its steps touching an obstacle or
+    wall), ``avg_formation_displacement`` (eq. 3.7, m), ``episode_length``,
+    ``mean_reward`` (its return / episode length) and, on success,
+    ``iterations_to_goal``.
+
+    **Info** each step: the reward terms, ``collision``, ``reached_goal``,
+    ``distance_to_goal``, ``formation_displacement`` (m), ``f_bb`` and
+    ``f_control``.
+
+    Version history: v0.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
-    max_placement_attempts = 10_000
+    max_placement_attempts = 20_000
 
+    # ------------------------------------------------------------ structure
     def _agent_spec(self) -> AgentSpec:
-        return AgentSpec(radius=self.config.agent_radius)
+        c = self.config
+        return AgentSpec(mass=c.agent_mass, radius=c.agent_radius, damping=c.agent_damping,
+                         gear=c.agent_gear)
 
     def _build_scene(self) -> Scene:
         c = self.config
+        self.offsets = formation_offsets(c.formation, c.n_agents, c.formation_spacing)
         rng = np.random.default_rng(c.layout_seed)
-        start, goal = self._default_start_goal()
+        L = c.arena_size
+        start, goal = np.array([0.15 * L, 0.15 * L]), np.array([0.85 * L, 0.85 * L])
         self._fixed_start, self._fixed_goal = start, goal
         circles = self._place_obstacles(rng, start, goal)
         self._fixed_circles = circles
-        starts = self._line_starts(start, goal)
+        # compile-time poses only (reset places the robots exactly); rounded so that an
+        # MJCF export (6 significant digits) reproduces them
+        starts = np.round(self._start_slots(start, goal), 4)
+        circles = np.round(circles, 4)
+        self._fixed_circles = circles
         return Scene(
             name="formation",
-            arena=Arena(c.arena_size, c.arena_size),
+            arena=Arena(L, L),
             circles=tuple(CircleObstacle(f"obstacle_{k}", x, y, c.obstacle_radius)
                           for k, (x, y) in enumerate(circles)),
             goals=(Goal("goal", goal[0], goal[1], c.goal_radius),),
             agents=tuple(AgentStart(f"agent_{i}", x, y) for i, (x, y) in enumerate(starts)),
         )
 
-    def _default_start_goal(self):
-        L = self.config.arena_size
-        return np.array([0.15 * L, 0.15 * L]), np.array([0.85 * L, 0.85 * L])
-
-    def _line_starts(self, centre: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    def _start_slots(self, centre: np.ndarray, goal: np.ndarray) -> np.ndarray:
         d = goal - centre
         d = d / (np.linalg.norm(d) + 1e-12)
-        perp = np.array([-d[1], d[0]])
-        offs = (np.arange(self.config.n_agents) - (self.config.n_agents - 1) / 2)
-        return centre + offs[:, None] * self.config.agent_spacing * perp
+        R = np.array([[d[0], -d[1]], [d[1], d[0]]])
+        return centre + (R @ self.offsets.T).T
+
+    def _clear_of(self, p: np.ndarray, circles: list | np.ndarray, gap: float) -> bool:
+        r = self.config.obstacle_radius
+        return all(np.linalg.norm(p - q) >= r + gap for q in circles)
 
     def _place_obstacles(self, rng: np.random.Generator, start, goal) -> np.ndarray:
         c = self.config
-        r = c.obstacle_radius
-        clear_start = c.agent_spacing * (c.n_agents - 1) / 2 + c.agent_radius + r + 0.1
-        clear_goal = c.goal_radius + r + 0.1
+        r, L = c.obstacle_radius, c.arena_size
+        starts = self._start_slots(start, goal)
+        keep_start = c.agent_radius + 0.3
+        keep_goal = c.goal_radius + 0.3
         out: list[np.ndarray] = []
+        if c.block_direct_path and c.n_obstacles > 0:
+            d = goal - start
+            u = d / (np.linalg.norm(d) + 1e-12)
+            perp = np.array([-u[1], u[0]])
+            frac = rng.uniform(0.35, 0.65)
+            off = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.3)
+            out.append(start + frac * d + off * perp)
         attempts = 0
+        lo, hi = r + 0.3, L - r - 0.3
         while len(out) < c.n_obstacles:
             attempts += 1
             if attempts > self.max_placement_attempts:
                 raise ValueError(
                     f"obstacle_coverage={c.obstacle_coverage}: could place only {len(out)} of "
                     f"{c.n_obstacles} obstacles of radius {r} in {self.max_placement_attempts} "
-                    "attempts; lower obstacle_coverage or obstacle_radius"
-                )
-            p = rng.uniform(r, c.arena_size - r, size=2)
-            if np.linalg.norm(p - start) < clear_start or np.linalg.norm(p - goal) < clear_goal:
+                    "attempts; lower obstacle_coverage, obstacle_radius or obstacle_gap")
+            p = rng.uniform(lo, hi, size=2)
+            if np.linalg.norm(p - goal) < r + keep_goal:
                 continue
-            if any(np.linalg.norm(p - q) < 2 * r + 0.02 for q in out):
+            if np.min(np.linalg.norm(starts - p, axis=1)) < r + keep_start:
+                continue
+            if any(np.linalg.norm(p - q) < 2 * r + c.obstacle_gap for q in out):
                 continue
             out.append(p)
         return np.array(out).reshape(-1, 2)
 
+    def _draw_start_goal(self, rng: np.random.Generator, circles) -> tuple[np.ndarray, np.ndarray]:
+        c = self.config
+        L = c.arena_size
+        m = c.formation_width / 2 + c.agent_radius + 0.5
+        for _ in range(self.max_placement_attempts):
+            start = rng.uniform(m, L - m, size=2)
+            goal = rng.uniform(m, L - m, size=2)
+            if np.linalg.norm(goal - start) < 0.4 * L:
+                continue
+            slots = self._start_slots(start, goal)
+            if np.any(slots < c.agent_radius + 0.2) or np.any(slots > L - c.agent_radius - 0.2):
+                continue
+            if circles is not None and len(circles):
+                if not all(self._clear_of(s, circles, c.agent_radius + 0.2) for s in slots):
+                    continue
+                if not self._clear_of(goal, circles, c.goal_radius + 0.2):
+                    continue
+            return start, goal
+        raise ValueError("could not draw a start and goal clear of the obstacles")
+
     def _observation_space(self):
-        n = 4 + 2 * self.agent_spec.n_rays + 1
-        return gymnasium.spaces.Box(-10.0, 10.0, shape=(n,), dtype=np.float32)
+        n = 2 * len(BEHAVIORS) + 2 * self.agent_spec.n_rays + 1
+        return gymnasium.spaces.Box(-OBS_LIMIT, OBS_LIMIT, shape=(n,), dtype=np.float32)
 
     def _action_space(self):
         if self.config.discrete:
             return gymnasium.spaces.Discrete(5)
         return gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
-    # ---------------------------------------------------------------- episode
+    # --------------------------------------------------------------- episode
     def _reset_task(self, options):
         c = self.config
         rng = self.np_random
-        if c.random_start_goal:
-            L = c.arena_size
-            start = rng.uniform(0.1 * L, 0.3 * L, size=2)
-            goal = rng.uniform(0.7 * L, 0.9 * L, size=2)
-        else:
-            start, goal = self._fixed_start, self._fixed_goal
-        if c.random_obstacles or c.random_start_goal:
+        if c.random_obstacles:
+            if c.random_start_goal:
+                start, goal = self._draw_start_goal(rng, None)
+            else:
+                start, goal = self._fixed_start, self._fixed_goal
             circles = self._place_obstacles(rng, start, goal)
         else:
             circles = self._fixed_circles
-        self.goal = np.asarray(goal, dtype=np.float64)
-        self.start_centre = np.asarray(start, dtype=np.float64)
-        self.circles = circles
-        if len(circles):
-            self.data.mocap_pos[self.index.circle_mocap, :2] = circles
-        gsite = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
-        self.model.site_pos[gsite, :2] = self.goal
-        self.set_positions(self._line_starts(self.start_centre, self.goal))
-        self._dist = np.linalg.norm(self.positions() - self.goal, axis=1)
+            if c.random_start_goal:
+                start, goal = self._draw_start_goal(rng, circles)
+            else:
+                start, goal = self._fixed_start, self._fixed_goal
+        self.goal = np.asarray(goal, dtype=np.float64).copy()
+        self.start_centre = np.asarray(start, dtype=np.float64).copy()
+        self.circles = np.asarray(circles, dtype=np.float64).copy()
+        if len(self.circles):
+            self.data.mocap_pos[self.index.circle_mocap, :2] = self.circles
+        self.model.site_pos[self._goal_site(), :2] = self.goal
+        starts = self._start_slots(self.start_centre, self.goal)
+        self.set_positions(starts)
+        self.start_positions = starts.copy()
+        self.straight_distance = float(np.linalg.norm(self.goal - self.start_centre))
+        self._prev_pos = starts.copy()
+        self.travelled = np.zeros(self.n)
+        self.touch_steps = np.zeros(self.n)
+        self.fd_sum = 0.0
+        self.fd_agent_sum = np.zeros(self.n)
+        self.returns = np.zeros(self.n)
+        self.f_control = np.zeros((self.n, 2))
+
+    def _goal_site(self) -> int:
+        import mujoco
+
+        return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+
+    def _sense(self) -> None:
+        super()._sense()
+        c = self.config
+        self.behaviors = behavior_vectors(
+            self.positions(), self.goal, radius=c.agent_radius, circles=self.circles,
+            circle_radius=c.obstacle_radius, arena=(c.arena_size, c.arena_size),
+            offsets=self.offsets, params=c.bb, reference=c.reference,
+            assignment=c.assignment, active=self.active,
+        )
 
     def _controls(self, actions):
-        u = np.zeros((self.n, 2))
+        c = self.config
+        f_rl = np.zeros((self.n, 2))
         for a, act in actions.items():
-            u[self.agent_id[a]] = DISCRETE_FORCES[int(act)] if self.config.discrete else act
+            f_rl[self.agent_id[a]] = DISCRETE_FORCES[int(act)] if c.discrete else act
+        if c.residual:
+            u = combine_forces(self.behaviors["total"], f_rl)
+        else:
+            u = clip_norm(f_rl)
+        u[~self.active] = 0.0
+        self.f_control = u
         return u
 
     def _observe(self, i):
-        pos = self.data.qpos[self.index.agent_qpos[i]]
-        vel = self.data.qvel[self.index.agent_qvel[i]]
-        o = np.empty(self.observation_space(self.possible_agents[i]).shape, dtype=np.float32)
-        o[0:2] = (self.goal - pos) / self.config.arena_size
-        o[2:4] = vel / self.agent_spec.terminal_speed
-        o[4:-1] = self.powers[i].reshape(-1)
+        o = np.empty(self._obs_spaces[self.possible_agents[i]].shape, dtype=np.float32)
+        for k, b in enumerate(BEHAVIORS):
+            o[2 * k:2 * k + 2] = self.behaviors[b][i]
+        nb = 2 * len(BEHAVIORS)
+        o[nb:-1] = self.powers[i].reshape(-1)
         o[-1] = i / max(self.n - 1, 1)
-        return np.clip(o, -10.0, 10.0)
+        return np.clip(o, -OBS_LIMIT, OBS_LIMIT)
 
-    def _touching_obstacle(self) -> np.ndarray:
-        touching = np.zeros(self.n, dtype=bool)
-        agent_of_geom = {int(g): i for i, g in enumerate(self.index.agent_geom)}
-        obst = set(int(g) for g in self.index.obstacle_geoms)
-        for k in range(self.data.ncon):
-            con = self.data.contact[k]
-            g1, g2 = int(con.geom1), int(con.geom2)
-            if con.dist > 0:
-                continue
-            for a, b in ((g1, g2), (g2, g1)):
-                if a in agent_of_geom and b in obst:
-                    touching[agent_of_geom[a]] = True
-        return touching
+    def touching_obstacle(self) -> np.ndarray:
+        """Robots in contact with an obstacle or a wall (surface gap <= 1 mm)."""
+        c = self.config
+        pos = self.positions()
+        tol = 1e-3
+        touch = np.zeros(self.n, dtype=bool)
+        if len(self.circles):
+            d = np.linalg.norm(pos[:, None, :] - self.circles[None, :, :], axis=2)
+            touch |= (d - c.obstacle_radius - c.agent_radius <= tol).any(axis=1)
+        L = c.arena_size
+        touch |= ((pos - c.agent_radius <= tol) | (pos + c.agent_radius >= L - tol)).any(axis=1)
+        return touch & self.active
+
+    def formation_displacement(self) -> np.ndarray:
+        """Each robot's distance to its slot (m); 0 for robots that keep no formation."""
+        b = self.behaviors
+        d = np.linalg.norm(b["slots"] - self.positions(), axis=1)
+        return np.where(b["keeps"], d, 0.0)
 
     def _evaluate(self):
+        c = self.config
         pos = self.positions()
+        act = self.active.copy()
+        step_len = np.linalg.norm(pos - self._prev_pos, axis=1)
+        self.travelled[act] += step_len[act]
+        self._prev_pos = pos
         dist = np.linalg.norm(pos - self.goal, axis=1)
-        touch = self._touching_obstacle()
+        touch = self.touching_obstacle()
+        self.touch_steps += touch
+        fd = self.formation_displacement()
+        self.fd_agent_sum += fd
+        self.fd_sum += float(fd[act].mean()) if act.any() else 0.0
+        reached = (dist <= c.goal_radius) & act
+        group = bool(reached.any())
+        last = group or self.steps >= c.max_steps
+        fd_total = self.fd_sum if c.fd_reduction == "sum" else self.fd_sum / self.steps
         rewards, terms, infos = {}, {}, {}
         for a in self.agents:
             i = self.agent_id[a]
-            progress = 10.0 * float(self._dist[i] - dist[i])
-            reached = bool(dist[i] <= self.config.goal_radius)
-            r_goal = 10.0 if reached else 0.0
-            r_col = -1.0 if touch[i] else 0.0
-            rewards[a] = progress + r_goal + r_col
-            terms[a] = reached
-            infos[a] = {
-                "reward_progress": progress,
-                "reward_goal": r_goal,
-                "reward_collision": r_col,
+            r_arg = c.k_arg if reached[i] else 0.0
+            r_grg = c.k_grg if group else 0.0
+            r_oc = -c.k_oc if touch[i] else 0.0
+            r_fd = -c.k_fd * fd_total if last else 0.0
+            r = float(r_arg + r_grg + r_oc + r_fd)
+            self.returns[i] += r
+            rewards[a] = r
+            terms[a] = group
+            info = {
+                "reward_arg": float(r_arg), "reward_grg": float(r_grg),
+                "reward_oc": float(r_oc), "reward_fd": float(r_fd),
+                "collision": bool(touch[i]), "reached_goal": bool(reached[i]),
                 "distance_to_goal": float(dist[i]),
-                "collision": bool(touch[i]),
-                "reached_goal": reached,
+                "formation_displacement": float(fd[i]),
+                "f_bb": self.behaviors["total"][i].copy(),
+                "f_control": self.f_control[i].copy(),
             }
-        self._dist = dist
+            if last:
+                info["episode_metrics"] = self._episode_metrics(i, group)
+            infos[a] = info
         return rewards, terms, infos
 
+    def _episode_metrics(self, i: int, success: bool) -> dict[str, float]:
+        T = max(self.steps, 1)
+        m = {
+            "success": float(success),
+            "path_ratio": float(self.travelled[i] / max(self.straight_distance, 1e-9)),
+            "obstacle_collision_frequency": float(self.touch_steps[i] / T),
+            "avg_formation_displacement": float(self.fd_agent_sum[i] / T),
+            "episode_length": float(self.steps),
+            "mean_reward": float(self.returns[i] / T),
+        }
+        if success:
+            m["iterations_to_goal"] = float(self.steps)
+        return m
+
+    # ------------------------------------------------------------- rendering
     def _overlays(self):
-        ov = Overlays(width=0.008)
-        z = 0.1
-        for i in np.flatnonzero(self.active):
-            p = np.array([*self.data.qpos[self.index.agent_qpos[i]], z])
+        c = self.config
+        ov = Overlays(width=0.02)
+        z = 0.12
+        act = np.flatnonzero(self.active)
+        pos = self.positions()
+        ring = np.linspace(0.0, 2 * np.pi, 33)
+        rr = c.agent_radius + c.sensor_range
+        for i in act:
+            p = pos[i]
+            pts = p + rr * np.stack([np.cos(ring), np.sin(ring)], axis=1)
+            for q0, q1 in zip(pts[:-1], pts[1:]):
+                ov.segment([*q0, z], [*q1, z], (0.6, 0.6, 0.6, 0.35))
             for k, d in enumerate(self.agent_spec.ray_directions()):
                 dist = self.sensor.dist[i, k]
                 hits = dist[dist >= 0]
-                reach = hits.min() if len(hits) else self.sensor.cutoff
-                rgba = (1.0, 0.3, 0.1, 0.7) if len(hits) else (1.0, 0.9, 0.2, 0.35)
-                ov.segment(p, p + reach * d, rgba)
-        act = np.flatnonzero(self.active)
+                if len(hits):
+                    ov.segment([*p, z], [*(p + hits.min() * d[:2]), z], (1.0, 0.3, 0.1, 0.7))
+            if self.behaviors["keeps"][i]:
+                ov.point([*self.behaviors["slots"][i], z], (0.2, 0.4, 1.0, 0.6), 0.05)
         for a, b in zip(act[:-1], act[1:]):
-            pa = np.array([*self.data.qpos[self.index.agent_qpos[a]], z])
-            pb = np.array([*self.data.qpos[self.index.agent_qpos[b]], z])
-            ov.segment(pa, pb, (0.2, 0.4, 1.0, 0.8))
+            ov.segment([*pos[a], z], [*pos[b], z], (0.2, 0.4, 1.0, 0.8))
         return ov
 
 

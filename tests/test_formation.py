@@ -1,0 +1,361 @@
+"""Formation control (seed 002): behaviors, Algorithm 2, the env's rewards and
+metrics, Double DQN's target, and a training smoke run."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch as th
+
+from mjrescue.agents.controllers import CONTROLLERS, get_controller
+from mjrescue.agents.ddqn import DoubleDQN, double_q_target
+from mjrescue.agents.formation_control import (
+    BBParams,
+    avoid_neighbors,
+    avoid_obstacles,
+    clip_norm,
+    combine_forces,
+    formation_offsets,
+    maintain_formation,
+    move_to_goal,
+    repulsion_magnitude,
+    slot_positions,
+)
+from mjrescue.envs import formation_v0
+from mjrescue.envs.formation import DISCRETE_FORCES
+
+P = BBParams()
+
+
+# ---------------------------------------------------------------- behaviors
+def test_avoid_obstacle_zero_beyond_sphere_of_influence():
+    r_agent, r_obs = 0.1, 0.5
+    for gap in (P.obstacle_sphere + 1e-6, P.obstacle_sphere + 0.3, 5.0):
+        pos = np.array([[0.0, 0.0]])
+        circle = np.array([[r_agent + r_obs + gap, 0.0]])
+        f = avoid_obstacles(pos, r_agent, circle, r_obs, None, P)
+        np.testing.assert_array_equal(f, 0.0)
+
+
+def test_avoid_obstacle_linear_inside_sphere_and_points_away():
+    r_agent, r_obs = 0.1, 0.5
+    s, m = P.obstacle_sphere, P.obstacle_margin
+    for gap in (0.75 * s, 0.5 * s, 0.25 * s):
+        circle = np.array([[0.0, r_agent + r_obs + gap]])  # obstacle straight above
+        f = avoid_obstacles(np.zeros((1, 2)), r_agent, circle, r_obs, None, P)[0]
+        expected = P.obstacle_gain * (s - gap) / (s - m)
+        assert f[0] == pytest.approx(0.0, abs=1e-12)
+        assert f[1] == pytest.approx(-expected)
+    touching = repulsion_magnitude(np.array([-0.01]), s, m, 1.0, P.inside_gain)
+    assert touching[0] == P.inside_gain
+
+
+def test_walls_repel_only_within_sphere():
+    p = BBParams()
+    pos = np.array([[5.0, 5.0], [0.1 + 0.5 * p.obstacle_sphere, 5.0]])
+    f = avoid_obstacles(pos, 0.1, np.zeros((0, 2)), 0.5, (10.0, 10.0), p)
+    np.testing.assert_array_equal(f[0], 0.0)
+    assert f[1, 0] > 0 and f[1, 1] == 0.0
+
+
+def test_avoid_neighbor_symmetric_and_zero_far():
+    pos = np.array([[0.0, 0.0], [0.3, 0.0], [5.0, 5.0]])
+    f = avoid_neighbors(pos, 0.1, None, P)
+    assert f[0, 0] < 0 and f[1, 0] > 0
+    np.testing.assert_allclose(f[0], -f[1])
+    np.testing.assert_array_equal(f[2], 0.0)
+
+
+def test_move_to_goal_constant_magnitude():
+    pos = np.array([[0.0, 0.0], [3.0, 4.0], [9.0, 9.5]])
+    f = move_to_goal(pos, np.array([10.0, 10.0]), P.goal_gain)
+    np.testing.assert_allclose(np.linalg.norm(f, axis=1), P.goal_gain)
+
+
+def test_maintain_formation_zones():
+    p = BBParams()
+    pos = np.zeros((3, 2))
+    slots = np.array([[0.5 * p.dead_zone, 0.0], [0.5 * (p.dead_zone + p.controlled_zone), 0],
+                      [3 * p.controlled_zone, 0.0]])
+    f = maintain_formation(pos, slots, np.ones(3, bool), p)
+    assert np.all(f[0] == 0)  # dead zone
+    assert f[1, 0] == pytest.approx(0.5 * p.formation_gain)  # controlled zone, linear
+    assert f[2, 0] == pytest.approx(p.formation_gain)  # ballistic zone
+
+
+@pytest.mark.parametrize("goal", [(10.0, 0.0), (3.0, 7.0), (-4.0, -1.0)])
+def test_line_slots_orthogonal_to_goal_direction(goal):
+    pos = np.array([[0.0, 0.0], [1.0, 0.5], [-0.5, 1.0]])
+    goal = np.array(goal)
+    off = formation_offsets("line", 3, 1.0)
+    slots, keeps = slot_positions(pos, goal, off, "unit-center")
+    centre = pos.mean(axis=0)
+    heading = (goal - centre) / np.linalg.norm(goal - centre)
+    line = slots[0] - slots[2]
+    assert abs(np.dot(line, heading)) < 1e-9
+    np.testing.assert_allclose(slots.mean(axis=0), centre)
+    np.testing.assert_allclose(np.linalg.norm(slots[1:] - slots[:-1], axis=1), 1.0)
+    assert keeps.all()
+
+
+@pytest.mark.parametrize("kind", ["line", "column", "wedge", "diamond"])
+@pytest.mark.parametrize("n", [2, 3, 4, 7])
+def test_formation_offsets_zero_mean_distinct(kind, n):
+    off = formation_offsets(kind, n, 1.0)
+    np.testing.assert_allclose(off.mean(axis=0), 0.0, atol=1e-12)
+    d = np.linalg.norm(off[:, None] - off[None], axis=2) + np.eye(n)
+    assert d.min() > 0.3
+
+
+def test_diamond_of_four_is_balch_arkin_diamond():
+    off = formation_offsets("diamond", 4, 1.0)
+    h = 1 / math.sqrt(2)
+    np.testing.assert_allclose(off, [[h, 0], [0, -h], [-h, 0], [0, h]], atol=1e-12)
+
+
+def test_leader_and_neighbor_references():
+    pos = np.array([[0.0, 0.0], [0.0, -2.0], [0.0, -4.0]])
+    off = formation_offsets("column", 3, 1.0)
+    goal = np.array([10.0, 0.0])
+    slots, keeps = slot_positions(pos, goal, off, "leader")
+    assert not keeps[0] and keeps[1:].all()
+    np.testing.assert_allclose(slots[1], [-1.0, 0.0])
+    np.testing.assert_allclose(slots[2], [-2.0, 0.0])
+    slots, keeps = slot_positions(pos, goal, off, "neighbor")
+    assert not keeps[0]
+    np.testing.assert_allclose(slots[1], [-1.0, 0.0])  # behind robot 0
+    # robot 2 hangs behind robot 1, facing the goal from robot 1
+    h = (goal - pos[1]) / np.linalg.norm(goal - pos[1])
+    np.testing.assert_allclose(slots[2], pos[1] - h)
+
+
+def test_hungarian_assignment_swaps_crossed_robots():
+    off = formation_offsets("line", 2, 1.0)  # robot 0 left, robot 1 right of heading +x
+    pos = np.array([[0.0, -0.5], [0.0, 0.5]])  # robot 0 stands right, robot 1 left
+    goal = np.array([10.0, 0.0])
+    fixed, _ = slot_positions(pos, goal, off, "unit-center")
+    hung, _ = slot_positions(pos, goal, off, "unit-center", assignment="hungarian")
+    assert np.linalg.norm(fixed - pos, axis=1).sum() == pytest.approx(2.0)
+    np.testing.assert_allclose(hung, pos, atol=1e-12)
+
+
+# -------------------------------------------------------------- Algorithm 2
+def test_algorithm2_clipping():
+    np.testing.assert_allclose(clip_norm(np.array([3.0, 4.0])), [0.6, 0.8])
+    np.testing.assert_allclose(clip_norm(np.array([0.3, 0.4])), [0.3, 0.4])
+    # F_bb clipped to norm 1 first, F_rl too, the sum clipped again
+    out = combine_forces(np.array([[10.0, 0.0]]), np.array([[0.0, 0.5]]))
+    np.testing.assert_allclose(out, [[1 / math.sqrt(1.25), 0.5 / math.sqrt(1.25)]])
+    out = combine_forces(np.array([[0.2, 0.0]]), np.array([[0.3, 0.0]]))
+    np.testing.assert_allclose(out, [[0.5, 0.0]])
+    out = combine_forces(np.array([[1.0, 0.0]]), np.array([[-1.0, 0.0]]))
+    np.testing.assert_allclose(out, [[0.0, 0.0]])
+    rng = np.random.default_rng(0)
+    f = combine_forces(rng.normal(0, 3, (200, 2)), rng.normal(0, 3, (200, 2)))
+    assert np.linalg.norm(f, axis=1).max() <= 1 + 1e-12
+
+
+def test_env_applies_algorithm2_to_the_residual():
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    f_bb = env.behaviors["total"].copy()
+    rl = np.array([0.7, -0.9], np.float32)
+    env.step({a: rl for a in env.agents})
+    np.testing.assert_allclose(env.f_control, combine_forces(f_bb, np.tile(rl, (3, 1))))
+    env = formation_v0.parallel_env(discrete=True)
+    env.reset(seed=0)
+    f_bb = env.behaviors["total"].copy()
+    env.step({a: 2 for a in env.agents})  # "up"
+    np.testing.assert_allclose(env.f_control,
+                               combine_forces(f_bb, np.tile(DISCRETE_FORCES[2], (3, 1))))
+
+
+# --------------------------------------------------------------------- env
+def test_observation_layout_and_spaces():
+    env = formation_v0.parallel_env(n_agents=4)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space("agent_0").shape == (25,)
+    o = obs["agent_2"]
+    np.testing.assert_allclose(o[0:2], env.behaviors["move_to_goal"][2], rtol=1e-6)
+    np.testing.assert_allclose(o[2:4], env.behaviors["maintain_formation"][2], rtol=1e-6)
+    np.testing.assert_allclose(o[8:24], env.powers[2].reshape(-1), rtol=1e-6)
+    assert o[24] == pytest.approx(2 / 3)
+    assert np.linalg.norm(o[0:2]) == pytest.approx(env.config.bb.goal_gain, rel=1e-6)
+    assert formation_v0.parallel_env(discrete=True).action_space("agent_0").n == 5
+
+
+def test_config_errors_name_the_field():
+    for kw, field in [(dict(n_agents=1), "n_agents"), (dict(n_agents=17), "n_agents"),
+                      (dict(formation="blob"), "formation"),
+                      (dict(reference="x"), "reference"), (dict(k_oc=-1.0), "k_oc"),
+                      (dict(obstacle_coverage=0.6), "obstacle_coverage"),
+                      (dict(assignment="hungarian", reference="leader"), "hungarian")]:
+        with pytest.raises(ValueError, match=field):
+            formation_v0.parallel_env(**kw)
+    with pytest.raises(ValueError, match="obstacle_sphere"):
+        BBParams(obstacle_sphere=0.0)
+
+
+def test_obstacle_coverage_and_blocked_direct_path():
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    c = env.config
+    covered = len(env.circles) * math.pi * c.obstacle_radius**2 / c.arena_size**2
+    assert abs(covered - 0.11) < 0.01
+    a, b = env.start_centre, env.goal
+    u = (b - a) / np.linalg.norm(b - a)
+    dist_to_line = np.abs((env.circles - a) @ np.array([-u[1], u[0]]))
+    assert dist_to_line.min() < c.obstacle_radius  # the straight path is blocked
+
+
+def test_random_worlds_change_and_are_seeded():
+    env = formation_v0.parallel_env(random_obstacles=True, random_start_goal=True)
+    env.reset(seed=3)
+    c1, g1 = env.circles.copy(), env.goal.copy()
+    env.reset(seed=4)
+    assert not np.allclose(c1, env.circles) and not np.allclose(g1, env.goal)
+    env.reset(seed=3)
+    np.testing.assert_array_equal(c1, env.circles)
+    fixed = formation_v0.parallel_env(random_start_goal=True)
+    fixed.reset(seed=3)
+    c0 = fixed.circles.copy()
+    fixed.reset(seed=9)
+    np.testing.assert_array_equal(c0, fixed.circles)  # experiment 8: obstacles stay
+
+
+def test_fc_baseline_reaches_goal_on_fixed_world_with_metrics_and_rewards():
+    env = formation_v0.parallel_env(k_grg=100.0, k_oc=0.5, k_fd=0.5)
+    obs, _ = env.reset(seed=0)
+    act = get_controller("bb", env)
+    total = dict.fromkeys(env.agents, 0.0)
+    fd_sum = 0.0
+    metrics = {}
+    while env.agents:
+        obs, rew, term, trunc, info = env.step(act(obs))
+        fd_sum += np.mean([i["formation_displacement"] for i in info.values()])
+        for a, r in rew.items():
+            inf = info[a]
+            parts = inf["reward_arg"] + inf["reward_grg"] + inf["reward_oc"] + inf["reward_fd"]
+            assert r == pytest.approx(parts)
+            total[a] += r
+            if "episode_metrics" in inf:
+                metrics[a] = inf["episode_metrics"]
+    assert all(term.values()) and len(metrics) == 3
+    m = metrics["agent_1"]
+    assert m["success"] == 1.0 and m["iterations_to_goal"] == env.steps
+    assert m["obstacle_collision_frequency"] <= 0.05
+    assert 1.0 <= m["path_ratio"] <= 1.25
+    assert 400 <= env.steps <= 700  # calibrated to the study's 549
+    # the FD penalty is paid once, at the end: -k_fd * sum over steps
+    assert info["agent_0"]["reward_fd"] == pytest.approx(-0.5 * fd_sum, rel=1e-6)
+    assert m["mean_reward"] == pytest.approx(total["agent_1"] / env.steps)
+
+
+def test_bb_controller_registered_and_non_residual_mode():
+    assert "bb" in CONTROLLERS
+    env = formation_v0.parallel_env(residual=False, max_steps=50)
+    obs, _ = env.reset(seed=0)
+    act = get_controller("bb", env)
+    f_bb = env.behaviors["total"].copy()
+    acts = act(obs)
+    env.step(acts)
+    np.testing.assert_allclose(env.f_control, clip_norm(f_bb), rtol=1e-6)
+
+
+# ------------------------------------------------------------- Double DQN
+class _FixedQ(th.nn.Module):
+    def __init__(self, table):
+        super().__init__()
+        self.table = th.tensor(table, dtype=th.float32)
+
+    def forward(self, obs):
+        return self.table[obs[:, 0].long()]
+
+
+def test_double_dqn_target_on_crafted_batch():
+    # next states 0 and 1; the online net picks the action, the target net values it
+    online = _FixedQ([[1.0, 5.0, 0.0], [2.0, 0.0, 3.0]])
+    target = _FixedQ([[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]])
+    batch = SimpleNamespace(
+        next_observations=th.tensor([[0.0], [1.0], [0.0]]),
+        rewards=th.tensor([[1.0], [2.0], [3.0]]),
+        dones=th.tensor([[0.0], [0.0], [1.0]]),
+        discounts=th.tensor([[0.5], [0.25], [0.5]]),
+    )
+    y = double_q_target(online, target, batch, gamma=0.99)
+    # online argmax: state 0 -> action 1 (target 20), state 1 -> action 2 (target 60)
+    np.testing.assert_allclose(y.numpy().ravel(), [1 + 0.5 * 20, 2 + 0.25 * 60, 3.0])
+    # without n-step discounts the gamma is used; plain DQN would take max = 30 / 60
+    batch.discounts = None
+    y = double_q_target(online, target, batch, gamma=0.9)
+    np.testing.assert_allclose(y.numpy().ravel(), [1 + 0.9 * 20, 2 + 0.9 * 60, 3.0],
+                               rtol=1e-6)
+
+
+# ---------------------------------------------------------------- training
+def test_training_smoke_ppo_and_ddqn(tmp_path):
+    from mjrescue.envs.vec import make_vec_env
+    from mjrescue.train.formation import evaluate_formation, make_model
+
+    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
+    ppo = make_model("ppo", venv, seed=0, hp=dict(n_steps=32))
+    ppo.learn(total_timesteps=192)
+    assert ppo.num_timesteps >= 192
+    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30, discrete=True))
+    dqn = make_model("ddqn", venv, seed=0, hp=dict(learning_starts=30))
+    assert isinstance(dqn, DoubleDQN)
+    dqn.learn(total_timesteps=150)
+    dqn.save(tmp_path / "m.zip")
+    res = evaluate_formation(dict(max_steps=30, discrete=True), dqn, episodes=1, seed=0)
+    for k in ("success_rate", "path_ratio", "obstacle_collision_frequency",
+              "avg_formation_displacement", "iterations_to_goal", "mean_reward",
+              "mean_reward_change"):
+        assert k in res
+    assert res["success_rate"] == 0.0 and math.isnan(res["iterations_to_goal"])
+
+
+def test_presets_are_the_study_tables():
+    from mjrescue.train import registry
+
+    registry.load_all()
+    p7 = registry.get_preset("formation-exp7").env_kwargs
+    assert (p7["k_grg"], p7["k_oc"], p7["k_fd"], p7["random_obstacles"]) == (100, 0.5, 0.5,
+                                                                              False)
+    assert registry.get_preset("formation-exp1").env_kwargs["k_arg"] == 100
+    assert registry.get_preset("formation-exp8").env_kwargs["random_start_goal"] is True
+    assert registry.get_preset("formation-exp9").env_kwargs["random_obstacles"] is True
+    p10 = registry.get_preset("formation-exp10")
+    assert p10.env_kwargs["discrete"] and p10.algo_kwargs["ddqn"]["policy_kwargs"] == {
+        "net_arch": []}
+    ppo = registry.get_preset("formation-exp2").algo_kwargs["ppo"]
+    assert (ppo["n_steps"], ppo["n_epochs"], ppo["gae_lambda"], ppo["clip_range"],
+            ppo["ent_coef"]) == (2048, 2, 1.0, 0.15, 0.1)
+    assert "formation" in registry.REPORTS
+
+
+@pytest.mark.slow
+def test_fc_exp7_fifty_episodes_done_when():
+    from mjrescue.train.formation import evaluate_formation, experiment_env_kwargs
+
+    res = evaluate_formation(experiment_env_kwargs(7), "bb", episodes=50, seed=0)
+    assert res["success_rate"] >= 0.95
+    assert res["path_ratio"] <= 1.25
+    assert res["obstacle_collision_frequency"] <= 0.05
+
+
+@pytest.mark.slow
+def test_report_quick(tmp_path):
+    from mjrescue.train.formation import run_report
+
+    m = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
+    assert (tmp_path / "report.md").exists()
+    header = (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[:8] == ["experiment", "algorithm", "success_rate", "path_ratio",
+                          "obstacle_collision_frequency", "avg_formation_displacement",
+                          "iterations_to_goal", "mean_reward"]
+    assert (tmp_path / "figures" / "traj_exp7_fc.png").exists()
+    assert (tmp_path / "figures" / "exp2_ppo.mp4").exists()
+    assert "exp7_ddqn_success_rate" in m
