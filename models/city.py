@@ -27,6 +27,7 @@ Defaults are the BonabRescue 2010 study's map (seed 000): 740 buildings (plus
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ from scipy.sparse import csgraph
 from .scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
 
 MATERIAL_CODE = {"wood": 0, "steel": 1, "concrete": 2}
+_RAY_CACHE: dict = {}
 
 
 @dataclass(frozen=True)
@@ -168,13 +170,15 @@ class City:
     def ray_weights(self, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
                     seed: int | None = None) -> sp.csr_matrix:
         """The radiation share matrix ``W[i, j]`` (cached per map, see :func:`wall_ray_weights`)."""
-        key = (ray_rate, max_distance, self.seed if seed is None else seed)
-        if key not in self._ray_cache:
+        # the layout does not depend on the number of brigades: share across them
+        layout = dataclasses.replace(self.config, n_brigades=1)
+        key = (layout, self.seed, ray_rate, max_distance, self.seed if seed is None else seed)
+        if key not in _RAY_CACHE:
             if model is None:
                 model = self.model()[0]
-            self._ray_cache[key] = wall_ray_weights(self, model=model, ray_rate=ray_rate,
-                                                    max_distance=max_distance, seed=key[2])
-        return self._ray_cache[key]
+            _RAY_CACHE[key] = wall_ray_weights(self, model=model, ray_rate=ray_rate,
+                                               max_distance=max_distance, seed=key[-1])
+        return _RAY_CACHE[key]
 
 
 @functools.lru_cache(maxsize=8)

@@ -1,0 +1,233 @@
+"""Behaviour selectors for the rescue city (seed 000): fixed, random, Q-learning, L_RP.
+
+Every selector answers ``act(sim, k, rng) -> behaviour`` for brigade ``k`` of a
+:class:`mjrescue.envs.rescue_sim.RescueSim` at a decision point, and learners get
+``learn(sim, decisions, rng)`` after the ``decision_period`` cycles that follow a
+round. :func:`run_episode` plays one episode with the same decision schedule as
+``mjrescue/RescueCity-v0`` (every ``decision_period`` cycles each brigade decides,
+in index order) and returns the final :meth:`RescueSim.metrics`.
+
+Q-learning (the seed's eq. 1, no discount factor)::
+
+    Q[i, a] <- (1 - lr) Q[i, a] + lr (R[j] + Res_a + max_a' Q[j, a'])
+
+- actions: behaviours 1-3 of the seed (0 nearest, 1 most-difficult, 2 easiest);
+- state ``i``: ``min(n_states - 1, burning // 4)`` with ``burning`` the number of
+  buildings on fire (fieryness 1-3) at the decision; 60 states (the seed's
+  figures run to about state 60, "preliminary states" early, "terrible" after 51);
+- ``R[j]``: +1 if the number of burning buildings did not grow over the period
+  that led to state ``j``, else -1 (the city is "in an appropriate state");
+- ``Res_a``: +1 if the brigade's target was extinguished during the period
+  (fieryness 5-7: it "did its work well"), -1 if the target burnt out (8), else 0;
+- at the episode's end ``max Q[j]`` is 0; ``lr = 0.1``; one table shared by all
+  brigades (:attr:`QLearningSelector.shared` documents it);
+- offline phase: 50 simulations choosing the 3 behaviours uniformly at random
+  (off-policy updates); online phase: 60 simulations with 4 fires and 10
+  brigades starting from the offline table, epsilon-greedy (epsilon 0.1);
+  evaluation: greedy (the seed: "the maximum value of Q was used").
+
+Learning automata L_RP (one automaton per state, one set shared by all brigades):
+6 states by share of burnt buildings (0-2, 2-5, 5-10, 10-20, 20-50, 50-100 %),
+8 actions (all behaviours), ``P`` uniform at first. After a behaviour the brigade
+gives itself a penalty (``beta = 1``) if a civilian was burnt during the period,
+else a penalty if the number of burning buildings grew, else a reward
+(``beta = 0``): the seed's pseudo-code. Updates with ``r = 8`` actions, chosen
+action ``i``:
+
+- reward: ``p_i <- p_i + a (1 - p_i)``, ``p_j <- (1 - a) p_j`` for ``j != i``;
+- penalty (the standard L_RP; the seed prints the two cases swapped):
+  ``p_i <- (1 - b) p_i``, ``p_j <- b / (r - 1) + (1 - b) p_j`` for ``j != i``.
+
+``a = 0.1`` and ``b = 0.02`` (a reward-dominant L_RP: with fires that keep growing,
+penalties are the common case, and ``b = a`` keeps every automaton near uniform).
+Evaluation picks each state's most probable behaviour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .brigades import N_BEHAVIORS, RANDOM_TARGET
+
+
+# ----------------------------------------------------------------- episode loop
+def run_episode(sim, selector, rng: np.random.Generator, learn: bool = False) -> dict:
+    """One episode on ``sim`` (reset with ``rng``); returns the final metrics."""
+    sim.reset(rng)
+    period = sim.config.decision_period
+    while not sim.done:
+        before = _snapshot(sim)
+        decisions = []
+        for k in range(sim.n_brigades):
+            state = selector.state(sim) if hasattr(selector, "state") else 0
+            b = int(selector.act(sim, k, rng))
+            sim.set_behavior(k, b)
+            decisions.append((k, state, b, int(sim.br_target[k])))
+        sim.run(period)
+        if learn:
+            selector.learn(sim, before, decisions)
+    return sim.metrics()
+
+
+def _snapshot(sim) -> dict:
+    return {"burning": len(sim.burning_idx), "burned_civilians": int(sim.civ_burned.sum())}
+
+
+# ----------------------------------------------------------------- fixed / random
+@dataclass
+class FixedBehavior:
+    """Every brigade always applies ``behavior`` (0-7, or 8 = random target)."""
+
+    behavior: int
+
+    def act(self, sim, k, rng):
+        return self.behavior
+
+
+@dataclass
+class RandomBehavior:
+    """Each decision applies one of ``behaviors`` (default all eight) uniformly at random."""
+
+    behaviors: tuple[int, ...] = tuple(range(N_BEHAVIORS))
+
+    def act(self, sim, k, rng):
+        return self.behaviors[int(rng.integers(len(self.behaviors)))]
+
+
+RANDOM_TARGETS = FixedBehavior(RANDOM_TARGET)
+
+
+# ----------------------------------------------------------------- Q-learning
+@dataclass
+class QLearningSelector:
+    """The seed's Q-learning over behaviours 0-2 (see the module docstring)."""
+
+    n_states: int = 60
+    """States: ``min(n_states - 1, burning // state_width)``."""
+    state_width: int = 4
+    """Burning buildings per state."""
+    lr: float = 0.1
+    """Learning rate ``l_r``."""
+    epsilon: float = 0.0
+    """Exploration while learning online (0: greedy)."""
+    explore_uniform: bool = False
+    """Offline phase: choose uniformly at random (the seed's offline rule)."""
+    actions: tuple[int, ...] = (0, 1, 2)
+    """Behaviours it chooses among (the seed's 1-3: nearest, most difficult, easiest)."""
+    shared: bool = True
+    """One table for all brigades (the seed's agents share what they learn)."""
+    q: np.ndarray = field(default=None)
+
+    def __post_init__(self) -> None:
+        if self.q is None:
+            self.q = np.zeros((self.n_states, len(self.actions)))
+
+    def state(self, sim) -> int:
+        return min(self.n_states - 1, len(sim.burning_idx) // self.state_width)
+
+    def act(self, sim, k, rng):
+        if self.explore_uniform or (self.epsilon > 0 and rng.random() < self.epsilon):
+            return self.actions[int(rng.integers(len(self.actions)))]
+        row = self.q[self.state(sim)]
+        best = np.flatnonzero(row == row.max())
+        return self.actions[int(best[0])]
+
+    def learn(self, sim, before: dict, decisions) -> None:
+        j = self.state(sim)
+        R = 1.0 if len(sim.burning_idx) <= before["burning"] else -1.0
+        future = 0.0 if sim.done else float(self.q[j].max())
+        for k, i, b, target in decisions:
+            if target >= 0:
+                f = int(sim.fieryness[target])
+                res = 1.0 if 5 <= f <= 7 else (-1.0 if f == 8 else 0.0)
+            else:
+                res = 0.0
+            a = self.actions.index(b)
+            self.q[i, a] = (1 - self.lr) * self.q[i, a] + self.lr * (R + res + future)
+
+
+# ----------------------------------------------------------------- L_RP automata
+STATE_EDGES = np.array([0.02, 0.05, 0.10, 0.20, 0.50])
+
+
+@dataclass
+class LRPAutomata:
+    """Six L_RP automata over the eight behaviours (see the module docstring)."""
+
+    a: float = 0.1
+    """Reward parameter."""
+    b: float = 0.02
+    """Penalty parameter."""
+    greedy: bool = False
+    """Pick the most probable behaviour instead of sampling (evaluation)."""
+    p: np.ndarray = field(default=None)
+
+    def __post_init__(self) -> None:
+        if not (0 < self.a < 1 and 0 <= self.b < 1):
+            raise ValueError("LRPAutomata.a must be in (0, 1) and b in [0, 1)")
+        if self.p is None:
+            self.p = np.full((6, N_BEHAVIORS), 1.0 / N_BEHAVIORS)
+
+    def state(self, sim) -> int:
+        return sim.automata_state()
+
+    def act(self, sim, k, rng):
+        p = self.p[self.state(sim)]
+        if self.greedy:
+            return int(np.argmax(p))
+        return int(rng.choice(N_BEHAVIORS, p=p / p.sum()))
+
+    def update(self, s: int, i: int, penalty: bool) -> None:
+        p = self.p[s]
+        r = len(p)
+        if penalty:
+            new = self.b / (r - 1) + (1 - self.b) * p
+            new[i] = (1 - self.b) * p[i]
+        else:
+            new = (1 - self.a) * p
+            new[i] = p[i] + self.a * (1 - p[i])
+        self.p[s] = new / new.sum()
+
+    def learn(self, sim, before: dict, decisions) -> None:
+        burnt = int(sim.civ_burned.sum()) > before["burned_civilians"]
+        grew = len(sim.burning_idx) > before["burning"]
+        penalty = burnt or grew
+        for k, s, b, target in decisions:
+            self.update(s, b, penalty)
+
+
+# ----------------------------------------------------------------- training
+def train_qlearning(make_sim, seeds_offline, seeds_online, make_online_sim=None,
+                    lr: float = 0.1, epsilon: float = 0.1, log=None) -> tuple[QLearningSelector,
+                                                                                 np.ndarray,
+                                                                                 np.ndarray]:
+    """The seed's two phases; returns the selector and the Q tables after each phase."""
+    q = QLearningSelector(lr=lr, explore_uniform=True)
+    sim = make_sim()
+    for s in seeds_offline:
+        m = run_episode(sim, q, np.random.default_rng(s), learn=True)
+        if log:
+            log("offline", s, m)
+    q_off = q.q.copy()
+    q.explore_uniform = False
+    q.epsilon = epsilon
+    sim2 = (make_online_sim or make_sim)()
+    for s in seeds_online:
+        m = run_episode(sim2, q, np.random.default_rng(s), learn=True)
+        if log:
+            log("online", s, m)
+    q.epsilon = 0.0
+    return q, q_off, q.q.copy()
+
+
+def train_automata(make_sim, seeds, a: float = 0.1, b: float = 0.02, log=None) -> LRPAutomata:
+    la = LRPAutomata(a=a, b=b)
+    sim = make_sim()
+    for s in seeds:
+        m = run_episode(sim, la, np.random.default_rng(s), learn=True)
+        if log:
+            log("automata", s, m)
+    la.greedy = True
+    return la

@@ -1,0 +1,105 @@
+"""Time rescue-city episodes (seed 000): the fire model alone, the full simulation
+(fire, civilians, 5 brigades on 'nearest'), and ``RescueCity-v0`` with random actions,
+for the default 740-building map and scaled maps (buildings x 0.25 ... x 2).
+
+    .venv/bin/python benchmarks/rescue_episode.py --out docs/results/rescue-bench
+
+Writes ``results.csv`` and ``report.md``; numbers go to docs, never to asserts.
+The first episode of each map is a warm-up (numba compilation, caches) and not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="runs/rescue-bench")
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--sizes", default="185,370,740,1480")
+    args = ap.parse_args(argv)
+    from mjrescue.agents.rescue_learners import FixedBehavior, run_episode
+    from mjrescue.envs.rescue_city import RescueCityEnv
+    from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+    from mjrescue.train.runio import atomic_write_text, machine_description
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in [int(v) for v in args.sizes.split(",")]:
+        cfg = RescueConfig(n_buildings=n, n_civilians=max(1, round(72 * n / 740)))
+        t = time.time()
+        sim = RescueSim(cfg)
+        setup = time.time() - t
+        fire_t, sim_t, env_t = [], [], []
+        env = RescueCityEnv(cfg)
+        for e in range(args.episodes + 1):
+            rng = np.random.default_rng(e)
+            sim.reset(rng)
+            t = time.perf_counter()
+            for _ in range(cfg.n_cycles):
+                sim.fire.step(rng)
+            ft = time.perf_counter() - t
+            t = time.perf_counter()
+            run_episode(sim, FixedBehavior(0), np.random.default_rng(e))
+            st = time.perf_counter() - t
+            env.reset(seed=e)
+            env.action_space.seed(e)
+            t = time.perf_counter()
+            done = False
+            while not done:
+                _, _, done, _, _ = env.step(env.action_space.sample())
+            et = time.perf_counter() - t
+            if e > 0:
+                fire_t.append(ft)
+                sim_t.append(st)
+                env_t.append(et)
+        rows.append({"buildings": n, "setup_s": setup,
+                     "fire_only_s_mean": float(np.mean(fire_t)),
+                     "fire_only_s_sd": float(np.std(fire_t)),
+                     "simulation_s_mean": float(np.mean(sim_t)),
+                     "simulation_s_sd": float(np.std(sim_t)),
+                     "env_s_mean": float(np.mean(env_t)), "env_s_sd": float(np.std(env_t))})
+        print(rows[-1], flush=True)
+    with open(out / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()})
+    lines = [
+        "# rescue-bench: one 300-cycle rescue-city episode",
+        "",
+        f"Command: `.venv/bin/python benchmarks/rescue_episode.py --out {args.out} "
+        f"--episodes {args.episodes} --sizes {args.sizes}`.  ",
+        f"Machine: {machine_description()} (shared with the rest of the team while it ran, "
+        "so the numbers are upper bounds).  ",
+        f"Timed episodes: seeds 1..{args.episodes} per map (seed 0 is the warm-up).",
+        "",
+        "| buildings | map setup (s, once) | fire model only (s) | simulation: fire + "
+        "civilians + 5 brigades (s) | RescueCity-v0, random actions (s) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['buildings']} | {r['setup_s']:.2f} | "
+                     f"{r['fire_only_s_mean']:.3f} ± {r['fire_only_s_sd']:.3f} | "
+                     f"{r['simulation_s_mean']:.3f} ± {r['simulation_s_sd']:.3f} | "
+                     f"{r['env_s_mean']:.3f} ± {r['env_s_sd']:.3f} |")
+    lines += [
+        "",
+        "Map setup is paid once per map and process (city generation, the road graph's "
+        "all-pairs shortest paths, compiling the MuJoCo scene and casting the wall rays "
+        "in it). The env column adds the observation (the eight behaviours' targets for "
+        "every decision, 300 decisions per episode).",
+    ]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,77 @@
+"""Rescue city learners: the seed's Q-learning (eq. 1) and L_RP automata; report smoke."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from mjrescue.agents.rescue_learners import (
+    LRPAutomata,
+    QLearningSelector,
+    RandomBehavior,
+    run_episode,
+)
+from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+
+
+def test_lrp_reward_and_standard_penalty_update():
+    la = LRPAutomata(a=0.1, b=0.2)
+    p0 = la.p[0].copy()
+    la.update(0, 3, penalty=False)
+    assert la.p[0, 3] == pytest.approx(p0[3] + 0.1 * (1 - p0[3]))
+    others = np.delete(la.p[0], 3)
+    np.testing.assert_allclose(others, 0.9 * np.delete(p0, 3))
+    p1 = la.p[1].copy()
+    la.update(1, 2, penalty=True)
+    r = len(p1)
+    assert la.p[1, 2] == pytest.approx((1 - 0.2) * p1[2])
+    np.testing.assert_allclose(np.delete(la.p[1], 2), 0.2 / (r - 1) + 0.8 * np.delete(p1, 2))
+    assert la.p.sum(axis=1) == pytest.approx(np.ones(6))
+    with pytest.raises(ValueError, match="LRPAutomata.a"):
+        LRPAutomata(a=0.0)
+
+
+def test_qlearning_equation_one():
+    q = QLearningSelector(lr=0.5)
+
+    class FakeSim:
+        burning_idx = np.arange(8)  # state 2
+        done = False
+        fieryness = np.array([5, 8, 2])
+
+    q.q[2] = [1.0, 3.0, 2.0]
+    before = {"burning": 10, "burned_civilians": 0}  # fewer burning now: R = +1
+    q.learn(FakeSim(), before, [(0, 1, 0, 0), (1, 1, 2, 1), (2, 1, 1, -1)])
+    # Q = (1 - lr) Q + lr (R + Res + max Q[j]); max Q[2] = 3
+    assert q.q[1, 0] == pytest.approx(0.5 * (1 + 1 + 3))   # target extinguished: Res +1
+    assert q.q[1, 2] == pytest.approx(0.5 * (1 - 1 + 3))   # target burnt out: Res -1
+    assert q.q[1, 1] == pytest.approx(0.5 * (1 + 0 + 3))   # no target: Res 0
+    assert q.shared
+
+
+def test_learners_run_and_change_their_tables():
+    sim = RescueSim(RescueConfig(n_cycles=40))
+    q = QLearningSelector(explore_uniform=True)
+    run_episode(sim, q, np.random.default_rng(0), learn=True)
+    assert np.any(q.q != 0)
+    la = LRPAutomata()
+    run_episode(sim, la, np.random.default_rng(0), learn=True)
+    assert not np.allclose(la.p, 1 / 8)
+    m = run_episode(sim, RandomBehavior(), np.random.default_rng(0))
+    assert m["fiery_buildings"] >= 1
+
+
+@pytest.mark.slow
+def test_reports_quick(tmp_path):
+    from mjrescue.train.reports.rescue import COLUMNS, CONTROLLERS, run_behaviors, run_qlearning
+
+    m = run_behaviors(tmp_path / "b", quick=True)
+    with open(tmp_path / "b" / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == COLUMNS
+    assert [r["controller"] for r in rows] == list(CONTROLLERS)
+    assert (tmp_path / "b" / "report.md").exists() and m["wall_time_s"] > 0
+    m2 = run_qlearning(tmp_path / "q", quick=True)
+    assert (tmp_path / "q" / "q_values.png").exists() and m2["states_visited"] >= 1

@@ -1,0 +1,1 @@
+"""Reproduction reports registered with :func:`mjrescue.train.registry.register_report`."""

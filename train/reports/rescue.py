@@ -1,0 +1,480 @@
+"""Reports of the rescue city (seed 000, BonabRescue 2010).
+
+``rescue-behaviors``: fiery buildings and burnt civilians at the end of 300-cycle
+episodes for each of the eight fixed behaviours, random targets, random
+behaviours and the learned selectors (Q-learning, L_RP automata, PPO), on the same
+evaluation seeds (common random numbers), mean ± SD, with paired one-sided Wilcoxon
+signed-rank tests of each learned selector against random behaviours. The seed's
+Figs. 1-4 and 9.
+
+``rescue-qlearning``: the Q values per state of the seed's Q-learning after the
+offline (50 simulations, 3 fires, 5 brigades) and online (60 simulations, 4 fires,
+10 brigades) phases: Figs. 7-8.
+
+Definitions (also in report.md): a *fiery building* at the end is an ordinary
+building that caught fire at some point (fieryness 1-3 or 5-8: on fire,
+extinguished with damage, or burnt out); a *burnt civilian* was inside a building
+while it burned (:mod:`mjrescue.envs.rescue_sim`).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjrescue.agents.brigades import BEHAVIORS, RANDOM_TARGET
+from mjrescue.agents.rescue_learners import (
+    FixedBehavior,
+    RandomBehavior,
+    run_episode,
+    train_automata,
+    train_qlearning,
+)
+from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+
+from ..registry import Preset, register_preset, register_report
+from ..runio import atomic_write_text, machine_description, write_json
+
+CONTROLLERS = (*BEHAVIORS, "random-target", "random-behavior", "qlearning", "automata", "ppo")
+COLUMNS = ("controller", "fiery_buildings_mean", "fiery_buildings_sd", "burned_civilians_mean",
+           "burned_civilians_sd", "score_rsl21_mean")
+# The seed's reading of its Figs. 1-2 (it prints no numbers): best and worst behaviour.
+SEED_BEST, SEED_WORST = "most-dangerous", "smallest"
+
+# Seeds: training and evaluation never share one.
+EVAL_SEED0 = 10_000
+Q_OFFLINE_SEED0 = 20_000
+Q_ONLINE_SEED0 = 30_000
+LA_SEED0 = 40_000
+PPO_SEED0 = 50_000
+
+register_preset(Preset(
+    name="rescue-ppo",
+    description="rescue city (seed 000): PPO behaviour selection, parameter-shared "
+                "over the 5 brigades (rescue_city_v0), the study's map",
+    env_id="pz:rescue_city_v0",
+    algo="ppo",
+    algo_kwargs={"ppo": {"n_steps": 120, "batch_size": 300, "gamma": 0.99,
+                         "learning_rate": 3e-4, "ent_coef": 0.01, "n_epochs": 5}},
+    timesteps=50_000,
+    n_copies=1,
+    tags=("rescue", "seed-000"),
+))
+register_preset(Preset(
+    name="rescue-dqn",
+    description="rescue city (seed 000): DQN behaviour selection, parameter-shared "
+                "over the 5 brigades (rescue_city_v0), the study's map",
+    env_id="pz:rescue_city_v0",
+    algo="dqn",
+    algo_kwargs={"dqn": {"learning_rate": 5e-4, "buffer_size": 50_000, "learning_starts": 1000,
+                         "batch_size": 64, "gamma": 0.99, "train_freq": 4,
+                         "target_update_interval": 1000, "exploration_fraction": 0.3}},
+    timesteps=50_000,
+    n_copies=1,
+    tags=("rescue", "seed-000"),
+))
+
+
+# ----------------------------------------------------------------- helpers
+class PolicySelector:
+    """An SB3 policy as a behaviour selector (observations of ``RescueCity-v0``)."""
+
+    def __init__(self, model, env):
+        self.model, self.env = model, env
+
+    def act(self, sim, k, rng):
+        obs = self.env._observe(k)
+        a, _ = self.model.predict(obs, deterministic=True)
+        return int(a)
+
+
+def train_ppo(config: RescueConfig, timesteps: int, seed: int):
+    from stable_baselines3 import PPO
+
+    from mjrescue.envs.rescue_city import RescueCityParallelEnv
+    from mjrescue.envs.vec import ParallelVecEnv
+
+    venv = ParallelVecEnv([lambda: RescueCityParallelEnv(config)])
+    venv.seed(seed)
+    kw = dict(n_steps=120, batch_size=300, gamma=0.99, learning_rate=3e-4, ent_coef=0.01,
+              n_epochs=5)
+    if timesteps < 1200:
+        kw.update(n_steps=max(8, timesteps // config.n_brigades), batch_size=40)
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kw)
+    model.learn(total_timesteps=timesteps)
+    venv.close()
+    return model
+
+
+def _stats(rows: list[dict]) -> dict:
+    f = np.array([r["fiery_buildings"] for r in rows], float)
+    c = np.array([r["burned_civilians"] for r in rows], float)
+    s = np.array([r["score_rsl21"] for r in rows], float)
+    return {"fiery_buildings_mean": f.mean(), "fiery_buildings_sd": f.std(ddof=1) if len(f) > 1
+            else 0.0, "burned_civilians_mean": c.mean(),
+            "burned_civilians_sd": c.std(ddof=1) if len(c) > 1 else 0.0,
+            "score_rsl21_mean": s.mean()}
+
+
+def _wilcoxon_less(x, y) -> tuple[float, float]:
+    """One-sided paired Wilcoxon signed-rank test that ``x < y``: (statistic, p)."""
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(x, float) - np.asarray(y, float)
+    if np.all(d == 0):
+        return 0.0, 1.0
+    res = wilcoxon(x, y, alternative="less", zero_method="wilcox")
+    return float(res.statistic), float(res.pvalue)
+
+
+def _bar_figure(path: Path, table: list[dict], key: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r["controller"] for r in table]
+    mean = [r[f"{key}_mean"] for r in table]
+    sd = [r[f"{key}_sd"] for r in table]
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    colors = ["#4c72b0"] * 8 + ["#8c8c8c", "#8c8c8c"] + ["#55a868"] * (len(names) - 10)
+    ax.bar(range(len(names)), mean, yerr=sd, color=colors[:len(names)], capsize=3)
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=40, ha="right", fontsize=8)
+    ax.set_ylabel(key.replace("_", " "))
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _write_csv(path: Path, rows: list[dict], columns) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _budget(quick: bool) -> dict:
+    if quick:
+        return dict(n_eval=2, n_cycles=60, q_off=2, q_on=2, la=2, ppo_steps=200)
+    return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=50_000)
+
+
+# ----------------------------------------------------------------- rescue-behaviors
+@register_report("rescue-behaviors", "rescue city (seed 000): fiery buildings and burnt "
+                 "civilians per behaviour, random baselines and learned selectors (Figs. 1-4, 9)")
+def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local",
+                  seed: int = 0) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    B = _budget(quick)
+    cfg = RescueConfig(n_cycles=B["n_cycles"])
+    online_cfg = RescueConfig(n_cycles=B["n_cycles"], n_ignitions=4, n_brigades=10)
+    sim = RescueSim(cfg)
+    eval_seeds = [EVAL_SEED0 + seed * 1000 + i for i in range(B["n_eval"])]
+    timings = {}
+
+    t = time.time()
+    q, _, _ = train_qlearning(lambda: RescueSim(cfg), _seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
+                              _seeds(Q_ONLINE_SEED0, seed, B["q_on"]),
+                              make_online_sim=lambda: RescueSim(online_cfg))
+    timings["train_qlearning_s"] = time.time() - t
+    t = time.time()
+    la = train_automata(lambda: RescueSim(cfg), _seeds(LA_SEED0, seed, B["la"]))
+    timings["train_automata_s"] = time.time() - t
+    t = time.time()
+    from mjrescue.envs.rescue_city import RescueCityEnv
+
+    ppo = train_ppo(cfg, B["ppo_steps"], PPO_SEED0 + seed)
+    ppo_env = RescueCityEnv(cfg)
+    timings["train_ppo_s"] = time.time() - t
+
+    selectors = {name: FixedBehavior(i) for i, name in enumerate(BEHAVIORS)}
+    selectors["random-target"] = FixedBehavior(RANDOM_TARGET)
+    selectors["random-behavior"] = RandomBehavior()
+    selectors["qlearning"] = q
+    selectors["automata"] = la
+    selectors["ppo"] = PolicySelector(ppo, ppo_env)
+
+    per_seed: dict[str, list[dict]] = {}
+    t = time.time()
+    for name in CONTROLLERS:
+        s = ppo_env.sim if name == "ppo" else sim
+        per_seed[name] = [run_episode(s, selectors[name], np.random.default_rng(es))
+                          for es in eval_seeds]
+    timings["evaluate_s"] = time.time() - t
+    table = [{"controller": n, **_stats(per_seed[n])} for n in CONTROLLERS]
+    _write_csv(out_dir / "results.csv", table, COLUMNS)
+    rows = [{"controller": n, "seed": es, **m} for n in CONTROLLERS
+            for es, m in zip(eval_seeds, per_seed[n])]
+    _write_csv(out_dir / "per_seed.csv", rows,
+               ["controller", "seed", "fiery_buildings", "burning_buildings", "burnt_out",
+                "burned_civilians", "dead_civilians", "score_rsl21", "score_legacy",
+                "water_used"])
+
+    # tests: each learned selector vs random behaviours, paired over the seeds
+    tests = []
+    rb = [m["fiery_buildings"] for m in per_seed["random-behavior"]]
+    for name in ("qlearning", "automata", "ppo", *BEHAVIORS):
+        x = [m["fiery_buildings"] for m in per_seed[name]]
+        stat, p = _wilcoxon_less(x, rb) if len(x) > 1 else (0.0, 1.0)
+        tests.append({"controller": name, "vs": "random-behavior", "metric": "fiery_buildings",
+                      "mean_difference": float(np.mean(np.subtract(x, rb))),
+                      "wilcoxon_W": stat, "p_one_sided": p})
+    _write_csv(out_dir / "tests.csv", tests,
+               ["controller", "vs", "metric", "mean_difference", "wilcoxon_W", "p_one_sided"])
+
+    _bar_figure(out_dir / "fiery_buildings.png", table, "fiery_buildings",
+                f"Fiery buildings at cycle {cfg.n_cycles} (mean ± SD, {len(eval_seeds)} seeds)")
+    _bar_figure(out_dir / "burned_civilians.png", table, "burned_civilians",
+                f"Burnt civilians at cycle {cfg.n_cycles} (mean ± SD, {len(eval_seeds)} seeds)")
+
+    wall = time.time() - t0
+    by = {r["controller"]: r for r in table}
+    order = sorted(BEHAVIORS, key=lambda n: by[n]["fiery_buildings_mean"])
+    metrics = {"wall_time_s": wall, "n_eval_seeds": len(eval_seeds), "n_cycles": cfg.n_cycles,
+               **{f"{k}": v for k, v in timings.items()}}
+    for r in table:
+        n = r["controller"].replace("-", "_")
+        metrics[f"fiery_buildings_mean_{n}"] = r["fiery_buildings_mean"]
+        metrics[f"burned_civilians_mean_{n}"] = r["burned_civilians_mean"]
+    for tst in tests[:3]:
+        metrics[f"p_{tst['controller']}_vs_random_behavior"] = tst["p_one_sided"]
+    metrics = {k: float(v) for k, v in metrics.items()}
+    write_json(out_dir / "q_table.json", {"q": q.q.tolist(), "actions": list(q.actions)})
+    write_json(out_dir / "automata.json", {"p": la.p.tolist(), "a": la.a, "b": la.b})
+    atomic_write_text(out_dir / "report.md", _behaviors_md(
+        table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la))
+    return metrics
+
+
+def _seeds(base: int, seed: int, n: int) -> list[int]:
+    return [base + seed * 1000 + i for i in range(n)]
+
+
+def _fmt(r: dict, key: str) -> str:
+    return f"{r[key + '_mean']:.1f} ± {r[key + '_sd']:.1f}"
+
+
+def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la) -> str:
+    by = {r["controller"]: r for r in table}
+    lines = [
+        "# rescue-behaviors: behaviour selection in the rescue city (seed 000)",
+        "",
+        f"Command: `mjrescue reproduce rescue-behaviors{' --quick' if quick else ''} --out DIR`"
+        f" (seed {seed}).  ",
+        f"Machine: {machine_description()}.  ",
+        f"Wall time: {wall:.0f} s (training Q-learning {timings['train_qlearning_s']:.0f} s, "
+        f"automata {timings['train_automata_s']:.0f} s, PPO {timings['train_ppo_s']:.0f} s; "
+        f"evaluation {timings['evaluate_s']:.0f} s).",
+        "",
+        f"Map: the study's (740 buildings, 72 civilians, {cfg.n_ignitions} ignition points, "
+        f"{cfg.n_brigades} fire brigades, {cfg.n_cycles} cycles), generated with map seed "
+        f"{cfg.map_seed}; ignitions and civilians drawn per episode. Evaluation seeds "
+        f"{eval_seeds[0]}..{eval_seeds[-1]} ({len(eval_seeds)} episodes per controller, the "
+        "same seeds for every controller). Brigades decide every "
+        f"{cfg.decision_period} cycles.",
+        "",
+        "Training budgets: Q-learning offline "
+        f"{B['q_off']} simulations (3 fires, 5 brigades, behaviours 1-3 uniformly at random), "
+        f"online {B['q_on']} (4 fires, 10 brigades, epsilon 0.1); L_RP automata {B['la']} "
+        f"simulations (a = {la.a}, b = {la.b}); PPO {B['ppo_steps']} agent-steps "
+        "(SB3, parameter-shared over the brigades).",
+        "",
+        "| controller | fiery buildings | burnt civilians | RSL21 score |",
+        "|---|---|---|---|",
+    ]
+    for r in table:
+        lines.append(f"| {r['controller']} | {_fmt(r, 'fiery_buildings')} | "
+                     f"{_fmt(r, 'burned_civilians')} | {r['score_rsl21_mean']:.2f} |")
+    lines += [
+        "",
+        "Fiery buildings: ordinary buildings that caught fire at some point (fieryness 1-3 "
+        "or 5-8) at the last cycle; burnt civilians: civilians inside a building while it "
+        "burned. Mean ± SD over the seeds. Figures: `fiery_buildings.png`, "
+        "`burned_civilians.png`; every episode: `per_seed.csv`.",
+        "",
+        "## Learned vs random behaviours",
+        "",
+        "Paired one-sided Wilcoxon signed-rank tests (the same seeds), H1: fewer fiery "
+        "buildings than `random-behavior`:",
+        "",
+        "| controller | mean difference | W | p |",
+        "|---|---|---|---|",
+    ]
+    for t in tests:
+        lines.append(f"| {t['controller']} | {t['mean_difference']:.1f} | "
+                     f"{t['wilcoxon_W']:.1f} | {t['p_one_sided']:.3g} |")
+    best_learned = min(("qlearning", "automata", "ppo"),
+                       key=lambda n: by[n]["fiery_buildings_mean"])
+    p_best = {t["controller"]: t["p_one_sided"] for t in tests}[best_learned]
+    holds = by[best_learned]["fiery_buildings_mean"] < by["random-behavior"][
+        "fiery_buildings_mean"] and p_best < 0.05
+    lines += [
+        "",
+        f"Best learned selector: `{best_learned}` "
+        f"({by[best_learned]['fiery_buildings_mean']:.1f} fiery buildings vs "
+        f"{by['random-behavior']['fiery_buildings_mean']:.1f} for random behaviours, "
+        f"p = {p_best:.3g}): the study's claim that learned selection beats random "
+        f"behaviours {'holds' if holds else 'does NOT hold at the 5 % level'} here.",
+        "",
+        "## Our ordering of the eight behaviours vs the seed's",
+        "",
+        "Ours, best (fewest fiery buildings) to worst: "
+        + ", ".join(f"`{n}` ({by[n]['fiery_buildings_mean']:.1f})" for n in order) + ".",
+        "",
+        f"The seed reports `{SEED_BEST}` best and `{SEED_WORST}` worst (its figures carry "
+        "no numbers, so only this can be compared). Here the best is "
+        f"`{order[0]}` and the worst `{order[-1]}`; `{SEED_BEST}` ranks "
+        f"{order.index(SEED_BEST) + 1} of 8 and `{SEED_WORST}` ranks "
+        f"{order.index(SEED_WORST) + 1} of 8. "
+        + ("The ordering matches the seed's at both ends." if order[0] == SEED_BEST
+           and order[-1] == SEED_WORST else "The ordering does not match the seed's."),
+        "Differences between behaviours are small next to the spread between episodes "
+        "(whether the first fires are caught decides most of an episode); see `tests.csv` "
+        "for each behaviour against random behaviours.",
+        "",
+        "## Where we differ from the paper",
+        "",
+        "- The map is generated (a grid of blocks with 740 buildings), not the study's map; "
+        "the fire model is the ResQ simulator of today's RCRS re-implemented "
+        "(`mjrescue.envs.rescue_fire`), with 2010-era brigade constants.",
+        "- 'Difficulty' and 'danger' are our definitions (`mjrescue.agents.brigades`): the "
+        "study names the inputs but not the formulas (danger: Persia 2006).",
+        "- Q-learning state, rewards R[i] and Res_a are our reading of eq. 1 (documented in "
+        "`mjrescue.agents.rescue_learners`); the L_RP penalty update is the standard one "
+        "(the seed prints the cases swapped).",
+        "- Brigades decide every few cycles and keep their behaviour in between, rather than "
+        "every cycle; civilians stay in their buildings (no ambulances, `teams=False`).",
+        "- PPO is not in the study.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------- rescue-qlearning
+@register_report("rescue-qlearning", "rescue city (seed 000): Q values per state after the "
+                 "offline (50) and online (60) Q-learning phases (Figs. 7-8)")
+def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local",
+                  seed: int = 0) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    B = _budget(quick)
+    cfg = RescueConfig(n_cycles=B["n_cycles"])
+    online_cfg = RescueConfig(n_cycles=B["n_cycles"], n_ignitions=4, n_brigades=10)
+    log_rows = []
+
+    def log(phase, s, m):
+        log_rows.append({"phase": phase, "seed": s, **m})
+
+    q, q_off, q_on = train_qlearning(lambda: RescueSim(cfg),
+                                     _seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
+                                     _seeds(Q_ONLINE_SEED0, seed, B["q_on"]),
+                                     make_online_sim=lambda: RescueSim(online_cfg), log=log)
+    names = [BEHAVIORS[a] for a in q.actions]
+    rows = []
+    for phase, table in (("offline", q_off), ("online", q_on)):
+        for s in range(q.n_states):
+            row = {"phase": phase, "state": s + 1}
+            for a, n in enumerate(names):
+                row[f"q_{n.replace('-', '_')}"] = float(table[s, a])
+            row["greedy"] = names[int(np.argmax(table[s]))] if np.any(table[s]) else ""
+            rows.append(row)
+    cols = ["phase", "state", *[f"q_{n.replace('-', '_')}" for n in names], "greedy"]
+    _write_csv(out_dir / "results.csv", rows, cols)
+    _write_csv(out_dir / "training.csv", log_rows,
+               ["phase", "seed", "fiery_buildings", "burning_buildings", "burned_civilians",
+                "dead_civilians", "score_rsl21"])
+    _q_figure(out_dir / "q_values.png", q_off, q_on, names, B)
+    # greedy evaluation of the final table (3 fires, 5 brigades) vs random behaviours 1-3
+    sim = RescueSim(cfg)
+    ev = [EVAL_SEED0 + seed * 1000 + i for i in range(B["n_eval"])]
+    greedy = [run_episode(sim, q, np.random.default_rng(s))["fiery_buildings"] for s in ev]
+    rand3 = [run_episode(sim, RandomBehavior((0, 1, 2)), np.random.default_rng(s))[
+        "fiery_buildings"] for s in ev]
+    wall = time.time() - t0
+    visited = [int(np.any(q_on[s])) for s in range(q.n_states)]
+    lines = [
+        "# rescue-qlearning: Q values per state (seed 000, Figs. 7-8)",
+        "",
+        f"Command: `mjrescue reproduce rescue-qlearning{' --quick' if quick else ''} --out DIR` "
+        f"(seed {seed}).  ",
+        f"Machine: {machine_description()}.  Wall time: {wall:.0f} s.",
+        "",
+        f"Offline: {B['q_off']} simulations (3 fires, 5 brigades, {cfg.n_cycles} cycles), "
+        "behaviours 1-3 (nearest, most-difficult, easiest) chosen uniformly at random, "
+        f"Q updated by eq. 1 (lr {q.lr}, no discount). Online: {B['q_on']} simulations with "
+        "4 fires and 10 brigades from the offline table, epsilon-greedy (0.1). Seeds "
+        f"{Q_OFFLINE_SEED0 + seed * 1000}.. and {Q_ONLINE_SEED0 + seed * 1000}... "
+        f"State = min(59, burning buildings // {q.state_width}) + 1 (states 1-60 in the "
+        f"figure); {sum(visited)} of {q.n_states} states were visited.",
+        "",
+        "Figure `q_values.png`: Q per state after each phase; `results.csv`: the tables; "
+        "`training.csv`: every training episode.",
+        "",
+        "Greedy behaviour per state after the online phase (visited states): "
+        + ", ".join(f"{r['state']}: {r['greedy']}" for r in rows
+                    if r["phase"] == "online" and r["greedy"]) + ".",
+        "",
+        f"Greedy final table on {len(ev)} evaluation seeds (3 fires, 5 brigades): "
+        f"{np.mean(greedy):.1f} ± {np.std(greedy, ddof=1) if len(ev) > 1 else 0:.1f} fiery "
+        f"buildings vs {np.mean(rand3):.1f} ± "
+        f"{np.std(rand3, ddof=1) if len(ev) > 1 else 0:.1f} for behaviours 1-3 at random.",
+        "",
+        "The seed reads its figures as: easiest first in early states, never most-difficult "
+        "in states 6-35, nearest after 35, nothing helps after 51. Ours: see the greedy "
+        "list above. The seed's Q values are shown as probabilities; ours are the raw "
+        "undiscounted returns of eq. 1 (sums of +-1 rewards), so only their order compares.",
+    ]
+    atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+    return {"wall_time_s": wall, "states_visited": sum(visited),
+            "greedy_fiery_buildings_mean": float(np.mean(greedy)),
+            "random3_fiery_buildings_mean": float(np.mean(rand3))}
+
+
+def _q_figure(path: Path, q_off, q_on, names, B) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    states = np.arange(1, q_off.shape[0] + 1)
+    for ax, table, title in ((axes[0], q_off, f"after {B['q_off']} offline simulations"),
+                             (axes[1], q_on, f"after {B['q_on']} online simulations")):
+        for a, n in enumerate(names):
+            ax.plot(states, table[:, a], marker=".", label=n)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("state")
+    axes[0].set_ylabel("Q")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------- video
+def write_episode_video(path: Path, behavior: str = "nearest", seed: int = EVAL_SEED0,
+                        every: int = 2, fps: int = 10, **config) -> Path:
+    """An MP4 of one episode through the MuJoCo scene (buildings coloured by fieryness)."""
+    from mjrescue.envs.rendering import write_mp4
+    from mjrescue.envs.rescue_city import RescueCityEnv
+
+    env = RescueCityEnv(render_mode="rgb_array", **config)
+    env.reset(seed=seed)
+    b = BEHAVIORS.index(behavior)
+    sim = env.sim
+    for k in range(sim.n_brigades):
+        sim.set_behavior(k, b)
+    frames = [env.render()]
+    while not sim.done:
+        sim.run(every)
+        frames.append(env.render())
+    env.close()
+    return write_mp4(frames, path, fps=fps)
