@@ -12,8 +12,13 @@ Three ways for ``n`` agents to hold their knowledge (``sharing``):
     one table per agent, each agent updates its own, and every agent acts on the
     **summary table**, the element-wise mean of all tables (the study's
     "Each agent would update its own Q table, and the final Q-table would be the
-    average of the two individual Q-learning tables"). This is the reports'
-    ``collab`` condition.
+    average of the two individual Q-learning tables").
+``summary_target``
+    as ``summary``, but the update bootstraps from the summary table too
+    (``max_a' mean_t Q_t(s', a')``), so what one agent learnt flows into the other's
+    targets.
+
+The reports' ``collab`` condition is ``shared`` (see :mod:`mjrescue.train.reports.evacuation`).
 
 Update (the study's eq. 8), per agent and step, on the agent's update table::
 
@@ -21,7 +26,7 @@ Update (the study's eq. 8), per agent and step, on the agent's update table::
 
 Exploration: epsilon-greedy with ``epsilon = eps0 * eps_decay ** episode``
 (the study: 0.5 * 0.9999^episode); greedy ties are broken uniformly at random
-while learning and by the lowest action index in :func:`greedy_rollout`.
+(seeded) both while learning and in :func:`greedy_rollout`.
 Time-limit truncation bootstraps (it is not a terminal state).
 
 :func:`train` runs whole trials inside one compiled loop over episodes and steps,
@@ -45,8 +50,8 @@ from mjrescue.envs.evacuation_grid import (
     step_world,
 )
 
-SHARING = ("independent", "shared", "summary")
-_SHARING_CODE = {"independent": 0, "shared": 1, "summary": 2}
+SHARING = ("independent", "shared", "summary", "summary_target")
+_SHARING_CODE = {"independent": 0, "shared": 1, "summary": 2, "summary_target": 3}
 
 
 @dataclass(frozen=True)
@@ -54,9 +59,9 @@ class QConfig:
     """Learner hyper-parameters (kept apart from the task config)."""
 
     alpha: float = 0.1
-    """Learning rate (the study does not state it; 0.1 is ours)."""
-    gamma: float = 0.9
-    """Discount factor (not stated in the study; 0.9 is ours)."""
+    """Learning rate (the study does not state it; the study-1 report uses 0.01)."""
+    gamma: float = 0.99
+    """Discount factor (not stated in the study; the study-1 report uses 0.9)."""
     eps0: float = 0.5
     """Initial exploration rate (the study: 0.5)."""
     eps_decay: float = 0.9999
@@ -114,7 +119,7 @@ class TabularQ:
         return self.q.mean(axis=0)
 
     def acting_table(self, i: int) -> np.ndarray:
-        if self.sharing == "summary":
+        if self.sharing in ("summary", "summary_target"):
             return self.summary_table
         return self.table(i)
 
@@ -123,7 +128,7 @@ class TabularQ:
         n_actions = self.q.shape[2]
         if rng.random() < epsilon:
             return int(rng.integers(n_actions))
-        if self.sharing == "summary":
+        if self.sharing in ("summary", "summary_target"):
             row = self.q[:, state, :].mean(axis=0)
         else:
             row = self.table(i)[state]
@@ -133,7 +138,8 @@ class TabularQ:
     def update(self, i: int, s: int, a: int, r: float, s2: int, terminal: bool) -> float:
         """One Q-learning update of agent ``i``'s table; returns the TD error."""
         q = self.table(i)
-        target = r + (0.0 if terminal else self.config.gamma * q[s2].max())
+        boot = self.q[:, s2, :].mean(axis=0) if self.sharing == "summary_target" else q[s2]
+        target = r + (0.0 if terminal else self.config.gamma * boot.max())
         delta = target - q[s, a]
         q[s, a] += self.config.alpha * delta
         return float(delta)
@@ -150,7 +156,7 @@ def _argmax_row(q, sharing, tbl, s, random_ties):
     count = 0
     choice = 0
     for a in range(A):
-        if sharing == 2:
+        if sharing >= 2:
             v = 0.0
             for t in range(T):
                 v += q[t, s, a]
@@ -233,10 +239,20 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                 a = actions[i]
                 target = rew[i]
                 if not terminal:
-                    m = q[u, s2, 0]
-                    for b in range(1, q.shape[2]):
-                        if q[u, s2, b] > m:
-                            m = q[u, s2, b]
+                    if sharing == 3:
+                        m = -1e300
+                        for b in range(q.shape[2]):
+                            v = 0.0
+                            for tt in range(q.shape[0]):
+                                v += q[tt, s2, b]
+                            v /= q.shape[0]
+                            if v > m:
+                                m = v
+                    else:
+                        m = q[u, s2, 0]
+                        for b in range(1, q.shape[2]):
+                            if q[u, s2, b] > m:
+                                m = q[u, s2, b]
                     target += gamma * m
                 q[u, s, a] += alpha * (target - q[u, s, a])
                 if terminal:
@@ -270,7 +286,7 @@ def _greedy_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv
     total = 0.0
     for t in range(max_steps):
         s = encode_state(iparams, nx, ny, pos[0, 0], pos[0, 1], mv_pos, mv_geom)
-        actions[0] = _argmax_row(q, sharing, tbl, s, False)
+        actions[0] = _argmax_row(q, sharing, tbl, s, True)
         for k in range(K):
             dirs[k] = np.random.randint(8)
         step_world(blocked, danger, exits, one_start, mv_geom, mv_path, mv_plen, rparams,

@@ -43,9 +43,10 @@ Rewards (per agent and step, terms in ``info``)
     ``reward_step`` = ``step_reward`` (default -1) every move; ``reward_death`` =
     ``death_reward`` (default -100) on entering a danger area (or being reached by
     a moving one: checked against the threat's cells before and after it moves);
-    ``reward_exit`` = ``exit_reward`` (default +10) on reaching an exit cell.
+    ``reward_exit`` = ``exit_reward`` (default +100) on reaching an exit cell.
     The study gives no reward values; these are ours (the death penalty is large
-    enough that ending an episode by dying never beats walking).
+    enough that ending an episode by dying never beats walking, and the exit
+    reward is felt 30-40 moves away with a discount of 0.99).
 
 Episode end
     ``rules="study1"``: a death terminates the agent (the study's "death");
@@ -113,7 +114,7 @@ class EvacuationGridConfig:
     """Reward of every move."""
     death_reward: float = -100.0
     """Added on a death / collision."""
-    exit_reward: float = 10.0
+    exit_reward: float = 100.0
     """Added on reaching an exit."""
     render_cell_px: int = 16
     """Pixels per cell of rgb_array frames."""

@@ -1,0 +1,119 @@
+"""Evacuation reports: statistics on synthetic data with known answers, report plumbing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjrescue.agents.tabular import QConfig
+from mjrescue.train import registry
+from mjrescue.train.reports.evacuation import (
+    TABLE2_COLUMNS,
+    _summary,
+    levene_test,
+    md_table,
+    run_condition,
+    two_way_anova,
+)
+
+
+def _synthetic():
+    # balanced 2 x 2, n = 3 per cell, cell means 10/14/20/30, errors -1, 0, +1
+    means = {("simple", "collab"): 10.0, ("simple", "independent"): 14.0,
+             ("complex", "collab"): 20.0, ("complex", "independent"): 30.0}
+    rows = [dict(environment=e, condition=c, y=m + d)
+            for (e, c), m in means.items() for d in (-1.0, 0.0, 1.0)]
+    return pd.DataFrame(rows)
+
+
+def test_two_way_anova_type3_known_answer():
+    tab = two_way_anova(_synthetic(), "y")
+    # grand mean 18.5; row means 12 / 25; column means 15 / 22; interaction +-1.5
+    assert tab.loc["environment", "sum_sq"] == pytest.approx(507.0)
+    assert tab.loc["condition", "sum_sq"] == pytest.approx(147.0)
+    assert tab.loc["environment:condition", "sum_sq"] == pytest.approx(27.0)
+    assert tab.loc["Residual", "sum_sq"] == pytest.approx(8.0)
+    assert tab.loc["Residual", "df"] == 8
+    # MSE = 1, so F equals the effect's SS (df 1 each)
+    for src, f in (("environment", 507.0), ("condition", 147.0), ("environment:condition", 27.0)):
+        assert tab.loc[src, "df"] == 1
+        assert tab.loc[src, "mean_sq"] == pytest.approx(tab.loc[src, "sum_sq"])
+        assert tab.loc[src, "F"] == pytest.approx(f)
+        assert tab.loc[src, "p"] < 1e-3
+
+
+def test_anova_type3_differs_from_type1_when_unbalanced():
+    df = _synthetic().iloc[1:]  # drop one observation: unbalanced
+    tab = two_way_anova(df, "y")
+    assert np.isfinite(tab["F"].dropna()).all()
+    assert tab.loc["Residual", "df"] == 7
+
+
+def test_levene_equal_and_unequal_spread():
+    w, p = levene_test(_synthetic(), "y")
+    assert w == pytest.approx(0.0, abs=1e-12) and p == pytest.approx(1.0)
+    df = _synthetic()
+    mask = (df.environment == "complex") & (df.condition == "independent")
+    df.loc[mask, "y"] = 30.0 + np.array([-4.0, 0.0, 4.0])
+    # by hand: Z = |y - cell mean| is (1, 0, 1) in three cells and (4, 0, 4) in one
+    z = [np.array([1.0, 0.0, 1.0])] * 3 + [np.array([4.0, 0.0, 4.0])]
+    zbar = np.mean(np.concatenate(z))
+    between = sum(3 * (g.mean() - zbar) ** 2 for g in z)
+    within = sum(((g - g.mean()) ** 2).sum() for g in z)
+    expected = (12 - 4) / (4 - 1) * between / within
+    w2, p2 = levene_test(df, "y")
+    assert w2 == pytest.approx(expected)
+    assert 0.0 < p2 < 1.0
+
+
+def test_run_condition_and_summary_columns():
+    cond = run_condition("simple", "collab", trials=2, episodes=200, seed=0,
+                         qcfg=QConfig(alpha=0.1, gamma=0.99))
+    s = _summary(cond)
+    for key in TABLE2_COLUMNS[2:]:
+        assert key in s
+    assert s["trials"] == 2 and s["episodes"] == 200
+    assert 0.0 <= s["greedy_optimal_share"] <= 1.0
+    assert cond["curve_time"].shape == (200,)
+    # common random numbers: the same trial seeds in every condition
+    other = run_condition("simple", "independent", trials=2, episodes=10, seed=0,
+                          qcfg=QConfig())
+    assert [r["seed"] for r in other["rows"]] == [r["seed"] for r in cond["rows"]]
+
+
+def test_reports_are_registered():
+    registry.load_all()
+    for name in ("evacuation-table-2", "evacuation-study-2", "evacuation-airports"):
+        assert name in registry.REPORTS
+
+
+def test_md_table():
+    out = md_table(["a", "b"], [[1, 0.5], ["x", float("nan")]])
+    assert out.splitlines()[2] == "| 1 | 0.500 |"
+    assert "n/a" in out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,files", [
+    ("evacuation-table-2", ("report.md", "results.csv", "anova.csv", "interaction.png",
+                            "learning_curves.png", "layouts.png")),
+    ("evacuation-study-2", ("report.md", "results.csv", "reward_curves.png", "heatmaps.png")),
+    ("evacuation-airports", ("report.md", "results.csv", "reward_curves.png", "layouts.png")),
+])
+def test_quick_report_writes_its_files(tmp_path, name, files):
+    from mjrescue.train.cli import main
+
+    assert main(["reproduce", name, "--quick", "--out", str(tmp_path)]) == 0
+    for f in files:
+        assert (tmp_path / f).stat().st_size > 0, f
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["wall_time_s"] > 0
+    if name == "evacuation-table-2":
+        df = pd.read_csv(tmp_path / "results.csv")
+        assert tuple(df.columns) == TABLE2_COLUMNS
+        assert set(df.environment) == {"simple", "complex"}
+        assert set(df.condition) == {"collab", "independent"}
+    assert "paper" in (tmp_path / "report.md").read_text().lower()

@@ -1,0 +1,794 @@
+"""Evacuation study (seed 001) reproduction reports.
+
+``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports``.
+Each writes ``report.md``, ``results.csv`` and figures into the output folder, with
+the study's values beside ours, the budget, seeds, wall time and machine. Trials are
+independent compiled Q-learning runs (:func:`mjrescue.agents.tabular.train`) run in a
+plain loop: the kernels make a whole condition take seconds.
+
+Definitions used everywhere (also written into each report):
+
+- **time**: seconds of walking, one cell per second: the moves an agent makes in
+  an episode until it exits, dies (study 1 rules) or is truncated; averaged over all
+  episodes of a trial and over the agents, as the study's "average result through
+  5000 episodes";
+- **deaths**: deaths per agent and episode (study 2: collisions, each sending the
+  agent back to its start);
+- **reward**: undiscounted return per agent and episode;
+- a trial's **greedy path**: agent 0 following its acting table with epsilon = 0
+  after the last episode; compared with the BFS shortest safe path.
+
+Conditions: ``collab`` = both agents update and act on ONE shared table (the
+study's Algorithm 2); ``independent`` = one table per agent, no sharing (each agent
+is the study's single agent); variants: ``summary`` (each agent updates its own
+table, both act on the average, the study's prose), ``summary_target`` (as summary,
+bootstrapping from the average too).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from mjrescue.agents.oracle import shortest_length, shortest_safe_path
+from mjrescue.agents.tabular import QConfig, TabularQ, greedy_rollout, train
+from mjrescue.envs.evacuation_grid import (
+    EvacuationGridConfig,
+    EvacuationGridEnv,
+    draw_grid,
+    make_task,
+)
+from mjrescue.models.evacuation_layouts import AIRPORTS
+
+from ..registry import register_report
+from ..runio import atomic_write_text, machine_description
+
+# ------------------------------------------------------------------ the study's numbers
+#: Table 2 of the study (N = 50 trials per cell).
+PAPER_TABLE2 = {
+    ("simple", "collab"): dict(time_mean=24.099, time_sd=0.180, deaths_mean=0.009,
+                               deaths_sd=0.001, reward_mean=-36.280, reward_sd=0.043),
+    ("simple", "independent"): dict(time_mean=30.116, time_sd=0.444, deaths_mean=0.140,
+                                    deaths_sd=0.006, reward_mean=-44.273, reward_sd=1.496),
+    ("complex", "collab"): dict(time_mean=137.415, time_sd=7.063, deaths_mean=0.102,
+                                deaths_sd=0.007, reward_mean=-82.820, reward_sd=0.048),
+    ("complex", "independent"): dict(time_mean=616.215, time_sd=22.348, deaths_mean=2.466,
+                                     deaths_sd=0.099, reward_mean=-364.295, reward_sd=18.834),
+}
+#: Table 3 of the study: (Type III SS, df, F) per DV and source.
+PAPER_TABLE3 = {
+    ("time", "environment"): (6114755.287, 1, 44506.830),
+    ("time", "condition"): (2938105.373, 1, 21385.280),
+    ("time", "environment:condition"): (2794053.190, 1, 20336.783),
+    ("deaths", "environment"): (73.136, 1, 29626.705),
+    ("deaths", "condition"): (77.785, 1, 31510.208),
+    ("deaths", "environment:condition"): (62.278, 1, 25228.536),
+    ("reward", "environment"): (1679604.422, 1, 18821.675),
+    ("reward", "condition"): (934902.948, 1, 10476.538),
+    ("reward", "environment:condition"): (1047398.477, 1, 11737.165),
+}
+CONDITION_SHARING = {"collab": "shared", "independent": "independent",
+                     "summary": "summary", "summary_target": "summary_target"}
+TABLE2_COLUMNS = ("environment", "condition", "trials", "episodes", "time_mean", "time_sd",
+                  "deaths_mean", "deaths_sd", "reward_mean", "reward_sd",
+                  "greedy_optimal_share", "optimal_gap_mean")
+#: Learner settings of study 1: the study states epsilon only; alpha = 0.01 and
+#: gamma = 0.9 are the values of the Q-learning maze tutorial whose vocabulary the
+#: study uses ("Q-reality", "Q-estimate").
+TABLE2_Q = QConfig(alpha=0.01, gamma=0.9)
+#: Study 2 and the airports: paths of 30-40 moves past a moving threat need a longer
+#: horizon; gamma = 0.9 gives the exit a weight of 0.9^38 = 0.02 and nothing is learnt.
+STUDY2_Q = QConfig(alpha=0.1, gamma=0.99)
+
+
+# ------------------------------------------------------------------ statistics
+def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition"):
+    """Two-way between-subjects ANOVA with Type III sums of squares (statsmodels).
+
+    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones. Returns
+    a DataFrame indexed ``a``, ``b``, ``a:b``, ``Residual`` with ``sum_sq``, ``df``,
+    ``mean_sq``, ``F``, ``p``.
+    """
+    import statsmodels.api as sm
+    from statsmodels.formula.api import ols
+
+    model = ols(f"{dv} ~ C({a}, Sum) * C({b}, Sum)", data=df).fit()
+    table = sm.stats.anova_lm(model, typ=3)
+    rename = {f"C({a}, Sum)": a, f"C({b}, Sum)": b, f"C({a}, Sum):C({b}, Sum)": f"{a}:{b}"}
+    table = table.rename(index=rename).drop(index="Intercept")
+    table = table.rename(columns={"PR(>F)": "p"})
+    table["mean_sq"] = table["sum_sq"] / table["df"]
+    return table[["sum_sq", "df", "mean_sq", "F", "p"]]
+
+
+def levene_test(df, dv: str, by: tuple[str, ...] = ("environment", "condition")):
+    """Levene's test of equal variances over the cells of ``by`` (mean-centred, as SPSS)."""
+    from scipy import stats
+
+    groups = [g[dv].to_numpy() for _, g in df.groupby(list(by))]
+    res = stats.levene(*groups, center="mean")
+    return float(res.statistic), float(res.pvalue)
+
+
+# ------------------------------------------------------------------ running trials
+def _trial_seed(seed: int, k: int) -> int:
+    # Trial k of every condition uses the same seed (common random numbers).
+    return 1000 * seed + k
+
+
+def run_condition(layout: str, condition: str, trials: int, episodes: int, seed: int,
+                  qcfg: QConfig, **task_kwargs) -> dict:
+    """``trials`` independent runs of one layout x condition; per-trial summaries."""
+    task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
+    sharing = CONDITION_SHARING[condition]
+    bfs = shortest_length(task.grid)
+    rows = []
+    curve_time = np.zeros(episodes)
+    curve_reward = np.zeros(episodes)
+    curve_deaths = np.zeros(episodes)
+    visits = np.zeros(task.blocked.shape, dtype=np.int64)
+    kernel_s = 0.0
+    greedy_paths = []
+    for k in range(trials):
+        s = _trial_seed(seed, k)
+        res = train(task, episodes, sharing=sharing, config=qcfg, seed=s)
+        kernel_s += res.wall_s
+        ro = greedy_rollout(task, res.learner, agent=0, seed=s)
+        greedy_paths.append(ro.path)
+        rows.append(dict(
+            trial=k, seed=s,
+            time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
+            reward=float(res.reward.mean()),
+            final_reward=float(res.reward[-max(episodes // 10, 1):].mean()),
+            final_exit=float(res.exited[-max(episodes // 10, 1):].mean()),
+            first_out=float(res.time_s.min(axis=1).mean()),
+            greedy_exited=ro.exited, greedy_steps=ro.steps,
+            greedy_optimal=bool(ro.exited and ro.steps == bfs),
+        ))
+        curve_time += res.time_s.mean(axis=1)
+        curve_reward += res.reward.mean(axis=1)
+        curve_deaths += res.deaths.mean(axis=1)
+        visits += res.visits
+    return dict(layout=layout, condition=condition, sharing=sharing, task=task, bfs=bfs,
+                rows=rows, curve_time=curve_time / trials, curve_reward=curve_reward / trials,
+                curve_deaths=curve_deaths / trials, visits=visits, kernel_s=kernel_s,
+                greedy_paths=greedy_paths, trials=trials, episodes=episodes)
+
+
+def _summary(cond: dict) -> dict:
+    import pandas as pd
+
+    df = pd.DataFrame(cond["rows"])
+    ok = df[df.greedy_exited]
+    return dict(
+        trials=cond["trials"], episodes=cond["episodes"],
+        time_mean=df.time.mean(), time_sd=df.time.std(ddof=1),
+        deaths_mean=df.deaths.mean(), deaths_sd=df.deaths.std(ddof=1),
+        reward_mean=df.reward.mean(), reward_sd=df.reward.std(ddof=1),
+        final_reward_mean=df.final_reward.mean(), final_reward_sd=df.final_reward.std(ddof=1),
+        final_exit_share=df.final_exit.mean(), first_out_mean=df.first_out.mean(),
+        greedy_exit_share=df.greedy_exited.mean(),
+        greedy_optimal_share=df.greedy_optimal.mean(),
+        greedy_steps_mean=ok.greedy_steps.mean() if len(ok) else float("nan"),
+        optimal_gap_mean=(ok.greedy_steps - cond["bfs"]).mean() if len(ok) else float("nan"),
+        bfs_length=cond["bfs"],
+    )
+
+
+# ------------------------------------------------------------------ output helpers
+def _fmt(v, nd=3) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, float) or isinstance(v, np.floating):
+        if math.isnan(v):
+            return "n/a"
+        if abs(v) >= 1e5:
+            return f"{v:.4g}"
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def md_table(header: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        out.append("| " + " | ".join(_fmt(v) for v in r) + " |")
+    return "\n".join(out)
+
+
+def _write_csv(path: Path, columns, rows: list[dict]) -> None:
+    import pandas as pd
+
+    df = pd.DataFrame(rows)[list(columns)]
+    atomic_write_text(path, df.to_csv(index=False, float_format="%.6g"))
+
+
+def _moving_average(x: np.ndarray, w: int) -> np.ndarray:
+    w = max(1, min(w, len(x)))
+    c = np.cumsum(np.insert(np.asarray(x, float), 0, 0.0))
+    return (c[w:] - c[:-w]) / w
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _header(title: str, command: str, budget: str, seeds: str, wall: float, q: QConfig,
+            task_note: str) -> str:
+    return f"""# {title}
+
+- command: `{command}`
+- budget: {budget}
+- seeds: {seeds}
+- wall time: {wall:.1f} s (whole report, including figures)
+- machine: {machine_description()}
+- learner: Q-learning, {', '.join(f'{k}={v}' for k, v in asdict(q).items())};
+  epsilon = eps0 * eps_decay^episode = 0.5 * 0.9999^episode
+- task: {task_note}
+- **time** = seconds of walking, one cell per second: the moves an agent makes in an
+  episode until it exits, dies or the episode is truncated, averaged over the
+  episodes of a trial and over the agents (the study's "average result through
+  5000 episodes"); SDs are across trials.
+"""
+
+
+def _layout_picture(task, paths, path_rgb=(255, 220, 120)) -> np.ndarray:
+    trail = np.concatenate(paths) if paths else None
+    n = len(task.starts)
+    return draw_grid(task, task.starts, np.ones(n, bool), task.mv_path[:, 0].copy()
+                     if len(task.mv_geom) else np.zeros((0, 2), np.int64), 16, trail)
+
+
+# ------------------------------------------------------------------ report: Table 2
+@register_report("evacuation-table-2",
+                 "seed 001 study 1: simple/complex room x collab/independent, Table 2 + "
+                 "Table 3 (two-way ANOVA Type III, Levene)")
+def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
+               **_ignored) -> dict:
+    import pandas as pd
+
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trials, episodes = (5, 500) if quick else (50, 5000)
+    envs = ("simple", "complex")
+    main_conds = ("collab", "independent")
+    variant_conds = ("summary", "summary_target")
+    runs: dict[tuple[str, str], dict] = {}
+    for env in envs:
+        for cond in main_conds + variant_conds:
+            runs[(env, cond)] = run_condition(env, cond, trials, episodes, seed, TABLE2_Q)
+    # sensitivity: a faster learner (alpha 0.1, gamma 0.99), main conditions only
+    sens_q = STUDY2_Q
+    sens = {(env, cond): run_condition(env, cond, trials, episodes, seed, sens_q)
+            for env in envs for cond in main_conds}
+
+    rows = []
+    for env in envs:
+        for cond in main_conds:
+            s = _summary(runs[(env, cond)])
+            rows.append(dict(environment=env, condition=cond, **s))
+    _write_csv(out_dir / "results.csv", TABLE2_COLUMNS, rows)
+    var_rows = []
+    for (env, cond), r in list(runs.items()) + list(sens.items()):
+        q = sens_q if (env, cond) in sens and r is sens[(env, cond)] else TABLE2_Q
+        s = _summary(r)
+        var_rows.append(dict(environment=env, condition=cond, sharing=r["sharing"],
+                             alpha=q.alpha, gamma=q.gamma, **s))
+    var_cols = ("environment", "condition", "sharing", "alpha", "gamma", "trials", "episodes",
+                "time_mean", "time_sd", "deaths_mean", "deaths_sd", "reward_mean",
+                "reward_sd", "first_out_mean", "final_exit_share", "greedy_exit_share",
+                "greedy_optimal_share", "optimal_gap_mean", "bfs_length")
+    _write_csv(out_dir / "results_variants.csv", var_cols, var_rows)
+
+    # Table 3 on the per-trial values (N = trials per cell)
+    per_trial = pd.DataFrame([
+        dict(environment=env, condition=cond, **{k: r[k] for k in ("time", "deaths", "reward")})
+        for env in envs for cond in main_conds for r in runs[(env, cond)]["rows"]
+    ])
+    atomic_write_text(out_dir / "per_trial.csv", per_trial.to_csv(index=False))
+    anova = {dv: two_way_anova(per_trial, dv) for dv in ("time", "deaths", "reward")}
+    levene = {dv: levene_test(per_trial, dv) for dv in ("time", "deaths", "reward")}
+    anova_rows = []
+    for dv, tab in anova.items():
+        for src, r in tab.iterrows():
+            anova_rows.append(dict(dv=dv, source=src, sum_sq=r.sum_sq, df=r.df,
+                                   mean_sq=r.mean_sq, F=r.F, p=r.p))
+    _write_csv(out_dir / "anova.csv", ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p"),
+               anova_rows)
+
+    figs = _table2_figures(out_dir, runs, rows, envs, main_conds)
+    wall = time.perf_counter() - t0
+    _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, anova, levene,
+                   figs, wall)
+    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
+    for r in rows:
+        for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_optimal_share",
+                  "optimal_gap_mean"):
+            metrics[f"{r['environment']}_{r['condition']}_{k}"] = float(r[k])
+    for dv, tab in anova.items():
+        for src, r in tab.iterrows():
+            if src != "Residual":
+                metrics[f"anova_{dv}_{src.replace(':', '_x_')}_p"] = float(r.p)
+        metrics[f"levene_{dv}_p"] = levene[dv][1]
+    metrics["kernel_s_total"] = round(sum(r["kernel_s"] for r in runs.values()), 3)
+    return metrics
+
+
+def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
+    plt = _plt()
+    files = []
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    for ax, (key, label) in zip(axes, (("time", "time (s)"), ("deaths", "deaths / episode"),
+                                       ("reward", "reward / episode"))):
+        for cond, colour in zip(conds, ("tab:blue", "tab:orange")):
+            m = [next(r for r in rows if r["environment"] == e and r["condition"] == cond)
+                 for e in envs]
+            ax.errorbar(range(len(envs)), [x[f"{key}_mean"] for x in m],
+                        yerr=[x[f"{key}_sd"] for x in m], marker="o", capsize=4,
+                        label=cond, color=colour)
+        ax.set_xticks(range(len(envs)), envs)
+        ax.set_title(f"interaction: {label}")
+        ax.set_ylabel(label)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "interaction.png", dpi=120)
+    plt.close(fig)
+    files.append("interaction.png")
+
+    fig, axes = plt.subplots(2, len(envs), figsize=(11, 6), sharex=True)
+    for j, env in enumerate(envs):
+        for cond in ("collab", "independent", "summary"):
+            r = runs[(env, cond)]
+            w = max(len(r["curve_time"]) // 50, 1)
+            axes[0, j].plot(_moving_average(r["curve_time"], w), label=cond)
+            axes[1, j].plot(_moving_average(r["curve_deaths"], w), label=cond)
+        axes[0, j].set_title(f"{env}: time per episode (moving avg)")
+        axes[0, j].set_ylabel("time (s)")
+        axes[1, j].set_ylabel("deaths / episode")
+        axes[1, j].set_xlabel("episode")
+        axes[0, j].axhline(runs[(env, "collab")]["bfs"], color="k", lw=0.8, ls=":",
+                           label="BFS optimum")
+    axes[0, 0].legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "learning_curves.png", dpi=120)
+    plt.close(fig)
+    files.append("learning_curves.png")
+
+    fig, axes = plt.subplots(1, len(envs), figsize=(11, 4),
+                             gridspec_kw={"width_ratios": [1, 2]})
+    for ax, env in zip(axes, envs):
+        r = runs[(env, "collab")]
+        task = r["task"]
+        ax.imshow(_layout_picture(task, [np.array(shortest_safe_path(task.grid))]))
+        ax.set_title(f"{env}: BFS safe path ({r['bfs']} s)")
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "layouts.png", dpi=120)
+    plt.close(fig)
+    files.append("layouts.png")
+    return files
+
+
+def _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, anova, levene,
+                   figs, wall) -> None:
+    cmd = f"mjrescue reproduce evacuation-table-2{' --quick' if quick else ''} --seed {seed}"
+    head = _header(
+        "Evacuation study 1 (seed 001): Table 2 and Table 3", cmd,
+        f"{trials} trials x {episodes} episodes per room x condition, 2 agents per trial"
+        f"{' (QUICK run: not the study budget)' if quick else ''}",
+        f"trial k of every condition uses seed {1000 * seed} + k", wall, TABLE2_Q,
+        "EvacuationGrid layouts `simple` (10 x 10 m, one 2 x 3 threat + 1-cell danger ring) "
+        "and `complex` (20 x 10 m, three threats), layout seed 0; start lower left, exit "
+        "upper right; 8 moves; entering danger = death, ends the agent's episode; rewards "
+        "-1 per move, -100 death, +100 exit (the study gives none); max 1000 moves")
+    t2 = []
+    for r in rows:
+        p = PAPER_TABLE2[(r["environment"], r["condition"])]
+        t2.append([r["environment"], r["condition"], r["time_mean"], r["time_sd"],
+                   p["time_mean"], r["deaths_mean"], r["deaths_sd"], p["deaths_mean"],
+                   r["reward_mean"], r["reward_sd"], p["reward_mean"],
+                   r["greedy_optimal_share"], r["optimal_gap_mean"]])
+    t2_md = md_table(["room", "condition", "time", "SD", "paper time", "deaths", "SD",
+                      "paper deaths", "reward", "SD", "paper reward", "greedy = BFS",
+                      "greedy - BFS (s)"], t2)
+    t3 = []
+    for dv, tab in anova.items():
+        for src, r in tab.iterrows():
+            p = PAPER_TABLE3.get((dv, src))
+            t3.append([dv, src, r.sum_sq, int(r.df), r.mean_sq, r.F, r.p,
+                       p[0] if p else float("nan"), p[2] if p else float("nan")])
+    t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "paper SS",
+                      "paper F"], t3)
+    lev_md = md_table(["DV", "Levene W", "p"], [[dv, w, p] for dv, (w, p) in levene.items()])
+    var = []
+    for (env, cond), r in list(runs.items()) + [((e, c), v) for (e, c), v in sens.items()]:
+        s = _summary(r)
+        q = STUDY2_Q if r is sens.get((env, cond)) else TABLE2_Q
+        var.append([env, cond, r["sharing"], q.alpha, q.gamma, s["time_mean"], s["deaths_mean"],
+                    s["reward_mean"], s["first_out_mean"], s["greedy_exit_share"],
+                    s["greedy_optimal_share"], s["optimal_gap_mean"]])
+    var_md = md_table(["room", "condition", "sharing", "alpha", "gamma", "time", "deaths",
+                       "reward", "first agent out (s)", "greedy exits", "greedy = BFS",
+                       "greedy - BFS"], var)
+    get = {(r["environment"], r["condition"]): r for r in rows}
+    d_time = {e: get[(e, "independent")]["time_mean"] - get[(e, "collab")]["time_mean"]
+              for e in ("simple", "complex")}
+    d_death = {e: get[(e, "independent")]["deaths_mean"] - get[(e, "collab")]["deaths_mean"]
+               for e in ("simple", "complex")}
+    eps_end = 0.5 * 0.9999**episodes
+    sens_s = {k: _summary(v) for k, v in sens.items()}
+    nonsig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
+              if src != "Residual" and not r.p < 0.05]
+    sig_note = ("every effect is significant at .05 (the study: all p < .001)" if not nonsig
+                else "not significant at .05: " + ", ".join(nonsig)
+                + " (the study: every effect p < .001)")
+    lev_sig = [dv for dv, (_, p) in levene.items() if p < 0.05]
+    lev_note = (f"Levene's test is significant for {', '.join(lev_sig)}, so variances are "
+                "unequal there, as the study found for all three"
+                if lev_sig else "Levene's test finds no unequal variances (the study did)")
+    main_kernel = sum(runs[(e, c)]["kernel_s"] for e in ("simple", "complex")
+                      for c in ("collab", "independent"))
+    simple_close = all(
+        abs(get[("simple", c)]["time_mean"] - PAPER_TABLE2[("simple", c)]["time_mean"])
+        < 0.1 * PAPER_TABLE2[("simple", c)]["time_mean"] for c in ("collab", "independent"))
+    bfs = {e: runs[(e, "collab")]["bfs"] for e in ("simple", "complex")}
+    text = f"""{head}
+## Table 2: ours beside the study's
+
+Conditions: `collab` = both agents update and act on one shared Q-table (the study's
+Algorithm 2); `independent` = one table per agent, no sharing (each agent is the
+study's single agent; two of them run side by side and do not interact, so per-agent
+averages compare with the study's single agent). "greedy = BFS": share of trials whose
+final greedy path (agent 0, epsilon = 0) reaches the exit in the BFS shortest safe
+time ({bfs['simple']} s simple, {bfs['complex']} s complex); "greedy - BFS": mean
+extra seconds of those greedy paths that reach the exit (n/a: none did).
+
+{t2_md}
+
+## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values
+
+{t3_md}
+
+Levene's test of equal variances (mean-centred, as SPSS) over the four cells:
+
+{lev_md}
+
+## Variants and sensitivity
+
+`summary` = each agent updates its own table and both act on their average (the
+study's prose: "Each agent would update its own Q table, and the final Q-table would
+be the average"); `summary_target` = the same, bootstrapping from the average too.
+Rows with alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma} repeat the main
+conditions with a faster learner. "first agent out": mean over episodes of the
+shorter of the two agents' times.
+
+{var_md}
+
+## What agrees with the study and what does not
+
+- Collaboration through one shared table changes the mean time by
+  {-d_time['simple']:+.2f} s in the simple room and {-d_time['complex']:+.2f} s in the
+  complex room, and deaths per episode by {-d_death['simple']:+.3f} and
+  {-d_death['complex']:+.3f} (negative = collaboration lower). Table 3: {sig_note}.
+  {lev_note}.
+- Times in the simple room are {"within 10 % of" if simple_close else "NOT within 10 % of"}
+  the study's (24.1 s collab, 30.1 s without): ours
+  {get[('simple', 'collab')]['time_mean']:.2f} s and
+  {get[('simple', 'independent')]['time_mean']:.2f} s.
+- **Deaths do not match.** The stated schedule epsilon = 0.5 * 0.9999^episode stays
+  between 0.5 and {eps_end:.3f} over {episodes} episodes, so at least
+  {100 * eps_end:.0f} % of moves are random; the shortest safe path runs along the
+  danger ring, and a random move next to it is a death with probability 3/8 or more.
+  With death ending the episode this gives
+  {get[('simple', 'collab')]['deaths_mean']:.2f}-{get[('simple', 'independent')]['deaths_mean']:.2f}
+  deaths per episode in the simple room and
+  {get[('complex', 'collab')]['deaths_mean']:.2f}-{get[('complex', 'independent')]['deaths_mean']:.2f}
+  in the complex room, against the study's 0.009-0.14 and 0.10-2.47. The study's complex-room figures (2.466 deaths per episode, 616 s)
+  exceed one death per episode, which its own rule (a death ends the episode) cannot
+  produce; they suggest deaths that did not end episodes. We keep the rule the study
+  states.
+- **Complex room.** With alpha = {TABLE2_Q.alpha} and deaths ending most episodes,
+  the value of the exit has not propagated back to the start after {episodes}
+  episodes: the greedy paths stop short of the exit (see "greedy exits" in the
+  variants), and the mean times stay far below the study's 137 s / 616 s because
+  episodes end early in deaths rather than in long walks. With the faster learner
+  (alpha = 0.1, gamma = 0.99) the complex room's greedy paths are BFS-optimal in
+  {100 * sens_s[('complex', 'collab')]['greedy_optimal_share']:.0f} % (collab) and
+  {100 * sens_s[('complex', 'independent')]['greedy_optimal_share']:.0f} % (independent) of
+  trials, and collaboration's time advantage is
+  {sens_s[('simple', 'independent')]['time_mean'] - sens_s[('simple', 'collab')]['time_mean']:.2f} s
+  (simple) and
+  {sens_s[('complex', 'independent')]['time_mean'] - sens_s[('complex', 'collab')]['time_mean']:.2f} s
+  (complex): learning is then quick in both conditions and the averages over
+  {episodes} episodes are dominated by exploration, not by what was learnt.
+- **Rewards** are not comparable: the study does not give its reward values; ours
+  are -1 per move, -100 per death, +100 at the exit.
+- The summary-table reading of collaboration (act on the average, update your own)
+  does not lower time or deaths here: each table still learns only from its own
+  agent's moves. Only pooling the updates into one table (Algorithm 2) doubles the
+  experience behind each decision.
+- The study's Table 3 sums of squares (10^6 for time) are much larger than ours
+  because its cell means differ by hundreds of seconds; with N = {trials} per cell
+  small absolute differences are still highly significant because the per-trial SDs
+  are small, as in the study.
+
+## Figures
+
+![interaction](interaction.png)
+
+![learning curves](learning_curves.png)
+
+![layouts](layouts.png)
+
+Files: `results.csv` (Table 2), `results_variants.csv`, `anova.csv` (Table 3),
+`per_trial.csv` (the ANOVA's input), figures {', '.join(f'`{f}`' for f in figs)}.
+Kernel time of the four Table 2 conditions ({4 * trials} trials x {episodes} episodes):
+{main_kernel:.1f} s; of all {len(runs) + len(sens)} conditions:
+{sum(r['kernel_s'] for r in runs.values()) + sum(r['kernel_s'] for r in sens.values()):.1f} s.
+"""
+    atomic_write_text(out_dir / "report.md", text)
+
+
+# ------------------------------------------------------------------ report: study 2
+def _python_ms_per_episode(layout: str, episodes: int, seed: int, q: QConfig) -> tuple[float, float]:
+    """Per-episode and per-move time of the plain-Python loop (Gym env + TabularQ)."""
+    env = EvacuationGridEnv(layout=layout)
+    lr = TabularQ(env.task.n_states, 8, 1, "independent", q)
+    rng = np.random.default_rng(seed)
+    moves = 0
+    t0 = time.perf_counter()
+    for ep in range(episodes):
+        s, _ = env.reset(seed=seed + ep)
+        eps = q.epsilon(ep)
+        while True:
+            a = lr.act(0, int(s), eps, rng)
+            s2, r, term, trunc, _ = env.step(a)
+            lr.update(0, int(s), a, r, int(s2), term)
+            moves += 1
+            s = s2
+            if term or trunc:
+                break
+    dt = time.perf_counter() - t0
+    return 1000 * dt / episodes, 1e6 * dt / max(moves, 1)
+
+
+@register_report("evacuation-study-2",
+                 "seed 001 study 2: obstacle on a 9x9 square path, collab vs separate, "
+                 "compute time per episode, visit heat maps")
+def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
+               **_ignored) -> dict:
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trials, episodes = (3, 2000) if quick else (20, 25000)
+    conds = ("collab", "independent", "summary")
+    runs = {c: run_condition("study2", c, trials, episodes, seed, STUDY2_Q) for c in conds}
+    py_ms, py_us_move = _python_ms_per_episode("study2", 50 if quick else 500, seed, STUDY2_Q)
+    rows = []
+    for c in conds:
+        r = runs[c]
+        s = _summary(r)
+        moves = sum(row["time"] for row in r["rows"]) * episodes * len(r["task"].starts)
+        rows.append(dict(condition=c, sharing=r["sharing"], **s,
+                         collisions_mean=s["deaths_mean"], collisions_sd=s["deaths_sd"],
+                         kernel_ms_per_episode=1000 * r["kernel_s"] / (trials * episodes),
+                         kernel_us_per_move=1e6 * r["kernel_s"] / max(moves, 1),
+                         python_ms_per_episode=py_ms, python_us_per_move=py_us_move))
+    cols = ("condition", "sharing", "trials", "episodes", "time_mean", "time_sd",
+            "collisions_mean", "collisions_sd", "reward_mean", "reward_sd",
+            "final_reward_mean", "final_reward_sd", "greedy_exit_share", "greedy_steps_mean",
+            "bfs_length", "kernel_ms_per_episode", "kernel_us_per_move",
+            "python_ms_per_episode", "python_us_per_move")
+    _write_csv(out_dir / "results.csv", cols, rows)
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    w = max(episodes // 50, 1)
+    for c in conds:
+        ax.plot(_moving_average(runs[c]["curve_reward"], w), label=c)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"reward per episode (moving average, {w})")
+    ax.set_title("study 2: moving obstacle, reward")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "reward_curves.png", dpi=120)
+    plt.close(fig)
+    fig, axes = plt.subplots(2, len(conds), figsize=(4 * len(conds), 7))
+    for j, c in enumerate(conds):
+        v = runs[c]["visits"]
+        for i, (data, lab) in enumerate(((v, "visits"), (np.log1p(v), "log(visits + 1)"))):
+            im = axes[i, j].imshow(data, origin="lower", cmap="viridis")
+            axes[i, j].set_title(f"{c}: {lab}")
+            fig.colorbar(im, ax=axes[i, j], fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(out_dir / "heatmaps.png", dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4, 4))
+    task = runs["collab"]["task"]
+    ax.imshow(_layout_picture(task, [runs["collab"]["greedy_paths"][0]]))
+    ax.set_title("study-2 room, greedy path (collab)")
+    ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "layout.png", dpi=120)
+    plt.close(fig)
+
+    wall = time.perf_counter() - t0
+    cmd = f"mjrescue reproduce evacuation-study-2{' --quick' if quick else ''} --seed {seed}"
+    head = _header(
+        "Evacuation study 2 (seed 001): moving obstacle", cmd,
+        f"{trials} trials x {episodes} episodes per condition, 2 agents"
+        f"{' (QUICK run)' if quick else ''}",
+        f"trial k uses seed {1000 * seed} + k", wall, STUDY2_Q,
+        "layout `study2`: 10 x 10 m, a 1-cell obstacle circling the 9 x 9-cell square "
+        "(cells 1..9), one cell per step; start (0, 0), target (5, 5) inside the square; "
+        "a collision sends the agent back to the start; state = (offset to the target, "
+        "offset to the obstacle within 2 cells or 'far'); rewards -1 / -100 / +100")
+    table = md_table(
+        ["condition", "time (s)", "SD", "collisions", "reward", "last 10 % reward",
+         "greedy exits", "greedy steps", "BFS", "kernel ms/episode", "Python ms/episode"],
+        [[r["condition"], r["time_mean"], r["time_sd"], r["collisions_mean"], r["reward_mean"],
+          r["final_reward_mean"], r["greedy_exit_share"], r["greedy_steps_mean"],
+          r["bfs_length"], r["kernel_ms_per_episode"], r["python_ms_per_episode"]]
+         for r in rows])
+    text = f"""{head}
+Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables
+("separate"), `summary` = own tables, act on the average.
+
+{table}
+
+**Compute time.** The study reports about 5-7.5 ms per episode in its Python. Our
+compiled kernel needs {rows[0]['kernel_ms_per_episode']:.4f} ms per episode (two agents,
+{rows[0]['kernel_us_per_move']:.3f} us per agent-move); the plain-Python loop through the
+Gymnasium env and `TabularQ` needs {py_ms:.2f} ms per episode (one agent,
+{py_us_move:.1f} us per move, first {50 if quick else 500} episodes, i.e. with the most
+exploration). Episode lengths differ between implementations, so per-move times are the
+fairer comparison.
+
+**Differences from the study.** The study shows the room and reward curves but no
+numbers for study 2, so there is nothing to set beside ours except the timing. Its
+state is "the distance between the agent and the target and the distance between the
+agent and the moving obstacle"; plain distances alias many cells, so we use the signed
+offsets (documented in `mjrescue.envs.evacuation_grid`). The target sits inside the
+obstacle's square so that every path crosses its track; the study's figure does not
+fix where the target is. Collisions are rare once the path is learnt: the path crosses
+the track in one cell, which the obstacle visits once every 32 steps.
+
+![reward curves](reward_curves.png)
+
+![visit heat maps](heatmaps.png)
+
+![layout](layout.png)
+"""
+    atomic_write_text(out_dir / "report.md", text)
+    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes,
+               "python_ms_per_episode": py_ms, "python_us_per_move": py_us_move}
+    for r in rows:
+        for k in ("time_mean", "collisions_mean", "reward_mean", "final_reward_mean",
+                  "greedy_exit_share", "kernel_ms_per_episode"):
+            metrics[f"{r['condition']}_{k}"] = float(r[k])
+    return metrics
+
+
+# ------------------------------------------------------------------ report: airports
+@register_report("evacuation-airports",
+                 "seed 001 study 2: three airport terminals with a random moving threat, "
+                 "collab vs independent reward curves")
+def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
+                 **_ignored) -> dict:
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trials, episodes = (2, 1500) if quick else (8, 25000)
+    max_steps = 2000
+    conds = ("collab", "independent", "summary")
+    runs = {(a, c): run_condition(a, c, trials, episodes, seed, STUDY2_Q, max_steps=max_steps)
+            for a in AIRPORTS for c in conds}
+    rows = []
+    for (a, c), r in runs.items():
+        s = _summary(r)
+        rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s))
+    cols = ("layout", "condition", "sharing", "trials", "episodes", "reward_mean", "reward_sd",
+            "final_reward_mean", "final_reward_sd", "time_mean", "time_sd", "deaths_mean",
+            "deaths_sd", "final_exit_share", "greedy_exit_share", "greedy_steps_mean",
+            "bfs_length")
+    _write_csv(out_dir / "results.csv", cols, rows)
+
+    plt = _plt()
+    w = max(episodes // 50, 1)
+    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.8), sharey=True)
+    for ax, a in zip(axes, AIRPORTS):
+        for c in conds:
+            ax.plot(_moving_average(runs[(a, c)]["curve_reward"], w), label=c)
+        ax.set_title(a)
+        ax.set_xlabel("episode")
+    axes[0].set_ylabel(f"reward per episode (moving average, {w})")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "reward_curves.png", dpi=120)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.6))
+    for ax, a in zip(axes, AIRPORTS):
+        task = runs[(a, "collab")]["task"]
+        ax.imshow(_layout_picture(task, [np.array(shortest_safe_path(task.grid))]))
+        ax.set_title(f"{a} (BFS {runs[(a, 'collab')]['bfs']} s)")
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "layouts.png", dpi=120)
+    plt.close(fig)
+    fig, axes = plt.subplots(2, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 6.5))
+    for j, a in enumerate(AIRPORTS):
+        for i, c in enumerate(("collab", "independent")):
+            axes[i, j].imshow(np.log1p(runs[(a, c)]["visits"]), origin="lower", cmap="viridis")
+            axes[i, j].set_title(f"{a} {c}: log(visits + 1)")
+            axes[i, j].axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "heatmaps.png", dpi=120)
+    plt.close(fig)
+
+    wall = time.perf_counter() - t0
+    cmd = f"mjrescue reproduce evacuation-airports{' --quick' if quick else ''} --seed {seed}"
+    head = _header(
+        "Evacuation study 2 (seed 001): three airport terminals", cmd,
+        f"{trials} trials x {episodes} episodes per terminal x condition, 2 agents, at most "
+        f"{max_steps} moves per episode{' (QUICK run)' if quick else ''}",
+        f"trial k uses seed {1000 * seed} + k", wall, STUDY2_Q,
+        "layouts `airport_pier`, `airport_linear`, `airport_satellite` (32 x 20 m: check-in, "
+        "security lanes, concourses, gate lounges, 1 m walls); start lower left, exit upper "
+        "right; one 1-cell threat with a 1-cell danger ring starting at a random valid cell "
+        "each episode and moving to a random neighbouring cell each step; entering its "
+        "danger area is a death (study-1 rules, 'the reward scheme was same as in study 1'); "
+        "state = (offset to the exit, offset to the threat within 2 cells or 'far')")
+    table = md_table(
+        ["terminal", "condition", "reward", "SD", "last 10 % reward", "SD", "time (s)",
+         "deaths", "exit share (last 10 %)", "greedy exits", "greedy steps", "BFS"],
+        [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["final_reward_mean"],
+          r["final_reward_sd"], r["time_mean"], r["deaths_mean"], r["final_exit_share"],
+          r["greedy_exit_share"], r["greedy_steps_mean"], r["bfs_length"]] for r in rows])
+    get = {(r["layout"], r["condition"]): r for r in rows}
+    lines = []
+    for a in AIRPORTS:
+        dc = get[(a, "collab")]["reward_mean"] - get[(a, "independent")]["reward_mean"]
+        lines.append(f"- `{a}`: collab minus independent mean reward = {dc:+.2f} "
+                     f"(SDs {get[(a, 'collab')]['reward_sd']:.2f} / "
+                     f"{get[(a, 'independent')]['reward_sd']:.2f}).")
+    text = f"""{head}
+Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables,
+`summary` = own tables, act on the average. Greedy rollouts meet a random threat too,
+so "greedy exits" is the share of trials whose epsilon = 0 rollout (one episode) got out.
+
+{table}
+
+{chr(10).join(lines)}
+
+**Against the study.** The study plots average reward curves for its three airport
+maps and reports that collaboration earns more reward; it gives no numbers and its
+maps are pictures, so our terminals are our own drawings in the same spirit (exit at
+the upper right, a threat starting at a random place and moving randomly each step).
+Rewards are ours (-1 per move, -100 death, +100 exit). The learner uses alpha = 0.1,
+gamma = 0.99: with the study-1 setting gamma = 0.9 the exit 30-40 moves away is
+discounted to about 2 % and agents learn to wander until truncation.
+
+![reward curves](reward_curves.png)
+
+![layouts](layouts.png)
+
+![heat maps](heatmaps.png)
+"""
+    atomic_write_text(out_dir / "report.md", text)
+    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
+    for r in rows:
+        for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
+                  "greedy_exit_share"):
+            metrics[f"{r['layout']}_{r['condition']}_{k}"] = float(r[k])
+    return metrics
