@@ -100,6 +100,21 @@ FIERY_RGBA = np.array([
 ], dtype=np.float32)
 
 
+def _behavior_action(action, who: str) -> int:
+    """An integer behaviour 0..7 from ``action`` (int or integer-valued array), else ValueError."""
+    a = np.asarray(action)
+    if a.size != 1 or a.dtype.kind not in "iub":
+        if a.size == 1 and a.dtype.kind == "f" and np.isfinite(a) and float(a) == int(a):
+            a = a.astype(np.int64)
+        else:
+            raise ValueError(f"action of {who} must be an integer behaviour in "
+                             f"0..{N_BEHAVIORS - 1}, got {action!r}")
+    v = int(a.reshape(()))
+    if not 0 <= v < N_BEHAVIORS:
+        raise ValueError(f"action of {who} must be in 0..{N_BEHAVIORS - 1}, got {action!r}")
+    return v
+
+
 class _RescueCore:
     """Shared state and observation/render code of both env flavours."""
 
@@ -240,9 +255,7 @@ class RescueCityEnv(_RescueCore, gymnasium.Env):
     def step(self, action):
         if self._finished:
             raise RuntimeError("step() after the episode ended; call reset()")
-        a = int(action)
-        if not self.action_space.contains(a):
-            raise ValueError(f"action must be in 0..{N_BEHAVIORS - 1}, got {action!r}")
+        a = _behavior_action(action, f"brigade_{self._k}")
         self.sim.set_behavior(self._k, a)
         self._k += 1
         reward, terms = 0.0, None
@@ -299,12 +312,15 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("step() after the episode ended; call reset()")
-        for i, a in enumerate(self.possible_agents):
+        unknown = sorted(set(actions) - set(self.agents))
+        if unknown:
+            raise ValueError(f"actions for unknown agents {unknown}; agents: {self.agents}")
+        acts = []
+        for a in self.possible_agents:
             if a not in actions:
                 raise ValueError(f"missing action for {a}")
-            act = int(actions[a])
-            if not self._act_space.contains(act):
-                raise ValueError(f"action of {a} must be in 0..{N_BEHAVIORS - 1}, got {act!r}")
+            acts.append(_behavior_action(actions[a], a))
+        for i, act in enumerate(acts):
             self.sim.set_behavior(i, act)
         reward, terms = self._advance()
         done = self._finished

@@ -40,6 +40,7 @@ All randomness comes from the generator passed to :meth:`RescueSim.reset`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -55,6 +56,10 @@ LEGACY_FACTOR = np.array([1.0, 0.66, 0.33, 0.0, 0.9, 0.75, 0.5, 0.25, 0.0])
 @dataclass(frozen=True)
 class RescueConfig:
     """One rescue-city task. Defaults: the BonabRescue 2010 study's map."""
+
+    #: fields that change the map (each new map costs seconds to build): left out of
+    #: the random-config property test
+    hypothesis_skip: ClassVar[tuple[str, ...]] = ("n_buildings", "map_seed", "n_refuges")
 
     n_buildings: int = 740
     """Ordinary buildings on the map."""

@@ -170,8 +170,9 @@ class City:
     def ray_weights(self, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
                     seed: int | None = None) -> sp.csr_matrix:
         """The radiation share matrix ``W[i, j]`` (cached per map, see :func:`wall_ray_weights`)."""
-        # the layout does not depend on the number of brigades: share across them
-        layout = dataclasses.replace(self.config, n_brigades=1)
+        # the buildings do not depend on brigades, hydrants, hose reach or road nodes
+        layout = dataclasses.replace(self.config, n_brigades=1, n_hydrants=0, hose_reach=50.0,
+                                     node_spacing=20.0)
         key = (layout, self.seed, ray_rate, max_distance, self.seed if seed is None else seed)
         if key not in _RAY_CACHE:
             if model is None:
