@@ -1,3 +1,5 @@
 from .cli import main
 
-raise SystemExit(main())
+# Guarded: worker processes started with "spawn" (sweeps) import the main module.
+if __name__ == "__main__":
+    raise SystemExit(main())

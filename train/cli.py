@@ -1,5 +1,15 @@
 """The ``mjrescue`` command (also ``python -m mjrescue.train``).
 
+::
+
+    mjrescue list
+    mjrescue train PRESET [--algo ...] [--timesteps N] [--seed S] [--out DIR] [--resume]
+    mjrescue evaluate PRESET [--policy PATH | --controller NAME] [--episodes N] [--seed S] [--out DIR]
+    mjrescue reproduce REPORT [--quick] [--backend local|ray] [--out DIR]
+    mjrescue video PRESET [--policy PATH | --controller NAME] [--out FILE.mp4]
+    mjrescue bench [--quick] [--out DIR]
+    mjrescue demo [--out DIR]
+
 Every command that measures writes ``DIR/metrics.json`` (flat keys, numbers) next
 to its plots, config and logs. Run ``mjrescue COMMAND --help`` for the options.
 """
@@ -7,6 +17,7 @@ to its plots, config and logs. Run ``mjrescue COMMAND --help`` for the options.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -52,6 +63,95 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _pairs(items: list[str] | None, flag: str) -> dict:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"{flag} expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = _parse_value(v)
+    return out
+
+
+def _cmd_train(args) -> int:
+    from . import trainer
+
+    if args.resume:
+        if args.out is None:
+            raise ValueError("--resume needs --out DIR, the run folder to continue")
+        metrics = trainer.resume(args.out, progress=not args.no_progress, preset=args.preset)
+    else:
+        cfg = trainer.resolve_config(
+            args.preset, args.out or f"runs/train/{args.preset}-{args.algo or 'default'}-s{args.seed}",
+            algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
+            checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
+            progress=not args.no_progress, env_overrides=_pairs(args.set, "--set"),
+            hp_overrides=_pairs(args.hp, "--hp"))
+        args.out = cfg.out
+        metrics = trainer.train(cfg)
+    evals = ", ".join(f"{k[5:]}={v:.4g}" for k, v in metrics.items()
+                      if k.startswith("eval_") and k != "eval_timesteps"
+                      and isinstance(v, (int, float)))
+    print(f"train {args.preset}: {metrics['timesteps']} timesteps in "
+          f"{metrics['wall_time_s']:.1f} s ({metrics['fps']:.0f} steps/s); eval: {evals}; "
+          f"wrote {args.out}/metrics.json, model.zip, tb/")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from .evaluation import evaluate_command
+
+    out = args.out or f"runs/evaluate/{args.preset}-{args.controller or 'policy'}"
+    m = evaluate_command(args.preset, policy_path=args.policy, controller=args.controller,
+                         episodes=args.episodes, seed=args.seed, out=out, algo=args.algo,
+                         env_overrides=_pairs(args.set, "--set"))
+    shown = ", ".join(f"{k}={v:.4g}" for k, v in m.items() if k != "wall_time_s")
+    print(f"evaluate {args.preset}: {shown} ({m['wall_time_s']:.1f} s); wrote {out}/metrics.json")
+    return 0
+
+
+def _cmd_video(args) -> int:
+    from .evaluation import record_video
+
+    out = args.out or f"runs/video/{args.preset}-{args.controller or 'policy'}.mp4"
+    path, m = record_video(args.preset, out, policy_path=args.policy, controller=args.controller,
+                           seed=args.seed, algo=args.algo, env_overrides=_pairs(args.set, "--set"))
+    print(f"video {args.preset}: {m['frames']} frames, return {m['mean_return']:.3g}; wrote {path}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from . import bench
+
+    out = Path(args.out)
+    kw = {"sections": args.sections} if args.sections else {}
+    m = bench.run(out, quick=args.quick, **kw)
+    for k, v in m.items():
+        print(f"  {k:32s} {v:.4g}" if isinstance(v, float) else f"  {k:32s} {v}")
+    print(f"bench: wrote {out}/metrics.json, bench.md ({m.get('wall_time_s', 0):.1f} s)")
+    return 0
+
+
+def _add_policy_args(s) -> None:
+    g = s.add_mutually_exclusive_group(required=True)
+    g.add_argument("--policy", default=None,
+                   help="a trained model: a run folder of `mjrescue train` or its model.zip")
+    g.add_argument("--controller", default=None,
+                   help="a scripted controller instead: random, zero, bb (formation), ...")
+    s.add_argument("--algo", default=None,
+                   help="learner of --policy when it is a bare .zip without config.json")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override an env config field (repeatable), e.g. --set n_agents=5")
+
+
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -78,7 +178,67 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--address", default=None, help="Ray address (auto or HOST:PORT)")
     s.add_argument("--seed", type=int, default=0, help="master seed; trial seeds derive from it")
     s.add_argument("--out", default=None, help="output folder (default runs/REPORT)")
+    s.epilog = "example: mjrescue reproduce evacuation-table-2 --quick --backend ray"
     s.set_defaults(func=_cmd_reproduce)
+
+    s = sub.add_parser(
+        "train", help="train a learner on a preset into a run folder",
+        description="Train one learner on a preset. The run folder gets config.json, "
+                    "metrics.json, metrics.csv, model.zip, TensorBoard files (tb/) and "
+                    "checkpoints/; a run killed at any moment continues with --resume.",
+        epilog="example: mjrescue train formation-smoke --timesteps 3000 --out runs/smoke")
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    s.add_argument("--algo", default=None, help="learner: ppo, a2c, dqn, ddqn (default: the "
+                   "preset's)")
+    s.add_argument("--timesteps", type=int, default=None,
+                   help="total budget in agent-steps (default: the preset's)")
+    s.add_argument("--seed", type=int, default=0, help="seed of learner, envs and evaluations")
+    s.add_argument("--out", default=None, help="run folder (default runs/train/PRESET-ALGO-sS)")
+    s.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its newest checkpoint to its budget")
+    s.add_argument("--n-copies", type=int, default=None, help="env copies (default: preset's)")
+    s.add_argument("--checkpoint-every", type=int, default=None,
+                   help="agent-steps between checkpoints (default: budget / 10)")
+    s.add_argument("--eval-every", type=int, default=None,
+                   help="agent-steps between greedy evaluations (default: budget / 5)")
+    s.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    s.add_argument("--normalize", action="store_true", help="VecNormalize the observations")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override an env config field (repeatable)")
+    s.add_argument("--hp", action="append", metavar="KEY=VALUE",
+                   help="override a learner hyper-parameter (JSON value), e.g. --hp n_steps=256")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_train)
+
+    s = sub.add_parser(
+        "evaluate", help="greedy episodes of a policy or controller -> metrics.json",
+        description="Run greedy episodes (seeds SEED, SEED+1, ...) and write the averaged "
+                    "task metrics to DIR/metrics.json.",
+        epilog="example: mjrescue evaluate formation-smoke --controller zero --episodes 5 "
+               "--out runs/eval")
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    _add_policy_args(s)
+    s.add_argument("--episodes", type=int, default=10, help="number of episodes")
+    s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    s.add_argument("--out", default=None, help="output folder")
+    s.set_defaults(func=_cmd_evaluate)
+
+    s = sub.add_parser(
+        "video", help="render one episode of a policy or controller to MP4",
+        epilog="example: mjrescue video formation-smoke --controller random --out runs/ep.mp4")
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    _add_policy_args(s)
+    s.add_argument("--seed", type=int, default=0, help="episode seed")
+    s.add_argument("--out", default=None, help="output file FILE.mp4")
+    s.set_defaults(func=_cmd_video)
+
+    s = sub.add_parser("bench", help="measure env and kernel speed -> metrics.json, bench.md",
+                       epilog="example: mjrescue bench --quick --out runs/bench")
+    s.add_argument("--quick", action="store_true", help="fewer steps")
+    s.add_argument("--out", default="runs/bench", help="output folder")
+    s.add_argument("--sections", nargs="*", default=None,
+                   help="run only these sections of the suite (default: all)")
+    s.set_defaults(func=_cmd_bench)
 
     s = sub.add_parser("demo", help="a few-minute tour of the suite")
     s.add_argument("--out", default="runs/demo", help="output folder")

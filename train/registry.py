@@ -51,8 +51,8 @@ PRESETS: dict[str, Preset] = {}
 REPORTS: dict[str, Report] = {}
 
 # Modules that register presets or reports. Add yours here.
-_MODULES: list[str] = ["mjrescue.train.formation", "mjrescue.train.reports.rescue",
-                      "mjrescue.train.reports.evacuation"]
+_MODULES: list[str] = ["mjrescue.train.smoke", "mjrescue.train.formation",
+                      "mjrescue.train.reports.rescue", "mjrescue.train.reports.evacuation"]
 
 
 def register_preset(preset: Preset) -> Preset:

@@ -1,0 +1,248 @@
+"""The experiment platform: command line, run folders, kill-and-resume, sweeps."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from mjrescue.train import registry
+from mjrescue.train.cli import build_parser, main
+from mjrescue.train.sweep import (MissingExtra, episode_trial, grid, make_trials, run_trials,
+                                  trial_seed, write_results_csv)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str, timeout: float = 240) -> subprocess.Popen:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+           "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "mjrescue.train", *args], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+# ------------------------------------------------------------------ names
+def test_unknown_preset_lists_valid_ones(capsys):
+    with pytest.raises(ValueError) as err:
+        registry.get_preset("no-such-preset")
+    assert "formation-smoke" in str(err.value) and "valid presets" in str(err.value)
+    assert main(["train", "no-such-preset", "--out", "/nonexistent/x"]) == 2
+    assert "formation-smoke" in capsys.readouterr().err
+    assert main(["reproduce", "no-such-report"]) == 2
+    assert "valid reports" in capsys.readouterr().err
+
+
+def test_every_command_has_help():
+    parser = build_parser()
+    for cmd in ("list", "train", "evaluate", "reproduce", "video", "bench", "demo"):
+        with pytest.raises(SystemExit) as ex:
+            parser.parse_args([cmd, "--help"])
+        assert ex.value.code == 0
+
+
+def test_bad_learner_and_spaces_are_value_errors(tmp_path):
+    from mjrescue.train import trainer
+
+    with pytest.raises(ValueError, match="valid algos"):
+        trainer.resolve_config("formation-smoke", tmp_path, algo="sarsa")
+    with pytest.raises(ValueError, match="timesteps"):
+        trainer.resolve_config("formation-smoke", tmp_path, timesteps=0)
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "d", algo="dqn", timesteps=100,
+                                 progress=False)
+    with pytest.raises(ValueError, match="discrete=true"):
+        trainer.train(cfg)
+
+
+# ---------------------------------------------------------- kill + resume
+def _checkpoints_intact(run: Path, algo_cls) -> list[int]:
+    ck = run / "checkpoints"
+    latest = json.loads((ck / "latest.json").read_text())
+    assert (ck / latest["model"]).exists()
+    assert not list(ck.glob(".*.tmp")), "a temporary file was left behind"
+    steps = []
+    for z in sorted(ck.glob("model_*.zip")):
+        with zipfile.ZipFile(z) as f:
+            assert f.testzip() is None
+        m = algo_cls.load(str(z), device="cpu")
+        steps.append(int(m.num_timesteps))
+    return steps
+
+
+@pytest.mark.slow
+def test_sigkill_after_first_checkpoint_then_resume(tmp_path):
+    from stable_baselines3 import PPO
+
+    run = tmp_path / "run"
+    total = 3000
+    args = ["train", "formation-smoke", "--algo", "ppo", "--timesteps", str(total),
+            "--seed", "1", "--checkpoint-every", "500", "--eval-every", "1500",
+            "--eval-episodes", "1", "--no-progress", "--out", str(run)]
+    p = _cli(*args)
+    latest = run / "checkpoints" / "latest.json"
+    t0 = time.time()
+    while not latest.exists() and p.poll() is None and time.time() - t0 < 180:
+        time.sleep(0.05)
+    assert latest.exists(), p.communicate()[0] if p.poll() is not None else "no checkpoint"
+    p.send_signal(signal.SIGKILL)
+    p.wait(30)
+    assert p.returncode == -signal.SIGKILL
+    assert not (run / "model.zip").exists(), "the run finished before it was killed"
+    first = json.loads(latest.read_text())["timesteps"]
+    assert 0 < first < total
+
+    p = _cli(*args, "--resume")
+    out, _ = p.communicate(timeout=240)
+    assert p.returncode == 0, out
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["timesteps"] >= total
+    assert metrics["eval_timesteps"] == metrics["timesteps"]
+    steps = _checkpoints_intact(run, PPO)
+    assert steps == sorted(steps) and steps[-1] > first
+    assert list((run / "tb").rglob("events.out.tfevents.*"))
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["train"]["timesteps"] == total and cfg["versions"]["stable-baselines3"]
+    rows = (run / "metrics.csv").read_text().splitlines()
+    ts = [int(r.split(",")[0]) for r in rows[1:]]
+    assert ts == sorted(set(ts)) and ts[-1] == metrics["timesteps"]
+
+
+def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    from mjrescue.train import trainer
+    from mjrescue.train.evaluation import evaluate_command
+
+    cfg = trainer.resolve_config("formation-smoke-discrete", tmp_path, algo="dqn",
+                                 timesteps=800, seed=2, checkpoint_every=300, eval_every=800,
+                                 eval_episodes=1, progress=False, normalize=True,
+                                 env_overrides={"max_steps": 40})
+    m = trainer.train(cfg)
+    assert m["timesteps"] >= 800
+    latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
+    buf = load_from_pkl(tmp_path / "checkpoints" / latest["replay_buffer"])
+    assert buf.size() > 0
+    assert (tmp_path / "checkpoints" / latest["vecnormalize"]).exists()
+    assert (tmp_path / "vecnormalize.pkl").exists()
+    # resuming a finished run does nothing more and keeps the budget
+    assert trainer.resume(tmp_path, progress=False)["timesteps"] == m["timesteps"]
+    ev = evaluate_command("formation-smoke-discrete", policy_path=str(tmp_path), episodes=1,
+                          seed=0, out=tmp_path / "eval", env_overrides={"max_steps": 40})
+    assert ev["episodes"] == 1
+    with pytest.raises(ValueError, match="--resume"):
+        trainer.train(cfg)  # the folder holds a run
+
+
+# ------------------------------------------------------------- evaluate
+def test_evaluate_and_video_write_their_files(tmp_path):
+    out = tmp_path / "ev"
+    assert main(["evaluate", "formation-smoke", "--controller", "zero", "--episodes", "2",
+                 "--seed", "3", "--out", str(out), "--set", "max_steps=30"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["episodes"] == 2 and all(isinstance(v, (int, float)) for v in m.values())
+    with pytest.raises(ValueError, match="valid controllers"):
+        from mjrescue.train.evaluation import ControllerPolicy
+
+        ControllerPolicy("nope")
+    mp4 = tmp_path / "ep.mp4"
+    assert main(["video", "formation-smoke", "--controller", "random", "--out", str(mp4),
+                 "--set", "max_steps=10"]) == 0
+    assert mp4.stat().st_size > 1000
+
+
+def test_generic_evaluator_is_deterministic():
+    from mjrescue.train.evaluation import ControllerPolicy, evaluate_policy
+
+    a = evaluate_policy("formation-smoke", ControllerPolicy("random"), 2, seed=5,
+                        env_overrides={"max_steps": 20}, generic=True)
+    b = evaluate_policy("formation-smoke", ControllerPolicy("random"), 2, seed=5,
+                        env_overrides={"max_steps": 20}, generic=True)
+    assert a == b and a["mean_episode_len"] == 20
+
+
+# ----------------------------------------------------------------- sweeps
+def test_trial_seeds_depend_on_master_and_key_only():
+    t1 = make_trials(grid(a=[1, 2], b=["x", "y"]), seed=7)
+    t2 = make_trials(list(reversed(grid(a=[1, 2], b=["x", "y"]))), seed=7)
+    assert {t.key: t.seed for t in t1} == {t.key: t.seed for t in t2}
+    assert len({t.seed for t in t1}) == 4
+    assert trial_seed(8, t1[0].key) != t1[0].seed
+    with pytest.raises(ValueError, match="unique"):
+        make_trials([{"a": 1}, {"a": 1}], seed=0)
+
+
+_HELPERS = textwrap.dedent('''
+    import os, signal
+    from pathlib import Path
+
+    def square(params, seed):
+        return {"y": params["x"] ** 2 + seed % 7}
+
+    def die_once(params, seed):
+        marker = Path(params["marker"])
+        if params["x"] == 1 and not marker.exists():
+            marker.write_text("killed")
+            os.kill(os.getpid(), signal.SIGKILL)
+        Path(params["log"]).joinpath(str(params["x"])).write_text("ran")
+        return {"y": params["x"] * 10}
+''')
+
+
+@pytest.fixture
+def helpers(tmp_path, monkeypatch):
+    mod_dir = tmp_path / "mods"
+    mod_dir.mkdir()
+    (mod_dir / "sweep_helpers_platform.py").write_text(_HELPERS)
+    monkeypatch.syspath_prepend(str(mod_dir))
+    import importlib
+
+    return importlib.import_module("sweep_helpers_platform")
+
+
+def test_sweep_cache_and_a_killed_worker(helpers, tmp_path):
+    log = tmp_path / "log"
+    log.mkdir()
+    params = [{"x": x, "marker": str(tmp_path / "marker"), "log": str(log)} for x in range(4)]
+    trials = make_trials(params, seed=1, keys=[f"x={p['x']}" for p in params])
+    cache = tmp_path / "cache"
+    rows = run_trials(helpers.die_once, trials, workers=2, cache_dir=cache, progress=False)
+    assert (tmp_path / "marker").exists(), "the worker was not killed"
+    assert [r["y"] for r in rows] == [0, 10, 20, 30]
+    assert len(list(cache.glob("*.json"))) == 4
+    for f in log.iterdir():
+        f.unlink()
+    again = run_trials(helpers.die_once, trials, workers=2, cache_dir=cache, progress=False)
+    assert again == rows and not list(log.iterdir()), "cached trials were run again"
+    inproc = run_trials(helpers.square, make_trials(grid(x=range(3)), seed=4), workers=0,
+                        progress=False)
+    pooled = run_trials(helpers.square, make_trials(grid(x=range(3)), seed=4), workers=2,
+                        progress=False)
+    assert inproc == pooled
+
+
+def test_ray_missing_gives_install_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(MissingExtra, match=r"pip install 'mjrescue\[ray\]'"):
+        run_trials(episode_trial, make_trials([{}], seed=0), backend="ray", progress=False)
+    with pytest.raises(ValueError, match="backend"):
+        run_trials(episode_trial, [], backend="dask")
+
+
+@pytest.mark.slow
+def test_ray_sweep_matches_local(tmp_path):
+    pytest.importorskip("ray")
+    trials = make_trials(grid(controller=["zero", "random"], rep=range(2)), seed=11)
+    trials = [t.__class__(t.key, {**t.params, "max_steps": 25, "generic": True}, t.seed)
+              for t in trials]
+    local = run_trials(episode_trial, trials, backend="local", workers=2, progress=False)
+    ray_rows = run_trials(episode_trial, trials, backend="ray", workers=2, progress=False)
+    a = write_results_csv(local, tmp_path / "local.csv").read_text()
+    b = write_results_csv(ray_rows, tmp_path / "ray.csv").read_text()
+    assert a == b and len(a.splitlines()) == 5

@@ -1,0 +1,327 @@
+"""Sweeps: many independent trials on a local process pool or on Ray.
+
+A *trial* is one call ``fn(params, seed) -> dict`` of a module-level function
+(it must be importable by name, so worker processes can find it). A sweep is a
+list of trials with unique keys; :func:`run_trials` runs them and returns one
+row per trial, in the order given, each ``{"key", "seed", **params, **result}``.
+
+Properties the reports and tests rely on:
+
+- **Seeds**: a trial's seed comes from the master ``--seed`` and the trial's key
+  (``numpy.random.SeedSequence(master, spawn_key=(crc32(key),))``), never from
+  the order or the worker it ran on, so the same sweep gives the same numbers on
+  any backend and with any number of workers. Inside a trial torch runs on one
+  thread (floating-point sums then do not depend on the worker's thread count).
+- **Cache**: with ``cache_dir``, each finished trial is written there as JSON
+  (atomically); an interrupted sweep run again skips the trials it finished.
+- **Worker loss**: if a worker process dies (killed, out of memory), the local
+  backend starts a new pool and reruns the trials that were in flight, up to
+  ``max_retries`` times each; Ray does the same with its task retries.
+- **Backends**: ``local`` (default) is a ``ProcessPoolExecutor`` with the
+  ``spawn`` start method; ``ray`` needs the optional extra
+  ``pip install 'mjrescue[ray]'`` and connects to ``address`` (``auto`` or
+  ``HOST:PORT``) or starts a local Ray instance.
+
+Example::
+
+    from mjrescue.train.sweep import grid, make_trials, run_trials, write_results_csv
+    trials = make_trials(grid(controller=["zero", "random"], episode=range(3)), seed=0)
+    rows = run_trials(episode_trial, trials, backend="local", cache_dir="runs/s/trials")
+    write_results_csv(rows, "runs/s/results.csv")
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import os
+import sys
+import time
+import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .runio import atomic_write_text
+
+BACKENDS = ("local", "ray")
+
+RAY_MISSING = (
+    "the ray backend needs Ray, an optional extra: pip install 'mjrescue[ray]' "
+    "(or run with --backend local)"
+)
+
+
+class MissingExtra(ValueError):
+    """An optional dependency (an extra of the package) is not installed."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One unit of a sweep."""
+
+    key: str
+    """Unique, stable name of the trial, e.g. ``"method=shared/rep=2"``."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """Keyword parameters handed to the trial function (JSON-serializable)."""
+    seed: int = 0
+    """The trial's own seed (see :func:`trial_seed`)."""
+
+
+def trial_seed(master_seed: int, key: str) -> int:
+    """The seed of trial ``key`` in a sweep with master seed ``master_seed``."""
+    if not isinstance(master_seed, (int, np.integer)) or master_seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {master_seed!r}")
+    ss = np.random.SeedSequence(int(master_seed), spawn_key=(zlib.crc32(key.encode()),))
+    return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+def grid(**axes: Iterable[Any]) -> list[dict[str, Any]]:
+    """The Cartesian product of the axes, as a list of parameter dicts (in order)."""
+    names = list(axes)
+    values = [list(v) for v in axes.values()]
+    return [dict(zip(names, combo)) for combo in itertools.product(*values)]
+
+
+def trial_key(params: Mapping[str, Any]) -> str:
+    return "/".join(f"{k}={params[k]}" for k in params) or "trial"
+
+
+def make_trials(param_list: Sequence[Mapping[str, Any]], seed: int,
+                keys: Sequence[str] | None = None) -> list[Trial]:
+    """Trials for a list of parameter dicts; seeds derived from ``seed`` and each key."""
+    keys = list(keys) if keys is not None else [trial_key(p) for p in param_list]
+    if len(keys) != len(param_list):
+        raise ValueError("keys must have one entry per parameter dict")
+    if len(set(keys)) != len(keys):
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        raise ValueError(f"trial keys must be unique; repeated: {dup[:5]}")
+    return [Trial(k, dict(p), trial_seed(seed, k)) for k, p in zip(keys, param_list)]
+
+
+# ----------------------------------------------------------------- execution
+def _fn_name(fn: Callable) -> str:
+    return f"{fn.__module__}:{fn.__qualname__}"
+
+
+def _cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
+    ident = json.dumps([_fn_name(fn), trial.key, trial.seed, trial.params], sort_keys=True,
+                       default=str)
+    h = hashlib.sha1(ident.encode()).hexdigest()[:16]
+    safe = "".join(c if c.isalnum() or c in "-_=." else "_" for c in trial.key)[:80]
+    return cache_dir / f"{safe}.{h}.json"
+
+
+def _load_cached(path: Path) -> dict | None:
+    try:
+        rec = json.loads(path.read_text())
+        return rec["result"] if isinstance(rec, dict) and "result" in rec else None
+    except (OSError, ValueError):
+        return None
+
+
+def call_trial(fn: Callable, params: dict, seed: int) -> tuple[dict, float]:
+    """Run one trial in this process (what every backend's worker does)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # torch reads it when imported
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    t0 = time.perf_counter()
+    result = fn(dict(params), int(seed))
+    if not isinstance(result, Mapping):
+        raise TypeError(f"trial function {_fn_name(fn)} returned {type(result).__name__}, "
+                        "expected a dict")
+    return dict(result), time.perf_counter() - t0
+
+
+def _progress(total: int, initial: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="trial", leave=False)
+
+
+def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
+               backend: str = "local", address: str | None = None,
+               workers: int | None = None, cache_dir: str | Path | None = None,
+               max_retries: int = 2, progress: bool = True,
+               desc: str = "trials") -> list[dict]:
+    """Run ``trials`` through ``fn`` and return one row per trial, in order.
+
+    ``workers``: processes (local) or concurrent tasks (ray); default the number
+    of CPU cores. ``workers=0`` runs the trials in this process (local only).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers is not None and (not isinstance(workers, int) or workers < 0):
+        raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
+    keys = [t.key for t in trials]
+    if len(set(keys)) != len(keys):
+        raise ValueError("trial keys must be unique")
+    results: dict[str, dict] = {}
+    cache = Path(cache_dir) if cache_dir is not None else None
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        for t in trials:
+            r = _load_cached(_cache_path(cache, fn, t))
+            if r is not None:
+                results[t.key] = r
+    pending = [t for t in trials if t.key not in results]
+    bar = _progress(len(trials), len(results), desc, progress and len(pending) > 0)
+
+    def done(t: Trial, result: dict, wall: float) -> None:
+        results[t.key] = result
+        if cache is not None:
+            rec = {"key": t.key, "seed": t.seed, "params": t.params, "result": result,
+                   "wall_time_s": round(wall, 6), "function": _fn_name(fn)}
+            atomic_write_text(_cache_path(cache, fn, t),
+                              json.dumps(_plain(rec), sort_keys=True, indent=1))
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if pending:
+            if backend == "ray":
+                _run_ray(fn, pending, done, address, workers, max_retries)
+            elif workers == 0:
+                for t in pending:
+                    done(t, *call_trial(fn, t.params, t.seed))
+            else:
+                _run_local(fn, pending, done, workers, max_retries)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [{"key": t.key, "seed": t.seed, **t.params, **results[t.key]} for t in trials]
+
+
+def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> None:
+    import multiprocessing as mp
+
+    n = max(1, min(workers or os.cpu_count() or 1, len(pending)))
+    attempts = {t.key: 0 for t in pending}
+    todo = list(pending)
+    while todo:
+        pool = ProcessPoolExecutor(max_workers=min(n, len(todo)),
+                                   mp_context=mp.get_context("spawn"))
+        futs = {pool.submit(call_trial, fn, t.params, t.seed): t for t in todo}
+        todo = []
+        broken = False
+        try:
+            remaining = set(futs)
+            while remaining:
+                finished, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    t = futs[f]
+                    try:
+                        result, wall = f.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        attempts[t.key] += 1
+                        if attempts[t.key] > max_retries:
+                            raise RuntimeError(
+                                f"trial {t.key!r}: its worker process died "
+                                f"{attempts[t.key]} times; giving up") from None
+                        todo.append(t)
+                        continue
+                    except Exception as err:
+                        raise RuntimeError(f"trial {t.key!r} failed: {err!r}") from err
+                    done(t, result, wall)
+        finally:
+            pool.shutdown(wait=not broken, cancel_futures=True)
+        todo.sort(key=lambda t: pending.index(t))
+
+
+def _run_ray(fn, pending: list[Trial], done, address, workers, max_retries: int) -> None:
+    try:
+        import ray
+    except ImportError as err:
+        raise MissingExtra(RAY_MISSING) from err
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False,
+                              "configure_logging": False}
+        if address:
+            kw["address"] = address
+        else:
+            kw.update(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False)
+        ray.init(**kw)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=max_retries)(call_trial)
+        limit = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        queue = list(pending)
+        inflight: dict[Any, Trial] = {}
+        while queue or inflight:
+            while queue and len(inflight) < limit:
+                t = queue.pop(0)
+                inflight[remote.remote(fn, t.params, t.seed)] = t
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            for ref in ready:
+                t = inflight.pop(ref)
+                try:
+                    result, wall = ray.get(ref)
+                except Exception as err:
+                    raise RuntimeError(f"trial {t.key!r} failed on ray: {err}") from err
+                done(t, result, wall)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------- output
+def _plain(x):
+    from .runio import _jsonable
+
+    return _jsonable(x)
+
+
+def write_results_csv(rows: Sequence[Mapping[str, Any]], path: str | Path,
+                      columns: Sequence[str] | None = None) -> Path:
+    """Write rows as CSV (columns: ``columns`` or the union in first-seen order)."""
+    if columns is None:
+        columns = []
+        for r in rows:
+            for k in r:
+                if k not in columns:
+                    columns.append(k)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore",
+                       lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt(r.get(k, "")) for k in columns})
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _fmt(v):
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+# ------------------------------------------------------- a ready-made trial
+def episode_trial(params: dict, seed: int) -> dict:
+    """One greedy episode of a preset with a scripted controller.
+
+    ``params``: ``preset`` (default ``formation-smoke``), ``controller``
+    (default ``zero``), ``max_steps`` (optional), ``generic`` (use the generic
+    evaluator even when the task has its own). Returns the episode's metrics
+    (see :mod:`mjrescue.train.evaluation`).
+    """
+    from .evaluation import ControllerPolicy, evaluate_policy
+
+    over = {"max_steps": params["max_steps"]} if "max_steps" in params else None
+    res = evaluate_policy(params.get("preset", "formation-smoke"),
+                          ControllerPolicy(params.get("controller", "zero")), episodes=1,
+                          seed=seed, env_overrides=over, generic=bool(params.get("generic")))
+    return {k: v for k, v in res.items() if isinstance(v, (int, float)) and k != "wall_time_s"}

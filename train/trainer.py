@@ -1,0 +1,583 @@
+"""``mjrescue train``: one learner on one preset, into a run folder that survives a kill.
+
+Run folder ``DIR``::
+
+    config.json        the fully resolved config (preset, env and learner
+                       settings), package versions, git commit, machine
+    metrics.json       flat: ``timesteps``, ``wall_time_s``, ``fps``,
+                       ``train_episodes``, ``train_ep_return_mean``, and the latest
+                       evaluation as ``eval_timesteps`` + ``eval_<metric>``
+    metrics.csv        one row per evaluation (``timesteps``, ``wall_time_s``,
+                       then the metric names of the evaluator)
+    model.zip          the final model (SB3 format; ``vecnormalize.pkl`` beside
+                       it when observations are normalized)
+    tb/run_1/          TensorBoard: SB3's own scalars, the task metrics of every
+                       training episode as ``task/<metric>`` (from the env's
+                       ``info["episode_metrics"]``), evaluations as ``eval/<metric>``
+    checkpoints/       ``model_<steps>.zip`` every ``checkpoint_every`` agent-steps,
+                       with ``replay_buffer_<steps>.pkl`` for DQN-family learners and
+                       ``vecnormalize_<steps>.pkl``; ``latest.json`` names the newest
+                       complete one. Every file is written to a temporary name and
+                       renamed, and ``latest.json`` last, so a kill at any moment
+                       leaves the previous checkpoint intact.
+
+``--resume`` reads ``config.json`` and the newest checkpoint and trains on to the
+same total budget (``timesteps``). It continues from the saved weights, optimizer
+state, step counter and (off-policy) replay buffer; the env copies start fresh
+episodes, so a resumed run is reproducible from its checkpoint but not
+bit-identical to an uninterrupted one. A checkpoint is taken at the start of a
+rollout, after the previous update, so no collected experience is double-counted.
+
+Timesteps are agent-steps: with parameter sharing a PettingZoo preset with 3
+agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import importlib
+import io
+import json
+import os
+import pickle
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from . import registry
+from .runio import atomic_write_text, provenance, read_json, write_json
+
+#: Learner name -> (module, class). ``ddqn`` is the formation study's Double DQN.
+ALGOS: dict[str, tuple[str, str]] = {
+    "ppo": ("stable_baselines3", "PPO"),
+    "a2c": ("stable_baselines3", "A2C"),
+    "dqn": ("stable_baselines3", "DQN"),
+    "ddqn": ("mjrescue.agents.ddqn", "DoubleDQN"),
+}
+#: Learners with a replay buffer (saved with every checkpoint).
+OFF_POLICY = frozenset({"dqn", "ddqn"})
+#: Learners that need a Discrete action space.
+DISCRETE_ONLY = frozenset({"dqn", "ddqn"})
+
+
+def _config_fields(venv) -> set[str]:
+    envs = getattr(venv, "envs", None) or []
+    cfg = getattr(envs[0], "config", None) if envs else None
+    if cfg is None and envs:
+        cfg = getattr(getattr(getattr(envs[0], "unwrapped", None), "par", None), "config", None)
+    return {f.name for f in fields(cfg)} if cfg is not None else set()
+
+
+def algo_class(name: str):
+    """The SB3 class of learner ``name`` (a key of :data:`ALGOS`)."""
+    if name not in ALGOS:
+        raise ValueError(f"unknown algo {name!r}; valid algos: {', '.join(sorted(ALGOS))}")
+    mod_name, cls_name = ALGOS[name]
+    try:
+        mod = importlib.import_module(mod_name)
+    except ImportError as err:
+        raise ValueError(f"algo {name!r} needs {mod_name}, which is not available: {err}") from err
+    for cand in (cls_name, "DDQN", "DoubleDQN"):
+        if hasattr(mod, cand):
+            return getattr(mod, cand)
+    raise ValueError(f"algo {name!r}: {mod_name} has no class {cls_name}")
+
+
+# ---------------------------------------------------------------- envs
+class GymAsParallel:
+    """A Gymnasium env seen as a one-agent parallel env (agent ``"agent_0"``)."""
+
+    def __init__(self, env: gymnasium.Env):
+        self.env = env
+        self.possible_agents = ["agent_0"]
+        self.agents: list[str] = []
+        self.metadata = getattr(env, "metadata", {})
+        self.render_mode = getattr(env, "render_mode", None)
+
+    def observation_space(self, agent):
+        return self.env.observation_space
+
+    def action_space(self, agent):
+        return self.env.action_space
+
+    @property
+    def np_random(self):
+        return self.env.unwrapped.np_random
+
+    def reset(self, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.agents = list(self.possible_agents)
+        return {"agent_0": obs}, {"agent_0": info}
+
+    def step(self, actions):
+        obs, r, term, trunc, info = self.env.step(actions["agent_0"])
+        if term or trunc:
+            self.agents = []
+        return ({"agent_0": obs}, {"agent_0": r}, {"agent_0": term}, {"agent_0": trunc},
+                {"agent_0": info})
+
+    def render(self):
+        return self.env.render()
+
+    def close(self):
+        self.env.close()
+
+
+class _EpisodeMetricsIntoMonitor(gymnasium.Wrapper):
+    """Copies ``info["episode_metrics"]`` into Monitor's ``info["episode"]``."""
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if "episode" in info and isinstance(info.get("episode_metrics"), dict):
+            info["episode"] = {**info["episode"], **info["episode_metrics"]}
+        return obs, r, term, trunc, info
+
+
+def _pz_module(preset: registry.Preset):
+    import mjrescue.envs as menvs
+
+    name = preset.env_id[3:]
+    if name not in menvs.PARALLEL_ENVS:
+        raise ValueError(f"preset {preset.name!r}: unknown PettingZoo env {name!r}; valid: "
+                         f"{', '.join(sorted(menvs.PARALLEL_ENVS))}")
+    return menvs.PARALLEL_ENVS[name]
+
+
+def task_name(preset: registry.Preset) -> str:
+    """``formation_v0`` for ``pz:formation_v0`` and ``mjrescue/Formation-v0`` alike."""
+    if preset.env_id.startswith("pz:"):
+        return preset.env_id[3:]
+    base = preset.env_id.split("/")[-1].split("-v")[0]
+    snake = "".join("_" + c.lower() if c.isupper() else c for c in base).lstrip("_")
+    return f"{snake}_v0"
+
+
+def make_parallel(preset: registry.Preset, overrides: dict | None = None,
+                  render_mode: str | None = None):
+    """A fresh parallel env for ``preset`` (gym presets through :class:`GymAsParallel`)."""
+    kwargs = {**preset.env_kwargs, **(overrides or {})}
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    if preset.env_id.startswith("pz:"):
+        return _pz_module(preset).parallel_env(**kwargs)
+    import mjrescue.envs  # noqa: F401  (registers the ids)
+
+    return GymAsParallel(gymnasium.make(preset.env_id, **kwargs))
+
+
+def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | None = None):
+    """The training VecEnv: parameter sharing for PettingZoo presets, else DummyVecEnv."""
+    if preset.env_id.startswith("pz:"):
+        from mjrescue.envs.vec import make_vec_env
+
+        return make_vec_env(lambda: make_parallel(preset, overrides), n_copies=n_copies)
+    import mjrescue.envs  # noqa: F401
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    kwargs = {**preset.env_kwargs, **(overrides or {})}
+
+    def fn():
+        return _EpisodeMetricsIntoMonitor(Monitor(gymnasium.make(preset.env_id, **kwargs)))
+
+    return DummyVecEnv([fn for _ in range(n_copies)])
+
+
+# -------------------------------------------------------------- config
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (written to ``config.json``)."""
+
+    preset: str
+    """Preset name (``mjrescue list``)."""
+    out: str
+    """Run folder."""
+    algo: str = "ppo"
+    """Learner: a key of :data:`ALGOS`."""
+    timesteps: int = 100_000
+    """Total training budget in agent-steps."""
+    seed: int = 0
+    """Seed of the learner, the env copies and the evaluation episodes."""
+    n_copies: int = 1
+    """Env copies in the training VecEnv."""
+    checkpoint_every: int = 10_000
+    """Agent-steps between checkpoints."""
+    keep_checkpoints: int = 3
+    """Newest checkpoints kept on disk (older ones are deleted)."""
+    eval_every: int = 10_000
+    """Agent-steps between greedy evaluations (each one a row of metrics.csv)."""
+    eval_episodes: int = 5
+    """Greedy episodes per evaluation."""
+    normalize: bool = False
+    """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
+    progress: bool = True
+    """Show SB3's progress bar."""
+    torch_threads: int = 1
+    """Threads torch may use. One is fastest for these small networks: on 2 shared
+    cores, 2 threads made a small PPO run ten times slower (2.2 s vs 26 s)."""
+    env_kwargs: dict = field(default_factory=dict)
+    """Env config: the preset's, updated by ``--set``."""
+    algo_kwargs: dict = field(default_factory=dict)
+    """Learner hyper-parameters: the preset's for this algo, updated by ``--hp``
+    (``policy`` picks the SB3 policy class, default ``MlpPolicy``; for PPO
+    ``n_minibatches`` sets ``batch_size = n_steps * n_envs // n_minibatches``)."""
+    env_overrides: dict = field(default_factory=dict)
+    """The ``--set`` values alone (``--resume`` re-resolves from preset + these)."""
+    hp_overrides: dict = field(default_factory=dict)
+    """The ``--hp`` values alone."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(sorted(ALGOS))}, got {self.algo!r}")
+        for key in ("timesteps", "n_copies", "checkpoint_every", "eval_every",
+                    "eval_episodes", "keep_checkpoints", "torch_threads"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+
+def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None,
+                   timesteps: int | None = None, seed: int = 0, n_copies: int | None = None,
+                   checkpoint_every: int | None = None, eval_every: int | None = None,
+                   eval_episodes: int = 5, keep_checkpoints: int = 3,
+                   normalize: bool | None = None, progress: bool = True,
+                   env_overrides: dict | None = None,
+                   hp_overrides: dict | None = None) -> TrainConfig:
+    """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
+    preset = registry.get_preset(preset_name)
+    algo = algo or preset.algo
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; valid algos: {', '.join(sorted(ALGOS))}")
+    timesteps = int(timesteps if timesteps is not None else preset.timesteps)
+    algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
+    algo_kwargs.update(hp_overrides or {})
+    norm = algo_kwargs.pop("vec_normalize", False)
+    return TrainConfig(
+        preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
+        n_copies=int(n_copies or preset.n_copies),
+        checkpoint_every=int(checkpoint_every or max(1, timesteps // 10)),
+        keep_checkpoints=int(keep_checkpoints),
+        eval_every=int(eval_every or max(1, timesteps // 5)),
+        eval_episodes=int(eval_episodes),
+        normalize=bool(norm if normalize is None else normalize), progress=progress,
+        env_kwargs={**preset.env_kwargs, **(env_overrides or {})},
+        algo_kwargs=algo_kwargs,
+        env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
+    )
+
+
+def config_jsonable(x):
+    """``x`` with classes and functions (e.g. ``activation_fn``) as dotted names."""
+    if isinstance(x, dict):
+        return {str(k): config_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [config_jsonable(v) for v in x]
+    if isinstance(x, type) or callable(x):
+        return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
+    return x
+
+
+# ------------------------------------------------------------- helpers
+def _atomic_binary(path: Path, write) -> None:
+    """``write(fileobj)`` into a temporary file beside ``path``, fsync, rename."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _read_csv(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _num(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return v
+    return int(f) if f.is_integer() and "." not in str(v) and "e" not in str(v) else f
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    atomic_write_text(path, buf.getvalue())
+
+
+def _find_vecnormalize(venv):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    while venv is not None:
+        if isinstance(venv, VecNormalize):
+            return venv
+        venv = getattr(venv, "venv", None)
+    return None
+
+
+# ------------------------------------------------------------ callback
+def _make_callback(run: Run):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class PlatformCallback(BaseCallback):
+        """Task metrics to TensorBoard, periodic evaluation and checkpoints."""
+
+        def _on_training_start(self) -> None:
+            n = self.model.num_timesteps
+            self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
+            self.next_eval = (n // run.cfg.eval_every + 1) * run.cfg.eval_every
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                ep = info.get("episode")
+                if not ep:
+                    continue
+                run.train_episodes += 1
+                for k, v in ep.items():
+                    if k not in ("r", "l", "t") and isinstance(v, (int, float, np.number)):
+                        self.logger.record_mean(f"task/{k}", float(v))
+            return True
+
+        def _on_rollout_start(self) -> None:
+            n = self.model.num_timesteps
+            if n >= self.next_eval:
+                run.evaluate(self.model, self.logger)
+                self.next_eval = (n // run.cfg.eval_every + 1) * run.cfg.eval_every
+            if n >= self.next_ckpt:
+                run.checkpoint(self.model)
+                self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
+
+    return PlatformCallback()
+
+
+# ----------------------------------------------------------------- run
+class Run:
+    """One run folder: creates or resumes the model, trains, writes the files."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.ckpt_dir = self.out / "checkpoints"
+        self.preset = registry.get_preset(cfg.preset)
+        self.rows: list[dict] = []
+        self.train_episodes = 0
+        self.wall_before = 0.0
+        self.t_start = time.time()
+        self._eval_env = None
+
+    # ----------------------------------------------------------- pieces
+    def wall(self) -> float:
+        return self.wall_before + time.time() - self.t_start
+
+    def evaluate(self, model, logger=None) -> dict:
+        from .evaluation import SB3Policy, evaluate_policy
+
+        policy = SB3Policy(model, _find_vecnormalize(model.get_env()))
+        res = evaluate_policy(self.preset, policy, episodes=self.cfg.eval_episodes,
+                              seed=self.cfg.seed + 10_000, env_overrides=self.cfg.env_kwargs)
+        row = {"timesteps": int(model.num_timesteps), "wall_time_s": round(self.wall(), 3)}
+        row.update({k: float(v) for k, v in res.items()
+                    if isinstance(v, (int, float, np.number)) and k != "wall_time_s"})
+        self.rows = [r for r in self.rows if r["timesteps"] != row["timesteps"]] + [row]
+        _write_csv(self.out / "metrics.csv", self.rows)
+        if logger is not None:
+            for k, v in row.items():
+                if k not in ("timesteps", "wall_time_s"):
+                    logger.record(f"eval/{k}", v)
+            logger.dump(row["timesteps"])
+        self.write_metrics(model)
+        return row
+
+    def checkpoint(self, model) -> dict:
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        n = int(model.num_timesteps)
+        tag = f"{n:012d}"
+        rec: dict[str, Any] = {"timesteps": n, "wall_time_s": round(self.wall(), 3),
+                               "train_episodes": self.train_episodes,
+                               "eval_rows": len(self.rows)}
+        name = f"model_{tag}.zip"
+        _atomic_binary(self.ckpt_dir / name, model.save)
+        rec["model"] = name
+        if self.cfg.algo in OFF_POLICY and getattr(model, "replay_buffer", None) is not None:
+            name = f"replay_buffer_{tag}.pkl"
+            _atomic_binary(self.ckpt_dir / name, model.save_replay_buffer)
+            rec["replay_buffer"] = name
+        vn = _find_vecnormalize(model.get_env())
+        if vn is not None:
+            name = f"vecnormalize_{tag}.pkl"
+            _atomic_binary(self.ckpt_dir / name, lambda f: pickle.dump(vn, f))
+            rec["vecnormalize"] = name
+        write_json(self.ckpt_dir / "latest.json", rec)
+        self._prune()
+        return rec
+
+    def _prune(self) -> None:
+        tags = sorted({p.stem.rsplit("_", 1)[-1] for p in self.ckpt_dir.glob("model_*.zip")})
+        for old in tags[:-self.cfg.keep_checkpoints]:
+            for p in self.ckpt_dir.glob(f"*_{old}.*"):
+                p.unlink(missing_ok=True)
+
+    def write_metrics(self, model) -> dict:
+        n = int(model.num_timesteps)
+        wall = self.wall()
+        m: dict[str, Any] = {"timesteps": n, "wall_time_s": round(wall, 3),
+                             "fps": round(n / wall, 3) if wall > 0 else 0.0,
+                             "train_episodes": self.train_episodes,
+                             "n_evaluations": len(self.rows)}
+        buf = getattr(model, "ep_info_buffer", None)
+        if buf:
+            m["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf]))
+            m["train_ep_length_mean"] = float(np.mean([e["l"] for e in buf]))
+        if self.rows:
+            last = self.rows[-1]
+            m["eval_timesteps"] = last["timesteps"]
+            m.update({f"eval_{k}": v for k, v in last.items()
+                      if k not in ("timesteps", "wall_time_s")})
+        write_json(self.out / "metrics.json", m)
+        return m
+
+    # ----------------------------------------------------- create / load
+    def _new_model(self, venv):
+        kwargs = dict(self.cfg.algo_kwargs)
+        policy = kwargs.pop("policy", "MlpPolicy")
+        if "n_minibatches" in kwargs:
+            nmb = int(kwargs.pop("n_minibatches"))
+            kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)
+        Algo = algo_class(self.cfg.algo)
+        return Algo(policy, venv, seed=self.cfg.seed, verbose=0, device="cpu",
+                    tensorboard_log=str(self.out / "tb"), **kwargs)
+
+    def _load_model(self, venv, latest: dict):
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        if latest.get("vecnormalize"):
+            venv = VecNormalize.load(str(self.ckpt_dir / latest["vecnormalize"]), venv)
+        Algo = algo_class(self.cfg.algo)
+        model = Algo.load(str(self.ckpt_dir / latest["model"]), env=venv, device="cpu",
+                          tensorboard_log=str(self.out / "tb"))
+        if latest.get("replay_buffer"):
+            model.load_replay_buffer(str(self.ckpt_dir / latest["replay_buffer"]))
+        model.set_random_seed(self.cfg.seed + int(model.num_timesteps))
+        return model
+
+    def _check_spaces(self, venv) -> None:
+        if self.cfg.algo in DISCRETE_ONLY and not isinstance(venv.action_space,
+                                                              gymnasium.spaces.Discrete):
+            hint = (" (this env has a discrete option: add --set discrete=true)"
+                    if "discrete" in _config_fields(venv) else "")
+            raise ValueError(
+                f"algo {self.cfg.algo!r} needs a Discrete action space, but preset "
+                f"{self.cfg.preset!r} has {venv.action_space}{hint}")
+
+    # --------------------------------------------------------------- train
+    def train(self, resume: bool = False) -> dict:
+        import torch
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        torch.set_num_threads(self.cfg.torch_threads)
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        latest = None
+        if resume:
+            for p in self.ckpt_dir.glob(".*.tmp"):
+                p.unlink(missing_ok=True)  # a write cut by the kill
+            if (self.ckpt_dir / "latest.json").exists():
+                latest = read_json(self.ckpt_dir / "latest.json")
+        elif (self.out / "config.json").exists():
+            raise ValueError(f"out {self.out} already holds a run; pass --resume to continue "
+                             "it, or choose another --out")
+        venv = make_train_vec(self.preset, self.cfg.n_copies, self.cfg.env_kwargs)
+        self._check_spaces(venv)
+        if latest is not None:
+            model = self._load_model(venv, latest)
+            self.wall_before = float(latest.get("wall_time_s", 0.0))
+            self.train_episodes = int(latest.get("train_episodes", 0))
+            self.rows = [r for r in _read_csv(self.out / "metrics.csv")
+                         if int(r["timesteps"]) <= int(latest["timesteps"])]
+            _write_csv(self.out / "metrics.csv", self.rows)
+        else:
+            if self.cfg.normalize:
+                venv = VecNormalize(venv)
+            model = self._new_model(venv)
+            self.rows = []
+        if not (self.out / "config.json").exists():
+            config = {"command": "train", "argv": sys.argv[1:],
+                      "train": config_jsonable(asdict(self.cfg)),
+                      "preset": {"name": self.preset.name, "env_id": self.preset.env_id,
+                                 "description": self.preset.description},
+                      "agents_per_copy": getattr(venv, "n_agents", 1),
+                      "num_envs": venv.num_envs, **provenance()}
+            write_json(self.out / "config.json", config)
+        self.t_start = time.time()
+        remaining = self.cfg.timesteps - int(model.num_timesteps)
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=_make_callback(self),
+                        reset_num_timesteps=latest is None, tb_log_name="run",
+                        progress_bar=self.cfg.progress)
+        _atomic_binary(self.out / "model.zip", model.save)
+        vn = _find_vecnormalize(model.get_env())
+        if vn is not None:
+            _atomic_binary(self.out / "vecnormalize.pkl", lambda f: pickle.dump(vn, f))
+        if not self.rows or self.rows[-1]["timesteps"] != int(model.num_timesteps):
+            self.evaluate(model, model.logger if remaining > 0 else None)
+        metrics = self.write_metrics(model)
+        model.get_env().close()
+        return metrics
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> dict:
+    """Train (or resume) the run described by ``cfg``; returns metrics.json's dict."""
+    return Run(cfg).train(resume=resume)
+
+
+def load_run_config(out: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` saved in ``out/config.json`` (for ``--resume``)."""
+    path = Path(out) / "config.json"
+    if not path.exists():
+        raise ValueError(f"--resume: {path} does not exist; start the run without --resume")
+    data = read_json(path)
+    if data.get("command") != "train" or "train" not in data:
+        raise ValueError(f"--resume: {path} is not a training run's config")
+    t = data["train"]
+    known = {f.name for f in fields(TrainConfig)}
+    if unknown := sorted(set(t) - known):
+        raise ValueError(f"--resume: {path} has unknown fields {unknown}")
+    return resolve_config(
+        t["preset"], out, algo=t["algo"], timesteps=t["timesteps"], seed=t["seed"],
+        n_copies=t["n_copies"], checkpoint_every=t["checkpoint_every"],
+        eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
+        keep_checkpoints=t["keep_checkpoints"], normalize=t["normalize"],
+        progress=t["progress"], env_overrides=t.get("env_overrides", {}),
+        hp_overrides=t.get("hp_overrides", {}))
+
+
+def resume(out: str | Path, progress: bool | None = None, preset: str | None = None) -> dict:
+    """Continue the run in ``out`` to its budget (``preset``, if given, must match)."""
+    cfg = replace(load_run_config(out), out=str(out))
+    if preset is not None and preset != cfg.preset:
+        raise ValueError(f"--resume: {out} is a run of preset {cfg.preset!r}, not {preset!r}")
+    if progress is not None:
+        cfg = replace(cfg, progress=progress)
+    return train(cfg, resume=True)
