@@ -124,6 +124,12 @@ class BatchedVecEnv(ParallelVecEnv):
                 e.sensor = _Precomputed(e.sensor, self._pow[c], self._dist[c], self._gid[c])
             e.step = self._finisher(c)
         self._errors: list[str | None] = [None] * K
+        self._fast = None
+        if vectorized:
+            from . import formation_batch
+
+            if formation_batch.supported(first) and self._batched_rays:
+                self._fast = formation_batch.FormationBatch(self)
 
     def _finisher(self, c: int):
         def step(actions):  # physics already advanced by step_wait
@@ -144,9 +150,7 @@ class BatchedVecEnv(ParallelVecEnv):
             mujoco.mj_getState(m, env.data, self._state0[c], _SPEC)
             mujoco.mj_getState(m, env.data, self._ctrl[c, 0], _USER)
             live_copies.append(c)
-        rollout.rollout(m, self._thread_data, self._state0, self._ctrl, nstep=self.frame_skip,
-                        control_spec=_USER, initial_warmstart=self._warm, state=self._traj,
-                        persistent_pool=True)
+        self.rollout_all()
         t_expected = self._state0[:, 0] + self.frame_skip * m.opt.timestep
         lag = self._traj[:, -2] if self.frame_skip > 1 else self._state0
         for c, env in enumerate(self.envs):
@@ -170,6 +174,12 @@ class BatchedVecEnv(ParallelVecEnv):
             for e in self.envs:
                 e.sensor.fresh = True
 
+    def rollout_all(self) -> None:
+        """Advance every copy by ``frame_skip`` physics steps: ``_state0`` -> ``_traj``."""
+        rollout.rollout(self.model, self._thread_data, self._state0, self._ctrl,
+                        nstep=self.frame_skip, control_spec=_USER, initial_warmstart=self._warm,
+                        state=self._traj, persistent_pool=True)
+
     @staticmethod
     def _physics_error(env: PhysicalParallelEnv, t: float, t_expected: float) -> str | None:
         if abs(t - t_expected) > 1e-6 * max(1.0, abs(t_expected)):
@@ -181,7 +191,20 @@ class BatchedVecEnv(ParallelVecEnv):
         return None
 
     # ------------------------------------------------------------ VecEnv API
+    @property
+    def vectorized(self) -> bool:
+        """Whether observations and rewards come from the vectorized task step."""
+        return self._fast is not None
+
+    def _reset_copy(self, c: int, seed: int | None = None) -> list[dict]:
+        out = super()._reset_copy(c, seed)
+        if getattr(self, "_fast", None) is not None:
+            self._fast.load(c)
+        return out
+
     def step_wait(self):
+        if self._fast is not None:
+            return self._fast.step(self._actions)
         self._physics()
         return super().step_wait()
 

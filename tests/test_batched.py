@@ -58,21 +58,41 @@ def test_ray_kernel_on_rotated_boxes_walls_and_neighbours():
         np.testing.assert_array_equal(s_nb.geomid, s_mj.geomid)
 
 
-def _pair(n_copies, **kw):
+def _pair(n_copies, vectorized=True, **kw):
     def make():
         return formation_v0.parallel_env(**kw)
-    return ParallelVecEnv([make] * n_copies), BatchedVecEnv(make, n_copies)
+    batched = BatchedVecEnv(make, n_copies, vectorized=vectorized)
+    assert batched.vectorized == vectorized
+    return ParallelVecEnv([make] * n_copies), batched
 
 
-@pytest.mark.parametrize("kw", [
-    dict(max_steps=40, random_start_goal=True, random_obstacles=True),
+def _same_info(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k, va in a.items():
+        vb = b[k]
+        if k in ("episode", "episode_metrics"):
+            assert va.keys() == vb.keys()
+            for kk in va:
+                if kk != "t":  # wall-clock time
+                    assert abs(va[kk] - vb[kk]) < 1e-6, (k, kk)
+        elif k == "reset_info":
+            assert va == vb
+        else:
+            np.testing.assert_allclose(vb, va, atol=1e-6, err_msg=k)
+
+
+@pytest.mark.parametrize("kw,vectorized", [
+    (dict(max_steps=40, random_start_goal=True, random_obstacles=True), True),
+    (dict(max_steps=40, random_start_goal=True, random_obstacles=True), False),
     # raw forces towards the goal: the robots run into the obstacle on the diagonal
-    dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
-         formation_spacing=0.5),
-    dict(max_steps=25, discrete=True),
+    (dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
+          formation_spacing=0.5), True),
+    (dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
+          formation_spacing=0.5), False),
+    (dict(max_steps=25, discrete=True), True),
 ])
-def test_batched_trajectories_match_single_envs(kw):
-    single, batched = _pair(3, **kw)
+def test_batched_trajectories_match_single_envs(kw, vectorized):
+    single, batched = _pair(3, vectorized, **kw)
     single.seed(11)
     batched.seed(11)
     np.testing.assert_array_equal(single.reset(), batched.reset())
@@ -89,16 +109,22 @@ def test_batched_trajectories_match_single_envs(kw):
         np.testing.assert_allclose(o2, o1, atol=1e-6)
         np.testing.assert_allclose(r2, r1, atol=1e-6)
         for a, b in zip(i1, i2):
-            assert a.keys() == b.keys()
-            if "terminal_observation" in a:
-                np.testing.assert_allclose(b["terminal_observation"], a["terminal_observation"],
-                                           atol=1e-6)
-                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+            _same_info(a, b)
             collisions += bool(a.get("collision"))
         ends += int(d1.sum())
     assert ends > 0
     if kw.get("residual") is False:
         assert collisions > 0
+    for e1, e2 in zip(single.envs, batched.envs):  # the copies' MjData follow too
+        np.testing.assert_allclose(e2.data.qpos, e1.data.qpos, atol=1e-9)
+
+
+def test_batched_falls_back_to_the_copies_hooks_where_not_vectorized():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(reference="leader"), 2)
+    assert not venv.vectorized
+    venv.reset()
+    obs, *_ = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+    assert np.isfinite(obs).all()
 
 
 def test_batched_copies_are_independent_and_share_one_model():

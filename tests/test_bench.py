@@ -1,0 +1,38 @@
+"""Smoke test of ``mjrescue bench``: the run writes its files and keys (no timing asserts)."""
+
+import json
+
+from mjrescue.train import bench
+
+
+def test_bench_quick_smoke_writes_metrics_and_table(tmp_path, monkeypatch):
+    monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
+    m = bench.run(tmp_path, quick=True, sections=["formation", "render"])
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved == json.loads(json.dumps(m))
+    for key in ("raw_physics_step_us", "formation_gym_step_us", "env_overhead_ratio",
+                "render_fps_640x480", "peak_rss_mb_formation", "peak_rss_mb_render",
+                "wall_time_s"):
+        assert key in m and m[key] > 0, key
+    if m["mpe2_installed"]:
+        assert m["ratio_vs_mpe2"] > 0
+    md = (tmp_path / "bench.md").read_text()
+    assert "`env_overhead_ratio`" in md and "| goal | value | target | met |" in md
+    assert (tmp_path / "profile_formation_parallel_step.txt").read_text().strip()
+    assert json.loads((tmp_path / "config.json").read_text())["quick"] is True
+
+
+def test_bench_markdown_reports_missing_packages_and_unmeasured_goals():
+    md = bench.markdown({"env_overhead_ratio": 1.2, "wall_time_s": 5.0, "vmas_installed": 0},
+                        quick=True, sections=["formation"], loads={"formation": "1 1 1"},
+                        missing=["vmas"])
+    assert "vmas: not installed" in md
+    assert "| `env_overhead_ratio` | 1.2 | <= 1.5 | yes |" in md
+    assert "| `ratio_vs_vmas_1024` | not measured |" in md
+
+
+def test_bench_rejects_unknown_section(tmp_path):
+    import pytest
+
+    with pytest.raises(ValueError, match="valid"):
+        bench.run(tmp_path, sections=["nope"])

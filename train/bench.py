@@ -1,0 +1,541 @@
+"""``mjrescue bench [--quick] --out DIR``: speed of mjrescue against its neighbours.
+
+One run on one machine. Each *section* runs in its own fresh Python process (so
+its peak memory is its own and imports do not leak between sections) and
+returns flat numbers; the parent writes them all to ``DIR/metrics.json``, a
+Markdown table with the goals to ``DIR/bench.md``, profiles to
+``DIR/profile_*.txt`` and the machine to ``DIR/config.json``. Nothing here is
+ever asserted in a test (``tests/test_bench.py`` only checks that a tiny run
+produces the keys).
+
+Sections and their keys (times are medians of repeated blocks):
+
+``formation``  (mpe2 runs in the same process)
+    ``raw_physics_step_us``: one env step of raw MuJoCo for the formation scene,
+    ``mj_step`` x ``frame_skip`` plus the range sensing of all robots;
+    ``formation_gym_step_us``: ``gym.make("mjrescue/Formation-v0").step``;
+    ``env_overhead_ratio`` = the two divided (goal <= 1.5);
+    ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
+    three robots acting; ``mpe2_step_us``: ``mpe2.simple_spread_v3`` (N = 3,
+    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5).
+``vmas``
+    env-steps/s of VMAS ``navigation`` (3 agents, CPU, torch threads = cores) and
+    of our :class:`~mjrescue.envs.batched.BatchedVecEnv` at 1, 64 and 1024 copies;
+    ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1).
+``ppo``
+    SB3 PPO training throughput on Formation (agent-steps/s, rollouts and updates
+    included) with ``ppo_n_copies`` copies through ``ParallelVecEnv`` and through
+    ``BatchedVecEnv``.
+``tabular``
+    compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001) and
+    ``table2_full_s``: the wall time of Table 2's 4 cells x 50 trials x 5000
+    episodes on all cores (goal <= 10 s). ``--quick`` runs 2 trials per cell and
+    scales to 50 (``table2_full_estimated`` = 1).
+``city``
+    ``city_300_cycles_s``: 300 cycles of the rescue simulation (fire model,
+    brigades on their default behaviour, civilians) on the default 740-building
+    city (goal <= 0.3 s); the same for 185 and 2960 buildings
+    (``city_<n>_300_cycles_s``), the fire model alone (``city_<n>_fire_300_s``)
+    and the one-off map build with its radiation weights (``city_<n>_build_s``).
+``render``
+    ``render_fps_640x480``: ``render_frame()`` of the formation scene with EGL
+    (the env's default overlays: rays, sensor rings, formation links), and
+    ``render_fps_640x480_no_overlays``.
+
+Every section adds ``peak_rss_mb_<section>`` (``ru_maxrss`` of its process: the
+interpreter and its imports included) and ``wall_s_<section>``. A comparison
+package that is not installed (``pip install mjrescue[bench]``) leaves its keys
+out, sets ``<package>_installed`` = 0 and says so in ``bench.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .runio import machine_description, provenance, write_json
+
+GOALS = {  # key: (comparison, bound)
+    "ratio_vs_mpe2": (">=", 5.0),
+    "env_overhead_ratio": ("<=", 1.5),
+    "ratio_vs_vmas_1024": (">=", 1.0),
+    "table2_full_s": ("<=", 10.0),
+    "city_300_cycles_s": ("<=", 0.3),
+}
+QUICK_GOAL_S = 600.0
+
+
+def _median_us(fn: Callable[[], None], steps: int, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        times.append((time.perf_counter() - t0) / steps)
+    return 1e6 * float(np.median(times))
+
+
+def _profile(fn: Callable[[], None], calls: int, top: int = 18) -> str:
+    """cProfile of ``calls`` calls of ``fn``: the top functions by own time."""
+    import cProfile
+    import io
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(calls):
+        fn()
+    prof.disable()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
+    text = buf.getvalue()
+    cwd = str(Path.cwd()) + os.sep
+    return text.replace(cwd, "").replace(sys.prefix + os.sep, "<venv>/")
+
+
+def _smoke() -> bool:
+    """``MJRESCUE_BENCH_SMOKE=1``: tiny step counts, for the test that the keys come out."""
+    return os.environ.get("MJRESCUE_BENCH_SMOKE") == "1"
+
+
+def _installed(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
+# ------------------------------------------------------------------ sections
+def bench_formation(quick: bool, seed: int = 0) -> dict:
+    import gymnasium as gym
+    import mujoco
+
+    import mjrescue.envs  # noqa: F401  (registers the ids)
+    from mjrescue.envs import formation_v0
+
+    steps, repeats = (300, 3) if quick else (1000, 5)
+    if _smoke():
+        steps, repeats = 10, 1
+    env = formation_v0.parallel_env()
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1, 1, size=(4096, env.n, 2)).astype(np.float32)
+    model, data, fs = env.model, env.data, env.frame_skip
+    active = np.ones(env.n, dtype=bool)
+    k = [0]
+
+    def raw():
+        data.ctrl[env.index.agent_ctrl] = actions[k[0] % 4096]
+        for _ in range(fs):
+            mujoco.mj_step(model, data)
+        env.sensor.sense(data, active)
+        k[0] += 1
+
+    out: dict = {}
+    out["raw_physics_step_us"] = _median_us(raw, steps, repeats)
+    out["raw_mj_step_us"] = _median_us(lambda: mujoco.mj_step(model, data), steps * 10, repeats)
+    sense_us = _median_us(lambda: env.sensor.sense(data, active), steps, repeats)
+    out["ray_sensing_us"] = sense_us
+
+    env.reset(seed=seed)
+
+    def par_step():
+        if not env.agents:
+            env.reset()
+        a = actions[k[0] % 4096]
+        env.step({ag: a[env.agent_id[ag]] for ag in env.agents})
+        k[0] += 1
+
+    out["formation_parallel_step_us"] = _median_us(par_step, steps, repeats)
+    prof_par = _profile(par_step, steps)
+
+    genv = gym.make("mjrescue/Formation-v0")
+    genv.reset(seed=seed)
+
+    def gym_step():
+        _, _, term, trunc, _ = genv.step(actions[k[0] % 4096, 0])
+        k[0] += 1
+        if term or trunc:
+            genv.reset()
+
+    out["formation_gym_step_us"] = _median_us(gym_step, steps, repeats)
+    out["env_overhead_ratio"] = out["formation_gym_step_us"] / out["raw_physics_step_us"]
+    out["formation_n_agents"] = env.n
+    out["frame_skip"] = fs
+    profiles = {"formation_parallel_step": prof_par}
+
+    out["mpe2_installed"] = int(_installed("mpe2"))
+    if out["mpe2_installed"]:
+        from mpe2 import simple_spread_v3
+
+        menv = simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25)
+        menv.reset(seed=seed)
+        m_act = {a: rng.uniform(0, 1, size=menv.action_space(a).shape).astype(np.float32)
+                 for a in menv.possible_agents}
+
+        def mpe_step():
+            if not menv.agents:
+                menv.reset()
+            menv.step({a: m_act[a] for a in menv.agents})
+
+        out["mpe2_step_us"] = _median_us(mpe_step, steps, repeats)
+        out["ratio_vs_mpe2"] = out["mpe2_step_us"] / out["formation_parallel_step_us"]
+        profiles["mpe2_step"] = _profile(mpe_step, steps, top=10)
+    return {"metrics": out, "profiles": profiles}
+
+
+def bench_vmas(quick: bool, seed: int = 0) -> dict:
+    from mjrescue.envs import formation_v0
+    from mjrescue.envs.batched import BatchedVecEnv
+
+    counts = (1, 64, 1024)
+    out: dict = {}
+    profiles = {}
+    n_threads = os.cpu_count() or 1
+    for n in counts:
+        t0 = time.perf_counter()
+        venv = BatchedVecEnv(formation_v0.parallel_env, n)
+        out[f"batched_{n}_build_s"] = time.perf_counter() - t0
+        venv.seed(seed)
+        venv.reset()
+        act = np.zeros((venv.num_envs, 2), np.float32)
+        steps = max(3, (60 if quick else 200) // max(1, n // 16)) if n > 1 else \
+            (200 if quick else 1000)
+        venv.step(act)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(act)
+        dt = time.perf_counter() - t0
+        out[f"ours_batched_{n}_env_steps_per_s"] = n * steps / dt
+        if n == 64:
+            profiles["batched_64_step"] = _profile(lambda: venv.step(act), 3)
+        venv.close()
+        del venv
+    out["vmas_installed"] = int(_installed("vmas"))
+    if out["vmas_installed"]:
+        import torch
+        import vmas
+
+        torch.set_num_threads(n_threads)
+        for n in counts:
+            env = vmas.make_env("navigation", num_envs=n, device="cpu",
+                                continuous_actions=True, n_agents=3, seed=seed)
+            env.reset()
+            acts = [torch.zeros(n, 2) for _ in range(3)]
+            for _ in range(3):
+                env.step(acts)
+            steps = (100 if quick else 400) if n < 1024 else (20 if quick else 60)
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(acts)
+            dt = time.perf_counter() - t0
+            out[f"vmas_{n}_env_steps_per_s"] = n * steps / dt
+            out[f"ratio_vs_vmas_{n}"] = out[f"ours_batched_{n}_env_steps_per_s"] / \
+                out[f"vmas_{n}_env_steps_per_s"]
+        out["vmas_torch_threads"] = n_threads
+    return {"metrics": out, "profiles": profiles}
+
+
+def bench_ppo(quick: bool, seed: int = 0) -> dict:
+    import torch
+    from stable_baselines3 import PPO
+
+    from mjrescue.envs import formation_v0
+    from mjrescue.envs.batched import BatchedVecEnv
+    from mjrescue.envs.vec import make_vec_env
+
+    torch.set_num_threads(1)
+    n_copies = 4 if quick else 8
+    n_steps = 128 if quick else 256
+    rollouts = 2 if quick else 4
+    out: dict = {"ppo_n_copies": n_copies, "ppo_torch_threads": 1}
+    for name, make in (("parallel", lambda: make_vec_env(formation_v0.parallel_env, n_copies)),
+                       ("batched", lambda: BatchedVecEnv(formation_v0.parallel_env, n_copies))):
+        venv = make()
+        model = PPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, n_epochs=2,
+                    seed=seed, device="cpu")
+        total = n_steps * venv.num_envs * rollouts
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=total)
+        dt = time.perf_counter() - t0
+        out[f"ppo_{name}_agent_steps_per_s"] = model.num_timesteps / dt
+        venv.close()
+    out["ppo_agent_steps_per_s"] = max(out["ppo_parallel_agent_steps_per_s"],
+                                       out["ppo_batched_agent_steps_per_s"])
+    return {"metrics": out, "profiles": {}}
+
+
+_TABLE2_CELLS = (("simple", "collab"), ("simple", "independent"),
+                 ("complex", "collab"), ("complex", "independent"))
+
+
+def _table2_settings():
+    """The evacuation report's Table 2 conditions and learner settings."""
+    try:
+        from mjrescue.train.reports import evacuation as ev
+    except ImportError:  # older layout
+        from mjrescue.train import evacuation as ev
+    return ev.CONDITION_SHARING, ev.TABLE2_Q
+
+
+def _table2_trials(job: tuple[str, str, int, int, int]) -> float:
+    """Worker: ``trials`` Q-learning trials of one Table 2 cell; returns kernel seconds."""
+    from mjrescue.agents.tabular import train
+    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+    CONDITION_SHARING, TABLE2_Q = _table2_settings()
+    layout, cond, first, trials, episodes = job
+    task = make_task(EvacuationGridConfig(layout=layout))
+    spent = 0.0
+    for k in range(first, first + trials):
+        res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q,
+                    seed=1000 * 0 + k)
+        spent += res.wall_s
+    return spent
+
+
+def _warm(_=None) -> int:
+    from mjrescue.agents.tabular import train
+    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+
+    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0)
+    return os.getpid()
+
+
+def bench_tabular(quick: bool, seed: int = 0) -> dict:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    from mjrescue.agents.tabular import train
+    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+    CONDITION_SHARING, TABLE2_Q = _table2_settings()
+    episodes, full_trials = 5000, 50
+    trials = 2 if quick else full_trials
+    out: dict = {}
+    _warm()
+    total_eps = 0
+    total_s = 0.0
+    for layout, cond in _TABLE2_CELLS:
+        task = make_task(EvacuationGridConfig(layout=layout))
+        res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q, seed=seed)
+        out[f"tabular_{layout}_{cond}_episodes_per_s"] = episodes / res.wall_s
+        out[f"tabular_{layout}_{cond}_ms_per_episode"] = 1e3 * res.wall_s / episodes
+        total_eps += episodes
+        total_s += res.wall_s
+    out["tabular_episodes_per_s"] = total_eps / total_s
+    workers = os.cpu_count() or 1
+    jobs = []
+    for layout, cond in _TABLE2_CELLS:  # split each cell's trials over the workers
+        per = -(-trials // workers)
+        for first in range(0, trials, per):
+            jobs.append((layout, cond, first, min(per, trials - first), episodes))
+    ctx = mp.get_context("fork")
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        list(pool.map(_warm, range(workers)))  # load the compiled kernels once per worker
+        t0 = time.perf_counter()
+        list(pool.map(_table2_trials, jobs))
+        wall = time.perf_counter() - t0
+    out["table2_workers"] = workers
+    out["table2_trials_run"] = trials
+    out["table2_run_s"] = wall
+    out["table2_full_s"] = wall * full_trials / trials
+    out["table2_full_estimated"] = int(trials != full_trials)
+    return {"metrics": out, "profiles": {}}
+
+
+def bench_city(quick: bool, seed: int = 0) -> dict:
+    from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+
+    out: dict = {}
+    for n in (185, 740, 2960):
+        t0 = time.perf_counter()
+        sim = RescueSim(RescueConfig(n_buildings=n))
+        out[f"city_{n}_build_s"] = time.perf_counter() - t0
+        sim.reset(np.random.default_rng(seed))
+        sim.run(2)  # compile / warm
+        reps = 1 if (quick or n > 740) else 3
+        runs, fire_runs, burning = [], [], []
+        for r in range(reps):
+            sim.reset(np.random.default_rng(seed + 1 + r))
+            t0 = time.perf_counter()
+            sim.run(300)
+            runs.append(time.perf_counter() - t0)
+            burning.append(len(sim.burning_idx))
+            sim.reset(np.random.default_rng(seed + 1 + r))
+            rng = np.random.default_rng(seed)
+            t0 = time.perf_counter()
+            for _ in range(300):
+                sim.fire.step(rng)
+            fire_runs.append(time.perf_counter() - t0)
+        out[f"city_{n}_300_cycles_s"] = float(np.median(runs))
+        out[f"city_{n}_fire_300_s"] = float(np.median(fire_runs))
+        out[f"city_{n}_burning_at_300"] = float(np.median(burning))
+        if n == 740:
+            sim.reset(np.random.default_rng(seed + 1))
+            prof = _profile(lambda: sim.step_cycle(), 300, top=15)
+    out["city_300_cycles_s"] = out["city_740_300_cycles_s"]
+    out["city_scaling_2960_over_740"] = out["city_2960_300_cycles_s"] / out["city_740_300_cycles_s"]
+    out["city_scaling_740_over_185"] = out["city_740_300_cycles_s"] / out["city_185_300_cycles_s"]
+    return {"metrics": out, "profiles": {"city_cycle": prof}}
+
+
+def bench_render(quick: bool, seed: int = 0) -> dict:
+    from mjrescue.envs import formation_v0
+
+    n = 3 if _smoke() else (20 if quick else 100)
+    out: dict = {}
+    for key, overlays in (("render_fps_640x480", True), ("render_fps_640x480_no_overlays", False)):
+        env = formation_v0.parallel_env(render_mode="rgb_array", render_overlays=overlays)
+        env.reset(seed=seed)
+        frame = env.render_frame()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            frame = env.render_frame()
+        out[key] = n / (time.perf_counter() - t0)
+        env.close()
+    out.update({"render_width": int(frame.shape[1]), "render_height": int(frame.shape[0]),
+                "render_backend_egl": int(os.environ.get("MUJOCO_GL") == "egl")})
+    return {"metrics": out, "profiles": {}}
+
+
+#: name -> function(quick) -> {"metrics": flat dict, "profiles": name -> text}
+SUITE: dict[str, Callable[..., dict]] = {
+    "formation": bench_formation,
+    "vmas": bench_vmas,
+    "ppo": bench_ppo,
+    "tabular": bench_tabular,
+    "city": bench_city,
+    "render": bench_render,
+}
+
+
+# ------------------------------------------------------------------ driver
+def _child(name: str, quick: bool, seed: int, out_file: str) -> None:
+    t0 = time.perf_counter()
+    res = SUITE[name](quick, seed)
+    res["metrics"][f"wall_s_{name}"] = time.perf_counter() - t0
+    res["metrics"][f"peak_rss_mb_{name}"] = \
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    Path(out_file).write_text(json.dumps(res))
+
+
+def run_section(name: str, quick: bool, seed: int = 0, timeout: float | None = None) -> dict:
+    """Run one section in a fresh interpreter; returns its metrics and profiles."""
+    if name not in SUITE:
+        raise ValueError(f"unknown bench section {name!r}; valid: {', '.join(SUITE)}")
+    env = dict(os.environ)
+    env.setdefault("MUJOCO_GL", "egl")
+    with tempfile.TemporaryDirectory() as tmp:
+        out_file = os.path.join(tmp, "res.json")
+        code = ("import sys; from mjrescue.train.bench import _child; "
+                f"_child({name!r}, {bool(quick)!r}, {int(seed)}, {out_file!r})")
+        proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                              text=True, timeout=timeout)
+        if proc.returncode != 0 or not os.path.exists(out_file):
+            tail = (proc.stderr or proc.stdout)[-2000:]
+            raise RuntimeError(f"bench section {name!r} failed (exit {proc.returncode}):\n{tail}")
+        return json.loads(Path(out_file).read_text())
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:  # pragma: no cover
+        return "n/a"
+
+
+def _fmt(v: float) -> str:
+    if isinstance(v, int) or float(v).is_integer() and abs(v) < 1e6:
+        return str(int(v))
+    return f"{v:.4g}"
+
+
+def markdown(metrics: dict, quick: bool, sections: list[str], loads: dict[str, str],
+             missing: list[str]) -> str:
+    lines = ["| goal | value | target | met |", "|---|---|---|---|"]
+    for key, (op, bound) in GOALS.items():
+        if key in metrics:
+            v = metrics[key]
+            ok = v >= bound if op == ">=" else v <= bound
+            lines.append(f"| `{key}` | {_fmt(v)} | {op} {bound:g} | {'yes' if ok else 'NO'} |")
+        else:
+            lines.append(f"| `{key}` | not measured | {op} {bound:g} | - |")
+    if quick:
+        ok = metrics["wall_time_s"] <= QUICK_GOAL_S
+        lines.append(f"| `wall_time_s` (--quick) | {_fmt(metrics['wall_time_s'])} | <= 600 "
+                     f"| {'yes' if ok else 'NO'} |")
+    lines += ["", "| metric | value |", "|---|---|"]
+    lines += [f"| `{k}` | {_fmt(v)} |" for k, v in sorted(metrics.items())]
+    lines += ["", "Load average (1, 5, 15 min) before each section: "
+              + "; ".join(f"{s}: {loads[s]}" for s in sections if s in loads)]
+    for pkg in missing:
+        lines.append(f"\n**{pkg}: not installed** (`pip install mjrescue[bench]`); "
+                     "its comparison was skipped.")
+    return "\n".join(lines) + "\n"
+
+
+def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
+        seed: int = 0) -> dict:
+    """Run the suite (or ``sections`` of it); write metrics.json, bench.md, profiles."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(sections or SUITE)
+    for n in names:
+        if n not in SUITE:
+            raise ValueError(f"unknown bench section {n!r}; valid: {', '.join(SUITE)}")
+    t0 = time.time()
+    metrics: dict = {}
+    loads: dict[str, str] = {}
+    failed: dict[str, str] = {}
+    for name in names:
+        loads[name] = _load()
+        print(f"bench: {name} ...", flush=True)
+        try:
+            res = run_section(name, quick, seed)
+        except (RuntimeError, subprocess.TimeoutExpired) as err:  # keep the other sections
+            print(f"bench: section {name} failed: {err}", file=sys.stderr, flush=True)
+            failed[name] = str(err).strip().splitlines()[-1][:300]
+            metrics[f"{name}_failed"] = 1
+            continue
+        metrics.update(res["metrics"])
+        for pname, text in res["profiles"].items():
+            (out / f"profile_{pname}.txt").write_text(text)
+    metrics["wall_time_s"] = round(time.time() - t0, 3)
+    metrics["quick"] = int(bool(quick))
+    metrics["cpu_count"] = os.cpu_count() or 1
+    missing = [p for p in ("mpe2", "vmas") if metrics.get(f"{p}_installed") == 0]
+    write_json(out / "metrics.json", metrics)
+    write_json(out / "config.json", {"command": f"mjrescue bench{' --quick' if quick else ''} "
+                                                f"--out {out}",
+                                     "quick": quick, "sections": names, "seed": seed,
+                                     "load_average": loads, "machine": machine_description(),
+                                     "platform": platform.platform(), **provenance()})
+    md = markdown(metrics, quick, names, loads, missing)
+    md += "".join(f"\n**section {n} failed**: `{e}`\n" for n, e in failed.items())
+    (out / "bench.md").write_text(md)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m mjrescue.train.bench")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", default="runs/bench")
+    p.add_argument("--sections", nargs="*", default=None, help=f"subset of {list(SUITE)}")
+    args = p.parse_args(argv)
+    m = run(args.out, quick=args.quick, sections=args.sections)
+    print(f"bench: wrote {args.out}/metrics.json, bench.md ({m['wall_time_s']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
