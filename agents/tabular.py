@@ -193,6 +193,8 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     states = np.zeros(n, dtype=np.int64)
     rew = np.zeros(n)
     event = np.zeros(n, dtype=np.int64)
+    old = np.zeros((K, 2), dtype=np.int64)
+    was_active = np.zeros(n, dtype=np.bool_)
     on_death_end = iparams[0] == 0
     for ep in range(n_episodes):
         eps = eps0 * eps_decay ** (ep0 + ep)
@@ -220,9 +222,10 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                 break
             for k in range(K):
                 dirs[k] = np.random.randint(8)
-            was_active = active.copy()
+            for i in range(n):
+                was_active[i] = active[i]
             step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparams,
-                       iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event)
+                       iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event, old)
             for i in range(n):
                 if not was_active[i]:
                     continue
@@ -279,6 +282,7 @@ def _greedy_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv
     actions = np.zeros(1, dtype=np.int64)
     rew = np.zeros(1)
     event = np.zeros(1, dtype=np.int64)
+    old = np.zeros((K, 2), dtype=np.int64)
     tbl = 0 if sharing == 1 else agent
     path_out[0, 0] = pos[0, 0]
     path_out[0, 1] = pos[0, 1]
@@ -290,7 +294,7 @@ def _greedy_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv
         for k in range(K):
             dirs[k] = np.random.randint(8)
         step_world(blocked, danger, exits, one_start, mv_geom, mv_path, mv_plen, rparams,
-                   iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event)
+                   iparams, pos, active, mv_pos, mv_phase, actions, dirs, rew, event, old)
         total += rew[0]
         path_out[t + 1, 0] = pos[0, 0]
         path_out[t + 1, 1] = pos[0, 1]

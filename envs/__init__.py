@@ -19,12 +19,13 @@ import gymnasium
 
 import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 
-from . import evacuation_grid_v0, formation_v0, rescue_city_v0
+from . import evacuation_grid_v0, evacuation_v0, formation_v0, rescue_city_v0
 
 #: PettingZoo modules (name -> module with ``parallel_env(**config)``).
 PARALLEL_ENVS: dict[str, object] = {
     "formation_v0": formation_v0,
     "evacuation_grid_v0": evacuation_grid_v0,
+    "evacuation_v0": evacuation_v0,
     "rescue_city_v0": rescue_city_v0,
 }
 
@@ -32,6 +33,7 @@ PARALLEL_ENVS: dict[str, object] = {
 GYM_IDS: dict[str, str] = {
     "mjrescue/Formation-v0": "mjrescue.envs.registration:make_formation",
     "mjrescue/EvacuationGrid-v0": "mjrescue.envs.evacuation_grid:EvacuationGridEnv",
+    "mjrescue/Evacuation-v0": "mjrescue.envs.evacuation:make_single",
     "mjrescue/RescueCity-v0": "mjrescue.envs.rescue_city:RescueCityEnv",
 }
 
@@ -46,4 +48,5 @@ for _id, _entry in GYM_IDS.items():
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, disable_env_checker=False)
 
-__all__ = ["PARALLEL_ENVS", "GYM_IDS", "evacuation_grid_v0", "formation_v0", "rescue_city_v0"]
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
+           "rescue_city_v0"]

@@ -265,14 +265,15 @@ def _hit(danger, x, y, mv_pos, mv_geom):
 
 @numba.njit(cache=True)
 def step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparams, iparams,
-               pos, active, mv_pos, mv_phase, actions, dirs, rew, event):
+               pos, active, mv_pos, mv_phase, actions, dirs, rew, event, old):
     """Advance the world by one step, in place.
 
     Active agents move (``actions``), then moving threats move (``dirs``: the random
     direction of each ``random`` threat, drawn by the caller), then each moved agent
     is checked for death (danger area before or after the threats moved) and exit.
     ``rew`` and ``event`` (0 none, 1 death, 2 exit) are written per agent; a dead
-    agent under study-2 rules is put back on its start.
+    agent under study-2 rules is put back on its start. ``old`` is a scratch array
+    shaped like ``mv_pos`` (no allocation inside the hot loop).
     """
     n = pos.shape[0]
     for i in range(n):
@@ -282,7 +283,9 @@ def step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparam
             x2, y2 = try_move(blocked, pos[i, 0], pos[i, 1], actions[i])
             pos[i, 0] = x2
             pos[i, 1] = y2
-    old = mv_pos.copy()
+    for k in range(mv_pos.shape[0]):
+        old[k, 0] = mv_pos[k, 0]
+        old[k, 1] = mv_pos[k, 1]
     for k in range(mv_pos.shape[0]):
         if mv_geom[k, 3] == 1:
             mv_phase[k] = (mv_phase[k] + 1) % mv_plen[k]
@@ -390,6 +393,7 @@ class _GridSim:
         K = len(t.mv_geom)
         self.mv_pos = np.zeros((K, 2), dtype=np.int64)
         self.mv_phase = np.zeros(K, dtype=np.int64)
+        self._old = np.zeros((K, 2), dtype=np.int64)
         self.rew = np.zeros(n_agents)
         self.event = np.zeros(n_agents, dtype=np.int64)
         self.t = 0
@@ -421,7 +425,7 @@ class _GridSim:
         moved = self.active.copy()
         step_world(t.blocked, t.danger, t.exits, t.starts, t.mv_geom, t.mv_path, t.mv_plen,
                    t.rparams, t.iparams, self.pos, self.active, self.mv_pos, self.mv_phase,
-                   actions.astype(np.int64), dirs, self.rew, self.event)
+                   actions.astype(np.int64), dirs, self.rew, self.event, self._old)
         self.t += 1
         self.time_s += moved
         self.returns += self.rew

@@ -120,43 +120,82 @@ def _trial_seed(seed: int, k: int) -> int:
     return 1000 * seed + k
 
 
+def condition_trial(params: dict, seed: int) -> dict:
+    """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
+    task = make_task(EvacuationGridConfig(layout=params["layout"], **params["task_kwargs"]))
+    episodes = params["episodes"]
+    res = train(task, episodes, sharing=CONDITION_SHARING[params["condition"]],
+                config=QConfig(**params["q"]), seed=seed)
+    ro = greedy_rollout(task, res.learner, agent=0, seed=seed)
+    bfs = shortest_length(task.grid)
+    row = dict(
+        trial=params["trial"], seed=seed,
+        time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
+        reward=float(res.reward.mean()),
+        final_reward=float(res.reward[-max(episodes // 10, 1):].mean()),
+        final_exit=float(res.exited[-max(episodes // 10, 1):].mean()),
+        first_out=float(res.time_s.min(axis=1).mean()),
+        greedy_exited=bool(ro.exited), greedy_steps=int(ro.steps),
+        greedy_optimal=bool(ro.exited and ro.steps == bfs),
+    )
+    return dict(row=row, kernel_s=float(res.wall_s), path=np.asarray(ro.path).tolist(),
+                curve_time=res.time_s.mean(axis=1).tolist(),
+                curve_reward=res.reward.mean(axis=1).tolist(),
+                curve_deaths=res.deaths.mean(axis=1).tolist(),
+                visits=np.asarray(res.visits).tolist())
+
+
+def run_conditions(specs: dict, trials: int, episodes: int, seed: int, backend: str = "local",
+                   address: str | None = None, cache_dir: Path | None = None,
+                   workers: int | None = None) -> dict:
+    """All trials of several conditions as one sweep on ``backend`` (local pool or Ray).
+
+    ``specs``: name -> ``(layout, condition, qcfg, task_kwargs)``; returns name ->
+    the per-condition dict of :func:`run_condition`. Trial ``k`` of every condition
+    keeps seed ``1000 * seed + k`` (common random numbers), whatever the backend.
+    """
+    from ..sweep import Trial, run_trials
+
+    trial_list, owner = [], []
+    for name, (layout, condition, qcfg, task_kwargs) in specs.items():
+        for k in range(trials):
+            params = dict(layout=layout, condition=condition, episodes=episodes, trial=k,
+                          q=asdict(qcfg), task_kwargs=dict(task_kwargs))
+            key = (f"{layout}/{condition}/alpha={qcfg.alpha}/gamma={qcfg.gamma}/"
+                   f"{sorted(task_kwargs.items())}/trial={k}")
+            trial_list.append(Trial(key, params, _trial_seed(seed, k)))
+            owner.append(name)
+    results = run_trials(condition_trial, trial_list, backend=backend, address=address,
+                         workers=workers, cache_dir=cache_dir, desc="trials")
+    out = {}
+    for name, (layout, condition, qcfg, task_kwargs) in specs.items():
+        task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
+        mine = [r for r, o in zip(results, owner) if o == name]
+        curve_time = np.zeros(episodes)
+        curve_reward = np.zeros(episodes)
+        curve_deaths = np.zeros(episodes)
+        visits = np.zeros(task.blocked.shape, dtype=np.int64)
+        for r in mine:
+            curve_time += np.asarray(r["curve_time"])
+            curve_reward += np.asarray(r["curve_reward"])
+            curve_deaths += np.asarray(r["curve_deaths"])
+            visits += np.asarray(r["visits"], dtype=np.int64)
+        out[name] = dict(
+            layout=layout, condition=condition, sharing=CONDITION_SHARING[condition], task=task,
+            bfs=shortest_length(task.grid), rows=[r["row"] for r in mine],
+            curve_time=curve_time / trials, curve_reward=curve_reward / trials,
+            curve_deaths=curve_deaths / trials, visits=visits,
+            kernel_s=sum(r["kernel_s"] for r in mine),
+            greedy_paths=[np.asarray(r["path"], dtype=np.int64) for r in mine],
+            trials=trials, episodes=episodes)
+    return out
+
+
 def run_condition(layout: str, condition: str, trials: int, episodes: int, seed: int,
                   qcfg: QConfig, **task_kwargs) -> dict:
-    """``trials`` independent runs of one layout x condition; per-trial summaries."""
-    task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
-    sharing = CONDITION_SHARING[condition]
-    bfs = shortest_length(task.grid)
-    rows = []
-    curve_time = np.zeros(episodes)
-    curve_reward = np.zeros(episodes)
-    curve_deaths = np.zeros(episodes)
-    visits = np.zeros(task.blocked.shape, dtype=np.int64)
-    kernel_s = 0.0
-    greedy_paths = []
-    for k in range(trials):
-        s = _trial_seed(seed, k)
-        res = train(task, episodes, sharing=sharing, config=qcfg, seed=s)
-        kernel_s += res.wall_s
-        ro = greedy_rollout(task, res.learner, agent=0, seed=s)
-        greedy_paths.append(ro.path)
-        rows.append(dict(
-            trial=k, seed=s,
-            time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
-            reward=float(res.reward.mean()),
-            final_reward=float(res.reward[-max(episodes // 10, 1):].mean()),
-            final_exit=float(res.exited[-max(episodes // 10, 1):].mean()),
-            first_out=float(res.time_s.min(axis=1).mean()),
-            greedy_exited=ro.exited, greedy_steps=ro.steps,
-            greedy_optimal=bool(ro.exited and ro.steps == bfs),
-        ))
-        curve_time += res.time_s.mean(axis=1)
-        curve_reward += res.reward.mean(axis=1)
-        curve_deaths += res.deaths.mean(axis=1)
-        visits += res.visits
-    return dict(layout=layout, condition=condition, sharing=sharing, task=task, bfs=bfs,
-                rows=rows, curve_time=curve_time / trials, curve_reward=curve_reward / trials,
-                curve_deaths=curve_deaths / trials, visits=visits, kernel_s=kernel_s,
-                greedy_paths=greedy_paths, trials=trials, episodes=episodes)
+    """``trials`` independent runs of one layout x condition, in this process."""
+    return run_conditions({0: (layout, condition, qcfg, task_kwargs)}, trials, episodes, seed,
+                          workers=0)[0]
 
 
 def _summary(cond: dict) -> dict:
@@ -223,6 +262,15 @@ def _plt():
     return plt
 
 
+def _load() -> str:
+    import os
+
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
 def _header(title: str, command: str, budget: str, seeds: str, wall: float, q: QConfig,
             task_note: str) -> str:
     return f"""# {title}
@@ -231,7 +279,8 @@ def _header(title: str, command: str, budget: str, seeds: str, wall: float, q: Q
 - budget: {budget}
 - seeds: {seeds}
 - wall time: {wall:.1f} s (whole report, including figures)
-- machine: {machine_description()}
+- machine: {machine_description()}; load average at the end {_load()} (the 2 cores are
+  shared with other jobs, so wall times are upper bounds)
 - learner: Q-learning, {', '.join(f'{k}={v}' for k, v in asdict(q).items())};
   epsilon = eps0 * eps_decay^episode = 0.5 * 0.9999^episode
 - task: {task_note}
@@ -254,7 +303,7 @@ def _layout_picture(task, paths, path_rgb=(255, 220, 120)) -> np.ndarray:
                  "seed 001 study 1: simple/complex room x collab/independent, Table 2 + "
                  "Table 3 (two-way ANOVA Type III, Levene)")
 def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-               **_ignored) -> dict:
+               address: str | None = None, **_ignored) -> dict:
     import pandas as pd
 
     t0 = time.perf_counter()
@@ -264,14 +313,21 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     envs = ("simple", "complex")
     main_conds = ("collab", "independent")
     variant_conds = ("summary", "summary_target")
-    runs: dict[tuple[str, str], dict] = {}
-    for env in envs:
-        for cond in main_conds + variant_conds:
-            runs[(env, cond)] = run_condition(env, cond, trials, episodes, seed, TABLE2_Q)
     # sensitivity: a faster learner (alpha 0.1, gamma 0.99), main conditions only
     sens_q = STUDY2_Q
-    sens = {(env, cond): run_condition(env, cond, trials, episodes, seed, sens_q)
-            for env in envs for cond in main_conds}
+    # every trial of the report is one sweep (local process pool or Ray, --backend);
+    # finished trials wait in DIR/.trials until the report is written, so a rerun
+    # after an interruption does not redo them
+    specs = {("main", env, cond): (env, cond, TABLE2_Q, {})
+             for env in envs for cond in main_conds + variant_conds}
+    specs.update({("sens", env, cond): (env, cond, sens_q, {})
+                  for env in envs for cond in main_conds})
+    cache = out_dir / ".trials"
+    done = run_conditions(specs, trials, episodes, seed, backend=backend, address=address,
+                          cache_dir=cache)
+    runs = {(env, cond): done[("main", env, cond)]
+            for env in envs for cond in main_conds + variant_conds}
+    sens = {(env, cond): done[("sens", env, cond)] for env in envs for cond in main_conds}
 
     rows = []
     for env in envs:
@@ -322,6 +378,9 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 metrics[f"anova_{dv}_{src.replace(':', '_x_')}_p"] = float(r.p)
         metrics[f"levene_{dv}_p"] = levene[dv][1]
     metrics["kernel_s_total"] = round(sum(r["kernel_s"] for r in runs.values()), 3)
+    import shutil
+
+    shutil.rmtree(cache, ignore_errors=True)
     return metrics
 
 

@@ -1,0 +1,111 @@
+"""Physical evacuation scene: same layout as the grid, danger, exit, metrics, controllers."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mjrescue.envs  # noqa: F401
+from mjrescue.agents.controllers import get_controller
+from mjrescue.agents.evacuation_controllers import QTableWaypointPolicy
+from mjrescue.agents.tabular import QConfig, train
+from mjrescue.envs.evacuation import EvacuationParallelEnv
+from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+from mjrescue.models.builder import unnamed_elements
+
+
+def _run(env, policy, seed=0):
+    obs, _ = env.reset(seed=seed)
+    last = {}
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step(policy(obs))
+        for a, info in infos.items():
+            if "episode_metrics" in info:
+                last[a] = info["episode_metrics"]
+    return env.episode_summary(), last
+
+
+def test_scene_matches_grid_and_names():
+    env = EvacuationParallelEnv(layout="airport_satellite")
+    env.reset(seed=0)
+    assert unnamed_elements(env.model) == []
+    g = env.grid
+    assert (g.nx, g.ny) == (32, 20)
+    # every blocked cell centre is inside an obstacle geom of the model: a ray cast
+    # straight down from above the centre hits a group-2 geom
+    import mujoco
+
+    geomgroup = np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8)
+    gid = np.array([-1], dtype=np.int32)
+    for y, x in np.argwhere(g.blocked)[::7]:
+        d = mujoco.mj_ray(env.model, env.data, np.array([x + 0.5, y + 0.5, 5.0]),
+                          np.array([0.0, 0.0, -1.0]), geomgroup, 1, -1, gid)
+        assert d > 0 and gid[0] >= 0, (x, y)
+
+
+def test_guide_controller_evacuates_static_rooms():
+    for layout in ("simple", "complex"):
+        env = EvacuationParallelEnv(layout=layout)
+        summary, last = _run(env, get_controller("evac_guide", env))
+        assert summary["evacuated_fraction"] == 1.0 and summary["deaths"] == 0
+        assert 0 < summary["evacuation_time_s"] < 40
+        assert set(last) == set(env.possible_agents)
+        assert all(m["evacuated"] == 1.0 for m in last.values())
+
+
+def test_danger_is_a_death_and_penalty_rule_keeps_going():
+    env = EvacuationParallelEnv(layout="simple", start_jitter=0.0)
+    env.reset(seed=0)
+    x0, y0, x1, y1 = env._static_danger[0]
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    env.set_positions(np.stack([centre, centre + [0.0, 0.4]]))
+    import mujoco
+
+    mujoco.mj_forward(env.model, env.data)
+    obs, rew, term, trunc, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert all(term.values()) and all(i["died"] for i in infos.values())
+    assert env.episode_summary()["deaths"] == 2
+    assert rew["agent_0"] == pytest.approx(env.config.k_death + env.config.k_step)
+
+    env = EvacuationParallelEnv(layout="simple", danger_rule="penalty", start_jitter=0.0)
+    env.reset(seed=0)
+    env.set_positions(np.stack([centre, centre + [0.0, 0.4]]))
+    mujoco.mj_forward(env.model, env.data)
+    for _ in range(5):
+        obs, rew, term, trunc, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert not any(term.values()) and env.agents
+    assert env.episode_summary()["time_in_danger_s"] == pytest.approx(2 * 5 * env.dt)
+
+
+def test_moving_threat_moves_one_cell_per_second():
+    env = EvacuationParallelEnv(layout="study2")
+    env.reset(seed=0)
+    k = env.index.threat_mocap[0]
+    p0 = env.data.mocap_pos[k, :2].copy()
+    zero = {a: np.zeros(2, np.float32) for a in env.agents}
+    for _ in range(9):
+        env.step(zero)
+    np.testing.assert_allclose(env.data.mocap_pos[k, :2], p0)
+    env.step(zero)
+    assert np.abs(env.data.mocap_pos[k, :2] - p0).max() == pytest.approx(1.0)
+
+
+def test_gym_view_and_config_errors():
+    env = gym.make("mjrescue/Evacuation-v0", layout="complex")
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (26,) and obs.dtype == np.float32
+    with pytest.raises(ValueError, match="danger_rule"):
+        EvacuationParallelEnv(danger_rule="ignore")
+    with pytest.raises(ValueError, match="valid keys"):
+        EvacuationParallelEnv(layuot="simple")
+
+
+def test_qtable_waypoints_drive_the_robots():
+    task = make_task(EvacuationGridConfig(layout="simple"))
+    res = train(task, 3000, sharing="shared", seed=0, config=QConfig(alpha=0.1, gamma=0.99))
+    env = EvacuationParallelEnv(layout="simple")
+    pol = QTableWaypointPolicy(env, task, res.learner)
+    summary, _ = _run(env, pol, seed=3)
+    assert summary["evacuated_fraction"] == 1.0
+    assert pol.moves.min() >= 10  # cell-to-cell, at least the BFS length
