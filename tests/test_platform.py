@@ -235,14 +235,36 @@ def test_ray_missing_gives_install_hint(monkeypatch):
         run_trials(episode_trial, [], backend="dask")
 
 
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
 @pytest.mark.slow
-def test_ray_sweep_matches_local(tmp_path):
-    pytest.importorskip("ray")
+def test_ray_sweep_matches_local(tmp_path, ray_local):
     trials = make_trials(grid(controller=["zero", "random"], rep=range(2)), seed=11)
     trials = [t.__class__(t.key, {**t.params, "max_steps": 25, "generic": True}, t.seed)
               for t in trials]
     local = run_trials(episode_trial, trials, backend="local", workers=2, progress=False)
     ray_rows = run_trials(episode_trial, trials, backend="ray", workers=2, progress=False)
+    assert ray_local.is_initialized()  # a Ray instance it did not start is left running
     a = write_results_csv(local, tmp_path / "local.csv").read_text()
     b = write_results_csv(ray_rows, tmp_path / "ray.csv").read_text()
     assert a == b and len(a.splitlines()) == 5
+
+
+@pytest.mark.slow
+def test_reproduce_on_ray_writes_the_same_rows_as_local(tmp_path, ray_local):
+    registry.load_all()
+    if "evacuation-table-2" not in registry.REPORTS:
+        pytest.skip("report evacuation-table-2 not registered")
+    for backend in ("local", "ray"):
+        assert main(["reproduce", "evacuation-table-2", "--quick", "--backend", backend,
+                     "--out", str(tmp_path / backend)]) == 0
+    for name in ("results.csv", "per_trial.csv"):
+        assert (tmp_path / "local" / name).read_text() == (tmp_path / "ray" / name).read_text()
+    assert not (tmp_path / "local" / ".trials").exists()  # cache removed once written

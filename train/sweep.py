@@ -17,8 +17,10 @@ Properties the reports and tests rely on:
 - **Worker loss**: if a worker process dies (killed, out of memory), the local
   backend starts a new pool and reruns the trials that were in flight, up to
   ``max_retries`` times each; Ray does the same with its task retries.
-- **Backends**: ``local`` (default) is a ``ProcessPoolExecutor`` with the
-  ``spawn`` start method; ``ray`` needs the optional extra
+- **Backends**: ``local`` (default) is a ``ProcessPoolExecutor``; its workers
+  are forked where the OS can (they start in milliseconds with everything the
+  parent imported, where ``spawn`` re-imports mjrescue in every worker, seconds
+  each; ``MJRESCUE_START_METHOD=spawn`` picks that); ``ray`` needs the optional extra
   ``pip install 'mjrescue[ray]'`` and connects to ``address`` (``auto`` or
   ``HOST:PORT``) or starts a local Ray instance.
 
@@ -202,6 +204,18 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
     return [{"key": t.key, "seed": t.seed, **t.params, **results[t.key]} for t in trials]
 
 
+def _start_method() -> str:
+    import multiprocessing as mp
+
+    want = os.environ.get("MJRESCUE_START_METHOD")
+    methods = mp.get_all_start_methods()
+    if want:
+        if want not in methods:
+            raise ValueError(f"MJRESCUE_START_METHOD={want!r}; valid here: {', '.join(methods)}")
+        return want
+    return "fork" if "fork" in methods else "spawn"
+
+
 def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> None:
     import multiprocessing as mp
 
@@ -210,7 +224,7 @@ def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> Non
     todo = list(pending)
     while todo:
         pool = ProcessPoolExecutor(max_workers=min(n, len(todo)),
-                                   mp_context=mp.get_context("spawn"))
+                                   mp_context=mp.get_context(_start_method()))
         futs = {pool.submit(call_trial, fn, t.params, t.seed): t for t in todo}
         todo = []
         broken = False
