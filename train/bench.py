@@ -17,10 +17,14 @@ Sections and their keys (times are medians of repeated blocks):
     ``env_overhead_ratio`` = the two divided (goal <= 1.5);
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
     three robots acting; ``mpe2_step_us``: ``mpe2.simple_spread_v3`` (N = 3,
-    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5).
-``vmas``
-    env-steps/s of VMAS ``navigation`` (3 agents, CPU, torch threads = cores) and
-    of our :class:`~mjrescue.envs.batched.BatchedVecEnv` at 1, 64 and 1024 copies;
+    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5);
+    ``ratio_vs_mpe2_batched64``: the same against one env step amortized over 64
+    copies of the batched VecEnv (an extra, not the goal's measure).
+``batched`` and ``vmas`` (separate processes: torch's and MuJoCo's threads never share one)
+    env-steps/s of our :class:`~mjrescue.envs.batched.BatchedVecEnv` (Formation,
+    vectorized step; ``..._physics_only_...``: the ``mujoco.rollout`` call alone) and of
+    VMAS ``navigation`` (3 agents, CPU; torch with 1 thread
+    and with one per core, the faster counts) at 1, 64 and 1024 copies;
     ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1).
 ``ppo``
     SB3 PPO training throughput on Formation (agent-steps/s, rollouts and updates
@@ -189,44 +193,75 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
 
         out["mpe2_step_us"] = _median_us(mpe_step, steps, repeats)
         out["ratio_vs_mpe2"] = out["mpe2_step_us"] / out["formation_parallel_step_us"]
+        # not the goal's measure (that is one env): an env step amortized over 64
+        # batched copies, beside mpe2's single env
+        from mjrescue.envs.batched import BatchedVecEnv
+
+        venv = BatchedVecEnv(formation_v0.parallel_env, 64)
+        venv.seed(seed)
+        venv.reset()
+        zero = np.zeros((venv.num_envs, 2), np.float32)
+        venv.step(zero)
+        b_steps = 2 if _smoke() else 10 * repeats
+        t0 = time.perf_counter()
+        for _ in range(b_steps):
+            venv.step(zero)
+        dt = time.perf_counter() - t0
+        out["formation_batched64_env_step_us"] = 1e6 * dt / (64 * b_steps)
+        out["ratio_vs_mpe2_batched64"] = \
+            out["mpe2_step_us"] / out["formation_batched64_env_step_us"]
+        venv.close()
         profiles["mpe2_step"] = _profile(mpe_step, steps, top=10)
     return {"metrics": out, "profiles": profiles}
 
 
-def bench_vmas(quick: bool, seed: int = 0) -> dict:
+VEC_COUNTS = (1, 64, 1024)
+
+
+def bench_batched(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs import formation_v0
     from mjrescue.envs.batched import BatchedVecEnv
 
-    counts = (1, 64, 1024)
     out: dict = {}
     profiles = {}
-    n_threads = os.cpu_count() or 1
-    for n in counts:
+    for n in VEC_COUNTS:
         t0 = time.perf_counter()
         venv = BatchedVecEnv(formation_v0.parallel_env, n)
         out[f"batched_{n}_build_s"] = time.perf_counter() - t0
         venv.seed(seed)
         venv.reset()
         act = np.zeros((venv.num_envs, 2), np.float32)
-        steps = max(3, (60 if quick else 200) // max(1, n // 16)) if n > 1 else \
-            (200 if quick else 1000)
+        work = 3000 if quick else 20000  # copy-steps per measurement
+        steps = max(3, work // n)
         venv.step(act)
         t0 = time.perf_counter()
         for _ in range(steps):
             venv.step(act)
         dt = time.perf_counter() - t0
         out[f"ours_batched_{n}_env_steps_per_s"] = n * steps / dt
+        t0 = time.perf_counter()  # the physics alone: one mujoco.rollout call per step
+        for _ in range(steps):
+            venv.rollout_all()
+        out[f"ours_batched_{n}_physics_only_env_steps_per_s"] = \
+            n * steps / (time.perf_counter() - t0)
         if n == 64:
-            profiles["batched_64_step"] = _profile(lambda: venv.step(act), 3)
+            profiles["batched_64_step"] = _profile(lambda: venv.step(act), 20)
         venv.close()
         del venv
-    out["vmas_installed"] = int(_installed("vmas"))
-    if out["vmas_installed"]:
-        import torch
-        import vmas
+    return {"metrics": out, "profiles": profiles}
 
-        torch.set_num_threads(n_threads)
-        for n in counts:
+
+def bench_vmas(quick: bool, seed: int = 0) -> dict:
+    out: dict = {"vmas_installed": int(_installed("vmas"))}
+    if not out["vmas_installed"]:
+        return {"metrics": out, "profiles": {}}
+    import torch
+    import vmas
+
+    cores = os.cpu_count() or 1
+    for threads in sorted({1, cores}):
+        torch.set_num_threads(threads)
+        for n in VEC_COUNTS:
             env = vmas.make_env("navigation", num_envs=n, device="cpu",
                                 continuous_actions=True, n_agents=3, seed=seed)
             env.reset()
@@ -234,15 +269,17 @@ def bench_vmas(quick: bool, seed: int = 0) -> dict:
             for _ in range(3):
                 env.step(acts)
             steps = (100 if quick else 400) if n < 1024 else (20 if quick else 60)
+            if _smoke():
+                steps = 2
             t0 = time.perf_counter()
             for _ in range(steps):
                 env.step(acts)
             dt = time.perf_counter() - t0
-            out[f"vmas_{n}_env_steps_per_s"] = n * steps / dt
-            out[f"ratio_vs_vmas_{n}"] = out[f"ours_batched_{n}_env_steps_per_s"] / \
-                out[f"vmas_{n}_env_steps_per_s"]
-        out["vmas_torch_threads"] = n_threads
-    return {"metrics": out, "profiles": profiles}
+            out[f"vmas_{n}_threads{threads}_env_steps_per_s"] = n * steps / dt
+    for n in VEC_COUNTS:  # the faster thread setting, so the ratio is not flattered
+        out[f"vmas_{n}_env_steps_per_s"] = max(
+            v for k, v in out.items() if k.startswith(f"vmas_{n}_threads"))
+    return {"metrics": out, "profiles": {}}
 
 
 def bench_ppo(quick: bool, seed: int = 0) -> dict:
@@ -409,6 +446,7 @@ def bench_render(quick: bool, seed: int = 0) -> dict:
 #: name -> function(quick) -> {"metrics": flat dict, "profiles": name -> text}
 SUITE: dict[str, Callable[..., dict]] = {
     "formation": bench_formation,
+    "batched": bench_batched,
     "vmas": bench_vmas,
     "ppo": bench_ppo,
     "tabular": bench_tabular,
@@ -508,6 +546,11 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
         metrics.update(res["metrics"])
         for pname, text in res["profiles"].items():
             (out / f"profile_{pname}.txt").write_text(text)
+    for n in VEC_COUNTS:
+        ours, theirs = metrics.get(f"ours_batched_{n}_env_steps_per_s"), \
+            metrics.get(f"vmas_{n}_env_steps_per_s")
+        if ours and theirs:
+            metrics[f"ratio_vs_vmas_{n}"] = ours / theirs
     metrics["wall_time_s"] = round(time.time() - t0, 3)
     metrics["quick"] = int(bool(quick))
     metrics["cpu_count"] = os.cpu_count() or 1
