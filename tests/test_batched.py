@@ -143,3 +143,27 @@ def test_sb3_ppo_trains_through_batched_env():
     model.learn(total_timesteps=2 * 16 * venv.num_envs)
     assert model.num_timesteps >= 2 * 16 * venv.num_envs
     venv.close()
+
+
+def test_batched_evacuation_matches_single_envs():
+    """The physical evacuation scene (moving mocap threats): the per-copy hooks path."""
+    from mjrescue.envs import evacuation_v0
+
+    def make():
+        return evacuation_v0.parallel_env(max_steps=30)
+    single, batched = ParallelVecEnv([make] * 2), BatchedVecEnv(make, 2)
+    assert not batched.vectorized
+    single.seed(5)
+    batched.seed(5)
+    np.testing.assert_array_equal(single.reset(), batched.reset())
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(70):
+        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
+        o1, r1, d1, i1 = single.step(act)
+        o2, r2, d2, i2 = batched.step(act)
+        np.testing.assert_array_equal(d1, d2)
+        np.testing.assert_allclose(o2, o1, atol=1e-6)
+        np.testing.assert_allclose(r2, r1, atol=1e-6)
+        ends += int(d1.sum())
+    assert ends > 0
