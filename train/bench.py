@@ -12,7 +12,9 @@ Sections and their keys (times are medians of repeated blocks):
 
 ``formation``  (mpe2 runs in the same process)
     ``raw_physics_step_us``: one env step of raw MuJoCo for the formation scene,
-    ``mj_step`` x ``frame_skip`` plus the range sensing of all robots;
+    ``mj_step`` x ``frame_skip`` plus the range sensing of all robots
+    (``ray_sensing_us``; ``ray_sensing_mj_multiray_us`` the same with two
+    ``mj_multiRay`` calls per robot);
     ``formation_gym_step_us``: ``gym.make("mjrescue/Formation-v0").step``;
     ``env_overhead_ratio`` = the two divided (goal <= 1.5);
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
@@ -149,6 +151,13 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
     out["raw_mj_step_us"] = _median_us(lambda: mujoco.mj_step(model, data), steps * 10, repeats)
     sense_us = _median_us(lambda: env.sensor.sense(data, active), steps, repeats)
     out["ray_sensing_us"] = sense_us
+    from mjrescue.envs.sensing import RaySensor
+
+    s = env.sensor
+    ref = RaySensor(model, s.agent_body, s.directions, s.radius, s.sensor_range,
+                    backend="mujoco")  # two mj_multiRay calls per robot, for comparison
+    out["ray_sensing_mj_multiray_us"] = _median_us(lambda: ref.sense(data, active), steps,
+                                                   repeats)
 
     env.reset(seed=seed)
 
@@ -490,6 +499,16 @@ def _load() -> str:
         return "n/a"
 
 
+def _mem_gb() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return round(int(line.split()[1]) / 2**20, 1)
+    except OSError:  # pragma: no cover
+        pass
+    return None
+
+
 def _fmt(v: float) -> str:
     if isinstance(v, int) or float(v).is_integer() and abs(v) < 1e6:
         return str(int(v))
@@ -530,6 +549,7 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
         if n not in SUITE:
             raise ValueError(f"unknown bench section {n!r}; valid: {', '.join(SUITE)}")
     t0 = time.time()
+    started = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(t0))
     metrics: dict = {}
     loads: dict[str, str] = {}
     failed: dict[str, str] = {}
@@ -560,6 +580,7 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
                                                 f"--out {out}",
                                      "quick": quick, "sections": names, "seed": seed,
                                      "load_average": loads, "machine": machine_description(),
+                                     "started_utc": started, "mem_total_gb": _mem_gb(),
                                      "platform": platform.platform(), **provenance()})
     md = markdown(metrics, quick, names, loads, missing)
     md += "".join(f"\n**section {n} failed**: `{e}`\n" for n, e in failed.items())

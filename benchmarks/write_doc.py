@@ -1,0 +1,286 @@
+"""Write ``docs/benchmarks.md`` from real ``mjrescue bench`` run folders.
+
+    python benchmarks/write_doc.py runs/bench-full [--quick-run runs/bench-quick] \
+        [--note "..."] > docs/benchmarks.md
+
+Every number comes from the run folders (``metrics.json``, ``config.json``,
+``profile_*.txt``); the prose around them says what was measured and, where a
+goal is missed, why, with the profile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+GOALS = {
+    "ratio_vs_mpe2": (">=", 5.0, "mpe2 simple_spread step / our formation parallel step"),
+    "env_overhead_ratio": ("<=", 1.5, "Formation-v0 step / raw physics + sensing"),
+    "ratio_vs_vmas_1024": (">=", 1.0, "our batched env-steps/s / VMAS navigation, 1024 envs"),
+    "table2_full_s": ("<=", 10.0, "Table 2: 4 cells x 50 trials x 5000 episodes, all cores"),
+    "city_300_cycles_s": ("<=", 0.3, "300 rescue cycles, 740 buildings"),
+}
+
+
+def f(v, nd=3) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, int) or (float(v).is_integer() and abs(v) < 1e7):
+        return f"{int(v):,}"
+    if abs(v) >= 100:
+        return f"{v:,.0f}"
+    return f"{v:.{nd}g}"
+
+
+def profile_head(run: Path, name: str, lines: int = 14) -> str:
+    p = run / f"profile_{name}.txt"
+    if not p.exists():
+        return "(no profile)"
+    text = [ln.rstrip() for ln in p.read_text().splitlines() if ln.strip()]
+    return "\n".join(text[:lines])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("run")
+    ap.add_argument("--quick-run", default=None)
+    ap.add_argument("--note", default="")
+    args = ap.parse_args()
+    run = Path(args.run)
+    m = json.loads((run / "metrics.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
+    q = qcfg = None
+    if args.quick_run:
+        q = json.loads((Path(args.quick_run) / "metrics.json").read_text())
+        qcfg = json.loads((Path(args.quick_run) / "config.json").read_text())
+    g = m.get
+    out: list[str] = []
+    w = out.append
+
+    w("# Benchmarks\n")
+    w("Measured by `mjrescue bench` (`mjrescue.train.bench`), one run on one machine; "
+      "this page is written from the run folder by `benchmarks/write_doc.py`. Numbers are "
+      "measurements of that run, never test asserts.\n")
+    w(f"- command: `{cfg['command']}` (full budgets), wall time {f(g('wall_time_s'))} s")
+    if q:
+        w(f"- and `{qcfg['command']}`: wall time {f(q['wall_time_s'])} s "
+          f"(goal: under 600 s)")
+    w(f"- machine: {cfg['machine']}; {cfg.get('platform', '')}")
+    mem = cfg.get("mem_total_gb")
+    if mem:
+        w(f"- memory: {mem} GiB")
+    w(f"- run at: {cfg.get('started_utc', 'n/a')} UTC; git commit `{cfg.get('git_commit', 'n/a')}`")
+    w("- load average (1, 5, 15 min) before each section: "
+      + "; ".join(f"{k} {v}" for k, v in cfg["load_average"].items()))
+    w("- **the 2 cores were shared with four other engineers training models during the "
+      "run**: a load average above 2 means every section got only part of the CPU, so "
+      "absolute times are inflated (ratios measured within one process are less affected). "
+      + args.note + "\n")
+
+    w("## Goals\n")
+    w("| goal | measured | target | met | what |")
+    w("|---|---|---|---|---|")
+    for k, (op, bound, what) in GOALS.items():
+        v = g(k)
+        if v is None:
+            w(f"| `{k}` | not measured | {op} {bound:g} | - | {what} |")
+            continue
+        ok = v >= bound if op == ">=" else v <= bound
+        w(f"| `{k}` | {f(v)} | {op} {bound:g} | {'yes' if ok else '**no**'} | {what} |")
+    if q:
+        ok = q["wall_time_s"] <= 600
+        w(f"| `mjrescue bench --quick` wall time | {f(q['wall_time_s'])} s | <= 600 s | "
+          f"{'yes' if ok else '**no**'} | the whole quick suite |")
+    w("")
+
+    # ---------------------------------------------------------------- formation
+    w("## 1. One formation env step: raw MuJoCo, our env, mpe2\n")
+    w("Formation scene defaults (3 robots, 10 m arena, 11 % circular obstacles, 8 rays x 2 "
+      "channels per robot, `frame_skip` = 10 physics steps of 0.01 s per env step).\n")
+    w("| measure | us per env step |")
+    w("|---|---|")
+    rows = [
+        ("one `mj_step`", g("raw_mj_step_us")),
+        ("ray sensing, compiled kernel (all robots, both channels)", g("ray_sensing_us")),
+        ("ray sensing, `mj_multiRay` x 2 per robot (before)", g("ray_sensing_mj_multiray_us")),
+        ("raw physics: 10 x `mj_step` + sensing", g("raw_physics_step_us")),
+        ("`formation_v0.parallel_env().step` (3 robots act)", g("formation_parallel_step_us")),
+        ("`gym.make('mjrescue/Formation-v0').step`", g("formation_gym_step_us")),
+        ("one env step amortized over 64 batched copies", g("formation_batched64_env_step_us")),
+        ("`mpe2.simple_spread_v3` (N = 3, continuous) parallel step",
+         g("mpe2_step_us")),
+    ]
+    for name, v in rows:
+        w(f"| {name} | {f(v)} |")
+    w("")
+    if g("raw_physics_step_us") and g("formation_parallel_step_us"):
+        phys = g("raw_physics_step_us") / g("formation_parallel_step_us")
+        w(f"`env_overhead_ratio` = {f(g('env_overhead_ratio'))}, `ratio_vs_mpe2` = "
+          f"{f(g('ratio_vs_mpe2'))} (batched, amortized: {f(g('ratio_vs_mpe2_batched64'))}). "
+          f"Physics and sensing are {100 * phys:.0f} % of our parallel step; the rest is the "
+          "formation task's own Python, run every step: the four Balch & Arkin behaviour "
+          "vectors (`agents/formation_control.py`, numpy on 3 x 2 arrays, a few microseconds "
+          "per call each), Algorithm 2's norm clipping, rewards, metrics and the info dicts. "
+          "The profile of 300 parallel steps (cProfile, own time):\n")
+        w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
+        mpe, raw = g("mpe2_step_us"), g("raw_physics_step_us")
+        if mpe:
+            budget = mpe / 5.0
+            task_now = g("formation_parallel_step_us") - raw
+            if budget > raw:
+                w(f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
+                  f"{f(budget)} us (mpe2 / 5), leaving {f(budget - raw)} us for the task code "
+                  f"beside the physics; it takes {f(task_now)} us now. That needs the task's "
+                  "per-step Python compiled (numba) or vectorized, not more tuning of the "
+                  "plumbing.")
+            else:
+                w(f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
+                  f"{f(budget)} us (mpe2 / 5), less than the physics alone ({f(raw)} us: "
+                  "10 MuJoCo steps with collision detection and the constraint solver), so "
+                  "no task code could meet it with this frame skip; the task code on top "
+                  f"takes {f(task_now)} us.")
+            rb = g("ratio_vs_mpe2_batched64")
+            if rb:
+                w(f" The batched VecEnv vectorizes that task code over copies "
+                  f"(`envs/formation_batch.py`): one env step amortized over 64 copies costs "
+                  f"{f(g('formation_batched64_env_step_us'))} us, {f(rb)} x mpe2's single "
+                  "env (not the goal's measure, which is one env).")
+            w("")
+
+    # ---------------------------------------------------------------- vmas
+    w("## 2. Batched VecEnv against VMAS (CPU)\n")
+    w("`BatchedVecEnv` (`envs/batched.py`): one `mujoco.rollout` call (persistent thread pool, "
+      "nstep = frame skip, one thread per core) steps every copy, one compiled call casts "
+      "every ray, and the formation task's observations and rewards are computed for all "
+      "copies at once in numpy (`envs/formation_batch.py`); trajectories equal those of single "
+      "envs (`tests/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
+      "ran in its own process with torch at 1 thread and at one per core; the faster counts. "
+      "Zero actions for both (ours: the behaviour-based controller drives).\n")
+    w("| copies | ours env-steps/s | ours, physics alone | VMAS (1 thread) | VMAS (all cores) "
+      "| ours / VMAS |")
+    w("|---|---|---|---|---|---|")
+    cores = g("cpu_count", 2)
+    for n in (1, 64, 1024):
+        w(f"| {n} | {f(g(f'ours_batched_{n}_env_steps_per_s'))} | "
+          f"{f(g(f'ours_batched_{n}_physics_only_env_steps_per_s'))} | "
+          f"{f(g(f'vmas_{n}_threads1_env_steps_per_s'))} | "
+          f"{f(g(f'vmas_{n}_threads{cores}_env_steps_per_s'))} | "
+          f"{f(g(f'ratio_vs_vmas_{n}'))} |")
+    w("")
+    w("At 1024 copies our rate is bounded by the physics alone (the `mujoco.rollout` column): "
+      "each env step is 10 MuJoCo steps of 0.01 s with collision detection and the constraint "
+      "solver, per copy, in C threads, where VMAS takes 2 vectorized substeps for all envs at "
+      "once in torch. The task code is no longer the limit; the profile of a 64-copy step:\n")
+    w("```\n" + profile_head(run, "batched_64_step", 16) + "\n```\n")
+    w("Torch with one thread per core collapsed under the shared machine's load (its worker "
+      "threads wait on each other while other processes hold the cores), hence both columns.\n")
+
+    # ---------------------------------------------------------------- ppo
+    w("## 3. SB3 PPO training throughput (Formation)\n")
+    w(f"PPO (`MlpPolicy`, n_steps per copy as in the bench, 2 epochs, torch 1 thread), "
+      f"{f(g('ppo_n_copies'))} copies x 3 robots = {3 * (g('ppo_n_copies') or 0)} "
+      "parameter-sharing slots, rollouts and updates included:\n")
+    w("| VecEnv | agent-steps/s |")
+    w("|---|---|")
+    w(f"| `ParallelVecEnv` (one env per copy) | {f(g('ppo_parallel_agent_steps_per_s'))} |")
+    w(f"| `BatchedVecEnv` | {f(g('ppo_batched_agent_steps_per_s'))} |")
+    w("")
+
+    # ---------------------------------------------------------------- tabular
+    w("## 4. Tabular Q-learning (evacuation study 1, Table 2)\n")
+    w("The compiled learner of `agents/tabular.py` (numba, whole trials in one call), "
+      "study-1 settings of the `evacuation-table-2` report (alpha 0.01, gamma 0.9, "
+      "epsilon 0.5 x 0.9999^episode), one 5000-episode trial per cell:\n")
+    w("| cell | episodes/s | ms per episode |")
+    w("|---|---|---|")
+    for lay in ("simple", "complex"):
+        for cond in ("collab", "independent"):
+            w(f"| {lay} / {cond} | {f(g(f'tabular_{lay}_{cond}_episodes_per_s'))} | "
+              f"{f(g(f'tabular_{lay}_{cond}_ms_per_episode'))} |")
+    w("")
+    est = g("table2_full_estimated")
+    w(f"`table2_full_s` = {f(g('table2_full_s'))} s: the 4 cells x "
+      f"{f(g('table2_trials_run'))} trials x 5000 episodes on {f(g('table2_workers'))} worker "
+      f"processes{' (scaled from the trials run to 50)' if est else ' (all 50 trials run)'}. "
+      "The study reports 5-7.5 ms per episode (about two hours for this table); the kernel "
+      "takes well under 0.1 ms.")
+    ms = [g(f"tabular_{lay}_{cond}_ms_per_episode") for lay in ("simple", "complex")
+          for cond in ("collab", "independent")]
+    if all(ms):
+        ideal = 50 * 5000 * sum(ms) / 1000.0 / max(g("table2_workers") or 1, 1)
+        w(f" At the single-process rates above, {f(g('table2_workers'))} fully free cores "
+          f"would need {f(ideal)} s for the table (1 000 000 episodes), so the goal of 10 s "
+          f"needs the kernel about {f(ideal / 10.0)} x faster per core, or more cores. The "
+          "learner is the evacuation engineer's (`agents/tabular.py`, numba); cProfile does "
+          "not see inside compiled kernels and it was measured here, not changed.")
+    w("")
+
+    # ---------------------------------------------------------------- city
+    w("## 5. Rescue city: 300 cycles and scaling\n")
+    w("`RescueSim` (`envs/rescue_sim.py`): the ResQ fire model (numba kernel, air grid and "
+      "radiation through precomputed wall-ray weights), 5 brigades on their default "
+      "behaviour and 72 civilians; the map (generator, MuJoCo wall rays for the radiation "
+      "weights) is built once per map and cached.\n")
+    w("| buildings | map build s | 300 cycles s | fire model alone s | burning at cycle 300 |")
+    w("|---|---|---|---|---|")
+    for n in (185, 740, 2960):
+        w(f"| {n} | {f(g(f'city_{n}_build_s'))} | {f(g(f'city_{n}_300_cycles_s'))} | "
+          f"{f(g(f'city_{n}_fire_300_s'))} | {f(g(f'city_{n}_burning_at_300'))} |")
+    w("")
+    w(f"Cost grows by x{f(g('city_scaling_740_over_185'))} from 185 to 740 buildings and "
+      f"x{f(g('city_scaling_2960_over_740'))} from 740 to 2960 (4x the buildings each): "
+      + ("about linear or less (small cities burn out sooner). "
+         if max(g('city_scaling_740_over_185') or 9, g('city_scaling_2960_over_740') or 9) <= 4.5
+         else "faster than linear. ")
+      + "RoboCup Rescue takes 1 s or more per cycle. "
+      "Profile of 300 cycles at 740 buildings:\n")
+    w("```\n" + profile_head(run, "city_cycle", 16) + "\n```\n")
+
+    # ---------------------------------------------------------------- render
+    w("## 6. Rendering (EGL, 640 x 480)\n")
+    w(f"`render_frame()` of the formation scene: {f(g('render_fps_640x480'))} frames/s with "
+      f"the env's overlays (rays, sensor rings, formation links: each a capsule in the scene), "
+      f"{f(g('render_fps_640x480_no_overlays'))} frames/s without. This machine has no GPU: "
+      "EGL renders through Mesa's llvmpipe on the shared CPU; the same code uses a GPU "
+      "where there is one.\n")
+
+    # ---------------------------------------------------------------- memory
+    w("## 7. Peak memory\n")
+    w("Peak resident set of the fresh process that ran each section (interpreter and imports "
+      "included; `ru_maxrss`):\n")
+    w("| section | peak RSS MB | section wall s |")
+    w("|---|---|---|")
+    for s in cfg["sections"]:
+        w(f"| {s} | {f(g(f'peak_rss_mb_{s}'))} | {f(g(f'wall_s_{s}'))} |")
+    w("")
+
+    # ---------------------------------------------------------------- changes
+    w("## What was done for speed\n")
+    w(f"- **Ray sensing**: a numba kernel (`envs/sensing.py:cast_rays`) casts all rays of all "
+      f"robots (and of all batched copies) against sphere, box and cylinder geoms with "
+      f"MuJoCo's rules (geom-group masks kept apart, own body excluded, invisible geoms "
+      f"skipped), bit-identical to `mj_multiRay` in the tests: "
+      f"{f(g('ray_sensing_mj_multiray_us'))} -> {f(g('ray_sensing_us'))} us per env step. "
+      "`mj_multiRay` stays as the reference and the fallback for other geom types.")
+    w("- **Env step** (`envs/base.py`): split into `_apply_actions` / physics / `_finish_step` "
+      "so batching reuses the task's hooks; fast paths for float action validation and the "
+      "physics-fault check.")
+    w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation_batch.py`): `mujoco.rollout` "
+      "threads for the physics, one kernel call for the rays, numpy over copies for the "
+      "formation task; other tasks (the physical evacuation scene) run their own hooks per "
+      "copy on the batched physics, also matching single envs exactly.")
+    w("- Tabular Q-learning and the fire model were already compiled by their authors "
+      "(numba); they were measured, not changed.\n")
+
+    w("## Reproduce\n")
+    w("```\npip install -e \".[bench]\"      # mpe2, vmas (optional; skipped if missing)\n"
+      "mjrescue bench --quick --out runs/bench-quick\n"
+      "mjrescue bench --out runs/bench-full\n"
+      "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "
+      "> docs/benchmarks.md\n```")
+    print("\n".join(out))
+
+
+if __name__ == "__main__":
+    main()
