@@ -399,7 +399,8 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
             info = {"reward_progress": float(r_prog), "reward_exit": float(r_exit),
                     "reward_death": float(r_death), "reward_step": float(c.k_step),
                     "in_danger": bool(danger[i]), "evacuated": bool(self.evacuated[i]),
-                    "died": bool(died), "geodesic_distance": float(geo)}
+                    "died": bool(died), "geodesic_distance": float(geo),
+                    "position": pos[i].copy()}
             if term or last_step:
                 info["episode_metrics"] = {
                     "evacuated": float(self.evacuated[i]), "died": float(self.died[i]),

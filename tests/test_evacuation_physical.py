@@ -109,3 +109,31 @@ def test_qtable_waypoints_drive_the_robots():
     summary, _ = _run(env, pol, seed=3)
     assert summary["evacuated_fraction"] == 1.0
     assert pol.moves.min() >= 10  # cell-to-cell, at least the BFS length
+
+
+def test_jupedsim_sqlite_trajectories_read_by_pedpy(tmp_path):
+    pedpy = pytest.importorskip("pedpy")
+    import mjrescue.agents.evacuation_controllers  # noqa: F401  (registers evac_guide)
+    from mjrescue.envs.trajectory_io import record_episode
+
+    class Guide:
+        def reset(self, env):
+            self.act = get_controller("evac_guide", env)
+
+        def __call__(self, obs):
+            return self.act(obs)
+
+    env = EvacuationParallelEnv(layout="simple", n_agents=3)
+    path = tmp_path / "evac.sqlite"
+    pos = record_episode(env, Guide(), seed=0, path=path)
+    assert env.episode_summary()["evacuated_fraction"] == 1.0
+    traj = pedpy.load_trajectory_from_jupedsim_sqlite(trajectory_file=path)
+    area = pedpy.load_walkable_area_from_jupedsim_sqlite(trajectory_file=path)
+    assert traj.frame_rate == pytest.approx(1.0 / env.dt)
+    assert len(traj.data) == int(np.isfinite(pos[..., 0]).sum())
+    assert area.polygon.area == pytest.approx(100.0 - 6.0)  # the room minus the threat core
+    # N-t curve through a line across the way to the exit: every robot crosses it once
+    line = pedpy.MeasurementLine([(7.0, 10.0), (10.0, 7.0)])
+    nt, crossing = pedpy.compute_n_t(traj_data=traj, measurement_line=line)
+    assert int(nt["cumulative_pedestrians"].iloc[-1]) == 3
+    assert sorted(crossing["id"]) == [0, 1, 2]

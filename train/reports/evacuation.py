@@ -44,7 +44,7 @@ from mjrescue.envs.evacuation_grid import (
 )
 from mjrescue.models.evacuation_layouts import AIRPORTS
 
-from ..registry import register_report
+from ..registry import Preset, register_preset, register_report
 from ..runio import atomic_write_text, machine_description
 
 # ------------------------------------------------------------------ the study's numbers
@@ -850,4 +850,210 @@ discounted to about 2 % and agents learn to wander until truncation.
         for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
                   "greedy_exit_share"):
             metrics[f"{r['layout']}_{r['condition']}_{k}"] = float(r[k])
+    return metrics
+
+
+# ------------------------------------------------------------------ physical layer
+def _evac_ppo_kwargs() -> dict:
+    return dict(n_steps=256, batch_size=512, n_epochs=10, learning_rate=3e-4, gamma=0.99,
+                gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+                policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64])))
+
+
+#: PPO with parameter sharing (one policy, one VecEnv slot per robot) in the physical
+#: simple room; 4 env copies x 2 robots = 8 slots, 2048 agent-steps per rollout.
+EVAC_PPO_TIMESTEPS = 150_000
+register_preset(Preset(
+    name="evacuation-ppo",
+    description="seed 001 physical simple room: PPO, parameter sharing, 2 robots",
+    env_id="pz:evacuation_v0",
+    env_kwargs={"layout": "simple"},
+    algo="ppo",
+    algo_kwargs={"ppo": _evac_ppo_kwargs()},
+    timesteps=EVAC_PPO_TIMESTEPS,
+    n_copies=4,
+    tags=("evacuation", "seed-001"),
+))
+
+
+def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> dict:
+    """Episodes of ``policy`` (``reset(env)`` + ``__call__(obs)``) in ``evacuation_v0``.
+
+    Returns the means over episodes of the group metrics of
+    :meth:`~mjrescue.envs.evacuation.EvacuationParallelEnv.episode_summary`, plus
+    ``all_evacuated_share`` (episodes in which every robot got out) and
+    ``evacuation_time_s`` averaged over those episodes.
+    """
+    from mjrescue.envs.evacuation import EvacuationParallelEnv
+
+    env = EvacuationParallelEnv(**env_kwargs)
+    rows = []
+    try:
+        for k in range(episodes):
+            obs, _ = env.reset(seed=int(seed) + k)
+            policy.reset(env)
+            ret = 0.0
+            while env.agents:
+                obs, rew, term, trunc, info = env.step(policy({a: obs[a] for a in env.agents}))
+                ret += float(sum(rew.values()))
+            s = env.episode_summary()
+            s["mean_return"] = ret / env.n
+            rows.append(s)
+    finally:
+        env.close()
+    out = {}
+    for key in rows[0]:
+        vals = np.array([r[key] for r in rows], dtype=float)
+        out[key] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+    out["all_evacuated_share"] = float(np.mean([r["evacuated_fraction"] == 1.0 for r in rows]))
+    out["episodes"] = episodes
+    return out
+
+
+class _QWaypoints:
+    """Adapter: a fresh :class:`QTableWaypointPolicy` for every episode."""
+
+    def __init__(self, task, learner, safe_corners: bool):
+        self.task, self.learner, self.safe = task, learner, safe_corners
+        self._pol = None
+
+    def reset(self, env) -> None:
+        from mjrescue.agents.evacuation_controllers import QTableWaypointPolicy
+
+        self._pol = QTableWaypointPolicy(env, self.task, self.learner, safe_corners=self.safe)
+
+    def __call__(self, obs):
+        return self._pol(obs)
+
+
+@register_report("evacuation-physical",
+                 "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
+                 "physical simple room; evacuated fraction, evacuation time, deaths")
+def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
+                 **_ignored) -> dict:
+    from .. import trainer
+    from ..evaluation import ControllerPolicy, SB3Policy, load_policy
+
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    timesteps = 6_000 if quick else EVAC_PPO_TIMESTEPS
+    episodes = 5 if quick else 50
+    layouts = ("simple",) if quick else ("simple", "complex")
+    # 1. PPO with parameter sharing, through the project trainer
+    cfg = trainer.resolve_config("evacuation-ppo", out_dir / "ppo", timesteps=timesteps,
+                                 seed=seed, eval_episodes=3 if quick else 5, progress=False)
+    t_ppo = time.perf_counter()
+    trainer.train(cfg)
+    ppo_wall = time.perf_counter() - t_ppo
+    policy = load_policy(out_dir / "ppo")
+    rows = []
+    eval_seed = 100_000 + seed
+    # 2. grid Q-tables (shared table, 5000 episodes) driving the robots cell to cell
+    qcfg = STUDY2_Q
+    for layout in layouts:
+        kw = {"layout": layout}
+        if layout == "simple":
+            rows.append(dict(layout=layout, controller=f"ppo ({timesteps} agent-steps)",
+                             **evaluate_evacuation(kw, policy, episodes, eval_seed)))
+        task = make_task(EvacuationGridConfig(layout=layout))
+        q_eps = 500 if quick else 5000
+        res = train(task, q_eps, sharing="shared", config=qcfg, seed=seed)
+        for safe in (True, False):
+            name = f"q-table waypoints ({q_eps} grid episodes{', safe corners' if safe else ''})"
+            rows.append(dict(layout=layout, controller=name, **evaluate_evacuation(
+                kw, _QWaypoints(task, res.learner, safe), episodes, eval_seed)))
+        for ctl in ("evac_guide", "random"):
+            rows.append(dict(layout=layout, controller=ctl, **evaluate_evacuation(
+                kw, ControllerPolicy(ctl), episodes, eval_seed)))
+    cols = ("layout", "controller", "episodes", "evacuated_fraction", "all_evacuated_share",
+            "evacuation_time_s", "deaths", "time_in_danger_s", "episode_time_s", "mean_return")
+    _write_csv(out_dir / "results.csv", cols, rows)
+
+    # a frame of the scene with the PPO robots mid-way, through the MuJoCo renderer
+    from mjrescue.envs.evacuation import EvacuationParallelEnv
+
+    plt = _plt()
+    env = EvacuationParallelEnv(layout="simple", render_mode="rgb_array")
+    obs, _ = env.reset(seed=eval_seed)
+    policy.reset(env)
+    for _ in range(60):
+        if not env.agents:
+            break
+        obs, *_ = env.step(policy(obs))
+    frame = env.render()
+    env.close()
+    plt.imsave(out_dir / "scene_ppo.png", frame)
+    import csv as _csv
+
+    curve = list(_csv.DictReader(open(out_dir / "ppo" / "metrics.csv")))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    key = "evacuated" if curve and "evacuated" in curve[0] else None
+    if key:
+        ax.plot([float(r["timesteps"]) for r in curve], [float(r[key]) for r in curve], "o-")
+        ax.set_ylabel("evacuated share of robots (eval)")
+    ax.set_xlabel("agent-steps")
+    ax.set_title("PPO, physical simple room")
+    fig.tight_layout()
+    fig.savefig(out_dir / "ppo_learning.png", dpi=120)
+    plt.close(fig)
+
+    wall = time.perf_counter() - t0
+    ppo_row = rows[0]
+    cmd = f"mjrescue reproduce evacuation-physical{' --quick' if quick else ''} --seed {seed}"
+    hp = ", ".join(f"{k}={v}" for k, v in cfg.algo_kwargs.items())
+    table = md_table(
+        ["layout", "controller", "robots out", "episodes all out", "evacuation time (s)",
+         "deaths / episode", "time in danger (s)", "return / robot"],
+        [[r["layout"], r["controller"], r["evacuated_fraction"], r["all_evacuated_share"],
+          r["evacuation_time_s"], r["deaths"], r["time_in_danger_s"], r["mean_return"]]
+         for r in rows])
+    text = f"""# Evacuation in physics (seed 001 layouts in MuJoCo)
+
+- command: `{cmd}`
+- budget: PPO {timesteps} agent-steps (preset `evacuation-ppo`: 4 env copies x 2 robots,
+  parameter sharing); evaluation {episodes} episodes per controller, seeds
+  {eval_seed}..{eval_seed + episodes - 1}{' (QUICK run)' if quick else ''}
+- PPO: {hp}; PPO wall time {ppo_wall:.1f} s
+- wall time: {wall:.1f} s (whole report)
+- machine: {machine_description()}; load average at the end {_load()}
+- task: `evacuation_v0` (`mjrescue/Evacuation-v0`): the grid layouts compiled to MJCF, two
+  point-mass robots (radius 0.15 m, up to 1 m/s per axis, dt 0.1 s), 8 range rays,
+  static threats with their one-cell danger ring as zones: a robot whose centre enters one
+  dies (study-1 rule); exit = the upper-right cell; at most 40 s. Metrics per episode:
+  `evacuated_fraction` (robots out), `evacuation_time_s` (last robot out; mean over the
+  episodes in which all got out), `deaths`, `time_in_danger_s`.
+
+{table}
+
+"robots out" is the mean share of robots that reached the exit; "episodes all out" the share
+of episodes in which both did. PPO in the simple room evacuates
+{100 * ppo_row['all_evacuated_share']:.0f} % of episodes completely
+({'meets' if ppo_row['all_evacuated_share'] >= 0.9 else 'does NOT meet'} the 90 % target) with
+{ppo_row['deaths']:.2f} deaths per episode.
+
+The Q-table rows take a table learnt on the grid layer (shared table, alpha {qcfg.alpha},
+gamma {qcfg.gamma}) and let it choose each robot's next cell; a proportional controller
+steers the robot to that cell's centre. On the grid a diagonal move may pass the corner of a
+danger cell; a robot of finite size tracking that diagonal clips the danger area, which is
+why the plain waypoint follower dies where the grid policy does not. "safe corners" replaces
+such a diagonal by the safe orthogonal step first. `evac_guide` follows the env's guidance
+vector (the BFS path with danger treated as walls); `random` is uniform random commands.
+
+The study has no physical layer; there is nothing to set beside these numbers.
+
+![PPO robots mid-way, MuJoCo render](scene_ppo.png)
+
+![PPO learning](ppo_learning.png)
+"""
+    atomic_write_text(out_dir / "report.md", text)
+    metrics = {"wall_time_s": round(wall, 3), "ppo_wall_s": round(ppo_wall, 3),
+               "ppo_timesteps": timesteps}
+    for r in rows:
+        tag = f"{r['layout']}_{r['controller'].split(' (')[0].replace(' ', '_').replace('-', '_')}"
+        if "safe corners" in r["controller"]:
+            tag += "_safe"
+        for k in ("evacuated_fraction", "all_evacuated_share", "evacuation_time_s", "deaths",
+                  "time_in_danger_s"):
+            metrics[f"{tag}_{k}"] = float(r[k])
     return metrics
