@@ -268,3 +268,23 @@ def test_reproduce_on_ray_writes_the_same_rows_as_local(tmp_path, ray_local):
     for name in ("results.csv", "per_trial.csv"):
         assert (tmp_path / "local" / name).read_text() == (tmp_path / "ray" / name).read_text()
     assert not (tmp_path / "local" / ".trials").exists()  # cache removed once written
+
+
+# ------------------------------------------------------------------- demo
+def test_demo_goes_on_when_a_part_is_missing(tmp_path, monkeypatch, capsys):
+    from mjrescue.train import demo
+
+    def missing(*a, **k):
+        raise ImportError("part not installed")
+
+    for part in ("formation_rl_tour", "evacuation_tour", "rescue_tour"):
+        monkeypatch.setattr(demo, part, missing)
+    scene = demo.formation_scene_tour
+    monkeypatch.setattr(demo, "formation_scene_tour",
+                        lambda out, seed, max_steps: scene(out, seed, max_steps=12))
+    m = demo.run_demo(tmp_path, quick=True)
+    assert m["parts_skipped"] == 3 and m["formation_demo_steps"] > 0
+    for f in ("scene.png", "episode.mp4", "metrics.json", "config.json"):
+        assert (tmp_path / f).stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "skipped: formation PPO vs FC" in printed and "episode.mp4" in printed
