@@ -210,7 +210,9 @@ def evaluate_policy(preset: registry.Preset | str, policy, episodes: int = 10, s
     env_kwargs = {**preset.env_kwargs, **(env_overrides or {})}
     fn = None if generic else task_evaluator(preset)
     if fn is not None:
-        return dict(fn(env_kwargs, policy, episodes, seed))
+        # task evaluators take controller names too (and know their baseline by name)
+        arg = policy.name if isinstance(policy, ControllerPolicy) else policy
+        return dict(fn(env_kwargs, arg, episodes, seed))
     env = make_parallel(preset, env_overrides)
     try:
         eps = [run_episode(env, policy, seed + k) for k in range(episodes)]
