@@ -106,7 +106,18 @@ def test_sigkill_after_first_checkpoint_then_resume(tmp_path):
     assert metrics["eval_timesteps"] == metrics["timesteps"]
     steps = _checkpoints_intact(run, PPO)
     assert steps == sorted(steps) and steps[-1] > first
-    assert list((run / "tb").rglob("events.out.tfevents.*"))
+    events = list((run / "tb").rglob("events.out.tfevents.*"))
+    assert events
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = set()
+    for f in events:
+        acc = EventAccumulator(str(f))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    assert "rollout/ep_rew_mean" in tags  # SB3's own
+    assert any(t.startswith("task/") for t in tags), tags  # the env's episode_metrics
+    assert any(t.startswith("eval/") for t in tags), tags
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["train"]["timesteps"] == total and cfg["versions"]["stable-baselines3"]
     rows = (run / "metrics.csv").read_text().splitlines()
