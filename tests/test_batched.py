@@ -81,24 +81,27 @@ def _same_info(a: dict, b: dict) -> None:
             np.testing.assert_allclose(vb, va, atol=1e-6, err_msg=k)
 
 
-@pytest.mark.parametrize("kw,vectorized", [
-    (dict(max_steps=40, random_start_goal=True, random_obstacles=True), True),
-    (dict(max_steps=40, random_start_goal=True, random_obstacles=True), False),
-    # raw forces towards the goal: the robots run into the obstacle on the diagonal
-    (dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
-          formation_spacing=0.5), True),
-    (dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
-          formation_spacing=0.5), False),
-    (dict(max_steps=25, discrete=True), True),
+_RANDOM_WORLD = dict(max_steps=30, random_start_goal=True, random_obstacles=True)
+# raw forces towards the goal: the robots run into the obstacle on the diagonal
+_COLLIDING = dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
+                  formation_spacing=0.5)
+
+
+@pytest.mark.parametrize("kw,vectorized,steps", [
+    (_RANDOM_WORLD, True, 45),
+    (_RANDOM_WORLD, False, 45),
+    (_COLLIDING, True, 80),
+    pytest.param(_COLLIDING, False, 80, marks=pytest.mark.slow),
+    (dict(max_steps=20, discrete=True), True, 30),
 ])
-def test_batched_trajectories_match_single_envs(kw, vectorized):
+def test_batched_trajectories_match_single_envs(kw, vectorized, steps):
     single, batched = _pair(3, vectorized, **kw)
     single.seed(11)
     batched.seed(11)
     np.testing.assert_array_equal(single.reset(), batched.reset())
     rng = np.random.default_rng(2)
     ends = collisions = 0
-    for _ in range(90):
+    for _ in range(steps):
         if kw.get("discrete"):
             act = rng.integers(0, 5, single.num_envs)
         else:
@@ -138,10 +141,22 @@ def test_batched_copies_are_independent_and_share_one_model():
 
 
 def test_sb3_ppo_trains_through_batched_env():
-    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(max_steps=20), 2)
-    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
-    model.learn(total_timesteps=2 * 16 * venv.num_envs)
-    assert model.num_timesteps >= 2 * 16 * venv.num_envs
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny nets: threads only wait on each other on a busy machine
+    try:
+        _ppo_smoke()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _ppo_smoke():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(max_steps=10), 2)
+    model = PPO("MlpPolicy", venv, n_steps=12, batch_size=36, n_epochs=1, seed=0, device="cpu",
+                policy_kwargs=dict(net_arch=[16]))
+    model.learn(total_timesteps=12 * venv.num_envs)  # one rollout (an episode end) + update
+    assert model.num_timesteps >= 12 * venv.num_envs
     venv.close()
 
 

@@ -206,7 +206,7 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         # batched copies, beside mpe2's single env
         from mjrescue.envs.batched import BatchedVecEnv
 
-        venv = BatchedVecEnv(formation_v0.parallel_env, 64)
+        venv = BatchedVecEnv(formation_v0.parallel_env, 4 if _smoke() else 64)
         venv.seed(seed)
         venv.reset()
         zero = np.zeros((venv.num_envs, 2), np.float32)
@@ -216,7 +216,7 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         for _ in range(b_steps):
             venv.step(zero)
         dt = time.perf_counter() - t0
-        out["formation_batched64_env_step_us"] = 1e6 * dt / (64 * b_steps)
+        out["formation_batched64_env_step_us"] = 1e6 * dt / (venv.n_copies * b_steps)
         out["ratio_vs_mpe2_batched64"] = \
             out["mpe2_step_us"] / out["formation_batched64_env_step_us"]
         venv.close()
