@@ -3,19 +3,32 @@
 :class:`BatchedVecEnv` is a :class:`~mjrescue.envs.vec.ParallelVecEnv` (same
 slots, seeds, ``terminal_observation`` / ``TimeLimit.truncated`` and episode
 statistics) over ``n_copies`` copies of one
-:class:`~mjrescue.envs.base.PhysicalParallelEnv` task, formation or evacuation.
-What changes is *how* a step runs:
+:class:`~mjrescue.envs.base.PhysicalParallelEnv` task, formation or evacuation::
 
-1. every copy validates its actions and sets its controls (the task's own
-   ``_apply_actions``);
+    from stable_baselines3 import PPO
+    from mjrescue.envs import formation_v0
+    from mjrescue.envs.batched import BatchedVecEnv
+
+    venv = BatchedVecEnv(formation_v0.parallel_env, n_copies=64)
+    PPO("MlpPolicy", venv).learn(100_000)
+
+What changes against ``ParallelVecEnv`` is *how* a step runs:
+
+1. actions become controls: the task's own ``_apply_actions`` per copy, or, on
+   the vectorized formation path, the same validation, Algorithm 2 and clipping
+   for all copies at once;
 2. **one** ``mujoco.rollout.rollout`` call advances all copies by ``frame_skip``
-   physics steps in C threads (``nstep = frame_skip``, a persistent thread pool);
+   physics steps in C threads (``nstep = frame_skip``, a persistent thread pool,
+   one thread per core); controls, applied forces and mocap poses are held over
+   the step (``control_spec = mjSTATE_USER``);
 3. the range rays of all robots of all copies are cast in **one** call of the
    compiled kernel :func:`mjrescue.envs.sensing.cast_rays`;
 4. observations and rewards: the formation task's are computed for all copies at
-   once in numpy when :func:`mjrescue.envs.formation_batch.supported` says the
-   vectorized version covers the config; otherwise each copy runs its own hooks
-   (``_finish_step``), which is exact for any task.
+   once in numpy (:mod:`mjrescue.envs.formation_batch`, where
+   :func:`~mjrescue.envs.formation_batch.supported` says it covers the config);
+   otherwise each copy runs its own hooks (``_finish_step``) on the batched
+   physics, which is exact for any task (the physical evacuation scene with its
+   moving threats runs this way). :attr:`BatchedVecEnv.vectorized` tells which.
 
 Same trajectories as the single env
     Each copy's ``MjData`` ends the step as the single env's would: ``qpos``,
@@ -23,15 +36,17 @@ Same trajectories as the single env
     poses of the one before (``mj_step`` runs kinematics *before* integrating, so
     the single env senses from those). One difference is left: ``rollout`` does
     not hand back the constraint solver's warm start, so every env step starts
-    the solver cold (``qacc_warmstart = 0``). Without contacts the trajectories
-    are bit-identical; with contacts they agree to the solver's tolerance
-    (test: ``tests/test_batched.py``).
+    the solver cold (``qacc_warmstart = 0``); without contacts the trajectories
+    are bit-identical, with contacts they agree to the solver's tolerance (in
+    ``tests/test_batched.py``, robots pushing into obstacles, they came out
+    identical too).
 
 Copies share one ``MjModel`` (the task mutates only visual fields of it per
-episode, e.g. the goal site); each has its own ``MjData`` and generator.
-Physics faults (non-finite state, MuJoCo's automatic reset after a diverging
-step) truncate the copy's episode with ``info["physics_error"]`` as in the single
-env.
+episode, e.g. the goal site, which :meth:`get_images` sets per copy); each has
+its own ``MjData`` and generator. Physics faults (non-finite state, or MuJoCo's
+automatic reset after a diverging step, seen as a jump in ``time`` since
+``rollout`` does not return MuJoCo's warning counters) truncate the copy's
+episode with ``info["physics_error"]`` as in the single env.
 """
 
 from __future__ import annotations

@@ -241,7 +241,7 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
         venv.reset()
         act = np.zeros((venv.num_envs, 2), np.float32)
         work = 3000 if quick else 20000  # copy-steps per measurement
-        steps = max(3, work // n)
+        steps = min(300 if quick else 1500, max(3, work // n))
         venv.step(act)
         t0 = time.perf_counter()
         for _ in range(steps):
@@ -436,7 +436,7 @@ def bench_city(quick: bool, seed: int = 0) -> dict:
 def bench_render(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs import formation_v0
 
-    n = 3 if _smoke() else (20 if quick else 100)
+    n = 3 if _smoke() else (20 if quick else 60)
     out: dict = {}
     for key, overlays in (("render_fps_640x480", True), ("render_fps_640x480_no_overlays", False)):
         env = formation_v0.parallel_env(render_mode="rgb_array", render_overlays=overlays)
