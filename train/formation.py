@@ -27,6 +27,7 @@ Metrics (:func:`evaluate_formation`, greedy episodes with seeds ``seed, seed+1, 
 from __future__ import annotations
 
 import csv
+import json
 import math
 import time
 from collections.abc import Callable
@@ -128,18 +129,62 @@ def env_kwargs_for(exp: int, algo: str, **extra) -> dict:
 
 
 # ---------------------------------------------------------------- policies
+class _Controller:
+    """A registered controller, rebuilt for every episode."""
+
+    def __init__(self, name: str):
+        import mjrescue.agents.formation_control  # noqa: F401  (registers "bb")
+
+        self.name, self._act = name, None
+
+    def reset(self, env) -> None:
+        from mjrescue.agents.controllers import get_controller
+
+        self._act = get_controller(self.name, env)
+
+    def __call__(self, obs: dict) -> dict:
+        return self._act(obs)
+
+
+class _Model:
+    """An SB3 model acting greedily for every active robot (parameter sharing)."""
+
+    def __init__(self, model):
+        self.model, self.env = model, None
+
+    def reset(self, env) -> None:
+        self.env = env
+
+    def __call__(self, obs: dict) -> dict:
+        agents = [a for a in self.env.agents if a in obs]
+        if not agents:
+            return {}
+        act, _ = self.model.predict(np.stack([obs[a] for a in agents]), deterministic=True)
+        return {a: (int(act[i]) if np.ndim(act[i]) == 0 else act[i])
+                for i, a in enumerate(agents)}
+
+
+def _load_any(path: Path):
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.zip"
+    errors = []
+    for algo in ("ppo", "ddqn"):
+        try:
+            return load_model(algo, path)
+        except Exception as err:  # noqa: BLE001 - wrong class: try the next
+            errors.append(f"{algo}: {err}")
+    raise ValueError(f"could not load {path} as PPO or DDQN ({'; '.join(errors)[:300]})")
+
+
 def _as_policy(policy) -> Any:
     """A policy object with ``reset(env)`` and ``__call__(obs) -> actions``."""
-    from .evaluation import ControllerPolicy, SB3Policy, load_policy
-
-    if isinstance(policy, str):
-        if policy.endswith(".zip") or Path(policy).is_dir():
-            return load_policy(policy)
-        return ControllerPolicy(policy)
-    if isinstance(policy, Path):
-        return load_policy(policy)
+    if isinstance(policy, (str, Path)):
+        if str(policy).endswith(".zip") or Path(policy).is_dir():
+            return _Model(_load_any(Path(policy)))
+        return _Controller(str(policy))
     if hasattr(policy, "predict") and hasattr(policy, "policy"):
-        return SB3Policy(policy)
+        return _Model(policy)
     if hasattr(policy, "reset") and callable(policy):
         return policy
 
@@ -227,15 +272,24 @@ def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int =
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     pol = _as_policy(policy)
+    env_kwargs = dict(env_kwargs)
+    model = getattr(pol, "model", None)
+    space = getattr(model, "action_space", None)
+    if space is not None and "discrete" not in env_kwargs:
+        # a DQN-family model acts in the study's Discrete(5) residual
+        import gymnasium
+
+        env_kwargs["discrete"] = isinstance(space, gymnasium.spaces.Discrete)
     env = FormationParallelEnv(**env_kwargs)
     try:
         eps = [run_formation_episode(env, pol, seed + k) for k in range(episodes)]
     finally:
         env.close()
     out = summarize(eps)
-    is_fc = isinstance(policy, str) and policy == "bb"
+    is_fc = (policy == "bb") if isinstance(policy, str) else getattr(policy, "name", "") == "bb"
     if compare_fc and not is_fc:
-        fc = evaluate_formation(env_kwargs, "bb", episodes, seed, compare_fc=False)
+        fc_kwargs = {k: v for k, v in env_kwargs.items() if k != "discrete"}
+        fc = evaluate_formation(fc_kwargs, "bb", episodes, seed, compare_fc=False)
         _add_change(out, fc)
     return out
 
@@ -272,9 +326,14 @@ def make_model(algo: str, venv, seed: int, hp: dict | None = None):
 
 def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
                     hp: dict | None = None, env_extra: dict | None = None,
-                    log_every: int = 10_000) -> dict:
+                    resume_from: Path | None = None, checkpoint_every: int = 50_000) -> dict:
     """Train one parameter-shared model on experiment ``exp``; writes ``model.zip``,
-    ``train_log.csv`` (one row per training episode) and ``train.json``."""
+    ``train_log.csv`` (one row per training episode) and ``train.json``.
+
+    ``resume_from``: a run folder of this function whose model trains on to a total
+    of ``timesteps`` agent-steps (same learner and hyper-parameters; an off-policy
+    learner starts with an empty replay buffer). ``checkpoint_every`` agent-steps the
+    model is also saved to ``checkpoints/model_<steps>.zip`` (0: never)."""
     import torch
 
     from mjrescue.envs.formation import FormationParallelEnv
@@ -287,7 +346,15 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
     env_kwargs = env_kwargs_for(exp, algo, **(env_extra or {}))
     venv = make_vec_env(lambda: FormationParallelEnv(**env_kwargs), n_copies=1)
     venv.seed(seed)
-    model = make_model(algo, venv, seed, hp)
+    start_info = None
+    if resume_from is not None:
+        resume_from = Path(resume_from)
+        start_info = json.loads((resume_from / "train.json").read_text())
+        model = load_model(algo, resume_from / "model.zip", env=venv)
+        if algo != "ppo":
+            model.learning_starts = model.num_timesteps + model.learning_starts
+    else:
+        model = make_model(algo, venv, seed, hp)
     rows: list[dict] = []
     t0 = time.time()
     log_path = out / "train_log.csv"
@@ -304,16 +371,28 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
                                                        "mean_reward") if k in ep}})
                     if len(rows) % 5 == 0:
                         _write_rows(log_path, rows)
+            if checkpoint_every and self.num_timesteps >= self._next_ckpt:
+                self._next_ckpt += checkpoint_every
+                (out / "checkpoints").mkdir(exist_ok=True)
+                self.model.save(str(out / "checkpoints" / f"model_{self.num_timesteps}.zip"))
             return True
 
-    model.learn(total_timesteps=int(timesteps), callback=_Log())
+        _next_ckpt = (int(model.num_timesteps) // checkpoint_every + 1) * checkpoint_every \
+            if checkpoint_every else 0
+
+    remaining = int(timesteps) - int(model.num_timesteps)
+    model.learn(total_timesteps=remaining, callback=_Log(),
+                reset_num_timesteps=resume_from is None)
     wall = time.time() - t0
+    if start_info is not None:
+        wall += float(start_info["wall_time_s"])
     _write_rows(log_path, rows)
     model.save(str(out / "model.zip"))
     info = {"experiment": exp, "algo": algo, "timesteps": int(model.num_timesteps),
             "seed": seed, "wall_time_s": round(wall, 1), "train_episodes": len(rows),
             "agent_steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
             "env_kwargs": env_kwargs, "hp_overrides": hp or {},
+            "resumed_from": str(resume_from) if resume_from else None,
             "machine": machine_description()}
     write_json(out / "train.json", info)
     venv.close()
@@ -333,13 +412,19 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def load_model(algo: str, path: Path):
+def load_model(algo: str, path: Path, env=None):
     from stable_baselines3 import DQN, PPO
 
     from mjrescue.agents.ddqn import DoubleDQN
 
     cls = {"ppo": PPO, "dqn": DQN}.get(algo, DoubleDQN)
-    return cls.load(str(path), device="cpu")
+    return cls.load(str(path), env=env, device="cpu")
+
+
+def run_tag(exp: int, algo: str, steps: int, seed: int, hp: dict | None = None) -> str:
+    """Folder name of a training run: ``exp7-ddqn-s0-t150000[-n_steps10]``."""
+    tag = f"exp{exp}-{algo}-s{seed}-t{steps}"
+    return tag + "".join(f"-{k}{v}" for k, v in sorted((hp or {}).items()))
 
 
 # ----------------------------------------------------------------- figures
@@ -449,13 +534,16 @@ for _row in [
 
 #: What the full report trains: (experiment, algo, agent-steps). Sized for a
 #: shared 2-core machine; the study's budgets are not given.
-FULL_PLAN: tuple[tuple[int, str, int], ...] = (
-    (2, "ppo", 300_000),
-    (7, "ddqn", 150_000),
+#: An entry: (experiment, algo, agent-steps, hyper-parameter overrides or None).
+FULL_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
+    (2, "ppo", 300_000, None),
+    (2, "ppo", 600_000, None),
+    (7, "ddqn", 150_000, None),
+    (7, "ddqn", 200_000, {"n_steps": 10}),
 )
-QUICK_PLAN: tuple[tuple[int, str, int], ...] = (
-    (2, "ppo", 6_144),
-    (7, "ddqn", 3_000),
+QUICK_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
+    (2, "ppo", 6_144, None),
+    (7, "ddqn", 3_000, None),
 )
 
 
@@ -488,13 +576,19 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     eval_seed = 1000 + seed
     rows: list[dict] = []
     fc_res: dict[int, dict] = {}
+    cache_path = out / "fc_cache.json"
+    fc_cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     timings: dict[str, float] = {}
-    for exp in sorted(set(fc_exps) | {e for e, _, _ in plan}):
+    for exp in sorted(set(fc_exps) | {p[0] for p in plan}):
         t0 = time.time()
         kw = experiment_env_kwargs(exp)
         kw.pop("discrete", None)
-        n = n_eps if (exp in (7, 8, 9) or quick) else min(n_eps, 20)
-        res = evaluate_formation(kw, "bb", n, eval_seed, compare_fc=False)
+        # FC in the fixed worlds of experiments 1-6 repeats one deterministic episode
+        n = n_eps if (exp in (7, 8, 9) or quick) else min(n_eps, 5)
+        key = json.dumps([exp, n, eval_seed, kw], sort_keys=True)
+        res = fc_cache.get(key) or evaluate_formation(kw, "bb", n, eval_seed, compare_fc=False)
+        fc_cache[key] = res
+        write_json(cache_path, fc_cache)
         fc_res[exp] = res
         timings[f"eval_fc_exp{exp}_s"] = round(time.time() - t0, 1)
         rows.append({"experiment": exp, "algorithm": "fc", **res,
@@ -503,33 +597,31 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             record_episode(kw, "bb", eval_seed, fig_dir / f"traj_exp{exp}_fc.png",
                            fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}")
     trains = []
-    for exp, algo, steps in plan:
-        tag = f"exp{exp}-{algo}-s{seed}-t{steps}"
+    for exp, algo, steps, hp in plan:
+        tag = run_tag(exp, algo, steps, seed, hp)
         mdir = models_dir / tag
         if (mdir / "model.zip").exists() and (mdir / "train.json").exists():
-            import json
-
             info = json.loads((mdir / "train.json").read_text())
         else:
-            info = train_formation(exp, algo, steps, seed, mdir)
+            info = train_formation(exp, algo, steps, seed, mdir, hp=hp)
+        info["tag"] = tag
         trains.append(info)
         model = load_model(algo, mdir / "model.zip")
         kw = env_kwargs_for(exp, algo)
         t0 = time.time()
         res = evaluate_formation(kw, model, n_eps, eval_seed, compare_fc=False)
-        fckw = dict(kw)
-        fc = evaluate_formation(fckw, "bb", n_eps, eval_seed, compare_fc=False) \
-            if fckw.get("discrete") else fc_res.get(exp)
-        _add_change(res, fc)
+        # FC is the zero residual: the same robots in the discrete and continuous env
+        _add_change(res, fc_res[exp])
         timings[f"eval_{algo}_exp{exp}_s"] = round(time.time() - t0, 1)
-        rows.append({"experiment": exp, "algorithm": algo, **res,
+        rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
                      "timesteps": info["timesteps"], "train_wall_s": info["wall_time_s"]})
-        record_episode(kw, model, eval_seed, fig_dir / f"traj_exp{exp}_{algo}.png",
-                       fig_dir / f"exp{exp}_{algo}.mp4",
-                       title=f"{algo.upper()}, experiment {exp} ({info['timesteps']} steps)")
+        record_episode(kw, model, eval_seed, fig_dir / f"traj_{tag}.png",
+                       fig_dir / f"{tag}.mp4",
+                       title=f"{algo.upper()}, experiment {exp} ({info['timesteps']} "
+                             f"agent-steps{', ' + str(hp) if hp else ''})")
     cols = ["experiment", "algorithm", *METRICS, "mean_reward_change",
             "iterations_to_goal_change", "episodes", "mean_episode_len", "timesteps",
-            "train_wall_s"]
+            "train_wall_s", "run"]
     import io
 
     buf = io.StringIO()
@@ -547,8 +639,76 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         for m in (*METRICS, "mean_reward_change", "iterations_to_goal_change"):
             v = r.get(m)
             if v is not None:
+                name = r.get("run") or f"exp{r['experiment']}-{r['algorithm']}"
+                metrics[f"{name}_{m}"] = float(v)
+                # the last (largest-budget) run of an (experiment, algo) also under a
+                # short name
                 metrics[f"exp{r['experiment']}_{r['algorithm']}_{m}"] = float(v)
     return metrics
+
+
+DIFFERENCES = [
+    "- **World scale and speed.** The study (built on MPE) gives no units. Ours: a "
+    "10 m arena, 0.5 m obstacles (14 = 11 % of the floor), robots of 0.1 m and 1 kg, "
+    "beta = 0.75 per 0.1 s step (MPE's damping), sensor range 1 m. The force gear "
+    "(1.3 N, terminal speed 0.45 m/s) and the fixed layout (`layout_seed=1`, the "
+    "closest of seeds 0-15) were calibrated so that FC on the fixed world needs the "
+    "study's ~549 steps with ~2 % obstacle contact.",
+    "- **Behavior gains are ours** (`mjrescue.agents.formation_control.BBParams`); the "
+    "study only says it adjusted Balch & Arkin's. Move-to-goal has magnitude 0.5, so "
+    "Algorithm 2 leaves head-room for the residual to speed the group up.",
+    "- **Path ratio** divides each robot's travelled distance by the straight "
+    "distance from the start centre to the goal (the study's exp. 4 PPO ratio of 0.32 "
+    "for robots that never left the start implies a fixed denominator). The episode "
+    "ends when the first robot reaches the goal, so the flank robots stop ~1 m short: "
+    "our FC path ratio (1.03) is below the study's 1.10.",
+    "- **AFD** is in metres with slots 1 m apart; the study's units are unknown.",
+    "- **R_FD** is paid at the episode end as -k_FD times the *sum* over steps of the "
+    "robots' mean slot distance: the study's reported mean rewards (FC, exp. 5/6) "
+    "only add up with a sum, not with a mean.",
+    "- **Algorithm 2's clip** is read as a rescale to norm 1 (the study writes "
+    "clip(F, -1, 1) under ||F|| > 1).",
+    "- **Collisions** are MuJoCo's frictionless soft contacts, not MPE's; a robot "
+    "counts as colliding while its surface is within 1 mm of an obstacle or wall.",
+    "- **Random worlds.** Our FC reaches the goal in every random world we drew, where "
+    "the study's FC failed 9 % of the time (agents trapped between obstacles); our "
+    "obstacle layouts keep a 0.4 m gap between obstacles and a clear start and goal.",
+    "- **Training budgets** are far below what the study could spend (it does not say "
+    "how much); we trained on a 2-core machine shared by the team, one seed each. "
+    "Rows with fewer agent-steps are not a verdict on the algorithm.",
+]
+
+
+def _done_when(rows) -> list[str]:
+    get = {(r["experiment"], r["algorithm"]): r for r in rows}
+    out = []
+    fc7 = get.get((7, "fc"))
+    if fc7:
+        ok = (fc7["success_rate"] >= 0.95 and fc7["path_ratio"] <= 1.25
+              and fc7["obstacle_collision_frequency"] <= 0.05)
+        out.append(f"- FC on experiment 7 ({fc7['episodes']} episodes): success "
+                   f"{_fmt(fc7['success_rate'], True)} (>= 95 %), path ratio "
+                   f"{_fmt(fc7['path_ratio'])} (<= 1.25), OCF "
+                   f"{_fmt(fc7['obstacle_collision_frequency'], True)} (<= 5 %): "
+                   f"**{'met' if ok else 'missed'}**.")
+    p2 = get.get((2, "ppo"))
+    if p2:
+        cut = -p2.get("iterations_to_goal_change", float("nan"))
+        ok = p2["success_rate"] >= 0.95 and math.isfinite(cut) and cut >= 0.25
+        out.append(f"- PPO on experiment 2: iterations to goal "
+                   f"{_fmt(p2['iterations_to_goal'])} vs FC "
+                   f"{_fmt(p2.get('fc_iterations_to_goal'))} (cut {_fmt(cut, True)}, "
+                   f"target >= 25 %) at success {_fmt(p2['success_rate'], True)} "
+                   f"(>= 95 %): **{'met' if ok else 'missed'}**.")
+    d7, f7 = get.get((7, "ddqn")), get.get((7, "fc"))
+    if d7 and f7:
+        ok = (d7["success_rate"] >= 0.95 and d7["obstacle_collision_frequency"]
+              <= f7["obstacle_collision_frequency"])
+        out.append(f"- DDQN on experiment 7: success {_fmt(d7['success_rate'], True)} "
+                   f"(>= 95 %), OCF {_fmt(d7['obstacle_collision_frequency'], True)} vs "
+                   f"FC {_fmt(f7['obstacle_collision_frequency'], True)}: "
+                   f"**{'met' if ok else 'missed'}**.")
+    return out
 
 
 def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> str:
@@ -558,7 +718,7 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         f"Command: `mjrescue reproduce formation{' --quick' if quick else ''} --seed {seed}`. "
         f"Machine: {machine_description()}. Wall time {wall:.0f} s.",
         "",
-        f"Greedy evaluation: {n_eps} episodes per row (20 for FC on experiments 1-6, whose "
+        f"Greedy evaluation: {n_eps} episodes per row (5 for FC on experiments 1-6, whose "
         f"fixed world makes every FC episode identical), env seeds {eval_seed}, "
         f"{eval_seed}+1, ...; learners act deterministically (PPO: the mean action, DQN: "
         "argmax).",
@@ -570,9 +730,9 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         "its own units), Iter. iterations to goal, MR mean reward per robot-step, "
         "dMR change vs FC.",
         "",
-        "| Exp | Alg. | PR | OCF | AFD | Success | Iter. | MR (dMR) | paper PR | paper OCF "
-        "| paper Success | paper Iter. | paper MR |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Exp | Alg. | agent-steps | PR | OCF | AFD | Success | Iter. | MR (dMR) | paper PR "
+        "| paper OCF | paper Success | paper Iter. | paper MR |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = PAPER.get((r["experiment"], r["algorithm"]), {})
@@ -580,20 +740,26 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         mr = _fmt(r["mean_reward"]) + (f" ({dmr:+.2f})" if dmr is not None and
                                        math.isfinite(dmr) else "")
         lines.append(
-            f"| {r['experiment']} | {r['algorithm']} | {_fmt(r['path_ratio'])} | "
+            f"| {r['experiment']} | {r['algorithm']} | "
+            f"{r['timesteps'] or '–'}{' ' + str(r['hp']) if r.get('hp') else ''} | "
+            f"{_fmt(r['path_ratio'])} | "
             f"{_fmt(r['obstacle_collision_frequency'], True)} | "
             f"{_fmt(r['avg_formation_displacement'])} | {_fmt(r['success_rate'], True)} | "
             f"{_fmt(r['iterations_to_goal'])} | {mr} | {_fmt(p.get('path_ratio'))} | "
             f"{_fmt(p.get('obstacle_collision_frequency'), True)} | "
             f"{_fmt(p.get('success_rate'), True)} | {_fmt(p.get('iterations_to_goal'))} | "
             f"{_fmt(p.get('mean_reward'))} |")
+    lines += ["", "## Done-when checks (issue 3)", ""]
+    lines += _done_when(rows)
     lines += ["", "## Training", "",
-              "| Exp | Alg. | agent-steps | seed | wall time (s) | agent-steps/s | episodes |",
-              "|---|---|---|---|---|---|---|"]
+              "| run | agent-steps | seed | overrides | wall time (s) | agent-steps/s "
+              "| training episodes | continued from |",
+              "|---|---|---|---|---|---|---|---|"]
     for t in trains:
-        lines.append(f"| {t['experiment']} | {t['algo']} | {t['timesteps']} | {t['seed']} | "
-                     f"{t['wall_time_s']} | {t['agent_steps_per_s']} | "
-                     f"{t['train_episodes']} |")
+        lines.append(f"| `{t.get('tag', '')}` | {t['timesteps']} | {t['seed']} | "
+                     f"{t.get('hp_overrides') or '–'} | {t['wall_time_s']} | "
+                     f"{t['agent_steps_per_s']} | {t['train_episodes']} | "
+                     f"{Path(t['resumed_from']).name if t.get('resumed_from') else '–'} |")
     lines += ["", "One parameter-shared SB3 model for all three robots "
               "(`mjrescue.envs.vec.make_vec_env`, one slot per robot). PPO: the study's "
               "n_steps 2048, 2 epochs, lambda 1, clip 0.15, c1 0.5, c2 0.1, lr 5e-4, "
@@ -605,8 +771,12 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
               "## Figures", ""]
     for r in rows:
         e, a = r["experiment"], r["algorithm"]
-        if a != "fc" or e in (2, 7, 8, 9):
-            lines.append(f"- experiment {e}, {a}: `figures/traj_exp{e}_{a}.png`, "
-                         f"`figures/exp{e}_{a}.mp4`")
+        if a == "fc" and e in (2, 7, 8, 9):
+            lines.append(f"- experiment {e}, fc: ![](figures/traj_exp{e}_fc.png) "
+                         f"video `figures/exp{e}_fc.mp4`")
+        elif a != "fc":
+            lines.append(f"- experiment {e}, {a} (`{r['run']}`): "
+                         f"![](figures/traj_{r['run']}.png) video `figures/{r['run']}.mp4`")
+    lines += ["", "## Where we differ from the study, and why", "", *DIFFERENCES, ""]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v}" for k, v in timings.items()), ""]
     return "\n".join(lines) + "\n"
