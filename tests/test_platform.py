@@ -281,6 +281,22 @@ def test_reproduce_on_ray_writes_the_same_rows_as_local(tmp_path, ray_local):
     assert not (tmp_path / "local" / ".trials").exists()  # cache removed once written
 
 
+@pytest.mark.slow
+def test_sweep_command_trains_seeds_and_skips_finished_runs(tmp_path):
+    out = tmp_path / "sw"
+    args = ["sweep", "formation-smoke", "--timesteps", "300", "--seeds", "2",
+            "--eval-episodes", "1", "--workers", "2", "--seed", "4", "--out", str(out)]
+    assert main(args) == 0
+    first = (out / "results.csv").read_text()
+    assert len(first.splitlines()) == 3 and (out / "summary.csv").exists()
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == 2 and all((r / "model.zip").exists() for r in runs)
+    stamp = [(r / "metrics.json").stat().st_mtime_ns for r in runs]
+    assert main(args) == 0
+    assert (out / "results.csv").read_text() == first
+    assert [(r / "metrics.json").stat().st_mtime_ns for r in runs] == stamp
+
+
 # ------------------------------------------------------------------- demo
 def test_demo_goes_on_when_a_part_is_missing(tmp_path, monkeypatch, capsys):
     from mjrescue.train import demo

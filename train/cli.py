@@ -7,6 +7,7 @@
     mjrescue evaluate PRESET [--policy PATH | --controller NAME] [--episodes N] [--seed S] [--out DIR]
     mjrescue reproduce REPORT [--quick] [--backend local|ray] [--out DIR]
     mjrescue video PRESET [--policy PATH | --controller NAME] [--out FILE.mp4]
+    mjrescue sweep PRESET [--seeds K] [--grid hp.NAME=V1,V2] [--backend local|ray] [--out DIR]
     mjrescue bench [--quick] [--out DIR]
     mjrescue demo [--out DIR]
 
@@ -128,6 +129,31 @@ def _cmd_video(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from . import trainer
+
+    grid = {}
+    for item in args.grid or []:
+        if "=" not in item:
+            raise ValueError(f"--grid expects KEY=V1,V2,..., got {item!r}")
+        k, vals = item.split("=", 1)
+        grid[k.strip()] = [_parse_value(v) for v in vals.split(",")]
+    out = args.out or f"runs/sweep/{args.preset}"
+    res = trainer.run_sweep(args.preset, out, algo=args.algo, timesteps=args.timesteps,
+                            seeds=args.seeds, seed=args.seed, grid=grid, backend=args.backend,
+                            address=args.address, workers=args.workers,
+                            eval_episodes=args.eval_episodes)
+    for s in res["summary"]:
+        cell = ", ".join(f"{k}={v}" for k, v in s.items() if k.startswith(("hp.", "env.")))
+        shown = ", ".join(f"{k[5:-5]}={v:.4g}" for k, v in s.items()
+                          if k.startswith("eval_") and k.endswith("_mean")
+                          and k != "eval_timesteps_mean")
+        print(f"  {cell or 'preset defaults'} ({s['seeds']} seeds): {shown}")
+    print(f"sweep {args.preset}: {res['metrics']['trials']} runs in "
+          f"{res['metrics']['wall_time_s']:.1f} s; wrote {out}/results.csv, summary.csv")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from . import bench
 
@@ -231,6 +257,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="episode seed")
     s.add_argument("--out", default=None, help="output file FILE.mp4")
     s.set_defaults(func=_cmd_video)
+
+    s = sub.add_parser(
+        "sweep", help="several training runs (seeds x a grid) on a process pool or Ray",
+        description="Train SEEDS runs per grid cell as one sweep; results.csv has one row "
+                    "per run, summary.csv mean and SD per cell. Finished runs are not redone "
+                    "after an interruption, and a run cut short resumes from its checkpoint.",
+        epilog="example: mjrescue sweep formation-smoke --seeds 3 --grid hp.learning_rate="
+               "3e-4,1e-3 --backend local --out runs/sweep")
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    s.add_argument("--algo", default=None, help="learner (default: the preset's)")
+    s.add_argument("--timesteps", type=int, default=None, help="budget of each run")
+    s.add_argument("--seeds", type=int, default=3, help="runs per grid cell")
+    s.add_argument("--seed", type=int, default=0, help="master seed; run seeds derive from it")
+    s.add_argument("--grid", action="append", metavar="KEY=V1,V2",
+                   help="a grid axis: hp.NAME (learner) or env.NAME (env config); repeatable")
+    s.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
+    s.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="a local process pool or Ray")
+    s.add_argument("--address", default=None, help="Ray address (auto or HOST:PORT)")
+    s.add_argument("--workers", type=int, default=None,
+                   help="concurrent runs (default: CPU cores; 0 = in this process)")
+    s.add_argument("--out", default=None, help="output folder (default runs/sweep/PRESET)")
+    s.set_defaults(func=_cmd_sweep)
 
     s = sub.add_parser("bench", help="measure env and kernel speed -> metrics.json, bench.md",
                        epilog="example: mjrescue bench --quick --out runs/bench")

@@ -185,7 +185,7 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
             rec = {"key": t.key, "seed": t.seed, "params": t.params, "result": result,
                    "wall_time_s": round(wall, 6), "function": _fn_name(fn)}
             atomic_write_text(_cache_path(cache, fn, t),
-                              json.dumps(_plain(rec), sort_keys=True, indent=1))
+                              json.dumps(_plain(rec), indent=1))  # keeps the order
         if bar is not None:
             bar.update(1)
 

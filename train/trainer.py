@@ -581,3 +581,88 @@ def resume(out: str | Path, progress: bool | None = None, preset: str | None = N
     if progress is not None:
         cfg = replace(cfg, progress=progress)
     return train(cfg, resume=True)
+
+
+# ----------------------------------------------------------------- sweeps
+def train_trial(params: dict, seed: int) -> dict:
+    """A sweep trial: one training run into ``params["run_dir"]`` (resumed if it exists).
+
+    ``params``: ``preset``, ``algo``, ``timesteps``, ``run_dir``, and grid values
+    named ``hp.<name>`` (learner hyper-parameters) or ``env.<name>`` (env config).
+    Returns the run's flat ``metrics.json`` without its timings.
+    """
+    run_dir = Path(params["run_dir"])
+    hp = {k[3:]: v for k, v in params.items() if k.startswith("hp.")}
+    env = {k[4:]: v for k, v in params.items() if k.startswith("env.")}
+    if (run_dir / "config.json").exists():
+        m = resume(run_dir, progress=False)
+    else:
+        cfg = resolve_config(params["preset"], run_dir, algo=params.get("algo"),
+                             timesteps=params.get("timesteps"), seed=int(seed),
+                             eval_episodes=int(params.get("eval_episodes", 5)),
+                             progress=False, env_overrides=env, hp_overrides=hp)
+        m = train(cfg)
+    return {k: v for k, v in m.items()
+            if isinstance(v, (int, float)) and k not in ("wall_time_s", "fps")}
+
+
+def run_sweep(preset: str, out: str | Path, *, algo: str | None = None,
+              timesteps: int | None = None, seeds: int = 3, seed: int = 0,
+              grid: dict[str, list] | None = None, backend: str = "local",
+              address: str | None = None, workers: int | None = None,
+              eval_episodes: int = 5) -> dict:
+    """``mjrescue sweep``: ``seeds`` training runs per grid cell, as one sweep.
+
+    Writes ``out/results.csv`` (one row per trial), ``out/summary.csv`` (mean and
+    SD over seeds per cell), ``out/metrics.json`` and one run folder per trial
+    under ``out/runs/``. Trial seeds come from ``seed`` and the trial's key.
+    """
+    from .sweep import grid as product
+    from .sweep import make_trials, run_trials, write_results_csv
+
+    registry.get_preset(preset)
+    if not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    for k in grid or {}:
+        if not (k.startswith("hp.") or k.startswith("env.")):
+            raise ValueError(f"grid key {k!r} must start with hp. (learner) or env. (env config)")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    cells = product(**(grid or {}))
+    params, keys = [], []
+    for cell in cells:
+        for rep in range(seeds):
+            key = "/".join([*(f"{k}={v}" for k, v in cell.items()), f"rep={rep}"])
+            safe = "".join(c if c.isalnum() or c in "-_=." else "_" for c in key)
+            params.append({"preset": preset, "algo": algo, "timesteps": timesteps,
+                           "eval_episodes": eval_episodes, **cell, "rep": rep,
+                           "run_dir": str(out / "runs" / safe)})
+            keys.append(key)
+    trials = make_trials(params, seed, keys=keys)
+    rows = run_trials(train_trial, trials, backend=backend, address=address, workers=workers,
+                      cache_dir=out / ".trials", desc=f"sweep {preset}")
+    rows = [{k: v for k, v in r.items() if k != "run_dir"} for r in rows]
+    write_results_csv(rows, out / "results.csv")
+    metric_keys = [k for k in rows[0] if k.startswith("eval_") or k == "timesteps"]
+    summary = []
+    for cell in cells:
+        mine = [r for r in rows if all(r.get(k) == v for k, v in cell.items())]
+        s = {**cell, "seeds": len(mine)}
+        for k in metric_keys:
+            vals = np.array([r[k] for r in mine if k in r], dtype=float)
+            s[f"{k}_mean"] = float(np.mean(vals)) if len(vals) else float("nan")
+            s[f"{k}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+        summary.append(s)
+    write_results_csv(summary, out / "summary.csv")
+    metrics: dict[str, float] = {"trials": len(rows), "cells": len(cells),
+                                 "wall_time_s": round(time.time() - t0, 3)}
+    for i, s in enumerate(summary):
+        for k in metric_keys:
+            metrics[f"cell{i}_{k}_mean"] = s[f"{k}_mean"]
+    write_json(out / "metrics.json", metrics)
+    write_json(out / "config.json", {"command": "sweep", "preset": preset, "algo": algo,
+                                     "timesteps": timesteps, "seeds": seeds, "seed": seed,
+                                     "grid": grid or {}, "backend": backend,
+                                     "cells": cells, **provenance()})
+    return {"metrics": metrics, "summary": summary}
