@@ -4,7 +4,8 @@
 
     mjrescue list
     mjrescue train PRESET [--algo ...] [--timesteps N] [--seed S] [--out DIR] [--resume]
-    mjrescue evaluate PRESET [--policy PATH | --controller NAME] [--episodes N] [--seed S] [--out DIR]
+    mjrescue evaluate PRESET [--policy PATH | --controller NAME] [--episodes N] [--seed S]
+                             [--out DIR]
     mjrescue reproduce REPORT [--quick] [--backend local|ray] [--out DIR]
     mjrescue video PRESET [--policy PATH | --controller NAME] [--out FILE.mp4]
     mjrescue sweep PRESET [--seeds K] [--grid hp.NAME=V1,V2] [--backend local|ray] [--out DIR]
@@ -89,8 +90,9 @@ def _cmd_train(args) -> int:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
         metrics = trainer.resume(args.out, progress=not args.no_progress, preset=args.preset)
     else:
+        default_out = f"runs/train/{args.preset}-{args.algo or 'default'}-s{args.seed}"
         cfg = trainer.resolve_config(
-            args.preset, args.out or f"runs/train/{args.preset}-{args.algo or 'default'}-s{args.seed}",
+            args.preset, args.out or default_out,
             algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,

@@ -38,7 +38,6 @@ import copy
 import csv
 import importlib
 import io
-import json
 import os
 import pickle
 import sys
