@@ -18,7 +18,6 @@ from mjrescue.agents.formation_control import (
     FORMATIONS,
     REFERENCES,
     BBParams,
-    behavior_vectors,
     clip_norm,
     combine_forces,
     formation_offsets,
@@ -27,6 +26,7 @@ from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from .base import PhysicalParallelEnv
+from .formation_kernels import fast_behavior_vectors
 from .rendering import Overlays
 
 #: The study's five discrete residual forces: do-nothing, left, up, right, down.
@@ -381,7 +381,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
     def _sense(self) -> None:
         super()._sense()
         c = self.config
-        self.behaviors = behavior_vectors(
+        self.behaviors = fast_behavior_vectors(  # compiled (envs/formation_kernels.py)
             self.positions(), self.goal, radius=c.agent_radius, circles=self.circles,
             circle_radius=c.obstacle_radius, arena=(c.arena_size, c.arena_size),
             offsets=self.offsets, params=c.bb, reference=c.reference,

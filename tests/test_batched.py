@@ -182,3 +182,27 @@ def test_batched_evacuation_matches_single_envs():
         np.testing.assert_allclose(r2, r1, atol=1e-6)
         ends += int(d1.sum())
     assert ends > 0
+
+
+def test_compiled_behavior_vectors_match_numpy_original():
+    from mjrescue.agents.formation_control import BBParams, behavior_vectors, formation_offsets
+    from mjrescue.envs.formation_kernels import fast_behavior_vectors
+
+    rng = np.random.default_rng(0)
+    p = BBParams()
+    for t in range(300):
+        n = int(rng.integers(2, 7))
+        off = formation_offsets(("line", "wedge", "diamond", "column")[t % 4], n, 1.0)
+        pos = rng.uniform(0, 10, (n, 2))
+        if t % 5 == 0:
+            pos[1] = pos[0] + 1e-12  # coincident robots: no direction
+        kw = dict(radius=0.1, circles=rng.uniform(0, 10, (int(rng.integers(0, 20)), 2)),
+                  circle_radius=0.5, arena=(10.0, 10.0), offsets=off, params=p,
+                  active=rng.random(n) > 0.3 if t % 3 == 0 else None)
+        goal = rng.uniform(0, 10, 2)
+        ref = behavior_vectors(pos, goal, **kw)
+        got = fast_behavior_vectors(pos, goal, **kw)
+        assert ref.keys() == got.keys()
+        for k in ref:
+            np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(ref[k], float),
+                                       atol=1e-12, err_msg=k)
