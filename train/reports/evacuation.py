@@ -286,8 +286,8 @@ def _header(title: str, command: str, budget: str, seeds: str, wall: float, q: Q
 - task: {task_note}
 - **time** = seconds of walking, one cell per second: the moves an agent makes in an
   episode until it exits, dies or the episode is truncated, averaged over the
-  episodes of a trial and over the agents (the study's "average result through
-  5000 episodes"); SDs are across trials.
+  episodes of a trial and over the agents (as the study's Table 2: "the average
+  result through 5000 episodes"); SDs are across trials.
 """
 
 
@@ -855,19 +855,23 @@ discounted to about 2 % and agents learn to wander until truncation.
 
 # ------------------------------------------------------------------ physical layer
 def _evac_ppo_kwargs() -> dict:
-    return dict(n_steps=256, batch_size=512, n_epochs=10, learning_rate=3e-4, gamma=0.99,
-                gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+    # SB3's defaults (lr 3e-4, 10 epochs, clip 0.2) learnt to evacuate by 30k agent-steps
+    # and then oscillated between evacuating and dying (evaluations 1.0, 0.1, 0.0, 0.9 of
+    # robots out at 30k-120k); smaller, fewer updates and a larger death penalty are stable.
+    return dict(n_steps=256, batch_size=512, n_epochs=4, learning_rate=1e-4, gamma=0.99,
+                gae_lambda=0.95, clip_range=0.1, ent_coef=0.0,
                 policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64])))
 
 
 #: PPO with parameter sharing (one policy, one VecEnv slot per robot) in the physical
-#: simple room; 4 env copies x 2 robots = 8 slots, 2048 agent-steps per rollout.
+#: simple room; 4 env copies x 2 robots = 8 slots, 2048 agent-steps per rollout;
+#: death penalty -20 (the env default is -10).
 EVAC_PPO_TIMESTEPS = 150_000
 register_preset(Preset(
     name="evacuation-ppo",
     description="seed 001 physical simple room: PPO, parameter sharing, 2 robots",
     env_id="pz:evacuation_v0",
-    env_kwargs={"layout": "simple"},
+    env_kwargs={"layout": "simple", "k_death": -20.0},
     algo="ppo",
     algo_kwargs={"ppo": _evac_ppo_kwargs()},
     timesteps=EVAC_PPO_TIMESTEPS,
@@ -951,8 +955,9 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     eval_seed = 100_000 + seed
     # 2. grid Q-tables (shared table, 5000 episodes) driving the robots cell to cell
     qcfg = STUDY2_Q
+    base_kw = dict(cfg.env_kwargs)
     for layout in layouts:
-        kw = {"layout": layout}
+        kw = {**base_kw, "layout": layout}
         if layout == "simple":
             rows.append(dict(layout=layout, controller=f"ppo ({timesteps} agent-steps)",
                              **evaluate_evacuation(kw, policy, episodes, eval_seed)))
@@ -1014,7 +1019,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
 - budget: PPO {timesteps} agent-steps (preset `evacuation-ppo`: 4 env copies x 2 robots,
   parameter sharing); evaluation {episodes} episodes per controller, seeds
   {eval_seed}..{eval_seed + episodes - 1}{' (QUICK run)' if quick else ''}
-- PPO: {hp}; PPO wall time {ppo_wall:.1f} s
+- PPO: {hp}; env {cfg.env_kwargs}; PPO wall time {ppo_wall:.1f} s
 - wall time: {wall:.1f} s (whole report)
 - machine: {machine_description()}; load average at the end {_load()}
 - task: `evacuation_v0` (`mjrescue/Evacuation-v0`): the grid layouts compiled to MJCF, two
