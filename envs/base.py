@@ -157,11 +157,11 @@ class PhysicalParallelEnv(ParallelEnv):
         return self._act_spaces[agent]
 
     def positions(self) -> np.ndarray:
-        """Robot positions ``(n, 2)`` (a copy)."""
-        return self.data.qpos[self.index.agent_qpos].copy()
+        """Robot positions ``(n, 2)`` (a copy: fancy indexing copies)."""
+        return self.data.qpos[self.index.agent_qpos]
 
     def velocities(self) -> np.ndarray:
-        return self.data.qvel[self.index.agent_qvel].copy()
+        return self.data.qvel[self.index.agent_qvel]
 
     def set_positions(self, xy: np.ndarray) -> None:
         self.data.qpos[self.index.agent_qpos] = xy
