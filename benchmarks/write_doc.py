@@ -119,10 +119,13 @@ def main() -> None:
         w(f"`env_overhead_ratio` = {f(g('env_overhead_ratio'))}, `ratio_vs_mpe2` = "
           f"{f(g('ratio_vs_mpe2'))} (batched, amortized: {f(g('ratio_vs_mpe2_batched64'))}). "
           f"Physics and sensing are {100 * phys:.0f} % of our parallel step; the rest is the "
-          "formation task's own Python, run every step: the four Balch & Arkin behaviour "
-          "vectors (`agents/formation_control.py`, numpy on 3 x 2 arrays, a few microseconds "
-          "per call each), Algorithm 2's norm clipping, rewards, metrics and the info dicts. "
-          "The profile of 300 parallel steps (cProfile, own time):\n")
+          "formation task's own Python, run every step on 3 x 2 arrays, where each numpy call "
+          "costs microseconds: rewards and touching checks (`envs/formation.py:_evaluate`), "
+          "Algorithm 2's norm clipping, observations, info dicts, and the base env's action "
+          "validation. The four Balch & Arkin behaviour vectors, which were the largest part "
+          "(about 40 % of the step), now come from one numba call "
+          "(`envs/formation_kernels.py`). The profile of 300 parallel steps (cProfile, own "
+          "time):\n")
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
         mpe, raw = g("mpe2_step_us"), g("raw_physics_step_us")
         if mpe:
@@ -263,9 +266,14 @@ def main() -> None:
       f"skipped), bit-identical to `mj_multiRay` in the tests: "
       f"{f(g('ray_sensing_mj_multiray_us'))} -> {f(g('ray_sensing_us'))} us per env step. "
       "`mj_multiRay` stays as the reference and the fallback for other geom types.")
+    w("- **Behaviour vectors** (`envs/formation_kernels.py`): the formation env's Balch & "
+      "Arkin schemas (unit-center reference, fixed slots: the study's set-up) in one numba "
+      "call, equal to the numpy original (`agents/formation_control.py`) to 1e-15 in the "
+      "tests; the other references still use the original. A two-line edit in "
+      "`envs/formation.py:_sense`.")
     w("- **Env step** (`envs/base.py`): split into `_apply_actions` / physics / `_finish_step` "
       "so batching reuses the task's hooks; fast paths for float action validation and the "
-      "physics-fault check.")
+      "physics-fault check; no double copy in `positions()`.")
     w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation_batch.py`): `mujoco.rollout` "
       "threads for the physics, one kernel call for the rays, numpy over copies for the "
       "formation task; other tasks (the physical evacuation scene) run their own hooks per "
