@@ -134,7 +134,7 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     cfg = trainer.resolve_config("formation-smoke-discrete", tmp_path, algo="dqn",
                                  timesteps=800, seed=2, checkpoint_every=300, eval_every=800,
                                  eval_episodes=1, progress=False, normalize=True,
-                                 env_overrides={"max_steps": 40})
+                                 video=True, env_overrides={"max_steps": 40})
     m = trainer.train(cfg)
     assert m["timesteps"] >= 800
     latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
@@ -142,6 +142,8 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     assert buf.size() > 0
     assert (tmp_path / "checkpoints" / latest["vecnormalize"]).exists()
     assert (tmp_path / "vecnormalize.pkl").exists()
+    assert (tmp_path / "plots" / "evaluations.png").stat().st_size > 0
+    assert (tmp_path / "videos" / "final.mp4").stat().st_size > 0
     # resuming a finished run does nothing more and keeps the budget
     assert trainer.resume(tmp_path, progress=False)["timesteps"] == m["timesteps"]
     ev = evaluate_command("formation-smoke-discrete", policy_path=str(tmp_path), episodes=1,

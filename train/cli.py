@@ -96,7 +96,8 @@ def _cmd_train(args) -> int:
             algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
-            progress=not args.no_progress, env_overrides=_pairs(args.set, "--set"),
+            progress=not args.no_progress, video=args.video,
+            env_overrides=_pairs(args.set, "--set"),
             hp_overrides=_pairs(args.hp, "--hp"))
         args.out = cfg.out
         metrics = trainer.train(cfg)
@@ -236,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--hp", action="append", metavar="KEY=VALUE",
                    help="override a learner hyper-parameter (JSON value), e.g. --hp n_steps=256")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--video", action="store_true",
+                   help="render one greedy episode of the final policy to videos/final.mp4")
     s.set_defaults(func=_cmd_train)
 
     s = sub.add_parser(

@@ -1,7 +1,7 @@
 """Small presets of the platform itself: fast smoke runs of the trainer, the
 evaluator and the sweeps on the formation scene (not a study's experiment).
-Short episodes (100 steps) rarely reach the goal, so they reward progress
-towards it (``k_arg``) as the study's experiment 1 does."""
+In 100-step episodes the robots do not reach the goal, so the (goal) rewards
+stay zero: these runs check the machinery, not learning."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ register_preset(Preset(
     name="formation-smoke",
     description="platform smoke run: 3 robots, 100-step episodes, tiny PPO (seconds)",
     env_id="pz:formation_v0",
-    env_kwargs={"n_agents": 3, "max_steps": 100, "k_arg": 100.0},
+    env_kwargs={"n_agents": 3, "max_steps": 100},
     algo="ppo",
     algo_kwargs={"ppo": _PPO_SMALL, "a2c": {"n_steps": 16}},
     timesteps=3_000,
@@ -29,7 +29,7 @@ register_preset(Preset(
     name="formation-smoke-discrete",
     description="platform smoke run with the Discrete(5) actions, for DQN / DDQN",
     env_id="pz:formation_v0",
-    env_kwargs={"n_agents": 3, "max_steps": 100, "k_arg": 100.0, "discrete": True},
+    env_kwargs={"n_agents": 3, "max_steps": 100, "discrete": True},
     algo="dqn",
     algo_kwargs={"dqn": _DQN_SMALL, "ddqn": _DQN_SMALL, "ppo": _PPO_SMALL},
     timesteps=3_000,
@@ -41,7 +41,7 @@ register_preset(Preset(
     name="formation-smoke-gym",
     description="platform smoke run through the Gymnasium id mjrescue/Formation-v0",
     env_id="mjrescue/Formation-v0",
-    env_kwargs={"n_agents": 3, "max_steps": 100, "k_arg": 100.0},
+    env_kwargs={"n_agents": 3, "max_steps": 100},
     algo="ppo",
     algo_kwargs={"ppo": _PPO_SMALL},
     timesteps=3_000,

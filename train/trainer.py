@@ -11,6 +11,9 @@ Run folder ``DIR``::
                        then the metric names of the evaluator)
     model.zip          the final model (SB3 format; ``vecnormalize.pkl`` beside
                        it when observations are normalized)
+    plots/             ``evaluations.png``: the evaluations against agent-steps
+    videos/            ``final.mp4``: one greedy episode of the final policy
+                       (with ``--video``)
     tb/run_1/          TensorBoard: SB3's own scalars, the task metrics of every
                        training episode as ``task/<metric>`` (from the env's
                        ``info["episode_metrics"]``), evaluations as ``eval/<metric>``
@@ -217,6 +220,8 @@ class TrainConfig:
     """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
     progress: bool = True
     """Show SB3's progress bar."""
+    video: bool = False
+    """Render one greedy episode of the final policy to ``videos/final.mp4``."""
     torch_threads: int = 1
     """Threads torch may use. One is fastest for these small networks: on 2 shared
     cores, 2 threads made a small PPO run ten times slower (2.2 s vs 26 s)."""
@@ -248,7 +253,7 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
                    checkpoint_every: int | None = None, eval_every: int | None = None,
                    eval_episodes: int = 5, keep_checkpoints: int = 3,
                    normalize: bool | None = None, progress: bool = True,
-                   env_overrides: dict | None = None,
+                   video: bool = False, env_overrides: dict | None = None,
                    hp_overrides: dict | None = None) -> TrainConfig:
     """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
     preset = registry.get_preset(preset_name)
@@ -267,6 +272,7 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
         eval_every=int(eval_every or max(1, timesteps // 5)),
         eval_episodes=int(eval_episodes),
         normalize=bool(norm if normalize is None else normalize), progress=progress,
+        video=bool(video),
         env_kwargs={**preset.env_kwargs, **(env_overrides or {})},
         algo_kwargs=algo_kwargs,
         env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
@@ -543,7 +549,43 @@ class Run:
             self.evaluate(model, model.logger if remaining > 0 else None)
         metrics = self.write_metrics(model)
         model.get_env().close()
+        plot_curves(self.rows, self.out / "plots" / "evaluations.png", title=self.cfg.preset)
+        if self.cfg.video:
+            from .evaluation import record_video
+
+            record_video(self.cfg.preset, self.out / "videos" / "final.mp4",
+                         policy_path=str(self.out), seed=self.cfg.seed + 10_000,
+                         env_overrides=self.cfg.env_overrides)
         return metrics
+
+
+#: Metrics drawn by :func:`plot_curves`, first found first (at most four).
+CURVE_METRICS = ("success_rate", "mean_return", "mean_reward", "path_ratio",
+                 "obstacle_collision_frequency", "iterations_to_goal", "mean_episode_len")
+
+
+def plot_curves(rows: list[dict], path: Path, title: str = "") -> Path | None:
+    """The evaluations of ``metrics.csv`` against timesteps, one panel per metric."""
+    keys = [k for k in CURVE_METRICS if any(k in r for r in rows)][:4]
+    if not rows or not keys:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    x = [r["timesteps"] for r in rows]
+    for ax, k in zip(axes[0], keys):
+        ax.plot(x, [r.get(k, float("nan")) for r in rows], marker="o")
+        ax.set_xlabel("agent-steps")
+        ax.set_title(k.replace("_", " "), fontsize=9)
+    fig.suptitle(f"{title}: greedy evaluations", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> dict:
@@ -568,7 +610,8 @@ def load_run_config(out: str | Path) -> TrainConfig:
         n_copies=t["n_copies"], checkpoint_every=t["checkpoint_every"],
         eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
         keep_checkpoints=t["keep_checkpoints"], normalize=t["normalize"],
-        progress=t["progress"], env_overrides=t.get("env_overrides", {}),
+        progress=t["progress"], video=t.get("video", False),
+        env_overrides=t.get("env_overrides", {}),
         hp_overrides=t.get("hp_overrides", {}))
 
 
