@@ -84,7 +84,7 @@ def _same_info(a: dict, b: dict) -> None:
 _RANDOM_WORLD = dict(max_steps=30, random_start_goal=True, random_obstacles=True)
 # raw forces towards the goal: the robots run into the obstacle on the diagonal
 _COLLIDING = dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
-                  formation_spacing=0.5)
+                  formation_spacing=0.5, k_oc=1.0, k_fd=0.1, k_arg=5.0)
 
 
 @pytest.mark.parametrize("kw,vectorized,steps", [
@@ -92,7 +92,7 @@ _COLLIDING = dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=
     (_RANDOM_WORLD, False, 45),
     (_COLLIDING, True, 80),
     pytest.param(_COLLIDING, False, 80, marks=pytest.mark.slow),
-    (dict(max_steps=20, discrete=True), True, 30),
+    (dict(max_steps=20, discrete=True, k_fd=0.5, fd_reduction="mean"), True, 30),
 ])
 def test_batched_trajectories_match_single_envs(kw, vectorized, steps):
     single, batched = _pair(3, vectorized, **kw)
