@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import time
 from pathlib import Path
 
@@ -32,6 +33,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
+    load0 = os.getloadavg()
     for n in [int(v) for v in args.sizes.split(",")]:
         cfg = RescueConfig(n_buildings=n, n_civilians=max(1, round(72 * n / 740)))
         t = time.time()
@@ -42,30 +44,31 @@ def main(argv=None) -> int:
         for e in range(args.episodes + 1):
             rng = np.random.default_rng(e)
             sim.reset(rng)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for _ in range(cfg.n_cycles):
                 sim.fire.step(rng)
-            ft = time.perf_counter() - t
-            t = time.perf_counter()
+            ft = (time.perf_counter() - t, time.process_time() - c)
+            t, c = time.perf_counter(), time.process_time()
             run_episode(sim, FixedBehavior(0), np.random.default_rng(e))
-            st = time.perf_counter() - t
+            st = (time.perf_counter() - t, time.process_time() - c)
             env.reset(seed=e)
             env.action_space.seed(e)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             done = False
             while not done:
                 _, _, done, _, _ = env.step(env.action_space.sample())
-            et = time.perf_counter() - t
+            et = (time.perf_counter() - t, time.process_time() - c)
             if e > 0:
                 fire_t.append(ft)
                 sim_t.append(st)
                 env_t.append(et)
-        rows.append({"buildings": n, "setup_s": setup,
-                     "fire_only_s_mean": float(np.mean(fire_t)),
-                     "fire_only_s_sd": float(np.std(fire_t)),
-                     "simulation_s_mean": float(np.mean(sim_t)),
-                     "simulation_s_sd": float(np.std(sim_t)),
-                     "env_s_mean": float(np.mean(env_t)), "env_s_sd": float(np.std(env_t))})
+        row = {"buildings": n, "setup_s": setup}
+        for name, ts in (("fire_only", fire_t), ("simulation", sim_t), ("env", env_t)):
+            ts = np.asarray(ts)
+            row[f"{name}_wall_s_mean"] = float(ts[:, 0].mean())
+            row[f"{name}_wall_s_sd"] = float(ts[:, 0].std())
+            row[f"{name}_cpu_s_mean"] = float(ts[:, 1].mean())
+        rows.append(row)
         print(rows[-1], flush=True)
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -77,19 +80,23 @@ def main(argv=None) -> int:
         "",
         f"Command: `.venv/bin/python benchmarks/rescue_episode.py --out {args.out} "
         f"--episodes {args.episodes} --sizes {args.sizes}`.  ",
-        f"Machine: {machine_description()} (shared with the rest of the team while it ran, "
-        "so the numbers are upper bounds).  ",
+        f"Machine: {machine_description()}, shared with the rest of the team while it ran: "
+        f"load average {load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end "
+        "on 2 cores, so the numbers are upper bounds.  ",
         f"Timed episodes: seeds 1..{args.episodes} per map (seed 0 is the warm-up).",
         "",
-        "| buildings | map setup (s, once) | fire model only (s) | simulation: fire + "
-        "civilians + 5 brigades (s) | RescueCity-v0, random actions (s) |",
+        "Per 300-cycle episode: CPU time of this process (what one free core would take) "
+        "and wall time (mean ± SD).",
+        "",
+        "| buildings | map setup, wall (s, once) | fire model only: CPU / wall (s) | "
+        "simulation (fire + civilians + 5 brigades): CPU / wall (s) | RescueCity-v0, "
+        "random actions: CPU / wall (s) |",
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['buildings']} | {r['setup_s']:.2f} | "
-                     f"{r['fire_only_s_mean']:.3f} ± {r['fire_only_s_sd']:.3f} | "
-                     f"{r['simulation_s_mean']:.3f} ± {r['simulation_s_sd']:.3f} | "
-                     f"{r['env_s_mean']:.3f} ± {r['env_s_sd']:.3f} |")
+        cells = [f"{r[k + '_cpu_s_mean']:.3f} / {r[k + '_wall_s_mean']:.3f} ± "
+                 f"{r[k + '_wall_s_sd']:.3f}" for k in ("fire_only", "simulation", "env")]
+        lines.append(f"| {r['buildings']} | {r['setup_s']:.2f} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "Map setup is paid once per map and process (city generation, the road graph's "

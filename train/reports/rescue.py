@@ -97,8 +97,12 @@ def train_ppo(config: RescueConfig, timesteps: int, seed: int):
     from mjrescue.envs.rescue_city import RescueCityParallelEnv
     from mjrescue.envs.vec import ParallelVecEnv
 
+    from stable_baselines3.common.vec_env import VecNormalize
+
     venv = ParallelVecEnv([lambda: RescueCityParallelEnv(config)])
     venv.seed(seed)
+    # returns run to hundreds of buildings: scale rewards (not observations, already in [0, 1])
+    venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=0.99)
     kw = dict(n_steps=120, batch_size=300, gamma=0.99, learning_rate=3e-4, ent_coef=0.01,
               n_epochs=5)
     if timesteps < 1200:
@@ -162,7 +166,7 @@ def _write_csv(path: Path, rows: list[dict], columns) -> None:
 def _budget(quick: bool) -> dict:
     if quick:
         return dict(n_eval=2, n_cycles=60, q_off=2, q_on=2, la=2, ppo_steps=200)
-    return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=50_000)
+    return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=25_000)
 
 
 # ----------------------------------------------------------------- rescue-behaviors
@@ -198,9 +202,9 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local",
     selectors = {name: FixedBehavior(i) for i, name in enumerate(BEHAVIORS)}
     selectors["random-target"] = FixedBehavior(RANDOM_TARGET)
     selectors["random-behavior"] = RandomBehavior()
-    selectors["qlearning"] = q
-    selectors["automata"] = la
-    selectors["ppo"] = PolicySelector(ppo, ppo_env)
+    selectors["qlearning"] = _Counting(q)
+    selectors["automata"] = _Counting(la)
+    selectors["ppo"] = _Counting(PolicySelector(ppo, ppo_env))
 
     per_seed: dict[str, list[dict]] = {}
     t = time.time()
@@ -249,9 +253,42 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local",
     metrics = {k: float(v) for k, v in metrics.items()}
     write_json(out_dir / "q_table.json", {"q": q.q.tolist(), "actions": list(q.actions)})
     write_json(out_dir / "automata.json", {"p": la.p.tolist(), "a": la.a, "b": la.b})
+    usage = {n: selectors[n].counts[:len(BEHAVIORS)] / max(1, selectors[n].counts.sum())
+             for n in ("qlearning", "automata", "ppo")}
+    _write_csv(out_dir / "behavior_use.csv",
+               [{"controller": n, **{b: float(u[i]) for i, b in enumerate(BEHAVIORS)}}
+                for n, u in usage.items()], ["controller", *BEHAVIORS])
     atomic_write_text(out_dir / "report.md", _behaviors_md(
-        table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la))
+        table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la, usage))
     return metrics
+
+
+def _match_sentence(order: list[str]) -> str:
+    best, worst = order[0] == SEED_BEST, order[-1] == SEED_WORST
+    if best and worst:
+        return "The ordering matches the seed's at both ends."
+    if worst:
+        return (f"The ordering matches the seed's at the worst end (`{SEED_WORST}` last) but "
+                f"not at the best end (`{SEED_BEST}` is not first).")
+    if best:
+        return (f"The ordering matches the seed's at the best end (`{SEED_BEST}` first) but "
+                f"not at the worst end (`{SEED_WORST}` is not last).")
+    return "The ordering does not match the seed's at either end."
+
+
+class _Counting:
+    """Counts the behaviours a selector picks (evaluation only)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.counts = np.zeros(RANDOM_TARGET + 1, dtype=np.int64)
+        if hasattr(inner, "state"):
+            self.state = inner.state
+
+    def act(self, sim, k, rng):
+        b = int(self.inner.act(sim, k, rng))
+        self.counts[b] += 1
+        return b
 
 
 def _seeds(base: int, seed: int, n: int) -> list[int]:
@@ -262,7 +299,8 @@ def _fmt(r: dict, key: str) -> str:
     return f"{r[key + '_mean']:.1f} ± {r[key + '_sd']:.1f}"
 
 
-def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la) -> str:
+def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la,
+                  usage) -> str:
     by = {r["controller"]: r for r in table}
     lines = [
         "# rescue-behaviors: behaviour selection in the rescue city (seed 000)",
@@ -285,7 +323,7 @@ def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick,
         f"{B['q_off']} simulations (3 fires, 5 brigades, behaviours 1-3 uniformly at random), "
         f"online {B['q_on']} (4 fires, 10 brigades, epsilon 0.1); L_RP automata {B['la']} "
         f"simulations (a = {la.a}, b = {la.b}); PPO {B['ppo_steps']} agent-steps "
-        "(SB3, parameter-shared over the brigades).",
+        "(SB3, parameter-shared over the brigades, rewards scaled by VecNormalize).",
         "",
         "| controller | fiery buildings | burnt civilians | RSL21 score |",
         "|---|---|---|---|",
@@ -324,6 +362,12 @@ def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick,
         f"p = {p_best:.3g}): the study's claim that learned selection beats random "
         f"behaviours {'holds' if holds else 'does NOT hold at the 5 % level'} here.",
         "",
+        "Share of decisions per behaviour in the evaluation episodes (`behavior_use.csv`):",
+        "",
+        "| controller | " + " | ".join(BEHAVIORS) + " |",
+        "|---" * (len(BEHAVIORS) + 1) + "|",
+        *[f"| {n} | " + " | ".join(f"{v:.2f}" for v in u) + " |" for n, u in usage.items()],
+        "",
         "## Our ordering of the eight behaviours vs the seed's",
         "",
         "Ours, best (fewest fiery buildings) to worst: "
@@ -333,9 +377,7 @@ def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick,
         "no numbers, so only this can be compared). Here the best is "
         f"`{order[0]}` and the worst `{order[-1]}`; `{SEED_BEST}` ranks "
         f"{order.index(SEED_BEST) + 1} of 8 and `{SEED_WORST}` ranks "
-        f"{order.index(SEED_WORST) + 1} of 8. "
-        + ("The ordering matches the seed's at both ends." if order[0] == SEED_BEST
-           and order[-1] == SEED_WORST else "The ordering does not match the seed's."),
+        f"{order.index(SEED_WORST) + 1} of 8. " + _match_sentence(order),
         "Differences between behaviours are small next to the spread between episodes "
         "(whether the first fires are caught decides most of an episode); see `tests.csv` "
         "for each behaviour against random behaviours.",
