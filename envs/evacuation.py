@@ -172,7 +172,8 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         self._start_xy = np.array([[(sx + ox) * cell, (sy + oy) * cell]
                                    for ox, oy in _START_OFFSETS[: c.n_agents]])
         scene = layout.replace(agents=tuple(
-            AgentStart(f"agent_{i}", float(x), float(y)) for i, (x, y) in enumerate(self._start_xy)))
+            AgentStart(f"agent_{i}", float(x), float(y))
+            for i, (x, y) in enumerate(self._start_xy)))
         # The robots' guidance treats danger cells as walls (no diagonal past a danger
         # corner: a robot of finite size tracking that line would clip the corner).
         self._guide_grid = dataclasses.replace(self.grid, blocked=self.grid.blocked |

@@ -127,7 +127,8 @@ def record_episode(env, policy, seed: int, path: str | Path | None = None) -> np
         frames.append(now)
     pos = np.asarray(frames)
     if path is not None:
-        write_jupedsim_sqlite(path, pos, fps=1.0 / env.dt, walkable_wkt=walkable_area_wkt(env.scene),
+        write_jupedsim_sqlite(path, pos, fps=1.0 / env.dt,
+                              walkable_wkt=walkable_area_wkt(env.scene),
                               metadata={"source": "mjrescue", "scene": env.scene.name,
                                         "dt": env.dt})
     return pos

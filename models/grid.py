@@ -232,7 +232,8 @@ def try_move(blocked, x, y, a):
 
 @numba.njit(cache=True)
 def in_rect(x, y, rx, ry, w, h, margin):
-    """Whether cell ``(x, y)`` lies in the ``w x h`` rectangle at ``(rx, ry)`` widened by ``margin``."""
+    """Whether cell ``(x, y)`` lies in the ``w x h`` rectangle at ``(rx, ry)``, widened by
+    ``margin`` cells."""
     return (rx - margin <= x <= rx + w - 1 + margin) and (ry - margin <= y <= ry + h - 1 + margin)
 
 

@@ -86,8 +86,10 @@ def test_run_condition_and_summary_columns():
 
 def test_reports_are_registered():
     registry.load_all()
-    for name in ("evacuation-table-2", "evacuation-study-2", "evacuation-airports"):
+    for name in ("evacuation-table-2", "evacuation-study-2", "evacuation-airports",
+                 "evacuation-physical"):
         assert name in registry.REPORTS
+    assert "evacuation-ppo" in registry.PRESETS
 
 
 def test_md_table():
@@ -101,7 +103,10 @@ def test_md_table():
     ("evacuation-table-2", ("report.md", "results.csv", "anova.csv", "interaction.png",
                             "learning_curves.png", "layouts.png")),
     ("evacuation-study-2", ("report.md", "results.csv", "reward_curves.png", "heatmaps.png")),
-    ("evacuation-airports", ("report.md", "results.csv", "reward_curves.png", "layouts.png")),
+    ("evacuation-airports", ("report.md", "results.csv", "curves.csv", "reward_curves.png",
+                             "reward_curves_early.png", "layouts.png")),
+    ("evacuation-physical", ("report.md", "results.csv", "scene_ppo.png", "ppo_learning.png",
+                             "ppo/model.zip")),
 ])
 def test_quick_report_writes_its_files(tmp_path, name, files):
     from mjrescue.train.cli import main

@@ -553,7 +553,8 @@ shorter of the two agents' times.
   {get[('simple', 'collab')]['deaths_mean']:.2f}-{get[('simple', 'independent')]['deaths_mean']:.2f}
   deaths per episode in the simple room and
   {get[('complex', 'collab')]['deaths_mean']:.2f}-{get[('complex', 'independent')]['deaths_mean']:.2f}
-  in the complex room, against the study's 0.009-0.14 and 0.10-2.47. The study's complex-room figures (2.466 deaths per episode, 616 s)
+  in the complex room, against the study's 0.009-0.14 and 0.10-2.47. The study's
+  complex-room figures (2.466 deaths per episode, 616 s)
   exceed one death per episode, which its own rule (a death ends the episode) cannot
   produce; they suggest deaths that did not end episodes. We keep the rule the study
   states.
@@ -600,7 +601,8 @@ Kernel time of the four Table 2 conditions ({4 * trials} trials x {episodes} epi
 
 
 # ------------------------------------------------------------------ report: study 2
-def _python_ms_per_episode(layout: str, episodes: int, seed: int, q: QConfig) -> tuple[float, float]:
+def _python_ms_per_episode(layout: str, episodes: int, seed: int,
+                           q: QConfig) -> tuple[float, float]:
     """Per-episode and per-move time of the plain-Python loop (Gym env + TabularQ)."""
     env = EvacuationGridEnv(layout=layout)
     lr = TabularQ(env.task.n_states, 8, 1, "independent", q)
@@ -751,16 +753,36 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     trials, episodes = (2, 1500) if quick else (8, 25000)
     max_steps = 2000
     conds = ("collab", "independent", "summary")
-    runs = {(a, c): run_condition(a, c, trials, episodes, seed, STUDY2_Q, max_steps=max_steps)
-            for a in AIRPORTS for c in conds}
+    specs = {(a, c): (a, c, STUDY2_Q, {"max_steps": max_steps}) for a in AIRPORTS for c in conds}
+    cache = out_dir / ".trials"
+    runs = run_conditions(specs, trials, episodes, seed, backend=backend,
+                          address=_ignored.get("address"), cache_dir=cache)
+    import shutil
+
+    shutil.rmtree(cache, ignore_errors=True)
+    early = max(episodes // 10, 1)
     rows = []
     for (a, c), r in runs.items():
         s = _summary(r)
-        rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s))
+        rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s,
+                         early_reward_mean=float(np.mean(r["curve_reward"][:early]))))
+    # learning curves as 100-episode block means (mean over trials)
+    block = max(episodes // 250, 1)
+    curve_rows = []
+    for (a, c), r in runs.items():
+        n = len(r["curve_reward"]) // block
+        for b in range(n):
+            sl = slice(b * block, (b + 1) * block)
+            curve_rows.append(dict(layout=a, condition=c, episode_start=b * block,
+                                   episodes=block, reward=float(np.mean(r["curve_reward"][sl])),
+                                   time=float(np.mean(r["curve_time"][sl])),
+                                   deaths=float(np.mean(r["curve_deaths"][sl]))))
+    _write_csv(out_dir / "curves.csv", ("layout", "condition", "episode_start", "episodes",
+                                        "reward", "time", "deaths"), curve_rows)
     cols = ("layout", "condition", "sharing", "trials", "episodes", "reward_mean", "reward_sd",
-            "final_reward_mean", "final_reward_sd", "time_mean", "time_sd", "deaths_mean",
-            "deaths_sd", "final_exit_share", "greedy_exit_share", "greedy_steps_mean",
-            "bfs_length")
+            "early_reward_mean", "final_reward_mean", "final_reward_sd", "time_mean", "time_sd",
+            "deaths_mean", "deaths_sd", "final_exit_share", "greedy_exit_share",
+            "greedy_steps_mean", "bfs_length")
     _write_csv(out_dir / "results.csv", cols, rows)
 
     plt = _plt()
@@ -775,6 +797,19 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     axes[0].legend()
     fig.tight_layout()
     fig.savefig(out_dir / "reward_curves.png", dpi=120)
+    plt.close(fig)
+    n_early = max(episodes // 10, 2)
+    w_early = max(n_early // 40, 1)
+    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.8), sharey=True)
+    for ax, a in zip(axes, AIRPORTS):
+        for c in conds:
+            ax.plot(_moving_average(runs[(a, c)]["curve_reward"][:n_early], w_early), label=c)
+        ax.set_title(f"{a}: first {n_early} episodes")
+        ax.set_xlabel("episode")
+    axes[0].set_ylabel(f"reward per episode (moving average, {w_early})")
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "reward_curves_early.png", dpi=120)
     plt.close(fig)
     fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.6))
     for ax, a in zip(axes, AIRPORTS):
@@ -809,18 +844,47 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
         "danger area is a death (study-1 rules, 'the reward scheme was same as in study 1'); "
         "state = (offset to the exit, offset to the threat within 2 cells or 'far')")
     table = md_table(
-        ["terminal", "condition", "reward", "SD", "last 10 % reward", "SD", "time (s)",
-         "deaths", "exit share (last 10 %)", "greedy exits", "greedy steps", "BFS"],
-        [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["final_reward_mean"],
-          r["final_reward_sd"], r["time_mean"], r["deaths_mean"], r["final_exit_share"],
-          r["greedy_exit_share"], r["greedy_steps_mean"], r["bfs_length"]] for r in rows])
+        ["terminal", "condition", "reward", "SD", "first 10 % reward", "last 10 % reward", "SD",
+         "time (s)", "deaths", "exit share (last 10 %)", "greedy exits", "greedy steps", "BFS"],
+        [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["early_reward_mean"],
+          r["final_reward_mean"], r["final_reward_sd"], r["time_mean"], r["deaths_mean"],
+          r["final_exit_share"], r["greedy_exit_share"], r["greedy_steps_mean"],
+          r["bfs_length"]] for r in rows])
     get = {(r["layout"], r["condition"]): r for r in rows}
     lines = []
     for a in AIRPORTS:
-        dc = get[(a, "collab")]["reward_mean"] - get[(a, "independent")]["reward_mean"]
-        lines.append(f"- `{a}`: collab minus independent mean reward = {dc:+.2f} "
-                     f"(SDs {get[(a, 'collab')]['reward_sd']:.2f} / "
-                     f"{get[(a, 'independent')]['reward_sd']:.2f}).")
+        co, ind, sm = get[(a, "collab")], get[(a, "independent")], get[(a, "summary")]
+        lines.append(
+            f"- `{a}`: collab minus independent reward = "
+            f"{co['reward_mean'] - ind['reward_mean']:+.2f}"
+            f" over all episodes (SDs {co['reward_sd']:.2f} / {ind['reward_sd']:.2f}), "
+            f"{co['early_reward_mean'] - ind['early_reward_mean']:+.2f} over the first 10 %, "
+            f"{co['final_reward_mean'] - ind['final_reward_mean']:+.2f} over the last 10 %; "
+            f"summary minus independent over the last 10 %: "
+            f"{sm['final_reward_mean'] - ind['final_reward_mean']:+.2f}.")
+    early_gain = all(get[(a, "collab")]["early_reward_mean"] > get[(a, "independent")]
+                     ["early_reward_mean"] for a in AIRPORTS)
+    late_gain = all(get[(a, "collab")]["final_reward_mean"] > get[(a, "independent")]
+                    ["final_reward_mean"] for a in AIRPORTS)
+    late_loss = all(get[(a, "collab")]["final_reward_mean"] < get[(a, "independent")]
+                    ["final_reward_mean"] for a in AIRPORTS)
+    summary_worse = all(get[(a, "summary")]["final_reward_mean"] < get[(a, "independent")]
+                        ["final_reward_mean"] for a in AIRPORTS)
+    verdict = (
+        ("Collaboration through one shared table earns more reward early in every terminal "
+         "(it learns from twice the moves)" if early_gain else
+         "Collaboration does not earn more reward early in every terminal")
+        + ("; the advantage persists to the end." if late_gain else
+           "; by the last 10 % of episodes both conditions have learnt the terminal and the "
+           "difference is small and " + ("negative in every terminal" if late_loss else
+                                          "of mixed sign across terminals")
+           + ", so the overall advantage comes from faster learning, not from a better "
+           "final policy.")
+        + (" Acting on the average of two separately updated tables (`summary`) gets worse "
+           "as epsilon decays: each table bootstraps on its own greedy values while the "
+           "agents follow the average's greedy actions, and the averaged greedy policy "
+           "starts to loop (longer episodes, truncations at the move limit)."
+           if summary_worse else ""))
     text = f"""{head}
 Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables,
 `summary` = own tables, act on the average. Greedy rollouts meet a random threat too,
@@ -829,6 +893,8 @@ so "greedy exits" is the share of trials whose epsilon = 0 rollout (one episode)
 {table}
 
 {chr(10).join(lines)}
+
+{verdict}
 
 **Against the study.** The study plots average reward curves for its three airport
 maps and reports that collaboration earns more reward; it gives no numbers and its
@@ -840,9 +906,14 @@ discounted to about 2 % and agents learn to wander until truncation.
 
 ![reward curves](reward_curves.png)
 
+![reward curves, early episodes](reward_curves_early.png)
+
 ![layouts](layouts.png)
 
 ![heat maps](heatmaps.png)
+
+Files: `results.csv`, `curves.csv` (learning curves as {block}-episode block means over
+trials), figures.
 """
     atomic_write_text(out_dir / "report.md", text)
     metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
@@ -936,7 +1007,7 @@ class _QWaypoints:
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  **_ignored) -> dict:
     from .. import trainer
-    from ..evaluation import ControllerPolicy, SB3Policy, load_policy
+    from ..evaluation import ControllerPolicy, load_policy
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -951,6 +1022,10 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     trainer.train(cfg)
     ppo_wall = time.perf_counter() - t_ppo
     policy = load_policy(out_dir / "ppo")
+    import shutil
+
+    # the report keeps the final model, its metrics and TensorBoard log, not the checkpoints
+    shutil.rmtree(out_dir / "ppo" / "checkpoints", ignore_errors=True)
     rows = []
     eval_seed = 100_000 + seed
     # 2. grid Q-tables (shared table, 5000 episodes) driving the robots cell to cell
