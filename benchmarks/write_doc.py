@@ -176,6 +176,11 @@ def main() -> None:
       "solver, per copy, in C threads, where VMAS takes 2 vectorized substeps for all envs at "
       "once in torch. The task code is no longer the limit; the profile of a 64-copy step:\n")
     w("```\n" + profile_head(run, "batched_64_step", 16) + "\n```\n")
+    if g("evacuation_batched_64_env_steps_per_s"):
+        w(f"The physical evacuation scene (moving mocap threats; its task code runs per copy "
+          f"on the batched physics) at 64 copies: "
+          f"{f(g('evacuation_batched_64_env_steps_per_s'))} env-steps/s batched against "
+          f"{f(g('evacuation_parallel_64_env_steps_per_s'))} through `ParallelVecEnv`.\n")
     w("Torch with one thread per core collapsed under the shared machine's load (its worker "
       "threads wait on each other while other processes hold the cores), hence both columns.\n")
 

@@ -27,7 +27,9 @@ Sections and their keys (times are medians of repeated blocks):
     vectorized step; ``..._physics_only_...``: the ``mujoco.rollout`` call alone) and of
     VMAS ``navigation`` (3 agents, CPU; torch with 1 thread
     and with one per core, the faster counts) at 1, 64 and 1024 copies;
-    ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1).
+    ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1). Also the physical
+    evacuation scene at 64 copies through ``ParallelVecEnv`` and ``BatchedVecEnv``
+    (``evacuation_<vecenv>_64_env_steps_per_s``; per-copy task hooks).
 ``ppo``
     SB3 PPO training throughput on Formation (agent-steps/s, rollouts and updates
     included) with ``ppo_n_copies`` copies through ``ParallelVecEnv`` and through
@@ -257,6 +259,24 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
             profiles["batched_64_step"] = _profile(lambda: venv.step(act), 20)
         venv.close()
         del venv
+    # the physical evacuation scene (moving threats): batched physics, per-copy task hooks
+    from mjrescue.envs import evacuation_v0
+    from mjrescue.envs.vec import make_vec_env
+
+    n = 64
+    steps = 10 if _smoke() else (30 if quick else 100)
+    for name, make in (("parallel", lambda: make_vec_env(evacuation_v0.parallel_env, n)),
+                       ("batched", lambda: BatchedVecEnv(evacuation_v0.parallel_env, n))):
+        venv = make()
+        venv.seed(seed)
+        venv.reset()
+        act = np.zeros((venv.num_envs, 2), np.float32)
+        venv.step(act)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            venv.step(act)
+        out[f"evacuation_{name}_{n}_env_steps_per_s"] = n * steps / (time.perf_counter() - t0)
+        venv.close()
     return {"metrics": out, "profiles": profiles}
 
 
