@@ -271,6 +271,20 @@ def test_ray_sweep_matches_local(tmp_path, ray_local):
 
 
 @pytest.mark.slow
+def test_ray_sweep_survives_a_killed_worker(helpers, tmp_path, ray_local):
+    from ray import cloudpickle
+
+    cloudpickle.register_pickle_by_value(helpers)  # Ray workers cannot import tmp_path
+    log = tmp_path / "log"
+    log.mkdir()
+    params = [{"x": x, "marker": str(tmp_path / "marker"), "log": str(log)} for x in range(3)]
+    trials = make_trials(params, seed=1, keys=[f"x={p['x']}" for p in params])
+    rows = run_trials(helpers.die_once, trials, backend="ray", workers=2, progress=False)
+    assert (tmp_path / "marker").exists(), "the worker was not killed"
+    assert [r["y"] for r in rows] == [0, 10, 20]
+
+
+@pytest.mark.slow
 def test_reproduce_on_ray_writes_the_same_rows_as_local(tmp_path, ray_local):
     registry.load_all()
     if "evacuation-table-2" not in registry.REPORTS:
