@@ -77,6 +77,7 @@ from pettingzoo import ParallelEnv
 from mjrescue.models.evacuation_layouts import LAYOUTS, get_layout
 from mjrescue.models.grid import DX, DY, Grid, in_rect, rasterize, rect_fits, rect_offset, try_move
 
+from .base import validate_action
 from .config import make_config
 
 RULES = ("study1", "study2")
@@ -478,9 +479,7 @@ class EvacuationGridEnv(gymnasium.Env):
     def step(self, action):
         if not self._sim.active[0]:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        a = int(action)
-        if not 0 <= a < 8:
-            raise ValueError(f"action must be in [0, 8), got {action!r}")
+        a = int(validate_action(self.action_space, action, "agent_0"))
         self._sim.step(np.array([a]), self.np_random)
         ev = int(self._sim.event[0])
         terminated = ev == EVENT_EXIT or (ev == EVENT_DEATH and self.task.iparams[0] == 0)
@@ -547,14 +546,16 @@ class EvacuationGridParallelEnv(ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict):
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        extra = sorted(set(actions) - set(self.agents))
+        if extra:
+            raise ValueError(f"actions given for agents that are not active: {extra}")
         acts = np.zeros(self._sim.n, dtype=np.int64)
         for a in self.agents:
             if a not in actions:
-                raise ValueError(f"missing action for {a!r}")
-            v = int(actions[a])
-            if not 0 <= v < 8:
-                raise ValueError(f"action of {a!r} must be in [0, 8), got {actions[a]!r}")
-            acts[self._index[a]] = v
+                raise ValueError(f"missing action for agent {a!r}")
+            acts[self._index[a]] = int(validate_action(self._act_space, actions[a], a))
         self._sim.step(acts, self.np_random)
         on_death_end = self.task.iparams[0] == 0
         trunc_all = self._sim.t >= self.config.max_steps
