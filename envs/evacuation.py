@@ -43,7 +43,9 @@ Reward (per robot, each term in ``info``)
     the exit (m); ``reward_exit`` = ``k_exit`` on reaching the exit;
     ``reward_death`` = ``k_death`` on entering a danger area (``danger_rule =
     "death"``) or ``k_danger * dt`` per step inside one (``"penalty"``);
-    ``reward_step`` = ``k_step`` every step.
+    ``reward_step`` = ``k_step`` every step; ``reward_near`` = ``k_near`` x
+    ``clip(1 - d / near_band, 0, 1)`` with ``d`` the distance to the nearest danger
+    area (a cost of cutting close to danger; zero on the safe cells' centres).
 
 Episode end
     A robot terminates when its centre enters the exit rectangle (evacuated) or,
@@ -119,6 +121,12 @@ class EvacuationConfig:
     """Reward per second inside a danger area (``danger_rule="penalty"``)."""
     k_step: float = -0.01
     """Reward every step."""
+    k_near: float = -0.05
+    """Reward per step times ``clip(1 - d / near_band, 0, 1)``, ``d`` the distance of the
+    robot's centre to the nearest danger area: a cost of skirting danger closer than the
+    centres of the safe cells next to it (they lie 0.5 m from the danger edge)."""
+    near_band: float = 0.5
+    """Width of that band, m."""
     render_size: tuple[int, int] = (640, 480)
     """Width and height of rgb_array frames."""
     render_camera: str = "top"
@@ -145,7 +153,9 @@ class EvacuationConfig:
             raise ValueError(f"agent_radius must be in (0, 0.2] m, got {self.agent_radius!r}")
         if not 0 <= self.start_jitter <= 0.1:
             raise ValueError(f"start_jitter must be in [0, 0.1] m, got {self.start_jitter!r}")
-        for key in ("k_progress", "k_exit", "k_death", "k_danger", "k_step"):
+        if not (isinstance(self.near_band, (int, float)) and self.near_band > 0):
+            raise ValueError(f"near_band must be a number > 0, got {self.near_band!r}")
+        for key in ("k_progress", "k_exit", "k_death", "k_danger", "k_step", "k_near"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ValueError(f"{key} must be a finite number, got {v!r}")
@@ -392,13 +402,17 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
                 self.evacuated[i] = True
                 self.egress_time[i] = t
             self.died[i] |= died
-            r = float(r_prog + r_exit + r_death + c.k_step)
+            off = self.danger_offset[i]
+            d_near = float(np.linalg.norm(off)) if np.all(np.isfinite(off)) else math.inf
+            r_near = c.k_near * max(0.0, 1.0 - d_near / c.near_band) if not danger[i] else 0.0
+            r = float(r_prog + r_exit + r_death + c.k_step + r_near)
             self.returns[i] += r
             rewards[a] = r
             term = bool(died or (exited[i] and not died))
             terms[a] = term
             info = {"reward_progress": float(r_prog), "reward_exit": float(r_exit),
                     "reward_death": float(r_death), "reward_step": float(c.k_step),
+                    "reward_near": float(r_near),
                     "in_danger": bool(danger[i]), "evacuated": bool(self.evacuated[i]),
                     "died": bool(died), "geodesic_distance": float(geo),
                     "position": pos[i].copy()}

@@ -883,7 +883,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
         + (" Acting on the average of two separately updated tables (`summary`) gets worse "
            "as epsilon decays: each table bootstraps on its own greedy values while the "
            "agents follow the average's greedy actions, and the averaged greedy policy "
-           "starts to loop (longer episodes, truncations at the move limit)."
+           "starts to loop: its episodes grow longer while epsilon falls (see `curves.csv`)."
            if summary_worse else ""))
     text = f"""{head}
 Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables,
@@ -928,7 +928,9 @@ trials), figures.
 def _evac_ppo_kwargs() -> dict:
     # SB3's defaults (lr 3e-4, 10 epochs, clip 0.2) learnt to evacuate by 30k agent-steps
     # and then oscillated between evacuating and dying (evaluations 1.0, 0.1, 0.0, 0.9 of
-    # robots out at 30k-120k); smaller, fewer updates and a larger death penalty are stable.
+    # robots out at 30k-120k). Smaller, fewer updates and a death penalty of -20 still
+    # ended at 0.5 at 150k (1.0 at 30k-120k): the policy learnt to cut past danger
+    # corners; the env's near-danger cost (k_near) removes that incentive.
     return dict(n_steps=256, batch_size=512, n_epochs=4, learning_rate=1e-4, gamma=0.99,
                 gae_lambda=0.95, clip_range=0.1, ent_coef=0.0,
                 policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64])))
