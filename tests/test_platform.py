@@ -153,6 +153,23 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
         trainer.train(cfg)  # the folder holds a run
 
 
+def test_same_seed_same_run(tmp_path):
+    from mjrescue.train import trainer
+
+    out = []
+    for name in ("a", "b"):
+        cfg = trainer.resolve_config("formation-smoke", tmp_path / name, timesteps=400, seed=3,
+                                     eval_every=200, eval_episodes=1, progress=False,
+                                     env_overrides={"max_steps": 30})
+        m = trainer.train(cfg)
+        out.append({k: v for k, v in m.items() if k not in ("wall_time_s", "fps")})
+    assert json.dumps(out[0], sort_keys=True) == json.dumps(out[1], sort_keys=True)  # NaN too
+    strip = [[line.split(",", 2)[0] + line.split(",", 2)[2]
+              for line in (tmp_path / n / "metrics.csv").read_text().splitlines()[1:]]
+             for n in ("a", "b")]
+    assert strip[0] == strip[1]  # the same rows but for wall_time_s
+
+
 # ------------------------------------------------------------- evaluate
 def test_evaluate_and_video_write_their_files(tmp_path):
     out = tmp_path / "ev"
@@ -214,6 +231,7 @@ def helpers(tmp_path, monkeypatch):
     mod_dir.mkdir()
     (mod_dir / "sweep_helpers_platform.py").write_text(_HELPERS)
     monkeypatch.syspath_prepend(str(mod_dir))
+    monkeypatch.delitem(sys.modules, "sweep_helpers_platform", raising=False)
     import importlib
 
     return importlib.import_module("sweep_helpers_platform")

@@ -113,25 +113,30 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     record_episode(cfg.env_kwargs, policy, seed + 10_000, png, mp4,
                    title=f"PPO residual after {m['timesteps']} agent-steps",
                    frame_every=4)
-    g = m.get
-    rows = [
-        ("formation exp. 2", "FC (bb)", "success rate", g("eval_fc_success_rate")),
-        ("formation exp. 2", "FC (bb)", "iterations to goal", g("eval_fc_iterations_to_goal")),
-        ("formation exp. 2", "FC (bb)", "mean reward", g("eval_fc_mean_reward")),
-        ("formation exp. 2", f"PPO {m['timesteps']} steps", "success rate",
-         g("eval_success_rate")),
-        ("formation exp. 2", f"PPO {m['timesteps']} steps", "iterations to goal",
-         g("eval_iterations_to_goal")),
-        ("formation exp. 2", f"PPO {m['timesteps']} steps", "mean reward",
-         g("eval_mean_reward")),
-    ]
+    from .formation import evaluate_formation
+
+    # FC on the same env settings and episode seeds as the run's final evaluation
+    fc = evaluate_formation(cfg.env_kwargs, "bb", cfg.eval_episodes, cfg.seed + 10_000,
+                            compare_fc=False)
+    ppo = f"PPO {m['timesteps']} steps"
+    rows = []
+    for key, label in (("success_rate", "success rate"),
+                       ("iterations_to_goal", "iterations to goal"),
+                       ("mean_reward", "mean reward"), ("path_ratio", "path ratio")):
+        if key in fc:
+            rows.append(("formation exp. 2", "FC (bb)", label, fc[key]))
+        if f"eval_{key}" in m:
+            rows.append(("formation exp. 2", ppo, label, m[f"eval_{key}"]))
     metrics = {"formation_ppo_timesteps": m["timesteps"], "formation_ppo_train_s": round(wall, 2)}
     for k in ("success_rate", "iterations_to_goal", "mean_reward", "path_ratio",
-              "obstacle_collision_frequency", "fc_iterations_to_goal", "fc_mean_reward",
-              "mean_reward_change", "iterations_to_goal_change"):
+              "obstacle_collision_frequency", "mean_reward_change",
+              "iterations_to_goal_change"):
         if f"eval_{k}" in m:
             metrics[f"formation_ppo_{k}"] = m[f"eval_{k}"]
-    return {"metrics": metrics, "rows": [r for r in rows if r[3] is not None],
+        if k in fc:
+            metrics[f"formation_fc_{k}"] = fc[k]
+    metrics["formation_eval_episodes"] = cfg.eval_episodes
+    return {"metrics": metrics, "rows": rows,
             "files": [png, mp4, run_dir / "metrics.json", run_dir / "tb"]}
 
 
