@@ -134,7 +134,8 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     cfg = trainer.resolve_config("formation-smoke-discrete", tmp_path, algo="dqn",
                                  timesteps=800, seed=2, checkpoint_every=300, eval_every=800,
                                  eval_episodes=1, progress=False, normalize=True,
-                                 video=True, env_overrides={"max_steps": 40})
+                                 video=True,
+                                 env_overrides={"max_steps": 15, "render_size": (96, 96)})
     m = trainer.train(cfg)
     assert m["timesteps"] >= 800
     latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
@@ -147,7 +148,7 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     # resuming a finished run does nothing more and keeps the budget
     assert trainer.resume(tmp_path, progress=False)["timesteps"] == m["timesteps"]
     ev = evaluate_command("formation-smoke-discrete", policy_path=str(tmp_path), episodes=1,
-                          seed=0, out=tmp_path / "eval", env_overrides={"max_steps": 40})
+                          seed=0, out=tmp_path / "eval", env_overrides={"max_steps": 15})
     assert ev["episodes"] == 1
     with pytest.raises(ValueError, match="--resume"):
         trainer.train(cfg)  # the folder holds a run
