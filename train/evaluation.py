@@ -20,8 +20,10 @@ seeds ``seed, seed + 1, ...`` and reports, averaged over episodes:
 
 A task module may provide its own evaluator (the study's metrics need the whole
 trajectory): :data:`TASK_EVALUATORS` maps a task to candidate
-``(module, function)`` pairs, ``function(env_kwargs, policy, episodes, seed) ->
-dict``; the first one that imports is used, else the generic one.
+``(module, function, takes_names)`` entries, ``function(env_kwargs, policy,
+episodes, seed) -> dict``; the first one that imports is used (formation:
+``mjrescue.train.formation.evaluate_formation``, physical evacuation:
+``mjrescue.train.reports.evacuation.evaluate_evacuation``), else the generic one.
 """
 
 from __future__ import annotations
@@ -38,10 +40,13 @@ import numpy as np
 from . import registry
 from .runio import provenance, read_json, write_json
 
-#: task (PettingZoo module name) -> candidate task evaluators, first found wins.
-TASK_EVALUATORS: dict[str, list[tuple[str, str]]] = {
-    "formation_v0": [("mjrescue.train.formation", "evaluate_formation"),
-                     ("mjrescue.train.reports.formation", "evaluate_formation")],
+#: task (PettingZoo module name) -> candidate task evaluators ``(module, function,
+#: takes_names)``, first found wins; ``takes_names``: the function also accepts a
+#: controller's name (and knows its baseline by name), else it gets the policy object.
+TASK_EVALUATORS: dict[str, list[tuple[str, str, bool]]] = {
+    "formation_v0": [("mjrescue.train.formation", "evaluate_formation", True),
+                     ("mjrescue.train.reports.formation", "evaluate_formation", True)],
+    "evacuation_v0": [("mjrescue.train.reports.evacuation", "evaluate_evacuation", False)],
 }
 
 
@@ -185,16 +190,26 @@ def average(episodes: list[dict]) -> dict:
 
 
 def task_evaluator(preset: registry.Preset) -> Callable | None:
+    """The task's own evaluator, called as ``fn(env_kwargs, policy, episodes, seed)``."""
     from .trainer import task_name
 
-    for mod_name, fn_name in TASK_EVALUATORS.get(task_name(preset), []):
+    for mod_name, fn_name, takes_names in TASK_EVALUATORS.get(task_name(preset), []):
         try:
             mod = importlib.import_module(mod_name)
         except ImportError:
             continue
         fn = getattr(mod, fn_name, None)
-        if fn is not None:
+        if fn is None:
+            continue
+        if not takes_names:
             return fn
+
+        def by_name(env_kwargs, policy, episodes, seed, _fn=fn):
+            arg = policy.name if isinstance(policy, ControllerPolicy) else policy
+            return _fn(env_kwargs, arg, episodes, seed)
+
+        by_name.__module__ = fn.__module__
+        return by_name
     return None
 
 
@@ -210,9 +225,7 @@ def evaluate_policy(preset: registry.Preset | str, policy, episodes: int = 10, s
     env_kwargs = {**preset.env_kwargs, **(env_overrides or {})}
     fn = None if generic else task_evaluator(preset)
     if fn is not None:
-        # task evaluators take controller names too (and know their baseline by name)
-        arg = policy.name if isinstance(policy, ControllerPolicy) else policy
-        return dict(fn(env_kwargs, arg, episodes, seed))
+        return dict(fn(env_kwargs, policy, episodes, seed))
     env = make_parallel(preset, env_overrides)
     try:
         eps = [run_episode(env, policy, seed + k) for k in range(episodes)]
