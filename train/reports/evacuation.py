@@ -1017,15 +1017,17 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     timesteps = 6_000 if quick else EVAC_PPO_TIMESTEPS
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")
-    # 1. PPO with parameter sharing, through the project trainer
+    # 1. PPO with parameter sharing, through the project trainer (a fresh run: a report
+    # reproduces from scratch, so an earlier run in DIR/ppo is replaced)
+    import shutil
+
+    shutil.rmtree(out_dir / "ppo", ignore_errors=True)
     cfg = trainer.resolve_config("evacuation-ppo", out_dir / "ppo", timesteps=timesteps,
                                  seed=seed, eval_episodes=3 if quick else 5, progress=False)
     t_ppo = time.perf_counter()
     trainer.train(cfg)
     ppo_wall = time.perf_counter() - t_ppo
     policy = load_policy(out_dir / "ppo")
-    import shutil
-
     # the report keeps the final model, its metrics and TensorBoard log, not the checkpoints
     shutil.rmtree(out_dir / "ppo" / "checkpoints", ignore_errors=True)
     rows = []
@@ -1082,6 +1084,9 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
 
     wall = time.perf_counter() - t0
     ppo_row = rows[0]
+    history = ", ".join(f"{int(float(r['timesteps']))}: {float(r[key]):.1f}" for r in curve) \
+        if key else "n/a"
+    dips = [r for r in curve if key and float(r[key]) < 0.9]
     cmd = f"mjrescue reproduce evacuation-physical{' --quick' if quick else ''} --seed {seed}"
     hp = ", ".join(f"{k}={v}" for k, v in cfg.algo_kwargs.items())
     table = md_table(
@@ -1113,6 +1118,11 @@ of episodes in which both did. PPO in the simple room evacuates
 {100 * ppo_row['all_evacuated_share']:.0f} % of episodes completely
 ({'meets' if ppo_row['all_evacuated_share'] >= 0.9 else 'does NOT meet'} the 90 % target) with
 {ppo_row['deaths']:.2f} deaths per episode.
+During training the trainer's periodic evaluations ({cfg.eval_episodes} greedy episodes each)
+gave these shares of robots out (agent-steps: share): {history}.
+{"Learning is not monotone: " + str(len(dips)) + " of these evaluations fell below 0.9, "
+ "so a shorter or longer budget can land on a worse policy; the table above is the final "
+ "model." if dips else "Every periodic evaluation had at least 0.9 of the robots out."}
 
 The Q-table rows take a table learnt on the grid layer (shared table, alpha {qcfg.alpha},
 gamma {qcfg.gamma}) and let it choose each robot's next cell; a proportional controller
