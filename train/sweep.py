@@ -213,6 +213,9 @@ def _start_method() -> str:
         if want not in methods:
             raise ValueError(f"MJRESCUE_START_METHOD={want!r}; valid here: {', '.join(methods)}")
         return want
+    ray = sys.modules.get("ray")
+    if ray is not None and getattr(ray, "is_initialized", lambda: False)():
+        return "spawn"  # Ray's threads in this process make a fork unsafe
     return "fork" if "fork" in methods else "spawn"
 
 
