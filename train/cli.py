@@ -45,6 +45,15 @@ def _cmd_list(args) -> int:
     print("Reports (mjrescue reproduce REPORT):")
     for name in sorted(registry.REPORTS):
         print(f"  {name:28s} {registry.REPORTS[name].description}")
+    from mjrescue.agents.controllers import CONTROLLERS
+
+    from .evaluation import load_controllers
+    from .trainer import ALGOS
+
+    load_controllers()
+    print(f"Learners (mjrescue train --algo): {', '.join(ALGOS)}")
+    print(f"Controllers (mjrescue evaluate|video --controller): "
+          f"{', '.join(sorted(CONTROLLERS))}")
     return 0
 
 
