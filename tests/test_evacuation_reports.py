@@ -121,4 +121,5 @@ def test_quick_report_writes_its_files(tmp_path, name, files):
         assert tuple(df.columns) == TABLE2_COLUMNS
         assert set(df.environment) == {"simple", "complex"}
         assert set(df.condition) == {"collab", "independent"}
-    assert "paper" in (tmp_path / "report.md").read_text().lower()
+    text = (tmp_path / "report.md").read_text().lower()
+    assert "study" in text and "wall time" in text and "machine" in text
