@@ -146,7 +146,11 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     assert (tmp_path / "plots" / "evaluations.png").stat().st_size > 0
     assert (tmp_path / "videos" / "final.mp4").stat().st_size > 0
     # resuming a finished run does nothing more and keeps the budget
+    assert latest["timesteps"] == m["timesteps"]
+    stamp = (tmp_path / "model.zip").stat().st_mtime_ns
     assert trainer.resume(tmp_path, progress=False)["timesteps"] == m["timesteps"]
+    assert json.loads((tmp_path / "checkpoints" / "latest.json").read_text()) == latest
+    assert (tmp_path / "model.zip").stat().st_mtime_ns >= stamp
     ev = evaluate_command("formation-smoke-discrete", policy_path=str(tmp_path), episodes=1,
                           seed=0, out=tmp_path / "eval", env_overrides={"max_steps": 15})
     assert ev["episodes"] == 1

@@ -17,7 +17,8 @@ Run folder ``DIR``::
     tb/run_1/          TensorBoard: SB3's own scalars, the task metrics of every
                        training episode as ``task/<metric>`` (from the env's
                        ``info["episode_metrics"]``), evaluations as ``eval/<metric>``
-    checkpoints/       ``model_<steps>.zip`` every ``checkpoint_every`` agent-steps,
+    checkpoints/       ``model_<steps>.zip`` every ``checkpoint_every`` agent-steps
+                       and at the end,
                        with ``replay_buffer_<steps>.pkl`` for DQN-family learners and
                        ``vecnormalize_<steps>.pkl``; ``latest.json`` names the newest
                        complete one. Every file is written to a temporary name and
@@ -541,6 +542,8 @@ class Run:
             model.learn(total_timesteps=remaining, callback=_make_callback(self),
                         reset_num_timesteps=latest is None, tb_log_name="run",
                         progress_bar=self.cfg.progress)
+        if remaining > 0:
+            self.checkpoint(model)  # the final state, so --resume on a finished run is a no-op
         _atomic_binary(self.out / "model.zip", model.save)
         vn = _find_vecnormalize(model.get_env())
         if vn is not None:
