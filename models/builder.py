@@ -193,8 +193,17 @@ def build_spec(
     # orthographic top-down view: fovy is the visible height in metres (4:3 frames)
     margin = 2 * ar.wall_thickness + 0.04 * extent
     span = max(ar.height + margin, (ar.width + margin) * 3 / 4)
-    wb.add_camera(name="top", pos=[ar.width / 2, ar.height / 2, 2 * extent + 10], fovy=span,
-                  quat=[1, 0, 0, 0], proj=mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC)
+    if span < 180.0:
+        wb.add_camera(name="top", pos=[ar.width / 2, ar.height / 2, 2 * extent + 10],
+                      fovy=span, quat=[1, 0, 0, 0],
+                      proj=mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC)
+    else:
+        # MuJoCo caps fovy at 180 even for orthographic cameras: big maps (cities)
+        # get a perspective camera high enough to see the whole span
+        fov = 45.0
+        height = 0.5 * span / math.tan(math.radians(fov / 2)) + 60.0
+        wb.add_camera(name="top", pos=[ar.width / 2, ar.height / 2, height], fovy=fov,
+                      quat=[1, 0, 0, 0])
     wb.add_geom(
         name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[ar.width / 2 + ar.wall_thickness, ar.height / 2 + ar.wall_thickness, 0.05],
