@@ -76,7 +76,11 @@ def main() -> None:
     w("- **the 2 cores were shared with four other engineers training models during the "
       "run**: a load average above 2 means every section got only part of the CPU, so "
       "absolute times are inflated (ratios measured within one process are less affected). "
-      + args.note + "\n")
+      + args.note)
+    if qcfg:
+        w("- load average before each section of the quick run: "
+          + "; ".join(f"{k} {v}" for k, v in qcfg["load_average"].items()))
+    w("")
 
     w("## Goals\n")
     w("| goal | measured | target | met | what |")
@@ -124,32 +128,32 @@ def main() -> None:
           "Algorithm 2's norm clipping, observations, info dicts, and the base env's action "
           "validation. The four Balch & Arkin behaviour vectors, which were the largest part "
           "(about 40 % of the step), now come from one numba call "
-          "(`envs/formation_kernels.py`). The profile of 300 parallel steps (cProfile, own "
-          "time):\n")
+          "(`envs/formation_kernels.py`). The profile of the parallel env's steps (cProfile, "
+          "own time; cProfile's own overhead inflates the Python share):\n")
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
         mpe, raw = g("mpe2_step_us"), g("raw_physics_step_us")
         if mpe:
             budget = mpe / 5.0
             task_now = g("formation_parallel_step_us") - raw
             if budget > raw:
-                w(f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
-                  f"{f(budget)} us (mpe2 / 5), leaving {f(budget - raw)} us for the task code "
-                  f"beside the physics; it takes {f(task_now)} us now. That needs the task's "
-                  "per-step Python compiled (numba) or vectorized, not more tuning of the "
-                  "plumbing.")
+                para = (f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
+                        f"{f(budget)} us (mpe2 / 5), leaving {f(budget - raw)} us for the task "
+                        f"code beside the physics; it takes {f(task_now)} us now. That needs "
+                        "the task's per-step Python compiled (numba) or vectorized, not more "
+                        "tuning of the plumbing.")
             else:
-                w(f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
-                  f"{f(budget)} us (mpe2 / 5), less than the physics alone ({f(raw)} us: "
-                  "10 MuJoCo steps with collision detection and the constraint solver), so "
-                  "no task code could meet it with this frame skip; the task code on top "
-                  f"takes {f(task_now)} us.")
+                para = (f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
+                        f"{f(budget)} us (mpe2 / 5), less than the physics alone ({f(raw)} us: "
+                        "10 MuJoCo steps with collision detection and the constraint solver), "
+                        "so no task code could meet it with this frame skip; the task code on "
+                        f"top takes {f(task_now)} us.")
             rb = g("ratio_vs_mpe2_batched64")
             if rb:
-                w(f" The batched VecEnv vectorizes that task code over copies "
-                  f"(`envs/formation_batch.py`): one env step amortized over 64 copies costs "
-                  f"{f(g('formation_batched64_env_step_us'))} us, {f(rb)} x mpe2's single "
-                  "env (not the goal's measure, which is one env).")
-            w("")
+                para += (" The batched VecEnv vectorizes that task code over copies "
+                         "(`envs/formation_batch.py`): one env step amortized over 64 copies "
+                         f"costs {f(g('formation_batched64_env_step_us'))} us, {f(rb)} x "
+                         "mpe2's single env (not the goal's measure, which is one env).")
+            w(para + "\n")
 
     # ---------------------------------------------------------------- vmas
     w("## 2. Batched VecEnv against VMAS (CPU)\n")
