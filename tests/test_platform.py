@@ -354,3 +354,20 @@ def test_demo_goes_on_when_a_part_is_missing(tmp_path, monkeypatch, capsys):
         assert (tmp_path / f).stat().st_size > 0
     printed = capsys.readouterr().out
     assert "skipped: formation PPO vs FC" in printed and "episode.mp4" in printed
+
+
+def test_corrupt_checkpoint_and_metrics_give_clear_errors(tmp_path):
+    from mjrescue.train import trainer
+    from mjrescue.train.runio import read_json
+
+    cfg = trainer.resolve_config("formation-smoke", tmp_path, timesteps=300, seed=0,
+                                 checkpoint_every=150, eval_every=300, eval_episodes=1,
+                                 progress=False, env_overrides={"max_steps": 20})
+    trainer.train(cfg)
+    latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
+    (tmp_path / "checkpoints" / latest["model"]).write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="corrupt"):
+        trainer.resume(tmp_path, progress=False)
+    (tmp_path / "metrics.json").write_text("{\"timesteps\": 3")
+    with pytest.raises(ValueError, match="corrupt"):
+        read_json(tmp_path / "metrics.json")

@@ -478,13 +478,24 @@ class Run:
     def _load_model(self, venv, latest: dict):
         from stable_baselines3.common.vec_env import VecNormalize
 
-        if latest.get("vecnormalize"):
-            venv = VecNormalize.load(str(self.ckpt_dir / latest["vecnormalize"]), venv)
         Algo = algo_class(self.cfg.algo)
-        model = Algo.load(str(self.ckpt_dir / latest["model"]), env=venv, device="cpu",
-                          tensorboard_log=str(self.out / "tb"))
-        if latest.get("replay_buffer"):
-            model.load_replay_buffer(str(self.ckpt_dir / latest["replay_buffer"]))
+        current = None
+        try:
+            if latest.get("vecnormalize"):
+                current = self.ckpt_dir / latest["vecnormalize"]
+                venv = VecNormalize.load(str(current), venv)
+            current = self.ckpt_dir / latest["model"]
+            model = Algo.load(str(current), env=venv, device="cpu",
+                              tensorboard_log=str(self.out / "tb"))
+            if latest.get("replay_buffer"):
+                current = self.ckpt_dir / latest["replay_buffer"]
+                model.load_replay_buffer(str(current))
+        except Exception as err:  # noqa: BLE001 - re-raised with what to do
+            raise ValueError(
+                f"checkpoint file {current} is corrupt or unreadable "
+                f"({type(err).__name__}: {err}); remove it and point "
+                f"{self.ckpt_dir / 'latest.json'} at an older checkpoint, or rerun "
+                "without --resume into a new --out") from err
         model.set_random_seed(self.cfg.seed + int(model.num_timesteps))
         return model
 
