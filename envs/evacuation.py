@@ -293,6 +293,15 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
             self.data.mocap_pos[mid, :2] = ((x + m.w / 2) * cell, (y + m.h / 2) * cell)
 
     # --------------------------------------------------------------- episode
+    def invariants(self) -> list[str]:
+        """Every start cell has a path to an exit through the walls (danger aside);
+        empty when all is well."""
+        from mjrescue.agents.oracle import UNREACHABLE, distance_map
+
+        dist = distance_map(self.grid, avoid_danger=False)
+        return [f"start cell ({x}, {y}) has no path to an exit" for x, y in self.grid.starts
+                if dist[y, x] == UNREACHABLE]
+
     def _reset_task(self, options):
         c = self.config
         rng = self.np_random

@@ -451,7 +451,19 @@ class _GridSim:
                          self.config.render_cell_px)
 
 
-class EvacuationGridEnv(gymnasium.Env):
+class _GridInvariants:
+    def invariants(self) -> list[str]:
+        """Every start cell has a path to an exit through the walls (danger aside);
+        empty when all is well."""
+        from mjrescue.agents.oracle import UNREACHABLE, distance_map
+
+        grid = self.task.grid
+        dist = distance_map(grid, avoid_danger=False)
+        return [f"start cell ({x}, {y}) has no path to an exit" for x, y in grid.starts
+                if dist[y, x] == UNREACHABLE]
+
+
+class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
     """One agent evacuating a grid layout (see the module docstring: the manual).
 
     ``gymnasium.make("mjrescue/EvacuationGrid-v0", layout="complex")``; keyword
@@ -495,7 +507,7 @@ class EvacuationGridEnv(gymnasium.Env):
         return None
 
 
-class EvacuationGridParallelEnv(ParallelEnv):
+class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
     """``n_agents`` agents evacuating together (PettingZoo parallel API).
 
     Agents ``agent_0 .. agent_{n-1}`` all start in the layout's start cell and move at

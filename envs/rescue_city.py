@@ -118,6 +118,10 @@ def _behavior_action(action, who: str) -> int:
 class _RescueCore:
     """Shared state and observation/render code of both env flavours."""
 
+    def invariants(self) -> list[str]:
+        """Map invariants (see :meth:`mjrescue.models.city.City.invariants`); empty is good."""
+        return self.sim.city.invariants()
+
     def _init_core(self, config: RescueConfig, render_mode: str | None) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")

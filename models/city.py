@@ -127,6 +127,20 @@ class City:
     reach: sp.csr_matrix  # (n_nodes, n_buildings) bool: building within hose reach of node
     _ray_cache: dict = field(default_factory=dict, repr=False)
 
+    def invariants(self) -> list[str]:
+        """What must hold for every map: one connected road graph, and a road from
+        every building to a refuge (empty when all is well)."""
+        problems = []
+        n_comp, _ = csgraph.connected_components(self.graph, directed=False)
+        if n_comp != 1:
+            problems.append(f"the road graph has {n_comp} separate parts")
+        to_refuge = self.node_dist[self.access_node][:, self.refuge_nodes].min(axis=1)
+        bad = np.flatnonzero(~np.isfinite(to_refuge))
+        if len(bad):
+            problems.append(f"{len(bad)} buildings (e.g. {bad[:5].tolist()}) have no road to a "
+                            "refuge")
+        return problems
+
     @property
     def n_buildings(self) -> int:
         return len(self.bx)
@@ -294,7 +308,7 @@ def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
         buildings=tuple(buildings), roads=tuple(roads), refuges=tuple(refuge_sites),
         hydrants=tuple(hydrants), agents=agents,
     )
-    return City(
+    city = City(
         config=cfg, seed=seed, scene=scene, bx=bx, by=by,
         half_x=np.array([b.half_x for b in buildings]),
         half_y=np.array([b.half_y for b in buildings]),
@@ -306,6 +320,10 @@ def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
         hydrant_nodes=np.asarray(hyd_nodes, dtype=np.int32), station_node=station_node,
         reach=reach,
     )
+    problems = city.invariants()
+    if problems:
+        raise ValueError(f"CityConfig (seed {seed}): " + "; ".join(problems))
+    return city
 
 
 def _spread_pick(points: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:

@@ -208,3 +208,38 @@ def test_missing_gl_backend_names_the_choices():
                          timeout=120, env=env)
     text = out.stdout + out.stderr
     assert "MUJOCO_GL=egl" in text and "libegl1" in text and "osmesa" in text, text
+
+
+# ---------------------------------------------------------------- invariants
+def test_city_invariants_catch_a_cut_road_graph():
+    import copy
+
+    import scipy.sparse as sp
+
+    from mjrescue.models.city import CityConfig, generate_city
+
+    city = generate_city(CityConfig(n_buildings=40), seed=0)
+    assert city.invariants() == []
+    cut = copy.copy(city)
+    cut.graph = sp.csr_matrix(city.graph.shape)
+    cut.node_dist = np.where(np.eye(len(city.node_xy), dtype=bool), 0.0, np.inf)
+    problems = cut.invariants()
+    assert any("separate parts" in p for p in problems)
+    assert any("no road to a refuge" in p for p in problems)
+
+
+def test_evacuation_invariants_catch_a_sealed_exit():
+    import dataclasses
+
+    from mjrescue.envs import evacuation_grid_v0
+
+    env = evacuation_grid_v0.parallel_env(layout="simple")
+    assert env.invariants() == []
+    grid = env.task.grid
+    sealed = dataclasses.replace(grid, blocked=grid.blocked | grid.exits) if \
+        dataclasses.is_dataclass(grid) else None
+    if sealed is None:
+        pytest.skip("grid is not a dataclass")
+    env.task = dataclasses.replace(env.task, grid=sealed) if dataclasses.is_dataclass(
+        env.task) else env.task
+    assert env.invariants() != []
