@@ -355,6 +355,22 @@ class Scene:
                         f"both {seen[element.name]} and {f.name}"
                     )
                 seen[element.name] = f.name
+        for a in self.agents:
+            for c in self.circles:
+                if math.hypot(a.x - c.x, a.y - c.y) < c.radius:
+                    raise ValueError(
+                        f"Scene {self.name!r}: agents start {a.name!r} at ({a.x}, {a.y}) lies "
+                        f"inside obstacle {c.name!r}"
+                    )
+            for b in self.boxes:
+                dx, dy = a.x - b.x, a.y - b.y
+                cy, sy = math.cos(-b.yaw), math.sin(-b.yaw)
+                lx, ly = cy * dx - sy * dy, sy * dx + cy * dy
+                if abs(lx) < b.half_x and abs(ly) < b.half_y:
+                    raise ValueError(
+                        f"Scene {self.name!r}: agents start {a.name!r} at ({a.x}, {a.y}) lies "
+                        f"inside obstacle {b.name!r}"
+                    )
 
     def replace(self, **changes) -> Scene:
         """A copy with some fields changed (``dataclasses.replace``)."""

@@ -116,3 +116,14 @@ def test_scene_xml_loads_in_dm_control_with_named_access():
                                [env.scene.agents[0].x, env.scene.agents[0].y])
     m2 = mujoco.MjModel.from_xml_string(xml)
     assert m2.ngeom == env.model.ngeom and unnamed_elements(m2) == []
+
+
+def test_scene_rejects_a_start_inside_an_obstacle():
+    from mjrescue.models.scene import BoxObstacle
+
+    with pytest.raises(ValueError, match="agents start 'agent_0'.*obstacle_0"):
+        _one_agent_scene(circles=(CircleObstacle("obstacle_0", 1.1, 25.0, 0.3),))
+    with pytest.raises(ValueError, match="inside obstacle 'box_0'"):
+        _one_agent_scene(boxes=(BoxObstacle("box_0", 1.0, 25.2, 0.5, 0.5, yaw=0.3),))
+    with pytest.raises(ValueError, match="used by both"):
+        Scene("dup", agents=(AgentStart("a", 1, 1), AgentStart("a", 2, 2)))
