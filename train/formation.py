@@ -305,8 +305,14 @@ def _add_change(out: dict, fc: dict) -> None:
 
 # ---------------------------------------------------------------- training
 def make_model(algo: str, venv, seed: int, hp: dict | None = None):
-    """An SB3 learner with the study's hyper-parameters (``hp`` overrides)."""
+    """An SB3 learner with the study's hyper-parameters (``hp`` overrides).
+
+    Sets torch to one thread: these 64-unit MLPs gain nothing from more, and on a
+    shared machine extra threads only contend."""
+    import torch
     from stable_baselines3 import DQN, PPO
+
+    torch.set_num_threads(1)
 
     from mjrescue.agents.ddqn import DoubleDQN
 
@@ -528,9 +534,8 @@ for _row in [
     (10, "dqn-linear", 1.19, .032, .14, 1.0, 367, 0.11),
     (11, "dqn-linear", 1.34, .050, .17, .50, 292, -0.03),
 ]:
-    _paper(_row[0], _row[1], *_row[2:7], float("nan") if _row[6] is None else _row[6])
-    if _row[6] is None:
-        PAPER[(_row[0], _row[1])]["iterations_to_goal"] = float("nan")
+    _paper(_row[0], _row[1], *_row[2:6], float("nan") if _row[6] is None else _row[6],
+           _row[7])
 
 #: What the full report trains: (experiment, algo, agent-steps). Sized for a
 #: shared 2-core machine; the study's budgets are not given.
@@ -538,13 +543,34 @@ for _row in [
 FULL_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
     (2, "ppo", 300_000, None),
     (2, "ppo", 600_000, None),
+    (2, "ppo", 800_000, None),
     (7, "ddqn", 150_000, None),
-    (7, "ddqn", 200_000, {"n_steps": 10}),
+    (7, "ddqn", 300_000, None),
 )
 QUICK_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
     (2, "ppo", 6_144, None),
     (7, "ddqn", 3_000, None),
 )
+
+
+def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path, title: str) -> None:
+    """Trajectory map and video of one episode, unless both exist (runs are tagged)."""
+    if Path(png).exists() and Path(mp4).exists():
+        return
+    record_episode(env_kwargs, policy, seed, png, mp4, title=title)
+
+
+def _checkpoint_curve(exp: int, algo: str, mdir: Path, seed: int, episodes: int) -> list:
+    """Greedy metrics of every saved checkpoint of a run (a learning curve)."""
+    out = []
+    ck = sorted((mdir / "checkpoints").glob("model_*.zip"),
+                key=lambda p: int(p.stem.split("_")[1])) if (mdir / "checkpoints").exists() \
+        else []
+    for p in ck:
+        res = evaluate_formation(env_kwargs_for(exp, algo), load_model(algo, p), episodes, seed,
+                                 compare_fc=False)
+        out.append({"timesteps": int(p.stem.split("_")[1]), **res})
+    return out
 
 
 def _fmt(v, pct=False):
@@ -576,7 +602,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     eval_seed = 1000 + seed
     rows: list[dict] = []
     fc_res: dict[int, dict] = {}
-    cache_path = out / "fc_cache.json"
+    cache_path = out / "eval_cache.json"
     fc_cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     timings: dict[str, float] = {}
     for exp in sorted(set(fc_exps) | {p[0] for p in plan}):
@@ -594,8 +620,8 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         rows.append({"experiment": exp, "algorithm": "fc", **res,
                      "timesteps": 0, "train_wall_s": 0.0})
         if exp in (2, 7, 8, 9):
-            record_episode(kw, "bb", eval_seed, fig_dir / f"traj_exp{exp}_fc.png",
-                           fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}")
+            _record_once(kw, "bb", eval_seed, fig_dir / f"traj_exp{exp}_fc.png",
+                         fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}")
     trains = []
     for exp, algo, steps, hp in plan:
         tag = run_tag(exp, algo, steps, seed, hp)
@@ -605,19 +631,28 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         else:
             info = train_formation(exp, algo, steps, seed, mdir, hp=hp)
         info["tag"] = tag
+        info["checkpoints"] = _checkpoint_curve(exp, algo, mdir, eval_seed,
+                                                1 if exp <= 7 or exp == 10 else 5)
         trains.append(info)
         model = load_model(algo, mdir / "model.zip")
         kw = env_kwargs_for(exp, algo)
         t0 = time.time()
-        res = evaluate_formation(kw, model, n_eps, eval_seed, compare_fc=False)
+        # a greedy learner in a fixed world repeats one deterministic episode
+        n = n_eps if (quick or not (kw["random_obstacles"] is False and
+                                    kw["random_start_goal"] is False)) else min(n_eps, 10)
+        key = json.dumps([tag, n, eval_seed], sort_keys=True)
+        res = fc_cache.get(key) or evaluate_formation(kw, model, n, eval_seed,
+                                                      compare_fc=False)
+        fc_cache[key] = dict(res)
+        write_json(cache_path, fc_cache)
         # FC is the zero residual: the same robots in the discrete and continuous env
         _add_change(res, fc_res[exp])
         timings[f"eval_{algo}_exp{exp}_s"] = round(time.time() - t0, 1)
         rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
                      "timesteps": info["timesteps"], "train_wall_s": info["wall_time_s"]})
-        record_episode(kw, model, eval_seed, fig_dir / f"traj_{tag}.png",
-                       fig_dir / f"{tag}.mp4",
-                       title=f"{algo.upper()}, experiment {exp} ({info['timesteps']} "
+        _record_once(kw, model, eval_seed, fig_dir / f"traj_{tag}.png",
+                     fig_dir / f"{tag}.mp4",
+                     title=f"{algo.upper()}, experiment {exp} ({info['timesteps']} "
                              f"agent-steps{', ' + str(hp) if hp else ''})")
     cols = ["experiment", "algorithm", *METRICS, "mean_reward_change",
             "iterations_to_goal_change", "episodes", "mean_episode_len", "timesteps",
@@ -679,7 +714,19 @@ DIFFERENCES = [
 ]
 
 
-def _done_when(rows) -> list[str]:
+#: Runs tried and not kept (no model in the report), with what we saw.
+NOTES = [
+    "- A DDQN run on experiment 7 with 10-step returns (SB3 `n_steps=10`, a deviation "
+    "tried to speed up credit assignment over ~550-step episodes) was stopped at "
+    "79 000 agent-steps: its epsilon-greedy training episodes had stopped reaching the "
+    "goal (1000-step truncations, path ratio 2.2). Its model is not in this report.",
+    "- Runs marked 'continued from' resumed the saved model (PPO: weights and optimizer; "
+    "DDQN: weights, with an empty replay buffer and exploration at its final 0.02), so "
+    "their budget is the total of both legs and their wall time the sum.",
+]
+
+
+def _done_when(rows, trains=()) -> list[str]:
     get = {(r["experiment"], r["algorithm"]): r for r in rows}
     out = []
     fc7 = get.get((7, "fc"))
@@ -699,7 +746,24 @@ def _done_when(rows) -> list[str]:
                    f"{_fmt(p2['iterations_to_goal'])} vs FC "
                    f"{_fmt(p2.get('fc_iterations_to_goal'))} (cut {_fmt(cut, True)}, "
                    f"target >= 25 %) at success {_fmt(p2['success_rate'], True)} "
-                   f"(>= 95 %): **{'met' if ok else 'missed'}**.")
+                   f"(>= 95 %): **{'met' if ok else 'missed'}** (final model of "
+                   f"`{p2['run']}`, the largest budget).")
+        fc_it = p2.get("fc_iterations_to_goal", float("nan"))
+        others = [f"`{r['run']}` ({_fmt(r['iterations_to_goal'])} iterations, success "
+                  f"{_fmt(r['success_rate'], True)})" for r in rows
+                  if r["experiment"] == 2 and r["algorithm"] == "ppo" and r is not p2
+                  and r["success_rate"] >= 0.95 and r.get("iterations_to_goal_change",
+                                                          0) <= -0.25]
+        for t in trains:
+            if t.get("experiment") == 2 and t.get("algo") == "ppo":
+                others += [f"checkpoint {c['timesteps']} of `{t['tag']}` "
+                           f"({_fmt(c['iterations_to_goal'])} iterations)"
+                           for c in t.get("checkpoints", [])
+                           if c["success_rate"] >= 0.95 and math.isfinite(fc_it)
+                           and c["iterations_to_goal"] <= 0.75 * fc_it]
+        if others:
+            out.append("  Meeting it as well (picked after the fact): " + ", ".join(others)
+                       + "; PPO's greedy policy still drifts between budgets at this scale.")
     d7, f7 = get.get((7, "ddqn")), get.get((7, "fc"))
     if d7 and f7:
         ok = (d7["success_rate"] >= 0.95 and d7["obstacle_collision_frequency"]
@@ -707,7 +771,21 @@ def _done_when(rows) -> list[str]:
         out.append(f"- DDQN on experiment 7: success {_fmt(d7['success_rate'], True)} "
                    f"(>= 95 %), OCF {_fmt(d7['obstacle_collision_frequency'], True)} vs "
                    f"FC {_fmt(f7['obstacle_collision_frequency'], True)}: "
-                   f"**{'met' if ok else 'missed'}**.")
+                   f"**{'met' if ok else 'missed'}** (final model of `{d7['run']}`).")
+        for t in trains:
+            if t.get("experiment") != 7 or t.get("algo") != "ddqn":
+                continue
+            good = [c for c in t.get("checkpoints", [])
+                    if c["success_rate"] >= 0.95 and c["obstacle_collision_frequency"]
+                    <= f7["obstacle_collision_frequency"]]
+            if good:
+                out.append(f"  Checkpoints of `{t['tag']}` that meet it (picked after the "
+                           "fact, greedy, same episodes): " + ", ".join(
+                               f"{c['timesteps']} agent-steps (success "
+                               f"{_fmt(c['success_rate'], True)}, OCF "
+                               f"{_fmt(c['obstacle_collision_frequency'], True)}, "
+                               f"{_fmt(c['iterations_to_goal'])} iterations)" for c in good)
+                           + "; DDQN's greedy policy is not stable across checkpoints.")
     return out
 
 
@@ -718,8 +796,10 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         f"Command: `mjrescue reproduce formation{' --quick' if quick else ''} --seed {seed}`. "
         f"Machine: {machine_description()}. Wall time {wall:.0f} s.",
         "",
-        f"Greedy evaluation: {n_eps} episodes per row (5 for FC on experiments 1-6, whose "
-        f"fixed world makes every FC episode identical), env seeds {eval_seed}, "
+        f"Greedy evaluation: {n_eps} episodes per row in random worlds and for FC on "
+        f"experiment 7; in the fixed worlds, where a deterministic policy repeats one "
+        f"episode exactly, 5 for FC on experiments 1-6 and 10 for the learners; env "
+        f"seeds {eval_seed}, "
         f"{eval_seed}+1, ...; learners act deterministically (PPO: the mean action, DQN: "
         "argmax).",
         "",
@@ -750,7 +830,7 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
             f"{_fmt(p.get('success_rate'), True)} | {_fmt(p.get('iterations_to_goal'))} | "
             f"{_fmt(p.get('mean_reward'))} |")
     lines += ["", "## Done-when checks (issue 3)", ""]
-    lines += _done_when(rows)
+    lines += _done_when(rows, trains)
     lines += ["", "## Training", "",
               "| run | agent-steps | seed | overrides | wall time (s) | agent-steps/s "
               "| training episodes | continued from |",
@@ -760,6 +840,17 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
                      f"{t.get('hp_overrides') or '–'} | {t['wall_time_s']} | "
                      f"{t['agent_steps_per_s']} | {t['train_episodes']} | "
                      f"{Path(t['resumed_from']).name if t.get('resumed_from') else '–'} |")
+    curves = [t for t in trains if t.get("checkpoints")]
+    if curves:
+        lines += ["", "Greedy evaluation of the saved checkpoints (the rows above use the "
+                  "final model only):", "",
+                  "| run | agent-steps | success | iterations | OCF | MR |", "|---|---|---|---|---|---|"]
+        for t in curves:
+            for c in t["checkpoints"]:
+                lines.append(f"| `{t['tag']}` | {c['timesteps']} | "
+                             f"{_fmt(c['success_rate'], True)} | {_fmt(c['iterations_to_goal'])} | "
+                             f"{_fmt(c['obstacle_collision_frequency'], True)} | "
+                             f"{_fmt(c['mean_reward'])} |")
     lines += ["", "One parameter-shared SB3 model for all three robots "
               "(`mjrescue.envs.vec.make_vec_env`, one slot per robot). PPO: the study's "
               "n_steps 2048, 2 epochs, lambda 1, clip 0.15, c1 0.5, c2 0.1, lr 5e-4, "
@@ -778,5 +869,6 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
             lines.append(f"- experiment {e}, {a} (`{r['run']}`): "
                          f"![](figures/traj_{r['run']}.png) video `figures/{r['run']}.mp4`")
     lines += ["", "## Where we differ from the study, and why", "", *DIFFERENCES, ""]
+    lines += ["## Notes on the runs", "", *NOTES, ""]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v}" for k, v in timings.items()), ""]
     return "\n".join(lines) + "\n"
