@@ -357,5 +357,5 @@ def test_report_quick(tmp_path):
                           "obstacle_collision_frequency", "avg_formation_displacement",
                           "iterations_to_goal", "mean_reward"]
     assert (tmp_path / "figures" / "traj_exp7_fc.png").exists()
-    assert (tmp_path / "figures" / "exp2_ppo.mp4").exists()
+    assert (tmp_path / "figures" / "exp2-ppo-s0-t6144.mp4").exists()
     assert "exp7_ddqn_success_rate" in m
