@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
 import subprocess
@@ -44,9 +43,8 @@ def _jsonable(x: Any):
         return [_jsonable(v) for v in x]
     if isinstance(x, (np.integer,)):
         return int(x)
-    if isinstance(x, (float, np.floating)):
-        # strict JSON has no NaN/Infinity: an undefined figure is written as null
-        return float(x) if math.isfinite(x) else None
+    if isinstance(x, (np.floating,)):
+        return float(x)
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, Path):
