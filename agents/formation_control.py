@@ -286,6 +286,13 @@ def behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, offset
         "avoid_obstacle": avoid_obstacles(pos, radius, circles, circle_radius, arena, params),
         "avoid_neighbor": avoid_neighbors(pos, radius, act, params),
     }
+    return combine_behaviors(out, act, slots, keeps)
+
+
+def combine_behaviors(out: dict, act: np.ndarray, slots: np.ndarray,
+                      keeps: np.ndarray) -> dict:
+    """Sum the four behaviour vectors into ``out["total"]``, zero inactive robots,
+    and attach the slots; shared by the single and the batched env."""
     total = sum(out[b] for b in BEHAVIORS)
     total[~act] = 0.0
     for b in BEHAVIORS:

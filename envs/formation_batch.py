@@ -23,7 +23,8 @@ import warnings
 import mujoco
 import numpy as np
 
-from mjrescue.agents.formation_control import BEHAVIORS, clip_norm, combine_forces
+from mjrescue.agents.formation_control import (BEHAVIORS, clip_norm, combine_behaviors,
+                                              combine_forces)
 
 from .base import PhysicalParallelEnv
 from .formation import DISCRETE_FORCES, OBS_LIMIT, FormationParallelEnv
@@ -114,14 +115,7 @@ def behavior_vectors(pos, goal, act, *, radius, circles, circle_radius, arena, o
 
     out = {"move_to_goal": m2g, "maintain_formation": mf, "avoid_obstacle": ao,
            "avoid_neighbor": an}
-    total = sum(out[b] for b in BEHAVIORS)
-    total[~act] = 0.0
-    for b in BEHAVIORS:
-        out[b][~act] = 0.0
-    out["total"] = total
-    out["slots"] = slots
-    out["keeps"] = keeps
-    return out
+    return combine_behaviors(out, act, slots, keeps)
 
 
 class FormationBatch:

@@ -178,6 +178,22 @@ def _free_threat_start(walls, boxes, w, h, seed) -> tuple[float, float]:
             return x + 0.5, y + 0.5
 
 
+def _airport_scene(name: str, W: int, H: int, walls, boxes, threat_seed: int,
+                   n_agents: int) -> Scene:
+    """A terminal: its walls and boxes, a random threat at a free seeded place, the
+    exit at the upper right, robots at the lower left."""
+    tx, ty = _free_threat_start(walls, boxes, W, H, threat_seed)
+    return Scene(
+        name=name,
+        arena=Arena(float(W), float(H), wall_height=1.0),
+        walls=walls,
+        boxes=boxes,
+        threats=(_random_threat("threat_0", tx, ty),),
+        exits=(Exit("exit_0", W - 0.5, H - 0.5, 0.5, 0.5),),
+        agents=_starts(n=n_agents),
+    )
+
+
 def airport_pier(seed: int = 0, n_agents: int = 2) -> Scene:
     """A pier terminal: landside hall (south), security lanes, a pier with gates (north)."""
     W, H = 32, 20
@@ -203,16 +219,7 @@ def airport_pier(seed: int = 0, n_agents: int = 2) -> Scene:
         BoxObstacle("seats_w", 5.0, 10.5, 3.0, 0.5), BoxObstacle("seats_e", 26.0, 9.5, 3.0, 0.5),
         BoxObstacle("shop_0", 16.0, 12.0, 1.0, 1.0),
     )
-    tx, ty = _free_threat_start(walls, boxes, W, H, seed)
-    return Scene(
-        name="evac_airport_pier",
-        arena=Arena(float(W), float(H), wall_height=1.0),
-        walls=walls,
-        boxes=boxes,
-        threats=(_random_threat("threat_0", tx, ty),),
-        exits=(Exit("exit_0", W - 0.5, H - 0.5, 0.5, 0.5),),
-        agents=_starts(n=n_agents),
-    )
+    return _airport_scene("evac_airport_pier", W, H, walls, boxes, seed, n_agents)
 
 
 def airport_linear(seed: int = 0, n_agents: int = 2) -> Scene:
@@ -237,16 +244,7 @@ def airport_linear(seed: int = 0, n_agents: int = 2) -> Scene:
         BoxObstacle("seats_0", 14.0, 12.5, 3.0, 0.5), BoxObstacle("seats_1", 27.0, 12.5, 2.0, 0.5),
         BoxObstacle("duty_free", 3.0, 12.0, 2.0, 1.0),
     )
-    tx, ty = _free_threat_start(walls, boxes, W, H, seed + 1)
-    return Scene(
-        name="evac_airport_linear",
-        arena=Arena(float(W), float(H), wall_height=1.0),
-        walls=walls,
-        boxes=boxes,
-        threats=(_random_threat("threat_0", tx, ty),),
-        exits=(Exit("exit_0", W - 0.5, H - 0.5, 0.5, 0.5),),
-        agents=_starts(n=n_agents),
-    )
+    return _airport_scene("evac_airport_linear", W, H, walls, boxes, seed + 1, n_agents)
 
 
 def airport_satellite(seed: int = 0, n_agents: int = 2) -> Scene:
@@ -271,16 +269,7 @@ def airport_satellite(seed: int = 0, n_agents: int = 2) -> Scene:
         BoxObstacle("lounge_0", 6.0, 11.0, 3.0, 1.0), BoxObstacle("shops_0", 5.0, 16.0, 2.0, 1.0),
         BoxObstacle("sat_seats_0", 26.0, 10.5, 2.0, 0.5),
     )
-    tx, ty = _free_threat_start(walls, boxes, W, H, seed + 2)
-    return Scene(
-        name="evac_airport_satellite",
-        arena=Arena(float(W), float(H), wall_height=1.0),
-        walls=walls,
-        boxes=boxes,
-        threats=(_random_threat("threat_0", tx, ty),),
-        exits=(Exit("exit_0", W - 0.5, H - 0.5, 0.5, 0.5),),
-        agents=_starts(n=n_agents),
-    )
+    return _airport_scene("evac_airport_satellite", W, H, walls, boxes, seed + 2, n_agents)
 
 
 LAYOUTS: dict[str, Callable[..., Scene]] = {
