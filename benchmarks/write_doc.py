@@ -203,29 +203,48 @@ def main() -> None:
     w("## 4. Tabular Q-learning (evacuation study 1, Table 2)\n")
     w("The compiled learner of `agents/tabular.py` (numba, whole trials in one call), "
       "study-1 settings of the `evacuation-table-2` report (alpha 0.01, gamma 0.9, "
-      "epsilon 0.5 x 0.9999^episode), one 5000-episode trial per cell:\n")
-    w("| cell | episodes/s | ms per episode |")
-    w("|---|---|---|")
+      "epsilon 0.5 x 0.9999^episode), one 5000-episode trial per cell, with the default "
+      "lookup-table kernel (rooms without moving threats) and with the reference kernel "
+      "that steps the world through `step_world` (same results bit for bit, "
+      "`tests/test_tabular_kernels.py`):\n")
+    w("| cell | episodes/s | ms per episode | agent-moves per episode | reference kernel "
+      "episodes/s | speed-up |")
+    w("|---|---|---|---|---|---|")
     for lay in ("simple", "complex"):
         for cond in ("collab", "independent"):
-            w(f"| {lay} / {cond} | {f(g(f'tabular_{lay}_{cond}_episodes_per_s'))} | "
-              f"{f(g(f'tabular_{lay}_{cond}_ms_per_episode'))} |")
+            fast, ref = (g(f"tabular_{lay}_{cond}{t}_episodes_per_s") for t in ("", "_reference"))
+            w(f"| {lay} / {cond} | {f(fast)} | "
+              f"{f(g(f'tabular_{lay}_{cond}_ms_per_episode'))} | "
+              f"{f(g(f'tabular_{lay}_{cond}_agent_moves_per_episode'))} | {f(ref)} | "
+              f"{f(fast / ref) if fast and ref else 'n/a'} |")
     w("")
     est = g("table2_full_estimated")
     w(f"`table2_full_s` = {f(g('table2_full_s'))} s: the 4 cells x "
-      f"{f(g('table2_trials_run'))} trials x 5000 episodes on {f(g('table2_workers'))} worker "
-      f"processes{' (scaled from the trials run to 50)' if est else ' (all 50 trials run)'}. "
-      "The study reports 5-7.5 ms per episode (about two hours for this table); the kernel "
-      "takes well under 0.1 ms.")
+      f"{f(g('table2_trials_run'))} trials x 5000 episodes on {f(g('table2_workers'))} "
+      f"threads of one process{' (scaled from the trials run to 50)' if est else ' (all 50 trials run)'}"
+      ", timed from building the tasks to the last trial (the kernels release the GIL; "
+      "numba's random state is per thread and every trial seeds it, so each trial gives "
+      f"what it gives alone); the kernels' own time summed over threads: "
+      f"{f(g('table2_kernel_s'))} s. Loading the compiled kernels from numba's cache "
+      f"took {f(g('tabular_kernel_load_s'))} s once per process. The study reports "
+      "5-7.5 ms per episode (about two hours for this table).")
     ms = [g(f"tabular_{lay}_{cond}_ms_per_episode") for lay in ("simple", "complex")
           for cond in ("collab", "independent")]
     if all(ms):
         ideal = 50 * 5000 * sum(ms) / 1000.0 / max(g("table2_workers") or 1, 1)
-        w(f" At the single-process rates above, {f(g('table2_workers'))} fully free cores "
-          f"would need {f(ideal)} s for the table (1 000 000 episodes), so the goal of 10 s "
-          f"needs the kernel about {f(ideal / 10.0)} x faster per core, or more cores. The "
-          "learner is the evacuation engineer's (`agents/tabular.py`, numba); cProfile does "
-          "not see inside compiled kernels and it was measured here, not changed.")
+        w(f" At the single-trial rates above, {f(g('table2_workers'))} fully free cores "
+          f"would need {f(ideal)} s for the table (1 000 000 episodes).")
+    w("\nWhat made it faster: `perf record` of the reference kernel (20 trials of complex / "
+      "independent, before the change) put 42 % of its samples in numba's `NRT_incref` / "
+      "`NRT_decref` (two `lock`-prefixed instructions): every call of `step_world`, "
+      "`encode_state` and `_argmax_row` from the loop passes numba arrays, and each array "
+      "argument costs an atomic reference-count update in and out (dozens per agent-move). "
+      "The lookup-table kernel (`_train_kernel_static`) reads `try_move`, `encode_state` "
+      "and the danger/exit checks from tables built with those same functions, inlines the "
+      "greedy arg-max, and draws the same random numbers in the same order, so the table "
+      "and every committed report are unchanged bit for bit; what is left per agent-move "
+      "(about 60 ns) is numba's Mersenne Twister (`random()` for epsilon, `randint` for "
+      "exploration and greedy ties) and the data-dependent branches of the arg-max.")
     w("")
 
     # ---------------------------------------------------------------- city

@@ -35,10 +35,13 @@ Sections and their keys (times are medians of repeated blocks):
     included) with ``ppo_n_copies`` copies through ``ParallelVecEnv`` and through
     ``BatchedVecEnv``.
 ``tabular``
-    compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001) and
-    ``table2_full_s``: the wall time of Table 2's 4 cells x 50 trials x 5000
-    episodes on all cores (goal <= 10 s). ``--quick`` runs 2 trials per cell and
-    scales to 50 (``table2_full_estimated`` = 1).
+    compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001), with the
+    lookup-table kernel (the default for rooms without moving threats) and with the
+    reference kernel (``..._reference_...``), and ``table2_full_s``: the wall time of
+    Table 2's 4 cells x 50 trials x 5000 episodes on all cores, one thread per core in
+    one process, timed from building the tasks to the last trial (goal <= 10 s;
+    ``table2_kernel_s``: the kernels' own seconds summed over threads). ``--quick``
+    runs 2 trials per cell and scales to 50 (``table2_full_estimated`` = 1).
 ``city``
     ``city_300_cycles_s``: 300 cycles of the rescue simulation (fire model,
     brigades on their default behaviour, civilians) on the default 740-building
@@ -353,65 +356,70 @@ def _table2_settings():
     return ev.CONDITION_SHARING, ev.TABLE2_Q
 
 
-def _table2_trials(job: tuple[str, str, int, int, int]) -> float:
-    """Worker: ``trials`` Q-learning trials of one Table 2 cell; returns kernel seconds."""
+def _table2_trials(tasks: dict, job: tuple[str, str, int, int, int]) -> float:
+    """``trials`` Q-learning trials of one Table 2 cell; returns the kernel seconds.
+    Called from worker threads: the compiled kernels release the GIL and numba's
+    random state is per thread, seeded at the start of each trial, so every trial
+    gives what it gives alone (``tests/test_tabular_kernels.py``)."""
     from mjrescue.agents.tabular import train
-    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
     CONDITION_SHARING, TABLE2_Q = _table2_settings()
     layout, cond, first, trials, episodes = job
-    task = make_task(EvacuationGridConfig(layout=layout))
     spent = 0.0
     for k in range(first, first + trials):
-        res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q,
-                    seed=1000 * 0 + k)
+        res = train(tasks[layout], episodes, sharing=CONDITION_SHARING[cond],
+                    config=TABLE2_Q, seed=1000 * 0 + k)  # the report's trial seeds
         spent += res.wall_s
     return spent
 
 
-def _warm(_=None) -> int:
-    from mjrescue.agents.tabular import train
-    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
-
-    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0)
-    return os.getpid()
-
-
 def bench_tabular(quick: bool, seed: int = 0) -> dict:
     import concurrent.futures as cf
-    import multiprocessing as mp
 
-    from mjrescue.agents.tabular import train
+    from mjrescue.agents.tabular import static_world, train
     from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
     CONDITION_SHARING, TABLE2_Q = _table2_settings()
     episodes, full_trials = 5000, 50
     trials = 2 if quick else full_trials
     out: dict = {}
-    _warm()
+    t0 = time.perf_counter()  # numba loads the kernels from its cache (compiles if none)
+    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0)
+    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
+          kernel="reference")
+    out["tabular_kernel_load_s"] = time.perf_counter() - t0
     total_eps = 0
     total_s = 0.0
     for layout, cond in _TABLE2_CELLS:
         task = make_task(EvacuationGridConfig(layout=layout))
-        res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q, seed=seed)
-        out[f"tabular_{layout}_{cond}_episodes_per_s"] = episodes / res.wall_s
-        out[f"tabular_{layout}_{cond}_ms_per_episode"] = 1e3 * res.wall_s / episodes
+        for kernel in ("reference", "static"):
+            res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q,
+                        seed=seed, kernel=kernel)
+            tag = "" if kernel == "static" else "_reference"
+            out[f"tabular_{layout}_{cond}{tag}_episodes_per_s"] = episodes / res.wall_s
+            out[f"tabular_{layout}_{cond}{tag}_ms_per_episode"] = 1e3 * res.wall_s / episodes
+        out[f"tabular_{layout}_{cond}_agent_moves_per_episode"] = \
+            float(res.time_s.sum()) / episodes
         total_eps += episodes
         total_s += res.wall_s
     out["tabular_episodes_per_s"] = total_eps / total_s
+    # The whole table, timed from scratch (tasks, lookup tables, threads): each cell's
+    # trials split over one thread per core, trial k seeded as in the report.
     workers = os.cpu_count() or 1
+    t0 = time.perf_counter()
+    tasks = {lay: make_task(EvacuationGridConfig(layout=lay)) for lay in ("simple", "complex")}
+    for task in tasks.values():
+        static_world(task)
     jobs = []
-    for layout, cond in _TABLE2_CELLS:  # split each cell's trials over the workers
+    for layout, cond in _TABLE2_CELLS:
         per = -(-trials // workers)
         for first in range(0, trials, per):
             jobs.append((layout, cond, first, min(per, trials - first), episodes))
-    ctx = mp.get_context("fork")
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        list(pool.map(_warm, range(workers)))  # load the compiled kernels once per worker
-        t0 = time.perf_counter()
-        list(pool.map(_table2_trials, jobs))
-        wall = time.perf_counter() - t0
+    with cf.ThreadPoolExecutor(max_workers=workers) as pool:
+        kernel_s = sum(pool.map(lambda job: _table2_trials(tasks, job), jobs))
+    wall = time.perf_counter() - t0
     out["table2_workers"] = workers
     out["table2_trials_run"] = trials
     out["table2_run_s"] = wall
+    out["table2_kernel_s"] = kernel_s
     out["table2_full_s"] = wall * full_trials / trials
     out["table2_full_estimated"] = int(trials != full_trials)
     return {"metrics": out, "profiles": {}}

@@ -1,0 +1,79 @@
+"""The lookup-table Q-learning kernel (rooms without moving threats) against the reference
+kernel that steps the world with ``step_world``: the same results bit for bit."""
+
+import concurrent.futures as cf
+
+import numpy as np
+import pytest
+
+from mjrescue.agents.tabular import SHARING, QConfig, static_world, train
+from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+
+FIELDS = ("time_s", "deaths", "reward", "exited", "visits")
+
+
+def _assert_same(a, b):
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    np.testing.assert_array_equal(a.learner.q, b.learner.q)
+
+
+@pytest.mark.parametrize("sharing", SHARING)
+@pytest.mark.parametrize("config", [
+    EvacuationGridConfig(layout="simple"),
+    EvacuationGridConfig(layout="complex"),
+    # study-2 rules (back to the start on a death), the distance state, three agents
+    EvacuationGridConfig(layout="complex", rules="study2", obs="distance", n_agents=3,
+                         max_steps=150),
+], ids=["simple", "complex", "complex-study2-distance"])
+def test_static_kernel_equals_reference_bit_for_bit(config, sharing):
+    task = make_task(config)
+    q = QConfig(alpha=0.01, gamma=0.9)  # the Table 2 settings
+    ref = train(task, 400, sharing=sharing, config=q, seed=11, kernel="reference")
+    fast = train(task, 400, sharing=sharing, config=q, seed=11, kernel="static")
+    _assert_same(ref, fast)
+    assert train(task, 5, sharing=sharing, seed=3).time_s.shape == (5, task.n_agents)
+
+
+def test_static_kernel_continues_a_learner_like_the_reference():
+    task = make_task(EvacuationGridConfig(layout="complex"))
+    out = {}
+    for kernel in ("reference", "static"):
+        first = train(task, 200, sharing="summary_target", seed=5, kernel=kernel)
+        out[kernel] = train(task, 200, sharing="summary_target", seed=6, kernel=kernel,
+                            learner=first.learner, start_episode=200)
+    _assert_same(out["reference"], out["static"])
+
+
+def test_trials_in_threads_equal_trials_alone():
+    """numba's random state is per thread and reseeded by every trial (the kernels release
+    the GIL): trials run two at a time in threads give what they give alone."""
+    task = make_task(EvacuationGridConfig(layout="simple"))
+    seeds = list(range(6))
+    alone = [train(task, 300, sharing="independent", seed=s) for s in seeds]
+    with cf.ThreadPoolExecutor(max_workers=2) as pool:
+        threaded = list(pool.map(lambda s: train(task, 300, sharing="independent", seed=s),
+                                 seeds))
+    for a, b in zip(alone, threaded):
+        _assert_same(a, b)
+
+
+def test_static_world_tables_and_kernel_choice():
+    task = make_task(EvacuationGridConfig(layout="simple"))
+    trans, cell_state, cell_event, rew_event, start_cell = static_world(task)
+    nx = task.blocked.shape[1]
+    assert trans.shape == (task.blocked.size, 8) and static_world(task)[0] is trans
+    x, y = task.starts[0]
+    assert start_cell[0] == y * nx + x and cell_state[start_cell[0]] == y * nx + x
+    assert (cell_event[task.exits.ravel()] == 2).all()
+    assert (cell_event[task.danger.ravel()] == 1).all()
+    assert rew_event.tolist() == [-1.0, -101.0, 99.0]
+    moving = make_task(EvacuationGridConfig(layout="study2", max_steps=50))
+    with pytest.raises(ValueError, match="moving threats"):
+        train(moving, 2, kernel="static")
+    with pytest.raises(ValueError, match="kernel"):
+        train(task, 2, kernel="fast")
+    # auto picks the reference kernel where a threat moves
+    res = train(moving, 3, sharing="shared", seed=0)
+    ref = train(moving, 3, sharing="shared", seed=0, kernel="reference")
+    _assert_same(res, ref)
