@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     from mjrescue.agents.rescue_learners import FixedBehavior, run_episode
     from mjrescue.envs.rescue_city import RescueCityEnv
     from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
-    from mjrescue.train.runio import atomic_write_text, machine_description
+    from mjrescue.train.runio import atomic_path, atomic_write_text, machine_description
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
             row[f"{name}_cpu_s_mean"] = float(ts[:, 1].mean())
         rows.append(row)
         print(rows[-1], flush=True)
-    with open(out / "results.csv", "w", newline="") as fh:
+    with atomic_path(out / "results.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:

@@ -14,6 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mjrescue.models.atomic import atomic_path
+
 GL_HELP = (
     "MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL={gl!r}): {err}. "
     "Choose a backend with MUJOCO_GL=egl (headless; needs the system packages "
@@ -97,27 +99,31 @@ class SceneRenderer:
 
 
 def write_mp4(frames, path: str | Path, fps: float) -> Path:
-    """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg."""
+    """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg, atomically.
+
+    The video is encoded into a temporary file next to ``path`` and renamed over
+    it when complete (:mod:`mjrescue.envs.atomic`): an interrupted write leaves
+    no partial video and the previous one intact.
+    """
     import imageio.v2 as imageio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".partial.mp4")
     frames = list(frames)
     if not frames:
         raise ValueError("write_mp4: no frames")
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8,
-                            ffmpeg_log_level="error") as w:
-        for f in frames:
-            w.append_data(np.asarray(f, dtype=np.uint8))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
+                                macro_block_size=8, ffmpeg_log_level="error") as w:
+            for f in frames:
+                w.append_data(np.asarray(f, dtype=np.uint8))
     return path
 
 
 def write_png(frame: np.ndarray, path: str | Path) -> Path:
+    """Write one RGB uint8 frame as PNG, atomically."""
     import imageio.v2 as imageio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.imwrite(path, np.asarray(frame, dtype=np.uint8))
+    with atomic_path(path) as tmp:
+        imageio.imwrite(tmp, np.asarray(frame, dtype=np.uint8), format="PNG")
     return path

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mjrescue.models.atomic import atomic_path
 from mjrescue.models.scene import Scene
 
 
@@ -76,32 +77,31 @@ def write_jupedsim_sqlite(path: str | Path, positions: np.ndarray, fps: float,
             if np.all(np.isfinite(pos[f, i])):
                 rows.append((f, i, float(pos[f, i, 0]), float(pos[f, i, 1]),
                              float(ori[f, i, 0]), float(ori[f, i, 1])))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        path.unlink()
-    con = sqlite3.connect(path)
-    try:
-        cur = con.cursor()
-        cur.execute("CREATE TABLE trajectory_data (frame INTEGER NOT NULL, id INTEGER NOT NULL, "
-                    "pos_x REAL NOT NULL, pos_y REAL NOT NULL, ori_x REAL NOT NULL, "
-                    "ori_y REAL NOT NULL)")
-        cur.execute("CREATE TABLE metadata (key TEXT NOT NULL UNIQUE PRIMARY KEY, "
-                    "value TEXT NOT NULL)")
-        cur.execute("CREATE TABLE geometry (hash INTEGER NOT NULL UNIQUE, wkt TEXT NOT NULL)")
-        cur.execute("CREATE TABLE frame_data (frame INTEGER NOT NULL, "
-                    "geometry_hash INTEGER NOT NULL)")
-        cur.executemany("INSERT INTO trajectory_data VALUES (?, ?, ?, ?, ?, ?)", rows)
-        meta = {"version": "2", "fps": repr(float(fps)), **{k: str(v) for k, v in
-                                                          (metadata or {}).items()}}
-        cur.executemany("INSERT INTO metadata VALUES (?, ?)", list(meta.items()))
-        ghash = abs(hash(walkable_wkt)) % (2**62)
-        cur.execute("INSERT INTO geometry VALUES (?, ?)", (ghash, walkable_wkt))
-        cur.executemany("INSERT INTO frame_data VALUES (?, ?)",
-                        [(f, ghash) for f in range(pos.shape[0])])
-        cur.execute("CREATE INDEX frame_id_idx ON trajectory_data(frame, id)")
-        con.commit()
-    finally:
-        con.close()
+    # a temporary file beside path, renamed over it when complete (atomic)
+    with atomic_path(path) as tmp:
+        con = sqlite3.connect(tmp)
+        try:
+            cur = con.cursor()
+            cur.execute("CREATE TABLE trajectory_data (frame INTEGER NOT NULL, "
+                        "id INTEGER NOT NULL, pos_x REAL NOT NULL, pos_y REAL NOT NULL, ori_x REAL NOT NULL, "
+                        "ori_y REAL NOT NULL)")
+            cur.execute("CREATE TABLE metadata (key TEXT NOT NULL UNIQUE PRIMARY KEY, "
+                        "value TEXT NOT NULL)")
+            cur.execute("CREATE TABLE geometry (hash INTEGER NOT NULL UNIQUE, wkt TEXT NOT NULL)")
+            cur.execute("CREATE TABLE frame_data (frame INTEGER NOT NULL, "
+                        "geometry_hash INTEGER NOT NULL)")
+            cur.executemany("INSERT INTO trajectory_data VALUES (?, ?, ?, ?, ?, ?)", rows)
+            meta = {"version": "2", "fps": repr(float(fps)), **{k: str(v) for k, v in
+                                                              (metadata or {}).items()}}
+            cur.executemany("INSERT INTO metadata VALUES (?, ?)", list(meta.items()))
+            ghash = abs(hash(walkable_wkt)) % (2**62)
+            cur.execute("INSERT INTO geometry VALUES (?, ?)", (ghash, walkable_wkt))
+            cur.executemany("INSERT INTO frame_data VALUES (?, ?)",
+                            [(f, ghash) for f in range(pos.shape[0])])
+            cur.execute("CREATE INDEX frame_id_idx ON trajectory_data(frame, id)")
+            con.commit()
+        finally:
+            con.close()
     return path
 
 

@@ -243,3 +243,160 @@ def test_evacuation_invariants_catch_a_sealed_exit():
     env.task = dataclasses.replace(env.task, grid=sealed) if dataclasses.is_dataclass(
         env.task) else env.task
     assert env.invariants() != []
+
+
+# ------------------------------------------------------------------ files
+def _interrupted_write(kind, path):
+    """Start a write of ``kind`` to ``path`` whose writer raises part-way."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mjrescue.envs import rendering
+    from mjrescue.train import runio
+
+    frames = [np.full((32, 32, 3), 40 * i, np.uint8) for i in range(5)]
+    if kind == "mp4":
+        # the encoder is interrupted after two frames
+        import imageio.v2 as imageio
+
+        real = imageio.get_writer
+
+        def get_writer(*a, **k):
+            w = real(*a, **k)
+            orig = w.append_data
+            count = [0]
+
+            def append(f):
+                count[0] += 1
+                if count[0] > 2:
+                    raise KeyboardInterrupt("killed mid-way")
+                orig(f)
+
+            w.append_data = append
+            return w
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(imageio, "get_writer", get_writer)
+            rendering.write_mp4(frames, path, fps=5)
+    elif kind == "png":
+        fig, ax = plt.subplots()
+        ax.plot([0, 1])
+        real = fig.canvas.print_figure
+
+        def print_figure(fname, *a, **k):
+            with open(fname, "wb") as f:
+                f.write(b"\x89PNG partial")
+            raise KeyboardInterrupt("killed mid-way")
+
+        fig.canvas.print_figure = print_figure
+        try:
+            runio.save_figure(fig, path, dpi=50)
+        finally:
+            fig.canvas.print_figure = real
+            plt.close(fig)
+    elif kind == "json":
+        class Boom:
+            pass
+
+        runio.write_json(path, {"a": 1, "b": Boom()})  # TypeError inside json.dumps
+    elif kind == "text":
+        with runio.atomic_path(path) as tmp:
+            tmp.write_text("half a report")
+            raise KeyboardInterrupt("killed mid-way")
+
+
+@pytest.mark.parametrize("kind,name", [("mp4", "episode.mp4"), ("png", "figure.png"),
+                                       ("json", "metrics.json"), ("text", "report.md")])
+def test_interrupted_write_leaves_no_partial_file(tmp_path, kind, name):
+    target = tmp_path / name
+    with pytest.raises((KeyboardInterrupt, TypeError)):  # no file before: none after
+        _interrupted_write(kind, target)
+    assert list(tmp_path.iterdir()) == [], "a partial or temporary file was left behind"
+    target.write_bytes(b"the previous file")
+    with pytest.raises((KeyboardInterrupt, TypeError)):
+        _interrupted_write(kind, target)
+    assert target.read_bytes() == b"the previous file"
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_every_writer_of_figures_and_videos_is_atomic():
+    """Report and command modules write figures/videos only through the atomic helpers."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    files = [*root.glob("train/**/*.py"), *root.glob("envs/*.py"), *root.glob("benchmarks/*.py")]
+    direct = re.compile(r"\.savefig\(|plt\.imsave\(|imageio\.(imwrite|get_writer)\(|"
+                        r"\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]")
+    allowed = {("envs/rendering.py", "get_writer"), ("envs/rendering.py", "imwrite"),
+               ("train/demo.py", "open(")}  # inside atomic_path / the skipped-parts log
+    bad = []
+    for f in files:
+        rel = f.relative_to(root).as_posix()
+        for i, line in enumerate(f.read_text().splitlines(), 1):
+            m = direct.search(line)
+            if m and "tmp" not in line and not any(rel == a and s in line for a, s in allowed):
+                bad.append(f"{rel}:{i}: {line.strip()}")
+    assert not bad, "direct (non-atomic) writes:\n" + "\n".join(bad)
+
+
+def test_metrics_with_nan_are_strict_json_and_the_sweep_cache_still_hits(tmp_path):
+    import json
+
+    from mjrescue.train.runio import read_json, write_json
+    from mjrescue.train.sweep import make_trials, rows_equal, run_trials
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
+
+    m = {"iterations_to_goal": float("nan"), "best": np.float64("inf"), "worst": -np.inf,
+         "n": np.int64(3), "ok": np.bool_(True), "curve": np.array([1.0, np.nan])}
+    write_json(tmp_path / "metrics.json", m)
+    back = strict((tmp_path / "metrics.json").read_text())
+    assert back == {"iterations_to_goal": None, "best": None, "worst": None, "n": 3,
+                    "ok": True, "curve": [1.0, None]}
+    write_json(tmp_path / "cache.json", m, exact=True)  # caches keep NaN/inf exactly
+    strict((tmp_path / "cache.json").read_text())
+    exact = read_json(tmp_path / "cache.json", exact=True)
+    assert np.isnan(exact["iterations_to_goal"]) and exact["best"] == np.inf
+    assert exact["worst"] == -np.inf and np.isnan(exact["curve"][1])
+
+    calls = tmp_path / "calls"
+    calls.mkdir()
+    trials = make_trials([{"x": x, "log": str(calls)} for x in range(3)], seed=0,
+                         keys=[f"x={x}" for x in range(3)])
+    fresh = run_trials(_nan_trial, trials, workers=0, cache_dir=tmp_path / "trials",
+                       progress=False)
+    for f in (tmp_path / "trials").glob("*.json"):
+        strict(f.read_text())
+    again = run_trials(_nan_trial, trials, workers=0, cache_dir=tmp_path / "trials",
+                       progress=False)
+    assert len(list(calls.iterdir())) == 3, "the cache missed: trials ran again"
+    assert rows_equal(fresh, again) and np.isnan(again[0]["iterations_to_goal"])
+    assert rows_equal([{"a": None}], [{"a": float("nan")}])
+    assert not rows_equal([{"a": 1.0}], [{"a": float("nan")}])
+
+
+def _nan_trial(params, seed):
+    from pathlib import Path
+
+    (Path(params["log"]) / f"{params['x']}").touch()
+    return {"iterations_to_goal": float("nan"), "reward": params["x"] * 0.5,
+            "curve": (1.0, float("inf"))}
+
+
+def test_committed_json_results_are_strict_json():
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "docs"
+    bad = []
+    for f in root.rglob("*.json"):
+        try:
+            json.loads(f.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(
+                ValueError(f"non-strict constant {c}")))
+        except ValueError as err:
+            bad.append(f"{f.relative_to(root)}: {err}")
+    assert not bad, "\n".join(bad)

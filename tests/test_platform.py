@@ -180,8 +180,12 @@ def test_evaluate_and_video_write_their_files(tmp_path):
     out = tmp_path / "ev"
     assert main(["evaluate", "formation-smoke", "--controller", "zero", "--episodes", "2",
                  "--seed", "3", "--out", str(out), "--set", "max_steps=30"]) == 0
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["episodes"] == 2 and all(isinstance(v, (int, float)) for v in m.values())
+    m = json.loads((out / "metrics.json").read_text(),
+                   parse_constant=lambda c: pytest.fail(f"metrics.json is not strict JSON: {c}"))
+    # numbers, or null for a figure that is undefined (iterations_to_goal when no episode
+    # reached the goal)
+    assert m["episodes"] == 2 and all(isinstance(v, (int, float)) or v is None
+                                      for v in m.values())
     with pytest.raises(ValueError, match="valid controllers"):
         from mjrescue.train.evaluation import ControllerPolicy
 

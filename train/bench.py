@@ -74,7 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runio import machine_description, provenance, write_json
+from .runio import atomic_write_text, machine_description, provenance, write_json
 
 GOALS = {  # key: (comparison, bound)
     "ratio_vs_mpe2": (">=", 5.0),
@@ -499,7 +499,7 @@ def _child(name: str, quick: bool, seed: int, out_file: str) -> None:
     res["metrics"][f"wall_s_{name}"] = time.perf_counter() - t0
     res["metrics"][f"peak_rss_mb_{name}"] = \
         resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    Path(out_file).write_text(json.dumps(res))
+    atomic_write_text(out_file, json.dumps(res))
 
 
 def run_section(name: str, quick: bool, seed: int = 0, timeout: float | None = None) -> dict:
@@ -593,7 +593,7 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
             continue
         metrics.update(res["metrics"])
         for pname, text in res["profiles"].items():
-            (out / f"profile_{pname}.txt").write_text(text)
+            atomic_write_text(out / f"profile_{pname}.txt", text)
     for n in VEC_COUNTS:
         ours, theirs = metrics.get(f"ours_batched_{n}_env_steps_per_s"), \
             metrics.get(f"vmas_{n}_env_steps_per_s")
@@ -612,7 +612,7 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
                                      "platform": platform.platform(), **provenance()})
     md = markdown(metrics, quick, names, loads, missing)
     md += "".join(f"\n**section {n} failed**: `{e}`\n" for n, e in failed.items())
-    (out / "bench.md").write_text(md)
+    atomic_write_text(out / "bench.md", md)
     return metrics
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runio import provenance, write_json
+from .runio import provenance, save_figure, write_json
 
 
 def _go_to_goal(obs: dict) -> dict:
@@ -165,7 +165,7 @@ def evacuation_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     ax.legend()
     fig.tight_layout()
     png = d / "learning_curves.png"
-    fig.savefig(png, dpi=110)
+    save_figure(fig, png, dpi=110)
     plt.close(fig)
     rows, metrics = [], {}
     for c, r in runs.items():

@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 
 from .registry import Preset, register_preset, register_report
-from .runio import atomic_write_text, machine_description, provenance, write_json
+from .runio import (atomic_write_text, machine_description, provenance, read_json, save_figure,
+                    save_model, write_json)
 
 ENV_ID = "pz:formation_v0"
 METRICS = ("success_rate", "path_ratio", "obstacle_collision_frequency",
@@ -380,7 +381,7 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
             if checkpoint_every and self.num_timesteps >= self._next_ckpt:
                 self._next_ckpt += checkpoint_every
                 (out / "checkpoints").mkdir(exist_ok=True)
-                self.model.save(str(out / "checkpoints" / f"model_{self.num_timesteps}.zip"))
+                save_model(self.model, out / "checkpoints" / f"model_{self.num_timesteps}.zip")
             return True
 
         _next_ckpt = (int(model.num_timesteps) // checkpoint_every + 1) * checkpoint_every \
@@ -393,7 +394,7 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
     if start_info is not None:
         wall += float(start_info["wall_time_s"])
     _write_rows(log_path, rows)
-    model.save(str(out / "model.zip"))
+    save_model(model, out / "model.zip")
     info = {"experiment": exp, "algo": algo, "timesteps": int(model.num_timesteps),
             "seed": seed, "wall_time_s": round(wall, 1), "train_episodes": len(rows),
             "agent_steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
@@ -477,7 +478,7 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -603,7 +604,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     rows: list[dict] = []
     fc_res: dict[int, dict] = {}
     cache_path = out / "eval_cache.json"
-    fc_cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    fc_cache = read_json(cache_path, exact=True) if cache_path.exists() else {}
     timings: dict[str, float] = {}
     for exp in sorted(set(fc_exps) | {p[0] for p in plan}):
         t0 = time.time()
@@ -614,7 +615,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         key = json.dumps([exp, n, eval_seed, kw], sort_keys=True)
         res = fc_cache.get(key) or evaluate_formation(kw, "bb", n, eval_seed, compare_fc=False)
         fc_cache[key] = res
-        write_json(cache_path, fc_cache)
+        write_json(cache_path, fc_cache, exact=True)
         fc_res[exp] = res
         timings[f"eval_fc_exp{exp}_s"] = round(time.time() - t0, 1)
         rows.append({"experiment": exp, "algorithm": "fc", **res,
@@ -644,7 +645,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         res = fc_cache.get(key) or evaluate_formation(kw, model, n, eval_seed,
                                                       compare_fc=False)
         fc_cache[key] = dict(res)
-        write_json(cache_path, fc_cache)
+        write_json(cache_path, fc_cache, exact=True)
         # FC is the zero residual: the same robots in the discrete and continuous env
         _add_change(res, fc_res[exp])
         timings[f"eval_{algo}_exp{exp}_s"] = round(time.time() - t0, 1)

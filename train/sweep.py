@@ -13,7 +13,12 @@ Properties the reports and tests rely on:
   any backend and with any number of workers. Inside a trial torch runs on one
   thread (floating-point sums then do not depend on the worker's thread count).
 - **Cache**: with ``cache_dir``, each finished trial is written there as JSON
-  (atomically); an interrupted sweep run again skips the trials it finished.
+  (atomically; strict JSON, NaN/inf kept exactly as ``{"__float__": "nan"}``),
+  in a file named by the trial function, key, seed and parameters; an interrupted
+  sweep run again skips the trials it finished. A fresh result is returned as the
+  cache gives it back (plain JSON values: lists, not tuples or arrays), so a
+  resumed sweep returns the same rows as an uninterrupted one
+  (:func:`rows_equal`, in which NaN equals NaN and None).
 - **Worker loss**: if a worker process dies (killed, out of memory), the local
   backend starts a new pool and reruns the trials that were in flight, up to
   ``max_retries`` times each; Ray does the same with its task retries.
@@ -39,6 +44,7 @@ import hashlib
 import io
 import itertools
 import json
+import math
 import os
 import sys
 import time
@@ -52,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from .runio import atomic_write_text
+from .runio import atomic_write_text, dumps_strict, from_exact_json, loads_strict, to_exact_json
 
 BACKENDS = ("local", "ray")
 
@@ -124,10 +130,38 @@ def _cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
 
 def _load_cached(path: Path) -> dict | None:
     try:
-        rec = json.loads(path.read_text())
+        rec = loads_strict(path.read_text(), exact=True)
         return rec["result"] if isinstance(rec, dict) and "result" in rec else None
     except (OSError, ValueError):
         return None
+
+
+def _as_cached(result: dict) -> dict:
+    """``result`` as a cache hit would give it back (plain JSON values, NaN kept)."""
+    try:
+        return from_exact_json(json.loads(json.dumps(to_exact_json(result), allow_nan=False)))
+    except (TypeError, ValueError):
+        return result  # not JSON-serializable: only a cached sweep needs it to be
+
+
+def _same(a, b) -> bool:
+    undefined = (lambda v: v is None or (isinstance(v, (float, np.floating)) and math.isnan(v)))
+    if undefined(a) or undefined(b):
+        return undefined(a) and undefined(b)
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple, np.ndarray)) and isinstance(b, (list, tuple, np.ndarray)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return bool(a == b)
+
+
+def rows_equal(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether two lists of rows hold the same values (NaN equals NaN and None).
+
+    ``==`` cannot compare a fresh row with a cached one: NaN != NaN, and a file
+    written as plain strict JSON holds ``null`` where the fresh row had NaN.
+    """
+    return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
 
 
 def call_trial(fn: Callable, params: dict, seed: int) -> tuple[dict, float]:
@@ -180,12 +214,12 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
     bar = _progress(len(trials), len(results), desc, progress and len(pending) > 0)
 
     def done(t: Trial, result: dict, wall: float) -> None:
-        results[t.key] = result
+        results[t.key] = _as_cached(result)
         if cache is not None:
             rec = {"key": t.key, "seed": t.seed, "params": t.params, "result": result,
                    "wall_time_s": round(wall, 6), "function": _fn_name(fn)}
             atomic_write_text(_cache_path(cache, fn, t),
-                              json.dumps(_plain(rec), indent=1))  # keeps the order
+                              dumps_strict(rec, exact=True, indent=1))  # keeps the order
         if bar is not None:
             bar.update(1)
 

@@ -54,7 +54,7 @@ import gymnasium
 import numpy as np
 
 from . import registry
-from .runio import atomic_write_text, provenance, read_json, write_json
+from .runio import atomic_write_text, provenance, read_json, save_figure, write_json
 
 #: Learner name -> (module, class). ``ddqn`` is the formation study's Double DQN.
 ALGOS: dict[str, tuple[str, str]] = {
@@ -597,7 +597,7 @@ def plot_curves(rows: list[dict], path: Path, title: str = "") -> Path | None:
     fig.suptitle(f"{title}: greedy evaluations", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 

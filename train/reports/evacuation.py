@@ -45,7 +45,7 @@ from mjrescue.envs.evacuation_grid import (
 from mjrescue.models.evacuation_layouts import AIRPORTS
 
 from ..registry import Preset, register_preset, register_report
-from ..runio import atomic_write_text, machine_description
+from ..runio import atomic_write_text, machine_description, save_figure, save_image
 
 # ------------------------------------------------------------------ the study's numbers
 #: Table 2 of the study (N = 50 trials per cell).
@@ -401,7 +401,7 @@ def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
         ax.set_ylabel(label)
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "interaction.png", dpi=120)
+    save_figure(fig, out_dir / "interaction.png", dpi=120)
     plt.close(fig)
     files.append("interaction.png")
 
@@ -420,7 +420,7 @@ def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
                            label="BFS optimum")
     axes[0, 0].legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "learning_curves.png", dpi=120)
+    save_figure(fig, out_dir / "learning_curves.png", dpi=120)
     plt.close(fig)
     files.append("learning_curves.png")
 
@@ -433,7 +433,7 @@ def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
         ax.set_title(f"{env}: BFS safe path ({r['bfs']} s)")
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(out_dir / "layouts.png", dpi=120)
+    save_figure(fig, out_dir / "layouts.png", dpi=120)
     plt.close(fig)
     files.append("layouts.png")
     return files
@@ -634,7 +634,13 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     out_dir.mkdir(parents=True, exist_ok=True)
     trials, episodes = (3, 2000) if quick else (20, 25000)
     conds = ("collab", "independent", "summary")
-    runs = {c: run_condition("study2", c, trials, episodes, seed, STUDY2_Q) for c in conds}
+    # one sweep, trials cached in DIR/.trials until the report is written (a rerun after
+    # an interruption runs only the missing ones); in this process on the local backend,
+    # as the kernel time per episode is one of the results
+    cache = out_dir / ".trials"
+    runs = run_conditions({c: ("study2", c, STUDY2_Q, {}) for c in conds}, trials, episodes,
+                          seed, backend=backend, address=_ignored.get("address"),
+                          cache_dir=cache, workers=0 if backend == "local" else None)
     py_ms, py_us_move = _python_ms_per_episode("study2", 50 if quick else 500, seed, STUDY2_Q)
     rows = []
     for c in conds:
@@ -663,7 +669,7 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     ax.set_title("study 2: moving obstacle, reward")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "reward_curves.png", dpi=120)
+    save_figure(fig, out_dir / "reward_curves.png", dpi=120)
     plt.close(fig)
     fig, axes = plt.subplots(2, len(conds), figsize=(4 * len(conds), 7))
     for j, c in enumerate(conds):
@@ -673,7 +679,7 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             axes[i, j].set_title(f"{c}: {lab}")
             fig.colorbar(im, ax=axes[i, j], fraction=0.046)
     fig.tight_layout()
-    fig.savefig(out_dir / "heatmaps.png", dpi=120)
+    save_figure(fig, out_dir / "heatmaps.png", dpi=120)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(4, 4))
     task = runs["collab"]["task"]
@@ -681,7 +687,7 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     ax.set_title("study-2 room, greedy path (collab)")
     ax.axis("off")
     fig.tight_layout()
-    fig.savefig(out_dir / "layout.png", dpi=120)
+    save_figure(fig, out_dir / "layout.png", dpi=120)
     plt.close(fig)
 
     wall = time.perf_counter() - t0
@@ -732,6 +738,9 @@ the track in one cell, which the obstacle visits once every 32 steps.
 ![layout](layout.png)
 """
     atomic_write_text(out_dir / "report.md", text)
+    import shutil
+
+    shutil.rmtree(cache, ignore_errors=True)
     metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes,
                "python_ms_per_episode": py_ms, "python_us_per_move": py_us_move}
     for r in rows:
@@ -757,9 +766,6 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     cache = out_dir / ".trials"
     runs = run_conditions(specs, trials, episodes, seed, backend=backend,
                           address=_ignored.get("address"), cache_dir=cache)
-    import shutil
-
-    shutil.rmtree(cache, ignore_errors=True)
     early = max(episodes // 10, 1)
     rows = []
     for (a, c), r in runs.items():
@@ -796,7 +802,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     axes[0].set_ylabel(f"reward per episode (moving average, {w})")
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "reward_curves.png", dpi=120)
+    save_figure(fig, out_dir / "reward_curves.png", dpi=120)
     plt.close(fig)
     n_early = max(episodes // 10, 2)
     w_early = max(n_early // 40, 1)
@@ -809,7 +815,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     axes[0].set_ylabel(f"reward per episode (moving average, {w_early})")
     axes[0].legend()
     fig.tight_layout()
-    fig.savefig(out_dir / "reward_curves_early.png", dpi=120)
+    save_figure(fig, out_dir / "reward_curves_early.png", dpi=120)
     plt.close(fig)
     fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.6))
     for ax, a in zip(axes, AIRPORTS):
@@ -818,7 +824,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
         ax.set_title(f"{a} (BFS {runs[(a, 'collab')]['bfs']} s)")
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(out_dir / "layouts.png", dpi=120)
+    save_figure(fig, out_dir / "layouts.png", dpi=120)
     plt.close(fig)
     fig, axes = plt.subplots(2, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 6.5))
     for j, a in enumerate(AIRPORTS):
@@ -827,7 +833,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
             axes[i, j].set_title(f"{a} {c}: log(visits + 1)")
             axes[i, j].axis("off")
     fig.tight_layout()
-    fig.savefig(out_dir / "heatmaps.png", dpi=120)
+    save_figure(fig, out_dir / "heatmaps.png", dpi=120)
     plt.close(fig)
 
     wall = time.perf_counter() - t0
@@ -916,6 +922,9 @@ Files: `results.csv`, `curves.csv` (learning curves as {block}-episode block mea
 trials), figures.
 """
     atomic_write_text(out_dir / "report.md", text)
+    import shutil
+
+    shutil.rmtree(cache, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
     for r in rows:
         for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
@@ -1003,13 +1012,66 @@ class _QWaypoints:
         return self._pol(obs)
 
 
+def _sha1(path: Path) -> str | None:
+    import hashlib
+
+    try:
+        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def physical_ppo_trial(params: dict, seed: int) -> dict:
+    """Sweep trial of ``evacuation-physical``: PPO (preset ``evacuation-ppo``) trained from
+    scratch into ``params["run_dir"]``; keeps the final model, metrics and TensorBoard log."""
+    import shutil
+
+    from .. import trainer
+
+    run_dir = Path(params["run_dir"])
+    shutil.rmtree(run_dir, ignore_errors=True)
+    cfg = trainer.resolve_config("evacuation-ppo", run_dir, timesteps=params["timesteps"],
+                                 seed=seed, eval_episodes=params["eval_episodes"],
+                                 progress=False)
+    t = time.perf_counter()
+    trainer.train(cfg)
+    wall = time.perf_counter() - t
+    shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+    return {"ppo_wall_s": wall, "model_sha1": _sha1(run_dir / "model.zip")}
+
+
+def physical_eval_trial(params: dict, seed: int) -> dict:
+    """Sweep trial of ``evacuation-physical``: ``params["episodes"]`` episodes of one
+    controller in one layout (:func:`evaluate_evacuation`, seeds ``seed``, ``seed + 1``..).
+
+    ``controller``: ``ppo`` (the model in ``run_dir``), ``q-table`` (a grid Q-table learnt
+    with ``q``, ``q_episodes``, ``q_seed``; ``safe`` corners or not) or a controller name.
+    """
+    from ..evaluation import ControllerPolicy, load_policy
+
+    ctl = params["controller"]
+    if ctl == "ppo":
+        policy = load_policy(params["run_dir"])
+    elif ctl == "q-table":
+        task = make_task(EvacuationGridConfig(layout=params["layout"]))
+        res = train(task, params["q_episodes"], sharing="shared", config=QConfig(**params["q"]),
+                    seed=params["q_seed"])
+        policy = _QWaypoints(task, res.learner, params["safe"])
+    else:
+        policy = ControllerPolicy(ctl)
+    return evaluate_evacuation(params["env_kwargs"], policy, params["episodes"], seed)
+
+
 @register_report("evacuation-physical",
                  "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
                  "physical simple room; evacuated fraction, evacuation time, deaths")
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  **_ignored) -> dict:
+    import shutil
+
     from .. import trainer
-    from ..evaluation import ControllerPolicy, load_policy
+    from ..evaluation import load_policy
+    from ..sweep import Trial, _cache_path, _load_cached, run_trials
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -1017,39 +1079,52 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     timesteps = 6_000 if quick else EVAC_PPO_TIMESTEPS
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")
-    # 1. PPO with parameter sharing, through the project trainer (a fresh run: a report
-    # reproduces from scratch, so an earlier run in DIR/ppo is replaced)
-    import shutil
-
-    shutil.rmtree(out_dir / "ppo", ignore_errors=True)
+    eval_episodes = 3 if quick else 5
     cfg = trainer.resolve_config("evacuation-ppo", out_dir / "ppo", timesteps=timesteps,
-                                 seed=seed, eval_episodes=3 if quick else 5, progress=False)
-    t_ppo = time.perf_counter()
-    trainer.train(cfg)
-    ppo_wall = time.perf_counter() - t_ppo
-    policy = load_policy(out_dir / "ppo")
-    # the report keeps the final model, its metrics and TensorBoard log, not the checkpoints
-    shutil.rmtree(out_dir / "ppo" / "checkpoints", ignore_errors=True)
-    rows = []
+                                 seed=seed, eval_episodes=eval_episodes, progress=False)
+    # every step is a sweep trial cached in DIR/.trials until the report is written, so a
+    # rerun after an interruption redoes only what did not finish. 1. PPO with parameter
+    # sharing, through the project trainer, into DIR/ppo (a fresh run: a report reproduces
+    # from scratch; a cached PPO trial counts only while its model.zip is still there)
+    cache = out_dir / ".trials"
+    ppo_trial = Trial("ppo", dict(run_dir=str(out_dir / "ppo"), timesteps=timesteps,
+                                  eval_episodes=eval_episodes), seed)
+    hit = _load_cached(_cache_path(cache, physical_ppo_trial, ppo_trial))
+    if hit is not None and _sha1(out_dir / "ppo" / "model.zip") != hit.get("model_sha1"):
+        _cache_path(cache, physical_ppo_trial, ppo_trial).unlink()
+    ppo_wall = run_trials(physical_ppo_trial, [ppo_trial], workers=0, cache_dir=cache,
+                          progress=False)[0]["ppo_wall_s"]
+    # 2. evaluations, one trial per layout x controller (in this process, as before);
+    # grid Q-tables (shared table, 5000 episodes) drive the robots cell to cell
     eval_seed = 100_000 + seed
-    # 2. grid Q-tables (shared table, 5000 episodes) driving the robots cell to cell
     qcfg = STUDY2_Q
+    q_eps = 500 if quick else 5000
     base_kw = dict(cfg.env_kwargs)
+    trials, names = [], []
     for layout in layouts:
         kw = {**base_kw, "layout": layout}
+        common = dict(layout=layout, env_kwargs=kw, episodes=episodes)
         if layout == "simple":
-            rows.append(dict(layout=layout, controller=f"ppo ({timesteps} agent-steps)",
-                             **evaluate_evacuation(kw, policy, episodes, eval_seed)))
-        task = make_task(EvacuationGridConfig(layout=layout))
-        q_eps = 500 if quick else 5000
-        res = train(task, q_eps, sharing="shared", config=qcfg, seed=seed)
+            trials.append(Trial(f"{layout}/ppo", dict(common, controller="ppo",
+                                                     run_dir=str(out_dir / "ppo")), eval_seed))
+            names.append(f"ppo ({timesteps} agent-steps)")
         for safe in (True, False):
-            name = f"q-table waypoints ({q_eps} grid episodes{', safe corners' if safe else ''})"
-            rows.append(dict(layout=layout, controller=name, **evaluate_evacuation(
-                kw, _QWaypoints(task, res.learner, safe), episodes, eval_seed)))
+            trials.append(Trial(f"{layout}/q-table/safe={safe}", dict(
+                common, controller="q-table", safe=safe, q_episodes=q_eps, q=asdict(qcfg),
+                q_seed=seed), eval_seed))
+            names.append(f"q-table waypoints ({q_eps} grid episodes"
+                         f"{', safe corners' if safe else ''})")
         for ctl in ("evac_guide", "random"):
-            rows.append(dict(layout=layout, controller=ctl, **evaluate_evacuation(
-                kw, ControllerPolicy(ctl), episodes, eval_seed)))
+            trials.append(Trial(f"{layout}/{ctl}", dict(common, controller=ctl), eval_seed))
+            names.append(ctl)
+    done = run_trials(physical_eval_trial, trials, workers=0, cache_dir=cache,
+                      desc="evaluations")
+    skip = {"key", "seed", "env_kwargs", "run_dir", "safe", "q_episodes", "q", "q_seed",
+            "controller", "wall_s"}
+    rows = [dict(layout=r["layout"], controller=name,
+                 **{k: v for k, v in r.items() if k not in skip and k != "layout"})
+            for r, name in zip(done, names)]
+    policy = load_policy(out_dir / "ppo")
     cols = ("layout", "controller", "episodes", "evacuated_fraction", "all_evacuated_share",
             "evacuation_time_s", "deaths", "time_in_danger_s", "episode_time_s", "mean_return")
     _write_csv(out_dir / "results.csv", cols, rows)
@@ -1067,7 +1142,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         obs, *_ = env.step(policy(obs))
     frame = env.render()
     env.close()
-    plt.imsave(out_dir / "scene_ppo.png", frame)
+    save_image(out_dir / "scene_ppo.png", frame)
     import csv as _csv
 
     curve = list(_csv.DictReader(open(out_dir / "ppo" / "metrics.csv")))
@@ -1079,7 +1154,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     ax.set_xlabel("agent-steps")
     ax.set_title("PPO, physical simple room")
     fig.tight_layout()
-    fig.savefig(out_dir / "ppo_learning.png", dpi=120)
+    save_figure(fig, out_dir / "ppo_learning.png", dpi=120)
     plt.close(fig)
 
     wall = time.perf_counter() - t0
@@ -1139,6 +1214,7 @@ The study has no physical layer; there is nothing to set beside these numbers.
 ![PPO learning](ppo_learning.png)
 """
     atomic_write_text(out_dir / "report.md", text)
+    shutil.rmtree(cache, ignore_errors=True)
     metrics = {"wall_time_s": round(wall, 3), "ppo_wall_s": round(ppo_wall, 3),
                "ppo_timesteps": timesteps}
     for r in rows:

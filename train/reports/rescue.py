@@ -20,6 +20,7 @@ while it burned (:mod:`mjrescue.envs.rescue_sim`).
 from __future__ import annotations
 
 import csv
+import shutil
 import time
 from pathlib import Path
 
@@ -28,6 +29,8 @@ import numpy as np
 from mjrescue.agents.brigades import BEHAVIORS, RANDOM_TARGET
 from mjrescue.agents.rescue_learners import (
     FixedBehavior,
+    LRPAutomata,
+    QLearningSelector,
     RandomBehavior,
     run_episode,
     train_automata,
@@ -36,7 +39,7 @@ from mjrescue.agents.rescue_learners import (
 from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
 
 from ..registry import Preset, register_preset, register_report
-from ..runio import atomic_write_text, machine_description, write_json
+from ..runio import atomic_write_text, machine_description, save_figure, save_model, write_json
 
 CONTROLLERS = (*BEHAVIORS, "random-target", "random-behavior", "qlearning", "automata", "ppo")
 COLUMNS = ("controller", "fiery_buildings_mean", "fiery_buildings_sd", "burned_civilians_mean",
@@ -151,7 +154,7 @@ def _bar_figure(path: Path, table: list[dict], key: str, title: str) -> None:
     ax.set_ylabel(key.replace("_", " "))
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -172,6 +175,162 @@ def _budget(quick: bool) -> dict:
     return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=25_000)
 
 
+# ----------------------------------------------------------------- trials
+def _configs(n_cycles: int) -> tuple[RescueConfig, RescueConfig]:
+    """The offline/evaluation config (3 fires, 5 brigades) and the online one (4, 10)."""
+    return (RescueConfig(n_cycles=n_cycles),
+            RescueConfig(n_cycles=n_cycles, n_ignitions=4, n_brigades=10))
+
+
+def _sha1(path) -> str | None:
+    import hashlib
+
+    try:
+        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def train_trial(params: dict, seed: int) -> dict:
+    """A sweep trial (:mod:`mjrescue.train.sweep`): train one learner of the reports.
+
+    ``params["learner"]``: ``qlearning`` (offline ``seeds_offline``, online
+    ``seeds_online``; returns the tables after each phase and every training
+    episode), ``automata`` (``seeds``; returns ``p``, ``a``, ``b``) or ``ppo``
+    (``timesteps`` with seed ``seed``; the model is saved to ``model_path``).
+    Also returns ``wall_s``. Simulations within one training are sequential, so the
+    whole training is one trial.
+    """
+    cfg, online_cfg = _configs(params["n_cycles"])
+    t = time.time()
+    kind = params["learner"]
+    if kind == "qlearning":
+        log_rows = []
+        q, q_off, q_on = train_qlearning(
+            lambda: RescueSim(cfg), params["seeds_offline"], params["seeds_online"],
+            make_online_sim=lambda: RescueSim(online_cfg),
+            log=lambda phase, s, m: log_rows.append({"phase": phase, "seed": s, **m}))
+        out = {"q": q.q.tolist(), "q_off": q_off.tolist(), "q_on": q_on.tolist(),
+               "actions": list(q.actions), "lr": q.lr, "state_width": q.state_width,
+               "log": log_rows}
+    elif kind == "automata":
+        la = train_automata(lambda: RescueSim(cfg), params["seeds"])
+        out = {"p": la.p.tolist(), "a": la.a, "b": la.b}
+    elif kind == "ppo":
+        model = train_ppo(cfg, params["timesteps"], seed)
+        save_model(model, params["model_path"])
+        out = {"model_path": params["model_path"], "model_sha1": _sha1(params["model_path"])}
+    else:
+        raise ValueError(f"learner must be qlearning, automata or ppo, got {kind!r}")
+    out["wall_s"] = time.time() - t
+    return out
+
+
+def _q_selector(res: dict) -> QLearningSelector:
+    q = np.array(res["q"], dtype=float)
+    return QLearningSelector(n_states=q.shape[0], state_width=res["state_width"], lr=res["lr"],
+                             actions=tuple(res["actions"]), q=q)
+
+
+def _automata(res: dict) -> LRPAutomata:
+    return LRPAutomata(a=res["a"], b=res["b"], greedy=True, p=np.array(res["p"], dtype=float))
+
+
+_MEMO: dict = {}  # simulators and loaded PPO policies, per process
+
+
+def eval_trial(params: dict, seed: int) -> dict:
+    """A sweep trial: one evaluation episode (seed ``seed``) of ``params["controller"]``.
+
+    Controllers: a behaviour name, ``random-target``, ``random-behavior``,
+    ``random-1-3`` (behaviours 1-3 at random), ``qlearning`` / ``automata`` (the
+    learnt tables in ``params["learnt"]``) or ``ppo`` (``params["learnt"]["model_path"]``).
+    Returns the episode's metrics, the behaviours chosen (``counts``) and ``wall_s``.
+    """
+    cfg, _ = _configs(params["n_cycles"])
+    name, learnt = params["controller"], params.get("learnt")
+    t = time.time()
+    sim = None  # built once per process and config (about 0.6 s); reset by every episode
+    if name in BEHAVIORS:
+        inner = FixedBehavior(BEHAVIORS.index(name))
+    elif name == "random-target":
+        inner = FixedBehavior(RANDOM_TARGET)
+    elif name == "random-behavior":
+        inner = RandomBehavior()
+    elif name == "random-1-3":
+        inner = RandomBehavior((0, 1, 2))
+    elif name == "qlearning":
+        inner = _q_selector(learnt)
+    elif name == "automata":
+        inner = _automata(learnt)
+    elif name == "ppo":
+        from stable_baselines3 import PPO
+
+        from mjrescue.envs.rescue_city import RescueCityEnv
+
+        key = ("ppo", cfg, learnt["model_path"], learnt["model_sha1"])
+        if key not in _MEMO:
+            env = RescueCityEnv(cfg)
+            _MEMO[key] = PolicySelector(PPO.load(learnt["model_path"], device="cpu"), env)
+        inner = _MEMO[key]
+        sim = inner.env.sim
+    else:
+        raise ValueError(f"unknown controller {name!r}")
+    if sim is None:
+        if ("sim", cfg) not in _MEMO:
+            _MEMO[("sim", cfg)] = RescueSim(cfg)
+        sim = _MEMO[("sim", cfg)]
+    selector = _Counting(inner)
+    m = run_episode(sim, selector, np.random.default_rng(seed))
+    return {**m, "counts": selector.counts.tolist(), "wall_s": time.time() - t}
+
+
+def _episode_metrics(r: dict) -> dict:
+    skip = {"key", "seed", "controller", "n_cycles", "learnt", "counts", "wall_s"}
+    return {k: v for k, v in r.items() if k not in skip}
+
+
+def _train_learners(cache: Path, B: dict, seed: int, which) -> dict:
+    from ..sweep import Trial, _cache_path, _load_cached, run_trials
+
+    base = {"n_cycles": B["n_cycles"]}
+    spec = {
+        "qlearning": dict(base, learner="qlearning",
+                          seeds_offline=_seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
+                          seeds_online=_seeds(Q_ONLINE_SEED0, seed, B["q_on"])),
+        "automata": dict(base, learner="automata", seeds=_seeds(LA_SEED0, seed, B["la"])),
+        "ppo": dict(base, learner="ppo", timesteps=B["ppo_steps"],
+                    model_path=str(cache / "ppo" / "model.zip")),
+    }
+    trials = [Trial(f"train/{k}", spec[k], PPO_SEED0 + seed if k == "ppo" else 0)
+              for k in which]
+    for t in trials:  # a cached PPO training counts only while its model is there
+        hit = _load_cached(_cache_path(cache, train_trial, t))
+        if hit is not None and "model_sha1" in hit and \
+                _sha1(hit["model_path"]) != hit["model_sha1"]:
+            _cache_path(cache, train_trial, t).unlink()
+    rows = run_trials(train_trial, trials, workers=0, cache_dir=cache, progress=False)
+    return {k: r for k, r in zip(which, rows)}
+
+
+def _evaluate(cache: Path, trained: dict, controllers, eval_seeds, n_cycles: int) -> dict:
+    """controller -> one result per evaluation seed (common random numbers)."""
+    from ..sweep import Trial, run_trials
+
+    learnt = {"qlearning": lambda r: {k: r[k] for k in ("q", "actions", "lr", "state_width")},
+              "automata": lambda r: {k: r[k] for k in ("p", "a", "b")},
+              "ppo": lambda r: {k: r[k] for k in ("model_path", "model_sha1")}}
+    trials = []
+    for name in controllers:
+        params = {"controller": name, "n_cycles": n_cycles}
+        if name in learnt:
+            params["learnt"] = learnt[name](trained[name])
+        trials += [Trial(f"eval/{name}/seed={es}", params, es) for es in eval_seeds]
+    rows = run_trials(eval_trial, trials, workers=0, cache_dir=cache, desc="evaluation")
+    n = len(eval_seeds)
+    return {name: rows[i * n:(i + 1) * n] for i, name in enumerate(controllers)}
+
+
 # ----------------------------------------------------------------- rescue-behaviors
 @register_report("rescue-behaviors", "rescue city (seed 000): fiery buildings and burnt "
                  "civilians per behaviour, random baselines and learned selectors (Figs. 1-4, 9)")
@@ -182,40 +341,18 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local",
     t0 = time.time()
     B = _budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"])
-    online_cfg = RescueConfig(n_cycles=B["n_cycles"], n_ignitions=4, n_brigades=10)
-    sim = RescueSim(cfg)
     eval_seeds = [EVAL_SEED0 + seed * 1000 + i for i in range(B["n_eval"])]
-    timings = {}
-
-    t = time.time()
-    q, _, _ = train_qlearning(lambda: RescueSim(cfg), _seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
-                              _seeds(Q_ONLINE_SEED0, seed, B["q_on"]),
-                              make_online_sim=lambda: RescueSim(online_cfg))
-    timings["train_qlearning_s"] = time.time() - t
-    t = time.time()
-    la = train_automata(lambda: RescueSim(cfg), _seeds(LA_SEED0, seed, B["la"]))
-    timings["train_automata_s"] = time.time() - t
-    t = time.time()
-    from mjrescue.envs.rescue_city import RescueCityEnv
-
-    ppo = train_ppo(cfg, B["ppo_steps"], PPO_SEED0 + seed)
-    ppo_env = RescueCityEnv(cfg)
-    timings["train_ppo_s"] = time.time() - t
-
-    selectors = {name: FixedBehavior(i) for i, name in enumerate(BEHAVIORS)}
-    selectors["random-target"] = FixedBehavior(RANDOM_TARGET)
-    selectors["random-behavior"] = RandomBehavior()
-    selectors["qlearning"] = _Counting(q)
-    selectors["automata"] = _Counting(la)
-    selectors["ppo"] = _Counting(PolicySelector(ppo, ppo_env))
-
-    per_seed: dict[str, list[dict]] = {}
-    t = time.time()
-    for name in CONTROLLERS:
-        s = ppo_env.sim if name == "ppo" else sim
-        per_seed[name] = [run_episode(s, selectors[name], np.random.default_rng(es))
-                          for es in eval_seeds]
-    timings["evaluate_s"] = time.time() - t
+    # every training and every evaluation episode is a sweep trial cached in DIR/.trials
+    # until the report is written: a rerun after an interruption runs only the missing ones
+    cache = out_dir / ".trials"
+    trained = _train_learners(cache, B, seed, ("qlearning", "automata", "ppo"))
+    timings = {f"train_{k}_s": trained[k]["wall_s"] for k in ("qlearning", "automata", "ppo")}
+    runs = _evaluate(cache, trained, CONTROLLERS, eval_seeds, B["n_cycles"])
+    timings["evaluate_s"] = sum(r["wall_s"] for rs in runs.values() for r in rs)
+    per_seed = {n: [_episode_metrics(r) for r in runs[n]] for n in CONTROLLERS}
+    q = _q_selector(trained["qlearning"])
+    la = _automata(trained["automata"])
+    counts = {n: np.sum([r["counts"] for r in runs[n]], axis=0) for n in CONTROLLERS}
     table = [{"controller": n, **_stats(per_seed[n])} for n in CONTROLLERS]
     _write_csv(out_dir / "results.csv", table, COLUMNS)
     rows = [{"controller": n, "seed": es, **m} for n in CONTROLLERS
@@ -256,13 +393,14 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local",
     metrics = {k: float(v) for k, v in metrics.items()}
     write_json(out_dir / "q_table.json", {"q": q.q.tolist(), "actions": list(q.actions)})
     write_json(out_dir / "automata.json", {"p": la.p.tolist(), "a": la.a, "b": la.b})
-    usage = {n: selectors[n].counts[:len(BEHAVIORS)] / max(1, selectors[n].counts.sum())
+    usage = {n: counts[n][:len(BEHAVIORS)] / max(1, counts[n].sum())
              for n in ("qlearning", "automata", "ppo")}
     _write_csv(out_dir / "behavior_use.csv",
                [{"controller": n, **{b: float(u[i]) for i, b in enumerate(BEHAVIORS)}}
                 for n, u in usage.items()], ["controller", *BEHAVIORS])
     atomic_write_text(out_dir / "report.md", _behaviors_md(
         table, tests, order, cfg, eval_seeds, B, wall, timings, quick, seed, la, usage))
+    shutil.rmtree(cache, ignore_errors=True)  # kept until the report is written
     return metrics
 
 
@@ -412,16 +550,13 @@ def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local",
     t0 = time.time()
     B = _budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"])
-    online_cfg = RescueConfig(n_cycles=B["n_cycles"], n_ignitions=4, n_brigades=10)
-    log_rows = []
-
-    def log(phase, s, m):
-        log_rows.append({"phase": phase, "seed": s, **m})
-
-    q, q_off, q_on = train_qlearning(lambda: RescueSim(cfg),
-                                     _seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
-                                     _seeds(Q_ONLINE_SEED0, seed, B["q_on"]),
-                                     make_online_sim=lambda: RescueSim(online_cfg), log=log)
+    # the training (sequential simulations) and each evaluation episode are sweep trials
+    # cached in DIR/.trials until the report is written (an interrupted run resumes)
+    cache = out_dir / ".trials"
+    trained = _train_learners(cache, B, seed, ("qlearning",))["qlearning"]
+    q = _q_selector(trained)
+    q_off, q_on = np.array(trained["q_off"]), np.array(trained["q_on"])
+    log_rows = trained["log"]
     names = [BEHAVIORS[a] for a in q.actions]
     rows = []
     for phase, table in (("offline", q_off), ("online", q_on)):
@@ -438,11 +573,11 @@ def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local",
                 "dead_civilians", "score_rsl21"])
     _q_figure(out_dir / "q_values.png", q_off, q_on, names, B)
     # greedy evaluation of the final table (3 fires, 5 brigades) vs random behaviours 1-3
-    sim = RescueSim(cfg)
     ev = [EVAL_SEED0 + seed * 1000 + i for i in range(B["n_eval"])]
-    greedy = [run_episode(sim, q, np.random.default_rng(s))["fiery_buildings"] for s in ev]
-    rand3 = [run_episode(sim, RandomBehavior((0, 1, 2)), np.random.default_rng(s))[
-        "fiery_buildings"] for s in ev]
+    runs = _evaluate(cache, {"qlearning": trained}, ("qlearning", "random-1-3"), ev,
+                     B["n_cycles"])
+    greedy = [r["fiery_buildings"] for r in runs["qlearning"]]
+    rand3 = [r["fiery_buildings"] for r in runs["random-1-3"]]
     wall = time.time() - t0
     visited = [int(np.any(q_on[s])) for s in range(q.n_states)]
     lines = [
@@ -478,6 +613,7 @@ def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local",
         "undiscounted returns of eq. 1 (sums of +-1 rewards), so only their order compares.",
     ]
     atomic_write_text(out_dir / "report.md", "\n".join(lines) + "\n")
+    shutil.rmtree(cache, ignore_errors=True)  # kept until the report is written
     return {"wall_time_s": wall, "states_visited": sum(visited),
             "greedy_fiery_buildings_mean": float(np.mean(greedy)),
             "random3_fiery_buildings_mean": float(np.mean(rand3))}
@@ -500,7 +636,7 @@ def _q_figure(path: Path, q_off, q_on, names, B) -> None:
     axes[0].set_ylabel("Q")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -1,0 +1,194 @@
+"""An interrupted ``mjrescue reproduce`` resumes without redoing finished trials.
+
+For every report whose trials go through the trial cache of
+:mod:`mjrescue.train.sweep` (``DIR/.trials``, kept until the report is written):
+run it once with the cache kept (the reference), delete some cached trials,
+rerun with the trial function raising after one trial (an interruption), rerun
+again, and check that each rerun ran only missing trials, that no trial ran
+twice, and that the CSV files equal the reference (timing columns aside).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from mjrescue.train import sweep
+from mjrescue.train.runio import loads_strict, to_exact_json
+
+
+class Killed(Exception):
+    """Stands for a kill in the middle of a report."""
+
+
+def _keep_cache(monkeypatch):
+    """Reports delete DIR/.trials once written: keep it, so trials can be removed by hand."""
+    real = shutil.rmtree
+
+    def rmtree(path, *a, **k):
+        if Path(path).name == ".trials":
+            return None
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(shutil, "rmtree", rmtree)
+
+
+def _instrument(monkeypatch, module, name: str, log: Path, fail_after: list):
+    """Wrap ``module.name`` (a trial function): log each call as a file, raise Killed after
+    ``fail_after[0]`` calls (None: never). Keeps the name, so cache files stay the same."""
+    real = getattr(module, name)
+    log.mkdir(parents=True, exist_ok=True)
+
+    def wrapped(params, seed):
+        n = len(list(log.iterdir()))
+        if fail_after[0] is not None and n >= fail_after[0]:
+            raise Killed(f"killed after {n} trials")
+        (log / f"{n:05d}").write_text(_ident(params, seed))
+        return real(params, seed)
+
+    wrapped.__module__, wrapped.__qualname__ = real.__module__, real.__qualname__
+    monkeypatch.setattr(module, name, wrapped)
+
+
+def _ident(params, seed) -> str:
+    return json.dumps(to_exact_json([params, int(seed)]), sort_keys=True)
+
+
+def _calls(log: Path) -> list[str]:
+    out = [p.read_text() for p in sorted(log.iterdir())]
+    for p in log.iterdir():
+        p.unlink()
+    return out
+
+
+def _csv(path: Path, drop=()) -> list[dict]:
+    with open(path) as fh:
+        return [{k: v for k, v in r.items() if not any(d in k for d in drop)}
+                for r in csv.DictReader(fh)]
+
+
+def _check_resume(tmp_path, monkeypatch, run, module, fns: list[str], csvs: list[str],
+                  delete: int = 3, drop=(), keep=lambda f: True):
+    """The protocol of the module docstring; ``fns``: trial functions of the report."""
+    _keep_cache(monkeypatch)
+    out = tmp_path / "run"
+    logs = {fn: tmp_path / f"log-{fn}" for fn in fns}
+    fail = [None]
+    for fn in fns:
+        _instrument(monkeypatch, module, fn, logs[fn], fail)
+    run(out)
+    ref = {c: _csv(out / c, drop) for c in csvs}
+    first = {fn: _calls(logs[fn]) for fn in fns}
+    cache = out / ".trials"
+    files = sorted(cache.glob("*.json"))
+    n_trials = sum(len(v) for v in first.values())
+    assert len(files) == n_trials > delete, "every trial leaves one cache file"
+    removable = [f for f in files if keep(f)]
+    gone = removable[:: max(1, len(removable) // delete)][:delete]
+    missing = []
+    for f in gone:
+        rec = loads_strict(f.read_text())
+        missing.append(json.dumps([rec["params"], rec["seed"]], sort_keys=True))
+        f.unlink()
+    fail[0] = 1  # the rerun is killed after one trial
+    for c in csvs:
+        (out / c).unlink()
+    with pytest.raises((Killed, RuntimeError)):
+        run(out)
+    ran = [c for fn in fns for c in _calls(logs[fn])]
+    assert len(ran) == 1
+    assert len(list(cache.glob("*.json"))) == n_trials - delete + 1
+    fail[0] = None
+    run(out)
+    ran += [c for fn in fns for c in _calls(logs[fn])]
+    # what ran is exactly what was missing, each once
+    assert sorted(ran) == sorted(missing), "finished trials ran again"
+    for c in csvs:
+        assert _csv(out / c, drop) == ref[c], f"{c} differs from the uninterrupted run's"
+    return first
+
+
+# ------------------------------------------------------------------ evacuation
+def test_evacuation_study_2_resumes(tmp_path, monkeypatch):
+    from mjrescue.train.reports import evacuation as ev
+
+    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_study2(out, quick=True), ev,
+                  ["condition_trial"], ["results.csv"], drop=("kernel_", "python_"))
+
+
+def test_evacuation_airports_resumes(tmp_path, monkeypatch):
+    from mjrescue.train.reports import evacuation as ev
+
+    # in this process (the local pool would run the instrumented function in workers)
+    real = ev.run_conditions
+    monkeypatch.setattr(ev, "run_conditions",
+                        lambda *a, **k: real(*a, **{**k, "workers": 0}))
+    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_airports(out, quick=True), ev,
+                  ["condition_trial"], ["results.csv", "curves.csv"])
+
+
+def test_evacuation_table_2_resumes(tmp_path, monkeypatch):
+    from mjrescue.train.reports import evacuation as ev
+
+    real = ev.run_conditions
+
+    def small(specs, trials, episodes, seed, **k):  # smaller than --quick: 3 x 60 per cell
+        return real(specs, 3, 60, seed, **{**k, "workers": 0})
+
+    monkeypatch.setattr(ev, "run_conditions", small)
+    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_table2(out, quick=True), ev,
+                  ["condition_trial"], ["results.csv", "per_trial.csv", "anova.csv"])
+
+
+@pytest.mark.slow
+def test_evacuation_physical_resumes_without_retraining_ppo(tmp_path, monkeypatch):
+    from mjrescue.train.reports import evacuation as ev
+
+    first = _check_resume(
+        tmp_path, monkeypatch, lambda out: ev.run_physical(out, quick=True), ev,
+        ["physical_ppo_trial", "physical_eval_trial"], ["results.csv"], delete=2,
+        keep=lambda f: not f.name.startswith("ppo."))  # delete evaluations only
+    assert len(first["physical_ppo_trial"]) == 1
+
+
+# ------------------------------------------------------------------ rescue
+def _small_budget(monkeypatch, rescue):
+    monkeypatch.setattr(rescue, "_budget", lambda quick: dict(
+        n_eval=2, n_cycles=30, q_off=2, q_on=1, la=2, ppo_steps=80))
+
+
+def test_rescue_qlearning_resumes(tmp_path, monkeypatch):
+    from mjrescue.train.reports import rescue
+
+    _small_budget(monkeypatch, rescue)
+    _check_resume(tmp_path, monkeypatch, lambda out: rescue.run_qlearning(out, quick=True),
+                  rescue, ["train_trial", "eval_trial"], ["results.csv", "training.csv"],
+                  delete=2)
+
+
+def test_rescue_behaviors_resumes(tmp_path, monkeypatch):
+    from mjrescue.train.reports import rescue
+
+    _small_budget(monkeypatch, rescue)
+    first = _check_resume(
+        tmp_path, monkeypatch, lambda out: rescue.run_behaviors(out, quick=True), rescue,
+        ["train_trial", "eval_trial"],
+        ["results.csv", "per_seed.csv", "tests.csv", "behavior_use.csv"], delete=4,
+        keep=lambda f: not f.name.startswith("train_"))  # evaluations only
+    assert len(first["train_trial"]) == 3
+
+
+def test_a_cached_trial_keyed_by_its_parameters(tmp_path):
+    """A trial whose parameters changed is not taken from the cache."""
+    from mjrescue.train.reports import evacuation as ev
+
+    base = dict(layout="simple", condition="collab", episodes=20, trial=0,
+                q={"alpha": 0.1, "gamma": 0.9}, task_kwargs={})
+    t1 = sweep.Trial("k", base, 1)
+    t2 = sweep.Trial("k", {**base, "episodes": 21}, 1)
+    assert sweep._cache_path(tmp_path, ev.condition_trial, t1) != \
+        sweep._cache_path(tmp_path, ev.condition_trial, t2)
