@@ -3,8 +3,11 @@
 ``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports``.
 Each writes ``report.md``, ``results.csv`` and figures into the output folder, with
 the study's values beside ours, the budget, seeds, wall time and machine. Trials are
-independent compiled Q-learning runs (:func:`mjrescue.agents.tabular.train`) run in a
-plain loop: the kernels make a whole condition take seconds.
+independent compiled Q-learning runs (:func:`mjrescue.agents.tabular.train`): the
+kernels make a whole condition take seconds. Every trial of every report (a Q-learning
+trial; in ``evacuation-physical`` the PPO training and each controller's evaluation)
+goes through the trial cache of :mod:`mjrescue.train.sweep` in ``DIR/.trials`` until
+the report is written, so a rerun after an interruption runs only the missing trials.
 
 Definitions used everywhere (also written into each report):
 

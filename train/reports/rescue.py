@@ -11,6 +11,11 @@ Figs. 1-4 and 9.
 offline (50 simulations, 3 fires, 5 brigades) and online (60 simulations, 4 fires,
 10 brigades) phases: Figs. 7-8.
 
+Each training (Q-learning, L_RP automata, PPO: sequential simulations, one trial
+each) and each evaluation episode (controller x seed) is a trial of
+:mod:`mjrescue.train.sweep`, cached in ``DIR/.trials`` until the report is written:
+an interrupted report rerun runs only the missing trials and writes the same files.
+
 Definitions (also in report.md): a *fiery building* at the end is an ordinary
 building that caught fire at some point (fieryness 1-3 or 5-8: on fire,
 extinguished with damage, or burnt out); a *burnt civilian* was inside a building
