@@ -192,3 +192,47 @@ def test_a_cached_trial_keyed_by_its_parameters(tmp_path):
     t2 = sweep.Trial("k", {**base, "episodes": 21}, 1)
     assert sweep._cache_path(tmp_path, ev.condition_trial, t1) != \
         sweep._cache_path(tmp_path, ev.condition_trial, t2)
+
+
+@pytest.mark.slow
+def test_reproduce_killed_with_sigkill_resumes(tmp_path, monkeypatch):
+    """A real kill: ``mjrescue reproduce`` in a subprocess, SIGKILL once some trials are
+    cached; the rerun runs only the rest and writes the uninterrupted run's results."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from mjrescue.train.cli import main
+    from mjrescue.train.reports import evacuation as ev
+
+    out = tmp_path / "killed"
+    cache = out / ".trials"
+    code = "import sys; from mjrescue.train.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, "reproduce", "evacuation-study-2",
+                             "--quick", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+
+    def cached():
+        return [p for p in cache.glob("*.json") if not p.name.startswith(".")]
+
+    deadline = time.time() + 300
+    while len(cached()) < 3 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the report finished before it was killed"
+    done = len(cached())
+    assert 3 <= done < 9 and not (out / "results.csv").exists()
+
+    _keep_cache(monkeypatch)
+    log, fail = tmp_path / "log", [None]
+    _instrument(monkeypatch, ev, "condition_trial", log, fail)
+    assert main(["reproduce", "evacuation-study-2", "--quick", "--out", str(out)]) == 0
+    assert len(_calls(log)) == 9 - done, "trials finished before the kill ran again"
+    assert main(["reproduce", "evacuation-study-2", "--quick", "--out",
+                 str(tmp_path / "whole")]) == 0
+    drop = ("kernel_", "python_")
+    assert _csv(out / "results.csv", drop) == _csv(tmp_path / "whole" / "results.csv", drop)
