@@ -175,10 +175,61 @@ def main() -> None:
           f"{f(g(f'vmas_{n}_threads{cores}_env_steps_per_s'))} | "
           f"{f(g(f'ratio_vs_vmas_{n}'))} |")
     w("")
-    w("At 1024 copies our rate is bounded by the physics alone (the `mujoco.rollout` column): "
-      "each env step is 10 MuJoCo steps of 0.01 s with collision detection and the constraint "
-      "solver, per copy, in C threads, where VMAS takes 2 vectorized substeps for all envs at "
-      "once in torch. The task code is no longer the limit; the profile of a 64-copy step:\n")
+    K = 1024
+    cpu_us = g(f"batched_{K}_mj_step_cpu_us")
+    if cpu_us:
+        vm = max(g(f"vmas_{K}_threads1_env_steps_per_s") or 0,
+                 g(f"vmas_{K}_threads{cores}_env_steps_per_s") or 0)
+        fs = 10
+        w(f"**Why not 1024 copies at VMAS's rate.** The physics alone bounds us: one `mj_step` "
+          f"of the formation scene costs {f(cpu_us)} us of CPU per copy (`getrusage` over the "
+          f"rollout threads, so not inflated by waiting for a core; "
+          f"{f(g(f'batched_{K}_mj_step_cpu_us_1thread'))} us with one thread: the threads do "
+          f"not contend), and an env step is {fs} of them, {f(fs * cpu_us)} us per copy. "
+          f"To match VMAS's {f(vm)} env-steps/s on {f(cores)} cores an env step could take "
+          f"{f(1e6 * cores / vm) if vm else 'n/a'} us of CPU per copy, physics, rays and task "
+          f"code together, i.e. at most {f(1e6 * cores / vm / fs) if vm else 'n/a'} us per "
+          f"`mj_step`: {f(cpu_us / (1e6 * cores / vm / fs)) if vm else 'n/a'} x less than "
+          "MuJoCo takes for this 6-dof scene, even with no task code at all (VMAS integrates "
+          "2 vectorized substeps of "
+          "point masses for all envs at once in torch; we integrate 10 `implicitfast` steps "
+          "with collision detection, contact constraints and actuators per copy). "
+          "Physics only, 1 thread against "
+          f"{f(cores)}: {f(g(f'ours_batched_{K}_physics_only_1thread_env_steps_per_s'))} "
+          f"against {f(g(f'ours_batched_{K}_physics_only_env_steps_per_s'))} env-steps/s; the "
+          f"wall time per `mj_step` x threads was "
+          f"{f(g(f'batched_{K}_mj_step_wall_us_per_thread'))} us against {f(cpu_us)} us of "
+          "CPU: the difference is time the rollout threads spent waiting for a core held by "
+          "other processes on this shared machine (with fully free cores the physics would "
+          f"reach about {f(1e6 * cores / (fs * cpu_us))} env-steps/s). Beside the "
+          f"physics, the task code on the main thread (rays, behaviour vectors, rewards, "
+          f"observations, SB3's per-agent info dicts, syncing each copy's `MjData`) costs "
+          f"{f(g(f'batched_{K}_task_us_per_copy_step'))} us per copy and step "
+          f"(physics: {f(g(f'batched_{K}_physics_us_per_copy_step'))} us wall). MuJoCo's "
+          "own stage timers (`data.timer` of the rollout threads: wall time, so under load "
+          "they include preemption; the proportions are what counts) put collision detection "
+          "(broad + narrow phase over 21 collidable geoms in 18 bodies) and kinematics first:\n")
+        w("```\n" + profile_head(run, f"batched_{K}_physics", 40) + "\n```\n")
+        w("What was tried and kept or left: the rollout already runs with a persistent "
+          "thread pool, preallocated state/control/output arrays (`envs/batched.py`) and "
+          "one `MjData` per thread; CPU time per `mj_step` is the same at 64 and 1024 "
+          "copies and with 1 or 2 threads (measured while preparing this run), so neither "
+          "state copies nor chunking is the cost. Contact filtering (walls and obstacles "
+          "never paired with each other, `contype`/`conaffinity`) changed neither the "
+          "broad-phase time nor the results: MuJoCo already prunes those body pairs. "
+          "Disabling the mid-phase (`mjDSBL_MIDPHASE`) saved about 7 % of an `mj_step` but "
+          "may reorder contacts of a robot touching two walls, so it is not the default "
+          "(the formation report is calibrated on the default dynamics). The task code was "
+          "made cheaper (info values converted once per step instead of per scalar).")
+        sub = g(f"ours_batched_{K}_substeps2_env_steps_per_s")
+        if sub:
+            w(f" An extra row, **not the goal's measure** (other dynamics, not calibrated): "
+              f"with VMAS's 2 substeps (2 MuJoCo steps of 0.05 s per env step, the same 0.1 s "
+              f"env step) {K} copies give {f(sub)} env-steps/s "
+              f"({f(g(f'ours_batched_{K}_substeps2_physics_only_env_steps_per_s'))} for the "
+              f"physics alone), {f(sub / vm) if vm else 'n/a'} x VMAS.")
+        w("")
+    w("The profile of a 64-copy step:\n")
     w("```\n" + profile_head(run, "batched_64_step", 16) + "\n```\n")
     if g("evacuation_batched_64_env_steps_per_s"):
         w(f"The physical evacuation scene (moving mocap threats; its task code runs per copy "

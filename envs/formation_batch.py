@@ -30,12 +30,19 @@ from .base import PhysicalParallelEnv
 from .formation import DISCRETE_FORCES, OBS_LIMIT, FormationParallelEnv
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: class attributes a subclass may set and still take the vectorized step
+_PHYSICS_ATTRS = {"timestep", "frame_skip"}
 
 
 def supported(env) -> bool:
     """Whether the vectorized step covers this env (else the copies' own hooks run)."""
-    if type(env) is not FormationParallelEnv:
+    if not isinstance(env, FormationParallelEnv):
         return False
+    for cls in type(env).__mro__:  # subclasses may change the physics split, nothing else
+        if cls is FormationParallelEnv:
+            break
+        if {k for k in vars(cls) if not k.startswith("__")} - _PHYSICS_ATTRS:
+            return False
     c = env.config
     if c.reference != "unit-center" or c.assignment != "fixed":
         return False
@@ -291,35 +298,47 @@ class FormationBatch:
         v._lengths += 1
         v._obs[:] = obs.reshape(N, -1)
         infos: list[dict] = []
-        f_bb = b["total"]
+        # the per-agent info values as Python objects, converted once for all copies
+        # (indexing numpy scalars one by one cost more than the physics at 1024 copies);
+        # f_bb / f_control rows are views of this step's own fresh arrays
+        f_bb = b["total"].copy()
+        f_ctl = np.array(f_control, dtype=np.float64, copy=True)
+        l_arg, l_grg, l_oc, l_fd = r_arg.tolist(), r_grg.tolist(), r_oc.tolist(), r_fd.tolist()
+        l_touch, l_reached, l_dist, l_disp = touch.tolist(), reached.tolist(), dist.tolist(), \
+            fd.tolist()
+        l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
+        envs = v.envs
         for k in range(K):
-            e = v.envs[k]
+            e = envs[k]
             mujoco.mj_setState(m, e.data, final[k], _SPEC)
-            e.steps = int(self.steps[k])
-            if bad[k]:
+            e.steps = l_steps[k]
+            if l_bad[k]:
                 err = (f"non-finite state or MuJoCo reset after a diverging step at "
                        f"t={final[k, 0]:.3f}s")
                 warnings.warn(f"{type(e).__name__}: physics error, episode truncated: {err}",
                               RuntimeWarning, stacklevel=3)
                 mujoco.mj_resetData(m, e.data)
                 mujoco.mj_forward(m, e.data)
+                for i in range(n):
+                    infos.append({"physics_error": err, "active": True})
+                self._end_copy(k, infos, term[k], trunc[k])
+                continue
+            a_arg, a_grg, a_oc, a_fd = l_arg[k], l_grg[k], l_oc[k], l_fd[k]
+            a_touch, a_reached, a_dist, a_disp = l_touch[k], l_reached[k], l_dist[k], l_disp[k]
             for i in range(n):
-                if bad[k]:
-                    inf = {"physics_error": err, "active": True}
-                else:
-                    inf = {
-                        "reward_arg": float(r_arg[k, i]), "reward_grg": float(r_grg[k, i]),
-                        "reward_oc": float(r_oc[k, i]), "reward_fd": float(r_fd[k, i]),
-                        "collision": bool(touch[k, i]), "reached_goal": bool(reached[k, i]),
-                        "distance_to_goal": float(dist[k, i]),
-                        "formation_displacement": float(fd[k, i]),
-                        "f_bb": f_bb[k, i].copy(), "f_control": f_control[k, i].copy(),
-                        "active": True,
-                    }
-                    if last[k]:
-                        inf["episode_metrics"] = self._metrics(k, i, bool(group[k]))
+                inf = {
+                    "reward_arg": a_arg[i], "reward_grg": a_grg[i],
+                    "reward_oc": a_oc[i], "reward_fd": a_fd[i],
+                    "collision": a_touch[i], "reached_goal": a_reached[i],
+                    "distance_to_goal": a_dist[i],
+                    "formation_displacement": a_disp[i],
+                    "f_bb": f_bb[k, i], "f_control": f_ctl[k, i],
+                    "active": True,
+                }
+                if l_last[k]:
+                    inf["episode_metrics"] = self._metrics(k, i, bool(group[k]))
                 infos.append(inf)
-            if last[k] or bad[k]:
+            if l_last[k]:
                 self._end_copy(k, infos, term[k], trunc[k])
         return v._obs.copy(), rews, dones, infos
 

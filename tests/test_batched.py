@@ -7,6 +7,7 @@ from stable_baselines3 import PPO
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.batched import BatchedVecEnv
+from mjrescue.envs.formation import FormationParallelEnv
 from mjrescue.envs.sensing import RaySensor
 from mjrescue.envs.vec import ParallelVecEnv
 from mjrescue.models.builder import AgentSpec, build_scene
@@ -206,3 +207,34 @@ def test_compiled_behavior_vectors_match_numpy_original():
         for k in ref:
             np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(ref[k], float),
                                        atol=1e-12, err_msg=k)
+
+
+class _TwoSubsteps(FormationParallelEnv):
+    """VMAS's physics split (2 steps of 0.05 s per 0.1 s env step), as the bench's extra row."""
+
+    frame_skip = 2
+    timestep = 0.05
+
+
+def test_batched_other_physics_split_stays_vectorized_and_matches_single_envs():
+    def make():
+        return _TwoSubsteps(**_RANDOM_WORLD)
+    batched = BatchedVecEnv(make, 2)
+    assert batched.vectorized and batched.frame_skip == 2
+    single = ParallelVecEnv([make] * 2)
+    single.seed(5)
+    batched.seed(5)
+    np.testing.assert_array_equal(single.reset(), batched.reset())
+    rng = np.random.default_rng(0)
+    for _ in range(35):
+        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
+        o1, r1, d1, _ = single.step(act)
+        o2, r2, d2, _ = batched.step(act)
+        np.testing.assert_array_equal(d1, d2)
+        np.testing.assert_allclose(o2, o1, atol=1e-6)
+        np.testing.assert_allclose(r2, r1, atol=1e-6)
+
+    class Changed(_TwoSubsteps):
+        def _evaluate(self, *a, **k):  # a task change: the copies' own hooks must run
+            return super()._evaluate(*a, **k)
+    assert not BatchedVecEnv(lambda: Changed(), 1).vectorized

@@ -232,6 +232,100 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
 VEC_COUNTS = (1, 64, 1024)
 
 
+_TIMER_STAGES = ("STEP", "FORWARD", "POSITION", "POS_KINEMATICS", "POS_INERTIA",
+                 "POS_COLLISION", "COL_BROAD", "COL_NARROW", "POS_MAKE", "POS_PROJECT",
+                 "VELOCITY", "ACTUATION", "CONSTRAINT", "ADVANCE")
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process, all threads (not inflated by waiting for a core)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _formation_substeps(frame_skip: int, timestep: float):
+    """``formation_v0.parallel_env`` with another physics split of the 0.1 s env step."""
+    from mjrescue.envs.formation import FormationParallelEnv
+
+    cls = type(f"Formation{frame_skip}Substeps", (FormationParallelEnv,),
+               {"frame_skip": frame_skip, "timestep": timestep})
+    return cls
+
+
+def _physics_profile(venv, act: np.ndarray, steps: int) -> tuple[str, dict]:
+    """Where the batched physics goes at ``venv.n_copies`` copies: MuJoCo's own stage
+    timers (``data.timer`` of the rollout threads' ``MjData``: wall time inside the
+    threads), CPU time per ``mj_step`` (``getrusage``: what the copies cost whatever the
+    load), one thread against all, and the main thread's task code beside the physics."""
+    import mujoco
+    from mujoco import rollout
+
+    m, K, fs = venv.model, venv.n_copies, venv.frame_skip
+    T = mujoco.mjtTimer
+    keys: dict = {}
+    for d in venv._thread_data:  # scratch data: rollout sets each copy's state into it
+        mujoco.mj_resetData(m, d)  # zeroes the timers
+    c0, t0 = _cpu_s(), time.perf_counter()
+    for _ in range(steps):
+        venv.rollout_all()
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+    n_mj = K * steps * fs
+    keys[f"batched_{K}_mj_step_cpu_us"] = 1e6 * cpu / n_mj
+    keys[f"batched_{K}_mj_step_wall_us_per_thread"] = 1e6 * wall * venv.nthread / n_mj
+    calls = sum(d.timer[int(T.mjTIMER_STEP)].number for d in venv._thread_data) or 1
+    stage = {}
+    for name in _TIMER_STAGES:
+        tid = int(getattr(T, f"mjTIMER_{name}"))
+        stage[name] = 1e6 * sum(d.timer[tid].duration for d in venv._thread_data) / calls
+        keys[f"batched_{K}_timer_{name.lower()}_us"] = stage[name]
+    # one rollout thread against venv.nthread (the copies' work is the same)
+    one = [mujoco.MjData(m)]
+    c1, t1 = _cpu_s(), time.perf_counter()
+    for _ in range(max(1, steps // 2)):
+        rollout.rollout(m, one, venv._state0, venv._ctrl, nstep=fs,
+                        control_spec=mujoco.mjtState.mjSTATE_USER,
+                        initial_warmstart=venv._warm, state=venv._traj)
+    w1, cpu1 = time.perf_counter() - t1, _cpu_s() - c1
+    keys[f"ours_batched_{K}_physics_only_1thread_env_steps_per_s"] = K * max(1, steps // 2) / w1
+    keys[f"batched_{K}_mj_step_cpu_us_1thread"] = 1e6 * cpu1 / (K * max(1, steps // 2) * fs)
+    # the task code on the main thread: a whole step minus its rollout call
+    spent = [0.0]
+    inner = venv.rollout_all
+
+    def timed():
+        ta = time.perf_counter()
+        inner()
+        spent[0] += time.perf_counter() - ta
+
+    venv.rollout_all = timed
+    t2 = time.perf_counter()
+    for _ in range(steps):
+        venv.step(act)
+    total = time.perf_counter() - t2
+    venv.rollout_all = inner
+    keys[f"batched_{K}_task_us_per_copy_step"] = 1e6 * (total - spent[0]) / (K * steps)
+    keys[f"batched_{K}_physics_us_per_copy_step"] = 1e6 * spent[0] / (K * steps)
+    lines = [f"mujoco.rollout of {K} formation copies, {fs} mj_step per env step, "
+             f"{venv.nthread} threads, {steps} env steps; load average "
+             + " ".join(f"{v:.2f}" for v in os.getloadavg()),
+             f"CPU time per mj_step (all threads, getrusage): {keys[f'batched_{K}_mj_step_cpu_us']:.2f} us"
+             f"; with 1 thread: {keys[f'batched_{K}_mj_step_cpu_us_1thread']:.2f} us",
+             f"wall time per mj_step x threads: "
+             f"{keys[f'batched_{K}_mj_step_wall_us_per_thread']:.2f} us",
+             f"env-steps/s, physics only: {venv.nthread} threads "
+             f"{K * steps / wall:,.0f}; 1 thread "
+             f"{keys[f'ours_batched_{K}_physics_only_1thread_env_steps_per_s']:,.0f}",
+             f"a whole batched step per copy: physics {keys[f'batched_{K}_physics_us_per_copy_step']:.1f} us"
+             f" (wall), task code on the main thread {keys[f'batched_{K}_task_us_per_copy_step']:.1f} us",
+             "", "MuJoCo stage timers (data.timer of the rollout threads, wall us per mj_step; "
+             "nested stages indented):"]
+    for name in _TIMER_STAGES:
+        depth = 0 if name == "STEP" else (2 if name.startswith(("POS_", "COL_")) else 1)
+        depth += name.startswith("COL_")
+        lines.append(f"{'  ' * depth}{name:<16s}{stage[name]:8.3f}")
+    return "\n".join(lines) + "\n", keys
+
+
 def bench_batched(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs import formation_v0
     from mjrescue.envs.batched import BatchedVecEnv
@@ -260,8 +354,33 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
             n * steps / (time.perf_counter() - t0)
         if n == 64:
             profiles["batched_64_step"] = _profile(lambda: venv.step(act), 20)
+        if n == max(VEC_COUNTS):
+            prof, keys = _physics_profile(venv, act, steps)
+            out.update(keys)
+            profiles[f"batched_{n}_physics"] = prof
         venv.close()
         del venv
+    # An extra, NOT the goal's measure (other dynamics): VMAS integrates 2 substeps per
+    # env step; the same formation task with 2 MuJoCo steps of 0.05 s (env dt 0.1 s as
+    # by default), at the largest count.
+    n = max(VEC_COUNTS)
+    venv = BatchedVecEnv(_formation_substeps(2, 0.05), n)
+    venv.seed(seed)
+    venv.reset()
+    act = np.zeros((venv.num_envs, 2), np.float32)
+    steps = min(300 if quick else 1500, max(3, (3000 if quick else 20000) // n))
+    venv.step(act)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        venv.step(act)
+    out[f"ours_batched_{n}_substeps2_env_steps_per_s"] = n * steps / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        venv.rollout_all()
+    out[f"ours_batched_{n}_substeps2_physics_only_env_steps_per_s"] = \
+        n * steps / (time.perf_counter() - t0)
+    venv.close()
+    del venv
     # the physical evacuation scene (moving threats): batched physics, per-copy task hooks
     from mjrescue.envs import evacuation_v0
     from mjrescue.envs.vec import make_vec_env
