@@ -347,7 +347,8 @@ def test_fc_exp7_fifty_episodes_done_when():
 
 
 @pytest.mark.slow
-def test_report_quick(tmp_path):
+def test_report_quick(tmp_path, monkeypatch):
+    from mjrescue.train import formation
     from mjrescue.train.formation import run_report
 
     m = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
@@ -356,6 +357,68 @@ def test_report_quick(tmp_path):
     assert header[:8] == ["experiment", "algorithm", "success_rate", "path_ratio",
                           "obstacle_collision_frequency", "avg_formation_displacement",
                           "iterations_to_goal", "mean_reward"]
+    tag = "exp2-ppo-s0-t1536-lr_schedulelinear-n_steps256"
     assert (tmp_path / "figures" / "traj_exp7_fc.png").exists()
-    assert (tmp_path / "figures" / "exp2-ppo-s0-t6144.mp4").exists()
+    assert (tmp_path / "figures" / f"{tag}.mp4").exists()
+    assert (tmp_path / "figures" / f"traj_{tag}-best.png").exists()
+    assert (tmp_path / "figures" / "ppo_exp2_curves.png").exists()
     assert "exp7_ddqn_success_rate" in m
+    assert m["exp2_ppo_rule_runs"] == 1.0 and "exp2_ppo_rule_met" in m
+    md = (tmp_path / "report.md").read_text()
+    assert "The rule, fixed before these runs had any result" in md
+    assert f"{tag}-best_iterations_to_goal" in m
+
+    # a second run (as after an interruption) redoes no training and no evaluation
+    def boom(*a, **k):
+        raise AssertionError("redone")
+
+    monkeypatch.setattr(formation, "train_formation", boom)
+    monkeypatch.setattr(formation, "evaluate_formation", boom)
+    monkeypatch.setattr(formation, "record_episode", boom)
+    m2 = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
+    assert m2.keys() == m.keys()
+    for k, v in m.items():
+        assert k == "wall_time_s" or v == m2[k] or (math.isnan(v) and math.isnan(m2[k])), k
+
+
+def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatch):
+    from stable_baselines3 import PPO
+
+    from mjrescue.train.formation import train_formation
+
+    kw = dict(hp={"n_steps": 32, "lr_schedule": "linear"}, env_extra={"max_steps": 30},
+              checkpoint_every=96, eval_every=96)
+    calls = {"n": 0}
+    real_train = PPO.train
+
+    def train_then_die(self):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # killed during the second update
+        return real_train(self)
+
+    monkeypatch.setattr(PPO, "train", train_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train_formation(2, "ppo", 192, 0, tmp_path, **kw)
+    assert not (tmp_path / "train.json").exists()
+    assert (tmp_path / "checkpoints" / "model_96.zip").exists()
+    logged = (tmp_path / "train_log.csv").read_text().splitlines()
+    monkeypatch.setattr(PPO, "train", real_train)
+    info = train_formation(2, "ppo", 192, 0, tmp_path, **kw)
+    assert info["continued_from_checkpoint"] == 96 and info["timesteps"] == 192
+    assert info["train_episodes"] >= len(logged) - 1  # the episodes before the kill kept
+    assert info["best"]["timesteps"] in (96, 192)
+    evals = (tmp_path / "evals.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in evals[1:]] == [96, 192]
+    assert (tmp_path / "best_model.zip").exists() and (tmp_path / "model.zip").exists()
+
+
+def test_lr_schedule_linear_anneals_to_zero():
+    from mjrescue.envs.vec import make_vec_env
+    from mjrescue.train.formation import make_model
+
+    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
+    ppo = make_model("ppo", venv, seed=0, hp={"lr_schedule": "linear", "n_steps": 32})
+    assert ppo.lr_schedule(1.0) == pytest.approx(5e-4) and ppo.lr_schedule(0.0) == 0.0
+    with pytest.raises(ValueError, match="lr_schedule"):
+        make_model("ppo", venv, seed=0, hp={"lr_schedule": "cosine"})

@@ -27,6 +27,7 @@ Metrics (:func:`evaluate_formation`, greedy episodes with seeds ``seed, seed+1, 
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import time
@@ -305,8 +306,25 @@ def _add_change(out: dict, fc: dict) -> None:
 
 
 # ---------------------------------------------------------------- training
+#: Learning-rate schedules for the ``lr_schedule`` entry of ``hp`` (PPO): ``linear``
+#: anneals the learning rate from its value to 0 over the budget (SB3 calls the
+#: schedule with the remaining progress, 1 -> 0). Not in the study.
+LR_SCHEDULES = ("constant", "linear")
+
+
+class LinearSchedule:
+    """``lr0 * progress_remaining``: linear annealing to 0 (picklable for SB3's save)."""
+
+    def __init__(self, lr0: float):
+        self.lr0 = float(lr0)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.lr0 * max(float(progress_remaining), 0.0)
+
+
 def make_model(algo: str, venv, seed: int, hp: dict | None = None):
-    """An SB3 learner with the study's hyper-parameters (``hp`` overrides).
+    """An SB3 learner with the study's hyper-parameters (``hp`` overrides; PPO also
+    takes ``lr_schedule``, one of :data:`LR_SCHEDULES`).
 
     Sets torch to one thread: these 64-unit MLPs gain nothing from more, and on a
     shared machine extra threads only contend."""
@@ -317,30 +335,57 @@ def make_model(algo: str, venv, seed: int, hp: dict | None = None):
 
     from mjrescue.agents.ddqn import DoubleDQN
 
+    hp = dict(hp or {})
+    schedule = hp.pop("lr_schedule", "constant")
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
+                         f"got {schedule!r}")
     if algo == "ppo":
         kw = _ppo_kwargs()
-        kw.update(hp or {})
+        kw.update(hp)
         kw.setdefault("batch_size", max(kw["n_steps"] * venv.num_envs // 4, 8))
         cls = PPO
     elif algo in ("ddqn", "dqn-linear", "dqn"):
+        if schedule != "constant":
+            raise ValueError(f"lr_schedule {schedule!r} is only for ppo, not {algo!r}")
         kw = _dqn_kwargs(hidden=algo != "dqn-linear")
         cls = DQN if algo == "dqn" else DoubleDQN
     else:
         raise ValueError(f"unknown algo {algo!r}; valid: ppo, ddqn, dqn-linear, dqn")
-    kw.update(hp or {})
+    kw.update(hp)
+    if schedule == "linear":
+        kw["learning_rate"] = LinearSchedule(kw["learning_rate"])
     return cls("MlpPolicy", venv, seed=seed, verbose=0, device="cpu", **kw)
+
+
+def _fixed_world(env_kwargs: dict) -> bool:
+    return not env_kwargs.get("random_obstacles") and not env_kwargs.get("random_start_goal")
 
 
 def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
                     hp: dict | None = None, env_extra: dict | None = None,
-                    resume_from: Path | None = None, checkpoint_every: int = 50_000) -> dict:
+                    resume_from: Path | None = None, checkpoint_every: int = 50_000,
+                    eval_every: int = 0, eval_episodes: int | None = None,
+                    eval_seed: int = 2000, keep_checkpoints: int = 0) -> dict:
     """Train one parameter-shared model on experiment ``exp``; writes ``model.zip``,
     ``train_log.csv`` (one row per training episode) and ``train.json``.
 
     ``resume_from``: a run folder of this function whose model trains on to a total
     of ``timesteps`` agent-steps (same learner and hyper-parameters; an off-policy
     learner starts with an empty replay buffer). ``checkpoint_every`` agent-steps the
-    model is also saved to ``checkpoints/model_<steps>.zip`` (0: never)."""
+    model is also saved to ``checkpoints/model_<steps>.zip`` (0: never), with
+    ``checkpoints/latest.json`` naming the newest; ``keep_checkpoints`` > 0 keeps
+    only that many on disk. A run folder that holds checkpoints but no
+    ``train.json`` (the training was interrupted) continues from its newest
+    checkpoint (PPO: weights, optimizer, step counter; the env starts a fresh
+    episode, so the run is not bit-identical to an uninterrupted one).
+
+    ``eval_every`` > 0: every that many agent-steps (and at the end) the model is
+    evaluated greedily (``eval_episodes`` episodes from env seed ``eval_seed``;
+    default 1 in a fixed world, where a greedy episode is deterministic, else 5)
+    into ``evals.csv``; the model with the highest mean reward so far is saved
+    as ``best_model.zip`` (ties keep the earlier) and named in ``train.json``
+    under ``best``."""
     import torch
 
     from mjrescue.envs.formation import FormationParallelEnv
@@ -351,10 +396,32 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env_kwargs = env_kwargs_for(exp, algo, **(env_extra or {}))
+    if eval_episodes is None:
+        eval_episodes = 1 if _fixed_world(env_kwargs) else 5
     venv = make_vec_env(lambda: FormationParallelEnv(**env_kwargs), n_copies=1)
     venv.seed(seed)
     start_info = None
-    if resume_from is not None:
+    ck_dir = out / "checkpoints"
+    latest_path = ck_dir / "latest.json"
+    rows: list[dict] = []
+    evals: list[dict] = []
+    log_path, evals_path = out / "train_log.csv", out / "evals.csv"
+    wall_before, continued = 0.0, None
+    if resume_from is None and latest_path.exists() and not (out / "train.json").exists():
+        # an interrupted run of this folder: on from its newest checkpoint
+        latest = json.loads(latest_path.read_text())
+        model = load_model(algo, ck_dir / latest["model"], env=venv)
+        model.set_random_seed(seed + int(model.num_timesteps))
+        wall_before = float(latest["wall_s"])
+        start_info = latest.get("start_info")
+        resume_from = Path(latest["resumed_from"]) if latest.get("resumed_from") else None
+        n = int(model.num_timesteps)
+        rows = [r for r in _read_rows(log_path) if int(r["timesteps"]) <= n]
+        evals = [r for r in _read_rows(evals_path) if int(r["timesteps"]) <= n]
+        continued = n
+        if algo != "ppo":
+            model.learning_starts = model.num_timesteps + model.learning_starts
+    elif resume_from is not None:
         resume_from = Path(resume_from)
         start_info = json.loads((resume_from / "train.json").read_text())
         model = load_model(algo, resume_from / "model.zip", env=venv)
@@ -362,9 +429,27 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
             model.learning_starts = model.num_timesteps + model.learning_starts
     else:
         model = make_model(algo, venv, seed, hp)
-    rows: list[dict] = []
     t0 = time.time()
-    log_path = out / "train_log.csv"
+    best = max(evals, key=lambda r: r["mean_reward"]) if evals else None
+
+    def wall_now() -> float:
+        return wall_before + time.time() - t0
+
+    def evaluate_now(m) -> None:
+        nonlocal best
+        n = int(m.num_timesteps)
+        if evals and int(evals[-1]["timesteps"]) == n:
+            return
+        res = evaluate_formation(env_kwargs, m, eval_episodes, eval_seed, compare_fc=False)
+        row = {"timesteps": n, "wall_s": round(wall_now(), 1),
+               **{k: res[k] for k in ("success_rate", "iterations_to_goal", "mean_reward",
+                                      "path_ratio", "obstacle_collision_frequency",
+                                      "avg_formation_displacement")}}
+        evals.append(row)
+        if best is None or row["mean_reward"] > best["mean_reward"]:
+            best = row
+            save_model(m, out / "best_model.zip")
+        _write_rows(evals_path, evals)
 
     class _Log(BaseCallback):
         def _on_step(self) -> bool:
@@ -372,25 +457,51 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
                 ep = info.get("episode")
                 if ep is not None:
                     rows.append({"timesteps": int(self.num_timesteps),
-                                 "wall_s": round(time.time() - t0, 2),
+                                 "wall_s": round(wall_now(), 2),
                                  **{k: ep[k] for k in ("r", "l", "success", "path_ratio",
                                                        "obstacle_collision_frequency",
                                                        "mean_reward") if k in ep}})
                     if len(rows) % 5 == 0:
                         _write_rows(log_path, rows)
-            if checkpoint_every and self.num_timesteps >= self._next_ckpt:
-                self._next_ckpt += checkpoint_every
-                (out / "checkpoints").mkdir(exist_ok=True)
-                save_model(self.model, out / "checkpoints" / f"model_{self.num_timesteps}.zip")
+            if eval_every and self.num_timesteps >= self._next_eval:
+                self._next_eval += eval_every
+                evaluate_now(self.model)
             return True
+
+        def _on_rollout_start(self) -> None:
+            # after the previous update: no collected experience is double-counted
+            if checkpoint_every and self.num_timesteps >= self._next_ckpt:
+                self._next_ckpt = (self.num_timesteps // checkpoint_every + 1) \
+                    * checkpoint_every
+                self._checkpoint()
+
+        def _checkpoint(self) -> None:
+            n = int(self.num_timesteps)
+            ck_dir.mkdir(exist_ok=True)
+            name = f"model_{n}.zip"
+            save_model(self.model, ck_dir / name)
+            _write_rows(log_path, rows)
+            write_json(latest_path, {"model": name, "timesteps": n, "wall_s": wall_now(),
+                                     "start_info": start_info,
+                                     "resumed_from": str(resume_from) if resume_from
+                                     else None})
+            if keep_checkpoints:
+                ck = sorted(ck_dir.glob("model_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
+                for p in ck[:-keep_checkpoints]:
+                    p.unlink(missing_ok=True)
 
         _next_ckpt = (int(model.num_timesteps) // checkpoint_every + 1) * checkpoint_every \
             if checkpoint_every else 0
+        _next_eval = (int(model.num_timesteps) // eval_every + 1) * eval_every \
+            if eval_every else 0
 
     remaining = int(timesteps) - int(model.num_timesteps)
-    model.learn(total_timesteps=remaining, callback=_Log(),
-                reset_num_timesteps=resume_from is None)
-    wall = time.time() - t0
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=_Log(),
+                    reset_num_timesteps=resume_from is None and continued is None)
+    if eval_every:
+        evaluate_now(model)
+    wall = wall_now()
     if start_info is not None:
         wall += float(start_info["wall_time_s"])
     _write_rows(log_path, rows)
@@ -400,10 +511,40 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
             "agent_steps_per_s": round(model.num_timesteps / max(wall, 1e-9), 1),
             "env_kwargs": env_kwargs, "hp_overrides": hp or {},
             "resumed_from": str(resume_from) if resume_from else None,
-            "machine": machine_description()}
+            "continued_from_checkpoint": continued,
+            "machine": machine_description(), "load_avg": _load_avg()}
+    if eval_every:
+        info["eval"] = {"every": eval_every, "episodes": eval_episodes, "seed": eval_seed}
+        info["best"] = {k: best[k] for k in ("timesteps", "mean_reward",
+                                             "iterations_to_goal", "success_rate")}
     write_json(out / "train.json", info)
     venv.close()
     return info
+
+
+def _load_avg() -> list[float] | None:
+    import os
+
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def _num(v: str):
+    if isinstance(v, str) and v.lstrip("-").isdigit():
+        return int(v)
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return v
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:
@@ -538,38 +679,113 @@ for _row in [
     _paper(_row[0], _row[1], *_row[2:6], float("nan") if _row[6] is None else _row[6],
            _row[7])
 
-#: What the full report trains: (experiment, algo, agent-steps). Sized for a
-#: shared 2-core machine; the study's budgets are not given.
-#: An entry: (experiment, algo, agent-steps, hyper-parameter overrides or None).
-FULL_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
+#: What the full report trains. Sized for a shared 2-core machine; the study's
+#: budgets are not given. An entry: (experiment, algo, agent-steps, hyper-parameter
+#: overrides or None[, seed offset]); the training seed is the report's ``--seed``
+#: plus the offset (default 0).
+FULL_PLAN: tuple[tuple, ...] = (
     (2, "ppo", 300_000, None),
     (2, "ppo", 600_000, None),
     (2, "ppo", 800_000, None),
+    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 0),
+    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 1),
+    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 2),
     (7, "ddqn", 150_000, None),
     (7, "ddqn", 300_000, None),
 )
-QUICK_PLAN: tuple[tuple[int, str, int, dict | None], ...] = (
-    (2, "ppo", 6_144, None),
-    (7, "ddqn", 3_000, None),
+QUICK_PLAN: tuple[tuple, ...] = (
+    (2, "ppo", 1_536, {"lr_schedule": "linear", "n_steps": 256}, 0),
+    (7, "ddqn", 1_200, None),
 )
+#: The PPO done-when rule, fixed (2026-12-13, 11:40 UTC) before any of its runs had a
+#: result: the exp-2 PPO entries of the plan with this budget and these overrides
+#: decide, each by its *final* model; met when every one reaches >= 95 % success and
+#: the median of their iterations to goal is at most 75 % of FC's. Best-by-evaluation
+#: models and the other runs are shown beside it and do not decide.
+PPO_RULE = {"full": (1_200_000, {"lr_schedule": "linear"}),
+            "quick": (1_536, {"lr_schedule": "linear", "n_steps": 256})}
+
+#: Source files whose code defines a formation episode: their hash is part of every
+#: evaluation-cache key, so a changed env (or controller) is evaluated afresh.
+EPISODE_SOURCES = ("mjrescue.envs.formation", "mjrescue.envs.formation_kernels",
+                   "mjrescue.envs.base", "mjrescue.envs.sensing", "mjrescue.models.scene",
+                   "mjrescue.models.builder", "mjrescue.agents.formation_control")
 
 
-def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path, title: str) -> None:
-    """Trajectory map and video of one episode, unless both exist (runs are tagged)."""
+@functools.lru_cache(maxsize=1)
+def episode_code_hash() -> str:
+    """SHA-1 (12 hex digits) of the :data:`EPISODE_SOURCES` files."""
+    import hashlib
+    import importlib.util
+
+    h = hashlib.sha1()
+    for name in EPISODE_SOURCES:
+        spec = importlib.util.find_spec(name)
+        if spec is None or not spec.origin:
+            continue
+        h.update(name.encode())
+        h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()[:12]
+
+
+def _plan_entry(entry: tuple) -> tuple[int, str, int, dict | None, int]:
+    if len(entry) not in (4, 5):
+        raise ValueError(f"plan entry must be (exp, algo, steps, hp[, seed offset]), got "
+                         f"{entry!r}")
+    exp, algo, steps, hp = entry[:4]
+    return int(exp), str(algo), int(steps), (dict(hp) if hp else None), \
+        int(entry[4]) if len(entry) == 5 else 0
+
+
+def _train_kwargs(hp: dict | None, quick: bool) -> dict:
+    """How a plan entry trains when its model is missing (as its committed run did)."""
+    if quick:
+        return dict(checkpoint_every=768, eval_every=768, keep_checkpoints=2)
+    if hp and "lr_schedule" in hp:
+        return dict(checkpoint_every=100_000, eval_every=50_000, keep_checkpoints=2)
+    return dict(checkpoint_every=50_000)
+
+
+def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path, title: str,
+                 quick: bool = False) -> None:
+    """Trajectory map and video of one episode, unless both exist (runs are tagged).
+    ``quick``: a small, sparse video (every 250th step at 160x160: software
+    rendering costs ~0.5 s a frame on the CPU)."""
     if Path(png).exists() and Path(mp4).exists():
         return
-    record_episode(env_kwargs, policy, seed, png, mp4, title=title)
+    kw = dict(env_kwargs)
+    if quick:
+        kw["render_size"] = (160, 160)
+    record_episode(kw, policy, seed, png, mp4, title=title, frame_every=250 if quick else 2)
 
 
-def _checkpoint_curve(exp: int, algo: str, mdir: Path, seed: int, episodes: int) -> list:
-    """Greedy metrics of every saved checkpoint of a run (a learning curve)."""
+def _cached_eval(cache: dict, cache_path: Path, key: list, fn: Callable[[], dict]) -> dict:
+    """``fn()`` unless ``key`` (with the episode code hash) is in the cache; the cache
+    file is rewritten after every new evaluation, so an interrupted report keeps them."""
+    k = json.dumps([*key, episode_code_hash()], sort_keys=True)
+    if k not in cache:
+        cache[k] = dict(fn())
+        write_json(cache_path, cache, exact=True)
+    return dict(cache[k])
+
+
+def _checkpoint_curve(exp: int, algo: str, mdir: Path, seed: int, episodes: int,
+                      cache: dict | None = None, cache_path: Path | None = None) -> list:
+    """A learning curve: the run's own periodic greedy evaluations (``evals.csv``)
+    where it has them, else the greedy metrics of every saved checkpoint."""
+    if (mdir / "evals.csv").exists():
+        return [dict(r, timesteps=int(r["timesteps"]), source="evals.csv")
+                for r in _read_rows(mdir / "evals.csv")]
     out = []
     ck = sorted((mdir / "checkpoints").glob("model_*.zip"),
                 key=lambda p: int(p.stem.split("_")[1])) if (mdir / "checkpoints").exists() \
         else []
     for p in ck:
-        res = evaluate_formation(env_kwargs_for(exp, algo), load_model(algo, p), episodes, seed,
-                                 compare_fc=False)
+        def fn(p=p):
+            return evaluate_formation(env_kwargs_for(exp, algo), load_model(algo, p),
+                                      episodes, seed, compare_fc=False)
+        res = (_cached_eval(cache, cache_path, [mdir.name, p.name, episodes, seed], fn)
+               if cache is not None else fn())
         out.append({"timesteps": int(p.stem.split("_")[1]), **res})
     return out
 
@@ -593,6 +809,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     (same budget and seed) is reused, so the long trainings can run apart.
     """
     t_all = time.time()
+    episode_code_hash.cache_clear()  # the sources as they are now
     out = Path(out_dir)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -604,60 +821,79 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     rows: list[dict] = []
     fc_res: dict[int, dict] = {}
     cache_path = out / "eval_cache.json"
-    fc_cache = read_json(cache_path, exact=True) if cache_path.exists() else {}
+    cache = read_json(cache_path, exact=True) if cache_path.exists() else {}
     timings: dict[str, float] = {}
-    for exp in sorted(set(fc_exps) | {p[0] for p in plan}):
+    entries = [_plan_entry(e) for e in plan]
+    for exp in sorted(set(fc_exps) | {e[0] for e in entries}):
         t0 = time.time()
         kw = experiment_env_kwargs(exp)
         kw.pop("discrete", None)
         # FC in the fixed worlds of experiments 1-6 repeats one deterministic episode
         n = n_eps if (exp in (7, 8, 9) or quick) else min(n_eps, 5)
-        key = json.dumps([exp, n, eval_seed, kw], sort_keys=True)
-        res = fc_cache.get(key) or evaluate_formation(kw, "bb", n, eval_seed, compare_fc=False)
-        fc_cache[key] = res
-        write_json(cache_path, fc_cache, exact=True)
+        res = _cached_eval(cache, cache_path, ["fc", exp, n, eval_seed, kw],
+                           lambda: evaluate_formation(kw, "bb", n, eval_seed,
+                                                      compare_fc=False))
         fc_res[exp] = res
         timings[f"eval_fc_exp{exp}_s"] = round(time.time() - t0, 1)
         rows.append({"experiment": exp, "algorithm": "fc", **res,
                      "timesteps": 0, "train_wall_s": 0.0})
         if exp in (2, 7, 8, 9):
             _record_once(kw, "bb", eval_seed, fig_dir / f"traj_exp{exp}_fc.png",
-                         fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}")
+                         fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}",
+                         quick=quick)
     trains = []
-    for exp, algo, steps, hp in plan:
-        tag = run_tag(exp, algo, steps, seed, hp)
+    for exp, algo, steps, hp, offset in entries:
+        tseed = seed + offset
+        tag = run_tag(exp, algo, steps, tseed, hp)
         mdir = models_dir / tag
+        t0 = time.time()
         if (mdir / "model.zip").exists() and (mdir / "train.json").exists():
             info = json.loads((mdir / "train.json").read_text())
         else:
-            info = train_formation(exp, algo, steps, seed, mdir, hp=hp)
+            # a run folder left by an interrupted report continues from its checkpoint
+            info = train_formation(exp, algo, steps, tseed, mdir, hp=hp,
+                                   **_train_kwargs(hp, quick))
+            timings[f"train_{tag}_s"] = round(time.time() - t0, 1)
         info["tag"] = tag
         info["checkpoints"] = _checkpoint_curve(exp, algo, mdir, eval_seed,
-                                                1 if exp <= 7 or exp == 10 else 5)
+                                                1 if exp <= 7 or exp == 10 else 5,
+                                                cache, cache_path)
         trains.append(info)
-        model = load_model(algo, mdir / "model.zip")
         kw = env_kwargs_for(exp, algo)
-        t0 = time.time()
         # a greedy learner in a fixed world repeats one deterministic episode
-        n = n_eps if (quick or not (kw["random_obstacles"] is False and
-                                    kw["random_start_goal"] is False)) else min(n_eps, 10)
-        key = json.dumps([tag, n, eval_seed], sort_keys=True)
-        res = fc_cache.get(key) or evaluate_formation(kw, model, n, eval_seed,
-                                                      compare_fc=False)
-        fc_cache[key] = dict(res)
-        write_json(cache_path, fc_cache, exact=True)
-        # FC is the zero residual: the same robots in the discrete and continuous env
-        _add_change(res, fc_res[exp])
-        timings[f"eval_{algo}_exp{exp}_s"] = round(time.time() - t0, 1)
-        rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
-                     "timesteps": info["timesteps"], "train_wall_s": info["wall_time_s"]})
-        _record_once(kw, model, eval_seed, fig_dir / f"traj_{tag}.png",
-                     fig_dir / f"{tag}.mp4",
-                     title=f"{algo.upper()}, experiment {exp} ({info['timesteps']} "
-                             f"agent-steps{', ' + str(hp) if hp else ''})")
+        n = n_eps if (quick or not _fixed_world(kw)) else min(n_eps, 10)
+        kinds = ["final"] + (["best"] if (mdir / "best_model.zip").exists() else [])
+        for kind in kinds:
+            t0 = time.time()
+            path = mdir / ("model.zip" if kind == "final" else "best_model.zip")
+            res = _cached_eval(cache, cache_path, [tag, kind, n, eval_seed],
+                               lambda path=path: evaluate_formation(
+                                   kw, load_model(algo, path), n, eval_seed,
+                                   compare_fc=False))
+            # FC is the zero residual: the same robots in the discrete and continuous env
+            _add_change(res, fc_res[exp])
+            timings[f"eval_{tag}_{kind}_s"] = round(time.time() - t0, 1)
+            best_at = (info.get("best") or {}).get("timesteps") if kind == "best" else None
+            rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
+                         "model": kind, "selected_at": best_at, "budget": steps,
+                         "timesteps": best_at if kind == "best" else info["timesteps"],
+                         "train_seed": tseed, "train_wall_s": info["wall_time_s"]})
+            name = tag if kind == "final" else f"{tag}-best"
+            _record_once(kw, path, eval_seed, fig_dir / f"traj_{name}.png",
+                         fig_dir / f"{name}.mp4", quick=quick,
+                         title=f"{algo.upper()}, experiment {exp} ({kind} model, "
+                               f"{rows[-1]['timesteps']} agent-steps"
+                               f"{', ' + str(hp) if hp else ''}, seed {tseed})")
+    rule_steps, rule_hp = PPO_RULE["quick" if quick else "full"]
+    for r in rows:
+        r["rule"] = bool(r["algorithm"] == "ppo" and r["experiment"] == 2
+                         and r.get("model") == "final" and r.get("budget") == rule_steps
+                         and (r.get("hp") or {}) == rule_hp)
+    _plot_curves([t for t in trains if t.get("algo") == "ppo" and t.get("experiment") == 2
+                  and t.get("checkpoints")], fc_res.get(2), fig_dir / "ppo_exp2_curves.png")
     cols = ["experiment", "algorithm", *METRICS, "mean_reward_change",
             "iterations_to_goal_change", "episodes", "mean_episode_len", "timesteps",
-            "train_wall_s", "run"]
+            "train_wall_s", "run", "model", "train_seed", "rule"]
     import io
 
     buf = io.StringIO()
@@ -676,10 +912,13 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             v = r.get(m)
             if v is not None:
                 name = r.get("run") or f"exp{r['experiment']}-{r['algorithm']}"
+                if r.get("model") == "best":
+                    metrics[f"{name}-best_{m}"] = float(v)
+                    continue
                 metrics[f"{name}_{m}"] = float(v)
-                # the last (largest-budget) run of an (experiment, algo) also under a
-                # short name
+                # the last final model of an (experiment, algo) also under a short name
                 metrics[f"exp{r['experiment']}_{r['algorithm']}_{m}"] = float(v)
+    metrics.update(_ppo_rule_summary(rows))
     return metrics
 
 
@@ -709,6 +948,14 @@ DIFFERENCES = [
     "- **Random worlds.** Our FC reaches the goal in every random world we drew, where "
     "the study's FC failed 9 % of the time (agents trapped between obstacles); our "
     "obstacle layouts keep a 0.4 m gap between obstacles and a clear start and goal.",
+    "- **PPO learning rate.** The study's PPO keeps lr 5e-4 constant; our runs with "
+    "`lr_schedule linear` anneal it linearly to 0 over the budget (SB3 schedule; the "
+    "other hyper-parameters are the study's). With the study's entropy coefficient "
+    "(0.1) the policy's standard deviation grows steadily (1.24 at 300k, 1.48 at 600k, "
+    "1.65 at 800k agent-steps in the constant-lr run, on actions in [-1, 1]) and the "
+    "greedy (mean) policy drifts between budgets (436, 411, 470 iterations); annealing "
+    "lets the final model settle instead of being a snapshot of the drift. The "
+    "constant-lr runs are kept as rows.",
     "- **Training budgets** are far below what the study could spend (it does not say "
     "how much); we trained on a 2-core machine shared by the team, one seed each. "
     "Rows with fewer agent-steps are not a verdict on the algorithm.",
@@ -727,8 +974,28 @@ NOTES = [
 ]
 
 
+def _ppo_rule_summary(rows) -> dict[str, float]:
+    """The PPO done-when figures of :data:`PPO_RULE` (empty when no row decides)."""
+    rule = [r for r in rows if r.get("rule")]
+    fc = next((r for r in rows if r["experiment"] == 2 and r["algorithm"] == "fc"), None)
+    if not rule or fc is None:
+        return {}
+    its = np.array([r["iterations_to_goal"] if math.isfinite(r["iterations_to_goal"])
+                    else np.inf for r in rule], dtype=float)
+    med = float(np.median(its))
+    fc_it = float(fc["iterations_to_goal"])
+    cut = 1.0 - med / fc_it if math.isfinite(med) and fc_it > 0 else float("nan")
+    min_succ = float(min(r["success_rate"] for r in rule))
+    ok = min_succ >= 0.95 and math.isfinite(cut) and cut >= 0.25
+    return {"exp2_ppo_rule_runs": float(len(rule)),
+            "exp2_ppo_rule_median_iterations_to_goal": med if math.isfinite(med)
+            else float("nan"),
+            "exp2_ppo_rule_iterations_cut": cut, "exp2_ppo_rule_min_success_rate": min_succ,
+            "exp2_ppo_rule_met": float(ok)}
+
+
 def _done_when(rows, trains=()) -> list[str]:
-    get = {(r["experiment"], r["algorithm"]): r for r in rows}
+    get = {(r["experiment"], r["algorithm"]): r for r in rows if r.get("model") != "best"}
     out = []
     fc7 = get.get((7, "fc"))
     if fc7:
@@ -739,32 +1006,47 @@ def _done_when(rows, trains=()) -> list[str]:
                    f"{_fmt(fc7['path_ratio'])} (<= 1.25), OCF "
                    f"{_fmt(fc7['obstacle_collision_frequency'], True)} (<= 5 %): "
                    f"**{'met' if ok else 'missed'}**.")
-    p2 = get.get((2, "ppo"))
-    if p2:
-        cut = -p2.get("iterations_to_goal_change", float("nan"))
-        ok = p2["success_rate"] >= 0.95 and math.isfinite(cut) and cut >= 0.25
-        out.append(f"- PPO on experiment 2: iterations to goal "
-                   f"{_fmt(p2['iterations_to_goal'])} vs FC "
-                   f"{_fmt(p2.get('fc_iterations_to_goal'))} (cut {_fmt(cut, True)}, "
-                   f"target >= 25 %) at success {_fmt(p2['success_rate'], True)} "
-                   f"(>= 95 %): **{'met' if ok else 'missed'}** (final model of "
-                   f"`{p2['run']}`, the largest budget).")
-        fc_it = p2.get("fc_iterations_to_goal", float("nan"))
-        others = [f"`{r['run']}` ({_fmt(r['iterations_to_goal'])} iterations, success "
-                  f"{_fmt(r['success_rate'], True)})" for r in rows
-                  if r["experiment"] == 2 and r["algorithm"] == "ppo" and r is not p2
-                  and r["success_rate"] >= 0.95 and r.get("iterations_to_goal_change",
-                                                          0) <= -0.25]
-        for t in trains:
-            if t.get("experiment") == 2 and t.get("algo") == "ppo":
-                others += [f"checkpoint {c['timesteps']} of `{t['tag']}` "
-                           f"({_fmt(c['iterations_to_goal'])} iterations)"
-                           for c in t.get("checkpoints", [])
-                           if c["success_rate"] >= 0.95 and math.isfinite(fc_it)
-                           and c["iterations_to_goal"] <= 0.75 * fc_it]
+    summ = _ppo_rule_summary(rows)
+    fc2 = get.get((2, "fc"))
+    if summ and fc2:
+        rule = [r for r in rows if r.get("rule")]
+        fc_it = fc2["iterations_to_goal"]
+        per = ", ".join(f"seed {r['train_seed']}: {_fmt(r['iterations_to_goal'])} "
+                        f"(cut {_fmt(-r.get('iterations_to_goal_change', float('nan')), True)}"
+                        f", success {_fmt(r['success_rate'], True)}, OCF "
+                        f"{_fmt(r['obstacle_collision_frequency'], True)})" for r in rule)
+        ok = bool(summ["exp2_ppo_rule_met"])
+        out.append(
+            f"- PPO on experiment 2: median iterations to goal "
+            f"{_fmt(summ['exp2_ppo_rule_median_iterations_to_goal'])} vs FC {_fmt(fc_it)} "
+            f"(cut {_fmt(summ['exp2_ppo_rule_iterations_cut'], True)}, target >= 25 %), "
+            f"lowest success {_fmt(summ['exp2_ppo_rule_min_success_rate'], True)} "
+            f"(>= 95 %): **{'met' if ok else 'missed'}**. Final models of "
+            f"{', '.join('`' + r['run'] + '`' for r in rule)}: {per}.")
+        out.append(
+            "  The rule, fixed before these runs had any result: the final model (not a "
+            "selected checkpoint) of each planned seed of the linearly annealed run, "
+            "greedy on the report's episodes; met when every seed reaches >= 95 % "
+            "success and the median of their iterations to goal is <= 75 % of FC's. "
+            "The rows below do not decide.")
+        best = [r for r in rows if r["experiment"] == 2 and r["algorithm"] == "ppo"
+                and r.get("model") == "best"]
+        if best:
+            out.append(
+                "  Best-by-evaluation models of the same runs (kept during training by "
+                "greedy mean reward; in this deterministic fixed world the selection "
+                "episode is the report's episode, so these are selected on the test "
+                "episode and are optimistic): " + ", ".join(
+                    f"`{r['run']}` at {r['selected_at']} agent-steps "
+                    f"{_fmt(r['iterations_to_goal'])} iterations (success "
+                    f"{_fmt(r['success_rate'], True)})" for r in best) + ".")
+        others = [r for r in rows if r["experiment"] == 2 and r["algorithm"] == "ppo"
+                  and not r.get("rule") and r.get("model") != "best"]
         if others:
-            out.append("  Meeting it as well (picked after the fact): " + ", ".join(others)
-                       + "; PPO's greedy policy still drifts between budgets at this scale.")
+            out.append("  Other PPO runs (final models): " + ", ".join(
+                f"`{r['run']}` {_fmt(r['iterations_to_goal'])} iterations (cut "
+                f"{_fmt(-r.get('iterations_to_goal_change', float('nan')), True)}, success "
+                f"{_fmt(r['success_rate'], True)})" for r in others) + ".")
     d7, f7 = get.get((7, "ddqn")), get.get((7, "fc"))
     if d7 and f7:
         ok = (d7["success_rate"] >= 0.95 and d7["obstacle_collision_frequency"]
@@ -790,6 +1072,41 @@ def _done_when(rows, trains=()) -> list[str]:
     return out
 
 
+def _hp_label(hp: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(hp.items()))
+
+
+def _plot_curves(trains: list[dict], fc: dict | None, path: Path) -> Path | None:
+    """Iterations to goal and success of the PPO runs' learning curves, FC beside."""
+    if not trains:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for t in trains:
+        c = t["checkpoints"]
+        x = [r["timesteps"] for r in c]
+        axes[0].plot(x, [r["iterations_to_goal"] for r in c], marker=".", label=t["tag"])
+        axes[1].plot(x, [r["success_rate"] for r in c], marker=".", label=t["tag"])
+    if fc is not None and math.isfinite(fc["iterations_to_goal"]):
+        axes[0].axhline(fc["iterations_to_goal"], color="k", lw=1, label="FC")
+        axes[0].axhline(0.75 * fc["iterations_to_goal"], color="k", ls="--", lw=1,
+                        label="75 % of FC")
+    axes[0].set_ylabel("iterations to goal (greedy)")
+    axes[1].set_ylabel("success (greedy)")
+    for ax in axes:
+        ax.set_xlabel("agent-steps")
+    axes[0].legend(fontsize=6)
+    fig.suptitle("PPO, experiment 2: greedy evaluations during training", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> str:
     lines = [
         "# Formation control (seed 002): reproduction",
@@ -802,7 +1119,9 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         f"episode exactly, 5 for FC on experiments 1-6 and 10 for the learners; env "
         f"seeds {eval_seed}, "
         f"{eval_seed}+1, ...; learners act deterministically (PPO: the mean action, DQN: "
-        "argmax).",
+        "argmax). Evaluations are cached in `eval_cache.json` under the hash of the "
+        f"episode code (`{episode_code_hash()}`, env, sensing, scene and controller "
+        "sources), so a changed env is evaluated afresh.",
         "",
         "## Results beside the study's",
         "",
@@ -820,9 +1139,12 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
         dmr = r.get("mean_reward_change")
         mr = _fmt(r["mean_reward"]) + (f" ({dmr:+.2f})" if dmr is not None and
                                        math.isfinite(dmr) else "")
+        alg = r["algorithm"] + (" (best)" if r.get("model") == "best" else "")
+        steps = f"{r['timesteps'] or '–'}{' ' + _hp_label(r['hp']) if r.get('hp') else ''}"
+        if r.get("train_seed") not in (None, seed):
+            steps += f" s{r['train_seed']}"
         lines.append(
-            f"| {r['experiment']} | {r['algorithm']} | "
-            f"{r['timesteps'] or '–'}{' ' + str(r['hp']) if r.get('hp') else ''} | "
+            f"| {r['experiment']} | {alg} | {steps} | "
             f"{_fmt(r['path_ratio'])} | "
             f"{_fmt(r['obstacle_collision_frequency'], True)} | "
             f"{_fmt(r['avg_formation_displacement'])} | {_fmt(r['success_rate'], True)} | "
@@ -834,20 +1156,35 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
     lines += _done_when(rows, trains)
     lines += ["", "## Training", "",
               "| run | agent-steps | seed | overrides | wall time (s) | agent-steps/s "
-              "| training episodes | continued from |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| training episodes | continued from | load average at the end |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for t in trains:
+        load = t.get("load_avg")
         lines.append(f"| `{t.get('tag', '')}` | {t['timesteps']} | {t['seed']} | "
                      f"{t.get('hp_overrides') or '–'} | {t['wall_time_s']} | "
                      f"{t['agent_steps_per_s']} | {t['train_episodes']} | "
-                     f"{Path(t['resumed_from']).name if t.get('resumed_from') else '–'} |")
+                     f"{Path(t['resumed_from']).name if t.get('resumed_from') else '–'} | "
+                     f"{' / '.join(str(x) for x in load) if load else '–'} |")
+    ev = next((t["eval"] for t in trains if t.get("eval")), None)
+    if ev:
+        lines += ["", f"Runs with an `evals.csv` were evaluated greedily every {ev['every']} "
+                  f"agent-steps during training ({ev['episodes']} episode(s) from env seed "
+                  f"{ev['seed']}; the model with the highest mean reward kept as "
+                  "`best_model.zip`). Learning curves: ![](figures/ppo_exp2_curves.png)"]
     curves = [t for t in trains if t.get("checkpoints")]
     if curves:
-        lines += ["", "Greedy evaluation of the saved checkpoints (the rows above use the "
-                  "final model only):", "",
-                  "| run | agent-steps | success | iterations | OCF | MR |", "|---|---|---|---|---|---|"]
+        lines += ["", "Greedy evaluation of the saved checkpoints, or for runs with "
+                  "`evals.csv` of their periodic evaluations (every 200 000 agent-steps and "
+                  "the last four; the figure has them all):", "",
+                  "| run | agent-steps | success | iterations | OCF | MR |",
+                  "|---|---|---|---|---|---|"]
         for t in curves:
-            for c in t["checkpoints"]:
+            cks = t["checkpoints"]
+            if cks and cks[0].get("source") == "evals.csv":
+                # the periodic evaluations: every 200 000 agent-steps and the last ones
+                cks = [c for c in cks if c["timesteps"] % 200_000 < 50_000
+                       or c is cks[-1] or c["timesteps"] >= cks[-1]["timesteps"] - 150_000]
+            for c in cks:
                 lines.append(f"| `{t['tag']}` | {c['timesteps']} | "
                              f"{_fmt(c['success_rate'], True)} | {_fmt(c['iterations_to_goal'])} | "
                              f"{_fmt(c['obstacle_collision_frequency'], True)} | "
@@ -867,8 +1204,9 @@ def _report_md(rows, trains, quick, seed, n_eps, eval_seed, wall, timings) -> st
             lines.append(f"- experiment {e}, fc: ![](figures/traj_exp{e}_fc.png) "
                          f"video `figures/exp{e}_fc.mp4`")
         elif a != "fc":
-            lines.append(f"- experiment {e}, {a} (`{r['run']}`): "
-                         f"![](figures/traj_{r['run']}.png) video `figures/{r['run']}.mp4`")
+            name = r["run"] + ("-best" if r.get("model") == "best" else "")
+            lines.append(f"- experiment {e}, {a} (`{r['run']}`, {r.get('model', 'final')} "
+                         f"model): ![](figures/traj_{name}.png) video `figures/{name}.mp4`")
     lines += ["", "## Where we differ from the study, and why", "", *DIFFERENCES, ""]
     lines += ["## Notes on the runs", "", *NOTES, ""]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v}" for k, v in timings.items()), ""]
