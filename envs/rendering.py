@@ -112,10 +112,16 @@ def write_mp4(frames, path: str | Path, fps: float) -> Path:
     if not frames:
         raise ValueError("write_mp4: no frames")
     with atomic_path(path) as tmp:
-        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
-                                macro_block_size=8, ffmpeg_log_level="error") as w:
+        w = imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
+                               macro_block_size=8, ffmpeg_log_level="error")
+        try:
             for f in frames:
                 w.append_data(np.asarray(f, dtype=np.uint8))
+        finally:
+            # imageio's ``with`` leaves the writer open when the body raises, and ffmpeg
+            # would then create the temporary file again after it was removed: close it
+            # (ffmpeg exits) before atomic_path cleans up
+            w.close()
     return path
 
 
