@@ -37,6 +37,7 @@ from typing import Any
 
 import gymnasium
 import mujoco
+import numba
 import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
@@ -54,6 +55,27 @@ _BAD_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
 )
 _BAD_WARNING_IDS = np.array([int(w) for w in _BAD_WARNINGS])
+
+
+@numba.njit(cache=True)
+def _state_check(number, ids, counts, qpos, qvel) -> int:
+    """Bit k set: warning ``ids[k]`` grew since ``counts`` (updated in place);
+    -1: no warning grew but the state is not finite; 0: fine."""
+    grew = 0
+    for k in range(ids.shape[0]):
+        v = number[ids[k]]
+        if v > counts[k]:
+            grew |= 1 << k
+        counts[k] = v
+    if grew:
+        return grew
+    for x in qpos:
+        if not math.isfinite(x):
+            return -1
+    for x in qvel:
+        if not math.isfinite(x):
+            return -1
+    return 0
 
 
 class PhysicalParallelEnv(ParallelEnv):
@@ -203,8 +225,7 @@ class PhysicalParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         self._apply_actions(actions)
-        for _ in range(self.frame_skip):
-            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)  # frame_skip steps, one call
         return self._finish_step(self._physics_error())
 
     # The two halves of ``step`` around the physics, shared with the batched
@@ -215,7 +236,6 @@ class PhysicalParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called with no active agents; call reset() first")
         acts = self.validate_actions(actions)
-        self._last_actions = acts
         u = np.clip(self._controls(acts), -1.0, 1.0)
         u[~self.active] = 0.0
         self.data.ctrl[self.index.agent_ctrl] = u
@@ -269,17 +289,31 @@ class PhysicalParallelEnv(ParallelEnv):
     def _warning_counts(self) -> np.ndarray:
         return self.data.warning.number[_BAD_WARNING_IDS]
 
+    def _views(self) -> tuple:
+        """``(data, warning.number, qpos, qvel, ctrl, xpos, geom_xpos, geom_xmat)``:
+        views of ``self.data``'s arrays, made once (each access of a binding property
+        builds a new array object, 0.2-1 us). Made again when ``data`` is another
+        object, or when the views were copied away from it (a deep copy or a pickle
+        of the env leaves arrays without a base)."""
+        v = self.__dict__.get("_data_views")
+        d = self.data
+        if v is None or v[0] is not d or v[1].base is None:
+            v = self._data_views = (d, d.warning.number, d.qpos, d.qvel, d.ctrl, d.xpos,
+                                    d.geom_xpos, d.geom_xmat)
+        return v
+
     def _physics_error(self) -> str | None:
-        counts = self._warning_counts()
-        grew = counts > self._warn_counts
-        self._warn_counts = counts
-        if grew.any():
-            names = [w.name for w, g in zip(_BAD_WARNINGS, grew) if g]
+        v = self._views()
+        # one compiled call (about 10 us of small numpy calls before)
+        code = _state_check(v[1], _BAD_WARNING_IDS, self._warn_counts, v[2], v[3])
+        return None if code == 0 else self._physics_error_text(code)
+
+    def _physics_error_text(self, code: int) -> str:
+        """The message for a code of :func:`_state_check` (> 0: warnings, -1: non-finite)."""
+        if code > 0:
+            names = [w.name for k, w in enumerate(_BAD_WARNINGS) if code >> k & 1]
             return f"MuJoCo instability warning {', '.join(names)} at t={self.data.time:.3f}s"
-        # a sum is finite only if every term is (one reduction instead of two)
-        if not (math.isfinite(self.data.qpos.sum()) and math.isfinite(self.data.qvel.sum())):
-            return f"non-finite state at t={self.data.time:.3f}s"
-        return None
+        return f"non-finite state at t={self.data.time:.3f}s"
 
     # -------------------------------------------------------------- rendering
     def render(self):

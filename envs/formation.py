@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 import gymnasium
+import mujoco
 import numpy as np
 
 from mjrescue.agents.formation_control import (
@@ -25,9 +26,11 @@ from mjrescue.agents.formation_control import (
 from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
-from .base import PhysicalParallelEnv
-from .formation_kernels import fast_behavior_vectors
+from .base import _BAD_WARNING_IDS, PhysicalParallelEnv
+from .formation_kernels import (_params, controls_kernel, covers, fast_behavior_vectors,
+                                pack_static, post_physics_kernel)
 from .rendering import Overlays
+from .sensing import RaySensor
 
 #: The study's five discrete residual forces: do-nothing, left, up, right, down.
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
@@ -368,14 +371,51 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self._prev_pos = starts.copy()
         self.travelled = np.zeros(self.n)
         self.touch_steps = np.zeros(self.n)
-        self.fd_sum = 0.0
+        self._fd_sum = np.zeros(1)  # one-element array: the compiled step adds to it
         self.fd_agent_sum = np.zeros(self.n)
         self.returns = np.zeros(self.n)
         self.f_control = np.zeros((self.n, 2))
 
-    def _goal_site(self) -> int:
-        import mujoco
+    @property
+    def behaviors(self) -> dict[str, np.ndarray]:
+        """The behaviour vectors of the current state: ``move_to_goal``,
+        ``maintain_formation``, ``avoid_obstacle``, ``avoid_neighbor`` (``(n, 2)``
+        each), ``total`` (= F_bb), ``slots`` ``(n, 2)`` and ``keeps`` ``(n,)``."""
+        b = self.__dict__.get("_behaviors")
+        if b is None:  # after a compiled step: made from its arrays
+            beh = self._beh
+            b = self._behaviors = {
+                "move_to_goal": beh[0], "maintain_formation": beh[1], "avoid_obstacle": beh[2],
+                "avoid_neighbor": beh[3], "total": beh[4], "slots": beh[5],
+                "keeps": self._fast_step.keeps.copy()}
+        return b
 
+    @behaviors.setter
+    def behaviors(self, value: dict) -> None:
+        self._behaviors, self._beh = value, None
+
+    @property
+    def powers(self) -> np.ndarray:
+        """Ray powers of the current state ``(n, n_rays, 2)`` (see :mod:`.sensing`)."""
+        p = self.__dict__.get("_powers")
+        if p is None:  # after a compiled step: a copy of the sensor's buffer
+            p = self._powers = self.sensor._pow4[0].copy()
+        return p
+
+    @powers.setter
+    def powers(self, value: np.ndarray) -> None:
+        self._powers = value
+
+    @property
+    def fd_sum(self) -> float:
+        """Sum over the episode's steps of the robots' mean slot distance (m)."""
+        return float(self._fd_sum[0])
+
+    @fd_sum.setter
+    def fd_sum(self, value: float) -> None:
+        self._fd_sum[0] = value
+
+    def _goal_site(self) -> int:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
 
     def _sense(self) -> None:
@@ -387,6 +427,207 @@ class FormationParallelEnv(PhysicalParallelEnv):
             offsets=self.offsets, params=c.bb, reference=c.reference,
             assignment=c.assignment, active=self.active,
         )
+
+    # ------------------------------------------------ the compiled step
+    # ``_apply_actions`` and ``_finish_step`` (the base's two halves of ``step``)
+    # run the task code as two numba calls (envs/formation_kernels.py) where they
+    # cover the case: the study's unit-center reference with fixed slots, the
+    # compiled ray sensor, no subclass hooks. Otherwise, after a physics fault and
+    # for malformed actions (validated, with their errors, by the base), the
+    # numpy hooks below run. Both give the same numbers
+    # (tests/test_formation_speed.py).
+    def _fast(self) -> _FastStep:
+        fs = self.__dict__.get("_fast_step")
+        if fs is None:
+            fs = self._fast_step = _FastStep(self)
+        return fs
+
+    def step(self, actions):
+        fs = self.__dict__.get("_fast_step") or self._fast()
+        s = self.sensor
+        if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
+            return super().step(actions)  # the base's: _apply_actions, physics, _finish_step
+        if fs.sensor is not s:
+            fs.bind(self)
+        v = self._views()
+        agents = self.agents
+        # Algorithm 2 (the body of _set_controls, inlined: this is the hot path)
+        f, aid = fs.f_rl, self.agent_id
+        ok = type(actions) is dict and len(actions) == len(agents) and len(agents) > 0
+        if ok:
+            if fs.discrete:
+                for a in agents:
+                    x = actions.get(a)
+                    tx = type(x)
+                    if (tx is int or tx is np.int64) and 0 <= x < 5:
+                        f[aid[a]] = DISCRETE_FORCES[x]
+                    else:
+                        ok = False
+                        break
+            else:
+                shape = fs.shape
+                for a in agents:
+                    x = actions.get(a)
+                    if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
+                        f[aid[a]] = x  # checked (finite) and clipped to the box by the kernel
+                    else:
+                        ok = False
+                        break
+        if ok:
+            f_control = np.empty((self.n, 2))
+            beh = self._beh
+            if controls_kernel(f, not fs.discrete, fs.lo, fs.hi,
+                               beh[4] if beh is not None else self.behaviors["total"],
+                               self.active, fs.residual, v[4], fs.agent_ctrl, f_control,
+                               fs.u) >= 0:
+                self._set_controls(actions, fs, v)  # raises the base's error
+            self.f_control = f_control
+        else:
+            self._set_controls(actions, fs, v)  # validates (the base's errors), clips
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        self.steps += 1
+        if self.render_mode:
+            self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
+        beh = np.empty(fs.beh_shape)
+        obs = np.empty(fs.obs_shape, np.float32)
+        group, last, code = post_physics_kernel(
+            v[2], v[5], v[6], v[7], self.active, self.goal, self.circles,
+            self.steps, self._prev_pos, self.travelled, self.touch_steps, self.fd_agent_sum,
+            self.returns, self._fd_sum, *fs.static, True, v[1], _BAD_WARNING_IDS,
+            self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
+        if code != 0:  # physics fault: the base's containment
+            self.steps -= 1
+            if self.render_mode:
+                self.trail.pop()
+            return super()._finish_step(self._physics_error_text(code))
+        # the body of _step_outputs, inlined; powers and the behaviours dict are made
+        # when read (properties)
+        self._beh, self._behaviors, self._powers = beh, None, None
+        rows = fs.rows
+        trunc = self.steps >= fs.max_steps and not group
+        rows = rows.tolist()
+        f_bb, f_control = beh[4].copy(), self.f_control.copy()
+        obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for a in agents:
+            i = aid[a]
+            t = rows[i]
+            obs_d[a] = obs[i]
+            rewards[a] = t[8]
+            terms[a] = group
+            truncs[a] = trunc
+            info = infos[a] = {
+                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
+                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
+                "distance_to_goal": t[4], "formation_displacement": t[5],
+                "f_bb": f_bb[i], "f_control": f_control[i],
+            }
+            if last:
+                info["episode_metrics"] = self._episode_metrics(i, group)
+        if group or trunc:
+            for a in list(agents):
+                self._remove(a)
+        return obs_d, rewards, terms, truncs, infos
+
+    def _apply_actions(self, actions):
+        fs = self._fast()
+        if not fs.controls:
+            return super()._apply_actions(actions)
+        u = self._set_controls(actions, fs, self._views())
+        self._before_physics()
+        return u
+
+    def _set_controls(self, actions, fs: _FastStep, v: tuple) -> np.ndarray:
+        """Validate the actions, run Algorithm 2, write ``data.ctrl`` (compiled)."""
+        agents = self.agents
+        if not agents:
+            raise RuntimeError("step() called with no active agents; call reset() first")
+        f, aid = fs.f_rl, self.agent_id
+        check = False
+        ok = type(actions) is dict and len(actions) == len(agents)
+        if ok and fs.discrete:
+            for a in agents:
+                x = actions.get(a)
+                tx = type(x)
+                if (tx is int or tx is np.int64) and 0 <= x < 5:
+                    f[aid[a]] = DISCRETE_FORCES[x]
+                else:
+                    ok = False
+                    break
+        elif ok:
+            shape = fs.shape
+            for a in agents:
+                x = actions.get(a)
+                if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
+                    f[aid[a]] = x  # checked (finite) and clipped to the box by the kernel
+                else:
+                    ok = False
+                    break
+            check = ok
+        if not ok:  # the base's validation: its errors, its clipping
+            for a, act in self.validate_actions(actions).items():
+                f[aid[a]] = DISCRETE_FORCES[int(act)] if fs.discrete else act
+        u = np.empty((self.n, 2))
+        f_control = np.empty((self.n, 2))
+        beh = self._beh
+        total = beh[4] if beh is not None else self.behaviors["total"]
+        bad = controls_kernel(f, check, fs.lo, fs.hi, total, self.active, fs.residual, v[4],
+                              fs.agent_ctrl, f_control, u)
+        if bad >= 0:
+            self.validate_actions(actions)  # raises the base's error for the bad action
+            raise ValueError(f"agent {self.possible_agents[bad]!r}: action has NaN or "
+                             "infinite values")
+        self.f_control = f_control
+        return u
+
+    def _finish_step(self, error):
+        fs = self._fast()
+        s = self.sensor
+        if error is not None or not fs.post or type(s) is not RaySensor or \
+                s.backend != "numba":
+            return super()._finish_step(error)
+        if fs.sensor is not s:
+            fs.bind(self)
+        self.steps += 1
+        if self.render_mode:
+            self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
+        v = self._views()
+        beh = np.empty(fs.beh_shape)
+        obs = np.empty(fs.obs_shape, np.float32)
+        group, last, _ = post_physics_kernel(
+            v[2], v[5], v[6], v[7], self.active, self.goal, self.circles,
+            self.steps, self._prev_pos, self.travelled, self.touch_steps, self.fd_agent_sum,
+            self.returns, self._fd_sum, *fs.static, False, v[1], _BAD_WARNING_IDS,
+            self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
+        self._beh, self._behaviors, self._powers = beh, None, None
+        return self._step_outputs(fs, beh, fs.rows, obs, group, last)
+
+    def _step_outputs(self, fs, beh, rows, obs, group, last):
+        """The step's dicts from the compiled step's arrays; ends the episode."""
+        trunc = self.steps >= fs.max_steps and not group
+        rows = rows.tolist()
+        f_bb, f_control = beh[4].copy(), self.f_control.copy()
+        aid = self.agent_id
+        obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for a in self.agents:
+            i = aid[a]
+            t = rows[i]
+            obs_d[a] = obs[i]
+            rewards[a] = t[8]
+            terms[a] = group
+            truncs[a] = trunc
+            info = {
+                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
+                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
+                "distance_to_goal": t[4], "formation_displacement": t[5],
+                "f_bb": f_bb[i], "f_control": f_control[i],
+            }
+            if last:
+                info["episode_metrics"] = self._episode_metrics(i, group)
+            infos[a] = info
+        if group or trunc:
+            for a in list(self.agents):
+                self._remove(a)
+        return obs_d, rewards, terms, truncs, infos
 
     def _controls(self, actions):
         c = self.config
@@ -509,6 +750,68 @@ class FormationParallelEnv(PhysicalParallelEnv):
         for a, b in zip(act[:-1], act[1:]):
             ov.segment([*pos[a], z], [*pos[b], z], (0.2, 0.4, 1.0, 0.8))
         return ov
+
+
+class _FastStep:
+    """What the compiled step needs of one env, gathered once (no views of ``data``:
+    a deep copy of the env would turn them into detached arrays)."""
+
+    def __init__(self, env: FormationParallelEnv):
+        c = env.config
+        cls = type(env)
+        base = FormationParallelEnv
+        space = env._act_spaces[env.possible_agents[0]]
+        self.discrete = bool(c.discrete)
+        self.residual = bool(c.residual)
+        box_ok = isinstance(space, gymnasium.spaces.Box) and space.shape == (2,)
+        disc_ok = isinstance(space, gymnasium.spaces.Discrete) and space.n == 5 and \
+            space.start == 0
+        self.controls = (cls._controls is base._controls
+                         and cls._before_physics is PhysicalParallelEnv._before_physics
+                         and cls.validate_actions is PhysicalParallelEnv.validate_actions
+                         and (disc_ok if self.discrete else box_ok))
+        self.shape = (2,)
+        if box_ok:
+            self.lo = np.ascontiguousarray(space.low, dtype=np.float64)
+            self.hi = np.ascontiguousarray(space.high, dtype=np.float64)
+        else:
+            self.lo, self.hi = -np.ones(2), np.ones(2)
+        self.f_rl = np.zeros((env.n, 2))
+        self.u = np.zeros((env.n, 2))  # the motor commands of the fused step (not returned)
+        self.beh_shape = (6, env.n, 2)
+        self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
+        self.keeps = np.zeros(env.n, dtype=bool)  # per-step outputs read at once (copied)
+        self.rows = np.zeros((env.n, 9))
+        self.agent_ctrl = np.ascontiguousarray(env.index.agent_ctrl, dtype=np.int64)
+        self.agent_qpos = np.ascontiguousarray(env.index.agent_qpos, dtype=np.int64)
+        self.post = (covers(c.reference, c.assignment)
+                     and all(getattr(cls, h) is getattr(base, h)
+                             for h in ("_sense", "_evaluate", "_observe", "_episode_metrics",
+                                       "_remove", "_max_steps", "_finish_step",
+                                       "_step_outputs")))
+        # the whole step in two compiled calls around one mj_step call
+        self.fused = (self.controls and self.post
+                      and all(getattr(cls, h) is getattr(base, h)
+                              for h in ("step", "_apply_actions", "_set_controls",
+                                        "_physics_error", "_views")))
+        self.offsets = np.ascontiguousarray(env.offsets, dtype=np.float64)
+        self.prm = _params(c.bb)
+        self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
+                              c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
+        self.fd_mean = c.fd_reduction == "mean"
+        self.max_steps = int(c.max_steps)
+        self.pnt = np.zeros((1, env.n, 3))
+        self.sensor = None
+        self.static = ()
+
+    def bind(self, env: FormationParallelEnv) -> None:
+        """The per-env arguments of ``post_physics_kernel`` (the sensor's arrays)."""
+        s = self.sensor = env.sensor
+        ints, floats = pack_static(self.agent_qpos, s.agent_body, s.directions, s.geoms,
+                                   s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
+                                   s.radius, s.sensor_range, self.offsets, self.prm,
+                                   self.fprm, self.max_steps, self.fd_mean)
+        self.static = (ints, floats, s._dist4, s._gid4, s._pow4, self.pnt)
 
 
 def parallel_env(**kwargs) -> FormationParallelEnv:

@@ -8,6 +8,15 @@ original's arguments and hands the cases the kernel does not cover (leader and
 neighbor references, Hungarian slots) to it; the formation env calls it.
 ``tests/test_batched.py`` checks the kernel against the numpy original on random
 states (agreement to ~1e-15).
+
+The env's whole per-step task code is compiled too, in two calls around the
+physics: :func:`controls_kernel` (action clipping, the study's Algorithm 2, the
+motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
+sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
+touching checks, formation displacement, the reward terms, the episode's running
+sums and the observations). Both repeat the numpy code's arithmetic operation by
+operation (sums in numpy's order), so trajectories stay those of the numpy
+implementation (``tests/test_formation_speed.py`` replays a recorded fixture).
 """
 
 from __future__ import annotations
@@ -19,6 +28,9 @@ import numba
 import numpy as np
 
 from mjrescue.agents.formation_control import BEHAVIORS, behavior_vectors
+
+from .base import _state_check
+from .sensing import cast_rays
 
 
 def covers(reference: str, assignment: str) -> bool:
@@ -174,3 +186,273 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
                             circle_radius=circle_radius, arena=arena, offsets=offsets,
                             params=params, reference=reference, assignment=assignment,
                             active=active)
+
+
+# ------------------------------------------------------------ the env's step
+@numba.njit(cache=True, inline="always")
+def _clip_norm2(x, y, limit):
+    # agents/formation_control.py:clip_norm for one 2-vector, same operations
+    n = math.sqrt(x * x + y * y)
+    if n > limit:
+        s = limit / max(n, 1e-12)
+        return x * s, y * s
+    return x * 1.0, y * 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def _clip1(x):
+    # np.clip(x, -1, 1) (NaN stays NaN)
+    if x < -1.0:
+        return -1.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@numba.njit(cache=True)
+def _np_sum(a, k):
+    # numpy's add.reduce over a[:k] (contiguous): sequential below 8 terms, else
+    # its pairwise sum with 8 accumulators (blocks up to 128 terms)
+    if k < 8:
+        res = 0.0
+        for i in range(k):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
+    r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
+    i = 8
+    while i < k - (k % 8):
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < k:
+        res += a[i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True)
+def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctrl, f_control,
+                    u):
+    """Algorithm 2 for every robot; writes ``f_control``, the motor commands ``u``
+    (``f_control`` clipped to [-1, 1], 0 for inactive robots) and ``ctrl[agent_ctrl]``.
+
+    ``f_rl (n, 2)`` the residual forces (rows of inactive robots are ignored);
+    with ``check`` they are raw continuous actions: each active row must be finite
+    (else the row's index is returned and nothing is written) and is clipped to
+    the box ``[lo, hi]`` in place. Returns -1 on success.
+    """
+    n = f_rl.shape[0]
+    if check:
+        for i in range(n):
+            if active[i]:
+                for c in range(2):
+                    if not math.isfinite(f_rl[i, c]):
+                        return i
+        for i in range(n):
+            for c in range(2):
+                f_rl[i, c] = min(max(f_rl[i, c], lo[c]), hi[c])
+    for i in range(n):
+        if not active[i]:
+            ux, uy = 0.0, 0.0
+        elif residual:
+            bx, by = _clip_norm2(f_bb[i, 0], f_bb[i, 1], 1.0)
+            rx, ry = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
+            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
+        else:
+            ux, uy = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
+        f_control[i, 0] = ux
+        f_control[i, 1] = uy
+        if active[i]:
+            u[i, 0] = _clip1(ux)
+            u[i, 1] = _clip1(uy)
+        else:
+            u[i, 0] = 0.0
+            u[i, 1] = 0.0
+        ctrl[agent_ctrl[i, 0]] = u[i, 0]
+        ctrl[agent_ctrl[i, 1]] = u[i, 1]
+    return -1
+
+
+def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
+                cutoff, ray_radius, sensor_range, offsets, prm, fprm, max_steps, fd_mean):
+    """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int64,
+    one float64): a compiled call pays per argument, about 0.1 us each."""
+    n, R, Gs, G = len(agent_body), len(directions), len(geoms), len(gtype)
+    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mean)],
+                           np.asarray(agent_qpos).ravel(), agent_body, geoms, chan, gtype,
+                           gbody]).astype(np.int64)
+    floats = np.concatenate([[cutoff, ray_radius, sensor_range],
+                             np.asarray(directions, dtype=np.float64).ravel(),
+                             np.asarray(gsize, dtype=np.float64).ravel(), grbound,
+                             np.asarray(offsets, dtype=np.float64).ravel(), prm, fprm])
+    return ints, floats.astype(np.float64)
+
+
+@numba.njit(cache=True)
+def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles, steps,
+                        prev_pos, travelled, touch_steps, fd_agent_sum, returns, fd_sum,
+                        ints, floats, dist4, gid4, pow4, pnt, check, warnings, warning_ids,
+                        warning_counts, qvel, beh, keeps_out, terms, obs):
+    """Everything of one formation env step after the physics (see the module doc).
+
+    The state of this step (``data`` arrays, ``active``, the episode's goal,
+    obstacles, step count and running sums), then what is fixed per env
+    (:func:`pack_static`: indices, the sensor's arrays, the behaviour gains
+    ``prm``, ``fprm``: agent_radius, obstacle_radius, arena_size, goal_radius,
+    k_arg, k_grg, k_oc, k_fd) and the sensor's buffers, then the physics check's
+    arrays, then the outputs. Updates the sensor buffers (``dist4``, ``gid4``,
+    ``pow4``: the powers) and the episode sums (``prev_pos`` ... ``fd_sum[0]``) in
+    place and writes ``beh (6, n, 2)`` (the four behaviour vectors, total, slots),
+    ``keeps_out (n,)``, ``terms (n, 9)`` (reward_arg, reward_grg, reward_oc,
+    reward_fd, distance_to_goal, formation_displacement, collision 0/1,
+    reached_goal 0/1, reward) and the observations ``obs (n, 8 + 2 R + 1)``
+    float32. Returns ``(group, last, code)``: any robot reached the goal, the
+    episode's last step, the physics check's code. (Outputs are passed in, not
+    returned: numba's boxing of each returned array costs about a microsecond.)
+
+    With ``check`` it first runs the base env's physics-fault check
+    (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``);
+    on a fault (code != 0) it returns at once, changing nothing but
+    ``warning_counts``.
+    """
+    n, R, Gs, G = ints[0], ints[1], ints[2], ints[3]
+    D = 8 + 2 * R + 1
+    if check:
+        code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
+        if code != 0:
+            return False, False, code
+    max_steps, fd_mean = ints[4], ints[5] != 0
+    o = 6
+    agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
+    o += 2 * n
+    agent_body = ints[o:o + n]
+    o += n
+    geoms = ints[o:o + Gs]
+    o += Gs
+    chan = ints[o:o + Gs]
+    o += Gs
+    gtype = ints[o:o + G]
+    o += G
+    gbody = ints[o:o + G]
+    cutoff, ray_radius, sensor_range = floats[0], floats[1], floats[2]
+    o = 3
+    directions = floats[o:o + 3 * R].reshape((R, 3))
+    o += 3 * R
+    gsize = floats[o:o + 3 * G].reshape((G, 3))
+    o += 3 * G
+    grbound = floats[o:o + G]
+    o += G
+    offsets = floats[o:o + 2 * n].reshape((n, 2))
+    o += 2 * n
+    prm = floats[o:o + 11]
+    o += 11
+    fprm = floats[o:o + 8]
+    # ray sensing (RaySensor.sense)
+    for i in range(n):
+        b = agent_body[i]
+        pnt[0, i, 0] = xpos[b, 0]
+        pnt[0, i, 1] = xpos[b, 1]
+        pnt[0, i, 2] = xpos[b, 2]
+    cast_rays(pnt, active.reshape((1, n)), agent_body, directions, geoms, chan, gtype, gsize,
+              gbody, grbound, geom_xpos.reshape((1, G, 3)), geom_xmat.reshape((1, G, 9)),
+              cutoff, ray_radius, sensor_range, dist4, gid4, pow4)
+    powers = pow4[0]
+    # positions and the behaviour vectors (FormationParallelEnv._sense)
+    pos = np.empty((n, 2))
+    for i in range(n):
+        pos[i, 0] = qpos[agent_qpos[i, 0]]
+        pos[i, 1] = qpos[agent_qpos[i, 1]]
+    r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
+    k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
+    keeps = _bb_kernel(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh)
+    keeps_out[:] = keeps
+    # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
+    # formation_displacement)
+    tol = 1e-3
+    terms[:] = 0.0
+    touch = np.zeros(n, dtype=np.bool_)
+    reached = np.zeros(n, dtype=np.bool_)
+    fd_act = np.empty(n)
+    cnt = 0
+    group = False
+    for i in range(n):
+        px, py = pos[i, 0], pos[i, 1]
+        if active[i]:
+            dx, dy = px - prev_pos[i, 0], py - prev_pos[i, 1]
+            travelled[i] += math.sqrt(dx * dx + dy * dy)
+        prev_pos[i, 0] = px
+        prev_pos[i, 1] = py
+        dx, dy = px - goal[0], py - goal[1]
+        dist = math.sqrt(dx * dx + dy * dy)
+        t = False
+        for k in range(circles.shape[0]):
+            dx, dy = px - circles[k, 0], py - circles[k, 1]
+            if math.sqrt(dx * dx + dy * dy) - r_o - r_a <= tol:
+                t = True
+        if (px - r_a <= tol) or (px + r_a >= L - tol) or (py - r_a <= tol) or \
+                (py + r_a >= L - tol):
+            t = True
+        t = t and active[i]
+        touch[i] = t
+        if t:
+            touch_steps[i] += 1.0
+        fd = 0.0
+        if keeps[i]:
+            dx, dy = beh[5, i, 0] - px, beh[5, i, 1] - py
+            fd = math.sqrt(dx * dx + dy * dy)
+        fd_agent_sum[i] += fd
+        if active[i]:
+            fd_act[cnt] = fd
+            cnt += 1
+        reached[i] = (dist <= goal_radius) and active[i]
+        group = group or reached[i]
+        terms[i, 4] = dist
+        terms[i, 5] = fd
+        terms[i, 6] = 1.0 if t else 0.0
+        terms[i, 7] = 1.0 if reached[i] else 0.0
+    if cnt > 0:
+        fd_sum[0] += _np_sum(fd_act, cnt) / cnt
+    last = group or steps >= max_steps
+    fd_total = fd_sum[0] / steps if fd_mean else fd_sum[0]
+    for i in range(n):
+        r_arg = k_arg if reached[i] else 0.0
+        r_grg = k_grg if group else 0.0
+        r_oc = -k_oc if touch[i] else 0.0
+        r_fd = -k_fd * fd_total if last else 0.0
+        terms[i, 0] = r_arg
+        terms[i, 1] = r_grg
+        terms[i, 2] = r_oc
+        terms[i, 3] = r_fd
+        if active[i]:
+            r = ((r_arg + r_grg) + r_oc) + r_fd
+            terms[i, 8] = r
+            returns[i] += r
+    # observations (FormationParallelEnv._observe)
+    idv = max(n - 1, 1)
+    for i in range(n):
+        for k in range(4):
+            obs[i, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
+            obs[i, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
+        for r in range(R):
+            obs[i, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
+            obs[i, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
+        obs[i, D - 1] = _clip_obs(np.float32(i / idv))
+    return group, last, 0
+
+
+@numba.njit(cache=True, inline="always")
+def _clip_obs(v):
+    # np.clip(float32 observation, -10, 10)
+    if v < -10.0:
+        return np.float32(-10.0)
+    if v > 10.0:
+        return np.float32(10.0)
+    return v
