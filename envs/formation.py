@@ -809,9 +809,9 @@ class _FastStep:
         s = self.sensor = env.sensor
         ints, floats = pack_static(self.agent_qpos, s.agent_body, s.directions, s.geoms,
                                    s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
-                                   s.radius, s.sensor_range, self.offsets, self.prm,
-                                   self.fprm, self.max_steps, self.fd_mean)
-        self.static = (ints, floats, s._dist4, s._gid4, s._pow4, self.pnt)
+                                   s.radius, s.sensor_range, self.offsets, self.fprm,
+                                   self.max_steps, self.fd_mean)
+        self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
 
 
 def parallel_env(**kwargs) -> FormationParallelEnv:

@@ -189,7 +189,7 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 
 
 # ------------------------------------------------------------ the env's step
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
     # agents/formation_control.py:clip_norm for one 2-vector, same operations
     n = math.sqrt(x * x + y * y)
@@ -199,7 +199,7 @@ def _clip_norm2(x, y, limit):
     return x * 1.0, y * 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _clip1(x):
     # np.clip(x, -1, 1) (NaN stays NaN)
     if x < -1.0:
@@ -282,32 +282,32 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
-                cutoff, ray_radius, sensor_range, offsets, prm, fprm, max_steps, fd_mean):
-    """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int64,
+                cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mean):
+    """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int32,
     one float64): a compiled call pays per argument, about 0.1 us each."""
     n, R, Gs, G = len(agent_body), len(directions), len(geoms), len(gtype)
     ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mean)],
                            np.asarray(agent_qpos).ravel(), agent_body, geoms, chan, gtype,
-                           gbody]).astype(np.int64)
+                           gbody]).astype(np.int32)
     floats = np.concatenate([[cutoff, ray_radius, sensor_range],
                              np.asarray(directions, dtype=np.float64).ravel(),
                              np.asarray(gsize, dtype=np.float64).ravel(), grbound,
-                             np.asarray(offsets, dtype=np.float64).ravel(), prm, fprm])
+                             np.asarray(offsets, dtype=np.float64).ravel(), fprm])
     return ints, floats.astype(np.float64)
 
 
 @numba.njit(cache=True)
 def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles, steps,
                         prev_pos, travelled, touch_steps, fd_agent_sum, returns, fd_sum,
-                        ints, floats, dist4, gid4, pow4, pnt, check, warnings, warning_ids,
+                        ints, floats, prm, dist4, gid4, pow4, pnt, check, warnings, warning_ids,
                         warning_counts, qvel, beh, keeps_out, terms, obs):
     """Everything of one formation env step after the physics (see the module doc).
 
     The state of this step (``data`` arrays, ``active``, the episode's goal,
     obstacles, step count and running sums), then what is fixed per env
-    (:func:`pack_static`: indices, the sensor's arrays, the behaviour gains
-    ``prm``, ``fprm``: agent_radius, obstacle_radius, arena_size, goal_radius,
-    k_arg, k_grg, k_oc, k_fd) and the sensor's buffers, then the physics check's
+    (:func:`pack_static`: indices, the sensor's arrays, ``fprm``: agent_radius, obstacle_radius, arena_size, goal_radius,
+    k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm`` of :func:`_params`, read-only as
+    for :func:`behavior_vectors_compiled`) and the sensor's buffers, then the physics check's
     arrays, then the outputs. Updates the sensor buffers (``dist4``, ``gid4``,
     ``pow4``: the powers) and the episode sums (``prev_pos`` ... ``fd_sum[0]``) in
     place and writes ``beh (6, n, 2)`` (the four behaviour vectors, total, slots),
@@ -323,13 +323,15 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles,
     on a fault (code != 0) it returns at once, changing nothing but
     ``warning_counts``.
     """
-    n, R, Gs, G = ints[0], ints[1], ints[2], ints[3]
-    D = 8 + 2 * R + 1
     if check:
         code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
         if code != 0:
             return False, False, code
-    max_steps, fd_mean = ints[4], ints[5] != 0
+    # (int64 sizes; the int32 slices keep the sensor's arrays' types, so the ray
+    # kernel compiled for RaySensor.sense is reused, not compiled again)
+    n, R, Gs, G = np.int64(ints[0]), np.int64(ints[1]), np.int64(ints[2]), np.int64(ints[3])
+    max_steps, fd_mean = np.int64(ints[4]), ints[5] != 0
+    D = 8 + 2 * R + 1
     o = 6
     agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
     o += 2 * n
@@ -352,8 +354,6 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles,
     o += G
     offsets = floats[o:o + 2 * n].reshape((n, 2))
     o += 2 * n
-    prm = floats[o:o + 11]
-    o += 11
     fprm = floats[o:o + 8]
     # ray sensing (RaySensor.sense)
     for i in range(n):
@@ -448,7 +448,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles,
     return group, last, 0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _clip_obs(v):
     # np.clip(float32 observation, -10, 10)
     if v < -10.0:

@@ -19,7 +19,11 @@ Sections and their keys (times are medians of repeated blocks):
     ``env_overhead_ratio`` = the two divided (goal <= 1.5);
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
     three robots acting; ``mpe2_step_us``: ``mpe2.simple_spread_v3`` (N = 3,
-    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5);
+    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5). These
+    four are timed in interleaved blocks (``_interleaved_us``: each round times a
+    block of each in turn; medians over ``formation_interleaved_rounds`` rounds) so
+    that their ratios see the same machine load; ``..._cpu_us`` and the ratios
+    ``..._cpu`` are the same from the process's CPU time;
     ``ratio_vs_mpe2_batched64``: the same against one env step amortized over 64
     copies of the batched VecEnv (an extra, not the goal's measure).
 ``batched`` and ``vmas`` (separate processes: torch's and MuJoCo's threads never share one)
@@ -96,6 +100,27 @@ def _median_us(fn: Callable[[], None], steps: int, repeats: int) -> float:
     return 1e6 * float(np.median(times))
 
 
+def _interleaved_us(fns: dict[str, Callable[[], None]], block: int,
+                    rounds: int) -> dict[str, tuple[float, float]]:
+    """Per call of each of ``fns``: the median over ``rounds`` rounds of a block of
+    ``block`` calls, the functions' blocks taking turns in each round, so that every
+    function sees the same load of a shared machine (ratios between them stay fair
+    when other processes come and go). Returns ``name -> (wall us, CPU us)``; CPU
+    time (``time.process_time``) is not inflated by waiting for a core."""
+    wall: dict[str, list[float]] = {n: [] for n in fns}
+    cpu: dict[str, list[float]] = {n: [] for n in fns}
+    for f in fns.values():
+        f()
+    for _ in range(rounds):
+        for name, f in fns.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            for _ in range(block):
+                f()
+            wall[name].append((time.perf_counter() - t0) / block)
+            cpu[name].append((time.process_time() - c0) / block)
+    return {n: (1e6 * float(np.median(wall[n])), 1e6 * float(np.median(cpu[n]))) for n in fns}
+
+
 def _profile(fn: Callable[[], None], calls: int, top: int = 18) -> str:
     """cProfile of ``calls`` calls of ``fn``: the top functions by own time."""
     import cProfile
@@ -134,37 +159,38 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs import formation_v0
 
     steps, repeats = (300, 3) if quick else (1000, 5)
+    block, rounds = (100, 9) if quick else (200, 25)  # the goals' figures, interleaved
     if _smoke():
-        steps, repeats = 10, 1
+        steps, repeats, block, rounds = 10, 1, 5, 2
     env = formation_v0.parallel_env()
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(4096, env.n, 2)).astype(np.float32)
-    model, data, fs = env.model, env.data, env.frame_skip
+    raw_env = formation_v0.parallel_env()  # the same scene, stepped as raw MuJoCo
+    raw_env.reset(seed=seed)
+    model, data, fs = raw_env.model, raw_env.data, raw_env.frame_skip
     active = np.ones(env.n, dtype=bool)
     k = [0]
 
     def raw():
-        data.ctrl[env.index.agent_ctrl] = actions[k[0] % 4096]
+        data.ctrl[raw_env.index.agent_ctrl] = actions[k[0] % 4096]
         for _ in range(fs):
             mujoco.mj_step(model, data)
-        env.sensor.sense(data, active)
+        raw_env.sensor.sense(data, active)
         k[0] += 1
 
     out: dict = {}
-    out["raw_physics_step_us"] = _median_us(raw, steps, repeats)
     out["raw_mj_step_us"] = _median_us(lambda: mujoco.mj_step(model, data), steps * 10, repeats)
-    sense_us = _median_us(lambda: env.sensor.sense(data, active), steps, repeats)
+    sense_us = _median_us(lambda: raw_env.sensor.sense(data, active), steps, repeats)
     out["ray_sensing_us"] = sense_us
     from mjrescue.envs.sensing import RaySensor
 
-    s = env.sensor
+    s = raw_env.sensor
     ref = RaySensor(model, s.agent_body, s.directions, s.radius, s.sensor_range,
                     backend="mujoco")  # two mj_multiRay calls per robot, for comparison
     out["ray_sensing_mj_multiray_us"] = _median_us(lambda: ref.sense(data, active), steps,
                                                    repeats)
-
-    env.reset(seed=seed)
+    raw_env.reset(seed=seed)
 
     def par_step():
         if not env.agents:
@@ -172,9 +198,6 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         a = actions[k[0] % 4096]
         env.step({ag: a[env.agent_id[ag]] for ag in env.agents})
         k[0] += 1
-
-    out["formation_parallel_step_us"] = _median_us(par_step, steps, repeats)
-    prof_par = _profile(par_step, steps)
 
     genv = gym.make("mjrescue/Formation-v0")
     genv.reset(seed=seed)
@@ -185,12 +208,8 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         if term or trunc:
             genv.reset()
 
-    out["formation_gym_step_us"] = _median_us(gym_step, steps, repeats)
-    out["env_overhead_ratio"] = out["formation_gym_step_us"] / out["raw_physics_step_us"]
-    out["formation_n_agents"] = env.n
-    out["frame_skip"] = fs
-    profiles = {"formation_parallel_step": prof_par}
-
+    fns = {"raw_physics_step": raw, "formation_parallel_step": par_step,
+           "formation_gym_step": gym_step}
     out["mpe2_installed"] = int(_installed("mpe2"))
     if out["mpe2_installed"]:
         from mpe2 import simple_spread_v3
@@ -205,8 +224,22 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
                 menv.reset()
             menv.step({a: m_act[a] for a in menv.agents})
 
-        out["mpe2_step_us"] = _median_us(mpe_step, steps, repeats)
+        fns["mpe2_step"] = mpe_step
+    times = _interleaved_us(fns, block, rounds)
+    for name, (wall_us, cpu_us) in times.items():
+        out[f"{name}_us"] = wall_us
+        out[f"{name}_cpu_us"] = cpu_us
+    out["formation_interleaved_rounds"] = rounds
+    out["env_overhead_ratio"] = out["formation_gym_step_us"] / out["raw_physics_step_us"]
+    out["env_overhead_ratio_cpu"] = \
+        out["formation_gym_step_cpu_us"] / out["raw_physics_step_cpu_us"]
+    out["formation_n_agents"] = env.n
+    out["frame_skip"] = fs
+    profiles = {"formation_parallel_step": _profile(par_step, steps)}
+    if out["mpe2_installed"]:
         out["ratio_vs_mpe2"] = out["mpe2_step_us"] / out["formation_parallel_step_us"]
+        out["ratio_vs_mpe2_cpu"] = \
+            out["mpe2_step_cpu_us"] / out["formation_parallel_step_cpu_us"]
         # not the goal's measure (that is one env): an env step amortized over 64
         # batched copies, beside mpe2's single env
         from mjrescue.envs.batched import BatchedVecEnv
