@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from mjrescue.envs import formation_v0
+from mjrescue.envs.formation import FormationParallelEnv
 
 FIXTURE = Path(__file__).parent / "data" / "formation_trajectories.npz"
 STEPS = 200
@@ -58,10 +59,28 @@ def _action(style: str, rng: np.random.Generator, t: int, i: int):
     return a.astype(np.float32)
 
 
-def rollout(name: str) -> dict[str, np.ndarray]:
+class _HookedEnv(FormationParallelEnv):
+    """A subclass with its own ``_before_physics``: the base's step and validation run,
+    with the compiled ``_finish_step`` (not the fused step)."""
+
+    def _before_physics(self):
+        super()._before_physics()
+
+
+class _NumpyEnv(FormationParallelEnv):
+    """A subclass with its own hooks everywhere: the numpy implementation throughout."""
+
+    def _before_physics(self):
+        super()._before_physics()
+
+    def _evaluate(self):
+        return super()._evaluate()
+
+
+def rollout(name: str, cls=None) -> dict[str, np.ndarray]:
     """Obs, rewards and infos of ``STEPS`` steps of case ``name`` (resets included)."""
     cfg, style = CASES[name]
-    env = formation_v0.parallel_env(**cfg)
+    env = formation_v0.parallel_env(**cfg) if cls is None else cls(**cfg)
     rng = np.random.default_rng(7)
     obs, _ = env.reset(seed=11)
     n = env.n
@@ -112,6 +131,53 @@ def test_trajectories_equal_the_recorded_numpy_implementation(name):
         want = ref[f"{name}/{k}"]
         assert v.shape == want.shape, (k, v.shape, want.shape)
         np.testing.assert_allclose(v, want, rtol=0, atol=1e-9, equal_nan=True, err_msg=k)
+
+
+@pytest.mark.parametrize("name", ["fixed_continuous", "random_discrete", "fixed_small_goal"])
+@pytest.mark.parametrize("cls", [_HookedEnv, _NumpyEnv])
+def test_other_paths_give_the_same_trajectories(name, cls):
+    env = cls(**CASES[name][0])
+    env.reset(seed=0)
+    fs = env._fast()
+    assert not fs.fused and fs.post == (cls is _HookedEnv)
+    ref = np.load(FIXTURE)
+    for k, v in rollout(name, cls).items():
+        np.testing.assert_allclose(v, ref[f"{name}/{k}"], rtol=0, atol=1e-9, equal_nan=True,
+                                   err_msg=k)
+
+
+def test_fused_step_is_the_default():
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    assert env._fast().fused
+    assert not formation_v0.parallel_env(reference="leader")._fast().post
+
+
+def test_deep_copy_mid_episode_steps_on_its_own_data():
+    import copy
+
+    env = formation_v0.parallel_env(k_oc=1.0, k_fd=0.1)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (30, env.n, 2)).astype(np.float32)
+    for t in range(5):
+        env.step({a: acts[t, i] for i, a in enumerate(env.agents)})
+    twin = copy.deepcopy(env)
+    ref = copy.deepcopy(env)
+    for t in range(5, 30):
+        a = {ag: acts[t, i] for i, ag in enumerate(env.possible_agents)}
+        o1, r1, *_ , i1 = env.step(a)
+        o2, r2, *_ , i2 = twin.step(a)
+        for ag in a:
+            np.testing.assert_array_equal(o1[ag], o2[ag])
+            assert r1[ag] == r2[ag]
+            assert i1[ag]["formation_displacement"] == i2[ag]["formation_displacement"]
+        np.testing.assert_array_equal(env.data.qpos, twin.data.qpos)
+        np.testing.assert_array_equal(env.behaviors["slots"], twin.behaviors["slots"])
+        np.testing.assert_array_equal(env.powers, twin.powers)
+        np.testing.assert_array_equal(env.travelled, twin.travelled)
+    assert env.steps == twin.steps == 30 and ref.steps == 5  # the copy taken at 5 untouched
+    assert not np.array_equal(ref.data.qpos, env.data.qpos)
 
 
 def test_fixture_exercises_every_term():
