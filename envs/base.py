@@ -225,7 +225,7 @@ class PhysicalParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         self._apply_actions(actions)
-        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)  # frame_skip steps, one call
+        mujoco.mj_step(self.model, self.data, self.frame_skip)  # frame_skip steps in one call
         return self._finish_step(self._physics_error())
 
     # The two halves of ``step`` around the physics, shared with the batched

@@ -484,7 +484,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self.f_control = f_control
         else:
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
-        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
