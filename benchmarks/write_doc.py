@@ -1,7 +1,10 @@
 """Write ``docs/benchmarks.md`` from real ``mjrescue bench`` run folders.
 
     python benchmarks/write_doc.py runs/bench-full [--quick-run runs/bench-quick] \
-        [--note "..."] > docs/benchmarks.md
+        [--before-run DIR --before-label "..."] [--note "..."] > docs/benchmarks.md
+
+``--before-run``: a run folder of the ``formation`` section measured on the code
+before the formation step was compiled (its figures go into a column of section 1).
 
 Every number comes from the run folders (``metrics.json``, ``config.json``,
 ``profile_*.txt``); the prose around them says what was measured and, where a
@@ -46,6 +49,10 @@ def main() -> None:
     ap.add_argument("run")
     ap.add_argument("--quick-run", default=None)
     ap.add_argument("--note", default="")
+    ap.add_argument("--before-run", default=None,
+                    help="run folder of the formation section on the code before")
+    ap.add_argument("--before-label", default="before",
+                    help="what --before-run measured (code, time, load)")
     args = ap.parse_args()
     run = Path(args.run)
     m = json.loads((run / "metrics.json").read_text())
@@ -100,59 +107,94 @@ def main() -> None:
 
     # ---------------------------------------------------------------- formation
     w("## 1. One formation env step: raw MuJoCo, our env, mpe2\n")
+    bm = json.loads((Path(args.before_run) / "metrics.json").read_text()) \
+        if args.before_run else None
+    bg = (bm or {}).get
     w("Formation scene defaults (3 robots, 10 m arena, 11 % circular obstacles, 8 rays x 2 "
-      "channels per robot, `frame_skip` = 10 physics steps of 0.01 s per env step).\n")
-    w("| measure | us per env step |")
-    w("|---|---|")
+      "channels per robot, `frame_skip` = 10 physics steps of 0.01 s per env step). The "
+      "four figures of the goals (raw physics, our parallel and Gymnasium steps, mpe2) are "
+      f"timed in interleaved blocks: {f(g('formation_interleaved_rounds'))} rounds, each "
+      "timing a block of steps of every one in turn, medians over the rounds, so that their "
+      "ratios see the same load of the shared machine; the CPU column is the same from the "
+      "process's CPU time (not inflated by waiting for a core)"
+      + (f". The last column: {args.before_label}" if bm else "") + ".\n")
+    head = "| measure | us per env step | CPU us |" + (" before: us per env step |" if bm else "")
+    w(head)
+    w("|---|---|---|" + ("---|" if bm else ""))
     rows = [
-        ("one `mj_step`", g("raw_mj_step_us")),
-        ("ray sensing, compiled kernel (all robots, both channels)", g("ray_sensing_us")),
-        ("ray sensing, `mj_multiRay` x 2 per robot (before)", g("ray_sensing_mj_multiray_us")),
-        ("raw physics: 10 x `mj_step` + sensing", g("raw_physics_step_us")),
-        ("`formation_v0.parallel_env().step` (3 robots act)", g("formation_parallel_step_us")),
-        ("`gym.make('mjrescue/Formation-v0').step`", g("formation_gym_step_us")),
-        ("one env step amortized over 64 batched copies", g("formation_batched64_env_step_us")),
-        ("`mpe2.simple_spread_v3` (N = 3, continuous) parallel step",
-         g("mpe2_step_us")),
+        ("one `mj_step`", "raw_mj_step_us", None),
+        ("ray sensing, compiled kernel (all robots, both channels)", "ray_sensing_us", None),
+        ("ray sensing, `mj_multiRay` x 2 per robot", "ray_sensing_mj_multiray_us", None),
+        ("raw physics: 10 x `mj_step` + sensing", "raw_physics_step_us",
+         "raw_physics_step_cpu_us"),
+        ("`formation_v0.parallel_env().step` (3 robots act)", "formation_parallel_step_us",
+         "formation_parallel_step_cpu_us"),
+        ("`gym.make('mjrescue/Formation-v0').step`", "formation_gym_step_us",
+         "formation_gym_step_cpu_us"),
+        ("one env step amortized over 64 batched copies", "formation_batched64_env_step_us",
+         None),
+        ("`mpe2.simple_spread_v3` (N = 3, continuous) parallel step", "mpe2_step_us",
+         "mpe2_step_cpu_us"),
     ]
-    for name, v in rows:
-        w(f"| {name} | {f(v)} |")
+    for name, key, ckey in rows:
+        w(f"| {name} | {f(g(key))} | {f(g(ckey)) if ckey else ''} |"
+          + (f" {f(bg(key))} |" if bm else ""))
     w("")
-    if g("raw_physics_step_us") and g("formation_parallel_step_us"):
-        phys = g("raw_physics_step_us") / g("formation_parallel_step_us")
-        w(f"`env_overhead_ratio` = {f(g('env_overhead_ratio'))}, `ratio_vs_mpe2` = "
-          f"{f(g('ratio_vs_mpe2'))} (batched, amortized: {f(g('ratio_vs_mpe2_batched64'))}). "
-          f"Physics and sensing are {100 * phys:.0f} % of our parallel step; the rest is the "
-          "formation task's own Python, run every step on 3 x 2 arrays, where each numpy call "
-          "costs microseconds: rewards and touching checks (`envs/formation.py:_evaluate`), "
-          "Algorithm 2's norm clipping, observations, info dicts, and the base env's action "
-          "validation. The four Balch & Arkin behaviour vectors, which were the largest part "
-          "(about 40 % of the step), now come from one numba call "
-          "(`envs/formation_kernels.py`). The profile of the parallel env's steps (cProfile, "
-          "own time; cProfile's own overhead inflates the Python share):\n")
+    par, raw, mpe = g("formation_parallel_step_us"), g("raw_physics_step_us"), g("mpe2_step_us")
+    if raw and par:
+        w(f"`env_overhead_ratio` = {f(g('env_overhead_ratio'))} (CPU time: "
+          f"{f(g('env_overhead_ratio_cpu'))}"
+          + (f"; before: {f(bg('env_overhead_ratio'))}" if bm else "")
+          + f"), `ratio_vs_mpe2` = {f(g('ratio_vs_mpe2'))} (CPU time: "
+          f"{f(g('ratio_vs_mpe2_cpu'))}" + (f"; before: {f(bg('ratio_vs_mpe2'))}" if bm else "")
+          + f"; batched, amortized over 64 copies: {f(g('ratio_vs_mpe2_batched64'))}, not the "
+          "goal's measure).\n")
+        w("**What one step does now.** `FormationParallelEnv.step` (`envs/formation.py`) "
+          "checks the action dict in Python (one action per active robot, each a float "
+          "array of shape (2,); anything else goes through the base env's validation, with "
+          "its errors), then makes two compiled calls around one "
+          "`mujoco.mj_step(model, data, 10)`: `controls_kernel` (finite check and box "
+          "clipping of the actions, the study's Algorithm 2, the motor commands written into "
+          "`data.ctrl`) and `post_physics_kernel` (the physics-fault check, the ray "
+          "sensing through the same `cast_rays` kernel as the raw figure, the four behaviour "
+          "vectors, touching checks, formation displacement, every reward term, the "
+          "episode's running sums and the observations), both in "
+          "`envs/formation_kernels.py`, writing into arrays passed in (numba's boxing of "
+          "each returned array costs about a microsecond). What is left in Python is "
+          "PettingZoo's API: the observation, reward, termination and truncation dicts and "
+          "the per-robot info dicts with every reward term, `f_bb` and `f_control`. The "
+          "numbers are those of the numpy code before, operation by operation (sums in "
+          "numpy's order): `tests/test_formation_speed.py` replays observations, rewards, "
+          "every info value, the episode metrics and the render trail of 5 cases x 200 "
+          "steps (continuous and discrete actions, fixed and random worlds, the direct "
+          "action, the leader reference) recorded from the numpy implementation before the "
+          "change, and they are equal (to 0 in practice; the test allows 1e-9). The "
+          "references other than unit-center with fixed slots, subclasses that override a "
+          "hook, and the step after a physics fault run the numpy hooks as before.\n")
+        task = par - raw
+        w(f"Physics and sensing are {100 * raw / par:.0f} % of our parallel step; the task "
+          f"code and the API beside them cost {f(task)} us per step"
+          + (f" (before: {f(bg('formation_parallel_step_us') - bg('raw_physics_step_us'))} "
+             "us)" if bm else "")
+          + ". The profile of the parallel env's steps (cProfile, own time; it cannot see "
+          "inside the compiled kernels, and its own overhead inflates the Python share):\n")
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
-        mpe, raw = g("mpe2_step_us"), g("raw_physics_step_us")
         if mpe:
             budget = mpe / 5.0
-            task_now = g("formation_parallel_step_us") - raw
-            if budget > raw:
-                para = (f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
-                        f"{f(budget)} us (mpe2 / 5), leaving {f(budget - raw)} us for the task "
-                        f"code beside the physics; it takes {f(task_now)} us now. That needs "
-                        "the task's per-step Python compiled (numba) or vectorized, not more "
-                        "tuning of the plumbing.")
+            ok = g("ratio_vs_mpe2") >= 5.0
+            para = (f"For `ratio_vs_mpe2` >= 5 our whole step may take at most {f(budget)} us "
+                    f"(mpe2 / 5) where the physics and sensing alone take {f(raw)} us; it "
+                    f"takes {f(par)} us")
+            if ok:
+                para += f", so the goal is met with {f(budget - par)} us to spare. "
             else:
-                para = (f"For `ratio_vs_mpe2` >= 5 our whole step would have to take at most "
-                        f"{f(budget)} us (mpe2 / 5), less than the physics alone ({f(raw)} us: "
-                        "10 MuJoCo steps with collision detection and the constraint solver), "
-                        "so no task code could meet it with this frame skip; the task code on "
-                        f"top takes {f(task_now)} us.")
-            rb = g("ratio_vs_mpe2_batched64")
-            if rb:
-                para += (" The batched VecEnv vectorizes that task code over copies "
-                         "(`envs/formation_batch.py`): one env step amortized over 64 copies "
-                         f"costs {f(g('formation_batched64_env_step_us'))} us, {f(rb)} x "
-                         "mpe2's single env (not the goal's measure, which is one env).")
+                para += (f", {f(par - budget)} us too many: what is left beside the physics "
+                         "is the Python of the profile above (the API's dicts, the action "
+                         "checks) and the two compiled calls' argument passing. ")
+            para += ("The margin is set by the physics: 10 `mj_step` calls of this 6-dof "
+                     "scene (collision detection over 21 collidable geoms, the "
+                     "`implicitfast` integrator) are most of our step, while mpe2's step is "
+                     "numpy on a few arrays.")
             w(para + "\n")
 
     # ---------------------------------------------------------------- vmas
@@ -345,14 +387,22 @@ def main() -> None:
       f"skipped), bit-identical to `mj_multiRay` in the tests: "
       f"{f(g('ray_sensing_mj_multiray_us'))} -> {f(g('ray_sensing_us'))} us per env step. "
       "`mj_multiRay` stays as the reference and the fallback for other geom types.")
-    w("- **Behaviour vectors** (`envs/formation_kernels.py`): the formation env's Balch & "
-      "Arkin schemas (unit-center reference, fixed slots: the study's set-up) in one numba "
-      "call, equal to the numpy original (`agents/formation_control.py`) to 1e-15 in the "
-      "tests; the other references still use the original. A two-line edit in "
-      "`envs/formation.py:_sense`.")
+    w("- **Formation step** (`envs/formation.py`, `envs/formation_kernels.py`): the "
+      "task's per-step work in two numba calls around one `mj_step(model, data, 10)` call "
+      "(section 1): Algorithm 2 and the motor commands; then the physics-fault check, rays, "
+      "the Balch & Arkin behaviour vectors (unit-center reference, fixed slots: the study's "
+      "set-up), touching checks, formation displacement, reward terms and observations, "
+      "with the sensor's and the model's fixed arrays packed into two flat arrays (a "
+      "compiled call pays per argument) and the outputs passed in; the behaviours dict "
+      "and the powers are made when read. Same numbers as the numpy code "
+      "(`tests/test_formation_speed.py`, a fixture recorded before the change); the other "
+      "references still use the numpy original (`agents/formation_control.py`).")
     w("- **Env step** (`envs/base.py`): split into `_apply_actions` / physics / `_finish_step` "
-      "so batching reuses the task's hooks; fast paths for float action validation and the "
-      "physics-fault check; no double copy in `positions()`.")
+      "so batching reuses the task's hooks; `frame_skip` MuJoCo steps in one "
+      "`mj_step(..., nstep)` call; the physics-fault check (warning counters and "
+      "finiteness) in one compiled call on views of `data` made once (each access of a "
+      "binding property builds a new array, 0.2-1 us); fast path for float action "
+      "validation; no double copy in `positions()`.")
     w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation_batch.py`): `mujoco.rollout` "
       "threads for the physics, one kernel call for the rays, numpy over copies for the "
       "formation task; other tasks (the physical evacuation scene) run their own hooks per "
