@@ -365,7 +365,7 @@ def test_report_quick(tmp_path, monkeypatch):
     assert "exp7_ddqn_success_rate" in m
     assert m["exp2_ppo_rule_runs"] == 1.0 and "exp2_ppo_rule_met" in m
     md = (tmp_path / "report.md").read_text()
-    assert "The rule, fixed before these runs had any result" in md
+    assert "The rule, fixed when these runs had just started" in md
     assert f"{tag}-best_iterations_to_goal" in m
 
     # a second run (as after an interruption) redoes no training and no evaluation

@@ -152,6 +152,11 @@ class _Model:
     """An SB3 model acting greedily for every active robot (parameter sharing)."""
 
     def __init__(self, model):
+        import torch
+
+        # one torch thread: a 64-unit MLP on 3 rows per step only loses to OpenMP's
+        # barriers, badly so on a loaded machine
+        torch.set_num_threads(1)
         self.model, self.env = model, None
 
     def reset(self, env) -> None:
@@ -761,11 +766,14 @@ def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path, title: str,
 
 def _cached_eval(cache: dict, cache_path: Path, key: list, fn: Callable[[], dict]) -> dict:
     """``fn()`` unless ``key`` (with the episode code hash) is in the cache; the cache
-    file is rewritten after every new evaluation, so an interrupted report keeps them."""
+    file is rewritten after every new evaluation, so an interrupted report keeps them.
+    The keys used are listed in ``cache["__used__"]`` (not written) for pruning."""
     k = json.dumps([*key, episode_code_hash()], sort_keys=True)
+    cache.setdefault("__used__", set()).add(k)
     if k not in cache:
         cache[k] = dict(fn())
-        write_json(cache_path, cache, exact=True)
+        write_json(cache_path, {c: v for c, v in cache.items() if c != "__used__"},
+                   exact=True)
     return dict(cache[k])
 
 
@@ -884,6 +892,9 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                          title=f"{algo.upper()}, experiment {exp} ({kind} model, "
                                f"{rows[-1]['timesteps']} agent-steps"
                                f"{', ' + str(hp) if hp else ''}, seed {tseed})")
+    # the cache keeps what this report used: stale keys (other code, runs) are dropped
+    used = cache.pop("__used__", set())
+    write_json(cache_path, {k: v for k, v in cache.items() if k in used}, exact=True)
     rule_steps, rule_hp = PPO_RULE["quick" if quick else "full"]
     for r in rows:
         r["rule"] = bool(r["algorithm"] == "ppo" and r["experiment"] == 2
@@ -968,6 +979,22 @@ NOTES = [
     "tried to speed up credit assignment over ~550-step episodes) was stopped at "
     "79 000 agent-steps: its epsilon-greedy training episodes had stopped reaching the "
     "goal (1000-step truncations, path ratio 2.2). Its model is not in this report.",
+    "- **The PPO rule and its timing.** The three annealed runs were started at 11:37 "
+    "UTC (one process, seeds one after another); the rule (`PPO_RULE` in "
+    "`mjrescue.train.formation`: final models of all three seeds decide, every seed "
+    ">= 95 % success, median iterations <= 75 % of FC's) was written about two minutes "
+    "later, when seed 0 had reached ~200 000 agent-steps (greedy 454 iterations) and "
+    "no run had finished, and committed with the code (f259469) before seeds 1 and 2 "
+    "had results.",
+    "- **Throughput.** The constant-lr runs logged 200-325 agent-steps/s while several "
+    "trainings shared the two cores. Alone this config runs at ~1.6k agent-steps/s "
+    "(cProfile of 12 288 agent-steps: 7.9 s in `learn`, of it env steps 3.6 s, policy "
+    "forward 2.7 s, the two PPO epochs 0.6 s; torch at one thread); no waste in the "
+    "training loop (checkpoints and evaluations cost about 1 %). `BatchedVecEnv` with one "
+    "copy gives the same trajectories (bit-identical over 3000 random steps) but steps "
+    "slower here (2.4k vs 4.1k env agent-steps/s), and more copies would change the "
+    "study's one-env rollouts, so training keeps the single env. The annealed runs "
+    "logged ~1.0k agent-steps/s with the team's other work beside them.",
     "- Runs marked 'continued from' resumed the saved model (PPO: weights and optimizer; "
     "DDQN: weights, with an empty replay buffer and exploration at its final 0.02), so "
     "their budget is the total of both legs and their wall time the sum.",
@@ -1024,7 +1051,8 @@ def _done_when(rows, trains=()) -> list[str]:
             f"(>= 95 %): **{'met' if ok else 'missed'}**. Final models of "
             f"{', '.join('`' + r['run'] + '`' for r in rule)}: {per}.")
         out.append(
-            "  The rule, fixed before these runs had any result: the final model (not a "
+            "  The rule, fixed when these runs had just started (see the notes): the "
+            "final model (not a "
             "selected checkpoint) of each planned seed of the linearly annealed run, "
             "greedy on the report's episodes; met when every seed reaches >= 95 % "
             "success and the median of their iterations to goal is <= 75 % of FC's. "
