@@ -156,6 +156,42 @@ class FormationConfig:
         return float(np.ptp(off, axis=0).max())
 
 
+def _episode_layout(n: int, m: int) -> tuple[dict[str, tuple[int, int, tuple]], int]:
+    """Where each per-episode array lies in the env's flat ``_ep`` array: goal (2),
+    circles (m, 2), prev_pos (n, 2), travelled, touch_steps, fd_agent_sum, returns (n
+    each), fd_sum (the last element). Returns ``(name -> (start, stop, shape), size)``;
+    ``post_physics_kernel`` reads the same layout."""
+    out, at = {}, 0
+    for name, shape in (("goal", (2,)), ("circles", (m, 2)), ("prev_pos", (n, 2)),
+                        ("travelled", (n,)), ("touch_steps", (n,)), ("fd_agent_sum", (n,)),
+                        ("returns", (n,))):
+        size = int(np.prod(shape))
+        out[name] = (at, at + size, shape)
+        at += size
+    return out, at + 1
+
+
+class _EpisodeView:
+    """An attribute that is a view of part of the env's ``_ep`` array; setting it copies
+    the values in (a new episode gets a new ``_ep``, so earlier views keep theirs)."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def _slot(self, env):
+        return env._ep_layout[self.name]
+
+    def __get__(self, env, owner=None):
+        if env is None:
+            return self
+        a, b, shape = self._slot(env)
+        return env._ep[a:b].reshape(shape)
+
+    def __set__(self, env, value) -> None:
+        a, b, shape = self._slot(env)
+        env._ep[a:b] = np.asarray(value, dtype=np.float64).reshape(-1)
+
+
 class FormationParallelEnv(PhysicalParallelEnv):
     """Point-mass robots crossing a field of circular obstacles to a goal in formation.
 
@@ -240,6 +276,28 @@ class FormationParallelEnv(PhysicalParallelEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
     max_placement_attempts = 20_000
+
+    # the episode's arrays: views of ``self._ep`` (see _episode_layout)
+    goal = _EpisodeView("goal")
+    circles = _EpisodeView("circles")
+    _prev_pos = _EpisodeView("prev_pos")
+    travelled = _EpisodeView("travelled")
+    """Distance each robot travelled this episode (m)."""
+    touch_steps = _EpisodeView("touch_steps")
+    """Steps each robot touched an obstacle or wall this episode."""
+    fd_agent_sum = _EpisodeView("fd_agent_sum")
+    """Sum over the episode's steps of each robot's slot distance (m)."""
+    returns = _EpisodeView("returns")
+    """Each robot's return so far."""
+
+    @property
+    def fd_sum(self) -> float:
+        """Sum over the episode's steps of the robots' mean slot distance (m)."""
+        return float(self._ep[-1])
+
+    @fd_sum.setter
+    def fd_sum(self, value: float) -> None:
+        self._ep[-1] = value
 
     # ------------------------------------------------------------ structure
     def _agent_spec(self) -> AgentSpec:
@@ -358,9 +416,13 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 start, goal = self._draw_start_goal(rng, circles)
             else:
                 start, goal = self._fixed_start, self._fixed_goal
-        self.goal = np.asarray(goal, dtype=np.float64).copy()
+        # goal, obstacles and the running sums live in one fresh flat array per episode,
+        # one argument for the compiled step (the attributes are views of it)
+        self._ep_layout, size = _episode_layout(self.n, c.n_obstacles)
+        self._ep = np.zeros(size)
+        self.goal = np.asarray(goal, dtype=np.float64)
         self.start_centre = np.asarray(start, dtype=np.float64).copy()
-        self.circles = np.asarray(circles, dtype=np.float64).copy()
+        self.circles = np.asarray(circles, dtype=np.float64).reshape(-1, 2)
         if len(self.circles):
             self.data.mocap_pos[self.index.circle_mocap, :2] = self.circles
         self.model.site_pos[self._goal_site(), :2] = self.goal
@@ -368,12 +430,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self.set_positions(starts)
         self.start_positions = starts.copy()
         self.straight_distance = float(np.linalg.norm(self.goal - self.start_centre))
-        self._prev_pos = starts.copy()
-        self.travelled = np.zeros(self.n)
-        self.touch_steps = np.zeros(self.n)
-        self._fd_sum = np.zeros(1)  # one-element array: the compiled step adds to it
-        self.fd_agent_sum = np.zeros(self.n)
-        self.returns = np.zeros(self.n)
+        self._prev_pos = starts
         self.f_control = np.zeros((self.n, 2))
 
     @property
@@ -405,15 +462,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
     @powers.setter
     def powers(self, value: np.ndarray) -> None:
         self._powers = value
-
-    @property
-    def fd_sum(self) -> float:
-        """Sum over the episode's steps of the robots' mean slot distance (m)."""
-        return float(self._fd_sum[0])
-
-    @fd_sum.setter
-    def fd_sum(self, value: float) -> None:
-        self._fd_sum[0] = value
 
     def _goal_site(self) -> int:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
@@ -491,9 +539,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         beh = np.empty(fs.beh_shape)
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, code = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self.goal, self.circles,
-            self.steps, self._prev_pos, self.travelled, self.touch_steps, self.fd_agent_sum,
-            self.returns, self._fd_sum, *fs.static, True, v[1], _BAD_WARNING_IDS,
+            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, True,
+            v[1], _BAD_WARNING_IDS,
             self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
         if code != 0:  # physics fault: the base's containment
             self.steps -= 1
@@ -594,9 +641,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         beh = np.empty(fs.beh_shape)
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, _ = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self.goal, self.circles,
-            self.steps, self._prev_pos, self.travelled, self.touch_steps, self.fd_agent_sum,
-            self.returns, self._fd_sum, *fs.static, False, v[1], _BAD_WARNING_IDS,
+            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, False,
+            v[1], _BAD_WARNING_IDS,
             self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
         self._beh, self._behaviors, self._powers = beh, None, None
         return self._step_outputs(fs, beh, fs.rows, obs, group, last)
@@ -800,6 +846,7 @@ class _FastStep:
                               c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
         self.fd_mean = c.fd_reduction == "mean"
         self.max_steps = int(c.max_steps)
+        self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
         self.sensor = None
         self.static = ()
@@ -810,7 +857,7 @@ class _FastStep:
         ints, floats = pack_static(self.agent_qpos, s.agent_body, s.directions, s.geoms,
                                    s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
                                    s.radius, s.sensor_range, self.offsets, self.fprm,
-                                   self.max_steps, self.fd_mean)
+                                   self.max_steps, self.fd_mean, self.n_obstacles)
         self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
 
 

@@ -282,11 +282,12 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
-                cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mean):
+                cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mean,
+                n_obstacles):
     """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int32,
     one float64): a compiled call pays per argument, about 0.1 us each."""
     n, R, Gs, G = len(agent_body), len(directions), len(geoms), len(gtype)
-    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mean)],
+    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mean), n_obstacles],
                            np.asarray(agent_qpos).ravel(), agent_body, geoms, chan, gtype,
                            gbody]).astype(np.int32)
     floats = np.concatenate([[cutoff, ray_radius, sensor_range],
@@ -297,20 +298,20 @@ def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, g
 
 
 @numba.njit(cache=True)
-def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles, steps,
-                        prev_pos, travelled, touch_steps, fd_agent_sum, returns, fd_sum,
-                        ints, floats, prm, dist4, gid4, pow4, pnt, check, warnings, warning_ids,
-                        warning_counts, qvel, beh, keeps_out, terms, obs):
+def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
+                        dist4, gid4, pow4, pnt, check, warnings, warning_ids, warning_counts,
+                        qvel, beh, keeps_out, terms, obs):
     """Everything of one formation env step after the physics (see the module doc).
 
-    The state of this step (``data`` arrays, ``active``, the episode's goal,
-    obstacles, step count and running sums), then what is fixed per env
+    The state of this step (``data`` arrays, ``active``, ``ep``: the episode's goal,
+    obstacles and running sums in the layout of
+    ``mjrescue.envs.formation._episode_layout``, the step count), then what is fixed
+    per env
     (:func:`pack_static`: indices, the sensor's arrays, ``fprm``: agent_radius, obstacle_radius, arena_size, goal_radius,
     k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm`` of :func:`_params`, read-only as
     for :func:`behavior_vectors_compiled`) and the sensor's buffers, then the physics check's
     arrays, then the outputs. Updates the sensor buffers (``dist4``, ``gid4``,
-    ``pow4``: the powers) and the episode sums (``prev_pos`` ... ``fd_sum[0]``) in
-    place and writes ``beh (6, n, 2)`` (the four behaviour vectors, total, slots),
+    ``pow4``: the powers) and the episode sums in ``ep`` in place and writes ``beh (6, n, 2)`` (the four behaviour vectors, total, slots),
     ``keeps_out (n,)``, ``terms (n, 9)`` (reward_arg, reward_grg, reward_oc,
     reward_fd, distance_to_goal, formation_displacement, collision 0/1,
     reached_goal 0/1, reward) and the observations ``obs (n, 8 + 2 R + 1)``
@@ -330,9 +331,24 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, goal, circles,
     # (int64 sizes; the int32 slices keep the sensor's arrays' types, so the ray
     # kernel compiled for RaySensor.sense is reused, not compiled again)
     n, R, Gs, G = np.int64(ints[0]), np.int64(ints[1]), np.int64(ints[2]), np.int64(ints[3])
-    max_steps, fd_mean = np.int64(ints[4]), ints[5] != 0
+    max_steps, fd_mean, M = np.int64(ints[4]), ints[5] != 0, np.int64(ints[6])
     D = 8 + 2 * R + 1
-    o = 6
+    goal = ep[0:2]
+    o = 2
+    circles = ep[o:o + 2 * M].reshape((M, 2))
+    o += 2 * M
+    prev_pos = ep[o:o + 2 * n].reshape((n, 2))
+    o += 2 * n
+    travelled = ep[o:o + n]
+    o += n
+    touch_steps = ep[o:o + n]
+    o += n
+    fd_agent_sum = ep[o:o + n]
+    o += n
+    returns = ep[o:o + n]
+    o += n
+    fd_sum = ep[o:o + 1]
+    o = 7
     agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
     o += 2 * n
     agent_body = ints[o:o + n]
