@@ -414,7 +414,10 @@ def main() -> None:
     w("```\npip install -e \".[bench]\"      # mpe2, vmas (optional; skipped if missing)\n"
       "mjrescue bench --quick --out runs/bench-quick\n"
       "mjrescue bench --out runs/bench-full\n"
+      "benchmarks/bench_before.sh d2ec928 runs/bench-before-formation   # optional: "
+      "the formation section on the envs before the compiled step\n"
       "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "
+      "[--before-run runs/bench-before-formation --before-label \"...\"] "
       "> docs/benchmarks.md\n```")
     print("\n".join(out))
 
