@@ -80,10 +80,10 @@ def main() -> None:
     w(f"- run at: {cfg.get('started_utc', 'n/a')} UTC; git commit `{cfg.get('git_commit', 'n/a')}`")
     w("- load average (1, 5, 15 min) before each section: "
       + "; ".join(f"{k} {v}" for k, v in cfg["load_average"].items()))
-    w("- **the 2 cores were shared with four other engineers training models during the "
-      "run**: a load average above 2 means every section got only part of the CPU, so "
-      "absolute times are inflated (ratios measured within one process are less affected). "
-      + args.note)
+    w("- **the 2 cores were shared with other work during the run** (" + (args.note or
+      "see the load averages") + "): a load average above 2 means every section got only "
+      "part of the CPU, so absolute times are inflated (ratios measured within one process, "
+      "in interleaved blocks, are less affected).")
     if qcfg:
         w("- load average before each section of the quick run: "
           + "; ".join(f"{k} {v}" for k, v in qcfg["load_average"].items()))
