@@ -521,22 +521,27 @@ class FormationParallelEnv(PhysicalParallelEnv):
                     else:
                         ok = False
                         break
+        # this step's arrays, one allocation (each costs about a microsecond here): the
+        # behaviour vectors and slots (0-5), f_control (6), the infos' copies of
+        # f_control (7) and f_bb (8)
+        blk = np.empty(fs.blk_shape)
         if ok:
-            f_control = np.empty((self.n, 2))
             beh = self._beh
+            fc = blk[6]
             if controls_kernel(f, not fs.discrete, fs.lo, fs.hi,
                                beh[4] if beh is not None else self.behaviors["total"],
-                               self.active, fs.residual, v[4], fs.agent_ctrl, f_control,
+                               self.active, fs.residual, v[4], fs.agent_ctrl, fc,
                                fs.u) >= 0:
                 self._set_controls(actions, fs, v)  # raises the base's error
-            self.f_control = f_control
+            self.f_control = fc
         else:
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
+            blk[6] = self.f_control
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
-        beh = np.empty(fs.beh_shape)
+        beh = blk
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, code = post_physics_kernel(
             v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, True,
@@ -553,7 +558,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
         rows = fs.rows
         trunc = self.steps >= fs.max_steps and not group
         rows = rows.tolist()
-        f_bb, f_control = beh[4].copy(), self.f_control.copy()
         obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for a in agents:
             i = aid[a]
@@ -566,7 +570,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
                 "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
                 "distance_to_goal": t[4], "formation_displacement": t[5],
-                "f_bb": f_bb[i], "f_control": f_control[i],
+                "f_bb": blk[8, i], "f_control": blk[7, i],
             }
             if last:
                 info["episode_metrics"] = self._episode_metrics(i, group)
@@ -638,7 +642,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         v = self._views()
-        beh = np.empty(fs.beh_shape)
+        beh = np.empty(fs.blk_shape)  # as in step()
+        beh[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, _ = post_physics_kernel(
             v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, False,
@@ -651,7 +656,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         """The step's dicts from the compiled step's arrays; ends the episode."""
         trunc = self.steps >= fs.max_steps and not group
         rows = rows.tolist()
-        f_bb, f_control = beh[4].copy(), self.f_control.copy()
+        f_bb, f_control = beh[8], beh[7]
         aid = self.agent_id
         obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for a in self.agents:
@@ -824,7 +829,7 @@ class _FastStep:
             self.lo, self.hi = -np.ones(2), np.ones(2)
         self.f_rl = np.zeros((env.n, 2))
         self.u = np.zeros((env.n, 2))  # the motor commands of the fused step (not returned)
-        self.beh_shape = (6, env.n, 2)
+        self.blk_shape = (9, env.n, 2)  # behaviours, slots, f_control, the infos' copies
         self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
         self.keeps = np.zeros(env.n, dtype=bool)  # per-step outputs read at once (copied)
         self.rows = np.zeros((env.n, 9))

@@ -390,6 +390,10 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
     keeps = _bb_kernel(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh)
     keeps_out[:] = keeps
+    for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
+        for c in range(2):
+            beh[7, i, c] = beh[6, i, c]
+            beh[8, i, c] = beh[4, i, c]
     # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
     # formation_displacement)
     tol = 1e-3

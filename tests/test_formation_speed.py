@@ -196,3 +196,25 @@ def test_fixture_exercises_every_term():
 if __name__ == "__main__":
     if "--record" in sys.argv:
         _record()
+
+
+def test_a_rejected_action_leaves_the_env_as_it_was():
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    good = {a: np.full(2, 0.3, np.float32) for a in env.agents}
+    env.step(good)
+    state = (env.data.qpos.copy(), env.data.ctrl.copy(), env.f_control.copy(), env.steps)
+    bad = dict(good, agent_1=np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match="agent_1"):
+        env.step(bad)
+    np.testing.assert_array_equal(env.data.qpos, state[0])
+    np.testing.assert_array_equal(env.data.ctrl, state[1])
+    np.testing.assert_array_equal(env.f_control, state[2])
+    assert env.steps == state[3]
+    twin = formation_v0.parallel_env()
+    twin.reset(seed=0)
+    twin.step(good)
+    o1, *_ = env.step(good)
+    o2, *_ = twin.step(good)
+    for a in o1:
+        np.testing.assert_array_equal(o1[a], o2[a])
