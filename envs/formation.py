@@ -477,13 +477,15 @@ class FormationParallelEnv(PhysicalParallelEnv):
         )
 
     # ------------------------------------------------ the compiled step
-    # ``_apply_actions`` and ``_finish_step`` (the base's two halves of ``step``)
-    # run the task code as two numba calls (envs/formation_kernels.py) where they
-    # cover the case: the study's unit-center reference with fixed slots, the
-    # compiled ray sensor, no subclass hooks. Otherwise, after a physics fault and
-    # for malformed actions (validated, with their errors, by the base), the
-    # numpy hooks below run. Both give the same numbers
-    # (tests/test_formation_speed.py).
+    # ``step`` runs the task code as two numba calls (envs/formation_kernels.py)
+    # around one ``mj_step`` call where they cover the case: the study's
+    # unit-center reference with fixed slots, the compiled ray sensor, no subclass
+    # hooks. ``_apply_actions`` and ``_finish_step`` (the base's two halves of a
+    # step, which the batched VecEnv calls around its own physics, and the base's
+    # ``step`` for subclasses) use the same kernels where they can. Malformed
+    # actions go through the base's validation (its errors); after a physics fault,
+    # and for the other references, the numpy hooks below run. All give the same
+    # numbers (tests/test_formation_speed.py).
     def _fast(self) -> _FastStep:
         fs = self.__dict__.get("_fast_step")
         if fs is None:
@@ -544,9 +546,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         beh = blk
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, code = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, True,
-            v[1], _BAD_WARNING_IDS,
-            self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
+            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static,
+            True, v[1], _BAD_WARNING_IDS, self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
         if code != 0:  # physics fault: the base's containment
             self.steps -= 1
             if self.render_mode:
@@ -555,9 +556,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         # the body of _step_outputs, inlined; powers and the behaviours dict are made
         # when read (properties)
         self._beh, self._behaviors, self._powers = beh, None, None
-        rows = fs.rows
         trunc = self.steps >= fs.max_steps and not group
-        rows = rows.tolist()
+        rows = fs.rows.tolist()
         obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for a in agents:
             i = aid[a]
@@ -646,9 +646,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
         beh[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, _ = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static, False,
-            v[1], _BAD_WARNING_IDS,
-            self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
+            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static,
+            False, v[1], _BAD_WARNING_IDS, self._warn_counts, v[3], beh, fs.keeps, fs.rows,
+            obs)
         self._beh, self._behaviors, self._powers = beh, None, None
         return self._step_outputs(fs, beh, fs.rows, obs, group, last)
 

@@ -303,21 +303,26 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
                         qvel, beh, keeps_out, terms, obs):
     """Everything of one formation env step after the physics (see the module doc).
 
-    The state of this step (``data`` arrays, ``active``, ``ep``: the episode's goal,
-    obstacles and running sums in the layout of
-    ``mjrescue.envs.formation._episode_layout``, the step count), then what is fixed
-    per env
-    (:func:`pack_static`: indices, the sensor's arrays, ``fprm``: agent_radius, obstacle_radius, arena_size, goal_radius,
-    k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm`` of :func:`_params`, read-only as
-    for :func:`behavior_vectors_compiled`) and the sensor's buffers, then the physics check's
-    arrays, then the outputs. Updates the sensor buffers (``dist4``, ``gid4``,
-    ``pow4``: the powers) and the episode sums in ``ep`` in place and writes ``beh (6, n, 2)`` (the four behaviour vectors, total, slots),
-    ``keeps_out (n,)``, ``terms (n, 9)`` (reward_arg, reward_grg, reward_oc,
-    reward_fd, distance_to_goal, formation_displacement, collision 0/1,
-    reached_goal 0/1, reward) and the observations ``obs (n, 8 + 2 R + 1)``
-    float32. Returns ``(group, last, code)``: any robot reached the goal, the
-    episode's last step, the physics check's code. (Outputs are passed in, not
-    returned: numba's boxing of each returned array costs about a microsecond.)
+    Arguments: the state of this step (``data``'s ``qpos``, ``xpos``,
+    ``geom_xpos``, ``geom_xmat``; ``active``; ``ep``, the episode's goal, obstacles
+    and running sums in the layout of ``mjrescue.envs.formation._episode_layout``;
+    the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
+    ``floats``: indices, the sensor's arrays, agent_radius, obstacle_radius,
+    arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm``
+    of :func:`_params`, read-only as for :func:`behavior_vectors_compiled`; the
+    sensor's buffers ``dist4``, ``gid4``, ``pow4`` and ``pnt``), the physics check's
+    arrays, then the outputs.
+
+    Updates the sensor buffers (``pow4`` holds the powers) and the running sums in
+    ``ep`` in place, and writes ``beh (9, n, 2)``: the four behaviour vectors, total
+    and slots (0-5), and copies of ``beh[6]`` (f_control, set by the caller) and of
+    the total (7, 8) for the infos; ``keeps_out (n,)``; ``terms (n, 9)``:
+    reward_arg, reward_grg, reward_oc, reward_fd, distance_to_goal,
+    formation_displacement, collision 0/1, reached_goal 0/1, reward; the
+    observations ``obs (n, 8 + 2 R + 1)`` float32. Returns ``(group, last, code)``:
+    any robot reached the goal, the episode's last step, the physics check's code.
+    (Outputs are passed in, not returned: numba's boxing of each returned array
+    costs about a microsecond.)
 
     With ``check`` it first runs the base env's physics-fault check
     (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``);

@@ -31,8 +31,9 @@ STEPS = 200
 CASES = {
     "fixed_continuous": (dict(k_arg=5.0, k_oc=1.0, k_fd=0.1, max_steps=70,
                               render_mode="rgb_array"), "box"),
-    "fixed_small_goal": (dict(arena_size=4.0, formation_spacing=0.5, goal_radius=1.5, k_arg=5.0, k_oc=0.5,
-                              k_fd=0.2, fd_reduction="mean", max_steps=150), "box_small"),
+    "fixed_small_goal": (dict(arena_size=4.0, formation_spacing=0.5, goal_radius=1.5,
+                              k_arg=5.0, k_oc=0.5, k_fd=0.2, fd_reduction="mean",
+                              max_steps=150), "box_small"),
     "random_discrete": (dict(discrete=True, random_obstacles=True, random_start_goal=True,
                              k_oc=1.0, k_fd=0.05, max_steps=60), "discrete"),
     "random_direct": (dict(residual=False, random_obstacles=True, k_oc=2.0, max_steps=80,
