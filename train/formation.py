@@ -695,6 +695,9 @@ FULL_PLAN: tuple[tuple, ...] = (
     (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 0),
     (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 1),
     (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 2),
+    # ablation, added after the annealed runs had finished: the study's constant lr
+    # with the same budget and periodic evaluation (does not decide)
+    (2, "ppo", 1_200_000, {"lr_schedule": "constant"}, 0),
     (7, "ddqn", 150_000, None),
     (7, "ddqn", 300_000, None),
 )
@@ -964,9 +967,15 @@ DIFFERENCES = [
     "other hyper-parameters are the study's). With the study's entropy coefficient "
     "(0.1) the policy's standard deviation grows steadily (1.24 at 300k, 1.48 at 600k, "
     "1.65 at 800k agent-steps in the constant-lr run, on actions in [-1, 1]) and the "
-    "greedy (mean) policy drifts between budgets (436, 411, 470 iterations); annealing "
-    "lets the final model settle instead of being a snapshot of the drift. The "
-    "constant-lr runs are kept as rows.",
+    "greedy (mean) policy drifts between budgets (436, 411, 470 iterations). Annealing "
+    "lets the final model settle instead of being a snapshot of the drift: the three "
+    "annealed runs end at a standard deviation of 1.40-1.44, and their last four "
+    "evaluations (the last ~150 000 agent-steps) span 333-335, 361-375 and 340-342 "
+    "iterations. The constant-lr ablation with the same budget (seed 0) also ends "
+    "below the target (346) but spans 330-360 over its last four evaluations with a "
+    "standard deviation of 1.96: most of the gain over the 300k-800k runs is the "
+    "larger budget, annealing makes the final model steadier. The constant-lr runs "
+    "are kept as rows.",
     "- **Training budgets** are far below what the study could spend (it does not say "
     "how much); we trained on a 2-core machine shared by the team, one seed each. "
     "Rows with fewer agent-steps are not a verdict on the algorithm.",
@@ -986,6 +995,10 @@ NOTES = [
     "later, when seed 0 had reached ~200 000 agent-steps (greedy 454 iterations) and "
     "no run had finished, and committed with the code (f259469) before seeds 1 and 2 "
     "had results.",
+    "- **Constant-lr ablation.** `exp2-ppo-s0-t1200000-lr_scheduleconstant` (the study's "
+    "constant lr, seed 0, the same budget and periodic evaluation as the annealed runs) "
+    "was added to the plan at 12:19 UTC, after the annealed runs had finished, to see "
+    "whether annealing or the larger budget made the difference. It does not decide.",
     "- **Throughput.** The constant-lr runs logged 200-325 agent-steps/s while several "
     "trainings shared the two cores. Alone this config runs at ~1.6k agent-steps/s "
     "(cProfile of 12 288 agent-steps: 7.9 s in `learn`, of it env steps 3.6 s, policy "
