@@ -80,10 +80,10 @@ def main() -> None:
     w(f"- run at: {cfg.get('started_utc', 'n/a')} UTC; git commit `{cfg.get('git_commit', 'n/a')}`")
     w("- load average (1, 5, 15 min) before each section: "
       + "; ".join(f"{k} {v}" for k, v in cfg["load_average"].items()))
-    w("- **the 2 cores were shared with other work during the run** (" + (args.note or
-      "see the load averages") + "): a load average above 2 means every section got only "
-      "part of the CPU, so absolute times are inflated (ratios measured within one process, "
-      "in interleaved blocks, are less affected).")
+    w("- **other work on the 2 cores**: " + (args.note or "see the load averages")
+      + ". A load average above 2 means every section got only part of the CPU, so "
+      "absolute times are inflated (ratios measured within one process, in interleaved "
+      "blocks, are less affected).")
     if qcfg:
         w("- load average before each section of the quick run: "
           + "; ".join(f"{k} {v}" for k, v in qcfg["load_average"].items()))
@@ -176,6 +176,8 @@ def main() -> None:
           f"code and the API beside them cost {f(task)} us per step"
           + (f" (before: {f(bg('formation_parallel_step_us') - bg('raw_physics_step_us'))} "
              "us)" if bm else "")
+          + " (a lower bound: our step makes one `mj_step` call for its 10 physics steps "
+          "where the raw figure makes ten, each with about 2 us of Python-binding overhead)"
           + ". The profile of the parallel env's steps (cProfile, own time; it cannot see "
           "inside the compiled kernels, and its own overhead inflates the Python share):\n")
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
@@ -278,8 +280,16 @@ def main() -> None:
           f"on the batched physics) at 64 copies: "
           f"{f(g('evacuation_batched_64_env_steps_per_s'))} env-steps/s batched against "
           f"{f(g('evacuation_parallel_64_env_steps_per_s'))} through `ParallelVecEnv`.\n")
-    w("Torch with one thread per core collapsed under the shared machine's load (its worker "
-      "threads wait on each other while other processes hold the cores), hence both columns.\n")
+    v1 = g(f"vmas_1024_threads1_env_steps_per_s")
+    vc = g(f"vmas_1024_threads{cores}_env_steps_per_s")
+    if v1 and vc and vc < v1:
+        w("Torch with one thread per core was slower than with one thread in this run: its "
+          "worker threads wait on each other while other processes hold the cores, hence "
+          "both columns.\n")
+    else:
+        w("Both torch settings are shown because under load one thread per core can "
+          "collapse (its worker threads wait on each other while other processes hold the "
+          "cores); in this run it was the faster at 1024 copies.\n")
 
     # ---------------------------------------------------------------- ppo
     w("## 3. SB3 PPO training throughput (Formation)\n")
@@ -407,8 +417,9 @@ def main() -> None:
       "threads for the physics, one kernel call for the rays, numpy over copies for the "
       "formation task; other tasks (the physical evacuation scene) run their own hooks per "
       "copy on the batched physics, also matching single envs exactly.")
-    w("- Tabular Q-learning and the fire model were already compiled by their authors "
-      "(numba); they were measured, not changed.\n")
+    w("- **Tabular Q-learning** (`agents/tabular.py`): the lookup-table kernel of section 4.")
+    w("- The fire model was already compiled by its author (numba); it was measured, not "
+      "changed.\n")
 
     w("## Reproduce\n")
     w("```\npip install -e \".[bench]\"      # mpe2, vmas (optional; skipped if missing)\n"
