@@ -170,7 +170,8 @@ def main() -> None:
           "action, the leader reference) recorded from the numpy implementation before the "
           "change, and they are equal (to 0 in practice; the test allows 1e-9). The "
           "references other than unit-center with fixed slots, subclasses that override a "
-          "hook, and the step after a physics fault run the numpy hooks as before.\n")
+          "hook the kernels stand in for, and the step after a physics fault run the numpy "
+          "hooks as before.\n")
         task = par - raw
         w(f"Physics and sensing are {100 * raw / par:.0f} % of our parallel step; the task "
           f"code and the API beside them cost {f(task)} us per step"
