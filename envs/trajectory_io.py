@@ -22,6 +22,7 @@ writes it; :func:`walkable_area_wkt` builds the polygon from the scene with shap
 
 from __future__ import annotations
 
+import hashlib
 import sqlite3
 from pathlib import Path
 
@@ -94,7 +95,9 @@ def write_jupedsim_sqlite(path: str | Path, positions: np.ndarray, fps: float,
             meta = {"version": "2", "fps": repr(float(fps)), **{k: str(v) for k, v in
                                                               (metadata or {}).items()}}
             cur.executemany("INSERT INTO metadata VALUES (?, ?)", list(meta.items()))
-            ghash = abs(hash(walkable_wkt)) % (2**62)
+            # a stable hash of the geometry (Python's hash() changes between processes)
+            ghash = int.from_bytes(hashlib.blake2b(walkable_wkt.encode(), digest_size=8).digest(),
+                                   "big") % (2**62)
             cur.execute("INSERT INTO geometry VALUES (?, ?)", (ghash, walkable_wkt))
             cur.executemany("INSERT INTO frame_data VALUES (?, ?)",
                             [(f, ghash) for f in range(pos.shape[0])])
