@@ -501,28 +501,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
             fs.bind(self)
         v = self._views()
         agents = self.agents
-        # Algorithm 2 (the body of _set_controls, inlined: this is the hot path)
+        # Algorithm 2's inputs: the fast path for well-formed actions (_fill_actions);
+        # anything else goes through _set_controls and the base's validation
         f, aid = fs.f_rl, self.agent_id
-        ok = type(actions) is dict and len(actions) == len(agents) and len(agents) > 0
-        if ok:
-            if fs.discrete:
-                for a in agents:
-                    x = actions.get(a)
-                    tx = type(x)
-                    if (tx is int or tx is np.int64) and 0 <= x < 5:
-                        f[aid[a]] = DISCRETE_FORCES[x]
-                    else:
-                        ok = False
-                        break
-            else:
-                shape = fs.shape
-                for a in agents:
-                    x = actions.get(a)
-                    if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
-                        f[aid[a]] = x  # checked (finite) and clipped to the box by the kernel
-                    else:
-                        ok = False
-                        break
+        ok = len(agents) > 0 and self._fill_actions(actions, fs)
         # this step's arrays, one allocation (each costs about a microsecond here): the
         # behaviour vectors and slots (0-5), f_control (6), the infos' copies of
         # f_control (7) and f_bb (8)
@@ -587,33 +569,44 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self._before_physics()
         return u
 
-    def _set_controls(self, actions, fs: _FastStep, v: tuple) -> np.ndarray:
-        """Validate the actions, run Algorithm 2, write ``data.ctrl`` (compiled)."""
+    def _fill_actions(self, actions, fs: _FastStep) -> bool:
+        """Copy well-formed actions into ``fs.f_rl`` (discrete: the study's forces).
+
+        True when every active agent has one: an int in range (discrete) or a float
+        array of the action shape (continuous; finiteness is checked and the box
+        clipped by the compiled kernel). False for anything else, which then goes
+        through the base's validation and its errors.
+        """
         agents = self.agents
-        if not agents:
-            raise RuntimeError("step() called with no active agents; call reset() first")
+        if type(actions) is not dict or len(actions) != len(agents):
+            return False
         f, aid = fs.f_rl, self.agent_id
-        check = False
-        ok = type(actions) is dict and len(actions) == len(agents)
-        if ok and fs.discrete:
+        if fs.discrete:
             for a in agents:
                 x = actions.get(a)
                 tx = type(x)
                 if (tx is int or tx is np.int64) and 0 <= x < 5:
                     f[aid[a]] = DISCRETE_FORCES[x]
                 else:
-                    ok = False
-                    break
-        elif ok:
-            shape = fs.shape
-            for a in agents:
-                x = actions.get(a)
-                if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
-                    f[aid[a]] = x  # checked (finite) and clipped to the box by the kernel
-                else:
-                    ok = False
-                    break
-            check = ok
+                    return False
+            return True
+        shape = fs.shape
+        for a in agents:
+            x = actions.get(a)
+            if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
+                f[aid[a]] = x
+            else:
+                return False
+        return True
+
+    def _set_controls(self, actions, fs: _FastStep, v: tuple) -> np.ndarray:
+        """Validate the actions, run Algorithm 2, write ``data.ctrl`` (compiled)."""
+        agents = self.agents
+        if not agents:
+            raise RuntimeError("step() called with no active agents; call reset() first")
+        f, aid = fs.f_rl, self.agent_id
+        ok = self._fill_actions(actions, fs)
+        check = ok and not fs.discrete
         if not ok:  # the base's validation: its errors, its clipping
             for a, act in self.validate_actions(actions).items():
                 f[aid[a]] = DISCRETE_FORCES[int(act)] if fs.discrete else act
