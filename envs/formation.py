@@ -503,7 +503,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         agents = self.agents
         # Algorithm 2's inputs: the fast path for well-formed actions (_fill_actions);
         # anything else goes through _set_controls and the base's validation
-        f, aid = fs.f_rl, self.agent_id
+        f = fs.f_rl
         ok = len(agents) > 0 and self._fill_actions(actions, fs)
         # this step's arrays, one allocation (each costs about a microsecond here): the
         # behaviour vectors and slots (0-5), f_control (6), the infos' copies of
@@ -535,31 +535,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if self.render_mode:
                 self.trail.pop()
             return super()._finish_step(self._physics_error_text(code))
-        # the body of _step_outputs, inlined; powers and the behaviours dict are made
-        # when read (properties)
+        # powers and the behaviours dict are made when read (properties)
         self._beh, self._behaviors, self._powers = beh, None, None
-        trunc = self.steps >= fs.max_steps and not group
-        rows = fs.rows.tolist()
-        obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
-        for a in agents:
-            i = aid[a]
-            t = rows[i]
-            obs_d[a] = obs[i]
-            rewards[a] = t[8]
-            terms[a] = group
-            truncs[a] = trunc
-            info = infos[a] = {
-                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
-                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
-                "distance_to_goal": t[4], "formation_displacement": t[5],
-                "f_bb": blk[8, i], "f_control": blk[7, i],
-            }
-            if last:
-                info["episode_metrics"] = self._episode_metrics(i, group)
-        if group or trunc:
-            for a in list(agents):
-                self._remove(a)
-        return obs_d, rewards, terms, truncs, infos
+        return self._step_outputs(fs, beh, fs.rows, obs, group, last)
 
     def _apply_actions(self, actions):
         fs = self._fast()
