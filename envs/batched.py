@@ -233,6 +233,8 @@ class BatchedVecEnv(ParallelVecEnv):
         return frames
 
     def close(self) -> None:
+        if self._fast is not None:
+            self._fast.close()
         super().close()
 
 

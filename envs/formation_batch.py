@@ -1,13 +1,26 @@
-"""The formation task's step for many copies at once, in numpy.
+"""The formation task's step for many copies at once, compiled.
 
 Used by :class:`mjrescue.envs.batched.BatchedVecEnv` for
 :class:`~mjrescue.envs.formation.FormationParallelEnv` copies whose config it
 covers (:func:`supported`: the unit-center reference with fixed slots, the
-study's set-up, any formation shape, residual or not, Box or Discrete). It mirrors
-``FormationParallelEnv._controls`` / ``_sense`` / ``_evaluate`` / ``_observe`` and
-the bookkeeping of :class:`~mjrescue.envs.vec.ParallelVecEnv`, over arrays of
-shape ``(copies, agents, ...)``; ``tests/test_batched.py`` checks it against
-single envs step by step, so a change to the task shows up there.
+study's set-up, any formation shape, residual or not, Box or Discrete). A step is
+two compiled calls around the batched physics:
+
+- :func:`batch_controls`: the single env's :func:`~.formation_kernels.controls_kernel`
+  (finite check and box clipping of the actions, the study's Algorithm 2, the
+  motor commands) for every copy, writing the rollout's control rows;
+- :func:`batch_post`: for every copy (in chunks on threads: it releases the GIL), the poses
+  the single env senses from (those of the state before the last physics step,
+  computed with MuJoCo's own arithmetic for the slide joints), then the single
+  env's :func:`~.formation_kernels.post_physics_kernel` (rays, behaviour vectors,
+  touching, formation displacement, rewards, running sums, observations) on the
+  copy's rows of the batch's arrays.
+
+So each copy runs the very kernels of the single env on the same inputs, and
+``tests/test_batched.py`` checks the trajectories against single envs (equal to
+the bit where no contact is made; with contacts the cold-started solver, see
+:mod:`mjrescue.envs.batched`, agrees to its tolerance). What is left in Python is
+the VecEnv API: SB3's per-agent info dicts, episode ends and resets.
 
 In formation every robot of a copy ends its episode at the same step (the group
 reaches the goal, or the time limit), so no slot ever sits idle. Between resets
@@ -17,21 +30,23 @@ to date; their ``MjData`` is (``qpos``, ``qvel``, ``time``).
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
 import mujoco
+import numba
 import numpy as np
 
-from mjrescue.agents.formation_control import (BEHAVIORS, clip_norm, combine_behaviors,
-                                              combine_forces)
-
-from .base import PhysicalParallelEnv
-from .formation import DISCRETE_FORCES, OBS_LIMIT, FormationParallelEnv
+from .base import _BAD_WARNING_IDS
+from .formation import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
+from .formation_kernels import controls_kernel, post_physics_kernel
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: class attributes a subclass may set and still take the vectorized step
 _PHYSICS_ATTRS = {"timestep", "frame_skip"}
+#: copies from which the post-physics kernel runs on numba's threads
+PARALLEL_FROM = 16
 
 
 def supported(env) -> bool:
@@ -46,272 +61,239 @@ def supported(env) -> bool:
     c = env.config
     if c.reference != "unit-center" or c.assignment != "fixed":
         return False
-    cls = type(env)
-    return cls._before_physics is PhysicalParallelEnv._before_physics
+    fs = env._fast()
+    return bool(fs.controls and fs.post)
 
 
-def _norm(x: np.ndarray, axis: int = -1, keepdims: bool = False) -> np.ndarray:
-    return np.linalg.norm(x, axis=axis, keepdims=keepdims)
+@numba.njit(cache=True)
+def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl, u):
+    """:func:`controls_kernel` for every copy: ``f_rl (K, n, 2)``, ``beh (K, 9, n, 2)``
+    (reads the total ``beh[:, 4]``, writes f_control into ``beh[:, 6]``), ``ctrl (K, 1,
+    nuser)`` the rollout's control rows. With ``check``, every copy's actions are
+    checked first: returns ``k * n + i`` of the first non-finite one (nothing
+    written), else -1."""
+    K, n = f_rl.shape[0], f_rl.shape[1]
+    if check:
+        for k in range(K):
+            for i in range(n):
+                if active[k, i]:
+                    for c in range(2):
+                        if not math.isfinite(f_rl[k, i, c]):
+                            return k * n + i
+    for k in range(K):
+        controls_kernel(f_rl[k], check, lo, hi, beh[k, 4], active[k], residual, ctrl[k, 0],
+                        agent_ctrl, beh[k, 6], u[k])
+    return -1
 
 
-def _repulsion(gap, sphere, margin, gain, inside):
-    lin = (sphere - gap) / (sphere - margin)
-    return gain * np.where(gap > sphere, 0.0, np.where(gap > margin, lin, inside))
+@numba.njit(cache=True, nogil=True)
+def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
+               agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
+               steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
+               beh, keeps, terms, obs, flags):
+    row = final[k]
+    ok = abs(row[0] - t_expected[k]) <= 1e-6 * max(1.0, abs(t_expected[k]))
+    for j in range(qpos_at, qpos_at + nq + nv):
+        if not math.isfinite(row[j]):
+            ok = False
+    if not ok:  # physics fault: the caller truncates the episode
+        flags[k, 0] = True
+        obs[k, :, :] = 0.0
+        terms[k, :, :] = 0.0
+        return
+    flags[k, 0] = False
+    steps[k] += 1
+    # the poses mj_step leaves in data: kinematics of the state before the last
+    # physics step (slide joints along x and y: xpos = body_pos + (qpos - qpos0),
+    # geom_xpos = xpos + geom_pos, as mj_kinematics computes them)
+    lr = lag[k]
+    gx = gxpos[k]
+    gx[:, :] = gxpos0[k]
+    x = xs[k]
+    n = agent_body.shape[0]
+    for i in range(n):
+        b = agent_body[i]
+        g = agent_geom[i]
+        qx = lr[qpos_at + agent_qpos[i, 0]]
+        qy = lr[qpos_at + agent_qpos[i, 1]]
+        x[b, 0] = body_pos[b, 0] + (qx - qpos0[agent_qpos[i, 0]])
+        x[b, 1] = body_pos[b, 1] + (qy - qpos0[agent_qpos[i, 1]])
+        x[b, 2] = body_pos[b, 2]
+        gx[g, 0] = x[b, 0] + geom_pos[g, 0]
+        gx[g, 1] = x[b, 1] + geom_pos[g, 1]
+        gx[g, 2] = x[b, 2] + geom_pos[g, 2]
+    group, last, _ = post_physics_kernel(
+        row[qpos_at:qpos_at + nq], x, gx, gxmat0[k], active[k], ep[k], steps[k], ints,
+        floats, prm, dist[k:k + 1], gid[k:k + 1], pw[k:k + 1], pnt[k], False, warn, warn_ids,
+        warn_counts, row[qpos_at + nq:qpos_at + nq + nv], beh[k], keeps[k], terms[k], obs[k])
+    flags[k, 1] = group
+    flags[k, 2] = last
 
 
-def behavior_vectors(pos, goal, act, *, radius, circles, circle_radius, arena, offsets, p):
-    """``behavior_vectors`` of :mod:`mjrescue.agents.formation_control` for ``(K, n, 2)``
-    positions (unit-center reference, fixed slots)."""
-    K, n, _ = pos.shape
-    cnt = act.sum(axis=1)
-    any_act = cnt > 0
-    ref = (pos * act[..., None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-    # the single env takes pos[act].mean(axis=0): same numbers when all are active
-    full = act.all(axis=1)
-    ref[full] = pos[full].mean(axis=1)
-    h = goal - ref
-    hn = _norm(h)
-    ok = hn > 1e-9
-    d = np.where(ok[:, None], h / np.where(ok, hn, 1.0)[:, None], np.array([1.0, 0.0]))
-    world = np.empty_like(pos)
-    # R = [[d0, -d1], [d1, d0]]; world = ref + R @ offset (as (R @ offsets.T).T)
-    world[..., 0] = d[:, None, 0] * offsets[None, :, 0] + (-d[:, None, 1]) * offsets[None, :, 1]
-    world[..., 1] = d[:, None, 1] * offsets[None, :, 0] + d[:, None, 0] * offsets[None, :, 1]
-    world += ref[:, None, :]
-    keeps = act & any_act[:, None]
-    slots = np.where(keeps[..., None], world, pos)
-
-    dg = goal[:, None, :] - pos
-    ng = _norm(dg, keepdims=True)
-    m2g = p.goal_gain * np.divide(dg, ng, out=np.zeros_like(dg), where=ng > 1e-9)
-
-    ds = slots - pos
-    dist = _norm(ds, keepdims=True)
-    z = np.clip((dist - p.dead_zone) / (p.controlled_zone - p.dead_zone), 0.0, 1.0)
-    unit = np.divide(ds, dist, out=np.zeros_like(ds), where=dist > 1e-9)
-    mf = p.formation_gain * z * unit
-    mf[~keeps] = 0.0
-
-    ao = np.zeros_like(pos)
-    if circles.shape[1]:
-        dc = pos[:, :, None, :] - circles[:, None, :, :]
-        dcn = _norm(dc)
-        gap = dcn - circle_radius - radius
-        mag = _repulsion(gap, p.obstacle_sphere, p.obstacle_margin, p.obstacle_gain,
-                         p.inside_gain)
-        u = np.divide(dc, dcn[..., None], out=np.zeros_like(dc), where=dcn[..., None] > 1e-9)
-        ao += (mag[..., None] * u).sum(axis=2)
-    W, H = arena
-    for axis, hi in ((0, W), (1, H)):
-        g_lo = pos[..., axis] - 0.0 - radius
-        g_hi = hi - pos[..., axis] - radius
-        ao[..., axis] += _repulsion(g_lo, p.obstacle_sphere, p.obstacle_margin,
-                                    p.obstacle_gain, p.inside_gain)
-        ao[..., axis] -= _repulsion(g_hi, p.obstacle_sphere, p.obstacle_margin,
-                                    p.obstacle_gain, p.inside_gain)
-
-    dn = pos[:, :, None, :] - pos[:, None, :, :]
-    dnn = _norm(dn)
-    mag = _repulsion(dnn - 2 * radius, p.neighbor_sphere, p.neighbor_margin, p.neighbor_gain,
-                     p.inside_gain)
-    mask = act[:, :, None] & act[:, None, :] & ~np.eye(n, dtype=bool)[None]
-    mag = np.where(mask, mag, 0.0)
-    u = np.divide(dn, dnn[..., None], out=np.zeros_like(dn), where=dnn[..., None] > 1e-9)
-    an = (mag[..., None] * u).sum(axis=2)
-    an[~act] = 0.0
-
-    out = {"move_to_goal": m2g, "maintain_formation": mf, "avoid_obstacle": ao,
-           "avoid_neighbor": an}
-    return combine_behaviors(out, act, slots, keeps)
+@numba.njit(cache=True, nogil=True)
+def batch_post(lo, hi, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
+               agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
+               steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts, beh,
+               keeps, terms, obs, flags):
+    """The post-physics step of copies ``lo`` to ``hi - 1`` (see the module doc);
+    ``flags (K, 3)`` gets physics fault, group at goal, last step. Releases the GIL:
+    :class:`FormationBatch` runs chunks of the copies on threads."""
+    for k in range(lo, hi):
+        _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
+                   agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
+                   steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
+                   beh, keeps, terms, obs, flags)
 
 
 class FormationBatch:
-    """Vectorized step of a :class:`BatchedVecEnv` over formation copies."""
+    """Compiled step of a :class:`BatchedVecEnv` over formation copies."""
 
     def __init__(self, venv):
         self.v = venv
         e0 = venv.envs[0]
         c = self.c = e0.config
+        m = e0.model
         K, n = venv.n_copies, venv.n_agents
         self.K, self.n = K, n
-        self.offsets = e0.offsets
-        self.radius = c.agent_radius
-        self.L = c.arena_size
-        self.nu = e0.model.nu
-        self.agent_ctrl = e0.index.agent_ctrl  # (n, 2) ctrl ids
-        self.agent_qpos = e0.index.agent_qpos
-        self.agent_qvel = e0.index.agent_qvel
-        self.agent_geom = e0.index.agent_geom
+        fs = self.fs = e0._fast()
+        fs.bind(e0)
+        self.ints, self.floats, self.prm = fs.static[0], fs.static[1], fs.static[2]
+        self.discrete, self.residual = fs.discrete, fs.residual
+        self.lo, self.hi = fs.lo, fs.hi
+        self.agent_ctrl = fs.agent_ctrl
+        self.agent_qpos = fs.agent_qpos
+        idx = e0.index
+        self.agent_body = np.ascontiguousarray(idx.agent_body, dtype=np.int64)
+        self.agent_geom = np.ascontiguousarray(idx.agent_geom, dtype=np.int64)
+        self.body_pos = np.array(m.body_pos)
+        self.qpos0 = np.array(m.qpos0)
+        self.geom_pos = np.array(m.geom_pos)
         self.qpos_at = 1  # FULLPHYSICS: time, qpos, qvel, ...
-        self.qvel_at = 1 + e0.model.nq
-        self.obs_dim = e0._obs_spaces[e0.possible_agents[0]].shape[0]
-        self.M = c.n_obstacles
-        self.pos = np.zeros((K, n, 2))
-        self.goal = np.zeros((K, 2))
-        self.circles = np.zeros((K, self.M, 2))
-        self.active = np.ones((K, n), dtype=bool)
-        self.prev_pos = np.zeros((K, n, 2))
-        self.travelled = np.zeros((K, n))
-        self.touch_steps = np.zeros((K, n))
-        self.fd_agent_sum = np.zeros((K, n))
-        self.fd_sum = np.zeros(K)
-        self.returns_env = np.zeros((K, n))
+        self.nq, self.nv = m.nq, m.nv
+        self.max_steps = int(c.max_steps)
+        D = fs.obs_shape[1]
+        self.obs = venv._obs.reshape(K, n, D)  # written by the kernel in place
+        self.layout, size = _episode_layout(n, c.n_obstacles)
+        self.ep = np.zeros((K, size))  # the copies' episode arrays, one row each
         self.steps = np.zeros(K, dtype=np.int64)
+        self.active = np.ones((K, n), dtype=bool)
+        self.beh = np.zeros((K, 9, n, 2))
+        self.keeps = np.zeros((K, n), dtype=bool)
+        self.terms = np.zeros((K, n, 9))
+        self.flags = np.zeros((K, 3), dtype=bool)
+        self.f_rl = np.zeros((K, n, 2))
+        self.u = np.zeros((K, n, 2))
         self.straight = np.zeros(K)
-        self.total = np.zeros((K, n, 2))
-        self.behav = None
-        self.gxpos0 = np.zeros((K, e0.model.ngeom, 3))
-        self.gxmat0 = np.zeros((K, e0.model.ngeom, 9))
-        self.agent_z = np.zeros((K, n))
+        self.gxpos0 = np.zeros((K, m.ngeom, 3))
+        self.gxmat0 = np.zeros((K, m.ngeom, 9))
+        self.xs = np.zeros((K, m.nbody, 3))
+        self.pnt = np.zeros((K, 1, n, 3))
+        self.nthread = venv.nthread
+        self.parallel = K >= PARALLEL_FROM and self.nthread > 1
+        self._executor = None
+        # the physics check's arguments of post_physics_kernel, of the single env's types
+        # (one compiled version); unused with check=False: the batch checks time and
+        # finiteness itself, since rollout returns no warning counters
+        self._warn = (np.zeros_like(e0._views()[1]), _BAD_WARNING_IDS[:0],
+                      e0._warning_counts()[:0])
+
+    def _pool(self):
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(self.nthread - 1,
+                                                thread_name_prefix="mjrescue-batch")
+        return self._executor
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
 
     # -------------------------------------------------------------- episodes
     def load(self, k: int) -> None:
         """Take copy ``k``'s freshly reset episode into the arrays."""
         e = self.v.envs[k]
-        self.pos[k] = e.positions()
-        self.goal[k] = e.goal
-        self.circles[k] = np.asarray(e.circles).reshape(-1, 2)
+        self.ep[k] = e._ep
         self.active[k] = e.active
-        self.prev_pos[k] = e._prev_pos
-        self.travelled[k] = 0.0
-        self.touch_steps[k] = 0.0
-        self.fd_agent_sum[k] = 0.0
-        self.fd_sum[k] = 0.0
-        self.returns_env[k] = 0.0
         self.steps[k] = 0
         self.straight[k] = e.straight_distance
-        self.total[k] = e.behaviors["total"]
+        self.beh[k, 4] = e.behaviors["total"]
         self.gxpos0[k] = e.data.geom_xpos
         self.gxmat0[k] = e.data.geom_xmat
-        self.agent_z[k] = e.data.geom_xpos[self.agent_geom, 2]
         m = e.model
         mujoco.mj_getState(m, e.data, self.v._state0[k], _SPEC)
         mujoco.mj_getState(m, e.data, self.v._ctrl[k, 0], mujoco.mjtState.mjSTATE_USER)
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray):
-        v, c, K, n = self.v, self.c, self.K, self.n
+        v, K, n = self.v, self.K, self.n
         acts = np.asarray(actions).reshape(K, n, -1)
-        if c.discrete:
+        if self.discrete:
             a = acts.reshape(K, n).astype(np.int64)
             if a.min() < 0 or a.max() > 4:
                 raise ValueError(f"discrete actions must be integers in [0, 4], got {a}")
-            f_rl = DISCRETE_FORCES[a]
+            f_rl = self.f_rl
+            f_rl[...] = DISCRETE_FORCES[a]
         else:
-            f_rl = acts.astype(np.float64)
-            if not np.isfinite(f_rl).all():
-                raise ValueError("actions have NaN or infinite values")
-            f_rl = np.minimum(np.maximum(f_rl, -1.0), 1.0)
-        u = combine_forces(self.total, f_rl) if c.residual else clip_norm(f_rl)
-        u[~self.active] = 0.0
-        f_control = u
-        u = np.clip(u, -1.0, 1.0)
-        u[~self.active] = 0.0
-        v._ctrl[:, 0, self.agent_ctrl[:, 0]] = u[..., 0]
-        v._ctrl[:, 0, self.agent_ctrl[:, 1]] = u[..., 1]
+            if acts.shape[-1] != 2:
+                raise ValueError(f"continuous actions must have 2 components per robot, got "
+                                 f"shape {np.shape(actions)}")
+            f_rl = acts.astype(np.float64)  # a copy: clipped in place
+        if batch_controls(f_rl, not self.discrete, self.lo, self.hi, self.beh, self.active,
+                          self.residual, v._ctrl, self.agent_ctrl, self.u) >= 0:
+            raise ValueError("actions have NaN or infinite values")
 
         m = v.model
-        t0 = v._state0[:, 0].copy()
+        t_expected = v._state0[:, 0] + v.frame_skip * m.opt.timestep
         v.rollout_all()
         final = v._traj[:, -1]
-        lag = v._traj[:, -2] if v.frame_skip > 1 else v._state0
-        t_expected = t0 + v.frame_skip * m.opt.timestep
-        qp = final[:, self.qpos_at:self.qpos_at + m.nq]
-        qv = final[:, self.qvel_at:self.qvel_at + m.nv]
-        bad = ~(np.isfinite(qp).all(axis=1) & np.isfinite(qv).all(axis=1))
-        bad |= np.abs(final[:, 0] - t_expected) > 1e-6 * np.maximum(1.0, np.abs(t_expected))
+        lag = v._traj[:, -2] if v.frame_skip > 1 else v._state0  # overwritten below
+        wn, wi, wc = self._warn
+        args = (final, lag, self.qpos_at, self.nq, self.nv, t_expected, self.body_pos,
+                self.qpos0, self.geom_pos, self.agent_body, self.agent_geom, self.agent_qpos,
+                self.gxpos0, self.gxmat0, self.xs, v._gxpos, self.active, self.ep, self.steps,
+                self.ints, self.floats, self.prm, v._dist, v._gid, v._pow, self.pnt, wn, wi,
+                wc, self.beh, self.keeps, self.terms, self.obs, self.flags)
+        if self.parallel:  # chunks of the copies on threads (the kernel releases the GIL)
+            cuts = np.linspace(0, K, self.nthread + 1).astype(int)
+            pool = self._pool()
+            futures = [pool.submit(batch_post, cuts[j], cuts[j + 1], *args)
+                       for j in range(1, self.nthread)]
+            batch_post(0, cuts[1], *args)
+            for f in futures:
+                f.result()
+        else:
+            batch_post(0, K, *args)
         v._state0[:] = final
-        pos = qp[:, self.agent_qpos]  # (K, n, 2)
-        lag_pos = lag[:, self.qpos_at:self.qpos_at + m.nq][:, self.agent_qpos]
-        self.steps += 1
-
-        # sensing from the poses of the state before the last physics step
-        s = v._sensor
-        v._gxpos[:] = self.gxpos0
-        v._gxmat[:] = self.gxmat0
-        v._gxpos[:, self.agent_geom, :2] = lag_pos
-        v._pnt[..., :2] = lag_pos
-        v._pnt[..., 2] = self.agent_z
-        from .sensing import cast_rays
-
-        cast_rays(v._pnt, self.active, s.agent_body, s.directions, s.geoms, s.chan, s.gtype,
-                  s.gsize, s.gbody, s.grbound, v._gxpos, v._gxmat, s.cutoff, s.radius,
-                  s.sensor_range, v._dist, v._gid, v._pow)
-        act = self.active.copy()
-        b = behavior_vectors(pos, self.goal, act, radius=c.agent_radius, circles=self.circles,
-                             circle_radius=c.obstacle_radius, arena=(self.L, self.L),
-                             offsets=self.offsets, p=c.bb)
-        self.total = b["total"]
-
-        # evaluate
-        step_len = _norm(pos - self.prev_pos)
-        self.travelled += np.where(act, step_len, 0.0)
-        self.prev_pos = pos.copy()
-        dist = _norm(pos - self.goal[:, None, :])
-        tol = 1e-3
-        touch = np.zeros((K, n), dtype=bool)
-        if self.M:
-            dc = _norm(pos[:, :, None, :] - self.circles[:, None, :, :])
-            touch |= (dc - c.obstacle_radius - c.agent_radius <= tol).any(axis=2)
-        touch |= ((pos - c.agent_radius <= tol) | (pos + c.agent_radius >= self.L - tol)).any(2)
-        touch &= act
-        self.touch_steps += touch
-        fd = np.where(b["keeps"], _norm(b["slots"] - pos), 0.0)
-        self.fd_agent_sum += fd
-        cnt = act.sum(axis=1)
-        fd_mean = np.where(cnt > 0, (fd * act).sum(axis=1) / np.maximum(cnt, 1), 0.0)
-        full = act.all(axis=1)
-        fd_mean[full] = fd[full].mean(axis=1)
-        self.fd_sum += fd_mean
-        reached = (dist <= c.goal_radius) & act
-        group = reached.any(axis=1)
-        last = group | (self.steps >= c.max_steps)
-        fd_total = self.fd_sum if c.fd_reduction == "sum" else self.fd_sum / self.steps
-        r_arg = np.where(reached, c.k_arg, 0.0)
-        r_grg = np.where(group, c.k_grg, 0.0)[:, None] * np.ones((1, n))
-        r_oc = np.where(touch, -c.k_oc, 0.0)
-        r_fd = np.where(last, -c.k_fd * fd_total, 0.0)[:, None] * np.ones((1, n))
-        r = r_arg + r_grg + r_oc + r_fd
-        self.returns_env += r
-        limit = self.steps >= c.max_steps
-        trunc = (limit[:, None] & ~group[:, None]) | bad[:, None]
-        trunc = np.broadcast_to(trunc, (K, n))
-        term = np.broadcast_to(group[:, None], (K, n)) & ~bad[:, None]
-        r = np.where(bad[:, None], 0.0, r)
-
-        # observations
-        o = np.empty((K, n, self.obs_dim))
-        for k, name in enumerate(BEHAVIORS):
-            o[..., 2 * k:2 * k + 2] = b[name]
-        nb = 2 * len(BEHAVIORS)
-        o[..., nb:-1] = v._pow.reshape(K, n, -1)
-        o[..., -1] = np.arange(n) / max(n - 1, 1)
-        obs = np.clip(o.astype(np.float32), -OBS_LIMIT, OBS_LIMIT)
-        obs[bad] = 0.0
-        self.pos = pos
+        bad, group, last = self.flags[:, 0], self.flags[:, 1], self.flags[:, 2]
+        last = last & ~bad
 
         # sync the copies' data and bookkeeping, ParallelVecEnv's rules
         N = v.num_envs
+        terms = self.terms
+        r = terms[..., 8]
         rews = r.reshape(N).astype(np.float32)
-        dones = (term | trunc).reshape(N).copy()
+        trunc = ((self.steps >= self.max_steps) & ~group) | bad
+        term = group & ~bad
+        dones = np.repeat(term | trunc, n)
         v._returns += r.reshape(N)
         v._lengths += 1
-        v._obs[:] = obs.reshape(N, -1)
         infos: list[dict] = []
         # the per-agent info values as Python objects, converted once for all copies
-        # (indexing numpy scalars one by one cost more than the physics at 1024 copies);
-        # f_bb / f_control rows are views of this step's own fresh arrays
-        f_bb = b["total"].copy()
-        f_ctl = np.array(f_control, dtype=np.float64, copy=True)
-        l_arg, l_grg, l_oc, l_fd = r_arg.tolist(), r_grg.tolist(), r_oc.tolist(), r_fd.tolist()
-        l_touch, l_reached, l_dist, l_disp = touch.tolist(), reached.tolist(), dist.tolist(), \
-            fd.tolist()
+        # into flat lists (indexing numpy scalars or rows one by one cost more than the
+        # physics at 1024 copies, and nested lists feed the garbage collector); f_control
+        # and f_bb are row views of this step's own fresh copies
+        t = terms.reshape(-1).tolist()  # 9 terms per robot slot
+        f_ctl = list(self.beh[:, 7].reshape(N, 2))
+        f_bb = list(self.beh[:, 8].reshape(N, 2))
         l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
+        l_group = group.tolist()
         envs = v.envs
+        set_state = mujoco.mj_setState
         for k in range(K):
             e = envs[k]
-            mujoco.mj_setState(m, e.data, final[k], _SPEC)
-            e.steps = l_steps[k]
+            set_state(m, e.data, final[k], _SPEC)
             if l_bad[k]:
                 err = (f"non-finite state or MuJoCo reset after a diverging step at "
                        f"t={final[k, 0]:.3f}s")
@@ -323,34 +305,36 @@ class FormationBatch:
                     infos.append({"physics_error": err, "active": True})
                 self._end_copy(k, infos, term[k], trunc[k])
                 continue
-            a_arg, a_grg, a_oc, a_fd = l_arg[k], l_grg[k], l_oc[k], l_fd[k]
-            a_touch, a_reached, a_dist, a_disp = l_touch[k], l_reached[k], l_dist[k], l_disp[k]
-            for i in range(n):
+            e.steps = l_steps[k]
+            for s in range(k * n, k * n + n):
+                j = 9 * s
                 inf = {
-                    "reward_arg": a_arg[i], "reward_grg": a_grg[i],
-                    "reward_oc": a_oc[i], "reward_fd": a_fd[i],
-                    "collision": a_touch[i], "reached_goal": a_reached[i],
-                    "distance_to_goal": a_dist[i],
-                    "formation_displacement": a_disp[i],
-                    "f_bb": f_bb[k, i], "f_control": f_ctl[k, i],
-                    "active": True,
+                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
+                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
+                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
+                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
+                    "f_control": f_ctl[s], "active": True,
                 }
                 if l_last[k]:
-                    inf["episode_metrics"] = self._metrics(k, i, bool(group[k]))
+                    inf["episode_metrics"] = self._metrics(k, s - k * n, l_group[k])
                 infos.append(inf)
             if l_last[k]:
                 self._end_copy(k, infos, term[k], trunc[k])
         return v._obs.copy(), rews, dones, infos
 
     def _metrics(self, k: int, i: int, success: bool) -> dict:
+        lay, ep = self.layout, self.ep[k]
         T = max(int(self.steps[k]), 1)
+
+        def at(name):
+            return float(ep[lay[name][0] + i])
         out = {
             "success": float(success),
-            "path_ratio": float(self.travelled[k, i] / max(self.straight[k], 1e-9)),
-            "obstacle_collision_frequency": float(self.touch_steps[k, i] / T),
-            "avg_formation_displacement": float(self.fd_agent_sum[k, i] / T),
+            "path_ratio": at("travelled") / max(self.straight[k], 1e-9),
+            "obstacle_collision_frequency": at("touch_steps") / T,
+            "avg_formation_displacement": at("fd_agent_sum") / T,
             "episode_length": float(self.steps[k]),
-            "mean_reward": float(self.returns_env[k, i] / T),
+            "mean_reward": at("returns") / T,
         }
         if success:
             out["iterations_to_goal"] = float(self.steps[k])
@@ -364,7 +348,7 @@ class FormationBatch:
             s = k * n + i
             inf = infos[s]
             inf["terminal_observation"] = np.array(v._obs[s])
-            inf["TimeLimit.truncated"] = bool(trunc[i]) and not bool(term[i])
+            inf["TimeLimit.truncated"] = bool(trunc) and not bool(term)
             if "episode_metrics" in inf:
                 metrics.append(inf["episode_metrics"])
         ep = {"r": float(np.mean(v._returns[sl])), "l": int(v._lengths[k]),

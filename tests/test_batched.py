@@ -67,7 +67,7 @@ def _pair(n_copies, vectorized=True, **kw):
     return ParallelVecEnv([make] * n_copies), batched
 
 
-def _same_info(a: dict, b: dict) -> None:
+def _same_info(a: dict, b: dict, atol: float = 1e-6) -> None:
     assert a.keys() == b.keys()
     for k, va in a.items():
         vb = b[k]
@@ -75,11 +75,13 @@ def _same_info(a: dict, b: dict) -> None:
             assert va.keys() == vb.keys()
             for kk in va:
                 if kk != "t":  # wall-clock time
-                    assert abs(va[kk] - vb[kk]) < 1e-6, (k, kk)
+                    assert abs(va[kk] - vb[kk]) <= atol, (k, kk)
         elif k == "reset_info":
             assert va == vb
+        elif atol == 0:
+            np.testing.assert_array_equal(vb, va, err_msg=k)
         else:
-            np.testing.assert_allclose(vb, va, atol=1e-6, err_msg=k)
+            np.testing.assert_allclose(vb, va, atol=atol, err_msg=k)
 
 
 _RANDOM_WORLD = dict(max_steps=30, random_start_goal=True, random_obstacles=True)
@@ -88,19 +90,31 @@ _COLLIDING = dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=
                   formation_spacing=0.5, k_oc=1.0, k_fd=0.1, k_arg=5.0)
 
 
-@pytest.mark.parametrize("kw,vectorized,steps", [
-    (_RANDOM_WORLD, True, 45),
-    (_RANDOM_WORLD, False, 45),
-    (_COLLIDING, True, 80),
-    pytest.param(_COLLIDING, False, 80, marks=pytest.mark.slow),
-    (dict(max_steps=20, discrete=True, k_fd=0.5, fd_reduction="mean"), True, 30),
+@pytest.mark.parametrize("kw,vectorized,steps,parallel", [
+    (_RANDOM_WORLD, True, 45, False),
+    (_RANDOM_WORLD, True, 45, True),
+    (_RANDOM_WORLD, False, 45, None),
+    (_COLLIDING, True, 80, False),
+    (_COLLIDING, True, 80, True),
+    pytest.param(_COLLIDING, False, 80, None, marks=pytest.mark.slow),
+    (dict(max_steps=20, discrete=True, k_fd=0.5, fd_reduction="mean"), True, 30, True),
 ])
-def test_batched_trajectories_match_single_envs(kw, vectorized, steps):
+def test_batched_trajectories_match_single_envs(kw, vectorized, steps, parallel):
     single, batched = _pair(3, vectorized, **kw)
+    if parallel is not None:  # the compiled step in chunks on threads, or in one call
+        batched._fast.parallel = parallel
+        batched._fast.nthread = 2
     single.seed(11)
     batched.seed(11)
     np.testing.assert_array_equal(single.reset(), batched.reset())
     rng = np.random.default_rng(2)
+    # the compiled step runs the single env's kernels on the same poses: equal to the
+    # bit, except that with contacts the rollout's cold-started solver agrees to its
+    # tolerance (see envs/batched.py)
+    colliding = kw.get("residual") is False
+    atol = 1e-9 if colliding else 0.0
+    if not vectorized:
+        atol = 1e-6
     ends = collisions = 0
     for _ in range(steps):
         if kw.get("discrete"):
@@ -110,17 +124,73 @@ def test_batched_trajectories_match_single_envs(kw, vectorized, steps):
         o1, r1, d1, i1 = single.step(act)
         o2, r2, d2, i2 = batched.step(act)
         np.testing.assert_array_equal(d1, d2)
-        np.testing.assert_allclose(o2, o1, atol=1e-6)
-        np.testing.assert_allclose(r2, r1, atol=1e-6)
+        np.testing.assert_allclose(o2, o1, atol=atol, rtol=0)
+        np.testing.assert_allclose(r2, r1, atol=atol, rtol=0)
         for a, b in zip(i1, i2):
-            _same_info(a, b)
+            _same_info(a, b, atol)
             collisions += bool(a.get("collision"))
         ends += int(d1.sum())
     assert ends > 0
-    if kw.get("residual") is False:
+    if colliding:
         assert collisions > 0
     for e1, e2 in zip(single.envs, batched.envs):  # the copies' MjData follow too
         np.testing.assert_allclose(e2.data.qpos, e1.data.qpos, atol=1e-9)
+        assert e2.data.time == e1.data.time
+
+
+def test_batched_parallel_step_equals_serial_step_on_many_copies():
+    from mjrescue.envs.formation_batch import PARALLEL_FROM
+
+    K = PARALLEL_FROM + 3
+    runs = []
+    for parallel in (True, False):
+        venv = BatchedVecEnv(lambda: formation_v0.parallel_env(**_RANDOM_WORLD), K, nthread=2)
+        assert venv._fast.parallel  # many copies, several threads: chunks on threads
+        venv._fast.parallel = parallel
+        venv.seed(3)
+        out = [venv.reset()]
+        rng = np.random.default_rng(4)
+        for _ in range(40):
+            act = rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32)
+            o, r, d, _ = venv.step(act)
+            out += [o, r, d]
+        venv.close()
+        runs.append(out)
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_batched_bad_actions_raise_and_leave_the_state_alone():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(), 2)
+    venv.reset()
+    state = venv._state0.copy()
+    act = np.zeros((venv.num_envs, 2), np.float32)
+    act[4, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        venv.step(act)
+    with pytest.raises(ValueError, match="2 components"):
+        venv.step(np.zeros((venv.num_envs, 3), np.float32))
+    np.testing.assert_array_equal(venv._state0, state)
+    venv.step(np.zeros((venv.num_envs, 2), np.float32))  # still usable
+    disc = BatchedVecEnv(lambda: formation_v0.parallel_env(discrete=True), 1)
+    disc.reset()
+    with pytest.raises(ValueError, match=r"integers in \[0, 4\]"):
+        disc.step(np.array([0, 5, 1]))
+
+
+def test_batched_physics_fault_truncates_only_that_copy():
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(), 3)
+    venv.reset()
+    n = venv.n_agents
+    venv._state0[1, 1 + venv.model.nq] = np.nan  # copy 1's first qvel
+    with pytest.warns(RuntimeWarning, match="physics error"):
+        obs, rew, done, infos = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+    assert done[n:2 * n].all() and not done[:n].any() and not done[2 * n:].any()
+    assert all("physics_error" in infos[s] and infos[s]["TimeLimit.truncated"]
+               for s in range(n, 2 * n))
+    assert (rew[n:2 * n] == 0).all()
+    assert np.isfinite(obs).all() and np.isfinite(venv._state0).all()  # copy 1 was reset
+    venv.step(np.zeros((venv.num_envs, 2), np.float32))
 
 
 def test_batched_falls_back_to_the_copies_hooks_where_not_vectorized():
