@@ -2,6 +2,7 @@
 kernel that steps the world with ``step_world``: the same results bit for bit."""
 
 import concurrent.futures as cf
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -77,3 +78,73 @@ def test_static_world_tables_and_kernel_choice():
     res = train(moving, 3, sharing="shared", seed=0)
     ref = train(moving, 3, sharing="shared", seed=0, kernel="reference")
     _assert_same(res, ref)
+
+
+# ------------------------------------------------------------------ moving threats
+# The reference kernel (rooms with moving threats: study 2, the airports) against
+# values recorded from the code before its speed-up (tests/data/tabular_moving_reference.npz,
+# recorded at commit 67d488e with ``python tests/test_tabular_kernels.py --record``):
+# the same random draws in the same order, so the same tables and outputs bit for bit.
+
+FIXTURE = Path(__file__).parent / "data" / "tabular_moving_reference.npz"
+MOVING_CASES = {
+    # name: (config, sharing, seed); the study-2 room's threat follows a path, the
+    # airports' threat moves at random (draws from the kernel's stream)
+    **{f"study2-{s}": (dict(layout="study2", max_steps=60), s, 7) for s in SHARING},
+    "study2-study1rules-3agents": (dict(layout="study2", rules="study1", n_agents=3,
+                                        max_steps=60), "summary", 8),
+    "pier-shared": (dict(layout="airport_pier", max_steps=80), "shared", 9),
+    "satellite-summary_target": (dict(layout="airport_satellite", max_steps=80),
+                                 "summary_target", 10),
+}
+MOVING_EPISODES = 30
+
+
+def _moving_run(name):
+    cfg, sharing, seed = MOVING_CASES[name]
+    task = make_task(EvacuationGridConfig(**cfg))
+    first = train(task, MOVING_EPISODES, sharing=sharing, config=QConfig(alpha=0.1, gamma=0.99),
+                  seed=seed, kernel="reference")
+    # continue the learner (start_episode: the exploration schedule goes on)
+    second = train(task, MOVING_EPISODES // 2, sharing=sharing, seed=seed + 100,
+                   learner=first.learner, start_episode=MOVING_EPISODES, kernel="reference")
+    return first, second
+
+
+def _moving_record(name):
+    out = {}
+    first, second = _moving_run(name)
+    for tag, res in (("a", first), ("b", second)):
+        for f in FIELDS:
+            out[f"{name}/{tag}/{f}"] = getattr(res, f)
+    q = second.learner.q.reshape(-1)  # q_init = 0: the touched entries, sparse
+    idx = np.flatnonzero(q)
+    out[f"{name}/q_shape"] = np.array(second.learner.q.shape)
+    out[f"{name}/q_index"] = idx.astype(np.int32)
+    out[f"{name}/q_value"] = q[idx]
+    return out
+
+
+@pytest.mark.parametrize("name", list(MOVING_CASES))
+def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name):
+    ref = np.load(FIXTURE)
+    first, second = _moving_run(name)
+    for tag, res in (("a", first), ("b", second)):
+        for f in FIELDS:
+            np.testing.assert_array_equal(getattr(res, f), ref[f"{name}/{tag}/{f}"],
+                                          err_msg=f"{tag}/{f}")
+    want = np.zeros(tuple(ref[f"{name}/q_shape"]))
+    want.reshape(-1)[ref[f"{name}/q_index"]] = ref[f"{name}/q_value"]
+    np.testing.assert_array_equal(second.learner.q, want)  # exact, every entry
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] == ["--record"]:
+        data = {}
+        for case in MOVING_CASES:
+            data.update(_moving_record(case))
+        FIXTURE.parent.mkdir(exist_ok=True)
+        np.savez_compressed(FIXTURE, **data)
+        print(f"wrote {FIXTURE} ({FIXTURE.stat().st_size} bytes)")
