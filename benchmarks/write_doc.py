@@ -203,10 +203,15 @@ def main() -> None:
     # ---------------------------------------------------------------- vmas
     w("## 2. Batched VecEnv against VMAS (CPU)\n")
     w("`BatchedVecEnv` (`envs/batched.py`): one `mujoco.rollout` call (persistent thread pool, "
-      "nstep = frame skip, one thread per core) steps every copy, one compiled call casts "
-      "every ray, and the formation task's observations and rewards are computed for all "
-      "copies at once in numpy (`envs/formation_batch.py`); trajectories equal those of single "
-      "envs (`tests/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
+      "nstep = frame skip, one thread per core) steps every copy; then every copy runs the "
+      "single env's own compiled task kernels (`controls_kernel` before the physics, "
+      "`post_physics_kernel` after it: rays, behaviour vectors, touching, rewards, running "
+      "sums, observations) on its rows of the batch's arrays, in chunks on threads (the "
+      "kernel releases the GIL; `envs/formation_batch.py`). What stays in Python is SB3's "
+      "VecEnv API: a dict of 11 info values per robot, episode ends and resets, and syncing "
+      "each copy's `MjData`. Trajectories equal those of single envs to the bit where no "
+      "contact is made, and to 1e-9 with contacts (the rollout starts the solver cold; "
+      "`tests/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
       "ran in its own process with torch at 1 thread and at one per core; the faster counts. "
       "Zero actions for both (ours: the behaviour-based controller drives).\n")
     w("| copies | ours env-steps/s | ours, physics alone | VMAS (1 thread) | VMAS (all cores) "
@@ -247,13 +252,43 @@ def main() -> None:
           "CPU: the difference is time the rollout threads spent waiting for a core held by "
           "other processes on this shared machine (with fully free cores the physics would "
           f"reach about {f(1e6 * cores / (fs * cpu_us))} env-steps/s). Beside the "
-          f"physics, the task code on the main thread (rays, behaviour vectors, rewards, "
-          f"observations, SB3's per-agent info dicts, syncing each copy's `MjData`) costs "
-          f"{f(g(f'batched_{K}_task_us_per_copy_step'))} us per copy and step "
-          f"(physics: {f(g(f'batched_{K}_physics_us_per_copy_step'))} us wall). MuJoCo's "
-          "own stage timers (`data.timer` of the rollout threads: wall time, so under load "
-          "they include preemption; the proportions are what counts) put collision detection "
-          "(broad + narrow phase over 21 collidable geoms in 18 bodies) and kinematics first:\n")
+          f"physics, a batched step costs {f(g(f'batched_{K}_task_us_per_copy_step'))} us "
+          f"per copy (the compiled task kernels, SB3's per-agent info dicts, syncing each "
+          f"copy's `MjData`; it was 30.0 us with the numpy task code of the previous run, "
+          f"at 6185ef3) against {f(g(f'batched_{K}_physics_us_per_copy_step'))} us of "
+          "physics (wall).\n")
+        if g("floor_bare_robots_mj_step_cpu_us"):
+            w("**The floor: what MuJoCo itself allows here.** The same measurement (n copies "
+              "through `mujoco.rollout` on every core, zero controls, no contact, CPU time "
+              "per `mj_step`) on the formation scene and on lighter scenes built from it by "
+              "the same builder, with the bound it sets at the default "
+              f"{f(g('floor_frame_skip'))} physics steps per env step and {f(g('floor_cores'))} "
+              "fully free cores, with no task code at all:\n")
+            w("| scene | bodies | geoms | CPU us per `mj_step` | physics env-steps/s (measured) "
+              "| bound, free cores | VMAS |")
+            w("|---|---|---|---|---|---|---|")
+            for key, label in (("formation", "formation (14 mocap cylinders, 4 walls, 3 robots)"),
+                               ("no_obstacles", "no obstacles (4 walls, 3 robots)"),
+                               ("bare_robots", "bare robots (3 point masses, no walls)")):
+                w(f"| {label} | {f(g(f'floor_{key}_nbody'))} | {f(g(f'floor_{key}_ngeom'))} | "
+                  f"{f(g(f'floor_{key}_mj_step_cpu_us'))} | "
+                  f"{f(g(f'floor_{key}_physics_env_steps_per_s'))} | "
+                  f"{f(g(f'floor_{key}_bound_env_steps_per_s'))} | {f(vm)} |")
+            bare = g("floor_bare_robots_bound_env_steps_per_s")
+            w("")
+            w(f"Even three bare point masses cost {f(g('floor_bare_robots_mj_step_cpu_us'))} us "
+              f"per `mj_step` through the rollout, so at {f(g('floor_frame_skip'))} steps per "
+              f"env step {f(g('floor_cores'))} cores cannot pass {f(bare)} env-steps/s "
+              f"({f(bare / vm) if vm else 'n/a'} x VMAS) whatever the task code: at the default "
+              "physics split `ratio_vs_vmas_1024` >= 1 is out of MuJoCo's reach on this "
+              "machine. MuJoCo's cost is per copy (each copy is its own `mj_step` call "
+              "through the whole pipeline), VMAS's falls with the count (one torch operation "
+              "per stage for all envs); the rollout threads scale with cores, so a machine "
+              "with many cores narrows the gap, which this one cannot show.\n")
+        w("MuJoCo's own stage timers (`data.timer` of the rollout threads: wall time, so under "
+          "load they include preemption; the proportions are what counts) put collision "
+          "detection (broad + narrow phase over 21 collidable geoms in 18 bodies) and "
+          "kinematics first:\n")
         w("```\n" + profile_head(run, f"batched_{K}_physics", 40) + "\n```\n")
         w("What was tried and kept or left: the rollout already runs with a persistent "
           "thread pool, preallocated state/control/output arrays (`envs/batched.py`) and "
@@ -264,8 +299,9 @@ def main() -> None:
           "broad-phase time nor the results: MuJoCo already prunes those body pairs. "
           "Disabling the mid-phase (`mjDSBL_MIDPHASE`) saved about 7 % of an `mj_step` but "
           "may reorder contacts of a robot touching two walls, so it is not the default "
-          "(the formation report is calibrated on the default dynamics). The task code was "
-          "made cheaper (info values converted once per step instead of per scalar).")
+          "(the formation report is calibrated on the default dynamics). The task code is "
+          "compiled (the single env's kernels per copy, in chunks on threads), and the info "
+          "values are converted once per step into flat lists instead of per scalar or row.")
         sub = g(f"ours_batched_{K}_substeps2_env_steps_per_s")
         if sub:
             w(f" An extra row, **not the goal's measure** (other dynamics, not calibrated): "
@@ -281,7 +317,7 @@ def main() -> None:
           f"on the batched physics) at 64 copies: "
           f"{f(g('evacuation_batched_64_env_steps_per_s'))} env-steps/s batched against "
           f"{f(g('evacuation_parallel_64_env_steps_per_s'))} through `ParallelVecEnv`.\n")
-    v1 = g(f"vmas_1024_threads1_env_steps_per_s")
+    v1 = g("vmas_1024_threads1_env_steps_per_s")
     vc = g(f"vmas_1024_threads{cores}_env_steps_per_s")
     if v1 and vc and vc < v1:
         w("Torch with one thread per core was slower than with one thread in this run: its "

@@ -65,6 +65,7 @@ out, sets ``<package>_installed`` = 0 and says so in ``bench.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -321,7 +322,7 @@ def _physics_profile(venv, act: np.ndarray, steps: int) -> tuple[str, dict]:
     w1, cpu1 = time.perf_counter() - t1, _cpu_s() - c1
     keys[f"ours_batched_{K}_physics_only_1thread_env_steps_per_s"] = K * max(1, steps // 2) / w1
     keys[f"batched_{K}_mj_step_cpu_us_1thread"] = 1e6 * cpu1 / (K * max(1, steps // 2) * fs)
-    # the task code on the main thread: a whole step minus its rollout call
+    # the task code and the VecEnv API: a whole step minus its rollout call
     spent = [0.0]
     inner = venv.rollout_all
 
@@ -349,7 +350,7 @@ def _physics_profile(venv, act: np.ndarray, steps: int) -> tuple[str, dict]:
              f"{K * steps / wall:,.0f}; 1 thread "
              f"{keys[f'ours_batched_{K}_physics_only_1thread_env_steps_per_s']:,.0f}",
              f"a whole batched step per copy: physics {keys[f'batched_{K}_physics_us_per_copy_step']:.1f} us"
-             f" (wall), task code on the main thread {keys[f'batched_{K}_task_us_per_copy_step']:.1f} us",
+             f" (wall), task code and VecEnv API beside it {keys[f'batched_{K}_task_us_per_copy_step']:.1f} us",
              "", "MuJoCo stage timers (data.timer of the rollout threads, wall us per mj_step; "
              "nested stages indented):"]
     for name in _TIMER_STAGES:
@@ -357,6 +358,54 @@ def _physics_profile(venv, act: np.ndarray, steps: int) -> tuple[str, dict]:
         depth += name.startswith("COL_")
         lines.append(f"{'  ' * depth}{name:<16s}{stage[name]:8.3f}")
     return "\n".join(lines) + "\n", keys
+
+
+def _physics_floor(env, n: int, steps: int) -> dict:
+    """CPU time per ``mj_step`` of the formation scene and of lighter scenes built from
+    it, each as ``n`` copies through ``mujoco.rollout`` on every core (zero controls,
+    no contact), and the env-steps/s that bounds at ``frame_skip`` steps per env
+    step with no task code at all: what MuJoCo's C engine allows on this machine."""
+    import mujoco
+    from mujoco import rollout
+
+    from mjrescue.models.builder import build_scene
+
+    sc = env.scene
+    scenes = {
+        "formation": sc,  # 14 mocap cylinders, 4 border walls, 3 robots
+        "no_obstacles": sc.replace(circles=()),  # walls and robots
+        "bare_robots": sc.replace(circles=(), arena=dataclasses.replace(
+            sc.arena, border_walls=False)),  # 3 point masses on slide joints, actuators
+    }
+    cores = os.cpu_count() or 1
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    user = mujoco.mjtState.mjSTATE_USER
+    out: dict = {}
+    for name, scene in scenes.items():
+        model, _ = build_scene(scene, env.agent_spec, timestep=env.timestep)
+        d = mujoco.MjData(model)
+        mujoco.mj_forward(model, d)
+        s0 = np.empty(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, d, s0, spec)
+        state0 = np.tile(s0, (n, 1))
+        ctrl = np.zeros((n, 1, mujoco.mj_stateSize(model, user)))
+        traj = np.zeros((n, env.frame_skip, s0.size))
+        datas = [mujoco.MjData(model) for _ in range(cores)]
+        run = dict(nstep=env.frame_skip, control_spec=user, state=traj, persistent_pool=True)
+        rollout.rollout(model, datas, state0, ctrl, **run)
+        c0, t0 = _cpu_s(), time.perf_counter()
+        for _ in range(steps):
+            rollout.rollout(model, datas, state0, ctrl, **run)
+        cpu, wall = _cpu_s() - c0, time.perf_counter() - t0
+        us = 1e6 * cpu / (n * steps * env.frame_skip)
+        out[f"floor_{name}_nbody"] = int(model.nbody)
+        out[f"floor_{name}_ngeom"] = int(model.ngeom)
+        out[f"floor_{name}_mj_step_cpu_us"] = us
+        out[f"floor_{name}_physics_env_steps_per_s"] = n * steps / wall
+        out[f"floor_{name}_bound_env_steps_per_s"] = cores * 1e6 / (env.frame_skip * us)
+    out["floor_cores"] = cores
+    out["floor_frame_skip"] = env.frame_skip
+    return out
 
 
 def bench_batched(quick: bool, seed: int = 0) -> dict:
@@ -391,6 +440,7 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
             prof, keys = _physics_profile(venv, act, steps)
             out.update(keys)
             profiles[f"batched_{n}_physics"] = prof
+            out.update(_physics_floor(venv.envs[0], n, max(2, steps // 2)))
         venv.close()
         del venv
     # An extra, NOT the goal's measure (other dynamics): VMAS integrates 2 substeps per
