@@ -29,14 +29,24 @@ Exploration: epsilon-greedy with ``epsilon = eps0 * eps_decay ** episode``
 (seeded) both while learning and in :func:`greedy_rollout`.
 Time-limit truncation bootstraps (it is not a terminal state).
 
-:func:`train` runs whole trials inside one compiled loop over episodes and steps,
-stepping the world with the env's own :func:`~mjrescue.envs.evacuation_grid.step_world`
-(the reference kernel) or, in rooms without moving threats (study 1, Table 2), reading
-the same world from lookup tables built with the same functions (:func:`static_world`):
-the same random draws and arithmetic, the same results bit for bit, about 5x faster
-(each ``step_world`` call with its 18 array arguments cost ~36 atomic reference-count
-updates, 42 % of the reference kernel's time under ``perf``). Both kernels release the
-GIL; numba's random state is per thread, so trials may run in threads.
+:func:`train` runs whole trials inside one compiled loop over episodes and steps. Three
+kernels, the same random draws and arithmetic, so the same results bit for bit
+(``tests/test_tabular_kernels.py``, and values recorded before the kernels were split):
+
+``world``
+    steps the world with the env's own :func:`~mjrescue.envs.evacuation_grid.step_world`
+    (and ``encode_state``, ``reset_threats``) one call at a time: the plain statement,
+    kept as what the others are tested against.
+``reference`` (rooms with moving threats: study 2, the airports)
+    the same statements written out in the loop, moves and threat fits read from tables
+    built with the grid's functions: no call in the loop takes an array (each
+    ``step_world`` call with its 18 array arguments cost ~36 atomic reference-count
+    updates, 42 % of the world kernel's time under ``perf``), about 3x faster.
+``static`` (rooms without moving threats: study 1, Table 2)
+    the whole world read from lookup tables (:func:`static_world`).
+
+All kernels release the GIL; numba's random state is per thread, so trials may run in
+threads.
 """
 
 from __future__ import annotations
@@ -55,7 +65,7 @@ from mjrescue.envs.evacuation_grid import (
     reset_threats,
     step_world,
 )
-from mjrescue.models.grid import try_move
+from mjrescue.models.grid import DX, DY, in_rect, rect_fits, rect_offset, try_move
 
 SHARING = ("independent", "shared", "summary", "summary_target")
 _SHARING_CODE = {"independent": 0, "shared": 1, "summary": 2, "summary_target": 3}
@@ -182,10 +192,14 @@ def _argmax_row(q, sharing, tbl, s, random_ties):
 
 
 @numba.njit(cache=True, nogil=True)
-def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
-                  rparams, iparams, q, sharing, alpha, gamma, eps0, eps_decay, ep0,
-                  n_episodes, max_steps, seed, out_time, out_deaths, out_reward, out_exit,
-                  visits):
+def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen,
+                        mv_cands, rparams, iparams, q, sharing, alpha, gamma, eps0,
+                        eps_decay, ep0, n_episodes, max_steps, seed, out_time, out_deaths,
+                        out_reward, out_exit, visits):
+    """Q-learning trials stepping the world with the env's own :func:`step_world` (and
+    :func:`encode_state`, :func:`reset_threats`, :func:`_argmax_row`) one call at a
+    time: the plain statement of the learner, kept (``kernel="world"``) as what the
+    faster kernels are tested against (``tests/test_tabular_kernels.py``)."""
     np.random.seed(seed)
     ny, nx = blocked.shape
     n = starts.shape[0]
@@ -268,6 +282,240 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                 if terminal:
                     active[i] = False
                 visits[pos[i, 1], pos[i, 0]] += 1
+
+
+@numba.njit(cache=True)
+def _moving_tables(blocked, mv_geom, move_x, move_y, fits):
+    """The world's array-taking functions outside the hot loop, as tables over cells: the
+    cell reached by each action (:func:`~mjrescue.models.grid.try_move`:
+    ``move_x[y, x, a]``, ``move_y[y, x, a]``) and whether threat ``k`` fits with its
+    lower-left corner on ``(x, y)`` (:func:`~mjrescue.models.grid.rect_fits`:
+    ``fits[k, y, x]``; outside the grid it never fits)."""
+    ny, nx = blocked.shape
+    for y in range(ny):
+        for x in range(nx):
+            for a in range(8):
+                x2, y2 = try_move(blocked, x, y, a)
+                move_x[y, x, a] = x2
+                move_y[y, x, a] = y2
+            for k in range(mv_geom.shape[0]):
+                fits[k, y, x] = rect_fits(blocked, x, y, mv_geom[k, 0], mv_geom[k, 1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
+                  rparams, iparams, q, sharing, alpha, gamma, eps0, eps_decay, ep0,
+                  n_episodes, max_steps, seed, out_time, out_deaths, out_reward, out_exit,
+                  visits):
+    """Q-learning trials in any room (the kernel of rooms with moving threats): what
+    :func:`_train_kernel_world` computes, with :func:`step_world`,
+    :func:`encode_state`, :func:`reset_threats` and :func:`_argmax_row` written out
+    in the loop (the same statements in the same order, so the same random draws and
+    floating point operations: the same results bit for bit) and ``try_move`` /
+    ``rect_fits`` read from :func:`_moving_tables`. No call in the loop takes an
+    array, so no reference counting runs there (the calls of the world kernel cost
+    atomic reference-count updates per array argument, ~42 % of its time). A change to
+    the world's rules in :mod:`mjrescue.envs.evacuation_grid` must be made here too:
+    ``test_moving_threat_kernel_equals_world_kernel_bit_for_bit`` fails otherwise."""
+    np.random.seed(seed)
+    ny, nx = blocked.shape
+    n = starts.shape[0]
+    K = mv_geom.shape[0]
+    T = q.shape[0]
+    A = q.shape[2]
+    move_x = np.zeros((ny, nx, 8), dtype=np.int64)
+    move_y = np.zeros((ny, nx, 8), dtype=np.int64)
+    fits = np.zeros((K, ny, nx), dtype=np.bool_)
+    _moving_tables(blocked, mv_geom, move_x, move_y, fits)
+    pos = starts.copy()
+    active = np.ones(n, dtype=np.bool_)
+    mv_pos = np.zeros((K, 2), dtype=np.int64)
+    mv_phase = np.zeros(K, dtype=np.int64)
+    dirs = np.zeros(K, dtype=np.int64)
+    actions = np.zeros(n, dtype=np.int64)
+    states = np.zeros(n, dtype=np.int64)
+    old = np.zeros((K, 2), dtype=np.int64)
+    on_death_end = iparams[0] == 0
+    restart = iparams[0] == 1
+    distance = iparams[1] != 0
+    R = iparams[2]
+    width = 2 * R + 1
+    nb = width * width + 1
+    r_step = rparams[0]
+    r_death = rparams[1]
+    r_exit = rparams[2]
+    for ep in range(n_episodes):
+        eps = eps0 * eps_decay ** (ep0 + ep)
+        for i in range(n):
+            pos[i, 0] = starts[i, 0]
+            pos[i, 1] = starts[i, 1]
+            active[i] = True
+            visits[pos[i, 1], pos[i, 0]] += 1
+        for k in range(K):  # picks, then reset_threats
+            pick = np.random.randint(mv_cands.shape[0])
+            mv_phase[k] = 0
+            if mv_geom[k, 3] == 1:
+                mv_pos[k, 0] = mv_path[k, 0, 0]
+                mv_pos[k, 1] = mv_path[k, 0, 1]
+            else:
+                mv_pos[k, 0] = mv_cands[pick, 0]
+                mv_pos[k, 1] = mv_cands[pick, 1]
+        for t in range(max_steps):
+            n_active = 0
+            for i in range(n):
+                if active[i]:
+                    n_active += 1
+                    x = pos[i, 0]
+                    y = pos[i, 1]
+                    # s = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
+                    if not distance:
+                        s = y * nx + x
+                    else:
+                        i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (
+                            iparams[4] - y + ny - 1)
+                        bucket = nb - 1
+                        best_d = 1 << 30
+                        for k in range(K):
+                            ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1],
+                                                 mv_geom[k, 0], mv_geom[k, 1])
+                            d = max(abs(ox), abs(oy))
+                            if d <= R and d < best_d:
+                                best_d = d
+                                bucket = (ox + R) * width + (oy + R)
+                        s = i_target * nb + bucket
+                    states[i] = s
+                    tbl = 0 if sharing == 1 else i
+                    if np.random.random() < eps:
+                        actions[i] = np.random.randint(8)
+                    else:  # _argmax_row(q, sharing, tbl, s, True)
+                        best = -1e300
+                        count = 0
+                        choice = 0
+                        for a in range(A):
+                            if sharing >= 2:
+                                v = 0.0
+                                for tt in range(T):
+                                    v += q[tt, s, a]
+                                v /= T
+                            else:
+                                v = q[tbl, s, a]
+                            if v > best + 1e-12:
+                                best = v
+                                choice = a
+                                count = 1
+                            elif abs(v - best) <= 1e-12:
+                                count += 1
+                                if np.random.randint(count) == 0:
+                                    choice = a
+                        actions[i] = choice
+            if n_active == 0:
+                break
+            for k in range(K):
+                dirs[k] = np.random.randint(8)
+            # step_world: active agents move, then the threats, then each moved agent is
+            # checked (and, here in the same pass, learns)
+            for i in range(n):
+                if active[i]:
+                    x = pos[i, 0]
+                    y = pos[i, 1]
+                    a = actions[i]
+                    pos[i, 0] = move_x[y, x, a]
+                    pos[i, 1] = move_y[y, x, a]
+            for k in range(K):
+                old[k, 0] = mv_pos[k, 0]
+                old[k, 1] = mv_pos[k, 1]
+            for k in range(K):
+                if mv_geom[k, 3] == 1:
+                    mv_phase[k] = (mv_phase[k] + 1) % mv_plen[k]
+                    mv_pos[k, 0] = mv_path[k, mv_phase[k], 0]
+                    mv_pos[k, 1] = mv_path[k, mv_phase[k], 1]
+                else:
+                    d = dirs[k]
+                    nxp = mv_pos[k, 0] + DX[d]
+                    nyp = mv_pos[k, 1] + DY[d]
+                    if 0 <= nxp < nx and 0 <= nyp < ny and fits[k, nyp, nxp]:
+                        mv_pos[k, 0] = nxp
+                        mv_pos[k, 1] = nyp
+            for i in range(n):
+                if not active[i]:
+                    continue
+                x = pos[i, 0]
+                y = pos[i, 1]
+                r = r_step
+                ev = 0
+                # _hit(danger, x, y, old, mv_geom) or _hit(danger, x, y, mv_pos, mv_geom)
+                hit = danger[y, x]
+                if not hit:
+                    for k in range(K):
+                        if in_rect(x, y, old[k, 0], old[k, 1], mv_geom[k, 0], mv_geom[k, 1],
+                                   mv_geom[k, 2]):
+                            hit = True
+                            break
+                if not hit:
+                    for k in range(K):
+                        if in_rect(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0],
+                                   mv_geom[k, 1], mv_geom[k, 2]):
+                            hit = True
+                            break
+                if hit:
+                    r += r_death
+                    ev = 1
+                    if restart:
+                        pos[i, 0] = starts[i, 0]
+                        pos[i, 1] = starts[i, 1]
+                        x = pos[i, 0]
+                        y = pos[i, 1]
+                elif exits[y, x]:
+                    r += r_exit
+                    ev = 2
+                # the learner's part, as in _train_kernel_world
+                out_time[ep, i] += 1
+                out_reward[ep, i] += r
+                terminal = ev == 2 or (ev == 1 and on_death_end)
+                if ev == 1:
+                    out_deaths[ep, i] += 1
+                if ev == 2:
+                    out_exit[ep, i] = True
+                # s2 = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
+                if not distance:
+                    s2 = y * nx + x
+                else:
+                    i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (
+                        iparams[4] - y + ny - 1)
+                    bucket = nb - 1
+                    best_d = 1 << 30
+                    for k in range(K):
+                        ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1],
+                                             mv_geom[k, 0], mv_geom[k, 1])
+                        d = max(abs(ox), abs(oy))
+                        if d <= R and d < best_d:
+                            best_d = d
+                            bucket = (ox + R) * width + (oy + R)
+                    s2 = i_target * nb + bucket
+                u = 0 if sharing == 1 else i
+                s = states[i]
+                a = actions[i]
+                target = r
+                if not terminal:
+                    if sharing == 3:
+                        m = -1e300
+                        for b in range(A):
+                            v = 0.0
+                            for tt in range(T):
+                                v += q[tt, s2, b]
+                            v /= T
+                            if v > m:
+                                m = v
+                    else:
+                        m = q[u, s2, 0]
+                        for b in range(1, A):
+                            if q[u, s2, b] > m:
+                                m = q[u, s2, b]
+                    target += gamma * m
+                q[u, s, a] += alpha * (target - q[u, s, a])
+                if terminal:
+                    active[i] = False
+                visits[y, x] += 1
 
 
 @numba.njit(cache=True)
@@ -442,7 +690,7 @@ def _greedy_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv
 # ------------------------------------------------------------------ Python front end
 
 
-KERNELS = ("auto", "reference", "static")
+KERNELS = ("auto", "reference", "static", "world")
 
 
 def static_world(task: GridTask) -> tuple[np.ndarray, ...]:
@@ -490,11 +738,12 @@ def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: st
           kernel: str = "auto") -> TrainResult:
     """Run ``n_episodes`` of Q-learning for ``n_agents`` agents in one compiled loop.
 
-    ``kernel``: ``reference`` steps the world with :func:`step_world`; ``static`` (only
-    for tasks without moving threats, e.g. Table 2's rooms) reads it from lookup tables
-    (:func:`static_world`), with the same random draws and floating point operations, so
-    the same results bit for bit (``tests/test_tabular_kernels.py``) about 10x faster;
-    ``auto`` (default) takes ``static`` where it applies.
+    ``kernel`` (see the module docstring; all give the same results bit for bit):
+    ``world`` steps the world with :func:`step_world` calls; ``reference`` runs the
+    same statements written out in its loop (about 3x faster); ``static`` (only for
+    tasks without moving threats, e.g. Table 2's rooms) reads the world from lookup
+    tables (:func:`static_world`); ``auto`` (default) takes ``static`` where it
+    applies, ``reference`` elsewhere.
 
     Metrics per episode and agent: ``time_s`` (moves = seconds walked until the agent
     exits, dies under study-1 rules, or the episode is truncated), ``deaths``,
@@ -536,11 +785,12 @@ def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: st
                              deaths, reward, exited, visits.reshape(-1))
         return TrainResult(learner=learner, time_s=time_s, deaths=deaths, reward=reward,
                            exited=exited, visits=visits, wall_s=time.perf_counter() - t0)
-    _train_kernel(task.blocked, task.danger, task.exits, task.starts, task.mv_geom,
-                  task.mv_path, task.mv_plen, task.mv_cands, task.rparams, task.iparams,
-                  learner.q, learner.sharing_code, cfg.alpha, cfg.gamma, cfg.eps0,
-                  cfg.eps_decay, start_episode, n_episodes, task.config.max_steps,
-                  int(seed) % (2**32), time_s, deaths, reward, exited, visits)
+    fn = _train_kernel_world if kernel == "world" else _train_kernel
+    fn(task.blocked, task.danger, task.exits, task.starts, task.mv_geom, task.mv_path,
+       task.mv_plen, task.mv_cands, task.rparams, task.iparams, learner.q,
+       learner.sharing_code, cfg.alpha, cfg.gamma, cfg.eps0, cfg.eps_decay, start_episode,
+       n_episodes, task.config.max_steps, int(seed) % (2**32), time_s, deaths, reward,
+       exited, visits)
     return TrainResult(learner=learner, time_s=time_s, deaths=deaths, reward=reward,
                        exited=exited, visits=visits, wall_s=time.perf_counter() - t0)
 

@@ -30,8 +30,10 @@ def _assert_same(a, b):
 def test_static_kernel_equals_reference_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.01, gamma=0.9)  # the Table 2 settings
+    world = train(task, 400, sharing=sharing, config=q, seed=11, kernel="world")
     ref = train(task, 400, sharing=sharing, config=q, seed=11, kernel="reference")
     fast = train(task, 400, sharing=sharing, config=q, seed=11, kernel="static")
+    _assert_same(world, ref)
     _assert_same(ref, fast)
     assert train(task, 5, sharing=sharing, seed=3).time_s.shape == (5, task.n_agents)
 
@@ -100,14 +102,14 @@ MOVING_CASES = {
 MOVING_EPISODES = 30
 
 
-def _moving_run(name):
+def _moving_run(name, kernel="reference"):
     cfg, sharing, seed = MOVING_CASES[name]
     task = make_task(EvacuationGridConfig(**cfg))
     first = train(task, MOVING_EPISODES, sharing=sharing, config=QConfig(alpha=0.1, gamma=0.99),
-                  seed=seed, kernel="reference")
+                  seed=seed, kernel=kernel)
     # continue the learner (start_episode: the exploration schedule goes on)
     second = train(task, MOVING_EPISODES // 2, sharing=sharing, seed=seed + 100,
-                   learner=first.learner, start_episode=MOVING_EPISODES, kernel="reference")
+                   learner=first.learner, start_episode=MOVING_EPISODES, kernel=kernel)
     return first, second
 
 
@@ -125,10 +127,13 @@ def _moving_record(name):
     return out
 
 
+@pytest.mark.parametrize("kernel", ["reference", "world"])
 @pytest.mark.parametrize("name", list(MOVING_CASES))
-def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name):
+def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name, kernel):
+    """Both the kernel of these rooms (``reference``: the world written out in its loop)
+    and the one that calls ``step_world`` (``world``) give the recorded values."""
     ref = np.load(FIXTURE)
-    first, second = _moving_run(name)
+    first, second = _moving_run(name, kernel)
     for tag, res in (("a", first), ("b", second)):
         for f in FIELDS:
             np.testing.assert_array_equal(getattr(res, f), ref[f"{name}/{tag}/{f}"],
@@ -136,6 +141,22 @@ def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name):
     want = np.zeros(tuple(ref[f"{name}/q_shape"]))
     want.reshape(-1)[ref[f"{name}/q_index"]] = ref[f"{name}/q_value"]
     np.testing.assert_array_equal(second.learner.q, want)  # exact, every entry
+
+
+@pytest.mark.parametrize("sharing", SHARING)
+@pytest.mark.parametrize("config", [
+    EvacuationGridConfig(layout="study2", max_steps=300),
+    EvacuationGridConfig(layout="study2", obs="cell", obs_radius=1, n_agents=3,
+                         step_reward=-0.3, death_reward=-7.5, exit_reward=13.0),
+    EvacuationGridConfig(layout="airport_linear", layout_seed=3, rules="study2",
+                         obs_radius=3, max_steps=300),
+], ids=["study2", "study2-cell-3agents", "airport_linear-seed3"])
+def test_moving_threat_kernel_equals_world_kernel_bit_for_bit(config, sharing):
+    task = make_task(config)
+    q = QConfig(alpha=0.3, gamma=0.95, eps0=0.9, eps_decay=0.995)
+    world = train(task, 300, sharing=sharing, config=q, seed=21, kernel="world")
+    ref = train(task, 300, sharing=sharing, config=q, seed=21, kernel="reference")
+    _assert_same(world, ref)
 
 
 if __name__ == "__main__":
