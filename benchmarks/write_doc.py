@@ -344,19 +344,29 @@ def main() -> None:
     w("The compiled learner of `agents/tabular.py` (numba, whole trials in one call), "
       "study-1 settings of the `evacuation-table-2` report (alpha 0.01, gamma 0.9, "
       "epsilon 0.5 x 0.9999^episode), one 5000-episode trial per cell, with the default "
-      "lookup-table kernel (rooms without moving threats) and with the reference kernel "
-      "that steps the world through `step_world` (same results bit for bit, "
-      "`tests/test_tabular_kernels.py`):\n")
-    w("| cell | episodes/s | ms per episode | agent-moves per episode | reference kernel "
-      "episodes/s | speed-up |")
-    w("|---|---|---|---|---|---|")
+      "lookup-table kernel (rooms without moving threats), with the moving-threat kernel "
+      "(`reference`, the default where threats move: the world's rules written out in its "
+      "loop) and with the `world` kernel that steps the world through `step_world` (all "
+      "three give the same results bit for bit, `tests/test_tabular_kernels.py`):\n")
+    w("| cell | episodes/s | ms per episode | agent-moves per episode | moving-threat kernel "
+      "episodes/s | `step_world` kernel episodes/s | speed-up over `step_world` |")
+    w("|---|---|---|---|---|---|---|")
     for lay in ("simple", "complex"):
         for cond in ("collab", "independent"):
-            fast, ref = (g(f"tabular_{lay}_{cond}{t}_episodes_per_s") for t in ("", "_reference"))
+            fast, ref, world = (g(f"tabular_{lay}_{cond}{t}_episodes_per_s")
+                                for t in ("", "_reference", "_world"))
             w(f"| {lay} / {cond} | {f(fast)} | "
               f"{f(g(f'tabular_{lay}_{cond}_ms_per_episode'))} | "
               f"{f(g(f'tabular_{lay}_{cond}_agent_moves_per_episode'))} | {f(ref)} | "
-              f"{f(fast / ref) if fast and ref else 'n/a'} |")
+              f"{f(world)} | {f(fast / world) if fast and world else 'n/a'} |")
+    w("")
+    s2r, s2w = g("tabular_study2_reference_episodes_per_s"), g("tabular_study2_world_episodes_per_s")
+    if s2r and s2w:
+        w(f"A room with a moving threat (study 2's room, alpha 0.1, gamma 0.99, shared table, "
+          f"{f(g('tabular_study2_trials'))} trials x 5000 episodes): the moving-threat kernel "
+          f"{f(s2r)} episodes/s ({f(g('tabular_study2_reference_us_per_agent_move'))} us per "
+          f"agent-move), the `step_world` kernel {f(s2w)} "
+          f"({f(g('tabular_study2_world_us_per_agent_move'))} us), {f(s2r / s2w)} x.\n")
     w("")
     est = g("table2_full_estimated")
     w(f"`table2_full_s` = {f(g('table2_full_s'))} s: the 4 cells x "
@@ -374,8 +384,8 @@ def main() -> None:
         ideal = 50 * 5000 * sum(ms) / 1000.0 / max(g("table2_workers") or 1, 1)
         w(f" At the single-trial rates above, {f(g('table2_workers'))} fully free cores "
           f"would need {f(ideal)} s for the table (1 000 000 episodes).")
-    w("\nWhat made it faster: `perf record` of the reference kernel (20 trials of complex / "
-      "independent, before the change) put 42 % of its samples in numba's `NRT_incref` / "
+    w("\nWhat made it faster: `perf record` of the kernel that calls `step_world` (20 trials "
+      "of complex / independent, before the change) put 42 % of its samples in numba's `NRT_incref` / "
       "`NRT_decref` (two `lock`-prefixed instructions): every call of `step_world`, "
       "`encode_state` and `_argmax_row` from the loop passes numba arrays, and each array "
       "argument costs an atomic reference-count update in and out (dozens per agent-move). "
@@ -384,7 +394,13 @@ def main() -> None:
       "greedy arg-max, and draws the same random numbers in the same order, so the table "
       "and every committed report are unchanged bit for bit; what is left per agent-move "
       "(about 60 ns) is numba's Mersenne Twister (`random()` for epsilon, `randint` for "
-      "exploration and greedy ties) and the data-dependent branches of the arg-max.")
+      "exploration and greedy ties) and the data-dependent branches of the arg-max. The "
+      "moving-threat kernel (`_train_kernel`) does the same for rooms whose threats move: "
+      "`step_world`, `encode_state`, the threat reset and the arg-max written out in its "
+      "loop with the same statements in the same order, moves and threat fits from tables "
+      "built once per trial with `try_move` / `rect_fits`, so no call in the loop takes an "
+      "array; a fixture recorded before the change (study 2's room in all four sharing "
+      "modes, airports) and the `step_world` kernel check it bit for bit.")
     w("")
 
     # ---------------------------------------------------------------- city

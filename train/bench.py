@@ -40,8 +40,10 @@ Sections and their keys (times are medians of repeated blocks):
     ``BatchedVecEnv``.
 ``tabular``
     compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001), with the
-    lookup-table kernel (the default for rooms without moving threats) and with the
-    reference kernel (``..._reference_...``), and ``table2_full_s``: the wall time of
+    lookup-table kernel (the default for rooms without moving threats), the moving-threat
+    kernel (``..._reference_...``) and the ``step_world`` one (``..._world_...``), the
+    moving-threat and ``step_world`` kernels on study 2's room (``tabular_study2_...``),
+    and ``table2_full_s``: the wall time of
     Table 2's 4 cells x 50 trials x 5000 episodes on all cores, one thread per core in
     one process, timed from building the tasks to the last trial (goal <= 10 s;
     ``table2_kernel_s``: the kernels' own seconds summed over threads). ``--quick``
@@ -585,17 +587,20 @@ def bench_tabular(quick: bool, seed: int = 0) -> dict:
     out: dict = {}
     t0 = time.perf_counter()  # numba loads the kernels from its cache (compiles if none)
     train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0)
-    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
-          kernel="reference")
+    for kernel in ("reference", "world"):
+        train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
+              kernel=kernel)
     out["tabular_kernel_load_s"] = time.perf_counter() - t0
     total_eps = 0
     total_s = 0.0
     for layout, cond in _TABLE2_CELLS:
         task = make_task(EvacuationGridConfig(layout=layout))
-        for kernel in ("reference", "static"):
+        # the default lookup-table kernel, the moving-threat kernel and the one that
+        # calls step_world (the same results bit for bit)
+        for kernel in ("world", "reference", "static"):
             res = train(task, episodes, sharing=CONDITION_SHARING[cond], config=TABLE2_Q,
                         seed=seed, kernel=kernel)
-            tag = "" if kernel == "static" else "_reference"
+            tag = "" if kernel == "static" else f"_{kernel}"
             out[f"tabular_{layout}_{cond}{tag}_episodes_per_s"] = episodes / res.wall_s
             out[f"tabular_{layout}_{cond}{tag}_ms_per_episode"] = 1e3 * res.wall_s / episodes
         out[f"tabular_{layout}_{cond}_agent_moves_per_episode"] = \
@@ -603,6 +608,22 @@ def bench_tabular(quick: bool, seed: int = 0) -> dict:
         total_eps += episodes
         total_s += res.wall_s
     out["tabular_episodes_per_s"] = total_eps / total_s
+    # a room with a moving threat (study 2's room, its learning rates): the moving-threat
+    # kernel, the default there, against the step_world one
+    from mjrescue.agents.tabular import QConfig
+
+    task = make_task(EvacuationGridConfig(layout="study2"))
+    n_tr = 2 if quick else 6
+    for kernel in ("world", "reference"):
+        wall = moves = 0.0
+        for k in range(n_tr):
+            res = train(task, episodes, sharing="shared", config=QConfig(alpha=0.1, gamma=0.99),
+                        seed=seed + k, kernel=kernel)
+            wall += res.wall_s
+            moves += float(res.time_s.sum())
+        out[f"tabular_study2_{kernel}_episodes_per_s"] = n_tr * episodes / wall
+        out[f"tabular_study2_{kernel}_us_per_agent_move"] = 1e6 * wall / moves
+    out["tabular_study2_trials"] = n_tr
     # The whole table, timed from scratch (tasks, lookup tables, threads): each cell's
     # trials split over one thread per core, trial k seeded as in the report.
     workers = os.cpu_count() or 1
