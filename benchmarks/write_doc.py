@@ -467,10 +467,15 @@ def main() -> None:
       "binding property builds a new array, 0.2-1 us); fast path for float action "
       "validation; no double copy in `positions()`.")
     w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation_batch.py`): `mujoco.rollout` "
-      "threads for the physics, one kernel call for the rays, numpy over copies for the "
-      "formation task; other tasks (the physical evacuation scene) run their own hooks per "
-      "copy on the batched physics, also matching single envs exactly.")
-    w("- **Tabular Q-learning** (`agents/tabular.py`): the lookup-table kernel of section 4.")
+      "threads for the physics; every formation copy then runs the single env's compiled "
+      "task kernels on its rows of the batch's arrays, in chunks on threads (the numpy "
+      "step over copies it replaces cost 30 us per copy at 1024 copies), with the lag "
+      "poses the single env senses from computed by MuJoCo's own arithmetic, so the "
+      "trajectories are the single env's to the bit; SB3's info values come from flat "
+      "lists made once per step. Other tasks (the physical evacuation scene) run their own "
+      "hooks per copy on the batched physics, also matching single envs exactly.")
+    w("- **Tabular Q-learning** (`agents/tabular.py`): the lookup-table and moving-threat "
+      "kernels of section 4.")
     w("- The fire model was already compiled by its author (numba); it was measured, not "
       "changed.\n")
 
