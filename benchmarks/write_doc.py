@@ -259,25 +259,31 @@ def main() -> None:
           "physics (wall).\n")
         if g("floor_bare_robots_mj_step_cpu_us"):
             w("**The floor: what MuJoCo itself allows here.** The same measurement (n copies "
-              "through `mujoco.rollout` on every core, zero controls, no contact, CPU time "
-              "per `mj_step`) on the formation scene and on lighter scenes built from it by "
+              "through `mujoco.rollout` on every core, as the batched env runs it: default "
+              "options, the full state recorded at every physics step; zero controls, no "
+              "contact, CPU time per `mj_step`) on the formation scene and on lighter scenes built from it by "
               "the same builder, with the bound it sets at the default "
               f"{f(g('floor_frame_skip'))} physics steps per env step and {f(g('floor_cores'))} "
               "fully free cores, with no task code at all:\n")
             w("| scene | bodies | geoms | CPU us per `mj_step` | physics env-steps/s (measured) "
-              "| bound, free cores | VMAS |")
-            w("|---|---|---|---|---|---|---|")
+              "| bound, free cores | CPU us per `mj_step`, in place | bound, in place | VMAS |")
+            w("|---|---|---|---|---|---|---|---|---|")
             for key, label in (("formation", "formation (14 mocap cylinders, 4 walls, 3 robots)"),
                                ("no_obstacles", "no obstacles (4 walls, 3 robots)"),
                                ("bare_robots", "bare robots (3 point masses, no walls)")):
                 w(f"| {label} | {f(g(f'floor_{key}_nbody'))} | {f(g(f'floor_{key}_ngeom'))} | "
                   f"{f(g(f'floor_{key}_mj_step_cpu_us'))} | "
                   f"{f(g(f'floor_{key}_physics_env_steps_per_s'))} | "
-                  f"{f(g(f'floor_{key}_bound_env_steps_per_s'))} | {f(vm)} |")
+                  f"{f(g(f'floor_{key}_bound_env_steps_per_s'))} | "
+                  f"{f(g(f'floor_{key}_mj_step_direct_cpu_us'))} | "
+                  f"{f(g(f'floor_{key}_direct_bound_env_steps_per_s'))} | {f(vm)} |")
             bare = g("floor_bare_robots_bound_env_steps_per_s")
             w("")
             w(f"Even three bare point masses cost {f(g('floor_bare_robots_mj_step_cpu_us'))} us "
-              f"per `mj_step` through the rollout, so at {f(g('floor_frame_skip'))} steps per "
+              f"per `mj_step` through the rollout (stepped in place by "
+              f"`mj_step(model, data, {f(g('floor_frame_skip'))})` on one thread, no state "
+              f"copies: {f(g('floor_bare_robots_mj_step_direct_cpu_us'))} us, a bound of "
+              f"{f(g('floor_bare_robots_direct_bound_env_steps_per_s'))} env-steps/s), so at {f(g('floor_frame_skip'))} steps per "
               f"env step {f(g('floor_cores'))} cores cannot pass {f(bare)} env-steps/s "
               f"({f(bare / vm) if vm else 'n/a'} x VMAS) whatever the task code: at the default "
               "physics split `ratio_vs_vmas_1024` >= 1 is out of MuJoCo's reach on this "
@@ -471,7 +477,8 @@ def main() -> None:
       "task kernels on its rows of the batch's arrays, in chunks on threads (the numpy "
       "step over copies it replaces cost 30 us per copy at 1024 copies), with the lag "
       "poses the single env senses from computed by MuJoCo's own arithmetic, so the "
-      "trajectories are the single env's to the bit; SB3's info values come from flat "
+      "trajectories are the single env's to the bit without contacts (to 1e-9 with: the "
+      "rollout starts the solver cold); SB3's info values come from flat "
       "lists made once per step. Other tasks (the physical evacuation scene) run their own "
       "hooks per copy on the batched physics, also matching single envs exactly.")
     w("- **Tabular Q-learning** (`agents/tabular.py`): the lookup-table and moving-threat "

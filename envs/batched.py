@@ -21,14 +21,16 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
    physics steps in C threads (``nstep = frame_skip``, a persistent thread pool,
    one thread per core); controls, applied forces and mocap poses are held over
    the step (``control_spec = mjSTATE_USER``);
-3. the range rays of all robots of all copies are cast in **one** call of the
-   compiled kernel :func:`mjrescue.envs.sensing.cast_rays`;
-4. observations and rewards: the formation task's are computed for all copies at
-   once in numpy (:mod:`mjrescue.envs.formation_batch`, where
+3. sensing, observations and rewards: formation copies run the single env's own
+   compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
+   behaviours, rewards, observations) on their rows of the batch's arrays, in
+   chunks on threads (:mod:`mjrescue.envs.formation_batch`, where
    :func:`~mjrescue.envs.formation_batch.supported` says it covers the config);
-   otherwise each copy runs its own hooks (``_finish_step``) on the batched
-   physics, which is exact for any task (the physical evacuation scene with its
-   moving threats runs this way). :attr:`BatchedVecEnv.vectorized` tells which.
+   otherwise the rays of all robots of all copies are cast in **one** call of
+   :func:`~mjrescue.envs.sensing.cast_rays` and each copy runs its own hooks
+   (``_finish_step``) on the batched physics, which is exact for any task (the
+   physical evacuation scene with its moving threats runs this way).
+   :attr:`BatchedVecEnv.vectorized` tells which.
 
 Same trajectories as the single env
     Each copy's ``MjData`` ends the step as the single env's would: ``qpos``,
@@ -97,7 +99,7 @@ class BatchedVecEnv(ParallelVecEnv):
     ``make_parallel`` builds the first copy; the others are deep copies of it that
     share its ``MjModel`` (one compile, however many copies). ``nthread``
     (default: the CPU count) threads run ``mujoco.rollout``; ``vectorized``
-    (default True) uses the numpy observation/reward path where it exists.
+    (default True) uses the compiled formation step where it covers the copies.
     """
 
     def __init__(self, make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int,

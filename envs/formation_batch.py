@@ -31,6 +31,7 @@ to date; their ``MjData`` is (``qpos``, ``qvel``, ``time``).
 from __future__ import annotations
 
 import math
+import os
 import time
 import warnings
 
@@ -45,7 +46,7 @@ from .formation_kernels import controls_kernel, post_physics_kernel
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: class attributes a subclass may set and still take the vectorized step
 _PHYSICS_ATTRS = {"timestep", "frame_skip"}
-#: copies from which the post-physics kernel runs on numba's threads
+#: copies from which the post-physics kernel runs in chunks on threads
 PARALLEL_FROM = 16
 
 
@@ -62,7 +63,28 @@ def supported(env) -> bool:
     if c.reference != "unit-center" or c.assignment != "fixed":
         return False
     fs = env._fast()
-    return bool(fs.controls and fs.post)
+    return bool(fs.controls and fs.post) and _planar_robots(env)
+
+
+def _planar_robots(env) -> bool:
+    """Whether the robots are what :func:`_post_copy` computes the poses of with
+    MuJoCo's arithmetic: bodies on the world body at identity orientation, moved by
+    one slide joint along x and one along y, the sphere geom at identity orientation."""
+    m, idx = env.model, env.index
+    slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
+    for i, b in enumerate(idx.agent_body):
+        if m.body_parentid[b] != 0 or not np.array_equal(m.body_quat[b], [1, 0, 0, 0]):
+            return False
+        if m.body_jntnum[b] != 2 or not np.array_equal(m.geom_quat[idx.agent_geom[i]],
+                                                       [1, 0, 0, 0]):
+            return False
+        j0 = m.body_jntadr[b]
+        for j, axis in ((j0, [1, 0, 0]), (j0 + 1, [0, 1, 0])):
+            if m.jnt_type[j] != slide or not np.array_equal(m.jnt_axis[j], axis):
+                return False
+            if m.jnt_qposadr[j] != idx.agent_qpos[i][j - j0]:
+                return False
+    return True
 
 
 @numba.njit(cache=True)
@@ -98,6 +120,8 @@ def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom
             ok = False
     if not ok:  # physics fault: the caller truncates the episode
         flags[k, 0] = True
+        flags[k, 1] = False
+        flags[k, 2] = False
         obs[k, :, :] = 0.0
         terms[k, :, :] = 0.0
         return
@@ -188,9 +212,10 @@ class FormationBatch:
         self.gxmat0 = np.zeros((K, m.ngeom, 9))
         self.xs = np.zeros((K, m.nbody, 3))
         self.pnt = np.zeros((K, 1, n, 3))
-        self.nthread = venv.nthread
+        self.nthread = min(venv.nthread, K)  # chunks of at least one copy
         self.parallel = K >= PARALLEL_FROM and self.nthread > 1
         self._executor = None
+        self._pool_pid = None
         # the physics check's arguments of post_physics_kernel, of the single env's types
         # (one compiled version); unused with check=False: the batch checks time and
         # finiteness itself, since rollout returns no warning counters
@@ -198,11 +223,13 @@ class FormationBatch:
                       e0._warning_counts()[:0])
 
     def _pool(self):
-        if self._executor is None:
+        # a forked child inherits the executor but not its threads: make a new one there
+        if self._executor is None or self._pool_pid != os.getpid():
             from concurrent.futures import ThreadPoolExecutor
 
             self._executor = ThreadPoolExecutor(self.nthread - 1,
                                                 thread_name_prefix="mjrescue-batch")
+            self._pool_pid = os.getpid()
         return self._executor
 
     def close(self) -> None:
@@ -240,9 +267,12 @@ class FormationBatch:
                 raise ValueError(f"continuous actions must have 2 components per robot, got "
                                  f"shape {np.shape(actions)}")
             f_rl = acts.astype(np.float64)  # a copy: clipped in place
-        if batch_controls(f_rl, not self.discrete, self.lo, self.hi, self.beh, self.active,
-                          self.residual, v._ctrl, self.agent_ctrl, self.u) >= 0:
-            raise ValueError("actions have NaN or infinite values")
+        bad_slot = batch_controls(f_rl, not self.discrete, self.lo, self.hi, self.beh,
+                                  self.active, self.residual, v._ctrl, self.agent_ctrl, self.u)
+        if bad_slot >= 0:
+            k, i = divmod(bad_slot, n)
+            raise ValueError(f"actions have NaN or infinite values (slot {bad_slot}: copy {k}, "
+                             f"agent {v.envs[k].possible_agents[i]!r})")
 
         m = v.model
         t_expected = v._state0[:, 0] + v.frame_skip * m.opt.timestep
@@ -285,8 +315,8 @@ class FormationBatch:
         # physics at 1024 copies, and nested lists feed the garbage collector); f_control
         # and f_bb are row views of this step's own fresh copies
         t = terms.reshape(-1).tolist()  # 9 terms per robot slot
-        f_ctl = list(self.beh[:, 7].reshape(N, 2))
-        f_bb = list(self.beh[:, 8].reshape(N, 2))
+        f_ctl = list(np.array(self.beh[:, 7]).reshape(N, 2))  # fresh: a view of the
+        f_bb = list(np.array(self.beh[:, 8]).reshape(N, 2))  # batch's array would change
         l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
         l_group = group.tolist()
         envs = v.envs
@@ -330,7 +360,7 @@ class FormationBatch:
             return float(ep[lay[name][0] + i])
         out = {
             "success": float(success),
-            "path_ratio": at("travelled") / max(self.straight[k], 1e-9),
+            "path_ratio": at("travelled") / max(float(self.straight[k]), 1e-9),
             "obstacle_collision_frequency": at("touch_steps") / T,
             "avg_formation_displacement": at("fd_agent_sum") / T,
             "episode_length": float(self.steps[k]),

@@ -138,6 +138,46 @@ def test_batched_trajectories_match_single_envs(kw, vectorized, steps, parallel)
         assert e2.data.time == e1.data.time
 
 
+class _OneSubstep(FormationParallelEnv):
+    """One physics step of 0.1 s per env step: the rollout's lag state is the start state."""
+
+    frame_skip = 1
+    timestep = 0.1
+
+
+@pytest.mark.parametrize("n_copies,make", [
+    (1, lambda: formation_v0.parallel_env(**_RANDOM_WORLD)),
+    (2, lambda: _OneSubstep(**_RANDOM_WORLD)),
+])
+def test_batched_one_copy_and_one_substep_match_single_envs_and_keep_their_infos(n_copies,
+                                                                                 make):
+    batched = BatchedVecEnv(make, n_copies, nthread=1)
+    assert batched.vectorized
+    single = ParallelVecEnv([make] * n_copies)
+    single.seed(7)
+    batched.seed(7)
+    np.testing.assert_array_equal(single.reset(), batched.reset())
+    rng = np.random.default_rng(8)
+    kept = []
+    for t in range(40):
+        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
+        o1, r1, d1, i1 = single.step(act)
+        o2, r2, d2, i2 = batched.step(act)
+        np.testing.assert_array_equal(o2, o1)
+        np.testing.assert_array_equal(r2, r1)
+        np.testing.assert_array_equal(d2, d1)
+        for a, b in zip(i1, i2):
+            _same_info(a, b, 0.0)
+        if t < 3:  # the infos of a step are the step's: later steps leave them alone
+            kept.append((i2, [{k: np.array(v) for k, v in inf.items()
+                               if k in ("f_bb", "f_control", "distance_to_goal")}
+                              for inf in i2]))
+    for infos, copies in kept:
+        for inf, cp in zip(infos, copies):
+            for k, v in cp.items():
+                np.testing.assert_array_equal(np.asarray(inf[k]), v, err_msg=k)
+
+
 def test_batched_parallel_step_equals_serial_step_on_many_copies():
     from mjrescue.envs.formation_batch import PARALLEL_FROM
 
@@ -152,8 +192,11 @@ def test_batched_parallel_step_equals_serial_step_on_many_copies():
         rng = np.random.default_rng(4)
         for _ in range(40):
             act = rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32)
-            o, r, d, _ = venv.step(act)
-            out += [o, r, d]
+            o, r, d, infos = venv.step(act)
+            out += [o, r, d] + [np.array([inf["f_bb"], inf["f_control"]]) for inf in infos]
+            out.append(np.array([[inf["reward_arg"], inf["reward_oc"], inf["reward_fd"],
+                                  inf["distance_to_goal"], inf["formation_displacement"]]
+                                 for inf in infos]))
         venv.close()
         runs.append(out)
     for a, b in zip(*runs):
@@ -166,7 +209,7 @@ def test_batched_bad_actions_raise_and_leave_the_state_alone():
     state = venv._state0.copy()
     act = np.zeros((venv.num_envs, 2), np.float32)
     act[4, 1] = np.nan
-    with pytest.raises(ValueError, match="NaN or infinite"):
+    with pytest.raises(ValueError, match="NaN or infinite.*copy 1, agent 'agent_1'"):
         venv.step(act)
     with pytest.raises(ValueError, match="2 components"):
         venv.step(np.zeros((venv.num_envs, 3), np.float32))
@@ -189,6 +232,8 @@ def test_batched_physics_fault_truncates_only_that_copy():
     assert all("physics_error" in infos[s] and infos[s]["TimeLimit.truncated"]
                for s in range(n, 2 * n))
     assert (rew[n:2 * n] == 0).all()
+    assert all((infos[s]["terminal_observation"] == 0).all() for s in range(n, 2 * n))
+    assert infos[n]["episode"]["l"] == 1 and infos[n]["episode"]["r"] == 0.0
     assert np.isfinite(obs).all() and np.isfinite(venv._state0).all()  # copy 1 was reset
     venv.step(np.zeros((venv.num_envs, 2), np.float32))
 

@@ -1,5 +1,7 @@
-"""The lookup-table Q-learning kernel (rooms without moving threats) against the reference
-kernel that steps the world with ``step_world``: the same results bit for bit."""
+"""The three Q-learning kernels give the same results bit for bit: the lookup-table
+kernel (rooms without moving threats), the moving-threat kernel (``reference``, the
+world's rules written out in its loop, also checked against a fixture recorded before
+it was written out) and the ``world`` kernel that steps the world with ``step_world``."""
 
 import concurrent.futures as cf
 from pathlib import Path

@@ -405,6 +405,17 @@ def _physics_floor(env, n: int, steps: int) -> dict:
         out[f"floor_{name}_mj_step_cpu_us"] = us
         out[f"floor_{name}_physics_env_steps_per_s"] = n * steps / wall
         out[f"floor_{name}_bound_env_steps_per_s"] = cores * 1e6 / (env.frame_skip * us)
+        # the same model stepped in place by one mj_step(model, data, frame_skip) call per
+        # env step on this thread (no state copies): MuJoCo's pipeline alone
+        reps = max(200, n * steps // 4)
+        mujoco.mj_step(model, d, env.frame_skip)
+        c1 = time.thread_time()
+        for _ in range(reps):
+            mujoco.mj_step(model, d, env.frame_skip)
+        direct = 1e6 * (time.thread_time() - c1) / (reps * env.frame_skip)
+        out[f"floor_{name}_mj_step_direct_cpu_us"] = direct
+        out[f"floor_{name}_direct_bound_env_steps_per_s"] = \
+            cores * 1e6 / (env.frame_skip * direct)
     out["floor_cores"] = cores
     out["floor_frame_skip"] = env.frame_skip
     return out
@@ -587,10 +598,11 @@ def bench_tabular(quick: bool, seed: int = 0) -> dict:
     out: dict = {}
     t0 = time.perf_counter()  # numba loads the kernels from its cache (compiles if none)
     train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0)
-    for kernel in ("reference", "world"):
-        train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
-              kernel=kernel)
+    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
+          kernel="reference")
     out["tabular_kernel_load_s"] = time.perf_counter() - t0
+    train(make_task(EvacuationGridConfig(layout="simple")), 2, sharing="shared", seed=0,
+          kernel="world")  # the tests' kernel, loaded outside the timing
     total_eps = 0
     total_s = 0.0
     for layout, cond in _TABLE2_CELLS:
