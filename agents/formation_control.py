@@ -292,7 +292,7 @@ def behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, offset
 def combine_behaviors(out: dict, act: np.ndarray, slots: np.ndarray,
                       keeps: np.ndarray) -> dict:
     """Sum the four behaviour vectors into ``out["total"]``, zero inactive robots,
-    and attach the slots; shared by the single and the batched env."""
+    and attach the slots (the numpy path of the single env)."""
     total = sum(out[b] for b in BEHAVIORS)
     total[~act] = 0.0
     for b in BEHAVIORS:
