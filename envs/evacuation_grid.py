@@ -2,9 +2,11 @@
 
 ``EvacuationGridEnv`` (Gymnasium, one agent) and ``EvacuationGridParallelEnv``
 (PettingZoo, ``n_agents`` agents; ``from mjrescue.envs import evacuation_grid_v0``).
-Both step the world through :func:`step_world`, the same compiled function the
-tabular learners' kernels (:mod:`mjrescue.agents.tabular`) call, so a table
-learnt in the kernel behaves the same in the env.
+Both step the world through :func:`step_world`. The tabular learners' kernels
+(:mod:`mjrescue.agents.tabular`) either call it (the ``world`` kernel, and the
+greedy rollouts) or repeat its rules from tables built with the same functions
+(the lookup-table and moving-threat kernels), tested bit for bit against it, so a
+table learnt in a kernel behaves the same in the env.
 
 World
     A layout of :mod:`mjrescue.models.evacuation_layouts` rasterized into 1 m cells
