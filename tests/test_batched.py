@@ -84,6 +84,31 @@ def _same_info(a: dict, b: dict, atol: float = 1e-6) -> None:
             np.testing.assert_allclose(vb, va, atol=atol, err_msg=k)
 
 
+def _lockstep(single, batched, actions, atol: float, infos: bool = True) -> list:
+    """Reset both with the same seeds already set, then step both with each action
+    array: equal resets and dones, observations and rewards to ``atol`` (0: equal to
+    the bit), infos too when ``infos``. Returns each step's ``(single infos, batched
+    infos, dones)``."""
+    np.testing.assert_array_equal(single.reset(), batched.reset())
+    out = []
+    for act in actions:
+        o1, r1, d1, i1 = single.step(act)
+        o2, r2, d2, i2 = batched.step(act)
+        np.testing.assert_array_equal(d2, d1)
+        np.testing.assert_allclose(o2, o1, atol=atol, rtol=0)
+        np.testing.assert_allclose(r2, r1, atol=atol, rtol=0)
+        if infos:
+            for a, b in zip(i1, i2):
+                _same_info(a, b, atol)
+        out.append((i1, i2, d1))
+    return out
+
+
+def _uniform_actions(n_slots: int, steps: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-1, 1, (n_slots, 2)).astype(np.float32) for _ in range(steps)]
+
+
 _RANDOM_WORLD = dict(max_steps=30, random_start_goal=True, random_obstacles=True)
 # raw forces towards the goal: the robots run into the obstacle on the diagonal
 _COLLIDING = dict(max_steps=70, residual=False, arena_size=4.0, obstacle_radius=0.3,
@@ -106,7 +131,6 @@ def test_batched_trajectories_match_single_envs(kw, vectorized, steps, parallel)
         batched._fast.nthread = 2
     single.seed(11)
     batched.seed(11)
-    np.testing.assert_array_equal(single.reset(), batched.reset())
     rng = np.random.default_rng(2)
     # the compiled step runs the single env's kernels on the same poses: equal to the
     # bit, except that with contacts the rollout's cold-started solver agrees to its
@@ -115,24 +139,15 @@ def test_batched_trajectories_match_single_envs(kw, vectorized, steps, parallel)
     atol = 1e-9 if colliding else 0.0
     if not vectorized:
         atol = 1e-6
-    ends = collisions = 0
-    for _ in range(steps):
-        if kw.get("discrete"):
-            act = rng.integers(0, 5, single.num_envs)
-        else:
-            act = (0.7 + 0.3 * rng.uniform(-1, 1, (single.num_envs, 2))).astype(np.float32)
-        o1, r1, d1, i1 = single.step(act)
-        o2, r2, d2, i2 = batched.step(act)
-        np.testing.assert_array_equal(d1, d2)
-        np.testing.assert_allclose(o2, o1, atol=atol, rtol=0)
-        np.testing.assert_allclose(r2, r1, atol=atol, rtol=0)
-        for a, b in zip(i1, i2):
-            _same_info(a, b, atol)
-            collisions += bool(a.get("collision"))
-        ends += int(d1.sum())
-    assert ends > 0
+    if kw.get("discrete"):
+        acts = [rng.integers(0, 5, single.num_envs) for _ in range(steps)]
+    else:
+        acts = [(0.7 + 0.3 * rng.uniform(-1, 1, (single.num_envs, 2))).astype(np.float32)
+                for _ in range(steps)]
+    run = _lockstep(single, batched, acts, atol)
+    assert sum(int(d.sum()) for _, _, d in run) > 0
     if colliding:
-        assert collisions > 0
+        assert sum(bool(a.get("collision")) for i1, _, _ in run for a in i1) > 0
     for e1, e2 in zip(single.envs, batched.envs):  # the copies' MjData follow too
         np.testing.assert_allclose(e2.data.qpos, e1.data.qpos, atol=1e-9)
         assert e2.data.time == e1.data.time
@@ -156,26 +171,13 @@ def test_batched_one_copy_and_one_substep_match_single_envs_and_keep_their_infos
     single = ParallelVecEnv([make] * n_copies)
     single.seed(7)
     batched.seed(7)
-    np.testing.assert_array_equal(single.reset(), batched.reset())
-    rng = np.random.default_rng(8)
-    kept = []
-    for t in range(40):
-        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
-        o1, r1, d1, i1 = single.step(act)
-        o2, r2, d2, i2 = batched.step(act)
-        np.testing.assert_array_equal(o2, o1)
-        np.testing.assert_array_equal(r2, r1)
-        np.testing.assert_array_equal(d2, d1)
+    run = _lockstep(single, batched, _uniform_actions(single.num_envs, 40, 8), 0.0)
+    # the infos of a step are the step's: after all the later steps, the first steps'
+    # batched infos still equal the single envs' (whose arrays are fresh every step)
+    for i1, i2, _ in run[:3]:
         for a, b in zip(i1, i2):
-            _same_info(a, b, 0.0)
-        if t < 3:  # the infos of a step are the step's: later steps leave them alone
-            kept.append((i2, [{k: np.array(v) for k, v in inf.items()
-                               if k in ("f_bb", "f_control", "distance_to_goal")}
-                              for inf in i2]))
-    for infos, copies in kept:
-        for inf, cp in zip(infos, copies):
-            for k, v in cp.items():
-                np.testing.assert_array_equal(np.asarray(inf[k]), v, err_msg=k)
+            for k in ("f_bb", "f_control", "distance_to_goal"):
+                np.testing.assert_array_equal(np.asarray(b[k]), np.asarray(a[k]), err_msg=k)
 
 
 def test_batched_parallel_step_equals_serial_step_on_many_copies():
@@ -286,18 +288,9 @@ def test_batched_evacuation_matches_single_envs():
     assert not batched.vectorized
     single.seed(5)
     batched.seed(5)
-    np.testing.assert_array_equal(single.reset(), batched.reset())
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(70):
-        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
-        o1, r1, d1, i1 = single.step(act)
-        o2, r2, d2, i2 = batched.step(act)
-        np.testing.assert_array_equal(d1, d2)
-        np.testing.assert_allclose(o2, o1, atol=1e-6)
-        np.testing.assert_allclose(r2, r1, atol=1e-6)
-        ends += int(d1.sum())
-    assert ends > 0
+    run = _lockstep(single, batched, _uniform_actions(single.num_envs, 70, 0), 1e-6,
+                    infos=False)
+    assert sum(int(d.sum()) for _, _, d in run) > 0
 
 
 def test_compiled_behavior_vectors_match_numpy_original():
@@ -339,15 +332,7 @@ def test_batched_other_physics_split_stays_vectorized_and_matches_single_envs():
     single = ParallelVecEnv([make] * 2)
     single.seed(5)
     batched.seed(5)
-    np.testing.assert_array_equal(single.reset(), batched.reset())
-    rng = np.random.default_rng(0)
-    for _ in range(35):
-        act = rng.uniform(-1, 1, (single.num_envs, 2)).astype(np.float32)
-        o1, r1, d1, _ = single.step(act)
-        o2, r2, d2, _ = batched.step(act)
-        np.testing.assert_array_equal(d1, d2)
-        np.testing.assert_allclose(o2, o1, atol=1e-6)
-        np.testing.assert_allclose(r2, r1, atol=1e-6)
+    _lockstep(single, batched, _uniform_actions(single.num_envs, 35, 0), 1e-6, infos=False)
 
     class Changed(_TwoSubsteps):
         def _evaluate(self, *a, **k):  # a task change: the copies' own hooks must run
