@@ -12,6 +12,7 @@ step; evaluators and :class:`mjrescue.envs.vec.ParallelVecEnv` average them.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Any
 
@@ -22,6 +23,10 @@ Policy = Callable[[dict], dict]
 ControllerFactory = Callable[[Any], Policy]
 
 CONTROLLERS: dict[str, ControllerFactory] = {}
+
+#: The task modules that register controllers (imported by :func:`load_all`).
+CONTROLLER_MODULES: tuple[str, ...] = ("mjrescue.agents.formation.controllers",
+                                       "mjrescue.agents.evacuation.controllers")
 
 
 def register_controller(name: str):
@@ -34,7 +39,16 @@ def register_controller(name: str):
     return deco
 
 
+def load_all() -> dict[str, ControllerFactory]:
+    """Import every module of :data:`CONTROLLER_MODULES`; returns :data:`CONTROLLERS`."""
+    for mod in CONTROLLER_MODULES:
+        importlib.import_module(mod)
+    return CONTROLLERS
+
+
 def get_controller(name: str, env) -> Policy:
+    if name not in CONTROLLERS:
+        load_all()
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(sorted(CONTROLLERS))}")
     return CONTROLLERS[name](env)

@@ -27,6 +27,6 @@ ln -s "$root/train" "$tmp/pkg/mjrescue/train"
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 cd "$tmp"
-PYTHONPATH="$tmp/pkg" "$py" -c "import mjrescue.envs.formation as f; print('envs from', f.__file__)"
+PYTHONPATH="$tmp/pkg" "$py" -c "import mjrescue.envs.formation.env as f; print('envs from', f.__file__)"
 PYTHONPATH="$tmp/pkg" "$py" -m mjrescue.train.bench --sections formation --out "$out"
 echo "$commit" > "$out/envs_commit.txt"

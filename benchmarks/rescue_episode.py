@@ -25,9 +25,9 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--sizes", default="185,370,740,1480")
     args = ap.parse_args(argv)
-    from mjrescue.agents.rescue_learners import FixedBehavior, run_episode
-    from mjrescue.envs.rescue_city import RescueCityEnv
-    from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+    from mjrescue.agents.rescue.learners import FixedBehavior, run_episode
+    from mjrescue.envs.rescue.env import RescueCityEnv
+    from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
     from mjrescue.train.runio import atomic_path, atomic_write_text, machine_description
 
     out = Path(args.out)

@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
 
 def main() -> None:

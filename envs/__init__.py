@@ -32,9 +32,9 @@ PARALLEL_ENVS: dict[str, object] = {
 #: Gymnasium ids registered by mjrescue (id -> entry point).
 GYM_IDS: dict[str, str] = {
     "mjrescue/Formation-v0": "mjrescue.envs.registration:make_formation",
-    "mjrescue/EvacuationGrid-v0": "mjrescue.envs.evacuation_grid:EvacuationGridEnv",
-    "mjrescue/Evacuation-v0": "mjrescue.envs.evacuation:make_single",
-    "mjrescue/RescueCity-v0": "mjrescue.envs.rescue_city:RescueCityEnv",
+    "mjrescue/EvacuationGrid-v0": "mjrescue.envs.evacuation.grid:EvacuationGridEnv",
+    "mjrescue/Evacuation-v0": "mjrescue.envs.evacuation.physical:make_single",
+    "mjrescue/RescueCity-v0": "mjrescue.envs.rescue.env:RescueCityEnv",
 }
 
 #: Optional modules that register more envs when they exist (other tasks land

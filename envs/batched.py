@@ -24,8 +24,8 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
 3. sensing, observations and rewards: formation copies run the single env's own
    compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
    behaviours, rewards, observations) on their rows of the batch's arrays, in
-   chunks on threads (:mod:`mjrescue.envs.formation_batch`, where
-   :func:`~mjrescue.envs.formation_batch.supported` says it covers the config);
+   chunks on threads (:mod:`mjrescue.envs.formation.batch`, where
+   :func:`~mjrescue.envs.formation.batch.supported` says it covers the config);
    otherwise the rays of all robots of all copies are cast in **one** call of
    :func:`~mjrescue.envs.sensing.cast_rays` and each copy runs its own hooks
    (``_finish_step``) on the batched physics, which is exact for any task (the
@@ -143,7 +143,7 @@ class BatchedVecEnv(ParallelVecEnv):
         self._errors: list[str | None] = [None] * K
         self._fast = None
         if vectorized:
-            from . import formation_batch
+            from .formation import batch as formation_batch
 
             if formation_batch.supported(first) and self._batched_rays:
                 self._fast = formation_batch.FormationBatch(self)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .formation import FormationParallelEnv
+from .formation.env import FormationParallelEnv
 from .single import SingleAgentEnv
 
 

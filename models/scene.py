@@ -5,8 +5,8 @@ obstacles, goals and exits, threats and their motion, buildings, roads, refuges,
 hydrants and agent start poses. From it we derive
 
 - the physical layer (:func:`mjrescue.models.builder.build_scene`, an ``MjModel``),
-- the discrete layers (:func:`mjrescue.models.grid.rasterize` for the evacuation
-  grid, the city graph of :mod:`mjrescue.models.city`).
+- the discrete layers (:func:`mjrescue.models.evacuation.grid.rasterize` for the evacuation
+  grid, the city graph of :mod:`mjrescue.models.rescue.city`).
 
 Coordinates are metres in the arena frame: the lower-left corner is ``(0, 0)``,
 ``x`` grows to the right (east) and ``y`` upwards (north). Every element has a

@@ -7,17 +7,18 @@ import numpy as np
 import pytest
 
 import mjrescue.envs  # noqa: F401  (registers the ids)
-from mjrescue.agents.oracle import distance_map, optimal_actions, shortest_length, shortest_safe_path
-from mjrescue.agents.tabular import QConfig, TabularQ, greedy_rollout, train
-from mjrescue.envs.evacuation_grid import (
+from mjrescue.agents.evacuation.oracle import optimal_actions, shortest_length, shortest_safe_path
+from mjrescue.models.evacuation.grid import distance_map
+from mjrescue.agents.evacuation.tabular import QConfig, TabularQ, greedy_rollout, train
+from mjrescue.envs.evacuation.grid import (
     EvacuationGridConfig,
     EvacuationGridEnv,
     make_task,
     parallel_env,
 )
 from mjrescue.models.builder import build_scene, unnamed_elements
-from mjrescue.models.evacuation_layouts import AIRPORTS, LAYOUTS, get_layout
-from mjrescue.models.grid import DX, DY, rasterize, try_move
+from mjrescue.models.evacuation.layouts import AIRPORTS, LAYOUTS, get_layout
+from mjrescue.models.evacuation.grid import DX, DY, rasterize, try_move
 from mjrescue.models.scene import Arena, BoxObstacle, Exit, Scene, Threat, Wall, AgentStart
 
 

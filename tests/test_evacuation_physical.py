@@ -8,10 +8,10 @@ import pytest
 
 import mjrescue.envs  # noqa: F401
 from mjrescue.agents.controllers import get_controller
-from mjrescue.agents.evacuation_controllers import QTableWaypointPolicy
-from mjrescue.agents.tabular import QConfig, train
-from mjrescue.envs.evacuation import EvacuationParallelEnv
-from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+from mjrescue.agents.evacuation.controllers import QTableWaypointPolicy
+from mjrescue.agents.evacuation.tabular import QConfig, train
+from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
+from mjrescue.envs.evacuation.grid import EvacuationGridConfig, make_task
 from mjrescue.models.builder import unnamed_elements
 
 
@@ -113,7 +113,7 @@ def test_qtable_waypoints_drive_the_robots():
 
 def test_jupedsim_sqlite_trajectories_read_by_pedpy(tmp_path):
     pedpy = pytest.importorskip("pedpy")
-    import mjrescue.agents.evacuation_controllers  # noqa: F401  (registers evac_guide)
+    import mjrescue.agents.evacuation.controllers  # noqa: F401  (registers evac_guide)
     from mjrescue.envs.trajectory_io import record_episode
 
     class Guide:

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjrescue.agents.tabular import QConfig
+from mjrescue.agents.evacuation.tabular import QConfig
 from mjrescue.train import registry
 from mjrescue.train.reports.evacuation import (
     TABLE2_COLUMNS,

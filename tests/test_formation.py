@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch as th
 
-from mjrescue.agents.controllers import CONTROLLERS, get_controller
+from mjrescue.agents.controllers import get_controller, load_all
 from mjrescue.agents.ddqn import DoubleDQN, double_q_target
-from mjrescue.agents.formation_control import (
+from mjrescue.envs.formation.behaviors import (
     BBParams,
     avoid_neighbors,
     avoid_obstacles,
@@ -25,7 +25,7 @@ from mjrescue.agents.formation_control import (
     slot_positions,
 )
 from mjrescue.envs import formation_v0
-from mjrescue.envs.formation import DISCRETE_FORCES
+from mjrescue.envs.formation.env import DISCRETE_FORCES
 
 P = BBParams()
 
@@ -255,7 +255,7 @@ def test_fc_baseline_reaches_goal_on_fixed_world_with_metrics_and_rewards():
 
 
 def test_bb_controller_registered_and_non_residual_mode():
-    assert "bb" in CONTROLLERS
+    assert "bb" in load_all()
     env = formation_v0.parallel_env(residual=False, max_steps=50)
     obs, _ = env.reset(seed=0)
     act = get_controller("bb", env)
@@ -298,7 +298,7 @@ def test_double_dqn_target_on_crafted_batch():
 # ---------------------------------------------------------------- training
 def test_training_smoke_ppo_and_ddqn(tmp_path):
     from mjrescue.envs.vec import make_vec_env
-    from mjrescue.train.formation import evaluate_formation, make_model
+    from mjrescue.train.reports.formation import evaluate_formation, make_model
 
     venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
     ppo = make_model("ppo", venv, seed=0, hp=dict(n_steps=32))
@@ -338,7 +338,7 @@ def test_presets_are_the_study_tables():
 
 @pytest.mark.slow
 def test_fc_exp7_fifty_episodes_done_when():
-    from mjrescue.train.formation import evaluate_formation, experiment_env_kwargs
+    from mjrescue.train.reports.formation import evaluate_formation, experiment_env_kwargs
 
     res = evaluate_formation(experiment_env_kwargs(7), "bb", episodes=50, seed=0)
     assert res["success_rate"] >= 0.95
@@ -349,7 +349,7 @@ def test_fc_exp7_fifty_episodes_done_when():
 @pytest.mark.slow
 def test_report_quick(tmp_path, monkeypatch):
     from mjrescue.train import formation
-    from mjrescue.train.formation import run_report
+    from mjrescue.train.reports.formation import run_report
 
     m = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
     assert (tmp_path / "report.md").exists()
@@ -384,7 +384,7 @@ def test_report_quick(tmp_path, monkeypatch):
 def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatch):
     from stable_baselines3 import PPO
 
-    from mjrescue.train.formation import train_formation
+    from mjrescue.train.reports.formation import train_formation
 
     kw = dict(hp={"n_steps": 32, "lr_schedule": "linear"}, env_extra={"max_steps": 30},
               checkpoint_every=96, eval_every=96)
@@ -415,7 +415,7 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
 
 def test_lr_schedule_linear_anneals_to_zero():
     from mjrescue.envs.vec import make_vec_env
-    from mjrescue.train.formation import make_model
+    from mjrescue.train.reports.formation import make_model
 
     venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
     ppo = make_model("ppo", venv, seed=0, hp={"lr_schedule": "linear", "n_steps": 32})

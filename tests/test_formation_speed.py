@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from mjrescue.envs import formation_v0
-from mjrescue.envs.formation import FormationParallelEnv
+from mjrescue.envs.formation.env import FormationParallelEnv
 
 FIXTURE = Path(__file__).parent / "data" / "formation_trajectories.npz"
 STEPS = 200

@@ -216,7 +216,7 @@ def test_city_invariants_catch_a_cut_road_graph():
 
     import scipy.sparse as sp
 
-    from mjrescue.models.city import CityConfig, generate_city
+    from mjrescue.models.rescue.city import CityConfig, generate_city
 
     city = generate_city(CityConfig(n_buildings=40), seed=0)
     assert city.invariants() == []

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mjrescue.agents.brigades import BEHAVIORS, RANDOM_TARGET, behavior_id, select_target
-from mjrescue.envs.rescue_fire import FireParams, burn_curve, isolated_building
-from mjrescue.envs.rescue_sim import REFILL, RescueConfig, RescueSim
-from mjrescue.models.city import CityConfig, cached_city, generate_city
+from mjrescue.envs.rescue.behaviors import BEHAVIORS, RANDOM_TARGET, behavior_id, select_target
+from mjrescue.envs.rescue.fire import FireParams, burn_curve, isolated_building
+from mjrescue.envs.rescue.sim import REFILL, RescueConfig, RescueSim
+from mjrescue.models.rescue.city import CityConfig, cached_city, generate_city
 
 
 # ------------------------------------------------------------------ fire calibration

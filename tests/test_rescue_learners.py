@@ -7,13 +7,13 @@ import csv
 import numpy as np
 import pytest
 
-from mjrescue.agents.rescue_learners import (
+from mjrescue.agents.rescue.learners import (
     LRPAutomata,
     QLearningSelector,
     RandomBehavior,
     run_episode,
 )
-from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
 
 def test_lrp_reward_and_standard_penalty_update():

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjrescue.agents.tabular import SHARING, QConfig, static_world, train
-from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+from mjrescue.agents.evacuation.tabular import SHARING, QConfig, static_world, train
+from mjrescue.envs.evacuation.grid import EvacuationGridConfig, make_task
 
 FIELDS = ("time_s", "deaths", "reward", "exited", "visits")
 

@@ -281,7 +281,7 @@ def _cpu_s() -> float:
 
 def _formation_substeps(frame_skip: int, timestep: float):
     """``formation_v0.parallel_env`` with another physics split of the 0.1 s env step."""
-    from mjrescue.envs.formation import FormationParallelEnv
+    from mjrescue.envs.formation.env import FormationParallelEnv
 
     cls = type(f"Formation{frame_skip}Substeps", (FormationParallelEnv,),
                {"frame_skip": frame_skip, "timestep": timestep})
@@ -576,7 +576,7 @@ def _table2_trials(tasks: dict, job: tuple[str, str, int, int, int]) -> float:
     Called from worker threads: the compiled kernels release the GIL and numba's
     random state is per thread, seeded at the start of each trial, so every trial
     gives what it gives alone (``tests/test_tabular_kernels.py``)."""
-    from mjrescue.agents.tabular import train
+    from mjrescue.agents.evacuation.tabular import train
     CONDITION_SHARING, TABLE2_Q = _table2_settings()
     layout, cond, first, trials, episodes = job
     spent = 0.0
@@ -590,8 +590,8 @@ def _table2_trials(tasks: dict, job: tuple[str, str, int, int, int]) -> float:
 def bench_tabular(quick: bool, seed: int = 0) -> dict:
     import concurrent.futures as cf
 
-    from mjrescue.agents.tabular import static_world, train
-    from mjrescue.envs.evacuation_grid import EvacuationGridConfig, make_task
+    from mjrescue.agents.evacuation.tabular import static_world, train
+    from mjrescue.envs.evacuation.grid import EvacuationGridConfig, make_task
     CONDITION_SHARING, TABLE2_Q = _table2_settings()
     episodes, full_trials = 5000, 50
     trials = 2 if quick else full_trials
@@ -622,7 +622,7 @@ def bench_tabular(quick: bool, seed: int = 0) -> dict:
     out["tabular_episodes_per_s"] = total_eps / total_s
     # a room with a moving threat (study 2's room, its learning rates): the moving-threat
     # kernel, the default there, against the step_world one
-    from mjrescue.agents.tabular import QConfig
+    from mjrescue.agents.evacuation.tabular import QConfig
 
     task = make_task(EvacuationGridConfig(layout="study2"))
     n_tr = 2 if quick else 6
@@ -661,7 +661,7 @@ def bench_tabular(quick: bool, seed: int = 0) -> dict:
 
 
 def bench_city(quick: bool, seed: int = 0) -> dict:
-    from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+    from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
     out: dict = {}
     for n in (185, 740, 2960):

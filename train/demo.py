@@ -90,7 +90,7 @@ def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
 def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     """Part 2: ``mjrescue train formation-exp2 --algo ppo`` briefly, then PPO vs FC."""
     from . import registry
-    from .formation import record_episode
+    from .reports.formation import record_episode
     from .trainer import resolve_config, train
 
     preset = registry.get_preset("formation-exp2")
@@ -113,7 +113,7 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     record_episode(cfg.env_kwargs, policy, seed + 10_000, png, mp4,
                    title=f"PPO residual after {m['timesteps']} agent-steps",
                    frame_every=4)
-    from .formation import evaluate_formation
+    from .reports.formation import evaluate_formation
 
     # FC on the same env settings and episode seeds as the run's final evaluation
     fc = evaluate_formation(cfg.env_kwargs, "bb", cfg.eval_episodes, cfg.seed + 10_000,
@@ -180,9 +180,9 @@ def evacuation_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
 
 def rescue_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     """Part 4: one rescue-city episode, ``nearest`` vs random behaviours."""
-    from mjrescue.agents.brigades import BEHAVIORS
-    from mjrescue.agents.rescue_learners import FixedBehavior, RandomBehavior, run_episode
-    from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+    from mjrescue.envs.rescue.behaviors import BEHAVIORS
+    from mjrescue.agents.rescue.learners import FixedBehavior, RandomBehavior, run_episode
+    from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
     from .reports.rescue import EVAL_SEED0, write_episode_video
 

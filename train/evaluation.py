@@ -22,7 +22,7 @@ A task module may provide its own evaluator (the study's metrics need the whole
 trajectory): :data:`TASK_EVALUATORS` maps a task to candidate
 ``(module, function, takes_names)`` entries, ``function(env_kwargs, policy,
 episodes, seed) -> dict``; the first one that imports is used (formation:
-``mjrescue.train.formation.evaluate_formation``, physical evacuation:
+``mjrescue.train.reports.formation.evaluate_formation``, physical evacuation:
 ``mjrescue.train.reports.evacuation.evaluate_evacuation``), else the generic one.
 """
 
@@ -44,7 +44,7 @@ from .runio import provenance, read_json, write_json
 #: takes_names)``, first found wins; ``takes_names``: the function also accepts a
 #: controller's name (and knows its baseline by name), else it gets the policy object.
 TASK_EVALUATORS: dict[str, list[tuple[str, str, bool]]] = {
-    "formation_v0": [("mjrescue.train.formation", "evaluate_formation", True),
+    "formation_v0": [("mjrescue.train.reports.formation", "evaluate_formation", True),
                      ("mjrescue.train.reports.formation", "evaluate_formation", True)],
     "evacuation_v0": [("mjrescue.train.reports.evacuation", "evaluate_evacuation", False)],
 }

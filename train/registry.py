@@ -51,7 +51,7 @@ PRESETS: dict[str, Preset] = {}
 REPORTS: dict[str, Report] = {}
 
 # Modules that register presets or reports. Add yours here.
-_MODULES: list[str] = ["mjrescue.train.smoke", "mjrescue.train.formation",
+_MODULES: list[str] = ["mjrescue.train.smoke", "mjrescue.train.reports.formation",
                       "mjrescue.train.reports.rescue", "mjrescue.train.reports.evacuation"]
 
 

@@ -3,7 +3,7 @@
 ``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports``.
 Each writes ``report.md``, ``results.csv`` and figures into the output folder, with
 the study's values beside ours, the budget, seeds, wall time and machine. Trials are
-independent compiled Q-learning runs (:func:`mjrescue.agents.tabular.train`): the
+independent compiled Q-learning runs (:func:`mjrescue.agents.evacuation.tabular.train`): the
 kernels make a whole condition take seconds. Every trial of every report (a Q-learning
 trial; in ``evacuation-physical`` the PPO training and each controller's evaluation)
 goes through the trial cache of :mod:`mjrescue.train.sweep` in ``DIR/.trials`` until
@@ -37,15 +37,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mjrescue.agents.oracle import shortest_length, shortest_safe_path
-from mjrescue.agents.tabular import QConfig, TabularQ, greedy_rollout, train
-from mjrescue.envs.evacuation_grid import (
+from mjrescue.agents.evacuation.oracle import shortest_length, shortest_safe_path
+from mjrescue.agents.evacuation.tabular import QConfig, TabularQ, greedy_rollout, train
+from mjrescue.envs.evacuation.grid import (
     EvacuationGridConfig,
     EvacuationGridEnv,
     draw_grid,
     make_task,
 )
-from mjrescue.models.evacuation_layouts import AIRPORTS
+from mjrescue.models.evacuation.layouts import AIRPORTS
 
 from ..registry import Preset, register_preset, register_report
 from ..runio import atomic_write_text, machine_description, save_figure, save_image
@@ -729,7 +729,7 @@ fairer comparison.
 numbers for study 2, so there is nothing to set beside ours except the timing. Its
 state is "the distance between the agent and the target and the distance between the
 agent and the moving obstacle"; plain distances alias many cells, so we use the signed
-offsets (documented in `mjrescue.envs.evacuation_grid`). The target sits inside the
+offsets (documented in `mjrescue.envs.evacuation.grid`). The target sits inside the
 obstacle's square so that every path crosses its track; the study's figure does not
 fix where the target is. Collisions are rare once the path is learnt: the path crosses
 the track in one cell, which the obstacle visits once every 32 steps.
@@ -969,11 +969,11 @@ def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> d
     """Episodes of ``policy`` (``reset(env)`` + ``__call__(obs)``) in ``evacuation_v0``.
 
     Returns the means over episodes of the group metrics of
-    :meth:`~mjrescue.envs.evacuation.EvacuationParallelEnv.episode_summary`, plus
+    :meth:`~mjrescue.envs.evacuation.physical.EvacuationParallelEnv.episode_summary`, plus
     ``all_evacuated_share`` (episodes in which every robot got out) and
     ``evacuation_time_s`` averaged over those episodes.
     """
-    from mjrescue.envs.evacuation import EvacuationParallelEnv
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
 
     env = EvacuationParallelEnv(**env_kwargs)
     rows = []
@@ -1007,7 +1007,7 @@ class _QWaypoints:
         self._pol = None
 
     def reset(self, env) -> None:
-        from mjrescue.agents.evacuation_controllers import QTableWaypointPolicy
+        from mjrescue.agents.evacuation.controllers import QTableWaypointPolicy
 
         self._pol = QTableWaypointPolicy(env, self.task, self.learner, safe_corners=self.safe)
 
@@ -1133,7 +1133,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     _write_csv(out_dir / "results.csv", cols, rows)
 
     # a frame of the scene with the PPO robots mid-way, through the MuJoCo renderer
-    from mjrescue.envs.evacuation import EvacuationParallelEnv
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
 
     plt = _plt()
     env = EvacuationParallelEnv(layout="simple", render_mode="rgb_array")

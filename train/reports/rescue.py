@@ -19,7 +19,7 @@ an interrupted report rerun runs only the missing trials and writes the same fil
 Definitions (also in report.md): a *fiery building* at the end is an ordinary
 building that caught fire at some point (fieryness 1-3 or 5-8: on fire,
 extinguished with damage, or burnt out); a *burnt civilian* was inside a building
-while it burned (:mod:`mjrescue.envs.rescue_sim`).
+while it burned (:mod:`mjrescue.envs.rescue.sim`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mjrescue.agents.brigades import BEHAVIORS, RANDOM_TARGET
-from mjrescue.agents.rescue_learners import (
+from mjrescue.envs.rescue.behaviors import BEHAVIORS, RANDOM_TARGET
+from mjrescue.agents.rescue.learners import (
     FixedBehavior,
     LRPAutomata,
     QLearningSelector,
@@ -41,7 +41,7 @@ from mjrescue.agents.rescue_learners import (
     train_automata,
     train_qlearning,
 )
-from mjrescue.envs.rescue_sim import RescueConfig, RescueSim
+from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
 from ..registry import Preset, register_preset, register_report
 from ..runio import atomic_write_text, machine_description, save_figure, save_model, write_json
@@ -102,7 +102,7 @@ class PolicySelector:
 def train_ppo(config: RescueConfig, timesteps: int, seed: int):
     from stable_baselines3 import PPO
 
-    from mjrescue.envs.rescue_city import RescueCityParallelEnv
+    from mjrescue.envs.rescue.env import RescueCityParallelEnv
     from mjrescue.envs.vec import ParallelVecEnv
 
     from stable_baselines3.common.vec_env import VecNormalize
@@ -271,7 +271,7 @@ def eval_trial(params: dict, seed: int) -> dict:
     elif name == "ppo":
         from stable_baselines3 import PPO
 
-        from mjrescue.envs.rescue_city import RescueCityEnv
+        from mjrescue.envs.rescue.env import RescueCityEnv
 
         key = ("ppo", cfg, learnt["model_path"], learnt["model_sha1"])
         if key not in _MEMO:
@@ -532,11 +532,11 @@ def _behaviors_md(table, tests, order, cfg, eval_seeds, B, wall, timings, quick,
         "",
         "- The map is generated (a grid of blocks with 740 buildings), not the study's map; "
         "the fire model is the ResQ simulator of today's RCRS re-implemented "
-        "(`mjrescue.envs.rescue_fire`), with 2010-era brigade constants.",
-        "- 'Difficulty' and 'danger' are our definitions (`mjrescue.agents.brigades`): the "
+        "(`mjrescue.envs.rescue.fire`), with 2010-era brigade constants.",
+        "- 'Difficulty' and 'danger' are our definitions (`mjrescue.envs.rescue.behaviors`): the "
         "study names the inputs but not the formulas (danger: Persia 2006).",
         "- Q-learning state, rewards R[i] and Res_a are our reading of eq. 1 (documented in "
-        "`mjrescue.agents.rescue_learners`); the L_RP penalty update is the standard one "
+        "`mjrescue.agents.rescue.learners`); the L_RP penalty update is the standard one "
         "(the seed prints the cases swapped).",
         "- Brigades decide every few cycles and keep their behaviour in between, rather than "
         "every cycle; civilians stay in their buildings (no ambulances, `teams=False`).",
@@ -650,7 +650,7 @@ def write_episode_video(path: Path, behavior: str = "nearest", seed: int = EVAL_
                         every: int = 2, fps: int = 10, **config) -> Path:
     """An MP4 of one episode through the MuJoCo scene (buildings coloured by fieryness)."""
     from mjrescue.envs.rendering import write_mp4
-    from mjrescue.envs.rescue_city import RescueCityEnv
+    from mjrescue.envs.rescue.env import RescueCityEnv
 
     env = RescueCityEnv(render_mode="rgb_array", **config)
     env.reset(seed=seed)

@@ -2,7 +2,7 @@
 
 ``EvacuationParallelEnv`` (PettingZoo; ``from mjrescue.envs import evacuation_v0``)
 and its one-robot Gymnasium view ``mjrescue/Evacuation-v0``. The layouts are the
-grid layer's (:mod:`mjrescue.models.evacuation_layouts`), compiled to MJCF by
+grid layer's (:mod:`mjrescue.models.evacuation.layouts`), compiled to MJCF by
 :func:`mjrescue.models.builder.build_scene`: the same scene gives the grid and the
 physics, cell for cell.
 
@@ -73,14 +73,14 @@ from dataclasses import dataclass
 import gymnasium
 import numpy as np
 
-from mjrescue.agents.oracle import distance_map
+from mjrescue.models.evacuation.grid import distance_map
 from mjrescue.models.builder import AgentSpec
-from mjrescue.models.evacuation_layouts import LAYOUTS, get_layout
-from mjrescue.models.grid import DX, DY, rasterize, rect_fits
+from mjrescue.models.evacuation.layouts import LAYOUTS, get_layout
+from mjrescue.models.evacuation.grid import DX, DY, rasterize, rect_fits
 from mjrescue.models.scene import AgentStart, Scene
 
-from .base import PhysicalParallelEnv
-from .rendering import Overlays
+from ..base import PhysicalParallelEnv
+from ..rendering import Overlays
 
 DANGER_RULES = ("death", "penalty")
 _START_OFFSETS = ((0.3, 0.3), (0.7, 0.7), (0.7, 0.3), (0.3, 0.7))
@@ -91,7 +91,7 @@ class EvacuationConfig:
     """Configuration of the physical evacuation task."""
 
     layout: str = "simple"
-    """A layout of :data:`mjrescue.models.evacuation_layouts.LAYOUTS`."""
+    """A layout of :data:`mjrescue.models.evacuation.layouts.LAYOUTS`."""
     layout_seed: int = 0
     """Seed of the threat placement (0 = the reports' layout)."""
     n_agents: int = 2
@@ -296,7 +296,7 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
     def invariants(self) -> list[str]:
         """Every start cell has a path to an exit through the walls (danger aside);
         empty when all is well."""
-        from mjrescue.agents.oracle import UNREACHABLE, distance_map
+        from mjrescue.models.evacuation.grid import UNREACHABLE, distance_map
 
         dist = distance_map(self.grid, avoid_danger=False)
         return [f"start cell ({x}, {y}) has no path to an exit" for x, y in self.grid.starts
@@ -464,7 +464,7 @@ def parallel_env(**kwargs) -> EvacuationParallelEnv:
 def make_single(render_mode=None, agent=None, teammates=None, **kwargs):
     """``mjrescue/Evacuation-v0``: one robot's view; the others act by ``teammates``
     (default: the zero command, i.e. they stand still)."""
-    from .single import SingleAgentEnv
+    from ..single import SingleAgentEnv
 
     return SingleAgentEnv(EvacuationParallelEnv(render_mode=render_mode, **kwargs),
                           agent=agent, teammates=teammates)

@@ -1,6 +1,6 @@
 """The evacuation study's layouts (seed 001), each ONE :class:`Scene`.
 
-The grid (:func:`mjrescue.models.grid.rasterize`) and the MJCF
+The grid (:func:`mjrescue.models.evacuation.grid.rasterize`) and the MJCF
 (:func:`mjrescue.models.builder.build_scene`) are both derived from these; no
 layout is typed twice. Metres, 1 m = one grid cell, origin at the lower left.
 
@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .scene import (
+from ..scene import (
     AgentStart,
     Arena,
     BoxObstacle,

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .registry import Preset, register_preset, register_report
-from .runio import (atomic_write_text, machine_description, provenance, read_json, save_figure,
+from ..registry import Preset, register_preset, register_report
+from ..runio import (atomic_write_text, machine_description, provenance, read_json, save_figure,
                     save_model, write_json)
 
 ENV_ID = "pz:formation_v0"
@@ -135,7 +135,7 @@ class _Controller:
     """A registered controller, rebuilt for every episode."""
 
     def __init__(self, name: str):
-        import mjrescue.agents.formation_control  # noqa: F401  (registers "bb")
+        import mjrescue.agents.formation.controllers  # noqa: F401  (registers "bb")
 
         self.name, self._act = name, None
 
@@ -274,7 +274,7 @@ def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int =
     same env settings and seeds and ``mean_reward_change`` /
     ``iterations_to_goal_change`` (relative) are added.
     """
-    from mjrescue.envs.formation import FormationParallelEnv
+    from mjrescue.envs.formation.env import FormationParallelEnv
 
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -393,7 +393,7 @@ def train_formation(exp: int, algo: str, timesteps: int, seed: int, out: Path,
     under ``best``."""
     import torch
 
-    from mjrescue.envs.formation import FormationParallelEnv
+    from mjrescue.envs.formation.env import FormationParallelEnv
     from mjrescue.envs.vec import make_vec_env
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -590,7 +590,7 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    from mjrescue.envs.formation import FormationConfig
+    from mjrescue.envs.formation.env import FormationConfig
 
     cfg = FormationConfig(**env_kwargs)
     L = cfg.arena_size
@@ -632,7 +632,7 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
 def record_episode(env_kwargs: dict, policy, seed: int, png: Path | None, mp4: Path | None,
                    title: str = "", frame_every: int = 2) -> dict:
     """One episode as a trajectory map (``png``) and an MP4 (``mp4``)."""
-    from mjrescue.envs.formation import FormationParallelEnv
+    from mjrescue.envs.formation.env import FormationParallelEnv
     from mjrescue.envs.rendering import write_mp4
 
     pol = _as_policy(policy)
@@ -715,9 +715,10 @@ PPO_RULE = {"full": (1_200_000, {"lr_schedule": "linear"}),
 
 #: Source files whose code defines a formation episode: their hash is part of every
 #: evaluation-cache key, so a changed env (or controller) is evaluated afresh.
-EPISODE_SOURCES = ("mjrescue.envs.formation", "mjrescue.envs.formation_kernels",
+EPISODE_SOURCES = ("mjrescue.envs.formation.env", "mjrescue.envs.formation.kernels",
                    "mjrescue.envs.base", "mjrescue.envs.sensing", "mjrescue.models.scene",
-                   "mjrescue.models.builder", "mjrescue.agents.formation_control")
+                   "mjrescue.models.builder", "mjrescue.envs.formation.behaviors",
+                   "mjrescue.agents.formation.controllers")
 
 
 @functools.lru_cache(maxsize=1)
@@ -943,7 +944,7 @@ DIFFERENCES = [
     "(1.3 N, terminal speed 0.45 m/s) and the fixed layout (`layout_seed=1`, the "
     "closest of seeds 0-15) were calibrated so that FC on the fixed world needs the "
     "study's ~549 steps with ~2 % obstacle contact.",
-    "- **Behavior gains are ours** (`mjrescue.agents.formation_control.BBParams`); the "
+    "- **Behavior gains are ours** (`mjrescue.envs.formation.behaviors.BBParams`); the "
     "study only says it adjusted Balch & Arkin's. Move-to-goal has magnitude 0.5, so "
     "Algorithm 2 leaves head-room for the residual to speed the group up.",
     "- **Path ratio** divides each robot's travelled distance by the straight "
@@ -990,7 +991,7 @@ NOTES = [
     "goal (1000-step truncations, path ratio 2.2). Its model is not in this report.",
     "- **The PPO rule and its timing.** The three annealed runs were started at 11:37 "
     "UTC (one process, seeds one after another); the rule (`PPO_RULE` in "
-    "`mjrescue.train.formation`: final models of all three seeds decide, every seed "
+    "`mjrescue.train.reports.formation`: final models of all three seeds decide, every seed "
     ">= 95 % success, median iterations <= 75 % of FC's) was written about two minutes "
     "later, when seed 0 had reached ~200 000 agent-steps (greedy 454 iterations) and "
     "no run had finished, and committed with the code (f259469) before seeds 1 and 2 "

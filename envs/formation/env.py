@@ -13,7 +13,7 @@ import gymnasium
 import mujoco
 import numpy as np
 
-from mjrescue.agents.formation_control import (
+from mjrescue.envs.formation.behaviors import (
     ASSIGNMENTS,
     BEHAVIORS,
     FORMATIONS,
@@ -26,11 +26,11 @@ from mjrescue.agents.formation_control import (
 from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
-from .base import _BAD_WARNING_IDS, PhysicalParallelEnv
-from .formation_kernels import (_params, controls_kernel, covers, fast_behavior_vectors,
+from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
+from .kernels import (_params, controls_kernel, covers, fast_behavior_vectors,
                                 pack_static, post_physics_kernel)
-from .rendering import Overlays
-from .sensing import RaySensor
+from ..rendering import Overlays
+from ..sensing import RaySensor
 
 #: The study's five discrete residual forces: do-nothing, left, up, right, down.
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
@@ -216,7 +216,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
     **Action** (per robot). ``F_control = combine_forces(F_bb, F_rl)``, the study's
     Algorithm 2 (clip ``F_bb`` and ``F_rl`` to norm 1, add, clip the sum to norm 1),
     where ``F_bb`` is the behavior-based force of
-    :mod:`mjrescue.agents.formation_control` and ``F_rl`` the action:
+    :mod:`mjrescue.envs.formation.behaviors` and ``F_rl`` the action:
 
     ==================  ===============================================
     default             ``Box(-1, 1, (2,))``: ``F_rl = (f_x, f_y)``

@@ -1,7 +1,7 @@
 """Behaviour selectors for the rescue city (seed 000): fixed, random, Q-learning, L_RP.
 
 Every selector answers ``act(sim, k, rng) -> behaviour`` for brigade ``k`` of a
-:class:`mjrescue.envs.rescue_sim.RescueSim` at a decision point, and learners get
+:class:`mjrescue.envs.rescue.sim.RescueSim` at a decision point, and learners get
 ``learn(sim, decisions, rng)`` after the ``decision_period`` cycles that follow a
 round. :func:`run_episode` plays one episode with the same decision schedule as
 ``mjrescue/RescueCity-v0`` (every ``decision_period`` cycles each brigade decides,
@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .brigades import N_BEHAVIORS, RANDOM_TARGET
+from mjrescue.envs.rescue.behaviors import N_BEHAVIORS, RANDOM_TARGET
 
 
 # ----------------------------------------------------------------- episode loop

@@ -3,7 +3,7 @@
 Four motor schemas produce one force vector each per robot; their sum is the
 behavior-based force ``F_bb`` (in units of the robot's control, i.e. a vector of
 norm 1 drives the robot at its terminal speed). The formation env
-(:mod:`mjrescue.envs.formation`) adds a learned residual ``F_rl`` to it with the
+(:mod:`mjrescue.envs.formation.env`) adds a learned residual ``F_rl`` to it with the
 study's Algorithm 2 (:func:`combine_forces`).
 
 Schemas (``d`` below is a distance in metres; gains are dimensionless)
@@ -64,7 +64,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .controllers import register_controller
 
 FORMATIONS = ("line", "column", "wedge", "diamond")
 REFERENCES = ("unit-center", "leader", "neighbor")
@@ -319,33 +318,3 @@ def combine_forces(f_bb: np.ndarray, f_rl: np.ndarray) -> np.ndarray:
     rescale to norm 1 (an element-wise clip would leave norms up to sqrt 2).
     """
     return clip_norm(clip_norm(f_bb) + clip_norm(f_rl))
-
-
-# ---------------------------------------------------------------- controller
-@register_controller("bb")
-def bb_controller(env):
-    """The behavior-based formation controller alone (the study's FC baseline).
-
-    In the residual formation env (``residual=True``, the default) the env already
-    applies ``F_bb``, so the controller sends a zero residual (``0`` = do-nothing in
-    the discrete action set); with ``residual=False`` it sends ``F_bb`` itself (for
-    discrete actions, the move closest to it).
-    """
-    from mjrescue.envs.formation import DISCRETE_FORCES
-
-    def act(obs: dict) -> dict:
-        cfg = env.config
-        out = {}
-        for a in env.agents:
-            i = env.agent_id[a]
-            if cfg.residual:
-                out[a] = 0 if cfg.discrete else np.zeros(2, np.float32)
-                continue
-            f = clip_norm(env.behaviors["total"][i])
-            if cfg.discrete:
-                out[a] = int(np.argmax(DISCRETE_FORCES @ f)) if np.linalg.norm(f) > 0.5 else 0
-            else:
-                out[a] = f.astype(np.float32)
-        return out
-
-    return act

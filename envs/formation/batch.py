@@ -1,7 +1,7 @@
 """The formation task's step for many copies at once, compiled.
 
 Used by :class:`mjrescue.envs.batched.BatchedVecEnv` for
-:class:`~mjrescue.envs.formation.FormationParallelEnv` copies whose config it
+:class:`~mjrescue.envs.formation.env.FormationParallelEnv` copies whose config it
 covers (:func:`supported`: the unit-center reference with fixed slots, the
 study's set-up, any formation shape, residual or not, Box or Discrete). A step is
 two compiled calls around the batched physics:
@@ -39,9 +39,9 @@ import mujoco
 import numba
 import numpy as np
 
-from .base import _BAD_WARNING_IDS
-from .formation import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
-from .formation_kernels import controls_kernel, post_physics_kernel
+from ..base import _BAD_WARNING_IDS
+from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
+from .kernels import controls_kernel, post_physics_kernel
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: class attributes a subclass may set and still take the vectorized step

@@ -9,12 +9,12 @@ time) runs, in order:
    full soonest (driving time plus filling time) and refills
    there (500 / 150 per cycle) until full; otherwise, if its target no longer
    burns it picks a new one with its current behaviour
-   (:mod:`mjrescue.agents.brigades`); a brigade within hose reach (50 m from the
+   (:mod:`mjrescue.envs.rescue.behaviors`); a brigade within hose reach (50 m from the
    building centre) of its target sends ``min(500, tank)`` water to it, else it
    drives ``speed`` metres (40 per cycle) along the shortest road path toward the
    nearest road node within reach;
 2. **police** and **ambulances** when ``teams`` is on (below);
-3. **fire**: :class:`mjrescue.envs.rescue_fire.FireModel` (burn, cool, air, exchange,
+3. **fire**: :class:`mjrescue.envs.rescue.fire.FireModel` (burn, cool, air, exchange,
    cool), water sent in step 1 is applied first;
 4. **civilians**: each has HP 10000 and a buried damage ``d_b`` growing
    ``d_b + 0.000035 d_b² + 0.01`` per cycle (RCRS's bury injury); a civilian inside
@@ -44,10 +44,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from mjrescue.agents.brigades import RANDOM_TARGET, select_target
-from mjrescue.models.city import CityConfig, cached_city
+from mjrescue.envs.rescue.behaviors import RANDOM_TARGET, select_target
+from mjrescue.models.rescue.city import CityConfig, cached_city
 
-from .rescue_fire import FireModel, FireParams
+from .fire import FireModel, FireParams
 
 LEGACY_FACTOR = np.array([1.0, 0.66, 0.33, 0.0, 0.9, 0.75, 0.5, 0.25, 0.0])
 """Legacy score factor per fieryness 0-8."""

@@ -28,7 +28,7 @@ Per building ``i`` (SI-like units of the ResQ code):
   capacity ``0.004 x 5000``;
 - radiation: ``min(energy, (T + 293)^4 x wall_area x 0.011 x 5.67e-8)`` leaves the
   building; building ``j`` receives the share ``W[i, j]`` of the rays cast from
-  ``i``'s walls that hit ``j`` first (:func:`mjrescue.models.city.wall_ray_weights`),
+  ``i``'s walls that hit ``j`` first (:func:`mjrescue.models.rescue.city.wall_ray_weights`),
   the rest is lost. ``wall_area = perimeter x 3 m`` (ResQ counts one floor height).
 
 Fieryness (0-8): 0 unburnt; 1 heating, 2 burning, 3 inferno (burning with fuel
@@ -266,7 +266,7 @@ class FireModel:
 
     @classmethod
     def from_city(cls, city, params: FireParams | None = None, weights=None, model=None):
-        from mjrescue.models.city import cell_cover
+        from mjrescue.models.rescue.city import cell_cover
 
         params = params or FireParams()
         C, shape = cell_cover(city, params.cell_size)

@@ -28,12 +28,13 @@ may not cut the corner of a blocked cell.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
-from .scene import Scene, Threat, Wall
+from ..scene import Scene, Threat, Wall
 
 #: Action k moves by (DX[k], DY[k]): E, NE, N, NW, W, SW, S, SE.
 DX = np.array([1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
@@ -264,3 +265,38 @@ def rect_offset(x, y, rx, ry, w, h):
     elif y > ry + h - 1:
         oy = ry + h - 1 - y
     return ox, oy
+
+
+# ------------------------------------------------------- distance to the exits
+UNREACHABLE = -1
+
+
+def safe_moves(grid: Grid, avoid_danger: bool, x: int, y: int):
+    """Cells reachable in one move: the env's rule, then danger cells dropped (a diagonal
+    may pass the corner of a danger cell, as in the env; only walls stop corner cuts)."""
+    for a in range(N_ACTIONS):
+        x2, y2 = try_move(grid.blocked, x, y, a)
+        if (x2, y2) == (x, y) or grid.blocked[y2, x2]:
+            continue
+        if avoid_danger and grid.danger[y2, x2]:
+            continue
+        yield a, x2, y2
+
+
+def distance_map(grid: Grid, avoid_danger: bool = True) -> np.ndarray:
+    """Moves from every cell to the nearest exit, ``(ny, nx)`` int; -1 where no safe path."""
+    blocked = grid.blocked | (grid.danger if avoid_danger else np.zeros_like(grid.danger))
+    dist = np.full((grid.ny, grid.nx), UNREACHABLE, dtype=np.int64)
+    q: deque[tuple[int, int]] = deque()
+    for y, x in np.argwhere(grid.exits & ~blocked):
+        dist[y, x] = 0
+        q.append((int(x), int(y)))
+    # Moves are symmetric (a move and its reverse are allowed or blocked together), so a
+    # BFS from the exits gives the distance *to* them.
+    while q:
+        x, y = q.popleft()
+        for _a, x2, y2 in safe_moves(grid, avoid_danger, x, y):
+            if dist[y2, x2] == UNREACHABLE:
+                dist[y2, x2] = dist[y, x] + 1
+                q.append((x2, y2))
+    return dist

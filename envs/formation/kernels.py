@@ -1,7 +1,7 @@
 """Compiled behaviour vectors for one formation env (the single env's hot spot).
 
 :func:`behavior_vectors_compiled` returns what
-:func:`mjrescue.agents.formation_control.behavior_vectors` returns for the
+:func:`mjrescue.envs.formation.behaviors.behavior_vectors` returns for the
 unit-center reference with fixed slots (the study's set-up), from one numba call
 instead of some forty small numpy calls. :func:`fast_behavior_vectors` takes the
 original's arguments and hands the cases the kernel does not cover (leader and
@@ -27,10 +27,10 @@ import math
 import numba
 import numpy as np
 
-from mjrescue.agents.formation_control import BEHAVIORS, behavior_vectors
+from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
-from .base import _state_check
-from .sensing import cast_rays
+from ..base import _state_check
+from ..sensing import cast_rays
 
 
 def covers(reference: str, assignment: str) -> bool:
@@ -305,7 +305,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
 
     Arguments: the state of this step (``data``'s ``qpos``, ``xpos``,
     ``geom_xpos``, ``geom_xmat``; ``active``; ``ep``, the episode's goal, obstacles
-    and running sums in the layout of ``mjrescue.envs.formation._episode_layout``;
+    and running sums in the layout of ``mjrescue.envs.formation.env._episode_layout``;
     the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
     ``floats``: indices, the sensor's arrays, agent_radius, obstacle_radius,
     arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm``

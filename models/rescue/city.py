@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from .scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
+from ..scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
 
 MATERIAL_CODE = {"wood": 0, "steel": 1, "concrete": 2}
 _RAY_CACHE: dict = {}
@@ -376,7 +376,7 @@ def build_city_model(city: City, agent=None):
     """
     import mujoco
 
-    from .builder import AgentSpec, build_spec, index_model
+    from ..builder import AgentSpec, build_spec, index_model
 
     agent = agent or AgentSpec(radius=6.0, n_rays=1)
     spec = build_spec(city.scene, agent)
@@ -428,7 +428,7 @@ def wall_ray_weights(city: City, model=None, ray_rate: float = 2.5, max_distance
     """
     import mujoco
 
-    from .builder import OBSTACLE_GROUP
+    from ..builder import OBSTACLE_GROUP
 
     if model is None:
         model, _ = build_city_model(city)

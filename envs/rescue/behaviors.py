@@ -111,7 +111,7 @@ def _pick(score: np.ndarray, dist: np.ndarray, idx: np.ndarray, largest: bool) -
 def select_target(sim, brigade: int, behavior: int, rng: np.random.Generator) -> int:
     """Building index that ``behavior`` picks for ``brigade``; -1 when nothing burns.
 
-    ``sim`` is a :class:`mjrescue.envs.rescue_sim.RescueSim`; per-cycle scores
+    ``sim`` is a :class:`mjrescue.envs.rescue.sim.RescueSim`; per-cycle scores
     (difficulty, danger, civilian distance) are computed once per cycle.
     """
     idx = sim.burning_idx

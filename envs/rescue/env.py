@@ -2,14 +2,14 @@
 
 ``RescueCityEnv`` (Gymnasium) and ``RescueCityParallelEnv`` (PettingZoo, one agent
 per fire brigade, ``from mjrescue.envs import rescue_city_v0``) both drive
-:class:`mjrescue.envs.rescue_sim.RescueSim`: the ResQ fire model over a generated
+:class:`mjrescue.envs.rescue.sim.RescueSim`: the ResQ fire model over a generated
 city of 740 buildings, 72 civilians and fire brigades on the road graph. The agents
 do not drive; they *choose behaviours* (the BonabRescue 2010 study's question),
 and the brigade applies its behaviour whenever it needs a target until its next
 decision.
 
 Action (per brigade)
-    ``Discrete(8)``, the behaviour of :mod:`mjrescue.agents.brigades`:
+    ``Discrete(8)``, the behaviour of :mod:`mjrescue.envs.rescue.behaviors`:
     0 nearest, 1 most-difficult, 2 easiest, 3 biggest, 4 smallest,
     5 most-dangerous, 6 nearest-civilian, 7 neighbor. Setting it re-picks the
     brigade's target at once (unless it is refilling).
@@ -62,7 +62,7 @@ Info
     ``score_rsl21``, ...).
 
 Arguments
-    :class:`mjrescue.envs.rescue_sim.RescueConfig` (defaults: the study's map), and
+    :class:`mjrescue.envs.rescue.sim.RescueConfig` (defaults: the study's map), and
     ``render_mode="rgb_array"``: a top view of the MuJoCo scene of the city
     (model built once per map), buildings coloured by fieryness through
     ``model.geom_rgba`` (grey unburnt, yellow/orange/red burning, blue watered,
@@ -81,10 +81,10 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from mjrescue.agents.brigades import N_BEHAVIORS, all_targets
+from mjrescue.envs.rescue.behaviors import N_BEHAVIORS, all_targets
 
-from .config import make_config
-from .rescue_sim import REFILL, RescueConfig, RescueSim
+from ..config import make_config
+from .sim import REFILL, RescueConfig, RescueSim
 
 OBS_DIM = 19 + 4 * N_BEHAVIORS
 FIERY_RGBA = np.array([
@@ -119,7 +119,7 @@ class _RescueCore:
     """Shared state and observation/render code of both env flavours."""
 
     def invariants(self) -> list[str]:
-        """Map invariants (see :meth:`mjrescue.models.city.City.invariants`); empty is good."""
+        """Map invariants (see :meth:`mjrescue.models.rescue.city.City.invariants`); empty is good."""
         return self.sim.city.invariants()
 
     def _init_core(self, config: RescueConfig, render_mode: str | None) -> None:
@@ -153,7 +153,7 @@ class _RescueCore:
     def _render_frame(self) -> np.ndarray:
         import mujoco
 
-        from .rendering import SceneRenderer
+        from ..rendering import SceneRenderer
 
         model = self.model
         sim = self.sim

@@ -4,7 +4,7 @@
     follows the env's guidance vector (the BFS shortest safe path, observation
     entries 0-1) at full speed: the scripted baseline and a solvability test.
 :class:`QTableWaypointPolicy`
-    a Q-table learnt on the grid layer (:mod:`mjrescue.agents.tabular`) drives each
+    a Q-table learnt on the grid layer (:mod:`mjrescue.agents.evacuation.tabular`) drives each
     robot cell to cell: in its current cell the robot takes the table's greedy move
     (ignoring moves that leave it in place), and a proportional controller steers it
     to the centre of the chosen cell; on arrival it asks the table again. With
@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjrescue.envs.evacuation_grid import GridTask, encode_state
-from mjrescue.models.grid import N_ACTIONS, try_move
+from mjrescue.envs.evacuation.grid import GridTask, encode_state
+from mjrescue.models.evacuation.grid import N_ACTIONS, try_move
 
-from .controllers import register_controller
+from ..controllers import register_controller
 from .tabular import TabularQ
 
 
@@ -39,7 +39,7 @@ class QTableWaypointPolicy:
     """Cell-to-cell waypoints from a grid Q-table (see the module docstring).
 
     ``task`` must be the grid task of the same layout (``make_task`` of an
-    :class:`~mjrescue.envs.evacuation_grid.EvacuationGridConfig` with the env's
+    :class:`~mjrescue.envs.evacuation.grid.EvacuationGridConfig` with the env's
     layout and layout seed); robot ``i`` acts on ``learner.acting_table(i % n)``.
     """
 

@@ -34,7 +34,7 @@ kernels, the same random draws and arithmetic, so the same results bit for bit
 (``tests/test_tabular_kernels.py``, and values recorded before the kernels were split):
 
 ``world``
-    steps the world with the env's own :func:`~mjrescue.envs.evacuation_grid.step_world`
+    steps the world with the env's own :func:`~mjrescue.envs.evacuation.grid.step_world`
     (and ``encode_state``, ``reset_threats``) one call at a time: the plain statement,
     kept as what the others are tested against.
 ``reference`` (rooms with moving threats: study 2, the airports)
@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from mjrescue.envs.evacuation_grid import (
+from mjrescue.envs.evacuation.grid import (
     EvacuationGridConfig,
     GridTask,
     encode_state,
@@ -65,7 +65,7 @@ from mjrescue.envs.evacuation_grid import (
     reset_threats,
     step_world,
 )
-from mjrescue.models.grid import DX, DY, in_rect, rect_fits, rect_offset, try_move
+from mjrescue.models.evacuation.grid import DX, DY, in_rect, rect_fits, rect_offset, try_move
 
 SHARING = ("independent", "shared", "summary", "summary_target")
 _SHARING_CODE = {"independent": 0, "shared": 1, "summary": 2, "summary_target": 3}
@@ -287,9 +287,9 @@ def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_ple
 @numba.njit(cache=True)
 def _moving_tables(blocked, mv_geom, move_x, move_y, fits):
     """The world's array-taking functions outside the hot loop, as tables over cells: the
-    cell reached by each action (:func:`~mjrescue.models.grid.try_move`:
+    cell reached by each action (:func:`~mjrescue.models.evacuation.grid.try_move`:
     ``move_x[y, x, a]``, ``move_y[y, x, a]``) and whether threat ``k`` fits with its
-    lower-left corner on ``(x, y)`` (:func:`~mjrescue.models.grid.rect_fits`:
+    lower-left corner on ``(x, y)`` (:func:`~mjrescue.models.evacuation.grid.rect_fits`:
     ``fits[k, y, x]``; outside the grid it never fits)."""
     ny, nx = blocked.shape
     for y in range(ny):
@@ -315,7 +315,7 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     ``rect_fits`` read from :func:`_moving_tables`. No call in the loop takes an
     array, so no reference counting runs there (the calls of the world kernel cost
     atomic reference-count updates per array argument, ~42 % of its time). A change to
-    the world's rules in :mod:`mjrescue.envs.evacuation_grid` must be made here too:
+    the world's rules in :mod:`mjrescue.envs.evacuation.grid` must be made here too:
     ``test_moving_threat_kernel_equals_world_kernel_bit_for_bit`` fails otherwise."""
     np.random.seed(seed)
     ny, nx = blocked.shape
@@ -523,8 +523,8 @@ def _static_tables(blocked, danger, exits, iparams, mv_pos, mv_geom, trans, cell
                    cell_event):
     """The world of a task without moving threats as lookup tables over cells
     ``c = y * nx + x``: ``trans[c, a]`` the cell reached by action ``a``
-    (:func:`~mjrescue.models.grid.try_move`), ``cell_state[c]`` the state index
-    (:func:`~mjrescue.envs.evacuation_grid.encode_state`) and ``cell_event[c]`` the
+    (:func:`~mjrescue.models.evacuation.grid.try_move`), ``cell_state[c]`` the state index
+    (:func:`~mjrescue.envs.evacuation.grid.encode_state`) and ``cell_event[c]`` the
     event of stepping onto ``c`` (1 danger, 2 exit, 0 none: :func:`step_world`'s
     checks with no moving threat)."""
     ny, nx = blocked.shape

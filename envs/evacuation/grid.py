@@ -3,14 +3,14 @@
 ``EvacuationGridEnv`` (Gymnasium, one agent) and ``EvacuationGridParallelEnv``
 (PettingZoo, ``n_agents`` agents; ``from mjrescue.envs import evacuation_grid_v0``).
 Both step the world through :func:`step_world`. The tabular learners' kernels
-(:mod:`mjrescue.agents.tabular`) either call it (the ``world`` kernel, and the
+(:mod:`mjrescue.agents.evacuation.tabular`) either call it (the ``world`` kernel, and the
 greedy rollouts) or repeat its rules from tables built with the same functions
 (the lookup-table and moving-threat kernels), tested bit for bit against it, so a
 table learnt in a kernel behaves the same in the env.
 
 World
-    A layout of :mod:`mjrescue.models.evacuation_layouts` rasterized into 1 m cells
-    (:func:`mjrescue.models.grid.rasterize`). **Time** is the study's: one move is
+    A layout of :mod:`mjrescue.models.evacuation.layouts` rasterized into 1 m cells
+    (:func:`mjrescue.models.evacuation.grid.rasterize`). **Time** is the study's: one move is
     one cell walked in one second, so an episode of ``T`` moves takes ``T`` s.
 
 Action (per agent)
@@ -76,11 +76,11 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from mjrescue.models.evacuation_layouts import LAYOUTS, get_layout
-from mjrescue.models.grid import DX, DY, Grid, in_rect, rasterize, rect_fits, rect_offset, try_move
+from mjrescue.models.evacuation.layouts import LAYOUTS, get_layout
+from mjrescue.models.evacuation.grid import DX, DY, Grid, in_rect, rasterize, rect_fits, rect_offset, try_move
 
-from .base import validate_action
-from .config import make_config
+from ..base import validate_action
+from ..config import make_config
 
 RULES = ("study1", "study2")
 OBS_MODES = ("cell", "distance")
@@ -97,7 +97,7 @@ class EvacuationGridConfig:
 
     layout: str = "simple"
     """One of ``simple``, ``complex``, ``study2``, ``airport_pier``, ``airport_linear``,
-    ``airport_satellite`` (:data:`mjrescue.models.evacuation_layouts.LAYOUTS`)."""
+    ``airport_satellite`` (:data:`mjrescue.models.evacuation.layouts.LAYOUTS`)."""
     layout_seed: int = 0
     """Seed of the threat placement (0 = the canonical layout of the reports)."""
     n_agents: int = 2
@@ -457,7 +457,7 @@ class _GridInvariants:
     def invariants(self) -> list[str]:
         """Every start cell has a path to an exit through the walls (danger aside);
         empty when all is well."""
-        from mjrescue.agents.oracle import UNREACHABLE, distance_map
+        from mjrescue.models.evacuation.grid import UNREACHABLE, distance_map
 
         grid = self.task.grid
         dist = distance_map(grid, avoid_danger=False)

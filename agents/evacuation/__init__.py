@@ -1,0 +1,1 @@
+"""Multi-agent evacuation: tabular Q-learning, BFS oracle, waypoint controllers."""

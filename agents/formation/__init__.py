@@ -1,0 +1,1 @@
+"""Formation control: the behaviour-based FC baseline as a controller."""

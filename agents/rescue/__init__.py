@@ -1,0 +1,1 @@
+"""Fire brigades: behaviour selectors (Q-learning, learning automata, fixed, random)."""

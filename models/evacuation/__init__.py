@@ -1,0 +1,1 @@
+"""Evacuation scenes: room and airport layouts, and their rasterized grid."""

@@ -1,0 +1,1 @@
+"""Rescue city: the procedural city of buildings, roads, hydrants and refuges."""
