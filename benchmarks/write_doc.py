@@ -149,7 +149,7 @@ def main() -> None:
           f"{f(g('ratio_vs_mpe2_cpu'))}" + (f"; before: {f(bg('ratio_vs_mpe2'))}" if bm else "")
           + f"; batched, amortized over 64 copies: {f(g('ratio_vs_mpe2_batched64'))}, not the "
           "goal's measure).\n")
-        w("**What one step does now.** `FormationParallelEnv.step` (`envs/formation.py`) "
+        w("**What one step does now.** `FormationParallelEnv.step` (`envs/formation/env.py`) "
           "checks the action dict in Python (one action per active robot, each a float "
           "array of shape (2,); anything else goes through the base env's validation, with "
           "its errors), then makes two compiled calls around one "
@@ -159,7 +159,7 @@ def main() -> None:
           "sensing through the same `cast_rays` kernel as the raw figure, the four behaviour "
           "vectors, touching checks, formation displacement, every reward term, the "
           "episode's running sums and the observations), both in "
-          "`envs/formation_kernels.py`, writing into arrays passed in (numba's boxing of "
+          "`envs/formation/kernels.py`, writing into arrays passed in (numba's boxing of "
           "each returned array costs about a microsecond). What is left in Python is "
           "PettingZoo's API: the observation, reward, termination and truncation dicts and "
           "the per-robot info dicts with every reward term, `f_bb` and `f_control`. The "
@@ -207,7 +207,7 @@ def main() -> None:
       "single env's own compiled task kernels (`controls_kernel` before the physics, "
       "`post_physics_kernel` after it: rays, behaviour vectors, touching, rewards, running "
       "sums, observations) on its rows of the batch's arrays, in chunks on threads (the "
-      "kernel releases the GIL; `envs/formation_batch.py`). What stays in Python is SB3's "
+      "kernel releases the GIL; `envs/formation/batch.py`). What stays in Python is SB3's "
       "VecEnv API: a dict of 11 info values per robot, episode ends and resets, and syncing "
       "each copy's `MjData`. Trajectories equal those of single envs to the bit where no "
       "contact is made, and to 1e-9 with contacts (the rollout starts the solver cold; "
@@ -347,7 +347,7 @@ def main() -> None:
 
     # ---------------------------------------------------------------- tabular
     w("## 4. Tabular Q-learning (evacuation study 1, Table 2)\n")
-    w("The compiled learner of `agents/tabular.py` (numba, whole trials in one call), "
+    w("The compiled learner of `agents/evacuation/tabular.py` (numba, whole trials in one call), "
       "study-1 settings of the `evacuation-table-2` report (alpha 0.01, gamma 0.9, "
       "epsilon 0.5 x 0.9999^episode), one 5000-episode trial per cell, with the default "
       "lookup-table kernel (rooms without moving threats), with the moving-threat kernel "
@@ -411,7 +411,7 @@ def main() -> None:
 
     # ---------------------------------------------------------------- city
     w("## 5. Rescue city: 300 cycles and scaling\n")
-    w("`RescueSim` (`envs/rescue_sim.py`): the ResQ fire model (numba kernel, air grid and "
+    w("`RescueSim` (`envs/rescue/sim.py`): the ResQ fire model (numba kernel, air grid and "
       "radiation through precomputed wall-ray weights), 5 brigades on their default "
       "behaviour and 72 civilians; the map (generator, MuJoCo wall rays for the radiation "
       "weights) is built once per map and cached.\n")
@@ -456,7 +456,7 @@ def main() -> None:
       f"skipped), bit-identical to `mj_multiRay` in the tests: "
       f"{f(g('ray_sensing_mj_multiray_us'))} -> {f(g('ray_sensing_us'))} us per env step. "
       "`mj_multiRay` stays as the reference and the fallback for other geom types.")
-    w("- **Formation step** (`envs/formation.py`, `envs/formation_kernels.py`): the "
+    w("- **Formation step** (`envs/formation/env.py`, `envs/formation/kernels.py`): the "
       "task's per-step work in two numba calls around one `mj_step(model, data, 10)` call "
       "(section 1): Algorithm 2 and the motor commands; then the physics-fault check, rays, "
       "the Balch & Arkin behaviour vectors (unit-center reference, fixed slots: the study's "
@@ -465,14 +465,14 @@ def main() -> None:
       "compiled call pays per argument) and the outputs passed in; the behaviours dict "
       "and the powers are made when read. Same numbers as the numpy code "
       "(`tests/test_formation_speed.py`, a fixture recorded before the change); the other "
-      "references still use the numpy original (`agents/formation_control.py`).")
+      "references still use the numpy original (`envs/formation/behaviors.py`).")
     w("- **Env step** (`envs/base.py`): split into `_apply_actions` / physics / `_finish_step` "
       "so batching reuses the task's hooks; `frame_skip` MuJoCo steps in one "
       "`mj_step(..., nstep)` call; the physics-fault check (warning counters and "
       "finiteness) in one compiled call on views of `data` made once (each access of a "
       "binding property builds a new array, 0.2-1 us); fast path for float action "
       "validation; no double copy in `positions()`.")
-    w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation_batch.py`): `mujoco.rollout` "
+    w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation/batch.py`): `mujoco.rollout` "
       "threads for the physics; every formation copy then runs the single env's compiled "
       "task kernels on its rows of the batch's arrays, in chunks on threads (the numpy "
       "step over copies it replaces cost 30 us per copy at 1024 copies), with the lag "
@@ -481,7 +481,7 @@ def main() -> None:
       "rollout starts the solver cold); SB3's info values come from flat "
       "lists made once per step. Other tasks (the physical evacuation scene) run their own "
       "hooks per copy on the batched physics, also matching single envs exactly.")
-    w("- **Tabular Q-learning** (`agents/tabular.py`): the lookup-table and moving-threat "
+    w("- **Tabular Q-learning** (`agents/evacuation/tabular.py`): the lookup-table and moving-threat "
       "kernels of section 4.")
     w("- The fire model was already compiled by its author (numba); it was measured, not "
       "changed.\n")

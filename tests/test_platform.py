@@ -187,7 +187,7 @@ def test_evaluate_and_video_write_their_files(tmp_path):
     assert m["episodes"] == 2 and all(isinstance(v, (int, float)) or v is None
                                       for v in m.values())
     with pytest.raises(ValueError, match="valid controllers"):
-        from mjrescue.train.evaluation import ControllerPolicy
+        from mjrescue.train.factory import ControllerPolicy
 
         ControllerPolicy("nope")
     mp4 = tmp_path / "ep.mp4"
@@ -197,7 +197,8 @@ def test_evaluate_and_video_write_their_files(tmp_path):
 
 
 def test_generic_evaluator_is_deterministic():
-    from mjrescue.train.evaluation import ControllerPolicy, evaluate_policy
+    from mjrescue.train.evaluation import evaluate_policy
+    from mjrescue.train.factory import ControllerPolicy
 
     a = evaluate_policy("formation-smoke", ControllerPolicy("random"), 2, seed=5,
                         env_overrides={"max_steps": 20}, generic=True)

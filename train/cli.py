@@ -45,15 +45,14 @@ def _cmd_list(args) -> int:
     print("Reports (mjrescue reproduce REPORT):")
     for name in sorted(registry.REPORTS):
         print(f"  {name:28s} {registry.REPORTS[name].description}")
-    from mjrescue.agents.controllers import CONTROLLERS
+    from mjrescue.agents.controllers import load_all
 
-    from .evaluation import load_controllers
-    from .trainer import ALGOS
+    from .factory import ALGOS
 
-    load_controllers()
+    controllers = load_all()
     print(f"Learners (mjrescue train --algo): {', '.join(ALGOS)}")
     print(f"Controllers (mjrescue evaluate|video --controller): "
-          f"{', '.join(sorted(CONTROLLERS))}")
+          f"{', '.join(sorted(controllers))}")
     return 0
 
 

@@ -106,7 +106,7 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     t0 = time.time()
     m = train(cfg)
     wall = time.time() - t0
-    from .evaluation import load_policy
+    from .factory import load_policy
 
     policy = load_policy(run_dir)
     png, mp4 = out / "formation" / "ppo_trajectory.png", out / "formation" / "ppo_episode.mp4"

@@ -1,8 +1,14 @@
-"""Presets and reports as data: one registry each, looked up by name.
+"""Presets, reports and task evaluators as data: one registry each, looked up by name.
 
 Modules register into these dicts at import; :func:`load_all` imports every
 module that registers (the list below), so the CLI and the tests see them all.
 Unknown names raise a ``ValueError`` that lists the valid ones.
+
+A *task evaluator* computes a study's own metrics from whole greedy episodes
+(``fn(env_kwargs, policy, episodes, seed) -> dict``); the study's report module
+registers it for its task (a PettingZoo module name such as ``formation_v0``), and
+:mod:`mjrescue.train.evaluation` finds it here, so the evaluation layer never
+imports a report.
 """
 
 from __future__ import annotations
@@ -47,8 +53,19 @@ class Report:
     run: Callable[..., dict[str, float]]
 
 
+@dataclass(frozen=True)
+class Evaluator:
+    """A task's own evaluator: ``fn(env_kwargs, policy, episodes, seed) -> dict``."""
+
+    task: str
+    fn: Callable[..., dict]
+    takes_names: bool = False
+    """``fn`` also takes a controller's name (and knows its baseline by name)."""
+
+
 PRESETS: dict[str, Preset] = {}
 REPORTS: dict[str, Report] = {}
+EVALUATORS: dict[str, Evaluator] = {}
 
 # Modules that register presets or reports. Add yours here.
 _MODULES: list[str] = ["mjrescue.train.smoke", "mjrescue.train.reports.formation",
@@ -72,6 +89,24 @@ def register_report(name: str, description: str):
         return fn
 
     return deco
+
+
+def register_evaluator(task: str, takes_names: bool = False):
+    """Decorator: ``@register_evaluator("formation_v0", takes_names=True)`` on the function."""
+
+    def deco(fn):
+        if task in EVALUATORS:
+            raise ValueError(f"evaluator for task {task!r} registered twice")
+        EVALUATORS[task] = Evaluator(task=task, fn=fn, takes_names=takes_names)
+        return fn
+
+    return deco
+
+
+def get_evaluator(task: str) -> Evaluator | None:
+    """The evaluator registered for ``task`` (None: the generic evaluator applies)."""
+    load_all()
+    return EVALUATORS.get(task)
 
 
 def load_all() -> None:

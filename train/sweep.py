@@ -369,7 +369,8 @@ def episode_trial(params: dict, seed: int) -> dict:
     evaluator even when the task has its own). Returns the episode's metrics
     (see :mod:`mjrescue.train.evaluation`).
     """
-    from .evaluation import ControllerPolicy, evaluate_policy
+    from .evaluation import evaluate_policy
+    from .factory import ControllerPolicy
 
     over = {"max_steps": params["max_steps"]} if "max_steps" in params else None
     res = evaluate_policy(params.get("preset", "formation-smoke"),

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import importlib
 import io
 import os
 import pickle
@@ -54,143 +53,12 @@ import gymnasium
 import numpy as np
 
 from . import registry
+from .evaluation import evaluate_policy, record_video
+from .factory import (ALGOS, DISCRETE_ONLY, OFF_POLICY, SB3Policy, algo_class, config_fields,
+                      find_vecnormalize, make_train_vec)
 from .runio import atomic_write_text, provenance, read_json, save_figure, write_json
-
-#: Learner name -> (module, class). ``ddqn`` is the formation study's Double DQN.
-ALGOS: dict[str, tuple[str, str]] = {
-    "ppo": ("stable_baselines3", "PPO"),
-    "a2c": ("stable_baselines3", "A2C"),
-    "dqn": ("stable_baselines3", "DQN"),
-    "ddqn": ("mjrescue.agents.ddqn", "DoubleDQN"),
-}
-#: Learners with a replay buffer (saved with every checkpoint).
-OFF_POLICY = frozenset({"dqn", "ddqn"})
-#: Learners that need a Discrete action space.
-DISCRETE_ONLY = frozenset({"dqn", "ddqn"})
-
-
-def _config_fields(venv) -> set[str]:
-    envs = getattr(venv, "envs", None) or []
-    cfg = getattr(envs[0], "config", None) if envs else None
-    if cfg is None and envs:
-        cfg = getattr(getattr(getattr(envs[0], "unwrapped", None), "par", None), "config", None)
-    return {f.name for f in fields(cfg)} if cfg is not None else set()
-
-
-def algo_class(name: str):
-    """The SB3 class of learner ``name`` (a key of :data:`ALGOS`)."""
-    if name not in ALGOS:
-        raise ValueError(f"unknown algo {name!r}; valid algos: {', '.join(sorted(ALGOS))}")
-    mod_name, cls_name = ALGOS[name]
-    try:
-        mod = importlib.import_module(mod_name)
-    except ImportError as err:
-        raise ValueError(f"algo {name!r} needs {mod_name}, which is not available: {err}") from err
-    for cand in (cls_name, "DDQN", "DoubleDQN"):
-        if hasattr(mod, cand):
-            return getattr(mod, cand)
-    raise ValueError(f"algo {name!r}: {mod_name} has no class {cls_name}")
-
-
-# ---------------------------------------------------------------- envs
-class GymAsParallel:
-    """A Gymnasium env seen as a one-agent parallel env (agent ``"agent_0"``)."""
-
-    def __init__(self, env: gymnasium.Env):
-        self.env = env
-        self.possible_agents = ["agent_0"]
-        self.agents: list[str] = []
-        self.metadata = getattr(env, "metadata", {})
-        self.render_mode = getattr(env, "render_mode", None)
-
-    def observation_space(self, agent):
-        return self.env.observation_space
-
-    def action_space(self, agent):
-        return self.env.action_space
-
-    @property
-    def np_random(self):
-        return self.env.unwrapped.np_random
-
-    def reset(self, seed=None, options=None):
-        obs, info = self.env.reset(seed=seed, options=options)
-        self.agents = list(self.possible_agents)
-        return {"agent_0": obs}, {"agent_0": info}
-
-    def step(self, actions):
-        obs, r, term, trunc, info = self.env.step(actions["agent_0"])
-        if term or trunc:
-            self.agents = []
-        return ({"agent_0": obs}, {"agent_0": r}, {"agent_0": term}, {"agent_0": trunc},
-                {"agent_0": info})
-
-    def render(self):
-        return self.env.render()
-
-    def close(self):
-        self.env.close()
-
-
-class _EpisodeMetricsIntoMonitor(gymnasium.Wrapper):
-    """Copies ``info["episode_metrics"]`` into Monitor's ``info["episode"]``."""
-
-    def step(self, action):
-        obs, r, term, trunc, info = self.env.step(action)
-        if "episode" in info and isinstance(info.get("episode_metrics"), dict):
-            info["episode"] = {**info["episode"], **info["episode_metrics"]}
-        return obs, r, term, trunc, info
-
-
-def _pz_module(preset: registry.Preset):
-    import mjrescue.envs as menvs
-
-    name = preset.env_id[3:]
-    if name not in menvs.PARALLEL_ENVS:
-        raise ValueError(f"preset {preset.name!r}: unknown PettingZoo env {name!r}; valid: "
-                         f"{', '.join(sorted(menvs.PARALLEL_ENVS))}")
-    return menvs.PARALLEL_ENVS[name]
-
-
-def task_name(preset: registry.Preset) -> str:
-    """``formation_v0`` for ``pz:formation_v0`` and ``mjrescue/Formation-v0`` alike."""
-    if preset.env_id.startswith("pz:"):
-        return preset.env_id[3:]
-    base = preset.env_id.split("/")[-1].split("-v")[0]
-    snake = "".join("_" + c.lower() if c.isupper() else c for c in base).lstrip("_")
-    return f"{snake}_v0"
-
-
-def make_parallel(preset: registry.Preset, overrides: dict | None = None,
-                  render_mode: str | None = None):
-    """A fresh parallel env for ``preset`` (gym presets through :class:`GymAsParallel`)."""
-    kwargs = {**preset.env_kwargs, **(overrides or {})}
-    if render_mode is not None:
-        kwargs["render_mode"] = render_mode
-    if preset.env_id.startswith("pz:"):
-        return _pz_module(preset).parallel_env(**kwargs)
-    import mjrescue.envs  # noqa: F401  (registers the ids)
-
-    return GymAsParallel(gymnasium.make(preset.env_id, **kwargs))
-
-
-def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | None = None):
-    """The training VecEnv: parameter sharing for PettingZoo presets, else DummyVecEnv."""
-    if preset.env_id.startswith("pz:"):
-        from mjrescue.envs.vec import make_vec_env
-
-        return make_vec_env(lambda: make_parallel(preset, overrides), n_copies=n_copies)
-    import mjrescue.envs  # noqa: F401
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    kwargs = {**preset.env_kwargs, **(overrides or {})}
-
-    def fn():
-        return _EpisodeMetricsIntoMonitor(Monitor(gymnasium.make(preset.env_id, **kwargs)))
-
-    return DummyVecEnv([fn for _ in range(n_copies)])
-
+from .sweep import grid as product
+from .sweep import make_trials, run_trials, write_results_csv
 
 # -------------------------------------------------------------- config
 @dataclass(frozen=True)
@@ -333,16 +201,6 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def _find_vecnormalize(venv):
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    while venv is not None:
-        if isinstance(venv, VecNormalize):
-            return venv
-        venv = getattr(venv, "venv", None)
-    return None
-
-
 # ------------------------------------------------------------ callback
 def _make_callback(run: Run):
     from stable_baselines3.common.callbacks import BaseCallback
@@ -398,9 +256,7 @@ class Run:
         return self.wall_before + time.time() - self.t_start
 
     def evaluate(self, model, logger=None) -> dict:
-        from .evaluation import SB3Policy, evaluate_policy
-
-        policy = SB3Policy(model, _find_vecnormalize(model.get_env()))
+        policy = SB3Policy(model, find_vecnormalize(model.get_env()))
         res = evaluate_policy(self.preset, policy, episodes=self.cfg.eval_episodes,
                               seed=self.cfg.seed + 10_000, env_overrides=self.cfg.env_kwargs)
         row = {"timesteps": int(model.num_timesteps), "wall_time_s": round(self.wall(), 3)}
@@ -430,7 +286,7 @@ class Run:
             name = f"replay_buffer_{tag}.pkl"
             _atomic_binary(self.ckpt_dir / name, model.save_replay_buffer)
             rec["replay_buffer"] = name
-        vn = _find_vecnormalize(model.get_env())
+        vn = find_vecnormalize(model.get_env())
         if vn is not None:
             name = f"vecnormalize_{tag}.pkl"
             _atomic_binary(self.ckpt_dir / name, lambda f: pickle.dump(vn, f))
@@ -503,7 +359,7 @@ class Run:
         if self.cfg.algo in DISCRETE_ONLY and not isinstance(venv.action_space,
                                                               gymnasium.spaces.Discrete):
             hint = (" (this env has a discrete option: add --set discrete=true)"
-                    if "discrete" in _config_fields(venv) else "")
+                    if "discrete" in config_fields(venv) else "")
             raise ValueError(
                 f"algo {self.cfg.algo!r} needs a Discrete action space, but preset "
                 f"{self.cfg.preset!r} has {venv.action_space}{hint}")
@@ -556,7 +412,7 @@ class Run:
         if remaining > 0:
             self.checkpoint(model)  # the final state, so --resume on a finished run is a no-op
         _atomic_binary(self.out / "model.zip", model.save)
-        vn = _find_vecnormalize(model.get_env())
+        vn = find_vecnormalize(model.get_env())
         if vn is not None:
             _atomic_binary(self.out / "vecnormalize.pkl", lambda f: pickle.dump(vn, f))
         if not self.rows or self.rows[-1]["timesteps"] != int(model.num_timesteps):
@@ -565,8 +421,6 @@ class Run:
         model.get_env().close()
         plot_curves(self.rows, self.out / "plots" / "evaluations.png", title=self.cfg.preset)
         if self.cfg.video:
-            from .evaluation import record_video
-
             record_video(self.cfg.preset, self.out / "videos" / "final.mp4",
                          policy_path=str(self.out), seed=self.cfg.seed + 10_000,
                          env_overrides=self.cfg.env_overrides)
@@ -673,9 +527,6 @@ def run_sweep(preset: str, out: str | Path, *, algo: str | None = None,
     SD over seeds per cell), ``out/metrics.json`` and one run folder per trial
     under ``out/runs/``. Trial seeds come from ``seed`` and the trial's key.
     """
-    from .sweep import grid as product
-    from .sweep import make_trials, run_trials, write_results_csv
-
     registry.get_preset(preset)
     if not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")

@@ -6,13 +6,13 @@ covers (:func:`supported`: the unit-center reference with fixed slots, the
 study's set-up, any formation shape, residual or not, Box or Discrete). A step is
 two compiled calls around the batched physics:
 
-- :func:`batch_controls`: the single env's :func:`~.formation_kernels.controls_kernel`
+- :func:`batch_controls`: the single env's :func:`~.kernels.controls_kernel`
   (finite check and box clipping of the actions, the study's Algorithm 2, the
   motor commands) for every copy, writing the rollout's control rows;
 - :func:`batch_post`: for every copy (in chunks on threads: it releases the GIL), the poses
   the single env senses from (those of the state before the last physics step,
   computed with MuJoCo's own arithmetic for the slide joints), then the single
-  env's :func:`~.formation_kernels.post_physics_kernel` (rays, behaviour vectors,
+  env's :func:`~.kernels.post_physics_kernel` (rays, behaviour vectors,
   touching, formation displacement, rewards, running sums, observations) on the
   copy's rows of the batch's arrays.
 

@@ -469,7 +469,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
     def _sense(self) -> None:
         super()._sense()
         c = self.config
-        self.behaviors = fast_behavior_vectors(  # compiled (envs/formation_kernels.py)
+        self.behaviors = fast_behavior_vectors(  # compiled (envs/formation/kernels.py)
             self.positions(), self.goal, radius=c.agent_radius, circles=self.circles,
             circle_radius=c.obstacle_radius, arena=(c.arena_size, c.arena_size),
             offsets=self.offsets, params=c.bb, reference=c.reference,
@@ -477,7 +477,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         )
 
     # ------------------------------------------------ the compiled step
-    # ``step`` runs the task code as two numba calls (envs/formation_kernels.py)
+    # ``step`` runs the task code as two numba calls (envs/formation/kernels.py)
     # around one ``mj_step`` call where they cover the case: the study's
     # unit-center reference with fixed slots, the compiled ray sensor, no subclass
     # hooks. ``_apply_actions`` and ``_finish_step`` (the base's two halves of a

@@ -191,7 +191,7 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 # ------------------------------------------------------------ the env's step
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
-    # agents/formation_control.py:clip_norm for one 2-vector, same operations
+    # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations
     n = math.sqrt(x * x + y * y)
     if n > limit:
         s = limit / max(n, 1e-12)

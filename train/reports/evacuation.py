@@ -47,7 +47,7 @@ from mjrescue.envs.evacuation.grid import (
 )
 from mjrescue.models.evacuation.layouts import AIRPORTS
 
-from ..registry import Preset, register_preset, register_report
+from ..registry import Preset, register_evaluator, register_preset, register_report
 from ..runio import atomic_write_text, machine_description, save_figure, save_image
 
 # ------------------------------------------------------------------ the study's numbers
@@ -965,6 +965,7 @@ register_preset(Preset(
 ))
 
 
+@register_evaluator("evacuation_v0")
 def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> dict:
     """Episodes of ``policy`` (``reset(env)`` + ``__call__(obs)``) in ``evacuation_v0``.
 
@@ -1050,7 +1051,7 @@ def physical_eval_trial(params: dict, seed: int) -> dict:
     ``controller``: ``ppo`` (the model in ``run_dir``), ``q-table`` (a grid Q-table learnt
     with ``q``, ``q_episodes``, ``q_seed``; ``safe`` corners or not) or a controller name.
     """
-    from ..evaluation import ControllerPolicy, load_policy
+    from ..factory import ControllerPolicy, load_policy
 
     ctl = params["controller"]
     if ctl == "ppo":
@@ -1073,7 +1074,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     import shutil
 
     from .. import trainer
-    from ..evaluation import load_policy
+    from ..factory import load_policy
     from ..sweep import Trial, _cache_path, _load_cached, run_trials
 
     t0 = time.perf_counter()

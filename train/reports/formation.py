@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ..registry import Preset, register_preset, register_report
+from ..registry import Preset, register_evaluator, register_preset, register_report
 from ..runio import (atomic_write_text, machine_description, provenance, read_json, save_figure,
                     save_model, write_json)
 
@@ -264,6 +264,7 @@ def summarize(episodes: list[dict]) -> dict:
     return out
 
 
+@register_evaluator("formation_v0", takes_names=True)
 def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int = 0,
                        compare_fc: bool = True) -> dict:
     """The study's metrics for ``policy`` over ``episodes`` greedy episodes.
