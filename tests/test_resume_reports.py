@@ -190,8 +190,8 @@ def test_a_cached_trial_keyed_by_its_parameters(tmp_path):
                 q={"alpha": 0.1, "gamma": 0.9}, task_kwargs={})
     t1 = sweep.Trial("k", base, 1)
     t2 = sweep.Trial("k", {**base, "episodes": 21}, 1)
-    assert sweep._cache_path(tmp_path, ev.condition_trial, t1) != \
-        sweep._cache_path(tmp_path, ev.condition_trial, t2)
+    assert sweep.cache_path(tmp_path, ev.condition_trial, t1) != \
+        sweep.cache_path(tmp_path, ev.condition_trial, t2)
 
 
 @pytest.mark.slow

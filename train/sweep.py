@@ -120,7 +120,7 @@ def _fn_name(fn: Callable) -> str:
     return f"{fn.__module__}:{fn.__qualname__}"
 
 
-def _cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
+def cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
     ident = json.dumps([_fn_name(fn), trial.key, trial.seed, trial.params], sort_keys=True,
                        default=str)
     h = hashlib.sha1(ident.encode()).hexdigest()[:16]
@@ -128,7 +128,7 @@ def _cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
     return cache_dir / f"{safe}.{h}.json"
 
 
-def _load_cached(path: Path) -> dict | None:
+def load_cached(path: Path) -> dict | None:
     try:
         rec = loads_strict(path.read_text(), exact=True)
         return rec["result"] if isinstance(rec, dict) and "result" in rec else None
@@ -207,7 +207,7 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
         for t in trials:
-            r = _load_cached(_cache_path(cache, fn, t))
+            r = load_cached(cache_path(cache, fn, t))
             if r is not None:
                 results[t.key] = r
     pending = [t for t in trials if t.key not in results]
@@ -218,7 +218,7 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
         if cache is not None:
             rec = {"key": t.key, "seed": t.seed, "params": t.params, "result": result,
                    "wall_time_s": round(wall, 6), "function": _fn_name(fn)}
-            atomic_write_text(_cache_path(cache, fn, t),
+            atomic_write_text(cache_path(cache, fn, t),
                               dumps_strict(rec, exact=True, indent=1))  # keeps the order
         if bar is not None:
             bar.update(1)

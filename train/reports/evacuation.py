@@ -1075,7 +1075,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
 
     from .. import trainer
     from ..factory import load_policy
-    from ..sweep import Trial, _cache_path, _load_cached, run_trials
+    from ..sweep import Trial, cache_path, load_cached, run_trials
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -1093,9 +1093,9 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     cache = out_dir / ".trials"
     ppo_trial = Trial("ppo", dict(run_dir=str(out_dir / "ppo"), timesteps=timesteps,
                                   eval_episodes=eval_episodes), seed)
-    hit = _load_cached(_cache_path(cache, physical_ppo_trial, ppo_trial))
+    hit = load_cached(cache_path(cache, physical_ppo_trial, ppo_trial))
     if hit is not None and _sha1(out_dir / "ppo" / "model.zip") != hit.get("model_sha1"):
-        _cache_path(cache, physical_ppo_trial, ppo_trial).unlink()
+        cache_path(cache, physical_ppo_trial, ppo_trial).unlink()
     ppo_wall = run_trials(physical_ppo_trial, [ppo_trial], workers=0, cache_dir=cache,
                           progress=False)[0]["ppo_wall_s"]
     # 2. evaluations, one trial per layout x controller (in this process, as before);

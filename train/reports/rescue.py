@@ -296,7 +296,7 @@ def _episode_metrics(r: dict) -> dict:
 
 
 def _train_learners(cache: Path, B: dict, seed: int, which) -> dict:
-    from ..sweep import Trial, _cache_path, _load_cached, run_trials
+    from ..sweep import Trial, cache_path, load_cached, run_trials
 
     base = {"n_cycles": B["n_cycles"]}
     spec = {
@@ -310,10 +310,10 @@ def _train_learners(cache: Path, B: dict, seed: int, which) -> dict:
     trials = [Trial(f"train/{k}", spec[k], PPO_SEED0 + seed if k == "ppo" else 0)
               for k in which]
     for t in trials:  # a cached PPO training counts only while its model is there
-        hit = _load_cached(_cache_path(cache, train_trial, t))
+        hit = load_cached(cache_path(cache, train_trial, t))
         if hit is not None and "model_sha1" in hit and \
                 _sha1(hit["model_path"]) != hit["model_sha1"]:
-            _cache_path(cache, train_trial, t).unlink()
+            cache_path(cache, train_trial, t).unlink()
     rows = run_trials(train_trial, trials, workers=0, cache_dir=cache, progress=False)
     return {k: r for k, r in zip(which, rows)}
 

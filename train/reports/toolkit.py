@@ -1,0 +1,250 @@
+"""What every study report is made of: the run folder, provenance, cached trials,
+tables with the paper beside ours, figures, CSVs and ``report.md``.
+
+A report is a function registered with
+:func:`mjrescue.train.registry.register_report`; it opens a :class:`ReportRun` on
+its folder, runs its trials through :meth:`ReportRun.trials` (cached in
+``DIR/.trials``, so an interrupted report redoes only what did not finish),
+writes its tables with :func:`write_csv` and its figures with
+:meth:`ReportRun.figure`, and assembles ``report.md`` from computed values only
+(:meth:`ReportRun.write_report`), headed by the run's provenance: command, budget,
+seeds, wall time, machine, load, git commit and whether the tree was dirty.
+
+Numbers in a report's prose come from the run: a sentence is a format string
+filled from results (:func:`fmt`), never a typed figure.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..runio import atomic_write_text, git_commit, machine_description, save_figure
+from ..sweep import Trial, cache_path, load_cached, run_trials
+
+__all__ = ["ReportRun", "Trial", "fmt", "md_table", "paper_beside", "write_csv", "sha1_of",
+           "pyplot", "load_average", "git_dirty", "save_figure"]
+
+
+# ------------------------------------------------------------------ numbers
+def fmt(v: Any, nd: int = 3, pct: bool = False, na: str = "n/a") -> str:
+    """One number for a table or a sentence.
+
+    Booleans as ``True``/``False``, integers as they are, floats with ``nd`` decimals
+    (``pct``: as a percentage with one decimal), magnitudes >= 1e5 in 4 significant
+    digits, NaN/None as ``na``; anything else as ``str``.
+    """
+    if v is None:
+        return na
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return f"{100 * int(v):.1f} %" if pct else str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if not math.isfinite(float(v)):
+            return na
+        if pct:
+            return f"{100 * float(v):.1f} %"
+        if abs(v) >= 1e5:
+            return f"{v:.4g}"
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def md_table(header: Sequence[str], rows: Iterable[Sequence[Any]],
+             cell: Callable[[Any], str] = fmt) -> str:
+    """A markdown table; every cell through ``cell`` (default :func:`fmt`)."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        out.append("| " + " | ".join(cell(v) for v in r) + " |")
+    return "\n".join(out)
+
+
+def paper_beside(ours: Mapping[str, Any], paper: Mapping[str, Any] | None,
+                 keys: Sequence[str]) -> list[Any]:
+    """``[ours[k1], paper[k1], ours[k2], paper[k2], ...]``: the paper's value beside
+    ours for every key (None where the paper gives none)."""
+    paper = paper or {}
+    out: list[Any] = []
+    for k in keys:
+        out += [ours.get(k), paper.get(k)]
+    return out
+
+
+def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+              float_format: str | None = None, na_rep: str | None = None) -> Path:
+    """``rows`` as CSV with ``columns`` (missing keys and None empty), atomically.
+
+    Floats (numpy's too) are written with ``float_format`` (``"%.6g"``) where given,
+    else as Python's shortest repr; NaN as ``na_rep`` where given (else as the float
+    format writes it). Integers and booleans as they are.
+    """
+
+    def cell(v):
+        if v is None:
+            return ""
+        if isinstance(v, (bool, np.bool_)):
+            return str(bool(v))
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
+        if isinstance(v, (float, np.floating)):
+            v = float(v)
+            if na_rep is not None and math.isnan(v):
+                return na_rep
+            return float_format % v if float_format else repr(v)
+        return v
+
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(columns))
+    for r in rows:
+        w.writerow([cell(r.get(c)) for c in columns])
+    return atomic_write_text(path, buf.getvalue())
+
+
+def sha1_of(path: str | Path) -> str | None:
+    """SHA-1 of a file's bytes (None when it cannot be read)."""
+    try:
+        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no screen needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+# --------------------------------------------------------------- provenance
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, or ``n/a``."""
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def git_dirty() -> bool | None:
+    """Whether the package's git tree has uncommitted changes (None: not a checkout)."""
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                             cwd=here, capture_output=True, text=True, timeout=5)
+        return bool(out.stdout.strip()) if out.returncode == 0 else None
+    except Exception:
+        return None
+
+
+# --------------------------------------------------------------------- run
+class ReportRun:
+    """One run of a report into its folder ``out``.
+
+    ``command`` is what reproduces it (default: ``mjrescue reproduce NAME
+    [--quick] --seed S``); the wall time counts from construction.
+    """
+
+    def __init__(self, name: str, out_dir: str | Path, *, quick: bool = False, seed: int = 0,
+                 backend: str = "local", address: str | None = None,
+                 command: str | None = None):
+        self.name = name
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.quick = bool(quick)
+        self.seed = int(seed)
+        self.backend = backend
+        self.address = address
+        self.command = command or (f"mjrescue reproduce {name}{' --quick' if quick else ''} "
+                                   f"--seed {seed}")
+        self.t0 = time.time()
+        self.cache_dir = self.out / ".trials"
+
+    # ------------------------------------------------------------ trials
+    def trials(self, fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
+               workers: int | None = None, desc: str = "trials", progress: bool = True,
+               local: bool = False) -> list[dict]:
+        """Run ``trials`` of ``fn`` (cached in ``DIR/.trials``) on the report's backend;
+        ``local``: in this process whatever the backend."""
+        if local:
+            return run_trials(fn, trials, workers=0, cache_dir=self.cache_dir, desc=desc,
+                              progress=progress)
+        return run_trials(fn, trials, backend=self.backend, address=self.address,
+                          workers=workers, cache_dir=self.cache_dir, desc=desc,
+                          progress=progress)
+
+    def forget_stale(self, fn: Callable, trials: Sequence[Trial], path_key: str,
+                     sha_key: str = "model_sha1") -> None:
+        """Drop cached results of ``trials`` whose artefact changed or went away.
+
+        A cached trial that produced a file (e.g. a model) counts only while that file
+        is still there with the SHA-1 it recorded: ``hit[path_key]`` is the file's path
+        (or a key of the trial's parameters naming it), ``hit[sha_key]`` its SHA-1.
+        """
+        for t in trials:
+            path = cache_path(self.cache_dir, fn, t)
+            hit = load_cached(path)
+            if hit is None or sha_key not in hit:
+                continue
+            artefact = hit.get(path_key) or t.params.get(path_key)
+            if artefact is None or sha1_of(artefact) != hit[sha_key]:
+                path.unlink(missing_ok=True)
+
+    # ------------------------------------------------------------ output
+    def path(self, name: str) -> Path:
+        p = self.out / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def figure(self, fig, name: str, dpi: int = 110) -> str:
+        """Save ``fig`` as ``DIR/name`` (closed afterwards); returns ``name``."""
+        save_figure(fig, self.path(name), dpi=dpi)
+        pyplot().close(fig)
+        return name
+
+    def write_csv(self, name: str, rows, columns, **kw) -> Path:
+        return write_csv(self.path(name), rows, columns, **kw)
+
+    def wall(self) -> float:
+        return time.time() - self.t0
+
+    def provenance(self) -> dict[str, Any]:
+        """Command, git commit and dirtiness, machine, load and wall time so far."""
+        return {"command": self.command, "git_commit": git_commit(), "git_dirty": git_dirty(),
+                "machine": machine_description(), "load_average": load_average(),
+                "wall_time_s": round(self.wall(), 1), "python": sys.version.split()[0]}
+
+    def header(self, title: str, *, budget: str, seeds: str,
+               extra: Sequence[str] = ()) -> str:
+        """The report's title and its provenance, as markdown."""
+        p = self.provenance()
+        commit = p["git_commit"] or "unknown"
+        dirty = {True: " (with uncommitted changes)", False: "", None: ""}[p["git_dirty"]]
+        lines = [f"# {title}", "",
+                 f"- command: `{p['command']}`",
+                 f"- budget: {budget}",
+                 f"- seeds: {seeds}",
+                 f"- wall time: {p['wall_time_s']:.1f} s (whole report, including figures)",
+                 f"- machine: {p['machine']}; load average at the end {p['load_average']}",
+                 f"- code: git {commit}{dirty}",
+                 *[f"- {e}" for e in extra], ""]
+        return "\n".join(lines)
+
+    def write_report(self, parts: Sequence[str]) -> Path:
+        """``DIR/report.md`` from its parts (strings, joined by blank lines)."""
+        text = "\n\n".join(p.strip("\n") for p in parts if p) + "\n"
+        return atomic_write_text(self.out / "report.md", text)
