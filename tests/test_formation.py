@@ -3,6 +3,7 @@ metrics, Double DQN's target, and a training smoke run."""
 
 from __future__ import annotations
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -297,19 +298,21 @@ def test_double_dqn_target_on_crafted_batch():
 
 # ---------------------------------------------------------------- training
 def test_training_smoke_ppo_and_ddqn(tmp_path):
-    from mjrescue.envs.vec import make_vec_env
-    from mjrescue.train.reports.formation import evaluate_formation, make_model
+    """The study's learners train through the project trainer on a formation preset."""
+    from mjrescue.train import trainer
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.reports.formation import evaluate_formation, train_run
 
-    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
-    ppo = make_model("ppo", venv, seed=0, hp=dict(n_steps=32))
-    ppo.learn(total_timesteps=192)
-    assert ppo.num_timesteps >= 192
-    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30, discrete=True))
-    dqn = make_model("ddqn", venv, seed=0, hp=dict(learning_starts=30))
-    assert isinstance(dqn, DoubleDQN)
-    dqn.learn(total_timesteps=150)
-    dqn.save(tmp_path / "m.zip")
-    res = evaluate_formation(dict(max_steps=30, discrete=True), dqn, episodes=1, seed=0)
+    info = train_run(2, "ppo", 192, 0, tmp_path / "ppo", hp={"n_steps": 32},
+                     eval_every=96, eval_episodes=1, env_overrides={"max_steps": 30})
+    assert info["timesteps"] >= 192 and info["agent_steps_per_s"] > 0
+    cfg = trainer.load_run_config(tmp_path / "ppo")
+    assert cfg.algo_kwargs["n_steps"] == 32 and cfg.algo_kwargs["ent_coef"] == 0.1
+    info = train_run(7, "ddqn", 150, 0, tmp_path / "ddqn", hp={"learning_starts": 30},
+                     eval_every=150, eval_episodes=1, env_overrides={"max_steps": 30})
+    policy = load_policy(tmp_path / "ddqn")
+    assert isinstance(policy.model, DoubleDQN)
+    res = evaluate_formation(dict(max_steps=30, discrete=True), policy, episodes=1, seed=0)
     for k in ("success_rate", "path_ratio", "obstacle_collision_frequency",
               "avg_formation_displacement", "iterations_to_goal", "mean_reward",
               "mean_reward_change"):
@@ -348,7 +351,8 @@ def test_fc_exp7_fifty_episodes_done_when():
 
 @pytest.mark.slow
 def test_report_quick(tmp_path, monkeypatch):
-    from mjrescue.train import formation
+    from mjrescue.train import trainer
+    from mjrescue.train.reports import formation
     from mjrescue.train.reports.formation import run_report
 
     m = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
@@ -365,14 +369,16 @@ def test_report_quick(tmp_path, monkeypatch):
     assert "exp7_ddqn_success_rate" in m
     assert m["exp2_ppo_rule_runs"] == 1.0 and "exp2_ppo_rule_met" in m
     md = (tmp_path / "report.md").read_text()
-    assert "The rule, fixed when these runs had just started" in md
+    assert "## Checks fixed before the runs" in md and "PPO on experiment 2" in md
+    assert (tmp_path / "models" / tag / "metrics.csv").exists()  # the trainer's run folder
     assert f"{tag}-best_iterations_to_goal" in m
 
     # a second run (as after an interruption) redoes no training and no evaluation
     def boom(*a, **k):
         raise AssertionError("redone")
 
-    monkeypatch.setattr(formation, "train_formation", boom)
+    monkeypatch.setattr(trainer, "train", boom)
+    monkeypatch.setattr(trainer, "resume", boom)
     monkeypatch.setattr(formation, "evaluate_formation", boom)
     monkeypatch.setattr(formation, "record_episode", boom)
     m2 = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
@@ -382,12 +388,15 @@ def test_report_quick(tmp_path, monkeypatch):
 
 
 def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatch):
+    """A report's training killed mid-run continues from its checkpoint through the
+    trainer, with the evaluations and the best model as they stood."""
     from stable_baselines3 import PPO
 
-    from mjrescue.train.reports.formation import train_formation
+    from mjrescue.train.reports.formation import train_run
 
-    kw = dict(hp={"n_steps": 32, "lr_schedule": "linear"}, env_extra={"max_steps": 30},
-              checkpoint_every=96, eval_every=96)
+    kw = dict(hp={"n_steps": 32, "lr_schedule": "linear"}, checkpoint_every=96,
+              eval_every=96, eval_episodes=1, best_metric="mean_reward",
+              env_overrides={"max_steps": 30})
     calls = {"n": 0}
     real_train = PPO.train
 
@@ -399,26 +408,14 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
 
     monkeypatch.setattr(PPO, "train", train_then_die)
     with pytest.raises(KeyboardInterrupt):
-        train_formation(2, "ppo", 192, 0, tmp_path, **kw)
-    assert not (tmp_path / "train.json").exists()
-    assert (tmp_path / "checkpoints" / "model_96.zip").exists()
-    logged = (tmp_path / "train_log.csv").read_text().splitlines()
+        train_run(2, "ppo", 192, 0, tmp_path, **kw)
+    assert not (tmp_path / "model.zip").exists()
+    latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
+    assert latest["timesteps"] == 96
     monkeypatch.setattr(PPO, "train", real_train)
-    info = train_formation(2, "ppo", 192, 0, tmp_path, **kw)
-    assert info["continued_from_checkpoint"] == 96 and info["timesteps"] == 192
-    assert info["train_episodes"] >= len(logged) - 1  # the episodes before the kill kept
+    info = train_run(2, "ppo", 192, 0, tmp_path, **kw)
+    assert info["timesteps"] == 192
     assert info["best"]["timesteps"] in (96, 192)
-    evals = (tmp_path / "evals.csv").read_text().splitlines()
+    evals = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in evals[1:]] == [96, 192]
     assert (tmp_path / "best_model.zip").exists() and (tmp_path / "model.zip").exists()
-
-
-def test_lr_schedule_linear_anneals_to_zero():
-    from mjrescue.envs.vec import make_vec_env
-    from mjrescue.train.reports.formation import make_model
-
-    venv = make_vec_env(lambda: formation_v0.parallel_env(max_steps=30), n_copies=1)
-    ppo = make_model("ppo", venv, seed=0, hp={"lr_schedule": "linear", "n_steps": 32})
-    assert ppo.lr_schedule(1.0) == pytest.approx(5e-4) and ppo.lr_schedule(0.0) == 0.0
-    with pytest.raises(ValueError, match="lr_schedule"):
-        make_model("ppo", venv, seed=0, hp={"lr_schedule": "cosine"})

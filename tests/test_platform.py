@@ -376,3 +376,77 @@ def test_corrupt_checkpoint_and_metrics_give_clear_errors(tmp_path):
     (tmp_path / "metrics.json").write_text("{\"timesteps\": 3")
     with pytest.raises(ValueError, match="corrupt"):
         read_json(tmp_path / "metrics.json")
+
+
+# ------------------------------------------------- schedules and best model
+def test_linear_lr_schedule_anneals_to_zero(tmp_path):
+    from mjrescue.train import trainer
+
+    sched = trainer.LinearSchedule(5e-4)
+    assert sched(1.0) == 5e-4 and sched(0.5) == 2.5e-4 and sched(0.0) == 0.0
+    assert sched(-0.1) == 0.0
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "bad", timesteps=128,
+                                 progress=False, hp_overrides={"lr_schedule": "cosine"})
+    with pytest.raises(ValueError, match="lr_schedule must be one of"):
+        trainer.train(cfg)
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "lin", timesteps=256, seed=1,
+                                 eval_every=256, eval_episodes=1, progress=False,
+                                 hp_overrides={"lr_schedule": "linear"},
+                                 env_overrides={"max_steps": 20})
+    trainer.train(cfg)
+    from mjrescue.train.factory import load_policy
+
+    model = trainer.algo_class("ppo").load(str(tmp_path / "lin" / "model.zip"), device="cpu")
+    assert isinstance(model.learning_rate, trainer.LinearSchedule)
+    # loaded to act, the schedule is not needed (and its defining module could move)
+    assert load_policy(tmp_path / "lin").model.learning_rate == 0.0
+
+
+def test_preset_env_settings_per_learner(tmp_path):
+    """The formation study's DQN family acts in Discrete(5): the preset says so per algo."""
+    from mjrescue.train import trainer
+
+    cfg = trainer.resolve_config("formation-exp7", tmp_path, algo="ddqn", timesteps=10)
+    assert cfg.env_kwargs["discrete"] is True
+    assert "discrete" not in trainer.resolve_config("formation-exp7", tmp_path,
+                                                    algo="ppo").env_kwargs
+    over = trainer.resolve_config("formation-exp7", tmp_path, algo="ddqn",
+                                  env_overrides={"discrete": False})
+    assert over.env_kwargs["discrete"] is False  # --set wins
+
+
+def test_best_model_is_kept_and_restored_on_resume(tmp_path):
+    """best_model.zip follows the highest evaluation; a resume restores it as it stood
+    at the checkpoint (an evaluation after the checkpoint died with the kill)."""
+    import csv
+
+    from mjrescue.train import trainer
+
+    run = tmp_path / "run"
+    cfg = trainer.resolve_config("formation-smoke", run, timesteps=768, seed=4,
+                                 eval_every=192, checkpoint_every=384, eval_episodes=1,
+                                 keep_checkpoints=5, best_metric="mean_reward",
+                                 progress=False,
+                                 env_overrides={"max_steps": 20, "k_fd": 1.0, "k_oc": 1.0})
+    m = trainer.train(cfg)
+    with open(run / "metrics.csv", newline="") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    assert len({r["mean_reward"] for r in rows}) > 1  # the evaluations differ
+    best = max(rows, key=lambda r: (r["mean_reward"], -r["timesteps"]))
+    assert m["best_timesteps"] == best["timesteps"]
+    assert m["best_mean_reward"] == best["mean_reward"]
+    assert (run / "best_model.zip").exists()
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())
+    assert latest["best"]["timesteps"] <= latest["timesteps"]
+    kept = (run / "checkpoints" / latest["best_model"]).read_bytes()
+    # a best model from after the checkpoint (what a kill leaves) is rolled back
+    (run / "best_model.zip").write_bytes(b"written after the checkpoint")
+    r = trainer.Run(trainer.load_run_config(run))
+    r._restore_best(latest)
+    assert (run / "best_model.zip").read_bytes() == kept
+    assert r.best == latest["best"]
+    with pytest.raises(ValueError, match="not a metric"):
+        bad = trainer.resolve_config("formation-smoke", tmp_path / "bad", timesteps=192,
+                                     eval_every=192, eval_episodes=1, best_metric="nope",
+                                     progress=False, env_overrides={"max_steps": 20})
+        trainer.train(bad)

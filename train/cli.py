@@ -104,7 +104,7 @@ def _cmd_train(args) -> int:
             algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
-            progress=not args.no_progress, video=args.video,
+            progress=not args.no_progress, video=args.video, best_metric=args.best_metric,
             env_overrides=_pairs(args.set, "--set"),
             hp_overrides=_pairs(args.hp, "--hp"))
         args.out = cfg.out
@@ -240,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="agent-steps between greedy evaluations (default: budget / 5)")
     s.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
     s.add_argument("--normalize", action="store_true", help="VecNormalize the observations")
+    s.add_argument("--best-metric", default=None,
+                   help="keep best_model.zip: the evaluated model with the highest value of "
+                        "this metric (e.g. mean_reward)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override an env config field (repeatable)")
     s.add_argument("--hp", action="append", metavar="KEY=VALUE",

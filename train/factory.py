@@ -205,6 +205,12 @@ class SB3Policy:
     """A trained SB3 model acting greedily for every active agent (parameter sharing)."""
 
     def __init__(self, model, vecnormalize=None, deterministic: bool = True):
+        import torch
+
+        # one torch thread: a small MLP on a few rows per step only loses to OpenMP's
+        # barriers (badly so on a loaded machine), and one thread makes the actions the
+        # same on every machine
+        torch.set_num_threads(1)
         self.model = model
         self.vecnormalize = vecnormalize
         self.deterministic = deterministic
@@ -228,11 +234,25 @@ class SB3Policy:
         return f"SB3Policy({type(self.model).__name__})"
 
 
-def load_policy(path: str | Path, algo: str | None = None) -> SB3Policy:
-    """An :class:`SB3Policy` from a model ``.zip`` or a run folder of ``mjrescue train``."""
+def _zero_schedule(_progress: float) -> float:
+    return 0.0
+
+
+#: What a model loaded only to act does not need: its training schedules. SB3 stores
+#: them as pickled callables naming the module that defined them; these stand-ins
+#: are used instead, so a model keeps loading when that module moves.
+ACTING_ONLY = {"learning_rate": 0.0, "lr_schedule": _zero_schedule}
+
+
+def load_policy(path: str | Path, algo: str | None = None,
+                file: str = "model.zip") -> SB3Policy:
+    """An :class:`SB3Policy` from a model ``.zip`` or a run folder of ``mjrescue train``
+    (``file``: which model of the folder, e.g. ``best_model.zip``).
+
+    The model is loaded to act, not to train on (:data:`ACTING_ONLY`)."""
     path = Path(path)
     run_dir = path if path.is_dir() else path.parent
-    zip_path = path / "model.zip" if path.is_dir() else path
+    zip_path = path / file if path.is_dir() else path
     if not zip_path.exists():
         raise ValueError(f"--policy {path}: no model found (expected a .zip or a run folder "
                          "with model.zip)")
@@ -242,7 +262,8 @@ def load_policy(path: str | Path, algo: str | None = None) -> SB3Policy:
     errors = []
     for name in candidates:
         try:
-            model = algo_class(name).load(str(zip_path), device="cpu")
+            model = algo_class(name).load(str(zip_path), device="cpu",
+                                          custom_objects=ACTING_ONLY)
             break
         except Exception as err:  # wrong class for this zip: try the next
             errors.append(f"{name}: {err}")

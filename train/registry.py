@@ -33,6 +33,9 @@ class Preset:
     """Default learner: a key of the trainer's algorithm table."""
     algo_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Hyper-parameters per algorithm name (the study's values)."""
+    algo_env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Env settings per algorithm name, over ``env_kwargs`` (e.g. the formation
+    study's DQN family acts in its ``Discrete(5)`` residual: ``discrete=True``)."""
     timesteps: int = 100_000
     """Default training budget (agent-steps)."""
     n_copies: int = 1

@@ -11,6 +11,9 @@ Run folder ``DIR``::
                        then the metric names of the evaluator)
     model.zip          the final model (SB3 format; ``vecnormalize.pkl`` beside
                        it when observations are normalized)
+    best_model.zip     with ``best_metric``: the model of the evaluation with the
+                       highest ``best_metric`` so far (ties keep the earlier);
+                       metrics.json names it (``best_timesteps``, ``best_<metric>``)
     plots/             ``evaluations.png``: the evaluations against agent-steps
     videos/            ``final.mp4``: one greedy episode of the final policy
                        (with ``--video``)
@@ -20,7 +23,8 @@ Run folder ``DIR``::
     checkpoints/       ``model_<steps>.zip`` every ``checkpoint_every`` agent-steps
                        and at the end,
                        with ``replay_buffer_<steps>.pkl`` for DQN-family learners and
-                       ``vecnormalize_<steps>.pkl``; ``latest.json`` names the newest
+                       ``vecnormalize_<steps>.pkl`` and ``best_model_<steps>.zip``
+                       (the best model as it stood); ``latest.json`` names the newest
                        complete one. Every file is written to a temporary name and
                        renamed, and ``latest.json`` last, so a kill at any moment
                        leaves the previous checkpoint intact.
@@ -87,6 +91,9 @@ class TrainConfig:
     """Greedy episodes per evaluation."""
     normalize: bool = False
     """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
+    best_metric: str | None = None
+    """Keep ``best_model.zip``: the model of the evaluation with the highest value of
+    this evaluator metric (e.g. ``mean_reward``); None keeps none."""
     progress: bool = True
     """Show SB3's progress bar."""
     video: bool = False
@@ -99,7 +106,8 @@ class TrainConfig:
     algo_kwargs: dict = field(default_factory=dict)
     """Learner hyper-parameters: the preset's for this algo, updated by ``--hp``
     (``policy`` picks the SB3 policy class, default ``MlpPolicy``; for PPO
-    ``n_minibatches`` sets ``batch_size = n_steps * n_envs // n_minibatches``)."""
+    ``n_minibatches`` sets ``batch_size = n_steps * n_envs // n_minibatches``;
+    ``lr_schedule``: ``constant`` or ``linear``, see :data:`LR_SCHEDULES`)."""
     env_overrides: dict = field(default_factory=dict)
     """The ``--set`` values alone (``--resume`` re-resolves from preset + these)."""
     hp_overrides: dict = field(default_factory=dict)
@@ -122,7 +130,8 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
                    checkpoint_every: int | None = None, eval_every: int | None = None,
                    eval_episodes: int = 5, keep_checkpoints: int = 3,
                    normalize: bool | None = None, progress: bool = True,
-                   video: bool = False, env_overrides: dict | None = None,
+                   video: bool = False, best_metric: str | None = None,
+                   env_overrides: dict | None = None,
                    hp_overrides: dict | None = None) -> TrainConfig:
     """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
     preset = registry.get_preset(preset_name)
@@ -141,8 +150,9 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
         eval_every=int(eval_every or max(1, timesteps // 5)),
         eval_episodes=int(eval_episodes),
         normalize=bool(norm if normalize is None else normalize), progress=progress,
-        video=bool(video),
-        env_kwargs={**preset.env_kwargs, **(env_overrides or {})},
+        video=bool(video), best_metric=best_metric,
+        env_kwargs={**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
+                    **(env_overrides or {})},
         algo_kwargs=algo_kwargs,
         env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
     )
@@ -157,6 +167,23 @@ def config_jsonable(x):
     if isinstance(x, type) or callable(x):
         return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
     return x
+
+
+# ------------------------------------------------------------ schedules
+#: Learning-rate schedules of the ``lr_schedule`` hyper-parameter: ``constant`` (SB3's
+#: default) or ``linear`` (from ``learning_rate`` down to 0 over the budget; SB3
+#: calls a schedule with the remaining progress, 1 -> 0).
+LR_SCHEDULES = ("constant", "linear")
+
+
+class LinearSchedule:
+    """``lr0 * progress_remaining``: linear annealing to 0 (a class, so SB3 can save it)."""
+
+    def __init__(self, lr0: float):
+        self.lr0 = float(lr0)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.lr0 * max(float(progress_remaining), 0.0)
 
 
 # ------------------------------------------------------------- helpers
@@ -250,6 +277,8 @@ class Run:
         self.wall_before = 0.0
         self.t_start = time.time()
         self._eval_env = None
+        self.best: dict | None = None
+        """The best evaluation so far (``timesteps``, ``value``) under ``best_metric``."""
 
     # ----------------------------------------------------------- pieces
     def wall(self) -> float:
@@ -264,6 +293,7 @@ class Run:
                     if isinstance(v, (int, float, np.number)) and k != "wall_time_s"})
         self.rows = [r for r in self.rows if r["timesteps"] != row["timesteps"]] + [row]
         _write_csv(self.out / "metrics.csv", self.rows)
+        self._keep_best(model, row)
         if logger is not None:
             for k, v in row.items():
                 if k not in ("timesteps", "wall_time_s"):
@@ -271,6 +301,18 @@ class Run:
             logger.dump(row["timesteps"])
         self.write_metrics(model)
         return row
+
+    def _keep_best(self, model, row: dict) -> None:
+        key = self.cfg.best_metric
+        if key is None:
+            return
+        if key not in row:
+            raise ValueError(f"best_metric {key!r} is not a metric of this task's evaluator; "
+                             f"its metrics: {', '.join(k for k in row if k != 'timesteps')}")
+        value = float(row[key])
+        if self.best is None or value > self.best["value"]:
+            self.best = {"timesteps": int(row["timesteps"]), "value": value}
+            _atomic_binary(self.out / "best_model.zip", model.save)
 
     def checkpoint(self, model) -> dict:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -291,6 +333,12 @@ class Run:
             name = f"vecnormalize_{tag}.pkl"
             _atomic_binary(self.ckpt_dir / name, lambda f: pickle.dump(vn, f))
             rec["vecnormalize"] = name
+        if self.best is not None and (self.out / "best_model.zip").exists():
+            name = f"best_model_{tag}.zip"
+            data = (self.out / "best_model.zip").read_bytes()
+            _atomic_binary(self.ckpt_dir / name, lambda f: f.write(data))
+            rec["best_model"] = name
+            rec["best"] = dict(self.best)
         write_json(self.ckpt_dir / "latest.json", rec)
         self._prune()
         return rec
@@ -312,6 +360,9 @@ class Run:
         if buf:
             m["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf]))
             m["train_ep_length_mean"] = float(np.mean([e["l"] for e in buf]))
+        if self.best is not None:
+            m["best_timesteps"] = self.best["timesteps"]
+            m[f"best_{self.cfg.best_metric}"] = self.best["value"]
         if self.rows:
             last = self.rows[-1]
             m["eval_timesteps"] = last["timesteps"]
@@ -327,6 +378,15 @@ class Run:
         if "n_minibatches" in kwargs:
             nmb = int(kwargs.pop("n_minibatches"))
             kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)
+        schedule = kwargs.pop("lr_schedule", "constant")
+        if schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
+                             f"got {schedule!r}")
+        if schedule == "linear":
+            if "learning_rate" not in kwargs:
+                raise ValueError("lr_schedule linear needs a learning_rate to start from "
+                                 "(add --hp learning_rate=...)")
+            kwargs["learning_rate"] = LinearSchedule(kwargs["learning_rate"])
         Algo = algo_class(self.cfg.algo)
         return Algo(policy, venv, seed=self.cfg.seed, verbose=0, device="cpu",
                     tensorboard_log=str(self.out / "tb"), **kwargs)
@@ -354,6 +414,17 @@ class Run:
                 "without --resume into a new --out") from err
         model.set_random_seed(self.cfg.seed + int(model.num_timesteps))
         return model
+
+    def _restore_best(self, latest: dict) -> None:
+        """The best model as it stood at the checkpoint (a later one died with the kill)."""
+        best_path = self.out / "best_model.zip"
+        if latest.get("best_model"):
+            data = (self.ckpt_dir / latest["best_model"]).read_bytes()
+            _atomic_binary(best_path, lambda f: f.write(data))
+            self.best = dict(latest["best"])
+        else:
+            best_path.unlink(missing_ok=True)
+            self.best = None
 
     def _check_spaces(self, venv) -> None:
         if self.cfg.algo in DISCRETE_ONLY and not isinstance(venv.action_space,
@@ -390,6 +461,7 @@ class Run:
             self.rows = [r for r in _read_csv(self.out / "metrics.csv")
                          if int(r["timesteps"]) <= int(latest["timesteps"])]
             _write_csv(self.out / "metrics.csv", self.rows)
+            self._restore_best(latest)
         else:
             if self.cfg.normalize:
                 venv = VecNormalize(venv)
@@ -479,7 +551,7 @@ def load_run_config(out: str | Path) -> TrainConfig:
         eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
         keep_checkpoints=t["keep_checkpoints"], normalize=t["normalize"],
         progress=t["progress"], video=t.get("video", False),
-        env_overrides=t.get("env_overrides", {}),
+        best_metric=t.get("best_metric"), env_overrides=t.get("env_overrides", {}),
         hp_overrides=t.get("hp_overrides", {}))
 
 
