@@ -1,8 +1,8 @@
 """Offscreen rendering through ``mujoco.Renderer`` and MP4 writing.
 
-``MUJOCO_GL`` defaults to ``egl`` (set in ``mjrescue/__init__.py`` before MuJoCo
-is imported). With Mesa's EGL it renders on the CPU (llvmpipe); on a GPU machine
-the same code uses the GPU.
+``MUJOCO_GL`` defaults to ``egl`` (set by the ``mjrescue`` package,
+``mjrescue_pkg/__init__.py``, before MuJoCo is imported). With Mesa's EGL it renders
+on the CPU (llvmpipe); on a GPU machine the same code uses the GPU.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def write_mp4(frames, path: str | Path, fps: float) -> Path:
     """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg, atomically.
 
     The video is encoded into a temporary file next to ``path`` and renamed over
-    it when complete (:mod:`mjrescue.envs.atomic`): an interrupted write leaves
+    it when complete (:mod:`mjrescue.models.atomic`): an interrupted write leaves
     no partial video and the previous one intact.
     """
     import imageio.v2 as imageio

@@ -4,7 +4,12 @@
 one slot per (copy, agent): slot ``copy * n_agents + i`` is agent ``i`` of copy
 ``copy``. One SB3 model acting on all slots is one policy shared by all agents.
 
-What it gets right (SuperSuit's wrappers do not, see ecosystem.md):
+What it gets right where SuperSuit (3.11: ``pettingzoo_env_to_vec_env_v1`` then
+``concat_vec_envs_v1(..., base_class="stable_baselines3")``) does not: SuperSuit sets
+``terminal_observation`` only when every agent of a copy is done, hands SB3
+``terminated or truncated`` as ``dones`` with no ``TimeLimit.truncated`` (so a time
+limit counts as a terminal state), and stops with an ``AssertionError`` when an agent
+leaves before the others (unless the env is wrapped in ``black_death_v3``). Here:
 
 - ``terminal_observation`` is set on every slot whose agent finished this step,
   and ``TimeLimit.truncated`` is ``True`` exactly when the agent was truncated

@@ -316,7 +316,11 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     array, so no reference counting runs there (the calls of the world kernel cost
     atomic reference-count updates per array argument, ~42 % of its time). A change to
     the world's rules in :mod:`mjrescue.envs.evacuation.grid` must be made here too:
-    ``test_moving_threat_kernel_equals_world_kernel_bit_for_bit`` fails otherwise."""
+    ``tests/test_tabular_kernels.py::test_moving_threat_kernel_equals_world_kernel_bit_for_bit``
+    (this kernel against :func:`_train_kernel_world`, which calls the grid's functions)
+    fails otherwise, and
+    ``tests/test_tabular_kernels.py::test_moving_threat_kernel_equals_recorded_values_bit_for_bit``
+    checks both kernels against values recorded before the rules were written out here."""
     np.random.seed(seed)
     ny, nx = blocked.shape
     n = starts.shape[0]
@@ -412,8 +416,9 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                 break
             for k in range(K):
                 dirs[k] = np.random.randint(8)
-            # step_world: active agents move, then the threats, then each moved agent is
-            # checked (and, here in the same pass, learns)
+            # step_world (mjrescue.envs.evacuation.grid) written out: active agents move,
+            # then the threats, then each moved agent is checked (and, here in the same
+            # pass, learns); held equal by the tests named in the docstring
             for i in range(n):
                 if active[i]:
                     x = pos[i, 0]
@@ -526,7 +531,10 @@ def _static_tables(blocked, danger, exits, iparams, mv_pos, mv_geom, trans, cell
     (:func:`~mjrescue.models.evacuation.grid.try_move`), ``cell_state[c]`` the state index
     (:func:`~mjrescue.envs.evacuation.grid.encode_state`) and ``cell_event[c]`` the
     event of stepping onto ``c`` (1 danger, 2 exit, 0 none: :func:`step_world`'s
-    checks with no moving threat)."""
+    checks with no moving threat, repeated here;
+    ``tests/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
+    holds the kernel that reads these tables equal to the one that calls
+    :func:`step_world`)."""
     ny, nx = blocked.shape
     for y in range(ny):
         for x in range(nx):
@@ -552,7 +560,12 @@ def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, o
     point operations, with the world read from the tables of :func:`_static_tables`
     (``visits`` flat over cells). Every array is used in place here, with no call that
     takes one, so no reference counting runs in the loop (each call of
-    :func:`step_world` with its 18 arrays cost ~36 atomic reference-count updates)."""
+    :func:`step_world` with its 18 arrays cost ~36 atomic reference-count updates).
+    It repeats :func:`_train_kernel_world`'s learner (and :func:`_argmax_row`, inlined)
+    statement for statement:
+    ``tests/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
+    holds the three kernels equal bit for bit, and
+    ``test_static_kernel_continues_a_learner_like_the_reference`` a continued learner."""
     np.random.seed(seed)
     n = start_cell.shape[0]
     T = q.shape[0]

@@ -199,35 +199,32 @@ class LRPAutomata:
 
 
 # ----------------------------------------------------------------- training
+def _learn(sim, selector, seeds, phase: str, log=None) -> None:
+    """One learning episode of ``selector`` on ``sim`` per seed, in order; ``log(phase,
+    seed, metrics)`` after each."""
+    for s in seeds:
+        m = run_episode(sim, selector, np.random.default_rng(s), learn=True)
+        if log:
+            log(phase, s, m)
+
+
 def train_qlearning(make_sim, seeds_offline, seeds_online, make_online_sim=None,
                     lr: float = 0.1, epsilon: float = 0.1, log=None) -> tuple[QLearningSelector,
                                                                                  np.ndarray,
                                                                                  np.ndarray]:
     """The seed's two phases; returns the selector and the Q tables after each phase."""
     q = QLearningSelector(lr=lr, explore_uniform=True)
-    sim = make_sim()
-    for s in seeds_offline:
-        m = run_episode(sim, q, np.random.default_rng(s), learn=True)
-        if log:
-            log("offline", s, m)
+    _learn(make_sim(), q, seeds_offline, "offline", log)
     q_off = q.q.copy()
     q.explore_uniform = False
     q.epsilon = epsilon
-    sim2 = (make_online_sim or make_sim)()
-    for s in seeds_online:
-        m = run_episode(sim2, q, np.random.default_rng(s), learn=True)
-        if log:
-            log("online", s, m)
+    _learn((make_online_sim or make_sim)(), q, seeds_online, "online", log)
     q.epsilon = 0.0
     return q, q_off, q.q.copy()
 
 
 def train_automata(make_sim, seeds, a: float = 0.1, b: float = 0.02, log=None) -> LRPAutomata:
     la = LRPAutomata(a=a, b=b)
-    sim = make_sim()
-    for s in seeds:
-        m = run_episode(sim, la, np.random.default_rng(s), learn=True)
-        if log:
-            log("automata", s, m)
+    _learn(make_sim(), la, seeds, "automata", log)
     la.greedy = True
     return la

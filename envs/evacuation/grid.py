@@ -453,6 +453,16 @@ class _GridSim:
                          self.config.render_cell_px)
 
 
+def _env_config(config: EvacuationGridConfig | None, render_mode: str | None,
+                kwargs: dict) -> EvacuationGridConfig:
+    """Both envs' config from ``config`` and keyword arguments, then the check of
+    ``render_mode`` (``None`` or ``"rgb_array"``)."""
+    out = make_config(EvacuationGridConfig, config, **kwargs)
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+    return out
+
+
 class _GridInvariants:
     def invariants(self) -> list[str]:
         """Every start cell has a path to an exit through the walls (danger aside);
@@ -476,9 +486,7 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
 
     def __init__(self, config: EvacuationGridConfig | None = None, *,
                  render_mode: str | None = None, **kwargs):
-        self.config = make_config(EvacuationGridConfig, config, **kwargs)
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config = _env_config(config, render_mode, kwargs)
         self.render_mode = render_mode
         self._sim = _GridSim(self.config, 1)
         self.task = self._sim.task
@@ -522,9 +530,7 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
 
     def __init__(self, config: EvacuationGridConfig | None = None, *,
                  render_mode: str | None = None, **kwargs):
-        self.config = make_config(EvacuationGridConfig, config, **kwargs)
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config = _env_config(config, render_mode, kwargs)
         self.render_mode = render_mode
         n = self.config.n_agents
         self._sim = _GridSim(self.config, n)

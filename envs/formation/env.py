@@ -201,15 +201,18 @@ class FormationParallelEnv(PhysicalParallelEnv):
     walls ``wall_*``; ``n_obstacles`` circular obstacles ``obstacle_k`` (radius
     ``obstacle_radius``, together ``obstacle_coverage`` = 11 % of the floor), one of
     them near the middle of the straight start-goal segment; the goal site ``goal``;
-    robots ``agent_i`` (spheres of radius 0.1 m, 1 kg). Obstacles are mocap bodies,
-    so per-episode layouts never recompile the model.
+    robots ``agent_i`` (spheres of radius ``agent_radius``, mass ``agent_mass``).
+    Obstacles are mocap bodies, so per-episode layouts never recompile the model.
 
     **Dynamics.** Each robot is a planar point mass with viscous damping:
-    ``m dv/dt = gear * F_control - c v`` (``m = 1`` kg, ``c = 2.88`` N s/m,
-    ``gear = 1`` N). Over one env step (``dt = 0.1`` s = 10 physics steps of
+    ``m dv/dt = gear * F_control - c v`` with ``m = agent_mass`` (kg),
+    ``c = agent_damping`` (N s/m) and ``gear = agent_gear`` (N per unit of control),
+    fields of :class:`FormationConfig` (their defaults and calibration are documented
+    there). Over one env step (``dt = timestep * frame_skip`` = 10 physics steps of
     0.01 s) this is the study's eq. 3.1 ``v <- beta v + F/m`` with
-    ``beta = exp(-c dt / m) = 0.75`` (MPE's damping, on which the study was built);
-    a held ``|F_control| = 1`` gives the terminal speed ``gear / c = 0.347`` m/s.
+    ``beta = exp(-c dt / m)`` (the default damping and mass give MPE's 0.75, on which
+    the study was built); a held ``|F_control| = 1`` gives the terminal speed
+    ``gear / c`` (:attr:`mjrescue.models.builder.AgentSpec.terminal_speed`).
     ``F_collision`` comes from MuJoCo's contacts (frictionless soft contacts with
     walls, obstacles and other robots).
 

@@ -6,8 +6,8 @@ unit-center reference with fixed slots (the study's set-up), from one numba call
 instead of some forty small numpy calls. :func:`fast_behavior_vectors` takes the
 original's arguments and hands the cases the kernel does not cover (leader and
 neighbor references, Hungarian slots) to it; the formation env calls it.
-``tests/test_batched.py`` checks the kernel against the numpy original on random
-states (agreement to ~1e-15).
+``tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original`` checks
+the kernel against the numpy original on random states (agreement to ~1e-15).
 
 The env's whole per-step task code is compiled too, in two calls around the
 physics: :func:`controls_kernel` (action clipping, the study's Algorithm 2, the
@@ -15,8 +15,16 @@ motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
 sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
 touching checks, formation displacement, the reward terms, the episode's running
 sums and the observations). Both repeat the numpy code's arithmetic operation by
-operation (sums in numpy's order), so trajectories stay those of the numpy
-implementation (``tests/test_formation_speed.py`` replays a recorded fixture).
+operation (sums in numpy's order): :func:`controls_kernel` that of
+:func:`~mjrescue.envs.formation.behaviors.combine_forces` and
+``FormationParallelEnv._controls``, :func:`post_physics_kernel` that of
+``FormationParallelEnv._sense``, ``_evaluate``, ``touching_obstacle``,
+``formation_displacement`` and ``_observe`` (:mod:`mjrescue.envs.formation.env`). So
+trajectories stay those of the numpy implementation:
+``tests/test_formation_speed.py::test_trajectories_equal_the_recorded_numpy_implementation``
+replays a fixture recorded from the numpy code on the compiled step, and
+``tests/test_formation_speed.py::test_other_paths_give_the_same_trajectories`` runs the
+numpy hooks against the same fixture.
 """
 
 from __future__ import annotations
@@ -39,6 +47,8 @@ def covers(reference: str, assignment: str) -> bool:
 
 @numba.njit(cache=True, inline="always")
 def _rep(gap, sphere, margin, gain, inside):
+    # behaviors.py:repulsion_magnitude for one gap (held equal by
+    # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original)
     if gap > sphere:
         return 0.0
     if gap > margin:
@@ -48,6 +58,9 @@ def _rep(gap, sphere, margin, gain, inside):
 
 @numba.njit(cache=True)
 def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out):
+    # behaviors.py:behavior_vectors (slot_positions for the unit-center reference with
+    # fixed slots, the four schemas, combine_behaviors) in one loop; held equal by
+    # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original
     # prm: goal_gain, formation_gain, dead_zone, controlled_zone, obstacle_gain,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
     #      neighbor_margin, inside_gain
@@ -191,7 +204,8 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 # ------------------------------------------------------------ the env's step
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
-    # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations
+    # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations (held
+    # equal through controls_kernel by tests/test_formation_speed.py, see the module doc)
     n = math.sqrt(x * x + y * y)
     if n > limit:
         s = limit / max(n, 1e-12)

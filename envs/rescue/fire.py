@@ -1,7 +1,8 @@
 """The ResQ Freiburg fire model (as in the RoboCup Rescue server), vectorized over buildings.
 
-Constants follow ``shared/reference/rescue-city.md`` and the RCRS map configuration
-``resq-fire.cfg``; the cycle order is ResQ's ``Simulator.step``::
+Constants are the ResQ code's and those of the RCRS configuration ``resq-fire.cfg``
+(listed below; the tunable ones are the fields of :class:`FireParams`); the cycle order
+is ResQ's ``Simulator.step``::
 
     refill, extinguish requests   (done by the caller: water arrives in ``water_in``)
     burn      fuel -> energy in every burning building
