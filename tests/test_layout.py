@@ -90,3 +90,25 @@ def test_the_checker_sees_a_circle():
     g = import_graph()
     g.add_edge("mjrescue.train.factory", "mjrescue.train.cli")
     assert list(nx.simple_cycles(g))
+
+
+def test_readme_layout_is_the_tree():
+    """Every folder the README's Layout tree names exists, and every package folder
+    (one with Python files) of models/, envs/, agents/ and train/ is named."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Layout", 1)[1].split("```", 2)[1]
+    named, stack = set(), []
+    for line in block.splitlines():
+        if not line.strip():
+            continue
+        depth = (len(line) - len(line.lstrip())) // 2
+        name = line.split()[0].rstrip("/")
+        stack[depth:] = [name]
+        named.add("/".join(stack))
+    for folder in named:
+        assert (ROOT / folder).is_dir(), f"README Layout names {folder}/, which does not exist"
+    for top in ("models", "envs", "agents", "train"):
+        for d in (ROOT / top).rglob("*"):
+            if d.is_dir() and any(d.glob("*.py")) and "__pycache__" not in d.parts:
+                rel = d.relative_to(ROOT).as_posix()
+                assert rel in named, f"README Layout does not name {rel}/"
