@@ -14,10 +14,10 @@ from mjrescue.train.reports.evacuation import (
     TABLE2_COLUMNS,
     _summary,
     levene_test,
-    md_table,
     run_condition,
     two_way_anova,
 )
+from mjrescue.train.reports.toolkit import md_table
 
 
 def _synthetic():

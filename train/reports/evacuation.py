@@ -1,13 +1,15 @@
 """Evacuation study (seed 001) reproduction reports.
 
-``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports``.
-Each writes ``report.md``, ``results.csv`` and figures into the output folder, with
-the study's values beside ours, the budget, seeds, wall time and machine. Trials are
-independent compiled Q-learning runs (:func:`mjrescue.agents.evacuation.tabular.train`): the
-kernels make a whole condition take seconds. Every trial of every report (a Q-learning
-trial; in ``evacuation-physical`` the PPO training and each controller's evaluation)
-goes through the trial cache of :mod:`mjrescue.train.sweep` in ``DIR/.trials`` until
-the report is written, so a rerun after an interruption runs only the missing trials.
+``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports |
+evacuation-physical``. Each writes ``report.md``, ``results.csv`` and figures into the
+output folder, with the study's values beside ours, headed by the run's provenance
+(:class:`~mjrescue.train.reports.toolkit.ReportRun`: command, budget, seeds, wall time,
+machine, load, git commit). Trials are independent compiled Q-learning runs
+(:func:`mjrescue.agents.evacuation.tabular.train`): the kernels make a whole condition
+take seconds. Every trial of every report (a Q-learning trial; in
+``evacuation-physical`` the PPO training and each controller's evaluation) goes through
+the trial cache of :meth:`ReportRun.trials` in ``DIR/.trials`` until the report is
+written, so a rerun after an interruption runs only the missing trials.
 
 Definitions used everywhere (also written into each report):
 
@@ -26,11 +28,15 @@ study's Algorithm 2); ``independent`` = one table per agent, no sharing (each ag
 is the study's single agent); variants: ``summary`` (each agent updates its own
 table, both act on the average, the study's prose), ``summary_target`` (as summary,
 bootstrapping from the average too).
+
+Every number in a report's prose is computed from the run, read from the task or
+learner configuration, or taken from the study's tables held below
+(:data:`PAPER_TABLE2`, :data:`PAPER_TABLE3`, ...).
 """
 
 from __future__ import annotations
 
-import math
+import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -45,12 +51,18 @@ from mjrescue.envs.evacuation.grid import (
     draw_grid,
     make_task,
 )
-from mjrescue.models.evacuation.layouts import AIRPORTS
+from mjrescue.models.evacuation.grid import try_move
+from mjrescue.models.evacuation.layouts import AIRPORTS, get_layout
 
 from ..registry import Preset, register_evaluator, register_preset, register_report
-from ..runio import atomic_write_text, machine_description, save_figure, save_image
+from ..runio import save_image
+from ..sweep import run_trials
+from .toolkit import ReportRun, Trial, fmt, fmt_p, md_table, pyplot, sha1_of
 
 # ------------------------------------------------------------------ the study's numbers
+#: Study 1's budget: "N = 50" trials per cell (Table 2), each "the average result
+#: through 5000 episodes".
+PAPER_TRIALS, PAPER_EPISODES = 50, 5000
 #: Table 2 of the study (N = 50 trials per cell).
 PAPER_TABLE2 = {
     ("simple", "collab"): dict(time_mean=24.099, time_sd=0.180, deaths_mean=0.009,
@@ -74,6 +86,11 @@ PAPER_TABLE3 = {
     ("reward", "condition"): (934902.948, 1, 10476.538),
     ("reward", "environment:condition"): (1047398.477, 1, 11737.165),
 }
+#: Table 3 of the study: every effect has p < .001.
+PAPER_TABLE3_P = 0.001
+#: Study 2: "about 5-7.5 ms" of compute per episode in the study's Python.
+PAPER_STUDY2_MS_PER_EPISODE = (5.0, 7.5)
+
 CONDITION_SHARING = {"collab": "shared", "independent": "independent",
                      "summary": "summary", "summary_target": "summary_target"}
 TABLE2_COLUMNS = ("environment", "condition", "trials", "episodes", "time_mean", "time_sd",
@@ -86,6 +103,16 @@ TABLE2_Q = QConfig(alpha=0.01, gamma=0.9)
 #: Study 2 and the airports: paths of 30-40 moves past a moving threat need a longer
 #: horizon; gamma = 0.9 gives the exit a weight of 0.9^38 = 0.02 and nothing is learnt.
 STUDY2_Q = QConfig(alpha=0.1, gamma=0.99)
+#: The "first" and "last" part of a trial's episodes: 1 / TAIL_DIVISOR of them.
+TAIL_DIVISOR = 10
+#: Significance level of the report's tests.
+SIGNIFICANCE = 0.05
+#: "Close to the study": within this share of the study's value.
+TOLERANCE = 0.1
+#: Share of episodes with every robot out that the physical PPO policy should reach.
+PPO_TARGET = 0.9
+#: CSV style of every table of these reports: six significant digits, NaN empty.
+CSV = dict(float_format="%.6g", na_rep="")
 
 
 # ------------------------------------------------------------------ statistics
@@ -123,6 +150,11 @@ def _trial_seed(seed: int, k: int) -> int:
     return 1000 * seed + k
 
 
+def _tail(episodes: int) -> int:
+    """Episodes in the first or last 1 / TAIL_DIVISOR of a trial (at least one)."""
+    return max(episodes // TAIL_DIVISOR, 1)
+
+
 def condition_trial(params: dict, seed: int) -> dict:
     """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
     task = make_task(EvacuationGridConfig(layout=params["layout"], **params["task_kwargs"]))
@@ -135,8 +167,8 @@ def condition_trial(params: dict, seed: int) -> dict:
         trial=params["trial"], seed=seed,
         time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
         reward=float(res.reward.mean()),
-        final_reward=float(res.reward[-max(episodes // 10, 1):].mean()),
-        final_exit=float(res.exited[-max(episodes // 10, 1):].mean()),
+        final_reward=float(res.reward[-_tail(episodes):].mean()),
+        final_exit=float(res.exited[-_tail(episodes):].mean()),
         first_out=float(res.time_s.min(axis=1).mean()),
         greedy_exited=bool(ro.exited), greedy_steps=int(ro.steps),
         greedy_optimal=bool(ro.exited and ro.steps == bfs),
@@ -148,17 +180,17 @@ def condition_trial(params: dict, seed: int) -> dict:
                 visits=np.asarray(res.visits).tolist())
 
 
-def run_conditions(specs: dict, trials: int, episodes: int, seed: int, backend: str = "local",
-                   address: str | None = None, cache_dir: Path | None = None,
-                   workers: int | None = None) -> dict:
-    """All trials of several conditions as one sweep on ``backend`` (local pool or Ray).
+def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
+                   run: ReportRun | None = None, workers: int | None = None) -> dict:
+    """All trials of several conditions as one sweep.
 
     ``specs``: name -> ``(layout, condition, qcfg, task_kwargs)``; returns name ->
-    the per-condition dict of :func:`run_condition`. Trial ``k`` of every condition
-    keeps seed ``1000 * seed + k`` (common random numbers), whatever the backend.
+    the per-condition dict of :func:`run_condition`. With ``run``, on the report's
+    backend (local pool or Ray) through its trial cache (:meth:`ReportRun.trials`;
+    ``workers=0``: in this process); without, uncached on the local backend. Trial
+    ``k`` of every condition keeps seed ``1000 * seed + k`` (common random numbers),
+    whatever the backend.
     """
-    from ..sweep import Trial, run_trials
-
     trial_list, owner = [], []
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
         for k in range(trials):
@@ -168,8 +200,11 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int, backend: 
                    f"{sorted(task_kwargs.items())}/trial={k}")
             trial_list.append(Trial(key, params, _trial_seed(seed, k)))
             owner.append(name)
-    results = run_trials(condition_trial, trial_list, backend=backend, address=address,
-                         workers=workers, cache_dir=cache_dir, desc="trials")
+    if run is None:
+        results = run_trials(condition_trial, trial_list, workers=workers, desc="trials")
+    else:
+        results = run.trials(condition_trial, trial_list, workers=workers, local=workers == 0,
+                             desc="trials")
     out = {}
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
         task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
@@ -221,33 +256,103 @@ def _summary(cond: dict) -> dict:
     )
 
 
-# ------------------------------------------------------------------ output helpers
-def _fmt(v, nd=3) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return str(bool(v))
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, float) or isinstance(v, np.floating):
-        if math.isnan(v):
-            return "n/a"
-        if abs(v) >= 1e5:
-            return f"{v:.4g}"
-        return f"{v:.{nd}f}"
-    return str(v)
+# ------------------------------------------------------------------ words from the task
+def _signed(v: float, nd: int = 2) -> str:
+    """``fmt`` with a ``+`` on positive values (differences)."""
+    return ("+" if v > 0 else "") + fmt(float(v), nd)
 
 
-def md_table(header: list[str], rows: list[list]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for r in rows:
-        out.append("| " + " | ".join(_fmt(v) for v in r) + " |")
-    return "\n".join(out)
+def _num(v: float) -> str:
+    """A configuration value to 3 decimals, trailing zeros dropped (``10``, ``0.15``)."""
+    s = fmt(float(v), 3)
+    return s.rstrip("0").rstrip(".") if "." in s and "e" not in s else s
 
 
-def _write_csv(path: Path, columns, rows: list[dict]) -> None:
-    import pandas as pd
+def _rewards(cfg: EvacuationGridConfig) -> str:
+    return (f"{_num(cfg.step_reward)} per move, {_num(cfg.death_reward)} per death, "
+            f"{'+' if cfg.exit_reward > 0 else ''}{_num(cfg.exit_reward)} at the exit")
 
-    df = pd.DataFrame(rows)[list(columns)]
-    atomic_write_text(path, df.to_csv(index=False, float_format="%.6g"))
+
+def _room(task) -> str:
+    """One layout in words, every size read from the task: room, threats, start, exit."""
+    g, cfg = task.grid, task.config
+    scene = get_layout(cfg.layout, seed=cfg.layout_seed, n_agents=task.n_agents)
+    shapes: dict[tuple, int] = {}
+    for t in scene.threats:
+        key = (t.motion.kind, _num(2 * t.half_x / g.cell), _num(2 * t.half_y / g.cell),
+               _num(t.danger_margin / g.cell))
+        shapes[key] = shapes.get(key, 0) + 1
+    threats = []
+    for (kind, w, h, ring), n in shapes.items():
+        s = f"{n} {'static ' if kind == 'static' else ''}threat{'s' if n > 1 else ''} of " \
+            f"{w} x {h} cells" + (f" with a {ring}-cell danger ring" if ring != "0" else "")
+        if kind == "path":
+            k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
+            track = task.mv_path[k, :task.mv_plen[k]]
+            (x0, y0), (x1, y1) = track.min(axis=0), track.max(axis=0)
+            s += (f" moving one cell per step round the edge of the {x1 - x0 + 1} x "
+                  f"{y1 - y0 + 1}-cell square of cells {x0}..{x1} ({task.mv_plen[k]} cells "
+                  "round)")
+        elif kind == "random":
+            s += (" starting at a random valid cell each episode and moving to a random "
+                  "neighbouring cell each step")
+        threats.append(s)
+    sx, sy = (int(v) for v in task.starts[0])
+    tx, ty = g.target
+    return (f"{_num(g.nx * g.cell)} x {_num(g.ny * g.cell)} m, {', '.join(threats)}; start "
+            f"cell ({sx}, {sy}), exit cell ({tx}, {ty}); layout seed {cfg.layout_seed}")
+
+
+def _rooms(tasks) -> str:
+    """Layouts in words (:func:`_room`), those alike under one description."""
+    alike: dict[str, list[str]] = {}
+    for t in tasks:
+        alike.setdefault(_room(t), []).append(f"`{t.config.layout}`")
+    return " and ".join(
+        (names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1])
+        + f" ({'each ' if len(names) > 1 else ''}{room})" for room, names in alike.items())
+
+
+def _rules(task) -> str:
+    """The task's rules, state, moves, rewards and horizon in words (from its config)."""
+    cfg = task.config
+    death = ("entering danger is a death and ends the agent's episode"
+             if cfg.resolved_rules == "study1" else
+             "a collision sends the agent back to its start")
+    state = ("state = the agent's cell" if cfg.resolved_obs == "cell" else
+             f"state = (offset to the exit, offset to the nearest threat within "
+             f"{cfg.obs_radius} cells or 'far')")
+    return (f"{death}; {state}; {task.n_actions} moves; rewards {_rewards(cfg)}; at most "
+            f"{cfg.max_steps} moves per episode")
+
+
+def _death_odds(task) -> tuple[int, int, int] | None:
+    """Of the moves from a cell of the BFS shortest safe path that borders danger, how
+    many end in danger: ``(fewest, most, moves)`` over those cells (None: none borders
+    danger)."""
+    deadly = []
+    for x, y in shortest_safe_path(task.grid):
+        k = sum(bool(task.danger[y2, x2]) for a in range(task.n_actions)
+                for x2, y2 in [try_move(task.blocked, x, y, a)])
+        if k:
+            deadly.append(k)
+    return (min(deadly), max(deadly), task.n_actions) if deadly else None
+
+
+def _study_header(run: ReportRun, title: str, *, budget: str, seeds: str, q: QConfig,
+                  task: str) -> str:
+    """The run's provenance (:meth:`ReportRun.header`), the learner, the task and the
+    definition of time (the study's Table 2: "the average result through 5000
+    episodes")."""
+    learner = (f"learner: Q-learning, {', '.join(f'{k}={v}' for k, v in asdict(q).items())}; "
+               f"epsilon = eps0 * eps_decay^episode = {q.eps0} * {q.eps_decay}^episode")
+    time_note = ("**time** = seconds of walking, one cell per second: the moves an agent makes "
+                 "in an episode until it exits, dies or the episode is truncated, averaged "
+                 "over the episodes of a trial and over the agents (as the study's Table 2: "
+                 f"\"the average result through {PAPER_EPISODES} episodes\"); SDs are across "
+                 "trials")
+    return run.header(title, budget=budget, seeds=seeds,
+                      extra=[learner, f"task: {task}", time_note])
 
 
 def _moving_average(x: np.ndarray, w: int) -> np.ndarray:
@@ -256,49 +361,44 @@ def _moving_average(x: np.ndarray, w: int) -> np.ndarray:
     return (c[w:] - c[:-w]) / w
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _load() -> str:
-    import os
-
-    try:
-        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    except OSError:
-        return "n/a"
-
-
-def _header(title: str, command: str, budget: str, seeds: str, wall: float, q: QConfig,
-            task_note: str) -> str:
-    return f"""# {title}
-
-- command: `{command}`
-- budget: {budget}
-- seeds: {seeds}
-- wall time: {wall:.1f} s (whole report, including figures)
-- machine: {machine_description()}; load average at the end {_load()} (the 2 cores are
-  shared with other jobs, so wall times are upper bounds)
-- learner: Q-learning, {', '.join(f'{k}={v}' for k, v in asdict(q).items())};
-  epsilon = eps0 * eps_decay^episode = 0.5 * 0.9999^episode
-- task: {task_note}
-- **time** = seconds of walking, one cell per second: the moves an agent makes in an
-  episode until it exits, dies or the episode is truncated, averaged over the
-  episodes of a trial and over the agents (as the study's Table 2: "the average
-  result through 5000 episodes"); SDs are across trials.
-"""
-
-
 def _layout_picture(task, paths, path_rgb=(255, 220, 120)) -> np.ndarray:
     trail = np.concatenate(paths) if paths else None
     n = len(task.starts)
     return draw_grid(task, task.starts, np.ones(n, bool), task.mv_path[:, 0].copy()
                      if len(task.mv_geom) else np.zeros((0, 2), np.int64), 16, trail)
+
+
+def _layouts_figure(run: ReportRun, runs: dict, layouts, title, figsize,
+                    **subplot_kw) -> str:
+    """``layouts.png``: each layout with its BFS shortest safe path; ``runs[layout]`` is
+    one condition of that layout, ``title(layout, bfs)`` a panel's title."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(layouts), figsize=figsize, **subplot_kw)
+    for ax, layout in zip(axes, layouts):
+        task = runs[layout]["task"]
+        ax.imshow(_layout_picture(task, [np.array(shortest_safe_path(task.grid))]))
+        ax.set_title(title(layout, runs[layout]["bfs"]))
+        ax.axis("off")
+    fig.tight_layout()
+    return run.figure(fig, "layouts.png", dpi=120)
+
+
+def _reward_figure(run: ReportRun, name: str, panels: dict, w: int, title,
+                   n: int | None = None, figsize=None) -> str:
+    """Reward per episode (moving average of ``w``) of each condition, one panel per
+    ``panels`` entry (title -> {condition: run}); ``n``: the first ``n`` episodes only."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=figsize or (5 * len(panels), 3.8),
+                             sharey=True, squeeze=False)
+    for ax, (panel, conds) in zip(axes[0], panels.items()):
+        for c, r in conds.items():
+            ax.plot(_moving_average(r["curve_reward"][:n], w), label=c)
+        ax.set_title(title(panel))
+        ax.set_xlabel("episode")
+    axes[0, 0].set_ylabel(f"reward per episode (moving average, {w})")
+    axes[0, 0].legend()
+    fig.tight_layout()
+    return run.figure(fig, name, dpi=120)
 
 
 # ------------------------------------------------------------------ report: Table 2
@@ -309,10 +409,9 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                address: str | None = None, **_ignored) -> dict:
     import pandas as pd
 
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    trials, episodes = (5, 500) if quick else (50, 5000)
+    run = ReportRun("evacuation-table-2", out_dir, quick=quick, seed=seed, backend=backend,
+                    address=address)
+    trials, episodes = (5, 500) if quick else (PAPER_TRIALS, PAPER_EPISODES)
     envs = ("simple", "complex")
     main_conds = ("collab", "independent")
     variant_conds = ("summary", "summary_target")
@@ -325,9 +424,7 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
              for env in envs for cond in main_conds + variant_conds}
     specs.update({("sens", env, cond): (env, cond, sens_q, {})
                   for env in envs for cond in main_conds})
-    cache = out_dir / ".trials"
-    done = run_conditions(specs, trials, episodes, seed, backend=backend, address=address,
-                          cache_dir=cache)
+    done = run_conditions(specs, trials, episodes, seed, run=run)
     runs = {(env, cond): done[("main", env, cond)]
             for env in envs for cond in main_conds + variant_conds}
     sens = {(env, cond): done[("sens", env, cond)] for env in envs for cond in main_conds}
@@ -337,7 +434,7 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         for cond in main_conds:
             s = _summary(runs[(env, cond)])
             rows.append(dict(environment=env, condition=cond, **s))
-    _write_csv(out_dir / "results.csv", TABLE2_COLUMNS, rows)
+    run.write_csv("results.csv", rows, TABLE2_COLUMNS, **CSV)
     var_rows = []
     for (env, cond), r in list(runs.items()) + list(sens.items()):
         q = sens_q if (env, cond) in sens and r is sens[(env, cond)] else TABLE2_Q
@@ -348,29 +445,28 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 "time_mean", "time_sd", "deaths_mean", "deaths_sd", "reward_mean",
                 "reward_sd", "first_out_mean", "final_exit_share", "greedy_exit_share",
                 "greedy_optimal_share", "optimal_gap_mean", "bfs_length")
-    _write_csv(out_dir / "results_variants.csv", var_cols, var_rows)
+    run.write_csv("results_variants.csv", var_rows, var_cols, **CSV)
 
-    # Table 3 on the per-trial values (N = trials per cell)
-    per_trial = pd.DataFrame([
-        dict(environment=env, condition=cond, **{k: r[k] for k in ("time", "deaths", "reward")})
-        for env in envs for cond in main_conds for r in runs[(env, cond)]["rows"]
-    ])
-    atomic_write_text(out_dir / "per_trial.csv", per_trial.to_csv(index=False))
-    anova = {dv: two_way_anova(per_trial, dv) for dv in ("time", "deaths", "reward")}
-    levene = {dv: levene_test(per_trial, dv) for dv in ("time", "deaths", "reward")}
+    # Table 3 on the per-trial values (N = trials per cell); floats in full
+    dvs = ("time", "deaths", "reward")
+    trial_rows = [dict(environment=env, condition=cond, **{k: r[k] for k in dvs})
+                  for env in envs for cond in main_conds for r in runs[(env, cond)]["rows"]]
+    run.write_csv("per_trial.csv", trial_rows, ("environment", "condition", *dvs), na_rep="")
+    per_trial = pd.DataFrame(trial_rows)
+    anova = {dv: two_way_anova(per_trial, dv) for dv in dvs}
+    levene = {dv: levene_test(per_trial, dv) for dv in dvs}
     anova_rows = []
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             anova_rows.append(dict(dv=dv, source=src, sum_sq=r.sum_sq, df=r.df,
                                    mean_sq=r.mean_sq, F=r.F, p=r.p))
-    _write_csv(out_dir / "anova.csv", ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p"),
-               anova_rows)
+    run.write_csv("anova.csv", anova_rows, ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p"),
+                  **CSV)
 
-    figs = _table2_figures(out_dir, runs, rows, envs, main_conds)
-    wall = time.perf_counter() - t0
-    _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, anova, levene,
-                   figs, wall)
-    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
+    figs = _table2_figures(run, runs, rows, envs, main_conds)
+    run.write_report(_table2_report(run, trials, episodes, runs, sens, rows, anova, levene,
+                                    figs))
+    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
     for r in rows:
         for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_optimal_share",
                   "optimal_gap_mean"):
@@ -381,14 +477,12 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 metrics[f"anova_{dv}_{src.replace(':', '_x_')}_p"] = float(r.p)
         metrics[f"levene_{dv}_p"] = levene[dv][1]
     metrics["kernel_s_total"] = round(sum(r["kernel_s"] for r in runs.values()), 3)
-    import shutil
-
-    shutil.rmtree(cache, ignore_errors=True)
+    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     return metrics
 
 
-def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
-    plt = _plt()
+def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
+    plt = pyplot()
     files = []
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for ax, (key, label) in zip(axes, (("time", "time (s)"), ("deaths", "deaths / episode"),
@@ -404,9 +498,7 @@ def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
         ax.set_ylabel(label)
     axes[0].legend()
     fig.tight_layout()
-    save_figure(fig, out_dir / "interaction.png", dpi=120)
-    plt.close(fig)
-    files.append("interaction.png")
+    files.append(run.figure(fig, "interaction.png", dpi=120))
 
     fig, axes = plt.subplots(2, len(envs), figsize=(11, 6), sharex=True)
     for j, env in enumerate(envs):
@@ -423,37 +515,27 @@ def _table2_figures(out_dir, runs, rows, envs, conds) -> list[str]:
                            label="BFS optimum")
     axes[0, 0].legend()
     fig.tight_layout()
-    save_figure(fig, out_dir / "learning_curves.png", dpi=120)
-    plt.close(fig)
-    files.append("learning_curves.png")
-
-    fig, axes = plt.subplots(1, len(envs), figsize=(11, 4),
-                             gridspec_kw={"width_ratios": [1, 2]})
-    for ax, env in zip(axes, envs):
-        r = runs[(env, "collab")]
-        task = r["task"]
-        ax.imshow(_layout_picture(task, [np.array(shortest_safe_path(task.grid))]))
-        ax.set_title(f"{env}: BFS safe path ({r['bfs']} s)")
-        ax.axis("off")
-    fig.tight_layout()
-    save_figure(fig, out_dir / "layouts.png", dpi=120)
-    plt.close(fig)
-    files.append("layouts.png")
+    files.append(run.figure(fig, "learning_curves.png", dpi=120))
+    files.append(_layouts_figure(run, {e: runs[(e, "collab")] for e in envs}, envs,
+                                 lambda e, bfs: f"{e}: BFS safe path ({bfs} s)", (11, 4),
+                                 gridspec_kw={"width_ratios": [1, 2]}))
     return files
 
 
-def _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, anova, levene,
-                   figs, wall) -> None:
-    cmd = f"mjrescue reproduce evacuation-table-2{' --quick' if quick else ''} --seed {seed}"
-    head = _header(
-        "Evacuation study 1 (seed 001): Table 2 and Table 3", cmd,
-        f"{trials} trials x {episodes} episodes per room x condition, 2 agents per trial"
-        f"{' (QUICK run: not the study budget)' if quick else ''}",
-        f"trial k of every condition uses seed {1000 * seed} + k", wall, TABLE2_Q,
-        "EvacuationGrid layouts `simple` (10 x 10 m, one 2 x 3 threat + 1-cell danger ring) "
-        "and `complex` (20 x 10 m, three threats), layout seed 0; start lower left, exit "
-        "upper right; 8 moves; entering danger = death, ends the agent's episode; rewards "
-        "-1 per move, -100 death, +100 exit (the study gives none); max 1000 moves")
+def _table2_report(run: ReportRun, trials, episodes, runs, sens, rows, anova, levene,
+                   figs) -> list[str]:
+    envs = ("simple", "complex")
+    conds = ("collab", "independent")
+    tasks = {e: runs[(e, "collab")]["task"] for e in envs}
+    head = _study_header(
+        run, "Evacuation study 1 (seed 001): Table 2 and Table 3",
+        budget=f"{trials} trials x {episodes} episodes per room x condition, "
+               f"{tasks['simple'].n_agents} agents per trial"
+               f"{' (QUICK run: not the study budget)' if run.quick else ''}",
+        seeds=f"trial k of every condition uses seed {_trial_seed(run.seed, 0)} + k",
+        q=TABLE2_Q,
+        task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])} "
+             "(the study gives no rewards)")
     t2 = []
     for r in rows:
         p = PAPER_TABLE2[(r["environment"], r["condition"])]
@@ -468,11 +550,12 @@ def _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, ano
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             p = PAPER_TABLE3.get((dv, src))
-            t3.append([dv, src, r.sum_sq, int(r.df), r.mean_sq, r.F, r.p,
+            t3.append([dv, src, r.sum_sq, int(r.df), r.mean_sq, r.F, fmt_p(r.p),
                        p[0] if p else float("nan"), p[2] if p else float("nan")])
     t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "paper SS",
                       "paper F"], t3)
-    lev_md = md_table(["DV", "Levene W", "p"], [[dv, w, p] for dv, (w, p) in levene.items()])
+    lev_md = md_table(["DV", "Levene W", "p"],
+                      [[dv, w, fmt_p(p)] for dv, (w, p) in levene.items()])
     var = []
     for (env, cond), r in list(runs.items()) + [((e, c), v) for (e, c), v in sens.items()]:
         s = _summary(r)
@@ -485,122 +568,157 @@ def _table2_report(out_dir, quick, seed, trials, episodes, runs, sens, rows, ano
                        "greedy - BFS"], var)
     get = {(r["environment"], r["condition"]): r for r in rows}
     d_time = {e: get[(e, "independent")]["time_mean"] - get[(e, "collab")]["time_mean"]
-              for e in ("simple", "complex")}
+              for e in envs}
     d_death = {e: get[(e, "independent")]["deaths_mean"] - get[(e, "collab")]["deaths_mean"]
-               for e in ("simple", "complex")}
-    eps_end = 0.5 * 0.9999**episodes
+               for e in envs}
     sens_s = {k: _summary(v) for k, v in sens.items()}
+    var_s = {(e, c): _summary(runs[(e, c)]) for e in envs for c in ("independent", "summary")}
+    paper = PAPER_TABLE2
+    p_note = f"(the study: every effect p < {fmt(PAPER_TABLE3_P)})"
     nonsig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
-              if src != "Residual" and not r.p < 0.05]
-    sig_note = ("every effect is significant at .05 (the study: all p < .001)" if not nonsig
-                else "not significant at .05: " + ", ".join(nonsig)
-                + " (the study: every effect p < .001)")
-    lev_sig = [dv for dv, (_, p) in levene.items() if p < 0.05]
+              if src != "Residual" and not r.p < SIGNIFICANCE]
+    sig_note = (f"every effect is significant at {fmt(SIGNIFICANCE, 2)} {p_note}" if not nonsig
+                else f"not significant at {fmt(SIGNIFICANCE, 2)}: " + ", ".join(nonsig)
+                + f" {p_note}")
+    lev_sig = [dv for dv, (_, p) in levene.items() if p < SIGNIFICANCE]
     lev_note = (f"Levene's test is significant for {', '.join(lev_sig)}, so variances are "
-                "unequal there, as the study found for all three"
+                "unequal there, as the study found for every DV"
                 if lev_sig else "Levene's test finds no unequal variances (the study did)")
-    main_kernel = sum(runs[(e, c)]["kernel_s"] for e in ("simple", "complex")
-                      for c in ("collab", "independent"))
-    simple_close = all(
-        abs(get[("simple", c)]["time_mean"] - PAPER_TABLE2[("simple", c)]["time_mean"])
-        < 0.1 * PAPER_TABLE2[("simple", c)]["time_mean"] for c in ("collab", "independent"))
-    bfs = {e: runs[(e, "collab")]["bfs"] for e in ("simple", "complex")}
-    text = f"""{head}
-## Table 2: ours beside the study's
+    n_main = len(envs) * len(conds)
+    main_kernel = sum(runs[(e, c)]["kernel_s"] for e in envs for c in conds)
+    all_kernel = sum(r["kernel_s"] for r in runs.values()) + sum(
+        r["kernel_s"] for r in sens.values())
+    simple_close = all(abs(get[("simple", c)]["time_mean"] - paper[("simple", c)]["time_mean"])
+                       < TOLERANCE * paper[("simple", c)]["time_mean"] for c in conds)
+    bfs = {e: runs[(e, "collab")]["bfs"] for e in envs}
+    q = TABLE2_Q
+    eps_end = q.epsilon(episodes)
+
+    def span(e, key, nd, src=None):  # collab-independent range of one room
+        src = src or get
+        return "-".join(fmt(src[(e, c)][key], nd) for c in conds)
+
+    odds = {e: _death_odds(tasks[e]) for e in envs}
+    odds_note = "; ".join(f"{e} room {o[0]}/{o[2]} to {o[1]}/{o[2]}" if o else
+                          f"{e} room: no path cell borders danger" for e, o in odds.items())
+    cx = paper[("complex", "independent")]
+    impossible = (f" The study's complex-room figures ({fmt(cx['deaths_mean'])} deaths per "
+                  f"episode, {fmt(cx['time_mean'], 0)} s) exceed one death per episode, which "
+                  "its own rule (a death ends the episode) cannot produce; they suggest deaths "
+                  "that did not end episodes. We keep the rule the study states."
+                  if cx["deaths_mean"] > 1 else "")
+    cplx = {c: get[("complex", c)] for c in conds}
+    cplx_greedy = {c: _summary(runs[("complex", c)])["greedy_exit_share"] for c in conds}
+    below = all(cplx[c]["time_mean"] < paper[("complex", c)]["time_mean"] for c in conds)
+    sens_gain = {e: sens_s[(e, "independent")]["time_mean"] - sens_s[(e, "collab")]["time_mean"]
+                 for e in envs}
+    sens_learnt = all(sens_s[(e, c)]["greedy_exit_share"] == 1 for e in envs for c in conds)
+    summary_minus = {e: {k: var_s[(e, "summary")][k] - var_s[(e, "independent")][k]
+                         for k in ("time_mean", "deaths_mean")} for e in envs}
+    summary_lower = any(v < 0 for d in summary_minus.values() for v in d.values())
+    paper_ss = max(v[0] for (dv, _), v in PAPER_TABLE3.items() if dv == "time")
+    ours_ss = max(r.sum_sq for src, r in anova["time"].iterrows() if src != "Residual")
+    paper_spread = max(v["time_mean"] for v in paper.values()) - min(
+        v["time_mean"] for v in paper.values())
+    ours_spread = max(r["time_mean"] for r in rows) - min(r["time_mean"] for r in rows)
+    n_agents = tasks["simple"].n_agents
+    deaths_close = all(abs(get[k]["deaths_mean"] - paper[k]["deaths_mean"])
+                       < TOLERANCE * paper[k]["deaths_mean"] for k in get)
+    agreement = [
+        (f"- Collaboration through one shared table changes the mean time by "
+         f"{_signed(-d_time['simple'])} s in the simple room and {_signed(-d_time['complex'])} s "
+         f"in the complex room, and deaths per episode by {_signed(-d_death['simple'], 3)} and "
+         f"{_signed(-d_death['complex'], 3)} (negative = collaboration lower). Table 3: "
+         f"{sig_note}. {lev_note}."),
+        (f"- Times in the simple room are {'within' if simple_close else 'NOT within'} "
+         f"{fmt(TOLERANCE, pct=True)} of the study's "
+         f"({fmt(paper[('simple', 'collab')]['time_mean'], 1)} s collab, "
+         f"{fmt(paper[('simple', 'independent')]['time_mean'], 1)} s without): ours "
+         f"{fmt(get[('simple', 'collab')]['time_mean'], 2)} s and "
+         f"{fmt(get[('simple', 'independent')]['time_mean'], 2)} s."),
+        (f"- **Deaths {'are' if deaths_close else 'are NOT'} within {fmt(TOLERANCE, pct=True)} "
+         f"of the study's.** The stated schedule epsilon = {q.eps0} * {q.eps_decay}^episode "
+         f"stays between {fmt(q.epsilon(0))} and {fmt(eps_end)} over {episodes} episodes, so "
+         f"at least {fmt(eps_end, pct=True)} of moves are random; the shortest safe path runs "
+         "along the danger ring, and a random move from one of its cells next to the ring is "
+         f"a death with probability {odds_note}. With death ending the episode this gives "
+         f"{span('simple', 'deaths_mean', 2)} deaths per episode in the simple room and "
+         f"{span('complex', 'deaths_mean', 2)} in the complex room, against the study's "
+         f"{span('simple', 'deaths_mean', 3, paper)} and "
+         f"{span('complex', 'deaths_mean', 3, paper)}." + impossible),
+        (f"- **Complex room.** With alpha = {TABLE2_Q.alpha} the greedy paths reach the exit "
+         f"after {episodes} episodes in {fmt(cplx_greedy['collab'], pct=True)} (collab) and "
+         f"{fmt(cplx_greedy['independent'], pct=True)} (independent) of trials (\"greedy "
+         "exits\" in the variants), and the mean times "
+         f"({fmt(cplx['collab']['time_mean'], 1)} s / "
+         f"{fmt(cplx['independent']['time_mean'], 1)} s) are "
+         f"{'below' if below else 'not all below'} the study's "
+         f"{fmt(paper[('complex', 'collab')]['time_mean'], 0)} s / "
+         f"{fmt(paper[('complex', 'independent')]['time_mean'], 0)} s"
+         + (": episodes end early in deaths rather than in long walks." if below else ".")
+         + f" With the faster learner (alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma}) "
+         "the complex room's greedy paths are BFS-optimal in "
+         f"{fmt(sens_s[('complex', 'collab')]['greedy_optimal_share'], pct=True)} (collab) and "
+         f"{fmt(sens_s[('complex', 'independent')]['greedy_optimal_share'], pct=True)} "
+         "(independent) of trials, and collaboration's time advantage is "
+         f"{fmt(sens_gain['simple'], 2)} s (simple) and {fmt(sens_gain['complex'], 2)} s "
+         "(complex)"
+         + (": every greedy path reaches the exit, so learning is quick in both conditions "
+            f"and the averages over {episodes} episodes are dominated by exploration, not by "
+            "what was learnt." if sens_learnt else ".")),
+        ("- **Rewards** are not comparable: the study does not give its reward values; ours "
+         f"are {_rewards(tasks['simple'].config)}."),
+        ("- The summary-table reading of collaboration (act on the average, update your own) "
+         "against `independent`: time "
+         + " and ".join(f"{_signed(summary_minus[e]['time_mean'])} s ({e})" for e in envs)
+         + ", deaths per episode "
+         + " and ".join(f"{_signed(summary_minus[e]['deaths_mean'], 3)} ({e})" for e in envs)
+         + ("." if summary_lower else
+            ": it lowers neither here, as each table still learns only from its own agent's "
+            "moves. Only pooling the updates into one table (Algorithm 2) puts the experience "
+            f"of all {n_agents} agents behind each decision.")),
+        (f"- The study's Table 3 sums of squares (up to {fmt(paper_ss)} for time; ours up to "
+         f"{fmt(ours_ss)}) differ from ours with the spread of the cell means: "
+         f"{fmt(paper_spread, 1)} s between the study's fastest and slowest cell, "
+         f"{fmt(ours_spread, 1)} s between ours; with N = {trials} per cell small absolute "
+         "differences are still highly significant where the per-trial SDs are small, as in "
+         "the study."),
+    ]
+    return [
+        head,
+        f"""## Table 2: ours beside the study's
 
 Conditions: `collab` = both agents update and act on one shared Q-table (the study's
 Algorithm 2); `independent` = one table per agent, no sharing (each agent is the
-study's single agent; two of them run side by side and do not interact, so per-agent
+study's single agent; the agents run side by side and do not interact, so per-agent
 averages compare with the study's single agent). "greedy = BFS": share of trials whose
 final greedy path (agent 0, epsilon = 0) reaches the exit in the BFS shortest safe
 time ({bfs['simple']} s simple, {bfs['complex']} s complex); "greedy - BFS": mean
-extra seconds of those greedy paths that reach the exit (n/a: none did).
-
-{t2_md}
-
-## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values
-
-{t3_md}
-
-Levene's test of equal variances (mean-centred, as SPSS) over the four cells:
-
-{lev_md}
-
-## Variants and sensitivity
+extra seconds of those greedy paths that reach the exit (n/a: none did).""",
+        t2_md,
+        "## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values",
+        t3_md,
+        f"Levene's test of equal variances (mean-centred, as SPSS) over the {n_main} cells:",
+        lev_md,
+        f"""## Variants and sensitivity
 
 `summary` = each agent updates its own table and both act on their average (the
 study's prose: "Each agent would update its own Q table, and the final Q-table would
 be the average"); `summary_target` = the same, bootstrapping from the average too.
 Rows with alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma} repeat the main
 conditions with a faster learner. "first agent out": mean over episodes of the
-shorter of the two agents' times.
-
-{var_md}
-
-## What agrees with the study and what does not
-
-- Collaboration through one shared table changes the mean time by
-  {-d_time['simple']:+.2f} s in the simple room and {-d_time['complex']:+.2f} s in the
-  complex room, and deaths per episode by {-d_death['simple']:+.3f} and
-  {-d_death['complex']:+.3f} (negative = collaboration lower). Table 3: {sig_note}.
-  {lev_note}.
-- Times in the simple room are {"within 10 % of" if simple_close else "NOT within 10 % of"}
-  the study's (24.1 s collab, 30.1 s without): ours
-  {get[('simple', 'collab')]['time_mean']:.2f} s and
-  {get[('simple', 'independent')]['time_mean']:.2f} s.
-- **Deaths do not match.** The stated schedule epsilon = 0.5 * 0.9999^episode stays
-  between 0.5 and {eps_end:.3f} over {episodes} episodes, so at least
-  {100 * eps_end:.0f} % of moves are random; the shortest safe path runs along the
-  danger ring, and a random move next to it is a death with probability 3/8 or more.
-  With death ending the episode this gives
-  {get[('simple', 'collab')]['deaths_mean']:.2f}-{get[('simple', 'independent')]['deaths_mean']:.2f}
-  deaths per episode in the simple room and
-  {get[('complex', 'collab')]['deaths_mean']:.2f}-{get[('complex', 'independent')]['deaths_mean']:.2f}
-  in the complex room, against the study's 0.009-0.14 and 0.10-2.47. The study's
-  complex-room figures (2.466 deaths per episode, 616 s)
-  exceed one death per episode, which its own rule (a death ends the episode) cannot
-  produce; they suggest deaths that did not end episodes. We keep the rule the study
-  states.
-- **Complex room.** With alpha = {TABLE2_Q.alpha} and deaths ending most episodes,
-  the value of the exit has not propagated back to the start after {episodes}
-  episodes: the greedy paths stop short of the exit (see "greedy exits" in the
-  variants), and the mean times stay far below the study's 137 s / 616 s because
-  episodes end early in deaths rather than in long walks. With the faster learner
-  (alpha = 0.1, gamma = 0.99) the complex room's greedy paths are BFS-optimal in
-  {100 * sens_s[('complex', 'collab')]['greedy_optimal_share']:.0f} % (collab) and
-  {100 * sens_s[('complex', 'independent')]['greedy_optimal_share']:.0f} % (independent) of
-  trials, and collaboration's time advantage is
-  {sens_s[('simple', 'independent')]['time_mean'] - sens_s[('simple', 'collab')]['time_mean']:.2f} s
-  (simple) and
-  {sens_s[('complex', 'independent')]['time_mean'] - sens_s[('complex', 'collab')]['time_mean']:.2f} s
-  (complex): learning is then quick in both conditions and the averages over
-  {episodes} episodes are dominated by exploration, not by what was learnt.
-- **Rewards** are not comparable: the study does not give its reward values; ours
-  are -1 per move, -100 per death, +100 at the exit.
-- The summary-table reading of collaboration (act on the average, update your own)
-  does not lower time or deaths here: each table still learns only from its own
-  agent's moves. Only pooling the updates into one table (Algorithm 2) doubles the
-  experience behind each decision.
-- The study's Table 3 sums of squares (10^6 for time) are much larger than ours
-  because its cell means differ by hundreds of seconds; with N = {trials} per cell
-  small absolute differences are still highly significant because the per-trial SDs
-  are small, as in the study.
-
-## Figures
-
-![interaction](interaction.png)
-
-![learning curves](learning_curves.png)
-
-![layouts](layouts.png)
-
-Files: `results.csv` (Table 2), `results_variants.csv`, `anova.csv` (Table 3),
-`per_trial.csv` (the ANOVA's input), figures {', '.join(f'`{f}`' for f in figs)}.
-Kernel time of the four Table 2 conditions ({4 * trials} trials x {episodes} episodes):
-{main_kernel:.1f} s; of all {len(runs) + len(sens)} conditions:
-{sum(r['kernel_s'] for r in runs.values()) + sum(r['kernel_s'] for r in sens.values()):.1f} s.
-"""
-    atomic_write_text(out_dir / "report.md", text)
+shorter of the agents' times.""",
+        var_md,
+        "## What agrees with the study and what does not",
+        "\n".join(agreement),
+        "## Figures",
+        "\n\n".join(f"![{f[:-4].replace('_', ' ')}]({f})" for f in figs),
+        (f"Files: `results.csv` (Table 2), `results_variants.csv`, `anova.csv` (Table 3),\n"
+         f"`per_trial.csv` (the ANOVA's input), figures {', '.join(f'`{f}`' for f in figs)}.\n"
+         f"Kernel time of the {n_main} Table 2 conditions ({n_main * trials} trials x "
+         f"{episodes} episodes): {fmt(main_kernel, 1)} s; of all {len(runs) + len(sens)} "
+         f"conditions: {fmt(all_kernel, 1)} s."),
+    ]
 
 
 # ------------------------------------------------------------------ report: study 2
@@ -631,20 +749,18 @@ def _python_ms_per_episode(layout: str, episodes: int, seed: int,
                  "seed 001 study 2: obstacle on a 9x9 square path, collab vs separate, "
                  "compute time per episode, visit heat maps")
 def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-               **_ignored) -> dict:
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+               address: str | None = None, **_ignored) -> dict:
+    run = ReportRun("evacuation-study-2", out_dir, quick=quick, seed=seed, backend=backend,
+                    address=address)
     trials, episodes = (3, 2000) if quick else (20, 25000)
+    py_episodes = 50 if quick else 500
     conds = ("collab", "independent", "summary")
     # one sweep, trials cached in DIR/.trials until the report is written (a rerun after
     # an interruption runs only the missing ones); in this process on the local backend,
     # as the kernel time per episode is one of the results
-    cache = out_dir / ".trials"
     runs = run_conditions({c: ("study2", c, STUDY2_Q, {}) for c in conds}, trials, episodes,
-                          seed, backend=backend, address=_ignored.get("address"),
-                          cache_dir=cache, workers=0 if backend == "local" else None)
-    py_ms, py_us_move = _python_ms_per_episode("study2", 50 if quick else 500, seed, STUDY2_Q)
+                          seed, run=run, workers=0 if backend == "local" else None)
+    py_ms, py_us_move = _python_ms_per_episode("study2", py_episodes, seed, STUDY2_Q)
     rows = []
     for c in conds:
         r = runs[c]
@@ -660,20 +776,12 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             "final_reward_mean", "final_reward_sd", "greedy_exit_share", "greedy_steps_mean",
             "bfs_length", "kernel_ms_per_episode", "kernel_us_per_move",
             "python_ms_per_episode", "python_us_per_move")
-    _write_csv(out_dir / "results.csv", cols, rows)
+    run.write_csv("results.csv", rows, cols, **CSV)
 
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    plt = pyplot()
     w = max(episodes // 50, 1)
-    for c in conds:
-        ax.plot(_moving_average(runs[c]["curve_reward"], w), label=c)
-    ax.set_xlabel("episode")
-    ax.set_ylabel(f"reward per episode (moving average, {w})")
-    ax.set_title("study 2: moving obstacle, reward")
-    ax.legend()
-    fig.tight_layout()
-    save_figure(fig, out_dir / "reward_curves.png", dpi=120)
-    plt.close(fig)
+    _reward_figure(run, "reward_curves.png", {"study2": runs}, w,
+                   lambda _: "study 2: moving obstacle, reward", figsize=(7, 4))
     fig, axes = plt.subplots(2, len(conds), figsize=(4 * len(conds), 7))
     for j, c in enumerate(conds):
         v = runs[c]["visits"]
@@ -682,46 +790,43 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             axes[i, j].set_title(f"{c}: {lab}")
             fig.colorbar(im, ax=axes[i, j], fraction=0.046)
     fig.tight_layout()
-    save_figure(fig, out_dir / "heatmaps.png", dpi=120)
-    plt.close(fig)
+    run.figure(fig, "heatmaps.png", dpi=120)
     fig, ax = plt.subplots(figsize=(4, 4))
     task = runs["collab"]["task"]
     ax.imshow(_layout_picture(task, [runs["collab"]["greedy_paths"][0]]))
     ax.set_title("study-2 room, greedy path (collab)")
     ax.axis("off")
     fig.tight_layout()
-    save_figure(fig, out_dir / "layout.png", dpi=120)
-    plt.close(fig)
+    run.figure(fig, "layout.png", dpi=120)
 
-    wall = time.perf_counter() - t0
-    cmd = f"mjrescue reproduce evacuation-study-2{' --quick' if quick else ''} --seed {seed}"
-    head = _header(
-        "Evacuation study 2 (seed 001): moving obstacle", cmd,
-        f"{trials} trials x {episodes} episodes per condition, 2 agents"
-        f"{' (QUICK run)' if quick else ''}",
-        f"trial k uses seed {1000 * seed} + k", wall, STUDY2_Q,
-        "layout `study2`: 10 x 10 m, a 1-cell obstacle circling the 9 x 9-cell square "
-        "(cells 1..9), one cell per step; start (0, 0), target (5, 5) inside the square; "
-        "a collision sends the agent back to the start; state = (offset to the target, "
-        "offset to the obstacle within 2 cells or 'far'); rewards -1 / -100 / +100")
+    head = _study_header(
+        run, "Evacuation study 2 (seed 001): moving obstacle",
+        budget=f"{trials} trials x {episodes} episodes per condition, {task.n_agents} agents"
+               f"{' (QUICK run)' if quick else ''}",
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
+        task=f"layout {_rooms([task])}, the exit (target) inside the square; {_rules(task)}")
     table = md_table(
-        ["condition", "time (s)", "SD", "collisions", "reward", "last 10 % reward",
-         "greedy exits", "greedy steps", "BFS", "kernel ms/episode", "Python ms/episode"],
+        ["condition", "time (s)", "SD", "collisions", "reward",
+         f"last {100 // TAIL_DIVISOR} % reward", "greedy exits", "greedy steps", "BFS",
+         "kernel ms/episode", "Python ms/episode"],
         [[r["condition"], r["time_mean"], r["time_sd"], r["collisions_mean"], r["reward_mean"],
           r["final_reward_mean"], r["greedy_exit_share"], r["greedy_steps_mean"],
           r["bfs_length"], r["kernel_ms_per_episode"], r["python_ms_per_episode"]]
          for r in rows])
-    text = f"""{head}
-Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables
-("separate"), `summary` = own tables, act on the average.
+    k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
+    track = {tuple(int(v) for v in c) for c in task.mv_path[k, :task.mv_plen[k]]}
+    crossings = sum(c in track for c in shortest_safe_path(task.grid))
+    lo, hi = PAPER_STUDY2_MS_PER_EPISODE
+    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
+separate tables ("separate"), `summary` = own tables, act on the average.
 
 {table}
 
-**Compute time.** The study reports about 5-7.5 ms per episode in its Python. Our
-compiled kernel needs {rows[0]['kernel_ms_per_episode']:.4f} ms per episode (two agents,
-{rows[0]['kernel_us_per_move']:.3f} us per agent-move); the plain-Python loop through the
-Gymnasium env and `TabularQ` needs {py_ms:.2f} ms per episode (one agent,
-{py_us_move:.1f} us per move, first {50 if quick else 500} episodes, i.e. with the most
+**Compute time.** The study reports about {fmt(lo, 1)}-{fmt(hi, 1)} ms per episode in its
+Python. Our compiled kernel needs {fmt(rows[0]['kernel_ms_per_episode'], 4)} ms per episode
+({task.n_agents} agents, {fmt(rows[0]['kernel_us_per_move'])} us per agent-move); the
+plain-Python loop through the Gymnasium env and `TabularQ` needs {fmt(py_ms, 2)} ms per episode
+(one agent, {fmt(py_us_move, 1)} us per move, first {py_episodes} episodes, i.e. with the most
 exploration). Episode lengths differ between implementations, so per-move times are the
 fairer comparison.
 
@@ -731,20 +836,18 @@ state is "the distance between the agent and the target and the distance between
 agent and the moving obstacle"; plain distances alias many cells, so we use the signed
 offsets (documented in `mjrescue.envs.evacuation.grid`). The target sits inside the
 obstacle's square so that every path crosses its track; the study's figure does not
-fix where the target is. Collisions are rare once the path is learnt: the path crosses
-the track in one cell, which the obstacle visits once every 32 steps.
+fix where the target is. Once the path is learnt collisions take a crossing at the wrong
+moment: the BFS shortest path crosses the track in {crossings} cell{'s' if crossings != 1 else ''},
+and the obstacle passes a given cell of the track once every {task.mv_plen[k]} steps.
 
 ![reward curves](reward_curves.png)
 
 ![visit heat maps](heatmaps.png)
 
-![layout](layout.png)
-"""
-    atomic_write_text(out_dir / "report.md", text)
-    import shutil
-
-    shutil.rmtree(cache, ignore_errors=True)
-    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes,
+![layout](layout.png)"""
+    run.write_report([head, text])
+    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
+    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes,
                "python_ms_per_episode": py_ms, "python_us_per_move": py_us_move}
     for r in rows:
         for k in ("time_mean", "collisions_mean", "reward_mean", "final_reward_mean",
@@ -758,24 +861,21 @@ the track in one cell, which the obstacle visits once every 32 steps.
                  "seed 001 study 2: three airport terminals with a random moving threat, "
                  "collab vs independent reward curves")
 def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                 **_ignored) -> dict:
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+                 address: str | None = None, **_ignored) -> dict:
+    run = ReportRun("evacuation-airports", out_dir, quick=quick, seed=seed, backend=backend,
+                    address=address)
     trials, episodes = (2, 1500) if quick else (8, 25000)
     max_steps = 2000
     conds = ("collab", "independent", "summary")
     specs = {(a, c): (a, c, STUDY2_Q, {"max_steps": max_steps}) for a in AIRPORTS for c in conds}
-    cache = out_dir / ".trials"
-    runs = run_conditions(specs, trials, episodes, seed, backend=backend,
-                          address=_ignored.get("address"), cache_dir=cache)
-    early = max(episodes // 10, 1)
+    runs = run_conditions(specs, trials, episodes, seed, run=run)
+    early = _tail(episodes)
     rows = []
     for (a, c), r in runs.items():
         s = _summary(r)
         rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s,
                          early_reward_mean=float(np.mean(r["curve_reward"][:early]))))
-    # learning curves as 100-episode block means (mean over trials)
+    # learning curves as block means (mean over trials), 250 blocks a trial
     block = max(episodes // 250, 1)
     curve_rows = []
     for (a, c), r in runs.items():
@@ -786,49 +886,22 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
                                    episodes=block, reward=float(np.mean(r["curve_reward"][sl])),
                                    time=float(np.mean(r["curve_time"][sl])),
                                    deaths=float(np.mean(r["curve_deaths"][sl]))))
-    _write_csv(out_dir / "curves.csv", ("layout", "condition", "episode_start", "episodes",
-                                        "reward", "time", "deaths"), curve_rows)
+    run.write_csv("curves.csv", curve_rows, ("layout", "condition", "episode_start", "episodes",
+                                             "reward", "time", "deaths"), **CSV)
     cols = ("layout", "condition", "sharing", "trials", "episodes", "reward_mean", "reward_sd",
             "early_reward_mean", "final_reward_mean", "final_reward_sd", "time_mean", "time_sd",
             "deaths_mean", "deaths_sd", "final_exit_share", "greedy_exit_share",
             "greedy_steps_mean", "bfs_length")
-    _write_csv(out_dir / "results.csv", cols, rows)
+    run.write_csv("results.csv", rows, cols, **CSV)
 
-    plt = _plt()
-    w = max(episodes // 50, 1)
-    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.8), sharey=True)
-    for ax, a in zip(axes, AIRPORTS):
-        for c in conds:
-            ax.plot(_moving_average(runs[(a, c)]["curve_reward"], w), label=c)
-        ax.set_title(a)
-        ax.set_xlabel("episode")
-    axes[0].set_ylabel(f"reward per episode (moving average, {w})")
-    axes[0].legend()
-    fig.tight_layout()
-    save_figure(fig, out_dir / "reward_curves.png", dpi=120)
-    plt.close(fig)
-    n_early = max(episodes // 10, 2)
-    w_early = max(n_early // 40, 1)
-    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.8), sharey=True)
-    for ax, a in zip(axes, AIRPORTS):
-        for c in conds:
-            ax.plot(_moving_average(runs[(a, c)]["curve_reward"][:n_early], w_early), label=c)
-        ax.set_title(f"{a}: first {n_early} episodes")
-        ax.set_xlabel("episode")
-    axes[0].set_ylabel(f"reward per episode (moving average, {w_early})")
-    axes[0].legend()
-    fig.tight_layout()
-    save_figure(fig, out_dir / "reward_curves_early.png", dpi=120)
-    plt.close(fig)
-    fig, axes = plt.subplots(1, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 3.6))
-    for ax, a in zip(axes, AIRPORTS):
-        task = runs[(a, "collab")]["task"]
-        ax.imshow(_layout_picture(task, [np.array(shortest_safe_path(task.grid))]))
-        ax.set_title(f"{a} (BFS {runs[(a, 'collab')]['bfs']} s)")
-        ax.axis("off")
-    fig.tight_layout()
-    save_figure(fig, out_dir / "layouts.png", dpi=120)
-    plt.close(fig)
+    by_airport = {a: {c: runs[(a, c)] for c in conds} for a in AIRPORTS}
+    _reward_figure(run, "reward_curves.png", by_airport, max(episodes // 50, 1), lambda a: a)
+    n_early = max(_tail(episodes), 2)
+    _reward_figure(run, "reward_curves_early.png", by_airport, max(n_early // 40, 1),
+                   lambda a: f"{a}: first {n_early} episodes", n=n_early)
+    _layouts_figure(run, {a: runs[(a, "collab")] for a in AIRPORTS}, AIRPORTS,
+                    lambda a, bfs: f"{a} (BFS {bfs} s)", (5 * len(AIRPORTS), 3.6))
+    plt = pyplot()
     fig, axes = plt.subplots(2, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 6.5))
     for j, a in enumerate(AIRPORTS):
         for i, c in enumerate(("collab", "independent")):
@@ -836,25 +909,24 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
             axes[i, j].set_title(f"{a} {c}: log(visits + 1)")
             axes[i, j].axis("off")
     fig.tight_layout()
-    save_figure(fig, out_dir / "heatmaps.png", dpi=120)
-    plt.close(fig)
+    run.figure(fig, "heatmaps.png", dpi=120)
 
-    wall = time.perf_counter() - t0
-    cmd = f"mjrescue reproduce evacuation-airports{' --quick' if quick else ''} --seed {seed}"
-    head = _header(
-        "Evacuation study 2 (seed 001): three airport terminals", cmd,
-        f"{trials} trials x {episodes} episodes per terminal x condition, 2 agents, at most "
-        f"{max_steps} moves per episode{' (QUICK run)' if quick else ''}",
-        f"trial k uses seed {1000 * seed} + k", wall, STUDY2_Q,
-        "layouts `airport_pier`, `airport_linear`, `airport_satellite` (32 x 20 m: check-in, "
-        "security lanes, concourses, gate lounges, 1 m walls); start lower left, exit upper "
-        "right; one 1-cell threat with a 1-cell danger ring starting at a random valid cell "
-        "each episode and moving to a random neighbouring cell each step; entering its "
-        "danger area is a death (study-1 rules, 'the reward scheme was same as in study 1'); "
-        "state = (offset to the exit, offset to the threat within 2 cells or 'far')")
+    tasks = {a: runs[(a, "collab")]["task"] for a in AIRPORTS}
+    first = tasks[AIRPORTS[0]]
+    head = _study_header(
+        run, "Evacuation study 2 (seed 001): three airport terminals",
+        budget=f"{trials} trials x {episodes} episodes per terminal x condition, "
+               f"{first.n_agents} agents, at most {max_steps} moves per episode"
+               f"{' (QUICK run)' if quick else ''}",
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
+        task=f"terminals (check-in, security lanes, concourses, gate lounges) "
+             f"{_rooms(tasks.values())}; {_rules(first)} (study-1 rules, 'the reward scheme "
+             "was same as in study 1')")
+    part = f"{100 // TAIL_DIVISOR} %"
     table = md_table(
-        ["terminal", "condition", "reward", "SD", "first 10 % reward", "last 10 % reward", "SD",
-         "time (s)", "deaths", "exit share (last 10 %)", "greedy exits", "greedy steps", "BFS"],
+        ["terminal", "condition", "reward", "SD", f"first {part} reward", f"last {part} reward",
+         "SD", "time (s)", "deaths", f"exit share (last {part})", "greedy exits",
+         "greedy steps", "BFS"],
         [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["early_reward_mean"],
           r["final_reward_mean"], r["final_reward_sd"], r["time_mean"], r["deaths_mean"],
           r["final_exit_share"], r["greedy_exit_share"], r["greedy_steps_mean"],
@@ -865,39 +937,43 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
         co, ind, sm = get[(a, "collab")], get[(a, "independent")], get[(a, "summary")]
         lines.append(
             f"- `{a}`: collab minus independent reward = "
-            f"{co['reward_mean'] - ind['reward_mean']:+.2f}"
-            f" over all episodes (SDs {co['reward_sd']:.2f} / {ind['reward_sd']:.2f}), "
-            f"{co['early_reward_mean'] - ind['early_reward_mean']:+.2f} over the first 10 %, "
-            f"{co['final_reward_mean'] - ind['final_reward_mean']:+.2f} over the last 10 %; "
-            f"summary minus independent over the last 10 %: "
-            f"{sm['final_reward_mean'] - ind['final_reward_mean']:+.2f}.")
-    early_gain = all(get[(a, "collab")]["early_reward_mean"] > get[(a, "independent")]
-                     ["early_reward_mean"] for a in AIRPORTS)
-    late_gain = all(get[(a, "collab")]["final_reward_mean"] > get[(a, "independent")]
-                    ["final_reward_mean"] for a in AIRPORTS)
-    late_loss = all(get[(a, "collab")]["final_reward_mean"] < get[(a, "independent")]
-                    ["final_reward_mean"] for a in AIRPORTS)
-    summary_worse = all(get[(a, "summary")]["final_reward_mean"] < get[(a, "independent")]
-                        ["final_reward_mean"] for a in AIRPORTS)
+            f"{_signed(co['reward_mean'] - ind['reward_mean'])} over all episodes "
+            f"(SDs {fmt(co['reward_sd'], 2)} / {fmt(ind['reward_sd'], 2)}), "
+            f"{_signed(co['early_reward_mean'] - ind['early_reward_mean'])} over the first "
+            f"{part}, {_signed(co['final_reward_mean'] - ind['final_reward_mean'])} over the "
+            f"last {part}; summary minus independent over the last {part}: "
+            f"{_signed(sm['final_reward_mean'] - ind['final_reward_mean'])}.")
+
+    def everywhere(key, better):  # better(collab-side value, independent value) in every terminal
+        return all(better(get[(a, key[0])][key[1]], get[(a, "independent")][key[1]])
+                   for a in AIRPORTS)
+
+    early_gain = everywhere(("collab", "early_reward_mean"), lambda x, y: x > y)
+    late_gain = everywhere(("collab", "final_reward_mean"), lambda x, y: x > y)
+    late_loss = everywhere(("collab", "final_reward_mean"), lambda x, y: x < y)
+    summary_worse = everywhere(("summary", "final_reward_mean"), lambda x, y: x < y)
     verdict = (
         ("Collaboration through one shared table earns more reward early in every terminal "
-         "(it learns from twice the moves)" if early_gain else
+         "(the shared table learns from the moves of all agents)" if early_gain else
          "Collaboration does not earn more reward early in every terminal")
         + ("; the advantage persists to the end." if late_gain else
-           "; by the last 10 % of episodes both conditions have learnt the terminal and the "
+           f"; by the last {part} of episodes both conditions have learnt the terminal and the "
            "difference is small and " + ("negative in every terminal" if late_loss else
                                           "of mixed sign across terminals")
            + ", so the overall advantage comes from faster learning, not from a better "
            "final policy.")
-        + (" Acting on the average of two separately updated tables (`summary`) gets worse "
+        + (" Acting on the average of the agents' separately updated tables (`summary`) gets "
+           "worse "
            "as epsilon decays: each table bootstraps on its own greedy values while the "
            "agents follow the average's greedy actions, and the averaged greedy policy "
            "starts to loop: its episodes grow longer while epsilon falls (see `curves.csv`)."
            if summary_worse else ""))
-    text = f"""{head}
-Conditions: `collab` = one shared table (Algorithm 2), `independent` = separate tables,
-`summary` = own tables, act on the average. Greedy rollouts meet a random threat too,
-so "greedy exits" is the share of trials whose epsilon = 0 rollout (one episode) got out.
+    bfs = [runs[(a, "collab")]["bfs"] for a in AIRPORTS]
+    g1 = TABLE2_Q.gamma
+    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
+separate tables, `summary` = own tables, act on the average. Greedy rollouts meet a random
+threat too, so "greedy exits" is the share of trials whose epsilon = 0 rollout (one
+episode) got out.
 
 {table}
 
@@ -905,13 +981,14 @@ so "greedy exits" is the share of trials whose epsilon = 0 rollout (one episode)
 
 {verdict}
 
-**Against the study.** The study plots average reward curves for its three airport
-maps and reports that collaboration earns more reward; it gives no numbers and its
-maps are pictures, so our terminals are our own drawings in the same spirit (exit at
-the upper right, a threat starting at a random place and moving randomly each step).
-Rewards are ours (-1 per move, -100 death, +100 exit). The learner uses alpha = 0.1,
-gamma = 0.99: with the study-1 setting gamma = 0.9 the exit 30-40 moves away is
-discounted to about 2 % and agents learn to wander until truncation.
+**Against the study.** The study plots average reward curves for its airport maps and
+reports that collaboration earns more reward; it gives no numbers and its maps are
+pictures, so our terminals are our own drawings in the same spirit (exit at the upper
+right, a threat starting at a random place and moving randomly each step). Rewards are
+ours ({_rewards(first.config)}). The learner uses alpha = {STUDY2_Q.alpha}, gamma =
+{STUDY2_Q.gamma}: with the study-1 setting gamma = {g1} the exit {min(bfs)}-{max(bfs)} moves
+away is discounted to {fmt(g1 ** max(bfs), pct=True)}-{fmt(g1 ** min(bfs), pct=True)} and agents
+learn to wander until truncation.
 
 ![reward curves](reward_curves.png)
 
@@ -922,13 +999,10 @@ discounted to about 2 % and agents learn to wander until truncation.
 ![heat maps](heatmaps.png)
 
 Files: `results.csv`, `curves.csv` (learning curves as {block}-episode block means over
-trials), figures.
-"""
-    atomic_write_text(out_dir / "report.md", text)
-    import shutil
-
-    shutil.rmtree(cache, ignore_errors=True)  # kept until the report is written
-    metrics = {"wall_time_s": round(wall, 3), "trials": trials, "episodes": episodes}
+trials), figures."""
+    run.write_report([head, text])
+    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
+    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
     for r in rows:
         for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
                   "greedy_exit_share"):
@@ -1016,20 +1090,10 @@ class _QWaypoints:
         return self._pol(obs)
 
 
-def _sha1(path: Path) -> str | None:
-    import hashlib
-
-    try:
-        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
-    except OSError:
-        return None
-
-
 def physical_ppo_trial(params: dict, seed: int) -> dict:
     """Sweep trial of ``evacuation-physical``: PPO (preset ``evacuation-ppo``) trained from
-    scratch into ``params["run_dir"]``; keeps the final model, metrics and TensorBoard log."""
-    import shutil
-
+    scratch into ``params["run_dir"]``; keeps the final model (its path and SHA-1 in the
+    result), metrics and TensorBoard log."""
     from .. import trainer
 
     run_dir = Path(params["run_dir"])
@@ -1041,7 +1105,8 @@ def physical_ppo_trial(params: dict, seed: int) -> dict:
     trainer.train(cfg)
     wall = time.perf_counter() - t
     shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
-    return {"ppo_wall_s": wall, "model_sha1": _sha1(run_dir / "model.zip")}
+    model = run_dir / "model.zip"
+    return {"ppo_wall_s": wall, "model_path": str(model), "model_sha1": sha1_of(model)}
 
 
 def physical_eval_trial(params: dict, seed: int) -> dict:
@@ -1070,39 +1135,35 @@ def physical_eval_trial(params: dict, seed: int) -> dict:
                  "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
                  "physical simple room; evacuated fraction, evacuation time, deaths")
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                 **_ignored) -> dict:
-    import shutil
+                 address: str | None = None, **_ignored) -> dict:
+    from mjrescue.envs.evacuation.physical import EvacuationConfig, EvacuationParallelEnv
 
     from .. import trainer
     from ..factory import load_policy
-    from ..sweep import Trial, cache_path, load_cached, run_trials
 
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    run = ReportRun("evacuation-physical", out_dir, quick=quick, seed=seed, backend=backend,
+                    address=address)
     timesteps = 6_000 if quick else EVAC_PPO_TIMESTEPS
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")
     eval_episodes = 3 if quick else 5
-    cfg = trainer.resolve_config("evacuation-ppo", out_dir / "ppo", timesteps=timesteps,
+    ppo_dir = run.out / "ppo"
+    cfg = trainer.resolve_config("evacuation-ppo", ppo_dir, timesteps=timesteps,
                                  seed=seed, eval_episodes=eval_episodes, progress=False)
     # every step is a sweep trial cached in DIR/.trials until the report is written, so a
     # rerun after an interruption redoes only what did not finish. 1. PPO with parameter
     # sharing, through the project trainer, into DIR/ppo (a fresh run: a report reproduces
     # from scratch; a cached PPO trial counts only while its model.zip is still there)
-    cache = out_dir / ".trials"
-    ppo_trial = Trial("ppo", dict(run_dir=str(out_dir / "ppo"), timesteps=timesteps,
+    ppo_trial = Trial("ppo", dict(run_dir=str(ppo_dir), timesteps=timesteps,
                                   eval_episodes=eval_episodes), seed)
-    hit = load_cached(cache_path(cache, physical_ppo_trial, ppo_trial))
-    if hit is not None and _sha1(out_dir / "ppo" / "model.zip") != hit.get("model_sha1"):
-        cache_path(cache, physical_ppo_trial, ppo_trial).unlink()
-    ppo_wall = run_trials(physical_ppo_trial, [ppo_trial], workers=0, cache_dir=cache,
+    run.forget_stale(physical_ppo_trial, [ppo_trial], "model_path")
+    ppo_wall = run.trials(physical_ppo_trial, [ppo_trial], local=True,
                           progress=False)[0]["ppo_wall_s"]
-    # 2. evaluations, one trial per layout x controller (in this process, as before);
-    # grid Q-tables (shared table, 5000 episodes) drive the robots cell to cell
+    # 2. evaluations, one trial per layout x controller (in this process); grid Q-tables
+    # (shared table) drive the robots cell to cell
     eval_seed = 100_000 + seed
     qcfg = STUDY2_Q
-    q_eps = 500 if quick else 5000
+    q_eps = 500 if quick else PAPER_EPISODES
     base_kw = dict(cfg.env_kwargs)
     trials, names = [], []
     for layout in layouts:
@@ -1110,7 +1171,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         common = dict(layout=layout, env_kwargs=kw, episodes=episodes)
         if layout == "simple":
             trials.append(Trial(f"{layout}/ppo", dict(common, controller="ppo",
-                                                     run_dir=str(out_dir / "ppo")), eval_seed))
+                                                     run_dir=str(ppo_dir)), eval_seed))
             names.append(f"ppo ({timesteps} agent-steps)")
         for safe in (True, False):
             trials.append(Trial(f"{layout}/q-table/safe={safe}", dict(
@@ -1121,22 +1182,19 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         for ctl in ("evac_guide", "random"):
             trials.append(Trial(f"{layout}/{ctl}", dict(common, controller=ctl), eval_seed))
             names.append(ctl)
-    done = run_trials(physical_eval_trial, trials, workers=0, cache_dir=cache,
-                      desc="evaluations")
+    done = run.trials(physical_eval_trial, trials, local=True, desc="evaluations")
     skip = {"key", "seed", "env_kwargs", "run_dir", "safe", "q_episodes", "q", "q_seed",
             "controller", "wall_s"}
     rows = [dict(layout=r["layout"], controller=name,
                  **{k: v for k, v in r.items() if k not in skip and k != "layout"})
             for r, name in zip(done, names)]
-    policy = load_policy(out_dir / "ppo")
+    policy = load_policy(ppo_dir)
     cols = ("layout", "controller", "episodes", "evacuated_fraction", "all_evacuated_share",
             "evacuation_time_s", "deaths", "time_in_danger_s", "episode_time_s", "mean_return")
-    _write_csv(out_dir / "results.csv", cols, rows)
+    run.write_csv("results.csv", rows, cols, **CSV)
 
     # a frame of the scene with the PPO robots mid-way, through the MuJoCo renderer
-    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
-
-    plt = _plt()
+    plt = pyplot()
     env = EvacuationParallelEnv(layout="simple", render_mode="rgb_array")
     obs, _ = env.reset(seed=eval_seed)
     policy.reset(env)
@@ -1145,81 +1203,101 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
             break
         obs, *_ = env.step(policy(obs))
     frame = env.render()
+    dt, n_rays, n_robots = env.dt, env.agent_spec.n_rays, env.n
     env.close()
-    save_image(out_dir / "scene_ppo.png", frame)
+    save_image(run.path("scene_ppo.png"), frame)
     import csv as _csv
 
-    curve = list(_csv.DictReader(open(out_dir / "ppo" / "metrics.csv")))
+    with open(ppo_dir / "metrics.csv") as fh:
+        curve = list(_csv.DictReader(fh))
+    # the trainer's periodic evaluations: share of robots out
+    key = next((k for k in ("evacuated_fraction", "evacuated") if curve and k in curve[0]),
+               None)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    key = "evacuated" if curve and "evacuated" in curve[0] else None
     if key:
         ax.plot([float(r["timesteps"]) for r in curve], [float(r[key]) for r in curve], "o-")
         ax.set_ylabel("evacuated share of robots (eval)")
     ax.set_xlabel("agent-steps")
     ax.set_title("PPO, physical simple room")
     fig.tight_layout()
-    save_figure(fig, out_dir / "ppo_learning.png", dpi=120)
-    plt.close(fig)
+    run.figure(fig, "ppo_learning.png", dpi=120)
 
-    wall = time.perf_counter() - t0
     ppo_row = rows[0]
-    history = ", ".join(f"{int(float(r['timesteps']))}: {float(r[key]):.1f}" for r in curve) \
-        if key else "n/a"
-    dips = [r for r in curve if key and float(r[key]) < 0.9]
-    cmd = f"mjrescue reproduce evacuation-physical{' --quick' if quick else ''} --seed {seed}"
+    history = ", ".join(f"{int(float(r['timesteps']))}: {fmt(float(r[key]), 1)}"
+                        for r in curve) if key else "n/a"
     hp = ", ".join(f"{k}={v}" for k, v in cfg.algo_kwargs.items())
+    ec = EvacuationConfig(**base_kw)
+    head = run.header(
+        "Evacuation in physics (seed 001 layouts in MuJoCo)",
+        budget=f"PPO {timesteps} agent-steps (preset `evacuation-ppo`: {cfg.n_copies} env "
+               f"copies x {n_robots} robots, parameter sharing); evaluation {episodes} "
+               f"episodes per controller{' (QUICK run)' if quick else ''}",
+        seeds=f"PPO {seed}; evaluation {eval_seed}..{eval_seed + episodes - 1}",
+        extra=[f"PPO: {hp}; env {cfg.env_kwargs}; PPO wall time {fmt(ppo_wall, 1)} s",
+               (f"task: `evacuation_v0` (`mjrescue/Evacuation-v0`): the grid layouts compiled "
+                f"to MJCF, {n_robots} point-mass robots (radius {_num(ec.agent_radius)} m, up "
+                f"to {_num(ec.max_speed)} m/s per axis, dt {_num(dt)} s), {n_rays} range rays, "
+                "static threats with their danger ring as zones: a robot whose centre enters "
+                "one dies (study-1 rule); exit = the upper-right cell; at most "
+                f"{_num(ec.max_steps * dt)} s. Metrics per episode: `evacuated_fraction` "
+                "(robots out), `evacuation_time_s` (last robot out; mean over the episodes in "
+                "which all got out), `deaths`, `time_in_danger_s`")])
     table = md_table(
         ["layout", "controller", "robots out", "episodes all out", "evacuation time (s)",
          "deaths / episode", "time in danger (s)", "return / robot"],
         [[r["layout"], r["controller"], r["evacuated_fraction"], r["all_evacuated_share"],
           r["evacuation_time_s"], r["deaths"], r["time_in_danger_s"], r["mean_return"]]
          for r in rows])
-    text = f"""# Evacuation in physics (seed 001 layouts in MuJoCo)
-
-- command: `{cmd}`
-- budget: PPO {timesteps} agent-steps (preset `evacuation-ppo`: 4 env copies x 2 robots,
-  parameter sharing); evaluation {episodes} episodes per controller, seeds
-  {eval_seed}..{eval_seed + episodes - 1}{' (QUICK run)' if quick else ''}
-- PPO: {hp}; env {cfg.env_kwargs}; PPO wall time {ppo_wall:.1f} s
-- wall time: {wall:.1f} s (whole report)
-- machine: {machine_description()}; load average at the end {_load()}
-- task: `evacuation_v0` (`mjrescue/Evacuation-v0`): the grid layouts compiled to MJCF, two
-  point-mass robots (radius 0.15 m, up to 1 m/s per axis, dt 0.1 s), 8 range rays,
-  static threats with their one-cell danger ring as zones: a robot whose centre enters one
-  dies (study-1 rule); exit = the upper-right cell; at most 40 s. Metrics per episode:
-  `evacuated_fraction` (robots out), `evacuation_time_s` (last robot out; mean over the
-  episodes in which all got out), `deaths`, `time_in_danger_s`.
-
-{table}
+    evals = [(int(float(r["timesteps"])), float(r[key])) for r in curve] if key else []
+    first = next((i for i, (_, v) in enumerate(evals) if v >= PPO_TARGET), None)
+    later_dips = [ts for ts, v in evals[first:] if v < PPO_TARGET] if first is not None else []
+    target = f"{fmt(PPO_TARGET, 1)} of the robots out"
+    if not evals:
+        learning = "The trainer recorded no periodic evaluation of the robots out."
+    elif first is None:
+        learning = f"No periodic evaluation reached {target}."
+    elif later_dips:
+        learning = (f"Learning is not monotone: after reaching {target} at {evals[first][0]} "
+                    f"agent-steps, {len(later_dips)} later evaluations fell below it, so a "
+                    "shorter or longer budget can land on a worse policy; the table above is "
+                    "the final model.")
+    elif first == 0:
+        learning = f"Every periodic evaluation had at least {target}."
+    else:
+        learning = (f"The periodic evaluations reached {target} at {evals[first][0]} "
+                    "agent-steps and stayed there.")
+    q_rows = {("safe" if "safe corners" in r["controller"] else "plain"): r for r in rows
+              if r["layout"] == "simple" and r["controller"].startswith("q-table")}
+    clipped = q_rows["plain"]["deaths"] > q_rows["safe"]["deaths"]
+    text = f"""{table}
 
 "robots out" is the mean share of robots that reached the exit; "episodes all out" the share
-of episodes in which both did. PPO in the simple room evacuates
-{100 * ppo_row['all_evacuated_share']:.0f} % of episodes completely
-({'meets' if ppo_row['all_evacuated_share'] >= 0.9 else 'does NOT meet'} the 90 % target) with
-{ppo_row['deaths']:.2f} deaths per episode.
+of episodes in which all did. PPO in the simple room evacuates
+{fmt(ppo_row['all_evacuated_share'], pct=True)} of episodes completely
+({'meets' if ppo_row['all_evacuated_share'] >= PPO_TARGET else 'does NOT meet'} the
+{fmt(PPO_TARGET, pct=True)} target) with {fmt(ppo_row['deaths'], 2)} deaths per episode.
 During training the trainer's periodic evaluations ({cfg.eval_episodes} greedy episodes each)
 gave these shares of robots out (agent-steps: share): {history}.
-{"Learning is not monotone: " + str(len(dips)) + " of these evaluations fell below 0.9, "
- "so a shorter or longer budget can land on a worse policy; the table above is the final "
- "model." if dips else "Every periodic evaluation had at least 0.9 of the robots out."}
+{learning}
 
 The Q-table rows take a table learnt on the grid layer (shared table, alpha {qcfg.alpha},
 gamma {qcfg.gamma}) and let it choose each robot's next cell; a proportional controller
 steers the robot to that cell's centre. On the grid a diagonal move may pass the corner of a
-danger cell; a robot of finite size tracking that diagonal clips the danger area, which is
-why the plain waypoint follower dies where the grid policy does not. "safe corners" replaces
-such a diagonal by the safe orthogonal step first. `evac_guide` follows the env's guidance
-vector (the BFS path with danger treated as walls); `random` is uniform random commands.
+danger cell; a robot of finite size tracking that diagonal clips the danger area. "safe
+corners" replaces such a diagonal by the safe orthogonal step first. In the simple room the
+plain waypoint follower has {fmt(q_rows['plain']['deaths'], 2)} deaths per episode, with safe
+corners {fmt(q_rows['safe']['deaths'], 2)}{': the clipped corners kill robots that the grid '
+'policy would not lose' if clipped else ''}. `evac_guide` follows the env's guidance vector
+(the BFS path with danger treated as walls); `random` is uniform random commands.
 
 The study has no physical layer; there is nothing to set beside these numbers.
 
 ![PPO robots mid-way, MuJoCo render](scene_ppo.png)
 
-![PPO learning](ppo_learning.png)
-"""
-    atomic_write_text(out_dir / "report.md", text)
-    shutil.rmtree(cache, ignore_errors=True)
-    metrics = {"wall_time_s": round(wall, 3), "ppo_wall_s": round(ppo_wall, 3),
+![PPO learning](ppo_learning.png)"""
+    run.write_report([head, text])
+    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
+    metrics = {"wall_time_s": round(run.wall(), 3), "ppo_wall_s": round(ppo_wall, 3),
                "ppo_timesteps": timesteps}
     for r in rows:
         tag = f"{r['layout']}_{r['controller'].split(' (')[0].replace(' ', '_').replace('-', '_')}"

@@ -33,8 +33,8 @@ import numpy as np
 from ..runio import atomic_write_text, git_commit, machine_description, save_figure
 from ..sweep import Trial, cache_path, load_cached, run_trials
 
-__all__ = ["ReportRun", "Trial", "fmt", "md_table", "paper_beside", "write_csv", "sha1_of",
-           "pyplot", "load_average", "git_dirty", "save_figure"]
+__all__ = ["ReportRun", "Trial", "fmt", "fmt_p", "md_table", "paper_beside", "write_csv",
+           "csv_text", "sha1_of", "pyplot", "load_average", "git_dirty", "save_figure"]
 
 
 # ------------------------------------------------------------------ numbers
@@ -62,6 +62,15 @@ def fmt(v: Any, nd: int = 3, pct: bool = False, na: str = "n/a") -> str:
     return str(v)
 
 
+def fmt_p(p: Any, digits: int = 3, na: str = "n/a") -> str:
+    """A p-value in ``digits`` significant digits (``0.5``, ``0.00104``, ``3.43e-06``), so a
+    small one keeps its size where :func:`fmt`'s fixed decimals would print ``0.000``;
+    NaN/None as ``na``."""
+    if p is None or not math.isfinite(float(p)):
+        return na
+    return f"{float(p):.{digits}g}"
+
+
 def md_table(header: Sequence[str], rows: Iterable[Sequence[Any]],
              cell: Callable[[Any], str] = fmt) -> str:
     """A markdown table; every cell through ``cell`` (default :func:`fmt`)."""
@@ -82,13 +91,15 @@ def paper_beside(ours: Mapping[str, Any], paper: Mapping[str, Any] | None,
     return out
 
 
-def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
-              float_format: str | None = None, na_rep: str | None = None) -> Path:
-    """``rows`` as CSV with ``columns`` (missing keys and None empty), atomically.
+def csv_text(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+             float_format: str | None = None, na_rep: str | None = None,
+             lineterminator: str = "\n") -> str:
+    """``rows`` as CSV text with ``columns`` (missing keys and None empty).
 
     Floats (numpy's too) are written with ``float_format`` (``"%.6g"``) where given,
     else as Python's shortest repr; NaN as ``na_rep`` where given (else as the float
-    format writes it). Integers and booleans as they are.
+    format writes it). Integers and booleans as they are. Lines end in
+    ``lineterminator`` (``"\r\n"`` is what :class:`csv.DictWriter` writes by default).
     """
 
     def cell(v):
@@ -106,11 +117,18 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequ
         return v
 
     buf = io.StringIO(newline="")
-    w = csv.writer(buf, lineterminator="\n")
+    w = csv.writer(buf, lineterminator=lineterminator)
     w.writerow(list(columns))
     for r in rows:
         w.writerow([cell(r.get(c)) for c in columns])
-    return atomic_write_text(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+              float_format: str | None = None, na_rep: str | None = None) -> Path:
+    """``rows`` as CSV with ``columns`` (:func:`csv_text`, lines ending in ``\n``),
+    atomically."""
+    return atomic_write_text(path, csv_text(rows, columns, float_format, na_rep))
 
 
 def sha1_of(path: str | Path) -> str | None:
