@@ -146,7 +146,7 @@ def evacuation_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
 
     trials, episodes = (2, 300) if quick else (3, 500)
     specs = {c: ("simple", c, TABLE2_Q, {}) for c in ("collab", "independent")}
-    runs = run_conditions(specs, trials, episodes, seed, backend="local")
+    runs = run_conditions(specs, trials, episodes, seed)
     d = out / "evacuation"
     d.mkdir(parents=True, exist_ok=True)
     import matplotlib
