@@ -1,24 +1,11 @@
 """Env-steps/s of ParallelVecEnv vs BatchedVecEnv over the number of copies."""
 
 import argparse
-import time
-
-import numpy as np
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.batched import BatchedVecEnv
 from mjrescue.envs.vec import make_vec_env
-
-
-def rate(venv, steps: int) -> float:
-    venv.seed(0)
-    venv.reset()
-    act = np.zeros((venv.num_envs, 2), np.float32)
-    venv.step(act)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        venv.step(act)
-    return venv.n_copies * steps / (time.perf_counter() - t0)
+from mjrescue.train.bench import copy_steps_per_s as rate
 
 
 def main() -> None:

@@ -93,6 +93,18 @@ GOALS = {  # key: (comparison, bound)
 QUICK_GOAL_S = 600.0
 
 
+def copy_steps_per_s(venv, steps: int, seed: int = 0) -> float:
+    """Env-steps per second of a multi-copy VecEnv (``venv.n_copies`` copies) under zero
+    actions: seeded, reset, one warm-up step, then ``steps`` timed steps."""
+    venv.seed(seed)
+    venv.reset()
+    act = np.zeros((venv.num_envs, 2), np.float32)
+    venv.step(act)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        venv.step(act)
+    return venv.n_copies * steps / (time.perf_counter() - t0)
+
 def _median_us(fn: Callable[[], None], steps: int, repeats: int) -> float:
     times = []
     for _ in range(repeats):
@@ -248,16 +260,8 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         from mjrescue.envs.batched import BatchedVecEnv
 
         venv = BatchedVecEnv(formation_v0.parallel_env, 4 if _smoke() else 64)
-        venv.seed(seed)
-        venv.reset()
-        zero = np.zeros((venv.num_envs, 2), np.float32)
-        venv.step(zero)
-        b_steps = 2 if _smoke() else 10 * repeats
-        t0 = time.perf_counter()
-        for _ in range(b_steps):
-            venv.step(zero)
-        dt = time.perf_counter() - t0
-        out["formation_batched64_env_step_us"] = 1e6 * dt / (venv.n_copies * b_steps)
+        rate = copy_steps_per_s(venv, 2 if _smoke() else 10 * repeats, seed)
+        out["formation_batched64_env_step_us"] = 1e6 / rate
         out["ratio_vs_mpe2_batched64"] = \
             out["mpe2_step_us"] / out["formation_batched64_env_step_us"]
         venv.close()
@@ -486,14 +490,7 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
     for name, make in (("parallel", lambda: make_vec_env(evacuation_v0.parallel_env, n)),
                        ("batched", lambda: BatchedVecEnv(evacuation_v0.parallel_env, n))):
         venv = make()
-        venv.seed(seed)
-        venv.reset()
-        act = np.zeros((venv.num_envs, 2), np.float32)
-        venv.step(act)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            venv.step(act)
-        out[f"evacuation_{name}_{n}_env_steps_per_s"] = n * steps / (time.perf_counter() - t0)
+        out[f"evacuation_{name}_{n}_env_steps_per_s"] = copy_steps_per_s(venv, steps, seed)
         venv.close()
     return {"metrics": out, "profiles": profiles}
 
