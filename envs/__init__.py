@@ -8,7 +8,10 @@ Importing this package registers the Gymnasium ids and fills
     env = gym.make("mjrescue/Formation-v0", n_agents=3)
 
     from mjrescue.envs import formation_v0
-    par = formation_v0.parallel_env(n_agents=3)
+    par = formation_v0.parallel_env(n_agents=3)      # or formation_v0.env(): AEC
+
+    import pettingzoo                                 # PettingZoo's own registry too
+    aec = pettingzoo.make("aec", "mjrescue/formation-v0", n_agents=3)
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import importlib
 
 import gymnasium
+import pettingzoo
 
 import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 
@@ -37,6 +41,14 @@ GYM_IDS: dict[str, str] = {
     "mjrescue/RescueCity-v0": "mjrescue.envs.rescue.env:RescueCityEnv",
 }
 
+#: PettingZoo registry ids (``pettingzoo.make("aec" | "parallel", id)``) -> module name.
+PETTINGZOO_IDS: dict[str, str] = {
+    "mjrescue/formation-v0": "formation_v0",
+    "mjrescue/evacuation-grid-v0": "evacuation_grid_v0",
+    "mjrescue/evacuation-v0": "evacuation_v0",
+    "mjrescue/rescue-city-v0": "rescue_city_v0",
+}
+
 #: Optional modules that register more envs when they exist (other tasks land
 #: here: each module appends to PARALLEL_ENVS / GYM_IDS on import).
 _OPTIONAL: list[str] = []
@@ -48,5 +60,10 @@ for _id, _entry in GYM_IDS.items():
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, disable_env_checker=False)
 
-__all__ = ["PARALLEL_ENVS", "GYM_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
+for _id, _mod in PETTINGZOO_IDS.items():
+    for _kind, _fn in (("aec", "env"), ("parallel", "parallel_env")):
+        if _id not in getattr(pettingzoo, f"{_kind}_registry"):
+            pettingzoo.register(_kind, _id, entry_point=f"mjrescue.envs.{_mod}:{_fn}")
+
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "PETTINGZOO_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
            "rescue_city_v0"]

@@ -178,6 +178,21 @@ class PhysicalParallelEnv(ParallelEnv):
     def action_space(self, agent: str) -> gymnasium.Space:
         return self._act_spaces[agent]
 
+    @property
+    def state_space(self) -> gymnasium.spaces.Box:
+        """The space of :meth:`state`: every robot's observation space, concatenated."""
+        if getattr(self, "_state_space", None) is None:
+            spaces = [self._obs_spaces[a] for a in self.possible_agents]
+            self._state_space = gymnasium.spaces.Box(
+                np.concatenate([s.low for s in spaces]), np.concatenate([s.high for s in spaces]),
+                dtype=spaces[0].dtype)
+        return self._state_space
+
+    def state(self) -> np.ndarray:
+        """The global state: every robot's observation (those that left too), concatenated
+        in agent order, as PettingZoo's MPE envs define it (``simple_env.state``)."""
+        return np.concatenate([self._observe(i) for i in range(len(self.possible_agents))])
+
     def positions(self) -> np.ndarray:
         """Robot positions ``(n, 2)`` (a copy: fancy indexing copies)."""
         return self.data.qpos[self.index.agent_qpos]

@@ -185,3 +185,55 @@ def test_unknown_config_key_lists_valid(name):
 
 def test_digest_is_json_safe():
     json.dumps(_rollout_digest("formation_v0", seed=1, steps=2))
+
+
+# ------------------------------------------------------ PettingZoo AEC and state
+@pytest.mark.parametrize("name", PZ_MODULES)
+def test_aec_api(name):
+    """Every module's ``env()`` passes PettingZoo's AEC api_test (the AEC form made by
+    PettingZoo's own conversion, order enforced)."""
+    from pettingzoo.test import api_test
+
+    mod = menvs.PARALLEL_ENVS[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        api_test(mod.env(), num_cycles=40)
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    assert not isinstance(mod.raw_env(), OrderEnforcingWrapper)  # the AEC env itself
+    assert isinstance(mod.env(), OrderEnforcingWrapper)
+    with pytest.raises(Exception):
+        mod.env().step(0)  # OrderEnforcingWrapper: step before reset
+
+
+@pytest.mark.parametrize("name", PZ_MODULES)
+def test_state_in_state_space(name):
+    """``state()`` lies in ``state_space`` through an episode (PettingZoo's state_test),
+    and it is the whole state: it changes when the env moves."""
+    from pettingzoo.test import state_test
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        state_test(menvs.PARALLEL_ENVS[name].env(), _pz(name), num_cycles=30)
+    par = _pz(name)
+    par.reset(seed=1)
+    s0 = par.state().copy()
+    for a in par.possible_agents:
+        par.action_space(a).seed(1)
+    for _ in range(5):
+        if par.agents:
+            par.step({a: par.action_space(a).sample() for a in par.agents})
+    assert par.state_space.contains(par.state())
+    assert not np.array_equal(s0, par.state())
+
+
+@pytest.mark.parametrize("name", PZ_MODULES)
+def test_pettingzoo_registry(name):
+    import pettingzoo
+
+    pid = next(i for i, m in menvs.PETTINGZOO_IDS.items() if m == name)
+    aec = pettingzoo.make("aec", pid)
+    aec.reset(seed=0)
+    assert aec.agents == aec.possible_agents
+    par = pettingzoo.make("parallel", pid)
+    assert type(par) is type(_pz(name))

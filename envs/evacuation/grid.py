@@ -600,6 +600,15 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
             return self._sim.render()
         return None
 
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`state`: ``(x, y)`` cells of the grid, one pair per agent and
+        per moving threat."""
+        ny, nx = self.task.blocked.shape
+        pairs = len(self.possible_agents) + len(self.task.mv_path)
+        high = np.tile(np.array([nx - 1, ny - 1], np.int64), pairs)
+        return spaces.Box(np.zeros_like(high), high, dtype=np.int64)
+
     def state(self) -> np.ndarray:
         """Global state: agents' cells then moving threats' cells, flattened."""
         return np.concatenate([self._sim.pos.ravel(), self._sim.mv_pos.ravel()]).astype(np.int64)

@@ -343,7 +343,15 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
             return None
         return self._render_frame()
 
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`state`: every brigade's observation space, concatenated."""
+        n = len(self.possible_agents)
+        return spaces.Box(0.0, 1.0, (n * OBS_DIM,), np.float32)
+
     def state(self) -> np.ndarray:
+        """The global state: every brigade's observation, concatenated in agent order (as
+        PettingZoo's MPE envs define it)."""
         return np.concatenate([self._observe(i) for i in range(self.sim.n_brigades)])
 
     def close(self):
