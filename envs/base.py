@@ -114,6 +114,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self._obs_spaces = {a: obs_space for a in self.possible_agents}
         self._act_spaces = {a: act_space for a in self.possible_agents}
         self.agents: list[str] = []
+        self._was_reset = False
         self.active = np.zeros(self.n, dtype=bool)
         self.steps = 0
         self._np_random = None
@@ -191,6 +192,9 @@ class PhysicalParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state: every robot's observation (those that left too), concatenated
         in agent order, as PettingZoo's MPE envs define it (``simple_env.state``)."""
+        if not self._was_reset:
+            raise RuntimeError(f"{type(self).__name__}.state() before reset(): call "
+                               "reset() first")
         return np.concatenate([self._observe(i) for i in range(len(self.possible_agents))])
 
     def positions(self) -> np.ndarray:
@@ -209,6 +213,7 @@ class PhysicalParallelEnv(ParallelEnv):
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
         mujoco.mj_resetData(self.model, self.data)
+        self._was_reset = True
         self.agents = list(self.possible_agents)
         self.active[:] = True
         self.steps = 0

@@ -11,10 +11,11 @@ module ``pkg.name`` where that module exists.
 from __future__ import annotations
 
 import ast
-import tomllib
 from pathlib import Path
 
 import networkx as nx
+import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("mjrescue.models", "mjrescue.envs", "mjrescue.agents", "mjrescue.train")
@@ -112,3 +113,12 @@ def test_readme_layout_is_the_tree():
             if d.is_dir() and any(d.glob("*.py")) and "__pycache__" not in d.parts:
                 rel = d.relative_to(ROOT).as_posix()
                 assert rel in named, f"README Layout does not name {rel}/"
+
+
+@pytest.mark.slow
+def test_readme_python_api_runs(tmp_path, monkeypatch):
+    """The README's Python API block runs as written."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Python API", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block, "README.md:Python API", "exec"), {})
