@@ -30,6 +30,7 @@ test-fast: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
+	$(PY) -m pip install -q -e ".[bench]"
 	$(VENV)/bin/mjrescue bench --out runs/bench
 
 clean:

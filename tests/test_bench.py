@@ -36,3 +36,24 @@ def test_bench_rejects_unknown_section(tmp_path):
 
     with pytest.raises(ValueError, match="valid"):
         bench.run(tmp_path, sections=["nope"])
+
+
+def test_a_failed_section_makes_the_bench_exit_non_zero():
+    assert bench.exit_code({"formation_failed": 1, "wall_time_s": 2.0}) == 1
+    assert bench.exit_code({"formation_failed": 0, "wall_time_s": 2.0}) == 0
+    assert bench.exit_code({"wall_time_s": 2.0}) == 0
+
+
+def test_mpe2_under_either_name(monkeypatch):
+    import sys
+    import types
+
+    mod = types.ModuleType("mpe2")
+    v3 = types.ModuleType("mpe2.simple_spread_v3")
+    monkeypatch.setitem(sys.modules, "mpe2", mod)
+    monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v3", v3)
+    monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v4", None)  # an import error
+    assert bench.mpe2_simple_spread() is v3
+    v4 = types.ModuleType("mpe2.simple_spread_v4")
+    monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v4", v4)
+    assert bench.mpe2_simple_spread() is v4

@@ -18,7 +18,8 @@ Sections and their keys (times are medians of repeated blocks):
     ``formation_gym_step_us``: ``gym.make("mjrescue/Formation-v0").step``;
     ``env_overhead_ratio`` = the two divided (goal <= 1.5);
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
-    three robots acting; ``mpe2_step_us``: ``mpe2.simple_spread_v3`` (N = 3,
+    three robots acting; ``mpe2_step_us``: mpe2's ``simple_spread`` (v4, or v3 before
+    mpe2 1.2; N = 3,
     continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5). These
     four are timed in interleaved blocks (``_interleaved_us``: each round times a
     block of each in turn; medians over ``formation_interleaved_rounds`` rounds) so
@@ -159,6 +160,20 @@ def _smoke() -> bool:
     return os.environ.get("MJRESCUE_BENCH_SMOKE") == "1"
 
 
+def mpe2_simple_spread():
+    """mpe2's ``simple_spread`` module under either name: ``simple_spread_v4`` (mpe2 >= 1.2)
+    or ``simple_spread_v3`` (mpe2 1.1)."""
+    import importlib
+
+    for name in ("simple_spread_v4", "simple_spread_v3"):
+        try:
+            return importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise RuntimeError("mpe2 has neither simple_spread_v4 nor simple_spread_v3; install a "
+                       "version the bench extra names: pip install 'mjrescue[bench]'")
+
+
 def _installed(name: str) -> bool:
     import importlib.util
 
@@ -227,9 +242,8 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
            "formation_gym_step": gym_step}
     out["mpe2_installed"] = int(_installed("mpe2"))
     if out["mpe2_installed"]:
-        from mpe2 import simple_spread_v3
-
-        menv = simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25)
+        menv = mpe2_simple_spread().parallel_env(N=3, continuous_actions=True,
+                                                 max_cycles=25)
         menv.reset(seed=seed)
         m_act = {a: rng.uniform(0, 1, size=menv.action_space(a).shape).astype(np.float32)
                  for a in menv.possible_agents}
@@ -858,6 +872,16 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     m = run(args.out, quick=args.quick, sections=args.sections)
     print(f"bench: wrote {args.out}/metrics.json, bench.md ({m['wall_time_s']:.1f} s)")
+    return exit_code(m)
+
+
+def exit_code(metrics: dict) -> int:
+    """1 when a section failed (its ``<section>_failed`` key is set), else 0."""
+    failed = sorted(k[:-len("_failed")] for k, v in metrics.items()
+                    if k.endswith("_failed") and v)
+    if failed:
+        print(f"bench: section(s) failed: {', '.join(failed)} (see bench.md)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -174,7 +174,7 @@ def _cmd_bench(args) -> int:
     for k, v in m.items():
         print(f"  {k:32s} {v:.4g}" if isinstance(v, float) else f"  {k:32s} {v}")
     print(f"bench: wrote {out}/metrics.json, bench.md ({m.get('wall_time_s', 0):.1f} s)")
-    return 0
+    return bench.exit_code(m)
 
 
 def _add_policy_args(s) -> None:
