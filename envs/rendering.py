@@ -27,7 +27,16 @@ GL_HELP = (
 
 @dataclass
 class Overlays:
-    """Extra primitives drawn over the scene: line segments and dots (world coords)."""
+    """Extra primitives drawn over the scene: line segments and dots (world coords).
+
+    Segments are drawn as MuJoCo ``mjGEOM_LINE`` geoms ``line_px`` pixels wide and dots
+    as flat squares (``mjGEOM_BOX`` of half-size ``size`` and no height), not as
+    capsules and spheres: every capsule or sphere is a tessellated mesh, and a frame
+    with a few hundred of them (a trail, the sensor rings) rendered about 5x slower on
+    Mesa's software EGL than the scene alone, where lines and flat squares cost about
+    as much as the scene (``mjrescue bench``, section ``render``). ``width`` is kept
+    for callers that size other things by it.
+    """
 
     segments: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]] = field(
         default_factory=list
@@ -36,6 +45,7 @@ class Overlays:
         default_factory=list
     )
     width: float = 0.01
+    line_px: float = 2.0
 
     def segment(self, p0, p1, rgba=(1, 1, 0, 0.8)) -> None:
         self.segments.append((np.asarray(p0, float), np.asarray(p1, float), rgba))
@@ -70,20 +80,22 @@ class SceneRenderer:
 
     def _draw(self, ov: Overlays) -> None:
         scn = self._renderer.scene
+        eye, zero = np.eye(3).reshape(-1), np.zeros(3)
         for p0, p1, rgba in ov.segments:
             if scn.ngeom >= scn.maxgeom:
                 break
             g = scn.geoms[scn.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3),
-                                np.eye(3).reshape(-1), np.asarray(rgba, np.float32))
-            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, ov.width, p0, p1)
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, zero, zero, eye,
+                                np.asarray(rgba, np.float32))
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, ov.line_px, p0, p1)
             scn.ngeom += 1
         for p, rgba, size in ov.points:
             if scn.ngeom >= scn.maxgeom:
                 break
             g = scn.geoms[scn.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([size, 0, 0]), p,
-                                np.eye(3).reshape(-1), np.asarray(rgba, np.float32))
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_BOX, np.array([size, size, 0.0]), p,
+                                eye, np.asarray(rgba, np.float32))
+            g.specular = 0.0
             scn.ngeom += 1
 
     def close(self) -> None:
