@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+
+import numpy as np
 import os
 import signal
 import subprocess
@@ -126,8 +128,6 @@ def test_sigkill_after_first_checkpoint_then_resume(tmp_path):
 
 
 def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
-    from stable_baselines3.common.save_util import load_from_pkl
-
     from mjrescue.train import trainer
     from mjrescue.train.evaluation import evaluate_command
 
@@ -139,10 +139,13 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
     m = trainer.train(cfg)
     assert m["timesteps"] >= 800
     latest = json.loads((tmp_path / "checkpoints" / "latest.json").read_text())
-    buf = load_from_pkl(tmp_path / "checkpoints" / latest["replay_buffer"])
-    assert buf.size() > 0
+    with np.load(tmp_path / "checkpoints" / latest["replay_buffer"],
+                 allow_pickle=False) as buf:  # arrays, no pickle
+        assert int(buf["pos"]) > 0 and buf["observations"].ndim >= 2
+    assert latest["vecnormalize"].endswith(".npz")
     assert (tmp_path / "checkpoints" / latest["vecnormalize"]).exists()
-    assert (tmp_path / "vecnormalize.pkl").exists()
+    assert (tmp_path / "vecnormalize.npz").exists()
+    assert not list(tmp_path.rglob("*.pkl"))
     assert (tmp_path / "plots" / "evaluations.png").stat().st_size > 0
     assert (tmp_path / "videos" / "final.mp4").stat().st_size > 0
     # resuming a finished run does nothing more and keeps the budget

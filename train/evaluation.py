@@ -36,7 +36,7 @@ import numpy as np
 
 from . import registry
 from .factory import ControllerPolicy, make_parallel, make_policy, task_name
-from .runio import provenance, write_json
+from .runio import provenance, writable_dir, write_json
 
 # -------------------------------------------------------------- episodes
 def run_episode(env, policy, seed: int, frames: list | None = None) -> dict:
@@ -122,10 +122,12 @@ def evaluate_controller(preset: str, controller: str, episodes: int = 10, seed: 
 def evaluate_command(preset_name: str, *, policy_path: str | None = None,
                      controller: str | None = None, episodes: int = 10, seed: int = 0,
                      out: str | Path | None = None, algo: str | None = None,
-                     env_overrides: dict | None = None) -> dict:
+                     env_overrides: dict | None = None, trust: bool = False) -> dict:
     """What ``mjrescue evaluate`` does: metrics.json + config.json in ``out``."""
     preset = registry.get_preset(preset_name)
-    policy = make_policy(policy_path, controller, algo)
+    if out is not None:
+        writable_dir(out, "evaluate --out")
+    policy = make_policy(policy_path, controller, algo, trust)
     t0 = time.time()
     metrics = evaluate_policy(preset, policy, episodes, seed, env_overrides)
     metrics = {k: v for k, v in metrics.items() if isinstance(v, (int, float, np.number))}
@@ -144,12 +146,18 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
 
 def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | None = None,
                  controller: str | None = None, seed: int = 0, algo: str | None = None,
-                 env_overrides: dict | None = None) -> tuple[Path, dict[str, Any]]:
+                 env_overrides: dict | None = None,
+                 trust: bool = False) -> tuple[Path, dict[str, Any]]:
     """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics."""
     from mjrescue.envs.rendering import write_mp4
 
+    out_file = Path(out_file)
+    if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
+        raise ValueError(f"video --out {out_file}: give a file name ending in .mp4 "
+                         f"({'a folder' if out_file.is_dir() else 'not an .mp4 name'})")
+    writable_dir(out_file.parent, "video --out")
     preset = registry.get_preset(preset_name)
-    policy = make_policy(policy_path, controller, algo)
+    policy = make_policy(policy_path, controller, algo, trust)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
     frames: list = []
     try:

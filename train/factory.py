@@ -243,44 +243,329 @@ def _zero_schedule(_progress: float) -> float:
 #: are used instead, so a model keeps loading when that module moves.
 ACTING_ONLY = {"learning_rate": 0.0, "lr_schedule": _zero_schedule}
 
+#: Entries of an SB3 zip that are state of the rollout in progress, not of the model:
+#: a load sets them to None (SB3 then starts fresh episodes, and the trainer
+#: realigns the envs itself), so their pickles are never read.
+ROLLOUT_STATE = ("_last_obs", "_last_episode_starts", "_last_original_obs",
+                 "ep_info_buffer", "ep_success_buffer")
+
+#: Why a model.zip is not loaded without ``--trust``.
+PICKLE_RISK = ("an SB3 model.zip stores Python objects with cloudpickle, and loading "
+               "them runs whatever code they carry")
+
+
+# -------------------------------------------------------------- learners
+#: Learning-rate schedules of the ``lr_schedule`` hyper-parameter: ``constant`` (SB3's
+#: default) or ``linear`` (from ``learning_rate`` down to 0 over the budget; SB3
+#: calls a schedule with the remaining progress, 1 -> 0).
+LR_SCHEDULES = ("constant", "linear")
+
+#: Hyper-parameters of the project on top of the learner's own arguments.
+EXTRA_HP = ("policy", "n_minibatches", "lr_schedule", "vec_normalize")
+
+
+class LinearSchedule:
+    """``lr0 * progress_remaining``: linear annealing to 0 (a class, so SB3 can save it)."""
+
+    def __init__(self, lr0: float):
+        self.lr0 = float(lr0)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.lr0 * max(float(progress_remaining), 0.0)
+
+
+def new_model(algo: str, algo_kwargs: dict, venv, seed: int, tensorboard_log=None):
+    """A fresh learner ``algo`` on ``venv`` with the project's hyper-parameters
+    (``policy``, ``n_minibatches``, ``lr_schedule``; see the trainer's ``TrainConfig``)."""
+    kwargs = dict(algo_kwargs)
+    kwargs.pop("vec_normalize", None)
+    policy = kwargs.pop("policy", "MlpPolicy")
+    if "n_minibatches" in kwargs:
+        nmb = int(kwargs.pop("n_minibatches"))
+        kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)
+    schedule = kwargs.pop("lr_schedule", "constant")
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
+                         f"got {schedule!r}")
+    if schedule == "linear":
+        if "learning_rate" not in kwargs:
+            raise ValueError("lr_schedule linear needs a learning_rate to start from "
+                             "(add --hp learning_rate=...)")
+        kwargs["learning_rate"] = LinearSchedule(kwargs["learning_rate"])
+    Algo = algo_class(algo)
+    try:
+        return Algo(policy, venv, seed=seed, verbose=0, device="cpu",
+                    tensorboard_log=tensorboard_log, **kwargs)
+    except (AssertionError, TypeError, ValueError) as err:
+        raise ValueError(f"--hp: {algo} rejects these hyper-parameters "
+                         f"({', '.join(f'{k}={v!r}' for k, v in algo_kwargs.items())}): "
+                         f"{str(err).strip() or type(err).__name__}") from err
+
+
+def run_settings(train: dict, source) -> tuple[registry.Preset, str, dict, dict]:
+    """``(preset, algo, env_kwargs, algo_kwargs)`` of a run from config.json's ``train``
+    section, re-resolved from the preset and the run's overrides (as the trainer does)."""
+    import copy
+
+    from .runio import RunError
+
+    if not isinstance(train, dict):
+        raise RunError(f"{source}: \"train\" is not an object; the file is damaged")
+    for key, typ in (("preset", str), ("algo", str)):
+        if not isinstance(train.get(key), typ):
+            raise RunError(f"{source}: train.{key} is missing or not a {typ.__name__}; "
+                           "the file is damaged")
+    for key in ("env_overrides", "hp_overrides"):
+        if not isinstance(train.get(key, {}), dict):
+            raise RunError(f"{source}: train.{key} is not an object; the file is damaged")
+    preset = registry.get_preset(train["preset"])
+    algo = train["algo"]
+    algo_class(algo)
+    algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
+    algo_kwargs.update(train.get("hp_overrides", {}))
+    env_kwargs = {**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
+                  **train.get("env_overrides", {})}
+    return preset, algo, env_kwargs, algo_kwargs
+
+
+def zip_pickled_keys(zip_path: str | Path) -> list[str]:
+    """The entries of an SB3 model zip's ``data`` stored as cloudpickle (read as JSON only)."""
+    import json
+    import zipfile
+
+    from .runio import RunError
+
+    try:
+        with zipfile.ZipFile(zip_path) as z:
+            data = json.loads(z.read("data").decode())
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise RunError(f"{zip_path} is not an SB3 model zip ({type(err).__name__}: {err}); "
+                       "delete it or retrain") from err
+    if not isinstance(data, dict):
+        raise RunError(f"{zip_path}: its data entry is not an object; delete it or retrain")
+    return [k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v]
+
+
+def load_model(algo: str, zip_path: str | Path, *, reference=None, trust: bool = False,
+               custom: dict | None = None, **kwargs):
+    """Load an SB3 zip without unpickling anything from it.
+
+    Every cloudpickled entry of the zip is given to SB3 as a ``custom_objects``
+    replacement (SB3 then never deserializes it): ``custom``, the rollout state
+    (:data:`ROLLOUT_STATE`, None), or the same attribute of ``reference``, a fresh
+    model built from the run's own config (its spaces, policy class and kwargs,
+    schedules). An entry none of these covers is refused (:data:`PICKLE_RISK`)
+    unless ``trust`` is set, which lets SB3 unpickle it. The weights are read with
+    ``torch.load(weights_only=True)``.
+    """
+    from .runio import RunError
+
+    objs = dict(custom or {})
+    missing = []
+    for key in zip_pickled_keys(zip_path):
+        if key in objs:
+            continue
+        if key in ROLLOUT_STATE:
+            objs[key] = None
+        elif reference is not None and hasattr(reference, key):
+            objs[key] = getattr(reference, key)
+        elif not trust:
+            missing.append(key)
+    if missing:
+        raise RunError(f"{zip_path} holds pickled Python objects ({', '.join(missing)}) that "
+                       f"mjrescue cannot rebuild, and {PICKLE_RISK}; pass --trust to load it "
+                       "if you trust where it came from")
+    try:
+        return algo_class(algo).load(str(zip_path), device="cpu", custom_objects=objs, **kwargs)
+    except RunError:
+        raise
+    except Exception as err:  # noqa: BLE001 - any failure of a damaged zip: one line
+        raise RunError(f"{zip_path} could not be loaded as {algo} "
+                       f"({type(err).__name__}: {str(err)[:200]})") from err
+
+
+# ------------------------------------------------- normalization statistics
+VECNORMALIZE_FILE = "vecnormalize.npz"
+"""VecNormalize's statistics as arrays (``np.load(allow_pickle=False)`` reads them)."""
+
+
+def save_vecnormalize(vn, f) -> None:
+    """VecNormalize's statistics and settings into ``f`` as npz (no pickle)."""
+    np.savez(f, obs_mean=np.asarray(vn.obs_rms.mean, np.float64),
+             obs_var=np.asarray(vn.obs_rms.var, np.float64),
+             obs_count=np.float64(vn.obs_rms.count),
+             ret_mean=np.asarray(vn.ret_rms.mean, np.float64),
+             ret_var=np.asarray(vn.ret_rms.var, np.float64),
+             ret_count=np.float64(vn.ret_rms.count),
+             returns=np.asarray(vn.returns, np.float64),
+             clip_obs=np.float64(vn.clip_obs), clip_reward=np.float64(vn.clip_reward),
+             gamma=np.float64(vn.gamma), epsilon=np.float64(vn.epsilon),
+             norm_obs=np.bool_(vn.norm_obs), norm_reward=np.bool_(vn.norm_reward))
+
+
+def load_vecnormalize(path: str | Path, venv=None, training: bool = False):
+    """A VecNormalize with the statistics of ``path`` (around ``venv``; without one,
+    an object that normalizes observations only, for acting)."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .runio import RunError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        need = ("obs_mean", "obs_var", "obs_count", "ret_mean", "ret_var", "ret_count",
+                "clip_obs", "clip_reward", "gamma", "epsilon", "norm_obs", "norm_reward")
+        if lost := [k for k in need if k not in d]:
+            raise ValueError(f"missing {lost}")
+        for k, v in d.items():
+            if v.dtype.kind not in "fb" or (v.dtype.kind == "f" and not np.isfinite(v).all()):
+                raise ValueError(f"{k} is not finite numbers")
+        if d["obs_mean"].shape != d["obs_var"].shape or (d["obs_var"] < 0).any():
+            raise ValueError("obs_mean/obs_var do not match")
+    except (OSError, ValueError, EOFError) as err:
+        raise RunError(f"{path} is not normalization statistics written by mjrescue "
+                       f"({type(err).__name__}: {err}); delete it or retrain") from err
+    if venv is None:
+        vn = VecNormalize.__new__(VecNormalize)
+    else:
+        vn = VecNormalize(venv, training=training, norm_obs=bool(d["norm_obs"]),
+                          norm_reward=bool(d["norm_reward"]), clip_obs=float(d["clip_obs"]),
+                          clip_reward=float(d["clip_reward"]), gamma=float(d["gamma"]),
+                          epsilon=float(d["epsilon"]))
+        if vn.obs_rms.mean.shape != d["obs_mean"].shape:
+            raise RunError(f"{path}: statistics of shape {d['obs_mean'].shape}, but the env's "
+                           f"observations have shape {vn.obs_rms.mean.shape}")
+    vn.obs_rms = RunningMeanStd(shape=d["obs_mean"].shape)
+    vn.obs_rms.mean, vn.obs_rms.var = d["obs_mean"], d["obs_var"]
+    vn.obs_rms.count = float(d["obs_count"])
+    vn.ret_rms = RunningMeanStd(shape=())
+    vn.ret_rms.mean, vn.ret_rms.var = d["ret_mean"], d["ret_var"]
+    vn.ret_rms.count = float(d["ret_count"])
+    vn.clip_obs, vn.clip_reward = float(d["clip_obs"]), float(d["clip_reward"])
+    vn.gamma, vn.epsilon = float(d["gamma"]), float(d["epsilon"])
+    vn.norm_obs, vn.norm_reward = bool(d["norm_obs"]), bool(d["norm_reward"])
+    vn.training = training
+    if venv is not None and d["returns"].shape == vn.returns.shape:
+        vn.returns = d["returns"]
+    return vn
+
+
+# ---------------------------------------------------------- replay buffers
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones",
+                  "timeouts")
+
+
+def save_replay_buffer(buffer, f) -> None:
+    """A (non-dict) SB3 replay buffer's arrays and position into ``f`` as npz."""
+    arrays = {k: getattr(buffer, k) for k in _BUFFER_ARRAYS
+              if isinstance(getattr(buffer, k, None), np.ndarray)}
+    np.savez(f, pos=np.int64(buffer.pos), full=np.bool_(buffer.full), **arrays)
+
+
+def load_replay_buffer(model, path: str | Path) -> None:
+    """Fill ``model.replay_buffer`` from :func:`save_replay_buffer`'s npz (shapes checked)."""
+    from .runio import RunError
+
+    buf = model.replay_buffer
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            for k in _BUFFER_ARRAYS:
+                have = getattr(buf, k, None)
+                if not isinstance(have, np.ndarray):
+                    continue
+                arr = z[k]
+                if arr.shape != have.shape or arr.dtype != have.dtype:
+                    raise ValueError(f"{k}: {arr.shape} {arr.dtype}, the learner's "
+                                     f"{have.shape} {have.dtype}")
+                setattr(buf, k, arr.copy())
+            pos, full = int(z["pos"]), bool(z["full"])
+    except (OSError, ValueError, KeyError, EOFError) as err:
+        raise RunError(f"{path} is not a replay buffer written by mjrescue "
+                       f"({type(err).__name__}: {err}); delete it or retrain") from err
+    if not 0 <= pos < buf.buffer_size:
+        raise RunError(f"{path}: position {pos} outside the buffer")
+    buf.pos, buf.full = pos, full
+
+
+# --------------------------------------------------------------- loading
+def reference_model(preset: registry.Preset, algo: str, env_kwargs: dict, algo_kwargs: dict,
+                    seed: int = 0):
+    """A fresh model of the run's config: the source of the objects a zip pickles."""
+    venv = make_train_vec(preset, 1, env_kwargs)
+    try:
+        return new_model(algo, algo_kwargs, venv, seed)
+    finally:
+        venv.close()
+
 
 def load_policy(path: str | Path, algo: str | None = None,
-                file: str = "model.zip") -> SB3Policy:
-    """An :class:`SB3Policy` from a model ``.zip`` or a run folder of ``mjrescue train``
+                file: str = "model.zip", trust: bool = False) -> SB3Policy:
+    """An :class:`SB3Policy` from a run folder of ``mjrescue train`` or a model ``.zip``
     (``file``: which model of the folder, e.g. ``best_model.zip``).
 
-    The model is loaded to act, not to train on (:data:`ACTING_ONLY`)."""
+    A run folder counts as the trainer's only when its ``manifest.json`` checksums
+    match the model, ``config.json`` and the normalization statistics; then nothing
+    pickled is read (:func:`load_model` with a reference model built from
+    ``config.json``). Anything else (a bare zip, a folder without checksums or with a
+    changed file) is refused unless ``trust`` (:data:`PICKLE_RISK`). The model is
+    loaded to act, not to train on (:data:`ACTING_ONLY`)."""
+    from .runio import MANIFEST, RunError, read_manifest, verify_checksums
+
     path = Path(path)
     run_dir = path if path.is_dir() else path.parent
     zip_path = path / file if path.is_dir() else path
-    if not zip_path.exists():
+    if not zip_path.is_file():
         raise ValueError(f"--policy {path}: no model found (expected a .zip or a run folder "
-                         "with model.zip)")
-    if algo is None and (run_dir / "config.json").exists():
-        algo = read_json(run_dir / "config.json").get("train", {}).get("algo")
-    candidates = [algo] if algo else list(ALGOS)
-    errors = []
-    for name in candidates:
-        try:
-            model = algo_class(name).load(str(zip_path), device="cpu",
-                                          custom_objects=ACTING_ONLY)
-            break
-        except Exception as err:  # wrong class for this zip: try the next
-            errors.append(f"{name}: {err}")
+                         f"with {file})")
+    sums = read_manifest(run_dir)
+    vn_path = run_dir / VECNORMALIZE_FILE
+    if (run_dir / "vecnormalize.pkl").exists() and not vn_path.exists():
+        raise RunError(f"{run_dir / 'vecnormalize.pkl'} is a pickle, which mjrescue does not "
+                       f"read; retrain the run (statistics are now kept in {VECNORMALIZE_FILE})")
+    model = None
+    if sums is not None and zip_path.name in sums and zip_path.parent == run_dir:
+        names = [zip_path.name, "config.json"] + ([VECNORMALIZE_FILE] if vn_path.exists()
+                                                   else [])
+        verify_checksums(run_dir, sums, run_dir / MANIFEST, names)
+        cfg = read_json(run_dir / "config.json")
+        if not isinstance(cfg, dict):
+            raise RunError(f"{run_dir / 'config.json'} is not an object; the file is damaged")
+        preset, run_algo, env_kwargs, algo_kwargs = run_settings(cfg.get("train"),
+                                                                 run_dir / "config.json")
+        if algo is not None and algo != run_algo:
+            raise ValueError(f"--algo {algo}: {run_dir} is a run of {run_algo}")
+        algo = run_algo
+        ref = reference_model(preset, algo, env_kwargs, algo_kwargs)
+        model = load_model(algo, zip_path, reference=ref, trust=trust, custom=ACTING_ONLY)
+    elif not trust:
+        why = ("it has no manifest.json of checksums" if sums is None else
+               f"its manifest.json has no checksum of {zip_path.name}")
+        raise RunError(f"--policy {zip_path}: not a run folder written by mjrescue's trainer "
+                       f"({why}), and {PICKLE_RISK}; pass --trust to load it if you trust "
+                       "where it came from")
     else:
-        raise ValueError(f"--policy {zip_path}: could not load it as {', '.join(candidates)} "
-                         f"({'; '.join(errors)[:300]})")
-    vn = None
-    if (run_dir / "vecnormalize.pkl").exists():
-        import pickle
-
-        with open(run_dir / "vecnormalize.pkl", "rb") as f:
-            vn = pickle.load(f)
-        vn.training = False
+        if algo is None and (run_dir / "config.json").exists():
+            cfg = read_json(run_dir / "config.json")
+            algo = (cfg.get("train") or {}).get("algo") if isinstance(cfg, dict) else None
+        candidates = [algo] if algo else list(ALGOS)
+        errors = []
+        for name in candidates:
+            try:
+                model = load_model(name, zip_path, trust=True, custom=ACTING_ONLY)
+                break
+            except Exception as err:  # wrong class for this zip: try the next
+                errors.append(f"{name}: {err}")
+        else:
+            raise RunError(f"--policy {zip_path}: could not load it as "
+                           f"{', '.join(candidates)} ({'; '.join(errors)[:300]})")
+    vn = load_vecnormalize(vn_path) if vn_path.exists() else None
     return SB3Policy(model, vn)
 
 
-def make_policy(policy_path: str | None, controller: str | None, algo: str | None = None):
+def make_policy(policy_path: str | None, controller: str | None, algo: str | None = None,
+                trust: bool = False):
     if (policy_path is None) == (controller is None):
         raise ValueError("give exactly one of --policy PATH and --controller NAME")
-    return load_policy(policy_path, algo) if policy_path else ControllerPolicy(controller)
+    return load_policy(policy_path, algo, trust=trust) if policy_path else \
+        ControllerPolicy(controller)

@@ -128,8 +128,8 @@ def read_json(path: str | Path, exact: bool = False) -> Any:
     path = Path(path)
     try:
         return loads_strict(path.read_text(), exact=exact)
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is corrupt (not valid JSON: {err}); delete it or rerun") from err
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise RunError(f"{path} is corrupt (not valid JSON: {err}); delete it or rerun") from err
 
 
 def git_commit() -> str | None:
@@ -167,3 +167,174 @@ def machine_description() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+# ------------------------------------------------------------ run folders as a boundary
+class RunError(ValueError):
+    """A run folder's file is missing, corrupt, changed since it was written, not
+    trusted, or the folder is in use by another process (the CLI exits with 1)."""
+
+
+def inside(root: str | Path, name: Any, source: str | Path) -> Path:
+    """``root / name`` for a file name read from ``source``, refused unless it stays inside.
+
+    ``name`` must be a relative path string without ``..`` parts, and the resolved
+    path (symbolic links followed) must lie inside the resolved ``root``; anything
+    else (an absolute path, ``../../x``, a link out of the folder) is a
+    :class:`RunError` naming ``source`` and the entry.
+    """
+    root = Path(root)
+    if not isinstance(name, str) or not name or "\x00" in name:
+        raise RunError(f"{source}: file entry {name!r} is not a file name; the run folder "
+                       "is damaged or was not written by mjrescue")
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts:
+        raise RunError(f"{source}: file entry {name!r} points outside the run folder "
+                       f"{root}; refusing to read it")
+    full = root / rel
+    try:
+        ok = full.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError):
+        ok = False
+    if not ok:
+        raise RunError(f"{source}: file entry {name!r} resolves outside the run folder "
+                       f"{root}; refusing to read it")
+    return full
+
+
+def sha256_file(path: str | Path) -> str:
+    """The SHA-256 hex digest of a file's bytes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify_checksums(root: str | Path, sums: Any, source: str | Path,
+                     names: list[str] | None = None) -> dict[str, Path]:
+    """Check the files ``sums`` (name -> SHA-256, read from ``source``) inside ``root``.
+
+    ``names``: the entries that must be present (default: all of ``sums``). Returns
+    name -> path. A missing entry, a path outside ``root``, a missing file or a
+    different digest is a :class:`RunError`; nothing is read beyond the bytes hashed.
+    """
+    if not isinstance(sums, dict):
+        raise RunError(f"{source}: has no checksums (\"sha256\"); it was not written by "
+                       "this version of mjrescue's trainer")
+    out = {}
+    for name in (names if names is not None else list(sums)):
+        if name not in sums:
+            raise RunError(f"{source}: no checksum for {name!r}; refusing to load it")
+        path = inside(root, name, source)
+        if not path.is_file():
+            raise RunError(f"{source}: names {name!r}, but {path} does not exist")
+        digest = sha256_file(path)
+        if digest != sums[name]:
+            raise RunError(f"{path} does not match its checksum in {source} (the file "
+                           "changed after mjrescue wrote it); refusing to load it")
+        out[name] = path
+    return out
+
+
+MANIFEST = "manifest.json"
+"""A run folder's checksums: ``{"sha256": {file name: digest}}`` of what the trainer wrote."""
+
+
+def update_manifest(root: str | Path, names: list[str]) -> Path:
+    """Add (or refresh) the SHA-256 digests of ``names`` (files in ``root``) to its manifest."""
+    root = Path(root)
+    path = root / MANIFEST
+    data = {"sha256": {}}
+    if path.exists():
+        try:
+            old = read_json(path)
+            if isinstance(old, dict) and isinstance(old.get("sha256"), dict):
+                data = old
+        except ValueError:
+            pass
+    for name in names:
+        p = root / name
+        if p.is_file():
+            data["sha256"][name] = sha256_file(p)
+        else:
+            data["sha256"].pop(name, None)
+    return write_json(path, data)
+
+
+def read_manifest(root: str | Path) -> dict | None:
+    """The manifest's ``sha256`` table of ``root``, or None when it has none."""
+    path = Path(root) / MANIFEST
+    if not path.exists():
+        return None
+    data = read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("sha256"), dict):
+        raise RunError(f"{path} is not a manifest of checksums; delete the run folder "
+                       "or rerun")
+    return data["sha256"]
+
+
+class RunLock:
+    """An exclusive OS lock of a run folder (``fcntl.flock`` on ``DIR/.lock``).
+
+    The kernel releases it when the process exits, however it exits (also
+    ``kill -9``). A second process asking for it gets a :class:`RunError` naming
+    the holder's PID, which the holder writes into the lock file.
+    """
+
+    NAME = ".lock"
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.path = self.root / self.NAME
+        self._fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        import fcntl
+
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunError(f"run folder {self.root} is in use by process {holder} (lock "
+                           f"{self.path}); wait for it to end or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            import fcntl
+
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def writable_dir(path: str | Path, flag: str = "--out") -> Path:
+    """``path`` as a folder this process can write (created if missing), or a
+    ``ValueError`` that names ``flag`` and says why it cannot be one."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path} is a file, not a folder; give a folder name")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"{flag} {path}: cannot create the folder ({err.strerror or err}); "
+                         "give a folder you can write") from err
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {path}: the folder is not writable; give a folder you "
+                         "can write")
+    return path

@@ -9,8 +9,14 @@ Run folder ``DIR``::
                        evaluation as ``eval_timesteps`` + ``eval_<metric>``
     metrics.csv        one row per evaluation (``timesteps``, ``wall_time_s``,
                        then the metric names of the evaluator)
-    model.zip          the final model (SB3 format; ``vecnormalize.pkl`` beside
-                       it when observations are normalized)
+    model.zip          the final model (SB3 format; ``vecnormalize.npz`` beside
+                       it when observations are normalized: VecNormalize's
+                       statistics as arrays, no pickle)
+    manifest.json      SHA-256 checksums of config.json, model.zip,
+                       best_model.zip and vecnormalize.npz: a folder loads
+                       (``evaluate --policy DIR``) only when they match
+    .lock              held (``fcntl.flock``) by the process writing the folder;
+                       it holds its PID
     best_model.zip     with ``best_metric``: the model of the evaluation with the
                        highest ``best_metric`` so far (ties keep the earlier);
                        metrics.json names it (``best_timesteps``, ``best_<metric>``)
@@ -22,19 +28,29 @@ Run folder ``DIR``::
                        ``info["episode_metrics"]``), evaluations as ``eval/<metric>``
     checkpoints/       ``model_<steps>.zip`` every ``checkpoint_every`` agent-steps
                        and at the end,
-                       with ``replay_buffer_<steps>.pkl`` for DQN-family learners and
-                       ``vecnormalize_<steps>.pkl`` and ``best_model_<steps>.zip``
+                       with ``replay_buffer_<steps>.npz`` for DQN-family learners and
+                       ``vecnormalize_<steps>.npz`` and ``best_model_<steps>.zip``
                        (the best model as it stood); ``latest.json`` names the newest
-                       complete one. Every file is written to a temporary name and
-                       renamed, and ``latest.json`` last, so a kill at any moment
-                       leaves the previous checkpoint intact.
+                       complete one with the SHA-256 of each of its files. Every file
+                       is written to a temporary name and renamed, and ``latest.json``
+                       last, so a kill at any moment leaves the previous checkpoint
+                       intact.
 
 ``--resume`` reads ``config.json`` and the newest checkpoint and trains on to the
-same total budget (``timesteps``). It continues from the saved weights, optimizer
-state, step counter and (off-policy) replay buffer; the env copies start fresh
-episodes, so a resumed run is reproducible from its checkpoint but not
-bit-identical to an uninterrupted one. A checkpoint is taken at the start of a
-rollout, after the previous update, so no collected experience is double-counted.
+total budget (``timesteps``; ``--timesteps`` with ``--resume`` extends it, never
+below the checkpoint). A resume is exact: a run killed at any moment and resumed
+ends with the same parameters as the uninterrupted run. A checkpoint is taken at
+the start of a rollout, after the previous update (so no collected experience is
+double-counted), and right after it every run, uninterrupted or resumed, does the
+same: it reseeds python, numpy, torch and the action space with ``seed +
+timesteps`` and resets the env copies with seeds from the same number (the
+episodes in progress end there, as a truncation). The checkpoint holds the rest:
+weights, optimizer state, step counters, the (off-policy) replay buffer and the
+normalization statistics. Every file a resume reads is checked first: its name in
+``latest.json`` must stay inside ``checkpoints/`` and its SHA-256 must match; and
+nothing pickled is read (the zip's cloudpickled entries are rebuilt from the
+run's config, :func:`mjrescue.train.factory.load_model`). A changed ``--algo`` or
+preset is refused.
 
 Timesteps are agent-steps: with parameter sharing a PettingZoo preset with 3
 agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
@@ -46,7 +62,6 @@ import copy
 import csv
 import io
 import os
-import pickle
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -58,9 +73,13 @@ import numpy as np
 
 from . import registry
 from .evaluation import evaluate_policy, record_video
-from .factory import (ALGOS, DISCRETE_ONLY, OFF_POLICY, SB3Policy, algo_class, config_fields,
-                      find_vecnormalize, make_train_vec)
-from .runio import atomic_write_text, provenance, read_json, save_figure, write_json
+from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALIZE_FILE,  # noqa: F401
+                      LinearSchedule, SB3Policy, algo_class, config_fields, find_vecnormalize,
+                      load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
+                      new_model, save_replay_buffer, save_vecnormalize)
+from .runio import (RunError, RunLock, atomic_write_text, inside, provenance, read_json,
+                    save_figure, sha256_file, update_manifest, verify_checksums, writable_dir,
+                    write_json)
 from .sweep import grid as product
 from .sweep import make_trials, run_trials, write_results_csv
 
@@ -169,23 +188,6 @@ def config_jsonable(x):
     return x
 
 
-# ------------------------------------------------------------ schedules
-#: Learning-rate schedules of the ``lr_schedule`` hyper-parameter: ``constant`` (SB3's
-#: default) or ``linear`` (from ``learning_rate`` down to 0 over the budget; SB3
-#: calls a schedule with the remaining progress, 1 -> 0).
-LR_SCHEDULES = ("constant", "linear")
-
-
-class LinearSchedule:
-    """``lr0 * progress_remaining``: linear annealing to 0 (a class, so SB3 can save it)."""
-
-    def __init__(self, lr0: float):
-        self.lr0 = float(lr0)
-
-    def __call__(self, progress_remaining: float) -> float:
-        return self.lr0 * max(float(progress_remaining), 0.0)
-
-
 # ------------------------------------------------------------- helpers
 def _atomic_binary(path: Path, write) -> None:
     """``write(fileobj)`` into a temporary file beside ``path``, fsync, rename."""
@@ -259,6 +261,7 @@ def _make_callback(run: Run):
             if n >= self.next_ckpt:
                 run.checkpoint(self.model)
                 self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
+                run.realign(self.model)  # what a resume from here does first: the same here
 
     return PlatformCallback()
 
@@ -279,6 +282,7 @@ class Run:
         self._eval_env = None
         self.best: dict | None = None
         """The best evaluation so far (``timesteps``, ``value``) under ``best_metric``."""
+        self.resumed = False
 
     # ----------------------------------------------------------- pieces
     def wall(self) -> float:
@@ -313,32 +317,41 @@ class Run:
         if self.best is None or value > self.best["value"]:
             self.best = {"timesteps": int(row["timesteps"]), "value": value}
             _atomic_binary(self.out / "best_model.zip", model.save)
+            update_manifest(self.out, ["best_model.zip"])
 
     def checkpoint(self, model) -> dict:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         n = int(model.num_timesteps)
         tag = f"{n:012d}"
-        rec: dict[str, Any] = {"timesteps": n, "wall_time_s": round(self.wall(), 3),
+        rec: dict[str, Any] = {"timesteps": n, "algo": self.cfg.algo, "preset": self.cfg.preset,
+                               "wall_time_s": round(self.wall(), 3),
                                "train_episodes": self.train_episodes,
                                "eval_rows": len(self.rows)}
         name = f"model_{tag}.zip"
         _atomic_binary(self.ckpt_dir / name, model.save)
         rec["model"] = name
         if self.cfg.algo in OFF_POLICY and getattr(model, "replay_buffer", None) is not None:
-            name = f"replay_buffer_{tag}.pkl"
-            _atomic_binary(self.ckpt_dir / name, model.save_replay_buffer)
+            name = f"replay_buffer_{tag}.npz"
+            _atomic_binary(self.ckpt_dir / name,
+                           lambda f: save_replay_buffer(model.replay_buffer, f))
             rec["replay_buffer"] = name
         vn = find_vecnormalize(model.get_env())
         if vn is not None:
-            name = f"vecnormalize_{tag}.pkl"
-            _atomic_binary(self.ckpt_dir / name, lambda f: pickle.dump(vn, f))
+            name = f"vecnormalize_{tag}.npz"
+            _atomic_binary(self.ckpt_dir / name, lambda f: save_vecnormalize(vn, f))
             rec["vecnormalize"] = name
+        buf = getattr(model, "ep_info_buffer", None)
+        rec["ep_info"] = [{k: float(v) for k, v in e.items()
+                           if isinstance(v, (int, float, np.number))} for e in (buf or [])]
         if self.best is not None and (self.out / "best_model.zip").exists():
             name = f"best_model_{tag}.zip"
             data = (self.out / "best_model.zip").read_bytes()
             _atomic_binary(self.ckpt_dir / name, lambda f: f.write(data))
             rec["best_model"] = name
             rec["best"] = dict(self.best)
+        rec["sha256"] = {rec[k]: sha256_file(self.ckpt_dir / rec[k])
+                         for k in ("model", "replay_buffer", "vecnormalize", "best_model")
+                         if k in rec}
         write_json(self.ckpt_dir / "latest.json", rec)
         self._prune()
         return rec
@@ -372,48 +385,68 @@ class Run:
         return m
 
     # ----------------------------------------------------- create / load
-    def _new_model(self, venv):
-        kwargs = dict(self.cfg.algo_kwargs)
-        policy = kwargs.pop("policy", "MlpPolicy")
-        if "n_minibatches" in kwargs:
-            nmb = int(kwargs.pop("n_minibatches"))
-            kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)
-        schedule = kwargs.pop("lr_schedule", "constant")
-        if schedule not in LR_SCHEDULES:
-            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
-                             f"got {schedule!r}")
-        if schedule == "linear":
-            if "learning_rate" not in kwargs:
-                raise ValueError("lr_schedule linear needs a learning_rate to start from "
-                                 "(add --hp learning_rate=...)")
-            kwargs["learning_rate"] = LinearSchedule(kwargs["learning_rate"])
-        Algo = algo_class(self.cfg.algo)
-        return Algo(policy, venv, seed=self.cfg.seed, verbose=0, device="cpu",
-                    tensorboard_log=str(self.out / "tb"), **kwargs)
+    def _new_model(self, venv, tensorboard: bool = True):
+        return new_model(self.cfg.algo, self.cfg.algo_kwargs, venv, self.cfg.seed,
+                         str(self.out / "tb") if tensorboard else None)
+
+    def _read_latest(self) -> dict | None:
+        """``latest.json``, checked: typed fields, file names inside ``checkpoints/``,
+        checksums that match (before anything is loaded)."""
+        path = self.ckpt_dir / "latest.json"
+        if not path.exists():
+            return None
+        latest = read_json(path)
+        if not isinstance(latest, dict):
+            raise RunError(f"{path} is not an object; delete it to restart the run, or "
+                           "rerun into a new --out")
+        for key, typ in (("timesteps", int), ("model", str)):
+            if not isinstance(latest.get(key), typ) or isinstance(latest.get(key), bool):
+                raise RunError(f"{path}: {key} is missing or not a {typ.__name__}; delete it "
+                               "to restart the run, or rerun into a new --out")
+        for key in ("algo", "preset"):
+            if latest.get(key, getattr(self.cfg, key)) != getattr(self.cfg, key):
+                raise RunError(f"{path}: the checkpoint is of {key} {latest[key]!r}, but "
+                               f"config.json says {getattr(self.cfg, key)!r}; refusing to "
+                               "load one into the other")
+        names = [latest[k] for k in ("model", "replay_buffer", "vecnormalize", "best_model")
+                 if latest.get(k) is not None]
+        for name in names:
+            inside(self.ckpt_dir, name, path)
+        verify_checksums(self.ckpt_dir, latest.get("sha256"), path, names)
+        return latest
 
     def _load_model(self, venv, latest: dict):
-        from stable_baselines3.common.vec_env import VecNormalize
+        from collections import deque
 
-        Algo = algo_class(self.cfg.algo)
-        current = None
-        try:
-            if latest.get("vecnormalize"):
-                current = self.ckpt_dir / latest["vecnormalize"]
-                venv = VecNormalize.load(str(current), venv)
-            current = self.ckpt_dir / latest["model"]
-            model = Algo.load(str(current), env=venv, device="cpu",
-                              tensorboard_log=str(self.out / "tb"))
-            if latest.get("replay_buffer"):
-                current = self.ckpt_dir / latest["replay_buffer"]
-                model.load_replay_buffer(str(current))
-        except Exception as err:  # noqa: BLE001 - re-raised with what to do
-            raise ValueError(
-                f"checkpoint file {current} is corrupt or unreadable "
-                f"({type(err).__name__}: {err}); remove it and point "
-                f"{self.ckpt_dir / 'latest.json'} at an older checkpoint, or rerun "
-                "without --resume into a new --out") from err
-        model.set_random_seed(self.cfg.seed + int(model.num_timesteps))
+        if latest.get("vecnormalize"):
+            venv = load_vecnormalize(self.ckpt_dir / latest["vecnormalize"], venv,
+                                     training=True)
+        reference = self._new_model(venv, tensorboard=False)
+        model = load_model(self.cfg.algo, self.ckpt_dir / latest["model"], env=venv,
+                           reference=reference, tensorboard_log=str(self.out / "tb"))
+        if latest.get("replay_buffer"):
+            load_replay_buffer(model, self.ckpt_dir / latest["replay_buffer"])
+        info = latest.get("ep_info")
+        if isinstance(info, list):
+            window = getattr(model, "_stats_window_size", 100)
+            model.ep_info_buffer = deque((e for e in info if isinstance(e, dict)),
+                                         maxlen=window)
+            model.ep_success_buffer = deque(maxlen=window)
         return model
+
+    def realign(self, model) -> None:
+        """Reseed python, numpy, torch, the action space and the env copies with
+        ``seed + timesteps`` and start fresh episodes: done right after every
+        checkpoint and first thing after a resume, so the two runs go on alike."""
+        n = int(model.num_timesteps)
+        model.set_random_seed(self.cfg.seed + n)
+        env = model.get_env()
+        obs = env.reset()
+        model._last_obs = obs
+        model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
+        if hasattr(model, "_last_original_obs"):
+            vn = find_vecnormalize(env)
+            model._last_original_obs = vn.get_original_obs() if vn is not None else obs
 
     def _restore_best(self, latest: dict) -> None:
         """The best model as it stood at the checkpoint (a later one died with the kill)."""
@@ -421,10 +454,16 @@ class Run:
         if latest.get("best_model"):
             data = (self.ckpt_dir / latest["best_model"]).read_bytes()
             _atomic_binary(best_path, lambda f: f.write(data))
-            self.best = dict(latest["best"])
+            best = latest.get("best")
+            if not (isinstance(best, dict) and isinstance(best.get("timesteps"), int)
+                    and isinstance(best.get("value"), (int, float))):
+                raise RunError(f"{self.ckpt_dir / 'latest.json'}: best is not "
+                               "{timesteps, value}; the file is damaged")
+            self.best = {"timesteps": best["timesteps"], "value": float(best["value"])}
         else:
             best_path.unlink(missing_ok=True)
             self.best = None
+        update_manifest(self.out, ["best_model.zip"])
 
     def _check_spaces(self, venv) -> None:
         if self.cfg.algo in DISCRETE_ONLY and not isinstance(venv.action_space,
@@ -437,6 +476,26 @@ class Run:
 
     # --------------------------------------------------------------- train
     def train(self, resume: bool = False) -> dict:
+        writable_dir(self.out, "--out")
+        with RunLock(self.out):
+            try:
+                return self._train(resume)
+            except KeyboardInterrupt:
+                raise Interrupted(self._interrupted_text()) from None
+
+    def _interrupted_text(self) -> str:
+        latest = None
+        try:
+            latest = read_json(self.ckpt_dir / "latest.json")
+        except (OSError, ValueError):
+            pass
+        at = (f"the newest checkpoint is at {latest.get('timesteps')} of "
+              f"{self.cfg.timesteps} timesteps" if isinstance(latest, dict)
+              else "no checkpoint was written yet")
+        return (f"train {self.cfg.preset}: interrupted; {at}; continue with: mjrescue train "
+                f"{self.cfg.preset} --resume --out {self.out}")
+
+    def _train(self, resume: bool) -> dict:
         import torch
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -447,8 +506,7 @@ class Run:
         if resume:
             for p in self.ckpt_dir.glob(".*.tmp"):
                 p.unlink(missing_ok=True)  # a write cut by the kill
-            if (self.ckpt_dir / "latest.json").exists():
-                latest = read_json(self.ckpt_dir / "latest.json")
+            latest = self._read_latest()
         elif (self.out / "config.json").exists():
             raise ValueError(f"out {self.out} already holds a run; pass --resume to continue "
                              "it, or choose another --out")
@@ -456,10 +514,13 @@ class Run:
         self._check_spaces(venv)
         if latest is not None:
             model = self._load_model(venv, latest)
+            self.resumed = True
+            self.realign(model)
             self.wall_before = float(latest.get("wall_time_s", 0.0))
             self.train_episodes = int(latest.get("train_episodes", 0))
             self.rows = [r for r in _read_csv(self.out / "metrics.csv")
-                         if int(r["timesteps"]) <= int(latest["timesteps"])]
+                         if isinstance(r.get("timesteps"), int)
+                         and r["timesteps"] <= int(latest["timesteps"])]
             _write_csv(self.out / "metrics.csv", self.rows)
             self._restore_best(latest)
         else:
@@ -467,14 +528,22 @@ class Run:
                 venv = VecNormalize(venv)
             model = self._new_model(venv)
             self.rows = []
+        config = {"command": "train", "argv": sys.argv[1:],
+                  "train": config_jsonable(asdict(self.cfg)),
+                  "preset": {"name": self.preset.name, "env_id": self.preset.env_id,
+                             "description": self.preset.description},
+                  "agents_per_copy": getattr(venv, "n_agents", 1),
+                  "num_envs": venv.num_envs, **provenance()}
         if not (self.out / "config.json").exists():
-            config = {"command": "train", "argv": sys.argv[1:],
-                      "train": config_jsonable(asdict(self.cfg)),
-                      "preset": {"name": self.preset.name, "env_id": self.preset.env_id,
-                                 "description": self.preset.description},
-                      "agents_per_copy": getattr(venv, "n_agents", 1),
-                      "num_envs": venv.num_envs, **provenance()}
             write_json(self.out / "config.json", config)
+        else:  # a resume: the budget may have been extended
+            old = read_json(self.out / "config.json")
+            if old["train"].get("timesteps") != self.cfg.timesteps:
+                old["train"]["timesteps"] = self.cfg.timesteps
+                old.setdefault("resumes", []).append({"argv": sys.argv[1:],
+                                                      "timesteps": self.cfg.timesteps})
+                write_json(self.out / "config.json", old)
+        update_manifest(self.out, ["config.json"])
         self.t_start = time.time()
         remaining = self.cfg.timesteps - int(model.num_timesteps)
         if remaining > 0:
@@ -486,7 +555,8 @@ class Run:
         _atomic_binary(self.out / "model.zip", model.save)
         vn = find_vecnormalize(model.get_env())
         if vn is not None:
-            _atomic_binary(self.out / "vecnormalize.pkl", lambda f: pickle.dump(vn, f))
+            _atomic_binary(self.out / VECNORMALIZE_FILE, lambda f: save_vecnormalize(vn, f))
+        update_manifest(self.out, ["model.zip", VECNORMALIZE_FILE, "best_model.zip"])
         if not self.rows or self.rows[-1]["timesteps"] != int(model.num_timesteps):
             self.evaluate(model, model.logger if remaining > 0 else None)
         metrics = self.write_metrics(model)
@@ -497,6 +567,10 @@ class Run:
                          policy_path=str(self.out), seed=self.cfg.seed + 10_000,
                          env_overrides=self.cfg.env_overrides)
         return metrics
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run: the message says where it stands and how to continue."""
 
 
 #: Metrics drawn by :func:`plot_curves`, first found first (at most four).
@@ -533,35 +607,74 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     return Run(cfg).train(resume=resume)
 
 
+#: Fields of config.json's ``train`` section a resume needs, with their types.
+_RESUME_FIELDS = {"preset": str, "algo": str, "timesteps": int, "seed": int, "n_copies": int,
+                  "checkpoint_every": int, "eval_every": int, "eval_episodes": int,
+                  "keep_checkpoints": int, "normalize": bool, "progress": bool}
+
+
 def load_run_config(out: str | Path) -> TrainConfig:
-    """The :class:`TrainConfig` saved in ``out/config.json`` (for ``--resume``)."""
+    """The :class:`TrainConfig` saved in ``out/config.json`` (for ``--resume``), checked
+    against its checksum in ``manifest.json`` when the run has one."""
+    from .runio import MANIFEST, read_manifest
+
     path = Path(out) / "config.json"
     if not path.exists():
         raise ValueError(f"--resume: {path} does not exist; start the run without --resume")
+    sums = read_manifest(out)
+    if sums is not None and "config.json" in sums:
+        verify_checksums(out, sums, Path(out) / MANIFEST, ["config.json"])
     data = read_json(path)
-    if data.get("command") != "train" or "train" not in data:
-        raise ValueError(f"--resume: {path} is not a training run's config")
+    if not isinstance(data, dict) or data.get("command") != "train" \
+            or not isinstance(data.get("train"), dict):
+        raise RunError(f"--resume: {path} is not a training run's config (an object with "
+                       "command \"train\" and a train section); rerun into a new --out")
     t = data["train"]
     known = {f.name for f in fields(TrainConfig)}
     if unknown := sorted(set(t) - known):
-        raise ValueError(f"--resume: {path} has unknown fields {unknown}")
+        raise RunError(f"--resume: {path} has unknown fields {unknown}")
+    for key, typ in _RESUME_FIELDS.items():
+        v = t.get(key)
+        if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
+            raise RunError(f"--resume: {path}: train.{key} is "
+                           f"{'missing' if key not in t else repr(v)}, not a {typ.__name__}; "
+                           "the file is damaged: rerun into a new --out")
+    for key in ("env_overrides", "hp_overrides"):
+        if not isinstance(t.get(key, {}), dict):
+            raise RunError(f"--resume: {path}: train.{key} is not an object")
     return resolve_config(
         t["preset"], out, algo=t["algo"], timesteps=t["timesteps"], seed=t["seed"],
         n_copies=t["n_copies"], checkpoint_every=t["checkpoint_every"],
         eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
         keep_checkpoints=t["keep_checkpoints"], normalize=t["normalize"],
-        progress=t["progress"], video=t.get("video", False),
+        progress=t["progress"], video=bool(t.get("video", False)),
         best_metric=t.get("best_metric"), env_overrides=t.get("env_overrides", {}),
         hp_overrides=t.get("hp_overrides", {}))
 
 
-def resume(out: str | Path, progress: bool | None = None, preset: str | None = None) -> dict:
-    """Continue the run in ``out`` to its budget (``preset``, if given, must match)."""
+def resume(out: str | Path, progress: bool | None = None, preset: str | None = None,
+           algo: str | None = None, timesteps: int | None = None) -> dict:
+    """Continue the run in ``out`` to its budget.
+
+    ``preset`` and ``algo``, if given, must be the run's (else a ``ValueError``: a
+    checkpoint of one learner is never loaded into another). ``timesteps``, if
+    given, is the new total budget: it extends the run (it may not be below the
+    newest checkpoint's timesteps)."""
     cfg = replace(load_run_config(out), out=str(out))
     if preset is not None and preset != cfg.preset:
         raise ValueError(f"--resume: {out} is a run of preset {cfg.preset!r}, not {preset!r}")
+    if algo is not None and algo != cfg.algo:
+        raise ValueError(f"--resume: {out} is a run of algo {cfg.algo!r}, not {algo!r}; a "
+                         "checkpoint is never loaded into another learner: train into a new "
+                         "--out")
     if progress is not None:
         cfg = replace(cfg, progress=progress)
+    if timesteps is not None:
+        done = Run(cfg)._read_latest()
+        if done is not None and int(timesteps) < done["timesteps"]:
+            raise ValueError(f"--timesteps {timesteps}: the run in {out} already has "
+                             f"{done['timesteps']}; give at least that to extend it")
+        cfg = replace(cfg, timesteps=int(timesteps))
     return train(cfg, resume=True)
 
 
