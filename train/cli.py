@@ -14,6 +14,12 @@
 
 Every command that measures writes ``DIR/metrics.json`` (flat keys, numbers) next
 to its plots, config and logs. Run ``mjrescue COMMAND --help`` for the options.
+
+Errors are one line on stderr naming the file, field or value and what to do:
+exit code 2 for a usage error (a bad option, key or value), 1 for a runtime error
+(a damaged, untrusted or locked run folder, a failed trial, a file that cannot be
+written); ``--debug`` (before the command) shows the traceback instead. Ctrl-C
+prints where the run stands and how to continue it, exit code 130.
 """
 
 from __future__ import annotations
@@ -57,8 +63,12 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from .runio import writable_dir
+
     report = registry.get_report(args.report)
-    out = registry.out_dir(args.out or f"runs/{args.report}{'-quick' if args.quick else ''}")
+    out = writable_dir(args.out or f"runs/{args.report}{'-quick' if args.quick else ''}",
+                       "reproduce --out")
+    out = registry.out_dir(out)
     t0 = time.time()
     metrics = report.run(out, quick=args.quick, backend=args.backend, seed=args.seed,
                          **({"address": args.address} if args.address else {}))
@@ -74,20 +84,32 @@ def _cmd_reproduce(args) -> int:
 
 
 def _parse_value(text: str):
+    """A ``--grid`` value: JSON where it parses (numbers, lists), else the text (the
+    trainer then types it by its field: ``false`` and ``False`` alike)."""
     try:
         return json.loads(text)
     except json.JSONDecodeError:
         return text
 
 
-def _pairs(items: list[str] | None, flag: str) -> dict:
+def _pairs(items: list[str] | None, flag: str) -> dict[str, str]:
+    """``KEY=VALUE`` items as texts; their fields type them (``parse_env_overrides``,
+    ``parse_hp``)."""
     out = {}
     for item in items or []:
         if "=" not in item:
             raise ValueError(f"{flag} expects KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        out[k.strip()] = _parse_value(v)
+        if not k.strip():
+            raise ValueError(f"{flag} expects KEY=VALUE, got {item!r}")
+        out[k.strip()] = v
     return out
+
+
+def _env_set(args) -> dict:
+    from .factory import parse_env_overrides
+
+    return parse_env_overrides(registry.get_preset(args.preset), _pairs(args.set, "--set"))
 
 
 def _cmd_train(args) -> int:
@@ -96,7 +118,11 @@ def _cmd_train(args) -> int:
     if args.resume:
         if args.out is None:
             raise ValueError("--resume needs --out DIR, the run folder to continue")
-        metrics = trainer.resume(args.out, progress=not args.no_progress, preset=args.preset)
+        if args.set or args.hp:
+            raise ValueError("--resume continues the run as configured; --set and --hp "
+                             "cannot change it (train into a new --out instead)")
+        metrics = trainer.resume(args.out, progress=not args.no_progress, preset=args.preset,
+                                 algo=args.algo, timesteps=args.timesteps)
     else:
         default_out = f"runs/train/{args.preset}-{args.algo or 'default'}-s{args.seed}"
         cfg = trainer.resolve_config(
@@ -124,7 +150,7 @@ def _cmd_evaluate(args) -> int:
     out = args.out or f"runs/evaluate/{args.preset}-{args.controller or 'policy'}"
     m = evaluate_command(args.preset, policy_path=args.policy, controller=args.controller,
                          episodes=args.episodes, seed=args.seed, out=out, algo=args.algo,
-                         env_overrides=_pairs(args.set, "--set"))
+                         env_overrides=_env_set(args), trust=args.trust)
     shown = ", ".join(f"{k}={v:.4g}" for k, v in m.items() if k != "wall_time_s")
     print(f"evaluate {args.preset}: {shown} ({m['wall_time_s']:.1f} s); wrote {out}/metrics.json")
     return 0
@@ -135,7 +161,8 @@ def _cmd_video(args) -> int:
 
     out = args.out or f"runs/video/{args.preset}-{args.controller or 'policy'}.mp4"
     path, m = record_video(args.preset, out, policy_path=args.policy, controller=args.controller,
-                           seed=args.seed, algo=args.algo, env_overrides=_pairs(args.set, "--set"))
+                           seed=args.seed, algo=args.algo, env_overrides=_env_set(args),
+                           trust=args.trust)
     print(f"video {args.preset}: {m['frames']} frames, return {m['mean_return']:.3g}; wrote {path}")
     return 0
 
@@ -150,6 +177,9 @@ def _cmd_sweep(args) -> int:
         k, vals = item.split("=", 1)
         grid[k.strip()] = [_parse_value(v) for v in vals.split(",")]
     out = args.out or f"runs/sweep/{args.preset}"
+    from .runio import writable_dir
+
+    writable_dir(out, "sweep --out")
     res = trainer.run_sweep(args.preset, out, algo=args.algo, timesteps=args.timesteps,
                             seeds=args.seeds, seed=args.seed, grid=grid, backend=args.backend,
                             address=args.address, workers=args.workers,
@@ -187,6 +217,10 @@ def _add_policy_args(s) -> None:
                    help="learner of --policy when it is a bare .zip without config.json")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override an env config field (repeatable), e.g. --set n_agents=5")
+    s.add_argument("--trust", action="store_true",
+                   help="load a --policy that is not a run folder with matching checksums "
+                        "written by `mjrescue train` (an SB3 model.zip stores cloudpickled "
+                        "Python objects: loading them runs any code they carry)")
 
 
 def _cmd_demo(args) -> int:
@@ -202,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Formation control, evacuation and fire rescue on MuJoCo. "
                     "Start with `mjrescue list`, then `mjrescue demo`.",
     )
+    p.add_argument("--debug", action="store_true",
+                   help="show the traceback of an error instead of one line")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("list", help="list envs, presets and reports")
@@ -232,7 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="seed of learner, envs and evaluations")
     s.add_argument("--out", default=None, help="run folder (default runs/train/PRESET-ALGO-sS)")
     s.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its newest checkpoint to its budget")
+                   help="continue the run in --out from its newest checkpoint to its budget "
+                        "(with --timesteps: to that new, larger budget; --algo, if given, "
+                        "must be the run's)")
     s.add_argument("--n-copies", type=int, default=None, help="env copies (default: preset's)")
     s.add_argument("--checkpoint-every", type=int, default=None,
                    help="agent-steps between checkpoints (default: budget / 10)")
@@ -319,14 +357,43 @@ def build_parser() -> argparse.ArgumentParser:
 _EXTRA_COMMANDS: list = []
 
 
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; errors as one line on stderr (see the module docstring)."""
+    from .runio import RunError
+    from .sweep import TrialError
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.debug:
+        return int(args.func(args) or 0)
+    name = f"mjrescue {args.command}"
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt as err:
+        text = _one_line(err) if str(err) else (
+            "interrupted; run the same command again to continue (finished work is kept)")
+        print(f"{name}: {text}", file=sys.stderr)
+        return 130
+    except (RunError, TrialError) as err:
+        print(f"{name}: error: {_one_line(err)}", file=sys.stderr)
+        return 1
     except ValueError as err:
-        print(f"mjrescue {args.command}: error: {err}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except OSError as err:
+        where = f" {err.filename}" if getattr(err, "filename", None) else ""
+        print(f"{name}: error:{where}: {err.strerror or _one_line(err)}; check the path "
+              "and its permissions", file=sys.stderr)
+        return 1
+    except Exception as err:  # noqa: BLE001 - one line; --debug shows the traceback
+        print(f"{name}: error: {type(err).__name__}: {_one_line(err)} (rerun with "
+              "mjrescue --debug ... for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

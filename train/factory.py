@@ -175,6 +175,106 @@ def find_vecnormalize(venv):
     return None
 
 
+# ------------------------------------------------------- typed overrides
+def env_config_class(preset: registry.Preset):
+    """The config dataclass of ``preset``'s env (e.g. ``FormationConfig``)."""
+    import mjrescue.envs as menvs
+
+    mod = menvs.PARALLEL_ENVS.get(task_name(preset))
+    for name in getattr(mod, "__all__", ()):
+        if name.endswith("Config"):
+            return getattr(mod, name)
+    return None
+
+
+#: Keyword arguments of a Gymnasium entry point beside its config (single-agent views).
+_GYM_EXTRA = ("agent", "teammates", "render_mode")
+
+
+def parse_env_overrides(preset: registry.Preset, raw: dict[str, str],
+                        flag: str = "--set") -> dict:
+    """``--set KEY=VALUE`` texts as typed values of the preset's env config: bools
+    (``true/false/1/0/yes/no``, any case), ints, floats, tuples; an unknown key or a
+    value that is not of the field's type is a ``ValueError`` naming both."""
+    import json
+
+    from mjrescue.envs.config import field_types, parse_value
+
+    cls = env_config_class(preset)
+    types_ = field_types(cls) if cls is not None else {}
+    out = {}
+    for k, v in raw.items():
+        if k in types_:
+            out[k] = parse_value(types_[k], v, f"{flag} {k}")
+        elif not preset.env_id.startswith("pz:") and k in _GYM_EXTRA:
+            try:
+                out[k] = json.loads(v) if isinstance(v, str) else v
+            except json.JSONDecodeError:
+                out[k] = v
+        else:
+            raise ValueError(f"{flag} {k}: unknown key of {cls.__name__ if cls else 'the env'}"
+                             f"; valid keys: {', '.join(types_)}")
+    return out
+
+
+#: Bounds of common learner hyper-parameters: name -> (lowest, highest, kind).
+HP_BOUNDS: dict[str, tuple[float, float, type]] = {
+    "n_steps": (1, 1_000_000, int), "batch_size": (1, 10_000_000, int),
+    "n_epochs": (1, 10_000, int), "buffer_size": (1, 50_000_000, int),
+    "learning_starts": (0, 1 << 62, int), "gradient_steps": (-1, 10_000, int),
+    "target_update_interval": (1, 1 << 62, int), "n_minibatches": (1, 1_000_000, int),
+    "stats_window_size": (1, 1_000_000, int),
+    "learning_rate": (0.0, 10.0, float), "gamma": (0.0, 1.0, float),
+    "gae_lambda": (0.0, 1.0, float), "ent_coef": (0.0, 1e6, float),
+    "vf_coef": (0.0, 1e6, float), "max_grad_norm": (0.0, 1e12, float),
+    "tau": (0.0, 1.0, float), "exploration_fraction": (0.0, 1.0, float),
+    "exploration_initial_eps": (0.0, 1.0, float), "exploration_final_eps": (0.0, 1.0, float),
+}
+
+
+def hp_types(algo: str) -> dict:
+    """Hyper-parameter name -> annotation of learner ``algo`` (its ``__init__``) and the
+    project's own (:data:`EXTRA_HP`)."""
+    import inspect
+
+    sig = inspect.signature(algo_class(algo).__init__)
+    skip = {"self", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model"}
+    out = {k: (p.annotation if p.annotation is not inspect.Parameter.empty else str)
+           for k, p in sig.parameters.items()
+           if k not in skip and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+    out.update({"policy": str, "n_minibatches": int, "lr_schedule": str,
+                "vec_normalize": bool})
+    return out
+
+
+def parse_hp(algo: str, raw: dict, flag: str = "--hp") -> dict:
+    """``--hp KEY=VALUE`` (texts, or values already typed) for learner ``algo``: known
+    keys only, each of its annotated type and inside :data:`HP_BOUNDS`."""
+    from mjrescue.envs.config import parse_value
+
+    types_ = hp_types(algo)
+    out = {}
+    for k, v in raw.items():
+        if k not in types_:
+            raise ValueError(f"{flag} {k}: not a hyper-parameter of {algo}; valid: "
+                             f"{', '.join(sorted(types_))}")
+        val = parse_value(types_[k], v, f"{flag} {k}") if isinstance(v, str) else v
+        if k in HP_BOUNDS and isinstance(val, (int, float)) and not isinstance(val, bool):
+            lo, hi, kind = HP_BOUNDS[k]
+            if kind is int and not isinstance(val, int):
+                raise ValueError(f"{flag} {k}={v!r}: must be an integer")
+            ok = lo <= val <= hi and (k not in ("learning_rate", "n_steps", "batch_size")
+                                      or val > 0)
+            if k == "n_steps" and algo == "ppo" and val < 2:
+                ok = False
+            if not ok:
+                raise ValueError(f"{flag} {k}={v!r}: must be in [{lo}, {hi}]"
+                                 + (" and > 0" if k == "learning_rate" else "")
+                                 + (" (PPO needs n_steps >= 2)" if k == "n_steps" else ""))
+        out[k] = val
+    return out
+
+
 # ------------------------------------------------------------- policies
 class ControllerPolicy:
     """A registered scripted controller, rebuilt for every episode."""

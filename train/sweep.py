@@ -72,6 +72,14 @@ class MissingExtra(ValueError):
     """An optional dependency (an extra of the package) is not installed."""
 
 
+class TrialError(RuntimeError):
+    """A trial failed, its worker died too often, or the Ray cluster is unreachable."""
+
+
+#: Seconds a ``--backend ray --address HOST:PORT`` waits for the cluster before giving up.
+RAY_CONNECT_TIMEOUT_S = 10.0
+
+
 @dataclass(frozen=True)
 class Trial:
     """One unit of a sweep."""
@@ -128,12 +136,35 @@ def cache_path(cache_dir: Path, fn: Callable, trial: Trial) -> Path:
     return cache_dir / f"{safe}.{h}.json"
 
 
-def load_cached(path: Path) -> dict | None:
+def load_cached(path: Path, trial: Trial | None = None, fn: Callable | None = None) -> dict | None:
+    """The cached result in ``path``, or None (missing, damaged, or, with ``trial``, a
+    record of another trial: its key, seed, parameters or function differ)."""
     try:
         rec = loads_strict(path.read_text(), exact=True)
-        return rec["result"] if isinstance(rec, dict) and "result" in rec else None
     except (OSError, ValueError):
         return None
+    if not isinstance(rec, dict) or not isinstance(rec.get("result"), dict):
+        return None
+    if trial is not None:
+        same = (rec.get("key") == trial.key and rec.get("seed") == trial.seed
+                and _same(rec.get("params"), _as_cached(trial.params))
+                and (fn is None or rec.get("function") == _fn_name(fn)))
+        if not same:
+            return None
+    return rec["result"]
+
+
+def clean_cache_dir(cache_dir: Path) -> int:
+    """Remove what an interrupted sweep left in ``cache_dir``: temporary files of
+    writes cut short (``.*.tmp*``). Returns how many were removed."""
+    n = 0
+    for p in Path(cache_dir).glob(".*.tmp*"):
+        try:
+            p.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n
 
 
 def _as_cached(result: dict) -> dict:
@@ -206,8 +237,9 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
     cache = Path(cache_dir) if cache_dir is not None else None
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
+        clean_cache_dir(cache)
         for t in trials:
-            r = load_cached(cache_path(cache, fn, t))
+            r = load_cached(cache_path(cache, fn, t), t, fn)
             if r is not None:
                 results[t.key] = r
     pending = [t for t in trials if t.key not in results]
@@ -253,6 +285,25 @@ def _start_method() -> str:
     return "fork" if "fork" in methods else "spawn"
 
 
+def _die_with_parent(parent: int) -> None:
+    """Pool worker initializer: the kernel kills this worker when its parent dies
+    (``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux), also after a ``kill -9`` of the
+    parent, so no worker outlives the sweep."""
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was set
+        os._exit(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
 def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> None:
     import multiprocessing as mp
 
@@ -261,7 +312,8 @@ def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> Non
     todo = list(pending)
     while todo:
         pool = ProcessPoolExecutor(max_workers=min(n, len(todo)),
-                                   mp_context=mp.get_context(_start_method()))
+                                   mp_context=mp.get_context(_start_method()),
+                                   initializer=_die_with_parent, initargs=(os.getpid(),))
         futs = {pool.submit(call_trial, fn, t.params, t.seed): t for t in todo}
         todo = []
         broken = False
@@ -277,13 +329,13 @@ def _run_local(fn, pending: list[Trial], done, workers, max_retries: int) -> Non
                         broken = True
                         attempts[t.key] += 1
                         if attempts[t.key] > max_retries:
-                            raise RuntimeError(
+                            raise TrialError(
                                 f"trial {t.key!r}: its worker process died "
                                 f"{attempts[t.key]} times; giving up") from None
                         todo.append(t)
                         continue
                     except Exception as err:
-                        raise RuntimeError(f"trial {t.key!r} failed: {err!r}") from err
+                        raise TrialError(f"trial {t.key!r} failed: {err!r}") from err
                     done(t, result, wall)
         finally:
             pool.shutdown(wait=not broken, cancel_futures=True)
@@ -301,9 +353,15 @@ def _run_ray(fn, pending: list[Trial], done, address, workers, max_retries: int)
                               "configure_logging": False}
         if address:
             kw["address"] = address
+            _check_ray_address(address)
         else:
             kw.update(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False)
-        ray.init(**kw)
+        try:
+            ray.init(**kw)
+        except Exception as err:  # noqa: BLE001 - Ray's many connection errors: one line
+            raise TrialError(f"--address {address or 'local'}: Ray did not start or connect "
+                             f"({type(err).__name__}: {' '.join(str(err).split())[:200]}); "
+                             "check the address, or use --backend local") from err
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=max_retries)(call_trial)
@@ -320,11 +378,30 @@ def _run_ray(fn, pending: list[Trial], done, address, workers, max_retries: int)
                 try:
                     result, wall = ray.get(ref)
                 except Exception as err:
-                    raise RuntimeError(f"trial {t.key!r} failed on ray: {err}") from err
+                    raise TrialError(f"trial {t.key!r} failed on ray: {err}") from err
                 done(t, result, wall)
     finally:
         if started:
             ray.shutdown()
+
+
+def _check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Fail within ``timeout`` seconds when nothing listens at ``HOST:PORT`` (Ray itself
+    retries for minutes); ``auto`` and ``ray://`` addresses are left to Ray."""
+    import socket
+
+    if address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--address {address!r}: expected HOST:PORT or auto")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as err:
+        raise TrialError(f"--address {address}: no Ray cluster answers there "
+                         f"({err.strerror or err}, waited at most {timeout:.0f} s); start "
+                         "one (ray start --head) or use --backend local") from None
 
 
 # ------------------------------------------------------------------- output

@@ -76,7 +76,8 @@ from .evaluation import evaluate_policy, record_video
 from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALIZE_FILE,  # noqa: F401
                       LinearSchedule, SB3Policy, algo_class, config_fields, find_vecnormalize,
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
-                      new_model, save_replay_buffer, save_vecnormalize)
+                      new_model, parse_env_overrides, parse_hp, save_replay_buffer,
+                      save_vecnormalize)
 from .runio import (RunError, RunLock, atomic_write_text, inside, provenance, read_json,
                     save_figure, sha256_file, update_manifest, verify_checksums, writable_dir,
                     write_json)
@@ -158,8 +159,10 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; valid algos: {', '.join(sorted(ALGOS))}")
     timesteps = int(timesteps if timesteps is not None else preset.timesteps)
+    env_overrides = parse_env_overrides(preset, dict(env_overrides or {}))
+    hp_overrides = parse_hp(algo, dict(hp_overrides or {}))
     algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
-    algo_kwargs.update(hp_overrides or {})
+    algo_kwargs.update(hp_overrides)
     norm = algo_kwargs.pop("vec_normalize", False)
     return TrainConfig(
         preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
