@@ -83,3 +83,331 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path, monkeyp
                 np.load(tmp_path / "cut" / "vecnormalize.npz") as y:
             for k in x.files:
                 np.testing.assert_array_equal(x[k], y[k])
+
+
+# --------------------------------------------------------------- trust boundary
+class _Marker:
+    """Unpickled, this creates the file ``path`` (stands in for any code a pickle runs)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _payload(marker) -> dict:
+    return {":type:": "<class 'x'>",
+            ":serialized:": base64.b64encode(pickle.dumps(_Marker(marker))).decode()}
+
+
+def _rewrite_zip(src, dst, edit) -> None:
+    """Copy an SB3 zip, passing its ``data`` JSON through ``edit``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == "data":
+                d = json.loads(raw)
+                edit(d)
+                raw = json.dumps(d).encode()
+            zout.writestr(item, raw)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A small finished PPO run (normalized observations) written by the trainer."""
+    from mjrescue.train import trainer
+
+    out = tmp_path_factory.mktemp("run") / "ppo"
+    trainer.train(trainer.resolve_config(
+        "formation-smoke", out, timesteps=128, checkpoint_every=64, eval_every=128,
+        eval_episodes=1, progress=False, normalize=True, env_overrides={"max_steps": 20},
+        hp_overrides={"n_steps": 32}))
+    return out
+
+
+def _copy(run, dst):
+    import shutil
+
+    shutil.copytree(run, dst, ignore=shutil.ignore_patterns(".lock"))
+    return dst
+
+
+def test_trained_run_loads_without_unpickling_anything(trained, monkeypatch):
+    """The trainer's own folder loads with every pickled zip entry rebuilt from its
+    config: cloudpickle is never called."""
+    import cloudpickle
+
+    from mjrescue.train.factory import load_policy
+
+    def boom(*a, **k):
+        raise AssertionError("cloudpickle.loads called")
+
+    monkeypatch.setattr(cloudpickle, "loads", boom)
+    monkeypatch.setattr(pickle, "load", boom)
+    policy = load_policy(trained)
+    assert policy.vecnormalize is not None and policy.vecnormalize.obs_rms.count > 0
+    assert (trained / "manifest.json").exists() and not list(trained.rglob("*.pkl"))
+    sums = json.loads((trained / "manifest.json").read_text())["sha256"]
+    assert {"model.zip", "config.json", "vecnormalize.npz"} <= set(sums)
+    latest = json.loads((trained / "checkpoints" / "latest.json").read_text())
+    assert latest["model"] in latest["sha256"] and latest["vecnormalize"] in latest["sha256"]
+
+
+@pytest.mark.parametrize("key", ["observation_space", "policy_class", "lr_schedule"])
+def test_crafted_model_zip_with_matching_checksums_runs_no_code(trained, tmp_path, key):
+    """Even with checksums recomputed by whoever crafted it, a pickled payload in a
+    known entry of model.zip is replaced, never unpickled: no marker file."""
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.runio import update_manifest
+
+    run = _copy(trained, tmp_path / "run")
+    marker = tmp_path / "marker"
+    _rewrite_zip(trained / "model.zip", run / "model.zip", lambda d: d.update({key: _payload(marker)}))
+    update_manifest(run, ["model.zip"])
+    load_policy(run)
+    assert not marker.exists()
+
+
+def test_crafted_model_zip_unknown_pickle_refused(trained, tmp_path):
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.runio import RunError, update_manifest
+
+    run = _copy(trained, tmp_path / "run")
+    marker = tmp_path / "marker"
+    _rewrite_zip(trained / "model.zip", run / "model.zip",
+                 lambda d: d.update({"extra_object": _payload(marker)}))
+    update_manifest(run, ["model.zip"])
+    with pytest.raises(RunError, match="extra_object.*--trust"):
+        load_policy(run)
+    assert not marker.exists()
+
+
+def test_changed_model_zip_fails_its_checksum(trained, tmp_path):
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.runio import RunError
+
+    run = _copy(trained, tmp_path / "run")
+    marker = tmp_path / "marker"
+    _rewrite_zip(trained / "model.zip", run / "model.zip",
+                 lambda d: d.update({"policy_class": _payload(marker)}))
+    with pytest.raises(RunError, match="does not match its checksum"):
+        load_policy(run)
+    assert not marker.exists()
+
+
+def test_foreign_model_zip_needs_trust(trained, tmp_path, capsys):
+    """A bare zip (no manifest) is refused with the reason and the flag; --trust loads."""
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    marker = tmp_path / "marker"
+    _rewrite_zip(trained / "model.zip", foreign / "model.zip",
+                 lambda d: d.update({"extra_object": _payload(marker)}))
+    rc = main(["evaluate", "formation-smoke", "--policy", str(foreign / "model.zip"),
+               "--episodes", "1", "--set", "max_steps=5", "--out", str(tmp_path / "ev")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "--trust" in err and "cloudpickle" in err and len(err.splitlines()) == 1
+    assert not marker.exists()
+    benign = tmp_path / "benign"
+    benign.mkdir()
+    (benign / "model.zip").write_bytes((trained / "model.zip").read_bytes())
+    rc = main(["evaluate", "formation-smoke", "--policy", str(benign), "--trust", "--episodes",
+               "1", "--set", "max_steps=5", "--out", str(tmp_path / "ev")])
+    assert rc == 0
+
+
+def test_pickled_normalization_file_is_never_read(trained, tmp_path):
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.runio import RunError
+
+    run = _copy(trained, tmp_path / "run")
+    marker = tmp_path / "marker"
+    (run / "vecnormalize.npz").unlink()
+    (run / "vecnormalize.pkl").write_bytes(pickle.dumps(_Marker(marker)))
+    with pytest.raises(RunError, match="pickle"):
+        load_policy(run, trust=True)
+    assert not marker.exists()
+
+
+def test_random_bytes_in_normalization_file_named(trained, tmp_path, capsys):
+    from mjrescue.train.runio import update_manifest
+
+    run = _copy(trained, tmp_path / "run")
+    (run / "vecnormalize.npz").write_bytes(os.urandom(300))
+    update_manifest(run, ["vecnormalize.npz"])
+    rc = main(["evaluate", "formation-smoke", "--policy", str(run), "--episodes", "1",
+               "--out", str(tmp_path / "ev")])
+    err = capsys.readouterr().err
+    assert rc == 1 and "vecnormalize.npz" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("entry", ["ABS", "../../evil.zip", "../config.json"])
+def test_latest_json_paths_outside_the_folder_refused(trained, tmp_path, entry):
+    """latest.json naming an absolute path or ../.. is refused before anything is read;
+    the file it points at (a zip carrying a payload) is never opened."""
+    from mjrescue.train import trainer
+    from mjrescue.train.runio import RunError
+
+    run = _copy(trained, tmp_path / "a" / "b" / "run")
+    marker = tmp_path / "marker"
+    evil = tmp_path / "a" / "evil.zip"
+    _rewrite_zip(trained / "model.zip", evil, lambda d: d.update({"x": _payload(marker)}))
+    latest_path = run / "checkpoints" / "latest.json"
+    latest = json.loads(latest_path.read_text())
+    latest["model"] = str(evil) if entry == "ABS" else entry
+    latest["timesteps"] = 64
+    latest_path.write_text(json.dumps(latest))
+    with pytest.raises(RunError, match="outside the run folder"):
+        trainer.resume(run, progress=False)
+    assert not marker.exists()
+
+
+def test_changed_algo_in_config_refused(trained, tmp_path, capsys):
+    """config.json edited to another learner: its checksum fails; --algo differing from
+    the run's is refused too."""
+    run = _copy(trained, tmp_path / "run")
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["train"]["algo"] = "a2c"
+    (run / "config.json").write_text(json.dumps(cfg))
+    rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
+    assert rc == 1 and "checksum" in capsys.readouterr().err
+    run = _copy(trained, tmp_path / "run2")
+    rc = main(["train", "formation-smoke", "--resume", "--algo", "a2c", "--out", str(run),
+               "--no-progress"])
+    assert rc == 2 and "never loaded into another learner" in capsys.readouterr().err
+    rc = main(["train", "formation-smoke", "--resume", "--timesteps", "64", "--out", str(run),
+               "--no-progress"])
+    assert rc == 2 and "give at least" in capsys.readouterr().err
+
+
+def test_resume_with_timesteps_extends_the_budget(trained, tmp_path):
+    from mjrescue.train import trainer
+
+    run = _copy(trained, tmp_path / "run")
+    m = trainer.resume(run, progress=False, timesteps=256)
+    assert m["timesteps"] >= 256
+    assert json.loads((run / "config.json").read_text())["train"]["timesteps"] == 256
+
+
+@pytest.mark.parametrize("content,match", [('"just a string"', "not a training run"),
+                                           ("MISSING_SEED", "train.seed is missing"),
+                                           ("RANDOM", "not valid JSON")])
+def test_damaged_config_json_one_line(trained, tmp_path, capsys, content, match):
+    run = _copy(trained, tmp_path / "run")
+    (run / "manifest.json").unlink()  # a folder of an older trainer: no checksums to fail
+    if content == "MISSING_SEED":
+        cfg = json.loads((run / "config.json").read_text())
+        del cfg["train"]["seed"]
+        (run / "config.json").write_text(json.dumps(cfg))
+    elif content == "RANDOM":
+        (run / "config.json").write_bytes(os.urandom(200))
+    else:
+        (run / "config.json").write_text(content)
+    rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and match in err and "config.json" in err and len(err.splitlines()) == 1
+
+
+def test_sweep_cache_record_of_another_trial_is_ignored(tmp_path):
+    """A cache file whose key, seed or parameters are not the trial's is not used, and
+    temporary files of cut writes are removed at the next start."""
+    from mjrescue.train.sweep import cache_path, episode_trial, make_trials, run_trials
+    from mjrescue.train.runio import dumps_strict
+
+    trials = make_trials([{"controller": "zero", "max_steps": 5}], seed=0)
+    path = cache_path(tmp_path, episode_trial, trials[0])
+    tmp_path.mkdir(exist_ok=True)
+    path.write_text(dumps_strict({"key": "other", "seed": trials[0].seed,
+                                  "params": trials[0].params, "result": {"planted": 1},
+                                  "function": "x"}, exact=True))
+    (tmp_path / ".trial.abc.tmp.json").write_text("{")
+    rows = run_trials(episode_trial, trials, workers=0, cache_dir=tmp_path, progress=False)
+    assert "planted" not in rows[0]
+    assert not list(tmp_path.glob(".*.tmp*"))
+
+
+# ------------------------------------------------------------------ run lock
+def test_second_writer_of_a_run_folder_gets_the_holder_pid(tmp_path, capsys):
+    from mjrescue.train.runio import RunLock
+
+    out = tmp_path / "run"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\n"
+         "from mjrescue.train.runio import RunLock\n"
+         f"RunLock({str(out)!r}).acquire()\nprint('held', flush=True)\ntime.sleep(60)"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        rc = main(["train", "formation-smoke", "--timesteps", "64", "--out", str(out),
+                   "--no-progress"])
+        err = capsys.readouterr().err
+        assert rc == 1 and f"in use by process {holder.pid}" in err
+        assert len(err.splitlines()) == 1 and not (out / "config.json").exists()
+    finally:
+        holder.kill()  # a kill -9: the kernel drops the lock
+        holder.wait()
+    with RunLock(out):
+        pass
+
+
+# ---------------------------------------------------------------- CLI errors
+@pytest.mark.parametrize("argv,code,needle", [
+    (["train", "formation-smoke", "--set", "obstacle_coverage=abc"], 2, "obstacle_coverage"),
+    (["train", "formation-smoke", "--set", "discrete=perhaps"], 2, "true or false"),
+    (["train", "evacuation-ppo", "--set", "layout=[1]"], 2, "layout"),
+    (["train", "formation-smoke", "--hp", "nonsense=1"], 2, "not a hyper-parameter"),
+    (["train", "formation-smoke", "--hp", "n_steps=0"], 2, "n_steps"),
+    (["train", "formation-smoke", "--set", "render_size=1,2,3"], 2, "render_size"),
+    (["video", "formation-smoke", "--controller", "zero", "--out", "OUT/v.txt"], 2, ".mp4"),
+    (["video", "formation-smoke", "--controller", "zero", "--out", "OUT"], 2, "a folder"),
+    (["train", "formation-smoke", "--out", "FILE"], 2, "is a file"),
+    (["train", "formation-smoke", "--out", "FILE/sub"], 2, "cannot create"),
+    (["sweep", "formation-smoke", "--backend", "ray", "--address", "127.0.0.1:1",
+      "--seeds", "1", "--timesteps", "64"], 1, "no Ray cluster"),
+])
+def test_cli_errors_are_one_line(tmp_path, capsys, argv, code, needle):
+    (tmp_path / "FILE").write_text("x")
+    argv = [a.replace("OUT", str(tmp_path)).replace("FILE", str(tmp_path / "FILE"))
+            for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "run")]
+    import time
+
+    t0 = time.time()
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == code and len(err) == 1 and needle in err[0], err
+    assert "Traceback" not in err[0] and time.time() - t0 < 30
+
+
+def test_set_discrete_false_is_a_bool(tmp_path):
+    from mjrescue.train import trainer
+
+    for text, want in (("False", False), ("no", False), ("0", False), ("TRUE", True),
+                       ("yes", True), ("1", True)):
+        cfg = trainer.resolve_config("formation-smoke", tmp_path, env_overrides={"discrete": text})
+        assert cfg.env_kwargs["discrete"] is want
+    cfg = trainer.resolve_config("formation-smoke", tmp_path,
+                                 env_overrides={"render_size": "(64, 48)", "max_steps": "1e2",
+                                                "arena_size": "8"},
+                                 hp_overrides={"n_steps": "64", "gamma": "0.9",
+                                               "normalize_advantage": "false"})
+    assert cfg.env_kwargs["render_size"] == (64, 48) and cfg.env_kwargs["max_steps"] == 100
+    assert cfg.env_kwargs["arena_size"] == 8.0 and cfg.algo_kwargs["n_steps"] == 64
+    assert cfg.algo_kwargs["normalize_advantage"] is False
+
+
+def test_make_config_refuses_wrong_types():
+    from mjrescue.envs.formation_v0 import parallel_env
+
+    with pytest.raises(ValueError, match="discrete must be true or false, got 'False'"):
+        parallel_env(discrete="False")
+    with pytest.raises(ValueError, match="n_agents must be an integer"):
+        parallel_env(n_agents=3.5)
+    assert parallel_env(render_size=[64, 48]).config.render_size == (64, 48)
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    with pytest.raises(ValueError, match="obstacle_coverage"):
+        main(["--debug", "train", "formation-smoke", "--set", "obstacle_coverage=abc",
+              "--out", str(tmp_path)])

@@ -233,6 +233,8 @@ def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
     keys = [t.key for t in trials]
     if len(set(keys)) != len(keys):
         raise ValueError("trial keys must be unique")
+    if backend == "ray" and address:
+        _check_ray_address(address)  # before any output: fails within seconds
     results: dict[str, dict] = {}
     cache = Path(cache_dir) if cache_dir is not None else None
     if cache is not None:
