@@ -411,3 +411,68 @@ def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(ValueError, match="obstacle_coverage"):
         main(["--debug", "train", "formation-smoke", "--set", "obstacle_coverage=abc",
               "--out", str(tmp_path)])
+
+
+# ------------------------------------------------------------------ lifecycle
+def _short(name: str) -> dict:
+    return {"rescue_city_v0": {}, "RescueCity-v0": {}}.get(name, {"max_steps": 6})
+
+
+def _gym_ids():
+    import mjrescue.envs as menvs
+
+    return sorted(menvs.GYM_IDS)
+
+
+def _pz_names():
+    import mjrescue.envs as menvs
+
+    return sorted(menvs.PARALLEL_ENVS)
+
+
+@pytest.mark.parametrize("name", _pz_names())
+def test_parallel_env_lifecycle(name):
+    """PettingZoo parallel envs: step before reset raises, an empty step of a live
+    episode raises (it would advance time), step after the end raises."""
+    import mjrescue.envs as menvs
+
+    env = menvs.PARALLEL_ENVS[name].parallel_env(**_short(name.replace("_v0", "") and name))
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({a: env.action_space(a).sample() for a in env.possible_agents})
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step({})
+    for _ in range(100_000):
+        if not env.agents:
+            break
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+    assert not env.agents
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    env.reset(seed=1)
+    assert env.agents
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", _gym_ids())
+def test_gym_env_lifecycle(env_id):
+    """Gymnasium envs: step before reset raises, step after termination/truncation raises."""
+    import gymnasium
+
+    env = gymnasium.make(env_id, **_short(env_id.split("/")[-1])).unwrapped
+    env.action_space.seed(0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+    env.reset(seed=0)
+    for _ in range(100_000):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            break
+    assert term or trunc
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+    env.reset(seed=1)
+    env.step(env.action_space.sample())
+    env.close()

@@ -492,15 +492,18 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
         self.task = self._sim.task
         self.observation_space = spaces.Discrete(self.task.n_states)
         self.action_space = spaces.Discrete(8)
+        self._live = False  # an episode is in progress (reset, not yet ended)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._sim.reset(self.np_random)
+        self._live = True
         return self._sim.state(0), self._sim.info(0)
 
     def step(self, action):
-        if not self._sim.active[0]:
-            raise RuntimeError("step() called on a finished episode; call reset()")
+        if not self._live or not self._sim.active[0]:
+            raise RuntimeError("step() before reset() or after the episode ended (terminated "
+                               "or truncated); call reset()")
         a = int(validate_action(self.action_space, action, "agent_0"))
         self._sim.step(np.array([a]), self.np_random)
         ev = int(self._sim.event[0])
@@ -508,6 +511,8 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
         if terminated:
             self._sim.active[0] = False
         truncated = (not terminated) and self._sim.t >= self.config.max_steps
+        if terminated or truncated:
+            self._live = False
         return (self._sim.state(0), float(self._sim.rew[0]), terminated, truncated,
                 self._sim.info(0))
 
@@ -566,6 +571,9 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() before reset() or after the episode ended; call "
+                               "reset()")
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         extra = sorted(set(actions) - set(self.agents))

@@ -224,6 +224,7 @@ class _RescueCore:
         return float(sum(terms.values())), terms
 
     def _start(self, rng: np.random.Generator) -> None:
+        self._started = True
         self.sim.reset(rng)
         m = self.sim.metrics()
         self._fiery_prev, self._burnt_prev = m["fiery_buildings"], m["burned_civilians"]
@@ -236,7 +237,8 @@ class _RescueCore:
 
     @property
     def _finished(self) -> bool:
-        return self.sim.done
+        """No episode to step: none started yet (no reset) or the current one ended."""
+        return not self.__dict__.get("_started", False) or self.sim.done
 
 
 class RescueCityEnv(_RescueCore, gymnasium.Env):
@@ -258,7 +260,8 @@ class RescueCityEnv(_RescueCore, gymnasium.Env):
 
     def step(self, action):
         if self._finished:
-            raise RuntimeError("step() after the episode ended; call reset()")
+            raise RuntimeError("step() before reset() or after the episode ended; call "
+                               "reset()")
         a = _behavior_action(action, f"brigade_{self._k}")
         self.sim.set_behavior(self._k, a)
         self._k += 1
@@ -315,7 +318,8 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
 
     def step(self, actions: dict):
         if not self.agents:
-            raise RuntimeError("step() after the episode ended; call reset()")
+            raise RuntimeError("step() before reset() or after the episode ended; call "
+                               "reset()")
         unknown = sorted(set(actions) - set(self.agents))
         if unknown:
             raise ValueError(f"actions for unknown agents {unknown}; agents: {self.agents}")
