@@ -306,7 +306,25 @@ class PhysicalParallelEnv(ParallelEnv):
         v = self._views()
         # one compiled call (about 10 us of small numpy calls before)
         code = _state_check(v[1], _BAD_WARNING_IDS, self._warn_counts, v[2], v[3])
-        return None if code == 0 else self._physics_error_text(code)
+        if code != 0:
+            return self._physics_error_text(code)
+        return self._left_world()
+
+    def _left_world(self) -> str | None:
+        """A robot outside the walled arena (it passed through a wall): an error text."""
+        arena = self.scene.arena
+        if not arena.border_walls or not self.active.any():
+            return None
+        m = arena.wall_thickness
+        p = self.positions()[self.active]
+        out = (p[:, 0] < -m) | (p[:, 0] > arena.width + m) | (p[:, 1] < -m) | \
+            (p[:, 1] > arena.height + m)
+        if not out.any():
+            return None
+        i = int(np.flatnonzero(self.active)[np.argmax(out)])
+        x, y = self.positions()[i]
+        return (f"robot {self.possible_agents[i]} left the world at ({x:.3g}, {y:.3g}) m, "
+                f"t={self.data.time:.3f}s (it passed through a wall)")
 
     def _physics_error_text(self, code: int) -> str:
         """The message for a code of :func:`_state_check` (> 0: warnings, -1: non-finite)."""

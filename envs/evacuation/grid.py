@@ -93,7 +93,11 @@ EVENT_NONE, EVENT_DEATH, EVENT_EXIT = 0, 1, 2
 
 @dataclass(frozen=True)
 class EvacuationGridConfig:
-    """Configuration of the evacuation grid task."""
+    """Configuration of the evacuation grid task.
+
+    Limits (a ``ValueError`` names the field beyond them): ``n_agents`` <= 1024,
+    ``max_steps`` <= 1 000 000, ``render_cell_px`` <= 64, ``obs_radius`` <= 10.
+    """
 
     layout: str = "simple"
     """One of ``simple``, ``complex``, ``study2``, ``airport_pier``, ``airport_linear``,
@@ -134,6 +138,10 @@ class EvacuationGridConfig:
             v = getattr(self, key)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
                 raise ValueError(f"{key} must be an integer >= {lo}, got {v!r}")
+        for key, hi in (("n_agents", 1024), ("max_steps", 1_000_000), ("render_cell_px", 64),
+                        ("obs_radius", 10)):
+            if getattr(self, key) > hi:
+                raise ValueError(f"{key} must be <= {hi}, got {getattr(self, key)!r}")
         for key in ("step_reward", "death_reward", "exit_reward"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):

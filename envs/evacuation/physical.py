@@ -88,7 +88,15 @@ _START_OFFSETS = ((0.3, 0.3), (0.7, 0.7), (0.7, 0.3), (0.3, 0.7))
 
 @dataclass(frozen=True)
 class EvacuationConfig:
-    """Configuration of the physical evacuation task."""
+    """Configuration of the physical evacuation task.
+
+    Limits (a ``ValueError`` names the field beyond them): ``max_steps`` <= 100 000;
+    ``render_size`` <= 4096 px a side; ``max_speed`` at most ``agent_radius / 2`` per
+    physics step (0.01 s; 7.5 m/s for the default radius), so that no robot passes
+    through a wall between two contact checks; the robots' start points in their
+    cell at least ``2 * agent_radius`` apart (e.g. 4 robots of radius 0.2 do not
+    fit; checked when the env is built, the cell size coming from the layout).
+    """
 
     layout: str = "simple"
     """A layout of :data:`mjrescue.models.evacuation.layouts.LAYOUTS`."""
@@ -153,6 +161,18 @@ class EvacuationConfig:
             raise ValueError(f"agent_radius must be in (0, 0.2] m, got {self.agent_radius!r}")
         if not 0 <= self.start_jitter <= 0.1:
             raise ValueError(f"start_jitter must be in [0, 0.1] m, got {self.start_jitter!r}")
+        if self.max_steps > 100_000:
+            raise ValueError(f"max_steps must be <= 100000, got {self.max_steps!r}")
+        step = self.max_speed * PhysicalParallelEnv.timestep
+        if step > 0.5 * self.agent_radius:
+            raise ValueError(
+                f"max_speed {self.max_speed} m/s moves a robot {step:.3g} m per physics step, "
+                f"more than half its radius ({0.5 * self.agent_radius:.3g} m): it would pass "
+                f"through walls; keep max_speed <= {0.5 * self.agent_radius / PhysicalParallelEnv.timestep:.3g}")
+        rs = self.render_size
+        if not (isinstance(rs, tuple) and len(rs) == 2 and
+                all(isinstance(v, int) and 16 <= v <= 4096 for v in rs)):
+            raise ValueError(f"render_size must be two integers in [16, 4096], got {rs!r}")
         if not (isinstance(self.near_band, (int, float)) and self.near_band > 0):
             raise ValueError(f"near_band must be a number > 0, got {self.near_band!r}")
         for key in ("k_progress", "k_exit", "k_death", "k_danger", "k_step", "k_near"):
@@ -181,6 +201,14 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         cell = self.grid.cell
         self._start_xy = np.array([[(sx + ox) * cell, (sy + oy) * cell]
                                    for ox, oy in _START_OFFSETS[: c.n_agents]])
+        if c.n_agents > 1:
+            d = np.sqrt(((self._start_xy[:, None] - self._start_xy[None]) ** 2).sum(-1))
+            gap = float(d[~np.eye(c.n_agents, dtype=bool)].min())
+            if gap <= 2 * c.agent_radius:
+                raise ValueError(
+                    f"n_agents={c.n_agents} robots of agent_radius {c.agent_radius} do not fit "
+                    f"in the start cell ({cell} m): their start points are {gap:.3g} m apart; "
+                    "lower agent_radius or n_agents")
         scene = layout.replace(agents=tuple(
             AgentStart(f"agent_{i}", float(x), float(y))
             for i, (x, y) in enumerate(self._start_xy)))
@@ -306,6 +334,13 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         c = self.config
         rng = self.np_random
         jitter = rng.uniform(-c.start_jitter, c.start_jitter, size=self._start_xy.shape)
+        if c.n_agents > 1:  # a draw that would make two robots overlap: less jitter
+            for scale in (1.0, 0.5, 0.25, 0.0):
+                p = self._start_xy + scale * jitter
+                d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(-1))
+                if d[~np.eye(c.n_agents, dtype=bool)].min() > 2 * c.agent_radius:
+                    break
+            jitter = scale * jitter
         self.set_positions(self._start_xy + jitter)
         self.mv_pos = np.zeros((len(self._moving), 2), dtype=np.int64)
         self.mv_phase = np.zeros(len(self._moving), dtype=np.int64)

@@ -38,9 +38,23 @@ DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.
 OBS_LIMIT = 10.0
 
 
+#: Upper limits that keep one env's memory and time sane (FormationConfig checks them).
+FORMATION_LIMITS = {"arena_size": 50.0, "max_steps": 100_000, "n_obstacles": 500,
+                    "render_side": 4096}
+
+
 @dataclass(frozen=True)
 class FormationConfig:
-    """Configuration of the formation task (metres, seconds, newtons)."""
+    """Configuration of the formation task (metres, seconds, newtons).
+
+    Limits (a ``ValueError`` names the field beyond them): ``arena_size`` <= 50 m and
+    at most 500 obstacles (a larger MuJoCo scene exhausts its stack), ``max_steps`` <=
+    100 000, ``render_size`` <= 4096 px a side; the formation's slots at least
+    ``2 * agent_radius`` apart (robots start on them); the terminal speed
+    ``agent_gear / agent_damping`` at most ``agent_radius / 2`` per physics step
+    (0.01 s), so that no robot passes through a wall or an obstacle between two
+    contact checks.
+    """
 
     n_agents: int = 3
     """Robots in the formation (2-16; the study: 3)."""
@@ -143,6 +157,41 @@ class FormationConfig:
             raise ValueError(f"bb must be a BBParams, got {type(self.bb).__name__}")
         if self.formation_width > 0.5 * self.arena_size:
             raise ValueError("formation_spacing * (n_agents - 1) does not fit in the arena")
+        self._check_limits()
+
+    def _check_limits(self) -> None:
+        lim = FORMATION_LIMITS
+        if self.arena_size > lim["arena_size"]:
+            raise ValueError(f"arena_size must be <= {lim['arena_size']} m, got "
+                             f"{self.arena_size!r}")
+        if self.max_steps > lim["max_steps"]:
+            raise ValueError(f"max_steps must be <= {lim['max_steps']}, got {self.max_steps!r}")
+        if self.n_obstacles > lim["n_obstacles"]:
+            raise ValueError(f"obstacle_coverage {self.obstacle_coverage} of a "
+                             f"{self.arena_size} m arena with obstacle_radius "
+                             f"{self.obstacle_radius} makes {self.n_obstacles} obstacles; at "
+                             f"most {lim['n_obstacles']}")
+        rs = self.render_size
+        if not (isinstance(rs, tuple) and len(rs) == 2 and
+                all(isinstance(v, int) and 16 <= v <= lim["render_side"] for v in rs)):
+            raise ValueError(f"render_size must be two integers in [16, {lim['render_side']}], "
+                             f"got {rs!r}")
+        off = formation_offsets(self.formation, self.n_agents, self.formation_spacing)
+        gap = np.sqrt(((off[:, None] - off[None]) ** 2).sum(-1))
+        gap = float(gap[~np.eye(len(off), dtype=bool)].min())
+        if gap < 2 * self.agent_radius:
+            raise ValueError(
+                f"formation {self.formation!r} of {self.n_agents} robots at formation_spacing "
+                f"{self.formation_spacing} puts slots {gap:.3g} m apart, less than two "
+                f"agent_radius ({2 * self.agent_radius:.3g} m): the robots cannot start on "
+                "them; raise formation_spacing or lower agent_radius")
+        step = self.agent_gear / self.agent_damping * PhysicalParallelEnv.timestep
+        if step > 0.5 * self.agent_radius:
+            raise ValueError(
+                f"agent_gear / agent_damping = {self.agent_gear / self.agent_damping:.3g} m/s "
+                f"moves a robot {step:.3g} m per physics step, more than half its radius "
+                f"({0.5 * self.agent_radius:.3g} m): it would pass through walls; lower "
+                "agent_gear or raise agent_damping")
 
     @property
     def n_obstacles(self) -> int:

@@ -53,9 +53,21 @@ LEGACY_FACTOR = np.array([1.0, 0.66, 0.33, 0.0, 0.9, 0.75, 0.5, 0.25, 0.0])
 """Legacy score factor per fieryness 0-8."""
 
 
+#: Upper limits of :class:`RescueConfig` (memory and time of one env stay sane).
+RESCUE_LIMITS = {"n_buildings": 5000, "n_refuges": 100, "n_hydrants": 500, "n_brigades": 50,
+                 "n_police": 50, "n_ambulances": 50, "n_civilians": 10_000,
+                 "n_cycles": 100_000, "render_width": 4096, "render_height": 4096}
+
+
 @dataclass(frozen=True)
 class RescueConfig:
-    """One rescue-city task. Defaults: the BonabRescue 2010 study's map."""
+    """One rescue-city task. Defaults: the BonabRescue 2010 study's map.
+
+    Limits (a ``ValueError`` names the field beyond them; :data:`RESCUE_LIMITS`):
+    ``n_buildings`` <= 5000, ``n_refuges`` <= 100, ``n_hydrants`` <= 500,
+    ``n_brigades`` / ``n_police`` / ``n_ambulances`` <= 50, ``n_civilians`` <= 10 000,
+    ``n_cycles`` <= 100 000, frames <= 4096 px a side.
+    """
 
     #: fields that change the map (each new map costs seconds to build): left out of
     #: the random-config property test
@@ -124,8 +136,12 @@ class RescueConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"RescueConfig.{name} must be an integer >= 0, got {v!r}")
-        if self.n_refuges < 1:
+        if not isinstance(self.n_refuges, (int, np.integer)) or self.n_refuges < 1:
             raise ValueError("RescueConfig.n_refuges must be >= 1")
+        for name, hi in RESCUE_LIMITS.items():
+            if getattr(self, name) > hi:
+                raise ValueError(f"RescueConfig.{name} must be <= {hi}, got "
+                                 f"{getattr(self, name)!r}")
         if self.n_ignitions > self.n_buildings:
             raise ValueError("RescueConfig.n_ignitions must be <= n_buildings")
         for name in ("tank", "water_per_cycle", "refuge_refill", "hydrant_refill", "speed",
