@@ -70,8 +70,15 @@ def _cmd_reproduce(args) -> int:
                        "reproduce --out")
     out = registry.out_dir(out)
     t0 = time.time()
-    metrics = report.run(out, quick=args.quick, backend=args.backend, seed=args.seed,
-                         **({"address": args.address} if args.address else {}))
+    try:
+        metrics = report.run(out, quick=args.quick, backend=args.backend, seed=args.seed,
+                             **({"address": args.address} if args.address else {}))
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(
+            f"reproduce {args.report}: interrupted; finished trials are kept in {out} "
+            f"(.trials/ and run folders); continue with the same command: mjrescue "
+            f"reproduce {' '.join(sys.argv[2:]) if sys.argv[1:2] == ['reproduce'] else args.report}"
+        ) from None
     metrics = dict(metrics or {})
     metrics.setdefault("wall_time_s", round(time.time() - t0, 3))
     write_json(out / "metrics.json", metrics)
@@ -180,10 +187,17 @@ def _cmd_sweep(args) -> int:
     from .runio import writable_dir
 
     writable_dir(out, "sweep --out")
-    res = trainer.run_sweep(args.preset, out, algo=args.algo, timesteps=args.timesteps,
-                            seeds=args.seeds, seed=args.seed, grid=grid, backend=args.backend,
-                            address=args.address, workers=args.workers,
-                            eval_episodes=args.eval_episodes)
+    try:
+        res = trainer.run_sweep(args.preset, out, algo=args.algo, timesteps=args.timesteps,
+                                seeds=args.seeds, seed=args.seed, grid=grid,
+                                backend=args.backend, address=args.address,
+                                workers=args.workers, eval_episodes=args.eval_episodes)
+    except KeyboardInterrupt:
+        done = len(list(Path(out, ".trials").glob("*.json")))
+        raise KeyboardInterrupt(
+            f"sweep {args.preset}: interrupted with {done} finished runs cached in "
+            f"{out}/.trials (a run cut short resumes from its checkpoint); continue with "
+            "the same command") from None
     for s in res["summary"]:
         cell = ", ".join(f"{k}={v}" for k, v in s.items() if k.startswith(("hp.", "env.")))
         shown = ", ".join(f"{k[5:-5]}={v:.4g}" for k, v in s.items()

@@ -213,7 +213,9 @@ def _progress(total: int, initial: int, desc: str, enabled: bool):
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, desc=desc, unit="trial", leave=False)
+    # disable=None: no bar when stderr is not a terminal (logs, pipes keep one line per error)
+    return tqdm(total=total, initial=initial, desc=desc, unit="trial", leave=False,
+                disable=None)
 
 
 def run_trials(fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
