@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install demo test test-fast bench mutation clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "not slow"
+
+# Mutation testing of the typed-config core (cosmic-ray; minutes per 10 mutants on 2
+# cores; SAMPLE=N tests a seeded random sample). Not part of `make test`.
+SAMPLE ?=
+mutation: $(STAMP)
+	$(PY) -m pip install -q cosmic-ray
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) benchmarks/mutation/run.py $(if $(SAMPLE),--sample $(SAMPLE))
 
 bench: $(STAMP)
 	$(VENV)/bin/mjrescue bench --out runs/bench
