@@ -93,7 +93,11 @@ EVENT_NONE, EVENT_DEATH, EVENT_EXIT = 0, 1, 2
 
 @dataclass(frozen=True)
 class EvacuationGridConfig:
-    """Configuration of the evacuation grid task."""
+    """Configuration of the evacuation grid task.
+
+    Limits (a ``ValueError`` names the field beyond them): ``n_agents`` <= 1024,
+    ``max_steps`` <= 1 000 000, ``render_cell_px`` <= 64, ``obs_radius`` <= 10.
+    """
 
     layout: str = "simple"
     """One of ``simple``, ``complex``, ``study2``, ``airport_pier``, ``airport_linear``,
@@ -134,6 +138,10 @@ class EvacuationGridConfig:
             v = getattr(self, key)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
                 raise ValueError(f"{key} must be an integer >= {lo}, got {v!r}")
+        for key, hi in (("n_agents", 1024), ("max_steps", 1_000_000), ("render_cell_px", 64),
+                        ("obs_radius", 10)):
+            if getattr(self, key) > hi:
+                raise ValueError(f"{key} must be <= {hi}, got {getattr(self, key)!r}")
         for key in ("step_reward", "death_reward", "exit_reward"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
@@ -492,15 +500,18 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
         self.task = self._sim.task
         self.observation_space = spaces.Discrete(self.task.n_states)
         self.action_space = spaces.Discrete(8)
+        self._live = False  # an episode is in progress (reset, not yet ended)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._sim.reset(self.np_random)
+        self._live = True
         return self._sim.state(0), self._sim.info(0)
 
     def step(self, action):
-        if not self._sim.active[0]:
-            raise RuntimeError("step() called on a finished episode; call reset()")
+        if not self._live or not self._sim.active[0]:
+            raise RuntimeError("step() before reset() or after the episode ended (terminated "
+                               "or truncated); call reset()")
         a = int(validate_action(self.action_space, action, "agent_0"))
         self._sim.step(np.array([a]), self.np_random)
         ev = int(self._sim.event[0])
@@ -508,6 +519,8 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
         if terminated:
             self._sim.active[0] = False
         truncated = (not terminated) and self._sim.t >= self.config.max_steps
+        if terminated or truncated:
+            self._live = False
         return (self._sim.state(0), float(self._sim.rew[0]), terminated, truncated,
                 self._sim.info(0))
 
@@ -566,6 +579,9 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() before reset() or after the episode ended; call "
+                               "reset()")
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         extra = sorted(set(actions) - set(self.agents))
