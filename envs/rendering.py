@@ -110,6 +110,48 @@ class SceneRenderer:
             pass
 
 
+#: The video defaults of every command and report that writes an episode as MP4.
+VIDEO_FPS = 10
+VIDEO_SIZE = (640, 480)
+
+
+def fit_frame(frame: np.ndarray, size: tuple[int, int] = VIDEO_SIZE) -> np.ndarray:
+    """``frame`` scaled to fit ``size`` = (width, height), aspect kept, centred on black
+    (Pillow's Lanczos resampling); a frame of that size comes back as it is."""
+    frame = np.asarray(frame, dtype=np.uint8)
+    w, h = int(size[0]), int(size[1])
+    if frame.shape[1] == w and frame.shape[0] == h:
+        return frame
+    from PIL import Image
+
+    s = min(w / frame.shape[1], h / frame.shape[0])
+    nw, nh = max(1, round(frame.shape[1] * s)), max(1, round(frame.shape[0] * s))
+    img = Image.fromarray(frame).resize((nw, nh), Image.Resampling.LANCZOS)
+    out = np.zeros((h, w, 3), np.uint8)
+    y0, x0 = (h - nh) // 2, (w - nw) // 2
+    out[y0:y0 + nh, x0:x0 + nw] = np.asarray(img)[..., :3]
+    return out
+
+
+def draw_hud(frame: np.ndarray, lines: list[str]) -> np.ndarray:
+    """``lines`` of text in the frame's top-left corner, white on a dark band (Pillow's
+    default bitmap font; drawn on the CPU after MuJoCo's render, a fraction of a
+    millisecond a frame)."""
+    if not lines:
+        return frame
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    d = ImageDraw.Draw(img)
+    x0, y0, pad, step = 6, 6, 3, 12
+    width = max(int(d.textlength(s)) for s in lines)
+    d.rectangle([x0 - pad, y0 - pad, x0 + width + pad, y0 + step * len(lines) + pad - 2],
+                fill=(20, 20, 20))
+    for k, s in enumerate(lines):
+        d.text((x0, y0 + step * k), s, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
 def write_mp4(frames, path: str | Path, fps: float) -> Path:
     """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg, atomically.
 

@@ -453,3 +453,33 @@ def test_best_model_is_kept_and_restored_on_resume(tmp_path):
                                      eval_every=192, eval_episodes=1, best_metric="nope",
                                      progress=False, env_overrides={"max_steps": 20})
         trainer.train(bad)
+
+
+# ------------------------------------------------------------------ video
+def test_video_options_and_hud(tmp_path):
+    import imageio.v2 as imageio
+
+    from mjrescue.envs.rendering import VIDEO_FPS, draw_hud, fit_frame
+    from mjrescue.train.evaluation import record_video
+
+    path, m = record_video("formation-smoke", tmp_path / "a.mp4", controller="bb",
+                           max_steps=6, size=(320, 200), env_overrides={"max_steps": 50})
+    assert m["frames"] == 7 and m["mean_episode_len"] == 6  # the reset frame + 6 steps
+    r = imageio.get_reader(str(path))
+    assert r.get_meta_data()["fps"] == VIDEO_FPS
+    assert r.get_data(0).shape == (200, 320, 3)
+    r.close()
+    _, m2 = record_video("formation-smoke", tmp_path / "b.mp4", controller="bb", max_steps=3,
+                         fps=25, hud=False)
+    assert imageio.get_reader(str(tmp_path / "b.mp4")).get_meta_data()["fps"] == 25
+    with pytest.raises(ValueError, match="--size"):
+        record_video("formation-smoke", tmp_path / "c.mp4", controller="bb", size=(8, 8))
+    with pytest.raises(ValueError, match="--max-steps"):
+        record_video("formation-smoke", tmp_path / "c.mp4", controller="bb", max_steps=0)
+    # fitting keeps the aspect (black bars), the HUD writes into the corner only
+    img = np.full((100, 200, 3), 200, np.uint8)
+    fit = fit_frame(img, (200, 200))
+    assert fit.shape == (200, 200, 3) and fit[0, 100].sum() == 0 and fit[100, 100, 0] == 200
+    hud = draw_hud(fit, ["step 3"])
+    assert not np.array_equal(hud[:20, :60], fit[:20, :60])
+    assert np.array_equal(hud[60:], fit[60:])

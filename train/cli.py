@@ -163,13 +163,24 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    """``640x480`` -> ``(640, 480)``."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size wants WIDTHxHEIGHT, e.g. 640x480; got "
+                                         f"{text!r}") from None
+    return w, h
+
+
 def _cmd_video(args) -> int:
     from .evaluation import record_video
 
     out = args.out or f"runs/video/{args.preset}-{args.controller or 'policy'}.mp4"
     path, m = record_video(args.preset, out, policy_path=args.policy, controller=args.controller,
                            seed=args.seed, algo=args.algo, env_overrides=_env_set(args),
-                           trust=args.trust)
+                           trust=args.trust, max_steps=args.max_steps, fps=args.fps,
+                           size=args.size, hud=not args.no_hud, progress=not args.no_progress)
     print(f"video {args.preset}: {m['frames']} frames, return {m['mean_return']:.3g}; wrote {path}")
     return 0
 
@@ -324,6 +335,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_policy_args(s)
     s.add_argument("--seed", type=int, default=0, help="episode seed")
     s.add_argument("--out", default=None, help="output file FILE.mp4")
+    s.add_argument("--max-steps", type=int, default=None,
+                   help="stop after this many env steps (default: the whole episode)")
+    s.add_argument("--fps", type=float, default=None,
+                   help="frames per second of the video (default 10, every task)")
+    s.add_argument("--size", type=_size, default=None, metavar="WxH",
+                   help="frame size, e.g. 640x480 (the default); frames are fitted, aspect kept")
+    s.add_argument("--no-hud", action="store_true",
+                   help="leave out the step / time / return text in the corner")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_video)
 
     s = sub.add_parser(

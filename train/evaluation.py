@@ -39,17 +39,27 @@ from .factory import ControllerPolicy, make_parallel, make_policy, task_name
 from .runio import provenance, writable_dir, write_json
 
 # -------------------------------------------------------------- episodes
-def run_episode(env, policy, seed: int, frames: list | None = None) -> dict:
-    """One episode; returns its generic metrics (see the module docstring)."""
+def run_episode(env, policy, seed: int, frames: list | None = None,
+                max_steps: int | None = None,
+                frame: Callable[[Any, int, dict], np.ndarray] | None = None) -> dict:
+    """One episode; returns its generic metrics (see the module docstring).
+
+    ``frames``: a list the rendered frames are appended to (``frame(env, step,
+    returns)`` makes each one where given, else ``env.render()``); ``max_steps``: stop
+    after that many env steps (the metrics are then of the steps run)."""
     obs, _ = env.reset(seed=int(seed))
     policy.reset(env)
     agents = list(env.agents)
     returns = dict.fromkeys(agents, 0.0)
     task: dict[str, dict] = {}
     steps = 0
-    if frames is not None:
-        frames.append(env.render())
-    while env.agents:
+
+    def grab():
+        if frames is not None:
+            frames.append(frame(env, steps, returns) if frame is not None else env.render())
+
+    grab()
+    while env.agents and (max_steps is None or steps < max_steps):
         acts = policy({a: obs[a] for a in env.agents})
         obs, rew, term, trunc, info = env.step(acts)
         steps += 1
@@ -58,8 +68,7 @@ def run_episode(env, policy, seed: int, frames: list | None = None) -> dict:
         for a, inf in info.items():
             if isinstance(inf, dict) and isinstance(inf.get("episode_metrics"), dict):
                 task[a] = inf["episode_metrics"]
-        if frames is not None:
-            frames.append(env.render())
+        grab()
     out: dict[str, float] = {"mean_return": float(np.mean(list(returns.values()))),
                              "mean_episode_len": float(steps)}
     for key in sorted({k for m in task.values() for k in m}):
@@ -146,25 +155,70 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
 
 def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | None = None,
                  controller: str | None = None, seed: int = 0, algo: str | None = None,
-                 env_overrides: dict | None = None,
-                 trust: bool = False) -> tuple[Path, dict[str, Any]]:
-    """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics."""
-    from mjrescue.envs.rendering import write_mp4
+                 env_overrides: dict | None = None, trust: bool = False,
+                 max_steps: int | None = None, fps: float | None = None,
+                 size: tuple[int, int] | None = None, hud: bool = True,
+                 progress: bool = False) -> tuple[Path, dict[str, Any]]:
+    """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics.
+
+    Every frame is fitted into ``size`` (default :data:`~mjrescue.envs.rendering.
+    VIDEO_SIZE`, aspect kept) and, with ``hud``, carries the step, the simulated time
+    and the agents' mean return so far; ``fps`` defaults to
+    :data:`~mjrescue.envs.rendering.VIDEO_FPS` for every task; ``max_steps`` cuts the
+    episode short; ``progress`` shows a bar over the episode's steps."""
+    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, draw_hud, fit_frame, write_mp4
 
     out_file = Path(out_file)
     if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
         raise ValueError(f"video --out {out_file}: give a file name ending in .mp4 "
                          f"({'a folder' if out_file.is_dir() else 'not an .mp4 name'})")
+    for name, v in (("max_steps", max_steps), ("fps", fps)):
+        if v is not None and not v > 0:
+            raise ValueError(f"video --{name.replace('_', '-')} must be > 0, got {v!r}")
+    size = tuple(size or VIDEO_SIZE)
+    if len(size) != 2 or not all(isinstance(s, int) and 16 <= s <= 4096 for s in size):
+        raise ValueError(f"video --size must be WIDTHxHEIGHT with sides in [16, 4096], "
+                         f"got {size!r}")
     writable_dir(out_file.parent, "video --out")
     preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
+    dt = float(getattr(env, "dt", 0.0) or 0.0)
+    limit = max_steps or _episode_limit(env)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=limit, desc=f"video {preset_name}", unit="step")
+
+    def frame(e, step, returns):
+        img = fit_frame(e.render(), size)
+        if bar is not None and step:
+            bar.update(1)
+        if not hud:
+            return img
+        ret = float(np.mean(list(returns.values()))) if returns else 0.0
+        lines = [f"{preset_name}  step {step}" + (f"  t {step * dt:.1f} s" if dt else ""),
+                 f"agents {len(e.agents)}/{len(e.possible_agents)}  return {ret:+.3g}"]
+        return draw_hud(img, lines)
+
     frames: list = []
     try:
-        metrics = run_episode(env, policy, seed, frames)
-        fps = env.metadata.get("render_fps", 10)
+        metrics = run_episode(env, policy, seed, frames, max_steps=max_steps, frame=frame)
     finally:
         env.close()
-    path = write_mp4(frames, out_file, fps=fps)
+        if bar is not None:
+            bar.close()
+    path = write_mp4(frames, out_file, fps=fps or VIDEO_FPS)
     metrics["frames"] = len(frames)
     return Path(path), metrics
+
+
+def _episode_limit(env) -> int | None:
+    """The env's step limit (for a progress bar), when its config has one."""
+    cfg = getattr(env, "config", None)
+    for key in ("max_steps", "n_cycles"):
+        v = getattr(cfg, key, None)
+        if isinstance(v, int):
+            return v
+    return None
