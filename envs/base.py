@@ -121,6 +121,8 @@ class PhysicalParallelEnv(ParallelEnv):
         self._np_random_seed = None
         self._renderer: SceneRenderer | None = None
         self._parked = np.zeros((self.n, 2))
+        self.left_at = np.full((self.n, 2), np.nan)
+        """Where each robot stood when it left the episode (NaN while it is in it)."""
         for i in range(self.n):
             self._parked[i] = (-1000.0 - 10.0 * i, -1000.0)
 
@@ -216,6 +218,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self._was_reset = True
         self.agents = list(self.possible_agents)
         self.active[:] = True
+        self.left_at[:] = np.nan
         self.steps = 0
         self._reset_task(options)
         mujoco.mj_forward(self.model, self.data)
@@ -298,6 +301,7 @@ class PhysicalParallelEnv(ParallelEnv):
         i = self.agent_id[agent]
         self.agents.remove(agent)
         self.active[i] = False
+        self.left_at[i] = self.data.qpos[self.index.agent_qpos[i]]
         self.data.qpos[self.index.agent_qpos[i]] = self._parked[i]
         self.data.qvel[self.index.agent_qvel[i]] = 0.0
         self.data.ctrl[self.index.agent_ctrl[i]] = 0.0

@@ -121,12 +121,10 @@ def record_episode(env, policy, seed: int, path: str | Path | None = None) -> np
         was = env.active.copy()
         obs, rew, term, trunc, infos = env.step(policy({a: obs[a] for a in env.agents}))
         now = np.where(env.active[:, None], env.positions(), np.nan)
-        # a robot that left this step is recorded where it left (info["position"],
-        # taken before the env parks it outside the arena)
-        for a, info in infos.items():
-            i = env.agent_id[a]
-            if was[i] and not env.active[i] and "position" in info:
-                now[i] = info["position"]
+        # a robot that left this step is recorded where it left (``env.left_at``, taken
+        # before the env parks it outside the arena)
+        for i in np.flatnonzero(was & ~env.active):
+            now[i] = env.left_at[i]
         frames.append(now)
     pos = np.asarray(frames)
     if path is not None:

@@ -163,6 +163,17 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from .evaluation import export_trajectories
+
+    paths = export_trajectories(args.preset, args.out, policy_path=args.policy,
+                                controller=args.controller, seed=args.seed,
+                                episodes=args.episodes, algo=args.algo,
+                                env_overrides=_env_set(args), trust=args.trust)
+    print(f"export-trajectories {args.preset}: wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
 def _size(text: str) -> tuple[int, int]:
     """``640x480`` -> ``(640, 480)``."""
     try:
@@ -255,6 +266,27 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Help that shows each option's default (where it has one and the text does not
+    already say it) and keeps the description's lines."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Every subcommand: defaults in its help; its description falls back to its help."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        if kwargs.get("description") is None and kwargs.get("help"):
+            kwargs["description"] = kwargs["help"][0].upper() + kwargs["help"][1:] + "."
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mjrescue",
@@ -263,12 +295,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true",
                    help="show the traceback of an error instead of one line")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           parser_class=_Parser)
 
-    s = sub.add_parser("list", help="list envs, presets and reports")
+    s = sub.add_parser("list", help="list envs, presets, reports, learners and controllers",
+                       description="List the Gymnasium ids, the PettingZoo modules, the "
+                                   "presets (for train, evaluate, video), the reports (for "
+                                   "reproduce), the learners and the scripted controllers.",
+                       epilog="example: mjrescue list")
     s.set_defaults(func=_cmd_list)
 
-    s = sub.add_parser("reproduce", help="run a study's report (report.md, results.csv, figures)")
+    s = sub.add_parser(
+        "reproduce", help="run a study's report (report.md, results.csv, figures)",
+        description="Run one study's report into a folder: report.md with the paper's "
+                    "numbers beside ours, results.csv, figures, metrics.json. Finished "
+                    "trials wait in DIR/.trials, so an interrupted report redoes only what "
+                    "did not finish.")
     s.add_argument("report", help="report name, see `mjrescue list`")
     s.add_argument("--quick", action="store_true", help="small budget, minutes or less")
     s.add_argument("--backend", choices=("local", "ray"), default="local",
@@ -330,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser(
         "video", help="render one episode of a policy or controller to MP4",
+        description="Render one episode (seed SEED) of a trained policy or a scripted "
+                    "controller to an MP4, with a corner showing step, time and return.",
         epilog="example: mjrescue video formation-smoke --controller random --out runs/ep.mp4")
     s.add_argument("preset", help="preset name, see `mjrescue list`")
     _add_policy_args(s)
@@ -369,18 +413,46 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="output folder (default runs/sweep/PRESET)")
     s.set_defaults(func=_cmd_sweep)
 
+    from .bench import SUITE
+
     s = sub.add_parser("bench", help="measure env and kernel speed -> metrics.json, bench.md",
+                       description="Time the envs, the batched step, the learners' kernels, "
+                                   "the city and rendering against their goals (and mpe2 / "
+                                   "VMAS where installed: make bench installs them); exit 1 "
+                                   "when a section failed.",
                        epilog="example: mjrescue bench --quick --out runs/bench")
     s.add_argument("--quick", action="store_true", help="fewer steps")
     s.add_argument("--out", default="runs/bench", help="output folder")
-    s.add_argument("--sections", nargs="*", default=None,
-                   help="run only these sections of the suite (default: all)")
+    s.add_argument("--sections", nargs="*", default=None, choices=list(SUITE),
+                   metavar="SECTION",
+                   help=f"run only these sections of the suite: {', '.join(SUITE)} "
+                        "(default: all)")
     s.set_defaults(func=_cmd_bench)
 
-    s = sub.add_parser("demo", help="a few-minute tour of the suite")
+    s = sub.add_parser("demo", help="a few-minute tour of the suite",
+                       description="A few-minute tour: a formation episode (scene.png, "
+                                   "episode.mp4), PPO against FC, evacuation collab vs "
+                                   "independent, rescue behaviours; what `make demo` runs.",
+                       epilog="example: mjrescue demo --out runs/demo")
     s.add_argument("--out", default="runs/demo", help="output folder")
     s.add_argument("--quick", action="store_true", help="shorter still")
     s.set_defaults(func=_cmd_demo)
+
+    s = sub.add_parser(
+        "export-trajectories",
+        help="episodes of a physical task as JuPedSim SQLite trajectories (PedPy reads them)",
+        description="Write greedy episodes (seeds SEED, SEED+1, ...) of a formation or "
+                    "physical evacuation preset as OUT/episode_<seed>.sqlite in JuPedSim's "
+                    "trajectory format: robot positions per frame (fps = 1 / dt) and the "
+                    "walkable area. Read them with pedpy.load_trajectory_from_jupedsim_sqlite.",
+        epilog="example: mjrescue export-trajectories evacuation-ppo --controller "
+               "evac_guide --episodes 2 --out runs/traj")
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    _add_policy_args(s)
+    s.add_argument("--episodes", type=int, default=1, help="number of episodes")
+    s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    s.add_argument("--out", default="runs/trajectories", help="output folder")
+    s.set_defaults(func=_cmd_export)
 
     for hook in _EXTRA_COMMANDS:
         hook(sub)

@@ -222,3 +222,36 @@ def _episode_limit(env) -> int | None:
         if isinstance(v, int):
             return v
     return None
+
+
+def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str | None = None,
+                        controller: str | None = None, seed: int = 0, episodes: int = 1,
+                        algo: str | None = None, env_overrides: dict | None = None,
+                        trust: bool = False) -> list[Path]:
+    """``mjrescue export-trajectories``: ``episodes`` greedy episodes of a physical task
+    (formation, physical evacuation) as JuPedSim SQLite files, which PedPy reads
+    (:mod:`mjrescue.envs.trajectory_io`): ``out/episode_<seed>.sqlite``, one per episode
+    seed ``seed, seed + 1, ...``."""
+    from mjrescue.envs.base import PhysicalParallelEnv
+    from mjrescue.envs.trajectory_io import record_episode
+
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    out = Path(out)
+    writable_dir(out, "export-trajectories --out")
+    preset = registry.get_preset(preset_name)
+    policy = make_policy(policy_path, controller, algo, trust)
+    env = make_parallel(preset, env_overrides)
+    try:
+        if not isinstance(env, PhysicalParallelEnv):
+            raise ValueError(f"export-trajectories: preset {preset_name!r} is not a physical "
+                             "task (robots in MuJoCo); use a formation or physical "
+                             "evacuation preset")
+        paths = []
+        for k in range(episodes):
+            path = out / f"episode_{seed + k}.sqlite"
+            record_episode(env, policy, seed + k, path)
+            paths.append(path)
+    finally:
+        env.close()
+    return paths

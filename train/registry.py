@@ -13,6 +13,7 @@ imports a report.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -121,7 +122,9 @@ def _lookup(table: dict, kind: str, name: str):
     load_all()
     if name not in table:
         valid = ", ".join(sorted(table)) or "(none registered)"
-        raise ValueError(f"unknown {kind} {name!r}; valid {kind}s: {valid}")
+        close = difflib.get_close_matches(name, table, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown {kind} {name!r}{hint}; valid {kind}s: {valid}")
     return table[name]
 
 
