@@ -108,7 +108,7 @@ def _describe(hint) -> str:
         return "a string"
     origin = typing.get_origin(hint)
     if origin is tuple:
-        return f"a tuple {_name(hint)}"
+        return f"a tuple {str(hint).replace('typing.', '')}"
     if origin in (typing.Union, types.UnionType):
         return " or ".join("none" if a is type(None) else _describe(a)
                            for a in typing.get_args(hint))

@@ -253,3 +253,26 @@ def test_read_json_damaged(tmp_path):
     (tmp_path / "a.json").write_bytes(os.urandom(64) + b"\xff")
     with pytest.raises(RunError, match="a.json is corrupt"):
         read_json(tmp_path / "a.json")
+
+
+def test_edge_cases_of_the_types():
+    assert coerce(tuple[int], [3], "t") == (3,)
+    assert parse_value(tuple[int], "3", "t") == (3,)
+    got = coerce(tuple[float, ...], [1, 2, 3], "m")
+    assert got == (1.0, 2.0, 3.0) and all(type(x) is float for x in got)
+    assert parse_value(None | int, "5", "m") == 5
+    assert parse_value(Literal["alpha", "beta"], " beta ", "mode") == "beta"
+    with pytest.raises(ValueError, match=r"its type is type\)"):
+        parse_value(type, "x", "cls")
+    with pytest.raises(ValueError, match=r"must be a tuple tuple\[int, int\], got"):
+        coerce(tuple[int, int], 5, "size")
+
+
+@dataclasses.dataclass(frozen=True)
+class Unresolved:
+    x: "NotDefinedAnywhere" = 1  # noqa: F821 - an annotation that does not resolve
+
+
+def test_unresolvable_annotations_are_not_checked():
+    assert make_config(Unresolved, x="anything").x == "anything"
+    assert field_types(Unresolved) == {"x": __import__("typing").Any}

@@ -614,3 +614,19 @@ def test_pool_workers_die_with_their_parent(tmp_path):
     while any(alive(p) for p in pids) and time.time() < deadline:
         time.sleep(0.1)
     assert not any(alive(p) for p in pids)
+
+
+def test_random_bytes_in_metrics_csv_named(trained, tmp_path, capsys):
+    run = _copy(trained, tmp_path / "run")
+    (run / "metrics.csv").write_bytes(b"\xff\xfe" + os.urandom(200))
+    rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "metrics.csv is corrupt" in err[0]
+
+
+def test_sweep_grid_value_checked_before_any_trial(tmp_path, capsys):
+    rc = main(["sweep", "formation-smoke", "--seeds", "1", "--grid", "env.discrete=maybe",
+               "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "discrete" in err[0]
+    assert not (tmp_path / "s" / "runs").exists()

@@ -209,8 +209,16 @@ def _atomic_binary(path: Path, write) -> None:
 def _read_csv(path: Path) -> list[dict]:
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    try:
+        with open(path, newline="") as f:
+            rows = [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise RunError(f"{path} is corrupt ({type(err).__name__}: {err}); delete it (the "
+                       "evaluations before the checkpoint are then lost) or rerun") from err
+    if any(not isinstance(r.get("timesteps"), int) for r in rows):
+        raise RunError(f"{path} is corrupt (a row without integer timesteps); delete it "
+                       "or rerun")
+    return rows
 
 
 def _num(v):
@@ -734,6 +742,10 @@ def run_sweep(preset: str, out: str | Path, *, algo: str | None = None,
                            "eval_episodes": eval_episodes, **cell, "rep": rep,
                            "run_dir": str(out / "runs" / safe)})
             keys.append(key)
+    for cell in cells:  # a bad grid value fails here, in one line, before any trial runs
+        resolve_config(preset, out, algo=algo, timesteps=timesteps,
+                       env_overrides={k[4:]: v for k, v in cell.items() if k.startswith("env.")},
+                       hp_overrides={k[3:]: v for k, v in cell.items() if k.startswith("hp.")})
     trials = make_trials(params, seed, keys=keys)
     rows = run_trials(train_trial, trials, backend=backend, address=address, workers=workers,
                       cache_dir=out / ".trials", desc=f"sweep {preset}")

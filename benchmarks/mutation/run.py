@@ -42,30 +42,39 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--db", default=str(ROOT / "runs" / "mutation" / "session.sqlite"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation-results.json"))
+    ap.add_argument("--report-only", action="store_true",
+                    help="summarize the session in --db without running it")
     args = ap.parse_args()
     db = Path(args.db)
-    db.parent.mkdir(parents=True, exist_ok=True)
-    db.unlink(missing_ok=True)
-    subprocess.run([BIN / "cosmic-ray", "init", CONFIG, db], cwd=ROOT, check=True)
+    t0 = time.time()
+    if not args.report_only:
+        db.parent.mkdir(parents=True, exist_ok=True)
+        db.unlink(missing_ok=True)
+        subprocess.run([BIN / "cosmic-ray", "init", CONFIG, db], cwd=ROOT, check=True)
     con = sqlite3.connect(db)
     ids = [r[0] for r in con.execute("select job_id from mutation_specs order by job_id")]
-    total = len(ids)
-    if args.sample is not None and args.sample < total:
+    total_file = db.with_suffix(".total")
+    if args.report_only and total_file.exists():
+        total = int(total_file.read_text())
+    else:
+        total = len(ids)
+        total_file.write_text(str(total))
+    if not args.report_only and args.sample is not None and args.sample < total:
         keep = set(random.Random(args.seed).sample(sorted(ids), args.sample))
         drop = [(i,) for i in ids if i not in keep]
         con.executemany("delete from work_items where job_id = ?", drop)
         con.executemany("delete from mutation_specs where job_id = ?", drop)
         con.commit()
-    t0 = time.time()
-    subprocess.run([BIN / "cosmic-ray", "exec", CONFIG, db], cwd=ROOT, check=True)
+    if not args.report_only:
+        subprocess.run([BIN / "cosmic-ray", "exec", CONFIG, db], cwd=ROOT, check=True)
     subprocess.run(["git", "diff", "--exit-code", "--", "envs/config.py"], cwd=ROOT, check=True)
     rows = con.execute(
         "select s.job_id, s.operator_name, s.start_pos_row, s.definition_name, "
         "r.test_outcome, r.worker_outcome, r.diff from mutation_specs s "
         "join work_results r on r.job_id = s.job_id order by s.start_pos_row").fetchall()
-    killed = sum(1 for r in rows if r[4] == "killed")
+    killed = sum(1 for r in rows if str(r[4]).lower() == "killed")
     survived = [dict(line=r[2], function=r[3], operator=r[1], diff=r[6]) for r in rows
-                if r[4] != "killed"]
+                if str(r[4]).lower() != "killed"]
     lo, hi = wilson(killed, len(rows))
     res = {"module": "envs/config.py", "tests": "tests/test_config_parsing.py",
            "mutants_total": total, "mutants_tested": len(rows), "killed": killed,
