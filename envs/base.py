@@ -84,9 +84,11 @@ class PhysicalParallelEnv(ParallelEnv):
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "base"}
     config_cls: type = None  # set by subclasses
 
-    #: physics step (s) and physics steps per env step; dt = timestep * frame_skip
+    #: physics step (s), physics steps per env step (dt = timestep * frame_skip) and
+    #: MuJoCo integrator (a name of :data:`mjrescue.models.builder.INTEGRATORS`)
     timestep: float = 0.01
     frame_skip: int = 10
+    integrator: str = "implicitfast"
 
     def __init__(self, config=None, *, render_mode: str | None = None, **kwargs):
         if self.config_cls is None:
@@ -99,7 +101,8 @@ class PhysicalParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         self.scene: Scene = self._build_scene()
         self.agent_spec: AgentSpec = self._agent_spec()
-        self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep)
+        self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep,
+                                              integrator=self.integrator)
         self.data = mujoco.MjData(self.model)
         self.possible_agents: list[str] = list(self.index.agent_names)
         self.agent_id = {a: i for i, a in enumerate(self.possible_agents)}

@@ -42,6 +42,14 @@ import numpy as np
 
 from .scene import Scene
 
+#: MuJoCo's integrators by their MJCF names
+INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+
 AGENT_GROUP = 1
 OBSTACLE_GROUP = 2
 VISUAL_GROUP = 3
@@ -165,17 +173,22 @@ def build_spec(
     agent: AgentSpec | None = None,
     *,
     timestep: float = 0.01,
+    integrator: str = "implicitfast",
     agent_rgba: tuple[tuple[float, float, float, float], ...] | None = None,
 ) -> mujoco.MjSpec:
-    """The :class:`mujoco.MjSpec` of ``scene`` (not yet compiled)."""
+    """The :class:`mujoco.MjSpec` of ``scene`` (not yet compiled).
+
+    ``integrator`` is one of :data:`INTEGRATORS` (MuJoCo's ``option/integrator``)."""
     agent = agent or AgentSpec()
     if not (math.isfinite(timestep) and timestep > 0):
         raise ValueError(f"timestep must be > 0, got {timestep!r}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator={integrator!r}; valid: {', '.join(INTEGRATORS)}")
     spec = mujoco.MjSpec()
     spec.modelname = scene.name
     spec.option.timestep = timestep
     spec.option.gravity = [0, 0, -9.81]
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.integrator = INTEGRATORS[integrator]
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.visual.map.znear = 0.01
@@ -297,9 +310,9 @@ def _agent_palette(n: int) -> tuple[tuple[float, float, float, float], ...]:
 
 
 def build_scene(scene: Scene, agent: AgentSpec | None = None, *, timestep: float = 0.01,
-                ) -> tuple[mujoco.MjModel, SceneIndex]:
+                integrator: str = "implicitfast") -> tuple[mujoco.MjModel, SceneIndex]:
     """Compile ``scene`` and index its named elements."""
-    spec = build_spec(scene, agent, timestep=timestep)
+    spec = build_spec(scene, agent, timestep=timestep, integrator=integrator)
     model = spec.compile()
     return model, index_model(model, scene)
 

@@ -384,7 +384,8 @@ def _physics_floor(env, n: int, steps: int) -> dict:
     user = mujoco.mjtState.mjSTATE_USER
     out: dict = {}
     for name, scene in scenes.items():
-        model, _ = build_scene(scene, env.agent_spec, timestep=env.timestep)
+        model, _ = build_scene(scene, env.agent_spec, timestep=env.timestep,
+                               integrator=getattr(env, "integrator", "implicitfast"))
         d = mujoco.MjData(model)
         mujoco.mj_forward(model, d)
         s0 = np.empty(mujoco.mj_stateSize(model, spec))

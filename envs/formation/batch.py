@@ -45,7 +45,7 @@ from .kernels import controls_kernel, post_physics_kernel
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: class attributes a subclass may set and still take the vectorized step
-_PHYSICS_ATTRS = {"timestep", "frame_skip"}
+_PHYSICS_ATTRS = {"timestep", "frame_skip", "integrator"}
 #: copies from which the post-physics kernel runs in chunks on threads
 PARALLEL_FROM = 16
 

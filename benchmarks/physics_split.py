@@ -1,0 +1,292 @@
+"""Which MuJoCo physics split reproduces the formation study's eq. 3.1, and at what cost.
+
+The study moves each robot once per iteration (its section 3.2, eq. 3.1):
+
+    v_i(t + delta) = beta * v_i(t) + (F_i,control + F_i,collision) / m_i
+
+in a world "built on top of the work by Mordatch et al." (section 3.1), the
+multi-agent particle environment, whose step (``integrate_state``) also moves the
+position once, ``x <- x + delta * v(t + delta)``, and whose collision force is a
+soft penalty, ``F = contact_force * k * log(1 + exp(-(d - d_min) / k))`` along the
+centre line, ``contact_force = 100``, ``k = 1e-3`` (also applied against the
+borders here, which the study draws as obstacles, Figure 3.1). :func:`reference`
+is that update in numpy, with the env's ``beta = 0.75`` per 0.1 s iteration and
+terminal speed (``agent_gear / agent_damping`` of the current config).
+
+A candidate is a MuJoCo ``(timestep, frame_skip, integrator)`` with
+``timestep * frame_skip = 0.1 s``; its damping and gear are derived (not fitted)
+so that free motion decays by ``beta`` per iteration and reaches the same terminal
+speed: for the Euler family (``euler``, ``implicitfast``, ``implicit``, all
+implicit in joint damping) one substep is ``v <- (v + h g u / m) / (1 + h c / m)``,
+so ``c = m / h * (beta ** (-1 / N) - 1)``; for ``rk4`` (explicit damping)
+``c = -m ln(beta) / (N h)``; ``g = v_T * c`` in both.
+
+Fixed before running (the grid below is published whole, in
+``docs/physics_split.md`` and ``.json``):
+
+* candidates: frame skips 1, 2, 4, 5, 10 (timestep 0.1 / skip) x integrators
+  euler, implicitfast, implicit, rk4 (20 in all);
+* scenarios: free motion under piecewise-random controls; a robot driven head-on
+  into an obstacle and back; one grazing an obstacle; one driven into a border
+  wall; two robots driven into each other; one pushing a resting neighbour;
+* tolerance: in every scenario, at every iteration, every robot within
+  ``TOLERANCE_M = 0.02`` m of eq. 3.1's position (a fifth of the robot radius,
+  under half of one iteration's travel at terminal speed, 0.045 m);
+* cost: the bench's physics floor (:func:`mjrescue.train.bench._physics_floor`,
+  CPU time per ``mj_step`` of the formation scene through ``mujoco.rollout``)
+  times ``frame_skip``: microseconds of MuJoCo per env step;
+* choice: the cheapest candidate within tolerance.
+
+Run: ``MUJOCO_GL=egl python benchmarks/physics_split.py [--out docs]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+TOLERANCE_M = 0.02
+FRAME_SKIPS = (1, 2, 4, 5, 10)
+INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
+DT = 0.1  # one iteration (env step), s
+BETA = 0.75  # MPE's velocity damping 0.25 per step
+CONTACT_FORCE, CONTACT_MARGIN = 100.0, 1e-3  # MPE's contact model
+TOUCH_TOL = 1e-3  # the env's touching test (surface gap <= 1 mm)
+
+
+def derived_constants(frame_skip: int, integrator: str, mass: float, v_term: float):
+    """(damping N s/m, gear N) that give ``beta`` per iteration and terminal ``v_term``."""
+    h = DT / frame_skip
+    if integrator == "rk4":
+        c = -mass * math.log(BETA) / (frame_skip * h)
+    else:
+        c = mass / h * (BETA ** (-1.0 / frame_skip) - 1.0)
+    return c, v_term * c
+
+
+# ------------------------------------------------------------------ scenarios
+def scenarios(L: float, r_obs: float, r_a: float) -> dict[str, dict]:
+    """name -> robots' start positions ``(k, 2)``, controls ``(T, k, 2)``, circles."""
+    rng = np.random.default_rng(0)
+    mid = np.array([L / 2, L / 2])
+    out = {}
+    T = 100
+    u = np.repeat(rng.uniform(-1, 1, (T // 5, 1, 2)), 5, axis=0)
+    u /= np.maximum(1.0, np.linalg.norm(u, axis=2, keepdims=True))
+    out["free_motion"] = dict(x0=np.array([mid]), u=u, circles=np.zeros((0, 2)))
+    c = mid + [1.0, 0.0]
+    x0 = np.array([c - [r_obs + r_a + 0.5, 0.0]])
+    u = np.zeros((60, 1, 2))
+    u[:40, 0] = [1.0, 0.0]
+    u[40:, 0] = [-1.0, 0.0]
+    out["obstacle_head_on"] = dict(x0=x0, u=u, circles=np.array([c]))
+    x0 = np.array([c - [r_obs + r_a + 0.5, 0.3]])
+    u = np.zeros((60, 1, 2))
+    u[:, 0] = [1.0, 0.0]
+    out["obstacle_grazing"] = dict(x0=x0, u=u, circles=np.array([c]))
+    x0 = np.array([[L - r_a - 0.5, L / 2]])
+    u = np.zeros((50, 1, 2))
+    u[:, 0] = [1.0, 0.0]
+    out["wall"] = dict(x0=x0, u=u, circles=np.zeros((0, 2)))
+    x0 = np.array([mid - [0.5, 0.0], mid + [0.5, 0.02]])
+    u = np.zeros((50, 2, 2))
+    u[:, 0] = [1.0, 0.0]
+    u[:, 1] = [-1.0, 0.0]
+    out["neighbours_head_on"] = dict(x0=x0, u=u, circles=np.zeros((0, 2)))
+    x0 = np.array([mid - [0.6, 0.0], mid])
+    u = np.zeros((50, 2, 2))
+    u[:, 0] = [1.0, 0.0]
+    out["neighbour_push"] = dict(x0=x0, u=u, circles=np.zeros((0, 2)))
+    return out
+
+
+def _penalty(d: float, d_min: float) -> float:
+    return CONTACT_FORCE * CONTACT_MARGIN * np.logaddexp(0.0, -(d - d_min) / CONTACT_MARGIN)
+
+
+def reference(sc: dict, L: float, r_obs: float, r_a: float, mass: float, v_term: float):
+    """Eq. 3.1 (MPE's step): positions ``(T + 1, k, 2)``."""
+    x = sc["x0"].astype(float).copy()
+    v = np.zeros_like(x)
+    b = (1.0 - BETA) * v_term  # velocity gained per iteration under a unit control
+    out = [x.copy()]
+    k = len(x)
+    for u in sc["u"]:
+        f = np.zeros_like(x)  # collision forces, N
+        for i in range(k):
+            for q in sc["circles"]:
+                dv = x[i] - q
+                d = np.linalg.norm(dv)
+                f[i] += _penalty(d, r_obs + r_a) * dv / d
+            for j in range(k):
+                if j != i:
+                    dv = x[i] - x[j]
+                    d = np.linalg.norm(dv)
+                    f[i] += _penalty(d, 2 * r_a) * dv / d
+            for ax in range(2):  # border walls: inner faces at 0 and L
+                f[i, ax] += _penalty(x[i, ax], r_a) - _penalty(L - x[i, ax], r_a)
+        v = BETA * v + b * u + DT * f / mass
+        x = x + DT * v
+        out.append(x.copy())
+    return np.array(out)
+
+
+def touches(traj: np.ndarray, sc: dict, L: float, r_obs: float, r_a: float) -> int:
+    """Robot-iterations touching an obstacle or wall (the env's 1 mm test)."""
+    n = 0
+    for x in traj[1:]:
+        for p in x:
+            t = bool(np.any(p - r_a <= TOUCH_TOL) or np.any(p + r_a >= L - TOUCH_TOL))
+            for q in sc["circles"]:
+                t |= np.linalg.norm(p - q) - r_obs - r_a <= TOUCH_TOL
+            n += t
+    return n
+
+
+def simulate(env, sc: dict) -> np.ndarray:
+    """The candidate env's MuJoCo model on a scenario: positions ``(T + 1, k, 2)``."""
+    m, d = env.model, env.data
+    mujoco.mj_resetData(m, d)
+    far = np.array([-500.0, -500.0])
+    idx = env.index
+    circ = sc["circles"]
+    for j, mid in enumerate(idx.circle_mocap):
+        d.mocap_pos[mid, :2] = circ[j] if j < len(circ) else far + [0.0, -10.0 * j]
+    k = len(sc["x0"])
+    for i in range(env.n):
+        d.qpos[idx.agent_qpos[i]] = sc["x0"][i] if i < k else env._parked[i]
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    out = [d.qpos[idx.agent_qpos[:k]].copy()]
+    for u in sc["u"]:
+        d.ctrl[:] = 0.0
+        for i in range(k):
+            d.ctrl[idx.agent_ctrl[i]] = u[i]
+        mujoco.mj_step(m, d, env.frame_skip)
+        out.append(d.qpos[idx.agent_qpos[:k]].copy())
+    return np.array(out)
+
+
+def candidate_env(frame_skip: int, integrator: str):
+    from mjrescue.envs.formation.env import FormationConfig, FormationParallelEnv
+
+    base = FormationConfig()
+    v_term = base.agent_gear / base.agent_damping
+    c, g = derived_constants(frame_skip, integrator, base.agent_mass, v_term)
+    cls = type(f"Formation_{frame_skip}_{integrator}", (FormationParallelEnv,),
+               {"frame_skip": frame_skip, "timestep": DT / frame_skip,
+                "integrator": integrator})
+    env = cls(agent_damping=c, agent_gear=g)
+    env.reset(seed=0)
+    return env, c, g, v_term
+
+
+def main(argv=None) -> int:
+    from mjrescue.train.bench import _physics_floor
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="docs", help="folder for physics_split.{json,md}")
+    ap.add_argument("--copies", type=int, default=64, help="copies for the physics floor")
+    ap.add_argument("--floor-steps", type=int, default=40, help="rollout calls per floor")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    rows = []
+    for fs in FRAME_SKIPS:
+        for integ in INTEGRATORS:
+            env, c, g, v_term = candidate_env(fs, integ)
+            cfg = env.config
+            L, r_o, r_a, mass = cfg.arena_size, cfg.obstacle_radius, cfg.agent_radius, \
+                cfg.agent_mass
+            errs, tch = {}, {}
+            for name, sc in scenarios(L, r_o, r_a).items():
+                ref = reference(sc, L, r_o, r_a, mass, v_term)
+                got = simulate(env, sc)
+                errs[name] = float(np.linalg.norm(got - ref, axis=2).max())
+                tch[name] = (touches(got, sc, L, r_o, r_a), touches(ref, sc, L, r_o, r_a))
+            floor = _physics_floor(env, args.copies, args.floor_steps)
+            us = floor["floor_formation_mj_step_cpu_us"] * fs
+            direct = floor["floor_formation_mj_step_direct_cpu_us"] * fs
+            worst = max(errs.values())
+            rows.append(dict(frame_skip=fs, timestep=DT / fs, integrator=integ,
+                             damping=c, gear=g, max_error_m=errs, worst_error_m=worst,
+                             touch_steps_candidate_vs_eq31=tch,
+                             physics_us_per_env_step=us,
+                             physics_direct_us_per_env_step=direct,
+                             within_tolerance=worst <= TOLERANCE_M))
+            print(f"skip {fs:2d} {integ:12s} worst {worst * 100:6.2f} cm  "
+                  f"{us:6.2f} us/env-step  " + " ".join(f"{k}={v * 100:.2f}"
+                                                        for k, v in errs.items()), flush=True)
+    ok = [r for r in rows if r["within_tolerance"]]
+    choice = min(ok, key=lambda r: r["physics_us_per_env_step"]) if ok else None
+    wall = time.perf_counter() - t_start
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, check=False).stdout.strip()
+    except OSError:
+        commit = ""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    meta = dict(command="MUJOCO_GL=egl python benchmarks/physics_split.py " +
+                " ".join(argv if argv is not None else sys.argv[1:]),
+                machine=f"{cpu}, {__import__('os').cpu_count()} logical cores",
+                wall_s=wall, git_commit=commit, mujoco=mujoco.__version__,
+                tolerance_m=TOLERANCE_M, beta=BETA, iteration_s=DT,
+                contact_force=CONTACT_FORCE, contact_margin=CONTACT_MARGIN)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "physics_split.json").write_text(json.dumps(dict(meta=meta, rows=rows,
+                                                            choice=choice), indent=1))
+    names = list(rows[0]["max_error_m"])
+    lines = ["# Physics split: MuJoCo against the study's eq. 3.1", "",
+             f"Written by `benchmarks/physics_split.py` (its docstring: the reference, the "
+             f"candidates, the tolerance and the cost, all fixed before the run).", "",
+             f"- command: `{meta['command']}`", f"- machine: {meta['machine']}",
+             f"- wall time: {wall:.0f} s; MuJoCo {mujoco.__version__}; commit {commit}",
+             f"- tolerance: every robot within {TOLERANCE_M} m of eq. 3.1 at every "
+             "iteration of every scenario", "",
+             "Largest distance to eq. 3.1's positions (cm) per scenario; cost: CPU us of "
+             "MuJoCo per env step (physics floor, `mujoco.rollout`; in brackets one "
+             "`mj_step` call per env step on one thread).", "",
+             "| skip | timestep s | integrator | damping N s/m | gear N | " +
+             " | ".join(names) + " | worst | within | us/env step |",
+             "|" + "---|" * (len(names) + 8)]
+    for r in rows:
+        lines.append(
+            f"| {r['frame_skip']} | {r['timestep']:.3g} | {r['integrator']} | "
+            f"{r['damping']:.4f} | {r['gear']:.4f} | " +
+            " | ".join(f"{r['max_error_m'][k] * 100:.2f}" for k in names) +
+            f" | {r['worst_error_m'] * 100:.2f} | {'yes' if r['within_tolerance'] else 'no'} "
+            f"| {r['physics_us_per_env_step']:.2f} ({r['physics_direct_us_per_env_step']:.2f}) |")
+    lines += ["", "Robot-iterations touching an obstacle or wall (1 mm test), candidate / "
+              "eq. 3.1, for the chosen split:", ""]
+    if choice:
+        lines.append(", ".join(f"{k}: {a} / {b}" for k, (a, b) in
+                               choice["touch_steps_candidate_vs_eq31"].items()))
+        lines += ["", f"**Chosen**: frame skip {choice['frame_skip']}, timestep "
+                  f"{choice['timestep']:.3g} s, {choice['integrator']} (worst "
+                  f"{choice['worst_error_m'] * 100:.2f} cm, "
+                  f"{choice['physics_us_per_env_step']:.2f} us per env step)."]
+    else:
+        lines += ["", "No candidate is within tolerance."]
+    (out / "physics_split.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[-3:]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
