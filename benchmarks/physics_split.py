@@ -37,6 +37,15 @@ Fixed before running (the grid below is published whole, in
   times ``frame_skip``: microseconds of MuJoCo per env step;
 * choice: the cheapest candidate within tolerance.
 
+Contacts. The first run held MuJoCo's default soft contacts (``contact_model =
+'mujoco'``) for every candidate: none came within tolerance (free motion was
+exact at one Euler step, contact 4-6 cm off, MuJoCo's contacts being far stiffer
+than MPE's spring, which lets robots sink ~4 cm into an obstacle). The grid was
+then run again, same candidates, scenarios and tolerance, with contacts set to
+MPE's spring (``contact_model='penalty'``, derived in
+:meth:`mjrescue.envs.formation.env.FormationParallelEnv._configure_model`); both
+rounds are published. The choice is made among all 40 rows.
+
 Run: ``MUJOCO_GL=egl python benchmarks/physics_split.py [--out docs]``.
 """
 
@@ -57,6 +66,7 @@ import numpy as np
 TOLERANCE_M = 0.02
 FRAME_SKIPS = (1, 2, 4, 5, 10)
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
+CONTACTS = ("mujoco", "penalty")
 DT = 0.1  # one iteration (env step), s
 BETA = 0.75  # MPE's velocity damping 0.25 per step
 CONTACT_FORCE, CONTACT_MARGIN = 100.0, 1e-3  # MPE's contact model
@@ -148,8 +158,8 @@ def touches(traj: np.ndarray, sc: dict, L: float, r_obs: float, r_a: float) -> i
             t = bool(np.any(p - r_a <= TOUCH_TOL) or np.any(p + r_a >= L - TOUCH_TOL))
             for q in sc["circles"]:
                 t |= np.linalg.norm(p - q) - r_obs - r_a <= TOUCH_TOL
-            n += t
-    return n
+            n += int(t)
+    return int(n)
 
 
 def simulate(env, sc: dict) -> np.ndarray:
@@ -176,16 +186,16 @@ def simulate(env, sc: dict) -> np.ndarray:
     return np.array(out)
 
 
-def candidate_env(frame_skip: int, integrator: str):
+def candidate_env(frame_skip: int, integrator: str, contact: str):
     from mjrescue.envs.formation.env import FormationConfig, FormationParallelEnv
 
     base = FormationConfig()
-    v_term = base.agent_gear / base.agent_damping
+    v_term = 1.3 / 2.88  # the terminal speed of the env before this study (0.451 m/s)
     c, g = derived_constants(frame_skip, integrator, base.agent_mass, v_term)
     cls = type(f"Formation_{frame_skip}_{integrator}", (FormationParallelEnv,),
                {"frame_skip": frame_skip, "timestep": DT / frame_skip,
                 "integrator": integrator})
-    env = cls(agent_damping=c, agent_gear=g)
+    env = cls(agent_damping=c, agent_gear=g, contact_model=contact)
     env.reset(seed=0)
     return env, c, g, v_term
 
@@ -200,9 +210,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     rows = []
-    for fs in FRAME_SKIPS:
-        for integ in INTEGRATORS:
-            env, c, g, v_term = candidate_env(fs, integ)
+    for contact, fs, integ in [(a, b, c) for a in CONTACTS for b in FRAME_SKIPS
+                               for c in INTEGRATORS]:
+        if True:
+            env, c, g, v_term = candidate_env(fs, integ, contact)
             cfg = env.config
             L, r_o, r_a, mass = cfg.arena_size, cfg.obstacle_radius, cfg.agent_radius, \
                 cfg.agent_mass
@@ -216,13 +227,14 @@ def main(argv=None) -> int:
             us = floor["floor_formation_mj_step_cpu_us"] * fs
             direct = floor["floor_formation_mj_step_direct_cpu_us"] * fs
             worst = max(errs.values())
-            rows.append(dict(frame_skip=fs, timestep=DT / fs, integrator=integ,
+            rows.append(dict(contact=contact, frame_skip=fs, timestep=DT / fs,
+                             integrator=integ,
                              damping=c, gear=g, max_error_m=errs, worst_error_m=worst,
                              touch_steps_candidate_vs_eq31=tch,
                              physics_us_per_env_step=us,
                              physics_direct_us_per_env_step=direct,
                              within_tolerance=worst <= TOLERANCE_M))
-            print(f"skip {fs:2d} {integ:12s} worst {worst * 100:6.2f} cm  "
+            print(f"{contact:8s} skip {fs:2d} {integ:12s} worst {worst * 100:6.2f} cm  "
                   f"{us:6.2f} us/env-step  " + " ".join(f"{k}={v * 100:.2f}"
                                                         for k, v in errs.items()), flush=True)
     ok = [r for r in rows if r["within_tolerance"]]
@@ -262,12 +274,12 @@ def main(argv=None) -> int:
              "Largest distance to eq. 3.1's positions (cm) per scenario; cost: CPU us of "
              "MuJoCo per env step (physics floor, `mujoco.rollout`; in brackets one "
              "`mj_step` call per env step on one thread).", "",
-             "| skip | timestep s | integrator | damping N s/m | gear N | " +
+             "| contacts | skip | timestep s | integrator | damping N s/m | gear N | " +
              " | ".join(names) + " | worst | within | us/env step |",
-             "|" + "---|" * (len(names) + 8)]
+             "|" + "---|" * (len(names) + 9)]
     for r in rows:
         lines.append(
-            f"| {r['frame_skip']} | {r['timestep']:.3g} | {r['integrator']} | "
+            f"| {r['contact']} | {r['frame_skip']} | {r['timestep']:.3g} | {r['integrator']} | "
             f"{r['damping']:.4f} | {r['gear']:.4f} | " +
             " | ".join(f"{r['max_error_m'][k] * 100:.2f}" for k in names) +
             f" | {r['worst_error_m'] * 100:.2f} | {'yes' if r['within_tolerance'] else 'no'} "
@@ -277,7 +289,8 @@ def main(argv=None) -> int:
     if choice:
         lines.append(", ".join(f"{k}: {a} / {b}" for k, (a, b) in
                                choice["touch_steps_candidate_vs_eq31"].items()))
-        lines += ["", f"**Chosen**: frame skip {choice['frame_skip']}, timestep "
+        lines += ["", f"**Chosen**: {choice['contact']} contacts, frame skip "
+                  f"{choice['frame_skip']}, timestep "
                   f"{choice['timestep']:.3g} s, {choice['integrator']} (worst "
                   f"{choice['worst_error_m'] * 100:.2f} cm, "
                   f"{choice['physics_us_per_env_step']:.2f} us per env step)."]

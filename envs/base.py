@@ -89,6 +89,10 @@ class PhysicalParallelEnv(ParallelEnv):
     timestep: float = 0.01
     frame_skip: int = 10
     integrator: str = "implicitfast"
+    #: run MuJoCo's kinematics after each env step's physics, so that sensing reads the
+    #: poses of the new state (``mj_step`` leaves those of the state before its last
+    #: physics step in ``data.xpos``: a lag of one ``timestep``)
+    kinematics_after_step: bool = False
 
     def __init__(self, config=None, *, render_mode: str | None = None, **kwargs):
         if self.config_cls is None:
@@ -103,6 +107,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self.agent_spec: AgentSpec = self._agent_spec()
         self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep,
                                               integrator=self.integrator)
+        self._configure_model()
         self.data = mujoco.MjData(self.model)
         self.possible_agents: list[str] = list(self.index.agent_names)
         self.agent_id = {a: i for i, a in enumerate(self.possible_agents)}
@@ -129,6 +134,9 @@ class PhysicalParallelEnv(ParallelEnv):
     # ------------------------------------------------------------------ hooks
     def _build_scene(self) -> Scene:
         raise NotImplementedError
+
+    def _configure_model(self) -> None:
+        """Set model parameters the scene does not describe (e.g. contact softness)."""
 
     def _agent_spec(self) -> AgentSpec:
         return AgentSpec()
@@ -229,6 +237,8 @@ class PhysicalParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         self._apply_actions(actions)
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # frame_skip steps in one call
+        if self.kinematics_after_step:
+            mujoco.mj_kinematics(self.model, self.data)
         return self._finish_step(self._physics_error())
 
     # The two halves of ``step`` around the physics, shared with the batched

@@ -170,10 +170,13 @@ class BatchedVecEnv(ParallelVecEnv):
         self.rollout_all()
         t_expected = self._state0[:, 0] + self.frame_skip * m.opt.timestep
         lag = self._traj[:, -2] if self.frame_skip > 1 else self._state0
+        if self.envs[0].kinematics_after_step:  # the task senses the new state
+            lag = self._traj[:, -1]
         for c, env in enumerate(self.envs):
             d = env.data
             final = self._traj[c, -1]
             # kinematics of the state before the last physics step, as mj_step leaves it
+            # (or of the new state, see kinematics_after_step)
             mujoco.mj_setState(m, d, lag[c], _SPEC)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_setState(m, d, final, _SPEC)

@@ -279,6 +279,8 @@ class FormationBatch:
         v.rollout_all()
         final = v._traj[:, -1]
         lag = v._traj[:, -2] if v.frame_skip > 1 else v._state0  # overwritten below
+        if v.envs[0].kinematics_after_step:  # the single env senses the new state
+            lag = final
         wn, wi, wc = self._warn
         args = (final, lag, self.qpos_at, self.nq, self.nv, t_expected, self.body_pos,
                 self.qpos0, self.geom_pos, self.agent_body, self.agent_geom, self.agent_qpos,

@@ -67,11 +67,21 @@ class FormationConfig:
     """Robot radius, m."""
     agent_mass: float = 1.0
     """Robot mass, kg."""
-    agent_damping: float = 2.88
-    """Viscous damping, N s/m: ``beta = exp(-damping * dt / mass) = 0.75`` per 0.1 s."""
-    agent_gear: float = 1.3
-    """Force of a unit control, N: terminal speed ``gear / damping`` = 0.45 m/s
-    (calibrated so that FC needs the study's ~549 steps on the fixed world)."""
+    agent_damping: float = 10.0 / 3.0
+    """Viscous damping ``c``, N s/m. MuJoCo's Euler step is implicit in it, so one
+    0.1 s step gives eq. 3.1's ``v <- beta v + ...`` with
+    ``beta = 1 / (1 + c dt / m) = 0.75`` (MPE's velocity damping 0.25, on which the
+    study was built)."""
+    agent_gear: float = 1.3 * (10.0 / 3.0) / 2.88
+    """Force of a unit control, N: terminal speed ``gear / damping`` = 0.451 m/s
+    (calibrated so that FC needs the study's ~549 iterations on the fixed world)."""
+    contact_model: str = "penalty"
+    """``penalty``: eq. 3.1's ``F_collision`` as MPE computes it, a spring of
+    ``contact_stiffness`` N/m on the overlap of two discs (MuJoCo soft contacts set
+    to that stiffness and no damping of their own, see ``_configure_model``);
+    ``mujoco``: MuJoCo's default (much stiffer) soft contacts."""
+    contact_stiffness: float = 100.0
+    """N per metre of overlap (MPE's ``contact_force``)."""
     formation: str = "line"
     """Formation: line (the study's), column, wedge or diamond."""
     formation_spacing: float = 1.0
@@ -116,7 +126,7 @@ class FormationConfig:
             raise ValueError(f"n_agents must be an integer in [2, 16], got {self.n_agents!r}")
         for key in ("arena_size", "obstacle_radius", "agent_radius", "agent_mass",
                     "agent_damping", "agent_gear", "formation_spacing", "sensor_range",
-                    "goal_radius"):
+                    "goal_radius", "contact_stiffness"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be a finite number > 0, got {v!r}")
@@ -137,6 +147,8 @@ class FormationConfig:
             raise ValueError(f"assignment={self.assignment!r}; valid: {', '.join(ASSIGNMENTS)}")
         if self.assignment == "hungarian" and self.reference != "unit-center":
             raise ValueError("assignment='hungarian' needs reference='unit-center'")
+        if self.contact_model not in ("penalty", "mujoco"):
+            raise ValueError(f"contact_model={self.contact_model!r}; valid: penalty, mujoco")
         if self.fd_reduction not in ("sum", "mean"):
             raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: sum, mean")
         if not isinstance(self.bb, BBParams):
@@ -278,6 +290,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
+    # one MuJoCo Euler step per iteration, as eq. 3.1 (docs/physics_split.md)
+    timestep = 0.1
+    frame_skip = 1
+    integrator = "euler"
+    kinematics_after_step = True
     max_placement_attempts = 20_000
 
     # the episode's arrays: views of ``self._ep`` (see _episode_layout)
@@ -307,6 +324,38 @@ class FormationParallelEnv(PhysicalParallelEnv):
         c = self.config
         return AgentSpec(mass=c.agent_mass, radius=c.agent_radius, damping=c.agent_damping,
                          gear=c.agent_gear)
+
+    def _configure_model(self) -> None:
+        """Contacts as eq. 3.1's ``F_collision`` (``contact_model='penalty'``).
+
+        MPE's collision force is ``contact_stiffness`` times the overlap of two discs
+        along their centre line, applied explicitly for one step. MuJoCo's soft
+        contact with ``solref = (-S, 0)`` (direct stiffness, no damping) and a
+        constant, small impedance (``solimp`` 0.001) accelerates the pair apart by
+        ``S`` per metre of overlap, in the contact's coordinate: ``S = K / m`` for a
+        robot against a fixed obstacle or wall, ``2 K / m`` between two robots of
+        mass ``m`` (each feels ``K`` per metre). The Euler step, implicit in the
+        joint damping, divides a step's impulse by ``1 + h c / m``; ``S`` is
+        multiplied by it so that the collision impulse is eq. 3.1's undamped
+        ``dt F / m``. Obstacles get priority 1, so their ``solref`` holds on
+        robot-obstacle contacts (MuJoCo takes the higher priority geom's). Checked
+        against eq. 3.1 by ``benchmarks/physics_split.py`` and the tests."""
+        c = self.config
+        if c.contact_model != "penalty":
+            return
+        m = self.model
+        h = m.opt.timestep
+        implicit = self.integrator != "rk4"
+        S = c.contact_stiffness / c.agent_mass
+        if implicit:
+            S *= 1.0 + h * c.agent_damping / c.agent_mass
+        d = 1e-3
+        m.geom_solimp[:] = [d, d, 0.001, 0.5, 2.0]
+        m.geom_solref[:] = [-S, 0.0]
+        m.geom_priority[:] = 1
+        for g in self.index.agent_geom:
+            m.geom_solref[g] = [-2.0 * S, 0.0]
+            m.geom_priority[g] = 0
 
     def _build_scene(self) -> Scene:
         c = self.config
@@ -525,6 +574,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
             blk[6] = self.f_control
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
+        mujoco.mj_kinematics(self.model, self.data)  # sense the new state (see the class doc)
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
