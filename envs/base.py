@@ -114,7 +114,8 @@ class PhysicalParallelEnv(ParallelEnv):
         self.n = len(self.possible_agents)
         self.sensor = RaySensor(
             self.model, self.index.agent_body, self.agent_spec.ray_directions(),
-            self.agent_spec.radius, self._sensor_range(),
+            self.agent_spec.radius, self._sensor_range(), mode=self._sensor_mode(),
+            agent_geom=self.index.agent_geom,
         )
         obs_space = self._observation_space()
         act_space = self._action_space()
@@ -143,6 +144,10 @@ class PhysicalParallelEnv(ParallelEnv):
 
     def _sensor_range(self) -> float:
         return float(getattr(self.config, "sensor_range", 1.0))
+
+    def _sensor_mode(self) -> str:
+        """What one range sensor sees: ``"ray"`` or ``"sector"`` (:class:`RaySensor`)."""
+        return str(getattr(self.config, "sensor_model", "ray"))
 
     def _observation_space(self) -> gymnasium.Space:
         raise NotImplementedError

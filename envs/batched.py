@@ -190,7 +190,8 @@ class BatchedVecEnv(ParallelVecEnv):
             s = self._sensor
             cast_rays(self._pnt, self._active, s.agent_body, s.directions, s.geoms, s.chan,
                       s.gtype, s.gsize, s.gbody, s.grbound, self._gxpos, self._gxmat, s.cutoff,
-                      s.radius, s.sensor_range, self._dist, self._gid, self._pow)
+                      s.radius, s.sensor_range, self._dist, self._gid, self._pow, s.sector,
+                      s.boundaries)
             for e in self.envs:
                 e.sensor.fresh = True
 

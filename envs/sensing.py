@@ -28,6 +28,8 @@ Two back ends compute the same thing:
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numba
 import numpy as np
@@ -150,15 +152,86 @@ def _ray_geom(gtype, size, lx, ly, lz, ux, uy, uz):
 
 
 @numba.njit(cache=True)
+def _nearest_point(gtype, size, lx, ly, lz):
+    # the point of a sphere, cylinder (axis local z) or box nearest to (lx, ly, lz), in
+    # the geom's frame (the point itself when it lies inside); MuJoCo's geom shapes
+    if gtype == 2:
+        r = size[0]
+        d = math.sqrt(lx * lx + ly * ly + lz * lz)
+        s = 1.0 if d <= r else r / d
+        return lx * s, ly * s, lz * s
+    if gtype == 5:
+        r, h = size[0], size[1]
+        d = math.sqrt(lx * lx + ly * ly)
+        s = 1.0 if d <= r else r / d
+        return lx * s, ly * s, min(max(lz, -h), h)
+    return (min(max(lx, -size[0]), size[0]), min(max(ly, -size[1]), size[1]),
+            min(max(lz, -size[2]), size[2]))
+
+
+@numba.njit(cache=True)
+def _sector_geom(g, gtype, gsize, cx, cy, cz, Rm, px, py, pz, vec, bvec, cutoff, c, b, i,
+                 dist, geomid):
+    """Fold geom ``g`` into robot ``i``'s sector distances (see :class:`RaySensor`)."""
+    R = vec.shape[0]
+    # 1. the geom's point nearest to the robot centre, in the sector of its direction
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    lx = Rm[0] * dx + Rm[3] * dy + Rm[6] * dz
+    ly = Rm[1] * dx + Rm[4] * dy + Rm[7] * dz
+    lz = Rm[2] * dx + Rm[5] * dy + Rm[8] * dz
+    qx, qy, qz = _nearest_point(gtype[g], gsize[g], lx, ly, lz)
+    wx = cx + Rm[0] * qx + Rm[1] * qy + Rm[2] * qz - px  # world offset robot -> point
+    wy = cy + Rm[3] * qx + Rm[4] * qy + Rm[5] * qz - py
+    wz = cz + Rm[6] * qx + Rm[7] * qy + Rm[8] * qz - pz
+    t = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if t <= cutoff:
+        ux, uy = wx, wy
+        if t < 1e-12:  # the centre lies inside the geom: the direction of its centre
+            ux, uy = cx - px, cy - py
+        best, k = -2.0, 0
+        for r in range(R):
+            dot = ux * vec[r, 0] + uy * vec[r, 1]
+            if dot > best:
+                best, k = dot, r
+        if dist[b, i, k, c] < 0 or t < dist[b, i, k, c]:
+            dist[b, i, k, c] = t
+            geomid[b, i, k, c] = g
+    # 2. the first hits of the sector's two boundary rays (boundary j lies between
+    # sector j and sector j + 1)
+    for j in range(R):
+        lx, ly, lz, ux, uy, uz = _local(px, py, pz, bvec[j, 0], bvec[j, 1], bvec[j, 2],
+                                        cx, cy, cz, Rm)
+        t = _ray_geom(gtype[g], gsize[g], lx, ly, lz, ux, uy, uz)
+        if t >= 0 and t <= cutoff:
+            for k in (j, (j + 1) % R):
+                if dist[b, i, k, c] < 0 or t < dist[b, i, k, c]:
+                    dist[b, i, k, c] = t
+                    geomid[b, i, k, c] = g
+
+
+def boundary_directions(directions: np.ndarray) -> np.ndarray:
+    """Unit directions halfway between sensor ``j`` and ``j + 1`` (planar, evenly
+    spaced sensors): the boundaries of the sectors."""
+    d = np.asarray(directions, dtype=np.float64)
+    b = d + np.roll(d, -1, axis=0)
+    if len(d) == 2:  # opposite sensors: the boundaries are perpendicular
+        b = np.stack([-d[:, 1], d[:, 0], d[:, 2]], axis=1)
+    return np.ascontiguousarray(b / np.linalg.norm(b, axis=1, keepdims=True))
+
+
+@numba.njit(cache=True)
 def cast_rays(pnt, active, agent_body, vec, geoms, chan, gtype, gsize, gbody, grbound,
-              gxpos, gxmat, cutoff, radius, sensor_range, dist, geomid, power):
+              gxpos, gxmat, cutoff, radius, sensor_range, dist, geomid, power, sector,
+              bvec):
     """Cast every robot's rays in ``B`` scene copies at once.
 
     ``pnt (B, n, 3)`` ray origins, ``active (B, n)``, ``agent_body (n,)`` body
     excluded per robot, ``vec (R, 3)``, ``geoms``/``chan`` from
     :func:`sensed_geoms`, per-geom model arrays ``gtype, gsize, gbody, grbound``,
     poses ``gxpos (B, G, 3)``, ``gxmat (B, G, 9)``. Writes ``dist``/``geomid``
-    ``(B, n, R, 2)`` (-1 on a miss) and ``power`` (same shape).
+    ``(B, n, R, 2)`` (-1 on a miss) and ``power`` (same shape). With ``sector``
+    each sensor reads the nearest point within its sector (``bvec (R, 3)``: the
+    sector boundaries of :func:`boundary_directions`; see :class:`RaySensor`).
     """
     B, n = pnt.shape[0], pnt.shape[1]
     R = vec.shape[0]
@@ -182,6 +255,10 @@ def cast_rays(pnt, active, agent_body, vec, geoms, chan, gtype, gsize, gbody, gr
                     continue
                 c = chan[k]
                 Rm = gxmat[b, g]
+                if sector:
+                    _sector_geom(g, gtype, gsize, cx, cy, cz, Rm, px, py, pz, vec, bvec,
+                                 cutoff, c, b, i, dist, geomid)
+                    continue
                 for r in range(R):
                     lx, ly, lz, ux, uy, uz = _local(px, py, pz, vec[r, 0], vec[r, 1], vec[r, 2],
                                                     cx, cy, cz, Rm)
@@ -209,18 +286,44 @@ class RaySensor:
     the hit geoms in ``self.geomid``, for overlays and tests. ``backend`` is
     ``"auto"`` (the numba kernel where it covers the scene's geoms, else
     MuJoCo), ``"numba"`` or ``"mujoco"``.
+
+    ``mode`` is what one sensor sees:
+
+    ``"ray"``
+        a thin ray along its direction: the first surface the ray hits;
+    ``"sector"``
+        everything within its sector of ``360 / n_rays`` degrees centred on its
+        direction: the distance to the nearest point of any sensed geom inside
+        the sector. Exact for convex geoms: the nearest point of (geom ∩ sector)
+        to the robot centre is the geom's nearest point when that lies inside the
+        sector, else it lies on one of the sector's two boundary rays, where it is
+        the ray's first hit (the distance is convex, the sector and geom are
+        convex). So each geom costs one nearest-point test and the ``n_rays``
+        boundary rays (shared by neighbouring sectors). The numba backend computes
+        the nearest point of spheres, cylinders and boxes in closed form and casts
+        the boundary rays with the same ray tests as ``"ray"``; the MuJoCo backend
+        takes the nearest point from ``mujoco.mj_geomDistance`` against the
+        robot's own sphere and the boundary hits from ``mujoco.mj_multiRay``.
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,
-                 radius: float, sensor_range: float = 1.0, backend: str = "auto"):
+                 radius: float, sensor_range: float = 1.0, backend: str = "auto",
+                 mode: str = "ray", agent_geom: np.ndarray | None = None):
         if not (np.isfinite(sensor_range) and sensor_range > 0):
             raise ValueError(f"sensor_range must be > 0, got {sensor_range!r}")
         if backend not in ("auto", "numba", "mujoco"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'mujoco', got {backend!r}")
+        if mode not in ("ray", "sector"):
+            raise ValueError(f"mode must be 'ray' or 'sector', got {mode!r}")
+        self.mode = mode
+        self.sector = mode == "sector"
+        self.agent_geom = None if agent_geom is None else np.asarray(agent_geom, np.int32)
         self.model = model
         self.agent_body = np.asarray(agent_body, dtype=np.int32)
         self.directions = np.ascontiguousarray(np.asarray(directions, dtype=np.float64))
         self.vec = np.ascontiguousarray(self.directions.reshape(-1))
+        self.boundaries = boundary_directions(self.directions)
+        self.bvec = np.ascontiguousarray(self.boundaries.reshape(-1))
         self.n_rays = len(directions)
         self.radius = float(radius)
         self.sensor_range = float(sensor_range)
@@ -251,9 +354,56 @@ class RaySensor:
             cast_rays(data.xpos[self.agent_body][None], act, self.agent_body, self.directions,
                       self.geoms, self.chan, self.gtype, self.gsize, self.gbody, self.grbound,
                       data.geom_xpos[None], data.geom_xmat[None], self.cutoff, self.radius,
-                      self.sensor_range, self._dist4, self._gid4, self._pow4)
+                      self.sensor_range, self._dist4, self._gid4, self._pow4, self.sector,
+                      self.boundaries)
             return self._pow4[0].copy()
+        if self.sector:
+            return self._sense_mujoco_sectors(data, active)
         return self._sense_mujoco(data, active)
+
+    def _sense_mujoco_sectors(self, data: mujoco.MjData, active: np.ndarray | None):
+        if self.agent_geom is None:
+            raise ValueError("mode='sector' with backend='mujoco' needs agent_geom")
+        m = self.model
+        R = self.n_rays
+        fromto = np.zeros(6)
+        for i, body in enumerate(self.agent_body):
+            self.dist[i] = -1.0
+            self.geomid[i] = -1
+            if active is not None and not active[i]:
+                continue
+            pnt = data.xpos[body]
+            own = int(self.agent_geom[i])
+            for k, g in enumerate(self.geoms):  # nearest points
+                if m.geom_bodyid[g] == body:
+                    continue
+                c = int(self.chan[k])
+                gap = mujoco.mj_geomDistance(m, data, own, int(g), self.cutoff, fromto)
+                t = max(gap + self.radius, 0.0)  # from the centre: the robot is a sphere
+                if t > self.cutoff:
+                    continue
+                u = fromto[3:5] - pnt[:2]
+                if t < 1e-12 or np.linalg.norm(u) < 1e-12:
+                    u = data.geom_xpos[g, :2] - pnt[:2]
+                r = int(np.argmax(self.directions[:, :2] @ u))
+                if self.dist[i, r, c] < 0 or t < self.dist[i, r, c]:
+                    self.dist[i, r, c] = t
+                    self.geomid[i, r, c] = g
+            for c, mask in enumerate((_MASK_AGENTS, _MASK_OBSTACLES)):  # boundary rays
+                mujoco.mj_multiRay(
+                    m=m, d=data, pnt=pnt, vec=self.bvec, geomgroup=mask, flg_static=1,
+                    bodyexclude=int(body), geomid=self._g, dist=self._d, normal=None,
+                    nray=R, cutoff=self.cutoff,
+                )
+                for j in range(R):
+                    t = self._d[j]
+                    if t < 0 or t > self.cutoff:
+                        continue
+                    for r in (j, (j + 1) % R):
+                        if self.dist[i, r, c] < 0 or t < self.dist[i, r, c]:
+                            self.dist[i, r, c] = t
+                            self.geomid[i, r, c] = self._g[j]
+        return power_from_distance(self.dist, self.radius, self.sensor_range)
 
     def _sense_mujoco(self, data: mujoco.MjData, active: np.ndarray | None) -> np.ndarray:
         m = self.model

@@ -190,7 +190,7 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
 
     s = raw_env.sensor
     ref = RaySensor(model, s.agent_body, s.directions, s.radius, s.sensor_range,
-                    backend="mujoco")  # two mj_multiRay calls per robot, for comparison
+                    backend="mujoco", mode=s.mode, agent_geom=s.agent_geom)  # MuJoCo's calls
     out["ray_sensing_mj_multiray_us"] = _median_us(lambda: ref.sense(data, active), steps,
                                                    repeats)
     raw_env.reset(seed=seed)

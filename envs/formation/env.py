@@ -98,7 +98,12 @@ class FormationConfig:
     discrete: bool = False
     """Use the study's Discrete(5) actions instead of Box(-1, 1, (2,))."""
     sensor_range: float = 1.0
-    """Range of the 8 rays beyond the robot's surface, m (the study: 1)."""
+    """Range of the 8 sensors beyond the robot's surface, m (the study: "the sensor
+    range d = 1", section 3.6.4)."""
+    sensor_model: str = "sector"
+    """``sector``: each of the 8 sensors reads the nearest neighbour / obstacle within
+    its 45 degree sector (the study's Figure 3.5, one neighbour lighting adjacent
+    sensors); ``ray``: a thin ray along the sensor's direction."""
     goal_radius: float = 0.3
     """A robot whose centre is this close to the goal has reached it, m."""
     max_steps: int = 1000
@@ -111,9 +116,14 @@ class FormationConfig:
     """Penalty per step touching an obstacle or wall (R_OC = -k_oc)."""
     k_fd: float = 0.0
     """Weight of the formation-displacement penalty R_FD, paid at the episode end."""
-    fd_reduction: str = "sum"
-    """R_FD = -k_fd * (sum | mean) over the episode's steps of the robots' mean
-    slot distance (m). ``sum`` matches the study's reported mean rewards."""
+    fd_reduction: str = "final"
+    """What R_FD, paid on the episode's last iteration, weighs: ``final`` (eq. 3.5,
+    ``R_FD = -k_FD / N * sum_i |x_i,t,desired - x_i,t|``: the robots' mean distance
+    to their slots at that iteration; the equation has no sum over time),
+    ``mean`` (that mean averaged over the episode's iterations, the text's "negative
+    average sum of all agent's formation displacement over an episode") or ``sum``
+    (summed over the iterations: the reading the study's mean rewards fit best,
+    e.g. FC on experiment 6, -0.12 per step). Distances in m."""
     render_size: tuple[int, int] = (640, 480)
     """Width and height of rgb_array frames."""
     render_camera: str = "top"
@@ -147,10 +157,12 @@ class FormationConfig:
             raise ValueError(f"assignment={self.assignment!r}; valid: {', '.join(ASSIGNMENTS)}")
         if self.assignment == "hungarian" and self.reference != "unit-center":
             raise ValueError("assignment='hungarian' needs reference='unit-center'")
+        if self.sensor_model not in ("sector", "ray"):
+            raise ValueError(f"sensor_model={self.sensor_model!r}; valid: sector, ray")
         if self.contact_model not in ("penalty", "mujoco"):
             raise ValueError(f"contact_model={self.contact_model!r}; valid: penalty, mujoco")
-        if self.fd_reduction not in ("sum", "mean"):
-            raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: sum, mean")
+        if self.fd_reduction not in ("final", "mean", "sum"):
+            raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: final, mean, sum")
         if not isinstance(self.bb, BBParams):
             raise ValueError(f"bb must be a BBParams, got {type(self.bb).__name__}")
         if self.formation_width > 0.5 * self.arena_size:
@@ -216,17 +228,21 @@ class FormationParallelEnv(PhysicalParallelEnv):
     robots ``agent_i`` (spheres of radius ``agent_radius``, mass ``agent_mass``).
     Obstacles are mocap bodies, so per-episode layouts never recompile the model.
 
-    **Dynamics.** Each robot is a planar point mass with viscous damping:
-    ``m dv/dt = gear * F_control - c v`` with ``m = agent_mass`` (kg),
-    ``c = agent_damping`` (N s/m) and ``gear = agent_gear`` (N per unit of control),
-    fields of :class:`FormationConfig` (their defaults and calibration are documented
-    there). Over one env step (``dt = timestep * frame_skip`` = 10 physics steps of
-    0.01 s) this is the study's eq. 3.1 ``v <- beta v + F/m`` with
-    ``beta = exp(-c dt / m)`` (the default damping and mass give MPE's 0.75, on which
-    the study was built); a held ``|F_control| = 1`` gives the terminal speed
-    ``gear / c`` (:attr:`mjrescue.models.builder.AgentSpec.terminal_speed`).
-    ``F_collision`` comes from MuJoCo's contacts (frictionless soft contacts with
-    walls, obstacles and other robots).
+    **Dynamics** (section 3.2, eq. 3.1: ``v_i(t + delta) = beta v_i(t) +
+    (F_i,control + F_i,collision) / m_i``, one update per iteration). One env step
+    (iteration, 0.1 s) is one MuJoCo step of ``timestep = 0.1`` s with the Euler
+    integrator (``frame_skip = 1``), which is implicit in the joint damping
+    ``c = agent_damping``: ``v <- (v + dt (gear F_control + F_collision) / m) /
+    (1 + c dt / m)``, i.e. eq. 3.1 with ``beta = 1 / (1 + c dt / m) = 0.75`` (MPE's,
+    the study's world being "built on top of the work by Mordatch et al.", section
+    3.1), then ``x <- x + dt v`` as MPE moves its particles. A held ``|F_control| =
+    1`` gives the terminal speed ``gear / c``. ``F_collision`` is MPE's "elastic"
+    penalty spring on the overlap of two discs (``contact_model='penalty'``,
+    :meth:`_configure_model`), frictionless, with walls, obstacles and other
+    robots. ``benchmarks/physics_split.py`` chose this split among 40 candidates
+    (timestep, frame skip, integrator, contact model) as the cheapest within 2 cm
+    of eq. 3.1 (docs/physics_split.md). Sensing reads the new state (MuJoCo's
+    kinematics run after the step).
 
     **Action** (per robot). ``F_control = combine_forces(F_bb, F_rl)``, the study's
     Algorithm 2 (clip ``F_bb`` and ``F_rl`` to norm 1, add, clip the sum to norm 1),
@@ -250,20 +266,36 @@ class FormationParallelEnv(PhysicalParallelEnv):
     2-3    maintain-formation-position vector
     4-5    avoid-obstacle vector (circles and walls)
     6-7    avoid-neighbor-collision vector
-    8-23   8 rays at ``k * 45`` deg (ray 0 along +x), each (neighbour power,
-           obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
+    8-23   8 sensors at ``k * 45`` deg (sensor 0 along +x), each (neighbour
+           power, obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
            0 when nothing is within ``sensor_range`` of the robot's surface
     24     robot id / (n_agents - 1)
     =====  ===========================================================
+
+    Sensors (section 3.6.4: "8 uniformly distributed sensors, amounting to a
+    sense of 360 degree vision. Each degree block in the array contained two
+    values"; Figure 3.5 shows one neighbour lighting four adjacent sensors,
+    0.6 0.7 0.7 0.6, and an obstacle three): with ``sensor_model='sector'`` sensor
+    ``k`` covers the 45 degree block centred on ``k * 45`` deg and reads the nearest
+    point of any neighbour (or obstacle, wall) inside it. This is exact geometry,
+    not sampled rays: for a convex shape the nearest point inside a sector is the
+    shape's nearest point when that lies in the sector, else the first hit of one
+    of the sector's two boundary rays (:class:`mjrescue.envs.sensing.RaySensor`),
+    computed in closed form for MuJoCo's sphere, cylinder and box geoms by a
+    compiled kernel (MuJoCo's ``mj_geomDistance`` and ``mj_multiRay`` give the same
+    numbers through its ``backend='mujoco'``, about ten times slower from Python,
+    and are the tests' reference). ``sensor_model='ray'`` keeps thin rays along
+    the sensor directions. The power's linear fall to 0 at the range is Figure
+    3.4's relationship as read here (the figure is not in the text).
 
     **Reward** (per robot, eq. 3.2-3.6; each term in ``info``):
     ``reward_arg`` = ``k_arg`` to the robot that reaches the goal;
     ``reward_grg`` = ``k_grg`` to every robot when any robot reaches the goal;
     ``reward_oc`` = ``-k_oc`` on each step the robot touches an obstacle or wall;
-    ``reward_fd`` = ``-k_fd * FD`` on the last step, ``FD`` the sum (or mean, see
-    ``fd_reduction``) over the episode's steps of the robots' mean distance to
-    their slots (m). The study gave FD at the episode end; its mean rewards
-    (e.g. FC on experiment 6: -0.12 per step) imply the sum over steps.
+    ``reward_fd`` = ``-k_fd * FD`` on the last step, ``FD`` the robots' mean
+    distance to their slots (m) at that step, eq. 3.5 (``fd_reduction='final'``;
+    ``'mean'`` and ``'sum'`` over the episode's steps are the other readings, see
+    :class:`FormationConfig`).
 
     **Start.** The robots stand in their slots around the start centre, the
     formation facing the goal. Fixed world: start centre ``(0.15, 0.15) * L``,
@@ -275,9 +307,17 @@ class FormationParallelEnv(PhysicalParallelEnv):
     goal, every robot terminates (the group reached the goal, as in the study);
     otherwise all are truncated after ``max_steps`` steps. At its last step each
     robot's ``info["episode_metrics"]`` holds ``success``, ``path_ratio``
-    (distance travelled / straight start-centre-to-goal distance),
+    (distance travelled / straight start-centre-to-goal distance: section 3.9.1's
+    "Euclidean distance between the start and end position", the end position
+    being the goal as in Table 3.1's "fixed start/end pos."; the study's PR of
+    0.32 for a group that froze near its start, Table 4.2 exp. 4, rules out the
+    robot's own start-to-final-position distance, which can never give PR < 1;
+    the episode ends when the first robot is ``goal_radius`` from the goal, so a
+    straight run gives PR slightly under 1),
     ``obstacle_collision_frequency`` (share of its steps touching an obstacle or
-    wall), ``avg_formation_displacement`` (eq. 3.7, m), ``episode_length``,
+    wall), ``avg_formation_displacement`` (eq. 3.7, m; the only length the study
+    fixes is its sensor range d = 1, which is 1 m here, so metres are the study's
+    unit under that scaling), ``episode_length``,
     ``mean_reward`` (its return / episode length) and, on success,
     ``iterations_to_goal``.
 
@@ -761,7 +801,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
         reached = (dist <= c.goal_radius) & act
         group = bool(reached.any())
         last = group or self.steps >= c.max_steps
-        fd_total = self.fd_sum if c.fd_reduction == "sum" else self.fd_sum / self.steps
+        fd_now = float(fd[act].mean()) if act.any() else 0.0
+        fd_total = {"final": fd_now, "mean": self.fd_sum / self.steps,
+                    "sum": self.fd_sum}[c.fd_reduction]
         rewards, terms, infos = {}, {}, {}
         for a in self.agents:
             i = self.agent_id[a]
@@ -873,7 +915,7 @@ class _FastStep:
         self.prm = _params(c.bb)
         self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
                               c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
-        self.fd_mean = c.fd_reduction == "mean"
+        self.fd_mode = {"final": 0, "mean": 1, "sum": 2}[c.fd_reduction]
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
@@ -886,7 +928,8 @@ class _FastStep:
         ints, floats = pack_static(self.agent_qpos, s.agent_body, s.directions, s.geoms,
                                    s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
                                    s.radius, s.sensor_range, self.offsets, self.fprm,
-                                   self.max_steps, self.fd_mean, self.n_obstacles)
+                                   self.max_steps, self.fd_mode, self.n_obstacles, s.sector,
+                                   s.boundaries)
         self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
 
 

@@ -296,16 +296,19 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
-                cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mean,
-                n_obstacles):
+                cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mode,
+                n_obstacles, sector=False, boundaries=None):
     """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int32,
     one float64): a compiled call pays per argument, about 0.1 us each."""
     n, R, Gs, G = len(agent_body), len(directions), len(geoms), len(gtype)
-    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mean), n_obstacles],
+    if boundaries is None:
+        boundaries = np.zeros((R, 3))
+    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mode), n_obstacles, int(sector)],
                            np.asarray(agent_qpos).ravel(), agent_body, geoms, chan, gtype,
                            gbody]).astype(np.int32)
     floats = np.concatenate([[cutoff, ray_radius, sensor_range],
                              np.asarray(directions, dtype=np.float64).ravel(),
+                             np.asarray(boundaries, dtype=np.float64).ravel(),
                              np.asarray(gsize, dtype=np.float64).ravel(), grbound,
                              np.asarray(offsets, dtype=np.float64).ravel(), fprm])
     return ints, floats.astype(np.float64)
@@ -350,7 +353,9 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     # (int64 sizes; the int32 slices keep the sensor's arrays' types, so the ray
     # kernel compiled for RaySensor.sense is reused, not compiled again)
     n, R, Gs, G = np.int64(ints[0]), np.int64(ints[1]), np.int64(ints[2]), np.int64(ints[3])
-    max_steps, fd_mean, M = np.int64(ints[4]), ints[5] != 0, np.int64(ints[6])
+    # fd_mode: 0 the episode's last iteration (eq. 3.5), 1 mean, 2 sum over iterations
+    max_steps, fd_mode, M = np.int64(ints[4]), ints[5], np.int64(ints[6])
+    sector = ints[7] != 0
     D = 8 + 2 * R + 1
     goal = ep[0:2]
     o = 2
@@ -367,7 +372,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     returns = ep[o:o + n]
     o += n
     fd_sum = ep[o:o + 1]
-    o = 7
+    o = 8
     agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
     o += 2 * n
     agent_body = ints[o:o + n]
@@ -382,6 +387,8 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     cutoff, ray_radius, sensor_range = floats[0], floats[1], floats[2]
     o = 3
     directions = floats[o:o + 3 * R].reshape((R, 3))
+    o += 3 * R
+    boundaries = floats[o:o + 3 * R].reshape((R, 3))
     o += 3 * R
     gsize = floats[o:o + 3 * G].reshape((G, 3))
     o += 3 * G
@@ -398,7 +405,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         pnt[0, i, 2] = xpos[b, 2]
     cast_rays(pnt, active.reshape((1, n)), agent_body, directions, geoms, chan, gtype, gsize,
               gbody, grbound, geom_xpos.reshape((1, G, 3)), geom_xmat.reshape((1, G, 9)),
-              cutoff, ray_radius, sensor_range, dist4, gid4, pow4)
+              cutoff, ray_radius, sensor_range, dist4, gid4, pow4, sector, boundaries)
     powers = pow4[0]
     # positions and the behaviour vectors (FormationParallelEnv._sense)
     pos = np.empty((n, 2))
@@ -457,10 +464,17 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         terms[i, 5] = fd
         terms[i, 6] = 1.0 if t else 0.0
         terms[i, 7] = 1.0 if reached[i] else 0.0
+    fd_now = 0.0
     if cnt > 0:
-        fd_sum[0] += _np_sum(fd_act, cnt) / cnt
+        fd_now = _np_sum(fd_act, cnt) / cnt
+        fd_sum[0] += fd_now
     last = group or steps >= max_steps
-    fd_total = fd_sum[0] / steps if fd_mean else fd_sum[0]
+    if fd_mode == 0:
+        fd_total = fd_now
+    elif fd_mode == 1:
+        fd_total = fd_sum[0] / steps
+    else:
+        fd_total = fd_sum[0]
     for i in range(n):
         r_arg = k_arg if reached[i] else 0.0
         r_grg = k_grg if group else 0.0
