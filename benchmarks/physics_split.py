@@ -34,7 +34,8 @@ Fixed before running (the grid below is published whole, in
   under half of one iteration's travel at terminal speed, 0.045 m);
 * cost: the bench's physics floor (:func:`mjrescue.train.bench._physics_floor`,
   CPU time per ``mj_step`` of the formation scene through ``mujoco.rollout``)
-  times ``frame_skip``: microseconds of MuJoCo per env step;
+  times ``frame_skip``: microseconds of MuJoCo per env step, the median of
+  ``--repeats`` floors;
 * choice: the cheapest candidate within tolerance.
 
 Contacts. The first run held MuJoCo's default soft contacts (``contact_model =
@@ -207,6 +208,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs", help="folder for physics_split.{json,md}")
     ap.add_argument("--copies", type=int, default=64, help="copies for the physics floor")
     ap.add_argument("--floor-steps", type=int, default=40, help="rollout calls per floor")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="physics floors per candidate (the median is reported)")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     rows = []
@@ -223,9 +226,11 @@ def main(argv=None) -> int:
                 got = simulate(env, sc)
                 errs[name] = float(np.linalg.norm(got - ref, axis=2).max())
                 tch[name] = (touches(got, sc, L, r_o, r_a), touches(ref, sc, L, r_o, r_a))
-            floor = _physics_floor(env, args.copies, args.floor_steps)
-            us = floor["floor_formation_mj_step_cpu_us"] * fs
-            direct = floor["floor_formation_mj_step_direct_cpu_us"] * fs
+            floors = [_physics_floor(env, args.copies, args.floor_steps)
+                      for _ in range(args.repeats)]
+            us = float(np.median([f["floor_formation_mj_step_cpu_us"] for f in floors])) * fs
+            direct = float(np.median([f["floor_formation_mj_step_direct_cpu_us"]
+                                      for f in floors])) * fs
             worst = max(errs.values())
             rows.append(dict(contact=contact, frame_skip=fs, timestep=DT / fs,
                              integrator=integ,

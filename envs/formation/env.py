@@ -50,19 +50,36 @@ class FormationConfig:
     """Share of the floor covered by circular obstacles (the study: 11 %)."""
     obstacle_radius: float = 0.5
     """Radius of each obstacle, m."""
-    obstacle_gap: float = 0.4
-    """Least free gap between two obstacles, m (keeps passages open)."""
+    obstacle_gap: float = 0.1
+    """Least free gap between two obstacles, m (world rule 3, see
+    :class:`FormationParallelEnv`; half a robot's diameter, so that a robot can be
+    trapped between two obstacles)."""
+    wall_gap: float = 0.1
+    """Least free gap between an obstacle and a border wall, m (rule 3: the borders
+    are obstacles too)."""
+    start_clearance: float = 0.0
+    """Least gap between a robot's surface at its start slot and an obstacle, m
+    (rule 4: only no overlap)."""
+    goal_clearance: float = 0.0
+    """Least gap between the goal disc (``goal_radius``) and an obstacle, m (rule 4)."""
+    start_goal_distance: float = 0.4
+    """Least distance from the start centre to the goal, as a share of
+    ``arena_size`` (random start/goal, rule 5)."""
     random_obstacles: bool = False
     """Draw new obstacle positions every episode (else the layout of ``layout_seed``)."""
     random_start_goal: bool = False
     """Draw the start centre and the goal every episode (else the fixed diagonal)."""
-    layout_seed: int = 1
-    """Seed of the fixed obstacle layout. Seed 1 was picked from seeds 0-15 as the
-    layout where the FC baseline comes closest to the study's fixed world
-    (549 iterations, 2.1 % obstacle contact)."""
+    layout_seed: int = 30
+    """Seed of the fixed obstacle layout (experiments 1-8, 10, 11). Picked among seeds
+    0-31 by a rule fixed before the search: FC reaches the goal in the fixed world,
+    FC's success on 100 random start/goal episodes (seeds 10000-10099) lies in
+    [0.85, 0.95] (the study's 91 %, Table 4.3), and of those the layout where FC's
+    iterations to goal come closest to the study's 549 (Table 4.2): seeds 25 (497
+    iterations, 92 %) and 30 (553, 86 %) qualified (``docs/formation_worlds.md``)."""
     block_direct_path: bool = True
-    """Put one obstacle near the middle of the straight start-goal segment (the
-    study: "a goal which had its direct path blocked by obstacles")."""
+    """Block the straight start-goal segment (rule 2): an obstacle near its middle
+    in generated layouts, and random start/goal draws on a fixed layout are kept
+    only when the segment crosses an obstacle."""
     agent_radius: float = 0.1
     """Robot radius, m."""
     agent_mass: float = 1.0
@@ -140,7 +157,8 @@ class FormationConfig:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be a finite number > 0, got {v!r}")
-        for key in ("k_arg", "k_grg", "k_oc", "k_fd", "obstacle_gap"):
+        for key in ("k_arg", "k_grg", "k_oc", "k_fd", "obstacle_gap", "wall_gap", "start_clearance",
+                    "goal_clearance", "start_goal_distance"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {v!r}")
@@ -178,6 +196,14 @@ class FormationConfig:
     def formation_width(self) -> float:
         off = formation_offsets(self.formation, self.n_agents, self.formation_spacing)
         return float(np.ptp(off, axis=0).max())
+
+
+def _segment_blocked(a: np.ndarray, b: np.ndarray, circles: np.ndarray, r: float) -> bool:
+    """Whether the segment ``a``-``b`` passes through one of the circles (radius ``r``)."""
+    d = b - a
+    t = np.clip(((circles - a) @ d) / max(float(d @ d), 1e-12), 0.0, 1.0)
+    near = a + t[:, None] * d
+    return bool((np.linalg.norm(circles - near, axis=1) < r).any())
 
 
 def _episode_layout(n: int, m: int) -> tuple[dict[str, tuple[int, int, tuple]], int]:
@@ -299,9 +325,32 @@ class FormationParallelEnv(PhysicalParallelEnv):
 
     **Start.** The robots stand in their slots around the start centre, the
     formation facing the goal. Fixed world: start centre ``(0.15, 0.15) * L``,
-    goal ``(0.85, 0.85) * L``; ``random_start_goal`` draws both (at least
-    ``0.4 * L`` apart, clear of obstacles); ``random_obstacles`` draws a new layout
-    per episode, all from ``self.np_random``.
+    goal ``(0.85, 0.85) * L``, obstacles of ``layout_seed``; ``random_start_goal``
+    draws start and goal per episode, ``random_obstacles`` a new layout per
+    episode, all from ``self.np_random``.
+
+    **World rules** (every layout, fixed or random, and every random start/goal;
+    the study states only the first two, the others are the minimum that keeps a
+    world valid, plus the gap of rule 3, chosen as ``docs/formation_worlds.md``
+    shows so that FC fails in random worlds about as often as the study's, 9 %,
+    Tables 4.3-4.4):
+
+    1. "A total of 11% of the environment's space was covered in circular
+       obstacles" (section 3.2): ``n_obstacles`` discs of ``obstacle_radius``,
+       uniform over the arena, not overlapping.
+    2. "a goal which had its direct path blocked by obstacles" (abstract): a
+       generated layout puts one obstacle across the straight start-goal segment
+       (35-65 % along it, 0.1-0.3 m aside); a random start/goal on a fixed layout
+       is redrawn until the segment crosses an obstacle.
+    3. Obstacles keep ``obstacle_gap`` (0.1 m) from each other and ``wall_gap``
+       (0.1 m) from the borders, which the study counts as obstacles ("black
+       circles and boarders are obstacles", Figure 3.1). Half a robot's diameter:
+       a robot can be "trapped between two obstacles" (Figure 4.4a).
+    4. No robot starts inside an obstacle and the goal disc is free
+       (``start_clearance = goal_clearance = 0``).
+    5. Random start and goal: the start centre and goal uniform at least
+       ``formation_width / 2 + agent_radius + 0.5`` m from the borders, every start
+       slot 0.2 m clear of them, at least ``start_goal_distance * L`` apart.
 
     **Episode end.** When any robot's centre comes within ``goal_radius`` of the
     goal, every robot terminates (the group reached the goal, as in the study);
@@ -434,8 +483,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         c = self.config
         r, L = c.obstacle_radius, c.arena_size
         starts = self._start_slots(start, goal)
-        keep_start = c.agent_radius + 0.3
-        keep_goal = c.goal_radius + 0.3
+        keep_start = c.agent_radius + c.start_clearance
+        keep_goal = c.goal_radius + c.goal_clearance
         out: list[np.ndarray] = []
         if c.block_direct_path and c.n_obstacles > 0:
             d = goal - start
@@ -445,7 +494,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             off = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.3)
             out.append(start + frac * d + off * perp)
         attempts = 0
-        lo, hi = r + 0.3, L - r - 0.3
+        lo, hi = r + c.wall_gap, L - r - c.wall_gap
         while len(out) < c.n_obstacles:
             attempts += 1
             if attempts > self.max_placement_attempts:
@@ -470,15 +519,19 @@ class FormationParallelEnv(PhysicalParallelEnv):
         for _ in range(self.max_placement_attempts):
             start = rng.uniform(m, L - m, size=2)
             goal = rng.uniform(m, L - m, size=2)
-            if np.linalg.norm(goal - start) < 0.4 * L:
+            if np.linalg.norm(goal - start) < c.start_goal_distance * L:
                 continue
             slots = self._start_slots(start, goal)
             if np.any(slots < c.agent_radius + 0.2) or np.any(slots > L - c.agent_radius - 0.2):
                 continue
             if circles is not None and len(circles):
-                if not all(self._clear_of(s, circles, c.agent_radius + 0.2) for s in slots):
+                if not all(self._clear_of(s, circles, c.agent_radius + c.start_clearance)
+                           for s in slots):
                     continue
-                if not self._clear_of(goal, circles, c.goal_radius + 0.2):
+                if not self._clear_of(goal, circles, c.goal_radius + c.goal_clearance):
+                    continue
+                if c.block_direct_path and not _segment_blocked(start, goal, circles,
+                                                                c.obstacle_radius):
                     continue
             return start, goal
         raise ValueError("could not draw a start and goal clear of the obstacles")

@@ -167,8 +167,10 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
     metrics: dict[str, dict] = {}
     if frames is not None:
         frames.append(env.render_frame())
+    last_pos = env.positions()
     while env.agents:
         acts = policy({a: obs[a] for a in env.agents})
+        last_pos = env.positions()
         obs, rew, term, trunc, info = env.step(acts)
         for a, inf in info.items():
             if "episode_metrics" in inf:
@@ -190,12 +192,50 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
     }
     if out["success"] > 0:
         out["iterations_to_goal"] = float(env.steps)
+    else:
+        out["failure"] = failure_kind(last_pos, env.circles, env.config)
     if record:
         out["trajectory"] = np.array(traj)
         out["slots"] = np.array(slots)
         out["circles"] = env.circles.copy()
         out["goal"] = env.goal.copy()
     return out
+
+
+#: failure classes of :func:`failure_kind`; the first two are the study's kinds
+FAILURE_KINDS = ("between_obstacles", "at_wall", "at_one_obstacle", "open_space")
+
+
+def failure_kind(pos: np.ndarray, circles: np.ndarray, config) -> str:
+    """Where a failed episode's formation got stuck, from the robots' last positions.
+
+    A robot is *at* an obstacle or wall when the gap from its surface is within the
+    avoid-obstacle sphere of influence (``bb.obstacle_sphere``), where that behaviour
+    pushes it back. ``between_obstacles``: some robot is at two or more obstacles
+    (the study's Figure 4.4a, "an agent gets trapped between two obstacles and
+    cannot move to its formation position or towards the goal"); ``at_wall``: some
+    robot is at a border wall (a formation stuck at a wall); ``at_one_obstacle``:
+    some robot is at one obstacle; ``open_space``: none is at anything.
+    """
+    c = config
+    S = c.bb.obstacle_sphere
+    L = c.arena_size
+    pos = np.asarray(pos, dtype=np.float64).reshape(-1, 2)
+    circ = np.asarray(circles, dtype=np.float64).reshape(-1, 2)
+    if len(circ):
+        gap = np.linalg.norm(pos[:, None] - circ[None], axis=2) - c.obstacle_radius - \
+            c.agent_radius
+        n_at = (gap <= S).sum(axis=1)
+    else:
+        n_at = np.zeros(len(pos), dtype=int)
+    wall = np.minimum(pos, L - pos).min(axis=1) - c.agent_radius <= S
+    if (n_at >= 2).any():
+        return "between_obstacles"
+    if wall.any():
+        return "at_wall"
+    if (n_at >= 1).any():
+        return "at_one_obstacle"
+    return "open_space"
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -212,6 +252,9 @@ def summarize(episodes: list[dict]) -> dict:
         "mean_reward": float(np.mean([e["mean_reward"] for e in episodes])),
         "mean_episode_len": float(np.mean([e["episode_length"] for e in episodes])),
     }
+    fails = [e.get("failure") for e in episodes if e["success"] <= 0]
+    for k in FAILURE_KINDS:
+        out[f"failures_{k}"] = float(sum(f == k for f in fails))
     return out
 
 
