@@ -168,7 +168,7 @@ class BatchedVecEnv(ParallelVecEnv):
             mujoco.mj_getState(m, env.data, self._ctrl[c, 0], _USER)
             live_copies.append(c)
         self.rollout_all()
-        t_expected = self._state0[:, 0] + self.frame_skip * m.opt.timestep
+        t_expected = expected_times(self._state0, self.frame_skip * m.opt.timestep)
         lag = self._traj[:, -2] if self.frame_skip > 1 else self._state0
         if self.envs[0].kinematics_after_step:  # the task senses the new state
             lag = self._traj[:, -1]
@@ -203,7 +203,7 @@ class BatchedVecEnv(ParallelVecEnv):
 
     @staticmethod
     def _physics_error(env: PhysicalParallelEnv, t: float, t_expected: float) -> str | None:
-        if abs(t - t_expected) > 1e-6 * max(1.0, abs(t_expected)):
+        if not abs(t - t_expected) <= 1e-6 * max(1.0, abs(t_expected)):  # NaN: bad input
             return (f"MuJoCo reset the state after a diverging step "
                     f"(t={t:.3f}s, expected {t_expected:.3f}s)")
         d = env.data
@@ -242,6 +242,21 @@ class BatchedVecEnv(ParallelVecEnv):
         if self._fast is not None:
             self._fast.close()
         super().close()
+
+
+def expected_times(state0: np.ndarray, dt: float) -> np.ndarray:
+    """Each copy's ``time`` after an env step of ``dt`` from ``state0`` (rows of the
+    full physics state, time first), NaN where MuJoCo will reset the copy at once:
+    a non-finite or huge (``mjMAXVAL``, 1e10) start state, which its step resets
+    before integrating, so that the time check alone would miss it when the reset
+    state's time plus one step equals the expected one (one physics step per env
+    step, from time 0)."""
+    t = state0[:, 0] + dt
+    bad = ~(np.abs(state0) < 1e10).all(axis=1)
+    if bad.any():
+        t = t.copy()
+        t[bad] = np.nan
+    return t
 
 
 def make_batched_vec_env(make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int = 1,

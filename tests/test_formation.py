@@ -236,7 +236,8 @@ def test_fc_baseline_reaches_goal_on_fixed_world_with_metrics_and_rewards():
     metrics = {}
     while env.agents:
         obs, rew, term, trunc, info = env.step(act(obs))
-        fd_sum += np.mean([i["formation_displacement"] for i in info.values()])
+        fd_now = np.mean([i["formation_displacement"] for i in info.values()])
+        fd_sum += fd_now
         for a, r in rew.items():
             inf = info[a]
             parts = inf["reward_arg"] + inf["reward_grg"] + inf["reward_oc"] + inf["reward_fd"]
@@ -250,8 +251,10 @@ def test_fc_baseline_reaches_goal_on_fixed_world_with_metrics_and_rewards():
     assert m["obstacle_collision_frequency"] <= 0.05
     assert 1.0 <= m["path_ratio"] <= 1.25
     assert 400 <= env.steps <= 700  # calibrated to the study's 549
-    # the FD penalty is paid once, at the end: -k_fd * sum over steps
-    assert info["agent_0"]["reward_fd"] == pytest.approx(-0.5 * fd_sum, rel=1e-6)
+    # eq. 3.5: the FD penalty is paid once, at the end, on that iteration's mean slot
+    # distance (no sum over time)
+    assert info["agent_0"]["reward_fd"] == pytest.approx(-0.5 * fd_now, rel=1e-12)
+    assert -0.5 * fd_now != pytest.approx(-0.5 * fd_sum / env.steps, rel=1e-3)
     assert m["mean_reward"] == pytest.approx(total["agent_1"] / env.steps)
 
 
@@ -419,3 +422,27 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
     evals = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in evals[1:]] == [96, 192]
     assert (tmp_path / "best_model.zip").exists() and (tmp_path / "model.zip").exists()
+
+
+@pytest.mark.parametrize("reduction", ["final", "mean", "sum"])
+def test_r_fd_per_eq_3_5_and_its_other_readings(reduction):
+    """R_FD = -k_FD / N * sum_i |x_i,desired - x_i| on the last iteration (eq. 3.5);
+    'mean' and 'sum' reduce that over the episode's iterations; 0 before the end."""
+    env = formation_v0.parallel_env(k_fd=0.7, fd_reduction=reduction, max_steps=40)
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    per_step = []
+    while env.agents:
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, info = env.step(acts)
+        d = np.linalg.norm(env.behaviors["slots"] - env.positions(), axis=1) \
+            if env.agents else None
+        fds = [info[a]["formation_displacement"] for a in info]
+        if d is not None:
+            np.testing.assert_allclose(fds, d, rtol=0, atol=1e-12)
+        per_step.append(np.mean(fds))
+        if env.agents:
+            assert all(info[a]["reward_fd"] == 0.0 for a in info)
+    want = {"final": per_step[-1], "mean": np.mean(per_step), "sum": np.sum(per_step)}
+    for a in info:
+        assert info[a]["reward_fd"] == pytest.approx(-0.7 * want[reduction], rel=1e-9)

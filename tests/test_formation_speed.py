@@ -1,13 +1,15 @@
 """The compiled formation step keeps the trajectories of the numpy implementation.
 
-``tests/data/formation_trajectories.npz`` was recorded from the formation env
-*before* its per-step task code was compiled (commit d2ec928, numpy Algorithm 2,
-rewards, touching checks and observations): observations, rewards, every reward
-term and info value, terminations, truncations, episode metrics and the render
-trail over 200 steps (several episodes) of continuous and discrete actions, fixed
-and random worlds, the residual and the direct action, the kernel's case
-(unit-center, fixed slots) and one it hands to numpy (leader reference). The
-test replays the same seeds and actions and asserts equality to 1e-9.
+``tests/data/formation_trajectories.npz`` was recorded from the formation env's
+numpy implementation (``_NumpyEnv`` below: subclass hooks make every step run the
+base's step and the numpy ``_sense``, ``_evaluate``, ``_observe``, with the sensors
+read through MuJoCo's ``mj_geomDistance`` and ``mj_multiRay``): observations, rewards,
+every reward term and info value, terminations, truncations, episode metrics and
+the render trail over 200 steps (several episodes) of continuous and discrete
+actions, fixed and random worlds, the residual and the direct action, sector and
+thin-ray sensors, the three R_FD readings, the kernel's case (unit-center, fixed
+slots) and one it hands to numpy (leader reference). The test replays the same
+seeds and actions on the compiled step and asserts equality to 1e-9.
 
 Re-record (only when a behaviour change is intended):
 ``python tests/test_formation_speed.py --record``.
@@ -23,6 +25,7 @@ import pytest
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.formation.env import FormationParallelEnv
+from mjrescue.envs.sensing import RaySensor
 
 FIXTURE = Path(__file__).parent / "data" / "formation_trajectories.npz"
 STEPS = 200
@@ -31,6 +34,8 @@ STEPS = 200
 CASES = {
     "fixed_continuous": (dict(k_arg=5.0, k_oc=1.0, k_fd=0.1, max_steps=70,
                               render_mode="rgb_array"), "box"),
+    "thin_rays_fd_sum": (dict(sensor_model="ray", fd_reduction="sum", k_oc=1.0, k_fd=0.1,
+                              max_steps=50), "box"),
     "fixed_small_goal": (dict(arena_size=4.0, formation_spacing=0.5, goal_radius=1.5,
                               k_arg=5.0, k_oc=0.5, k_fd=0.2, fd_reduction="mean",
                               max_steps=150), "box_small"),
@@ -69,7 +74,15 @@ class _HookedEnv(FormationParallelEnv):
 
 
 class _NumpyEnv(FormationParallelEnv):
-    """A subclass with its own hooks everywhere: the numpy implementation throughout."""
+    """A subclass with its own hooks everywhere: the numpy implementation throughout,
+    sensing through MuJoCo's own calls (``mj_geomDistance``, ``mj_multiRay``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        s = self.sensor
+        self.sensor = RaySensor(self.model, s.agent_body, s.directions, s.radius,
+                                s.sensor_range, backend="mujoco", mode=s.mode,
+                                agent_geom=s.agent_geom)
 
     def _before_physics(self):
         super()._before_physics()
@@ -118,7 +131,7 @@ def _record() -> None:
     FIXTURE.parent.mkdir(parents=True, exist_ok=True)
     arrays = {}
     for name in CASES:
-        for k, v in rollout(name).items():
+        for k, v in rollout(name, _NumpyEnv).items():
             arrays[f"{name}/{k}"] = v
     np.savez_compressed(FIXTURE, **arrays)
     print(f"wrote {FIXTURE}")

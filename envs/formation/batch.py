@@ -40,6 +40,7 @@ import numba
 import numpy as np
 
 from ..base import _BAD_WARNING_IDS
+from ..batched import expected_times
 from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
 from .kernels import controls_kernel, post_physics_kernel
 
@@ -275,7 +276,7 @@ class FormationBatch:
                              f"agent {v.envs[k].possible_agents[i]!r})")
 
         m = v.model
-        t_expected = v._state0[:, 0] + v.frame_skip * m.opt.timestep
+        t_expected = expected_times(v._state0, v.frame_skip * m.opt.timestep)
         v.rollout_all()
         final = v._traj[:, -1]
         lag = v._traj[:, -2] if v.frame_skip > 1 else v._state0  # overwritten below
