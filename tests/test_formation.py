@@ -373,6 +373,10 @@ def test_report_quick(tmp_path, monkeypatch):
     assert m["exp2_ppo_rule_runs"] == 1.0 and "exp2_ppo_rule_met" in m
     md = (tmp_path / "report.md").read_text()
     assert "## Checks fixed before the runs" in md and "PPO on experiment 2" in md
+    assert "## Calibration" in md and "`layout_seed`" in md and "R_FD's readings" in md
+    assert m["sensitivity_fixed_agent_gear_0.8_iterations_to_goal"] > \
+        m["sensitivity_fixed_agent_gear_1.2_iterations_to_goal"]  # slower robots take longer
+    assert (tmp_path / "sensitivity.csv").exists()
     assert (tmp_path / "models" / tag / "metrics.csv").exists()  # the trainer's run folder
     assert f"{tag}-best_iterations_to_goal" in m
 

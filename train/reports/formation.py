@@ -463,23 +463,13 @@ for _row in [
     _paper(_row[0], _row[1], *_row[2:6], float("nan") if _row[6] is None else _row[6],
            _row[7])
 
-#: What the full report trains. Sized for a shared 2-core machine; the study's
-#: budgets are not given. An entry: (experiment, algo, agent-steps, hyper-parameter
-#: overrides or None[, seed offset]); the training seed is the report's ``--seed``
-#: plus the offset (default 0).
-FULL_PLAN: tuple[tuple, ...] = (
-    (2, "ppo", 300_000, None),
-    (2, "ppo", 600_000, None),
-    (2, "ppo", 800_000, None),
-    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 0),
-    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 1),
-    (2, "ppo", 1_200_000, {"lr_schedule": "linear"}, 2),
-    # ablation, added after the annealed runs had finished: the study's constant lr
-    # with the same budget and periodic evaluation (does not decide)
-    (2, "ppo", 1_200_000, {"lr_schedule": "constant"}, 0),
-    (7, "ddqn", 150_000, None),
-    (7, "ddqn", 300_000, None),
-)
+#: What the full report trains: an entry is (experiment, algo, agent-steps,
+#: hyper-parameter overrides or None[, seed offset]); the training seed is the
+#: report's ``--seed`` plus the offset (default 0). Empty: the learner runs trained
+#: before the env took the study's physics split, sector sensors, eq. 3.5 and the
+#: harder worlds were trained on another env and are not shown; none has been
+#: trained on this one yet.
+FULL_PLAN: tuple[tuple, ...] = ()
 QUICK_PLAN: tuple[tuple, ...] = (
     (2, "ppo", 1_536, {"lr_schedule": "linear", "n_steps": 256}, 0),
     (7, "ddqn", 1_200, None),
@@ -634,7 +624,9 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         kw = experiment_env_kwargs(exp)
         kw.pop("discrete", None)
         # FC in the fixed worlds of experiments 1-6 repeats one deterministic episode
-        n = n_eps if (exp in (7, 8, 9) or quick) else min(n_eps, FIXED_WORLD_FC_EPISODES)
+        n = n_eps if (exp == 7 or quick) else min(n_eps, FIXED_WORLD_FC_EPISODES)
+        if exp in (8, 9) and not quick:
+            n = max(n_eps, RANDOM_WORLD_FC_EPISODES)
         res = _cached_eval(cache, cache_path, ["fc", exp, n, eval_seed, kw],
                            lambda: evaluate_formation(kw, "bb", n, eval_seed,
                                                       compare_fc=False))
@@ -688,6 +680,13 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                          title=f"{algo.upper()}, experiment {exp} ({kind} model, "
                                f"{rows[-1]['timesteps']} agent-steps"
                                f"{', ' + str(hp) if hp else ''}, seed {tseed})")
+    t0 = time.time()
+    calib = _sensitivity(cache, cache_path, quick, eval_seed)
+    timings["sensitivity_s"] = round(time.time() - t0, 1)
+    t0 = time.time()
+    readings = _fd_readings(cache, cache_path)
+    timings["fd_readings_s"] = round(time.time() - t0, 1)
+    _plot_failures(fc_res, fig_dir / "fc_failures.png")
     # the cache keeps what this report used: stale keys (other code, runs) are dropped
     used = cache.pop("__used__", set())
     write_json(cache_path, {k: v for k, v in cache.items() if k in used}, exact=True)
@@ -699,10 +698,12 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     _plot_curves([t for t in trains if t.get("algo") == "ppo" and t.get("experiment") == 2
                   and t.get("curve")], fc_res.get(2), fig_dir / "ppo_exp2_curves.png")
     cols = ["experiment", "algorithm", *METRICS, "mean_reward_change",
-            "iterations_to_goal_change", "episodes", "mean_episode_len", "timesteps",
+            "iterations_to_goal_change", "episodes", "mean_episode_len",
+            *[f"failures_{k}" for k in FAILURE_KINDS], "timesteps",
             "train_wall_s", "run", "model", "train_seed", "rule"]
     write_csv(out / "results.csv", [{k: r.get(k, "") for k in cols} for r in rows], cols)
-    md = _report_md(run, rows, trains, n_eps, eval_seed, timings)
+    write_csv(out / "sensitivity.csv", calib, list(calib[0]) if calib else [])
+    md = _report_md(run, rows, trains, n_eps, eval_seed, timings, calib, readings)
     run.write_report([md])
     write_json(out / "runs.json", {"trains": trains, "timings": timings, **provenance()})
     metrics: dict[str, float] = {"wall_time_s": round(run.wall(), 1)}
@@ -718,6 +719,11 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 # the last final model of an (experiment, algo) also under a short name
                 metrics[f"exp{r['experiment']}_{r['algorithm']}_{m}"] = float(v)
     metrics.update(_ppo_rule_summary(rows))
+    for r in calib:
+        for m in ("success_rate", "path_ratio", "obstacle_collision_frequency",
+                  "avg_formation_displacement", "iterations_to_goal"):
+            metrics[f"sensitivity_{r['world']}_{r['constant']}_{r['factor']}_{m}"] = \
+                float(r[m])
     return metrics
 
 
@@ -725,6 +731,137 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
 #: fixed world: there every seed gives the same deterministic episode.
 FIXED_WORLD_FC_EPISODES = 5
 FIXED_WORLD_LEARNER_EPISODES = 10
+#: FC's episodes on experiments 8 and 9 in the full report (held out: the world rules
+#: were chosen on seeds 10000-10199 and checked on 20000-20199, docs/formation_worlds.md)
+RANDOM_WORLD_FC_EPISODES = 200
+
+
+def calibrated_constants() -> list[tuple[str, float, str]]:
+    """Every constant chosen to match the study's FC figures: (name, value, what)."""
+    from mjrescue.envs.formation.env import FormationConfig
+
+    c = FormationConfig()
+    b = c.bb
+    return [
+        ("agent_gear", c.agent_gear,
+         f"N per unit control: terminal speed {c.agent_gear / c.agent_damping:.3f} m/s, so "
+         "that FC needs about the study's 549 iterations in the fixed world (Table 4.2)"),
+        ("layout_seed", c.layout_seed,
+         "the fixed layout: FC reaches the goal, succeeds on 85-95 % of random start/goal "
+         "episodes (Table 4.3: 91 %) and comes closest to 549 iterations, among seeds 0-31 "
+         "(docs/formation_worlds.md)"),
+        ("obstacle_gap", c.obstacle_gap,
+         "m between obstacles: FC's success in random worlds about the study's 91 % "
+         "(Tables 4.3-4.4; the rules tried are in docs/formation_worlds.md)"),
+        ("wall_gap", c.wall_gap, "m between obstacles and the borders: as obstacle_gap"),
+        ("bb.goal_gain", b.goal_gain,
+         "move-to-goal magnitude: head-room under Algorithm 2's unit norm, FC's pace"),
+        ("bb.formation_gain", b.formation_gain,
+         "maintain-formation magnitude: with the obstacle gains, FC's fixed-world "
+         "obstacle contact of about the study's 2.1 % (Table 4.2)"),
+        ("bb.obstacle_gain", b.obstacle_gain, "avoid-obstacle magnitude: as formation_gain"),
+        ("bb.obstacle_sphere", b.obstacle_sphere,
+         "m, avoid-obstacle sphere of influence: as formation_gain"),
+        ("bb.neighbor_gain", b.neighbor_gain, "avoid-neighbour magnitude: as formation_gain"),
+        ("bb.neighbor_sphere", b.neighbor_sphere,
+         "m, avoid-neighbour sphere of influence: as formation_gain"),
+    ]
+
+
+#: constants that are taken from the study or from MPE, not chosen to match FC
+SOURCED_CONSTANTS = (
+    ("beta", "0.75 per iteration (agent_damping 10/3 N s/m with one 0.1 s Euler step)",
+     "MPE's velocity damping, the study's world being built on MPE (section 3.1)"),
+    ("contact_stiffness", "100 N/m", "MPE's contact force"),
+    ("obstacle_coverage", "11 %", "section 3.2"),
+    ("sensor_range", "1 m", "section 3.6.4, d = 1"),
+    ("n_agents, formation", "3, line", "sections 3.4 and 4"),
+)
+
+
+def _variant(name: str, factor: float) -> dict:
+    """Env settings with constant ``name`` scaled by ``factor``."""
+    import dataclasses
+
+    from mjrescue.envs.formation.env import FormationConfig
+
+    c = FormationConfig()
+    if name.startswith("bb."):
+        key = name[3:]
+        return {"bb": dataclasses.replace(c.bb, **{key: getattr(c.bb, key) * factor})}
+    return {name: getattr(c, name) * factor}
+
+
+def _sensitivity(cache: dict, cache_path: Path, quick: bool, eval_seed: int) -> list[dict]:
+    """FC's metrics with each continuous calibrated constant at 80 % and 120 %, and at
+    its value: in the fixed world (one deterministic episode) and in random worlds
+    (experiment 9; 100 episodes, quick 10)."""
+    n9 = 10 if quick else 100
+    out = []
+    names = [n for n, _, _ in calibrated_constants() if n != "layout_seed"]
+    worlds = {"fixed": ({}, 1), "random": ({"random_start_goal": True,
+                                            "random_obstacles": True}, n9)}
+    for world, (wkw, n) in worlds.items():
+        for name in ["(as calibrated)", *names]:
+            for f in ((1.0,) if name.startswith("(") else (0.8, 1.2)):
+                def fn(name=name, f=f, wkw=wkw, n=n):
+                    kw = dict(wkw, **({} if name.startswith("(") else _variant(name, f)))
+                    return evaluate_formation(kw, "bb", n, eval_seed, compare_fc=False)
+                r = _cached_eval(cache, cache_path, ["sensitivity", world, name, f, n,
+                                                     eval_seed], fn)
+                out.append({"world": world, "constant": name, "factor": f,
+                            "episodes": n, **{k: r[k] for k in (
+                                "success_rate", "path_ratio", "obstacle_collision_frequency",
+                                "avg_formation_displacement", "iterations_to_goal")}})
+    return out
+
+
+def _fd_readings(cache: dict, cache_path: Path) -> list[dict]:
+    """FC's mean reward on experiments 5-7 under each reading of R_FD (fixed world, one
+    deterministic episode) beside the study's FC value implied by Table 4.2 (a
+    learner's mean reward minus its change against FC)."""
+    out = []
+    for exp in (5, 6, 7):
+        kw = experiment_env_kwargs(exp)
+        implied = {5: 0.12 - 0.01, 6: -0.11 - 0.01, 7: 0.10 - 0.09}[exp]
+        row = {"experiment": exp, "study_fc_mean_reward": implied}
+        for red in ("final", "mean", "sum"):
+            r = _cached_eval(cache, cache_path, ["fd_reading", exp, red],
+                             lambda red=red: evaluate_formation(dict(kw, fd_reduction=red),
+                                                                "bb", 1, 0, compare_fc=False))
+            row[red] = r["mean_reward"]
+        out.append(row)
+    return out
+
+
+def _plot_failures(fc_res: dict, path: Path) -> Path | None:
+    """FC's failed episodes on experiments 8 and 9 by where the formation got stuck."""
+    exps = [e for e in (8, 9) if e in fc_res]
+    if not exps:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3))
+    w = 0.8 / len(exps)
+    for j, e in enumerate(exps):
+        r = fc_res[e]
+        vals = [r.get(f"failures_{k}", 0.0) for k in FAILURE_KINDS]
+        ax.bar(np.arange(len(FAILURE_KINDS)) + j * w, vals, w,
+               label=f"exp {e} ({r['episodes']} episodes, success "
+                     f"{100 * r['success_rate']:.1f} %)")
+    ax.set_xticks(np.arange(len(FAILURE_KINDS)) + w * (len(exps) - 1) / 2)
+    ax.set_xticklabels([k.replace("_", " ") for k in FAILURE_KINDS], fontsize=8)
+    ax.set_ylabel("failed episodes")
+    ax.legend(fontsize=7)
+    ax.set_title("FC's failures in random worlds, by where the formation got stuck",
+                 fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _policy_std(run_dir: Path, algo: str) -> float | None:
@@ -738,65 +875,105 @@ def _policy_std(run_dir: Path, algo: str) -> float | None:
 
 def _differences() -> list[str]:
     """Where the env differs from the study; every figure from the code's own settings."""
-    from mjrescue.envs.formation.env import FormationConfig
+    from mjrescue.envs.formation.env import FormationConfig, FormationParallelEnv
 
     c = FormationConfig()
     terminal = c.agent_gear / c.agent_damping
+    E = FormationParallelEnv
     return [
         f"- **World scale and speed.** The study (built on MPE) gives no units. Ours: a "
         f"{c.arena_size:g} m arena, obstacles of radius {c.obstacle_radius:g} m covering "
         f"{100 * c.obstacle_coverage:.0f} % of the floor, robots of radius "
-        f"{c.agent_radius:g} m and {c.agent_mass:g} kg with damping {c.agent_damping:g} N s/m, "
-        f"sensor range {c.sensor_range:g} m. The force gear ({c.agent_gear:g} N, terminal "
-        f"speed gear / damping = {terminal:.2f} m/s) and the fixed layout "
-        f"(`layout_seed={c.layout_seed}`) were chosen so that FC on the fixed world needs "
-        "about the study's iterations to goal with a few per cent of obstacle contact; "
-        "the FC rows above show what they give.",
+        f"{c.agent_radius:g} m and {c.agent_mass:g} kg, terminal speed {terminal:.3f} m/s, "
+        f"sensor range {c.sensor_range:g} m. The constants chosen to match FC's figures "
+        "are listed under Calibration.",
+        f"- **Physics.** One MuJoCo {E.integrator} step of {E.timestep:g} s per iteration "
+        f"(frame skip {E.frame_skip}): eq. 3.1 with beta = 0.75, and MPE's penalty "
+        f"contact ({c.contact_stiffness:g} N/m) as F_collision (`contact_model="
+        f"{c.contact_model!r}`). `benchmarks/physics_split.py` measured 40 candidate "
+        "splits against eq. 3.1 and chose this one as the cheapest within 2 cm "
+        "(docs/physics_split.md). A robot counts as colliding while its surface is "
+        "within 1 mm of an obstacle or wall (MPE's spring lets it sink in a few cm).",
+        f"- **Sensors** (`sensor_model={c.sensor_model!r}`): each of the 8 sensors reads "
+        "the nearest neighbour / obstacle within its 45 degree sector (section 3.6.4, "
+        "Figure 3.5), exact geometry; power falls linearly from 1 at contact to 0 at the "
+        "range (our reading of Figure 3.4, which the text does not give).",
         "- **Behavior gains are ours** (`mjrescue.envs.formation.behaviors.BBParams`); the "
         f"study only says it adjusted Balch & Arkin's. Move-to-goal has magnitude "
         f"{c.bb.goal_gain:g}, so Algorithm 2 leaves head-room for the residual to speed the "
         "group up.",
         "- **Path ratio** divides each robot's travelled distance by the straight "
-        "distance from the start centre to the goal (the study's exp. 4 PPO ratio for "
-        "robots that never left the start implies a fixed denominator). The episode "
+        "distance from the start centre to the goal: section 3.9.1's \"start and end "
+        "position\", the end being the goal as in Table 3.1's \"fixed start/end pos.\"; "
+        "the study's PR of 0.32 for a PPO group that froze near its start (exp. 4) rules "
+        "out a robot's own start-to-final distance, which cannot give PR < 1. The episode "
         "ends when the first robot reaches the goal, so the flank robots stop short of "
-        "it: compare our FC path ratio with the study's in the table.",
-        f"- **AFD** is in metres with slots {c.formation_spacing:g} m apart; the study's "
-        "units are unknown.",
-        f"- **R_FD** is reduced over the episode by `fd_reduction={c.fd_reduction!r}`: paid "
-        "at the episode end as -k_FD times the sum over steps of the robots' mean slot "
-        "distance (the reading under which the study's FC mean rewards of exps. 5/6 add "
-        "up).",
+        "it and a straight run gives slightly under 1.",
+        f"- **AFD** (eq. 3.7) is in metres with slots {c.formation_spacing:g} m apart. The "
+        "only length the study fixes is its sensor range d = 1; ours is 1 m, so metres "
+        "are the study's unit under that scaling.",
+        f"- **R_FD** (`fd_reduction={c.fd_reduction!r}`): eq. 3.5 as written, paid on the "
+        "last iteration as -k_FD times the robots' mean slot distance at that iteration "
+        "(the equation has no sum over time). The other readings are options; the table "
+        "under Calibration shows FC's mean reward under each beside the study's.",
         "- **Algorithm 2's clip** is read as a rescale to norm 1 (the study writes "
         "clip(F, -1, 1) under ||F|| > 1).",
-        "- **Collisions** are MuJoCo's frictionless soft contacts, not MPE's; a robot "
-        "counts as colliding while its surface is within 1 mm of an obstacle or wall.",
-        f"- **Random worlds** keep a {c.obstacle_gap:g} m gap between obstacles and a clear "
-        "start and goal; compare FC's success on exps. 8 and 9 with the study's.",
-        "- **PPO learning rate.** The study's PPO keeps its learning rate constant; runs "
-        "with `lr_schedule linear` anneal it linearly to 0 over the budget (an SB3 "
-        "schedule; the other hyper-parameters are the study's). The PPO table below gives "
-        "each run's final action standard deviation and the spread of its last "
-        "evaluations, the evidence for and against annealing.",
-        "- **Training budgets** are not given by the study; ours are in the tables. Rows "
-        "with fewer agent-steps are not a verdict on the algorithm.",
+        f"- **Random worlds** follow the rules in `FormationParallelEnv`'s docstring: "
+        f"11 % discs, the direct path blocked, {c.obstacle_gap:g} m least gaps between "
+        f"obstacles and {c.wall_gap:g} m to the borders (so a robot can be trapped), no "
+        "clearance at the start or goal beyond no overlap.",
     ]
 
 
 def _notes() -> list[str]:
     steps, hp = PPO_RULE["full"]
     return [
-        "- **The PPO rule.** Fixed before any of its runs had a result (`PPO_RULE`): the "
+        "- **Learners.** The learner runs of earlier versions of this report were trained "
+        "on an env with another physics split, thin-ray sensors, R_FD summed over the "
+        "episode and easier random worlds; their results do not hold for this env and "
+        "are not shown. No learner has been trained on this env for the full report yet "
+        "(`FULL_PLAN` is empty); `--quick` trains two tiny runs to check the pipeline.",
+        "- **The PPO rule** (`PPO_RULE`, fixed before any of its runs had a result): the "
         f"final models of the planned exp-2 PPO seeds with {steps} agent-steps and "
         f"{_hp_label(hp)} decide; met when every seed reaches >= 95 % success and the "
         "median of their iterations to goal is at most 75 % of FC's.",
-        "- **Constant-lr ablation.** `exp2-ppo-s0-t1200000-lr_scheduleconstant` (the study's "
-        "constant learning rate, seed 0, the same budget and periodic evaluation as the "
-        "annealed runs) was added after the annealed runs had finished, to see whether "
-        "annealing or the larger budget made the difference. It does not decide.",
-        "- Runs with a 'continued from' entry trained on from an earlier run's model, so "
-        "their budget is the total of both legs and their wall time the sum.",
     ]
+
+
+def _calibration_md(calib: list[dict], readings: list[dict]) -> list[str]:
+    lines = ["## Calibration", "",
+             "Every constant chosen to match the study's FC figures (the rest of the "
+             "env's constants are taken from the study or MPE, listed after):", "",
+             "| constant | value | chosen for |", "|---|---|---|"]
+    for name, v, what in calibrated_constants():
+        lines.append(f"| `{name}` | {v:.4g} | {what} |")
+    lines += ["", "Taken, not chosen: " + "; ".join(f"`{n}` {v} ({w})"
+                                                   for n, v, w in SOURCED_CONSTANTS) + ".",
+              ""]
+    if calib:
+        lines += ["Sensitivity: FC with each continuous constant at 80 % and 120 % of its "
+                  "value (`layout_seed` is a choice among layouts, shown in "
+                  "docs/formation_worlds.md). Fixed world: one deterministic episode; "
+                  f"random: experiment 9, {calib[-1]['episodes']} episodes "
+                  "(`sensitivity.csv`).", "",
+                  "| world | constant | x | success | PR | OCF | AFD | Iter. |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in calib:
+            lines.append(f"| {r['world']} | `{r['constant']}` | {r['factor']:g} | "
+                         f"{_fmt(r['success_rate'], True)} | {_fmt(r['path_ratio'])} | "
+                         f"{_fmt(r['obstacle_collision_frequency'], True)} | "
+                         f"{_fmt(r['avg_formation_displacement'])} | "
+                         f"{_fmt(r['iterations_to_goal'])} |")
+    if readings:
+        lines += ["", "R_FD's readings: FC's mean reward per robot-step in the fixed world "
+                  "under each `fd_reduction`, beside the study's FC value that Table 4.2 "
+                  "implies (PPO's mean reward minus its change against FC):", "",
+                  "| exp | final (eq. 3.5, default) | mean | sum | study's FC |",
+                  "|---|---|---|---|---|"]
+        for r in readings:
+            lines.append(f"| {r['experiment']} | {r['final']:.3f} | {r['mean']:.3f} | "
+                         f"{r['sum']:.3f} | {r['study_fc_mean_reward']:.2f} |")
+    return lines + [""]
 
 
 def _checks(rows) -> list[str]:
@@ -911,7 +1088,8 @@ def _ppo_table(trains: list[dict]) -> list[str]:
     return lines
 
 
-def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings) -> str:
+def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=(),
+               readings=()) -> str:
     budget = ", ".join(f"`{t['tag']}` {t['timesteps']}" for t in trains) or "FC only"
     lines = [
         run.header("Formation control: reproduction",
@@ -956,7 +1134,21 @@ def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings) -> str:
             f"{_fmt(p.get('obstacle_collision_frequency'), True)} | "
             f"{_fmt(p.get('success_rate'), True)} | {_fmt(p.get('iterations_to_goal'))} | "
             f"{_fmt(p.get('mean_reward'))} |")
-    lines += ["", "## Checks fixed before the runs", ""]
+    fails = [r for r in rows if r["algorithm"] == "fc" and r["experiment"] in (8, 9)]
+    if fails:
+        lines += ["", "FC's failures in the random worlds, by where the formation got stuck "
+                  "(`failure_kind`: a robot within the avoid-obstacle sphere of two "
+                  "obstacles, of a wall, of one obstacle, or of nothing):", "",
+                  "| exp | episodes | success | " + " | ".join(
+                      k.replace("_", " ") for k in FAILURE_KINDS) + " |",
+                  "|---|---|---|" + "---|" * len(FAILURE_KINDS)]
+        for r in fails:
+            lines.append(f"| {r['experiment']} | {r['episodes']} | "
+                         f"{_fmt(r['success_rate'], True)} | " + " | ".join(
+                             f"{r.get('failures_' + k, 0):.0f}" for k in FAILURE_KINDS) + " |")
+        lines += ["", "![](figures/fc_failures.png)"]
+    lines += ["", *_calibration_md(list(calib), list(readings))]
+    lines += ["## Checks fixed before the runs", ""]
     lines += _checks(rows)
     lines += ["", "## Training", "",
               "Every learner trains through the project trainer (`mjrescue train "
