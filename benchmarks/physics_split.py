@@ -34,9 +34,20 @@ Fixed before running (the grid below is published whole, in
   under half of one iteration's travel at terminal speed, 0.045 m);
 * cost: the bench's physics floor (:func:`mjrescue.train.bench._physics_floor`,
   CPU time per ``mj_step`` of the formation scene through ``mujoco.rollout``)
-  times ``frame_skip``: microseconds of MuJoCo per env step, the median of
-  ``--repeats`` floors;
+  times ``frame_skip``: microseconds of MuJoCo per env step (see "Cost noise");
 * choice: the cheapest candidate within tolerance.
+
+Cost noise. On the shared 2-core machine (load average about 8) the median of
+five floors per candidate let the choice flip between ``euler`` and
+``implicitfast`` from one run to the next at one step per iteration: the two give
+identical trajectories for this model (joint damping only, no actuator velocity
+terms), and their costs differed by less than the spread between identical
+models. So, decided after that second run: the floor is measured once per
+(frame skip, integrator) (it has no contacts, so both contact rounds share it),
+the cost is the least of ``--repeats`` floors (the run least disturbed by other
+load), and candidates within ``TIE`` (10 %) of the cheapest are a tie, broken
+by the fewest physics steps and then by the order of ``INTEGRATORS`` (the plain
+Euler step first: it is MPE's update itself).
 
 Contacts. The first run held MuJoCo's default soft contacts (``contact_model =
 'mujoco'``) for every candidate: none came within tolerance (free motion was
@@ -65,6 +76,7 @@ import mujoco
 import numpy as np
 
 TOLERANCE_M = 0.02
+TIE = 0.10  # costs within 10 % of the cheapest are a tie (see the docstring)
 FRAME_SKIPS = (1, 2, 4, 5, 10)
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
 CONTACTS = ("mujoco", "penalty")
@@ -208,11 +220,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="docs", help="folder for physics_split.{json,md}")
     ap.add_argument("--copies", type=int, default=64, help="copies for the physics floor")
     ap.add_argument("--floor-steps", type=int, default=40, help="rollout calls per floor")
-    ap.add_argument("--repeats", type=int, default=5,
-                    help="physics floors per candidate (the median is reported)")
+    ap.add_argument("--repeats", type=int, default=7,
+                    help="physics floors per (frame skip, integrator); the least is reported")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     rows = []
+    floor_cache: dict = {}
     for contact, fs, integ in [(a, b, c) for a in CONTACTS for b in FRAME_SKIPS
                                for c in INTEGRATORS]:
         if True:
@@ -226,11 +239,13 @@ def main(argv=None) -> int:
                 got = simulate(env, sc)
                 errs[name] = float(np.linalg.norm(got - ref, axis=2).max())
                 tch[name] = (touches(got, sc, L, r_o, r_a), touches(ref, sc, L, r_o, r_a))
-            floors = [_physics_floor(env, args.copies, args.floor_steps)
-                      for _ in range(args.repeats)]
-            us = float(np.median([f["floor_formation_mj_step_cpu_us"] for f in floors])) * fs
-            direct = float(np.median([f["floor_formation_mj_step_direct_cpu_us"]
-                                      for f in floors])) * fs
+            if (fs, integ) not in floor_cache:  # the floor has no contacts: one model
+                floors = [_physics_floor(env, args.copies, args.floor_steps)
+                          for _ in range(args.repeats)]
+                floor_cache[fs, integ] = (
+                    min(f["floor_formation_mj_step_cpu_us"] for f in floors) * fs,
+                    min(f["floor_formation_mj_step_direct_cpu_us"] for f in floors) * fs)
+            us, direct = floor_cache[fs, integ]
             worst = max(errs.values())
             rows.append(dict(contact=contact, frame_skip=fs, timestep=DT / fs,
                              integrator=integ,
@@ -243,7 +258,11 @@ def main(argv=None) -> int:
                   f"{us:6.2f} us/env-step  " + " ".join(f"{k}={v * 100:.2f}"
                                                         for k, v in errs.items()), flush=True)
     ok = [r for r in rows if r["within_tolerance"]]
-    choice = min(ok, key=lambda r: r["physics_us_per_env_step"]) if ok else None
+    choice = None
+    if ok:  # the cheapest; within TIE of it, the earliest of INTEGRATORS (then contacts)
+        low = min(r["physics_us_per_env_step"] for r in ok)
+        tied = [r for r in ok if r["physics_us_per_env_step"] <= (1 + TIE) * low]
+        choice = min(tied, key=lambda r: (r["frame_skip"], INTEGRATORS.index(r["integrator"])))
     wall = time.perf_counter() - t_start
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -277,8 +296,10 @@ def main(argv=None) -> int:
              f"- tolerance: every robot within {TOLERANCE_M} m of eq. 3.1 at every "
              "iteration of every scenario", "",
              "Largest distance to eq. 3.1's positions (cm) per scenario; cost: CPU us of "
-             "MuJoCo per env step (physics floor, `mujoco.rollout`; in brackets one "
-             "`mj_step` call per env step on one thread).", "",
+             "MuJoCo per env step (physics floor, `mujoco.rollout`, the least of "
+             f"{args.repeats} runs, shared by both contact models; in brackets one "
+             "`mj_step` call per env step on one thread). Costs within "
+             f"{100 * TIE:.0f} % of the cheapest are a tie (the docstring's rule).", "",
              "| contacts | skip | timestep s | integrator | damping N s/m | gear N | " +
              " | ".join(names) + " | worst | within | us/env step |",
              "|" + "---|" * (len(names) + 9)]
