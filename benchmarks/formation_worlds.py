@@ -24,7 +24,6 @@ Run: ``MUJOCO_GL=egl python benchmarks/formation_worlds.py [--out docs]``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -57,6 +56,8 @@ def _fc(kw: dict, episodes: int, seed: int) -> dict:
 
 
 def main(argv=None) -> int:
+    from mjrescue.train.runio import atomic_write_text, write_json
+
     from mjrescue.envs.formation.env import FormationConfig
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -100,9 +101,9 @@ def main(argv=None) -> int:
                 git_commit=commit)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "formation_worlds.json").write_text(json.dumps(
-        dict(meta=meta, rules=rules, layouts=layouts, layout_pick=pick,
-             held_out={str(k): v for k, v in held.items()}), indent=1, default=float))
+    write_json(out / "formation_worlds.json",
+               dict(meta=meta, rules=rules, layouts=layouts, layout_pick=pick,
+                    held_out={str(k): v for k, v in held.items()}))
 
     def pct(v):
         return f"{100 * v:.1f} %"
@@ -145,7 +146,7 @@ def main(argv=None) -> int:
                  f"{r['avg_formation_displacement']:.3f} | {r['iterations_to_goal']:.0f} | "
                  f"{r['failures_between_obstacles']:.0f} / {r['failures_at_wall']:.0f} / "
                  f"{r['failures_at_one_obstacle']:.0f} / {r['failures_open_space']:.0f} |")
-    (out / "formation_worlds.md").write_text("\n".join(L) + "\n")
+    atomic_write_text(out / "formation_worlds.md", "\n".join(L) + "\n")
     print("\n".join(L[-4:]))
     return 0
 

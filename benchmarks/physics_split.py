@@ -64,7 +64,6 @@ Run: ``MUJOCO_GL=egl python benchmarks/physics_split.py [--out docs]``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import subprocess
@@ -214,6 +213,8 @@ def candidate_env(frame_skip: int, integrator: str, contact: str):
 
 
 def main(argv=None) -> int:
+    from mjrescue.train.runio import atomic_write_text, write_json
+
     from mjrescue.train.bench import _physics_floor
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -285,12 +286,11 @@ def main(argv=None) -> int:
                 contact_force=CONTACT_FORCE, contact_margin=CONTACT_MARGIN)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "physics_split.json").write_text(json.dumps(dict(meta=meta, rows=rows,
-                                                            choice=choice), indent=1))
+    write_json(out / "physics_split.json", dict(meta=meta, rows=rows, choice=choice))
     names = list(rows[0]["max_error_m"])
     lines = ["# Physics split: MuJoCo against the study's eq. 3.1", "",
-             f"Written by `benchmarks/physics_split.py` (its docstring: the reference, the "
-             f"candidates, the tolerance and the cost, all fixed before the run).", "",
+             "Written by `benchmarks/physics_split.py` (its docstring: the reference, the "
+             "candidates, the tolerance and the cost, all fixed before the run).", "",
              f"- command: `{meta['command']}`", f"- machine: {meta['machine']}",
              f"- wall time: {wall:.0f} s; MuJoCo {mujoco.__version__}; commit {commit}",
              f"- tolerance: every robot within {TOLERANCE_M} m of eq. 3.1 at every "
@@ -322,7 +322,7 @@ def main(argv=None) -> int:
                   f"{choice['physics_us_per_env_step']:.2f} us per env step)."]
     else:
         lines += ["", "No candidate is within tolerance."]
-    (out / "physics_split.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(out / "physics_split.md", "\n".join(lines) + "\n")
     print("\n".join(lines[-3:]))
     return 0
 

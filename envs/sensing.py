@@ -304,6 +304,12 @@ class RaySensor:
         the boundary rays with the same ray tests as ``"ray"``; the MuJoCo backend
         takes the nearest point from ``mujoco.mj_geomDistance`` against the
         robot's own sphere and the boundary hits from ``mujoco.mj_multiRay``.
+        Exact geometry rather than a fan of sampled rays, because sampled rays
+        miss a neighbour that falls between them, the thin-ray model's fault; the
+        compiled kernel is hand-written because the MuJoCo calls cost several
+        microseconds each through the Python binding (one ``mj_geomDistance`` per
+        robot and geom, two ``mj_multiRay`` per robot: about ten times the whole
+        compiled step), and they stay the tests' reference.
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,

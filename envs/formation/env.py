@@ -667,7 +667,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
             blk[6] = self.f_control
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
-        mujoco.mj_kinematics(self.model, self.data)  # sense the new state (see the class doc)
+        if self.kinematics_after_step:  # sense the new state (see the class doc)
+            mujoco.mj_kinematics(self.model, self.data)
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))

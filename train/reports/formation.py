@@ -1091,12 +1091,16 @@ def _ppo_table(trains: list[dict]) -> list[str]:
 def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=(),
                readings=()) -> str:
     budget = ", ".join(f"`{t['tag']}` {t['timesteps']}" for t in trains) or "FC only"
+    fc_random = next((r["episodes"] for r in rows if r["algorithm"] == "fc"
+                      and r["experiment"] in (8, 9)), n_eps)
     lines = [
         run.header("Formation control: reproduction",
                    budget=f"agent-steps per learner run: {budget}",
                    seeds=f"report seed {run.seed}; learner seeds in the run names; "
                          f"evaluation env seeds {eval_seed}, {eval_seed}+1, ..."),
-        f"Greedy evaluation: {n_eps} episodes per row in random worlds and for FC on "
+        f"Greedy evaluation: {fc_random} episodes for FC on experiments 8 and 9 (env seeds "
+        "no world rule was chosen on), "
+        f"{n_eps} per learner row in random worlds and for FC on "
         f"experiment 7; in the fixed worlds, where a deterministic policy repeats one "
         f"episode exactly, {FIXED_WORLD_FC_EPISODES} for FC on experiments 1-6 and "
         f"{FIXED_WORLD_LEARNER_EPISODES} for the learners (each episode there is the same "
