@@ -413,3 +413,18 @@ def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarr
             raise ValueError(f"agent {agent!r}: action has NaN or infinite values: {arr}")
         return np.clip(arr, space.low, space.high)
     return action
+
+
+def expected_times(state0: np.ndarray, dt: float) -> np.ndarray:
+    """Each copy's ``time`` after an env step of ``dt`` from ``state0`` (rows of the
+    full physics state, time first), NaN where MuJoCo will reset the copy at once:
+    a non-finite or huge (``mjMAXVAL``, 1e10) start state, which its step resets
+    before integrating, so that the time check alone would miss it when the reset
+    state's time plus one step equals the expected one (one physics step per env
+    step, from time 0)."""
+    t = state0[:, 0] + dt
+    bad = ~(np.abs(state0) < 1e10).all(axis=1)
+    if bad.any():
+        t = t.copy()
+        t[bad] = np.nan
+    return t

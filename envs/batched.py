@@ -62,7 +62,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from .base import PhysicalParallelEnv
+from .base import PhysicalParallelEnv, expected_times
 from .sensing import cast_rays
 from .vec import ParallelVecEnv
 
@@ -242,21 +242,6 @@ class BatchedVecEnv(ParallelVecEnv):
         if self._fast is not None:
             self._fast.close()
         super().close()
-
-
-def expected_times(state0: np.ndarray, dt: float) -> np.ndarray:
-    """Each copy's ``time`` after an env step of ``dt`` from ``state0`` (rows of the
-    full physics state, time first), NaN where MuJoCo will reset the copy at once:
-    a non-finite or huge (``mjMAXVAL``, 1e10) start state, which its step resets
-    before integrating, so that the time check alone would miss it when the reset
-    state's time plus one step equals the expected one (one physics step per env
-    step, from time 0)."""
-    t = state0[:, 0] + dt
-    bad = ~(np.abs(state0) < 1e10).all(axis=1)
-    if bad.any():
-        t = t.copy()
-        t[bad] = np.nan
-    return t
 
 
 def make_batched_vec_env(make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int = 1,

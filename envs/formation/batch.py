@@ -39,8 +39,7 @@ import mujoco
 import numba
 import numpy as np
 
-from ..base import _BAD_WARNING_IDS
-from ..batched import expected_times
+from ..base import _BAD_WARNING_IDS, expected_times
 from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
 from .kernels import controls_kernel, post_physics_kernel
 
