@@ -84,9 +84,15 @@ class PhysicalParallelEnv(ParallelEnv):
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "base"}
     config_cls: type = None  # set by subclasses
 
-    #: physics step (s) and physics steps per env step; dt = timestep * frame_skip
+    #: physics step (s), physics steps per env step (dt = timestep * frame_skip) and
+    #: MuJoCo integrator (a name of :data:`mjrescue.models.builder.INTEGRATORS`)
     timestep: float = 0.01
     frame_skip: int = 10
+    integrator: str = "implicitfast"
+    #: run MuJoCo's kinematics after each env step's physics, so that sensing reads the
+    #: poses of the new state (``mj_step`` leaves those of the state before its last
+    #: physics step in ``data.xpos``: a lag of one ``timestep``)
+    kinematics_after_step: bool = False
 
     def __init__(self, config=None, *, render_mode: str | None = None, **kwargs):
         if self.config_cls is None:
@@ -99,14 +105,17 @@ class PhysicalParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         self.scene: Scene = self._build_scene()
         self.agent_spec: AgentSpec = self._agent_spec()
-        self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep)
+        self.model, self.index = build_scene(self.scene, self.agent_spec, timestep=self.timestep,
+                                              integrator=self.integrator)
+        self._configure_model()
         self.data = mujoco.MjData(self.model)
         self.possible_agents: list[str] = list(self.index.agent_names)
         self.agent_id = {a: i for i, a in enumerate(self.possible_agents)}
         self.n = len(self.possible_agents)
         self.sensor = RaySensor(
             self.model, self.index.agent_body, self.agent_spec.ray_directions(),
-            self.agent_spec.radius, self._sensor_range(),
+            self.agent_spec.radius, self._sensor_range(), mode=self._sensor_mode(),
+            agent_geom=self.index.agent_geom,
         )
         obs_space = self._observation_space()
         act_space = self._action_space()
@@ -130,11 +139,18 @@ class PhysicalParallelEnv(ParallelEnv):
     def _build_scene(self) -> Scene:
         raise NotImplementedError
 
+    def _configure_model(self) -> None:
+        """Set model parameters the scene does not describe (e.g. contact softness)."""
+
     def _agent_spec(self) -> AgentSpec:
         return AgentSpec()
 
     def _sensor_range(self) -> float:
         return float(getattr(self.config, "sensor_range", 1.0))
+
+    def _sensor_mode(self) -> str:
+        """What one range sensor sees: ``"ray"`` or ``"sector"`` (:class:`RaySensor`)."""
+        return str(getattr(self.config, "sensor_model", "ray"))
 
     def _observation_space(self) -> gymnasium.Space:
         raise NotImplementedError
@@ -249,6 +265,8 @@ class PhysicalParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         self._apply_actions(actions)
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # frame_skip steps in one call
+        if self.kinematics_after_step:
+            mujoco.mj_kinematics(self.model, self.data)
         return self._finish_step(self._physics_error())
 
     # The two halves of ``step`` around the physics, shared with the batched
@@ -437,3 +455,18 @@ def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarr
             raise ValueError(f"agent {agent!r}: action has NaN or infinite values: {arr}")
         return np.clip(arr, space.low, space.high)
     return action
+
+
+def expected_times(state0: np.ndarray, dt: float) -> np.ndarray:
+    """Each copy's ``time`` after an env step of ``dt`` from ``state0`` (rows of the
+    full physics state, time first), NaN where MuJoCo will reset the copy at once:
+    a non-finite or huge (``mjMAXVAL``, 1e10) start state, which its step resets
+    before integrating, so that the time check alone would miss it when the reset
+    state's time plus one step equals the expected one (one physics step per env
+    step, from time 0)."""
+    t = state0[:, 0] + dt
+    bad = ~(np.abs(state0) < 1e10).all(axis=1)
+    if bad.any():
+        t = t.copy()
+        t[bad] = np.nan
+    return t

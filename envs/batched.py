@@ -62,7 +62,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from .base import PhysicalParallelEnv
+from .base import PhysicalParallelEnv, expected_times
 from .sensing import cast_rays
 from .vec import ParallelVecEnv
 
@@ -168,12 +168,15 @@ class BatchedVecEnv(ParallelVecEnv):
             mujoco.mj_getState(m, env.data, self._ctrl[c, 0], _USER)
             live_copies.append(c)
         self.rollout_all()
-        t_expected = self._state0[:, 0] + self.frame_skip * m.opt.timestep
+        t_expected = expected_times(self._state0, self.frame_skip * m.opt.timestep)
         lag = self._traj[:, -2] if self.frame_skip > 1 else self._state0
+        if self.envs[0].kinematics_after_step:  # the task senses the new state
+            lag = self._traj[:, -1]
         for c, env in enumerate(self.envs):
             d = env.data
             final = self._traj[c, -1]
             # kinematics of the state before the last physics step, as mj_step leaves it
+            # (or of the new state, see kinematics_after_step)
             mujoco.mj_setState(m, d, lag[c], _SPEC)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_setState(m, d, final, _SPEC)
@@ -187,7 +190,8 @@ class BatchedVecEnv(ParallelVecEnv):
             s = self._sensor
             cast_rays(self._pnt, self._active, s.agent_body, s.directions, s.geoms, s.chan,
                       s.gtype, s.gsize, s.gbody, s.grbound, self._gxpos, self._gxmat, s.cutoff,
-                      s.radius, s.sensor_range, self._dist, self._gid, self._pow)
+                      s.radius, s.sensor_range, self._dist, self._gid, self._pow, s.sector,
+                      s.boundaries)
             for e in self.envs:
                 e.sensor.fresh = True
 
@@ -199,7 +203,7 @@ class BatchedVecEnv(ParallelVecEnv):
 
     @staticmethod
     def _physics_error(env: PhysicalParallelEnv, t: float, t_expected: float) -> str | None:
-        if abs(t - t_expected) > 1e-6 * max(1.0, abs(t_expected)):
+        if not abs(t - t_expected) <= 1e-6 * max(1.0, abs(t_expected)):  # NaN: bad input
             return (f"MuJoCo reset the state after a diverging step "
                     f"(t={t:.3f}s, expected {t_expected:.3f}s)")
         d = env.data

@@ -217,7 +217,7 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
 
     s = raw_env.sensor
     ref = RaySensor(model, s.agent_body, s.directions, s.radius, s.sensor_range,
-                    backend="mujoco")  # two mj_multiRay calls per robot, for comparison
+                    backend="mujoco", mode=s.mode, agent_geom=s.agent_geom)  # MuJoCo's calls
     out["ray_sensing_mj_multiray_us"] = _median_us(lambda: ref.sense(data, active), steps,
                                                    repeats)
     raw_env.reset(seed=seed)
@@ -402,7 +402,8 @@ def _physics_floor(env, n: int, steps: int) -> dict:
     user = mujoco.mjtState.mjSTATE_USER
     out: dict = {}
     for name, scene in scenes.items():
-        model, _ = build_scene(scene, env.agent_spec, timestep=env.timestep)
+        model, _ = build_scene(scene, env.agent_spec, timestep=env.timestep,
+                               integrator=getattr(env, "integrator", "implicitfast"))
         d = mujoco.MjData(model)
         mujoco.mj_forward(model, d)
         s0 = np.empty(mujoco.mj_stateSize(model, spec))

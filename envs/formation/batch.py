@@ -39,13 +39,13 @@ import mujoco
 import numba
 import numpy as np
 
-from ..base import _BAD_WARNING_IDS
+from ..base import _BAD_WARNING_IDS, expected_times
 from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
 from .kernels import controls_kernel, post_physics_kernel
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: class attributes a subclass may set and still take the vectorized step
-_PHYSICS_ATTRS = {"timestep", "frame_skip"}
+_PHYSICS_ATTRS = {"timestep", "frame_skip", "integrator"}
 #: copies from which the post-physics kernel runs in chunks on threads
 PARALLEL_FROM = 16
 
@@ -275,10 +275,12 @@ class FormationBatch:
                              f"agent {v.envs[k].possible_agents[i]!r})")
 
         m = v.model
-        t_expected = v._state0[:, 0] + v.frame_skip * m.opt.timestep
+        t_expected = expected_times(v._state0, v.frame_skip * m.opt.timestep)
         v.rollout_all()
         final = v._traj[:, -1]
         lag = v._traj[:, -2] if v.frame_skip > 1 else v._state0  # overwritten below
+        if v.envs[0].kinematics_after_step:  # the single env senses the new state
+            lag = final
         wn, wi, wc = self._warn
         args = (final, lag, self.qpos_at, self.nq, self.nv, t_expected, self.body_pos,
                 self.qpos0, self.geom_pos, self.agent_body, self.agent_geom, self.agent_qpos,

@@ -64,28 +64,55 @@ class FormationConfig:
     """Share of the floor covered by circular obstacles (the study: 11 %)."""
     obstacle_radius: float = 0.5
     """Radius of each obstacle, m."""
-    obstacle_gap: float = 0.4
-    """Least free gap between two obstacles, m (keeps passages open)."""
+    obstacle_gap: float = 0.1
+    """Least free gap between two obstacles, m (world rule 3, see
+    :class:`FormationParallelEnv`; half a robot's diameter, so that a robot can be
+    trapped between two obstacles)."""
+    wall_gap: float = 0.1
+    """Least free gap between an obstacle and a border wall, m (rule 3: the borders
+    are obstacles too)."""
+    start_clearance: float = 0.0
+    """Least gap between a robot's surface at its start slot and an obstacle, m
+    (rule 4: only no overlap)."""
+    goal_clearance: float = 0.0
+    """Least gap between the goal disc (``goal_radius``) and an obstacle, m (rule 4)."""
+    start_goal_distance: float = 0.4
+    """Least distance from the start centre to the goal, as a share of
+    ``arena_size`` (random start/goal, rule 5)."""
     random_obstacles: bool = False
     """Draw new obstacle positions every episode (else the layout of ``layout_seed``)."""
     random_start_goal: bool = False
     """Draw the start centre and the goal every episode (else the fixed diagonal)."""
-    layout_seed: int = 1
-    """Seed of the fixed obstacle layout. Seed 1 was picked from seeds 0-15 as the
-    layout where the FC baseline comes closest to the study's fixed world
-    (549 iterations, 2.1 % obstacle contact)."""
+    layout_seed: int = 30
+    """Seed of the fixed obstacle layout (experiments 1-8, 10, 11). Picked among seeds
+    0-31 by a rule fixed before the search: FC reaches the goal in the fixed world,
+    FC's success on 100 random start/goal episodes (seeds 10000-10099) lies in
+    [0.85, 0.95] (the study's 91 %, Table 4.3), and of those the layout where FC's
+    iterations to goal come closest to the study's 549 (Table 4.2): seeds 25 (497
+    iterations, 92 %) and 30 (553, 86 %) qualified (``docs/formation_worlds.md``)."""
     block_direct_path: bool = True
-    """Put one obstacle near the middle of the straight start-goal segment (the
-    study: "a goal which had its direct path blocked by obstacles")."""
+    """Block the straight start-goal segment (rule 2): an obstacle near its middle
+    in generated layouts, and random start/goal draws on a fixed layout are kept
+    only when the segment crosses an obstacle."""
     agent_radius: float = 0.1
     """Robot radius, m."""
     agent_mass: float = 1.0
     """Robot mass, kg."""
-    agent_damping: float = 2.88
-    """Viscous damping, N s/m: ``beta = exp(-damping * dt / mass) = 0.75`` per 0.1 s."""
-    agent_gear: float = 1.3
-    """Force of a unit control, N: terminal speed ``gear / damping`` = 0.45 m/s
-    (calibrated so that FC needs the study's ~549 steps on the fixed world)."""
+    agent_damping: float = 10.0 / 3.0
+    """Viscous damping ``c``, N s/m. MuJoCo's Euler step is implicit in it, so one
+    0.1 s step gives eq. 3.1's ``v <- beta v + ...`` with
+    ``beta = 1 / (1 + c dt / m) = 0.75`` (MPE's velocity damping 0.25, on which the
+    study was built)."""
+    agent_gear: float = 1.3 * (10.0 / 3.0) / 2.88
+    """Force of a unit control, N: terminal speed ``gear / damping`` = 0.451 m/s
+    (calibrated so that FC needs the study's ~549 iterations on the fixed world)."""
+    contact_model: str = "penalty"
+    """``penalty``: eq. 3.1's ``F_collision`` as MPE computes it, a spring of
+    ``contact_stiffness`` N/m on the overlap of two discs (MuJoCo soft contacts set
+    to that stiffness and no damping of their own, see ``_configure_model``);
+    ``mujoco``: MuJoCo's default (much stiffer) soft contacts."""
+    contact_stiffness: float = 100.0
+    """N per metre of overlap (MPE's ``contact_force``)."""
     formation: str = "line"
     """Formation: line (the study's), column, wedge or diamond."""
     formation_spacing: float = 1.0
@@ -102,7 +129,12 @@ class FormationConfig:
     discrete: bool = False
     """Use the study's Discrete(5) actions instead of Box(-1, 1, (2,))."""
     sensor_range: float = 1.0
-    """Range of the 8 rays beyond the robot's surface, m (the study: 1)."""
+    """Range of the 8 sensors beyond the robot's surface, m (the study: "the sensor
+    range d = 1", section 3.6.4)."""
+    sensor_model: str = "sector"
+    """``sector``: each of the 8 sensors reads the nearest neighbour / obstacle within
+    its 45 degree sector (the study's Figure 3.5, one neighbour lighting adjacent
+    sensors); ``ray``: a thin ray along the sensor's direction."""
     goal_radius: float = 0.3
     """A robot whose centre is this close to the goal has reached it, m."""
     max_steps: int = 1000
@@ -115,9 +147,14 @@ class FormationConfig:
     """Penalty per step touching an obstacle or wall (R_OC = -k_oc)."""
     k_fd: float = 0.0
     """Weight of the formation-displacement penalty R_FD, paid at the episode end."""
-    fd_reduction: str = "sum"
-    """R_FD = -k_fd * (sum | mean) over the episode's steps of the robots' mean
-    slot distance (m). ``sum`` matches the study's reported mean rewards."""
+    fd_reduction: str = "final"
+    """What R_FD, paid on the episode's last iteration, weighs: ``final`` (eq. 3.5,
+    ``R_FD = -k_FD / N * sum_i |x_i,t,desired - x_i,t|``: the robots' mean distance
+    to their slots at that iteration; the equation has no sum over time),
+    ``mean`` (that mean averaged over the episode's iterations, the text's "negative
+    average sum of all agent's formation displacement over an episode") or ``sum``
+    (summed over the iterations: the reading the study's mean rewards fit best,
+    e.g. FC on experiment 6, -0.12 per step). Distances in m."""
     render_size: tuple[int, int] = (640, 480)
     """Width and height of rgb_array frames."""
     render_camera: str = "top"
@@ -130,11 +167,12 @@ class FormationConfig:
             raise ValueError(f"n_agents must be an integer in [2, 16], got {self.n_agents!r}")
         for key in ("arena_size", "obstacle_radius", "agent_radius", "agent_mass",
                     "agent_damping", "agent_gear", "formation_spacing", "sensor_range",
-                    "goal_radius"):
+                    "goal_radius", "contact_stiffness"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{key} must be a finite number > 0, got {v!r}")
-        for key in ("k_arg", "k_grg", "k_oc", "k_fd", "obstacle_gap"):
+        for key in ("k_arg", "k_grg", "k_oc", "k_fd", "obstacle_gap", "wall_gap", "start_clearance",
+                    "goal_clearance", "start_goal_distance"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {v!r}")
@@ -151,8 +189,12 @@ class FormationConfig:
             raise ValueError(f"assignment={self.assignment!r}; valid: {', '.join(ASSIGNMENTS)}")
         if self.assignment == "hungarian" and self.reference != "unit-center":
             raise ValueError("assignment='hungarian' needs reference='unit-center'")
-        if self.fd_reduction not in ("sum", "mean"):
-            raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: sum, mean")
+        if self.sensor_model not in ("sector", "ray"):
+            raise ValueError(f"sensor_model={self.sensor_model!r}; valid: sector, ray")
+        if self.contact_model not in ("penalty", "mujoco"):
+            raise ValueError(f"contact_model={self.contact_model!r}; valid: penalty, mujoco")
+        if self.fd_reduction not in ("final", "mean", "sum"):
+            raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: final, mean, sum")
         if not isinstance(self.bb, BBParams):
             raise ValueError(f"bb must be a BBParams, got {type(self.bb).__name__}")
         if self.formation_width > 0.5 * self.arena_size:
@@ -205,6 +247,14 @@ class FormationConfig:
         return float(np.ptp(off, axis=0).max())
 
 
+def _segment_blocked(a: np.ndarray, b: np.ndarray, circles: np.ndarray, r: float) -> bool:
+    """Whether the segment ``a``-``b`` passes through one of the circles (radius ``r``)."""
+    d = b - a
+    t = np.clip(((circles - a) @ d) / max(float(d @ d), 1e-12), 0.0, 1.0)
+    near = a + t[:, None] * d
+    return bool((np.linalg.norm(circles - near, axis=1) < r).any())
+
+
 def _episode_layout(n: int, m: int) -> tuple[dict[str, tuple[int, int, tuple]], int]:
     """Where each per-episode array lies in the env's flat ``_ep`` array: goal (2),
     circles (m, 2), prev_pos (n, 2), travelled, touch_steps, fd_agent_sum, returns (n
@@ -253,17 +303,21 @@ class FormationParallelEnv(PhysicalParallelEnv):
     robots ``agent_i`` (spheres of radius ``agent_radius``, mass ``agent_mass``).
     Obstacles are mocap bodies, so per-episode layouts never recompile the model.
 
-    **Dynamics.** Each robot is a planar point mass with viscous damping:
-    ``m dv/dt = gear * F_control - c v`` with ``m = agent_mass`` (kg),
-    ``c = agent_damping`` (N s/m) and ``gear = agent_gear`` (N per unit of control),
-    fields of :class:`FormationConfig` (their defaults and calibration are documented
-    there). Over one env step (``dt = timestep * frame_skip`` = 10 physics steps of
-    0.01 s) this is the study's eq. 3.1 ``v <- beta v + F/m`` with
-    ``beta = exp(-c dt / m)`` (the default damping and mass give MPE's 0.75, on which
-    the study was built); a held ``|F_control| = 1`` gives the terminal speed
-    ``gear / c`` (:attr:`mjrescue.models.builder.AgentSpec.terminal_speed`).
-    ``F_collision`` comes from MuJoCo's contacts (frictionless soft contacts with
-    walls, obstacles and other robots).
+    **Dynamics** (section 3.2, eq. 3.1: ``v_i(t + delta) = beta v_i(t) +
+    (F_i,control + F_i,collision) / m_i``, one update per iteration). One env step
+    (iteration, 0.1 s) is one MuJoCo step of ``timestep = 0.1`` s with the Euler
+    integrator (``frame_skip = 1``), which is implicit in the joint damping
+    ``c = agent_damping``: ``v <- (v + dt (gear F_control + F_collision) / m) /
+    (1 + c dt / m)``, i.e. eq. 3.1 with ``beta = 1 / (1 + c dt / m) = 0.75`` (MPE's,
+    the study's world being "built on top of the work by Mordatch et al.", section
+    3.1), then ``x <- x + dt v`` as MPE moves its particles. A held ``|F_control| =
+    1`` gives the terminal speed ``gear / c``. ``F_collision`` is MPE's "elastic"
+    penalty spring on the overlap of two discs (``contact_model='penalty'``,
+    :meth:`_configure_model`), frictionless, with walls, obstacles and other
+    robots. ``benchmarks/physics_split.py`` chose this split among 40 candidates
+    (timestep, frame skip, integrator, contact model) as the cheapest within 2 cm
+    of eq. 3.1 (docs/physics_split.md). Sensing reads the new state (MuJoCo's
+    kinematics run after the step).
 
     **Action** (per robot). ``F_control = combine_forces(F_bb, F_rl)``, the study's
     Algorithm 2 (clip ``F_bb`` and ``F_rl`` to norm 1, add, clip the sum to norm 1),
@@ -287,34 +341,81 @@ class FormationParallelEnv(PhysicalParallelEnv):
     2-3    maintain-formation-position vector
     4-5    avoid-obstacle vector (circles and walls)
     6-7    avoid-neighbor-collision vector
-    8-23   8 rays at ``k * 45`` deg (ray 0 along +x), each (neighbour power,
-           obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
+    8-23   8 sensors at ``k * 45`` deg (sensor 0 along +x), each (neighbour
+           power, obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
            0 when nothing is within ``sensor_range`` of the robot's surface
     24     robot id / (n_agents - 1)
     =====  ===========================================================
+
+    Sensors (section 3.6.4: "8 uniformly distributed sensors, amounting to a
+    sense of 360 degree vision. Each degree block in the array contained two
+    values"; Figure 3.5 shows one neighbour lighting four adjacent sensors,
+    0.6 0.7 0.7 0.6, and an obstacle three): with ``sensor_model='sector'`` sensor
+    ``k`` covers the 45 degree block centred on ``k * 45`` deg and reads the nearest
+    point of any neighbour (or obstacle, wall) inside it. This is exact geometry,
+    not sampled rays: for a convex shape the nearest point inside a sector is the
+    shape's nearest point when that lies in the sector, else the first hit of one
+    of the sector's two boundary rays (:class:`mjrescue.envs.sensing.RaySensor`),
+    computed in closed form for MuJoCo's sphere, cylinder and box geoms by a
+    compiled kernel (MuJoCo's ``mj_geomDistance`` and ``mj_multiRay`` give the same
+    numbers through its ``backend='mujoco'``, about ten times slower from Python,
+    and are the tests' reference). ``sensor_model='ray'`` keeps thin rays along
+    the sensor directions. The power's linear fall to 0 at the range is Figure
+    3.4's relationship as read here (the figure is not in the text).
 
     **Reward** (per robot, eq. 3.2-3.6; each term in ``info``):
     ``reward_arg`` = ``k_arg`` to the robot that reaches the goal;
     ``reward_grg`` = ``k_grg`` to every robot when any robot reaches the goal;
     ``reward_oc`` = ``-k_oc`` on each step the robot touches an obstacle or wall;
-    ``reward_fd`` = ``-k_fd * FD`` on the last step, ``FD`` the sum (or mean, see
-    ``fd_reduction``) over the episode's steps of the robots' mean distance to
-    their slots (m). The study gave FD at the episode end; its mean rewards
-    (e.g. FC on experiment 6: -0.12 per step) imply the sum over steps.
+    ``reward_fd`` = ``-k_fd * FD`` on the last step, ``FD`` the robots' mean
+    distance to their slots (m) at that step, eq. 3.5 (``fd_reduction='final'``;
+    ``'mean'`` and ``'sum'`` over the episode's steps are the other readings, see
+    :class:`FormationConfig`).
 
     **Start.** The robots stand in their slots around the start centre, the
     formation facing the goal. Fixed world: start centre ``(0.15, 0.15) * L``,
-    goal ``(0.85, 0.85) * L``; ``random_start_goal`` draws both (at least
-    ``0.4 * L`` apart, clear of obstacles); ``random_obstacles`` draws a new layout
-    per episode, all from ``self.np_random``.
+    goal ``(0.85, 0.85) * L``, obstacles of ``layout_seed``; ``random_start_goal``
+    draws start and goal per episode, ``random_obstacles`` a new layout per
+    episode, all from ``self.np_random``.
+
+    **World rules** (every layout, fixed or random, and every random start/goal;
+    the study states only the first two, the others are the minimum that keeps a
+    world valid, plus the gap of rule 3, chosen as ``docs/formation_worlds.md``
+    shows so that FC fails in random worlds about as often as the study's, 9 %,
+    Tables 4.3-4.4):
+
+    1. "A total of 11% of the environment's space was covered in circular
+       obstacles" (section 3.2): ``n_obstacles`` discs of ``obstacle_radius``,
+       uniform over the arena, not overlapping.
+    2. "a goal which had its direct path blocked by obstacles" (abstract): a
+       generated layout puts one obstacle across the straight start-goal segment
+       (35-65 % along it, 0.1-0.3 m aside); a random start/goal on a fixed layout
+       is redrawn until the segment crosses an obstacle.
+    3. Obstacles keep ``obstacle_gap`` (0.1 m) from each other and ``wall_gap``
+       (0.1 m) from the borders, which the study counts as obstacles ("black
+       circles and boarders are obstacles", Figure 3.1). Half a robot's diameter:
+       a robot can be "trapped between two obstacles" (Figure 4.4a).
+    4. No robot starts inside an obstacle and the goal disc is free
+       (``start_clearance = goal_clearance = 0``).
+    5. Random start and goal: the start centre and goal uniform at least
+       ``formation_width / 2 + agent_radius + 0.5`` m from the borders, every start
+       slot 0.2 m clear of them, at least ``start_goal_distance * L`` apart.
 
     **Episode end.** When any robot's centre comes within ``goal_radius`` of the
     goal, every robot terminates (the group reached the goal, as in the study);
     otherwise all are truncated after ``max_steps`` steps. At its last step each
     robot's ``info["episode_metrics"]`` holds ``success``, ``path_ratio``
-    (distance travelled / straight start-centre-to-goal distance),
+    (distance travelled / straight start-centre-to-goal distance: section 3.9.1's
+    "Euclidean distance between the start and end position", the end position
+    being the goal as in Table 3.1's "fixed start/end pos."; the study's PR of
+    0.32 for a group that froze near its start, Table 4.2 exp. 4, rules out the
+    robot's own start-to-final-position distance, which can never give PR < 1;
+    the episode ends when the first robot is ``goal_radius`` from the goal, so a
+    straight run gives PR slightly under 1),
     ``obstacle_collision_frequency`` (share of its steps touching an obstacle or
-    wall), ``avg_formation_displacement`` (eq. 3.7, m), ``episode_length``,
+    wall), ``avg_formation_displacement`` (eq. 3.7, m; the only length the study
+    fixes is its sensor range d = 1, which is 1 m here, so metres are the study's
+    unit under that scaling), ``episode_length``,
     ``mean_reward`` (its return / episode length) and, on success,
     ``iterations_to_goal``.
 
@@ -327,6 +428,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
+    # one MuJoCo Euler step per iteration, as eq. 3.1 (docs/physics_split.md)
+    timestep = 0.1
+    frame_skip = 1
+    integrator = "euler"
+    kinematics_after_step = True
     max_placement_attempts = 20_000
 
     # the episode's arrays: views of ``self._ep`` (see _episode_layout)
@@ -356,6 +462,38 @@ class FormationParallelEnv(PhysicalParallelEnv):
         c = self.config
         return AgentSpec(mass=c.agent_mass, radius=c.agent_radius, damping=c.agent_damping,
                          gear=c.agent_gear)
+
+    def _configure_model(self) -> None:
+        """Contacts as eq. 3.1's ``F_collision`` (``contact_model='penalty'``).
+
+        MPE's collision force is ``contact_stiffness`` times the overlap of two discs
+        along their centre line, applied explicitly for one step. MuJoCo's soft
+        contact with ``solref = (-S, 0)`` (direct stiffness, no damping) and a
+        constant, small impedance (``solimp`` 0.001) accelerates the pair apart by
+        ``S`` per metre of overlap, in the contact's coordinate: ``S = K / m`` for a
+        robot against a fixed obstacle or wall, ``2 K / m`` between two robots of
+        mass ``m`` (each feels ``K`` per metre). The Euler step, implicit in the
+        joint damping, divides a step's impulse by ``1 + h c / m``; ``S`` is
+        multiplied by it so that the collision impulse is eq. 3.1's undamped
+        ``dt F / m``. Obstacles get priority 1, so their ``solref`` holds on
+        robot-obstacle contacts (MuJoCo takes the higher priority geom's). Checked
+        against eq. 3.1 by ``benchmarks/physics_split.py`` and the tests."""
+        c = self.config
+        if c.contact_model != "penalty":
+            return
+        m = self.model
+        h = m.opt.timestep
+        implicit = self.integrator != "rk4"
+        S = c.contact_stiffness / c.agent_mass
+        if implicit:
+            S *= 1.0 + h * c.agent_damping / c.agent_mass
+        d = 1e-3
+        m.geom_solimp[:] = [d, d, 0.001, 0.5, 2.0]
+        m.geom_solref[:] = [-S, 0.0]
+        m.geom_priority[:] = 1
+        for g in self.index.agent_geom:
+            m.geom_solref[g] = [-2.0 * S, 0.0]
+            m.geom_priority[g] = 0
 
     def _build_scene(self) -> Scene:
         c = self.config
@@ -394,8 +532,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         c = self.config
         r, L = c.obstacle_radius, c.arena_size
         starts = self._start_slots(start, goal)
-        keep_start = c.agent_radius + 0.3
-        keep_goal = c.goal_radius + 0.3
+        keep_start = c.agent_radius + c.start_clearance
+        keep_goal = c.goal_radius + c.goal_clearance
         out: list[np.ndarray] = []
         if c.block_direct_path and c.n_obstacles > 0:
             d = goal - start
@@ -405,7 +543,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             off = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 0.3)
             out.append(start + frac * d + off * perp)
         attempts = 0
-        lo, hi = r + 0.3, L - r - 0.3
+        lo, hi = r + c.wall_gap, L - r - c.wall_gap
         while len(out) < c.n_obstacles:
             attempts += 1
             if attempts > self.max_placement_attempts:
@@ -430,15 +568,19 @@ class FormationParallelEnv(PhysicalParallelEnv):
         for _ in range(self.max_placement_attempts):
             start = rng.uniform(m, L - m, size=2)
             goal = rng.uniform(m, L - m, size=2)
-            if np.linalg.norm(goal - start) < 0.4 * L:
+            if np.linalg.norm(goal - start) < c.start_goal_distance * L:
                 continue
             slots = self._start_slots(start, goal)
             if np.any(slots < c.agent_radius + 0.2) or np.any(slots > L - c.agent_radius - 0.2):
                 continue
             if circles is not None and len(circles):
-                if not all(self._clear_of(s, circles, c.agent_radius + 0.2) for s in slots):
+                if not all(self._clear_of(s, circles, c.agent_radius + c.start_clearance)
+                           for s in slots):
                     continue
-                if not self._clear_of(goal, circles, c.goal_radius + 0.2):
+                if not self._clear_of(goal, circles, c.goal_radius + c.goal_clearance):
+                    continue
+                if c.block_direct_path and not _segment_blocked(start, goal, circles,
+                                                                c.obstacle_radius):
                     continue
             return start, goal
         raise ValueError("could not draw a start and goal clear of the obstacles")
@@ -574,6 +716,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
             blk[6] = self.f_control
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
+        if self.kinematics_after_step:  # sense the new state (see the class doc)
+            mujoco.mj_kinematics(self.model, self.data)
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
@@ -760,7 +904,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
         reached = (dist <= c.goal_radius) & act
         group = bool(reached.any())
         last = group or self.steps >= c.max_steps
-        fd_total = self.fd_sum if c.fd_reduction == "sum" else self.fd_sum / self.steps
+        fd_now = float(fd[act].mean()) if act.any() else 0.0
+        fd_total = {"final": fd_now, "mean": self.fd_sum / self.steps,
+                    "sum": self.fd_sum}[c.fd_reduction]
         rewards, terms, infos = {}, {}, {}
         for a in self.agents:
             i = self.agent_id[a]
@@ -872,7 +1018,7 @@ class _FastStep:
         self.prm = _params(c.bb)
         self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
                               c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
-        self.fd_mean = c.fd_reduction == "mean"
+        self.fd_mode = {"final": 0, "mean": 1, "sum": 2}[c.fd_reduction]
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
@@ -885,7 +1031,8 @@ class _FastStep:
         ints, floats = pack_static(self.agent_qpos, s.agent_body, s.directions, s.geoms,
                                    s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
                                    s.radius, s.sensor_range, self.offsets, self.fprm,
-                                   self.max_steps, self.fd_mean, self.n_obstacles)
+                                   self.max_steps, self.fd_mode, self.n_obstacles, s.sector,
+                                   s.boundaries)
         self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
 
 
