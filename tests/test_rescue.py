@@ -12,12 +12,17 @@ from mjrescue.models.rescue.city import CityConfig, cached_city, generate_city
 
 
 # ------------------------------------------------------------------ fire calibration
+# the reference's *derived* calibration was made with all four walls radiating
+FOUR_WALLS = FireParams(closing_wall=True)
+
+
 def test_isolated_wooden_building_calibration():
     """10 x 10 m, one floor, wood, no water: peak within 25 % of 305 °C around cycle 14,
-    burnt out near cycle 95 (reference, *derived*)."""
+    burnt out near cycle 95 (reference, *derived*, four radiating walls)."""
     peaks, t_peak, t_out = [], [], []
     for seed in range(5):
-        T, F = burn_curve(isolated_building("wood"), np.random.default_rng(seed), 200)
+        T, F = burn_curve(isolated_building("wood", params=FOUR_WALLS),
+                          np.random.default_rng(seed), 200)
         peaks.append(T.max())
         t_peak.append(int(T.argmax()) + 1)
         t_out.append(int(np.flatnonzero(F == 8)[0]) + 1)
@@ -29,11 +34,28 @@ def test_isolated_wooden_building_calibration():
 
 @pytest.mark.parametrize("material", ["steel", "concrete"])
 def test_isolated_steel_and_concrete_go_out_by_themselves(material):
-    T, F = burn_curve(isolated_building(material), np.random.default_rng(0), 60)
+    T, F = burn_curve(isolated_building(material, params=FOUR_WALLS),
+                      np.random.default_rng(0), 60)
     out = np.flatnonzero(T < 47.0)
     assert len(out) and out[0] < 15, "should drop below ignition within about 10 cycles"
     assert np.all(T[out[0]:] < 47.0)
     assert F[-1] == 5  # extinguished, minor damage (most fuel left)
+
+
+def test_wall_area_counts_three_walls_as_the_server():
+    """``Building.initWalls`` leaves the closing wall out of ``totalWallArea``: a 10 m
+    square radiates from 30 m of wall (90 m²), a city building from 2 long + 1 short
+    side; less radiation keeps an isolated wooden building hotter."""
+    three, four = isolated_building("wood"), isolated_building("wood", params=FOUR_WALLS)
+    assert three.wall_area[0] == pytest.approx(90.0)
+    assert four.wall_area[0] == pytest.approx(120.0)
+    city = cached_city(None, 0)
+    from mjrescue.envs.rescue.fire import FireModel
+
+    fm = FireModel.from_city(city)
+    np.testing.assert_allclose(fm.wall_area, (4 * city.half_x + 2 * city.half_y) * 3.0)
+    peaks = [burn_curve(m, np.random.default_rng(0), 60)[0].max() for m in (three, four)]
+    assert peaks[0] > 1.05 * peaks[1]
 
 
 def test_early_water_saves_the_fuel():
@@ -186,6 +208,87 @@ def test_refill_goes_to_a_refill_point(sim):
     assert goal in set(sim.city.refuge_nodes) | set(sim.city.hydrant_nodes)
 
 
+def test_server_fire_injury_per_cycle():
+    """misc.cfg: in a burning building each cycle adds 5 / 20 / 100 with probability
+    0.4 / 0.2 / 0.1 (else nothing), then every damage grows by k d² + l + N(0.1, 0.01);
+    HP falls by the rounded total. Nobody is hurt at the start (no collapse)."""
+    sim = RescueSim(RescueConfig(n_civilians=4000, n_cycles=5))
+    sim.reset(np.random.default_rng(1))
+    assert np.all(sim.civ_bury == 0) and np.all(sim.civ_fire == 0)
+    b = int(sim.ignited[0])
+    sim.civ_building[:] = b
+    sim.brigades_on = False
+    sim.step_cycle()
+    assert sim.is_burning(b)
+    d = sim.civ_fire
+    for inj, p in ((0.0, 0.3), (5.0, 0.4), (20.0, 0.2), (100.0, 0.1)):
+        near = np.abs(d - (inj + 0.00025 * inj ** 2 + 0.03 + 0.1)) < 0.05 if inj else d == 0
+        assert abs(near.mean() - p) < 0.03, (inj, near.mean())
+    np.testing.assert_array_equal(sim.civ_hp, 10000 - np.round(d))
+    assert sim.civ_burned.all()
+
+
+def test_legacy_civilian_model_kept():
+    """Our earlier rule: everyone starts with bury damage in [0, 15); first burn sets the
+    fire damage to fire_injury_start, growth without noise."""
+    sim = RescueSim(RescueConfig(civilian_model="legacy", n_cycles=5))
+    sim.reset(np.random.default_rng(3))
+    assert np.all((sim.civ_bury >= 0) & (sim.civ_bury < 15)) and sim.civ_bury.max() > 1
+    b = int(sim.ignited[0])
+    sim.civ_building[0] = b
+    bury0 = sim.civ_bury[0]
+    sim.brigades_on = False
+    sim.step_cycle()
+    assert sim.civ_fire[0] == pytest.approx(100.0)
+    assert sim.civ_bury[0] == pytest.approx(bury0 + 0.000035 * bury0 ** 2 + 0.01)
+    with pytest.raises(ValueError, match="civilian_model"):
+        RescueConfig(civilian_model="bogus")
+
+
+def test_refill_rules():
+    """2010 rules: refuges only. Hydrants (option): the server's rate and one brigade at a
+    time, the lower index first (FireBrigade.refillInHydrant)."""
+    plain = RescueSim(RescueConfig())
+    assert set(plain._refill_nodes) == set(plain.city.refuge_nodes)
+    sim = RescueSim(RescueConfig(hydrants=True))
+    h = int(sorted(sim._one_at_a_time)[0])
+    sim.reset(np.random.default_rng(0))
+    sim.br_node[:] = h
+    sim.br_mode[:] = REFILL
+    sim.br_goal[:] = h
+    sim.br_water[:] = 0.0
+    sim.step_cycle()
+    assert sim.br_water[0] == pytest.approx(400.0)
+    np.testing.assert_array_equal(sim.br_water[1:], 0.0)
+
+
+def test_no_brigade_baseline_and_fixed_scenario():
+    sim = RescueSim(RescueConfig(n_cycles=40))
+    ign, civ = np.array([5, 50, 500]), np.arange(72)
+    sim.reset(np.random.default_rng(0), ignitions=ign, civilians=civ, brigades=False)
+    np.testing.assert_array_equal(sim.ignited, ign)
+    np.testing.assert_array_equal(sim.civ_building, civ)
+    node = sim.br_node.copy()
+    sim.run(40)
+    np.testing.assert_array_equal(sim.br_node, node)
+    assert sim.water_used == 0.0 and len(sim.trace_fiery) == 40
+    assert sim.trace_fiery[-1] == sim.metrics()["fiery_buildings"]
+
+
+def test_snapshot_restore_replays_the_same_future():
+    sim = RescueSim(RescueConfig(n_cycles=120))
+    sim.reset(np.random.default_rng(4))
+    sim.run(30)
+    st = sim.snapshot()
+    sim.run(40)
+    a, e = sim.metrics(), sim.fire.energy.copy()
+    sim.restore(st)
+    assert sim.cycle == 30
+    sim.run(40)
+    assert sim.metrics() == a
+    np.testing.assert_array_equal(sim.fire.energy, e)
+
+
 def test_civilians_burn_inside_burning_buildings(sim):
     sim.reset(np.random.default_rng(3))
     b = int(sim.ignited[0])
@@ -211,8 +314,17 @@ def test_teams_clear_blockades_and_carry_civilians():
     sim.reset(np.random.default_rng(0))
     blocked0 = (sim.blocked > 0).sum()
     assert blocked0 > 0
-    sim.run(120)
+    buried0 = sim.civ_buried.sum()
+    # the earthquake (collapse.cfg): buriedness takes the server's values only
+    assert buried0 > 0
+    assert set(np.unique(sim.civ_buried)) <= {0.0, 20.0, 30.0, 35.0, 60.0, 70.0, 80.0}
+    wood = sim.city.material[sim.civ_building] == 0
+    hit = sim.brokenness[sim.civ_building] > 0
+    assert np.all(sim.civ_buried[wood & hit] > 0)  # wood buries with rate 1
+    assert np.all(sim.civ_buried[~hit] == 0)
+    sim.run(250)
     assert (sim.blocked > 0).sum() < blocked0
+    assert sim.civ_buried.sum() < buried0  # dug out, 1 per ambulance per cycle
     assert sim.civ_saved.sum() > 0
 
 
@@ -252,10 +364,23 @@ def test_parallel_env_rewards_shared():
     from mjrescue.envs import rescue_city_v0
 
     env = rescue_city_v0.parallel_env(n_cycles=20, n_brigades=3)
-    obs, infos = env.reset(seed=1)
+    obs, infos = env.reset(seed=2)
     assert sorted(obs) == ["brigade_0", "brigade_1", "brigade_2"]
-    obs, rew, term, trunc, infos = env.step({a: 5 for a in env.agents})
-    assert len(set(rew.values())) == 1
-    assert all(infos[a]["cycle"] == 5 for a in infos)
+    before = infos["brigade_0"]
+    total = 0.0
+    for _ in range(4):  # every brigade gets the round's reward: -1 per newly fire-damaged
+        obs, rew, term, trunc, infos = env.step({a: 5 for a in env.agents})  # building,
+        after = infos["brigade_0"]                                          # -10 per burn
+        want = -(after["fiery_buildings"] - before["fiery_buildings"]) \
+            - 10 * (after["burned_civilians"] - before["burned_civilians"])
+        assert all(r == pytest.approx(want) for r in rew.values())
+        total += want
+        before = after
+    assert total < 0  # the fire spread: the check above was not 0 == 0 throughout
+    assert all(infos[a]["cycle"] == 20 for a in infos)
+    assert all(term.values()) and "episode_metrics" in infos["brigade_0"]
+    em = infos["brigade_0"]["episode_metrics"]
+    assert em["fiery_buildings"] == infos["brigade_0"]["fiery_buildings"]
+    assert {"burned_civilians", "alive_civilians", "score_rsl21"} <= set(em)
     with pytest.raises(ValueError, match="valid"):
         rescue_city_v0.parallel_env(bogus=1)

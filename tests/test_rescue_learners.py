@@ -59,8 +59,39 @@ def test_learners_run_and_change_their_tables():
     la = LRPAutomata()
     run_episode(sim, la, np.random.default_rng(0), learn=True)
     assert not np.allclose(la.p, 1 / 8)
-    m = run_episode(sim, RandomBehavior(), np.random.default_rng(0))
-    assert m["fiery_buildings"] >= 1
+
+
+def test_run_episode_follows_the_decision_schedule():
+    """run_episode = reset, then every decision_period cycles each brigade's behaviour:
+    the same final state as that loop written out; random behaviours cover all eight."""
+    from mjrescue.agents.rescue.learners import FixedBehavior
+
+    cfg = RescueConfig(n_cycles=60, decision_period=5)
+    sim = RescueSim(cfg)
+    m = run_episode(sim, FixedBehavior(3), np.random.default_rng(7))
+    e = sim.fire.energy.copy()
+    ref = RescueSim(cfg)
+    ref.reset(np.random.default_rng(7))
+    while not ref.done:
+        for k in range(ref.n_brigades):
+            ref.set_behavior(k, 3)
+        ref.run(cfg.decision_period)
+    assert ref.metrics() == m and ref.cycle == 60
+    np.testing.assert_array_equal(ref.fire.energy, e)
+
+    class Log(RandomBehavior):
+        picks: list = []
+
+        def act(self, sim, k, rng):
+            b = super().act(sim, k, rng)
+            self.picks.append(b)
+            return b
+
+    sel = Log()
+    run_episode(RescueSim(RescueConfig(n_cycles=300)), sel, np.random.default_rng(0))
+    counts = np.bincount(sel.picks, minlength=8)
+    assert len(sel.picks) == 60 * 5
+    assert counts.min() >= 15 and counts.max() <= 65  # binomial(300, 1/8): mean 37.5
 
 
 @pytest.mark.slow

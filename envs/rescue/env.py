@@ -59,7 +59,10 @@ Episode end
 Info
     ``brigade`` (whose decision the observation asks for), ``cycle`` and the
     counts of :meth:`RescueSim.metrics` (``fiery_buildings``, ``burned_civilians``,
-    ``score_rsl21``, ...).
+    ``score_rsl21``, ...). At the episode's end also ``episode_metrics``: fiery
+    buildings, burning buildings, burned civilians, civilians alive, their HP share
+    and the RSL21 / legacy scores (``mjrescue evaluate`` / ``train`` log them to
+    ``metrics.json`` and TensorBoard).
 
 Arguments
     :class:`mjrescue.envs.rescue.sim.RescueConfig` (defaults: the study's map), and
@@ -87,6 +90,9 @@ from ..config import make_config
 from .sim import REFILL, RescueConfig, RescueSim
 
 OBS_DIM = 19 + 4 * N_BEHAVIORS
+EPISODE_METRICS = ("fiery_buildings", "burning_buildings", "burned_civilians",
+                   "alive_civilians", "civilian_hp_share", "score_rsl21", "score_legacy")
+"""Keys of ``info["episode_metrics"]`` at an episode's end."""
 FIERY_RGBA = np.array([
     [0.70, 0.70, 0.68, 1.0],  # 0 unburnt
     [1.00, 0.85, 0.20, 1.0],  # 1 heating
@@ -232,6 +238,9 @@ class _RescueCore:
         info = {"brigade": int(k), "cycle": int(self.sim.cycle)}
         info.update(self.sim.metrics())
         info.update(terms or {"reward_buildings": 0.0, "reward_civilians": 0.0})
+        if self.sim.done:
+            m = self.sim.metrics()
+            info["episode_metrics"] = {k: float(m[k]) for k in EPISODE_METRICS}
         return info
 
     @property

@@ -30,7 +30,12 @@ Per building ``i`` (SI-like units of the ResQ code):
 - radiation: ``min(energy, (T + 293)^4 x wall_area x 0.011 x 5.67e-8)`` leaves the
   building; building ``j`` receives the share ``W[i, j]`` of the rays cast from
   ``i``'s walls that hit ``j`` first (:func:`mjrescue.models.rescue.city.wall_ray_weights`),
-  the rest is lost. ``wall_area = perimeter x 3 m`` (ResQ counts one floor height).
+  the rest is lost. ``wall_area = walls x 3 m`` (ResQ counts one floor height) over the
+  walls the server counts: ``firesimulator/world/Building.java``, ``initWalls`` adds
+  ``FLOOR_HEIGHT * 1000 * w.length`` to ``totalWallArea`` for each wall from the first
+  apex to the last, then appends the closing wall (last apex back to the first) to
+  ``walls`` without adding its area: 3 of the 4 walls of a rectangle
+  (``FireParams.closing_wall=True`` counts all four, our earlier rule).
 
 Fieryness (0-8): 0 unburnt; 1 heating, 2 burning, 3 inferno (burning with fuel
 >= 66 %, 33-66 %, < 33 %); 4 water damage (never burned, watered); 5/6/7 minor /
@@ -87,6 +92,10 @@ class FireParams:
     """Radiation coefficient on the Stefan-Boltzmann law."""
     cell_size: float = 5.0
     """Air cell size, metres."""
+    closing_wall: bool = False
+    """Count the closing wall in a building's radiating wall area. The server
+    (``firesimulator/world/Building.java``, ``initWalls``: ``totalWallArea`` sums the
+    walls from the first apex to the last only) leaves it out: 3 of 4 walls."""
 
     def __post_init__(self) -> None:
         for name in ("ignition", "ignite_factor", "water_coefficient", "cell_size",
@@ -273,7 +282,8 @@ class FireModel:
         C, shape = cell_cover(city, params.cell_size)
         if weights is None:
             weights = city.ray_weights(model=model)
-        perim = 4.0 * (city.half_x + city.half_y)
+        # walls in apex order: bottom (2 hx), right (2 hy), top (2 hx), closing left (2 hy)
+        perim = 4.0 * city.half_x + (4.0 if params.closing_wall else 2.0) * city.half_y
         return cls(city.area, city.floors, city.material, perim, city.inflammable, weights, C,
                    shape, params)
 
@@ -342,7 +352,8 @@ def isolated_building(material: str = "wood", size: float = 10.0, floors: int = 
     edges = np.arange(n + 1) * p.cell_size
     ov = np.clip(np.minimum(x1, edges[1:]) - np.maximum(x0, edges[:-1]), 0, None) / p.cell_size
     cov = np.outer(ov, ov).reshape(1, -1)
-    return FireModel([size * size], [floors], [code], [4 * size], [True],
+    walls = (4 if p.closing_wall else 3) * size
+    return FireModel([size * size], [floors], [code], [walls], [True],
                      sp.csr_matrix((1, 1)), sp.csr_matrix(cov), (n, n), p)
 
 

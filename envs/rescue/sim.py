@@ -5,9 +5,13 @@
 time) runs, in order:
 
 1. **brigades** (each in index order): a brigade whose tank holds less than one
-   cycle's water drives to the refill point (refuge or hydrant) where its tank is
-   full soonest (driving time plus filling time) and refills
-   there (500 / 150 per cycle) until full; otherwise, if its target no longer
+   cycle's water drives to the refill point where its tank is full soonest (driving
+   time plus filling time) and refills there until full. The 2010 rules (default):
+   refuges only, 500 per cycle. With ``hydrants=True`` (later servers) hydrants too,
+   at the server's rate (``resq-fire.water_hydrant_refill_rate: 400`` in
+   ``maps/*/config/resq-fire.cfg``) and one brigade at a time: in
+   ``firesimulator/world/FireBrigade.java``, ``refillInHydrant`` refills a brigade only
+   if no brigade with a lower id stands on the same hydrant. Otherwise, if its target no longer
    burns it picks a new one with its current behaviour
    (:mod:`mjrescue.envs.rescue.behaviors`); a brigade within hose reach (50 m from the
    building centre) of its target sends ``min(500, tank)`` water to it, else it
@@ -16,21 +20,49 @@ time) runs, in order:
 2. **police** and **ambulances** when ``teams`` is on (below);
 3. **fire**: :class:`mjrescue.envs.rescue.fire.FireModel` (burn, cool, air, exchange,
    cool), water sent in step 1 is applied first;
-4. **civilians**: each has HP 10000 and a buried damage ``d_b`` growing
-   ``d_b + 0.000035 d_b² + 0.01`` per cycle (RCRS's bury injury); a civilian inside
-   a burning building (fieryness 1-3) is *burnt*: a fire damage starts at
-   ``fire_injury_start`` (100) and grows ``d_f + 0.00025 d_f² + 0.03`` per cycle
-   (RCRS's fire injury, which RCRS ships switched off; the study counts burnt
-   civilians, so it is on here). HP falls by the sum each cycle; HP 0 is death.
+4. **civilians** (``civilian_model="server"``, the RCRS misc simulator): each has HP
+   10000 and three damages (fire, bury, collapse; ``modules/misc/src/misc/HumanAttributes.java``).
+   Every cycle, in the order of ``MiscSimulator.processCommands``:
+
+   - *fire injury* (``MiscSimulator.processBurningBuildings``, which today's server
+     ships commented out; the study counts burnt civilians, so it is on here): a
+     civilian inside a burning building (fieryness 1-3) is *burnt* and draws an
+     injury from ``misc.injury.fire.*`` of ``maps/*/config/misc.cfg`` (every material
+     and degree: slight 0.4, serious 0.2, critical 0.1, else none) adding
+     ``misc.injury.fire.slight/serious/critical`` = 5 / 20 / 100 to its fire damage
+     (``MiscParameters.getFireDamage``);
+   - *progression* (``DamageType.progress``): every damage ``d > 0`` becomes
+     ``d + k d² + l + N(0.1, 0.01)`` with ``(k, l)`` fire (0.00025, 0.03), bury
+     (0.000035, 0.01), collapse (0.00025, 0.01) (``misc.injury.*.k/l/noise``);
+   - HP falls by the rounded total (``HumanAttributes.getTotalDamage``); HP 0 is
+     death. A civilian in a refuge takes no further damage.
+
+   Bury and collapse damage come only from a collapse (``teams=True``, below); without
+   one, civilians start unhurt. ``civilian_model="legacy"`` keeps our earlier rule: a
+   bury damage drawn uniform in [0, 15) for everyone at the start, a fire damage set
+   to ``fire_injury_start`` (100) when first burnt, growth without noise.
 
 **Teams** (``teams=True``; RoboCup Rescue has them, the study names them as future
-work): roads carry blockades (each road node starts blocked with probability
+work): at cycle 0 the earthquake collapses buildings as the server's collapse
+simulator does (``maps/*/config/collapse.cfg``: per material the probabilities of
+destroyed / severe / moderate / slight / none, wood 0.2 / 0.15 / 0.15 / 0.1 / 0.4,
+steel 0.2 each, concrete 0.35 / 0.25 / 0.2 / 0.1 / 0.1; brokenness ``N(100 / 75 / 50 /
+25, 5)``). A civilian in a collapsed building (``MiscSimulator.processBrokenBuildings``)
+is buried with the probability ``misc.buriedness.<material>.<degree>.rate`` (wood 1,
+steel and concrete 0.008; degrees partial 1-25, half 26-50, all 51-100 of
+brokenness, ``MiscParameters.BrokennessDegree``) to the buriedness
+``misc.buriedness.<material>.<degree>.value`` (wood 20 / 30 / 60, steel 20 / 35 / 70,
+concrete 35 / 60 / 80) and draws a bury injury (slight 0.4, serious 0.5, critical
+0.1: 3 / 15 / 100); every civilian there draws a collapse injury (wood 0.5 / 0.3 /
+0.02, steel and concrete 0.1 / 0.03 / 0.005: 2 / 10 / 10000). Roads carry blockades (each road node starts blocked with probability
 ``blockade_prob``, a blockade of ``blockade_area`` m²); brigades and ambulances
 route around blocked nodes (routes recomputed with Dijkstra when one is cleared).
 Police force ``p`` drives to the blocked node minimising (its distance to brigade
 ``p mod n_brigades`` + its own distance) and clears 15 m² per cycle there (RCRS:
-within 10 m). Ambulances carry civilians (one at a time) out of buildings that are
-not burnt out to the nearest refuge (refuges have beds; a full refuge sends them on);
+within 10 m). Ambulances dig buried civilians out (buriedness -1 per ambulance
+per cycle at the building, ``MiscSimulator`` ``AKRescue``), then carry them (one at a
+time; only unburied civilians load, ``AKLoad``) out of buildings that are not burnt
+out to the nearest refuge (refuges have beds; a full refuge sends them on);
 a civilian in a refuge takes no further damage. Without teams (the study's
 set-up) no road is blocked and civilians stay where they are.
 
@@ -39,6 +71,7 @@ All randomness comes from the generator passed to :meth:`RescueSim.reset`.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -51,6 +84,28 @@ from .fire import FireModel, FireParams
 
 LEGACY_FACTOR = np.array([1.0, 0.66, 0.33, 0.0, 0.9, 0.75, 0.5, 0.25, 0.0])
 """Legacy score factor per fieryness 0-8."""
+
+# The RCRS misc simulator's constants (``maps/*/config/misc.cfg``, the same in every
+# map of roborescue/rcrs-server) and collapse simulator's (``maps/*/config/collapse.cfg``).
+FIRE_INJURY_P = np.cumsum([0.4, 0.2, 0.1])
+"""``misc.injury.fire.<material>.<degree>.slight/serious/critical`` (cumulative)."""
+FIRE_INJURY = np.array([5.0, 20.0, 100.0])
+"""``misc.injury.fire.slight/serious/critical``: damage added per injury."""
+DAMAGE_KL = {"civ_fire": (0.00025, 0.03), "civ_bury": (0.000035, 0.01),
+             "civ_collapse": (0.00025, 0.01)}
+"""``misc.injury.<fire|bury|collapse>.k`` and ``.l`` of ``DamageType.progress``."""
+DAMAGE_NOISE = (0.1, 0.01)
+"""``misc.injury.*.noise.mean`` / ``.sd``."""
+COLLAPSE_P = np.array([[0.2, 0.15, 0.15, 0.1, 0.4],     # wood
+                       [0.2, 0.2, 0.2, 0.2, 0.2],       # steel
+                       [0.35, 0.25, 0.2, 0.1, 0.1]])    # concrete
+"""``collapse.<material>.p-destroyed/p-severe/p-moderate/p-slight/p-none``."""
+BURY_RATE = np.array([[0, 1, 1, 1], [0, 0.008, 0.008, 0.008], [0, 0.008, 0.008, 0.008]])
+"""``misc.buriedness.<material>.<none|partial|half|all>.rate``."""
+BURIEDNESS = np.array([[0, 20, 30, 60], [0, 20, 35, 70], [0, 35, 60, 80]], dtype=float)
+"""``misc.buriedness.<material>.<none|partial|half|all>.value``."""
+COLLAPSE_INJURY_P = np.array([[0.5, 0.3, 0.02], [0.1, 0.03, 0.005], [0.1, 0.03, 0.005]])
+"""``misc.injury.collapse.<material>.<degree>.slight/serious/critical`` (degrees alike)."""
 
 
 @dataclass(frozen=True)
@@ -81,9 +136,12 @@ class RescueConfig:
     water_per_cycle: float = 500.0
     """Most water one brigade sends per cycle."""
     refuge_refill: float = 500.0
-    """Refill per cycle at a refuge."""
-    hydrant_refill: float = 150.0
-    """Refill per cycle at a hydrant."""
+    """Refill per cycle at a refuge (2010-era RCRS default)."""
+    hydrants: bool = False
+    """Brigades may refill at hydrants too (later servers; the 2010 rules have none)."""
+    hydrant_refill: float = 400.0
+    """Refill per cycle at a hydrant (``resq-fire.water_hydrant_refill_rate`` of the
+    server's ``maps/*/config/resq-fire.cfg``), one brigade per hydrant at a time."""
     speed: float = 40.0
     """Metres driven per cycle (RCRS: about 0.7 m/s over 60 s)."""
     hose_reach: float = 50.0
@@ -91,7 +149,11 @@ class RescueConfig:
     fire_injury: bool = True
     """Civilians inside burning buildings are hurt (RCRS has it off; the study counts burns)."""
     fire_injury_start: float = 100.0
-    """Fire damage of a civilian when first burnt."""
+    """``civilian_model="legacy"``: fire damage of a civilian when first burnt."""
+    civilian_model: str = "server"
+    """``"server"``: the RCRS misc simulator's damage (random per-cycle fire injuries,
+    noisy progression, bury damage only after a collapse); ``"legacy"``: our earlier
+    rule (see the module docstring)."""
     teams: bool = False
     """Add police forces (road blockades) and ambulances (carry civilians to refuges)."""
     n_police: int = 4
@@ -143,6 +205,9 @@ class RescueConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 16:
                 raise ValueError(f"RescueConfig.{name} must be an integer >= 16, got {v!r}")
+        if self.civilian_model not in ("server", "legacy"):
+            raise ValueError("RescueConfig.civilian_model must be 'server' or 'legacy', "
+                             f"got {self.civilian_model!r}")
         if not (0.0 <= self.blockade_prob <= 1.0):
             raise ValueError("RescueConfig.blockade_prob must be in [0, 1]")
 
@@ -175,23 +240,35 @@ class RescueSim:
         self.floor_area = self.city.area * self.city.floors
         self.ordinary = self.city.ordinary
         self.mean_floor_area = float(self.floor_area[self.ordinary].mean())
-        refill_nodes = np.r_[self.city.refuge_nodes, self.city.hydrant_nodes]
+        hydrant_nodes = self.city.hydrant_nodes if cfg.hydrants else np.zeros(0, np.int64)
+        refill_nodes = np.r_[self.city.refuge_nodes, hydrant_nodes]
         self._refill_nodes = refill_nodes.astype(np.int64)
         self._refill_rate = np.r_[np.full(len(self.city.refuge_nodes), cfg.refuge_refill),
-                                  np.full(len(self.city.hydrant_nodes), cfg.hydrant_refill)]
+                                  np.full(len(hydrant_nodes), cfg.hydrant_refill)]
         self._rate_at = {}
         for v, r in zip(self._refill_nodes, self._refill_rate):
             self._rate_at[int(v)] = max(self._rate_at.get(int(v), 0.0), float(r))
+        # nodes where only one brigade refills at a time (hydrants that are not refuges)
+        self._one_at_a_time = set(int(v) for v in hydrant_nodes) - set(
+            int(v) for v in self.city.refuge_nodes)
         self._reach = self.city.reach.toarray()
         self.rng = np.random.default_rng(0)
 
     # -- episode ----------------------------------------------------------------
-    def reset(self, rng: np.random.Generator, behaviors=None) -> None:
+    def reset(self, rng: np.random.Generator, behaviors=None, ignitions=None, civilians=None,
+              brigades: bool = True) -> None:
+        """A new episode. ``ignitions`` / ``civilians`` (building indices) fix the
+        scenario (else drawn from ``rng``); ``brigades=False`` leaves the brigades at the
+        station (the no-brigade baseline of a scenario)."""
         cfg, city = self.config, self.city
         self.rng = rng
         self.cycle = 0
+        self.brigades_on = bool(brigades)
         self.fire.reset()
-        self.ignited = rng.choice(self.ordinary, size=cfg.n_ignitions, replace=False)
+        if ignitions is None:
+            self.ignited = rng.choice(self.ordinary, size=cfg.n_ignitions, replace=False)
+        else:
+            self.ignited = np.asarray(ignitions, dtype=np.int64).copy()
         self.fire.ignite(self.ignited)
         n = cfg.n_brigades
         self.br_node = np.full(n, city.station_node, dtype=np.int64)
@@ -205,10 +282,19 @@ class RescueSim:
         self.br_sent = np.zeros(n)  # water sent during the current cycle
         self.water_used = 0.0
         m = cfg.n_civilians
-        self.civ_building = rng.choice(self.ordinary, size=m, replace=True).astype(np.int64)
+        if civilians is None:
+            self.civ_building = rng.choice(self.ordinary, size=m, replace=True).astype(np.int64)
+        else:
+            self.civ_building = np.asarray(civilians, dtype=np.int64).copy()
+            if len(self.civ_building) != m:
+                raise ValueError(f"civilians: {m} buildings expected, got {len(civilians)}")
         self.civ_hp = np.full(m, 10000.0)
-        self.civ_bury = rng.uniform(0.0, 15.0, size=m)
+        legacy = cfg.civilian_model == "legacy"
+        self.civ_bury = rng.uniform(0.0, 15.0, size=m) if legacy else np.zeros(m)
         self.civ_fire = np.zeros(m)
+        self.civ_collapse = np.zeros(m)
+        self.civ_buried = np.zeros(m)  # buriedness (cycles of one ambulance's digging)
+        self.brokenness = np.zeros(city.n_buildings)
         self.civ_burned = np.zeros(m, dtype=bool)
         self.civ_saved = np.zeros(m, dtype=bool)
         self.blocked = np.zeros(len(city.node_xy))
@@ -217,6 +303,8 @@ class RescueSim:
         self._n_blocked = int((self.blocked > 0).sum())
         self._routes = {}
         self._refresh()
+        self.trace_fiery = []  # fiery (fire-damaged) ordinary buildings after each cycle
+        self.trace_burning = []
 
     def cached(self, key: str, fn):
         """``fn()`` computed once per cycle (behaviour scores over the burning buildings)."""
@@ -260,8 +348,9 @@ class RescueSim:
     def step_cycle(self) -> None:
         cfg = self.config
         self.br_sent[:] = 0.0
-        for k in range(self.n_brigades):
-            self._brigade(k)
+        if self.brigades_on:
+            for k in range(self.n_brigades):
+                self._brigade(k)
         if cfg.teams:
             self._teams()
         self.fire.step(self.rng)
@@ -270,6 +359,9 @@ class RescueSim:
         self._metrics = None
         self._cache = {}
         self.cycle += 1
+        f = self.fieryness[self.ordinary]
+        self.trace_fiery.append(int(((f >= 1) & (f != 4)).sum()))
+        self.trace_burning.append(int(((f >= 1) & (f <= 3)).sum()))
 
     def run(self, n_cycles: int) -> None:
         for _ in range(n_cycles):
@@ -294,6 +386,8 @@ class RescueSim:
         if self.br_mode[k] == REFILL:
             goal = int(self.br_goal[k])
             if here == goal:
+                if here in self._one_at_a_time and np.any(self.br_node[:k] == here):
+                    return  # a brigade with a lower id refills at this hydrant first
                 self.br_water[k] = min(cfg.tank, self.br_water[k] + self._rate_at.get(here, 0.0))
                 if self.br_water[k] >= cfg.tank:
                     self.br_mode[k] = FIGHT
@@ -337,6 +431,65 @@ class RescueSim:
         return int(pred[here]) if here != goal else goal
 
     def _civilians(self) -> None:
+        if self.config.civilian_model == "legacy":
+            self._civilians_legacy()
+            return
+        rng = self.rng
+        m = len(self.civ_hp)
+        alive = self.civ_hp > 0
+        hurt = alive & ~self.civ_saved
+        inside = self.civ_building >= 0
+        if self.config.fire_injury:
+            f = self.fieryness[np.where(inside, self.civ_building, 0)]
+            now = hurt & inside & (f >= 1) & (f <= 3)
+            self.civ_burned |= now
+            u = rng.random(m)
+            # misc.cfg misc.injury.fire.<material>.<degree>.slight/serious/critical
+            inj = np.where(u < FIRE_INJURY_P[0], FIRE_INJURY[0],
+                           np.where(u < FIRE_INJURY_P[1], FIRE_INJURY[1],
+                                    np.where(u < FIRE_INJURY_P[2], FIRE_INJURY[2], 0.0)))
+            self.civ_fire = self.civ_fire + np.where(now, inj, 0.0)
+        noise = rng.normal(DAMAGE_NOISE[0], DAMAGE_NOISE[1], size=(3, m))
+        total = np.zeros(m)
+        for i, (name, (k, l)) in enumerate(DAMAGE_KL.items()):
+            d = getattr(self, name)
+            grow = hurt & (d > 0)
+            d = np.where(grow, d + k * d * d + l + noise[i], d)
+            setattr(self, name, d)
+            total += d
+        self.civ_hp = np.where(hurt, np.maximum(0.0, self.civ_hp - np.round(total)), self.civ_hp)
+
+    def _collapse(self, rng: np.random.Generator) -> None:
+        """The earthquake at cycle 0 (``teams=True``): see the module docstring."""
+        city = self.city
+        nb = city.n_buildings
+        mat = city.material
+        u = rng.random(nb)
+        cum = np.cumsum(COLLAPSE_P[mat], axis=1)  # destroyed, severe, moderate, slight, none
+        deg = (u[:, None] >= cum).sum(axis=1)  # 0 destroyed .. 4 none
+        mean = np.array([100.0, 75.0, 50.0, 25.0, 0.0])[np.minimum(deg, 4)]
+        broken = np.where(deg < 4, np.clip(rng.normal(mean, 5.0), 0.0, 100.0), 0.0)
+        broken[~city.inflammable] = 0.0  # refuges and the station stand
+        self.brokenness = broken
+        b = self.civ_building
+        br = np.round(broken[b])
+        degree = np.where(br <= 0, 0, np.where(br <= 25, 1, np.where(br <= 50, 2, 3)))
+        m = len(b)
+        cm = mat[b]
+        hit = degree > 0
+        bury = hit & (rng.random(m) < BURY_RATE[cm, degree])
+        self.civ_buried = np.where(bury, BURIEDNESS[cm, degree], 0.0).astype(float)
+        u = rng.random(m)
+        bury_inj = np.where(u < 0.4, 3.0, np.where(u < 0.9, 15.0, np.where(u < 1.0, 100.0, 0.0)))
+        self.civ_bury = np.where(bury, bury_inj, 0.0)
+        u = rng.random(m)
+        p = COLLAPSE_INJURY_P[cm]
+        c = np.cumsum(p, axis=1)
+        col = np.where(u < c[:, 0], 2.0, np.where(u < c[:, 1], 10.0,
+                                                  np.where(u < c[:, 2], 10000.0, 0.0)))
+        self.civ_collapse = np.where(hit, col, 0.0)
+
+    def _civilians_legacy(self) -> None:
         cfg = self.config
         alive = self.civ_hp > 0
         inside = self.civ_building >= 0
@@ -367,6 +520,8 @@ class RescueSim:
         keep[city.hydrant_nodes] = True
         block = (rng.random(nn) < cfg.blockade_prob) & ~keep
         self.blocked = np.where(block, cfg.blockade_area, 0.0)
+        if cfg.civilian_model == "server":
+            self._collapse(rng)
         self.po_node = np.full(cfg.n_police, city.station_node, dtype=np.int64)
         self.po_budget = np.zeros(cfg.n_police)
         self.am_node = np.full(cfg.n_ambulances, city.station_node, dtype=np.int64)
@@ -445,10 +600,41 @@ class RescueSim:
             i = int(waiting[order[0]])
             goal = int(city.access_node[self.civ_building[i]])
             if here == goal:
+                if self.civ_buried[i] > 0:  # AKRescue: buriedness - 1 per cycle
+                    self.civ_buried[i] = max(0.0, self.civ_buried[i] - 1.0)
+                    continue
                 self.am_carry[k] = i
                 self.civ_building[i] = -1
             else:
                 self._move(self.am_node, self.am_budget, k, goal, through_blocks=False)
+
+    # -- snapshots (lookahead) --------------------------------------------------------
+    _STATE = ("cycle", "brigades_on", "ignited", "br_node", "br_budget", "br_water",
+              "br_target", "br_goal", "br_behavior", "br_mode", "br_sent", "water_used",
+              "civ_building", "civ_hp", "civ_bury", "civ_fire", "civ_collapse", "civ_buried",
+              "civ_burned", "civ_saved", "brokenness", "blocked", "_n_blocked", "trace_fiery",
+              "trace_burning", "po_node", "po_budget", "am_node", "am_budget", "am_carry",
+              "refuge_load", "refuge_beds")
+    _FIRE_STATE = ("energy", "fuel", "water", "watered", "air", "burnt_energy")
+
+    def snapshot(self) -> dict:
+        """A copy of the episode's state (generator included) for :meth:`restore`."""
+        st = {k: copy.copy(getattr(self, k)) for k in self._STATE if hasattr(self, k)}
+        st["fire"] = {k: getattr(self.fire, k).copy() for k in self._FIRE_STATE}
+        st["rng"] = copy.deepcopy(self.rng.bit_generator.state)
+        st["routes"] = dict(self._routes)
+        return st
+
+    def restore(self, st: dict) -> None:
+        """Back to a :meth:`snapshot` (the same generator state: the same future noise)."""
+        for k, v in st.items():
+            if k not in ("fire", "rng", "routes"):
+                setattr(self, k, copy.copy(v))
+        for k, v in st["fire"].items():
+            getattr(self.fire, k)[...] = v
+        self.rng.bit_generator.state = copy.deepcopy(st["rng"])
+        self._routes = dict(st["routes"])
+        self._refresh()
 
     # -- measures ------------------------------------------------------------------
     def metrics(self) -> dict[str, float]:
@@ -474,6 +660,7 @@ class RescueSim:
             "burned_civilians": int(self.civ_burned.sum()),
             "dead_civilians": int((~alive).sum()),
             "alive_civilians": int(alive.sum()),
+            "civilian_hp_share": float(hp / (10000.0 * n_civ)),
             "score_rsl21": rsl21,
             "score_legacy": legacy,
             "water_used": float(self.water_used),
