@@ -53,9 +53,19 @@ from mjrescue.envs.rescue.behaviors import N_BEHAVIORS, RANDOM_TARGET
 
 
 # ----------------------------------------------------------------- episode loop
-def run_episode(sim, selector, rng: np.random.Generator, learn: bool = False) -> dict:
-    """One episode on ``sim`` (reset with ``rng``); returns the final metrics."""
-    sim.reset(rng)
+def run_episode(sim, selector, rng: np.random.Generator, learn: bool = False,
+                scenario: dict | None = None) -> dict:
+    """One episode on ``sim`` (reset with ``rng``, on ``scenario`` if given: see
+    :mod:`mjrescue.envs.rescue.scenarios`); returns the final metrics. A selector
+    ``None`` runs the scenario's no-brigade baseline."""
+    from mjrescue.envs.rescue.scenarios import reset_kwargs
+
+    sim.reset(rng, brigades=selector is not None, **reset_kwargs(scenario))
+    if selector is None:
+        sim.run(sim.config.n_cycles)
+        return sim.metrics()
+    if hasattr(selector, "begin"):
+        selector.begin(sim)
     period = sim.config.decision_period
     while not sim.done:
         before = _snapshot(sim)
@@ -228,3 +238,104 @@ def train_automata(make_sim, seeds, a: float = 0.1, b: float = 0.02, log=None) -
     _learn(make_sim(), la, seeds, "automata", log)
     la.greedy = True
     return la
+
+
+# ----------------------------------------------------------------- scenario-level selector
+@dataclass
+class ContextSelector:
+    """One behaviour per episode, chosen from the scenario's features at cycle 0.
+
+    For each behaviour a ridge regression (``ridge`` on standardised
+    :func:`~mjrescue.envs.rescue.scenarios.scenario_features`, plus an intercept)
+    predicts the episode's cost (fiery buildings + ``civilian_weight`` x burnt
+    civilians, the env reward's weights) from the training scenarios' outcomes of
+    every fixed behaviour; all brigades apply the behaviour with the lowest predicted
+    cost for the whole episode. A contextual bandit with full feedback.
+    """
+
+    ridge: float = 1.0
+    civilian_weight: float = 10.0
+    mean: np.ndarray = field(default=None)
+    scale: np.ndarray = field(default=None)
+    coef: np.ndarray = field(default=None)  # (n_features + 1, n_behaviours)
+    _choice: int = 0
+
+    def fit(self, X: np.ndarray, cost: np.ndarray) -> "ContextSelector":
+        """``X``: (n, features); ``cost``: (n, behaviours)."""
+        X = np.asarray(X, float)
+        self.mean, self.scale = X.mean(axis=0), X.std(axis=0) + 1e-9
+        Z = np.c_[np.ones(len(X)), (X - self.mean) / self.scale]
+        R = self.ridge * np.eye(Z.shape[1])
+        R[0, 0] = 0.0
+        self.coef = np.linalg.solve(Z.T @ Z + R, Z.T @ np.asarray(cost, float))
+        return self
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        z = np.r_[1.0, (np.asarray(x, float) - self.mean) / self.scale]
+        return z @ self.coef
+
+    def choose(self, x: np.ndarray) -> int:
+        return int(np.argmin(self.predict(x)))
+
+    def begin(self, sim) -> None:
+        from mjrescue.envs.rescue.scenarios import scenario_features
+
+        self._choice = self.choose(scenario_features(sim.city, sim.ignited))
+
+    def act(self, sim, k, rng):
+        return self._choice
+
+
+# ----------------------------------------------------------------- greedy lookahead
+def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
+                  every: int = 25, horizon: int = 50, civilian_weight: float = 10.0,
+                  behaviors=tuple(range(N_BEHAVIORS))) -> tuple[dict, list[int]]:
+    """Per-decision greedy lookahead (a hindsight bound, not a controller that could
+    run live): every ``every`` cycles, from a snapshot of the whole state (its random
+    generator included, so it sees the future noise), each behaviour is played by all
+    brigades for ``horizon`` cycles (or to the end); the one with the lowest cost
+    (new fiery buildings + ``civilian_weight`` x new burnt civilians) is applied for
+    the next ``every`` cycles. Returns the final metrics and the behaviours chosen."""
+    from mjrescue.envs.rescue.scenarios import reset_kwargs
+
+    sim.reset(rng, **reset_kwargs(scenario))
+    n = sim.config.n_cycles
+    chosen = []
+    while not sim.done:
+        st = sim.snapshot()
+        m0 = sim.metrics()
+        best, best_cost = 0, np.inf
+        h = min(horizon, n - sim.cycle)
+        for b in behaviors:
+            sim.restore(st)
+            for k in range(sim.n_brigades):
+                sim.set_behavior(k, b)
+            sim.run(h)
+            m = sim.metrics()
+            cost = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
+                m["burned_civilians"] - m0["burned_civilians"])
+            if cost < best_cost:
+                best, best_cost = b, cost
+        sim.restore(st)
+        for k in range(sim.n_brigades):
+            sim.set_behavior(k, best)
+        sim.run(min(every, n - sim.cycle))
+        chosen.append(int(best))
+    return sim.metrics(), chosen
+
+
+def train_on_scenarios(sim, selector, scenarios, n_episodes: int, checkpoints=(),
+                       log=None) -> dict[int, np.ndarray]:
+    """``n_episodes`` learning episodes cycling through ``scenarios`` (a training suite);
+    returns the learner's table (``q`` or ``p``) after each episode count in
+    ``checkpoints``."""
+    tables = {}
+    for e in range(n_episodes):
+        sc = scenarios[e % len(scenarios)]
+        rng = np.random.default_rng([sc["suite_seed"], sc["index"], 2, e])
+        m = run_episode(sim, selector, rng, learn=True, scenario=sc)
+        if log:
+            log(e, sc["index"], m)
+        if e + 1 in checkpoints:
+            tables[e + 1] = (selector.q if hasattr(selector, "q") else selector.p).copy()
+    return tables

@@ -35,19 +35,23 @@ from pathlib import Path
 import numpy as np
 
 from mjrescue.agents.rescue.learners import (
+    ContextSelector,
     FixedBehavior,
     LRPAutomata,
     QLearningSelector,
     RandomBehavior,
     run_episode,
+    run_lookahead,
     train_automata,
+    train_on_scenarios,
     train_qlearning,
 )
 from mjrescue.envs.rescue.behaviors import BEHAVIORS, RANDOM_TARGET
+from mjrescue.envs.rescue.scenarios import FEATURES, draw_scenario, episode_rng, scenario_features
 from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
 from ..registry import Preset, register_preset, register_report
-from ..runio import atomic_write_text, save_model, write_json
+from ..runio import atomic_write_text, save_model
 from .toolkit import ReportRun, Trial, csv_text, fmt, fmt_p, md_table, pyplot, sha1_of
 
 CONTROLLERS = (*BEHAVIORS, "random-target", "random-behavior", "qlearning", "automata", "ppo")
@@ -119,14 +123,59 @@ class PolicySelector:
         return int(a)
 
 
-def train_ppo(config: RescueConfig, timesteps: int, seed: int):
+def suite_env(config: RescueConfig, scenarios=()):
+    """``rescue_city_v0`` on a scenario suite: each reset draws one of ``scenarios``
+    (none: the env's own draws), and each brigade's observation gains the scenario's
+    :data:`~mjrescue.envs.rescue.scenarios.FEATURES` (so a policy can tell scenarios
+    apart). ``episode_log`` collects each finished episode's metrics."""
+    import gymnasium
+
+    from mjrescue.envs.rescue.env import OBS_DIM, RescueCityParallelEnv
+    from mjrescue.envs.rescue.scenarios import FEATURES, reset_kwargs, scenario_features
+
+    class SuiteEnv(RescueCityParallelEnv):
+        def __init__(self):
+            super().__init__(config)
+            self.scenarios = list(scenarios)
+            self._obs_space = gymnasium.spaces.Box(0.0, 1.0, (OBS_DIM + len(FEATURES),),
+                                                   np.float32)
+            self.episode_log = []
+
+        def _start(self, rng):
+            sc = self.scenarios[int(rng.integers(len(self.scenarios)))] if self.scenarios \
+                else None
+            self.sim.reset(rng, **reset_kwargs(sc))
+            m = self.sim.metrics()
+            self._fiery_prev, self._burnt_prev = m["fiery_buildings"], m["burned_civilians"]
+
+        def _observe(self, k):
+            f = scenario_features(self.sim.city, self.sim.ignited)
+            return np.concatenate([super()._observe(k),
+                                   np.clip(f, 0.0, 1.0).astype(np.float32)])
+
+        def step(self, actions):
+            out = super().step(actions)
+            if not self.agents:
+                self.episode_log.append(self.sim.metrics())
+            return out
+
+    return SuiteEnv()
+
+
+def train_ppo(config: RescueConfig, timesteps: int, seed: int, scenarios=None):
+    """PPO over behaviours, parameter-shared over the brigades; on ``scenarios`` (a
+    training suite, observations with the scenario's features) when given. Returns the
+    model and the training episodes' final metrics."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     from mjrescue.envs.rescue.env import RescueCityParallelEnv
     from mjrescue.envs.vec import ParallelVecEnv
 
-    venv = ParallelVecEnv([lambda: RescueCityParallelEnv(config)])
+    make = (lambda: suite_env(config, scenarios)) if scenarios is not None else \
+        (lambda: RescueCityParallelEnv(config))
+    venv = ParallelVecEnv([make])
+    inner = venv
     venv.seed(seed)
     # returns run to hundreds of buildings: scale rewards (not observations, already in [0, 1])
     venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=RESCUE_PPO["gamma"])
@@ -135,8 +184,9 @@ def train_ppo(config: RescueConfig, timesteps: int, seed: int):
         kw.update(n_steps=max(8, timesteps // config.n_brigades), batch_size=40)
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kw)
     model.learn(total_timesteps=timesteps)
+    log = list(getattr(inner.envs[0], "episode_log", []))
     venv.close()
-    return model
+    return model, log
 
 
 def _stats(rows: list[dict]) -> dict:
@@ -181,9 +231,17 @@ def _bar_figure(run: ReportRun, name: str, table: list[dict], key: str, title: s
 
 
 def _budget(quick: bool) -> dict:
+    """Every budget of both reports (fixed before any run; ``quick``: a smoke run)."""
     if quick:
-        return dict(n_eval=2, n_cycles=60, q_off=2, q_on=2, la=2, ppo_steps=200)
-    return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=25_000)
+        return dict(n_eval=2, n_cycles=60, q_off=2, q_on=2, la=2, ppo_steps=200,
+                    suite_eval=3, suite_train=3, suite_val=2, screen_batch=8, max_candidates=16,
+                    suite_episodes=4, checkpoints=(2, 4), context_sizes=(2, 3),
+                    lookahead_every=20, lookahead_horizon=20, suite_ppo_steps=200)
+    return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=25_000,
+                suite_eval=100, suite_train=100, suite_val=20, screen_batch=100,
+                max_candidates=800, suite_episodes=400, checkpoints=(25, 50, 100, 200, 400),
+                context_sizes=(10, 25, 50, 100), lookahead_every=25, lookahead_horizon=50,
+                suite_ppo_steps=50_000)
 
 
 # ----------------------------------------------------------------- trials
@@ -219,9 +277,27 @@ def train_trial(params: dict, seed: int) -> dict:
         la = train_automata(lambda: RescueSim(cfg), params["seeds"])
         out = {"p": la.p.tolist(), "a": la.a, "b": la.b}
     elif kind == "ppo":
-        model = train_ppo(cfg, params["timesteps"], seed)
+        model, log = train_ppo(cfg, params["timesteps"], seed, params.get("scenarios"))
         save_model(model, params["model_path"])
-        out = {"model_path": params["model_path"], "model_sha1": sha1_of(params["model_path"])}
+        out = {"model_path": params["model_path"], "model_sha1": sha1_of(params["model_path"]),
+               "log": [{k: m[k] for k in ("fiery_buildings", "burned_civilians")} for m in log]}
+    elif kind in ("qlearning-suite", "automata-suite"):
+        sel = QLearningSelector(epsilon=Q_ONLINE_EPSILON) if kind == "qlearning-suite" \
+            else LRPAutomata()
+        log_rows = []
+        tables = train_on_scenarios(
+            RescueSim(cfg), sel, params["scenarios"], params["episodes"],
+            checkpoints=tuple(params["checkpoints"]),
+            log=lambda e, i, m: log_rows.append({"episode": e + 1, "scenario": i,
+                                                 "fiery_buildings": m["fiery_buildings"],
+                                                 "burned_civilians": m["burned_civilians"]}))
+        key = "q" if kind == "qlearning-suite" else "p"
+        out = {"tables": {str(k): v.tolist() for k, v in tables.items()}, "log": log_rows,
+               "table": key}
+        if key == "q":
+            out.update(actions=list(sel.actions), lr=sel.lr, state_width=sel.state_width)
+        else:
+            out.update(a=sel.a, b=sel.b)
     else:
         raise ValueError(f"learner must be qlearning, automata or ppo, got {kind!r}")
     out["wall_s"] = time.time() - t
@@ -251,8 +327,23 @@ def eval_trial(params: dict, seed: int) -> dict:
     """
     cfg, _ = _configs(params["n_cycles"])
     name, learnt = params["controller"], params.get("learnt")
+    scenario = params.get("scenario")
+    rng = episode_rng(scenario) if scenario is not None else np.random.default_rng(seed)
     t = time.time()
     sim = None  # built once per process and config (about 0.6 s); reset by every episode
+    if name in ("no-brigades", "lookahead"):
+        if ("sim", cfg) not in _MEMO:
+            _MEMO[("sim", cfg)] = RescueSim(cfg)
+        sim = _MEMO[("sim", cfg)]
+        if name == "no-brigades":
+            m = run_episode(sim, None, rng, scenario=scenario)
+            counts = [0] * (RANDOM_TARGET + 1)
+        else:
+            m, chosen = run_lookahead(sim, rng, scenario, every=params["every"],
+                                      horizon=params["horizon"])
+            counts = np.bincount(chosen, minlength=RANDOM_TARGET + 1).tolist()
+        return {**m, "counts": counts, "trace_fiery": list(sim.trace_fiery),
+                "wall_s": time.time() - t}
     if name in BEHAVIORS:
         inner = FixedBehavior(BEHAVIORS.index(name))
     elif name == "random-target":
@@ -261,18 +352,21 @@ def eval_trial(params: dict, seed: int) -> dict:
         inner = RandomBehavior()
     elif name == "random-1-3":
         inner = RandomBehavior((0, 1, 2))
-    elif name == "qlearning":
+    elif name in ("qlearning", "qlearning-suite"):
         inner = _q_selector(learnt)
-    elif name == "automata":
+    elif name in ("automata", "automata-suite"):
         inner = _automata(learnt)
-    elif name == "ppo":
+    elif name == "context":
+        inner = ContextSelector(mean=np.array(learnt["mean"]), scale=np.array(learnt["scale"]),
+                                coef=np.array(learnt["coef"]))
+    elif name in ("ppo", "ppo-suite"):
         from stable_baselines3 import PPO
 
         from mjrescue.envs.rescue.env import RescueCityEnv
 
-        key = ("ppo", cfg, learnt["model_path"], learnt["model_sha1"])
+        key = (name, cfg, learnt["model_path"], learnt["model_sha1"])
         if key not in _MEMO:
-            env = RescueCityEnv(cfg)
+            env = suite_env(cfg) if name == "ppo-suite" else RescueCityEnv(cfg)
             _MEMO[key] = PolicySelector(PPO.load(learnt["model_path"], device="cpu"), env)
         inner = _MEMO[key]
         sim = inner.env.sim
@@ -283,12 +377,14 @@ def eval_trial(params: dict, seed: int) -> dict:
             _MEMO[("sim", cfg)] = RescueSim(cfg)
         sim = _MEMO[("sim", cfg)]
     selector = _Counting(inner)
-    m = run_episode(sim, selector, np.random.default_rng(seed))
-    return {**m, "counts": selector.counts.tolist(), "wall_s": time.time() - t}
+    m = run_episode(sim, selector, rng, scenario=scenario)
+    return {**m, "counts": selector.counts.tolist(), "trace_fiery": list(sim.trace_fiery),
+            "wall_s": time.time() - t}
 
 
 def _episode_metrics(r: dict) -> dict:
-    skip = {"key", "seed", "controller", "n_cycles", "learnt", "counts", "wall_s"}
+    skip = {"key", "seed", "controller", "n_cycles", "learnt", "counts", "wall_s",
+            "trace_fiery", "scenario", "every", "horizon"}
     return {k: v for k, v in r.items() if k not in skip}
 
 
@@ -349,73 +445,570 @@ def _seed_note(seed: int, with_others: bool) -> str:
 
 
 # ----------------------------------------------------------------- rescue-behaviors
-@register_report("rescue-behaviors", "rescue city (seed 000): fiery buildings and burnt "
-                 "civilians per behaviour, random baselines and learned selectors (Figs. 1-4, 9)")
+#: Suite of candidate scenarios (map seed 0): ``default_rng([SUITE_SEED0 + seed, i])``.
+SUITE_SEED0 = 70_000
+#: A scenario discriminates when, with no brigade, at least this share of the ordinary
+#: buildings is fire-damaged at the last cycle.
+DISCRIMINATING_SHARE = 0.25
+#: Controllers of rescue-behaviors, in table order (``oracle`` is derived: per scenario
+#: the best of the eight behaviours run to the end).
+SUITE_LEARNED = ("qlearning", "automata", "qlearning-suite", "automata-suite", "context",
+                 "ppo-suite")
+SUITE_CONTROLLERS = ("no-brigades", *BEHAVIORS, "random-target", "random-behavior",
+                     *SUITE_LEARNED, "lookahead", "oracle")
+#: Bootstrap of the paired mean differences (scipy.stats.bootstrap, percentile method).
+BOOTSTRAP = dict(n_resamples=9999, confidence_level=0.95, method="percentile")
+#: Family-wise error control over every test of the report (statsmodels multipletests).
+MULTITEST = "holm"
+PER_SCENARIO_COLS = ["controller", "scenario", "fiery_buildings", "burning_buildings",
+                     "burnt_out", "burned_civilians", "dead_civilians", "alive_civilians",
+                     "civilian_hp_share", "score_rsl21", "score_legacy", "water_used"]
+
+
+def _suite_trials(name, params, scenarios, tag):
+    return [Trial(f"{tag}/{name}/scenario={sc['index']}", dict(params, controller=name,
+                                                               scenario=sc), sc["index"])
+            for sc in scenarios]
+
+
+def _build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: bool):
+    """Screen candidates in index order (no-brigade baselines) until the evaluation,
+    validation and training suites are full of discriminating scenarios."""
+    need = B["suite_eval"] + B["suite_val"] + B["suite_train"]
+    threshold = DISCRIMINATING_SHARE * len(sim.ordinary)
+    screened, base = [], []
+    while len(screened) < B["max_candidates"]:
+        start = len(screened)
+        cands = [draw_scenario(sim, i, SUITE_SEED0 + seed)
+                 for i in range(start, min(start + B["screen_batch"], B["max_candidates"]))]
+        rows = run.trials(eval_trial, _suite_trials("no-brigades", {"n_cycles": B["n_cycles"]},
+                                                    cands, "screen"),
+                          local=not parallel, desc="no-brigade screening")
+        screened += cands
+        base += rows
+        if sum(r["fiery_buildings"] >= threshold for r in base) >= need:
+            break
+    disc = [i for i, r in enumerate(base) if r["fiery_buildings"] >= threshold]
+    padded = 0
+    if len(disc) < need:  # only a smoke run can get here: fill with the fiercest trivial
+        rest = sorted(set(range(len(base))) - set(disc), key=lambda i: -base[i]["fiery_buildings"])
+        padded = need - len(disc)
+        disc = disc + rest[:padded]
+    ev = disc[:B["suite_eval"]]
+    va = disc[B["suite_eval"]:B["suite_eval"] + B["suite_val"]]
+    tr = disc[B["suite_eval"] + B["suite_val"]:need]
+    trivial = [i for i in range(len(base)) if base[i]["fiery_buildings"] < threshold]
+    return dict(screened=screened, base=base, eval=[screened[i] for i in ev],
+                val=[screened[i] for i in va], train=[screened[i] for i in tr],
+                eval_base=[base[i] for i in ev], trivial=trivial, padded=padded,
+                threshold=threshold)
+
+
+def _paired(x, y, seed: int) -> dict:
+    """Paired comparison of ``x`` and ``y`` over the same scenarios: mean difference
+    ``x - y``, its bootstrap CI and a two-sided Wilcoxon signed-rank p."""
+    from scipy.stats import bootstrap, wilcoxon
+
+    d = np.asarray(x, float) - np.asarray(y, float)
+    if np.all(d == d[0]):
+        lo = hi = float(d[0])
+        p = 1.0 if d[0] == 0 else 0.0
+    else:
+        ci = bootstrap((d,), np.mean, random_state=np.random.default_rng(seed), **BOOTSTRAP)
+        lo, hi = float(ci.confidence_interval.low), float(ci.confidence_interval.high)
+        p = float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue) \
+            if np.any(d != 0) else 1.0
+    return {"mean_difference": float(d.mean()), "ci_low": lo, "ci_high": hi, "p": p,
+            "wins": int((d < 0).sum()), "losses": int((d > 0).sum()), "n": len(d)}
+
+
+def _holm(tests: list[dict]) -> None:
+    from statsmodels.stats.multitest import multipletests
+
+    if not tests:
+        return
+    rej, p_adj, _, _ = multipletests([t["p"] for t in tests], alpha=SIGNIFICANCE,
+                                     method=MULTITEST)
+    for t, r, pa in zip(tests, rej, p_adj):
+        t["p_holm"] = float(pa)
+        t["significant"] = bool(r)
+
+
+@register_report("rescue-behaviors", "rescue city (seed 000): fixed behaviours, random "
+                 "baselines, learned selectors, lookahead and hindsight oracle on >= 100 "
+                 "discriminating scenarios with their no-brigade baselines (Figs. 1-4, 9)")
 def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                   address: str | None = None, **_ignored) -> dict:
     run = ReportRun("rescue-behaviors", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
     B = _budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"])
-    eval_seeds = _seeds(EVAL_SEED0, seed, B["n_eval"])
-    # every training and every evaluation episode is a sweep trial cached in DIR/.trials
-    # until the report is written: a rerun after an interruption runs only the missing ones
-    trained = _train_learners(run, B, seed, LEARNED)
-    timings = {f"train_{k}_s": trained[k]["wall_s"] for k in LEARNED}
-    runs = _evaluate(run, trained, CONTROLLERS, eval_seeds, B["n_cycles"])
-    timings["evaluate_s"] = sum(r["wall_s"] for rs in runs.values() for r in rs)
-    per_seed = {n: [_episode_metrics(r) for r in runs[n]] for n in CONTROLLERS}
-    q = _q_selector(trained["qlearning"])
-    la = _automata(trained["automata"])
-    counts = {n: np.sum([r["counts"] for r in runs[n]], axis=0) for n in CONTROLLERS}
-    table = [{"controller": n, **_stats(per_seed[n])} for n in CONTROLLERS]
-    atomic_write_text(run.path("results.csv"), csv_text(table, COLUMNS, **CSV))
-    rows = [{"controller": n, "seed": es, **m} for n in CONTROLLERS
-            for es, m in zip(eval_seeds, per_seed[n])]
-    per_seed_cols = ["controller", "seed", "fiery_buildings", "burning_buildings", "burnt_out",
-                     "burned_civilians", "dead_civilians", "score_rsl21", "score_legacy",
-                     "water_used"]
-    atomic_write_text(run.path("per_seed.csv"), csv_text(rows, per_seed_cols, **CSV))
+    parallel = not quick  # smoke runs stay in this process (their trials are counted)
+    sim = RescueSim(cfg)
+    S = _build_suites(run, sim, B, seed, parallel)
+    base = {"n_cycles": B["n_cycles"]}
+    fixed = (*BEHAVIORS, "random-target", "random-behavior")
 
-    # tests: each learned selector vs random behaviours, paired over the seeds
-    tests = []
-    rb = [m["fiery_buildings"] for m in per_seed["random-behavior"]]
-    for name in (*LEARNED, *BEHAVIORS):
-        x = [m["fiery_buildings"] for m in per_seed[name]]
-        stat, p = _wilcoxon_less(x, rb) if len(x) > 1 else (0.0, 1.0)
-        tests.append({"controller": name, "vs": "random-behavior", "metric": "fiery_buildings",
-                      "mean_difference": float(np.mean(np.subtract(x, rb))),
-                      "wilcoxon_W": stat, "p_one_sided": p})
-    test_cols = ["controller", "vs", "metric", "mean_difference", "wilcoxon_W", "p_one_sided"]
-    atomic_write_text(run.path("tests.csv"), csv_text(tests, test_cols, **CSV))
+    # -- training (paper protocols, suite learners, PPO): one trial each
+    spec = {
+        "qlearning": dict(base, learner="qlearning",
+                          seeds_offline=_seeds(Q_OFFLINE_SEED0, seed, B["q_off"]),
+                          seeds_online=_seeds(Q_ONLINE_SEED0, seed, B["q_on"])),
+        "automata": dict(base, learner="automata", seeds=_seeds(LA_SEED0, seed, B["la"])),
+        "qlearning-suite": dict(base, learner="qlearning-suite", scenarios=S["train"],
+                                episodes=B["suite_episodes"], checkpoints=B["checkpoints"]),
+        "automata-suite": dict(base, learner="automata-suite", scenarios=S["train"],
+                               episodes=B["suite_episodes"], checkpoints=B["checkpoints"]),
+        "ppo-suite": dict(base, learner="ppo", timesteps=B["suite_ppo_steps"],
+                          scenarios=S["train"],
+                          model_path=str(run.cache_dir / "ppo-suite" / "model.zip")),
+    }
+    t_trials = [Trial(f"train/{k}", v, PPO_SEED0 + seed if k.startswith("ppo") else 0)
+                for k, v in spec.items()]
+    run.forget_stale(train_trial, t_trials, "model_path")
+    tr_rows = run.trials(train_trial, t_trials, local=not parallel, desc="training")
+    trained = dict(zip(spec, tr_rows))
 
-    _bar_figure(run, "fiery_buildings.png", table, "fiery_buildings",
-                f"Fiery buildings at cycle {cfg.n_cycles} (mean ± SD, {len(eval_seeds)} seeds)")
-    _bar_figure(run, "burned_civilians.png", table, "burned_civilians",
-                f"Burnt civilians at cycle {cfg.n_cycles} (mean ± SD, {len(eval_seeds)} seeds)")
+    # -- fixed behaviours and random baselines: evaluation, validation, training suites
+    trials = []
+    for name in fixed:
+        trials += _suite_trials(name, base, S["eval"], "eval")
+    for name in BEHAVIORS:
+        trials += _suite_trials(name, base, S["val"], "val")
+        trials += _suite_trials(name, base, S["train"], "train")
+    rows = run.trials(eval_trial, trials, local=not parallel, desc="fixed behaviours")
+    res = {}
+    for t, r in zip(trials, rows):
+        tag, name, _ = t.key.split("/")
+        res.setdefault(tag, {}).setdefault(name, []).append(r)
 
+    # -- the scenario-level selector, fitted on the training suite's outcomes
+    def cost(r):
+        return r["fiery_buildings"] + cfg.civilian_penalty * r["burned_civilians"]
+
+    Xtr = np.array([scenario_features(sim.city, sc["ignitions"]) for sc in S["train"]])
+    Ctr = np.array([[cost(res["train"][b][i]) for b in BEHAVIORS]
+                    for i in range(len(S["train"]))])
+    Xva = np.array([scenario_features(sim.city, sc["ignitions"]) for sc in S["val"]])
+    Fva = np.array([[res["val"][b][i]["fiery_buildings"] for b in BEHAVIORS]
+                    for i in range(len(S["val"]))])
+    ctx_curve = []
+    for n in B["context_sizes"]:
+        n = min(n, len(Xtr))
+        sel = ContextSelector().fit(Xtr[:n], Ctr[:n])
+        pick = [sel.choose(x) for x in Xva]
+        ctx_curve.append({"learner": "context", "budget": n, "unit": "training scenarios",
+                          "val_fiery_mean": float(np.mean(Fva[np.arange(len(pick)), pick]))})
+    ctx = ContextSelector().fit(Xtr, Ctr)
+
+    # -- learned selectors, lookahead; suite learners' checkpoints on the validation suite
+    def learnt_of(name):
+        r = trained[name]
+        if name == "qlearning":
+            return {k: r[k] for k in ("q", "actions", "lr", "state_width")}
+        if name == "automata":
+            return {k: r[k] for k in ("p", "a", "b")}
+        if name in ("qlearning-suite", "automata-suite"):
+            last = str(max(int(k) for k in r["tables"]))
+            return _suite_learnt(r, last)
+        if name == "context":
+            return {"mean": ctx.mean.tolist(), "scale": ctx.scale.tolist(),
+                    "coef": ctx.coef.tolist()}
+        return {k: r[k] for k in ("model_path", "model_sha1")}
+
+    trained["context"] = {}
+    trials = []
+    for name in SUITE_LEARNED:
+        trials += _suite_trials(name, dict(base, learnt=learnt_of(name)), S["eval"], "eval")
+    trials += _suite_trials("lookahead", dict(base, every=B["lookahead_every"],
+                                              horizon=B["lookahead_horizon"]),
+                            S["eval"], "eval")
+    for name in ("qlearning-suite", "automata-suite"):
+        for c in B["checkpoints"]:
+            trials += _suite_trials(name, dict(base, learnt=_suite_learnt(trained[name], str(c))),
+                                    S["val"], f"curve{c}")
+    rows = run.trials(eval_trial, trials, local=not parallel, desc="learned selectors")
+    for t, r in zip(trials, rows):
+        tag, name, _ = t.key.split("/")
+        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    curves = list(ctx_curve)
+    for name in ("qlearning-suite", "automata-suite"):
+        for c in B["checkpoints"]:
+            curves.append({"learner": name, "budget": c, "unit": "training episodes",
+                           "val_fiery_mean": float(np.mean(
+                               [r["fiery_buildings"] for r in res[f"curve{c}"][name]]))})
+    ev = res["eval"]
+    ev["no-brigades"] = S["eval_base"]
+    n_ev = len(S["eval"])
+    best_idx = [int(np.argmin([ev[b][i]["fiery_buildings"] for b in BEHAVIORS]))
+                for i in range(n_ev)]
+    ev["oracle"] = [dict(ev[BEHAVIORS[j]][i], counts=[0] * (RANDOM_TARGET + 1))
+                    for i, j in enumerate(best_idx)]
+    return _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx)
+
+
+def _suite_learnt(r: dict, ckpt: str) -> dict:
+    table = r["tables"][ckpt]
+    if r["table"] == "q":
+        return {"q": table, "actions": r["actions"], "lr": r["lr"],
+                "state_width": r["state_width"]}
+    return {"p": table, "a": r["a"], "b": r["b"]}
+
+
+def _controller_stats(rows: list[dict]) -> dict:
+    out = {}
+    for k in ("fiery_buildings", "burned_civilians", "alive_civilians", "score_rsl21"):
+        v = np.array([r[k] for r in rows], float)
+        q1, med, q3 = np.percentile(v, [25, 50, 75])
+        out.update({f"{k}_mean": v.mean(), f"{k}_median": med, f"{k}_q1": q1, f"{k}_q3": q3})
+    return out
+
+
+RESULT_COLS = ("controller", "fiery_buildings_mean", "fiery_buildings_median", "fiery_buildings_q1",
+               "fiery_buildings_q3", "burned_civilians_mean", "alive_civilians_mean",
+               "alive_civilians_median", "score_rsl21_mean")
+
+
+def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx) -> dict:
+    names = [n for n in SUITE_CONTROLLERS if n in ev]
+    table = [{"controller": n, **_controller_stats(ev[n])} for n in names]
     by = {r["controller"]: r for r in table}
+    atomic_write_text(run.path("results.csv"), csv_text(table, RESULT_COLS, **CSV))
+    rows = [{"controller": n, "scenario": sc["index"], **_episode_metrics(r)}
+            for n in names for sc, r in zip(S["eval"], ev[n])]
+    atomic_write_text(run.path("per_scenario.csv"), csv_text(rows, PER_SCENARIO_COLS, **CSV))
+    scen_rows = [{"scenario": sc["index"], "suite": suite,
+                  "ignitions": " ".join(map(str, sc["ignitions"])),
+                  "no_brigade_fiery": int(S["base"][sc["index"]]["fiery_buildings"]),
+                  "discriminating": int(S["base"][sc["index"]]["fiery_buildings"]
+                                        >= S["threshold"])}
+                 for suite, lst in (("eval", S["eval"]), ("val", S["val"]), ("train", S["train"]))
+                 for sc in lst]
+    in_suite = {r["scenario"] for r in scen_rows}
+    scen_rows += [{"scenario": sc["index"], "suite": "trivial" if i in S["trivial"] else "spare",
+                   "ignitions": " ".join(map(str, sc["ignitions"])),
+                   "no_brigade_fiery": int(S["base"][i]["fiery_buildings"]),
+                   "discriminating": int(i not in S["trivial"])}
+                  for i, sc in enumerate(S["screened"]) if sc["index"] not in in_suite]
+    atomic_write_text(run.path("scenarios.csv"), csv_text(
+        scen_rows, ["scenario", "suite", "ignitions", "no_brigade_fiery", "discriminating"],
+        **CSV))
+    atomic_write_text(run.path("learning_curves.csv"), csv_text(
+        curves, ["learner", "budget", "unit", "val_fiery_mean"], **CSV))
+
+    # -- paired tests, one Holm family
     order = sorted(BEHAVIORS, key=lambda n: by[n]["fiery_buildings_mean"])
-    metrics = {"wall_time_s": run.wall(), "n_eval_seeds": len(eval_seeds),
-               "n_cycles": cfg.n_cycles, **{f"{k}": v for k, v in timings.items()}}
+    best = order[0]
+    tests = []
+    for i, n in enumerate(names):
+        if n == best:
+            continue
+        for metric in ("fiery_buildings", "alive_civilians"):
+            x = [r[metric] for r in ev[n]]
+            y = [r[metric] for r in ev[best]]
+            tests.append({"controller": n, "vs": best, "metric": metric,
+                          **_paired(x, y, run.seed + 7 * i + (metric == "alive_civilians"))})
+    for i, n in enumerate(SUITE_LEARNED):
+        x = [r["fiery_buildings"] for r in ev[n]]
+        y = [r["fiery_buildings"] for r in ev["random-behavior"]]
+        tests.append({"controller": n, "vs": "random-behavior", "metric": "fiery_buildings",
+                      **_paired(x, y, run.seed + 1000 + i)})
+    _holm(tests)
+    test_cols = ["controller", "vs", "metric", "n", "mean_difference", "ci_low", "ci_high",
+                 "wins", "losses", "p", "p_holm", "significant"]
+    atomic_write_text(run.path("tests.csv"), csv_text(tests, test_cols, **CSV))
+    use = {n: np.sum([r["counts"] for r in ev[n]], axis=0) for n in (*SUITE_LEARNED, "lookahead")}
+    use[ "oracle"] = np.bincount(best_idx, minlength=RANDOM_TARGET + 1)
+    usage = {n: u[:len(BEHAVIORS)] / max(1, u[:len(BEHAVIORS)].sum()) for n, u in use.items()}
+    atomic_write_text(run.path("behavior_use.csv"), csv_text(
+        [{"controller": n, **{b: float(u[i]) for i, b in enumerate(BEHAVIORS)}}
+         for n, u in usage.items()], ["controller", *BEHAVIORS], **CSV))
+
+    _figures(run, B, cfg, ev, names, best, order[-1], trained, curves, by, Fva)
+    run.write_report(_behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves,
+                                   trained, Fva, ev))
+    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
+    metrics = {"wall_time_s": run.wall(), "n_eval_scenarios": len(S["eval"]),
+               "n_screened": len(S["screened"]), "n_trivial": len(S["trivial"]),
+               "n_cycles": cfg.n_cycles}
     for r in table:
         n = r["controller"].replace("-", "_")
         metrics[f"fiery_buildings_mean_{n}"] = r["fiery_buildings_mean"]
-        metrics[f"burned_civilians_mean_{n}"] = r["burned_civilians_mean"]
-    for tst in tests[:len(LEARNED)]:
-        metrics[f"p_{tst['controller']}_vs_random_behavior"] = tst["p_one_sided"]
-    metrics = {k: float(v) for k, v in metrics.items()}
-    write_json(run.path("q_table.json"), {"q": q.q.tolist(), "actions": list(q.actions)})
-    write_json(run.path("automata.json"), {"p": la.p.tolist(), "a": la.a, "b": la.b})
-    usage = {n: counts[n][:len(BEHAVIORS)] / max(1, counts[n].sum()) for n in LEARNED}
-    use_rows = [{"controller": n, **{b: float(u[i]) for i, b in enumerate(BEHAVIORS)}}
-                for n, u in usage.items()]
-    atomic_write_text(run.path("behavior_use.csv"),
-                      csv_text(use_rows, ["controller", *BEHAVIORS], **CSV))
-    run.write_report(_behaviors_md(run, table, tests, order, cfg, eval_seeds, B, timings, q,
-                                   la, usage))
-    shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
-    return metrics
+        metrics[f"alive_civilians_mean_{n}"] = r["alive_civilians_mean"]
+    return {k: float(v) for k, v in metrics.items()}
+
+
+FIG_SET = ("no-brigades", "random-behavior", "qlearning", "automata", "context",
+           "ppo-suite", "lookahead", "oracle")
+
+
+def _figures(run, B, cfg, ev, names, best, worst, trained, curves, by, Fva) -> None:
+    plt = pyplot()
+    show = [n for n in ("no-brigades", best, worst, *FIG_SET[1:]) if n in ev]
+    show = list(dict.fromkeys(show))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # ECDF of fiery buildings
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for i, n in enumerate(show):
+        v = np.sort([r["fiery_buildings"] for r in ev[n]])
+        ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=n,
+                color=colors[i % len(colors)], lw=1.4)
+    ax.set_xlabel(f"fiery buildings at cycle {cfg.n_cycles}")
+    ax.set_ylabel("share of scenarios")
+    ax.set_title(f"ECDF over the {len(ev[best])} evaluation scenarios", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "ecdf_fiery.png", dpi=120)
+    # fire over time: median and quartile band
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    t = np.arange(1, cfg.n_cycles + 1)
+    for i, n in enumerate(show):
+        tr = np.array([r["trace_fiery"] for r in ev[n]], float)
+        q1, med, q3 = np.percentile(tr, [25, 50, 75], axis=0)
+        c = colors[i % len(colors)]
+        ax.plot(t, med, color=c, label=n, lw=1.4)
+        ax.fill_between(t, q1, q3, color=c, alpha=0.12)
+    ax.set_xlabel("cycle")
+    ax.set_ylabel("fiery buildings (median, quartile band)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "fire_over_time.png", dpi=120)
+    # distributions of every controller: fiery buildings and civilians alive (violins)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    for ax, key in zip(axes, ("fiery_buildings", "alive_civilians")):
+        data = [[r[key] for r in ev[n]] for n in names]
+        ax.violinplot(data, showmedians=True)
+        ax.set_ylabel(key.replace("_", " "))
+    axes[1].set_xticks(range(1, len(names) + 1))
+    axes[1].set_xticklabels(names, rotation=40, ha="right", fontsize=8)
+    fig.tight_layout()
+    run.figure(fig, "distributions.png", dpi=120)
+    # learning curves on the validation suite
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    best_val = Fva.mean(axis=0).min() if len(Fva) else np.nan
+    oracle_val = Fva.min(axis=1).mean() if len(Fva) else np.nan
+    for ax, learner in zip(axes[:2], ("qlearning-suite", "automata-suite")):
+        c = [r for r in curves if r["learner"] == learner]
+        ax.plot([r["budget"] for r in c], [r["val_fiery_mean"] for r in c], marker="o",
+                label=learner)
+        ax.set_xscale("log")
+        ax.set_xlabel("training episodes")
+    c = [r for r in curves if r["learner"] == "context"]
+    axes[2].plot([r["budget"] for r in c], [r["val_fiery_mean"] for r in c], marker="o",
+                 label="context")
+    axes[2].set_xlabel("training scenarios (x 8 behaviours)")
+    for ax in axes:
+        ax.axhline(best_val, color="k", ls="--", lw=1, label="best fixed (validation)")
+        ax.axhline(oracle_val, color="g", ls=":", lw=1, label="oracle (validation)")
+        ax.set_ylabel("validation fiery buildings (mean)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "learning_curves.png", dpi=120)
+    # PPO training episodes and the suite learners' training episodes (running mean)
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    for name in ("qlearning-suite", "automata-suite", "ppo-suite"):
+        log = trained[name].get("log", [])
+        v = np.array([r["fiery_buildings"] for r in log], float)
+        if len(v):
+            w = max(1, len(v) // 20)
+            ax.plot(np.arange(1, len(v) + 1), np.convolve(v, np.ones(w) / w, mode="same"),
+                    label=f"{name} (running mean of {w})")
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("fiery buildings in the training episode")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "training_episodes.png", dpi=120)
+
+
+def _test_row(t: dict) -> list:
+    return [t["controller"], t["vs"], t["metric"].replace("_", " "), fmt(t["mean_difference"], 1),
+            f"[{fmt(t['ci_low'], 1)}, {fmt(t['ci_high'], 1)}]", f"{t['wins']}/{t['losses']}",
+            fmt_p(t["p"]), fmt_p(t["p_holm"]), "yes" if t["significant"] else "no"]
+
+
+def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, trained, Fva,
+                  ev) -> list[str]:
+    n_b = len(BEHAVIORS)
+    best = order[0]
+    n_ev = len(S["eval"])
+    head = run.header(
+        "rescue-behaviors: behaviour selection in the rescue city (seed 000)",
+        budget=(f"{n_ev} evaluation scenarios x {len(table)} controllers, {cfg.n_cycles} "
+                f"cycles; {len(S['screened'])} candidate scenarios screened; training: "
+                f"Q-learning (paper) {B['q_off']} + {B['q_on']} simulations, automata (paper) "
+                f"{B['la']}; suite learners {B['suite_episodes']} episodes on "
+                f"{len(S['train'])} training scenarios; context selector "
+                f"{len(S['train'])} x {n_b} episodes; PPO {B['suite_ppo_steps']} agent-steps"
+                f"{' (QUICK run)' if run.quick else ''}"),
+        seeds=(f"scenario suite {SUITE_SEED0 + run.seed} (candidate i: "
+               f"default_rng([{SUITE_SEED0 + run.seed}, i])); paper-protocol training "
+               f"{_seed_note(run.seed, False)}, automata {_seeds(LA_SEED0, run.seed, 1)[0]}..; "
+               f"PPO {PPO_SEED0 + run.seed}"),
+        extra=[f"map: the study's ({cfg.n_buildings} buildings, {cfg.n_civilians} civilians, "
+               f"{cfg.n_ignitions} ignition points, {cfg.n_brigades} fire brigades, "
+               f"{cfg.n_cycles} cycles), map seed {cfg.map_seed}; brigades decide every "
+               f"{cfg.decision_period} cycles; RCRS rules: 3-of-4 radiating walls, refuges "
+               f"only (2010 refill rules), the misc simulator's civilian damage"])
+    n_triv = len(S["trivial"])
+    scen = (f"## Scenarios\n\nCandidates are drawn in index order (ignitions: "
+            f"{cfg.n_ignitions} distinct ordinary buildings; civilians: {cfg.n_civilians} "
+            f"buildings, both uniform) and each is first run with no brigade for "
+            f"{cfg.n_cycles} cycles. A scenario **discriminates** when, left alone, at "
+            f"least {fmt(DISCRIMINATING_SHARE, pct=True)} of the ordinary buildings "
+            f"({fmt(S['threshold'], 0)}) are fire-damaged at cycle {cfg.n_cycles}. Of "
+            f"{len(S['screened'])} candidates, {len(S['screened']) - n_triv} discriminate "
+            f"and {n_triv} are **trivial** (reported apart: no-brigade fiery buildings "
+            + (f"median {fmt(np.median([S['base'][i]['fiery_buildings'] for i in S['trivial']]), 0)}, "
+               f"max {fmt(max(S['base'][i]['fiery_buildings'] for i in S['trivial']), 0)}"
+               if n_triv else "none") +
+            f"). The first {n_ev} discriminating candidates form the evaluation suite, the next "
+            f"{len(S['val'])} the validation suite (learning curves) and the next "
+            f"{len(S['train'])} the training suite. Every controller plays every evaluation "
+            f"scenario with the same random generator (paired). `scenarios.csv` lists them all."
+            + (f" QUICK run: {S['padded']} suite places filled with the fiercest trivial "
+               f"candidates." if S["padded"] else ""))
+    res = md_table(["controller", "fiery buildings mean", "median [IQR]", "burnt civilians",
+                    "civilians alive mean", "median", "RSL21 score"],
+                   [[r["controller"], fmt(r["fiery_buildings_mean"], 1),
+                     f"{fmt(r['fiery_buildings_median'], 0)} [{fmt(r['fiery_buildings_q1'], 0)}-"
+                     f"{fmt(r['fiery_buildings_q3'], 0)}]", fmt(r["burned_civilians_mean"], 1),
+                     fmt(r["alive_civilians_mean"], 1), fmt(r["alive_civilians_median"], 0),
+                     fmt(r["score_rsl21_mean"], 2)] for r in table])
+    nb = by["no-brigades"]["fiery_buildings_mean"]
+    orc = by["oracle"]["fiery_buildings_mean"]
+    bf = by[best]["fiery_buildings_mean"]
+    la = by["lookahead"]["fiery_buildings_mean"]
+    spread = [max(ev[b][i]["fiery_buildings"] for b in BEHAVIORS)
+              - min(ev[b][i]["fiery_buildings"] for b in BEHAVIORS) for i in range(n_ev)]
+    head_room = (
+        f"## Headroom\n\nWith no brigade the evaluation scenarios end with {fmt(nb, 1)} fiery "
+        f"buildings on average; the best fixed behaviour (`{best}`, chosen on these very "
+        f"scenarios: a baseline favoured by hindsight) {fmt(bf, 1)}. The **hindsight oracle** "
+        f"(per scenario the best of the {n_b} behaviours, each run to the end) reaches "
+        f"{fmt(orc, 1)}: a selector that picks one behaviour per scenario could gain at most "
+        f"{fmt(bf - orc, 1)} fiery buildings ({fmt((bf - orc) / max(bf, 1e-9), pct=True)}) over "
+        f"`{best}`. The **per-decision greedy lookahead** (every {B['lookahead_every']} cycles "
+        f"all brigades take the behaviour that does best over the next "
+        f"{B['lookahead_horizon']} cycles, seen from a snapshot with the same future noise) "
+        f"reaches {fmt(la, 1)}. Per scenario, the {n_b} behaviours end between "
+        f"{fmt(np.min(spread), 0)} and {fmt(np.max(spread), 0)} fiery buildings apart (median "
+        f"{fmt(np.median(spread), 0)}), against {fmt(nb - bf, 1)} between no brigade and "
+        f"`{best}` on average. "
+        f"The oracle picks (`behavior_use.csv`): "
+        + ", ".join(f"{b} {fmt(usage['oracle'][i], 2)}" for i, b in enumerate(BEHAVIORS)) + ".")
+    fam = [t for t in tests]
+    t_md = md_table(["controller", "vs", "measure", "mean diff", "95% CI", "wins/losses", "p",
+                     "p (Holm)", "Holm < 0.05"], [_test_row(t) for t in fam])
+    learned_vs_best = [t for t in tests if t["controller"] in SUITE_LEARNED and t["vs"] == best
+                       and t["metric"] == "fiery_buildings"]
+    winners = [t for t in learned_vs_best if t["significant"] and t["mean_difference"] < 0]
+    top = min(learned_vs_best, key=lambda t: t["mean_difference"])
+    if winners:
+        w = min(winners, key=lambda t: t["mean_difference"])
+        verdict = (f"A learned selector beats the best fixed behaviour: `{w['controller']}` "
+                   f"ends with {fmt(-w['mean_difference'], 1)} fewer fiery buildings than "
+                   f"`{best}` (95% CI [{fmt(-w['ci_high'], 1)}, {fmt(-w['ci_low'], 1)}], "
+                   f"better on {w['wins']} and worse on {w['losses']} of {w['n']} scenarios, "
+                   f"Holm-corrected p = {fmt_p(w['p_holm'])}).")
+    else:
+        verdict = (f"**No learned selector beats the best fixed behaviour** at the "
+                   f"{fmt(SIGNIFICANCE, pct=True)} level after Holm correction. The closest, "
+                   f"`{top['controller']}`, differs by {fmt(top['mean_difference'], 1)} fiery "
+                   f"buildings (95% CI [{fmt(top['ci_low'], 1)}, {fmt(top['ci_high'], 1)}], "
+                   f"Holm p = {fmt_p(top['p_holm'])}), against a hindsight headroom of "
+                   f"{fmt(bf - orc, 1)} (oracle) and {fmt(bf - la, 1)} (lookahead).")
+    best_val = Fva.mean(axis=0).min() if len(Fva) else float("nan")
+    oracle_val = Fva.min(axis=1).mean() if len(Fva) else float("nan")
+    curve_txt = "; ".join(
+        f"`{ln}` " + ", ".join(f"{r['budget']}: {fmt(r['val_fiery_mean'], 1)}"
+                               for r in curves if r["learner"] == ln)
+        for ln in ("qlearning-suite", "automata-suite", "context"))
+    learning = (
+        "## Learning\n\nWhat was tried (all settings fixed in `mjrescue.train.reports.rescue` "
+        "before the run; every candidate is in the tables):\n\n"
+        f"- `qlearning`, `automata`: the study's Q-learning (eq. 1; offline {B['q_off']}, "
+        f"online {B['q_on']} simulations) and L_RP automata ({B['la']} simulations) as "
+        "written, trained on drawn (unscreened) scenarios as the study did;\n"
+        f"- `qlearning-suite`, `automata-suite`: the same learners trained for "
+        f"{B['suite_episodes']} episodes on the training suite (epsilon {Q_ONLINE_EPSILON} for "
+        "Q-learning, sampling for the automata), evaluated greedy;\n"
+        f"- `context`: one behaviour per scenario from its features at cycle 0 "
+        f"({', '.join(FEATURES)}), a ridge regression per behaviour of the episode's cost "
+        f"(fiery buildings + {fmt(cfg.civilian_penalty, 0)} x burnt civilians) fitted on "
+        f"{len(S['train'])} training scenarios x {n_b} behaviours (a contextual bandit with "
+        "full feedback);\n"
+        f"- `ppo-suite`: SB3 PPO ({B['suite_ppo_steps']} agent-steps, parameter-shared over "
+        "the brigades) on the training suite, the env's observation plus the scenario's "
+        "features.\n\n"
+        f"Learning curves on the validation suite (`learning_curves.png`, "
+        f"`learning_curves.csv`; mean fiery buildings; best fixed behaviour there "
+        f"{fmt(best_val, 1)}, oracle {fmt(oracle_val, 1)}): {curve_txt}. Training episodes "
+        "(running means, PPO included): `training_episodes.png`.")
+    civ = [t for t in tests if t["metric"] == "alive_civilians" and t["controller"] in
+           (*SUITE_LEARNED, "lookahead", "oracle", "no-brigades", "random-behavior")]
+    civ_txt = ("## Civilians\n\nCivilians alive at the end are measured on their own (the "
+               "server's damage model: random fire injuries each cycle inside a burning "
+               "building, noisy growth; a burnt civilian need not die). Alive on average: "
+               + ", ".join(f"`{n}` {fmt(by[n]['alive_civilians_mean'], 1)}"
+                           for n in ("no-brigades", best, "random-behavior", "oracle",
+                                     "lookahead")) + ". Against "
+               f"`{best}` (paired, Holm, in the table above): "
+               + "; ".join(f"`{t['controller']}` {fmt(t['mean_difference'], 1)} "
+                           f"[{fmt(t['ci_low'], 1)}, {fmt(t['ci_high'], 1)}], Holm p "
+                           f"{fmt_p(t['p_holm'])}" for t in civ) + ".")
+    rb = [t for t in tests if t["vs"] == "random-behavior"]
+    paper_claim = any(t["significant"] and t["mean_difference"] < 0 for t in rb)
+    order_md = md_table(["rank", "ours (fewest fiery buildings first)", "mean", "the study"],
+                        [[i + 1, f"`{n}`", fmt(by[n]["fiery_buildings_mean"], 1),
+                          "best" if n == SEED_BEST else ("worst" if n == SEED_WORST else "")]
+                         for i, n in enumerate(order)])
+    return [
+        head, scen,
+        "## Results\n\nMeans, medians and quartiles over the evaluation scenarios "
+        "(`results.csv`; every episode `per_scenario.csv`). Fiery buildings: ordinary "
+        "buildings fire-damaged at the last cycle (fieryness 1-3, 5-8); burnt civilians: "
+        "inside a burning building at some cycle; `oracle`: per scenario the best fixed "
+        "behaviour. Figures: `ecdf_fiery.png` (ECDF), `distributions.png` (violins of every "
+        "controller, fiery buildings and civilians alive), `fire_over_time.png` (fiery "
+        "buildings per cycle, median and quartile band).",
+        res, head_room,
+        f"## Paired tests\n\nEvery controller against the best fixed behaviour `{best}` "
+        "(fiery buildings and civilians alive), and every learned selector against random "
+        "behaviours (the study's claim), over the same scenarios: mean difference (negative: "
+        "fewer), its 95% bootstrap CI (scipy.stats.bootstrap, percentile, "
+        f"{BOOTSTRAP['n_resamples']} resamples), wins/losses (scenarios better / worse), "
+        "two-sided Wilcoxon signed-rank p and Holm-corrected p over all "
+        f"{len(tests)} tests (statsmodels multipletests), `tests.csv`.",
+        t_md, verdict,
+        "The study's claim that learned selection beats random behaviours "
+        + ("holds for " + ", ".join(f"`{t['controller']}`" for t in rb
+                                    if t["significant"] and t["mean_difference"] < 0)
+           if paper_claim else "does NOT hold for any learned selector")
+        + " here (Holm-corrected).",
+        learning, civ_txt,
+        "Share of decisions per behaviour (`behavior_use.csv`):",
+        md_table(["controller", *BEHAVIORS], [[n, *u] for n, u in usage.items()],
+                 cell=lambda v: fmt(v, 2)),
+        f"## Our ordering of the {n_b} behaviours beside the study's\n\n"
+        f"The study reports `{SEED_BEST}` best and `{SEED_WORST}` worst (its figures carry "
+        "no numbers). " + _match_sentence(order),
+        order_md,
+        "## Where we differ from the paper",
+        "\n".join([
+            f"- The map is generated (a grid of blocks with {cfg.n_buildings} buildings), not "
+            "the study's map; the fire model is the ResQ simulator of today's RCRS "
+            "re-implemented (`mjrescue.envs.rescue.fire`), with 2010-era brigade constants.",
+            "- Scenarios are screened for spread with no brigade (the study used one scenario, "
+            "not described); the study's averages cannot be compared number for number.",
+            "- 'Difficulty' and 'danger' are our definitions (`mjrescue.envs.rescue.behaviors`).",
+            "- Q-learning state, rewards R[i] and Res_a are our reading of eq. 1 (documented in "
+            "`mjrescue.agents.rescue.learners`); the L_RP penalty update is the standard one "
+            "(the study prints the cases swapped).",
+            f"- Brigades decide every {cfg.decision_period} cycles; civilians stay in their "
+            "buildings (`teams=False`).",
+            "- PPO, the context selector, the lookahead and the oracle are not in the study.",
+        ]),
+    ]
 
 
 def _match_sentence(order: list[str]) -> str:
@@ -439,6 +1032,8 @@ class _Counting:
         self.counts = np.zeros(RANDOM_TARGET + 1, dtype=np.int64)
         if hasattr(inner, "state"):
             self.state = inner.state
+        if hasattr(inner, "begin"):
+            self.begin = inner.begin
 
     def act(self, sim, k, rng):
         b = int(self.inner.act(sim, k, rng))
@@ -452,89 +1047,6 @@ def _seeds(base: int, seed: int, n: int) -> list[int]:
 
 def _mean_sd(r: dict, key: str) -> str:
     return f"{fmt(r[key + '_mean'], 1)} ± {fmt(r[key + '_sd'], 1)}"
-
-
-def _behaviors_md(run, table, tests, order, cfg, eval_seeds, B, timings, q, la,
-                  usage) -> list[str]:
-    by = {r["controller"]: r for r in table}
-    n_b = len(BEHAVIORS)
-    head = run.header(
-        "rescue-behaviors: behaviour selection in the rescue city (seed 000)",
-        budget=f"{len(eval_seeds)} evaluation episodes of {cfg.n_cycles} cycles per "
-               f"controller; training: {_training_note(B, q, la)}"
-               f"{' (QUICK run)' if run.quick else ''}",
-        seeds=f"evaluation {eval_seeds[0]}..{eval_seeds[-1]}, the same for every controller; "
-              f"training {_seed_note(run.seed, True)}",
-        extra=[f"time per part: training Q-learning {fmt(timings['train_qlearning_s'], 1)} s, "
-               f"automata {fmt(timings['train_automata_s'], 1)} s, PPO "
-               f"{fmt(timings['train_ppo_s'], 1)} s; evaluation {fmt(timings['evaluate_s'], 1)} s",
-               f"map: the study's ({cfg.n_buildings} buildings, {cfg.n_civilians} civilians, "
-               f"{cfg.n_ignitions} ignition points, {cfg.n_brigades} fire brigades, "
-               f"{cfg.n_cycles} cycles), generated with map seed {cfg.map_seed}; ignitions and "
-               f"civilians drawn per episode; brigades decide every {cfg.decision_period} "
-               "cycles"])
-    results = md_table(["controller", "fiery buildings", "burnt civilians", "RSL21 score"],
-                       [[r["controller"], _mean_sd(r, "fiery_buildings"),
-                         _mean_sd(r, "burned_civilians"), fmt(r["score_rsl21_mean"], 2)]
-                        for r in table])
-    test_md = md_table(["controller", "mean difference", "W", "p"],
-                       [[t["controller"], fmt(t["mean_difference"], 1), fmt(t["wilcoxon_W"], 1),
-                         fmt_p(t["p_one_sided"])] for t in tests])
-    usage_md = md_table(["controller", *BEHAVIORS], [[n, *u] for n, u in usage.items()],
-                        cell=lambda v: fmt(v, 2))
-    gap = by[order[-1]]["fiery_buildings_mean"] - by[order[0]]["fiery_buildings_mean"]
-    sds = [by[n]["fiery_buildings_sd"] for n in BEHAVIORS]
-    best_learned = min(LEARNED, key=lambda n: by[n]["fiery_buildings_mean"])
-    p_best = {t["controller"]: t["p_one_sided"] for t in tests}[best_learned]
-    holds = by[best_learned]["fiery_buildings_mean"] < by["random-behavior"][
-        "fiery_buildings_mean"] and p_best < SIGNIFICANCE
-    return [
-        head,
-        results,
-        "Fiery buildings: ordinary buildings that caught fire at some point (fieryness 1-3 "
-        "or 5-8) at the last cycle; burnt civilians: civilians inside a building while it "
-        "burned. Mean ± SD over the seeds. Figures: `fiery_buildings.png`, "
-        "`burned_civilians.png`; every episode: `per_seed.csv`.",
-        "## Learned vs random behaviours",
-        "Paired one-sided Wilcoxon signed-rank tests (the same seeds), H1: fewer fiery "
-        "buildings than `random-behavior`:",
-        test_md,
-        f"Best learned selector: `{best_learned}` "
-        f"({fmt(by[best_learned]['fiery_buildings_mean'], 1)} fiery buildings vs "
-        f"{fmt(by['random-behavior']['fiery_buildings_mean'], 1)} for random behaviours, "
-        f"p = {fmt_p(p_best)}): the study's claim that learned selection beats random "
-        f"behaviours {'holds' if holds else 'does NOT hold'} at the "
-        f"{fmt(SIGNIFICANCE, pct=True)} level here.",
-        "Share of decisions per behaviour in the evaluation episodes (`behavior_use.csv`):",
-        usage_md,
-        f"## Our ordering of the {n_b} behaviours vs the seed's",
-        "Ours, best (fewest fiery buildings) to worst: "
-        + ", ".join(f"`{n}` ({fmt(by[n]['fiery_buildings_mean'], 1)})" for n in order) + ".",
-        f"The seed reports `{SEED_BEST}` best and `{SEED_WORST}` worst (its figures carry "
-        "no numbers, so only this can be compared). Here the best is "
-        f"`{order[0]}` and the worst `{order[-1]}`; `{SEED_BEST}` ranks "
-        f"{order.index(SEED_BEST) + 1} of {n_b} and `{SEED_WORST}` ranks "
-        f"{order.index(SEED_WORST) + 1} of {n_b}. " + _match_sentence(order) + "\n"
-        f"The behaviours' means lie within {fmt(gap, 1)} fiery buildings of each other, "
-        f"against SDs between episodes of {fmt(min(sds), 1)}-{fmt(max(sds), 1)}"
-        + (" (whether the first fires are caught decides most of an episode)" if gap < min(sds)
-           else "") + "; see `tests.csv` for each behaviour against random behaviours.",
-        "## Where we differ from the paper",
-        "\n".join([
-            f"- The map is generated (a grid of blocks with {cfg.n_buildings} buildings), not "
-            "the study's map; the fire model is the ResQ simulator of today's RCRS "
-            "re-implemented (`mjrescue.envs.rescue.fire`), with 2010-era brigade constants.",
-            "- 'Difficulty' and 'danger' are our definitions (`mjrescue.envs.rescue.behaviors`): "
-            "the study names the inputs but not the formulas (danger: Persia 2006).",
-            "- Q-learning state, rewards R[i] and Res_a are our reading of eq. 1 (documented in "
-            "`mjrescue.agents.rescue.learners`); the L_RP penalty update is the standard one "
-            "(the seed prints the cases swapped).",
-            f"- Brigades decide every {cfg.decision_period} cycles and keep their behaviour "
-            "in between, rather than every cycle; civilians stay in their buildings (no "
-            "ambulances, `teams=False`).",
-            "- PPO is not in the study.",
-        ]),
-    ]
 
 
 # ----------------------------------------------------------------- rescue-qlearning
