@@ -293,7 +293,8 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
     """Per-decision greedy lookahead (a hindsight bound, not a controller that could
     run live): every ``every`` cycles, from a snapshot of the whole state (its random
     generator included, so it sees the future noise), each behaviour is played by all
-    brigades for ``horizon`` cycles (or to the end); the one with the lowest cost
+    brigades for ``horizon`` cycles (or to the end; decided every ``decision_period``
+    cycles as in :func:`run_episode`); the one with the lowest cost
     (new fiery buildings + ``civilian_weight`` x new burnt civilians) is applied for
     the next ``every`` cycles. Returns the final metrics and the behaviours chosen."""
     from mjrescue.envs.rescue.scenarios import reset_kwargs
@@ -308,20 +309,26 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
         h = min(horizon, n - sim.cycle)
         for b in behaviors:
             sim.restore(st)
-            for k in range(sim.n_brigades):
-                sim.set_behavior(k, b)
-            sim.run(h)
+            _play(sim, b, h)
             m = sim.metrics()
             cost = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
                 m["burned_civilians"] - m0["burned_civilians"])
             if cost < best_cost:
                 best, best_cost = b, cost
         sim.restore(st)
-        for k in range(sim.n_brigades):
-            sim.set_behavior(k, best)
-        sim.run(min(every, n - sim.cycle))
+        _play(sim, best, min(every, n - sim.cycle))
         chosen.append(int(best))
     return sim.metrics(), chosen
+
+
+def _play(sim, behavior: int, cycles: int) -> None:
+    """``cycles`` cycles with every brigade on ``behavior``, decided (and its target
+    re-picked) every ``decision_period`` cycles as in :func:`run_episode`."""
+    end = min(sim.cycle + cycles, sim.config.n_cycles)
+    while sim.cycle < end:
+        for k in range(sim.n_brigades):
+            sim.set_behavior(k, behavior)
+        sim.run(min(sim.config.decision_period, end - sim.cycle))
 
 
 def train_on_scenarios(sim, selector, scenarios, n_episodes: int, checkpoints=(),
