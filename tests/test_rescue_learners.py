@@ -96,13 +96,61 @@ def test_run_episode_follows_the_decision_schedule():
 
 @pytest.mark.slow
 def test_reports_quick(tmp_path):
-    from mjrescue.train.reports.rescue import COLUMNS, CONTROLLERS, run_behaviors, run_qlearning
+    from mjrescue.train.reports.rescue import (
+        RESULT_COLS,
+        SUITE_CONTROLLERS,
+        run_behaviors,
+        run_qlearning,
+    )
 
     m = run_behaviors(tmp_path / "b", quick=True)
     with open(tmp_path / "b" / "results.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert tuple(rows[0]) == COLUMNS
-    assert [r["controller"] for r in rows] == list(CONTROLLERS)
-    assert (tmp_path / "b" / "report.md").exists() and m["wall_time_s"] > 0
+    assert tuple(rows[0]) == RESULT_COLS
+    assert [r["controller"] for r in rows] == list(SUITE_CONTROLLERS)
+    by = {r["controller"]: r for r in rows}
+    fixed = [float(by[b]["fiery_buildings_mean"]) for b in
+             ("nearest", "most-difficult", "easiest", "biggest", "smallest", "most-dangerous",
+              "nearest-civilian", "neighbor")]
+    # the oracle takes the best behaviour per scenario: never worse than the best on average
+    assert float(by["oracle"]["fiery_buildings_mean"]) <= min(fixed) + 1e-9
+    with open(tmp_path / "b" / "tests.csv") as fh:
+        tests = list(csv.DictReader(fh))
+    assert all(float(t["p_holm"]) >= float(t["p"]) - 1e-12 for t in tests)
+    for f in ("ecdf_fiery.png", "fire_over_time.png", "distributions.png",
+              "learning_curves.png", "scenarios.csv", "report.md"):
+        assert (tmp_path / "b" / f).exists(), f
+    assert m["wall_time_s"] > 0
     m2 = run_qlearning(tmp_path / "q", quick=True)
     assert (tmp_path / "q" / "q_values.png").exists() and m2["states_visited"] >= 1
+
+
+def test_context_selector_fits_and_picks_the_cheapest():
+    from mjrescue.agents.rescue.learners import ContextSelector
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 3))
+    # behaviour 2 is cheap when x0 > 0, behaviour 5 when x0 < 0
+    cost = np.full((200, 8), 10.0)
+    cost[:, 2] = 5 - 4 * X[:, 0]
+    cost[:, 5] = 5 + 4 * X[:, 0]
+    sel = ContextSelector(ridge=0.1).fit(X, cost)
+    assert sel.choose([2.0, 0.0, 0.0]) == 2
+    assert sel.choose([-2.0, 0.0, 0.0]) == 5
+
+
+def test_lookahead_never_worse_than_its_own_first_choice_alone():
+    """The lookahead's horizon covers the whole (short) episode with one decision: it
+    must end at the best of the fixed behaviours on that scenario."""
+    from mjrescue.agents.rescue.learners import FixedBehavior, run_lookahead
+    from mjrescue.envs.rescue.scenarios import draw_scenario, episode_rng
+
+    sim = RescueSim(RescueConfig(n_cycles=30))
+    sc = draw_scenario(sim, 3, 99)
+    m, chosen = run_lookahead(sim, episode_rng(sc), sc, every=30, horizon=30)
+    assert len(chosen) == 1
+    costs = []
+    for b in range(8):
+        r = run_episode(sim, FixedBehavior(b), episode_rng(sc), scenario=sc)
+        costs.append(r["fiery_buildings"] + 10 * r["burned_civilians"])
+    assert m["fiery_buildings"] + 10 * m["burned_civilians"] == min(costs)

@@ -158,7 +158,10 @@ def test_evacuation_physical_resumes_without_retraining_ppo(tmp_path, monkeypatc
 # ------------------------------------------------------------------ rescue
 def _small_budget(monkeypatch, rescue):
     monkeypatch.setattr(rescue, "_budget", lambda quick: dict(
-        n_eval=2, n_cycles=30, q_off=2, q_on=1, la=2, ppo_steps=80))
+        n_eval=2, n_cycles=30, q_off=2, q_on=1, la=2, ppo_steps=80, suite_eval=2,
+        suite_train=2, suite_val=1, screen_batch=5, max_candidates=5, suite_episodes=2,
+        checkpoints=(2,), context_sizes=(2,), lookahead_every=15, lookahead_horizon=15,
+        suite_ppo_steps=80))
 
 
 def test_rescue_qlearning_resumes(tmp_path, monkeypatch):
@@ -177,9 +180,9 @@ def test_rescue_behaviors_resumes(tmp_path, monkeypatch):
     first = _check_resume(
         tmp_path, monkeypatch, lambda out: rescue.run_behaviors(out, quick=True), rescue,
         ["train_trial", "eval_trial"],
-        ["results.csv", "per_seed.csv", "tests.csv", "behavior_use.csv"], delete=4,
-        keep=lambda f: not f.name.startswith("train_"))  # evaluations only
-    assert len(first["train_trial"]) == 3
+        ["results.csv", "per_scenario.csv", "tests.csv", "behavior_use.csv", "scenarios.csv"],
+        delete=4, keep=lambda f: not f.name.startswith("train_"))  # evaluations only
+    assert len(first["train_trial"]) == 5
 
 
 def test_a_cached_trial_keyed_by_its_parameters(tmp_path):

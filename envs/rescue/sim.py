@@ -661,6 +661,7 @@ class RescueSim:
             "dead_civilians": int((~alive).sum()),
             "alive_civilians": int(alive.sum()),
             "civilian_hp_share": float(hp / (10000.0 * n_civ)),
+            "rescued_civilians": int(self.civ_saved.sum()),
             "score_rsl21": rsl21,
             "score_legacy": legacy,
             "water_used": float(self.water_used),

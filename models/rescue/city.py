@@ -51,7 +51,7 @@ class CityConfig:
     n_refuges: int = 4
     """Refuges (non-inflammable buildings where brigades refill 500 water/cycle)."""
     n_hydrants: int = 12
-    """Hydrants on road nodes (refill 150 water/cycle)."""
+    """Hydrants on road nodes (used only with ``RescueConfig.hydrants``: the 2010 rules have none)."""
     n_brigades: int = 5
     """Fire brigades, starting at the fire station (the study: 5; online phase 10)."""
     block_size: float = 80.0

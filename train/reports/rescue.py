@@ -28,6 +28,7 @@ while it burned (:mod:`mjrescue.envs.rescue.sim`).
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from pathlib import Path
@@ -326,6 +327,8 @@ def eval_trial(params: dict, seed: int) -> dict:
     Returns the episode's metrics, the behaviours chosen (``counts``) and ``wall_s``.
     """
     cfg, _ = _configs(params["n_cycles"])
+    if params.get("teams"):
+        cfg = dataclasses.replace(cfg, teams=True)
     name, learnt = params["controller"], params.get("learnt")
     scenario = params.get("scenario")
     rng = episode_rng(scenario) if scenario is not None else np.random.default_rng(seed)
@@ -471,7 +474,8 @@ def _suite_trials(name, params, scenarios, tag):
             for sc in scenarios]
 
 
-def _build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: bool):
+def _build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: bool,
+                  extra: dict | None = None, suite_seed0: int = SUITE_SEED0):
     """Screen candidates in index order (no-brigade baselines) until the evaluation,
     validation and training suites are full of discriminating scenarios."""
     need = B["suite_eval"] + B["suite_val"] + B["suite_train"]
@@ -479,9 +483,10 @@ def _build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: 
     screened, base = [], []
     while len(screened) < B["max_candidates"]:
         start = len(screened)
-        cands = [draw_scenario(sim, i, SUITE_SEED0 + seed)
+        cands = [draw_scenario(sim, i, suite_seed0 + seed)
                  for i in range(start, min(start + B["screen_batch"], B["max_candidates"]))]
-        rows = run.trials(eval_trial, _suite_trials("no-brigades", {"n_cycles": B["n_cycles"]},
+        rows = run.trials(eval_trial, _suite_trials("no-brigades", {"n_cycles": B["n_cycles"],
+                                                                    **(extra or {})},
                                                     cands, "screen"),
                           local=not parallel, desc="no-brigade screening")
         screened += cands
@@ -504,9 +509,14 @@ def _build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: 
                 threshold=threshold)
 
 
-def _paired(x, y, seed: int) -> dict:
+#: Measures where more is better (wins count ``x > y``); elsewhere fewer is better.
+HIGHER_BETTER = ("alive_civilians", "score_legacy", "score_rsl21", "civilian_hp_share")
+
+
+def _paired(x, y, seed: int, higher_better: bool = False) -> dict:
     """Paired comparison of ``x`` and ``y`` over the same scenarios: mean difference
-    ``x - y``, its bootstrap CI and a two-sided Wilcoxon signed-rank p."""
+    ``x - y``, its bootstrap CI, a two-sided Wilcoxon signed-rank p, and the scenarios
+    where ``x`` is better (wins) or worse (losses)."""
     from scipy.stats import bootstrap, wilcoxon
 
     d = np.asarray(x, float) - np.asarray(y, float)
@@ -518,8 +528,10 @@ def _paired(x, y, seed: int) -> dict:
         lo, hi = float(ci.confidence_interval.low), float(ci.confidence_interval.high)
         p = float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue) \
             if np.any(d != 0) else 1.0
+    better = d > 0 if higher_better else d < 0
+    worse = d < 0 if higher_better else d > 0
     return {"mean_difference": float(d.mean()), "ci_low": lo, "ci_high": hi, "p": p,
-            "wins": int((d < 0).sum()), "losses": int((d > 0).sum()), "n": len(d)}
+            "wins": int(better.sum()), "losses": int(worse.sum()), "n": len(d)}
 
 
 def _holm(tests: list[dict]) -> None:
@@ -707,7 +719,8 @@ def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx) 
             x = [r[metric] for r in ev[n]]
             y = [r[metric] for r in ev[best]]
             tests.append({"controller": n, "vs": best, "metric": metric,
-                          **_paired(x, y, run.seed + 7 * i + (metric == "alive_civilians"))})
+                          **_paired(x, y, run.seed + 7 * i + (metric == "alive_civilians"),
+                                    higher_better=metric in HIGHER_BETTER)})
     for i, n in enumerate(SUITE_LEARNED):
         x = [r["fiery_buildings"] for r in ev[n]]
         y = [r["fiery_buildings"] for r in ev["random-behavior"]]
@@ -975,7 +988,7 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
         f"## Paired tests\n\nEvery controller against the best fixed behaviour `{best}` "
         "(fiery buildings and civilians alive), and every learned selector against random "
         "behaviours (the study's claim), over the same scenarios: mean difference (negative: "
-        "fewer), its 95% bootstrap CI (scipy.stats.bootstrap, percentile, "
+        "fewer; for civilians alive positive: more), its 95% bootstrap CI (scipy.stats.bootstrap, percentile, "
         f"{BOOTSTRAP['n_resamples']} resamples), wins/losses (scenarios better / worse), "
         "two-sided Wilcoxon signed-rank p and Holm-corrected p over all "
         f"{len(tests)} tests (statsmodels multipletests), `tests.csv`.",
@@ -1047,6 +1060,171 @@ def _seeds(base: int, seed: int, n: int) -> list[int]:
 
 def _mean_sd(r: dict, key: str) -> str:
     return f"{fmt(r[key + '_mean'], 1)} ± {fmt(r[key + '_sd'], 1)}"
+
+
+# ----------------------------------------------------------------- rescue-teams
+#: Suite of the teams report (its own candidates, screened with police and ambulances on).
+TEAMS_SUITE_SEED0 = 80_000
+TEAMS_CONTROLLERS = ("no-brigades", *BEHAVIORS, "random-behavior", "context", "oracle")
+
+
+def _teams_budget(quick: bool) -> dict:
+    if quick:
+        return dict(n_cycles=40, suite_eval=2, suite_val=0, suite_train=2, screen_batch=5,
+                    max_candidates=5)
+    return dict(n_cycles=300, suite_eval=30, suite_val=0, suite_train=30, screen_batch=40,
+                max_candidates=240)
+
+
+@register_report("rescue-teams", "rescue city (seed 000) with police, ambulances and the "
+                 "earthquake's collapses: RoboCup's score per fire-brigade behaviour, a "
+                 "learned scenario-level selector and the hindsight oracle")
+def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
+              address: str | None = None, **_ignored) -> dict:
+    run = ReportRun("rescue-teams", out_dir, quick=quick, seed=seed, backend=backend,
+                    address=address)
+    B = _teams_budget(quick)
+    cfg = RescueConfig(n_cycles=B["n_cycles"], teams=True)
+    parallel = not quick
+    sim = RescueSim(cfg)
+    base = {"n_cycles": B["n_cycles"], "teams": True}
+    S = _build_suites(run, sim, B, seed, parallel, extra={"teams": True},
+                      suite_seed0=TEAMS_SUITE_SEED0)
+    trials = []
+    for name in (*BEHAVIORS, "random-behavior"):
+        trials += _suite_trials(name, base, S["eval"], "eval")
+    for name in BEHAVIORS:
+        trials += _suite_trials(name, base, S["train"], "train")
+    rows = run.trials(eval_trial, trials, local=not parallel, desc="teams: fixed behaviours")
+    res = {}
+    for t, r in zip(trials, rows):
+        tag, name, _ = t.key.split("/")
+        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    # the context selector, cost = minus RoboCup's (legacy) score
+    Xtr = np.array([scenario_features(sim.city, sc["ignitions"]) for sc in S["train"]])
+    Ctr = np.array([[-res["train"][b][i]["score_legacy"] for b in BEHAVIORS]
+                    for i in range(len(S["train"]))])
+    ctx = ContextSelector().fit(Xtr, Ctr)
+    learnt = {"mean": ctx.mean.tolist(), "scale": ctx.scale.tolist(), "coef": ctx.coef.tolist()}
+    trials = _suite_trials("context", dict(base, learnt=learnt), S["eval"], "eval")
+    for t, r in zip(trials, run.trials(eval_trial, trials, local=not parallel,
+                                       desc="teams: context")):
+        res["eval"].setdefault("context", []).append(r)
+    ev = res["eval"]
+    ev["no-brigades"] = S["eval_base"]
+    n_ev = len(S["eval"])
+    best_idx = [int(np.argmax([ev[b][i]["score_legacy"] for b in BEHAVIORS])) for i in range(n_ev)]
+    ev["oracle"] = [ev[BEHAVIORS[j]][i] for i, j in enumerate(best_idx)]
+    names = [n for n in TEAMS_CONTROLLERS if n in ev]
+
+    def stat(n, k):
+        v = np.array([r[k] for r in ev[n]], float)
+        return v.mean(), *np.percentile(v, [25, 50, 75])
+
+    table = []
+    for n in names:
+        row = {"controller": n}
+        for k in ("score_legacy", "score_rsl21", "alive_civilians", "civilian_hp_share",
+                  "rescued_civilians", "fiery_buildings"):
+            m, q1, med, q3 = stat(n, k)
+            row.update({f"{k}_mean": m, f"{k}_median": med, f"{k}_q1": q1, f"{k}_q3": q3})
+        table.append(row)
+    by = {r["controller"]: r for r in table}
+    cols = ["controller", *[f"{k}_{s}" for k in ("score_legacy", "score_rsl21",
+                                                 "alive_civilians", "civilian_hp_share",
+                                                 "rescued_civilians", "fiery_buildings")
+                            for s in ("mean", "median")]]
+    atomic_write_text(run.path("results.csv"), csv_text(table, cols, **CSV))
+    per = [{"controller": n, "scenario": sc["index"], **_episode_metrics(r)}
+           for n in names for sc, r in zip(S["eval"], ev[n])]
+    atomic_write_text(run.path("per_scenario.csv"), csv_text(
+        per, [*PER_SCENARIO_COLS, "rescued_civilians"], **CSV))
+    order = sorted(BEHAVIORS, key=lambda n: -by[n]["score_legacy_mean"])
+    best = order[0]
+    tests = []
+    for i, n in enumerate(names):
+        if n == best:
+            continue
+        for metric in ("score_legacy", "alive_civilians"):
+            tests.append({"controller": n, "vs": best, "metric": metric,
+                          **_paired([r[metric] for r in ev[n]], [r[metric] for r in ev[best]],
+                                    run.seed + 11 * i + (metric == "alive_civilians"),
+                                    higher_better=True)})
+    _holm(tests)
+    atomic_write_text(run.path("tests.csv"), csv_text(tests, [
+        "controller", "vs", "metric", "n", "mean_difference", "ci_low", "ci_high", "wins",
+        "losses", "p", "p_holm", "significant"], **CSV))
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(10, 3.8))
+    ax.violinplot([[r["score_legacy"] for r in ev[n]] for n in names], showmedians=True)
+    ax.set_xticks(range(1, len(names) + 1))
+    ax.set_xticklabels(names, rotation=40, ha="right", fontsize=8)
+    ax.set_ylabel("RoboCup score (legacy)")
+    fig.tight_layout()
+    run.figure(fig, "score_distributions.png", dpi=120)
+    ctx_t = next(t for t in tests if t["controller"] == "context" and t["metric"] == "score_legacy")
+    orc = by["oracle"]["score_legacy_mean"]
+    bf = by[best]["score_legacy_mean"]
+    verdict = (f"`context` vs `{best}`: {fmt(ctx_t['mean_difference'], 2)} score (95% CI "
+               f"[{fmt(ctx_t['ci_low'], 2)}, {fmt(ctx_t['ci_high'], 2)}], wins/losses "
+               f"{ctx_t['wins']}/{ctx_t['losses']}, Holm p = {fmt_p(ctx_t['p_holm'])}): the "
+               "learned selector " + ("beats" if ctx_t["significant"] and
+                                      ctx_t["mean_difference"] > 0 else
+                                      ("is worse than" if ctx_t["significant"] else
+                                       "is not distinguishable from"))
+               + f" the best fixed behaviour; the hindsight oracle's headroom is "
+               f"{fmt(orc - bf, 2)} score.")
+    head = run.header(
+        "rescue-teams: fire brigades, police and ambulances (seed 000)",
+        budget=(f"{len(S['eval'])} evaluation scenarios x {len(names)} controllers, "
+                f"{cfg.n_cycles} cycles; context selector fitted on {len(S['train'])} training "
+                f"scenarios x {len(BEHAVIORS)} behaviours; {len(S['screened'])} candidates "
+                f"screened{' (QUICK run)' if quick else ''}"),
+        seeds=f"scenario suite {TEAMS_SUITE_SEED0 + seed} (candidate i: default_rng([{TEAMS_SUITE_SEED0 + seed}, i]))",
+        extra=[f"teams: {cfg.n_brigades} fire brigades, {cfg.n_police} police forces, "
+               f"{cfg.n_ambulances} ambulances; road blockades on {fmt(cfg.blockade_prob, pct=True)} "
+               "of the road nodes; the earthquake's collapses and buriedness of the server's "
+               "collapse.cfg / misc.cfg (`mjrescue.envs.rescue.sim`)"])
+    md = md_table(["controller", "RoboCup score mean", "median [IQR]", "RSL21", "alive",
+                   "HP share", "rescued", "fiery buildings"],
+                  [[r["controller"], fmt(r["score_legacy_mean"], 2),
+                    f"{fmt(r['score_legacy_median'], 2)} [{fmt(r['score_legacy_q1'], 2)}-"
+                    f"{fmt(r['score_legacy_q3'], 2)}]", fmt(r["score_rsl21_mean"], 2),
+                    fmt(r["alive_civilians_mean"], 1), fmt(r["civilian_hp_share_mean"], 3),
+                    fmt(r["rescued_civilians_mean"], 1), fmt(r["fiery_buildings_mean"], 1)]
+                   for r in table])
+    n_triv = len(S["trivial"])
+    run.write_report([
+        head,
+        f"Scenarios: candidates screened as in `rescue-behaviors` (no fire brigade, police "
+        f"and ambulances on); {len(S['screened']) - n_triv} of {len(S['screened'])} "
+        f"discriminate (at least {fmt(DISCRIMINATING_SHARE, pct=True)} of the buildings "
+        f"fire-damaged at cycle {cfg.n_cycles}), {n_triv} are trivial and left out."
+        + (f" QUICK run: {S['padded']} places filled with trivial candidates." if S["padded"]
+           else ""),
+        "RoboCup's score (the legacy one of the server's kernel): (civilians alive + their HP "
+        "share) x sqrt(building factor by fieryness, weighted by floor area); RSL21: alive x "
+        "exp(-5 (1 - HP share)). Police clear the blockade nearest to their brigade; "
+        "ambulances dig buried civilians out (1 buriedness per cycle) and carry them to "
+        "refuges; the fire brigades choose as in `rescue-behaviors`.",
+        md,
+        f"Best fixed behaviour by RoboCup's score: `{best}` ({fmt(bf, 2)}); hindsight oracle "
+        f"(per scenario the best of the {len(BEHAVIORS)}) {fmt(orc, 2)}; no fire brigade "
+        f"{fmt(by['no-brigades']['score_legacy_mean'], 2)}. Ordering: "
+        + ", ".join(f"`{n}` ({fmt(by[n]['score_legacy_mean'], 2)})" for n in order) + ".",
+        "Paired tests against the best fixed behaviour (score and civilians alive; bootstrap "
+        "95% CI, two-sided Wilcoxon, Holm over all tests; `tests.csv`):",
+        md_table(["controller", "vs", "measure", "mean diff", "95% CI", "wins/losses", "p",
+                  "p (Holm)", "Holm < 0.05"],
+                 [[*_test_row(t)[:4], f"[{fmt(t['ci_low'], 2)}, {fmt(t['ci_high'], 2)}]",
+                   *_test_row(t)[5:]] for t in tests]),
+        verdict,
+        "Figure: `score_distributions.png` (violins of RoboCup's score).",
+    ])
+    shutil.rmtree(run.cache_dir, ignore_errors=True)
+    return {"wall_time_s": run.wall(), "n_eval_scenarios": float(n_ev),
+            **{f"score_legacy_mean_{r['controller'].replace('-', '_')}": float(r["score_legacy_mean"])
+               for r in table}}
 
 
 # ----------------------------------------------------------------- rescue-qlearning
