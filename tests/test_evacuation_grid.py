@@ -161,7 +161,8 @@ def test_gym_make_and_spaces():
 
 
 def test_study1_death_ends_episode_and_exit_rewards():
-    env = EvacuationGridEnv(layout="simple")
+    env = EvacuationGridEnv(layout="simple", rules="end")
+    assert EvacuationGridEnv(layout="simple", rules="study1").task.iparams[0] == 0  # old name
     env.reset(seed=0)
     g = env.task.grid
     # walk NE until a death: the diagonal crosses the threat's danger ring
@@ -186,6 +187,29 @@ def test_study1_death_ends_episode_and_exit_rewards():
     assert r == env.config.step_reward + env.config.exit_reward
 
 
+def test_study1_default_death_restarts_and_episode_goes_on():
+    """The default rule in the study-1 rooms: a death sends the agent back to its start
+    and the episode goes on (the study's Table 2 has 2.466 deaths per episode)."""
+    env = EvacuationGridEnv(layout="simple")
+    assert env.task.config.resolved_rules == "restart" and env.task.iparams[0] == 1
+    env.reset(seed=0)
+    g = env.task.grid
+    steps = _walk(env, [1] * 20)  # NE into the danger ring, then on from the start
+    died = [i for i, s in enumerate(steps) if s[4]["died"]]
+    assert died and not any(s[2] for s in steps[: died[0] + 1])
+    obs, r, term, trunc, info = steps[died[0]]
+    assert info["cell"] == tuple(g.starts[0]) and obs == 0 and info["deaths"] == 1
+    assert r == env.config.step_reward + env.config.death_reward
+    assert len(steps) > died[0] + 1  # the episode went on
+    assert steps[-1][4]["deaths"] == sum(s[4]["died"] for s in steps) >= 2
+    # many deaths per episode are possible (under "end" at most one)
+    res = train(env.task, 300, sharing="independent", seed=1)
+    assert res.deaths.max() >= 2 and res.exited.mean() > 0.9
+    end = train(make_task(EvacuationGridConfig(layout="simple", rules="end")), 300,
+                sharing="independent", seed=1)
+    assert end.deaths.max() == 1
+
+
 def test_blocked_move_stays_and_truncation():
     env = EvacuationGridEnv(layout="simple", max_steps=5)
     env.reset(seed=0)
@@ -196,7 +220,7 @@ def test_blocked_move_stays_and_truncation():
 
 def test_study2_collision_sends_agent_back_to_start():
     env = EvacuationGridEnv(layout="study2")
-    assert env.task.config.resolved_rules == "study2"
+    assert env.task.config.resolved_rules == "restart"
     env.reset(seed=0)
     sim = env._sim
     # stand two cells ahead of the obstacle on its track and step back towards it:
@@ -319,10 +343,10 @@ def test_kernel_learns_bfs_optimal_path_in_simple_room():
 
 
 def test_kernel_and_env_agree_on_the_greedy_path():
-    task = make_task(EvacuationGridConfig(layout="complex"))
+    task = make_task(EvacuationGridConfig(layout="complex", rules="end"))
     res = train(task, 2000, sharing="independent", seed=1)
     ro = greedy_rollout(task, res.learner, agent=0)
-    env = EvacuationGridEnv(layout="complex")
+    env = EvacuationGridEnv(layout="complex", rules="end")
     obs, info = env.reset(seed=0)
     cells = [info["cell"]]
     q = res.learner.table(0)
@@ -332,6 +356,27 @@ def test_kernel_and_env_agree_on_the_greedy_path():
         if term or trunc:
             break
     assert cells == [tuple(c) for c in ro.path]
+
+
+def test_kernel_and_env_agree_on_the_greedy_path_under_restart():
+    """Under the default rule: every move of the kernel's greedy path is a greedy action
+    of the table (ties broken at random), and the env walks the same cells with them."""
+    task = make_task(EvacuationGridConfig(layout="complex"))
+    res = train(task, 2000, sharing="independent", seed=1)
+    ro = greedy_rollout(task, res.learner, agent=0)
+    assert ro.exited
+    env = EvacuationGridEnv(layout="complex")
+    obs, info = env.reset(seed=0)
+    cells = [info["cell"]]
+    q = res.learner.table(0)
+    for (x, y), (x2, y2) in zip(ro.path[:-1], ro.path[1:]):
+        acts = [a for a in range(8) if try_move(task.blocked, int(x), int(y), a) == (x2, y2)]
+        row = q[int(obs)]
+        greedy = [a for a in acts if row[a] >= row.max() - 1e-12]
+        assert greedy, "the kernel took a non-greedy move"
+        obs, r, term, trunc, info = env.step(greedy[0])
+        cells.append(info["cell"])
+    assert cells == [tuple(int(v) for v in c) for c in ro.path] and term and info["exited"]
 
 
 @pytest.mark.parametrize("sharing", ["independent", "shared", "summary"])

@@ -25,10 +25,12 @@ def _assert_same(a, b):
 @pytest.mark.parametrize("config", [
     EvacuationGridConfig(layout="simple"),
     EvacuationGridConfig(layout="complex"),
+    EvacuationGridConfig(layout="simple", rules="end"),
+    EvacuationGridConfig(layout="complex", rules="end"),
     # study-2 rules (back to the start on a death), the distance state, three agents
     EvacuationGridConfig(layout="complex", rules="study2", obs="distance", n_agents=3,
                          max_steps=150),
-], ids=["simple", "complex", "complex-study2-distance"])
+], ids=["simple", "complex", "simple-end", "complex-end", "complex-study2-distance"])
 def test_static_kernel_equals_reference_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.01, gamma=0.9)  # the Table 2 settings
@@ -97,8 +99,9 @@ MOVING_CASES = {
     **{f"study2-{s}": (dict(layout="study2", max_steps=60), s, 7) for s in SHARING},
     "study2-study1rules-3agents": (dict(layout="study2", rules="study1", n_agents=3,
                                         max_steps=60), "summary", 8),
-    "pier-shared": (dict(layout="airport_pier", max_steps=80), "shared", 9),
-    "satellite-summary_target": (dict(layout="airport_satellite", max_steps=80),
+    # recorded under the rule then the airports' default (a death ends the episode)
+    "pier-shared": (dict(layout="airport_pier", rules="end", max_steps=80), "shared", 9),
+    "satellite-summary_target": (dict(layout="airport_satellite", rules="end", max_steps=80),
                                  "summary_target", 10),
 }
 MOVING_EPISODES = 30
@@ -152,7 +155,8 @@ def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name, kernel):
                          step_reward=-0.3, death_reward=-7.5, exit_reward=13.0),
     EvacuationGridConfig(layout="airport_linear", layout_seed=3, rules="study2",
                          obs_radius=3, max_steps=300),
-], ids=["study2", "study2-cell-3agents", "airport_linear-seed3"])
+    EvacuationGridConfig(layout="airport_pier", max_steps=200),  # today's default rule
+], ids=["study2", "study2-cell-3agents", "airport_linear-seed3", "airport_pier-default"])
 def test_moving_threat_kernel_equals_world_kernel_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.3, gamma=0.95, eps0=0.9, eps_decay=0.995)

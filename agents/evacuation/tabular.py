@@ -620,7 +620,7 @@ def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, o
                 ev = cell_event[c2]
                 r = rew_event[ev]
                 if ev == 1 and not on_death_end:
-                    c2 = start_cell[i]  # study 2 rules: back to the start
+                    c2 = start_cell[i]  # the restart rule: back to the start
                 cell[i] = c2
                 out_time[ep, i] += 1
                 out_reward[ep, i] += r
@@ -759,7 +759,7 @@ def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: st
     applies, ``reference`` elsewhere.
 
     Metrics per episode and agent: ``time_s`` (moves = seconds walked until the agent
-    exits, dies under study-1 rules, or the episode is truncated), ``deaths``,
+    exits, dies under the ``end`` rule, or the episode is truncated), ``deaths``,
     ``reward`` (undiscounted return) and ``exited``. ``visits`` counts the cells
     occupied after every move (for heat maps).
     """

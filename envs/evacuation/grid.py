@@ -51,10 +51,16 @@ Rewards (per agent and step, terms in ``info``)
     reward is felt 30-40 moves away with a discount of 0.99).
 
 Episode end
-    ``rules="study1"``: a death terminates the agent (the study's "death");
-    ``rules="study2"``: a collision sends the agent back to its start cell
-    (``info["deaths"]`` counts them) and it goes on. Reaching an exit terminates
-    the agent. All agents are truncated after ``max_steps`` moves.
+    ``rules="restart"`` (the default everywhere): a death sends the agent back to its
+    start cell and its episode goes on (``info["deaths"]`` counts them). Study 2 states
+    it ("once the moving agent collides the red area, the agent will go back to the
+    beginning point"), and study 1's own Table 2 needs it: the complex room without
+    collaboration averages 2.466 deaths per episode, more than one, which a rule ending
+    the episode at the first death cannot give. ``rules="end"``: a death terminates the
+    agent (a reading of study 1's "the number the agent touched the threat and died";
+    the earlier default of the study-1 rooms, kept as an option). ``study1`` and
+    ``study2`` are the old names of ``end`` and ``restart``. Reaching an exit
+    terminates the agent. All agents are truncated after ``max_steps`` moves.
 
 Arguments
     see :class:`EvacuationGridConfig`; ``render_mode="rgb_array"`` draws the grid
@@ -82,10 +88,11 @@ from mjrescue.models.evacuation.grid import DX, DY, Grid, in_rect, rasterize, re
 from ..base import validate_action
 from ..config import make_config
 
-RULES = ("study1", "study2")
+RULES = ("restart", "end")
+#: Old names of the rules, still accepted.
+RULE_ALIASES = {"study1": "end", "study2": "restart"}
 OBS_MODES = ("cell", "distance")
-# Per-layout defaults: the study's rules and state for each room.
-_DEFAULT_RULES = {"simple": "study1", "complex": "study1", "study2": "study2"}
+# Per-layout defaults: the study's state for each room.
 _DEFAULT_OBS = {"simple": "cell", "complex": "cell"}
 
 EVENT_NONE, EVENT_DEATH, EVENT_EXIT = 0, 1, 2
@@ -103,9 +110,10 @@ class EvacuationGridConfig:
     n_agents: int = 2
     """Agents of the parallel env (the Gymnasium env always has one)."""
     rules: str = "auto"
-    """``study1`` (entering danger is a death and ends the agent's episode), ``study2``
-    (a collision sends the agent back to its start) or ``auto`` (study 2 rules for the
-    ``study2`` room, study 1 rules elsewhere, as in the study)."""
+    """``restart`` (a death sends the agent back to its start and the episode goes on),
+    ``end`` (a death ends the agent's episode), their old names ``study2`` / ``study1``,
+    or ``auto`` (= ``restart``; see the module docstring for the sentences and the
+    table value each rule rests on)."""
     obs: str = "auto"
     """``cell`` or ``distance`` (see the module docstring); ``auto``: ``cell`` for the
     static rooms, ``distance`` where a threat moves."""
@@ -125,8 +133,9 @@ class EvacuationGridConfig:
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
-        if self.rules not in RULES + ("auto",):
-            raise ValueError(f"rules must be one of {RULES + ('auto',)}, got {self.rules!r}")
+        valid = RULES + tuple(RULE_ALIASES) + ("auto",)
+        if self.rules not in valid:
+            raise ValueError(f"rules must be one of {valid}, got {self.rules!r}")
         if self.obs not in OBS_MODES + ("auto",):
             raise ValueError(f"obs must be one of {OBS_MODES + ('auto',)}, got {self.obs!r}")
         for key, lo in (("n_agents", 1), ("max_steps", 1), ("render_cell_px", 2),
@@ -141,7 +150,8 @@ class EvacuationGridConfig:
 
     @property
     def resolved_rules(self) -> str:
-        return _DEFAULT_RULES.get(self.layout, "study1") if self.rules == "auto" else self.rules
+        """``restart`` or ``end`` (``auto`` and the old names resolved)."""
+        return "restart" if self.rules == "auto" else RULE_ALIASES.get(self.rules, self.rules)
 
     @property
     def resolved_obs(self) -> str:
@@ -195,7 +205,7 @@ def make_task(config: EvacuationGridConfig, n_agents: int | None = None) -> Grid
     tx, ty = grid.target
     obs = config.resolved_obs
     R = config.obs_radius
-    iparams = np.array([1 if config.resolved_rules == "study2" else 0,
+    iparams = np.array([1 if config.resolved_rules == "restart" else 0,
                         1 if obs == "distance" else 0, R, tx, ty], dtype=np.int64)
     if obs == "cell":
         n_states = grid.nx * grid.ny
@@ -275,7 +285,7 @@ def step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparam
     direction of each ``random`` threat, drawn by the caller), then each moved agent
     is checked for death (danger area before or after the threats moved) and exit.
     ``rew`` and ``event`` (0 none, 1 death, 2 exit) are written per agent; a dead
-    agent under study-2 rules is put back on its start. ``old`` is a scratch array
+    agent under the ``restart`` rule is put back on its start. ``old`` is a scratch array
     shaped like ``mv_pos`` (no allocation inside the hot loop).
     """
     n = pos.shape[0]
@@ -522,7 +532,7 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
 
     Agents ``agent_0 .. agent_{n-1}`` all start in the layout's start cell and move at
     once; they do not block each other (the study's agents share cells). An agent
-    leaves ``agents`` when it exits (or dies under study-1 rules). See the module
+    leaves ``agents`` when it exits (or dies under the ``end`` rule). See the module
     docstring for actions, observations and rewards.
     """
 
