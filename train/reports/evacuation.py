@@ -92,7 +92,16 @@ PAPER_TABLE3_P = 0.001
 PAPER_STUDY2_MS_PER_EPISODE = (5.0, 7.5)
 
 CONDITION_SHARING = {"collab": "shared", "independent": "independent",
-                     "summary": "summary", "summary_target": "summary_target"}
+                     "summary": "summary", "summary_target": "summary_target",
+                     "independent_pair": "independent"}
+#: Agents of each study-1 condition: "no collaboration" is the study's single agent
+#: ("A single Q-table was employed in the single-agent simulation"), collaboration two
+#: ("For multi-agent simulation, two agents both started at the origin point");
+#: ``independent_pair``: two agents side by side with a table each, no sharing.
+CONDITION_AGENTS = {"collab": 2, "independent": 1, "summary": 2, "summary_target": 2,
+                    "independent_pair": 2}
+#: Where the threats of a trial come from (:func:`_trial_task`).
+THREATS = ("layout", "trial")
 TABLE2_COLUMNS = ("environment", "condition", "trials", "episodes", "time_mean", "time_sd",
                   "deaths_mean", "deaths_sd", "reward_mean", "reward_sd",
                   "greedy_optimal_share", "optimal_gap_mean")
@@ -116,10 +125,12 @@ CSV = dict(float_format="%.6g", na_rep="")
 
 
 # ------------------------------------------------------------------ statistics
-def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition"):
+def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition",
+                  robust: str | None = None):
     """Two-way between-subjects ANOVA with Type III sums of squares (statsmodels).
 
-    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones. Returns
+    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones;
+    ``robust="hc3"``: the tests with heteroscedasticity-robust covariance. Returns
     a DataFrame indexed ``a``, ``b``, ``a:b``, ``Residual`` with ``sum_sq``, ``df``,
     ``mean_sq``, ``F``, ``p``.
     """
@@ -127,7 +138,7 @@ def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition"):
     from statsmodels.formula.api import ols
 
     model = ols(f"{dv} ~ C({a}, Sum) * C({b}, Sum)", data=df).fit()
-    table = sm.stats.anova_lm(model, typ=3)
+    table = sm.stats.anova_lm(model, typ=3, robust=robust)
     rename = {f"C({a}, Sum)": a, f"C({b}, Sum)": b, f"C({a}, Sum):C({b}, Sum)": f"{a}:{b}"}
     table = table.rename(index=rename).drop(index="Intercept")
     table = table.rename(columns={"PR(>F)": "p"})
@@ -155,29 +166,65 @@ def _tail(episodes: int) -> int:
     return max(episodes // TAIL_DIVISOR, 1)
 
 
-def condition_trial(params: dict, seed: int) -> dict:
-    """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
-    task = make_task(EvacuationGridConfig(layout=params["layout"], **params["task_kwargs"]))
-    episodes = params["episodes"]
-    res = train(task, episodes, sharing=CONDITION_SHARING[params["condition"]],
-                config=QConfig(**params["q"]), seed=seed)
+def _trial_task(layout: str, task_kwargs: dict, trial: int):
+    """The task of trial ``trial``: ``task_kwargs`` are config fields, except ``threats``
+    (``layout``: every trial in the layout of ``layout_seed``; ``trial``: the threats
+    placed afresh for each trial, layout seed ``layout_seed + trial``, the study's
+    "placed randomly" read per trial)."""
+    tk = dict(task_kwargs)
+    threats = tk.pop("threats", "layout")
+    if threats not in THREATS:
+        raise ValueError(f"threats must be one of {THREATS}, got {threats!r}")
+    if threats == "trial":
+        tk["layout_seed"] = int(tk.get("layout_seed", 0)) + int(trial)
+    return make_task(EvacuationGridConfig(layout=layout, **tk))
+
+
+def _run_trial(layout: str, condition: str, q: dict, task_kwargs: dict, trial: int,
+               episodes: int, seed: int):
+    """One Q-learning trial and its greedy path: ``(row, result, rollout, task)``."""
+    task = _trial_task(layout, task_kwargs, trial)
+    res = train(task, episodes, sharing=CONDITION_SHARING[condition], config=QConfig(**q),
+                seed=seed)
     ro = greedy_rollout(task, res.learner, agent=0, seed=seed)
     bfs = shortest_length(task.grid)
     row = dict(
-        trial=params["trial"], seed=seed,
+        trial=trial, seed=seed,
         time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
         reward=float(res.reward.mean()),
         final_reward=float(res.reward[-_tail(episodes):].mean()),
         final_exit=float(res.exited[-_tail(episodes):].mean()),
         first_out=float(res.time_s.min(axis=1).mean()),
         greedy_exited=bool(ro.exited), greedy_steps=int(ro.steps),
-        greedy_optimal=bool(ro.exited and ro.steps == bfs),
+        greedy_optimal=bool(ro.exited and ro.steps == bfs), bfs=int(bfs),
     )
+    return row, res, ro, task
+
+
+def condition_trial(params: dict, seed: int) -> dict:
+    """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
+    row, res, ro, _ = _run_trial(params["layout"], params["condition"], params["q"],
+                                 params["task_kwargs"], params["trial"], params["episodes"],
+                                 seed)
     return dict(row=row, kernel_s=float(res.wall_s), path=np.asarray(ro.path).tolist(),
                 curve_time=res.time_s.mean(axis=1).tolist(),
                 curve_reward=res.reward.mean(axis=1).tolist(),
                 curve_deaths=res.deaths.mean(axis=1).tolist(),
                 visits=np.asarray(res.visits).tolist())
+
+
+def grid_trial(params: dict, seed: int) -> dict:
+    """All ``trials`` trials of one Table 2 cell at one point of the parameter grid, in
+    this process (a sweep trial): per-trial rows only, no curves. Trial ``k`` has seed
+    ``_trial_seed(seed, k)`` as in :func:`run_conditions`."""
+    rows, kernel_s = [], 0.0
+    for k in range(params["trials"]):
+        row, res, _, _ = _run_trial(params["layout"], params["condition"], params["q"],
+                                    params["task_kwargs"], k, params["episodes"],
+                                    _trial_seed(seed, k))
+        rows.append(row)
+        kernel_s += float(res.wall_s)
+    return dict(rows=rows, kernel_s=kernel_s)
 
 
 def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
@@ -207,7 +254,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
                              desc="trials")
     out = {}
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
-        task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
+        task = _trial_task(layout, task_kwargs, 0)
         mine = [r for r, o in zip(results, owner) if o == name]
         curve_time = np.zeros(episodes)
         curve_reward = np.zeros(episodes)
@@ -221,6 +268,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
         out[name] = dict(
             layout=layout, condition=condition, sharing=CONDITION_SHARING[condition], task=task,
             bfs=shortest_length(task.grid), rows=[r["row"] for r in mine],
+            bfs_mean=float(np.mean([r["row"]["bfs"] for r in mine])),
             curve_time=curve_time / trials, curve_reward=curve_reward / trials,
             curve_deaths=curve_deaths / trials, visits=visits,
             kernel_s=sum(r["kernel_s"] for r in mine),
@@ -251,7 +299,7 @@ def _summary(cond: dict) -> dict:
         greedy_exit_share=df.greedy_exited.mean(),
         greedy_optimal_share=df.greedy_optimal.mean(),
         greedy_steps_mean=ok.greedy_steps.mean() if len(ok) else float("nan"),
-        optimal_gap_mean=(ok.greedy_steps - cond["bfs"]).mean() if len(ok) else float("nan"),
+        optimal_gap_mean=(ok.greedy_steps - ok.bfs).mean() if len(ok) else float("nan"),
         bfs_length=cond["bfs"],
     )
 
@@ -402,9 +450,156 @@ def _reward_figure(run: ReportRun, name: str, panels: dict, w: int, title,
 
 
 # ------------------------------------------------------------------ report: Table 2
+#: The study's unstated parameters of study 1 and the values tried, fixed before any
+#: run of the grid: the rule on a death (:data:`mjrescue.envs.evacuation.grid.RULES`),
+#: the learning rate, the discount, the exit reward (the study gives no rewards; -1 per
+#: move and -100 per death stay), the step cap and where the threats come from ("placed
+#: randomly": once per layout, or afresh for every trial). Every point is run, scored by
+#: :func:`table2_score` and published; the report's Table 2 is the point of least score.
+TABLE2_GRID = dict(rules=("restart", "end"), alpha=(0.001, 0.01, 0.1, 0.5), gamma=(0.9, 0.99),
+                   exit_reward=(10.0, 100.0), max_steps=(200, 1000, 3000),
+                   threats=("layout", "trial"))
+#: The grid of ``--quick`` runs (the same code path, four points).
+QUICK_TABLE2_GRID = dict(rules=("restart", "end"), alpha=(0.1,), gamma=(0.99,),
+                         exit_reward=(100.0,), max_steps=(200,), threats=("layout", "trial"))
+#: Trials per Table 2 cell at each grid point (the picked point is rerun with the study's
+#: 50). Cost measured before the grid was fixed: about 0.06 s per 5000-episode trial
+#: at 6-10 million moves per second on one core, so 192 points x 4 cells x 10 trials
+#: take about 8 minutes of one core.
+TABLE2_GRID_TRIALS = 10
+#: Layout seeds of the sensitivity runs at the picked point, and their trials per cell.
+TABLE2_SEEDS = (0, 1, 2, 3, 4)
+TABLE2_SEED_TRIALS = 20
+#: Deaths are compared on ln(deaths + DEATH_OFFSET): the study's 0.009 and ours 0.0
+#: stay comparable.
+DEATH_OFFSET = 0.01
+#: "Close": our time within this factor of the study's.
+TIME_FACTOR = 1.5
+#: Share of trials whose greedy path should reach the exit (complex room).
+GREEDY_TARGET = 0.9
+TABLE2_CELLS = tuple(PAPER_TABLE2)
+
+
+def grid_points(grid: dict) -> list[dict]:
+    """Every combination of ``grid``'s values, in the order of its keys."""
+    import itertools
+
+    keys = list(grid)
+    return [dict(zip(keys, vals)) for vals in itertools.product(*grid.values())]
+
+
+def point_key(point: dict) -> str:
+    return "/".join(f"{k}={v}" for k, v in point.items())
+
+
+def point_spec(point: dict, env: str, cond: str, **extra) -> tuple:
+    """``(layout, condition, QConfig, task_kwargs)`` of one cell at a grid point."""
+    q = QConfig(alpha=point["alpha"], gamma=point["gamma"])
+    tk = dict(rules=point["rules"], exit_reward=float(point["exit_reward"]),
+              max_steps=int(point["max_steps"]), threats=point["threats"],
+              n_agents=CONDITION_AGENTS[cond], **extra)
+    return (env, cond, q, tk)
+
+
+def table2_score(cells: dict) -> float:
+    """Distance of the four Table 2 cells to the study's: the mean over the cells of
+    ``|ln(time / paper time)| + |ln((deaths + D) / (paper deaths + D))|``, D =
+    :data:`DEATH_OFFSET` (0 = every time and every death count equal to the study's;
+    ln 1.5 = 0.41 is a factor 1.5). ``cells``: (room, condition) -> dict with
+    ``time_mean`` and ``deaths_mean``."""
+    tot = 0.0
+    for key, p in PAPER_TABLE2.items():
+        c = cells[key]
+        tot += abs(np.log(c["time_mean"] / p["time_mean"]))
+        tot += abs(np.log((c["deaths_mean"] + DEATH_OFFSET) / (p["deaths_mean"] + DEATH_OFFSET)))
+    return float(tot / len(PAPER_TABLE2))
+
+
+def table2_checks(cells: dict) -> dict:
+    """The study's findings tested on four cells (each a :func:`_summary`-like dict):
+    every time within :data:`TIME_FACTOR` of the study's; collaboration lower in time
+    and deaths in both rooms; collaboration's time advantage larger in the complex room;
+    greedy paths exiting in >= :data:`GREEDY_TARGET` of complex-room trials."""
+    ratio = {k: cells[k]["time_mean"] / PAPER_TABLE2[k]["time_mean"] for k in TABLE2_CELLS}
+    gain = {e: cells[(e, "independent")]["time_mean"] - cells[(e, "collab")]["time_mean"]
+            for e in ("simple", "complex")}
+    return dict(
+        within=all(1 / TIME_FACTOR <= r <= TIME_FACTOR for r in ratio.values()),
+        n_within=sum(1 / TIME_FACTOR <= r <= TIME_FACTOR for r in ratio.values()),
+        collab_better=all(cells[(e, "collab")][k] < cells[(e, "independent")][k]
+                          for e in ("simple", "complex") for k in ("time_mean", "deaths_mean")),
+        interaction=gain["complex"] > gain["simple"],
+        greedy_complex=min(cells[("complex", c)]["greedy_exit_share"]
+                           for c in ("collab", "independent")) >= GREEDY_TARGET,
+        **{f"ratio_{e}_{c}": r for (e, c), r in ratio.items()},
+        gain_simple=gain["simple"], gain_complex=gain["complex"])
+
+
+def _rows_summary(rows: list[dict]) -> dict:
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    ok = df[df.greedy_exited]
+    return dict(time_mean=df.time.mean(), time_sd=df.time.std(ddof=1),
+                deaths_mean=df.deaths.mean(), deaths_sd=df.deaths.std(ddof=1),
+                reward_mean=df.reward.mean(), reward_sd=df.reward.std(ddof=1),
+                greedy_exit_share=df.greedy_exited.mean(),
+                greedy_optimal_share=df.greedy_optimal.mean(),
+                optimal_gap_mean=(ok.greedy_steps - ok.bfs).mean() if len(ok) else float("nan"))
+
+
+def run_grid(points: list[dict], trials: int, episodes: int, seed: int,
+             run: ReportRun | None = None, workers: int | None = None) -> list[dict]:
+    """Every Table 2 cell at every grid point (one sweep trial per point x cell, through
+    the report's trial cache); returns, per point, ``{(room, condition): summary}`` with
+    the per-trial rows under ``"rows"`` and the kernel seconds under ``"kernel_s"``."""
+    trial_list = []
+    for i, point in enumerate(points):
+        for env, cond in TABLE2_CELLS:
+            layout, _, q, tk = point_spec(point, env, cond)
+            params = dict(layout=layout, condition=cond, q=asdict(q), task_kwargs=tk,
+                          trials=trials, episodes=episodes)
+            key = f"grid/{point_key(point)}/{env}/{cond}/trials={trials}/episodes={episodes}"
+            trial_list.append(Trial(key, params, seed))
+    if run is None:
+        results = run_trials(grid_trial, trial_list, workers=workers, desc="grid")
+    else:
+        results = run.trials(grid_trial, trial_list, workers=workers, local=workers == 0,
+                             desc="grid")
+    out, it = [], iter(results)
+    for _ in points:
+        cells = {}
+        for key in TABLE2_CELLS:
+            r = next(it)
+            cells[key] = dict(_rows_summary(r["rows"]), rows=r["rows"], kernel_s=r["kernel_s"])
+        out.append(cells)
+    return out
+
+
+def paper_table3_from_table2() -> dict:
+    """The sums of squares that the study's Table 2 (cell means, N = 50 per cell) implies
+    for its Table 3: in a balanced 2 x 2 design Type III = Type I, ``SS_A = 2N sum_a
+    (mean_a - M)^2``, likewise B, and ``SS_AB = N sum_ab (m_ab - mean_a - mean_b +
+    M)^2``. Returns (DV, source) -> SS."""
+    out = {}
+    n = PAPER_TRIALS
+    for dv in ("time", "deaths", "reward"):
+        m = {k: v[f"{dv}_mean"] for k, v in PAPER_TABLE2.items()}
+        M = np.mean(list(m.values()))
+        ma = {e: np.mean([m[(e, c)] for c in ("collab", "independent")])
+              for e in ("simple", "complex")}
+        mb = {c: np.mean([m[(e, c)] for e in ("simple", "complex")])
+              for c in ("collab", "independent")}
+        out[(dv, "environment")] = 2 * n * sum((v - M) ** 2 for v in ma.values())
+        out[(dv, "condition")] = 2 * n * sum((v - M) ** 2 for v in mb.values())
+        out[(dv, "environment:condition")] = n * sum(
+            (m[(e, c)] - ma[e] - mb[c] + M) ** 2 for e, c in m)
+    return out
+
+
 @register_report("evacuation-table-2",
-                 "seed 001 study 1: simple/complex room x collab/independent, Table 2 + "
-                 "Table 3 (two-way ANOVA Type III, Levene)")
+                 "seed 001 study 1: simple/complex room x collab/no collaboration, the "
+                 "unstated parameters' grid, Table 2 + Table 3 (two-way ANOVA Type III, Levene)")
 def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                address: str | None = None, **_ignored) -> dict:
     import pandas as pd
@@ -412,36 +607,74 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     run = ReportRun("evacuation-table-2", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
     trials, episodes = (5, 500) if quick else (PAPER_TRIALS, PAPER_EPISODES)
+    grid_trials = 2 if quick else TABLE2_GRID_TRIALS
+    seed_trials = 2 if quick else TABLE2_SEED_TRIALS
+    layout_seeds = TABLE2_SEEDS[:2] if quick else TABLE2_SEEDS
     envs = ("simple", "complex")
     main_conds = ("collab", "independent")
-    variant_conds = ("summary", "summary_target")
-    # sensitivity: a faster learner (alpha 0.1, gamma 0.99), main conditions only
-    sens_q = STUDY2_Q
-    # every trial of the report is one sweep (local process pool or Ray, --backend);
-    # finished trials wait in DIR/.trials until the report is written, so a rerun
-    # after an interruption does not redo them
-    specs = {("main", env, cond): (env, cond, TABLE2_Q, {})
+    variant_conds = ("summary", "summary_target", "independent_pair")
+
+    # 1. the whole grid (every trial through DIR/.trials until the report is written)
+    points = grid_points(QUICK_TABLE2_GRID if quick else TABLE2_GRID)
+    t_grid = time.perf_counter()
+    grid = run_grid(points, grid_trials, episodes, seed, run=run)
+    grid_wall = time.perf_counter() - t_grid
+    grid_rows = []
+    for point, cells in zip(points, grid):
+        row = dict(point, score=table2_score(cells), **table2_checks(cells))
+        df = pd.DataFrame([dict(environment=e, condition=c, **t) for (e, c), v in cells.items()
+                           for t in v["rows"]])
+        for dv in ("time", "deaths", "reward"):
+            row[f"p_{dv}_interaction"] = float(
+                two_way_anova(df, dv).loc["environment:condition", "p"])
+        for (e, c), v in cells.items():
+            for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                      "greedy_optimal_share"):
+                row[f"{e}_{c}_{k}"] = v[k]
+        grid_rows.append(row)
+    best = int(np.argmin([r["score"] for r in grid_rows]))
+    pick = points[best]
+    grid_cols = (*points[0], "score", "n_within", "within", "collab_better", "interaction",
+                 "greedy_complex", *[f"ratio_{e}_{c}" for e, c in TABLE2_CELLS],
+                 "gain_simple", "gain_complex", "p_time_interaction",
+                 "p_deaths_interaction", "p_reward_interaction",
+                 *[f"{e}_{c}_{k}" for e, c in TABLE2_CELLS
+                   for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                             "greedy_optimal_share")])
+    run.write_csv("grid.csv", grid_rows, grid_cols, **CSV)
+
+    # 2. the picked point with the study's budget, the variants beside it
+    specs = {("main", env, cond): point_spec(pick, env, cond)
              for env in envs for cond in main_conds + variant_conds}
-    specs.update({("sens", env, cond): (env, cond, sens_q, {})
-                  for env in envs for cond in main_conds})
     done = run_conditions(specs, trials, episodes, seed, run=run)
     runs = {(env, cond): done[("main", env, cond)]
             for env in envs for cond in main_conds + variant_conds}
-    sens = {(env, cond): done[("sens", env, cond)] for env in envs for cond in main_conds}
+    # 3. its sensitivity to the layout seed
+    base = {"layout": 1, "trial": 1000}[pick["threats"]]
+    seed_specs = {("seed", s, env, cond): point_spec(pick, env, cond, layout_seed=base * s)
+                  for s in layout_seeds for env in envs for cond in main_conds}
+    seed_done = run_conditions(seed_specs, seed_trials, episodes, seed, run=run)
+    seed_rows = []
+    for s in layout_seeds:
+        cells = {(e, c): _summary(seed_done[("seed", s, e, c)]) for e in envs for c in main_conds}
+        row = dict(layout_seed=base * s, score=table2_score(cells), **table2_checks(cells))
+        for (e, c), v in cells.items():
+            row[f"{e}_{c}_time_mean"] = v["time_mean"]
+            row[f"{e}_{c}_deaths_mean"] = v["deaths_mean"]
+        row["bfs_simple"] = seed_done[("seed", s, "simple", "collab")]["bfs_mean"]
+        row["bfs_complex"] = seed_done[("seed", s, "complex", "collab")]["bfs_mean"]
+        seed_rows.append(row)
+    run.write_csv("layout_seeds.csv", seed_rows, tuple(seed_rows[0]), **CSV)
 
     rows = []
     for env in envs:
         for cond in main_conds:
-            s = _summary(runs[(env, cond)])
-            rows.append(dict(environment=env, condition=cond, **s))
+            rows.append(dict(environment=env, condition=cond, **_summary(runs[(env, cond)])))
     run.write_csv("results.csv", rows, TABLE2_COLUMNS, **CSV)
-    var_rows = []
-    for (env, cond), r in list(runs.items()) + list(sens.items()):
-        q = sens_q if (env, cond) in sens and r is sens[(env, cond)] else TABLE2_Q
-        s = _summary(r)
-        var_rows.append(dict(environment=env, condition=cond, sharing=r["sharing"],
-                             alpha=q.alpha, gamma=q.gamma, **s))
-    var_cols = ("environment", "condition", "sharing", "alpha", "gamma", "trials", "episodes",
+    var_rows = [dict(environment=env, condition=cond, sharing=r["sharing"],
+                     n_agents=CONDITION_AGENTS[cond], **_summary(r))
+                for (env, cond), r in runs.items()]
+    var_cols = ("environment", "condition", "sharing", "n_agents", "trials", "episodes",
                 "time_mean", "time_sd", "deaths_mean", "deaths_sd", "reward_mean",
                 "reward_sd", "first_out_mean", "final_exit_share", "greedy_exit_share",
                 "greedy_optimal_share", "optimal_gap_mean", "bfs_length")
@@ -454,22 +687,31 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     run.write_csv("per_trial.csv", trial_rows, ("environment", "condition", *dvs), na_rep="")
     per_trial = pd.DataFrame(trial_rows)
     anova = {dv: two_way_anova(per_trial, dv) for dv in dvs}
+    robust = {dv: two_way_anova(per_trial, dv, robust="hc3") for dv in dvs}
     levene = {dv: levene_test(per_trial, dv) for dv in dvs}
     anova_rows = []
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             anova_rows.append(dict(dv=dv, source=src, sum_sq=r.sum_sq, df=r.df,
-                                   mean_sq=r.mean_sq, F=r.F, p=r.p))
-    run.write_csv("anova.csv", anova_rows, ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p"),
-                  **CSV)
+                                   mean_sq=r.mean_sq, F=r.F, p=r.p,
+                                   p_hc3=robust[dv].loc[src, "p"] if src != "Residual"
+                                   else float("nan")))
+    run.write_csv("anova.csv", anova_rows,
+                  ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p", "p_hc3"), **CSV)
 
-    figs = _table2_figures(run, runs, rows, envs, main_conds)
-    run.write_report(_table2_report(run, trials, episodes, runs, sens, rows, anova, levene,
-                                    figs))
-    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
+    figs = _table2_figures(run, runs, rows, envs, main_conds, grid_rows, best)
+    run.write_report(_table2_report(
+        run, trials, episodes, runs, rows, anova, robust, levene, figs, points, grid,
+        grid_rows, best, grid_trials, grid_wall, seed_rows, seed_trials))
+    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes,
+               "grid_points": len(points), "grid_trials": grid_trials,
+               "grid_wall_s": round(grid_wall, 3), "pick_score": grid_rows[best]["score"],
+               "pick_index": best}
+    metrics.update({f"pick_{k}": (float(v) if not isinstance(v, str) else v)
+                    for k, v in pick.items()})
     for r in rows:
-        for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_optimal_share",
-                  "optimal_gap_mean"):
+        for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                  "greedy_optimal_share", "optimal_gap_mean"):
             metrics[f"{r['environment']}_{r['condition']}_{k}"] = float(r[k])
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
@@ -477,11 +719,12 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 metrics[f"anova_{dv}_{src.replace(':', '_x_')}_p"] = float(r.p)
         metrics[f"levene_{dv}_p"] = levene[dv][1]
     metrics["kernel_s_total"] = round(sum(r["kernel_s"] for r in runs.values()), 3)
+    metrics["grid_kernel_s"] = round(sum(c["kernel_s"] for g in grid for c in g.values()), 3)
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     return metrics
 
 
-def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
+def _table2_figures(run: ReportRun, runs, rows, envs, conds, grid_rows, best) -> list[str]:
     plt = pyplot()
     files = []
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
@@ -492,13 +735,38 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
                  for e in envs]
             ax.errorbar(range(len(envs)), [x[f"{key}_mean"] for x in m],
                         yerr=[x[f"{key}_sd"] for x in m], marker="o", capsize=4,
-                        label=cond, color=colour)
+                        label=f"{cond} (ours)", color=colour)
+            ax.plot(range(len(envs)), [PAPER_TABLE2[(e, cond)][f"{key}_mean"] for e in envs],
+                    ls="--", marker="x", color=colour, alpha=0.6, label=f"{cond} (study)")
         ax.set_xticks(range(len(envs)), envs)
         ax.set_title(f"interaction: {label}")
         ax.set_ylabel(label)
-    axes[0].legend()
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     files.append(run.figure(fig, "interaction.png", dpi=120))
+
+    # the whole grid: each point's four time and death ratios to the study's
+    order = np.argsort([r["score"] for r in grid_rows], kind="stable")
+    fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
+    for (e, c), mk in zip(TABLE2_CELLS, ("o", "s", "^", "v")):
+        t = [grid_rows[i][f"ratio_{e}_{c}"] for i in order]
+        d = [(grid_rows[i][f"{e}_{c}_deaths_mean"] + DEATH_OFFSET)
+             / (PAPER_TABLE2[(e, c)]["deaths_mean"] + DEATH_OFFSET) for i in order]
+        axes[0].plot(t, mk, ms=3, label=f"{e} {c}")
+        axes[1].plot(d, mk, ms=3, label=f"{e} {c}")
+    axes[2].plot([grid_rows[i]["score"] for i in order], "k.", ms=3)
+    for ax in axes[:2]:
+        ax.set_yscale("log")
+        ax.axhline(1.0, color="k", lw=0.8)
+    axes[0].axhspan(1 / TIME_FACTOR, TIME_FACTOR, color="g", alpha=0.15)
+    axes[0].set_ylabel("time / study's")
+    axes[1].set_ylabel(f"(deaths+{DEATH_OFFSET}) / study's")
+    axes[2].set_ylabel("score")
+    axes[2].set_xlabel("grid point, by score (0 = the pick)")
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[0].set_title(f"every grid point ({len(grid_rows)}): ours over the study's, per cell")
+    fig.tight_layout()
+    files.append(run.figure(fig, "grid.png", dpi=110))
 
     fig, axes = plt.subplots(2, len(envs), figsize=(11, 6), sharex=True)
     for j, env in enumerate(envs):
@@ -512,7 +780,7 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
         axes[1, j].set_ylabel("deaths / episode")
         axes[1, j].set_xlabel("episode")
         axes[0, j].axhline(runs[(env, "collab")]["bfs"], color="k", lw=0.8, ls=":",
-                           label="BFS optimum")
+                           label="BFS optimum (layout of trial 0)")
     axes[0, 0].legend()
     fig.tight_layout()
     files.append(run.figure(fig, "learning_curves.png", dpi=120))
@@ -522,202 +790,273 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
     return files
 
 
-def _table2_report(run: ReportRun, trials, episodes, runs, sens, rows, anova, levene,
-                   figs) -> list[str]:
+def _table2_report(run: ReportRun, trials, episodes, runs, rows, anova, robust, levene, figs,
+                   points, grid, grid_rows, best, grid_trials, grid_wall, seed_rows,
+                   seed_trials) -> list[str]:
     envs = ("simple", "complex")
     conds = ("collab", "independent")
+    pick = points[best]
     tasks = {e: runs[(e, "collab")]["task"] for e in envs}
+    q = QConfig(alpha=pick["alpha"], gamma=pick["gamma"])
+    threats_note = ("threats placed once, layout seed 0, the same room in every trial"
+                    if pick["threats"] == "layout" else
+                    "threats placed afresh in every trial (trial k: layout seed k)")
     head = _study_header(
         run, "Evacuation study 1 (seed 001): Table 2 and Table 3",
-        budget=f"{trials} trials x {episodes} episodes per room x condition, "
-               f"{tasks['simple'].n_agents} agents per trial"
+        budget=f"{len(points)} grid points x 4 cells x {grid_trials} trials x {episodes} "
+               f"episodes; the picked point {trials} trials x {episodes} episodes per cell; "
+               f"{len(seed_rows)} layout seeds x 4 cells x {seed_trials} trials"
                f"{' (QUICK run: not the study budget)' if run.quick else ''}",
-        seeds=f"trial k of every condition uses seed {_trial_seed(run.seed, 0)} + k",
-        q=TABLE2_Q,
-        task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])} "
-             "(the study gives no rewards)")
+        seeds=f"trial k of every condition and grid point uses seed {_trial_seed(run.seed, 0)}"
+              " + k (common random numbers)",
+        q=q,
+        task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])}; "
+             f"{threats_note}; collab = {CONDITION_AGENTS['collab']} agents on one shared "
+             f"table (Algorithm 2), no collaboration = {CONDITION_AGENTS['independent']} agent "
+             "alone (the study gives no rewards)")
+    rules_md = f"""## Rules and conditions, and what they rest on
+
+- **A death sends the agent back to its start and the episode goes on** (`rules=restart`,
+  the env's default). Study 2 states it ("once the moving agent collides the red area,
+  the agent will go back to the beginning point"); study 1 states no rule, but its
+  Table 2 has {fmt(PAPER_TABLE2[('complex', 'independent')]['deaths_mean'])} deaths per
+  episode in the complex room without collaboration, more than one, which a rule ending
+  the episode at the first death cannot produce. The other reading (`rules=end`: a death
+  ends the agent's episode, the earlier default) is one axis of the grid below.
+- **No collaboration = one agent alone** ("A single Q-table was employed in the
+  single-agent simulation"); **collaboration = two agents updating and acting on one
+  table** (Algorithm 2: "agents would examine the environment jointly and renew the same
+  Q-table"; "two agents both started at the origin point"). Time, deaths and reward are
+  per agent and episode, averaged over the {episodes} episodes of a trial (and over the
+  two agents with collaboration). Variants beside them: `summary` (each agent updates its
+  own table, both act on the average: the study's prose "the final Q-table would be the
+  average of the two individual Q-learning tables"), `summary_target` (the same,
+  bootstrapping from the average) and `independent_pair` (two agents, a table each, no
+  sharing: per-agent means as one agent's, SDs across trials shrink by about 1/sqrt 2).
+- Exploration as stated: epsilon = {q.eps0} * {q.eps_decay}^episode (from
+  {fmt(q.epsilon(0))} to {fmt(q.epsilon(episodes))} over {episodes} episodes); 8 moves."""
+
+    # ---- the grid
+    g_md_vals = "; ".join(f"{k} in {{{', '.join(_num(v) if not isinstance(v, str) else v for v in vals)}}}"
+                          for k, vals in (QUICK_TABLE2_GRID if run.quick else TABLE2_GRID).items())
+    order = list(np.argsort([r["score"] for r in grid_rows], kind="stable"))
+    top = []
+    for i in order[:12]:
+        r = grid_rows[i]
+        top.append([i, r["rules"], r["alpha"], r["gamma"], r["exit_reward"], r["max_steps"],
+                    r["threats"], r["score"]]
+                   + [f"{fmt(r[f'{e}_{c}_time_mean'], 1)} / {fmt(r[f'{e}_{c}_deaths_mean'], 3)}"
+                      for e, c in TABLE2_CELLS]
+                   + [r["n_within"], "yes" if r["collab_better"] else "no",
+                      "yes" if r["interaction"] else "no",
+                      fmt(min(r[f"complex_{c}_greedy_exit_share"] for c in conds), 2)])
+    top_md = md_table(["#", "rules", "alpha", "gamma", "exit", "cap", "threats", "score",
+                       *[f"{e} {c} time / deaths" for e, c in TABLE2_CELLS], "cells within",
+                       "collab better", "interaction", "complex greedy exits (min)"], top)
+    paper_row = ["study", "", "", "", "", "", "", 0.0] + [
+        f"{fmt(PAPER_TABLE2[k]['time_mean'], 1)} / {fmt(PAPER_TABLE2[k]['deaths_mean'], 3)}"
+        for k in TABLE2_CELLS] + ["4", "yes", "yes", ""]
+    top_md += "\n" + "| " + " | ".join(str(v) for v in paper_row) + " |"
+    reach = []
+    for e, c in TABLE2_CELLS:
+        for k, nd in (("time_mean", 1), ("deaths_mean", 3)):
+            vals = np.array([r[f"{e}_{c}_{k}"] for r in grid_rows])
+            p = PAPER_TABLE2[(e, c)][k]
+            reach.append([f"{e} {c}", k.split("_")[0], fmt(vals.min(), nd), fmt(vals.max(), nd),
+                          fmt(p, nd), "yes" if vals.min() <= p <= vals.max() else "no"])
+    reach_md = md_table(["cell", "measure", "grid min", "grid max", "study", "study inside"],
+                        reach)
+    n_pts = len(grid_rows)
+    count = {k: sum(bool(r[k]) for r in grid_rows) for k in
+             ("within", "collab_better", "interaction", "greedy_complex")}
+    all_four = sum(all(r[k] for k in ("within", "collab_better", "interaction",
+                                      "greedy_complex")) for r in grid_rows)
+    by_rule = {rule: min(r["score"] for r in grid_rows if r["rules"] == rule)
+               for rule in {r["rules"] for r in grid_rows}}
+    grid_kernel = sum(c["kernel_s"] for g in grid for c in g.values())
+    grid_md = f"""## The unstated parameters: the grid, fixed before the runs
+
+The study gives no learning rate, discount, rewards, step cap or rule for deaths, and
+says only that threats were "placed randomly". Before any run these values were fixed
+in code (`TABLE2_GRID`): {g_md_vals}; every combination ({n_pts} points) runs the four
+Table 2 cells with {grid_trials} trials of {episodes} episodes each. The **score** of a
+point (`table2_score`, also fixed before the runs) is the mean over the four cells of
+|ln(time / study's time)| + |ln((deaths + {DEATH_OFFSET}) / (study's deaths +
+{DEATH_OFFSET}))|: 0 when every time and death count equals the study's, ln 1.5 =
+{fmt(np.log(1.5), 2)} for one measure off by a factor 1.5. The report's Table 2 is the
+point of least score, rerun with the study's {trials} trials. The whole grid is
+`grid.csv` and figure `grid.png`; the best 12 points:
+
+Cells are "time / deaths" per agent and episode; "cells within": cells whose time is
+within a factor {fmt(TIME_FACTOR, 1)} of the study's; "interaction": collaboration's
+time advantage larger in the complex room than in the simple one."""
+    grid_after = (
+        f"Over the whole grid: {count['within']} of {n_pts} points have all four times within "
+        f"a factor {fmt(TIME_FACTOR, 1)}; {count['collab_better']} have collaboration lower in "
+        f"time and deaths in both rooms; {count['interaction']} show the interaction in time; "
+        f"{count['greedy_complex']} have greedy paths exiting the complex room in >= "
+        f"{fmt(GREEDY_TARGET, pct=True)} of trials in both conditions; {all_four} meet all "
+        f"four. Best score by rule: "
+        + ", ".join(f"`{k}` {fmt(v, 3)}" for k, v in sorted(by_rule.items()))
+        + f". Range each cell reached across the grid, with the study's value:")
+    cost = (f"Cost: the grid's kernels ran {fmt(grid_kernel, 1)} s "
+            f"({fmt(grid_kernel / max(n_pts * 4 * grid_trials, 1), 3)} s per trial); the grid "
+            f"took {fmt(grid_wall, 1)} s of wall time on this machine.")
+
+    # ---- Table 2 at the pick
+    get = {(r["environment"], r["condition"]): r for r in rows}
     t2 = []
     for r in rows:
         p = PAPER_TABLE2[(r["environment"], r["condition"])]
         t2.append([r["environment"], r["condition"], r["time_mean"], r["time_sd"],
-                   p["time_mean"], r["deaths_mean"], r["deaths_sd"], p["deaths_mean"],
-                   r["reward_mean"], r["reward_sd"], p["reward_mean"],
-                   r["greedy_optimal_share"], r["optimal_gap_mean"]])
-    t2_md = md_table(["room", "condition", "time", "SD", "paper time", "deaths", "SD",
-                      "paper deaths", "reward", "SD", "paper reward", "greedy = BFS",
-                      "greedy - BFS (s)"], t2)
+                   p["time_mean"], r["time_mean"] / p["time_mean"], r["deaths_mean"],
+                   r["deaths_sd"], p["deaths_mean"], r["reward_mean"], r["reward_sd"],
+                   p["reward_mean"], r["greedy_exit_share"], r["greedy_optimal_share"],
+                   r["optimal_gap_mean"]])
+    t2_md = md_table(["room", "condition", "time", "SD", "study time", "ours / study",
+                      "deaths", "SD", "study deaths", "reward", "SD", "study reward",
+                      "greedy exits", "greedy = BFS", "greedy - BFS (s)"], t2)
+    chk = table2_checks({k: get[k] for k in TABLE2_CELLS})
+    yes = lambda b: "**holds**" if b else "**does not hold**"  # noqa: E731
+    missing = [f"{e} {c} ({fmt(chk[f'ratio_{e}_{c}'], 2)}x)" for e, c in TABLE2_CELLS
+               if not 1 / TIME_FACTOR <= chk[f"ratio_{e}_{c}"] <= TIME_FACTOR]
+    reachable = {f"{e} {c}": sum(1 / TIME_FACTOR <= r[f"ratio_{e}_{c}"] <= TIME_FACTOR
+                                 for r in grid_rows) for e, c in TABLE2_CELLS}
+    checks = [
+        f"- Every time within a factor {fmt(TIME_FACTOR, 1)} of the study's: {yes(chk['within'])}"
+        + (f" (misses: {', '.join(missing)}). Grid points whose time is within the factor, per "
+           "cell: " + ", ".join(f"{k} {v}/{n_pts}" for k, v in reachable.items())
+           + f"; all four at once: {count['within']}/{n_pts}." if missing else "."),
+        f"- Collaboration lower than no collaboration in time and deaths in both rooms: "
+        f"{yes(chk['collab_better'])} (time "
+        + ", ".join(f"{_signed(-chk[f'gain_{e}'])} s {e}" for e in envs) + "; deaths "
+        + ", ".join(f"{_signed(get[(e, 'collab')]['deaths_mean'] - get[(e, 'independent')]['deaths_mean'], 3)} {e}"
+                    for e in envs) + ", collab minus no collaboration).",
+        f"- Collaboration's time advantage larger in the complex room: {yes(chk['interaction'])} "
+        f"({fmt(chk['gain_complex'], 2)} s against {fmt(chk['gain_simple'], 2)} s; the study: "
+        f"{fmt(PAPER_TABLE2[('complex', 'independent')]['time_mean'] - PAPER_TABLE2[('complex', 'collab')]['time_mean'], 1)}"
+        f" s against {fmt(PAPER_TABLE2[('simple', 'independent')]['time_mean'] - PAPER_TABLE2[('simple', 'collab')]['time_mean'], 1)} s).",
+        f"- Greedy paths reach the exit of the complex room in >= {fmt(GREEDY_TARGET, pct=True)} "
+        f"of trials in both conditions: {yes(chk['greedy_complex'])} ("
+        + ", ".join(f"{c} {fmt(get[('complex', c)]['greedy_exit_share'], pct=True)}" for c in conds)
+        + ").",
+    ]
+
+    # ---- Table 3
+    derived = paper_table3_from_table2()
     t3 = []
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             p = PAPER_TABLE3.get((dv, src))
             t3.append([dv, src, r.sum_sq, int(r.df), r.mean_sq, r.F, fmt_p(r.p),
-                       p[0] if p else float("nan"), p[2] if p else float("nan")])
-    t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "paper SS",
-                      "paper F"], t3)
+                       fmt_p(robust[dv].loc[src, "p"]) if src != "Residual" else "n/a",
+                       "yes" if src != "Residual" and r.p < PAPER_TABLE3_P else
+                       ("no" if src != "Residual" else "n/a"),
+                       p[0] if p else float("nan"), derived.get((dv, src), float("nan")),
+                       p[2] if p else float("nan")])
+    t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "p (HC3)",
+                      f"p < {fmt(PAPER_TABLE3_P)} (study: all)", "study SS",
+                      "SS from study's Table 2", "study F"], t3)
+    swapped = [dv for dv in ("time", "deaths", "reward")
+               if abs(PAPER_TABLE3[(dv, "condition")][0] - derived[(dv, "environment:condition")])
+               < abs(PAPER_TABLE3[(dv, "condition")][0] - derived[(dv, "condition")])]
+    swap_note = (
+        "The study's Table 3 follows from its Table 2 (balanced 2 x 2, N = "
+        f"{PAPER_TRIALS}): the column \"SS from study's Table 2\" recomputes it from the cell "
+        "means. " + (f"For {', '.join(swapped)} the study's condition and interaction rows are "
+                     "swapped: its condition SS is the interaction SS its Table 2 implies and "
+                     "the other way round. " if swapped else "Every row agrees. ")
+        + "Its deaths SS are a little off because Table 2 rounds the means.")
+    not_sig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
+               if src != "Residual" and not r.p < PAPER_TABLE3_P]
+    inter_p = {dv: anova[dv].loc["environment:condition", "p"] for dv in anova}
+    sig_note = ("Every effect has p < " + fmt(PAPER_TABLE3_P) + ", the study's pattern."
+                if not not_sig else
+                f"Not p < {fmt(PAPER_TABLE3_P)}: {', '.join(not_sig)} (the study: every effect)."
+                " Interaction p: " + ", ".join(f"{dv} {fmt_p(p)}" for dv, p in inter_p.items())
+                + f". Across the grid ({grid_trials} trials per cell) the interaction has p < "
+                f"{fmt(PAPER_TABLE3_P)} at " + ", ".join(
+                    f"{sum(r[f'p_{dv}_interaction'] < PAPER_TABLE3_P for r in grid_rows)} "
+                    f"of {n_pts} points for {dv}" for dv in ("time", "deaths", "reward"))
+                + f", and at {sum(all(r[f'p_{dv}_interaction'] < PAPER_TABLE3_P for dv in ('time', 'deaths', 'reward')) for r in grid_rows)}"
+                " points for all three (column `p_*_interaction` of `grid.csv`).")
     lev_md = md_table(["DV", "Levene W", "p"],
                       [[dv, w, fmt_p(p)] for dv, (w, p) in levene.items()])
-    var = []
-    for (env, cond), r in list(runs.items()) + [((e, c), v) for (e, c), v in sens.items()]:
-        s = _summary(r)
-        q = STUDY2_Q if r is sens.get((env, cond)) else TABLE2_Q
-        var.append([env, cond, r["sharing"], q.alpha, q.gamma, s["time_mean"], s["deaths_mean"],
-                    s["reward_mean"], s["first_out_mean"], s["greedy_exit_share"],
-                    s["greedy_optimal_share"], s["optimal_gap_mean"]])
-    var_md = md_table(["room", "condition", "sharing", "alpha", "gamma", "time", "deaths",
-                       "reward", "first agent out (s)", "greedy exits", "greedy = BFS",
-                       "greedy - BFS"], var)
-    get = {(r["environment"], r["condition"]): r for r in rows}
-    d_time = {e: get[(e, "independent")]["time_mean"] - get[(e, "collab")]["time_mean"]
-              for e in envs}
-    d_death = {e: get[(e, "independent")]["deaths_mean"] - get[(e, "collab")]["deaths_mean"]
-               for e in envs}
-    sens_s = {k: _summary(v) for k, v in sens.items()}
-    var_s = {(e, c): _summary(runs[(e, c)]) for e in envs for c in ("independent", "summary")}
-    paper = PAPER_TABLE2
-    p_note = f"(the study: every effect p < {fmt(PAPER_TABLE3_P)})"
-    nonsig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
-              if src != "Residual" and not r.p < SIGNIFICANCE]
-    sig_note = (f"every effect is significant at {fmt(SIGNIFICANCE, 2)} {p_note}" if not nonsig
-                else f"not significant at {fmt(SIGNIFICANCE, 2)}: " + ", ".join(nonsig)
-                + f" {p_note}")
     lev_sig = [dv for dv, (_, p) in levene.items() if p < SIGNIFICANCE]
-    lev_note = (f"Levene's test is significant for {', '.join(lev_sig)}, so variances are "
-                "unequal there, as the study found for every DV"
-                if lev_sig else "Levene's test finds no unequal variances (the study did)")
-    n_main = len(envs) * len(conds)
-    main_kernel = sum(runs[(e, c)]["kernel_s"] for e in envs for c in conds)
-    all_kernel = sum(r["kernel_s"] for r in runs.values()) + sum(
-        r["kernel_s"] for r in sens.values())
-    simple_close = all(abs(get[("simple", c)]["time_mean"] - paper[("simple", c)]["time_mean"])
-                       < TOLERANCE * paper[("simple", c)]["time_mean"] for c in conds)
-    bfs = {e: runs[(e, "collab")]["bfs"] for e in envs}
-    q = TABLE2_Q
-    eps_end = q.epsilon(episodes)
+    lev_note = (f"Levene's test is significant (p < {fmt(SIGNIFICANCE, 2)}) for "
+                f"{', '.join(lev_sig) or 'none'}; the study found it significant for all three "
+                "and assumed unequal variances. The HC3 column repeats each test with "
+                "heteroscedasticity-robust (HC3) covariance, which does not assume equal "
+                "variances.")
 
-    def span(e, key, nd, src=None):  # collab-independent range of one room
-        src = src or get
-        return "-".join(fmt(src[(e, c)][key], nd) for c in conds)
-
-    odds = {e: _death_odds(tasks[e]) for e in envs}
-    odds_note = "; ".join(f"{e} room {o[0]}/{o[2]} to {o[1]}/{o[2]}" if o else
-                          f"{e} room: no path cell borders danger" for e, o in odds.items())
-    cx = paper[("complex", "independent")]
-    impossible = (f" The study's complex-room figures ({fmt(cx['deaths_mean'])} deaths per "
-                  f"episode, {fmt(cx['time_mean'], 0)} s) exceed one death per episode, which "
-                  "its own rule (a death ends the episode) cannot produce; they suggest deaths "
-                  "that did not end episodes. We keep the rule the study states."
-                  if cx["deaths_mean"] > 1 else "")
-    cplx = {c: get[("complex", c)] for c in conds}
-    cplx_greedy = {c: _summary(runs[("complex", c)])["greedy_exit_share"] for c in conds}
-    below = all(cplx[c]["time_mean"] < paper[("complex", c)]["time_mean"] for c in conds)
-    sens_gain = {e: sens_s[(e, "independent")]["time_mean"] - sens_s[(e, "collab")]["time_mean"]
-                 for e in envs}
-    sens_learnt = all(sens_s[(e, c)]["greedy_exit_share"] == 1 for e in envs for c in conds)
-    summary_minus = {e: {k: var_s[(e, "summary")][k] - var_s[(e, "independent")][k]
-                         for k in ("time_mean", "deaths_mean")} for e in envs}
-    summary_lower = any(v < 0 for d in summary_minus.values() for v in d.values())
-    paper_ss = max(v[0] for (dv, _), v in PAPER_TABLE3.items() if dv == "time")
-    ours_ss = max(r.sum_sq for src, r in anova["time"].iterrows() if src != "Residual")
-    paper_spread = max(v["time_mean"] for v in paper.values()) - min(
-        v["time_mean"] for v in paper.values())
-    ours_spread = max(r["time_mean"] for r in rows) - min(r["time_mean"] for r in rows)
-    n_agents = tasks["simple"].n_agents
-    deaths_close = all(abs(get[k]["deaths_mean"] - paper[k]["deaths_mean"])
-                       < TOLERANCE * paper[k]["deaths_mean"] for k in get)
-    agreement = [
-        (f"- Collaboration through one shared table changes the mean time by "
-         f"{_signed(-d_time['simple'])} s in the simple room and {_signed(-d_time['complex'])} s "
-         f"in the complex room, and deaths per episode by {_signed(-d_death['simple'], 3)} and "
-         f"{_signed(-d_death['complex'], 3)} (negative = collaboration lower). Table 3: "
-         f"{sig_note}. {lev_note}."),
-        (f"- Times in the simple room are {'within' if simple_close else 'NOT within'} "
-         f"{fmt(TOLERANCE, pct=True)} of the study's "
-         f"({fmt(paper[('simple', 'collab')]['time_mean'], 1)} s collab, "
-         f"{fmt(paper[('simple', 'independent')]['time_mean'], 1)} s without): ours "
-         f"{fmt(get[('simple', 'collab')]['time_mean'], 2)} s and "
-         f"{fmt(get[('simple', 'independent')]['time_mean'], 2)} s."),
-        (f"- **Deaths {'are' if deaths_close else 'are NOT'} within {fmt(TOLERANCE, pct=True)} "
-         f"of the study's.** The stated schedule epsilon = {q.eps0} * {q.eps_decay}^episode "
-         f"stays between {fmt(q.epsilon(0))} and {fmt(eps_end)} over {episodes} episodes, so "
-         f"at least {fmt(eps_end, pct=True)} of moves are random; the shortest safe path runs "
-         "along the danger ring, and a random move from one of its cells next to the ring is "
-         f"a death with probability {odds_note}. With death ending the episode this gives "
-         f"{span('simple', 'deaths_mean', 2)} deaths per episode in the simple room and "
-         f"{span('complex', 'deaths_mean', 2)} in the complex room, against the study's "
-         f"{span('simple', 'deaths_mean', 3, paper)} and "
-         f"{span('complex', 'deaths_mean', 3, paper)}." + impossible),
-        (f"- **Complex room.** With alpha = {TABLE2_Q.alpha} the greedy paths reach the exit "
-         f"after {episodes} episodes in {fmt(cplx_greedy['collab'], pct=True)} (collab) and "
-         f"{fmt(cplx_greedy['independent'], pct=True)} (independent) of trials (\"greedy "
-         "exits\" in the variants), and the mean times "
-         f"({fmt(cplx['collab']['time_mean'], 1)} s / "
-         f"{fmt(cplx['independent']['time_mean'], 1)} s) are "
-         f"{'below' if below else 'not all below'} the study's "
-         f"{fmt(paper[('complex', 'collab')]['time_mean'], 0)} s / "
-         f"{fmt(paper[('complex', 'independent')]['time_mean'], 0)} s"
-         + (": episodes end early in deaths rather than in long walks." if below else ".")
-         + f" With the faster learner (alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma}) "
-         "the complex room's greedy paths are BFS-optimal in "
-         f"{fmt(sens_s[('complex', 'collab')]['greedy_optimal_share'], pct=True)} (collab) and "
-         f"{fmt(sens_s[('complex', 'independent')]['greedy_optimal_share'], pct=True)} "
-         "(independent) of trials, and collaboration's time advantage is "
-         f"{fmt(sens_gain['simple'], 2)} s (simple) and {fmt(sens_gain['complex'], 2)} s "
-         "(complex)"
-         + (": every greedy path reaches the exit, so learning is quick in both conditions "
-            f"and the averages over {episodes} episodes are dominated by exploration, not by "
-            "what was learnt." if sens_learnt else ".")),
-        ("- **Rewards** are not comparable: the study does not give its reward values; ours "
-         f"are {_rewards(tasks['simple'].config)}."),
-        ("- The summary-table reading of collaboration (act on the average, update your own) "
-         "against `independent`: time "
-         + " and ".join(f"{_signed(summary_minus[e]['time_mean'])} s ({e})" for e in envs)
-         + ", deaths per episode "
-         + " and ".join(f"{_signed(summary_minus[e]['deaths_mean'], 3)} ({e})" for e in envs)
-         + ("." if summary_lower else
-            ": it lowers neither here, as each table still learns only from its own agent's "
-            "moves. Only pooling the updates into one table (Algorithm 2) puts the experience "
-            f"of all {n_agents} agents behind each decision.")),
-        (f"- The study's Table 3 sums of squares (up to {fmt(paper_ss)} for time; ours up to "
-         f"{fmt(ours_ss)}) differ from ours with the spread of the cell means: "
-         f"{fmt(paper_spread, 1)} s between the study's fastest and slowest cell, "
-         f"{fmt(ours_spread, 1)} s between ours; with N = {trials} per cell small absolute "
-         "differences are still highly significant where the per-trial SDs are small, as in "
-         "the study."),
-    ]
+    # ---- variants and layout seeds
+    var = []
+    for (env, cond), r in runs.items():
+        s = _summary(r)
+        var.append([env, cond, r["sharing"], CONDITION_AGENTS[cond], s["time_mean"],
+                    s["time_sd"], s["deaths_mean"], s["deaths_sd"], s["reward_mean"],
+                    s["first_out_mean"], s["greedy_exit_share"], s["greedy_optimal_share"]])
+    var_md = md_table(["room", "condition", "sharing", "agents", "time", "SD", "deaths", "SD",
+                       "reward", "first agent out (s)", "greedy exits", "greedy = BFS"], var)
+    seeds = []
+    for r in seed_rows:
+        seeds.append([r["layout_seed"], fmt(r["bfs_simple"], 1), fmt(r["bfs_complex"], 1),
+                      r["score"]] + [f"{fmt(r[f'{e}_{c}_time_mean'], 1)} / "
+                                     f"{fmt(r[f'{e}_{c}_deaths_mean'], 3)}"
+                                     for e, c in TABLE2_CELLS]
+                     + [r["n_within"], "yes" if r["collab_better"] else "no",
+                        "yes" if r["interaction"] else "no"])
+    seeds_md = md_table(["layout seed", "BFS simple (s)", "BFS complex (s)", "score",
+                         *[f"{e} {c} time / deaths" for e, c in TABLE2_CELLS],
+                         "cells within", "collab better", "interaction"], seeds)
+    spread = {k: (min(r[f"{k}_time_mean"] for r in seed_rows),
+                  max(r[f"{k}_time_mean"] for r in seed_rows))
+              for k in (f"{e}_{c}" for e, c in TABLE2_CELLS)}
+    seeds_note = ("Time range over the layout seeds: " + "; ".join(
+        f"{k.replace('_', ' ')} {fmt(a, 1)}-{fmt(b, 1)} s" for k, (a, b) in spread.items())
+        + (". With threats placed per trial the seeds are blocks of layouts "
+           "(seed s: layouts 1000 s + k)." if pick["threats"] == "trial" else "."))
     return [
         head,
-        f"""## Table 2: ours beside the study's
+        rules_md,
+        grid_md,
+        top_md,
+        grid_after,
+        reach_md,
+        cost,
+        f"""## Table 2 at the picked point, beside the study's
 
-Conditions: `collab` = both agents update and act on one shared Q-table (the study's
-Algorithm 2); `independent` = one table per agent, no sharing (each agent is the
-study's single agent; the agents run side by side and do not interact, so per-agent
-averages compare with the study's single agent). "greedy = BFS": share of trials whose
-final greedy path (agent 0, epsilon = 0) reaches the exit in the BFS shortest safe
-time ({bfs['simple']} s simple, {bfs['complex']} s complex); "greedy - BFS": mean
-extra seconds of those greedy paths that reach the exit (n/a: none did).""",
+Picked point (least score, {fmt(grid_rows[best]['score'], 3)}): rules `{pick['rules']}`,
+alpha = {pick['alpha']}, gamma = {pick['gamma']}, exit reward {_num(pick['exit_reward'])},
+step cap {pick['max_steps']}, threats per {pick['threats']}; {trials} trials per cell.
+"greedy exits" / "greedy = BFS": share of trials whose final greedy path (agent 0,
+epsilon = 0) reaches the exit / does so in the BFS shortest safe time (the trial's own
+layout: {fmt(runs[('simple', 'collab')]['bfs_mean'], 1)} s simple,
+{fmt(runs[('complex', 'collab')]['bfs_mean'], 1)} s complex on average); "greedy - BFS":
+mean extra seconds of greedy paths that exit.""",
         t2_md,
+        "The study's findings at the picked point:",
+        "\n".join(checks),
         "## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values",
         t3_md,
-        f"Levene's test of equal variances (mean-centred, as SPSS) over the {n_main} cells:",
+        swap_note + " " + sig_note,
+        f"Levene's test of equal variances (mean-centred, as SPSS) over the {len(rows)} cells:",
         lev_md,
-        f"""## Variants and sensitivity
-
-`summary` = each agent updates its own table and both act on their average (the
-study's prose: "Each agent would update its own Q table, and the final Q-table would
-be the average"); `summary_target` = the same, bootstrapping from the average too.
-Rows with alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma} repeat the main
-conditions with a faster learner. "first agent out": mean over episodes of the
-shorter of the agents' times.""",
+        lev_note,
+        "## Variants at the picked point",
         var_md,
-        "## What agrees with the study and what does not",
-        "\n".join(agreement),
+        (f"## Sensitivity to the layout seed\n\nThe picked point with {seed_trials} trials per "
+         "cell in other layouts (threats placed by other seeds):"),
+        seeds_md,
+        seeds_note,
+        ("- **Rewards** are not comparable: the study does not give its reward values; ours "
+         f"are {_rewards(tasks['simple'].config)}."),
         "## Figures",
         "\n\n".join(f"![{f[:-4].replace('_', ' ')}]({f})" for f in figs),
-        (f"Files: `results.csv` (Table 2), `results_variants.csv`, `anova.csv` (Table 3),\n"
-         f"`per_trial.csv` (the ANOVA's input), figures {', '.join(f'`{f}`' for f in figs)}.\n"
-         f"Kernel time of the {n_main} Table 2 conditions ({n_main * trials} trials x "
-         f"{episodes} episodes): {fmt(main_kernel, 1)} s; of all {len(runs) + len(sens)} "
-         f"conditions: {fmt(all_kernel, 1)} s."),
+        (f"Files: `results.csv` (Table 2), `grid.csv` (every grid point), `layout_seeds.csv`, "
+         "`results_variants.csv`, `anova.csv` (Table 3), `per_trial.csv` (the ANOVA's input), "
+         f"figures {', '.join(f'`{f}`' for f in figs)}. Kernel time of the picked point's "
+         f"{len(runs)} conditions: {fmt(sum(r['kernel_s'] for r in runs.values()), 1)} s."),
     ]
 
 
