@@ -139,9 +139,17 @@ def test_evacuation_table_2_resumes(tmp_path, monkeypatch):
     def small(specs, trials, episodes, seed, **k):  # smaller than --quick: 3 x 60 per cell
         return real(specs, 3, 60, seed, **{**k, "workers": 0})
 
+    real_grid = ev.run_grid
+
+    def small_grid(points, trials, episodes, seed, **k):  # two points, 2 x 60 per cell
+        return real_grid(points, 2, 60, seed, **{**k, "workers": 0})
+
     monkeypatch.setattr(ev, "run_conditions", small)
+    monkeypatch.setattr(ev, "run_grid", small_grid)
+    monkeypatch.setattr(ev, "QUICK_TABLE2_GRID", {**ev.QUICK_TABLE2_GRID, "threats": ("layout",)})
     _check_resume(tmp_path, monkeypatch, lambda out: ev.run_table2(out, quick=True), ev,
-                  ["condition_trial"], ["results.csv", "per_trial.csv", "anova.csv"])
+                  ["condition_trial", "grid_trial"],
+                  ["results.csv", "per_trial.csv", "anova.csv", "grid.csv", "layout_seeds.csv"])
 
 
 @pytest.mark.slow

@@ -165,6 +165,31 @@ def test_moving_threat_kernel_equals_world_kernel_bit_for_bit(config, sharing):
     _assert_same(world, ref)
 
 
+@pytest.mark.parametrize("layout", ["complex", "airport_pier"])
+def test_learning_rate_decay_is_the_same_in_every_kernel(layout):
+    """``alpha_decay``: episode k learns with alpha * alpha_decay^k in all kernels alike;
+    1 gives the constant rate bit for bit, < 1 changes the tables."""
+    task = make_task(EvacuationGridConfig(layout=layout, max_steps=150))
+    kernels = ("world", "reference") + (("static",) if layout == "complex" else ())
+    dec = QConfig(alpha=0.5, gamma=0.95, alpha_decay=0.99)
+    runs = [train(task, 120, sharing="shared", config=dec, seed=4, kernel=k) for k in kernels]
+    for other in runs[1:]:
+        _assert_same(runs[0], other)
+    const = train(task, 120, sharing="shared", config=QConfig(alpha=0.5, gamma=0.95), seed=4)
+    one = train(task, 120, sharing="shared", config=QConfig(alpha=0.5, gamma=0.95,
+                                                            alpha_decay=1.0), seed=4)
+    _assert_same(const, one)
+    assert not np.array_equal(const.learner.q, runs[0].learner.q)
+    # continued learners go on from the decayed rate (start_episode counts)
+    a = train(task, 60, sharing="shared", config=dec, seed=4)
+    b = train(task, 60, sharing="shared", seed=5, learner=a.learner, start_episode=60)
+    c = train(task, 60, sharing="shared", config=dec, seed=4)
+    d = train(task, 60, sharing="shared", seed=5, learner=c.learner, start_episode=0)
+    assert not np.array_equal(b.learner.q, d.learner.q)
+    with pytest.raises(ValueError, match="alpha_decay"):
+        QConfig(alpha_decay=1.5)
+
+
 if __name__ == "__main__":
     import sys
 

@@ -77,6 +77,11 @@ class QConfig:
 
     alpha: float = 0.1
     """Learning rate (the study does not state it; the study-1 report uses 0.01)."""
+    alpha_decay: float = 1.0
+    """Per-episode decay of the learning rate in the compiled kernels: episode ``k`` learns
+    with ``alpha * alpha_decay ** k`` (1 = constant, the study's eq. 8 as written; < 1
+    lets the tables settle where a threat moves at random and one death shifts a
+    value by ``alpha * 100``). :meth:`TabularQ.update` always uses ``alpha``."""
     gamma: float = 0.99
     """Discount factor (not stated in the study; the study-1 report uses 0.9)."""
     eps0: float = 0.5
@@ -87,7 +92,8 @@ class QConfig:
     """Initial value of every table entry ("initialize Q(s, a) arbitrarily")."""
 
     def __post_init__(self) -> None:
-        for key, lo, hi in (("alpha", 0.0, 1.0), ("gamma", 0.0, 1.0), ("eps0", 0.0, 1.0),
+        for key, lo, hi in (("alpha", 0.0, 1.0), ("alpha_decay", 0.0, 1.0), ("gamma", 0.0, 1.0),
+                            ("eps0", 0.0, 1.0),
                             ("eps_decay", 0.0, 1.0)):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
@@ -193,8 +199,8 @@ def _argmax_row(q, sharing, tbl, s, random_ties):
 
 @numba.njit(cache=True, nogil=True)
 def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen,
-                        mv_cands, rparams, iparams, q, sharing, alpha, gamma, eps0,
-                        eps_decay, ep0, n_episodes, max_steps, seed, out_time, out_deaths,
+                        mv_cands, rparams, iparams, q, sharing, alpha, alpha_decay, gamma,
+                        eps0, eps_decay, ep0, n_episodes, max_steps, seed, out_time, out_deaths,
                         out_reward, out_exit, visits):
     """Q-learning trials stepping the world with the env's own :func:`step_world` (and
     :func:`encode_state`, :func:`reset_threats`, :func:`_argmax_row`) one call at a
@@ -219,6 +225,7 @@ def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_ple
     on_death_end = iparams[0] == 0
     for ep in range(n_episodes):
         eps = eps0 * eps_decay ** (ep0 + ep)
+        a_ep = alpha * alpha_decay ** (ep0 + ep)  # alpha itself when alpha_decay = 1
         for i in range(n):
             pos[i, 0] = starts[i, 0]
             pos[i, 1] = starts[i, 1]
@@ -278,7 +285,7 @@ def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_ple
                             if q[u, s2, b] > m:
                                 m = q[u, s2, b]
                     target += gamma * m
-                q[u, s, a] += alpha * (target - q[u, s, a])
+                q[u, s, a] += a_ep * (target - q[u, s, a])
                 if terminal:
                     active[i] = False
                 visits[pos[i, 1], pos[i, 0]] += 1
@@ -304,7 +311,7 @@ def _moving_tables(blocked, mv_geom, move_x, move_y, fits):
 
 @numba.njit(cache=True, nogil=True)
 def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
-                  rparams, iparams, q, sharing, alpha, gamma, eps0, eps_decay, ep0,
+                  rparams, iparams, q, sharing, alpha, alpha_decay, gamma, eps0, eps_decay, ep0,
                   n_episodes, max_steps, seed, out_time, out_deaths, out_reward, out_exit,
                   visits):
     """Q-learning trials in any room (the kernel of rooms with moving threats): what
@@ -350,6 +357,7 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     r_exit = rparams[2]
     for ep in range(n_episodes):
         eps = eps0 * eps_decay ** (ep0 + ep)
+        a_ep = alpha * alpha_decay ** (ep0 + ep)  # alpha itself when alpha_decay = 1
         for i in range(n):
             pos[i, 0] = starts[i, 0]
             pos[i, 1] = starts[i, 1]
@@ -517,7 +525,7 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                             if q[u, s2, b] > m:
                                 m = q[u, s2, b]
                     target += gamma * m
-                q[u, s, a] += alpha * (target - q[u, s, a])
+                q[u, s, a] += a_ep * (target - q[u, s, a])
                 if terminal:
                     active[i] = False
                 visits[y, x] += 1
@@ -553,7 +561,8 @@ def _static_tables(blocked, danger, exits, iparams, mv_pos, mv_geom, trans, cell
 
 @numba.njit(cache=True, nogil=True)
 def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, on_death_end,
-                         q, sharing, alpha, gamma, eps0, eps_decay, ep0, n_episodes,
+                         q, sharing, alpha, alpha_decay, gamma, eps0, eps_decay, ep0,
+                         n_episodes,
                          max_steps, seed, out_time, out_deaths, out_reward, out_exit, visits):
     """:func:`_train_kernel` for a task without moving threats (Table 2's rooms): the
     same learning rule, the same random draws in the same order and the same floating
@@ -576,6 +585,7 @@ def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, o
     states = np.zeros(n, dtype=np.int64)
     for ep in range(n_episodes):
         eps = eps0 * eps_decay ** (ep0 + ep)
+        a_ep = alpha * alpha_decay ** (ep0 + ep)  # alpha itself when alpha_decay = 1
         for i in range(n):
             cell[i] = start_cell[i]
             active[i] = True
@@ -650,7 +660,7 @@ def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, o
                             if q[u, s2, b] > m:
                                 m = q[u, s2, b]
                     target += gamma * m
-                q[u, s, a] += alpha * (target - q[u, s, a])
+                q[u, s, a] += a_ep * (target - q[u, s, a])
                 if terminal:
                     active[i] = False
                 visits[c2] += 1
@@ -793,7 +803,8 @@ def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: st
         trans, cell_state, cell_event, rew_event, start_cell = static_world(task)
         _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell,
                              bool(task.iparams[0] == 0), learner.q, learner.sharing_code,
-                             cfg.alpha, cfg.gamma, cfg.eps0, cfg.eps_decay, start_episode,
+                             cfg.alpha, cfg.alpha_decay, cfg.gamma, cfg.eps0, cfg.eps_decay,
+                             start_episode,
                              n_episodes, task.config.max_steps, int(seed) % (2**32), time_s,
                              deaths, reward, exited, visits.reshape(-1))
         return TrainResult(learner=learner, time_s=time_s, deaths=deaths, reward=reward,
@@ -801,7 +812,8 @@ def train(task: GridTask | EvacuationGridConfig, n_episodes: int, *, sharing: st
     fn = _train_kernel_world if kernel == "world" else _train_kernel
     fn(task.blocked, task.danger, task.exits, task.starts, task.mv_geom, task.mv_path,
        task.mv_plen, task.mv_cands, task.rparams, task.iparams, learner.q,
-       learner.sharing_code, cfg.alpha, cfg.gamma, cfg.eps0, cfg.eps_decay, start_episode,
+       learner.sharing_code, cfg.alpha, cfg.alpha_decay, cfg.gamma, cfg.eps0, cfg.eps_decay,
+       start_episode,
        n_episodes, task.config.max_steps, int(seed) % (2**32), time_s, deaths, reward,
        exited, visits)
     return TrainResult(learner=learner, time_s=time_s, deaths=deaths, reward=reward,

@@ -243,7 +243,8 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
         for k in range(trials):
             params = dict(layout=layout, condition=condition, episodes=episodes, trial=k,
                           q=asdict(qcfg), task_kwargs=dict(task_kwargs))
-            key = (f"{layout}/{condition}/alpha={qcfg.alpha}/gamma={qcfg.gamma}/"
+            decay = "" if qcfg.alpha_decay == 1.0 else f"alpha_decay={qcfg.alpha_decay}/"
+            key = (f"{layout}/{condition}/alpha={qcfg.alpha}/gamma={qcfg.gamma}/{decay}"
                    f"{sorted(task_kwargs.items())}/trial={k}")
             trial_list.append(Trial(key, params, _trial_seed(seed, k)))
             owner.append(name)
