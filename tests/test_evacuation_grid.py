@@ -57,6 +57,27 @@ def test_threat_placement_is_seeded():
     assert a.threats != c.threats
 
 
+def test_study2_distances_state_is_the_studys_two_distances():
+    """study 2's state: (distance to the target, distance to the obstacle), Chebyshev."""
+    env = EvacuationGridEnv(layout="study2")
+    assert env.config.resolved_obs == "distances"
+    g = env.task.grid
+    D = max(g.nx, g.ny)
+    assert env.observation_space.n == D * (D + 1) and g.target == (9, 9)
+    obs, _ = env.reset(seed=0)
+    ox, oy = env._sim.mv_pos[0]
+    assert divmod(int(obs), D + 1) == (9, max(ox, oy))
+    for _ in range(3):
+        obs, *_ , info = env.step(1)  # NE along the diagonal
+        x, y = info["cell"]
+        ox, oy = env._sim.mv_pos[0]
+        assert divmod(int(obs), D + 1) == (max(9 - x, 9 - y), max(abs(ox - x), abs(oy - y)))
+    # no moving threat: the threat distance is D everywhere
+    plain = EvacuationGridEnv(layout="simple", obs="distances")
+    obs, _ = plain.reset(seed=0)
+    assert divmod(int(obs), D + 1) == (9, D)
+
+
 def test_study2_obstacle_path_is_a_closed_9x9_square():
     grid = rasterize(get_layout("study2"))
     (m,) = grid.moving
@@ -238,7 +259,7 @@ def test_study2_collision_sends_agent_back_to_start():
 
 
 def test_distance_state_encodes_target_offset_and_threat_window():
-    env = EvacuationGridEnv(layout="study2", obs_radius=2)
+    env = EvacuationGridEnv(layout="study2_centre", obs="distance", obs_radius=2)
     g = env.task.grid
     nb = 26
     assert env.observation_space.n == (2 * g.nx - 1) * (2 * g.ny - 1) * nb

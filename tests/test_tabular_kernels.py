@@ -96,8 +96,11 @@ FIXTURE = Path(__file__).parent / "data" / "tabular_moving_reference.npz"
 MOVING_CASES = {
     # name: (config, sharing, seed); the study-2 room's threat follows a path, the
     # airports' threat moves at random (draws from the kernel's stream)
-    **{f"study2-{s}": (dict(layout="study2", max_steps=60), s, 7) for s in SHARING},
-    "study2-study1rules-3agents": (dict(layout="study2", rules="study1", n_agents=3,
+    # recorded in the room now called study2_centre with the offset state
+    **{f"study2-{s}": (dict(layout="study2_centre", obs="distance", max_steps=60), s, 7)
+       for s in SHARING},
+    "study2-study1rules-3agents": (dict(layout="study2_centre", obs="distance", rules="study1",
+                                        n_agents=3,
                                         max_steps=60), "summary", 8),
     # recorded under the rule then the airports' default (a death ends the episode)
     "pier-shared": (dict(layout="airport_pier", rules="end", max_steps=80), "shared", 9),
@@ -150,13 +153,15 @@ def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name, kernel):
 
 @pytest.mark.parametrize("sharing", SHARING)
 @pytest.mark.parametrize("config", [
-    EvacuationGridConfig(layout="study2", max_steps=300),
+    EvacuationGridConfig(layout="study2", max_steps=300),  # the study's distances
+    EvacuationGridConfig(layout="study2_centre", max_steps=300),
     EvacuationGridConfig(layout="study2", obs="cell", obs_radius=1, n_agents=3,
                          step_reward=-0.3, death_reward=-7.5, exit_reward=13.0),
     EvacuationGridConfig(layout="airport_linear", layout_seed=3, rules="study2",
                          obs_radius=3, max_steps=300),
     EvacuationGridConfig(layout="airport_pier", max_steps=200),  # today's default rule
-], ids=["study2", "study2-cell-3agents", "airport_linear-seed3", "airport_pier-default"])
+], ids=["study2", "study2_centre", "study2-cell-3agents", "airport_linear-seed3",
+        "airport_pier-default"])
 def test_moving_threat_kernel_equals_world_kernel_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.3, gamma=0.95, eps0=0.9, eps_decay=0.995)

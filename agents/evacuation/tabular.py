@@ -382,6 +382,8 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                     # s = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
                     if not distance:
                         s = y * nx + x
+                    elif iparams[1] == 2:  # the study's two distances
+                        s = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
                     else:
                         i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (
                             iparams[4] - y + ny - 1)
@@ -492,6 +494,8 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                 # s2 = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
                 if not distance:
                     s2 = y * nx + x
+                elif iparams[1] == 2:
+                    s2 = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
                 else:
                     i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (
                         iparams[4] - y + ny - 1)

@@ -23,8 +23,15 @@ Observation (per agent)
 
     ``obs="cell"`` (study 1)
         ``y * nx + x``, the agent's cell.
-    ``obs="distance"`` (study 2: "the distance between the agent and the target
-    and the distance between the agent and the moving obstacle")
+    ``obs="distances"`` (study 2 as written: "the state status is agent location,
+    measured by the distance between the agent and the target and the distance between
+    the agent and the moving obstacle")
+        ``d_target * (D + 1) + d_threat``: ``d_target`` the Chebyshev distance (moves on
+        an empty grid) from the agent to the target cell, ``d_threat`` the Chebyshev
+        distance to the nearest cell of the nearest moving threat, clipped to
+        ``D = max(nx, ny)`` (also its value when no threat moves); ``n_states =
+        max(nx, ny) * (D + 1)``. Many cells share a state.
+    ``obs="distance"`` (signed offsets, richer than the study's state)
         ``i_target * n_buckets + i_threat``. ``i_target`` indexes the offset
         ``(dx, dy) = target - agent`` in cells, ``dx`` in ``[-(nx-1), nx-1]``,
         ``dy`` in ``[-(ny-1), ny-1]`` (``(dx + nx - 1) * (2 ny - 1) + dy + ny - 1``).
@@ -91,9 +98,11 @@ from ..config import make_config
 RULES = ("restart", "end")
 #: Old names of the rules, still accepted.
 RULE_ALIASES = {"study1": "end", "study2": "restart"}
-OBS_MODES = ("cell", "distance")
+OBS_MODES = ("cell", "distance", "distances")
+_OBS_CODE = {"cell": 0, "distance": 1, "distances": 2}
 # Per-layout defaults: the study's state for each room.
-_DEFAULT_OBS = {"simple": "cell", "complex": "cell"}
+_DEFAULT_OBS = {"simple": "cell", "complex": "cell", "study2": "distances",
+                "study2_centre": "distance"}
 
 EVENT_NONE, EVENT_DEATH, EVENT_EXIT = 0, 1, 2
 
@@ -115,8 +124,9 @@ class EvacuationGridConfig:
     or ``auto`` (= ``restart``; see the module docstring for the sentences and the
     table value each rule rests on)."""
     obs: str = "auto"
-    """``cell`` or ``distance`` (see the module docstring); ``auto``: ``cell`` for the
-    static rooms, ``distance`` where a threat moves."""
+    """``cell``, ``distance`` or ``distances`` (see the module docstring); ``auto``:
+    ``cell`` for the static rooms, ``distances`` (the study's state) in the study-2
+    room, ``distance`` where a threat moves elsewhere."""
     obs_radius: int = 2
     """Half width R of the moving-threat window of the ``distance`` state, cells."""
     max_steps: int = 1000
@@ -206,9 +216,12 @@ def make_task(config: EvacuationGridConfig, n_agents: int | None = None) -> Grid
     obs = config.resolved_obs
     R = config.obs_radius
     iparams = np.array([1 if config.resolved_rules == "restart" else 0,
-                        1 if obs == "distance" else 0, R, tx, ty], dtype=np.int64)
+                        _OBS_CODE[obs], R, tx, ty], dtype=np.int64)
     if obs == "cell":
         n_states = grid.nx * grid.ny
+    elif obs == "distances":
+        D = max(grid.nx, grid.ny)
+        n_states = D * (D + 1)
     else:
         n_states = (2 * grid.nx - 1) * (2 * grid.ny - 1) * ((2 * R + 1) ** 2 + 1)
     return GridTask(
@@ -248,6 +261,14 @@ def encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom):
     """The state index of an agent at ``(x, y)`` (see the module docstring)."""
     if iparams[1] == 0:
         return y * nx + x
+    if iparams[1] == 2:
+        D = max(nx, ny)
+        d_t = max(abs(iparams[3] - x), abs(iparams[4] - y))
+        d_o = D
+        for k in range(mv_pos.shape[0]):
+            ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0], mv_geom[k, 1])
+            d_o = min(d_o, max(abs(ox), abs(oy)))
+        return d_t * (D + 1) + d_o
     R = iparams[2]
     dx = iparams[3] - x + nx - 1
     dy = iparams[4] - y + ny - 1

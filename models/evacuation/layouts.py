@@ -11,7 +11,8 @@ name          size (m)     what
                            start lower left, exit upper right
 ``complex``   20 x 10      study 1: three 2 x 3 threats with danger rings
 ``study2``    10 x 10      study 2: a 1-cell obstacle circling a 9 x 9-cell square
-                           path (cells 1..9), start lower left, target at (5, 5)
+                           path (cells 1..9), start lower left, exit upper right (9, 9)
+``study2_centre`` 10 x 10  the same with the target at the centre (5, 5)
 ``airport_pier``      32 x 20  terminal: check-in hall, security lanes, one pier
                                concourse with gate lounges on both sides
 ``airport_linear``    32 x 20  terminal: linear concourse, gates along the north
@@ -120,28 +121,43 @@ def complex_room(seed: int = 0, n_agents: int = 2) -> Scene:
     )
 
 
-def study2_room(seed: int = 0, n_agents: int = 2) -> Scene:
-    """Study 2: 10 x 10 m, a 1-cell obstacle on a closed 9 x 9-cell square path.
-
-    The obstacle's centre runs through the cell centres 1.5 .. 9.5 m (cells 1..9 on
-    each side, 32 cells round), counter-clockwise, one cell per step, starting at a
-    seeded place on the square. The target (5, 5) lies inside the square, so every
-    path from the start (0, 0) crosses the obstacle's track. A collision (the agent
-    and the obstacle in one cell) sends the agent back to its start.
-    """
+def _study2_scene(seed: int, n_agents: int, exit_cell: tuple[int, int], name: str) -> Scene:
     corners = ((1.5, 1.5), (9.5, 1.5), (9.5, 9.5), (1.5, 9.5))
     k = int(np.random.default_rng(seed).integers(4))
     corners = corners[k:] + corners[:k]
+    ex, ey = exit_cell
     return Scene(
-        name="evac_study2",
+        name=name,
         arena=Arena(10.0, 10.0),
         threats=(
             Threat("obstacle_0", corners[0][0], corners[0][1], 0.5, 0.5, danger_margin=0.0,
                    motion=ThreatMotion("path", waypoints=corners, speed=1.0)),
         ),
-        exits=(Exit("exit_0", 5.5, 5.5, 0.5, 0.5),),
+        exits=(Exit("exit_0", ex + 0.5, ey + 0.5, 0.5, 0.5),),
         agents=_starts(n=n_agents),
     )
+
+
+def study2_room(seed: int = 0, n_agents: int = 2) -> Scene:
+    """Study 2: 10 x 10 m, a 1-cell obstacle on a closed 9 x 9-cell square path.
+
+    The obstacle's centre runs through the cell centres 1.5 .. 9.5 m (cells 1..9 on
+    each side, 32 cells round), counter-clockwise, one cell per step, starting at a
+    seeded corner of the square. The agents start in the corner cell (0, 0) ("two
+    agents starting at the entrance of a room"); the exit (the study's green "target
+    point") is the opposite corner cell (9, 9): an exit lies on the room's edge, study
+    1's exit is at the upper right, and the study's heat maps show "the agent followed
+    the diagonal route to evacuate". The exit is a corner of the obstacle's square, so
+    the diagonal crosses its track at (1, 1) and (9, 9). A collision (the agent and the
+    obstacle in one cell) sends the agent back to its start.
+    """
+    return _study2_scene(seed, n_agents, (9, 9), "evac_study2")
+
+
+def study2_centre_room(seed: int = 0, n_agents: int = 2) -> Scene:
+    """:func:`study2_room` with the exit at the centre cell (5, 5), inside the obstacle's
+    square (the earlier reading of study 2's target; every path crosses the track)."""
+    return _study2_scene(seed, n_agents, (5, 5), "evac_study2_centre")
 
 
 # ------------------------------------------------------------------ airport terminals
@@ -276,6 +292,7 @@ LAYOUTS: dict[str, Callable[..., Scene]] = {
     "simple": simple_room,
     "complex": complex_room,
     "study2": study2_room,
+    "study2_centre": study2_centre_room,
     "airport_pier": airport_pier,
     "airport_linear": airport_linear,
     "airport_satellite": airport_satellite,
