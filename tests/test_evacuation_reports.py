@@ -101,10 +101,12 @@ def test_md_table():
 @pytest.mark.slow
 @pytest.mark.parametrize("name,files", [
     ("evacuation-table-2", ("report.md", "results.csv", "anova.csv", "interaction.png",
-                            "learning_curves.png", "layouts.png")),
-    ("evacuation-study-2", ("report.md", "results.csv", "reward_curves.png", "heatmaps.png")),
+                            "learning_curves.png", "layouts.png", "grid.csv", "grid.png",
+                            "layout_seeds.csv")),
+    ("evacuation-study-2", ("report.md", "results.csv", "reward_curves.png", "heatmaps.png",
+                            "tests.csv", "convergence.csv")),
     ("evacuation-airports", ("report.md", "results.csv", "curves.csv", "reward_curves.png",
-                             "reward_curves_early.png", "layouts.png")),
+                             "tests.csv", "variants.csv", "layouts.png")),
     ("evacuation-physical", ("report.md", "results.csv", "scene_ppo.png", "ppo_learning.png",
                              "ppo/model.zip")),
 ])
@@ -123,3 +125,103 @@ def test_quick_report_writes_its_files(tmp_path, name, files):
         assert set(df.condition) == {"collab", "independent"}
     text = (tmp_path / "report.md").read_text().lower()
     assert "study" in text and "wall time" in text and "machine" in text
+
+
+# ------------------------------------------------------------------ study 1's grid and score
+def test_table2_score_and_checks():
+    from mjrescue.train.reports.evacuation import (PAPER_TABLE2, table2_checks, table2_score)
+
+    paper = {k: dict(time_mean=v["time_mean"], deaths_mean=v["deaths_mean"],
+                     greedy_exit_share=1.0) for k, v in PAPER_TABLE2.items()}
+    assert table2_score(paper) == 0.0
+    chk = table2_checks(paper)
+    assert chk["within"] and chk["collab_better"] and chk["interaction"] and chk["greedy_complex"]
+    # one time off by a factor e, one death count off: the score is their mean share
+    off = {k: dict(v) for k, v in paper.items()}
+    off[("simple", "collab")]["time_mean"] *= np.e
+    assert table2_score(off) == pytest.approx(1 / 4)
+    off[("complex", "collab")]["deaths_mean"] = (0.102 + 0.01) * np.e**2 - 0.01
+    assert table2_score(off) == pytest.approx(3 / 4)
+    chk = table2_checks(off)
+    assert not chk["within"] and chk["n_within"] == 3 and not chk["collab_better"]
+
+
+def test_paper_table3_follows_from_its_table2_with_the_reward_rows_swapped():
+    from mjrescue.train.reports.evacuation import PAPER_TABLE3, paper_table3_from_table2
+
+    d = paper_table3_from_table2()
+    for src in ("environment", "condition", "environment:condition"):
+        assert d[("time", src)] == pytest.approx(PAPER_TABLE3[("time", src)][0], rel=1e-4)
+        assert d[("deaths", src)] == pytest.approx(PAPER_TABLE3[("deaths", src)][0], rel=2e-3)
+    assert d[("reward", "environment")] == pytest.approx(PAPER_TABLE3[("reward", "environment")][0],
+                                                         rel=1e-4)
+    # swapped in the study's table
+    assert d[("reward", "condition")] == pytest.approx(
+        PAPER_TABLE3[("reward", "environment:condition")][0], rel=1e-4)
+    assert d[("reward", "environment:condition")] == pytest.approx(
+        PAPER_TABLE3[("reward", "condition")][0], rel=1e-4)
+
+
+def test_grid_points_cover_every_combination():
+    from mjrescue.train.reports.evacuation import TABLE2_GRID, grid_points, point_spec
+
+    pts = grid_points(TABLE2_GRID)
+    assert len(pts) == np.prod([len(v) for v in TABLE2_GRID.values()])
+    assert len({tuple(p.values()) for p in pts}) == len(pts)
+    layout, cond, q, tk = point_spec(pts[0], "complex", "independent")
+    assert tk["n_agents"] == 1 and point_spec(pts[0], "simple", "collab")[3]["n_agents"] == 2
+    assert q.alpha == pts[0]["alpha"] and tk["rules"] == pts[0]["rules"]
+
+
+def test_threats_per_trial_place_new_threats():
+    from mjrescue.train.reports.evacuation import _trial_task
+
+    a = _trial_task("complex", {"threats": "trial"}, 0)
+    b = _trial_task("complex", {"threats": "trial"}, 3)
+    c = _trial_task("complex", {"threats": "layout"}, 3)
+    assert not np.array_equal(a.danger, b.danger)
+    assert np.array_equal(a.danger, c.danger)
+    with pytest.raises(ValueError, match="threats"):
+        _trial_task("complex", {"threats": "room"}, 0)
+
+
+# ------------------------------------------------------------------ convergence
+def test_shortest_time_past_a_path_threat():
+    from mjrescue.agents.evacuation.oracle import shortest_time_past_path_threats
+    from mjrescue.envs.evacuation.grid import EvacuationGridConfig, make_task
+
+    task = make_task(EvacuationGridConfig(layout="study2"))
+    assert shortest_time_past_path_threats(task) == 9  # the diagonal clears the obstacle
+    # start the obstacle so that it sits on the exit when the diagonal gets there
+    plen = int(task.mv_plen[0])
+    at_exit = next(i for i in range(plen) if tuple(task.mv_path[0, i]) == (9, 9))
+    t = shortest_time_past_path_threats(task, phase=(at_exit - 9) % plen)
+    assert t > 9
+    with pytest.raises(ValueError, match="cyclic"):
+        shortest_time_past_path_threats(make_task(EvacuationGridConfig(layout="airport_pier")))
+
+
+def test_convergence_trial_and_test():
+    from dataclasses import asdict
+
+    from mjrescue.train.reports.evacuation import (STUDY2_Q, convergence_test,
+                                                   run_convergence)
+
+    specs = {c: ("study2", c, STUDY2_Q, {"obs": "distance"}, "rollout")
+             for c in ("collab", "independent")}
+    out = run_convergence(specs, 3, 3000, 10, 0, workers=0)
+    r = out["collab"]
+    assert r["routes"].shape == (3, 10) and r["optimal"].shape == (3, 10)
+    row = r["rows"][0]
+    assert row["optimum"] == 9
+    # converged: optimal at every check from then on
+    for tr, x in zip(r["optimal"], r["rows"]):
+        if np.isfinite(x["converged_episode"]):
+            c = int(x["converged_episode"] // r["chunk"]) - 1
+            assert tr[c:].all() and (c == 0 or not tr[c - 1])
+    assert any(np.isfinite(x["converged_episode"]) for x in r["rows"])
+    t = convergence_test(out["collab"], out["independent"], 3000)
+    assert 0.0 <= t["p"] <= 1.0 and t["a_faster"] + t["b_faster"] <= 3
+    same = convergence_test(out["collab"], out["collab"], 3000)
+    assert same["p"] == 1.0 and same["mean_diff"] == 0.0
+    assert asdict(STUDY2_Q)["alpha_decay"] == 1.0

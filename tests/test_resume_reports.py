@@ -117,18 +117,19 @@ def test_evacuation_study_2_resumes(tmp_path, monkeypatch):
     from mjrescue.train.reports import evacuation as ev
 
     _check_resume(tmp_path, monkeypatch, lambda out: ev.run_study2(out, quick=True), ev,
-                  ["condition_trial"], ["results.csv"], drop=("kernel_", "python_"))
+                  ["convergence_trial"], ["results.csv", "convergence.csv"],
+                  drop=("kernel_", "python_"))
 
 
 def test_evacuation_airports_resumes(tmp_path, monkeypatch):
     from mjrescue.train.reports import evacuation as ev
 
     # in this process (the local pool would run the instrumented function in workers)
-    real = ev.run_conditions
-    monkeypatch.setattr(ev, "run_conditions",
+    real = ev.run_convergence
+    monkeypatch.setattr(ev, "run_convergence",
                         lambda *a, **k: real(*a, **{**k, "workers": 0}))
     _check_resume(tmp_path, monkeypatch, lambda out: ev.run_airports(out, quick=True), ev,
-                  ["condition_trial"], ["results.csv", "curves.csv"])
+                  ["convergence_trial"], ["results.csv", "curves.csv", "variants.csv"])
 
 
 def test_evacuation_table_2_resumes(tmp_path, monkeypatch):
@@ -233,13 +234,14 @@ def test_reproduce_killed_with_sigkill_resumes(tmp_path, monkeypatch):
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "the report finished before it was killed"
     done = len(cached())
-    assert 3 <= done < 9 and not (out / "results.csv").exists()
+    n_trials = 15  # --quick: 3 trials x (3 conditions with the study's state + 2 with offsets)
+    assert 3 <= done < n_trials and not (out / "results.csv").exists()
 
     _keep_cache(monkeypatch)
     log, fail = tmp_path / "log", [None]
-    _instrument(monkeypatch, ev, "condition_trial", log, fail)
+    _instrument(monkeypatch, ev, "convergence_trial", log, fail)
     assert main(["reproduce", "evacuation-study-2", "--quick", "--out", str(out)]) == 0
-    assert len(_calls(log)) == 9 - done, "trials finished before the kill ran again"
+    assert len(_calls(log)) == n_trials - done, "trials finished before the kill ran again"
     assert main(["reproduce", "evacuation-study-2", "--quick", "--out",
                  str(tmp_path / "whole")]) == 0
     drop = ("kernel_", "python_")

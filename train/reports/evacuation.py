@@ -43,7 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mjrescue.agents.evacuation.oracle import shortest_length, shortest_safe_path
+from mjrescue.agents.evacuation.oracle import (
+    shortest_length,
+    shortest_safe_path,
+    shortest_time_past_path_threats,
+)
 from mjrescue.agents.evacuation.tabular import QConfig, TabularQ, greedy_rollout, train
 from mjrescue.envs.evacuation.grid import (
     EvacuationGridConfig,
@@ -90,6 +94,9 @@ PAPER_TABLE3 = {
 PAPER_TABLE3_P = 0.001
 #: Study 2: "about 5-7.5 ms" of compute per episode in the study's Python.
 PAPER_STUDY2_MS_PER_EPISODE = (5.0, 7.5)
+#: Study 2: "The collaboration's method cost 6.5 milliseconds per episode. However, the
+#: no-collaboration one costs 7.5 milliseconds per episode".
+PAPER_STUDY2_COLLAB_MS, PAPER_STUDY2_SEPARATE_MS = 6.5, 7.5
 
 CONDITION_SHARING = {"collab": "shared", "independent": "independent",
                      "summary": "summary", "summary_target": "summary_target",
@@ -1061,6 +1068,138 @@ mean extra seconds of greedy paths that exit.""",
     ]
 
 
+# ------------------------------------------------------------------ convergence (study 2)
+def _out_of_sight(task):
+    """The task with its moving threats removed: greedy paths in it follow the states an
+    agent is in while no threat is in sight (the learnt route, as a map would show it)."""
+    import dataclasses
+
+    return dataclasses.replace(task, mv_geom=task.mv_geom[:0], mv_path=task.mv_path[:0],
+                               mv_plen=task.mv_plen[:0], extra={})
+
+
+def route_optimum(task) -> int:
+    """The optimum a greedy route is held to: with threats on cyclic paths (study 2) the
+    fewest moves that never meet one (:func:`shortest_time_past_path_threats`); with
+    random threats (the airports) the BFS shortest path of the layout without them."""
+    if len(task.mv_geom) and all(task.mv_geom[:, 3] == 1):
+        return shortest_time_past_path_threats(task)
+    return shortest_length(task.grid)
+
+
+def convergence_trial(params: dict, seed: int) -> dict:
+    """One trial trained in ``checks`` equal chunks; after each chunk the greedy route of
+    agent 0 is checked against :func:`route_optimum`. ``route="rollout"``: the greedy
+    episode itself (study 2: the obstacle's motion is fixed, so it is one path);
+    ``route="out_of_sight"``: the greedy path with no threat in sight (airports: the
+    threat moves at random, so no single path is optimal in every episode), plus five
+    greedy episodes with the threat for the exit share."""
+    task = _trial_task(params["layout"], params["task_kwargs"], params["trial"])
+    q = QConfig(**params["q"])
+    episodes, checks = params["episodes"], params["checks"]
+    chunk = episodes // checks
+    opt = route_optimum(task)
+    walk = _out_of_sight(task) if params["route"] == "out_of_sight" else task
+    cap = max(4 * opt, 50)
+    learner, kernel_s = None, 0.0
+    n = task.n_agents
+    time_s = np.zeros((chunk * checks, n), dtype=np.int64)
+    deaths = np.zeros_like(time_s)
+    reward = np.zeros((chunk * checks, n))
+    visits = np.zeros(task.blocked.shape, dtype=np.int64)
+    route, exits = [], []
+    for c in range(checks):
+        res = train(task, chunk, sharing=CONDITION_SHARING[params["condition"]], config=q,
+                    seed=(seed + 100_003 * c) % (2**32), learner=learner,
+                    start_episode=c * chunk)
+        learner = res.learner
+        kernel_s += res.wall_s
+        sl = slice(c * chunk, (c + 1) * chunk)
+        time_s[sl], deaths[sl], reward[sl] = res.time_s, res.deaths, res.reward
+        visits += res.visits
+        ro = greedy_rollout(walk, learner, agent=0, seed=seed, max_steps=cap)
+        route.append(int(ro.steps) if ro.exited else -1)
+        if params["route"] == "out_of_sight":
+            exits.append(float(np.mean([greedy_rollout(task, learner, 0, seed=seed + j).exited
+                                        for j in range(5)])))
+        else:
+            exits.append(float(ro.exited))
+    optimal = [r == opt for r in route]
+    conv = next((c for c in range(checks) if all(optimal[c:])), None)
+    # settled: the greedy route exits and keeps its final length from check c on
+    settle = (next(c for c in range(checks) if all(r == route[-1] for r in route[c:]))
+              if route[-1] >= 0 else None)
+    block = max(chunk * checks // 250, 1)
+    nb = chunk * checks // block
+    rmean = reward.mean(axis=1)[: nb * block].reshape(nb, block).mean(axis=1)
+    row = dict(trial=params["trial"], seed=seed, optimum=int(opt), final_route=route[-1],
+               final_optimal=bool(optimal[-1]), final_exit_share=exits[-1],
+               converged_episode=(conv + 1) * chunk if conv is not None else float("nan"),
+               settled_episode=(settle + 1) * chunk if settle is not None else float("nan"),
+               time=float(time_s.mean()), deaths=float(deaths.mean()),
+               reward=float(reward.mean()),
+               final_reward=float(reward[-_tail(len(reward)):].mean()),
+               kernel_ms_per_episode=1000 * kernel_s / (chunk * checks),
+               kernel_us_per_move=1e6 * kernel_s / max(int(time_s.sum()), 1))
+    return dict(row=row, route=route, exits=exits, optimal=optimal, reward_blocks=rmean.tolist(),
+                block=block, chunk=chunk, kernel_s=kernel_s, visits=visits.tolist())
+
+
+def run_convergence(specs: dict, trials: int, episodes: int, checks: int, seed: int,
+                    run: ReportRun | None = None, workers: int | None = None) -> dict:
+    """``trials`` convergence trials (:func:`convergence_trial`) per spec, one sweep:
+    ``specs``: name -> ``(layout, condition, qcfg, task_kwargs, route)``. Returns name ->
+    dict(rows, routes (trials x checks), optimal, exits, reward (block means over trials),
+    visits, kernel_s, chunk, block, task)."""
+    trial_list, owner = [], []
+    for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
+        for k in range(trials):
+            params = dict(layout=layout, condition=condition, q=asdict(qcfg),
+                          task_kwargs=dict(task_kwargs), episodes=episodes, checks=checks,
+                          route=route, trial=k)
+            key = (f"conv/{layout}/{condition}/{sorted(asdict(qcfg).items())}/"
+                   f"{sorted(task_kwargs.items())}/{route}/{episodes}/{checks}/trial={k}")
+            trial_list.append(Trial(key, params, _trial_seed(seed, k)))
+            owner.append(name)
+    if run is None:
+        results = run_trials(convergence_trial, trial_list, workers=workers, desc="trials")
+    else:
+        results = run.trials(convergence_trial, trial_list, workers=workers,
+                             local=workers == 0, desc="trials")
+    out = {}
+    for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
+        mine = [r for r, o in zip(results, owner) if o == name]
+        out[name] = dict(
+            layout=layout, condition=condition, task=_trial_task(layout, task_kwargs, 0),
+            rows=[r["row"] for r in mine], routes=np.array([r["route"] for r in mine]),
+            optimal=np.array([r["optimal"] for r in mine]),
+            exits=np.array([r["exits"] for r in mine]),
+            reward=np.mean([r["reward_blocks"] for r in mine], axis=0),
+            visits=np.sum([np.asarray(r["visits"]) for r in mine], axis=0),
+            kernel_s=sum(r["kernel_s"] for r in mine), chunk=mine[0]["chunk"],
+            block=mine[0]["block"], trials=trials, episodes=episodes)
+    return out
+
+
+def convergence_test(a: dict, b: dict, budget: int, key: str = "converged_episode") -> dict:
+    """Episodes until the greedy route is optimal and stays so, condition ``a`` against
+    ``b`` over trials paired by seed: a trial that never settles counts as ``budget``
+    episodes plus one chunk (a lower bound on its true value). Wilcoxon signed-rank test
+    (two-sided, scipy) on the paired differences; with all differences zero, p = 1."""
+    from scipy import stats
+
+    def vals(c):
+        return np.array([r[key] if np.isfinite(r[key])
+                         else budget + c["chunk"] for r in c["rows"]], dtype=float)
+
+    x, y = vals(a), vals(b)
+    d = x - y
+    p = 1.0 if np.all(d == 0) else float(stats.wilcoxon(x, y).pvalue)
+    return dict(median_a=float(np.median(x)), median_b=float(np.median(y)),
+                mean_diff=float(d.mean()), a_faster=int((d < 0).sum()),
+                b_faster=int((d > 0).sum()), p=p)
+
+
 # ------------------------------------------------------------------ report: study 2
 def _python_ms_per_episode(layout: str, episodes: int, seed: int,
                            q: QConfig) -> tuple[float, float]:
@@ -1086,162 +1225,312 @@ def _python_ms_per_episode(layout: str, episodes: int, seed: int,
 
 
 @register_report("evacuation-study-2",
-                 "seed 001 study 2: obstacle on a 9x9 square path, collab vs separate, "
-                 "compute time per episode, visit heat maps")
+                 "seed 001 study 2: obstacle on a 9x9 square path, the study's distance "
+                 "state, convergence speed collab vs separate (Wilcoxon), compute time per "
+                 "episode, visit heat maps")
 def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                address: str | None = None, **_ignored) -> dict:
+    from statsmodels.stats.multitest import multipletests
+
     run = ReportRun("evacuation-study-2", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
-    trials, episodes = (3, 2000) if quick else (20, 25000)
+    trials, episodes, checks = (3, 1000, 10) if quick else (20, 20000, 100)
     py_episodes = 50 if quick else 500
     conds = ("collab", "independent", "summary")
-    # one sweep, trials cached in DIR/.trials until the report is written (a rerun after
-    # an interruption runs only the missing ones); in this process on the local backend,
-    # as the kernel time per episode is one of the results
-    runs = run_conditions({c: ("study2", c, STUDY2_Q, {}) for c in conds}, trials, episodes,
-                          seed, run=run, workers=0 if backend == "local" else None)
+    # the study's state (the two distances) for every condition; the signed offsets beside
+    states = {"distances": conds, "distance": ("collab", "independent")}
+    specs = {(st, c): ("study2", c, STUDY2_Q, {"obs": st}, "rollout")
+             for st, cs in states.items() for c in cs}
+    # in this process on the local backend, as the kernel time per episode is a result
+    runs = run_convergence(specs, trials, episodes, checks, seed, run=run,
+                           workers=0 if backend == "local" else None)
     py_ms, py_us_move = _python_ms_per_episode("study2", py_episodes, seed, STUDY2_Q)
     rows = []
-    for c in conds:
-        r = runs[c]
-        s = _summary(r)
-        moves = sum(row["time"] for row in r["rows"]) * episodes * len(r["task"].starts)
-        rows.append(dict(condition=c, sharing=r["sharing"], **s,
-                         collisions_mean=s["deaths_mean"], collisions_sd=s["deaths_sd"],
-                         kernel_ms_per_episode=1000 * r["kernel_s"] / (trials * episodes),
-                         kernel_us_per_move=1e6 * r["kernel_s"] / max(moves, 1),
-                         python_ms_per_episode=py_ms, python_us_per_move=py_us_move))
-    cols = ("condition", "sharing", "trials", "episodes", "time_mean", "time_sd",
-            "collisions_mean", "collisions_sd", "reward_mean", "reward_sd",
-            "final_reward_mean", "final_reward_sd", "greedy_exit_share", "greedy_steps_mean",
-            "bfs_length", "kernel_ms_per_episode", "kernel_us_per_move",
-            "python_ms_per_episode", "python_us_per_move")
+    for (st, c), r in runs.items():
+        df = [x for x in r["rows"]]
+        conv = np.array([x["converged_episode"] for x in df], dtype=float)
+        sett = np.array([x["settled_episode"] for x in df], dtype=float)
+        rows.append(dict(
+            state=st, condition=c, sharing=CONDITION_SHARING[c], trials=trials,
+            episodes=episodes, optimum=df[0]["optimum"],
+            final_optimal_share=float(np.mean([x["final_optimal"] for x in df])),
+            final_route_mean=float(np.mean([x["final_route"] for x in df if x["final_route"] >= 0]
+                                           or [np.nan])),
+            final_exit_share=float(np.mean([x["final_exit_share"] for x in df])),
+            converged_share=float(np.isfinite(conv).mean()),
+            converged_median=float(np.nanmedian(conv)) if np.isfinite(conv).any() else np.nan,
+            settled_share=float(np.isfinite(sett).mean()),
+            settled_median=float(np.nanmedian(sett)) if np.isfinite(sett).any() else np.nan,
+            time_mean=float(np.mean([x["time"] for x in df])),
+            collisions_mean=float(np.mean([x["deaths"] for x in df])),
+            reward_mean=float(np.mean([x["reward"] for x in df])),
+            final_reward_mean=float(np.mean([x["final_reward"] for x in df])),
+            kernel_ms_per_episode=float(np.mean([x["kernel_ms_per_episode"] for x in df])),
+            kernel_us_per_move=float(np.mean([x["kernel_us_per_move"] for x in df])),
+            python_ms_per_episode=py_ms, python_us_per_move=py_us_move))
+    cols = tuple(rows[0])
     run.write_csv("results.csv", rows, cols, **CSV)
+    # tests: collab against independent, paired by trial seed, Holm over all of them
+    from scipy import stats
+
+    tests = []
+    for st in states:
+        a, b = runs[(st, "collab")], runs[(st, "independent")]
+        for key, what in (("converged_episode", "episodes until optimal and staying so"),
+                          ("settled_episode", "episodes until the greedy path settles")):
+            t = convergence_test(a, b, episodes, key)
+            tests.append(dict(state=st, measure=what, **t))
+        ka = [x["kernel_ms_per_episode"] for x in a["rows"]]
+        kb = [x["kernel_ms_per_episode"] for x in b["rows"]]
+        d = np.subtract(ka, kb)
+        tests.append(dict(state=st, measure="kernel ms per episode", median_a=float(np.median(ka)),
+                          median_b=float(np.median(kb)), mean_diff=float(d.mean()),
+                          a_faster=int((d < 0).sum()), b_faster=int((d > 0).sum()),
+                          p=1.0 if np.all(d == 0) else float(stats.wilcoxon(ka, kb).pvalue)))
+    holm = multipletests([t["p"] for t in tests], method="holm")[1]
+    for t, ph in zip(tests, holm):
+        t["p_holm"] = float(ph)
+    run.write_csv("tests.csv", tests, tuple(tests[0]), **CSV)
+    curve_rows = []
+    for (st, c), r in runs.items():
+        for j in range(checks):
+            curve_rows.append(dict(state=st, condition=c, episode=(j + 1) * r["chunk"],
+                                   optimal_share=float(r["optimal"][:, j].mean()),
+                                   route_mean=float(np.mean([v for v in r["routes"][:, j] if v >= 0]
+                                                            or [np.nan]))))
+    run.write_csv("convergence.csv", curve_rows, tuple(curve_rows[0]), **CSV)
 
     plt = pyplot()
-    w = max(episodes // 50, 1)
-    _reward_figure(run, "reward_curves.png", {"study2": runs}, w,
-                   lambda _: "study 2: moving obstacle, reward", figsize=(7, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for (st, c), r in runs.items():
+        ls = "-" if st == "distances" else ":"
+        x = np.arange(len(r["reward"])) * r["block"]
+        axes[0].plot(x, r["reward"], ls, label=f"{c} ({st})")
+        axes[1].plot((np.arange(checks) + 1) * r["chunk"], r["optimal"].mean(axis=0), ls,
+                     label=f"{c} ({st})")
+    axes[0].set_title(f"reward per episode ({runs[('distances', 'collab')]['block']}-episode means)")
+    axes[1].set_title("share of trials whose greedy path is optimal")
+    for ax in axes:
+        ax.set_xlabel("episode")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "reward_curves.png", dpi=120)
     fig, axes = plt.subplots(2, len(conds), figsize=(4 * len(conds), 7))
     for j, c in enumerate(conds):
-        v = runs[c]["visits"]
+        v = runs[("distances", c)]["visits"]
         for i, (data, lab) in enumerate(((v, "visits"), (np.log1p(v), "log(visits + 1)"))):
             im = axes[i, j].imshow(data, origin="lower", cmap="viridis")
             axes[i, j].set_title(f"{c}: {lab}")
             fig.colorbar(im, ax=axes[i, j], fraction=0.046)
     fig.tight_layout()
     run.figure(fig, "heatmaps.png", dpi=120)
+    task = runs[("distances", "collab")]["task"]
     fig, ax = plt.subplots(figsize=(4, 4))
-    task = runs["collab"]["task"]
-    ax.imshow(_layout_picture(task, [runs["collab"]["greedy_paths"][0]]))
-    ax.set_title("study-2 room, greedy path (collab)")
+    ax.imshow(_layout_picture(task, []))
+    ax.set_title("study-2 room")
     ax.axis("off")
     fig.tight_layout()
     run.figure(fig, "layout.png", dpi=120)
 
     head = _study_header(
         run, "Evacuation study 2 (seed 001): moving obstacle",
-        budget=f"{trials} trials x {episodes} episodes per condition, {task.n_agents} agents"
+        budget=f"{trials} trials x {episodes} episodes per condition and state, {task.n_agents} "
+               f"agents, the greedy path checked every {episodes // checks} episodes"
                f"{' (QUICK run)' if quick else ''}",
-        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
-        task=f"layout {_rooms([task])}, the exit (target) inside the square; {_rules(task)}")
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c of a trial: + 100003 c)",
+        q=STUDY2_Q,
+        task=f"layout {_rooms([task])}; {_rules(task)}")
     table = md_table(
-        ["condition", "time (s)", "SD", "collisions", "reward",
-         f"last {100 // TAIL_DIVISOR} % reward", "greedy exits", "greedy steps", "BFS",
-         "kernel ms/episode", "Python ms/episode"],
-        [[r["condition"], r["time_mean"], r["time_sd"], r["collisions_mean"], r["reward_mean"],
-          r["final_reward_mean"], r["greedy_exit_share"], r["greedy_steps_mean"],
-          r["bfs_length"], r["kernel_ms_per_episode"], r["python_ms_per_episode"]]
-         for r in rows])
-    k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
-    track = {tuple(int(v) for v in c) for c in task.mv_path[k, :task.mv_plen[k]]}
-    crossings = sum(c in track for c in shortest_safe_path(task.grid))
+        ["state", "condition", "optimal greedy (end)", "greedy length (end)", "optimum",
+         "settled share", "settled by (median ep.)", "optimal-and-stays share",
+         "optimal by (median ep.)", "time (s)", "collisions", "reward", "kernel ms/episode",
+         "kernel us/move"],
+        [[r["state"], r["condition"], r["final_optimal_share"], r["final_route_mean"],
+          r["optimum"], r["settled_share"], r["settled_median"], r["converged_share"],
+          r["converged_median"], r["time_mean"], r["collisions_mean"], r["reward_mean"],
+          r["kernel_ms_per_episode"], r["kernel_us_per_move"]] for r in rows])
+    ttable = md_table(["state", "measure", "collab median", "independent median",
+                       "mean difference", "trials collab lower", "trials independent lower",
+                       "p (Wilcoxon)", "p (Holm)"],
+                      [[t["state"], t["measure"], t["median_a"], t["median_b"], t["mean_diff"],
+                        t["a_faster"], t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])]
+                       for t in tests])
+    get = {(r["state"], r["condition"]): r for r in rows}
     lo, hi = PAPER_STUDY2_MS_PER_EPISODE
-    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
-separate tables ("separate"), `summary` = own tables, act on the average.
+    k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
+    sig = [t for t in tests if t["p_holm"] < SIGNIFICANCE]
+    main_tests = [t for t in tests if t["state"] == "distances"]
+    finding = "; ".join(
+        f"{t['measure']}: collab median {fmt(t['median_a'], 0)} vs independent "
+        f"{fmt(t['median_b'], 0)} (Holm p = {fmt_p(t['p_holm'])}, "
+        + ("collab faster" if t["p_holm"] < SIGNIFICANCE and t["mean_diff"] < 0 else
+           "independent faster" if t["p_holm"] < SIGNIFICANCE else "no significant difference")
+        + ")" for t in main_tests)
+    text = f"""Conditions: `collab` = both agents update and act on one shared table (Algorithm 2),
+`independent` = the two agents move to the target separately, a table each (the study's
+"two agents moving to the target separately"), `summary` = own tables, act on the
+average. States: `distances` = the study's (distance to the target, distance to the
+obstacle); `distance` = signed offsets to the target and a window round the obstacle
+(richer; shown beside). The **optimum** is the fewest moves from the start that never
+meet the obstacle (breadth-first search over cell x time on its fixed track). A trial's
+greedy path is **optimal and stays so** from the first check after which every later
+check is optimal; it has **settled** from the first check after which it exits with
+its final length. Trials that never get there count as the budget plus one check
+interval in the tests (a lower bound).
 
 {table}
 
-**Compute time.** The study reports about {fmt(lo, 1)}-{fmt(hi, 1)} ms per episode in its
-Python. Our compiled kernel needs {fmt(rows[0]['kernel_ms_per_episode'], 4)} ms per episode
-({task.n_agents} agents, {fmt(rows[0]['kernel_us_per_move'])} us per agent-move); the
-plain-Python loop through the Gymnasium env and `TabularQ` needs {fmt(py_ms, 2)} ms per episode
-(one agent, {fmt(py_us_move, 1)} us per move, first {py_episodes} episodes, i.e. with the most
-exploration). Episode lengths differ between implementations, so per-move times are the
-fairer comparison.
+Convergence speed, collab against independent, over trials paired by seed (Wilcoxon
+signed-rank, two-sided; Holm over the {len(tests)} tests of this report):
 
-**Differences from the study.** The study shows the room and reward curves but no
-numbers for study 2, so there is nothing to set beside ours except the timing. Its
-state is "the distance between the agent and the target and the distance between the
-agent and the moving obstacle"; plain distances alias many cells, so we use the signed
-offsets (documented in `mjrescue.envs.evacuation.grid`). The target sits inside the
-obstacle's square so that every path crosses its track; the study's figure does not
-fix where the target is. Once the path is learnt collisions take a crossing at the wrong
-moment: the BFS shortest path crosses the track in {crossings} cell{'s' if crossings != 1 else ''},
-and the obstacle passes a given cell of the track once every {task.mv_plen[k]} steps.
+{ttable}
 
-![reward curves](reward_curves.png)
+With the study's state: {finding}. {len(sig)} of {len(tests)} tests are significant at
+{fmt(SIGNIFICANCE, 2)} after Holm.
+
+**Compute time per episode.** The study: collaboration {fmt(PAPER_STUDY2_COLLAB_MS, 1)} ms,
+separate {fmt(PAPER_STUDY2_SEPARATE_MS, 1)} ms per episode ({lo:g}-{hi:g} ms overall) in its
+Python. Our compiled kernel (both agents, shared 2-core machine):
+{fmt(get[('distances', 'collab')]['kernel_ms_per_episode'], 4)} ms collab and
+{fmt(get[('distances', 'independent')]['kernel_ms_per_episode'], 4)} ms independent per
+episode ({fmt(get[('distances', 'collab')]['kernel_us_per_move'], 3)} /
+{fmt(get[('distances', 'independent')]['kernel_us_per_move'], 3)} us per agent-move); the
+plain-Python loop through the Gymnasium env and `TabularQ` needs {fmt(py_ms, 2)} ms per
+episode (one agent, {fmt(py_us_move, 1)} us per move, first {py_episodes} episodes).
+Per episode the cost follows the episode's length; per move the two conditions cost
+about the same.
+
+**What is guessed.** The study gives the room, the obstacle's 9 x 9 square track, the
+state, the rule that a collision sends the agent back, and no numbers. The exit's place
+(the upper-right corner, on the track's corner), the obstacle's direction and start
+({task.mv_plen[k]} cells round, one cell per step), the rewards ({_rewards(task.config)})
+and the learner are ours.
+
+![reward curves and convergence](reward_curves.png)
 
 ![visit heat maps](heatmaps.png)
 
-![layout](layout.png)"""
+![layout](layout.png)
+
+Files: `results.csv`, `tests.csv`, `convergence.csv` (share of trials optimal at each
+check), figures."""
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes,
                "python_ms_per_episode": py_ms, "python_us_per_move": py_us_move}
     for r in rows:
-        for k in ("time_mean", "collisions_mean", "reward_mean", "final_reward_mean",
-                  "greedy_exit_share", "kernel_ms_per_episode"):
-            metrics[f"{r['condition']}_{k}"] = float(r[k])
+        for key in ("final_optimal_share", "converged_share", "converged_median",
+                    "settled_median", "collisions_mean", "reward_mean", "kernel_ms_per_episode"):
+            metrics[f"{r['state']}_{r['condition']}_{key}"] = float(r[key])
+    for t in tests:
+        metrics[f"test_{t['state']}_{t['measure'].split()[0]}_{t['measure'].split()[-1]}_p_holm"] = t["p_holm"]
     return metrics
 
 
 # ------------------------------------------------------------------ report: airports
+#: Airports: the study-2 learner with a learning rate decaying per episode, so the
+#: tables settle while the threat moves at random (one run each of 4 trials on
+#: ``airport_pier`` with decay 1, 0.9998 and 0.9999 was looked at before this was fixed:
+#: with a constant rate the greedy routes loop or wander).
+AIRPORT_Q = QConfig(alpha=0.1, gamma=0.99, alpha_decay=0.9998)
+#: The airports' learner variants run beside the main one (collab only).
+AIRPORT_VARIANTS = {"constant alpha": (STUDY2_Q, {}),
+                    "cell state": (AIRPORT_Q, {"obs": "cell"}),
+                    "end rule": (AIRPORT_Q, {"rules": "end"})}
+#: The share of trials whose collaborative greedy route should be the BFS optimum.
+AIRPORT_TARGET = 0.9
+
+
 @register_report("evacuation-airports",
                  "seed 001 study 2: three airport terminals with a random moving threat, "
-                 "collab vs independent reward curves")
+                 "collab vs independent: convergence of the greedy route to the BFS optimum, "
+                 "reward curves")
 def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, **_ignored) -> dict:
+    from statsmodels.stats.multitest import multipletests
+
     run = ReportRun("evacuation-airports", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
-    trials, episodes = (2, 1500) if quick else (8, 25000)
+    trials, episodes, checks = (2, 1500, 5) if quick else (20, 25000, 50)
+    var_trials = 2 if quick else 5
     max_steps = 2000
     conds = ("collab", "independent", "summary")
-    specs = {(a, c): (a, c, STUDY2_Q, {"max_steps": max_steps}) for a in AIRPORTS for c in conds}
-    runs = run_conditions(specs, trials, episodes, seed, run=run)
-    early = _tail(episodes)
-    rows = []
-    for (a, c), r in runs.items():
-        s = _summary(r)
-        rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s,
-                         early_reward_mean=float(np.mean(r["curve_reward"][:early]))))
-    # learning curves as block means (mean over trials), 250 blocks a trial
-    block = max(episodes // 250, 1)
+    base = {"max_steps": max_steps}
+    specs = {(a, c): (a, c, AIRPORT_Q, base, "out_of_sight") for a in AIRPORTS for c in conds}
+    runs = run_convergence(specs, trials, episodes, checks, seed, run=run)
+    vspecs = {(a, v): (a, "collab", q, {**base, **tk}, "out_of_sight")
+              for a in AIRPORTS for v, (q, tk) in AIRPORT_VARIANTS.items()}
+    vruns = run_convergence(vspecs, var_trials, episodes, checks, seed, run=run)
+
+    def summary(r):
+        rows = r["rows"]
+        ok = [x["final_route"] for x in rows if x["final_route"] >= 0]
+        conv = np.array([x["converged_episode"] for x in rows], dtype=float)
+        return dict(
+            trials=len(rows), episodes=r["episodes"], bfs=rows[0]["optimum"],
+            optimal_share=float(np.mean([x["final_optimal"] for x in rows])),
+            route_mean=float(np.mean(ok)) if ok else float("nan"),
+            gap_mean=float(np.mean(ok) - rows[0]["optimum"]) if ok else float("nan"),
+            route_found_share=len(ok) / len(rows),
+            converged_share=float(np.isfinite(conv).mean()),
+            converged_median=float(np.nanmedian(conv)) if np.isfinite(conv).any() else np.nan,
+            greedy_exit_share=float(np.mean([x["final_exit_share"] for x in rows])),
+            reward_mean=float(np.mean([x["reward"] for x in rows])),
+            final_reward_mean=float(np.mean([x["final_reward"] for x in rows])),
+            early_reward_mean=float(np.mean(r["reward"][: max(len(r["reward"]) // TAIL_DIVISOR, 1)])),
+            deaths_mean=float(np.mean([x["deaths"] for x in rows])),
+            time_mean=float(np.mean([x["time"] for x in rows])))
+
+    rows = [dict(layout=a, condition=c, sharing=CONDITION_SHARING[c], **summary(runs[(a, c)]))
+            for a in AIRPORTS for c in conds]
+    run.write_csv("results.csv", rows, tuple(rows[0]), **CSV)
+    vrows = [dict(layout=a, variant=v, alpha=q.alpha, alpha_decay=q.alpha_decay,
+                  **{k: str(x) for k, x in tk.items()}, **summary(vruns[(a, v)]))
+             for a in AIRPORTS for v, (q, tk) in AIRPORT_VARIANTS.items()]
+    vcols = ("layout", "variant", "alpha", "alpha_decay", "trials", "optimal_share", "route_mean",
+             "gap_mean", "route_found_share", "greedy_exit_share", "final_reward_mean")
+    run.write_csv("variants.csv", vrows, vcols, **CSV)
     curve_rows = []
     for (a, c), r in runs.items():
-        n = len(r["curve_reward"]) // block
-        for b in range(n):
-            sl = slice(b * block, (b + 1) * block)
-            curve_rows.append(dict(layout=a, condition=c, episode_start=b * block,
-                                   episodes=block, reward=float(np.mean(r["curve_reward"][sl])),
-                                   time=float(np.mean(r["curve_time"][sl])),
-                                   deaths=float(np.mean(r["curve_deaths"][sl]))))
-    run.write_csv("curves.csv", curve_rows, ("layout", "condition", "episode_start", "episodes",
-                                             "reward", "time", "deaths"), **CSV)
-    cols = ("layout", "condition", "sharing", "trials", "episodes", "reward_mean", "reward_sd",
-            "early_reward_mean", "final_reward_mean", "final_reward_sd", "time_mean", "time_sd",
-            "deaths_mean", "deaths_sd", "final_exit_share", "greedy_exit_share",
-            "greedy_steps_mean", "bfs_length")
-    run.write_csv("results.csv", rows, cols, **CSV)
+        for j in range(checks):
+            ok = [v for v in r["routes"][:, j] if v >= 0]
+            curve_rows.append(dict(layout=a, condition=c, episode=(j + 1) * r["chunk"],
+                                   optimal_share=float(r["optimal"][:, j].mean()),
+                                   route_mean=float(np.mean(ok)) if ok else float("nan"),
+                                   route_found_share=len(ok) / trials,
+                                   exit_share=float(r["exits"][:, j].mean())))
+    run.write_csv("curves.csv", curve_rows, tuple(curve_rows[0]), **CSV)
+    tests = []
+    for a in AIRPORTS:
+        t = convergence_test(runs[(a, "collab")], runs[(a, "independent")], episodes)
+        tests.append(dict(layout=a, **t))
+    holm = multipletests([t["p"] for t in tests], method="holm")[1]
+    for t, ph in zip(tests, holm):
+        t["p_holm"] = float(ph)
+    run.write_csv("tests.csv", tests, tuple(tests[0]), **CSV)
 
-    by_airport = {a: {c: runs[(a, c)] for c in conds} for a in AIRPORTS}
-    _reward_figure(run, "reward_curves.png", by_airport, max(episodes // 50, 1), lambda a: a)
-    n_early = max(_tail(episodes), 2)
-    _reward_figure(run, "reward_curves_early.png", by_airport, max(n_early // 40, 1),
-                   lambda a: f"{a}: first {n_early} episodes", n=n_early)
-    _layouts_figure(run, {a: runs[(a, "collab")] for a in AIRPORTS}, AIRPORTS,
-                    lambda a, bfs: f"{a} (BFS {bfs} s)", (5 * len(AIRPORTS), 3.6))
     plt = pyplot()
+    fig, axes = plt.subplots(3, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 9), sharex=True)
+    for j, a in enumerate(AIRPORTS):
+        for c in conds:
+            r = runs[(a, c)]
+            xs = (np.arange(checks) + 1) * r["chunk"]
+            axes[0, j].plot(np.arange(len(r["reward"])) * r["block"], r["reward"], label=c)
+            axes[1, j].plot(xs, r["optimal"].mean(axis=0), label=c)
+            gap = [np.mean([v for v in r["routes"][:, k] if v >= 0] or [np.nan])
+                   - r["rows"][0]["optimum"] for k in range(checks)]
+            axes[2, j].plot(xs, gap, label=c)
+        axes[0, j].set_title(f"{a}: reward per episode")
+        axes[1, j].set_title("share of trials: greedy route = BFS optimum")
+        axes[2, j].set_title("greedy route - BFS (moves, routes that exit)")
+        axes[2, j].set_xlabel("episode")
+    axes[0, 0].legend()
+    fig.tight_layout()
+    run.figure(fig, "reward_curves.png", dpi=110)
+    _layouts_figure(run, {a: dict(task=runs[(a, "collab")]["task"],
+                                  bfs=runs[(a, "collab")]["rows"][0]["optimum"])
+                          for a in AIRPORTS}, AIRPORTS,
+                    lambda a, bfs: f"{a} (BFS {bfs} s)", (5 * len(AIRPORTS), 3.6))
     fig, axes = plt.subplots(2, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 6.5))
     for j, a in enumerate(AIRPORTS):
         for i, c in enumerate(("collab", "independent")):
@@ -1256,97 +1545,93 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     head = _study_header(
         run, "Evacuation study 2 (seed 001): three airport terminals",
         budget=f"{trials} trials x {episodes} episodes per terminal x condition, "
-               f"{first.n_agents} agents, at most {max_steps} moves per episode"
-               f"{' (QUICK run)' if quick else ''}",
-        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
+               f"{first.n_agents} agents, at most {max_steps} moves per episode, the greedy "
+               f"route checked every {episodes // checks} episodes; variants {var_trials} "
+               f"trials each{' (QUICK run)' if quick else ''}",
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c: + 100003 c)",
+        q=AIRPORT_Q,
         task=f"terminals (check-in, security lanes, concourses, gate lounges) "
-             f"{_rooms(tasks.values())}; {_rules(first)} (study-1 rules, 'the reward scheme "
-             "was same as in study 1')")
-    part = f"{100 // TAIL_DIVISOR} %"
+             f"{_rooms(tasks.values())}; {_rules(first)}")
     table = md_table(
-        ["terminal", "condition", "reward", "SD", f"first {part} reward", f"last {part} reward",
-         "SD", "time (s)", "deaths", f"exit share (last {part})", "greedy exits",
-         "greedy steps", "BFS"],
-        [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["early_reward_mean"],
-          r["final_reward_mean"], r["final_reward_sd"], r["time_mean"], r["deaths_mean"],
-          r["final_exit_share"], r["greedy_exit_share"], r["greedy_steps_mean"],
-          r["bfs_length"]] for r in rows])
+        ["terminal", "condition", "greedy route = BFS", "route (moves)", "BFS", "gap",
+         "route found", "optimal and stays", "by (median ep.)", "greedy exits (threat on)",
+         "reward", "first 10 % reward", "last 10 % reward", "deaths"],
+        [[r["layout"], r["condition"], r["optimal_share"], r["route_mean"], r["bfs"],
+          r["gap_mean"], r["route_found_share"], r["converged_share"], r["converged_median"],
+          r["greedy_exit_share"], r["reward_mean"], r["early_reward_mean"],
+          r["final_reward_mean"], r["deaths_mean"]] for r in rows])
+    ttable = md_table(["terminal", "collab median", "independent median", "mean difference",
+                       "trials collab sooner", "trials independent sooner", "p (Wilcoxon)",
+                       "p (Holm)"],
+                      [[t["layout"], t["median_a"], t["median_b"], t["mean_diff"], t["a_faster"],
+                        t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])] for t in tests])
+    vtable = md_table(["terminal", "variant (collab)", "alpha", "alpha decay", "greedy = BFS",
+                       "route", "gap", "route found", "greedy exits"],
+                      [[r["layout"], r["variant"], r["alpha"], r["alpha_decay"],
+                        r["optimal_share"], r["route_mean"], r["gap_mean"],
+                        r["route_found_share"], r["greedy_exit_share"]] for r in vrows])
     get = {(r["layout"], r["condition"]): r for r in rows}
-    lines = []
-    for a in AIRPORTS:
-        co, ind, sm = get[(a, "collab")], get[(a, "independent")], get[(a, "summary")]
-        lines.append(
-            f"- `{a}`: collab minus independent reward = "
-            f"{_signed(co['reward_mean'] - ind['reward_mean'])} over all episodes "
-            f"(SDs {fmt(co['reward_sd'], 2)} / {fmt(ind['reward_sd'], 2)}), "
-            f"{_signed(co['early_reward_mean'] - ind['early_reward_mean'])} over the first "
-            f"{part}, {_signed(co['final_reward_mean'] - ind['final_reward_mean'])} over the "
-            f"last {part}; summary minus independent over the last {part}: "
-            f"{_signed(sm['final_reward_mean'] - ind['final_reward_mean'])}.")
+    share = {a: get[(a, "collab")]["optimal_share"] for a in AIRPORTS}
+    met = all(v >= AIRPORT_TARGET for v in share.values())
+    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` = two
+agents exploring independently, a table each (the study: "the two agents explored
+environment independently without any collaboration"), `summary` = own tables, act on the
+average.
 
-    def everywhere(key, better):  # better(collab-side value, independent value) in every terminal
-        return all(better(get[(a, key[0])][key[1]], get[(a, "independent")][key[1]])
-                   for a in AIRPORTS)
-
-    early_gain = everywhere(("collab", "early_reward_mean"), lambda x, y: x > y)
-    late_gain = everywhere(("collab", "final_reward_mean"), lambda x, y: x > y)
-    late_loss = everywhere(("collab", "final_reward_mean"), lambda x, y: x < y)
-    summary_worse = everywhere(("summary", "final_reward_mean"), lambda x, y: x < y)
-    verdict = (
-        ("Collaboration through one shared table earns more reward early in every terminal "
-         "(the shared table learns from the moves of all agents)" if early_gain else
-         "Collaboration does not earn more reward early in every terminal")
-        + ("; the advantage persists to the end." if late_gain else
-           f"; by the last {part} of episodes both conditions have learnt the terminal and the "
-           "difference is small and " + ("negative in every terminal" if late_loss else
-                                          "of mixed sign across terminals")
-           + ", so the overall advantage comes from faster learning, not from a better "
-           "final policy.")
-        + (" Acting on the average of the agents' separately updated tables (`summary`) gets "
-           "worse "
-           "as epsilon decays: each table bootstraps on its own greedy values while the "
-           "agents follow the average's greedy actions, and the averaged greedy policy "
-           "starts to loop: its episodes grow longer while epsilon falls (see `curves.csv`)."
-           if summary_worse else ""))
-    bfs = [runs[(a, "collab")]["bfs"] for a in AIRPORTS]
-    g1 = TABLE2_Q.gamma
-    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
-separate tables, `summary` = own tables, act on the average. Greedy rollouts meet a random
-threat too, so "greedy exits" is the share of trials whose epsilon = 0 rollout (one
-episode) got out.
+**The route and its optimum.** The threat moves at random, so no single path is best in
+every episode. A trial's **greedy route** is the path agent 0 takes following its table
+with epsilon = 0 while no threat is in sight (the states of the `distance` observation
+with the threat out of its window: the route a map shown to evacuees would draw); it is
+held to the **BFS optimum**, the shortest path of the terminal without the threat. Moves
+are the grid's (8 directions; a diagonal move that would cut the corner of a wall or
+obstacle cell is not allowed, in the BFS and in the env alike). A route that loops or
+takes over 4 x BFS moves is "not found". "greedy exits (threat on)": share of 5 greedy
+episodes with the threat moving that reach the exit.
 
 {table}
 
-{chr(10).join(lines)}
+Collaborative greedy routes equal the BFS optimum in
+{", ".join(f"{fmt(v, pct=True)} ({a})" for a, v in share.items())} of trials: the target of
+{fmt(AIRPORT_TARGET, pct=True)} in every terminal {"is met" if met else "is **not** met"}.
 
-{verdict}
+Episodes until the greedy route is the BFS optimum and stays so, collab against
+independent, paired by seed (Wilcoxon signed-rank; trials that never get there count as the
+budget plus one check; Holm over the {len(tests)} terminals):
 
-**Against the study.** The study plots average reward curves for its airport maps and
-reports that collaboration earns more reward; it gives no numbers and its maps are
-pictures, so our terminals are our own drawings in the same spirit (exit at the upper
-right, a threat starting at a random place and moving randomly each step). Rewards are
-ours ({_rewards(first.config)}). The learner uses alpha = {STUDY2_Q.alpha}, gamma =
-{STUDY2_Q.gamma}: with the study-1 setting gamma = {g1} the exit {min(bfs)}-{max(bfs)} moves
-away is discounted to {fmt(g1 ** max(bfs), pct=True)}-{fmt(g1 ** min(bfs), pct=True)} and agents
-learn to wander until truncation.
+{ttable}
 
-![reward curves](reward_curves.png)
+Learner variants tried beside the main setting (collab, {var_trials} trials each):
 
-![reward curves, early episodes](reward_curves_early.png)
+{vtable}
+
+**What is traced and what is guessed.** The study shows its three airport maps as
+pictures only; its text gives two agents, the exit at the upper right, a threat starting
+at a random place and moving in a random direction every step, the reward scheme of
+study 1, and reward curves that both conditions "successfully converge to the optimal
+evacuation policy" after about 25000 episodes. Everything else of our terminals is
+guessed: the sizes ({_num(first.grid.nx)} x {_num(first.grid.ny)} m), walls, doors,
+counters and gates of a pier, a linear and a satellite terminal, the threat's size (one
+cell with the study-1 danger ring), the rewards ({_rewards(first.config)}) and the
+learner (alpha = {AIRPORT_Q.alpha} decaying by {AIRPORT_Q.alpha_decay} per episode,
+gamma = {AIRPORT_Q.gamma}).
+
+![reward and convergence curves](reward_curves.png)
 
 ![layouts](layouts.png)
 
 ![heat maps](heatmaps.png)
 
-Files: `results.csv`, `curves.csv` (learning curves as {block}-episode block means over
-trials), figures."""
+Files: `results.csv`, `curves.csv` (at each check: share optimal, mean route, exit share),
+`tests.csv`, `variants.csv`, figures."""
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
     for r in rows:
-        for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
-                  "greedy_exit_share"):
+        for k in ("optimal_share", "gap_mean", "converged_share", "greedy_exit_share",
+                  "reward_mean", "final_reward_mean"):
             metrics[f"{r['layout']}_{r['condition']}_{k}"] = float(r[k])
+    for t in tests:
+        metrics[f"test_{t['layout']}_p_holm"] = t["p_holm"]
     return metrics
 
 
