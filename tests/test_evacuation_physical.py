@@ -137,3 +137,40 @@ def test_jupedsim_sqlite_trajectories_read_by_pedpy(tmp_path):
     nt, crossing = pedpy.compute_n_t(traj_data=traj, measurement_line=line)
     assert int(nt["cumulative_pedestrians"].iloc[-1]) == 3
     assert sorted(crossing["id"]) == [0, 1, 2]
+
+
+@pytest.mark.parametrize("layout,n", [("simple", 16), ("airport_pier", 16), ("complex", 64),
+                                      ("simple", 3)])
+def test_crowds_spawn_apart_on_free_safe_cells(layout, n):
+    from mjrescue.envs.evacuation.physical import crowd_start_cells
+
+    env = EvacuationParallelEnv(layout=layout, n_agents=n)
+    env.reset(seed=1)
+    p = env.positions()
+    assert p.shape == (n, 2) and len(env.agents) == n
+    gap = np.linalg.norm(p[:, None] - p[None], axis=-1) + 1e9 * np.eye(n)
+    assert gap.min() >= 2 * env.config.agent_radius - 1e-9
+    g = env.grid
+    for x, y in p:
+        cx, cy = g.cell_of(float(x), float(y))
+        assert not g.blocked[cy, cx] and not g.danger[cy, cx] and not g.exits[cy, cx]
+    cells = crowd_start_cells(g, -(-n // 4))
+    assert cells[0] == tuple(int(v) for v in g.starts[0]) and len(set(cells)) == len(cells)
+    # a few steps run, every robot senses and moves
+    for _ in range(3):
+        obs, *_ = env.step({a: np.ones(2, np.float32) for a in env.agents})
+    assert all(np.isfinite(o).all() for o in obs.values())
+
+
+def test_crowd_feasibility_is_checked():
+    from mjrescue.envs.evacuation.physical import crowd_start_cells
+    from mjrescue.models.evacuation.grid import rasterize
+    from mjrescue.models.evacuation.layouts import get_layout
+
+    with pytest.raises(ValueError, match="n_agents"):
+        EvacuationParallelEnv(layout="simple", n_agents=65)
+    with pytest.raises(ValueError, match="0.5 m"):
+        EvacuationParallelEnv(layout="simple", n_agents=16, agent_radius=0.2)
+    EvacuationParallelEnv(layout="simple", n_agents=2, agent_radius=0.2)  # two fit as before
+    with pytest.raises(ValueError, match="free safe cells"):
+        crowd_start_cells(rasterize(get_layout("simple")), 200)

@@ -84,6 +84,37 @@ from ..rendering import Overlays
 
 DANGER_RULES = ("death", "penalty")
 _START_OFFSETS = ((0.3, 0.3), (0.7, 0.7), (0.7, 0.3), (0.3, 0.7))
+#: Slots of a cell for three robots or more: 4 per cell, 0.5 m apart.
+_CROWD_OFFSETS = ((0.25, 0.25), (0.75, 0.75), (0.75, 0.25), (0.25, 0.75))
+#: Most robots of one env.
+MAX_AGENTS = 64
+
+
+def crowd_start_cells(grid, n_cells: int) -> list[tuple[int, int]]:
+    """``n_cells`` cells for a crowd's starts: the start cell, then the free cells
+    nearest it in breadth-first order (8 moves, the grid's move rule), never a wall,
+    a danger or an exit cell, and only cells with a safe path to an exit. Raises a
+    ``ValueError`` when the layout has fewer such cells."""
+    from collections import deque
+
+    from mjrescue.models.evacuation.grid import try_move
+
+    safe = distance_map(grid) >= 0
+    sx, sy = (int(v) for v in grid.starts[0])
+    seen, order, q = {(sx, sy)}, [], deque([(sx, sy)])
+    while q and len(order) < n_cells:
+        x, y = q.popleft()
+        if safe[y, x] and not grid.exits[y, x] and not grid.danger[y, x]:
+            order.append((x, y))
+        for a in range(8):
+            x2, y2 = try_move(grid.blocked, x, y, a)
+            if (x2, y2) not in seen and not grid.danger[y2, x2]:
+                seen.add((x2, y2))
+                q.append((x2, y2))
+    if len(order) < n_cells:
+        raise ValueError(f"the layout has {len(order)} free safe cells near the start, "
+                         f"{n_cells} needed")
+    return order
 
 
 @dataclass(frozen=True)
@@ -95,7 +126,11 @@ class EvacuationConfig:
     layout_seed: int = 0
     """Seed of the threat placement (0 = the reports' layout)."""
     n_agents: int = 2
-    """Robots, 1-4 (they start in one cell)."""
+    """Robots, 1-64. One or two start in the start cell, 0.57 m apart (as before); three
+    or more start 4 to a cell (0.5 m apart) in the start cell and the free safe cells
+    nearest it (:func:`crowd_start_cells`), checked to fit: cells enough, and slots far
+    enough apart that no two robots overlap whatever the jitter (0.5 m >= 2 radius + 2
+    jitter)."""
     max_steps: int = 400
     """Env steps (0.1 s each) before truncation."""
     agent_radius: float = 0.15
@@ -139,8 +174,9 @@ class EvacuationConfig:
             raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
         if self.danger_rule not in DANGER_RULES:
             raise ValueError(f"danger_rule must be one of {DANGER_RULES}, got {self.danger_rule!r}")
-        if not isinstance(self.n_agents, int) or not 1 <= self.n_agents <= 4:
-            raise ValueError(f"n_agents must be an integer in [1, 4], got {self.n_agents!r}")
+        if not isinstance(self.n_agents, int) or not 1 <= self.n_agents <= MAX_AGENTS:
+            raise ValueError(f"n_agents must be an integer in [1, {MAX_AGENTS}], "
+                             f"got {self.n_agents!r}")
         if not isinstance(self.max_steps, int) or self.max_steps < 2:
             raise ValueError(f"max_steps must be an integer >= 2, got {self.max_steps!r}")
         if not isinstance(self.layout_seed, int) or self.layout_seed < 0:
@@ -153,6 +189,10 @@ class EvacuationConfig:
             raise ValueError(f"agent_radius must be in (0, 0.2] m, got {self.agent_radius!r}")
         if not 0 <= self.start_jitter <= 0.1:
             raise ValueError(f"start_jitter must be in [0, 0.1] m, got {self.start_jitter!r}")
+        if self.n_agents > 2 and 2 * self.agent_radius + 2 * self.start_jitter > 0.5 + 1e-12:
+            raise ValueError(f"{self.n_agents} robots start 0.5 m apart: agent_radius and "
+                             "start_jitter must satisfy 2 radius + 2 jitter <= 0.5 m, got "
+                             f"{self.agent_radius!r} and {self.start_jitter!r}")
         if not (isinstance(self.near_band, (int, float)) and self.near_band > 0):
             raise ValueError(f"near_band must be a number > 0, got {self.near_band!r}")
         for key in ("k_progress", "k_exit", "k_death", "k_danger", "k_step", "k_near"):
@@ -179,8 +219,13 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         self.grid = rasterize(layout)
         sx, sy = self.grid.starts[0]
         cell = self.grid.cell
-        self._start_xy = np.array([[(sx + ox) * cell, (sy + oy) * cell]
-                                   for ox, oy in _START_OFFSETS[: c.n_agents]])
+        if c.n_agents <= 2:
+            self._start_xy = np.array([[(sx + ox) * cell, (sy + oy) * cell]
+                                       for ox, oy in _START_OFFSETS[: c.n_agents]])
+        else:  # 4 slots a cell, the cells nearest the start
+            cells = crowd_start_cells(self.grid, -(-c.n_agents // len(_CROWD_OFFSETS)))
+            self._start_xy = np.array([[(x + ox) * cell, (y + oy) * cell] for x, y in cells
+                                       for ox, oy in _CROWD_OFFSETS])[: c.n_agents]
         scene = layout.replace(agents=tuple(
             AgentStart(f"agent_{i}", float(x), float(y))
             for i, (x, y) in enumerate(self._start_xy)))

@@ -1756,6 +1756,38 @@ def physical_eval_trial(params: dict, seed: int) -> dict:
     return evaluate_evacuation(params["env_kwargs"], policy, params["episodes"], seed)
 
 
+#: The physical report's crowd: robots, terminal, episodes, step cap (0.1 s steps).
+CROWD_ROBOTS, CROWD_LAYOUT, CROWD_EPISODES, CROWD_MAX_STEPS = 16, "airport_pier", 10, 1200
+#: Robot counts of the step-cost measurement.
+STEP_COST_ROBOTS = (1, 2, 4, 8, 16, 32)
+
+
+def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
+    """Wall time of ``EvacuationParallelEnv.step`` (zero commands) per step and per robot
+    for each robot count, after 10 warm-up steps; and the smallest start gap."""
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
+
+    out = []
+    for n in counts:
+        env = EvacuationParallelEnv(layout=layout, n_agents=n, max_steps=steps + 20)
+        env.reset(seed=0)
+        p = env.positions()
+        gap = float(np.min(np.linalg.norm(p[:, None] - p[None], axis=-1) + 1e9 * np.eye(n)))
+        zero = np.zeros(2, np.float32)
+        for _ in range(10):
+            env.step({a: zero for a in env.agents})
+        t0 = time.perf_counter()
+        k = 0
+        while k < steps and env.agents:
+            env.step({a: zero for a in env.agents})
+            k += 1
+        dt = (time.perf_counter() - t0) / max(k, 1)
+        env.close()
+        out.append(dict(robots=n, us_per_step=1e6 * dt, us_per_robot=1e6 * dt / n,
+                        min_start_gap_m=gap if n > 1 else float("nan"), steps=k))
+    return out
+
+
 @register_report("evacuation-physical",
                  "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
                  "physical simple room; evacuated fraction, evacuation time, deaths")
@@ -1807,7 +1839,17 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         for ctl in ("evac_guide", "random"):
             trials.append(Trial(f"{layout}/{ctl}", dict(common, controller=ctl), eval_seed))
             names.append(ctl)
+    # 3. a crowd: CROWD_ROBOTS robots in an airport terminal, guided, in the same sweep
+    crowd_eps = 2 if quick else CROWD_EPISODES
+    crowd_kw = {**base_kw, "layout": CROWD_LAYOUT, "n_agents": CROWD_ROBOTS,
+                "max_steps": CROWD_MAX_STEPS}
+    trials.append(Trial(f"crowd/{CROWD_LAYOUT}/evac_guide/{CROWD_ROBOTS}", dict(
+        layout=CROWD_LAYOUT, env_kwargs=crowd_kw, episodes=crowd_eps, controller="evac_guide"),
+        eval_seed))
+    names.append(f"evac_guide, {CROWD_ROBOTS} robots")
     done = run.trials(physical_eval_trial, trials, local=True, desc="evaluations")
+    cost = physical_step_cost(CROWD_LAYOUT, STEP_COST_ROBOTS, 20 if quick else 200)
+    run.write_csv("step_cost.csv", cost, tuple(cost[0]), **CSV)
     skip = {"key", "seed", "env_kwargs", "run_dir", "safe", "q_episodes", "q", "q_seed",
             "controller", "wall_s"}
     rows = [dict(layout=r["layout"], controller=name,
@@ -1920,10 +1962,53 @@ The study has no physical layer; there is nothing to set beside these numbers.
 ![PPO robots mid-way, MuJoCo render](scene_ppo.png)
 
 ![PPO learning](ppo_learning.png)"""
+    crowd = rows[-1]
+    cost_md = md_table(["robots", "us per env step", "us per robot and step", "start gap (m)"],
+                       [[c["robots"], c["us_per_step"], c["us_per_robot"], c["min_start_gap_m"]]
+                        for c in cost])
+    per = [c["us_per_robot"] for c in cost]
+    fit = np.polyfit([c["robots"] for c in cost], [c["us_per_step"] for c in cost], 1)
+    text += f"""
+
+## A crowd in an airport terminal
+
+{CROWD_ROBOTS} robots (4 to a cell, 0.5 m apart, in the start cell and the free safe cells
+nearest it; the env checks that they fit) evacuate `{CROWD_LAYOUT}` with its random threat,
+following `evac_guide`, {crowd_eps} episodes of at most {_num(CROWD_MAX_STEPS * dt)} s:
+{fmt(crowd['evacuated_fraction'], pct=True)} of the robots out on average, all out in
+{fmt(crowd['all_evacuated_share'], pct=True)} of episodes, last robot out after
+{fmt(crowd['evacuation_time_s'], 1)} s (mean over the episodes in which all got out),
+{fmt(crowd['deaths'], 2)} deaths per episode.
+
+Cost of one env step (zero commands, `{CROWD_LAYOUT}`, mean of the steps timed on this
+shared machine; "start gap": the smallest distance between two robots' centres at reset,
+radius {_num(ec.agent_radius)} m):
+
+{cost_md}
+
+The cost per robot goes from {fmt(per[0], 0)} us (1 robot) to {fmt(per[-1], 0)} us
+({cost[-1]['robots']} robots); a least-squares line through the per-step times gives
+{fmt(fit[1], 0)} us per step plus {fmt(fit[0], 0)} us per robot.
+
+![crowd of {CROWD_ROBOTS} robots in {CROWD_LAYOUT}](scene_crowd.png)"""
+    from ..factory import ControllerPolicy
+
+    env = EvacuationParallelEnv(**{**crowd_kw, "render_mode": "rgb_array"})
+    pol = ControllerPolicy("evac_guide")
+    obs, _ = env.reset(seed=eval_seed)
+    pol.reset(env)
+    for _ in range(150):
+        if not env.agents:
+            break
+        obs, *_ = env.step(pol({a: obs[a] for a in env.agents}))
+    save_image(run.path("scene_crowd.png"), env.render())
+    env.close()
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "ppo_wall_s": round(ppo_wall, 3),
                "ppo_timesteps": timesteps}
+    for c in cost:
+        metrics[f"step_us_per_robot_{c['robots']}"] = c["us_per_robot"]
     for r in rows:
         tag = f"{r['layout']}_{r['controller'].split(' (')[0].replace(' ', '_').replace('-', '_')}"
         if "safe corners" in r["controller"]:
