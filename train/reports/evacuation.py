@@ -375,9 +375,11 @@ def _rules(task) -> str:
     death = ("entering danger is a death and ends the agent's episode"
              if cfg.resolved_rules == "study1" else
              "a collision sends the agent back to its start")
-    state = ("state = the agent's cell" if cfg.resolved_obs == "cell" else
-             f"state = (offset to the exit, offset to the nearest threat within "
-             f"{cfg.obs_radius} cells or 'far')")
+    state = {"cell": "state = the agent's cell",
+             "distances": "state = (distance to the exit, distance to the nearest threat), "
+                          "Chebyshev, in cells (the study's two distances)"}.get(
+        cfg.resolved_obs, f"state = (offset to the exit, offset to the nearest threat within "
+                          f"{cfg.obs_radius} cells or 'far')")
     return (f"{death}; {state}; {task.n_actions} moves; rewards {_rewards(cfg)}; at most "
             f"{cfg.max_steps} moves per episode")
 
@@ -907,6 +909,26 @@ time advantage larger in the complex room than in the simple one."""
         f"four. Best score by rule: "
         + ", ".join(f"`{k}` {fmt(v, 3)}" for k, v in sorted(by_rule.items()))
         + f". Range each cell reached across the grid, with the study's value:")
+    crit = {"all four times within the factor": ("within",),
+            "collaboration lower in time and deaths": ("collab_better",),
+            "interaction in time": ("interaction",),
+            f"complex greedy exits >= {fmt(GREEDY_TARGET, pct=True)}": ("greedy_complex",),
+            "all but the times": ("collab_better", "interaction", "greedy_complex")}
+    best_rows = []
+    for name, keys in crit.items():
+        ok = [i for i in order if all(grid_rows[i][k] for k in keys)]
+        if not ok:
+            best_rows.append([name, 0, "none", "", "", "", "", "", "", ""])
+            continue
+        r = grid_rows[ok[0]]
+        best_rows.append([name, len(ok), ok[0], r["rules"], r["alpha"], r["gamma"],
+                          r["exit_reward"], r["max_steps"], r["threats"], r["score"]]
+                         + [fmt(r[f"ratio_{e}_{c}"], 2) for e, c in TABLE2_CELLS])
+    for r in best_rows:
+        r += [""] * (14 - len(r))
+    best_md = md_table(["criterion", "points meeting it", "best of them (#)", "rules", "alpha",
+                        "gamma", "exit", "cap", "threats", "score",
+                        *[f"{e} {c} time / study's" for e, c in TABLE2_CELLS]], best_rows)
     cost = (f"Cost: the grid's kernels ran {fmt(grid_kernel, 1)} s "
             f"({fmt(grid_kernel / max(n_pts * 4 * grid_trials, 1), 3)} s per trial); the grid "
             f"took {fmt(grid_wall, 1)} s of wall time on this machine.")
@@ -1031,6 +1053,8 @@ time advantage larger in the complex room than in the simple one."""
         top_md,
         grid_after,
         reach_md,
+        "The best-scoring point among those that meet each of the study's findings:",
+        best_md,
         cost,
         f"""## Table 2 at the picked point, beside the study's
 
@@ -1361,8 +1385,9 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     sig = [t for t in tests if t["p_holm"] < SIGNIFICANCE]
     main_tests = [t for t in tests if t["state"] == "distances"]
     finding = "; ".join(
-        f"{t['measure']}: collab median {fmt(t['median_a'], 0)} vs independent "
-        f"{fmt(t['median_b'], 0)} (Holm p = {fmt_p(t['p_holm'])}, "
+        f"{t['measure']}: collab median {fmt(t['median_a'], 4 if 'ms' in t['measure'] else 0)}"
+        f" vs independent {fmt(t['median_b'], 4 if 'ms' in t['measure'] else 0)} "
+        f"(Holm p = {fmt_p(t['p_holm'])}, "
         + ("collab faster" if t["p_holm"] < SIGNIFICANCE and t["mean_diff"] < 0 else
            "independent faster" if t["p_holm"] < SIGNIFICANCE else "no significant difference")
         + ")" for t in main_tests)
@@ -1437,6 +1462,8 @@ AIRPORT_Q = QConfig(alpha=0.1, gamma=0.99, alpha_decay=0.9998)
 AIRPORT_VARIANTS = {"constant alpha": (STUDY2_Q, {}),
                     "cell state": (AIRPORT_Q, {"obs": "cell"}),
                     "end rule": (AIRPORT_Q, {"rules": "end"})}
+#: The longer variant: this many times the episodes (its rate decays that much slower).
+AIRPORT_LONG = 4
 #: The share of trials whose collaborative greedy route should be the BFS optimum.
 AIRPORT_TARGET = 0.9
 
@@ -1461,6 +1488,14 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     vspecs = {(a, v): (a, "collab", q, {**base, **tk}, "out_of_sight")
               for a in AIRPORTS for v, (q, tk) in AIRPORT_VARIANTS.items()}
     vruns = run_convergence(vspecs, var_trials, episodes, checks, seed, run=run)
+    # and four times the episodes, the rate decaying four times slower
+    long_q = QConfig(alpha=AIRPORT_Q.alpha, gamma=AIRPORT_Q.gamma,
+                     alpha_decay=float(AIRPORT_Q.alpha_decay ** 0.25))
+    long_name = f"{AIRPORT_LONG}x episodes"
+    vruns.update(run_convergence(
+        {(a, long_name): (a, "collab", long_q, base, "out_of_sight") for a in AIRPORTS},
+        var_trials, AIRPORT_LONG * episodes, checks, seed, run=run))
+    variants = {**AIRPORT_VARIANTS, long_name: (long_q, {})}
 
     def summary(r):
         rows = r["rows"]
@@ -1486,8 +1521,9 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     run.write_csv("results.csv", rows, tuple(rows[0]), **CSV)
     vrows = [dict(layout=a, variant=v, alpha=q.alpha, alpha_decay=q.alpha_decay,
                   **{k: str(x) for k, x in tk.items()}, **summary(vruns[(a, v)]))
-             for a in AIRPORTS for v, (q, tk) in AIRPORT_VARIANTS.items()]
-    vcols = ("layout", "variant", "alpha", "alpha_decay", "trials", "optimal_share", "route_mean",
+             for a in AIRPORTS for v, (q, tk) in variants.items()]
+    vcols = ("layout", "variant", "alpha", "alpha_decay", "trials", "episodes",
+             "optimal_share", "route_mean",
              "gap_mean", "route_found_share", "greedy_exit_share", "final_reward_mean")
     run.write_csv("variants.csv", vrows, vcols, **CSV)
     curve_rows = []
@@ -1565,9 +1601,10 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
                        "p (Holm)"],
                       [[t["layout"], t["median_a"], t["median_b"], t["mean_diff"], t["a_faster"],
                         t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])] for t in tests])
-    vtable = md_table(["terminal", "variant (collab)", "alpha", "alpha decay", "greedy = BFS",
-                       "route", "gap", "route found", "greedy exits"],
-                      [[r["layout"], r["variant"], r["alpha"], r["alpha_decay"],
+    vtable = md_table(["terminal", "variant (collab)", "alpha", "alpha decay", "episodes",
+                       "greedy = BFS", "route", "gap", "route found", "greedy exits"],
+                      [[r["layout"], r["variant"], r["alpha"], f"{r['alpha_decay']:.6g}",
+                        r["episodes"],
                         r["optimal_share"], r["route_mean"], r["gap_mean"],
                         r["route_found_share"], r["greedy_exit_share"]] for r in vrows])
     get = {(r["layout"], r["condition"]): r for r in rows}
@@ -1622,7 +1659,8 @@ gamma = {AIRPORT_Q.gamma}).
 ![heat maps](heatmaps.png)
 
 Files: `results.csv`, `curves.csv` (at each check: share optimal, mean route, exit share),
-`tests.csv`, `variants.csv`, figures."""
+`tests.csv`, `variants.csv`, figures. Kernel time of the main conditions:
+{fmt(sum(r["kernel_s"] for r in runs.values()), 1)} s."""
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
@@ -1840,7 +1878,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
             trials.append(Trial(f"{layout}/{ctl}", dict(common, controller=ctl), eval_seed))
             names.append(ctl)
     # 3. a crowd: CROWD_ROBOTS robots in an airport terminal, guided, in the same sweep
-    crowd_eps = 2 if quick else CROWD_EPISODES
+    crowd_eps = 1 if quick else CROWD_EPISODES
     crowd_kw = {**base_kw, "layout": CROWD_LAYOUT, "n_agents": CROWD_ROBOTS,
                 "max_steps": CROWD_MAX_STEPS}
     trials.append(Trial(f"crowd/{CROWD_LAYOUT}/evac_guide/{CROWD_ROBOTS}", dict(
@@ -1848,7 +1886,8 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         eval_seed))
     names.append(f"evac_guide, {CROWD_ROBOTS} robots")
     done = run.trials(physical_eval_trial, trials, local=True, desc="evaluations")
-    cost = physical_step_cost(CROWD_LAYOUT, STEP_COST_ROBOTS, 20 if quick else 200)
+    cost = physical_step_cost(CROWD_LAYOUT, (1, CROWD_ROBOTS) if quick else STEP_COST_ROBOTS,
+                              20 if quick else 200)
     run.write_csv("step_cost.csv", cost, tuple(cost[0]), **CSV)
     skip = {"key", "seed", "env_kwargs", "run_dir", "safe", "q_episodes", "q", "q_seed",
             "controller", "wall_s"}
