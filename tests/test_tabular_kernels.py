@@ -25,10 +25,12 @@ def _assert_same(a, b):
 @pytest.mark.parametrize("config", [
     EvacuationGridConfig(layout="simple"),
     EvacuationGridConfig(layout="complex"),
+    EvacuationGridConfig(layout="simple", rules="end"),
+    EvacuationGridConfig(layout="complex", rules="end"),
     # study-2 rules (back to the start on a death), the distance state, three agents
     EvacuationGridConfig(layout="complex", rules="study2", obs="distance", n_agents=3,
                          max_steps=150),
-], ids=["simple", "complex", "complex-study2-distance"])
+], ids=["simple", "complex", "simple-end", "complex-end", "complex-study2-distance"])
 def test_static_kernel_equals_reference_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.01, gamma=0.9)  # the Table 2 settings
@@ -94,11 +96,15 @@ FIXTURE = Path(__file__).parent / "data" / "tabular_moving_reference.npz"
 MOVING_CASES = {
     # name: (config, sharing, seed); the study-2 room's threat follows a path, the
     # airports' threat moves at random (draws from the kernel's stream)
-    **{f"study2-{s}": (dict(layout="study2", max_steps=60), s, 7) for s in SHARING},
-    "study2-study1rules-3agents": (dict(layout="study2", rules="study1", n_agents=3,
+    # recorded in the room now called study2_centre with the offset state
+    **{f"study2-{s}": (dict(layout="study2_centre", obs="distance", max_steps=60), s, 7)
+       for s in SHARING},
+    "study2-study1rules-3agents": (dict(layout="study2_centre", obs="distance", rules="study1",
+                                        n_agents=3,
                                         max_steps=60), "summary", 8),
-    "pier-shared": (dict(layout="airport_pier", max_steps=80), "shared", 9),
-    "satellite-summary_target": (dict(layout="airport_satellite", max_steps=80),
+    # recorded under the rule then the airports' default (a death ends the episode)
+    "pier-shared": (dict(layout="airport_pier", rules="end", max_steps=80), "shared", 9),
+    "satellite-summary_target": (dict(layout="airport_satellite", rules="end", max_steps=80),
                                  "summary_target", 10),
 }
 MOVING_EPISODES = 30
@@ -147,18 +153,46 @@ def test_moving_threat_kernel_equals_recorded_values_bit_for_bit(name, kernel):
 
 @pytest.mark.parametrize("sharing", SHARING)
 @pytest.mark.parametrize("config", [
-    EvacuationGridConfig(layout="study2", max_steps=300),
+    EvacuationGridConfig(layout="study2", max_steps=300),  # the study's distances
+    EvacuationGridConfig(layout="study2_centre", max_steps=300),
     EvacuationGridConfig(layout="study2", obs="cell", obs_radius=1, n_agents=3,
                          step_reward=-0.3, death_reward=-7.5, exit_reward=13.0),
     EvacuationGridConfig(layout="airport_linear", layout_seed=3, rules="study2",
                          obs_radius=3, max_steps=300),
-], ids=["study2", "study2-cell-3agents", "airport_linear-seed3"])
+    EvacuationGridConfig(layout="airport_pier", max_steps=200),  # today's default rule
+], ids=["study2", "study2_centre", "study2-cell-3agents", "airport_linear-seed3",
+        "airport_pier-default"])
 def test_moving_threat_kernel_equals_world_kernel_bit_for_bit(config, sharing):
     task = make_task(config)
     q = QConfig(alpha=0.3, gamma=0.95, eps0=0.9, eps_decay=0.995)
     world = train(task, 300, sharing=sharing, config=q, seed=21, kernel="world")
     ref = train(task, 300, sharing=sharing, config=q, seed=21, kernel="reference")
     _assert_same(world, ref)
+
+
+@pytest.mark.parametrize("layout", ["complex", "airport_pier"])
+def test_learning_rate_decay_is_the_same_in_every_kernel(layout):
+    """``alpha_decay``: episode k learns with alpha * alpha_decay^k in all kernels alike;
+    1 gives the constant rate bit for bit, < 1 changes the tables."""
+    task = make_task(EvacuationGridConfig(layout=layout, max_steps=150))
+    kernels = ("world", "reference") + (("static",) if layout == "complex" else ())
+    dec = QConfig(alpha=0.5, gamma=0.95, alpha_decay=0.99)
+    runs = [train(task, 120, sharing="shared", config=dec, seed=4, kernel=k) for k in kernels]
+    for other in runs[1:]:
+        _assert_same(runs[0], other)
+    const = train(task, 120, sharing="shared", config=QConfig(alpha=0.5, gamma=0.95), seed=4)
+    one = train(task, 120, sharing="shared", config=QConfig(alpha=0.5, gamma=0.95,
+                                                            alpha_decay=1.0), seed=4)
+    _assert_same(const, one)
+    assert not np.array_equal(const.learner.q, runs[0].learner.q)
+    # continued learners go on from the decayed rate (start_episode counts)
+    a = train(task, 60, sharing="shared", config=dec, seed=4)
+    b = train(task, 60, sharing="shared", seed=5, learner=a.learner, start_episode=60)
+    c = train(task, 60, sharing="shared", config=dec, seed=4)
+    d = train(task, 60, sharing="shared", seed=5, learner=c.learner, start_episode=0)
+    assert not np.array_equal(b.learner.q, d.learner.q)
+    with pytest.raises(ValueError, match="alpha_decay"):
+        QConfig(alpha_decay=1.5)
 
 
 if __name__ == "__main__":

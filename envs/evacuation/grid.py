@@ -23,8 +23,15 @@ Observation (per agent)
 
     ``obs="cell"`` (study 1)
         ``y * nx + x``, the agent's cell.
-    ``obs="distance"`` (study 2: "the distance between the agent and the target
-    and the distance between the agent and the moving obstacle")
+    ``obs="distances"`` (study 2 as written: "the state status is agent location,
+    measured by the distance between the agent and the target and the distance between
+    the agent and the moving obstacle")
+        ``d_target * (D + 1) + d_threat``: ``d_target`` the Chebyshev distance (moves on
+        an empty grid) from the agent to the target cell, ``d_threat`` the Chebyshev
+        distance to the nearest cell of the nearest moving threat, clipped to
+        ``D = max(nx, ny)`` (also its value when no threat moves); ``n_states =
+        max(nx, ny) * (D + 1)``. Many cells share a state.
+    ``obs="distance"`` (signed offsets, richer than the study's state)
         ``i_target * n_buckets + i_threat``. ``i_target`` indexes the offset
         ``(dx, dy) = target - agent`` in cells, ``dx`` in ``[-(nx-1), nx-1]``,
         ``dy`` in ``[-(ny-1), ny-1]`` (``(dx + nx - 1) * (2 ny - 1) + dy + ny - 1``).
@@ -51,10 +58,16 @@ Rewards (per agent and step, terms in ``info``)
     reward is felt 30-40 moves away with a discount of 0.99).
 
 Episode end
-    ``rules="study1"``: a death terminates the agent (the study's "death");
-    ``rules="study2"``: a collision sends the agent back to its start cell
-    (``info["deaths"]`` counts them) and it goes on. Reaching an exit terminates
-    the agent. All agents are truncated after ``max_steps`` moves.
+    ``rules="restart"`` (the default everywhere): a death sends the agent back to its
+    start cell and its episode goes on (``info["deaths"]`` counts them). Study 2 states
+    it ("once the moving agent collides the red area, the agent will go back to the
+    beginning point"), and study 1's own Table 2 needs it: the complex room without
+    collaboration averages 2.466 deaths per episode, more than one, which a rule ending
+    the episode at the first death cannot give. ``rules="end"``: a death terminates the
+    agent (a reading of study 1's "the number the agent touched the threat and died";
+    the earlier default of the study-1 rooms, kept as an option). ``study1`` and
+    ``study2`` are the old names of ``end`` and ``restart``. Reaching an exit
+    terminates the agent. All agents are truncated after ``max_steps`` moves.
 
 Arguments
     see :class:`EvacuationGridConfig`; ``render_mode="rgb_array"`` draws the grid
@@ -82,11 +95,14 @@ from mjrescue.models.evacuation.grid import DX, DY, Grid, in_rect, rasterize, re
 from ..base import validate_action
 from ..config import make_config
 
-RULES = ("study1", "study2")
-OBS_MODES = ("cell", "distance")
-# Per-layout defaults: the study's rules and state for each room.
-_DEFAULT_RULES = {"simple": "study1", "complex": "study1", "study2": "study2"}
-_DEFAULT_OBS = {"simple": "cell", "complex": "cell"}
+RULES = ("restart", "end")
+#: Old names of the rules, still accepted.
+RULE_ALIASES = {"study1": "end", "study2": "restart"}
+OBS_MODES = ("cell", "distance", "distances")
+_OBS_CODE = {"cell": 0, "distance": 1, "distances": 2}
+# Per-layout defaults: the study's state for each room.
+_DEFAULT_OBS = {"simple": "cell", "complex": "cell", "study2": "distances",
+                "study2_centre": "distance"}
 
 EVENT_NONE, EVENT_DEATH, EVENT_EXIT = 0, 1, 2
 
@@ -107,12 +123,14 @@ class EvacuationGridConfig:
     n_agents: int = 2
     """Agents of the parallel env (the Gymnasium env always has one)."""
     rules: str = "auto"
-    """``study1`` (entering danger is a death and ends the agent's episode), ``study2``
-    (a collision sends the agent back to its start) or ``auto`` (study 2 rules for the
-    ``study2`` room, study 1 rules elsewhere, as in the study)."""
+    """``restart`` (a death sends the agent back to its start and the episode goes on),
+    ``end`` (a death ends the agent's episode), their old names ``study2`` / ``study1``,
+    or ``auto`` (= ``restart``; see the module docstring for the sentences and the
+    table value each rule rests on)."""
     obs: str = "auto"
-    """``cell`` or ``distance`` (see the module docstring); ``auto``: ``cell`` for the
-    static rooms, ``distance`` where a threat moves."""
+    """``cell``, ``distance`` or ``distances`` (see the module docstring); ``auto``:
+    ``cell`` for the static rooms, ``distances`` (the study's state) in the study-2
+    room, ``distance`` where a threat moves elsewhere."""
     obs_radius: int = 2
     """Half width R of the moving-threat window of the ``distance`` state, cells."""
     max_steps: int = 1000
@@ -129,8 +147,9 @@ class EvacuationGridConfig:
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
-        if self.rules not in RULES + ("auto",):
-            raise ValueError(f"rules must be one of {RULES + ('auto',)}, got {self.rules!r}")
+        valid = RULES + tuple(RULE_ALIASES) + ("auto",)
+        if self.rules not in valid:
+            raise ValueError(f"rules must be one of {valid}, got {self.rules!r}")
         if self.obs not in OBS_MODES + ("auto",):
             raise ValueError(f"obs must be one of {OBS_MODES + ('auto',)}, got {self.obs!r}")
         for key, lo in (("n_agents", 1), ("max_steps", 1), ("render_cell_px", 2),
@@ -149,7 +168,8 @@ class EvacuationGridConfig:
 
     @property
     def resolved_rules(self) -> str:
-        return _DEFAULT_RULES.get(self.layout, "study1") if self.rules == "auto" else self.rules
+        """``restart`` or ``end`` (``auto`` and the old names resolved)."""
+        return "restart" if self.rules == "auto" else RULE_ALIASES.get(self.rules, self.rules)
 
     @property
     def resolved_obs(self) -> str:
@@ -203,10 +223,13 @@ def make_task(config: EvacuationGridConfig, n_agents: int | None = None) -> Grid
     tx, ty = grid.target
     obs = config.resolved_obs
     R = config.obs_radius
-    iparams = np.array([1 if config.resolved_rules == "study2" else 0,
-                        1 if obs == "distance" else 0, R, tx, ty], dtype=np.int64)
+    iparams = np.array([1 if config.resolved_rules == "restart" else 0,
+                        _OBS_CODE[obs], R, tx, ty], dtype=np.int64)
     if obs == "cell":
         n_states = grid.nx * grid.ny
+    elif obs == "distances":
+        D = max(grid.nx, grid.ny)
+        n_states = D * (D + 1)
     else:
         n_states = (2 * grid.nx - 1) * (2 * grid.ny - 1) * ((2 * R + 1) ** 2 + 1)
     return GridTask(
@@ -246,6 +269,14 @@ def encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom):
     """The state index of an agent at ``(x, y)`` (see the module docstring)."""
     if iparams[1] == 0:
         return y * nx + x
+    if iparams[1] == 2:
+        D = max(nx, ny)
+        d_t = max(abs(iparams[3] - x), abs(iparams[4] - y))
+        d_o = D
+        for k in range(mv_pos.shape[0]):
+            ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0], mv_geom[k, 1])
+            d_o = min(d_o, max(abs(ox), abs(oy)))
+        return d_t * (D + 1) + d_o
     R = iparams[2]
     dx = iparams[3] - x + nx - 1
     dy = iparams[4] - y + ny - 1
@@ -283,7 +314,7 @@ def step_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, rparam
     direction of each ``random`` threat, drawn by the caller), then each moved agent
     is checked for death (danger area before or after the threats moved) and exit.
     ``rew`` and ``event`` (0 none, 1 death, 2 exit) are written per agent; a dead
-    agent under study-2 rules is put back on its start. ``old`` is a scratch array
+    agent under the ``restart`` rule is put back on its start. ``old`` is a scratch array
     shaped like ``mv_pos`` (no allocation inside the hot loop).
     """
     n = pos.shape[0]
@@ -535,7 +566,7 @@ class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
 
     Agents ``agent_0 .. agent_{n-1}`` all start in the layout's start cell and move at
     once; they do not block each other (the study's agents share cells). An agent
-    leaves ``agents`` when it exits (or dies under study-1 rules). See the module
+    leaves ``agents`` when it exits (or dies under the ``end`` rule). See the module
     docstring for actions, observations and rewards.
     """
 

@@ -43,7 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mjrescue.agents.evacuation.oracle import shortest_length, shortest_safe_path
+from mjrescue.agents.evacuation.oracle import (
+    shortest_length,
+    shortest_safe_path,
+    shortest_time_past_path_threats,
+)
 from mjrescue.agents.evacuation.tabular import QConfig, TabularQ, greedy_rollout, train
 from mjrescue.envs.evacuation.grid import (
     EvacuationGridConfig,
@@ -90,9 +94,21 @@ PAPER_TABLE3 = {
 PAPER_TABLE3_P = 0.001
 #: Study 2: "about 5-7.5 ms" of compute per episode in the study's Python.
 PAPER_STUDY2_MS_PER_EPISODE = (5.0, 7.5)
+#: Study 2: "The collaboration's method cost 6.5 milliseconds per episode. However, the
+#: no-collaboration one costs 7.5 milliseconds per episode".
+PAPER_STUDY2_COLLAB_MS, PAPER_STUDY2_SEPARATE_MS = 6.5, 7.5
 
 CONDITION_SHARING = {"collab": "shared", "independent": "independent",
-                     "summary": "summary", "summary_target": "summary_target"}
+                     "summary": "summary", "summary_target": "summary_target",
+                     "independent_pair": "independent"}
+#: Agents of each study-1 condition: "no collaboration" is the study's single agent
+#: ("A single Q-table was employed in the single-agent simulation"), collaboration two
+#: ("For multi-agent simulation, two agents both started at the origin point");
+#: ``independent_pair``: two agents side by side with a table each, no sharing.
+CONDITION_AGENTS = {"collab": 2, "independent": 1, "summary": 2, "summary_target": 2,
+                    "independent_pair": 2}
+#: Where the threats of a trial come from (:func:`_trial_task`).
+THREATS = ("layout", "trial")
 TABLE2_COLUMNS = ("environment", "condition", "trials", "episodes", "time_mean", "time_sd",
                   "deaths_mean", "deaths_sd", "reward_mean", "reward_sd",
                   "greedy_optimal_share", "optimal_gap_mean")
@@ -116,10 +132,12 @@ CSV = dict(float_format="%.6g", na_rep="")
 
 
 # ------------------------------------------------------------------ statistics
-def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition"):
+def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition",
+                  robust: str | None = None):
     """Two-way between-subjects ANOVA with Type III sums of squares (statsmodels).
 
-    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones. Returns
+    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones;
+    ``robust="hc3"``: the tests with heteroscedasticity-robust covariance. Returns
     a DataFrame indexed ``a``, ``b``, ``a:b``, ``Residual`` with ``sum_sq``, ``df``,
     ``mean_sq``, ``F``, ``p``.
     """
@@ -127,7 +145,7 @@ def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition"):
     from statsmodels.formula.api import ols
 
     model = ols(f"{dv} ~ C({a}, Sum) * C({b}, Sum)", data=df).fit()
-    table = sm.stats.anova_lm(model, typ=3)
+    table = sm.stats.anova_lm(model, typ=3, robust=robust)
     rename = {f"C({a}, Sum)": a, f"C({b}, Sum)": b, f"C({a}, Sum):C({b}, Sum)": f"{a}:{b}"}
     table = table.rename(index=rename).drop(index="Intercept")
     table = table.rename(columns={"PR(>F)": "p"})
@@ -155,29 +173,65 @@ def _tail(episodes: int) -> int:
     return max(episodes // TAIL_DIVISOR, 1)
 
 
-def condition_trial(params: dict, seed: int) -> dict:
-    """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
-    task = make_task(EvacuationGridConfig(layout=params["layout"], **params["task_kwargs"]))
-    episodes = params["episodes"]
-    res = train(task, episodes, sharing=CONDITION_SHARING[params["condition"]],
-                config=QConfig(**params["q"]), seed=seed)
+def _trial_task(layout: str, task_kwargs: dict, trial: int):
+    """The task of trial ``trial``: ``task_kwargs`` are config fields, except ``threats``
+    (``layout``: every trial in the layout of ``layout_seed``; ``trial``: the threats
+    placed afresh for each trial, layout seed ``layout_seed + trial``, the study's
+    "placed randomly" read per trial)."""
+    tk = dict(task_kwargs)
+    threats = tk.pop("threats", "layout")
+    if threats not in THREATS:
+        raise ValueError(f"threats must be one of {THREATS}, got {threats!r}")
+    if threats == "trial":
+        tk["layout_seed"] = int(tk.get("layout_seed", 0)) + int(trial)
+    return make_task(EvacuationGridConfig(layout=layout, **tk))
+
+
+def _run_trial(layout: str, condition: str, q: dict, task_kwargs: dict, trial: int,
+               episodes: int, seed: int):
+    """One Q-learning trial and its greedy path: ``(row, result, rollout, task)``."""
+    task = _trial_task(layout, task_kwargs, trial)
+    res = train(task, episodes, sharing=CONDITION_SHARING[condition], config=QConfig(**q),
+                seed=seed)
     ro = greedy_rollout(task, res.learner, agent=0, seed=seed)
     bfs = shortest_length(task.grid)
     row = dict(
-        trial=params["trial"], seed=seed,
+        trial=trial, seed=seed,
         time=float(res.time_s.mean()), deaths=float(res.deaths.mean()),
         reward=float(res.reward.mean()),
         final_reward=float(res.reward[-_tail(episodes):].mean()),
         final_exit=float(res.exited[-_tail(episodes):].mean()),
         first_out=float(res.time_s.min(axis=1).mean()),
         greedy_exited=bool(ro.exited), greedy_steps=int(ro.steps),
-        greedy_optimal=bool(ro.exited and ro.steps == bfs),
+        greedy_optimal=bool(ro.exited and ro.steps == bfs), bfs=int(bfs),
     )
+    return row, res, ro, task
+
+
+def condition_trial(params: dict, seed: int) -> dict:
+    """One trial of a layout x condition: a sweep trial (:mod:`mjrescue.train.sweep`)."""
+    row, res, ro, _ = _run_trial(params["layout"], params["condition"], params["q"],
+                                 params["task_kwargs"], params["trial"], params["episodes"],
+                                 seed)
     return dict(row=row, kernel_s=float(res.wall_s), path=np.asarray(ro.path).tolist(),
                 curve_time=res.time_s.mean(axis=1).tolist(),
                 curve_reward=res.reward.mean(axis=1).tolist(),
                 curve_deaths=res.deaths.mean(axis=1).tolist(),
                 visits=np.asarray(res.visits).tolist())
+
+
+def grid_trial(params: dict, seed: int) -> dict:
+    """All ``trials`` trials of one Table 2 cell at one point of the parameter grid, in
+    this process (a sweep trial): per-trial rows only, no curves. Trial ``k`` has seed
+    ``_trial_seed(seed, k)`` as in :func:`run_conditions`."""
+    rows, kernel_s = [], 0.0
+    for k in range(params["trials"]):
+        row, res, _, _ = _run_trial(params["layout"], params["condition"], params["q"],
+                                    params["task_kwargs"], k, params["episodes"],
+                                    _trial_seed(seed, k))
+        rows.append(row)
+        kernel_s += float(res.wall_s)
+    return dict(rows=rows, kernel_s=kernel_s)
 
 
 def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
@@ -196,7 +250,8 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
         for k in range(trials):
             params = dict(layout=layout, condition=condition, episodes=episodes, trial=k,
                           q=asdict(qcfg), task_kwargs=dict(task_kwargs))
-            key = (f"{layout}/{condition}/alpha={qcfg.alpha}/gamma={qcfg.gamma}/"
+            decay = "" if qcfg.alpha_decay == 1.0 else f"alpha_decay={qcfg.alpha_decay}/"
+            key = (f"{layout}/{condition}/alpha={qcfg.alpha}/gamma={qcfg.gamma}/{decay}"
                    f"{sorted(task_kwargs.items())}/trial={k}")
             trial_list.append(Trial(key, params, _trial_seed(seed, k)))
             owner.append(name)
@@ -207,7 +262,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
                              desc="trials")
     out = {}
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
-        task = make_task(EvacuationGridConfig(layout=layout, **task_kwargs))
+        task = _trial_task(layout, task_kwargs, 0)
         mine = [r for r, o in zip(results, owner) if o == name]
         curve_time = np.zeros(episodes)
         curve_reward = np.zeros(episodes)
@@ -221,6 +276,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
         out[name] = dict(
             layout=layout, condition=condition, sharing=CONDITION_SHARING[condition], task=task,
             bfs=shortest_length(task.grid), rows=[r["row"] for r in mine],
+            bfs_mean=float(np.mean([r["row"]["bfs"] for r in mine])),
             curve_time=curve_time / trials, curve_reward=curve_reward / trials,
             curve_deaths=curve_deaths / trials, visits=visits,
             kernel_s=sum(r["kernel_s"] for r in mine),
@@ -251,7 +307,7 @@ def _summary(cond: dict) -> dict:
         greedy_exit_share=df.greedy_exited.mean(),
         greedy_optimal_share=df.greedy_optimal.mean(),
         greedy_steps_mean=ok.greedy_steps.mean() if len(ok) else float("nan"),
-        optimal_gap_mean=(ok.greedy_steps - cond["bfs"]).mean() if len(ok) else float("nan"),
+        optimal_gap_mean=(ok.greedy_steps - ok.bfs).mean() if len(ok) else float("nan"),
         bfs_length=cond["bfs"],
     )
 
@@ -319,9 +375,11 @@ def _rules(task) -> str:
     death = ("entering danger is a death and ends the agent's episode"
              if cfg.resolved_rules == "study1" else
              "a collision sends the agent back to its start")
-    state = ("state = the agent's cell" if cfg.resolved_obs == "cell" else
-             f"state = (offset to the exit, offset to the nearest threat within "
-             f"{cfg.obs_radius} cells or 'far')")
+    state = {"cell": "state = the agent's cell",
+             "distances": "state = (distance to the exit, distance to the nearest threat), "
+                          "Chebyshev, in cells (the study's two distances)"}.get(
+        cfg.resolved_obs, f"state = (offset to the exit, offset to the nearest threat within "
+                          f"{cfg.obs_radius} cells or 'far')")
     return (f"{death}; {state}; {task.n_actions} moves; rewards {_rewards(cfg)}; at most "
             f"{cfg.max_steps} moves per episode")
 
@@ -402,9 +460,156 @@ def _reward_figure(run: ReportRun, name: str, panels: dict, w: int, title,
 
 
 # ------------------------------------------------------------------ report: Table 2
+#: The study's unstated parameters of study 1 and the values tried, fixed before any
+#: run of the grid: the rule on a death (:data:`mjrescue.envs.evacuation.grid.RULES`),
+#: the learning rate, the discount, the exit reward (the study gives no rewards; -1 per
+#: move and -100 per death stay), the step cap and where the threats come from ("placed
+#: randomly": once per layout, or afresh for every trial). Every point is run, scored by
+#: :func:`table2_score` and published; the report's Table 2 is the point of least score.
+TABLE2_GRID = dict(rules=("restart", "end"), alpha=(0.001, 0.01, 0.1, 0.5), gamma=(0.9, 0.99),
+                   exit_reward=(10.0, 100.0), max_steps=(200, 1000, 3000),
+                   threats=("layout", "trial"))
+#: The grid of ``--quick`` runs (the same code path, four points).
+QUICK_TABLE2_GRID = dict(rules=("restart", "end"), alpha=(0.1,), gamma=(0.99,),
+                         exit_reward=(100.0,), max_steps=(200,), threats=("layout", "trial"))
+#: Trials per Table 2 cell at each grid point (the picked point is rerun with the study's
+#: 50). Cost measured before the grid was fixed: about 0.06 s per 5000-episode trial
+#: at 6-10 million moves per second on one core, so 192 points x 4 cells x 10 trials
+#: take about 8 minutes of one core.
+TABLE2_GRID_TRIALS = 10
+#: Layout seeds of the sensitivity runs at the picked point, and their trials per cell.
+TABLE2_SEEDS = (0, 1, 2, 3, 4)
+TABLE2_SEED_TRIALS = 20
+#: Deaths are compared on ln(deaths + DEATH_OFFSET): the study's 0.009 and ours 0.0
+#: stay comparable.
+DEATH_OFFSET = 0.01
+#: "Close": our time within this factor of the study's.
+TIME_FACTOR = 1.5
+#: Share of trials whose greedy path should reach the exit (complex room).
+GREEDY_TARGET = 0.9
+TABLE2_CELLS = tuple(PAPER_TABLE2)
+
+
+def grid_points(grid: dict) -> list[dict]:
+    """Every combination of ``grid``'s values, in the order of its keys."""
+    import itertools
+
+    keys = list(grid)
+    return [dict(zip(keys, vals)) for vals in itertools.product(*grid.values())]
+
+
+def point_key(point: dict) -> str:
+    return "/".join(f"{k}={v}" for k, v in point.items())
+
+
+def point_spec(point: dict, env: str, cond: str, **extra) -> tuple:
+    """``(layout, condition, QConfig, task_kwargs)`` of one cell at a grid point."""
+    q = QConfig(alpha=point["alpha"], gamma=point["gamma"])
+    tk = dict(rules=point["rules"], exit_reward=float(point["exit_reward"]),
+              max_steps=int(point["max_steps"]), threats=point["threats"],
+              n_agents=CONDITION_AGENTS[cond], **extra)
+    return (env, cond, q, tk)
+
+
+def table2_score(cells: dict) -> float:
+    """Distance of the four Table 2 cells to the study's: the mean over the cells of
+    ``|ln(time / paper time)| + |ln((deaths + D) / (paper deaths + D))|``, D =
+    :data:`DEATH_OFFSET` (0 = every time and every death count equal to the study's;
+    ln 1.5 = 0.41 is a factor 1.5). ``cells``: (room, condition) -> dict with
+    ``time_mean`` and ``deaths_mean``."""
+    tot = 0.0
+    for key, p in PAPER_TABLE2.items():
+        c = cells[key]
+        tot += abs(np.log(c["time_mean"] / p["time_mean"]))
+        tot += abs(np.log((c["deaths_mean"] + DEATH_OFFSET) / (p["deaths_mean"] + DEATH_OFFSET)))
+    return float(tot / len(PAPER_TABLE2))
+
+
+def table2_checks(cells: dict) -> dict:
+    """The study's findings tested on four cells (each a :func:`_summary`-like dict):
+    every time within :data:`TIME_FACTOR` of the study's; collaboration lower in time
+    and deaths in both rooms; collaboration's time advantage larger in the complex room;
+    greedy paths exiting in >= :data:`GREEDY_TARGET` of complex-room trials."""
+    ratio = {k: cells[k]["time_mean"] / PAPER_TABLE2[k]["time_mean"] for k in TABLE2_CELLS}
+    gain = {e: cells[(e, "independent")]["time_mean"] - cells[(e, "collab")]["time_mean"]
+            for e in ("simple", "complex")}
+    return dict(
+        within=all(1 / TIME_FACTOR <= r <= TIME_FACTOR for r in ratio.values()),
+        n_within=sum(1 / TIME_FACTOR <= r <= TIME_FACTOR for r in ratio.values()),
+        collab_better=all(cells[(e, "collab")][k] < cells[(e, "independent")][k]
+                          for e in ("simple", "complex") for k in ("time_mean", "deaths_mean")),
+        interaction=gain["complex"] > gain["simple"],
+        greedy_complex=min(cells[("complex", c)]["greedy_exit_share"]
+                           for c in ("collab", "independent")) >= GREEDY_TARGET,
+        **{f"ratio_{e}_{c}": r for (e, c), r in ratio.items()},
+        gain_simple=gain["simple"], gain_complex=gain["complex"])
+
+
+def _rows_summary(rows: list[dict]) -> dict:
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    ok = df[df.greedy_exited]
+    return dict(time_mean=df.time.mean(), time_sd=df.time.std(ddof=1),
+                deaths_mean=df.deaths.mean(), deaths_sd=df.deaths.std(ddof=1),
+                reward_mean=df.reward.mean(), reward_sd=df.reward.std(ddof=1),
+                greedy_exit_share=df.greedy_exited.mean(),
+                greedy_optimal_share=df.greedy_optimal.mean(),
+                optimal_gap_mean=(ok.greedy_steps - ok.bfs).mean() if len(ok) else float("nan"))
+
+
+def run_grid(points: list[dict], trials: int, episodes: int, seed: int,
+             run: ReportRun | None = None, workers: int | None = None) -> list[dict]:
+    """Every Table 2 cell at every grid point (one sweep trial per point x cell, through
+    the report's trial cache); returns, per point, ``{(room, condition): summary}`` with
+    the per-trial rows under ``"rows"`` and the kernel seconds under ``"kernel_s"``."""
+    trial_list = []
+    for i, point in enumerate(points):
+        for env, cond in TABLE2_CELLS:
+            layout, _, q, tk = point_spec(point, env, cond)
+            params = dict(layout=layout, condition=cond, q=asdict(q), task_kwargs=tk,
+                          trials=trials, episodes=episodes)
+            key = f"grid/{point_key(point)}/{env}/{cond}/trials={trials}/episodes={episodes}"
+            trial_list.append(Trial(key, params, seed))
+    if run is None:
+        results = run_trials(grid_trial, trial_list, workers=workers, desc="grid")
+    else:
+        results = run.trials(grid_trial, trial_list, workers=workers, local=workers == 0,
+                             desc="grid")
+    out, it = [], iter(results)
+    for _ in points:
+        cells = {}
+        for key in TABLE2_CELLS:
+            r = next(it)
+            cells[key] = dict(_rows_summary(r["rows"]), rows=r["rows"], kernel_s=r["kernel_s"])
+        out.append(cells)
+    return out
+
+
+def paper_table3_from_table2() -> dict:
+    """The sums of squares that the study's Table 2 (cell means, N = 50 per cell) implies
+    for its Table 3: in a balanced 2 x 2 design Type III = Type I, ``SS_A = 2N sum_a
+    (mean_a - M)^2``, likewise B, and ``SS_AB = N sum_ab (m_ab - mean_a - mean_b +
+    M)^2``. Returns (DV, source) -> SS."""
+    out = {}
+    n = PAPER_TRIALS
+    for dv in ("time", "deaths", "reward"):
+        m = {k: v[f"{dv}_mean"] for k, v in PAPER_TABLE2.items()}
+        M = np.mean(list(m.values()))
+        ma = {e: np.mean([m[(e, c)] for c in ("collab", "independent")])
+              for e in ("simple", "complex")}
+        mb = {c: np.mean([m[(e, c)] for e in ("simple", "complex")])
+              for c in ("collab", "independent")}
+        out[(dv, "environment")] = 2 * n * sum((v - M) ** 2 for v in ma.values())
+        out[(dv, "condition")] = 2 * n * sum((v - M) ** 2 for v in mb.values())
+        out[(dv, "environment:condition")] = n * sum(
+            (m[(e, c)] - ma[e] - mb[c] + M) ** 2 for e, c in m)
+    return out
+
+
 @register_report("evacuation-table-2",
-                 "seed 001 study 1: simple/complex room x collab/independent, Table 2 + "
-                 "Table 3 (two-way ANOVA Type III, Levene)")
+                 "seed 001 study 1: simple/complex room x collab/no collaboration, the "
+                 "unstated parameters' grid, Table 2 + Table 3 (two-way ANOVA Type III, Levene)")
 def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                address: str | None = None, **_ignored) -> dict:
     import pandas as pd
@@ -412,36 +617,74 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     run = ReportRun("evacuation-table-2", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
     trials, episodes = (5, 500) if quick else (PAPER_TRIALS, PAPER_EPISODES)
+    grid_trials = 2 if quick else TABLE2_GRID_TRIALS
+    seed_trials = 2 if quick else TABLE2_SEED_TRIALS
+    layout_seeds = TABLE2_SEEDS[:2] if quick else TABLE2_SEEDS
     envs = ("simple", "complex")
     main_conds = ("collab", "independent")
-    variant_conds = ("summary", "summary_target")
-    # sensitivity: a faster learner (alpha 0.1, gamma 0.99), main conditions only
-    sens_q = STUDY2_Q
-    # every trial of the report is one sweep (local process pool or Ray, --backend);
-    # finished trials wait in DIR/.trials until the report is written, so a rerun
-    # after an interruption does not redo them
-    specs = {("main", env, cond): (env, cond, TABLE2_Q, {})
+    variant_conds = ("summary", "summary_target", "independent_pair")
+
+    # 1. the whole grid (every trial through DIR/.trials until the report is written)
+    points = grid_points(QUICK_TABLE2_GRID if quick else TABLE2_GRID)
+    t_grid = time.perf_counter()
+    grid = run_grid(points, grid_trials, episodes, seed, run=run)
+    grid_wall = time.perf_counter() - t_grid
+    grid_rows = []
+    for point, cells in zip(points, grid):
+        row = dict(point, score=table2_score(cells), **table2_checks(cells))
+        df = pd.DataFrame([dict(environment=e, condition=c, **t) for (e, c), v in cells.items()
+                           for t in v["rows"]])
+        for dv in ("time", "deaths", "reward"):
+            row[f"p_{dv}_interaction"] = float(
+                two_way_anova(df, dv).loc["environment:condition", "p"])
+        for (e, c), v in cells.items():
+            for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                      "greedy_optimal_share"):
+                row[f"{e}_{c}_{k}"] = v[k]
+        grid_rows.append(row)
+    best = int(np.argmin([r["score"] for r in grid_rows]))
+    pick = points[best]
+    grid_cols = (*points[0], "score", "n_within", "within", "collab_better", "interaction",
+                 "greedy_complex", *[f"ratio_{e}_{c}" for e, c in TABLE2_CELLS],
+                 "gain_simple", "gain_complex", "p_time_interaction",
+                 "p_deaths_interaction", "p_reward_interaction",
+                 *[f"{e}_{c}_{k}" for e, c in TABLE2_CELLS
+                   for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                             "greedy_optimal_share")])
+    run.write_csv("grid.csv", grid_rows, grid_cols, **CSV)
+
+    # 2. the picked point with the study's budget, the variants beside it
+    specs = {("main", env, cond): point_spec(pick, env, cond)
              for env in envs for cond in main_conds + variant_conds}
-    specs.update({("sens", env, cond): (env, cond, sens_q, {})
-                  for env in envs for cond in main_conds})
     done = run_conditions(specs, trials, episodes, seed, run=run)
     runs = {(env, cond): done[("main", env, cond)]
             for env in envs for cond in main_conds + variant_conds}
-    sens = {(env, cond): done[("sens", env, cond)] for env in envs for cond in main_conds}
+    # 3. its sensitivity to the layout seed
+    base = {"layout": 1, "trial": 1000}[pick["threats"]]
+    seed_specs = {("seed", s, env, cond): point_spec(pick, env, cond, layout_seed=base * s)
+                  for s in layout_seeds for env in envs for cond in main_conds}
+    seed_done = run_conditions(seed_specs, seed_trials, episodes, seed, run=run)
+    seed_rows = []
+    for s in layout_seeds:
+        cells = {(e, c): _summary(seed_done[("seed", s, e, c)]) for e in envs for c in main_conds}
+        row = dict(layout_seed=base * s, score=table2_score(cells), **table2_checks(cells))
+        for (e, c), v in cells.items():
+            row[f"{e}_{c}_time_mean"] = v["time_mean"]
+            row[f"{e}_{c}_deaths_mean"] = v["deaths_mean"]
+        row["bfs_simple"] = seed_done[("seed", s, "simple", "collab")]["bfs_mean"]
+        row["bfs_complex"] = seed_done[("seed", s, "complex", "collab")]["bfs_mean"]
+        seed_rows.append(row)
+    run.write_csv("layout_seeds.csv", seed_rows, tuple(seed_rows[0]), **CSV)
 
     rows = []
     for env in envs:
         for cond in main_conds:
-            s = _summary(runs[(env, cond)])
-            rows.append(dict(environment=env, condition=cond, **s))
+            rows.append(dict(environment=env, condition=cond, **_summary(runs[(env, cond)])))
     run.write_csv("results.csv", rows, TABLE2_COLUMNS, **CSV)
-    var_rows = []
-    for (env, cond), r in list(runs.items()) + list(sens.items()):
-        q = sens_q if (env, cond) in sens and r is sens[(env, cond)] else TABLE2_Q
-        s = _summary(r)
-        var_rows.append(dict(environment=env, condition=cond, sharing=r["sharing"],
-                             alpha=q.alpha, gamma=q.gamma, **s))
-    var_cols = ("environment", "condition", "sharing", "alpha", "gamma", "trials", "episodes",
+    var_rows = [dict(environment=env, condition=cond, sharing=r["sharing"],
+                     n_agents=CONDITION_AGENTS[cond], **_summary(r))
+                for (env, cond), r in runs.items()]
+    var_cols = ("environment", "condition", "sharing", "n_agents", "trials", "episodes",
                 "time_mean", "time_sd", "deaths_mean", "deaths_sd", "reward_mean",
                 "reward_sd", "first_out_mean", "final_exit_share", "greedy_exit_share",
                 "greedy_optimal_share", "optimal_gap_mean", "bfs_length")
@@ -454,22 +697,31 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     run.write_csv("per_trial.csv", trial_rows, ("environment", "condition", *dvs), na_rep="")
     per_trial = pd.DataFrame(trial_rows)
     anova = {dv: two_way_anova(per_trial, dv) for dv in dvs}
+    robust = {dv: two_way_anova(per_trial, dv, robust="hc3") for dv in dvs}
     levene = {dv: levene_test(per_trial, dv) for dv in dvs}
     anova_rows = []
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             anova_rows.append(dict(dv=dv, source=src, sum_sq=r.sum_sq, df=r.df,
-                                   mean_sq=r.mean_sq, F=r.F, p=r.p))
-    run.write_csv("anova.csv", anova_rows, ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p"),
-                  **CSV)
+                                   mean_sq=r.mean_sq, F=r.F, p=r.p,
+                                   p_hc3=robust[dv].loc[src, "p"] if src != "Residual"
+                                   else float("nan")))
+    run.write_csv("anova.csv", anova_rows,
+                  ("dv", "source", "sum_sq", "df", "mean_sq", "F", "p", "p_hc3"), **CSV)
 
-    figs = _table2_figures(run, runs, rows, envs, main_conds)
-    run.write_report(_table2_report(run, trials, episodes, runs, sens, rows, anova, levene,
-                                    figs))
-    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
+    figs = _table2_figures(run, runs, rows, envs, main_conds, grid_rows, best)
+    run.write_report(_table2_report(
+        run, trials, episodes, runs, rows, anova, robust, levene, figs, points, grid,
+        grid_rows, best, grid_trials, grid_wall, seed_rows, seed_trials))
+    metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes,
+               "grid_points": len(points), "grid_trials": grid_trials,
+               "grid_wall_s": round(grid_wall, 3), "pick_score": grid_rows[best]["score"],
+               "pick_index": best}
+    metrics.update({f"pick_{k}": (float(v) if not isinstance(v, str) else v)
+                    for k, v in pick.items()})
     for r in rows:
-        for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_optimal_share",
-                  "optimal_gap_mean"):
+        for k in ("time_mean", "deaths_mean", "reward_mean", "greedy_exit_share",
+                  "greedy_optimal_share", "optimal_gap_mean"):
             metrics[f"{r['environment']}_{r['condition']}_{k}"] = float(r[k])
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
@@ -477,11 +729,12 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                 metrics[f"anova_{dv}_{src.replace(':', '_x_')}_p"] = float(r.p)
         metrics[f"levene_{dv}_p"] = levene[dv][1]
     metrics["kernel_s_total"] = round(sum(r["kernel_s"] for r in runs.values()), 3)
+    metrics["grid_kernel_s"] = round(sum(c["kernel_s"] for g in grid for c in g.values()), 3)
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     return metrics
 
 
-def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
+def _table2_figures(run: ReportRun, runs, rows, envs, conds, grid_rows, best) -> list[str]:
     plt = pyplot()
     files = []
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
@@ -492,13 +745,38 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
                  for e in envs]
             ax.errorbar(range(len(envs)), [x[f"{key}_mean"] for x in m],
                         yerr=[x[f"{key}_sd"] for x in m], marker="o", capsize=4,
-                        label=cond, color=colour)
+                        label=f"{cond} (ours)", color=colour)
+            ax.plot(range(len(envs)), [PAPER_TABLE2[(e, cond)][f"{key}_mean"] for e in envs],
+                    ls="--", marker="x", color=colour, alpha=0.6, label=f"{cond} (study)")
         ax.set_xticks(range(len(envs)), envs)
         ax.set_title(f"interaction: {label}")
         ax.set_ylabel(label)
-    axes[0].legend()
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     files.append(run.figure(fig, "interaction.png", dpi=120))
+
+    # the whole grid: each point's four time and death ratios to the study's
+    order = np.argsort([r["score"] for r in grid_rows], kind="stable")
+    fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
+    for (e, c), mk in zip(TABLE2_CELLS, ("o", "s", "^", "v")):
+        t = [grid_rows[i][f"ratio_{e}_{c}"] for i in order]
+        d = [(grid_rows[i][f"{e}_{c}_deaths_mean"] + DEATH_OFFSET)
+             / (PAPER_TABLE2[(e, c)]["deaths_mean"] + DEATH_OFFSET) for i in order]
+        axes[0].plot(t, mk, ms=3, label=f"{e} {c}")
+        axes[1].plot(d, mk, ms=3, label=f"{e} {c}")
+    axes[2].plot([grid_rows[i]["score"] for i in order], "k.", ms=3)
+    for ax in axes[:2]:
+        ax.set_yscale("log")
+        ax.axhline(1.0, color="k", lw=0.8)
+    axes[0].axhspan(1 / TIME_FACTOR, TIME_FACTOR, color="g", alpha=0.15)
+    axes[0].set_ylabel("time / study's")
+    axes[1].set_ylabel(f"(deaths+{DEATH_OFFSET}) / study's")
+    axes[2].set_ylabel("score")
+    axes[2].set_xlabel("grid point, by score (0 = the pick)")
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[0].set_title(f"every grid point ({len(grid_rows)}): ours over the study's, per cell")
+    fig.tight_layout()
+    files.append(run.figure(fig, "grid.png", dpi=110))
 
     fig, axes = plt.subplots(2, len(envs), figsize=(11, 6), sharex=True)
     for j, env in enumerate(envs):
@@ -512,7 +790,7 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
         axes[1, j].set_ylabel("deaths / episode")
         axes[1, j].set_xlabel("episode")
         axes[0, j].axhline(runs[(env, "collab")]["bfs"], color="k", lw=0.8, ls=":",
-                           label="BFS optimum")
+                           label="BFS optimum (layout of trial 0)")
     axes[0, 0].legend()
     fig.tight_layout()
     files.append(run.figure(fig, "learning_curves.png", dpi=120))
@@ -522,203 +800,428 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds) -> list[str]:
     return files
 
 
-def _table2_report(run: ReportRun, trials, episodes, runs, sens, rows, anova, levene,
-                   figs) -> list[str]:
+def _table2_report(run: ReportRun, trials, episodes, runs, rows, anova, robust, levene, figs,
+                   points, grid, grid_rows, best, grid_trials, grid_wall, seed_rows,
+                   seed_trials) -> list[str]:
     envs = ("simple", "complex")
     conds = ("collab", "independent")
+    pick = points[best]
     tasks = {e: runs[(e, "collab")]["task"] for e in envs}
+    q = QConfig(alpha=pick["alpha"], gamma=pick["gamma"])
+    threats_note = ("threats placed once, layout seed 0, the same room in every trial"
+                    if pick["threats"] == "layout" else
+                    "threats placed afresh in every trial (trial k: layout seed k)")
     head = _study_header(
         run, "Evacuation study 1 (seed 001): Table 2 and Table 3",
-        budget=f"{trials} trials x {episodes} episodes per room x condition, "
-               f"{tasks['simple'].n_agents} agents per trial"
+        budget=f"{len(points)} grid points x 4 cells x {grid_trials} trials x {episodes} "
+               f"episodes; the picked point {trials} trials x {episodes} episodes per cell; "
+               f"{len(seed_rows)} layout seeds x 4 cells x {seed_trials} trials"
                f"{' (QUICK run: not the study budget)' if run.quick else ''}",
-        seeds=f"trial k of every condition uses seed {_trial_seed(run.seed, 0)} + k",
-        q=TABLE2_Q,
-        task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])} "
-             "(the study gives no rewards)")
+        seeds=f"trial k of every condition and grid point uses seed {_trial_seed(run.seed, 0)}"
+              " + k (common random numbers)",
+        q=q,
+        task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])}; "
+             f"{threats_note}; collab = {CONDITION_AGENTS['collab']} agents on one shared "
+             f"table (Algorithm 2), no collaboration = {CONDITION_AGENTS['independent']} agent "
+             "alone (the study gives no rewards)")
+    rules_md = f"""## Rules and conditions, and what they rest on
+
+- **A death sends the agent back to its start and the episode goes on** (`rules=restart`,
+  the env's default). Study 2 states it ("once the moving agent collides the red area,
+  the agent will go back to the beginning point"); study 1 states no rule, but its
+  Table 2 has {fmt(PAPER_TABLE2[('complex', 'independent')]['deaths_mean'])} deaths per
+  episode in the complex room without collaboration, more than one, which a rule ending
+  the episode at the first death cannot produce. The other reading (`rules=end`: a death
+  ends the agent's episode, the earlier default) is one axis of the grid below.
+- **No collaboration = one agent alone** ("A single Q-table was employed in the
+  single-agent simulation"); **collaboration = two agents updating and acting on one
+  table** (Algorithm 2: "agents would examine the environment jointly and renew the same
+  Q-table"; "two agents both started at the origin point"). Time, deaths and reward are
+  per agent and episode, averaged over the {episodes} episodes of a trial (and over the
+  two agents with collaboration). Variants beside them: `summary` (each agent updates its
+  own table, both act on the average: the study's prose "the final Q-table would be the
+  average of the two individual Q-learning tables"), `summary_target` (the same,
+  bootstrapping from the average) and `independent_pair` (two agents, a table each, no
+  sharing: per-agent means as one agent's, SDs across trials shrink by about 1/sqrt 2).
+- Exploration as stated: epsilon = {q.eps0} * {q.eps_decay}^episode (from
+  {fmt(q.epsilon(0))} to {fmt(q.epsilon(episodes))} over {episodes} episodes); 8 moves."""
+
+    # ---- the grid
+    g_md_vals = "; ".join(f"{k} in {{{', '.join(_num(v) if not isinstance(v, str) else v for v in vals)}}}"
+                          for k, vals in (QUICK_TABLE2_GRID if run.quick else TABLE2_GRID).items())
+    order = list(np.argsort([r["score"] for r in grid_rows], kind="stable"))
+    top = []
+    for i in order[:12]:
+        r = grid_rows[i]
+        top.append([i, r["rules"], r["alpha"], r["gamma"], r["exit_reward"], r["max_steps"],
+                    r["threats"], r["score"]]
+                   + [f"{fmt(r[f'{e}_{c}_time_mean'], 1)} / {fmt(r[f'{e}_{c}_deaths_mean'], 3)}"
+                      for e, c in TABLE2_CELLS]
+                   + [r["n_within"], "yes" if r["collab_better"] else "no",
+                      "yes" if r["interaction"] else "no",
+                      fmt(min(r[f"complex_{c}_greedy_exit_share"] for c in conds), 2)])
+    top_md = md_table(["#", "rules", "alpha", "gamma", "exit", "cap", "threats", "score",
+                       *[f"{e} {c} time / deaths" for e, c in TABLE2_CELLS], "cells within",
+                       "collab better", "interaction", "complex greedy exits (min)"], top)
+    paper_row = ["study", "", "", "", "", "", "", 0.0] + [
+        f"{fmt(PAPER_TABLE2[k]['time_mean'], 1)} / {fmt(PAPER_TABLE2[k]['deaths_mean'], 3)}"
+        for k in TABLE2_CELLS] + ["4", "yes", "yes", ""]
+    top_md += "\n" + "| " + " | ".join(str(v) for v in paper_row) + " |"
+    reach = []
+    for e, c in TABLE2_CELLS:
+        for k, nd in (("time_mean", 1), ("deaths_mean", 3)):
+            vals = np.array([r[f"{e}_{c}_{k}"] for r in grid_rows])
+            p = PAPER_TABLE2[(e, c)][k]
+            reach.append([f"{e} {c}", k.split("_")[0], fmt(vals.min(), nd), fmt(vals.max(), nd),
+                          fmt(p, nd), "yes" if vals.min() <= p <= vals.max() else "no"])
+    reach_md = md_table(["cell", "measure", "grid min", "grid max", "study", "study inside"],
+                        reach)
+    n_pts = len(grid_rows)
+    count = {k: sum(bool(r[k]) for r in grid_rows) for k in
+             ("within", "collab_better", "interaction", "greedy_complex")}
+    all_four = sum(all(r[k] for k in ("within", "collab_better", "interaction",
+                                      "greedy_complex")) for r in grid_rows)
+    by_rule = {rule: min(r["score"] for r in grid_rows if r["rules"] == rule)
+               for rule in {r["rules"] for r in grid_rows}}
+    grid_kernel = sum(c["kernel_s"] for g in grid for c in g.values())
+    grid_md = f"""## The unstated parameters: the grid, fixed before the runs
+
+The study gives no learning rate, discount, rewards, step cap or rule for deaths, and
+says only that threats were "placed randomly". Before any run these values were fixed
+in code (`TABLE2_GRID`): {g_md_vals}; every combination ({n_pts} points) runs the four
+Table 2 cells with {grid_trials} trials of {episodes} episodes each. The **score** of a
+point (`table2_score`, also fixed before the runs) is the mean over the four cells of
+|ln(time / study's time)| + |ln((deaths + {DEATH_OFFSET}) / (study's deaths +
+{DEATH_OFFSET}))|: 0 when every time and death count equals the study's, ln 1.5 =
+{fmt(np.log(1.5), 2)} for one measure off by a factor 1.5. The report's Table 2 is the
+point of least score, rerun with the study's {trials} trials. The whole grid is
+`grid.csv` and figure `grid.png`; the best 12 points:
+
+Cells are "time / deaths" per agent and episode; "cells within": cells whose time is
+within a factor {fmt(TIME_FACTOR, 1)} of the study's; "interaction": collaboration's
+time advantage larger in the complex room than in the simple one."""
+    grid_after = (
+        f"Over the whole grid: {count['within']} of {n_pts} points have all four times within "
+        f"a factor {fmt(TIME_FACTOR, 1)}; {count['collab_better']} have collaboration lower in "
+        f"time and deaths in both rooms; {count['interaction']} show the interaction in time; "
+        f"{count['greedy_complex']} have greedy paths exiting the complex room in >= "
+        f"{fmt(GREEDY_TARGET, pct=True)} of trials in both conditions; {all_four} meet all "
+        f"four. Best score by rule: "
+        + ", ".join(f"`{k}` {fmt(v, 3)}" for k, v in sorted(by_rule.items()))
+        + f". Range each cell reached across the grid, with the study's value:")
+    crit = {"all four times within the factor": ("within",),
+            "collaboration lower in time and deaths": ("collab_better",),
+            "interaction in time": ("interaction",),
+            f"complex greedy exits >= {fmt(GREEDY_TARGET, pct=True)}": ("greedy_complex",),
+            "all but the times": ("collab_better", "interaction", "greedy_complex")}
+    best_rows = []
+    for name, keys in crit.items():
+        ok = [i for i in order if all(grid_rows[i][k] for k in keys)]
+        if not ok:
+            best_rows.append([name, 0, "none", "", "", "", "", "", "", ""])
+            continue
+        r = grid_rows[ok[0]]
+        best_rows.append([name, len(ok), ok[0], r["rules"], r["alpha"], r["gamma"],
+                          r["exit_reward"], r["max_steps"], r["threats"], r["score"]]
+                         + [fmt(r[f"ratio_{e}_{c}"], 2) for e, c in TABLE2_CELLS])
+    for r in best_rows:
+        r += [""] * (14 - len(r))
+    best_md = md_table(["criterion", "points meeting it", "best of them (#)", "rules", "alpha",
+                        "gamma", "exit", "cap", "threats", "score",
+                        *[f"{e} {c} time / study's" for e, c in TABLE2_CELLS]], best_rows)
+    cost = (f"Cost: the grid's kernels ran {fmt(grid_kernel, 1)} s "
+            f"({fmt(grid_kernel / max(n_pts * 4 * grid_trials, 1), 3)} s per trial); the grid "
+            f"took {fmt(grid_wall, 1)} s of wall time on this machine.")
+
+    # ---- Table 2 at the pick
+    get = {(r["environment"], r["condition"]): r for r in rows}
     t2 = []
     for r in rows:
         p = PAPER_TABLE2[(r["environment"], r["condition"])]
         t2.append([r["environment"], r["condition"], r["time_mean"], r["time_sd"],
-                   p["time_mean"], r["deaths_mean"], r["deaths_sd"], p["deaths_mean"],
-                   r["reward_mean"], r["reward_sd"], p["reward_mean"],
-                   r["greedy_optimal_share"], r["optimal_gap_mean"]])
-    t2_md = md_table(["room", "condition", "time", "SD", "paper time", "deaths", "SD",
-                      "paper deaths", "reward", "SD", "paper reward", "greedy = BFS",
-                      "greedy - BFS (s)"], t2)
+                   p["time_mean"], r["time_mean"] / p["time_mean"], r["deaths_mean"],
+                   r["deaths_sd"], p["deaths_mean"], r["reward_mean"], r["reward_sd"],
+                   p["reward_mean"], r["greedy_exit_share"], r["greedy_optimal_share"],
+                   r["optimal_gap_mean"]])
+    t2_md = md_table(["room", "condition", "time", "SD", "study time", "ours / study",
+                      "deaths", "SD", "study deaths", "reward", "SD", "study reward",
+                      "greedy exits", "greedy = BFS", "greedy - BFS (s)"], t2)
+    chk = table2_checks({k: get[k] for k in TABLE2_CELLS})
+    yes = lambda b: "**holds**" if b else "**does not hold**"  # noqa: E731
+    missing = [f"{e} {c} ({fmt(chk[f'ratio_{e}_{c}'], 2)}x)" for e, c in TABLE2_CELLS
+               if not 1 / TIME_FACTOR <= chk[f"ratio_{e}_{c}"] <= TIME_FACTOR]
+    reachable = {f"{e} {c}": sum(1 / TIME_FACTOR <= r[f"ratio_{e}_{c}"] <= TIME_FACTOR
+                                 for r in grid_rows) for e, c in TABLE2_CELLS}
+    checks = [
+        f"- Every time within a factor {fmt(TIME_FACTOR, 1)} of the study's: {yes(chk['within'])}"
+        + (f" (misses: {', '.join(missing)}). Grid points whose time is within the factor, per "
+           "cell: " + ", ".join(f"{k} {v}/{n_pts}" for k, v in reachable.items())
+           + f"; all four at once: {count['within']}/{n_pts}." if missing else "."),
+        f"- Collaboration lower than no collaboration in time and deaths in both rooms: "
+        f"{yes(chk['collab_better'])} (time "
+        + ", ".join(f"{_signed(-chk[f'gain_{e}'])} s {e}" for e in envs) + "; deaths "
+        + ", ".join(f"{_signed(get[(e, 'collab')]['deaths_mean'] - get[(e, 'independent')]['deaths_mean'], 3)} {e}"
+                    for e in envs) + ", collab minus no collaboration).",
+        f"- Collaboration's time advantage larger in the complex room: {yes(chk['interaction'])} "
+        f"({fmt(chk['gain_complex'], 2)} s against {fmt(chk['gain_simple'], 2)} s; the study: "
+        f"{fmt(PAPER_TABLE2[('complex', 'independent')]['time_mean'] - PAPER_TABLE2[('complex', 'collab')]['time_mean'], 1)}"
+        f" s against {fmt(PAPER_TABLE2[('simple', 'independent')]['time_mean'] - PAPER_TABLE2[('simple', 'collab')]['time_mean'], 1)} s).",
+        f"- Greedy paths reach the exit of the complex room in >= {fmt(GREEDY_TARGET, pct=True)} "
+        f"of trials in both conditions: {yes(chk['greedy_complex'])} ("
+        + ", ".join(f"{c} {fmt(get[('complex', c)]['greedy_exit_share'], pct=True)}" for c in conds)
+        + ").",
+    ]
+
+    # ---- Table 3
+    derived = paper_table3_from_table2()
     t3 = []
     for dv, tab in anova.items():
         for src, r in tab.iterrows():
             p = PAPER_TABLE3.get((dv, src))
             t3.append([dv, src, r.sum_sq, int(r.df), r.mean_sq, r.F, fmt_p(r.p),
-                       p[0] if p else float("nan"), p[2] if p else float("nan")])
-    t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "paper SS",
-                      "paper F"], t3)
+                       fmt_p(robust[dv].loc[src, "p"]) if src != "Residual" else "n/a",
+                       "yes" if src != "Residual" and r.p < PAPER_TABLE3_P else
+                       ("no" if src != "Residual" else "n/a"),
+                       p[0] if p else float("nan"), derived.get((dv, src), float("nan")),
+                       p[2] if p else float("nan")])
+    t3_md = md_table(["DV", "source", "SS (III)", "df", "MS", "F", "p", "p (HC3)",
+                      f"p < {fmt(PAPER_TABLE3_P)} (study: all)", "study SS",
+                      "SS from study's Table 2", "study F"], t3)
+    swapped = [dv for dv in ("time", "deaths", "reward")
+               if abs(PAPER_TABLE3[(dv, "condition")][0] - derived[(dv, "environment:condition")])
+               < abs(PAPER_TABLE3[(dv, "condition")][0] - derived[(dv, "condition")])]
+    swap_note = (
+        "The study's Table 3 follows from its Table 2 (balanced 2 x 2, N = "
+        f"{PAPER_TRIALS}): the column \"SS from study's Table 2\" recomputes it from the cell "
+        "means. " + (f"For {', '.join(swapped)} the study's condition and interaction rows are "
+                     "swapped: its condition SS is the interaction SS its Table 2 implies and "
+                     "the other way round. " if swapped else "Every row agrees. ")
+        + "Its deaths SS are a little off because Table 2 rounds the means.")
+    not_sig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
+               if src != "Residual" and not r.p < PAPER_TABLE3_P]
+    inter_p = {dv: anova[dv].loc["environment:condition", "p"] for dv in anova}
+    sig_note = ("Every effect has p < " + fmt(PAPER_TABLE3_P) + ", the study's pattern."
+                if not not_sig else
+                f"Not p < {fmt(PAPER_TABLE3_P)}: {', '.join(not_sig)} (the study: every effect)."
+                " Interaction p: " + ", ".join(f"{dv} {fmt_p(p)}" for dv, p in inter_p.items())
+                + f". Across the grid ({grid_trials} trials per cell) the interaction has p < "
+                f"{fmt(PAPER_TABLE3_P)} at " + ", ".join(
+                    f"{sum(r[f'p_{dv}_interaction'] < PAPER_TABLE3_P for r in grid_rows)} "
+                    f"of {n_pts} points for {dv}" for dv in ("time", "deaths", "reward"))
+                + f", and at {sum(all(r[f'p_{dv}_interaction'] < PAPER_TABLE3_P for dv in ('time', 'deaths', 'reward')) for r in grid_rows)}"
+                " points for all three (column `p_*_interaction` of `grid.csv`).")
     lev_md = md_table(["DV", "Levene W", "p"],
                       [[dv, w, fmt_p(p)] for dv, (w, p) in levene.items()])
-    var = []
-    for (env, cond), r in list(runs.items()) + [((e, c), v) for (e, c), v in sens.items()]:
-        s = _summary(r)
-        q = STUDY2_Q if r is sens.get((env, cond)) else TABLE2_Q
-        var.append([env, cond, r["sharing"], q.alpha, q.gamma, s["time_mean"], s["deaths_mean"],
-                    s["reward_mean"], s["first_out_mean"], s["greedy_exit_share"],
-                    s["greedy_optimal_share"], s["optimal_gap_mean"]])
-    var_md = md_table(["room", "condition", "sharing", "alpha", "gamma", "time", "deaths",
-                       "reward", "first agent out (s)", "greedy exits", "greedy = BFS",
-                       "greedy - BFS"], var)
-    get = {(r["environment"], r["condition"]): r for r in rows}
-    d_time = {e: get[(e, "independent")]["time_mean"] - get[(e, "collab")]["time_mean"]
-              for e in envs}
-    d_death = {e: get[(e, "independent")]["deaths_mean"] - get[(e, "collab")]["deaths_mean"]
-               for e in envs}
-    sens_s = {k: _summary(v) for k, v in sens.items()}
-    var_s = {(e, c): _summary(runs[(e, c)]) for e in envs for c in ("independent", "summary")}
-    paper = PAPER_TABLE2
-    p_note = f"(the study: every effect p < {fmt(PAPER_TABLE3_P)})"
-    nonsig = [f"{dv} {src}" for dv, tab in anova.items() for src, r in tab.iterrows()
-              if src != "Residual" and not r.p < SIGNIFICANCE]
-    sig_note = (f"every effect is significant at {fmt(SIGNIFICANCE, 2)} {p_note}" if not nonsig
-                else f"not significant at {fmt(SIGNIFICANCE, 2)}: " + ", ".join(nonsig)
-                + f" {p_note}")
     lev_sig = [dv for dv, (_, p) in levene.items() if p < SIGNIFICANCE]
-    lev_note = (f"Levene's test is significant for {', '.join(lev_sig)}, so variances are "
-                "unequal there, as the study found for every DV"
-                if lev_sig else "Levene's test finds no unequal variances (the study did)")
-    n_main = len(envs) * len(conds)
-    main_kernel = sum(runs[(e, c)]["kernel_s"] for e in envs for c in conds)
-    all_kernel = sum(r["kernel_s"] for r in runs.values()) + sum(
-        r["kernel_s"] for r in sens.values())
-    simple_close = all(abs(get[("simple", c)]["time_mean"] - paper[("simple", c)]["time_mean"])
-                       < TOLERANCE * paper[("simple", c)]["time_mean"] for c in conds)
-    bfs = {e: runs[(e, "collab")]["bfs"] for e in envs}
-    q = TABLE2_Q
-    eps_end = q.epsilon(episodes)
+    lev_note = (f"Levene's test is significant (p < {fmt(SIGNIFICANCE, 2)}) for "
+                f"{', '.join(lev_sig) or 'none'}; the study found it significant for all three "
+                "and assumed unequal variances. The HC3 column repeats each test with "
+                "heteroscedasticity-robust (HC3) covariance, which does not assume equal "
+                "variances.")
 
-    def span(e, key, nd, src=None):  # collab-independent range of one room
-        src = src or get
-        return "-".join(fmt(src[(e, c)][key], nd) for c in conds)
-
-    odds = {e: _death_odds(tasks[e]) for e in envs}
-    odds_note = "; ".join(f"{e} room {o[0]}/{o[2]} to {o[1]}/{o[2]}" if o else
-                          f"{e} room: no path cell borders danger" for e, o in odds.items())
-    cx = paper[("complex", "independent")]
-    impossible = (f" The study's complex-room figures ({fmt(cx['deaths_mean'])} deaths per "
-                  f"episode, {fmt(cx['time_mean'], 0)} s) exceed one death per episode, which "
-                  "its own rule (a death ends the episode) cannot produce; they suggest deaths "
-                  "that did not end episodes. We keep the rule the study states."
-                  if cx["deaths_mean"] > 1 else "")
-    cplx = {c: get[("complex", c)] for c in conds}
-    cplx_greedy = {c: _summary(runs[("complex", c)])["greedy_exit_share"] for c in conds}
-    below = all(cplx[c]["time_mean"] < paper[("complex", c)]["time_mean"] for c in conds)
-    sens_gain = {e: sens_s[(e, "independent")]["time_mean"] - sens_s[(e, "collab")]["time_mean"]
-                 for e in envs}
-    sens_learnt = all(sens_s[(e, c)]["greedy_exit_share"] == 1 for e in envs for c in conds)
-    summary_minus = {e: {k: var_s[(e, "summary")][k] - var_s[(e, "independent")][k]
-                         for k in ("time_mean", "deaths_mean")} for e in envs}
-    summary_lower = any(v < 0 for d in summary_minus.values() for v in d.values())
-    paper_ss = max(v[0] for (dv, _), v in PAPER_TABLE3.items() if dv == "time")
-    ours_ss = max(r.sum_sq for src, r in anova["time"].iterrows() if src != "Residual")
-    paper_spread = max(v["time_mean"] for v in paper.values()) - min(
-        v["time_mean"] for v in paper.values())
-    ours_spread = max(r["time_mean"] for r in rows) - min(r["time_mean"] for r in rows)
-    n_agents = tasks["simple"].n_agents
-    deaths_close = all(abs(get[k]["deaths_mean"] - paper[k]["deaths_mean"])
-                       < TOLERANCE * paper[k]["deaths_mean"] for k in get)
-    agreement = [
-        (f"- Collaboration through one shared table changes the mean time by "
-         f"{_signed(-d_time['simple'])} s in the simple room and {_signed(-d_time['complex'])} s "
-         f"in the complex room, and deaths per episode by {_signed(-d_death['simple'], 3)} and "
-         f"{_signed(-d_death['complex'], 3)} (negative = collaboration lower). Table 3: "
-         f"{sig_note}. {lev_note}."),
-        (f"- Times in the simple room are {'within' if simple_close else 'NOT within'} "
-         f"{fmt(TOLERANCE, pct=True)} of the study's "
-         f"({fmt(paper[('simple', 'collab')]['time_mean'], 1)} s collab, "
-         f"{fmt(paper[('simple', 'independent')]['time_mean'], 1)} s without): ours "
-         f"{fmt(get[('simple', 'collab')]['time_mean'], 2)} s and "
-         f"{fmt(get[('simple', 'independent')]['time_mean'], 2)} s."),
-        (f"- **Deaths {'are' if deaths_close else 'are NOT'} within {fmt(TOLERANCE, pct=True)} "
-         f"of the study's.** The stated schedule epsilon = {q.eps0} * {q.eps_decay}^episode "
-         f"stays between {fmt(q.epsilon(0))} and {fmt(eps_end)} over {episodes} episodes, so "
-         f"at least {fmt(eps_end, pct=True)} of moves are random; the shortest safe path runs "
-         "along the danger ring, and a random move from one of its cells next to the ring is "
-         f"a death with probability {odds_note}. With death ending the episode this gives "
-         f"{span('simple', 'deaths_mean', 2)} deaths per episode in the simple room and "
-         f"{span('complex', 'deaths_mean', 2)} in the complex room, against the study's "
-         f"{span('simple', 'deaths_mean', 3, paper)} and "
-         f"{span('complex', 'deaths_mean', 3, paper)}." + impossible),
-        (f"- **Complex room.** With alpha = {TABLE2_Q.alpha} the greedy paths reach the exit "
-         f"after {episodes} episodes in {fmt(cplx_greedy['collab'], pct=True)} (collab) and "
-         f"{fmt(cplx_greedy['independent'], pct=True)} (independent) of trials (\"greedy "
-         "exits\" in the variants), and the mean times "
-         f"({fmt(cplx['collab']['time_mean'], 1)} s / "
-         f"{fmt(cplx['independent']['time_mean'], 1)} s) are "
-         f"{'below' if below else 'not all below'} the study's "
-         f"{fmt(paper[('complex', 'collab')]['time_mean'], 0)} s / "
-         f"{fmt(paper[('complex', 'independent')]['time_mean'], 0)} s"
-         + (": episodes end early in deaths rather than in long walks." if below else ".")
-         + f" With the faster learner (alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma}) "
-         "the complex room's greedy paths are BFS-optimal in "
-         f"{fmt(sens_s[('complex', 'collab')]['greedy_optimal_share'], pct=True)} (collab) and "
-         f"{fmt(sens_s[('complex', 'independent')]['greedy_optimal_share'], pct=True)} "
-         "(independent) of trials, and collaboration's time advantage is "
-         f"{fmt(sens_gain['simple'], 2)} s (simple) and {fmt(sens_gain['complex'], 2)} s "
-         "(complex)"
-         + (": every greedy path reaches the exit, so learning is quick in both conditions "
-            f"and the averages over {episodes} episodes are dominated by exploration, not by "
-            "what was learnt." if sens_learnt else ".")),
-        ("- **Rewards** are not comparable: the study does not give its reward values; ours "
-         f"are {_rewards(tasks['simple'].config)}."),
-        ("- The summary-table reading of collaboration (act on the average, update your own) "
-         "against `independent`: time "
-         + " and ".join(f"{_signed(summary_minus[e]['time_mean'])} s ({e})" for e in envs)
-         + ", deaths per episode "
-         + " and ".join(f"{_signed(summary_minus[e]['deaths_mean'], 3)} ({e})" for e in envs)
-         + ("." if summary_lower else
-            ": it lowers neither here, as each table still learns only from its own agent's "
-            "moves. Only pooling the updates into one table (Algorithm 2) puts the experience "
-            f"of all {n_agents} agents behind each decision.")),
-        (f"- The study's Table 3 sums of squares (up to {fmt(paper_ss)} for time; ours up to "
-         f"{fmt(ours_ss)}) differ from ours with the spread of the cell means: "
-         f"{fmt(paper_spread, 1)} s between the study's fastest and slowest cell, "
-         f"{fmt(ours_spread, 1)} s between ours; with N = {trials} per cell small absolute "
-         "differences are still highly significant where the per-trial SDs are small, as in "
-         "the study."),
-    ]
+    # ---- variants and layout seeds
+    var = []
+    for (env, cond), r in runs.items():
+        s = _summary(r)
+        var.append([env, cond, r["sharing"], CONDITION_AGENTS[cond], s["time_mean"],
+                    s["time_sd"], s["deaths_mean"], s["deaths_sd"], s["reward_mean"],
+                    s["first_out_mean"], s["greedy_exit_share"], s["greedy_optimal_share"]])
+    var_md = md_table(["room", "condition", "sharing", "agents", "time", "SD", "deaths", "SD",
+                       "reward", "first agent out (s)", "greedy exits", "greedy = BFS"], var)
+    seeds = []
+    for r in seed_rows:
+        seeds.append([r["layout_seed"], fmt(r["bfs_simple"], 1), fmt(r["bfs_complex"], 1),
+                      r["score"]] + [f"{fmt(r[f'{e}_{c}_time_mean'], 1)} / "
+                                     f"{fmt(r[f'{e}_{c}_deaths_mean'], 3)}"
+                                     for e, c in TABLE2_CELLS]
+                     + [r["n_within"], "yes" if r["collab_better"] else "no",
+                        "yes" if r["interaction"] else "no"])
+    seeds_md = md_table(["layout seed", "BFS simple (s)", "BFS complex (s)", "score",
+                         *[f"{e} {c} time / deaths" for e, c in TABLE2_CELLS],
+                         "cells within", "collab better", "interaction"], seeds)
+    spread = {k: (min(r[f"{k}_time_mean"] for r in seed_rows),
+                  max(r[f"{k}_time_mean"] for r in seed_rows))
+              for k in (f"{e}_{c}" for e, c in TABLE2_CELLS)}
+    seeds_note = ("Time range over the layout seeds: " + "; ".join(
+        f"{k.replace('_', ' ')} {fmt(a, 1)}-{fmt(b, 1)} s" for k, (a, b) in spread.items())
+        + (". With threats placed per trial the seeds are blocks of layouts "
+           "(seed s: layouts 1000 s + k)." if pick["threats"] == "trial" else "."))
     return [
         head,
-        f"""## Table 2: ours beside the study's
+        rules_md,
+        grid_md,
+        top_md,
+        grid_after,
+        reach_md,
+        "The best-scoring point among those that meet each of the study's findings:",
+        best_md,
+        cost,
+        f"""## Table 2 at the picked point, beside the study's
 
-Conditions: `collab` = both agents update and act on one shared Q-table (the study's
-Algorithm 2); `independent` = one table per agent, no sharing (each agent is the
-study's single agent; the agents run side by side and do not interact, so per-agent
-averages compare with the study's single agent). "greedy = BFS": share of trials whose
-final greedy path (agent 0, epsilon = 0) reaches the exit in the BFS shortest safe
-time ({bfs['simple']} s simple, {bfs['complex']} s complex); "greedy - BFS": mean
-extra seconds of those greedy paths that reach the exit (n/a: none did).""",
+Picked point (least score, {fmt(grid_rows[best]['score'], 3)}): rules `{pick['rules']}`,
+alpha = {pick['alpha']}, gamma = {pick['gamma']}, exit reward {_num(pick['exit_reward'])},
+step cap {pick['max_steps']}, threats per {pick['threats']}; {trials} trials per cell.
+"greedy exits" / "greedy = BFS": share of trials whose final greedy path (agent 0,
+epsilon = 0) reaches the exit / does so in the BFS shortest safe time (the trial's own
+layout: {fmt(runs[('simple', 'collab')]['bfs_mean'], 1)} s simple,
+{fmt(runs[('complex', 'collab')]['bfs_mean'], 1)} s complex on average); "greedy - BFS":
+mean extra seconds of greedy paths that exit.""",
         t2_md,
+        "The study's findings at the picked point:",
+        "\n".join(checks),
         "## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values",
         t3_md,
-        f"Levene's test of equal variances (mean-centred, as SPSS) over the {n_main} cells:",
+        swap_note + " " + sig_note,
+        f"Levene's test of equal variances (mean-centred, as SPSS) over the {len(rows)} cells:",
         lev_md,
-        f"""## Variants and sensitivity
-
-`summary` = each agent updates its own table and both act on their average (the
-study's prose: "Each agent would update its own Q table, and the final Q-table would
-be the average"); `summary_target` = the same, bootstrapping from the average too.
-Rows with alpha = {STUDY2_Q.alpha}, gamma = {STUDY2_Q.gamma} repeat the main
-conditions with a faster learner. "first agent out": mean over episodes of the
-shorter of the agents' times.""",
+        lev_note,
+        "## Variants at the picked point",
         var_md,
-        "## What agrees with the study and what does not",
-        "\n".join(agreement),
+        (f"## Sensitivity to the layout seed\n\nThe picked point with {seed_trials} trials per "
+         "cell in other layouts (threats placed by other seeds):"),
+        seeds_md,
+        seeds_note,
+        ("- **Rewards** are not comparable: the study does not give its reward values; ours "
+         f"are {_rewards(tasks['simple'].config)}."),
         "## Figures",
         "\n\n".join(f"![{f[:-4].replace('_', ' ')}]({f})" for f in figs),
-        (f"Files: `results.csv` (Table 2), `results_variants.csv`, `anova.csv` (Table 3),\n"
-         f"`per_trial.csv` (the ANOVA's input), figures {', '.join(f'`{f}`' for f in figs)}.\n"
-         f"Kernel time of the {n_main} Table 2 conditions ({n_main * trials} trials x "
-         f"{episodes} episodes): {fmt(main_kernel, 1)} s; of all {len(runs) + len(sens)} "
-         f"conditions: {fmt(all_kernel, 1)} s."),
+        (f"Files: `results.csv` (Table 2), `grid.csv` (every grid point), `layout_seeds.csv`, "
+         "`results_variants.csv`, `anova.csv` (Table 3), `per_trial.csv` (the ANOVA's input), "
+         f"figures {', '.join(f'`{f}`' for f in figs)}. Kernel time of the picked point's "
+         f"{len(runs)} conditions: {fmt(sum(r['kernel_s'] for r in runs.values()), 1)} s."),
     ]
+
+
+# ------------------------------------------------------------------ convergence (study 2)
+def _out_of_sight(task):
+    """The task with its moving threats removed: greedy paths in it follow the states an
+    agent is in while no threat is in sight (the learnt route, as a map would show it)."""
+    import dataclasses
+
+    return dataclasses.replace(task, mv_geom=task.mv_geom[:0], mv_path=task.mv_path[:0],
+                               mv_plen=task.mv_plen[:0], extra={})
+
+
+def route_optimum(task) -> int:
+    """The optimum a greedy route is held to: with threats on cyclic paths (study 2) the
+    fewest moves that never meet one (:func:`shortest_time_past_path_threats`); with
+    random threats (the airports) the BFS shortest path of the layout without them."""
+    if len(task.mv_geom) and all(task.mv_geom[:, 3] == 1):
+        return shortest_time_past_path_threats(task)
+    return shortest_length(task.grid)
+
+
+def convergence_trial(params: dict, seed: int) -> dict:
+    """One trial trained in ``checks`` equal chunks; after each chunk the greedy route of
+    agent 0 is checked against :func:`route_optimum`. ``route="rollout"``: the greedy
+    episode itself (study 2: the obstacle's motion is fixed, so it is one path);
+    ``route="out_of_sight"``: the greedy path with no threat in sight (airports: the
+    threat moves at random, so no single path is optimal in every episode), plus five
+    greedy episodes with the threat for the exit share."""
+    task = _trial_task(params["layout"], params["task_kwargs"], params["trial"])
+    q = QConfig(**params["q"])
+    episodes, checks = params["episodes"], params["checks"]
+    chunk = episodes // checks
+    opt = route_optimum(task)
+    walk = _out_of_sight(task) if params["route"] == "out_of_sight" else task
+    cap = max(4 * opt, 50)
+    learner, kernel_s = None, 0.0
+    n = task.n_agents
+    time_s = np.zeros((chunk * checks, n), dtype=np.int64)
+    deaths = np.zeros_like(time_s)
+    reward = np.zeros((chunk * checks, n))
+    visits = np.zeros(task.blocked.shape, dtype=np.int64)
+    route, exits = [], []
+    for c in range(checks):
+        res = train(task, chunk, sharing=CONDITION_SHARING[params["condition"]], config=q,
+                    seed=(seed + 100_003 * c) % (2**32), learner=learner,
+                    start_episode=c * chunk)
+        learner = res.learner
+        kernel_s += res.wall_s
+        sl = slice(c * chunk, (c + 1) * chunk)
+        time_s[sl], deaths[sl], reward[sl] = res.time_s, res.deaths, res.reward
+        visits += res.visits
+        ro = greedy_rollout(walk, learner, agent=0, seed=seed, max_steps=cap)
+        route.append(int(ro.steps) if ro.exited else -1)
+        if params["route"] == "out_of_sight":
+            exits.append(float(np.mean([greedy_rollout(task, learner, 0, seed=seed + j).exited
+                                        for j in range(5)])))
+        else:
+            exits.append(float(ro.exited))
+    optimal = [r == opt for r in route]
+    conv = next((c for c in range(checks) if all(optimal[c:])), None)
+    # settled: the greedy route exits and keeps its final length from check c on
+    settle = (next(c for c in range(checks) if all(r == route[-1] for r in route[c:]))
+              if route[-1] >= 0 else None)
+    block = max(chunk * checks // 250, 1)
+    nb = chunk * checks // block
+    rmean = reward.mean(axis=1)[: nb * block].reshape(nb, block).mean(axis=1)
+    row = dict(trial=params["trial"], seed=seed, optimum=int(opt), final_route=route[-1],
+               final_optimal=bool(optimal[-1]), final_exit_share=exits[-1],
+               converged_episode=(conv + 1) * chunk if conv is not None else float("nan"),
+               settled_episode=(settle + 1) * chunk if settle is not None else float("nan"),
+               time=float(time_s.mean()), deaths=float(deaths.mean()),
+               reward=float(reward.mean()),
+               final_reward=float(reward[-_tail(len(reward)):].mean()),
+               kernel_ms_per_episode=1000 * kernel_s / (chunk * checks),
+               kernel_us_per_move=1e6 * kernel_s / max(int(time_s.sum()), 1))
+    return dict(row=row, route=route, exits=exits, optimal=optimal, reward_blocks=rmean.tolist(),
+                block=block, chunk=chunk, kernel_s=kernel_s, visits=visits.tolist())
+
+
+def run_convergence(specs: dict, trials: int, episodes: int, checks: int, seed: int,
+                    run: ReportRun | None = None, workers: int | None = None) -> dict:
+    """``trials`` convergence trials (:func:`convergence_trial`) per spec, one sweep:
+    ``specs``: name -> ``(layout, condition, qcfg, task_kwargs, route)``. Returns name ->
+    dict(rows, routes (trials x checks), optimal, exits, reward (block means over trials),
+    visits, kernel_s, chunk, block, task)."""
+    trial_list, owner = [], []
+    for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
+        for k in range(trials):
+            params = dict(layout=layout, condition=condition, q=asdict(qcfg),
+                          task_kwargs=dict(task_kwargs), episodes=episodes, checks=checks,
+                          route=route, trial=k)
+            key = (f"conv/{layout}/{condition}/{sorted(asdict(qcfg).items())}/"
+                   f"{sorted(task_kwargs.items())}/{route}/{episodes}/{checks}/trial={k}")
+            trial_list.append(Trial(key, params, _trial_seed(seed, k)))
+            owner.append(name)
+    if run is None:
+        results = run_trials(convergence_trial, trial_list, workers=workers, desc="trials")
+    else:
+        results = run.trials(convergence_trial, trial_list, workers=workers,
+                             local=workers == 0, desc="trials")
+    out = {}
+    for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
+        mine = [r for r, o in zip(results, owner) if o == name]
+        out[name] = dict(
+            layout=layout, condition=condition, task=_trial_task(layout, task_kwargs, 0),
+            rows=[r["row"] for r in mine], routes=np.array([r["route"] for r in mine]),
+            optimal=np.array([r["optimal"] for r in mine]),
+            exits=np.array([r["exits"] for r in mine]),
+            reward=np.mean([r["reward_blocks"] for r in mine], axis=0),
+            visits=np.sum([np.asarray(r["visits"]) for r in mine], axis=0),
+            kernel_s=sum(r["kernel_s"] for r in mine), chunk=mine[0]["chunk"],
+            block=mine[0]["block"], trials=trials, episodes=episodes)
+    return out
+
+
+def convergence_test(a: dict, b: dict, budget: int, key: str = "converged_episode") -> dict:
+    """Episodes until the greedy route is optimal and stays so, condition ``a`` against
+    ``b`` over trials paired by seed: a trial that never settles counts as ``budget``
+    episodes plus one chunk (a lower bound on its true value). Wilcoxon signed-rank test
+    (two-sided, scipy) on the paired differences; with all differences zero, p = 1."""
+    from scipy import stats
+
+    def vals(c):
+        return np.array([r[key] if np.isfinite(r[key])
+                         else budget + c["chunk"] for r in c["rows"]], dtype=float)
+
+    x, y = vals(a), vals(b)
+    d = x - y
+    p = 1.0 if np.all(d == 0) else float(stats.wilcoxon(x, y).pvalue)
+    return dict(median_a=float(np.median(x)), median_b=float(np.median(y)),
+                mean_diff=float(d.mean()), a_faster=int((d < 0).sum()),
+                b_faster=int((d > 0).sum()), p=p)
 
 
 # ------------------------------------------------------------------ report: study 2
@@ -746,162 +1249,324 @@ def _python_ms_per_episode(layout: str, episodes: int, seed: int,
 
 
 @register_report("evacuation-study-2",
-                 "seed 001 study 2: obstacle on a 9x9 square path, collab vs separate, "
-                 "compute time per episode, visit heat maps")
+                 "seed 001 study 2: obstacle on a 9x9 square path, the study's distance "
+                 "state, convergence speed collab vs separate (Wilcoxon), compute time per "
+                 "episode, visit heat maps")
 def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                address: str | None = None, **_ignored) -> dict:
+    from statsmodels.stats.multitest import multipletests
+
     run = ReportRun("evacuation-study-2", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
-    trials, episodes = (3, 2000) if quick else (20, 25000)
+    trials, episodes, checks = (3, 1000, 10) if quick else (20, 20000, 100)
     py_episodes = 50 if quick else 500
     conds = ("collab", "independent", "summary")
-    # one sweep, trials cached in DIR/.trials until the report is written (a rerun after
-    # an interruption runs only the missing ones); in this process on the local backend,
-    # as the kernel time per episode is one of the results
-    runs = run_conditions({c: ("study2", c, STUDY2_Q, {}) for c in conds}, trials, episodes,
-                          seed, run=run, workers=0 if backend == "local" else None)
+    # the study's state (the two distances) for every condition; the signed offsets beside
+    states = {"distances": conds, "distance": ("collab", "independent")}
+    specs = {(st, c): ("study2", c, STUDY2_Q, {"obs": st}, "rollout")
+             for st, cs in states.items() for c in cs}
+    # in this process on the local backend, as the kernel time per episode is a result
+    runs = run_convergence(specs, trials, episodes, checks, seed, run=run,
+                           workers=0 if backend == "local" else None)
     py_ms, py_us_move = _python_ms_per_episode("study2", py_episodes, seed, STUDY2_Q)
     rows = []
-    for c in conds:
-        r = runs[c]
-        s = _summary(r)
-        moves = sum(row["time"] for row in r["rows"]) * episodes * len(r["task"].starts)
-        rows.append(dict(condition=c, sharing=r["sharing"], **s,
-                         collisions_mean=s["deaths_mean"], collisions_sd=s["deaths_sd"],
-                         kernel_ms_per_episode=1000 * r["kernel_s"] / (trials * episodes),
-                         kernel_us_per_move=1e6 * r["kernel_s"] / max(moves, 1),
-                         python_ms_per_episode=py_ms, python_us_per_move=py_us_move))
-    cols = ("condition", "sharing", "trials", "episodes", "time_mean", "time_sd",
-            "collisions_mean", "collisions_sd", "reward_mean", "reward_sd",
-            "final_reward_mean", "final_reward_sd", "greedy_exit_share", "greedy_steps_mean",
-            "bfs_length", "kernel_ms_per_episode", "kernel_us_per_move",
-            "python_ms_per_episode", "python_us_per_move")
+    for (st, c), r in runs.items():
+        df = [x for x in r["rows"]]
+        conv = np.array([x["converged_episode"] for x in df], dtype=float)
+        sett = np.array([x["settled_episode"] for x in df], dtype=float)
+        rows.append(dict(
+            state=st, condition=c, sharing=CONDITION_SHARING[c], trials=trials,
+            episodes=episodes, optimum=df[0]["optimum"],
+            final_optimal_share=float(np.mean([x["final_optimal"] for x in df])),
+            final_route_mean=float(np.mean([x["final_route"] for x in df if x["final_route"] >= 0]
+                                           or [np.nan])),
+            final_exit_share=float(np.mean([x["final_exit_share"] for x in df])),
+            converged_share=float(np.isfinite(conv).mean()),
+            converged_median=float(np.nanmedian(conv)) if np.isfinite(conv).any() else np.nan,
+            settled_share=float(np.isfinite(sett).mean()),
+            settled_median=float(np.nanmedian(sett)) if np.isfinite(sett).any() else np.nan,
+            time_mean=float(np.mean([x["time"] for x in df])),
+            collisions_mean=float(np.mean([x["deaths"] for x in df])),
+            reward_mean=float(np.mean([x["reward"] for x in df])),
+            final_reward_mean=float(np.mean([x["final_reward"] for x in df])),
+            kernel_ms_per_episode=float(np.mean([x["kernel_ms_per_episode"] for x in df])),
+            kernel_us_per_move=float(np.mean([x["kernel_us_per_move"] for x in df])),
+            python_ms_per_episode=py_ms, python_us_per_move=py_us_move))
+    cols = tuple(rows[0])
     run.write_csv("results.csv", rows, cols, **CSV)
+    # tests: collab against independent, paired by trial seed, Holm over all of them
+    from scipy import stats
+
+    tests = []
+    for st in states:
+        a, b = runs[(st, "collab")], runs[(st, "independent")]
+        for key, what in (("converged_episode", "episodes until optimal and staying so"),
+                          ("settled_episode", "episodes until the greedy path settles")):
+            t = convergence_test(a, b, episodes, key)
+            tests.append(dict(state=st, measure=what, **t))
+        ka = [x["kernel_ms_per_episode"] for x in a["rows"]]
+        kb = [x["kernel_ms_per_episode"] for x in b["rows"]]
+        d = np.subtract(ka, kb)
+        tests.append(dict(state=st, measure="kernel ms per episode", median_a=float(np.median(ka)),
+                          median_b=float(np.median(kb)), mean_diff=float(d.mean()),
+                          a_faster=int((d < 0).sum()), b_faster=int((d > 0).sum()),
+                          p=1.0 if np.all(d == 0) else float(stats.wilcoxon(ka, kb).pvalue)))
+    holm = multipletests([t["p"] for t in tests], method="holm")[1]
+    for t, ph in zip(tests, holm):
+        t["p_holm"] = float(ph)
+    run.write_csv("tests.csv", tests, tuple(tests[0]), **CSV)
+    curve_rows = []
+    for (st, c), r in runs.items():
+        for j in range(checks):
+            curve_rows.append(dict(state=st, condition=c, episode=(j + 1) * r["chunk"],
+                                   optimal_share=float(r["optimal"][:, j].mean()),
+                                   route_mean=float(np.mean([v for v in r["routes"][:, j] if v >= 0]
+                                                            or [np.nan]))))
+    run.write_csv("convergence.csv", curve_rows, tuple(curve_rows[0]), **CSV)
 
     plt = pyplot()
-    w = max(episodes // 50, 1)
-    _reward_figure(run, "reward_curves.png", {"study2": runs}, w,
-                   lambda _: "study 2: moving obstacle, reward", figsize=(7, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for (st, c), r in runs.items():
+        ls = "-" if st == "distances" else ":"
+        x = np.arange(len(r["reward"])) * r["block"]
+        axes[0].plot(x, r["reward"], ls, label=f"{c} ({st})")
+        axes[1].plot((np.arange(checks) + 1) * r["chunk"], r["optimal"].mean(axis=0), ls,
+                     label=f"{c} ({st})")
+    axes[0].set_title(f"reward per episode ({runs[('distances', 'collab')]['block']}-episode means)")
+    axes[1].set_title("share of trials whose greedy path is optimal")
+    for ax in axes:
+        ax.set_xlabel("episode")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    run.figure(fig, "reward_curves.png", dpi=120)
     fig, axes = plt.subplots(2, len(conds), figsize=(4 * len(conds), 7))
     for j, c in enumerate(conds):
-        v = runs[c]["visits"]
+        v = runs[("distances", c)]["visits"]
         for i, (data, lab) in enumerate(((v, "visits"), (np.log1p(v), "log(visits + 1)"))):
             im = axes[i, j].imshow(data, origin="lower", cmap="viridis")
             axes[i, j].set_title(f"{c}: {lab}")
             fig.colorbar(im, ax=axes[i, j], fraction=0.046)
     fig.tight_layout()
     run.figure(fig, "heatmaps.png", dpi=120)
+    task = runs[("distances", "collab")]["task"]
     fig, ax = plt.subplots(figsize=(4, 4))
-    task = runs["collab"]["task"]
-    ax.imshow(_layout_picture(task, [runs["collab"]["greedy_paths"][0]]))
-    ax.set_title("study-2 room, greedy path (collab)")
+    ax.imshow(_layout_picture(task, []))
+    ax.set_title("study-2 room")
     ax.axis("off")
     fig.tight_layout()
     run.figure(fig, "layout.png", dpi=120)
 
     head = _study_header(
         run, "Evacuation study 2 (seed 001): moving obstacle",
-        budget=f"{trials} trials x {episodes} episodes per condition, {task.n_agents} agents"
+        budget=f"{trials} trials x {episodes} episodes per condition and state, {task.n_agents} "
+               f"agents, the greedy path checked every {episodes // checks} episodes"
                f"{' (QUICK run)' if quick else ''}",
-        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
-        task=f"layout {_rooms([task])}, the exit (target) inside the square; {_rules(task)}")
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c of a trial: + 100003 c)",
+        q=STUDY2_Q,
+        task=f"layout {_rooms([task])}; {_rules(task)}")
     table = md_table(
-        ["condition", "time (s)", "SD", "collisions", "reward",
-         f"last {100 // TAIL_DIVISOR} % reward", "greedy exits", "greedy steps", "BFS",
-         "kernel ms/episode", "Python ms/episode"],
-        [[r["condition"], r["time_mean"], r["time_sd"], r["collisions_mean"], r["reward_mean"],
-          r["final_reward_mean"], r["greedy_exit_share"], r["greedy_steps_mean"],
-          r["bfs_length"], r["kernel_ms_per_episode"], r["python_ms_per_episode"]]
-         for r in rows])
-    k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
-    track = {tuple(int(v) for v in c) for c in task.mv_path[k, :task.mv_plen[k]]}
-    crossings = sum(c in track for c in shortest_safe_path(task.grid))
+        ["state", "condition", "optimal greedy (end)", "greedy length (end)", "optimum",
+         "settled share", "settled by (median ep.)", "optimal-and-stays share",
+         "optimal by (median ep.)", "time (s)", "collisions", "reward", "kernel ms/episode",
+         "kernel us/move"],
+        [[r["state"], r["condition"], r["final_optimal_share"], r["final_route_mean"],
+          r["optimum"], r["settled_share"], r["settled_median"], r["converged_share"],
+          r["converged_median"], r["time_mean"], r["collisions_mean"], r["reward_mean"],
+          r["kernel_ms_per_episode"], r["kernel_us_per_move"]] for r in rows])
+    ttable = md_table(["state", "measure", "collab median", "independent median",
+                       "mean difference", "trials collab lower", "trials independent lower",
+                       "p (Wilcoxon)", "p (Holm)"],
+                      [[t["state"], t["measure"], t["median_a"], t["median_b"], t["mean_diff"],
+                        t["a_faster"], t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])]
+                       for t in tests])
+    get = {(r["state"], r["condition"]): r for r in rows}
     lo, hi = PAPER_STUDY2_MS_PER_EPISODE
-    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
-separate tables ("separate"), `summary` = own tables, act on the average.
+    k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
+    sig = [t for t in tests if t["p_holm"] < SIGNIFICANCE]
+    main_tests = [t for t in tests if t["state"] == "distances"]
+    finding = "; ".join(
+        f"{t['measure']}: collab median {fmt(t['median_a'], 4 if 'ms' in t['measure'] else 0)}"
+        f" vs independent {fmt(t['median_b'], 4 if 'ms' in t['measure'] else 0)} "
+        f"(Holm p = {fmt_p(t['p_holm'])}, "
+        + ("collab faster" if t["p_holm"] < SIGNIFICANCE and t["mean_diff"] < 0 else
+           "independent faster" if t["p_holm"] < SIGNIFICANCE else "no significant difference")
+        + ")" for t in main_tests)
+    text = f"""Conditions: `collab` = both agents update and act on one shared table (Algorithm 2),
+`independent` = the two agents move to the target separately, a table each (the study's
+"two agents moving to the target separately"), `summary` = own tables, act on the
+average. States: `distances` = the study's (distance to the target, distance to the
+obstacle); `distance` = signed offsets to the target and a window round the obstacle
+(richer; shown beside). The **optimum** is the fewest moves from the start that never
+meet the obstacle (breadth-first search over cell x time on its fixed track). A trial's
+greedy path is **optimal and stays so** from the first check after which every later
+check is optimal; it has **settled** from the first check after which it exits with
+its final length. Trials that never get there count as the budget plus one check
+interval in the tests (a lower bound).
 
 {table}
 
-**Compute time.** The study reports about {fmt(lo, 1)}-{fmt(hi, 1)} ms per episode in its
-Python. Our compiled kernel needs {fmt(rows[0]['kernel_ms_per_episode'], 4)} ms per episode
-({task.n_agents} agents, {fmt(rows[0]['kernel_us_per_move'])} us per agent-move); the
-plain-Python loop through the Gymnasium env and `TabularQ` needs {fmt(py_ms, 2)} ms per episode
-(one agent, {fmt(py_us_move, 1)} us per move, first {py_episodes} episodes, i.e. with the most
-exploration). Episode lengths differ between implementations, so per-move times are the
-fairer comparison.
+Convergence speed, collab against independent, over trials paired by seed (Wilcoxon
+signed-rank, two-sided; Holm over the {len(tests)} tests of this report):
 
-**Differences from the study.** The study shows the room and reward curves but no
-numbers for study 2, so there is nothing to set beside ours except the timing. Its
-state is "the distance between the agent and the target and the distance between the
-agent and the moving obstacle"; plain distances alias many cells, so we use the signed
-offsets (documented in `mjrescue.envs.evacuation.grid`). The target sits inside the
-obstacle's square so that every path crosses its track; the study's figure does not
-fix where the target is. Once the path is learnt collisions take a crossing at the wrong
-moment: the BFS shortest path crosses the track in {crossings} cell{'s' if crossings != 1 else ''},
-and the obstacle passes a given cell of the track once every {task.mv_plen[k]} steps.
+{ttable}
 
-![reward curves](reward_curves.png)
+With the study's state: {finding}. {len(sig)} of {len(tests)} tests are significant at
+{fmt(SIGNIFICANCE, 2)} after Holm.
+
+**Compute time per episode.** The study: collaboration {fmt(PAPER_STUDY2_COLLAB_MS, 1)} ms,
+separate {fmt(PAPER_STUDY2_SEPARATE_MS, 1)} ms per episode ({lo:g}-{hi:g} ms overall) in its
+Python. Our compiled kernel (both agents, shared 2-core machine):
+{fmt(get[('distances', 'collab')]['kernel_ms_per_episode'], 4)} ms collab and
+{fmt(get[('distances', 'independent')]['kernel_ms_per_episode'], 4)} ms independent per
+episode ({fmt(get[('distances', 'collab')]['kernel_us_per_move'], 3)} /
+{fmt(get[('distances', 'independent')]['kernel_us_per_move'], 3)} us per agent-move); the
+plain-Python loop through the Gymnasium env and `TabularQ` needs {fmt(py_ms, 2)} ms per
+episode (one agent, {fmt(py_us_move, 1)} us per move, first {py_episodes} episodes).
+Per episode the cost follows the episode's length; per move the two conditions cost
+about the same.
+
+**What is guessed.** The study gives the room, the obstacle's 9 x 9 square track, the
+state, the rule that a collision sends the agent back, and no numbers. The exit's place
+(the upper-right corner, on the track's corner), the obstacle's direction and start
+({task.mv_plen[k]} cells round, one cell per step), the rewards ({_rewards(task.config)})
+and the learner are ours.
+
+![reward curves and convergence](reward_curves.png)
 
 ![visit heat maps](heatmaps.png)
 
-![layout](layout.png)"""
+![layout](layout.png)
+
+Files: `results.csv`, `tests.csv`, `convergence.csv` (share of trials optimal at each
+check), figures."""
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes,
                "python_ms_per_episode": py_ms, "python_us_per_move": py_us_move}
     for r in rows:
-        for k in ("time_mean", "collisions_mean", "reward_mean", "final_reward_mean",
-                  "greedy_exit_share", "kernel_ms_per_episode"):
-            metrics[f"{r['condition']}_{k}"] = float(r[k])
+        for key in ("final_optimal_share", "converged_share", "converged_median",
+                    "settled_median", "collisions_mean", "reward_mean", "kernel_ms_per_episode"):
+            metrics[f"{r['state']}_{r['condition']}_{key}"] = float(r[key])
+    for t in tests:
+        metrics[f"test_{t['state']}_{t['measure'].split()[0]}_{t['measure'].split()[-1]}_p_holm"] = t["p_holm"]
     return metrics
 
 
 # ------------------------------------------------------------------ report: airports
+#: Airports: the study-2 learner with a learning rate decaying per episode, so the
+#: tables settle while the threat moves at random (one run each of 4 trials on
+#: ``airport_pier`` with decay 1, 0.9998 and 0.9999 was looked at before this was fixed:
+#: with a constant rate the greedy routes loop or wander).
+AIRPORT_Q = QConfig(alpha=0.1, gamma=0.99, alpha_decay=0.9998)
+#: The airports' learner variants run beside the main one (collab only).
+AIRPORT_VARIANTS = {"constant alpha": (STUDY2_Q, {}),
+                    "cell state": (AIRPORT_Q, {"obs": "cell"}),
+                    "end rule": (AIRPORT_Q, {"rules": "end"})}
+#: The longer variant: this many times the episodes (its rate decays that much slower).
+AIRPORT_LONG = 4
+#: The share of trials whose collaborative greedy route should be the BFS optimum.
+AIRPORT_TARGET = 0.9
+
+
 @register_report("evacuation-airports",
                  "seed 001 study 2: three airport terminals with a random moving threat, "
-                 "collab vs independent reward curves")
+                 "collab vs independent: convergence of the greedy route to the BFS optimum, "
+                 "reward curves")
 def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, **_ignored) -> dict:
+    from statsmodels.stats.multitest import multipletests
+
     run = ReportRun("evacuation-airports", out_dir, quick=quick, seed=seed, backend=backend,
                     address=address)
-    trials, episodes = (2, 1500) if quick else (8, 25000)
+    trials, episodes, checks = (2, 1500, 5) if quick else (20, 25000, 50)
+    var_trials = 2 if quick else 5
     max_steps = 2000
     conds = ("collab", "independent", "summary")
-    specs = {(a, c): (a, c, STUDY2_Q, {"max_steps": max_steps}) for a in AIRPORTS for c in conds}
-    runs = run_conditions(specs, trials, episodes, seed, run=run)
-    early = _tail(episodes)
-    rows = []
-    for (a, c), r in runs.items():
-        s = _summary(r)
-        rows.append(dict(layout=a, condition=c, sharing=r["sharing"], **s,
-                         early_reward_mean=float(np.mean(r["curve_reward"][:early]))))
-    # learning curves as block means (mean over trials), 250 blocks a trial
-    block = max(episodes // 250, 1)
+    base = {"max_steps": max_steps}
+    specs = {(a, c): (a, c, AIRPORT_Q, base, "out_of_sight") for a in AIRPORTS for c in conds}
+    runs = run_convergence(specs, trials, episodes, checks, seed, run=run)
+    vspecs = {(a, v): (a, "collab", q, {**base, **tk}, "out_of_sight")
+              for a in AIRPORTS for v, (q, tk) in AIRPORT_VARIANTS.items()}
+    vruns = run_convergence(vspecs, var_trials, episodes, checks, seed, run=run)
+    # and four times the episodes, the rate decaying four times slower
+    long_q = QConfig(alpha=AIRPORT_Q.alpha, gamma=AIRPORT_Q.gamma,
+                     alpha_decay=float(AIRPORT_Q.alpha_decay ** 0.25))
+    long_name = f"{AIRPORT_LONG}x episodes"
+    vruns.update(run_convergence(
+        {(a, long_name): (a, "collab", long_q, base, "out_of_sight") for a in AIRPORTS},
+        var_trials, AIRPORT_LONG * episodes, checks, seed, run=run))
+    variants = {**AIRPORT_VARIANTS, long_name: (long_q, {})}
+
+    def summary(r):
+        rows = r["rows"]
+        ok = [x["final_route"] for x in rows if x["final_route"] >= 0]
+        conv = np.array([x["converged_episode"] for x in rows], dtype=float)
+        return dict(
+            trials=len(rows), episodes=r["episodes"], bfs=rows[0]["optimum"],
+            optimal_share=float(np.mean([x["final_optimal"] for x in rows])),
+            route_mean=float(np.mean(ok)) if ok else float("nan"),
+            gap_mean=float(np.mean(ok) - rows[0]["optimum"]) if ok else float("nan"),
+            route_found_share=len(ok) / len(rows),
+            converged_share=float(np.isfinite(conv).mean()),
+            converged_median=float(np.nanmedian(conv)) if np.isfinite(conv).any() else np.nan,
+            greedy_exit_share=float(np.mean([x["final_exit_share"] for x in rows])),
+            reward_mean=float(np.mean([x["reward"] for x in rows])),
+            final_reward_mean=float(np.mean([x["final_reward"] for x in rows])),
+            early_reward_mean=float(np.mean(r["reward"][: max(len(r["reward"]) // TAIL_DIVISOR, 1)])),
+            deaths_mean=float(np.mean([x["deaths"] for x in rows])),
+            time_mean=float(np.mean([x["time"] for x in rows])))
+
+    rows = [dict(layout=a, condition=c, sharing=CONDITION_SHARING[c], **summary(runs[(a, c)]))
+            for a in AIRPORTS for c in conds]
+    run.write_csv("results.csv", rows, tuple(rows[0]), **CSV)
+    vrows = [dict(layout=a, variant=v, alpha=q.alpha, alpha_decay=q.alpha_decay,
+                  **{k: str(x) for k, x in tk.items()}, **summary(vruns[(a, v)]))
+             for a in AIRPORTS for v, (q, tk) in variants.items()]
+    vcols = ("layout", "variant", "alpha", "alpha_decay", "trials", "episodes",
+             "optimal_share", "route_mean",
+             "gap_mean", "route_found_share", "greedy_exit_share", "final_reward_mean")
+    run.write_csv("variants.csv", vrows, vcols, **CSV)
     curve_rows = []
     for (a, c), r in runs.items():
-        n = len(r["curve_reward"]) // block
-        for b in range(n):
-            sl = slice(b * block, (b + 1) * block)
-            curve_rows.append(dict(layout=a, condition=c, episode_start=b * block,
-                                   episodes=block, reward=float(np.mean(r["curve_reward"][sl])),
-                                   time=float(np.mean(r["curve_time"][sl])),
-                                   deaths=float(np.mean(r["curve_deaths"][sl]))))
-    run.write_csv("curves.csv", curve_rows, ("layout", "condition", "episode_start", "episodes",
-                                             "reward", "time", "deaths"), **CSV)
-    cols = ("layout", "condition", "sharing", "trials", "episodes", "reward_mean", "reward_sd",
-            "early_reward_mean", "final_reward_mean", "final_reward_sd", "time_mean", "time_sd",
-            "deaths_mean", "deaths_sd", "final_exit_share", "greedy_exit_share",
-            "greedy_steps_mean", "bfs_length")
-    run.write_csv("results.csv", rows, cols, **CSV)
+        for j in range(checks):
+            ok = [v for v in r["routes"][:, j] if v >= 0]
+            curve_rows.append(dict(layout=a, condition=c, episode=(j + 1) * r["chunk"],
+                                   optimal_share=float(r["optimal"][:, j].mean()),
+                                   route_mean=float(np.mean(ok)) if ok else float("nan"),
+                                   route_found_share=len(ok) / trials,
+                                   exit_share=float(r["exits"][:, j].mean())))
+    run.write_csv("curves.csv", curve_rows, tuple(curve_rows[0]), **CSV)
+    tests = []
+    for a in AIRPORTS:
+        t = convergence_test(runs[(a, "collab")], runs[(a, "independent")], episodes)
+        tests.append(dict(layout=a, **t))
+    holm = multipletests([t["p"] for t in tests], method="holm")[1]
+    for t, ph in zip(tests, holm):
+        t["p_holm"] = float(ph)
+    run.write_csv("tests.csv", tests, tuple(tests[0]), **CSV)
 
-    by_airport = {a: {c: runs[(a, c)] for c in conds} for a in AIRPORTS}
-    _reward_figure(run, "reward_curves.png", by_airport, max(episodes // 50, 1), lambda a: a)
-    n_early = max(_tail(episodes), 2)
-    _reward_figure(run, "reward_curves_early.png", by_airport, max(n_early // 40, 1),
-                   lambda a: f"{a}: first {n_early} episodes", n=n_early)
-    _layouts_figure(run, {a: runs[(a, "collab")] for a in AIRPORTS}, AIRPORTS,
-                    lambda a, bfs: f"{a} (BFS {bfs} s)", (5 * len(AIRPORTS), 3.6))
     plt = pyplot()
+    fig, axes = plt.subplots(3, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 9), sharex=True)
+    for j, a in enumerate(AIRPORTS):
+        for c in conds:
+            r = runs[(a, c)]
+            xs = (np.arange(checks) + 1) * r["chunk"]
+            axes[0, j].plot(np.arange(len(r["reward"])) * r["block"], r["reward"], label=c)
+            axes[1, j].plot(xs, r["optimal"].mean(axis=0), label=c)
+            gap = [np.mean([v for v in r["routes"][:, k] if v >= 0] or [np.nan])
+                   - r["rows"][0]["optimum"] for k in range(checks)]
+            axes[2, j].plot(xs, gap, label=c)
+        axes[0, j].set_title(f"{a}: reward per episode")
+        axes[1, j].set_title("share of trials: greedy route = BFS optimum")
+        axes[2, j].set_title("greedy route - BFS (moves, routes that exit)")
+        axes[2, j].set_xlabel("episode")
+    axes[0, 0].legend()
+    fig.tight_layout()
+    run.figure(fig, "reward_curves.png", dpi=110)
+    _layouts_figure(run, {a: dict(task=runs[(a, "collab")]["task"],
+                                  bfs=runs[(a, "collab")]["rows"][0]["optimum"])
+                          for a in AIRPORTS}, AIRPORTS,
+                    lambda a, bfs: f"{a} (BFS {bfs} s)", (5 * len(AIRPORTS), 3.6))
     fig, axes = plt.subplots(2, len(AIRPORTS), figsize=(5 * len(AIRPORTS), 6.5))
     for j, a in enumerate(AIRPORTS):
         for i, c in enumerate(("collab", "independent")):
@@ -916,97 +1581,95 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     head = _study_header(
         run, "Evacuation study 2 (seed 001): three airport terminals",
         budget=f"{trials} trials x {episodes} episodes per terminal x condition, "
-               f"{first.n_agents} agents, at most {max_steps} moves per episode"
-               f"{' (QUICK run)' if quick else ''}",
-        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k", q=STUDY2_Q,
+               f"{first.n_agents} agents, at most {max_steps} moves per episode, the greedy "
+               f"route checked every {episodes // checks} episodes; variants {var_trials} "
+               f"trials each{' (QUICK run)' if quick else ''}",
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c: + 100003 c)",
+        q=AIRPORT_Q,
         task=f"terminals (check-in, security lanes, concourses, gate lounges) "
-             f"{_rooms(tasks.values())}; {_rules(first)} (study-1 rules, 'the reward scheme "
-             "was same as in study 1')")
-    part = f"{100 // TAIL_DIVISOR} %"
+             f"{_rooms(tasks.values())}; {_rules(first)}")
     table = md_table(
-        ["terminal", "condition", "reward", "SD", f"first {part} reward", f"last {part} reward",
-         "SD", "time (s)", "deaths", f"exit share (last {part})", "greedy exits",
-         "greedy steps", "BFS"],
-        [[r["layout"], r["condition"], r["reward_mean"], r["reward_sd"], r["early_reward_mean"],
-          r["final_reward_mean"], r["final_reward_sd"], r["time_mean"], r["deaths_mean"],
-          r["final_exit_share"], r["greedy_exit_share"], r["greedy_steps_mean"],
-          r["bfs_length"]] for r in rows])
+        ["terminal", "condition", "greedy route = BFS", "route (moves)", "BFS", "gap",
+         "route found", "optimal and stays", "by (median ep.)", "greedy exits (threat on)",
+         "reward", "first 10 % reward", "last 10 % reward", "deaths"],
+        [[r["layout"], r["condition"], r["optimal_share"], r["route_mean"], r["bfs"],
+          r["gap_mean"], r["route_found_share"], r["converged_share"], r["converged_median"],
+          r["greedy_exit_share"], r["reward_mean"], r["early_reward_mean"],
+          r["final_reward_mean"], r["deaths_mean"]] for r in rows])
+    ttable = md_table(["terminal", "collab median", "independent median", "mean difference",
+                       "trials collab sooner", "trials independent sooner", "p (Wilcoxon)",
+                       "p (Holm)"],
+                      [[t["layout"], t["median_a"], t["median_b"], t["mean_diff"], t["a_faster"],
+                        t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])] for t in tests])
+    vtable = md_table(["terminal", "variant (collab)", "alpha", "alpha decay", "episodes",
+                       "greedy = BFS", "route", "gap", "route found", "greedy exits"],
+                      [[r["layout"], r["variant"], r["alpha"], f"{r['alpha_decay']:.6g}",
+                        r["episodes"],
+                        r["optimal_share"], r["route_mean"], r["gap_mean"],
+                        r["route_found_share"], r["greedy_exit_share"]] for r in vrows])
     get = {(r["layout"], r["condition"]): r for r in rows}
-    lines = []
-    for a in AIRPORTS:
-        co, ind, sm = get[(a, "collab")], get[(a, "independent")], get[(a, "summary")]
-        lines.append(
-            f"- `{a}`: collab minus independent reward = "
-            f"{_signed(co['reward_mean'] - ind['reward_mean'])} over all episodes "
-            f"(SDs {fmt(co['reward_sd'], 2)} / {fmt(ind['reward_sd'], 2)}), "
-            f"{_signed(co['early_reward_mean'] - ind['early_reward_mean'])} over the first "
-            f"{part}, {_signed(co['final_reward_mean'] - ind['final_reward_mean'])} over the "
-            f"last {part}; summary minus independent over the last {part}: "
-            f"{_signed(sm['final_reward_mean'] - ind['final_reward_mean'])}.")
+    share = {a: get[(a, "collab")]["optimal_share"] for a in AIRPORTS}
+    met = all(v >= AIRPORT_TARGET for v in share.values())
+    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` = two
+agents exploring independently, a table each (the study: "the two agents explored
+environment independently without any collaboration"), `summary` = own tables, act on the
+average.
 
-    def everywhere(key, better):  # better(collab-side value, independent value) in every terminal
-        return all(better(get[(a, key[0])][key[1]], get[(a, "independent")][key[1]])
-                   for a in AIRPORTS)
-
-    early_gain = everywhere(("collab", "early_reward_mean"), lambda x, y: x > y)
-    late_gain = everywhere(("collab", "final_reward_mean"), lambda x, y: x > y)
-    late_loss = everywhere(("collab", "final_reward_mean"), lambda x, y: x < y)
-    summary_worse = everywhere(("summary", "final_reward_mean"), lambda x, y: x < y)
-    verdict = (
-        ("Collaboration through one shared table earns more reward early in every terminal "
-         "(the shared table learns from the moves of all agents)" if early_gain else
-         "Collaboration does not earn more reward early in every terminal")
-        + ("; the advantage persists to the end." if late_gain else
-           f"; by the last {part} of episodes both conditions have learnt the terminal and the "
-           "difference is small and " + ("negative in every terminal" if late_loss else
-                                          "of mixed sign across terminals")
-           + ", so the overall advantage comes from faster learning, not from a better "
-           "final policy.")
-        + (" Acting on the average of the agents' separately updated tables (`summary`) gets "
-           "worse "
-           "as epsilon decays: each table bootstraps on its own greedy values while the "
-           "agents follow the average's greedy actions, and the averaged greedy policy "
-           "starts to loop: its episodes grow longer while epsilon falls (see `curves.csv`)."
-           if summary_worse else ""))
-    bfs = [runs[(a, "collab")]["bfs"] for a in AIRPORTS]
-    g1 = TABLE2_Q.gamma
-    text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` =
-separate tables, `summary` = own tables, act on the average. Greedy rollouts meet a random
-threat too, so "greedy exits" is the share of trials whose epsilon = 0 rollout (one
-episode) got out.
+**The route and its optimum.** The threat moves at random, so no single path is best in
+every episode. A trial's **greedy route** is the path agent 0 takes following its table
+with epsilon = 0 while no threat is in sight (the states of the `distance` observation
+with the threat out of its window: the route a map shown to evacuees would draw); it is
+held to the **BFS optimum**, the shortest path of the terminal without the threat. Moves
+are the grid's (8 directions; a diagonal move that would cut the corner of a wall or
+obstacle cell is not allowed, in the BFS and in the env alike). A route that loops or
+takes over 4 x BFS moves is "not found". "greedy exits (threat on)": share of 5 greedy
+episodes with the threat moving that reach the exit.
 
 {table}
 
-{chr(10).join(lines)}
+Collaborative greedy routes equal the BFS optimum in
+{", ".join(f"{fmt(v, pct=True)} ({a})" for a, v in share.items())} of trials: the target of
+{fmt(AIRPORT_TARGET, pct=True)} in every terminal {"is met" if met else "is **not** met"}.
 
-{verdict}
+Episodes until the greedy route is the BFS optimum and stays so, collab against
+independent, paired by seed (Wilcoxon signed-rank; trials that never get there count as the
+budget plus one check; Holm over the {len(tests)} terminals):
 
-**Against the study.** The study plots average reward curves for its airport maps and
-reports that collaboration earns more reward; it gives no numbers and its maps are
-pictures, so our terminals are our own drawings in the same spirit (exit at the upper
-right, a threat starting at a random place and moving randomly each step). Rewards are
-ours ({_rewards(first.config)}). The learner uses alpha = {STUDY2_Q.alpha}, gamma =
-{STUDY2_Q.gamma}: with the study-1 setting gamma = {g1} the exit {min(bfs)}-{max(bfs)} moves
-away is discounted to {fmt(g1 ** max(bfs), pct=True)}-{fmt(g1 ** min(bfs), pct=True)} and agents
-learn to wander until truncation.
+{ttable}
 
-![reward curves](reward_curves.png)
+Learner variants tried beside the main setting (collab, {var_trials} trials each):
 
-![reward curves, early episodes](reward_curves_early.png)
+{vtable}
+
+**What is traced and what is guessed.** The study shows its three airport maps as
+pictures only; its text gives two agents, the exit at the upper right, a threat starting
+at a random place and moving in a random direction every step, the reward scheme of
+study 1, and reward curves that both conditions "successfully converge to the optimal
+evacuation policy" after about 25000 episodes. Everything else of our terminals is
+guessed: the sizes ({_num(first.grid.nx)} x {_num(first.grid.ny)} m), walls, doors,
+counters and gates of a pier, a linear and a satellite terminal, the threat's size (one
+cell with the study-1 danger ring), the rewards ({_rewards(first.config)}) and the
+learner (alpha = {AIRPORT_Q.alpha} decaying by {AIRPORT_Q.alpha_decay} per episode,
+gamma = {AIRPORT_Q.gamma}).
+
+![reward and convergence curves](reward_curves.png)
 
 ![layouts](layouts.png)
 
 ![heat maps](heatmaps.png)
 
-Files: `results.csv`, `curves.csv` (learning curves as {block}-episode block means over
-trials), figures."""
+Files: `results.csv`, `curves.csv` (at each check: share optimal, mean route, exit share),
+`tests.csv`, `variants.csv`, figures. Kernel time of the main conditions:
+{fmt(sum(r["kernel_s"] for r in runs.values()), 1)} s."""
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "trials": trials, "episodes": episodes}
     for r in rows:
-        for k in ("reward_mean", "final_reward_mean", "deaths_mean", "final_exit_share",
-                  "greedy_exit_share"):
+        for k in ("optimal_share", "gap_mean", "converged_share", "greedy_exit_share",
+                  "reward_mean", "final_reward_mean"):
             metrics[f"{r['layout']}_{r['condition']}_{k}"] = float(r[k])
+    for t in tests:
+        metrics[f"test_{t['layout']}_p_holm"] = t["p_holm"]
     return metrics
 
 
@@ -1131,6 +1794,38 @@ def physical_eval_trial(params: dict, seed: int) -> dict:
     return evaluate_evacuation(params["env_kwargs"], policy, params["episodes"], seed)
 
 
+#: The physical report's crowd: robots, terminal, episodes, step cap (0.1 s steps).
+CROWD_ROBOTS, CROWD_LAYOUT, CROWD_EPISODES, CROWD_MAX_STEPS = 16, "airport_pier", 10, 1200
+#: Robot counts of the step-cost measurement.
+STEP_COST_ROBOTS = (1, 2, 4, 8, 16, 32)
+
+
+def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
+    """Wall time of ``EvacuationParallelEnv.step`` (zero commands) per step and per robot
+    for each robot count, after 10 warm-up steps; and the smallest start gap."""
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
+
+    out = []
+    for n in counts:
+        env = EvacuationParallelEnv(layout=layout, n_agents=n, max_steps=steps + 20)
+        env.reset(seed=0)
+        p = env.positions()
+        gap = float(np.min(np.linalg.norm(p[:, None] - p[None], axis=-1) + 1e9 * np.eye(n)))
+        zero = np.zeros(2, np.float32)
+        for _ in range(10):
+            env.step({a: zero for a in env.agents})
+        t0 = time.perf_counter()
+        k = 0
+        while k < steps and env.agents:
+            env.step({a: zero for a in env.agents})
+            k += 1
+        dt = (time.perf_counter() - t0) / max(k, 1)
+        env.close()
+        out.append(dict(robots=n, us_per_step=1e6 * dt, us_per_robot=1e6 * dt / n,
+                        min_start_gap_m=gap if n > 1 else float("nan"), steps=k))
+    return out
+
+
 @register_report("evacuation-physical",
                  "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
                  "physical simple room; evacuated fraction, evacuation time, deaths")
@@ -1182,7 +1877,18 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         for ctl in ("evac_guide", "random"):
             trials.append(Trial(f"{layout}/{ctl}", dict(common, controller=ctl), eval_seed))
             names.append(ctl)
+    # 3. a crowd: CROWD_ROBOTS robots in an airport terminal, guided, in the same sweep
+    crowd_eps = 1 if quick else CROWD_EPISODES
+    crowd_kw = {**base_kw, "layout": CROWD_LAYOUT, "n_agents": CROWD_ROBOTS,
+                "max_steps": CROWD_MAX_STEPS}
+    trials.append(Trial(f"crowd/{CROWD_LAYOUT}/evac_guide/{CROWD_ROBOTS}", dict(
+        layout=CROWD_LAYOUT, env_kwargs=crowd_kw, episodes=crowd_eps, controller="evac_guide"),
+        eval_seed))
+    names.append(f"evac_guide, {CROWD_ROBOTS} robots")
     done = run.trials(physical_eval_trial, trials, local=True, desc="evaluations")
+    cost = physical_step_cost(CROWD_LAYOUT, (1, CROWD_ROBOTS) if quick else STEP_COST_ROBOTS,
+                              20 if quick else 200)
+    run.write_csv("step_cost.csv", cost, tuple(cost[0]), **CSV)
     skip = {"key", "seed", "env_kwargs", "run_dir", "safe", "q_episodes", "q", "q_seed",
             "controller", "wall_s"}
     rows = [dict(layout=r["layout"], controller=name,
@@ -1295,10 +2001,53 @@ The study has no physical layer; there is nothing to set beside these numbers.
 ![PPO robots mid-way, MuJoCo render](scene_ppo.png)
 
 ![PPO learning](ppo_learning.png)"""
+    crowd = rows[-1]
+    cost_md = md_table(["robots", "us per env step", "us per robot and step", "start gap (m)"],
+                       [[c["robots"], c["us_per_step"], c["us_per_robot"], c["min_start_gap_m"]]
+                        for c in cost])
+    per = [c["us_per_robot"] for c in cost]
+    fit = np.polyfit([c["robots"] for c in cost], [c["us_per_step"] for c in cost], 1)
+    text += f"""
+
+## A crowd in an airport terminal
+
+{CROWD_ROBOTS} robots (4 to a cell, 0.5 m apart, in the start cell and the free safe cells
+nearest it; the env checks that they fit) evacuate `{CROWD_LAYOUT}` with its random threat,
+following `evac_guide`, {crowd_eps} episodes of at most {_num(CROWD_MAX_STEPS * dt)} s:
+{fmt(crowd['evacuated_fraction'], pct=True)} of the robots out on average, all out in
+{fmt(crowd['all_evacuated_share'], pct=True)} of episodes, last robot out after
+{fmt(crowd['evacuation_time_s'], 1)} s (mean over the episodes in which all got out),
+{fmt(crowd['deaths'], 2)} deaths per episode.
+
+Cost of one env step (zero commands, `{CROWD_LAYOUT}`, mean of the steps timed on this
+shared machine; "start gap": the smallest distance between two robots' centres at reset,
+radius {_num(ec.agent_radius)} m):
+
+{cost_md}
+
+The cost per robot goes from {fmt(per[0], 0)} us (1 robot) to {fmt(per[-1], 0)} us
+({cost[-1]['robots']} robots); a least-squares line through the per-step times gives
+{fmt(fit[1], 0)} us per step plus {fmt(fit[0], 0)} us per robot.
+
+![crowd of {CROWD_ROBOTS} robots in {CROWD_LAYOUT}](scene_crowd.png)"""
+    from ..factory import ControllerPolicy
+
+    env = EvacuationParallelEnv(**{**crowd_kw, "render_mode": "rgb_array"})
+    pol = ControllerPolicy("evac_guide")
+    obs, _ = env.reset(seed=eval_seed)
+    pol.reset(env)
+    for _ in range(150):
+        if not env.agents:
+            break
+        obs, *_ = env.step(pol({a: obs[a] for a in env.agents}))
+    save_image(run.path("scene_crowd.png"), env.render())
+    env.close()
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "ppo_wall_s": round(ppo_wall, 3),
                "ppo_timesteps": timesteps}
+    for c in cost:
+        metrics[f"step_us_per_robot_{c['robots']}"] = c["us_per_robot"]
     for r in rows:
         tag = f"{r['layout']}_{r['controller'].split(' (')[0].replace(' ', '_').replace('-', '_')}"
         if "safe corners" in r["controller"]:
