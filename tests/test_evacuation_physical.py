@@ -169,8 +169,14 @@ def test_crowd_feasibility_is_checked():
 
     with pytest.raises(ValueError, match="n_agents"):
         EvacuationParallelEnv(layout="simple", n_agents=65)
-    with pytest.raises(ValueError, match="0.5 m"):
-        EvacuationParallelEnv(layout="simple", n_agents=16, agent_radius=0.2)
+    # robots of the largest radius in a crowd start 0.5 m apart; the start jitter shrinks
+    # for a draw that would make two overlap
+    env = EvacuationParallelEnv(layout="simple", n_agents=16, agent_radius=0.2)
+    for seed in range(10):
+        env.reset(seed=seed)
+        p = env.positions()
+        d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(-1))
+        assert d[~np.eye(16, dtype=bool)].min() > 0.4
     EvacuationParallelEnv(layout="simple", n_agents=2, agent_radius=0.2)  # two fit as before
     with pytest.raises(ValueError, match="free safe cells"):
         crowd_start_cells(rasterize(get_layout("simple")), 200)

@@ -488,7 +488,6 @@ def test_gym_env_lifecycle(env_id):
     ("formation_v0", {"arena_size": 200.0}, "arena_size must be <="),
     ("formation_v0", {"render_size": (100_000, 10)}, "render_size"),
     ("formation_v0", {"max_steps": 10**9}, "max_steps must be <="),
-    ("evacuation_v0", {"n_agents": 4, "agent_radius": 0.2}, "do not fit"),
     ("evacuation_v0", {"max_speed": 30.0}, "pass through walls"),
     ("evacuation_grid_v0", {"n_agents": 10**6}, "n_agents must be <="),
     ("evacuation_grid_v0", {"render_cell_px": 100_000}, "render_cell_px must be <="),

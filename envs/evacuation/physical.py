@@ -209,10 +209,6 @@ class EvacuationConfig:
         if not (isinstance(rs, tuple) and len(rs) == 2 and
                 all(isinstance(v, int) and 16 <= v <= 4096 for v in rs)):
             raise ValueError(f"render_size must be two integers in [16, 4096], got {rs!r}")
-        if self.n_agents > 2 and 2 * self.agent_radius + 2 * self.start_jitter > 0.5 + 1e-12:
-            raise ValueError(f"{self.n_agents} robots start 0.5 m apart: agent_radius and "
-                             "start_jitter must satisfy 2 radius + 2 jitter <= 0.5 m, got "
-                             f"{self.agent_radius!r} and {self.start_jitter!r}")
         if not (isinstance(self.near_band, (int, float)) and self.near_band > 0):
             raise ValueError(f"near_band must be a number > 0, got {self.near_band!r}")
         for key in ("k_progress", "k_exit", "k_death", "k_danger", "k_step", "k_near"):
