@@ -342,6 +342,14 @@ def test_sweep_command_trains_seeds_and_skips_finished_runs(tmp_path):
     assert main(args) == 0
     assert (out / "results.csv").read_text() == first
     assert [(r / "metrics.json").stat().st_mtime_ns for r in runs] == stamp
+    # a rerun with a larger budget trains the runs on to it: no stale rows come back
+    more = [a if a != "300" else "600" for a in args]
+    assert main(more) == 0
+    import csv
+
+    with open(out / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(int(float(r["timesteps"])) >= 600 for r in rows)
 
 
 # ------------------------------------------------------------------- demo

@@ -701,7 +701,9 @@ def train_trial(params: dict, seed: int) -> dict:
     hp = {k[3:]: v for k, v in params.items() if k.startswith("hp.")}
     env = {k[4:]: v for k, v in params.items() if k.startswith("env.")}
     if (run_dir / "config.json").exists():
-        m = resume(run_dir, progress=False)
+        # a rerun with a new budget trains on to it (a smaller one is refused), so a
+        # sweep never hands back the rows of an earlier budget
+        m = resume(run_dir, progress=False, timesteps=params.get("timesteps"))
     else:
         cfg = resolve_config(params["preset"], run_dir, algo=params.get("algo"),
                              timesteps=params.get("timesteps"), seed=int(seed),
