@@ -24,11 +24,11 @@ Run: ``MUJOCO_GL=egl python benchmarks/formation_worlds.py [--out docs]``.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from mjrescue.train.runio import git_commit, machine_description
 
 #: every rule tried, in order: (name, what changed, env settings)
 RULES = (
@@ -85,19 +85,10 @@ def main(argv=None) -> int:
     pick = min(ok, key=lambda r: abs(r["fixed_iterations"] - 549)) if ok else None
     held = {exp: _fc(dict(w), 200, 20_000) for exp, w in WORLDS.items()}
     wall = time.perf_counter() - t0
-    cpu = ""
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True, check=False).stdout.strip()
+    commit = (git_commit() or "")[:7]
     meta = dict(command="MUJOCO_GL=egl python benchmarks/formation_worlds.py " +
                 " ".join(argv if argv is not None else sys.argv[1:]),
-                machine=f"{cpu}, {os.cpu_count()} logical cores", wall_s=wall,
+                machine=machine_description(), wall_s=wall,
                 git_commit=commit)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

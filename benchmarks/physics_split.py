@@ -65,14 +65,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import mujoco
 import numpy as np
+
+from mjrescue.train.runio import git_commit, machine_description
 
 TOLERANCE_M = 0.02
 TIE = 0.10  # costs within 10 % of the cheapest are a tie (see the docstring)
@@ -265,22 +265,10 @@ def main(argv=None) -> int:
         tied = [r for r in ok if r["physics_us_per_env_step"] <= (1 + TIE) * low]
         choice = min(tied, key=lambda r: (r["frame_skip"], INTEGRATORS.index(r["integrator"])))
     wall = time.perf_counter() - t_start
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=False).stdout.strip()
-    except OSError:
-        commit = ""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    commit = (git_commit() or "")[:7]
     meta = dict(command="MUJOCO_GL=egl python benchmarks/physics_split.py " +
                 " ".join(argv if argv is not None else sys.argv[1:]),
-                machine=f"{cpu}, {__import__('os').cpu_count()} logical cores",
+                machine=machine_description(),
                 wall_s=wall, git_commit=commit, mujoco=mujoco.__version__,
                 tolerance_m=TOLERANCE_M, beta=BETA, iteration_s=DT,
                 contact_force=CONTACT_FORCE, contact_margin=CONTACT_MARGIN)
