@@ -276,3 +276,8 @@ class Unresolved:
 def test_unresolvable_annotations_are_not_checked():
     assert make_config(Unresolved, x="anything").x == "anything"
     assert field_types(Unresolved) == {"x": __import__("typing").Any}
+
+
+def test_list_text_that_is_not_json():
+    with pytest.raises(ValueError, match=r"items='\[1,': must be"):
+        parse_value(list, "[1,", "items")
