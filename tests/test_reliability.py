@@ -630,3 +630,34 @@ def test_sweep_grid_value_checked_before_any_trial(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "discrete" in err[0]
     assert not (tmp_path / "s" / "runs").exists()
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path):
+    """A real ``kill -9`` at whatever moment after the first checkpoint, then
+    ``--resume``: the parameters of the uninterrupted run (max abs diff 0, CPU)."""
+    import signal
+    import time
+
+    args = ["formation-smoke", "--timesteps", "1536", "--seed", "5", "--checkpoint-every",
+            "256", "--eval-every", "768", "--eval-episodes", "1", "--hp", "n_steps=64",
+            "--set", "max_steps=40", "--no-progress"]
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    cmd = [sys.executable, "-m", "mjrescue.train", "train", *args]
+    subprocess.run(cmd + ["--out", str(tmp_path / "whole")], check=True, env=env,
+                   capture_output=True)
+    cut = tmp_path / "cut"
+    p = subprocess.Popen(cmd + ["--out", str(cut)], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (cut / "checkpoints" / "latest.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert not (cut / "model.zip").exists(), "the run finished before the kill"
+    r = subprocess.run([sys.executable, "-m", "mjrescue.train", "train", "formation-smoke",
+                        "--resume", "--no-progress", "--out", str(cut)], env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = _params(tmp_path / "whole" / "model.zip"), _params(cut / "model.zip")
+    assert _max_diff(a, b) == 0.0
