@@ -89,6 +89,16 @@ def test_fieryness_codes():
     assert fm.fieryness()[0] == 8
 
 
+def test_compiled_fieryness_equals_the_reference():
+    sim = RescueSim(RescueConfig(n_cycles=120))
+    sim.reset(np.random.default_rng(5))
+    sim.fire.add_water(np.arange(0, 740, 7), np.full(106, 50.0))
+    for _ in range(12):
+        sim.run(10)
+        np.testing.assert_array_equal(sim.fire.fieryness(), sim.fire.fieryness_reference())
+    assert len(set(sim.fire.fieryness().tolist())) >= 4
+
+
 def test_fire_params_reject_bad_values():
     with pytest.raises(ValueError, match="water_coefficient"):
         FireParams(water_coefficient=0.0)

@@ -237,6 +237,25 @@ def _water_cooling(energy, fuel, water, capacity, inflammable, ignition, water_c
         energy[i] -= effect
 
 
+@numba.njit(cache=True)
+def _fieryness(energy, capacity, fuel, fuel0, watered, inflammable, ignition,
+               out):  # pragma: no cover - compiled
+    for i in range(energy.shape[0]):
+        if not inflammable[i]:
+            out[i] = 0
+            continue
+        share = fuel[i] / fuel0[i]
+        damage = 1 if share >= 0.66 else (2 if share >= 0.33 else 3)
+        if energy[i] / capacity[i] >= ignition and fuel[i] > 0:
+            out[i] = damage
+        elif fuel[i] >= fuel0[i]:
+            out[i] = 4 if watered[i] else 0
+        elif fuel[i] <= 0:
+            out[i] = 8
+        else:
+            out[i] = damage + 4
+
+
 class FireModel:
     """Fire state of every building and air cell, stepped one cycle at a time.
 
@@ -311,7 +330,15 @@ class FireModel:
         return (self.temperature >= self.p.ignition) & (self.fuel > 0) & self.inflammable
 
     def fieryness(self) -> np.ndarray:
-        """Fieryness 0-8 of every building (see the module docstring)."""
+        """Fieryness 0-8 of every building (see the module docstring); the compiled
+        :func:`_fieryness`, equal to :meth:`fieryness_reference` (``tests/test_rescue.py``)."""
+        out = np.empty(self.n, dtype=np.int8)
+        _fieryness(self.energy, self.capacity, self.fuel, self.fuel0, self.watered,
+                   self.inflammable, self.p.ignition, out)
+        return out
+
+    def fieryness_reference(self) -> np.ndarray:
+        """:meth:`fieryness` in numpy (the definition the compiled one repeats)."""
         T = self.temperature
         share = self.fuel / self.fuel0
         damage = np.where(share >= 0.66, 1, np.where(share >= 0.33, 2, 3))
