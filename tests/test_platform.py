@@ -491,3 +491,17 @@ def test_video_options_and_hud(tmp_path):
     hud = draw_hud(fit, ["step 3"])
     assert not np.array_equal(hud[:20, :60], fit[:20, :60])
     assert np.array_equal(hud[60:], fit[60:])
+
+
+def test_eval_and_checkpoint_rounding_is_said(tmp_path, capsys):
+    from mjrescue.train import trainer
+
+    cfg = trainer.resolve_config("formation-smoke", tmp_path, timesteps=768, seed=0,
+                                 eval_every=500, checkpoint_every=384, eval_episodes=1,
+                                 progress=False, env_overrides={"max_steps": 20})
+    notes = trainer.schedule_notes(cfg, 384)
+    assert len(notes) == 1 and "--eval-every 500" in notes[0] and "384" in notes[0]
+    trainer.train(cfg)  # smoke PPO: n_steps 128 x 3 robots = 384 agent-steps a rollout
+    err = capsys.readouterr().err
+    assert "--eval-every 500 is not a multiple of the rollout (384" in err
+    assert "--checkpoint-every" not in err

@@ -242,6 +242,30 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 
 # ------------------------------------------------------------ callback
+def rollout_steps(model) -> int:
+    """Agent-steps between two rollout starts, where evaluations and checkpoints run:
+    ``n_steps * n_envs`` for PPO/A2C, ``train_freq * n_envs`` for the DQN family."""
+    n_envs = int(getattr(model, "n_envs", 1) or 1)
+    if hasattr(model, "n_steps") and not hasattr(model, "train_freq"):
+        return int(model.n_steps) * n_envs
+    freq = getattr(model, "train_freq", None)
+    return int(getattr(freq, "frequency", 1) or 1) * n_envs
+
+
+def schedule_notes(cfg: TrainConfig, rollout: int) -> list[str]:
+    """How the evaluation and checkpoint frequencies fall on rollout starts: one line
+    for each that is not a multiple of the rollout (it then runs at the first rollout
+    start at or after each multiple, so the gaps are rounded up to rollouts)."""
+    out = []
+    for name, every in (("--eval-every", cfg.eval_every),
+                        ("--checkpoint-every", cfg.checkpoint_every)):
+        if every % rollout:
+            out.append(f"{name} {every} is not a multiple of the rollout ({rollout} "
+                       f"agent-steps): it runs at the first rollout start at or after each "
+                       f"multiple of {every}")
+    return out
+
+
 def _make_callback(run: Run):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -557,6 +581,8 @@ class Run:
         update_manifest(self.out, ["config.json"])
         self.t_start = time.time()
         remaining = self.cfg.timesteps - int(model.num_timesteps)
+        for note in schedule_notes(self.cfg, rollout_steps(model)):
+            print(f"train: {note}", file=sys.stderr)
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=_make_callback(self),
                         reset_num_timesteps=latest is None, tb_log_name="run",
