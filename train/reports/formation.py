@@ -474,7 +474,7 @@ QUICK_PLAN: tuple[tuple, ...] = (
     (2, "ppo", 1_536, {"lr_schedule": "linear", "n_steps": 256}, 0),
     (7, "ddqn", 1_200, None),
 )
-#: The PPO done-when rule, fixed (2026-12-13, 11:40 UTC) before any of its runs had a
+#: The PPO success rule, fixed (2026-12-13, 11:40 UTC) before any of its runs had a
 #: result: the exp-2 PPO entries of the plan with this budget and these overrides
 #: decide, each by its *final* model; met when every one reaches >= 95 % success and
 #: the median of their iterations to goal is at most 75 % of FC's. Best-by-evaluation
@@ -562,7 +562,7 @@ def _curve(run_dir: Path) -> list[dict]:
 
 
 def _ppo_rule_summary(rows) -> dict[str, float]:
-    """The PPO done-when figures of :data:`PPO_RULE` (empty when no row decides)."""
+    """The PPO rule's figures of :data:`PPO_RULE` (empty when no row decides)."""
     rule = [r for r in rows if r.get("rule")]
     fc = next((r for r in rows if r["experiment"] == 2 and r["algorithm"] == "fc"), None)
     if not rule or fc is None:
