@@ -154,3 +154,48 @@ def test_lookahead_never_worse_than_its_own_first_choice_alone():
         r = run_episode(sim, FixedBehavior(b), episode_rng(sc), scenario=sc)
         costs.append(r["fiery_buildings"] + 10 * r["burned_civilians"])
     assert m["fiery_buildings"] + 10 * m["burned_civilians"] == min(costs)
+
+
+def test_report_ppo_model_loads_only_with_its_checksum_and_unpickles_nothing(tmp_path):
+    """The rescue report loads the PPO model its trial cache names only when the file
+    still has the recorded checksum, and without unpickling anything from the zip."""
+    import pickle
+    import zipfile
+
+    import pytest
+    from stable_baselines3 import PPO
+
+    from mjrescue.envs.rescue.env import RescueCityEnv
+    from mjrescue.envs.rescue.sim import RescueConfig
+    from mjrescue.train.reports.rescue import RESCUE_PPO, load_report_ppo
+    from mjrescue.train.reports.toolkit import sha1_of
+
+    env = RescueCityEnv(RescueConfig(n_cycles=20))
+    path = tmp_path / "model.zip"
+    PPO("MlpPolicy", env, device="cpu", **RESCUE_PPO).save(path)
+    learnt = {"model_path": str(path), "model_sha1": sha1_of(path)}
+    assert load_report_ppo(learnt, env).predict(env.observation_space.sample())[0] in range(8)
+    with pytest.raises(ValueError, match="checksum"):
+        load_report_ppo({**learnt, "model_sha1": "0" * 40}, env)
+    # a zip whose pickled entries would run code: loading it runs none
+    marker = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    import base64
+    import json
+
+    with zipfile.ZipFile(path) as z:
+        files = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(files["data"])
+    data["observation_space"][":serialized:"] = base64.b64encode(
+        pickle.dumps(Payload())).decode()
+    files["data"] = json.dumps(data).encode()
+    crafted = tmp_path / "crafted.zip"
+    with zipfile.ZipFile(crafted, "w") as z:
+        for n, b in files.items():
+            z.writestr(n, b)
+    load_report_ppo({"model_path": str(crafted), "model_sha1": sha1_of(crafted)}, env)
+    assert not marker.exists()

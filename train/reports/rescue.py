@@ -112,6 +112,36 @@ register_preset(Preset(
 
 
 # ----------------------------------------------------------------- helpers
+def load_report_ppo(learnt: dict, env):
+    """The PPO model a training trial of this report wrote, named by the trial cache.
+
+    The file must still have the SHA-1 its trial recorded, and it is loaded without
+    unpickling anything (:func:`mjrescue.train.factory.load_model`: the zip's pickled
+    entries are rebuilt from a fresh PPO on ``env`` with this report's settings), so a
+    cache entry pointing elsewhere can neither swap the model nor run code."""
+    from stable_baselines3 import PPO
+
+    from ..factory import load_model
+
+    path = learnt.get("model_path")
+    if not isinstance(path, str) or sha1_of(path) != learnt.get("model_sha1"):
+        raise ValueError(f"the trial cache names the PPO model {path!r}, whose checksum is "
+                         "not the one its training recorded; delete DIR/.trials and rerun")
+    import gymnasium
+
+    if isinstance(env, gymnasium.Env):
+        obs_space, act_space = env.observation_space, env.action_space
+    else:  # a PettingZoo parallel env: one brigade's spaces (parameter sharing)
+        agent = env.possible_agents[0]
+        obs_space, act_space = env.observation_space(agent), env.action_space(agent)
+
+    class _Spaces(gymnasium.Env):  # what the reference model needs of an env: its spaces
+        observation_space, action_space = obs_space, act_space
+
+    reference = PPO("MlpPolicy", _Spaces(), device="cpu", **RESCUE_PPO)
+    return load_model("ppo", path, reference=reference)
+
+
 class PolicySelector:
     """An SB3 policy as a behaviour selector (observations of ``RescueCity-v0``)."""
 
@@ -363,14 +393,12 @@ def eval_trial(params: dict, seed: int) -> dict:
         inner = ContextSelector(mean=np.array(learnt["mean"]), scale=np.array(learnt["scale"]),
                                 coef=np.array(learnt["coef"]))
     elif name in ("ppo", "ppo-suite"):
-        from stable_baselines3 import PPO
-
         from mjrescue.envs.rescue.env import RescueCityEnv
 
         key = (name, cfg, learnt["model_path"], learnt["model_sha1"])
         if key not in _MEMO:
             env = suite_env(cfg) if name == "ppo-suite" else RescueCityEnv(cfg)
-            _MEMO[key] = PolicySelector(PPO.load(learnt["model_path"], device="cpu"), env)
+            _MEMO[key] = PolicySelector(load_report_ppo(learnt, env), env)
         inner = _MEMO[key]
         sim = inner.env.sim
     else:
