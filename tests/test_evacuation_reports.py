@@ -225,3 +225,15 @@ def test_convergence_trial_and_test():
     same = convergence_test(out["collab"], out["collab"], 3000)
     assert same["p"] == 1.0 and same["mean_diff"] == 0.0
     assert asdict(STUDY2_Q)["alpha_decay"] == 1.0
+
+
+def test_rules_in_words_follow_the_config():
+    from mjrescue.envs.evacuation.grid import EvacuationGridConfig, make_task
+    from mjrescue.train.reports.evacuation import _rules
+
+    end = _rules(make_task(EvacuationGridConfig(layout="simple", rules="end")))
+    restart = _rules(make_task(EvacuationGridConfig(layout="simple")))
+    assert "ends the agent's episode" in end and "back to its start" not in end
+    assert "back to its start" in restart and "ends the agent's episode" not in restart
+    assert "ends the agent's episode" in _rules(make_task(EvacuationGridConfig(
+        layout="simple", rules="study1")))

@@ -372,9 +372,10 @@ def _rooms(tasks) -> str:
 def _rules(task) -> str:
     """The task's rules, state, moves, rewards and horizon in words (from its config)."""
     cfg = task.config
-    death = ("entering danger is a death and ends the agent's episode"
-             if cfg.resolved_rules == "study1" else
-             "a collision sends the agent back to its start")
+    death = ("entering danger is a death and ends the agent's episode (rule `end`)"
+             if cfg.resolved_rules == "end" else
+             "a death (entering danger or meeting a threat) sends the agent back to its start "
+             "and its episode goes on (rule `restart`)")
     state = {"cell": "state = the agent's cell",
              "distances": "state = (distance to the exit, distance to the nearest threat), "
                           "Chebyshev, in cells (the study's two distances)"}.get(
