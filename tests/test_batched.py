@@ -338,3 +338,59 @@ def test_batched_other_physics_split_stays_vectorized_and_matches_single_envs():
         def _evaluate(self, *a, **k):  # a task change: the copies' own hooks must run
             return super()._evaluate(*a, **k)
     assert not BatchedVecEnv(lambda: Changed(), 1).vectorized
+
+
+# ------------------------------------------------------- training through it
+def test_formation_presets_train_on_the_batched_vecenv():
+    """The formation presets name the batched VecEnv; other presets keep ParallelVecEnv;
+    a preset that names it for a task it cannot step is refused."""
+    import dataclasses
+
+    from mjrescue.train import registry
+    from mjrescue.train.factory import make_train_vec
+
+    registry.load_all()
+    for exp in range(1, 12):
+        assert registry.get_preset(f"formation-exp{exp}").vec == "batched"
+    p = registry.get_preset("formation-exp2")
+    venv = make_train_vec(p, p.n_copies, {"max_steps": 20})
+    try:
+        assert isinstance(venv, BatchedVecEnv) and venv.vectorized
+        assert venv.n_copies == 8 and venv.num_envs == 24
+    finally:
+        venv.close()
+    smoke = registry.get_preset("formation-smoke")
+    venv = make_train_vec(smoke, 1)
+    assert type(venv) is ParallelVecEnv
+    venv.close()
+    bad = dataclasses.replace(smoke, name="x", vec="batched", env_id="mjrescue/Formation-v0")
+    with pytest.raises(ValueError, match="batched"):
+        make_train_vec(bad, 1)
+    with pytest.raises(ValueError, match="vec must be one of"):
+        dataclasses.replace(smoke, vec="threads")
+
+
+def test_batched_presets_keep_the_study_update_sizes():
+    """PPO: 2048 env steps (6144 agent-samples) per update, minibatch a quarter;
+    DDQN: one gradient step per VecEnv step and copy (one per 3 transitions)."""
+    from mjrescue.train import registry
+    from mjrescue.train.factory import make_train_vec, new_model
+
+    registry.load_all()
+    p = registry.get_preset("formation-exp7")
+    venv = make_train_vec(p, p.n_copies, {"max_steps": 20})
+    try:
+        ppo = new_model("ppo", p.algo_kwargs["ppo"], venv, 0)
+        assert ppo.n_steps * ppo.n_envs == 2048 * 3 and ppo.batch_size == 2048 * 3 // 4
+    finally:
+        venv.close()
+    for n_copies in (1, p.n_copies):
+        venv = make_train_vec(p, n_copies, {"max_steps": 20, "discrete": True})
+        try:
+            dq = new_model("ddqn", p.algo_kwargs["ddqn"], venv, 0)
+            assert dq.train_freq.frequency == 1 and dq.gradient_steps == n_copies
+            assert dq.n_envs == 3 * n_copies
+            over = new_model("ddqn", {**p.algo_kwargs["ddqn"], "gradient_steps": 2}, venv, 0)
+            assert over.gradient_steps == 2
+        finally:
+            venv.close()

@@ -57,3 +57,11 @@ def test_mpe2_under_either_name(monkeypatch):
     v4 = types.ModuleType("mpe2.simple_spread_v4")
     monkeypatch.setitem(sys.modules, "mpe2.simple_spread_v4", v4)
     assert bench.mpe2_simple_spread() is v4
+
+
+def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
+    monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
+    m = bench.run(tmp_path, quick=True, sections=["train"])
+    for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s"):
+        assert m[key] > 0, key
+    assert m["train_ppo_batched"] == 1 and m["train_ppo_n_copies"] == 8

@@ -306,11 +306,11 @@ def test_training_smoke_ppo_and_ddqn(tmp_path):
     from mjrescue.train.factory import load_policy
     from mjrescue.train.reports.formation import evaluate_formation, train_run
 
-    info = train_run(2, "ppo", 192, 0, tmp_path / "ppo", hp={"n_steps": 32},
+    info = train_run(2, "ppo", 192, 0, tmp_path / "ppo", hp={"n_steps": 8},
                      eval_every=96, eval_episodes=1, env_overrides={"max_steps": 30})
     assert info["timesteps"] >= 192 and info["agent_steps_per_s"] > 0
     cfg = trainer.load_run_config(tmp_path / "ppo")
-    assert cfg.algo_kwargs["n_steps"] == 32 and cfg.algo_kwargs["ent_coef"] == 0.1
+    assert cfg.algo_kwargs["n_steps"] == 8 and cfg.algo_kwargs["ent_coef"] == 0.1
     info = train_run(7, "ddqn", 150, 0, tmp_path / "ddqn", hp={"learning_starts": 30},
                      eval_every=150, eval_episodes=1, env_overrides={"max_steps": 30})
     policy = load_policy(tmp_path / "ddqn")
@@ -337,8 +337,9 @@ def test_presets_are_the_study_tables():
     assert p10.env_kwargs["discrete"] and p10.algo_kwargs["ddqn"]["policy_kwargs"] == {
         "net_arch": []}
     ppo = registry.get_preset("formation-exp2").algo_kwargs["ppo"]
-    assert (ppo["n_steps"], ppo["n_epochs"], ppo["gae_lambda"], ppo["clip_range"],
-            ppo["ent_coef"]) == (2048, 2, 1.0, 0.15, 0.1)
+    # l = 2048 env steps per update: 256 steps of each of the 8 batched copies
+    assert (ppo["n_steps"] * registry.get_preset("formation-exp2").n_copies, ppo["n_epochs"],
+            ppo["gae_lambda"], ppo["clip_range"], ppo["ent_coef"]) == (2048, 2, 1.0, 0.15, 0.1)
     assert "formation" in registry.REPORTS
 
 
@@ -401,7 +402,8 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
 
     from mjrescue.train.reports.formation import train_run
 
-    kw = dict(hp={"n_steps": 32, "lr_schedule": "linear"}, checkpoint_every=96,
+    # the preset's batched VecEnv: 8 copies x 3 robots x 4 steps = 96 per rollout
+    kw = dict(hp={"n_steps": 4, "lr_schedule": "linear"}, checkpoint_every=96,
               eval_every=96, eval_episodes=1, best_metric="mean_reward",
               env_overrides={"max_steps": 30})
     calls = {"n": 0}
@@ -426,6 +428,7 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
     evals = (tmp_path / "metrics.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in evals[1:]] == [96, 192]
     assert (tmp_path / "best_model.zip").exists() and (tmp_path / "model.zip").exists()
+    assert json.loads((tmp_path / "config.json").read_text())["num_envs"] == 24
 
 
 @pytest.mark.parametrize("reduction", ["final", "mean", "sum"])

@@ -39,6 +39,12 @@ Sections and their keys (times are medians of repeated blocks):
     SB3 PPO training throughput on Formation (agent-steps/s, rollouts and updates
     included) with ``ppo_n_copies`` copies through ``ParallelVecEnv`` and through
     ``BatchedVecEnv``.
+``train``
+    end-to-end ``mjrescue train`` throughput (agent-steps/s over the whole run: env
+    steps, updates, checkpoints and greedy evaluations) of the formation presets as
+    registered (``BatchedVecEnv``, their ``n_copies``): PPO on ``formation-exp2``
+    (``train_ppo_agent_steps_per_s``, one update of 2048 env steps per ``--quick``
+    run, 3 full) and DDQN on ``formation-exp7`` (``train_ddqn_agent_steps_per_s``).
 ``tabular``
     compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001), with the
     lookup-table kernel (the default for rooms without moving threats), the moving-threat
@@ -570,6 +576,35 @@ def bench_ppo(quick: bool, seed: int = 0) -> dict:
     return {"metrics": out, "profiles": {}}
 
 
+def bench_train(quick: bool, seed: int = 0) -> dict:
+    import tempfile as _tempfile
+
+    from mjrescue.train import registry, trainer
+
+    smoke = _smoke()
+    out: dict = {}
+    for key, preset, algo, steps in (
+            ("ppo", "formation-exp2", "ppo", 6_144 if quick else 18_432),
+            ("ddqn", "formation-exp7", "ddqn", 3_000 if quick else 12_000)):
+        p = registry.get_preset(preset)
+        hp = ({"n_steps": 8} if algo == "ppo" else {"learning_starts": 48}) if smoke else {}
+        budget = 192 if smoke else steps
+        with _tempfile.TemporaryDirectory() as tmp:
+            cfg = trainer.resolve_config(
+                preset, Path(tmp) / "run", algo=algo, timesteps=budget, seed=seed,
+                eval_every=max(budget // 2, 1), eval_episodes=1, checkpoint_every=budget,
+                progress=False, hp_overrides=hp,
+                env_overrides={"max_steps": 30} if smoke else None)
+            t0 = time.perf_counter()
+            trainer.train(cfg)
+            dt = time.perf_counter() - t0
+            done = json.loads((Path(tmp) / "run" / "metrics.json").read_text())["timesteps"]
+        out[f"train_{key}_agent_steps_per_s"] = done / dt
+        out[f"train_{key}_n_copies"] = cfg.n_copies
+        out[f"train_{key}_batched"] = int(p.vec == "batched")
+    return {"metrics": out, "profiles": {}}
+
+
 _TABLE2_CELLS = (("simple", "collab"), ("simple", "independent"),
                  ("complex", "collab"), ("complex", "independent"))
 
@@ -733,6 +768,7 @@ SUITE: dict[str, Callable[..., dict]] = {
     "batched": bench_batched,
     "vmas": bench_vmas,
     "ppo": bench_ppo,
+    "train": bench_train,
     "tabular": bench_tabular,
     "city": bench_city,
     "render": bench_render,

@@ -147,7 +147,22 @@ def make_parallel(preset: registry.Preset, overrides: dict | None = None,
 
 
 def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | None = None):
-    """The training VecEnv: parameter sharing for PettingZoo presets, else DummyVecEnv."""
+    """The training VecEnv: parameter sharing for PettingZoo presets, else DummyVecEnv.
+
+    A PettingZoo preset's :attr:`~mjrescue.train.registry.Preset.vec` picks how its
+    ``n_copies`` copies are stepped: ``"parallel"`` (``ParallelVecEnv``) or
+    ``"batched"`` (``BatchedVecEnv``: one ``mujoco.rollout`` call per step for all
+    copies; the tasks of :data:`~mjrescue.train.registry.BATCHED_TASKS` only)."""
+    if preset.vec == "batched":
+        task = task_name(preset)
+        if not preset.env_id.startswith("pz:") or task not in registry.BATCHED_TASKS:
+            raise ValueError(f"preset {preset.name!r}: vec 'batched' steps only the "
+                             f"PettingZoo tasks {', '.join(sorted(registry.BATCHED_TASKS))}"
+                             f" (pz:<task>), not {preset.env_id!r}; use vec 'parallel'")
+        from mjrescue.envs.batched import BatchedVecEnv
+
+        _pz_module(preset)
+        return BatchedVecEnv(lambda: make_parallel(preset, overrides), n_copies)
     if preset.env_id.startswith("pz:"):
         from mjrescue.envs.vec import make_vec_env
 
@@ -162,6 +177,17 @@ def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | Non
         return _EpisodeMetricsIntoMonitor(Monitor(gymnasium.make(preset.env_id, **kwargs)))
 
     return DummyVecEnv([fn for _ in range(n_copies)])
+
+
+def _n_copies(venv) -> int:
+    """Env copies of a training VecEnv (through its wrappers); its slots without one."""
+    while venv is not None:
+        if hasattr(venv, "n_copies"):
+            return int(venv.n_copies)
+        if getattr(venv, "venv", None) is None:
+            return int(venv.num_envs)
+        venv = venv.venv
+    return 1
 
 
 def find_vecnormalize(venv):
@@ -223,7 +249,7 @@ HP_BOUNDS: dict[str, tuple[float, float, type]] = {
     "n_epochs": (1, 10_000, int), "buffer_size": (1, 50_000_000, int),
     "learning_starts": (0, 1 << 62, int), "gradient_steps": (-1, 10_000, int),
     "target_update_interval": (1, 1 << 62, int), "n_minibatches": (1, 1_000_000, int),
-    "stats_window_size": (1, 1_000_000, int),
+    "stats_window_size": (1, 1_000_000, int), "gradient_steps_per_copy": (1, 10_000, int),
     "learning_rate": (0.0, 10.0, float), "gamma": (0.0, 1.0, float),
     "gae_lambda": (0.0, 1.0, float), "ent_coef": (0.0, 1e6, float),
     "vf_coef": (0.0, 1e6, float), "max_grad_norm": (0.0, 1e12, float),
@@ -244,6 +270,8 @@ def hp_types(algo: str) -> dict:
            if k not in skip and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
     out.update({"policy": str, "n_minibatches": int, "lr_schedule": str,
                 "vec_normalize": bool})
+    if algo in OFF_POLICY:
+        out["gradient_steps_per_copy"] = int
     return out
 
 
@@ -361,7 +389,8 @@ PICKLE_RISK = ("an SB3 model.zip stores Python objects with cloudpickle, and loa
 LR_SCHEDULES = ("constant", "linear")
 
 #: Hyper-parameters of the project on top of the learner's own arguments.
-EXTRA_HP = ("policy", "n_minibatches", "lr_schedule", "vec_normalize")
+EXTRA_HP = ("policy", "n_minibatches", "lr_schedule", "vec_normalize",
+            "gradient_steps_per_copy")
 
 
 class LinearSchedule:
@@ -376,10 +405,16 @@ class LinearSchedule:
 
 def new_model(algo: str, algo_kwargs: dict, venv, seed: int, tensorboard_log=None):
     """A fresh learner ``algo`` on ``venv`` with the project's hyper-parameters
-    (``policy``, ``n_minibatches``, ``lr_schedule``; see the trainer's ``TrainConfig``)."""
+    (``policy``, ``n_minibatches``, ``lr_schedule``, ``gradient_steps_per_copy``: a
+    replay learner's gradient steps per VecEnv step for each env copy, unless
+    ``gradient_steps`` is given; see the trainer's ``TrainConfig``)."""
     kwargs = dict(algo_kwargs)
     kwargs.pop("vec_normalize", None)
     policy = kwargs.pop("policy", "MlpPolicy")
+    if "gradient_steps_per_copy" in kwargs:
+        per_copy = int(kwargs.pop("gradient_steps_per_copy"))
+        if "gradient_steps" not in kwargs:  # an explicit gradient_steps wins
+            kwargs["gradient_steps"] = per_copy * _n_copies(venv)
     if "n_minibatches" in kwargs:
         nmb = int(kwargs.pop("n_minibatches"))
         kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)

@@ -21,6 +21,12 @@ from pathlib import Path
 from typing import Any
 
 
+#: Training VecEnvs a preset may name (:attr:`Preset.vec`).
+VEC_KINDS = ("parallel", "batched")
+#: PettingZoo tasks that :class:`~mjrescue.envs.batched.BatchedVecEnv` steps.
+BATCHED_TASKS = frozenset({"formation_v0", "evacuation_v0"})
+
+
 @dataclass(frozen=True)
 class Preset:
     """A named training/evaluation set-up (e.g. one experiment of a seed's table)."""
@@ -41,7 +47,17 @@ class Preset:
     """Default training budget (agent-steps)."""
     n_copies: int = 1
     """Env copies in the parameter-sharing VecEnv."""
+    vec: str = "parallel"
+    """The training VecEnv of a PettingZoo preset (:data:`VEC_KINDS`): ``"parallel"``
+    steps the copies one after the other (:class:`~mjrescue.envs.vec.ParallelVecEnv`),
+    ``"batched"`` steps them all in one MuJoCo rollout call
+    (:class:`~mjrescue.envs.batched.BatchedVecEnv`; formation and evacuation only)."""
     tags: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.vec not in VEC_KINDS:
+            raise ValueError(f"preset {self.name!r}: vec must be one of "
+                             f"{', '.join(VEC_KINDS)}, got {self.vec!r}")
 
 
 @dataclass(frozen=True)

@@ -96,17 +96,35 @@ def experiment_env_kwargs(exp: int) -> dict:
     return kw
 
 
+#: Env copies of a formation preset's training VecEnv: ``BatchedVecEnv`` steps them
+#: in one MuJoCo rollout call per step (``vec="batched"``), 3 robots each, so a
+#: VecEnv step collects ``3 * TRAIN_COPIES`` agent-steps.
+TRAIN_COPIES = 8
+#: PPO's rollout per copy. The study's PPO collects l = 2048 steps of the 3-robot
+#: env per update (6144 agent-samples with parameter sharing); 8 copies x 256 steps
+#: are the same 2048 env steps, n_steps * n_envs = 256 * 24 = 6144 samples, and
+#: ``n_minibatches=4`` keeps the minibatch at 1536. (A rollout now spans 256 steps of
+#: an episode instead of 2048, so GAE bootstraps from the value more often.)
+PPO_N_STEPS = 2048 // TRAIN_COPIES
+#: The DQN family: the study takes one gradient step per step of its one env (3
+#: transitions with parameter sharing, ``train_freq=1``); with ``TRAIN_COPIES``
+#: copies a VecEnv step collects ``TRAIN_COPIES`` times as many transitions, so
+#: ``gradient_steps_per_copy=1`` (gradient_steps = n_copies at train time) keeps one
+#: gradient step per 3 transitions, whatever ``--n-copies`` says.
+DQN_BATCH_KWARGS = {"gradient_steps_per_copy": 1}
+
 for _exp in TABLE:
     _fo, _fs, _ka, _kg, _ko, _kf = TABLE[_exp]
     _world = ("fixed" if _fo else "random") + " obstacles, " + \
         ("fixed" if _fs else "random") + " start/goal"
     if _exp >= 10:
-        _algos = {"ddqn": _dqn_kwargs(hidden=False)}
+        _algos = {"ddqn": {**_dqn_kwargs(hidden=False), **DQN_BATCH_KWARGS}}
         _default = "ddqn"
         _what = "DDQN without hidden layer (table 3.2)"
     else:
-        _algos = {"ppo": {**_ppo_kwargs(), "n_minibatches": 4}, "ddqn": _dqn_kwargs(),
-                  "dqn": _dqn_kwargs()}
+        _algos = {"ppo": {**_ppo_kwargs(), "n_steps": PPO_N_STEPS, "n_minibatches": 4},
+                  "ddqn": {**_dqn_kwargs(), **DQN_BATCH_KWARGS},
+                  "dqn": {**_dqn_kwargs(), **DQN_BATCH_KWARGS}}
         _default = "ppo"
         _what = "table 3.1"
     register_preset(Preset(
@@ -119,7 +137,8 @@ for _exp in TABLE:
         algo_kwargs=_algos,
         algo_env_kwargs={a: {"discrete": True} for a in _algos if a in DISCRETE_ALGOS},
         timesteps=300_000,
-        n_copies=1,
+        n_copies=TRAIN_COPIES,
+        vec="batched",
         tags=("formation", "seed-002"),
     ))
 
@@ -521,7 +540,10 @@ def _train_kwargs(exp: int, quick: bool) -> dict:
     else 5), the best model by mean reward kept, the newest two checkpoints kept."""
     episodes = 1 if _fixed_world(experiment_env_kwargs(exp)) else 5
     every = 768 if quick else 50_000
-    return dict(checkpoint_every=every if quick else 100_000, eval_every=every,
+    # quick runs keep one copy: their small budgets (n_steps=256 for 1 536 steps) then
+    # still hold two PPO updates
+    return dict(n_copies=1 if quick else None,
+                checkpoint_every=every if quick else 100_000, eval_every=every,
                 eval_episodes=episodes, keep_checkpoints=2, best_metric="mean_reward")
 
 
@@ -1174,8 +1196,11 @@ def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=()
                   + " agent-steps (the model with the highest mean reward kept as "
                   "`best_model.zip`). Learning curves: ![](figures/ppo_exp2_curves.png)"]
     lines += _ppo_table(trains)
-    lines += ["", "One parameter-shared SB3 model for all three robots "
-              "(`mjrescue.envs.vec.make_vec_env`, one slot per robot). PPO: "
+    lines += ["", "One parameter-shared SB3 model for all three robots (one VecEnv slot "
+              f"per robot; the presets train {TRAIN_COPIES} copies in "
+              "`mjrescue.envs.batched.BatchedVecEnv`, PPO with n_steps "
+              f"{PPO_N_STEPS} per copy = 2048 env steps per update, DQNs with one "
+              "gradient step per copy and VecEnv step; the quick report one copy). PPO: "
               + _hp_label({k: v for k, v in _ppo_kwargs().items() if k != "policy_kwargs"})
               + ", 2x64 tanh (batch = a quarter of the rollout, Baselines' 4 minibatches). "
               "DDQN: `mjrescue.agents.ddqn.DoubleDQN`, 1x64 tanh, "
