@@ -41,7 +41,8 @@ Sections and their keys (times are medians of repeated blocks):
     ``BatchedVecEnv``.
 ``train``
     end-to-end ``mjrescue train`` throughput (agent-steps/s over the whole run: env
-    steps, updates, checkpoints and greedy evaluations) of the formation presets as
+    steps, updates, checkpoints and greedy evaluations; the task kernels compiled
+    before) of the formation presets as
     registered (``BatchedVecEnv``, their ``n_copies``): PPO on ``formation-exp2``
     (``train_ppo_agent_steps_per_s``, one update of 2048 env steps per ``--quick``
     run, 3 full) and DDQN on ``formation-exp7`` (``train_ddqn_agent_steps_per_s``).
@@ -581,8 +582,23 @@ def bench_train(quick: bool, seed: int = 0) -> dict:
 
     from mjrescue.train import registry, trainer
 
+    from mjrescue.train.factory import make_parallel, make_train_vec
+
     smoke = _smoke()
     out: dict = {}
+    for preset, disc in (("formation-exp2", False), ("formation-exp7", True)):
+        # compile the task kernels first (one-off, cached by numba): rates of training
+        p = registry.get_preset(preset)
+        kw = {"max_steps": 5, "discrete": disc}
+        venv = make_train_vec(p, 2, kw)
+        venv.reset()
+        for _ in range(3):
+            venv.step(np.array([venv.action_space.sample() for _ in range(venv.num_envs)]))
+        venv.close()
+        env = make_parallel(p, kw)
+        env.reset(seed=0)
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+        env.close()
     for key, preset, algo, steps in (
             ("ppo", "formation-exp2", "ppo", 6_144 if quick else 18_432),
             ("ddqn", "formation-exp7", "ddqn", 3_000 if quick else 12_000)):
