@@ -546,7 +546,11 @@ def test_ctrl_c_in_train_says_where_it_stands(tmp_path, monkeypatch, capsys):
     rc = main(["train", "formation-smoke", "--timesteps", "256", "--checkpoint-every", "64",
                "--hp", "n_steps=32", "--set", "max_steps=20", "--no-progress", "--out",
                str(out)])
-    err = capsys.readouterr().err.strip().splitlines()
+    lines = capsys.readouterr().err.strip().splitlines()
+    # the start's notes on how the frequencies fall on rollouts, then the Ctrl-C line
+    notes = [s for s in lines if " is not a multiple of the rollout " in s]
+    err = [s for s in lines if s not in notes]
+    assert len(notes) == 2 and all(s.startswith("train: --") for s in notes)
     assert rc == 130 and len(err) == 1
     assert "newest checkpoint is at 96 of 256" in err[0] and f"--resume --out {out}" in err[0]
     monkeypatch.setattr(trainer.Run, "checkpoint", real)
