@@ -58,10 +58,10 @@ from mjrescue.envs.evacuation.grid import (
 from mjrescue.models.evacuation.grid import try_move
 from mjrescue.models.evacuation.layouts import AIRPORTS, get_layout
 
-from ..registry import Preset, register_evaluator, register_preset, register_report
+from ..registry import Preset, register_evaluator, register_preset
 from ..runio import save_image
 from ..sweep import run_trials
-from .toolkit import ReportRun, Trial, fmt, fmt_p, md_table, pyplot, sha1_of
+from .toolkit import ReportRun, study_report, Trial, fmt, fmt_p, md_table, pyplot, sha1_of
 
 # ------------------------------------------------------------------ the study's numbers
 #: Study 1's budget: "N = 50" trials per cell (Table 2), each "the average result
@@ -608,15 +608,14 @@ def paper_table3_from_table2() -> dict:
     return out
 
 
-@register_report("evacuation-table-2",
-                 "seed 001 study 1: simple/complex room x collab/no collaboration, the "
-                 "unstated parameters' grid, Table 2 + Table 3 (two-way ANOVA Type III, Levene)")
+@study_report("evacuation-table-2",
+              "seed 001 study 1: simple/complex room x collab/no collaboration, the "
+              "unstated parameters' grid, Table 2 + Table 3 (two-way ANOVA Type III, Levene)")
 def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-               address: str | None = None, **_ignored) -> dict:
+               address: str | None = None, run: ReportRun | None = None,
+               **_ignored) -> dict:
     import pandas as pd
 
-    run = ReportRun("evacuation-table-2", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
     trials, episodes = (5, 500) if quick else (PAPER_TRIALS, PAPER_EPISODES)
     grid_trials = 2 if quick else TABLE2_GRID_TRIALS
     seed_trials = 2 if quick else TABLE2_SEED_TRIALS
@@ -1249,16 +1248,15 @@ def _python_ms_per_episode(layout: str, episodes: int, seed: int,
     return 1000 * dt / episodes, 1e6 * dt / max(moves, 1)
 
 
-@register_report("evacuation-study-2",
-                 "seed 001 study 2: obstacle on a 9x9 square path, the study's distance "
-                 "state, convergence speed collab vs separate (Wilcoxon), compute time per "
-                 "episode, visit heat maps")
+@study_report("evacuation-study-2",
+              "seed 001 study 2: obstacle on a 9x9 square path, the study's distance "
+              "state, convergence speed collab vs separate (Wilcoxon), compute time per "
+              "episode, visit heat maps")
 def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-               address: str | None = None, **_ignored) -> dict:
+               address: str | None = None, run: ReportRun | None = None,
+               **_ignored) -> dict:
     from statsmodels.stats.multitest import multipletests
 
-    run = ReportRun("evacuation-study-2", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
     trials, episodes, checks = (3, 1000, 10) if quick else (20, 20000, 100)
     py_episodes = 50 if quick else 500
     conds = ("collab", "independent", "summary")
@@ -1469,16 +1467,15 @@ AIRPORT_LONG = 4
 AIRPORT_TARGET = 0.9
 
 
-@register_report("evacuation-airports",
-                 "seed 001 study 2: three airport terminals with a random moving threat, "
-                 "collab vs independent: convergence of the greedy route to the BFS optimum, "
-                 "reward curves")
+@study_report("evacuation-airports",
+              "seed 001 study 2: three airport terminals with a random moving threat, "
+              "collab vs independent: convergence of the greedy route to the BFS optimum, "
+              "reward curves")
 def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                 address: str | None = None, **_ignored) -> dict:
+                 address: str | None = None, run: ReportRun | None = None,
+                 **_ignored) -> dict:
     from statsmodels.stats.multitest import multipletests
 
-    run = ReportRun("evacuation-airports", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
     trials, episodes, checks = (2, 1500, 5) if quick else (20, 25000, 50)
     var_trials = 2 if quick else 5
     max_steps = 2000
@@ -1827,18 +1824,17 @@ def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
     return out
 
 
-@register_report("evacuation-physical",
-                 "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
-                 "physical simple room; evacuated fraction, evacuation time, deaths")
+@study_report("evacuation-physical",
+              "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
+              "physical simple room; evacuated fraction, evacuation time, deaths")
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                 address: str | None = None, **_ignored) -> dict:
+                 address: str | None = None, run: ReportRun | None = None,
+                 **_ignored) -> dict:
     from mjrescue.envs.evacuation.physical import EvacuationConfig, EvacuationParallelEnv
 
     from .. import trainer
     from ..factory import load_policy
 
-    run = ReportRun("evacuation-physical", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
     timesteps = 6_000 if quick else EVAC_PPO_TIMESTEPS
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")

@@ -39,9 +39,9 @@ import numpy as np
 
 from .. import trainer
 from ..factory import ControllerPolicy, SB3Policy, load_policy
-from ..registry import Preset, register_evaluator, register_preset, register_report
+from ..registry import Preset, register_evaluator, register_preset
 from ..runio import provenance, read_json, save_figure, write_json
-from .toolkit import ReportRun, write_csv
+from .toolkit import ReportRun, study_report, write_csv
 
 ENV_ID = "pz:formation_v0"
 METRICS = ("success_rate", "path_ratio", "obstacle_collision_frequency",
@@ -610,12 +610,12 @@ def _fmt(v, pct=False):
     return f"{100 * v:.1f} %" if pct else (f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}")
 
 
-@register_report("formation", "formation control: FC vs PPO / DDQN residuals, tables 4.2-4.5, "
-                              "trajectory maps and videos")
+@study_report("formation", "formation control: FC vs PPO / DDQN residuals, tables 4.2-4.5, "
+                           "trajectory maps and videos")
 def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                plan: tuple | None = None, fc_experiments: tuple[int, ...] | None = None,
                episodes: int | None = None, models_dir: Path | None = None,
-               **_: Any) -> dict:
+               run: ReportRun | None = None, **_: Any) -> dict:
     """Evaluate FC on the table's experiments, train (or reuse) the planned learners
     through the project trainer, evaluate them greedily, write report.md,
     results.csv, figures and videos.
@@ -625,7 +625,6 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     so the long trainings can run apart (``mjrescue train formation-expN`` into that
     folder trains the same run).
     """
-    run = ReportRun("formation", out_dir, quick=quick, seed=seed, backend=backend)
     episode_code_hash.cache_clear()  # the sources as they are now
     out = run.out
     fig_dir = out / "figures"

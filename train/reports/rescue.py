@@ -51,9 +51,9 @@ from mjrescue.envs.rescue.behaviors import BEHAVIORS, RANDOM_TARGET
 from mjrescue.envs.rescue.scenarios import FEATURES, draw_scenario, episode_rng, scenario_features
 from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
-from ..registry import Preset, register_preset, register_report
+from ..registry import Preset, register_preset
 from ..runio import atomic_write_text, save_model
-from .toolkit import ReportRun, Trial, csv_text, fmt, fmt_p, md_table, pyplot, sha1_of
+from .toolkit import ReportRun, study_report, Trial, csv_text, fmt, fmt_p, md_table, pyplot, sha1_of
 
 CONTROLLERS = (*BEHAVIORS, "random-target", "random-behavior", "qlearning", "automata", "ppo")
 LEARNED = ("qlearning", "automata", "ppo")
@@ -574,13 +574,12 @@ def _holm(tests: list[dict]) -> None:
         t["significant"] = bool(r)
 
 
-@register_report("rescue-behaviors", "rescue city (seed 000): fixed behaviours, random "
-                 "baselines, learned selectors, lookahead and hindsight oracle on >= 100 "
-                 "discriminating scenarios with their no-brigade baselines (Figs. 1-4, 9)")
+@study_report("rescue-behaviors", "rescue city (seed 000): fixed behaviours, random "
+              "baselines, learned selectors, lookahead and hindsight oracle on >= 100 "
+              "discriminating scenarios with their no-brigade baselines (Figs. 1-4, 9)")
 def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                  address: str | None = None, **_ignored) -> dict:
-    run = ReportRun("rescue-behaviors", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
+                  address: str | None = None, run: ReportRun | None = None,
+                  **_ignored) -> dict:
     B = _budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"])
     parallel = not quick  # smoke runs stay in this process (their trials are counted)
@@ -1104,13 +1103,12 @@ def _teams_budget(quick: bool) -> dict:
                 max_candidates=240)
 
 
-@register_report("rescue-teams", "rescue city (seed 000) with police, ambulances and the "
-                 "earthquake's collapses: RoboCup's score per fire-brigade behaviour, a "
-                 "learned scenario-level selector and the hindsight oracle")
+@study_report("rescue-teams", "rescue city (seed 000) with police, ambulances and the "
+              "earthquake's collapses: RoboCup's score per fire-brigade behaviour, a "
+              "learned scenario-level selector and the hindsight oracle")
 def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-              address: str | None = None, **_ignored) -> dict:
-    run = ReportRun("rescue-teams", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
+              address: str | None = None, run: ReportRun | None = None,
+              **_ignored) -> dict:
     B = _teams_budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"], teams=True)
     parallel = not quick
@@ -1256,13 +1254,12 @@ def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: 
 
 
 # ----------------------------------------------------------------- rescue-qlearning
-@register_report("rescue-qlearning", "rescue city (seed 000): Q values per state after the "
-                 f"offline ({_budget(False)['q_off']}) and online ({_budget(False)['q_on']}) "
-                 "Q-learning phases (Figs. 7-8)")
+@study_report("rescue-qlearning", "rescue city (seed 000): Q values per state after the "
+              f"offline ({_budget(False)['q_off']}) and online ({_budget(False)['q_on']}) "
+              "Q-learning phases (Figs. 7-8)")
 def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
-                  address: str | None = None, **_ignored) -> dict:
-    run = ReportRun("rescue-qlearning", out_dir, quick=quick, seed=seed, backend=backend,
-                    address=address)
+                  address: str | None = None, run: ReportRun | None = None,
+                  **_ignored) -> dict:
     B = _budget(quick)
     cfg = RescueConfig(n_cycles=B["n_cycles"])
     # the training (sequential simulations) and each evaluation episode are sweep trials

@@ -1,10 +1,10 @@
 """What every study report is made of: the run folder, provenance, cached trials,
 tables with the paper beside ours, figures, CSVs and ``report.md``.
 
-A report is a function registered with
-:func:`mjrescue.train.registry.register_report`; it opens a :class:`ReportRun` on
-its folder, runs its trials through :meth:`ReportRun.trials` (cached in
-``DIR/.trials``, so an interrupted report redoes only what did not finish),
+A report is a function registered with :func:`study_report`, which opens its
+:class:`ReportRun` on the report's folder and hands it over; the report runs its
+trials through :meth:`ReportRun.trials` (cached in ``DIR/.trials``, so an
+interrupted report redoes only what did not finish),
 writes its tables with :func:`write_csv` and its figures with
 :meth:`ReportRun.figure`, and assembles ``report.md`` from computed values only
 (:meth:`ReportRun.write_report`), headed by the run's provenance: command, budget,
@@ -30,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from ..registry import register_report
 from ..runio import atomic_write_text, git_commit, machine_description, save_figure
 from ..sweep import Trial, cache_path, load_cached, run_trials
 
-__all__ = ["ReportRun", "Trial", "fmt", "fmt_p", "md_table", "paper_beside", "write_csv",
+__all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "paper_beside", "write_csv",
            "csv_text", "sha1_of", "pyplot", "load_average", "git_dirty", "save_figure"]
 
 
@@ -266,3 +267,27 @@ class ReportRun:
         """``DIR/report.md`` from its parts (strings, joined by blank lines)."""
         text = "\n\n".join(p.strip("\n") for p in parts if p) + "\n"
         return atomic_write_text(self.out / "report.md", text)
+
+
+def study_report(name: str, description: str):
+    """Register a report: ``@study_report("evacuation-table-2", "...")`` on a function
+    ``fn(out_dir, quick=..., backend=..., seed=..., address=..., run=ReportRun, ...)``.
+
+    The registered entry (what ``mjrescue reproduce NAME`` calls) opens the report's
+    :class:`ReportRun` on ``out_dir`` with the command's options and hands it to ``fn``
+    as ``run``, so no report builds its run folder or provenance itself."""
+    import functools
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def entry(out_dir, quick: bool = False, backend: str = "local", seed: int = 0,
+                  address: str | None = None, **kwargs):
+            run = ReportRun(name, out_dir, quick=quick, seed=seed, backend=backend,
+                            address=address)
+            return fn(out_dir, quick=quick, backend=backend, seed=seed, address=address,
+                      run=run, **kwargs)
+
+        register_report(name, description)(entry)
+        return entry
+
+    return deco
