@@ -243,6 +243,14 @@ def _cmd_bench(args) -> int:
     return bench.exit_code(m)
 
 
+def _add_episode_args(s, episodes: int) -> None:
+    """PRESET, the policy or controller, --episodes and --seed (evaluate, export)."""
+    s.add_argument("preset", help="preset name, see `mjrescue list`")
+    _add_policy_args(s)
+    s.add_argument("--episodes", type=int, default=episodes, help="number of episodes")
+    s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+
+
 def _add_policy_args(s) -> None:
     g = s.add_mutually_exclusive_group(required=True)
     g.add_argument("--policy", default=None,
@@ -363,10 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "task metrics to DIR/metrics.json.",
         epilog="example: mjrescue evaluate formation-smoke --controller zero --episodes 5 "
                "--out runs/eval")
-    s.add_argument("preset", help="preset name, see `mjrescue list`")
-    _add_policy_args(s)
-    s.add_argument("--episodes", type=int, default=10, help="number of episodes")
-    s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    _add_episode_args(s, episodes=10)
     s.add_argument("--out", default=None, help="output folder")
     s.set_defaults(func=_cmd_evaluate)
 
@@ -447,10 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "walkable area. Read them with pedpy.load_trajectory_from_jupedsim_sqlite.",
         epilog="example: mjrescue export-trajectories evacuation-ppo --controller "
                "evac_guide --episodes 2 --out runs/traj")
-    s.add_argument("preset", help="preset name, see `mjrescue list`")
-    _add_policy_args(s)
-    s.add_argument("--episodes", type=int, default=1, help="number of episodes")
-    s.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    _add_episode_args(s, episodes=1)
     s.add_argument("--out", default="runs/trajectories", help="output folder")
     s.set_defaults(func=_cmd_export)
 

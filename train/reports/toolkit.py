@@ -34,7 +34,7 @@ from ..registry import register_report
 from ..runio import atomic_write_text, git_commit, machine_description, save_figure
 from ..sweep import Trial, cache_path, load_cached, run_trials
 
-__all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "paper_beside", "write_csv",
+__all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "write_csv",
            "csv_text", "sha1_of", "pyplot", "load_average", "git_dirty", "save_figure"]
 
 
@@ -79,17 +79,6 @@ def md_table(header: Sequence[str], rows: Iterable[Sequence[Any]],
     for r in rows:
         out.append("| " + " | ".join(cell(v) for v in r) + " |")
     return "\n".join(out)
-
-
-def paper_beside(ours: Mapping[str, Any], paper: Mapping[str, Any] | None,
-                 keys: Sequence[str]) -> list[Any]:
-    """``[ours[k1], paper[k1], ours[k2], paper[k2], ...]``: the paper's value beside
-    ours for every key (None where the paper gives none)."""
-    paper = paper or {}
-    out: list[Any] = []
-    for k in keys:
-        out += [ours.get(k), paper.get(k)]
-    return out
 
 
 def csv_text(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
