@@ -372,6 +372,39 @@ def train_run(exp: int, algo: str, steps: int, seed: int, run_dir: Path,
             "continued_from": tc.get("continued_from")}
 
 
+def train_trial(params: dict, seed: int) -> dict:
+    """One plan entry as a trial of :func:`mjrescue.train.sweep.run_trials` (a worker
+    process of the local pool, or a Ray task): :func:`train_run` into
+    ``params["run_dir"]``; ``seed`` is the run's training seed."""
+    exp, algo, steps = int(params["exp"]), str(params["algo"]), int(params["steps"])
+    info = train_run(exp, algo, steps, int(seed), Path(params["run_dir"]),
+                     hp=params.get("hp") or None,
+                     **_train_kwargs(exp, bool(params.get("quick"))))
+    return {"timesteps": info["timesteps"], "wall_time_s": info["wall_time_s"]}
+
+
+def _train_missing(run: ReportRun, entries, models_dir: Path, seed: int,
+                   quick: bool) -> dict[str, float]:
+    """Train the plan's unfinished runs side by side on the report's backend (a
+    process per core, or Ray), before the report evaluates them one by one; each
+    run folder is its own cache (a finished run is skipped, a cut one resumes).
+    Returns the wall time of each run trained here."""
+    from ..sweep import Trial, run_trials
+
+    trials = []
+    for exp, algo, steps, hp, offset in entries:
+        tag = run_tag(exp, algo, steps, seed + offset, hp)
+        if not _finished(models_dir / tag, steps):
+            trials.append(Trial(tag, {"exp": exp, "algo": algo, "steps": steps, "hp": hp,
+                                      "run_dir": str(models_dir / tag), "quick": quick},
+                                seed + offset))
+    if not trials:
+        return {}
+    rows = run_trials(train_trial, trials, backend=run.backend, address=run.address,
+                      workers=0 if quick else None, desc="training runs")
+    return {f"train_{r['key']}_s": round(float(r["wall_time_s"]), 1) for r in rows}
+
+
 def run_tag(exp: int, algo: str, steps: int, seed: int, hp: dict | None = None) -> str:
     """Folder name of a training run: ``exp7-ddqn-s0-t150000[-n_steps10]``."""
     tag = f"exp{exp}-{algo}-s{seed}-t{steps}"
@@ -482,13 +515,33 @@ for _row in [
     _paper(_row[0], _row[1], *_row[2:6], float("nan") if _row[6] is None else _row[6],
            _row[7])
 
-#: What the full report trains: an entry is (experiment, algo, agent-steps,
-#: hyper-parameter overrides or None[, seed offset]); the training seed is the
-#: report's ``--seed`` plus the offset (default 0). Empty: the learner runs trained
-#: before the env took the study's physics split, sector sensors, eq. 3.5 and the
-#: harder worlds were trained on another env and are not shown; none has been
-#: trained on this one yet.
-FULL_PLAN: tuple[tuple, ...] = ()
+#: The grid's budgets in agent-steps (robot-steps; 3 per env iteration). The study
+#: gives none (section 3.6 names the hyper-parameters, not the length of training),
+#: so they were fixed before any run of this grid from the measured training rates
+#: (PPO ~6.9k, DDQN ~1.1k agent-steps/s on one core of the 2-core machine, the
+#: presets' 8 batched copies) to fit the 60-run grid in about two hours of two
+#: cores: PPO 600 000 agent-steps (200 000 iterations, ~98 updates of 2048
+#: iterations), DDQN 150 000 (50 000 iterations and gradient steps: the replay
+#: buffer of 50 000 filled three times).
+GRID_BUDGET = {"ppo": 600_000, "ddqn": 150_000}
+#: Training seeds of every grid row (offsets to the report's ``--seed``).
+GRID_SEEDS = (0, 1, 2)
+
+
+def _grid_plan() -> tuple[tuple, ...]:
+    """Tables 4.2-4.5: exps 1-9 with PPO and DDQN, 10-11 DDQN without a hidden
+    layer, each with :data:`GRID_SEEDS`; then the PPO success rule's runs
+    (:data:`PPO_RULE`). Seed by seed, so a cut grid has whole seeds first."""
+    plan: list[tuple] = []
+    for off in GRID_SEEDS:
+        for exp in range(1, 12):
+            for algo in (("ppo", "ddqn") if exp <= 9 else ("ddqn",)):
+                plan.append((exp, algo, GRID_BUDGET[algo], None, off))
+    steps, hp = PPO_RULE["full"]
+    plan += [(2, "ppo", steps, dict(hp), off) for off in GRID_SEEDS]
+    return tuple(plan)
+
+
 QUICK_PLAN: tuple[tuple, ...] = (
     (2, "ppo", 1_536, {"lr_schedule": "linear", "n_steps": 256}, 0),
     (7, "ddqn", 1_200, None),
@@ -500,6 +553,11 @@ QUICK_PLAN: tuple[tuple, ...] = (
 #: models and the other runs are shown beside it and do not decide.
 PPO_RULE = {"full": (1_200_000, {"lr_schedule": "linear"}),
             "quick": (1_536, {"lr_schedule": "linear", "n_steps": 256})}
+
+#: What the full report trains: an entry is (experiment, algo, agent-steps,
+#: hyper-parameter overrides or None[, seed offset]); the training seed is the
+#: report's ``--seed`` plus the offset (default 0).
+FULL_PLAN: tuple[tuple, ...] = _grid_plan()
 
 #: Source files whose code defines a formation episode: their hash is part of every
 #: evaluation-cache key, so a changed env (or controller) is evaluated afresh.
@@ -659,16 +717,14 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             _record_once(kw, "bb", eval_seed, fig_dir / f"traj_exp{exp}_fc.png",
                          fig_dir / f"exp{exp}_fc.mp4", title=f"FC, experiment {exp}",
                          quick=quick)
+    timings.update(_train_missing(run, entries, models_dir, seed, quick))
     trains = []
     for exp, algo, steps, hp, offset in entries:
         tseed = seed + offset
         tag = run_tag(exp, algo, steps, tseed, hp)
         mdir = models_dir / tag
         t0 = time.time()
-        trained_before = _finished(mdir, steps)
         info = train_run(exp, algo, steps, tseed, mdir, hp=hp, **_train_kwargs(exp, quick))
-        if not trained_before:
-            timings[f"train_{tag}_s"] = round(time.time() - t0, 1)
         info["tag"] = tag
         info["curve"] = _curve(mdir)
         info["policy_std"] = _policy_std(mdir, algo)
