@@ -368,7 +368,7 @@ def test_report_quick(tmp_path, monkeypatch):
     tag = "exp2-ppo-s0-t1536-lr_schedulelinear-n_steps256"
     assert (tmp_path / "figures" / "traj_exp7_fc.png").exists()
     assert (tmp_path / "figures" / f"{tag}.mp4").exists()
-    assert (tmp_path / "figures" / f"traj_{tag}-best.png").exists()
+    assert (tmp_path / "figures" / f"traj_{tag}.png").exists()
     assert (tmp_path / "figures" / "ppo_exp2_curves.png").exists()
     assert "exp7_ddqn_success_rate" in m
     assert m["exp2_ppo_rule_runs"] == 1.0 and "exp2_ppo_rule_met" in m
@@ -379,7 +379,10 @@ def test_report_quick(tmp_path, monkeypatch):
         m["sensitivity_fixed_agent_gear_1.2_iterations_to_goal"]  # slower robots take longer
     assert (tmp_path / "sensitivity.csv").exists()
     assert (tmp_path / "models" / tag / "metrics.csv").exists()  # the trainer's run folder
-    assert f"{tag}-best_iterations_to_goal" in m
+    assert f"{tag}_iterations_to_goal" in m
+    assert "## The study's findings, tested" in md and "## Every run" in md
+    summary = (tmp_path / "summary.csv").read_text().splitlines()
+    assert summary[0].startswith("experiment,algorithm,budget,overrides,seeds")
 
     # a second run (as after an interruption) redoes no training and no evaluation
     def boom(*a, **k):
@@ -453,3 +456,82 @@ def test_r_fd_per_eq_3_5_and_its_other_readings(reduction):
     want = {"final": per_step[-1], "mean": np.mean(per_step), "sum": np.sum(per_step)}
     for a in info:
         assert info[a]["reward_fd"] == pytest.approx(-0.7 * want[reduction], rel=1e-9)
+
+
+def _row(exp, algo, seed, **m):
+    from mjrescue.train.reports.formation import GRID_BUDGET
+
+    base = dict(success_rate=1.0, path_ratio=1.1, obstacle_collision_frequency=0.0,
+                avg_formation_displacement=0.2, iterations_to_goal=500.0,
+                mean_reward=0.2, mean_reward_change=0.0, iterations_to_goal_change=0.0,
+                action_power=0.5, do_nothing_share=0.1, episodes=100,
+                failures_between_obstacles=0.0)
+    base.update(m)
+    return {"experiment": exp, "algorithm": algo, "train_seed": seed, "hp": None,
+            "budget": GRID_BUDGET.get(algo, 0), "run": f"exp{exp}-{algo}-s{seed}", **base}
+
+
+def test_seed_summary_is_mean_and_sd_over_seeds_beside_the_paper():
+    from mjrescue.train.reports.formation import summarize_seeds
+
+    rows = [_row(9, "ppo", s, success_rate=v, iterations_to_goal=it)
+            for s, v, it in ((0, 0.8, 300.0), (1, 0.9, float("nan")), (2, 1.0, 400.0))]
+    (r,) = summarize_seeds(rows)
+    assert r["seeds"] == 3 and r["seeds_reaching_goal"] == 2
+    assert r["success_rate_mean"] == pytest.approx(0.9)
+    assert r["success_rate_sd"] == pytest.approx(0.1)
+    assert r["iterations_to_goal_mean"] == pytest.approx(350.0)  # the seeds that arrived
+    assert r["paper_success_rate"] == pytest.approx(0.89)  # Table 4.4, PPO
+    (lin,) = summarize_seeds([_row(11, "ddqn", 0)])
+    assert lin["algorithm"] == "ddqn (no hidden layer)"
+    assert lin["paper_success_rate"] == pytest.approx(0.50)  # Table 4.5
+
+
+def test_action_use_counts_power_after_the_first_clip_and_do_nothing():
+    from mjrescue.train.reports.formation import _action_use
+
+    p, n = 0.0, 0
+    for a in (np.array([0.0, 0.0]), np.array([0.6, 0.8]), np.array([1.0, 1.0])):
+        p, n = _action_use(a, p, n)
+    assert p == pytest.approx(0.0 + 1.0 + 1.0) and n == 1  # the norm is clipped to 1
+    p, n = 0.0, 0
+    for a in (0, 0, 3, np.int64(0)):
+        p, n = _action_use(a, p, n)
+    assert (p, n) == (1.0, 3)
+
+
+def test_iqm_ci_is_a_stratified_bootstrap_around_the_interquartile_mean():
+    from mjrescue.train.reports.formation import iqm_ci
+
+    x = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [100.0, 13.0]])
+    m, lo, hi = iqm_ci(x, reps=500, seed=0)
+    from scipy import stats
+
+    assert m == pytest.approx(stats.trim_mean(x.reshape(-1), 0.25))
+    assert lo <= m <= hi
+    same = np.tile([[0.5, 0.7]], (5, 1))
+    assert iqm_ci(same, reps=50) == pytest.approx((0.6, 0.6, 0.6))
+
+
+def test_findings_follow_their_rules():
+    from mjrescue.train.reports.formation import _finding_results
+
+    fc = [{"experiment": e, "algorithm": "fc", "success_rate": 0.91, "mean_reward": 0.1,
+           "iterations_to_goal": 549.0, "episodes": 200, "failures_between_obstacles": 8.0}
+          for e in range(1, 12)]
+    rows = fc + [_row(1, a, s, success_rate=0.0) for a in ("ppo", "ddqn") for s in range(3)]
+    rows += [_row(4, "ppo", s, success_rate=0.0 if s else 1.0, path_ratio=0.3)
+             for s in range(3)]
+    rows += [_row(9, "ppo", s, action_power=0.1, success_rate=0.9) for s in range(3)]
+    rows += [_row(9, "ddqn", s, do_nothing_share=0.5, success_rate=0.9) for s in range(3)]
+    rows += [_row(8, "ddqn", s, success_rate=0.95, failures_between_obstacles=2.0,
+                  obstacle_collision_frequency=0.0) for s in range(3)]
+    res = _finding_results(rows, [])
+    assert res["exp1"][1] is True
+    assert res["exp4_ppo"][1] is True  # 2 of 3 seeds fail, PR 0.3 < 0.5
+    assert res["exp9_ppo"][1] is True and res["exp9_ddqn"][1] is False  # 50 % < 60 %
+    assert res["exp9_both"][1] is True
+    assert res["exp8_ddqn"][1] is True  # 2 < 8 * 100 / 200 = 4 between-obstacle failures
+    rows[len(fc)]["success_rate"] = 1.0  # one exp-1 seed reaches the goal
+    assert _finding_results(rows, [])["exp1"][1] is False
+    assert "exp10_11" not in res  # not run: no verdict

@@ -187,8 +187,12 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
     if frames is not None:
         frames.append(env.render_frame())
     last_pos = env.positions()
+    power, noop, n_acts = 0.0, 0, 0
     while env.agents:
         acts = policy({a: obs[a] for a in env.agents})
+        for act in acts.values():
+            power, noop = _action_use(act, power, noop)
+        n_acts += len(acts)
         last_pos = env.positions()
         obs, rew, term, trunc, info = env.step(acts)
         for a, inf in info.items():
@@ -208,6 +212,8 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
             [m["avg_formation_displacement"] for m in metrics.values()])),
         "mean_reward": float(np.mean([m["mean_reward"] for m in metrics.values()])),
         "episode_length": float(env.steps),
+        "action_power": power / max(n_acts, 1),
+        "do_nothing_share": noop / max(n_acts, 1),
     }
     if out["success"] > 0:
         out["iterations_to_goal"] = float(env.steps)
@@ -219,6 +225,22 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
         out["circles"] = env.circles.copy()
         out["goal"] = env.goal.copy()
     return out
+
+
+def _action_use(act, power: float, noop: int) -> tuple[float, int]:
+    """Add one residual action to the running action-power sum and do-nothing count.
+
+    The study's section 4.2.3 reads exp. 9's learners as "stepping back": PPO "only
+    used about 10 % of its action power" and DDQN "chose to do nothing about 80 % of
+    the time". Power is the residual's norm after Algorithm 2's first clip (F_rl to
+    norm 1), so 1 is full power; a discrete action is its force's norm (0 for
+    do-nothing, 1 otherwise) and counts as do-nothing when it is action 0."""
+    a = np.asarray(act)
+    if a.ndim == 0 or a.size == 1:  # Discrete(5): 0 is the study's do-nothing
+        k = int(a.reshape(-1)[0])
+        return power + (0.0 if k == 0 else 1.0), noop + (k == 0)
+    n = float(np.linalg.norm(a.astype(np.float64)))
+    return power + min(n, 1.0), noop + (n == 0.0)
 
 
 #: failure classes of :func:`failure_kind`; the first two are the study's kinds
@@ -270,6 +292,9 @@ def summarize(episodes: list[dict]) -> dict:
         "iterations_to_goal": float(np.mean(succ)) if succ else float("nan"),
         "mean_reward": float(np.mean([e["mean_reward"] for e in episodes])),
         "mean_episode_len": float(np.mean([e["episode_length"] for e in episodes])),
+        "action_power": float(np.mean([e.get("action_power", 0.0) for e in episodes])),
+        "do_nothing_share": float(np.mean([e.get("do_nothing_share", 0.0)
+                                           for e in episodes])),
     }
     fails = [e.get("failure") for e in episodes if e["success"] <= 0]
     for k in FAILURE_KINDS:
@@ -464,12 +489,12 @@ def record_episode(env_kwargs: dict, policy, seed: int, png: Path | None, mp4: P
                    title: str = "", frame_every: int = 2) -> dict:
     """One episode as a trajectory map (``png``) and an MP4 (``mp4``)."""
     from mjrescue.envs.formation.env import FormationParallelEnv
-    from mjrescue.envs.rendering import write_mp4
+    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, write_mp4
 
     pol = _as_policy(policy)
     kw = dict(env_kwargs)
     if mp4 is not None:
-        kw.setdefault("render_size", (480, 480))
+        kw.setdefault("render_size", VIDEO_SIZE)
     env = FormationParallelEnv(render_mode="rgb_array" if mp4 else None, **kw)
     frames: list | None = [] if mp4 is not None else None
     try:
@@ -480,7 +505,7 @@ def record_episode(env_kwargs: dict, policy, seed: int, png: Path | None, mp4: P
     if png is not None:
         plot_trajectory(ep, env_kwargs, png, title)
     if mp4 is not None and frames:
-        write_mp4(frames, mp4, fps=20)
+        write_mp4(frames, mp4, fps=VIDEO_FPS)
     return ep
 
 
@@ -517,12 +542,13 @@ for _row in [
 
 #: The grid's budgets in agent-steps (robot-steps; 3 per env iteration). The study
 #: gives none (section 3.6 names the hyper-parameters, not the length of training),
-#: so they were fixed before any run of this grid from the measured training rates
-#: (PPO ~6.9k, DDQN ~1.1k agent-steps/s on one core of the 2-core machine, the
-#: presets' 8 batched copies) to fit the 60-run grid in about two hours of two
-#: cores: PPO 600 000 agent-steps (200 000 iterations, ~98 updates of 2048
+#: so they were fixed before any run of this grid from short measured runs (PPO
+#: ~6.9k, DDQN ~1.1k agent-steps/s through ``mjrescue train`` with the presets' 8
+#: batched copies, start-up included) to fit the 63-run grid in about two hours of
+#: two cores: PPO 600 000 agent-steps (200 000 iterations, ~98 updates of 2048
 #: iterations), DDQN 150 000 (50 000 iterations and gradient steps: the replay
-#: buffer of 50 000 filled three times).
+#: buffer of 50 000 filled three times). The grid's runs then trained at ~15-16k
+#: (PPO) and ~1.8k (DDQN) agent-steps/s (runs.json).
 GRID_BUDGET = {"ppo": 600_000, "ddqn": 150_000}
 #: Training seeds of every grid row (offsets to the report's ``--seed``).
 GRID_SEEDS = (0, 1, 2)
@@ -605,12 +631,12 @@ def _train_kwargs(exp: int, quick: bool) -> dict:
                 eval_episodes=episodes, keep_checkpoints=2, best_metric="mean_reward")
 
 
-def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path, title: str,
+def _record_once(env_kwargs, policy, seed, png: Path, mp4: Path | None, title: str,
                  quick: bool = False) -> None:
-    """Trajectory map and video of one episode, unless both exist (runs are tagged).
-    ``quick``: a small, sparse video (every 250th step at 160x160: software
-    rendering costs ~0.5 s a frame on the CPU)."""
-    if Path(png).exists() and Path(mp4).exists():
+    """Trajectory map and (``mp4`` not None) video of one episode, unless they exist
+    (runs are tagged). ``quick``: a small, sparse video (every 250th step at 160x160:
+    software rendering costs ~0.5 s a frame on the CPU)."""
+    if Path(png).exists() and (mp4 is None or Path(mp4).exists()):
         return
     kw = dict(env_kwargs)
     if quick:
@@ -688,8 +714,8 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     plan = plan or (QUICK_PLAN if quick else FULL_PLAN)
-    fc_exps = fc_experiments or ((2, 7) if quick else (1, 2, 3, 4, 5, 6, 7, 8, 9))
-    n_eps = episodes or (3 if quick else 50)
+    fc_exps = fc_experiments or ((2, 7) if quick else tuple(TABLE))
+    n_eps = episodes or (3 if quick else RANDOM_WORLD_LEARNER_EPISODES)
     models_dir = Path(models_dir) if models_dir else out / "models"
     eval_seed = 1000 + seed
     rows: list[dict] = []
@@ -704,7 +730,7 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         kw.pop("discrete", None)
         # FC in the fixed worlds of experiments 1-6 repeats one deterministic episode
         n = n_eps if (exp == 7 or quick) else min(n_eps, FIXED_WORLD_FC_EPISODES)
-        if exp in (8, 9) and not quick:
+        if exp in (8, 9, 11) and not quick:
             n = max(n_eps, RANDOM_WORLD_FC_EPISODES)
         res = _cached_eval(cache, cache_path, ["fc", exp, n, eval_seed, kw],
                            lambda: evaluate_formation(kw, "bb", n, eval_seed,
@@ -735,28 +761,25 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         # a greedy learner in a fixed world repeats one deterministic episode
         n = n_eps if (quick or not _fixed_world(kw)) else min(n_eps,
                                                                 FIXED_WORLD_LEARNER_EPISODES)
-        kinds = ["final"] + (["best"] if (mdir / "best_model.zip").exists() else [])
-        for kind in kinds:
-            t0 = time.time()
-            file = "model.zip" if kind == "final" else "best_model.zip"
-            res = _cached_eval(cache, cache_path, [tag, kind, n, eval_seed],
-                               lambda file=file: evaluate_formation(
-                                   kw, load_policy(mdir, algo, file=file), n, eval_seed,
-                                   compare_fc=False))
-            # FC is the zero residual: the same robots in the discrete and continuous env
-            _add_change(res, fc_res[exp])
-            timings[f"eval_{tag}_{kind}_s"] = round(time.time() - t0, 1)
-            best_at = (info.get("best") or {}).get("timesteps") if kind == "best" else None
-            rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
-                         "model": kind, "selected_at": best_at, "budget": steps,
-                         "timesteps": best_at if kind == "best" else info["timesteps"],
-                         "train_seed": tseed, "train_wall_s": info["wall_time_s"]})
-            name = tag if kind == "final" else f"{tag}-best"
-            _record_once(kw, mdir / file, eval_seed, fig_dir / f"traj_{name}.png",
-                         fig_dir / f"{name}.mp4", quick=quick,
-                         title=f"{algo.upper()}, experiment {exp} ({kind} model, "
-                               f"{rows[-1]['timesteps']} agent-steps"
-                               f"{', ' + str(hp) if hp else ''}, seed {tseed})")
+        # the final model decides (the study reports "the final result ... using a
+        # greedy policy", section 4.2.1); best_model.zip of a run is kept, not reported
+        t0 = time.time()
+        res = _cached_eval(cache, cache_path, [tag, "final", n, eval_seed],
+                           lambda: evaluate_formation(kw, load_policy(mdir, algo), n,
+                                                      eval_seed, compare_fc=False))
+        # FC is the zero residual: the same robots in the discrete and continuous env
+        _add_change(res, fc_res[exp])
+        timings[f"eval_{tag}_s"] = round(time.time() - t0, 1)
+        rows.append({"experiment": exp, "algorithm": algo, **res, "run": tag, "hp": hp,
+                     "model": "final", "budget": steps, "timesteps": info["timesteps"],
+                     "train_seed": tseed, "train_wall_s": info["wall_time_s"]})
+        if offset == 0:
+            video = exp in VIDEO_EXPERIMENTS and not hp
+            _record_once(kw, mdir / "model.zip", eval_seed, fig_dir / f"traj_{tag}.png",
+                         fig_dir / f"{tag}.mp4" if (video or quick) else None, quick=quick,
+                         title=f"{_alg_label(exp, algo).upper()}, experiment {exp} "
+                               f"({info['timesteps']} agent-steps"
+                               f"{', ' + _hp_label(hp) if hp else ''}, seed {tseed})")
     t0 = time.time()
     calib = _sensitivity(cache, cache_path, quick, eval_seed)
     timings["sensitivity_s"] = round(time.time() - t0, 1)
@@ -776,11 +799,14 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
                   and t.get("curve")], fc_res.get(2), fig_dir / "ppo_exp2_curves.png")
     cols = ["experiment", "algorithm", *METRICS, "mean_reward_change",
             "iterations_to_goal_change", "episodes", "mean_episode_len",
-            *[f"failures_{k}" for k in FAILURE_KINDS], "timesteps",
-            "train_wall_s", "run", "model", "train_seed", "rule"]
+            *[f"failures_{k}" for k in FAILURE_KINDS], "action_power", "do_nothing_share",
+            "budget", "timesteps", "train_wall_s", "run", "model", "train_seed", "rule"]
     write_csv(out / "results.csv", [{k: r.get(k, "") for k in cols} for r in rows], cols)
+    summary = summarize_seeds(rows)
+    write_csv(out / "summary.csv", summary, list(summary[0]) if summary else [])
     write_csv(out / "sensitivity.csv", calib, list(calib[0]) if calib else [])
-    md = _report_md(run, rows, trains, n_eps, eval_seed, timings, calib, readings)
+    md = _report_md(run, rows, trains, n_eps, eval_seed, timings, calib, readings,
+                    summary=summary, fig_dir=fig_dir)
     run.write_report([md])
     write_json(out / "runs.json", {"trains": trains, "timings": timings, **provenance()})
     metrics: dict[str, float] = {"wall_time_s": round(run.wall(), 1)}
@@ -789,12 +815,17 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             v = r.get(m)
             if v is not None:
                 name = r.get("run") or f"exp{r['experiment']}-{r['algorithm']}"
-                if r.get("model") == "best":
-                    metrics[f"{name}-best_{m}"] = float(v)
-                    continue
                 metrics[f"{name}_{m}"] = float(v)
-                # the last final model of an (experiment, algo) also under a short name
-                metrics[f"exp{r['experiment']}_{r['algorithm']}_{m}"] = float(v)
+    for r in summary:  # the seed means under a short name: exp7_ddqn_success_rate
+        if r["overrides"] or (r["algorithm"] != "fc" and r["budget"] != GRID_BUDGET.get(
+                r["algorithm"].split(" ")[0])):
+            continue
+        for m in SUMMARY_METRICS:
+            metrics[f"exp{r['experiment']}_{r['algorithm'].split(' ')[0]}_{m}"] = \
+                float(r[f"{m}_mean"])
+    for fid, (_, ok) in _finding_results(rows, summary).items():
+        if ok is not None:
+            metrics[f"finding_{fid}_holds"] = float(ok)
     metrics.update(_ppo_rule_summary(rows))
     for r in calib:
         for m in ("success_rate", "path_ratio", "obstacle_collision_frequency",
@@ -808,7 +839,13 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
 #: fixed world: there every seed gives the same deterministic episode.
 FIXED_WORLD_FC_EPISODES = 5
 FIXED_WORLD_LEARNER_EPISODES = 10
-#: FC's episodes on experiments 8 and 9 in the full report (held out: the world rules
+#: Greedy episodes of every learner row in a random world (held out: no world rule
+#: or learner choice was made on env seeds 1000+).
+RANDOM_WORLD_LEARNER_EPISODES = 100
+#: Experiments whose seed-0 learner runs also get a video (every run gets a
+#: trajectory map): the study's figures 4.2-4.6 show these.
+VIDEO_EXPERIMENTS = (2, 4, 7, 8, 9, 11)
+#: FC's episodes on experiments 8, 9 and 11 in the full report (held out: the world rules
 #: were chosen on seeds 10000-10199 and checked on 20000-20199, docs/formation_worlds.md)
 RANDOM_WORLD_FC_EPISODES = 200
 
@@ -1005,11 +1042,11 @@ def _differences() -> list[str]:
 def _notes() -> list[str]:
     steps, hp = PPO_RULE["full"]
     return [
-        "- **Learners.** The learner runs of earlier versions of this report were trained "
-        "on an env with another physics split, thin-ray sensors, R_FD summed over the "
-        "episode and easier random worlds; their results do not hold for this env and "
-        "are not shown. No learner has been trained on this env for the full report yet "
-        "(`FULL_PLAN` is empty); `--quick` trains two tiny runs to check the pipeline.",
+        "- **Learners.** Every cell of tables 4.2-4.5 is trained with "
+        f"{len(GRID_SEEDS)} seeds at the grid's budgets (PPO {GRID_BUDGET['ppo']}, DDQN "
+        f"{GRID_BUDGET['ddqn']} agent-steps), fixed before the grid ran; runs of earlier "
+        "versions of this report (another physics split, thin-ray sensors, R_FD summed "
+        "over the episode, easier random worlds) are not shown.",
         "- **The PPO rule** (`PPO_RULE`, fixed before any of its runs had a result): the "
         f"final models of the planned exp-2 PPO seeds with {steps} agent-steps and "
         f"{_hp_label(hp)} decide; met when every seed reaches >= 95 % success and the "
@@ -1055,7 +1092,7 @@ def _calibration_md(calib: list[dict], readings: list[dict]) -> list[str]:
 
 def _checks(rows) -> list[str]:
     """The checks fixed before the runs: FC on exp. 7, the PPO rule, DDQN on exp. 7."""
-    get = {(r["experiment"], r["algorithm"]): r for r in rows if r.get("model") != "best"}
+    get = {(r["experiment"], r["algorithm"]): r for r in rows if r["algorithm"] == "fc"}
     out = []
     fc7 = get.get((7, "fc"))
     if fc7:
@@ -1084,33 +1121,399 @@ def _checks(rows) -> list[str]:
             f"(>= 95 %): **{'met' if ok else 'missed'}**. Final models of "
             f"{', '.join('`' + r['run'] + '`' for r in rule)}: {per}. The rows below do "
             "not decide.")
-        best = [r for r in rows if r["experiment"] == 2 and r["algorithm"] == "ppo"
-                and r.get("model") == "best"]
-        if best:
-            out.append(
-                "  Best-by-evaluation models of the same runs (kept during training by "
-                "greedy mean reward; in this deterministic fixed world the selection "
-                "episode is the report's episode, so these are selected on the test "
-                "episode and are optimistic): " + ", ".join(
-                    f"`{r['run']}` at {r['selected_at']} agent-steps "
-                    f"{_fmt(r['iterations_to_goal'])} iterations (success "
-                    f"{_fmt(r['success_rate'], True)})" for r in best) + ".")
         others = [r for r in rows if r["experiment"] == 2 and r["algorithm"] == "ppo"
-                  and not r.get("rule") and r.get("model") != "best"]
+                  and not r.get("rule")]
         if others:
             out.append("  Other PPO runs (final models): " + ", ".join(
                 f"`{r['run']}` {_fmt(r['iterations_to_goal'])} iterations (cut "
                 f"{_fmt(-r.get('iterations_to_goal_change', float('nan')), True)}, success "
                 f"{_fmt(r['success_rate'], True)})" for r in others) + ".")
-    d7, f7 = get.get((7, "ddqn")), get.get((7, "fc"))
-    if d7 and f7:
+    f7 = get.get((7, "fc"))
+    for d7 in (_grid_rows(rows, 7, "ddqn") if f7 else []):
         ok = (d7["success_rate"] >= 0.95 and d7["obstacle_collision_frequency"]
               <= f7["obstacle_collision_frequency"])
-        out.append(f"- DDQN on experiment 7: success {_fmt(d7['success_rate'], True)} "
-                   f"(>= 95 %), OCF {_fmt(d7['obstacle_collision_frequency'], True)} vs "
+        out.append(f"- DDQN on experiment 7, seed {d7['train_seed']}: success "
+                   f"{_fmt(d7['success_rate'], True)} (>= 95 %), OCF "
+                   f"{_fmt(d7['obstacle_collision_frequency'], True)} vs "
                    f"FC {_fmt(f7['obstacle_collision_frequency'], True)}: "
                    f"**{'met' if ok else 'missed'}** (final model of `{d7['run']}`).")
     return out
+
+
+
+# ------------------------------------------------------------ seeds and findings
+def _alg_label(exp: int, algo: str) -> str:
+    """How a learner is named in the tables: experiments 10-11 train DDQN without a
+    hidden layer (the study's Table 4.5 "Double QN")."""
+    return f"{algo} (no hidden layer)" if exp >= 10 and algo == "ddqn" else algo
+
+
+def _paper_row(exp: int, algo: str) -> dict:
+    return PAPER.get((exp, "dqn-linear" if exp >= 10 and algo == "ddqn" else algo), {})
+
+
+#: Columns of ``summary.csv`` that are averaged over training seeds.
+SUMMARY_METRICS = (*METRICS, "mean_reward_change", "iterations_to_goal_change",
+                   "action_power", "do_nothing_share")
+
+
+def _group_key(r: dict) -> tuple:
+    return (r["experiment"], r["algorithm"], r.get("budget") or 0,
+            _hp_label(r.get("hp") or {}))
+
+
+def summarize_seeds(rows: list[dict]) -> list[dict]:
+    """One row per experiment x algorithm x budget x overrides: the number of
+    training seeds, mean and SD (ddof 1) over seeds of every metric, and the
+    study's value beside it. ``iterations_to_goal`` averages the seeds that reached
+    the goal at all (``seeds_reaching_goal`` says how many)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(_group_key(r), []).append(r)
+    out = []
+    for (exp, algo, budget, hp), rs in groups.items():
+        rec: dict[str, Any] = {"experiment": exp, "algorithm": _alg_label(exp, algo),
+                               "budget": budget, "overrides": hp, "seeds": len(rs),
+                               "seeds_reaching_goal": sum(
+                                   math.isfinite(r.get("iterations_to_goal", float("nan")))
+                                   for r in rs)}
+        for m in SUMMARY_METRICS:
+            v = np.array([float(r.get(m, float("nan"))) for r in rs], dtype=float)
+            v = v[np.isfinite(v)]
+            rec[f"{m}_mean"] = float(v.mean()) if v.size else float("nan")
+            rec[f"{m}_sd"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
+        p = _paper_row(exp, algo)
+        for m in METRICS:
+            rec[f"paper_{m}"] = p.get(m, float("nan"))
+        out.append(rec)
+    return out
+
+
+def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0,
+           alpha: float = 0.05) -> tuple[float, float, float]:
+    """Interquartile mean over a (seeds x tasks) score matrix with a stratified
+    bootstrap CI (Agarwal et al. 2021, "Deep RL at the edge of the statistical
+    precipice"; the ``rliable`` package's ``aggregate_iqm`` with
+    ``StratifiedBootstrap``: seeds are resampled with replacement within each task).
+    Written out here (a dozen lines) rather than adding rliable, whose pinned
+    ``arch`` dependency does not install beside this project's numpy."""
+    from scipy import stats
+
+    x = np.asarray(scores, dtype=float)
+
+    def iqm(a):
+        return float(stats.trim_mean(a.reshape(-1), 0.25))
+
+    rng = np.random.default_rng(seed)
+    n = x.shape[0]
+    cols = np.arange(x.shape[1])[None, :]
+    # each task (column) resamples its own seeds (rows)
+    boots = [iqm(x[rng.integers(0, n, size=x.shape), cols]) for _ in range(reps)]
+    lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
+    return iqm(x), float(lo), float(hi)
+
+
+def _mean(summary: list[dict], exp: int, algo: str, m: str, budget: int | None = None,
+          hp: str = "") -> float:
+    for r in summary:
+        if (r["experiment"] == exp and r["algorithm"] == _alg_label(exp, algo)
+                and r["overrides"] == hp and (budget is None or r["budget"] == budget)):
+            return r[f"{m}_mean"]
+    return float("nan")
+
+
+def _grid_rows(rows, exp, algo):
+    return [r for r in rows if r["experiment"] == exp and r["algorithm"] == algo
+            and not r.get("hp") and r.get("budget") == GRID_BUDGET.get(algo)]
+
+
+#: The study's findings, each with the rule that decides it on our grid rows (the
+#: final models of the GRID_BUDGET runs, all seeds), fixed before the grid had a
+#: result. "0 % OCF" is the study's printing (one decimal): below 0.05 %.
+FINDINGS: tuple[tuple[str, str, str], ...] = (
+    ("exp1", "exp. 1 (R_ARG only): both learners fail to reach the goal (0 %)",
+     "every seed of PPO and DDQN has success 0"),
+    ("exp2", "exp. 2 (R_GRG only): PPO about halves the iterations to goal (277 vs "
+     "FC 549) while keeping success",
+     "the PPO rule (PPO_RULE) is met; the grid's PPO runs shown beside"),
+    ("exp4_ppo", "exp. 4 (high collision penalty): PPO freezes at the start "
+     "(PR 0.32, 0 % success)",
+     "at least 2 of 3 PPO seeds fail and PPO's mean PR < 0.5"),
+    ("exp4_ddqn", "exp. 4: DDQN succeeds with 0 % OCF",
+     "every DDQN seed succeeds and DDQN's mean OCF < 0.05 %"),
+    ("exp67_ddqn", "exps. 6-7: DDQN never collides (0 % OCF) and succeeds",
+     "in both experiments every DDQN seed succeeds and the mean OCF < 0.05 %"),
+    ("exp8_ddqn", "exp. 8 (random start/goal): DDQN fixes FC's deadlocks: success "
+     "94 % vs FC 91 %, 0 % OCF",
+     "DDQN's mean success > FC's on the same episodes, fewer between-obstacle "
+     "failures than FC (mean over seeds), and mean OCF < 0.05 %"),
+    ("exp8_ppo", "exp. 8: PPO drops to 65 % success (FC 91 %)",
+     "PPO's mean success at least 10 points below FC's"),
+    ("exp9_ppo", "exp. 9 (random world): PPO steps back, using about 10 % of its "
+     "action power", "PPO's mean action power <= 20 % of the maximum"),
+    ("exp9_ddqn", "exp. 9: DDQN steps back, choosing do-nothing about 80 % of the "
+     "time", "DDQN's mean do-nothing share >= 60 %"),
+    ("exp9_both", "exp. 9: both learners about keep FC's success (PPO 89 %, DDQN 91 %, "
+     "FC 91 %)", "both learners' mean success within 5 points of FC's"),
+    ("exp10_11", "exps. 10-11: DDQN without a hidden layer succeeds only in the basic "
+     "case (100 % in the fixed world, 50 % with random start/goal)",
+     "exp. 10 mean success >= 90 % and exp. 11 mean success <= 75 %"),
+    ("fixed_vs_random", "abstract: the greatest improvements came in fixed worlds "
+     "(reward more than doubled); in random worlds the learners barely improve on FC",
+     "some learner in exps. 2-7 has mean MR >= 2x FC's, and no learner in exps. 8-9 "
+     "improves mean MR on FC by more than 0.02"),
+)
+
+
+def _finding_results(rows: list[dict], summary: list[dict]) -> dict[str, tuple]:
+    """finding id -> (ours as text, holds: True / False / None when rows are missing)."""
+    out: dict[str, tuple] = {}
+    fc = {r["experiment"]: r for r in rows if r["algorithm"] == "fc"}
+
+    def g(exp, algo):
+        return _grid_rows(rows, exp, algo)
+
+    def pct(v):
+        return _fmt(v, True)
+
+    a, b = g(1, "ppo"), g(1, "ddqn")
+    if a and b:
+        sa, sb = [r["success_rate"] for r in a], [r["success_rate"] for r in b]
+        out["exp1"] = (f"success PPO {', '.join(pct(x) for x in sa)}; DDQN "
+                       f"{', '.join(pct(x) for x in sb)}",
+                       all(x == 0 for x in sa + sb))
+    summ = _ppo_rule_summary(rows)
+    if summ and 2 in fc:
+        grid = g(2, "ppo")
+        txt = (f"rule runs: median {_fmt(summ['exp2_ppo_rule_median_iterations_to_goal'])} "
+               f"iterations vs FC {_fmt(fc[2]['iterations_to_goal'])} (cut "
+               f"{pct(summ['exp2_ppo_rule_iterations_cut'])}), lowest success "
+               f"{pct(summ['exp2_ppo_rule_min_success_rate'])}")
+        if grid:
+            txt += "; grid runs: " + ", ".join(
+                f"{_fmt(r['iterations_to_goal'])} ({pct(r['success_rate'])})" for r in grid)
+        out["exp2"] = (txt, bool(summ["exp2_ppo_rule_met"]))
+    a = g(4, "ppo")
+    if a:
+        fails = sum(r["success_rate"] == 0 for r in a)
+        pr = float(np.mean([r["path_ratio"] for r in a]))
+        out["exp4_ppo"] = (f"{fails} of {len(a)} seeds fail; mean PR {_fmt(pr)}",
+                           fails >= 2 and pr < 0.5)
+    b = g(4, "ddqn")
+    if b:
+        ocf = float(np.mean([r["obstacle_collision_frequency"] for r in b]))
+        ok = all(r["success_rate"] >= 1 for r in b)
+        out["exp4_ddqn"] = (f"success {', '.join(pct(r['success_rate']) for r in b)}; "
+                            f"mean OCF {pct(ocf)}", ok and ocf < 0.0005)
+    b6, b7 = g(6, "ddqn"), g(7, "ddqn")
+    if b6 and b7:
+        parts, ok = [], True
+        for e, rs in ((6, b6), (7, b7)):
+            ocf = float(np.mean([r["obstacle_collision_frequency"] for r in rs]))
+            succ = all(r["success_rate"] >= 1 for r in rs)
+            ok = ok and succ and ocf < 0.0005
+            parts.append(f"exp. {e}: mean OCF {pct(ocf)}, "
+                         f"{sum(r['success_rate'] >= 1 for r in rs)}/{len(rs)} seeds succeed")
+        out["exp67_ddqn"] = ("; ".join(parts), ok)
+    b = g(8, "ddqn")
+    if b and 8 in fc:
+        succ = float(np.mean([r["success_rate"] for r in b]))
+        between = float(np.mean([r.get("failures_between_obstacles", 0) for r in b]))
+        fc_between = fc[8].get("failures_between_obstacles", 0) * b[0]["episodes"] / \
+            max(fc[8]["episodes"], 1)
+        ocf = float(np.mean([r["obstacle_collision_frequency"] for r in b]))
+        out["exp8_ddqn"] = (f"success {pct(succ)} vs FC {pct(fc[8]['success_rate'])}; "
+                            f"between-obstacle failures {between:.1f} vs FC "
+                            f"{fc_between:.1f} per {b[0]['episodes']} episodes; OCF "
+                            f"{pct(ocf)}",
+                            succ > fc[8]["success_rate"] and between < fc_between
+                            and ocf < 0.0005)
+    a = g(8, "ppo")
+    if a and 8 in fc:
+        succ = float(np.mean([r["success_rate"] for r in a]))
+        out["exp8_ppo"] = (f"success {pct(succ)} vs FC {pct(fc[8]['success_rate'])}",
+                           succ <= fc[8]["success_rate"] - 0.10)
+    a = g(9, "ppo")
+    if a:
+        pw = float(np.mean([r["action_power"] for r in a]))
+        out["exp9_ppo"] = (f"action power {pct(pw)} (seeds "
+                           f"{', '.join(pct(r['action_power']) for r in a)})", pw <= 0.20)
+    b = g(9, "ddqn")
+    if b:
+        dn = float(np.mean([r["do_nothing_share"] for r in b]))
+        out["exp9_ddqn"] = (f"do-nothing {pct(dn)} (seeds "
+                            f"{', '.join(pct(r['do_nothing_share']) for r in b)})",
+                            dn >= 0.60)
+    a, b = g(9, "ppo"), g(9, "ddqn")
+    if a and b and 9 in fc:
+        sa = float(np.mean([r["success_rate"] for r in a]))
+        sb = float(np.mean([r["success_rate"] for r in b]))
+        f9 = fc[9]["success_rate"]
+        out["exp9_both"] = (f"PPO {pct(sa)}, DDQN {pct(sb)}, FC {pct(f9)}",
+                            abs(sa - f9) <= 0.05 and abs(sb - f9) <= 0.05)
+    b10, b11 = g(10, "ddqn"), g(11, "ddqn")
+    if b10 and b11:
+        s10 = float(np.mean([r["success_rate"] for r in b10]))
+        s11 = float(np.mean([r["success_rate"] for r in b11]))
+        out["exp10_11"] = (f"exp. 10 {pct(s10)}, exp. 11 {pct(s11)} (FC "
+                           f"{pct(fc[11]['success_rate']) if 11 in fc else '–'})",
+                           s10 >= 0.90 and s11 <= 0.75)
+    fixed = [(e, al, float(np.mean([r["mean_reward"] for r in g(e, al)])))
+             for e in range(2, 8) for al in ("ppo", "ddqn") if g(e, al) and e in fc]
+    rand = [(e, al, float(np.mean([r["mean_reward_change"] for r in g(e, al)])))
+            for e in (8, 9) for al in ("ppo", "ddqn") if g(e, al)]
+    if fixed and rand:
+        ratio = [(e, al, mr / fc[e]["mean_reward"]) for e, al, mr in fixed
+                 if fc[e]["mean_reward"] > 0]
+        best = max(ratio, key=lambda t: t[2]) if ratio else None
+        top = max(rand, key=lambda t: t[2])
+        out["fixed_vs_random"] = (
+            (f"best fixed-world MR ratio {best[2]:.2f}x FC ({best[1].upper()} exp. "
+             f"{best[0]})" if best else "no positive FC reward") +
+            f"; largest random-world dMR {top[2]:+.3f} ({top[1].upper()} exp. {top[0]})",
+            bool(best and best[2] >= 2.0) and top[2] <= 0.02)
+    return out
+
+
+def _findings_md(rows: list[dict], summary: list[dict]) -> list[str]:
+    res = _finding_results(rows, summary)
+    lines = ["## The study's findings, tested", "",
+             "Each finding with the rule that decides it on our runs (all training seeds "
+             "of the grid, final models), fixed in `FINDINGS` before the grid had a "
+             "result.", "",
+             "| finding | the study | rule | ours | reproduced? |", "|---|---|---|---|---|"]
+    for fid, text, rule in FINDINGS:
+        ours, ok = res.get(fid, ("not run", None))
+        verdict = "–" if ok is None else ("**yes**" if ok else "**no**")
+        thesis, _, claim = text.partition(": ")
+        lines.append(f"| {thesis} | {claim} | {rule} | {ours} | {verdict} |")
+    held = [v[1] for v in res.values() if v[1] is not None]
+    lines += ["", f"{sum(held)} of {len(held)} findings tested hold on our runs."]
+    return lines + [""]
+
+
+def _summary_md(summary: list[dict]) -> list[str]:
+    lines = ["## Results beside the study's", "",
+             "Mean ± SD over training seeds (n in the table; FC is one deterministic "
+             "controller). The study's value after the slash (tables 4.2-4.5; it reports "
+             "one run per cell). PR path ratio, OCF obstacle collision frequency, AFD "
+             "average formation displacement (m), Iter. iterations to goal (mean over "
+             "the seeds that reached the goal; k/n of them), MR mean reward per "
+             "robot-step and dMR its change vs FC on the same episodes.", "",
+             "| Exp | Alg. | agent-steps | n | PR | OCF | AFD | Success | Iter. | MR | dMR |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def ms(r, m, pct=False):
+        mean, sd = r[f"{m}_mean"], r[f"{m}_sd"]
+        txt = _fmt(mean, pct)
+        if math.isfinite(sd):
+            txt += " ± " + _fmt(sd, pct)
+        p = r.get(f"paper_{m}")
+        if p is not None and math.isfinite(p):
+            txt += " / " + _fmt(p, pct)
+        return txt
+
+    for r in sorted(summary, key=lambda r: (r["experiment"], r["algorithm"] != "fc",
+                                            r["algorithm"], r["budget"], r["overrides"])):
+        steps = f"{r['budget'] or '–'}" + (f" {r['overrides']}" if r["overrides"] else "")
+        it = ms(r, "iterations_to_goal")
+        if r["algorithm"] != "fc":
+            it += f" ({r['seeds_reaching_goal']}/{r['seeds']})"
+        lines.append(
+            f"| {r['experiment']} | {r['algorithm']} | {steps} | {r['seeds']} | "
+            f"{ms(r, 'path_ratio')} | {ms(r, 'obstacle_collision_frequency', True)} | "
+            f"{ms(r, 'avg_formation_displacement')} | {ms(r, 'success_rate', True)} | "
+            f"{it} | {ms(r, 'mean_reward')} | {_fmt(r['mean_reward_change_mean'])} |")
+    return lines + [""]
+
+
+def _action_md(summary: list[dict]) -> list[str]:
+    rows = [r for r in summary if r["algorithm"] != "fc" and not r["overrides"]]
+    if not rows:
+        return []
+    lines = ["How much the learners act (greedy, mean over robot-steps and seeds): PPO's "
+             "action power (norm of F_rl after Algorithm 2's first clip; 1 = full) and "
+             "the DQNs' share of do-nothing. The study measured both on exp. 9 (PPO "
+             "about 10 %, DDQN about 80 %).", "",
+             "| Exp | " + " | ".join(f"{e}" for e in sorted({r['experiment'] for r in rows}))
+             + " |", "|---|" + "---|" * len({r['experiment'] for r in rows})]
+    exps = sorted({r["experiment"] for r in rows})
+    for label, algo, m in (("PPO action power", "ppo", "action_power"),
+                           ("DDQN do-nothing", "ddqn", "do_nothing_share"),
+                           ("DDQN action power", "ddqn", "action_power")):
+        cells = []
+        for e in exps:
+            v = [r[f"{m}_mean"] for r in rows if r["experiment"] == e
+                 and r["algorithm"] == _alg_label(e, algo) and
+                 r["budget"] == GRID_BUDGET.get(algo)]
+            cells.append(_fmt(v[0], True) if v else "–")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def _aggregate_md(rows: list[dict], path: Path) -> list[str]:
+    """IQM of dMR over seeds x experiments with stratified bootstrap CIs, per learner,
+    in the fixed (1-7) and random (8-9) worlds; and a figure of every seed's dMR and
+    success per experiment (distributions, not only means)."""
+    lines = []
+    recs = []
+    for world, exps in (("fixed (exps. 1-7)", range(1, 8)), ("random (exps. 8-9)", (8, 9))):
+        for algo in ("ppo", "ddqn"):
+            cols = [[r["mean_reward_change"] for r in _grid_rows(rows, e, algo)]
+                    for e in exps]
+            cols = [c for c in cols if c]
+            n = min((len(c) for c in cols), default=0)
+            if not cols or n < 2:
+                continue
+            mat = np.array([c[:n] for c in cols], dtype=float).T
+            m, lo, hi = iqm_ci(mat)
+            recs.append((world, algo, mat.shape, m, lo, hi))
+    if recs:
+        lines += ["Aggregate over experiments (Agarwal et al. 2021): interquartile mean of "
+                  "dMR (mean reward change vs FC) over seeds x experiments, 95 % "
+                  "stratified bootstrap CI (2000 resamples).", "",
+                  "| world | learner | seeds x experiments | IQM dMR | 95 % CI |",
+                  "|---|---|---|---|---|"]
+        for world, algo, shape, m, lo, hi in recs:
+            lines.append(f"| {world} | {algo} | {shape[0]} x {shape[1]} | {m:+.3f} | "
+                         f"[{lo:+.3f}, {hi:+.3f}] |")
+        lines.append("")
+    if _plot_seeds(rows, path):
+        lines += [f"![](figures/{path.name})", ""]
+    return lines
+
+
+def _plot_seeds(rows: list[dict], path: Path) -> Path | None:
+    grid = [r for r in rows if r["algorithm"] != "fc" and not r.get("hp")
+            and r.get("budget") == GRID_BUDGET.get(r["algorithm"])]
+    if not grid:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    exps = sorted({r["experiment"] for r in grid})
+    for k, (algo, color) in enumerate((("ppo", "tab:blue"), ("ddqn", "tab:orange"))):
+        for j, e in enumerate(exps):
+            rs = [r for r in grid if r["experiment"] == e and r["algorithm"] == algo]
+            x = j + (k - 0.5) * 0.3 + np.linspace(-0.05, 0.05, len(rs))
+            axes[0].scatter(x, [r["mean_reward_change"] for r in rs], s=14, color=color,
+                            label=algo if j == 0 else None)
+            axes[1].scatter(x, [r["success_rate"] for r in rs], s=14, color=color)
+    for ax, yl in zip(axes, ("dMR vs FC (per seed)", "success (per seed)")):
+        ax.set_xticks(range(len(exps)), [str(e) for e in exps])
+        ax.set_xlabel("experiment")
+        ax.set_ylabel(yl)
+    axes[0].axhline(0, color="k", lw=0.8)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Every training seed's final greedy model (exps. 10-11: DDQN without "
+                 "hidden layer)", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _hp_label(hp: dict) -> str:
@@ -1166,55 +1569,37 @@ def _ppo_table(trains: list[dict]) -> list[str]:
 
 
 def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=(),
-               readings=()) -> str:
-    budget = ", ".join(f"`{t['tag']}` {t['timesteps']}" for t in trains) or "FC only"
+               readings=(), summary=None, fig_dir: Path | None = None) -> str:
+    summary = summary if summary is not None else summarize_seeds(rows)
+    learners = sorted({(t["algo"], t["timesteps"]) for t in trains})
+    budget = ", ".join(f"{a.upper()} {n}" for a, n in learners) or "FC only"
     fc_random = next((r["episodes"] for r in rows if r["algorithm"] == "fc"
                       and r["experiment"] in (8, 9)), n_eps)
+    seeds = sorted({t["seed"] for t in trains})
     lines = [
         run.header("Formation control: reproduction",
-                   budget=f"agent-steps per learner run: {budget}",
-                   seeds=f"report seed {run.seed}; learner seeds in the run names; "
-                         f"evaluation env seeds {eval_seed}, {eval_seed}+1, ..."),
-        f"Greedy evaluation: {fc_random} episodes for FC on experiments 8 and 9 (env seeds "
-        "no world rule was chosen on), "
-        f"{n_eps} per learner row in random worlds and for FC on "
-        f"experiment 7; in the fixed worlds, where a deterministic policy repeats one "
-        f"episode exactly, {FIXED_WORLD_FC_EPISODES} for FC on experiments 1-6 and "
-        f"{FIXED_WORLD_LEARNER_EPISODES} for the learners (each episode there is the same "
-        f"one); learners act deterministically (PPO: the mean action, DQN: argmax). "
-        "Evaluations are cached in `eval_cache.json` under the hash of the episode code "
+                   budget=f"agent-steps per learner run: {budget} (the study gives no "
+                          "training length; `GRID_BUDGET`)",
+                   seeds=f"training seeds {', '.join(map(str, seeds)) or '–'} (every "
+                         f"cell); evaluation env seeds {eval_seed}, {eval_seed}+1, ..."),
+        f"Greedy evaluation of each run's final model: {fc_random} episodes for FC on "
+        f"experiments 8, 9 and 11 (env seeds no world rule was chosen on), {n_eps} per "
+        "learner run in the random worlds; in the fixed worlds, where a deterministic "
+        f"policy repeats one episode exactly, each training seed is one episode "
+        f"(evaluated {FIXED_WORLD_LEARNER_EPISODES} times; FC "
+        f"{FIXED_WORLD_FC_EPISODES}), so the spread there is over seeds only. Learners "
+        "act deterministically (PPO: the mean action, DQN: argmax). Evaluations are "
+        "cached in `eval_cache.json` under the hash of the episode code "
         f"(`{episode_code_hash()}`, env, sensing, scene and controller sources), so a "
-        "changed env is evaluated afresh.",
+        "changed env is evaluated afresh. `results.csv`: one row per experiment x "
+        "algorithm x training seed; `summary.csv`: mean and SD over seeds beside the "
+        "study's value.",
         "",
-        "## Results beside the study's",
-        "",
-        "Ours / the study's (tables 4.2-4.5). PR path ratio, OCF obstacle collision "
-        "frequency, AFD average formation displacement (ours in metres, the study's in "
-        "its own units), Iter. iterations to goal, MR mean reward per robot-step, "
-        "dMR change vs FC.",
-        "",
-        "| Exp | Alg. | agent-steps | PR | OCF | AFD | Success | Iter. | MR (dMR) | paper PR "
-        "| paper OCF | paper Success | paper Iter. | paper MR |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *_summary_md(summary),
+        *_findings_md(rows, summary),
+        *_action_md(summary),
+        *_aggregate_md(rows, (fig_dir or run.out / "figures") / "seeds.png"),
     ]
-    for r in rows:
-        p = PAPER.get((r["experiment"], r["algorithm"]), {})
-        dmr = r.get("mean_reward_change")
-        mr = _fmt(r["mean_reward"]) + (f" ({dmr:+.2f})" if dmr is not None and
-                                       math.isfinite(dmr) else "")
-        alg = r["algorithm"] + (" (best)" if r.get("model") == "best" else "")
-        steps = f"{r['timesteps'] or '–'}{' ' + _hp_label(r['hp']) if r.get('hp') else ''}"
-        if r.get("train_seed") not in (None, run.seed):
-            steps += f" s{r['train_seed']}"
-        lines.append(
-            f"| {r['experiment']} | {alg} | {steps} | "
-            f"{_fmt(r['path_ratio'])} | "
-            f"{_fmt(r['obstacle_collision_frequency'], True)} | "
-            f"{_fmt(r['avg_formation_displacement'])} | {_fmt(r['success_rate'], True)} | "
-            f"{_fmt(r['iterations_to_goal'])} | {mr} | {_fmt(p.get('path_ratio'))} | "
-            f"{_fmt(p.get('obstacle_collision_frequency'), True)} | "
-            f"{_fmt(p.get('success_rate'), True)} | {_fmt(p.get('iterations_to_goal'))} | "
-            f"{_fmt(p.get('mean_reward'))} |")
     fails = [r for r in rows if r["algorithm"] == "fc" and r["experiment"] in (8, 9)]
     if fails:
         lines += ["", "FC's failures in the random worlds, by where the formation got stuck "
@@ -1267,10 +1652,27 @@ def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=()
         if a == "fc" and e in (2, 7, 8, 9):
             lines.append(f"- experiment {e}, fc: ![](figures/traj_exp{e}_fc.png) "
                          f"video `figures/exp{e}_fc.mp4`")
-        elif a != "fc":
-            name = r["run"] + ("-best" if r.get("model") == "best" else "")
-            lines.append(f"- experiment {e}, {a} (`{r['run']}`, {r.get('model', 'final')} "
-                         f"model): ![](figures/traj_{name}.png) video `figures/{name}.mp4`")
+        elif a != "fc" and fig_dir is not None and (fig_dir / f"traj_{r['run']}.png").exists():
+            name = r["run"]
+            video = (f" video `figures/{name}.mp4`" if (fig_dir / f"{name}.mp4").exists()
+                     else "")
+            lines.append(f"- experiment {e}, {_alg_label(e, a)} (`{name}`, final model): "
+                         f"![](figures/traj_{name}.png){video}")
+    lines += ["", "## Every run", "",
+              "| Exp | Alg. | run | PR | OCF | AFD | Success | Iter. | MR (dMR) | action "
+              "power | do-nothing |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["algorithm"] == "fc":
+            continue
+        dmr = r.get("mean_reward_change")
+        lines.append(
+            f"| {r['experiment']} | {_alg_label(r['experiment'], r['algorithm'])} | "
+            f"`{r['run']}` | {_fmt(r['path_ratio'])} | "
+            f"{_fmt(r['obstacle_collision_frequency'], True)} | "
+            f"{_fmt(r['avg_formation_displacement'])} | {_fmt(r['success_rate'], True)} | "
+            f"{_fmt(r['iterations_to_goal'])} | {_fmt(r['mean_reward'])} "
+            f"({dmr:+.3f}) | {_fmt(r.get('action_power'), True)} | "
+            f"{_fmt(r.get('do_nothing_share'), True)} |")
     lines += ["", "## Where we differ from the study, and why", "", *_differences(), ""]
     lines += ["## Notes on the runs", "", *_notes(), ""]
     lines += ["", "Timings (s): " + ", ".join(f"{k} {v}" for k, v in timings.items()), ""]
