@@ -565,7 +565,15 @@ def _grid_plan() -> tuple[tuple, ...]:
                 plan.append((exp, algo, GRID_BUDGET[algo], None, off))
     steps, hp = PPO_RULE["full"]
     plan += [(2, "ppo", steps, dict(hp), off) for off in GRID_SEEDS]
+    plan += [(exp, "ddqn", BUDGET_CHECK_DDQN, None, 0) for exp in BUDGET_CHECK_EXPS]
     return tuple(plan)
+
+
+#: A check added after the grid's results (so not part of any rule): the grid's DDQN
+#: falls back during training in most cells; seed 0 of exps 2 (fixed world) and 8
+#: (random start/goal) trained 4x longer asks whether more training changes that.
+BUDGET_CHECK_DDQN = 600_000
+BUDGET_CHECK_EXPS = (2, 8)
 
 
 QUICK_PLAN: tuple[tuple, ...] = (
@@ -1039,6 +1047,35 @@ def _differences() -> list[str]:
     ]
 
 
+def _budget_check_md(rows: list[dict]) -> list[str]:
+    """The DDQN budget check beside the same seed's grid run."""
+    pairs = []
+    for exp in BUDGET_CHECK_EXPS:
+        long = [r for r in rows if r["experiment"] == exp and r["algorithm"] == "ddqn"
+                and r.get("budget") == BUDGET_CHECK_DDQN and not r.get("hp")]
+        short = [r for r in _grid_rows(rows, exp, "ddqn") if r["train_seed"] ==
+                 (long[0]["train_seed"] if long else None)]
+        if long and short:
+            pairs.append((exp, short[0], long[0]))
+    if not pairs:
+        return []
+    lines = ["### DDQN with 4x the budget", "",
+             f"Added after the grid's results, so it decides nothing: seed 0 of DDQN on "
+             f"exps. {', '.join(map(str, BUDGET_CHECK_EXPS))} trained for "
+             f"{BUDGET_CHECK_DDQN} agent-steps (exploration decays over the same 10 % "
+             "share of the budget) beside the grid's run of the same seed.", "",
+             "| Exp | agent-steps | success | OCF | Iter. | dMR | do-nothing |",
+             "|---|---|---|---|---|---|---|"]
+    for exp, a, b in pairs:
+        for r in (a, b):
+            lines.append(f"| {exp} | {r['budget']} | {_fmt(r['success_rate'], True)} | "
+                         f"{_fmt(r['obstacle_collision_frequency'], True)} | "
+                         f"{_fmt(r['iterations_to_goal'])} | "
+                         f"{r['mean_reward_change']:+.3f} | "
+                         f"{_fmt(r['do_nothing_share'], True)} |")
+    return lines + [""]
+
+
 def _notes() -> list[str]:
     steps, hp = PPO_RULE["full"]
     return [
@@ -1047,6 +1084,14 @@ def _notes() -> list[str]:
         f"{GRID_BUDGET['ddqn']} agent-steps), fixed before the grid ran; runs of earlier "
         "versions of this report (another physics split, thin-ray sensors, R_FD summed "
         "over the episode, easier random worlds) are not shown.",
+        "- **What was tried beyond the grid**: exp. 2 PPO for "
+        f"{steps} agent-steps with {_hp_label(hp)} (the PPO rule's runs, 3 seeds) and "
+        f"DDQN for {BUDGET_CHECK_DDQN} agent-steps on exps. "
+        f"{', '.join(map(str, BUDGET_CHECK_EXPS))} (one seed). Not tried: other DQN "
+        "hyper-parameters (target-update period, learning rate, exploration), which "
+        "the study takes from Baselines' defaults (section 3.6.1), and choosing a checkpoint by evaluation: the "
+        "study reports the final greedy model, and in a fixed world the evaluation "
+        "episode is the test episode.",
         "- **The PPO rule** (`PPO_RULE`, fixed before any of its runs had a result): the "
         f"final models of the planned exp-2 PPO seeds with {steps} agent-steps and "
         f"{_hp_label(hp)} decide; met when every seed reaches >= 95 % success and the "
@@ -1516,6 +1561,87 @@ def _plot_seeds(rows: list[dict], path: Path) -> Path | None:
     return path
 
 
+
+def _plot_grid_curves(trains: list[dict], path: Path) -> Path | None:
+    """Greedy success and dMR during training (the trainer's evaluations, mean over
+    the grid's seeds) for every experiment and learner."""
+    grid = [t for t in trains if not t.get("hp_overrides") and t.get("curve")
+            and t.get("tag", "").endswith(f"-t{GRID_BUDGET.get(t['algo'])}")]
+    if not grid:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    exps = sorted({t["experiment"] for t in grid})
+    fig, axes = plt.subplots(2, len(exps), figsize=(2.0 * len(exps), 4.6), squeeze=False)
+    for j, e in enumerate(exps):
+        for algo, color in (("ppo", "tab:blue"), ("ddqn", "tab:orange")):
+            runs = [t for t in grid if t["experiment"] == e and t["algo"] == algo]
+            if not runs:
+                continue
+            n = min(len(t["curve"]) for t in runs)
+            x = np.array([r["timesteps"] for r in runs[0]["curve"][:n]]) / 1000
+            for i, m in enumerate(("success_rate", "mean_reward_change")):
+                y = np.array([[r.get(m, float("nan")) for r in t["curve"][:n]]
+                              for t in runs], dtype=float)
+                axes[i, j].plot(x, np.nanmean(y, axis=0), color=color, marker=".",
+                                label=algo)
+                for row in y:
+                    axes[i, j].plot(x, row, color=color, alpha=0.25, lw=0.8)
+        axes[0, j].set_title(f"exp. {e}", fontsize=8)
+        axes[1, j].axhline(0, color="k", lw=0.6)
+        axes[1, j].set_xlabel("k agent-steps", fontsize=7)
+        for ax in axes[:, j]:
+            ax.tick_params(labelsize=6)
+    axes[0, 0].set_ylabel("greedy success", fontsize=7)
+    axes[1, 0].set_ylabel("dMR vs FC", fontsize=7)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle("Greedy evaluations during training (thin: each seed; thick: mean)",
+                 fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _curve_md(trains: list[dict], fig_dir: Path) -> list[str]:
+    """Where each learner stood during training: the mean over seeds of the greedy
+    success at each evaluation, and its peak beside the final one."""
+    grid = [t for t in trains if not t.get("hp_overrides") and t.get("curve")
+            and t.get("tag", "").endswith(f"-t{GRID_BUDGET.get(t['algo'])}")]
+    if not grid:
+        return []
+    lines = ["### During training", "",
+             "The trainer's greedy evaluations during training (every 50 000 agent-steps; "
+             "one episode in a fixed world, 5 in a random one, on the trainer's own "
+             "evaluation seeds, not the report's): mean success over seeds at each "
+             "evaluation, and the mean dMR at the peak and at the end. A learner that "
+             "peaks and then falls back has learned something it did not keep.", "",
+             "| Exp | learner | mean greedy success at each evaluation | peak dMR (at k "
+             "agent-steps) | final dMR |", "|---|---|---|---|---|"]
+    for e in sorted({t["experiment"] for t in grid}):
+        for algo in ("ppo", "ddqn"):
+            runs = [t for t in grid if t["experiment"] == e and t["algo"] == algo]
+            if not runs:
+                continue
+            n = min(len(t["curve"]) for t in runs)
+            x = [int(r["timesteps"]) for r in runs[0]["curve"][:n]]
+            succ = np.nanmean([[r["success_rate"] for r in t["curve"][:n]] for t in runs],
+                              axis=0)
+            dmr = np.nanmean([[r.get("mean_reward_change", float("nan"))
+                               for r in t["curve"][:n]] for t in runs], axis=0)
+            k = int(np.nanargmax(dmr)) if np.isfinite(dmr).any() else -1
+            lines.append(f"| {e} | {_alg_label(e, algo)} | "
+                         + ", ".join(f"{_fmt(v, True)}" for v in succ) + " | "
+                         + (f"{dmr[k]:+.3f} ({x[k] // 1000})" if k >= 0 else "–")
+                         + f" | {dmr[-1]:+.3f} |")
+    if _plot_grid_curves(trains, fig_dir / "training_curves.png"):
+        lines += ["", "![](figures/training_curves.png)"]
+    return lines + [""]
+
+
 def _hp_label(hp: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted(hp.items()))
 
@@ -1599,6 +1725,8 @@ def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=()
         *_findings_md(rows, summary),
         *_action_md(summary),
         *_aggregate_md(rows, (fig_dir or run.out / "figures") / "seeds.png"),
+        *_curve_md(trains, fig_dir or run.out / "figures"),
+        *_budget_check_md(rows),
     ]
     fails = [r for r in rows if r["algorithm"] == "fc" and r["experiment"] in (8, 9)]
     if fails:
