@@ -1705,7 +1705,11 @@ def _report_md(run: ReportRun, rows, trains, n_eps, eval_seed, timings, calib=()
     lines = [
         run.header("Formation control: reproduction",
                    budget=f"agent-steps per learner run: {budget} (the study gives no "
-                          "training length; `GRID_BUDGET`)",
+                          "training length; `GRID_BUDGET`); "
+                          f"{len(trains)} runs, "
+                          f"{sum(float(t['wall_time_s']) for t in trains) / 60:.0f} min "
+                          "of training wall time in all (two at a time; the wall time "
+                          "below is the report's own, reusing the trained runs)",
                    seeds=f"training seeds {', '.join(map(str, seeds)) or '–'} (every "
                          f"cell); evaluation env seeds {eval_seed}, {eval_seed}+1, ..."),
         f"Greedy evaluation of each run's final model: {fc_random} episodes for FC on "
