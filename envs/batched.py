@@ -43,6 +43,14 @@ Same trajectories as the single env
     ``tests/test_batched.py``, robots pushing into obstacles, they came out
     identical too).
 
+Back ends
+    ``backend="mujoco"`` (the default) is all of the above: C MuJoCo through
+    ``mujoco.rollout`` and the compiled task kernels on the CPU.
+    ``backend="warp"`` (formation only, ``pip install 'mjrescue[warp]'``) gives a
+    :class:`WarpBatchedVecEnv`: MuJoCo Warp steps the copies and the task step runs
+    as Warp kernels on ``device`` (``"cuda:0"``, or Warp's ``"cpu"``), see
+    :mod:`mjrescue.envs.formation.warp_batch`.
+
 Copies share one ``MjModel`` (the task mutates only visual fields of it per
 episode, e.g. the goal site, which :meth:`get_images` sets per copy); each has
 its own ``MjData`` and generator. Physics faults (non-finite state, or MuJoCo's
@@ -55,12 +63,15 @@ from __future__ import annotations
 
 import copy
 import os
+import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import mujoco
 import numpy as np
 from mujoco import rollout
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .base import PhysicalParallelEnv, expected_times
 from .sensing import cast_rays
@@ -102,8 +113,19 @@ class BatchedVecEnv(ParallelVecEnv):
     (default True) uses the compiled formation step where it covers the copies.
     """
 
+    #: the back ends (see the module doc)
+    BACKENDS = ("mujoco", "warp")
+
+    def __new__(cls, *args, **kwargs):
+        backend = kwargs.get("backend", args[4] if len(args) > 4 else "mujoco")
+        if backend not in cls.BACKENDS:
+            raise ValueError(f"backend={backend!r}; valid: {', '.join(cls.BACKENDS)}")
+        if backend == "warp" and not issubclass(cls, WarpBatchedVecEnv):
+            cls = WarpBatchedVecEnv
+        return super().__new__(cls)
+
     def __init__(self, make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int,
-                 nthread: int | None = None, vectorized: bool = True):
+                 nthread: int | None = None, vectorized: bool = True, backend: str = "mujoco"):
         if not isinstance(n_copies, int) or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
         first = make_parallel()
@@ -242,6 +264,264 @@ class BatchedVecEnv(ParallelVecEnv):
         if self._fast is not None:
             self._fast.close()
         super().close()
+
+
+class WarpBatchedVecEnv(BatchedVecEnv):
+    """``BatchedVecEnv(..., backend="warp")``: formation copies on a Warp device.
+
+    The VecEnv of :class:`BatchedVecEnv` (slots, seeds, ``terminal_observation``,
+    ``TimeLimit.truncated``, the ``episode`` statistics and the per-robot infos of the
+    C backend) over :class:`mjrescue.envs.formation.warp_batch.WarpFormation`: MuJoCo
+    Warp steps the physics and Warp kernels run the whole task step on ``device``
+    (a Warp device name, default Warp's default: ``cuda:0`` where there is a GPU).
+
+    Only one host copy of the task exists (:attr:`template`, ``envs[0]``): it draws
+    every copy's episodes with that copy's own generator (a world without random
+    draws draws once), and ``get_attr`` / ``set_attr`` / ``env_method`` reach it for
+    every slot. So 64k copies cost device memory, not 64k Python envs.
+
+    Observations: ``step`` and ``reset`` return numpy copies, as SB3's VecEnv API
+    wants (on Warp's CPU device a memory copy, on a GPU a device-to-host one).
+    :meth:`step_tensors` is the path without a host copy: torch tensors that share
+    the device's arrays (DLPack), for a torch learner on the same device.
+    ``step_infos=False`` leaves out the per-step reward terms of every robot (the
+    ``episode``, ``terminal_observation`` and ``TimeLimit.truncated`` infos stay),
+    which at thousands of copies cost more host time than the device step.
+
+    Precision: MuJoCo Warp runs in float32, the C backend in float64; trajectories
+    agree to float32 rounding without contacts and to a looser bound with them
+    (``tests/test_warp_backend.py`` states both).
+    """
+
+    def __init__(self, make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int,
+                 nthread: int | None = None, vectorized: bool = True, backend: str = "warp",
+                 device: str | None = None, step_infos: bool = True):
+        if not isinstance(n_copies, int) or n_copies < 1:
+            raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
+        from .formation import batch as formation_batch
+
+        first = make_parallel()
+        if not (formation_batch.supported(first) and first.sensor.backend == "numba"):
+            raise ValueError("backend='warp' covers the formation task with the unit-center "
+                             "reference, fixed slots and the numba sensor only; use "
+                             "backend='mujoco'")
+        from .formation.warp_batch import WarpFormation
+
+        self.template = first
+        self.envs = [first]
+        self.agents = list(first.possible_agents)
+        self.n_agents = len(self.agents)
+        self.n_copies = n_copies
+        a0 = self.agents[0]
+        VecEnv.__init__(self, n_copies * self.n_agents, first.observation_space(a0),
+                        first.action_space(a0))
+        self.render_mode = getattr(first, "render_mode", None)
+        self._discrete = first.config.discrete
+        self.model = first.model
+        self.frame_skip = first.frame_skip
+        self.step_infos = bool(step_infos)
+        c = first.config
+        #: whether episodes differ (random layouts or start/goal): then each copy keeps a
+        #: generator and its next episode is drawn on the host when one ends
+        self.random_episodes = bool(c.random_obstacles or c.random_start_goal)
+        self._gens: list = [None] * n_copies
+        self._staged_infos: list[list[dict]] = [[{}] * self.n_agents] * n_copies
+        self.batch = WarpFormation(first, n_copies, device=device)
+        self.device = str(self.batch.device)
+        self._actions = None
+        self._returns = np.zeros(self.num_envs)
+        self._lengths = np.zeros(n_copies, dtype=np.int64)
+        self._t0 = time.time()
+        self._fast = None
+
+    # ------------------------------------------------------------- episodes
+    def _draw(self, c: int, seed: int | None = None):
+        """Copy ``c``'s next episode, drawn by the template with ``c``'s generator."""
+        e = self.template
+        e._np_random = self._gens[c]
+        obs, infos = e.reset(seed=seed)
+        self._gens[c] = e._np_random
+        snap = self.batch.snapshot(e, obs)
+        return snap, [dict(infos.get(a, {})) for a in self.agents]
+
+    def reset(self):
+        from .formation.warp_batch import WarpFormation  # noqa: F401
+
+        K = self.n_copies
+        seeds = [self._seeds[c * self.n_agents] if self._seeds else None for c in range(K)]
+        rows = np.arange(K)
+        if self.random_episodes:
+            now = [self._draw(c, seeds[c]) for c in range(K)]
+            self.batch.stage(rows, [s for s, _ in now])
+            self.batch.start_all()
+            self.reset_infos = [inf for _, infos in now for inf in infos]
+            nxt = [self._draw(c) for c in range(K)]
+            self.batch.stage(rows, [s for s, _ in nxt])
+            self._staged_infos = [infos for _, infos in nxt]
+        else:  # every episode of every copy is this one
+            snap, infos = self._draw(0, seeds[0])
+            self.batch.stage(rows, [snap] * K)
+            self.batch.start_all()
+            self.reset_infos = infos * K
+            self._staged_infos = [infos] * K
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        self._reset_seeds()
+        self._reset_options()
+        return self.batch.obs.numpy().copy()
+
+    # ----------------------------------------------------------------- step
+    def _check_actions(self, actions) -> np.ndarray:
+        a = np.asarray(actions)
+        N = self.num_envs
+        if self._discrete:
+            a = a.reshape(-1)
+            if a.shape != (N,) or not np.issubdtype(a.dtype, np.number) or \
+                    not np.all((a >= 0) & (a <= 4) & (a == np.round(a))):
+                raise ValueError(f"discrete actions must be {N} integers in [0, 4], got {a}")
+            return a.astype(np.int64)
+        a = a.reshape(N, -1) if a.size == 2 * N else a
+        if a.shape != (N, 2):
+            raise ValueError(f"continuous actions must have 2 components per robot, got shape "
+                             f"{np.shape(actions)}")
+        bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+        if len(bad):
+            k, i = divmod(int(bad[0]), self.n_agents)
+            raise ValueError(f"actions have NaN or infinite values (slot {bad[0]}: copy {k}, "
+                             f"agent {self.agents[i]!r})")
+        return a
+
+    def step_tensors(self, actions):
+        """One step from a torch tensor of actions (``(num_envs, 2)`` forces, or
+        ``(num_envs,)`` discrete indices) on any device; returns ``(obs, reward, done)``
+        as torch tensors on the Warp device that share its arrays (no copy, valid until
+        the next step; ``done`` int32), without building infos. Copies whose episode
+        ended have started the next one (their terminal observations:
+        ``batch.torch_views("term_obs")``). Bad actions are not checked here."""
+        import torch
+
+        b = self.batch
+        act = b.torch_views("act")["act"]
+        if self._discrete:
+            forces = torch.as_tensor(b._forces, device=act.device)
+            act.copy_(forces[actions.reshape(-1).to(act.device).long()])
+        else:
+            act.copy_(actions.reshape(act.shape))
+        b.step()
+        if self.random_episodes:
+            self._restage(np.flatnonzero(b.flags.numpy()[:, [0, 2]].any(axis=1)))
+        t = b.torch_views()
+        return t["obs"], t["rew"], t["done"]
+
+    def _restage(self, ended: np.ndarray) -> list[list[dict]]:
+        """Draw the next episode of copies ``ended`` (theirs just started on the device);
+        returns the reset infos of the episodes they started."""
+        started = [self._staged_infos[c] for c in ended]
+        if self.random_episodes and len(ended):
+            nxt = [self._draw(int(c)) for c in ended]
+            self.batch.stage(ended, [s for s, _ in nxt])
+            for c, (_, infos) in zip(ended, nxt):
+                self._staged_infos[c] = infos
+        return started
+
+    def step_wait(self):
+        b, K, n, N = self.batch, self.n_copies, self.n_agents, self.num_envs
+        b.set_actions(self._check_actions(self._actions))
+        b.step()
+        flags = b.flags.numpy()
+        bad, group, last = flags[:, 0] != 0, flags[:, 1] != 0, flags[:, 2] != 0
+        ended = np.flatnonzero(bad | last)
+        rews = b.rew.numpy().copy()
+        obs = b.obs.numpy().copy()
+        self._returns += rews
+        self._lengths += 1
+        trunc = (last & ~group) | bad
+        term = group & ~bad
+        dones = np.repeat(bad | last, n)
+        if self.step_infos:
+            t = b.terms.numpy().reshape(-1).tolist()
+            beh = b.beh.numpy()
+            f_ctl = list(beh[:, 7].astype(np.float64).reshape(N, 2))
+            f_bb = list(beh[:, 8].astype(np.float64).reshape(N, 2))
+            infos = []
+            for s in range(N):
+                j = 9 * s
+                infos.append({
+                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
+                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
+                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
+                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
+                    "f_control": f_ctl[s], "active": True})
+        else:
+            infos = [{} for _ in range(N)]
+        if len(ended):
+            term_obs = b.term_obs.numpy()
+            metrics = b.metrics.numpy()
+            started = self._restage(ended)
+            for c, reset_infos in zip(ended, started):
+                self._end_copy(int(c), infos, term_obs, metrics, bool(bad[c]),
+                               bool(term[c]), bool(trunc[c]), bool(group[c]), reset_infos)
+        return obs, rews, dones, infos
+
+    _METRICS = ("success", "path_ratio", "obstacle_collision_frequency",
+                "avg_formation_displacement", "episode_length", "mean_reward")
+
+    def _end_copy(self, c: int, infos: list[dict], term_obs, metrics, bad: bool, term: bool,
+                  trunc: bool, success: bool, reset_infos: list[dict]) -> None:
+        n = self.n_agents
+        sl = slice(c * n, (c + 1) * n)
+        per_agent = []
+        if bad:
+            err = "non-finite state after a physics step"
+            warnings.warn(f"{type(self.template).__name__}: physics error, episode truncated: "
+                          f"{err}", RuntimeWarning, stacklevel=3)
+        for i in range(n):
+            s = c * n + i
+            if bad:
+                infos[s] = {"physics_error": err, "active": True}
+            else:
+                m = dict(zip(self._METRICS, metrics[c, i].astype(np.float64).tolist()))
+                if success:
+                    m["iterations_to_goal"] = m["episode_length"]
+                infos[s]["episode_metrics"] = m
+                per_agent.append(m)
+            infos[s]["terminal_observation"] = np.array(term_obs[s])
+            infos[s]["TimeLimit.truncated"] = trunc and not term
+            infos[s]["reset_info"] = reset_infos[i]
+        ep = {"r": float(np.mean(self._returns[sl])), "l": int(self._lengths[c]),
+              "t": round(time.time() - self._t0, 6)}
+        for key in sorted({k for m in per_agent for k in m}):
+            ep[key] = float(np.mean([m[key] for m in per_agent if key in m]))
+        infos[c * n]["episode"] = ep
+        self._returns[sl] = 0.0
+        self._lengths[c] = 0
+
+    # ------------------------------------------------------------ VecEnv API
+    @property
+    def vectorized(self) -> bool:
+        return True
+
+    def _copies(self, indices) -> list[Any]:
+        return [self.template for _ in self._get_indices(indices)]
+
+    def get_images(self):
+        """Frames of every copy's current state, rendered by the template."""
+        e, m = self.template, self.model
+        qpos, qvel = self.batch.d.qpos.numpy(), self.batch.d.qvel.numpy()
+        mocap = self.batch.d.mocap_pos.numpy()
+        ep = self.batch.ep.numpy()
+        lay = self.batch.layout["goal"]
+        frames = []
+        for c in range(self.n_copies):
+            e.data.qpos[:], e.data.qvel[:], e.data.mocap_pos[:] = qpos[c], qvel[c], mocap[c]
+            mujoco.mj_forward(m, e.data)
+            if hasattr(e, "_goal_site"):
+                m.site_pos[e._goal_site(), :2] = ep[c, lay[0]:lay[1]]
+            frames.append(e.render_frame())
+        return frames
+
+    def close(self) -> None:
+        self.template.close()
 
 
 def make_batched_vec_env(make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int = 1,
