@@ -198,12 +198,14 @@ class WarpFormation:
         """The state of ``env`` just after its ``reset`` (``obs`` its observations), in
         the rows :meth:`stage` takes."""
         d = env.data
-        return {"qpos": d.qpos, "qvel": d.qvel, "time": np.array([d.time]),
+        snap = {"qpos": d.qpos, "qvel": d.qvel, "time": np.array([d.time]),
                 "mocap_pos": d.mocap_pos, "mocap_quat": d.mocap_quat, "ep": env._ep,
                 "total": env.behaviors["total"], "gxpos0": d.geom_xpos,
                 "gxmat0": d.geom_xmat.reshape(-1, 3, 3),
                 "obs": np.stack([obs[a] for a in env.possible_agents]),
                 "straight": np.array([env.straight_distance])}
+        # copies: the env's arrays change with its next reset
+        return {k: np.array(v, dtype=np.float32) for k, v in snap.items()}
 
     def stage(self, rows: np.ndarray, snaps: list[dict]) -> None:
         """Stage the next episode of copies ``rows`` (one :meth:`snapshot` each)."""
