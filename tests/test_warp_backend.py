@@ -119,10 +119,12 @@ def test_warp_matches_the_c_backend_with_contacts():
     collision routines (sphere-cylinder, sphere-box) move a robot by up to ~3e-5 m over
     a run (measured: 3.3e-5 m), and a sensor's power near contact changes by
     ``1 / sensor_range`` per metre of gap, by up to ~2e-3 with the step's geometry
-    (measured: 1.6e-3). Rewards, touching and episode ends agree exactly."""
+    (measured: 1.6e-3). Rewards to 1e-4 (the formation-displacement term weighs a
+    float32 distance; a touch flipped by rounding would differ by k_oc = 1), episode
+    ends exactly."""
     c, w = _pair(3, **_COLLIDING)
     acts = _actions(c.num_envs, 200, seed=2, bias=0.7, scale=0.3)
-    worst_o, worst_q, run = _lockstep(c, w, acts, obs_atol=5e-3, q_atol=1e-4, rew_atol=1e-6)
+    worst_o, worst_q, run = _lockstep(c, w, acts, obs_atol=5e-3, q_atol=1e-4, rew_atol=1e-4)
     assert sum(bool(a.get("collision")) for i1, _ in run for a in i1) > 100
     assert sum(int(d.sum()) for _, d in run) > 0
 
