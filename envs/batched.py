@@ -360,7 +360,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
             self._staged_infos = [infos for _, infos in nxt]
         else:  # every episode of every copy is this one
             snap, infos = self._draw(0, seeds[0])
-            self.batch.stage(rows, [snap] * K)
+            self.batch.stage(rows, [snap])
             self.batch.start_all()
             self.reset_infos = infos * K
             self._staged_infos = [infos] * K

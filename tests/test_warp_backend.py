@@ -150,7 +150,8 @@ def test_warp_backend_trains_ppo_on_formation_exp2():
     # observations handed to torch without a copy: views of the device arrays
     obs, rew, done = venv.step_tensors(torch.zeros(venv.num_envs, 2))
     assert obs.shape == (venv.num_envs, venv.observation_space.shape[0])
-    assert obs.data_ptr() == venv.batch.torch_views("obs")["obs"].data_ptr()
+    assert obs.data_ptr() == venv.batch.obs.ptr
+    assert rew.shape == done.shape == (venv.num_envs,)
     venv.close()
 
 

@@ -165,7 +165,6 @@ class WarpFormation:
         self.terms = zeros((Kc, n, 9))
         self.term_obs = zeros((N, self.D))
         self.metrics = zeros((Kc, n, 6))
-        self.bad = zeros(1, int)
         # the task's state
         self.beh = zeros((Kc, 9, n, 2))
         self.keeps = zeros((Kc, n), int)
@@ -212,6 +211,9 @@ class WarpFormation:
         rows = np.asarray(rows, dtype=np.int64)
         if len(rows) == 0:
             return
+        if len(snaps) == 1 and len(rows) > 1:  # one episode for all: broadcast on the device
+            self._stage_broadcast(rows, snaps[0])
+            return
         t = self.torch_views("s_")
         import torch
 
@@ -225,6 +227,19 @@ class WarpFormation:
         obs = np.stack([sn["obs"] for sn in snaps]).astype(np.float32)  # (r, n, D)
         dst = t["s_obs"].view(self.K, self.n, self.D)
         dst[idx] = torch.as_tensor(obs).to(dst.device)
+
+    def _stage_broadcast(self, rows: np.ndarray, snap: dict) -> None:
+        import torch
+
+        t = self.torch_views("s_")
+        idx = torch.as_tensor(rows, device=t["s_qpos"].device)
+        for key in ("qpos", "qvel", "time", "mocap_pos", "mocap_quat", "ep", "total",
+                    "gxpos0", "gxmat0", "straight"):
+            dst = t["s_" + key]
+            row = torch.as_tensor(snap[key]).reshape(tuple(dst.shape[1:])).to(dst.device)
+            dst[idx] = row.expand((len(rows),) + tuple(dst.shape[1:]))
+        dst = t["s_obs"].view(self.K, self.n, self.D)
+        dst[idx] = torch.as_tensor(snap["obs"]).to(dst.device).expand(len(rows), self.n, self.D)
 
     def start_all(self) -> None:
         """Every copy takes its staged episode now (the VecEnv's ``reset``)."""
@@ -252,14 +267,6 @@ class WarpFormation:
             return
         self._launch()
         self._stepped = True
-
-    def first_bad_action(self) -> int:
-        """The lowest slot whose action is not finite, or -1 (one synchronization)."""
-        self.bad.fill_(2**31 - 1)
-        wp.launch(K_.finite_actions, dim=self.K * self.n, inputs=[self.act, self.bad],
-                  device=self.device)
-        b = int(self.bad.numpy()[0])
-        return -1 if b == 2**31 - 1 else b
 
     def _launch(self) -> None:
         d, m, dev = self.d, self.m, self.device

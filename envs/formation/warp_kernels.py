@@ -90,14 +90,6 @@ def controls(act: wp.array2d(dtype=float), lo: wp.array(dtype=float),
     ctrl[w, agent_ctrl[i, 1]] = _clip(u[1], -1.0, 1.0)
 
 
-@wp.kernel(enable_backward=False)
-def finite_actions(act: wp.array2d(dtype=float), bad: wp.array(dtype=int)):
-    """``bad[0]`` = the lowest slot whose action is NaN or infinite (left as is if none)."""
-    s = wp.tid()
-    if not (wp.isfinite(act[s, 0]) and wp.isfinite(act[s, 1])):
-        wp.atomic_min(bad, 0, s)
-
-
 # ------------------------------------------------------------------ sensing
 @wp.func
 def _quad(a: float, b: float, c: float) -> float:
