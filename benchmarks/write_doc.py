@@ -44,6 +44,39 @@ def profile_head(run: Path, name: str, lines: int = 14) -> str:
     return "\n".join(text[:lines])
 
 
+def gpu_section(w, path: Path) -> None:
+    """Section 2b from ``benchmarks/gpu_check.sh``'s JSON, or the statement that no GPU
+    figures exist (no file, or a ``--dry`` / CPU run)."""
+    w("## 2b. GPU: the Warp backend against VMAS\n")
+    res = json.loads(path.read_text()) if path.exists() else None
+    if not res or res.get("dry_run") or not str(res.get("device", "")).startswith("cuda"):
+        w(f"**No GPU figures exist.** `{path}` is missing or not a run on a CUDA device: "
+          "`benchmarks/gpu_check.sh` has not been run on a GPU machine (see DEVELOPERS.md). "
+          "The Warp backend (`BatchedVecEnv(..., backend=\"warp\")`) is tested on Warp's CPU "
+          "device against the C backend (`tests/test_warp_backend.py`), where it is far "
+          "slower than C MuJoCo, as MuJoCo Warp is built for GPUs.\n")
+        return
+    w(f"`{res['command']}` on {res.get('device_name')} ({res['device']}), "
+      f"{res.get('started_utc')} UTC, {f(res.get('wall_s'))} s; "
+      + ", ".join(f"{k} {v}" for k, v in sorted(res.get("versions", {}).items()) if v)
+      + ". Ours: `BatchedVecEnv(formation_v0.parallel_env, n, backend=\"warp\")` (the "
+      "study's fixed world, 3 robots, zero actions: the behaviour-based controller "
+      "drives) stepped through `step_tensors` (MuJoCo Warp physics and the task step as "
+      "Warp kernels, one CUDA graph per step, resets on the device, no infos); VMAS "
+      "`navigation` (3 agents) on the same device, zero actions. Both synchronized "
+      "before and after the timed steps.\n")
+    w("| copies | ours env-steps/s | VMAS env-steps/s | ours / VMAS |")
+    w("|---|---|---|---|")
+    for n in res.get("sizes", []):
+        w(f"| {n} | {f(res.get(f'warp_{n}_env_steps_per_s'))} | "
+          f"{f(res.get(f'vmas_{n}_env_steps_per_s'))} | "
+          f"{f(res.get(f'ratio_vs_vmas_gpu_{n}'))} |")
+    w("")
+    w(f"SB3 PPO end to end through the Warp backend's VecEnv API ({res.get('ppo_copies')} "
+      f"copies, `MlpPolicy` on the GPU): {f(res.get('ppo_warp_agent_steps_per_s'))} "
+      "agent-steps/s.\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("run")
@@ -53,6 +86,8 @@ def main() -> None:
                     help="run folder of the formation section on the code before")
     ap.add_argument("--before-label", default="before",
                     help="what --before-run measured (code, time, load)")
+    ap.add_argument("--gpu-json", default="docs/results/gpu_check.json",
+                    help="the JSON of benchmarks/gpu_check.sh (section 2b)")
     args = ap.parse_args()
     run = Path(args.run)
     m = json.loads((run / "metrics.json").read_text())
@@ -335,6 +370,8 @@ def main() -> None:
           "cores); in this run it was the faster at 1024 copies.\n")
 
     # ---------------------------------------------------------------- ppo
+    gpu_section(w, Path(args.gpu_json))
+
     w("## 3. SB3 PPO training throughput (Formation)\n")
     w(f"PPO (`MlpPolicy`, n_steps per copy as in the bench, 2 epochs, torch 1 thread), "
       f"{f(g('ppo_n_copies'))} copies x 3 robots = {3 * (g('ppo_n_copies') or 0)} "
@@ -490,6 +527,8 @@ def main() -> None:
     w("```\npip install -e \".[bench]\"      # mpe2, vmas (optional; skipped if missing)\n"
       "mjrescue bench --quick --out runs/bench-quick\n"
       "mjrescue bench --out runs/bench-full\n"
+      "benchmarks/gpu_check.sh   # on a GPU machine: docs/results/gpu_check.json "
+      "(section 2b)\n"
       "benchmarks/bench_before.sh d2ec928 runs/bench-before-formation   # optional: "
       "the formation section on the envs before the compiled step\n"
       "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "

@@ -791,6 +791,56 @@ SUITE: dict[str, Callable[..., dict]] = {
 }
 
 
+# ------------------------------------------------------------- GPU figures
+#: the JSON ``benchmarks/gpu_check.sh`` writes on a GPU machine (from the project root)
+GPU_CHECK_JSON = Path("docs/results/gpu_check.json")
+
+
+def gpu_check_figures(path: str | Path | None = None) -> tuple[dict, str]:
+    """The GPU check's figures for ``metrics.json`` and a paragraph for ``bench.md``.
+
+    Reads ``path`` (default :data:`GPU_CHECK_JSON` under the working directory, else
+    under the project root) as ``benchmarks/gpu_check.sh`` writes it. A run on a CUDA
+    device gives ``gpu_check_found`` = 1, ``ratio_vs_vmas_gpu_<n>`` (Warp backend
+    env-steps/s over VMAS's on the same GPU, ``n`` copies), ``warp_gpu_<n>_...`` /
+    ``vmas_gpu_<n>_env_steps_per_s`` and ``ppo_warp_gpu_agent_steps_per_s``; no file,
+    or a ``--dry`` / CPU run, gives ``gpu_check_found`` = 0 and says that no GPU
+    figures exist. The figures are the GPU machine's, not this run's.
+    """
+    if path is None:
+        root = Path(__file__).resolve().parents[1]
+        path = next((p for p in (GPU_CHECK_JSON, root / GPU_CHECK_JSON) if p.exists()),
+                    GPU_CHECK_JSON)
+    path = Path(path)
+    none = ({"gpu_check_found": 0},
+            f"\n**No GPU figures exist**: `{path}` is missing (or not a run on a CUDA "
+            "device); `ratio_vs_vmas_gpu_<n>` needs `benchmarks/gpu_check.sh` on a GPU "
+            "machine (DEVELOPERS.md).\n")
+    if not path.exists():
+        return none
+    try:
+        res = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        return none[0], f"\n**No GPU figures**: `{path}` is unreadable ({err}).\n"
+    if res.get("dry_run") or not str(res.get("device", "")).startswith("cuda"):
+        return none
+    out: dict = {"gpu_check_found": 1}
+    for n in res.get("sizes", []):
+        for key, new in ((f"ratio_vs_vmas_gpu_{n}", f"ratio_vs_vmas_gpu_{n}"),
+                         (f"warp_{n}_env_steps_per_s", f"warp_gpu_{n}_env_steps_per_s"),
+                         (f"vmas_{n}_env_steps_per_s", f"vmas_gpu_{n}_env_steps_per_s")):
+            if isinstance(res.get(key), (int, float)):
+                out[new] = float(res[key])
+    if isinstance(res.get("ppo_warp_agent_steps_per_s"), (int, float)):
+        out["ppo_warp_gpu_agent_steps_per_s"] = float(res["ppo_warp_agent_steps_per_s"])
+    ratios = ", ".join(f"{n}: {_fmt(out[f'ratio_vs_vmas_gpu_{n}'])}" for n in res["sizes"]
+                       if f"ratio_vs_vmas_gpu_{n}" in out)
+    text = (f"\nGPU figures (`{path}`, {res.get('device_name', '?')}, "
+            f"{res.get('started_utc', '?')} UTC, `{res.get('command', '?')}`): Warp backend "
+            f"/ VMAS env-steps/s by copies: {ratios}.\n")
+    return out, text
+
+
 # ------------------------------------------------------------------ driver
 def _child(name: str, quick: bool, seed: int, out_file: str) -> None:
     t0 = time.perf_counter()
@@ -898,6 +948,8 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
             metrics.get(f"vmas_{n}_env_steps_per_s")
         if ours and theirs:
             metrics[f"ratio_vs_vmas_{n}"] = ours / theirs
+    gpu, gpu_text = gpu_check_figures()
+    metrics.update(gpu)
     metrics["wall_time_s"] = round(time.time() - t0, 3)
     metrics["quick"] = int(bool(quick))
     metrics["cpu_count"] = os.cpu_count() or 1
@@ -911,6 +963,7 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
                                      "platform": platform.platform(), **provenance()})
     md = markdown(metrics, quick, names, loads, missing)
     md += "".join(f"\n**section {n} failed**: `{e}`\n" for n, e in failed.items())
+    md += gpu_text
     atomic_write_text(out / "bench.md", md)
     return metrics
 
