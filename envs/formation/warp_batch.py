@@ -27,6 +27,8 @@ warp-lang >= 1.15 (MuJoCo Warp's own requirement).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 try:
@@ -256,15 +258,22 @@ class WarpFormation:
 
     def step(self) -> None:
         """One env step of every copy, on the device (no host synchronization)."""
-        if self._graph is not None:
+        if self._graph:
             wp.capture_launch(self._graph)
             return
-        if self.device.is_cuda and self._stepped:  # kernels loaded: capture the sequence
-            with wp.ScopedCapture(device=self.device) as cap:
-                self._launch()
-            self._graph = cap.graph
-            wp.capture_launch(self._graph)
-            return
+        if self.device.is_cuda and self._stepped and self._graph is None:
+            # kernels loaded by the first step: capture the sequence once
+            try:
+                with wp.ScopedCapture(device=self.device) as cap:
+                    self._launch()
+            except Exception as err:  # e.g. a driver without graph support: stay eager
+                warnings.warn(f"CUDA graph capture failed ({err}); stepping without one",
+                              RuntimeWarning, stacklevel=2)
+                self._graph = False
+            else:
+                self._graph = cap.graph
+                wp.capture_launch(self._graph)
+                return
         self._launch()
         self._stepped = True
 
