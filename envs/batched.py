@@ -111,6 +111,8 @@ class BatchedVecEnv(ParallelVecEnv):
     share its ``MjModel`` (one compile, however many copies). ``nthread``
     (default: the CPU count) threads run ``mujoco.rollout``; ``vectorized``
     (default True) uses the compiled formation step where it covers the copies.
+    ``backend`` is ``"mujoco"`` (this class) or ``"warp"``, which returns a
+    :class:`WarpBatchedVecEnv` (it takes ``device`` and ``step_infos`` too).
     """
 
     #: the back ends (see the module doc)
@@ -345,8 +347,6 @@ class WarpBatchedVecEnv(BatchedVecEnv):
         return snap, [dict(infos.get(a, {})) for a in self.agents]
 
     def reset(self):
-        from .formation.warp_batch import WarpFormation  # noqa: F401
-
         K = self.n_copies
         seeds = [self._seeds[c * self.n_agents] if self._seeds else None for c in range(K)]
         rows = np.arange(K)
@@ -425,7 +425,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
         return started
 
     def step_wait(self):
-        b, K, n, N = self.batch, self.n_copies, self.n_agents, self.num_envs
+        b, n, N = self.batch, self.n_agents, self.num_envs
         b.set_actions(self._check_actions(self._actions))
         b.step()
         flags = b.flags.numpy()

@@ -100,7 +100,7 @@ def test_warp_matches_the_c_backend_without_contacts(kw):
     acts = _actions(c.num_envs, 300, seed=0)
     assert _contact_free(BatchedVecEnv(functools.partial(formation_v0.parallel_env, **kw), 4),
                          acts)
-    worst_o, worst_q, run = _lockstep(c, w, acts, obs_atol=1e-5, q_atol=1e-5, rew_atol=1e-5)
+    _, worst_q, run = _lockstep(c, w, acts, obs_atol=1e-5, q_atol=1e-5, rew_atol=1e-5)
     assert sum(int(d.sum()) for _, d in run) >= 2 * c.num_envs  # episodes ended and reset
     assert worst_q > 0  # float32 against float64: close, not equal
 
@@ -124,7 +124,7 @@ def test_warp_matches_the_c_backend_with_contacts():
     ends exactly."""
     c, w = _pair(3, **_COLLIDING)
     acts = _actions(c.num_envs, 200, seed=2, bias=0.7, scale=0.3)
-    worst_o, worst_q, run = _lockstep(c, w, acts, obs_atol=5e-3, q_atol=1e-4, rew_atol=1e-4)
+    _, _, run = _lockstep(c, w, acts, obs_atol=5e-3, q_atol=1e-4, rew_atol=1e-4)
     assert sum(bool(a.get("collision")) for i1, _ in run for a in i1) > 100
     assert sum(int(d.sum()) for _, d in run) > 0
 
