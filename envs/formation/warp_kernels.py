@@ -36,7 +36,11 @@ from __future__ import annotations
 
 import warp as wp
 
-wp.config.quiet = True  # no per-module compile messages on stdout
+# no per-module load messages on stdout (warp-lang >= 1.20: log_level; before: quiet)
+if hasattr(wp, "LOG_WARNING"):
+    wp.config.log_level = max(getattr(wp.config, "log_level", 0), wp.LOG_WARNING)
+else:  # pragma: no cover
+    wp.config.quiet = True
 
 #: observation components before the sensors: four behaviour vectors of 2
 _NB = 8
