@@ -54,6 +54,33 @@ def test_guide_controller_evacuates_static_rooms():
         assert all(m["evacuated"] == 1.0 for m in last.values())
 
 
+def test_unguided_robots_sense_the_exit_bearing_and_earn_straight_line_progress():
+    guided = EvacuationParallelEnv(layout="simple", start_jitter=0.0)
+    blind = EvacuationParallelEnv(layout="simple", start_jitter=0.0, guidance=False)
+    og, _ = guided.reset(seed=3)
+    ob, _ = blind.reset(seed=3)
+    exit_xy = np.array([9.5, 9.5])
+    p = blind.positions()[0]
+    bearing = (exit_xy - p) / np.linalg.norm(exit_xy - p)
+    np.testing.assert_allclose(ob["agent_0"][0:2], bearing, atol=1e-6)
+    assert ob["agent_0"][2] == pytest.approx(np.linalg.norm(exit_xy - p) / 20, abs=1e-6)
+    np.testing.assert_array_equal(ob["agent_0"][3:], og["agent_0"][3:])  # same sensors
+    act = {a: np.array([1.0, 0.0], np.float32) for a in blind.agents}
+    for _ in range(30):
+        p = blind.positions()[0]
+        ob, _, _, _, info = blind.step(act)
+        og, *_ = guided.step(act)
+    q = blind.positions()[0]
+    straight = np.linalg.norm(exit_xy - p) - np.linalg.norm(exit_xy - q)
+    assert info["agent_0"]["reward_progress"] == pytest.approx(straight, abs=1e-9)
+    # the route differs from the bearing here (the threat stands in the straight line)
+    assert not np.allclose(og["agent_0"][0:2], ob["agent_0"][0:2], atol=1e-2)
+    with pytest.raises(ValueError, match="guidance"):
+        get_controller("evac_guide", blind)
+    with pytest.raises(ValueError, match="guidance must be"):
+        EvacuationParallelEnv(guidance=1)
+
+
 def test_danger_is_a_death_and_penalty_rule_keeps_going():
     env = EvacuationParallelEnv(layout="simple", start_jitter=0.0)
     env.reset(seed=0)

@@ -108,7 +108,8 @@ def test_md_table():
     ("evacuation-airports", ("report.md", "results.csv", "curves.csv", "reward_curves.png",
                              "tests.csv", "variants.csv", "layouts.png")),
     ("evacuation-physical", ("report.md", "results.csv", "scene_ppo.png", "ppo_learning.png",
-                             "ppo/model.zip", "step_cost.csv", "scene_crowd.png")),
+                             "ppo/unguided_0/model.zip", "ppo/guided_0/model.zip",
+                             "ppo_summary.csv", "step_cost.csv", "scene_crowd.png")),
 ])
 def test_quick_report_writes_its_files(tmp_path, name, files):
     from mjrescue.train.cli import main

@@ -161,7 +161,7 @@ def test_evacuation_physical_resumes_without_retraining_ppo(tmp_path, monkeypatc
         tmp_path, monkeypatch, lambda out: ev.run_physical(out, quick=True), ev,
         ["physical_ppo_trial", "physical_eval_trial"], ["results.csv"], delete=2,
         keep=lambda f: not f.name.startswith("ppo."))  # delete evaluations only
-    assert len(first["physical_ppo_trial"]) == 1
+    assert len(first["physical_ppo_trial"]) == 2  # unguided and guided, one seed each
 
 
 # ------------------------------------------------------------------ rescue

@@ -26,7 +26,11 @@ from .tabular import TabularQ
 
 @register_controller("evac_guide")
 def guide_controller(env):
-    """Full speed along the guidance vector of the evacuation observation."""
+    """Full speed along the guidance vector of the evacuation observation (an env
+    built with ``guidance=False`` has no such vector: refused)."""
+    if not getattr(getattr(env, "config", None), "guidance", True):
+        raise ValueError("evac_guide follows the guidance vector, which an env with "
+                         "guidance=false does not observe")
 
     def act(obs: dict) -> dict:
         return {a: np.clip(2.0 * np.asarray(obs[a][0:2], dtype=np.float64), -1.0, 1.0)

@@ -25,11 +25,15 @@ Action (per robot)
 
 Observation (per robot, float32)
     =====  ==============================================================
-    0-1    guidance: unit vector towards the next cell centre on the BFS
-           shortest safe path from the robot's cell (the static layout's
+    0-1    ``guidance=True``: unit vector towards the next cell centre on the
+           BFS shortest safe path from the robot's cell (the static layout's
            "exit sign"; zero on the exit). The guidance treats static danger
            cells as walls, so it never cuts a danger corner diagonally.
-    2      geodesic distance to the exit (m, BFS over the grid) / (nx + ny)
+           ``guidance=False``: the exit's bearing, the unit vector from the
+           robot to the exit's centre (zero on it)
+    2      ``guidance=True``: geodesic distance to the exit (m, BFS over the
+           grid) / (nx + ny); ``guidance=False``: straight-line distance to
+           the exit's centre (m) / (nx + ny)
     3-4    velocity / max_speed
     5-6    offset to the nearest point of the nearest danger area /
            sensor_range, clipped to [-1, 1] (zero inside)
@@ -40,7 +44,10 @@ Observation (per robot, float32)
 
 Reward (per robot, each term in ``info``)
     ``reward_progress`` = ``k_progress`` x decrease of the geodesic distance to
-    the exit (m); ``reward_exit`` = ``k_exit`` on reaching the exit;
+    the exit (m) with ``guidance=True``, of the straight-line distance to the
+    exit's centre with ``guidance=False`` (no route known to the robot: the
+    shaping only says "closer as the crow flies", and a threat in the line has
+    to be learnt); ``reward_exit`` = ``k_exit`` on reaching the exit;
     ``reward_death`` = ``k_death`` on entering a danger area (``danger_rule =
     "death"``) or ``k_danger * dt`` per step inside one (``"penalty"``);
     ``reward_step`` = ``k_step`` every step; ``reward_near`` = ``k_near`` x
@@ -147,6 +154,12 @@ class EvacuationConfig:
     """Terminal speed per axis under a unit command, m/s (the grid's one cell per second)."""
     sensor_range: float = 2.0
     """Range of the 8 rays and of the danger sensor beyond the robot's surface, m."""
+    guidance: bool = True
+    """True: the robots observe the BFS guidance vector and the geodesic distance to
+    the exit, and are rewarded for progress along it (the route is given). False: they
+    observe only what they sense (range rays, danger sensor, own velocity and
+    position, the exit's bearing and straight-line distance) and are rewarded for
+    straight-line progress; the route has to be learnt."""
     danger_rule: str = "death"
     """``death``: entering a danger area ends the robot's episode (study 1);
     ``penalty``: it costs ``k_danger`` per second inside and the robot goes on."""
@@ -180,6 +193,8 @@ class EvacuationConfig:
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {sorted(LAYOUTS)}, got {self.layout!r}")
+        if not isinstance(self.guidance, bool):
+            raise ValueError(f"guidance must be true or false, got {self.guidance!r}")
         if self.danger_rule not in DANGER_RULES:
             raise ValueError(f"danger_rule must be one of {DANGER_RULES}, got {self.danger_rule!r}")
         if not isinstance(self.n_agents, int) or not 1 <= self.n_agents <= MAX_AGENTS:
@@ -265,6 +280,7 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
              for t in scene.threats if t.motion.kind == "static"], dtype=np.float64).reshape(-1, 4)
         self._exits = np.array([[e.x - e.half_x, e.y - e.half_y, e.x + e.half_x, e.y + e.half_y]
                                 for e in scene.exits], dtype=np.float64).reshape(-1, 4)
+        self._exit_centre = np.array(self.grid.centre(*self.grid.target), dtype=np.float64)
         # moving threats: their index among scene.threats (mocap order) and grid record
         self._moving_idx = [k for k, t in enumerate(scene.threats) if t.motion.kind != "static"]
         self._moving = list(self.grid.moving)
@@ -326,6 +342,13 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         centre = np.array(g.centre(int(nx_), int(ny_)))
         dn = self.dist[ny_, nx_]
         return float(dn * g.cell + np.linalg.norm(p - centre)), centre
+
+    def progress_distance(self, p: np.ndarray) -> float:
+        """The distance whose decrease ``reward_progress`` pays: geodesic with
+        ``guidance``, else straight-line to the exit's centre (m)."""
+        if self.config.guidance:
+            return self.geodesic(p)[0]
+        return float(np.linalg.norm(p - self._exit_centre))
 
     def _danger_rects(self) -> np.ndarray:
         cell = self.grid.cell
@@ -394,7 +417,7 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         self._threat_clock = 0
         self._threat_every = max(1, int(round(c.threat_step_s / self.dt)))
         pos = self.positions()
-        self._geo_prev = np.array([self.geodesic(p)[0] for p in pos])
+        self._geo_prev = np.array([self.progress_distance(p) for p in pos])
         self.died = np.zeros(self.n, dtype=bool)
         self.evacuated = np.zeros(self.n, dtype=bool)
         self.egress_time = np.full(self.n, np.nan)
@@ -445,7 +468,11 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         g = self.grid
         p = self.positions()[i]
         o = np.zeros(self._obs_spaces[self.possible_agents[i]].shape, dtype=np.float32)
-        geo, target = self.geodesic(p)
+        if c.guidance:
+            geo, target = self.geodesic(p)
+        else:  # what a robot can sense of the exit: its bearing and distance
+            target = self._exit_centre
+            geo = float(np.linalg.norm(target - p))
         d = target - p
         nd = float(np.linalg.norm(d))
         if nd > 1e-9:
@@ -472,8 +499,9 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         for a in self.agents:
             i = self.agent_id[a]
             geo, _ = self.geodesic(pos[i])
-            r_prog = c.k_progress * (self._geo_prev[i] - geo) if not danger[i] else 0.0
-            self._geo_prev[i] = geo
+            prog = geo if c.guidance else self.progress_distance(pos[i])
+            r_prog = c.k_progress * (self._geo_prev[i] - prog) if not danger[i] else 0.0
+            self._geo_prev[i] = prog
             r_exit = c.k_exit if exited[i] else 0.0
             r_death = 0.0
             died = False

@@ -1678,9 +1678,17 @@ def _evac_ppo_kwargs() -> dict:
     # robots out at 30k-120k). Smaller, fewer updates and a death penalty of -20 still
     # ended at 0.5 at 150k (1.0 at 30k-120k): the policy learnt to cut past danger
     # corners; the env's near-danger cost (k_near) removes that incentive.
+    # log_std_init -1 (exploration std 0.37 instead of SB3's 1.0): with std 1.0 the
+    # Gaussian's mean drifts beyond the [-1, 1] command bounds (|mean| 1.9-2.5 along a
+    # whole episode of the 150k model, whose std had stayed at 0.98), where the env clips
+    # it. The sampled commands the policy is trained on, clip(mean + noise), then average
+    # far inside the bounds while the greedy command clip(mean) sits on them: that model
+    # evacuated 100 % of robots acting stochastically and 10 % greedily (10 episodes,
+    # simple room). With std 0.37 the two agree (100 % greedy, 95 % sampled).
     return dict(n_steps=256, batch_size=512, n_epochs=4, learning_rate=1e-4, gamma=0.99,
                 gae_lambda=0.95, clip_range=0.1, ent_coef=0.0,
-                policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64])))
+                policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]),
+                                   log_std_init=-1.0))
 
 
 #: PPO with parameter sharing (one policy, one VecEnv slot per robot) in the physical
@@ -1689,7 +1697,8 @@ def _evac_ppo_kwargs() -> dict:
 EVAC_PPO_TIMESTEPS = 150_000
 register_preset(Preset(
     name="evacuation-ppo",
-    description="seed 001 physical simple room: PPO, parameter sharing, 2 robots",
+    description="seed 001 physical simple room: PPO, parameter sharing, 2 robots, "
+                "guided (observe and follow the BFS route)",
     env_id="pz:evacuation_v0",
     env_kwargs={"layout": "simple", "k_death": -20.0},
     algo="ppo",
@@ -1698,6 +1707,23 @@ register_preset(Preset(
     n_copies=4,
     tags=("evacuation", "seed-001"),
 ))
+register_preset(Preset(
+    name="evacuation-ppo-unguided",
+    description="seed 001 physical simple room: PPO, parameter sharing, 2 robots, "
+                "unguided (sensors and the exit's bearing only, straight-line progress)",
+    env_id="pz:evacuation_v0",
+    env_kwargs={"layout": "simple", "k_death": -20.0, "guidance": False},
+    algo="ppo",
+    algo_kwargs={"ppo": _evac_ppo_kwargs()},
+    timesteps=EVAC_PPO_TIMESTEPS,
+    n_copies=4,
+    tags=("evacuation", "seed-001"),
+))
+#: The physical report's PPO variants: (name, preset). ``unguided`` is the main result
+#: (the robots find the route themselves), ``guided`` the ablation that is given it.
+PPO_VARIANTS = (("unguided", "evacuation-ppo-unguided"), ("guided", "evacuation-ppo"))
+#: Training seeds of each PPO variant (offsets to the report's ``--seed``).
+PPO_SEEDS = (0, 1, 2)
 
 
 @register_evaluator("evacuation_v0")
@@ -1752,14 +1778,14 @@ class _QWaypoints:
 
 
 def physical_ppo_trial(params: dict, seed: int) -> dict:
-    """Sweep trial of ``evacuation-physical``: PPO (preset ``evacuation-ppo``) trained from
-    scratch into ``params["run_dir"]``; keeps the final model (its path and SHA-1 in the
-    result), metrics and TensorBoard log."""
+    """Sweep trial of ``evacuation-physical``: PPO (preset ``params["preset"]``) trained
+    from scratch into ``params["run_dir"]``; keeps the final model (its path and SHA-1 in
+    the result), metrics and TensorBoard log."""
     from .. import trainer
 
     run_dir = Path(params["run_dir"])
     shutil.rmtree(run_dir, ignore_errors=True)
-    cfg = trainer.resolve_config("evacuation-ppo", run_dir, timesteps=params["timesteps"],
+    cfg = trainer.resolve_config(params["preset"], run_dir, timesteps=params["timesteps"],
                                  seed=seed, eval_episodes=params["eval_episodes"],
                                  progress=False)
     t = time.perf_counter()
@@ -1830,6 +1856,18 @@ def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, run: ReportRun | None = None,
                  **_ignored) -> dict:
+    """PPO unguided (main) and guided (ablation), ``PPO_SEEDS`` each, beside the grid
+    layer's Q-table routes, the BFS route (``evac_guide``) and random commands.
+
+    What the robots sense (``evacuation_v0`` observation): unguided, their 8 range rays
+    (neighbours and obstacles), the danger sensor (offset to the nearest danger area
+    within ``sensor_range``), their own velocity and position, and the exit's bearing and
+    straight-line distance; guided, the same with the bearing and distance replaced by
+    the BFS guidance vector and the geodesic distance. Reward per robot: progress (the
+    decrease of the straight-line distance to the exit unguided, of the geodesic distance
+    guided) + ``k_exit`` on reaching the exit + ``k_death`` on entering a danger area
+    (the robot's episode ends) + ``k_step`` per step + the near-danger cost ``k_near``.
+    """
     from mjrescue.envs.evacuation.physical import EvacuationConfig, EvacuationParallelEnv
 
     from .. import trainer
@@ -1839,32 +1877,43 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")
     eval_episodes = 3 if quick else 5
-    ppo_dir = run.out / "ppo"
-    cfg = trainer.resolve_config("evacuation-ppo", ppo_dir, timesteps=timesteps,
-                                 seed=seed, eval_episodes=eval_episodes, progress=False)
+    seeds = [seed + k for k in (PPO_SEEDS[:1] if quick else PPO_SEEDS)]
     # every step is a sweep trial cached in DIR/.trials until the report is written, so a
     # rerun after an interruption redoes only what did not finish. 1. PPO with parameter
-    # sharing, through the project trainer, into DIR/ppo (a fresh run: a report reproduces
-    # from scratch; a cached PPO trial counts only while its model.zip is still there)
-    ppo_trial = Trial("ppo", dict(run_dir=str(ppo_dir), timesteps=timesteps,
-                                  eval_episodes=eval_episodes), seed)
-    run.forget_stale(physical_ppo_trial, [ppo_trial], "model_path")
-    ppo_wall = run.trials(physical_ppo_trial, [ppo_trial], local=True,
-                          progress=False)[0]["ppo_wall_s"]
-    # 2. evaluations, one trial per layout x controller (in this process); grid Q-tables
-    # (shared table) drive the robots cell to cell
+    # sharing, through the project trainer, into DIR/ppo/<variant>_<seed> (fresh runs: a
+    # report reproduces from scratch; a cached PPO trial counts only while its model.zip
+    # is still there); on the report's backend (one process each), in this one if quick
+    models, cfgs = [], {}
+    for variant, preset in PPO_VARIANTS:
+        for s in seeds:
+            d = run.out / "ppo" / f"{variant}_{s}"
+            cfgs[variant] = trainer.resolve_config(preset, d, timesteps=timesteps, seed=s,
+                                                   eval_episodes=eval_episodes,
+                                                   progress=False)
+            models.append(dict(variant=variant, preset=preset, seed=s, run_dir=d))
+    ppo_trials = [Trial(f"ppo/{m['variant']}/{m['seed']}", dict(
+        preset=m["preset"], run_dir=str(m["run_dir"]), timesteps=timesteps,
+        eval_episodes=eval_episodes), m["seed"]) for m in models]
+    run.forget_stale(physical_ppo_trial, ppo_trials, "model_path")
+    ppo_done = run.trials(physical_ppo_trial, ppo_trials, local=quick, desc="PPO")
+    for m, r in zip(models, ppo_done):
+        m["wall_s"] = r["ppo_wall_s"]
+    # 2. evaluations, one trial per layout x controller; grid Q-tables (shared table)
+    # drive the robots cell to cell
     eval_seed = 100_000 + seed
     qcfg = STUDY2_Q
     q_eps = 500 if quick else PAPER_EPISODES
-    base_kw = dict(cfg.env_kwargs)
+    base_kw = dict(cfgs["guided"].env_kwargs)
     trials, names = [], []
     for layout in layouts:
         kw = {**base_kw, "layout": layout}
         common = dict(layout=layout, env_kwargs=kw, episodes=episodes)
         if layout == "simple":
-            trials.append(Trial(f"{layout}/ppo", dict(common, controller="ppo",
-                                                     run_dir=str(ppo_dir)), eval_seed))
-            names.append(f"ppo ({timesteps} agent-steps)")
+            for m in models:
+                trials.append(Trial(f"{layout}/ppo/{m['variant']}/{m['seed']}", dict(
+                    common, env_kwargs=dict(cfgs[m["variant"]].env_kwargs),
+                    controller="ppo", run_dir=str(m["run_dir"])), eval_seed))
+                names.append(f"ppo {m['variant']}, seed {m['seed']} ({timesteps} agent-steps)")
         for safe in (True, False):
             trials.append(Trial(f"{layout}/q-table/safe={safe}", dict(
                 common, controller="q-table", safe=safe, q_episodes=q_eps, q=asdict(qcfg),
@@ -1882,7 +1931,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         layout=CROWD_LAYOUT, env_kwargs=crowd_kw, episodes=crowd_eps, controller="evac_guide"),
         eval_seed))
     names.append(f"evac_guide, {CROWD_ROBOTS} robots")
-    done = run.trials(physical_eval_trial, trials, local=True, desc="evaluations")
+    done = run.trials(physical_eval_trial, trials, local=quick, desc="evaluations")
     cost = physical_step_cost(CROWD_LAYOUT, (1, CROWD_ROBOTS) if quick else STEP_COST_ROBOTS,
                               20 if quick else 200)
     run.write_csv("step_cost.csv", cost, tuple(cost[0]), **CSV)
@@ -1891,14 +1940,36 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     rows = [dict(layout=r["layout"], controller=name,
                  **{k: v for k, v in r.items() if k not in skip and k != "layout"})
             for r, name in zip(done, names)]
-    policy = load_policy(ppo_dir)
+    for m, r in zip(models, rows):  # the PPO rows come first, in the order of models
+        m["row"] = r
     cols = ("layout", "controller", "episodes", "evacuated_fraction", "all_evacuated_share",
             "evacuation_time_s", "deaths", "time_in_danger_s", "episode_time_s", "mean_return")
     run.write_csv("results.csv", rows, cols, **CSV)
+    # the PPO variants over their seeds: mean and SD of the per-model values
+    summary_keys = ("evacuated_fraction", "all_evacuated_share", "evacuation_time_s",
+                    "deaths", "mean_return")
+    summary = []
+    for variant, preset in PPO_VARIANTS:
+        ms = [m for m in models if m["variant"] == variant]
+        row = dict(variant=variant, preset=preset, seeds=len(ms),
+                   models_meeting_target=sum(m["row"]["all_evacuated_share"] >= PPO_TARGET
+                                             for m in ms),
+                   wall_s_mean=float(np.mean([m["wall_s"] for m in ms])))
+        for k in summary_keys:
+            vals = np.array([m["row"][k] for m in ms], dtype=float)
+            fin = vals[np.isfinite(vals)]
+            row[f"{k}_mean"] = float(fin.mean()) if len(fin) else float("nan")
+            row[f"{k}_sd"] = float(fin.std(ddof=1)) if len(fin) > 1 else float("nan")
+            row[f"{k}_n"] = len(fin)
+        summary.append(row)
+    run.write_csv("ppo_summary.csv", summary, tuple(summary[0]), **CSV)
 
-    # a frame of the scene with the PPO robots mid-way, through the MuJoCo renderer
+    # a frame of the scene with the first unguided PPO model's robots mid-way
+    main = models[0]
+    policy = load_policy(main["run_dir"])
     plt = pyplot()
-    env = EvacuationParallelEnv(layout="simple", render_mode="rgb_array")
+    env = EvacuationParallelEnv(**{**cfgs[main["variant"]].env_kwargs,
+                                   "render_mode": "rgb_array"})
     obs, _ = env.reset(seed=eval_seed)
     policy.reset(env)
     for _ in range(60):
@@ -1911,32 +1982,41 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     save_image(run.path("scene_ppo.png"), frame)
     import csv as _csv
 
-    with open(ppo_dir / "metrics.csv") as fh:
-        curve = list(_csv.DictReader(fh))
     # the trainer's periodic evaluations: share of robots out
-    key = next((k for k in ("evacuated_fraction", "evacuated") if curve and k in curve[0]),
-               None)
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    if key:
-        ax.plot([float(r["timesteps"]) for r in curve], [float(r[key]) for r in curve], "o-")
-        ax.set_ylabel("evacuated share of robots (eval)")
+    for m in models:
+        with open(m["run_dir"] / "metrics.csv") as fh:
+            curve = list(_csv.DictReader(fh))
+        m["evals"] = [(int(float(r["timesteps"])), float(r["evacuated_fraction"]))
+                      for r in curve]
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    colours = {"unguided": "tab:blue", "guided": "tab:orange"}
+    for m in models:
+        ax.plot([t for t, _ in m["evals"]], [v for _, v in m["evals"]], "o-", ms=3,
+                color=colours[m["variant"]], alpha=0.8,
+                label=f"{m['variant']}, seed {m['seed']}")
+    ax.set_ylabel("evacuated share of robots (eval)")
     ax.set_xlabel("agent-steps")
+    ax.set_ylim(-0.05, 1.05)
     ax.set_title("PPO, physical simple room")
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     run.figure(fig, "ppo_learning.png", dpi=120)
 
-    ppo_row = rows[0]
-    history = ", ".join(f"{int(float(r['timesteps']))}: {fmt(float(r[key]), 1)}"
-                        for r in curve) if key else "n/a"
-    hp = ", ".join(f"{k}={v}" for k, v in cfg.algo_kwargs.items())
+    hp = ", ".join(f"{k}={v}" for k, v in cfgs["guided"].algo_kwargs.items())
     ec = EvacuationConfig(**base_kw)
+    walls = ", ".join(f"{m['variant']} {m['seed']}: {fmt(m['wall_s'], 1)}" for m in models)
     head = run.header(
         "Evacuation in physics (seed 001 layouts in MuJoCo)",
-        budget=f"PPO {timesteps} agent-steps (preset `evacuation-ppo`: {cfg.n_copies} env "
-               f"copies x {n_robots} robots, parameter sharing); evaluation {episodes} "
-               f"episodes per controller{' (QUICK run)' if quick else ''}",
-        seeds=f"PPO {seed}; evaluation {eval_seed}..{eval_seed + episodes - 1}",
-        extra=[f"PPO: {hp}; env {cfg.env_kwargs}; PPO wall time {fmt(ppo_wall, 1)} s",
+        budget=f"PPO {timesteps} agent-steps per model, {len(seeds)} seeds x "
+               f"{len(PPO_VARIANTS)} variants (presets "
+               f"{', '.join(f'`{p}`' for _, p in PPO_VARIANTS)}: "
+               f"{cfgs['guided'].n_copies} env copies x {n_robots} robots, parameter "
+               f"sharing); evaluation {episodes} episodes per controller"
+               f"{' (QUICK run)' if quick else ''}",
+        seeds=f"PPO {', '.join(map(str, seeds))} (each variant); evaluation "
+              f"{eval_seed}..{eval_seed + episodes - 1}",
+        extra=[(f"PPO: {hp}; env {cfgs['guided'].env_kwargs} (unguided: "
+                f"{cfgs['unguided'].env_kwargs}); PPO wall time per model (s): {walls}"),
                (f"task: `evacuation_v0` (`mjrescue/Evacuation-v0`): the grid layouts compiled "
                 f"to MJCF, {n_robots} point-mass robots (radius {_num(ec.agent_radius)} m, up "
                 f"to {_num(ec.max_speed)} m/s per axis, dt {_num(dt)} s), {n_rays} range rays, "
@@ -1951,37 +2031,85 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
         [[r["layout"], r["controller"], r["evacuated_fraction"], r["all_evacuated_share"],
           r["evacuation_time_s"], r["deaths"], r["time_in_danger_s"], r["mean_return"]]
          for r in rows])
-    evals = [(int(float(r["timesteps"])), float(r[key])) for r in curve] if key else []
-    first = next((i for i, (_, v) in enumerate(evals) if v >= PPO_TARGET), None)
-    later_dips = [ts for ts, v in evals[first:] if v < PPO_TARGET] if first is not None else []
+
+    def _ms(row, k):
+        if row[f"{k}_n"] == 0:
+            return "n/a"
+        sd = row[f"{k}_sd"]
+        return fmt(row[f"{k}_mean"], 3) + ("" if not np.isfinite(sd) else f" ± {fmt(sd, 3)}")
+
+    sum_table = md_table(
+        ["PPO variant", "seeds", "robots out", "episodes all out", "evacuation time (s)",
+         "deaths / episode", "return / robot",
+         f"models with >= {fmt(PPO_TARGET, pct=True)} all out"],
+        [[r["variant"], r["seeds"], _ms(r, "evacuated_fraction"),
+          _ms(r, "all_evacuated_share"),
+          _ms(r, "evacuation_time_s") + ("" if r["evacuation_time_s_n"] == r["seeds"]
+                                         else f" ({r['evacuation_time_s_n']} models)"),
+          _ms(r, "deaths"), _ms(r, "mean_return"), r["models_meeting_target"]]
+         for r in summary])
     target = f"{fmt(PPO_TARGET, 1)} of the robots out"
-    if not evals:
-        learning = "The trainer recorded no periodic evaluation of the robots out."
-    elif first is None:
-        learning = f"No periodic evaluation reached {target}."
-    elif later_dips:
-        learning = (f"Learning is not monotone: after reaching {target} at {evals[first][0]} "
-                    f"agent-steps, {len(later_dips)} later evaluations fell below it, so a "
-                    "shorter or longer budget can land on a worse policy; the table above is "
-                    "the final model.")
-    elif first == 0:
-        learning = f"Every periodic evaluation had at least {target}."
-    else:
-        learning = (f"The periodic evaluations reached {target} at {evals[first][0]} "
-                    "agent-steps and stayed there.")
+
+    def _learning(m) -> str:
+        evals = m["evals"]
+        hist = ", ".join(f"{t}: {fmt(v, 1)}" for t, v in evals)
+        first = next((i for i, (_, v) in enumerate(evals) if v >= PPO_TARGET), None)
+        if not evals:
+            verdict = "no periodic evaluation"
+        elif first is None:
+            verdict = f"never {target}"
+        else:
+            dips = [t for t, v in evals[first:] if v < PPO_TARGET]
+            verdict = (f"{target} from {evals[first][0]} agent-steps on" if not dips else
+                       f"{target} at {evals[first][0]} agent-steps, then {len(dips)} later "
+                       f"evaluations below it")
+        return f"- {m['variant']}, seed {m['seed']}: {hist} ({verdict})"
+
+    by = {r["variant"]: r for r in summary}
+    guide = next(r for r in rows if r["layout"] == "simple" and r["controller"] == "evac_guide")
     q_rows = {("safe" if "safe corners" in r["controller"] else "plain"): r for r in rows
               if r["layout"] == "simple" and r["controller"].startswith("q-table")}
     clipped = q_rows["plain"]["deaths"] > q_rows["safe"]["deaths"]
-    text = f"""{table}
+    u, g = by["unguided"], by["guided"]
+    text = f"""## PPO: unguided (main) and guided (ablation)
+
+{sum_table}
+
+Mean ± SD over the models (one per seed), each model evaluated greedily on the same
+{episodes} episodes (`ppo_summary.csv`; evacuation time over the models whose robots all
+got out in at least one episode). **Unguided** robots sense what a robot can: their
+{n_rays} range rays (neighbour and obstacle power), the danger sensor (offset to the
+nearest danger area within {_num(ec.sensor_range)} m), their own velocity and position,
+and the exit's bearing and straight-line distance; they are rewarded {_num(ec.k_progress)}
+per metre of straight-line progress towards the exit, {_num(ec.k_exit)} on reaching it,
+{_num(cfgs['unguided'].env_kwargs['k_death'])} on entering a danger area (their episode
+ends), {_num(ec.k_step)} per step and the near-danger cost ({_num(ec.k_near)} per step at
+the danger edge, falling to 0 at {_num(ec.near_band)} m). In this room the straight line
+from the start to the exit crosses the danger area, so the route around it has to be
+learnt. **Guided** robots observe the BFS guidance vector and geodesic distance instead
+of the bearing and straight-line distance, and are rewarded for geodesic progress: the
+route is given. Unguided PPO got all robots out in
+{fmt(u['all_evacuated_share_mean'], pct=True)} of episodes on average
+({u['models_meeting_target']} of {u['seeds']} models at the
+{fmt(PPO_TARGET, pct=True)} target), guided PPO in
+{fmt(g['all_evacuated_share_mean'], pct=True)} ({g['models_meeting_target']} of
+{g['seeds']}); the BFS route (`evac_guide`) takes {fmt(guide['evacuation_time_s'], 2)} s,
+unguided PPO {fmt(u['evacuation_time_s_mean'], 2)} s and guided PPO
+{fmt(g['evacuation_time_s_mean'], 2)} s (means of the models with episodes all out).
+
+The trainer's periodic evaluations ({eval_episodes} greedy episodes each; share of robots
+out at agent-steps):
+
+{chr(10).join(_learning(m) for m in models)}
+
+Each model is the final one of its run (no pick by evaluation).
+
+## Every controller
+
+{table}
 
 "robots out" is the mean share of robots that reached the exit; "episodes all out" the share
-of episodes in which all did. PPO in the simple room evacuates
-{fmt(ppo_row['all_evacuated_share'], pct=True)} of episodes completely
-({'meets' if ppo_row['all_evacuated_share'] >= PPO_TARGET else 'does NOT meet'} the
-{fmt(PPO_TARGET, pct=True)} target) with {fmt(ppo_row['deaths'], 2)} deaths per episode.
-During training the trainer's periodic evaluations ({cfg.eval_episodes} greedy episodes each)
-gave these shares of robots out (agent-steps: share): {history}.
-{learning}
+of episodes in which all did.
 
 The Q-table rows take a table learnt on the grid layer (shared table, alpha {qcfg.alpha},
 gamma {qcfg.gamma}) and let it choose each robot's next cell; a proportional controller
@@ -1995,9 +2123,10 @@ corners {fmt(q_rows['safe']['deaths'], 2)}{': the clipped corners kill robots th
 
 The study has no physical layer; there is nothing to set beside these numbers.
 
-![PPO robots mid-way, MuJoCo render](scene_ppo.png)
+![unguided PPO robots mid-way, MuJoCo render](scene_ppo.png)
 
 ![PPO learning](ppo_learning.png)"""
+
     crowd = rows[-1]
     cost_md = md_table(["robots", "us per env step", "us per robot and step", "start gap (m)"],
                        [[c["robots"], c["us_per_step"], c["us_per_robot"], c["min_start_gap_m"]]
@@ -2041,11 +2170,16 @@ The cost per robot goes from {fmt(per[0], 0)} us (1 robot) to {fmt(per[-1], 0)} 
     env.close()
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
-    metrics = {"wall_time_s": round(run.wall(), 3), "ppo_wall_s": round(ppo_wall, 3),
-               "ppo_timesteps": timesteps}
+    metrics = {"wall_time_s": round(run.wall(), 3), "ppo_timesteps": timesteps,
+               "ppo_seeds": len(seeds)}
     for c in cost:
         metrics[f"step_us_per_robot_{c['robots']}"] = c["us_per_robot"]
-    for r in rows:
+    for r in summary:
+        for k in summary_keys:
+            metrics[f"ppo_{r['variant']}_{k}_mean"] = r[f"{k}_mean"]
+            metrics[f"ppo_{r['variant']}_{k}_sd"] = r[f"{k}_sd"]
+        metrics[f"ppo_{r['variant']}_models_meeting_target"] = r["models_meeting_target"]
+    for r in rows[len(models):]:
         tag = f"{r['layout']}_{r['controller'].split(' (')[0].replace(' ', '_').replace('-', '_')}"
         if "safe corners" in r["controller"]:
             tag += "_safe"
