@@ -238,3 +238,29 @@ def test_rules_in_words_follow_the_config():
     assert "back to its start" in restart and "ends the agent's episode" not in restart
     assert "ends the agent's episode" in _rules(make_task(EvacuationGridConfig(
         layout="simple", rules="study1")))
+
+
+def test_table2_pick_prefers_points_whose_greedy_paths_leave_the_complex_room():
+    from mjrescue.train.reports.evacuation import table2_pick
+
+    rows = [dict(score=1.0, greedy_complex=False), dict(score=3.0, greedy_complex=True),
+            dict(score=2.0, greedy_complex=True), dict(score=2.0, greedy_complex=True)]
+    assert table2_pick(rows) == 2  # least score among the eligible, the earlier on a tie
+    assert table2_pick([dict(score=2.0, greedy_complex=False),
+                        dict(score=1.0, greedy_complex=False)]) == 1  # none eligible
+
+
+def test_airport_pick_rule():
+    from mjrescue.train.reports.evacuation import AIRPORT_CANDIDATES, airport_pick
+
+    names = list(AIRPORT_CANDIDATES)
+    text = [n for n in names if not AIRPORT_CANDIDATES[n][3]]
+    departs = [n for n in names if AIRPORT_CANDIDATES[n][3]]
+    assert text and departs
+    shares = {n: {"a": 0.5, "b": 0.5} for n in names}
+    shares[departs[0]] = {"a": 1.0, "b": 0.6}  # the best worst terminal wins
+    assert airport_pick(shares) == departs[0]
+    shares[text[-1]] = {"a": 0.6, "b": 0.6}  # tie on the worst terminal: the study's text
+    assert airport_pick(shares) == text[-1]
+    shares[text[0]] = {"a": 0.6, "b": 0.9}  # both keep to the text: the higher mean
+    assert airport_pick(shares) == text[0]
