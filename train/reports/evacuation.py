@@ -1544,6 +1544,13 @@ AIRPORT_GRID_TRIALS = 10
 AIRPORT_TARGET = 0.9
 
 
+def _mean_finite(vals) -> float:
+    """The mean of the finite values, NaN when there are none."""
+    v = np.asarray(vals, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
+
+
 def airport_pick(shares: dict[str, dict[str, float]]) -> str:
     """The candidate the airports' main conditions run with, by the rule fixed before the
     runs: the highest share of collab trials whose greedy route is the BFS optimum in its
@@ -1703,7 +1710,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
         [[f"**{v}** (picked)" if v == pick else v, q.alpha, f"{q.alpha_decay:.6g}",
           f"{q.eps_decay:.6g}", q.q_init, AIRPORT_CANDIDATES[v][2] * episodes,
           *[cand_share[v][a] for a in AIRPORTS], min(cand_share[v].values()),
-          float(np.nanmean([r["gap_mean"] for r in vrows if r["variant"] == v])),
+          _mean_finite([r["gap_mean"] for r in vrows if r["variant"] == v]),
           float(np.mean([r["greedy_exit_share"] for r in vrows if r["variant"] == v])),
           AIRPORT_CANDIDATES[v][3] or "no"]
          for v, (q, tk) in variants.items()])
