@@ -1849,8 +1849,10 @@ register_preset(Preset(
 #: The physical report's PPO variants: (name, preset). ``unguided`` is the main result
 #: (the robots find the route themselves), ``guided`` the ablation that is given it.
 PPO_VARIANTS = (("unguided", "evacuation-ppo-unguided"), ("guided", "evacuation-ppo"))
-#: Training seeds of each PPO variant (offsets to the report's ``--seed``).
-PPO_SEEDS = (0, 1, 2)
+#: Training seeds of each PPO variant (offsets to the report's ``--seed``): three for the
+#: main result, one for the ablation (each 150k-step run takes 3 min of a free core and
+#: the report trains them on the machine's shared cores).
+PPO_SEEDS = {"unguided": (0, 1, 2), "guided": (0,)}
 
 
 @register_evaluator("evacuation_v0")
@@ -1983,7 +1985,7 @@ def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, run: ReportRun | None = None,
                  **_ignored) -> dict:
-    """PPO unguided (main) and guided (ablation), ``PPO_SEEDS`` each, beside the grid
+    """PPO unguided (main) and guided (ablation), seeds ``PPO_SEEDS``, beside the grid
     layer's Q-table routes, the BFS route (``evac_guide``) and random commands.
 
     What the robots sense (``evacuation_v0`` observation): unguided, their 8 range rays
@@ -2004,7 +2006,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     episodes = 5 if quick else 50
     layouts = ("simple",) if quick else ("simple", "complex")
     eval_episodes = 3 if quick else 5
-    seeds = [seed + k for k in (PPO_SEEDS[:1] if quick else PPO_SEEDS)]
+    seeds = {v: [seed + k for k in (ks[:1] if quick else ks)] for v, ks in PPO_SEEDS.items()}
     # every step is a sweep trial cached in DIR/.trials until the report is written, so a
     # rerun after an interruption redoes only what did not finish. 1. PPO with parameter
     # sharing, through the project trainer, into DIR/ppo/<variant>_<seed> (fresh runs: a
@@ -2012,7 +2014,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     # is still there); on the report's backend (one process each), in this one if quick
     models, cfgs = [], {}
     for variant, preset in PPO_VARIANTS:
-        for s in seeds:
+        for s in seeds[variant]:
             d = run.out / "ppo" / f"{variant}_{s}"
             cfgs[variant] = trainer.resolve_config(preset, d, timesteps=timesteps, seed=s,
                                                    eval_episodes=eval_episodes,
@@ -2134,13 +2136,13 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     walls = ", ".join(f"{m['variant']} {m['seed']}: {fmt(m['wall_s'], 1)}" for m in models)
     head = run.header(
         "Evacuation in physics (seed 001 layouts in MuJoCo)",
-        budget=f"PPO {timesteps} agent-steps per model, {len(seeds)} seeds x "
-               f"{len(PPO_VARIANTS)} variants (presets "
+        budget=f"PPO {timesteps} agent-steps per model, "
+               f"{', '.join(f'{v} {len(seeds[v])} seeds' for v, _ in PPO_VARIANTS)} (presets "
                f"{', '.join(f'`{p}`' for _, p in PPO_VARIANTS)}: "
                f"{cfgs['guided'].n_copies} env copies x {n_robots} robots, parameter "
                f"sharing); evaluation {episodes} episodes per controller"
                f"{' (QUICK run)' if quick else ''}",
-        seeds=f"PPO {', '.join(map(str, seeds))} (each variant); evaluation "
+        seeds=f"PPO {'; '.join(f'{v} ' + ', '.join(map(str, seeds[v])) for v, _ in PPO_VARIANTS)}; evaluation "
               f"{eval_seed}..{eval_seed + episodes - 1}",
         extra=[(f"PPO: {hp}; env {cfgs['guided'].env_kwargs} (unguided: "
                 f"{cfgs['unguided'].env_kwargs}); PPO wall time per model (s): {walls}"),
@@ -2298,7 +2300,7 @@ The cost per robot goes from {fmt(per[0], 0)} us (1 robot) to {fmt(per[-1], 0)} 
     run.write_report([head, text])
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": round(run.wall(), 3), "ppo_timesteps": timesteps,
-               "ppo_seeds": len(seeds)}
+               **{f"ppo_{v}_seeds": len(ks) for v, ks in seeds.items()}}
     for c in cost:
         metrics[f"step_us_per_robot_{c['robots']}"] = c["us_per_robot"]
     for r in summary:
