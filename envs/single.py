@@ -33,7 +33,13 @@ class SingleAgentEnv(gymnasium.Env):
         self.action_space = parallel_env.action_space(self.agent)
         self.metadata = dict(parallel_env.metadata)
         self.render_mode = parallel_env.render_mode
-        self._obs: dict = {}
+        self._obs: dict = {}  # the last observations of every robot, for ``teammates``
+        # the parallel env's own step of one robot, where it has one (the formation
+        # env's ``_step_agent``): the same outputs without the teammates' dicts. Taken
+        # only for the default zero-action teammates; it returns None where it does
+        # not cover a call, and the dict path below runs.
+        self._step_agent = getattr(parallel_env, "_step_agent", None) if teammates is None \
+            else None
 
     @property
     def unwrapped_parallel(self):
@@ -57,6 +63,10 @@ class SingleAgentEnv(gymnasium.Env):
         return obs[self.agent], infos[self.agent]
 
     def step(self, action):
+        if self._step_agent is not None:
+            out = self._step_agent(self.agent, action)
+            if out is not None:
+                return out
         acts = self._teammate_actions()
         acts[self.agent] = action
         obs, rew, term, trunc, infos = self.par.step(acts)

@@ -27,8 +27,8 @@ from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
-from .kernels import (_params, controls_kernel, covers, fast_behavior_vectors,
-                                pack_static, post_physics_kernel)
+from .kernels import (_params, controls_kernel, covers, fast_behavior_vectors, pack_static,
+                      step_controls_kernel, step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -638,7 +638,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             b = self._behaviors = {
                 "move_to_goal": beh[0], "maintain_formation": beh[1], "avoid_obstacle": beh[2],
                 "avoid_neighbor": beh[3], "total": beh[4], "slots": beh[5],
-                "keeps": self._fast_step.keeps.copy()}
+                "keeps": beh[9, :, 0] > 0.5}
         return b
 
     @behaviors.setter
@@ -694,46 +694,115 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if fs.sensor is not s:
             fs.bind(self)
         v = self._views()
-        agents = self.agents
-        # Algorithm 2's inputs: the fast path for well-formed actions (_fill_actions);
-        # anything else goes through _set_controls and the base's validation
-        f = fs.f_rl
-        ok = len(agents) > 0 and self._fill_actions(actions, fs)
-        # this step's arrays, one allocation (each costs about a microsecond here): the
-        # behaviour vectors and slots (0-5), f_control (6), the infos' copies of
-        # f_control (7) and f_bb (8)
+        # this step's arrays, one allocation (see _FastStep.blk_shape)
         blk = np.empty(fs.blk_shape)
-        if ok:
-            beh = self._beh
-            fc = blk[6]
-            if controls_kernel(f, not fs.discrete, fs.lo, fs.hi,
-                               beh[4] if beh is not None else self.behaviors["total"],
-                               self.active, fs.residual, v[4], fs.agent_ctrl, fc,
-                               fs.u) >= 0:
-                self._set_controls(actions, fs, v)  # raises the base's error
-            self.f_control = fc
+        # Algorithm 2's inputs: the fast path for well-formed actions (_fill_actions);
+        # anything else (and a non-finite action) goes through _set_controls and the
+        # base's validation, which raises its error
+        prev = self._beh
+        if prev is None:
+            prev = self._reset_block(fs)
+        if self.agents and self._fill_actions(actions, fs) and \
+                step_controls_kernel(fs.cf, fs.ci, fs.cf, -1, prev, self.active, v[4], blk) < 0:
+            self.f_control = blk[6]
         else:
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
             blk[6] = self.f_control
+        out = self._physics_and_task(fs, v, blk)
+        if out is None:  # physics fault: the base's containment
+            return super()._finish_step(self._physics_error_text(self._fault))
+        return self._step_outputs(fs, blk, fs.rows, *out)
+
+    def _step_agent(self, agent: str, action):
+        """``step`` with ``agent`` acting ``action`` and every other robot the zero
+        action, returning ``agent``'s outputs alone as the Gymnasium view hands them
+        on: ``(observation, reward, terminated, truncated, info)``, the values
+        ``step`` gives for ``agent`` (float reward, bool flags). The fused step
+        without the other robots' dicts (:class:`~mjrescue.envs.single.SingleAgentEnv`
+        calls it when the teammates keep their default zero action). Returns
+        ``None``, having changed nothing, where the fused step does not cover the
+        call (subclass hooks, another sensor, a robot that left, an action that is
+        not a float array of the box's shape or an int in ``[0, 5)``, a non-finite
+        action): the caller then takes ``step``, with its validation and errors."""
+        fs = self.__dict__.get("_fast_step") or self._fast()
+        s = self.sensor
+        if not fs.fused or type(s) is not RaySensor or s.backend != "numba" or \
+                len(self.agents) != self.n:
+            return None
+        if fs.discrete:
+            if (type(action) is not int and type(action) is not np.int64) or \
+                    not 0 <= action < 5:
+                return None
+            act = fs.discrete_rows[action]
+        elif type(action) is np.ndarray and action.shape == fs.shape and \
+                action.dtype in fs.float_dtypes:
+            act = action
+        else:
+            return None
+        if fs.sensor is not s:
+            fs.bind(self)
+        v = self._views()
+        i = self.agent_id[agent]
+        blk = np.empty(fs.blk_shape)
+        prev = self._beh
+        if prev is None:
+            prev = self._reset_block(fs)
+        if step_controls_kernel(fs.cf, fs.ci, act, i, prev, self.active, v[4], blk) >= 0:
+            return None
+        self.f_control = blk[6]
+        out = self._physics_and_task(fs, v, blk)
+        if out is None:  # physics fault: the base's containment
+            o, r, te, tr, inf = super()._finish_step(self._physics_error_text(self._fault))
+            return o[agent], float(r[agent]), bool(te[agent]), bool(tr[agent]), inf[agent]
+        obs, group, last = out
+        trunc = self.steps >= fs.max_steps and not group
+        t = fs.rows[i].tolist()
+        info = {
+            "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
+            "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
+            "distance_to_goal": t[4], "formation_displacement": t[5],
+            "f_bb": blk[8, i], "f_control": blk[7, i],
+        }
+        if last:
+            info["episode_metrics"] = self._episode_metrics(i, group)
+        if group or trunc:
+            for a in list(self.agents):
+                self._remove(a)
+        return obs[i], t[8], group, trunc, info
+
+    def _reset_block(self, fs: _FastStep) -> np.ndarray:
+        """A step block holding the F_bb of the state ``reset`` left (``blk[4]``), read
+        by the first step's Algorithm 2."""
+        prev = np.zeros(fs.blk_shape)
+        prev[4] = self.behaviors["total"]
+        return prev
+
+    def _physics_and_task(self, fs: _FastStep, v: tuple, blk: np.ndarray):
+        """The fused step after the controls: the physics, then the compiled task step
+        (sensing, behaviours, rewards, running sums, observations into ``blk``,
+        ``fs.rows`` and a new observation array). Returns ``(obs, group, last)``,
+        or ``None`` on a physics fault (its code in ``self._fault``, the step count
+        and trail as before the step)."""
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # nstep, positional: faster
         if self.kinematics_after_step:  # sense the new state (see the class doc)
             mujoco.mj_kinematics(self.model, self.data)
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
-        beh = blk
         obs = np.empty(fs.obs_shape, np.float32)
-        group, last, code = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static,
-            True, v[1], _BAD_WARNING_IDS, self._warn_counts, v[3], beh, fs.keeps, fs.rows, obs)
-        if code != 0:  # physics fault: the base's containment
+        group, last, code = step_post_kernel(
+            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self.steps,
+            self._warn_counts, fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, True, blk,
+            fs.rows, obs)
+        if code != 0:
+            self._fault = code
             self.steps -= 1
             if self.render_mode:
                 self.trail.pop()
-            return super()._finish_step(self._physics_error_text(code))
+            return None
         # powers and the behaviours dict are made when read (properties)
-        self._beh, self._behaviors, self._powers = beh, None, None
-        return self._step_outputs(fs, beh, fs.rows, obs, group, last)
+        self._beh, self._behaviors, self._powers = blk, None, None
+        return obs, group, last
 
     def _apply_actions(self, actions):
         fs = self._fast()
@@ -746,29 +815,31 @@ class FormationParallelEnv(PhysicalParallelEnv):
     def _fill_actions(self, actions, fs: _FastStep) -> bool:
         """Copy well-formed actions into ``fs.f_rl`` (discrete: the study's forces).
 
-        True when every active agent has one: an int in range (discrete) or a float
-        array of the action shape (continuous; finiteness is checked and the box
-        clipped by the compiled kernel). False for anything else, which then goes
-        through the base's validation and its errors.
+        True when every active agent has one: an int in range (discrete) or a float32
+        or float64 array of the action shape (continuous; finiteness is checked and
+        the box clipped by the compiled kernel). False for anything else, which then
+        goes through the base's validation and its errors.
         """
         agents = self.agents
         if type(actions) is not dict or len(actions) != len(agents):
             return False
-        f, aid = fs.f_rl, self.agent_id
+        f, rows = fs.f_rl, self.agent_id
+        get = actions.get
         if fs.discrete:
+            forces = fs.discrete_rows
             for a in agents:
-                x = actions.get(a)
+                x = get(a)
                 tx = type(x)
                 if (tx is int or tx is np.int64) and 0 <= x < 5:
-                    f[aid[a]] = DISCRETE_FORCES[x]
+                    f[rows[a]] = forces[x]
                 else:
                     return False
             return True
-        shape = fs.shape
+        shape, kinds = fs.shape, fs.float_dtypes
         for a in agents:
-            x = actions.get(a)
-            if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
-                f[aid[a]] = x
+            x = get(a)
+            if type(x) is np.ndarray and x.shape == shape and x.dtype in kinds:
+                f[rows[a]] = x
             else:
                 return False
         return True
@@ -809,41 +880,41 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         v = self._views()
-        beh = np.empty(fs.blk_shape)  # as in step()
-        beh[6] = self.f_control
+        blk = np.empty(fs.blk_shape)  # as in step()
+        blk[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
-        group, last, _ = post_physics_kernel(
-            v[2], v[5], v[6], v[7], self.active, self._ep, self.steps, *fs.static,
-            False, v[1], _BAD_WARNING_IDS, self._warn_counts, v[3], beh, fs.keeps, fs.rows,
-            obs)
-        self._beh, self._behaviors, self._powers = beh, None, None
-        return self._step_outputs(fs, beh, fs.rows, obs, group, last)
+        group, last, _ = step_post_kernel(
+            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self.steps,
+            self._warn_counts, fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, False, blk,
+            fs.rows, obs)
+        self._beh, self._behaviors, self._powers = blk, None, None
+        return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
-    def _step_outputs(self, fs, beh, rows, obs, group, last):
+    def _step_outputs(self, fs, blk, rows, obs, group, last):
         """The step's dicts from the compiled step's arrays; ends the episode."""
         trunc = self.steps >= fs.max_steps and not group
         rows = rows.tolist()
-        f_bb, f_control = beh[8], beh[7]
         aid = self.agent_id
-        obs_d, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
-        for a in self.agents:
+        agents = self.agents
+        obs_d, rewards, infos = {}, {}, {}
+        for a in agents:
             i = aid[a]
             t = rows[i]
             obs_d[a] = obs[i]
             rewards[a] = t[8]
-            terms[a] = group
-            truncs[a] = trunc
             info = {
                 "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
                 "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
                 "distance_to_goal": t[4], "formation_displacement": t[5],
-                "f_bb": f_bb[i], "f_control": f_control[i],
+                "f_bb": blk[8, i], "f_control": blk[7, i],
             }
             if last:
                 info["episode_metrics"] = self._episode_metrics(i, group)
             infos[a] = info
+        terms = dict.fromkeys(agents, group)
+        truncs = dict.fromkeys(agents, trunc)
         if group or trunc:
-            for a in list(self.agents):
+            for a in list(agents):
                 self._remove(a)
         return obs_d, rewards, terms, truncs, infos
 
@@ -991,18 +1062,25 @@ class _FastStep:
                          and cls.validate_actions is PhysicalParallelEnv.validate_actions
                          and (disc_ok if self.discrete else box_ok))
         self.shape = (2,)
+        self.float_dtypes = (np.dtype(np.float32), np.dtype(np.float64))
+        self.discrete_rows = [DISCRETE_FORCES[k].copy() for k in range(len(DISCRETE_FORCES))]
         if box_ok:
             self.lo = np.ascontiguousarray(space.low, dtype=np.float64)
             self.hi = np.ascontiguousarray(space.high, dtype=np.float64)
         else:
             self.lo, self.hi = -np.ones(2), np.ones(2)
-        self.f_rl = np.zeros((env.n, 2))
-        self.u = np.zeros((env.n, 2))  # the motor commands of the fused step (not returned)
-        self.blk_shape = (9, env.n, 2)  # behaviours, slots, f_control, the infos' copies
-        self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
-        self.keeps = np.zeros(env.n, dtype=bool)  # per-step outputs read at once (copied)
-        self.rows = np.zeros((env.n, 9))
+        # step_controls_kernel's packed arguments: the box and the residual forces
+        # f_rl (a view), the check and residual flags and the control indices
+        self.cf = np.concatenate([self.lo, self.hi, np.zeros(2 * env.n)])
+        self.f_rl = self.cf[4:].reshape(env.n, 2)
         self.agent_ctrl = np.ascontiguousarray(env.index.agent_ctrl, dtype=np.int64)
+        self.ci = np.concatenate([[int(not self.discrete), int(self.residual)],
+                                  self.agent_ctrl.ravel()]).astype(np.int64)
+        # a step's block: behaviours and slots (0-5), f_control (6), the infos' copies
+        # of f_control (7) and f_bb (8), the formation flags (9, column 0)
+        self.blk_shape = (10, env.n, 2)
+        self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
+        self.rows = np.zeros((env.n, 9))  # per-step outputs read at once (copied)
         self.agent_qpos = np.ascontiguousarray(env.index.agent_qpos, dtype=np.int64)
         self.post = (covers(c.reference, c.assignment)
                      and all(getattr(cls, h) is getattr(base, h)
@@ -1034,6 +1112,11 @@ class _FastStep:
                                    self.max_steps, self.fd_mode, self.n_obstacles, s.sector,
                                    s.boundaries)
         self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
+        # step_post_kernel's: the warning ids after the ints, the gains after the floats
+        wids = np.asarray(_BAD_WARNING_IDS, dtype=np.int32)
+        self.ints = np.concatenate([ints, wids, [len(wids)]]).astype(np.int32)
+        self.floats = np.concatenate([floats, self.prm])
+        self.dist4, self.gid4, self.pow4 = s._dist4, s._gid4, s._pow4
 
 
 def parallel_env(**kwargs) -> FormationParallelEnv:

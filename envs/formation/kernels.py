@@ -115,12 +115,20 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
             if dist > 1e-9:
                 mf[i, 0] = prm[1] * z * (dx / dist)
                 mf[i, 1] = prm[1] * z * (dy / dist)
-        # avoid obstacles: circles, then the walls of [0, W] x [0, H]
+        # avoid obstacles: circles, then the walls of [0, W] x [0, H]. A circle whose
+        # gap is beyond obstacle_sphere adds 0 * (unit vector), which leaves the sum
+        # as it is (it starts at +0.0, and x + (+-0.0) == x bit for bit): such circles
+        # are skipped on their squared distance, with a margin far above rounding
         sx = 0.0
         sy = 0.0
+        far = circle_radius + radius + prm[5] + 1e-6
+        far2 = far * far
         for k in range(circles.shape[0]):
             dx, dy = px - circles[k, 0], py - circles[k, 1]
-            dist = math.sqrt(dx * dx + dy * dy)
+            d2 = dx * dx + dy * dy
+            if d2 > far2:
+                continue
+            dist = math.sqrt(d2)
             mag = _rep(dist - circle_radius - radius, prm[5], prm[6], prm[4], prm[10])
             if dist > 1e-9:
                 sx += mag * (dx / dist)
@@ -295,6 +303,59 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
     return -1
 
 
+@numba.njit(cache=True)
+def step_controls_kernel(cf, ci, act, agent, prev, active, ctrl, blk):
+    """:func:`controls_kernel` in one call of eight arguments for the single env's
+    step (a compiled call pays about 0.06 us per argument, a twelfth of a raw
+    physics step for controls_kernel's eleven): the same operations, in the same
+    order, on scalars instead of the ``f_rl`` and ``u`` buffers.
+
+    ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
+    forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
+    continuous actions: finite check and box clip), ``residual``, then
+    ``agent_ctrl (n, 2)``. With ``agent >= 0`` robot ``agent`` acts ``act`` (a
+    2-vector) and every other robot the zero action, ``f_rl`` unread: what the
+    Gymnasium view's step hands the env. ``prev[4]`` is F_bb; writes F_control
+    into ``blk[6]`` and the motor commands into ``ctrl``. Returns the first
+    robot with a non-finite action (nothing written), else -1.
+    """
+    n = active.shape[0]
+    check, residual = ci[0] != 0, ci[1] != 0
+    if check:
+        for i in range(n):
+            if active[i]:
+                for c in range(2):
+                    x = (act[c] if i == agent else 0.0) if agent >= 0 else cf[4 + 2 * i + c]
+                    if not math.isfinite(x):
+                        return i
+    for i in range(n):
+        if agent >= 0:
+            fx = np.float64(act[0]) if i == agent else 0.0
+            fy = np.float64(act[1]) if i == agent else 0.0
+        else:
+            fx, fy = cf[4 + 2 * i], cf[5 + 2 * i]
+        if check:
+            fx = min(max(fx, cf[0]), cf[2])
+            fy = min(max(fy, cf[1]), cf[3])
+        if not active[i]:
+            ux, uy = 0.0, 0.0
+        elif residual:
+            bx, by = _clip_norm2(prev[4, i, 0], prev[4, i, 1], 1.0)
+            rx, ry = _clip_norm2(fx, fy, 1.0)
+            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
+        else:
+            ux, uy = _clip_norm2(fx, fy, 1.0)
+        blk[6, i, 0] = ux
+        blk[6, i, 1] = uy
+        if active[i]:
+            ctrl[ci[2 + 2 * i]] = _clip1(ux)
+            ctrl[ci[3 + 2 * i]] = _clip1(uy)
+        else:
+            ctrl[ci[2 + 2 * i]] = 0.0
+            ctrl[ci[3 + 2 * i]] = 0.0
+    return -1
+
+
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
                 cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mode,
                 n_obstacles, sector=False, boundaries=None):
@@ -439,10 +500,14 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         dx, dy = px - goal[0], py - goal[1]
         dist = math.sqrt(dx * dx + dy * dy)
         t = False
+        near = r_o + r_a + tol + 1e-6  # beyond it a circle is surely not touched
+        near2 = near * near
         for k in range(circles.shape[0]):
             dx, dy = px - circles[k, 0], py - circles[k, 1]
-            if math.sqrt(dx * dx + dy * dy) - r_o - r_a <= tol:
+            d2 = dx * dx + dy * dy
+            if d2 <= near2 and math.sqrt(d2) - r_o - r_a <= tol:
                 t = True
+                break
         if (px - r_a <= tol) or (px + r_a >= L - tol) or (py - r_a <= tol) or \
                 (py + r_a >= L - tol):
             t = True
@@ -499,6 +564,31 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
             obs[i, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
         obs[i, D - 1] = _clip_obs(np.float32(i / idv))
     return group, last, 0
+
+
+@numba.njit(cache=True)
+def step_post_kernel(qpos, qvel, xpos, geom_xpos, geom_xmat, warnings, active, ep, steps,
+                     warning_counts, ints, floats, dist4, gid4, pow4, check, blk, terms, obs):
+    """:func:`post_physics_kernel` for the single env's step, in fewer arguments (see
+    :func:`step_controls_kernel`): ``ints`` is :func:`pack_static`'s followed by the
+    physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
+    followed by the 11 behaviour gains of :func:`_params`; the ray origins are a
+    scratch array of its own, and the formation flags (``keeps``) go into
+    ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block ``blk (10, n, 2)``."""
+    n = active.shape[0]
+    nw = np.int64(ints[ints.shape[0] - 1])
+    wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
+    prm = floats[floats.shape[0] - 11:]
+    pnt = np.empty((1, n, 3))
+    keeps = np.empty(n, dtype=np.bool_)
+    group, last, code = post_physics_kernel(
+        qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
+        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, keeps, terms, obs)
+    if code == 0:
+        for i in range(n):
+            blk[9, i, 0] = 1.0 if keeps[i] else 0.0
+            blk[9, i, 1] = 0.0
+    return group, last, code
 
 
 @numba.njit(cache=True)
