@@ -232,3 +232,86 @@ def test_a_rejected_action_leaves_the_env_as_it_was():
     o2, *_ = twin.step(good)
     for a in o1:
         np.testing.assert_array_equal(o1[a], o2[a])
+
+
+#: Gymnasium view cases: config, action style of the controlled robot
+GYM_CASES = {
+    "default": (dict(k_oc=1.0, k_fd=0.1, max_steps=120), "box"),
+    "discrete_random": (dict(discrete=True, random_obstacles=True, random_start_goal=True,
+                             k_oc=1.0, k_fd=0.05, max_steps=60), "discrete"),
+    "direct_wedge": (dict(residual=False, n_agents=4, formation="wedge", k_arg=5.0,
+                          max_steps=80), "box"),
+    "small_goal": (dict(arena_size=4.0, formation_spacing=0.5, goal_radius=1.5, k_arg=5.0,
+                        fd_reduction="mean", k_fd=0.2, max_steps=150), "box_small"),
+}
+
+
+def _gym_rollout(name: str, one_robot_step: bool, steps: int = 260) -> list:
+    from mjrescue.envs.registration import make_formation
+
+    cfg, style = GYM_CASES[name]
+    env = make_formation(**cfg)
+    if not one_robot_step:
+        env._step_agent = None  # the dict path: the parallel env's step, then agent_0's
+    rng = np.random.default_rng(5)
+    out = [env.reset(seed=2)]
+    for t in range(steps):
+        if style == "discrete":
+            a = [int(rng.integers(0, 5)), np.int64(rng.integers(0, 5))][t % 2]
+        else:
+            a = rng.uniform(-1.5, 1.5, 2) * (0.3 if style == "box_small" else 1.0)
+            a = a.astype(np.float32) if t % 3 else a
+        res = env.step(a)
+        out.append(res + (env.par.data.qpos.copy(), env.par.f_control.copy(),
+                          env.par.behaviors["keeps"].copy(), env.par.powers.copy()))
+        if res[2] or res[3]:
+            out.append(env.reset())
+    return out
+
+
+@pytest.mark.parametrize("name", list(GYM_CASES))
+def test_gymnasium_view_one_robot_step_equals_the_dict_path(name):
+    fast, ref = _gym_rollout(name, True), _gym_rollout(name, False)
+    assert len(fast) == len(ref)
+    ends = 0
+    for a, b in zip(fast, ref):
+        assert len(a) == len(b)
+        if len(a) == 2:  # a reset
+            np.testing.assert_array_equal(a[0], b[0])
+            continue
+        obs, rew, term, trunc, info = a[:5]
+        assert type(obs) is np.ndarray and obs.dtype == np.float32
+        assert type(rew) is float and type(term) is bool and type(trunc) is bool
+        np.testing.assert_array_equal(obs, b[0])
+        assert (rew, term, trunc) == b[1:4]
+        assert info.keys() == b[4].keys()
+        for k, v in info.items():
+            if k == "episode_metrics":
+                assert v == b[4][k]
+                ends += 1
+            else:
+                assert type(v) is type(b[4][k]), k
+                np.testing.assert_array_equal(v, b[4][k], err_msg=k)
+        for x, y in zip(a[5:], b[5:]):
+            np.testing.assert_array_equal(x, y)
+    assert ends > 0  # episodes ended inside the rollout
+
+
+def test_gymnasium_view_outputs_are_not_reused_and_bad_actions_raise():
+    from mjrescue.envs.registration import make_formation
+
+    env = make_formation()
+    env.reset(seed=0)
+    a = np.zeros(2, np.float32)
+    o1, *_, i1 = env.step(a)
+    o2, *_, i2 = env.step(a)
+    assert not np.shares_memory(o1, o2)
+    assert not np.shares_memory(i1["f_bb"], i2["f_bb"])
+    with pytest.raises(ValueError, match="agent_0"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError):
+        env.step(np.zeros(3, np.float32))
+    obs, *_ = env.step([0.1, 0.2])  # a list: the dict path's validation takes it
+    assert obs.shape == env.observation_space.shape
+    assert env.par._step_agent("agent_0", a) is not None  # the one-robot step covers it
+    assert env.par._step_agent("agent_0", [0.0, 0.0]) is None

@@ -11,22 +11,29 @@ produces the keys).
 Sections and their keys (times are medians of repeated blocks):
 
 ``formation``  (mpe2 runs in the same process)
-    ``raw_physics_step_us``: one env step of raw MuJoCo for the formation scene,
-    ``mj_step`` x ``frame_skip`` plus the range sensing of all robots
-    (``ray_sensing_us``; ``ray_sensing_mj_multiray_us`` the same with two
-    ``mj_multiRay`` calls per robot);
+    ``raw_physics_step_us``: one env step of raw MuJoCo for the formation scene:
+    the motor commands written into ``data.ctrl``, ``mj_step`` x ``frame_skip``,
+    ``mj_kinematics`` where the env senses the new state
+    (``raw_physics_includes_kinematics`` = 1; ``raw_mj_kinematics_us`` alone), and
+    the range sensing of all robots (``ray_sensing_us``; ``ray_sensing_mj_multiray_us``
+    the same with two ``mj_multiRay`` calls per robot). It replays the motor
+    commands of the Gymnasium env's own steps (recorded first on a twin env with
+    the same seed and actions, restarting where its episodes restart), so that it
+    senses the same states: sensing costs with the obstacles in range;
     ``formation_gym_step_us``: ``gym.make("mjrescue/Formation-v0").step``;
-    ``env_overhead_ratio`` = the two divided (goal <= 1.5);
+    ``env_overhead_ratio`` = the two divided (goal <= 1.08);
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
     three robots acting; ``mpe2_step_us``: mpe2's ``simple_spread`` (v4, or v3 before
     mpe2 1.2; N = 3,
-    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5). These
-    four are timed in interleaved blocks (``_interleaved_us``: each round times a
-    block of each in turn; medians over ``formation_interleaved_rounds`` rounds) so
-    that their ratios see the same machine load; ``..._cpu_us`` and the ratios
-    ``..._cpu`` are the same from the process's CPU time;
-    ``ratio_vs_mpe2_batched64``: the same against one env step amortized over 64
-    copies of the batched VecEnv (an extra, not the goal's measure).
+    continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5);
+    ``ratio_vs_mpe2_floor`` = mpe2 / raw physics and sensing, the most any task code
+    could reach. These four are timed in interleaved blocks (``_interleaved_us``:
+    each round times a block of each in turn; medians over
+    ``formation_interleaved_rounds`` rounds) so that their ratios see the same
+    machine load; ``..._cpu_us`` and the ratios ``..._cpu`` are the same from the
+    process's CPU time; ``ratio_vs_mpe2_batched64``: the same against one env step
+    amortized over 64 copies of the batched VecEnv (an extra, not the goal's
+    measure).
 ``batched`` and ``vmas`` (separate processes: torch's and MuJoCo's threads never share one)
     env-steps/s of our :class:`~mjrescue.envs.batched.BatchedVecEnv` (Formation,
     vectorized step; ``..._physics_only_...``: the ``mujoco.rollout`` call alone) and of
@@ -93,7 +100,7 @@ from .runio import atomic_write_text, machine_description, provenance, write_jso
 
 GOALS = {  # key: (comparison, bound)
     "ratio_vs_mpe2": (">=", 5.0),
-    "env_overhead_ratio": ("<=", 1.5),
+    "env_overhead_ratio": ("<=", 1.08),
     "ratio_vs_vmas_1024": (">=", 1.0),
     "table2_full_s": ("<=", 10.0),
     "city_300_cycles_s": ("<=", 0.3),
@@ -206,18 +213,46 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
     raw_env = formation_v0.parallel_env()  # the same scene, stepped as raw MuJoCo
     raw_env.reset(seed=seed)
     model, data, fs = raw_env.model, raw_env.data, raw_env.frame_skip
+    kin = bool(raw_env.kinematics_after_step)  # the env's split senses the new state
     active = np.ones(env.n, dtype=bool)
     k = [0]
+    # The raw baseline replays the controls the Gymnasium env applies on the very
+    # steps the timing gives it (a twin env, same seed and actions, recorded first),
+    # restarting where its episodes restart: sensing costs with the robots' surroundings
+    # (obstacles in range), so both see the same states.
+    calls = 1 + rounds * block
+    twin = gym.make("mjrescue/Formation-v0")
+    twin.reset(seed=seed)
+    twin_par = twin.unwrapped.par
+    ctrl_log = np.zeros((calls, model.nu))
+    restart = np.zeros(calls, dtype=bool)
+    for t in range(calls):
+        _, _, term, trunc, _ = twin.step(actions[t % 4096, 0])
+        # the step's motor commands (data.ctrl is zeroed when an episode's robots park)
+        ctrl_log[t, raw_env.index.agent_ctrl] = np.clip(twin_par.f_control, -1.0, 1.0)
+        if term or trunc:
+            twin.reset()
+            restart[t] = True
+    twin.close()
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state0 = np.empty(mujoco.mj_stateSize(model, spec))
+    kr = [0]
 
     def raw():
-        data.ctrl[raw_env.index.agent_ctrl] = actions[k[0] % 4096]
-        for _ in range(fs):
-            mujoco.mj_step(model, data)
+        t = kr[0] % calls
+        data.ctrl[:] = ctrl_log[t]
+        mujoco.mj_step(model, data, fs)
+        if kin:
+            mujoco.mj_kinematics(model, data)
         raw_env.sensor.sense(data, active)
-        k[0] += 1
+        if restart[t]:
+            mujoco.mj_setState(model, data, state0, spec)
+        kr[0] += 1
 
     out: dict = {}
     out["raw_mj_step_us"] = _median_us(lambda: mujoco.mj_step(model, data), steps * 10, repeats)
+    out["raw_mj_kinematics_us"] = _median_us(lambda: mujoco.mj_kinematics(model, data),
+                                             steps * 10, repeats)
     sense_us = _median_us(lambda: raw_env.sensor.sense(data, active), steps, repeats)
     out["ray_sensing_us"] = sense_us
     from mjrescue.envs.sensing import RaySensor
@@ -228,6 +263,8 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
     out["ray_sensing_mj_multiray_us"] = _median_us(lambda: ref.sense(data, active), steps,
                                                    repeats)
     raw_env.reset(seed=seed)
+    mujoco.mj_getState(model, data, state0, spec)
+    out["raw_physics_includes_kinematics"] = int(kin)
 
     def par_step():
         if not env.agents:
@@ -238,10 +275,11 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
 
     genv = gym.make("mjrescue/Formation-v0")
     genv.reset(seed=seed)
+    kg = [0]
 
     def gym_step():
-        _, _, term, trunc, _ = genv.step(actions[k[0] % 4096, 0])
-        k[0] += 1
+        _, _, term, trunc, _ = genv.step(actions[kg[0] % 4096, 0])
+        kg[0] += 1
         if term or trunc:
             genv.reset()
 
@@ -271,11 +309,16 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         out["formation_gym_step_cpu_us"] / out["raw_physics_step_cpu_us"]
     out["formation_n_agents"] = env.n
     out["frame_skip"] = fs
-    profiles = {"formation_parallel_step": _profile(par_step, steps)}
+    profiles = {"formation_parallel_step": _profile(par_step, steps),
+                "formation_gym_step": _profile(gym_step, steps)}
     if out["mpe2_installed"]:
         out["ratio_vs_mpe2"] = out["mpe2_step_us"] / out["formation_parallel_step_us"]
         out["ratio_vs_mpe2_cpu"] = \
             out["mpe2_step_cpu_us"] / out["formation_parallel_step_cpu_us"]
+        # the most any task code could reach: mpe2 against the physics and sensing alone
+        out["ratio_vs_mpe2_floor"] = out["mpe2_step_us"] / out["raw_physics_step_us"]
+        out["ratio_vs_mpe2_floor_cpu"] = \
+            out["mpe2_step_cpu_us"] / out["raw_physics_step_cpu_us"]
         # not the goal's measure (that is one env): an env step amortized over 64
         # batched copies, beside mpe2's single env
         from mjrescue.envs.batched import BatchedVecEnv
