@@ -1103,6 +1103,11 @@ class _FastStep:
         self.sensor = None
         self.static = ()
 
+    def __setstate__(self, state: dict) -> None:
+        # a copy (deep copy, pickle) copies cf and f_rl apart: f_rl is a view of cf again
+        self.__dict__.update(state)
+        self.f_rl = self.cf[4:].reshape(-1, 2)
+
     def bind(self, env: FormationParallelEnv) -> None:
         """The per-env arguments of ``post_physics_kernel`` (the sensor's arrays)."""
         s = self.sensor = env.sensor
