@@ -19,7 +19,7 @@ from pathlib import Path
 
 GOALS = {
     "ratio_vs_mpe2": (">=", 5.0, "mpe2 simple_spread step / our formation parallel step"),
-    "env_overhead_ratio": ("<=", 1.5, "Formation-v0 step / raw physics + sensing"),
+    "env_overhead_ratio": ("<=", 1.08, "Formation-v0 step / raw physics + sensing"),
     "ratio_vs_vmas_1024": (">=", 1.0, "our batched env-steps/s / VMAS navigation, 1024 envs"),
     "table2_full_s": ("<=", 10.0, "Table 2: 4 cells x 50 trials x 5000 episodes, all cores"),
     "city_300_cycles_s": ("<=", 0.3, "300 rescue cycles, 740 buildings"),
@@ -73,6 +73,7 @@ def main() -> None:
     if q:
         w(f"- and `{qcfg['command']}`: wall time {f(q['wall_time_s'])} s "
           f"(goal: under 600 s)")
+    w(f"- CPU: {cfg.get('cpu_model') or cfg['machine'].split(',')[0]}")
     w(f"- machine: {cfg['machine']}; {cfg.get('platform', '')}")
     mem = cfg.get("mem_total_gb")
     if mem:
@@ -110,8 +111,17 @@ def main() -> None:
     bm = json.loads((Path(args.before_run) / "metrics.json").read_text()) \
         if args.before_run else None
     bg = (bm or {}).get
-    w("Formation scene defaults (3 robots, 10 m arena, 11 % circular obstacles, 8 rays x 2 "
-      "channels per robot, `frame_skip` = 10 physics steps of 0.01 s per env step). The "
+    fsk = g("frame_skip")
+    kin = g("raw_physics_includes_kinematics")
+    w("Formation scene defaults (3 robots, 10 m arena, 11 % circular obstacles, 8 sectors x 2 "
+      f"channels per robot, `frame_skip` = {f(fsk)} physics step(s) per 0.1 s env step). The "
+      "raw figure is what any code must do for one env step: write the motor commands into "
+      f"`data.ctrl`, `mujoco.mj_step(model, data, {f(fsk)})`"
+      + (", `mj_kinematics` (the env senses the state after the step)" if kin else "")
+      + " and the compiled range sensing of all robots; it replays the motor commands of the "
+      "Gymnasium env's own steps (recorded first on a twin env with the same seed and "
+      "actions, restarting where its episodes restart), so that both sense the same states "
+      "(sensing costs with the obstacles in range). The "
       "four figures of the goals (raw physics, our parallel and Gymnasium steps, mpe2) are "
       f"timed in interleaved blocks: {f(g('formation_interleaved_rounds'))} rounds, each "
       "timing a block of steps of every one in turn, medians over the rounds, so that their "
@@ -125,7 +135,8 @@ def main() -> None:
         ("one `mj_step`", "raw_mj_step_us", None),
         ("ray sensing, compiled kernel (all robots, both channels)", "ray_sensing_us", None),
         ("ray sensing, `mj_multiRay` x 2 per robot", "ray_sensing_mj_multiray_us", None),
-        ("raw physics: 10 x `mj_step` + sensing", "raw_physics_step_us",
+        ("`mj_kinematics`", "raw_mj_kinematics_us", None),
+        ("raw physics and sensing (the floor, see above)", "raw_physics_step_us",
          "raw_physics_step_cpu_us"),
         ("`formation_v0.parallel_env().step` (3 robots act)", "formation_parallel_step_us",
          "formation_parallel_step_cpu_us"),
@@ -148,40 +159,51 @@ def main() -> None:
           + f"), `ratio_vs_mpe2` = {f(g('ratio_vs_mpe2'))} (CPU time: "
           f"{f(g('ratio_vs_mpe2_cpu'))}" + (f"; before: {f(bg('ratio_vs_mpe2'))}" if bm else "")
           + f"; batched, amortized over 64 copies: {f(g('ratio_vs_mpe2_batched64'))}, not the "
-          "goal's measure).\n")
+          "goal's measure). `ratio_vs_mpe2_floor` = mpe2 / raw physics and sensing = "
+          f"{f(g('ratio_vs_mpe2_floor'))} (CPU time: {f(g('ratio_vs_mpe2_floor_cpu'))}): "
+          "the most any task code could reach on this CPU, with the task and the API "
+          "costing nothing.\n")
         w("**What one step does now.** `FormationParallelEnv.step` (`envs/formation/env.py`) "
-          "checks the action dict in Python (one action per active robot, each a float "
-          "array of shape (2,); anything else goes through the base env's validation, with "
-          "its errors), then makes two compiled calls around one "
-          "`mujoco.mj_step(model, data, 10)`: `controls_kernel` (finite check and box "
-          "clipping of the actions, the study's Algorithm 2, the motor commands written into "
-          "`data.ctrl`) and `post_physics_kernel` (the physics-fault check, the ray "
-          "sensing through the same `cast_rays` kernel as the raw figure, the four behaviour "
-          "vectors, touching checks, formation displacement, every reward term, the "
-          "episode's running sums and the observations), both in "
-          "`envs/formation/kernels.py`, writing into arrays passed in (numba's boxing of "
-          "each returned array costs about a microsecond). What is left in Python is "
-          "PettingZoo's API: the observation, reward, termination and truncation dicts and "
-          "the per-robot info dicts with every reward term, `f_bb` and `f_control`. The "
-          "numbers are those of the numpy code before, operation by operation (sums in "
-          "numpy's order): `tests/test_formation_speed.py` replays observations, rewards, "
-          "every info value, the episode metrics and the render trail of 5 cases x 200 "
-          "steps (continuous and discrete actions, fixed and random worlds, the direct "
-          "action, the leader reference) recorded from the numpy implementation before the "
-          "change, and they are equal (to 0 in practice; the test allows 1e-9). The "
-          "references other than unit-center with fixed slots, subclasses that override a "
-          "hook the kernels stand in for, and the step after a physics fault run the numpy "
-          "hooks as before.\n")
+          "checks the action dict in Python (one action per active robot, each a float32 or "
+          "float64 array of shape (2,), or an int for `discrete`; anything else goes "
+          "through the base env's validation, with its errors), then makes two compiled "
+          "calls around one `mujoco.mj_step` and `mj_kinematics`: `step_controls_kernel` "
+          "(finite check and box clipping of the actions, the study's Algorithm 2, the "
+          "motor commands written into `data.ctrl`) and `step_post_kernel` (the "
+          "physics-fault check, the ray sensing through the same `cast_rays` kernel as the "
+          "raw figure, the four behaviour vectors, touching checks, formation "
+          "displacement, every reward term, the episode's running sums and the "
+          "observations), both in `envs/formation/kernels.py`, writing into arrays passed "
+          "in, their fixed arguments packed into a few arrays (a compiled call pays about "
+          "0.06 us per argument). The Gymnasium view (`mjrescue/Formation-v0`, its "
+          "teammates on the zero action) steps through `FormationParallelEnv._step_agent`: "
+          "the same two calls with the controlled robot's action handed to the kernel as "
+          "it is, and only that robot's outputs built. What is left in Python is the API: "
+          "for PettingZoo the observation, reward, termination and truncation dicts and "
+          "the per-robot info dicts with every reward term, `f_bb` and `f_control`; for "
+          "Gymnasium one observation, reward and info. The numbers are those of the numpy "
+          "code before, operation by operation (sums in numpy's order): "
+          "`tests/test_formation_speed.py` replays observations, rewards, every info "
+          "value, the episode metrics and the render trail of 6 cases x 200 steps "
+          "(continuous and discrete actions, fixed and random worlds, the direct action, "
+          "the leader reference) recorded from the numpy implementation, and they are "
+          "equal (to 0 in practice; the test allows 1e-9); it also holds the Gymnasium "
+          "view's one-robot step to the dict path bit for bit. The references other than "
+          "unit-center with fixed slots, subclasses that override a hook the kernels "
+          "stand in for, and the step after a physics fault run the numpy hooks as "
+          "before.\n")
         task = par - raw
-        w(f"Physics and sensing are {100 * raw / par:.0f} % of our parallel step; the task "
-          f"code and the API beside them cost {f(task)} us per step"
+        gym = g("formation_gym_step_us")
+        w(f"Physics and sensing are {100 * raw / par:.0f} % of our parallel step and "
+          f"{100 * raw / gym:.0f} % of the Gymnasium step; the task code and the API beside "
+          f"them cost {f(task)} us per parallel step and {f(gym - raw)} us per Gymnasium "
+          "step"
           + (f" (before: {f(bg('formation_parallel_step_us') - bg('raw_physics_step_us'))} "
-             "us)" if bm else "")
-          + " (a lower bound: our step makes one `mj_step` call for its 10 physics steps "
-          "where the raw figure makes ten, each with about 2 us of Python-binding overhead)"
-          + ". The profile of the parallel env's steps (cProfile, own time; it cannot see "
-          "inside the compiled kernels, and its own overhead inflates the Python share):\n")
+             "us per parallel step)" if bm else "")
+          + ". The profiles of the two steps (cProfile, own time; it cannot see inside the "
+          "compiled kernels, and its own overhead inflates the Python share):\n")
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
+        w("```\n" + profile_head(run, "formation_gym_step", 24) + "\n```\n")
         if mpe:
             budget = mpe / 5.0
             ok = g("ratio_vs_mpe2") >= 5.0
@@ -194,10 +216,20 @@ def main() -> None:
                 para += (f", {f(par - budget)} us too many: what is left beside the physics "
                          "is the Python of the profile above (the API's dicts, the action "
                          "checks) and the two compiled calls' argument passing. ")
-            para += ("The margin is set by the physics: 10 `mj_step` calls of this 6-dof "
-                     "scene (collision detection over 21 collidable geoms, the "
-                     "`implicitfast` integrator) are most of our step, while mpe2's step is "
-                     "numpy on a few arrays.")
+            para += (f"The margin is set by the physics and sensing: {f(raw)} us of them "
+                     f"against mpe2's {f(mpe)} us of numpy cap the ratio at "
+                     f"`ratio_vs_mpe2_floor` = {f(g('ratio_vs_mpe2_floor'))} on this CPU.")
+            w(para + "\n")
+        if gym:
+            cap = 1.08 * raw
+            para = (f"For `env_overhead_ratio` <= 1.08 the Gymnasium step may take at most "
+                    f"{f(cap)} us (1.08 x the {f(raw)} us of physics and sensing); it takes "
+                    f"{f(gym)} us")
+            para += (f", within it by {f(cap - gym)} us." if gym <= cap else
+                     f", {f(gym - cap)} us too many (from the process's CPU time: "
+                     f"{f(g('formation_gym_step_cpu_us'))} us against "
+                     f"{f(g('raw_physics_step_cpu_us'))} us, a ratio of "
+                     f"{f(g('env_overhead_ratio_cpu'))}).")
             w(para + "\n")
 
     # ---------------------------------------------------------------- vmas

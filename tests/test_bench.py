@@ -19,7 +19,12 @@ def test_bench_quick_smoke_writes_metrics_and_table(tmp_path, monkeypatch):
     md = (tmp_path / "bench.md").read_text()
     assert "`env_overhead_ratio`" in md and "| goal | value | target | met |" in md
     assert (tmp_path / "profile_formation_parallel_step.txt").read_text().strip()
-    assert json.loads((tmp_path / "config.json").read_text())["quick"] is True
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["quick"] is True and cfg["cpu_model"] and f"CPU: {cfg['cpu_model']}" in md
+    assert (tmp_path / "profile_formation_gym_step.txt").read_text().strip()
+    if m["mpe2_installed"]:
+        assert m["ratio_vs_mpe2_floor"] > 0
+    assert m["raw_physics_includes_kinematics"] == 1
 
 
 def test_bench_markdown_reports_missing_packages_and_unmeasured_goals():
@@ -27,7 +32,7 @@ def test_bench_markdown_reports_missing_packages_and_unmeasured_goals():
                         quick=True, sections=["formation"], loads={"formation": "1 1 1"},
                         missing=["vmas"])
     assert "vmas: not installed" in md
-    assert "| `env_overhead_ratio` | 1.2 | <= 1.5 | yes |" in md
+    assert "| `env_overhead_ratio` | 1.2 | <= 1.08 | NO |" in md
     assert "| `ratio_vs_vmas_1024` | not measured |" in md
 
 

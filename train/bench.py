@@ -96,7 +96,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runio import atomic_write_text, machine_description, provenance, write_json
+from .runio import atomic_write_text, cpu_model, machine_description, provenance, write_json
 
 GOALS = {  # key: (comparison, bound)
     "ratio_vs_mpe2": (">=", 5.0),
@@ -886,8 +886,9 @@ def _fmt(v: float) -> str:
 
 
 def markdown(metrics: dict, quick: bool, sections: list[str], loads: dict[str, str],
-             missing: list[str]) -> str:
-    lines = ["| goal | value | target | met |", "|---|---|---|---|"]
+             missing: list[str], cpu: str | None = None) -> str:
+    lines = ([f"CPU: {cpu}", ""] if cpu else []) + ["| goal | value | target | met |",
+                                                    "|---|---|---|---|"]
     for key, (op, bound) in GOALS.items():
         if key in metrics:
             v = metrics[key]
@@ -950,9 +951,10 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
                                                 f"--out {out}",
                                      "quick": quick, "sections": names, "seed": seed,
                                      "load_average": loads, "machine": machine_description(),
+                                     "cpu_model": cpu_model(),
                                      "started_utc": started, "mem_total_gb": _mem_gb(),
                                      "platform": platform.platform(), **provenance()})
-    md = markdown(metrics, quick, names, loads, missing)
+    md = markdown(metrics, quick, names, loads, missing, cpu=cpu_model())
     md += "".join(f"\n**section {n} failed**: `{e}`\n" for n, e in failed.items())
     atomic_write_text(out / "bench.md", md)
     return metrics

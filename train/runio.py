@@ -157,8 +157,10 @@ def provenance() -> dict[str, Any]:
     }
 
 
-def machine_description() -> str:
-    cpu = platform.processor() or platform.machine()
+def cpu_model() -> str:
+    """The CPU's model name: ``/proc/cpuinfo``'s ``model name`` (Linux), else what
+    ``platform`` knows (the processor, or the machine type)."""
+    cpu = platform.processor() or platform.machine() or "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -166,7 +168,12 @@ def machine_description() -> str:
                 break
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+    return cpu
+
+
+def machine_description() -> str:
+    return (f"{cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} "
+            f"{platform.release()}, Python {platform.python_version()}")
 
 
 # ------------------------------------------------------------ run folders as a boundary

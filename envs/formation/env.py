@@ -646,6 +646,19 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self._behaviors, self._beh = value, None
 
     @property
+    def f_control(self) -> np.ndarray:
+        """The control forces ``F_control`` of the last step, ``(n, 2)`` (Algorithm 2's
+        output, before the motors' clip to [-1, 1])."""
+        fc = self.__dict__.get("_f_control")
+        if fc is None:  # after a compiled step: its block's row
+            fc = self._f_control = self._beh[6]
+        return fc
+
+    @f_control.setter
+    def f_control(self, value: np.ndarray) -> None:
+        self._f_control = value
+
+    @property
     def powers(self) -> np.ndarray:
         """Ray powers of the current state ``(n, n_rays, 2)`` (see :mod:`.sensing`)."""
         p = self.__dict__.get("_powers")
@@ -704,12 +717,13 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         if self.agents and self._fill_actions(actions, fs) and \
                 step_controls_kernel(fs.cf, fs.ci, fs.cf, -1, prev, self.active, v[4], blk) < 0:
-            self.f_control = blk[6]
+            self._f_control = None  # blk[6] once the step is done (the property)
         else:
             self._set_controls(actions, fs, v)  # validates (the base's errors), clips
             blk[6] = self.f_control
         out = self._physics_and_task(fs, v, blk)
         if out is None:  # physics fault: the base's containment
+            self._f_control = blk[6]
             return super()._finish_step(self._physics_error_text(self._fault))
         return self._step_outputs(fs, blk, fs.rows, *out)
 
@@ -726,8 +740,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
         action): the caller then takes ``step``, with its validation and errors."""
         fs = self.__dict__.get("_fast_step") or self._fast()
         s = self.sensor
-        if not fs.fused or type(s) is not RaySensor or s.backend != "numba" or \
-                len(self.agents) != self.n:
+        if fs.sensor is not s:  # (bound only to a compiled RaySensor)
+            if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
+                return None
+            fs.bind(self)
+        if not fs.fused or len(self.agents) != self.n:
             return None
         if fs.discrete:
             if (type(action) is not int and type(action) is not np.int64) or \
@@ -739,8 +756,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
             act = action
         else:
             return None
-        if fs.sensor is not s:
-            fs.bind(self)
         v = self._views()
         i = self.agent_id[agent]
         blk = np.empty(fs.blk_shape)
@@ -749,9 +764,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         if step_controls_kernel(fs.cf, fs.ci, act, i, prev, self.active, v[4], blk) >= 0:
             return None
-        self.f_control = blk[6]
+        self._f_control = None  # blk[6] once the step is done (the property)
         out = self._physics_and_task(fs, v, blk)
         if out is None:  # physics fault: the base's containment
+            self._f_control = blk[6]
             o, r, te, tr, inf = super()._finish_step(self._physics_error_text(self._fault))
             return o[agent], float(r[agent]), bool(te[agent]), bool(tr[agent]), inf[agent]
         obs, group, last = out
@@ -815,9 +831,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
     def _fill_actions(self, actions, fs: _FastStep) -> bool:
         """Copy well-formed actions into ``fs.f_rl`` (discrete: the study's forces).
 
-        True when every active agent has one: an int in range (discrete) or a float32
-        or float64 array of the action shape (continuous; finiteness is checked and
-        the box clipped by the compiled kernel). False for anything else, which then
+        True when every active agent has one: an int in range (discrete) or a float
+        array of the action shape (continuous; finiteness is checked and the box
+        clipped by the compiled kernel). False for anything else, which then
         goes through the base's validation and its errors.
         """
         agents = self.agents
@@ -835,10 +851,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 else:
                     return False
             return True
-        shape, kinds = fs.shape, fs.float_dtypes
+        shape = fs.shape
         for a in agents:
             x = get(a)
-            if type(x) is np.ndarray and x.shape == shape and x.dtype in kinds:
+            if type(x) is np.ndarray and x.shape == shape and x.dtype.kind == "f":
                 f[rows[a]] = x
             else:
                 return False
