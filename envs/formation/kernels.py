@@ -14,7 +14,10 @@ physics: :func:`controls_kernel` (action clipping, the study's Algorithm 2, the
 motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
 sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
 touching checks, formation displacement, the reward terms, the episode's running
-sums and the observations). Both repeat the numpy code's arithmetic operation by
+sums and the observations); the single env calls them as :func:`step_controls_kernel`
+and :func:`step_post_kernel`, the same operations with their fixed arguments packed
+into a few arrays (a compiled call pays per argument), the batched step
+(:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
 operation (sums in numpy's order): :func:`controls_kernel` that of
 :func:`~mjrescue.envs.formation.behaviors.combine_forces` and
 ``FormationParallelEnv._controls``, :func:`post_physics_kernel` that of
