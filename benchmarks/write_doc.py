@@ -23,6 +23,11 @@ GOALS = {
     "ratio_vs_vmas_1024": (">=", 1.0, "our batched env-steps/s / VMAS navigation, 1024 envs"),
     "table2_full_s": ("<=", 10.0, "Table 2: 4 cells x 50 trials x 5000 episodes, all cores"),
     "city_300_cycles_s": ("<=", 0.3, "300 rescue cycles, 740 buildings"),
+    "train_ppo_agent_steps_per_s": (">=", 6000.0, "`mjrescue train formation-exp2 --algo ppo`"
+                                    " end to end (the preset's batched copies)"),
+    "train_ddqn_agent_steps_per_s": (">=", 1000.0, "`mjrescue train formation-exp7 --algo "
+                                     "ddqn` end to end, one gradient step per 3 transitions"),
+    "render_fps_640x480": (">=", 15.0, "`render_frame()` with overlays, 640 x 480"),
 }
 
 
@@ -413,6 +418,20 @@ def main() -> None:
     w(f"| `ParallelVecEnv` (one env per copy) | {f(g('ppo_parallel_agent_steps_per_s'))} |")
     w(f"| `BatchedVecEnv` | {f(g('ppo_batched_agent_steps_per_s'))} |")
     w("")
+
+    if g("train_ppo_agent_steps_per_s") is not None:
+        w("End to end, `mjrescue train` on the formation presets (section `train`: the "
+          "preset's learner settings, checkpoints and greedy evaluations included, task "
+          "kernels compiled before the clock starts; PPO keeps 2048 env steps per update "
+          "with n_steps 256 per copy, the DQNs one gradient step per copy and VecEnv step, "
+          "the study's 3 transitions per gradient step):\n")
+        w("| run | copies | batched | agent-steps/s |")
+        w("|---|---|---|---|")
+        for key, what in (("ppo", "PPO, formation-exp2"), ("ddqn", "DDQN, formation-exp7")):
+            w(f"| {what} | {f(g(f'train_{key}_n_copies'))} | "
+              f"{'yes' if g(f'train_{key}_batched') else 'no'} | "
+              f"{f(g(f'train_{key}_agent_steps_per_s'))} |")
+        w("")
 
     # ---------------------------------------------------------------- tabular
     w("## 4. Tabular Q-learning (evacuation study 1, Table 2)\n")

@@ -643,8 +643,10 @@ def bench_train(quick: bool, seed: int = 0) -> dict:
         env.step({a: env.action_space(a).sample() for a in env.agents})
         env.close()
     for key, preset, algo, steps in (
-            ("ppo", "formation-exp2", "ppo", 6_144 if quick else 18_432),
-            ("ddqn", "formation-exp7", "ddqn", 3_000 if quick else 12_000)):
+            # budgets long enough that the run, not its start-up, is timed: 20 PPO
+            # updates (4 quick) and 8 000 gradient steps (2 000 quick)
+            ("ppo", "formation-exp2", "ppo", 24_576 if quick else 122_880),
+            ("ddqn", "formation-exp7", "ddqn", 6_000 if quick else 24_000)):
         p = registry.get_preset(preset)
         hp = ({"n_steps": 8} if algo == "ppo" else {"learning_starts": 48}) if smoke else {}
         budget = 192 if smoke else steps
