@@ -127,7 +127,10 @@ MODULES = (
     Module("tabular", "agents/evacuation/tabular.py",
            "the compiled tabular Q-learning of the evacuation study (Table 2, study 2, "
            "airports)",
-           ("tests/test_tabular_kernels.py",), sample=20),
+           ("tests/test_tabular_learner.py", "tests/test_tabular_kernels.py",
+            "tests/test_evacuation_grid.py::test_kernel_learns_bfs_optimal_path_in_simple_room",
+            "tests/test_evacuation_grid.py::test_kernel_and_env_agree_on_the_greedy_path"),
+           sample=20),
 )
 BY_NAME = {m.name: m for m in MODULES}
 
