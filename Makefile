@@ -29,12 +29,14 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "not slow"
 
-# Mutation testing of the typed-config core (cosmic-ray; minutes per 10 mutants on 2
-# cores; SAMPLE=N tests a seeded random sample). Not part of `make test`.
+# Mutation testing of the core modules (cosmic-ray; each module scored on a seeded
+# sample of its mutants, see benchmarks/mutation/run.py; SAMPLE=N mutants per module,
+# JOBS=N modules side by side). Writes docs/mutation.md. Not part of `make test`.
 SAMPLE ?=
+JOBS ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install -q cosmic-ray
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) benchmarks/mutation/run.py $(if $(SAMPLE),--sample $(SAMPLE))
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) benchmarks/mutation/run.py --jobs $(JOBS) $(if $(SAMPLE),--sample $(SAMPLE))
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[bench]"
