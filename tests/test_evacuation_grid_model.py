@@ -308,3 +308,15 @@ def test_distance_map_two_exits_and_a_sealed_cell():
         [1, 1, -1, 1, 1],
         [2, 2, 2, 1, 0],
     ])
+
+
+def test_grid_records_are_frozen():
+    import dataclasses
+
+    g = _room()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        g.nx = 3
+    path = ThreatMotion("path", waypoints=((2.0, 2.5), (5.0, 2.5)))
+    m = rasterize(_scene(threats=(Threat("p", 2.0, 2.5, 1.0, 0.5, motion=path),))).moving[0]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.x = 0

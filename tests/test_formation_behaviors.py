@@ -290,3 +290,10 @@ def test_clip_norm_limit_and_batches():
                                [[0.0, 1.0]])
     np.testing.assert_allclose(combine_forces(np.array([[0.3, 0.0]]), np.array([[0.0, -4.0]])),
                                [[0.3 / math.hypot(0.3, 1), -1 / math.hypot(0.3, 1)]])
+
+
+def test_bb_params_are_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        BBParams().goal_gain = 1.0

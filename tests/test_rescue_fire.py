@@ -322,3 +322,10 @@ def test_reset_clears_the_state():
     np.testing.assert_array_equal(m.fuel, m.fuel0)
     assert not m.watered.any() and m.air.shape == (8, 7)
     assert m.fuel is not m.fuel0
+
+
+def test_fire_params_are_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        FireParams().ignition = 50.0

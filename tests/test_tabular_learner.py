@@ -135,3 +135,10 @@ def test_greedy_rollout_path_and_limit():
     np.testing.assert_array_equal(ro.path, again.path)
     other = greedy_rollout(task, lr, agent=1, max_steps=7)
     assert tuple(other.path[0]) == tuple(task.starts[1])
+
+
+def test_q_config_is_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        QConfig().alpha = 0.5
