@@ -320,3 +320,24 @@ def test_grid_records_are_frozen():
     m = rasterize(_scene(threats=(Threat("p", 2.0, 2.5, 1.0, 0.5, motion=path),))).moving[0]
     with pytest.raises(dataclasses.FrozenInstanceError):
         m.x = 0
+
+
+def _fresh(s: str) -> str:
+    """An equal string that is not the interned literal (as one parsed from a config)."""
+    out = "".join(list(s))
+    assert out == s and out is not s
+    return out
+
+
+def test_motion_kinds_compare_by_value_not_identity():
+    for kind in ("path", "random", "static"):
+        wp = ((2.0, 2.5), (5.0, 3.5)) if kind == "path" else ()
+        scenes = [_scene(threats=(Threat("p", 2.0, 2.5, 1.0, 0.5,
+                                         motion=ThreatMotion(k, waypoints=wp)),), w=8.0)
+                  for k in (kind, _fresh(kind))]
+        a, b = (rasterize(s) for s in scenes)
+        np.testing.assert_array_equal(a.danger, b.danger)
+        assert len(a.moving) == len(b.moving) == (0 if kind == "static" else 1)
+        for m, n in zip(a.moving, b.moving):
+            np.testing.assert_array_equal(m.path, n.path)
+            assert m.kind == n.kind

@@ -297,3 +297,25 @@ def test_bb_params_are_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         BBParams().goal_gain = 1.0
+
+
+def _fresh(s: str) -> str:
+    """An equal string that is not the interned literal (as one parsed from a config)."""
+    out = "".join(list(s))
+    assert out == s and out is not s
+    return out
+
+
+def test_names_compare_by_value_not_identity():
+    pos = np.array([[0.2, -1.0], [-0.1, 1.1], [-0.1, -0.1]])
+    goal = np.array([10.0, 3.0])
+    for kind in ("line", "column", "wedge", "diamond"):
+        np.testing.assert_array_equal(formation_offsets(_fresh(kind), 3, 1.0),
+                                      formation_offsets(kind, 3, 1.0))
+    off = formation_offsets("wedge", 3, 1.0)
+    for ref in ("unit-center", "leader", "neighbor"):
+        for asg in ("fixed", "hungarian"):
+            want = slot_positions(pos, goal, off, ref, assignment=asg)
+            got = slot_positions(pos, goal, off, _fresh(ref), assignment=_fresh(asg))
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])

@@ -142,3 +142,24 @@ def test_q_config_is_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         QConfig().alpha = 0.5
+
+
+def _fresh(s: str) -> str:
+    """An equal string that is not the interned literal (as one parsed from a config)."""
+    out = "".join(list(s))
+    assert out == s and out is not s
+    return out
+
+
+def test_names_compare_by_value_not_identity():
+    assert len(TabularQ(2, 2, 3, _fresh("shared")).tables) == 1
+    lr = _learner("summary_target")
+    lr.sharing = _fresh("summary_target")
+    lr.update(1, 2, 0, 1.0, 1, False)
+    assert lr.table(1)[2, 0] == pytest.approx(16 + 0.5 * (9.4 - 16))
+    task = make_task(EvacuationGridConfig(layout="simple", max_steps=40))
+    want = train(task, 30, sharing="independent", seed=4, kernel="reference")
+    for k in ("static", "world", "auto", "reference"):
+        got = train(task, 30, sharing=_fresh("independent"), seed=4, kernel=_fresh(k))
+        np.testing.assert_array_equal(got.time_s, want.time_s)
+        np.testing.assert_array_equal(got.learner.q, want.learner.q)
