@@ -44,6 +44,7 @@ import ast
 import concurrent.futures as cf
 import hashlib
 import json
+import os
 import random
 import shutil
 import sqlite3
@@ -244,6 +245,7 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
     tree, db, toml, log = base / "tree", base / "session.sqlite", base / "cr.toml", base / "log.txt"
     state_file = base / "state.json"
     t0 = time.time()
+    load0 = os.getloadavg()[0]
     if rerun:
         state = json.loads(state_file.read_text())
         if _sha(ROOT / m.path) != state["module_sha256"]:
@@ -299,6 +301,8 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
                                        + " ".join(sys.argv[1:]),
                             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                             "baseline_s": round(baseline_s, 1),
+                            "load_average_1min": [round(load0, 1),
+                                                  round(os.getloadavg()[0], 1)],
                             "wall_time_s": round(time.time() - t0, 1)})
     state_file.write_text(json.dumps(state, indent=1))
     return summarize(m, base)
@@ -377,21 +381,32 @@ def write_doc(res: dict, path: Path) -> None:
           "functions; `provenance`, `git_commit` and `machine_description` only describe "
           "the machine.", "",
           "## Score", "",
-          f"`docs/mutation-results.json`, written by `{res['command']}` "
-          f"(seed {res['seed']}; {res['machine']}; {res['date']}).", "",
-          "| module | mutants (population) | tested (sample) | killed | of them by timeout | "
-          "score | 95 % Clopper-Pearson | baseline test run | wall time |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          f"`docs/mutation-results.json`, written by `benchmarks/mutation/run.py` on "
+          f"{res['machine']}, shared with other work (the load averages below), in these "
+          "passes:", "",
+          "| module | pass | command | date | baseline test run | wall time | "
+          "load average (1 min, start-end) |", "|---|---|---|---|---|---|---|"]
+    for r in mods:
+        for p in r["passes"]:
+            la = p.get("load_average_1min")
+            L.append(f"| `{r['path']}` | {p['kind']} | `{p.get('command', res['command'])}` | "
+                     f"{p.get('date', res['date'])} | {p['baseline_s']} s | "
+                     f"{p['wall_time_s']:.0f} s | "
+                     + (f"{la[0]}-{la[1]}" if la else "not recorded") + " |")
+    L += ["",
+          "| module | mutants (population) | tested (sample, seed) | killed | of them by timeout | "
+          "score | 95 % Clopper-Pearson | wall time |",
+          "|---|---|---|---|---|---|---|---|"]
     for r in mods:
         c = r["counts"]
         lo_m, hi_m = r["clopper_pearson95"]
-        base = ", ".join(f"{p['baseline_s']} s" for p in r["passes"])
-        L.append(f"| `{r['path']}` | {c['population']} | {r['tested']} | {r['killed']} | "
+        L.append(f"| `{r['path']}` | {c['population']} | {r['tested']} "
+                 f"({r['sample_seed']}) | {r['killed']} | "
                  f"{r['killed_by_timeout']} | {_pct(r['score'])} | "
-                 f"{_pct(lo_m)}-{_pct(hi_m)} | {base} | {r['wall_time_s']:.0f} s |")
+                 f"{_pct(lo_m)}-{_pct(hi_m)} | {r['wall_time_s']:.0f} s |")
     L += [f"| all (pooled sample) | {sum(r['counts']['population'] for r in mods)} | {n} | "
           f"{k} | {sum(r['killed_by_timeout'] for r in mods)} | {_pct(k / n)} | "
-          f"{_pct(lo)}-{_pct(hi)} | | {sum(r['wall_time_s'] for r in mods):.0f} s |", "",
+          f"{_pct(lo)}-{_pct(hi)} | {sum(r['wall_time_s'] for r in mods):.0f} s |", "",
           "Population: cosmic-ray's mutants of the module less those inside function "
           "annotations (never evaluated: `from __future__ import annotations`) and, for "
           "`train/runio.py`, those outside the scored functions:", "",
@@ -444,6 +459,18 @@ def cosmic_ray_version() -> str:
     return metadata.version("cosmic-ray")
 
 
+def _save(out: Path, done: list[dict]) -> dict:
+    res = json.loads(out.read_text()) if out.exists() else {}
+    old = {r["module"]: r for r in res.get("modules", []) if isinstance(r, dict)}
+    old.update({r["module"]: r for r in done})
+    res = {"modules": [old[m.name] for m in MODULES if m.name in old],
+           "cosmic_ray": cosmic_ray_version(), "machine": machine(),
+           "command": "python benchmarks/mutation/run.py " + " ".join(sys.argv[1:]),
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    out.write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--modules", default=",".join(m.name for m in MODULES),
@@ -456,39 +483,47 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation-results.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "mutation.md"))
     ap.add_argument("--report-only", action="store_true",
-                    help="rewrite the doc from --out without running anything")
+                    help="rewrite --out from the sessions in runs/mutation/ (where they are) "
+                         "and the doc from --out, running nothing")
     args = ap.parse_args()
     out = Path(args.out)
-    res = json.loads(out.read_text()) if out.exists() else {}
-    if not isinstance(res.get("modules"), list):
-        res = {"modules": []}
-    if not args.report_only:
-        names = [s for s in args.modules.split(",") if s]
-        for s in names:
-            if s not in BY_NAME:
-                raise SystemExit(f"unknown module {s!r}; valid: {', '.join(BY_NAME)}")
+    names = [s for s in args.modules.split(",") if s]
+    for s in names:
+        if s not in BY_NAME:
+            raise SystemExit(f"unknown module {s!r}; valid: {', '.join(BY_NAME)}")
+    failed = []
+    if args.report_only:
+        base = ROOT / "runs" / "mutation"
+        done = [summarize(BY_NAME[n], base / n) for n in names
+                if (base / n / "state.json").exists()]
+        if done:
+            _save(out, done)
+    else:
+        import threading
+
+        lock = threading.Lock()
 
         def one(name):
             m = BY_NAME[name]
-            r = run_module(m, args.seed, args.sample if args.sample is not None else m.sample,
-                           args.rerun_survivors)
+            try:
+                r = run_module(m, args.seed,
+                               args.sample if args.sample is not None else m.sample,
+                               args.rerun_survivors)
+            except (Exception, SystemExit) as err:  # the other modules go on
+                print(f"mutation {name}: FAILED: {err}", flush=True)
+                failed.append(name)
+                return
+            with lock:
+                _save(out, [r])
             print(f"mutation {name}: {r['killed']}/{r['tested']} killed "
                   f"({_pct(r['score'])}), {len(r['survived'])} survived", flush=True)
-            return r
 
         with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            done = list(pool.map(one, names))
-        old = {r["module"]: r for r in res["modules"]}
-        old.update({r["module"]: r for r in done})
-        res = {"modules": [old[m.name] for m in MODULES if m.name in old],
-               "cosmic_ray": cosmic_ray_version(),
-               "command": "python benchmarks/mutation/run.py " + " ".join(sys.argv[1:]),
-               "seed": args.seed, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "machine": machine()}
-        out.write_text(json.dumps(res, indent=1) + "\n")
+            list(pool.map(one, names))
+    res = json.loads(out.read_text())
     write_doc(res, Path(args.doc))
     print(f"wrote {args.doc}")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
