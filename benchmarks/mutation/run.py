@@ -308,17 +308,41 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
     return summarize(m, base)
 
 
+def compiles(source: str, operator: str, args: str | None, occurrence: int) -> bool:
+    """Whether a mutant is Python at all: cosmic-ray (8.9) also "mutates" the ``/`` and
+    ``*`` markers of a parameter list, which gives a syntax error, not a mutant."""
+    import cosmic_ray.plugins
+    from cosmic_ray.mutating import mutate_code
+
+    kw = args or {}
+    while isinstance(kw, str):  # stored as JSON text, sometimes twice over
+        kw = json.loads(kw) if kw else {}
+    op = cosmic_ray.plugins.get_operator(operator)(**kw)
+    code = mutate_code(source, op, occurrence)
+    if code is None:
+        return False
+    try:
+        compile(code, "<mutant>", "exec")
+    except SyntaxError:
+        return False
+    return True
+
+
 def summarize(m: Module, base: Path) -> dict:
     state = json.loads((base / "state.json").read_text())
     con = sqlite3.connect(base / "session.sqlite")
     rows = con.execute(
         "select s.operator_name, s.start_pos_row, s.definition_name, r.test_outcome, "
-        "r.output, r.diff from mutation_specs s join work_results r on r.job_id = s.job_id "
+        "r.output, r.diff, s.operator_args, s.occurrence from mutation_specs s "
+        "join work_results r on r.job_id = s.job_id "
         "order by s.start_pos_row, s.operator_name").fetchall()
+    source = (ROOT / m.path).read_text()
+    drawn = len(rows)
+    rows = [r for r in rows if compiles(source, r[0], r[6], r[7])]
     killed = [r for r in rows if str(r[3]).lower() == "killed"]
     timeouts = sum(1 for r in killed if str(r[4]).strip() == "timeout")
     survived = []
-    for op, line, fn, outcome, _out, diff in rows:
+    for op, line, fn, outcome, _out, diff, *_ in rows:
         if str(outcome).lower() == "killed":
             continue
         minus = [x[1:].strip() for x in diff.splitlines()
@@ -331,7 +355,8 @@ def summarize(m: Module, base: Path) -> dict:
     lo, hi = clopper_pearson(len(killed), len(rows))
     return {"module": m.name, "path": m.path, "why": m.why, "tests": list(m.tests),
             "counts": state["counts"], "sample_seed": state["seed"],
-            "sample_size": state["sample"], "tested": len(rows), "killed": len(killed),
+            "sample_size": state["sample"], "drawn": drawn,
+            "not_compiling": drawn - len(rows), "tested": len(rows), "killed": len(killed),
             "killed_by_timeout": timeouts,
             "score": len(killed) / len(rows) if rows else None,
             "clopper_pearson95": [lo, hi], "passes": state["passes"],
@@ -394,22 +419,26 @@ def write_doc(res: dict, path: Path) -> None:
                      f"{p['wall_time_s']:.0f} s | "
                      + (f"{la[0]}-{la[1]}" if la else "not recorded") + " |")
     L += ["",
-          "| module | mutants (population) | tested (sample, seed) | killed | of them by timeout | "
-          "score | 95 % Clopper-Pearson | wall time |",
-          "|---|---|---|---|---|---|---|---|"]
+          "| module | mutants (population) | drawn (seed) | not Python | tested | killed | "
+          "of them by timeout | score | 95 % Clopper-Pearson | wall time |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for r in mods:
         c = r["counts"]
         lo_m, hi_m = r["clopper_pearson95"]
-        L.append(f"| `{r['path']}` | {c['population']} | {r['tested']} "
-                 f"({r['sample_seed']}) | {r['killed']} | "
+        L.append(f"| `{r['path']}` | {c['population']} | {r.get('drawn', r['tested'])} "
+                 f"({r['sample_seed']}) | {r.get('not_compiling', 0)} | {r['tested']} | "
+                 f"{r['killed']} | "
                  f"{r['killed_by_timeout']} | {_pct(r['score'])} | "
                  f"{_pct(lo_m)}-{_pct(hi_m)} | {r['wall_time_s']:.0f} s |")
-    L += [f"| all (pooled sample) | {sum(r['counts']['population'] for r in mods)} | {n} | "
-          f"{k} | {sum(r['killed_by_timeout'] for r in mods)} | {_pct(k / n)} | "
+    L += [f"| all (pooled sample) | {sum(r['counts']['population'] for r in mods)} | "
+          f"{sum(r.get('drawn', r['tested']) for r in mods)} | "
+          f"{sum(r.get('not_compiling', 0) for r in mods)} | {n} | {k} | {sum(r['killed_by_timeout'] for r in mods)} | {_pct(k / n)} | "
           f"{_pct(lo)}-{_pct(hi)} | {sum(r['wall_time_s'] for r in mods):.0f} s |", "",
           "Population: cosmic-ray's mutants of the module less those inside function "
           "annotations (never evaluated: `from __future__ import annotations`) and, for "
-          "`train/runio.py`, those outside the scored functions:", "",
+          "`train/runio.py`, those outside the scored functions. \"Not Python\": drawn "
+          "mutants whose code does not compile (cosmic-ray 8.9 also replaces the `/` and `*` "
+          "markers of parameter lists), left out of the score.", "",
           "| module | cosmic-ray mutants | in annotations | outside the scored functions | "
           "population |", "|---|---|---|---|---|"]
     for r in mods:
