@@ -281,3 +281,11 @@ def test_unresolvable_annotations_are_not_checked():
 def test_list_text_that_is_not_json():
     with pytest.raises(ValueError, match=r"items='\[1,': must be"):
         parse_value(list, "[1,", "items")
+
+
+def test_literal_text_matches_one_value_exactly():
+    # the first value is "larger" than the text: only equality may pick
+    assert parse_value(Literal["zeta", "alpha"], "alpha", "mode") == "alpha"
+    assert parse_value(Literal[3, 1], "1", "k") == 1
+    with pytest.raises(ValueError, match="mode='b'"):
+        parse_value(Literal["c", "a"], "b", "mode")
