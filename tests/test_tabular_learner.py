@@ -163,3 +163,31 @@ def test_names_compare_by_value_not_identity():
         got = train(task, 30, sharing=_fresh("independent"), seed=4, kernel=_fresh(k))
         np.testing.assert_array_equal(got.time_s, want.time_s)
         np.testing.assert_array_equal(got.learner.q, want.learner.q)
+
+
+# Greedy rollouts among moving threats, recorded with this code: (layout, table, steps,
+# exited, deaths, reward, SHA-256 of the path). The study-2 rollout of the trained
+# table walks the env's cells (checked by stepping EvacuationGridEnv when recorded).
+GREEDY_RECORDED = [
+    ("study2", "zero", 120, False, 0, -120.0, "dda70e88dac0b9d7"),
+    ("study2", "trained", 20, True, 0, 80.0, "11fc8952f9b5296f"),
+    ("airport_satellite", "zero", 120, False, 0, -120.0, "035df6fe7268ea92"),
+    ("airport_satellite", "trained", 120, False, 0, -120.0, "3fcb1e1041f63f75"),
+]
+
+
+def test_greedy_rollouts_among_moving_threats_equal_recorded_values():
+    import hashlib
+
+    for layout in ("study2", "airport_satellite"):
+        task = make_task(EvacuationGridConfig(layout=layout, max_steps=120))
+        tables = {"zero": TabularQ(task.n_states, 8, task.n_agents, "shared"),
+                  "trained": train(task, 200, sharing="summary", seed=2).learner}
+        for lay, name, steps, exited, deaths, reward, digest in GREEDY_RECORDED:
+            if lay != layout:
+                continue
+            for agent in range(task.n_agents):
+                ro = greedy_rollout(task, tables[name], agent=agent, seed=9)
+                got = (ro.steps, ro.exited, ro.deaths, ro.reward,
+                       hashlib.sha256(ro.path.tobytes()).hexdigest()[:16])
+                assert got == (steps, exited, deaths, reward, digest), (layout, name, agent)
