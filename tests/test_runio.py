@@ -177,3 +177,31 @@ def test_writable_dir_refuses_a_folder_it_cannot_write(tmp_path, monkeypatch):
     assert calls == [os.W_OK | os.X_OK]
     monkeypatch.undo()
     assert writable_dir(str(tmp_path / "s"), "--x") == tmp_path / "s"
+
+
+def test_lock_file_mode(tmp_path):
+    old = os.umask(0)
+    try:
+        with RunLock(tmp_path / "r"):
+            assert (tmp_path / "r" / ".lock").stat().st_mode & 0o777 == 0o644
+    finally:
+        os.umask(old)
+
+
+def test_a_symlink_loop_is_outside(tmp_path):
+    os.symlink("loop", tmp_path / "loop")
+    with pytest.raises(RunError, match="'loop/x' resolves outside the run folder"):
+        runio.inside(tmp_path, "loop/x", "src")
+
+
+def test_any_other_digest_fails(tmp_path):
+    (tmp_path / "n").write_bytes(b"n")
+    for recorded in ("0" * 64, "f" * 64, hashlib.sha256(b"m").hexdigest()):
+        with pytest.raises(RunError, match="does not match its checksum in src"):
+            verify_checksums(tmp_path, {"n": recorded}, "src")
+
+
+def test_writable_dir_names_the_os_reason(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match=r"cannot create the folder \(Not a directory\); "):
+        writable_dir(tmp_path / "f" / "sub")
