@@ -205,3 +205,8 @@ def test_writable_dir_names_the_os_reason(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(ValueError, match=r"cannot create the folder \(Not a directory\); "):
         writable_dir(tmp_path / "f" / "sub")
+
+
+def test_lock_is_not_inherited_across_exec(tmp_path):
+    with RunLock(tmp_path) as lock:
+        assert fcntl.fcntl(lock._fd, fcntl.F_GETFD) & fcntl.FD_CLOEXEC
