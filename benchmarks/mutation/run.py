@@ -400,7 +400,14 @@ def write_doc(res: dict, path: Path) -> None:
     for r in mods:
         L.append(f"| `{r['path']}` | {r['why']} | "
                  + "<br>".join(f"`{t}`" for t in r["tests"]) + " |")
-    L += ["", "Left out: the MuJoCo envs and kernels (their tests build scenes and step "
+    L += ["", "Each mutant is judged by one run, in the module's copy of the tree, of "
+          "`env MUJOCO_GL=egl PYTHONPATH=<copy>/_site NUMBA_CACHE_DIR=<copy>/.numba-cache "
+          "python -m pytest -x -q -p no:cacheprovider -p no:xdist -p no:timeout <tests>`: "
+          "a failing test kills it. The numba kernels of the grid, the fire model and the "
+          "tabular learner recompile for every mutant of their file (numba's cache is keyed "
+          "by the file's time stamp), which is most of those modules' time per mutant and "
+          "why their samples are small.", "",
+          "Left out: the MuJoCo envs and kernels (their tests build scenes and step "
           "physics, seconds to minutes per run), the report statistics and the trainers "
           "(their tests train). `train/runio.py` is scored over its JSON and trust-boundary "
           "functions; `provenance`, `git_commit` and `machine_description` only describe "
