@@ -240,13 +240,14 @@ def _cr(cmd: str, toml: Path, db: Path, cwd: Path, log: Path) -> None:
                        check=True, stdout=f, stderr=subprocess.STDOUT)
 
 
-def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
+def run_module(m: Module, seed: int, sample: int | None, rerun: bool,
+               extend: int = 0) -> dict:
     base = ROOT / "runs" / "mutation" / m.name
     tree, db, toml, log = base / "tree", base / "session.sqlite", base / "cr.toml", base / "log.txt"
     state_file = base / "state.json"
     t0 = time.time()
     load0 = os.getloadavg()[0]
-    if rerun:
+    if rerun or extend:
         state = json.loads(state_file.read_text())
         if _sha(ROOT / m.path) != state["module_sha256"]:
             raise SystemExit(f"{m.path} changed since its session; run it anew")
@@ -277,7 +278,10 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
         f"test-command = {json.dumps(cmd)}\n"
         "[cosmic-ray.distributor]\n"
         'name = "local"\n')
-    if rerun:
+    if extend:
+        _extend(m, base, state, toml, log, extend)
+        con = sqlite3.connect(db)
+    elif rerun:
         con = sqlite3.connect(db)
         con.execute("delete from work_results where test_outcome != 'KILLED' "
                     "and test_outcome != 'killed'")
@@ -296,7 +300,8 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
     _cr("exec", toml, db, tree, log)
     if _sha(tree / m.path) != state["module_sha256"]:
         raise SystemExit(f"{m.name}: {tree / m.path} was not restored after the run")
-    state["passes"].append({"kind": "survivors" if rerun else "sample",
+    state["passes"].append({"kind": "extend" if extend else
+                            ("survivors" if rerun else "sample"),
                             "command": "python benchmarks/mutation/run.py "
                                        + " ".join(sys.argv[1:]),
                             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -306,6 +311,32 @@ def run_module(m: Module, seed: int, sample: int | None, rerun: bool) -> dict:
                             "wall_time_s": round(time.time() - t0, 1)})
     state_file.write_text(json.dumps(state, indent=1))
     return summarize(m, base)
+
+
+def _extend(m: Module, base: Path, state: dict, toml: Path, log: Path, n: int) -> None:
+    """Add ``n`` mutants of the population not yet in the session, drawn uniformly
+    (a second seeded draw from what the first left: together one uniform sample)."""
+    ext = base / "extend.sqlite"
+    ext.unlink(missing_ok=True)
+    _cr("init", toml, ext, base / "tree", log)
+    econ = sqlite3.connect(ext)
+    filter_specs(econ, m, (ROOT / m.path).read_text())
+    rows = econ.execute("select job_id, operator_name, occurrence from mutation_specs")
+    con = sqlite3.connect(base / "session.sqlite")
+    have = set(con.execute("select operator_name, occurrence from mutation_specs"))
+    cand = sorted(j for j, op, occ in rows if (op, occ) not in have)
+    econ.close()
+    k = 1 + sum(1 for p in state["passes"] if p["kind"] == "extend")
+    pick = random.Random(f"{state['seed']}:{m.name}:extend{k}").sample(cand, min(n, len(cand)))
+    con.execute("attach database ? as ext", (str(ext),))
+    marks = ",".join("?" * len(pick))
+    for table in ("work_items", "mutation_specs"):
+        con.execute(f"insert into main.{table} select * from ext.{table} "
+                    f"where job_id in ({marks})", pick)
+    con.commit()
+    con.execute("detach database ext")
+    con.close()
+    state["sample"] = (state["sample"] or 0) + len(pick)
 
 
 def compiles(source: str, operator: str, args: str | None, occurrence: int) -> bool:
@@ -452,7 +483,10 @@ def write_doc(res: dict, path: Path) -> None:
         c = r["counts"]
         L.append(f"| `{r['path']}` | {c['all']} | {c['annotations']} | "
                  f"{c['outside_functions']} | {c['population']} |")
-    L += ["", "The sample of each module is drawn with `random.Random(\"<seed>:<module>\")`. "
+    L += ["", "The sample of each module is drawn with `random.Random(\"<seed>:<module>\")`; "
+          "a pass with `--extend N` draws N more with `random.Random(\"<seed>:<module>:"
+          "extend<k>\")` from the mutants not drawn yet, so that the union is one uniform "
+          "sample. "
           "A run with `--rerun-survivors` runs the survivors again after tests were added "
           "(a killed mutant stays killed: tests are only added); the passes and their "
           "wall times are in the JSON. A timeout (five times the unmutated run, at least "
@@ -516,6 +550,8 @@ def main() -> int:
                     help="mutants per module (default: each module's own)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rerun-survivors", action="store_true")
+    ap.add_argument("--extend", type=int, default=0,
+                    help="add N more mutants of each module's population to its session")
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation-results.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "mutation.md"))
     ap.add_argument("--report-only", action="store_true",
@@ -544,7 +580,7 @@ def main() -> int:
             try:
                 r = run_module(m, args.seed,
                                args.sample if args.sample is not None else m.sample,
-                               args.rerun_survivors)
+                               args.rerun_survivors, args.extend)
             except (Exception, SystemExit) as err:  # the other modules go on
                 print(f"mutation {name}: FAILED: {err}", flush=True)
                 failed.append(name)
