@@ -289,3 +289,11 @@ def test_literal_text_matches_one_value_exactly():
     assert parse_value(Literal[3, 1], "1", "k") == 1
     with pytest.raises(ValueError, match="mode='b'"):
         parse_value(Literal["c", "a"], "b", "mode")
+
+
+def test_coerce_a_value_of_a_union():
+    assert coerce(int | None, 5, "m") == 5
+    assert coerce(int | None, None, "m") is None
+    assert coerce(tuple[int, int] | None, [1, 2], "size") == (1, 2)
+    with pytest.raises(ValueError, match="m"):
+        coerce(int | None, "x", "m")
