@@ -329,3 +329,44 @@ def test_fire_params_are_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         FireParams().ignition = 50.0
+
+
+def test_air_update_after_the_hot_area_shrinks():
+    """The kernel's air box reuses a buffer; a box smaller than the last one must not
+    pick up the buffer's stale sums (the air is set by hand between the cycles)."""
+    m, W, C = _town()
+    m.air[:] = 50.0 + np.arange(56.0).reshape(8, 7)
+    _compare(m, W, C, 2, 1)
+    m.air[:] = 0.0
+    m.air[4, 3] = 300.0
+    _compare(m, W, C, 3, 2)
+    m.air[:] = 0.0
+    m.air[1, 5] = 80.0
+    m.air[6, 1] = 20.0
+    _compare(m, W, C, 4, 2)
+
+
+def test_a_speck_of_fuel_or_water_is_zeroed():
+    p = FireParams(energy_loss=0.0, air_to_building=0.0, radiation_coefficient=0.0,
+                   burn_rate_mean=0.0, burn_rate_sd=0.0)  # burns min_burn of the fuel
+    m, _, _ = _town(p)
+    m.ignite([0])
+    m.fuel[0] = 0.005 * m.fuel0[0] * (1 + 1e-12)  # leaves 1e-12 of it after the cycle
+    m.step(np.random.default_rng(0))
+    assert m.fuel[0] == 0.0
+    p = FireParams(energy_loss=0.0, air_to_building=0.0, radiation_coefficient=0.0,
+                   burn_rate_mean=0.0, burn_rate_sd=0.0, min_burn=0.0)
+    m, _, _ = _town(p)
+    m.energy[1] = 4.0 * 10.0 * (1 - 1e-13)  # not burning: 10 units of water, a speck left
+    m.add_water([1], [10.0])
+    m.step(np.random.default_rng(0))
+    assert m.water[1] == 0.0 and m.energy[1] == 0.0
+
+
+def test_extinguished_with_a_little_fuel_left_is_not_burnt_out():
+    m = isolated_building("wood")
+    m.fuel[0] = 0.5  # of 720 000: extinguished, severe damage
+    np.testing.assert_array_equal(m.fieryness(), [7])
+    np.testing.assert_array_equal(m.fieryness_reference(), [7])
+    m.fuel[0] = 0.0
+    np.testing.assert_array_equal(m.fieryness(), [8])
