@@ -398,7 +398,8 @@ def summarize(m: Module, base: Path) -> dict:
 # --------------------------------------------------------------------- report
 def _verdict(v: list[dict], mod: str, s: dict) -> dict | None:
     for e in v:
-        if e["module"] == mod and e["before"] == s["before"] and e["after"] == s["after"]:
+        if (e["module"] == mod and e["before"] == s["before"] and e["after"] == s["after"]
+                and e.get("function", s["function"]) == s["function"]):
             return e
     return None
 
