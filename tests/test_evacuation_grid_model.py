@@ -341,3 +341,24 @@ def test_motion_kinds_compare_by_value_not_identity():
         for m, n in zip(a.moving, b.moving):
             np.testing.assert_array_equal(m.path, n.path)
             assert m.kind == n.kind
+
+
+def test_moving_threat_cells_on_half_metre_cells():
+    path = ThreatMotion("path", waypoints=((3.0, 2.0), (5.0, 2.0)))
+    scene = Scene("h", Arena(8.0, 4.0),
+                  threats=(Threat("p", 3.0, 2.0, half_x=1.5, half_y=1.0, danger_margin=0.5,
+                                  motion=path),),
+                  exits=(Exit("e", 7.75, 3.75, 0.25, 0.25),),
+                  agents=(AgentStart("agent_0", 0.25, 0.25),))
+    m = rasterize(scene, cell=0.5).moving[0]
+    # 3 x 2 m: 6 x 4 cells, lower left (1.5, 1.0) m = cell (3, 2), margin 1 cell
+    assert (m.x, m.y, m.w, m.h, m.margin) == (3, 2, 6, 4, 1)
+    np.testing.assert_array_equal(m.path, [[3, 2], [4, 2], [5, 2], [6, 2], [7, 2], [6, 2],
+                                           [5, 2], [4, 2]])
+
+
+def test_rect_fits_never_reads_past_the_grid():
+    big = np.zeros((8, 5), dtype=bool)  # free rows past the 4-row grid, in the same memory
+    b = big[:4]
+    assert not rect_fits(b, 3, 3, 2, 2) and not rect_fits(b, 0, 0, 2, 5)
+    assert not rect_fits(b, 4, 0, 2, 1) and rect_fits(b, 3, 2, 2, 2)
