@@ -362,3 +362,10 @@ def test_rect_fits_never_reads_past_the_grid():
     b = big[:4]
     assert not rect_fits(b, 3, 3, 2, 2) and not rect_fits(b, 0, 0, 2, 5)
     assert not rect_fits(b, 4, 0, 2, 1) and rect_fits(b, 3, 2, 2, 2)
+
+
+def test_a_path_drawn_backwards_is_closed_too():
+    back = ThreatMotion("path", waypoints=((5.0, 3.5), (2.0, 2.5)))
+    g = rasterize(_scene(threats=(Threat("p", 5.0, 3.5, 1.0, 0.5, motion=back),), w=8.0))
+    np.testing.assert_array_equal(g.moving[0].path,
+                                  [[4, 3], [3, 3], [2, 2], [1, 2], [2, 2], [3, 3]])
