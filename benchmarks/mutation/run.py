@@ -404,6 +404,14 @@ def _verdict(v: list[dict], mod: str, s: dict) -> dict | None:
     return None
 
 
+def _verdict_line(mods: list[dict]) -> str:
+    low = min(mods, key=lambda r: r["score"])
+    below = [f"`{r['path']}`" for r in mods if r["score"] < 0.9]
+    return (f"Every module's score is at least {_pct(low['score'])} (`{low['path']}`)"
+            + (f"; below 90 %: {', '.join(below)}." if below else
+               ", so each core module, and all of them together, reach 90 % killed."))
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
@@ -473,6 +481,7 @@ def write_doc(res: dict, path: Path) -> None:
           f"{sum(r.get('drawn', r['tested']) for r in mods)} | "
           f"{sum(r.get('not_compiling', 0) for r in mods)} | {n} | {k} | {sum(r['killed_by_timeout'] for r in mods)} | {_pct(k / n)} | "
           f"{_pct(lo)}-{_pct(hi)} | {sum(r['wall_time_s'] for r in mods):.0f} s |", "",
+          _verdict_line(mods), "",
           "Population: cosmic-ray's mutants of the module less those inside function "
           "annotations (never evaluated: `from __future__ import annotations`) and, for "
           "`train/runio.py`, those outside the scored functions. \"Not Python\": drawn "
