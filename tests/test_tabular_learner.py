@@ -116,6 +116,8 @@ def test_train_refuses_what_does_not_fit():
         train(task, 1, learner=TabularQ(task.n_states, 8, 3, "shared"))
     with pytest.raises(ValueError, match="learner does not match"):
         train(task, 1, learner=TabularQ(task.n_states + 1, 8, 2, "shared"))
+    with pytest.raises(ValueError, match="learner does not match"):  # too few agents
+        train(task, 1, learner=TabularQ(task.n_states, 8, 1, "independent"))
     res = train(EvacuationGridConfig(layout="simple", max_steps=30), 4, n_agents=3,
                 sharing="shared", seed=2)
     assert res.time_s.shape == res.deaths.shape == res.reward.shape == (4, 3)
