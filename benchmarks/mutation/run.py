@@ -445,8 +445,8 @@ def write_doc(res: dict, path: Path) -> None:
           "python -m pytest -x -q -p no:cacheprovider -p no:xdist -p no:timeout <tests>`: "
           "a failing test kills it. The numba kernels of the grid, the fire model and the "
           "tabular learner recompile for every mutant of their file (numba's cache is keyed "
-          "by the file's time stamp), which is most of those modules' time per mutant and "
-          "why their samples are small.", "",
+          "by the file's time stamp), which adds the compile to each of their mutants; the "
+          "tabular learner's kernels compile longest, hence its smaller sample.", "",
           "Left out: the MuJoCo envs and kernels (their tests build scenes and step "
           "physics, seconds to minutes per run), the report statistics and the trainers "
           "(their tests train). `train/runio.py` is scored over its JSON and trust-boundary "
