@@ -17,8 +17,9 @@ Per-episode things (which buildings ignite, where civilians are) are *not* part 
 the map: the environment draws them from its own generator at reset.
 
 The fire model's radiation weights are cast in the MuJoCo scene with
-:func:`wall_ray_weights` (``mujoco.mj_multiRay`` against the building geoms), once
-per map, and cached on the :class:`City`.
+:func:`~mjrescue.models.rescue.rays.wall_ray_weights` (against the building geoms of
+the compiled model, by MuJoCo's ``mj_multiRay`` rules; :mod:`mjrescue.models.rescue.rays`),
+once per map, and cached per process.
 
 Defaults are the BonabRescue 2010 study's map (seed 000): 740 buildings (plus
 4 refuges and 1 fire station, which do not burn), 72 civilians, 3 ignition points,
@@ -37,6 +38,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from ..scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
+from .rays import wall_ray_weights, wall_ray_weights_reference, wall_segments  # noqa: F401
 
 MATERIAL_CODE = {"wood": 0, "steel": 1, "concrete": 2}
 _RAY_CACHE: dict = {}
@@ -394,93 +396,6 @@ def build_city_model(city: City, agent=None):
         light.specular = [0.0, 0.0, 0.0]
     model = spec.compile()
     return model, index_model(model, city.scene)
-
-
-def wall_segments(city: City) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every building's four walls: ``(owner, a, b, outward_normal)``, axis-aligned boxes."""
-    owners, a, b, nrm = [], [], [], []
-    for i in range(city.n_buildings):
-        x, y, hx, hy = city.bx[i], city.by[i], city.half_x[i], city.half_y[i]
-        corners = [(x - hx, y - hy), (x + hx, y - hy), (x + hx, y + hy), (x - hx, y + hy)]
-        normals = [(0, -1), (1, 0), (0, 1), (-1, 0)]
-        for k in range(4):
-            owners.append(i)
-            a.append(corners[k])
-            b.append(corners[(k + 1) % 4])
-            nrm.append(normals[k])
-    return (np.asarray(owners), np.asarray(a, float), np.asarray(b, float),
-            np.asarray(nrm, float))
-
-
-def wall_ray_weights(city: City, model=None, ray_rate: float = 2.5, max_distance: float = 200.0,
-                     seed: int = 0, rays_per_point: int = 16) -> sp.csr_matrix:
-    """Radiation shares ``W[i, j]``: of the rays leaving building ``i``'s walls, the share
-    whose first hit is a wall of building ``j`` (ResQ's ``connectedValues``).
-
-    As in ResQ, each wall emits ``ceil(length * ray_rate)`` rays (``ray_rate`` per metre;
-    the RCRS maps use 0.0025 per mm) from random points on the wall in uniformly random
-    directions, up to ``max_distance`` metres. The rays are cast in the MuJoCo scene
-    (``mujoco.mj_multiRay``, geom group 2, 1.5 m above the ground) against the building
-    box geoms; a ray pointing into its own building is a self hit (counted in the
-    denominator, giving nothing), as is a ray that leaves the map or hits the border.
-    ``rays_per_point`` rays share one start point so that one ``mj_multiRay`` call
-    casts several.
-    """
-    import mujoco
-
-    from ..builder import OBSTACLE_GROUP
-
-    if model is None:
-        model, _ = build_city_model(city)
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    geom_to_b = np.full(model.ngeom, -1, dtype=np.int64)
-    for i, b in enumerate(city.scene.buildings):
-        geom_to_b[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, b.name)] = i
-    mask = np.zeros(6, dtype=np.uint8)
-    mask[OBSTACLE_GROUP] = 1
-    rng = np.random.default_rng(seed)
-    owners, a, b, nrm = wall_segments(city)
-    lengths = np.linalg.norm(b - a, axis=1)
-    nb = city.n_buildings
-    counts: dict[tuple[int, int], int] = {}
-    total = np.zeros(nb)
-    z = 1.5
-    dist = np.empty(rays_per_point)
-    gid = np.empty(rays_per_point, dtype=np.int32)
-    for w in range(len(owners)):
-        i = int(owners[w])
-        n_rays = int(math.ceil(lengths[w] * ray_rate))
-        total[i] += n_rays
-        n_pts = int(math.ceil(n_rays / rays_per_point))
-        left = n_rays
-        for _ in range(n_pts):
-            m = min(rays_per_point, left)
-            left -= m
-            p = a[w] + rng.uniform() * (b[w] - a[w]) + nrm[w] * 1e-3
-            ang = rng.uniform(0, 2 * np.pi, m)
-            vec = np.stack([np.cos(ang), np.sin(ang), np.zeros(m)], axis=1)
-            out = vec[:, :2] @ nrm[w] > 0
-            if not out.any():
-                continue
-            vec = np.ascontiguousarray(vec[out])
-            k = len(vec)
-            mujoco.mj_multiRay(m=model, d=data, pnt=np.array([p[0], p[1], z]),
-                               vec=vec.reshape(-1), geomgroup=mask, flg_static=1,
-                               bodyexclude=-1, geomid=gid[:k], dist=dist[:k], normal=None,
-                               nray=k, cutoff=max_distance)
-            for g, d in zip(gid[:k], dist[:k]):
-                if g < 0 or d < 0:
-                    continue
-                j = int(geom_to_b[g])
-                if j < 0 or j == i:
-                    continue
-                counts[(i, j)] = counts.get((i, j), 0) + 1
-    if counts:
-        ij = np.array(list(counts.keys()))
-        v = np.array(list(counts.values()), dtype=float) / total[ij[:, 0]]
-        return sp.csr_matrix((v, (ij[:, 0], ij[:, 1])), shape=(nb, nb))
-    return sp.csr_matrix((nb, nb))
 
 
 def cell_cover(city: City, cell_size: float = 5.0) -> tuple[sp.csr_matrix, tuple[int, int]]:
