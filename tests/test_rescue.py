@@ -161,6 +161,83 @@ def test_ray_weights_cast_in_mujoco():
     assert city.ray_weights() is W  # cast once per map
 
 
+def _sha1(*arrays) -> str:
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _csr_sha1(W) -> str:
+    import scipy.sparse as sp
+
+    W = sp.csr_matrix(W, copy=True)
+    W.sort_indices()
+    return _sha1(W.indptr.astype(np.int64), W.indices.astype(np.int64),
+                 W.data.astype(np.float64))
+
+
+def test_default_map_layers_are_those_recorded_before_the_fast_build():
+    """The fire model's inputs (wall-ray shares, air-cell cover) and the roads of the
+    default map, bit for bit as the mj_multiRay caster and the dense tables gave them
+    (``tests/data/rescue_default_city_fingerprint.json``): the committed rescue results
+    stay valid."""
+    import json
+    from pathlib import Path
+
+    from mjrescue.models.rescue.city import cell_cover
+
+    ref = json.loads((Path(__file__).parent / "data" /
+                      "rescue_default_city_fingerprint.json").read_text())
+    city = cached_city(None, 0)
+    W = city.ray_weights()
+    C, shape = cell_cover(city)
+    assert W.nnz == ref["ray_weights_nnz"]
+    assert _csr_sha1(W) == ref["ray_weights"]
+    assert _csr_sha1(C) == ref["cell_cover"] and list(shape) == ref["grid_shape"]
+    assert _sha1(city.access_node.astype(np.int64)) == ref["access_node"]
+    assert _csr_sha1(city.reach.astype(np.float64)) == ref["reach"]
+    assert _sha1(np.asarray(city.node_dist, np.float32)) == ref["node_dist"]
+    assert _sha1(np.asarray(city.next_hop, np.int32)) == ref["next_hop"]
+    assert city.road_diameter == ref["node_dist_max"]
+
+
+def test_fast_wall_rays_equal_the_mj_multiray_caster():
+    from mjrescue.models.rescue.rays import wall_ray_weights, wall_ray_weights_reference
+
+    city = generate_city(CityConfig(n_buildings=60, n_brigades=1), seed=5)
+    model = city.model()[0]
+    fast = wall_ray_weights(city, model, seed=3)
+    ref = wall_ray_weights_reference(city, model, seed=3)
+    assert fast.nnz == ref.nnz > 0
+    assert (fast != ref).nnz == 0
+    # a shorter reach (the cutoff drops far geoms) still agrees
+    fast = wall_ray_weights(city, model, max_distance=15.0, seed=3)
+    ref = wall_ray_weights_reference(city, model, max_distance=15.0, seed=3)
+    assert (fast != ref).nnz == 0 and fast.nnz < wall_ray_weights(city, model, seed=3).nnz
+
+
+def test_lazy_road_rows_equal_the_all_pairs_tables():
+    from mjrescue.models.rescue.roads import RoadRows, all_pairs, diameter, road_tables
+
+    city = cached_city(None, 0)
+    dist, hop = all_pairs(city.graph)
+    L, H = road_tables(city.graph, eager_nodes=0)
+    assert isinstance(L, RoadRows) and L.shape == dist.shape
+    np.testing.assert_array_equal(L[17], dist[17])
+    np.testing.assert_array_equal(L[17, [3, 9, 17]], dist[17, [3, 9, 17]])
+    np.testing.assert_array_equal(L[np.array([4, 2, 4])], dist[[4, 2, 4]])
+    np.testing.assert_array_equal(L[np.array([4, 2]), np.array([1, 5])], dist[[4, 2], [1, 5]])
+    assert H[40, 12] == hop[40, 12] and H[40, 40] == 40
+    np.testing.assert_array_equal(np.asarray(L), dist)
+    np.testing.assert_array_equal(np.asarray(H), hop)
+    assert diameter(L, city.node_xy) == diameter(dist, city.node_xy) == float(dist.max())
+    with pytest.raises(TypeError, match="integer"):
+        L[1.5]
+
+
 # ------------------------------------------------------------------ brigades
 @pytest.fixture(scope="module")
 def sim():

@@ -60,8 +60,13 @@ Sections and their keys (times are medians of repeated blocks):
     ``city_300_cycles_s``: 300 cycles of the rescue simulation (fire model,
     brigades on their default behaviour, civilians) on the default 740-building
     city (goal <= 0.3 s); the same for 185 and 2960 buildings
-    (``city_<n>_300_cycles_s``), the fire model alone (``city_<n>_fire_300_s``)
-    and the one-off map build with its radiation weights (``city_<n>_build_s``).
+    (``city_<n>_300_cycles_s``, the median of 3 episodes, sizes interleaved), the fire
+    model alone (``city_<n>_fire_300_s``), the one-off map build with its radiation
+    weights (``city_<n>_build_s``, after a 20-building map has paid the process's
+    one-off imports) and both (``city_<n>_total_s``). ``city_scaling_<what><4n>_over_<n>``
+    divides a size's figure by that of a map a quarter its size: 300 cycles (no
+    ``<what>``), ``build_`` and ``total_`` (goal <= 5 from 740 to 2960 buildings: about
+    linear).
 ``render``
     ``render_fps_640x480``: ``render_frame()`` of the formation scene with EGL
     (the env's default overlays: rays, sensor rings, formation links), and
@@ -97,6 +102,9 @@ GOALS = {  # key: (comparison, bound)
     "ratio_vs_vmas_1024": (">=", 1.0),
     "table2_full_s": ("<=", 10.0),
     "city_300_cycles_s": ("<=", 0.3),
+    "city_scaling_2960_over_740": ("<=", 5.0),
+    "city_scaling_build_2960_over_740": ("<=", 5.0),
+    "city_scaling_total_2960_over_740": ("<=", 5.0),
 }
 QUICK_GOAL_S = 600.0
 
@@ -727,35 +735,49 @@ def bench_city(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
     out: dict = {}
-    for n in (185, 740, 2960):
+    # one-off process costs (numba's cached kernels, the MuJoCo builder's imports) are
+    # paid on a small map first, so that each size's build is the map's own cost
+    RescueSim(RescueConfig(n_buildings=20))
+    sizes = (185, 740, 2960)
+    sims = {}
+    for n in sizes:
         t0 = time.perf_counter()
-        sim = RescueSim(RescueConfig(n_buildings=n))
+        sims[n] = RescueSim(RescueConfig(n_buildings=n))
         out[f"city_{n}_build_s"] = time.perf_counter() - t0
-        sim.reset(np.random.default_rng(seed))
-        sim.run(2)  # compile / warm
-        reps = 1 if (quick or n > 740) else 3
-        runs, fire_runs, burning = [], [], []
-        for r in range(reps):
+        sims[n].reset(np.random.default_rng(seed))
+        sims[n].run(2)  # warm
+    reps = 1 if quick else 3
+    runs = {n: [] for n in sizes}
+    fire_runs = {n: [] for n in sizes}
+    burning = {n: [] for n in sizes}
+    for r in range(reps):  # sizes interleaved: a load change hits all of them alike
+        for n in sizes:
+            sim = sims[n]
             sim.reset(np.random.default_rng(seed + 1 + r))
             t0 = time.perf_counter()
             sim.run(300)
-            runs.append(time.perf_counter() - t0)
-            burning.append(len(sim.burning_idx))
+            runs[n].append(time.perf_counter() - t0)
+            burning[n].append(len(sim.burning_idx))
             sim.reset(np.random.default_rng(seed + 1 + r))
             rng = np.random.default_rng(seed)
             t0 = time.perf_counter()
             for _ in range(300):
                 sim.fire.step(rng)
-            fire_runs.append(time.perf_counter() - t0)
-        out[f"city_{n}_300_cycles_s"] = float(np.median(runs))
-        out[f"city_{n}_fire_300_s"] = float(np.median(fire_runs))
-        out[f"city_{n}_burning_at_300"] = float(np.median(burning))
-        if n == 740:
-            sim.reset(np.random.default_rng(seed + 1))
-            prof = _profile(lambda: sim.step_cycle(), 300, top=15)
+            fire_runs[n].append(time.perf_counter() - t0)
+    for n in sizes:
+        out[f"city_{n}_300_cycles_s"] = float(np.median(runs[n]))
+        out[f"city_{n}_fire_300_s"] = float(np.median(fire_runs[n]))
+        out[f"city_{n}_burning_at_300"] = float(np.median(burning[n]))
+        out[f"city_{n}_total_s"] = out[f"city_{n}_build_s"] + out[f"city_{n}_300_cycles_s"]
+    sim = sims[740]
+    sim.reset(np.random.default_rng(seed + 1))
+    prof = _profile(lambda: sim.step_cycle(), 300, top=15)
     out["city_300_cycles_s"] = out["city_740_300_cycles_s"]
-    out["city_scaling_2960_over_740"] = out["city_2960_300_cycles_s"] / out["city_740_300_cycles_s"]
-    out["city_scaling_740_over_185"] = out["city_740_300_cycles_s"] / out["city_185_300_cycles_s"]
+    for big, small in ((2960, 740), (740, 185)):
+        for what, key in (("", "300_cycles_s"), ("build_", "build_s"), ("total_", "total_s")):
+            out[f"city_scaling_{what}{big}_over_{small}"] = \
+                out[f"city_{big}_{key}"] / out[f"city_{small}_{key}"]
+    out["city_reps"] = reps
     return {"metrics": out, "profiles": {"city_cycle": prof}}
 
 

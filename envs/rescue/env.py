@@ -134,7 +134,7 @@ class _RescueCore:
         self.config = config
         self.render_mode = render_mode
         self.sim = RescueSim(config)
-        self._max_dist = float(self.sim.city.node_dist.max())
+        self._max_dist = self.sim.city.road_diameter
         self._model = None
         self._data = None
         self._renderer = None

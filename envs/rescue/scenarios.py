@@ -65,7 +65,7 @@ def scenario_features(city, ignitions) -> np.ndarray:
     floors = city.floors[ign].astype(float)
     wood = (city.material[ign] == 0).astype(float)
     fa = city.area[ign] * city.floors[ign]
-    d_max = float(np.max(city.node_dist[np.isfinite(city.node_dist)]))
+    d_max = city.road_diameter
     d = city.node_dist[city.station_node][city.access_node[ign]] / d_max
     wood_all = (city.material == 0) & city.inflammable
     dx = city.bx[ign][:, None] - city.bx[None, :]

@@ -72,6 +72,7 @@ All randomness comes from the generator passed to :meth:`RescueSim.reset`.
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -251,7 +252,6 @@ class RescueSim:
         self.city = cached_city(cfg.city_config, cfg.map_seed)
         self.fire = FireModel.from_city(self.city, fire_params)
         self.weights = self.city.ray_weights().tocsr()
-        self.weights_dense = self.weights.toarray()
         self.n_brigades = cfg.n_brigades
         self.floor_area = self.city.area * self.city.floors
         self.ordinary = self.city.ordinary
@@ -267,8 +267,15 @@ class RescueSim:
         # nodes where only one brigade refills at a time (hydrants that are not refuges)
         self._one_at_a_time = set(int(v) for v in hydrant_nodes) - set(
             int(v) for v in self.city.refuge_nodes)
-        self._reach = self.city.reach.toarray()
+        reach = self.city.reach  # csr, sorted: the buildings in hose reach of each node
+        self._reach = [frozenset(reach.indices[reach.indptr[v]:reach.indptr[v + 1]].tolist())
+                       for v in range(reach.shape[0])]
         self.rng = np.random.default_rng(0)
+
+    @functools.cached_property
+    def weights_dense(self) -> np.ndarray:
+        """``weights`` as a dense array (built when first read: ``n_buildings`` squared)."""
+        return self.weights.toarray()
 
     # -- episode ----------------------------------------------------------------
     def reset(self, rng: np.random.Generator, behaviors=None, ignitions=None, civilians=None,
@@ -417,7 +424,7 @@ class RescueSim:
             t = int(self.br_target[k])
             if t < 0:
                 return
-        if self._reach[here, t]:
+        if t in self._reach[here]:
             q = min(cfg.water_per_cycle, self.br_water[k])
             self.fire.add_water([t], [q])
             self.br_water[k] -= q

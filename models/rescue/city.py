@@ -9,7 +9,8 @@ from it once:
 
 - per-building arrays (centre, half extents, floors, material, area, inflammable),
 - the road graph (a :mod:`scipy.sparse.csgraph` graph of road nodes every
-  ``node_spacing`` metres, all-pairs shortest path lengths and next hops),
+  ``node_spacing`` metres, all-pairs shortest path lengths and next hops: tables on
+  the study's map, rows computed when read on large maps, :mod:`mjrescue.models.rescue.roads`),
 - each building's access node (the nearest road node) and the buildings a
   brigade standing on a node can reach with its hose.
 
@@ -39,6 +40,7 @@ from scipy.sparse import csgraph
 
 from ..scene import AgentStart, Arena, Building, Hydrant, Refuge, Road, Scene
 from .rays import wall_ray_weights, wall_ray_weights_reference, wall_segments  # noqa: F401
+from .roads import RoadRows, diameter, road_tables
 
 MATERIAL_CODE = {"wood": 0, "steel": 1, "concrete": 2}
 _RAY_CACHE: dict = {}
@@ -120,8 +122,11 @@ class City:
     # road graph
     node_xy: np.ndarray  # (n_nodes, 2)
     graph: sp.csr_matrix
-    node_dist: np.ndarray  # (n_nodes, n_nodes) shortest road distance, metres
-    next_hop: np.ndarray  # (n_nodes, n_nodes): next_hop[target, here] = next node toward target
+    # (n_nodes, n_nodes) shortest road distance (metres, float32) and next hop
+    # (next_hop[target, here] = next node toward target): arrays, or on large maps
+    # RoadRows that compute a row when read (mjrescue.models.rescue.roads)
+    node_dist: np.ndarray | RoadRows
+    next_hop: np.ndarray | RoadRows
     access_node: np.ndarray  # (n_buildings,) nearest road node of each building
     refuge_nodes: np.ndarray
     hydrant_nodes: np.ndarray
@@ -136,12 +141,18 @@ class City:
         n_comp, _ = csgraph.connected_components(self.graph, directed=False)
         if n_comp != 1:
             problems.append(f"the road graph has {n_comp} separate parts")
-        to_refuge = self.node_dist[self.access_node][:, self.refuge_nodes].min(axis=1)
+        # the graph is undirected: refuge -> building rows give building -> refuge
+        to_refuge = self.node_dist[self.refuge_nodes][:, self.access_node].min(axis=0)
         bad = np.flatnonzero(~np.isfinite(to_refuge))
         if len(bad):
             problems.append(f"{len(bad)} buildings (e.g. {bad[:5].tolist()}) have no road to a "
                             "refuge")
         return problems
+
+    @functools.cached_property
+    def road_diameter(self) -> float:
+        """The longest shortest road path between two nodes, metres (finite pairs)."""
+        return diameter(self.node_dist, self.node_xy)
 
     @property
     def n_buildings(self) -> int:
@@ -282,17 +293,11 @@ def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
     graph = sp.coo_matrix((np.r_[lengths, lengths], (np.r_[edges[:, 0], edges[:, 1]],
                                                       np.r_[edges[:, 1], edges[:, 0]])),
                           shape=(nn, nn)).tocsr()
-    dist, pred = csgraph.shortest_path(graph, method="D", directed=False,
-                                       return_predecessors=True)
-    # pred[t, h] is the node before h on the path t -> h: the next hop from h toward t
-    next_hop = pred.astype(np.int32)
-    np.fill_diagonal(next_hop, np.arange(nn, dtype=np.int32))
+    node_dist, next_hop = road_tables(graph)
 
     bx = np.array([b.x for b in buildings])
     by = np.array([b.y for b in buildings])
-    d_bn = np.hypot(bx[:, None] - node_xy[None, :, 0], by[:, None] - node_xy[None, :, 1])
-    access = np.argmin(d_bn, axis=1).astype(np.int32)
-    reach = sp.csr_matrix(d_bn.T <= cfg.hose_reach)
+    access, reach = _access_and_reach(bx, by, node_xy, cfg.hose_reach)
 
     refuge_nodes = access[n:n + cfg.n_refuges].copy()
     station_node = int(access[-1])
@@ -317,7 +322,7 @@ def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
         floors=np.array([b.floors for b in buildings], dtype=np.int32),
         material=np.array([MATERIAL_CODE[b.material] for b in buildings], dtype=np.int32),
         inflammable=np.array([b.kind == "building" for b in buildings]),
-        node_xy=node_xy, graph=graph, node_dist=dist.astype(np.float32), next_hop=next_hop,
+        node_xy=node_xy, graph=graph, node_dist=node_dist, next_hop=next_hop,
         access_node=access, refuge_nodes=refuge_nodes.astype(np.int32),
         hydrant_nodes=np.asarray(hyd_nodes, dtype=np.int32), station_node=station_node,
         reach=reach,
@@ -326,6 +331,37 @@ def generate_city(config: CityConfig | None = None, seed: int = 0) -> City:
     if problems:
         raise ValueError(f"CityConfig (seed {seed}): " + "; ".join(problems))
     return city
+
+
+def _access_and_reach(bx, by, node_xy, hose_reach: float):
+    """Each building's nearest road node (the lowest index among equally near ones) and
+    the ``(n_nodes, n_buildings)`` bool matrix of buildings within ``hose_reach`` of a
+    node. Candidates come from a KD-tree (``scipy.spatial.cKDTree``) with a small margin;
+    the distances that decide are ``np.hypot`` of the coordinate differences, as a
+    dense distance table would give them, without its ``n_buildings x n_nodes`` cost."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(node_xy)
+    pts = np.stack([bx, by], axis=1)
+    near, _ = tree.query(pts, k=1)
+
+    def within(radius):
+        lists = tree.query_ball_point(pts, radius * (1 + 1e-9) + 1e-9, return_sorted=True)
+        lens = np.array([len(v) for v in lists])
+        b = np.repeat(np.arange(len(pts)), lens)
+        v = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists])
+        return b, v, np.hypot(bx[b] - node_xy[v, 0], by[b] - node_xy[v, 1]), lens
+
+    b, v, d, lens = within(near)
+    starts = np.cumsum(lens) - lens
+    access = np.array([v[s + int(np.argmin(d[s:s + n]))] for s, n in zip(starts, lens)],
+                      dtype=np.int32)
+    b, v, d, _ = within(np.full(len(pts), float(hose_reach)))
+    ok = d <= hose_reach
+    reach = sp.csr_matrix((np.ones(int(ok.sum()), dtype=bool), (v[ok], b[ok])),
+                          shape=(len(node_xy), len(pts)))
+    reach.sort_indices()
+    return access, reach
 
 
 def _spread_pick(points: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
@@ -407,20 +443,23 @@ def cell_cover(city: City, cell_size: float = 5.0) -> tuple[sp.csr_matrix, tuple
     ar = city.scene.arena
     nx = int(math.ceil(ar.width / cell_size))
     ny = int(math.ceil(ar.height / cell_size))
-    rows, cols, vals = [], [], []
-    for i in range(city.n_buildings):
-        x0, x1 = city.bx[i] - city.half_x[i], city.bx[i] + city.half_x[i]
-        y0, y1 = city.by[i] - city.half_y[i], city.by[i] + city.half_y[i]
-        ix = np.arange(max(0, int(x0 // cell_size)), min(nx, int(x1 // cell_size) + 1))
-        iy = np.arange(max(0, int(y0 // cell_size)), min(ny, int(y1 // cell_size) + 1))
-        ox = np.clip(np.minimum(x1, (ix + 1) * cell_size) - np.maximum(x0, ix * cell_size), 0, None)
-        oy = np.clip(np.minimum(y1, (iy + 1) * cell_size) - np.maximum(y0, iy * cell_size), 0, None)
-        cov = np.outer(ox, oy) / (cell_size * cell_size)
-        gx, gy = np.meshgrid(ix, iy, indexing="ij")
-        keep = cov > 0
-        rows.append(np.full(keep.sum(), i))
-        cols.append((gx * ny + gy)[keep])
-        vals.append(cov[keep])
-    C = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+    x0, x1 = city.bx - city.half_x, city.bx + city.half_x
+    y0, y1 = city.by - city.half_y, city.by + city.half_y
+    ix0 = np.maximum(0, (x0 // cell_size).astype(np.int64))
+    ix1 = np.minimum(nx, (x1 // cell_size).astype(np.int64) + 1)
+    iy0 = np.maximum(0, (y0 // cell_size).astype(np.int64))
+    iy1 = np.minimum(ny, (y1 // cell_size).astype(np.int64) + 1)
+    kx, ky = np.maximum(ix1 - ix0, 0), np.maximum(iy1 - iy0, 0)
+    # every (building, cell) pair of each footprint's cell box, flat
+    i = np.repeat(np.arange(city.n_buildings), kx * ky)
+    local = np.arange(len(i)) - np.repeat(np.cumsum(kx * ky) - kx * ky, kx * ky)
+    ix, iy = ix0[i] + local // ky[i], iy0[i] + local % ky[i]
+    ox = np.clip(np.minimum(x1[i], (ix + 1) * cell_size) - np.maximum(x0[i], ix * cell_size), 0,
+                 None)
+    oy = np.clip(np.minimum(y1[i], (iy + 1) * cell_size) - np.maximum(y0[i], iy * cell_size), 0,
+                 None)
+    cov = ox * oy / (cell_size * cell_size)
+    keep = cov > 0
+    C = sp.csr_matrix((cov[keep], (i[keep], (ix * ny + iy)[keep])),
                       shape=(city.n_buildings, nx * ny))
     return C, (nx, ny)

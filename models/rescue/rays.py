@@ -159,7 +159,7 @@ def draw_wall_rays(city, ray_rate: float = 2.5, seed: int = 0, rays_per_point: i
     """
     owners, a, b, nrm = wall_segments(city)
     lengths = np.linalg.norm(b - a, axis=1)
-    n_rays = np.array([int(math.ceil(v * ray_rate)) for v in lengths], dtype=np.int64)
+    n_rays = np.ceil(lengths * ray_rate).astype(np.int64)
     n_pts = -(-n_rays // rays_per_point)
     total = np.bincount(owners, weights=n_rays, minlength=city.n_buildings).astype(float)
     wall_of_pt = np.repeat(np.arange(len(owners)), n_pts)
@@ -298,13 +298,11 @@ def wall_ray_weights(city, model=None, ray_rate: float = 2.5, max_distance: floa
     c0 = np.floor((pos[:, :2] - size[:, :2] - pad - lo) / GRID_CELL).astype(np.int64)
     c1 = np.floor((pos[:, :2] + size[:, :2] + pad - lo) / GRID_CELL).astype(np.int64)
     c0, c1 = np.clip(c0, 0, [ncx - 1, ncy - 1]), np.clip(c1, 0, [ncx - 1, ncy - 1])
-    cells, members = [], []
-    for g in range(len(geoms)):  # in geom order: each cell lists its geoms by id
-        gx_, gy_ = np.meshgrid(np.arange(c0[g, 0], c1[g, 0] + 1),
-                               np.arange(c0[g, 1], c1[g, 1] + 1), indexing="ij")
-        cells.append((gx_ * ncy + gy_).ravel())
-        members.append(np.full(gx_.size, g))
-    cells, members = np.concatenate(cells), np.concatenate(members)
+    # each geom's block of cells, flat, in geom order (each cell lists its geoms by id)
+    kx, ky = c1[:, 0] - c0[:, 0] + 1, c1[:, 1] - c0[:, 1] + 1
+    members = np.repeat(np.arange(len(geoms)), kx * ky)
+    local = np.arange(len(members)) - np.repeat(np.cumsum(kx * ky) - kx * ky, kx * ky)
+    cells = (c0[members, 0] + local // ky[members]) * ncy + c0[members, 1] + local % ky[members]
     order = np.argsort(cells, kind="stable")
     cell_ptr = np.zeros(ncx * ncy + 1, np.int64)
     np.add.at(cell_ptr, cells + 1, 1)
