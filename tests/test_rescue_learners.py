@@ -199,3 +199,26 @@ def test_report_ppo_model_loads_only_with_its_checksum_and_unpickles_nothing(tmp
             z.writestr(n, b)
     load_report_ppo({"model_path": str(crafted), "model_sha1": sha1_of(crafted)}, env)
     assert not marker.exists()
+
+
+def test_report_dqn_trains_saves_checkpoints_and_loads_by_checksum(tmp_path):
+    """The report's DQN selector: SB3 DQN over the brigades' behaviours, its checkpoints
+    saved on the way, each loaded back by its recorded checksum."""
+    import pytest
+
+    from mjrescue.envs.rescue.env import RescueCityEnv
+    from mjrescue.envs.rescue.sim import RescueConfig
+    from mjrescue.train.reports.rescue import load_report_model, train_sb3
+    from mjrescue.train.reports.toolkit import sha1_of
+
+    cfg = RescueConfig(n_cycles=20)
+    model, log, saved = train_sb3("dqn", cfg, 100, seed=0, checkpoints=(50,),
+                                  checkpoint_path=lambda c: tmp_path / f"dqn_{c}.zip")
+    assert list(saved) == [50] and (tmp_path / "dqn_50.zip").exists()
+    assert model.num_timesteps >= 100 and log == []  # episode logs come from suite envs
+    env = RescueCityEnv(cfg)
+    learnt = {"model_path": saved[50], "model_sha1": sha1_of(saved[50])}
+    assert load_report_model("dqn", learnt, env).predict(
+        env.observation_space.sample())[0] in range(8)
+    with pytest.raises(ValueError, match="checksum"):
+        load_report_model("dqn", {**learnt, "model_sha1": "0" * 40}, env)

@@ -170,7 +170,7 @@ def _small_budget(monkeypatch, rescue):
         n_eval=2, n_cycles=30, q_off=2, q_on=1, la=2, ppo_steps=80, suite_eval=2,
         suite_train=2, suite_val=1, screen_batch=5, max_candidates=5, suite_episodes=2,
         checkpoints=(2,), context_sizes=(2,), lookahead_every=15, lookahead_horizon=15,
-        suite_ppo_steps=80))
+        suite_ppo_steps=80, suite_dqn_steps=80, sb3_checkpoints=(40,), noise_replicates=1))
 
 
 def test_rescue_qlearning_resumes(tmp_path, monkeypatch):
@@ -191,7 +191,7 @@ def test_rescue_behaviors_resumes(tmp_path, monkeypatch):
         ["train_trial", "eval_trial"],
         ["results.csv", "per_scenario.csv", "tests.csv", "behavior_use.csv", "scenarios.csv"],
         delete=4, keep=lambda f: not f.name.startswith("train_"))  # evaluations only
-    assert len(first["train_trial"]) == 5
+    assert len(first["train_trial"]) == 6
 
 
 def test_a_cached_trial_keyed_by_its_parameters(tmp_path):

@@ -1,17 +1,22 @@
 """Reports of the rescue city (seed 000, BonabRescue 2010).
 
-``rescue-behaviors``: fiery buildings and burnt civilians at the end of 300-cycle
-episodes for each of the eight fixed behaviours, random targets, random
-behaviours and the learned selectors (Q-learning, L_RP automata, PPO), on the same
-evaluation seeds (common random numbers), mean ± SD, with paired one-sided Wilcoxon
-signed-rank tests of each learned selector against random behaviours. The seed's
-Figs. 1-4 and 9.
+``rescue-behaviors``: on >= 100 discriminating scenarios (screened by their
+no-brigade baselines; the trivial ones reported apart), the eight fixed behaviours,
+random targets, random behaviours, the learned selectors (the study's Q-learning and
+L_RP automata, both also trained on a training suite, a contextual selector, SB3 PPO
+and DQN), a per-decision lookahead and the hindsight oracle, every controller on the
+same scenarios (common random numbers): paired differences with bootstrap CIs,
+Wilcoxon p and Holm correction over the report's whole test family; ECDF, violin and
+fire-over-time figures; learning curves on a validation suite; the best fixed
+behaviour under other noise (the share of the oracle's headroom that a hindsight pick
+of lucky noise explains); and, from these numbers, why no learner beats the best
+fixed behaviour when none does. The seed's Figs. 1-4 and 9.
 
 ``rescue-qlearning``: the Q values per state of the seed's Q-learning after the
 offline (50 simulations, 3 fires, 5 brigades) and online (60 simulations, 4 fires,
 10 brigades) phases: Figs. 7-8.
 
-Each training (Q-learning, L_RP automata, PPO: sequential simulations, one trial
+Each training (Q-learning, L_RP automata, PPO, DQN: sequential simulations, one trial
 each) and each evaluation episode (controller x seed) is a trial of
 :meth:`~mjrescue.train.reports.toolkit.ReportRun.trials`, cached in ``DIR/.trials``
 until the report is written: an interrupted report rerun runs only the missing
@@ -96,15 +101,20 @@ register_preset(Preset(
     n_copies=1,
     tags=("rescue", "seed-000"),
 ))
+#: DQN behaviour selection (the preset and the report's own training).
+RESCUE_DQN = {"learning_rate": 5e-4, "buffer_size": 50_000, "learning_starts": 1000,
+              "batch_size": 64, "gamma": 0.99, "train_freq": 4,
+              "target_update_interval": 1000, "exploration_fraction": 0.3}
+#: The report's SB3 learners: algorithm -> settings.
+SB3_SETTINGS = {"ppo": RESCUE_PPO, "dqn": RESCUE_DQN}
+
 register_preset(Preset(
     name="rescue-dqn",
     description="rescue city (seed 000): DQN behaviour selection, parameter-shared "
                 "over the 5 brigades (rescue_city_v0), the study's map",
     env_id="pz:rescue_city_v0",
     algo="dqn",
-    algo_kwargs={"dqn": {"learning_rate": 5e-4, "buffer_size": 50_000, "learning_starts": 1000,
-                         "batch_size": 64, "gamma": 0.99, "train_freq": 4,
-                         "target_update_interval": 1000, "exploration_fraction": 0.3}},
+    algo_kwargs={"dqn": dict(RESCUE_DQN)},
     timesteps=50_000,
     n_copies=1,
     tags=("rescue", "seed-000"),
@@ -113,20 +123,25 @@ register_preset(Preset(
 
 # ----------------------------------------------------------------- helpers
 def load_report_ppo(learnt: dict, env):
-    """The PPO model a training trial of this report wrote, named by the trial cache.
+    """:func:`load_report_model` of a PPO model."""
+    return load_report_model("ppo", learnt, env)
+
+
+def load_report_model(algo: str, learnt: dict, env):
+    """The SB3 model (``ppo`` or ``dqn``) a training trial of this report wrote, named by
+    the trial cache.
 
     The file must still have the SHA-1 its trial recorded, and it is loaded without
     unpickling anything (:func:`mjrescue.train.factory.load_model`: the zip's pickled
-    entries are rebuilt from a fresh PPO on ``env`` with this report's settings), so a
+    entries are rebuilt from a fresh model on ``env`` with this report's settings), so a
     cache entry pointing elsewhere can neither swap the model nor run code."""
-    from stable_baselines3 import PPO
-
-    from ..factory import load_model
+    from ..factory import algo_class, load_model
 
     path = learnt.get("model_path")
     if not isinstance(path, str) or sha1_of(path) != learnt.get("model_sha1"):
-        raise ValueError(f"the trial cache names the PPO model {path!r}, whose checksum is "
-                         "not the one its training recorded; delete DIR/.trials and rerun")
+        raise ValueError(f"the trial cache names the {algo.upper()} model {path!r}, whose "
+                         "checksum is not the one its training recorded; delete DIR/.trials "
+                         "and rerun")
     import gymnasium
 
     if isinstance(env, gymnasium.Env):
@@ -138,8 +153,11 @@ def load_report_ppo(learnt: dict, env):
     class _Spaces(gymnasium.Env):  # what the reference model needs of an env: its spaces
         observation_space, action_space = obs_space, act_space
 
-    reference = PPO("MlpPolicy", _Spaces(), device="cpu", **RESCUE_PPO)
-    return load_model("ppo", path, reference=reference)
+    kw = dict(SB3_SETTINGS[algo])
+    if algo == "dqn":
+        kw["buffer_size"] = 1  # the reference lends its schedules and spaces, not a buffer
+    reference = algo_class(algo)("MlpPolicy", _Spaces(), device="cpu", **kw)
+    return load_model(algo, path, reference=reference)
 
 
 class PolicySelector:
@@ -194,14 +212,28 @@ def suite_env(config: RescueConfig, scenarios=()):
 
 
 def train_ppo(config: RescueConfig, timesteps: int, seed: int, scenarios=None):
-    """PPO over behaviours, parameter-shared over the brigades; on ``scenarios`` (a
-    training suite, observations with the scenario's features) when given. Returns the
-    model and the training episodes' final metrics."""
-    from stable_baselines3 import PPO
+    """PPO over behaviours (:func:`train_sb3`); returns the model and the training
+    episodes' final metrics."""
+    model, log, _ = train_sb3("ppo", config, timesteps, seed, scenarios)
+    return model, log
+
+
+def train_sb3(algo: str, config: RescueConfig, timesteps: int, seed: int, scenarios=None,
+              checkpoints=(), checkpoint_path=None):
+    """PPO or DQN over behaviours, parameter-shared over the brigades
+    (:class:`~mjrescue.envs.vec.ParallelVecEnv`, one slot per brigade), rewards scaled
+    by ``VecNormalize``; on ``scenarios`` (a training suite, observations with the
+    scenario's features) when given. At each agent-step count of ``checkpoints`` the
+    model is saved to ``checkpoint_path(count)`` (saving draws no random number: the
+    training is the one without checkpoints). Returns the model, the training
+    episodes' final metrics and ``{count: path}``."""
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     from mjrescue.envs.rescue.env import RescueCityParallelEnv
     from mjrescue.envs.vec import ParallelVecEnv
+
+    from ..factory import algo_class
 
     make = (lambda: suite_env(config, scenarios)) if scenarios is not None else \
         (lambda: RescueCityParallelEnv(config))
@@ -209,15 +241,30 @@ def train_ppo(config: RescueConfig, timesteps: int, seed: int, scenarios=None):
     inner = venv
     venv.seed(seed)
     # returns run to hundreds of buildings: scale rewards (not observations, already in [0, 1])
-    venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=RESCUE_PPO["gamma"])
-    kw = dict(RESCUE_PPO)
-    if timesteps < 1200:
+    venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=SB3_SETTINGS[algo]["gamma"])
+    kw = dict(SB3_SETTINGS[algo])
+    if algo == "ppo" and timesteps < 1200:
         kw.update(n_steps=max(8, timesteps // config.n_brigades), batch_size=40)
-    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kw)
-    model.learn(total_timesteps=timesteps)
+    if algo == "dqn" and timesteps < 5 * kw["learning_starts"]:
+        kw.update(learning_starts=max(1, timesteps // 5), target_update_interval=max(
+            1, timesteps // 10))
+    model = algo_class(algo)("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kw)
+    saved: dict[int, str] = {}
+    todo = sorted(int(c) for c in checkpoints)
+
+    class _Checkpoints(BaseCallback):
+        def _on_step(self) -> bool:
+            while todo and self.num_timesteps >= todo[0]:
+                c = todo.pop(0)
+                path = str(checkpoint_path(c))
+                save_model(self.model, path)
+                saved[c] = path
+            return True
+
+    model.learn(total_timesteps=timesteps, callback=_Checkpoints() if todo else None)
     log = list(getattr(inner.envs[0], "episode_log", []))
     venv.close()
-    return model, log
+    return model, log, saved
 
 
 def _stats(rows: list[dict]) -> dict:
@@ -267,12 +314,14 @@ def _budget(quick: bool) -> dict:
         return dict(n_eval=2, n_cycles=60, q_off=2, q_on=2, la=2, ppo_steps=200,
                     suite_eval=3, suite_train=3, suite_val=2, screen_batch=8, max_candidates=16,
                     suite_episodes=4, checkpoints=(2, 4), context_sizes=(2, 3),
-                    lookahead_every=20, lookahead_horizon=20, suite_ppo_steps=200)
+                    lookahead_every=20, lookahead_horizon=20, suite_ppo_steps=200,
+                    suite_dqn_steps=200, sb3_checkpoints=(100, 200), noise_replicates=1)
     return dict(n_eval=30, n_cycles=300, q_off=50, q_on=60, la=50, ppo_steps=25_000,
                 suite_eval=100, suite_train=100, suite_val=20, screen_batch=100,
                 max_candidates=800, suite_episodes=400, checkpoints=(25, 50, 100, 200, 400),
                 context_sizes=(10, 25, 50, 100), lookahead_every=25, lookahead_horizon=50,
-                suite_ppo_steps=50_000)
+                suite_ppo_steps=50_000, suite_dqn_steps=50_000,
+                sb3_checkpoints=(6250, 12_500, 25_000, 50_000), noise_replicates=7)
 
 
 # ----------------------------------------------------------------- trials
@@ -307,10 +356,16 @@ def train_trial(params: dict, seed: int) -> dict:
     elif kind == "automata":
         la = train_automata(lambda: RescueSim(cfg), params["seeds"])
         out = {"p": la.p.tolist(), "a": la.a, "b": la.b}
-    elif kind == "ppo":
-        model, log = train_ppo(cfg, params["timesteps"], seed, params.get("scenarios"))
+    elif kind in ("ppo", "dqn"):
+        path = Path(params["model_path"])
+        ckpts = params.get("checkpoints", ())
+        model, log, saved = train_sb3(
+            kind, cfg, params["timesteps"], seed, params.get("scenarios"), checkpoints=ckpts,
+            checkpoint_path=lambda c: path.with_name(f"{path.stem}_{c}{path.suffix}"))
         save_model(model, params["model_path"])
         out = {"model_path": params["model_path"], "model_sha1": sha1_of(params["model_path"]),
+               "checkpoints": {str(c): {"model_path": p, "model_sha1": sha1_of(p)}
+                               for c, p in saved.items()},
                "log": [{k: m[k] for k in ("fiery_buildings", "burned_civilians")} for m in log]}
     elif kind in ("qlearning-suite", "automata-suite"):
         sel = QLearningSelector(epsilon=Q_ONLINE_EPSILON) if kind == "qlearning-suite" \
@@ -330,7 +385,8 @@ def train_trial(params: dict, seed: int) -> dict:
         else:
             out.update(a=sel.a, b=sel.b)
     else:
-        raise ValueError(f"learner must be qlearning, automata or ppo, got {kind!r}")
+        raise ValueError(f"learner must be qlearning, automata, ppo or dqn (or a -suite "
+                         f"variant), got {kind!r}")
     out["wall_s"] = time.time() - t
     return out
 
@@ -353,7 +409,10 @@ def eval_trial(params: dict, seed: int) -> dict:
 
     Controllers: a behaviour name, ``random-target``, ``random-behavior``,
     ``random-1-3`` (behaviours 1-3 at random), ``qlearning`` / ``automata`` (the
-    learnt tables in ``params["learnt"]``) or ``ppo`` (``params["learnt"]["model_path"]``).
+    learnt tables in ``params["learnt"]``) or ``ppo`` / ``ppo-suite`` / ``dqn-suite``
+    (``params["learnt"]["model_path"]``). ``params["replicate"]`` (k > 0) plays the
+    scenario with the generator ``default_rng([suite_seed, index, 3, k])`` instead of
+    its own (the same scenario under other noise).
     Returns the episode's metrics, the behaviours chosen (``counts``) and ``wall_s``.
     """
     cfg, _ = _configs(params["n_cycles"])
@@ -362,6 +421,10 @@ def eval_trial(params: dict, seed: int) -> dict:
     name, learnt = params["controller"], params.get("learnt")
     scenario = params.get("scenario")
     rng = episode_rng(scenario) if scenario is not None else np.random.default_rng(seed)
+    if scenario is not None and params.get("replicate"):
+        # the same scenario under other noise (burn rates, civilians' damage, random picks)
+        rng = np.random.default_rng([scenario["suite_seed"], scenario["index"], 3,
+                                     int(params["replicate"])])
     t = time.time()
     sim = None  # built once per process and config (about 0.6 s); reset by every episode
     if name in ("no-brigades", "lookahead"):
@@ -392,13 +455,13 @@ def eval_trial(params: dict, seed: int) -> dict:
     elif name == "context":
         inner = ContextSelector(mean=np.array(learnt["mean"]), scale=np.array(learnt["scale"]),
                                 coef=np.array(learnt["coef"]))
-    elif name in ("ppo", "ppo-suite"):
+    elif name in ("ppo", "ppo-suite", "dqn-suite"):
         from mjrescue.envs.rescue.env import RescueCityEnv
 
         key = (name, cfg, learnt["model_path"], learnt["model_sha1"])
         if key not in _MEMO:
-            env = suite_env(cfg) if name == "ppo-suite" else RescueCityEnv(cfg)
-            _MEMO[key] = PolicySelector(load_report_ppo(learnt, env), env)
+            env = suite_env(cfg) if name.endswith("-suite") else RescueCityEnv(cfg)
+            _MEMO[key] = PolicySelector(load_report_model(name.split("-")[0], learnt, env), env)
         inner = _MEMO[key]
         sim = inner.env.sim
     else:
@@ -415,7 +478,7 @@ def eval_trial(params: dict, seed: int) -> dict:
 
 def _episode_metrics(r: dict) -> dict:
     skip = {"key", "seed", "controller", "n_cycles", "learnt", "counts", "wall_s",
-            "trace_fiery", "scenario", "every", "horizon"}
+            "trace_fiery", "scenario", "every", "horizon", "replicate"}
     return {k: v for k, v in r.items() if k not in skip}
 
 
@@ -484,7 +547,9 @@ DISCRIMINATING_SHARE = 0.25
 #: Controllers of rescue-behaviors, in table order (``oracle`` is derived: per scenario
 #: the best of the eight behaviours run to the end).
 SUITE_LEARNED = ("qlearning", "automata", "qlearning-suite", "automata-suite", "context",
-                 "ppo-suite")
+                 "ppo-suite", "dqn-suite")
+#: The SB3 learners of rescue-behaviors (checkpoints evaluated on the validation suite).
+SUITE_SB3 = ("ppo-suite", "dqn-suite")
 SUITE_CONTROLLERS = ("no-brigades", *BEHAVIORS, "random-target", "random-behavior",
                      *SUITE_LEARNED, "lookahead", "oracle")
 #: Bootstrap of the paired mean differences (scipy.stats.bootstrap, percentile method).
@@ -599,10 +664,13 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
         "automata-suite": dict(base, learner="automata-suite", scenarios=S["train"],
                                episodes=B["suite_episodes"], checkpoints=B["checkpoints"]),
         "ppo-suite": dict(base, learner="ppo", timesteps=B["suite_ppo_steps"],
-                          scenarios=S["train"],
+                          scenarios=S["train"], checkpoints=B["sb3_checkpoints"],
                           model_path=str(run.cache_dir / "ppo-suite" / "model.zip")),
+        "dqn-suite": dict(base, learner="dqn", timesteps=B["suite_dqn_steps"],
+                          scenarios=S["train"], checkpoints=B["sb3_checkpoints"],
+                          model_path=str(run.cache_dir / "dqn-suite" / "model.zip")),
     }
-    t_trials = [Trial(f"train/{k}", v, PPO_SEED0 + seed if k.startswith("ppo") else 0)
+    t_trials = [Trial(f"train/{k}", v, PPO_SEED0 + seed if k in SUITE_SB3 else 0)
                 for k, v in spec.items()]
     run.forget_stale(train_trial, t_trials, "model_path")
     tr_rows = run.trials(train_trial, t_trials, local=not parallel, desc="training")
@@ -620,6 +688,16 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
     for t, r in zip(trials, rows):
         tag, name, _ = t.key.split("/")
         res.setdefault(tag, {}).setdefault(name, []).append(r)
+
+    # -- the best fixed behaviour under other noise: how much a hindsight pick among
+    #    runs that differ only in their random numbers gains (the headroom's noise share)
+    best_fixed = min(BEHAVIORS, key=lambda b: np.mean([r["fiery_buildings"]
+                                                      for r in res["eval"][b]]))
+    trials = []
+    for k in range(1, B["noise_replicates"] + 1):
+        trials += _suite_trials(best_fixed, dict(base, replicate=k), S["eval"], f"noise{k}")
+    rows = run.trials(eval_trial, trials, local=not parallel, desc="noise replicates")
+    noise = [rows[i::len(S["eval"])] for i in range(len(S["eval"]))]  # per scenario
 
     # -- the scenario-level selector, fitted on the training suite's outcomes
     def cost(r):
@@ -655,6 +733,9 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
                     "coef": ctx.coef.tolist()}
         return {k: r[k] for k in ("model_path", "model_sha1")}
 
+    def sb3_ckpts(name):  # agent-steps -> the checkpoint's model (a short run may save fewer)
+        return {int(c): v for c, v in trained[name].get("checkpoints", {}).items()}
+
     trained["context"] = {}
     trials = []
     for name in SUITE_LEARNED:
@@ -666,6 +747,9 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
         for c in B["checkpoints"]:
             trials += _suite_trials(name, dict(base, learnt=_suite_learnt(trained[name], str(c))),
                                     S["val"], f"curve{c}")
+    for name in SUITE_SB3:
+        for c, learnt in sb3_ckpts(name).items():
+            trials += _suite_trials(name, dict(base, learnt=learnt), S["val"], f"steps{c}")
     rows = run.trials(eval_trial, trials, local=not parallel, desc="learned selectors")
     for t, r in zip(trials, rows):
         tag, name, _ = t.key.split("/")
@@ -676,6 +760,11 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
             curves.append({"learner": name, "budget": c, "unit": "training episodes",
                            "val_fiery_mean": float(np.mean(
                                [r["fiery_buildings"] for r in res[f"curve{c}"][name]]))})
+    for name in SUITE_SB3:
+        for c in sb3_ckpts(name):
+            curves.append({"learner": name, "budget": c, "unit": "agent-steps",
+                           "val_fiery_mean": float(np.mean(
+                               [r["fiery_buildings"] for r in res[f"steps{c}"][name]]))})
     ev = res["eval"]
     ev["no-brigades"] = S["eval_base"]
     n_ev = len(S["eval"])
@@ -683,7 +772,8 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
                 for i in range(n_ev)]
     ev["oracle"] = [dict(ev[BEHAVIORS[j]][i], counts=[0] * (RANDOM_TARGET + 1))
                     for i, j in enumerate(best_idx)]
-    return _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx)
+    return _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx,
+                              (best_fixed, noise))
 
 
 def _suite_learnt(r: dict, ckpt: str) -> dict:
@@ -708,7 +798,8 @@ RESULT_COLS = ("controller", "fiery_buildings_mean", "fiery_buildings_median", "
                "alive_civilians_median", "score_rsl21_mean")
 
 
-def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx) -> dict:
+def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx,
+                       noise_runs) -> dict:
     names = [n for n in SUITE_CONTROLLERS if n in ev]
     table = [{"controller": n, **_controller_stats(ev[n])} for n in names]
     by = {r["controller"]: r for r in table}
@@ -764,9 +855,22 @@ def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx) 
         [{"controller": n, **{b: float(u[i]) for i, b in enumerate(BEHAVIORS)}}
          for n, u in usage.items()], ["controller", *BEHAVIORS], **CSV))
 
+    noise_best, noise = noise_runs
+    if noise_best != best:
+        raise RuntimeError(f"noise replicates ran {noise_best!r}, the best fixed is {best!r}")
+    # per scenario: the evaluation run of `best` and its replicates under other noise
+    runs = np.array([[ev[best][i]["fiery_buildings"]] + [r["fiery_buildings"] for r in noise[i]]
+                     for i in range(len(S["eval"]))], float)
+    atomic_write_text(run.path("noise_replicates.csv"), csv_text(
+        [{"scenario": sc["index"], "controller": best, "replicate": k,
+          "fiery_buildings": runs[i, k]} for i, sc in enumerate(S["eval"])
+         for k in range(runs.shape[1])],
+        ["scenario", "controller", "replicate", "fiery_buildings"], **CSV))
+    noise_stats = {"runs": runs, "gain": _paired(runs.min(axis=1), runs[:, 0], run.seed + 2000)}
+
     _figures(run, B, cfg, ev, names, best, order[-1], trained, curves, by, Fva)
     run.write_report(_behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves,
-                                   trained, Fva, ev))
+                                   trained, Fva, ev, noise_stats))
     shutil.rmtree(run.cache_dir, ignore_errors=True)  # kept until the report is written
     metrics = {"wall_time_s": run.wall(), "n_eval_scenarios": len(S["eval"]),
                "n_screened": len(S["screened"]), "n_trivial": len(S["trivial"]),
@@ -779,7 +883,7 @@ def _behaviors_outputs(run, B, cfg, S, ev, trained, curves, best_idx, Fva, ctx) 
 
 
 FIG_SET = ("no-brigades", "random-behavior", "qlearning", "automata", "context",
-           "ppo-suite", "lookahead", "oracle")
+           "ppo-suite", "dqn-suite", "lookahead", "oracle")
 
 
 def _figures(run, B, cfg, ev, names, best, worst, trained, curves, by, Fva) -> None:
@@ -824,7 +928,7 @@ def _figures(run, B, cfg, ev, names, best, worst, trained, curves, by, Fva) -> N
     fig.tight_layout()
     run.figure(fig, "distributions.png", dpi=120)
     # learning curves on the validation suite
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
     best_val = Fva.mean(axis=0).min() if len(Fva) else np.nan
     oracle_val = Fva.min(axis=1).mean() if len(Fva) else np.nan
     for ax, learner in zip(axes[:2], ("qlearning-suite", "automata-suite")):
@@ -837,6 +941,13 @@ def _figures(run, B, cfg, ev, names, best, worst, trained, curves, by, Fva) -> N
     axes[2].plot([r["budget"] for r in c], [r["val_fiery_mean"] for r in c], marker="o",
                  label="context")
     axes[2].set_xlabel("training scenarios (x 8 behaviours)")
+    for learner in SUITE_SB3:
+        c = [r for r in curves if r["learner"] == learner]
+        if c:
+            axes[3].plot([r["budget"] for r in c], [r["val_fiery_mean"] for r in c], marker="o",
+                         label=learner)
+    axes[3].set_xscale("log")
+    axes[3].set_xlabel("training agent-steps")
     for ax in axes:
         ax.axhline(best_val, color="k", ls="--", lw=1, label="best fixed (validation)")
         ax.axhline(oracle_val, color="g", ls=":", lw=1, label="oracle (validation)")
@@ -846,7 +957,7 @@ def _figures(run, B, cfg, ev, names, best, worst, trained, curves, by, Fva) -> N
     run.figure(fig, "learning_curves.png", dpi=120)
     # PPO training episodes and the suite learners' training episodes (running mean)
     fig, ax = plt.subplots(figsize=(7.5, 3.8))
-    for name in ("qlearning-suite", "automata-suite", "ppo-suite"):
+    for name in ("qlearning-suite", "automata-suite", *SUITE_SB3):
         log = trained[name].get("log", [])
         v = np.array([r["fiery_buildings"] for r in log], float)
         if len(v):
@@ -867,7 +978,7 @@ def _test_row(t: dict) -> list:
 
 
 def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, trained, Fva,
-                  ev) -> list[str]:
+                  ev, noise_stats) -> list[str]:
     n_b = len(BEHAVIORS)
     best = order[0]
     n_ev = len(S["eval"])
@@ -959,10 +1070,12 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
                    f"{fmt(bf - orc, 1)} (oracle) and {fmt(bf - la, 1)} (lookahead).")
     best_val = Fva.mean(axis=0).min() if len(Fva) else float("nan")
     oracle_val = Fva.min(axis=1).mean() if len(Fva) else float("nan")
+    curve_names = ("qlearning-suite", "automata-suite", "context", *SUITE_SB3)
     curve_txt = "; ".join(
-        f"`{ln}` " + ", ".join(f"{r['budget']}: {fmt(r['val_fiery_mean'], 1)}"
-                               for r in curves if r["learner"] == ln)
-        for ln in ("qlearning-suite", "automata-suite", "context"))
+        f"`{ln}` ({next(r['unit'] for r in curves if r['learner'] == ln)}) "
+        + ", ".join(f"{r['budget']}: {fmt(r['val_fiery_mean'], 1)}"
+                    for r in curves if r["learner"] == ln)
+        for ln in curve_names if any(r["learner"] == ln for r in curves))
     learning = (
         "## Learning\n\nWhat was tried (all settings fixed in `mjrescue.train.reports.rescue` "
         "before the run; every candidate is in the tables):\n\n"
@@ -979,11 +1092,19 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
         "full feedback);\n"
         f"- `ppo-suite`: SB3 PPO ({B['suite_ppo_steps']} agent-steps, parameter-shared over "
         "the brigades) on the training suite, the env's observation plus the scenario's "
-        "features.\n\n"
-        f"Learning curves on the validation suite (`learning_curves.png`, "
-        f"`learning_curves.csv`; mean fiery buildings; best fixed behaviour there "
-        f"{fmt(best_val, 1)}, oracle {fmt(oracle_val, 1)}): {curve_txt}. Training episodes "
-        "(running means, PPO included): `training_episodes.png`.")
+        "features;\n"
+        f"- `dqn-suite`: SB3 DQN ({B['suite_dqn_steps']} agent-steps, the `rescue-dqn` "
+        f"preset's settings: replay buffer {RESCUE_DQN['buffer_size']}, epsilon-greedy over "
+        f"the first {fmt(RESCUE_DQN['exploration_fraction'], pct=True)} of the steps, target "
+        f"network every {RESCUE_DQN['target_update_interval']} steps), the same observation, "
+        "parameter sharing and reward scaling as PPO.\n\n"
+        f"Learning curves on the validation suite ({len(S['val'])} scenarios, "
+        f"`learning_curves.png`, `learning_curves.csv`; mean fiery buildings; best fixed "
+        f"behaviour there {fmt(best_val, 1)}, oracle {fmt(oracle_val, 1)}): {curve_txt}. "
+        "Training episodes (running means of the episodes each learner trained on): "
+        "`training_episodes.png`.")
+    why = _why_md(B, S, by, tests, best, curves, best_val, oracle_val, usage, noise_stats,
+                  ev, winners)
     civ = [t for t in tests if t["metric"] == "alive_civilians" and t["controller"] in
            (*SUITE_LEARNED, "lookahead", "oracle", "no-brigades", "random-behavior")]
     civ_txt = ("## Civilians\n\nCivilians alive at the end are measured on their own (the "
@@ -1025,7 +1146,7 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
                                     if t["significant"] and t["mean_difference"] < 0)
            if paper_claim else "does NOT hold for any learned selector")
         + " here (Holm-corrected).",
-        learning, civ_txt,
+        learning, why, civ_txt,
         "Share of decisions per behaviour (`behavior_use.csv`):",
         md_table(["controller", *BEHAVIORS], [[n, *u] for n, u in usage.items()],
                  cell=lambda v: fmt(v, 2)),
@@ -1046,9 +1167,124 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
             "(the study prints the cases swapped).",
             f"- Brigades decide every {cfg.decision_period} cycles; civilians stay in their "
             "buildings (`teams=False`).",
-            "- PPO, the context selector, the lookahead and the oracle are not in the study.",
+            "- PPO, DQN, the context selector, the lookahead, the oracle and the noise "
+            "replicates are not in the study.",
         ]),
     ]
+
+
+#: A learning curve counts as flat when its last two checkpoints differ by at most this
+#: share of the validation headroom (best fixed behaviour minus oracle).
+FLAT_SHARE = 0.25
+#: A learner "settled on" a behaviour when it picks it in at least this share of decisions.
+SETTLED_SHARE = 0.95
+
+
+def _why_md(B, S, by, tests, best, curves, best_val, oracle_val, usage, noise_stats, ev,
+            winners) -> str:
+    """Why no learned selector beats the best fixed behaviour (or, when one does, what the
+    learners made of the headroom), in numbers of this run."""
+    n_b = len(BEHAVIORS)
+    bf, orc = by[best]["fiery_buildings_mean"], by["oracle"]["fiery_buildings_mean"]
+    la = by["lookahead"]["fiery_buildings_mean"]
+    head = bf - orc
+    runs = noise_stats["runs"]
+    g = noise_stats["gain"]
+    k = runs.shape[1]
+    n_gain, n_lo, n_hi = -g["mean_difference"], -g["ci_high"], -g["ci_low"]
+    share = n_gain / head if head > 0 else float("nan")
+    n_range = float(np.median(runs.max(axis=1) - runs.min(axis=1)))
+    b_range = float(np.median([max(ev[b][i]["fiery_buildings"] for b in BEHAVIORS)
+                               - min(ev[b][i]["fiery_buildings"] for b in BEHAVIORS)
+                               for i in range(len(runs))]))
+    title = (f"## Why no learned selector beats `{best}`" if not winners else
+             "## Headroom and what the learners made of it")
+    how = "mostly" if share >= 0.5 else ("partly" if share > 0 else "not")
+    parts = [title, (
+        f"**1. The headroom, and how much of it is noise.** The hindsight oracle ends "
+        f"{fmt(head, 1)} fiery buildings below `{best}` "
+        f"({fmt(head / max(bf, 1e-9), pct=True)} of its mean) and the lookahead "
+        f"{fmt(bf - la, 1)}; both choose with the episode's own future random numbers in "
+        f"view. The same hindsight choice among {k} runs of `{best}` alone, runs that differ "
+        f"only in their random numbers (burn rates, civilians' damage; "
+        f"`noise_replicates.csv`), gains {fmt(n_gain, 1)} fiery buildings (95% bootstrap CI "
+        f"[{fmt(n_lo, 1)}, {fmt(n_hi, 1)}], descriptive, not in the test family): "
+        f"{fmt(share, pct=True)} of the oracle's headroom ({how} noise, then). Per scenario "
+        f"the {k} noise runs "
+        f"of `{best}` end a median {fmt(n_range, 0)} fiery buildings apart, the {n_b} "
+        f"behaviours {fmt(b_range, 0)}. A selector sees the scenario, not its future noise: "
+        f"what the oracle gains beyond a pick of lucky noise, about "
+        f"{fmt(head - n_gain, 1)} fiery buildings here (a rough measure, the two gains do "
+        f"not add), is what knowing the right behaviour could be worth.")]
+    hv = best_val - oracle_val
+
+    def cap(v):
+        return fmt((best_val - v) / hv, pct=True) if hv > 0 else "n/a"
+
+    ctx = [r for r in curves if r["learner"] == "context"]
+    if ctx:
+        v = ctx[-1]["val_fiery_mean"]
+        little = not (hv > 0 and (best_val - v) / hv >= 0.5)
+        parts.append(
+            ("**2. A scenario's features say little about which behaviour wins.** "
+             if little else "**2. What a scenario's features tell.** ") + f"`context` "
+            f"sees every training scenario's features at cycle 0 and the outcome of every "
+            f"behaviour there (full feedback, {ctx[-1]['budget']} scenarios x {n_b} "
+            f"behaviours); on the validation suite it ends with {fmt(v, 1)} fiery buildings "
+            f"against {fmt(best_val, 1)} for the best fixed behaviour and {fmt(oracle_val, 1)} "
+            f"for the oracle: {cap(v)} of the validation headroom (negative: worse than the "
+            f"best fixed behaviour). Its curve over training scenarios: "
+            + ", ".join(f"{r['budget']}: {fmt(r['val_fiery_mean'], 1)}" for r in ctx) + ".")
+    rows, deltas = [], []
+    for ln in ("qlearning-suite", "automata-suite", "context", *SUITE_SB3):
+        c = [r for r in curves if r["learner"] == ln]
+        if not c:
+            continue
+        last = c[-1]["val_fiery_mean"]
+        d = abs(last - c[-2]["val_fiery_mean"]) if len(c) > 1 else float("nan")
+        deltas.append(d)
+        rows.append(f"`{ln}` {fmt(last, 1)} after {c[-1]['budget']} {c[-1]['unit']} ({cap(last)} "
+                    f"of the headroom; last two checkpoints {fmt(d, 1)} apart)")
+    finite = [d for d in deltas if np.isfinite(d)]
+    flat = bool(finite) and hv > 0 and max(finite) <= FLAT_SHARE * hv
+    below = [r for r in curves if r["val_fiery_mean"] < best_val]
+    parts.append(
+        ("**3. The learners end at or above the best fixed behaviour.** " if not below else
+         "**3. The learning curves.** ") + "On the validation suite: " + "; ".join(rows) + ". "
+        + (f"Every curve is flat at its budget: the last two checkpoints differ by at most "
+           f"{fmt(max(finite), 1)}, within {fmt(FLAT_SHARE, pct=True)} of the validation "
+           f"headroom ({fmt(hv, 1)})." if flat else
+           f"Not every curve is flat at its budget (the last two checkpoints differ by up to "
+           f"{fmt(max(finite) if finite else float('nan'), 1)} against a validation headroom of "
+           f"{fmt(hv, 1)}): a larger budget might still move them.")
+        + (" No checkpoint of any learner is below the best fixed behaviour on the validation "
+           "suite." if not below else
+           f" {len(below)} of {len(curves)} checkpoints are below it (best: "
+           f"`{min(below, key=lambda r: r['val_fiery_mean'])['learner']}` "
+           f"{fmt(min(r['val_fiery_mean'] for r in below), 1)}), none by a margin the "
+           "evaluation suite confirms (section Paired tests)." if not winners else "."))
+    bi = BEHAVIORS.index(best)
+    sb3 = [(n, float(usage[n][bi])) for n in SUITE_SB3 if n in usage]
+    if sb3:
+        settled = [n for n, u in sb3 if u >= SETTLED_SHARE]
+        parts.append(
+            (f"**4. The deep learners settle on `{best}`.** " if len(settled) == len(sb3) else
+             "**4. What the deep learners pick.** ") + f"Share of their decisions that pick "
+            f"`{best}` on the evaluation suite: "
+            + ", ".join(f"`{n}` {fmt(u, pct=True)}" for n, u in sb3) + ". "
+            + (f"{' and '.join(f'`{n}`' for n in settled)} learned the best fixed behaviour "
+               "itself: with no signal in the observation that tells when another behaviour "
+               "does better, that is the best a learner without the future noise can do."
+               if settled else "None of them settled on one behaviour."))
+    learned = [t for t in tests if t["controller"] in SUITE_LEARNED and t["vs"] == best
+               and t["metric"] == "fiery_buildings"]
+    parts.append(
+        f"**5. On the evaluation suite** ({len(runs)} scenarios), each learned selector minus "
+        f"`{best}` (fiery buildings, mean and 95% CI, Holm p): "
+        + "; ".join(f"`{t['controller']}` {fmt(t['mean_difference'], 1)} "
+                    f"[{fmt(t['ci_low'], 1)}, {fmt(t['ci_high'], 1)}], {fmt_p(t['p_holm'])}"
+                    for t in learned) + ".")
+    return "\n\n".join(parts)
 
 
 def _match_sentence(order: list[str]) -> str:
