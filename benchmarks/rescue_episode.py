@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="runs/rescue-bench")
     ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--sizes", default="185,370,740,1480")
+    ap.add_argument("--sizes", default="185,740,2960")
     args = ap.parse_args(argv)
     from mjrescue.agents.rescue.learners import FixedBehavior, run_episode
     from mjrescue.envs.rescue.env import RescueCityEnv
@@ -100,8 +100,9 @@ def main(argv=None) -> int:
     lines += [
         "",
         "Map setup is paid once per map and process (city generation, the road graph's "
-        "all-pairs shortest paths, compiling the MuJoCo scene and casting the wall rays "
-        "in it). The env column adds the observation (the eight behaviours' targets for "
+        "shortest paths: all pairs up to 1024 road nodes, else one source at a time when "
+        "first read; compiling the MuJoCo scene and casting the wall rays against its "
+        "geoms). The env column adds the observation (the eight behaviours' targets for "
         "every decision, 300 decisions per episode).",
     ]
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
