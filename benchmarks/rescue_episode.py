@@ -1,4 +1,4 @@
-"""Time rescue-city episodes (seed 000): the fire model alone, the full simulation
+"""Time rescue-city episodes (fire-brigade study): the fire model alone, the full simulation
 (fire, civilians, 5 brigades on 'nearest'), and ``RescueCity-v0`` with random actions,
 for the default 740-building map and scaled maps (buildings x 0.25 ... x 2).
 

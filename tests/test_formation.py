@@ -1,4 +1,4 @@
-"""Formation control (seed 002): behaviors, Algorithm 2, the env's rewards and
+"""Formation control (formation study): behaviors, Algorithm 2, the env's rewards and
 metrics, Double DQN's target, and a training smoke run."""
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Rescue city (seed 000): generator, ResQ fire calibration, brigades, behaviours, envs."""
+"""Rescue city (fire-brigade study): generator, ResQ fire calibration, brigades, behaviours,
+envs."""
 
 from __future__ import annotations
 

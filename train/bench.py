@@ -47,7 +47,7 @@ Sections and their keys (times are medians of repeated blocks):
     (``train_ppo_agent_steps_per_s``, one update of 2048 env steps per ``--quick``
     run, 3 full) and DDQN on ``formation-exp7`` (``train_ddqn_agent_steps_per_s``).
 ``tabular``
-    compiled Q-learning episodes/s per Table 2 cell (study 1 of seed 001), with the
+    compiled Q-learning episodes/s per Table 2 cell (multi-agent evacuation, study 1), with the
     lookup-table kernel (the default for rooms without moving threats), the moving-threat
     kernel (``..._reference_...``) and the ``step_world`` one (``..._world_...``), the
     moving-threat and ``step_world`` kernels on study 2's room (``tabular_study2_...``),

@@ -1,4 +1,4 @@
-"""Tabular Q-learning for the evacuation study (seed 001), compiled with numba.
+"""Tabular Q-learning for the multi-agent evacuation study, compiled with numba.
 
 Three ways for ``n`` agents to hold their knowledge (``sharing``):
 

@@ -1,4 +1,4 @@
-"""Behaviour selectors for the rescue city (seed 000): fixed, random, Q-learning, L_RP.
+"""Behaviour selectors for the rescue city (fire-brigade study): fixed, random, Q-learning, L_RP.
 
 Every selector answers ``act(sim, k, rng) -> behaviour`` for brigade ``k`` of a
 :class:`mjrescue.envs.rescue.sim.RescueSim` at a decision point, and learners get

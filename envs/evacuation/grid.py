@@ -1,4 +1,4 @@
-"""The discrete evacuation layer (seed 001): ``mjrescue/EvacuationGrid-v0``.
+"""The discrete evacuation layer (multi-agent evacuation study): ``mjrescue/EvacuationGrid-v0``.
 
 ``EvacuationGridEnv`` (Gymnasium, one agent) and ``EvacuationGridParallelEnv``
 (PettingZoo, ``n_agents`` agents; ``from mjrescue.envs import evacuation_grid_v0``).

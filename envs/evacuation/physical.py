@@ -1,4 +1,4 @@
-"""The physical evacuation scene (seed 001): ``mjrescue/Evacuation-v0``.
+"""The physical evacuation scene (multi-agent evacuation study): ``mjrescue/Evacuation-v0``.
 
 ``EvacuationParallelEnv`` (PettingZoo; ``from mjrescue.envs import evacuation_v0``)
 and its one-robot Gymnasium view ``mjrescue/Evacuation-v0``. The layouts are the

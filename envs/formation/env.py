@@ -1,4 +1,4 @@
-"""Formation control through circular obstacles (seed 002).
+"""Formation control through circular obstacles (formation study, Table 3.1).
 
 ``FormationParallelEnv`` (PettingZoo, ``formation_v0.parallel_env``) and
 ``mjrescue/Formation-v0`` (Gymnasium, one robot's view). See the class docstring.
@@ -294,7 +294,7 @@ class _EpisodeView:
 class FormationParallelEnv(PhysicalParallelEnv):
     """Point-mass robots crossing a field of circular obstacles to a goal in formation.
 
-    The seed-002 study's world (its sections 3.2-3.6) in MuJoCo, SI units.
+    The formation study's world (its sections 3.2-3.6) in MuJoCo, SI units.
 
     **Scene.** A square arena ``arena_size`` m wide (default 10 m) closed by border
     walls ``wall_*``; ``n_obstacles`` circular obstacles ``obstacle_k`` (radius

@@ -1,4 +1,4 @@
-"""The eight fire-brigade target behaviours of BonabRescue 2010 (seed 000).
+"""The eight fire-brigade target behaviours of BonabRescue 2010 (fire-brigade study).
 
 A behaviour maps the city as a brigade sees it (the whole map: the study widened
 the agents' vision to all of it) to one *target*: a burning building (fieryness

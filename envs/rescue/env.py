@@ -1,4 +1,4 @@
-"""The rescue city (seed 000): ``mjrescue/RescueCity-v0`` and ``rescue_city_v0``.
+"""The rescue city (fire-brigade study): ``mjrescue/RescueCity-v0`` and ``rescue_city_v0``.
 
 ``RescueCityEnv`` (Gymnasium) and ``RescueCityParallelEnv`` (PettingZoo, one agent
 per fire brigade, ``from mjrescue.envs import rescue_city_v0``) both drive

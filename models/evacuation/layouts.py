@@ -1,4 +1,4 @@
-"""The evacuation study's layouts (seed 001), each ONE :class:`Scene`.
+"""The evacuation study's layouts (multi-agent evacuation study), each ONE :class:`Scene`.
 
 The grid (:func:`mjrescue.models.evacuation.grid.rasterize`) and the MJCF
 (:func:`mjrescue.models.builder.build_scene`) are both derived from these; no

@@ -20,7 +20,7 @@ The fire model's radiation weights are cast in the MuJoCo scene with
 :func:`wall_ray_weights` (``mujoco.mj_multiRay`` against the building geoms), once
 per map, and cached on the :class:`City`.
 
-Defaults are the BonabRescue 2010 study's map (seed 000): 740 buildings (plus
+Defaults are the BonabRescue 2010 study's map (fire-brigade study): 740 buildings (plus
 4 refuges and 1 fire station, which do not burn), 72 civilians, 3 ignition points,
 5 fire brigades, 300 cycles.
 """

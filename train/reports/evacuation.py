@@ -1,4 +1,4 @@
-"""Evacuation study (seed 001) reproduction reports.
+"""Multi-agent evacuation study (MARL evacuation under emergency) reproduction reports.
 
 ``mjrescue reproduce evacuation-table-2 | evacuation-study-2 | evacuation-airports |
 evacuation-physical``. Each writes ``report.md``, ``results.csv`` and figures into the
@@ -609,7 +609,7 @@ def paper_table3_from_table2() -> dict:
 
 
 @study_report("evacuation-table-2",
-              "seed 001 study 1: simple/complex room x collab/no collaboration, the "
+              "multi-agent evacuation study 1: simple/complex room x collab/no collaboration, the "
               "unstated parameters' grid, Table 2 + Table 3 (two-way ANOVA Type III, Levene)")
 def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                address: str | None = None, run: ReportRun | None = None,
@@ -812,7 +812,7 @@ def _table2_report(run: ReportRun, trials, episodes, runs, rows, anova, robust, 
                     if pick["threats"] == "layout" else
                     "threats placed afresh in every trial (trial k: layout seed k)")
     head = _study_header(
-        run, "Evacuation study 1 (seed 001): Table 2 and Table 3",
+        run, "Multi-agent evacuation, study 1: Table 2 and Table 3",
         budget=f"{len(points)} grid points x 4 cells x {grid_trials} trials x {episodes} "
                f"episodes; the picked point {trials} trials x {episodes} episodes per cell; "
                f"{len(seed_rows)} layout seeds x 4 cells x {seed_trials} trials"
@@ -1249,7 +1249,7 @@ def _python_ms_per_episode(layout: str, episodes: int, seed: int,
 
 
 @study_report("evacuation-study-2",
-              "seed 001 study 2: obstacle on a 9x9 square path, the study's distance "
+              "multi-agent evacuation study 2: obstacle on a 9x9 square path, the study's distance "
               "state, convergence speed collab vs separate (Wilcoxon), compute time per "
               "episode, visit heat maps")
 def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
@@ -1356,7 +1356,7 @@ def run_study2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     run.figure(fig, "layout.png", dpi=120)
 
     head = _study_header(
-        run, "Evacuation study 2 (seed 001): moving obstacle",
+        run, "Multi-agent evacuation, study 2: moving obstacle",
         budget=f"{trials} trials x {episodes} episodes per condition and state, {task.n_agents} "
                f"agents, the greedy path checked every {episodes // checks} episodes"
                f"{' (QUICK run)' if quick else ''}",
@@ -1468,8 +1468,8 @@ AIRPORT_TARGET = 0.9
 
 
 @study_report("evacuation-airports",
-              "seed 001 study 2: three airport terminals with a random moving threat, "
-              "collab vs independent: convergence of the greedy route to the BFS optimum, "
+              "multi-agent evacuation study 2: three airport terminals with a random moving "
+              "threat, collab vs independent: convergence of the greedy route to the BFS optimum, "
               "reward curves")
 def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, run: ReportRun | None = None,
@@ -1577,7 +1577,7 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     tasks = {a: runs[(a, "collab")]["task"] for a in AIRPORTS}
     first = tasks[AIRPORTS[0]]
     head = _study_header(
-        run, "Evacuation study 2 (seed 001): three airport terminals",
+        run, "Multi-agent evacuation, study 2: three airport terminals",
         budget=f"{trials} trials x {episodes} episodes per terminal x condition, "
                f"{first.n_agents} agents, at most {max_steps} moves per episode, the greedy "
                f"route checked every {episodes // checks} episodes; variants {var_trials} "
@@ -1689,14 +1689,14 @@ def _evac_ppo_kwargs() -> dict:
 EVAC_PPO_TIMESTEPS = 150_000
 register_preset(Preset(
     name="evacuation-ppo",
-    description="seed 001 physical simple room: PPO, parameter sharing, 2 robots",
+    description="multi-agent evacuation, physical simple room: PPO, parameter sharing, 2 robots",
     env_id="pz:evacuation_v0",
     env_kwargs={"layout": "simple", "k_death": -20.0},
     algo="ppo",
     algo_kwargs={"ppo": _evac_ppo_kwargs()},
     timesteps=EVAC_PPO_TIMESTEPS,
     n_copies=4,
-    tags=("evacuation", "seed-001"),
+    tags=("evacuation", "multi-agent-evacuation"),
 ))
 
 
@@ -1825,8 +1825,9 @@ def physical_step_cost(layout: str, counts, steps: int) -> list[dict]:
 
 
 @study_report("evacuation-physical",
-              "seed 001 in MuJoCo: PPO (parameter sharing) and Q-table waypoints in the "
-              "physical simple room; evacuated fraction, evacuation time, deaths")
+              "multi-agent evacuation study's layouts in MuJoCo: PPO (parameter sharing) and "
+              "Q-table waypoints in the physical simple room; evacuated fraction, evacuation "
+              "time, deaths")
 def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                  address: str | None = None, run: ReportRun | None = None,
                  **_ignored) -> dict:
@@ -1931,7 +1932,7 @@ def run_physical(out_dir: Path, quick: bool = False, backend: str = "local", see
     hp = ", ".join(f"{k}={v}" for k, v in cfg.algo_kwargs.items())
     ec = EvacuationConfig(**base_kw)
     head = run.header(
-        "Evacuation in physics (seed 001 layouts in MuJoCo)",
+        "Evacuation in physics (the multi-agent evacuation study's layouts in MuJoCo)",
         budget=f"PPO {timesteps} agent-steps (preset `evacuation-ppo`: {cfg.n_copies} env "
                f"copies x {n_robots} robots, parameter sharing); evaluation {episodes} "
                f"episodes per controller{' (QUICK run)' if quick else ''}",

@@ -1,4 +1,4 @@
-"""Reports of the rescue city (seed 000, BonabRescue 2010).
+"""Reports of the rescue city (fire-brigade study, BonabRescue 2010).
 
 ``rescue-behaviors``: fiery buildings and burnt civilians at the end of 300-cycle
 episodes for each of the eight fixed behaviours, random targets, random
@@ -87,18 +87,18 @@ RESCUE_PPO = {"n_steps": 120, "batch_size": 300, "gamma": 0.99, "learning_rate":
 
 register_preset(Preset(
     name="rescue-ppo",
-    description="rescue city (seed 000): PPO behaviour selection, parameter-shared "
+    description="rescue city (fire-brigade study): PPO behaviour selection, parameter-shared "
                 "over the 5 brigades (rescue_city_v0), the study's map",
     env_id="pz:rescue_city_v0",
     algo="ppo",
     algo_kwargs={"ppo": dict(RESCUE_PPO)},
     timesteps=50_000,
     n_copies=1,
-    tags=("rescue", "seed-000"),
+    tags=("rescue", "fire-brigades"),
 ))
 register_preset(Preset(
     name="rescue-dqn",
-    description="rescue city (seed 000): DQN behaviour selection, parameter-shared "
+    description="rescue city (fire-brigade study): DQN behaviour selection, parameter-shared "
                 "over the 5 brigades (rescue_city_v0), the study's map",
     env_id="pz:rescue_city_v0",
     algo="dqn",
@@ -107,7 +107,7 @@ register_preset(Preset(
                          "target_update_interval": 1000, "exploration_fraction": 0.3}},
     timesteps=50_000,
     n_copies=1,
-    tags=("rescue", "seed-000"),
+    tags=("rescue", "fire-brigades"),
 ))
 
 
@@ -574,7 +574,7 @@ def _holm(tests: list[dict]) -> None:
         t["significant"] = bool(r)
 
 
-@study_report("rescue-behaviors", "rescue city (seed 000): fixed behaviours, random "
+@study_report("rescue-behaviors", "rescue city (fire-brigade study): fixed behaviours, random "
               "baselines, learned selectors, lookahead and hindsight oracle on >= 100 "
               "discriminating scenarios with their no-brigade baselines (Figs. 1-4, 9)")
 def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
@@ -872,7 +872,7 @@ def _behaviors_md(run, B, cfg, S, table, by, tests, order, usage, curves, traine
     best = order[0]
     n_ev = len(S["eval"])
     head = run.header(
-        "rescue-behaviors: behaviour selection in the rescue city (seed 000)",
+        "rescue-behaviors: behaviour selection in the rescue city (fire-brigade study)",
         budget=(f"{n_ev} evaluation scenarios x {len(table)} controllers, {cfg.n_cycles} "
                 f"cycles; {len(S['screened'])} candidate scenarios screened; training: "
                 f"Q-learning (paper) {B['q_off']} + {B['q_on']} simulations, automata (paper) "
@@ -1103,7 +1103,7 @@ def _teams_budget(quick: bool) -> dict:
                 max_candidates=240)
 
 
-@study_report("rescue-teams", "rescue city (seed 000) with police, ambulances and the "
+@study_report("rescue-teams", "rescue city (fire-brigade study) with police, ambulances and the "
               "earthquake's collapses: RoboCup's score per fire-brigade behaviour, a "
               "learned scenario-level selector and the hindsight oracle")
 def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
@@ -1201,7 +1201,7 @@ def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: 
                + f" the best fixed behaviour; the hindsight oracle's headroom is "
                f"{fmt(orc - bf, 2)} score.")
     head = run.header(
-        "rescue-teams: fire brigades, police and ambulances (seed 000)",
+        "rescue-teams: fire brigades, police and ambulances (fire-brigade study)",
         budget=(f"{len(S['eval'])} evaluation scenarios x {len(names)} controllers, "
                 f"{cfg.n_cycles} cycles; context selector fitted on {len(S['train'])} training "
                 f"scenarios x {len(BEHAVIORS)} behaviours; {len(S['screened'])} candidates "
@@ -1254,7 +1254,7 @@ def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: 
 
 
 # ----------------------------------------------------------------- rescue-qlearning
-@study_report("rescue-qlearning", "rescue city (seed 000): Q values per state after the "
+@study_report("rescue-qlearning", "rescue city (fire-brigade study): Q values per state after the "
               f"offline ({_budget(False)['q_off']}) and online ({_budget(False)['q_on']}) "
               "Q-learning phases (Figs. 7-8)")
 def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
@@ -1296,7 +1296,7 @@ def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local", se
         return np.std(x, ddof=1) if len(x) > 1 else 0.0
 
     head = run.header(
-        "rescue-qlearning: Q values per state (seed 000, Figs. 7-8)",
+        "rescue-qlearning: Q values per state (fire-brigade study, Figs. 7-8)",
         budget=f"{_training_note(B, q)}; {cfg.n_cycles} cycles; greedy evaluation on {len(ev)} "
                f"episodes{' (QUICK run)' if quick else ''}",
         seeds=f"training {_seed_note(seed, False)}; evaluation {ev[0]}..{ev[-1]}")
