@@ -372,6 +372,37 @@ def test_demo_goes_on_when_a_part_is_missing(tmp_path, monkeypatch, capsys):
     assert "skipped: formation PPO vs FC" in printed and "episode.mp4" in printed
 
 
+def _video_meta(path) -> tuple[float, tuple[int, int], int]:
+    """(fps, (width, height), frames) of an MP4 as ffmpeg reads it (imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    r = imageio.get_reader(str(path))
+    try:
+        meta = r.get_meta_data()
+        return float(meta["fps"]), tuple(meta["size"]), r.count_frames()
+    finally:
+        r.close()
+
+
+def test_demo_videos_share_the_video_defaults(tmp_path):
+    """The demo's three MP4s (scene, PPO episode, rescue city) all have ``mjrescue
+    video``'s fps and size, whatever the reports' own video settings are."""
+    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE
+    from mjrescue.train import demo
+
+    files = [demo.formation_scene_tour(tmp_path, 0, max_steps=12)["files"][1]]
+    rl = demo.formation_rl_tour(tmp_path, quick=True, preset_name="formation-smoke",
+                                timesteps=384, env_overrides={"max_steps": 24})
+    files.append(next(f for f in rl["files"] if str(f).endswith(".mp4")))
+    files += demo.rescue_tour(tmp_path, quick=True, n_cycles=12, n_buildings=60,
+                              n_civilians=8)["files"]
+    assert [Path(f).name for f in files] == ["episode.mp4", "ppo_episode.mp4",
+                                             "nearest_episode.mp4"]
+    metas = [_video_meta(f) for f in files]
+    assert {(fps, size) for fps, size, _ in metas} == {(float(VIDEO_FPS), tuple(VIDEO_SIZE))}
+    assert all(n >= 2 for _, _, n in metas)
+
+
 def test_corrupt_checkpoint_and_metrics_give_clear_errors(tmp_path):
     from mjrescue.train import trainer
     from mjrescue.train.runio import read_json

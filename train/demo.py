@@ -19,6 +19,10 @@ A part whose module is missing or fails is reported as skipped and the tour goes
 on. The budgets are tiny on purpose: the numbers show the machinery, not the
 studies' results (``mjrescue reproduce REPORT`` does those).
 ``metrics.json`` holds every number of the table under flat keys.
+
+The three MP4s share the project's video defaults (:data:`~mjrescue.envs.rendering.
+VIDEO_FPS` frames/s, :data:`~mjrescue.envs.rendering.VIDEO_SIZE` pixels, the ones of
+``mjrescue video``): the reports' own video settings do not reach the demo.
 """
 
 from __future__ import annotations
@@ -45,9 +49,10 @@ def _go_to_goal(obs: dict) -> dict:
 def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
                          frame_every: int = 2) -> dict:
     from mjrescue.envs import formation_v0
-    from mjrescue.envs.rendering import write_mp4, write_png
+    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, write_mp4, write_png
 
-    env = formation_v0.parallel_env(render_mode="rgb_array", max_steps=max_steps)
+    env = formation_v0.parallel_env(render_mode="rgb_array", max_steps=max_steps,
+                                    render_size=VIDEO_SIZE)
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]
     write_png(frames[0], out / "scene.png")
@@ -69,8 +74,7 @@ def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
         agent_steps += len(rew)
         if env.agents and steps % frame_every == 0:
             frames.append(env.render())
-    video = write_mp4(frames, out / "episode.mp4",
-                      fps=env.metadata["render_fps"] / frame_every)
+    video = write_mp4(frames, out / "episode.mp4", fps=VIDEO_FPS)
     env.close()
     return {
         "metrics": {
@@ -87,14 +91,23 @@ def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
     }
 
 
-def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
-    """Part 2: ``mjrescue train formation-exp2 --algo ppo`` briefly, then PPO vs FC."""
+def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0,
+                      preset_name: str = "formation-exp2", timesteps: int | None = None,
+                      env_overrides: dict | None = None) -> dict:
+    """Part 2: ``mjrescue train formation-exp2 --algo ppo`` briefly, then PPO vs FC.
+
+    The MP4 is ``mjrescue video formation-exp2 --policy RUN`` (:func:`~mjrescue.train.
+    evaluation.record_video`, the project's video defaults); the trajectory map comes
+    from the formation report. ``preset_name``, ``timesteps`` and ``env_overrides``
+    shrink the part for tests."""
     from . import registry
+    from .evaluation import record_video
     from .reports.formation import record_episode
     from .trainer import resolve_config, train
 
-    preset = registry.get_preset("formation-exp2")
-    timesteps = 6144 if quick else 12288  # one / two PPO rollouts of 2048 steps x 3 robots
+    preset = registry.get_preset(preset_name)
+    if timesteps is None:
+        timesteps = 6144 if quick else 12288  # one / two PPO rollouts of 2048 steps x 3 robots
     run_dir = out / "formation" / "ppo-exp2"
     if run_dir.exists():
         import shutil
@@ -102,7 +115,8 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
         shutil.rmtree(run_dir)
     cfg = resolve_config(preset.name, run_dir, algo="ppo", timesteps=timesteps, seed=seed,
                          eval_every=timesteps, checkpoint_every=timesteps // 2,
-                         eval_episodes=2 if quick else 3, progress=False)
+                         eval_episodes=2 if quick else 3, progress=False,
+                         env_overrides=env_overrides)
     t0 = time.time()
     m = train(cfg)
     wall = time.time() - t0
@@ -110,9 +124,10 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
 
     policy = load_policy(run_dir)
     png, mp4 = out / "formation" / "ppo_trajectory.png", out / "formation" / "ppo_episode.mp4"
-    record_episode(cfg.env_kwargs, policy, seed + 10_000, png, mp4,
-                   title=f"PPO residual after {m['timesteps']} agent-steps",
-                   frame_every=4)
+    record_episode(cfg.env_kwargs, policy, seed + 10_000, png, None,
+                   title=f"PPO residual after {m['timesteps']} agent-steps")
+    record_video(preset.name, mp4, policy_path=str(run_dir), seed=seed + 10_000,
+                 env_overrides=cfg.env_kwargs, frame_every=4)
     from .reports.formation import evaluate_formation
 
     # FC on the same env settings and episode seeds as the run's final evaluation
@@ -178,8 +193,10 @@ def evacuation_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     return {"metrics": metrics, "rows": rows, "files": [png]}
 
 
-def rescue_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
-    """Part 4: one rescue-city episode, ``nearest`` vs random behaviours."""
+def rescue_tour(out: Path, quick: bool = False, seed: int = 0, **config) -> dict:
+    """Part 4: one rescue-city episode, ``nearest`` vs random behaviours (``config``:
+    :class:`~mjrescue.envs.rescue.sim.RescueConfig` fields, to shrink it for tests)."""
+    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE
     from mjrescue.envs.rescue.behaviors import BEHAVIORS
     from mjrescue.agents.rescue.learners import FixedBehavior, RandomBehavior, run_episode
     from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
@@ -187,7 +204,7 @@ def rescue_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
     from .reports.rescue import EVAL_SEED0, write_episode_video
 
     ep_seed = EVAL_SEED0 + seed
-    sim = RescueSim(RescueConfig())
+    sim = RescueSim(RescueConfig(**config))
     rows, metrics = [], {}
     for name, sel in (("nearest", FixedBehavior(BEHAVIORS.index("nearest"))),
                       ("random behaviour", RandomBehavior())):
@@ -200,7 +217,9 @@ def rescue_tour(out: Path, quick: bool = False, seed: int = 0) -> dict:
             rows.append(("rescue city", name, label, float(m[key])))
             metrics[f"rescue_{tag}_{key}"] = float(m[key])
     mp4 = write_episode_video(out / "rescue" / "nearest_episode.mp4", behavior="nearest",
-                              seed=ep_seed, every=6 if quick else 3)
+                              seed=ep_seed, every=6 if quick else 3, fps=VIDEO_FPS,
+                              **{**config, "render_width": VIDEO_SIZE[0],
+                                 "render_height": VIDEO_SIZE[1]})
     return {"metrics": metrics, "rows": rows, "files": [Path(mp4)]}
 
 

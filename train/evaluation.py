@@ -158,21 +158,22 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
                  env_overrides: dict | None = None, trust: bool = False,
                  max_steps: int | None = None, fps: float | None = None,
                  size: tuple[int, int] | None = None, hud: bool = True,
-                 progress: bool = False) -> tuple[Path, dict[str, Any]]:
+                 progress: bool = False, frame_every: int = 1) -> tuple[Path, dict[str, Any]]:
     """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics.
 
     Every frame is fitted into ``size`` (default :data:`~mjrescue.envs.rendering.
     VIDEO_SIZE`, aspect kept) and, with ``hud``, carries the step, the simulated time
     and the agents' mean return so far; ``fps`` defaults to
     :data:`~mjrescue.envs.rendering.VIDEO_FPS` for every task; ``max_steps`` cuts the
-    episode short; ``progress`` shows a bar over the episode's steps."""
+    episode short; ``progress`` shows a bar over the episode's steps; ``frame_every``
+    keeps every n-th step's frame (the first and the last always)."""
     from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, draw_hud, fit_frame, write_mp4
 
     out_file = Path(out_file)
     if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
         raise ValueError(f"video --out {out_file}: give a file name ending in .mp4 "
                          f"({'a folder' if out_file.is_dir() else 'not an .mp4 name'})")
-    for name, v in (("max_steps", max_steps), ("fps", fps)):
+    for name, v in (("max_steps", max_steps), ("fps", fps), ("frame_every", frame_every)):
         if v is not None and not v > 0:
             raise ValueError(f"video --{name.replace('_', '-')} must be > 0, got {v!r}")
     size = tuple(size or VIDEO_SIZE)
@@ -192,9 +193,11 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
         bar = tqdm(total=limit, desc=f"video {preset_name}", unit="step")
 
     def frame(e, step, returns):
-        img = fit_frame(e.render(), size)
         if bar is not None and step:
             bar.update(1)
+        if step % frame_every and e.agents and (max_steps is None or step < max_steps):
+            return None  # a skipped step; dropped below
+        img = fit_frame(e.render(), size)
         if not hud:
             return img
         ret = float(np.mean(list(returns.values()))) if returns else 0.0
@@ -209,6 +212,7 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
         env.close()
         if bar is not None:
             bar.close()
+    frames = [f for f in frames if f is not None]
     path = write_mp4(frames, out_file, fps=fps or VIDEO_FPS)
     metrics["frames"] = len(frames)
     return Path(path), metrics
