@@ -395,3 +395,37 @@ def test_parallel_env_rewards_shared():
     assert {"burned_civilians", "alive_civilians", "score_rsl21"} <= set(em)
     with pytest.raises(ValueError, match="valid"):
         rescue_city_v0.parallel_env(bogus=1)
+
+
+def test_rescue_training_writes_task_metrics_to_metrics_json_and_tensorboard(tmp_path):
+    """A tiny ``mjrescue train rescue-ppo`` run: fiery buildings, burned civilians and the
+    score reach TensorBoard (``task/*`` from the training episodes, ``eval/*``) and
+    ``metrics.json`` (``train_<metric>_mean``, ``eval_<metric>``), all finite."""
+    import math
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from mjrescue.train import trainer
+    from mjrescue.train.runio import read_json
+
+    cfg = trainer.resolve_config("rescue-ppo", tmp_path, timesteps=600, seed=0,
+                                 eval_every=600, checkpoint_every=600, eval_episodes=1,
+                                 progress=False,
+                                 env_overrides={"n_cycles": 20, "n_buildings": 60,
+                                                "n_civilians": 8})
+    trainer.train(cfg)
+    keys = ("fiery_buildings", "burned_civilians", "score_rsl21")
+    m = read_json(tmp_path / "metrics.json")
+    for k in keys:
+        for name in (f"train_{k}_mean", f"eval_{k}"):
+            assert isinstance(m.get(name), float) and math.isfinite(m[name]), name
+    (run,) = (tmp_path / "tb").iterdir()
+    ea = EventAccumulator(str(run))
+    ea.Reload()
+    tags = set(ea.Tags()["scalars"])
+    for k in keys:
+        for tag in (f"task/{k}", f"eval/{k}"):
+            assert tag in tags, (tag, sorted(tags))
+            vals = [e.value for e in ea.Scalars(tag)]
+            assert vals and all(math.isfinite(v) for v in vals), tag
+    assert m["train_fiery_buildings_mean"] >= 1  # the ignitions themselves are fiery

@@ -5,8 +5,10 @@ Run folder ``DIR``::
     config.json        the fully resolved config (preset, env and learner
                        settings), package versions, git commit, machine
     metrics.json       flat: ``timesteps``, ``wall_time_s``, ``fps``,
-                       ``train_episodes``, ``train_ep_return_mean``, and the latest
-                       evaluation as ``eval_timesteps`` + ``eval_<metric>``
+                       ``train_episodes``, ``train_ep_return_mean``, the task
+                       metrics of the same training episodes as
+                       ``train_<metric>_mean``, and the latest evaluation as
+                       ``eval_timesteps`` + ``eval_<metric>``
     metrics.csv        one row per evaluation (``timesteps``, ``wall_time_s``,
                        then the metric names of the evaluator)
     model.zip          the final model (SB3 format; ``vecnormalize.npz`` beside
@@ -408,6 +410,12 @@ class Run:
         if buf:
             m["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf]))
             m["train_ep_length_mean"] = float(np.mean([e["l"] for e in buf]))
+            # the task metrics of the same episodes (TensorBoard's task/<metric>)
+            for key in sorted({k for e in buf for k in e} - {"r", "l", "t"}):
+                vals = [float(e[key]) for e in buf
+                        if isinstance(e.get(key), (int, float, np.number))]
+                if vals:
+                    m[f"train_{key}_mean"] = float(np.mean(vals))
         if self.best is not None:
             m["best_timesteps"] = self.best["timesteps"]
             m[f"best_{self.cfg.best_metric}"] = self.best["value"]
