@@ -29,13 +29,11 @@ GL_HELP = (
 class Overlays:
     """Extra primitives drawn over the scene: line segments and dots (world coords).
 
-    Segments are drawn as MuJoCo ``mjGEOM_LINE`` geoms ``line_px`` pixels wide and dots
-    as flat squares (``mjGEOM_BOX`` of half-size ``size`` and no height), not as
-    capsules and spheres: every capsule or sphere is a tessellated mesh, and a frame
-    with a few hundred of them (a trail, the sensor rings) rendered about 5x slower on
-    Mesa's software EGL than the scene alone, where lines and flat squares cost about
-    as much as the scene (``mjrescue bench``, section ``render``). ``width`` is kept
-    for callers that size other things by it.
+    Segments are ``line_px`` pixels wide; dots are squares of half-size ``size``
+    metres. Both are projected through the frame's camera and drawn onto the
+    rendered frame, alpha-blended (:meth:`SceneRenderer.render`), so they lie on top
+    of the scene, like a HUD, rather than inside it. ``width`` is kept for callers that
+    size other things by it.
     """
 
     segments: list[tuple[np.ndarray, np.ndarray, tuple[float, float, float, float]]] = field(
@@ -74,29 +72,16 @@ class SceneRenderer:
     def render(self, data: mujoco.MjData, camera: str | int = "top",
                overlays: Overlays | None = None) -> np.ndarray:
         self._renderer.update_scene(data, camera=camera, scene_option=self._opt)
-        if overlays is not None:
-            self._draw(overlays)
-        return self._renderer.render().copy()
+        frame = self._renderer.render()
+        if overlays is not None and (overlays.segments or overlays.points):
+            return draw_overlays(frame, overlays, self.camera())
+        return frame.copy()
 
-    def _draw(self, ov: Overlays) -> None:
+    def camera(self) -> mujoco.MjvGLCamera:
+        """The OpenGL camera of the last :meth:`render`: the mean of the scene's two
+        eyes, as ``mjr_render`` uses it for a mono frame."""
         scn = self._renderer.scene
-        eye, zero = np.eye(3).reshape(-1), np.zeros(3)
-        for p0, p1, rgba in ov.segments:
-            if scn.ngeom >= scn.maxgeom:
-                break
-            g = scn.geoms[scn.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, zero, zero, eye,
-                                np.asarray(rgba, np.float32))
-            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, ov.line_px, p0, p1)
-            scn.ngeom += 1
-        for p, rgba, size in ov.points:
-            if scn.ngeom >= scn.maxgeom:
-                break
-            g = scn.geoms[scn.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_BOX, np.array([size, size, 0.0]), p,
-                                eye, np.asarray(rgba, np.float32))
-            g.specular = 0.0
-            scn.ngeom += 1
+        return mujoco.mjv_averageCamera(scn.camera[0], scn.camera[1])
 
     def close(self) -> None:
         r, self._renderer = getattr(self, "_renderer", None), None
@@ -108,6 +93,112 @@ class SceneRenderer:
             self.close()
         except Exception:
             pass
+
+
+def project(cam: mujoco.MjvGLCamera, points, width: int, height: int
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """World ``points`` (N, 3) to pixel coordinates (N, 2; x right, y down, as in the
+    frames :meth:`SceneRenderer.render` returns) and their depth along the view axis.
+
+    The same transform ``mjr_render`` sets up from an ``mjvGLCamera``: a look-at
+    view (``pos``, ``forward``, ``up``) and ``glOrtho`` / ``glFrustum`` over
+    ``frustum_center`` +- half the width, ``frustum_bottom`` .. ``frustum_top`` at
+    ``frustum_near``, the half width following the frame's aspect unless
+    ``frustum_width`` fixes it (MuJoCo's ``render_gl3.c``). Written here because
+    MuJoCo exposes no projection helper; ``tests/test_platform.py`` holds it to
+    MuJoCo's own rendering of a marker."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    fwd = np.asarray(cam.forward, np.float64)
+    up = np.asarray(cam.up, np.float64)
+    right = np.array([fwd[1] * up[2] - fwd[2] * up[1], fwd[2] * up[0] - fwd[0] * up[2],
+                      fwd[0] * up[1] - fwd[1] * up[0]])
+    right /= np.linalg.norm(right)
+    up = np.array([right[1] * fwd[2] - right[2] * fwd[1], right[2] * fwd[0] - right[0] * fwd[2],
+                   right[0] * fwd[1] - right[1] * fwd[0]])
+    d = pts - np.asarray(cam.pos, np.float64)
+    x, y, depth = d @ right, d @ up, d @ fwd
+    top, bottom = float(cam.frustum_top), float(cam.frustum_bottom)
+    half_w = float(cam.frustum_width) or 0.5 * width / height * (top - bottom)
+    if not cam.orthographic:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x, y = x * cam.frustum_near / depth, y * cam.frustum_near / depth
+    xn = (x - cam.frustum_center) / half_w
+    yn = (y - 0.5 * (top + bottom)) / (0.5 * (top - bottom))
+    return np.stack([(xn + 1.0) * 0.5 * width, (1.0 - yn) * 0.5 * height], axis=1), depth
+
+
+def _rgba255(rgba: list) -> list[tuple[int, int, int, int]]:
+    c = np.clip(np.asarray(rgba, np.float64).reshape(-1, 4), 0.0, 1.0)
+    return [tuple(v) for v in (255.0 * c + 0.5).astype(np.int64).tolist()]
+
+
+def draw_overlays(frame: np.ndarray, ov: Overlays, cam: mujoco.MjvGLCamera) -> np.ndarray:
+    """``frame`` with ``ov``'s segments and dots drawn on it (Pillow, alpha-blended).
+
+    Drawn on the CPU after MuJoCo's render, not as scene geoms: on Mesa's software
+    EGL every extra scene geom is another draw call, and the few hundred of a
+    formation frame (sensor rings, rays, trails) took the frame rate from about 23 to
+    12 frames/s at 640x480 under load, where drawing them in 2D costs about a
+    millisecond (``mjrescue bench``, section ``render``). Parts behind a perspective
+    camera's near plane are clipped away."""
+    from PIL import Image, ImageDraw
+
+    h, w = frame.shape[:2]
+    ortho = bool(cam.orthographic)
+    near = -np.inf if ortho else float(cam.frustum_near)
+    fwd, pos = np.asarray(cam.forward, np.float64), np.asarray(cam.pos, np.float64)
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    d = ImageDraw.Draw(img, "RGBA")
+    if ov.segments:
+        p0 = np.array([s[0] for s in ov.segments], np.float64)
+        p1 = np.array([s[1] for s in ov.segments], np.float64)
+        keep = np.ones(len(p0), bool)
+        if not ortho:  # clip each segment to the part in front of the camera
+            z0, z1 = (p0 - pos) @ fwd, (p1 - pos) @ fwd
+            keep = (z0 > near) | (z1 > near)
+            cut = near + 1e-6
+            t0 = np.clip((cut - z0) / np.where(z1 != z0, z1 - z0, 1.0), 0.0, 1.0)
+            t1 = np.clip((cut - z1) / np.where(z0 != z1, z0 - z1, 1.0), 0.0, 1.0)
+            p0, p1 = (np.where((z0 <= near)[:, None], p0 + t0[:, None] * (p1 - p0), p0),
+                      np.where((z1 <= near)[:, None], p1 + t1[:, None] * (p0 - p1), p1))
+        q, _ = project(cam, np.concatenate([p0, p1]), w, h)
+        n = len(p0)
+        keep &= np.isfinite(q[:n]).all(1) & np.isfinite(q[n:]).all(1)
+        cols = _rgba255([s[2] for s in ov.segments])
+        # a run of segments that join end to start in one colour (a sensor ring, a
+        # path) is one polyline: one call instead of one per segment
+        joins = np.zeros(n, bool)
+        if n > 1:
+            joins[1:] = (keep[1:] & keep[:-1] & (np.abs(q[1:n] - q[n:2 * n - 1]) < 1e-6).all(1)
+                         & np.array([cols[k] == cols[k - 1] for k in range(1, n)]))
+        xy0, xy1 = q[:n].tolist(), q[n:].tolist()
+        lw = max(1, int(round(ov.line_px)))
+        line: list = []
+        for k in np.flatnonzero(keep).tolist():
+            if not joins[k]:
+                if line:
+                    d.line(line, fill=col, width=lw, joint="curve")
+                line, col = [tuple(xy0[k])], cols[k]
+            line.append(tuple(xy1[k]))
+        if line:
+            d.line(line, fill=col, width=lw, joint="curve")
+    if ov.points:
+        pts = np.array([p[0] for p in ov.points], np.float64)
+        # pixels per metre at each dot: the projected offset of one metre sideways
+        up = np.asarray(cam.up, np.float64)
+        side = np.array([fwd[1] * up[2] - fwd[2] * up[1], fwd[2] * up[0] - fwd[0] * up[2],
+                         fwd[0] * up[1] - fwd[1] * up[0]])
+        side /= np.linalg.norm(side)
+        q, depth = project(cam, np.concatenate([pts, pts + side]), w, h)
+        n = len(pts)
+        r = np.maximum(0.5, np.array([p[2] for p in ov.points], np.float64)
+                       * np.linalg.norm(q[n:] - q[:n], axis=1))
+        boxes = np.stack([q[:n, 0] - r, q[:n, 1] - r, q[:n, 0] + r, q[:n, 1] + r], 1).tolist()
+        cols = _rgba255([p[1] for p in ov.points])
+        ok = (depth[:n] > near) & np.isfinite(q[:n]).all(1) & np.isfinite(r)
+        for k in np.flatnonzero(ok).tolist():
+            d.rectangle(boxes[k], fill=cols[k])
+    return np.array(img)
 
 
 #: The video defaults of every command and report that writes an episode as MP4.

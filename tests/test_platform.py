@@ -524,6 +524,100 @@ def test_video_options_and_hud(tmp_path):
     assert np.array_equal(hud[60:], fit[60:])
 
 
+def _gl_marker_centroid(renderer, data, camera, p) -> np.ndarray:
+    """Where MuJoCo itself draws a small box scene geom at world point ``p``: the
+    centroid (x, y) of the pixels it changes."""
+    import mujoco
+
+    r = renderer._renderer
+    r.update_scene(data, camera=camera, scene_option=renderer._opt)
+    base = r.render().copy()
+    r.update_scene(data, camera=camera, scene_option=renderer._opt)
+    scn = r.scene
+    g = scn.geoms[scn.ngeom]
+    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_BOX, np.array([0.05, 0.05, 0.05]),
+                        np.asarray(p, float), np.eye(3).reshape(-1),
+                        np.array([1, 0, 1, 1], np.float32))
+    scn.ngeom += 1
+    img = r.render()
+    ys, xs = np.nonzero(np.abs(img.astype(int) - base.astype(int)).sum(2) > 30)
+    assert len(xs) > 0
+    return np.array([xs.mean() + 0.5, ys.mean() + 0.5])  # pixel centres
+
+
+def test_overlay_projection_matches_mujoco():
+    """Overlays are drawn in 2D through :func:`project`; it puts a point where
+    MuJoCo's own rendering puts it, for the orthographic top view and a tilted
+    perspective camera."""
+    import mujoco
+
+    from mjrescue.envs import formation_v0
+    from mjrescue.envs.rendering import SceneRenderer, project
+
+    env = formation_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render_frame()
+    ren = env._renderer
+    for p in ([1.0, 1.0, 0.3], [9.0, 2.0, 0.3], [5.0, 5.0, 0.3], [2.5, 8.5, 0.1]):
+        want = _gl_marker_centroid(ren, env.data, "top", p)
+        got, _ = project(ren.camera(), [p], 640, 480)
+        assert np.abs(got[0] - want).max() < 1.5, (p, got, want)
+    env.close()
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><light pos="0 0 5" castshadow="false"/>'
+        '<geom name="floor" type="plane" size="5 5 .1" rgba=".8 .8 .8 1"/>'
+        '<camera name="persp" pos="0.3 -4 3" xyaxes="1 0 0 0 0.6 0.8" fovy="50"/>'
+        '</worldbody></mujoco>')
+    ren = SceneRenderer(model, width=320, height=240)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for p in ([0.0, 0.0, 0.2], [1.0, 1.5, 0.2], [-1.2, -0.5, 0.5]):
+        want = _gl_marker_centroid(ren, data, "persp", p)
+        got, depth = project(ren.camera(), [p], 320, 240)
+        assert depth[0] > 0 and np.abs(got[0] - want).max() < 2.0, (p, got, want)
+    ren.close()
+
+
+def test_overlays_draw_pixels_where_they_belong():
+    """The formation frame's overlays (sensor rings, rays, formation lines, trails)
+    change pixels, in their colours, near the robots and nowhere far from them."""
+    from mjrescue.envs import formation_v0
+    from mjrescue.envs.rendering import Overlays, project
+
+    env = formation_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step({a: np.array([0.5, 0.3], np.float32) for a in env.agents})
+    plain = env.render_frame(overlays=False)
+    with_ov = env.render_frame(overlays=True)
+    assert with_ov.shape == plain.shape and with_ov.dtype == np.uint8
+    changed = np.abs(with_ov.astype(int) - plain.astype(int)).sum(2) > 20
+    assert changed.sum() > 200  # rings and lines of three robots
+    ov = env._overlays()
+    env._trail_overlays(ov)
+    assert ov.segments and ov.points
+    # every changed pixel lies within the sensor ring of a robot (plus the lines)
+    ren = env._renderer
+    c = env.config
+    ctr, _ = project(ren.camera(), [[*q, 0.12] for q in env.positions()], 640, 480)
+    edge, _ = project(ren.camera(), [[*(env.positions()[0] + [c.agent_radius + c.sensor_range,
+                                                              0.0]), 0.12]], 640, 480)
+    r_px = np.linalg.norm(edge[0] - ctr[0]) + 4
+    ys, xs = np.nonzero(changed)
+    near = np.zeros(len(xs), bool)
+    for cx, cy in ctr:
+        near |= np.hypot(xs - cx, ys - cy) <= r_px
+    assert near.mean() > 0.9
+    # a lone opaque red segment comes out red where it is drawn
+    one = Overlays()
+    one.segment([2.0, 5.0, 0.2], [8.0, 5.0, 0.2], (1, 0, 0, 1))
+    img = ren.render(env.data, overlays=one)
+    (mid,), _ = project(ren.camera(), [[5.0, 5.0, 0.2]], 640, 480)
+    px = img[int(mid[1]), int(mid[0])]
+    assert px[0] > 200 and px[1] < 60 and px[2] < 60
+    env.close()
+
+
 def test_eval_and_checkpoint_rounding_is_said(tmp_path, capsys):
     from mjrescue.train import trainer
 
