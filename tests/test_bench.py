@@ -11,7 +11,8 @@ def test_bench_quick_smoke_writes_metrics_and_table(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved == json.loads(json.dumps(m))
     for key in ("raw_physics_step_us", "formation_gym_step_us", "env_overhead_ratio",
-                "render_fps_640x480", "peak_rss_mb_formation", "peak_rss_mb_render",
+                "render_fps_640x480", "render_cpu_ms_640x480", "peak_rss_mb_formation",
+                "peak_rss_mb_render",
                 "wall_time_s"):
         assert key in m and m[key] > 0, key
     if m["mpe2_installed"]:

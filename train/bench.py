@@ -65,7 +65,9 @@ Sections and their keys (times are medians of repeated blocks):
 ``render``
     ``render_fps_640x480``: ``render_frame()`` of the formation scene with EGL
     (the env's default overlays: rays, sensor rings, formation links), and
-    ``render_fps_640x480_no_overlays``.
+    ``render_fps_640x480_no_overlays``; ``render_cpu_ms_640x480`` and
+    ``render_cpu_ms_640x480_no_overlays``: the process's CPU time per frame (all
+    threads, Mesa's rasterizer included), steadier than frames/s on a loaded machine.
 
 Every section adds ``peak_rss_mb_<section>`` (``ru_maxrss`` of its process: the
 interpreter and its imports included) and ``wall_s_<section>``. A comparison
@@ -768,10 +770,11 @@ def bench_render(quick: bool, seed: int = 0) -> dict:
         env = formation_v0.parallel_env(render_mode="rgb_array", render_overlays=overlays)
         env.reset(seed=seed)
         frame = env.render_frame()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             frame = env.render_frame()
         out[key] = n / (time.perf_counter() - t0)
+        out[key.replace("render_fps", "render_cpu_ms")] = 1e3 * (time.process_time() - c0) / n
         env.close()
     out.update({"render_width": int(frame.shape[1]), "render_height": int(frame.shape[0]),
                 "render_backend_egl": int(os.environ.get("MUJOCO_GL") == "egl")})
