@@ -433,8 +433,10 @@ def main() -> None:
     # ---------------------------------------------------------------- render
     w("## 6. Rendering (EGL, 640 x 480)\n")
     w(f"`render_frame()` of the formation scene: {f(g('render_fps_640x480'))} frames/s with "
-      f"the env's overlays (rays, sensor rings, formation links: each a capsule in the scene), "
-      f"{f(g('render_fps_640x480_no_overlays'))} frames/s without. This machine has no GPU: "
+      f"the env's overlays (rays, sensor rings, formation links, drawn in 2D onto the frame), "
+      f"{f(g('render_fps_640x480_no_overlays'))} frames/s without; CPU per frame "
+      f"{f(g('render_cpu_ms_640x480'))} ms with, {f(g('render_cpu_ms_640x480_no_overlays'))} "
+      "ms without. This machine has no GPU: "
       "EGL renders through Mesa's llvmpipe on the shared CPU; the same code uses a GPU "
       "where there is one.\n")
 

@@ -136,11 +136,12 @@ def draw_overlays(frame: np.ndarray, ov: Overlays, cam: mujoco.MjvGLCamera) -> n
     """``frame`` with ``ov``'s segments and dots drawn on it (Pillow, alpha-blended).
 
     Drawn on the CPU after MuJoCo's render, not as scene geoms: on Mesa's software
-    EGL every extra scene geom is another draw call, and the few hundred of a
-    formation frame (sensor rings, rays, trails) took the frame rate from about 23 to
-    12 frames/s at 640x480 under load, where drawing them in 2D costs about a
-    millisecond (``mjrescue bench``, section ``render``). Parts behind a perspective
-    camera's near plane are clipped away."""
+    EGL every extra scene geom is another draw call. A 640x480 formation frame after
+    60 steps (113 segments, 96 trail dots) cost 45-46 ms of CPU as scene geoms against
+    37-38 ms without overlays, and 40 ms drawn here (``LP_NUM_THREADS=1``, 80 frames,
+    2 shared cores; ``render_cpu_ms_*`` of ``mjrescue bench``, section ``render``).
+    Runs of joined segments of one colour go to Pillow as one polyline. Parts behind a
+    perspective camera's near plane are clipped away."""
     from PIL import Image, ImageDraw
 
     h, w = frame.shape[:2]
