@@ -139,7 +139,7 @@ for _exp in TABLE:
         timesteps=300_000,
         n_copies=TRAIN_COPIES,
         vec="batched",
-        tags=("formation", "seed-002"),
+        tags=("formation", "formation-study"),
     ))
 
 
