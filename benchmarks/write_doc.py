@@ -131,19 +131,23 @@ def main() -> None:
     w("")
 
     w("## Goals\n")
-    w("| goal | measured | target | met | what |")
-    w("|---|---|---|---|---|")
-    for k, (op, bound, what) in GOALS.items():
-        v = g(k)
+    w("| goal | measured | target | met | quick run | met (quick) | what |")
+    w("|---|---|---|---|---|---|---|")
+
+    def met(v, op, bound):
         if v is None:
-            w(f"| `{k}` | not measured | {op} {bound:g} | - | {what} |")
-            continue
-        ok = v >= bound if op == ">=" else v <= bound
-        w(f"| `{k}` | {f(v)} | {op} {bound:g} | {'yes' if ok else '**no**'} | {what} |")
+            return "-"
+        return "yes" if (v >= bound if op == ">=" else v <= bound) else "**no**"
+
+    for k, (op, bound, what) in GOALS.items():
+        v, vq = g(k), (q or {}).get(k)
+        w(f"| `{k}` | {f(v) if v is not None else 'not measured'} | {op} {bound:g} | "
+          f"{met(v, op, bound)} | {f(vq) if vq is not None else '-'} | "
+          f"{met(vq, op, bound)} | {what} |")
     if q:
         ok = q["wall_time_s"] <= 600
-        w(f"| `mjrescue bench --quick` wall time | {f(q['wall_time_s'])} s | <= 600 s | "
-          f"{'yes' if ok else '**no**'} | the whole quick suite |")
+        w(f"| `mjrescue bench --quick` wall time | - | <= 600 s | - | "
+          f"{f(q['wall_time_s'])} s | {'yes' if ok else '**no**'} | the whole quick suite |")
     w("")
 
     # ---------------------------------------------------------------- formation
