@@ -148,12 +148,16 @@ def load_average() -> str:
         return "n/a"
 
 
-def git_dirty() -> bool | None:
-    """Whether the package's git tree has uncommitted changes (None: not a checkout)."""
+def git_dirty(exclude: str | Path | None = None) -> bool | None:
+    """Whether the package's git tree has uncommitted changes (None: not a checkout).
+    ``exclude``: a folder left out of the check (a report's own output folder, whose
+    committed files the report is rewriting)."""
     try:
         here = Path(__file__).resolve().parent
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                             cwd=here, capture_output=True, text=True, timeout=5)
+        cmd = ["git", "status", "--porcelain", "--untracked-files=no"]
+        if exclude is not None:
+            cmd += ["--", ":/", f":(exclude){Path(exclude).resolve()}"]
+        out = subprocess.run(cmd, cwd=here, capture_output=True, text=True, timeout=5)
         return bool(out.stdout.strip()) if out.returncode == 0 else None
     except Exception:
         return None
@@ -232,7 +236,7 @@ class ReportRun:
 
     def provenance(self) -> dict[str, Any]:
         """Command, git commit and dirtiness, machine, load and wall time so far."""
-        return {"command": self.command, "git_commit": git_commit(), "git_dirty": git_dirty(),
+        return {"command": self.command, "git_commit": git_commit(), "git_dirty": git_dirty(exclude=self.out),
                 "machine": machine_description(), "load_average": load_average(),
                 "wall_time_s": round(self.wall(), 1), "python": sys.version.split()[0]}
 
