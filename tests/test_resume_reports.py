@@ -249,3 +249,26 @@ def test_reproduce_killed_with_sigkill_resumes(tmp_path, monkeypatch):
                  str(tmp_path / "whole")]) == 0
     drop = ("kernel_", "python_")
     assert _csv(out / "results.csv", drop) == _csv(tmp_path / "whole" / "results.csv", drop)
+
+
+def test_dirty_check_leaves_out_the_reports_own_folder(tmp_path, monkeypatch):
+    """A report rewriting its committed folder is not "with uncommitted changes" for
+    that: the git status it asks for excludes its output folder."""
+    import subprocess
+
+    from mjrescue.train.reports import toolkit
+
+    seen = {}
+
+    class Done:
+        returncode, stdout = 0, ""
+
+    def fake_run(cmd, **kw):
+        seen["cmd"] = cmd
+        return Done()
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    assert toolkit.git_dirty(exclude=tmp_path) is False
+    assert f":(exclude){tmp_path.resolve()}" in seen["cmd"]
+    Done.stdout = " M envs/base.py\n"
+    assert toolkit.git_dirty() is True and not any("exclude" in c for c in seen["cmd"])
