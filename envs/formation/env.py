@@ -702,7 +702,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
     def step(self, actions):
         fs = self.__dict__.get("_fast_step") or self._fast()
         s = self.sensor
-        if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
+        if not fs.fused or type(s) is not RaySensor or s.backend != "numba" or \
+                not self.agents:  # (no live episode: the base's errors)
             return super().step(actions)  # the base's: _apply_actions, physics, _finish_step
         if fs.sensor is not s:
             fs.bind(self)

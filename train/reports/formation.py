@@ -824,9 +824,13 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
             if v is not None:
                 name = r.get("run") or f"exp{r['experiment']}-{r['algorithm']}"
                 metrics[f"{name}_{m}"] = float(v)
-    for r in summary:  # the seed means under a short name: exp7_ddqn_success_rate
+    # the seed means under a short name (exp7_ddqn_success_rate): the grid's budget
+    # where the report has it, else the one budget there is (the quick report)
+    grid = {(r["experiment"], r["algorithm"]) for r in summary if not r["overrides"]
+            and r["budget"] == GRID_BUDGET.get(r["algorithm"].split(" ")[0])}
+    for r in summary:
         if r["overrides"] or (r["algorithm"] != "fc" and r["budget"] != GRID_BUDGET.get(
-                r["algorithm"].split(" ")[0])):
+                r["algorithm"].split(" ")[0]) and (r["experiment"], r["algorithm"]) in grid):
             continue
         for m in SUMMARY_METRICS:
             metrics[f"exp{r['experiment']}_{r['algorithm'].split(' ')[0]}_{m}"] = \
