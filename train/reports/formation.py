@@ -757,7 +757,6 @@ def run_report(out_dir: Path, quick: bool = False, backend: str = "local", seed:
         tseed = seed + offset
         tag = run_tag(exp, algo, steps, tseed, hp)
         mdir = models_dir / tag
-        t0 = time.time()
         info = train_run(exp, algo, steps, tseed, mdir, hp=hp, **_train_kwargs(exp, quick))
         info["tag"] = tag
         info["curve"] = _curve(mdir)
