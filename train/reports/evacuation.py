@@ -1538,6 +1538,32 @@ AIRPORT_CANDIDATES = {
     "cell state": (AIRPORT_Q, {"obs": "cell"}, 1,
                    "the state is the agent's cell, not its distances to target and threat"),
 }
+#: The second round of candidates, fixed after the first round (above) missed
+#: :data:`AIRPORT_TARGET` and before any of these ran; both rounds are run and published
+#: and the pick is by the same rule over all of them. Why these: the first round's best
+#: ends at alpha = 0.1 x 0.9998^25000 = 0.0067, so one death still shifts a value by about
+#: 0.67 against the 1.4 between routes one move apart, and its greedy routes flicker
+#: between the optimum and one move more from check to check. So the round learns 4 x
+#: longer (the study's "learn until" convergence, not its 25000 episodes) with the
+#: first round's best exploration, and lets the learning rate end lower: at the same
+#: 0.0067 (the longer run alone), at 0.001 and at 0.0001; one more keeps epsilon's
+#: decay scaled to the 4 x run (0.5 x 0.99999^25000 = 0.39 at its end).
+AIRPORT_SECOND_ROUND = {
+    "4x episodes, epsilon decay 0.99999": (
+        replace(AIRPORT_Q, alpha_decay=float(AIRPORT_Q.alpha_decay ** 0.25), eps_decay=0.99999),
+        {}, 4, "epsilon decays by 0.99999 per episode, not 0.9999"),
+    "4x episodes, epsilon decay 0.99999, final alpha 0.001": (
+        replace(AIRPORT_Q, alpha_decay=float(0.01 ** (1 / 100_000)), eps_decay=0.99999),
+        {}, 4, "epsilon decays by 0.99999 per episode, not 0.9999"),
+    "4x episodes, epsilon decay 0.99999, final alpha 0.0001": (
+        replace(AIRPORT_Q, alpha_decay=float(0.001 ** (1 / 100_000)), eps_decay=0.99999),
+        {}, 4, "epsilon decays by 0.99999 per episode, not 0.9999"),
+    "4x episodes, epsilon decay 0.9999975, final alpha 0.001": (
+        replace(AIRPORT_Q, alpha_decay=float(0.01 ** (1 / 100_000)),
+                eps_decay=float(0.99999 ** 0.25)),
+        {}, 4, "epsilon decays by 0.9999975 per episode, not 0.9999"),
+}
+AIRPORT_CANDIDATES.update(AIRPORT_SECOND_ROUND)
 #: Trials per terminal of each candidate (collab).
 AIRPORT_GRID_TRIALS = 10
 #: The share of trials whose collaborative greedy route should be the BFS optimum.
@@ -1704,16 +1730,32 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
                       [[t["layout"], t["median_a"], t["median_b"], t["mean_diff"], t["a_faster"],
                         t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])] for t in tests])
     vtable = md_table(
-        ["candidate (collab)", "alpha", "alpha decay", "epsilon decay", "Q init", "episodes",
+        ["candidate (collab)", "round", "alpha", "alpha decay", "epsilon decay", "Q init", "episodes",
          *[f"greedy = BFS, {a}" for a in AIRPORTS], "worst terminal", "mean gap (moves)",
          "greedy exits (threat on, mean)", "departs from the study's text"],
-        [[f"**{v}** (picked)" if v == pick else v, q.alpha, f"{q.alpha_decay:.6g}",
+        [[f"**{v}** (picked)" if v == pick else v, 2 if v in AIRPORT_SECOND_ROUND else 1,
+          q.alpha, f"{q.alpha_decay:.6g}",
           f"{q.eps_decay:.6g}", q.q_init, AIRPORT_CANDIDATES[v][2] * episodes,
           *[cand_share[v][a] for a in AIRPORTS], min(cand_share[v].values()),
           _mean_finite([r["gap_mean"] for r in vrows if r["variant"] == v]),
           float(np.mean([r["greedy_exit_share"] for r in vrows if r["variant"] == v])),
           AIRPORT_CANDIDATES[v][3] or "no"]
          for v, (q, tk) in variants.items()])
+    n_first = len(AIRPORT_CANDIDATES) - len(AIRPORT_SECOND_ROUND)
+    first_best = airport_pick({v: cand_share[v] for v in list(AIRPORT_CANDIDATES)[:n_first]})
+    first_q = AIRPORT_CANDIDATES[first_best][0]
+    alpha_end = first_q.alpha * first_q.alpha_decay ** (AIRPORT_CANDIDATES[first_best][2]
+                                                         * episodes)
+    bfs0, g, cfg0 = rows[0]["bfs"], first_q.gamma, first.config
+
+    def route_value(n):  # -1 per move, the exit reward on the n-th move, discounted
+        return cfg0.step_reward * (1 - g ** n) / (1 - g) + cfg0.exit_reward * g ** (n - 1)
+
+    move_gap = route_value(bfs0) - route_value(bfs0 + 1)
+    last_k = max(checks // 5, 2)
+    flicker = float(np.mean([len(set(tr[-last_k:])) > 1 for a in AIRPORTS
+                             for tr in vruns[(a, first_best)]["routes"].tolist()]))
+    first_met = min(cand_share[first_best].values()) >= AIRPORT_TARGET
     pick_note = ("it keeps to the study's text" if not pick_departs
                  else f"it departs from the study's text: {pick_departs}")
     get = {(r["layout"], r["condition"]): r for r in rows}
@@ -1747,12 +1789,21 @@ budget plus one check; Holm over the {len(tests)} terminals):
 {ttable}
 
 **The learner, picked in the open.** The study gives no learning rate, discount or
-initial values for the airports. Before the runs, {len(AIRPORT_CANDIDATES)} learner
+initial values for the airports. Before the runs, {n_first} learner
 candidates and the rule to pick one were fixed in code (`AIRPORT_CANDIDATES`,
 `airport_pick`): every candidate runs the collab condition with {var_trials} trials per
 terminal; the pick is the candidate with the highest share of trials whose greedy route
 is the BFS optimum in its worst terminal (ties: one that keeps to the study's text, then
-the higher mean over the terminals, then the earlier in the list). Every candidate:
+the higher mean over the terminals, then the earlier in the list). The best of those
+{n_first} ({first_best}: {fmt(min(cand_share[first_best].values()), pct=True)} in its worst
+terminal) {"met" if first_met else "missed"} the target of {fmt(AIRPORT_TARGET, pct=True)}: its learning rate ends at
+{fmt(alpha_end, 4)}, where one death ({_num(first.config.death_reward)}) still moves a
+value by {fmt(alpha_end * abs(first.config.death_reward), 2)} against the
+{fmt(move_gap, 2)} between routes of {bfs0} and {bfs0 + 1} moves (gamma {first_q.gamma}), and its
+greedy route still changes within the last {last_k} checks in {fmt(flicker, pct=True)} of its trials. So a second round of {len(AIRPORT_SECOND_ROUND)} candidates
+(`AIRPORT_SECOND_ROUND`, round 2 below) was fixed before any of it ran: 4 x the episodes
+with a learning rate ending lower. Both rounds are run and shown, and the pick is by the
+same rule over all {len(AIRPORT_CANDIDATES)}. Every candidate:
 
 {vtable}
 
