@@ -264,3 +264,30 @@ def test_airport_pick_rule():
     assert airport_pick(shares) == text[-1]
     shares[text[0]] = {"a": 0.6, "b": 0.9}  # both keep to the text: the higher mean
     assert airport_pick(shares) == text[0]
+
+
+def test_interaction_from_grid_names_where_it_holds():
+    """The Table 3 explanation counts, per learning rate, the exit-rule points whose three
+    interactions reach p < 0.001, and names the nearest such point to the study's cells."""
+    from mjrescue.train.reports.evacuation import _interaction_from_grid
+
+    def pt(alpha, sig, ok, score, gs, gc):
+        p = 1e-6 if sig else 0.5
+        return dict(rules="restart", alpha=alpha, gamma=0.9, exit_reward=100.0, max_steps=200,
+                    threats="layout", score=score, greedy_complex=ok, gain_simple=gs,
+                    gain_complex=gc, p_time_interaction=p, p_deaths_interaction=p,
+                    p_reward_interaction=p)
+
+    rows = [pt(0.1, False, True, 1.0, 1.0, 2.0), pt(0.1, False, True, 2.0, 1.0, 3.0),
+            pt(0.01, True, True, 4.0, 10.0, 50.0), pt(0.01, True, True, 3.0, 12.0, 40.0),
+            pt(0.001, True, False, 0.5, 90.0, 300.0)]
+    md = _interaction_from_grid(rows, 10, best=0)
+    assert "| 0.010 | 2 | 2 | 2 | 2 | 11.000 | 45.000 | 45.000 |" in md
+    assert "| 0.100 | 2 | 0 | 2 | 0 | 1.000 | 2.500 | n/a |" in md
+    assert "| 0.001 | 1 | 1 | 0 | 0 | n/a | n/a | n/a |" in md
+    assert "nearest of them to the study's Table 2 is #3" in md  # score 3.0 beats 4.0
+    assert "all 2 have alpha 0.01" in md and "still pays" in md
+    rows = [pt(0.1, False, True, 1.0, 1.0, 2.0)]
+    md = _interaction_from_grid(rows, 10, best=0)
+    assert "No point meets the exit rule and has all three" in md
+    assert "does not single out" in md

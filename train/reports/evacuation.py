@@ -605,6 +605,82 @@ def run_grid(points: list[dict], trials: int, episodes: int, seed: int,
     return out
 
 
+def _interaction_from_grid(grid_rows: list[dict], grid_trials: int, best: int) -> str:
+    """Why the picked point's Table 3 interactions are not significant, from the grid:
+    where in the grid the three interactions reach the study's p < 0.001, and how large
+    collaboration's gain in time is there, per learning rate, among the points that meet
+    the pick rule's exit condition and among all. The study's interaction is its
+    complex-room gain (616.2 - 137.4 s against 30.1 - 24.1 s in the simple room, Table 2)."""
+    dvs = ("time", "deaths", "reward")
+
+    def all_sig(r):
+        return all(r[f"p_{dv}_interaction"] < PAPER_TABLE3_P for dv in dvs)
+
+    rows, alphas = [], sorted({r["alpha"] for r in grid_rows})
+    for a in alphas:
+        pts = [r for r in grid_rows if r["alpha"] == a]
+        ok = [r for r in pts if r["greedy_complex"]]
+        rows.append([a, len(pts), sum(all_sig(r) for r in pts), len(ok),
+                     sum(all_sig(r) for r in ok),
+                     float(np.median([r["gain_simple"] for r in ok])) if ok else float("nan"),
+                     float(np.median([r["gain_complex"] for r in ok])) if ok else float("nan"),
+                     float(np.median([r["gain_complex"] for r in ok if all_sig(r)] or [np.nan]))])
+    ok_sig = [i for i, r in enumerate(grid_rows) if r["greedy_complex"] and all_sig(r)]
+    pick = grid_rows[best]
+    ok_other = [r for r in grid_rows if r["greedy_complex"] and not all_sig(r)]
+
+    def med(pts, key):
+        return fmt(float(np.median([r[key] for r in pts])), 2) if pts else "n/a"
+
+    sig_alphas = sorted({grid_rows[i]["alpha"] for i in ok_sig})
+    grows = bool(ok_sig) and bool(ok_other) and (
+        np.median([grid_rows[i]["gain_complex"] for i in ok_sig])
+        > np.median([r["gain_complex"] for r in ok_other]))
+    gains_txt = (
+        f"Among the points meeting the exit rule, the {len(ok_sig)} with all three "
+        f"interactions at p < {fmt(PAPER_TABLE3_P)} have a median gain of "
+        f"{med([grid_rows[i] for i in ok_sig], 'gain_complex')} s in the complex room "
+        f"against {med([grid_rows[i] for i in ok_sig], 'gain_simple')} s in the simple one; "
+        f"the other {len(ok_other)} have {med(ok_other, 'gain_complex')} s against "
+        f"{med(ok_other, 'gain_simple')} s"
+        + (f", and all {len(ok_sig)} have alpha "
+           + " or ".join(str(a) for a in sig_alphas) if ok_sig else "")
+        + ". " + ("So the interaction shows where a learning rate leaves a lone agent still "
+                  "learning the complex room when the budget ends and the shared table's "
+                  "doubled experience still pays; where both conditions have learned it, "
+                  "collaboration's gain is small in both rooms and its growth is lost in the "
+                  "trial-to-trial spread." if grows else
+                  "The grid does not single out where the interaction comes from."))
+    table = md_table(
+        ["alpha", "grid points", "all three p < 0.001", "points meeting the exit rule",
+         "of these, all three p < 0.001", "median gain simple (s)", "median gain complex (s)",
+         "median gain complex where all three p < 0.001 (s)"], rows)
+    if ok_sig:
+        near = min(ok_sig, key=lambda i: grid_rows[i]["score"])
+        n = grid_rows[near]
+        near_txt = (f" The nearest of them to the study's Table 2 is #{near} (rules "
+                    f"`{n['rules']}`, alpha {n['alpha']}, gamma {n['gamma']}, exit reward "
+                    f"{_num(n['exit_reward'])}, cap {n['max_steps']}, threats per "
+                    f"{n['threats']}) with score {fmt(n['score'], 3)} against the pick's "
+                    f"{fmt(pick['score'], 3)}: the pick rule ranks by distance to the study's "
+                    "times and deaths, fixed before the runs, not by the ANOVA's pattern, so it "
+                    "is not picked.")
+    else:
+        near_txt = " No point meets the exit rule and has all three interactions."
+    return (
+        "**Why the interactions are not significant here, from the grid.** The study's "
+        "interaction is collaboration's gain in time (no collaboration minus collaboration) "
+        "growing from the simple room to the complex one: "
+        f"{fmt(PAPER_TABLE2[('simple', 'independent')]['time_mean'] - PAPER_TABLE2[('simple', 'collab')]['time_mean'], 1)} s against "
+        f"{fmt(PAPER_TABLE2[('complex', 'independent')]['time_mean'] - PAPER_TABLE2[('complex', 'collab')]['time_mean'], 1)} s. "
+        f"Per learning rate over the grid ({grid_trials} trials per cell; \"exit rule\": "
+        f"greedy paths leave the complex room in >= {fmt(GREEDY_TARGET, pct=True)} of trials "
+        "in both conditions, as the pick requires):\n\n" + table + "\n\n"
+        f"The picked point (alpha {pick['alpha']}) has gains of "
+        f"{fmt(pick['gain_simple'], 2)} s (simple) and {fmt(pick['gain_complex'], 2)} s "
+        "(complex) in the grid. " + gains_txt + near_txt)
+
+
 def paper_table3_from_table2() -> dict:
     """The sums of squares that the study's Table 2 (cell means, N = 50 per cell) implies
     for its Table 3: in a balanced 2 x 2 design Type III = Type I, ``SS_A = 2N sum_a
@@ -1053,6 +1129,7 @@ time advantage larger in the complex room than in the simple one."""
                     f"of {n_pts} points for {dv}" for dv in ("time", "deaths", "reward"))
                 + f", and at {sum(all(r[f'p_{dv}_interaction'] < PAPER_TABLE3_P for dv in ('time', 'deaths', 'reward')) for r in grid_rows)}"
                 " points for all three (column `p_*_interaction` of `grid.csv`).")
+    inter_md = _interaction_from_grid(grid_rows, grid_trials, best) if not_sig else ""
     lev_md = md_table(["DV", "Levene W", "p"],
                       [[dv, w, fmt_p(p)] for dv, (w, p) in levene.items()])
     lev_sig = [dv for dv, (_, p) in levene.items() if p < SIGNIFICANCE]
@@ -1122,6 +1199,7 @@ mean extra seconds of greedy paths that exit.""",
         "## Table 3: two-way ANOVA (environment x condition, Type III SS) on the per-trial values",
         t3_md,
         swap_note + " " + sig_note,
+        *([inter_md] if inter_md else []),
         f"Levene's test of equal variances (mean-centred, as SPSS) over the {len(rows)} cells:",
         lev_md,
         lev_note,
