@@ -1979,9 +1979,10 @@ register_preset(Preset(
 #: (the robots find the route themselves), ``guided`` the ablation that is given it.
 PPO_VARIANTS = (("unguided", "evacuation-ppo-unguided"), ("guided", "evacuation-ppo"))
 #: Training seeds of each PPO variant (offsets to the report's ``--seed``): three for the
-#: main result, one for the ablation (each 150k-step run takes 3 min of a free core and
-#: the report trains them on the machine's shared cores).
-PPO_SEEDS = {"unguided": (0, 1, 2), "guided": (0,)}
+#: main result and three for the ablation, so the two rows compare over seeds (each
+#: 150k-step run takes about 3 min of a free core; finished runs in the report's folder
+#: are reused).
+PPO_SEEDS = {"unguided": (0, 1, 2), "guided": (0, 1, 2)}
 
 
 @register_evaluator("evacuation_v0")
