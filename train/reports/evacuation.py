@@ -1980,8 +1980,8 @@ register_preset(Preset(
 PPO_VARIANTS = (("unguided", "evacuation-ppo-unguided"), ("guided", "evacuation-ppo"))
 #: Training seeds of each PPO variant (offsets to the report's ``--seed``): three for the
 #: main result and three for the ablation, so the two rows compare over seeds (each
-#: 150k-step run takes about 3 min of a free core; finished runs in the report's folder
-#: are reused).
+#: 150k-step run takes about 3 min of a free core; the report trains every model afresh,
+#: and an interrupted report reuses the runs its trial cache finished).
 PPO_SEEDS = {"unguided": (0, 1, 2), "guided": (0, 1, 2)}
 
 
