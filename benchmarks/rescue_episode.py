@@ -80,7 +80,7 @@ def main(argv=None) -> int:
         "",
         f"Command: `.venv/bin/python benchmarks/rescue_episode.py --out {args.out} "
         f"--episodes {args.episodes} --sizes {args.sizes}`.  ",
-        f"Machine: {machine_description()}, shared with the rest of the team while it ran: "
+        f"Machine: {machine_description()}, shared with other jobs while it ran: "
         f"load average {load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end "
         "on 2 cores, so the numbers are upper bounds.  ",
         f"Timed episodes: seeds 1..{args.episodes} per map (seed 0 is the warm-up).",
