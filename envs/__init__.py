@@ -49,6 +49,15 @@ PETTINGZOO_IDS: dict[str, str] = {
     "mjrescue/rescue-city-v0": "rescue_city_v0",
 }
 
+#: Ids whose env is a :class:`~mjrescue.envs.single.SingleAgentEnv`: it refuses a step
+#: or render before reset itself (Gymnasium's ``ResetNeeded``) and ends its episodes at
+#: the step limit, and ``tests/test_conformance.py`` runs Gymnasium's ``check_env`` on
+#: what ``gym.make`` returns. They are registered without the ``OrderEnforcing`` and
+#: ``PassiveEnvChecker`` wrappers, whose calls cost every step about a microsecond (a
+#: twentieth of the formation step); ``gym.make(id, disable_env_checker=False)`` still
+#: adds the checker.
+SELF_CHECKED_IDS: frozenset[str] = frozenset({"mjrescue/Formation-v0", "mjrescue/Evacuation-v0"})
+
 #: Optional modules that register more envs when they exist (other tasks land
 #: here: each module appends to PARALLEL_ENVS / GYM_IDS on import).
 _OPTIONAL: list[str] = []
@@ -58,12 +67,14 @@ for _mod in _OPTIONAL:
 
 for _id, _entry in GYM_IDS.items():
     if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point=_entry, disable_env_checker=False)
+        _own = _id in SELF_CHECKED_IDS
+        gymnasium.register(id=_id, entry_point=_entry, order_enforce=not _own,
+                           disable_env_checker=_own)
 
 for _id, _mod in PETTINGZOO_IDS.items():
     for _kind, _fn in (("aec", "env"), ("parallel", "parallel_env")):
         if _id not in getattr(pettingzoo, f"{_kind}_registry"):
             pettingzoo.register(_kind, _id, entry_point=f"mjrescue.envs.{_mod}:{_fn}")
 
-__all__ = ["PARALLEL_ENVS", "GYM_IDS", "PETTINGZOO_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "PETTINGZOO_IDS", "SELF_CHECKED_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
            "rescue_city_v0"]

@@ -7,7 +7,13 @@ action}``. The default sends every teammate the action ``teammate_action``
 controller). For parameter sharing with one learned policy, train through
 :class:`mjrescue.envs.vec.ParallelVecEnv` instead.
 
-The episode ends when the controlled robot terminates or is truncated.
+The episode ends when the controlled robot terminates or is truncated; the env
+itself ends it at the task's step limit (no ``TimeLimit`` wrapper) and refuses a
+``step`` before ``reset`` or after the episode ended, and a ``render`` before
+``reset``, with :class:`ResetNeeded` (Gymnasium's ``ResetNeeded``, also a
+``RuntimeError``). So its ids are registered without Gymnasium's
+``OrderEnforcing`` and ``PassiveEnvChecker`` wrappers (see
+:mod:`mjrescue.envs`), which would add their calls to every step.
 """
 
 from __future__ import annotations
@@ -17,6 +23,12 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+
+
+class ResetNeeded(gymnasium.error.ResetNeeded, RuntimeError):
+    """A ``step`` or ``render`` that needs a ``reset`` first: Gymnasium's
+    ``ResetNeeded`` (what its ``OrderEnforcing`` wrapper raises) and a
+    ``RuntimeError`` (what the parallel envs raise)."""
 
 
 class SingleAgentEnv(gymnasium.Env):
@@ -34,6 +46,7 @@ class SingleAgentEnv(gymnasium.Env):
         self.metadata = dict(parallel_env.metadata)
         self.render_mode = parallel_env.render_mode
         self._obs: dict = {}  # the last observations of every robot, for ``teammates``
+        self._has_reset = False
         # the parallel env's own step of one robot, where it has one (the formation
         # env's ``_step_agent``): the same outputs without the teammates' dicts. Taken
         # only for the default zero-action teammates; it returns None where it does
@@ -58,6 +71,7 @@ class SingleAgentEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._has_reset = True
         obs, infos = self.par.reset(seed=seed, options=options)
         self._obs = obs
         return obs[self.agent], infos[self.agent]
@@ -67,6 +81,9 @@ class SingleAgentEnv(gymnasium.Env):
             out = self._step_agent(self.agent, action)
             if out is not None:
                 return out
+        if self.agent not in self.par.agents:  # (the fast step covers live episodes only)
+            raise ResetNeeded(f"step() with no live episode of robot {self.agent!r} (before "
+                              "reset(), or after the episode ended): call reset() first")
         acts = self._teammate_actions()
         acts[self.agent] = action
         obs, rew, term, trunc, infos = self.par.step(acts)
@@ -75,6 +92,8 @@ class SingleAgentEnv(gymnasium.Env):
                 bool(trunc[self.agent]), infos[self.agent])
 
     def render(self):
+        if not self._has_reset:
+            raise ResetNeeded("render() before reset(): call reset() first")
         return self.par.render()
 
     def close(self):

@@ -478,6 +478,51 @@ def test_gym_env_lifecycle(env_id):
     env.close()
 
 
+def _self_checked_ids():
+    import mjrescue.envs as menvs
+
+    return sorted(menvs.SELF_CHECKED_IDS)
+
+
+@pytest.mark.parametrize("env_id", _self_checked_ids())
+def test_self_checked_ids_keep_the_wrappers_guarantees(env_id):
+    """The ids registered without Gymnasium's OrderEnforcing and PassiveEnvChecker keep
+    what those wrappers gave, on what ``gym.make`` returns: ``ResetNeeded`` for a step
+    or render before reset (and for a step after the episode ended), the step limit
+    ended by the env itself (no TimeLimit), the spec, and Gymnasium's env checker."""
+    import warnings
+
+    import gymnasium
+    from gymnasium.error import ResetNeeded
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make(env_id, max_steps=6, render_mode="rgb_array")
+    assert not isinstance(env, gymnasium.Wrapper)  # nothing between the caller and the env
+    assert env.spec.id == env_id and env.spec.max_episode_steps is None
+    assert env.spec.kwargs["max_steps"] == 6
+    env.action_space.seed(0)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(env.action_space.sample())
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.render()
+    env.reset(seed=0)
+    assert env.render().ndim == 3
+    zero = np.zeros(env.action_space.shape, env.action_space.dtype)
+    for t in range(1, 7):
+        _, _, term, trunc, _ = env.step(zero)  # standing still: no goal reached
+        assert not term and trunc == (t == 6)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(zero)
+    env.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        check_env(gymnasium.make(env_id), skip_render_check=True)
+    checked = gymnasium.make(env_id, disable_env_checker=False)  # the checker on request
+    assert isinstance(checked, gymnasium.wrappers.PassiveEnvChecker)
+    checked.reset(seed=0)
+    checked.step(checked.action_space.sample())
+
+
 # --------------------------------------------------------- bounds and physics
 @pytest.mark.parametrize("module,kw,needle", [
     ("formation_v0", {"formation_spacing": 0.15, "agent_radius": 0.6}, "cannot start"),
