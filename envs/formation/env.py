@@ -27,8 +27,8 @@ from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
-from .kernels import (_params, controls_kernel, covers, fast_behavior_vectors, pack_static,
-                      step_controls_kernel, step_post_kernel)
+from .kernels import (_params, compiled_entry, controls_kernel, covers, fast_behavior_vectors,
+                      pack_static, step_controls_kernel, step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -614,6 +614,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
         # one argument for the compiled step (the attributes are views of it)
         self._ep_layout, size = _episode_layout(self.n, c.n_obstacles)
         self._ep = np.zeros(size)
+        fs = self.__dict__.get("_fast_step")
+        if fs is not None:  # the compiled calls take this episode's arrays
+            fs.calls = None
         self.goal = np.asarray(goal, dtype=np.float64)
         self.start_centre = np.asarray(start, dtype=np.float64).copy()
         self.circles = np.asarray(circles, dtype=np.float64).reshape(-1, 2)
@@ -707,7 +710,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
             return super().step(actions)  # the base's: _apply_actions, physics, _finish_step
         if fs.sensor is not s:
             fs.bind(self)
-        v = self._views()
         # this step's arrays, one allocation (see _FastStep.blk_shape)
         blk = np.empty(fs.blk_shape)
         # Algorithm 2's inputs: the fast path for well-formed actions (_fill_actions);
@@ -716,13 +718,14 @@ class FormationParallelEnv(PhysicalParallelEnv):
         prev = self._beh
         if prev is None:
             prev = self._reset_block(fs)
+        calls = fs.calls or fs.resolve(self)
         if self.agents and self._fill_actions(actions, fs) and \
-                step_controls_kernel(fs.cf, fs.ci, fs.cf, -1, prev, self.active, v[4], blk) < 0:
+                calls[0](0.0, 0.0, -1, prev, blk, *calls[1]) < 0:
             self._f_control = None  # blk[6] once the step is done (the property)
         else:
-            self._set_controls(actions, fs, v)  # validates (the base's errors), clips
+            self._set_controls(actions, fs, self._views())  # validates (base's errors), clips
             blk[6] = self.f_control
-        out = self._physics_and_task(fs, v, blk)
+        out = self._physics_and_task(fs, blk)
         if out is None:  # physics fault: the base's containment
             self._f_control = blk[6]
             return super()._finish_step(self._physics_error_text(self._fault))
@@ -751,22 +754,22 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if (type(action) is not int and type(action) is not np.int64) or \
                     not 0 <= action < 5:
                 return None
-            act = fs.discrete_rows[action]
+            ax, ay = fs.discrete_pairs[action]
         elif type(action) is np.ndarray and action.shape == fs.shape and \
                 action.dtype in fs.float_dtypes:
-            act = action
+            ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
         else:
             return None
-        v = self._views()
+        calls = fs.calls or fs.resolve(self)
         i = self.agent_id[agent]
         blk = np.empty(fs.blk_shape)
         prev = self._beh
         if prev is None:
             prev = self._reset_block(fs)
-        if step_controls_kernel(fs.cf, fs.ci, act, i, prev, self.active, v[4], blk) >= 0:
+        if calls[0](ax, ay, i, prev, blk, *calls[1]) >= 0:
             return None
         self._f_control = None  # blk[6] once the step is done (the property)
-        out = self._physics_and_task(fs, v, blk)
+        out = self._physics_and_task(fs, blk)
         if out is None:  # physics fault: the base's containment
             self._f_control = blk[6]
             o, r, te, tr, inf = super()._finish_step(self._physics_error_text(self._fault))
@@ -794,7 +797,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         prev[4] = self.behaviors["total"]
         return prev
 
-    def _physics_and_task(self, fs: _FastStep, v: tuple, blk: np.ndarray):
+    def _physics_and_task(self, fs: _FastStep, blk: np.ndarray):
         """The fused step after the controls: the physics, then the compiled task step
         (sensing, behaviours, rewards, running sums, observations into ``blk``,
         ``fs.rows`` and a new observation array). Returns ``(obs, group, last)``,
@@ -807,10 +810,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         obs = np.empty(fs.obs_shape, np.float32)
-        group, last, code = step_post_kernel(
-            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self.steps,
-            self._warn_counts, fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, True, blk,
-            fs.rows, obs)
+        calls = fs.calls or fs.resolve(self)
+        group, last, code = calls[2](*calls[3], self.steps, True, blk, obs)
         if code != 0:
             self._fault = code
             self.steps -= 1
@@ -901,9 +902,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
         blk[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         group, last, _ = step_post_kernel(
-            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self.steps,
-            self._warn_counts, fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, False, blk,
-            fs.rows, obs)
+            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self._warn_counts,
+            fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, fs.rows, self.steps, False, blk,
+            obs)
         self._beh, self._behaviors, self._powers = blk, None, None
         return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
@@ -1081,6 +1082,7 @@ class _FastStep:
         self.shape = (2,)
         self.float_dtypes = (np.dtype(np.float32), np.dtype(np.float64))
         self.discrete_rows = [DISCRETE_FORCES[k].copy() for k in range(len(DISCRETE_FORCES))]
+        self.discrete_pairs = [tuple(r.tolist()) for r in self.discrete_rows]
         if box_ok:
             self.lo = np.ascontiguousarray(space.low, dtype=np.float64)
             self.hi = np.ascontiguousarray(space.high, dtype=np.float64)
@@ -1119,11 +1121,44 @@ class _FastStep:
         self.pnt = np.zeros((1, env.n, 3))
         self.sensor = None
         self.static = ()
+        self.calls: tuple | None = None  # resolve()'s, for the episode
+        self.entries: tuple | None = None  # the kernels' compiled entries (resolve)
+
+    def __getstate__(self) -> dict:
+        # the compiled entries do not pickle, and a copy's arrays are others: the copy
+        # resolves its calls again
+        return {**self.__dict__, "calls": None, "entries": None}
 
     def __setstate__(self, state: dict) -> None:
         # a copy (deep copy, pickle) copies cf and f_rl apart: f_rl is a view of cf again
         self.__dict__.update(state)
         self.f_rl = self.cf[4:].reshape(-1, 2)
+        self.calls = self.entries = None
+
+    def resolve(self, env: FormationParallelEnv) -> tuple:
+        """``(controls, controls_tail, post, post_head)``: the compiled entries of
+        :func:`step_controls_kernel` and :func:`step_post_kernel` (``entries``) with
+        their arguments fixed for the episode: the views of ``data``, ``active``, the
+        episode's ``_ep`` and warning counts, this object's packed arrays and the
+        sensor's buffers. The step adds its own: the action's two floats, the robot
+        (an int), the previous and the new block and the new observation array, all
+        of the types the entries were resolved for (float64 ``blk_shape``, float32
+        ``obs_shape``, C order), and the step count (an int). Made again for each
+        episode (``_reset_task``), after ``bind`` and in a copy, so every array it
+        holds is the env's now."""
+        v = env._views()
+        tail = (self.cf, self.ci, env.active, v[4])
+        head = (v[2], v[3], v[5], v[6], v[7], v[1], env.active, env._ep, env._warn_counts,
+                self.ints, self.floats, self.dist4, self.gid4, self.pow4, self.rows)
+        entries = self.entries
+        if entries is None:  # the types of these arguments: resolved once (see bind)
+            blk = np.zeros(self.blk_shape)
+            obs = np.zeros(self.obs_shape, np.float32)
+            entries = self.entries = (
+                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, *tail)),
+                compiled_entry(step_post_kernel, (*head, 0, True, blk, obs)))
+        self.calls = (entries[0], tail, entries[1], head)
+        return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:
         """The per-env arguments of ``post_physics_kernel`` (the sensor's arrays)."""
@@ -1139,6 +1174,7 @@ class _FastStep:
         self.ints = np.concatenate([ints, wids, [len(wids)]]).astype(np.int32)
         self.floats = np.concatenate([floats, self.prm])
         self.dist4, self.gid4, self.pow4 = s._dist4, s._gid4, s._pow4
+        self.calls = self.entries = None  # resolved again for the new sensor's arrays
 
 
 def parallel_env(**kwargs) -> FormationParallelEnv:

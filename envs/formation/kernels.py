@@ -307,20 +307,23 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 @numba.njit(cache=True)
-def step_controls_kernel(cf, ci, act, agent, prev, active, ctrl, blk):
-    """:func:`controls_kernel` in one call of eight arguments for the single env's
+def step_controls_kernel(ax, ay, agent, prev, blk, cf, ci, active, ctrl):
+    """:func:`controls_kernel` in one call of nine arguments for the single env's
     step (a compiled call pays about 0.06 us per argument, a twelfth of a raw
     physics step for controls_kernel's eleven): the same operations, in the same
-    order, on scalars instead of the ``f_rl`` and ``u`` buffers.
+    order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arguments that
+    change from step to step come first, those fixed for an episode last (the env
+    keeps them in one tuple, see :func:`compiled_entry`).
 
     ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
     forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
     continuous actions: finite check and box clip), ``residual``, then
-    ``agent_ctrl (n, 2)``. With ``agent >= 0`` robot ``agent`` acts ``act`` (a
-    2-vector) and every other robot the zero action, ``f_rl`` unread: what the
-    Gymnasium view's step hands the env. ``prev[4]`` is F_bb; writes F_control
-    into ``blk[6]`` and the motor commands into ``ctrl``. Returns the first
-    robot with a non-finite action (nothing written), else -1.
+    ``agent_ctrl (n, 2)``. With ``agent >= 0`` robot ``agent`` acts ``(ax, ay)``
+    (the action's two numbers as floats: a float32 action widened exactly, as
+    ``np.float64`` of its elements) and every other robot the zero action, ``f_rl``
+    unread: what the Gymnasium view's step hands the env. ``prev[4]`` is F_bb;
+    writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
+    the first robot with a non-finite action (nothing written), else -1.
     """
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
@@ -328,13 +331,14 @@ def step_controls_kernel(cf, ci, act, agent, prev, active, ctrl, blk):
         for i in range(n):
             if active[i]:
                 for c in range(2):
-                    x = (act[c] if i == agent else 0.0) if agent >= 0 else cf[4 + 2 * i + c]
+                    x = ((ax if c == 0 else ay) if i == agent else 0.0) if agent >= 0 \
+                        else cf[4 + 2 * i + c]
                     if not math.isfinite(x):
                         return i
     for i in range(n):
         if agent >= 0:
-            fx = np.float64(act[0]) if i == agent else 0.0
-            fy = np.float64(act[1]) if i == agent else 0.0
+            fx = ax if i == agent else 0.0
+            fy = ay if i == agent else 0.0
         else:
             fx, fy = cf[4 + 2 * i], cf[5 + 2 * i]
         if check:
@@ -357,6 +361,31 @@ def step_controls_kernel(cf, ci, act, agent, prev, active, ctrl, blk):
             ctrl[ci[2 + 2 * i]] = 0.0
             ctrl[ci[3 + 2 * i]] = 0.0
     return -1
+
+
+def compiled_entry(kernel, args):
+    """The compiled code of the numba dispatcher ``kernel`` for the types of ``args``
+    (compiled, or loaded from numba's cache, here if not yet): a callable that
+    skips the dispatcher's per-call typing of each argument (some 0.02-0.03 us an
+    argument, about 0.7 us a formation step over its two kernels).
+
+    The price is that it checks nothing: it reads every argument as the type it
+    was compiled for (an array of another dimension would be read out of bounds).
+    So it is only for calls whose every argument has the type of the ``args``
+    given here; the formation env resolves it once (per env and sensor) from its own
+    arrays, whose types it fixes (each made by the same numpy call every episode),
+    and hands it only those arrays and the floats and ints it converted
+    (``_FastStep.resolve``). Where numba lacks what this takes (its
+    dispatcher's ``typeof_pyval``, ``overloads`` and ``compile`` returning the
+    entry), the dispatcher itself is returned.
+    """
+    try:
+        sig = tuple(kernel.typeof_pyval(a) for a in args)
+        cres = kernel.overloads.get(sig)
+        fn = cres.entry_point if cres is not None else kernel.compile(sig)
+    except Exception:  # another numba: the dispatcher, typing each call
+        return kernel
+    return fn if callable(fn) else kernel
 
 
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
@@ -570,14 +599,16 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
 
 
 @numba.njit(cache=True)
-def step_post_kernel(qpos, qvel, xpos, geom_xpos, geom_xmat, warnings, active, ep, steps,
-                     warning_counts, ints, floats, dist4, gid4, pow4, check, blk, terms, obs):
+def step_post_kernel(qpos, qvel, xpos, geom_xpos, geom_xmat, warnings, active, ep,
+                     warning_counts, ints, floats, dist4, gid4, pow4, terms, steps, check, blk,
+                     obs):
     """:func:`post_physics_kernel` for the single env's step, in fewer arguments (see
-    :func:`step_controls_kernel`): ``ints`` is :func:`pack_static`'s followed by the
-    physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
-    followed by the 11 behaviour gains of :func:`_params`; the ray origins are a
-    scratch array of its own, and the formation flags (``keeps``) go into
-    ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block ``blk (10, n, 2)``."""
+    :func:`step_controls_kernel`; those fixed for an episode first, those of the step
+    last): ``ints`` is :func:`pack_static`'s followed by the physics check's warning
+    ids and their count, ``floats`` :func:`pack_static`'s followed by the 11
+    behaviour gains of :func:`_params`; the ray origins are a scratch array of its
+    own, and the formation flags (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of
+    the step's block ``blk (10, n, 2)``."""
     n = active.shape[0]
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
