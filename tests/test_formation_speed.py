@@ -315,3 +315,33 @@ def test_gymnasium_view_outputs_are_not_reused_and_bad_actions_raise():
     assert obs.shape == env.observation_space.shape
     assert env.par._step_agent("agent_0", a) is not None  # the one-robot step covers it
     assert env.par._step_agent("agent_0", [0.0, 0.0]) is None
+
+
+def test_array_table_takes_only_the_arrays_it_can_view():
+    """The kernels view the table's memory in place: wrong dtypes, layouts or counts
+    are refused (TypeError), and the env's table holds this episode's arrays (made
+    again at reset), with a strided view of MuJoCo's warning numbers."""
+    from mjrescue.envs.formation.kernels import TABLE_DTYPES, array_table
+
+    arrays = [np.zeros(6, dt) for dt in TABLE_DTYPES]
+    tab = array_table(arrays)
+    assert tab.dtype == np.int64 and tab.shape == (3 * len(arrays),)
+    assert tab[0] == arrays[0].__array_interface__["data"][0] and tab[1] == 6 and tab[2] == 1
+    with pytest.raises(TypeError, match="takes"):
+        array_table(arrays[:-1])
+    for k, bad in ((0, np.zeros(6, np.float32)), (1, np.zeros((4, 6))[:, 0]),
+                   (2, np.zeros((3, 4))[:, :2]), (5, np.zeros((2, 3), np.int32))):
+        with pytest.raises(TypeError, match=f"array {k}"):
+            array_table([bad if j == k else a for j, a in enumerate(arrays)])
+    strided = np.zeros(12, np.int32)[1::2]  # the warning numbers' layout
+    assert array_table([strided if j == 5 else a for j, a in enumerate(arrays)])[17] == 2
+
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    calls = env._fast_step.calls
+    assert calls[3][6] is env._ep and calls[3][7] is env._warn_counts
+    env.reset(seed=1)
+    assert env._fast_step.calls is None  # the new episode's arrays: a new table
+    env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert env._fast_step.calls[3][6] is env._ep

@@ -27,8 +27,8 @@ from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
-from .kernels import (_params, compiled_entry, controls_kernel, covers, fast_behavior_vectors,
-                      pack_static, step_controls_kernel, step_post_kernel)
+from .kernels import (_params, array_table, compiled_entry, controls_kernel, covers,
+                      fast_behavior_vectors, pack_static, step_controls_kernel, step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -720,7 +720,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         calls = fs.calls or fs.resolve(self)
         if self.agents and self._fill_actions(actions, fs) and \
-                calls[0](0.0, 0.0, -1, prev, blk, *calls[1]) < 0:
+                calls[0](0.0, 0.0, -1, prev, blk, self.active, calls[2]) < 0:
             self._f_control = None  # blk[6] once the step is done (the property)
         else:
             self._set_controls(actions, fs, self._views())  # validates (base's errors), clips
@@ -766,7 +766,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         prev = self._beh
         if prev is None:
             prev = self._reset_block(fs)
-        if calls[0](ax, ay, i, prev, blk, *calls[1]) >= 0:
+        if calls[0](ax, ay, i, prev, blk, self.active, calls[2]) >= 0:
             return None
         self._f_control = None  # blk[6] once the step is done (the property)
         out = self._physics_and_task(fs, blk)
@@ -811,7 +811,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, code = calls[2](*calls[3], self.steps, True, blk, obs)
+        group, last, code = calls[1](calls[2], self.active, self.steps, True, blk, obs)
         if code != 0:
             self._fault = code
             self.steps -= 1
@@ -897,14 +897,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self.steps += 1
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
-        v = self._views()
         blk = np.empty(fs.blk_shape)  # as in step()
         blk[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
-        group, last, _ = step_post_kernel(
-            v[2], v[3], v[5], v[6], v[7], v[1], self.active, self._ep, self._warn_counts,
-            fs.ints, fs.floats, fs.dist4, fs.gid4, fs.pow4, fs.rows, self.steps, False, blk,
-            obs)
+        calls = fs.calls or fs.resolve(self)
+        group, last, _ = calls[1](calls[2], self.active, self.steps, False, blk, obs)
         self._beh, self._behaviors, self._powers = blk, None, None
         return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
@@ -1136,28 +1133,30 @@ class _FastStep:
         self.calls = self.entries = None
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, controls_tail, post, post_head)``: the compiled entries of
-        :func:`step_controls_kernel` and :func:`step_post_kernel` (``entries``) with
-        their arguments fixed for the episode: the views of ``data``, ``active``, the
-        episode's ``_ep`` and warning counts, this object's packed arrays and the
-        sensor's buffers. The step adds its own: the action's two floats, the robot
-        (an int), the previous and the new block and the new observation array, all
-        of the types the entries were resolved for (float64 ``blk_shape``, float32
-        ``obs_shape``, C order), and the step count (an int). Made again for each
-        episode (``_reset_task``), after ``bind`` and in a copy, so every array it
-        holds is the env's now."""
+        """``(controls, post, tab, arrays)``: the compiled entries of
+        :func:`step_controls_kernel` and :func:`step_post_kernel` (``entries``) and the
+        episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
+        kernels use that stay for the episode (the views of ``data``, the episode's
+        ``_ep`` and warning counts, this object's packed arrays and the sensor's
+        buffers), held here as long as ``tab``. The step adds its own: the action's
+        two floats, the robot (an int), the env's ``active``, the previous and the new
+        block and the new observation array, all of the types the entries were
+        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, C order), and the
+        step count (an int). Made again for each episode (``_reset_task``), after
+        ``bind`` and in a copy, so every array it holds is the env's now."""
         v = env._views()
-        tail = (self.cf, self.ci, env.active, v[4])
-        head = (v[2], v[3], v[5], v[6], v[7], v[1], env.active, env._ep, env._warn_counts,
-                self.ints, self.floats, self.dist4, self.gid4, self.pow4, self.rows)
+        arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
+                  self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
+                  v[4])
+        tab = array_table(arrays)
         entries = self.entries
-        if entries is None:  # the types of these arguments: resolved once (see bind)
+        if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
             entries = self.entries = (
-                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, *tail)),
-                compiled_entry(step_post_kernel, (*head, 0, True, blk, obs)))
-        self.calls = (entries[0], tail, entries[1], head)
+                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, env.active, tab)),
+                compiled_entry(step_post_kernel, (tab, env.active, 0, True, blk, obs)))
+        self.calls = (entries[0], entries[1], tab, arrays)
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:

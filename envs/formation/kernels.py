@@ -15,9 +15,10 @@ motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
 sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
 touching checks, formation displacement, the reward terms, the episode's running
 sums and the observations); the single env calls them as :func:`step_controls_kernel`
-and :func:`step_post_kernel`, the same operations with their fixed arguments packed
-into a few arrays (a compiled call pays per argument), the batched step
-(:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
+and :func:`step_post_kernel`, the same operations with the arrays that stay for an
+episode handed over as one table of addresses (:func:`array_table`: a compiled call
+pays per argument) and called through their compiled entries (:func:`compiled_entry`),
+the batched step (:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
 operation (sums in numpy's order): :func:`controls_kernel` that of
 :func:`~mjrescue.envs.formation.behaviors.combine_forces` and
 ``FormationParallelEnv._controls``, :func:`post_physics_kernel` that of
@@ -37,6 +38,8 @@ import math
 
 import numba
 import numpy as np
+from numba.core import types as nbtypes
+from numba.extending import intrinsic
 
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
@@ -307,13 +310,13 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 @numba.njit(cache=True)
-def step_controls_kernel(ax, ay, agent, prev, blk, cf, ci, active, ctrl):
-    """:func:`controls_kernel` in one call of nine arguments for the single env's
-    step (a compiled call pays about 0.06 us per argument, a twelfth of a raw
-    physics step for controls_kernel's eleven): the same operations, in the same
-    order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arguments that
-    change from step to step come first, those fixed for an episode last (the env
-    keeps them in one tuple, see :func:`compiled_entry`).
+def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
+    """:func:`controls_kernel` in one call of seven arguments for the single env's
+    step (a compiled call pays per argument, about 0.05 us an array: a tenth of a
+    raw physics step for controls_kernel's eleven): the same operations, in the
+    same order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
+    fixed for an episode, ``cf``, ``ci`` and ``ctrl``, come as the episode's
+    :func:`array_table` ``tab``.
 
     ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
     forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
@@ -325,6 +328,7 @@ def step_controls_kernel(ax, ay, agent, prev, blk, cf, ci, active, ctrl):
     writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
+    cf, ci, ctrl = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16)
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
     if check:
@@ -599,17 +603,26 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
 
 
 @numba.njit(cache=True)
-def step_post_kernel(qpos, qvel, xpos, geom_xpos, geom_xmat, warnings, active, ep,
-                     warning_counts, ints, floats, dist4, gid4, pow4, terms, steps, check, blk,
-                     obs):
-    """:func:`post_physics_kernel` for the single env's step, in fewer arguments (see
-    :func:`step_controls_kernel`; those fixed for an episode first, those of the step
-    last): ``ints`` is :func:`pack_static`'s followed by the physics check's warning
-    ids and their count, ``floats`` :func:`pack_static`'s followed by the 11
-    behaviour gains of :func:`_params`; the ray origins are a scratch array of its
-    own, and the formation flags (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of
-    the step's block ``blk (10, n, 2)``."""
+def step_post_kernel(tab, active, steps, check, blk, obs):
+    """:func:`post_physics_kernel` for the single env's step, in six arguments (see
+    :func:`step_controls_kernel`): the arrays fixed for an episode come as its
+    :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
+    physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
+    followed by the 11 behaviour gains of :func:`_params`; the ray origins are a
+    scratch array of its own, and the formation flags (``keeps``) go into
+    ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block ``blk (10, n, 2)``."""
     n = active.shape[0]
+    qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
+    xpos = _f64s(tab, 2).reshape((tab[3 * 2 + 1] // 3, 3))
+    geom_xpos = _f64s(tab, 3).reshape((tab[3 * 3 + 1] // 3, 3))
+    geom_xmat = _f64s(tab, 4).reshape((tab[3 * 4 + 1] // 9, 9))
+    warnings, ep, warning_counts = _i32s_strided(tab, 5), _f64s(tab, 6), _i32s(tab, 7)
+    ints, floats = _i32s(tab, 8), _f64s(tab, 9)
+    R = tab[3 * 10 + 1] // (2 * n)
+    dist4 = _f64s(tab, 10).reshape((1, n, R, 2))
+    gid4 = _i32s(tab, 11).reshape((1, n, R, 2))
+    pow4 = _f64s(tab, 12).reshape((1, n, R, 2))
+    terms = _f64s(tab, 13).reshape((n, tab[3 * 13 + 1] // n))
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
     prm = floats[floats.shape[0] - 11:]
@@ -623,6 +636,94 @@ def step_post_kernel(qpos, qvel, xpos, geom_xpos, geom_xmat, warnings, active, e
             blk[9, i, 0] = 1.0 if keeps[i] else 0.0
             blk[9, i, 1] = 0.0
     return group, last, code
+
+
+# ------------------------------------------------ the single env's array table
+def _pointer_at(dtype):
+    """An intrinsic: the ``dtype`` pointer at an address (an int64)."""
+    ptr = nbtypes.CPointer(dtype)
+
+    def at(typingctx, address):
+        if not isinstance(address, nbtypes.Integer):
+            return None
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(ptr))
+        return ptr(nbtypes.int64), codegen
+    at.__name__ = f"_{dtype}_at"
+    return intrinsic(at)
+
+
+_f64_at = _pointer_at(nbtypes.float64)
+_i32_at = _pointer_at(nbtypes.int32)
+_i64_at = _pointer_at(nbtypes.int64)
+
+
+@numba.njit(cache=True, inline="always")
+def _f64s(tab, k):
+    # array k of an array table (C-contiguous: its (address, size, 1) at 3 k), flat
+    return numba.carray(_f64_at(tab[3 * k]), (tab[3 * k + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _i32s(tab, k):
+    return numba.carray(_i32_at(tab[3 * k]), (tab[3 * k + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _i64s(tab, k):
+    return numba.carray(_i64_at(tab[3 * k]), (tab[3 * k + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def _i32s_strided(tab, k):
+    # a 1-d int32 array of any positive stride: (address, size, stride in items)
+    size, step = tab[3 * k + 1], tab[3 * k + 2]
+    return numba.carray(_i32_at(tab[3 * k]), (max(size - 1, 0) * step + 1,))[::step][:size]
+
+
+#: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
+#: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
+#: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
+#: ``cf``, ``ci`` and ``data.ctrl``.
+TABLE_DTYPES = tuple(np.dtype(t) for t in (
+    np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
+    np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
+    np.float64, np.int64, np.float64))
+_STRIDED = 5  # the warning numbers
+
+
+def array_table(arrays) -> np.ndarray:
+    """The arrays a formation env's compiled step reads and writes that stay for an
+    episode, as one int64 array of ``(address, size, step)`` triples: one argument
+    of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
+    seventeen (each array argument of a compiled call costs about 0.05 us: numba
+    wraps it for the call). The kernels view the memory in place (``numba.carray``),
+    so they read and write the very arrays given.
+
+    ``arrays`` in the order of :data:`TABLE_DTYPES`, each of its dtype and
+    C-contiguous, but the warning numbers (a field of MuJoCo's struct array): one
+    dimension, a positive stride that is a multiple of its item; anything else
+    raises ``TypeError``. The table holds no reference: whoever calls the kernels with it
+    keeps ``arrays`` alive as long (``_FastStep.calls`` holds both), and an array
+    replaced (a new episode's ``_ep``) needs a new table.
+    """
+    if len(arrays) != len(TABLE_DTYPES):
+        raise TypeError(f"array_table takes {len(TABLE_DTYPES)} arrays, got {len(arrays)}")
+    tab = np.empty(3 * len(arrays), dtype=np.int64)
+    for k, (a, dt) in enumerate(zip(arrays, TABLE_DTYPES)):
+        if type(a) is not np.ndarray or a.dtype != dt or not a.flags.aligned:
+            raise TypeError(f"array_table: array {k} must be an aligned {dt} array")
+        if k == _STRIDED and a.ndim == 1 and a.size and a.strides[0] > 0 and \
+                a.strides[0] % a.itemsize == 0:
+            step = a.strides[0] // a.itemsize
+        elif k != _STRIDED and a.flags.c_contiguous:
+            step = 1
+        else:
+            raise TypeError(f"array_table: array {k} must be " + (
+                "a 1-d array of positive stride" if k == _STRIDED else "C-contiguous"))
+        tab[3 * k:3 * k + 3] = (a.__array_interface__["data"][0], a.size, step)
+    return tab
 
 
 @numba.njit(cache=True)
