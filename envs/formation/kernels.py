@@ -312,9 +312,9 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 @numba.njit(cache=True)
 def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
     """:func:`controls_kernel` in one call of seven arguments for the single env's
-    step (a compiled call pays per argument, about 0.05 us an array: a tenth of a
-    raw physics step for controls_kernel's eleven): the same operations, in the
-    same order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
+    step (a compiled call pays per argument, about 0.05 us an array, over half a
+    microsecond for controls_kernel's eleven): the same operations, in the same
+    order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
     fixed for an episode, ``cf``, ``ci`` and ``ctrl``, come as the episode's
     :func:`array_table` ``tab``.
 
