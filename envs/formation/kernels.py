@@ -370,8 +370,8 @@ def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
 def compiled_entry(kernel, args):
     """The compiled code of the numba dispatcher ``kernel`` for the types of ``args``
     (compiled, or loaded from numba's cache, here if not yet): a callable that
-    skips the dispatcher's per-call typing of each argument (some 0.02-0.03 us an
-    argument, about 0.7 us a formation step over its two kernels).
+    skips the dispatcher's per-call typing of each argument (some 0.03 us an
+    argument; about 0.2 us for each of the formation step's two kernels).
 
     The price is that it checks nothing: it reads every argument as the type it
     was compiled for (an array of another dimension would be read out of bounds).
@@ -699,7 +699,10 @@ def array_table(arrays) -> np.ndarray:
     of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
     seventeen (each array argument of a compiled call costs about 0.05 us: numba
     wraps it for the call). The kernels view the memory in place (``numba.carray``),
-    so they read and write the very arrays given.
+    so they read and write the very arrays given; those views hold no reference
+    count, so the kernels' many slices of them count none either (the post-physics
+    call took about 6 us with the arrays as arguments, about 3 us with the table,
+    on the same state).
 
     ``arrays`` in the order of :data:`TABLE_DTYPES`, each of its dtype and
     C-contiguous, but the warning numbers (a field of MuJoCo's struct array): one
