@@ -27,8 +27,9 @@ from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
-from .kernels import (_params, array_table, compiled_entry, controls_kernel, covers,
-                      fast_behavior_vectors, pack_static, step_controls_kernel, step_post_kernel)
+from ..calls import compiled_entry
+from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
+                      pack_static, step_controls_kernel, step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 

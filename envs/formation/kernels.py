@@ -17,7 +17,8 @@ touching checks, formation displacement, the reward terms, the episode's running
 sums and the observations); the single env calls them as :func:`step_controls_kernel`
 and :func:`step_post_kernel`, the same operations with the arrays that stay for an
 episode handed over as one table of addresses (:func:`array_table`: a compiled call
-pays per argument) and called through their compiled entries (:func:`compiled_entry`),
+pays per argument) and called through their compiled entries
+(:func:`mjrescue.envs.calls.compiled_entry`),
 the batched step (:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
 operation (sums in numpy's order): :func:`controls_kernel` that of
 :func:`~mjrescue.envs.formation.behaviors.combine_forces` and
@@ -38,12 +39,15 @@ import math
 
 import numba
 import numpy as np
-from numba.core import types as nbtypes
-from numba.extending import intrinsic
 
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
+from ..calls import address_table
+from ..calls import f64s as _f64s
+from ..calls import i32s as _i32s
+from ..calls import i32s_strided as _i32s_strided
+from ..calls import i64s as _i64s
 from ..sensing import cast_rays
 
 
@@ -367,31 +371,6 @@ def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
     return -1
 
 
-def compiled_entry(kernel, args):
-    """The compiled code of the numba dispatcher ``kernel`` for the types of ``args``
-    (compiled, or loaded from numba's cache, here if not yet): a callable that
-    skips the dispatcher's per-call typing of each argument (some 0.03 us an
-    argument; about 0.2 us for each of the formation step's two kernels).
-
-    The price is that it checks nothing: it reads every argument as the type it
-    was compiled for (an array of another dimension would be read out of bounds).
-    So it is only for calls whose every argument has the type of the ``args``
-    given here; the formation env resolves it once (per env and sensor) from its own
-    arrays, whose types it fixes (each made by the same numpy call every episode),
-    and hands it only those arrays and the floats and ints it converted
-    (``_FastStep.resolve``). Where numba lacks what this takes (its
-    dispatcher's ``typeof_pyval``, ``overloads`` and ``compile`` returning the
-    entry), the dispatcher itself is returned.
-    """
-    try:
-        sig = tuple(kernel.typeof_pyval(a) for a in args)
-        cres = kernel.overloads.get(sig)
-        fn = cres.entry_point if cres is not None else kernel.compile(sig)
-    except Exception:  # another numba: the dispatcher, typing each call
-        return kernel
-    return fn if callable(fn) else kernel
-
-
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
                 cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mode,
                 n_obstacles, sector=False, boundaries=None):
@@ -639,49 +618,6 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
 
 
 # ------------------------------------------------ the single env's array table
-def _pointer_at(dtype):
-    """An intrinsic: the ``dtype`` pointer at an address (an int64)."""
-    ptr = nbtypes.CPointer(dtype)
-
-    def at(typingctx, address):
-        if not isinstance(address, nbtypes.Integer):
-            return None
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(ptr))
-        return ptr(nbtypes.int64), codegen
-    at.__name__ = f"_{dtype}_at"
-    return intrinsic(at)
-
-
-_f64_at = _pointer_at(nbtypes.float64)
-_i32_at = _pointer_at(nbtypes.int32)
-_i64_at = _pointer_at(nbtypes.int64)
-
-
-@numba.njit(cache=True, inline="always")
-def _f64s(tab, k):
-    # array k of an array table (C-contiguous: its (address, size, 1) at 3 k), flat
-    return numba.carray(_f64_at(tab[3 * k]), (tab[3 * k + 1],))
-
-
-@numba.njit(cache=True, inline="always")
-def _i32s(tab, k):
-    return numba.carray(_i32_at(tab[3 * k]), (tab[3 * k + 1],))
-
-
-@numba.njit(cache=True, inline="always")
-def _i64s(tab, k):
-    return numba.carray(_i64_at(tab[3 * k]), (tab[3 * k + 1],))
-
-
-@numba.njit(cache=True, inline="always")
-def _i32s_strided(tab, k):
-    # a 1-d int32 array of any positive stride: (address, size, stride in items)
-    size, step = tab[3 * k + 1], tab[3 * k + 2]
-    return numba.carray(_i32_at(tab[3 * k]), (max(size - 1, 0) * step + 1,))[::step][:size]
-
-
 #: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
 #: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
 #: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
@@ -711,22 +647,7 @@ def array_table(arrays) -> np.ndarray:
     keeps ``arrays`` alive as long (``_FastStep.calls`` holds both), and an array
     replaced (a new episode's ``_ep``) needs a new table.
     """
-    if len(arrays) != len(TABLE_DTYPES):
-        raise TypeError(f"array_table takes {len(TABLE_DTYPES)} arrays, got {len(arrays)}")
-    tab = np.empty(3 * len(arrays), dtype=np.int64)
-    for k, (a, dt) in enumerate(zip(arrays, TABLE_DTYPES)):
-        if type(a) is not np.ndarray or a.dtype != dt or not a.flags.aligned:
-            raise TypeError(f"array_table: array {k} must be an aligned {dt} array")
-        if k == _STRIDED and a.ndim == 1 and a.size and a.strides[0] > 0 and \
-                a.strides[0] % a.itemsize == 0:
-            step = a.strides[0] // a.itemsize
-        elif k != _STRIDED and a.flags.c_contiguous:
-            step = 1
-        else:
-            raise TypeError(f"array_table: array {k} must be " + (
-                "a 1-d array of positive stride" if k == _STRIDED else "C-contiguous"))
-        tab[3 * k:3 * k + 3] = (a.__array_interface__["data"][0], a.size, step)
-    return tab
+    return address_table(arrays, TABLE_DTYPES, strided=(_STRIDED,), name="array_table")
 
 
 @numba.njit(cache=True)
