@@ -36,6 +36,8 @@ import numpy as np
 
 from mjrescue.models.builder import AGENT_GROUP, OBSTACLE_GROUP
 
+from .calls import address_table, compiled_entry, f64s, i32s
+
 _MASK_AGENTS = np.zeros(6, dtype=np.uint8)
 _MASK_AGENTS[AGENT_GROUP] = 1
 _MASK_OBSTACLES = np.zeros(6, dtype=np.uint8)
@@ -277,6 +279,50 @@ def cast_rays(pnt, active, agent_body, vec, geoms, chan, gtype, gsize, gbody, gr
                         power[b, i, r, c] = 0.0 if p < 0 else (1.0 if p > 1 else p)
 
 
+#: The dtypes of a :class:`RaySensor`'s table (:func:`sense_kernel`), in its order:
+#: ``data``'s xpos, geom_xpos, geom_xmat; the sensor's agent_body, directions, geoms,
+#: chan, gtype, gsize, gbody, grbound, boundaries; its buffers dist4, gid4, pow4 and
+#: the ray origins ``pnt``; ``(cutoff, radius, sensor_range, sector)`` as floats.
+SENSE_TABLE_DTYPES = tuple(np.dtype(t) for t in (
+    np.float64, np.float64, np.float64, np.int32, np.float64, np.int32, np.int32, np.int32,
+    np.float64, np.int32, np.float64, np.float64, np.float64, np.int32, np.float64,
+    np.float64, np.float64))
+
+
+@numba.njit(cache=True)
+def sense_kernel(tab, active):
+    """:func:`cast_rays` for one scene, on the arrays of a :class:`RaySensor`'s table
+    ``tab`` (:data:`SENSE_TABLE_DTYPES`; viewed in place) and ``active (n,)``: the ray
+    origins are the robots' bodies' ``xpos``; writes the sensor's ``dist4``,
+    ``gid4`` and ``pow4``. The arrays go to :func:`cast_rays` with the types of the
+    formation env's fused step, so both run the same compiled ray code."""
+    G = tab[3 * 7 + 1]
+    xpos = f64s(tab, 0)
+    geom_xpos = f64s(tab, 1).reshape((1, G, 3))
+    geom_xmat = f64s(tab, 2).reshape((1, G, 9))
+    agent_body = i32s(tab, 3)
+    n = agent_body.shape[0]
+    R = tab[3 * 4 + 1] // 3
+    directions = f64s(tab, 4).reshape((R, 3))
+    geoms, chan, gtype = i32s(tab, 5), i32s(tab, 6), i32s(tab, 7)
+    gsize = f64s(tab, 8).reshape((G, 3))
+    gbody, grbound = i32s(tab, 9), f64s(tab, 10)
+    boundaries = f64s(tab, 11).reshape((R, 3))
+    dist4 = f64s(tab, 12).reshape((1, n, R, 2))
+    gid4 = i32s(tab, 13).reshape((1, n, R, 2))
+    pow4 = f64s(tab, 14).reshape((1, n, R, 2))
+    pnt = f64s(tab, 15).reshape((1, n, 3))
+    sc = f64s(tab, 16)
+    for i in range(n):
+        b = agent_body[i]
+        pnt[0, i, 0] = xpos[3 * b]
+        pnt[0, i, 1] = xpos[3 * b + 1]
+        pnt[0, i, 2] = xpos[3 * b + 2]
+    cast_rays(pnt, active.reshape((1, n)), agent_body, directions, geoms, chan, gtype, gsize,
+              gbody, grbound, geom_xpos, geom_xmat, sc[0], sc[1], sc[2], dist4, gid4, pow4,
+              sc[3] != 0, boundaries)
+
+
 class RaySensor:
     """Neighbour and obstacle powers for every robot of a model.
 
@@ -350,19 +396,60 @@ class RaySensor:
         self._pow4 = np.zeros((1, n, self.n_rays, 2))
         self.dist = self._dist4[0]
         self.geomid = self._gid4[0]
-        self._all_active = np.ones((1, n), dtype=bool)
+        self._pow = self._pow4[0]
+        self._all_active = np.ones(n, dtype=bool)
+        self._active = np.ones(n, dtype=bool)
+        self._pnt = np.zeros((1, n, 3))
+        self._scalars = np.array([self.cutoff, self.radius, self.sensor_range,
+                                  float(self.sector)])
+        self._unbind()
         self._d = np.empty(self.n_rays)
         self._g = np.empty(self.n_rays, dtype=np.int32)
 
+    def _unbind(self) -> None:
+        # (data, table, the arrays it views, the kernel's compiled entry): see _bind
+        self._data = self._table = self._table_arrays = self._entry = None
+
+    def _bind(self, data: mujoco.MjData) -> None:
+        """The table of :func:`sense_kernel` for ``data`` (its arrays' addresses stay
+        for its life) and this sensor's arrays, held with ``data`` as long as it is the
+        one sensed."""
+        arrays = (data.xpos, data.geom_xpos, data.geom_xmat, self.agent_body,
+                  self.directions, self.geoms, self.chan, self.gtype, self.gsize, self.gbody,
+                  self.grbound, self.boundaries, self._dist4, self._gid4, self._pow4,
+                  self._pnt, self._scalars)
+        self._table = address_table(arrays, SENSE_TABLE_DTYPES, name="RaySensor")
+        self._table_arrays, self._data = arrays, data
+        if self._entry is None:  # the types are fixed: the table and a 1-d bool array
+            self._entry = compiled_entry(sense_kernel, (self._table, self._active))
+
+    def __getstate__(self) -> dict:
+        # a copy has arrays of its own (and the compiled entry does not pickle): it
+        # binds again on its first call; the views of the buffers are made again
+        # (a copied view would be an array apart)
+        state = dict(self.__dict__)
+        for k in ("dist", "geomid", "_pow"):
+            del state[k]
+        state.update(_data=None, _table=None, _table_arrays=None, _entry=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.dist, self.geomid, self._pow = self._dist4[0], self._gid4[0], self._pow4[0]
+
     def sense(self, data: mujoco.MjData, active: np.ndarray | None = None) -> np.ndarray:
         if self.backend == "numba":
-            act = self._all_active if active is None else np.asarray(active, bool)[None]
-            cast_rays(data.xpos[self.agent_body][None], act, self.agent_body, self.directions,
-                      self.geoms, self.chan, self.gtype, self.gsize, self.gbody, self.grbound,
-                      data.geom_xpos[None], data.geom_xmat[None], self.cutoff, self.radius,
-                      self.sensor_range, self._dist4, self._gid4, self._pow4, self.sector,
-                      self.boundaries)
-            return self._pow4[0].copy()
+            # one compiled call on the arrays bound once (see sense_kernel), no
+            # indexing here: about 1 us plus the rays
+            if data is not self._data:
+                self._bind(data)
+            if active is None:
+                act = self._all_active
+            else:
+                act = self._active
+                act[:] = active
+            self._entry(self._table, act)
+            return self._pow.copy()
         if self.sector:
             return self._sense_mujoco_sectors(data, active)
         return self._sense_mujoco(data, active)
