@@ -162,7 +162,11 @@ def main() -> None:
       "raw figure is what any code must do for one env step: write the motor commands into "
       f"`data.ctrl`, `mujoco.mj_step(model, data, {f(fsk)})`"
       + (", `mj_kinematics` (the env senses the state after the step)" if kin else "")
-      + " and the compiled range sensing of all robots; it replays the motor commands of the "
+      + " and the compiled range sensing of all robots (`RaySensor.sense`: one call of the "
+      "compiled entry of `sense_kernel` on arrays bound once as a table of addresses, "
+      "running the same compiled `cast_rays` code as the env's own step, and a fresh copy "
+      "of the powers: the fastest sensing the library has, so that `env_overhead_ratio` "
+      "measures only the task code and the API on top); it replays the motor commands of the "
       "Gymnasium env's own steps (recorded first on a twin env with the same seed and "
       "actions, restarting where its episodes restart), so that both sense the same states "
       "(sensing costs with the obstacles in range). The "

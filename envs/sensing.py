@@ -356,6 +356,17 @@ class RaySensor:
         microseconds each through the Python binding (one ``mj_geomDistance`` per
         robot and geom, two ``mj_multiRay`` per robot: about ten times the whole
         compiled step), and they stay the tests' reference.
+
+    With the numba backend ``sense`` is one call of :func:`sense_kernel`'s compiled
+    entry (:func:`~mjrescue.envs.calls.compiled_entry`) with two arguments: a table
+    of the addresses of ``data``'s pose arrays and of this sensor's arrays and
+    buffers, made when a ``data`` is first handed over (again for another one; its
+    arrays stay where they are for its life, and the sensor holds it meanwhile), and
+    ``active`` copied into a buffer of its own. So the sensor's arrays are read as
+    they were at construction (the formation env's step reads them the same way),
+    and the call costs about a microsecond above the rays themselves; it runs the
+    very ray code of the formation env's fused step, bit for bit
+    (``tests/test_sensing.py``).
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,

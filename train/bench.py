@@ -16,7 +16,13 @@ Sections and their keys (times are medians of repeated blocks):
     ``mj_kinematics`` where the env senses the new state
     (``raw_physics_includes_kinematics`` = 1; ``raw_mj_kinematics_us`` alone), and
     the range sensing of all robots (``ray_sensing_us``; ``ray_sensing_mj_multiray_us``
-    the same with two ``mj_multiRay`` calls per robot). It replays the motor
+    the same with two ``mj_multiRay`` calls per robot). The sensing is the env's
+    sensor's :meth:`~mjrescue.envs.sensing.RaySensor.sense`: one call of the
+    compiled entry of ``sense_kernel`` on arrays bound once (an address table), which
+    runs the same compiled ray kernel (``cast_rays``, the same argument types) as
+    the env's fused step and returns a fresh copy of the powers: the fastest
+    sensing the library has, so that the ratio below measures only the task code
+    and the API on top. It replays the motor
     commands of the Gymnasium env's own steps (recorded first on a twin env with
     the same seed and actions, restarting where its episodes restart), so that it
     senses the same states: sensing costs with the obstacles in range;
