@@ -364,7 +364,7 @@ class RaySensor:
     arrays stay where they are for its life, and the sensor holds it meanwhile), and
     ``active`` copied into a buffer of its own. So the sensor's arrays are read as
     they were at construction (the formation env's step reads them the same way),
-    and the call costs about a microsecond above the rays themselves; it runs the
+    and the call costs well under a microsecond above the rays themselves; it runs the
     very ray code of the formation env's fused step, bit for bit
     (``tests/test_sensing.py``).
     """
@@ -382,7 +382,7 @@ class RaySensor:
         self.sector = mode == "sector"
         self.agent_geom = None if agent_geom is None else np.asarray(agent_geom, np.int32)
         self.model = model
-        self.agent_body = np.asarray(agent_body, dtype=np.int32)
+        self.agent_body = np.ascontiguousarray(agent_body, dtype=np.int32)
         self.directions = np.ascontiguousarray(np.asarray(directions, dtype=np.float64))
         self.vec = np.ascontiguousarray(self.directions.reshape(-1))
         self.boundaries = boundary_directions(self.directions)
@@ -451,7 +451,7 @@ class RaySensor:
     def sense(self, data: mujoco.MjData, active: np.ndarray | None = None) -> np.ndarray:
         if self.backend == "numba":
             # one compiled call on the arrays bound once (see sense_kernel), no
-            # indexing here: about 1 us plus the rays
+            # indexing here: the rays and about 0.7 us
             if data is not self._data:
                 self._bind(data)
             if active is None:

@@ -123,3 +123,16 @@ def test_sense_equals_the_fused_step(mode):
             continue
         fused = s._pow.copy()  # the fused step wrote the sensor's buffer
         assert s.sense(env.data, env.active).tobytes() == fused.tobytes()
+
+
+def test_sense_takes_any_layout_of_its_arguments():
+    """The constructor's arrays and ``active`` may come in any layout and integer or
+    float type: they are copied into the sensor's own contiguous arrays."""
+    env = formation_v0.parallel_env(random_obstacles=True)
+    env.reset(seed=6)
+    s = env.sensor
+    body = np.repeat(np.asarray(s.agent_body, np.int64), 2)[::2]  # strided int64
+    twin = RaySensor(env.model, body, np.asfortranarray(s.directions), s.radius,
+                     s.sensor_range, mode=s.mode)
+    active = np.repeat(np.array([True, False, True]), 2)[::2]
+    assert twin.sense(env.data, active).tobytes() == s.sense(env.data, active).tobytes()
