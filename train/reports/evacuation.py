@@ -1838,6 +1838,18 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
                  else f"it departs from the study's text: {pick_departs}")
     get = {(r["layout"], r["condition"]): r for r in rows}
     share = {a: get[(a, "collab")]["optimal_share"] for a in AIRPORTS}
+    sooner = [t for t in tests if t["median_a"] < t["median_b"] and t["p_holm"] < SIGNIFICANCE]
+    conv_note = (
+        "The study's airport finding: both conditions \"achieve similar results after 25000 "
+        "episodes or so\" and \"the collaboration case converges much faster\". Here the "
+        "collaborative greedy routes become the BFS optimum and stay so at a median of "
+        + ", ".join(f"{_num(t['median_a'])} ({t['layout']})" for t in tests)
+        + f" episodes ({episodes_main} per trial), no collaboration at "
+        + ", ".join(f"{_num(t['median_b'])}" for t in tests)
+        + ". Collaboration converging sooner: "
+        + ("**holds** in " + ", ".join(t["layout"] for t in sooner) if sooner else
+           f"**does not hold** (no terminal with a lower collab median at Holm p < "
+           f"{fmt(SIGNIFICANCE, 2)})") + ".")
     met = all(v >= AIRPORT_TARGET for v in share.values())
     text = f"""Conditions: `collab` = one shared table (Algorithm 2), `independent` = two
 agents exploring independently, a table each (the study: "the two agents explored
@@ -1865,6 +1877,8 @@ independent, paired by seed (Wilcoxon signed-rank; trials that never get there c
 budget plus one check; Holm over the {len(tests)} terminals):
 
 {ttable}
+
+{conv_note}
 
 **The learner, picked in the open.** The study gives no learning rate, discount or
 initial values for the airports. Before the runs, {n_first} learner
