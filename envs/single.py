@@ -50,9 +50,39 @@ class SingleAgentEnv(gymnasium.Env):
         # the parallel env's own step of one robot, where it has one (the formation
         # env's ``_step_agent``): the same outputs without the teammates' dicts. Taken
         # only for the default zero-action teammates; it returns None where it does
-        # not cover a call, and the dict path below runs.
+        # not cover a call, and the dict path (``_dict_step``) runs.
         self._step_agent = getattr(parallel_env, "_step_agent", None) if teammates is None \
             else None
+
+    @property
+    def _step_agent(self):
+        return self.__dict__.get("_one_robot_step")
+
+    @_step_agent.setter
+    def _step_agent(self, fn) -> None:
+        # the parallel env's one-robot step as this env's ``step``: where the parallel
+        # env makes it a function of the action alone (``_agent_stepper``, falling back
+        # to the dict path itself), it is bound as the instance's ``step``, one call
+        # layer fewer on every step
+        d = self.__dict__
+        d["_one_robot_step"] = fn
+        d.pop("step", None)
+        maker = getattr(self.par, "_agent_stepper", None)
+        if fn is not None and maker is not None and \
+                getattr(fn, "__func__", None) is getattr(type(self.par), "_step_agent", None) \
+                and getattr(fn, "__self__", None) is self.par:
+            d["step"] = maker(self.agent, self._dict_step)
+
+    def __getstate__(self) -> dict:
+        # the bound step is a closure over this env's objects: a copy binds its own
+        state = dict(self.__dict__)
+        state.pop("step", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        fn = state.pop("_one_robot_step", None)
+        self.__dict__.update(state)
+        self._step_agent = fn
 
     @property
     def unwrapped_parallel(self):
@@ -77,10 +107,15 @@ class SingleAgentEnv(gymnasium.Env):
         return obs[self.agent], infos[self.agent]
 
     def step(self, action):
-        if self._step_agent is not None:
-            out = self._step_agent(self.agent, action)
+        fn = self._step_agent
+        if fn is not None:
+            out = fn(self.agent, action)
             if out is not None:
                 return out
+        return self._dict_step(action)
+
+    def _dict_step(self, action):
+        """The step through the parallel env's dicts (teammates' actions included)."""
         if self.agent not in self.par.agents:  # (the fast step covers live episodes only)
             raise ResetNeeded(f"step() with no live episode of robot {self.agent!r} (before "
                               "reset(), or after the episode ended): call reset() first")

@@ -737,59 +737,97 @@ class FormationParallelEnv(PhysicalParallelEnv):
         action, returning ``agent``'s outputs alone as the Gymnasium view hands them
         on: ``(observation, reward, terminated, truncated, info)``, the values
         ``step`` gives for ``agent`` (float reward, bool flags). The fused step
-        without the other robots' dicts (:class:`~mjrescue.envs.single.SingleAgentEnv`
-        calls it when the teammates keep their default zero action). Returns
-        ``None``, having changed nothing, where the fused step does not cover the
-        call (subclass hooks, another sensor, a robot that left, an action that is
-        not a float array of the box's shape or an int in ``[0, 5)``, a non-finite
-        action): the caller then takes ``step``, with its validation and errors."""
-        fs = self.__dict__.get("_fast_step") or self._fast()
-        s = self.sensor
-        if fs.sensor is not s:  # (bound only to a compiled RaySensor)
-            if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
-                return None
-            fs.bind(self)
-        if not fs.fused or len(self.agents) != self.n:
-            return None
-        if fs.discrete:
-            if (type(action) is not int and type(action) is not np.int64) or \
-                    not 0 <= action < 5:
-                return None
-            ax, ay = fs.discrete_pairs[action]
-        elif type(action) is np.ndarray and action.shape == fs.shape and \
-                action.dtype in fs.float_dtypes:
-            ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
-        else:
-            return None
-        calls = fs.calls or fs.resolve(self)
+        without the other robots' dicts. Returns ``None``, having changed nothing,
+        where the fused step does not cover the call (subclass hooks, another sensor,
+        a robot that left, an action that is not a float array of the box's shape or
+        an int in ``[0, 5)``, a non-finite action): the caller then takes ``step``,
+        with its validation and errors. :meth:`_agent_stepper` gives the same step as
+        a function of the action alone."""
+        return self._agent_stepper(agent, _none)(action)
+
+    def _agent_stepper(self, agent: str, fallback):
+        """``agent``'s one-robot step (:meth:`_step_agent`) as a function of the action
+        alone, which calls ``fallback(action)`` instead where ``_step_agent`` would
+        return ``None``. :class:`~mjrescue.envs.single.SingleAgentEnv` takes it as its
+        ``step`` when the teammates keep their default zero action: one call from the
+        learner to the compiled step, with what stays for the env looked up once."""
+        fs = self._fast()
+        env = self
         i = self.agent_id[agent]
-        blk = np.empty(fs.blk_shape)
-        prev = self._beh
-        if prev is None:
-            prev = self._reset_block(fs)
-        if calls[0](ax, ay, i, prev, blk, self.active, calls[2]) >= 0:
-            return None
-        self._f_control = None  # blk[6] once the step is done (the property)
-        out = self._physics_and_task(fs, blk)
-        if out is None:  # physics fault: the base's containment
-            self._f_control = blk[6]
-            o, r, te, tr, inf = super()._finish_step(self._physics_error_text(self._fault))
-            return o[agent], float(r[agent]), bool(te[agent]), bool(tr[agent]), inf[agent]
-        obs, group, last = out
-        trunc = self.steps >= fs.max_steps and not group
-        t = fs.rows[i].tolist()
-        info = {
-            "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
-            "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
-            "distance_to_goal": t[4], "formation_displacement": t[5],
-            "f_bb": blk[8, i], "f_control": blk[7, i],
-        }
-        if last:
-            info["episode_metrics"] = self._episode_metrics(i, group)
-        if group or trunc:
-            for a in list(self.agents):
-                self._remove(a)
-        return obs[i], t[8], group, trunc, info
+        n = self.n
+        blk_shape, obs_shape = fs.blk_shape, fs.obs_shape
+        discrete, pairs, shape = fs.discrete, fs.discrete_pairs, fs.shape
+        f32, f64 = fs.float_dtypes
+        float_dtypes = fs.float_dtypes
+        max_steps = fs.max_steps
+        rows = fs.rows
+        empty, float32, ndarray, int64 = np.empty, np.float32, np.ndarray, np.int64
+        mj_step, mj_kinematics = mujoco.mj_step, mujoco.mj_kinematics
+        base_finish = super()._finish_step
+
+        def step(action):
+            s = env.sensor
+            if fs.sensor is not s:  # (bound only to a compiled RaySensor)
+                if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
+                    return fallback(action)
+                fs.bind(env)
+            if not fs.fused or len(env.agents) != n:
+                return fallback(action)
+            if discrete:
+                if (type(action) is not int and type(action) is not int64) or \
+                        not 0 <= action < 5:
+                    return fallback(action)
+                ax, ay = pairs[action]
+            elif type(action) is ndarray and action.shape == shape and (
+                    action.dtype is f32 or action.dtype is f64
+                    or action.dtype in float_dtypes):
+                ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
+            else:
+                return fallback(action)
+            calls = fs.calls or fs.resolve(env)
+            blk = empty(blk_shape)
+            prev = env._beh
+            if prev is None:
+                prev = env._reset_block(fs)
+            if calls[0](ax, ay, i, prev, blk, env.active, calls[2]) >= 0:
+                return fallback(action)  # (a non-finite action: nothing changed yet)
+            env._f_control = None  # blk[6] once the step is done (the property)
+            # _physics_and_task, inline
+            mj_step(env.model, env.data, env.frame_skip)  # nstep, positional: faster
+            if env.kinematics_after_step:  # sense the new state (see the class doc)
+                mj_kinematics(env.model, env.data)
+            steps = env.steps = env.steps + 1
+            if env.render_mode:
+                env.trail.append(np.where(env.active[:, None], env.positions(), np.nan))
+            obs = empty(obs_shape, float32)
+            group, last, code = calls[1](calls[2], env.active, steps, True, blk, obs)
+            if code != 0:  # physics fault: the base's containment
+                env._fault = code
+                env.steps = steps - 1
+                if env.render_mode:
+                    env.trail.pop()
+                env._f_control = blk[6]
+                o, r, te, tr, inf = base_finish(env._physics_error_text(code))
+                return o[agent], float(r[agent]), bool(te[agent]), bool(tr[agent]), inf[agent]
+            # powers and the behaviours dict are made when read (properties)
+            env._beh = blk
+            env._behaviors = env._powers = None
+            trunc = steps >= max_steps and not group
+            t = rows[i].tolist()
+            info = {
+                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
+                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
+                "distance_to_goal": t[4], "formation_displacement": t[5],
+                "f_bb": blk[8, i], "f_control": blk[7, i],
+            }
+            if last:
+                info["episode_metrics"] = env._episode_metrics(i, group)
+            if group or trunc:
+                for a in list(env.agents):
+                    env._remove(a)
+            return obs[i], t[8], group, trunc, info
+
+        return step
 
     def _reset_block(self, fs: _FastStep) -> np.ndarray:
         """A step block holding the F_bb of the state ``reset`` left (``blk[4]``), read
@@ -1057,6 +1095,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
         for a, b in zip(act[:-1], act[1:]):
             ov.segment([*pos[a], z], [*pos[b], z], (0.2, 0.4, 1.0, 0.8))
         return ov
+
+
+def _none(action):
+    return None
 
 
 class _FastStep:
