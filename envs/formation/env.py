@@ -760,18 +760,20 @@ class FormationParallelEnv(PhysicalParallelEnv):
         f32, f64 = fs.float_dtypes
         float_dtypes = fs.float_dtypes
         max_steps = fs.max_steps
-        rows = fs.rows
-        empty, float32, ndarray, int64 = np.empty, np.float32, np.ndarray, np.int64
+        row = fs.rows[i]  # (agent's row of the per-step outputs: a view, read by tolist)
+        fused = fs.fused
+        k7, k8 = (7, i), (8, i)
+        empty, float32, ndarray, int64 = np.empty, np.dtype(np.float32), np.ndarray, np.int64
         mj_step, mj_kinematics = mujoco.mj_step, mujoco.mj_kinematics
         base_finish = super()._finish_step
 
         def step(action):
             s = env.sensor
             if fs.sensor is not s:  # (bound only to a compiled RaySensor)
-                if not fs.fused or type(s) is not RaySensor or s.backend != "numba":
+                if not fused or type(s) is not RaySensor or s.backend != "numba":
                     return fallback(action)
                 fs.bind(env)
-            if not fs.fused or len(env.agents) != n:
+            if not fused or len(env.agents) != n:
                 return fallback(action)
             if discrete:
                 if (type(action) is not int and type(action) is not int64) or \
@@ -784,12 +786,13 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
             else:
                 return fallback(action)
-            calls = fs.calls or fs.resolve(env)
+            controls, post, tab, _ = fs.calls or fs.resolve(env)
             blk = empty(blk_shape)
             prev = env._beh
             if prev is None:
                 prev = env._reset_block(fs)
-            if calls[0](ax, ay, i, prev, blk, env.active, calls[2]) >= 0:
+            active = env.active
+            if controls(ax, ay, i, prev, blk, active, tab) >= 0:
                 return fallback(action)  # (a non-finite action: nothing changed yet)
             env._f_control = None  # blk[6] once the step is done (the property)
             # _physics_and_task, inline
@@ -797,14 +800,15 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if env.kinematics_after_step:  # sense the new state (see the class doc)
                 mj_kinematics(env.model, env.data)
             steps = env.steps = env.steps + 1
-            if env.render_mode:
-                env.trail.append(np.where(env.active[:, None], env.positions(), np.nan))
+            render = env.render_mode
+            if render:
+                env.trail.append(np.where(active[:, None], env.positions(), np.nan))
             obs = empty(obs_shape, float32)
-            group, last, code = calls[1](calls[2], env.active, steps, True, blk, obs)
+            group, last, code = post(tab, active, steps, True, blk, obs)
             if code != 0:  # physics fault: the base's containment
                 env._fault = code
                 env.steps = steps - 1
-                if env.render_mode:
+                if render:
                     env.trail.pop()
                 env._f_control = blk[6]
                 o, r, te, tr, inf = base_finish(env._physics_error_text(code))
@@ -813,12 +817,12 @@ class FormationParallelEnv(PhysicalParallelEnv):
             env._beh = blk
             env._behaviors = env._powers = None
             trunc = steps >= max_steps and not group
-            t = rows[i].tolist()
+            t = row.tolist()
             info = {
                 "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
                 "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
                 "distance_to_goal": t[4], "formation_displacement": t[5],
-                "f_bb": blk[8, i], "f_control": blk[7, i],
+                "f_bb": blk[k8], "f_control": blk[k7],
             }
             if last:
                 info["episode_metrics"] = env._episode_metrics(i, group)
