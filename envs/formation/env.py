@@ -1163,6 +1163,7 @@ class _FastStep:
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
+        self.scratch = np.zeros(6 * env.n)  # step_post_kernel's (see its doc)
         self.sensor = None
         self.static = ()
         self.calls: tuple | None = None  # resolve()'s, for the episode
@@ -1194,7 +1195,7 @@ class _FastStep:
         v = env._views()
         arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
                   self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
-                  v[4])
+                  v[4], self.scratch)
         tab = array_table(arrays)
         entries = self.entries
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)

@@ -69,7 +69,16 @@ def _rep(gap, sphere, margin, gain, inside):
 @numba.njit(cache=True)
 def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out):
     # behaviors.py:behavior_vectors (slot_positions for the unit-center reference with
-    # fixed slots, the four schemas, combine_behaviors) in one loop; held equal by
+    # fixed slots, the four schemas, combine_behaviors); returns the formation flags
+    keeps = np.empty(pos.shape[0], dtype=np.bool_)
+    _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out, keeps)
+    return keeps
+
+
+@numba.njit(cache=True)
+def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out, keeps):
+    # _bb_kernel writing the formation flags into ``keeps (n,)`` (bool, or float: 1.0
+    # and 0.0) instead of a new array; in one loop; held equal by
     # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original
     # prm: goal_gain, formation_gain, dead_zone, controlled_zone, obstacle_gain,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
@@ -84,8 +93,8 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
             cnt += 1
             rx += pos[i, 0]
             ry += pos[i, 1]
-    keeps = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        keeps[i] = False
         slots[i, 0] = pos[i, 0]
         slots[i, 1] = pos[i, 1]
     if cnt > 0:
@@ -175,7 +184,6 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
                 mf[i, c] = 0.0
                 ao[i, c] = 0.0
                 an[i, c] = 0.0
-    return keeps
 
 
 @functools.lru_cache(maxsize=64)
@@ -422,6 +430,19 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     on a fault (code != 0) it returns at once, changing nothing but
     ``warning_counts``.
     """
+    n = active.shape[0]
+    return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
+                      dist4, gid4, pow4, pnt, check, warnings, warning_ids, warning_counts,
+                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n))
+
+
+@numba.njit(cache=True)
+def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4,
+               gid4, pow4, pnt, check, warnings, warning_ids, warning_counts, qvel, beh,
+               keeps, terms, obs, pos, fd_act):
+    # post_physics_kernel with its scratch arrays given: the positions ``pos (n, 2)``
+    # and ``fd_act (n,)``; the formation flags go into ``keeps (n,)`` (bool, or float:
+    # 1.0 and 0.0)
     if check:
         code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
         if code != 0:
@@ -484,14 +505,12 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
               cutoff, ray_radius, sensor_range, dist4, gid4, pow4, sector, boundaries)
     powers = pow4[0]
     # positions and the behaviour vectors (FormationParallelEnv._sense)
-    pos = np.empty((n, 2))
     for i in range(n):
         pos[i, 0] = qpos[agent_qpos[i, 0]]
         pos[i, 1] = qpos[agent_qpos[i, 1]]
     r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
     k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
-    keeps = _bb_kernel(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh)
-    keeps_out[:] = keeps
+    _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
     for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
         for c in range(2):
             beh[7, i, c] = beh[6, i, c]
@@ -499,10 +518,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
     # formation_displacement)
     tol = 1e-3
-    terms[:] = 0.0
-    touch = np.zeros(n, dtype=np.bool_)
-    reached = np.zeros(n, dtype=np.bool_)
-    fd_act = np.empty(n)
+    # (touching and reaching are kept as terms' 0/1 columns 6 and 7)
     cnt = 0
     group = False
     for i in range(n):
@@ -527,7 +543,6 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
                 (py + r_a >= L - tol):
             t = True
         t = t and active[i]
-        touch[i] = t
         if t:
             touch_steps[i] += 1.0
         fd = 0.0
@@ -538,12 +553,12 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         if active[i]:
             fd_act[cnt] = fd
             cnt += 1
-        reached[i] = (dist <= goal_radius) and active[i]
-        group = group or reached[i]
+        reached = (dist <= goal_radius) and active[i]
+        group = group or reached
         terms[i, 4] = dist
         terms[i, 5] = fd
         terms[i, 6] = 1.0 if t else 0.0
-        terms[i, 7] = 1.0 if reached[i] else 0.0
+        terms[i, 7] = 1.0 if reached else 0.0
     fd_now = 0.0
     if cnt > 0:
         fd_now = _np_sum(fd_act, cnt) / cnt
@@ -556,9 +571,9 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     else:
         fd_total = fd_sum[0]
     for i in range(n):
-        r_arg = k_arg if reached[i] else 0.0
+        r_arg = k_arg if terms[i, 7] != 0.0 else 0.0
         r_grg = k_grg if group else 0.0
-        r_oc = -k_oc if touch[i] else 0.0
+        r_oc = -k_oc if terms[i, 6] != 0.0 else 0.0
         r_fd = -k_fd * fd_total if last else 0.0
         terms[i, 0] = r_arg
         terms[i, 1] = r_grg
@@ -568,6 +583,8 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
             r = ((r_arg + r_grg) + r_oc) + r_fd
             terms[i, 8] = r
             returns[i] += r
+        else:
+            terms[i, 8] = 0.0
     # observations (FormationParallelEnv._observe)
     idv = max(n - 1, 1)
     for i in range(n):
@@ -587,9 +604,11 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
     :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
     physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
-    followed by the 11 behaviour gains of :func:`_params`; the ray origins are a
-    scratch array of its own, and the formation flags (``keeps``) go into
-    ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block ``blk (10, n, 2)``."""
+    followed by the 11 behaviour gains of :func:`_params`; the ray origins, the
+    positions and the active robots' formation displacements are the table's scratch
+    array (``6 n`` floats), so the step allocates nothing, and the formation flags
+    (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block
+    ``blk (10, n, 2)``."""
     n = active.shape[0]
     qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
     xpos = _f64s(tab, 2).reshape((tab[3 * 2 + 1] // 3, 3))
@@ -605,14 +624,16 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
     prm = floats[floats.shape[0] - 11:]
-    pnt = np.empty((1, n, 3))
-    keeps = np.empty(n, dtype=np.bool_)
-    group, last, code = post_physics_kernel(
+    scr = _f64s(tab, 17)
+    pnt = scr[0:3 * n].reshape((1, n, 3))
+    pos = scr[3 * n:5 * n].reshape((n, 2))
+    fd_act = scr[5 * n:6 * n]
+    group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
-        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, keeps, terms, obs)
+        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
+        pos, fd_act)
     if code == 0:
         for i in range(n):
-            blk[9, i, 0] = 1.0 if keeps[i] else 0.0
             blk[9, i, 1] = 0.0
     return group, last, code
 
@@ -621,11 +642,11 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
 #: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
 #: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
 #: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
-#: ``cf``, ``ci`` and ``data.ctrl``.
+#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats).
 TABLE_DTYPES = tuple(np.dtype(t) for t in (
     np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
     np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
-    np.float64, np.int64, np.float64))
+    np.float64, np.int64, np.float64, np.float64))
 _STRIDED = 5  # the warning numbers
 
 
@@ -633,7 +654,7 @@ def array_table(arrays) -> np.ndarray:
     """The arrays a formation env's compiled step reads and writes that stay for an
     episode, as one int64 array of ``(address, size, step)`` triples: one argument
     of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
-    seventeen (each array argument of a compiled call costs about 0.05 us: numba
+    eighteen (each array argument of a compiled call costs about 0.05 us: numba
     wraps it for the call). The kernels view the memory in place (``numba.carray``),
     so they read and write the very arrays given; those views hold no reference
     count, so the kernels' many slices of them count none either (the post-physics
