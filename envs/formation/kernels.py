@@ -43,7 +43,7 @@ import numpy as np
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
-from ..calls import address_table
+from ..calls import _b_at, _f64_at, _i32_at, address_table
 from ..calls import f64s as _f64s
 from ..calls import i32s as _i32s
 from ..calls import i32s_strided as _i32s_strided
@@ -228,6 +228,40 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 
 
 # ------------------------------------------------------------ the env's step
+# Views of a contiguous array's memory in another shape: what ``a.reshape(shape)``
+# gives, without numba's reshape helper (a call of some 20 ns, against none: the
+# post-physics step takes some twenty such views). They hold no reference count: the
+# array viewed outlives them (an argument of the kernel that takes them).
+@numba.njit(cache=True, inline="always")
+def _check_view(a, size):
+    if not a.flags.c_contiguous or a.size != size:
+        raise ValueError("a view needs a contiguous array of its size")
+
+
+@numba.njit(cache=True, inline="always")
+def _f64_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_f64_at(a.ctypes.data), (r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _f64_3d(a, b, r, c):
+    _check_view(a, b * r * c)
+    return numba.carray(_f64_at(a.ctypes.data), (b, r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _i32_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_i32_at(a.ctypes.data), (r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _b_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_b_at(a.ctypes.data), (r, c))
+
+
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
     # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations (held
@@ -456,9 +490,9 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     D = 8 + 2 * R + 1
     goal = ep[0:2]
     o = 2
-    circles = ep[o:o + 2 * M].reshape((M, 2))
+    circles = _f64_2d(ep[o:o + 2 * M], M, 2)
     o += 2 * M
-    prev_pos = ep[o:o + 2 * n].reshape((n, 2))
+    prev_pos = _f64_2d(ep[o:o + 2 * n], n, 2)
     o += 2 * n
     travelled = ep[o:o + n]
     o += n
@@ -470,7 +504,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     o += n
     fd_sum = ep[o:o + 1]
     o = 8
-    agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
+    agent_qpos = _i32_2d(ints[o:o + 2 * n], n, 2)
     o += 2 * n
     agent_body = ints[o:o + n]
     o += n
@@ -483,15 +517,15 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     gbody = ints[o:o + G]
     cutoff, ray_radius, sensor_range = floats[0], floats[1], floats[2]
     o = 3
-    directions = floats[o:o + 3 * R].reshape((R, 3))
+    directions = _f64_2d(floats[o:o + 3 * R], R, 3)
     o += 3 * R
-    boundaries = floats[o:o + 3 * R].reshape((R, 3))
+    boundaries = _f64_2d(floats[o:o + 3 * R], R, 3)
     o += 3 * R
-    gsize = floats[o:o + 3 * G].reshape((G, 3))
+    gsize = _f64_2d(floats[o:o + 3 * G], G, 3)
     o += 3 * G
     grbound = floats[o:o + G]
     o += G
-    offsets = floats[o:o + 2 * n].reshape((n, 2))
+    offsets = _f64_2d(floats[o:o + 2 * n], n, 2)
     o += 2 * n
     fprm = floats[o:o + 8]
     # ray sensing (RaySensor.sense)
@@ -500,8 +534,8 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
         pnt[0, i, 0] = xpos[b, 0]
         pnt[0, i, 1] = xpos[b, 1]
         pnt[0, i, 2] = xpos[b, 2]
-    cast_rays(pnt, active.reshape((1, n)), agent_body, directions, geoms, chan, gtype, gsize,
-              gbody, grbound, geom_xpos.reshape((1, G, 3)), geom_xmat.reshape((1, G, 9)),
+    cast_rays(pnt, _b_2d(active, 1, n), agent_body, directions, geoms, chan, gtype, gsize,
+              gbody, grbound, _f64_3d(geom_xpos, 1, G, 3), _f64_3d(geom_xmat, 1, G, 9),
               cutoff, ray_radius, sensor_range, dist4, gid4, pow4, sector, boundaries)
     powers = pow4[0]
     # positions and the behaviour vectors (FormationParallelEnv._sense)
@@ -611,22 +645,25 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
     ``blk (10, n, 2)``."""
     n = active.shape[0]
     qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
-    xpos = _f64s(tab, 2).reshape((tab[3 * 2 + 1] // 3, 3))
-    geom_xpos = _f64s(tab, 3).reshape((tab[3 * 3 + 1] // 3, 3))
-    geom_xmat = _f64s(tab, 4).reshape((tab[3 * 4 + 1] // 9, 9))
+    xpos = _f64_2d(_f64s(tab, 2), tab[3 * 2 + 1] // 3, 3)
+    geom_xpos = _f64_2d(_f64s(tab, 3), tab[3 * 3 + 1] // 3, 3)
+    geom_xmat = _f64_2d(_f64s(tab, 4), tab[3 * 4 + 1] // 9, 9)
     warnings, ep, warning_counts = _i32s_strided(tab, 5), _f64s(tab, 6), _i32s(tab, 7)
     ints, floats = _i32s(tab, 8), _f64s(tab, 9)
     R = tab[3 * 10 + 1] // (2 * n)
-    dist4 = _f64s(tab, 10).reshape((1, n, R, 2))
-    gid4 = _i32s(tab, 11).reshape((1, n, R, 2))
-    pow4 = _f64s(tab, 12).reshape((1, n, R, 2))
-    terms = _f64s(tab, 13).reshape((n, tab[3 * 13 + 1] // n))
+    if tab[3 * 10 + 1] != 2 * n * R or tab[3 * 11 + 1] != 2 * n * R or \
+            tab[3 * 12 + 1] != 2 * n * R:
+        raise ValueError("the sensor's buffers must hold (1, n, R, 2) items")
+    dist4 = numba.carray(_f64_at(tab[3 * 10]), (1, n, R, 2))
+    gid4 = numba.carray(_i32_at(tab[3 * 11]), (1, n, R, 2))
+    pow4 = numba.carray(_f64_at(tab[3 * 12]), (1, n, R, 2))
+    terms = _f64_2d(_f64s(tab, 13), n, tab[3 * 13 + 1] // n)
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
     prm = floats[floats.shape[0] - 11:]
     scr = _f64s(tab, 17)
-    pnt = scr[0:3 * n].reshape((1, n, 3))
-    pos = scr[3 * n:5 * n].reshape((n, 2))
+    pnt = _f64_3d(scr[0:3 * n], 1, n, 3)
+    pos = _f64_2d(scr[3 * n:5 * n], n, 2)
     fd_act = scr[5 * n:6 * n]
     group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
