@@ -68,6 +68,7 @@ def _pointer_at(dtype):
 _f64_at = _pointer_at(nbtypes.float64)
 _i32_at = _pointer_at(nbtypes.int32)
 _i64_at = _pointer_at(nbtypes.int64)
+_f32_at = _pointer_at(nbtypes.float32)
 _b_at = _pointer_at(nbtypes.boolean)
 
 

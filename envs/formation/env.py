@@ -29,7 +29,8 @@ from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
 from ..calls import compiled_entry
 from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
-                      pack_static, step_controls_kernel, step_post_kernel)
+                      pack_static, step_controls_kernel, step_post_agent_kernel,
+                      step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -755,7 +756,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         env = self
         i = self.agent_id[agent]
         n = self.n
-        blk_shape, obs_shape = fs.blk_shape, fs.obs_shape
+        blk_shape, obs_len = fs.blk_shape, fs.obs_shape[1]
         discrete, pairs, shape = fs.discrete, fs.discrete_pairs, fs.shape
         f32, f64 = fs.float_dtypes
         float_dtypes = fs.float_dtypes
@@ -786,7 +787,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
             else:
                 return fallback(action)
-            controls, post, tab, _ = fs.calls or fs.resolve(env)
+            controls, _, tab, _, post = fs.calls or fs.resolve(env)
             blk = empty(blk_shape)
             prev = env._beh
             if prev is None:
@@ -803,8 +804,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
             render = env.render_mode
             if render:
                 env.trail.append(np.where(active[:, None], env.positions(), np.nan))
-            obs = empty(obs_shape, float32)
-            group, last, code = post(tab, active, steps, True, blk, obs)
+            obs = empty(obs_len, float32)  # (agent's alone)
+            group, last, code = post(tab, active, steps, True, blk, obs, i)
             if code != 0:  # physics fault: the base's containment
                 env._fault = code
                 env.steps = steps - 1
@@ -829,7 +830,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if group or trunc:
                 for a in list(env.agents):
                     env._remove(a)
-            return obs[i], t[8], group, trunc, info
+            return obs, t[8], group, trunc, info
 
         return step
 
@@ -1181,15 +1182,17 @@ class _FastStep:
         self.calls = self.entries = None
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, post, tab, arrays)``: the compiled entries of
-        :func:`step_controls_kernel` and :func:`step_post_kernel` (``entries``) and the
+        """``(controls, post, tab, arrays, post_agent)``: the compiled entries of
+        :func:`step_controls_kernel`, :func:`step_post_kernel` and
+        :func:`step_post_agent_kernel` (``entries``) and the
         episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
         kernels use that stay for the episode (the views of ``data``, the episode's
         ``_ep`` and warning counts, this object's packed arrays and the sensor's
         buffers), held here as long as ``tab``. The step adds its own: the action's
         two floats, the robot (an int), the env's ``active``, the previous and the new
         block and the new observation array, all of the types the entries were
-        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, C order), and the
+        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
+        row of it for ``post_agent``, C order), and the
         step count (an int). Made again for each episode (``_reset_task``), after
         ``bind`` and in a copy, so every array it holds is the env's now."""
         v = env._views()
@@ -1203,8 +1206,10 @@ class _FastStep:
             obs = np.zeros(self.obs_shape, np.float32)
             entries = self.entries = (
                 compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, env.active, tab)),
-                compiled_entry(step_post_kernel, (tab, env.active, 0, True, blk, obs)))
-        self.calls = (entries[0], entries[1], tab, arrays)
+                compiled_entry(step_post_kernel, (tab, env.active, 0, True, blk, obs)),
+                compiled_entry(step_post_agent_kernel,
+                               (tab, env.active, 0, True, blk, obs[0].copy(), 0)))
+        self.calls = (entries[0], entries[1], tab, arrays, entries[2])
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:

@@ -43,7 +43,7 @@ import numpy as np
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
-from ..calls import _b_at, _f64_at, _i32_at, address_table
+from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table
 from ..calls import f64s as _f64s
 from ..calls import i32s as _i32s
 from ..calls import i32s_strided as _i32s_strided
@@ -262,6 +262,12 @@ def _b_2d(a, r, c):
     return numba.carray(_b_at(a.ctypes.data), (r, c))
 
 
+@numba.njit(cache=True, inline="always")
+def _f32_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_f32_at(a.ctypes.data), (r, c))
+
+
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
     # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations (held
@@ -467,16 +473,17 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     n = active.shape[0]
     return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
                       dist4, gid4, pow4, pnt, check, warnings, warning_ids, warning_counts,
-                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n))
+                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n), -1)
 
 
 @numba.njit(cache=True)
 def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4,
                gid4, pow4, pnt, check, warnings, warning_ids, warning_counts, qvel, beh,
-               keeps, terms, obs, pos, fd_act):
+               keeps, terms, obs, pos, fd_act, agent):
     # post_physics_kernel with its scratch arrays given: the positions ``pos (n, 2)``
     # and ``fd_act (n,)``; the formation flags go into ``keeps (n,)`` (bool, or float:
-    # 1.0 and 0.0)
+    # 1.0 and 0.0). With ``agent >= 0`` only robot ``agent``'s observation is made,
+    # into ``obs[0]``
     if check:
         code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
         if code != 0:
@@ -622,18 +629,33 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     # observations (FormationParallelEnv._observe)
     idv = max(n - 1, 1)
     for i in range(n):
+        if agent >= 0 and i != agent:
+            continue
+        j = 0 if agent >= 0 else i
         for k in range(4):
-            obs[i, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
-            obs[i, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
+            obs[j, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
+            obs[j, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
         for r in range(R):
-            obs[i, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
-            obs[i, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
-        obs[i, D - 1] = _clip_obs(np.float32(i / idv))
+            obs[j, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
+            obs[j, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
+        obs[j, D - 1] = _clip_obs(np.float32(i / idv))
     return group, last, 0
 
 
 @numba.njit(cache=True)
 def step_post_kernel(tab, active, steps, check, blk, obs):
+    return _step_post(tab, active, steps, check, blk, obs, -1)
+
+
+@numba.njit(cache=True)
+def step_post_agent_kernel(tab, active, steps, check, blk, obs, agent):
+    """:func:`step_post_kernel` for the one-robot step of the Gymnasium view: only
+    robot ``agent``'s observation is made, into ``obs (D,)`` (float32)."""
+    return _step_post(tab, active, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent)
+
+
+@numba.njit(cache=True)
+def _step_post(tab, active, steps, check, blk, obs, agent):
     """:func:`post_physics_kernel` for the single env's step, in six arguments (see
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
     :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
@@ -668,7 +690,7 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
     group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
         pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
-        pos, fd_act)
+        pos, fd_act, agent)
     if code == 0:
         for i in range(n):
             blk[9, i, 1] = 0.0
