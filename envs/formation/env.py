@@ -818,11 +818,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
             env._beh = blk
             env._behaviors = env._powers = None
             trunc = steps >= max_steps and not group
-            t = row.tolist()
+            r_arg, r_grg, r_oc, r_fd, dist, fd, coll, reach, reward = row.tolist()
             info = {
-                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
-                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
-                "distance_to_goal": t[4], "formation_displacement": t[5],
+                "reward_arg": r_arg, "reward_grg": r_grg, "reward_oc": r_oc, "reward_fd": r_fd,
+                "collision": coll > 0.5, "reached_goal": reach > 0.5,
+                "distance_to_goal": dist, "formation_displacement": fd,
                 "f_bb": blk[k8], "f_control": blk[k7],
             }
             if last:
@@ -830,7 +830,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if group or trunc:
                 for a in list(env.agents):
                     env._remove(a)
-            return obs, t[8], group, trunc, info
+            return obs, reward, group, trunc, info
 
         return step
 
