@@ -9,7 +9,7 @@ step, :meth:`mjrescue.envs.sensing.RaySensor.sense`) avoid both:
   skipping the typing;
 * the arrays that stay from call to call go over as one int64 *table* of
   ``(address, size, step)`` triples (:func:`address_table`), which a kernel reads as
-  in-place views with :func:`f64s`, :func:`i32s`, :func:`i64s` and
+  in-place views with :func:`f64s`, :func:`i32s`, :func:`i64s`, :func:`bools` and
   :func:`i32s_strided` (``numba.carray``): one argument for them all. Those views
   hold no reference count, so neither do the slices a kernel takes of them.
 
@@ -89,6 +89,12 @@ def i32s(tab, k):
 def i64s(tab, k):
     """Array ``k`` of a table, C-contiguous int64, flat."""
     return numba.carray(_i64_at(tab[3 * k]), (tab[3 * k + 1],))
+
+
+@numba.njit(cache=True, inline="always")
+def bools(tab, k):
+    """Array ``k`` of a table, C-contiguous bool, flat."""
+    return numba.carray(_b_at(tab[3 * k]), (tab[3 * k + 1],))
 
 
 @numba.njit(cache=True, inline="always")

@@ -722,7 +722,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         calls = fs.calls or fs.resolve(self)
         if self.agents and self._fill_actions(actions, fs) and \
-                calls[0](0.0, 0.0, -1, prev, blk, self.active, calls[2]) < 0:
+                calls[0](0.0, 0.0, -1, prev, blk, calls[2]) < 0:
             self._f_control = None  # blk[6] once the step is done (the property)
         else:
             self._set_controls(actions, fs, self._views())  # validates (base's errors), clips
@@ -792,8 +792,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = env._beh
             if prev is None:
                 prev = env._reset_block(fs)
-            active = env.active
-            if controls(ax, ay, i, prev, blk, active, tab) >= 0:
+            if controls(ax, ay, i, prev, blk, tab) >= 0:
                 return fallback(action)  # (a non-finite action: nothing changed yet)
             env._f_control = None  # blk[6] once the step is done (the property)
             # _physics_and_task, inline
@@ -803,9 +802,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
             steps = env.steps = env.steps + 1
             render = env.render_mode
             if render:
-                env.trail.append(np.where(active[:, None], env.positions(), np.nan))
+                env.trail.append(np.where(env.active[:, None], env.positions(), np.nan))
             obs = empty(obs_len, float32)  # (agent's alone)
-            group, last, code = post(tab, active, steps, True, blk, obs, i)
+            group, last, code = post(tab, steps, True, blk, obs, i)
             if code != 0:  # physics fault: the base's containment
                 env._fault = code
                 env.steps = steps - 1
@@ -855,7 +854,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, code = calls[1](calls[2], self.active, self.steps, True, blk, obs)
+        group, last, code = calls[1](calls[2], self.steps, True, blk, obs)
         if code != 0:
             self._fault = code
             self.steps -= 1
@@ -945,7 +944,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         blk[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, _ = calls[1](calls[2], self.active, self.steps, False, blk, obs)
+        group, last, _ = calls[1](calls[2], self.steps, False, blk, obs)
         self._beh, self._behaviors, self._powers = blk, None, None
         return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
@@ -1188,9 +1187,9 @@ class _FastStep:
         episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
         kernels use that stay for the episode (the views of ``data``, the episode's
         ``_ep`` and warning counts, this object's packed arrays and the sensor's
-        buffers), held here as long as ``tab``. The step adds its own: the action's
-        two floats, the robot (an int), the env's ``active``, the previous and the new
-        block and the new observation array, all of the types the entries were
+        buffers, the env's ``active``: made once, changed in place), held here as long
+        as ``tab``. The step adds its own: the action's two floats, the robot (an
+        int), the previous and the new block and the new observation array, all of the types the entries were
         resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
         row of it for ``post_agent``, C order), and the
         step count (an int). Made again for each episode (``_reset_task``), after
@@ -1198,17 +1197,17 @@ class _FastStep:
         v = env._views()
         arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
                   self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
-                  v[4], self.scratch)
+                  v[4], self.scratch, env.active)
         tab = array_table(arrays)
         entries = self.entries
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
             entries = self.entries = (
-                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, env.active, tab)),
-                compiled_entry(step_post_kernel, (tab, env.active, 0, True, blk, obs)),
+                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, tab)),
+                compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
                 compiled_entry(step_post_agent_kernel,
-                               (tab, env.active, 0, True, blk, obs[0].copy(), 0)))
+                               (tab, 0, True, blk, obs[0].copy(), 0)))
         self.calls = (entries[0], entries[1], tab, arrays, entries[2])
         return self.calls
 

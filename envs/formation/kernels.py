@@ -44,6 +44,7 @@ from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
 from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table
+from ..calls import bools as _bools
 from ..calls import f64s as _f64s
 from ..calls import i32s as _i32s
 from ..calls import i32s_strided as _i32s_strided
@@ -362,13 +363,13 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 @numba.njit(cache=True)
-def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
-    """:func:`controls_kernel` in one call of seven arguments for the single env's
+def step_controls_kernel(ax, ay, agent, prev, blk, tab):
+    """:func:`controls_kernel` in one call of six arguments for the single env's
     step (a compiled call pays per argument, about 0.05 us an array, over half a
     microsecond for controls_kernel's eleven): the same operations, in the same
     order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
-    fixed for an episode, ``cf``, ``ci`` and ``ctrl``, come as the episode's
-    :func:`array_table` ``tab``.
+    fixed for an episode, ``cf``, ``ci``, ``ctrl`` and the env's ``active``, come as
+    the episode's :func:`array_table` ``tab``.
 
     ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
     forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
@@ -380,7 +381,7 @@ def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
     writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
-    cf, ci, ctrl = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16)
+    cf, ci, ctrl, active = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16), _bools(tab, 18)
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
     if check:
@@ -643,20 +644,20 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
 
 
 @numba.njit(cache=True)
-def step_post_kernel(tab, active, steps, check, blk, obs):
-    return _step_post(tab, active, steps, check, blk, obs, -1)
+def step_post_kernel(tab, steps, check, blk, obs):
+    return _step_post(tab, steps, check, blk, obs, -1)
 
 
 @numba.njit(cache=True)
-def step_post_agent_kernel(tab, active, steps, check, blk, obs, agent):
+def step_post_agent_kernel(tab, steps, check, blk, obs, agent):
     """:func:`step_post_kernel` for the one-robot step of the Gymnasium view: only
     robot ``agent``'s observation is made, into ``obs (D,)`` (float32)."""
-    return _step_post(tab, active, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent)
+    return _step_post(tab, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent)
 
 
 @numba.njit(cache=True)
-def _step_post(tab, active, steps, check, blk, obs, agent):
-    """:func:`post_physics_kernel` for the single env's step, in six arguments (see
+def _step_post(tab, steps, check, blk, obs, agent):
+    """:func:`post_physics_kernel` for the single env's step, in five arguments (see
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
     :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
     physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
@@ -665,6 +666,7 @@ def _step_post(tab, active, steps, check, blk, obs, agent):
     array (``6 n`` floats), so the step allocates nothing, and the formation flags
     (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block
     ``blk (10, n, 2)``."""
+    active = _bools(tab, 18)
     n = active.shape[0]
     qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
     xpos = _f64_2d(_f64s(tab, 2), tab[3 * 2 + 1] // 3, 3)
@@ -701,11 +703,12 @@ def _step_post(tab, active, steps, check, blk, obs, agent):
 #: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
 #: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
 #: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
-#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats).
+#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats);
+#: the env's ``active``.
 TABLE_DTYPES = tuple(np.dtype(t) for t in (
     np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
     np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
-    np.float64, np.int64, np.float64, np.float64))
+    np.float64, np.int64, np.float64, np.float64, np.bool_))
 _STRIDED = 5  # the warning numbers
 
 
@@ -713,7 +716,7 @@ def array_table(arrays) -> np.ndarray:
     """The arrays a formation env's compiled step reads and writes that stay for an
     episode, as one int64 array of ``(address, size, step)`` triples: one argument
     of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
-    eighteen (each array argument of a compiled call costs about 0.05 us: numba
+    nineteen (each array argument of a compiled call costs about 0.05 us: numba
     wraps it for the call). The kernels view the memory in place (``numba.carray``),
     so they read and write the very arrays given; those views hold no reference
     count, so the kernels' many slices of them count none either (the post-physics
