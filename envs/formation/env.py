@@ -29,7 +29,8 @@ from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
 from ..calls import compiled_entry
 from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
-                      pack_static, step_controls_kernel, step_post_kernel)
+                      pack_static, step_controls_kernel, step_post_agent_kernel,
+                      step_post_kernel)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -721,7 +722,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         calls = fs.calls or fs.resolve(self)
         if self.agents and self._fill_actions(actions, fs) and \
-                calls[0](0.0, 0.0, -1, prev, blk, self.active, calls[2]) < 0:
+                calls[0](0.0, 0.0, -1, prev, blk, calls[2]) < 0:
             self._f_control = None  # blk[6] once the step is done (the property)
         else:
             self._set_controls(actions, fs, self._views())  # validates (base's errors), clips
@@ -755,7 +756,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         env = self
         i = self.agent_id[agent]
         n = self.n
-        blk_shape, obs_shape = fs.blk_shape, fs.obs_shape
+        blk_shape, obs_len = fs.blk_shape, fs.obs_shape[1]
         discrete, pairs, shape = fs.discrete, fs.discrete_pairs, fs.shape
         f32, f64 = fs.float_dtypes
         float_dtypes = fs.float_dtypes
@@ -786,13 +787,12 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
             else:
                 return fallback(action)
-            controls, post, tab, _ = fs.calls or fs.resolve(env)
+            controls, _, tab, _, post = fs.calls or fs.resolve(env)
             blk = empty(blk_shape)
             prev = env._beh
             if prev is None:
                 prev = env._reset_block(fs)
-            active = env.active
-            if controls(ax, ay, i, prev, blk, active, tab) >= 0:
+            if controls(ax, ay, i, prev, blk, tab) >= 0:
                 return fallback(action)  # (a non-finite action: nothing changed yet)
             env._f_control = None  # blk[6] once the step is done (the property)
             # _physics_and_task, inline
@@ -802,9 +802,9 @@ class FormationParallelEnv(PhysicalParallelEnv):
             steps = env.steps = env.steps + 1
             render = env.render_mode
             if render:
-                env.trail.append(np.where(active[:, None], env.positions(), np.nan))
-            obs = empty(obs_shape, float32)
-            group, last, code = post(tab, active, steps, True, blk, obs)
+                env.trail.append(np.where(env.active[:, None], env.positions(), np.nan))
+            obs = empty(obs_len, float32)  # (agent's alone)
+            group, last, code = post(tab, steps, True, blk, obs, i)
             if code != 0:  # physics fault: the base's containment
                 env._fault = code
                 env.steps = steps - 1
@@ -817,11 +817,11 @@ class FormationParallelEnv(PhysicalParallelEnv):
             env._beh = blk
             env._behaviors = env._powers = None
             trunc = steps >= max_steps and not group
-            t = row.tolist()
+            r_arg, r_grg, r_oc, r_fd, dist, fd, coll, reach, reward = row.tolist()
             info = {
-                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
-                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
-                "distance_to_goal": t[4], "formation_displacement": t[5],
+                "reward_arg": r_arg, "reward_grg": r_grg, "reward_oc": r_oc, "reward_fd": r_fd,
+                "collision": coll > 0.5, "reached_goal": reach > 0.5,
+                "distance_to_goal": dist, "formation_displacement": fd,
                 "f_bb": blk[k8], "f_control": blk[k7],
             }
             if last:
@@ -829,7 +829,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if group or trunc:
                 for a in list(env.agents):
                     env._remove(a)
-            return obs[i], t[8], group, trunc, info
+            return obs, reward, group, trunc, info
 
         return step
 
@@ -854,7 +854,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, code = calls[1](calls[2], self.active, self.steps, True, blk, obs)
+        group, last, code = calls[1](calls[2], self.steps, True, blk, obs)
         if code != 0:
             self._fault = code
             self.steps -= 1
@@ -944,7 +944,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         blk[6] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, _ = calls[1](calls[2], self.active, self.steps, False, blk, obs)
+        group, last, _ = calls[1](calls[2], self.steps, False, blk, obs)
         self._beh, self._behaviors, self._powers = blk, None, None
         return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
@@ -1163,6 +1163,7 @@ class _FastStep:
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
+        self.scratch = np.zeros(6 * env.n)  # step_post_kernel's (see its doc)
         self.sensor = None
         self.static = ()
         self.calls: tuple | None = None  # resolve()'s, for the episode
@@ -1180,30 +1181,34 @@ class _FastStep:
         self.calls = self.entries = None
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, post, tab, arrays)``: the compiled entries of
-        :func:`step_controls_kernel` and :func:`step_post_kernel` (``entries``) and the
+        """``(controls, post, tab, arrays, post_agent)``: the compiled entries of
+        :func:`step_controls_kernel`, :func:`step_post_kernel` and
+        :func:`step_post_agent_kernel` (``entries``) and the
         episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
         kernels use that stay for the episode (the views of ``data``, the episode's
         ``_ep`` and warning counts, this object's packed arrays and the sensor's
-        buffers), held here as long as ``tab``. The step adds its own: the action's
-        two floats, the robot (an int), the env's ``active``, the previous and the new
-        block and the new observation array, all of the types the entries were
-        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, C order), and the
+        buffers, the env's ``active``: made once, changed in place), held here as long
+        as ``tab``. The step adds its own: the action's two floats, the robot (an
+        int), the previous and the new block and the new observation array, all of the types the entries were
+        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
+        row of it for ``post_agent``, C order), and the
         step count (an int). Made again for each episode (``_reset_task``), after
         ``bind`` and in a copy, so every array it holds is the env's now."""
         v = env._views()
         arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
                   self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
-                  v[4])
+                  v[4], self.scratch, env.active)
         tab = array_table(arrays)
         entries = self.entries
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
             entries = self.entries = (
-                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, env.active, tab)),
-                compiled_entry(step_post_kernel, (tab, env.active, 0, True, blk, obs)))
-        self.calls = (entries[0], entries[1], tab, arrays)
+                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, tab)),
+                compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
+                compiled_entry(step_post_agent_kernel,
+                               (tab, 0, True, blk, obs[0].copy(), 0)))
+        self.calls = (entries[0], entries[1], tab, arrays, entries[2])
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:

@@ -43,7 +43,8 @@ import numpy as np
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
-from ..calls import address_table
+from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table
+from ..calls import bools as _bools
 from ..calls import f64s as _f64s
 from ..calls import i32s as _i32s
 from ..calls import i32s_strided as _i32s_strided
@@ -69,7 +70,16 @@ def _rep(gap, sphere, margin, gain, inside):
 @numba.njit(cache=True)
 def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out):
     # behaviors.py:behavior_vectors (slot_positions for the unit-center reference with
-    # fixed slots, the four schemas, combine_behaviors) in one loop; held equal by
+    # fixed slots, the four schemas, combine_behaviors); returns the formation flags
+    keeps = np.empty(pos.shape[0], dtype=np.bool_)
+    _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out, keeps)
+    return keeps
+
+
+@numba.njit(cache=True)
+def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out, keeps):
+    # _bb_kernel writing the formation flags into ``keeps (n,)`` (bool, or float: 1.0
+    # and 0.0) instead of a new array; in one loop; held equal by
     # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original
     # prm: goal_gain, formation_gain, dead_zone, controlled_zone, obstacle_gain,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
@@ -84,8 +94,8 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
             cnt += 1
             rx += pos[i, 0]
             ry += pos[i, 1]
-    keeps = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        keeps[i] = False
         slots[i, 0] = pos[i, 0]
         slots[i, 1] = pos[i, 1]
     if cnt > 0:
@@ -175,7 +185,6 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
                 mf[i, c] = 0.0
                 ao[i, c] = 0.0
                 an[i, c] = 0.0
-    return keeps
 
 
 @functools.lru_cache(maxsize=64)
@@ -220,6 +229,46 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 
 
 # ------------------------------------------------------------ the env's step
+# Views of a contiguous array's memory in another shape: what ``a.reshape(shape)``
+# gives, without numba's reshape helper (a call of some 20 ns, against none: the
+# post-physics step takes some twenty such views). They hold no reference count: the
+# array viewed outlives them (an argument of the kernel that takes them).
+@numba.njit(cache=True, inline="always")
+def _check_view(a, size):
+    if not a.flags.c_contiguous or a.size != size:
+        raise ValueError("a view needs a contiguous array of its size")
+
+
+@numba.njit(cache=True, inline="always")
+def _f64_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_f64_at(a.ctypes.data), (r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _f64_3d(a, b, r, c):
+    _check_view(a, b * r * c)
+    return numba.carray(_f64_at(a.ctypes.data), (b, r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _i32_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_i32_at(a.ctypes.data), (r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _b_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_b_at(a.ctypes.data), (r, c))
+
+
+@numba.njit(cache=True, inline="always")
+def _f32_2d(a, r, c):
+    _check_view(a, r * c)
+    return numba.carray(_f32_at(a.ctypes.data), (r, c))
+
+
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
     # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations (held
@@ -314,13 +363,13 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
 
 
 @numba.njit(cache=True)
-def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
-    """:func:`controls_kernel` in one call of seven arguments for the single env's
+def step_controls_kernel(ax, ay, agent, prev, blk, tab):
+    """:func:`controls_kernel` in one call of six arguments for the single env's
     step (a compiled call pays per argument, about 0.05 us an array, over half a
     microsecond for controls_kernel's eleven): the same operations, in the same
     order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
-    fixed for an episode, ``cf``, ``ci`` and ``ctrl``, come as the episode's
-    :func:`array_table` ``tab``.
+    fixed for an episode, ``cf``, ``ci``, ``ctrl`` and the env's ``active``, come as
+    the episode's :func:`array_table` ``tab``.
 
     ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
     forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
@@ -332,7 +381,7 @@ def step_controls_kernel(ax, ay, agent, prev, blk, active, tab):
     writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
-    cf, ci, ctrl = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16)
+    cf, ci, ctrl, active = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16), _bools(tab, 18)
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
     if check:
@@ -422,6 +471,20 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     on a fault (code != 0) it returns at once, changing nothing but
     ``warning_counts``.
     """
+    n = active.shape[0]
+    return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
+                      dist4, gid4, pow4, pnt, check, warnings, warning_ids, warning_counts,
+                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n), -1)
+
+
+@numba.njit(cache=True)
+def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4,
+               gid4, pow4, pnt, check, warnings, warning_ids, warning_counts, qvel, beh,
+               keeps, terms, obs, pos, fd_act, agent):
+    # post_physics_kernel with its scratch arrays given: the positions ``pos (n, 2)``
+    # and ``fd_act (n,)``; the formation flags go into ``keeps (n,)`` (bool, or float:
+    # 1.0 and 0.0). With ``agent >= 0`` only robot ``agent``'s observation is made,
+    # into ``obs[0]``
     if check:
         code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
         if code != 0:
@@ -435,9 +498,9 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     D = 8 + 2 * R + 1
     goal = ep[0:2]
     o = 2
-    circles = ep[o:o + 2 * M].reshape((M, 2))
+    circles = _f64_2d(ep[o:o + 2 * M], M, 2)
     o += 2 * M
-    prev_pos = ep[o:o + 2 * n].reshape((n, 2))
+    prev_pos = _f64_2d(ep[o:o + 2 * n], n, 2)
     o += 2 * n
     travelled = ep[o:o + n]
     o += n
@@ -449,7 +512,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     o += n
     fd_sum = ep[o:o + 1]
     o = 8
-    agent_qpos = ints[o:o + 2 * n].reshape((n, 2))
+    agent_qpos = _i32_2d(ints[o:o + 2 * n], n, 2)
     o += 2 * n
     agent_body = ints[o:o + n]
     o += n
@@ -462,15 +525,15 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     gbody = ints[o:o + G]
     cutoff, ray_radius, sensor_range = floats[0], floats[1], floats[2]
     o = 3
-    directions = floats[o:o + 3 * R].reshape((R, 3))
+    directions = _f64_2d(floats[o:o + 3 * R], R, 3)
     o += 3 * R
-    boundaries = floats[o:o + 3 * R].reshape((R, 3))
+    boundaries = _f64_2d(floats[o:o + 3 * R], R, 3)
     o += 3 * R
-    gsize = floats[o:o + 3 * G].reshape((G, 3))
+    gsize = _f64_2d(floats[o:o + 3 * G], G, 3)
     o += 3 * G
     grbound = floats[o:o + G]
     o += G
-    offsets = floats[o:o + 2 * n].reshape((n, 2))
+    offsets = _f64_2d(floats[o:o + 2 * n], n, 2)
     o += 2 * n
     fprm = floats[o:o + 8]
     # ray sensing (RaySensor.sense)
@@ -479,19 +542,17 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         pnt[0, i, 0] = xpos[b, 0]
         pnt[0, i, 1] = xpos[b, 1]
         pnt[0, i, 2] = xpos[b, 2]
-    cast_rays(pnt, active.reshape((1, n)), agent_body, directions, geoms, chan, gtype, gsize,
-              gbody, grbound, geom_xpos.reshape((1, G, 3)), geom_xmat.reshape((1, G, 9)),
+    cast_rays(pnt, _b_2d(active, 1, n), agent_body, directions, geoms, chan, gtype, gsize,
+              gbody, grbound, _f64_3d(geom_xpos, 1, G, 3), _f64_3d(geom_xmat, 1, G, 9),
               cutoff, ray_radius, sensor_range, dist4, gid4, pow4, sector, boundaries)
     powers = pow4[0]
     # positions and the behaviour vectors (FormationParallelEnv._sense)
-    pos = np.empty((n, 2))
     for i in range(n):
         pos[i, 0] = qpos[agent_qpos[i, 0]]
         pos[i, 1] = qpos[agent_qpos[i, 1]]
     r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
     k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
-    keeps = _bb_kernel(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh)
-    keeps_out[:] = keeps
+    _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
     for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
         for c in range(2):
             beh[7, i, c] = beh[6, i, c]
@@ -499,10 +560,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
     # formation_displacement)
     tol = 1e-3
-    terms[:] = 0.0
-    touch = np.zeros(n, dtype=np.bool_)
-    reached = np.zeros(n, dtype=np.bool_)
-    fd_act = np.empty(n)
+    # (touching and reaching are kept as terms' 0/1 columns 6 and 7)
     cnt = 0
     group = False
     for i in range(n):
@@ -527,7 +585,6 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
                 (py + r_a >= L - tol):
             t = True
         t = t and active[i]
-        touch[i] = t
         if t:
             touch_steps[i] += 1.0
         fd = 0.0
@@ -538,12 +595,12 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
         if active[i]:
             fd_act[cnt] = fd
             cnt += 1
-        reached[i] = (dist <= goal_radius) and active[i]
-        group = group or reached[i]
+        reached = (dist <= goal_radius) and active[i]
+        group = group or reached
         terms[i, 4] = dist
         terms[i, 5] = fd
         terms[i, 6] = 1.0 if t else 0.0
-        terms[i, 7] = 1.0 if reached[i] else 0.0
+        terms[i, 7] = 1.0 if reached else 0.0
     fd_now = 0.0
     if cnt > 0:
         fd_now = _np_sum(fd_act, cnt) / cnt
@@ -556,9 +613,9 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     else:
         fd_total = fd_sum[0]
     for i in range(n):
-        r_arg = k_arg if reached[i] else 0.0
+        r_arg = k_arg if terms[i, 7] != 0.0 else 0.0
         r_grg = k_grg if group else 0.0
-        r_oc = -k_oc if touch[i] else 0.0
+        r_oc = -k_oc if terms[i, 6] != 0.0 else 0.0
         r_fd = -k_fd * fd_total if last else 0.0
         terms[i, 0] = r_arg
         terms[i, 1] = r_grg
@@ -568,51 +625,76 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
             r = ((r_arg + r_grg) + r_oc) + r_fd
             terms[i, 8] = r
             returns[i] += r
+        else:
+            terms[i, 8] = 0.0
     # observations (FormationParallelEnv._observe)
     idv = max(n - 1, 1)
     for i in range(n):
+        if agent >= 0 and i != agent:
+            continue
+        j = 0 if agent >= 0 else i
         for k in range(4):
-            obs[i, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
-            obs[i, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
+            obs[j, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
+            obs[j, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
         for r in range(R):
-            obs[i, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
-            obs[i, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
-        obs[i, D - 1] = _clip_obs(np.float32(i / idv))
+            obs[j, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
+            obs[j, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
+        obs[j, D - 1] = _clip_obs(np.float32(i / idv))
     return group, last, 0
 
 
 @numba.njit(cache=True)
-def step_post_kernel(tab, active, steps, check, blk, obs):
-    """:func:`post_physics_kernel` for the single env's step, in six arguments (see
+def step_post_kernel(tab, steps, check, blk, obs):
+    return _step_post(tab, steps, check, blk, obs, -1)
+
+
+@numba.njit(cache=True)
+def step_post_agent_kernel(tab, steps, check, blk, obs, agent):
+    """:func:`step_post_kernel` for the one-robot step of the Gymnasium view: only
+    robot ``agent``'s observation is made, into ``obs (D,)`` (float32)."""
+    return _step_post(tab, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent)
+
+
+@numba.njit(cache=True)
+def _step_post(tab, steps, check, blk, obs, agent):
+    """:func:`post_physics_kernel` for the single env's step, in five arguments (see
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
     :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
     physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
-    followed by the 11 behaviour gains of :func:`_params`; the ray origins are a
-    scratch array of its own, and the formation flags (``keeps``) go into
-    ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block ``blk (10, n, 2)``."""
+    followed by the 11 behaviour gains of :func:`_params`; the ray origins, the
+    positions and the active robots' formation displacements are the table's scratch
+    array (``6 n`` floats), so the step allocates nothing, and the formation flags
+    (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block
+    ``blk (10, n, 2)``."""
+    active = _bools(tab, 18)
     n = active.shape[0]
     qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
-    xpos = _f64s(tab, 2).reshape((tab[3 * 2 + 1] // 3, 3))
-    geom_xpos = _f64s(tab, 3).reshape((tab[3 * 3 + 1] // 3, 3))
-    geom_xmat = _f64s(tab, 4).reshape((tab[3 * 4 + 1] // 9, 9))
+    xpos = _f64_2d(_f64s(tab, 2), tab[3 * 2 + 1] // 3, 3)
+    geom_xpos = _f64_2d(_f64s(tab, 3), tab[3 * 3 + 1] // 3, 3)
+    geom_xmat = _f64_2d(_f64s(tab, 4), tab[3 * 4 + 1] // 9, 9)
     warnings, ep, warning_counts = _i32s_strided(tab, 5), _f64s(tab, 6), _i32s(tab, 7)
     ints, floats = _i32s(tab, 8), _f64s(tab, 9)
     R = tab[3 * 10 + 1] // (2 * n)
-    dist4 = _f64s(tab, 10).reshape((1, n, R, 2))
-    gid4 = _i32s(tab, 11).reshape((1, n, R, 2))
-    pow4 = _f64s(tab, 12).reshape((1, n, R, 2))
-    terms = _f64s(tab, 13).reshape((n, tab[3 * 13 + 1] // n))
+    if tab[3 * 10 + 1] != 2 * n * R or tab[3 * 11 + 1] != 2 * n * R or \
+            tab[3 * 12 + 1] != 2 * n * R:
+        raise ValueError("the sensor's buffers must hold (1, n, R, 2) items")
+    dist4 = numba.carray(_f64_at(tab[3 * 10]), (1, n, R, 2))
+    gid4 = numba.carray(_i32_at(tab[3 * 11]), (1, n, R, 2))
+    pow4 = numba.carray(_f64_at(tab[3 * 12]), (1, n, R, 2))
+    terms = _f64_2d(_f64s(tab, 13), n, tab[3 * 13 + 1] // n)
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
     prm = floats[floats.shape[0] - 11:]
-    pnt = np.empty((1, n, 3))
-    keeps = np.empty(n, dtype=np.bool_)
-    group, last, code = post_physics_kernel(
+    scr = _f64s(tab, 17)
+    pnt = _f64_3d(scr[0:3 * n], 1, n, 3)
+    pos = _f64_2d(scr[3 * n:5 * n], n, 2)
+    fd_act = scr[5 * n:6 * n]
+    group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
-        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, keeps, terms, obs)
+        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
+        pos, fd_act, agent)
     if code == 0:
         for i in range(n):
-            blk[9, i, 0] = 1.0 if keeps[i] else 0.0
             blk[9, i, 1] = 0.0
     return group, last, code
 
@@ -621,11 +703,12 @@ def step_post_kernel(tab, active, steps, check, blk, obs):
 #: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
 #: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
 #: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
-#: ``cf``, ``ci`` and ``data.ctrl``.
+#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats);
+#: the env's ``active``.
 TABLE_DTYPES = tuple(np.dtype(t) for t in (
     np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
     np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
-    np.float64, np.int64, np.float64))
+    np.float64, np.int64, np.float64, np.float64, np.bool_))
 _STRIDED = 5  # the warning numbers
 
 
@@ -633,7 +716,7 @@ def array_table(arrays) -> np.ndarray:
     """The arrays a formation env's compiled step reads and writes that stay for an
     episode, as one int64 array of ``(address, size, step)`` triples: one argument
     of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
-    seventeen (each array argument of a compiled call costs about 0.05 us: numba
+    nineteen (each array argument of a compiled call costs about 0.05 us: numba
     wraps it for the call). The kernels view the memory in place (``numba.carray``),
     so they read and write the very arrays given; those views hold no reference
     count, so the kernels' many slices of them count none either (the post-physics
