@@ -18,6 +18,8 @@ required hooks
 optional hooks
     ``_agent_spec()``              the robot's :class:`~mjrescue.models.builder.AgentSpec`
     ``_before_physics()``          e.g. move mocap threats along their path
+    ``_observe_all()``             a reset's observations of every active robot, by
+                                   agent (default: ``_observe``'s)
     ``_overlays()``                extra drawing for ``render()``
     ``_observation_space()`` / ``_action_space()``
 
@@ -76,6 +78,15 @@ def _state_check(number, ids, counts, qpos, qvel) -> int:
         if not math.isfinite(x):
             return -1
     return 0
+
+
+def _run(addresses: np.ndarray) -> slice | None:
+    """The slice of the addresses ``(n, 2)`` in robot order, where they are one
+    unbroken increasing range (each robot's x then y); else ``None``."""
+    a = np.asarray(addresses).reshape(-1)
+    if a.size and np.array_equal(a, np.arange(a[0], a[0] + a.size)):
+        return slice(int(a[0]), int(a[0]) + a.size)
+    return None
 
 
 class PhysicalParallelEnv(ParallelEnv):
@@ -241,9 +252,13 @@ class PhysicalParallelEnv(ParallelEnv):
         self.trail: list[np.ndarray] = [self.positions()] if self.render_mode else []
         self._warn_counts = self._warning_counts()
         self._sense()
-        obs = {a: self._observe(self.agent_id[a]) for a in self.agents}
+        obs = self._observe_all()
         infos = {a: self._reset_info(self.agent_id[a]) for a in self.agents}
         return obs, infos
+
+    def _observe_all(self) -> dict[str, np.ndarray]:
+        """Every active robot's observation (``_observe``), by agent: a reset's."""
+        return {a: self._observe(self.agent_id[a]) for a in self.agents}
 
     def _reset_info(self, i: int) -> dict:
         return {}
@@ -324,6 +339,47 @@ class PhysicalParallelEnv(ParallelEnv):
         self.data.qvel[self.index.agent_qvel[i]] = 0.0
         self.data.ctrl[self.index.agent_ctrl[i]] = 0.0
         mujoco.mj_kinematics(self.model, self.data)
+
+    def _remove_all(self) -> None:
+        """``_remove`` of every active robot (an episode's end): the same state, with
+        the robots' arrays written at once and one ``mj_kinematics`` call after them
+        all, instead of one a robot (kinematics depends on the positions alone, so
+        the last call's result is the same). A subclass's own ``_remove`` is called
+        for each robot in turn."""
+        if type(self)._remove is not PhysicalParallelEnv._remove:
+            for a in list(self.agents):
+                self._remove(a)
+            return
+        agents = self.agents
+        if not agents:
+            return
+        ix = self.index
+        if len(agents) == self.n:  # all of them: slices where the addresses are ranges
+            runs = self.__dict__.get("_agent_runs")
+            if runs is None or runs[0] is not ix:
+                runs = self._agent_runs = (ix, *(_run(a) for a in (
+                    ix.agent_qpos, ix.agent_qvel, ix.agent_ctrl)))
+            if None not in runs:
+                agents.clear()
+                v = self._views()
+                qpos = v[2][runs[1]]
+                self.active[:] = False
+                self.left_at[:] = qpos.reshape(self.n, 2)
+                qpos[:] = self._parked.reshape(-1)
+                v[3][runs[2]] = 0.0
+                v[4][runs[3]] = 0.0
+                mujoco.mj_kinematics(self.model, v[0])
+                return
+        ids = [self.agent_id[a] for a in agents]
+        agents.clear()
+        d = self.data
+        q = ix.agent_qpos[ids]
+        self.active[ids] = False
+        self.left_at[ids] = d.qpos[q]
+        d.qpos[q] = self._parked[ids]
+        d.qvel[ix.agent_qvel[ids]] = 0.0
+        d.ctrl[ix.agent_ctrl[ids]] = 0.0
+        mujoco.mj_kinematics(self.model, d)
 
     def _sense(self) -> None:
         self.powers = self.sensor.sense(self.data, self.active)

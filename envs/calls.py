@@ -115,7 +115,18 @@ def address_table(arrays, dtypes, strided=(), name="address_table") -> np.ndarra
     if len(arrays) != len(dtypes):
         raise TypeError(f"{name} takes {len(dtypes)} arrays, got {len(arrays)}")
     tab = np.empty(3 * len(arrays), dtype=np.int64)
-    for k, (a, dt) in enumerate(zip(arrays, dtypes)):
+    update_table(tab, arrays, dtypes, range(len(arrays)), strided, name)
+    return tab
+
+
+def update_table(tab: np.ndarray, arrays, dtypes, positions, strided=(),
+                 name="address_table") -> None:
+    """Write the triples of ``arrays[k]`` for each ``k`` in ``positions`` into the
+    table ``tab`` in place, with :func:`address_table`'s checks: a table whose other
+    arrays stay, given new ones at a few positions (the formation env's arrays of a
+    new episode), without the checks of them all."""
+    for k in positions:
+        a, dt = arrays[k], dtypes[k]
         if type(a) is not np.ndarray or a.dtype != dt or not a.flags.aligned:
             raise TypeError(f"{name}: array {k} must be an aligned {dt} array")
         if k in strided and a.ndim == 1 and a.size and a.strides[0] > 0 and \
@@ -127,4 +138,3 @@ def address_table(arrays, dtypes, strided=(), name="address_table") -> np.ndarra
             raise TypeError(f"{name}: array {k} must be " + (
                 "a 1-d array of positive stride" if k in strided else "C-contiguous"))
         tab[3 * k:3 * k + 3] = (a.__array_interface__["data"][0], a.size, step)
-    return tab

@@ -317,6 +317,13 @@ def test_gymnasium_view_outputs_are_not_reused_and_bad_actions_raise():
     assert env.par._step_agent("agent_0", [0.0, 0.0]) is None
 
 
+def array_table_arrays(env):
+    """The arrays of the env's table, in its order, as the env holds them now."""
+    fs, v = env._fast_step, env._views()
+    return (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, fs.ints, fs.floats,
+            fs.dist4, fs.gid4, fs.pow4, fs.rows, fs.cf, fs.ci, v[4], fs.scratch, env.active)
+
+
 def test_array_table_takes_only_the_arrays_it_can_view():
     """The kernels view the table's memory in place: wrong dtypes, layouts or counts
     are refused (TypeError), and the env's table holds this episode's arrays (made
@@ -341,7 +348,22 @@ def test_array_table_takes_only_the_arrays_it_can_view():
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
     calls = env._fast_step.calls
     assert calls[3][6] is env._ep and calls[3][7] is env._warn_counts
+    tab = calls[2]
     env.reset(seed=1)
-    assert env._fast_step.calls is None  # the new episode's arrays: a new table
+    # the new episode's arrays in the table (the reset's sensing resolves it): the
+    # last table, rewritten at their two positions, the others as they were
+    calls = env._fast_step.calls
+    assert calls[3][6] is env._ep and calls[3][7] is env._warn_counts
+    assert calls[2] is tab
+    assert tab[18] == env._ep.__array_interface__["data"][0] and tab[19] == env._ep.size
+    assert tab[21] == env._warn_counts.__array_interface__["data"][0]
+    assert all(a is b for k, (a, b) in enumerate(zip(calls[3], array_table_arrays(env)))
+               if k not in (6, 7))
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert env._fast_step.calls[3][6] is env._ep
+    env.sensor = type(env.sensor)(env.model, env.sensor.agent_body, env.sensor.directions,
+                                  env.sensor.radius, env.sensor.sensor_range,
+                                  mode=env.sensor.mode, agent_geom=env.sensor.agent_geom)
+    env.reset(seed=2)  # another sensor: a table made anew
+    assert env._fast_step.calls[2] is not tab
+    assert env._fast_step.calls[3][10] is env.sensor._dist4

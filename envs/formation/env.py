@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -29,8 +30,8 @@ from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
 from ..calls import compiled_entry
 from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
-                      pack_static, step_controls_kernel, step_post_agent_kernel,
-                      step_post_kernel)
+                      pack_static, reset_post_kernel, step_controls_kernel,
+                      step_post_agent_kernel, step_post_kernel, update_array_table)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -257,16 +258,18 @@ def _segment_blocked(a: np.ndarray, b: np.ndarray, circles: np.ndarray, r: float
     return bool((np.linalg.norm(circles - near, axis=1) < r).any())
 
 
+@functools.lru_cache(maxsize=64)
 def _episode_layout(n: int, m: int) -> tuple[dict[str, tuple[int, int, tuple]], int]:
     """Where each per-episode array lies in the env's flat ``_ep`` array: goal (2),
     circles (m, 2), prev_pos (n, 2), travelled, touch_steps, fd_agent_sum, returns (n
     each), fd_sum (the last element). Returns ``(name -> (start, stop, shape), size)``;
-    ``post_physics_kernel`` reads the same layout."""
+    ``post_physics_kernel`` reads the same layout. Made once per ``(n, m)`` (every
+    reset asks for it) and shared: read it, never change it."""
     out, at = {}, 0
     for name, shape in (("goal", (2,)), ("circles", (m, 2)), ("prev_pos", (n, 2)),
                         ("travelled", (n,)), ("touch_steps", (n,)), ("fd_agent_sum", (n,)),
                         ("returns", (n,))):
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         out[name] = (at, at + size, shape)
         at += size
     return out, at + 1
@@ -625,12 +628,28 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if len(self.circles):
             self.data.mocap_pos[self.index.circle_mocap, :2] = self.circles
         self.model.site_pos[self._goal_site(), :2] = self.goal
-        starts = self._start_slots(self.start_centre, self.goal)
+        starts, self.straight_distance = self._start_of(self.start_centre, self.goal)
         self.set_positions(starts)
         self.start_positions = starts.copy()
-        self.straight_distance = float(np.linalg.norm(self.goal - self.start_centre))
         self._prev_pos = starts
         self.f_control = np.zeros((self.n, 2))
+
+    def _start_of(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, float]:
+        """The robots' start slots (``_start_slots``) and the straight start-goal
+        distance of an episode from ``start`` to ``goal``. Kept for the last start,
+        goal and formation offsets (the study's fixed worlds start every episode
+        alike): the same numbers, without their small numpy calls on each reset.
+        The slots returned are shared: copy them to change them."""
+        if type(self)._start_slots is not FormationParallelEnv._start_slots:
+            return (self._start_slots(start, goal),
+                    float(np.linalg.norm(goal - start)))
+        key = (start.tobytes(), goal.tobytes(), self.offsets.tobytes())
+        kept = self.__dict__.get("_start_kept")
+        if kept is None or kept[0] != key:
+            slots = self._start_slots(start, goal)
+            slots.flags.writeable = False
+            kept = self._start_kept = (key, slots, float(np.linalg.norm(goal - start)))
+        return kept[1], kept[2]
 
     @property
     def behaviors(self) -> dict[str, np.ndarray]:
@@ -676,9 +695,28 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self._powers = value
 
     def _goal_site(self) -> int:
-        return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+        kept = self.__dict__.get("_goal_site_id")  # (model, id): looked up once a model
+        if kept is None or kept[0] is not self.model:
+            kept = self._goal_site_id = (
+                self.model, mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal"))
+        return kept[1]
 
     def _sense(self) -> None:
+        fs = self.__dict__.get("_fast_step") or self._fast()
+        s = self.sensor
+        if fs.post and type(s) is RaySensor and s.backend == "numba":
+            # the sensing, behaviours and observations in one compiled call on the
+            # step's table (reset_post_kernel): the same numbers as below and as
+            # _observe; the observations wait for _observe_all
+            if fs.sensor is not s:
+                fs.bind(self)
+            calls = fs.calls or fs.resolve(self)
+            blk = np.zeros(fs.blk_shape)
+            obs = np.empty(fs.obs_shape, np.float32)
+            calls[5](calls[2], blk, obs)
+            self._beh, self._behaviors, self._powers = blk, None, None
+            self._sensed_obs = (blk, obs)
+            return
         super()._sense()
         c = self.config
         self.behaviors = fast_behavior_vectors(  # compiled (envs/formation/kernels.py)
@@ -787,7 +825,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
             else:
                 return fallback(action)
-            controls, _, tab, _, post = fs.calls or fs.resolve(env)
+            controls, _, tab, _, post, _ = fs.calls or fs.resolve(env)
             blk = empty(blk_shape)
             prev = env._beh
             if prev is None:
@@ -827,8 +865,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if last:
                 info["episode_metrics"] = env._episode_metrics(i, group)
             if group or trunc:
-                for a in list(env.agents):
-                    env._remove(a)
+                env._remove_all()
             return obs, reward, group, trunc, info
 
         return step
@@ -972,8 +1009,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         terms = dict.fromkeys(agents, group)
         truncs = dict.fromkeys(agents, trunc)
         if group or trunc:
-            for a in list(agents):
-                self._remove(a)
+            self._remove_all()
         return obs_d, rewards, terms, truncs, infos
 
     def _controls(self, actions):
@@ -997,6 +1033,27 @@ class FormationParallelEnv(PhysicalParallelEnv):
         o[nb:-1] = self.powers[i].reshape(-1)
         o[-1] = i / max(self.n - 1, 1)
         return np.clip(o, -OBS_LIMIT, OBS_LIMIT)
+
+    def _observe_all(self) -> dict[str, np.ndarray]:
+        """``_observe`` of every active robot at once: one array of rows, the same
+        numbers (float32 casts, then the clip, as ``_observe``), by agent."""
+        if type(self)._observe is not FormationParallelEnv._observe:
+            return super()._observe_all()
+        rows = self.agent_id
+        sensed = self.__dict__.get("_sensed_obs")
+        if sensed is not None and sensed[0] is self._beh:  # (made by the compiled _sense)
+            self._sensed_obs = None
+            o = sensed[1]
+            return {a: o[rows[a]] for a in self.agents}
+        n = self.n
+        b = self.behaviors
+        o = np.empty((n, *self._obs_spaces[self.possible_agents[0]].shape), dtype=np.float32)
+        for k, name in enumerate(BEHAVIORS):
+            o[:, 2 * k:2 * k + 2] = b[name]
+        o[:, 2 * len(BEHAVIORS):-1] = self.powers.reshape(n, -1)
+        o[:, -1] = np.arange(n) / max(n - 1, 1)
+        np.clip(o, -OBS_LIMIT, OBS_LIMIT, out=o)
+        return {a: o[rows[a]] for a in self.agents}
 
     def touching_obstacle(self) -> np.ndarray:
         """Robots in contact with an obstacle or a wall (surface gap <= 1 mm)."""
@@ -1063,13 +1120,14 @@ class FormationParallelEnv(PhysicalParallelEnv):
 
     def _episode_metrics(self, i: int, success: bool) -> dict[str, float]:
         T = max(self.steps, 1)
+        ep, lay = self._ep, self._ep_layout  # (the running sums' elements, read in place)
         m = {
             "success": float(success),
-            "path_ratio": float(self.travelled[i] / max(self.straight_distance, 1e-9)),
-            "obstacle_collision_frequency": float(self.touch_steps[i] / T),
-            "avg_formation_displacement": float(self.fd_agent_sum[i] / T),
+            "path_ratio": float(ep[lay["travelled"][0] + i] / max(self.straight_distance, 1e-9)),
+            "obstacle_collision_frequency": float(ep[lay["touch_steps"][0] + i] / T),
+            "avg_formation_displacement": float(ep[lay["fd_agent_sum"][0] + i] / T),
             "episode_length": float(self.steps),
-            "mean_reward": float(self.returns[i] / T),
+            "mean_reward": float(ep[lay["returns"][0] + i] / T),
         }
         if success:
             m["iterations_to_goal"] = float(self.steps)
@@ -1168,22 +1226,23 @@ class _FastStep:
         self.static = ()
         self.calls: tuple | None = None  # resolve()'s, for the episode
         self.entries: tuple | None = None  # the kernels' compiled entries (resolve)
+        self.last: tuple | None = None  # the views, table and arrays resolve() last made
 
     def __getstate__(self) -> dict:
         # the compiled entries do not pickle, and a copy's arrays are others: the copy
         # resolves its calls again
-        return {**self.__dict__, "calls": None, "entries": None}
+        return {**self.__dict__, "calls": None, "entries": None, "last": None}
 
     def __setstate__(self, state: dict) -> None:
         # a copy (deep copy, pickle) copies cf and f_rl apart: f_rl is a view of cf again
         self.__dict__.update(state)
         self.f_rl = self.cf[4:].reshape(-1, 2)
-        self.calls = self.entries = None
+        self.calls = self.entries = self.last = None
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, post, tab, arrays, post_agent)``: the compiled entries of
-        :func:`step_controls_kernel`, :func:`step_post_kernel` and
-        :func:`step_post_agent_kernel` (``entries``) and the
+        """``(controls, post, tab, arrays, post_agent, reset)``: the compiled entries of
+        :func:`step_controls_kernel`, :func:`step_post_kernel`,
+        :func:`step_post_agent_kernel` and :func:`reset_post_kernel` (``entries``) and the
         episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
         kernels use that stay for the episode (the views of ``data``, the episode's
         ``_ep`` and warning counts, this object's packed arrays and the sensor's
@@ -1193,13 +1252,26 @@ class _FastStep:
         resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
         row of it for ``post_agent``, C order), and the
         step count (an int). Made again for each episode (``_reset_task``), after
-        ``bind`` and in a copy, so every array it holds is the env's now."""
+        ``bind`` and in a copy, so every array it holds is the env's now. Where only
+        the episode's arrays are new (the same views of ``data``, the same ``active``
+        and sensor: a reset), the last table is rewritten at their two positions
+        alone (:func:`~.kernels.update_array_table`)."""
         v = env._views()
+        last = self.last
+        entries = self.entries
+        if entries is not None and last is not None and last[0] is v and \
+                last[2][18] is env.active:
+            arrays = (*last[2][:6], env._ep, env._warn_counts, *last[2][8:])
+            tab = last[1]
+            update_array_table(tab, arrays, (6, 7))
+            self.last = (v, tab, arrays)
+            self.calls = (entries[0], entries[1], tab, arrays, entries[2], entries[3])
+            return self.calls
         arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
                   self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
                   v[4], self.scratch, env.active)
         tab = array_table(arrays)
-        entries = self.entries
+        self.last = (v, tab, arrays)
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
@@ -1207,8 +1279,9 @@ class _FastStep:
                 compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, tab)),
                 compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
                 compiled_entry(step_post_agent_kernel,
-                               (tab, 0, True, blk, obs[0].copy(), 0)))
-        self.calls = (entries[0], entries[1], tab, arrays, entries[2])
+                               (tab, 0, True, blk, obs[0].copy(), 0)),
+                compiled_entry(reset_post_kernel, (tab, blk, obs)))
+        self.calls = (entries[0], entries[1], tab, arrays, entries[2], entries[3])
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:
@@ -1225,7 +1298,7 @@ class _FastStep:
         self.ints = np.concatenate([ints, wids, [len(wids)]]).astype(np.int32)
         self.floats = np.concatenate([floats, self.prm])
         self.dist4, self.gid4, self.pow4 = s._dist4, s._gid4, s._pow4
-        self.calls = self.entries = None  # resolved again for the new sensor's arrays
+        self.calls = self.entries = self.last = None  # resolved again for the new arrays
 
 
 def parallel_env(**kwargs) -> FormationParallelEnv:

@@ -43,7 +43,7 @@ import numpy as np
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import _state_check
-from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table
+from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table, update_table
 from ..calls import bools as _bools
 from ..calls import f64s as _f64s
 from ..calls import i32s as _i32s
@@ -474,17 +474,21 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     n = active.shape[0]
     return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
                       dist4, gid4, pow4, pnt, check, warnings, warning_ids, warning_counts,
-                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n), -1)
+                      qvel, beh, keeps_out, terms, obs, np.empty((n, 2)), np.empty(n), -1,
+                      True)
 
 
 @numba.njit(cache=True)
 def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4,
                gid4, pow4, pnt, check, warnings, warning_ids, warning_counts, qvel, beh,
-               keeps, terms, obs, pos, fd_act, agent):
+               keeps, terms, obs, pos, fd_act, agent, evaluate):
     # post_physics_kernel with its scratch arrays given: the positions ``pos (n, 2)``
     # and ``fd_act (n,)``; the formation flags go into ``keeps (n,)`` (bool, or float:
     # 1.0 and 0.0). With ``agent >= 0`` only robot ``agent``'s observation is made,
-    # into ``obs[0]``
+    # into ``obs[0]``. Without ``evaluate`` (a reset's state: FormationParallelEnv's
+    # ``_sense`` and ``_observe``) the evaluation is left out: ``ep``'s running sums,
+    # ``terms`` and beh's info rows (7, 8) are not written, and it returns
+    # ``(False, False, 0)``
     if check:
         code = _state_check(warnings, warning_ids, warning_counts, qpos, qvel)
         if code != 0:
@@ -495,7 +499,6 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     # fd_mode: 0 the episode's last iteration (eq. 3.5), 1 mean, 2 sum over iterations
     max_steps, fd_mode, M = np.int64(ints[4]), ints[5], np.int64(ints[6])
     sector = ints[7] != 0
-    D = 8 + 2 * R + 1
     goal = ep[0:2]
     o = 2
     circles = _f64_2d(ep[o:o + 2 * M], M, 2)
@@ -553,6 +556,9 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
     k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
     _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
+    if not evaluate:
+        _observe_rows(beh, powers, obs, n, R, agent)
+        return False, False, 0
     for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
         for c in range(2):
             beh[7, i, c] = beh[6, i, c]
@@ -627,7 +633,15 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             returns[i] += r
         else:
             terms[i, 8] = 0.0
-    # observations (FormationParallelEnv._observe)
+    _observe_rows(beh, powers, obs, n, R, agent)
+    return group, last, 0
+
+
+@numba.njit(cache=True, inline="always")
+def _observe_rows(beh, powers, obs, n, R, agent):
+    # observations (FormationParallelEnv._observe): every robot's into obs[i], or with
+    # agent >= 0 robot agent's alone into obs[0]
+    D = 8 + 2 * R + 1
     idv = max(n - 1, 1)
     for i in range(n):
         if agent >= 0 and i != agent:
@@ -640,23 +654,32 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             obs[j, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
             obs[j, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
         obs[j, D - 1] = _clip_obs(np.float32(i / idv))
-    return group, last, 0
 
 
 @numba.njit(cache=True)
 def step_post_kernel(tab, steps, check, blk, obs):
-    return _step_post(tab, steps, check, blk, obs, -1)
+    return _step_post(tab, steps, check, blk, obs, -1, True)
+
+
+@numba.njit(cache=True)
+def reset_post_kernel(tab, blk, obs):
+    """The sensing, behaviour vectors and observations of a reset's state
+    (FormationParallelEnv's ``_sense`` and ``_observe`` of every robot) through the
+    step's table: :func:`step_post_kernel` without the physics check and the
+    evaluation. Writes the sensor's buffers, ``blk`` 0-5 and 9 (behaviours, slots,
+    formation flags) and ``obs (n, D)``; leaves ``ep`` and the step's rows alone."""
+    _step_post(tab, 0, False, blk, obs, -1, False)
 
 
 @numba.njit(cache=True)
 def step_post_agent_kernel(tab, steps, check, blk, obs, agent):
     """:func:`step_post_kernel` for the one-robot step of the Gymnasium view: only
     robot ``agent``'s observation is made, into ``obs (D,)`` (float32)."""
-    return _step_post(tab, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent)
+    return _step_post(tab, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent, True)
 
 
 @numba.njit(cache=True)
-def _step_post(tab, steps, check, blk, obs, agent):
+def _step_post(tab, steps, check, blk, obs, agent, evaluate):
     """:func:`post_physics_kernel` for the single env's step, in five arguments (see
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
     :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
@@ -692,7 +715,7 @@ def _step_post(tab, steps, check, blk, obs, agent):
     group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
         pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
-        pos, fd_act, agent)
+        pos, fd_act, agent, evaluate)
     if code == 0:
         for i in range(n):
             blk[9, i, 1] = 0.0
@@ -731,6 +754,14 @@ def array_table(arrays) -> np.ndarray:
     replaced (a new episode's ``_ep``) needs a new table.
     """
     return address_table(arrays, TABLE_DTYPES, strided=(_STRIDED,), name="array_table")
+
+
+def update_array_table(tab: np.ndarray, arrays, positions) -> None:
+    """:func:`array_table`'s triples of ``arrays[k]``, ``k`` in ``positions``, written
+    into ``tab`` in place (with its checks): the table of a new episode, whose
+    arrays are the last one's but a few (its ``_ep`` and warning counts)."""
+    update_table(tab, arrays, TABLE_DTYPES, positions, strided=(_STRIDED,),
+                 name="array_table")
 
 
 @numba.njit(cache=True)
