@@ -367,3 +367,103 @@ def test_array_table_takes_only_the_arrays_it_can_view():
     env.reset(seed=2)  # another sensor: a table made anew
     assert env._fast_step.calls[2] is not tab
     assert env._fast_step.calls[3][10] is env.sensor._dist4
+
+
+@pytest.mark.parametrize("cfg", [{}, dict(random_obstacles=True, random_start_goal=True),
+                                 dict(sensor_model="ray", n_agents=4, formation="wedge")])
+def test_a_reset_senses_as_the_numpy_path(cfg):
+    """A reset's compiled sensing (one call of reset_post_kernel on the step's table)
+    gives the numpy path's behaviours, powers and observations, for every robot."""
+    env, ref = formation_v0.parallel_env(**cfg), _NumpyEnv(**cfg)
+    for seed in (0, 1, 2):
+        obs, _ = env.reset(seed=seed)
+        want, _ = ref.reset(seed=seed)
+        assert env._beh is not None and ref._beh is None  # compiled here, numpy there
+        for k, v in ref.behaviors.items():
+            np.testing.assert_allclose(env.behaviors[k], v, rtol=0, atol=1e-9, err_msg=k)
+        np.testing.assert_allclose(env.powers, ref.powers, rtol=0, atol=1e-9)
+        for a in env.possible_agents:
+            np.testing.assert_allclose(obs[a], want[a], rtol=0, atol=1e-6, err_msg=a)
+            np.testing.assert_array_equal(obs[a], env._observe(env.agent_id[a]))
+        assert [k for k in obs] == env.agents
+        # the observations are the robots' own: changing one leaves the others
+        obs[env.agents[0]][:] = 99.0
+        assert not np.any(obs[env.agents[1]] == 99.0)
+
+
+def test_start_slots_are_kept_only_for_the_same_start_goal_and_offsets():
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    slots, dist = env._start_of(env.start_centre, env.goal)
+    np.testing.assert_array_equal(slots, env._start_slots(env.start_centre, env.goal))
+    assert dist == float(np.linalg.norm(env.goal - env.start_centre))
+    assert env._start_of(env.start_centre.copy(), env.goal.copy())[0] is slots
+    moved = env.goal + 0.5
+    np.testing.assert_array_equal(env._start_of(env.start_centre, moved)[0],
+                                  env._start_slots(env.start_centre, moved))
+    env.offsets = env.offsets * 2.0
+    np.testing.assert_array_equal(env._start_of(env.start_centre, env.goal)[0],
+                                  env._start_slots(env.start_centre, env.goal))
+    with pytest.raises(ValueError):  # shared: read-only
+        slots[0, 0] = 1.0
+
+    class Shifted(FormationParallelEnv):
+        def _start_slots(self, centre, goal):
+            return super()._start_slots(centre, goal) + 0.25
+
+    sub = Shifted()
+    sub.reset(seed=0)
+    want = FormationParallelEnv._start_slots(sub, sub.start_centre, sub.goal) + 0.25
+    np.testing.assert_array_equal(sub.start_positions, want)  # the subclass's own slots
+
+
+@pytest.mark.parametrize("leave_first", [False, True])
+def test_removing_every_robot_at_once_leaves_the_state_of_one_by_one(leave_first):
+    """``_remove_all`` (an episode's end) gives the state of ``_remove`` robot by robot:
+    positions parked, velocities and motor commands zeroed, ``left_at`` and ``active``,
+    and the kinematics of the parked state."""
+    from mjrescue.envs.base import PhysicalParallelEnv
+
+    a, b = formation_v0.parallel_env(), formation_v0.parallel_env()
+    a.reset(seed=4)
+    b.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for t in range(15):
+        acts = {ag: rng.uniform(-1, 1, 2).astype(np.float32) for ag in a.agents}
+        a.step(acts)
+        b.step(acts)
+    if leave_first:  # one robot gone before the end: the general path
+        a._remove("agent_1")
+        b._remove("agent_1")
+    agents = a.agents
+    a._remove_all()
+    assert a.agents is agents and agents == []
+    for ag in list(b.agents):
+        PhysicalParallelEnv._remove(b, ag)
+    for k in ("active", "left_at", "_parked"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    for k in ("qpos", "qvel", "ctrl", "xpos", "geom_xpos", "geom_xmat"):
+        np.testing.assert_array_equal(getattr(a.data, k), getattr(b.data, k), err_msg=k)
+    assert not a.active.any() and np.isfinite(a.left_at).all()
+
+
+def test_removing_every_robot_calls_a_subclass_remove_for_each():
+    seen = []
+
+    class Counting(FormationParallelEnv):
+        def _remove(self, agent):
+            seen.append(agent)
+            super()._remove(agent)
+
+    env = Counting()
+    env.reset(seed=0)
+    env._remove_all()
+    assert seen == list(env.possible_agents) and env.agents == []
+
+
+def test_address_runs():
+    from mjrescue.envs.base import _run
+
+    assert _run(np.array([[3, 4], [5, 6]])) == slice(3, 7)
+    assert _run(np.array([[0, 1], [3, 4]])) is None
+    assert _run(np.array([[1, 0], [2, 3]])) is None

@@ -751,7 +751,8 @@ def array_table(arrays) -> np.ndarray:
     dimension, a positive stride that is a multiple of its item; anything else
     raises ``TypeError``. The table holds no reference: whoever calls the kernels with it
     keeps ``arrays`` alive as long (``_FastStep.calls`` holds both), and an array
-    replaced (a new episode's ``_ep``) needs a new table.
+    replaced (a new episode's ``_ep``) needs its triple rewritten
+    (:func:`update_array_table`) or a new table.
     """
     return address_table(arrays, TABLE_DTYPES, strided=(_STRIDED,), name="array_table")
 
