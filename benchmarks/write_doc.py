@@ -190,6 +190,7 @@ def main() -> None:
          "formation_parallel_step_cpu_us"),
         ("`gym.make('mjrescue/Formation-v0').step`", "formation_gym_step_us",
          "formation_gym_step_cpu_us"),
+        ("its `reset()` after an episode's last step", "formation_gym_reset_us", None),
         ("one env step amortized over 64 batched copies", "formation_batched64_env_step_us",
          None),
         ("`mpe2.simple_spread_v3` (N = 3, continuous) parallel step", "mpe2_step_us",
@@ -227,6 +228,16 @@ def main() -> None:
           "addresses (`array_table`: a compiled call pays about 0.05 us per array "
           "argument), and both are called through numba's compiled entry for their "
           "types (`compiled_entry`), without the dispatcher's typing of each argument. "
+          "A reset senses the new state and makes the behaviour vectors and every "
+          "robot's observation in one compiled call on the same table "
+          "(`reset_post_kernel`), after rewriting only the table's two entries for the "
+          "new episode's arrays; the start slots of a fixed world are made once, and an "
+          "episode's last step parks every robot at once with one `mj_kinematics`"
+          + (f" (reset after an episode: {f(g('formation_gym_reset_us'))} us, once per "
+             f"{g('formation_gym_episode_length'):.0f} steps on average"
+             + (f"; before: {f(bg('formation_gym_reset_us'))} us"
+                if bg('formation_gym_reset_us') is not None else "") + ")"
+             if g('formation_gym_reset_us') is not None else "") + ". "
           "The Gymnasium view (`mjrescue/Formation-v0`, its teammates on the zero action, "
           "registered without Gymnasium's `OrderEnforcing` and `PassiveEnvChecker` "
           "wrappers: the env refuses a step before reset itself) steps through "

@@ -28,6 +28,9 @@ Sections and their keys (times are medians of repeated blocks):
     senses the same states: sensing costs with the obstacles in range;
     ``formation_gym_step_us``: ``gym.make("mjrescue/Formation-v0").step``;
     ``env_overhead_ratio`` = the two divided (goal <= 1.08);
+    ``formation_gym_reset_us``: the median ``reset()`` of that env after an episode's
+    last step (what the step's timing pays once an episode), and
+    ``formation_gym_episode_length``, the mean episode length of those episodes;
     ``formation_parallel_step_us``: ``formation_v0.parallel_env().step`` with all
     three robots acting; ``mpe2_step_us``: mpe2's ``simple_spread`` (v4, or v3 before
     mpe2 1.2; N = 3,
@@ -325,6 +328,21 @@ def bench_formation(quick: bool, seed: int = 0) -> dict:
         out["formation_gym_step_cpu_us"] / out["raw_physics_step_cpu_us"]
     out["formation_n_agents"] = env.n
     out["frame_skip"] = fs
+    # the episode boundary the Gymnasium timing pays every episode: reset() after an
+    # episode's last step (the step loop's code and data just in the caches)
+    resets, lengths, length = [], [], 0
+    while len(resets) < (2 if _smoke() else 15):
+        _, _, term, trunc, _ = genv.step(actions[kg[0] % 4096, 0])
+        kg[0] += 1
+        length += 1
+        if term or trunc:
+            t0 = time.perf_counter()
+            genv.reset()
+            resets.append(time.perf_counter() - t0)
+            lengths.append(length)
+            length = 0
+    out["formation_gym_reset_us"] = float(np.median(resets)) * 1e6
+    out["formation_gym_episode_length"] = float(np.mean(lengths))
     profiles = {"formation_parallel_step": _profile(par_step, steps),
                 "formation_gym_step": _profile(gym_step, steps)}
     if out["mpe2_installed"]:
