@@ -260,7 +260,9 @@ def _gym_rollout(name: str, one_robot_step: bool, steps: int = 260) -> list:
             a = [int(rng.integers(0, 5)), np.int64(rng.integers(0, 5))][t % 2]
         else:
             a = rng.uniform(-1.5, 1.5, 2) * (0.3 if style == "box_small" else 1.0)
-            a = a.astype(np.float32) if t % 3 else a
+            # float64, float32, a strided float32 view, float32 of the other byte order
+            a = [a, a.astype(np.float32), np.repeat(a.astype(np.float32), 2)[::2],
+                 a.astype(np.dtype(np.float32).newbyteorder())][t % 4]
         res = env.step(a)
         out.append(res + (env.par.data.qpos.copy(), env.par.f_control.copy(),
                           env.par.behaviors["keeps"].copy(), env.par.powers.copy()))
@@ -311,9 +313,21 @@ def test_gymnasium_view_outputs_are_not_reused_and_bad_actions_raise():
         env.step(np.array([np.nan, 0.0], np.float32))
     with pytest.raises(ValueError):
         env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="agent_0"):
+        env.step(np.array([0.0, np.inf]))
     obs, *_ = env.step([0.1, 0.2])  # a list: the dict path's validation takes it
     assert obs.shape == env.observation_space.shape
     assert env.par._step_agent("agent_0", a) is not None  # the one-robot step covers it
+    strided = np.array([0.3, 9.0, -0.2, 9.0])[::2]  # the kernel reads its strides
+    out = env.par._step_agent("agent_0", strided)
+    assert out is not None and env.par.f_control[0].tolist() != [0.0, 0.0]
+    twin = make_formation()
+    twin.reset(seed=0)
+    for act in (a, a, [0.1, 0.2], a):  # the steps above (the refused ones changed nothing)
+        twin.step(act)
+    np.testing.assert_array_equal(out[0], twin.step(np.array([0.3, -0.2]))[0])
     assert env.par._step_agent("agent_0", [0.0, 0.0]) is None
 
 

@@ -30,8 +30,9 @@ from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
 from ..calls import compiled_entry
 from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
-                      pack_static, reset_post_kernel, step_controls_kernel,
-                      step_post_agent_kernel, step_post_kernel, update_array_table)
+                      pack_static, reset_post_kernel, step_controls_action_kernel,
+                      step_controls_kernel, step_post_agent_kernel, step_post_kernel,
+                      update_array_table)
 from ..rendering import Overlays
 from ..sensing import RaySensor
 
@@ -814,24 +815,36 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 fs.bind(env)
             if not fused or len(env.agents) != n:
                 return fallback(action)
+            calls = fs.calls or fs.resolve(env)
+            tab = calls[2]
+            blk = empty(blk_shape)
+            prev = env._beh
+            if prev is None:
+                prev = env._reset_block(fs)
             if discrete:
                 if (type(action) is not int and type(action) is not int64) or \
                         not 0 <= action < 5:
                     return fallback(action)
                 ax, ay = pairs[action]
-            elif type(action) is ndarray and action.shape == shape and (
-                    action.dtype is f32 or action.dtype is f64
-                    or action.dtype in float_dtypes):
-                ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
+                code = calls[0](ax, ay, i, prev, blk, tab)
+            elif type(action) is ndarray and action.ndim == 1:
+                # the array itself to the kernel, which reads its two numbers (and says
+                # -2 for another length): the entry for its dtype, else Python floats
+                dt = action.dtype
+                if dt is f32:
+                    code = calls[6](action, i, prev, blk, tab)
+                elif dt is f64:
+                    code = calls[7](action, i, prev, blk, tab)
+                elif dt in float_dtypes and action.shape == shape:
+                    ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
+                    code = calls[0](ax, ay, i, prev, blk, tab)
+                else:
+                    return fallback(action)
             else:
                 return fallback(action)
-            controls, _, tab, _, post, _ = fs.calls or fs.resolve(env)
-            blk = empty(blk_shape)
-            prev = env._beh
-            if prev is None:
-                prev = env._reset_block(fs)
-            if controls(ax, ay, i, prev, blk, tab) >= 0:
-                return fallback(action)  # (a non-finite action: nothing changed yet)
+            if code != -1:
+                return fallback(action)  # (non-finite, or not two numbers: nothing changed)
+            post = calls[4]
             env._f_control = None  # blk[6] once the step is done (the property)
             # _physics_and_task, inline
             mj_step(env.model, env.data, env.frame_skip)  # nstep, positional: faster
@@ -1240,9 +1253,11 @@ class _FastStep:
         self.calls = self.entries = self.last = None
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, post, tab, arrays, post_agent, reset)``: the compiled entries of
-        :func:`step_controls_kernel`, :func:`step_post_kernel`,
-        :func:`step_post_agent_kernel` and :func:`reset_post_kernel` (``entries``) and the
+        """``(controls, post, tab, arrays, post_agent, reset, controls_f32, controls_f64)``:
+        the compiled entries of :func:`step_controls_kernel`, :func:`step_post_kernel`,
+        :func:`step_post_agent_kernel`, :func:`reset_post_kernel` and
+        :func:`step_controls_action_kernel` for 1-d float32 and float64 actions of any
+        strides (``entries``) and the
         episode's :func:`~.kernels.array_table` ``tab`` of ``arrays``, the arrays the
         kernels use that stay for the episode (the views of ``data``, the episode's
         ``_ep`` and warning counts, this object's packed arrays and the sensor's
@@ -1265,7 +1280,7 @@ class _FastStep:
             tab = last[1]
             update_array_table(tab, arrays, (6, 7))
             self.last = (v, tab, arrays)
-            self.calls = (entries[0], entries[1], tab, arrays, entries[2], entries[3])
+            self.calls = (entries[0], entries[1], tab, arrays, *entries[2:])
             return self.calls
         arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
                   self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
@@ -1280,8 +1295,12 @@ class _FastStep:
                 compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
                 compiled_entry(step_post_agent_kernel,
                                (tab, 0, True, blk, obs[0].copy(), 0)),
-                compiled_entry(reset_post_kernel, (tab, blk, obs)))
-        self.calls = (entries[0], entries[1], tab, arrays, entries[2], entries[3])
+                compiled_entry(reset_post_kernel, (tab, blk, obs)),
+                # an action of any strides (layout A): the entries read the strides
+                *(compiled_entry(step_controls_action_kernel,
+                                 (np.zeros(4, dt)[::2], 0, blk, blk, tab))
+                  for dt in (np.float32, np.float64)))
+        self.calls = (entries[0], entries[1], tab, arrays, *entries[2:])
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:

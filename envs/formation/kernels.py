@@ -381,6 +381,26 @@ def step_controls_kernel(ax, ay, agent, prev, blk, tab):
     writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
+    return _controls_core(ax, ay, agent, prev, blk, tab)
+
+
+@numba.njit(cache=True)
+def step_controls_action_kernel(action, agent, prev, blk, tab):
+    """:func:`step_controls_kernel` for robot ``agent`` acting ``action``, a 1-d float32
+    or float64 array of any strides (compiled for each of the two, layout ``A``),
+    read here: the Gymnasium view's step hands the action itself, without making
+    Python floats of it. ``action[0]`` and ``action[1]`` are widened to float64
+    exactly, as ``np.float64`` of the elements (what ``tolist`` gives). Returns -2,
+    having written nothing, where the action does not hold two numbers; else as
+    :func:`step_controls_kernel`."""
+    if action.shape[0] != 2:
+        return -2
+    return _controls_core(np.float64(action[0]), np.float64(action[1]), agent, prev, blk, tab)
+
+
+@numba.njit(cache=True, inline="always")
+def _controls_core(ax, ay, agent, prev, blk, tab):
+    # step_controls_kernel's body (see its doc)
     cf, ci, ctrl, active = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16), _bools(tab, 18)
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
