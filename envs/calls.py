@@ -137,4 +137,12 @@ def update_table(tab: np.ndarray, arrays, dtypes, positions, strided=(),
         else:
             raise TypeError(f"{name}: array {k} must be " + (
                 "a 1-d array of positive stride" if k in strided else "C-contiguous"))
-        tab[3 * k:3 * k + 3] = (a.__array_interface__["data"][0], a.size, step)
+        tab[3 * k:3 * k + 3] = (_address(a), a.size, step)
+
+
+@numba.njit(cache=True)
+def _address(a):
+    """The address of ``a``'s first element, compiled: ``a.__array_interface__`` builds a
+    dict (about 1.5 us a call, and a reset updates two of a table's arrays), ``a.ctypes``
+    an object (about 1.2 us); this call takes about 0.2 us."""
+    return a.ctypes.data

@@ -481,3 +481,53 @@ def test_address_runs():
     assert _run(np.array([[3, 4], [5, 6]])) == slice(3, 7)
     assert _run(np.array([[0, 1], [3, 4]])) is None
     assert _run(np.array([[1, 0], [2, 3]])) is None
+
+
+def _reset_state(env) -> dict:
+    d = env.data
+    out = {k: getattr(d, k).copy() for k in ("qpos", "qvel", "ctrl", "act", "mocap_pos",
+                                            "mocap_quat", "qacc_warmstart", "xpos",
+                                            "geom_xpos", "qacc")}
+    out["time"] = np.array(d.time)
+    out["site_pos"] = env.model.site_pos.copy()
+    for k in ("_ep", "start_centre", "start_positions", "f_control", "powers"):
+        out[k] = np.array(getattr(env, k))
+    out["straight_distance"] = np.array(env.straight_distance)
+    for k, v in env.behaviors.items():
+        out["beh_" + k] = np.array(v)
+    return out
+
+
+def test_a_fixed_world_starts_every_episode_from_the_same_state():
+    """Resets of a fixed world after the first set the state that one left (MuJoCo's
+    integration state, the episode array, the start): every array equal to a fresh
+    env's first reset, after episodes that moved the robots; each episode's arrays
+    its own; kept only for the model and offsets it was made with."""
+    fresh = formation_v0.parallel_env(k_oc=1.0)
+    fresh.reset(seed=0)
+    want = _reset_state(fresh)
+    env = formation_v0.parallel_env(k_oc=1.0)
+    env.reset(seed=0)
+    assert "_world_kept" in env.__dict__
+    rng = np.random.default_rng(3)
+    for episode in range(3):
+        old_ep, old_start = env._ep, env.start_centre
+        for t in range(40):
+            if not env.agents:
+                break
+            env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
+        env.data.mocap_pos[:] += 0.5  # whatever the episode left: the reset sets it
+        env.reset()
+        got = _reset_state(env)
+        for k, v in want.items():
+            np.testing.assert_array_equal(got[k], v, err_msg=k)
+        assert env._ep is not old_ep and env.start_centre is not old_start
+        assert env._ep.flags.writeable and env.start_positions.flags.writeable
+    env.offsets = env.offsets * 1.5  # other offsets: the world is made again
+    env.reset()
+    assert env._world_kept[1] == env.offsets.tobytes()
+    np.testing.assert_array_equal(env.start_positions,
+                                  env._start_slots(env.start_centre, env.goal))
+    rand = formation_v0.parallel_env(random_obstacles=True)
+    rand.reset(seed=0)
+    assert "_world_kept" not in rand.__dict__  # a random world draws every episode

@@ -40,6 +40,8 @@ from ..sensing import RaySensor
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
 
 OBS_LIMIT = 10.0
+#: the MuJoCo state a fixed world's reset sets (FormationParallelEnv._fixed_world)
+_WORLD_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 #: Upper limits that keep one env's memory and time sane (FormationConfig checks them).
@@ -603,6 +605,26 @@ class FormationParallelEnv(PhysicalParallelEnv):
     # --------------------------------------------------------------- episode
     def _reset_task(self, options):
         c = self.config
+        fs = self.__dict__.get("_fast_step")
+        if fs is not None:  # the compiled calls take this episode's arrays
+            fs.calls = None
+        # a fixed world starts every episode alike: after the first, its state is set
+        # from what that one left (``_fixed_world``), the same numbers in a few calls
+        fixed = not c.random_obstacles and not c.random_start_goal and \
+            type(self).set_positions is PhysicalParallelEnv.set_positions and \
+            type(self)._start_slots is FormationParallelEnv._start_slots
+        kept = self.__dict__.get("_world_kept") if fixed else None
+        if kept is not None and kept[0] is self.model and kept[1] == self.offsets.tobytes():
+            _, _, layout, state, ep, start, goal, slots, dist = kept
+            mujoco.mj_setState(self.model, self.data, state, _WORLD_STATE)
+            self.model.site_pos[self._goal_site(), :2] = goal
+            self._ep_layout = layout
+            self._ep = ep.copy()
+            self.start_centre = start.copy()
+            self.start_positions = slots.copy()
+            self.straight_distance = dist
+            self.f_control = np.zeros((self.n, 2))
+            return
         rng = self.np_random
         if c.random_obstacles:
             if c.random_start_goal:
@@ -620,9 +642,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
         # one argument for the compiled step (the attributes are views of it)
         self._ep_layout, size = _episode_layout(self.n, c.n_obstacles)
         self._ep = np.zeros(size)
-        fs = self.__dict__.get("_fast_step")
-        if fs is not None:  # the compiled calls take this episode's arrays
-            fs.calls = None
         self.goal = np.asarray(goal, dtype=np.float64)
         self.start_centre = np.asarray(start, dtype=np.float64).copy()
         self.circles = np.asarray(circles, dtype=np.float64).reshape(-1, 2)
@@ -634,6 +653,24 @@ class FormationParallelEnv(PhysicalParallelEnv):
         self.start_positions = starts.copy()
         self._prev_pos = starts
         self.f_control = np.zeros((self.n, 2))
+        if fixed:
+            self._world_kept = self._fixed_world(starts)
+
+    def _fixed_world(self, starts: np.ndarray) -> tuple:
+        """What a fixed world's reset leaves, for the next resets (``_reset_task``): the
+        model and formation offsets it holds for, the episode layout, MuJoCo's
+        integration state (``mjSTATE_INTEGRATION``: the start slots in ``qpos``, the
+        obstacles in ``mocap_pos``, the rest as ``mj_resetData`` leaves it), the
+        episode array as it starts (goal, obstacles, previous positions = the slots,
+        zero sums), the start, the goal, the slots and the straight distance. The
+        arrays are read-only; each episode copies what it keeps."""
+        state = np.empty(mujoco.mj_stateSize(self.model, _WORLD_STATE))
+        mujoco.mj_getState(self.model, self.data, state, _WORLD_STATE)
+        kept = (state, self._ep.copy(), self.start_centre.copy(), self.goal.copy(), starts)
+        for a in kept:
+            a.flags.writeable = False
+        return (self.model, self.offsets.tobytes(), self._ep_layout, *kept,
+                self.straight_distance)
 
     def _start_of(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, float]:
         """The robots' start slots (``_start_slots``) and the straight start-goal
