@@ -1,7 +1,8 @@
 """Write ``docs/benchmarks.md`` from real ``mjrescue bench`` run folders.
 
     python benchmarks/write_doc.py runs/bench-full [--quick-run runs/bench-quick] \
-        [--before-run DIR --before-label "..."] [--note "..."] > docs/benchmarks.md
+        [--before-run DIR --before-label "..."] [--repeats-run DIR ...] [--note "..."] \
+        > docs/benchmarks.md
 
 ``--before-run``: a run folder of the ``formation`` section measured on the code
 before the formation step was compiled (its figures go into a column of section 1).
@@ -82,6 +83,33 @@ def gpu_section(w, path: Path) -> None:
       "agent-steps/s.\n")
 
 
+def repeats_paragraph(folder: Path) -> str:
+    """How far the formation section's figures move from run to run: the paragraph
+    for a folder of ``benchmarks/formation_repeats.py``."""
+    d = json.loads((folder / "repeats.json").read_text())
+    sm, runs = d["summary"], d["runs"]
+    quick = "--quick" in d["command"]
+
+    def span(key):
+        v = sm.get(key)
+        return "n/a" if v is None else f"{f(v['min'])} / {f(v['median'])} / {f(v['max'])}"
+
+    over = sum(1 for r in runs if (r.get("env_overhead_ratio") or 0) > 1.08)
+    load = d.get("load_average_before")
+    return (f"**Run to run ({'quick' if quick else 'full'} budget).** The formation section "
+            f"alone, {len(runs)} more times, each in a fresh process, after the runs "
+            f"above (`{d['command']}`, {f(d['wall_s'])} s, started "
+            f"{d['started_utc']} UTC"
+            + (f", load average {load[0]:.2f}" if load else "") + "): min / median / max "
+            f"`env_overhead_ratio` {span('env_overhead_ratio')} ({over} of {len(runs)} "
+            f"above 1.08), `ratio_vs_mpe2` {span('ratio_vs_mpe2')}, Gymnasium step "
+            f"{span('formation_gym_step_us')} us, physics and sensing "
+            f"{span('raw_physics_step_us')} us, reset after an episode "
+            f"{span('formation_gym_reset_us')} us. These repeats are not the goals' "
+            "figures (those are the one run above); they say how much of a margin is "
+            "noise on this machine.\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("run")
@@ -91,6 +119,9 @@ def main() -> None:
                     help="run folder of the formation section on the code before")
     ap.add_argument("--before-label", default="before",
                     help="what --before-run measured (code, time, load)")
+    ap.add_argument("--repeats-run", action="append", default=[],
+                    help="a folder of benchmarks/formation_repeats.py (full or quick "
+                         "budget; may be given twice)")
     ap.add_argument("--gpu-json", default="docs/results/gpu_check.json",
                     help="the JSON of benchmarks/gpu_check.sh (section 2b)")
     args = ap.parse_args()
@@ -299,6 +330,8 @@ def main() -> None:
                      f"{f(g('raw_physics_step_cpu_us'))} us, a ratio of "
                      f"{f(g('env_overhead_ratio_cpu'))}).")
             w(para + "\n")
+        for folder in args.repeats_run:
+            w(repeats_paragraph(Path(folder)))
 
     # ---------------------------------------------------------------- vmas
     w("## 2. Batched VecEnv against VMAS (CPU)\n")
@@ -614,9 +647,11 @@ def main() -> None:
       "(section 2b)\n"
       "benchmarks/bench_before.sh d2ec928 runs/bench-before-formation   # optional: "
       "the formation section on the envs before the compiled step\n"
+      "python benchmarks/formation_repeats.py --runs 8 --out runs/formation-repeats"
+      "   # optional: run-to-run spread (add --quick for the quick budget)\n"
       "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "
       "[--before-run runs/bench-before-formation --before-label \"...\"] "
-      "> docs/benchmarks.md\n```")
+      "[--repeats-run runs/formation-repeats] > docs/benchmarks.md\n```")
     print("\n".join(out))
 
 

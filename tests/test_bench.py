@@ -71,3 +71,41 @@ def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
     for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s"):
         assert m[key] > 0, key
     assert m["train_ppo_batched"] == 1 and m["train_ppo_n_copies"] == 8
+
+
+def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_path,
+                                                                           monkeypatch):
+    """``benchmarks/formation_repeats.py``: each run's figures and their min / median /
+    max in ``repeats.json``; ``write_doc.repeats_paragraph`` says how many runs were
+    above the goal."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
+    out = tmp_path / "rep"
+    res = subprocess.run([sys.executable, str(root / "benchmarks" / "formation_repeats.py"),
+                          "--runs", "2", "--quick", "--out", str(out)],
+                         capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr
+    d = json.loads((out / "repeats.json").read_text())
+    assert len(d["runs"]) == 2 and "--quick" in d["command"]
+    ratios = [r["env_overhead_ratio"] for r in d["runs"]]
+    s = d["summary"]["env_overhead_ratio"]
+    assert s["min"] == min(ratios) and s["max"] == max(ratios)
+    assert all(r["formation_gym_reset_us"] > 0 for r in d["runs"])
+    bad = subprocess.run([sys.executable, str(root / "benchmarks" / "formation_repeats.py"),
+                          "--runs", "0", "--out", str(out)], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--runs must be >= 1" in bad.stderr
+
+    sys.path.insert(0, str(root / "benchmarks"))
+    try:
+        import write_doc
+    finally:
+        sys.path.pop(0)
+    d["runs"] = [dict(d["runs"][0], env_overhead_ratio=1.2), d["runs"][1]]
+    (out / "repeats.json").write_text(json.dumps(d))
+    para = write_doc.repeats_paragraph(out)
+    assert "quick budget" in para and "of 2 above 1.08" in para
+    assert ("1 of 2" if ratios[1] <= 1.08 else "2 of 2") in para
