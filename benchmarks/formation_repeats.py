@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mjrescue.train.runio import atomic_write_text
+
 KEYS = ("env_overhead_ratio", "ratio_vs_mpe2", "formation_gym_step_us",
         "formation_parallel_step_us", "raw_physics_step_us", "formation_gym_reset_us")
 
@@ -60,7 +62,7 @@ def main() -> None:
            "runs": runs, "summary": summary, "wall_s": round(time.time() - t0, 1),
            "load_average_before": load,
            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(t0))}
-    (out / "repeats.json").write_text(json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(out / "repeats.json", json.dumps(doc, indent=2) + "\n")
     print(f"wrote {out / 'repeats.json'}")
 
 
