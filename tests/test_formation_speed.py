@@ -487,7 +487,8 @@ def _reset_state(env) -> dict:
     d = env.data
     out = {k: getattr(d, k).copy() for k in ("qpos", "qvel", "ctrl", "act", "mocap_pos",
                                             "mocap_quat", "qacc_warmstart", "xpos",
-                                            "geom_xpos", "qacc")}
+                                            "geom_xpos", "qacc", "xfrc_applied",
+                                            "qfrc_applied")}
     out["time"] = np.array(d.time)
     out["site_pos"] = env.model.site_pos.copy()
     for k in ("_ep", "start_centre", "start_positions", "f_control", "powers"):
@@ -499,10 +500,10 @@ def _reset_state(env) -> dict:
 
 
 def test_a_fixed_world_starts_every_episode_from_the_same_state():
-    """Resets of a fixed world after the first set the state that one left (MuJoCo's
-    integration state, the episode array, the start): every array equal to a fresh
+    """Resets of a fixed world after the first make its writes with the numbers that
+    one made (the episode array, the start, the slots): every array equal to a fresh
     env's first reset, after episodes that moved the robots; each episode's arrays
-    its own; kept only for the model and offsets it was made with."""
+    its own; kept only for the start, goal, obstacles and offsets it was made of."""
     fresh = formation_v0.parallel_env(k_oc=1.0)
     fresh.reset(seed=0)
     want = _reset_state(fresh)
@@ -525,9 +526,115 @@ def test_a_fixed_world_starts_every_episode_from_the_same_state():
         assert env._ep.flags.writeable and env.start_positions.flags.writeable
     env.offsets = env.offsets * 1.5  # other offsets: the world is made again
     env.reset()
-    assert env._world_kept[1] == env.offsets.tobytes()
+    assert env._world_kept[0] == env._world_key()
     np.testing.assert_array_equal(env.start_positions,
                                   env._start_slots(env.start_centre, env.goal))
+    env._fixed_goal = env._fixed_goal - 1.0  # another goal: likewise
+    env.reset()
+    np.testing.assert_array_equal(env.goal, env._fixed_goal)
+    np.testing.assert_array_equal(env.model.site_pos[env._goal_site(), :2], env._fixed_goal)
     rand = formation_v0.parallel_env(random_obstacles=True)
     rand.reset(seed=0)
     assert "_world_kept" not in rand.__dict__  # a random world draws every episode
+
+
+def test_a_reset_after_new_offsets_senses_with_them():
+    """The compiled reset and step pack the formation offsets: new offsets are packed
+    again at the next reset, so the reset's behaviours, observations and the steps
+    after it are the numpy path's with the new offsets."""
+    env, ref = formation_v0.parallel_env(k_oc=1.0), _NumpyEnv(k_oc=1.0)
+    for e in (env, ref):
+        e.reset(seed=0)
+        e.offsets = e.offsets * 1.5
+    obs, _ = env.reset(seed=0)
+    want, _ = ref.reset(seed=0)
+    for k, v in ref.behaviors.items():
+        np.testing.assert_allclose(env.behaviors[k], v, rtol=0, atol=1e-9, err_msg=k)
+    np.testing.assert_allclose(env.behaviors["slots"], env.start_positions, atol=1e-12)
+    rng = np.random.default_rng(0)
+    for t in range(20):
+        for a in env.possible_agents:
+            np.testing.assert_allclose(obs[a], want[a], rtol=0, atol=1e-6, err_msg=a)
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents}
+        obs, *_ = env.step(acts)
+        want, *_ = ref.step(acts)
+
+
+def test_a_fixed_world_reset_keeps_what_a_subclass_and_the_model_set():
+    """The kept world makes only the writes of the first reset (positions, obstacles'
+    x and y, the goal site): what a subclass writes before them, and the model's own
+    defaults that ``mj_resetData`` reads, are the reset's as before."""
+
+    class Windy(FormationParallelEnv):
+        def _reset_task(self, options):
+            self.data.xfrc_applied[self.index.agent_body, 0] = self.np_random.uniform(
+                -0.05, 0.05, self.n)
+            super()._reset_task(options)
+
+    w = Windy()
+    w.reset(seed=0)
+    w.reset(seed=1)
+    from gymnasium.utils import seeding
+
+    want = seeding.np_random(1)[0].uniform(-0.05, 0.05, w.n)  # the second reset's draw
+    np.testing.assert_array_equal(w.data.xfrc_applied[w.index.agent_body, 0], want)
+
+    env = formation_v0.parallel_env()
+    env.reset(seed=0)
+    b = int(np.flatnonzero(env.model.body_mocapid >= 0)[0])  # an obstacle's body
+    env.model.body_quat[b] = [0.7071067811865476, 0.7071067811865476, 0.0, 0.0]
+    env.model.body_pos[b, 2] += 0.01
+    env.reset()
+    m = env.model.body_mocapid[b]
+    np.testing.assert_array_equal(env.data.mocap_quat[m], env.model.body_quat[b])
+    assert env.data.mocap_pos[m, 2] == env.model.body_pos[b, 2]
+
+
+def test_a_copied_gymnasium_env_keeps_the_action_entries():
+    """A deep copy or a pickle of the Gymnasium view holds numpy's own dtype objects
+    again, so its one-robot step still hands a float32 action to the kernel."""
+    import copy
+    import pickle
+
+    from mjrescue.envs.registration import make_formation
+
+    env = make_formation()
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    twins = (copy.deepcopy(env), pickle.loads(pickle.dumps(env)))
+    want, *_ = env.step(np.full(2, 0.3, np.float32))
+    for twin in twins:
+        fs = twin.par._fast_step
+        assert fs.float_dtypes[0] is np.dtype(np.float32)
+        assert fs.float_dtypes[1] is np.dtype(np.float64)
+        got, *_ = twin.step(np.full(2, 0.3, np.float32))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_an_observation_space_of_another_size_keeps_the_kernels_out():
+    """The kernels write 8 + 2 R + 1 floats a robot: a subclass with an observation
+    space of another size takes the numpy hooks, never a write past its arrays."""
+    import gymnasium
+
+    class Short(FormationParallelEnv):
+        def _observation_space(self):
+            return gymnasium.spaces.Box(-10.0, 10.0, shape=(5,), dtype=np.float32)
+
+        def _observe(self, i):
+            return np.concatenate([self.behaviors["total"][i], self.positions()[i],
+                                   [i]]).astype(np.float32)
+
+    class ShortOnly(FormationParallelEnv):  # the space alone: numpy's error, not a write
+        _observation_space = Short._observation_space
+
+    bad = ShortOnly()
+    assert not bad._fast().post
+    with pytest.raises(ValueError):
+        bad.reset(seed=0)
+    env = Short()
+    obs, _ = env.reset(seed=0)
+    assert not env._fast().post and not env._fast().fused
+    assert all(o.shape == (5,) for o in obs.values())
+    obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert all(o.shape == (5,) for o in obs.values())
+    assert formation_v0.parallel_env()._fast().post

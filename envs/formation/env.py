@@ -40,8 +40,6 @@ from ..sensing import RaySensor
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
 
 OBS_LIMIT = 10.0
-#: the MuJoCo state a fixed world's reset sets (FormationParallelEnv._fixed_world)
-_WORLD_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 #: Upper limits that keep one env's memory and time sane (FormationConfig checks them).
@@ -608,19 +606,24 @@ class FormationParallelEnv(PhysicalParallelEnv):
         fs = self.__dict__.get("_fast_step")
         if fs is not None:  # the compiled calls take this episode's arrays
             fs.calls = None
-        # a fixed world starts every episode alike: after the first, its state is set
-        # from what that one left (``_fixed_world``), the same numbers in a few calls
+            if fs.offsets_key != self.offsets.tobytes():  # new offsets: packed again
+                fs.offsets = np.array(self.offsets, dtype=np.float64)
+                fs.offsets_key = fs.offsets.tobytes()
+                fs.sensor = None  # (bound again before the next compiled call)
+        # a fixed world starts every episode alike: after the first, the same writes
+        # with the numbers that one made (``_fixed_world``), none of them made again
         fixed = not c.random_obstacles and not c.random_start_goal and \
-            type(self).set_positions is PhysicalParallelEnv.set_positions and \
             type(self)._start_slots is FormationParallelEnv._start_slots
         kept = self.__dict__.get("_world_kept") if fixed else None
-        if kept is not None and kept[0] is self.model and kept[1] == self.offsets.tobytes():
-            _, _, layout, state, ep, start, goal, slots, dist = kept
-            mujoco.mj_setState(self.model, self.data, state, _WORLD_STATE)
-            self.model.site_pos[self._goal_site(), :2] = goal
+        if kept is not None and kept[0] == self._world_key():
+            _, layout, ep, start, goal, circles, slots, dist = kept
             self._ep_layout = layout
             self._ep = ep.copy()
             self.start_centre = start.copy()
+            if len(circles):
+                self.data.mocap_pos[self.index.circle_mocap, :2] = circles
+            self.model.site_pos[self._goal_site(), :2] = goal
+            self.set_positions(slots)
             self.start_positions = slots.copy()
             self.straight_distance = dist
             self.f_control = np.zeros((self.n, 2))
@@ -656,21 +659,24 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if fixed:
             self._world_kept = self._fixed_world(starts)
 
+    def _world_key(self) -> tuple:
+        """What a fixed world's episode start is made of: its start, goal, obstacles and
+        the formation offsets (as bytes)."""
+        return (self._fixed_start.tobytes(), self._fixed_goal.tobytes(),
+                np.asarray(self._fixed_circles).tobytes(), self.offsets.tobytes())
+
     def _fixed_world(self, starts: np.ndarray) -> tuple:
-        """What a fixed world's reset leaves, for the next resets (``_reset_task``): the
-        model and formation offsets it holds for, the episode layout, MuJoCo's
-        integration state (``mjSTATE_INTEGRATION``: the start slots in ``qpos``, the
-        obstacles in ``mocap_pos``, the rest as ``mj_resetData`` leaves it), the
-        episode array as it starts (goal, obstacles, previous positions = the slots,
-        zero sums), the start, the goal, the slots and the straight distance. The
-        arrays are read-only; each episode copies what it keeps."""
-        state = np.empty(mujoco.mj_stateSize(self.model, _WORLD_STATE))
-        mujoco.mj_getState(self.model, self.data, state, _WORLD_STATE)
-        kept = (state, self._ep.copy(), self.start_centre.copy(), self.goal.copy(), starts)
+        """What a fixed world's reset made, for the next resets (``_reset_task``): the
+        key it holds for (``_world_key``), the episode layout, the episode array as it
+        starts (goal, obstacles, previous positions = the slots, zero sums), the
+        start, the goal, the obstacles, the slots and the straight distance. The next
+        resets make the same writes with them (``mocap_pos``, the goal site, the
+        positions); the arrays are read-only and each episode copies what it keeps."""
+        kept = (self._ep.copy(), self.start_centre.copy(), self.goal.copy(),
+                self.circles.copy(), starts)
         for a in kept:
             a.flags.writeable = False
-        return (self.model, self.offsets.tobytes(), self._ep_layout, *kept,
-                self.straight_distance)
+        return (self._world_key(), self._ep_layout, *kept, self.straight_distance)
 
     def _start_of(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, float]:
         """The robots' start slots (``_start_slots``) and the straight start-goal
@@ -1253,7 +1259,11 @@ class _FastStep:
         self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
         self.rows = np.zeros((env.n, 9))  # per-step outputs read at once (copied)
         self.agent_qpos = np.ascontiguousarray(env.index.agent_qpos, dtype=np.int64)
+        # (the kernels write 8 + 2 R + 1 floats a robot: an observation space of another
+        # size is another _observe's)
         self.post = (covers(c.reference, c.assignment)
+                     and self.obs_shape[1:] == (2 * len(BEHAVIORS)
+                                                + 2 * env.agent_spec.n_rays + 1,)
                      and all(getattr(cls, h) is getattr(base, h)
                              for h in ("_sense", "_evaluate", "_observe", "_episode_metrics",
                                        "_remove", "_max_steps", "_finish_step",
@@ -1263,7 +1273,8 @@ class _FastStep:
                       and all(getattr(cls, h) is getattr(base, h)
                               for h in ("step", "_apply_actions", "_set_controls",
                                         "_physics_error", "_views")))
-        self.offsets = np.ascontiguousarray(env.offsets, dtype=np.float64)
+        self.offsets = np.array(env.offsets, dtype=np.float64)  # (own copy: see _reset_task)
+        self.offsets_key = self.offsets.tobytes()
         self.prm = _params(c.bb)
         self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
                               c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
@@ -1288,6 +1299,9 @@ class _FastStep:
         self.__dict__.update(state)
         self.f_rl = self.cf[4:].reshape(-1, 2)
         self.calls = self.entries = self.last = None
+        # numpy's own dtype objects again (a copied dtype is equal, not identical: the
+        # one-robot step picks its action entry by identity)
+        self.float_dtypes = (np.dtype(np.float32), np.dtype(np.float64))
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
         """``(controls, post, tab, arrays, post_agent, reset, controls_f32, controls_f64)``:
