@@ -344,17 +344,13 @@ class PhysicalParallelEnv(ParallelEnv):
         """``_remove`` of every active robot (an episode's end): the same state, with
         the robots' arrays written at once and one ``mj_kinematics`` call after them
         all, instead of one a robot (kinematics depends on the positions alone, so
-        the last call's result is the same). A subclass's own ``_remove`` is called
-        for each robot in turn."""
-        if type(self)._remove is not PhysicalParallelEnv._remove:
-            for a in list(self.agents):
-                self._remove(a)
-            return
+        the last call's result is the same). Otherwise (a subclass's own ``_remove``,
+        robots that left before, addresses that are no range) ``_remove`` robot by
+        robot."""
         agents = self.agents
-        if not agents:
-            return
         ix = self.index
-        if len(agents) == self.n:  # all of them: slices where the addresses are ranges
+        # all of them at once: slices where the addresses are ranges
+        if type(self)._remove is PhysicalParallelEnv._remove and len(agents) == self.n:
             runs = self.__dict__.get("_agent_runs")
             if runs is None or runs[0] is not ix:
                 runs = self._agent_runs = (ix, *(_run(a) for a in (
@@ -370,16 +366,8 @@ class PhysicalParallelEnv(ParallelEnv):
                 v[4][runs[3]] = 0.0
                 mujoco.mj_kinematics(self.model, v[0])
                 return
-        ids = [self.agent_id[a] for a in agents]
-        agents.clear()
-        d = self.data
-        q = ix.agent_qpos[ids]
-        self.active[ids] = False
-        self.left_at[ids] = d.qpos[q]
-        d.qpos[q] = self._parked[ids]
-        d.qvel[ix.agent_qvel[ids]] = 0.0
-        d.ctrl[ix.agent_ctrl[ids]] = 0.0
-        mujoco.mj_kinematics(self.model, d)
+        for a in list(agents):
+            self._remove(a)
 
     def _sense(self) -> None:
         self.powers = self.sensor.sense(self.data, self.active)

@@ -405,19 +405,14 @@ def test_a_reset_senses_as_the_numpy_path(cfg):
         assert not np.any(obs[env.agents[1]] == 99.0)
 
 
-def test_start_slots_are_kept_only_for_the_same_start_goal_and_offsets():
+def test_a_kept_world_shares_read_only_slots_and_honours_a_subclass():
     env = formation_v0.parallel_env()
     env.reset(seed=0)
-    slots, dist = env._start_of(env.start_centre, env.goal)
+    env.reset()
+    slots = env._world_kept[6]
     np.testing.assert_array_equal(slots, env._start_slots(env.start_centre, env.goal))
-    assert dist == float(np.linalg.norm(env.goal - env.start_centre))
-    assert env._start_of(env.start_centre.copy(), env.goal.copy())[0] is slots
-    moved = env.goal + 0.5
-    np.testing.assert_array_equal(env._start_of(env.start_centre, moved)[0],
-                                  env._start_slots(env.start_centre, moved))
-    env.offsets = env.offsets * 2.0
-    np.testing.assert_array_equal(env._start_of(env.start_centre, env.goal)[0],
-                                  env._start_slots(env.start_centre, env.goal))
+    assert env._world_kept[7] == float(np.linalg.norm(env.goal - env.start_centre))
+    assert env.start_positions is not slots and env.start_positions.flags.writeable
     with pytest.raises(ValueError):  # shared: read-only
         slots[0, 0] = 1.0
 
@@ -426,9 +421,11 @@ def test_start_slots_are_kept_only_for_the_same_start_goal_and_offsets():
             return super()._start_slots(centre, goal) + 0.25
 
     sub = Shifted()
-    sub.reset(seed=0)
-    want = FormationParallelEnv._start_slots(sub, sub.start_centre, sub.goal) + 0.25
-    np.testing.assert_array_equal(sub.start_positions, want)  # the subclass's own slots
+    for seed in (0, None):  # the first reset and a later one
+        sub.reset(seed=seed)
+        want = FormationParallelEnv._start_slots(sub, sub.start_centre, sub.goal) + 0.25
+        np.testing.assert_array_equal(sub.start_positions, want)  # its own slots
+    assert "_world_kept" not in sub.__dict__
 
 
 @pytest.mark.parametrize("leave_first", [False, True])

@@ -651,7 +651,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if len(self.circles):
             self.data.mocap_pos[self.index.circle_mocap, :2] = self.circles
         self.model.site_pos[self._goal_site(), :2] = self.goal
-        starts, self.straight_distance = self._start_of(self.start_centre, self.goal)
+        starts = self._start_slots(self.start_centre, self.goal)
+        self.straight_distance = float(np.linalg.norm(self.goal - self.start_centre))
         self.set_positions(starts)
         self.start_positions = starts.copy()
         self._prev_pos = starts
@@ -677,23 +678,6 @@ class FormationParallelEnv(PhysicalParallelEnv):
         for a in kept:
             a.flags.writeable = False
         return (self._world_key(), self._ep_layout, *kept, self.straight_distance)
-
-    def _start_of(self, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, float]:
-        """The robots' start slots (``_start_slots``) and the straight start-goal
-        distance of an episode from ``start`` to ``goal``. Kept for the last start,
-        goal and formation offsets (the study's fixed worlds start every episode
-        alike): the same numbers, without their small numpy calls on each reset.
-        The slots returned are shared: copy them to change them."""
-        if type(self)._start_slots is not FormationParallelEnv._start_slots:
-            return (self._start_slots(start, goal),
-                    float(np.linalg.norm(goal - start)))
-        key = (start.tobytes(), goal.tobytes(), self.offsets.tobytes())
-        kept = self.__dict__.get("_start_kept")
-        if kept is None or kept[0] != key:
-            slots = self._start_slots(start, goal)
-            slots.flags.writeable = False
-            kept = self._start_kept = (key, slots, float(np.linalg.norm(goal - start)))
-        return kept[1], kept[2]
 
     @property
     def behaviors(self) -> dict[str, np.ndarray]:
@@ -1091,24 +1075,14 @@ class FormationParallelEnv(PhysicalParallelEnv):
         return np.clip(o, -OBS_LIMIT, OBS_LIMIT)
 
     def _observe_all(self) -> dict[str, np.ndarray]:
-        """``_observe`` of every active robot at once: one array of rows, the same
-        numbers (float32 casts, then the clip, as ``_observe``), by agent."""
-        if type(self)._observe is not FormationParallelEnv._observe:
-            return super()._observe_all()
-        rows = self.agent_id
+        """The observations the compiled ``_sense`` of this reset made (the numbers of
+        ``_observe``, as rows of one array), by agent; else ``_observe``'s."""
         sensed = self.__dict__.get("_sensed_obs")
-        if sensed is not None and sensed[0] is self._beh:  # (made by the compiled _sense)
-            self._sensed_obs = None
-            o = sensed[1]
-            return {a: o[rows[a]] for a in self.agents}
-        n = self.n
-        b = self.behaviors
-        o = np.empty((n, *self._obs_spaces[self.possible_agents[0]].shape), dtype=np.float32)
-        for k, name in enumerate(BEHAVIORS):
-            o[:, 2 * k:2 * k + 2] = b[name]
-        o[:, 2 * len(BEHAVIORS):-1] = self.powers.reshape(n, -1)
-        o[:, -1] = np.arange(n) / max(n - 1, 1)
-        np.clip(o, -OBS_LIMIT, OBS_LIMIT, out=o)
+        if sensed is None or sensed[0] is not self._beh or \
+                type(self)._observe is not FormationParallelEnv._observe:
+            return super()._observe_all()
+        self._sensed_obs = None
+        o, rows = sensed[1], self.agent_id
         return {a: o[rows[a]] for a in self.agents}
 
     def touching_obstacle(self) -> np.ndarray:
