@@ -24,8 +24,10 @@ missing() {  # the requirements that do not import (torch without CUDA counts on
 import importlib, sys
 dev = sys.argv[1]
 out = []
-for mod, req in (("mjrescue", "-e ."), ("warp", "warp-lang>=1.15"),
-                 ("mujoco_warp", "mujoco-warp>=4.0.0,<4.1"), ("vmas", "vmas>=1.5,<1.6")):
+# warp-lang and mujoco-warp come with the project's warp extra, at the ranges
+# pyproject.toml declares (MuJoCo Warp of MuJoCo's own minor release)
+for mod, req in (("mjrescue", "."), ("warp", ".[warp]"),
+                 ("mujoco_warp", ".[warp]"), ("vmas", "vmas>=1.5,<1.6")):
     try:
         importlib.import_module(mod)
     except Exception:
@@ -36,7 +38,9 @@ try:
         out.append("torch-cuda")
 except Exception:
     out.append("torch-cuda" if dev.startswith("cuda") else "torch")
-print(" ".join(out))
+if ".[warp]" in out:  # the project with its extra covers the project
+    out = [r for r in out if r != "."]
+print(" ".join(dict.fromkeys(out)))
 PY
 }
 
@@ -56,7 +60,8 @@ if [[ -n "$need" ]]; then
   pkgs=()
   for r in $need; do
     case "$r" in
-      -e*) pkgs+=(-e .) ;;
+      .) pkgs+=(-e .) ;;
+      ".[warp]") pkgs+=(-e ".[warp]") ;;
       # PyPI's Linux torch wheels are the CUDA builds (the +cpu ones live elsewhere): the
       # same version again, without touching the other packages
       torch-cuda)

@@ -21,8 +21,11 @@ Which configs: those :func:`mjrescue.envs.formation.batch.supported` covers (the
 unit-center reference with fixed slots, planar slide-joint robots) with the
 numba sensor's geoms (spheres, cylinders, boxes).
 
-The package is optional (``pip install 'mjrescue[warp]'``): MuJoCo Warp 4.0.0 and
-warp-lang >= 1.15 (MuJoCo Warp's own requirement).
+The package is optional (``pip install 'mjrescue[warp]'``): MuJoCo Warp of the same
+minor release as MuJoCo (:func:`mjrescue.envs.warp_support.warp_pair_problem` checks
+the pair at import). MuJoCo Warp 4.2 resolves a contact's parameters as C
+MuJoCo does (the higher-priority geom's ``solref``; ``contact_params`` in
+``mujoco_warp/_src/collision_core.py``), so the C model goes to the device as it is.
 """
 
 from __future__ import annotations
@@ -31,54 +34,17 @@ import warnings
 
 import numpy as np
 
-try:
-    import mujoco_warp as mjw
-    import warp as wp
-except ImportError as err:  # pragma: no cover - the optional extra
-    raise ImportError(
-        "backend='warp' needs MuJoCo Warp: pip install 'mjrescue[warp]' "
-        f"(mujoco-warp, warp-lang): {err}") from None
+from ..warp_support import warp_pair_problem
+
+_problem = warp_pair_problem()
+if _problem is not None:
+    raise ImportError(_problem)
+
+import mujoco_warp as mjw  # noqa: E402
+import warp as wp  # noqa: E402
 
 from . import warp_kernels as K_
 from .env import DISCRETE_FORCES, _episode_layout
-
-
-def warp_model(env):
-    """A copy of ``env.model`` whose contacts MuJoCo Warp resolves as C MuJoCo does.
-
-    The penalty contacts of ``contact_model='penalty'`` use direct ``solref`` (negative:
-    ``-stiffness, -damping``) with obstacles and walls at priority 1 over the robots
-    (``FormationParallelEnv._configure_model``). C MuJoCo takes every contact
-    parameter of the higher-priority geom (``mj_contactParam`` in
-    ``engine_collision_driver.c``); MuJoCo Warp 4.0.0 applies the priority to the
-    ``solimp`` mix only and takes the elementwise *minimum* of two direct ``solref``
-    (``contact_params`` in ``mujoco_warp/_src/collision_core.py``: "else: solref =
-    wp.min(geom_solref[g1], geom_solref[g2])"), so a robot-obstacle contact would get
-    the robots' stiffer ``-2 S``. MuJoCo turns direct ``solref`` into ``k =
-    stiffness / dmax**2`` (MuJoCo's documentation, "Solver parameters": "b =
-    damping / d_max, k = stiffness / (d_max * d_max)"), so raising the obstacle's
-    ``dmax`` by ``sqrt(2 S / S)`` with a wide transition (``width`` 1 km: the
-    impedance stays at ``dmin``, the original) gives back ``k * imp**2 = S`` and the
-    original impedance. Models with positive ``solref`` need nothing.
-    """
-    import copy
-
-    m = env.model
-    ag = np.asarray(env.index.agent_geom)
-    sa = float(m.geom_solref[ag, 0].min())
-    if sa >= 0:
-        return m
-    out = copy.deepcopy(m)
-    for g in range(m.ngeom):
-        sg = float(m.geom_solref[g, 0])
-        if g in ag or sg >= 0 or m.geom_priority[g] <= m.geom_priority[ag].max() or sg <= sa:
-            continue
-        d = float(m.geom_solimp[g, 0])
-        if not np.isclose(d, m.geom_solimp[g, 1]):
-            raise ValueError("backend='warp' needs a constant impedance (solimp dmin = dmax) "
-                             "on direct-solref geoms")
-        out.geom_solimp[g] = [d, d * np.sqrt(sa / sg), 1e3, 0.5, 1.0]
-    return out
 
 
 def available_devices() -> list[str]:
@@ -129,7 +95,7 @@ class WarpFormation:
             return wp.zeros(shape, dtype=dtype, device=dev)
 
         with wp.ScopedDevice(dev):
-            self.m = mjw.put_model(warp_model(env))
+            self.m = mjw.put_model(mjm)
             self.d = mjw.make_data(mjm, nworld=Kc, nconmax=nconmax, njmax=njmax)
         idx = env.index
         geom_agent = np.full(mjm.ngeom, -1, dtype=np.int32)
