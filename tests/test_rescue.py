@@ -506,3 +506,45 @@ def test_rescue_training_writes_task_metrics_to_metrics_json_and_tensorboard(tmp
             vals = [e.value for e in ea.Scalars(tag)]
             assert vals and all(math.isfinite(v) for v in vals), tag
     assert m["train_fiery_buildings_mean"] >= 1  # the ignitions themselves are fiery
+
+
+def _run_episode(env, seed: int = 3) -> tuple[int, int]:
+    """Decision rounds and the last cycle of one whole episode, every brigade on 0."""
+    env.reset(seed=seed)
+    rounds, cycle = 0, 0
+    while env.agents:
+        _, _, _, _, infos = env.step({a: 0 for a in env.agents})
+        rounds += 1
+        cycle = next(iter(infos.values()))["cycle"]
+    return rounds, cycle
+
+
+def test_a_subclass_with_its_own_start_hook_still_runs_whole_episodes():
+    """reset() owns the "episode running" state: a subclass whose ``_start`` draws its
+    own episodes (as the scenario suite does) and never sets it still plays to the end."""
+    from mjrescue.envs.rescue.env import RescueCityParallelEnv
+
+    class OwnStart(RescueCityParallelEnv):
+        def _start(self, rng):
+            self.sim.reset(rng)
+            m = self.sim.metrics()
+            self._fiery_prev, self._burnt_prev = m["fiery_buildings"], m["burned_civilians"]
+
+    env = OwnStart()
+    rounds, cycle = _run_episode(env)
+    assert cycle == env.config.n_cycles, (rounds, cycle)
+    assert rounds > 1
+    base = RescueCityParallelEnv()
+    assert _run_episode(base) == (rounds, cycle)
+
+
+def test_a_suite_training_episode_lasts_the_whole_run():
+    from mjrescue.envs.rescue.scenarios import draw_scenario
+    from mjrescue.train.reports.rescue import suite_env
+
+    cfg = RescueConfig()
+    sim = RescueSim(cfg)
+    env = suite_env(cfg, [draw_scenario(sim, i, suite_seed=5) for i in range(2)])
+    rounds, cycle = _run_episode(env)
+    assert cycle == cfg.n_cycles == 300
+    assert len(env.episode_log) == 1

@@ -140,6 +140,9 @@ class _RescueCore:
         self._renderer = None
         self._fiery_prev = 0
         self._burnt_prev = 0
+        # whether an episode is running: set by reset() alone, so a subclass that
+        # overrides a hook (``_start``, ``_observe``) cannot end its episodes early
+        self._started = False
 
     # -- MuJoCo scene (built once per map; this env's copy only changes colours) --
     @property
@@ -230,7 +233,7 @@ class _RescueCore:
         return float(sum(terms.values())), terms
 
     def _start(self, rng: np.random.Generator) -> None:
-        self._started = True
+        """Draw a new episode into the simulator (a hook: the suite env draws scenarios)."""
         self.sim.reset(rng)
         m = self.sim.metrics()
         self._fiery_prev, self._burnt_prev = m["fiery_buildings"], m["burned_civilians"]
@@ -247,7 +250,7 @@ class _RescueCore:
     @property
     def _finished(self) -> bool:
         """No episode to step: none started yet (no reset) or the current one ended."""
-        return not self.__dict__.get("_started", False) or self.sim.done
+        return not self._started or self.sim.done
 
 
 class RescueCityEnv(_RescueCore, gymnasium.Env):
@@ -264,6 +267,7 @@ class RescueCityEnv(_RescueCore, gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._start(self.np_random)
+        self._started = True
         self._k = 0
         return self._observe(0), self._info(0)
 
@@ -320,6 +324,7 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
         if seed is not None or self._np_random is None:
             self._np_random, _ = gymnasium.utils.seeding.np_random(seed)
         self._start(self._np_random)
+        self._started = True
         self.agents = list(self.possible_agents)
         obs = {a: self._observe(i) for i, a in enumerate(self.agents)}
         infos = {a: self._info(i) for i, a in enumerate(self.agents)}
