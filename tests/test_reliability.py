@@ -85,6 +85,27 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path, monkeyp
                 np.testing.assert_array_equal(x[k], y[k])
 
 
+@pytest.mark.parametrize("algo,preset,normalize", [("ppo", "formation-smoke", True),
+                                                   ("dqn", "formation-smoke-discrete", False)])
+def test_checkpoints_do_not_change_what_is_learned(tmp_path, algo, preset, normalize):
+    """A checkpoint before every rollout and none at all: the same parameters bit for
+    bit, and the same training episodes (episodes run on through a checkpoint; each is
+    about 40 env steps, longer than a rollout of 16 or 4 steps)."""
+    from mjrescue.train import trainer
+
+    kw = dict(algo=algo, timesteps=960, seed=4, eval_every=10**6, eval_episodes=1,
+              progress=False, normalize=normalize, env_overrides={"max_steps": 40},
+              hp_overrides={"n_steps": 16} if algo == "ppo" else {"learning_starts": 50})
+    every = trainer.resolve_config(preset, tmp_path / "every", checkpoint_every=1,
+                                   keep_checkpoints=1, **kw)
+    never = trainer.resolve_config(preset, tmp_path / "never", checkpoint_every=10**6, **kw)
+    m_every, m_never = trainer.train(every), trainer.train(never)
+    assert _max_diff(_params(tmp_path / "every" / "model.zip"),
+                     _params(tmp_path / "never" / "model.zip")) == 0.0
+    assert m_every["train_episodes"] == m_never["train_episodes"] > 0
+    assert m_every["train_ep_return_mean"] == m_never["train_ep_return_mean"]
+
+
 # --------------------------------------------------------------- trust boundary
 class _Marker:
     """Unpickled, this creates the file ``path`` (stands in for any code a pickle runs)."""
@@ -287,6 +308,34 @@ def test_resume_with_timesteps_extends_the_budget(trained, tmp_path):
     m = trainer.resume(run, progress=False, timesteps=256)
     assert m["timesteps"] >= 256
     assert json.loads((run / "config.json").read_text())["train"]["timesteps"] == 256
+
+
+@pytest.mark.parametrize("damage,match", [("no_actions", "no actions file"),
+                                          ("short_log", "do not make the checkpoint's"),
+                                          ("bad_rng", "generators' state is malformed")])
+def test_a_checkpoint_that_cannot_resume_exactly_says_so_in_one_line(trained, tmp_path,
+                                                                       capsys, damage, match):
+    """An older checkpoint without the action log, a log of the wrong length and a
+    malformed generator state (checksums rewritten to match): one line each."""
+    from mjrescue.train.runio import sha256_file
+
+    run = _copy(trained, tmp_path / "run")
+    ck = run / "checkpoints"
+    latest = json.loads((ck / "latest.json").read_text())
+    if damage == "no_actions":
+        del latest["sha256"][latest.pop("actions")]
+    elif damage == "short_log":
+        log = np.load(ck / latest["actions"])
+        np.save(ck / latest["actions"], log[:-1])
+    else:
+        (ck / latest["rng"]).write_text(json.dumps({"python": {"version": 3, "state": []}}))
+    for name in latest["sha256"]:
+        latest["sha256"][name] = sha256_file(ck / name)
+    (ck / "latest.json").write_text(json.dumps(latest))
+    rc = main(["train", "formation-smoke", "--resume", "--timesteps", "256", "--out", str(run),
+               "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and match in err and len(err.splitlines()) == 1, err
 
 
 @pytest.mark.parametrize("content,match", [('"just a string"', "not a training run"),

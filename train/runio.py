@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import os
@@ -344,4 +346,71 @@ def writable_dir(path: str | Path, flag: str = "--out") -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise ValueError(f"{flag} {path}: the folder is not writable; give a folder you "
                          "can write")
+    return path
+
+
+# ------------------------------------------------------------ metrics.csv
+def read_csv_rows(path: Path) -> list[dict]:
+    """The rows of a run's ``metrics.csv`` with numbers as numbers (none: empty)."""
+    if not path.exists():
+        return []
+    try:
+        with open(path, newline="") as f:
+            rows = [{k: _csv_number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise RunError(f"{path} is corrupt ({type(err).__name__}: {err}); delete it (the "
+                       "evaluations before the checkpoint are then lost) or rerun") from err
+    if any(not isinstance(r.get("timesteps"), int) for r in rows):
+        raise RunError(f"{path} is corrupt (a row without integer timesteps); delete it "
+                       "or rerun")
+    return rows
+
+
+def _csv_number(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return v
+    return int(f) if f.is_integer() and "." not in str(v) and "e" not in str(v) else f
+
+
+def write_csv_rows(path: Path, rows: list[dict]) -> None:
+    """``rows`` as CSV (the union of their keys, first seen first), atomically."""
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    atomic_write_text(path, buf.getvalue())
+
+
+#: Metrics drawn by :func:`plot_curves`, first found first (at most four).
+CURVE_METRICS = ("success_rate", "mean_return", "mean_reward", "path_ratio",
+                 "obstacle_collision_frequency", "iterations_to_goal", "mean_episode_len")
+
+
+def plot_curves(rows: list[dict], path: Path, title: str = "") -> Path | None:
+    """The evaluations of ``metrics.csv`` against timesteps, one panel per metric."""
+    keys = [k for k in CURVE_METRICS if any(k in r for r in rows)][:4]
+    if not rows or not keys:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    x = [r["timesteps"] for r in rows]
+    for ax, k in zip(axes[0], keys):
+        ax.plot(x, [r.get(k, float("nan")) for r in rows], marker="o")
+        ax.set_xlabel("agent-steps")
+        ax.set_title(k.replace("_", " "), fontsize=9)
+    fig.suptitle(f"{title}: greedy evaluations", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
     return path

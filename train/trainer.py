@@ -40,19 +40,21 @@ Run folder ``DIR``::
 
 ``--resume`` reads ``config.json`` and the newest checkpoint and trains on to the
 total budget (``timesteps``; ``--timesteps`` with ``--resume`` extends it, never
-below the checkpoint). A resume is exact: a run killed at any moment and resumed
-ends with the same parameters as the uninterrupted run. A checkpoint is taken at
-the start of a rollout, after the previous update (so no collected experience is
-double-counted), and right after it every run, uninterrupted or resumed, does the
-same: it reseeds python, numpy, torch and the action space with ``seed +
-timesteps`` and resets the env copies with seeds from the same number (the
-episodes in progress end there, as a truncation). The checkpoint holds the rest:
-weights, optimizer state, step counters, the (off-policy) replay buffer and the
-normalization statistics. Every file a resume reads is checked first: its name in
-``latest.json`` must stay inside ``checkpoints/`` and its SHA-256 must match; and
-nothing pickled is read (the zip's cloudpickled entries are rebuilt from the
-run's config, :func:`mjrescue.train.factory.load_model`). A changed ``--algo`` or
-preset is refused.
+below the checkpoint). A checkpoint never changes the training: it is taken at the
+start of a rollout, after the previous update (so no collected experience is
+double-counted), and the run goes on from it untouched (episodes in progress run
+on, no generator is reseeded), so the same seed gives the same parameters whatever
+``--checkpoint-every`` is. A resume is exact: a run killed at any moment and resumed
+ends with the same parameters as the uninterrupted run. The checkpoint holds the
+weights, optimizer state, step counters, the (off-policy) replay buffer, the
+learner's generators (``rng_<steps>.json``) and every action handed to the env
+copies (``actions_<steps>.npy``), from which a resume rebuilds the env copies and
+their statistics by replaying them (:mod:`mjrescue.train.run_state`). Every file a
+resume reads is checked first: its name in ``latest.json`` must stay inside
+``checkpoints/`` and its SHA-256 must match; and nothing pickled is read (the zip's
+cloudpickled entries are rebuilt from the run's config,
+:func:`mjrescue.train.factory.load_model`). A changed ``--algo`` or preset is
+refused.
 
 Timesteps are agent-steps: with parameter sharing a PettingZoo preset with 3
 agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
@@ -61,8 +63,6 @@ agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
 from __future__ import annotations
 
 import copy
-import csv
-import io
 import os
 import sys
 import time
@@ -80,9 +80,10 @@ from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALI
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
                       new_model, parse_env_overrides, parse_hp, save_replay_buffer,
                       save_vecnormalize)
-from .runio import (RunError, RunLock, atomic_write_text, inside, provenance, read_json,
-                    save_figure, sha256_file, update_manifest, verify_checksums, writable_dir,
-                    write_json)
+from .run_state import ActionLog, load_actions, replay, rng_state, set_rng_state
+from .runio import (RunError, RunLock, inside, plot_curves, provenance, read_csv_rows,
+                    read_json, sha256_file, update_manifest, verify_checksums, writable_dir,
+                    write_csv_rows, write_json)
 from .sweep import grid as product
 from .sweep import make_trials, run_trials, write_results_csv
 
@@ -208,41 +209,6 @@ def _atomic_binary(path: Path, write) -> None:
             tmp.unlink()
 
 
-def _read_csv(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    try:
-        with open(path, newline="") as f:
-            rows = [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
-    except (UnicodeDecodeError, csv.Error) as err:
-        raise RunError(f"{path} is corrupt ({type(err).__name__}: {err}); delete it (the "
-                       "evaluations before the checkpoint are then lost) or rerun") from err
-    if any(not isinstance(r.get("timesteps"), int) for r in rows):
-        raise RunError(f"{path} is corrupt (a row without integer timesteps); delete it "
-                       "or rerun")
-    return rows
-
-
-def _num(v):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return v
-    return int(f) if f.is_integer() and "." not in str(v) and "e" not in str(v) else f
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    cols: list[str] = []
-    for r in rows:
-        cols += [k for k in r if k not in cols]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow(r)
-    atomic_write_text(path, buf.getvalue())
-
-
 # ------------------------------------------------------------ callback
 def rollout_steps(model) -> int:
     """Agent-steps between two rollout starts, where evaluations and checkpoints run:
@@ -298,7 +264,6 @@ def _make_callback(run: Run):
             if n >= self.next_ckpt:
                 run.checkpoint(self.model)
                 self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
-                run.realign(self.model)  # what a resume from here does first: the same here
 
     return PlatformCallback()
 
@@ -333,7 +298,7 @@ class Run:
         row.update({k: float(v) for k, v in res.items()
                     if isinstance(v, (int, float, np.number)) and k != "wall_time_s"})
         self.rows = [r for r in self.rows if r["timesteps"] != row["timesteps"]] + [row]
-        _write_csv(self.out / "metrics.csv", self.rows)
+        write_csv_rows(self.out / "metrics.csv", self.rows)
         self._keep_best(model, row)
         if logger is not None:
             for k, v in row.items():
@@ -377,6 +342,12 @@ class Run:
             name = f"vecnormalize_{tag}.npz"
             _atomic_binary(self.ckpt_dir / name, lambda f: save_vecnormalize(vn, f))
             rec["vecnormalize"] = name
+        name = f"actions_{tag}.npy"
+        _atomic_binary(self.ckpt_dir / name, _action_log(model).save)
+        rec["actions"] = name
+        name = f"rng_{tag}.json"
+        write_json(self.ckpt_dir / name, rng_state(model))
+        rec["rng"] = name
         buf = getattr(model, "ep_info_buffer", None)
         rec["ep_info"] = [{k: float(v) for k, v in e.items()
                            if isinstance(v, (int, float, np.number))} for e in (buf or [])]
@@ -387,8 +358,7 @@ class Run:
             rec["best_model"] = name
             rec["best"] = dict(self.best)
         rec["sha256"] = {rec[k]: sha256_file(self.ckpt_dir / rec[k])
-                         for k in ("model", "replay_buffer", "vecnormalize", "best_model")
-                         if k in rec}
+                         for k in _CHECKPOINT_FILES if k in rec}
         write_json(self.ckpt_dir / "latest.json", rec)
         self._prune()
         return rec
@@ -451,19 +421,22 @@ class Run:
                 raise RunError(f"{path}: the checkpoint is of {key} {latest[key]!r}, but "
                                f"config.json says {getattr(self.cfg, key)!r}; refusing to "
                                "load one into the other")
-        names = [latest[k] for k in ("model", "replay_buffer", "vecnormalize", "best_model")
-                 if latest.get(k) is not None]
+        names = [latest[k] for k in _CHECKPOINT_FILES if latest.get(k) is not None]
+        for key in ("actions", "rng"):
+            if not isinstance(latest.get(key), str):
+                raise RunError(f"{path}: the checkpoint has no {key} file (written by an older "
+                               "mjrescue, which restarted episodes at checkpoints); it cannot "
+                               "be resumed exactly: rerun into a new --out")
         for name in names:
             inside(self.ckpt_dir, name, path)
         verify_checksums(self.ckpt_dir, latest.get("sha256"), path, names)
         return latest
 
     def _load_model(self, venv, latest: dict):
+        """The learner of ``latest`` on ``venv``, which is rebuilt as the run had it
+        (:func:`mjrescue.train.run_state.replay`), the generators restored last."""
         from collections import deque
 
-        if latest.get("vecnormalize"):
-            venv = load_vecnormalize(self.ckpt_dir / latest["vecnormalize"], venv,
-                                     training=True)
         reference = self._new_model(venv, tensorboard=False)
         model = load_model(self.cfg.algo, self.ckpt_dir / latest["model"], env=venv,
                            reference=reference, tensorboard_log=str(self.out / "tb"))
@@ -475,21 +448,21 @@ class Run:
             model.ep_info_buffer = deque((e for e in info if isinstance(e, dict)),
                                          maxlen=window)
             model.ep_success_buffer = deque(maxlen=window)
+        n = int(latest["timesteps"])
+        actions = load_actions(self.ckpt_dir / latest["actions"], venv.num_envs, n,
+                               venv.num_envs)
+        replay(model, actions, self.cfg.seed)
+        if latest.get("vecnormalize"):  # the replay rebuilt them; the file must agree
+            saved = load_vecnormalize(self.ckpt_dir / latest["vecnormalize"])
+            vn = find_vecnormalize(venv)
+            if vn is None or not np.array_equal(saved.obs_rms.mean, vn.obs_rms.mean):
+                raise RunError(f"{self.ckpt_dir / latest['vecnormalize']}: the replayed env "
+                               "copies do not give the saved normalization statistics (the "
+                               "env or its code changed since the checkpoint); rerun into a "
+                               "new --out")
+        rng_path = self.ckpt_dir / latest["rng"]
+        set_rng_state(model, read_json(rng_path), rng_path)
         return model
-
-    def realign(self, model) -> None:
-        """Reseed python, numpy, torch, the action space and the env copies with
-        ``seed + timesteps`` and start fresh episodes: done right after every
-        checkpoint and first thing after a resume, so the two runs go on alike."""
-        n = int(model.num_timesteps)
-        model.set_random_seed(self.cfg.seed + n)
-        env = model.get_env()
-        obs = env.reset()
-        model._last_obs = obs
-        model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
-        if hasattr(model, "_last_original_obs"):
-            vn = find_vecnormalize(env)
-            model._last_original_obs = vn.get_original_obs() if vn is not None else obs
 
     def _restore_best(self, latest: dict) -> None:
         """The best model as it stood at the checkpoint (a later one died with the kill)."""
@@ -555,20 +528,20 @@ class Run:
                              "it, or choose another --out")
         venv = make_train_vec(self.preset, self.cfg.n_copies, self.cfg.env_kwargs)
         self._check_spaces(venv)
+        if self.cfg.normalize:
+            venv = VecNormalize(venv)
+        venv = ActionLog(venv)
         if latest is not None:
             model = self._load_model(venv, latest)
             self.resumed = True
-            self.realign(model)
             self.wall_before = float(latest.get("wall_time_s", 0.0))
             self.train_episodes = int(latest.get("train_episodes", 0))
-            self.rows = [r for r in _read_csv(self.out / "metrics.csv")
+            self.rows = [r for r in read_csv_rows(self.out / "metrics.csv")
                          if isinstance(r.get("timesteps"), int)
                          and r["timesteps"] <= int(latest["timesteps"])]
-            _write_csv(self.out / "metrics.csv", self.rows)
+            write_csv_rows(self.out / "metrics.csv", self.rows)
             self._restore_best(latest)
         else:
-            if self.cfg.normalize:
-                venv = VecNormalize(venv)
             model = self._new_model(venv)
             self.rows = []
         config = {"command": "train", "argv": sys.argv[1:],
@@ -614,37 +587,19 @@ class Run:
         return metrics
 
 
+#: The files of a checkpoint, by their key in ``latest.json``.
+_CHECKPOINT_FILES = ("model", "replay_buffer", "vecnormalize", "best_model", "actions", "rng")
+
+
+def _action_log(model) -> ActionLog:
+    env = model.get_env()
+    while not isinstance(env, ActionLog):
+        env = env.venv
+    return env
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C during a run: the message says where it stands and how to continue."""
-
-
-#: Metrics drawn by :func:`plot_curves`, first found first (at most four).
-CURVE_METRICS = ("success_rate", "mean_return", "mean_reward", "path_ratio",
-                 "obstacle_collision_frequency", "iterations_to_goal", "mean_episode_len")
-
-
-def plot_curves(rows: list[dict], path: Path, title: str = "") -> Path | None:
-    """The evaluations of ``metrics.csv`` against timesteps, one panel per metric."""
-    keys = [k for k in CURVE_METRICS if any(k in r for r in rows)][:4]
-    if not rows or not keys:
-        return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
-    x = [r["timesteps"] for r in rows]
-    for ax, k in zip(axes[0], keys):
-        ax.plot(x, [r.get(k, float("nan")) for r in rows], marker="o")
-        ax.set_xlabel("agent-steps")
-        ax.set_title(k.replace("_", " "), fontsize=9)
-    fig.suptitle(f"{title}: greedy evaluations", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def train(cfg: TrainConfig, resume: bool = False) -> dict:
