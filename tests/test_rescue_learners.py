@@ -222,3 +222,37 @@ def test_report_dqn_trains_saves_checkpoints_and_loads_by_checksum(tmp_path):
         env.observation_space.sample())[0] in range(8)
     with pytest.raises(ValueError, match="checksum"):
         load_report_model("dqn", {**learnt, "model_sha1": "0" * 40}, env)
+
+
+def test_the_no_peek_lookahead_plans_on_noise_of_its_own(monkeypatch):
+    """``peek=False``: at each decision every candidate's rollout starts from the same
+    generator state, which is not the episode's (the future noise), and the episode's
+    own noise is what the played cycles get; ``peek=True`` rolls out on the episode's."""
+    import mjrescue.agents.rescue.learners as L
+    from mjrescue.envs.rescue.scenarios import draw_scenario, episode_rng
+
+    sim = RescueSim(RescueConfig(n_cycles=40))
+    sc = draw_scenario(sim, 3, 99)
+    real_play = L._play
+    for peek in (True, False):
+        starts: list[tuple] = []
+
+        def play(s, b, cycles):
+            starts.append((s.cycle, cycles, repr(s.rng.bit_generator.state)))
+            real_play(s, b, cycles)
+
+        monkeypatch.setattr(L, "_play", play)
+        m, chosen = L.run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=peek,
+                                    planner_seed=5)
+        monkeypatch.setattr(L, "_play", real_play)
+        assert len(chosen) == 2 and len(starts) == 2 * 9  # 8 trials and the played cycles
+        for d in range(2):
+            trials, played = starts[9 * d: 9 * d + 8], starts[9 * d + 8]
+            assert len({t[2] for t in trials}) == 1  # the same noise for every candidate
+            assert (trials[0][2] == played[2]) is peek  # the future noise only when peeking
+    # reproducible under its seed, and another planner seed may plan otherwise
+    a = L.run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=False,
+                        planner_seed=5)
+    b = L.run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=False,
+                        planner_seed=5)
+    assert a == b

@@ -289,17 +289,32 @@ class ContextSelector:
 # ----------------------------------------------------------------- greedy lookahead
 def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
                   every: int = 25, horizon: int = 50, civilian_weight: float = 10.0,
-                  behaviors=tuple(range(N_BEHAVIORS))) -> tuple[dict, list[int]]:
-    """Per-decision greedy lookahead (a hindsight bound, not a controller that could
-    run live): every ``every`` cycles, from a snapshot of the whole state (its random
-    generator included, so it sees the future noise), each behaviour is played by all
-    brigades for ``horizon`` cycles (or to the end; decided every ``decision_period``
-    cycles as in :func:`run_episode`); the one with the lowest cost
-    (new fiery buildings + ``civilian_weight`` x new burnt civilians) is applied for
-    the next ``every`` cycles. Returns the final metrics and the behaviours chosen."""
+                  behaviors=tuple(range(N_BEHAVIORS)), peek: bool = True,
+                  planner_seed=0) -> tuple[dict, list[int]]:
+    """Per-decision greedy lookahead: every ``every`` cycles, from a snapshot of the
+    whole state, each behaviour is played by all brigades for ``horizon`` cycles (or
+    to the end; decided every ``decision_period`` cycles as in :func:`run_episode`);
+    the one with the lowest cost (new fiery buildings + ``civilian_weight`` x new
+    burnt civilians) is applied for the next ``every`` cycles. Returns the final
+    metrics and the behaviours chosen.
+
+    What the trial rollouts see:
+
+    * ``peek=True``: the snapshot's own random generator, so each trial sees the noise
+      the played cycles will see (fire ignition draws, target ties): a hindsight
+      bound, not a controller that could run live;
+    * ``peek=False``: noise of their own, drawn at each decision from a planner
+      generator seeded with ``planner_seed`` and the same for every candidate (common
+      random numbers, so candidates differ by their behaviour alone), the episode's
+      generator untouched. This is a model-predictive controller a live commander with
+      the true state and the simulator could run.
+    """
+    import copy
+
     from mjrescue.envs.rescue.scenarios import reset_kwargs
 
     sim.reset(rng, **reset_kwargs(scenario))
+    planner = None if peek else np.random.default_rng(planner_seed)
     n = sim.config.n_cycles
     chosen = []
     while not sim.done:
@@ -307,8 +322,12 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
         m0 = sim.metrics()
         best, best_cost = 0, np.inf
         h = min(horizon, n - sim.cycle)
+        noise = None if planner is None else type(sim.rng.bit_generator)(
+            int(planner.integers(2**63))).state
         for b in behaviors:
             sim.restore(st)
+            if noise is not None:
+                sim.rng.bit_generator.state = copy.deepcopy(noise)
             _play(sim, b, h)
             m = sim.metrics()
             cost = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
