@@ -7,8 +7,12 @@ next action with the online network and evaluates it with the target network:
 
 ``discount`` is ``replay_data.discounts`` when the buffer provides it (SB3's
 n-step replay: ``gamma ** n`` per sample, shorter on early termination), else
-``gamma``. Everything else (Huber loss, gradient clipping, target updates,
-exploration schedule) is SB3's.
+``gamma``. Exploration draws one epsilon coin per observation row, as Baselines'
+``deepq`` acts ("an action to be performed for every element of the batch",
+``baselines/deepq/build_graph.py:build_act``: ``chose_random = random_uniform(
+[batch_size]) < eps``); SB3's ``DQN.predict`` draws one coin for the whole batch, so
+with parameter sharing every robot of every copy would explore at once. Everything
+else (Huber loss, gradient clipping, target updates, exploration schedule) is SB3's.
 
 The study's DDQN (OpenAI Baselines ``deepq`` defaults): one hidden layer of 64
 tanh units, lr 5e-4, gamma 0.99, replay 50 000, batch 32; :data:`STUDY_KWARGS`.
@@ -50,7 +54,19 @@ def double_q_target(q_net, q_net_target, replay_data, gamma: float) -> th.Tensor
 
 
 class DoubleDQN(DQN):
-    """SB3 ``DQN`` with the Double-DQN target (see the module docstring)."""
+    """SB3 ``DQN`` with the Double-DQN target and per-row exploration (see the module
+    docstring)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        if deterministic or not self.policy.is_vectorized_observation(observation):
+            return super().predict(observation, state, episode_start, deterministic)
+        action, state = self.policy.predict(observation, state, episode_start, True)
+        n = len(action)
+        coin = np.random.rand(n) < self.exploration_rate
+        if coin.any():
+            action = np.array(action, copy=True)
+            action[coin] = [self.action_space.sample() for _ in range(int(coin.sum()))]
+        return action, state
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)

@@ -299,6 +299,27 @@ def test_double_dqn_target_on_crafted_batch():
                                rtol=1e-6)
 
 
+def test_double_dqn_explores_one_coin_per_robot():
+    """Epsilon-greedy per observation row (Baselines' deepq): at epsilon 0.5 about half
+    the rows of one batch act at random, not all rows or none (SB3's one coin)."""
+    import gymnasium
+
+    env = gymnasium.make("CartPole-v1")
+    model = DoubleDQN("MlpPolicy", env, seed=0, device="cpu", learning_starts=0)
+    model.exploration_rate = 0.5
+    obs = np.zeros((2000, 4), dtype=np.float32)
+    greedy, _ = model.predict(obs, deterministic=True)
+    np.random.seed(1)
+    model.action_space.seed(1)
+    acted, _ = model.predict(obs)
+    changed = float(np.mean(acted != greedy))  # a random action differs half the time
+    assert 0.2 < changed < 0.3, changed
+    model.exploration_rate = 0.0
+    assert np.array_equal(model.predict(obs)[0], greedy)
+    single, _ = model.predict(obs[0], deterministic=True)
+    assert single.shape == ()
+
+
 # ---------------------------------------------------------------- training
 def test_training_smoke_ppo_and_ddqn(tmp_path):
     """The study's learners train through the project trainer on a formation preset."""

@@ -758,3 +758,53 @@ def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path):
     assert r.returncode == 0, r.stderr
     a, b = _params(tmp_path / "whole" / "model.zip"), _params(cut / "model.zip")
     assert _max_diff(a, b) == 0.0
+
+
+def test_the_baselines_rule_keeps_the_model_deepq_learn_would_return(tmp_path):
+    """Baselines' ``deepq.learn``: after ``learning_starts``, with more than 100 finished
+    episodes, the mean return of the last 100 rounded to 0.1 must beat the best so far
+    (a tie after rounding keeps the earlier model)."""
+    from collections import deque
+
+    from mjrescue.train import trainer
+
+    cfg = trainer.resolve_config("formation-smoke-discrete", tmp_path, algo="ddqn",
+                                 best_rule="baselines", progress=False)
+    run = trainer.Run(cfg)
+    tmp_path.mkdir(exist_ok=True)
+
+    class Model:
+        learning_starts = 1000
+        num_timesteps = 500
+        ep_info_buffer = deque(maxlen=100)
+        saves = 0
+
+        def save(self, f):
+            Model.saves += 1
+            f.write(b"model")
+
+    m = Model()
+    m.ep_info_buffer.extend({"r": 10.0} for _ in range(100))
+    run.train_episodes = 100
+    run.baselines_check(m)
+    assert run.best is None  # before learning_starts
+    m.num_timesteps, run.train_episodes = 20_000, 99
+    run.baselines_check(m)
+    assert run.best is None  # 100 finished episodes are needed
+    run.train_episodes = 150
+    run.baselines_check(m)
+    assert run.best == {"timesteps": 20_000, "value": 10.0} and Model.saves == 1
+    m.ep_info_buffer.extend({"r": 10.04} for _ in range(100))
+    m.num_timesteps = 30_000
+    run.baselines_check(m)
+    assert run.best["timesteps"] == 20_000  # 10.04 rounds to 10.0: no gain
+    m.ep_info_buffer.extend([{"r": 10.0}] * 50 + [{"r": 10.2}] * 50)
+    m.num_timesteps = 40_000
+    run.baselines_check(m)
+    assert run.best == {"timesteps": 40_000, "value": 10.1} and Model.saves == 2
+    assert (tmp_path / "best_model.zip").read_bytes() == b"model"
+    with pytest.raises(ValueError, match="give one of the two"):
+        trainer.resolve_config("formation-smoke", tmp_path, best_rule="baselines",
+                               best_metric="mean_reward")
+    with pytest.raises(ValueError, match="best_rule must be one of"):
+        trainer.resolve_config("formation-smoke", tmp_path, best_rule="last")

@@ -20,8 +20,10 @@ Run folder ``DIR``::
     .lock              held (``fcntl.flock``) by the process writing the folder;
                        it holds its PID
     best_model.zip     with ``best_metric``: the model of the evaluation with the
-                       highest ``best_metric`` so far (ties keep the earlier);
-                       metrics.json names it (``best_timesteps``, ``best_<metric>``)
+                       highest ``best_metric`` so far (ties keep the earlier); with
+                       ``best_rule="baselines"``, the model Baselines' deepq.learn
+                       returns (:attr:`TrainConfig.best_rule`); metrics.json names
+                       it (``best_timesteps``, ``best_<metric>``)
     plots/             ``evaluations.png``: the evaluations against agent-steps
     videos/            ``final.mp4``: one greedy episode of the final policy
                        (with ``--video``)
@@ -62,11 +64,10 @@ agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
 
 from __future__ import annotations
 
-import copy
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -80,119 +81,14 @@ from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALI
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
                       new_model, parse_env_overrides, parse_hp, save_replay_buffer,
                       save_vecnormalize)
+from .run_config import (BASELINES_CHECK_EVERY, BASELINES_METRIC, BEST_RULES,  # noqa: F401
+                         TrainConfig, config_jsonable, resolve_config)
 from .run_state import ActionLog, load_actions, replay, rng_state, set_rng_state
 from .runio import (RunError, RunLock, inside, plot_curves, provenance, read_csv_rows,
                     read_json, sha256_file, update_manifest, verify_checksums, writable_dir,
                     write_csv_rows, write_json)
 from .sweep import grid as product
 from .sweep import make_trials, run_trials, write_results_csv
-
-# -------------------------------------------------------------- config
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything that defines a training run (written to ``config.json``)."""
-
-    preset: str
-    """Preset name (``mjrescue list``)."""
-    out: str
-    """Run folder."""
-    algo: str = "ppo"
-    """Learner: a key of :data:`ALGOS`."""
-    timesteps: int = 100_000
-    """Total training budget in agent-steps."""
-    seed: int = 0
-    """Seed of the learner, the env copies and the evaluation episodes."""
-    n_copies: int = 1
-    """Env copies in the training VecEnv."""
-    checkpoint_every: int = 10_000
-    """Agent-steps between checkpoints."""
-    keep_checkpoints: int = 3
-    """Newest checkpoints kept on disk (older ones are deleted)."""
-    eval_every: int = 10_000
-    """Agent-steps between greedy evaluations (each one a row of metrics.csv)."""
-    eval_episodes: int = 5
-    """Greedy episodes per evaluation."""
-    normalize: bool = False
-    """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
-    best_metric: str | None = None
-    """Keep ``best_model.zip``: the model of the evaluation with the highest value of
-    this evaluator metric (e.g. ``mean_reward``); None keeps none."""
-    progress: bool = True
-    """Show SB3's progress bar."""
-    video: bool = False
-    """Render one greedy episode of the final policy to ``videos/final.mp4``."""
-    torch_threads: int = 1
-    """Threads torch may use. One is fastest for these small networks: on 2 shared
-    cores, 2 threads made a small PPO run ten times slower (2.2 s vs 26 s)."""
-    env_kwargs: dict = field(default_factory=dict)
-    """Env config: the preset's, updated by ``--set``."""
-    algo_kwargs: dict = field(default_factory=dict)
-    """Learner hyper-parameters: the preset's for this algo, updated by ``--hp``
-    (``policy`` picks the SB3 policy class, default ``MlpPolicy``; for PPO
-    ``n_minibatches`` sets ``batch_size = n_steps * n_envs // n_minibatches``;
-    ``lr_schedule``: ``constant`` or ``linear``, see :data:`LR_SCHEDULES`)."""
-    env_overrides: dict = field(default_factory=dict)
-    """The ``--set`` values alone (``--resume`` re-resolves from preset + these)."""
-    hp_overrides: dict = field(default_factory=dict)
-    """The ``--hp`` values alone."""
-
-    def __post_init__(self) -> None:
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {', '.join(sorted(ALGOS))}, got {self.algo!r}")
-        for key in ("timesteps", "n_copies", "checkpoint_every", "eval_every",
-                    "eval_episodes", "keep_checkpoints", "torch_threads"):
-            v = getattr(self, key)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-
-
-def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None,
-                   timesteps: int | None = None, seed: int = 0, n_copies: int | None = None,
-                   checkpoint_every: int | None = None, eval_every: int | None = None,
-                   eval_episodes: int = 5, keep_checkpoints: int = 3,
-                   normalize: bool | None = None, progress: bool = True,
-                   video: bool = False, best_metric: str | None = None,
-                   env_overrides: dict | None = None,
-                   hp_overrides: dict | None = None) -> TrainConfig:
-    """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
-    preset = registry.get_preset(preset_name)
-    algo = algo or preset.algo
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algo {algo!r}; valid algos: {', '.join(sorted(ALGOS))}")
-    timesteps = int(timesteps if timesteps is not None else preset.timesteps)
-    env_overrides = parse_env_overrides(preset, dict(env_overrides or {}))
-    hp_overrides = parse_hp(algo, dict(hp_overrides or {}))
-    algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
-    algo_kwargs.update(hp_overrides)
-    norm = algo_kwargs.pop("vec_normalize", False)
-    return TrainConfig(
-        preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
-        n_copies=int(n_copies or preset.n_copies),
-        checkpoint_every=int(checkpoint_every or max(1, timesteps // 10)),
-        keep_checkpoints=int(keep_checkpoints),
-        eval_every=int(eval_every or max(1, timesteps // 5)),
-        eval_episodes=int(eval_episodes),
-        normalize=bool(norm if normalize is None else normalize), progress=progress,
-        video=bool(video), best_metric=best_metric,
-        env_kwargs={**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
-                    **(env_overrides or {})},
-        algo_kwargs=algo_kwargs,
-        env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
-    )
-
-
-def config_jsonable(x):
-    """``x`` with classes and functions (e.g. ``activation_fn``) as dotted names."""
-    if isinstance(x, dict):
-        return {str(k): config_jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [config_jsonable(v) for v in x]
-    if isinstance(x, type) or callable(x):
-        return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
-    return x
-
 
 # ------------------------------------------------------------- helpers
 def _atomic_binary(path: Path, write) -> None:
@@ -244,6 +140,7 @@ def _make_callback(run: Run):
             n = self.model.num_timesteps
             self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
             self.next_eval = (n // run.cfg.eval_every + 1) * run.cfg.eval_every
+            self.next_check = (n // BASELINES_CHECK_EVERY + 1) * BASELINES_CHECK_EVERY
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", ()):
@@ -258,6 +155,9 @@ def _make_callback(run: Run):
 
         def _on_rollout_start(self) -> None:
             n = self.model.num_timesteps
+            if run.cfg.best_rule == "baselines" and n >= self.next_check:
+                run.baselines_check(self.model)
+                self.next_check = (n // BASELINES_CHECK_EVERY + 1) * BASELINES_CHECK_EVERY
             if n >= self.next_eval:
                 run.evaluate(self.model, self.logger)
                 self.next_eval = (n // run.cfg.eval_every + 1) * run.cfg.eval_every
@@ -308,18 +208,32 @@ class Run:
         self.write_metrics(model)
         return row
 
+    def baselines_check(self, model) -> None:
+        """``best_rule="baselines"`` (see :attr:`TrainConfig.best_rule`)."""
+        buf = list(getattr(model, "ep_info_buffer", None) or [])
+        if model.num_timesteps <= getattr(model, "learning_starts", 0) \
+                or self.train_episodes < 100 or len(buf) < 100:
+            return
+        value = round(float(np.mean([e["r"] for e in buf[-100:]])), 1)
+        self._keep(model, int(model.num_timesteps), value)
+
+    def _keep(self, model, timesteps: int, value: float) -> None:
+        if self.best is None or value > self.best["value"]:
+            self.best = {"timesteps": timesteps, "value": value}
+            _atomic_binary(self.out / "best_model.zip", model.save)
+            update_manifest(self.out, ["best_model.zip"])
+
+    def _best_name(self) -> str | None:
+        return BASELINES_METRIC if self.cfg.best_rule == "baselines" else self.cfg.best_metric
+
     def _keep_best(self, model, row: dict) -> None:
         key = self.cfg.best_metric
-        if key is None:
+        if key is None or self.cfg.best_rule != "eval":
             return
         if key not in row:
             raise ValueError(f"best_metric {key!r} is not a metric of this task's evaluator; "
                              f"its metrics: {', '.join(k for k in row if k != 'timesteps')}")
-        value = float(row[key])
-        if self.best is None or value > self.best["value"]:
-            self.best = {"timesteps": int(row["timesteps"]), "value": value}
-            _atomic_binary(self.out / "best_model.zip", model.save)
-            update_manifest(self.out, ["best_model.zip"])
+        self._keep(model, int(row["timesteps"]), float(row[key]))
 
     def checkpoint(self, model) -> dict:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -388,7 +302,7 @@ class Run:
                     m[f"train_{key}_mean"] = float(np.mean(vals))
         if self.best is not None:
             m["best_timesteps"] = self.best["timesteps"]
-            m[f"best_{self.cfg.best_metric}"] = self.best["value"]
+            m[f"best_{self._best_name()}"] = self.best["value"]
         if self.rows:
             last = self.rows[-1]
             m["eval_timesteps"] = last["timesteps"]
@@ -648,7 +562,8 @@ def load_run_config(out: str | Path) -> TrainConfig:
         eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
         keep_checkpoints=t["keep_checkpoints"], normalize=t["normalize"],
         progress=t["progress"], video=bool(t.get("video", False)),
-        best_metric=t.get("best_metric"), env_overrides=t.get("env_overrides", {}),
+        best_metric=t.get("best_metric"), best_rule=str(t.get("best_rule", "eval")),
+        env_overrides=t.get("env_overrides", {}),
         hp_overrides=t.get("hp_overrides", {}))
 
 

@@ -1,0 +1,147 @@
+"""The settings of one training run (``config.json``'s ``train`` section) and how a
+preset and the command line's overrides resolve into them (:func:`resolve_config`)."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import registry
+from .factory import ALGOS, parse_env_overrides, parse_hp
+
+
+# -------------------------------------------------------------- config
+#: The rules that choose ``best_model.zip`` (:attr:`TrainConfig.best_rule`).
+BEST_RULES = ("eval", "baselines")
+#: Baselines ``deepq.learn``'s ``checkpoint_freq`` default, in transitions.
+BASELINES_CHECK_EVERY = 10_000
+#: The metric name of the ``"baselines"`` rule in ``metrics.json`` (``best_<name>``).
+BASELINES_METRIC = "train_return_mean100"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (written to ``config.json``)."""
+
+    preset: str
+    """Preset name (``mjrescue list``)."""
+    out: str
+    """Run folder."""
+    algo: str = "ppo"
+    """Learner: a key of :data:`ALGOS`."""
+    timesteps: int = 100_000
+    """Total training budget in agent-steps."""
+    seed: int = 0
+    """Seed of the learner, the env copies and the evaluation episodes."""
+    n_copies: int = 1
+    """Env copies in the training VecEnv."""
+    checkpoint_every: int = 10_000
+    """Agent-steps between checkpoints."""
+    keep_checkpoints: int = 3
+    """Newest checkpoints kept on disk (older ones are deleted)."""
+    eval_every: int = 10_000
+    """Agent-steps between greedy evaluations (each one a row of metrics.csv)."""
+    eval_episodes: int = 5
+    """Greedy episodes per evaluation."""
+    normalize: bool = False
+    """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
+    best_metric: str | None = None
+    """Keep ``best_model.zip``: the model of the evaluation with the highest value of
+    this evaluator metric (e.g. ``mean_reward``); None keeps none (``best_rule``
+    ``"eval"``)."""
+    best_rule: str = "eval"
+    """How ``best_model.zip`` is chosen: ``"eval"`` by ``best_metric`` over the greedy
+    evaluations, or ``"baselines"``, the rule of OpenAI Baselines' ``deepq.learn``
+    (the function the formation study's DDQN ran with its defaults): every
+    :data:`BASELINES_CHECK_EVERY` agent-steps after ``learning_starts``, once more than
+    100 training episodes have finished, the mean return of the last 100, rounded to
+    0.1, is compared with the best so far and the model is kept when it is higher
+    (``baselines/deepq/deepq.py``: ``mean_100ep_reward = round(np.mean(
+    episode_rewards[-101:-1]), 1)``, ``checkpoint_freq=10000``; ``learn`` then
+    restores that model). ``model.zip`` stays the final model, so both can be
+    reported. Baselines' ``t`` counts transitions, one per agent-step here; the check
+    runs at the first rollout start at or after each multiple, after that step's
+    gradient update, as in Baselines."""
+    progress: bool = True
+    """Show SB3's progress bar."""
+    video: bool = False
+    """Render one greedy episode of the final policy to ``videos/final.mp4``."""
+    torch_threads: int = 1
+    """Threads torch may use. One is fastest for these small networks: on 2 shared
+    cores, 2 threads made a small PPO run ten times slower (2.2 s vs 26 s)."""
+    env_kwargs: dict = field(default_factory=dict)
+    """Env config: the preset's, updated by ``--set``."""
+    algo_kwargs: dict = field(default_factory=dict)
+    """Learner hyper-parameters: the preset's for this algo, updated by ``--hp``
+    (``policy`` picks the SB3 policy class, default ``MlpPolicy``; for PPO
+    ``n_minibatches`` sets ``batch_size = n_steps * n_envs // n_minibatches``;
+    ``lr_schedule``: ``constant`` or ``linear``, see :data:`LR_SCHEDULES`)."""
+    env_overrides: dict = field(default_factory=dict)
+    """The ``--set`` values alone (``--resume`` re-resolves from preset + these)."""
+    hp_overrides: dict = field(default_factory=dict)
+    """The ``--hp`` values alone."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(sorted(ALGOS))}, got {self.algo!r}")
+        for key in ("timesteps", "n_copies", "checkpoint_every", "eval_every",
+                    "eval_episodes", "keep_checkpoints", "torch_threads"):
+            v = getattr(self, key)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.best_rule not in BEST_RULES:
+            raise ValueError(f"best_rule must be one of {', '.join(BEST_RULES)}, got "
+                             f"{self.best_rule!r}")
+        if self.best_rule == "baselines" and self.best_metric is not None:
+            raise ValueError("best_metric chooses among evaluations (best_rule 'eval'); "
+                             "best_rule 'baselines' uses the training episodes' returns: "
+                             "give one of the two")
+
+
+def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None,
+                   timesteps: int | None = None, seed: int = 0, n_copies: int | None = None,
+                   checkpoint_every: int | None = None, eval_every: int | None = None,
+                   eval_episodes: int = 5, keep_checkpoints: int = 3,
+                   normalize: bool | None = None, progress: bool = True,
+                   video: bool = False, best_metric: str | None = None,
+                   best_rule: str = "eval", env_overrides: dict | None = None,
+                   hp_overrides: dict | None = None) -> TrainConfig:
+    """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
+    preset = registry.get_preset(preset_name)
+    algo = algo or preset.algo
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; valid algos: {', '.join(sorted(ALGOS))}")
+    timesteps = int(timesteps if timesteps is not None else preset.timesteps)
+    env_overrides = parse_env_overrides(preset, dict(env_overrides or {}))
+    hp_overrides = parse_hp(algo, dict(hp_overrides or {}))
+    algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
+    algo_kwargs.update(hp_overrides)
+    norm = algo_kwargs.pop("vec_normalize", False)
+    return TrainConfig(
+        preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
+        n_copies=int(n_copies or preset.n_copies),
+        checkpoint_every=int(checkpoint_every or max(1, timesteps // 10)),
+        keep_checkpoints=int(keep_checkpoints),
+        eval_every=int(eval_every or max(1, timesteps // 5)),
+        eval_episodes=int(eval_episodes),
+        normalize=bool(norm if normalize is None else normalize), progress=progress,
+        video=bool(video), best_metric=best_metric, best_rule=best_rule,
+        env_kwargs={**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
+                    **(env_overrides or {})},
+        algo_kwargs=algo_kwargs,
+        env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
+    )
+
+
+def config_jsonable(x):
+    """``x`` with classes and functions (e.g. ``activation_fn``) as dotted names."""
+    if isinstance(x, dict):
+        return {str(k): config_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [config_jsonable(v) for v in x]
+    if isinstance(x, type) or callable(x):
+        return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
+    return x
