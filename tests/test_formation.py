@@ -320,6 +320,33 @@ def test_double_dqn_explores_one_coin_per_robot():
     assert single.shape == ()
 
 
+def test_shared_trunk_ppo_has_one_trunk_and_two_output_layers():
+    """The study's PPO network: policy and value "only had different output layers"
+    (Baselines' PPO2 mlp, value_network='shared'): one trunk, a linear head each, and
+    the value loss moves the trunk."""
+    import gymnasium
+    from stable_baselines3 import PPO
+
+    from mjrescue.agents.shared_trunk import SharedTrunk, shared_trunk_kwargs
+
+    env = gymnasium.make("Pendulum-v1")
+    model = PPO("MlpPolicy", env, seed=0, device="cpu", n_steps=64, batch_size=64,
+                n_epochs=1, policy_kwargs=shared_trunk_kwargs([64, 64]))
+    pol = model.policy
+    assert isinstance(pol.features_extractor, SharedTrunk)
+    assert pol.pi_features_extractor is pol.vf_features_extractor
+    assert isinstance(pol.action_net, th.nn.Linear) and pol.action_net.in_features == 64
+    assert isinstance(pol.value_net, th.nn.Linear) and pol.value_net.in_features == 64
+    assert not any(p.numel() for p in pol.mlp_extractor.parameters())
+    trunk = [p for p in pol.features_extractor.parameters()]
+    assert [tuple(p.shape) for p in trunk] == [(64, 3), (64,), (64, 64), (64,)]
+    obs = th.linspace(-1.0, 1.0, 12).reshape(4, 3)
+    pol.predict_values(obs).sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in trunk)
+    with pytest.raises(ValueError, match="at least one hidden layer"):
+        SharedTrunk(env.observation_space, hidden=())
+
+
 # ---------------------------------------------------------------- training
 def test_training_smoke_ppo_and_ddqn(tmp_path):
     """The study's learners train through the project trainer on a formation preset."""
