@@ -256,3 +256,51 @@ def test_the_no_peek_lookahead_plans_on_noise_of_its_own(monkeypatch):
     b = L.run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=False,
                         planner_seed=5)
     assert a == b
+
+
+def test_imitation_data_come_from_the_no_peek_planner_and_do_not_touch_the_play():
+    """The planner playing its own labels is the no-peek lookahead, decision for
+    decision; a selector that plays labels nothing into the episode (the same end as
+    :func:`run_episode` with that behaviour fixed)."""
+    from mjrescue.agents.rescue.imitation import ImitationSelector, labelled_episode
+    from mjrescue.agents.rescue.learners import FixedBehavior, run_lookahead
+    from mjrescue.envs.rescue.scenarios import draw_scenario, episode_rng
+
+    sim = RescueSim(RescueConfig(n_cycles=40))
+    sc = draw_scenario(sim, 3, 99)
+    m, X, C = labelled_episode(sim, sc, episode_rng(sc), planner_seed=7, every=20, horizon=20)
+    ref, chosen = run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=False,
+                                planner_seed=7)
+    assert m == ref and list(np.argmin(C, axis=1)) == chosen
+    assert X.shape[0] == C.shape[0] == 2 and C.shape[1] == 8
+
+    class Always2(ImitationSelector):
+        def choose(self, sim):
+            return 2
+
+    m2, _, _ = labelled_episode(sim, sc, episode_rng(sc), planner_seed=7, selector=Always2(),
+                                every=20, horizon=20)
+    assert m2 == run_episode(sim, FixedBehavior(2), episode_rng(sc), scenario=sc)
+
+
+def test_imitation_selector_acts_on_the_lowest_predicted_cost_every_period():
+    from types import SimpleNamespace
+
+    from mjrescue.agents.rescue.imitation import ImitationSelector
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 3))
+    cost = np.ones((200, 8)) * 5.0
+    cost[:, 4] = 5 - 3 * X[:, 1]  # behaviour 4 is cheap where feature 1 is high
+    cost[:, 6] = 5 + 3 * X[:, 1]  # behaviour 6 where it is low
+    sel = ImitationSelector(every=25).fit(X, cost)
+    assert sel.model.choose([0.0, 2.0, 0.0]) == 4 and sel.model.choose([0.0, -2.0, 0.0]) == 6
+    seen = []
+    sel.choose = lambda sim: seen.append(sim.cycle) or len(seen)
+    sel.begin(None)
+    for cycle in range(0, 60, 5):
+        for k in range(3):
+            sel.act(SimpleNamespace(cycle=cycle), k, None)
+    assert seen == [0, 25, 50]
+    with pytest.raises(ValueError, match="fit"):
+        ImitationSelector().choose(None)

@@ -309,8 +309,6 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
       generator untouched. This is a model-predictive controller a live commander with
       the true state and the simulator could run.
     """
-    import copy
-
     from mjrescue.envs.rescue.scenarios import reset_kwargs
 
     sim.reset(rng, **reset_kwargs(scenario))
@@ -318,26 +316,43 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
     n = sim.config.n_cycles
     chosen = []
     while not sim.done:
-        st = sim.snapshot()
-        m0 = sim.metrics()
-        best, best_cost = 0, np.inf
-        h = min(horizon, n - sim.cycle)
-        noise = None if planner is None else type(sim.rng.bit_generator)(
-            int(planner.integers(2**63))).state
-        for b in behaviors:
-            sim.restore(st)
-            if noise is not None:
-                sim.rng.bit_generator.state = copy.deepcopy(noise)
-            _play(sim, b, h)
-            m = sim.metrics()
-            cost = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
-                m["burned_civilians"] - m0["burned_civilians"])
-            if cost < best_cost:
-                best, best_cost = b, cost
-        sim.restore(st)
+        noise = None if planner is None else planner_noise(sim, planner)
+        costs = planner_costs(sim, horizon, civilian_weight, noise, behaviors)
+        best = behaviors[int(np.argmin(costs))]
         _play(sim, best, min(every, n - sim.cycle))
         chosen.append(int(best))
     return sim.metrics(), chosen
+
+
+def planner_noise(sim, planner: np.random.Generator) -> dict:
+    """A generator state of ``sim.rng``'s kind, drawn from ``planner``: the noise of one
+    decision's trial rollouts when the lookahead does not peek."""
+    return type(sim.rng.bit_generator)(int(planner.integers(2**63))).state
+
+
+def planner_costs(sim, horizon: int = 50, civilian_weight: float = 10.0, noise=None,
+                  behaviors=tuple(range(N_BEHAVIORS))) -> np.ndarray:
+    """The lookahead's cost of each of ``behaviors`` from ``sim``'s state: every brigade
+    on it for ``horizon`` cycles (or to the end), cost = new fiery buildings +
+    ``civilian_weight`` x new burnt civilians. The rollouts run on the state's own
+    generator (``noise=None``: the future noise) or on ``noise`` (a generator state,
+    the same for every behaviour); ``sim`` is left as it was."""
+    import copy
+
+    st = sim.snapshot()
+    m0 = sim.metrics()
+    h = min(horizon, sim.config.n_cycles - sim.cycle)
+    out = np.empty(len(behaviors))
+    for i, b in enumerate(behaviors):
+        sim.restore(st)
+        if noise is not None:
+            sim.rng.bit_generator.state = copy.deepcopy(noise)
+        _play(sim, b, h)
+        m = sim.metrics()
+        out[i] = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
+            m["burned_civilians"] - m0["burned_civilians"])
+    sim.restore(st)
+    return out
 
 
 def _play(sim, behavior: int, cycles: int) -> None:

@@ -121,6 +121,42 @@ def _behavior_action(action, who: str) -> int:
     return v
 
 
+def observe(sim, k: int, max_dist: float | None = None) -> np.ndarray:
+    """Brigade ``k``'s observation of ``sim`` (:data:`OBS_DIM` numbers in [0, 1], laid
+    out in the module docstring); ``max_dist`` scales road distances (default: the
+    city's road diameter). Reads the state only: no random draw."""
+    cfg = sim.config
+    max_dist = sim.city.road_diameter if max_dist is None else max_dist
+    m = sim.metrics()
+    n_b = len(sim.ordinary)
+    n_c = max(1, cfg.n_civilians)
+    o = np.zeros(OBS_DIM, dtype=np.float32)
+    o[0] = sim.cycle / cfg.n_cycles
+    o[1] = m["burning_buildings"] / n_b
+    o[2] = m["fiery_buildings"] / n_b
+    o[3] = m["burned_civilians"] / n_c
+    o[4] = m["dead_civilians"] / n_c
+    o[5] = sim.automata_state() / 5.0
+    o[6] = float(np.mean(sim.br_water)) / cfg.tank
+    o[7] = m["burning_buildings"] / 100.0
+    o[8] = sim.br_water[k] / cfg.tank
+    o[9] = float(sim.br_mode[k] == REFILL)
+    t = int(sim.br_target[k])
+    o[10] = 1.0 if t < 0 else sim.road_distance(k, np.array([t]))[0] / max_dist
+    o[11 + int(sim.br_behavior[k]) % N_BEHAVIORS] = 1.0
+    targets = all_targets(sim, k, sim.rng)
+    for b, tb in enumerate(targets):
+        if tb < 0:
+            o[20 + 4 * b] = 1.0
+            continue
+        o[19 + 4 * b] = 1.0
+        o[20 + 4 * b] = sim.road_distance(k, np.array([tb]))[0] / max_dist
+        o[21 + 4 * b] = sim.fire.temperature[tb] / 1000.0
+        o[22 + 4 * b] = np.log1p(sim.fire.energy[tb] / 20.0) / np.log1p(1e6)
+    np.clip(o, 0.0, 1.0, out=o)
+    return o
+
+
 class _RescueCore:
     """Shared state and observation/render code of both env flavours."""
 
@@ -188,35 +224,7 @@ class _RescueCore:
 
     # -- observation / reward -------------------------------------------------
     def _observe(self, k: int) -> np.ndarray:
-        sim, cfg = self.sim, self.config
-        m = sim.metrics()
-        n_b = len(sim.ordinary)
-        n_c = max(1, cfg.n_civilians)
-        o = np.zeros(OBS_DIM, dtype=np.float32)
-        o[0] = sim.cycle / cfg.n_cycles
-        o[1] = m["burning_buildings"] / n_b
-        o[2] = m["fiery_buildings"] / n_b
-        o[3] = m["burned_civilians"] / n_c
-        o[4] = m["dead_civilians"] / n_c
-        o[5] = sim.automata_state() / 5.0
-        o[6] = float(np.mean(sim.br_water)) / cfg.tank
-        o[7] = m["burning_buildings"] / 100.0
-        o[8] = sim.br_water[k] / cfg.tank
-        o[9] = float(sim.br_mode[k] == REFILL)
-        t = int(sim.br_target[k])
-        o[10] = 1.0 if t < 0 else sim.road_distance(k, np.array([t]))[0] / self._max_dist
-        o[11 + int(sim.br_behavior[k]) % N_BEHAVIORS] = 1.0
-        targets = all_targets(sim, k, sim.rng)
-        for b, tb in enumerate(targets):
-            if tb < 0:
-                o[20 + 4 * b] = 1.0
-                continue
-            o[19 + 4 * b] = 1.0
-            o[20 + 4 * b] = sim.road_distance(k, np.array([tb]))[0] / self._max_dist
-            o[21 + 4 * b] = sim.fire.temperature[tb] / 1000.0
-            o[22 + 4 * b] = np.log1p(sim.fire.energy[tb] / 20.0) / np.log1p(1e6)
-        np.clip(o, 0.0, 1.0, out=o)
-        return o
+        return observe(self.sim, k, self._max_dist)
 
     def _advance(self) -> tuple[float, dict]:
         """Run one decision period (or the rest, once nothing burns)."""
