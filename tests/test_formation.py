@@ -258,6 +258,38 @@ def test_fc_baseline_reaches_goal_on_fixed_world_with_metrics_and_rewards():
     assert m["mean_reward"] == pytest.approx(total["agent_1"] / env.steps)
 
 
+def _controller_episode(name: str, **kw) -> tuple[int, float, bool]:
+    env = formation_v0.parallel_env(k_grg=100.0, k_oc=0.5, k_fd=0.5, **kw)
+    obs, _ = env.reset(seed=0)
+    act = get_controller(name, env)
+    metrics = {}
+    while env.agents:
+        obs, _, _, _, info = env.step(act(obs))
+        metrics.update({a: i["episode_metrics"] for a, i in info.items()
+                        if "episode_metrics" in i})
+    m = metrics["agent_1"]
+    return env.steps, m["mean_reward"], m["success"] == 1.0
+
+
+def test_scripted_residuals_show_the_headroom_of_the_fixed_world():
+    """A residual along FC's own direction at full force reaches the goal of the fixed
+    world (exp. 2) in well under FC's iterations and at more than 1.5x its mean reward:
+    the task leaves room for a learner; the do-nothing-near-obstacles variant keeps
+    most of its steps at do-nothing and is slower."""
+    fc_steps, fc_reward, ok = _controller_episode("bb")
+    assert ok
+    steps, reward, ok = _controller_episode("bb-full")
+    assert ok and steps <= 0.75 * fc_steps and reward >= 1.5 * fc_reward
+    steps_d, _, ok = _controller_episode("bb-full", discrete=True)
+    assert ok and steps_d <= 0.75 * fc_steps
+    steps_c, _, ok = _controller_episode("bb-full-cautious", discrete=True)
+    assert ok and steps_d < steps_c < fc_steps
+    steps_q, _, ok = _controller_episode("goal-quarter")
+    assert ok and steps < steps_q < fc_steps
+    with pytest.raises(ValueError, match="residual=True"):
+        get_controller("bb-full", formation_v0.parallel_env(residual=False))
+
+
 def test_bb_controller_registered_and_non_residual_mode():
     assert "bb" in load_all()
     env = formation_v0.parallel_env(residual=False, max_steps=50)

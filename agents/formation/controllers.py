@@ -1,8 +1,9 @@
-"""The formation study's scripted controller: the behaviour-based FC baseline.
+"""The formation study's scripted controllers: the behaviour-based FC baseline and
+scripted residuals (reference rows for what the residual task allows).
 
 The behaviours and Algorithm 2 are part of the env's dynamics
 (:mod:`mjrescue.envs.formation.behaviors`); this module only chooses the action
-that makes the env run FC alone, registered as controller ``"bb"``.
+that makes the env run FC alone (controller ``"bb"``) or adds a scripted residual.
 """
 
 from __future__ import annotations
@@ -37,6 +38,78 @@ def bb_controller(env):
                 out[a] = int(np.argmax(DISCRETE_FORCES @ f)) if np.linalg.norm(f) > 0.5 else 0
             else:
                 out[a] = f.astype(np.float32)
+        return out
+
+    return act
+
+
+# ------------------------------------------------------------ scripted residuals
+# Reference rows for what the residual task allows: each sends a residual force F_rl
+# on top of the env's own F_bb (Algorithm 2 combines and clips them), computed from the
+# env's state, not learned. They bound from below what a learner of the same residual
+# can reach.
+
+def _residual_env(env, name: str):
+    if not env.config.residual:
+        raise ValueError(f"controller {name!r} sends a residual force: it needs the residual "
+                         "env (residual=True, the default)")
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else np.zeros_like(v)
+
+
+@register_controller("goal-quarter")
+def goal_quarter_controller(env):
+    """F_rl = 0.25 x the unit vector from the robot to the goal (continuous actions)."""
+    _residual_env(env, "goal-quarter")
+
+    def act(obs: dict) -> dict:
+        pos = env.positions()
+        return {a: (0.25 * _unit(env.goal - pos[env.agent_id[a]])).astype(np.float32)
+                for a in env.agents}
+
+    return act
+
+
+def _bb_direction(env, i: int) -> np.ndarray:
+    return _unit(np.asarray(env.behaviors["total"][i], float))
+
+
+@register_controller("bb-full")
+def bb_full_controller(env):
+    """F_rl = unit(F_bb): FC's own direction at full force (continuous actions); for
+    discrete actions, the move that pushes most along F_bb (do-nothing when F_bb is
+    zero)."""
+    _residual_env(env, "bb-full")
+
+    def act(obs: dict) -> dict:
+        out = {}
+        for a in env.agents:
+            d = _bb_direction(env, env.agent_id[a])
+            if env.config.discrete:
+                out[a] = int(np.argmax(DISCRETE_FORCES @ d)) if d.any() else 0
+            else:
+                out[a] = d.astype(np.float32)
+        return out
+
+    return act
+
+
+@register_controller("bb-full-cautious")
+def bb_full_cautious_controller(env):
+    """As ``bb-full``, but no residual (do-nothing) while the robot's avoid-obstacle
+    behaviour is active (an obstacle within its sphere of influence)."""
+    _residual_env(env, "bb-full-cautious")
+    full = bb_full_controller(env)
+
+    def act(obs: dict) -> dict:
+        out = full(obs)
+        near = np.linalg.norm(np.asarray(env.behaviors["avoid_obstacle"]), axis=1) > 0
+        for a in out:
+            if near[env.agent_id[a]]:
+                out[a] = 0 if env.config.discrete else np.zeros(2, np.float32)
         return out
 
     return act
