@@ -250,6 +250,20 @@ def test_the_no_peek_lookahead_plans_on_noise_of_its_own(monkeypatch):
             trials, played = starts[9 * d: 9 * d + 8], starts[9 * d + 8]
             assert len({t[2] for t in trials}) == 1  # the same noise for every candidate
             assert (trials[0][2] == played[2]) is peek  # the future noise only when peeking
+    # several noise draws per candidate: the same draws for every candidate, in order
+    starts = []
+
+    def play2(s, b, cycles):
+        starts.append(repr(s.rng.bit_generator.state))
+        real_play(s, b, cycles)
+
+    monkeypatch.setattr(L, "_play", play2)
+    L.run_lookahead(sim, episode_rng(sc), sc, every=40, horizon=20, peek=False,
+                    planner_seed=5, samples=3)
+    monkeypatch.setattr(L, "_play", real_play)
+    trials = starts[:24]
+    assert len(starts) == 25 and len(set(trials[:3])) == 3
+    assert all(trials[3 * i: 3 * i + 3] == trials[:3] for i in range(8))
     # reproducible under its seed, and another planner seed may plan otherwise
     a = L.run_lookahead(sim, episode_rng(sc), sc, every=20, horizon=20, peek=False,
                         planner_seed=5)

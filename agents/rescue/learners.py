@@ -290,7 +290,7 @@ class ContextSelector:
 def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
                   every: int = 25, horizon: int = 50, civilian_weight: float = 10.0,
                   behaviors=tuple(range(N_BEHAVIORS)), peek: bool = True,
-                  planner_seed=0) -> tuple[dict, list[int]]:
+                  planner_seed=0, samples: int = 1) -> tuple[dict, list[int]]:
     """Per-decision greedy lookahead: every ``every`` cycles, from a snapshot of the
     whole state, each behaviour is played by all brigades for ``horizon`` cycles (or
     to the end; decided every ``decision_period`` cycles as in :func:`run_episode`);
@@ -306,7 +306,8 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
     * ``peek=False``: noise of their own, drawn at each decision from a planner
       generator seeded with ``planner_seed`` and the same for every candidate (common
       random numbers, so candidates differ by their behaviour alone), the episode's
-      generator untouched. This is a model-predictive controller a live commander with
+      generator untouched: ``samples`` rollouts per candidate on as many noise draws,
+      the cost their mean. This is a model-predictive controller a live commander with
       the true state and the simulator could run.
     """
     from mjrescue.envs.rescue.scenarios import reset_kwargs
@@ -316,7 +317,8 @@ def run_lookahead(sim, rng: np.random.Generator, scenario: dict | None = None,
     n = sim.config.n_cycles
     chosen = []
     while not sim.done:
-        noise = None if planner is None else planner_noise(sim, planner)
+        noise = None if planner is None else [planner_noise(sim, planner)
+                                              for _ in range(int(samples))]
         costs = planner_costs(sim, horizon, civilian_weight, noise, behaviors)
         best = behaviors[int(np.argmin(costs))]
         _play(sim, best, min(every, n - sim.cycle))
@@ -335,24 +337,27 @@ def planner_costs(sim, horizon: int = 50, civilian_weight: float = 10.0, noise=N
     """The lookahead's cost of each of ``behaviors`` from ``sim``'s state: every brigade
     on it for ``horizon`` cycles (or to the end), cost = new fiery buildings +
     ``civilian_weight`` x new burnt civilians. The rollouts run on the state's own
-    generator (``noise=None``: the future noise) or on ``noise`` (a generator state,
-    the same for every behaviour); ``sim`` is left as it was."""
+    generator (``noise=None``: the future noise) or on ``noise`` (a generator state, or
+    a list of them: the mean over as many rollouts; the same for every behaviour);
+    ``sim`` is left as it was."""
     import copy
 
     st = sim.snapshot()
     m0 = sim.metrics()
     h = min(horizon, sim.config.n_cycles - sim.cycle)
-    out = np.empty(len(behaviors))
+    draws = [None] if noise is None else (noise if isinstance(noise, list) else [noise])
+    out = np.zeros(len(behaviors))
     for i, b in enumerate(behaviors):
-        sim.restore(st)
-        if noise is not None:
-            sim.rng.bit_generator.state = copy.deepcopy(noise)
-        _play(sim, b, h)
-        m = sim.metrics()
-        out[i] = (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
-            m["burned_civilians"] - m0["burned_civilians"])
+        for d in draws:
+            sim.restore(st)
+            if d is not None:
+                sim.rng.bit_generator.state = copy.deepcopy(d)
+            _play(sim, b, h)
+            m = sim.metrics()
+            out[i] += (m["fiery_buildings"] - m0["fiery_buildings"]) + civilian_weight * (
+                m["burned_civilians"] - m0["burned_civilians"])
     sim.restore(st)
-    return out
+    return out / len(draws)
 
 
 def _play(sim, behavior: int, cycles: int) -> None:
