@@ -372,8 +372,8 @@ def _zero_schedule(_progress: float) -> float:
 ACTING_ONLY = {"learning_rate": 0.0, "lr_schedule": _zero_schedule}
 
 #: Entries of an SB3 zip that are state of the rollout in progress, not of the model:
-#: a load sets them to None (SB3 then starts fresh episodes, and the trainer
-#: realigns the envs itself), so their pickles are never read.
+#: a load sets them to None (a resume rebuilds them by replaying the env copies,
+#: :mod:`mjrescue.train.run_state`), so their pickles are never read.
 ROLLOUT_STATE = ("_last_obs", "_last_episode_starts", "_last_original_obs",
                  "ep_info_buffer", "ep_success_buffer")
 
