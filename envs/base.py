@@ -44,7 +44,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from mjrescue.models.builder import AgentSpec, build_scene
+from mjrescue.models.builder import AgentSpec, build_scene, scene_xml
 from mjrescue.models.scene import Scene
 
 from .config import make_config
@@ -201,6 +201,15 @@ class PhysicalParallelEnv(ParallelEnv):
     def dt(self) -> float:
         """Seconds of simulated time per env step."""
         return self.timestep * self.frame_skip
+
+    def scene_xml(self, separator: str = "-") -> str:
+        """The model this env steps as one MJCF document (MuJoCo and ``dm_control.mjcf``).
+
+        :func:`mjrescue.models.builder.scene_xml` of the env's scene and robot, with
+        ``model.opt.timestep`` (the physics step ``timestep``; an env step is
+        ``frame_skip`` of them), the integrator and the contact parameters set by
+        ``_configure_model`` taken from ``self.model``."""
+        return scene_xml(self.scene, self.agent_spec, model=self.model, separator=separator)
 
     def observation_space(self, agent: str) -> gymnasium.Space:
         return self._obs_spaces[agent]

@@ -29,6 +29,10 @@ Geom groups drive sensing masks: group 1 holds robots, group 2 everything a robo
 senses as an obstacle (walls, circles, boxes, threats, buildings), group 3 purely
 visual things. Per-episode changes (circle, threat and robot positions) are data
 (``mocap_pos``, ``qpos``) and never recompile the model.
+
+:func:`scene_xml` writes a compiled scene as one MJCF document that MuJoCo and
+``dm_control.mjcf`` both read, at the physics step and with the contact parameters
+of the model an env steps (``PhysicalParallelEnv.scene_xml``).
 """
 
 from __future__ import annotations
@@ -396,8 +400,97 @@ def unnamed_elements(model: mujoco.MjModel) -> list[str]:
     return out
 
 
-def scene_xml(scene: Scene, agent: AgentSpec | None = None, *, timestep: float = 0.01) -> str:
-    """The scene as an MJCF document (for MuJoCo's viewer, dm_control's ``mjcf``...)."""
-    spec = build_spec(scene, agent, timestep=timestep)
+#: MJCF attributes that hold an element's name or a reference to one (renamed together)
+_NAME_ATTRIBUTES = frozenset({
+    "name", "class", "childclass", "joint", "jointinparent", "site", "body", "body1", "body2",
+    "geom", "geom1", "geom2", "target", "objname", "refname", "tendon", "actuator", "camera",
+    "material", "texture", "mesh", "hfield", "cranksite", "slidersite",
+})
+
+#: geom fields an env may tune on its compiled model (``_configure_model``), copied into
+#: the export by geom name: MjModel field -> MjsGeom attribute
+_GEOM_CONTACT_FIELDS = {"geom_solref": "solref", "geom_solimp": "solimp",
+                        "geom_priority": "priority", "geom_friction": "friction",
+                        "geom_margin": "margin", "geom_gap": "gap"}
+
+
+def scene_xml(scene: Scene, agent: AgentSpec | None = None, *,
+              model: mujoco.MjModel | None = None, timestep: float | None = None,
+              integrator: str = "implicitfast", separator: str = "-") -> str:
+    """The scene as one MJCF document that MuJoCo and ``dm_control.mjcf`` both parse.
+
+    ``model`` is a compiled model of the scene (an env's ``env.model``): the document
+    then carries its ``option.timestep`` and integrator, and the per-geom contact
+    parameters (``solref``, ``solimp``, ``priority``, ``friction``, ``margin``,
+    ``gap``) the env set after compiling, so the parsed model steps as the env's does.
+    Without ``model``, ``timestep`` (s) must be given, the physics step of the model
+    the document is for (an env's ``model.opt.timestep``: ``timestep``, not the
+    control period ``timestep * frame_skip``).
+
+    dm_control's ``mjcf`` reserves ``/`` for the scopes of attached models and
+    refuses identifiers containing it (``mjcf.attribute.Identifier``), and has no
+    ``<frame>`` element (its schema, ``dm_control/mjcf/schema.xml``). The document
+    therefore writes each ``/`` of an element or class name (``agent_0/slide_x``,
+    ``agent_0/agent``) as ``separator`` (``agent_0-slide_x``) and places each robot
+    body at its frame's position (the builder's frames carry only a position).
+    ``separator="/"`` keeps the model's own names, for MuJoCo alone.
+    """
+    if model is not None:
+        if timestep is not None:
+            raise ValueError("scene_xml: give model= or timestep=, not both (the model's "
+                             "option.timestep is the document's)")
+        timestep = float(model.opt.timestep)
+        names = {v: k for k, v in INTEGRATORS.items()}
+        integrator = names[mujoco.mjtIntegrator(int(model.opt.integrator))]
+    elif timestep is None:
+        raise ValueError("scene_xml needs the physics step of the model it writes: pass "
+                         "model= (e.g. env.model) or timestep= (env.model.opt.timestep)")
+    if not isinstance(separator, str) or not separator or any(
+            c in separator for c in ' "<>&'):
+        raise ValueError(f"separator must be a non-empty string without spaces, quotes, "
+                         f"'<', '>' or '&', got {separator!r}")
+    spec = build_spec(scene, agent, timestep=timestep, integrator=integrator)
+    if model is not None:
+        _copy_geom_contacts(spec, model)
     spec.compile()
-    return spec.to_xml()
+    return _portable_mjcf(spec.to_xml(), separator)
+
+
+def _copy_geom_contacts(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+    for geom in spec.geoms:
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, geom.name)
+        if gid < 0:
+            raise ValueError(f"scene_xml: model has no geom named {geom.name!r}; "
+                             f"is it a model of this scene?")
+        for field_name, attr in _GEOM_CONTACT_FIELDS.items():
+            value = getattr(model, field_name)[gid]
+            setattr(geom, attr, value.tolist() if np.ndim(value) else value.item())
+
+
+def _portable_mjcf(xml: str, separator: str) -> str:
+    """``xml`` without ``<frame>`` elements and with ``/`` in names as ``separator``."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(xml)
+    for parent in list(root.iter()):
+        for child in list(parent):
+            if child.tag != "frame":
+                continue
+            extra = set(child.attrib) - {"pos"}
+            if extra or any(c.tag != "body" for c in child):
+                raise ValueError(f"scene_xml: a <frame> with {sorted(extra)} or non-body "
+                                 f"children cannot be flattened")
+            offset = np.array([float(v) for v in child.get("pos", "0 0 0").split()])
+            k = list(parent).index(child)
+            parent.remove(child)
+            for j, body in enumerate(list(child)):
+                pos = np.array([float(v) for v in body.get("pos", "0 0 0").split()])
+                body.set("pos", " ".join(f"{v:.12g}" for v in pos + offset))
+                parent.insert(k + j, body)
+    if separator != "/":
+        for element in root.iter():
+            for key, value in element.attrib.items():
+                if key in _NAME_ATTRIBUTES and "/" in value:
+                    element.set(key, value.replace("/", separator))
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="unicode") + "\n"

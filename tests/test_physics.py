@@ -1,6 +1,7 @@
 """Physics and sensing checks against closed-form answers."""
 
 import math
+import re
 
 import mujoco
 import numpy as np
@@ -99,23 +100,92 @@ def test_mocap_obstacles_move_without_recompile():
     assert p[0, 0, 1] == 0.0
 
 
-def test_scene_xml_loads_in_dm_control_with_named_access():
+def _physical_envs():
+    from mjrescue.envs import evacuation_v0, formation_v0
+
+    return {"formation": formation_v0.parallel_env, "evacuation": evacuation_v0.parallel_env}
+
+
+@pytest.mark.parametrize("task", ["formation", "evacuation"])
+def test_scene_xml_is_the_model_the_env_steps_in_dm_control(task):
+    """dm_control's ``mjcf`` parses the export, ``mjcf.Physics`` compiles it, and the
+    compiled model has the env's physics step (0.1 s for the formation, whose env
+    step is one Euler step; 0.01 s for the evacuation, 10 per env step), integrator,
+    elements and contact parameters; pushed into the walls, it follows the env's
+    model."""
+    from dm_control import mjcf
+
+    env = _physical_envs()[task]()
+    root = mjcf.from_xml_string(env.scene_xml())
+    ours = mjcf.Physics.from_mjcf_model(root).model.ptr
+    m = env.model
+    assert ours.opt.timestep == m.opt.timestep == env.timestep
+    assert ours.opt.integrator == m.opt.integrator
+    assert (ours.nbody, ours.ngeom, ours.njnt, ours.nu, ours.nsite, ours.ncam) == \
+        (m.nbody, m.ngeom, m.njnt, m.nu, m.nsite, m.ncam)
+    assert unnamed_elements(ours) == []
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)]
+    gid = [mujoco.mj_name2id(ours, mujoco.mjtObj.mjOBJ_GEOM, n.replace("/", "-"))
+           for n in names]
+    assert min(gid) >= 0
+    np.testing.assert_allclose(ours.geom_solref[gid], m.geom_solref, rtol=1e-5)
+    np.testing.assert_allclose(ours.geom_solimp[gid], m.geom_solimp, rtol=1e-5)
+    np.testing.assert_array_equal(ours.geom_priority[gid], m.geom_priority)
+    np.testing.assert_allclose(ours.geom_size[gid], m.geom_size, rtol=1e-5)
+    bid = [mujoco.mj_name2id(ours, mujoco.mjtObj.mjOBJ_BODY,
+                             mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b).replace("/", "-"))
+           for b in range(1, m.nbody)]
+    np.testing.assert_allclose(ours.body_pos[bid], m.body_pos[1:], atol=1e-6)
+    # every robot driven into the south-west walls for 12 s: contacts included, the two
+    # models move the robots alike
+    theirs_data, ours_data = mujoco.MjData(m), mujoco.MjData(ours)
+    theirs_data.ctrl[:] = ours_data.ctrl[:] = -1.0
+    steps = int(round(12.0 / m.opt.timestep))
+    mujoco.mj_step(m, theirs_data, steps)
+    mujoco.mj_step(ours, ours_data, steps)
+    radius = env.agent_spec.radius
+    # at the walls, or against a robot there (every robot started over 1.4 m out)
+    assert theirs_data.qpos.min() < 2 * radius and theirs_data.qpos.max() < 6 * radius
+    np.testing.assert_allclose(ours_data.qpos, theirs_data.qpos, atol=1e-4)
+
+
+def test_scene_xml_keeps_the_models_names_with_a_slash_separator():
     from dm_control import mujoco as dm_mujoco
 
     from mjrescue.envs import formation_v0
     from mjrescue.models.builder import scene_xml
 
     env = formation_v0.parallel_env()
-    xml = scene_xml(env.scene, env.agent_spec)
-    # dm_control's Physics gives named access (its mjcf parser reserves '/' for
-    # its own scoping, which our 'agent_0/range_3' names follow)
+    xml = env.scene_xml(separator="/")
+    # the slash is MuJoCo's own scoping (and dm_control's mjcf attachments'), which
+    # dm_control's Physics gives named access to
     physics = dm_mujoco.Physics.from_xml_string(xml)
     names = physics.named.data.xpos.axes.row.names
     assert "agent_0" in names and "obstacle_0" in names
     np.testing.assert_allclose(physics.named.data.xpos["agent_0"][:2],
                                [env.scene.agents[0].x, env.scene.agents[0].y])
+    assert "agent_0/slide_x" in physics.named.data.qpos.axes.row.names
     m2 = mujoco.MjModel.from_xml_string(xml)
     assert m2.ngeom == env.model.ngeom and unnamed_elements(m2) == []
+    portable = scene_xml(env.scene, env.agent_spec, timestep=0.1)
+    assert re.search(r'(name|class)="[^"]*/', xml)
+    assert not re.search(r'="[^"]*/[^"]*"', portable) and "<frame" not in portable
+
+
+def test_scene_xml_wants_the_physics_step():
+    from mjrescue.envs import formation_v0
+    from mjrescue.models.builder import scene_xml
+
+    env = formation_v0.parallel_env()
+    with pytest.raises(ValueError, match="needs the physics step"):
+        scene_xml(env.scene, env.agent_spec)
+    with pytest.raises(ValueError, match="not both"):
+        scene_xml(env.scene, env.agent_spec, model=env.model, timestep=0.1)
+    with pytest.raises(ValueError, match="separator"):
+        scene_xml(env.scene, env.agent_spec, timestep=0.1, separator="")
+    m = mujoco.MjModel.from_xml_string(scene_xml(env.scene, env.agent_spec, timestep=0.05,
+                                                 integrator="euler"))
+    assert m.opt.timestep == 0.05 and m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
 
 
 def test_scene_rejects_a_start_inside_an_obstacle():
