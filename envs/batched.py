@@ -34,9 +34,15 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
 
 Same trajectories as the single env
     Each copy's ``MjData`` ends the step as the single env's would: ``qpos``,
-    ``qvel``, ``time`` and mocap poses of the last physics step, body and geom
-    poses of the one before (``mj_step`` runs kinematics *before* integrating, so
-    the single env senses from those). One difference is left: ``rollout`` does
+    ``qvel``, ``time`` and mocap poses of the last physics step, and the body and
+    geom poses the single env senses from. Those are the task's choice
+    (:attr:`~mjrescue.envs.base.PhysicalParallelEnv.kinematics_after_step`): the
+    formation env runs ``mj_kinematics`` after its physics and senses the new state;
+    a task that does not (the physical evacuation) senses the poses ``mj_step``
+    leaves, those of the state before the last physics step (MuJoCo's ``mj_step``
+    computes kinematics *before* integrating; MuJoCo's documentation, "Simulation
+    pipeline"). The batch recomputes the kinematics of that same state for each
+    copy after the rollout. One difference is left: ``rollout`` does
     not hand back the constraint solver's warm start, so every env step starts
     the solver cold (``qacc_warmstart = 0``); without contacts the trajectories
     are bit-identical, with contacts they agree to the solver's tolerance (in
@@ -199,8 +205,9 @@ class BatchedVecEnv(ParallelVecEnv):
         for c, env in enumerate(self.envs):
             d = env.data
             final = self._traj[c, -1]
-            # kinematics of the state before the last physics step, as mj_step leaves it
-            # (or of the new state, see kinematics_after_step)
+            # kinematics of the state the single env senses: the new state with
+            # kinematics_after_step, else the one before the last physics step (as
+            # mj_step leaves it)
             mujoco.mj_setState(m, d, lag[c], _SPEC)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_setState(m, d, final, _SPEC)

@@ -1,29 +1,46 @@
 """Range sensing with geom-group masks: neighbours and obstacles kept apart.
 
-Each robot casts ``n_rays`` planar rays from its centre. One pass sees only
-robots (geom group 1, its own body excluded), another only obstacles (group 2:
-walls, circles, boxes, threats, buildings) -- two masks, never one cast split by
-geom id afterwards, since a neighbour in front of an obstacle would hide it. A hit
-at distance ``d`` from the centre leaves a gap ``g = d - radius`` to the robot's
-surface, turned into a *power*
+Each robot carries ``n_rays`` planar range sensors, evenly spaced over 360 degrees
+(ray 0 along +x), read from its body's position ``data.xpos`` against the geoms'
+poses ``data.geom_xpos`` / ``data.geom_xmat``, i.e. the kinematics ``data`` holds
+(``PhysicalParallelEnv.kinematics_after_step`` says which state that is). Every
+sensor reports two channels: one sees only robots (geom group 1, the robot's own
+body excluded), the other only obstacles (group 2: walls, circles, boxes, threats,
+buildings) -- two masks, never one cast split by geom id afterwards, since a
+neighbour in front of an obstacle would hide it. What one sensor sees is the
+sensor model, :class:`RaySensor`'s ``mode`` (the env configs' ``sensor_model``):
+
+``"ray"``
+    a thin ray along the sensor's direction: the distance to the first surface it
+    hits (a neighbour between two rays goes unseen);
+``"sector"``
+    the sensor's whole sector of ``360 / n_rays`` degrees centred on its direction:
+    the distance to the nearest point of any sensed geom inside the sector, exact
+    for the convex geoms of the scenes (the nearest point of the geom, or the first
+    hit of one of the sector's two boundary rays, :func:`boundary_directions`).
+
+A reading at distance ``d`` from the centre leaves a gap ``g = d - radius`` to the
+robot's surface, turned into a *power*
 
     power = clip(1 - g / range, 0, 1)
 
-1 at contact, falling linearly with the gap, 0 at ``range`` and beyond (and on a
-miss, reported as distance -1; hits beyond the cutoff ``radius + range`` count
-as misses).
+1 at contact, falling linearly with the gap, 0 at ``range`` and beyond (and when
+nothing is seen, reported as distance -1; readings beyond the cutoff
+``radius + range`` count as nothing seen).
 
-Two back ends compute the same thing:
+Two back ends compute the same thing, for both sensor models:
 
 ``"numba"`` (default when every sensed geom is a sphere, box or cylinder, as in
-    all mjrescue scenes): one compiled kernel casts all rays of all robots -- and,
-    through :func:`cast_rays`, of many env copies at once -- against the geoms'
-    current poses (``geom_xpos`` / ``geom_xmat``), with MuJoCo's own exclusion
-    rules (geom group, own body, invisible geoms) and a bounding-sphere cull;
-``"mujoco"``: ``mujoco.mj_multiRay``, two C calls per robot (one per mask).
-    About 8 us of Python-binding overhead per call made this the env's largest
-    cost after ``mj_step`` itself; it stays as the reference the kernel is tested
-    against and as the fallback for other geom types (meshes, capsules, ...).
+    all mjrescue scenes): one compiled kernel (:func:`cast_rays`) reads all sensors
+    of all robots -- and of many env copies at once -- with MuJoCo's own exclusion
+    rules for ``mj_ray`` (geom group, own body, invisible geoms; MuJoCo's API
+    reference, "mj_ray") and a bounding-sphere cull; the sector model's nearest
+    points of spheres, cylinders and boxes are closed-form;
+``"mujoco"``: ``mujoco.mj_multiRay``, two C calls per robot (one per mask), and for
+    the sector model ``mujoco.mj_geomDistance`` per robot and geom. About 8 us of
+    Python-binding overhead per call made this the env's largest cost after
+    ``mj_step`` itself; it stays as the reference the kernel is tested against and
+    as the fallback for other geom types (meshes, capsules, ...).
 """
 
 from __future__ import annotations

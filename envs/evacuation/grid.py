@@ -13,33 +13,6 @@ World
     (:func:`mjrescue.models.evacuation.grid.rasterize`). **Time** is the study's: one move is
     one cell walked in one second, so an episode of ``T`` moves takes ``T`` s.
 
-Action (per agent)
-    ``Discrete(8)``: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (one cell). A move
-    into a wall, an obstacle or off the grid, or a diagonal cutting a blocked
-    corner, leaves the agent in place (and still costs the step).
-
-Observation (per agent)
-    ``Discrete(n_states)``, a state index for tabular learners:
-
-    ``obs="cell"`` (study 1)
-        ``y * nx + x``, the agent's cell.
-    ``obs="distances"`` (study 2 as written: "the state status is agent location,
-    measured by the distance between the agent and the target and the distance between
-    the agent and the moving obstacle")
-        ``d_target * (D + 1) + d_threat``: ``d_target`` the Chebyshev distance (moves on
-        an empty grid) from the agent to the target cell, ``d_threat`` the Chebyshev
-        distance to the nearest cell of the nearest moving threat, clipped to
-        ``D = max(nx, ny)`` (also its value when no threat moves); ``n_states =
-        max(nx, ny) * (D + 1)``. Many cells share a state.
-    ``obs="distance"`` (signed offsets, richer than the study's state)
-        ``i_target * n_buckets + i_threat``. ``i_target`` indexes the offset
-        ``(dx, dy) = target - agent`` in cells, ``dx`` in ``[-(nx-1), nx-1]``,
-        ``dy`` in ``[-(ny-1), ny-1]`` (``(dx + nx - 1) * (2 ny - 1) + dy + ny - 1``).
-        ``i_threat`` indexes the offset from the agent to the nearest cell of the
-        nearest moving threat, clipped to a window of ``obs_radius`` cells:
-        ``(ox + R) * (2R + 1) + oy + R`` when ``max(|ox|, |oy|) <= R``, else the
-        "far" bucket ``(2R + 1)^2``; ``n_buckets = (2R + 1)^2 + 1``.
-
 Threats
     Static threats are fixed danger areas (the 2 x 3 core and its one-cell ring).
     Moving ones move after the agents each step: ``path`` threats follow their
@@ -48,31 +21,10 @@ Threats
     one of the 8 neighbouring cells each step (staying if it would overlap a
     blocked cell or leave the grid). All draws come from ``self.np_random``.
 
-Rewards (per agent and step, terms in ``info``)
-    ``reward_step`` = ``step_reward`` (default -1) every move; ``reward_death`` =
-    ``death_reward`` (default -100) on entering a danger area (or being reached by
-    a moving one: checked against the threat's cells before and after it moves);
-    ``reward_exit`` = ``exit_reward`` (default +100) on reaching an exit cell.
-    The study gives no reward values; these are ours (the death penalty is large
-    enough that ending an episode by dying never beats walking, and the exit
-    reward is felt 30-40 moves away with a discount of 0.99).
-
-Episode end
-    ``rules="restart"`` (the default everywhere): a death sends the agent back to its
-    start cell and its episode goes on (``info["deaths"]`` counts them). Study 2 states
-    it ("once the moving agent collides the red area, the agent will go back to the
-    beginning point"), and study 1's own Table 2 needs it: the complex room without
-    collaboration averages 2.466 deaths per episode, more than one, which a rule ending
-    the episode at the first death cannot give. ``rules="end"``: a death terminates the
-    agent (a reading of study 1's "the number the agent touched the threat and died";
-    the earlier default of the study-1 rooms, kept as an option). ``study1`` and
-    ``study2`` are the old names of ``end`` and ``restart``. Reaching an exit
-    terminates the agent. All agents are truncated after ``max_steps`` moves.
-
-Arguments
-    see :class:`EvacuationGridConfig`; ``render_mode="rgb_array"`` draws the grid
-    (dark grey walls, light blue danger ring, dark blue threat cores as in the
-    study's figures, green exit, red moving threats, coloured agents).
+The manual of each env (action, observation, reward, episode end, arguments) is
+its class docstring, as Gymnasium's own envs carry theirs (e.g.
+``gymnasium.envs.classic_control.cartpole.CartPoleEnv``): :class:`EvacuationGridEnv`
+and :class:`EvacuationGridParallelEnv`; the two share it but for the agent count.
 
 Version history
     v0: initial release.
@@ -125,10 +77,10 @@ class EvacuationGridConfig:
     rules: str = "auto"
     """``restart`` (a death sends the agent back to its start and the episode goes on),
     ``end`` (a death ends the agent's episode), their old names ``study2`` / ``study1``,
-    or ``auto`` (= ``restart``; see the module docstring for the sentences and the
-    table value each rule rests on)."""
+    or ``auto`` (= ``restart``; see :class:`EvacuationGridEnv` for the sentences and
+    the table value each rule rests on)."""
     obs: str = "auto"
-    """``cell``, ``distance`` or ``distances`` (see the module docstring); ``auto``:
+    """``cell``, ``distance`` or ``distances`` (see :class:`EvacuationGridEnv`); ``auto``:
     ``cell`` for the static rooms, ``distances`` (the study's state) in the study-2
     room, ``distance`` where a threat moves elsewhere."""
     obs_radius: int = 2
@@ -266,7 +218,8 @@ def _random_threat_candidates(grid: Grid, mv_geom: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True)
 def encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom):
-    """The state index of an agent at ``(x, y)`` (see the module docstring)."""
+    """The state index of an agent at ``(x, y)`` (the observation of
+    :class:`EvacuationGridEnv`)."""
     if iparams[1] == 0:
         return y * nx + x
     if iparams[1] == 2:
@@ -422,6 +375,81 @@ def draw_grid(task: GridTask, pos: np.ndarray, active: np.ndarray, mv_pos: np.nd
 # ------------------------------------------------------------------ the simulation
 
 
+#: The manual both grid envs share (their class docstrings): action, observation,
+#: reward and episode end, per agent
+_GRID_MANUAL = """    Action (per agent)
+        ``Discrete(8)``: 0 E, 1 NE, 2 N, 3 NW, 4 W, 5 SW, 6 S, 7 SE (one cell). A move
+        into a wall, an obstacle or off the grid, or a diagonal cutting a blocked
+        corner, leaves the agent in place (and still costs the step).
+
+    Observation (per agent)
+        ``Discrete(n_states)``, a state index for tabular learners:
+
+        ``obs="cell"`` (study 1)
+            ``y * nx + x``, the agent's cell.
+        ``obs="distances"`` (study 2 as written: "the state status is agent location,
+        measured by the distance between the agent and the target and the distance between
+        the agent and the moving obstacle")
+            ``d_target * (D + 1) + d_threat``: ``d_target`` the Chebyshev distance (moves on
+            an empty grid) from the agent to the target cell, ``d_threat`` the Chebyshev
+            distance to the nearest cell of the nearest moving threat, clipped to
+            ``D = max(nx, ny)`` (also its value when no threat moves); ``n_states =
+            max(nx, ny) * (D + 1)``. Many cells share a state.
+        ``obs="distance"`` (signed offsets, richer than the study's state)
+            ``i_target * n_buckets + i_threat``. ``i_target`` indexes the offset
+            ``(dx, dy) = target - agent`` in cells, ``dx`` in ``[-(nx-1), nx-1]``,
+            ``dy`` in ``[-(ny-1), ny-1]`` (``(dx + nx - 1) * (2 ny - 1) + dy + ny - 1``).
+            ``i_threat`` indexes the offset from the agent to the nearest cell of the
+            nearest moving threat, clipped to a window of ``obs_radius`` cells:
+            ``(ox + R) * (2R + 1) + oy + R`` when ``max(|ox|, |oy|) <= R``, else the
+            "far" bucket ``(2R + 1)^2``; ``n_buckets = (2R + 1)^2 + 1``.
+
+    Rewards (per agent and step, terms in ``info``)
+        ``reward_step`` = ``step_reward`` (default -1) every move; ``reward_death`` =
+        ``death_reward`` (default -100) on entering a danger area (or being reached by
+        a moving one: checked against the threat's cells before and after it moves);
+        ``reward_exit`` = ``exit_reward`` (default +100) on reaching an exit cell.
+        The study gives no reward values; these are ours (the death penalty is large
+        enough that ending an episode by dying never beats walking, and the exit
+        reward is felt 30-40 moves away with a discount of 0.99).
+
+    Episode end
+        ``rules="restart"`` (the default everywhere): a death sends the agent back to its
+        start cell and its episode goes on (``info["deaths"]`` counts them). Study 2 states
+        it ("once the moving agent collides the red area, the agent will go back to the
+        beginning point"), and study 1's own Table 2 needs it: the complex room without
+        collaboration averages 2.466 deaths per episode, more than one, which a rule ending
+        the episode at the first death cannot give. ``rules="end"``: a death terminates the
+        agent (a reading of study 1's "the number the agent touched the threat and died";
+        the earlier default of the study-1 rooms, kept as an option). ``study1`` and
+        ``study2`` are the old names of ``end`` and ``restart``. Reaching an exit
+        terminates the agent. All agents are truncated after ``max_steps`` moves.
+
+    Info (per agent and step)
+        ``cell`` ``(x, y)``, the reward terms ``reward_step``, ``reward_death``,
+        ``reward_exit``, ``died``, ``exited`` (this step), ``deaths`` (this episode)
+        and ``time_s`` (the agent's time so far, s).
+
+    World and threats
+        see :mod:`mjrescue.envs.evacuation.grid` (cells of 1 m, one move a second;
+        static and moving threats).
+"""
+
+_GRID_ARGUMENTS = """
+    Arguments
+        ``config``: an :class:`EvacuationGridConfig`, or its fields as keyword
+        arguments (``layout``, ``layout_seed``, ``rules``, ``obs``, ``obs_radius``,
+        ``max_steps``, ``step_reward``, ``death_reward``, ``exit_reward``,
+        ``render_cell_px``{extra}); ``render_mode``: ``None`` or ``"rgb_array"``, which
+        draws the grid (dark grey walls, light blue danger ring, dark blue threat
+        cores as in the study's figures, green exit, red moving threats, coloured
+        agents). Bad values raise one ``ValueError`` naming the field.
+
+    Version history
+        v0: initial release.
+"""
+
+
 class _GridSim:
     """State and stepping shared by the Gymnasium and PettingZoo forms."""
 
@@ -515,11 +543,13 @@ class _GridInvariants:
 
 
 class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
-    """One agent evacuating a grid layout (see the module docstring: the manual).
+    __doc__ = """One agent evacuating a grid layout: ``mjrescue/EvacuationGrid-v0``.
 
-    ``gymnasium.make("mjrescue/EvacuationGrid-v0", layout="complex")``; keyword
-    arguments are :class:`EvacuationGridConfig` fields.
-    """
+    ``gymnasium.make("mjrescue/EvacuationGrid-v0", layout="complex")``. The agent
+    starts in the layout's start cell; ``reset`` returns its state and info, ``step``
+    its state, reward, ``terminated``, ``truncated`` and info.
+
+""" + _GRID_MANUAL + _GRID_ARGUMENTS.format(extra="; ``n_agents`` is ignored: one agent")
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
 
@@ -562,13 +592,15 @@ class EvacuationGridEnv(_GridInvariants, gymnasium.Env):
 
 
 class EvacuationGridParallelEnv(_GridInvariants, ParallelEnv):
-    """``n_agents`` agents evacuating together (PettingZoo parallel API).
+    __doc__ = """``n_agents`` agents evacuating together (PettingZoo parallel API).
 
+    ``from mjrescue.envs import evacuation_grid_v0; evacuation_grid_v0.parallel_env()``.
     Agents ``agent_0 .. agent_{n-1}`` all start in the layout's start cell and move at
     once; they do not block each other (the study's agents share cells). An agent
-    leaves ``agents`` when it exits (or dies under the ``end`` rule). See the module
-    docstring for actions, observations and rewards.
-    """
+    leaves ``agents`` when it terminates (exits, or dies under the ``end`` rule);
+    ``reset`` and ``step`` return dicts keyed by agent.
+
+""" + _GRID_MANUAL + _GRID_ARGUMENTS.format(extra=", ``n_agents`` (1-1024)")
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8, "name": "evacuation_grid_v0"}
 

@@ -20,53 +20,9 @@ Dynamics
     on an axis reaches ``max_speed`` m/s on that axis (time constant ``m / c``
     = 0.35 s). One env step is ``dt = 0.1`` s (10 physics steps of 0.01 s).
 
-Action (per robot)
-    ``Box(-1, 1, (2,))``: the command ``(u_x, u_y)``.
-
-Observation (per robot, float32)
-    =====  ==============================================================
-    0-1    ``guidance=True``: unit vector towards the next cell centre on the
-           BFS shortest safe path from the robot's cell (the static layout's
-           "exit sign"; zero on the exit). The guidance treats static danger
-           cells as walls, so it never cuts a danger corner diagonally.
-           ``guidance=False``: the exit's bearing, the unit vector from the
-           robot to the exit's centre (zero on it)
-    2      ``guidance=True``: geodesic distance to the exit (m, BFS over the
-           grid) / (nx + ny); ``guidance=False``: straight-line distance to
-           the exit's centre (m) / (nx + ny)
-    3-4    velocity / max_speed
-    5-6    offset to the nearest point of the nearest danger area /
-           sensor_range, clipped to [-1, 1] (zero inside)
-    7      danger power ``clip(1 - d / sensor_range, 0, 1)``
-    8-23   8 rays x (neighbour power, obstacle power), ray k at k * 45 deg
-    24-25  position / arena size
-    =====  ==============================================================
-
-Reward (per robot, each term in ``info``)
-    ``reward_progress`` = ``k_progress`` x decrease of the geodesic distance to
-    the exit (m) with ``guidance=True``, of the straight-line distance to the
-    exit's centre with ``guidance=False`` (no route known to the robot: the
-    shaping only says "closer as the crow flies", and a threat in the line has
-    to be learnt); ``reward_exit`` = ``k_exit`` on reaching the exit;
-    ``reward_death`` = ``k_death`` on entering a danger area (``danger_rule =
-    "death"``) or ``k_danger * dt`` per step inside one (``"penalty"``);
-    ``reward_step`` = ``k_step`` every step; ``reward_near`` = ``k_near`` x
-    ``clip(1 - d / near_band, 0, 1)`` with ``d`` the distance to the nearest danger
-    area (a cost of cutting close to danger; zero on the safe cells' centres).
-
-Episode end
-    A robot terminates when its centre enters the exit rectangle (evacuated) or,
-    under ``danger_rule="death"``, a danger area (a death, as in study 1). All are
-    truncated after ``max_steps`` steps. At each robot's last step
-    ``info["episode_metrics"]`` holds its ``evacuated`` (0/1), ``died`` (0/1),
-    ``egress_time_s`` (time of its exit; the episode time if it did not get out)
-    and ``time_in_danger_s``; :meth:`EvacuationParallelEnv.episode_summary` gives
-    the group's ``evacuated_fraction``, ``evacuation_time_s`` (last robot out;
-    NaN unless all got out), ``deaths`` and ``time_in_danger_s``.
-
-Start
-    The robots stand in the layout's start cell (lower left), spread over its
-    quarter points, each jittered by up to ``start_jitter`` m (``self.np_random``).
+The env's manual (action, observation, reward, episode end, start, arguments) is
+the docstring of :class:`EvacuationParallelEnv`, as Gymnasium's own envs carry
+theirs (e.g. ``gymnasium.envs.classic_control.cartpole.CartPoleEnv``).
 
 Version history: v0.
 """
@@ -233,7 +189,78 @@ class EvacuationConfig:
 
 
 class EvacuationParallelEnv(PhysicalParallelEnv):
-    """Range-sensing point-mass robots evacuating a study layout (see the module docstring)."""
+    """Range-sensing point-mass robots evacuating a study layout (PettingZoo parallel API).
+
+    ``from mjrescue.envs import evacuation_v0; evacuation_v0.parallel_env(layout="complex")``;
+    ``gymnasium.make("mjrescue/Evacuation-v0")`` is its one-robot view. Robots
+    ``agent_0 .. agent_{n-1}``; a robot leaves ``agents`` when it terminates. The scene
+    and the dynamics (one env step = 0.1 s, 10 MuJoCo steps of 0.01 s) are the
+    module's (:mod:`mjrescue.envs.evacuation.physical`).
+
+    Action (per robot)
+        ``Box(-1, 1, (2,))``: the command ``(u_x, u_y)``.
+
+    Observation (per robot, float32)
+        =====  ==============================================================
+        0-1    ``guidance=True``: unit vector towards the next cell centre on the
+               BFS shortest safe path from the robot's cell (the static layout's
+               "exit sign"; zero on the exit). The guidance treats static danger
+               cells as walls, so it never cuts a danger corner diagonally.
+               ``guidance=False``: the exit's bearing, the unit vector from the
+               robot to the exit's centre (zero on it)
+        2      ``guidance=True``: geodesic distance to the exit (m, BFS over the
+               grid) / (nx + ny); ``guidance=False``: straight-line distance to
+               the exit's centre (m) / (nx + ny)
+        3-4    velocity / max_speed
+        5-6    offset to the nearest point of the nearest danger area /
+               sensor_range, clipped to [-1, 1] (zero inside)
+        7      danger power ``clip(1 - d / sensor_range, 0, 1)``
+        8-23   8 rays x (neighbour power, obstacle power), ray k at k * 45 deg
+        24-25  position / arena size
+        =====  ==============================================================
+
+    Reward (per robot, each term in ``info``)
+        ``reward_progress`` = ``k_progress`` x decrease of the geodesic distance to
+        the exit (m) with ``guidance=True``, of the straight-line distance to the
+        exit's centre with ``guidance=False`` (no route known to the robot: the
+        shaping only says "closer as the crow flies", and a threat in the line has
+        to be learnt); ``reward_exit`` = ``k_exit`` on reaching the exit;
+        ``reward_death`` = ``k_death`` on entering a danger area (``danger_rule =
+        "death"``) or ``k_danger * dt`` per step inside one (``"penalty"``);
+        ``reward_step`` = ``k_step`` every step; ``reward_near`` = ``k_near`` x
+        ``clip(1 - d / near_band, 0, 1)`` with ``d`` the distance to the nearest danger
+        area (a cost of cutting close to danger; zero on the safe cells' centres).
+
+    Episode end
+        A robot terminates when its centre enters the exit rectangle (evacuated) or,
+        under ``danger_rule="death"``, a danger area (a death, as in study 1). All are
+        truncated after ``max_steps`` steps. At each robot's last step
+        ``info["episode_metrics"]`` holds its ``evacuated`` (0/1), ``died`` (0/1),
+        ``egress_time_s`` (time of its exit; the episode time if it did not get out)
+        and ``time_in_danger_s``; :meth:`EvacuationParallelEnv.episode_summary` gives
+        the group's ``evacuated_fraction``, ``evacuation_time_s`` (last robot out;
+        NaN unless all got out), ``deaths`` and ``time_in_danger_s``.
+
+    Start
+        The robots stand in the layout's start cell (lower left), spread over its
+        quarter points, each jittered by up to ``start_jitter`` m (``self.np_random``).
+
+    Info (per robot and step)
+        the reward terms above, ``in_danger``, ``evacuated``, ``died`` (bools),
+        ``geodesic_distance`` (m) and ``position`` ``(x, y)``; at its last step
+        ``episode_metrics`` (above).
+
+    Arguments
+        ``config``: an :class:`EvacuationConfig`, or its fields as keyword arguments
+        (``layout``, ``layout_seed``, ``n_agents``, ``max_steps``, ``agent_radius``,
+        ``max_speed``, ``sensor_range``, ``guidance``, ``danger_rule``,
+        ``threat_step_s``, ``start_jitter``, the reward weights ``k_*`` and
+        ``near_band``, ``render_size``, ``render_camera``, ``render_overlays``; each
+        documented there); ``render_mode``: ``None`` or ``"rgb_array"``. Bad values
+        raise one ``ValueError`` naming the field.
+
+    Version history: v0.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "evacuation_v0"}
     config_cls = EvacuationConfig
