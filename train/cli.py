@@ -295,17 +295,8 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="mjrescue",
-        description="Formation control, evacuation and fire rescue on MuJoCo. "
-                    "Start with `mjrescue list`, then `mjrescue demo`.",
-    )
-    p.add_argument("--debug", action="store_true",
-                   help="show the traceback of an error instead of one line")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                           parser_class=_Parser)
-
+def _add_list_command(sub) -> None:
+    """`mjrescue list`."""
     s = sub.add_parser("list", help="list envs, presets, reports, learners and controllers",
                        description="List the Gymnasium ids, the PettingZoo modules, the "
                                    "presets (for train, evaluate, video), the reports (for "
@@ -313,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="example: mjrescue list")
     s.set_defaults(func=_cmd_list)
 
+
+def _add_reproduce_command(sub) -> None:
+    """`mjrescue reproduce REPORT`."""
     s = sub.add_parser(
         "reproduce", help="run a study's report (report.md, results.csv, figures)",
         description="Run one study's report into a folder: report.md with the paper's "
@@ -329,6 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.epilog = "example: mjrescue reproduce evacuation-table-2 --quick --backend ray"
     s.set_defaults(func=_cmd_reproduce)
 
+
+def _add_train_command(sub) -> None:
+    """`mjrescue train PRESET`."""
     s = sub.add_parser(
         "train", help="train a learner on a preset into a run folder",
         description="Train one learner on a preset. The run folder gets config.json, "
@@ -365,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render one greedy episode of the final policy to videos/final.mp4")
     s.set_defaults(func=_cmd_train)
 
+
+def _add_evaluate_command(sub) -> None:
+    """`mjrescue evaluate PRESET`."""
     s = sub.add_parser(
         "evaluate", help="greedy episodes of a policy or controller -> metrics.json",
         description="Run greedy episodes (seeds SEED, SEED+1, ...) and write the averaged "
@@ -375,6 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="output folder")
     s.set_defaults(func=_cmd_evaluate)
 
+
+def _add_video_command(sub) -> None:
+    """`mjrescue video PRESET`."""
     s = sub.add_parser(
         "video", help="render one episode of a policy or controller to MP4",
         description="Render one episode (seed SEED) of a trained policy or a scripted "
@@ -395,6 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_video)
 
+
+def _add_sweep_command(sub) -> None:
+    """`mjrescue sweep PRESET`."""
     s = sub.add_parser(
         "sweep", help="several training runs (seeds x a grid) on a process pool or Ray",
         description="Train SEEDS runs per grid cell as one sweep; results.csv has one row "
@@ -418,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="output folder (default runs/sweep/PRESET)")
     s.set_defaults(func=_cmd_sweep)
 
+
+def _add_bench_command(sub) -> None:
+    """`mjrescue bench`."""
     from .bench import SUITE
 
     s = sub.add_parser("bench", help="measure env and kernel speed -> metrics.json, bench.md",
@@ -434,6 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: all)")
     s.set_defaults(func=_cmd_bench)
 
+
+def _add_demo_command(sub) -> None:
+    """`mjrescue demo`."""
     s = sub.add_parser("demo", help="a few-minute tour of the suite",
                        description="A few-minute tour: a formation episode (scene.png, "
                                    "episode.mp4), PPO against FC, evacuation collab vs "
@@ -443,6 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="shorter still")
     s.set_defaults(func=_cmd_demo)
 
+
+def _add_export_command(sub) -> None:
+    """`mjrescue export-trajectories PRESET`."""
     s = sub.add_parser(
         "export-trajectories",
         help="episodes of a physical task as JuPedSim SQLite trajectories (PedPy reads them)",
@@ -456,6 +471,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="runs/trajectories", help="output folder")
     s.set_defaults(func=_cmd_export)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mjrescue",
+        description="Formation control, evacuation and fire rescue on MuJoCo. "
+                    "Start with `mjrescue list`, then `mjrescue demo`.",
+    )
+    p.add_argument("--debug", action="store_true",
+                   help="show the traceback of an error instead of one line")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           parser_class=_Parser)
+    for add in (_add_list_command, _add_reproduce_command, _add_train_command,
+                _add_evaluate_command, _add_video_command, _add_sweep_command, _add_bench_command,
+                _add_demo_command, _add_export_command):
+        add(sub)
     for hook in _EXTRA_COMMANDS:
         hook(sub)
     return p

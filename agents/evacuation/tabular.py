@@ -309,6 +309,121 @@ def _moving_tables(blocked, mv_geom, move_x, move_y, fits):
                 fits[k, y, x] = rect_fits(blocked, x, y, mv_geom[k, 0], mv_geom[k, 1])
 
 
+# The moving-threat kernel's parts (_train_kernel), each one rule of the world or the
+# learner written out, inlined into the kernel at numba's IR level (``inline="always"``,
+# numba's documentation, "Notes on Inlining"). Those in the loop take one or a few
+# arrays: each costs a reference count per call, so the hottest rules stay in the loop.
+
+
+@numba.njit(inline="always")
+def _mk_state(iparams, nx, ny, x, y, mv_pos, mv_geom, K, R, width, nb, distance):
+    """:func:`encode_state` written out: the cell, the study's two distances, or the
+    target offset and the nearest moving threat's offset bucket."""
+    if not distance:
+        return y * nx + x
+    if iparams[1] == 2:  # the study's two distances
+        return encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
+    i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (iparams[4] - y + ny - 1)
+    bucket = nb - 1
+    best_d = 1 << 30
+    for k in range(K):
+        ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0], mv_geom[k, 1])
+        d = max(abs(ox), abs(oy))
+        if d <= R and d < best_d:
+            best_d = d
+            bucket = (ox + R) * width + (oy + R)
+    return i_target * nb + bucket
+
+
+@numba.njit(inline="always")
+def _mk_choose(q, sharing, T, A, tbl, s, eps):
+    """Epsilon-greedy: a random action with probability ``eps``, else
+    ``_argmax_row(q, sharing, tbl, s, True)`` written out (the same draws)."""
+    if np.random.random() < eps:
+        return np.random.randint(8)
+    best = -1e300
+    count = 0
+    choice = 0
+    for a in range(A):
+        if sharing >= 2:
+            v = 0.0
+            for tt in range(T):
+                v += q[tt, s, a]
+            v /= T
+        else:
+            v = q[tbl, s, a]
+        if v > best + 1e-12:
+            best = v
+            choice = a
+            count = 1
+        elif abs(v - best) <= 1e-12:
+            count += 1
+            if np.random.randint(count) == 0:
+                choice = a
+    return choice
+
+
+@numba.njit(inline="always")
+def _mk_reset(starts, pos, active, visits, mv_geom, mv_path, mv_cands, mv_pos, mv_phase,
+              n, K):
+    """An episode's start: the agents on their start cells (a visit each), then one pick
+    per threat and :func:`reset_threats` written out."""
+    for i in range(n):
+        pos[i, 0] = starts[i, 0]
+        pos[i, 1] = starts[i, 1]
+        active[i] = True
+        visits[pos[i, 1], pos[i, 0]] += 1
+    for k in range(K):
+        pick = np.random.randint(mv_cands.shape[0])
+        mv_phase[k] = 0
+        if mv_geom[k, 3] == 1:
+            mv_pos[k, 0] = mv_path[k, 0, 0]
+            mv_pos[k, 1] = mv_path[k, 0, 1]
+        else:
+            mv_pos[k, 0] = mv_cands[pick, 0]
+            mv_pos[k, 1] = mv_cands[pick, 1]
+
+
+@numba.njit(inline="always")
+def _mk_hit(danger, x, y, old, mv_pos, mv_geom, K):
+    """``_hit(danger, x, y, old, mv_geom) or _hit(danger, x, y, mv_pos, mv_geom)``:
+    static danger, or a moving threat's area before or after its move."""
+    if danger[y, x]:
+        return True
+    for k in range(K):
+        if in_rect(x, y, old[k, 0], old[k, 1], mv_geom[k, 0], mv_geom[k, 1], mv_geom[k, 2]):
+            return True
+    for k in range(K):
+        if in_rect(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0], mv_geom[k, 1],
+                   mv_geom[k, 2]):
+            return True
+    return False
+
+
+@numba.njit(inline="always")
+def _mk_learn(q, sharing, T, A, u, s, a, s2, r, terminal, gamma, a_ep):
+    """The Q-learning update of :func:`_train_kernel_world`: bootstrap from the best
+    value of ``s2`` (the summary table's with ``sharing == 3``) unless terminal."""
+    target = r
+    if not terminal:
+        if sharing == 3:
+            m = -1e300
+            for b in range(A):
+                v = 0.0
+                for tt in range(T):
+                    v += q[tt, s2, b]
+                v /= T
+                if v > m:
+                    m = v
+        else:
+            m = q[u, s2, 0]
+            for b in range(1, A):
+                if q[u, s2, b] > m:
+                    m = q[u, s2, b]
+        target += gamma * m
+    q[u, s, a] += a_ep * (target - q[u, s, a])
+
+
 @numba.njit(cache=True, nogil=True)
 def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_cands,
                   rparams, iparams, q, sharing, alpha, alpha_decay, gamma, eps0, eps_decay, ep0,
@@ -317,12 +432,15 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     """Q-learning trials in any room (the kernel of rooms with moving threats): what
     :func:`_train_kernel_world` computes, with :func:`step_world`,
     :func:`encode_state`, :func:`reset_threats` and :func:`_argmax_row` written out
-    in the loop (the same statements in the same order, so the same random draws and
-    floating point operations: the same results bit for bit) and ``try_move`` /
-    ``rect_fits`` read from :func:`_moving_tables`. No call in the loop takes an
-    array, so no reference counting runs there (the calls of the world kernel cost
-    atomic reference-count updates per array argument, ~42 % of its time). A change to
-    the world's rules in :mod:`mjrescue.envs.evacuation.grid` must be made here too:
+    (the same statements in the same order, so the same random draws and floating
+    point operations: the same results bit for bit), in this loop and in the ``_mk_*``
+    parts numba inlines into it, and ``try_move`` / ``rect_fits`` read from
+    :func:`_moving_tables`. An agent's state is encoded once per move, after it (the
+    next move's state is that one: nothing moves in between). The state encoding and
+    the threats' move stay written out here: as inlined parts they made the loop about
+    twice as slow (measured on study 2's room and the complex room: an inlined part's
+    array arguments still cost reference counts, once per call). A change to the world's
+    rules in :mod:`mjrescue.envs.evacuation.grid` must be made here too:
     ``tests/test_tabular_kernels.py::test_moving_threat_kernel_equals_world_kernel_bit_for_bit``
     (this kernel against :func:`_train_kernel_world`, which calls the grid's functions)
     fails otherwise, and
@@ -352,76 +470,21 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     R = iparams[2]
     width = 2 * R + 1
     nb = width * width + 1
-    r_step = rparams[0]
-    r_death = rparams[1]
-    r_exit = rparams[2]
     for ep in range(n_episodes):
         eps = eps0 * eps_decay ** (ep0 + ep)
         a_ep = alpha * alpha_decay ** (ep0 + ep)  # alpha itself when alpha_decay = 1
+        _mk_reset(starts, pos, active, visits, mv_geom, mv_path, mv_cands, mv_pos, mv_phase,
+                  n, K)
         for i in range(n):
-            pos[i, 0] = starts[i, 0]
-            pos[i, 1] = starts[i, 1]
-            active[i] = True
-            visits[pos[i, 1], pos[i, 0]] += 1
-        for k in range(K):  # picks, then reset_threats
-            pick = np.random.randint(mv_cands.shape[0])
-            mv_phase[k] = 0
-            if mv_geom[k, 3] == 1:
-                mv_pos[k, 0] = mv_path[k, 0, 0]
-                mv_pos[k, 1] = mv_path[k, 0, 1]
-            else:
-                mv_pos[k, 0] = mv_cands[pick, 0]
-                mv_pos[k, 1] = mv_cands[pick, 1]
+            states[i] = _mk_state(iparams, nx, ny, pos[i, 0], pos[i, 1], mv_pos, mv_geom, K,
+                                  R, width, nb, distance)
         for t in range(max_steps):
             n_active = 0
             for i in range(n):
                 if active[i]:
                     n_active += 1
-                    x = pos[i, 0]
-                    y = pos[i, 1]
-                    # s = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
-                    if not distance:
-                        s = y * nx + x
-                    elif iparams[1] == 2:  # the study's two distances
-                        s = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
-                    else:
-                        i_target = (iparams[3] - x + nx - 1) * (2 * ny - 1) + (
-                            iparams[4] - y + ny - 1)
-                        bucket = nb - 1
-                        best_d = 1 << 30
-                        for k in range(K):
-                            ox, oy = rect_offset(x, y, mv_pos[k, 0], mv_pos[k, 1],
-                                                 mv_geom[k, 0], mv_geom[k, 1])
-                            d = max(abs(ox), abs(oy))
-                            if d <= R and d < best_d:
-                                best_d = d
-                                bucket = (ox + R) * width + (oy + R)
-                        s = i_target * nb + bucket
-                    states[i] = s
                     tbl = 0 if sharing == 1 else i
-                    if np.random.random() < eps:
-                        actions[i] = np.random.randint(8)
-                    else:  # _argmax_row(q, sharing, tbl, s, True)
-                        best = -1e300
-                        count = 0
-                        choice = 0
-                        for a in range(A):
-                            if sharing >= 2:
-                                v = 0.0
-                                for tt in range(T):
-                                    v += q[tt, s, a]
-                                v /= T
-                            else:
-                                v = q[tbl, s, a]
-                            if v > best + 1e-12:
-                                best = v
-                                choice = a
-                                count = 1
-                            elif abs(v - best) <= 1e-12:
-                                count += 1
-                                if np.random.randint(count) == 0:
-                                    choice = a
-                        actions[i] = choice
+                    actions[i] = _mk_choose(q, sharing, T, A, tbl, states[i], eps)
             if n_active == 0:
                 break
             for k in range(K):
@@ -456,24 +519,10 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                     continue
                 x = pos[i, 0]
                 y = pos[i, 1]
-                r = r_step
+                r = rparams[0]
                 ev = 0
-                # _hit(danger, x, y, old, mv_geom) or _hit(danger, x, y, mv_pos, mv_geom)
-                hit = danger[y, x]
-                if not hit:
-                    for k in range(K):
-                        if in_rect(x, y, old[k, 0], old[k, 1], mv_geom[k, 0], mv_geom[k, 1],
-                                   mv_geom[k, 2]):
-                            hit = True
-                            break
-                if not hit:
-                    for k in range(K):
-                        if in_rect(x, y, mv_pos[k, 0], mv_pos[k, 1], mv_geom[k, 0],
-                                   mv_geom[k, 1], mv_geom[k, 2]):
-                            hit = True
-                            break
-                if hit:
-                    r += r_death
+                if _mk_hit(danger, x, y, old, mv_pos, mv_geom, K):
+                    r += rparams[1]
                     ev = 1
                     if restart:
                         pos[i, 0] = starts[i, 0]
@@ -481,7 +530,7 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                         x = pos[i, 0]
                         y = pos[i, 1]
                 elif exits[y, x]:
-                    r += r_exit
+                    r += rparams[2]
                     ev = 2
                 # the learner's part, as in _train_kernel_world
                 out_time[ep, i] += 1
@@ -491,7 +540,7 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                     out_deaths[ep, i] += 1
                 if ev == 2:
                     out_exit[ep, i] = True
-                # s2 = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom)
+                # s2 = encode_state(iparams, nx, ny, x, y, mv_pos, mv_geom), see _mk_state
                 if not distance:
                     s2 = y * nx + x
                 elif iparams[1] == 2:
@@ -510,26 +559,9 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
                             bucket = (ox + R) * width + (oy + R)
                     s2 = i_target * nb + bucket
                 u = 0 if sharing == 1 else i
-                s = states[i]
-                a = actions[i]
-                target = r
-                if not terminal:
-                    if sharing == 3:
-                        m = -1e300
-                        for b in range(A):
-                            v = 0.0
-                            for tt in range(T):
-                                v += q[tt, s2, b]
-                            v /= T
-                            if v > m:
-                                m = v
-                    else:
-                        m = q[u, s2, 0]
-                        for b in range(1, A):
-                            if q[u, s2, b] > m:
-                                m = q[u, s2, b]
-                    target += gamma * m
-                q[u, s, a] += a_ep * (target - q[u, s, a])
+                _mk_learn(q, sharing, T, A, u, states[i], actions[i], s2, r, terminal, gamma,
+                          a_ep)
+                states[i] = s2
                 if terminal:
                     active[i] = False
                 visits[y, x] += 1
