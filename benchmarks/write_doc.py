@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 GOALS = {
     "ratio_vs_mpe2": (">=", 5.0, "mpe2 simple_spread step / our formation parallel step"),
@@ -110,32 +111,27 @@ def repeats_paragraph(folder: Path) -> str:
             "noise on this machine.\n")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("run")
-    ap.add_argument("--quick-run", default=None)
-    ap.add_argument("--note", default="")
-    ap.add_argument("--before-run", default=None,
-                    help="run folder of the formation section on the code before")
-    ap.add_argument("--before-label", default="before",
-                    help="what --before-run measured (code, time, load)")
-    ap.add_argument("--repeats-run", action="append", default=[],
-                    help="a folder of benchmarks/formation_repeats.py (full or quick "
-                         "budget; may be given twice)")
-    ap.add_argument("--gpu-json", default="docs/results/gpu_check.json",
-                    help="the JSON of benchmarks/gpu_check.sh (section 2b)")
-    args = ap.parse_args()
-    run = Path(args.run)
-    m = json.loads((run / "metrics.json").read_text())
-    cfg = json.loads((run / "config.json").read_text())
-    q = qcfg = None
-    if args.quick_run:
-        q = json.loads((Path(args.quick_run) / "metrics.json").read_text())
-        qcfg = json.loads((Path(args.quick_run) / "config.json").read_text())
-    g = m.get
-    out: list[str] = []
-    w = out.append
+def _before(args) -> tuple[dict | None, object]:
+    """The ``--before-run`` folder's metrics (or None) and their ``get``."""
+    bm = json.loads((Path(args.before_run) / "metrics.json").read_text()) \
+        if args.before_run else None
+    return bm, (bm or {}).get
 
+
+class _Runs(NamedTuple):
+    """The run folders the page is written from, and the command line."""
+
+    run: Path
+    m: dict
+    cfg: dict
+    q: dict | None
+    qcfg: dict | None
+    args: argparse.Namespace
+
+
+def _header(w, r: _Runs) -> None:
+    """The page's title and the machine, commands and loads of the runs."""
+    g, q, qcfg, cfg, args = r.m.get, r.q, r.qcfg, r.cfg, r.args
     w("# Benchmarks\n")
     w("Measured by `mjrescue bench` (`mjrescue.train.bench`), one run on one machine; "
       "this page is written from the run folder by `benchmarks/write_doc.py`. Numbers are "
@@ -161,6 +157,10 @@ def main() -> None:
           + "; ".join(f"{k} {v}" for k, v in qcfg["load_average"].items()))
     w("")
 
+
+def _goals(w, r: _Runs) -> None:
+    """The goals table: each goal's figure in the full and the quick run."""
+    g, q = r.m.get, r.q
     w("## Goals\n")
     w("| goal | measured | target | met | quick run | met (quick) | what |")
     w("|---|---|---|---|---|---|---|")
@@ -181,11 +181,12 @@ def main() -> None:
           f"{f(q['wall_time_s'])} s | {'yes' if ok else '**no**'} | the whole quick suite |")
     w("")
 
-    # ---------------------------------------------------------------- formation
+
+def _formation(w, r: _Runs) -> None:
+    """Section 1: one formation env step, raw MuJoCo, our env and mpe2; its table."""
+    g, args = r.m.get, r.args
     w("## 1. One formation env step: raw MuJoCo, our env, mpe2\n")
-    bm = json.loads((Path(args.before_run) / "metrics.json").read_text()) \
-        if args.before_run else None
-    bg = (bm or {}).get
+    bm, bg = _before(args)
     fsk = g("frame_skip")
     kin = g("raw_physics_includes_kinematics")
     w("Formation scene defaults (3 robots, 10 m arena, 11 % circular obstacles, 8 sectors x 2 "
@@ -231,6 +232,12 @@ def main() -> None:
         w(f"| {name} | {f(g(key))} | {f(g(ckey)) if ckey else ''} |"
           + (f" {f(bg(key))} |" if bm else ""))
     w("")
+
+
+def _formation_analysis(w, r: _Runs) -> None:
+    """Section 1 continued: the ratios, what one step does, where the time goes."""
+    g, args, run = r.m.get, r.args, r.run
+    bm, bg = _before(args)
     par, raw, mpe = g("formation_parallel_step_us"), g("raw_physics_step_us"), g("mpe2_step_us")
     if raw and par:
         w(f"`env_overhead_ratio` = {f(g('env_overhead_ratio'))} (CPU time: "
@@ -335,7 +342,10 @@ def main() -> None:
         for folder in args.repeats_run:
             w(repeats_paragraph(Path(folder)))
 
-    # ---------------------------------------------------------------- vmas
+
+def _vecenv(w, r: _Runs) -> None:
+    """Section 2: the batched VecEnv against VMAS on the CPU, its table."""
+    g = r.m.get
     w("## 2. Batched VecEnv against VMAS (CPU)\n")
     w("`BatchedVecEnv` (`envs/batched.py`): one `mujoco.rollout` call (persistent thread pool, "
       "nstep = frame skip, one thread per core) steps every copy; then every copy runs the "
@@ -360,6 +370,12 @@ def main() -> None:
           f"{f(g(f'vmas_{n}_threads{cores}_env_steps_per_s'))} | "
           f"{f(g(f'ratio_vs_vmas_{n}'))} |")
     w("")
+
+
+def _vecenv_1024(w, r: _Runs) -> None:
+    """Section 2 continued: why not 1024 copies at VMAS's rate, the physics floor."""
+    g, run = r.m.get, r.run
+    cores = g("cpu_count", 2)
     K = 1024
     cpu_us = g(f"batched_{K}_mj_step_cpu_us")
     if cpu_us:
@@ -451,6 +467,12 @@ def main() -> None:
               f"({f(g(f'ours_batched_{K}_substeps2_physics_only_env_steps_per_s'))} for the "
               f"physics alone), {f(sub / vm) if vm else 'n/a'} x VMAS.")
         w("")
+
+
+def _vecenv_profile(w, r: _Runs) -> None:
+    """Section 2 continued: the 64-copy profile, evacuation, torch's threads."""
+    g, run = r.m.get, r.run
+    cores = g("cpu_count", 2)
     w("The profile of a 64-copy step:\n")
     w("```\n" + profile_head(run, "batched_64_step", 16) + "\n```\n")
     if g("evacuation_batched_64_env_steps_per_s"):
@@ -469,7 +491,10 @@ def main() -> None:
           "collapse (its worker threads wait on each other while other processes hold the "
           "cores); in this run it was the faster at 1024 copies.\n")
 
-    # ---------------------------------------------------------------- ppo
+
+def _training(w, r: _Runs) -> None:
+    """Section 2b (GPU) and section 3: PPO and `mjrescue train` throughput."""
+    g, args = r.m.get, r.args
     gpu_section(w, Path(args.gpu_json))
 
     w("## 3. SB3 PPO training throughput (Formation)\n")
@@ -496,7 +521,10 @@ def main() -> None:
               f"{f(g(f'train_{key}_agent_steps_per_s'))} |")
         w("")
 
-    # ---------------------------------------------------------------- tabular
+
+def _tabular(w, r: _Runs) -> None:
+    """Section 4: tabular Q-learning (Table 2)."""
+    g = r.m.get
     w("## 4. Tabular Q-learning (evacuation study 1, Table 2)\n")
     w("The compiled learner of `agents/evacuation/tabular.py` (numba, whole trials in one call), "
       "study-1 settings of the `evacuation-table-2` report (alpha 0.01, gamma 0.9, "
@@ -560,7 +588,10 @@ def main() -> None:
       "modes, airports) and the `step_world` kernel check it bit for bit.")
     w("")
 
-    # ---------------------------------------------------------------- city
+
+def _city(w, r: _Runs) -> None:
+    """Section 5: the rescue city, 300 cycles and scaling."""
+    g, run = r.m.get, r.run
     w("## 5. Rescue city: 300 cycles and scaling\n")
     w("`RescueSim` (`envs/rescue/sim.py`): the ResQ fire model (numba kernel, air grid and "
       "radiation through precomputed wall-ray weights), 5 brigades on their default "
@@ -581,7 +612,10 @@ def main() -> None:
       "Profile of 300 cycles at 740 buildings:\n")
     w("```\n" + profile_head(run, "city_cycle", 16) + "\n```\n")
 
-    # ---------------------------------------------------------------- render
+
+def _render_memory(w, r: _Runs) -> None:
+    """Sections 6 and 7: rendering and peak memory."""
+    g, cfg = r.m.get, r.cfg
     w("## 6. Rendering (EGL, 640 x 480)\n")
     w(f"`render_frame()` of the formation scene: {f(g('render_fps_640x480'))} frames/s with "
       f"the env's overlays (rays, sensor rings, formation links, drawn in 2D onto the frame), "
@@ -591,7 +625,6 @@ def main() -> None:
       "EGL renders through Mesa's llvmpipe on the shared CPU; the same code uses a GPU "
       "where there is one.\n")
 
-    # ---------------------------------------------------------------- memory
     w("## 7. Peak memory\n")
     w("Peak resident set of the fresh process that ran each section (interpreter and imports "
       "included; `ru_maxrss`):\n")
@@ -601,7 +634,10 @@ def main() -> None:
         w(f"| {s} | {f(g(f'peak_rss_mb_{s}'))} | {f(g(f'wall_s_{s}'))} |")
     w("")
 
-    # ---------------------------------------------------------------- changes
+
+def _changes(w, r: _Runs) -> None:
+    """What was done for speed, and how to reproduce the page."""
+    g = r.m.get
     w("## What was done for speed\n")
     w(f"- **Ray sensing**: a numba kernel (`envs/sensing.py:cast_rays`) casts all rays of all "
       f"robots (and of all batched copies) against sphere, box and cylinder geoms with "
@@ -654,6 +690,39 @@ def main() -> None:
       "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "
       "[--before-run runs/bench-before-formation --before-label \"...\"] "
       "[--repeats-run runs/formation-repeats] > docs/benchmarks.md\n```")
+
+
+#: The page's parts, in order: each writes its lines with ``w``
+SECTIONS = (_header, _goals, _formation, _formation_analysis, _vecenv, _vecenv_1024,
+            _vecenv_profile, _training, _tabular, _city, _render_memory, _changes)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("run")
+    ap.add_argument("--quick-run", default=None)
+    ap.add_argument("--note", default="")
+    ap.add_argument("--before-run", default=None,
+                    help="run folder of the formation section on the code before")
+    ap.add_argument("--before-label", default="before",
+                    help="what --before-run measured (code, time, load)")
+    ap.add_argument("--repeats-run", action="append", default=[],
+                    help="a folder of benchmarks/formation_repeats.py (full or quick "
+                         "budget; may be given twice)")
+    ap.add_argument("--gpu-json", default="docs/results/gpu_check.json",
+                    help="the JSON of benchmarks/gpu_check.sh (section 2b)")
+    args = ap.parse_args()
+    run = Path(args.run)
+    m = json.loads((run / "metrics.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
+    q = qcfg = None
+    if args.quick_run:
+        q = json.loads((Path(args.quick_run) / "metrics.json").read_text())
+        qcfg = json.loads((Path(args.quick_run) / "config.json").read_text())
+    out: list[str] = []
+    runs = _Runs(run, m, cfg, q, qcfg, args)
+    for section in SECTIONS:
+        section(out.append, runs)
     print("\n".join(out))
 
 
