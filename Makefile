@@ -30,13 +30,13 @@ test-fast: $(STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m pytest -q -m "not slow"
 
 # Mutation testing of the core modules (cosmic-ray; each module scored on a seeded
-# sample of its mutants, see benchmarks/mutation/run.py; SAMPLE=N mutants per module,
+# sample of its mutants, see mjrescue.train.bench.mutation; SAMPLE=N mutants per module,
 # JOBS=N modules side by side). Writes docs/mutation.md. Not part of `make test`.
 SAMPLE ?=
 JOBS ?= 2
 mutation: $(STAMP)
 	$(PY) -m pip install -q cosmic-ray
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) benchmarks/mutation/run.py --jobs $(JOBS) $(if $(SAMPLE),--sample $(SAMPLE))
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(PY) -m mjrescue.train.bench.mutation --jobs $(JOBS) $(if $(SAMPLE),--sample $(SAMPLE))
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[bench]"

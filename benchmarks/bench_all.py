@@ -1,8 +1,9 @@
-"""The whole benchmark suite (same as ``mjrescue bench``)."""
+"""Entry script: the whole suite, the same as ``mjrescue bench``; the code and its manual are
+:mod:`mjrescue.train.bench.suite` (``main``)."""
 
 import sys
 
-from mjrescue.train.bench import main
+from mjrescue.train.bench.suite import main
 
 if __name__ == "__main__":
     sys.exit(main())

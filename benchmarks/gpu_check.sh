@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU check of the Warp backend (see benchmarks/gpu_check.py and DEVELOPERS.md):
+# GPU check of the Warp backend (see mjrescue.train.bench.gpu_check and DEVELOPERS.md):
 #   benchmarks/gpu_check.sh                          # cuda:0, 1k 4k 16k 64k copies, PPO
 #   benchmarks/gpu_check.sh --device cpu --sizes 8,16 --dry   # the script's logic on CPU
 # Makes sure torch (a CUDA build for a cuda device), warp-lang, mujoco-warp and vmas are
@@ -81,4 +81,4 @@ if [[ -n "$need" ]]; then
     exit 2
   fi
 fi
-exec "$PYTHON" benchmarks/gpu_check.py "$@"
+exec "$PYTHON" -m mjrescue.train.bench.gpu_check "$@"

@@ -75,9 +75,9 @@ def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
 
 def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_path,
                                                                            monkeypatch):
-    """``benchmarks/formation_repeats.py``: each run's figures and their min / median /
-    max in ``repeats.json``; ``write_doc.repeats_paragraph`` says how many runs were
-    above the goal."""
+    """``benchmarks/formation_repeats.py`` (:mod:`mjrescue.train.bench.repeats`): each
+    run's figures and their min / median / max in ``repeats.json``;
+    ``doc.repeats_paragraph`` says how many runs were above the goal."""
     import subprocess
     import sys
     from pathlib import Path
@@ -99,13 +99,87 @@ def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_
                           "--runs", "0", "--out", str(out)], capture_output=True, text=True)
     assert bad.returncode != 0 and "--runs must be >= 1" in bad.stderr
 
-    sys.path.insert(0, str(root / "benchmarks"))
-    try:
-        import write_doc
-    finally:
-        sys.path.pop(0)
+    from mjrescue.train.bench import doc as write_doc
+
     d["runs"] = [dict(d["runs"][0], env_overhead_ratio=1.2), d["runs"][1]]
     (out / "repeats.json").write_text(json.dumps(d))
     para = write_doc.repeats_paragraph(out)
     assert "quick budget" in para and "of 2 above 1.08" in para
     assert ("1 of 2" if ratios[1] <= 1.08 else "2 of 2") in para
+
+
+def _bench_root():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1]
+
+
+def test_benchmark_scripts_are_thin_entries_of_the_package(monkeypatch, capsys):
+    """Every Python file under ``benchmarks/`` is a docstring, imports and the
+    ``__main__`` call of a ``main`` from ``mjrescue.train.bench``, and answers ``--help``
+    (so the commands the committed pages record still run)."""
+    import ast
+    import runpy
+    import sys
+
+    import pytest
+
+    root = _bench_root()
+    scripts = sorted((root / "benchmarks").rglob("*.py"))
+    assert len(scripts) >= 11
+    for path in scripts:
+        tree = ast.parse(path.read_text())
+        body = tree.body
+        assert isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+        froms = [n for n in body if isinstance(n, ast.ImportFrom)]
+        assert [n.module.split(".")[:3] for n in froms] == [["mjrescue", "train", "bench"]], path
+        assert all(isinstance(n, (ast.Expr, ast.Import, ast.ImportFrom, ast.If)) for n in body)
+        assert sum(isinstance(n, ast.If) for n in body) == 1, path
+        monkeypatch.setattr(sys, "argv", [str(path), "--help"])
+        with pytest.raises(SystemExit) as stop:
+            runpy.run_path(str(path), run_name="__main__")
+        assert stop.value.code in (0, None), path
+        assert "usage:" in capsys.readouterr().out, path
+
+
+def test_bench_package_modules_and_functions_stay_small():
+    """The package's modules under 800 lines, its functions under 150."""
+    import ast
+
+    root = _bench_root()
+    for path in sorted((root / "train" / "bench").glob("*.py")):
+        text = path.read_text()
+        assert text.count("\n") < 800, path
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                assert node.end_lineno - node.lineno + 1 <= 150, (path.name, node.name)
+
+
+def test_doc_writes_every_part_of_the_page_in_order(tmp_path):
+    """``docs/benchmarks.md``'s writer on a run folder: every section's heading, in the
+    page's order, and the figures it reads from the run."""
+    import contextlib
+    import io
+
+    from mjrescue.train.bench import doc
+
+    run = tmp_path / "run"
+    run.mkdir()
+    metrics = {"wall_time_s": 12.0, "env_overhead_ratio": 1.05, "raw_physics_step_us": 40.0,
+               "formation_parallel_step_us": 60.0, "formation_gym_step_us": 42.0,
+               "mpe2_step_us": 400.0, "ratio_vs_mpe2": 6.5, "cpu_count": 2,
+               "peak_rss_mb_formation": 321.0}
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    (run / "config.json").write_text(json.dumps({
+        "command": "mjrescue bench --out run", "machine": "x86_64, 2 cores",
+        "load_average": {"formation": "1 1 1"}, "sections": ["formation"]}))
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        doc.main([str(run), "--gpu-json", str(tmp_path / "none.json")])
+    page = buf.getvalue()
+    heads = ["# Benchmarks", "## Goals", "## 1. ", "## 2. ", "## 2b. ", "## 3. ", "## 4. ",
+             "## 5. ", "## 6. ", "## 7. ", "## What was done for speed", "## Reproduce"]
+    at = [page.index("\n" + h) if h != "# Benchmarks" else page.index(h) for h in heads]
+    assert at == sorted(at)
+    assert "| `env_overhead_ratio` | 1.05 | <= 1.08 | yes |" in page
+    assert "| formation | 321 |" in page and "No GPU figures exist" in page

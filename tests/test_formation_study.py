@@ -4,9 +4,7 @@ classes of FC's episodes."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -16,7 +14,6 @@ from mjrescue.envs import formation_v0
 from mjrescue.envs.formation.env import _segment_blocked
 from mjrescue.envs.sensing import RaySensor
 
-ROOT = Path(__file__).resolve().parents[1]
 FAR = np.array([-500.0, -500.0])
 
 
@@ -128,11 +125,9 @@ def test_sector_kernel_equals_mujoco_calls_on_random_worlds():
 
 
 def _physics_split():
-    spec = importlib.util.spec_from_file_location("physics_split",
-                                                  ROOT / "benchmarks" / "physics_split.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from mjrescue.train.bench import physics_split
+
+    return physics_split
 
 
 def test_default_physics_reproduces_eq_3_1_within_the_stated_tolerance(env):

@@ -1,7 +1,6 @@
 """The GPU check's plumbing: its JSON into ``mjrescue bench`` and the benchmarks doc, and
 the script itself in its ``--dry`` mode on Warp's CPU device (no timing asserts)."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -24,10 +23,9 @@ _GPU_RUN = {"device": "cuda:0", "device_name": "a GPU", "dry_run": 0, "sizes": [
 
 
 def _write_doc():
-    spec = importlib.util.spec_from_file_location("write_doc", ROOT / "benchmarks/write_doc.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from mjrescue.train.bench import doc
+
+    return doc
 
 
 def test_bench_reports_gpu_ratios_when_the_json_exists(tmp_path):
