@@ -36,7 +36,7 @@ Sections and their keys (times are medians of repeated blocks):
     mpe2 1.2; N = 3,
     continuous) parallel step; ``ratio_vs_mpe2`` = mpe2 / ours (goal >= 5);
     ``ratio_vs_mpe2_floor`` = mpe2 / raw physics and sensing, the most any task code
-    could reach. These four are timed in interleaved blocks (``interleaved_us``:
+    could reach. These four are timed in interleaved blocks (``timing.interleaved_us``:
     each round times a block of each in turn; medians over
     ``formation_interleaved_rounds`` rounds) so that their ratios see the same
     machine load; ``..._cpu_us`` and the ratios ``..._cpu`` are the same from the
