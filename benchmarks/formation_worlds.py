@@ -16,7 +16,7 @@ then the fixed-layout search and the final check on held-out episodes:
    549 iterations;
 3. ``held_out``: the defaults on 200 episodes each with seeds 20000-20199, which no
    choice above looked at; failures classified by
-   :func:`mjrescue.train.reports.formation.failure_kind`.
+   :func:`mjrescue.train.formation_study.failure_kind`.
 
 Run: ``MUJOCO_GL=egl python benchmarks/formation_worlds.py [--out docs]``.
 """
@@ -49,7 +49,7 @@ KEYS = ("success_rate", "path_ratio", "obstacle_collision_frequency",
 
 
 def _fc(kw: dict, episodes: int, seed: int) -> dict:
-    from mjrescue.train.reports.formation import evaluate_formation
+    from mjrescue.train.formation_study import evaluate_formation
 
     r = evaluate_formation(kw, "bb", episodes=episodes, seed=seed)
     return {k: r[k] for k in ("episodes", *KEYS)}

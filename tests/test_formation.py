@@ -304,7 +304,8 @@ def test_training_smoke_ppo_and_ddqn(tmp_path):
     """The study's learners train through the project trainer on a formation preset."""
     from mjrescue.train import trainer
     from mjrescue.train.factory import load_policy
-    from mjrescue.train.reports.formation import evaluate_formation, train_run
+    from mjrescue.train.formation_study import evaluate_formation
+    from mjrescue.train.reports.formation_grid import train_run
 
     info = train_run(2, "ppo", 192, 0, tmp_path / "ppo", hp={"n_steps": 8},
                      eval_every=96, eval_episodes=1, env_overrides={"max_steps": 30})
@@ -345,7 +346,7 @@ def test_presets_are_the_study_tables():
 
 @pytest.mark.slow
 def test_fc_exp7_fifty_episodes_done_when():
-    from mjrescue.train.reports.formation import evaluate_formation, experiment_env_kwargs
+    from mjrescue.train.formation_study import evaluate_formation, experiment_env_kwargs
 
     res = evaluate_formation(experiment_env_kwargs(7), "bb", episodes=50, seed=0)
     assert res["success_rate"] >= 0.95
@@ -356,7 +357,8 @@ def test_fc_exp7_fifty_episodes_done_when():
 @pytest.mark.slow
 def test_report_quick(tmp_path, monkeypatch):
     from mjrescue.train import trainer
-    from mjrescue.train.reports import formation
+    from mjrescue.train import formation_study
+    from mjrescue.train.reports import formation_figures
     from mjrescue.train.reports.formation import run_report
 
     m = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
@@ -390,8 +392,8 @@ def test_report_quick(tmp_path, monkeypatch):
 
     monkeypatch.setattr(trainer, "train", boom)
     monkeypatch.setattr(trainer, "resume", boom)
-    monkeypatch.setattr(formation, "evaluate_formation", boom)
-    monkeypatch.setattr(formation, "record_episode", boom)
+    monkeypatch.setattr(formation_study, "evaluate_formation", boom)
+    monkeypatch.setattr(formation_figures, "record_episode", boom)
     m2 = run_report(tmp_path, quick=True, seed=0, episodes=1, fc_experiments=(7,))
     assert m2.keys() == m.keys()
     for k, v in m.items():
@@ -403,7 +405,7 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
     trainer, with the evaluations and the best model as they stood."""
     from stable_baselines3 import PPO
 
-    from mjrescue.train.reports.formation import train_run
+    from mjrescue.train.reports.formation_grid import train_run
 
     # the preset's batched VecEnv: 8 copies x 3 robots x 4 steps = 96 per rollout
     kw = dict(hp={"n_steps": 4, "lr_schedule": "linear"}, checkpoint_every=96,
@@ -459,7 +461,7 @@ def test_r_fd_per_eq_3_5_and_its_other_readings(reduction):
 
 
 def _row(exp, algo, seed, **m):
-    from mjrescue.train.reports.formation import GRID_BUDGET
+    from mjrescue.train.reports.formation_grid import GRID_BUDGET
 
     base = dict(success_rate=1.0, path_ratio=1.1, obstacle_collision_frequency=0.0,
                 avg_formation_displacement=0.2, iterations_to_goal=500.0,
@@ -472,7 +474,7 @@ def _row(exp, algo, seed, **m):
 
 
 def test_seed_summary_is_mean_and_sd_over_seeds_beside_the_paper():
-    from mjrescue.train.reports.formation import summarize_seeds
+    from mjrescue.train.reports.formation_findings import summarize_seeds
 
     rows = [_row(9, "ppo", s, success_rate=v, iterations_to_goal=it)
             for s, v, it in ((0, 0.8, 300.0), (1, 0.9, float("nan")), (2, 1.0, 400.0))]
@@ -488,7 +490,7 @@ def test_seed_summary_is_mean_and_sd_over_seeds_beside_the_paper():
 
 
 def test_action_use_counts_power_after_the_first_clip_and_do_nothing():
-    from mjrescue.train.reports.formation import _action_use
+    from mjrescue.train.formation_study import _action_use
 
     p, n = 0.0, 0
     for a in (np.array([0.0, 0.0]), np.array([0.6, 0.8]), np.array([1.0, 1.0])):
@@ -501,7 +503,7 @@ def test_action_use_counts_power_after_the_first_clip_and_do_nothing():
 
 
 def test_iqm_ci_is_a_stratified_bootstrap_around_the_interquartile_mean():
-    from mjrescue.train.reports.formation import iqm_ci
+    from mjrescue.train.reports.formation_findings import iqm_ci
 
     x = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [100.0, 13.0]])
     m, lo, hi = iqm_ci(x, reps=500, seed=0)
@@ -514,7 +516,7 @@ def test_iqm_ci_is_a_stratified_bootstrap_around_the_interquartile_mean():
 
 
 def test_findings_follow_their_rules():
-    from mjrescue.train.reports.formation import _finding_results
+    from mjrescue.train.reports.formation_findings import finding_results
 
     fc = [{"experiment": e, "algorithm": "fc", "success_rate": 0.91, "mean_reward": 0.1,
            "iterations_to_goal": 549.0, "episodes": 200, "failures_between_obstacles": 8.0}
@@ -526,12 +528,12 @@ def test_findings_follow_their_rules():
     rows += [_row(9, "ddqn", s, do_nothing_share=0.5, success_rate=0.9) for s in range(3)]
     rows += [_row(8, "ddqn", s, success_rate=0.95, failures_between_obstacles=2.0,
                   obstacle_collision_frequency=0.0) for s in range(3)]
-    res = _finding_results(rows, [])
+    res = finding_results(rows, [])
     assert res["exp1"][1] is True
     assert res["exp4_ppo"][1] is True  # 2 of 3 seeds fail, PR 0.3 < 0.5
     assert res["exp9_ppo"][1] is True and res["exp9_ddqn"][1] is False  # 50 % < 60 %
     assert res["exp9_both"][1] is True
     assert res["exp8_ddqn"][1] is True  # 2 < 8 * 100 / 200 = 4 between-obstacle failures
     rows[len(fc)]["success_rate"] = 1.0  # one exp-1 seed reaches the goal
-    assert _finding_results(rows, [])["exp1"][1] is False
+    assert finding_results(rows, [])["exp1"][1] is False
     assert "exp10_11" not in res  # not run: no verdict

@@ -202,7 +202,7 @@ def test_world_rules(world):
 
 
 def test_failure_kinds_on_hand_built_states():
-    from mjrescue.train.reports.formation import failure_kind
+    from mjrescue.train.formation_study import failure_kind
 
     c = formation_v0.parallel_env().config
     circ = np.array([[5.0, 5.0], [5.0, 6.15]])

@@ -102,7 +102,7 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0,
     shrink the part for tests."""
     from . import registry
     from .evaluation import record_video
-    from .reports.formation import record_episode
+    from .reports.formation_figures import record_episode
     from .trainer import resolve_config, train
 
     preset = registry.get_preset(preset_name)
@@ -128,7 +128,7 @@ def formation_rl_tour(out: Path, quick: bool = False, seed: int = 0,
                    title=f"PPO residual after {m['timesteps']} agent-steps")
     record_video(preset.name, mp4, policy_path=str(run_dir), seed=seed + 10_000,
                  env_overrides=cfg.env_kwargs, frame_every=4)
-    from .reports.formation import evaluate_formation
+    from .formation_study import evaluate_formation
 
     # FC on the same env settings and episode seeds as the run's final evaluation
     fc = evaluate_formation(cfg.env_kwargs, "bb", cfg.eval_episodes, cfg.seed + 10_000,

@@ -20,9 +20,9 @@ seeds ``seed, seed + 1, ...`` and reports, averaged over episodes:
 
 A study may register its own evaluator (its metrics need the whole trajectory)
 with :func:`mjrescue.train.registry.register_evaluator`; :func:`evaluate_policy`
-uses it where one is registered for the preset's task (formation: the report's
-``evaluate_formation``, physical evacuation: ``evaluate_evacuation``), else the
-generic one.
+uses it where one is registered for the preset's task (formation:
+:func:`mjrescue.train.formation_study.evaluate_formation`, physical evacuation:
+``evaluate_evacuation``), else the generic one.
 """
 
 from __future__ import annotations
@@ -41,12 +41,18 @@ from .runio import provenance, writable_dir, write_json
 # -------------------------------------------------------------- episodes
 def run_episode(env, policy, seed: int, frames: list | None = None,
                 max_steps: int | None = None,
-                frame: Callable[[Any, int, dict], np.ndarray] | None = None) -> dict:
+                frame: Callable[[Any, int, dict], np.ndarray | None] | None = None,
+                watch: Any = None) -> dict:
     """One episode; returns its generic metrics (see the module docstring).
 
     ``frames``: a list the rendered frames are appended to (``frame(env, step,
-    returns)`` makes each one where given, else ``env.render()``); ``max_steps``: stop
-    after that many env steps (the metrics are then of the steps run)."""
+    returns)`` makes each one where given, else ``env.render()``; a ``frame`` that
+    returns None skips that step); ``max_steps``: stop after that many env steps (the
+    metrics are then of the steps run). ``watch``: an observer of the loop, for a
+    study's own per-step measures (the formation study's action use and trajectory,
+    :func:`mjrescue.train.formation_study.run_formation_episode`):
+    ``watch.begin(env)`` after the reset, ``watch.before(env, actions)`` before each
+    env step and ``watch.after(env)`` after it."""
     obs, _ = env.reset(seed=int(seed))
     policy.reset(env)
     agents = list(env.agents)
@@ -56,11 +62,17 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
 
     def grab():
         if frames is not None:
-            frames.append(frame(env, steps, returns) if frame is not None else env.render())
+            img = frame(env, steps, returns) if frame is not None else env.render()
+            if img is not None:
+                frames.append(img)
 
+    if watch is not None:
+        watch.begin(env)
     grab()
     while env.agents and (max_steps is None or steps < max_steps):
         acts = policy({a: obs[a] for a in env.agents})
+        if watch is not None:
+            watch.before(env, acts)
         obs, rew, term, trunc, info = env.step(acts)
         steps += 1
         for a, r in rew.items():
@@ -68,6 +80,8 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
         for a, inf in info.items():
             if isinstance(inf, dict) and isinstance(inf.get("episode_metrics"), dict):
                 task[a] = inf["episode_metrics"]
+        if watch is not None:
+            watch.after(env)
         grab()
     out: dict[str, float] = {"mean_return": float(np.mean(list(returns.values()))),
                              "mean_episode_len": float(steps)}
@@ -196,7 +210,7 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
         if bar is not None and step:
             bar.update(1)
         if step % frame_every and e.agents and (max_steps is None or step < max_steps):
-            return None  # a skipped step; dropped below
+            return None  # a skipped step
         img = fit_frame(e.render(), size)
         if not hud:
             return img
@@ -212,7 +226,6 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
         env.close()
         if bar is not None:
             bar.close()
-    frames = [f for f in frames if f is not None]
     path = write_mp4(frames, out_file, fps=fps or VIDEO_FPS)
     metrics["frames"] = len(frames)
     return Path(path), metrics

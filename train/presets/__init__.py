@@ -1,0 +1,1 @@
+"""Presets and task evaluators registered with :mod:`mjrescue.train.registry`."""
