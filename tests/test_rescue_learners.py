@@ -96,12 +96,9 @@ def test_run_episode_follows_the_decision_schedule():
 
 @pytest.mark.slow
 def test_reports_quick(tmp_path):
-    from mjrescue.train.reports.rescue import (
-        RESULT_COLS,
-        SUITE_CONTROLLERS,
-        run_behaviors,
-        run_qlearning,
-    )
+    from mjrescue.train.reports.rescue_behaviors import RESULT_COLS, run_behaviors
+    from mjrescue.train.reports.rescue_qlearning import run_qlearning
+    from mjrescue.train.reports.rescue_trials import SUITE_CONTROLLERS
 
     m = run_behaviors(tmp_path / "b", quick=True)
     with open(tmp_path / "b" / "results.csv") as fh:
@@ -167,7 +164,8 @@ def test_report_ppo_model_loads_only_with_its_checksum_and_unpickles_nothing(tmp
 
     from mjrescue.envs.rescue.env import RescueCityEnv
     from mjrescue.envs.rescue.sim import RescueConfig
-    from mjrescue.train.reports.rescue import RESCUE_PPO, load_report_ppo
+    from mjrescue.train.presets.rescue import RESCUE_PPO
+    from mjrescue.train.reports.rescue_trials import load_report_ppo
     from mjrescue.train.reports.toolkit import sha1_of
 
     env = RescueCityEnv(RescueConfig(n_cycles=20))
@@ -208,7 +206,7 @@ def test_report_dqn_trains_saves_checkpoints_and_loads_by_checksum(tmp_path):
 
     from mjrescue.envs.rescue.env import RescueCityEnv
     from mjrescue.envs.rescue.sim import RescueConfig
-    from mjrescue.train.reports.rescue import load_report_model, train_sb3
+    from mjrescue.train.reports.rescue_trials import load_report_model, train_sb3
     from mjrescue.train.reports.toolkit import sha1_of
 
     cfg = RescueConfig(n_cycles=20)

@@ -166,7 +166,7 @@ def test_evacuation_physical_resumes_without_retraining_ppo(tmp_path, monkeypatc
 
 # ------------------------------------------------------------------ rescue
 def _small_budget(monkeypatch, rescue):
-    monkeypatch.setattr(rescue, "_budget", lambda quick: dict(
+    monkeypatch.setattr(rescue, "budget", lambda quick: dict(
         n_eval=2, n_cycles=30, q_off=2, q_on=1, la=2, ppo_steps=80, suite_eval=2,
         suite_train=2, suite_val=1, screen_batch=5, max_candidates=5, suite_episodes=2,
         checkpoints=(2,), context_sizes=(2,), lookahead_every=15, lookahead_horizon=15,
@@ -174,20 +174,22 @@ def _small_budget(monkeypatch, rescue):
 
 
 def test_rescue_qlearning_resumes(tmp_path, monkeypatch):
-    from mjrescue.train.reports import rescue
+    from mjrescue.train.reports import rescue_trials as rescue
+    from mjrescue.train.reports.rescue_qlearning import run_qlearning
 
     _small_budget(monkeypatch, rescue)
-    _check_resume(tmp_path, monkeypatch, lambda out: rescue.run_qlearning(out, quick=True),
+    _check_resume(tmp_path, monkeypatch, lambda out: run_qlearning(out, quick=True),
                   rescue, ["train_trial", "eval_trial"], ["results.csv", "training.csv"],
                   delete=2)
 
 
 def test_rescue_behaviors_resumes(tmp_path, monkeypatch):
-    from mjrescue.train.reports import rescue
+    from mjrescue.train.reports import rescue_trials as rescue
+    from mjrescue.train.reports.rescue_behaviors import run_behaviors
 
     _small_budget(monkeypatch, rescue)
     first = _check_resume(
-        tmp_path, monkeypatch, lambda out: rescue.run_behaviors(out, quick=True), rescue,
+        tmp_path, monkeypatch, lambda out: run_behaviors(out, quick=True), rescue,
         ["train_trial", "eval_trial"],
         ["results.csv", "per_scenario.csv", "tests.csv", "behavior_use.csv", "scenarios.csv"],
         delete=4, keep=lambda f: not f.name.startswith("train_"))  # evaluations only

@@ -201,7 +201,8 @@ def rescue_tour(out: Path, quick: bool = False, seed: int = 0, **config) -> dict
     from mjrescue.agents.rescue.learners import FixedBehavior, RandomBehavior, run_episode
     from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
-    from .reports.rescue import EVAL_SEED0, write_episode_video
+    from .reports.rescue import write_episode_video
+    from .reports.rescue_trials import EVAL_SEED0
 
     ep_seed = EVAL_SEED0 + seed
     sim = RescueSim(RescueConfig(**config))
