@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from ..formation_study import FAILURE_KINDS, as_policy, run_formation_episode
-from ..runio import save_figure
 from .formation_grid import GRID_BUDGET
-from .toolkit import pyplot
+from .toolkit import pyplot, save_plot
 
 
 def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> Path:
@@ -53,11 +52,7 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
     ax.set_ylabel("y (m)")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_plot(fig, path, dpi=110)
 
 
 def record_episode(env_kwargs: dict, policy, seed: int, png: Path | None, mp4: Path | None,
@@ -119,9 +114,7 @@ def plot_failures(fc_res: dict, path: Path) -> Path | None:
     ax.set_title("FC's failures in random worlds, by where the formation got stuck",
                  fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_plot(fig, path, dpi=100)
 
 
 def plot_seeds(rows: list[dict], path: Path) -> Path | None:
@@ -149,9 +142,7 @@ def plot_seeds(rows: list[dict], path: Path) -> Path | None:
     fig.suptitle("Every training seed's final greedy model (exps. 10-11: DDQN without "
                  "hidden layer)", fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_plot(fig, path, dpi=100)
 
 
 def plot_grid_curves(trains: list[dict], path: Path) -> Path | None:
@@ -190,9 +181,7 @@ def plot_grid_curves(trains: list[dict], path: Path) -> Path | None:
     fig.suptitle("Greedy evaluations during training (thin: each seed; thick: mean)",
                  fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_plot(fig, path, dpi=100)
 
 
 def plot_curves(trains: list[dict], fc: dict | None, path: Path) -> Path | None:
@@ -218,7 +207,5 @@ def plot_curves(trains: list[dict], fc: dict | None, path: Path) -> Path | None:
     axes[0].legend(fontsize=6)
     fig.suptitle("PPO, experiment 2: greedy evaluations during training", fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_plot(fig, path, dpi=100)
 

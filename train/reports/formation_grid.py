@@ -16,7 +16,7 @@ from .. import trainer
 from ..factory import load_policy
 from ..formation_study import episode_code_hash, experiment_env_kwargs
 from ..runio import read_json, write_json
-from ..sweep import Trial, run_trials
+from ..sweep import Trial
 from .toolkit import ReportRun
 
 #: The grid's budgets in agent-steps (robot-steps; 3 per env iteration). The study
@@ -175,8 +175,8 @@ def train_missing(run: ReportRun, entries, models_dir: Path, seed: int,
                                 seed + offset))
     if not trials:
         return {}
-    rows = run_trials(train_trial, trials, backend=run.backend, address=run.address,
-                      workers=0 if quick else None, desc="training runs")
+    rows = run.trials(train_trial, trials, workers=0 if quick else None,
+                      desc="training runs", cached=False)
     return {f"train_{r['key']}_s": round(float(r["wall_time_s"]), 1) for r in rows}
 
 

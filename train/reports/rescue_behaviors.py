@@ -91,10 +91,7 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
         trials += rt.suite_trials(name, base, S["val"], "val")
         trials += rt.suite_trials(name, base, S["train"], "train")
     rows = run.trials(rt.eval_trial, trials, local=not parallel, desc="fixed behaviours")
-    res = {}
-    for t, r in zip(trials, rows):
-        tag, name, _ = t.key.split("/")
-        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    res = rt.by_key(trials, rows)
 
     # -- the best fixed behaviour under other noise: how much a hindsight pick among
     #    runs that differ only in their random numbers gains (the headroom's noise share)
@@ -158,9 +155,7 @@ def run_behaviors(out_dir: Path, quick: bool = False, backend: str = "local", se
         for c, learnt in sb3_ckpts(name).items():
             trials += rt.suite_trials(name, dict(base, learnt=learnt), S["val"], f"steps{c}")
     rows = run.trials(rt.eval_trial, trials, local=not parallel, desc="learned selectors")
-    for t, r in zip(trials, rows):
-        tag, name, _ = t.key.split("/")
-        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    rt.by_key(trials, rows, res)
     curves = list(ctx_curve)
     for name in ("qlearning-suite", "automata-suite"):
         for c in B["checkpoints"]:

@@ -53,10 +53,7 @@ def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: 
     for name in BEHAVIORS:
         trials += rt.suite_trials(name, base, S["train"], "train")
     rows = run.trials(rt.eval_trial, trials, local=not parallel, desc="teams: fixed behaviours")
-    res = {}
-    for t, r in zip(trials, rows):
-        tag, name, _ = t.key.split("/")
-        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    res = rt.by_key(trials, rows)
     # the context selector, cost = minus RoboCup's (legacy) score
     Xtr = np.array([scenario_features(sim.city, sc["ignitions"]) for sc in S["train"]])
     Ctr = np.array([[-res["train"][b][i]["score_legacy"] for b in BEHAVIORS]

@@ -473,6 +473,16 @@ PER_SCENARIO_COLS = ["controller", "scenario", "fiery_buildings", "burning_build
                      "civilian_hp_share", "score_rsl21", "score_legacy", "water_used"]
 
 
+def by_key(trials: list[Trial], rows: list[dict], res: dict | None = None) -> dict:
+    """Trial results as ``res[tag][controller]`` lists (scenario order), from trials keyed
+    ``tag/controller/scenario=i`` (:func:`suite_trials`); added to ``res`` where given."""
+    res = {} if res is None else res
+    for t, r in zip(trials, rows):
+        tag, name, _ = t.key.split("/")
+        res.setdefault(tag, {}).setdefault(name, []).append(r)
+    return res
+
+
 def suite_trials(name, params, scenarios, tag):
     return [Trial(f"{tag}/{name}/scenario={sc['index']}", dict(params, controller=name,
                                                                scenario=sc), sc["index"])

@@ -35,7 +35,8 @@ from ..runio import atomic_write_text, git_commit, machine_description, save_fig
 from ..sweep import Trial, cache_path, load_cached, run_trials
 
 __all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "write_csv",
-           "csv_text", "sha1_of", "pyplot", "load_average", "git_dirty", "save_figure"]
+           "csv_text", "sha1_of", "pyplot", "save_plot", "load_average", "git_dirty",
+           "save_figure"]
 
 
 # ------------------------------------------------------------------ numbers
@@ -139,6 +140,16 @@ def pyplot():
     return plt
 
 
+def save_plot(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Save ``fig`` as ``path`` (its folder made; atomically, :func:`save_figure`) and
+    close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path, dpi=dpi)
+    pyplot().close(fig)
+    return path
+
+
 # --------------------------------------------------------------- provenance
 def load_average() -> str:
     """The 1, 5 and 15 minute load averages, or ``n/a``."""
@@ -189,14 +200,16 @@ class ReportRun:
     # ------------------------------------------------------------ trials
     def trials(self, fn: Callable[[dict, int], dict], trials: Sequence[Trial], *,
                workers: int | None = None, desc: str = "trials", progress: bool = True,
-               local: bool = False) -> list[dict]:
+               local: bool = False, cached: bool = True) -> list[dict]:
         """Run ``trials`` of ``fn`` (cached in ``DIR/.trials``) on the report's backend;
-        ``local``: in this process whatever the backend."""
+        ``local``: in this process whatever the backend; ``cached=False``: no trial
+        cache (trials that keep their own results, e.g. a training run's folder)."""
+        cache_dir = self.cache_dir if cached else None
         if local:
-            return run_trials(fn, trials, workers=0, cache_dir=self.cache_dir, desc=desc,
+            return run_trials(fn, trials, workers=0, cache_dir=cache_dir, desc=desc,
                               progress=progress)
         return run_trials(fn, trials, backend=self.backend, address=self.address,
-                          workers=workers, cache_dir=self.cache_dir, desc=desc,
+                          workers=workers, cache_dir=cache_dir, desc=desc,
                           progress=progress)
 
     def forget_stale(self, fn: Callable, trials: Sequence[Trial], path_key: str,
@@ -224,8 +237,7 @@ class ReportRun:
 
     def figure(self, fig, name: str, dpi: int = 110) -> str:
         """Save ``fig`` as ``DIR/name`` (closed afterwards); returns ``name``."""
-        save_figure(fig, self.path(name), dpi=dpi)
-        pyplot().close(fig)
+        save_plot(fig, self.path(name), dpi=dpi)
         return name
 
     def write_csv(self, name: str, rows, columns, **kw) -> Path:
