@@ -537,3 +537,43 @@ def test_findings_follow_their_rules():
     rows[len(fc)]["success_rate"] = 1.0  # one exp-1 seed reaches the goal
     assert finding_results(rows, [])["exp1"][1] is False
     assert "exp10_11" not in res  # not run: no verdict
+
+
+def test_formation_episode_runs_on_the_shared_loop():
+    """A formation episode is :func:`mjrescue.train.evaluation.run_episode` with a watch:
+    the watch sees the reset and both sides of every step, a frame callback returning
+    None skips that step, and the episode's metrics are the robots' means of the env's
+    episode metrics (FC, the zero residual: no action power, all do-nothing)."""
+    from mjrescue.envs.formation.env import FormationParallelEnv
+    from mjrescue.train.evaluation import run_episode
+    from mjrescue.train.factory import ControllerPolicy
+    from mjrescue.train.formation_study import run_formation_episode
+
+    env = FormationParallelEnv(max_steps=25)
+    calls = []
+
+    class Watch:
+        def begin(self, e):
+            calls.append(("begin", e.steps))
+
+        def before(self, e, acts):
+            calls.append(("before", e.steps, len(acts)))
+
+        def after(self, e):
+            calls.append(("after", e.steps))
+
+    frames: list = []
+    m = run_episode(env, ControllerPolicy("bb"), 3, frames=frames, watch=Watch(),
+                    frame=lambda e, step, _ret: step if step % 10 == 0 else None)
+    n = int(m["mean_episode_len"])
+    assert n == 25 and calls[0] == ("begin", 0) and len(calls) == 1 + 2 * n
+    assert calls[1] == ("before", 0, 3) and calls[2] == ("after", 1) and calls[-1] == ("after", n)
+    assert frames == [0, 10, 20]
+    ep = run_formation_episode(env, ControllerPolicy("bb"), 3, record=True)
+    env.close()
+    assert ep["episode_length"] == n and ep["trajectory"].shape == (n, 3, 2)
+    for k in ("success", "path_ratio", "obstacle_collision_frequency",
+              "avg_formation_displacement", "mean_reward"):
+        assert ep[k] == m[k], k
+    assert (ep["action_power"], ep["do_nothing_share"]) == (0.0, 1.0)
+    assert ep["failure"] in ("between_obstacles", "at_wall", "at_one_obstacle", "open_space")

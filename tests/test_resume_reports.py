@@ -274,3 +274,22 @@ def test_dirty_check_leaves_out_the_reports_own_folder(tmp_path, monkeypatch):
     assert f":(exclude){tmp_path.resolve()}" in seen["cmd"]
     Done.stdout = " M envs/base.py\n"
     assert toolkit.git_dirty() is True and not any("exclude" in c for c in seen["cmd"])
+
+
+def _double(params, seed):
+    return {"y": 2 * params["v"] + seed}
+
+
+def test_uncached_report_trials_leave_no_trial_cache(tmp_path):
+    """``ReportRun.trials(cached=False)`` (trials that keep their own results, as the
+    formation grid's training runs) writes nothing to ``DIR/.trials``; cached, one file
+    per trial."""
+    from mjrescue.train.reports.toolkit import ReportRun, Trial
+
+    run = ReportRun("x", tmp_path)
+    trials = [Trial("a", {"v": 2}, 1), Trial("b", {"v": 5}, 0)]
+    rows = run.trials(_double, trials, local=True, progress=False, cached=False)
+    assert [r["y"] for r in rows] == [5, 10] and not run.cache_dir.exists()
+    rows = run.trials(_double, trials, local=True, progress=False)
+    assert [r["y"] for r in rows] == [5, 10]
+    assert len(list(run.cache_dir.glob("*.json"))) == 2
