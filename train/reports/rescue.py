@@ -9,9 +9,11 @@ registered when this module is imported, and the city's episode video.
 - ``rescue-teams`` (:mod:`~mjrescue.train.reports.rescue_teams`): with police,
   ambulances and the earthquake's collapses, RoboCup's score per behaviour.
 
-What they share (budgets, seeds, the training and evaluation trials, the scenario
-suites and the paired tests) is :mod:`~mjrescue.train.reports.rescue_trials`; the
-presets ``rescue-ppo`` and ``rescue-dqn`` are :mod:`mjrescue.train.presets.rescue`.
+Every setting of the reports is fixed before a run: what they share (budgets, seeds,
+the training and evaluation trials, the scenario suites and the paired tests) in
+:mod:`~mjrescue.train.reports.rescue_trials`, the SB3 learners' settings with the
+presets ``rescue-ppo`` and ``rescue-dqn`` in :mod:`mjrescue.train.presets.rescue`, and
+each report's own in its module.
 """
 
 from __future__ import annotations

@@ -223,9 +223,8 @@ def _learning_md(B, cfg, S, curves, Fva) -> tuple[str, float, float]:
                     for r in curves if r["learner"] == ln)
         for ln in curve_names if any(r["learner"] == ln for r in curves))
     learning = (
-        "## Learning\n\nWhat was tried (all settings fixed in "
-        "`mjrescue.train.reports.rescue_trials` and `mjrescue.train.presets.rescue` before "
-        "the run; every candidate is in the tables):\n\n"
+        "## Learning\n\nWhat was tried (all settings fixed in `mjrescue.train.reports.rescue` "
+        "before the run; every candidate is in the tables):\n\n"
         f"- `qlearning`, `automata`: the study's Q-learning (eq. 1; offline {B['q_off']}, "
         f"online {B['q_on']} simulations) and L_RP automata ({B['la']} simulations) as "
         "written, trained on drawn (unscreened) scenarios as the study did;\n"
