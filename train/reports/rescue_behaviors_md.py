@@ -109,7 +109,7 @@ def _header(run, B, cfg, S, table) -> str:
                 f"{' (QUICK run)' if run.quick else ''}"),
         seeds=(f"scenario suite {SUITE_SEED0 + run.seed} (candidate i: "
                f"default_rng([{SUITE_SEED0 + run.seed}, i])); paper-protocol training "
-               f"{rt.seed_note(run.seed, False)}, automata "
+               f"{rt.seeds_text(run.seed, False)}, automata "
                f"{rt.seed_range(LA_SEED0, run.seed, 1)[0]}..; "
                f"PPO {PPO_SEED0 + run.seed}"),
         extra=[f"map: the study's ({cfg.n_buildings} buildings, {cfg.n_civilians} civilians, "

@@ -70,9 +70,9 @@ def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local", se
 
     head = run.header(
         "rescue-qlearning: Q values per state (fire-brigade study, Figs. 7-8)",
-        budget=f"{rt.training_note(B, q)}; {cfg.n_cycles} cycles; greedy evaluation on {len(ev)} "
+        budget=f"{rt.training_text(B, q)}; {cfg.n_cycles} cycles; greedy evaluation on {len(ev)} "
                f"episodes{' (QUICK run)' if quick else ''}",
-        seeds=f"training {rt.seed_note(seed, False)}; evaluation {ev[0]}..{ev[-1]}")
+        seeds=f"training {rt.seeds_text(seed, False)}; evaluation {ev[0]}..{ev[-1]}")
     lines = [
         head,
         f"Offline: {B['q_off']} simulations with behaviours chosen uniformly at random, Q "

@@ -76,10 +76,11 @@ def budget(quick: bool) -> dict:
 
 
 def seed_range(base: int, seed: int, n: int) -> list[int]:
+    """``n`` seeds from ``base`` for the report's ``--seed`` (1000 apart per seed)."""
     return [base + seed * 1000 + i for i in range(n)]
 
 
-def training_note(B: dict, q: QLearningSelector, la: LRPAutomata | None = None) -> str:
+def training_text(B: dict, q: QLearningSelector, la: LRPAutomata | None = None) -> str:
     """The training budgets in words, the fires and brigades from :func:`configs`."""
     off, on = configs(B["n_cycles"])
     names = ", ".join(BEHAVIORS[a] for a in q.actions)
@@ -94,7 +95,8 @@ def training_note(B: dict, q: QLearningSelector, la: LRPAutomata | None = None) 
     return text
 
 
-def seed_note(seed: int, with_others: bool) -> str:
+def seeds_text(seed: int, with_others: bool) -> str:
+    """The training seeds in words (first of each range)."""
     text = (f"Q-learning offline {seed_range(Q_OFFLINE_SEED0, seed, 1)[0]}.., online "
             f"{seed_range(Q_ONLINE_SEED0, seed, 1)[0]}..")
     if with_others:
