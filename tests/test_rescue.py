@@ -540,7 +540,7 @@ def test_a_subclass_with_its_own_start_hook_still_runs_whole_episodes():
 
 def test_a_suite_training_episode_lasts_the_whole_run():
     from mjrescue.envs.rescue.scenarios import draw_scenario
-    from mjrescue.train.reports.rescue import suite_env
+    from mjrescue.train.reports.rescue_trials import suite_env
 
     cfg = RescueConfig()
     sim = RescueSim(cfg)
