@@ -657,3 +657,20 @@ def test_formation_episode_runs_on_the_shared_loop():
         assert ep[k] == m[k], k
     assert (ep["action_power"], ep["do_nothing_share"]) == (0.0, 1.0)
     assert ep["failure"] in ("between_obstacles", "at_wall", "at_one_obstacle", "open_space")
+
+
+def test_the_shared_trunk_hyper_parameter_builds_one_trunk_and_resumes(tmp_path):
+    """``--hp shared_trunk=true``: the preset's 2x64 tanh layers become one trunk under
+    the two heads, in a run that trains, checkpoints and loads back from its folder."""
+    from mjrescue.agents.shared_trunk import SharedTrunk
+    from mjrescue.train import trainer
+    from mjrescue.train.factory import load_policy
+
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "r", timesteps=192, seed=1,
+                                 eval_every=192, eval_episodes=1, progress=False,
+                                 env_overrides={"max_steps": 20},
+                                 hp_overrides={"shared_trunk": "true", "n_steps": "32"})
+    trainer.train(cfg)
+    pol = load_policy(tmp_path / "r").model.policy
+    assert isinstance(pol.features_extractor, SharedTrunk)
+    assert pol.action_net.in_features == pol.value_net.in_features

@@ -270,6 +270,8 @@ def hp_types(algo: str) -> dict:
            if k not in skip and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
     out.update({"policy": str, "n_minibatches": int, "lr_schedule": str,
                 "vec_normalize": bool})
+    if algo in ("ppo", "a2c"):
+        out["shared_trunk"] = bool
     if algo in OFF_POLICY:
         out["gradient_steps_per_copy"] = int
     return out
@@ -390,7 +392,7 @@ LR_SCHEDULES = ("constant", "linear")
 
 #: Hyper-parameters of the project on top of the learner's own arguments.
 EXTRA_HP = ("policy", "n_minibatches", "lr_schedule", "vec_normalize",
-            "gradient_steps_per_copy")
+            "gradient_steps_per_copy", "shared_trunk")
 
 
 class LinearSchedule:
@@ -407,7 +409,10 @@ def new_model(algo: str, algo_kwargs: dict, venv, seed: int, tensorboard_log=Non
     """A fresh learner ``algo`` on ``venv`` with the project's hyper-parameters
     (``policy``, ``n_minibatches``, ``lr_schedule``, ``gradient_steps_per_copy``: a
     replay learner's gradient steps per VecEnv step for each env copy, unless
-    ``gradient_steps`` is given; see the trainer's ``TrainConfig``)."""
+    ``gradient_steps`` is given; ``shared_trunk``: the policy's hidden layers
+    (``policy_kwargs``' ``net_arch`` ``pi`` and ``activation_fn``) become one trunk
+    under both heads, :mod:`mjrescue.agents.shared_trunk`; see the trainer's
+    ``TrainConfig``)."""
     kwargs = dict(algo_kwargs)
     kwargs.pop("vec_normalize", None)
     policy = kwargs.pop("policy", "MlpPolicy")
@@ -418,6 +423,16 @@ def new_model(algo: str, algo_kwargs: dict, venv, seed: int, tensorboard_log=Non
     if "n_minibatches" in kwargs:
         nmb = int(kwargs.pop("n_minibatches"))
         kwargs["batch_size"] = max(kwargs.get("n_steps", 2048) * venv.num_envs // nmb, 1)
+    if kwargs.pop("shared_trunk", False):
+        import torch as th
+
+        from mjrescue.agents.shared_trunk import shared_trunk_kwargs
+
+        pk = dict(kwargs.get("policy_kwargs") or {})
+        arch = pk.pop("net_arch", [64, 64])
+        hidden = arch.get("pi", [64, 64]) if isinstance(arch, dict) else arch
+        pk.update(shared_trunk_kwargs(hidden, pk.pop("activation_fn", th.nn.Tanh)))
+        kwargs["policy_kwargs"] = pk
     schedule = kwargs.pop("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, "
