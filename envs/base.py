@@ -58,6 +58,41 @@ _BAD_WARNINGS = (
 )
 _BAD_WARNING_IDS = np.array([int(w) for w in _BAD_WARNINGS])
 
+# ---------------------------------------------------------------- physics faults
+# One contract for every step path (the numpy hooks below, the compiled single step,
+# the batched C step and the Warp step of the formation engines): after the physics,
+# first the state check (MuJoCo's instability warnings, bit ``k`` for
+# ``_BAD_WARNINGS[k]``; a non-finite ``qpos`` / ``qvel``, FAULT_NONFINITE), then the
+# world check (an active robot's centre outside :func:`world_bounds`,
+# FAULT_LEFT_WORLD). A fault truncates the episode of every robot with
+# ``info["physics_error"]`` (the texts below), zero rewards and observations.
+#: a non-finite state, or MuJoCo's own reset after a diverging step
+FAULT_NONFINITE = -1
+#: an active robot left the walled arena (it passed through a wall)
+FAULT_LEFT_WORLD = -2
+
+
+def world_bounds(arena) -> np.ndarray:
+    """``(x_lo, y_lo, x_hi, y_hi)`` of the world a robot's centre may be in: the arena
+    and its border walls (``wall_thickness`` beyond each side); infinite without
+    border walls (:class:`mjrescue.models.scene.Arena`)."""
+    if not arena.border_walls:
+        return np.array([-np.inf, -np.inf, np.inf, np.inf])
+    m = arena.wall_thickness
+    return np.array([-m, -m, arena.width + m, arena.height + m], dtype=np.float64)
+
+
+def left_world_text(agent: str, x: float, y: float, t: float) -> str:
+    """``info["physics_error"]`` of FAULT_LEFT_WORLD, every path's."""
+    return (f"robot {agent} left the world at ({x:.3g}, {y:.3g}) m, t={t:.3f}s "
+            "(it passed through a wall)")
+
+
+@numba.njit(cache=True, inline="always")
+def outside_world(x, y, bounds) -> bool:
+    """Whether a centre ``(x, y)`` lies outside :func:`world_bounds` ``bounds``."""
+    return x < bounds[0] or y < bounds[1] or x > bounds[2] or y > bounds[3]
+
 
 @numba.njit(cache=True)
 def _state_check(number, ids, counts, qpos, qvel) -> int:
@@ -398,22 +433,22 @@ class PhysicalParallelEnv(ParallelEnv):
 
     def _left_world(self) -> str | None:
         """A robot outside the walled arena (it passed through a wall): an error text."""
-        arena = self.scene.arena
-        if not arena.border_walls or not self.active.any():
+        if not self.active.any():
             return None
-        m = arena.wall_thickness
+        b = world_bounds(self.scene.arena)
         p = self.positions()[self.active]
-        out = (p[:, 0] < -m) | (p[:, 0] > arena.width + m) | (p[:, 1] < -m) | \
-            (p[:, 1] > arena.height + m)
+        out = (p[:, 0] < b[0]) | (p[:, 1] < b[1]) | (p[:, 0] > b[2]) | (p[:, 1] > b[3])
         if not out.any():
             return None
         i = int(np.flatnonzero(self.active)[np.argmax(out)])
         x, y = self.positions()[i]
-        return (f"robot {self.possible_agents[i]} left the world at ({x:.3g}, {y:.3g}) m, "
-                f"t={self.data.time:.3f}s (it passed through a wall)")
+        return left_world_text(self.possible_agents[i], x, y, self.data.time)
 
     def _physics_error_text(self, code: int) -> str:
-        """The message for a code of :func:`_state_check` (> 0: warnings, -1: non-finite)."""
+        """The message for a fault code (> 0: warnings of :func:`_state_check`,
+        FAULT_NONFINITE, FAULT_LEFT_WORLD: read from the current state)."""
+        if code == FAULT_LEFT_WORLD:
+            return self._left_world() or "a robot left the world"
         if code > 0:
             names = [w.name for k, w in enumerate(_BAD_WARNINGS) if code >> k & 1]
             return f"MuJoCo instability warning {', '.join(names)} at t={self.data.time:.3f}s"

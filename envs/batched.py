@@ -73,7 +73,7 @@ import numpy as np
 from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .base import PhysicalParallelEnv, expected_times
+from .base import FAULT_LEFT_WORLD, PhysicalParallelEnv, expected_times, left_world_text
 from .sensing import cast_rays
 from .vec import ParallelVecEnv
 
@@ -233,7 +233,7 @@ class BatchedVecEnv(ParallelVecEnv):
         d = env.data
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return f"non-finite state at t={t:.3f}s"
-        return None
+        return env._left_world()  # (the fault contract of envs/base.py)
 
     # ------------------------------------------------------------ VecEnv API
     @property
@@ -457,22 +457,31 @@ class WarpBatchedVecEnv(BatchedVecEnv):
         if len(ended):
             term_obs = b.term_obs.numpy()
             metrics = b.metrics.numpy()
+            fault_at = b.fault_at.numpy() if bad.any() else None
             started = self._restage(ended)
             for c, reset_infos in zip(ended, started):
-                self._end_copy(int(c), infos, term_obs, metrics, bool(bad[c]),
+                err = self._fault_text(int(flags[c, 0]), fault_at[c]) if bad[c] else None
+                self._end_copy(int(c), infos, term_obs, metrics, err,
                                bool(term[c]), bool(trunc[c]), bool(group[c]), reset_infos)
         return obs, rews, dones, infos
 
     _METRICS = ("success", "path_ratio", "obstacle_collision_frequency",
                 "avg_formation_displacement", "episode_length", "mean_reward")
 
-    def _end_copy(self, c: int, infos: list[dict], term_obs, metrics, bad: bool, term: bool,
-                  trunc: bool, success: bool, reset_infos: list[dict]) -> None:
+    def _fault_text(self, code: int, at: np.ndarray) -> str:
+        """``info["physics_error"]`` of a copy's fault code (envs/base.py's contract)."""
+        if code == FAULT_LEFT_WORLD:
+            i, x, y, t = at.astype(np.float64).tolist()
+            return left_world_text(self.agents[int(i)], x, y, t)
+        return "non-finite state after a physics step"
+
+    def _end_copy(self, c: int, infos: list[dict], term_obs, metrics, err: str | None,
+                  term: bool, trunc: bool, success: bool, reset_infos: list[dict]) -> None:
         n = self.n_agents
         sl = slice(c * n, (c + 1) * n)
         per_agent = []
+        bad = err is not None
         if bad:
-            err = "non-finite state after a physics step"
             warnings.warn(f"{type(self.template).__name__}: physics error, episode truncated: "
                           f"{err}", RuntimeWarning, stacklevel=3)
         for i in range(n):

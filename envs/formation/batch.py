@@ -39,7 +39,8 @@ import mujoco
 import numba
 import numpy as np
 
-from ..base import _BAD_WARNING_IDS, expected_times
+from ..base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
+                    outside_world)
 from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
 from .kernels import controls_kernel, post_physics_kernel
 
@@ -112,20 +113,29 @@ def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl,
 def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
-               beh, keeps, terms, obs, flags):
+               beh, keeps, terms, obs, flags, bounds):
     row = final[k]
-    ok = abs(row[0] - t_expected[k]) <= 1e-6 * max(1.0, abs(t_expected[k]))
+    # the fault contract of envs/base.py: the state check, then the world check
+    code = 0
+    if not abs(row[0] - t_expected[k]) <= 1e-6 * max(1.0, abs(t_expected[k])):
+        code = FAULT_NONFINITE
     for j in range(qpos_at, qpos_at + nq + nv):
         if not math.isfinite(row[j]):
-            ok = False
-    if not ok:  # physics fault: the caller truncates the episode
-        flags[k, 0] = True
-        flags[k, 1] = False
-        flags[k, 2] = False
+            code = FAULT_NONFINITE
+    if code == 0:
+        for i in range(agent_qpos.shape[0]):
+            if active[k, i] and outside_world(row[qpos_at + agent_qpos[i, 0]],
+                                              row[qpos_at + agent_qpos[i, 1]], bounds):
+                code = FAULT_LEFT_WORLD
+                break
+    if code != 0:  # physics fault: the caller truncates the episode
+        flags[k, 0] = code
+        flags[k, 1] = 0
+        flags[k, 2] = 0
         obs[k, :, :] = 0.0
         terms[k, :, :] = 0.0
         return
-    flags[k, 0] = False
+    flags[k, 0] = 0
     steps[k] += 1
     # the poses mj_step leaves in data: kinematics of the state before the last
     # physics step (slide joints along x and y: xpos = body_pos + (qpos - qpos0),
@@ -158,15 +168,17 @@ def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom
 def batch_post(lo, hi, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts, beh,
-               keeps, terms, obs, flags):
+               keeps, terms, obs, flags, bounds):
     """The post-physics step of copies ``lo`` to ``hi - 1`` (see the module doc);
-    ``flags (K, 3)`` gets physics fault, group at goal, last step. Releases the GIL:
+    ``flags (K, 3)`` gets the physics fault's code (0: none, else ``FAULT_*`` of
+    :mod:`mjrescue.envs.base`; ``bounds`` :func:`~mjrescue.envs.base.world_bounds`),
+    group at goal, last step. Releases the GIL:
     :class:`FormationBatch` runs chunks of the copies on threads."""
     for k in range(lo, hi):
         _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                    agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                    steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
-                   beh, keeps, terms, obs, flags)
+                   beh, keeps, terms, obs, flags, bounds)
 
 
 class FormationBatch:
@@ -204,7 +216,8 @@ class FormationBatch:
         self.beh = np.zeros((K, 9, n, 2))
         self.keeps = np.zeros((K, n), dtype=bool)
         self.terms = np.zeros((K, n, 9))
-        self.flags = np.zeros((K, 3), dtype=bool)
+        self.flags = np.zeros((K, 3), dtype=np.int64)
+        self.bounds = np.ascontiguousarray(fs.fprm[8:12])
         self.f_rl = np.zeros((K, n, 2))
         self.u = np.zeros((K, n, 2))
         self.straight = np.zeros(K)
@@ -286,7 +299,7 @@ class FormationBatch:
                 self.qpos0, self.geom_pos, self.agent_body, self.agent_geom, self.agent_qpos,
                 self.gxpos0, self.gxmat0, self.xs, v._gxpos, self.active, self.ep, self.steps,
                 self.ints, self.floats, self.prm, v._dist, v._gid, v._pow, self.pnt, wn, wi,
-                wc, self.beh, self.keeps, self.terms, self.obs, self.flags)
+                wc, self.beh, self.keeps, self.terms, self.obs, self.flags, self.bounds)
         if self.parallel:  # chunks of the copies on threads (the kernel releases the GIL)
             cuts = np.linspace(0, K, self.nthread + 1).astype(int)
             pool = self._pool()
@@ -298,7 +311,8 @@ class FormationBatch:
         else:
             batch_post(0, K, *args)
         v._state0[:] = final
-        bad, group, last = self.flags[:, 0], self.flags[:, 1], self.flags[:, 2]
+        codes = self.flags[:, 0].tolist()
+        bad, group, last = self.flags[:, 0] != 0, self.flags[:, 1] != 0, self.flags[:, 2] != 0
         last = last & ~bad
 
         # sync the copies' data and bookkeeping, ParallelVecEnv's rules
@@ -327,8 +341,9 @@ class FormationBatch:
             e = envs[k]
             set_state(m, e.data, final[k], _SPEC)
             if l_bad[k]:
-                err = (f"non-finite state or MuJoCo reset after a diverging step at "
-                       f"t={final[k, 0]:.3f}s")
+                err = e._left_world() if codes[k] == FAULT_LEFT_WORLD else None
+                err = err or (f"non-finite state or MuJoCo reset after a diverging step at "
+                              f"t={final[k, 0]:.3f}s")
                 warnings.warn(f"{type(e).__name__}: physics error, episode truncated: {err}",
                               RuntimeWarning, stacklevel=3)
                 mujoco.mj_resetData(m, e.data)

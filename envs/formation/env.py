@@ -27,7 +27,7 @@ from mjrescue.envs.formation.behaviors import (
 from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
-from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv
+from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv, world_bounds
 from ..calls import compiled_entry
 from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
                       pack_static, reset_post_kernel, step_controls_action_kernel,
@@ -42,6 +42,11 @@ DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.
 OBS_LIMIT = 10.0
 
 
+#: The env's physics step (s): one MuJoCo Euler step per iteration, eq. 3.1
+#: (``FormationParallelEnv.timestep``; docs/physics_split.md). The tunnelling guard
+#: of :class:`FormationConfig` reads it.
+PHYSICS_STEP = 0.1
+
 #: Upper limits that keep one env's memory and time sane (FormationConfig checks them).
 FORMATION_LIMITS = {"arena_size": 50.0, "max_steps": 100_000, "n_obstacles": 500,
                     "render_side": 4096}
@@ -55,9 +60,14 @@ class FormationConfig:
     at most 500 obstacles (a larger MuJoCo scene exhausts its stack), ``max_steps`` <=
     100 000, ``render_size`` <= 4096 px a side; the formation's slots at least
     ``2 * agent_radius`` apart (robots start on them); the terminal speed
-    ``agent_gear / agent_damping`` at most ``agent_radius / 2`` per physics step
-    (0.01 s), so that no robot passes through a wall or an obstacle between two
-    contact checks.
+    ``agent_gear / agent_damping`` at most ``agent_radius`` per physics step
+    (:data:`PHYSICS_STEP`, the env's ``timestep`` of 0.1 s), so that no robot passes
+    through a wall or an obstacle between two contact checks: a robot that covers
+    at most its radius a step has its centre outside the surface it meets at the
+    first contact, whose penalty spring then pushes it back (driven at full control
+    into a wall at that speed, its centre stops at the wall's surface,
+    ``tests/test_formation_faults.py``; the study's speed, 0.045 m a step, and the
+    report's 1.2 x ``agent_gear`` sensitivity, 0.054 m, lie below it).
     """
 
     n_agents: int = 3
@@ -231,12 +241,12 @@ class FormationConfig:
                 f"{self.formation_spacing} puts slots {gap:.3g} m apart, less than two "
                 f"agent_radius ({2 * self.agent_radius:.3g} m): the robots cannot start on "
                 "them; raise formation_spacing or lower agent_radius")
-        step = self.agent_gear / self.agent_damping * PhysicalParallelEnv.timestep
-        if step > 0.5 * self.agent_radius:
+        step = self.agent_gear / self.agent_damping * PHYSICS_STEP
+        if step > self.agent_radius:
             raise ValueError(
                 f"agent_gear / agent_damping = {self.agent_gear / self.agent_damping:.3g} m/s "
-                f"moves a robot {step:.3g} m per physics step, more than half its radius "
-                f"({0.5 * self.agent_radius:.3g} m): it would pass through walls; lower "
+                f"moves a robot {step:.3g} m per physics step ({PHYSICS_STEP} s), more than "
+                f"its radius ({self.agent_radius:.3g} m): it would pass through walls; lower "
                 "agent_gear or raise agent_damping")
 
     @property
@@ -435,7 +445,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
     # one MuJoCo Euler step per iteration, as eq. 3.1 (docs/physics_split.md)
-    timestep = 0.1
+    timestep = PHYSICS_STEP
     frame_skip = 1
     integrator = "euler"
     kinematics_after_step = True
@@ -1251,7 +1261,8 @@ class _FastStep:
         self.offsets_key = self.offsets.tobytes()
         self.prm = _params(c.bb)
         self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
-                              c.k_arg, c.k_grg, c.k_oc, c.k_fd], dtype=np.float64)
+                              c.k_arg, c.k_grg, c.k_oc, c.k_fd,
+                              *world_bounds(env.scene.arena)], dtype=np.float64)
         self.fd_mode = {"final": 0, "mean": 1, "sum": 2}[c.fd_reduction]
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)

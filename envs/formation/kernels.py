@@ -42,7 +42,7 @@ import numpy as np
 
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
-from ..base import _state_check
+from ..base import FAULT_LEFT_WORLD, _state_check, outside_world
 from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table, update_table
 from ..calls import bools as _bools
 from ..calls import f64s as _f64s
@@ -470,7 +470,8 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     and running sums in the layout of ``mjrescue.envs.formation.env._episode_layout``;
     the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
     ``floats``: indices, the sensor's arrays, agent_radius, obstacle_radius,
-    arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm``
+    arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd, the world's bounds (4); the
+    behaviour gains ``prm``
     of :func:`_params`, read-only as for :func:`behavior_vectors_compiled`; the
     sensor's buffers ``dist4``, ``gid4``, ``pow4`` and ``pnt``), the physics check's
     arrays, then the outputs.
@@ -486,10 +487,11 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     (Outputs are passed in, not returned: numba's boxing of each returned array
     costs about a microsecond.)
 
-    With ``check`` it first runs the base env's physics-fault check
-    (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``);
-    on a fault (code != 0) it returns at once, changing nothing but
-    ``warning_counts``.
+    With ``check`` it first runs the base env's physics-fault checks
+    (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``, then
+    the world check against ``fprm[8:12]``, :func:`mjrescue.envs.base.world_bounds`:
+    ``FAULT_LEFT_WORLD``); on a fault (code != 0) it returns at once, changing
+    nothing but ``warning_counts``.
     """
     n = active.shape[0]
     return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
@@ -558,7 +560,13 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     o += G
     offsets = _f64_2d(floats[o:o + 2 * n], n, 2)
     o += 2 * n
-    fprm = floats[o:o + 8]
+    fprm = floats[o:o + 12]
+    if check:  # the world check (envs/base.py's fault contract): nothing written yet
+        bounds = fprm[8:12]
+        for i in range(n):
+            if active[i] and outside_world(qpos[agent_qpos[i, 0]], qpos[agent_qpos[i, 1]],
+                                           bounds):
+                return False, False, FAULT_LEFT_WORLD
     # ray sensing (RaySensor.sense)
     for i in range(n):
         b = agent_body[i]

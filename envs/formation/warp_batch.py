@@ -130,6 +130,7 @@ class WarpFormation:
         self.rew = zeros(N)
         self.done = zeros(N, int)
         self.flags = zeros((Kc, 3), int)
+        self.fault_at = zeros((Kc, 4))  # robot, x, y, time of a FAULT_LEFT_WORLD
         self.terms = zeros((Kc, n, 9))
         self.term_obs = zeros((N, self.D))
         self.metrics = zeros((Kc, n, 6))
@@ -263,7 +264,8 @@ class WarpFormation:
                   inputs=[d.qpos, d.qvel, self.agent_qpos, self.offsets, self.prm, self.fprm,
                           n_obst, max_steps, fd_mode, self.power, self.ep, self.steps,
                           self.straight, self.beh, self.keeps, self.terms, self.obs, self.rew,
-                          self.flags, self.done, self.term_obs, self.metrics])
+                          self.flags, self.done, self.term_obs, self.metrics, d.time,
+                          self.fault_at])
         self._reset(force=0)
 
     def _reset(self, force: int) -> None:

@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .. import base as _base
+
 # no per-module load messages on stdout (warp-lang >= 1.20: log_level; before: quiet)
 if hasattr(wp, "LOG_WARNING"):
     wp.config.log_level = max(getattr(wp.config, "log_level", 0), wp.LOG_WARNING)
@@ -44,6 +46,9 @@ else:  # pragma: no cover
 
 #: observation components before the sensors: four behaviour vectors of 2
 _NB = 8
+#: envs/base.py's fault codes (Warp kernels read module constants)
+FAULT_NONFINITE = wp.constant(_base.FAULT_NONFINITE)
+FAULT_LEFT_WORLD = wp.constant(_base.FAULT_LEFT_WORLD)
 
 
 @wp.func
@@ -292,10 +297,14 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
          keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
          obs: wp.array2d(dtype=float), rew: wp.array(dtype=float),
          flags: wp.array2d(dtype=int), done: wp.array(dtype=int),
-         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float)):
+         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float),
+         time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)):
     """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
-    evaluation, rewards, observations), the physics check (non-finite ``qpos`` /
-    ``qvel``: ``flags[w, 0]``, the episode truncated with zero observations) and, on
+    evaluation, rewards, observations), the physics checks of envs/base.py's fault
+    contract (non-finite ``qpos`` / ``qvel``, then a robot outside the world bounds
+    ``fprm[8:12]``: the code in ``flags[w, 0]``, robot, position and time of a
+    FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
+    observations) and, on
     the episode's last step, ``term_obs`` and ``metrics (K, n, 6)``: success,
     path_ratio, obstacle_collision_frequency, avg_formation_displacement,
     episode_length, mean_reward. ``flags (K, 3)``: physics fault, group at goal,
@@ -305,16 +314,27 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     M = n_obstacles
     R = power.shape[2]
     D = obs.shape[1]
-    ok = bool(True)
+    # the fault contract of envs/base.py: the state check, then the world check
+    code = int(0)
     for j in range(qpos.shape[1]):
         if not wp.isfinite(qpos[w, j]):
-            ok = False
+            code = FAULT_NONFINITE
     for j in range(qvel.shape[1]):
         if not wp.isfinite(qvel[w, j]):
-            ok = False
+            code = FAULT_NONFINITE
+    if code == 0:
+        for i in range(n):
+            p = _pos(qpos, w, i, agent_qpos)
+            if code == 0 and (p[0] < fprm[8] or p[1] < fprm[9] or p[0] > fprm[10] or
+                              p[1] > fprm[11]):
+                code = FAULT_LEFT_WORLD
+                fault_at[w, 0] = float(i)
+                fault_at[w, 1] = p[0]
+                fault_at[w, 2] = p[1]
+                fault_at[w, 3] = time[w]
     steps[w] = steps[w] + 1
-    if not ok:  # physics fault: truncated, zero observations (batch._post_copy)
-        flags[w, 0] = 1
+    if code != 0:  # physics fault: truncated, zero observations (batch._post_copy)
+        flags[w, 0] = code
         flags[w, 1] = 0
         flags[w, 2] = 0
         for i in range(n):
