@@ -74,6 +74,7 @@ from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .base import FAULT_LEFT_WORLD, PhysicalParallelEnv, expected_times, left_world_text
+from .formation.task import B_INFO_F_BB, B_INFO_F_CONTROL, metrics_from_row, step_info
 from .sensing import cast_rays
 from .vec import ParallelVecEnv
 
@@ -439,19 +440,15 @@ class WarpBatchedVecEnv(BatchedVecEnv):
         term = group & ~bad
         dones = np.repeat(bad | last, n)
         if self.step_infos:
-            t = b.terms.numpy().reshape(-1).tolist()
+            t = b.terms.numpy().reshape(N, -1).tolist()  # task.STEP_TERMS rows
             beh = b.beh.numpy()
-            f_ctl = list(beh[:, 7].astype(np.float64).reshape(N, 2))
-            f_bb = list(beh[:, 8].astype(np.float64).reshape(N, 2))
+            f_ctl = list(beh[:, B_INFO_F_CONTROL].astype(np.float64).reshape(N, 2))
+            f_bb = list(beh[:, B_INFO_F_BB].astype(np.float64).reshape(N, 2))
             infos = []
             for s in range(N):
-                j = 9 * s
-                infos.append({
-                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
-                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
-                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
-                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
-                    "f_control": f_ctl[s], "active": True})
+                inf = step_info(t[s], f_bb[s], f_ctl[s])
+                inf["active"] = True
+                infos.append(inf)
         else:
             infos = [{} for _ in range(N)]
         if len(ended):
@@ -464,9 +461,6 @@ class WarpBatchedVecEnv(BatchedVecEnv):
                 self._end_copy(int(c), infos, term_obs, metrics, err,
                                bool(term[c]), bool(trunc[c]), bool(group[c]), reset_infos)
         return obs, rews, dones, infos
-
-    _METRICS = ("success", "path_ratio", "obstacle_collision_frequency",
-                "avg_formation_displacement", "episode_length", "mean_reward")
 
     def _fault_text(self, code: int, at: np.ndarray) -> str:
         """``info["physics_error"]`` of a copy's fault code (envs/base.py's contract)."""
@@ -489,9 +483,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
             if bad:
                 infos[s] = {"physics_error": err, "active": True}
             else:
-                m = dict(zip(self._METRICS, metrics[c, i].astype(np.float64).tolist()))
-                if success:
-                    m["iterations_to_goal"] = m["episode_length"]
+                m = metrics_from_row(metrics[c, i].astype(np.float64).tolist(), success)
                 infos[s]["episode_metrics"] = m
                 per_agent.append(m)
             infos[s]["terminal_observation"] = np.array(term_obs[s])

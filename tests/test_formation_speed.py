@@ -333,16 +333,24 @@ def test_gymnasium_view_outputs_are_not_reused_and_bad_actions_raise():
 
 def array_table_arrays(env):
     """The arrays of the env's table, in its order, as the env holds them now."""
-    fs, v = env._fast_step, env._views()
-    return (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, fs.ints, fs.floats,
-            fs.dist4, fs.gid4, fs.pow4, fs.rows, fs.cf, fs.ci, v[4], fs.scratch, env.active)
+    from mjrescue.envs.formation.kernels import TABLE_NAMES
+
+    fs, v = env._fast_step, env._views()  # (data, warning.number, qpos, qvel, ctrl, ...)
+    named = {"qpos": v[2], "qvel": v[3], "xpos": v[5], "geom_xpos": v[6],
+             "geom_xmat": v[7], "warnings": v[1], "ep": env._ep,
+             "warning_counts": env._warn_counts, "ints": fs.ints, "floats": fs.floats,
+             "dist4": fs.dist4, "gid4": fs.gid4, "pow4": fs.pow4, "rows": fs.rows,
+             "cf": fs.cf, "ci": fs.ci, "ctrl": v[4], "scratch": fs.scratch,
+             "active": env.active}
+    return tuple(named[k] for k in TABLE_NAMES)
 
 
 def test_array_table_takes_only_the_arrays_it_can_view():
     """The kernels view the table's memory in place: wrong dtypes, layouts or counts
     are refused (TypeError), and the env's table holds this episode's arrays (made
     again at reset), with a strided view of MuJoCo's warning numbers."""
-    from mjrescue.envs.formation.kernels import TABLE_DTYPES, array_table
+    from mjrescue.envs.formation.kernels import (TAB_DIST4, TAB_EP, TAB_WARNING_COUNTS,
+                                                 TABLE_DTYPES, array_table)
 
     arrays = [np.zeros(6, dt) for dt in TABLE_DTYPES]
     tab = array_table(arrays)
@@ -361,26 +369,27 @@ def test_array_table_takes_only_the_arrays_it_can_view():
     env.reset(seed=0)
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
     calls = env._fast_step.calls
-    assert calls[3][6] is env._ep and calls[3][7] is env._warn_counts
-    tab = calls[2]
+    assert calls.arrays[TAB_EP] is env._ep and calls.arrays[TAB_WARNING_COUNTS] is env._warn_counts
+    tab = calls.tab
     env.reset(seed=1)
     # the new episode's arrays in the table (the reset's sensing resolves it): the
     # last table, rewritten at their two positions, the others as they were
     calls = env._fast_step.calls
-    assert calls[3][6] is env._ep and calls[3][7] is env._warn_counts
-    assert calls[2] is tab
+    assert calls.arrays[TAB_EP] is env._ep and calls.arrays[TAB_WARNING_COUNTS] is env._warn_counts
+    assert calls.tab is tab
+    assert (TAB_EP, TAB_WARNING_COUNTS) == (6, 7)  # the triples read below
     assert tab[18] == env._ep.__array_interface__["data"][0] and tab[19] == env._ep.size
     assert tab[21] == env._warn_counts.__array_interface__["data"][0]
-    assert all(a is b for k, (a, b) in enumerate(zip(calls[3], array_table_arrays(env)))
-               if k not in (6, 7))
+    assert all(a is b for k, (a, b) in enumerate(zip(calls.arrays, array_table_arrays(env)))
+               if k not in (TAB_EP, TAB_WARNING_COUNTS))
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
-    assert env._fast_step.calls[3][6] is env._ep
+    assert env._fast_step.calls.arrays[TAB_EP] is env._ep
     env.sensor = type(env.sensor)(env.model, env.sensor.agent_body, env.sensor.directions,
                                   env.sensor.radius, env.sensor.sensor_range,
                                   mode=env.sensor.mode, agent_geom=env.sensor.agent_geom)
     env.reset(seed=2)  # another sensor: a table made anew
-    assert env._fast_step.calls[2] is not tab
-    assert env._fast_step.calls[3][10] is env.sensor._dist4
+    assert env._fast_step.calls.tab is not tab
+    assert env._fast_step.calls.arrays[TAB_DIST4] is env.sensor._dist4
 
 
 @pytest.mark.parametrize("cfg", [{}, dict(random_obstacles=True, random_start_goal=True),

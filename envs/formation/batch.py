@@ -41,7 +41,9 @@ import numpy as np
 
 from ..base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
                     outside_world)
-from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
+from .env import DISCRETE_FORCES, FormationParallelEnv
+from .task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_TOTAL, REWARD, STEP_TERMS,
+                   episode_layout, episode_metrics, step_info)
 from .kernels import controls_kernel, post_physics_kernel
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -91,7 +93,7 @@ def _planar_robots(env) -> bool:
 @numba.njit(cache=True)
 def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl, u):
     """:func:`controls_kernel` for every copy: ``f_rl (K, n, 2)``, ``beh (K, 9, n, 2)``
-    (reads the total ``beh[:, 4]``, writes f_control into ``beh[:, 6]``), ``ctrl (K, 1,
+    (task.BLOCK's rows: reads the total, writes f_control), ``ctrl (K, 1,
     nuser)`` the rollout's control rows. With ``check``, every copy's actions are
     checked first: returns ``k * n + i`` of the first non-finite one (nothing
     written), else -1."""
@@ -104,8 +106,8 @@ def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl,
                         if not math.isfinite(f_rl[k, i, c]):
                             return k * n + i
     for k in range(K):
-        controls_kernel(f_rl[k], check, lo, hi, beh[k, 4], active[k], residual, ctrl[k, 0],
-                        agent_ctrl, beh[k, 6], u[k])
+        controls_kernel(f_rl[k], check, lo, hi, beh[k, B_TOTAL], active[k], residual,
+                        ctrl[k, 0], agent_ctrl, beh[k, B_F_CONTROL], u[k])
     return -1
 
 
@@ -209,13 +211,13 @@ class FormationBatch:
         self.max_steps = int(c.max_steps)
         D = fs.obs_shape[1]
         self.obs = venv._obs.reshape(K, n, D)  # written by the kernel in place
-        self.layout, size = _episode_layout(n, c.n_obstacles)
+        self.layout, size = episode_layout(n, c.n_obstacles)
         self.ep = np.zeros((K, size))  # the copies' episode arrays, one row each
         self.steps = np.zeros(K, dtype=np.int64)
         self.active = np.ones((K, n), dtype=bool)
-        self.beh = np.zeros((K, 9, n, 2))
+        self.beh = np.zeros((K, B_INFO_F_BB + 1, n, 2))  # task.BLOCK's rows before keeps
         self.keeps = np.zeros((K, n), dtype=bool)
-        self.terms = np.zeros((K, n, 9))
+        self.terms = np.zeros((K, n, len(STEP_TERMS)))
         self.flags = np.zeros((K, 3), dtype=np.int64)
         self.bounds = np.ascontiguousarray(fs.fprm[8:12])
         self.f_rl = np.zeros((K, n, 2))
@@ -258,7 +260,7 @@ class FormationBatch:
         self.active[k] = e.active
         self.steps[k] = 0
         self.straight[k] = e.straight_distance
-        self.beh[k, 4] = e.behaviors["total"]
+        self.beh[k, B_TOTAL] = e.behaviors["total"]
         self.gxpos0[k] = e.data.geom_xpos
         self.gxmat0[k] = e.data.geom_xmat
         m = e.model
@@ -318,7 +320,7 @@ class FormationBatch:
         # sync the copies' data and bookkeeping, ParallelVecEnv's rules
         N = v.num_envs
         terms = self.terms
-        r = terms[..., 8]
+        r = terms[..., REWARD]
         rews = r.reshape(N).astype(np.float32)
         trunc = ((self.steps >= self.max_steps) & ~group) | bad
         term = group & ~bad
@@ -330,9 +332,9 @@ class FormationBatch:
         # into flat lists (indexing numpy scalars or rows one by one cost more than the
         # physics at 1024 copies, and nested lists feed the garbage collector); f_control
         # and f_bb are row views of this step's own fresh copies
-        t = terms.reshape(-1).tolist()  # 9 terms per robot slot
-        f_ctl = list(np.array(self.beh[:, 7]).reshape(N, 2))  # fresh: a view of the
-        f_bb = list(np.array(self.beh[:, 8]).reshape(N, 2))  # batch's array would change
+        t = terms.reshape(N, -1).tolist()  # a row of task.STEP_TERMS per robot slot
+        f_ctl = list(np.array(self.beh[:, B_INFO_F_CONTROL]).reshape(N, 2))  # fresh: a view
+        f_bb = list(np.array(self.beh[:, B_INFO_F_BB]).reshape(N, 2))  # would change
         l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
         l_group = group.tolist()
         envs = v.envs
@@ -354,14 +356,8 @@ class FormationBatch:
                 continue
             e.steps = l_steps[k]
             for s in range(k * n, k * n + n):
-                j = 9 * s
-                inf = {
-                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
-                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
-                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
-                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
-                    "f_control": f_ctl[s], "active": True,
-                }
+                inf = step_info(t[s], f_bb[s], f_ctl[s])
+                inf["active"] = True
                 if l_last[k]:
                     inf["episode_metrics"] = self._metrics(k, s - k * n, l_group[k])
                 infos.append(inf)
@@ -371,21 +367,12 @@ class FormationBatch:
 
     def _metrics(self, k: int, i: int, success: bool) -> dict:
         lay, ep = self.layout, self.ep[k]
-        T = max(int(self.steps[k]), 1)
 
         def at(name):
             return float(ep[lay[name][0] + i])
-        out = {
-            "success": float(success),
-            "path_ratio": at("travelled") / max(float(self.straight[k]), 1e-9),
-            "obstacle_collision_frequency": at("touch_steps") / T,
-            "avg_formation_displacement": at("fd_agent_sum") / T,
-            "episode_length": float(self.steps[k]),
-            "mean_reward": at("returns") / T,
-        }
-        if success:
-            out["iterations_to_goal"] = float(self.steps[k])
-        return out
+        return episode_metrics(success, int(self.steps[k]), at("travelled"),
+                               float(self.straight[k]), at("touch_steps"), at("fd_agent_sum"),
+                               at("returns"))
 
     def _end_copy(self, k: int, infos: list[dict], term, trunc) -> None:
         v, n = self.v, self.n

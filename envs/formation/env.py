@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import gymnasium
 import mujoco
@@ -29,12 +30,16 @@ from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
 from ..base import _BAD_WARNING_IDS, PhysicalParallelEnv, world_bounds
 from ..calls import compiled_entry
-from .kernels import (_params, array_table, controls_kernel, covers, fast_behavior_vectors,
+from .kernels import (TAB_ACTIVE, TAB_EP, TAB_WARNING_COUNTS, TABLE_NAMES, _params,
+                      array_table, controls_kernel, covers, fast_behavior_vectors,
                       pack_static, reset_post_kernel, step_controls_action_kernel,
                       step_controls_kernel, step_post_agent_kernel, step_post_kernel,
                       update_array_table)
 from ..rendering import Overlays
 from ..sensing import RaySensor
+from .task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_KEEPS, B_TOTAL, BLOCK,
+                   FD_MODES, REWARD, STEP_TERMS, episode_layout, episode_metrics, step_info,
+                   task_floats)
 
 #: The study's five discrete residual forces: do-nothing, left, up, right, down.
 DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
@@ -269,21 +274,9 @@ def _segment_blocked(a: np.ndarray, b: np.ndarray, circles: np.ndarray, r: float
     return bool((np.linalg.norm(circles - near, axis=1) < r).any())
 
 
-@functools.lru_cache(maxsize=64)
-def _episode_layout(n: int, m: int) -> tuple[dict[str, tuple[int, int, tuple]], int]:
-    """Where each per-episode array lies in the env's flat ``_ep`` array: goal (2),
-    circles (m, 2), prev_pos (n, 2), travelled, touch_steps, fd_agent_sum, returns (n
-    each), fd_sum (the last element). Returns ``(name -> (start, stop, shape), size)``;
-    ``post_physics_kernel`` reads the same layout. Made once per ``(n, m)`` (every
-    reset asks for it) and shared: read it, never change it."""
-    out, at = {}, 0
-    for name, shape in (("goal", (2,)), ("circles", (m, 2)), ("prev_pos", (n, 2)),
-                        ("travelled", (n,)), ("touch_steps", (n,)), ("fd_agent_sum", (n,)),
-                        ("returns", (n,))):
-        size = math.prod(shape)
-        out[name] = (at, at + size, shape)
-        at += size
-    return out, at + 1
+#: where each per-episode array lies in the env's flat ``_ep`` array
+#: (:func:`mjrescue.envs.formation.task.episode_layout`)
+_episode_layout = episode_layout
 
 
 class _EpisodeView:
@@ -697,10 +690,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
         b = self.__dict__.get("_behaviors")
         if b is None:  # after a compiled step: made from its arrays
             beh = self._beh
-            b = self._behaviors = {
-                "move_to_goal": beh[0], "maintain_formation": beh[1], "avoid_obstacle": beh[2],
-                "avoid_neighbor": beh[3], "total": beh[4], "slots": beh[5],
-                "keeps": beh[9, :, 0] > 0.5}
+            b = self._behaviors = {name: beh[k] for k, name in enumerate(BLOCK[:B_F_CONTROL])}
+            b["keeps"] = beh[B_KEEPS, :, 0] > 0.5
         return b
 
     @behaviors.setter
@@ -713,7 +704,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         output, before the motors' clip to [-1, 1])."""
         fc = self.__dict__.get("_f_control")
         if fc is None:  # after a compiled step: its block's row
-            fc = self._f_control = self._beh[6]
+            fc = self._f_control = self._beh[B_F_CONTROL]
         return fc
 
     @f_control.setter
@@ -751,7 +742,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             calls = fs.calls or fs.resolve(self)
             blk = np.zeros(fs.blk_shape)
             obs = np.empty(fs.obs_shape, np.float32)
-            calls[5](calls[2], blk, obs)
+            calls.reset(calls.tab, blk, obs)
             self._beh, self._behaviors, self._powers = blk, None, None
             self._sensed_obs = (blk, obs)
             return
@@ -798,14 +789,14 @@ class FormationParallelEnv(PhysicalParallelEnv):
             prev = self._reset_block(fs)
         calls = fs.calls or fs.resolve(self)
         if self.agents and self._fill_actions(actions, fs) and \
-                calls[0](0.0, 0.0, -1, prev, blk, calls[2]) < 0:
-            self._f_control = None  # blk[6] once the step is done (the property)
+                calls.controls(0.0, 0.0, -1, prev, blk, calls.tab) < 0:
+            self._f_control = None  # blk[B_F_CONTROL] once the step is done (the property)
         else:
             self._set_controls(actions, fs, self._views())  # validates (base's errors), clips
-            blk[6] = self.f_control
+            blk[B_F_CONTROL] = self.f_control
         out = self._physics_and_task(fs, blk)
         if out is None:  # physics fault: the base's containment
-            self._f_control = blk[6]
+            self._f_control = blk[B_F_CONTROL]
             return super()._finish_step(self._physics_error_text(self._fault))
         return self._step_outputs(fs, blk, fs.rows, *out)
 
@@ -839,7 +830,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         max_steps = fs.max_steps
         row = fs.rows[i]  # (agent's row of the per-step outputs: a view, read by tolist)
         fused = fs.fused
-        k7, k8 = (7, i), (8, i)
+        k_fc, k_fbb = (B_INFO_F_CONTROL, i), (B_INFO_F_BB, i)
         empty, float32, ndarray, int64 = np.empty, np.dtype(np.float32), np.ndarray, np.int64
         mj_step, mj_kinematics = mujoco.mj_step, mujoco.mj_kinematics
         base_finish = super()._finish_step
@@ -853,7 +844,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             if not fused or len(env.agents) != n:
                 return fallback(action)
             calls = fs.calls or fs.resolve(env)
-            tab = calls[2]
+            tab = calls.tab
             blk = empty(blk_shape)
             prev = env._beh
             if prev is None:
@@ -863,26 +854,26 @@ class FormationParallelEnv(PhysicalParallelEnv):
                         not 0 <= action < 5:
                     return fallback(action)
                 ax, ay = pairs[action]
-                code = calls[0](ax, ay, i, prev, blk, tab)
+                code = calls.controls(ax, ay, i, prev, blk, tab)
             elif type(action) is ndarray and action.ndim == 1:
                 # the array itself to the kernel, which reads its two numbers (and says
                 # -2 for another length): the entry for its dtype, else Python floats
                 dt = action.dtype
                 if dt is f32:
-                    code = calls[6](action, i, prev, blk, tab)
+                    code = calls.controls_f32(action, i, prev, blk, tab)
                 elif dt is f64:
-                    code = calls[7](action, i, prev, blk, tab)
+                    code = calls.controls_f64(action, i, prev, blk, tab)
                 elif dt in float_dtypes and action.shape == shape:
                     ax, ay = action.tolist()  # (Python floats: float32 widened exactly)
-                    code = calls[0](ax, ay, i, prev, blk, tab)
+                    code = calls.controls(ax, ay, i, prev, blk, tab)
                 else:
                     return fallback(action)
             else:
                 return fallback(action)
             if code != -1:
                 return fallback(action)  # (non-finite, or not two numbers: nothing changed)
-            post = calls[4]
-            env._f_control = None  # blk[6] once the step is done (the property)
+            post = calls.post_agent
+            env._f_control = None  # blk[B_F_CONTROL] once the step is done (the property)
             # _physics_and_task, inline
             mj_step(env.model, env.data, env.frame_skip)  # nstep, positional: faster
             if env.kinematics_after_step:  # sense the new state (see the class doc)
@@ -898,20 +889,16 @@ class FormationParallelEnv(PhysicalParallelEnv):
                 env.steps = steps - 1
                 if render:
                     env.trail.pop()
-                env._f_control = blk[6]
+                env._f_control = blk[B_F_CONTROL]
                 o, r, te, tr, inf = base_finish(env._physics_error_text(code))
                 return o[agent], float(r[agent]), bool(te[agent]), bool(tr[agent]), inf[agent]
             # powers and the behaviours dict are made when read (properties)
             env._beh = blk
             env._behaviors = env._powers = None
             trunc = steps >= max_steps and not group
-            r_arg, r_grg, r_oc, r_fd, dist, fd, coll, reach, reward = row.tolist()
-            info = {
-                "reward_arg": r_arg, "reward_grg": r_grg, "reward_oc": r_oc, "reward_fd": r_fd,
-                "collision": coll > 0.5, "reached_goal": reach > 0.5,
-                "distance_to_goal": dist, "formation_displacement": fd,
-                "f_bb": blk[k8], "f_control": blk[k7],
-            }
+            t = row.tolist()
+            reward = t[REWARD]
+            info = step_info(t, blk[k_fbb], blk[k_fc])
             if last:
                 info["episode_metrics"] = env._episode_metrics(i, group)
             if group or trunc:
@@ -921,10 +908,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
         return step
 
     def _reset_block(self, fs: _FastStep) -> np.ndarray:
-        """A step block holding the F_bb of the state ``reset`` left (``blk[4]``), read
+        """A step block holding the F_bb of the state ``reset`` left (``blk[B_TOTAL]``), read
         by the first step's Algorithm 2."""
         prev = np.zeros(fs.blk_shape)
-        prev[4] = self.behaviors["total"]
+        prev[B_TOTAL] = self.behaviors["total"]
         return prev
 
     def _physics_and_task(self, fs: _FastStep, blk: np.ndarray):
@@ -941,7 +928,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, code = calls[1](calls[2], self.steps, True, blk, obs)
+        group, last, code = calls.post(calls.tab, self.steps, True, blk, obs)
         if code != 0:
             self._fault = code
             self.steps -= 1
@@ -1006,7 +993,7 @@ class FormationParallelEnv(PhysicalParallelEnv):
         u = np.empty((self.n, 2))
         f_control = np.empty((self.n, 2))
         beh = self._beh
-        total = beh[4] if beh is not None else self.behaviors["total"]
+        total = beh[B_TOTAL] if beh is not None else self.behaviors["total"]
         bad = controls_kernel(f, check, fs.lo, fs.hi, total, self.active, fs.residual, v[4],
                               fs.agent_ctrl, f_control, u)
         if bad >= 0:
@@ -1028,10 +1015,10 @@ class FormationParallelEnv(PhysicalParallelEnv):
         if self.render_mode:
             self.trail.append(np.where(self.active[:, None], self.positions(), np.nan))
         blk = np.empty(fs.blk_shape)  # as in step()
-        blk[6] = self.f_control
+        blk[B_F_CONTROL] = self.f_control
         obs = np.empty(fs.obs_shape, np.float32)
         calls = fs.calls or fs.resolve(self)
-        group, last, _ = calls[1](calls[2], self.steps, False, blk, obs)
+        group, last, _ = calls.post(calls.tab, self.steps, False, blk, obs)
         self._beh, self._behaviors, self._powers = blk, None, None
         return self._step_outputs(fs, blk, fs.rows, obs, group, last)
 
@@ -1046,13 +1033,8 @@ class FormationParallelEnv(PhysicalParallelEnv):
             i = aid[a]
             t = rows[i]
             obs_d[a] = obs[i]
-            rewards[a] = t[8]
-            info = {
-                "reward_arg": t[0], "reward_grg": t[1], "reward_oc": t[2], "reward_fd": t[3],
-                "collision": t[6] > 0.5, "reached_goal": t[7] > 0.5,
-                "distance_to_goal": t[4], "formation_displacement": t[5],
-                "f_bb": blk[8, i], "f_control": blk[7, i],
-            }
+            rewards[a] = t[REWARD]
+            info = step_info(t, blk[B_INFO_F_BB, i], blk[B_INFO_F_CONTROL, i])
             if last:
                 info["episode_metrics"] = self._episode_metrics(i, group)
             infos[a] = info
@@ -1136,42 +1118,29 @@ class FormationParallelEnv(PhysicalParallelEnv):
         rewards, terms, infos = {}, {}, {}
         for a in self.agents:
             i = self.agent_id[a]
-            r_arg = c.k_arg if reached[i] else 0.0
-            r_grg = c.k_grg if group else 0.0
-            r_oc = -c.k_oc if touch[i] else 0.0
-            r_fd = -c.k_fd * fd_total if last else 0.0
-            r = float(r_arg + r_grg + r_oc + r_fd)
-            self.returns[i] += r
-            rewards[a] = r
+            # the study's reward terms (eq. 3.2-3.6), a row of task.STEP_TERMS
+            t = {"reward_arg": c.k_arg if reached[i] else 0.0,
+                 "reward_grg": c.k_grg if group else 0.0,
+                 "reward_oc": -c.k_oc if touch[i] else 0.0,
+                 "reward_fd": -c.k_fd * fd_total if last else 0.0,
+                 "collision": float(touch[i]), "reached_goal": float(reached[i]),
+                 "distance_to_goal": dist[i], "formation_displacement": fd[i]}
+            t["reward"] = t["reward_arg"] + t["reward_grg"] + t["reward_oc"] + t["reward_fd"]
+            row = [float(t[k]) for k in STEP_TERMS]
+            self.returns[i] += row[REWARD]
+            rewards[a] = row[REWARD]
             terms[a] = group
-            info = {
-                "reward_arg": float(r_arg), "reward_grg": float(r_grg),
-                "reward_oc": float(r_oc), "reward_fd": float(r_fd),
-                "collision": bool(touch[i]), "reached_goal": bool(reached[i]),
-                "distance_to_goal": float(dist[i]),
-                "formation_displacement": float(fd[i]),
-                "f_bb": self.behaviors["total"][i].copy(),
-                "f_control": self.f_control[i].copy(),
-            }
+            info = step_info(row, self.behaviors["total"][i].copy(), self.f_control[i].copy())
             if last:
                 info["episode_metrics"] = self._episode_metrics(i, group)
             infos[a] = info
         return rewards, terms, infos
 
     def _episode_metrics(self, i: int, success: bool) -> dict[str, float]:
-        T = max(self.steps, 1)
         ep, lay = self._ep, self._ep_layout  # (the running sums' elements, read in place)
-        m = {
-            "success": float(success),
-            "path_ratio": float(ep[lay["travelled"][0] + i] / max(self.straight_distance, 1e-9)),
-            "obstacle_collision_frequency": float(ep[lay["touch_steps"][0] + i] / T),
-            "avg_formation_displacement": float(ep[lay["fd_agent_sum"][0] + i] / T),
-            "episode_length": float(self.steps),
-            "mean_reward": float(ep[lay["returns"][0] + i] / T),
-        }
-        if success:
-            m["iterations_to_goal"] = float(self.steps)
-        return m
+        return episode_metrics(success, self.steps, ep[lay["travelled"][0] + i],
+                               self.straight_distance, ep[lay["touch_steps"][0] + i],
+                               ep[lay["fd_agent_sum"][0] + i], ep[lay["returns"][0] + i])
 
     # ------------------------------------------------------------- rendering
     def _overlays(self):
@@ -1201,6 +1170,20 @@ class FormationParallelEnv(PhysicalParallelEnv):
 
 def _none(action):
     return None
+
+
+class _Calls(NamedTuple):
+    """The compiled single step's entries and the episode's array table
+    (:meth:`_FastStep.resolve`)."""
+
+    controls: object  # step_controls_kernel
+    post: object  # step_post_kernel
+    tab: np.ndarray  # the episode's array table (kernels.array_table)
+    arrays: tuple  # the arrays it holds, in kernels.TABLE's order
+    post_agent: object  # step_post_agent_kernel
+    reset: object  # reset_post_kernel
+    controls_f32: object  # step_controls_action_kernel for float32 actions
+    controls_f64: object  # and for float64 ones
 
 
 class _FastStep:
@@ -1237,11 +1220,11 @@ class _FastStep:
         self.agent_ctrl = np.ascontiguousarray(env.index.agent_ctrl, dtype=np.int64)
         self.ci = np.concatenate([[int(not self.discrete), int(self.residual)],
                                   self.agent_ctrl.ravel()]).astype(np.int64)
-        # a step's block: behaviours and slots (0-5), f_control (6), the infos' copies
-        # of f_control (7) and f_bb (8), the formation flags (9, column 0)
-        self.blk_shape = (10, env.n, 2)
+        # a step's block: the rows of task.BLOCK
+        self.blk_shape = (len(BLOCK), env.n, 2)
         self.obs_shape = (env.n, *env._obs_spaces[env.possible_agents[0]].shape)
-        self.rows = np.zeros((env.n, 9))  # per-step outputs read at once (copied)
+        # per-step outputs, a row of task.STEP_TERMS a robot, read at once (copied)
+        self.rows = np.zeros((env.n, len(STEP_TERMS)))
         self.agent_qpos = np.ascontiguousarray(env.index.agent_qpos, dtype=np.int64)
         # (the kernels write 8 + 2 R + 1 floats a robot: an observation space of another
         # size is another _observe's)
@@ -1260,10 +1243,8 @@ class _FastStep:
         self.offsets = np.array(env.offsets, dtype=np.float64)  # (own copy: see _reset_task)
         self.offsets_key = self.offsets.tobytes()
         self.prm = _params(c.bb)
-        self.fprm = np.array([c.agent_radius, c.obstacle_radius, c.arena_size, c.goal_radius,
-                              c.k_arg, c.k_grg, c.k_oc, c.k_fd,
-                              *world_bounds(env.scene.arena)], dtype=np.float64)
-        self.fd_mode = {"final": 0, "mean": 1, "sum": 2}[c.fd_reduction]
+        self.fprm = np.array(task_floats(c, world_bounds(env.scene.arena)), dtype=np.float64)
+        self.fd_mode = FD_MODES[c.fd_reduction]
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
         self.pnt = np.zeros((1, env.n, 3))
@@ -1289,8 +1270,8 @@ class _FastStep:
         self.float_dtypes = (np.dtype(np.float32), np.dtype(np.float64))
 
     def resolve(self, env: FormationParallelEnv) -> tuple:
-        """``(controls, post, tab, arrays, post_agent, reset, controls_f32, controls_f64)``:
-        the compiled entries of :func:`step_controls_kernel`, :func:`step_post_kernel`,
+        """A :class:`_Calls` (``controls``, ``post``, ``tab``, ``arrays``, ``post_agent``,
+        ``reset``, ``controls_f32``, ``controls_f64``): the compiled entries of :func:`step_controls_kernel`, :func:`step_post_kernel`,
         :func:`step_post_agent_kernel`, :func:`reset_post_kernel` and
         :func:`step_controls_action_kernel` for 1-d float32 and float64 actions of any
         strides (``entries``) and the
@@ -1311,32 +1292,39 @@ class _FastStep:
         last = self.last
         entries = self.entries
         if entries is not None and last is not None and last[0] is v and \
-                last[2][18] is env.active:
-            arrays = (*last[2][:6], env._ep, env._warn_counts, *last[2][8:])
+                last[2][TAB_ACTIVE] is env.active:
+            arrays = list(last[2])
+            arrays[TAB_EP], arrays[TAB_WARNING_COUNTS] = env._ep, env._warn_counts
+            arrays = tuple(arrays)
             tab = last[1]
-            update_array_table(tab, arrays, (6, 7))
+            update_array_table(tab, arrays, (TAB_EP, TAB_WARNING_COUNTS))
             self.last = (v, tab, arrays)
-            self.calls = (entries[0], entries[1], tab, arrays, *entries[2:])
+            self.calls = _Calls(tab=tab, arrays=arrays, **entries)
             return self.calls
-        arrays = (v[2], v[3], v[5], v[6], v[7], v[1], env._ep, env._warn_counts, self.ints,
-                  self.floats, self.dist4, self.gid4, self.pow4, self.rows, self.cf, self.ci,
-                  v[4], self.scratch, env.active)
+        named = {"qpos": v[2], "qvel": v[3], "xpos": v[5], "geom_xpos": v[6],
+                 "geom_xmat": v[7], "warnings": v[1], "ep": env._ep,
+                 "warning_counts": env._warn_counts, "ints": self.ints, "floats": self.floats,
+                 "dist4": self.dist4, "gid4": self.gid4, "pow4": self.pow4, "rows": self.rows,
+                 "cf": self.cf, "ci": self.ci, "ctrl": v[4], "scratch": self.scratch,
+                 "active": env.active}
+        arrays = tuple(named[k] for k in TABLE_NAMES)
         tab = array_table(arrays)
         self.last = (v, tab, arrays)
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
-            entries = self.entries = (
-                compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, tab)),
-                compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
-                compiled_entry(step_post_agent_kernel,
-                               (tab, 0, True, blk, obs[0].copy(), 0)),
-                compiled_entry(reset_post_kernel, (tab, blk, obs)),
-                # an action of any strides (layout A): the entries read the strides
-                *(compiled_entry(step_controls_action_kernel,
-                                 (np.zeros(4, dt)[::2], 0, blk, blk, tab))
-                  for dt in (np.float32, np.float64)))
-        self.calls = (entries[0], entries[1], tab, arrays, *entries[2:])
+            # an action of any strides (layout A): the entries read the strides
+            f32, f64 = (compiled_entry(step_controls_action_kernel,
+                                       (np.zeros(4, dt)[::2], 0, blk, blk, tab))
+                        for dt in (np.float32, np.float64))
+            entries = self.entries = dict(
+                controls=compiled_entry(step_controls_kernel, (0.0, 0.0, 0, blk, blk, tab)),
+                post=compiled_entry(step_post_kernel, (tab, 0, True, blk, obs)),
+                post_agent=compiled_entry(step_post_agent_kernel,
+                                          (tab, 0, True, blk, obs[0].copy(), 0)),
+                reset=compiled_entry(reset_post_kernel, (tab, blk, obs)),
+                controls_f32=f32, controls_f64=f64)
+        self.calls = _Calls(tab=tab, arrays=arrays, **entries)
         return self.calls
 
     def bind(self, env: FormationParallelEnv) -> None:

@@ -43,6 +43,12 @@ import numpy as np
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
 from ..base import FAULT_LEFT_WORLD, _state_check, outside_world
+from .task import (B_AVOID_NEIGHBOR, B_AVOID_OBSTACLE, B_F_CONTROL, B_MAINTAIN_FORMATION,
+                   B_MOVE_TO_GOAL, B_INFO_F_BB, B_INFO_F_CONTROL, B_KEEPS, B_SLOTS, B_TOTAL,
+                   COLLISION, DISTANCE_TO_GOAL, F_AGENT_RADIUS, F_ARENA_SIZE, F_BOUNDS,
+                   F_GOAL_RADIUS, F_K_ARG, F_K_FD, F_K_GRG, F_K_OC, F_OBSTACLE_RADIUS,
+                   FD_FINAL, FD_MEAN, FORMATION_DISPLACEMENT, REACHED_GOAL, REWARD, REWARD_ARG,
+                   REWARD_FD, REWARD_GRG, REWARD_OC, TASK_FLOATS)
 from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table, update_table
 from ..calls import bools as _bools
 from ..calls import f64s as _f64s
@@ -85,7 +91,8 @@ def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
     #      neighbor_margin, inside_gain
     n = pos.shape[0]
-    m2g, mf, ao, an, slots = out[0], out[1], out[2], out[3], out[5]
+    m2g, mf = out[B_MOVE_TO_GOAL], out[B_MAINTAIN_FORMATION]
+    ao, an, slots = out[B_AVOID_OBSTACLE], out[B_AVOID_NEIGHBOR], out[B_SLOTS]
     cnt = 0
     rx = 0.0
     ry = 0.0
@@ -174,7 +181,7 @@ def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm,
                     sy += mag * (dy / dist)
         an[i, 0] = sx
         an[i, 1] = sy
-    tot = out[4]
+    tot = out[B_TOTAL]
     for i in range(n):
         for c in range(2):
             if act[i]:
@@ -209,8 +216,8 @@ def behavior_vectors_compiled(pos, goal, *, radius, circles, circle_radius, aren
                        float(circle_radius), float(W), float(H),
                        np.ascontiguousarray(offsets, dtype=np.float64), _params(params), out)
     res = {b: out[k] for k, b in enumerate(BEHAVIORS)}
-    res["total"] = out[4]
-    res["slots"] = out[5]
+    res["total"] = out[B_TOTAL]
+    res["slots"] = out[B_SLOTS]
     res["keeps"] = keeps
     return res
 
@@ -229,6 +236,24 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 
 
 # ------------------------------------------------------------ the env's step
+#: positions in the single env's array table (:data:`TABLE`, :func:`array_table`)
+(TAB_QPOS, TAB_QVEL, TAB_XPOS, TAB_GEOM_XPOS, TAB_GEOM_XMAT, TAB_WARNINGS, TAB_EP,
+ TAB_WARNING_COUNTS, TAB_INTS, TAB_FLOATS, TAB_DIST4, TAB_GID4, TAB_POW4, TAB_ROWS, TAB_CF,
+ TAB_CI, TAB_CTRL, TAB_SCRATCH, TAB_ACTIVE) = range(19)
+
+
+@numba.njit(cache=True, inline="always")
+def _address(tab, k):
+    # the address of table entry k (its (address, size, step) triple's first)
+    return tab[3 * k]
+
+
+@numba.njit(cache=True, inline="always")
+def _size(tab, k):
+    # the item count of table entry k
+    return tab[3 * k + 1]
+
+
 # Views of a contiguous array's memory in another shape: what ``a.reshape(shape)``
 # gives, without numba's reshape helper (a call of some 20 ns, against none: the
 # post-physics step takes some twenty such views). They hold no reference count: the
@@ -378,7 +403,7 @@ def step_controls_kernel(ax, ay, agent, prev, blk, tab):
     (the action's two numbers as floats: a float32 action widened exactly, as
     ``np.float64`` of its elements) and every other robot the zero action, ``f_rl``
     unread: what the Gymnasium view's step hands the env. ``prev[4]`` is F_bb;
-    writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
+    writes F_control into ``blk[B_F_CONTROL]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
     return _controls_core(ax, ay, agent, prev, blk, tab)
@@ -401,7 +426,8 @@ def step_controls_action_kernel(action, agent, prev, blk, tab):
 @numba.njit(cache=True, inline="always")
 def _controls_core(ax, ay, agent, prev, blk, tab):
     # step_controls_kernel's body (see its doc)
-    cf, ci, ctrl, active = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16), _bools(tab, 18)
+    cf, ci = _f64s(tab, TAB_CF), _i64s(tab, TAB_CI)
+    ctrl, active = _f64s(tab, TAB_CTRL), _bools(tab, TAB_ACTIVE)
     n = active.shape[0]
     check, residual = ci[0] != 0, ci[1] != 0
     if check:
@@ -429,8 +455,8 @@ def _controls_core(ax, ay, agent, prev, blk, tab):
             ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
         else:
             ux, uy = _clip_norm2(fx, fy, 1.0)
-        blk[6, i, 0] = ux
-        blk[6, i, 1] = uy
+        blk[B_F_CONTROL, i, 0] = ux
+        blk[B_F_CONTROL, i, 1] = uy
         if active[i]:
             ctrl[ci[2 + 2 * i]] = _clip1(ux)
             ctrl[ci[3 + 2 * i]] = _clip1(uy)
@@ -469,19 +495,19 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     ``geom_xpos``, ``geom_xmat``; ``active``; ``ep``, the episode's goal, obstacles
     and running sums in the layout of ``mjrescue.envs.formation.env._episode_layout``;
     the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
-    ``floats``: indices, the sensor's arrays, agent_radius, obstacle_radius,
-    arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd, the world's bounds (4); the
+    ``floats``: indices, the sensor's arrays, ``fprm``, the :data:`~mjrescue.envs.formation.task.TASK_FLOATS`; the
     behaviour gains ``prm``
     of :func:`_params`, read-only as for :func:`behavior_vectors_compiled`; the
     sensor's buffers ``dist4``, ``gid4``, ``pow4`` and ``pnt``), the physics check's
     arrays, then the outputs.
 
     Updates the sensor buffers (``pow4`` holds the powers) and the running sums in
-    ``ep`` in place, and writes ``beh (9, n, 2)``: the four behaviour vectors, total
-    and slots (0-5), and copies of ``beh[6]`` (f_control, set by the caller) and of
-    the total (7, 8) for the infos; ``keeps_out (n,)``; ``terms (n, 9)``:
-    reward_arg, reward_grg, reward_oc, reward_fd, distance_to_goal,
-    formation_displacement, collision 0/1, reached_goal 0/1, reward; the
+    ``ep`` in place, and writes ``beh (9, n, 2)``, the rows of
+    :data:`~mjrescue.envs.formation.task.BLOCK` before ``keeps`` (the four behaviour
+    vectors, total and slots; the infos' copies of f_control, set by the caller in
+    ``B_F_CONTROL``, and of the total); ``keeps_out (n,)``; ``terms (n,
+    len(STEP_TERMS))``, a row of :data:`~mjrescue.envs.formation.task.STEP_TERMS` a
+    robot; the
     observations ``obs (n, 8 + 2 R + 1)`` float32. Returns ``(group, last, code)``:
     any robot reached the goal, the episode's last step, the physics check's code.
     (Outputs are passed in, not returned: numba's boxing of each returned array
@@ -489,7 +515,7 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
 
     With ``check`` it first runs the base env's physics-fault checks
     (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``, then
-    the world check against ``fprm[8:12]``, :func:`mjrescue.envs.base.world_bounds`:
+    the world check against the bounds of ``fprm`` (:data:`~.task.TASK_FLOATS`):
     ``FAULT_LEFT_WORLD``); on a fault (code != 0) it returns at once, changing
     nothing but ``warning_counts``.
     """
@@ -560,9 +586,9 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     o += G
     offsets = _f64_2d(floats[o:o + 2 * n], n, 2)
     o += 2 * n
-    fprm = floats[o:o + 12]
+    fprm = floats[o:o + len(TASK_FLOATS)]
     if check:  # the world check (envs/base.py's fault contract): nothing written yet
-        bounds = fprm[8:12]
+        bounds = fprm[F_BOUNDS:F_BOUNDS + 4]
         for i in range(n):
             if active[i] and outside_world(qpos[agent_qpos[i, 0]], qpos[agent_qpos[i, 1]],
                                            bounds):
@@ -581,20 +607,21 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     for i in range(n):
         pos[i, 0] = qpos[agent_qpos[i, 0]]
         pos[i, 1] = qpos[agent_qpos[i, 1]]
-    r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
-    k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
+    r_a, r_o, L = fprm[F_AGENT_RADIUS], fprm[F_OBSTACLE_RADIUS], fprm[F_ARENA_SIZE]
+    goal_radius = fprm[F_GOAL_RADIUS]
+    k_arg, k_grg, k_oc, k_fd = fprm[F_K_ARG], fprm[F_K_GRG], fprm[F_K_OC], fprm[F_K_FD]
     _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
     if not evaluate:
         _observe_rows(beh, powers, obs, n, R, agent)
         return False, False, 0
-    for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
+    for i in range(n):  # the infos' copies: f_control and f_bb
         for c in range(2):
-            beh[7, i, c] = beh[6, i, c]
-            beh[8, i, c] = beh[4, i, c]
+            beh[B_INFO_F_CONTROL, i, c] = beh[B_F_CONTROL, i, c]
+            beh[B_INFO_F_BB, i, c] = beh[B_TOTAL, i, c]
     # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
     # formation_displacement)
     tol = 1e-3
-    # (touching and reaching are kept as terms' 0/1 columns 6 and 7)
+    # (touching and reaching are kept as the terms' 0/1 columns COLLISION, REACHED_GOAL)
     cnt = 0
     group = False
     for i in range(n):
@@ -623,7 +650,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             touch_steps[i] += 1.0
         fd = 0.0
         if keeps[i]:
-            dx, dy = beh[5, i, 0] - px, beh[5, i, 1] - py
+            dx, dy = beh[B_SLOTS, i, 0] - px, beh[B_SLOTS, i, 1] - py
             fd = math.sqrt(dx * dx + dy * dy)
         fd_agent_sum[i] += fd
         if active[i]:
@@ -631,36 +658,36 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             cnt += 1
         reached = (dist <= goal_radius) and active[i]
         group = group or reached
-        terms[i, 4] = dist
-        terms[i, 5] = fd
-        terms[i, 6] = 1.0 if t else 0.0
-        terms[i, 7] = 1.0 if reached else 0.0
+        terms[i, DISTANCE_TO_GOAL] = dist
+        terms[i, FORMATION_DISPLACEMENT] = fd
+        terms[i, COLLISION] = 1.0 if t else 0.0
+        terms[i, REACHED_GOAL] = 1.0 if reached else 0.0
     fd_now = 0.0
     if cnt > 0:
         fd_now = _np_sum(fd_act, cnt) / cnt
         fd_sum[0] += fd_now
     last = group or steps >= max_steps
-    if fd_mode == 0:
+    if fd_mode == FD_FINAL:
         fd_total = fd_now
-    elif fd_mode == 1:
+    elif fd_mode == FD_MEAN:
         fd_total = fd_sum[0] / steps
     else:
         fd_total = fd_sum[0]
     for i in range(n):
-        r_arg = k_arg if terms[i, 7] != 0.0 else 0.0
+        r_arg = k_arg if terms[i, REACHED_GOAL] != 0.0 else 0.0
         r_grg = k_grg if group else 0.0
-        r_oc = -k_oc if terms[i, 6] != 0.0 else 0.0
+        r_oc = -k_oc if terms[i, COLLISION] != 0.0 else 0.0
         r_fd = -k_fd * fd_total if last else 0.0
-        terms[i, 0] = r_arg
-        terms[i, 1] = r_grg
-        terms[i, 2] = r_oc
-        terms[i, 3] = r_fd
+        terms[i, REWARD_ARG] = r_arg
+        terms[i, REWARD_GRG] = r_grg
+        terms[i, REWARD_OC] = r_oc
+        terms[i, REWARD_FD] = r_fd
         if active[i]:
             r = ((r_arg + r_grg) + r_oc) + r_fd
-            terms[i, 8] = r
+            terms[i, REWARD] = r
             returns[i] += r
         else:
-            terms[i, 8] = 0.0
+            terms[i, REWARD] = 0.0
     _observe_rows(beh, powers, obs, n, R, agent)
     return group, last, 0
 
@@ -715,52 +742,58 @@ def _step_post(tab, steps, check, blk, obs, agent, evaluate):
     followed by the 11 behaviour gains of :func:`_params`; the ray origins, the
     positions and the active robots' formation displacements are the table's scratch
     array (``6 n`` floats), so the step allocates nothing, and the formation flags
-    (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block
-    ``blk (10, n, 2)``."""
-    active = _bools(tab, 18)
+    (``keeps``) go into ``blk[B_KEEPS, :, 0]`` (1.0 or 0.0) of the step's block
+    ``blk (len(BLOCK), n, 2)`` (:data:`mjrescue.envs.formation.task.BLOCK`)."""
+    active = _bools(tab, TAB_ACTIVE)
     n = active.shape[0]
-    qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
-    xpos = _f64_2d(_f64s(tab, 2), tab[3 * 2 + 1] // 3, 3)
-    geom_xpos = _f64_2d(_f64s(tab, 3), tab[3 * 3 + 1] // 3, 3)
-    geom_xmat = _f64_2d(_f64s(tab, 4), tab[3 * 4 + 1] // 9, 9)
-    warnings, ep, warning_counts = _i32s_strided(tab, 5), _f64s(tab, 6), _i32s(tab, 7)
-    ints, floats = _i32s(tab, 8), _f64s(tab, 9)
-    R = tab[3 * 10 + 1] // (2 * n)
-    if tab[3 * 10 + 1] != 2 * n * R or tab[3 * 11 + 1] != 2 * n * R or \
-            tab[3 * 12 + 1] != 2 * n * R:
+    qpos, qvel = _f64s(tab, TAB_QPOS), _f64s(tab, TAB_QVEL)
+    xpos = _f64_2d(_f64s(tab, TAB_XPOS), _size(tab, TAB_XPOS) // 3, 3)
+    geom_xpos = _f64_2d(_f64s(tab, TAB_GEOM_XPOS), _size(tab, TAB_GEOM_XPOS) // 3, 3)
+    geom_xmat = _f64_2d(_f64s(tab, TAB_GEOM_XMAT), _size(tab, TAB_GEOM_XMAT) // 9, 9)
+    warnings, ep = _i32s_strided(tab, TAB_WARNINGS), _f64s(tab, TAB_EP)
+    warning_counts = _i32s(tab, TAB_WARNING_COUNTS)
+    ints, floats = _i32s(tab, TAB_INTS), _f64s(tab, TAB_FLOATS)
+    R = _size(tab, TAB_DIST4) // (2 * n)
+    if _size(tab, TAB_DIST4) != 2 * n * R or _size(tab, TAB_GID4) != 2 * n * R or \
+            _size(tab, TAB_POW4) != 2 * n * R:
         raise ValueError("the sensor's buffers must hold (1, n, R, 2) items")
-    dist4 = numba.carray(_f64_at(tab[3 * 10]), (1, n, R, 2))
-    gid4 = numba.carray(_i32_at(tab[3 * 11]), (1, n, R, 2))
-    pow4 = numba.carray(_f64_at(tab[3 * 12]), (1, n, R, 2))
-    terms = _f64_2d(_f64s(tab, 13), n, tab[3 * 13 + 1] // n)
+    dist4 = numba.carray(_f64_at(_address(tab, TAB_DIST4)), (1, n, R, 2))
+    gid4 = numba.carray(_i32_at(_address(tab, TAB_GID4)), (1, n, R, 2))
+    pow4 = numba.carray(_f64_at(_address(tab, TAB_POW4)), (1, n, R, 2))
+    terms = _f64_2d(_f64s(tab, TAB_ROWS), n, _size(tab, TAB_ROWS) // n)
     nw = np.int64(ints[ints.shape[0] - 1])
     wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
     prm = floats[floats.shape[0] - 11:]
-    scr = _f64s(tab, 17)
+    scr = _f64s(tab, TAB_SCRATCH)
     pnt = _f64_3d(scr[0:3 * n], 1, n, 3)
     pos = _f64_2d(scr[3 * n:5 * n], n, 2)
     fd_act = scr[5 * n:6 * n]
     group, last, code = _post_core(
         qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
-        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
+        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[B_KEEPS, :, 0], terms,
+        obs,
         pos, fd_act, agent, evaluate)
     if code == 0:
         for i in range(n):
-            blk[9, i, 1] = 0.0
+            blk[B_KEEPS, i, 1] = 0.0
     return group, last, code
 
 
 # ------------------------------------------------ the single env's array table
-#: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
-#: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
-#: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
-#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats);
-#: the env's ``active``.
-TABLE_DTYPES = tuple(np.dtype(t) for t in (
-    np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
-    np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
-    np.float64, np.int64, np.float64, np.float64, np.bool_))
-_STRIDED = 5  # the warning numbers
+#: An :func:`array_table`'s arrays, by name and dtype, in its order: ``data``'s qpos,
+#: qvel, xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning
+#: counts; ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows (of
+#: :data:`~mjrescue.envs.formation.task.STEP_TERMS`); the controls' ``cf``, ``ci`` and
+#: ``data.ctrl``; the post-physics step's scratch (``6 n`` floats); the env's ``active``.
+TABLE = (("qpos", np.float64), ("qvel", np.float64), ("xpos", np.float64),
+         ("geom_xpos", np.float64), ("geom_xmat", np.float64), ("warnings", np.int32),
+         ("ep", np.float64), ("warning_counts", np.int32), ("ints", np.int32),
+         ("floats", np.float64), ("dist4", np.float64), ("gid4", np.int32),
+         ("pow4", np.float64), ("rows", np.float64), ("cf", np.float64), ("ci", np.int64),
+         ("ctrl", np.float64), ("scratch", np.float64), ("active", np.bool_))
+TABLE_NAMES = tuple(name for name, _ in TABLE)
+TABLE_DTYPES = tuple(np.dtype(t) for _, t in TABLE)
+_STRIDED = TAB_WARNINGS  # (a field of MuJoCo's struct array)
 
 
 def array_table(arrays) -> np.ndarray:

@@ -44,7 +44,8 @@ import mujoco_warp as mjw  # noqa: E402
 import warp as wp  # noqa: E402
 
 from . import warp_kernels as K_
-from .env import DISCRETE_FORCES, _episode_layout
+from .env import DISCRETE_FORCES
+from .task import B_INFO_F_BB, METRICS, STEP_TERMS, episode_layout
 
 
 def available_devices() -> list[str]:
@@ -82,7 +83,7 @@ class WarpFormation:
         s = env.sensor
         R = s.n_rays
         self.D = int(fs.obs_shape[1])
-        self.layout, self.ep_size = _episode_layout(n, c.n_obstacles)
+        self.layout, self.ep_size = episode_layout(n, c.n_obstacles)
         nconmax = int(nconmax or 3 * n + 4)
         njmax = int(njmax or 4 * nconmax)
         dev = self.device
@@ -131,11 +132,11 @@ class WarpFormation:
         self.done = zeros(N, int)
         self.flags = zeros((Kc, 3), int)
         self.fault_at = zeros((Kc, 4))  # robot, x, y, time of a FAULT_LEFT_WORLD
-        self.terms = zeros((Kc, n, 9))
+        self.terms = zeros((Kc, n, len(STEP_TERMS)))
         self.term_obs = zeros((N, self.D))
-        self.metrics = zeros((Kc, n, 6))
+        self.metrics = zeros((Kc, n, len(METRICS)))
         # the task's state
-        self.beh = zeros((Kc, 9, n, 2))
+        self.beh = zeros((Kc, B_INFO_F_BB + 1, n, 2))  # task.BLOCK's rows before keeps
         self.keeps = zeros((Kc, n), int)
         self.ep = zeros((Kc, self.ep_size))
         self.steps = zeros(Kc, int)

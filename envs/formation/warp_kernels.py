@@ -37,6 +37,7 @@ from __future__ import annotations
 import warp as wp
 
 from .. import base as _base
+from . import task as _task
 
 # no per-module load messages on stdout (warp-lang >= 1.20: log_level; before: quiet)
 if hasattr(wp, "LOG_WARNING"):
@@ -46,7 +47,46 @@ else:  # pragma: no cover
 
 #: observation components before the sensors: four behaviour vectors of 2
 _NB = 8
-#: envs/base.py's fault codes (Warp kernels read module constants)
+#: the named layouts of mjrescue.envs.formation.task (Warp kernels read module constants)
+B_AVOID_NEIGHBOR = wp.constant(_task.B_AVOID_NEIGHBOR)
+B_AVOID_OBSTACLE = wp.constant(_task.B_AVOID_OBSTACLE)
+B_F_CONTROL = wp.constant(_task.B_F_CONTROL)
+B_INFO_F_BB = wp.constant(_task.B_INFO_F_BB)
+B_INFO_F_CONTROL = wp.constant(_task.B_INFO_F_CONTROL)
+B_MAINTAIN_FORMATION = wp.constant(_task.B_MAINTAIN_FORMATION)
+B_MOVE_TO_GOAL = wp.constant(_task.B_MOVE_TO_GOAL)
+B_SLOTS = wp.constant(_task.B_SLOTS)
+B_TOTAL = wp.constant(_task.B_TOTAL)
+COLLISION = wp.constant(_task.COLLISION)
+DISTANCE_TO_GOAL = wp.constant(_task.DISTANCE_TO_GOAL)
+FD_MEAN = wp.constant(_task.FD_MEAN)
+FD_SUM = wp.constant(_task.FD_SUM)
+FORMATION_DISPLACEMENT = wp.constant(_task.FORMATION_DISPLACEMENT)
+F_AGENT_RADIUS = wp.constant(_task.F_AGENT_RADIUS)
+F_ARENA_SIZE = wp.constant(_task.F_ARENA_SIZE)
+F_GOAL_RADIUS = wp.constant(_task.F_GOAL_RADIUS)
+F_K_ARG = wp.constant(_task.F_K_ARG)
+F_K_FD = wp.constant(_task.F_K_FD)
+F_K_GRG = wp.constant(_task.F_K_GRG)
+F_K_OC = wp.constant(_task.F_K_OC)
+F_OBSTACLE_RADIUS = wp.constant(_task.F_OBSTACLE_RADIUS)
+F_X_HI = wp.constant(_task.F_X_HI)
+F_X_LO = wp.constant(_task.F_X_LO)
+F_Y_HI = wp.constant(_task.F_Y_HI)
+F_Y_LO = wp.constant(_task.F_Y_LO)
+M_AVG_FORMATION_DISPLACEMENT = wp.constant(_task.M_AVG_FORMATION_DISPLACEMENT)
+M_EPISODE_LENGTH = wp.constant(_task.M_EPISODE_LENGTH)
+M_MEAN_REWARD = wp.constant(_task.M_MEAN_REWARD)
+M_OBSTACLE_COLLISION_FREQUENCY = wp.constant(_task.M_OBSTACLE_COLLISION_FREQUENCY)
+M_PATH_RATIO = wp.constant(_task.M_PATH_RATIO)
+M_SUCCESS = wp.constant(_task.M_SUCCESS)
+REACHED_GOAL = wp.constant(_task.REACHED_GOAL)
+REWARD = wp.constant(_task.REWARD)
+REWARD_ARG = wp.constant(_task.REWARD_ARG)
+REWARD_FD = wp.constant(_task.REWARD_FD)
+REWARD_GRG = wp.constant(_task.REWARD_GRG)
+REWARD_OC = wp.constant(_task.REWARD_OC)
+#: envs/base.py's fault codes
 FAULT_NONFINITE = wp.constant(_base.FAULT_NONFINITE)
 FAULT_LEFT_WORLD = wp.constant(_base.FAULT_LEFT_WORLD)
 
@@ -83,7 +123,8 @@ def controls(act: wp.array2d(dtype=float), lo: wp.array(dtype=float),
              hi: wp.array(dtype=float), residual: int, beh: wp.array4d(dtype=float),
              agent_ctrl: wp.array2d(dtype=int), ctrl: wp.array2d(dtype=float), n: int):
     """Algorithm 2 (kernels.controls_kernel): ``act (K n, 2)`` the residual forces,
-    ``beh[w, 4]`` this copy's ``F_bb``; writes ``f_control`` into ``beh[w, 6]`` and
+    ``beh[w, B_TOTAL]`` this copy's ``F_bb``; writes ``f_control`` into
+    ``beh[w, B_F_CONTROL]`` and
     the motor commands (``f_control`` clipped to [-1, 1]) into ``ctrl``."""
     w, i = wp.tid()
     s = w * n + i
@@ -91,10 +132,10 @@ def controls(act: wp.array2d(dtype=float), lo: wp.array(dtype=float),
     fy = _clip(act[s, 1], lo[1], hi[1])
     u = _clip_norm(fx, fy, 1.0)
     if residual != 0:
-        b = _clip_norm(beh[w, 4, i, 0], beh[w, 4, i, 1], 1.0)
+        b = _clip_norm(beh[w, B_TOTAL, i, 0], beh[w, B_TOTAL, i, 1], 1.0)
         u = _clip_norm(b[0] + u[0], b[1] + u[1], 1.0)
-    beh[w, 6, i, 0] = u[0]
-    beh[w, 6, i, 1] = u[1]
+    beh[w, B_F_CONTROL, i, 0] = u[0]
+    beh[w, B_F_CONTROL, i, 1] = u[1]
     ctrl[w, agent_ctrl[i, 0]] = _clip(u[0], -1.0, 1.0)
     ctrl[w, agent_ctrl[i, 1]] = _clip(u[1], -1.0, 1.0)
 
@@ -302,7 +343,7 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
     evaluation, rewards, observations), the physics checks of envs/base.py's fault
     contract (non-finite ``qpos`` / ``qvel``, then a robot outside the world bounds
-    ``fprm[8:12]``: the code in ``flags[w, 0]``, robot, position and time of a
+    of ``fprm`` (task.TASK_FLOATS): the code in ``flags[w, 0]``, robot, position and time of a
     FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
     observations) and, on
     the episode's last step, ``term_obs`` and ``metrics (K, n, 6)``: success,
@@ -325,8 +366,8 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     if code == 0:
         for i in range(n):
             p = _pos(qpos, w, i, agent_qpos)
-            if code == 0 and (p[0] < fprm[8] or p[1] < fprm[9] or p[0] > fprm[10] or
-                              p[1] > fprm[11]):
+            if code == 0 and (p[0] < fprm[F_X_LO] or p[1] < fprm[F_Y_LO] or p[0] > fprm[F_X_HI] or
+                              p[1] > fprm[F_Y_HI]):
                 code = FAULT_LEFT_WORLD
                 fault_at[w, 0] = float(i)
                 fault_at[w, 1] = p[0]
@@ -341,7 +382,7 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             s = w * n + i
             rew[s] = 0.0
             done[s] = 1
-            for t in range(9):
+            for t in range(terms.shape[2]):
                 terms[w, i, t] = 0.0
             for t in range(D):
                 obs[s, t] = 0.0
@@ -372,15 +413,15 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     if hn > 1e-9:
         d0 = h[0] / hn
         d1 = h[1] / hn
-    r_a = fprm[0]
-    r_o = fprm[1]
-    L = fprm[2]
+    r_a = fprm[F_AGENT_RADIUS]
+    r_o = fprm[F_OBSTACLE_RADIUS]
+    L = fprm[F_ARENA_SIZE]
     for i in range(n):
         keeps[w, i] = 1
         ox = offsets[i][0]
         oy = offsets[i][1]
-        beh[w, 5, i, 0] = ref[0] + (d0 * ox + (-d1) * oy)
-        beh[w, 5, i, 1] = ref[1] + (d1 * ox + d0 * oy)
+        beh[w, B_SLOTS, i, 0] = ref[0] + (d0 * ox + (-d1) * oy)
+        beh[w, B_SLOTS, i, 1] = ref[1] + (d1 * ox + d0 * oy)
     for i in range(n):
         p = _pos(qpos, w, i, agent_qpos)
         # move to goal
@@ -390,7 +431,7 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         if nn > 1e-9:
             m2g = wp.vec2(prm[0] * (dg[0] / nn), prm[0] * (dg[1] / nn))
         # maintain formation
-        ds = wp.vec2(beh[w, 5, i, 0], beh[w, 5, i, 1]) - p
+        ds = wp.vec2(beh[w, B_SLOTS, i, 0], beh[w, B_SLOTS, i, 1]) - p
         dist = wp.length(ds)
         z = _clip((dist - prm[2]) / (prm[3] - prm[2]), 0.0, 1.0)
         mf = wp.vec2(0.0, 0.0)
@@ -426,13 +467,13 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         an = wp.vec2(nx, ny)
         tot = ((m2g + mf) + ao) + an
         for c in range(2):
-            beh[w, 0, i, c] = m2g[c]
-            beh[w, 1, i, c] = mf[c]
-            beh[w, 2, i, c] = ao[c]
-            beh[w, 3, i, c] = an[c]
-            beh[w, 4, i, c] = tot[c]
-            beh[w, 7, i, c] = beh[w, 6, i, c]  # the infos' copies: f_control and f_bb
-            beh[w, 8, i, c] = tot[c]
+            beh[w, B_MOVE_TO_GOAL, i, c] = m2g[c]
+            beh[w, B_MAINTAIN_FORMATION, i, c] = mf[c]
+            beh[w, B_AVOID_OBSTACLE, i, c] = ao[c]
+            beh[w, B_AVOID_NEIGHBOR, i, c] = an[c]
+            beh[w, B_TOTAL, i, c] = tot[c]
+            beh[w, B_INFO_F_CONTROL, i, c] = beh[w, B_F_CONTROL, i, c]  # the infos' copies: f_control and f_bb
+            beh[w, B_INFO_F_BB, i, c] = tot[c]
     # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
     # formation_displacement)
     tol = 1e-3
@@ -456,46 +497,46 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             touch = 1
         if touch != 0:
             ep[w, o_touch + i] = ep[w, o_touch + i] + 1.0
-        fd = wp.length(wp.vec2(beh[w, 5, i, 0], beh[w, 5, i, 1]) - p)
+        fd = wp.length(wp.vec2(beh[w, B_SLOTS, i, 0], beh[w, B_SLOTS, i, 1]) - p)
         ep[w, o_fda + i] = ep[w, o_fda + i] + fd
         fd_now = fd_now + fd
         reached = int(0)
-        if dist <= fprm[3]:
+        if dist <= fprm[F_GOAL_RADIUS]:
             reached = 1
             group = 1
-        terms[w, i, 4] = dist
-        terms[w, i, 5] = fd
-        terms[w, i, 6] = float(touch)
-        terms[w, i, 7] = float(reached)
+        terms[w, i, DISTANCE_TO_GOAL] = dist
+        terms[w, i, FORMATION_DISPLACEMENT] = fd
+        terms[w, i, COLLISION] = float(touch)
+        terms[w, i, REACHED_GOAL] = float(reached)
     fd_now = fd_now / float(n)
     ep[w, o_fds] = ep[w, o_fds] + fd_now
     last = int(0)
     if group != 0 or steps[w] >= max_steps:
         last = 1
     fd_total = fd_now
-    if fd_mode == 1:
+    if fd_mode == FD_MEAN:
         fd_total = ep[w, o_fds] / float(steps[w])
-    elif fd_mode == 2:
+    elif fd_mode == FD_SUM:
         fd_total = ep[w, o_fds]
     for i in range(n):
         r_arg = float(0.0)
-        if terms[w, i, 7] > 0.5:
-            r_arg = fprm[4]
+        if terms[w, i, REACHED_GOAL] > 0.5:
+            r_arg = fprm[F_K_ARG]
         r_grg = float(0.0)
         if group != 0:
-            r_grg = fprm[5]
+            r_grg = fprm[F_K_GRG]
         r_oc = float(0.0)
-        if terms[w, i, 6] > 0.5:
-            r_oc = -fprm[6]
+        if terms[w, i, COLLISION] > 0.5:
+            r_oc = -fprm[F_K_OC]
         r_fd = float(0.0)
         if last != 0:
-            r_fd = -fprm[7] * fd_total
-        terms[w, i, 0] = r_arg
-        terms[w, i, 1] = r_grg
-        terms[w, i, 2] = r_oc
-        terms[w, i, 3] = r_fd
+            r_fd = -fprm[F_K_FD] * fd_total
+        terms[w, i, REWARD_ARG] = r_arg
+        terms[w, i, REWARD_GRG] = r_grg
+        terms[w, i, REWARD_OC] = r_oc
+        terms[w, i, REWARD_FD] = r_fd
         rr = ((r_arg + r_grg) + r_oc) + r_fd
-        terms[w, i, 8] = rr
+        terms[w, i, REWARD] = rr
         ep[w, o_ret + i] = ep[w, o_ret + i] + rr
         rew[w * n + i] = rr
         done[w * n + i] = last
@@ -518,12 +559,12 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             s = w * n + i
             for t in range(D):
                 term_obs[s, t] = obs[s, t]
-            metrics[w, i, 0] = float(group)
-            metrics[w, i, 1] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
-            metrics[w, i, 2] = ep[w, o_touch + i] / T
-            metrics[w, i, 3] = ep[w, o_fda + i] / T
-            metrics[w, i, 4] = float(steps[w])
-            metrics[w, i, 5] = ep[w, o_ret + i] / T
+            metrics[w, i, M_SUCCESS] = float(group)
+            metrics[w, i, M_PATH_RATIO] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
+            metrics[w, i, M_OBSTACLE_COLLISION_FREQUENCY] = ep[w, o_touch + i] / T
+            metrics[w, i, M_AVG_FORMATION_DISPLACEMENT] = ep[w, o_fda + i] / T
+            metrics[w, i, M_EPISODE_LENGTH] = float(steps[w])
+            metrics[w, i, M_MEAN_REWARD] = ep[w, o_ret + i] / T
 
 
 @wp.kernel(enable_backward=False)
@@ -560,8 +601,8 @@ def reset(flags: wp.array2d(dtype=int), force: int, qpos: wp.array2d(dtype=float
         ep[w, j] = s_ep[w, j]
     n = s_total.shape[1]
     for i in range(n):
-        beh[w, 4, i, 0] = s_total[w, i, 0]
-        beh[w, 4, i, 1] = s_total[w, i, 1]
+        beh[w, B_TOTAL, i, 0] = s_total[w, i, 0]
+        beh[w, B_TOTAL, i, 1] = s_total[w, i, 1]
     for g in range(gxpos0.shape[1]):
         gxpos0[w, g] = s_gxpos0[w, g]
         gxmat0[w, g] = s_gxmat0[w, g]
