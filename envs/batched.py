@@ -24,8 +24,8 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
 3. sensing, observations and rewards: formation copies run the single env's own
    compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
    behaviours, rewards, observations) on their rows of the batch's arrays, in
-   chunks on threads (:mod:`mjrescue.envs.formation.batch`, where
-   :func:`~mjrescue.envs.formation.batch.supported` says it covers the config);
+   chunks on threads (:mod:`mjrescue.envs.formation.engines.batch`, where
+   :func:`~mjrescue.envs.formation.engines.batch.supported` says it covers the config);
    otherwise the rays of all robots of all copies are cast in **one** call of
    :func:`~mjrescue.envs.sensing.cast_rays` and each copy runs its own hooks
    (``_finish_step``) on the batched physics, which is exact for any task (the
@@ -49,7 +49,7 @@ Back ends
     ``backend="warp"`` (formation only, ``pip install 'mjrescue[warp]'``) gives a
     :class:`WarpBatchedVecEnv`: MuJoCo Warp steps the copies and the task step runs
     as Warp kernels on ``device`` (``"cuda:0"``, or Warp's ``"cpu"``), see
-    :mod:`mjrescue.envs.formation.warp_batch`.
+    :mod:`mjrescue.envs.formation.engines.warp_batch`.
 
 Copies share one ``MjModel`` (the task mutates only visual fields of it per
 episode, e.g. the goal site, which :meth:`get_images` sets per copy); each has
@@ -168,7 +168,7 @@ class BatchedVecEnv(ParallelVecEnv):
         self._errors: list[str | None] = [None] * K
         self._fast = None
         if vectorized:
-            from .formation import batch as formation_batch
+            from .formation.engines import batch as formation_batch
 
             if formation_batch.supported(first) and self._batched_rays:
                 self._fast = formation_batch.FormationBatch(self)
@@ -217,8 +217,9 @@ class BatchedVecEnv(ParallelVecEnv):
                       s.gtype, s.gsize, s.gbody, s.grbound, self._gxpos, self._gxmat, s.cutoff,
                       s.radius, s.sensor_range, self._dist, self._gid, self._pow, s.sector,
                       s.boundaries)
-            for e in self.envs:
-                e.sensor.fresh = True
+            for e, err in zip(self.envs, self._errors):
+                # (a faulted step senses nothing: its reset senses by itself)
+                e.sensor.fresh = err is None
 
     def rollout_all(self) -> None:
         """Advance every copy by ``frame_skip`` physics steps: ``_state0`` -> ``_traj``."""
@@ -274,7 +275,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
 
     The VecEnv of :class:`BatchedVecEnv` (slots, seeds, ``terminal_observation``,
     ``TimeLimit.truncated``, the ``episode`` statistics and the per-robot infos of the
-    C backend) over :class:`mjrescue.envs.formation.warp_batch.WarpFormation`: MuJoCo
+    C backend) over :class:`mjrescue.envs.formation.engines.warp_batch.WarpFormation`: MuJoCo
     Warp steps the physics and Warp kernels run the whole task step on ``device``
     (a Warp device name, default Warp's default: ``cuda:0`` where there is a GPU).
 
@@ -301,14 +302,14 @@ class WarpBatchedVecEnv(BatchedVecEnv):
                  device: str | None = None, step_infos: bool = True):
         if not isinstance(n_copies, int) or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
-        from .formation import batch as formation_batch
+        from .formation.engines import batch as formation_batch
 
         first = make_parallel()
-        if not (formation_batch.supported(first) and first.sensor.backend == "numba"):
+        if not formation_batch.supported(first):
             raise ValueError("backend='warp' covers the formation task with the unit-center "
                              "reference, fixed slots and the numba sensor only; use "
                              "backend='mujoco'")
-        from .formation.warp_batch import WarpFormation
+        from .formation.engines.warp_batch import WarpFormation
 
         self.template = first
         self.envs = [first]

@@ -181,7 +181,7 @@ def test_batched_one_copy_and_one_substep_match_single_envs_and_keep_their_infos
 
 
 def test_batched_parallel_step_equals_serial_step_on_many_copies():
-    from mjrescue.envs.formation.batch import PARALLEL_FROM
+    from mjrescue.envs.formation.engines.batch import PARALLEL_FROM
 
     K = PARALLEL_FROM + 3
     runs = []
@@ -295,7 +295,7 @@ def test_batched_evacuation_matches_single_envs():
 
 def test_compiled_behavior_vectors_match_numpy_original():
     from mjrescue.envs.formation.behaviors import BBParams, behavior_vectors, formation_offsets
-    from mjrescue.envs.formation.kernels import fast_behavior_vectors
+    from mjrescue.envs.formation.engines.kernels import fast_behavior_vectors
 
     rng = np.random.default_rng(0)
     p = BBParams()

@@ -58,7 +58,7 @@ def test_the_warp_backend_refuses_to_import_on_a_mismatched_pair(monkeypatch):
     pytest.importorskip("mujoco_warp")
     real = ws.warp_pair_problem
     monkeypatch.setattr(ws, "warp_pair_problem", lambda: real("4.2.0", "4.0.0"))
-    monkeypatch.delitem(sys.modules, "mjrescue.envs.formation.warp_batch", raising=False)
+    monkeypatch.delitem(sys.modules, "mjrescue.envs.formation.engines.warp_batch", raising=False)
     with pytest.raises(ImportError, match="mujoco 4.2.0 with mujoco-warp 4.0.0"):
-        importlib.import_module("mjrescue.envs.formation.warp_batch")
-    monkeypatch.delitem(sys.modules, "mjrescue.envs.formation.warp_batch", raising=False)
+        importlib.import_module("mjrescue.envs.formation.engines.warp_batch")
+    monkeypatch.delitem(sys.modules, "mjrescue.envs.formation.engines.warp_batch", raising=False)

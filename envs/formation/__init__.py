@@ -1,7 +1,8 @@
 """Formation control: point-mass robots hold a formation through obstacles to a goal.
 
 ``behaviors``  the Balch & Arkin motor schemas and Algorithm 2 (the FC dynamics)
-``kernels``    the compiled (numba) step: sensors, behaviours, controls, rewards
+``config``     :class:`~.config.FormationConfig`, the task's constants
+``task``       the named layouts of a step's outputs (reward terms, metrics)
+``engines``    the compiled single step, the batched step and the Warp step
 ``env``        :class:`~.env.FormationParallelEnv`, the PettingZoo env
-``batch``      the compiled task step of many copies (used by ``envs.batched``)
 """

@@ -17,6 +17,13 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
+
+#: The study's five discrete residual forces (``discrete=True``, section 3.6.3):
+#: do-nothing, left, up, right, down.
+DISCRETE_FORCES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.float64)
+DISCRETE_FORCES.flags.writeable = False
+
 #: One robot's row of a step's outputs (``(n, len(STEP_TERMS))`` per step, float64 in
 #: the C engines, float32 on Warp): the four reward terms, ``collision`` and
 #: ``reached_goal`` as 1.0 / 0.0, the goal distance (m), the slot distance (m), and

@@ -595,7 +595,11 @@ FULL_PLAN: tuple[tuple, ...] = _grid_plan()
 
 #: Source files whose code defines a formation episode: their hash is part of every
 #: evaluation-cache key, so a changed env (or controller) is evaluated afresh.
-EPISODE_SOURCES = ("mjrescue.envs.formation.env", "mjrescue.envs.formation.kernels",
+EPISODE_SOURCES = ("mjrescue.envs.formation.env", "mjrescue.envs.formation.config",
+                   "mjrescue.envs.formation.task", "mjrescue.envs.formation.engines",
+                   "mjrescue.envs.formation.engines.kernels",
+                   "mjrescue.envs.formation.engines.single",
+                   "mjrescue.envs.formation.engines.single_kernels",
                    "mjrescue.envs.base", "mjrescue.envs.sensing", "mjrescue.models.scene",
                    "mjrescue.models.builder", "mjrescue.envs.formation.behaviors",
                    "mjrescue.agents.formation.controllers")

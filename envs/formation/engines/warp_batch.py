@@ -17,7 +17,7 @@ takes its staged state in the :func:`~.warp_kernels.reset` kernel within the sam
 step. A world without random draws (fixed layout, fixed start and goal: the
 study's experiments 1-8, 10, 11) stages once, for good.
 
-Which configs: those :func:`mjrescue.envs.formation.batch.supported` covers (the
+Which configs: those :func:`mjrescue.envs.formation.engines.batch.supported` covers (the
 unit-center reference with fixed slots, planar slide-joint robots) with the
 numba sensor's geoms (spheres, cylinders, boxes).
 
@@ -34,7 +34,7 @@ import warnings
 
 import numpy as np
 
-from ..warp_support import warp_pair_problem
+from ...warp_support import warp_pair_problem
 
 _problem = warp_pair_problem()
 if _problem is not None:
@@ -44,8 +44,8 @@ import mujoco_warp as mjw  # noqa: E402
 import warp as wp  # noqa: E402
 
 from . import warp_kernels as K_
-from .env import DISCRETE_FORCES
-from .task import B_INFO_F_BB, METRICS, STEP_TERMS, episode_layout
+from ..env import DISCRETE_FORCES
+from ..task import B_INFO_F_BB, METRICS, STEP_TERMS, episode_layout
 
 
 def available_devices() -> list[str]:

@@ -39,55 +39,26 @@ import mujoco
 import numba
 import numpy as np
 
-from ..base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
+from ...base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
                     outside_world)
-from .env import DISCRETE_FORCES, FormationParallelEnv
-from .task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_TOTAL, REWARD, STEP_TERMS,
+from ..env import DISCRETE_FORCES, FormationParallelEnv
+from ..task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_TOTAL, REWARD, STEP_TERMS,
                    episode_layout, episode_metrics, step_info)
+from . import choose
 from .kernels import controls_kernel, post_physics_kernel
+from .single import engine_reference
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-#: class attributes a subclass may set and still take the vectorized step
-_PHYSICS_ATTRS = {"timestep", "frame_skip", "integrator"}
 #: copies from which the post-physics kernel runs in chunks on threads
 PARALLEL_FROM = 16
 
 
 def supported(env) -> bool:
-    """Whether the vectorized step covers this env (else the copies' own hooks run)."""
+    """Whether the batched engines cover this env (:func:`.choose`'s ``batch``; else
+    the copies' own hooks run)."""
     if not isinstance(env, FormationParallelEnv):
         return False
-    for cls in type(env).__mro__:  # subclasses may change the physics split, nothing else
-        if cls is FormationParallelEnv:
-            break
-        if {k for k in vars(cls) if not k.startswith("__")} - _PHYSICS_ATTRS:
-            return False
-    c = env.config
-    if c.reference != "unit-center" or c.assignment != "fixed":
-        return False
-    fs = env._fast()
-    return bool(fs.controls and fs.post) and _planar_robots(env)
-
-
-def _planar_robots(env) -> bool:
-    """Whether the robots are what :func:`_post_copy` computes the poses of with
-    MuJoCo's arithmetic: bodies on the world body at identity orientation, moved by
-    one slide joint along x and one along y, the sphere geom at identity orientation."""
-    m, idx = env.model, env.index
-    slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
-    for i, b in enumerate(idx.agent_body):
-        if m.body_parentid[b] != 0 or not np.array_equal(m.body_quat[b], [1, 0, 0, 0]):
-            return False
-        if m.body_jntnum[b] != 2 or not np.array_equal(m.geom_quat[idx.agent_geom[i]],
-                                                       [1, 0, 0, 0]):
-            return False
-        j0 = m.body_jntadr[b]
-        for j, axis in ((j0, [1, 0, 0]), (j0 + 1, [0, 1, 0])):
-            if m.jnt_type[j] != slide or not np.array_equal(m.jnt_axis[j], axis):
-                return False
-            if m.jnt_qposadr[j] != idx.agent_qpos[i][j - j0]:
-                return False
-    return True
+    return choose(env, engine_reference(type(env))).batch
 
 
 @numba.njit(cache=True)

@@ -1,6 +1,6 @@
 """The formation task's step as Warp kernels, for many copies on one device.
 
-A port of the compiled single-env step of :mod:`mjrescue.envs.formation.kernels`
+A port of the compiled single-env step of :mod:`mjrescue.envs.formation.engines.kernels`
 (and of the sector sensing of :func:`mjrescue.envs.sensing.cast_rays`) to NVIDIA
 Warp, so that :class:`mjrescue.envs.batched.WarpBatchedVecEnv` keeps the whole step
 on the device that steps the physics with MuJoCo Warp. Operation by operation the
@@ -9,7 +9,7 @@ same arithmetic as the numba kernels, with two differences:
 - **float32** throughout, the precision of MuJoCo Warp's state (``qpos``, ``qvel``
   are float32 arrays there), where the numba kernels run in float64;
 - every robot is active for the whole episode: in formation the group ends its
-  episode together (:mod:`mjrescue.envs.formation.batch` says why), so the
+  episode together (:mod:`mjrescue.envs.formation.engines.batch` says why), so the
   ``active`` masks of the numba kernels are all ones and left out.
 
 Kernels, in launch order of one env step (``w`` a copy, ``i`` a robot):
@@ -20,7 +20,7 @@ Kernels, in launch order of one env step (``w`` a copy, ``i`` a robot):
 - MuJoCo Warp's ``step`` (``frame_skip`` times);
 - :func:`sense` ``(w, i)``: the robot's 8 sectors (or thin rays) against every sensed
   geom, the poses of the robots taken from the new ``qpos`` (slide joints: ``xpos =
-  body_pos + qpos - qpos0``, as :func:`mjrescue.envs.formation.batch._post_copy`),
+  body_pos + qpos - qpos0``, as :func:`mjrescue.envs.formation.engines.batch._post_copy`),
   the obstacles' and walls' from the episode's start (they do not move);
 - :func:`post` ``(w)``: behaviour vectors (the four schemas of Balch and Arkin and
   their sum ``F_bb``), touching, formation displacement, reward terms, running
@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import warp as wp
 
-from .. import base as _base
-from . import task as _task
+from ... import base as _base
+from .. import task as _task
 
 # no per-module load messages on stdout (warp-lang >= 1.20: log_level; before: quiet)
 if hasattr(wp, "LOG_WARNING"):
@@ -328,34 +328,12 @@ def _pos(qpos: wp.array2d(dtype=float), w: int, i: int,
     return wp.vec2(qpos[w, agent_qpos[i, 0]], qpos[w, agent_qpos[i, 1]])
 
 
-@wp.kernel(enable_backward=False)
-def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
-         agent_qpos: wp.array2d(dtype=int), offsets: wp.array(dtype=wp.vec2),
-         prm: wp.array(dtype=float), fprm: wp.array(dtype=float), n_obstacles: int,
-         max_steps: int, fd_mode: int, power: wp.array4d(dtype=float),
-         ep: wp.array2d(dtype=float), steps: wp.array(dtype=int),
-         straight: wp.array(dtype=float), beh: wp.array4d(dtype=float),
-         keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
-         obs: wp.array2d(dtype=float), rew: wp.array(dtype=float),
-         flags: wp.array2d(dtype=int), done: wp.array(dtype=int),
-         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float),
-         time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)):
-    """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
-    evaluation, rewards, observations), the physics checks of envs/base.py's fault
-    contract (non-finite ``qpos`` / ``qvel``, then a robot outside the world bounds
-    of ``fprm`` (task.TASK_FLOATS): the code in ``flags[w, 0]``, robot, position and time of a
-    FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
-    observations) and, on
-    the episode's last step, ``term_obs`` and ``metrics (K, n, 6)``: success,
-    path_ratio, obstacle_collision_frequency, avg_formation_displacement,
-    episode_length, mean_reward. ``flags (K, 3)``: physics fault, group at goal,
-    last step; ``done (K n)``: the slots' SB3 dones."""
-    w = wp.tid()
-    n = agent_qpos.shape[0]
-    M = n_obstacles
-    R = power.shape[2]
-    D = obs.shape[1]
-    # the fault contract of envs/base.py: the state check, then the world check
+@wp.func
+def _fault(w: int, qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
+           agent_qpos: wp.array2d(dtype=int), fprm: wp.array(dtype=float),
+           time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)) -> int:
+    # the fault contract of envs/base.py: the state check, then the world check (robot,
+    # position and time of a FAULT_LEFT_WORLD into fault_at[w])
     code = int(0)
     for j in range(qpos.shape[1]):
         if not wp.isfinite(qpos[w, j]):
@@ -364,41 +342,44 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         if not wp.isfinite(qvel[w, j]):
             code = FAULT_NONFINITE
     if code == 0:
-        for i in range(n):
+        for i in range(agent_qpos.shape[0]):
             p = _pos(qpos, w, i, agent_qpos)
-            if code == 0 and (p[0] < fprm[F_X_LO] or p[1] < fprm[F_Y_LO] or p[0] > fprm[F_X_HI] or
-                              p[1] > fprm[F_Y_HI]):
+            if code == 0 and (p[0] < fprm[F_X_LO] or p[1] < fprm[F_Y_LO] or
+                              p[0] > fprm[F_X_HI] or p[1] > fprm[F_Y_HI]):
                 code = FAULT_LEFT_WORLD
                 fault_at[w, 0] = float(i)
                 fault_at[w, 1] = p[0]
                 fault_at[w, 2] = p[1]
                 fault_at[w, 3] = time[w]
-    steps[w] = steps[w] + 1
-    if code != 0:  # physics fault: truncated, zero observations (batch._post_copy)
-        flags[w, 0] = code
-        flags[w, 1] = 0
-        flags[w, 2] = 0
-        for i in range(n):
-            s = w * n + i
-            rew[s] = 0.0
-            done[s] = 1
-            for t in range(terms.shape[2]):
-                terms[w, i, t] = 0.0
-            for t in range(D):
-                obs[s, t] = 0.0
-                term_obs[s, t] = 0.0
-        return
-    flags[w, 0] = 0
-    # the layout of env._episode_layout
-    o_circ = 2
-    o_prev = o_circ + 2 * M
-    o_trav = o_prev + 2 * n
-    o_touch = o_trav + n
-    o_fda = o_touch + n
-    o_ret = o_fda + n
-    o_fds = o_ret + n
+    return code
+
+
+@wp.func
+def _truncated(w: int, n: int, terms: wp.array3d(dtype=float), obs: wp.array2d(dtype=float),
+               rew: wp.array(dtype=float), done: wp.array(dtype=int),
+               term_obs: wp.array2d(dtype=float)):
+    # a physics fault's outputs: truncated, zero rewards and observations
+    for i in range(n):
+        s = w * n + i
+        rew[s] = 0.0
+        done[s] = 1
+        for t in range(terms.shape[2]):
+            terms[w, i, t] = 0.0
+        for t in range(obs.shape[1]):
+            obs[s, t] = 0.0
+            term_obs[s, t] = 0.0
+
+
+@wp.func
+def _behaviours(w: int, qpos: wp.array2d(dtype=float), agent_qpos: wp.array2d(dtype=int),
+                offsets: wp.array(dtype=wp.vec2), prm: wp.array(dtype=float),
+                fprm: wp.array(dtype=float), M: int, ep: wp.array2d(dtype=float),
+                beh: wp.array4d(dtype=float), keeps: wp.array2d(dtype=int)):
+    # the behaviour vectors (kernels._bb_core; every robot active) into beh's rows of
+    # task.BLOCK, with the infos' copies of f_control and f_bb
+    n = agent_qpos.shape[0]
+    o_circ = 2  # (task.EPISODE_ARRAYS: goal, circles, ...)
     goal = wp.vec2(ep[w, 0], ep[w, 1])
-    # behaviour vectors (kernels._bb_kernel; every robot active)
     rx = float(0.0)
     ry = float(0.0)
     for i in range(n):
@@ -472,10 +453,26 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             beh[w, B_AVOID_OBSTACLE, i, c] = ao[c]
             beh[w, B_AVOID_NEIGHBOR, i, c] = an[c]
             beh[w, B_TOTAL, i, c] = tot[c]
-            beh[w, B_INFO_F_CONTROL, i, c] = beh[w, B_F_CONTROL, i, c]  # the infos' copies: f_control and f_bb
+            beh[w, B_INFO_F_CONTROL, i, c] = beh[w, B_F_CONTROL, i, c]
             beh[w, B_INFO_F_BB, i, c] = tot[c]
-    # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
-    # formation_displacement)
+
+
+@wp.func
+def _measure(w: int, qpos: wp.array2d(dtype=float), agent_qpos: wp.array2d(dtype=int),
+             fprm: wp.array(dtype=float), M: int, ep: wp.array2d(dtype=float),
+             beh: wp.array4d(dtype=float), terms: wp.array3d(dtype=float)) -> wp.vec2:
+    # FormationTask._evaluate's measurements (touching_obstacle, formation_displacement,
+    # the goal distance, the running sums) into terms' columns; returns (group, fd_now)
+    n = agent_qpos.shape[0]
+    o_circ = 2  # (task.EPISODE_ARRAYS: goal, circles, prev_pos, travelled, touch_steps,
+    o_prev = o_circ + 2 * M  # fd_agent_sum, returns, then fd_sum)
+    o_trav = o_prev + 2 * n
+    o_touch = o_trav + n
+    o_fda = o_touch + n
+    goal = wp.vec2(ep[w, 0], ep[w, 1])
+    r_a = fprm[F_AGENT_RADIUS]
+    r_o = fprm[F_OBSTACLE_RADIUS]
+    L = fprm[F_ARENA_SIZE]
     tol = 1e-3
     group = int(0)
     fd_now = float(0.0)
@@ -508,16 +505,16 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         terms[w, i, FORMATION_DISPLACEMENT] = fd
         terms[w, i, COLLISION] = float(touch)
         terms[w, i, REACHED_GOAL] = float(reached)
-    fd_now = fd_now / float(n)
-    ep[w, o_fds] = ep[w, o_fds] + fd_now
-    last = int(0)
-    if group != 0 or steps[w] >= max_steps:
-        last = 1
-    fd_total = fd_now
-    if fd_mode == FD_MEAN:
-        fd_total = ep[w, o_fds] / float(steps[w])
-    elif fd_mode == FD_SUM:
-        fd_total = ep[w, o_fds]
+    return wp.vec2(float(group), fd_now / float(n))
+
+
+@wp.func
+def _rewards(w: int, n: int, group: int, last: int, fd_total: float,
+             fprm: wp.array(dtype=float), o_ret: int, ep: wp.array2d(dtype=float),
+             terms: wp.array3d(dtype=float), rew: wp.array(dtype=float),
+             done: wp.array(dtype=int)):
+    # the reward terms of FormationTask._evaluate (eq. 3.2-3.6) into terms' reward
+    # columns, their sum into REWARD, the returns (ep from o_ret) and the slots' rewards
     for i in range(n):
         r_arg = float(0.0)
         if terms[w, i, REACHED_GOAL] > 0.5:
@@ -540,7 +537,14 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         ep[w, o_ret + i] = ep[w, o_ret + i] + rr
         rew[w * n + i] = rr
         done[w * n + i] = last
-    # observations (FormationParallelEnv._observe)
+
+
+@wp.func
+def _observe(w: int, n: int, beh: wp.array4d(dtype=float), power: wp.array4d(dtype=float),
+             obs: wp.array2d(dtype=float)):
+    # observations (FormationTask._observe)
+    R = power.shape[2]
+    D = obs.shape[1]
     idv = float(wp.max(n - 1, 1))
     for i in range(n):
         s = w * n + i
@@ -551,20 +555,83 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             obs[s, _NB + 2 * r] = power[w, i, r, 0]
             obs[s, _NB + 2 * r + 1] = power[w, i, r, 1]
         obs[s, D - 1] = float(i) / idv
+
+
+@wp.func
+def _episode_end(w: int, n: int, M: int, group: int, steps: wp.array(dtype=int),
+                 straight: wp.array(dtype=float), ep: wp.array2d(dtype=float),
+                 obs: wp.array2d(dtype=float), term_obs: wp.array2d(dtype=float),
+                 metrics: wp.array3d(dtype=float)):
+    # the last step's terminal observations and task.METRICS rows (episode_metrics)
+    o_trav = 2 + 2 * M + 2 * n  # (task.EPISODE_ARRAYS)
+    o_touch = o_trav + n
+    o_fda = o_touch + n
+    o_ret = o_fda + n
+    T = float(wp.max(steps[w], 1))
+    for i in range(n):
+        s = w * n + i
+        for t in range(obs.shape[1]):
+            term_obs[s, t] = obs[s, t]
+        metrics[w, i, M_SUCCESS] = float(group)
+        metrics[w, i, M_PATH_RATIO] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
+        metrics[w, i, M_OBSTACLE_COLLISION_FREQUENCY] = ep[w, o_touch + i] / T
+        metrics[w, i, M_AVG_FORMATION_DISPLACEMENT] = ep[w, o_fda + i] / T
+        metrics[w, i, M_EPISODE_LENGTH] = float(steps[w])
+        metrics[w, i, M_MEAN_REWARD] = ep[w, o_ret + i] / T
+
+
+@wp.kernel(enable_backward=False)
+def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
+         agent_qpos: wp.array2d(dtype=int), offsets: wp.array(dtype=wp.vec2),
+         prm: wp.array(dtype=float), fprm: wp.array(dtype=float), n_obstacles: int,
+         max_steps: int, fd_mode: int, power: wp.array4d(dtype=float),
+         ep: wp.array2d(dtype=float), steps: wp.array(dtype=int),
+         straight: wp.array(dtype=float), beh: wp.array4d(dtype=float),
+         keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
+         obs: wp.array2d(dtype=float), rew: wp.array(dtype=float),
+         flags: wp.array2d(dtype=int), done: wp.array(dtype=int),
+         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float),
+         time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)):
+    """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
+    evaluation, rewards, observations), the physics checks of envs/base.py's fault
+    contract (non-finite ``qpos`` / ``qvel``, then a robot outside the world bounds of
+    ``fprm``, task.TASK_FLOATS: the code in ``flags[w, 0]``, robot, position and time
+    of a FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
+    observations) and, on the episode's last step, ``term_obs`` and ``metrics (K, n,
+    len(task.METRICS))``. ``flags (K, 3)``: physics fault, group at goal, last step;
+    ``done (K n)``: the slots' SB3 dones."""
+    w = wp.tid()
+    n = agent_qpos.shape[0]
+    M = n_obstacles
+    code = _fault(w, qpos, qvel, agent_qpos, fprm, time, fault_at)
+    steps[w] = steps[w] + 1
+    if code != 0:  # physics fault: truncated, zero observations (batch._post_copy)
+        flags[w, 0] = code
+        flags[w, 1] = 0
+        flags[w, 2] = 0
+        _truncated(w, n, terms, obs, rew, done, term_obs)
+        return
+    flags[w, 0] = 0
+    _behaviours(w, qpos, agent_qpos, offsets, prm, fprm, M, ep, beh, keeps)
+    gf = _measure(w, qpos, agent_qpos, fprm, M, ep, beh, terms)
+    group = int(gf[0])
+    fd_now = gf[1]
+    o_fds = 2 + 2 * M + 6 * n  # (task.EPISODE_ARRAYS: fd_sum, the last element)
+    ep[w, o_fds] = ep[w, o_fds] + fd_now
+    last = int(0)
+    if group != 0 or steps[w] >= max_steps:
+        last = 1
+    fd_total = fd_now
+    if fd_mode == FD_MEAN:
+        fd_total = ep[w, o_fds] / float(steps[w])
+    elif fd_mode == FD_SUM:
+        fd_total = ep[w, o_fds]
+    _rewards(w, n, group, last, fd_total, fprm, o_fds - n, ep, terms, rew, done)
+    _observe(w, n, beh, power, obs)
     flags[w, 1] = group
     flags[w, 2] = last
     if last != 0:
-        T = float(wp.max(steps[w], 1))
-        for i in range(n):
-            s = w * n + i
-            for t in range(D):
-                term_obs[s, t] = obs[s, t]
-            metrics[w, i, M_SUCCESS] = float(group)
-            metrics[w, i, M_PATH_RATIO] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
-            metrics[w, i, M_OBSTACLE_COLLISION_FREQUENCY] = ep[w, o_touch + i] / T
-            metrics[w, i, M_AVG_FORMATION_DISPLACEMENT] = ep[w, o_fda + i] / T
-            metrics[w, i, M_EPISODE_LENGTH] = float(steps[w])
-            metrics[w, i, M_MEAN_REWARD] = ep[w, o_ret + i] / T
+        _episode_end(w, n, M, group, steps, straight, ep, obs, term_obs, metrics)
 
 
 @wp.kernel(enable_backward=False)

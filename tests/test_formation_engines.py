@@ -1,0 +1,257 @@
+"""Every engine of the formation task on the same recorded cases, faults included.
+
+The one place a step path registers (:data:`ENGINES`): the reference (the numpy
+hooks, MuJoCo's own sensing), the base's step with the compiled task step, the
+fused single step, the batched C step (compiled and on the copies' hooks) and the
+Warp step on Warp's CPU device. Each engine replays
+
+- the recorded trajectories of ``formation_cases.CASES`` (fixture
+  ``tests/data/formation_trajectories.npz``, recorded from the numpy
+  implementation): every observation, reward term, info value, termination,
+  truncation and episode metric, to 1e-9 (rewards of the batched engines, which
+  SB3's VecEnv hands out as float32, to float32 rounding); Warp, in float32
+  throughout, is held to the C backend in ``tests/test_warp_backend.py``;
+- the fault case :data:`FAULT`: a robot put outside the walled world mid-episode
+  (envs/base.py's fault contract): the steps before it as the fused step's, then
+  every robot truncated with ``physics_error`` naming it, zero rewards, and the next
+  episode as the first.
+
+A new engine adds one runner to :data:`ENGINES` (and, where it covers the recorded
+cases, to :data:`RECORDED`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from formation_cases import (CASES, FIXTURE, INFO_FLOATS, METRICS, STEPS, HookedEnv, NumpyEnv,
+                             action, rollout)
+
+from mjrescue.envs import formation_v0
+from mjrescue.envs.batched import BatchedVecEnv
+from mjrescue.envs.formation.env import FormationParallelEnv
+
+
+# ------------------------------------------------------------------ runners
+def _single(cls):
+    """A runner of a single env of ``cls`` (the path its hooks choose)."""
+    def run(name):
+        return rollout(name, cls)
+    return run
+
+
+def _batched(vectorized: bool):
+    """A runner of ``BatchedVecEnv`` with one copy, the fixture's keys (no trail)."""
+    def run(name):
+        cfg, style = CASES[name]
+        cfg = {k: v for k, v in cfg.items() if k != "render_mode"}
+        venv = BatchedVecEnv(functools.partial(formation_v0.parallel_env, **cfg), 1,
+                             vectorized=vectorized)
+        assert venv.vectorized == (vectorized and cfg.get("reference") != "leader")
+        n = venv.n_agents
+        venv.seed(11)
+        obs = venv.reset()
+        rng = np.random.default_rng(7)
+        rec = {k: [] for k in ("obs", "reward", "term", "trunc", "info", "f_bb",
+                               "f_control", "metrics", "reset_obs")}
+        rec["reset_obs"].append(obs.copy())
+        for t in range(STEPS):
+            acts = [action(style, rng, t, i) for i in range(n)]
+            if cfg.get("discrete"):
+                arr = np.array([int(np.asarray(a).reshape(-1)[0]) for a in acts])
+            else:  # float64 rows: a float32 action widens exactly
+                arr = np.stack([np.asarray(a, dtype=np.float64) for a in acts])
+            obs, rew, done, infos = venv.step(arr)
+            last = bool(done.any())
+            rec["obs"].append(np.stack([inf["terminal_observation"] for inf in infos])
+                              if last else obs.copy())
+            if last and t < STEPS - 1:  # (the single env resets before its next step)
+                rec["reset_obs"].append(obs.copy())
+            trunc = [bool(inf.get("TimeLimit.truncated", False)) for inf in infos]
+            rec["reward"].append(rew.astype(np.float64))
+            rec["term"].append([bool(d) and not tr for d, tr in zip(done, trunc)])
+            rec["trunc"].append(trunc)
+            rec["info"].append([[float(inf[k]) for k in INFO_FLOATS] for inf in infos])
+            rec["f_bb"].append(np.stack([inf["f_bb"] for inf in infos]))
+            rec["f_control"].append(np.stack([inf["f_control"] for inf in infos]))
+            rec["metrics"].append([[inf.get("episode_metrics", {}).get(k, np.nan)
+                                    for k in METRICS] for inf in infos])
+        venv.close()
+        return {k: np.asarray(v, dtype=np.float64) for k, v in rec.items()}
+    return run
+
+
+#: engine -> runner of a recorded case (returns the fixture's arrays)
+RECORDED = {
+    "numpy_hooks": _single(NumpyEnv),
+    "compiled_finish": _single(HookedEnv),
+    "fused": _single(None),
+    "batched_c": _batched(True),
+    "batched_hooks": _batched(False),
+}
+
+
+def _reward_atol(engine: str) -> float:
+    return 1e-9 if engine in ("numpy_hooks", "compiled_finish", "fused") else 1e-4
+
+
+@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("engine", list(RECORDED))
+def test_every_engine_replays_the_recorded_trajectories(engine, name):
+    ref = np.load(FIXTURE)
+    got = RECORDED[engine](name)
+    for k, v in got.items():
+        want = ref[f"{name}/{k}"]
+        assert v.shape == want.shape, (k, v.shape, want.shape)
+        # (SB3's VecEnv hands rewards out as float32: float32 rounding of the float64 sum)
+        atol = _reward_atol(engine) if k == "reward" else 1e-9
+        rtol = 0 if atol == 1e-9 else 1e-6
+        np.testing.assert_allclose(v, want, rtol=rtol, atol=atol, equal_nan=True, err_msg=k)
+
+
+def test_the_engines_are_the_ones_named():
+    """Each single-env runner takes the path it is registered for (engines.choose)."""
+    for cls, fused, post in ((None, True, True), (HookedEnv, False, True),
+                             (NumpyEnv, False, False)):
+        env = formation_v0.parallel_env() if cls is None else cls()
+        env.reset(seed=0)
+        fs = env._fast()
+        assert (fs.fused, fs.post) == (fused, post), cls
+    make = functools.partial(formation_v0.parallel_env)
+    assert BatchedVecEnv(make, 1).vectorized and not BatchedVecEnv(make, 1,
+                                                                   vectorized=False).vectorized
+
+
+# --------------------------------------------------------------------- faults
+#: the fault case: the default world, zero actions, robot 1 put at OUT before step
+#: AT (its velocity zeroed): every engine truncates that step with the same error
+FAULT = dict(at=3, out=(-5.0, 3.0), robot=1, steps=6)
+NEEDLE = "robot agent_1 left the world at (-5, 3) m"
+
+
+def _put_out(qpos, qvel, qpos_adr, qvel_adr) -> None:
+    qpos[qpos_adr] = FAULT["out"]
+    if qvel is not None:
+        qvel[qvel_adr] = 0.0
+
+
+def _fault_single(cls):
+    def run():
+        env = cls()
+        obs, _ = env.reset(seed=5)
+        ix = env.index
+        rows = []
+        for t in range(FAULT["steps"]):
+            if not env.agents:
+                obs, _ = env.reset()
+                rows.append(("reset", np.stack([obs[a] for a in env.possible_agents])))
+            if t == FAULT["at"]:
+                _put_out(env.data.qpos, env.data.qvel, ix.agent_qpos[FAULT["robot"]],
+                         ix.agent_qvel[FAULT["robot"]])
+            o, r, te, tr, inf = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+            ag = env.possible_agents
+            rows.append(("step", np.stack([o[a] for a in ag]), np.array([r[a] for a in ag]),
+                         [tr[a] for a in ag], [inf[a] for a in ag]))
+        return rows
+    return run
+
+
+def _fault_batched(backend: str, vectorized: bool = True):
+    def run():
+        kw = dict(backend="warp", device="cpu") if backend == "warp" else \
+            dict(vectorized=vectorized)
+        venv = BatchedVecEnv(formation_v0.parallel_env, 1, **kw)
+        venv.seed(5)
+        obs = venv.reset()
+        env0 = venv.envs[0]
+        adr = np.asarray(env0.index.agent_qpos[FAULT["robot"]])
+        vadr = np.asarray(env0.index.agent_qvel[FAULT["robot"]])
+        rows, ended = [], False
+        for t in range(FAULT["steps"]):
+            if ended:
+                rows.append(("reset", obs.copy()))
+                ended = False
+            if t == FAULT["at"]:
+                if backend == "warp":
+                    q, v = venv.batch.d.qpos.numpy(), venv.batch.d.qvel.numpy()
+                    _put_out(q[0], v[0], adr, vadr)
+                    venv.batch.d.qpos.assign(q)
+                    venv.batch.d.qvel.assign(v)
+                elif vectorized:  # the batch's state rows: time, qpos, qvel, ...
+                    nq = venv.model.nq
+                    _put_out(venv._state0[0, 1:1 + nq], venv._state0[0, 1 + nq:], adr, vadr)
+                else:
+                    _put_out(env0.data.qpos, env0.data.qvel, adr, vadr)
+            o, r, d, infos = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+            ended = bool(d.any())
+            step_obs = np.stack([inf["terminal_observation"] for inf in infos]) if ended \
+                else o.copy()
+            rows.append(("step", step_obs, r.astype(np.float64),
+                         [bool(inf.get("TimeLimit.truncated", False)) for inf in infos],
+                         infos))
+            obs = o
+        return rows
+    return run
+
+
+def _fault_one_robot():
+    """The Gymnasium view's one-robot step (``_step_agent``: agent_0 acts, the others
+    the zero action): agent_0's rows alone."""
+    env = formation_v0.parallel_env()
+    obs, _ = env.reset(seed=5)
+    ix = env.index
+    rows = []
+    for t in range(FAULT["steps"]):
+        if not env.agents:
+            obs, _ = env.reset()
+            rows.append(("reset", obs["agent_0"][None]))
+        if t == FAULT["at"]:
+            _put_out(env.data.qpos, env.data.qvel, ix.agent_qpos[FAULT["robot"]],
+                     ix.agent_qvel[FAULT["robot"]])
+        o, r, te, tr, inf = env._step_agent("agent_0", np.zeros(2, np.float32))
+        rows.append(("step", o[None], np.array([r]), [tr], [inf]))
+    return rows
+
+
+#: engine -> runner of the fault case (its rows: resets and steps)
+ENGINES = {
+    "one_robot": _fault_one_robot,
+    "numpy_hooks": _fault_single(NumpyEnv),
+    "compiled_finish": _fault_single(HookedEnv),
+    "fused": _fault_single(FormationParallelEnv),
+    "batched_c": _fault_batched("mujoco"),
+    "batched_hooks": _fault_batched("mujoco", vectorized=False),
+    "warp": _fault_batched("warp"),
+}
+#: tolerances against the fused step (Warp: float32, without contacts)
+FAULT_ATOL = {"warp": 1e-5}
+SLOW = {"warp"}
+
+
+@pytest.mark.parametrize("engine", [pytest.param(e, marks=pytest.mark.slow) if e in SLOW
+                                    else e for e in ENGINES])
+def test_every_engine_truncates_a_robot_that_left_the_world(engine):
+    if engine == "warp":
+        pytest.importorskip("mujoco_warp", reason="the warp extra: pip install 'mjrescue[warp]'")
+    ref = ENGINES["fused"]()
+    with pytest.warns(RuntimeWarning, match="left the world"):
+        got = ENGINES[engine]()
+    if engine == "one_robot":  # agent_0's outputs alone
+        ref = [(r[0], r[1][:1]) if r[0] == "reset" else
+               (r[0], r[1][:1], r[2][:1], r[3][:1], r[4][:1]) for r in ref]
+    atol = FAULT_ATOL.get(engine, 1e-9)
+    assert [r[0] for r in got] == [r[0] for r in ref]
+    for t, (a, b) in enumerate(zip(got, ref)):
+        np.testing.assert_allclose(a[1], b[1], rtol=0, atol=atol, err_msg=f"row {t}")
+        if a[0] == "reset":
+            continue
+        np.testing.assert_allclose(a[2], b[2], rtol=0, atol=max(atol, 1e-6))
+        assert a[3] == b[3], t
+        faulted = [("physics_error" in inf) for inf in a[4]]
+        assert faulted == [("physics_error" in inf) for inf in b[4]], t
+    step = [r for r in got if r[0] == "step"][FAULT["at"]]
+    assert all(step[3]) and (step[2] == 0).all()
+    assert all(NEEDLE in inf["physics_error"] for inf in step[4])
+    assert (step[1] == 0).all()
