@@ -124,6 +124,25 @@ def test_the_engines_are_the_ones_named():
                                                                    vectorized=False).vectorized
 
 
+def test_every_engine_hands_out_the_named_terms():
+    """An info holds task.STEP_TERMS (but the summed reward) by name, f_bb and
+    f_control, on every engine (step_info makes them all)."""
+    from mjrescue.envs.formation.task import STEP_TERMS
+
+    want = {*STEP_TERMS, "f_bb", "f_control"} - {"reward"}
+    for cls in (NumpyEnv, HookedEnv, FormationParallelEnv):
+        env = cls()
+        env.reset(seed=0)
+        _, rew, _, _, info = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+        assert all(set(info[a]) == want for a in env.possible_agents), cls
+        assert all(type(info[a]["collision"]) is bool for a in env.possible_agents)
+    for vectorized in (True, False):
+        venv = BatchedVecEnv(formation_v0.parallel_env, 2, vectorized=vectorized)
+        venv.reset()
+        _, _, _, infos = venv.step(np.zeros((venv.num_envs, 2), np.float32))
+        assert all(set(inf) == want | {"active"} for inf in infos), vectorized
+
+
 # --------------------------------------------------------------------- faults
 #: the fault case: the default world, zero actions, robot 1 put at OUT before step
 #: AT (its velocity zeroed): every engine truncates that step with the same error

@@ -633,6 +633,12 @@ class FormationParallelEnv(CompiledStep, FormationTask):
     ``distance_to_goal``, ``formation_displacement`` (m), ``f_bb`` and
     ``f_control``.
 
+    **Engines.** :class:`FormationTask` is the readable reference; the compiled single
+    step, the batched C step and the Warp step (:mod:`mjrescue.envs.formation.engines`,
+    chosen by :func:`~mjrescue.envs.formation.engines.choose`) compute its numbers,
+    held to it by ``tests/test_formation_engines.py``. How to add a reward term (the
+    config field, the reference, each engine's kernel): ``docs/formation-engines.md``.
+
     Version history: v0.
     """
 
