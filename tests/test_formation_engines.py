@@ -1,7 +1,8 @@
 """Every engine of the formation task on the same recorded cases, faults included.
 
-The one place a step path registers (:data:`ENGINES`): the reference (the numpy
-hooks, MuJoCo's own sensing), the base's step with the compiled task step, the
+The one place a step path registers (:data:`ENGINES`): the reference
+(:class:`~mjrescue.envs.formation.env.FormationTask` alone, the numpy hooks; and with
+MuJoCo's own sensing), the base's step with the compiled task step, the
 fused single step, the batched C step (compiled and on the copies' hooks) and the
 Warp step on Warp's CPU device. Each engine replays
 
@@ -31,7 +32,7 @@ from formation_cases import (CASES, FIXTURE, INFO_FLOATS, METRICS, STEPS, Hooked
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.batched import BatchedVecEnv
-from mjrescue.envs.formation.env import FormationParallelEnv
+from mjrescue.envs.formation.env import FormationParallelEnv, FormationTask
 
 
 # ------------------------------------------------------------------ runners
@@ -85,6 +86,7 @@ def _batched(vectorized: bool):
 
 #: engine -> runner of a recorded case (returns the fixture's arrays)
 RECORDED = {
+    "reference": _single(FormationTask),
     "numpy_hooks": _single(NumpyEnv),
     "compiled_finish": _single(HookedEnv),
     "fused": _single(None),
@@ -94,7 +96,7 @@ RECORDED = {
 
 
 def _reward_atol(engine: str) -> float:
-    return 1e-9 if engine in ("numpy_hooks", "compiled_finish", "fused") else 1e-4
+    return 1e-9 if engine in ("reference", "numpy_hooks", "compiled_finish", "fused") else 1e-4
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -130,7 +132,7 @@ def test_every_engine_hands_out_the_named_terms():
     from mjrescue.envs.formation.task import STEP_TERMS
 
     want = {*STEP_TERMS, "f_bb", "f_control"} - {"reward"}
-    for cls in (NumpyEnv, HookedEnv, FormationParallelEnv):
+    for cls in (FormationTask, NumpyEnv, HookedEnv, FormationParallelEnv):
         env = cls()
         env.reset(seed=0)
         _, rew, _, _, info = env.step({a: np.zeros(2, np.float32) for a in env.agents})
@@ -236,6 +238,7 @@ def _fault_one_robot():
 
 #: engine -> runner of the fault case (its rows: resets and steps)
 ENGINES = {
+    "reference": _fault_single(FormationTask),
     "one_robot": _fault_one_robot,
     "numpy_hooks": _fault_single(NumpyEnv),
     "compiled_finish": _fault_single(HookedEnv),

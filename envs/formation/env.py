@@ -10,7 +10,8 @@ import gymnasium
 import mujoco
 import numpy as np
 
-from mjrescue.envs.formation.behaviors import BEHAVIORS, clip_norm, combine_forces, formation_offsets
+from mjrescue.envs.formation.behaviors import (BEHAVIORS, clip_norm, combine_forces,
+                                               formation_offsets)
 from mjrescue.models.builder import AgentSpec
 from mjrescue.models.scene import AgentStart, Arena, CircleObstacle, Goal, Scene
 
@@ -398,17 +399,6 @@ class FormationTask(PhysicalParallelEnv):
         o[nb:-1] = self.powers[i].reshape(-1)
         o[-1] = i / max(self.n - 1, 1)
         return np.clip(o, -OBS_LIMIT, OBS_LIMIT)
-
-    def _observe_all(self) -> dict[str, np.ndarray]:
-        """The observations the compiled ``_sense`` of this reset made (the numbers of
-        ``_observe``, as rows of one array), by agent; else ``_observe``'s."""
-        sensed = self.__dict__.get("_sensed_obs")
-        if sensed is None or sensed[0] is not self._beh or \
-                type(self)._observe is not FormationParallelEnv._observe:
-            return super()._observe_all()
-        self._sensed_obs = None
-        o, rows = sensed[1], self.agent_id
-        return {a: o[rows[a]] for a in self.agents}
 
     def touching_obstacle(self) -> np.ndarray:
         """Robots in contact with an obstacle or a wall (surface gap <= 1 mm)."""

@@ -389,7 +389,8 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     ``geom_xpos``, ``geom_xmat``; ``active``; ``ep``, the episode's goal, obstacles
     and running sums in the layout of ``mjrescue.envs.formation.env._episode_layout``;
     the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
-    ``floats``: indices, the sensor's arrays, ``fprm``, the :data:`~mjrescue.envs.formation.task.TASK_FLOATS`; the
+    ``floats``: indices, the sensor's arrays, ``fprm``, the
+    :data:`~mjrescue.envs.formation.task.TASK_FLOATS`; the
     behaviour gains ``prm``
     of :func:`_params`, read-only as for :func:`behavior_vectors_compiled`; the
     sensor's buffers ``dist4``, ``gid4``, ``pow4`` and ``pnt``), the physics check's

@@ -458,17 +458,17 @@ class _FastStep:
 
     def resolve(self, env) -> tuple:
         """A :class:`_Calls` (``controls``, ``post``, ``tab``, ``arrays``, ``post_agent``,
-        ``reset``, ``controls_f32``, ``controls_f64``): the compiled entries of :func:`step_controls_kernel`, :func:`step_post_kernel`,
+        ``reset``, ``controls_f32``, ``controls_f64``): the compiled entries of
+        :func:`step_controls_kernel`, :func:`step_post_kernel`,
         :func:`step_post_agent_kernel`, :func:`reset_post_kernel` and
         :func:`step_controls_action_kernel` for 1-d float32 and float64 actions of any
-        strides (``entries``) and the
-        episode's :func:`~.single_kernels.array_table` ``tab`` of ``arrays``, the arrays the
-        kernels use that stay for the episode (the views of ``data``, the episode's
-        ``_ep`` and warning counts, this object's packed arrays and the sensor's
-        buffers, the env's ``active``: made once, changed in place), held here as long
-        as ``tab``. The step adds its own: the action's two floats, the robot (an
-        int), the previous and the new block and the new observation array, all of the types the entries were
-        resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
+        strides (``entries``) and the episode's :func:`~.single_kernels.array_table`
+        ``tab`` of ``arrays``, the arrays the kernels use that stay for the episode
+        (the views of ``data``, the episode's ``_ep`` and warning counts, this
+        object's packed arrays and the sensor's buffers, the env's ``active``: made
+        once, changed in place), held here as long as ``tab``. The step adds its own:
+        the action's two floats, the robot (an int), the previous and the new block
+        and the new observation array, all of the types the entries were resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
         row of it for ``post_agent``, C order), and the
         step count (an int). Made again for each episode (``_reset_task``), after
         ``bind`` and in a copy, so every array it holds is the env's now. Where only
