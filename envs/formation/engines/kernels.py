@@ -14,22 +14,19 @@ physics: :func:`controls_kernel` (action clipping, the study's Algorithm 2, the
 motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
 sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
 touching checks, formation displacement, the reward terms, the episode's running
-sums and the observations); the single env calls them as :func:`step_controls_kernel`
-and :func:`step_post_kernel`, the same operations with the arrays that stay for an
-episode handed over as one table of addresses (:func:`array_table`: a compiled call
-pays per argument) and called through their compiled entries
-(:func:`mjrescue.envs.calls.compiled_entry`),
-the batched step (:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
-operation (sums in numpy's order): :func:`controls_kernel` that of
-:func:`~mjrescue.envs.formation.behaviors.combine_forces` and
-``FormationParallelEnv._controls``, :func:`post_physics_kernel` that of
-``FormationParallelEnv._sense``, ``_evaluate``, ``touching_obstacle``,
-``formation_displacement`` and ``_observe`` (:mod:`mjrescue.envs.formation.env`). So
+sums and the observations); the single env calls them as
+:func:`~.single_kernels.step_controls_kernel` and
+:func:`~.single_kernels.step_post_kernel` (:mod:`.single_kernels`: the same operations
+with the arrays that stay for an episode handed over as one table of addresses), the
+batched step (:mod:`.batch`) as they are. Both repeat the reference's arithmetic
+operation by operation (sums in numpy's order): :func:`controls_kernel` that of
+:func:`~mjrescue.envs.formation.behaviors.combine_forces` and ``FormationTask._controls``,
+:func:`post_physics_kernel` that of ``FormationTask._sense``, ``_evaluate``,
+``touching_obstacle``, ``formation_displacement`` and ``_observe``
+(:mod:`mjrescue.envs.formation.env`); the reward terms are :func:`_rewards`. So
 trajectories stay those of the numpy implementation:
-``tests/test_formation_speed.py::test_trajectories_equal_the_recorded_numpy_implementation``
-replays a fixture recorded from the numpy code on the compiled step, and
-``tests/test_formation_speed.py::test_other_paths_give_the_same_trajectories`` runs the
-numpy hooks against the same fixture.
+``tests/test_formation_engines.py`` replays a fixture recorded from the numpy code on
+every engine.
 """
 
 from __future__ import annotations
