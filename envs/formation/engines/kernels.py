@@ -275,6 +275,18 @@ def _clip_norm2(x, y, limit):
     return x * 1.0, y * 1.0
 
 
+@numba.njit(cache=True, inline="always")
+def algorithm2(bx, by, fx, fy, residual):
+    """The study's Algorithm 2 for one robot (``behaviors.combine_forces``): clip
+    F_bb ``(bx, by)`` and F_rl ``(fx, fy)`` to norm 1, add, clip the sum to norm 1;
+    without ``residual`` F_rl alone, clipped. Returns F_control."""
+    if residual:
+        bx, by = _clip_norm2(bx, by, 1.0)
+        rx, ry = _clip_norm2(fx, fy, 1.0)
+        return _clip_norm2(bx + rx, by + ry, 1.0)
+    return _clip_norm2(fx, fy, 1.0)
+
+
 @numba.njit(cache=True)
 def _clip1(x):
     # np.clip(x, -1, 1) (NaN stays NaN)
@@ -338,12 +350,8 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
     for i in range(n):
         if not active[i]:
             ux, uy = 0.0, 0.0
-        elif residual:
-            bx, by = _clip_norm2(f_bb[i, 0], f_bb[i, 1], 1.0)
-            rx, ry = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
-            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
         else:
-            ux, uy = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
+            ux, uy = algorithm2(f_bb[i, 0], f_bb[i, 1], f_rl[i, 0], f_rl[i, 1], residual)
         f_control[i, 0] = ux
         f_control[i, 1] = uy
         if active[i]:

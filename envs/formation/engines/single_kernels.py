@@ -21,8 +21,8 @@ from ...calls import f64s as _f64s
 from ...calls import i32s as _i32s
 from ...calls import i32s_strided as _i32s_strided
 from ...calls import i64s as _i64s
-from ..task import B_F_CONTROL, B_KEEPS
-from .kernels import _clip1, _clip_norm2, _f32_2d, _f64_2d, _f64_3d, _post_core
+from ..task import B_F_CONTROL, B_KEEPS, B_TOTAL
+from .kernels import _clip1, _f32_2d, _f64_2d, _f64_3d, _post_core, algorithm2
 
 #: positions in the single env's array table (:data:`TABLE`, :func:`array_table`)
 (TAB_QPOS, TAB_QVEL, TAB_XPOS, TAB_GEOM_XPOS, TAB_GEOM_XMAT, TAB_WARNINGS, TAB_EP,
@@ -110,12 +110,8 @@ def _controls_core(ax, ay, agent, prev, blk, tab):
             fy = min(max(fy, cf[1]), cf[3])
         if not active[i]:
             ux, uy = 0.0, 0.0
-        elif residual:
-            bx, by = _clip_norm2(prev[4, i, 0], prev[4, i, 1], 1.0)
-            rx, ry = _clip_norm2(fx, fy, 1.0)
-            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
         else:
-            ux, uy = _clip_norm2(fx, fy, 1.0)
+            ux, uy = algorithm2(prev[B_TOTAL, i, 0], prev[B_TOTAL, i, 1], fx, fy, residual)
         blk[B_F_CONTROL, i, 0] = ux
         blk[B_F_CONTROL, i, 1] = uy
         if active[i]:
