@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium
 import mujoco
@@ -122,6 +122,19 @@ def _run(addresses: np.ndarray) -> slice | None:
     if a.size and np.array_equal(a, np.arange(a[0], a[0] + a.size)):
         return slice(int(a[0]), int(a[0]) + a.size)
     return None
+
+
+class DataViews(NamedTuple):
+    """Views of an ``MjData``'s arrays, made once (:meth:`PhysicalParallelEnv._views`)."""
+
+    data: mujoco.MjData
+    warnings: np.ndarray  # warning.number
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ctrl: np.ndarray
+    xpos: np.ndarray
+    geom_xpos: np.ndarray
+    geom_xmat: np.ndarray
 
 
 class PhysicalParallelEnv(ParallelEnv):
@@ -393,13 +406,13 @@ class PhysicalParallelEnv(ParallelEnv):
             if None not in runs:
                 agents.clear()
                 v = self._views()
-                qpos = v[2][runs[1]]
+                qpos = v.qpos[runs[1]]
                 self.active[:] = False
                 self.left_at[:] = qpos.reshape(self.n, 2)
                 qpos[:] = self._parked.reshape(-1)
-                v[3][runs[2]] = 0.0
-                v[4][runs[3]] = 0.0
-                mujoco.mj_kinematics(self.model, v[0])
+                v.qvel[runs[2]] = 0.0
+                v.ctrl[runs[3]] = 0.0
+                mujoco.mj_kinematics(self.model, v.data)
                 return
         for a in list(agents):
             self._remove(a)
@@ -410,23 +423,22 @@ class PhysicalParallelEnv(ParallelEnv):
     def _warning_counts(self) -> np.ndarray:
         return self.data.warning.number[_BAD_WARNING_IDS]
 
-    def _views(self) -> tuple:
-        """``(data, warning.number, qpos, qvel, ctrl, xpos, geom_xpos, geom_xmat)``:
-        views of ``self.data``'s arrays, made once (each access of a binding property
-        builds a new array object, 0.2-1 us). Made again when ``data`` is another
-        object, or when the views were copied away from it (a deep copy or a pickle
-        of the env leaves arrays without a base)."""
+    def _views(self) -> DataViews:
+        """A :class:`DataViews` of ``self.data``'s arrays, made once (each access of a
+        binding property builds a new array object, 0.2-1 us). Made again when
+        ``data`` is another object, or when the views were copied away from it (a deep
+        copy or a pickle of the env leaves arrays without a base)."""
         v = self.__dict__.get("_data_views")
         d = self.data
-        if v is None or v[0] is not d or v[1].base is None:
-            v = self._data_views = (d, d.warning.number, d.qpos, d.qvel, d.ctrl, d.xpos,
-                                    d.geom_xpos, d.geom_xmat)
+        if v is None or v.data is not d or v.warnings.base is None:
+            v = self._data_views = DataViews(d, d.warning.number, d.qpos, d.qvel, d.ctrl,
+                                             d.xpos, d.geom_xpos, d.geom_xmat)
         return v
 
     def _physics_error(self) -> str | None:
         v = self._views()
         # one compiled call (about 10 us of small numpy calls before)
-        code = _state_check(v[1], _BAD_WARNING_IDS, self._warn_counts, v[2], v[3])
+        code = _state_check(v.warnings, _BAD_WARNING_IDS, self._warn_counts, v.qpos, v.qvel)
         if code != 0:
             return self._physics_error_text(code)
         return self._left_world()

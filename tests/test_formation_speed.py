@@ -196,12 +196,12 @@ def array_table_arrays(env):
     """The arrays of the env's table, in its order, as the env holds them now."""
     from mjrescue.envs.formation.engines.single_kernels import TABLE_NAMES
 
-    fs, v = env._fast_step, env._views()  # (data, warning.number, qpos, qvel, ctrl, ...)
-    named = {"qpos": v[2], "qvel": v[3], "xpos": v[5], "geom_xpos": v[6],
-             "geom_xmat": v[7], "warnings": v[1], "ep": env._ep,
+    fs, v = env._fast_step, env._views()
+    named = {"qpos": v.qpos, "qvel": v.qvel, "xpos": v.xpos, "geom_xpos": v.geom_xpos,
+             "geom_xmat": v.geom_xmat, "warnings": v.warnings, "ep": env._ep,
              "warning_counts": env._warn_counts, "ints": fs.ints, "floats": fs.floats,
              "dist4": fs.dist4, "gid4": fs.gid4, "pow4": fs.pow4, "rows": fs.rows,
-             "cf": fs.cf, "ci": fs.ci, "ctrl": v[4], "scratch": fs.scratch,
+             "cf": fs.cf, "ci": fs.ci, "ctrl": v.ctrl, "scratch": fs.scratch,
              "active": env.active}
     return tuple(named[k] for k in TABLE_NAMES)
 

@@ -166,7 +166,7 @@ class FormationBatch:
         self.K, self.n = K, n
         fs = self.fs = e0._fast()
         fs.bind(e0)
-        self.ints, self.floats, self.prm = fs.static[0], fs.static[1], fs.static[2]
+        self.ints, self.floats, self.prm = fs.static.ints, fs.static.floats, fs.prm
         self.discrete, self.residual = fs.discrete, fs.residual
         self.lo, self.hi = fs.lo, fs.hi
         self.agent_ctrl = fs.agent_ctrl
@@ -205,7 +205,7 @@ class FormationBatch:
         # the physics check's arguments of post_physics_kernel, of the single env's types
         # (one compiled version); unused with check=False: the batch checks time and
         # finiteness itself, since rollout returns no warning counters
-        self._warn = (np.zeros_like(e0._views()[1]), _BAD_WARNING_IDS[:0],
+        self._warn = (np.zeros_like(e0._views().warnings), _BAD_WARNING_IDS[:0],
                       e0._warning_counts()[:0])
 
     def _pool(self):

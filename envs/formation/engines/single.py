@@ -310,7 +310,7 @@ class CompiledStep:
         f_control = np.empty((self.n, 2))
         beh = self._beh
         total = beh[B_TOTAL] if beh is not None else self.behaviors["total"]
-        bad = controls_kernel(f, check, fs.lo, fs.hi, total, self.active, fs.residual, v[4],
+        bad = controls_kernel(f, check, fs.lo, fs.hi, total, self.active, fs.residual, v.ctrl,
                               fs.agent_ctrl, f_control, u)
         if bad >= 0:
             self.validate_actions(actions)  # raises the base's error for the bad action
@@ -361,6 +361,21 @@ class CompiledStep:
 
 def _none(action):
     return None
+
+
+class _Static(NamedTuple):
+    """The fixed arguments of :func:`~.kernels.post_physics_kernel` (:func:`pack_static`)."""
+
+    ints: np.ndarray
+    floats: np.ndarray
+
+
+class _Last(NamedTuple):
+    """The views, table and arrays :meth:`_FastStep.resolve` last made."""
+
+    views: object  # the env's DataViews
+    tab: np.ndarray
+    arrays: tuple
 
 
 class _Calls(NamedTuple):
@@ -420,7 +435,7 @@ class _FastStep:
         self.pnt = np.zeros((1, env.n, 3))
         self.scratch = np.zeros(6 * env.n)  # step_post_kernel's (see its doc)
         self.sensor = None
-        self.static = ()
+        self.static: _Static | None = None  # bind()'s
         self.calls: tuple | None = None  # resolve()'s, for the episode
         self.entries: tuple | None = None  # the kernels' compiled entries (resolve)
         self.last: tuple | None = None  # the views, table and arrays resolve() last made
@@ -468,35 +483,35 @@ class _FastStep:
         object's packed arrays and the sensor's buffers, the env's ``active``: made
         once, changed in place), held here as long as ``tab``. The step adds its own:
         the action's two floats, the robot (an int), the previous and the new block
-        and the new observation array, all of the types the entries were resolved for (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's
-        row of it for ``post_agent``, C order), and the
-        step count (an int). Made again for each episode (``_reset_task``), after
-        ``bind`` and in a copy, so every array it holds is the env's now. Where only
-        the episode's arrays are new (the same views of ``data``, the same ``active``
-        and sensor: a reset), the last table is rewritten at their two positions
-        alone (:func:`~.kernels.update_array_table`)."""
+        and the new observation array, all of the types the entries were resolved for
+        (float64 ``blk_shape``, float32 ``obs_shape``, or one robot's row of it for
+        ``post_agent``, C order), and the step count (an int). Made again for each episode
+        (``_reset_task``), after ``bind`` and in a copy, so every array it holds is the
+        env's now. Where only the episode's arrays are new (the same views of ``data``, the
+        same ``active`` and sensor: a reset), the last table is rewritten at their two
+        positions alone (:func:`~.single_kernels.update_array_table`)."""
         v = env._views()
         last = self.last
         entries = self.entries
-        if entries is not None and last is not None and last[0] is v and \
-                last[2][TAB_ACTIVE] is env.active:
-            arrays = list(last[2])
+        if entries is not None and last is not None and last.views is v and \
+                last.arrays[TAB_ACTIVE] is env.active:
+            arrays = list(last.arrays)
             arrays[TAB_EP], arrays[TAB_WARNING_COUNTS] = env._ep, env._warn_counts
             arrays = tuple(arrays)
-            tab = last[1]
+            tab = last.tab
             update_array_table(tab, arrays, (TAB_EP, TAB_WARNING_COUNTS))
-            self.last = (v, tab, arrays)
+            self.last = _Last(v, tab, arrays)
             self.calls = _Calls(tab=tab, arrays=arrays, **entries)
             return self.calls
-        named = {"qpos": v[2], "qvel": v[3], "xpos": v[5], "geom_xpos": v[6],
-                 "geom_xmat": v[7], "warnings": v[1], "ep": env._ep,
+        named = {"qpos": v.qpos, "qvel": v.qvel, "xpos": v.xpos, "geom_xpos": v.geom_xpos,
+                 "geom_xmat": v.geom_xmat, "warnings": v.warnings, "ep": env._ep,
                  "warning_counts": env._warn_counts, "ints": self.ints, "floats": self.floats,
                  "dist4": self.dist4, "gid4": self.gid4, "pow4": self.pow4, "rows": self.rows,
-                 "cf": self.cf, "ci": self.ci, "ctrl": v[4], "scratch": self.scratch,
+                 "cf": self.cf, "ci": self.ci, "ctrl": v.ctrl, "scratch": self.scratch,
                  "active": env.active}
         arrays = tuple(named[k] for k in TABLE_NAMES)
         tab = array_table(arrays)
-        self.last = (v, tab, arrays)
+        self.last = _Last(v, tab, arrays)
         if entries is None:  # the types of the arguments: fixed, resolved once (see bind)
             blk = np.zeros(self.blk_shape)
             obs = np.zeros(self.obs_shape, np.float32)
@@ -522,7 +537,7 @@ class _FastStep:
                                    s.radius, s.sensor_range, self.offsets, self.fprm,
                                    self.max_steps, self.fd_mode, self.n_obstacles, s.sector,
                                    s.boundaries)
-        self.static = (ints, floats, self.prm, s._dist4, s._gid4, s._pow4, self.pnt)
+        self.static = _Static(ints, floats)  # (the batched engines')
         # step_post_kernel's: the warning ids after the ints, the gains after the floats
         wids = np.asarray(_BAD_WARNING_IDS, dtype=np.int32)
         self.ints = np.concatenate([ints, wids, [len(wids)]]).astype(np.int32)

@@ -63,7 +63,7 @@ def step_controls_kernel(ax, ay, agent, prev, blk, tab):
     ``agent_ctrl (n, 2)``. With ``agent >= 0`` robot ``agent`` acts ``(ax, ay)``
     (the action's two numbers as floats: a float32 action widened exactly, as
     ``np.float64`` of its elements) and every other robot the zero action, ``f_rl``
-    unread: what the Gymnasium view's step hands the env. ``prev[4]`` is F_bb;
+    unread: what the Gymnasium view's step hands the env. ``prev[B_TOTAL]`` is F_bb;
     writes F_control into ``blk[B_F_CONTROL]`` and the motor commands into ``ctrl``. Returns
     the first robot with a non-finite action (nothing written), else -1.
     """
