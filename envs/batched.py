@@ -24,8 +24,8 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
 3. sensing, observations and rewards: formation copies run the single env's own
    compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
    behaviours, rewards, observations) on their rows of the batch's arrays, in
-   chunks on threads (:mod:`mjrescue.envs.formation.batch`, where
-   :func:`~mjrescue.envs.formation.batch.supported` says it covers the config);
+   chunks on threads (:mod:`mjrescue.envs.formation.engines.batch`, where
+   :func:`~mjrescue.envs.formation.engines.batch.supported` says it covers the config);
    otherwise the rays of all robots of all copies are cast in **one** call of
    :func:`~mjrescue.envs.sensing.cast_rays` and each copy runs its own hooks
    (``_finish_step``) on the batched physics, which is exact for any task (the
@@ -55,7 +55,7 @@ Back ends
     ``backend="warp"`` (formation only, ``pip install 'mjrescue[warp]'``) gives a
     :class:`WarpBatchedVecEnv`: MuJoCo Warp steps the copies and the task step runs
     as Warp kernels on ``device`` (``"cuda:0"``, or Warp's ``"cpu"``), see
-    :mod:`mjrescue.envs.formation.warp_batch`.
+    :mod:`mjrescue.envs.formation.engines.warp_batch`.
 
 Copies share one ``MjModel`` (the task mutates only visual fields of it per
 episode, e.g. the goal site, which :meth:`get_images` sets per copy); each has
@@ -79,7 +79,8 @@ import numpy as np
 from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .base import PhysicalParallelEnv, expected_times
+from .base import FAULT_LEFT_WORLD, PhysicalParallelEnv, expected_times, left_world_text
+from .formation.task import B_INFO_F_BB, B_INFO_F_CONTROL, metrics_from_row, step_info
 from .sensing import cast_rays
 from .vec import ParallelVecEnv
 
@@ -173,7 +174,7 @@ class BatchedVecEnv(ParallelVecEnv):
         self._errors: list[str | None] = [None] * K
         self._fast = None
         if vectorized:
-            from .formation import batch as formation_batch
+            from .formation.engines import batch as formation_batch
 
             if formation_batch.supported(first) and self._batched_rays:
                 self._fast = formation_batch.FormationBatch(self)
@@ -223,8 +224,9 @@ class BatchedVecEnv(ParallelVecEnv):
                       s.gtype, s.gsize, s.gbody, s.grbound, self._gxpos, self._gxmat, s.cutoff,
                       s.radius, s.sensor_range, self._dist, self._gid, self._pow, s.sector,
                       s.boundaries)
-            for e in self.envs:
-                e.sensor.fresh = True
+            for e, err in zip(self.envs, self._errors):
+                # (a faulted step senses nothing: its reset senses by itself)
+                e.sensor.fresh = err is None
 
     def rollout_all(self) -> None:
         """Advance every copy by ``frame_skip`` physics steps: ``_state0`` -> ``_traj``."""
@@ -240,7 +242,7 @@ class BatchedVecEnv(ParallelVecEnv):
         d = env.data
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return f"non-finite state at t={t:.3f}s"
-        return None
+        return env._left_world()  # (the fault contract of envs/base.py)
 
     # ------------------------------------------------------------ VecEnv API
     @property
@@ -280,7 +282,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
 
     The VecEnv of :class:`BatchedVecEnv` (slots, seeds, ``terminal_observation``,
     ``TimeLimit.truncated``, the ``episode`` statistics and the per-robot infos of the
-    C backend) over :class:`mjrescue.envs.formation.warp_batch.WarpFormation`: MuJoCo
+    C backend) over :class:`mjrescue.envs.formation.engines.warp_batch.WarpFormation`: MuJoCo
     Warp steps the physics and Warp kernels run the whole task step on ``device``
     (a Warp device name, default Warp's default: ``cuda:0`` where there is a GPU).
 
@@ -307,14 +309,14 @@ class WarpBatchedVecEnv(BatchedVecEnv):
                  device: str | None = None, step_infos: bool = True):
         if not isinstance(n_copies, int) or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
-        from .formation import batch as formation_batch
+        from .formation.engines import batch as formation_batch
 
         first = make_parallel()
-        if not (formation_batch.supported(first) and first.sensor.backend == "numba"):
+        if not formation_batch.supported(first):
             raise ValueError("backend='warp' covers the formation task with the unit-center "
                              "reference, fixed slots and the numba sensor only; use "
                              "backend='mujoco'")
-        from .formation.warp_batch import WarpFormation
+        from .formation.engines.warp_batch import WarpFormation
 
         self.template = first
         self.envs = [first]
@@ -446,40 +448,42 @@ class WarpBatchedVecEnv(BatchedVecEnv):
         term = group & ~bad
         dones = np.repeat(bad | last, n)
         if self.step_infos:
-            t = b.terms.numpy().reshape(-1).tolist()
+            t = b.terms.numpy().reshape(N, -1).tolist()  # task.STEP_TERMS rows
             beh = b.beh.numpy()
-            f_ctl = list(beh[:, 7].astype(np.float64).reshape(N, 2))
-            f_bb = list(beh[:, 8].astype(np.float64).reshape(N, 2))
+            f_ctl = list(beh[:, B_INFO_F_CONTROL].astype(np.float64).reshape(N, 2))
+            f_bb = list(beh[:, B_INFO_F_BB].astype(np.float64).reshape(N, 2))
             infos = []
             for s in range(N):
-                j = 9 * s
-                infos.append({
-                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
-                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
-                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
-                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
-                    "f_control": f_ctl[s], "active": True})
+                inf = step_info(t[s], f_bb[s], f_ctl[s])
+                inf["active"] = True
+                infos.append(inf)
         else:
             infos = [{} for _ in range(N)]
         if len(ended):
             term_obs = b.term_obs.numpy()
             metrics = b.metrics.numpy()
+            fault_at = b.fault_at.numpy() if bad.any() else None
             started = self._restage(ended)
             for c, reset_infos in zip(ended, started):
-                self._end_copy(int(c), infos, term_obs, metrics, bool(bad[c]),
+                err = self._fault_text(int(flags[c, 0]), fault_at[c]) if bad[c] else None
+                self._end_copy(int(c), infos, term_obs, metrics, err,
                                bool(term[c]), bool(trunc[c]), bool(group[c]), reset_infos)
         return obs, rews, dones, infos
 
-    _METRICS = ("success", "path_ratio", "obstacle_collision_frequency",
-                "avg_formation_displacement", "episode_length", "mean_reward")
+    def _fault_text(self, code: int, at: np.ndarray) -> str:
+        """``info["physics_error"]`` of a copy's fault code (envs/base.py's contract)."""
+        if code == FAULT_LEFT_WORLD:
+            i, x, y, t = at.astype(np.float64).tolist()
+            return left_world_text(self.agents[int(i)], x, y, t)
+        return "non-finite state after a physics step"
 
-    def _end_copy(self, c: int, infos: list[dict], term_obs, metrics, bad: bool, term: bool,
-                  trunc: bool, success: bool, reset_infos: list[dict]) -> None:
+    def _end_copy(self, c: int, infos: list[dict], term_obs, metrics, err: str | None,
+                  term: bool, trunc: bool, success: bool, reset_infos: list[dict]) -> None:
         n = self.n_agents
         sl = slice(c * n, (c + 1) * n)
         per_agent = []
+        bad = err is not None
         if bad:
-            err = "non-finite state after a physics step"
             warnings.warn(f"{type(self.template).__name__}: physics error, episode truncated: "
                           f"{err}", RuntimeWarning, stacklevel=3)
         for i in range(n):
@@ -487,9 +491,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
             if bad:
                 infos[s] = {"physics_error": err, "active": True}
             else:
-                m = dict(zip(self._METRICS, metrics[c, i].astype(np.float64).tolist()))
-                if success:
-                    m["iterations_to_goal"] = m["episode_length"]
+                m = metrics_from_row(metrics[c, i].astype(np.float64).tolist(), success)
                 infos[s]["episode_metrics"] = m
                 per_agent.append(m)
             infos[s]["terminal_observation"] = np.array(term_obs[s])

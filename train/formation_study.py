@@ -337,7 +337,11 @@ def add_change(out: dict, fc: dict) -> None:
     out["fc_mean_reward"] = fc["mean_reward"]
 
 
-EPISODE_SOURCES = ("mjrescue.envs.formation.env", "mjrescue.envs.formation.kernels",
+EPISODE_SOURCES = ("mjrescue.envs.formation.env", "mjrescue.envs.formation.config",
+                   "mjrescue.envs.formation.task", "mjrescue.envs.formation.engines",
+                   "mjrescue.envs.formation.engines.kernels",
+                   "mjrescue.envs.formation.engines.single",
+                   "mjrescue.envs.formation.engines.single_kernels",
                    "mjrescue.envs.base", "mjrescue.envs.sensing", "mjrescue.models.scene",
                    "mjrescue.models.builder", "mjrescue.envs.formation.behaviors",
                    "mjrescue.agents.formation.controllers")

@@ -17,7 +17,7 @@ takes its staged state in the :func:`~.warp_kernels.reset` kernel within the sam
 step. A world without random draws (fixed layout, fixed start and goal: the
 study's experiments 1-8, 10, 11) stages once, for good.
 
-Which configs: those :func:`mjrescue.envs.formation.batch.supported` covers (the
+Which configs: those :func:`mjrescue.envs.formation.engines.batch.supported` covers (the
 unit-center reference with fixed slots, planar slide-joint robots) with the
 numba sensor's geoms (spheres, cylinders, boxes).
 
@@ -34,7 +34,7 @@ import warnings
 
 import numpy as np
 
-from ..warp_support import warp_pair_problem
+from ...warp_support import warp_pair_problem
 
 _problem = warp_pair_problem()
 if _problem is not None:
@@ -44,7 +44,8 @@ import mujoco_warp as mjw  # noqa: E402
 import warp as wp  # noqa: E402
 
 from . import warp_kernels as K_
-from .env import DISCRETE_FORCES, _episode_layout
+from ..env import DISCRETE_FORCES
+from ..task import B_INFO_F_BB, METRICS, STEP_TERMS, episode_layout
 
 
 def available_devices() -> list[str]:
@@ -82,7 +83,7 @@ class WarpFormation:
         s = env.sensor
         R = s.n_rays
         self.D = int(fs.obs_shape[1])
-        self.layout, self.ep_size = _episode_layout(n, c.n_obstacles)
+        self.layout, self.ep_size = episode_layout(n, c.n_obstacles)
         nconmax = int(nconmax or 3 * n + 4)
         njmax = int(njmax or 4 * nconmax)
         dev = self.device
@@ -130,11 +131,12 @@ class WarpFormation:
         self.rew = zeros(N)
         self.done = zeros(N, int)
         self.flags = zeros((Kc, 3), int)
-        self.terms = zeros((Kc, n, 9))
+        self.fault_at = zeros((Kc, 4))  # robot, x, y, time of a FAULT_LEFT_WORLD
+        self.terms = zeros((Kc, n, len(STEP_TERMS)))
         self.term_obs = zeros((N, self.D))
-        self.metrics = zeros((Kc, n, 6))
+        self.metrics = zeros((Kc, n, len(METRICS)))
         # the task's state
-        self.beh = zeros((Kc, 9, n, 2))
+        self.beh = zeros((Kc, B_INFO_F_BB + 1, n, 2))  # task.BLOCK's rows before keeps
         self.keeps = zeros((Kc, n), int)
         self.ep = zeros((Kc, self.ep_size))
         self.steps = zeros(Kc, int)
@@ -263,7 +265,8 @@ class WarpFormation:
                   inputs=[d.qpos, d.qvel, self.agent_qpos, self.offsets, self.prm, self.fprm,
                           n_obst, max_steps, fd_mode, self.power, self.ep, self.steps,
                           self.straight, self.beh, self.keeps, self.terms, self.obs, self.rew,
-                          self.flags, self.done, self.term_obs, self.metrics])
+                          self.flags, self.done, self.term_obs, self.metrics, d.time,
+                          self.fault_at])
         self._reset(force=0)
 
     def _reset(self, force: int) -> None:

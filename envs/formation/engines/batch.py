@@ -39,58 +39,32 @@ import mujoco
 import numba
 import numpy as np
 
-from ..base import _BAD_WARNING_IDS, expected_times
-from .env import DISCRETE_FORCES, FormationParallelEnv, _episode_layout
+from ...base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
+                    outside_world)
+from ..env import DISCRETE_FORCES, FormationParallelEnv
+from ..task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_TOTAL, REWARD, STEP_TERMS,
+                   episode_layout, episode_metrics, step_info)
+from . import choose
 from .kernels import controls_kernel, post_physics_kernel
+from .single import engine_reference
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-#: class attributes a subclass may set and still take the vectorized step
-_PHYSICS_ATTRS = {"timestep", "frame_skip", "integrator"}
 #: copies from which the post-physics kernel runs in chunks on threads
 PARALLEL_FROM = 16
 
 
 def supported(env) -> bool:
-    """Whether the vectorized step covers this env (else the copies' own hooks run)."""
+    """Whether the batched engines cover this env (:func:`.choose`'s ``batch``; else
+    the copies' own hooks run)."""
     if not isinstance(env, FormationParallelEnv):
         return False
-    for cls in type(env).__mro__:  # subclasses may change the physics split, nothing else
-        if cls is FormationParallelEnv:
-            break
-        if {k for k in vars(cls) if not k.startswith("__")} - _PHYSICS_ATTRS:
-            return False
-    c = env.config
-    if c.reference != "unit-center" or c.assignment != "fixed":
-        return False
-    fs = env._fast()
-    return bool(fs.controls and fs.post) and _planar_robots(env)
-
-
-def _planar_robots(env) -> bool:
-    """Whether the robots are what :func:`_post_copy` computes the poses of with
-    MuJoCo's arithmetic: bodies on the world body at identity orientation, moved by
-    one slide joint along x and one along y, the sphere geom at identity orientation."""
-    m, idx = env.model, env.index
-    slide = int(mujoco.mjtJoint.mjJNT_SLIDE)
-    for i, b in enumerate(idx.agent_body):
-        if m.body_parentid[b] != 0 or not np.array_equal(m.body_quat[b], [1, 0, 0, 0]):
-            return False
-        if m.body_jntnum[b] != 2 or not np.array_equal(m.geom_quat[idx.agent_geom[i]],
-                                                       [1, 0, 0, 0]):
-            return False
-        j0 = m.body_jntadr[b]
-        for j, axis in ((j0, [1, 0, 0]), (j0 + 1, [0, 1, 0])):
-            if m.jnt_type[j] != slide or not np.array_equal(m.jnt_axis[j], axis):
-                return False
-            if m.jnt_qposadr[j] != idx.agent_qpos[i][j - j0]:
-                return False
-    return True
+    return choose(env, engine_reference(type(env))).batch
 
 
 @numba.njit(cache=True)
 def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl, u):
     """:func:`controls_kernel` for every copy: ``f_rl (K, n, 2)``, ``beh (K, 9, n, 2)``
-    (reads the total ``beh[:, 4]``, writes f_control into ``beh[:, 6]``), ``ctrl (K, 1,
+    (task.BLOCK's rows: reads the total, writes f_control), ``ctrl (K, 1,
     nuser)`` the rollout's control rows. With ``check``, every copy's actions are
     checked first: returns ``k * n + i`` of the first non-finite one (nothing
     written), else -1."""
@@ -103,8 +77,8 @@ def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl,
                         if not math.isfinite(f_rl[k, i, c]):
                             return k * n + i
     for k in range(K):
-        controls_kernel(f_rl[k], check, lo, hi, beh[k, 4], active[k], residual, ctrl[k, 0],
-                        agent_ctrl, beh[k, 6], u[k])
+        controls_kernel(f_rl[k], check, lo, hi, beh[k, B_TOTAL], active[k], residual,
+                        ctrl[k, 0], agent_ctrl, beh[k, B_F_CONTROL], u[k])
     return -1
 
 
@@ -112,20 +86,29 @@ def batch_controls(f_rl, check, lo, hi, beh, active, residual, ctrl, agent_ctrl,
 def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
-               beh, keeps, terms, obs, flags):
+               beh, keeps, terms, obs, flags, bounds):
     row = final[k]
-    ok = abs(row[0] - t_expected[k]) <= 1e-6 * max(1.0, abs(t_expected[k]))
+    # the fault contract of envs/base.py: the state check, then the world check
+    code = 0
+    if not abs(row[0] - t_expected[k]) <= 1e-6 * max(1.0, abs(t_expected[k])):
+        code = FAULT_NONFINITE
     for j in range(qpos_at, qpos_at + nq + nv):
         if not math.isfinite(row[j]):
-            ok = False
-    if not ok:  # physics fault: the caller truncates the episode
-        flags[k, 0] = True
-        flags[k, 1] = False
-        flags[k, 2] = False
+            code = FAULT_NONFINITE
+    if code == 0:
+        for i in range(agent_qpos.shape[0]):
+            if active[k, i] and outside_world(row[qpos_at + agent_qpos[i, 0]],
+                                              row[qpos_at + agent_qpos[i, 1]], bounds):
+                code = FAULT_LEFT_WORLD
+                break
+    if code != 0:  # physics fault: the caller truncates the episode
+        flags[k, 0] = code
+        flags[k, 1] = 0
+        flags[k, 2] = 0
         obs[k, :, :] = 0.0
         terms[k, :, :] = 0.0
         return
-    flags[k, 0] = False
+    flags[k, 0] = 0
     steps[k] += 1
     # the poses mj_step leaves in data: kinematics of the state before the last
     # physics step (slide joints along x and y: xpos = body_pos + (qpos - qpos0),
@@ -158,15 +141,17 @@ def _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom
 def batch_post(lo, hi, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts, beh,
-               keeps, terms, obs, flags):
+               keeps, terms, obs, flags, bounds):
     """The post-physics step of copies ``lo`` to ``hi - 1`` (see the module doc);
-    ``flags (K, 3)`` gets physics fault, group at goal, last step. Releases the GIL:
+    ``flags (K, 3)`` gets the physics fault's code (0: none, else ``FAULT_*`` of
+    :mod:`mjrescue.envs.base`; ``bounds`` :func:`~mjrescue.envs.base.world_bounds`),
+    group at goal, last step. Releases the GIL:
     :class:`FormationBatch` runs chunks of the copies on threads."""
     for k in range(lo, hi):
         _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                    agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                    steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
-                   beh, keeps, terms, obs, flags)
+                   beh, keeps, terms, obs, flags, bounds)
 
 
 class FormationBatch:
@@ -181,7 +166,7 @@ class FormationBatch:
         self.K, self.n = K, n
         fs = self.fs = e0._fast()
         fs.bind(e0)
-        self.ints, self.floats, self.prm = fs.static[0], fs.static[1], fs.static[2]
+        self.ints, self.floats, self.prm = fs.static.ints, fs.static.floats, fs.prm
         self.discrete, self.residual = fs.discrete, fs.residual
         self.lo, self.hi = fs.lo, fs.hi
         self.agent_ctrl = fs.agent_ctrl
@@ -197,14 +182,15 @@ class FormationBatch:
         self.max_steps = int(c.max_steps)
         D = fs.obs_shape[1]
         self.obs = venv._obs.reshape(K, n, D)  # written by the kernel in place
-        self.layout, size = _episode_layout(n, c.n_obstacles)
+        self.layout, size = episode_layout(n, c.n_obstacles)
         self.ep = np.zeros((K, size))  # the copies' episode arrays, one row each
         self.steps = np.zeros(K, dtype=np.int64)
         self.active = np.ones((K, n), dtype=bool)
-        self.beh = np.zeros((K, 9, n, 2))
+        self.beh = np.zeros((K, B_INFO_F_BB + 1, n, 2))  # task.BLOCK's rows before keeps
         self.keeps = np.zeros((K, n), dtype=bool)
-        self.terms = np.zeros((K, n, 9))
-        self.flags = np.zeros((K, 3), dtype=bool)
+        self.terms = np.zeros((K, n, len(STEP_TERMS)))
+        self.flags = np.zeros((K, 3), dtype=np.int64)
+        self.bounds = np.ascontiguousarray(fs.fprm[8:12])
         self.f_rl = np.zeros((K, n, 2))
         self.u = np.zeros((K, n, 2))
         self.straight = np.zeros(K)
@@ -219,7 +205,7 @@ class FormationBatch:
         # the physics check's arguments of post_physics_kernel, of the single env's types
         # (one compiled version); unused with check=False: the batch checks time and
         # finiteness itself, since rollout returns no warning counters
-        self._warn = (np.zeros_like(e0._views()[1]), _BAD_WARNING_IDS[:0],
+        self._warn = (np.zeros_like(e0._views().warnings), _BAD_WARNING_IDS[:0],
                       e0._warning_counts()[:0])
 
     def _pool(self):
@@ -245,7 +231,7 @@ class FormationBatch:
         self.active[k] = e.active
         self.steps[k] = 0
         self.straight[k] = e.straight_distance
-        self.beh[k, 4] = e.behaviors["total"]
+        self.beh[k, B_TOTAL] = e.behaviors["total"]
         self.gxpos0[k] = e.data.geom_xpos
         self.gxmat0[k] = e.data.geom_xmat
         m = e.model
@@ -286,7 +272,7 @@ class FormationBatch:
                 self.qpos0, self.geom_pos, self.agent_body, self.agent_geom, self.agent_qpos,
                 self.gxpos0, self.gxmat0, self.xs, v._gxpos, self.active, self.ep, self.steps,
                 self.ints, self.floats, self.prm, v._dist, v._gid, v._pow, self.pnt, wn, wi,
-                wc, self.beh, self.keeps, self.terms, self.obs, self.flags)
+                wc, self.beh, self.keeps, self.terms, self.obs, self.flags, self.bounds)
         if self.parallel:  # chunks of the copies on threads (the kernel releases the GIL)
             cuts = np.linspace(0, K, self.nthread + 1).astype(int)
             pool = self._pool()
@@ -298,13 +284,14 @@ class FormationBatch:
         else:
             batch_post(0, K, *args)
         v._state0[:] = final
-        bad, group, last = self.flags[:, 0], self.flags[:, 1], self.flags[:, 2]
+        codes = self.flags[:, 0].tolist()
+        bad, group, last = self.flags[:, 0] != 0, self.flags[:, 1] != 0, self.flags[:, 2] != 0
         last = last & ~bad
 
         # sync the copies' data and bookkeeping, ParallelVecEnv's rules
         N = v.num_envs
         terms = self.terms
-        r = terms[..., 8]
+        r = terms[..., REWARD]
         rews = r.reshape(N).astype(np.float32)
         trunc = ((self.steps >= self.max_steps) & ~group) | bad
         term = group & ~bad
@@ -316,9 +303,9 @@ class FormationBatch:
         # into flat lists (indexing numpy scalars or rows one by one cost more than the
         # physics at 1024 copies, and nested lists feed the garbage collector); f_control
         # and f_bb are row views of this step's own fresh copies
-        t = terms.reshape(-1).tolist()  # 9 terms per robot slot
-        f_ctl = list(np.array(self.beh[:, 7]).reshape(N, 2))  # fresh: a view of the
-        f_bb = list(np.array(self.beh[:, 8]).reshape(N, 2))  # batch's array would change
+        t = terms.reshape(N, -1).tolist()  # a row of task.STEP_TERMS per robot slot
+        f_ctl = list(np.array(self.beh[:, B_INFO_F_CONTROL]).reshape(N, 2))  # fresh: a view
+        f_bb = list(np.array(self.beh[:, B_INFO_F_BB]).reshape(N, 2))  # would change
         l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
         l_group = group.tolist()
         envs = v.envs
@@ -327,8 +314,9 @@ class FormationBatch:
             e = envs[k]
             set_state(m, e.data, final[k], _SPEC)
             if l_bad[k]:
-                err = (f"non-finite state or MuJoCo reset after a diverging step at "
-                       f"t={final[k, 0]:.3f}s")
+                err = e._left_world() if codes[k] == FAULT_LEFT_WORLD else None
+                err = err or (f"non-finite state or MuJoCo reset after a diverging step at "
+                              f"t={final[k, 0]:.3f}s")
                 warnings.warn(f"{type(e).__name__}: physics error, episode truncated: {err}",
                               RuntimeWarning, stacklevel=3)
                 mujoco.mj_resetData(m, e.data)
@@ -339,14 +327,8 @@ class FormationBatch:
                 continue
             e.steps = l_steps[k]
             for s in range(k * n, k * n + n):
-                j = 9 * s
-                inf = {
-                    "reward_arg": t[j], "reward_grg": t[j + 1], "reward_oc": t[j + 2],
-                    "reward_fd": t[j + 3], "collision": t[j + 6] > 0.5,
-                    "reached_goal": t[j + 7] > 0.5, "distance_to_goal": t[j + 4],
-                    "formation_displacement": t[j + 5], "f_bb": f_bb[s],
-                    "f_control": f_ctl[s], "active": True,
-                }
+                inf = step_info(t[s], f_bb[s], f_ctl[s])
+                inf["active"] = True
                 if l_last[k]:
                     inf["episode_metrics"] = self._metrics(k, s - k * n, l_group[k])
                 infos.append(inf)
@@ -356,21 +338,12 @@ class FormationBatch:
 
     def _metrics(self, k: int, i: int, success: bool) -> dict:
         lay, ep = self.layout, self.ep[k]
-        T = max(int(self.steps[k]), 1)
 
         def at(name):
             return float(ep[lay[name][0] + i])
-        out = {
-            "success": float(success),
-            "path_ratio": at("travelled") / max(float(self.straight[k]), 1e-9),
-            "obstacle_collision_frequency": at("touch_steps") / T,
-            "avg_formation_displacement": at("fd_agent_sum") / T,
-            "episode_length": float(self.steps[k]),
-            "mean_reward": at("returns") / T,
-        }
-        if success:
-            out["iterations_to_goal"] = float(self.steps[k])
-        return out
+        return episode_metrics(success, int(self.steps[k]), at("travelled"),
+                               float(self.straight[k]), at("touch_steps"), at("fd_agent_sum"),
+                               at("returns"))
 
     def _end_copy(self, k: int, infos: list[dict], term, trunc) -> None:
         v, n = self.v, self.n

@@ -1,6 +1,6 @@
 """The formation task's step as Warp kernels, for many copies on one device.
 
-A port of the compiled single-env step of :mod:`mjrescue.envs.formation.kernels`
+A port of the compiled single-env step of :mod:`mjrescue.envs.formation.engines.kernels`
 (and of the sector sensing of :func:`mjrescue.envs.sensing.cast_rays`) to NVIDIA
 Warp, so that :class:`mjrescue.envs.batched.WarpBatchedVecEnv` keeps the whole step
 on the device that steps the physics with MuJoCo Warp. Operation by operation the
@@ -9,7 +9,7 @@ same arithmetic as the numba kernels, with two differences:
 - **float32** throughout, the precision of MuJoCo Warp's state (``qpos``, ``qvel``
   are float32 arrays there), where the numba kernels run in float64;
 - every robot is active for the whole episode: in formation the group ends its
-  episode together (:mod:`mjrescue.envs.formation.batch` says why), so the
+  episode together (:mod:`mjrescue.envs.formation.engines.batch` says why), so the
   ``active`` masks of the numba kernels are all ones and left out.
 
 Kernels, in launch order of one env step (``w`` a copy, ``i`` a robot):
@@ -20,7 +20,7 @@ Kernels, in launch order of one env step (``w`` a copy, ``i`` a robot):
 - MuJoCo Warp's ``step`` (``frame_skip`` times);
 - :func:`sense` ``(w, i)``: the robot's 8 sectors (or thin rays) against every sensed
   geom, the poses of the robots taken from the new ``qpos`` (slide joints: ``xpos =
-  body_pos + qpos - qpos0``, as :func:`mjrescue.envs.formation.batch._post_copy`),
+  body_pos + qpos - qpos0``, as :func:`mjrescue.envs.formation.engines.batch._post_copy`),
   the obstacles' and walls' from the episode's start (they do not move);
 - :func:`post` ``(w)``: behaviour vectors (the four schemas of Balch and Arkin and
   their sum ``F_bb``), touching, formation displacement, reward terms, running
@@ -36,6 +36,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from ... import base as _base
+from .. import task as _task
+
 # no per-module load messages on stdout (warp-lang >= 1.20: log_level; before: quiet)
 if hasattr(wp, "LOG_WARNING"):
     wp.config.log_level = max(getattr(wp.config, "log_level", 0), wp.LOG_WARNING)
@@ -44,6 +47,48 @@ else:  # pragma: no cover
 
 #: observation components before the sensors: four behaviour vectors of 2
 _NB = 8
+#: the named layouts of mjrescue.envs.formation.task (Warp kernels read module constants)
+B_AVOID_NEIGHBOR = wp.constant(_task.B_AVOID_NEIGHBOR)
+B_AVOID_OBSTACLE = wp.constant(_task.B_AVOID_OBSTACLE)
+B_F_CONTROL = wp.constant(_task.B_F_CONTROL)
+B_INFO_F_BB = wp.constant(_task.B_INFO_F_BB)
+B_INFO_F_CONTROL = wp.constant(_task.B_INFO_F_CONTROL)
+B_MAINTAIN_FORMATION = wp.constant(_task.B_MAINTAIN_FORMATION)
+B_MOVE_TO_GOAL = wp.constant(_task.B_MOVE_TO_GOAL)
+B_SLOTS = wp.constant(_task.B_SLOTS)
+B_TOTAL = wp.constant(_task.B_TOTAL)
+COLLISION = wp.constant(_task.COLLISION)
+DISTANCE_TO_GOAL = wp.constant(_task.DISTANCE_TO_GOAL)
+FD_MEAN = wp.constant(_task.FD_MEAN)
+FD_SUM = wp.constant(_task.FD_SUM)
+FORMATION_DISPLACEMENT = wp.constant(_task.FORMATION_DISPLACEMENT)
+F_AGENT_RADIUS = wp.constant(_task.F_AGENT_RADIUS)
+F_ARENA_SIZE = wp.constant(_task.F_ARENA_SIZE)
+F_GOAL_RADIUS = wp.constant(_task.F_GOAL_RADIUS)
+F_K_ARG = wp.constant(_task.F_K_ARG)
+F_K_FD = wp.constant(_task.F_K_FD)
+F_K_GRG = wp.constant(_task.F_K_GRG)
+F_K_OC = wp.constant(_task.F_K_OC)
+F_OBSTACLE_RADIUS = wp.constant(_task.F_OBSTACLE_RADIUS)
+F_X_HI = wp.constant(_task.F_X_HI)
+F_X_LO = wp.constant(_task.F_X_LO)
+F_Y_HI = wp.constant(_task.F_Y_HI)
+F_Y_LO = wp.constant(_task.F_Y_LO)
+M_AVG_FORMATION_DISPLACEMENT = wp.constant(_task.M_AVG_FORMATION_DISPLACEMENT)
+M_EPISODE_LENGTH = wp.constant(_task.M_EPISODE_LENGTH)
+M_MEAN_REWARD = wp.constant(_task.M_MEAN_REWARD)
+M_OBSTACLE_COLLISION_FREQUENCY = wp.constant(_task.M_OBSTACLE_COLLISION_FREQUENCY)
+M_PATH_RATIO = wp.constant(_task.M_PATH_RATIO)
+M_SUCCESS = wp.constant(_task.M_SUCCESS)
+REACHED_GOAL = wp.constant(_task.REACHED_GOAL)
+REWARD = wp.constant(_task.REWARD)
+REWARD_ARG = wp.constant(_task.REWARD_ARG)
+REWARD_FD = wp.constant(_task.REWARD_FD)
+REWARD_GRG = wp.constant(_task.REWARD_GRG)
+REWARD_OC = wp.constant(_task.REWARD_OC)
+#: envs/base.py's fault codes
+FAULT_NONFINITE = wp.constant(_base.FAULT_NONFINITE)
+FAULT_LEFT_WORLD = wp.constant(_base.FAULT_LEFT_WORLD)
 
 
 @wp.func
@@ -78,7 +123,8 @@ def controls(act: wp.array2d(dtype=float), lo: wp.array(dtype=float),
              hi: wp.array(dtype=float), residual: int, beh: wp.array4d(dtype=float),
              agent_ctrl: wp.array2d(dtype=int), ctrl: wp.array2d(dtype=float), n: int):
     """Algorithm 2 (kernels.controls_kernel): ``act (K n, 2)`` the residual forces,
-    ``beh[w, 4]`` this copy's ``F_bb``; writes ``f_control`` into ``beh[w, 6]`` and
+    ``beh[w, B_TOTAL]`` this copy's ``F_bb``; writes ``f_control`` into
+    ``beh[w, B_F_CONTROL]`` and
     the motor commands (``f_control`` clipped to [-1, 1]) into ``ctrl``."""
     w, i = wp.tid()
     s = w * n + i
@@ -86,10 +132,10 @@ def controls(act: wp.array2d(dtype=float), lo: wp.array(dtype=float),
     fy = _clip(act[s, 1], lo[1], hi[1])
     u = _clip_norm(fx, fy, 1.0)
     if residual != 0:
-        b = _clip_norm(beh[w, 4, i, 0], beh[w, 4, i, 1], 1.0)
+        b = _clip_norm(beh[w, B_TOTAL, i, 0], beh[w, B_TOTAL, i, 1], 1.0)
         u = _clip_norm(b[0] + u[0], b[1] + u[1], 1.0)
-    beh[w, 6, i, 0] = u[0]
-    beh[w, 6, i, 1] = u[1]
+    beh[w, B_F_CONTROL, i, 0] = u[0]
+    beh[w, B_F_CONTROL, i, 1] = u[1]
     ctrl[w, agent_ctrl[i, 0]] = _clip(u[0], -1.0, 1.0)
     ctrl[w, agent_ctrl[i, 1]] = _clip(u[1], -1.0, 1.0)
 
@@ -282,62 +328,58 @@ def _pos(qpos: wp.array2d(dtype=float), w: int, i: int,
     return wp.vec2(qpos[w, agent_qpos[i, 0]], qpos[w, agent_qpos[i, 1]])
 
 
-@wp.kernel(enable_backward=False)
-def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
-         agent_qpos: wp.array2d(dtype=int), offsets: wp.array(dtype=wp.vec2),
-         prm: wp.array(dtype=float), fprm: wp.array(dtype=float), n_obstacles: int,
-         max_steps: int, fd_mode: int, power: wp.array4d(dtype=float),
-         ep: wp.array2d(dtype=float), steps: wp.array(dtype=int),
-         straight: wp.array(dtype=float), beh: wp.array4d(dtype=float),
-         keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
-         obs: wp.array2d(dtype=float), rew: wp.array(dtype=float),
-         flags: wp.array2d(dtype=int), done: wp.array(dtype=int),
-         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float)):
-    """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
-    evaluation, rewards, observations), the physics check (non-finite ``qpos`` /
-    ``qvel``: ``flags[w, 0]``, the episode truncated with zero observations) and, on
-    the episode's last step, ``term_obs`` and ``metrics (K, n, 6)``: success,
-    path_ratio, obstacle_collision_frequency, avg_formation_displacement,
-    episode_length, mean_reward. ``flags (K, 3)``: physics fault, group at goal,
-    last step; ``done (K n)``: the slots' SB3 dones."""
-    w = wp.tid()
-    n = agent_qpos.shape[0]
-    M = n_obstacles
-    R = power.shape[2]
-    D = obs.shape[1]
-    ok = bool(True)
+@wp.func
+def _fault(w: int, qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
+           agent_qpos: wp.array2d(dtype=int), fprm: wp.array(dtype=float),
+           time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)) -> int:
+    # the fault contract of envs/base.py: the state check, then the world check (robot,
+    # position and time of a FAULT_LEFT_WORLD into fault_at[w])
+    code = int(0)
     for j in range(qpos.shape[1]):
         if not wp.isfinite(qpos[w, j]):
-            ok = False
+            code = FAULT_NONFINITE
     for j in range(qvel.shape[1]):
         if not wp.isfinite(qvel[w, j]):
-            ok = False
-    steps[w] = steps[w] + 1
-    if not ok:  # physics fault: truncated, zero observations (batch._post_copy)
-        flags[w, 0] = 1
-        flags[w, 1] = 0
-        flags[w, 2] = 0
-        for i in range(n):
-            s = w * n + i
-            rew[s] = 0.0
-            done[s] = 1
-            for t in range(9):
-                terms[w, i, t] = 0.0
-            for t in range(D):
-                obs[s, t] = 0.0
-                term_obs[s, t] = 0.0
-        return
-    flags[w, 0] = 0
-    # the layout of env._episode_layout
-    o_circ = 2
-    o_prev = o_circ + 2 * M
-    o_trav = o_prev + 2 * n
-    o_touch = o_trav + n
-    o_fda = o_touch + n
-    o_ret = o_fda + n
-    o_fds = o_ret + n
+            code = FAULT_NONFINITE
+    if code == 0:
+        for i in range(agent_qpos.shape[0]):
+            p = _pos(qpos, w, i, agent_qpos)
+            if code == 0 and (p[0] < fprm[F_X_LO] or p[1] < fprm[F_Y_LO] or
+                              p[0] > fprm[F_X_HI] or p[1] > fprm[F_Y_HI]):
+                code = FAULT_LEFT_WORLD
+                fault_at[w, 0] = float(i)
+                fault_at[w, 1] = p[0]
+                fault_at[w, 2] = p[1]
+                fault_at[w, 3] = time[w]
+    return code
+
+
+@wp.func
+def _truncated(w: int, n: int, terms: wp.array3d(dtype=float), obs: wp.array2d(dtype=float),
+               rew: wp.array(dtype=float), done: wp.array(dtype=int),
+               term_obs: wp.array2d(dtype=float)):
+    # a physics fault's outputs: truncated, zero rewards and observations
+    for i in range(n):
+        s = w * n + i
+        rew[s] = 0.0
+        done[s] = 1
+        for t in range(terms.shape[2]):
+            terms[w, i, t] = 0.0
+        for t in range(obs.shape[1]):
+            obs[s, t] = 0.0
+            term_obs[s, t] = 0.0
+
+
+@wp.func
+def _behaviours(w: int, qpos: wp.array2d(dtype=float), agent_qpos: wp.array2d(dtype=int),
+                offsets: wp.array(dtype=wp.vec2), prm: wp.array(dtype=float),
+                fprm: wp.array(dtype=float), M: int, ep: wp.array2d(dtype=float),
+                beh: wp.array4d(dtype=float), keeps: wp.array2d(dtype=int)):
+    # the behaviour vectors (kernels._bb_core; every robot active) into beh's rows of
+    # task.BLOCK, with the infos' copies of f_control and f_bb
+    n = agent_qpos.shape[0]
+    o_circ = 2  # (task.EPISODE_ARRAYS: goal, circles, ...)
     goal = wp.vec2(ep[w, 0], ep[w, 1])
-    # behaviour vectors (kernels._bb_kernel; every robot active)
     rx = float(0.0)
     ry = float(0.0)
     for i in range(n):
@@ -352,15 +394,15 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     if hn > 1e-9:
         d0 = h[0] / hn
         d1 = h[1] / hn
-    r_a = fprm[0]
-    r_o = fprm[1]
-    L = fprm[2]
+    r_a = fprm[F_AGENT_RADIUS]
+    r_o = fprm[F_OBSTACLE_RADIUS]
+    L = fprm[F_ARENA_SIZE]
     for i in range(n):
         keeps[w, i] = 1
         ox = offsets[i][0]
         oy = offsets[i][1]
-        beh[w, 5, i, 0] = ref[0] + (d0 * ox + (-d1) * oy)
-        beh[w, 5, i, 1] = ref[1] + (d1 * ox + d0 * oy)
+        beh[w, B_SLOTS, i, 0] = ref[0] + (d0 * ox + (-d1) * oy)
+        beh[w, B_SLOTS, i, 1] = ref[1] + (d1 * ox + d0 * oy)
     for i in range(n):
         p = _pos(qpos, w, i, agent_qpos)
         # move to goal
@@ -370,7 +412,7 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         if nn > 1e-9:
             m2g = wp.vec2(prm[0] * (dg[0] / nn), prm[0] * (dg[1] / nn))
         # maintain formation
-        ds = wp.vec2(beh[w, 5, i, 0], beh[w, 5, i, 1]) - p
+        ds = wp.vec2(beh[w, B_SLOTS, i, 0], beh[w, B_SLOTS, i, 1]) - p
         dist = wp.length(ds)
         z = _clip((dist - prm[2]) / (prm[3] - prm[2]), 0.0, 1.0)
         mf = wp.vec2(0.0, 0.0)
@@ -406,15 +448,31 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
         an = wp.vec2(nx, ny)
         tot = ((m2g + mf) + ao) + an
         for c in range(2):
-            beh[w, 0, i, c] = m2g[c]
-            beh[w, 1, i, c] = mf[c]
-            beh[w, 2, i, c] = ao[c]
-            beh[w, 3, i, c] = an[c]
-            beh[w, 4, i, c] = tot[c]
-            beh[w, 7, i, c] = beh[w, 6, i, c]  # the infos' copies: f_control and f_bb
-            beh[w, 8, i, c] = tot[c]
-    # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
-    # formation_displacement)
+            beh[w, B_MOVE_TO_GOAL, i, c] = m2g[c]
+            beh[w, B_MAINTAIN_FORMATION, i, c] = mf[c]
+            beh[w, B_AVOID_OBSTACLE, i, c] = ao[c]
+            beh[w, B_AVOID_NEIGHBOR, i, c] = an[c]
+            beh[w, B_TOTAL, i, c] = tot[c]
+            beh[w, B_INFO_F_CONTROL, i, c] = beh[w, B_F_CONTROL, i, c]
+            beh[w, B_INFO_F_BB, i, c] = tot[c]
+
+
+@wp.func
+def _measure(w: int, qpos: wp.array2d(dtype=float), agent_qpos: wp.array2d(dtype=int),
+             fprm: wp.array(dtype=float), M: int, ep: wp.array2d(dtype=float),
+             beh: wp.array4d(dtype=float), terms: wp.array3d(dtype=float)) -> wp.vec2:
+    # FormationTask._evaluate's measurements (touching_obstacle, formation_displacement,
+    # the goal distance, the running sums) into terms' columns; returns (group, fd_now)
+    n = agent_qpos.shape[0]
+    o_circ = 2  # (task.EPISODE_ARRAYS: goal, circles, prev_pos, travelled, touch_steps,
+    o_prev = o_circ + 2 * M  # fd_agent_sum, returns, then fd_sum)
+    o_trav = o_prev + 2 * n
+    o_touch = o_trav + n
+    o_fda = o_touch + n
+    goal = wp.vec2(ep[w, 0], ep[w, 1])
+    r_a = fprm[F_AGENT_RADIUS]
+    r_o = fprm[F_OBSTACLE_RADIUS]
+    L = fprm[F_ARENA_SIZE]
     tol = 1e-3
     group = int(0)
     fd_now = float(0.0)
@@ -436,50 +494,57 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             touch = 1
         if touch != 0:
             ep[w, o_touch + i] = ep[w, o_touch + i] + 1.0
-        fd = wp.length(wp.vec2(beh[w, 5, i, 0], beh[w, 5, i, 1]) - p)
+        fd = wp.length(wp.vec2(beh[w, B_SLOTS, i, 0], beh[w, B_SLOTS, i, 1]) - p)
         ep[w, o_fda + i] = ep[w, o_fda + i] + fd
         fd_now = fd_now + fd
         reached = int(0)
-        if dist <= fprm[3]:
+        if dist <= fprm[F_GOAL_RADIUS]:
             reached = 1
             group = 1
-        terms[w, i, 4] = dist
-        terms[w, i, 5] = fd
-        terms[w, i, 6] = float(touch)
-        terms[w, i, 7] = float(reached)
-    fd_now = fd_now / float(n)
-    ep[w, o_fds] = ep[w, o_fds] + fd_now
-    last = int(0)
-    if group != 0 or steps[w] >= max_steps:
-        last = 1
-    fd_total = fd_now
-    if fd_mode == 1:
-        fd_total = ep[w, o_fds] / float(steps[w])
-    elif fd_mode == 2:
-        fd_total = ep[w, o_fds]
+        terms[w, i, DISTANCE_TO_GOAL] = dist
+        terms[w, i, FORMATION_DISPLACEMENT] = fd
+        terms[w, i, COLLISION] = float(touch)
+        terms[w, i, REACHED_GOAL] = float(reached)
+    return wp.vec2(float(group), fd_now / float(n))
+
+
+@wp.func
+def _rewards(w: int, n: int, group: int, last: int, fd_total: float,
+             fprm: wp.array(dtype=float), o_ret: int, ep: wp.array2d(dtype=float),
+             terms: wp.array3d(dtype=float), rew: wp.array(dtype=float),
+             done: wp.array(dtype=int)):
+    # the reward terms of FormationTask._evaluate (eq. 3.2-3.6) into terms' reward
+    # columns, their sum into REWARD, the returns (ep from o_ret) and the slots' rewards
     for i in range(n):
         r_arg = float(0.0)
-        if terms[w, i, 7] > 0.5:
-            r_arg = fprm[4]
+        if terms[w, i, REACHED_GOAL] > 0.5:
+            r_arg = fprm[F_K_ARG]
         r_grg = float(0.0)
         if group != 0:
-            r_grg = fprm[5]
+            r_grg = fprm[F_K_GRG]
         r_oc = float(0.0)
-        if terms[w, i, 6] > 0.5:
-            r_oc = -fprm[6]
+        if terms[w, i, COLLISION] > 0.5:
+            r_oc = -fprm[F_K_OC]
         r_fd = float(0.0)
         if last != 0:
-            r_fd = -fprm[7] * fd_total
-        terms[w, i, 0] = r_arg
-        terms[w, i, 1] = r_grg
-        terms[w, i, 2] = r_oc
-        terms[w, i, 3] = r_fd
+            r_fd = -fprm[F_K_FD] * fd_total
+        terms[w, i, REWARD_ARG] = r_arg
+        terms[w, i, REWARD_GRG] = r_grg
+        terms[w, i, REWARD_OC] = r_oc
+        terms[w, i, REWARD_FD] = r_fd
         rr = ((r_arg + r_grg) + r_oc) + r_fd
-        terms[w, i, 8] = rr
+        terms[w, i, REWARD] = rr
         ep[w, o_ret + i] = ep[w, o_ret + i] + rr
         rew[w * n + i] = rr
         done[w * n + i] = last
-    # observations (FormationParallelEnv._observe)
+
+
+@wp.func
+def _observe(w: int, n: int, beh: wp.array4d(dtype=float), power: wp.array4d(dtype=float),
+             obs: wp.array2d(dtype=float)):
+    # observations (FormationTask._observe)
+    R = power.shape[2]
+    D = obs.shape[1]
     idv = float(wp.max(n - 1, 1))
     for i in range(n):
         s = w * n + i
@@ -490,20 +555,83 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
             obs[s, _NB + 2 * r] = power[w, i, r, 0]
             obs[s, _NB + 2 * r + 1] = power[w, i, r, 1]
         obs[s, D - 1] = float(i) / idv
+
+
+@wp.func
+def _episode_end(w: int, n: int, M: int, group: int, steps: wp.array(dtype=int),
+                 straight: wp.array(dtype=float), ep: wp.array2d(dtype=float),
+                 obs: wp.array2d(dtype=float), term_obs: wp.array2d(dtype=float),
+                 metrics: wp.array3d(dtype=float)):
+    # the last step's terminal observations and task.METRICS rows (episode_metrics)
+    o_trav = 2 + 2 * M + 2 * n  # (task.EPISODE_ARRAYS)
+    o_touch = o_trav + n
+    o_fda = o_touch + n
+    o_ret = o_fda + n
+    T = float(wp.max(steps[w], 1))
+    for i in range(n):
+        s = w * n + i
+        for t in range(obs.shape[1]):
+            term_obs[s, t] = obs[s, t]
+        metrics[w, i, M_SUCCESS] = float(group)
+        metrics[w, i, M_PATH_RATIO] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
+        metrics[w, i, M_OBSTACLE_COLLISION_FREQUENCY] = ep[w, o_touch + i] / T
+        metrics[w, i, M_AVG_FORMATION_DISPLACEMENT] = ep[w, o_fda + i] / T
+        metrics[w, i, M_EPISODE_LENGTH] = float(steps[w])
+        metrics[w, i, M_MEAN_REWARD] = ep[w, o_ret + i] / T
+
+
+@wp.kernel(enable_backward=False)
+def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
+         agent_qpos: wp.array2d(dtype=int), offsets: wp.array(dtype=wp.vec2),
+         prm: wp.array(dtype=float), fprm: wp.array(dtype=float), n_obstacles: int,
+         max_steps: int, fd_mode: int, power: wp.array4d(dtype=float),
+         ep: wp.array2d(dtype=float), steps: wp.array(dtype=int),
+         straight: wp.array(dtype=float), beh: wp.array4d(dtype=float),
+         keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
+         obs: wp.array2d(dtype=float), rew: wp.array(dtype=float),
+         flags: wp.array2d(dtype=int), done: wp.array(dtype=int),
+         term_obs: wp.array2d(dtype=float), metrics: wp.array3d(dtype=float),
+         time: wp.array(dtype=float), fault_at: wp.array2d(dtype=float)):
+    """Copy ``w``: kernels.post_physics_kernel after the sensing (behaviour vectors,
+    evaluation, rewards, observations), the physics checks of envs/base.py's fault
+    contract (non-finite ``qpos`` / ``qvel``, then a robot outside the world bounds of
+    ``fprm``, task.TASK_FLOATS: the code in ``flags[w, 0]``, robot, position and time
+    of a FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
+    observations) and, on the episode's last step, ``term_obs`` and ``metrics (K, n,
+    len(task.METRICS))``. ``flags (K, 3)``: physics fault, group at goal, last step;
+    ``done (K n)``: the slots' SB3 dones."""
+    w = wp.tid()
+    n = agent_qpos.shape[0]
+    M = n_obstacles
+    code = _fault(w, qpos, qvel, agent_qpos, fprm, time, fault_at)
+    steps[w] = steps[w] + 1
+    if code != 0:  # physics fault: truncated, zero observations (batch._post_copy)
+        flags[w, 0] = code
+        flags[w, 1] = 0
+        flags[w, 2] = 0
+        _truncated(w, n, terms, obs, rew, done, term_obs)
+        return
+    flags[w, 0] = 0
+    _behaviours(w, qpos, agent_qpos, offsets, prm, fprm, M, ep, beh, keeps)
+    gf = _measure(w, qpos, agent_qpos, fprm, M, ep, beh, terms)
+    group = int(gf[0])
+    fd_now = gf[1]
+    o_fds = 2 + 2 * M + 6 * n  # (task.EPISODE_ARRAYS: fd_sum, the last element)
+    ep[w, o_fds] = ep[w, o_fds] + fd_now
+    last = int(0)
+    if group != 0 or steps[w] >= max_steps:
+        last = 1
+    fd_total = fd_now
+    if fd_mode == FD_MEAN:
+        fd_total = ep[w, o_fds] / float(steps[w])
+    elif fd_mode == FD_SUM:
+        fd_total = ep[w, o_fds]
+    _rewards(w, n, group, last, fd_total, fprm, o_fds - n, ep, terms, rew, done)
+    _observe(w, n, beh, power, obs)
     flags[w, 1] = group
     flags[w, 2] = last
     if last != 0:
-        T = float(wp.max(steps[w], 1))
-        for i in range(n):
-            s = w * n + i
-            for t in range(D):
-                term_obs[s, t] = obs[s, t]
-            metrics[w, i, 0] = float(group)
-            metrics[w, i, 1] = ep[w, o_trav + i] / wp.max(straight[w], 1e-9)
-            metrics[w, i, 2] = ep[w, o_touch + i] / T
-            metrics[w, i, 3] = ep[w, o_fda + i] / T
-            metrics[w, i, 4] = float(steps[w])
-            metrics[w, i, 5] = ep[w, o_ret + i] / T
+        _episode_end(w, n, M, group, steps, straight, ep, obs, term_obs, metrics)
 
 
 @wp.kernel(enable_backward=False)
@@ -540,8 +668,8 @@ def reset(flags: wp.array2d(dtype=int), force: int, qpos: wp.array2d(dtype=float
         ep[w, j] = s_ep[w, j]
     n = s_total.shape[1]
     for i in range(n):
-        beh[w, 4, i, 0] = s_total[w, i, 0]
-        beh[w, 4, i, 1] = s_total[w, i, 1]
+        beh[w, B_TOTAL, i, 0] = s_total[w, i, 0]
+        beh[w, B_TOTAL, i, 1] = s_total[w, i, 1]
     for g in range(gxpos0.shape[1]):
         gxpos0[w, g] = s_gxpos0[w, g]
         gxmat0[w, g] = s_gxmat0[w, g]

@@ -14,22 +14,19 @@ physics: :func:`controls_kernel` (action clipping, the study's Algorithm 2, the
 motor commands written into ``data.ctrl``) and :func:`post_physics_kernel` (ray
 sensing through :func:`mjrescue.envs.sensing.cast_rays`, the behaviour vectors,
 touching checks, formation displacement, the reward terms, the episode's running
-sums and the observations); the single env calls them as :func:`step_controls_kernel`
-and :func:`step_post_kernel`, the same operations with the arrays that stay for an
-episode handed over as one table of addresses (:func:`array_table`: a compiled call
-pays per argument) and called through their compiled entries
-(:func:`mjrescue.envs.calls.compiled_entry`),
-the batched step (:mod:`.batch`) as they are. Both repeat the numpy code's arithmetic operation by
-operation (sums in numpy's order): :func:`controls_kernel` that of
-:func:`~mjrescue.envs.formation.behaviors.combine_forces` and
-``FormationParallelEnv._controls``, :func:`post_physics_kernel` that of
-``FormationParallelEnv._sense``, ``_evaluate``, ``touching_obstacle``,
-``formation_displacement`` and ``_observe`` (:mod:`mjrescue.envs.formation.env`). So
+sums and the observations); the single env calls them as
+:func:`~.single_kernels.step_controls_kernel` and
+:func:`~.single_kernels.step_post_kernel` (:mod:`.single_kernels`: the same operations
+with the arrays that stay for an episode handed over as one table of addresses), the
+batched step (:mod:`.batch`) as they are. Both repeat the reference's arithmetic
+operation by operation (sums in numpy's order): :func:`controls_kernel` that of
+:func:`~mjrescue.envs.formation.behaviors.combine_forces` and ``FormationTask._controls``,
+:func:`post_physics_kernel` that of ``FormationTask._sense``, ``_evaluate``,
+``touching_obstacle``, ``formation_displacement`` and ``_observe``
+(:mod:`mjrescue.envs.formation.env`); the reward terms are :func:`_rewards`. So
 trajectories stay those of the numpy implementation:
-``tests/test_formation_speed.py::test_trajectories_equal_the_recorded_numpy_implementation``
-replays a fixture recorded from the numpy code on the compiled step, and
-``tests/test_formation_speed.py::test_other_paths_give_the_same_trajectories`` runs the
-numpy hooks against the same fixture.
+``tests/test_formation_engines.py`` replays a fixture recorded from the numpy code on
+every engine.
 """
 
 from __future__ import annotations
@@ -42,18 +39,18 @@ import numpy as np
 
 from mjrescue.envs.formation.behaviors import BEHAVIORS, behavior_vectors
 
-from ..base import _state_check
-from ..calls import _b_at, _f32_at, _f64_at, _i32_at, address_table, update_table
-from ..calls import bools as _bools
-from ..calls import f64s as _f64s
-from ..calls import i32s as _i32s
-from ..calls import i32s_strided as _i32s_strided
-from ..calls import i64s as _i64s
-from ..sensing import cast_rays
+from ...base import FAULT_LEFT_WORLD, _state_check, outside_world
+from ...calls import _b_at, _f32_at, _f64_at, _i32_at
+from ..task import (B_AVOID_NEIGHBOR, B_AVOID_OBSTACLE, B_F_CONTROL, B_INFO_F_BB,
+                    B_INFO_F_CONTROL, B_MAINTAIN_FORMATION, B_MOVE_TO_GOAL, B_SLOTS, B_TOTAL,
+                    COLLISION, DISTANCE_TO_GOAL, F_AGENT_RADIUS, F_ARENA_SIZE, F_BOUNDS,
+                    F_GOAL_RADIUS, F_K_ARG, F_K_FD, F_K_GRG, F_K_OC, F_OBSTACLE_RADIUS, FD_FINAL,
+                    FD_MEAN, FORMATION_DISPLACEMENT, REACHED_GOAL, REWARD, REWARD_ARG, REWARD_FD,
+                    REWARD_GRG, REWARD_OC, TASK_FLOATS)
+from ...sensing import cast_rays
+from . import covers
 
 
-def covers(reference: str, assignment: str) -> bool:
-    return reference == "unit-center" and assignment == "fixed"
 
 
 @numba.njit(cache=True, inline="always")
@@ -85,7 +82,8 @@ def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
     #      neighbor_margin, inside_gain
     n = pos.shape[0]
-    m2g, mf, ao, an, slots = out[0], out[1], out[2], out[3], out[5]
+    m2g, mf = out[B_MOVE_TO_GOAL], out[B_MAINTAIN_FORMATION]
+    ao, an, slots = out[B_AVOID_OBSTACLE], out[B_AVOID_NEIGHBOR], out[B_SLOTS]
     cnt = 0
     rx = 0.0
     ry = 0.0
@@ -174,7 +172,7 @@ def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm,
                     sy += mag * (dy / dist)
         an[i, 0] = sx
         an[i, 1] = sy
-    tot = out[4]
+    tot = out[B_TOTAL]
     for i in range(n):
         for c in range(2):
             if act[i]:
@@ -209,8 +207,8 @@ def behavior_vectors_compiled(pos, goal, *, radius, circles, circle_radius, aren
                        float(circle_radius), float(W), float(H),
                        np.ascontiguousarray(offsets, dtype=np.float64), _params(params), out)
     res = {b: out[k] for k, b in enumerate(BEHAVIORS)}
-    res["total"] = out[4]
-    res["slots"] = out[5]
+    res["total"] = out[B_TOTAL]
+    res["slots"] = out[B_SLOTS]
     res["keeps"] = keeps
     return res
 
@@ -229,10 +227,7 @@ def fast_behavior_vectors(pos, goal, *, radius, circles, circle_radius, arena, o
 
 
 # ------------------------------------------------------------ the env's step
-# Views of a contiguous array's memory in another shape: what ``a.reshape(shape)``
-# gives, without numba's reshape helper (a call of some 20 ns, against none: the
-# post-physics step takes some twenty such views). They hold no reference count: the
-# array viewed outlives them (an argument of the kernel that takes them).
+# ------------------------------------------------------------ the env's step
 @numba.njit(cache=True, inline="always")
 def _check_view(a, size):
     if not a.flags.c_contiguous or a.size != size:
@@ -278,6 +273,18 @@ def _clip_norm2(x, y, limit):
         s = limit / max(n, 1e-12)
         return x * s, y * s
     return x * 1.0, y * 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def algorithm2(bx, by, fx, fy, residual):
+    """The study's Algorithm 2 for one robot (``behaviors.combine_forces``): clip
+    F_bb ``(bx, by)`` and F_rl ``(fx, fy)`` to norm 1, add, clip the sum to norm 1;
+    without ``residual`` F_rl alone, clipped. Returns F_control."""
+    if residual:
+        bx, by = _clip_norm2(bx, by, 1.0)
+        rx, ry = _clip_norm2(fx, fy, 1.0)
+        return _clip_norm2(bx + rx, by + ry, 1.0)
+    return _clip_norm2(fx, fy, 1.0)
 
 
 @numba.njit(cache=True)
@@ -343,12 +350,8 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
     for i in range(n):
         if not active[i]:
             ux, uy = 0.0, 0.0
-        elif residual:
-            bx, by = _clip_norm2(f_bb[i, 0], f_bb[i, 1], 1.0)
-            rx, ry = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
-            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
         else:
-            ux, uy = _clip_norm2(f_rl[i, 0], f_rl[i, 1], 1.0)
+            ux, uy = algorithm2(f_bb[i, 0], f_bb[i, 1], f_rl[i, 0], f_rl[i, 1], residual)
         f_control[i, 0] = ux
         f_control[i, 1] = uy
         if active[i]:
@@ -359,84 +362,6 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
             u[i, 1] = 0.0
         ctrl[agent_ctrl[i, 0]] = u[i, 0]
         ctrl[agent_ctrl[i, 1]] = u[i, 1]
-    return -1
-
-
-@numba.njit(cache=True)
-def step_controls_kernel(ax, ay, agent, prev, blk, tab):
-    """:func:`controls_kernel` in one call of six arguments for the single env's
-    step (a compiled call pays per argument, about 0.05 us an array, over half a
-    microsecond for controls_kernel's eleven): the same operations, in the same
-    order, on scalars instead of the ``f_rl`` and ``u`` buffers. The arrays
-    fixed for an episode, ``cf``, ``ci``, ``ctrl`` and the env's ``active``, come as
-    the episode's :func:`array_table` ``tab``.
-
-    ``cf`` float64: the box ``lo``, ``hi`` (4), then ``f_rl (n, 2)``, the residual
-    forces, as :func:`controls_kernel` takes them; ``ci`` int64: ``check`` (raw
-    continuous actions: finite check and box clip), ``residual``, then
-    ``agent_ctrl (n, 2)``. With ``agent >= 0`` robot ``agent`` acts ``(ax, ay)``
-    (the action's two numbers as floats: a float32 action widened exactly, as
-    ``np.float64`` of its elements) and every other robot the zero action, ``f_rl``
-    unread: what the Gymnasium view's step hands the env. ``prev[4]`` is F_bb;
-    writes F_control into ``blk[6]`` and the motor commands into ``ctrl``. Returns
-    the first robot with a non-finite action (nothing written), else -1.
-    """
-    return _controls_core(ax, ay, agent, prev, blk, tab)
-
-
-@numba.njit(cache=True)
-def step_controls_action_kernel(action, agent, prev, blk, tab):
-    """:func:`step_controls_kernel` for robot ``agent`` acting ``action``, a 1-d float32
-    or float64 array of any strides (compiled for each of the two, layout ``A``),
-    read here: the Gymnasium view's step hands the action itself, without making
-    Python floats of it. ``action[0]`` and ``action[1]`` are widened to float64
-    exactly, as ``np.float64`` of the elements (what ``tolist`` gives). Returns -2,
-    having written nothing, where the action does not hold two numbers; else as
-    :func:`step_controls_kernel`."""
-    if action.shape[0] != 2:
-        return -2
-    return _controls_core(np.float64(action[0]), np.float64(action[1]), agent, prev, blk, tab)
-
-
-@numba.njit(cache=True, inline="always")
-def _controls_core(ax, ay, agent, prev, blk, tab):
-    # step_controls_kernel's body (see its doc)
-    cf, ci, ctrl, active = _f64s(tab, 14), _i64s(tab, 15), _f64s(tab, 16), _bools(tab, 18)
-    n = active.shape[0]
-    check, residual = ci[0] != 0, ci[1] != 0
-    if check:
-        for i in range(n):
-            if active[i]:
-                for c in range(2):
-                    x = ((ax if c == 0 else ay) if i == agent else 0.0) if agent >= 0 \
-                        else cf[4 + 2 * i + c]
-                    if not math.isfinite(x):
-                        return i
-    for i in range(n):
-        if agent >= 0:
-            fx = ax if i == agent else 0.0
-            fy = ay if i == agent else 0.0
-        else:
-            fx, fy = cf[4 + 2 * i], cf[5 + 2 * i]
-        if check:
-            fx = min(max(fx, cf[0]), cf[2])
-            fy = min(max(fy, cf[1]), cf[3])
-        if not active[i]:
-            ux, uy = 0.0, 0.0
-        elif residual:
-            bx, by = _clip_norm2(prev[4, i, 0], prev[4, i, 1], 1.0)
-            rx, ry = _clip_norm2(fx, fy, 1.0)
-            ux, uy = _clip_norm2(bx + rx, by + ry, 1.0)
-        else:
-            ux, uy = _clip_norm2(fx, fy, 1.0)
-        blk[6, i, 0] = ux
-        blk[6, i, 1] = uy
-        if active[i]:
-            ctrl[ci[2 + 2 * i]] = _clip1(ux)
-            ctrl[ci[3 + 2 * i]] = _clip1(uy)
-        else:
-            ctrl[ci[2 + 2 * i]] = 0.0
-            ctrl[ci[3 + 2 * i]] = 0.0
     return -1
 
 
@@ -469,27 +394,30 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     ``geom_xpos``, ``geom_xmat``; ``active``; ``ep``, the episode's goal, obstacles
     and running sums in the layout of ``mjrescue.envs.formation.env._episode_layout``;
     the step count), what is fixed per env (:func:`pack_static`'s ``ints`` and
-    ``floats``: indices, the sensor's arrays, agent_radius, obstacle_radius,
-    arena_size, goal_radius, k_arg, k_grg, k_oc, k_fd; the behaviour gains ``prm``
+    ``floats``: indices, the sensor's arrays, ``fprm``, the
+    :data:`~mjrescue.envs.formation.task.TASK_FLOATS`; the
+    behaviour gains ``prm``
     of :func:`_params`, read-only as for :func:`behavior_vectors_compiled`; the
     sensor's buffers ``dist4``, ``gid4``, ``pow4`` and ``pnt``), the physics check's
     arrays, then the outputs.
 
     Updates the sensor buffers (``pow4`` holds the powers) and the running sums in
-    ``ep`` in place, and writes ``beh (9, n, 2)``: the four behaviour vectors, total
-    and slots (0-5), and copies of ``beh[6]`` (f_control, set by the caller) and of
-    the total (7, 8) for the infos; ``keeps_out (n,)``; ``terms (n, 9)``:
-    reward_arg, reward_grg, reward_oc, reward_fd, distance_to_goal,
-    formation_displacement, collision 0/1, reached_goal 0/1, reward; the
+    ``ep`` in place, and writes ``beh (9, n, 2)``, the rows of
+    :data:`~mjrescue.envs.formation.task.BLOCK` before ``keeps`` (the four behaviour
+    vectors, total and slots; the infos' copies of f_control, set by the caller in
+    ``B_F_CONTROL``, and of the total); ``keeps_out (n,)``; ``terms (n,
+    len(STEP_TERMS))``, a row of :data:`~mjrescue.envs.formation.task.STEP_TERMS` a
+    robot; the
     observations ``obs (n, 8 + 2 R + 1)`` float32. Returns ``(group, last, code)``:
     any robot reached the goal, the episode's last step, the physics check's code.
     (Outputs are passed in, not returned: numba's boxing of each returned array
     costs about a microsecond.)
 
-    With ``check`` it first runs the base env's physics-fault check
-    (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``);
-    on a fault (code != 0) it returns at once, changing nothing but
-    ``warning_counts``.
+    With ``check`` it first runs the base env's physics-fault checks
+    (:func:`mjrescue.envs.base._state_check` on ``warnings``, ``qpos``, ``qvel``, then
+    the world check against the bounds of ``fprm`` (:data:`~.task.TASK_FLOATS`):
+    ``FAULT_LEFT_WORLD``); on a fault (code != 0) it returns at once, changing
+    nothing but ``warning_counts``.
     """
     n = active.shape[0]
     return _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm,
@@ -558,7 +486,13 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     o += G
     offsets = _f64_2d(floats[o:o + 2 * n], n, 2)
     o += 2 * n
-    fprm = floats[o:o + 8]
+    fprm = floats[o:o + len(TASK_FLOATS)]
+    if check:  # the world check (envs/base.py's fault contract): nothing written yet
+        bounds = fprm[F_BOUNDS:F_BOUNDS + 4]
+        for i in range(n):
+            if active[i] and outside_world(qpos[agent_qpos[i, 0]], qpos[agent_qpos[i, 1]],
+                                           bounds):
+                return False, False, FAULT_LEFT_WORLD
     # ray sensing (RaySensor.sense)
     for i in range(n):
         b = agent_body[i]
@@ -573,20 +507,46 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     for i in range(n):
         pos[i, 0] = qpos[agent_qpos[i, 0]]
         pos[i, 1] = qpos[agent_qpos[i, 1]]
-    r_a, r_o, L, goal_radius = fprm[0], fprm[1], fprm[2], fprm[3]
-    k_arg, k_grg, k_oc, k_fd = fprm[4], fprm[5], fprm[6], fprm[7]
+    r_a, r_o, L = fprm[F_AGENT_RADIUS], fprm[F_OBSTACLE_RADIUS], fprm[F_ARENA_SIZE]
     _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
     if not evaluate:
         _observe_rows(beh, powers, obs, n, R, agent)
         return False, False, 0
-    for i in range(n):  # the infos' copies: f_control (beh[6]) and f_bb
+    for i in range(n):  # the infos' copies: f_control and f_bb
         for c in range(2):
-            beh[7, i, c] = beh[6, i, c]
-            beh[8, i, c] = beh[4, i, c]
-    # evaluation (FormationParallelEnv._evaluate, touching_obstacle,
-    # formation_displacement)
+            beh[B_INFO_F_CONTROL, i, c] = beh[B_F_CONTROL, i, c]
+            beh[B_INFO_F_BB, i, c] = beh[B_TOTAL, i, c]
+    # evaluation (FormationTask._evaluate, touching_obstacle, formation_displacement)
+    group, cnt = _measure(pos, active, keeps, beh, goal, circles, prev_pos, travelled,
+                          touch_steps, fd_agent_sum, fprm, fd_act, terms)
+    fd_now = 0.0
+    if cnt > 0:
+        fd_now = _np_sum(fd_act, cnt) / cnt
+        fd_sum[0] += fd_now
+    last = group or steps >= max_steps
+    if fd_mode == FD_FINAL:
+        fd_total = fd_now
+    elif fd_mode == FD_MEAN:
+        fd_total = fd_sum[0] / steps
+    else:
+        fd_total = fd_sum[0]
+    _rewards(terms, active, group, last, fd_total, fprm, returns)
+    _observe_rows(beh, powers, obs, n, R, agent)
+    return group, last, 0
+
+
+@numba.njit(cache=True, inline="always")
+def _measure(pos, active, keeps, beh, goal, circles, prev_pos, travelled, touch_steps,
+             fd_agent_sum, fprm, fd_act, terms):
+    # FormationTask._evaluate's measurements (touching_obstacle,
+    # formation_displacement, the goal distance, the running sums), into terms'
+    # columns DISTANCE_TO_GOAL, FORMATION_DISPLACEMENT, COLLISION and REACHED_GOAL
+    # (0/1); the active robots' slot distances into fd_act. Returns (group, count of
+    # active robots)
+    n = pos.shape[0]
+    r_a, r_o, L = fprm[F_AGENT_RADIUS], fprm[F_OBSTACLE_RADIUS], fprm[F_ARENA_SIZE]
+    goal_radius = fprm[F_GOAL_RADIUS]
     tol = 1e-3
-    # (touching and reaching are kept as terms' 0/1 columns 6 and 7)
     cnt = 0
     group = False
     for i in range(n):
@@ -615,7 +575,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             touch_steps[i] += 1.0
         fd = 0.0
         if keeps[i]:
-            dx, dy = beh[5, i, 0] - px, beh[5, i, 1] - py
+            dx, dy = beh[B_SLOTS, i, 0] - px, beh[B_SLOTS, i, 1] - py
             fd = math.sqrt(dx * dx + dy * dy)
         fd_agent_sum[i] += fd
         if active[i]:
@@ -623,38 +583,33 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
             cnt += 1
         reached = (dist <= goal_radius) and active[i]
         group = group or reached
-        terms[i, 4] = dist
-        terms[i, 5] = fd
-        terms[i, 6] = 1.0 if t else 0.0
-        terms[i, 7] = 1.0 if reached else 0.0
-    fd_now = 0.0
-    if cnt > 0:
-        fd_now = _np_sum(fd_act, cnt) / cnt
-        fd_sum[0] += fd_now
-    last = group or steps >= max_steps
-    if fd_mode == 0:
-        fd_total = fd_now
-    elif fd_mode == 1:
-        fd_total = fd_sum[0] / steps
-    else:
-        fd_total = fd_sum[0]
-    for i in range(n):
-        r_arg = k_arg if terms[i, 7] != 0.0 else 0.0
+        terms[i, DISTANCE_TO_GOAL] = dist
+        terms[i, FORMATION_DISPLACEMENT] = fd
+        terms[i, COLLISION] = 1.0 if t else 0.0
+        terms[i, REACHED_GOAL] = 1.0 if reached else 0.0
+    return group, cnt
+
+
+@numba.njit(cache=True, inline="always")
+def _rewards(terms, active, group, last, fd_total, fprm, returns):
+    # the reward terms of FormationTask._evaluate (eq. 3.2-3.6) into terms' reward
+    # columns, their sum into REWARD and the returns (0 for a robot that left)
+    k_arg, k_grg, k_oc, k_fd = fprm[F_K_ARG], fprm[F_K_GRG], fprm[F_K_OC], fprm[F_K_FD]
+    for i in range(terms.shape[0]):
+        r_arg = k_arg if terms[i, REACHED_GOAL] != 0.0 else 0.0
         r_grg = k_grg if group else 0.0
-        r_oc = -k_oc if terms[i, 6] != 0.0 else 0.0
+        r_oc = -k_oc if terms[i, COLLISION] != 0.0 else 0.0
         r_fd = -k_fd * fd_total if last else 0.0
-        terms[i, 0] = r_arg
-        terms[i, 1] = r_grg
-        terms[i, 2] = r_oc
-        terms[i, 3] = r_fd
+        terms[i, REWARD_ARG] = r_arg
+        terms[i, REWARD_GRG] = r_grg
+        terms[i, REWARD_OC] = r_oc
+        terms[i, REWARD_FD] = r_fd
         if active[i]:
             r = ((r_arg + r_grg) + r_oc) + r_fd
-            terms[i, 8] = r
+            terms[i, REWARD] = r
             returns[i] += r
         else:
-            terms[i, 8] = 0.0
-    _observe_rows(beh, powers, obs, n, R, agent)
-    return group, last, 0
+            terms[i, REWARD] = 0.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -674,115 +629,6 @@ def _observe_rows(beh, powers, obs, n, R, agent):
             obs[j, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
             obs[j, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
         obs[j, D - 1] = _clip_obs(np.float32(i / idv))
-
-
-@numba.njit(cache=True)
-def step_post_kernel(tab, steps, check, blk, obs):
-    return _step_post(tab, steps, check, blk, obs, -1, True)
-
-
-@numba.njit(cache=True)
-def reset_post_kernel(tab, blk, obs):
-    """The sensing, behaviour vectors and observations of a reset's state
-    (FormationParallelEnv's ``_sense`` and ``_observe`` of every robot) through the
-    step's table: :func:`step_post_kernel` without the physics check and the
-    evaluation. Writes the sensor's buffers, ``blk`` 0-5 and 9 (behaviours, slots,
-    formation flags) and ``obs (n, D)``; leaves ``ep`` and the step's rows alone."""
-    _step_post(tab, 0, False, blk, obs, -1, False)
-
-
-@numba.njit(cache=True)
-def step_post_agent_kernel(tab, steps, check, blk, obs, agent):
-    """:func:`step_post_kernel` for the one-robot step of the Gymnasium view: only
-    robot ``agent``'s observation is made, into ``obs (D,)`` (float32)."""
-    return _step_post(tab, steps, check, blk, _f32_2d(obs, 1, obs.shape[0]), agent, True)
-
-
-@numba.njit(cache=True)
-def _step_post(tab, steps, check, blk, obs, agent, evaluate):
-    """:func:`post_physics_kernel` for the single env's step, in five arguments (see
-    :func:`step_controls_kernel`): the arrays fixed for an episode come as its
-    :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
-    physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
-    followed by the 11 behaviour gains of :func:`_params`; the ray origins, the
-    positions and the active robots' formation displacements are the table's scratch
-    array (``6 n`` floats), so the step allocates nothing, and the formation flags
-    (``keeps``) go into ``blk[9, :, 0]`` (1.0 or 0.0) of the step's block
-    ``blk (10, n, 2)``."""
-    active = _bools(tab, 18)
-    n = active.shape[0]
-    qpos, qvel = _f64s(tab, 0), _f64s(tab, 1)
-    xpos = _f64_2d(_f64s(tab, 2), tab[3 * 2 + 1] // 3, 3)
-    geom_xpos = _f64_2d(_f64s(tab, 3), tab[3 * 3 + 1] // 3, 3)
-    geom_xmat = _f64_2d(_f64s(tab, 4), tab[3 * 4 + 1] // 9, 9)
-    warnings, ep, warning_counts = _i32s_strided(tab, 5), _f64s(tab, 6), _i32s(tab, 7)
-    ints, floats = _i32s(tab, 8), _f64s(tab, 9)
-    R = tab[3 * 10 + 1] // (2 * n)
-    if tab[3 * 10 + 1] != 2 * n * R or tab[3 * 11 + 1] != 2 * n * R or \
-            tab[3 * 12 + 1] != 2 * n * R:
-        raise ValueError("the sensor's buffers must hold (1, n, R, 2) items")
-    dist4 = numba.carray(_f64_at(tab[3 * 10]), (1, n, R, 2))
-    gid4 = numba.carray(_i32_at(tab[3 * 11]), (1, n, R, 2))
-    pow4 = numba.carray(_f64_at(tab[3 * 12]), (1, n, R, 2))
-    terms = _f64_2d(_f64s(tab, 13), n, tab[3 * 13 + 1] // n)
-    nw = np.int64(ints[ints.shape[0] - 1])
-    wids = ints[ints.shape[0] - 1 - nw:ints.shape[0] - 1]
-    prm = floats[floats.shape[0] - 11:]
-    scr = _f64s(tab, 17)
-    pnt = _f64_3d(scr[0:3 * n], 1, n, 3)
-    pos = _f64_2d(scr[3 * n:5 * n], n, 2)
-    fd_act = scr[5 * n:6 * n]
-    group, last, code = _post_core(
-        qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats, prm, dist4, gid4,
-        pow4, pnt, check, warnings, wids, warning_counts, qvel, blk, blk[9, :, 0], terms, obs,
-        pos, fd_act, agent, evaluate)
-    if code == 0:
-        for i in range(n):
-            blk[9, i, 1] = 0.0
-    return group, last, code
-
-
-# ------------------------------------------------ the single env's array table
-#: The dtypes of an :func:`array_table`'s arrays, in its order: ``data``'s qpos, qvel,
-#: xpos, geom_xpos, geom_xmat, warning numbers; the episode's ``_ep`` and warning counts;
-#: ``ints``, ``floats``; the sensor's dist4, gid4, pow4; the step's rows; the controls'
-#: ``cf``, ``ci`` and ``data.ctrl``; the post-physics step's scratch (``6 n`` floats);
-#: the env's ``active``.
-TABLE_DTYPES = tuple(np.dtype(t) for t in (
-    np.float64, np.float64, np.float64, np.float64, np.float64, np.int32, np.float64,
-    np.int32, np.int32, np.float64, np.float64, np.int32, np.float64, np.float64,
-    np.float64, np.int64, np.float64, np.float64, np.bool_))
-_STRIDED = 5  # the warning numbers
-
-
-def array_table(arrays) -> np.ndarray:
-    """The arrays a formation env's compiled step reads and writes that stay for an
-    episode, as one int64 array of ``(address, size, step)`` triples: one argument
-    of :func:`step_post_kernel` and :func:`step_controls_kernel` instead of
-    nineteen (each array argument of a compiled call costs about 0.05 us: numba
-    wraps it for the call). The kernels view the memory in place (``numba.carray``),
-    so they read and write the very arrays given; those views hold no reference
-    count, so the kernels' many slices of them count none either (the post-physics
-    call took about 6 us with the arrays as arguments, about 3 us with the table,
-    on the same state).
-
-    ``arrays`` in the order of :data:`TABLE_DTYPES`, each of its dtype and
-    C-contiguous, but the warning numbers (a field of MuJoCo's struct array): one
-    dimension, a positive stride that is a multiple of its item; anything else
-    raises ``TypeError``. The table holds no reference: whoever calls the kernels with it
-    keeps ``arrays`` alive as long (``_FastStep.calls`` holds both), and an array
-    replaced (a new episode's ``_ep``) needs its triple rewritten
-    (:func:`update_array_table`) or a new table.
-    """
-    return address_table(arrays, TABLE_DTYPES, strided=(_STRIDED,), name="array_table")
-
-
-def update_array_table(tab: np.ndarray, arrays, positions) -> None:
-    """:func:`array_table`'s triples of ``arrays[k]``, ``k`` in ``positions``, written
-    into ``tab`` in place (with its checks): the table of a new episode, whose
-    arrays are the last one's but a few (its ``_ep`` and warning counts)."""
-    update_table(tab, arrays, TABLE_DTYPES, positions, strided=(_STRIDED,),
-                 name="array_table")
 
 
 @numba.njit(cache=True)
