@@ -27,13 +27,12 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from mjrescue.agents.controllers import get_controller
 
 from ..presets import formation as _presets  # noqa: F401  (the presets, registered)
 from ..runio import atomic_write_text, read_json
 from .. import trainer
 from ..formation_study import evaluate_formation, experiment_env_kwargs
-from .toolkit import ReportRun, csv_text, fmt, fmt_p, md_table, pyplot, study_report
+from .toolkit import ReportRun, csv_text, fmt, md_table, pyplot, study_report
 
 EXPERIMENT = 2
 #: Entropy coefficients: the study's c2, Baselines' PPO2 default.
@@ -78,7 +77,7 @@ def train_trial(params: dict, seed: int) -> dict:
             trainer.train(trainer.resolve_config(
                 f"formation-exp{EXPERIMENT}", run_dir, algo="ppo", timesteps=params["timesteps"],
                 seed=params["seed"], n_copies=1, eval_every=params["eval_every"],
-                eval_episodes=1, progress=False,
+                checkpoint_every=params["eval_every"], eval_episodes=1, progress=False,
                 hp_overrides={**HP, "ent_coef": params["ent_coef"]}))
     m = read_json(run_dir / "metrics.json")
     rows = trainer.read_csv_rows(run_dir / "metrics.csv")
@@ -225,10 +224,16 @@ def _curve_figure(curves: list[dict], fc: dict):
     return fig
 
 
+def _it(v):
+    """Iterations as an integer (n/a for a run that did not reach the goal)."""
+    return int(v) if v is not None and np.isfinite(v) else None
+
+
 def _text(scripted, summary, rows, figure) -> str:
     fc = scripted[0]
+    n = max(s["seeds"] for s in summary)
     head = ["policy", "iterations", "vs FC", "mean reward", "vs FC", "success", "OCF"]
-    srows = [[s["policy"], s["iterations_to_goal"], s["iterations_to_goal"] / fc[
+    srows = [[s["policy"], _it(s["iterations_to_goal"]), s["iterations_to_goal"] / fc[
         "iterations_to_goal"], s["mean_reward"], s["mean_reward"] / fc["mean_reward"],
         s["success_rate"], s["obstacle_collision_frequency"]] for s in scripted]
     lrows = [[s["candidate"], s["seeds"], s["all_reach_goal"], s["median_iterations"],
@@ -236,13 +241,14 @@ def _text(scripted, summary, rows, figure) -> str:
               f"{fmt(s['reward_vs_fc_iqm'])} [{fmt(s['reward_vs_fc_lo'])}, "
               f"{fmt(s['reward_vs_fc_hi'])}]", s["flat"], s["meets_iterations"],
               s["meets_reward"]] for s in summary]
-    prow = [[r["candidate"], r["seed"], r["iterations_to_goal"], r["mean_reward"],
+    prow = [[r["candidate"], r["seed"], _it(r["iterations_to_goal"]), r["mean_reward"],
              r["reward_vs_fc"], r["train_episodes"], r["flat_at_cap"]] for r in rows]
     met = [s["candidate"] for s in summary if s["meets_iterations"]]
     return "\n".join([
         "## What the task allows (scripted residuals, one deterministic episode each)", "",
         md_table(head, srows), "",
-        f"The study's FC took {PAPER['fc_iterations']} iterations (ours {fc['iterations_to_goal']})"
+        f"The study's FC took {PAPER['fc_iterations']} iterations (ours "
+        f"{_it(fc['iterations_to_goal'])})"
         f" and its PPO {PAPER['ppo_iterations']}.", "",
         "## PPO under the study's protocol", "",
         md_table(["candidate", "seeds", "goal in every seed", "median iterations",
@@ -256,11 +262,11 @@ def _text(scripted, summary, rows, figure) -> str:
         f"{fmt(100 * FLAT_TOL, 0)} % below the best before them (fixed before the runs); a "
         "curve not flat at the cap means the budget, not the learner, ended the run.",
         "The two candidates are compared on the same seeds (Wilcoxon signed-rank on the final "
-        "iterations, in metrics.json); with 5 seeds its smallest two-sided p is 0.0625, so it "
-        "cannot reject at 5 % and is descriptive only.", "",
+        f"iterations, in metrics.json); with {n} seeds its smallest two-sided p is "
+        f"{fmt(2 / 2 ** n, 4)}, so it cannot reject at 5 % and is descriptive only.", "",
         f"![learning curves]({figure})", "",
         "## Every run", "",
         md_table(["candidate", "seed", "iterations", "mean reward", "vs FC", "training episodes",
                   "flat at the cap"], prow),
-        "", fmt_p(0.05) and "",
+        "",
     ])
