@@ -130,7 +130,8 @@ def test_quick_report_writes_its_files(tmp_path, name, files):
 
 # ------------------------------------------------------------------ study 1's grid and score
 def test_table2_score_and_checks():
-    from mjrescue.train.reports.evacuation import (PAPER_TABLE2, table2_checks, table2_score)
+    from mjrescue.train.reports.evacuation import PAPER_TABLE2
+    from mjrescue.train.reports.evacuation_grid import table2_checks, table2_score
 
     paper = {k: dict(time_mean=v["time_mean"], deaths_mean=v["deaths_mean"],
                      greedy_exit_share=1.0) for k, v in PAPER_TABLE2.items()}
@@ -148,7 +149,8 @@ def test_table2_score_and_checks():
 
 
 def test_paper_table3_follows_from_its_table2_with_the_reward_rows_swapped():
-    from mjrescue.train.reports.evacuation import PAPER_TABLE3, paper_table3_from_table2
+    from mjrescue.train.reports.evacuation import PAPER_TABLE3
+    from mjrescue.train.reports.evacuation_table2 import paper_table3_from_table2
 
     d = paper_table3_from_table2()
     for src in ("environment", "condition", "environment:condition"):
@@ -164,7 +166,8 @@ def test_paper_table3_follows_from_its_table2_with_the_reward_rows_swapped():
 
 
 def test_grid_points_cover_every_combination():
-    from mjrescue.train.reports.evacuation import TABLE2_GRID, grid_points, point_spec
+    from mjrescue.train.reports.evacuation_grid import grid_points, point_spec
+    from mjrescue.train.reports.evacuation_table2 import TABLE2_GRID
 
     pts = grid_points(TABLE2_GRID)
     assert len(pts) == np.prod([len(v) for v in TABLE2_GRID.values()])
@@ -241,7 +244,7 @@ def test_rules_in_words_follow_the_config():
 
 
 def test_table2_pick_prefers_points_whose_greedy_paths_leave_the_complex_room():
-    from mjrescue.train.reports.evacuation import table2_pick
+    from mjrescue.train.reports.evacuation_grid import table2_pick
 
     rows = [dict(score=1.0, greedy_complex=False), dict(score=3.0, greedy_complex=True),
             dict(score=2.0, greedy_complex=True), dict(score=2.0, greedy_complex=True)]
@@ -251,7 +254,7 @@ def test_table2_pick_prefers_points_whose_greedy_paths_leave_the_complex_room():
 
 
 def test_airport_pick_rule():
-    from mjrescue.train.reports.evacuation import AIRPORT_CANDIDATES, airport_pick
+    from mjrescue.train.reports.evacuation_airports import AIRPORT_CANDIDATES, airport_pick
 
     names = list(AIRPORT_CANDIDATES)
     text = [n for n in names if not AIRPORT_CANDIDATES[n][3]]
@@ -269,7 +272,7 @@ def test_airport_pick_rule():
 def test_interaction_from_grid_names_where_it_holds():
     """The Table 3 explanation counts, per learning rate, the exit-rule points whose three
     interactions reach p < 0.001, and names the nearest such point to the study's cells."""
-    from mjrescue.train.reports.evacuation import _interaction_from_grid
+    from mjrescue.train.reports.evacuation_table2 import _interaction_from_grid
 
     def pt(alpha, sig, ok, score, gs, gc):
         p = 1e-6 if sig else 0.5

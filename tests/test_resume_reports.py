@@ -71,15 +71,18 @@ def _csv(path: Path, drop=()) -> list[dict]:
                 for r in csv.DictReader(fh)]
 
 
-def _check_resume(tmp_path, monkeypatch, run, module, fns: list[str], csvs: list[str],
+def _check_resume(tmp_path, monkeypatch, run, module, fns: list, csvs: list[str],
                   delete: int = 3, drop=(), keep=lambda f: True):
-    """The protocol of the module docstring; ``fns``: trial functions of the report."""
+    """The protocol of the module docstring; ``fns``: trial functions of the report, each
+    a name in ``module`` or a ``(module, name)`` pair."""
     _keep_cache(monkeypatch)
     out = tmp_path / "run"
+    where = dict((fn[1], fn[0]) if isinstance(fn, tuple) else (fn, module) for fn in fns)
+    fns = list(where)
     logs = {fn: tmp_path / f"log-{fn}" for fn in fns}
     fail = [None]
     for fn in fns:
-        _instrument(monkeypatch, module, fn, logs[fn], fail)
+        _instrument(monkeypatch, where[fn], fn, logs[fn], fail)
     run(out)
     ref = {c: _csv(out / c, drop) for c in csvs}
     first = {fn: _calls(logs[fn]) for fn in fns}
@@ -115,50 +118,54 @@ def _check_resume(tmp_path, monkeypatch, run, module, fns: list[str], csvs: list
 # ------------------------------------------------------------------ evacuation
 def test_evacuation_study_2_resumes(tmp_path, monkeypatch):
     from mjrescue.train.reports import evacuation as ev
+    from mjrescue.train.reports import evacuation_study2 as study2
 
-    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_study2(out, quick=True), ev,
+    _check_resume(tmp_path, monkeypatch, lambda out: study2.run_study2(out, quick=True), ev,
                   ["convergence_trial"], ["results.csv", "convergence.csv"],
                   drop=("kernel_", "python_"))
 
 
 def test_evacuation_airports_resumes(tmp_path, monkeypatch):
     from mjrescue.train.reports import evacuation as ev
+    from mjrescue.train.reports import evacuation_airports as airports
 
     # in this process (the local pool would run the instrumented function in workers)
-    real = ev.run_convergence
-    monkeypatch.setattr(ev, "run_convergence",
+    real = airports.run_convergence
+    monkeypatch.setattr(airports, "run_convergence",
                         lambda *a, **k: real(*a, **{**k, "workers": 0}))
-    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_airports(out, quick=True), ev,
+    _check_resume(tmp_path, monkeypatch, lambda out: airports.run_airports(out, quick=True), ev,
                   ["convergence_trial"], ["results.csv", "curves.csv", "variants.csv"])
 
 
 def test_evacuation_table_2_resumes(tmp_path, monkeypatch):
     from mjrescue.train.reports import evacuation as ev
+    from mjrescue.train.reports import evacuation_grid as grid
+    from mjrescue.train.reports import evacuation_table2 as t2
 
-    real = ev.run_conditions
+    real = t2.run_conditions
 
     def small(specs, trials, episodes, seed, **k):  # smaller than --quick: 3 x 60 per cell
         return real(specs, 3, 60, seed, **{**k, "workers": 0})
 
-    real_grid = ev.run_grid
+    real_grid = t2.run_grid
 
     def small_grid(points, trials, episodes, seed, **k):  # two points, 2 x 60 per cell
         return real_grid(points, 2, 60, seed, **{**k, "workers": 0})
 
-    monkeypatch.setattr(ev, "run_conditions", small)
-    monkeypatch.setattr(ev, "run_grid", small_grid)
-    monkeypatch.setattr(ev, "QUICK_TABLE2_GRID", {**ev.QUICK_TABLE2_GRID, "threats": ("layout",)})
-    _check_resume(tmp_path, monkeypatch, lambda out: ev.run_table2(out, quick=True), ev,
-                  ["condition_trial", "grid_trial"],
+    monkeypatch.setattr(t2, "run_conditions", small)
+    monkeypatch.setattr(t2, "run_grid", small_grid)
+    monkeypatch.setattr(t2, "QUICK_TABLE2_GRID", {**t2.QUICK_TABLE2_GRID, "threats": ("layout",)})
+    _check_resume(tmp_path, monkeypatch, lambda out: t2.run_table2(out, quick=True), ev,
+                  ["condition_trial", (grid, "grid_trial")],
                   ["results.csv", "per_trial.csv", "anova.csv", "grid.csv", "layout_seeds.csv"])
 
 
 @pytest.mark.slow
 def test_evacuation_physical_resumes_without_retraining_ppo(tmp_path, monkeypatch):
-    from mjrescue.train.reports import evacuation as ev
+    from mjrescue.train.reports import evacuation_physical as physical
 
     first = _check_resume(
-        tmp_path, monkeypatch, lambda out: ev.run_physical(out, quick=True), ev,
+        tmp_path, monkeypatch, lambda out: physical.run_physical(out, quick=True), physical,
         ["physical_ppo_trial", "physical_eval_trial"], ["results.csv"], delete=2,
         keep=lambda f: not f.name.startswith("ppo."))  # delete evaluations only
     assert len(first["physical_ppo_trial"]) == 2  # unguided and guided, one seed each

@@ -20,9 +20,10 @@ seeds ``seed, seed + 1, ...`` and reports, averaged over episodes:
 
 A study may register its own evaluator (its metrics need the whole trajectory)
 with :func:`mjrescue.train.registry.register_evaluator`; :func:`evaluate_policy`
-uses it where one is registered for the preset's task (formation: the report's
-``evaluate_formation``, physical evacuation: ``evaluate_evacuation``), else the
-generic one.
+uses it where one is registered for the preset's task (formation:
+``evaluate_formation``, physical evacuation:
+:func:`mjrescue.train.presets.evacuation.evaluate_evacuation`, which runs its episodes
+through :func:`run_episode`), else the generic one.
 """
 
 from __future__ import annotations

@@ -1,11 +1,21 @@
 """Presets, reports and task evaluators as data: one registry each, looked up by name.
 
-Modules register into these dicts at import; :func:`load_all` imports every
-module that registers (the list below), so the CLI and the tests see them all.
+Modules register into these dicts at import. Two packages hold them, and every module
+in a package is found by :func:`pkgutil.iter_modules` (a new file registers by being
+there, no list to keep):
+
+- :mod:`mjrescue.train.presets` (one module per study, and the platform's smoke
+  presets): presets and task evaluators, loaded by :func:`load_presets`; what
+  ``mjrescue train``, ``evaluate``, ``video`` and ``sweep`` need, and all that
+  :func:`get_preset` and :func:`get_evaluator` load;
+- :mod:`mjrescue.train.reports`: the reproduction reports, loaded by
+  :func:`load_reports`, which only ``mjrescue reproduce`` and ``mjrescue list`` call
+  (a report imports its study's presets, never the other way round).
+
 Unknown names raise a ``ValueError`` that lists the valid ones.
 
 A *task evaluator* computes a study's own metrics from whole greedy episodes
-(``fn(env_kwargs, policy, episodes, seed) -> dict``); the study's report module
+(``fn(env_kwargs, policy, episodes, seed) -> dict``); the study's presets module
 registers it for its task (a PettingZoo module name such as ``formation_v0``), and
 :mod:`mjrescue.train.evaluation` finds it here, so the evaluation layer never
 imports a report.
@@ -15,6 +25,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -87,9 +98,17 @@ PRESETS: dict[str, Preset] = {}
 REPORTS: dict[str, Report] = {}
 EVALUATORS: dict[str, Evaluator] = {}
 
-# Modules that register presets or reports. Add yours here.
-_MODULES: list[str] = ["mjrescue.train.smoke", "mjrescue.train.reports.formation",
-                      "mjrescue.train.reports.rescue", "mjrescue.train.reports.evacuation"]
+#: The package of presets and task evaluators (:func:`load_presets`).
+PRESETS_PACKAGE = "mjrescue.train.presets"
+#: The package of reports (:func:`load_reports`).
+REPORTS_PACKAGE = "mjrescue.train.reports"
+#: Studies whose presets and evaluator are still registered by their report module,
+#: study -> that module; a study leaves this table by having its module in
+#: :data:`PRESETS_PACKAGE` (``presets/<study>.py``), which then is the one loaded.
+#: Imported only when a name is not found among the presets (:func:`_lookup`,
+#: :func:`get_evaluator`).
+REPORT_REGISTERED_PRESETS = {"formation": "mjrescue.train.reports.formation",
+                             "rescue": "mjrescue.train.reports.rescue"}
 
 
 def register_preset(preset: Preset) -> Preset:
@@ -125,17 +144,63 @@ def register_evaluator(task: str, takes_names: bool = False):
 
 def get_evaluator(task: str) -> Evaluator | None:
     """The evaluator registered for ``task`` (None: the generic evaluator applies)."""
-    load_all()
+    load_presets()
+    if task not in EVALUATORS:
+        _load_report_registered_presets()
     return EVALUATORS.get(task)
 
 
-def load_all() -> None:
-    for mod in _MODULES:
+def package_modules(package: str) -> list[str]:
+    """``package`` and every module of it and of its subpackages, found by
+    :func:`pkgutil.iter_modules` in the package's folder(s), in name order."""
+    pkg = importlib.import_module(package)
+    out = [package]
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
+        name = f"{package}.{info.name}"
+        out += package_modules(name) if info.ispkg else [name]
+    return out
+
+
+def _import_all(package: str) -> list[str]:
+    mods = package_modules(package)
+    for mod in mods:
         importlib.import_module(mod)
+    return mods
 
 
-def _lookup(table: dict, kind: str, name: str):
-    load_all()
+def load_presets() -> list[str]:
+    """Import every module of :data:`PRESETS_PACKAGE` (their presets and evaluators
+    register); returns the modules' names. Imports no report."""
+    return _import_all(PRESETS_PACKAGE)
+
+
+def load_reports() -> list[str]:
+    """Import every module of :data:`REPORTS_PACKAGE` (their reports register), after the
+    presets; returns the report package's modules."""
+    load_presets()
+    return _import_all(REPORTS_PACKAGE)
+
+
+def load_all() -> None:
+    """Presets, evaluators and reports: everything that registers."""
+    load_presets()
+    _load_report_registered_presets()
+    load_reports()
+
+
+def _load_report_registered_presets() -> None:
+    """The report modules of :data:`REPORT_REGISTERED_PRESETS` whose study has no module in
+    :data:`PRESETS_PACKAGE` yet."""
+    have = {m.rsplit(".", 1)[-1] for m in load_presets()}
+    for study, mod in REPORT_REGISTERED_PRESETS.items():
+        if study not in have:
+            importlib.import_module(mod)
+
+
+def _lookup(table: dict, kind: str, name: str, load=None):
+    (load or load_presets)()
+    if name not in table and table is PRESETS:
+        _load_report_registered_presets()
     if name not in table:
         valid = ", ".join(sorted(table)) or "(none registered)"
         close = difflib.get_close_matches(name, table, n=1)
@@ -149,7 +214,7 @@ def get_preset(name: str) -> Preset:
 
 
 def get_report(name: str) -> Report:
-    return _lookup(REPORTS, "report", name)
+    return _lookup(REPORTS, "report", name, load=load_reports)
 
 
 def out_dir(path: str | Path) -> Path:

@@ -5,7 +5,7 @@ stay zero: these runs check the machinery, not learning."""
 
 from __future__ import annotations
 
-from .registry import Preset, register_preset
+from ..registry import Preset, register_preset
 
 _PPO_SMALL = {"n_steps": 128, "batch_size": 96, "n_epochs": 2, "learning_rate": 3e-4,
               "policy_kwargs": {"net_arch": [32, 32]}}
