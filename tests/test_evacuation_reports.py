@@ -294,3 +294,35 @@ def test_interaction_from_grid_names_where_it_holds():
     md = _interaction_from_grid(rows, 10, best=0)
     assert "No point meets the exit rule and has all three" in md
     assert "does not single out" in md
+
+
+# ------------------------------------------------------------------ the physical evaluator
+def test_physical_evaluator_runs_its_episodes_through_the_episode_runner():
+    """``evaluate_evacuation`` (the task evaluator of ``evacuation_v0``, episodes through
+    :func:`mjrescue.train.evaluation.run_episode`) gives, episode by episode, the env's
+    group summary and the return per robot of a plain step loop."""
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
+    from mjrescue.train.factory import ControllerPolicy
+    from mjrescue.train.presets.evacuation import evaluate_evacuation
+
+    kw = dict(layout="simple", max_steps=40)
+    got = evaluate_evacuation(kw, ControllerPolicy("random"), 2, 7)
+    env = EvacuationParallelEnv(**kw)
+    policy = ControllerPolicy("random")
+    rows = []
+    for k in range(2):
+        obs, _ = env.reset(seed=7 + k)
+        policy.reset(env)
+        ret = 0.0
+        while env.agents:
+            obs, rew, *_ = env.step(policy({a: obs[a] for a in env.agents}))
+            ret += float(sum(rew.values()))
+        rows.append({**env.episode_summary(), "mean_return": ret / env.n})
+    env.close()
+    assert got["episodes"] == 2
+    for key in rows[0]:
+        vals = np.array([r[key] for r in rows], dtype=float)
+        want = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+        assert got[key] == pytest.approx(want, rel=1e-12, nan_ok=True), key
+    assert got["all_evacuated_share"] == np.mean([r["evacuated_fraction"] == 1.0 for r in rows])
+    assert rows[0]["episode_time_s"] > 0

@@ -122,3 +122,88 @@ def test_readme_python_api_runs(tmp_path, monkeypatch):
     block = text.split("## Python API", 1)[1].split("```python", 1)[1].split("```", 1)[0]
     monkeypatch.chdir(tmp_path)
     exec(compile(block, "README.md:Python API", "exec"), {})
+
+
+# ------------------------------------------------------------------ presets and reports
+_TRAIN_PROBE = r"""
+import json, sys
+from mjrescue.train.cli import main
+
+rc = main(["train", "evacuation-ppo", "--timesteps", "32", "--n-copies", "1",
+           "--hp", "n_steps=8", "--hp", "batch_size=16", "--eval-episodes", "1",
+           "--set", "max_steps=5", "--no-progress", "--out", sys.argv[1]])
+mods = sorted(m for m in sys.modules if m.startswith("mjrescue.train."))
+from mjrescue.train import registry
+
+# every study's preset resolves by name, wherever its study registers it
+exp1 = registry.get_preset("formation-exp1").env_id
+print(json.dumps({"rc": rc, "modules": mods, "exp1": exp1}))
+"""
+
+
+def test_train_command_imports_no_report(tmp_path):
+    """``mjrescue train`` (a whole run: preset, trainer, the task's evaluator, the run
+    folder) imports presets only, no module of ``mjrescue.train.reports``; in a fresh
+    interpreter, as the tests import reports into this one."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.run([sys.executable, "-c", _TRAIN_PROBE, str(out)], capture_output=True,
+                          text=True, timeout=300, env=env, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["rc"] == 0
+    mods = res["modules"]
+    assert "mjrescue.train.presets.evacuation" in mods and "mjrescue.train.trainer" in mods
+    reports = [m for m in mods if m == "mjrescue.train.reports"
+               or m.startswith("mjrescue.train.reports.")]
+    assert not reports, f"mjrescue train imported reports: {reports}"
+    assert res["exp1"] == "pz:formation_v0"
+    # the study's evaluator (registered by its presets module) ran the evaluations
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "eval_all_evacuated_share" in metrics and "eval_evacuated_fraction" in metrics
+
+
+def test_a_module_in_the_presets_or_reports_package_is_found(tmp_path, monkeypatch):
+    """Presets and reports register by being in their package: a module that appears in
+    the package's folder is loaded, with no list to edit; a report module is loaded by
+    ``load_reports`` only."""
+    import sys
+
+    from mjrescue.train import presets, registry, reports
+
+    (tmp_path / "p").mkdir()
+    (tmp_path / "r").mkdir()
+    (tmp_path / "p" / "layout_probe_study.py").write_text(
+        "from mjrescue.train.registry import Preset, register_preset\n"
+        "register_preset(Preset(name='layout-probe', description='probe', "
+        "env_id='pz:formation_v0'))\n")
+    (tmp_path / "r" / "layout_probe_report.py").write_text(
+        "from mjrescue.train.registry import register_report\n"
+        "@register_report('layout-probe-report', 'probe')\n"
+        "def run(out_dir, **kw):\n    return {}\n")
+    monkeypatch.setattr(presets, "__path__", [*presets.__path__, str(tmp_path / "p")])
+    monkeypatch.setattr(reports, "__path__", [*reports.__path__, str(tmp_path / "r")])
+    probe_p = "mjrescue.train.presets.layout_probe_study"
+    probe_r = "mjrescue.train.reports.layout_probe_report"
+    try:
+        assert probe_p in registry.load_presets()
+        assert probe_r not in sys.modules
+        assert registry.get_preset("layout-probe").env_id == "pz:formation_v0"
+        assert probe_r not in sys.modules, "a preset lookup loaded a report"
+        assert probe_r in registry.load_reports()
+        assert registry.get_report("layout-probe-report").description == "probe"
+        # every module of the folders, the real ones too
+        found = registry.package_modules(registry.PRESETS_PACKAGE)
+        assert {"mjrescue.train.presets.evacuation", "mjrescue.train.presets.smoke"} <= set(found)
+        assert {"mjrescue.train.reports.evacuation_table2", "mjrescue.train.reports.toolkit"} \
+            <= set(registry.package_modules(registry.REPORTS_PACKAGE))
+    finally:
+        registry.PRESETS.pop("layout-probe", None)
+        registry.REPORTS.pop("layout-probe-report", None)
+        sys.modules.pop(probe_p, None)
+        sys.modules.pop(probe_r, None)
