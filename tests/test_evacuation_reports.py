@@ -323,6 +323,6 @@ def test_physical_evaluator_runs_its_episodes_through_the_episode_runner():
     for key in rows[0]:
         vals = np.array([r[key] for r in rows], dtype=float)
         want = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
-        assert got[key] == pytest.approx(want, rel=1e-12, nan_ok=True), key
+        assert got[key] == want or (np.isnan(want) and np.isnan(got[key])), key
     assert got["all_evacuated_share"] == np.mean([r["evacuated_fraction"] == 1.0 for r in rows])
     assert rows[0]["episode_time_s"] > 0

@@ -42,12 +42,15 @@ from .runio import provenance, writable_dir, write_json
 # -------------------------------------------------------------- episodes
 def run_episode(env, policy, seed: int, frames: list | None = None,
                 max_steps: int | None = None,
-                frame: Callable[[Any, int, dict], np.ndarray] | None = None) -> dict:
+                frame: Callable[[Any, int, dict], np.ndarray] | None = None,
+                rewards: list | None = None) -> dict:
     """One episode; returns its generic metrics (see the module docstring).
 
     ``frames``: a list the rendered frames are appended to (``frame(env, step,
     returns)`` makes each one where given, else ``env.render()``); ``max_steps``: stop
-    after that many env steps (the metrics are then of the steps run)."""
+    after that many env steps (the metrics are then of the steps run); ``rewards``: a
+    list each step's reward dict (agent -> reward) is appended to, for a task evaluator
+    that sums the episode its own way."""
     obs, _ = env.reset(seed=int(seed))
     policy.reset(env)
     agents = list(env.agents)
@@ -64,6 +67,8 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
         acts = policy({a: obs[a] for a in env.agents})
         obs, rew, term, trunc, info = env.step(acts)
         steps += 1
+        if rewards is not None:
+            rewards.append(rew)
         for a, r in rew.items():
             returns[a] = returns.get(a, 0.0) + float(r)
         for a, inf in info.items():

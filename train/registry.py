@@ -182,9 +182,8 @@ def load_reports() -> list[str]:
 
 
 def load_all() -> None:
-    """Presets, evaluators and reports: everything that registers."""
-    load_presets()
-    _load_report_registered_presets()
+    """Presets, evaluators and reports: everything that registers (:func:`load_reports`,
+    which loads the presets first)."""
     load_reports()
 
 

@@ -73,8 +73,9 @@ def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> d
 
     Returns the means over episodes of the group metrics of
     :meth:`~mjrescue.envs.evacuation.physical.EvacuationParallelEnv.episode_summary` and of
-    ``mean_return`` (return per robot), plus ``all_evacuated_share`` (episodes in which
-    every robot got out) and ``evacuation_time_s`` averaged over those episodes.
+    ``mean_return`` (the group's return over its robots), plus ``all_evacuated_share``
+    (episodes in which every robot got out) and ``evacuation_time_s`` averaged over those
+    episodes.
     """
     from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
 
@@ -84,8 +85,10 @@ def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> d
     rows = []
     try:
         for k in range(episodes):
-            ret = run_episode(env, policy, int(seed) + k)["mean_return"]
-            rows.append({**env.episode_summary(), "mean_return": ret})
+            rewards: list[dict] = []
+            run_episode(env, policy, int(seed) + k, rewards=rewards)
+            ret = sum(float(sum(rew.values())) for rew in rewards)
+            rows.append({**env.episode_summary(), "mean_return": ret / env.n})
     finally:
         env.close()
     out = {}

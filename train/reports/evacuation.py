@@ -6,9 +6,10 @@ evacuation-physical``, one module each: :mod:`~mjrescue.train.reports.evacuation
 (study 1's grid in :mod:`~mjrescue.train.reports.evacuation_grid`),
 :mod:`~mjrescue.train.reports.evacuation_study2`,
 :mod:`~mjrescue.train.reports.evacuation_airports` and
-:mod:`~mjrescue.train.reports.evacuation_physical` (its presets and evaluator in
-:mod:`mjrescue.train.presets.evacuation`). Each writes ``report.md``, ``results.csv`` and figures into the
-output folder, with the study's values beside ours, headed by the run's provenance
+:mod:`~mjrescue.train.reports.evacuation_physical` (its presets and evaluator:
+:mod:`mjrescue.train.presets.evacuation`). Each writes ``report.md``, ``results.csv``
+and figures into the output folder, with the study's values beside ours, headed by the
+run's provenance
 (:class:`~mjrescue.train.reports.toolkit.ReportRun`: command, budget, seeds, wall time,
 machine, load, git commit). Trials are independent compiled Q-learning runs
 (:func:`mjrescue.agents.evacuation.tabular.train`): the kernels make a whole condition

@@ -156,7 +156,6 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     runs = run_convergence(specs, trials, pick_f * episodes, checks, seed, run=run)
     episodes_main = pick_f * episodes
     variants = {v: (q, tk) for v, (q, tk, _, _) in AIRPORT_CANDIDATES.items()}
-
     s = SimpleNamespace(trials=trials, episodes=episodes, checks=checks, var_trials=var_trials,
                         max_steps=max_steps, conds=conds, vruns=vruns, cand_share=cand_share,
                         pick=pick, pick_q=pick_q, pick_departs=pick_departs, runs=runs,
@@ -209,8 +208,8 @@ def _airport_tables(run: ReportRun, s: SimpleNamespace) -> tuple[list, list, lis
 
     runs, vruns, conds, pick, variants = s.runs, s.vruns, s.conds, s.pick, s.variants
     trials, checks, episodes_main = s.trials, s.checks, s.episodes_main
-    rows = [dict(layout=a, condition=c, sharing=CONDITION_SHARING[c], **_airport_summary(runs[(a, c)]))
-            for a in AIRPORTS for c in conds]
+    rows = [dict(layout=a, condition=c, sharing=CONDITION_SHARING[c],
+                 **_airport_summary(runs[(a, c)])) for a in AIRPORTS for c in conds]
     run.write_csv("results.csv", rows, tuple(rows[0]), **CSV)
     vrows = [dict(layout=a, variant=v, alpha=q.alpha, alpha_decay=q.alpha_decay,
                   eps_decay=q.eps_decay, q_init=q.q_init,
