@@ -130,7 +130,8 @@ def test_quick_report_writes_its_files(tmp_path, name, files):
 
 # ------------------------------------------------------------------ study 1's grid and score
 def test_table2_score_and_checks():
-    from mjrescue.train.reports.evacuation import (PAPER_TABLE2, table2_checks, table2_score)
+    from mjrescue.train.reports.evacuation import PAPER_TABLE2
+    from mjrescue.train.reports.evacuation_grid import table2_checks, table2_score
 
     paper = {k: dict(time_mean=v["time_mean"], deaths_mean=v["deaths_mean"],
                      greedy_exit_share=1.0) for k, v in PAPER_TABLE2.items()}
@@ -148,7 +149,8 @@ def test_table2_score_and_checks():
 
 
 def test_paper_table3_follows_from_its_table2_with_the_reward_rows_swapped():
-    from mjrescue.train.reports.evacuation import PAPER_TABLE3, paper_table3_from_table2
+    from mjrescue.train.reports.evacuation import PAPER_TABLE3
+    from mjrescue.train.reports.evacuation_table2 import paper_table3_from_table2
 
     d = paper_table3_from_table2()
     for src in ("environment", "condition", "environment:condition"):
@@ -164,7 +166,8 @@ def test_paper_table3_follows_from_its_table2_with_the_reward_rows_swapped():
 
 
 def test_grid_points_cover_every_combination():
-    from mjrescue.train.reports.evacuation import TABLE2_GRID, grid_points, point_spec
+    from mjrescue.train.reports.evacuation_grid import grid_points, point_spec
+    from mjrescue.train.reports.evacuation_table2 import TABLE2_GRID
 
     pts = grid_points(TABLE2_GRID)
     assert len(pts) == np.prod([len(v) for v in TABLE2_GRID.values()])
@@ -241,7 +244,7 @@ def test_rules_in_words_follow_the_config():
 
 
 def test_table2_pick_prefers_points_whose_greedy_paths_leave_the_complex_room():
-    from mjrescue.train.reports.evacuation import table2_pick
+    from mjrescue.train.reports.evacuation_grid import table2_pick
 
     rows = [dict(score=1.0, greedy_complex=False), dict(score=3.0, greedy_complex=True),
             dict(score=2.0, greedy_complex=True), dict(score=2.0, greedy_complex=True)]
@@ -251,7 +254,7 @@ def test_table2_pick_prefers_points_whose_greedy_paths_leave_the_complex_room():
 
 
 def test_airport_pick_rule():
-    from mjrescue.train.reports.evacuation import AIRPORT_CANDIDATES, airport_pick
+    from mjrescue.train.reports.evacuation_airports import AIRPORT_CANDIDATES, airport_pick
 
     names = list(AIRPORT_CANDIDATES)
     text = [n for n in names if not AIRPORT_CANDIDATES[n][3]]
@@ -269,7 +272,7 @@ def test_airport_pick_rule():
 def test_interaction_from_grid_names_where_it_holds():
     """The Table 3 explanation counts, per learning rate, the exit-rule points whose three
     interactions reach p < 0.001, and names the nearest such point to the study's cells."""
-    from mjrescue.train.reports.evacuation import _interaction_from_grid
+    from mjrescue.train.reports.evacuation_table2 import _interaction_from_grid
 
     def pt(alpha, sig, ok, score, gs, gc):
         p = 1e-6 if sig else 0.5
@@ -291,3 +294,35 @@ def test_interaction_from_grid_names_where_it_holds():
     md = _interaction_from_grid(rows, 10, best=0)
     assert "No point meets the exit rule and has all three" in md
     assert "does not single out" in md
+
+
+# ------------------------------------------------------------------ the physical evaluator
+def test_physical_evaluator_runs_its_episodes_through_the_episode_runner():
+    """``evaluate_evacuation`` (the task evaluator of ``evacuation_v0``, episodes through
+    :func:`mjrescue.train.evaluation.run_episode`) gives, episode by episode, the env's
+    group summary and the return per robot of a plain step loop."""
+    from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
+    from mjrescue.train.factory import ControllerPolicy
+    from mjrescue.train.presets.evacuation import evaluate_evacuation
+
+    kw = dict(layout="simple", max_steps=40)
+    got = evaluate_evacuation(kw, ControllerPolicy("random"), 2, 7)
+    env = EvacuationParallelEnv(**kw)
+    policy = ControllerPolicy("random")
+    rows = []
+    for k in range(2):
+        obs, _ = env.reset(seed=7 + k)
+        policy.reset(env)
+        ret = 0.0
+        while env.agents:
+            obs, rew, *_ = env.step(policy({a: obs[a] for a in env.agents}))
+            ret += float(sum(rew.values()))
+        rows.append({**env.episode_summary(), "mean_return": ret / env.n})
+    env.close()
+    assert got["episodes"] == 2
+    for key in rows[0]:
+        vals = np.array([r[key] for r in rows], dtype=float)
+        want = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+        assert got[key] == want or (np.isnan(want) and np.isnan(got[key])), key
+    assert got["all_evacuated_share"] == np.mean([r["evacuated_fraction"] == 1.0 for r in rows])
+    assert rows[0]["episode_time_s"] > 0

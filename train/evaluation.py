@@ -22,7 +22,8 @@ A study may register its own evaluator (its metrics need the whole trajectory)
 with :func:`mjrescue.train.registry.register_evaluator`; :func:`evaluate_policy`
 uses it where one is registered for the preset's task (formation:
 :func:`mjrescue.train.formation_study.evaluate_formation`, physical evacuation:
-``evaluate_evacuation``), else the generic one.
+:func:`mjrescue.train.presets.evacuation.evaluate_evacuation`, which runs its episodes
+through :func:`run_episode`), else the generic one.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from .runio import provenance, writable_dir, write_json
 def run_episode(env, policy, seed: int, frames: list | None = None,
                 max_steps: int | None = None,
                 frame: Callable[[Any, int, dict], np.ndarray | None] | None = None,
-                watch: Any = None) -> dict:
+                watch: Any = None, rewards: list | None = None) -> dict:
     """One episode; returns its generic metrics (see the module docstring).
 
     ``frames``: a list the rendered frames are appended to (``frame(env, step,
@@ -52,7 +53,9 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
     study's own per-step measures (the formation study's action use and trajectory,
     :func:`mjrescue.train.formation_study.run_formation_episode`):
     ``watch.begin(env)`` after the reset, ``watch.before(env, actions)`` before each
-    env step and ``watch.after(env)`` after it."""
+    env step and ``watch.after(env)`` after it. ``rewards``: a list each step's reward
+    dict (agent -> reward) is appended to, for a task evaluator that sums the episode
+    its own way."""
     obs, _ = env.reset(seed=int(seed))
     policy.reset(env)
     agents = list(env.agents)
@@ -75,6 +78,8 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
             watch.before(env, acts)
         obs, rew, term, trunc, info = env.step(acts)
         steps += 1
+        if rewards is not None:
+            rewards.append(rew)
         for a, r in rew.items():
             returns[a] = returns.get(a, 0.0) + float(r)
         for a, inf in info.items():
