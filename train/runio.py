@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import errno
 import io
 import json
 import math
 import os
 import platform
+import stat
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -50,6 +53,8 @@ def _jsonable(x: Any):
         return _jsonable(x.tolist())
     if isinstance(x, Path):
         return str(x)
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return _jsonable(dataclasses.asdict(x))  # a nested config (``--set bb={...}``)
     return x
 
 
@@ -125,11 +130,57 @@ def write_json(path: str | Path, obj: Any, exact: bool = False) -> Path:
                              + "\n")
 
 
+#: The largest JSON or CSV file a read of a run folder opens (``manifest.json``,
+#: ``latest.json``, ``config.json``, ``metrics.csv``, ...), in bytes: the trainer's are
+#: a few kilobytes; anything bigger is refused before it is read.
+READ_LIMIT = 64 << 20
+
+
+def _open_regular(path: Path) -> int:
+    """A read-only descriptor of ``path``, refused (:class:`RunError`, one line naming
+    it) when ``path`` is a symbolic link or not a regular file (a device such as
+    ``/dev/zero``, a FIFO, a folder)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise RunError(f"{path} is a symbolic link; mjrescue reads only regular files "
+                           "of a run folder: replace it by the file itself or rerun into "
+                           "a new --out") from None
+        raise
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a device" if stat.S_ISCHR(mode)
+                or stat.S_ISBLK(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "a socket"
+                if stat.S_ISSOCK(mode) else "not a regular file")
+        raise RunError(f"{path} is {kind}, not a regular file; delete it or rerun into a "
+                       "new --out")
+    return fd
+
+
+def read_regular(path: str | Path, limit: int = READ_LIMIT) -> bytes:
+    """The bytes of ``path``: a regular file (no symbolic link, device or FIFO) of at
+    most ``limit`` bytes; anything else is a :class:`RunError` naming it, before more
+    than ``limit`` bytes are read."""
+    path = Path(path)
+    fd = _open_regular(path)
+    with os.fdopen(fd, "rb") as f:
+        size = os.fstat(fd).st_size
+        data = f.read(limit + 1) if size <= limit else b""
+    if size > limit or len(data) > limit:
+        raise RunError(f"{path} is {max(size, len(data))} bytes, over the {limit}-byte "
+                       "limit of a run folder's JSON and CSV files; it was not written by "
+                       "mjrescue: delete it or rerun into a new --out")
+    return data
+
+
 def read_json(path: str | Path, exact: bool = False) -> Any:
-    """Read a JSON file (``exact=True``: written with ``write_json(..., exact=True)``)."""
+    """Read a JSON file (``exact=True``: written with ``write_json(..., exact=True)``):
+    a regular file of at most :data:`READ_LIMIT` bytes (:func:`read_regular`)."""
     path = Path(path)
     try:
-        return loads_strict(path.read_text(), exact=exact)
+        return loads_strict(read_regular(path).decode(), exact=exact)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise RunError(f"{path} is corrupt (not valid JSON: {err}); delete it or rerun") from err
 
@@ -211,12 +262,41 @@ def inside(root: str | Path, name: Any, source: str | Path) -> Path:
     return full
 
 
-def sha256_file(path: str | Path) -> str:
-    """The SHA-256 hex digest of a file's bytes."""
+def run_subdir(root: str | Path, name: str) -> Path:
+    """``root / name``, a folder of the run (e.g. ``checkpoints``), refused
+    (:class:`RunError`) when it is a symbolic link or resolves outside ``root``: what
+    is written or read there must stay in the run folder."""
+    root = Path(root)
+    path = root / name
+    if path.is_symlink():
+        raise RunError(f"{path} is a symbolic link and points outside the run folder "
+                       f"{root}; refusing to read it or write into it: remove the link "
+                       "or rerun into a new --out")
+    if path.exists():
+        try:
+            ok = path.is_dir() and path.resolve().is_relative_to(root.resolve())
+        except (OSError, RuntimeError):
+            ok = False
+        if not ok:
+            raise RunError(f"{path} is not a folder inside the run folder {root}; refusing "
+                           "to read it or write into it: remove it or rerun into a new "
+                           "--out")
+    return path
+
+
+def sha256_file(path: str | Path, regular: bool = False, limit: int | None = None) -> str:
+    """The SHA-256 hex digest of a file's bytes (``regular``: refused unless ``path``
+    is a regular file, not a symbolic link, see :func:`read_regular`; ``limit``: refused
+    when it holds more bytes, before any is read)."""
     import hashlib
 
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    with (os.fdopen(_open_regular(Path(path)), "rb") if regular else open(path, "rb")) as f:
+        size = os.fstat(f.fileno()).st_size
+        if limit is not None and size > limit:
+            raise RunError(f"{path} is {size} bytes, over the {limit}-byte limit of a run "
+                           "folder's JSON and CSV files; it was not written by mjrescue: "
+                           "delete it or rerun into a new --out")
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
@@ -238,9 +318,10 @@ def verify_checksums(root: str | Path, sums: Any, source: str | Path,
         if name not in sums:
             raise RunError(f"{source}: no checksum for {name!r}; refusing to load it")
         path = inside(root, name, source)
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise RunError(f"{source}: names {name!r}, but {path} does not exist")
-        digest = sha256_file(path)
+        digest = sha256_file(path, regular=True,
+                             limit=READ_LIMIT if name.endswith((".json", ".csv")) else None)
         if digest != sums[name]:
             raise RunError(f"{path} does not match its checksum in {source} (the file "
                            "changed after mjrescue wrote it); refusing to load it")
@@ -276,7 +357,7 @@ def update_manifest(root: str | Path, names: list[str]) -> Path:
 def read_manifest(root: str | Path) -> dict | None:
     """The manifest's ``sha256`` table of ``root``, or None when it has none."""
     path = Path(root) / MANIFEST
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return None
     data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("sha256"), dict):
@@ -304,7 +385,22 @@ class RunLock:
         import fcntl
 
         self.root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:  # never through a link: the lock file is truncated below
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW
+                         | os.O_NONBLOCK, 0o644)
+        except OSError as err:
+            if err.errno != errno.ELOOP:
+                raise
+            raise RunError(f"lock file {self.path} is a symbolic link; refusing to write "
+                           "through it (its target is left as it is): remove the link or "
+                           "choose another --out") from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            why = "not a regular file" if not stat.S_ISREG(st.st_mode) else \
+                "a hard link to another file"
+            raise RunError(f"lock file {self.path} is {why}; refusing to write into it: "
+                           "remove it or choose another --out")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -352,11 +448,12 @@ def writable_dir(path: str | Path, flag: str = "--out") -> Path:
 # ------------------------------------------------------------ metrics.csv
 def read_csv_rows(path: Path) -> list[dict]:
     """The rows of a run's ``metrics.csv`` with numbers as numbers (none: empty)."""
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return []
     try:
-        with open(path, newline="") as f:
-            rows = [{k: _csv_number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        text = read_regular(path).decode()
+        rows = [{k: _csv_number(v) for k, v in row.items()}
+                for row in csv.DictReader(io.StringIO(text, newline=""))]
     except (UnicodeDecodeError, csv.Error) as err:
         raise RunError(f"{path} is corrupt ({type(err).__name__}: {err}); delete it (the "
                        "evaluations before the checkpoint are then lost) or rerun") from err

@@ -85,7 +85,7 @@ from .run_config import (BASELINES_CHECK_EVERY, BASELINES_METRIC, BEST_RULES,  #
                          TrainConfig, config_jsonable, resolve_config)
 from .run_state import ActionLog, load_actions, replay, rng_state, set_rng_state
 from .runio import (RunError, RunLock, inside, plot_curves, provenance, read_csv_rows,
-                    read_json, sha256_file, update_manifest, verify_checksums, writable_dir,
+                    read_json, run_subdir, sha256_file, update_manifest, verify_checksums, writable_dir,
                     write_csv_rows, write_json)
 from .sweep import grid as product
 from .sweep import make_trials, run_trials, write_results_csv
@@ -319,8 +319,9 @@ class Run:
     def _read_latest(self) -> dict | None:
         """``latest.json``, checked: typed fields, file names inside ``checkpoints/``,
         checksums that match (before anything is loaded)."""
+        run_subdir(self.out, "checkpoints")
         path = self.ckpt_dir / "latest.json"
-        if not path.exists():
+        if not path.exists() and not path.is_symlink():
             return None
         latest = read_json(path)
         if not isinstance(latest, dict):
@@ -330,6 +331,10 @@ class Run:
             if not isinstance(latest.get(key), typ) or isinstance(latest.get(key), bool):
                 raise RunError(f"{path}: {key} is missing or not a {typ.__name__}; delete it "
                                "to restart the run, or rerun into a new --out")
+        if latest["timesteps"] < 0:
+            raise RunError(f"{path}: timesteps is {latest['timesteps']}, a negative step "
+                           "count; the file is damaged: delete it to restart the run, or "
+                           "rerun into a new --out")
         for key in ("algo", "preset"):
             if latest.get(key, getattr(self.cfg, key)) != getattr(self.cfg, key):
                 raise RunError(f"{path}: the checkpoint is of {key} {latest[key]!r}, but "
@@ -432,6 +437,7 @@ class Run:
         torch.set_num_threads(self.cfg.torch_threads)
 
         self.out.mkdir(parents=True, exist_ok=True)
+        run_subdir(self.out, "checkpoints")  # written below: never through a link
         latest = None
         if resume:
             for p in self.ckpt_dir.glob(".*.tmp"):
