@@ -318,8 +318,9 @@ def verify_checksums(root: str | Path, sums: Any, source: str | Path,
         if name not in sums:
             raise RunError(f"{source}: no checksum for {name!r}; refusing to load it")
         path = inside(root, name, source)
-        if not os.path.lexists(path):
-            raise RunError(f"{source}: names {name!r}, but {path} does not exist")
+        if not os.path.lexists(path) or (path.is_dir() and not path.is_symlink()):
+            raise RunError(f"{source}: names {name!r}, but {path} "
+                           + ("is a folder" if path.is_dir() else "does not exist"))
         digest = sha256_file(path, regular=True,
                              limit=READ_LIMIT if name.endswith((".json", ".csv")) else None)
         if digest != sums[name]:
