@@ -7,6 +7,7 @@ on the CPU (llvmpipe); on a GPU machine the same code uses the GPU.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -244,30 +245,104 @@ def draw_hud(frame: np.ndarray, lines: list[str]) -> np.ndarray:
     return np.asarray(img)
 
 
-def write_mp4(frames, path: str | Path, fps: float) -> Path:
-    """Write RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg, atomically.
+#: The frame rates a video may have, frames per second (``mjrescue video --fps``):
+#: outside them ffmpeg cannot mux the stream (a rate of 1e-6 gives a duration beyond
+#: MP4's time base) or the video plays faster than any player shows.
+VIDEO_FPS_RANGE = (0.5, 240.0)
 
-    The video is encoded into a temporary file next to ``path`` and renamed over
-    it when complete (:mod:`mjrescue.models.atomic`): an interrupted write leaves
-    no partial video and the previous one intact.
+
+class VideoError(RuntimeError):
+    """The encoder (ffmpeg) failed: the video was not written, the previous file stays."""
+
+
+def check_fps(fps, where: str = "fps") -> float:
+    """``fps`` as a float inside :data:`VIDEO_FPS_RANGE`, else a one-line ``ValueError``."""
+    lo, hi = VIDEO_FPS_RANGE
+    if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) \
+            or not lo <= float(fps) <= hi:
+        raise ValueError(f"{where} must be a number of frames per second in [{lo:g}, {hi:g}], "
+                         f"got {fps!r}")
+    return float(fps)
+
+
+class _FrameSink:
+    """What :func:`mp4_writer` yields: ``append(frame)`` hands one frame to the encoder
+    at once (None is skipped); ``frames`` counts those written."""
+
+    def __init__(self, writer, path: Path):
+        self._writer, self._path, self.frames = writer, path, 0
+
+    def append(self, frame) -> None:
+        if frame is None:
+            return
+        try:
+            self._writer.append_data(np.asarray(frame, dtype=np.uint8))
+        except OSError as err:  # ffmpeg died: imageio's message is ffmpeg's whole report
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise VideoError(f"video {self._path}: the encoder (ffmpeg) failed at frame "
+                             f"{self.frames} ({first}); the previous file, if any, is kept")
+        self.frames += 1
+
+
+def _check_encoded(tmp: Path, frames: int, path: Path) -> None:
+    """The encoded file holds ``frames`` frames (ffmpeg's own count), else :class:`VideoError`:
+    imageio does not check the encoder's exit status."""
+    import imageio_ffmpeg
+
+    why = None
+    if not tmp.exists() or tmp.stat().st_size == 0:
+        why = "it wrote nothing"
+    else:
+        try:
+            got, _ = imageio_ffmpeg.count_frames_and_secs(str(tmp))
+        except (RuntimeError, OSError) as err:
+            why = f"its output does not read back: {str(err).strip().splitlines()[0][:200]}"
+        else:
+            if got != frames:
+                why = f"its output holds {got} of the {frames} frames"
+    if why is not None:
+        raise VideoError(f"video {path}: the encoder (ffmpeg) failed ({why}); the previous "
+                         "file, if any, is kept")
+
+
+@contextlib.contextmanager
+def mp4_writer(path: str | Path, fps: float):
+    """Stream RGB uint8 frames to an H.264 MP4 through imageio-ffmpeg, atomically.
+
+    Yields a sink whose ``append(frame)`` encodes each frame as it comes (imageio's
+    ``append_data``: no frame is kept in memory). The video goes to a temporary file
+    next to ``path`` and is renamed over it only when the encoder wrote every frame
+    (:func:`_check_encoded`; :mod:`mjrescue.models.atomic`): an interrupted or failed
+    write (:class:`VideoError`) leaves no partial video and the previous one intact.
+    ``fps`` must lie in :data:`VIDEO_FPS_RANGE`; no frame at all is a ``ValueError``.
     """
     import imageio.v2 as imageio
 
+    fps = check_fps(fps)
     path = Path(path)
-    frames = list(frames)
-    if not frames:
-        raise ValueError("write_mp4: no frames")
     with atomic_path(path) as tmp:
         w = imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
                                macro_block_size=8, ffmpeg_log_level="error")
+        sink = _FrameSink(w, path)
         try:
-            for f in frames:
-                w.append_data(np.asarray(f, dtype=np.uint8))
+            yield sink
         finally:
             # imageio's ``with`` leaves the writer open when the body raises, and ffmpeg
             # would then create the temporary file again after it was removed: close it
             # (ffmpeg exits) before atomic_path cleans up
             w.close()
+        if not sink.frames:
+            raise ValueError(f"write_mp4: no frames for {path}")
+        _check_encoded(tmp, sink.frames, path)
+
+
+def write_mp4(frames, path: str | Path, fps: float) -> Path:
+    """Write RGB uint8 frames (any iterable: each is encoded as it comes) to an H.264
+    MP4, atomically and checked (:func:`mp4_writer`)."""
+    path = Path(path)
+    with mp4_writer(path, fps) as video:
+        for f in frames:
+            video.append(f)
     return path
 
 

@@ -167,3 +167,193 @@ def test_latest_json_with_a_negative_step_count_is_refused(tmp_path, trained, ca
     rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
     err = _one_line(capsys)
     assert rc == 1 and "latest.json" in err and "negative" in err
+
+
+# ------------------------------------------------------------ videos and trajectories
+def test_video_fps_out_of_range_is_refused_up_front(tmp_path, capsys, monkeypatch):
+    from mjrescue.train import evaluation
+
+    def no_policy(*a, **k):  # the check runs before any policy or env is built
+        raise AssertionError("the fps was not checked up front")
+
+    monkeypatch.setattr(evaluation, "make_policy", no_policy)
+    for fps in ("1e-6", "0", "-3", "nan", "1e9"):
+        rc = main(["video", "formation-smoke", "--controller", "zero", "--fps", fps,
+                   "--out", str(tmp_path / "a.mp4"), "--no-progress"])
+        err = _one_line(capsys)
+        assert rc == 2 and "--fps" in err and "frames per second" in err, (fps, err)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.fixture
+def failing_ffmpeg(tmp_path, monkeypatch):
+    """An encoder that reads the frames and exits 1 without writing a video."""
+    import imageio_ffmpeg._io as ffio
+
+    exe = tmp_path / "bin" / "ffmpeg"
+    exe.parent.mkdir()
+    exe.write_text("#!/bin/sh\ncat >/dev/null\necho 'encoder broke' >&2\nexit 1\n")
+    exe.chmod(0o755)
+    monkeypatch.setattr(ffio, "get_ffmpeg_exe", lambda: str(exe))
+    return exe
+
+
+def test_video_encoder_failure_exits_nonzero_and_keeps_the_previous_file(
+        tmp_path, capsys, failing_ffmpeg):
+    out = tmp_path / "ep.mp4"
+    out.write_bytes(b"the previous video")
+    rc = main(["video", "formation-smoke", "--controller", "zero", "--max-steps", "3",
+               "--out", str(out), "--no-progress"])
+    err = _one_line(capsys)
+    assert rc == 1 and "encoder" in err and str(out) in err
+    assert out.read_bytes() == b"the previous video"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin", "ep.mp4"]
+
+
+def test_video_frames_stream_to_the_encoder(tmp_path, monkeypatch):
+    """Each frame reaches imageio's writer (append_data) before the next is rendered:
+    no list of the episode's frames is built."""
+    import imageio.v2 as imageio
+    from mjrescue.train.evaluation import record_video
+
+    events = []
+    real = imageio.get_writer
+
+    def get_writer(*a, **k):
+        w = real(*a, **k)
+        orig = w.append_data
+
+        def append(f):
+            events.append("append")
+            orig(f)
+
+        w.append_data = append
+        return w
+
+    from mjrescue.envs.formation.env import FormationParallelEnv
+
+    real_render = FormationParallelEnv.render
+
+    def render(self):
+        events.append("render")
+        return real_render(self)
+
+    monkeypatch.setattr(imageio, "get_writer", get_writer)
+    monkeypatch.setattr(FormationParallelEnv, "render", render)
+    path, m = record_video("formation-smoke", tmp_path / "a.mp4", controller="zero",
+                           max_steps=4, size=(64, 48), hud=False)
+    assert m["frames"] == 5 and path.stat().st_size > 0
+    assert events == ["render", "append"] * 5
+
+
+def test_write_mp4_takes_a_generator_and_refuses_none(tmp_path):
+    from mjrescue.envs import rendering
+
+    frames = (np.full((48, 64, 3), 40 * k, np.uint8) for k in range(3))
+    path = rendering.write_mp4(frames, tmp_path / "g.mp4", fps=5)
+    import imageio_ffmpeg
+
+    assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == 3
+    with pytest.raises(ValueError, match="no frames"):
+        rendering.write_mp4(iter(()), tmp_path / "none.mp4", fps=5)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.mp4"]
+
+
+def test_export_trajectories_refuses_to_overwrite_without_force(tmp_path, capsys):
+    out = tmp_path / "traj"
+    args = ["export-trajectories", "formation-smoke", "--controller", "zero",
+            "--set", "max_steps=3", "--out", str(out)]
+    assert main(args) == 0
+    capsys.readouterr()
+    (out / "episode_0.sqlite").write_bytes(b"the user's earlier export")
+    rc = main(args)
+    err = _one_line(capsys)
+    assert rc == 2 and "episode_0.sqlite" in err and "--force" in err
+    assert (out / "episode_0.sqlite").read_bytes() == b"the user's earlier export"
+    assert main(args + ["--force"]) == 0
+    assert (out / "episode_0.sqlite").read_bytes() != b"the user's earlier export"
+
+
+def test_export_trajectories_interrupt_says_what_was_kept(tmp_path, capsys, monkeypatch):
+    import mjrescue.envs.trajectory_io as tio
+
+    real = tio.record_episode
+    calls = []
+
+    def record(env, policy, seed, path=None):
+        calls.append(seed)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(env, policy, seed, path)
+
+    monkeypatch.setattr(tio, "record_episode", record)
+    out = tmp_path / "traj"
+    args = ["export-trajectories", "formation-smoke", "--controller", "zero", "--episodes",
+            "3", "--set", "max_steps=3", "--out", str(out)]
+    rc = main(args)
+    err = _one_line(capsys)
+    assert rc == 130 and "1 of 3 episodes" in err and "episode_0.sqlite" in err
+    assert "--force" in err and "run the same command again to continue" not in err
+    assert sorted(p.name for p in out.iterdir()) == ["episode_0.sqlite"]
+    monkeypatch.setattr(tio, "record_episode", real)
+    assert main(args + ["--force"]) == 0  # what the message says does what it says
+    assert sorted(p.name for p in out.iterdir()) == [f"episode_{k}.sqlite" for k in range(3)]
+
+
+# ------------------------------------------------------------ promised ranges
+@pytest.mark.parametrize("argv,key", [
+    (["--hp", "clip_range=-1"], "clip_range"),
+    (["--hp", "clip_range=0"], "clip_range"),
+    (["--hp", "target_kl=-1"], "target_kl"),
+    (["--hp", "target_kl=0"], "target_kl"),
+    (["--hp", "clip_range_vf=0"], "clip_range_vf"),
+    (["--hp", "batch_size=1"], "batch_size"),
+    (["--algo", "a2c", "--hp", "rms_prop_eps=0"], "rms_prop_eps"),
+    (["--algo", "dqn", "--hp", "train_freq=0"], "train_freq"),
+    (["--checkpoint-every", "0"], "checkpoint_every"),
+    (["--eval-every", "0"], "eval_every"),
+    (["--n-copies", "0"], "n_copies"),
+    (["--eval-episodes", "0"], "eval_episodes"),
+])
+def test_out_of_range_training_settings_are_refused(tmp_path, capsys, argv, key):
+    out = tmp_path / "run"
+    rc = main(["train", "formation-smoke", *argv, "--out", str(out), "--no-progress"])
+    err = _one_line(capsys)
+    assert rc == 2 and key in err, err
+    assert not (out / "config.json").exists()
+
+
+def test_sweep_eval_episodes_zero_is_refused_before_any_trial(tmp_path, capsys):
+    rc = main(["sweep", "formation-smoke", "--eval-episodes", "0", "--seeds", "1",
+               "--out", str(tmp_path / "sw")])
+    err = _one_line(capsys)
+    assert rc == 2 and "eval_episodes" in err and "trial" not in err
+    assert not (tmp_path / "sw" / ".trials").exists()
+
+
+@pytest.mark.parametrize("cmd", ["evaluate", "export-trajectories"])
+def test_negative_episode_seed_is_refused(tmp_path, capsys, cmd):
+    rc = main([cmd, "formation-smoke", "--controller", "zero", "--seed", "-1",
+               "--out", str(tmp_path / "o")])
+    err = _one_line(capsys)
+    assert rc == 2 and "seed" in err and "integer >= 0" in err
+
+
+def test_nested_config_value_is_parsed_into_its_dataclass_and_written(tmp_path, capsys):
+    from mjrescue.envs.formation.behaviors import BBParams
+    from mjrescue.train.registry import get_preset
+    from mjrescue.train.factory import parse_env_overrides
+
+    got = parse_env_overrides(get_preset("formation-smoke"), {"bb": '{"goal_gain": 2}'})
+    assert got == {"bb": BBParams(goal_gain=2.0)}
+    out = tmp_path / "ev"
+    rc = main(["evaluate", "formation-smoke", "--controller", "bb", "--episodes", "1",
+               "--set", "max_steps=3", "--set", 'bb={"goal_gain": 2}', "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env_kwargs"]["bb"]["goal_gain"] == 2.0
+    assert BBParams(**cfg["env_kwargs"]["bb"]) == BBParams(goal_gain=2.0)
+    rc = main(["evaluate", "formation-smoke", "--controller", "bb", "--episodes", "1",
+               "--set", 'bb={"goal_gain": -2}', "--out", str(out)])
+    err = _one_line(capsys)
+    assert rc == 2 and "goal_gain" in err

@@ -169,7 +169,8 @@ def _cmd_export(args) -> int:
     paths = export_trajectories(args.preset, args.out, policy_path=args.policy,
                                 controller=args.controller, seed=args.seed,
                                 episodes=args.episodes, algo=args.algo,
-                                env_overrides=_env_set(args), trust=args.trust)
+                                env_overrides=_env_set(args), trust=args.trust,
+                                force=args.force)
     print(f"export-trajectories {args.preset}: wrote {', '.join(str(p) for p in paths)}")
     return 0
 
@@ -454,6 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
                "evac_guide --episodes 2 --out runs/traj")
     _add_episode_args(s, episodes=1)
     s.add_argument("--out", default="runs/trajectories", help="output folder")
+    s.add_argument("--force", action="store_true",
+                   help="overwrite the episodes of an earlier export in --out")
     s.set_defaults(func=_cmd_export)
 
     for hook in _EXTRA_COMMANDS:

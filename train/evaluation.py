@@ -27,6 +27,7 @@ generic one.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -111,6 +112,7 @@ def evaluate_policy(preset: registry.Preset | str, policy, episodes: int = 10, s
         preset = registry.get_preset(preset)
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    _check_seed(seed, "seed")
     env_kwargs = {**preset.env_kwargs, **(env_overrides or {})}
     fn = None if generic else task_evaluator(preset)
     if fn is not None:
@@ -167,15 +169,18 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     :data:`~mjrescue.envs.rendering.VIDEO_FPS` for every task; ``max_steps`` cuts the
     episode short; ``progress`` shows a bar over the episode's steps; ``frame_every``
     keeps every n-th step's frame (the first and the last always)."""
-    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, draw_hud, fit_frame, write_mp4
+    from mjrescue.envs.rendering import (VIDEO_FPS, VIDEO_SIZE, check_fps, draw_hud, fit_frame,
+                                         mp4_writer)
 
     out_file = Path(out_file)
     if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
         raise ValueError(f"video --out {out_file}: give a file name ending in .mp4 "
                          f"({'a folder' if out_file.is_dir() else 'not an .mp4 name'})")
-    for name, v in (("max_steps", max_steps), ("fps", fps), ("frame_every", frame_every)):
+    for name, v in (("max_steps", max_steps), ("frame_every", frame_every)):
         if v is not None and not v > 0:
             raise ValueError(f"video --{name.replace('_', '-')} must be > 0, got {v!r}")
+    fps = check_fps(VIDEO_FPS if fps is None else fps, "video --fps")
+    _check_seed(seed, "video --seed")
     size = tuple(size or VIDEO_SIZE)
     if len(size) != 2 or not all(isinstance(s, int) and 16 <= s <= 4096 for s in size):
         raise ValueError(f"video --size must be WIDTHxHEIGHT with sides in [16, 4096], "
@@ -205,17 +210,22 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
                  f"agents {len(e.agents)}/{len(e.possible_agents)}  return {ret:+.3g}"]
         return draw_hud(img, lines)
 
-    frames: list = []
-    try:
-        metrics = run_episode(env, policy, seed, frames, max_steps=max_steps, frame=frame)
+    try:  # every frame goes to the encoder as it is made (none is kept in memory)
+        with mp4_writer(out_file, fps) as video:
+            metrics = run_episode(env, policy, seed, video, max_steps=max_steps, frame=frame)
     finally:
         env.close()
         if bar is not None:
             bar.close()
-    frames = [f for f in frames if f is not None]
-    path = write_mp4(frames, out_file, fps=fps or VIDEO_FPS)
-    metrics["frames"] = len(frames)
-    return Path(path), metrics
+    metrics["frames"] = video.frames
+    return out_file, metrics
+
+
+def _check_seed(seed, where: str = "--seed") -> int:
+    """``seed`` as an episode seed (an integer >= 0), else a one-line ``ValueError``."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{where} must be an integer >= 0, got {seed!r}")
+    return int(seed)
 
 
 def _episode_limit(env) -> int | None:
@@ -231,18 +241,28 @@ def _episode_limit(env) -> int | None:
 def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str | None = None,
                         controller: str | None = None, seed: int = 0, episodes: int = 1,
                         algo: str | None = None, env_overrides: dict | None = None,
-                        trust: bool = False) -> list[Path]:
+                        trust: bool = False, force: bool = False) -> list[Path]:
     """``mjrescue export-trajectories``: ``episodes`` greedy episodes of a physical task
     (formation, physical evacuation) as JuPedSim SQLite files, which PedPy reads
     (:mod:`mjrescue.envs.trajectory_io`): ``out/episode_<seed>.sqlite``, one per episode
-    seed ``seed, seed + 1, ...``."""
+    seed ``seed, seed + 1, ...``. An earlier export of any of those episodes in ``out``
+    is refused (a ``ValueError`` before anything runs) unless ``force``, which
+    overwrites them; Ctrl-C keeps the episodes written so far and says which."""
     from mjrescue.envs.base import PhysicalParallelEnv
     from mjrescue.envs.trajectory_io import record_episode
 
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    _check_seed(seed, "export-trajectories --seed")
     out = Path(out)
     writable_dir(out, "export-trajectories --out")
+    earlier = [f"episode_{seed + k}.sqlite" for k in range(episodes)
+               if os.path.lexists(out / f"episode_{seed + k}.sqlite")]
+    if earlier and not force:
+        raise ValueError(f"export-trajectories --out {out} already holds {earlier[0]}"
+                         + (f" and {len(earlier) - 1} more" if len(earlier) > 1 else "")
+                         + " of an earlier export; pass --force to overwrite them, or choose "
+                         "another --out")
     preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
     env = make_parallel(preset, env_overrides)
@@ -252,10 +272,18 @@ def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str |
                              "task (robots in MuJoCo); use a formation or physical "
                              "evacuation preset")
         paths = []
-        for k in range(episodes):
-            path = out / f"episode_{seed + k}.sqlite"
-            record_episode(env, policy, seed + k, path)
-            paths.append(path)
+        try:
+            for k in range(episodes):
+                path = out / f"episode_{seed + k}.sqlite"
+                record_episode(env, policy, seed + k, path)
+                paths.append(path)
+        except KeyboardInterrupt:
+            kept = (f"{len(paths)} written ({', '.join(p.name for p in paths)}) are kept"
+                    if paths else "none was written")
+            raise KeyboardInterrupt(
+                f"interrupted after {len(paths)} of {episodes} episodes in {out} ({kept}; "
+                "the episode in progress left no file); to write them all: the same command "
+                "with --force") from None
     finally:
         env.close()
     return paths

@@ -255,7 +255,15 @@ HP_BOUNDS: dict[str, tuple[float, float, type]] = {
     "vf_coef": (0.0, 1e6, float), "max_grad_norm": (0.0, 1e12, float),
     "tau": (0.0, 1.0, float), "exploration_fraction": (0.0, 1.0, float),
     "exploration_initial_eps": (0.0, 1.0, float), "exploration_final_eps": (0.0, 1.0, float),
+    "clip_range": (0.0, 1e6, float), "clip_range_vf": (0.0, 1e6, float),
+    "target_kl": (0.0, 1e6, float), "rms_prop_eps": (0.0, 1.0, float),
+    "sde_sample_freq": (-1, 1 << 62, int), "train_freq": (1, 1 << 62, int),
 }
+#: Hyper-parameters of :data:`HP_BOUNDS` that must be above their lowest value (SB3
+#: divides by them, clips to them or stops on them: a clip range or target KL of 0
+#: stops every update at once).
+HP_POSITIVE = frozenset({"learning_rate", "n_steps", "batch_size", "clip_range",
+                         "clip_range_vf", "target_kl", "rms_prop_eps"})
 
 
 def hp_types(algo: str) -> dict:
@@ -291,15 +299,18 @@ def parse_hp(algo: str, raw: dict, flag: str = "--hp") -> dict:
             lo, hi, kind = HP_BOUNDS[k]
             if kind is int and not isinstance(val, int):
                 raise ValueError(f"{flag} {k}={v!r}: must be an integer")
-            ok = lo <= val <= hi and (k not in ("learning_rate", "n_steps", "batch_size")
-                                      or val > 0)
+            ok = lo <= val <= hi and (k not in HP_POSITIVE or val > 0)
             if k == "n_steps" and algo == "ppo" and val < 2:
                 ok = False
             if not ok:
                 raise ValueError(f"{flag} {k}={v!r}: must be in [{lo}, {hi}]"
-                                 + (" and > 0" if k == "learning_rate" else "")
+                                 + (f" and > {lo}" if k in HP_POSITIVE and lo == 0 else "")
                                  + (" (PPO needs n_steps >= 2)" if k == "n_steps" else ""))
         out[k] = val
+    if algo == "ppo" and out.get("batch_size") == 1 and out.get("normalize_advantage", True):
+        raise ValueError(f"{flag} batch_size=1: PPO normalizes the advantages over a "
+                         "minibatch, which needs batch_size >= 2 (or normalize_advantage="
+                         "false)")
     return out
 
 

@@ -122,11 +122,12 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
     norm = algo_kwargs.pop("vec_normalize", False)
     return TrainConfig(
         preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
-        n_copies=int(n_copies or preset.n_copies),
-        checkpoint_every=int(checkpoint_every or max(1, timesteps // 10)),
-        keep_checkpoints=int(keep_checkpoints),
-        eval_every=int(eval_every or max(1, timesteps // 5)),
-        eval_episodes=int(eval_episodes),
+        # a given 0 stays 0 (and is refused by TrainConfig), never the default
+        n_copies=_count(n_copies, preset.n_copies, "n_copies"),
+        checkpoint_every=_count(checkpoint_every, max(1, timesteps // 10), "checkpoint_every"),
+        keep_checkpoints=_count(keep_checkpoints, 3, "keep_checkpoints"),
+        eval_every=_count(eval_every, max(1, timesteps // 5), "eval_every"),
+        eval_episodes=_count(eval_episodes, 5, "eval_episodes"),
         normalize=bool(norm if normalize is None else normalize), progress=progress,
         video=bool(video), best_metric=best_metric, best_rule=best_rule,
         env_kwargs={**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
@@ -134,6 +135,17 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
         algo_kwargs=algo_kwargs,
         env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
     )
+
+
+def _count(value, default: int, name: str) -> int:
+    """``value`` (``default`` when None) as an int, kept as given: a count that is not
+    an integer is refused here, one below 1 by :class:`TrainConfig`."""
+    if value is None:
+        return int(default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            (isinstance(value, float) and not value.is_integer()):
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
 
 
 def config_jsonable(x):

@@ -655,7 +655,7 @@ def run_sweep(preset: str, out: str | Path, *, algo: str | None = None,
                            "run_dir": str(out / "runs" / safe)})
             keys.append(key)
     for cell in cells:  # a bad grid value fails here, in one line, before any trial runs
-        resolve_config(preset, out, algo=algo, timesteps=timesteps,
+        resolve_config(preset, out, algo=algo, timesteps=timesteps, eval_episodes=eval_episodes,
                        env_overrides={k[4:]: v for k, v in cell.items() if k.startswith("env.")},
                        hp_overrides={k[3:]: v for k, v in cell.items() if k.startswith("hp.")})
     trials = make_trials(params, seed, keys=keys)
