@@ -357,3 +357,88 @@ def test_nested_config_value_is_parsed_into_its_dataclass_and_written(tmp_path, 
                "--set", 'bb={"goal_gain": -2}', "--out", str(out)])
     err = _one_line(capsys)
     assert rc == 2 and "goal_gain" in err
+
+
+# ------------------------------------------------------------ PettingZoo AEC wrappers
+_AEC = [("formation_v0", {"max_steps": 3}), ("evacuation_grid_v0", {"max_steps": 3}),
+        ("evacuation_v0", {"max_steps": 3}), ("rescue_city_v0", {})]
+
+
+def _aec_module(name):
+    import importlib
+
+    return importlib.import_module(f"mjrescue.envs.{name}")
+
+
+def _bad_actions(space):
+    if space.shape:  # a Box
+        return [np.full(space.shape, np.nan, np.float32), None,
+                np.zeros(space.shape[0] + 3, np.float32)]
+    return [float("nan"), None, space.n + 5, 2.7]
+
+
+@pytest.mark.parametrize("name,kw", _AEC, ids=[n for n, _ in _AEC])
+def test_aec_env_recovers_after_a_bad_action(name, kw):
+    """A bad action raises for the acting agent (named, with what to do) and changes
+    nothing: the episode then runs as one with only good actions, step for step."""
+    mod = _aec_module(name)
+    env, ref = mod.env(**kw), mod.env(**kw)
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    rng = np.random.default_rng(0)
+    n = 0
+    for agent in ref.agent_iter(200):
+        assert env.agent_selection == agent
+        obs, r, term, trunc, _ = ref.last()
+        got = env.last()
+        np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(obs))
+        assert (got[1], got[2], got[3]) == (r, term, trunc)
+        if term or trunc:
+            action = None
+        else:
+            space = ref.action_space(agent)
+            action = (rng.uniform(-1, 1, space.shape).astype(np.float32) if space.shape
+                      else int(rng.integers(space.n)))
+            if n < 4:  # every kind of bad action, in the first turns
+                for bad in _bad_actions(space):
+                    with pytest.raises(ValueError) as info:
+                        env.step(bad)
+                    assert repr(agent) in str(info.value) and (
+                        "step() again" in str(info.value) or "nothing was stepped"
+                        in str(info.value)), str(info.value)
+                    assert env.agent_selection == agent
+        n += 1
+        env.step(action)
+        ref.step(action)
+    assert not env.agents and not ref.agents
+
+
+@pytest.mark.parametrize("name,kw", _AEC, ids=[n for n, _ in _AEC])
+def test_aec_env_messages_after_the_end_for_dead_agents_and_before_reset(name, kw):
+    mod = _aec_module(name)
+    with pytest.raises(RuntimeError, match=r"call reset\(\)"):
+        mod.raw_env(**kw).step(None)
+    env = mod.env(**kw)
+    env.reset(seed=0)
+    told = False
+    for agent in env.agent_iter(10_000):
+        _, _, term, trunc, _ = env.last()
+        space = env.action_space(agent)
+        if (term or trunc) and not told:
+            with pytest.raises(ValueError, match=rf"'{agent}' is (terminated|truncated): "
+                                                 "its only valid action is None"):
+                env.step(space.sample())
+            told = True
+        env.step(None if term or trunc else space.sample())
+    assert told and not env.agents
+    with pytest.raises(RuntimeError, match=r"episode is over.*call reset\(\)"):
+        env.last()
+    raw = mod.raw_env(**kw)
+    raw.reset(seed=0)
+    for agent in raw.agent_iter(10_000):
+        _, _, term, trunc, _ = raw.last()
+        raw.step(None if term or trunc else raw.action_space(agent).sample())
+    with pytest.raises(RuntimeError, match=r"episode is over.*call reset\(\)"):
+        raw.step(None)
+    raw.reset(seed=1)  # and it starts again
+    assert raw.agents
