@@ -466,6 +466,11 @@ def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarr
         if arr.shape not in ((), (1,)) or not np.issubdtype(arr.dtype, np.integer):
             if arr.shape in ((), (1,)) and np.issubdtype(arr.dtype, np.floating) and \
                     np.isfinite(arr).all() and float(arr.reshape(-1)[0]).is_integer():
+                f = float(arr.reshape(-1)[0])
+                if not space.start <= f < space.start + space.n:  # before int64 wraps 1e39
+                    raise ValueError(
+                        f"agent {agent!r}: discrete action {f:g} outside [{space.start}, "
+                        f"{space.start + space.n - 1}]")
                 arr = arr.astype(np.int64)
             else:
                 raise ValueError(
@@ -490,6 +495,9 @@ def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarr
         arr = np.asarray(action)
         if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
             raise ValueError(f"agent {agent!r}: action dtype {arr.dtype} is not numeric")
+        if arr.dtype.kind == "c":
+            raise ValueError(f"agent {agent!r}: action is complex ({arr.dtype}): {action!r}; "
+                             "give real numbers")
         if arr.shape != space.shape:
             raise ValueError(
                 f"agent {agent!r}: action shape {arr.shape} != expected {space.shape}"

@@ -53,6 +53,7 @@ from dm_env import specs
 from gymnasium import spaces
 from mjrescue.models.evacuation.layouts import LAYOUTS
 
+from .base import validate_action
 from .evacuation.physical import EvacuationParallelEnv
 from .formation.env import FormationParallelEnv
 
@@ -74,10 +75,16 @@ ALL_TASKS: tuple[tuple[str, str], ...] = tuple((d, t) for d, ts in _TASKS.items(
 def load(domain: str = "formation", task: str | None = None, *, seed: int | None = None,
          **config) -> "TaskEnvironment":
     """The ``dm_env`` environment of ``domain``'s ``task`` (its default when None)."""
+    if not isinstance(domain, str):
+        raise TypeError(f"domain must be a domain name (a string), got {domain!r} "
+                        f"({type(domain).__name__}); valid domains: {', '.join(_TASKS)}")
     if domain not in _TASKS:
         raise ValueError(f"unknown domain {domain!r}; valid domains: {', '.join(_TASKS)}")
     tasks = _TASKS[domain]
     task = next(iter(tasks)) if task is None else task
+    if not isinstance(task, str):
+        raise TypeError(f"task must be a task name of domain {domain!r} (a string), got "
+                        f"{task!r} ({type(task).__name__}); valid tasks: {', '.join(tasks)}")
     if task not in tasks:
         raise ValueError(f"unknown task {task!r} of domain {domain!r}; valid tasks: "
                          f"{', '.join(tasks)}")
@@ -133,9 +140,21 @@ class TaskEnvironment(dm_env.Environment):
         if action.shape != self._act_spec.shape:
             raise ValueError(f"action of shape {action.shape}; this task wants "
                              f"{self._act_spec.shape} (one row per robot)")
+        # each live robot's row, typed and range-checked as the Gymnasium and PettingZoo
+        # envs check it (validate_action): a discrete action an integer in range, a
+        # continuous one finite and clipped to the bounds in float64, before float32
         discrete = self._act_spec.dtype == np.int64
-        acts = {a: (int(action[i]) if discrete else action[i].astype(np.float32))
-                for i, a in enumerate(self.agents) if a in self.par.agents}
+        acts = {}
+        for i, a in enumerate(self.agents):
+            if a not in self.par.agents:
+                continue
+            try:
+                v = validate_action(self.par.action_space(a), action[i], a)
+            except ValueError as err:
+                raise ValueError(f"action row {i}: {err} (action_spec: {self._act_spec.dtype} "
+                                 f"in [{self._act_spec.minimum.min()}, "
+                                 f"{self._act_spec.maximum.max()}])") from None
+            acts[a] = int(v) if discrete else v.astype(np.float32)
         obs, rew, term, trunc, _ = self.par.step(acts)
         reward = np.array([float(rew.get(a, 0.0)) for a in self.agents])
         o = self._observation(obs)

@@ -442,3 +442,61 @@ def test_aec_env_messages_after_the_end_for_dead_agents_and_before_reset(name, k
         raw.step(None)
     raw.reset(seed=1)  # and it starts again
     assert raw.agents
+
+
+# ------------------------------------------------------------ dm_env tasks
+@pytest.mark.parametrize("value,match", [
+    (2.7, "must be an integer"), (np.inf, "must be an integer"),
+    (1 + 2j, "must be an integer"), (1e39, r"1e\+39 outside \[0, 4\]"),
+    (99, "99 outside"), (-1, "-1 outside"),
+])
+def test_dm_discrete_action_is_typed_and_range_checked(value, match):
+    from mjrescue.envs import dm_suite
+
+    env = dm_suite.load("formation", seed=0, max_steps=5, discrete=True)
+    env.reset()
+    spec = env.action_spec()
+    good = np.zeros(spec.shape, spec.dtype)
+    bad = np.zeros(spec.shape, complex if isinstance(value, complex) else float)
+    bad[1] = value
+    with pytest.raises(ValueError, match=match) as info:
+        env.step(bad)
+    assert "action row" in str(info.value)
+    assert env.step(good).mid()  # refused whole: the next step is the first transition
+    env.close()
+
+
+def test_dm_continuous_action_checks():
+    from mjrescue.envs import dm_suite
+
+    env = dm_suite.load("formation", seed=0, max_steps=5)
+    env.reset()
+    spec = env.action_spec()
+    big = np.zeros(spec.shape)
+    big[1] = 1e39  # finite: clipped to the bounds in float64, as the Gymnasium envs do
+    ref = dm_suite.load("formation", seed=0, max_steps=5)
+    ref.reset()
+    clipped = big.copy()
+    clipped[1] = 1.0
+    np.testing.assert_array_equal(env.step(big).observation["observations"],
+                                  ref.step(clipped).observation["observations"])
+    for value, match in ((np.nan, "NaN or infinite"), (np.inf, "NaN or infinite"),
+                         (1 + 2j, "complex")):
+        a = np.zeros(spec.shape, complex if isinstance(value, complex) else float)
+        a[1] = value
+        with pytest.raises(ValueError, match=match):
+            env.step(a)
+    env.close()
+    ref.close()
+
+
+@pytest.mark.parametrize("args,match", [
+    ((3,), "domain must be a domain name"), ((["x"],), "domain must be a domain name"),
+    (("formation", 3), "task must be a task name of domain 'formation'.*got 3"),
+    (("evacuation", ["simple"]), "task must be a task name of domain 'evacuation'"),
+])
+def test_dm_load_with_a_task_of_the_wrong_type_names_it(args, match):
+    from mjrescue.envs import dm_suite
+
+    with pytest.raises(TypeError, match=match):
+        dm_suite.load(*args)
