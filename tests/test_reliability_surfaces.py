@@ -500,3 +500,24 @@ def test_dm_load_with_a_task_of_the_wrong_type_names_it(args, match):
 
     with pytest.raises(TypeError, match=match):
         dm_suite.load(*args)
+
+
+# ------------------------------------------------------------ misleading messages
+@pytest.mark.parametrize("cmd,other", [("evaluate", "evacuation-ppo"),
+                                       ("evaluate", "formation-smoke-discrete"),
+                                       ("video", "evacuation-ppo"),
+                                       ("export-trajectories", "evacuation-ppo")])
+def test_policy_of_another_preset_names_both_presets(tmp_path, trained, capsys, cmd, other):
+    out = tmp_path / ("v.mp4" if cmd == "video" else "o")
+    extra = ["--no-progress"] if cmd == "video" else ["--episodes", "1"]
+    rc = main([cmd, other, "--policy", str(trained), "--out", str(out), *extra])
+    err = _one_line(capsys)
+    assert rc == 2 and "'formation-smoke'" in err and f"'{other}'" in err, err
+    assert "observations" in err and "actions" in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_policy_on_a_preset_with_the_same_spaces_still_evaluates(tmp_path, trained, capsys):
+    rc = main(["evaluate", "formation-smoke", "--policy", str(trained), "--episodes", "1",
+               "--set", "max_steps=3", "--out", str(tmp_path / "o")])
+    assert rc == 0, capsys.readouterr().err

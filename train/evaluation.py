@@ -139,6 +139,12 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
     if out is not None:
         writable_dir(out, "evaluate --out")
     policy = make_policy(policy_path, controller, algo, trust)
+    if policy_path is not None:
+        env = make_parallel(preset, env_overrides)
+        try:
+            check_policy_fits(policy, preset, env)
+        finally:
+            env.close()
     t0 = time.time()
     metrics = evaluate_policy(preset, policy, episodes, seed, env_overrides)
     metrics = {k: v for k, v in metrics.items() if isinstance(v, (int, float, np.number))}
@@ -189,6 +195,11 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
+    try:
+        check_policy_fits(policy, preset, env)
+    except ValueError:
+        env.close()
+        raise
     dt = float(getattr(env, "dt", 0.0) or 0.0)
     limit = max_steps or _episode_limit(env)
     bar = None
@@ -219,6 +230,33 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
             bar.close()
     metrics["frames"] = video.frames
     return out_file, metrics
+
+
+def _space_text(space) -> str:
+    return f"{type(space).__name__}{tuple(space.shape) if space.shape else ''}" + (
+        f"({space.n})" if hasattr(space, "n") else "")
+
+
+def check_policy_fits(policy, preset: registry.Preset, env) -> None:
+    """A trained policy (:class:`SB3Policy`) must take ``env``'s observations and give its
+    actions: else a one-line ``ValueError`` naming the preset it was trained on and
+    ``preset``, before an episode runs (a controller fits every task it knows)."""
+    model = getattr(policy, "model", None)
+    if model is None or not getattr(env, "possible_agents", None):
+        return
+    agent = env.possible_agents[0]
+    obs, act = env.observation_space(agent), env.action_space(agent)
+    m_obs, m_act = model.observation_space, model.action_space
+    if (type(m_obs) is type(obs) and m_obs.shape == obs.shape and type(m_act) is type(act)
+            and m_act.shape == act.shape and getattr(m_act, "n", None) == getattr(act, "n", None)):
+        return
+    run = getattr(policy, "run_preset", None)
+    trained = f"was trained on preset {run!r}" if run else "was trained"
+    raise ValueError(
+        f"--policy {getattr(policy, 'source', '')}: it {trained} (observations "
+        f"{_space_text(m_obs)}, actions {_space_text(m_act)}), but preset {preset.name!r} has "
+        f"observations {_space_text(obs)}, actions {_space_text(act)}; evaluate it on "
+        + (f"{run!r} or " if run else "") + "a preset with the same spaces")
 
 
 def _check_seed(seed, where: str = "--seed") -> int:
@@ -271,6 +309,7 @@ def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str |
             raise ValueError(f"export-trajectories: preset {preset_name!r} is not a physical "
                              "task (robots in MuJoCo); use a formation or physical "
                              "evacuation preset")
+        check_policy_fits(policy, preset, env)
         paths = []
         try:
             for k in range(episodes):

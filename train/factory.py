@@ -706,7 +706,16 @@ def load_policy(path: str | Path, algo: str | None = None,
             raise RunError(f"--policy {zip_path}: could not load it as "
                            f"{', '.join(candidates)} ({'; '.join(errors)[:300]})")
     vn = load_vecnormalize(vn_path) if vn_path.exists() else None
-    return SB3Policy(model, vn)
+    policy = SB3Policy(model, vn)
+    policy.source = str(path)
+    policy.run_preset = None  # the preset it was trained on, where its config.json says
+    if (run_dir / "config.json").exists() and zip_path.parent == run_dir:
+        try:
+            train = read_json(run_dir / "config.json").get("train") or {}
+            policy.run_preset = train.get("preset") if isinstance(train, dict) else None
+        except (OSError, ValueError, AttributeError):
+            pass
+    return policy
 
 
 def make_policy(policy_path: str | None, controller: str | None, algo: str | None = None,
