@@ -521,3 +521,22 @@ def test_policy_on_a_preset_with_the_same_spaces_still_evaluates(tmp_path, train
     rc = main(["evaluate", "formation-smoke", "--policy", str(trained), "--episodes", "1",
                "--set", "max_steps=3", "--out", str(tmp_path / "o")])
     assert rc == 0, capsys.readouterr().err
+
+
+def test_a_link_at_a_temporary_name_is_never_written_through(tmp_path):
+    """The trainer's temporary files (``.model.zip.<pid>.tmp``) are created afresh: a
+    link planted at that name is replaced, its target untouched."""
+    from mjrescue.train import trainer
+
+    victim = tmp_path / "precious.txt"
+    victim.write_text("keep me\n")
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in ("model.zip", "best_model.zip"):
+        (out / f".{name}.{os.getpid()}.tmp").symlink_to(victim)
+    trainer.train(trainer.resolve_config(
+        "formation-smoke", out, timesteps=96, eval_episodes=1, progress=False,
+        env_overrides={"max_steps": 10}, hp_overrides={"n_steps": 32},
+        best_metric="mean_reward"))
+    assert victim.read_text() == "keep me\n"
+    assert (out / "model.zip").stat().st_size > 0 and not (out / "model.zip").is_symlink()
