@@ -8,11 +8,9 @@ import json
 import os
 import shutil
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
-
 from mjrescue.train.cli import main
 
 
@@ -341,8 +339,8 @@ def test_negative_episode_seed_is_refused(tmp_path, capsys, cmd):
 
 def test_nested_config_value_is_parsed_into_its_dataclass_and_written(tmp_path, capsys):
     from mjrescue.envs.formation.behaviors import BBParams
-    from mjrescue.train.registry import get_preset
     from mjrescue.train.factory import parse_env_overrides
+    from mjrescue.train.registry import get_preset
 
     got = parse_env_overrides(get_preset("formation-smoke"), {"bb": '{"goal_gain": 2}'})
     assert got == {"bb": BBParams(goal_gain=2.0)}
@@ -386,8 +384,7 @@ def test_aec_env_recovers_after_a_bad_action(name, kw):
     env.reset(seed=3)
     ref.reset(seed=3)
     rng = np.random.default_rng(0)
-    n = 0
-    for agent in ref.agent_iter(200):
+    for n, agent in enumerate(ref.agent_iter(200)):
         assert env.agent_selection == agent
         obs, r, term, trunc, _ = ref.last()
         got = env.last()
@@ -407,7 +404,6 @@ def test_aec_env_recovers_after_a_bad_action(name, kw):
                         "step() again" in str(info.value) or "nothing was stepped"
                         in str(info.value)), str(info.value)
                     assert env.agent_selection == agent
-        n += 1
         env.step(action)
         ref.step(action)
     assert not env.agents and not ref.agents
