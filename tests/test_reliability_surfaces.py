@@ -536,3 +536,20 @@ def test_a_link_at_a_temporary_name_is_never_written_through(tmp_path):
         best_metric="mean_reward"))
     assert victim.read_text() == "keep me\n"
     assert (out / "model.zip").stat().st_size > 0 and not (out / "model.zip").is_symlink()
+
+
+def test_video_interrupt_says_nothing_was_written(tmp_path, capsys, monkeypatch):
+    from mjrescue.train import evaluation
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation, "run_episode", interrupted)
+    out = tmp_path / "ep.mp4"
+    out.write_bytes(b"the previous video")
+    rc = main(["video", "formation-smoke", "--controller", "zero", "--out", str(out),
+               "--no-progress"])
+    err = _one_line(capsys)
+    assert rc == 130 and "was not written" in err and "continue" not in err
+    assert out.read_bytes() == b"the previous video"
+    assert [p.name for p in tmp_path.iterdir()] == ["ep.mp4"]

@@ -224,6 +224,10 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     try:  # every frame goes to the encoder as it is made (none is kept in memory)
         with mp4_writer(out_file, fps) as video:
             metrics = run_episode(env, policy, seed, video, max_steps=max_steps, frame=frame)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(
+            f"interrupted; {out_file} was not written (the previous file, if any, is kept); "
+            "the same command records the episode again from its start") from None
     finally:
         env.close()
         if bar is not None:
