@@ -255,7 +255,15 @@ HP_BOUNDS: dict[str, tuple[float, float, type]] = {
     "vf_coef": (0.0, 1e6, float), "max_grad_norm": (0.0, 1e12, float),
     "tau": (0.0, 1.0, float), "exploration_fraction": (0.0, 1.0, float),
     "exploration_initial_eps": (0.0, 1.0, float), "exploration_final_eps": (0.0, 1.0, float),
+    "clip_range": (0.0, 1e6, float), "clip_range_vf": (0.0, 1e6, float),
+    "target_kl": (0.0, 1e6, float), "rms_prop_eps": (0.0, 1.0, float),
+    "sde_sample_freq": (-1, 1 << 62, int), "train_freq": (1, 1 << 62, int),
 }
+#: Hyper-parameters of :data:`HP_BOUNDS` that must be above their lowest value (SB3
+#: divides by them, clips to them or stops on them: a clip range or target KL of 0
+#: stops every update at once).
+HP_POSITIVE = frozenset({"learning_rate", "n_steps", "batch_size", "clip_range",
+                         "clip_range_vf", "target_kl", "rms_prop_eps"})
 
 
 def hp_types(algo: str) -> dict:
@@ -293,15 +301,18 @@ def parse_hp(algo: str, raw: dict, flag: str = "--hp") -> dict:
             lo, hi, kind = HP_BOUNDS[k]
             if kind is int and not isinstance(val, int):
                 raise ValueError(f"{flag} {k}={v!r}: must be an integer")
-            ok = lo <= val <= hi and (k not in ("learning_rate", "n_steps", "batch_size")
-                                      or val > 0)
+            ok = lo <= val <= hi and (k not in HP_POSITIVE or val > 0)
             if k == "n_steps" and algo == "ppo" and val < 2:
                 ok = False
             if not ok:
                 raise ValueError(f"{flag} {k}={v!r}: must be in [{lo}, {hi}]"
-                                 + (" and > 0" if k == "learning_rate" else "")
+                                 + (f" and > {lo}" if k in HP_POSITIVE and lo == 0 else "")
                                  + (" (PPO needs n_steps >= 2)" if k == "n_steps" else ""))
         out[k] = val
+    if algo == "ppo" and out.get("batch_size") == 1 and out.get("normalize_advantage", True):
+        raise ValueError(f"{flag} batch_size=1: PPO normalizes the advantages over a "
+                         "minibatch, which needs batch_size >= 2 (or normalize_advantage="
+                         "false)")
     return out
 
 
@@ -710,7 +721,16 @@ def load_policy(path: str | Path, algo: str | None = None,
             raise RunError(f"--policy {zip_path}: could not load it as "
                            f"{', '.join(candidates)} ({'; '.join(errors)[:300]})")
     vn = load_vecnormalize(vn_path) if vn_path.exists() else None
-    return SB3Policy(model, vn)
+    policy = SB3Policy(model, vn)
+    policy.source = str(path)
+    policy.run_preset = None  # the preset it was trained on, where its config.json says
+    if (run_dir / "config.json").exists() and zip_path.parent == run_dir:
+        try:
+            train = read_json(run_dir / "config.json").get("train") or {}
+            policy.run_preset = train.get("preset") if isinstance(train, dict) else None
+        except (OSError, ValueError, AttributeError):
+            pass
+    return policy
 
 
 def make_policy(policy_path: str | None, controller: str | None, algo: str | None = None,
