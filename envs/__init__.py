@@ -51,7 +51,7 @@ PETTINGZOO_IDS: dict[str, str] = {
 
 #: Ids whose env is a :class:`~mjrescue.envs.single.SingleAgentEnv`: it refuses a step
 #: or render before reset itself (Gymnasium's ``ResetNeeded``) and ends its episodes at
-#: the step limit, and ``tests/test_conformance.py`` runs Gymnasium's ``check_env`` on
+#: the step limit, and ``tests/platform/test_conformance.py`` runs Gymnasium's ``check_env`` on
 #: what ``gym.make`` returns. They are registered without the ``OrderEnforcing`` and
 #: ``PassiveEnvChecker`` wrappers, whose calls cost every step about a microsecond (a
 #: twentieth of the formation step); ``gym.make(id, disable_env_checker=False)`` still

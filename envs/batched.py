@@ -46,7 +46,7 @@ Same trajectories as the single env
     not hand back the constraint solver's warm start, so every env step starts
     the solver cold (``qacc_warmstart = 0``); without contacts the trajectories
     are bit-identical, with contacts they agree to the solver's tolerance (in
-    ``tests/test_batched.py``, robots pushing into obstacles, they came out
+    ``tests/platform/test_batched.py``, robots pushing into obstacles, they came out
     identical too).
 
 Back ends
@@ -301,7 +301,7 @@ class WarpBatchedVecEnv(BatchedVecEnv):
 
     Precision: MuJoCo Warp runs in float32, the C backend in float64; trajectories
     agree to float32 rounding without contacts and to a looser bound with them
-    (``tests/test_warp_backend.py`` states both).
+    (``tests/formation/test_warp_backend.py`` states both).
     """
 
     def __init__(self, make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int,

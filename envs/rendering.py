@@ -106,7 +106,7 @@ def project(cam: mujoco.MjvGLCamera, points, width: int, height: int
     ``frustum_center`` +- half the width, ``frustum_bottom`` .. ``frustum_top`` at
     ``frustum_near``, the half width following the frame's aspect unless
     ``frustum_width`` fixes it (MuJoCo's ``render_gl3.c``). Written here because
-    MuJoCo exposes no projection helper; ``tests/test_platform.py`` holds it to
+    MuJoCo exposes no projection helper; ``tests/platform/test_platform.py`` holds it to
     MuJoCo's own rendering of a marker."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     fwd = np.asarray(cam.forward, np.float64)

@@ -383,7 +383,7 @@ class RaySensor:
     they were at construction (the formation env's step reads them the same way),
     and the call costs well under a microsecond above the rays themselves; it runs the
     very ray code of the formation env's fused step, bit for bit
-    (``tests/test_sensing.py``).
+    (``tests/formation/test_sensing.py``).
     """
 
     def __init__(self, model: mujoco.MjModel, agent_body: np.ndarray, directions: np.ndarray,

@@ -31,7 +31,7 @@ Time-limit truncation bootstraps (it is not a terminal state).
 
 :func:`train` runs whole trials inside one compiled loop over episodes and steps. Three
 kernels, the same random draws and arithmetic, so the same results bit for bit
-(``tests/test_tabular_kernels.py``, and values recorded before the kernels were split):
+(``tests/evacuation/test_tabular_kernels.py``, and values recorded before the kernels were split):
 
 ``world``
     steps the world with the env's own :func:`~mjrescue.envs.evacuation.grid.step_world`
@@ -205,7 +205,7 @@ def _train_kernel_world(blocked, danger, exits, starts, mv_geom, mv_path, mv_ple
     """Q-learning trials stepping the world with the env's own :func:`step_world` (and
     :func:`encode_state`, :func:`reset_threats`, :func:`_argmax_row`) one call at a
     time: the plain statement of the learner, kept (``kernel="world"``) as what the
-    faster kernels are tested against (``tests/test_tabular_kernels.py``)."""
+    faster kernels are tested against (``tests/evacuation/test_tabular_kernels.py``)."""
     np.random.seed(seed)
     ny, nx = blocked.shape
     n = starts.shape[0]
@@ -441,10 +441,10 @@ def _train_kernel(blocked, danger, exits, starts, mv_geom, mv_path, mv_plen, mv_
     twice as slow (measured on study 2's room and the complex room: an inlined part's
     array arguments still cost reference counts, once per call). A change to the world's
     rules in :mod:`mjrescue.envs.evacuation.grid` must be made here too:
-    ``tests/test_tabular_kernels.py::test_moving_threat_kernel_equals_world_kernel_bit_for_bit``
+    ``tests/evacuation/test_tabular_kernels.py::test_moving_threat_kernel_equals_world_kernel_bit_for_bit``
     (this kernel against :func:`_train_kernel_world`, which calls the grid's functions)
     fails otherwise, and
-    ``tests/test_tabular_kernels.py::test_moving_threat_kernel_equals_recorded_values_bit_for_bit``
+    ``tests/evacuation/test_tabular_kernels.py::test_moving_threat_kernel_equals_recorded_values_bit_for_bit``
     checks both kernels against values recorded before the rules were written out here."""
     np.random.seed(seed)
     ny, nx = blocked.shape
@@ -576,7 +576,7 @@ def _static_tables(blocked, danger, exits, iparams, mv_pos, mv_geom, trans, cell
     (:func:`~mjrescue.envs.evacuation.grid.encode_state`) and ``cell_event[c]`` the
     event of stepping onto ``c`` (1 danger, 2 exit, 0 none: :func:`step_world`'s
     checks with no moving threat, repeated here;
-    ``tests/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
+    ``tests/evacuation/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
     holds the kernel that reads these tables equal to the one that calls
     :func:`step_world`)."""
     ny, nx = blocked.shape
@@ -608,7 +608,7 @@ def _train_kernel_static(trans, cell_state, cell_event, rew_event, start_cell, o
     :func:`step_world` with its 18 arrays cost ~36 atomic reference-count updates).
     It repeats :func:`_train_kernel_world`'s learner (and :func:`_argmax_row`, inlined)
     statement for statement:
-    ``tests/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
+    ``tests/evacuation/test_tabular_kernels.py::test_static_kernel_equals_reference_bit_for_bit``
     holds the three kernels equal bit for bit, and
     ``test_static_kernel_continues_a_learner_like_the_reference`` a continued learner."""
     np.random.seed(seed)

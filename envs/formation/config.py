@@ -38,7 +38,7 @@ class FormationConfig:
     at most its radius a step has its centre outside the surface it meets at the
     first contact, whose penalty spring then pushes it back (driven at full control
     into a wall at that speed, its centre stops at the wall's surface,
-    ``tests/test_formation_faults.py``; the study's speed, 0.045 m a step, and the
+    ``tests/formation/test_formation_faults.py``; the study's speed, 0.045 m a step, and the
     report's 1.2 x ``agent_gear`` sensitivity, 0.054 m, lie below it).
     """
 

@@ -626,7 +626,7 @@ class FormationParallelEnv(CompiledStep, FormationTask):
     **Engines.** :class:`FormationTask` is the readable reference; the compiled single
     step, the batched C step and the Warp step (:mod:`mjrescue.envs.formation.engines`,
     chosen by :func:`~mjrescue.envs.formation.engines.choose`) compute its numbers,
-    held to it by ``tests/test_formation_engines.py``. How to add a reward term (the
+    held to it by ``tests/formation/test_formation_engines.py``. How to add a reward term (the
     config field, the reference, each engine's kernel): ``docs/formation-engines.md``.
 
     Version history: v0.

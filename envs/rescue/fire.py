@@ -331,7 +331,7 @@ class FireModel:
 
     def fieryness(self) -> np.ndarray:
         """Fieryness 0-8 of every building (see the module docstring); the compiled
-        :func:`_fieryness`, equal to :meth:`fieryness_reference` (``tests/test_rescue.py``)."""
+        :func:`_fieryness`, equal to :meth:`fieryness_reference` (``tests/rescue/test_rescue.py``)."""
         out = np.empty(self.n, dtype=np.int8)
         _fieryness(self.energy, self.capacity, self.fuel, self.fuel0, self.watered,
                    self.inflammable, self.p.ignition, out)

@@ -31,7 +31,7 @@ Two casters give the same matrix:
   ray query restricted to a set of geoms, and neither a KD-tree of centres nor
   ``mj_multiRay`` itself gives each ray's first hit among nearby boxes only.
 
-``tests/test_rescue.py`` holds the two to the same matrix, and the default map's
+``tests/rescue/test_rescue.py`` holds the two to the same matrix, and the default map's
 matrix to a checksum taken from the reference caster.
 """
 

@@ -7,7 +7,7 @@ second for the study's map (707 road nodes) and most of a large city's build
 tables as arrays, built at once; larger ones get :class:`RoadRows` views that run
 ``csgraph.dijkstra(indices=s)`` for a source the first time a row is read and keep
 the row: the same Dijkstra (``shortest_path`` calls ``dijkstra`` over all sources),
-hence the same numbers (``tests/test_rescue.py`` compares them), at the cost of the
+hence the same numbers (``tests/rescue/test_rescue.py`` compares them), at the cost of the
 rows an episode reads.
 """
 

@@ -26,10 +26,10 @@ Why one package, and why ``benchmarks/`` still has files: the code lived in two 
 (``train/bench.py`` behind ``mjrescue bench``, scripts in ``benchmarks/`` that imported
 its private helpers and were loaded by file path in the tests). Here it is installed
 with the project, imported by the tests as any module, held to the layer and import
-checks of ``tests/test_layout.py`` (it is in ``train``, the top layer: it drives envs,
+checks of ``tests/platform/test_layout.py`` (it is in ``train``, the top layer: it drives envs,
 agents and the trainer), and each module stays under 800 lines. ``benchmarks/`` keeps
 one thin entry script per command (``python benchmarks/write_doc.py ...`` calls
-:func:`mjrescue.train.bench.doc.main`; ``tests/test_bench.py`` checks that each is only
+:func:`mjrescue.train.bench.doc.main`; ``tests/platform/test_bench.py`` checks that each is only
 that), because the commands recorded in committed pages and in other modules'
 docstrings name those paths and must stay runnable as written; beside them stay the
 shell scripts that prepare an environment first (``gpu_check.sh``, ``bench_before.sh``)

@@ -60,7 +60,7 @@ def gpu_section(w, path: Path) -> None:
         w(f"**No GPU figures exist.** `{path}` is missing or not a run on a CUDA device: "
           "`benchmarks/gpu_check.sh` has not been run on a GPU machine (see DEVELOPERS.md). "
           "The Warp backend (`BatchedVecEnv(..., backend=\"warp\")`) is tested on Warp's CPU "
-          "device against the C backend (`tests/test_warp_backend.py`), where it is far "
+          "device against the C backend (`tests/formation/test_warp_backend.py`), where it is far "
           "slower than C MuJoCo, as MuJoCo Warp is built for GPUs.\n")
         return
     w(f"`{res['command']}` on {res.get('device_name')} ({res['device']}), "
@@ -291,7 +291,7 @@ def _formation_analysis(w, r: _Runs) -> None:
           "the per-robot info dicts with every reward term, `f_bb` and `f_control`; for "
           "Gymnasium one observation, reward and info. The numbers are those of the numpy "
           "code before, operation by operation (sums in numpy's order): "
-          "`tests/test_formation_speed.py` replays observations, rewards, every info "
+          "`tests/formation/test_formation_speed.py` replays observations, rewards, every info "
           "value, the episode metrics and the render trail of 6 cases x 200 steps "
           "(continuous and discrete actions, fixed and random worlds, the direct action, "
           "the leader reference) recorded from the numpy implementation, and they are "
@@ -356,7 +356,7 @@ def _vecenv(w, r: _Runs) -> None:
       "VecEnv API: a dict of 11 info values per robot, episode ends and resets, and syncing "
       "each copy's `MjData`. Trajectories equal those of single envs to the bit where no "
       "contact is made, and to 1e-9 with contacts (the rollout starts the solver cold; "
-      "`tests/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
+      "`tests/platform/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
       "ran in its own process with torch at 1 thread and at one per core; the faster counts. "
       "Zero actions for both (ours: the behaviour-based controller drives).\n")
     w("| copies | ours env-steps/s | ours, physics alone | VMAS (1 thread) | VMAS (all cores) "
@@ -532,7 +532,7 @@ def _tabular(w, r: _Runs) -> None:
       "lookup-table kernel (rooms without moving threats), with the moving-threat kernel "
       "(`reference`, the default where threats move: the world's rules written out in its "
       "loop) and with the `world` kernel that steps the world through `step_world` (all "
-      "three give the same results bit for bit, `tests/test_tabular_kernels.py`):\n")
+      "three give the same results bit for bit, `tests/evacuation/test_tabular_kernels.py`):\n")
     w("| cell | episodes/s | ms per episode | agent-moves per episode | moving-threat kernel "
       "episodes/s | `step_world` kernel episodes/s | speed-up over `step_world` |")
     w("|---|---|---|---|---|---|---|")
@@ -655,7 +655,7 @@ def _changes(w, r: _Runs) -> None:
       "kernels called through their compiled entries (a compiled call pays per "
       "argument), and the outputs passed in; the behaviours dict "
       "and the powers are made when read. Same numbers as the numpy code "
-      "(`tests/test_formation_speed.py`, a fixture recorded before the change); the other "
+      "(`tests/formation/test_formation_speed.py`, a fixture recorded before the change); the other "
       "references still use the numpy original (`envs/formation/behaviors.py`).")
     w("- **Env step** (`envs/base.py`): split into `_apply_actions` / physics / `_finish_step` "
       "so batching reuses the task's hooks; `frame_skip` MuJoCo steps in one "

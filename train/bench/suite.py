@@ -5,7 +5,7 @@ its peak memory is its own and imports do not leak between sections) and
 returns flat numbers; the parent writes them all to ``DIR/metrics.json``, a
 Markdown table with the goals to ``DIR/bench.md``, profiles to
 ``DIR/profile_*.txt`` and the machine to ``DIR/config.json``. Nothing here is
-ever asserted in a test (``tests/test_bench.py`` only checks that a tiny run
+ever asserted in a test (``tests/platform/test_bench.py`` only checks that a tiny run
 produces the keys).
 
 Sections and their keys (times are medians of repeated blocks):

@@ -28,7 +28,7 @@ def _table2_trials(tasks: dict, job: tuple[str, str, int, int, int]) -> float:
     """``trials`` Q-learning trials of one Table 2 cell; returns the kernel seconds.
     Called from worker threads: the compiled kernels release the GIL and numba's
     random state is per thread, seeded at the start of each trial, so every trial
-    gives what it gives alone (``tests/test_tabular_kernels.py``)."""
+    gives what it gives alone (``tests/evacuation/test_tabular_kernels.py``)."""
     from mjrescue.agents.evacuation.tabular import train
     CONDITION_SHARING, TABLE2_Q = _table2_settings()
     layout, cond, first, trials, episodes = job

@@ -17,7 +17,7 @@ engines here compute the same numbers faster:
 :func:`choose` is the one place that decides which engine covers an env: the
 hooks a subclass overrides, the config and the sensor. Every engine keeps the
 fault contract of :mod:`mjrescue.envs.base` (``FAULT_*``), and
-``tests/test_formation_engines.py`` replays the same recorded cases, faults included,
+``tests/formation/test_formation_engines.py`` replays the same recorded cases, faults included,
 on every engine (the one place a new engine registers).
 """
 

@@ -17,7 +17,7 @@ two compiled calls around the batched physics:
   copy's rows of the batch's arrays.
 
 So each copy runs the very kernels of the single env on the same inputs, and
-``tests/test_batched.py`` checks the trajectories against single envs (equal to
+``tests/platform/test_batched.py`` checks the trajectories against single envs (equal to
 the bit where no contact is made; with contacts the cold-started solver, see
 :mod:`mjrescue.envs.batched`, agrees to its tolerance). What is left in Python is
 the VecEnv API: SB3's per-agent info dicts, episode ends and resets.

@@ -6,7 +6,7 @@ unit-center reference with fixed slots (the study's set-up), from one numba call
 instead of some forty small numpy calls. :func:`fast_behavior_vectors` takes the
 original's arguments and hands the cases the kernel does not cover (leader and
 neighbor references, Hungarian slots) to it; the formation env calls it.
-``tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original`` checks
+``tests/platform/test_batched.py::test_compiled_behavior_vectors_match_numpy_original`` checks
 the kernel against the numpy original on random states (agreement to ~1e-15).
 
 The env's whole per-step task code is compiled too, in two calls around the
@@ -25,7 +25,7 @@ operation by operation (sums in numpy's order): :func:`controls_kernel` that of
 ``touching_obstacle``, ``formation_displacement`` and ``_observe``
 (:mod:`mjrescue.envs.formation.env`); the reward terms are :func:`_rewards`. So
 trajectories stay those of the numpy implementation:
-``tests/test_formation_engines.py`` replays a fixture recorded from the numpy code on
+``tests/formation/test_formation_engines.py`` replays a fixture recorded from the numpy code on
 every engine.
 """
 
@@ -56,7 +56,7 @@ from . import covers
 @numba.njit(cache=True, inline="always")
 def _rep(gap, sphere, margin, gain, inside):
     # behaviors.py:repulsion_magnitude for one gap (held equal by
-    # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original)
+    # tests/platform/test_batched.py::test_compiled_behavior_vectors_match_numpy_original)
     if gap > sphere:
         return 0.0
     if gap > margin:
@@ -77,7 +77,7 @@ def _bb_kernel(pos, goal, act, radius, circles, circle_radius, W, H, offsets, pr
 def _bb_core(pos, goal, act, radius, circles, circle_radius, W, H, offsets, prm, out, keeps):
     # _bb_kernel writing the formation flags into ``keeps (n,)`` (bool, or float: 1.0
     # and 0.0) instead of a new array; in one loop; held equal by
-    # tests/test_batched.py::test_compiled_behavior_vectors_match_numpy_original
+    # tests/platform/test_batched.py::test_compiled_behavior_vectors_match_numpy_original
     # prm: goal_gain, formation_gain, dead_zone, controlled_zone, obstacle_gain,
     #      obstacle_sphere, obstacle_margin, neighbor_gain, neighbor_sphere,
     #      neighbor_margin, inside_gain
@@ -267,7 +267,7 @@ def _f32_2d(a, r, c):
 @numba.njit(cache=True)
 def _clip_norm2(x, y, limit):
     # envs/formation/behaviors.py:clip_norm for one 2-vector, same operations (held
-    # equal through controls_kernel by tests/test_formation_speed.py, see the module doc)
+    # equal through controls_kernel by tests/formation/test_formation_speed.py, see the module doc)
     n = math.sqrt(x * x + y * y)
     if n > limit:
         s = limit / max(n, 1e-12)

@@ -11,7 +11,7 @@ which the batched VecEnv calls around its own physics, and the base's ``step`` f
 subclasses) use the same kernels where they can. Malformed actions go through the
 base's validation (its errors); after a physics fault (the base's contract,
 ``FAULT_*``), and where the kernels do not cover the env, the reference's numpy
-hooks run. All give the same numbers (``tests/test_formation_engines.py``).
+hooks run. All give the same numbers (``tests/formation/test_formation_engines.py``).
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class CompiledStep:
     # ``step`` for subclasses) use the same kernels where they can. Malformed
     # actions go through the base's validation (its errors); after a physics fault,
     # and for the other references, the numpy hooks below run. All give the same
-    # numbers (tests/test_formation_speed.py).
+    # numbers (tests/formation/test_formation_speed.py).
     def _fast(self) -> _FastStep:
         fs = self.__dict__.get("_fast_step")
         if fs is None:

@@ -29,7 +29,7 @@ Kernels, in launch order of one env step (``w`` a copy, ``i`` a robot):
 - :func:`reset` ``(w)``: copies whose episode ended take their next episode's
   state (prepared on the host by the env's own ``reset``) on the device.
 
-Held to the C backend by ``tests/test_warp_backend.py``.
+Held to the C backend by ``tests/formation/test_warp_backend.py``.
 """
 
 from __future__ import annotations

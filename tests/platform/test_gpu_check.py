@@ -11,7 +11,7 @@ import pytest
 
 from mjrescue.train import bench
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 _GPU_RUN = {"device": "cuda:0", "device_name": "a GPU", "dry_run": 0, "sizes": [1024, 4096],
             "command": "benchmarks/gpu_check.sh", "started_utc": "2026-12-16 10:00:00",

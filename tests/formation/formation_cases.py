@@ -9,10 +9,10 @@ the render trail over 200 steps (several episodes) of continuous and discrete
 actions, fixed and random worlds, the residual and the direct action, sector and
 thin-ray sensors, the three R_FD readings, the kernel's case (unit-center, fixed
 slots) and one it hands to numpy (leader reference).
-``tests/test_formation_engines.py`` replays them on every engine.
+``tests/formation/test_formation_engines.py`` replays them on every engine.
 
 Re-record (only when a behaviour change is intended):
-``python tests/test_formation_speed.py --record``.
+``python tests/formation/test_formation_speed.py --record``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from mjrescue.envs import formation_v0
 from mjrescue.envs.formation.env import FormationParallelEnv
 from mjrescue.envs.sensing import RaySensor
 
-FIXTURE = Path(__file__).parent / "data" / "formation_trajectories.npz"
+FIXTURE = Path(__file__).parents[1] / "data" / "formation_trajectories.npz"
 STEPS = 200
 
 #: name -> (config, action style)

@@ -326,7 +326,7 @@ def test_every_writer_of_figures_and_videos_is_atomic():
     import re
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     files = [*root.glob("train/**/*.py"), *root.glob("envs/*.py"), *root.glob("benchmarks/*.py")]
     direct = re.compile(r"\.savefig\(|plt\.imsave\(|imageio\.(imwrite|get_writer)\(|"
                         r"\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]")
@@ -391,7 +391,7 @@ def test_committed_json_results_are_strict_json():
     import json
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "docs"
+    root = Path(__file__).resolve().parents[2] / "docs"
     bad = []
     for f in root.rglob("*.json"):
         try:

@@ -1,7 +1,7 @@
 """The world the fault contract checks, and the tunnelling guard that keeps robots in it.
 
 A robot outside the walled world (:func:`mjrescue.envs.base.world_bounds`) is a
-physics fault on every engine (``tests/test_formation_engines.py`` replays it on
+physics fault on every engine (``tests/formation/test_formation_engines.py`` replays it on
 each); the tunnelling guard of :class:`~mjrescue.envs.formation.config.FormationConfig`
 reads the env's own 0.1 s step.
 """

@@ -2,10 +2,10 @@
 rejected actions, the Gymnasium view's one-robot step, the array table, resets.
 
 The recorded cases (``formation_cases.py``, ``tests/data/formation_trajectories.npz``)
-run on every engine in ``tests/test_formation_engines.py``.
+run on every engine in ``tests/formation/test_formation_engines.py``.
 
 Re-record the fixture (only when a behaviour change is intended):
-``python tests/test_formation_speed.py --record``.
+``python tests/formation/test_formation_speed.py --record``.
 """
 
 from __future__ import annotations

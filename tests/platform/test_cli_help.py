@@ -2,7 +2,7 @@
 listed, "did you mean", ``python -m mjrescue``, and a snapshot of the whole help.
 
 The snapshot (``tests/data/cli_help.txt``) changes only when the CLI does: after an
-intended change, rewrite it with ``MJRESCUE_UPDATE_SNAPSHOT=1 pytest tests/test_cli_help.py``.
+intended change, rewrite it with ``MJRESCUE_UPDATE_SNAPSHOT=1 pytest tests/platform/test_cli_help.py``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 
 from mjrescue.train.cli import build_parser, main
 
-SNAPSHOT = Path(__file__).parent / "data" / "cli_help.txt"
+SNAPSHOT = Path(__file__).parents[1] / "data" / "cli_help.txt"
 
 
 def _help_text(monkeypatch) -> str:

@@ -11,7 +11,7 @@ Warp step on Warp's CPU device. Each engine replays
   implementation): every observation, reward term, info value, termination,
   truncation and episode metric, to 1e-9 (rewards of the batched engines, which
   SB3's VecEnv hands out as float32, to float32 rounding); Warp, in float32
-  throughout, is held to the C backend in ``tests/test_warp_backend.py``;
+  throughout, is held to the C backend in ``tests/formation/test_warp_backend.py``;
 - the fault case :data:`FAULT`: a robot put outside the walled world mid-episode
   (envs/base.py's fault contract): the steps before it as the fused step's, then
   every robot truncated with ``physics_error`` naming it, zero rewards, and the next

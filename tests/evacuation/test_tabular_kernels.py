@@ -89,10 +89,10 @@ def test_static_world_tables_and_kernel_choice():
 # ------------------------------------------------------------------ moving threats
 # The reference kernel (rooms with moving threats: study 2, the airports) against
 # values recorded from the code before its speed-up (tests/data/tabular_moving_reference.npz,
-# recorded at commit 67d488e with ``python tests/test_tabular_kernels.py --record``):
+# recorded at commit 67d488e with ``python tests/evacuation/test_tabular_kernels.py --record``):
 # the same random draws in the same order, so the same tables and outputs bit for bit.
 
-FIXTURE = Path(__file__).parent / "data" / "tabular_moving_reference.npz"
+FIXTURE = Path(__file__).parents[1] / "data" / "tabular_moving_reference.npz"
 MOVING_CASES = {
     # name: (config, sharing, seed); the study-2 room's threat follows a path, the
     # airports' threat moves at random (draws from the kernel's stream)

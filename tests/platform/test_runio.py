@@ -1,6 +1,6 @@
 """Run-folder I/O on hand-built cases: strict and exact JSON, the manifest of
 checksums, the run lock and the writable-folder check (``train/runio.py``); the
-path and checksum checks themselves are in ``tests/test_config_parsing.py``."""
+path and checksum checks themselves are in ``tests/platform/test_config_parsing.py``."""
 
 from __future__ import annotations
 

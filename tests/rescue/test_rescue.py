@@ -190,7 +190,7 @@ def test_default_map_layers_are_those_recorded_before_the_fast_build():
 
     from mjrescue.models.rescue.city import cell_cover
 
-    ref = json.loads((Path(__file__).parent / "data" /
+    ref = json.loads((Path(__file__).parents[1] / "data" /
                       "rescue_default_city_fingerprint.json").read_text())
     city = cached_city(None, 0)
     W = city.ray_weights()

@@ -21,7 +21,7 @@ from mjrescue.train.cli import build_parser, main
 from mjrescue.train.sweep import (MissingExtra, episode_trial, grid, make_trials, run_trials,
                                   trial_seed, write_results_csv)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _cli(*args: str, timeout: float = 240) -> subprocess.Popen:

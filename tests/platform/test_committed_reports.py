@@ -8,7 +8,7 @@ import pytest
 
 from mjrescue.train import registry
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 registry.load_all()
 NAMES = sorted(registry.REPORTS)
 

@@ -17,7 +17,7 @@ import networkx as nx
 import pytest
 import tomllib
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LAYERS = ("mjrescue.models", "mjrescue.envs", "mjrescue.agents", "mjrescue.train")
 
 

@@ -82,7 +82,7 @@ def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
     out = tmp_path / "rep"
     res = subprocess.run([sys.executable, str(root / "benchmarks" / "formation_repeats.py"),
@@ -111,7 +111,7 @@ def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_
 def _bench_root():
     from pathlib import Path
 
-    return Path(__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[2]
 
 
 def test_benchmark_scripts_are_thin_entries_of_the_package(monkeypatch, capsys):
