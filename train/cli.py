@@ -138,7 +138,7 @@ def _cmd_train(args) -> int:
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
             progress=not args.no_progress, video=args.video, best_metric=args.best_metric,
-            env_overrides=_pairs(args.set, "--set"),
+            best_rule=args.best_rule, env_overrides=_pairs(args.set, "--set"),
             hp_overrides=_pairs(args.hp, "--hp"))
         args.out = cfg.out
         metrics = trainer.train(cfg)
@@ -354,6 +354,11 @@ def _add_train_command(sub) -> None:
     s.add_argument("--best-metric", default=None,
                    help="keep best_model.zip: the evaluated model with the highest value of "
                         "this metric (e.g. mean_reward)")
+    s.add_argument("--best-rule", default="eval", choices=("eval", "baselines"),
+                   help="how best_model.zip is chosen: eval (by --best-metric over the "
+                        "evaluations) or baselines (OpenAI Baselines deepq.learn: the mean "
+                        "return of the last 100 training episodes, checked every 10000 "
+                        "agent-steps)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override an env config field (repeatable)")
     s.add_argument("--hp", action="append", metavar="KEY=VALUE",
