@@ -171,7 +171,10 @@ def _headroom_md(B, by, best, ev, usage, n_ev: int) -> str:
         f"{fmt(bf - orc, 1)} fiery buildings ({fmt((bf - orc) / max(bf, 1e-9), pct=True)}) over "
         f"`{best}`. The **per-decision greedy lookahead** (every {B['lookahead_every']} cycles "
         f"all brigades take the behaviour that does best over the next "
-        f"{B['lookahead_horizon']} cycles, seen from a snapshot with the same future noise) "
+        f"{B['lookahead_horizon']} cycles, rolled out from a snapshot of the whole state, its "
+        f"random generator included, so each trial sees the noise the played cycles will "
+        f"see: a hindsight bound, not a controller that could run live; the planner that "
+        f"plans on noise of its own is in the rescue-planner report) "
         f"reaches {fmt(la, 1)}. Per scenario, the {n_b} behaviours end between "
         f"{fmt(np.min(spread), 0)} and {fmt(np.max(spread), 0)} fiery buildings apart (median "
         f"{fmt(np.median(spread), 0)}), against {fmt(nb - bf, 1)} between no brigade and "
@@ -358,19 +361,26 @@ def _why_md(B, S, by, tests, best, curves, best_val, oracle_val, usage, noise_st
            f"`{min(below, key=lambda r: r['val_fiery_mean'])['learner']}` "
            f"{fmt(min(r['val_fiery_mean'] for r in below), 1)}), none by a margin the "
            "evaluation suite confirms (section Paired tests)." if not winners else "."))
-    bi = BEHAVIORS.index(best)
-    sb3 = [(n, float(usage[n][bi])) for n in SUITE_SB3 if n in usage]
+    n_beh = len(BEHAVIORS)
+    sb3 = [(n, BEHAVIORS[int(np.argmax(usage[n][:n_beh]))], float(np.max(usage[n][:n_beh])))
+           for n in SUITE_SB3 if n in usage]
     if sb3:
-        settled = [n for n, u in sb3 if u >= SETTLED_SHARE]
+        settled = [(n, b) for n, b, u in sb3 if u >= SETTLED_SHARE]
+        on_best = [n for n, b in settled if b == best]
+        other = [(n, b) for n, b in settled if b != best]
         parts.append(
-            (f"**4. The deep learners settle on `{best}`.** " if len(settled) == len(sb3) else
-             "**4. What the deep learners pick.** ") + f"Share of their decisions that pick "
-            f"`{best}` on the evaluation suite: "
-            + ", ".join(f"`{n}` {fmt(u, pct=True)}" for n, u in sb3) + ". "
-            + (f"{' and '.join(f'`{n}`' for n in settled)} learned the best fixed behaviour "
+            (f"**4. The deep learners settle on `{best}`.** " if len(on_best) == len(sb3) else
+             "**4. What the deep learners pick.** ") + "Each one's most picked behaviour "
+            "and its share of the decisions on the evaluation suite: "
+            + ", ".join(f"`{n}` `{b}` {fmt(u, pct=True)}" for n, b, u in sb3) + ". "
+            + (f"{' and '.join(f'`{n}`' for n in on_best)} learned the best fixed behaviour "
                "itself: with no signal in the observation that tells when another behaviour "
-               "does better, that is the best a learner without the future noise can do."
-               if settled else "None of them settled on one behaviour."))
+               "does better, that is the best a learner without the future noise can do. "
+               if on_best else "")
+            + ("".join(f"`{n}` settled on `{b}`, not on the best fixed behaviour. "
+                       for n, b in other))
+            + (f"None of them picks one behaviour in {fmt(SETTLED_SHARE, pct=True)} of its "
+               "decisions or more." if not settled else ""))
     learned = [t for t in tests if t["controller"] in SUITE_LEARNED and t["vs"] == best
                and t["metric"] == "fiery_buildings"]
     parts.append(
