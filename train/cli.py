@@ -488,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true",
                    help="show the traceback of an error instead of one line")
+    from mjrescue import __version__
+
+    p.add_argument("--version", action="version", version=f"mjrescue {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
                            parser_class=_Parser)
     for add in (_add_list_command, _add_reproduce_command, _add_train_command,
@@ -501,6 +504,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Other modules add subcommands here: a function ``(subparsers) -> None``.
 _EXTRA_COMMANDS: list = []
+
+
+def _quiet_closed_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's final flush of a pipe the
+    reader closed raises nothing (Python's documented way, "Note on SIGPIPE")."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 def _one_line(err: BaseException) -> str:
@@ -520,6 +535,9 @@ def main(argv: list[str] | None = None) -> int:
     name = f"mjrescue {args.command}"
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # the reader left (`mjrescue list | head -1`): nothing to say
+        _quiet_closed_stdout()
+        return 0
     except KeyboardInterrupt as err:
         text = _one_line(err) if str(err) else (
             "interrupted; run the same command again to continue (finished work is kept)")

@@ -630,3 +630,21 @@ def test_eval_and_checkpoint_rounding_is_said(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--eval-every 500 is not a multiple of the rollout (384" in err
     assert "--checkpoint-every" not in err
+
+
+def test_version_and_a_closed_pipe():
+    """``mjrescue --version`` prints the version; ``mjrescue list | head -1`` ends quietly
+    with exit 0 when the reader closes the pipe."""
+    from mjrescue import __version__
+
+    out = subprocess.run([sys.executable, "-m", "mjrescue.train", "--version"],
+                         capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0 and out.stdout.strip() == f"mjrescue {__version__}"
+    p = subprocess.run(f"{sys.executable} -m mjrescue.train list | head -1", shell=True,
+                       capture_output=True, text=True, cwd=REPO,
+                       executable="/bin/bash")
+    assert p.stdout.count("\n") == 1 and p.stderr == "", p.stderr
+    p = subprocess.run(f"set -o pipefail; {sys.executable} -m mjrescue.train list | head -1",
+                       shell=True, capture_output=True, text=True, cwd=REPO,
+                       executable="/bin/bash")
+    assert p.returncode == 0, p.stderr
