@@ -155,8 +155,6 @@ def run_planner(out_dir: Path, quick: bool = False, backend: str = "local", seed
     val = {k: _episodes(run, B, "lookahead", S["val"], f"val/planner/samples={k}", peek=False,
                         samples=k) for k in B["samples"]}
     val_cost = {k: float(np.mean([v["cost"] for v in rows])) for k, rows in val.items()}
-    val_nearest = float(np.mean([v["cost"] for v in _episodes(run, B, "nearest", S["val"],
-                                                               "val/nearest")]))
     k_best = min(B["samples"], key=lambda k: (val_cost[k], k))
     rounds = _dagger(run, B, S)
     best = min(rounds, key=lambda r: (r["val_cost"], r["round"]))
@@ -188,9 +186,8 @@ def run_planner(out_dir: Path, quick: bool = False, backend: str = "local", seed
                                       "decisions"], **rt.CSV))
     atomic_write_text(run.path("tests.csv"), csv_text(tests, list(tests[0]), **rt.CSV))
     atomic_write_text(run.path("selection.csv"), csv_text(
-        [{"what": "reference", "choice": "nearest", "val_cost": val_nearest}]
-        + [{"what": "planner", "choice": f"samples={k}", "val_cost": c}
-           for k, c in val_cost.items()]
+        [{"what": "planner", "choice": f"samples={k}", "val_cost": c}
+         for k, c in val_cost.items()]
         + [{"what": "imitation", "choice": f"round={r['round']} ({r['decisions']} decisions)",
             "val_cost": r["val_cost"]} for r in rounds], ["what", "choice", "val_cost"],
         **rt.CSV))
@@ -207,16 +204,13 @@ def run_planner(out_dir: Path, quick: bool = False, backend: str = "local", seed
                                f"{B['lookahead_horizon']}; DAgger {B['rounds']} rounds",
                         seeds=f"suite seed {rt.SUITE_SEED0 + seed}; common random numbers "
                               "per scenario"),
-             _text(B, S, val_cost, k_best, rounds, best, mean, tests, kept, per_decision,
-                   val_nearest)]
+             _text(B, S, val_cost, k_best, rounds, best, mean, tests, kept, per_decision)]
     run.write_report(parts)
     return metrics
 
 
-def _text(B, S, val_cost, k_best, rounds, best, mean, tests, kept, per_decision,
-          val_nearest) -> str:
-    sel_rows = [["nearest (the reference, not a candidate)", val_nearest]]
-    sel_rows += [[f"planner, {k} noise draw(s) per candidate", v] for k, v in val_cost.items()]
+def _text(B, S, val_cost, k_best, rounds, best, mean, tests, kept, per_decision) -> str:
+    sel_rows = [[f"planner, {k} noise draw(s) per candidate", v] for k, v in val_cost.items()]
     sel_rows += [[f"imitation after round {r['round']} ({r['decisions']} labelled decisions)",
                   r["val_cost"]] for r in rounds]
     mrows = [[n, d["fiery_buildings"], d["burned_civilians"], d["cost"]] for n, d in mean.items()]
