@@ -38,10 +38,8 @@ def test_the_tunnelling_guard_reads_the_envs_step():
     FormationConfig(agent_gear=_largest_gear(c))
 
 
-def test_at_the_largest_gear_the_guard_allows_a_robot_stays_out_of_the_wall():
-    c = FormationConfig()
-    env = formation_v0.parallel_env(agent_gear=_largest_gear(c), residual=False,
-                                    max_steps=80)
+def _single_wall_run(cls, gear: float) -> float:
+    env = cls(agent_gear=gear, residual=False, max_steps=80)
     env.reset(seed=0)
     lowest = np.inf
     push = np.array([-1.0, 0.0], np.float32)
@@ -49,5 +47,46 @@ def test_at_the_largest_gear_the_guard_allows_a_robot_stays_out_of_the_wall():
         _, _, _, trunc, info = env.step({a: push for a in env.agents})
         assert not any("physics_error" in v for v in info.values())
         lowest = min(lowest, float(env.positions()[:, 0].min()))
-    # pressed against the wall at x = 0: the centre never gets past the wall's surface
-    assert 0.0 <= lowest < c.agent_radius
+    return lowest
+
+
+def _batched_wall_run(gear: float, vectorized: bool) -> float:
+    from mjrescue.envs.batched import BatchedVecEnv
+
+    venv = BatchedVecEnv(lambda: formation_v0.parallel_env(agent_gear=gear, residual=False,
+                                                           max_steps=80), 2,
+                         vectorized=vectorized)
+    venv.seed(0)
+    venv.reset()
+    env0 = venv.envs[0]
+    qx = np.asarray(env0.index.agent_qpos)[:, 0]
+    lowest = np.inf
+    push = np.tile(np.array([-1.0, 0.0], np.float32), (venv.num_envs, 1))
+    for _ in range(60):
+        _, _, _, infos = venv.step(push)
+        assert not any("physics_error" in i for i in infos)
+        lowest = min(lowest, float(np.min(env0.data.qpos[qx])))
+    venv.close()
+    return lowest
+
+
+def _paths():
+    from formation_cases import HookedEnv, NumpyEnv
+
+    from mjrescue.envs.formation.env import FormationTask
+
+    return {"reference": lambda g: _single_wall_run(FormationTask, g),
+            "numpy_hooks": lambda g: _single_wall_run(NumpyEnv, g),
+            "compiled_finish": lambda g: _single_wall_run(HookedEnv, g),
+            "fused": lambda g: _single_wall_run(FormationParallelEnv, g),
+            "batched_c": lambda g: _batched_wall_run(g, True),
+            "batched_hooks": lambda g: _batched_wall_run(g, False)}
+
+
+@pytest.mark.parametrize("path", ["reference", "numpy_hooks", "compiled_finish", "fused",
+                                  "batched_c", "batched_hooks"])
+def test_at_the_largest_gear_the_guard_allows_a_robot_stays_out_of_the_wall(path):
+    """On every C step path: pressed against the wall at x = 0 at the largest gear the
+    guard allows, a robot's centre never gets past the wall's surface."""
+    lowest = _paths()[path](_largest_gear(FormationConfig()))
+    assert 0.0 <= lowest < FormationConfig().agent_radius
