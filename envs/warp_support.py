@@ -21,16 +21,13 @@ from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 from packaging.version import Version
 
-# used where the project's metadata cannot be read (running from a source tree)
-_FALLBACK = {"mujoco": ">=4.2.0,<4.3", "mujoco-warp": ">=4.2.0,<4.3"}
-
-
 def declared_ranges() -> dict[str, str]:
-    """The version ranges the installed project declares for ``mujoco`` and ``mujoco-warp``."""
+    """The version ranges the installed project declares for ``mujoco`` and ``mujoco-warp``
+    (an empty range, ``""``, for what it cannot read: a source tree run uninstalled)."""
     try:
         reqs = metadata.requires("mjrescue") or []
     except metadata.PackageNotFoundError:
-        return dict(_FALLBACK)
+        reqs = []
     out: dict[str, str] = {}
     for line in reqs:
         r = Requirement(line)
@@ -39,8 +36,8 @@ def declared_ranges() -> dict[str, str]:
             # lower bounds first: ">=4.2.0,<4.3"
             out[name] = ",".join(sorted((str(s) for s in r.specifier),
                                         key=lambda s: not s.startswith(">")))
-    for k, v in _FALLBACK.items():
-        out.setdefault(k, v)
+    for k in ("mujoco", "mujoco-warp"):
+        out.setdefault(k, "")
     return out
 
 

@@ -11,20 +11,20 @@ Regressing the planner's costs of all behaviours, not only its choice, is the
 cost-sensitive reduction of imitation learning (Ross & Bagnell's AggreVaTe keeps the
 expert's cost-to-go of every action); the argmin of the costs is the planner's label.
 
-Training (:func:`train_dagger`, Ross, Gordon & Bagnell 2011, "A Reduction of Imitation
-Learning and Structured Prediction to No-Regret Online Learning", Algorithm 3.1):
+Training (Ross, Gordon & Bagnell 2011, "A Reduction of Imitation Learning and Structured
+Prediction to No-Regret Online Learning", Algorithm 3.1), from the two pieces here:
 
-- round 0 (behaviour cloning): the planner plays every training scenario; each
-  decision's features and the planner's costs are the data;
-- round ``i >= 1``: the selector fitted on all data so far plays every training
-  scenario; at each of its decisions the planner, from the state the selector
-  reached, labels it (the planner's costs); the new data are added, the selector
-  refitted (``beta_i = 0`` for ``i >= 1``: the learner alone drives, the usual
-  choice);
-- after each round the selector is scored on the validation scenarios (mean of the
-  planner's own objective: fiery buildings + ``civilian_weight`` x burnt civilians at
-  the end); :func:`train_dagger` returns every round's selector and score, so the
-  caller picks one by a rule fixed before it looks at the evaluation suite.
+- round 0 (behaviour cloning): :func:`labelled_episode` with the planner playing, on
+  every training scenario; each decision's features and the planner's costs are the
+  data;
+- round ``i >= 1``: the selector fitted on all data so far (:meth:`ImitationSelector.fit`)
+  plays every training scenario through :func:`labelled_episode`, the planner labelling
+  the states it reaches; the new data are added and the selector refitted
+  (``beta_i = 0`` for ``i >= 1``: the learner alone drives, the usual choice).
+
+The rescue-planner report drives the rounds (each labelled episode a cached trial, run
+side by side) and picks a round on validation scenarios by a rule fixed before it looks
+at the evaluation suite.
 
 What the selector sees: :func:`team_features`, the mean over brigades of
 :func:`mjrescue.envs.rescue.env.observe` (the env's observation: city-wide fire and
@@ -38,13 +38,13 @@ can only learn what these features predict of it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from mjrescue.envs.rescue.behaviors import N_BEHAVIORS
 
-from .learners import ContextSelector, _play, planner_costs, planner_noise, run_episode
+from .learners import ContextSelector, _play, planner_costs, planner_noise
 
 
 def team_features(sim) -> np.ndarray:
@@ -91,21 +91,6 @@ class ImitationSelector:
         return self._choice
 
 
-@dataclass
-class PlannerData:
-    """Decisions gathered for imitation: features and the planner's costs."""
-
-    X: list = field(default_factory=list)
-    cost: list = field(default_factory=list)
-
-    def add(self, x, c) -> None:
-        self.X.append(np.asarray(x, float))
-        self.cost.append(np.asarray(c, float))
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array(self.X), np.array(self.cost)
-
-
 def labelled_episode(sim, scenario: dict, rng: np.random.Generator, planner_seed,
                      selector: ImitationSelector | None = None, every: int = 25,
                      horizon: int = 50, civilian_weight: float = 10.0
@@ -130,40 +115,3 @@ def labelled_episode(sim, scenario: dict, rng: np.random.Generator, planner_seed
         b = int(np.argmin(costs)) if selector is None else selector.choose(sim)
         _play(sim, b, min(every, n - sim.cycle))
     return sim.metrics(), np.array(X), np.array(C)
-
-
-def score(sim, selector, scenarios, rng_of, civilian_weight: float = 10.0) -> float:
-    """Mean end-of-episode cost of ``selector`` on ``scenarios`` (``rng_of(scenario)``:
-    each episode's generator)."""
-    out = []
-    for sc in scenarios:
-        m = run_episode(sim, selector, rng_of(sc), scenario=sc)
-        out.append(m["fiery_buildings"] + civilian_weight * m["burned_civilians"])
-    return float(np.mean(out))
-
-
-def train_dagger(sim, train_scenarios, val_scenarios, rounds: int, rng_of, planner_seed_of,
-                 every: int = 25, horizon: int = 50, ridge: float = 1.0,
-                 civilian_weight: float = 10.0, log=None) -> list[dict]:
-    """Behaviour cloning then ``rounds`` DAgger rounds (module doc). ``rng_of(sc, r)`` and
-    ``planner_seed_of(sc, r)`` give round ``r``'s episode generator and planner seed on
-    scenario ``sc``; ``rng_of(sc, None)`` the validation episodes'. Returns, per round,
-    ``{"round", "decisions", "val_cost", "selector"}``."""
-    data = PlannerData()
-    out = []
-    selector = None
-    for r in range(rounds + 1):
-        for sc in train_scenarios:
-            _, X, C = labelled_episode(sim, sc, rng_of(sc, r), planner_seed_of(sc, r),
-                                       selector=selector, every=every, horizon=horizon,
-                                       civilian_weight=civilian_weight)
-            for x, c in zip(X, C):
-                data.add(x, c)
-        selector = ImitationSelector(every=every, ridge=ridge).fit(*data.arrays())
-        val = score(sim, selector, val_scenarios, lambda sc: rng_of(sc, None),
-                    civilian_weight)
-        out.append({"round": r, "decisions": len(data.X), "val_cost": val,
-                    "selector": selector})
-        if log:
-            log(out[-1])
-    return out
