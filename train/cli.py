@@ -136,7 +136,7 @@ def _cmd_train(args) -> int:
             args.preset, args.out or default_out,
             algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
-            eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
+            eval_episodes=args.eval_episodes, normalize=args.normalize,
             progress=not args.no_progress, video=args.video, best_metric=args.best_metric,
             best_rule=args.best_rule, env_overrides=_pairs(args.set, "--set"),
             hp_overrides=_pairs(args.hp, "--hp"))
@@ -350,7 +350,11 @@ def _add_train_command(sub) -> None:
     s.add_argument("--eval-every", type=int, default=None,
                    help="agent-steps between greedy evaluations (default: budget / 5)")
     s.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
-    s.add_argument("--normalize", action="store_true", help="VecNormalize the observations")
+    s.add_argument("--normalize", nargs="?", const="both", default=None,
+                   choices=("none", "obs", "reward", "both"),
+                   help="wrap the training env in SB3's VecNormalize: 'obs' normalizes the "
+                        "observations, 'reward' scales the rewards by the running std of the "
+                        "discounted return, 'both' (the flag alone) does both")
     s.add_argument("--best-metric", default=None,
                    help="keep best_model.zip: the evaluated model with the highest value of "
                         "this metric (e.g. mean_reward)")

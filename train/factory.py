@@ -277,7 +277,7 @@ def hp_types(algo: str) -> dict:
            for k, p in sig.parameters.items()
            if k not in skip and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
     out.update({"policy": str, "n_minibatches": int, "lr_schedule": str,
-                "vec_normalize": bool})
+                "vec_normalize": str})
     if algo in ("ppo", "a2c"):
         out["shared_trunk"] = bool
     if algo in OFF_POLICY:
@@ -552,9 +552,10 @@ VECNORMALIZE_FILE = "vecnormalize.npz"
 
 def save_vecnormalize(vn, f) -> None:
     """VecNormalize's statistics and settings into ``f`` as npz (no pickle)."""
-    np.savez(f, obs_mean=np.asarray(vn.obs_rms.mean, np.float64),
-             obs_var=np.asarray(vn.obs_rms.var, np.float64),
-             obs_count=np.float64(vn.obs_rms.count),
+    rms = getattr(vn, "obs_rms", None) if vn.norm_obs else None  # SB3 keeps none without
+    np.savez(f, obs_mean=np.asarray(rms.mean if rms else np.zeros(0), np.float64),
+             obs_var=np.asarray(rms.var if rms else np.zeros(0), np.float64),
+             obs_count=np.float64(rms.count if rms else 0.0),
              ret_mean=np.asarray(vn.ret_rms.mean, np.float64),
              ret_var=np.asarray(vn.ret_rms.var, np.float64),
              ret_count=np.float64(vn.ret_rms.count),
@@ -594,12 +595,13 @@ def load_vecnormalize(path: str | Path, venv=None, training: bool = False):
                           norm_reward=bool(d["norm_reward"]), clip_obs=float(d["clip_obs"]),
                           clip_reward=float(d["clip_reward"]), gamma=float(d["gamma"]),
                           epsilon=float(d["epsilon"]))
-        if vn.obs_rms.mean.shape != d["obs_mean"].shape:
+        if vn.norm_obs and vn.obs_rms.mean.shape != d["obs_mean"].shape:
             raise RunError(f"{path}: statistics of shape {d['obs_mean'].shape}, but the env's "
                            f"observations have shape {vn.obs_rms.mean.shape}")
-    vn.obs_rms = RunningMeanStd(shape=d["obs_mean"].shape)
-    vn.obs_rms.mean, vn.obs_rms.var = d["obs_mean"], d["obs_var"]
-    vn.obs_rms.count = float(d["obs_count"])
+    if bool(d["norm_obs"]):
+        vn.obs_rms = RunningMeanStd(shape=d["obs_mean"].shape)
+        vn.obs_rms.mean, vn.obs_rms.var = d["obs_mean"], d["obs_var"]
+        vn.obs_rms.count = float(d["obs_count"])
     vn.ret_rms = RunningMeanStd(shape=())
     vn.ret_rms.mean, vn.ret_rms.var = d["ret_mean"], d["ret_var"]
     vn.ret_rms.count = float(d["ret_count"])

@@ -44,8 +44,13 @@ class TrainConfig:
     """Agent-steps between greedy evaluations (each one a row of metrics.csv)."""
     eval_episodes: int = 5
     """Greedy episodes per evaluation."""
-    normalize: bool = False
-    """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints)."""
+    normalize: bool | str = False
+    """Wrap the VecEnv in SB3's VecNormalize (statistics saved with checkpoints): one of
+    :data:`NORMALIZE_MODES` (``True`` is ``"both"``, ``False`` ``"none"``).
+    ``"reward"`` scales the rewards by the running standard deviation of the
+    discounted return and leaves the observations as they are; ``"both"`` also
+    normalizes the observations, as OpenAI Baselines' ``run.py`` does for its MuJoCo
+    tasks (``VecNormalize(env)`` with ``ob=True, ret=True``)."""
     best_metric: str | None = None
     """Keep ``best_model.zip``: the model of the evaluation with the highest value of
     this evaluator metric (e.g. ``mean_reward``); None keeps none (``best_rule``
@@ -83,6 +88,7 @@ class TrainConfig:
     """The ``--hp`` values alone."""
 
     def __post_init__(self) -> None:
+        normalize_flags(self.normalize)  # refuses an unknown mode in one line
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(sorted(ALGOS))}, got {self.algo!r}")
         for key in ("timesteps", "n_copies", "checkpoint_every", "eval_every",
@@ -101,11 +107,27 @@ class TrainConfig:
                              "give one of the two")
 
 
+#: VecNormalize modes: name -> (normalize observations, scale rewards).
+NORMALIZE_MODES = {"none": (False, False), "obs": (True, False), "reward": (False, True),
+                   "both": (True, True)}
+
+
+def normalize_flags(value: bool | str) -> tuple[bool, bool]:
+    """``(norm_obs, norm_reward)`` of a ``normalize`` setting (a bool or a name of
+    :data:`NORMALIZE_MODES`)."""
+    if isinstance(value, bool):
+        return (value, value)
+    if isinstance(value, str) and value in NORMALIZE_MODES:
+        return NORMALIZE_MODES[value]
+    raise ValueError(f"normalize must be true, false or one of {', '.join(NORMALIZE_MODES)}, "
+                     f"got {value!r}")
+
+
 def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None,
                    timesteps: int | None = None, seed: int = 0, n_copies: int | None = None,
                    checkpoint_every: int | None = None, eval_every: int | None = None,
                    eval_episodes: int = 5, keep_checkpoints: int = 3,
-                   normalize: bool | None = None, progress: bool = True,
+                   normalize: bool | str | None = None, progress: bool = True,
                    video: bool = False, best_metric: str | None = None,
                    best_rule: str = "eval", env_overrides: dict | None = None,
                    hp_overrides: dict | None = None) -> TrainConfig:
@@ -120,6 +142,8 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
     algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
     algo_kwargs.update(hp_overrides)
     norm = algo_kwargs.pop("vec_normalize", False)
+    if isinstance(norm, str) and norm.lower() in ("true", "false"):
+        norm = norm.lower() == "true"  # --hp vec_normalize=true: both, as before
     return TrainConfig(
         preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
         # a given 0 stays 0 (and is refused by TrainConfig), never the default
@@ -128,7 +152,7 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
         keep_checkpoints=_count(keep_checkpoints, 3, "keep_checkpoints"),
         eval_every=_count(eval_every, max(1, timesteps // 5), "eval_every"),
         eval_episodes=_count(eval_episodes, 5, "eval_episodes"),
-        normalize=bool(norm if normalize is None else normalize), progress=progress,
+        normalize=norm if normalize is None else normalize, progress=progress,
         video=bool(video), best_metric=best_metric, best_rule=best_rule,
         env_kwargs={**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
                     **(env_overrides or {})},

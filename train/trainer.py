@@ -81,7 +81,7 @@ from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALI
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
                       new_model, parse_env_overrides, parse_hp, save_replay_buffer,
                       save_vecnormalize)
-from .run_config import (BASELINES_CHECK_EVERY, BASELINES_METRIC, BEST_RULES,  # noqa: F401
+from .run_config import (normalize_flags, BASELINES_CHECK_EVERY, BASELINES_METRIC, BEST_RULES,  # noqa: F401
                          TrainConfig, config_jsonable, resolve_config)
 from .run_state import ActionLog, load_actions, replay, rng_state, set_rng_state
 from .runio import (RunError, RunLock, inside, plot_curves, provenance, read_csv_rows,
@@ -377,7 +377,9 @@ class Run:
         if latest.get("vecnormalize"):  # the replay rebuilt them; the file must agree
             saved = load_vecnormalize(self.ckpt_dir / latest["vecnormalize"])
             vn = find_vecnormalize(venv)
-            if vn is None or not np.array_equal(saved.obs_rms.mean, vn.obs_rms.mean):
+            if vn is None or vn.norm_obs != saved.norm_obs or (
+                    vn.norm_obs and not np.array_equal(saved.obs_rms.mean, vn.obs_rms.mean)) \
+                    or not np.array_equal(saved.ret_rms.var, vn.ret_rms.var):
                 raise RunError(f"{self.ckpt_dir / latest['vecnormalize']}: the replayed env "
                                "copies do not give the saved normalization statistics (the "
                                "env or its code changed since the checkpoint); rerun into a "
@@ -451,8 +453,10 @@ class Run:
                              "it, or choose another --out")
         venv = make_train_vec(self.preset, self.cfg.n_copies, self.cfg.env_kwargs)
         self._check_spaces(venv)
-        if self.cfg.normalize:
-            venv = VecNormalize(venv)
+        norm_obs, norm_reward = normalize_flags(self.cfg.normalize)
+        if norm_obs or norm_reward:
+            venv = VecNormalize(venv, norm_obs=norm_obs, norm_reward=norm_reward,
+                                gamma=float(self.cfg.algo_kwargs.get("gamma", 0.99)))
         venv = ActionLog(venv)
         if latest is not None:
             model = self._load_model(venv, latest)
@@ -533,7 +537,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
 #: Fields of config.json's ``train`` section a resume needs, with their types.
 _RESUME_FIELDS = {"preset": str, "algo": str, "timesteps": int, "seed": int, "n_copies": int,
                   "checkpoint_every": int, "eval_every": int, "eval_episodes": int,
-                  "keep_checkpoints": int, "normalize": bool, "progress": bool}
+                  "keep_checkpoints": int, "normalize": (bool, str), "progress": bool}
 
 
 def load_run_config(out: str | Path) -> TrainConfig:
@@ -560,7 +564,8 @@ def load_run_config(out: str | Path) -> TrainConfig:
         v = t.get(key)
         if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
             raise RunError(f"--resume: {path}: train.{key} is "
-                           f"{'missing' if key not in t else repr(v)}, not a {typ.__name__}; "
+                           f"{'missing' if key not in t else repr(v)}, not a "
+                           f"{' or '.join(x.__name__ for x in (typ if isinstance(typ, tuple) else (typ,)))}; "
                            "the file is damaged: rerun into a new --out")
     for key in ("env_overrides", "hp_overrides"):
         if not isinstance(t.get(key, {}), dict):

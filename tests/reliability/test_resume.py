@@ -17,6 +17,7 @@ from run_helpers import _copy, _Marker, _max_diff, _params, _payload, _rewrite_z
 
 
 @pytest.mark.parametrize("algo,preset,normalize", [("ppo", "formation-smoke", True),
+                                                   ("ppo", "formation-smoke", "reward"),
                                                    ("dqn", "formation-smoke-discrete", False)])
 def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path, monkeypatch, algo,
                                                                preset, normalize):
@@ -180,3 +181,29 @@ def test_the_baselines_rule_keeps_the_model_deepq_learn_would_return(tmp_path):
                                best_metric="mean_reward")
     with pytest.raises(ValueError, match="best_rule must be one of"):
         trainer.resolve_config("formation-smoke", tmp_path, best_rule="last")
+
+
+def test_reward_scaling_alone_scales_the_rewards_and_leaves_observations(tmp_path):
+    """``normalize="reward"``: VecNormalize divides the rewards by the running std of the
+    discounted return (the learner's rollout holds scaled rewards) and hands the
+    observations on as the env made them; the saved statistics say so and load back."""
+    from mjrescue.train import trainer
+    from mjrescue.train.factory import find_vecnormalize, load_vecnormalize
+
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "r", algo="ppo", timesteps=128,
+                                 seed=1, checkpoint_every=64, eval_every=10**6,
+                                 eval_episodes=1, progress=False, normalize="reward",
+                                 env_overrides={"max_steps": 40}, hp_overrides={"n_steps": 32})
+    trainer.train(cfg)
+    vn = load_vecnormalize(tmp_path / "r" / "vecnormalize.npz")
+    assert (vn.norm_obs, vn.norm_reward) == (False, True)
+    assert vn.ret_rms.count > 1 and vn.ret_rms.var > 0
+    obs = np.arange(12, dtype=np.float32).reshape(2, 6)
+    np.testing.assert_array_equal(vn.normalize_obs(obs), obs)
+    r = np.array([1.0, -2.0])
+    np.testing.assert_allclose(vn.normalize_reward(r),
+                               np.clip(r / np.sqrt(vn.ret_rms.var + vn.epsilon),
+                                       -vn.clip_reward, vn.clip_reward), rtol=1e-6)
+    with pytest.raises(ValueError, match="normalize must be"):
+        trainer.resolve_config("formation-smoke", tmp_path / "x", normalize="rewards")
+    assert find_vecnormalize(None) is None
