@@ -73,10 +73,27 @@ def ppo_kwargs() -> dict:
                                    activation_fn=th.nn.Tanh))
 
 
+#: Robots of the study's env: one parameter-shared learner collects this many
+#: transitions per step of its one env.
+ROBOTS = 3
+
+
 def dqn_kwargs(hidden: bool = True) -> dict:
+    """The study's DDQN (section 3.6.1: "the default hyperparameters" of Baselines'
+    ``deepq.learn``) in SB3's units. Baselines counts ``t`` in steps of its one env and
+    takes one gradient step per step (``train_freq=1``); with the study's three robots
+    sharing one model, a step stores three transitions, and SB3 counts agent-steps
+    (transitions), with one gradient step per copy-step (:data:`DQN_BATCH_KWARGS`). So
+    ``target_network_update_freq=500`` steps (500 gradient steps) is
+    ``target_update_interval = 500 * ROBOTS`` agent-steps and ``learning_starts=1000``
+    steps is ``1000 * ROBOTS`` agent-steps; ``exploration_fraction=0.1`` is a share of
+    the run in either unit (``baselines/deepq/deepq.py``: ``LinearSchedule(
+    schedule_timesteps=int(exploration_fraction * total_timesteps), ...)``)."""
     from mjrescue.agents.ddqn import STUDY_KWARGS
 
     kw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in STUDY_KWARGS.items()}
+    kw["target_update_interval"] = 500 * ROBOTS
+    kw["learning_starts"] = 1000 * ROBOTS
     if not hidden:
         kw["policy_kwargs"] = dict(net_arch=[])
     return kw

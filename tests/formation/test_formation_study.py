@@ -206,3 +206,19 @@ def test_failure_kinds_on_hand_built_states():
     assert failure_kind(np.array([[9.8, 3.0], [2, 2], [3, 2]]), circ, c) == "at_wall"
     assert failure_kind(np.array([[5.7, 5.0], [2, 2], [3, 2]]), circ, c) == "at_one_obstacle"
     assert failure_kind(np.array([[2.0, 2.0], [3, 2], [2, 3]]), circ, c) == "open_space"
+
+
+def test_ddqn_presets_count_baselines_periods_in_steps_of_the_studys_env():
+    """Baselines' deepq defaults are counted in steps of the study's one 3-robot env
+    (one gradient step per step): the target network every 500 gradient steps is 1500
+    agent-steps, learning starts after 1000 steps, 3000 agent-steps; one gradient step
+    per copy-step keeps the 3 transitions per gradient step."""
+    from mjrescue.train import registry
+    import mjrescue.train.presets.formation  # noqa: F401
+
+    for exp, algo in ((2, "ddqn"), (8, "ddqn"), (10, "ddqn")):
+        kw = registry.get_preset(f"formation-exp{exp}").algo_kwargs[algo]
+        assert kw["target_update_interval"] == 1500
+        assert kw["learning_starts"] == 3000
+        assert kw["exploration_fraction"] == 0.1 and kw["exploration_final_eps"] == 0.02
+        assert kw["gradient_steps_per_copy"] == 1 and kw["train_freq"] == 1
