@@ -5,13 +5,16 @@ Importing this package registers the Gymnasium ids and fills
 
     import gymnasium as gym
     import mjrescue.envs
-    env = gym.make("mjrescue/Formation-v0", n_agents=3)
+    env = gym.make("mjrescue/Formation-v1", n_agents=3)
 
-    from mjrescue.envs import formation_v0
-    par = formation_v0.parallel_env(n_agents=3)      # or formation_v0.env(): AEC
+    from mjrescue.envs import formation_v1
+    par = formation_v1.parallel_env(n_agents=3)      # or formation_v1.env(): AEC
 
     import pettingzoo                                 # PettingZoo's own registry too
-    aec = pettingzoo.make("aec", "mjrescue/formation-v0", n_agents=3)
+    aec = pettingzoo.make("aec", "mjrescue/formation-v1", n_agents=3)
+
+The formation task has two versions (its manual's version history): v1 observes the
+robot's distance to the goal, v0 (still registered, unchanged) does not.
 """
 
 from __future__ import annotations
@@ -23,11 +26,12 @@ import pettingzoo
 
 import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 
-from . import evacuation_grid_v0, evacuation_v0, formation_v0, rescue_city_v0
+from . import evacuation_grid_v0, evacuation_v0, formation_v0, formation_v1, rescue_city_v0
 
 #: PettingZoo modules (name -> module with ``parallel_env(**config)``).
 PARALLEL_ENVS: dict[str, object] = {
     "formation_v0": formation_v0,
+    "formation_v1": formation_v1,
     "evacuation_grid_v0": evacuation_grid_v0,
     "evacuation_v0": evacuation_v0,
     "rescue_city_v0": rescue_city_v0,
@@ -36,6 +40,7 @@ PARALLEL_ENVS: dict[str, object] = {
 #: Gymnasium ids registered by mjrescue (id -> entry point).
 GYM_IDS: dict[str, str] = {
     "mjrescue/Formation-v0": "mjrescue.envs.registration:make_formation",
+    "mjrescue/Formation-v1": "mjrescue.envs.registration:make_formation_v1",
     "mjrescue/EvacuationGrid-v0": "mjrescue.envs.evacuation.grid:EvacuationGridEnv",
     "mjrescue/Evacuation-v0": "mjrescue.envs.evacuation.physical:make_single",
     "mjrescue/RescueCity-v0": "mjrescue.envs.rescue.env:RescueCityEnv",
@@ -44,6 +49,7 @@ GYM_IDS: dict[str, str] = {
 #: PettingZoo registry ids (``pettingzoo.make("aec" | "parallel", id)``) -> module name.
 PETTINGZOO_IDS: dict[str, str] = {
     "mjrescue/formation-v0": "formation_v0",
+    "mjrescue/formation-v1": "formation_v1",
     "mjrescue/evacuation-grid-v0": "evacuation_grid_v0",
     "mjrescue/evacuation-v0": "evacuation_v0",
     "mjrescue/rescue-city-v0": "rescue_city_v0",
@@ -56,7 +62,8 @@ PETTINGZOO_IDS: dict[str, str] = {
 #: ``PassiveEnvChecker`` wrappers, whose calls cost every step about a microsecond (a
 #: twentieth of the formation step); ``gym.make(id, disable_env_checker=False)`` still
 #: adds the checker.
-SELF_CHECKED_IDS: frozenset[str] = frozenset({"mjrescue/Formation-v0", "mjrescue/Evacuation-v0"})
+SELF_CHECKED_IDS: frozenset[str] = frozenset({"mjrescue/Formation-v0", "mjrescue/Formation-v1",
+                                              "mjrescue/Evacuation-v0"})
 
 #: Optional modules that register more envs when they exist (other tasks land
 #: here: each module appends to PARALLEL_ENVS / GYM_IDS on import).
@@ -76,5 +83,5 @@ for _id, _mod in PETTINGZOO_IDS.items():
         if _id not in getattr(pettingzoo, f"{_kind}_registry"):
             pettingzoo.register(_kind, _id, entry_point=f"mjrescue.envs.{_mod}:{_fn}")
 
-__all__ = ["PARALLEL_ENVS", "GYM_IDS", "PETTINGZOO_IDS", "SELF_CHECKED_IDS", "evacuation_grid_v0", "evacuation_v0", "formation_v0",
-           "rescue_city_v0"]
+__all__ = ["PARALLEL_ENVS", "GYM_IDS", "PETTINGZOO_IDS", "SELF_CHECKED_IDS", "evacuation_grid_v0",
+           "evacuation_v0", "formation_v0", "formation_v1", "rescue_city_v0"]

@@ -6,10 +6,10 @@ statistics) over ``n_copies`` copies of one
 :class:`~mjrescue.envs.base.PhysicalParallelEnv` task, formation or evacuation::
 
     from stable_baselines3 import PPO
-    from mjrescue.envs import formation_v0
+    from mjrescue.envs import formation_v1
     from mjrescue.envs.batched import BatchedVecEnv
 
-    venv = BatchedVecEnv(formation_v0.parallel_env, n_copies=64)
+    venv = BatchedVecEnv(formation_v1.parallel_env, n_copies=64)
     PPO("MlpPolicy", venv).learn(100_000)
 
 What changes against ``ParallelVecEnv`` is *how* a step runs:

@@ -6,7 +6,7 @@ access, over the very ``MjModel``/``MjData`` the task steps), ``reset()`` /
 ``step(action)`` returning ``dm_env.TimeStep`` s, and specs::
 
     from mjrescue.envs import dm_suite
-    env = dm_suite.load("formation", "random_obstacles", n_agents=3)
+    env = dm_suite.load("formation_v1", "random_obstacles", n_agents=3)
     ts = env.reset()
     ts = env.step(np.zeros(env.action_spec().shape))
     env.physics.named.data.qpos["agent_0/slide_x"]
@@ -15,9 +15,12 @@ access, over the very ``MjModel``/``MjData`` the task steps), ``reset()`` /
     viewer.launch(lambda: dm_suite.load("evacuation", "complex"))
 
 =============  ===================================================================
-domains        ``formation`` (:mod:`mjrescue.envs.formation.env`), ``evacuation``
-               (:mod:`mjrescue.envs.evacuation.physical`); :data:`ALL_TASKS` lists
-               every ``(domain, task)``; the first task of a domain is its default
+domains        ``formation`` (:mod:`mjrescue.envs.formation.env`, its v0:
+               ``formation_v0``), ``formation_v1`` (the same tasks with the robot's
+               distance to the goal in the observation: ``formation_v1``),
+               ``evacuation`` (:mod:`mjrescue.envs.evacuation.physical`);
+               :data:`ALL_TASKS` lists every ``(domain, task)``; the first task of a
+               domain is its default
 observation   a dict: ``observations`` ``(n_agents, obs_dim)`` float32, every robot's
                PettingZoo observation (zeros once a robot has left), and ``active``
                ``(n_agents,)`` float (1 while the robot is in the episode)
@@ -43,6 +46,8 @@ shared with ``physics``; this adapter only maps the step to ``dm_env`` types.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import dm_env
@@ -55,16 +60,17 @@ from mjrescue.models.evacuation.layouts import LAYOUTS
 
 from .base import validate_action
 from .evacuation.physical import EvacuationParallelEnv
-from .formation.env import FormationParallelEnv
+from .formation.env import make_version
 
-#: domain -> task -> (env class, config fields). The first task is the default.
-_TASKS: dict[str, dict[str, tuple[type, dict[str, Any]]]] = {
-    "formation": {
-        "fixed": (FormationParallelEnv, {}),
-        "random_start_goal": (FormationParallelEnv, {"random_start_goal": True}),
-        "random_obstacles": (FormationParallelEnv, {"random_obstacles": True,
-                                                    "random_start_goal": True}),
-    },
+#: the formation tasks: name -> config fields
+_FORMATION = {"fixed": {}, "random_start_goal": {"random_start_goal": True},
+              "random_obstacles": {"random_obstacles": True, "random_start_goal": True}}
+
+#: domain -> task -> (env constructor, config fields). The first task is the default.
+_TASKS: dict[str, dict[str, tuple[Callable, dict[str, Any]]]] = {
+    "formation": {t: (functools.partial(make_version, 0), kw) for t, kw in _FORMATION.items()},
+    "formation_v1": {t: (functools.partial(make_version, 1), kw)
+                     for t, kw in _FORMATION.items()},
     "evacuation": {name: (EvacuationParallelEnv, {"layout": name}) for name in LAYOUTS},
 }
 
@@ -88,8 +94,8 @@ def load(domain: str = "formation", task: str | None = None, *, seed: int | None
     if task not in tasks:
         raise ValueError(f"unknown task {task!r} of domain {domain!r}; valid tasks: "
                          f"{', '.join(tasks)}")
-    cls, kwargs = tasks[task]
-    return TaskEnvironment(cls(**{**kwargs, **config}), seed=seed)
+    make, kwargs = tasks[task]
+    return TaskEnvironment(make(**{**kwargs, **config}), seed=seed)
 
 
 class TaskEnvironment(dm_env.Environment):

@@ -37,10 +37,12 @@ import numpy as np
 from .runio import provenance, save_figure, write_json
 
 
-def _go_to_goal(obs: dict) -> dict:
+def _go_to_goal(obs: dict, move_to_goal: slice) -> dict:
+    """Each robot pushed along its observed move-to-goal vector (the ``move_to_goal``
+    slot of the formation observation's layout), at full force."""
     out = {}
     for a, o in obs.items():
-        g = o[0:2].astype(np.float64)
+        g = o[move_to_goal].astype(np.float64)
         n = np.linalg.norm(g)
         out[a] = (g / n if n > 1e-9 else np.zeros(2)).astype(np.float32)
     return out
@@ -48,10 +50,10 @@ def _go_to_goal(obs: dict) -> dict:
 
 def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
                          frame_every: int = 2) -> dict:
-    from mjrescue.envs import formation_v0
+    from mjrescue.envs import formation_v1
     from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, write_mp4, write_png
 
-    env = formation_v0.parallel_env(render_mode="rgb_array", max_steps=max_steps,
+    env = formation_v1.parallel_env(render_mode="rgb_array", max_steps=max_steps,
                                     render_size=VIDEO_SIZE)
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]
@@ -61,7 +63,7 @@ def formation_scene_tour(out: Path, seed: int = 0, max_steps: int = 300,
     while env.agents:
         sp = env.action_space(env.agents[0])
         if getattr(sp, "shape", None) == (2,):
-            acts = _go_to_goal({a: obs[a] for a in env.agents})
+            acts = _go_to_goal({a: obs[a] for a in env.agents}, env.obs_layout["move_to_goal"])
         else:
             acts = {a: env.action_space(a).sample() for a in env.agents}
         t0 = time.perf_counter()

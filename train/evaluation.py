@@ -158,6 +158,7 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
     if out is not None:
         writable_dir(out, "evaluate --out")
     policy = make_policy(policy_path, controller, algo, trust)
+    preset = preset_for_policy(preset, policy)
     if policy_path is not None:
         env = make_parallel(preset, env_overrides)
         try:
@@ -172,7 +173,8 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
         out = registry.out_dir(out)
         write_json(out / "metrics.json", metrics)
         write_json(out / "config.json", {
-            "command": "evaluate", "preset": preset_name, "policy": policy_path,
+            "command": "evaluate", "preset": preset_name, "env_id": preset.env_id,
+            "policy": policy_path,
             "controller": controller, "episodes": episodes, "seed": seed,
             "env_kwargs": {**preset.env_kwargs, **(env_overrides or {})},
             "evaluator": getattr(task_evaluator(preset), "__module__", "generic"),
@@ -211,8 +213,8 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
         raise ValueError(f"video --size must be WIDTHxHEIGHT with sides in [16, 4096], "
                          f"got {size!r}")
     writable_dir(out_file.parent, "video --out")
-    preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
+    preset = preset_for_policy(registry.get_preset(preset_name), policy)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
     try:
         check_policy_fits(policy, preset, env)
@@ -258,6 +260,17 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
 def _space_text(space) -> str:
     return f"{type(space).__name__}{tuple(space.shape) if space.shape else ''}" + (
         f"({space.n})" if hasattr(space, "n") else "")
+
+
+def preset_for_policy(preset: registry.Preset, policy) -> registry.Preset:
+    """``preset`` on the env ``policy`` was trained on, where ``policy`` is a run of that
+    preset whose ``config.json`` records another env (a run of an older env version,
+    e.g. ``pz:formation_v0`` after the preset moved to ``pz:formation_v1``:
+    :func:`~mjrescue.train.registry.run_preset`); else ``preset`` itself."""
+    env_id = getattr(policy, "run_env_id", None)
+    if env_id and getattr(policy, "run_preset", None) == preset.name:
+        return registry.run_preset(preset.name, env_id)
+    return preset
 
 
 def check_policy_fits(policy, preset: registry.Preset, env) -> None:
@@ -324,8 +337,8 @@ def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str |
                          + (f" and {len(earlier) - 1} more" if len(earlier) > 1 else "")
                          + " of an earlier export; pass --force to overwrite them, or choose "
                          "another --out")
-    preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
+    preset = preset_for_policy(registry.get_preset(preset_name), policy)
     env = make_parallel(preset, env_overrides)
     try:
         if not isinstance(env, PhysicalParallelEnv):

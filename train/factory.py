@@ -125,12 +125,15 @@ def _pz_module(preset: registry.Preset):
 
 
 def task_name(preset: registry.Preset) -> str:
-    """``formation_v0`` for ``pz:formation_v0`` and ``mjrescue/Formation-v0`` alike."""
+    """``formation_v1`` for ``pz:formation_v1`` and ``mjrescue/Formation-v1`` alike (the
+    Gymnasium id's version is the module's)."""
     if preset.env_id.startswith("pz:"):
         return preset.env_id[3:]
-    base = preset.env_id.split("/")[-1].split("-v")[0]
+    base, sep, version = preset.env_id.split("/")[-1].rpartition("-v")
+    if not sep or not version.isdigit():
+        base, version = preset.env_id.split("/")[-1], "0"
     snake = "".join("_" + c.lower() if c.isupper() else c for c in base).lstrip("_")
-    return f"{snake}_v0"
+    return f"{snake.replace('-', '_')}_v{version}"
 
 
 def make_parallel(preset: registry.Preset, overrides: dict | None = None,
@@ -463,9 +466,20 @@ def new_model(algo: str, algo_kwargs: dict, venv, seed: int, tensorboard_log=Non
                          f"{str(err).strip() or type(err).__name__}") from err
 
 
-def run_settings(train: dict, source) -> tuple[registry.Preset, str, dict, dict]:
+def recorded_env_id(config) -> str | None:
+    """The env id a run's ``config.json`` (``config``, its object) records for its
+    preset (``preset.env_id``), or None where it records none."""
+    preset = config.get("preset") if isinstance(config, dict) else None
+    env_id = preset.get("env_id") if isinstance(preset, dict) else None
+    return env_id if isinstance(env_id, str) else None
+
+
+def run_settings(train: dict, source, env_id: str | None = None
+                 ) -> tuple[registry.Preset, str, dict, dict]:
     """``(preset, algo, env_kwargs, algo_kwargs)`` of a run from config.json's ``train``
-    section, re-resolved from the preset and the run's overrides (as the trainer does)."""
+    section, re-resolved from the preset and the run's overrides (as the trainer does),
+    on ``env_id``, the env the run recorded (:func:`~mjrescue.train.registry.run_preset`:
+    a run keeps the env version it was trained on)."""
     import copy
 
     from .runio import RunError
@@ -479,7 +493,7 @@ def run_settings(train: dict, source) -> tuple[registry.Preset, str, dict, dict]
     for key in ("env_overrides", "hp_overrides"):
         if not isinstance(train.get(key, {}), dict):
             raise RunError(f"{source}: train.{key} is not an object; the file is damaged")
-    preset = registry.get_preset(train["preset"])
+    preset = registry.run_preset(train["preset"], env_id)
     algo = train["algo"]
     algo_class(algo)
     algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
@@ -692,8 +706,8 @@ def load_policy(path: str | Path, algo: str | None = None,
         cfg = read_json(run_dir / "config.json")
         if not isinstance(cfg, dict):
             raise RunError(f"{run_dir / 'config.json'} is not an object; the file is damaged")
-        preset, run_algo, env_kwargs, algo_kwargs = run_settings(cfg.get("train"),
-                                                                 run_dir / "config.json")
+        preset, run_algo, env_kwargs, algo_kwargs = run_settings(
+            cfg.get("train"), run_dir / "config.json", recorded_env_id(cfg))
         if algo is not None and algo != run_algo:
             raise ValueError(f"--algo {algo}: {run_dir} is a run of {run_algo}")
         algo = run_algo
@@ -724,10 +738,13 @@ def load_policy(path: str | Path, algo: str | None = None,
     policy = SB3Policy(model, vn)
     policy.source = str(path)
     policy.run_preset = None  # the preset it was trained on, where its config.json says
+    policy.run_env_id = None  # and the env it was trained on
     if (run_dir / "config.json").exists() and zip_path.parent == run_dir:
         try:
-            train = read_json(run_dir / "config.json").get("train") or {}
+            cfg = read_json(run_dir / "config.json")
+            train = cfg.get("train") or {}
             policy.run_preset = train.get("preset") if isinstance(train, dict) else None
+            policy.run_env_id = recorded_env_id(cfg)
         except (OSError, ValueError, AttributeError):
             pass
     return policy

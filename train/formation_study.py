@@ -3,7 +3,9 @@ evaluator and its report share.
 
 Presets ``formation-exp1`` ... ``formation-exp11`` (:mod:`mjrescue.train.presets.
 formation`) are the study's tables 3.1 and 3.2 (reward coefficients, fixed or random
-obstacles and start/goal; :data:`TABLE`). PPO uses the continuous residual
+obstacles and start/goal; :data:`TABLE`) on ``formation_v1`` (:data:`ENV_ID`: the
+robots observe their distance to the goal, the study's section 3.2; runs trained on
+``formation_v0`` keep its observation, :func:`fitting_env_kwargs`). PPO uses the continuous residual
 ``Box(-1, 1, (2,))``; the DQN family (``ddqn``, ``dqn-linear``, ``dqn``) the study's
 ``Discrete(5)`` residual, so :func:`env_kwargs_for` adds ``discrete=True`` for them
 (experiments 10-11 are DDQN-only and discrete in the preset itself).
@@ -38,7 +40,11 @@ import numpy as np
 from .evaluation import run_episode
 from .factory import ControllerPolicy, SB3Policy, load_policy
 
-ENV_ID = "pz:formation_v0"
+#: The study's env version (the formation manual's version history): v1 observes the
+#: goal distance ("Every agent was aware of the relative distance to the goal", the
+#: study's section 3.2).
+VERSION = 1
+ENV_ID = f"pz:formation_v{VERSION}"
 METRICS = ("success_rate", "path_ratio", "obstacle_collision_frequency",
            "avg_formation_displacement", "iterations_to_goal", "mean_reward")
 ALGORITHMS = ("fc", "ppo", "ddqn", "dqn-linear")
@@ -287,29 +293,50 @@ def summarize(episodes: list[dict]) -> dict:
 _FC_MEMO: dict[str, dict] = {}
 
 
+def fitting_env_kwargs(env_kwargs: dict, policy, version: int = VERSION) -> dict:
+    """``env_kwargs`` for a formation env that ``policy`` (a policy object) acts in:
+    a trained model's own action space (a DQN-family model acts in the study's
+    Discrete(5) residual) and observation (the env version whose observation has the
+    model's length: a model trained on ``formation_v0`` keeps v0's observation), and
+    for anything else the fields of ``version`` (the formation env's ``VERSIONS``).
+    Keys ``env_kwargs`` sets itself are kept."""
+    import gymnasium
+    from mjrescue.envs.formation.env import VERSIONS
+    from mjrescue.envs.formation.task import observation_size
+    from mjrescue.models.builder import AgentSpec
+
+    kw = dict(env_kwargs)
+    model = getattr(policy, "model", None)
+    space = getattr(model, "action_space", None)
+    if space is not None and "discrete" not in kw:
+        kw["discrete"] = isinstance(space, gymnasium.spaces.Discrete)
+    fields = VERSIONS[version]
+    obs = getattr(model, "observation_space", None)
+    if obs is not None and getattr(obs, "shape", None):
+        fits = [f for f in VERSIONS.values()
+                if observation_size(AgentSpec().n_rays, f["observe_goal_distance"]) ==
+                obs.shape[0]]
+        fields = fits[0] if fits else fields  # (none fits: the env's own error says so)
+    return {**fields, **kw}
+
+
 def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int = 0,
-                       compare_fc: bool = True) -> dict:
+                       compare_fc: bool = True, version: int = VERSION) -> dict:
     """The study's metrics for ``policy`` over ``episodes`` greedy episodes.
 
     ``policy``: a controller name (``"bb"`` is the FC baseline), a model path, an
     SB3 model, a policy object (``reset(env)``, ``__call__(obs)``) or a plain
-    callable ``obs -> actions``. With ``compare_fc`` the FC baseline runs on the
-    same env settings and seeds and ``mean_reward_change`` /
-    ``iterations_to_goal_change`` (relative) are added.
+    callable ``obs -> actions``. The env is ``version``'s (the formation env's
+    ``VERSIONS``), or the one a trained model's spaces fit (:func:`fitting_env_kwargs`).
+    With ``compare_fc`` the FC baseline runs on the same env settings and seeds and
+    ``mean_reward_change`` / ``iterations_to_goal_change`` (relative) are added.
     """
     from mjrescue.envs.formation.env import FormationParallelEnv
 
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     pol = as_policy(policy)
-    env_kwargs = dict(env_kwargs)
-    model = getattr(pol, "model", None)
-    space = getattr(model, "action_space", None)
-    if space is not None and "discrete" not in env_kwargs:
-        # a DQN-family model acts in the study's Discrete(5) residual
-        import gymnasium
-
-        env_kwargs["discrete"] = isinstance(space, gymnasium.spaces.Discrete)
+    env_kwargs = fitting_env_kwargs(env_kwargs, pol, version)
     env = FormationParallelEnv(**env_kwargs)
     try:
         eps = [run_formation_episode(env, pol, seed + k) for k in range(episodes)]
@@ -318,12 +345,14 @@ def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int =
     out = summarize(eps)
     is_fc = (policy == "bb") if isinstance(policy, str) else getattr(policy, "name", "") == "bb"
     if compare_fc and not is_fc:
-        fc_kwargs = {k: v for k, v in env_kwargs.items() if k != "discrete"}
+        # (FC reads no observation: its episodes are those of either version)
+        fc_kwargs = {k: v for k, v in env_kwargs.items()
+                     if k not in ("discrete", "observe_goal_distance")}
         key = json.dumps([fc_kwargs, episodes, seed, episode_code_hash()], sort_keys=True,
                          default=str)
         if key not in _FC_MEMO:  # FC's episodes are a function of the settings and seeds
             _FC_MEMO[key] = evaluate_formation(fc_kwargs, "bb", episodes, seed,
-                                               compare_fc=False)
+                                               compare_fc=False, version=version)
         add_change(out, _FC_MEMO[key])
     return out
 

@@ -16,7 +16,7 @@ Unknown names raise a ``ValueError`` that lists the valid ones.
 
 A *task evaluator* computes a study's own metrics from whole greedy episodes
 (``fn(env_kwargs, policy, episodes, seed) -> dict``); the study's presets module
-registers it for its task (a PettingZoo module name such as ``formation_v0``), and
+registers it for its task (a PettingZoo module name such as ``formation_v1``), and
 :mod:`mjrescue.train.evaluation` finds it here, so the evaluation layer never
 imports a report.
 """
@@ -35,7 +35,7 @@ from typing import Any
 #: Training VecEnvs a preset may name (:attr:`Preset.vec`).
 VEC_KINDS = ("parallel", "batched")
 #: PettingZoo tasks that :class:`~mjrescue.envs.batched.BatchedVecEnv` steps.
-BATCHED_TASKS = frozenset({"formation_v0", "evacuation_v0"})
+BATCHED_TASKS = frozenset({"formation_v0", "formation_v1", "evacuation_v0"})
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def register_report(name: str, description: str):
 
 
 def register_evaluator(task: str, takes_names: bool = False):
-    """Decorator: ``@register_evaluator("formation_v0", takes_names=True)`` on the function."""
+    """Decorator: ``@register_evaluator("formation_v1", takes_names=True)`` on the function."""
 
     def deco(fn):
         if task in EVALUATORS:
@@ -190,6 +190,19 @@ def _lookup(table: dict, kind: str, name: str, load=None):
 
 def get_preset(name: str) -> Preset:
     return _lookup(PRESETS, "preset", name)
+
+
+def run_preset(name: str, env_id: str | None = None) -> Preset:
+    """Preset ``name`` as a run trained on it used it: on ``env_id`` (the env its
+    ``config.json`` records) where that is not the preset's own, e.g. a run of
+    ``pz:formation_v0`` made before the preset moved to ``pz:formation_v1``; the rest
+    is the preset's."""
+    import dataclasses
+
+    preset = get_preset(name)
+    if env_id is None or env_id == preset.env_id:
+        return preset
+    return dataclasses.replace(preset, env_id=env_id)
 
 
 def get_report(name: str) -> Report:

@@ -81,6 +81,10 @@ class TrainConfig:
     """The ``--set`` values alone (``--resume`` re-resolves from preset + these)."""
     hp_overrides: dict = field(default_factory=dict)
     """The ``--hp`` values alone."""
+    env_id: str | None = None
+    """The env the run trains on where it is not the preset's own (None: the preset's):
+    a run recorded on an older env version (its ``config.json``'s ``preset.env_id``)
+    resumes on that env (:func:`~mjrescue.train.registry.run_preset`)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -108,9 +112,10 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
                    normalize: bool | None = None, progress: bool = True,
                    video: bool = False, best_metric: str | None = None,
                    best_rule: str = "eval", env_overrides: dict | None = None,
-                   hp_overrides: dict | None = None) -> TrainConfig:
-    """Fill every field of :class:`TrainConfig` from the preset and the overrides."""
-    preset = registry.get_preset(preset_name)
+                   hp_overrides: dict | None = None, env_id: str | None = None) -> TrainConfig:
+    """Fill every field of :class:`TrainConfig` from the preset and the overrides
+    (``env_id``: the env a run recorded, where it is not the preset's)."""
+    preset = registry.run_preset(preset_name, env_id)
     algo = algo or preset.algo
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; valid algos: {', '.join(sorted(ALGOS))}")
@@ -134,6 +139,8 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
                     **(env_overrides or {})},
         algo_kwargs=algo_kwargs,
         env_overrides=dict(env_overrides or {}), hp_overrides=dict(hp_overrides or {}),
+        env_id=None if preset.env_id == registry.get_preset(preset_name).env_id
+        else preset.env_id,
     )
 
 

@@ -79,8 +79,8 @@ from .evaluation import evaluate_policy, record_video
 from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALIZE_FILE,  # noqa: F401
                       LinearSchedule, SB3Policy, algo_class, config_fields, find_vecnormalize,
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
-                      new_model, parse_env_overrides, parse_hp, save_replay_buffer,
-                      save_vecnormalize)
+                      new_model, parse_env_overrides, parse_hp, recorded_env_id,
+                      save_replay_buffer, save_vecnormalize)
 from .run_config import (BASELINES_CHECK_EVERY, BASELINES_METRIC, BEST_RULES,  # noqa: F401
                          TrainConfig, config_jsonable, resolve_config)
 from .run_state import ActionLog, load_actions, replay, rng_state, set_rng_state
@@ -179,7 +179,7 @@ class Run:
         self.cfg = cfg
         self.out = Path(cfg.out)
         self.ckpt_dir = self.out / "checkpoints"
-        self.preset = registry.get_preset(cfg.preset)
+        self.preset = registry.run_preset(cfg.preset, cfg.env_id)
         self.rows: list[dict] = []
         self.train_episodes = 0
         self.wall_before = 0.0
@@ -573,7 +573,7 @@ def load_run_config(out: str | Path) -> TrainConfig:
         progress=t["progress"], video=bool(t.get("video", False)),
         best_metric=t.get("best_metric"), best_rule=str(t.get("best_rule", "eval")),
         env_overrides=t.get("env_overrides", {}),
-        hp_overrides=t.get("hp_overrides", {}))
+        hp_overrides=t.get("hp_overrides", {}), env_id=recorded_env_id(data))
 
 
 def resume(out: str | Path, progress: bool | None = None, preset: str | None = None,

@@ -121,6 +121,19 @@ class FormationConfig:
     """``sector``: each of the 8 sensors reads the nearest neighbour / obstacle within
     its 45 degree sector (the study's Figure 3.5, one neighbour lighting adjacent
     sensors); ``ray``: a thin ray along the sensor's direction."""
+    observe_goal_distance: bool = False
+    """Add the robot's distance to the goal to its observation (the ``goal_distance``
+    slot, just before the robot id: :data:`~.task.OBSERVATION`), as the distance from
+    its centre to the goal divided by ``arena_size`` (m / m; in [0, sqrt(2)] inside the
+    arena, far inside the observation's bound of 10). The study, section 3.2: "Every
+    agent was aware of the relative distance to the goal, but not the obstacles
+    potentially blocking the direct path"; its state list (section 3.6.4) names only
+    the behaviour vectors and the sensors, and the move-to-goal vector has the constant
+    norm ``goal_gain``, so it carries the goal's bearing and not its distance. Read
+    here as the scalar distance (the bearing being in the move-to-goal vector);
+    divided by the arena's side so that it is of the order of the other components
+    in any arena. ``formation_v1`` sets it (``formation_v0``: False, the observation
+    without it)."""
     goal_radius: float = 0.3
     """A robot whose centre is this close to the goal has reached it, m."""
     max_steps: int = 1000
@@ -181,6 +194,9 @@ class FormationConfig:
             raise ValueError(f"contact_model={self.contact_model!r}; valid: penalty, mujoco")
         if self.fd_reduction not in ("final", "mean", "sum"):
             raise ValueError(f"fd_reduction={self.fd_reduction!r}; valid: final, mean, sum")
+        if not isinstance(self.observe_goal_distance, bool):  # noqa: TRY004 (one ValueError)
+            raise ValueError(f"observe_goal_distance must be True or False, got "
+                             f"{self.observe_goal_distance!r}")
         if not isinstance(self.bb, BBParams):
             raise ValueError(f"bb must be a BBParams, got {type(self.bb).__name__}")
         if self.formation_width > 0.5 * self.arena_size:

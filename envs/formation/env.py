@@ -1,7 +1,9 @@
 """Formation control through circular obstacles (formation study, Table 3.1).
 
-``FormationParallelEnv`` (PettingZoo, ``formation_v0.parallel_env``) and
-``mjrescue/Formation-v0`` (Gymnasium, one robot's view). See the class docstring.
+``FormationParallelEnv`` (PettingZoo: ``formation_v1.parallel_env``, and
+``formation_v0.parallel_env`` for the observation without the goal distance) and
+``mjrescue/Formation-v1`` / ``-v0`` (Gymnasium, one robot's view): :func:`make_version`.
+See the class docstring.
 """
 
 from __future__ import annotations
@@ -20,11 +22,16 @@ from ..rendering import Overlays
 from .config import PHYSICS_STEP, FormationConfig
 from .engines.kernels import fast_behavior_vectors
 from .engines.single import CompiledStep
-from .task import (B_F_CONTROL, B_KEEPS, BLOCK, DISCRETE_FORCES, REWARD, STEP_TERMS,
-                   episode_layout, episode_metrics, step_info)
+from .task import (B_F_CONTROL, B_KEEPS, BLOCK, DISCRETE_FORCES, OBS_LIMIT, REWARD, STEP_TERMS,
+                   episode_layout, episode_metrics, observation_layout, step_info)
 
-
-OBS_LIMIT = 10.0
+#: The env's versions (the manual's version history): version -> the config fields it
+#: fixes. ``formation_v0`` / ``mjrescue/Formation-v0`` and ``formation_v1`` /
+#: ``mjrescue/Formation-v1`` are :func:`make_version` of them.
+VERSIONS: dict[int, dict[str, object]] = {
+    0: {"observe_goal_distance": False},
+    1: {"observe_goal_distance": True},
+}
 
 
 def _segment_blocked(a: np.ndarray, b: np.ndarray, circles: np.ndarray, r: float) -> bool:
@@ -78,6 +85,11 @@ class FormationTask(PhysicalParallelEnv):
     integrator = "euler"
     kinematics_after_step = True
     max_placement_attempts = 20_000
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # the PettingZoo name of the version this config makes (VERSIONS)
+        self.metadata = {**type(self).metadata, "name": f"formation_v{self.version}"}
 
     # the episode's arrays: views of ``self._ep`` (see _episode_layout)
     goal = _EpisodeView("goal")
@@ -229,8 +241,21 @@ class FormationTask(PhysicalParallelEnv):
             return start, goal
         raise ValueError("could not draw a start and goal clear of the obstacles")
 
+    @property
+    def obs_layout(self):
+        """Where each slot of a robot's observation lies: name -> ``slice``
+        (:data:`~.task.OBSERVATION`, :func:`~.task.observation_layout`), e.g.
+        ``obs[env.obs_layout["goal_distance"]]``."""
+        return observation_layout(self.agent_spec.n_rays, self.config.observe_goal_distance)
+
+    @property
+    def version(self) -> int:
+        """The env's version (:data:`VERSIONS`): 1 with the goal distance observed, else 0."""
+        return next(v for v, fixed in VERSIONS.items()
+                    if all(getattr(self.config, k) == x for k, x in fixed.items()))
+
     def _observation_space(self):
-        n = 2 * len(BEHAVIORS) + 2 * self.agent_spec.n_rays + 1
+        n = self.obs_layout["robot_id"].stop
         return gymnasium.spaces.Box(-OBS_LIMIT, OBS_LIMIT, shape=(n,), dtype=np.float32)
 
     def _action_space(self):
@@ -392,13 +417,21 @@ class FormationTask(PhysicalParallelEnv):
         return u
 
     def _observe(self, i):
+        lay = self.obs_layout
         o = np.empty(self._obs_spaces[self.possible_agents[i]].shape, dtype=np.float32)
-        for k, b in enumerate(BEHAVIORS):
-            o[2 * k:2 * k + 2] = self.behaviors[b][i]
-        nb = 2 * len(BEHAVIORS)
-        o[nb:-1] = self.powers[i].reshape(-1)
-        o[-1] = i / max(self.n - 1, 1)
+        for b in BEHAVIORS:
+            o[lay[b]] = self.behaviors[b][i]
+        o[lay["sensors"]] = self.powers[i].reshape(-1)
+        if "goal_distance" in lay:
+            o[lay["goal_distance"]] = self.goal_distances()[i] / self.config.arena_size
+        o[lay["robot_id"]] = i / max(self.n - 1, 1)
         return np.clip(o, -OBS_LIMIT, OBS_LIMIT)
+
+    def goal_distances(self) -> np.ndarray:
+        """Each robot's distance from its centre to the goal, ``(n,)`` (m): the info's
+        ``distance_to_goal`` and, divided by ``arena_size``, the observation's
+        ``goal_distance``."""
+        return np.linalg.norm(self.positions() - self.goal, axis=1)
 
     def touching_obstacle(self) -> np.ndarray:
         """Robots in contact with an obstacle or a wall (surface gap <= 1 mm)."""
@@ -426,7 +459,7 @@ class FormationTask(PhysicalParallelEnv):
         step_len = np.linalg.norm(pos - self._prev_pos, axis=1)
         self.travelled[act] += step_len[act]
         self._prev_pos = pos
-        dist = np.linalg.norm(pos - self.goal, axis=1)
+        dist = self.goal_distances()
         touch = self.touching_obstacle()
         self.touch_steps += touch
         fd = self.formation_displacement()
@@ -533,19 +566,32 @@ class FormationParallelEnv(CompiledStep, FormationTask):
 
     The zero action therefore is the study's FC baseline (controller ``bb``).
 
-    **Observation** (per robot, float32, the study's section 3.6.4; vectors in the
-    world frame, components clipped to ±10):
+    **Observation** (per robot, float32, the study's sections 3.2 and 3.6.4; vectors
+    in the world frame, components clipped to ±10; 26 numbers in v1, 25 in v0). Each
+    slot has a name (:data:`mjrescue.envs.formation.task.OBSERVATION`); read it as
+    ``obs[env.obs_layout[name]]``:
 
-    =====  ===========================================================
-    0-1    move-to-goal vector (``goal_gain`` towards the goal)
-    2-3    maintain-formation-position vector
-    4-5    avoid-obstacle vector (circles and walls)
-    6-7    avoid-neighbor-collision vector
-    8-23   8 sensors at ``k * 45`` deg (sensor 0 along +x), each (neighbour
-           power, obstacle power): ``power = clip(1 - gap / sensor_range, 0, 1)``,
-           0 when nothing is within ``sensor_range`` of the robot's surface
-    24     robot id / (n_agents - 1)
-    =====  ===========================================================
+    =====  ==================  ============================================
+    v1     name                value
+    =====  ==================  ============================================
+    0-1    move_to_goal        move-to-goal vector (``goal_gain`` towards the
+                               goal: its norm is constant, its direction the
+                               goal's bearing)
+    2-3    maintain_formation  maintain-formation-position vector
+    4-5    avoid_obstacle      avoid-obstacle vector (circles and walls)
+    6-7    avoid_neighbor      avoid-neighbor-collision vector
+    8-23   sensors             8 sensors at ``k * 45`` deg (sensor 0 along +x),
+                               each (neighbour power, obstacle power): ``power
+                               = clip(1 - gap / sensor_range, 0, 1)``, 0 when
+                               nothing is within ``sensor_range`` of the
+                               robot's surface
+    24     goal_distance       distance from the robot's centre to the goal /
+                               ``arena_size`` (in [0, 1.42] inside the arena;
+                               ``observe_goal_distance``, v1 only: section
+                               3.2, "Every agent was aware of the relative
+                               distance to the goal")
+    25     robot_id            robot id / (n_agents - 1) (24 in v0)
+    =====  ==================  ============================================
 
     Sensors (section 3.6.4: "8 uniformly distributed sensors, amounting to a
     sense of 360 degree vision. Each degree block in the array contained two
@@ -629,10 +675,43 @@ class FormationParallelEnv(CompiledStep, FormationTask):
     held to it by ``tests/formation/test_formation_engines.py``. How to add a reward term (the
     config field, the reference, each engine's kernel): ``docs/formation-engines.md``.
 
-    Version history: v0.
+    **Version history.**
+
+    - v1 (``formation_v1``, ``mjrescue/Formation-v1``): the robot's distance to the
+      goal in the observation (slot 24, ``goal_distance``; the id moves to slot 25):
+      ``observe_goal_distance=True``. Dynamics, rewards and episodes are v0's; with
+      that slot left out, the observations are v0's to the bit.
+    - v0 (``formation_v0``, ``mjrescue/Formation-v0``): the first version, still
+      registered and unchanged by v1. Its physics, sensors, world rules and limits
+      changed under this one name before v1 existed (the sector sensors in place of
+      thin rays, eq. 3.5's R_FD reading by default, the world rules and fixed layout
+      30, the Euler physics split, the size and speed limits, the left-the-world
+      fault and the tunnelling guard on the env's 0.1 s step; CHANGELOG.md): runs
+      recorded with an older v0 need not replay on today's v0.
     """
 
 
+def make_version(version: int, **kwargs) -> FormationParallelEnv:
+    """The env of version ``version`` (:data:`VERSIONS`): ``FormationParallelEnv(**kwargs)``
+    with the fields that version fixes set. A keyword argument that sets one of them
+    to another value is refused, with the version that has it."""
+    fixed = VERSIONS[version]
+    for k, want in fixed.items():
+        if k in kwargs and kwargs[k] != want:
+            other = [v for v, f in VERSIONS.items() if f.get(k) == kwargs[k]]
+            hint = f"; use formation_v{other[0]}" if other else ""
+            raise ValueError(f"formation_v{version} fixes {k}={want!r}, got "
+                             f"{k}={kwargs[k]!r}{hint}")
+    return FormationParallelEnv(**{**kwargs, **fixed})
+
+
 def parallel_env(**kwargs) -> FormationParallelEnv:
-    """PettingZoo entry point: ``formation_v0.parallel_env(**config)``."""
-    return FormationParallelEnv(**kwargs)
+    """PettingZoo entry point: ``formation_v0.parallel_env(**config)`` (no goal distance
+    in the observation)."""
+    return make_version(0, **kwargs)
+
+
+def parallel_env_v1(**kwargs) -> FormationParallelEnv:
+    """PettingZoo entry point: ``formation_v1.parallel_env(**config)`` (the goal distance
+    in the observation)."""
+    return make_version(1, **kwargs)

@@ -6,7 +6,8 @@ single step, the batched step, the Warp step) write a step's outputs in the layo
 below and hand them to :func:`step_info` and :func:`episode_metrics`, the one place
 an info dict is made. A column is read by its name's constant (``TERM["reward_oc"]``
 or the module constant ``REWARD_OC``), never by a bare number; numba and Warp read
-the module constants as compile-time constants.
+the module constants as compile-time constants. A robot's observation is laid out by
+:data:`OBSERVATION` (:func:`observation_layout`).
 
 Reward terms and their gains are the study's eq. 3.2-3.6 (R_ARG, R_GRG, R_OC, R_FD;
 see the env's docstring), the metrics its section 3.9.1 and eq. 3.7.
@@ -16,6 +17,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import numpy as np
 
@@ -48,6 +51,49 @@ BLOCK = ("move_to_goal", "maintain_formation", "avoid_obstacle", "avoid_neighbor
          "slots", "f_control", "info_f_control", "info_f_bb", "keeps")
 (B_MOVE_TO_GOAL, B_MAINTAIN_FORMATION, B_AVOID_OBSTACLE, B_AVOID_NEIGHBOR, B_TOTAL, B_SLOTS,
  B_F_CONTROL, B_INFO_F_CONTROL, B_INFO_F_BB, B_KEEPS) = range(len(BLOCK))
+
+#: One robot's observation (float32 ``(D,)``, each component clipped to
+#: ``[-OBS_LIMIT, OBS_LIMIT]``), slot by slot in this order (:func:`observation_layout`
+#: gives each slot's ``slice``; read a slot by its name, never by a bare index):
+#:
+#: - the four behaviour vectors (2 numbers each, the rows of :data:`BLOCK` before
+#:   ``total``), world frame;
+#: - ``sensors``: ``2 R`` numbers, sensor by sensor its (neighbour, obstacle) power;
+#: - ``goal_distance`` (1 number, only with ``FormationConfig.observe_goal_distance``,
+#:   the ``formation_v1`` observation): the distance from the robot's centre to the
+#:   goal divided by ``arena_size``, in [0, sqrt(2)] inside the arena;
+#: - ``robot_id`` (1 number, always the last): ``i / max(n - 1, 1)``.
+#:
+#: The engines write the sensors from :data:`O_SENSORS`, the goal distance right after
+#: them and the id in the last slot.
+OBSERVATION = ("move_to_goal", "maintain_formation", "avoid_obstacle", "avoid_neighbor",
+               "sensors", "goal_distance", "robot_id")
+#: the observation's bound: every component is clipped to ``[-OBS_LIMIT, OBS_LIMIT]``
+OBS_LIMIT = 10.0
+#: where the sensors begin: after the four behaviour vectors of 2
+O_SENSORS = 2 * B_TOTAL
+assert OBSERVATION[:B_TOTAL] == BLOCK[:B_TOTAL]
+
+
+@functools.lru_cache(maxsize=64)
+def observation_layout(n_rays: int, goal_distance: bool) -> Mapping[str, slice]:
+    """Where each slot of :data:`OBSERVATION` lies in a robot's observation for
+    ``n_rays`` sensors, with or without the goal distance (absent from the mapping
+    without it): name -> ``slice``. Made once per argument pair, read-only."""
+    sizes = {"sensors": 2 * n_rays, "goal_distance": 1 if goal_distance else 0, "robot_id": 1}
+    out, at = {}, 0
+    for name in OBSERVATION:
+        size = sizes.get(name, 2)  # (a behaviour vector)
+        if size:
+            out[name] = slice(at, at + size)
+            at += size
+    return MappingProxyType(out)
+
+
+def observation_size(n_rays: int, goal_distance: bool) -> int:
+    """The length ``D`` of a robot's observation (:func:`observation_layout`)."""
+    return observation_layout(n_rays, goal_distance)["robot_id"].stop
+
 
 #: The task's constants the engines read (:func:`task_floats`): the lengths (m), the
 #: reward gains of :class:`~.env.FormationConfig` and the world's bounds

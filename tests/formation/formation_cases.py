@@ -9,7 +9,9 @@ the render trail over 200 steps (several episodes) of continuous and discrete
 actions, fixed and random worlds, the residual and the direct action, sector and
 thin-ray sensors, the three R_FD readings, the kernel's case (unit-center, fixed
 slots) and one it hands to numpy (leader reference).
-``tests/formation/test_formation_engines.py`` replays them on every engine.
+``tests/formation/test_formation_engines.py`` replays them on every engine, as the
+fixture's v0 and as v1 (:func:`rollout`'s ``version``: the same trajectories with the
+goal distance in the observation).
 
 Re-record (only when a behaviour change is intended):
 ``python tests/formation/test_formation_speed.py --record``.
@@ -21,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjrescue.envs import formation_v0
-from mjrescue.envs.formation.env import FormationParallelEnv
+from mjrescue.envs.formation.env import VERSIONS, FormationParallelEnv, make_version
 from mjrescue.envs.sensing import RaySensor
 
 FIXTURE = Path(__file__).parents[1] / "data" / "formation_trajectories.npz"
@@ -89,10 +90,17 @@ class NumpyEnv(FormationParallelEnv):
         return super()._evaluate()
 
 
-def rollout(name: str, cls=None) -> dict[str, np.ndarray]:
-    """Obs, rewards and infos of ``STEPS`` steps of case ``name`` (resets included)."""
-    cfg, style = CASES[name]
-    env = formation_v0.parallel_env(**cfg) if cls is None else cls(**cfg)
+def case_config(name: str, version: int = 0) -> dict:
+    """Case ``name``'s config for the env's ``version`` (the fields it fixes set)."""
+    return {**CASES[name][0], **VERSIONS[version]}
+
+
+def rollout(name: str, cls=None, version: int = 0) -> dict[str, np.ndarray]:
+    """Obs, rewards and infos of ``STEPS`` steps of case ``name`` (resets included) on
+    the env of ``version`` (``cls=None``: ``formation_v{version}.parallel_env``)."""
+    style = CASES[name][1]
+    cfg = case_config(name, version)
+    env = make_version(version, **cfg) if cls is None else cls(**cfg)
     rng = np.random.default_rng(7)
     obs, _ = env.reset(seed=11)
     n = env.n

@@ -25,7 +25,7 @@ from mjrescue.envs.formation.behaviors import (
     repulsion_magnitude,
     slot_positions,
 )
-from mjrescue.envs import formation_v0
+from mjrescue.envs import formation_v0, formation_v1
 from mjrescue.envs.formation.env import DISCRETE_FORCES
 
 P = BBParams()
@@ -175,17 +175,77 @@ def test_env_applies_algorithm2_to_the_residual():
 
 
 # --------------------------------------------------------------------- env
-def test_observation_layout_and_spaces():
-    env = formation_v0.parallel_env(n_agents=4)
+@pytest.mark.parametrize("module", [formation_v0, formation_v1])
+def test_observation_layout_and_spaces(module):
+    env = module.parallel_env(n_agents=4)
     obs, _ = env.reset(seed=1)
-    assert env.observation_space("agent_0").shape == (25,)
+    v1 = module is formation_v1
+    assert env.observation_space("agent_0").shape == ((26,) if v1 else (25,))
+    lay = env.obs_layout
+    assert list(lay) == ["move_to_goal", "maintain_formation", "avoid_obstacle",
+                         "avoid_neighbor", "sensors", *(["goal_distance"] if v1 else []),
+                         "robot_id"]
     o = obs["agent_2"]
     np.testing.assert_allclose(o[0:2], env.behaviors["move_to_goal"][2], rtol=1e-6)
     np.testing.assert_allclose(o[2:4], env.behaviors["maintain_formation"][2], rtol=1e-6)
     np.testing.assert_allclose(o[8:24], env.powers[2].reshape(-1), rtol=1e-6)
-    assert o[24] == pytest.approx(2 / 3)
+    assert o[lay["robot_id"]][0] == pytest.approx(2 / 3) and lay["robot_id"].stop == len(o)
     assert np.linalg.norm(o[0:2]) == pytest.approx(env.config.bb.goal_gain, rel=1e-6)
-    assert formation_v0.parallel_env(discrete=True).action_space("agent_0").n == 5
+    assert module.parallel_env(discrete=True).action_space("agent_0").n == 5
+    assert env.metadata["name"] == module.__name__.rsplit(".", 1)[-1]
+    assert env.version == (1 if v1 else 0)
+
+
+def test_v1_observes_the_goal_distance_at_reset_and_after_steps():
+    """Slot 24 of v1 is the robot's centre-to-goal distance / arena_size: at reset the
+    line formation stands across the diagonal from (1.5, 1.5) m to the goal at (8.5,
+    8.5) m, so the middle robot is 7 sqrt(2) m from it; then every step, the distance of
+    the robot's position (and the info's distance_to_goal) over 10 m."""
+    env = formation_v1.parallel_env(k_oc=1.0)
+    obs, _ = env.reset(seed=0)
+    gd = env.obs_layout["goal_distance"]
+    assert gd == slice(24, 25)
+    assert obs["agent_1"][24] == np.float32(7 * math.sqrt(2) / 10)
+    # the outer robots stand 1 m aside of the centre, across the line to the goal
+    for a in ("agent_0", "agent_2"):
+        assert obs[a][24] == np.float32(math.sqrt(98 + 1) / 10)
+    rng = np.random.default_rng(3)
+    for t in range(40):
+        obs, _, _, _, info = env.step({a: rng.uniform(-1, 1, 2).astype(np.float32)
+                                       for a in env.agents})
+        p, g = env.positions(), env.goal
+        for i, a in enumerate(env.possible_agents):
+            d = math.hypot(p[i, 0] - g[0], p[i, 1] - g[1])
+            assert obs[a][24] == pytest.approx(d / 10.0, rel=1e-6, abs=0)
+            assert obs[a][24] == np.float32(info[a]["distance_to_goal"] / 10.0)
+    v0 = formation_v0.parallel_env(k_oc=1.0)
+    o0, _ = v0.reset(seed=0)
+    assert o0["agent_1"].shape == (25,)
+    np.testing.assert_array_equal(o0["agent_1"], np.delete(formation_v1.parallel_env(
+        k_oc=1.0).reset(seed=0)[0]["agent_1"], 24))
+
+
+def test_goal_distance_scales_with_the_arena():
+    """The slot is the distance over the arena's side: a 4 m arena with the goal at
+    (3.4, 3.4) m and the start centre at (0.6, 0.6) m gives 2.8 sqrt(2) / 4."""
+    env = formation_v1.parallel_env(arena_size=4.0, formation_spacing=0.5)
+    obs, _ = env.reset(seed=0)
+    assert obs["agent_1"][24] == pytest.approx(2.8 * math.sqrt(2) / 4, rel=1e-6)
+
+
+def test_each_version_refuses_the_other_observation():
+    with pytest.raises(ValueError, match="formation_v1 fixes observe_goal_distance=True.*"
+                                         "use formation_v0"):
+        formation_v1.parallel_env(observe_goal_distance=False)
+    with pytest.raises(ValueError, match="formation_v0 fixes observe_goal_distance=False.*"
+                                         "use formation_v1"):
+        formation_v0.parallel_env(observe_goal_distance=True)
+    import gymnasium as gym
+    import mjrescue.envs  # noqa: F401
+
+    assert gym.make("mjrescue/Formation-v1").observation_space.shape == (26,)
+    with pytest.warns(DeprecationWarning, match="out of date.*v1"):  # (Gymnasium's notice)
+        assert gym.make("mjrescue/Formation-v0").observation_space.shape == (25,)
 
 
 def test_config_errors_name_the_field():

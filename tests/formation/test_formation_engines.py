@@ -8,10 +8,14 @@ Warp step on Warp's CPU device. Each engine replays
 
 - the recorded trajectories of ``formation_cases.CASES`` (fixture
   ``tests/data/formation_trajectories.npz``, recorded from the numpy
-  implementation): every observation, reward term, info value, termination,
+  implementation of v0): every observation, reward term, info value, termination,
   truncation and episode metric, to 1e-9 (rewards of the batched engines, which
   SB3's VecEnv hands out as float32, to float32 rounding); Warp, in float32
   throughout, is held to the C backend in ``tests/formation/test_warp_backend.py``;
+- the same cases on v1 (the goal distance observed): everything but the
+  observations is the fixture's, the observations without the goal-distance slot
+  are the fixture's, the slot of a step's observation is the float32 of the step's
+  ``distance_to_goal / arena_size``, and a reset's observations are the reference's;
 - the fault case :data:`FAULT`: a robot put outside the walled world mid-episode
   (envs/base.py's fault contract): the steps before it as the fused step's, then
   every robot truncated with ``physics_error`` naming it, zero rewards, and the next
@@ -28,27 +32,28 @@ import functools
 import numpy as np
 import pytest
 from formation_cases import (CASES, FIXTURE, INFO_FLOATS, METRICS, STEPS, HookedEnv, NumpyEnv,
-                             action, rollout)
+                             action, case_config, rollout)
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.batched import BatchedVecEnv
-from mjrescue.envs.formation.env import FormationParallelEnv, FormationTask
+from mjrescue.envs.formation.env import VERSIONS, FormationParallelEnv, FormationTask, make_version
+from mjrescue.envs.formation.task import observation_layout
 
 
 # ------------------------------------------------------------------ runners
 def _single(cls):
     """A runner of a single env of ``cls`` (the path its hooks choose)."""
-    def run(name):
-        return rollout(name, cls)
+    def run(name, version=0):
+        return rollout(name, cls, version)
     return run
 
 
 def _batched(vectorized: bool):
     """A runner of ``BatchedVecEnv`` with one copy, the fixture's keys (no trail)."""
-    def run(name):
-        cfg, style = CASES[name]
-        cfg = {k: v for k, v in cfg.items() if k != "render_mode"}
-        venv = BatchedVecEnv(functools.partial(formation_v0.parallel_env, **cfg), 1,
+    def run(name, version=0):
+        style = CASES[name][1]
+        cfg = {k: v for k, v in case_config(name, version).items() if k != "render_mode"}
+        venv = BatchedVecEnv(functools.partial(make_version, version, **cfg), 1,
                              vectorized=vectorized)
         assert venv.vectorized == (vectorized and cfg.get("reference") != "leader")
         n = venv.n_agents
@@ -113,15 +118,50 @@ def test_every_engine_replays_the_recorded_trajectories(engine, name):
         np.testing.assert_allclose(v, want, rtol=rtol, atol=atol, equal_nan=True, err_msg=k)
 
 
-def test_the_engines_are_the_ones_named():
-    """Each single-env runner takes the path it is registered for (engines.choose)."""
+@functools.cache
+def _reference_v1(name):
+    return RECORDED["reference"](name, 1)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("engine", list(RECORDED))
+def test_every_engine_replays_the_recorded_trajectories_on_v1(engine, name):
+    """v1 observes the goal distance and changes nothing else: on every engine the
+    recorded v0 case with the slot left out, and in the slot the step's own
+    ``distance_to_goal`` over the arena's side (a reset's: the reference's)."""
+    ref = np.load(FIXTURE)
+    got = RECORDED[engine](name, 1)
+    lay = observation_layout(8, True)
+    gd = lay["goal_distance"].start
+    L = case_config(name, 1).get("arena_size", 10.0)
+    for k, v in got.items():
+        want = ref[f"{name}/{k}"]
+        if k in ("obs", "reset_obs"):
+            assert v.shape[:-1] == want.shape[:-1] and v.shape[-1] == want.shape[-1] + 1, k
+            np.testing.assert_allclose(np.delete(v, gd, axis=-1), want, rtol=0, atol=1e-9,
+                                       err_msg=k)
+            continue
+        atol = _reward_atol(engine) if k == "reward" else 1e-9
+        np.testing.assert_allclose(v, want, rtol=0 if atol == 1e-9 else 1e-6, atol=atol,
+                                   equal_nan=True, err_msg=k)
+    dist = ref[f"{name}/info"][..., INFO_FLOATS.index("distance_to_goal")]
+    np.testing.assert_array_equal(got["obs"][..., gd], (dist / L).astype(np.float32))
+    np.testing.assert_array_equal(got["reset_obs"], _reference_v1(name)["reset_obs"])
+    assert (got["reset_obs"][..., gd] > 0).all()
+
+
+@pytest.mark.parametrize("version", list(VERSIONS))
+def test_the_engines_are_the_ones_named(version):
+    """Each single-env runner takes the path it is registered for (engines.choose), on
+    every version (v1's goal distance is written by the kernels, not left to numpy)."""
     for cls, fused, post in ((None, True, True), (HookedEnv, False, True),
                              (NumpyEnv, False, False)):
-        env = formation_v0.parallel_env() if cls is None else cls()
+        env = make_version(version) if cls is None else cls(**VERSIONS[version])
         env.reset(seed=0)
         fs = env._fast()
         assert (fs.fused, fs.post) == (fused, post), cls
-    make = functools.partial(formation_v0.parallel_env)
+        assert env.version == version
+    make = functools.partial(make_version, version)
     assert BatchedVecEnv(make, 1).vectorized and not BatchedVecEnv(make, 1,
                                                                    vectorized=False).vectorized
 
@@ -159,8 +199,8 @@ def _put_out(qpos, qvel, qpos_adr, qvel_adr) -> None:
 
 
 def _fault_single(cls):
-    def run():
-        env = cls()
+    def run(version=0):
+        env = cls(**VERSIONS[version])
         obs, _ = env.reset(seed=5)
         ix = env.index
         rows = []
@@ -180,10 +220,10 @@ def _fault_single(cls):
 
 
 def _fault_batched(backend: str, vectorized: bool = True):
-    def run():
+    def run(version=0):
         kw = dict(backend="warp", device="cpu") if backend == "warp" else \
             dict(vectorized=vectorized)
-        venv = BatchedVecEnv(formation_v0.parallel_env, 1, **kw)
+        venv = BatchedVecEnv(functools.partial(make_version, version), 1, **kw)
         venv.seed(5)
         obs = venv.reset()
         env0 = venv.envs[0]
@@ -217,10 +257,10 @@ def _fault_batched(backend: str, vectorized: bool = True):
     return run
 
 
-def _fault_one_robot():
+def _fault_one_robot(version=0):
     """The Gymnasium view's one-robot step (``_step_agent``: agent_0 acts, the others
     the zero action): agent_0's rows alone."""
-    env = formation_v0.parallel_env()
+    env = make_version(version)
     obs, _ = env.reset(seed=5)
     ix = env.index
     rows = []
@@ -252,19 +292,21 @@ FAULT_ATOL = {"warp": 1e-5}
 SLOW = {"warp"}
 
 
+@pytest.mark.parametrize("version", list(VERSIONS))
 @pytest.mark.parametrize("engine", [pytest.param(e, marks=pytest.mark.slow) if e in SLOW
                                     else e for e in ENGINES])
-def test_every_engine_truncates_a_robot_that_left_the_world(engine):
+def test_every_engine_truncates_a_robot_that_left_the_world(engine, version):
     if engine == "warp":
         pytest.importorskip("mujoco_warp", reason="the warp extra: pip install 'mjrescue[warp]'")
-    ref = ENGINES["fused"]()
+    ref = ENGINES["fused"](version)
     with pytest.warns(RuntimeWarning, match="left the world"):
-        got = ENGINES[engine]()
+        got = ENGINES[engine](version)
     if engine == "one_robot":  # agent_0's outputs alone
         ref = [(r[0], r[1][:1]) if r[0] == "reset" else
                (r[0], r[1][:1], r[2][:1], r[3][:1], r[4][:1]) for r in ref]
     atol = FAULT_ATOL.get(engine, 1e-9)
     assert [r[0] for r in got] == [r[0] for r in ref]
+    assert got[0][1].shape[-1] == 25 + version  # (v1: the goal distance's slot)
     for t, (a, b) in enumerate(zip(got, ref)):
         np.testing.assert_allclose(a[1], b[1], rtol=0, atol=atol, err_msg=f"row {t}")
         if a[0] == "reset":

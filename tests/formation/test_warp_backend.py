@@ -12,12 +12,13 @@ import pytest
 
 from mjrescue.envs import formation_v0
 from mjrescue.envs.batched import BatchedVecEnv, WarpBatchedVecEnv
+from mjrescue.envs.formation.env import make_version
 
 pytest.importorskip("mujoco_warp", reason="the warp extra: pip install 'mjrescue[warp]'")
 
 
-def _pair(n_copies: int, **kw):
-    make = functools.partial(formation_v0.parallel_env, **kw)
+def _pair(n_copies: int, version: int = 0, **kw):
+    make = functools.partial(make_version, version, **kw)
     c = BatchedVecEnv(make, n_copies)
     w = BatchedVecEnv(make, n_copies, backend="warp", device="cpu")
     assert isinstance(w, WarpBatchedVecEnv) and w.device == "cpu"
@@ -88,15 +89,18 @@ def _contact_free(c, actions) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("version", [0, 1])
 @pytest.mark.parametrize("kw", [
     dict(obstacle_coverage=0.0, max_steps=120),
     dict(obstacle_coverage=0.0, max_steps=90, random_start_goal=True, block_direct_path=False),
 ])
-def test_warp_matches_the_c_backend_without_contacts(kw):
+def test_warp_matches_the_c_backend_without_contacts(kw, version):
     """300 steps of 4 copies, episode ends and resets included (fixed world: one staged
     episode for all copies; random start and goal: each copy's own draws). Without
-    contacts the two differ only by float32 rounding (MuJoCo Warp's precision): to 1e-5."""
-    c, w = _pair(4, **kw)
+    contacts the two differ only by float32 rounding (MuJoCo Warp's precision): to 1e-5,
+    on v0 and on v1 (whose goal distance Warp writes too)."""
+    c, w = _pair(4, version, **kw)
+    assert w.observation_space.shape == (25 + version,)
     acts = _actions(c.num_envs, 300, seed=0)
     assert _contact_free(BatchedVecEnv(functools.partial(formation_v0.parallel_env, **kw), 4),
                          acts)

@@ -23,6 +23,11 @@ class FormationConformance(test_utils.EnvironmentTestMixin):
             yield self.make_action()
 
 
+class FormationV1Conformance(FormationConformance):
+    def make_object_under_test(self):
+        return dm_suite.load("formation_v1", seed=0, max_steps=15)
+
+
 class EvacuationConformance(test_utils.EnvironmentTestMixin):
     def make_object_under_test(self):
         return dm_suite.load("evacuation", "complex", seed=0, max_steps=10)
@@ -36,8 +41,25 @@ class TestFormationConformance(FormationConformance, unittest.TestCase):
     pass
 
 
+class TestFormationV1Conformance(FormationV1Conformance, unittest.TestCase):
+    pass
+
+
 class TestEvacuationConformance(EvacuationConformance, unittest.TestCase):
     pass
+
+
+def test_both_formation_versions_are_domains():
+    """``formation`` is v0's observation, ``formation_v1`` the one with the goal distance;
+    the same tasks, the same worlds."""
+    assert {t for d, t in dm_suite.ALL_TASKS if d == "formation_v1"} == \
+        {t for d, t in dm_suite.ALL_TASKS if d == "formation"}
+    v0, v1 = dm_suite.load("formation", seed=0), dm_suite.load("formation_v1", seed=0)
+    assert v0.observation_spec()["observations"].shape == (3, 25)
+    assert v1.observation_spec()["observations"].shape == (3, 26)
+    o0, o1 = v0.reset().observation["observations"], v1.reset().observation["observations"]
+    np.testing.assert_array_equal(np.delete(o1, v1.par.obs_layout["goal_distance"], axis=1), o0)
+    assert v1.par.version == 1 and v0.par.version == 0
 
 
 def test_every_task_loads_and_the_default_is_the_first():

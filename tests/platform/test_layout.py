@@ -162,7 +162,7 @@ def test_train_command_imports_no_report(tmp_path):
     reports = [m for m in mods if m == "mjrescue.train.reports"
                or m.startswith("mjrescue.train.reports.")]
     assert not reports, f"mjrescue train imported reports: {reports}"
-    assert res["exp1"] == "pz:formation_v0"
+    assert res["exp1"] == "pz:formation_v1"
     # the study's evaluator (registered by its presets module) ran the evaluations
     metrics = json.loads((out / "metrics.json").read_text())
     assert "eval_all_evacuated_share" in metrics and "eval_evacuated_fraction" in metrics

@@ -3,9 +3,10 @@
 Presets ``formation-exp1`` ... ``formation-exp11``: the study's tables 3.1 and 3.2
 (:data:`mjrescue.train.formation_study.TABLE`), with the study's PPO and DQN-family
 hyper-parameters (section 3.6) and :data:`~mjrescue.train.formation_study.
-TRAIN_COPIES` batched copies. The ``formation_v0`` task evaluator is
-:func:`mjrescue.train.formation_study.evaluate_formation` (the study's metrics from
-whole greedy episodes, FC's change beside them).
+TRAIN_COPIES` batched copies, on ``formation_v1`` (:data:`~mjrescue.train.
+formation_study.ENV_ID`). The task evaluator of ``formation_v1`` and of
+``formation_v0`` is :func:`mjrescue.train.formation_study.evaluate_formation` (the
+study's metrics from whole greedy episodes, FC's change beside them) on that version.
 """
 
 from __future__ import annotations
@@ -15,7 +16,19 @@ from ..formation_study import (DISCRETE_ALGOS, DQN_BATCH_KWARGS, ENV_ID, PPO_N_S
                                experiment_env_kwargs, ppo_kwargs)
 from ..registry import Preset, register_evaluator, register_preset
 
-register_evaluator("formation_v0", takes_names=True)(evaluate_formation)
+
+
+@register_evaluator("formation_v1", takes_names=True)
+def evaluate_formation_v1(env_kwargs: dict, policy, episodes: int = 50, seed: int = 0) -> dict:
+    """:func:`~mjrescue.train.formation_study.evaluate_formation` on ``formation_v1``."""
+    return evaluate_formation(env_kwargs, policy, episodes, seed, version=1)
+
+
+@register_evaluator("formation_v0", takes_names=True)
+def evaluate_formation_v0(env_kwargs: dict, policy, episodes: int = 50, seed: int = 0) -> dict:
+    """:func:`~mjrescue.train.formation_study.evaluate_formation` on ``formation_v0``."""
+    return evaluate_formation(env_kwargs, policy, episodes, seed, version=0)
+
 
 for _exp in TABLE:
     _fo, _fs, _ka, _kg, _ko, _kf = TABLE[_exp]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..formation_study import FAILURE_KINDS, as_policy, run_formation_episode
+from ..formation_study import FAILURE_KINDS, as_policy, fitting_env_kwargs, run_formation_episode
 from .formation_grid import GRID_BUDGET
 from .toolkit import pyplot, save_plot
 
@@ -57,12 +57,14 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
 
 def record_episode(env_kwargs: dict, policy, seed: int, png: Path | None, mp4: Path | None,
                    title: str = "", frame_every: int = 2) -> dict:
-    """One episode as a trajectory map (``png``) and an MP4 (``mp4``)."""
+    """One episode as a trajectory map (``png``) and an MP4 (``mp4``), on the study's env
+    version or the one a trained model fits (:func:`~mjrescue.train.formation_study.
+    fitting_env_kwargs`)."""
     from mjrescue.envs.formation.env import FormationParallelEnv
     from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE, write_mp4
 
     pol = as_policy(policy)
-    kw = dict(env_kwargs)
+    kw = fitting_env_kwargs(env_kwargs, pol)
     if mp4 is not None:
         kw.setdefault("render_size", VIDEO_SIZE)
     env = FormationParallelEnv(render_mode="rgb_array" if mp4 else None, **kw)

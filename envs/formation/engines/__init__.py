@@ -29,7 +29,7 @@ import gymnasium
 import mujoco
 import numpy as np
 
-from ..behaviors import BEHAVIORS
+from ..task import observation_size
 
 #: hooks the compiled controls stand in for (Algorithm 2 and the action checks)
 CONTROL_HOOKS = ("_controls", "_before_physics", "validate_actions")
@@ -75,7 +75,8 @@ def choose(env, reference: type) -> Choice:
     - controls: no hook of :data:`CONTROL_HOOKS` overridden, the standard action space
       (``Box(-1, 1, (2,))`` or ``Discrete(5)`` from 0);
     - post: the compiled behaviours cover the config (:func:`covers`), the
-      observation is the reference's (8 + 2 R + 1 floats), no hook of
+      observation is the reference's (:func:`~..task.observation_size` floats for the
+      sensors and the config's ``observe_goal_distance``), no hook of
       :data:`POST_HOOKS` overridden and the sensor is the compiled ray sensor
       (:class:`~mjrescue.envs.sensing.RaySensor` with ``backend="numba"``);
     - fused: controls, post and no hook of :data:`STEP_HOOKS` overridden;
@@ -97,8 +98,9 @@ def choose(env, reference: type) -> Choice:
         space_ok = isinstance(space, gymnasium.spaces.Box) and space.shape == (2,)
     controls = _own(cls, reference, CONTROL_HOOKS) and space_ok
     obs_shape = env._obs_spaces[env.possible_agents[0]].shape
+    size = observation_size(env.agent_spec.n_rays, c.observe_goal_distance)
     task = (covers(c.reference, c.assignment) and _own(cls, reference, POST_HOOKS)
-            and obs_shape == (2 * len(BEHAVIORS) + 2 * env.agent_spec.n_rays + 1,))
+            and obs_shape == (size,))
     s = env.sensor
     post = task and type(s) is RaySensor and s.backend == "numba"
     fused = controls and post and _own(cls, reference, STEP_HOOKS)

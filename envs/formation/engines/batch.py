@@ -13,8 +13,9 @@ two compiled calls around the batched physics:
   the single env senses from (those of the state before the last physics step,
   computed with MuJoCo's own arithmetic for the slide joints), then the single
   env's :func:`~.kernels.post_physics_kernel` (rays, behaviour vectors,
-  touching, formation displacement, rewards, running sums, observations) on the
-  copy's rows of the batch's arrays.
+  touching, formation displacement, rewards, running sums, observations, the goal
+  distance among them where the config observes it) on the copy's rows of the
+  batch's arrays.
 
 So each copy runs the very kernels of the single env on the same inputs, and
 ``tests/platform/test_batched.py`` checks the trajectories against single envs (equal to

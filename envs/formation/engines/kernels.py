@@ -45,8 +45,8 @@ from ..task import (B_AVOID_NEIGHBOR, B_AVOID_OBSTACLE, B_F_CONTROL, B_INFO_F_BB
                     B_INFO_F_CONTROL, B_MAINTAIN_FORMATION, B_MOVE_TO_GOAL, B_SLOTS, B_TOTAL,
                     COLLISION, DISTANCE_TO_GOAL, F_AGENT_RADIUS, F_ARENA_SIZE, F_BOUNDS,
                     F_GOAL_RADIUS, F_K_ARG, F_K_FD, F_K_GRG, F_K_OC, F_OBSTACLE_RADIUS, FD_FINAL,
-                    FD_MEAN, FORMATION_DISPLACEMENT, REACHED_GOAL, REWARD, REWARD_ARG, REWARD_FD,
-                    REWARD_GRG, REWARD_OC, TASK_FLOATS)
+                    FD_MEAN, FORMATION_DISPLACEMENT, O_SENSORS, REACHED_GOAL, REWARD, REWARD_ARG,
+                    REWARD_FD, REWARD_GRG, REWARD_OC, TASK_FLOATS)
 from ...sensing import cast_rays
 from . import covers
 
@@ -365,15 +365,23 @@ def controls_kernel(f_rl, check, lo, hi, f_bb, active, residual, ctrl, agent_ctr
     return -1
 
 
+#: the header of :func:`pack_static`'s ``ints``: its first ``INTS_HEADER`` entries
+INTS_HEADER = 9
+
+
 def pack_static(agent_qpos, agent_body, directions, geoms, chan, gtype, gsize, gbody, grbound,
                 cutoff, ray_radius, sensor_range, offsets, fprm, max_steps, fd_mode,
-                n_obstacles, sector=False, boundaries=None):
+                n_obstacles, sector=False, boundaries=None, goal_distance=False):
     """The fixed arguments of :func:`post_physics_kernel` in two flat arrays (one int32,
-    one float64): a compiled call pays per argument, about 0.1 us each."""
+    one float64): a compiled call pays per argument, about 0.1 us each. ``ints`` starts
+    with its header of :data:`INTS_HEADER` entries: ``n``, ``R``, the sensed geoms, the
+    geoms, ``max_steps``, ``fd_mode``, the obstacles, ``sector`` and ``goal_distance``
+    (the observation's goal-distance slot, ``FormationConfig.observe_goal_distance``)."""
     n, R, Gs, G = len(agent_body), len(directions), len(geoms), len(gtype)
     if boundaries is None:
         boundaries = np.zeros((R, 3))
-    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mode), n_obstacles, int(sector)],
+    ints = np.concatenate([[n, R, Gs, G, max_steps, int(fd_mode), n_obstacles, int(sector),
+                            int(goal_distance)],
                            np.asarray(agent_qpos).ravel(), agent_body, geoms, chan, gtype,
                            gbody]).astype(np.int32)
     floats = np.concatenate([[cutoff, ray_radius, sensor_range],
@@ -408,7 +416,8 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     ``B_F_CONTROL``, and of the total); ``keeps_out (n,)``; ``terms (n,
     len(STEP_TERMS))``, a row of :data:`~mjrescue.envs.formation.task.STEP_TERMS` a
     robot; the
-    observations ``obs (n, 8 + 2 R + 1)`` float32. Returns ``(group, last, code)``:
+    observations ``obs (n, D)`` float32 in :data:`~mjrescue.envs.formation.task.OBSERVATION`'s
+    layout (``D`` = :func:`~mjrescue.envs.formation.task.observation_size`). Returns ``(group, last, code)``:
     any robot reached the goal, the episode's last step, the physics check's code.
     (Outputs are passed in, not returned: numba's boxing of each returned array
     costs about a microsecond.)
@@ -447,6 +456,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     # fd_mode: 0 the episode's last iteration (eq. 3.5), 1 mean, 2 sum over iterations
     max_steps, fd_mode, M = np.int64(ints[4]), ints[5], np.int64(ints[6])
     sector = ints[7] != 0
+    goal_distance = ints[8] != 0
     goal = ep[0:2]
     o = 2
     circles = _f64_2d(ep[o:o + 2 * M], M, 2)
@@ -462,7 +472,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     returns = ep[o:o + n]
     o += n
     fd_sum = ep[o:o + 1]
-    o = 8
+    o = INTS_HEADER
     agent_qpos = _i32_2d(ints[o:o + 2 * n], n, 2)
     o += 2 * n
     agent_body = ints[o:o + n]
@@ -510,7 +520,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     r_a, r_o, L = fprm[F_AGENT_RADIUS], fprm[F_OBSTACLE_RADIUS], fprm[F_ARENA_SIZE]
     _bb_core(pos, goal, active, r_a, circles, r_o, L, L, offsets, prm, beh, keeps)
     if not evaluate:
-        _observe_rows(beh, powers, obs, n, R, agent)
+        _observe_rows(beh, powers, pos, goal, L, goal_distance, obs, n, R, agent)
         return False, False, 0
     for i in range(n):  # the infos' copies: f_control and f_bb
         for c in range(2):
@@ -531,7 +541,7 @@ def _post_core(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, ints, floats
     else:
         fd_total = fd_sum[0]
     _rewards(terms, active, group, last, fd_total, fprm, returns)
-    _observe_rows(beh, powers, obs, n, R, agent)
+    _observe_rows(beh, powers, pos, goal, L, goal_distance, obs, n, R, agent)
     return group, last, 0
 
 
@@ -613,10 +623,15 @@ def _rewards(terms, active, group, last, fd_total, fprm, returns):
 
 
 @numba.njit(cache=True, inline="always")
-def _observe_rows(beh, powers, obs, n, R, agent):
-    # observations (FormationParallelEnv._observe): every robot's into obs[i], or with
-    # agent >= 0 robot agent's alone into obs[0]
-    D = 8 + 2 * R + 1
+def _observe_rows(beh, powers, pos, goal, L, goal_distance, obs, n, R, agent):
+    # observations (FormationTask._observe, in task.OBSERVATION's layout): every robot's
+    # into obs[i], or with agent >= 0 robot agent's alone into obs[0]. The behaviour
+    # vectors, the sensors from O_SENSORS, with goal_distance the distance from the
+    # robot's centre (pos) to the goal / L right after them (the sum and the root of
+    # FormationTask.goal_distances, as _measure's), the id last
+    D = O_SENSORS + 2 * R + (1 if goal_distance else 0) + 1
+    if obs.shape[1] != D:
+        raise ValueError("the observation array does not fit the observation's layout")
     idv = max(n - 1, 1)
     for i in range(n):
         if agent >= 0 and i != agent:
@@ -626,8 +641,11 @@ def _observe_rows(beh, powers, obs, n, R, agent):
             obs[j, 2 * k] = _clip_obs(np.float32(beh[k, i, 0]))
             obs[j, 2 * k + 1] = _clip_obs(np.float32(beh[k, i, 1]))
         for r in range(R):
-            obs[j, 8 + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
-            obs[j, 8 + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
+            obs[j, O_SENSORS + 2 * r] = _clip_obs(np.float32(powers[i, r, 0]))
+            obs[j, O_SENSORS + 2 * r + 1] = _clip_obs(np.float32(powers[i, r, 1]))
+        if goal_distance:
+            dx, dy = pos[i, 0] - goal[0], pos[i, 1] - goal[1]
+            obs[j, O_SENSORS + 2 * R] = _clip_obs(np.float32(math.sqrt(dx * dx + dy * dy) / L))
         obs[j, D - 1] = _clip_obs(np.float32(i / idv))
 
 

@@ -432,6 +432,7 @@ class _FastStep:
         self.fd_mode = FD_MODES[c.fd_reduction]
         self.max_steps = int(c.max_steps)
         self.n_obstacles = int(c.n_obstacles)
+        self.goal_distance = bool(c.observe_goal_distance)  # (the observation's slot)
         self.pnt = np.zeros((1, env.n, 3))
         self.scratch = np.zeros(6 * env.n)  # step_post_kernel's (see its doc)
         self.sensor = None
@@ -536,7 +537,7 @@ class _FastStep:
                                    s.chan, s.gtype, s.gsize, s.gbody, s.grbound, s.cutoff,
                                    s.radius, s.sensor_range, self.offsets, self.fprm,
                                    self.max_steps, self.fd_mode, self.n_obstacles, s.sector,
-                                   s.boundaries)
+                                   s.boundaries, self.goal_distance)
         self.static = _Static(ints, floats)  # (the batched engines')
         # step_post_kernel's: the warning ids after the ints, the gains after the floats
         wids = np.asarray(_BAD_WARNING_IDS, dtype=np.int32)

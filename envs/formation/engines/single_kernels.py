@@ -134,7 +134,9 @@ def reset_post_kernel(tab, blk, obs):
     (FormationParallelEnv's ``_sense`` and ``_observe`` of every robot) through the
     step's table: :func:`step_post_kernel` without the physics check and the
     evaluation. Writes the sensor's buffers, ``blk`` 0-5 and 9 (behaviours, slots,
-    formation flags) and ``obs (n, D)``; leaves ``ep`` and the step's rows alone."""
+    formation flags) and ``obs (n, D)`` (``D`` the length of the observation's layout,
+    :func:`~mjrescue.envs.formation.task.observation_size`); leaves ``ep`` and the
+    step's rows alone."""
     _step_post(tab, 0, False, blk, obs, -1, False)
 
 
@@ -149,8 +151,9 @@ def step_post_agent_kernel(tab, steps, check, blk, obs, agent):
 def _step_post(tab, steps, check, blk, obs, agent, evaluate):
     """:func:`post_physics_kernel` for the single env's step, in five arguments (see
     :func:`step_controls_kernel`): the arrays fixed for an episode come as its
-    :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s followed by the
-    physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
+    :func:`array_table` ``tab``; ``ints`` is :func:`pack_static`'s (its header of
+    :data:`~.kernels.INTS_HEADER` entries, the observation's goal-distance flag last)
+    followed by the physics check's warning ids and their count, ``floats`` :func:`pack_static`'s
     followed by the 11 behaviour gains of :func:`_params`; the ray origins, the
     positions and the active robots' formation displacements are the table's scratch
     array (``6 n`` floats), so the step allocates nothing, and the formation flags

@@ -122,7 +122,8 @@ class WarpFormation:
         self.fprm = arr(fs.fprm.astype(f32))
         self.lo, self.hi = arr(fs.lo.astype(f32)), arr(fs.hi.astype(f32))
         self.residual = int(fs.residual)
-        self.task = (int(c.n_obstacles), int(c.max_steps), int(fs.fd_mode))
+        self.task = (int(c.n_obstacles), int(c.max_steps), int(fs.fd_mode),
+                     int(fs.goal_distance))
         G, nq, nv, nmocap = mjm.ngeom, mjm.nq, mjm.nv, mjm.nmocap
         N = Kc * n
         # the step's inputs and outputs
@@ -260,10 +261,10 @@ class WarpFormation:
                           self.gsize, self.gbody, self.grbound, self.gxpos0, self.gxmat0,
                           self.vec, self.bvec, cutoff, radius, rng, sector, self.dist,
                           self.gid, self.power])
-        n_obst, max_steps, fd_mode = self.task
+        n_obst, max_steps, fd_mode, goal_distance = self.task
         wp.launch(K_.post, dim=Kc, device=dev,
                   inputs=[d.qpos, d.qvel, self.agent_qpos, self.offsets, self.prm, self.fprm,
-                          n_obst, max_steps, fd_mode, self.power, self.ep, self.steps,
+                          n_obst, max_steps, fd_mode, goal_distance, self.power, self.ep, self.steps,
                           self.straight, self.beh, self.keeps, self.terms, self.obs, self.rew,
                           self.flags, self.done, self.term_obs, self.metrics, d.time,
                           self.fault_at])

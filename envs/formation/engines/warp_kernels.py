@@ -45,8 +45,8 @@ if hasattr(wp, "LOG_WARNING"):
 else:  # pragma: no cover
     wp.config.quiet = True
 
-#: observation components before the sensors: four behaviour vectors of 2
-_NB = 8
+#: observation components before the sensors: four behaviour vectors of 2 (task.O_SENSORS)
+_NB = wp.constant(_task.O_SENSORS)
 #: the named layouts of mjrescue.envs.formation.task (Warp kernels read module constants)
 B_AVOID_NEIGHBOR = wp.constant(_task.B_AVOID_NEIGHBOR)
 B_AVOID_OBSTACLE = wp.constant(_task.B_AVOID_OBSTACLE)
@@ -541,11 +541,16 @@ def _rewards(w: int, n: int, group: int, last: int, fd_total: float,
 
 @wp.func
 def _observe(w: int, n: int, beh: wp.array4d(dtype=float), power: wp.array4d(dtype=float),
+             qpos: wp.array2d(dtype=float), agent_qpos: wp.array2d(dtype=int),
+             ep: wp.array2d(dtype=float), fprm: wp.array(dtype=float), goal_distance: int,
              obs: wp.array2d(dtype=float)):
-    # observations (FormationTask._observe)
+    # observations (FormationTask._observe, in task.OBSERVATION's layout): the behaviour
+    # vectors, the sensors from _NB, with goal_distance the distance from the robot's
+    # centre to the goal / arena_size right after them (kernels._observe_rows), the id last
     R = power.shape[2]
     D = obs.shape[1]
     idv = float(wp.max(n - 1, 1))
+    goal = wp.vec2(ep[w, 0], ep[w, 1])  # (task.EPISODE_ARRAYS: the goal first)
     for i in range(n):
         s = w * n + i
         for k in range(4):
@@ -554,6 +559,9 @@ def _observe(w: int, n: int, beh: wp.array4d(dtype=float), power: wp.array4d(dty
         for r in range(R):
             obs[s, _NB + 2 * r] = power[w, i, r, 0]
             obs[s, _NB + 2 * r + 1] = power[w, i, r, 1]
+        if goal_distance != 0:
+            dist = wp.length(_pos(qpos, w, i, agent_qpos) - goal)
+            obs[s, _NB + 2 * R] = _clip(dist / fprm[F_ARENA_SIZE], -10.0, 10.0)
         obs[s, D - 1] = float(i) / idv
 
 
@@ -584,7 +592,7 @@ def _episode_end(w: int, n: int, M: int, group: int, steps: wp.array(dtype=int),
 def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
          agent_qpos: wp.array2d(dtype=int), offsets: wp.array(dtype=wp.vec2),
          prm: wp.array(dtype=float), fprm: wp.array(dtype=float), n_obstacles: int,
-         max_steps: int, fd_mode: int, power: wp.array4d(dtype=float),
+         max_steps: int, fd_mode: int, goal_distance: int, power: wp.array4d(dtype=float),
          ep: wp.array2d(dtype=float), steps: wp.array(dtype=int),
          straight: wp.array(dtype=float), beh: wp.array4d(dtype=float),
          keeps: wp.array2d(dtype=int), terms: wp.array3d(dtype=float),
@@ -599,7 +607,8 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     of a FAULT_LEFT_WORLD in ``fault_at (K, 4)``; the episode truncated with zero
     observations) and, on the episode's last step, ``term_obs`` and ``metrics (K, n,
     len(task.METRICS))``. ``flags (K, 3)``: physics fault, group at goal, last step;
-    ``done (K n)``: the slots' SB3 dones."""
+    ``done (K n)``: the slots' SB3 dones. ``goal_distance`` (0 or 1): the observation
+    has the goal-distance slot (``FormationConfig.observe_goal_distance``)."""
     w = wp.tid()
     n = agent_qpos.shape[0]
     M = n_obstacles
@@ -627,7 +636,7 @@ def post(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float),
     elif fd_mode == FD_SUM:
         fd_total = ep[w, o_fds]
     _rewards(w, n, group, last, fd_total, fprm, o_fds - n, ep, terms, rew, done)
-    _observe(w, n, beh, power, obs)
+    _observe(w, n, beh, power, qpos, agent_qpos, ep, fprm, goal_distance, obs)
     flags[w, 1] = group
     flags[w, 2] = last
     if last != 0:
