@@ -71,7 +71,7 @@ def ppo_kwargs() -> dict:
     import torch as th
 
     # section 3.6.2: l = 2048, K = 2, lambda = 1, eps = 0.15, c1 = 0.5, c2 = 0.1,
-    # lr 5e-4, gamma 0.99; two hidden layers of 64 tanh (policy and value apart).
+    # lr 5e-4, gamma 0.99; two hidden layers of 64 tanh (one trunk under PPO_PROTOCOL).
     # Baselines' PPO2 default of 4 minibatches per epoch sets batch_size at train time.
     return dict(n_steps=2048, n_epochs=2, gae_lambda=1.0, clip_range=0.15, vf_coef=0.5,
                 ent_coef=0.1, learning_rate=5e-4, gamma=0.99,
@@ -82,6 +82,20 @@ def ppo_kwargs() -> dict:
 #: Robots of the study's env: one parameter-shared learner collects this many
 #: transitions per step of its one env.
 ROBOTS = 3
+
+
+#: PPO as the study states it (section 3.6.2) and as Baselines' PPO2 runs it, over
+#: :func:`ppo_kwargs`: one env (``PPO_COPIES``) whose ``l = 2048`` steps make one update,
+#: so ``lambda = 1`` returns run over whole 2048-step segments; 4 minibatches per epoch
+#: (PPO2's ``nminibatches=4``); policy and value on one trunk ("only had different
+#: output layers"); the value clipped with the policy's ``cliprange`` (PPO2's
+#: ``vpredclipped``). The return scale, which the study leaves open, is the pick of the
+#: ``formation-ppo-protocol`` report (its grid: c2 in {0.1, 0} x raw or scaled returns,
+#: picked on selection seeds): rewards scaled by the running std of the discounted
+#: return, with the study's c2 = 0.1 (docs/results/formation-ppo-protocol).
+PPO_PROTOCOL = dict(n_steps=2048, n_minibatches=4, shared_trunk=True, clip_range_vf=0.15,
+                    vec_normalize="reward")
+PPO_COPIES = 1
 
 
 def dqn_kwargs(hidden: bool = True) -> dict:
@@ -118,11 +132,11 @@ def experiment_env_kwargs(exp: int) -> dict:
 #: in one MuJoCo rollout call per step (``vec="batched"``), 3 robots each, so a
 #: VecEnv step collects ``3 * TRAIN_COPIES`` agent-steps.
 TRAIN_COPIES = 8
-#: PPO's rollout per copy. The study's PPO collects l = 2048 steps of the 3-robot
-#: env per update (6144 agent-samples with parameter sharing); 8 copies x 256 steps
-#: are the same 2048 env steps, n_steps * n_envs = 256 * 24 = 6144 samples, and
-#: ``n_minibatches=4`` keeps the minibatch at 1536. (A rollout now spans 256 steps of
-#: an episode instead of 2048, so GAE bootstraps from the value more often.)
+#: PPO's rollout per copy in the geometry of the formation report's committed grid
+#: (8 copies x 256 steps = the study's 2048 env steps per update, 6144 samples; a
+#: rollout spans 256 steps of an episode instead of 2048, so GAE bootstraps from the
+#: value more often). The presets now collect whole 2048-step segments from one env
+#: (:data:`PPO_PROTOCOL`).
 PPO_N_STEPS = 2048 // TRAIN_COPIES
 #: The DQN family: the study takes one gradient step per step of its one env (3
 #: transitions with parameter sharing, ``train_freq=1``); with ``TRAIN_COPIES``

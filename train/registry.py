@@ -58,6 +58,9 @@ class Preset:
     """Default training budget (agent-steps)."""
     n_copies: int = 1
     """Env copies in the parameter-sharing VecEnv."""
+    algo_n_copies: dict[str, int] = field(default_factory=dict)
+    """Env copies per algorithm name, over ``n_copies`` (e.g. the formation study's PPO
+    collects its 2048-step segments from one env)."""
     vec: str = "parallel"
     """The training VecEnv of a PettingZoo preset (:data:`VEC_KINDS`): ``"parallel"``
     steps the copies one after the other (:class:`~mjrescue.envs.vec.ParallelVecEnv`),

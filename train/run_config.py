@@ -152,7 +152,7 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
     return TrainConfig(
         preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
         # a given 0 stays 0 (and is refused by TrainConfig), never the default
-        n_copies=_count(n_copies, preset.n_copies, "n_copies"),
+        n_copies=_count(n_copies, preset.algo_n_copies.get(algo, preset.n_copies), "n_copies"),
         checkpoint_every=_count(checkpoint_every, max(1, timesteps // 10), "checkpoint_every"),
         keep_checkpoints=_count(keep_checkpoints, 3, "keep_checkpoints"),
         eval_every=_count(eval_every, max(1, timesteps // 5), "eval_every"),

@@ -222,3 +222,26 @@ def test_ddqn_presets_count_baselines_periods_in_steps_of_the_studys_env():
         assert kw["learning_starts"] == 3000
         assert kw["exploration_fraction"] == 0.1 and kw["exploration_final_eps"] == 0.02
         assert kw["gradient_steps_per_copy"] == 1 and kw["train_freq"] == 1
+
+
+def test_ppo_presets_run_the_studys_protocol_from_one_env():
+    """The study's PPO (section 3.6.2) as the presets train it: one env whose 2048-step
+    segments make one update of 6144 samples in 4 minibatches, K = 2, lambda = 1,
+    eps = 0.15 for policy and value, c1 = 0.5, c2 = 0.1, one trunk, rewards scaled
+    by the running std of the return (the protocol report's pick); the DQN family
+    keeps its batched copies."""
+    from mjrescue.train import registry, trainer
+    import mjrescue.train.presets.formation  # noqa: F401
+
+    for exp in range(1, 10):
+        cfg = trainer.resolve_config(f"formation-exp{exp}", "/nonexistent/x", algo="ppo")
+        kw = cfg.algo_kwargs
+        assert cfg.n_copies == 1 and cfg.normalize == "reward"
+        assert (kw["n_steps"], kw["n_minibatches"], kw["n_epochs"], kw["gae_lambda"]) == \
+            (2048, 4, 2, 1.0)
+        assert (kw["clip_range"], kw["clip_range_vf"], kw["vf_coef"], kw["ent_coef"]) == \
+            (0.15, 0.15, 0.5, 0.1)
+        assert kw["shared_trunk"] is True and kw["learning_rate"] == 5e-4
+        assert cfg.env_kwargs == registry.get_preset(f"formation-exp{exp}").env_kwargs
+        dq = trainer.resolve_config(f"formation-exp{exp}", "/nonexistent/x", algo="ddqn")
+        assert dq.n_copies == 8 and dq.normalize is False

@@ -2,8 +2,9 @@
 
 Presets ``formation-exp1`` ... ``formation-exp11``: the study's tables 3.1 and 3.2
 (:data:`mjrescue.train.formation_study.TABLE`), with the study's PPO and DQN-family
-hyper-parameters (section 3.6) and :data:`~mjrescue.train.formation_study.
-TRAIN_COPIES` batched copies, on ``formation_v1`` (:data:`~mjrescue.train.
+hyper-parameters (section 3.6; PPO as :data:`~mjrescue.train.formation_study.
+PPO_PROTOCOL`, from one env) and, for the DQN family, :data:`~mjrescue.train.
+formation_study.TRAIN_COPIES` batched copies, on ``formation_v1`` (:data:`~mjrescue.train.
 formation_study.ENV_ID`). The task evaluator of ``formation_v1`` and of
 ``formation_v0`` is :func:`mjrescue.train.formation_study.evaluate_formation` (the
 study's metrics from whole greedy episodes, FC's change beside them) on that version.
@@ -11,9 +12,9 @@ study's metrics from whole greedy episodes, FC's change beside them) on that ver
 
 from __future__ import annotations
 
-from ..formation_study import (DISCRETE_ALGOS, DQN_BATCH_KWARGS, ENV_ID, PPO_N_STEPS, TABLE,
-                               TRAIN_COPIES, dqn_kwargs, evaluate_formation,
-                               experiment_env_kwargs, ppo_kwargs)
+from ..formation_study import (DISCRETE_ALGOS, DQN_BATCH_KWARGS, ENV_ID, PPO_COPIES,
+                               PPO_PROTOCOL, TABLE, TRAIN_COPIES, dqn_kwargs,
+                               evaluate_formation, experiment_env_kwargs, ppo_kwargs)
 from ..registry import Preset, register_evaluator, register_preset
 
 
@@ -39,7 +40,7 @@ for _exp in TABLE:
         _default = "ddqn"
         _what = "DDQN without hidden layer (table 3.2)"
     else:
-        _algos = {"ppo": {**ppo_kwargs(), "n_steps": PPO_N_STEPS, "n_minibatches": 4},
+        _algos = {"ppo": {**ppo_kwargs(), **PPO_PROTOCOL},
                   "ddqn": {**dqn_kwargs(), **DQN_BATCH_KWARGS},
                   "dqn": {**dqn_kwargs(), **DQN_BATCH_KWARGS}}
         _default = "ppo"
@@ -55,6 +56,7 @@ for _exp in TABLE:
         algo_env_kwargs={a: {"discrete": True} for a in _algos if a in DISCRETE_ALGOS},
         timesteps=300_000,
         n_copies=TRAIN_COPIES,
+        algo_n_copies={"ppo": PPO_COPIES},
         vec="batched",
         tags=("formation", "formation-study"),
     ))
