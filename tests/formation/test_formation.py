@@ -456,12 +456,57 @@ def test_training_smoke_ppo_and_ddqn(tmp_path):
                      eval_every=150, eval_episodes=1, env_overrides={"max_steps": 30})
     policy = load_policy(tmp_path / "ddqn")
     assert isinstance(policy.model, DoubleDQN)
+    # the study's presets train on formation_v1: the goal distance observed
+    assert policy.run_env_id == "pz:formation_v1"
+    assert policy.model.observation_space.shape == (26,)
     res = evaluate_formation(dict(max_steps=30, discrete=True), policy, episodes=1, seed=0)
     for k in ("success_rate", "path_ratio", "obstacle_collision_frequency",
               "avg_formation_displacement", "iterations_to_goal", "mean_reward",
               "mean_reward_change"):
         assert k in res
     assert res["success_rate"] == 0.0 and math.isnan(res["iterations_to_goal"])
+
+
+def test_a_trained_model_gets_the_env_version_of_its_observation():
+    """The study's evaluation builds the env a model's spaces fit: a v0 model (25
+    numbers) keeps v0, a v1 model v1, a DQN-family model the discrete residual; a
+    controller the version asked for; keys the caller sets win."""
+    import gymnasium
+
+    from mjrescue.train.formation_study import fitting_env_kwargs
+
+    def policy(n, discrete=False):
+        act = gymnasium.spaces.Discrete(5) if discrete else gymnasium.spaces.Box(-1, 1, (2,))
+        obs = gymnasium.spaces.Box(-10, 10, (n,))
+        return SimpleNamespace(model=SimpleNamespace(observation_space=obs, action_space=act))
+
+    assert fitting_env_kwargs({"k_oc": 1.0}, policy(25)) == {
+        "k_oc": 1.0, "discrete": False, "observe_goal_distance": False}
+    assert fitting_env_kwargs({}, policy(26, discrete=True)) == {
+        "discrete": True, "observe_goal_distance": True}
+    assert fitting_env_kwargs({}, object()) == {"observe_goal_distance": True}
+    assert fitting_env_kwargs({}, object(), version=0) == {"observe_goal_distance": False}
+    assert fitting_env_kwargs({"observe_goal_distance": False, "discrete": True},
+                              policy(26)) == {"observe_goal_distance": False, "discrete": True}
+
+
+def test_a_committed_v0_run_loads_and_replays_its_recorded_result():
+    """A run folder committed before the presets moved to formation_v1 loads (its
+    reference model on the v0 env its config.json records) and its greedy episode in
+    the fixed world of experiment 2 is the one docs/results/formation/results.csv holds
+    (531 iterations; mean reward 0.18832391713747645): v0 is unchanged."""
+    from pathlib import Path
+
+    from mjrescue.train.factory import load_policy
+    from mjrescue.train.formation_study import evaluate_formation, experiment_env_kwargs
+
+    run = Path(__file__).parents[2] / "docs/results/formation/models/exp2-ppo-s0-t600000"
+    policy = load_policy(run)
+    assert policy.run_env_id == "pz:formation_v0"
+    assert policy.model.observation_space.shape == (25,)
+    res = evaluate_formation(experiment_env_kwargs(2), policy, 1, 0, compare_fc=False)
+    assert res["iterations_to_goal"] == 531.0
+    assert res["mean_reward"] == 0.18832391713747645
 
 
 def test_presets_are_the_study_tables():
@@ -482,6 +527,8 @@ def test_presets_are_the_study_tables():
     assert (ppo["n_steps"] * registry.get_preset("formation-exp2").n_copies, ppo["n_epochs"],
             ppo["gae_lambda"], ppo["clip_range"], ppo["ent_coef"]) == (2048, 2, 1.0, 0.15, 0.1)
     assert "formation" in registry.REPORTS
+    assert all(registry.get_preset(f"formation-exp{e}").env_id == "pz:formation_v1"
+               for e in range(1, 12))
 
 
 @pytest.mark.slow

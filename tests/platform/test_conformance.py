@@ -50,8 +50,10 @@ def _rollout_digest(name: str, seed: int, steps: int = 30) -> str:
 
 
 def test_registry_not_empty():
-    assert "mjrescue/Formation-v0" in GYM_IDS
-    assert "formation_v0" in PZ_MODULES
+    assert {"mjrescue/Formation-v0", "mjrescue/Formation-v1"} <= set(GYM_IDS)
+    assert {"formation_v0", "formation_v1"} <= set(PZ_MODULES)
+    assert {"mjrescue/Formation-v0", "mjrescue/Formation-v1"} <= menvs.SELF_CHECKED_IDS
+    assert menvs.PETTINGZOO_IDS["mjrescue/formation-v1"] == "formation_v1"
     for name, mod in menvs.PARALLEL_ENVS.items():
         assert callable(getattr(mod, "parallel_env", None)), name
 

@@ -648,3 +648,61 @@ def test_version_and_a_closed_pipe():
                        shell=True, capture_output=True, text=True, cwd=REPO,
                        executable="/bin/bash")
     assert p.returncode == 0, p.stderr
+
+
+def test_a_run_keeps_the_env_version_it_was_trained_on(tmp_path, monkeypatch):
+    """A run of a preset that later moves to a new env version (here formation v0 ->
+    v1, as the study's presets did) keeps the env its config.json records: it loads,
+    resumes, evaluates and records a video on v0, while a new run of the preset
+    trains on v1."""
+    import dataclasses
+
+    from mjrescue.train import registry, trainer
+    from mjrescue.train.evaluation import evaluate_command, record_video
+    from mjrescue.train.factory import load_policy
+
+    smoke = registry.get_preset("formation-smoke")
+    assert smoke.env_id == "pz:formation_v0"
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "old", timesteps=128,
+                                 seed=0, checkpoint_every=64, eval_every=128,
+                                 eval_episodes=1, progress=False,
+                                 hp_overrides={"n_steps": 32, "batch_size": 32},
+                                 env_overrides={"max_steps": 20})
+    trainer.train(cfg)
+    moved = dataclasses.replace(smoke, env_id="pz:formation_v1")
+    monkeypatch.setitem(registry.PRESETS, "formation-smoke", moved)
+    policy = load_policy(tmp_path / "old")
+    assert policy.model.observation_space.shape == (25,)
+    assert policy.run_env_id == "pz:formation_v0"
+    m = trainer.resume(tmp_path / "old", progress=False, timesteps=192)
+    assert m["timesteps"] >= 192
+    assert load_policy(tmp_path / "old").model.observation_space.shape == (25,)
+    ev = evaluate_command("formation-smoke", policy_path=str(tmp_path / "old"), episodes=1,
+                          out=tmp_path / "eval", env_overrides={"max_steps": 20})
+    assert ev["episodes"] == 1
+    assert json.loads((tmp_path / "eval" / "config.json").read_text())["env_id"] == \
+        "pz:formation_v0"
+    mp4, _ = record_video("formation-smoke", tmp_path / "old.mp4",
+                          policy_path=str(tmp_path / "old"), max_steps=3, size=(64, 48))
+    assert mp4.stat().st_size > 0
+    new = trainer.resolve_config("formation-smoke", tmp_path / "new", timesteps=64, seed=0,
+                                 eval_every=64, eval_episodes=1, progress=False,
+                                 hp_overrides={"n_steps": 32, "batch_size": 32},
+                                 env_overrides={"max_steps": 20})
+    assert new.env_id is None
+    trainer.train(new)
+    assert load_policy(tmp_path / "new").model.observation_space.shape == (26,)
+
+
+def test_task_names_follow_the_env_version():
+    from mjrescue.train import registry
+    from mjrescue.train.factory import task_name
+
+    for env_id, task in (("mjrescue/Formation-v1", "formation_v1"),
+                         ("mjrescue/Formation-v0", "formation_v0"),
+                         ("mjrescue/EvacuationGrid-v0", "evacuation_grid_v0"),
+                         ("pz:formation_v1", "formation_v1")):
+        assert task_name(registry.Preset("x", "", env_id)) == task
+    assert registry.get_evaluator("formation_v1").fn.__name__ == "evaluate_formation_v1"
+    assert registry.get_evaluator("formation_v0").fn.__name__ == "evaluate_formation_v0"
+    assert {"formation_v0", "formation_v1"} <= registry.BATCHED_TASKS

@@ -415,10 +415,10 @@ def post_physics_kernel(qpos, xpos, geom_xpos, geom_xmat, active, ep, steps, int
     vectors, total and slots; the infos' copies of f_control, set by the caller in
     ``B_F_CONTROL``, and of the total); ``keeps_out (n,)``; ``terms (n,
     len(STEP_TERMS))``, a row of :data:`~mjrescue.envs.formation.task.STEP_TERMS` a
-    robot; the
-    observations ``obs (n, D)`` float32 in :data:`~mjrescue.envs.formation.task.OBSERVATION`'s
-    layout (``D`` = :func:`~mjrescue.envs.formation.task.observation_size`). Returns ``(group, last, code)``:
-    any robot reached the goal, the episode's last step, the physics check's code.
+    robot; the observations ``obs (n, D)`` float32 in the layout of
+    :data:`~mjrescue.envs.formation.task.OBSERVATION` (``D`` =
+    :func:`~mjrescue.envs.formation.task.observation_size`). Returns ``(group, last,
+    code)``: any robot reached the goal, the episode's last step, the physics check's code.
     (Outputs are passed in, not returned: numba's boxing of each returned array
     costs about a microsecond.)
 

@@ -264,10 +264,10 @@ class WarpFormation:
         n_obst, max_steps, fd_mode, goal_distance = self.task
         wp.launch(K_.post, dim=Kc, device=dev,
                   inputs=[d.qpos, d.qvel, self.agent_qpos, self.offsets, self.prm, self.fprm,
-                          n_obst, max_steps, fd_mode, goal_distance, self.power, self.ep, self.steps,
-                          self.straight, self.beh, self.keeps, self.terms, self.obs, self.rew,
-                          self.flags, self.done, self.term_obs, self.metrics, d.time,
-                          self.fault_at])
+                          n_obst, max_steps, fd_mode, goal_distance, self.power, self.ep,
+                          self.steps, self.straight, self.beh, self.keeps, self.terms,
+                          self.obs, self.rew, self.flags, self.done, self.term_obs,
+                          self.metrics, d.time, self.fault_at])
         self._reset(force=0)
 
     def _reset(self, force: int) -> None:
