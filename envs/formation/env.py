@@ -418,7 +418,12 @@ class FormationTask(PhysicalParallelEnv):
 
     def _observe(self, i):
         lay = self.obs_layout
-        o = np.empty(self._obs_spaces[self.possible_agents[i]].shape, dtype=np.float32)
+        shape = self._obs_spaces[self.possible_agents[i]].shape
+        if shape != (lay["robot_id"].stop,):
+            raise ValueError(f"{type(self).__name__}: an observation space of shape {shape} "
+                             f"for the layout of {lay['robot_id'].stop} numbers "
+                             "(task.OBSERVATION); override _observe with _observation_space")
+        o = np.empty(shape, dtype=np.float32)
         for b in BEHAVIORS:
             o[lay[b]] = self.behaviors[b][i]
         o[lay["sensors"]] = self.powers[i].reshape(-1)

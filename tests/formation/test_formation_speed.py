@@ -479,8 +479,10 @@ def test_a_copied_gymnasium_env_keeps_the_action_entries():
 
 
 def test_an_observation_space_of_another_size_keeps_the_kernels_out():
-    """The kernels write 8 + 2 R + 1 floats a robot: a subclass with an observation
-    space of another size takes the numpy hooks, never a write past its arrays."""
+    """The kernels write the observation layout's floats a robot
+    (``task.observation_size``): a subclass with an observation space of another size
+    takes the numpy hooks, never a write past its arrays, and the reference's
+    ``_observe`` refuses a space that does not fit its layout (smaller or larger)."""
     import gymnasium
 
     class Short(FormationParallelEnv):
@@ -494,10 +496,15 @@ def test_an_observation_space_of_another_size_keeps_the_kernels_out():
     class ShortOnly(FormationParallelEnv):  # the space alone: numpy's error, not a write
         _observation_space = Short._observation_space
 
-    bad = ShortOnly()
-    assert not bad._fast().post
-    with pytest.raises(ValueError):
-        bad.reset(seed=0)
+    class LongOnly(FormationParallelEnv):
+        def _observation_space(self):
+            return gymnasium.spaces.Box(-10.0, 10.0, shape=(30,), dtype=np.float32)
+
+    for cls in (ShortOnly, LongOnly):
+        bad = cls()
+        assert not bad._fast().post
+        with pytest.raises(ValueError, match="override _observe"):
+            bad.reset(seed=0)
     env = Short()
     obs, _ = env.reset(seed=0)
     assert not env._fast().post and not env._fast().fused
