@@ -218,3 +218,59 @@ def cached_eval(cache: dict, cache_path: Path, key: list, fn: Callable[[], dict]
                    exact=True)
     return dict(cache[k])
 
+
+
+# ------------------------------------------------------------ the protocol grid
+#: The grid on the study's protocol (fixed before any of its runs): the formation
+#: presets' learners as they stand (PPO as ``formation_study.PPO_PROTOCOL``, the pick
+#: of the formation-ppo-protocol report; DDQN with Baselines' deepq defaults counted
+#: in steps of the study's env, ``formation_study.dqn_kwargs``), on ``formation_v1``.
+#: Budgets: PPO 200 updates of the study's 2048-step segments (1 228 800 agent-steps;
+#: the protocol report's curves are flat by about half of it); DDQN Baselines'
+#: ``deepq.learn`` default ``total_timesteps=100000`` steps of the study's 3-robot env
+#: (300 000 agent-steps). Each curve is judged by :func:`mjrescue.train.reports.
+#: formation_protocol.flat` at the cap.
+PROTOCOL_BUDGET = {"ppo": 1_228_800, "ddqn": 300_000}
+#: Training seeds: five in the fixed worlds (experiments 1-7 and 10), three in the
+#: random ones (8, 9, 11), whose held-out evaluation has 100 episodes per seed.
+PROTOCOL_SEEDS = {"fixed": (0, 1, 2, 3, 4), "random": (0, 1, 2)}
+#: Agent-steps between greedy evaluations (and checkpoints): PPO every 8 updates, as
+#: the protocol report; DDQN every 30 000 agent-steps, Baselines' ``checkpoint_freq``
+#: of 10 000 steps of the study's env.
+PROTOCOL_EVAL_EVERY = {"ppo": 8 * 2048 * 3, "ddqn": 30_000}
+
+
+def protocol_plan() -> tuple[tuple, ...]:
+    """The protocol grid's runs, ``(exp, algo, steps, None, seed)``: PPO on exps 1-9,
+    then DDQN on exps 1-11 (10-11 without a hidden layer), each seed by seed, so a cut
+    grid holds whole seeds of PPO first."""
+    plan: list[tuple] = []
+    for algo in ("ppo", "ddqn"):
+        exps = range(1, 10) if algo == "ppo" else range(1, 12)
+        for off in PROTOCOL_SEEDS["fixed"]:
+            for exp in exps:
+                world = "fixed" if fixed_world(experiment_env_kwargs(exp)) else "random"
+                if off in PROTOCOL_SEEDS[world]:
+                    plan.append((exp, algo, PROTOCOL_BUDGET[algo], None, off))
+    return tuple(plan)
+
+
+def protocol_trainer_options(exp: int, algo: str) -> dict:
+    """How a protocol run trains: greedy evaluations every :data:`PROTOCOL_EVAL_EVERY`
+    agent-steps (one episode in a fixed world, where a greedy episode is deterministic,
+    else 5), a checkpoint at each; PPO keeps the best evaluation's model beside the
+    final one; DDQN keeps the model of Baselines' restore-best rule (``best_rule
+    "baselines"``) beside the final one. The preset's env copies (PPO one, DDQN 8)."""
+    every = PROTOCOL_EVAL_EVERY["ppo" if algo == "ppo" else "ddqn"]
+    episodes = 1 if fixed_world(experiment_env_kwargs(exp)) else 5
+    best = {"best_metric": "mean_reward"} if algo == "ppo" else {"best_rule": "baselines"}
+    return dict(checkpoint_every=every, eval_every=every, eval_episodes=episodes,
+                keep_checkpoints=2, **best)
+
+
+def protocol_train_trial(params: dict, seed: int) -> dict:
+    """One protocol run as a trial of :func:`mjrescue.train.sweep.run_trials`."""
+    exp, algo, steps = int(params["exp"]), str(params["algo"]), int(params["steps"])
+    info = train_run(exp, algo, steps, int(seed), Path(params["run_dir"]),
+                     **protocol_trainer_options(exp, algo))
+    return {"timesteps": info["timesteps"], "wall_time_s": info["wall_time_s"]}
