@@ -15,8 +15,11 @@ MJCF name                   what
 ``<threat.name>``           mocap body + box geom ``<name>/geom`` (group 2)
 ``<goal.name>``             site (visual)
 ``<exit.name>``             site (visual)
-``<building.name>``         static box geom, height ``floors * floor_height``
-``<road.name>``             thin visual box (group 3, no contacts)
+``<building.name>``         static box geom, height ``floors * floor_height``; a
+                            building with a ``footprint`` is a mesh prism (mesh
+                            ``<building.name>/mesh``)
+``<road.name>``             thin visual box (group 3, no contacts); a road with a
+                            ``footprint``: a flat mesh prism ``<road.name>/mesh``
 ``<refuge.name>``           site; ``<hydrant.name>`` site
 ``agent_i``                 robot body; joints ``agent_i/slide_x|y``, geom
                             ``agent_i/sphere`` (group 1), actuators
@@ -172,6 +175,64 @@ def _box_geom(parent, name, x, y, hx, hy, hz, yaw, rgba, group, collide=True, z=
     )
 
 
+def prism_mesh(footprint, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices, faces)`` of a polygon extruded from z = 0 to ``height``.
+
+    The caps are the polygon's constrained Delaunay triangles
+    (:func:`shapely.constrained_delaunay_triangles`, so non-convex plans keep their
+    notches; MuJoCo would take a bare vertex list's convex hull), the walls two
+    triangles per side; every face winds counter-clockwise seen from outside, as
+    MuJoCo's mesh volume and inertia need. An invalid ring (self-crossing) is
+    mended with :func:`shapely.make_valid` and its largest part kept.
+    """
+    import shapely
+    from shapely.geometry import Polygon
+
+    poly = Polygon(footprint)
+    if not poly.is_valid:
+        fixed = shapely.make_valid(poly)
+        parts = [p for p in getattr(fixed, "geoms", [fixed]) if p.geom_type == "Polygon"]
+        poly = max(parts, key=lambda p: p.area) if parts else poly.convex_hull
+    poly = shapely.geometry.polygon.orient(Polygon(poly.exterior), 1.0)
+    ring = np.asarray(poly.exterior.coords)[:-1]
+    keep = np.any(ring != np.roll(ring, 1, axis=0), axis=1)  # repeated corners once
+    ring = ring[keep] if keep.sum() >= 3 else ring
+    n = len(ring)
+    index = {(float(x), float(y)): k for k, (x, y) in enumerate(ring)}
+    verts = np.concatenate([np.c_[ring, np.zeros(n)], np.c_[ring, np.full(n, float(height))]])
+    faces = []
+    for tri in shapely.constrained_delaunay_triangles(poly).geoms:
+        c = np.asarray(tri.exterior.coords)[:3]
+        ids = [index.get((float(x), float(y))) for x, y in c]
+        if any(i is None for i in ids):
+            continue
+        cross = (c[1, 0] - c[0, 0]) * (c[2, 1] - c[0, 1]) - (c[1, 1] - c[0, 1]) * (c[2, 0] - c[0, 0])
+        if cross == 0:
+            continue
+        if cross < 0:
+            ids = ids[::-1]
+        faces.append([ids[0] + n, ids[1] + n, ids[2] + n])  # roof, normal up
+        faces.append([ids[2], ids[1], ids[0]])  # floor, normal down
+    for k in range(n):  # walls: outward for a counter-clockwise ring
+        j = (k + 1) % n
+        faces.append([k, j, j + n])
+        faces.append([k, j + n, k + n])
+    return verts, np.asarray(faces, dtype=np.int64)
+
+
+def _mesh_geom(spec, parent, name, footprint, x, y, height, rgba, group, collide=True):
+    verts, faces = prism_mesh(footprint, height)
+    mesh = spec.add_mesh()
+    mesh.name = f"{name}/mesh"
+    mesh.uservert = (verts - [x, y, 0.0]).ravel().tolist()
+    mesh.userface = faces.ravel().tolist()
+    return parent.add_geom(
+        name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh.name, pos=[x, y, 0.0],
+        rgba=list(rgba), group=group, contype=1 if collide else 0,
+        conaffinity=1 if collide else 0, condim=1, friction=[0, 0, 0],
+    )
+
+
 def build_spec(
     scene: Scene,
     agent: AgentSpec | None = None,
@@ -275,6 +336,10 @@ def build_spec(
                     size=[e.half_x, e.half_y, 0.002], rgba=[0.1, 0.8, 0.2, 0.8],
                     group=VISUAL_GROUP)
     for r in scene.roads:
+        if r.footprint:
+            _mesh_geom(spec, wb, r.name, r.footprint, r.x0, r.y0, 0.02, (0.35, 0.35, 0.35, 1),
+                       VISUAL_GROUP, collide=False)
+            continue
         yaw = math.atan2(r.y1 - r.y0, r.x1 - r.x0)
         _box_geom(wb, r.name, (r.x0 + r.x1) / 2, (r.y0 + r.y1) / 2, r.length / 2 + r.width / 2,
                   r.width / 2, 0.01, yaw, (0.35, 0.35, 0.35, 1), VISUAL_GROUP, collide=False)
@@ -284,6 +349,9 @@ def build_spec(
             rgba = (0.3, 0.7, 0.3, 1.0)
         elif b.kind == "fire_station":
             rgba = (0.8, 0.2, 0.2, 1.0)
+        if b.footprint:
+            _mesh_geom(spec, wb, b.name, b.footprint, b.x, b.y, b.height, rgba, OBSTACLE_GROUP)
+            continue
         _box_geom(wb, b.name, b.x, b.y, b.half_x, b.half_y, b.height / 2, b.yaw, rgba,
                   OBSTACLE_GROUP)
     for r in scene.refuges:

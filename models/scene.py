@@ -220,11 +220,37 @@ class Threat:
             raise ValueError(f"Threat.danger_margin must be >= 0, got {self.danger_margin!r}")
 
 
+def _check_footprint(kind: str, name: str, footprint) -> None:
+    if not footprint:
+        return
+    if len(footprint) < 3 or any(len(p) != 2 for p in footprint):
+        raise ValueError(f"{kind} {name!r}: footprint needs at least 3 (x, y) points, got "
+                         f"{footprint!r}")
+    for p in footprint:
+        _check_finite(kind, x=p[0], y=p[1])
+    if polygon_area(footprint) <= 0:
+        raise ValueError(f"{kind} {name!r}: footprint encloses no area")
+
+
+def polygon_area(points) -> float:
+    """Shoelace area of a closed ring of ``(x, y)`` points (either orientation)."""
+    n = len(points)
+    s = 0.0
+    for k in range(n):
+        x0, y0 = points[k]
+        x1, y1 = points[(k + 1) % n]
+        s += x0 * y1 - x1 * y0
+    return abs(s) / 2.0
+
+
 @dataclass(frozen=True)
 class Building:
-    """A building with a rectangular footprint (RoboCup Rescue style).
+    """A building with a rectangular footprint (RoboCup Rescue style), or with a
+    polygon ``footprint`` (a RoboCup Rescue GML map's building).
 
-    The physical layer shows it as a box ``floors * floor_height`` tall.
+    The physical layer shows it as a box ``floors * floor_height`` tall, or a polygon
+    prism of that height (a mesh) when it has a ``footprint``; then ``x, y`` is its
+    centre and ``half_x, half_y`` the half extents of its bounding box.
     """
 
     name: str
@@ -237,9 +263,12 @@ class Building:
     yaw: float = 0.0
     floor_height: float = 3.0
     kind: Literal["building", "refuge", "fire_station"] = "building"
+    footprint: tuple[tuple[float, float], ...] = ()
+    """Corners of a polygon ground plan in the arena frame, metres (empty: the box)."""
 
     def __post_init__(self) -> None:
         _check_name("Building", self.name)
+        _check_footprint("Building", self.name, self.footprint)
         _check_finite("Building", x=self.x, y=self.y, yaw=self.yaw)
         _check_positive("Building", half_x=self.half_x, half_y=self.half_y)
         _check_positive("Building", floor_height=self.floor_height)
@@ -252,6 +281,8 @@ class Building:
 
     @property
     def ground_area(self) -> float:
+        if self.footprint:
+            return polygon_area(self.footprint)
         return 4.0 * self.half_x * self.half_y
 
     @property
@@ -261,7 +292,9 @@ class Building:
 
 @dataclass(frozen=True)
 class Road:
-    """A straight road segment between two nodes; the city graph's edges."""
+    """A straight road segment between two nodes (the generated city graph's edges),
+    or a road area with a polygon ``footprint`` (a RoboCup Rescue GML map's road; its
+    segment is then its centre, ``x0 == x1``, ``y0 == y1``)."""
 
     name: str
     x0: float
@@ -269,9 +302,12 @@ class Road:
     x1: float
     y1: float
     width: float = 6.0
+    footprint: tuple[tuple[float, float], ...] = ()
+    """Corners of the road's area in the arena frame, metres (empty: the segment)."""
 
     def __post_init__(self) -> None:
         _check_name("Road", self.name)
+        _check_footprint("Road", self.name, self.footprint)
         _check_finite("Road", x0=self.x0, y0=self.y0, x1=self.x1, y1=self.y1)
         _check_positive("Road", width=self.width)
 

@@ -86,8 +86,7 @@ from pettingzoo import ParallelEnv
 
 from mjrescue.envs.rescue.behaviors import N_BEHAVIORS, all_targets
 
-from ..config import make_config
-from .sim import REFILL, RescueConfig, RescueSim
+from .sim import REFILL, RescueConfig, RescueSim, make_rescue_config
 
 OBS_DIM = 19 + 4 * N_BEHAVIORS
 EPISODE_METRICS = ("fiery_buildings", "burning_buildings", "burned_civilians",
@@ -267,7 +266,7 @@ class RescueCityEnv(_RescueCore, gymnasium.Env):
 
     def __init__(self, config: RescueConfig | None = None, *, render_mode: str | None = None,
                  **kwargs):
-        self._init_core(make_config(RescueConfig, config, **kwargs), render_mode)
+        self._init_core(make_rescue_config(config, **kwargs), render_mode)
         self.action_space = spaces.Discrete(N_BEHAVIORS)
         self.observation_space = spaces.Box(0.0, 1.0, (OBS_DIM,), np.float32)
         self._k = 0
@@ -309,7 +308,7 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
 
     def __init__(self, config: RescueConfig | None = None, *, render_mode: str | None = None,
                  **kwargs):
-        self._init_core(make_config(RescueConfig, config, **kwargs), render_mode)
+        self._init_core(make_rescue_config(config, **kwargs), render_mode)
         self.possible_agents = [f"brigade_{i}" for i in range(self.config.n_brigades)]
         self.agents = []
         self._obs_space = spaces.Box(0.0, 1.0, (OBS_DIM,), np.float32)

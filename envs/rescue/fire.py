@@ -96,6 +96,12 @@ class FireParams:
     """Count the closing wall in a building's radiating wall area. The server
     (``firesimulator/world/Building.java``, ``initWalls``: ``totalWallArea`` sums the
     walls from the first apex to the last only) leaves it out: 3 of 4 walls."""
+    heat_capacity: tuple[float, float, float] = (1.1, 1.0, 1.5)
+    """Heat capacity per m³ of wood, steel frame, reinforced concrete
+    (``resq-fire.wooden_capacity``, ``steel_capacity``, ``concrete_capacity``)."""
+    fuel_density: tuple[float, float, float] = (2400.0, 800.0, 350.0)
+    """Fuel per m³ of wood, steel frame, reinforced concrete (``resq-fire.wooden_energy``,
+    ``steel_energy``, ``concrete_energy``)."""
 
     def __post_init__(self) -> None:
         for name in ("ignition", "ignite_factor", "water_coefficient", "cell_size",
@@ -108,6 +114,11 @@ class FireParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"FireParams.{name} must be >= 0, got {v!r}")
+        for name in ("heat_capacity", "fuel_density"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not (np.all(np.isfinite(v)) and np.all(v > 0)):
+                raise ValueError(f"FireParams.{name} must be 3 numbers > 0 (wood, steel, "
+                                 f"concrete), got {getattr(self, name)!r}")
 
 
 @numba.njit(cache=True)
@@ -273,8 +284,8 @@ class FireModel:
         self.material = np.asarray(material, dtype=np.int64)
         self.n = len(self.ground_area)
         self.volume = self.ground_area * self.floors * FLOOR_HEIGHT
-        self.capacity = self.volume * HEAT_CAPACITY[self.material]
-        self.fuel0 = self.volume * FUEL_DENSITY[self.material]
+        self.capacity = self.volume * np.asarray(self.p.heat_capacity, dtype=float)[self.material]
+        self.fuel0 = self.volume * np.asarray(self.p.fuel_density, dtype=float)[self.material]
         self.wall_area = np.asarray(perimeter, dtype=float) * FLOOR_HEIGHT
         self.inflammable = np.asarray(inflammable, dtype=bool)
         self._rad_k = self.wall_area * self.p.radiation_coefficient * STEFAN_BOLTZMANN
@@ -295,14 +306,16 @@ class FireModel:
 
     @classmethod
     def from_city(cls, city, params: FireParams | None = None, weights=None, model=None):
-        from mjrescue.models.rescue.city import cell_cover
-
+        """The model of a city's buildings: a generated city
+        (:class:`mjrescue.models.rescue.city.City`) or a RoboCup Rescue map
+        (:class:`mjrescue.models.rescue.map_city.MapCity`); the city gives the ground
+        areas, the radiating wall lengths (``wall_perimeter``), the air-cell cover
+        (``cell_cover``) and the ray shares (``ray_weights``)."""
         params = params or FireParams()
-        C, shape = cell_cover(city, params.cell_size)
+        C, shape = city.cell_cover(params.cell_size)
         if weights is None:
             weights = city.ray_weights(model=model)
-        # walls in apex order: bottom (2 hx), right (2 hy), top (2 hx), closing left (2 hy)
-        perim = 4.0 * city.half_x + (4.0 if params.closing_wall else 2.0) * city.half_y
+        perim = city.wall_perimeter(params.closing_wall)
         return cls(city.area, city.floors, city.material, perim, city.inflammable, weights, C,
                    shape, params)
 

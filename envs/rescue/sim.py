@@ -127,7 +127,10 @@ class RescueConfig:
 
     #: fields that change the map (each new map costs seconds to build): left out of
     #: the random-config property test
-    hypothesis_skip: ClassVar[tuple[str, ...]] = ("n_buildings", "map_seed", "n_refuges")
+    hypothesis_skip: ClassVar[tuple[str, ...]] = ("n_buildings", "map_seed", "n_refuges",
+                                                  "map")
+    #: fields a RoboCup Rescue map decides (:meth:`for_map` fills them in)
+    map_fields: ClassVar[tuple[str, ...]] = ("n_buildings", "n_refuges", "n_hydrants")
 
     n_buildings: int = 740
     """Ordinary buildings on the map."""
@@ -141,7 +144,16 @@ class RescueConfig:
     """Episode length in cycles."""
     map_seed: int = 0
     """Seed of the city generator (the map is fixed per task; ignitions and
-    civilians are drawn per episode)."""
+    civilians are drawn per episode). With ``map``: the seed of the floors and
+    building codes the server draws (``gis.map.*-placement.random``) and of the
+    radiation rays."""
+    map: str | None = None
+    """A RoboCup Rescue map folder (``rcrs-server/maps/kobe``: ``map/map.gml``,
+    ``map/scenario.xml``, ``config/*.cfg``) instead of the generated city
+    (:mod:`mjrescue.models.rescue.map_city`). Build the config with
+    :meth:`RescueConfig.for_map` (or pass ``map=`` to the envs), which takes the
+    map's water settings, counts and start positions; the map's scenario civilians
+    (and fires, where it has them) start every episode."""
     decision_period: int = 5
     """Cycles between two behaviour decisions of a brigade."""
     tank: float = 7500.0
@@ -228,11 +240,38 @@ class RescueConfig:
         if not (0.0 <= self.blockade_prob <= 1.0):
             raise ValueError("RescueConfig.blockade_prob must be in [0, 1]")
 
+    @classmethod
+    def for_map(cls, map: str, **overrides) -> RescueConfig:
+        """The task on a RoboCup Rescue map folder: the map's settings
+        (:func:`mjrescue.models.rescue.map_city.map_task_values`: tank, water per cycle,
+        refill rates, hose reach from ``config/resq-fire.cfg``; buildings, refuges,
+        hydrants, civilians, brigades, police, ambulances and fires from the
+        scenario), then ``overrides``."""
+        from mjrescue.models.rescue.map_city import map_task_values
+
+        values = map_task_values(map)
+        values.update(overrides)
+        values["map"] = str(map)
+        return cls(**values)
+
     @property
     def city_config(self) -> CityConfig:
         return CityConfig(n_buildings=self.n_buildings, n_refuges=self.n_refuges,
                           n_hydrants=self.n_hydrants, n_brigades=self.n_brigades,
                           hose_reach=self.hose_reach)
+
+
+def make_rescue_config(config: RescueConfig | None = None, /, **kwargs) -> RescueConfig:
+    """:func:`~mjrescue.envs.config.make_config` for the rescue city: with ``map=`` (and
+    no base ``config``) the map's own settings come first (:meth:`RescueConfig.for_map`),
+    the other keyword arguments over them."""
+    from ..config import make_config
+
+    if config is None and kwargs.get("map"):
+        from mjrescue.models.rescue.map_city import map_task_values
+
+        kwargs = {**map_task_values(kwargs["map"]), **kwargs}
+    return make_config(RescueConfig, config, **kwargs)
 
 
 # brigade modes
@@ -249,7 +288,21 @@ class RescueSim:
 
     def __init__(self, config: RescueConfig | None = None, fire_params: FireParams | None = None):
         self.config = cfg = config or RescueConfig()
-        self.city = cached_city(cfg.city_config, cfg.map_seed)
+        if cfg.map:
+            from mjrescue.models.rescue.map_city import cached_map_city
+
+            self.city = cached_map_city(cfg.map, n_brigades=cfg.n_brigades,
+                                        hose_reach=cfg.hose_reach, seed=cfg.map_seed)
+            for name in RescueConfig.map_fields:
+                if getattr(cfg, name) != self.city.task_values[name]:
+                    raise ValueError(
+                        f"RescueConfig.{name}={getattr(cfg, name)} but the map {cfg.map} has "
+                        f"{self.city.task_values[name]}; build the config with "
+                        "RescueConfig.for_map(path, ...) (or pass map= to the env)")
+            if fire_params is None:
+                fire_params = FireParams(**self.city.fire_values)
+        else:
+            self.city = cached_city(cfg.city_config, cfg.map_seed)
         self.fire = FireModel.from_city(self.city, fire_params)
         self.weights = self.city.ray_weights().tocsr()
         self.n_brigades = cfg.n_brigades
@@ -289,12 +342,14 @@ class RescueSim:
         self.brigades_on = bool(brigades)
         self.fire.reset()
         if ignitions is None:
+            ignitions = city.scenario_ignitions(cfg.n_ignitions)
+        if ignitions is None:
             self.ignited = rng.choice(self.ordinary, size=cfg.n_ignitions, replace=False)
         else:
             self.ignited = np.asarray(ignitions, dtype=np.int64).copy()
         self.fire.ignite(self.ignited)
         n = cfg.n_brigades
-        self.br_node = np.full(n, city.station_node, dtype=np.int64)
+        self.br_node = city.start_nodes("firebrigade", n)
         self.br_budget = np.zeros(n)
         self.br_water = np.full(n, cfg.tank)
         self.br_target = np.full(n, -1, dtype=np.int64)
@@ -305,6 +360,8 @@ class RescueSim:
         self.br_sent = np.zeros(n)  # water sent during the current cycle
         self.water_used = 0.0
         m = cfg.n_civilians
+        if civilians is None:
+            civilians = city.scenario_civilians(m)
         if civilians is None:
             self.civ_building = rng.choice(self.ordinary, size=m, replace=True).astype(np.int64)
         else:
@@ -494,8 +551,9 @@ class RescueSim:
         broken = np.where(deg < 4, np.clip(rng.normal(mean, 5.0), 0.0, 100.0), 0.0)
         broken[~city.inflammable] = 0.0  # refuges and the station stand
         self.brokenness = broken
-        b = self.civ_building
-        br = np.round(broken[b])
+        inside = self.civ_building >= 0  # a map's civilians on roads: no collapse
+        b = np.maximum(self.civ_building, 0)
+        br = np.where(inside, np.round(broken[b]), 0.0)
         degree = np.where(br <= 0, 0, np.where(br <= 25, 1, np.where(br <= 50, 2, 3)))
         m = len(b)
         cm = mat[b]
@@ -545,9 +603,9 @@ class RescueSim:
         self.blocked = np.where(block, cfg.blockade_area, 0.0)
         if cfg.civilian_model == "server":
             self._collapse(rng)
-        self.po_node = np.full(cfg.n_police, city.station_node, dtype=np.int64)
+        self.po_node = city.start_nodes("policeforce", cfg.n_police)
         self.po_budget = np.zeros(cfg.n_police)
-        self.am_node = np.full(cfg.n_ambulances, city.station_node, dtype=np.int64)
+        self.am_node = city.start_nodes("ambulanceteam", cfg.n_ambulances)
         self.am_budget = np.zeros(cfg.n_ambulances)
         self.am_carry = np.full(cfg.n_ambulances, -1, dtype=np.int64)
         self.refuge_load = np.zeros(len(city.refuge_nodes), dtype=np.int64)

@@ -184,6 +184,28 @@ class City:
     def reach_t(self) -> sp.csr_matrix:
         return self.reach.T.tocsr()
 
+    def wall_perimeter(self, closing_wall: bool = False) -> np.ndarray:
+        """Length of the walls each building radiates from, metres: in apex order
+        bottom (2 hx), right (2 hy), top (2 hx), then the closing left wall (2 hy),
+        which the server leaves out of the wall area unless ``closing_wall``."""
+        return 4.0 * self.half_x + (4.0 if closing_wall else 2.0) * self.half_y
+
+    def cell_cover(self, cell_size: float = 5.0):
+        """``(C, (nx, ny))``: :func:`cell_cover` of this city."""
+        return cell_cover(self, cell_size)
+
+    def start_nodes(self, kind: str, n: int) -> np.ndarray:
+        """Road nodes where ``n`` agents of ``kind`` start: the fire station, for all."""
+        return np.full(n, self.station_node, dtype=np.int64)
+
+    def scenario_civilians(self, n: int) -> np.ndarray | None:
+        """Fixed civilian buildings of the map (``None``: a generated map draws them)."""
+        return None
+
+    def scenario_ignitions(self, n: int) -> np.ndarray | None:
+        """Fixed ignitions of the map (``None``: a generated map draws them)."""
+        return None
+
     def model(self):
         """``(MjModel, SceneIndex)`` of the city, compiled once (see :func:`build_city_model`).
 
