@@ -397,6 +397,39 @@ def isolated_building(material: str = "wood", size: float = 10.0, floors: int = 
                      sp.csr_matrix((1, 1)), sp.csr_matrix(cov), (n, n), p)
 
 
+def isolated_footprint(footprint, material: str = "wood", floors: int = 1,
+                       params: FireParams | None = None, grid_cells: int = 20) -> FireModel:
+    """One polygon building alone in a ``grid_cells``² air grid, as a RoboCup Rescue map's
+    building is modelled (:mod:`mjrescue.models.rescue.map_city`): ground area the
+    server's integer m² of the unrounded millimetre polygon, radiating walls apex to
+    apex without the closing wall (unless ``params.closing_wall``) on the millimetre
+    apexes, exact cell cover of the polygon. ``footprint``: ``(x, y)`` corners in
+    metres in the order the map lists them; the polygon's bounding box is centred in
+    the grid."""
+    from shapely.geometry import Polygon
+
+    from mjrescue.models.rescue.map_city import building_walls, polygon_cover
+
+    p = params or FireParams()
+    code = {"wood": 0, "steel": 1, "concrete": 2}[material]
+    pts = np.asarray(footprint, dtype=float)
+    n = grid_cells
+    L = n * p.cell_size
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    if np.any(hi - lo > L):
+        raise ValueError(f"footprint spans {hi - lo} m; the {n} x {n} grid is {L} m wide")
+    pts = pts - (lo + hi) / 2.0 + L / 2.0
+    apex = np.floor(pts * 1000.0).astype(np.int64)
+    _, a, b, counted = building_walls(apex, np.array([0, len(apex)]), 1)
+    length = np.hypot(*(b - a).T) / 1000.0
+    walls = float(length[counted | p.closing_wall].sum())
+    x, y = (np.asarray(footprint, dtype=float) * 1000.0).T  # the unrounded millimetres
+    area = float(int(abs(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) / 2.0 * 1e-6))
+    cov = polygon_cover([Polygon(apex / 1000.0)], p.cell_size, (0.0, 0.0), (n, n))
+    return FireModel([area], [floors], [code], [walls], [True], sp.csr_matrix((1, 1)), cov,
+                     (n, n), p)
+
+
 def burn_curve(model: FireModel, rng: np.random.Generator, cycles: int,
                ignite: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Temperature and fieryness of building ``ignite`` over ``cycles`` cycles after ignition."""

@@ -163,13 +163,12 @@ def _read_shapes(root, list_tag: str, item_tag: str, path, building: bool) -> tu
             if not edges:
                 raise _fail(path, f"rcr:{item_tag} {sid} has no edges")
             kw = {}
-            if building:
-                def attr(name, default):
+            if building:  # RobocupFormat.readBuildings: readInt(face, ..., default)
+                for key, name, default in (("floors", "floors", 1), ("code", "buildingcode", 0),
+                                           ("importance", "importance", 1),
+                                           ("capacity", "capacity", 0)):
                     v = face.get(f"{{{RCR_NS}}}{name}")
-                    return default if v is None else _int(v, path, f"rcr:{name} of {sid}")
-
-                kw = dict(floors=attr("floors", 1), code=attr("buildingcode", 0),
-                          importance=attr("importance", 1), capacity=attr("capacity", 0))
+                    kw[key] = default if v is None else _int(v, path, f"rcr:{name} of {sid}")
             out.append(GMLShape(sid, tuple(edges), tuple(fwd), tuple(nbr), **kw))
     return tuple(out)
 

@@ -420,9 +420,8 @@ def _load_npz(path: Path) -> dict | None:
 def _save_npz(path: Path, **arrays) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
     except OSError:  # a read-only home: the tables are rebuilt next time
         pass
 
@@ -720,5 +719,13 @@ def map_task_values(folder: str | Path) -> dict:
     return dict(cached_map_city(folder).task_values)
 
 
-__all__ = ["MapCity", "load_map_city", "cached_map_city", "map_task_values", "cache_dir",
-           "building_walls", "polygon_cover", "fire_values"]
+__all__ = [
+    "MapCity",
+    "building_walls",
+    "cache_dir",
+    "cached_map_city",
+    "fire_values",
+    "load_map_city",
+    "map_task_values",
+    "polygon_cover",
+]

@@ -134,9 +134,9 @@ def _cast_grid(ax, ay, qx, qy, wall_of_ray, px, py, rx, ry, cell_ptr, cell_wall,
                 wx, wy = ax[w] - sx, ay[w] - sy
                 t = (wx * qy[w] - wy * qx[w]) / denom
                 s = (wx * dy - wy * dx) / denom
-                if t >= 0.0 and t <= 1.0 and s >= 0.0 and s <= 1.0:
-                    if t < best or (t == best and w < best_w):
-                        best, best_w = t, w
+                if (t >= 0.0 and t <= 1.0 and s >= 0.0 and s <= 1.0
+                        and (t < best or (t == best and w < best_w))):
+                    best, best_w = t, w
             t_exit = min(tx, ty)
             if best < t_exit or t_exit > 1.0:
                 break
@@ -157,7 +157,7 @@ def cast(wall_a, wall_b, wall_of_ray, start, end, cell: float = GRID_CELL_MM) ->
     q = wall_b - wall_a
     lo = np.minimum(wall_a, wall_b).min(axis=0) - cell
     hi = np.maximum(wall_a, wall_b).max(axis=0) + cell
-    ncx, ncy = (int(v) for v in np.ceil((hi - lo) / cell))
+    ncx, ncy = np.ceil((hi - lo) / cell).astype(np.int64).tolist()
     pad = 1.0  # a wall joins the cells its box overlaps, and those within a millimetre
     c0 = np.floor((np.minimum(wall_a, wall_b) - pad - lo) / cell).astype(np.int64)
     c1 = np.floor((np.maximum(wall_a, wall_b) + pad - lo) / cell).astype(np.int64)
