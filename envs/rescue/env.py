@@ -70,6 +70,13 @@ Arguments
     (model built once per map), buildings coloured by fieryness through
     ``model.geom_rgba`` (grey unburnt, yellow/orange/red burning, blue watered,
     browns extinguished, black burnt out), brigades as white spheres.
+    ``map="path/to/rcrs-server/maps/kobe"`` runs the task on a RoboCup Rescue map
+    folder instead of the generated city (:mod:`mjrescue.models.rescue.map_city`):
+    the map's buildings (polygon prisms in the scene), road areas, scenario
+    (refuges, hydrants, civilians, brigades' start areas, fires where it has them)
+    and ``config/*.cfg`` water settings; the other arguments override the map's.
+    The observation, actions and rewards are the same; the agents are the map's
+    brigades (``n_brigades`` of them, started at the scenario's positions).
 
 Version history
     v0: first version.

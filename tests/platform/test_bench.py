@@ -175,11 +175,14 @@ def test_doc_writes_every_part_of_the_page_in_order(tmp_path):
         "load_average": {"formation": "1 1 1"}, "sections": ["formation"]}))
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        doc.main([str(run), "--gpu-json", str(tmp_path / "none.json")])
+        doc.main([str(run), "--gpu-json", str(tmp_path / "none.json"), "--maps-json",
+                  str(tmp_path / "none-maps.json")])
     page = buf.getvalue()
     heads = ["# Benchmarks", "## Goals", "## 1. ", "## 2. ", "## 2b. ", "## 3. ", "## 4. ",
-             "## 5. ", "## 6. ", "## 7. ", "## What was done for speed", "## Reproduce"]
+             "## 5. ", "## 5b. ", "## 6. ", "## 7. ", "## What was done for speed",
+             "## Reproduce"]
     at = [page.index("\n" + h) if h != "# Benchmarks" else page.index(h) for h in heads]
     assert at == sorted(at)
     assert "| `env_overhead_ratio` | 1.05 | <= 1.08 | yes |" in page
     assert "| formation | 321 |" in page and "No GPU figures exist" in page
+    assert "No map figures exist" in page

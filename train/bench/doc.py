@@ -613,6 +613,54 @@ def _city(w, r: _Runs) -> None:
     w("```\n" + profile_head(run, "city_cycle", 16) + "\n```\n")
 
 
+def maps_section(w, path: Path, heading: str = "## 5b. Rescue city on RoboCup Rescue maps") -> None:
+    """Section 5b from ``benchmarks/rescue_maps.py``'s ``results.json``, or the statement
+    that it has not been run."""
+    w(heading + "\n")
+    res = json.loads(path.read_text()) if path.exists() else None
+    if not res:
+        w(f"**No map figures exist.** `{path}` is missing: run `benchmarks/rescue_maps.py` "
+          "on map folders of the RoboCup Rescue server (see its docstring).\n")
+        return
+    la0, la1 = res.get("load_average_start", [0])[0], res.get("load_average_end", [0])[0]
+    w(f"Command: `{res['command']}`, {res['started_utc']} UTC, {f(res.get('wall_s'))} s in "
+      f"all. Machine: {res['machine']}; load average {f(la0, 2)} at the start and "
+      f"{f(la1, 2)} at the end (other jobs shared the cores: wall times are upper bounds; "
+      "CPU times are this process's own). Maps: "
+      + (f"{res['source']}" if res.get("source") else "the folders named in the command")
+      + f". Episodes: seeds 1..{res['episodes']} per map (seed 0 a warm-up), brigades on "
+      "`nearest`, the scenario's civilians, 3 fires drawn per episode where the scenario "
+      "has none.\n")
+    w("Build: the task as the env builds it (`RescueSim(RescueConfig.for_map(...))`: GML "
+      "parse and geometry, road graph, wall rays, air-cell cover, fire model); cold with "
+      "an empty disk cache, warm with the cache that the cold build filled (keyed by the "
+      "SHA-256 of `map.gml`). The generated city has no disk cache: its warm build is a "
+      "second build. Scene: compiling the MuJoCo scene (polygon prisms as meshes).\n")
+    bs = res.get("brigades", [5, 10])
+    head = ("| map | buildings | areas (road-graph nodes) | walls | cold build s | of it rays s | "
+            "warm build s | scene s | "
+            + " | ".join(f"300 cycles, {b} brigades: wall s (CPU s)" for b in bs)
+            + f" | fiery at 300 ({bs[0]} brigades) |")
+    w(head)
+    w("|" + "---|" * (9 + len(bs)))
+    for r in res["maps"]:
+        eps = " | ".join(f"{f(r.get(f'b{b}_wall_s_mean'))} ± {f(r.get(f'b{b}_wall_s_sd'), 2)} "
+                         f"({f(r.get(f'b{b}_cpu_s_mean'))})" for b in bs)
+        w(f"| {r['map']} | {r.get('buildings')} | {r.get('nodes')} | {r.get('walls', '-')} | "
+          f"{f(r.get('cold_build_s'))} | {f(r.get('rays_s')) if r.get('rays_s') else '-'} | "
+          f"{f(r.get('warm_build_s'))} | {f(r.get('scene_compile_s'))} | {eps} | "
+          f"{f(r.get(f'b{bs[0]}_fiery_mean'), 4)} |")
+    w("")
+    shas = [f"{r['map']} `{r['map_sha256'][:12]}`" for r in res["maps"] if r.get("map_sha256")]
+    if shas:
+        w("`map.gml` SHA-256 (first 12 hex digits): " + ", ".join(shas) + ".\n")
+
+
+def _maps(w, r: _Runs) -> None:
+    """Section 5b: the rescue city on RoboCup Rescue maps (its own run's JSON)."""
+    maps_section(w, Path(r.args.maps_json))
+
+
 def _render_memory(w, r: _Runs) -> None:
     """Sections 6 and 7: rendering and peak memory."""
     g, cfg = r.m.get, r.cfg
@@ -694,7 +742,7 @@ def _changes(w, r: _Runs) -> None:
 
 #: The page's parts, in order: each writes its lines with ``w``
 SECTIONS = (_header, _goals, _formation, _formation_analysis, _vecenv, _vecenv_1024,
-            _vecenv_profile, _training, _tabular, _city, _render_memory, _changes)
+            _vecenv_profile, _training, _tabular, _city, _maps, _render_memory, _changes)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -711,7 +759,17 @@ def main(argv: list[str] | None = None) -> None:
                          "budget; may be given twice)")
     ap.add_argument("--gpu-json", default="docs/results/gpu_check.json",
                     help="the JSON of benchmarks/gpu_check.sh (section 2b)")
+    ap.add_argument("--maps-json", default="docs/results/rescue-maps-bench/results.json",
+                    help="the JSON of benchmarks/rescue_maps.py (section 5b)")
+    ap.add_argument("--only-maps", action="store_true",
+                    help="write section 5b alone (to update it in the page without "
+                         "re-running the bench)")
     args = ap.parse_args(argv)
+    if args.only_maps:
+        out: list[str] = []
+        maps_section(out.append, Path(args.maps_json))
+        print("\n".join(out))
+        return
     run = Path(args.run)
     m = json.loads((run / "metrics.json").read_text())
     cfg = json.loads((run / "config.json").read_text())
