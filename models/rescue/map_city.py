@@ -84,6 +84,17 @@ CACHE_VERSION = 1
 MATERIAL_NAMES = ("wood", "steel", "concrete")
 
 
+#: In-process copies of the disk tables (SHA-256 of map.gml and settings -> table), so
+#: that cities of one map with other brigades or hose reach share them.
+_MEMORY: dict = {}
+
+
+def clear_memory_caches() -> None:
+    """Forget the in-process tables (the disk cache stays)."""
+    _MEMORY.clear()
+    _cached.cache_clear()
+
+
 def cache_dir() -> Path:
     """``$MJRESCUE_CACHE_DIR`` or ``~/.cache/mjrescue``, then ``maps/``."""
     base = os.environ.get("MJRESCUE_CACHE_DIR") or Path.home() / ".cache" / "mjrescue"
@@ -437,18 +448,23 @@ def _csr(d: dict) -> sp.csr_matrix:
 
 
 def _cached_rays(city: MapCity, rate: float, dist: float, seed: int) -> sp.csr_matrix:
+    key = ("rays", city.map_hash, rate, dist, seed)
+    if key in _MEMORY:
+        city.build_info.update(rays_cached="memory", rays_s=0.0)
+        return _MEMORY[key]
     path = _cache_file(city, f"rays-{rate!r}-{dist!r}-{seed}.npz")
     hit = _load_npz(path)
     t = time.perf_counter()
     if hit is not None:
         W = _csr(hit)
-        city.build_info["rays_cached"] = True
+        city.build_info["rays_cached"] = "disk"
     else:
         W = wall_rays.ray_weights(city.wall_owner, city.wall_a, city.wall_b, city.n_buildings,
                                   rate, dist, seed)
         _save_npz(path, **_csr_arrays(W))
         city.build_info["rays_cached"] = False
     city.build_info["rays_s"] = time.perf_counter() - t
+    _MEMORY[key] = W
     return W
 
 
@@ -457,25 +473,37 @@ def _cached_cover(city: MapCity, cell: float):
     lo, hi = np.floor(apex.min(axis=0) * 1000.0 + 0.5), np.floor(apex.max(axis=0) * 1000.0 + 0.5)
     cell_mm = round(cell * 1000.0)
     shape = (int(1 + (hi[0] - lo[0]) // cell_mm), int(1 + (hi[1] - lo[1]) // cell_mm))
+    key = ("cover", city.map_hash, cell)
+    if key in _MEMORY:
+        return _MEMORY[key]
     path = _cache_file(city, f"cover-{cell!r}.npz")
     hit = _load_npz(path)
     if hit is not None and tuple(hit["grid"]) == shape:
-        return _csr(hit), shape
+        _MEMORY[key] = (_csr(hit), shape)
+        return _MEMORY[key]
     from shapely.geometry import Polygon
 
     polys = [Polygon(f) if Polygon(f).is_valid else _valid_polygon(f) for f in city.footprints]
     C = polygon_cover(polys, cell, (lo[0] / 1000.0, lo[1] / 1000.0), shape)
     _save_npz(path, grid=np.asarray(shape, np.int64), **_csr_arrays(C))
+    _MEMORY[key] = (C, shape)
     return C, shape
 
 
-def _geometry_cached(folder: MapFolder, sha: str) -> tuple[dict, bool]:
+def _geometry_cached(folder: MapFolder, sha: str) -> tuple[dict, str | bool]:
+    """The tables of ``map.gml`` and where they came from (``"memory"``, ``"disk"`` or
+    ``False``: computed now)."""
+    key = ("geometry", sha)
+    if key in _MEMORY:
+        return _MEMORY[key], "memory"
     path = cache_dir() / f"{sha[:20]}-v{CACHE_VERSION}" / "geometry.npz"
     hit = _load_npz(path)
     if hit is not None and int(hit.get("version", [0])[0]) == CACHE_VERSION:
-        return hit, True
+        _MEMORY[key] = hit
+        return hit, "disk"
     geo = _geometry(folder.gml)
     _save_npz(path, **geo)
+    _MEMORY[key] = geo
     return geo, False
 
 
@@ -721,6 +749,7 @@ def map_task_values(folder: str | Path) -> dict:
 
 __all__ = [
     "MapCity",
+    "clear_memory_caches",
     "building_walls",
     "cache_dir",
     "cached_map_city",

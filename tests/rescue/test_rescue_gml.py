@@ -31,15 +31,16 @@ from mjrescue.models.rescue.gml import (
     read_gml,
     read_scenario,
 )
-from mjrescue.models.rescue.map_city import load_map_city
+from mjrescue.models.rescue.map_city import clear_memory_caches, load_map_city
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "rescue_gml" / "tiny"
 
 
 @pytest.fixture(autouse=True)
 def _cache(tmp_path, monkeypatch):
-    """Every test gets its own disk cache (no state from other runs)."""
+    """Every test gets its own disk cache and empty in-process tables."""
     monkeypatch.setenv("MJRESCUE_CACHE_DIR", str(tmp_path / "cache"))
+    clear_memory_caches()
 
 
 @pytest.fixture
@@ -262,9 +263,11 @@ def test_tables_are_cached_on_disk_by_the_map_hash(tmp_path):
     c1.ray_weights()
     c1.cell_cover(5.0)
     assert not c1.build_info["geometry_cached"] and not c1.build_info["rays_cached"]
+    assert load_map_city(TINY).build_info["geometry_cached"] == "memory"
+    clear_memory_caches()
     c2 = load_map_city(TINY)
     W = c2.ray_weights()
-    assert c2.build_info["geometry_cached"] and c2.build_info["rays_cached"]
+    assert c2.build_info["geometry_cached"] == c2.build_info["rays_cached"] == "disk"
     np.testing.assert_array_equal(W.toarray(), c1.ray_weights().toarray())
     shutil.copytree(TINY, tmp_path / "m")
     p = tmp_path / "m" / "map" / "map.gml"
@@ -373,3 +376,19 @@ def test_parallel_env_on_a_map_runs_and_renders():
         steps += 1
     assert env.sim.done and steps >= 1
     env.close()
+
+
+def test_map_bench_writes_its_table(tmp_path):
+    import json
+
+    from mjrescue.train.bench import rescue_maps
+
+    out = tmp_path / "bench"
+    rescue_maps.main([str(TINY), "--episodes", "1", "--brigades", "2", "--out", str(out)])
+    res = json.loads((out / "results.json").read_text())
+    assert [r["map"] for r in res["maps"]] == ["generated (study's map)", "tiny"]
+    tiny_row = res["maps"][1]
+    assert tiny_row["walls"] == 19 and tiny_row["map_sha256"] == load_map_city(TINY).map_hash
+    assert tiny_row["cold_build_s"] > 0 and tiny_row["b2_wall_s_mean"] > 0
+    report = (out / "report.md").read_text()
+    assert "| tiny | 4 | 8 | 19 |" in report and "| generated (study's map) | 745 | 707 |" in report

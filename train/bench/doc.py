@@ -623,8 +623,10 @@ def maps_section(w, path: Path, heading: str = "## 5b. Rescue city on RoboCup Re
           "on map folders of the RoboCup Rescue server (see its docstring).\n")
         return
     la0, la1 = res.get("load_average_start", [0])[0], res.get("load_average_end", [0])[0]
+    code = (f"git `{res['git_commit']}`" + (" with uncommitted changes" if res.get("git_dirty")
+                                             else "")) if res.get("git_commit") else "n/a"
     w(f"Command: `{res['command']}`, {res['started_utc']} UTC, {f(res.get('wall_s'))} s in "
-      f"all. Machine: {res['machine']}; load average {f(la0, 2)} at the start and "
+      f"all; code: {code}. Machine: {res['machine']}; load average {f(la0, 2)} at the start and "
       f"{f(la1, 2)} at the end (other jobs shared the cores: wall times are upper bounds; "
       "CPU times are this process's own). Maps: "
       + (f"{res['source']}" if res.get("source") else "the folders named in the command")

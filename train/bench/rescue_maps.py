@@ -44,7 +44,7 @@ TINY = Path(__file__).resolve().parents[2] / "tests" / "data" / "rescue_gml" / "
 def _clear_caches() -> None:
     from mjrescue.models.rescue import city, map_city
 
-    map_city._cached.cache_clear()
+    map_city.clear_memory_caches()
     city.cached_city.cache_clear()
     city._RAY_CACHE.clear()
 
@@ -88,7 +88,7 @@ def _time_map(folder: str | None, episodes: int, brigades: tuple[int, ...]) -> d
             row["cold_build_cpu_s"] = time.process_time() - c
             info = getattr(sim.city, "build_info", {})
             row["rays_s"] = info.get("rays_s")
-            _clear_caches()
+            _clear_caches()  # warm: a new process would find the disk cache alone
             t = time.perf_counter()
             sim = RescueSim(config(brigades[0]))
             row["warm_build_s"] = time.perf_counter() - t
@@ -147,7 +147,16 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
     cmd = " ".join(shlex.quote(a) for a in [".venv/bin/python", "benchmarks/rescue_maps.py",
                                             *(argv if argv is not None else sys.argv[1:])])
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    git = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                         text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--",
+                                 ".", f":!{out.resolve()}"], capture_output=True,
+                                text=True).stdout.strip())
     res = {"command": cmd, "machine": machine_description(), "source": args.source,
+           "git_commit": git or None, "git_dirty": dirty,
            "started_utc": started.strftime("%Y-%m-%d %H:%M:%S"),
            "wall_s": time.perf_counter() - t0, "load_average_start": list(load0),
            "load_average_end": list(os.getloadavg()), "episodes": args.episodes,
