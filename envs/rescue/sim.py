@@ -599,7 +599,7 @@ class RescueSim:
         keep[city.refuge_nodes] = True
         keep[city.station_node] = True
         keep[city.hydrant_nodes] = True
-        block = (rng.random(nn) < cfg.blockade_prob) & ~keep
+        block = (rng.random(nn) < cfg.blockade_prob) & ~keep & city.blockable
         self.blocked = np.where(block, cfg.blockade_area, 0.0)
         if cfg.civilian_model == "server":
             self._collapse(rng)

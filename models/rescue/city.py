@@ -194,6 +194,11 @@ class City:
         """``(C, (nx, ny))``: :func:`cell_cover` of this city."""
         return cell_cover(self, cell_size)
 
+    @property
+    def blockable(self) -> np.ndarray:
+        """Road nodes a blockade may close (``teams=True``): all of a generated city's."""
+        return np.ones(len(self.node_xy), dtype=bool)
+
     def start_nodes(self, kind: str, n: int) -> np.ndarray:
         """Road nodes where ``n`` agents of ``kind`` start: the fire station, for all."""
         return np.full(n, self.station_node, dtype=np.int64)

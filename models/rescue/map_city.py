@@ -359,6 +359,14 @@ class MapCity(City):
     def n_areas(self) -> int:
         return len(self.node_xy)
 
+    @property
+    def blockable(self) -> np.ndarray:
+        """Blockades lie on roads (the collapse simulator puts them on ``Road`` areas),
+        not in buildings."""
+        out = np.zeros(len(self.node_xy), dtype=bool)
+        out[self.n_buildings:] = True
+        return out
+
     def wall_perimeter(self, closing_wall: bool = False) -> np.ndarray:
         """Length of the walls each building radiates from, metres (the server's
         ``totalWallArea`` over the floor height: the closing wall left out unless

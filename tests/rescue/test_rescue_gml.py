@@ -392,3 +392,52 @@ def test_map_bench_writes_its_table(tmp_path):
     assert tiny_row["cold_build_s"] > 0 and tiny_row["b2_wall_s_mean"] > 0
     report = (out / "report.md").read_text()
     assert "| tiny | 4 | 8 | 19 |" in report and "| generated (study's map) | 745 | 707 |" in report
+
+
+def test_teams_on_a_map_block_roads_only():
+    sim = RescueSim(RescueConfig.for_map(str(TINY), teams=True, blockade_prob=1.0))
+    sim.reset(np.random.default_rng(0))
+    nb = sim.city.n_buildings
+    assert np.all(sim.blocked[:nb] == 0)
+    keep = {int(v) for v in (*sim.city.refuge_nodes, sim.city.station_node,
+                             *sim.city.hydrant_nodes)}
+    assert {int(v) for v in np.flatnonzero(sim.blocked > 0)} == set(range(nb, 8)) - keep
+    np.testing.assert_array_equal(sim.po_node, sim.city.start_nodes("policeforce", 1))
+    np.testing.assert_array_equal(sim.am_node, sim.city.start_nodes("ambulanceteam", 1))
+    sim.run(300)
+    assert sim.done
+
+
+def test_maps_report_finds_map_folders(tmp_path, monkeypatch):
+    from mjrescue.train.reports import rescue_maps
+
+    monkeypatch.delenv(rescue_maps.MAPS_ENV, raising=False)
+    maps, skipped = rescue_maps.map_folders()
+    assert maps == [("generated", None), ("tiny (this project's test map)", str(TINY))]
+    shutil.copytree(TINY, tmp_path / "maps" / "alpha")
+    (tmp_path / "maps" / "beta" / "map").mkdir(parents=True)  # a scenario without its map
+    monkeypatch.setenv(rescue_maps.MAPS_ENV, str(tmp_path / "maps"))
+    maps, skipped = rescue_maps.map_folders()
+    assert maps[-1] == ("alpha", str((tmp_path / "maps" / "alpha").resolve()))
+    assert skipped == ["beta"]
+    sim = rescue_maps._sim(str(TINY), 40)
+    sc = rescue_maps.map_scenario(sim, 3, 90_000)
+    assert sc["civilians"] == [0, 0, 1, -1] and len(sc["ignitions"]) == 1
+    assert rescue_maps.map_scenario(sim, 3, 90_000) == sc
+
+
+@pytest.mark.slow
+def test_maps_report_quick(tmp_path, monkeypatch):
+    import csv
+
+    from mjrescue.train.reports import rescue_maps
+
+    monkeypatch.delenv(rescue_maps.MAPS_ENV, raising=False)
+    m = rescue_maps.run_maps(tmp_path / "r", quick=True)
+    with open(tmp_path / "r" / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["map"].split()[0], r["controller"]) for r in rows] == \
+        [(m_, c) for m_ in ("generated", "tiny") for c in rescue_maps.CONTROLLERS]
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert "| tiny (this project's test map) | c48074ff33b3 |" in report
+    assert m["maps"] == 2

@@ -67,7 +67,7 @@ def _episodes(sim, episodes: int) -> dict:
             "burning_mean": float(np.mean(burning))}
 
 
-def _time_map(folder: str | None, episodes: int, brigades: tuple[int, ...]) -> dict:
+def time_map(folder: str | None, episodes: int, brigades: tuple[int, ...]) -> dict:
     """Cold and warm builds, scene compilation and episodes of one map (``None``: the
     generated city)."""
     from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
@@ -135,11 +135,11 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     # warm-up: numba kernels from their cache, imports, on the project's small map
-    _time_map(str(TINY), 0, (1,))
+    time_map(str(TINY), 0, (1,))
     rows = []
     for folder in [None, *args.maps]:
         name = "generated (study's map)" if folder is None else Path(folder).resolve().name
-        row = {"map": name, **_time_map(folder, args.episodes, brigades)}
+        row = {"map": name, **time_map(folder, args.episodes, brigades)}
         if folder:
             gml = Path(folder) / "map" / "map.gml"
             row["gml_bytes"] = gml.stat().st_size if gml.exists() else None
