@@ -70,6 +70,13 @@ Arguments
     (model built once per map), buildings coloured by fieryness through
     ``model.geom_rgba`` (grey unburnt, yellow/orange/red burning, blue watered,
     browns extinguished, black burnt out), brigades as white spheres.
+    ``map="path/to/rcrs-server/maps/kobe"`` runs the task on a RoboCup Rescue map
+    folder instead of the generated city (:mod:`mjrescue.models.rescue.map_city`):
+    the map's buildings (polygon prisms in the scene), road areas, scenario
+    (refuges, hydrants, civilians, brigades' start areas, fires where it has them)
+    and ``config/*.cfg`` water settings; the other arguments override the map's.
+    The observation, actions and rewards are the same; the agents are the map's
+    brigades (``n_brigades`` of them, started at the scenario's positions).
 
 Version history
     v0: first version.
@@ -86,8 +93,7 @@ from pettingzoo import ParallelEnv
 
 from mjrescue.envs.rescue.behaviors import N_BEHAVIORS, all_targets
 
-from ..config import make_config
-from .sim import REFILL, RescueConfig, RescueSim
+from .sim import REFILL, RescueConfig, RescueSim, make_rescue_config
 
 OBS_DIM = 19 + 4 * N_BEHAVIORS
 EPISODE_METRICS = ("fiery_buildings", "burning_buildings", "burned_civilians",
@@ -267,7 +273,7 @@ class RescueCityEnv(_RescueCore, gymnasium.Env):
 
     def __init__(self, config: RescueConfig | None = None, *, render_mode: str | None = None,
                  **kwargs):
-        self._init_core(make_config(RescueConfig, config, **kwargs), render_mode)
+        self._init_core(make_rescue_config(config, **kwargs), render_mode)
         self.action_space = spaces.Discrete(N_BEHAVIORS)
         self.observation_space = spaces.Box(0.0, 1.0, (OBS_DIM,), np.float32)
         self._k = 0
@@ -309,7 +315,7 @@ class RescueCityParallelEnv(_RescueCore, ParallelEnv):
 
     def __init__(self, config: RescueConfig | None = None, *, render_mode: str | None = None,
                  **kwargs):
-        self._init_core(make_config(RescueConfig, config, **kwargs), render_mode)
+        self._init_core(make_rescue_config(config, **kwargs), render_mode)
         self.possible_agents = [f"brigade_{i}" for i in range(self.config.n_brigades)]
         self.agents = []
         self._obs_space = spaces.Box(0.0, 1.0, (OBS_DIM,), np.float32)
