@@ -22,12 +22,15 @@ A study may register its own evaluator (its metrics need the whole trajectory)
 with :func:`mjrescue.train.registry.register_evaluator`; :func:`evaluate_policy`
 uses it where one is registered for the preset's task (formation:
 :func:`mjrescue.train.formation_study.evaluate_formation`, physical evacuation:
-:func:`mjrescue.train.presets.evacuation.evaluate_evacuation`, which runs its episodes
-through :func:`run_episode`), else the generic one.
+:func:`mjrescue.train.presets.evacuation.evaluate_evacuation`), else the generic one.
+Both task evaluators step their episodes side by side (:func:`run_episodes`: one policy
+call per step for every robot of every running episode, the same results as the
+episodes one after the other through :func:`run_episode`).
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 from collections.abc import Callable
@@ -56,7 +59,8 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
     ``watch.begin(env)`` after the reset, ``watch.before(env, actions)`` before each
     env step and ``watch.after(env)`` after it. ``rewards``: a list each step's reward
     dict (agent -> reward) is appended to, for a task evaluator that sums the episode
-    its own way."""
+    its own way. :func:`run_episodes` runs many episodes side by side with the same
+    loop."""
     obs, _ = env.reset(seed=int(seed))
     policy.reset(env)
     agents = list(env.agents)
@@ -79,16 +83,25 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
             watch.before(env, acts)
         obs, rew, term, trunc, info = env.step(acts)
         steps += 1
-        if rewards is not None:
-            rewards.append(rew)
-        for a, r in rew.items():
-            returns[a] = returns.get(a, 0.0) + float(r)
-        for a, inf in info.items():
-            if isinstance(inf, dict) and isinstance(inf.get("episode_metrics"), dict):
-                task[a] = inf["episode_metrics"]
+        _tally(returns, task, rewards, rew, info)
         if watch is not None:
             watch.after(env)
         grab()
+    return _episode_metrics(returns, steps, task)
+
+
+def _tally(returns: dict, task: dict, rewards: list | None, rew: dict, info: dict) -> None:
+    """One step's rewards and episode metrics into an episode's running records."""
+    if rewards is not None:
+        rewards.append(rew)
+    for a, r in rew.items():
+        returns[a] = returns.get(a, 0.0) + float(r)
+    for a, inf in info.items():
+        if isinstance(inf, dict) and isinstance(inf.get("episode_metrics"), dict):
+            task[a] = inf["episode_metrics"]
+
+
+def _episode_metrics(returns: dict, steps: int, task: dict) -> dict:
     out: dict[str, float] = {"mean_return": float(np.mean(list(returns.values()))),
                              "mean_episode_len": float(steps)}
     for key in sorted({k for m in task.values() for k in m}):
@@ -97,6 +110,132 @@ def run_episode(env, policy, seed: int, frames: list | None = None,
         if vals:
             out[key] = float(np.mean(vals))
     return out
+
+
+def batches_rows(policy) -> bool:
+    """Whether ``policy`` acts on many agents' observations in one call
+    (``act_rows(batch) -> actions`` and ``actions_for(agents, actions) -> dict``, as
+    :class:`~mjrescue.train.factory.SB3Policy` does), so that :func:`run_episodes` can
+    step episodes side by side."""
+    return callable(getattr(policy, "act_rows", None)) and \
+        callable(getattr(policy, "actions_for", None))
+
+
+def env_copies(first, n: int) -> list:
+    """``first`` and ``n - 1`` deep copies of it that share its ``MjModel`` where it has
+    one (one compile, as :class:`~mjrescue.envs.batched.BatchedVecEnv` makes its copies),
+    each with its own generator (seeded by its episode's ``reset(seed=...)``)."""
+    model = getattr(first, "model", None)
+    out = [first]
+    for _ in range(n - 1):
+        e = copy.deepcopy(first, memo={id(model): model} if model is not None else None)
+        if hasattr(e, "_np_random"):
+            e._np_random = None
+        out.append(e)
+    return out
+
+
+class _Running:
+    """An episode in progress in :func:`run_episodes`."""
+
+    __slots__ = ("k", "env", "obs", "returns", "task", "steps", "watch", "rewards", "agents")
+
+    def __init__(self, k, env, obs, watch, rewards):
+        self.k, self.env, self.obs, self.watch, self.rewards = k, env, obs, watch, rewards
+        self.returns = dict.fromkeys(env.agents, 0.0)
+        self.task: dict[str, dict] = {}
+        self.steps = 0
+        self.agents: list = []
+
+
+def run_episodes(envs: list, policy, seeds, *, watch: Callable[[], Any] | None = None,
+                 finish: Callable[..., dict] | None = None,
+                 rewards: bool = False) -> list[dict]:
+    """The episodes of ``seeds`` (one per seed, in order), stepped side by side on
+    ``envs`` (independent envs of one task, e.g. :func:`env_copies`): at every step all
+    active agents of all running episodes act through **one** ``policy.act_rows`` call
+    (:func:`batches_rows`), then every env steps; an env whose episode ended starts the
+    next seed's. Returns what :func:`run_episode` returns for each episode, or what
+    ``finish(env, metrics, watch, rewards)`` makes of it while the env still holds the
+    episode's last state (``watch``: a factory of one observer per episode, as
+    :func:`run_episode`'s; ``rewards``: keep each episode's reward dicts for ``finish``).
+
+    Each episode runs exactly as :func:`run_episode` runs it on its own (the same reset,
+    the same steps, the agents' rows in the env's agent order), so the results are the
+    same as one episode after the other whenever a row's action does not depend on the
+    other rows of its call: true of a greedy :class:`~mjrescue.train.factory.SB3Policy`
+    (it pads every call to the same kernel, see there), not of sampled actions, which
+    draw from the generator in another order. A policy that does not act on rows runs
+    its episodes one after the other on ``envs[0]``."""
+    seeds = [int(s) for s in seeds]
+    if not batches_rows(policy):
+        out = []
+        for k, s in enumerate(seeds):
+            w = watch() if watch is not None else None
+            rew: list | None = [] if rewards else None
+            ep = run_episode(envs[0], policy, s, watch=w, rewards=rew)
+            out.append(finish(envs[0], ep, w, rew) if finish is not None else ep)
+        return out
+    results: list[dict | None] = [None] * len(seeds)
+    nxt = 0
+
+    def start(env) -> _Running | None:
+        nonlocal nxt
+        if nxt >= len(seeds):
+            return None
+        k, nxt = nxt, nxt + 1
+        obs, _ = env.reset(seed=seeds[k])
+        policy.reset(env)
+        w = watch() if watch is not None else None
+        if w is not None:
+            w.begin(env)
+        return _Running(k, env, obs, w, [] if rewards else None)
+
+    running = []
+    for e in envs[:len(seeds)]:
+        r = start(e)
+        while r is not None and not r.env.agents:  # an episode over at its reset
+            r = _finish(r, results, finish, start)
+        if r is not None:
+            running.append(r)
+    while running:
+        rows = []
+        for r in running:
+            obs = r.obs
+            r.agents = [a for a in r.env.agents if a in obs]
+            rows.extend(obs[a] for a in r.agents)
+        acts = policy.act_rows(np.stack(rows)) if rows else None
+        i = 0
+        still = []
+        for r in running:
+            n = len(r.agents)
+            a = policy.actions_for(r.agents, acts[i:i + n]) if n else {}
+            i += n
+            env = r.env
+            if r.watch is not None:
+                r.watch.before(env, a)
+            r.obs, rew, _term, _trunc, info = env.step(a)
+            r.steps += 1
+            _tally(r.returns, r.task, r.rewards, rew, info)
+            if r.watch is not None:
+                r.watch.after(env)
+            if env.agents:
+                still.append(r)
+                continue
+            r = _finish(r, results, finish, start)
+            while r is not None and not r.env.agents:
+                r = _finish(r, results, finish, start)
+            if r is not None:
+                still.append(r)
+        running = still
+    return results  # type: ignore[return-value]
+
+
+def _finish(r: _Running, results: list, finish, start) -> _Running | None:
+    """Record ``r``'s ended episode; its env's next episode (None when none is left)."""
+    ep = _episode_metrics(r.returns, r.steps, r.task)
+    results[r.k] = finish(r.env, ep, r.watch, r.rewards) if finish is not None else ep
+    return start(r.env)
 
 
 def average(episodes: list[dict]) -> dict:

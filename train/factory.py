@@ -343,7 +343,29 @@ class ControllerPolicy:
 
 
 class SB3Policy:
-    """A trained SB3 model acting greedily for every active agent (parameter sharing)."""
+    """A trained SB3 model acting greedily for every active agent (parameter sharing).
+
+    ``act_rows(batch)`` gives the actions of a batch of observation rows (any number of
+    agents of any number of episodes, :func:`mjrescue.train.evaluation.run_episodes`),
+    ``__call__(obs)`` those of one env's active agents through the same code. It runs
+    what SB3's ``predict`` runs (the policy's ``_predict`` under ``torch.no_grad``, the
+    actions reshaped and clipped to a Box space's bounds) without its per-call
+    switching of every module to eval mode: the policy is put in eval mode once, and
+    left there as ``predict`` leaves it.
+
+    **The same action whatever shares the call.** torch's CPU matrix product (MKL)
+    takes another kernel for a product of 1 to 3 rows than for 4 or more, and the two
+    differ in the last bit (measured on the formation policies, PPO and DQN: the rows
+    of calls of 4 to 3000 rows agree to the bit, those of 1, 2 or 3 rows do not). Every
+    call is therefore padded with zero rows to at least :attr:`MIN_ROWS` rows, so a
+    row's action never depends on how many rows are evaluated with it: one env's three
+    robots get the same actions alone as among all the robots of 100 episodes. (SB3's
+    ``predict`` on three rows took the other kernel: a greedy evaluation now differs
+    from one made before by those last-bit differences of the actions.)
+    """
+
+    #: the fewest rows of a forward pass (see the class docstring)
+    MIN_ROWS = 8
 
     def __init__(self, model, vecnormalize=None, deterministic: bool = True):
         import torch
@@ -356,20 +378,49 @@ class SB3Policy:
         self.vecnormalize = vecnormalize
         self.deterministic = deterministic
         self.env = None
+        space = model.action_space
+        self._box = isinstance(space, gymnasium.spaces.Box)
+        self._discrete = isinstance(space, gymnasium.spaces.Discrete)
 
     def reset(self, env) -> None:
         self.env = env
+
+    def act_rows(self, batch: np.ndarray) -> np.ndarray:
+        """Actions ``(len(batch), *action_shape)`` for observation rows ``batch``."""
+        import torch
+
+        batch = np.asarray(batch)
+        if self.vecnormalize is not None:
+            batch = self.vecnormalize.normalize_obs(batch)
+        n = len(batch)
+        if n < self.MIN_ROWS:
+            batch = np.concatenate([batch, np.zeros((self.MIN_ROWS - n, *batch.shape[1:]),
+                                                    batch.dtype)])
+        policy = self.model.policy
+        if policy.training:
+            policy.set_training_mode(False)
+        space = self.model.action_space
+        with torch.no_grad():
+            act = policy._predict(torch.as_tensor(batch, device=policy.device),
+                                  deterministic=self.deterministic)
+        act = act.cpu().numpy().reshape((-1, *space.shape))[:n]
+        if self._box:
+            act = (policy.unscale_action(act) if policy.squash_output
+                   else np.clip(act, space.low, space.high))
+        return act
+
+    def actions_for(self, agents: list, act: np.ndarray) -> dict:
+        """The action dict of ``agents`` from their rows of :meth:`act_rows`."""
+        if self._discrete:
+            return {a: int(v) for a, v in zip(agents, act.tolist())}
+        return {a: act[i] for i, a in enumerate(agents)}
 
     def __call__(self, obs: dict) -> dict:
         agents = [a for a in (self.env.agents if self.env is not None else obs) if a in obs]
         if not agents:
             return {}
-        batch = np.stack([np.asarray(obs[a]) for a in agents])
-        if self.vecnormalize is not None:
-            batch = self.vecnormalize.normalize_obs(batch)
-        act, _ = self.model.predict(batch, deterministic=self.deterministic)
-        return {a: (int(act[i]) if np.ndim(act[i]) == 0 else act[i])
-                for i, a in enumerate(agents)}
+        return self.actions_for(agents, self.act_rows(np.stack([np.asarray(obs[a])
+                                                                for a in agents])))
 
     def __repr__(self) -> str:
         return f"SB3Policy({type(self.model).__name__})"

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluation import run_episode
+from .evaluation import batches_rows, env_copies, run_episode, run_episodes
 from .factory import ControllerPolicy, SB3Policy, load_policy
 
 ENV_ID = "pz:formation_v0"
@@ -191,6 +191,12 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
         return None
 
     ep = run_episode(env, policy, seed, frames=frames, frame=frame, watch=watch)
+    return _episode_result(env, ep, watch)
+
+
+def _episode_result(env, ep: dict, watch: _EpisodeWatch, _rewards=None) -> dict:
+    """An ended episode's metrics (:func:`run_formation_episode`'s), from the shared
+    loop's ``ep``, the watch and ``env`` at the episode's last state."""
     out = {k: ep[k] for k in EPISODE_METRICS}
     out.update(episode_length=float(env.steps),
                action_power=watch.power / max(watch.n_acts, 1),
@@ -199,12 +205,35 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
         out["iterations_to_goal"] = float(env.steps)
     else:
         out["failure"] = failure_kind(watch.last_pos, env.circles, env.config)
-    if record:
+    if watch.record:
         out["trajectory"] = np.array(watch.traj)
         out["slots"] = np.array(watch.slots)
         out["circles"] = env.circles.copy()
         out["goal"] = env.goal.copy()
     return out
+
+
+#: The most episodes :func:`evaluate_formation` steps side by side (one env copy each).
+EVAL_WIDTH = 128
+
+
+def formation_episodes(env_kwargs: dict, policy, seeds) -> list[dict]:
+    """The per-episode results (:func:`run_formation_episode`'s) of ``policy`` on the
+    episodes of ``seeds``: side by side, all robots of all running episodes in one
+    policy call per step, for a policy that acts on rows (a trained model,
+    :func:`mjrescue.train.evaluation.run_episodes`: the same results as one after the
+    other), else one after the other on one env."""
+    from mjrescue.envs.formation.env import FormationParallelEnv
+
+    seeds = list(seeds)
+    env = FormationParallelEnv(**env_kwargs)
+    envs = env_copies(env, min(len(seeds), EVAL_WIDTH)) if batches_rows(policy) else [env]
+    try:
+        return run_episodes(envs, policy, seeds, watch=lambda: _EpisodeWatch(False),
+                            finish=_episode_result)
+    finally:
+        for e in envs:
+            e.close()
 
 
 def _action_use(act, power: float, noop: int) -> tuple[float, int]:
@@ -310,11 +339,7 @@ def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int =
         import gymnasium
 
         env_kwargs["discrete"] = isinstance(space, gymnasium.spaces.Discrete)
-    env = FormationParallelEnv(**env_kwargs)
-    try:
-        eps = [run_formation_episode(env, pol, seed + k) for k in range(episodes)]
-    finally:
-        env.close()
+    eps = formation_episodes(env_kwargs, pol, range(seed, seed + episodes))
     out = summarize(eps)
     is_fc = (policy == "bb") if isinstance(policy, str) else getattr(policy, "name", "") == "bb"
     if compare_fc and not is_fc:

@@ -69,7 +69,8 @@ register_preset(Preset(
 @register_evaluator("evacuation_v0")
 def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> dict:
     """Episodes of ``policy`` (``reset(env)`` + ``__call__(obs)``) in ``evacuation_v0``,
-    seeds ``seed``, ``seed + 1``, ..., each run by :func:`mjrescue.train.evaluation.run_episode`.
+    seeds ``seed``, ``seed + 1``, ..., run by :func:`mjrescue.train.evaluation.run_episodes`
+    (side by side for a trained model, the same results as one after the other).
 
     Returns the means over episodes of the group metrics of
     :meth:`~mjrescue.envs.evacuation.physical.EvacuationParallelEnv.episode_summary` and of
@@ -79,18 +80,21 @@ def evaluate_evacuation(env_kwargs: dict, policy, episodes: int, seed: int) -> d
     """
     from mjrescue.envs.evacuation.physical import EvacuationParallelEnv
 
-    from ..evaluation import run_episode
+    from ..evaluation import batches_rows, env_copies, run_episodes
 
     env = EvacuationParallelEnv(**env_kwargs)
-    rows = []
+    envs = env_copies(env, min(episodes, 128)) if batches_rows(policy) else [env]
+
+    def row(e, _ep, _watch, rewards):
+        ret = sum(float(sum(rew.values())) for rew in rewards)
+        return {**e.episode_summary(), "mean_return": ret / e.n}
+
     try:
-        for k in range(episodes):
-            rewards: list[dict] = []
-            run_episode(env, policy, int(seed) + k, rewards=rewards)
-            ret = sum(float(sum(rew.values())) for rew in rewards)
-            rows.append({**env.episode_summary(), "mean_return": ret / env.n})
+        rows = run_episodes(envs, policy, range(int(seed), int(seed) + episodes), finish=row,
+                            rewards=True)
     finally:
-        env.close()
+        for e in envs:
+            e.close()
     out = {}
     for key in rows[0]:
         vals = np.array([r[key] for r in rows], dtype=float)
