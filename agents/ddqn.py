@@ -25,6 +25,8 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from stable_baselines3 import DQN
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 #: The study's hyper-parameters (section 3.6.1) plus Baselines' deepq defaults.
 STUDY_KWARGS = dict(
@@ -53,6 +55,50 @@ def double_q_target(q_net, q_net_target, replay_data, gamma: float) -> th.Tensor
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
 
 
+def replay_batches(buffer, n: int, batch_size: int, env=None) -> list:
+    """``n`` replay batches of ``batch_size``: what ``n`` calls of ``buffer.sample`` return,
+    value for value, with the generator drawn in their order, in one gather.
+
+    SB3's ``ReplayBuffer.sample`` (``stable_baselines3/common/buffers.py``) draws the
+    rows (``np.random.randint(0, upper, batch_size)``, or ``randint(1, size)`` shifted
+    by ``pos`` with ``optimize_memory_usage`` on a full buffer), then in
+    ``_get_samples`` the env columns (``randint(0, n_envs, batch_size)``), then gathers
+    and makes five tensors. Between the gradient steps of one ``train`` call nothing
+    writes the buffer or draws from NumPy's generator, so the ``n`` draws are made
+    here in that same order, the rows gathered once by ``_get_samples``' own code for
+    all of them (elementwise, so every value is the one ``sample`` gives) and the
+    tensors cut into ``n`` contiguous batches. Another buffer class than
+    ``ReplayBuffer`` itself (n-step, dict, prioritized) is sampled by its own
+    ``sample``, ``n`` times."""
+    if type(buffer) is not ReplayBuffer or n <= 1:
+        return [buffer.sample(batch_size, env=env) for _ in range(n)]
+    rows, cols = [], []
+    for _ in range(n):
+        if buffer.optimize_memory_usage and buffer.full:
+            r = (np.random.randint(1, buffer.buffer_size, size=batch_size) + buffer.pos) \
+                % buffer.buffer_size
+        elif buffer.optimize_memory_usage:
+            r = np.random.randint(0, buffer.pos, size=batch_size)
+        else:
+            r = np.random.randint(0, buffer.buffer_size if buffer.full else buffer.pos,
+                                  size=batch_size)
+        rows.append(r)
+        cols.append(np.random.randint(0, high=buffer.n_envs, size=(batch_size,)))
+    bi, ei = np.concatenate(rows), np.concatenate(cols)
+    if buffer.optimize_memory_usage:
+        next_obs = buffer.observations[(bi + 1) % buffer.buffer_size, ei, :]
+    else:
+        next_obs = buffer.next_observations[bi, ei, :]
+    data = (buffer._normalize_obs(buffer.observations[bi, ei, :], env),
+            buffer.actions[bi, ei, :],
+            buffer._normalize_obs(next_obs, env),
+            (buffer.dones[bi, ei] * (1 - buffer.timeouts[bi, ei])).reshape(-1, 1),
+            buffer._normalize_reward(buffer.rewards[bi, ei].reshape(-1, 1), env))
+    tensors = [buffer.to_torch(a) for a in data]
+    return [ReplayBufferSamples(*(t[g * batch_size:(g + 1) * batch_size] for t in tensors))
+            for g in range(n)]
+
+
 class DoubleDQN(DQN):
     """SB3 ``DQN`` with the Double-DQN target and per-row exploration (see the module
     docstring)."""
@@ -72,8 +118,13 @@ class DoubleDQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []
-        for _ in range(gradient_steps):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+        # the batches of all the gradient steps in one gather (replay_batches: the same
+        # values, drawn in the same order), and the parameter list made once: the same
+        # tensors in the same order as self.policy.parameters() each step
+        batches = replay_batches(self.replay_buffer, gradient_steps, batch_size,
+                                 self._vec_normalize_env)
+        params = list(self.policy.parameters())
+        for replay_data in batches:
             target_q_values = double_q_target(self.q_net, self.q_net_target, replay_data,
                                               self.gamma)
             current_q_values = self.q_net(replay_data.observations)
@@ -83,7 +134,7 @@ class DoubleDQN(DQN):
             losses.append(loss.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
             self.policy.optimizer.step()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

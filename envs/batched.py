@@ -18,13 +18,13 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
    the vectorized formation path, the same validation, Algorithm 2 and clipping
    for all copies at once;
 2. **one** ``mujoco.rollout.rollout`` call advances all copies by ``frame_skip``
-   physics steps in C threads (``nstep = frame_skip``, a persistent thread pool,
-   one thread per core); controls, applied forces and mocap poses are held over
+   physics steps (``nstep = frame_skip``; in C threads of a persistent thread pool,
+   one per core, from :attr:`BatchedVecEnv.THREADS_FROM` copies); controls, applied forces and mocap poses are held over
    the step (``control_spec = mjSTATE_USER``);
 3. sensing, observations and rewards: formation copies run the single env's own
    compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
    behaviours, rewards, observations) on their rows of the batch's arrays, in
-   chunks on threads (:mod:`mjrescue.envs.formation.engines.batch`, where
+   one compiled call over threads (:mod:`mjrescue.envs.formation.engines.batch`, where
    :func:`~mjrescue.envs.formation.engines.batch.supported` says it covers the config);
    otherwise the rays of all robots of all copies are cast in **one** call of
    :func:`~mjrescue.envs.sensing.cast_rays` and each copy runs its own hooks
@@ -115,15 +115,24 @@ class BatchedVecEnv(ParallelVecEnv):
     """``n_copies`` copies of ``make_parallel()`` as one parameter-sharing VecEnv.
 
     ``make_parallel`` builds the first copy; the others are deep copies of it that
-    share its ``MjModel`` (one compile, however many copies). ``nthread``
-    (default: the CPU count) threads run ``mujoco.rollout``; ``vectorized``
-    (default True) uses the compiled formation step where it covers the copies.
-    ``backend`` is ``"mujoco"`` (this class) or ``"warp"``, which returns a
-    :class:`WarpBatchedVecEnv` (it takes ``device`` and ``step_infos`` too).
+    share its ``MjModel`` (one compile, however many copies). ``nthread`` threads run
+    ``mujoco.rollout`` and the compiled task step (default: the CPU count from
+    :data:`THREADS_FROM` copies on, else one: for a few copies the threads' hand-offs
+    cost more than the work, and much more while other processes hold the cores; one
+    thread runs the physics in the calling thread); ``vectorized`` (default True) uses
+    the compiled formation step where it covers the copies. ``step_infos=False``
+    (compiled formation step only) leaves out the per-step info of every robot (its
+    reward terms, forces, ``active``): the infos of a slot are then empty except at
+    its episode's end (``episode_metrics``, ``terminal_observation``,
+    ``TimeLimit.truncated``, ``reset_info``, ``episode``), which is all SB3 and the
+    trainer read. ``backend`` is ``"mujoco"`` (this class) or ``"warp"``, which
+    returns a :class:`WarpBatchedVecEnv` (it takes ``device`` too).
     """
 
     #: the back ends (see the module doc)
     BACKENDS = ("mujoco", "warp")
+    #: copies from which the default ``nthread`` is the CPU count (see the class doc)
+    THREADS_FROM = 32
 
     def __new__(cls, *args, **kwargs):
         backend = kwargs.get("backend", args[4] if len(args) > 4 else "mujoco")
@@ -134,7 +143,8 @@ class BatchedVecEnv(ParallelVecEnv):
         return super().__new__(cls)
 
     def __init__(self, make_parallel: Callable[[], PhysicalParallelEnv], n_copies: int,
-                 nthread: int | None = None, vectorized: bool = True, backend: str = "mujoco"):
+                 nthread: int | None = None, vectorized: bool = True, backend: str = "mujoco",
+                 *, step_infos: bool = True):
         if not isinstance(n_copies, int) or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
         first = make_parallel()
@@ -148,7 +158,9 @@ class BatchedVecEnv(ParallelVecEnv):
         super().__init__([lambda e=e: e for e in copies])
         self.model = first.model
         self.frame_skip = first.frame_skip
-        self.nthread = int(nthread or os.cpu_count() or 1)
+        self.step_infos = bool(step_infos)
+        default = (os.cpu_count() or 1) if n_copies >= self.THREADS_FROM else 1
+        self.nthread = int(nthread or default)
         self._thread_data = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self.nstate = mujoco.mj_stateSize(self.model, _SPEC)
         K = self.n_copies
@@ -172,6 +184,8 @@ class BatchedVecEnv(ParallelVecEnv):
                 e.sensor = _Precomputed(e.sensor, self._pow[c], self._dist[c], self._gid[c])
             e.step = self._finisher(c)
         self._errors: list[str | None] = [None] * K
+        self._models = [self.model] * K
+        self._sensordata = np.empty((K, self.frame_skip, self.model.nsensordata))
         self._fast = None
         if vectorized:
             from .formation.engines import batch as formation_batch
@@ -229,10 +243,19 @@ class BatchedVecEnv(ParallelVecEnv):
                 e.sensor.fresh = err is None
 
     def rollout_all(self) -> None:
-        """Advance every copy by ``frame_skip`` physics steps: ``_state0`` -> ``_traj``."""
+        """Advance every copy by ``frame_skip`` physics steps: ``_state0`` -> ``_traj``.
+
+        One thread: MuJoCo's rollout in the calling thread, its argument checks skipped
+        (every array is the batch's own, of the shapes rollout checks, made once); more:
+        its persistent thread pool."""
+        if self.nthread == 1 and self.frame_skip == 1:
+            rollout.rollout(self._models, self._thread_data, self._state0, self._ctrl,
+                            nstep=1, control_spec=_USER, initial_warmstart=self._warm,
+                            state=self._traj, sensordata=self._sensordata, skip_checks=True)
+            return
         rollout.rollout(self.model, self._thread_data, self._state0, self._ctrl,
                         nstep=self.frame_skip, control_spec=_USER, initial_warmstart=self._warm,
-                        state=self._traj, persistent_pool=True)
+                        state=self._traj, persistent_pool=self.nthread > 1)
 
     @staticmethod
     def _physics_error(env: PhysicalParallelEnv, t: float, t_expected: float) -> str | None:

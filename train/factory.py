@@ -152,7 +152,8 @@ def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | Non
     A PettingZoo preset's :attr:`~mjrescue.train.registry.Preset.vec` picks how its
     ``n_copies`` copies are stepped: ``"parallel"`` (``ParallelVecEnv``) or
     ``"batched"`` (``BatchedVecEnv``: one ``mujoco.rollout`` call per step for all
-    copies; the tasks of :data:`~mjrescue.train.registry.BATCHED_TASKS` only)."""
+    copies; the tasks of :data:`~mjrescue.train.registry.BATCHED_TASKS` only; without
+    the per-step infos of every robot, ``step_infos=False``)."""
     if preset.vec == "batched":
         task = task_name(preset)
         if not preset.env_id.startswith("pz:") or task not in registry.BATCHED_TASKS:
@@ -162,7 +163,10 @@ def make_train_vec(preset: registry.Preset, n_copies: int, overrides: dict | Non
         from mjrescue.envs.batched import BatchedVecEnv
 
         _pz_module(preset)
-        return BatchedVecEnv(lambda: make_parallel(preset, overrides), n_copies)
+        # the per-step infos of every robot (reward terms, forces) are read by neither
+        # SB3 nor the trainer's callback, which take only the episode-end keys
+        return BatchedVecEnv(lambda: make_parallel(preset, overrides), n_copies,
+                             step_infos=False)
     if preset.env_id.startswith("pz:"):
         from mjrescue.envs.vec import make_vec_env
 
@@ -401,8 +405,16 @@ class SB3Policy:
             policy.set_training_mode(False)
         space = self.model.action_space
         with torch.no_grad():
-            act = policy._predict(torch.as_tensor(batch, device=policy.device),
-                                  deterministic=self.deterministic)
+            obs = torch.as_tensor(batch, device=policy.device)
+            if self.deterministic and _gaussian_mean(policy):
+                # ActorCriticPolicy._predict's own steps up to the Gaussian's mode, which
+                # is the mean itself: get_distribution without building the distribution
+                from stable_baselines3.common.policies import BasePolicy
+
+                feats = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)
+                act = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+            else:
+                act = policy._predict(obs, deterministic=self.deterministic)
         act = act.cpu().numpy().reshape((-1, *space.shape))[:n]
         if self._box:
             act = (policy.unscale_action(act) if policy.squash_output
@@ -424,6 +436,21 @@ class SB3Policy:
 
     def __repr__(self) -> str:
         return f"SB3Policy({type(self.model).__name__})"
+
+
+def _gaussian_mean(policy) -> bool:
+    """Whether ``policy``'s greedy action is the mean of SB3's ``ActorCriticPolicy``
+    with a diagonal Gaussian, through its own ``_predict``, ``get_distribution`` and
+    ``_get_action_dist_from_latent`` (``stable_baselines3/common/policies.py``; the
+    distribution's ``mode()`` returns the mean it was made from)."""
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    cls = type(policy)
+    return (isinstance(policy, ActorCriticPolicy)
+            and type(policy.action_dist) is DiagGaussianDistribution
+            and all(getattr(cls, f) is getattr(ActorCriticPolicy, f)
+                    for f in ("_predict", "get_distribution", "_get_action_dist_from_latent")))
 
 
 def _zero_schedule(_progress: float) -> float:

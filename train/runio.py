@@ -491,24 +491,28 @@ CURVE_METRICS = ("success_rate", "mean_return", "mean_reward", "path_ratio",
 
 
 def plot_curves(rows: list[dict], path: Path, title: str = "") -> Path | None:
-    """The evaluations of ``metrics.csv`` against timesteps, one panel per metric."""
+    """The evaluations of ``metrics.csv`` against timesteps, one panel per metric.
+
+    Drawn on a bare :class:`matplotlib.figure.Figure` with fixed margins: pyplot's import
+    and ``tight_layout``'s measuring of every label cost more than a short training's
+    evaluations (0.5-0.8 s of a 30 000-step run here)."""
     keys = [k for k in CURVE_METRICS if any(k in r for r in rows)][:4]
     if not rows or not keys:
         return None
-    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    fig = Figure(figsize=(3.2 * len(keys), 2.8))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(keys), squeeze=False)
+    fig.subplots_adjust(left=0.3 / len(keys) + 0.03, right=0.98, bottom=0.18, top=0.8,
+                        wspace=0.45)
     x = [r["timesteps"] for r in rows]
     for ax, k in zip(axes[0], keys):
         ax.plot(x, [r.get(k, float("nan")) for r in rows], marker="o")
         ax.set_xlabel("agent-steps")
         ax.set_title(k.replace("_", " "), fontsize=9)
     fig.suptitle(f"{title}: greedy evaluations", fontsize=10)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=100)
-    plt.close(fig)
     return path

@@ -14,6 +14,13 @@ Run folder ``DIR``::
     model.zip          the final model (SB3 format; ``vecnormalize.npz`` beside
                        it when observations are normalized: VecNormalize's
                        statistics as arrays, no pickle)
+    timings.json       where this process's time went, in seconds: ``setup_s`` (the
+                       env copies and the learner built), ``learning_s`` (SB3's
+                       ``learn`` less the evaluations and checkpoints it ran:
+                       collecting experience and updating), ``evaluation_s``,
+                       ``checkpoints_s`` (checkpoints, ``best_model.zip``), ``finish_s``
+                       (the final model, metrics and plot) and ``run_s`` (all of
+                       ``train``); the imports before are not in it
     manifest.json      SHA-256 checksums of config.json, model.zip,
                        best_model.zip and vecnormalize.npz: a folder loads
                        (``evaluate --policy DIR``) only when they match
@@ -188,12 +195,22 @@ class Run:
         self.best: dict | None = None
         """The best evaluation so far (``timesteps``, ``value``) under ``best_metric``."""
         self.resumed = False
+        self.timings = dict.fromkeys(("setup_s", "learning_s", "evaluation_s",
+                                      "checkpoints_s", "finish_s", "run_s"), 0.0)
+        """Seconds of this process by phase (``timings.json``, see the module doc)."""
 
     # ----------------------------------------------------------- pieces
     def wall(self) -> float:
         return self.wall_before + time.time() - self.t_start
 
     def evaluate(self, model, logger=None) -> dict:
+        t0 = time.perf_counter()
+        try:
+            return self._evaluate(model, logger)
+        finally:
+            self.timings["evaluation_s"] += time.perf_counter() - t0
+
+    def _evaluate(self, model, logger=None) -> dict:
         policy = SB3Policy(model, find_vecnormalize(model.get_env()))
         res = evaluate_policy(self.preset, policy, episodes=self.cfg.eval_episodes,
                               seed=self.cfg.seed + 10_000, env_overrides=self.cfg.env_kwargs)
@@ -222,9 +239,11 @@ class Run:
 
     def _keep(self, model, timesteps: int, value: float) -> None:
         if self.best is None or value > self.best["value"]:
+            t0 = time.perf_counter()
             self.best = {"timesteps": timesteps, "value": value}
             _atomic_binary(self.out / "best_model.zip", model.save)
             update_manifest(self.out, ["best_model.zip"])
+            self.timings["checkpoints_s"] += time.perf_counter() - t0
 
     def _best_name(self) -> str | None:
         return BASELINES_METRIC if self.cfg.best_rule == "baselines" else self.cfg.best_metric
@@ -239,6 +258,13 @@ class Run:
         self._keep(model, int(row["timesteps"]), float(row[key]))
 
     def checkpoint(self, model) -> dict:
+        t0 = time.perf_counter()
+        try:
+            return self._checkpoint(model)
+        finally:
+            self.timings["checkpoints_s"] += time.perf_counter() - t0
+
+    def _checkpoint(self, model) -> dict:
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         n = int(model.num_timesteps)
         tag = f"{n:012d}"
@@ -434,6 +460,7 @@ class Run:
                 f"{self.cfg.preset} --resume --out {self.out}")
 
     def _train(self, resume: bool) -> dict:
+        t_run = time.perf_counter()
         import torch
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -484,13 +511,19 @@ class Run:
                 write_json(self.out / "config.json", old)
         update_manifest(self.out, ["config.json"])
         self.t_start = time.time()
+        tm = self.timings
+        tm["setup_s"] = time.perf_counter() - t_run
         remaining = self.cfg.timesteps - int(model.num_timesteps)
         for note in schedule_notes(self.cfg, rollout_steps(model)):
             print(f"train: {note}", file=sys.stderr)
         if remaining > 0:
+            t_learn, aside = time.perf_counter(), tm["evaluation_s"] + tm["checkpoints_s"]
             model.learn(total_timesteps=remaining, callback=_make_callback(self),
                         reset_num_timesteps=latest is None, tb_log_name="run",
                         progress_bar=self.cfg.progress)
+            tm["learning_s"] = (time.perf_counter() - t_learn
+                                - (tm["evaluation_s"] + tm["checkpoints_s"] - aside))
+        t_finish, aside = time.perf_counter(), tm["evaluation_s"] + tm["checkpoints_s"]
         if remaining > 0:
             self.checkpoint(model)  # the final state, so --resume on a finished run is a no-op
         _atomic_binary(self.out / "model.zip", model.save)
@@ -507,6 +540,10 @@ class Run:
             record_video(self.cfg.preset, self.out / "videos" / "final.mp4",
                          policy_path=str(self.out), seed=self.cfg.seed + 10_000,
                          env_overrides=self.cfg.env_overrides)
+        tm["finish_s"] = (time.perf_counter() - t_finish
+                          - (tm["evaluation_s"] + tm["checkpoints_s"] - aside))
+        tm["run_s"] = time.perf_counter() - t_run
+        write_json(self.out / "timings.json", {k: round(v, 4) for k, v in tm.items()})
         return metrics
 
 

@@ -62,7 +62,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 
 FORMATIONS = ("line", "column", "wedge", "diamond")
@@ -169,6 +168,8 @@ def slot_positions(pos: np.ndarray, goal: np.ndarray, offsets: np.ndarray,
         R = _frame(goal - ref)
         world = ref + (R @ offsets.T).T
         if assignment == "hungarian":
+            from scipy.optimize import linear_sum_assignment  # (0.5 s to import: when used)
+
             idx = np.flatnonzero(act)
             cost = np.linalg.norm(pos[idx, None, :] - world[None, :, :], axis=2)
             rows, cols = linear_sum_assignment(cost)

@@ -394,3 +394,47 @@ def test_batched_presets_keep_the_study_update_sizes():
             assert over.gradient_steps == 2
         finally:
             venv.close()
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_without_step_infos_only_the_per_step_infos_go(threads):
+    """``step_infos=False`` (the trainer's): the same observations, rewards, dones and
+    episode-end infos as with them, threads or not; the per-step reward terms gone."""
+    kw = dict(max_steps=12, random_obstacles=True, random_start_goal=True)
+
+    def make():
+        return formation_v0.parallel_env(**kw)
+
+    full = BatchedVecEnv(make, 3, nthread=threads)
+    lean = BatchedVecEnv(make, 3, nthread=threads, step_infos=False)
+    for v in (full, lean):
+        v._fast.parallel = threads > 1
+        v.seed(4)
+    np.testing.assert_array_equal(full.reset(), lean.reset())
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(30):
+        act = rng.uniform(-1, 1, (full.num_envs, 2)).astype(np.float32)
+        o1, r1, d1, i1 = full.step(act)
+        o2, r2, d2, i2 = lean.step(act)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for a, b in zip(i1, i2):
+            assert "reward_grg" in a and "reward_grg" not in b
+            if "terminal_observation" in a:
+                ends += 1
+                for k in ("terminal_observation", "TimeLimit.truncated", "episode_metrics",
+                          "reset_info"):
+                    assert k in b
+                np.testing.assert_array_equal(a["terminal_observation"],
+                                              b["terminal_observation"])
+                assert a["episode_metrics"] == b["episode_metrics"]
+            else:
+                assert b == {}
+            assert ("episode" in a) == ("episode" in b)
+        for e1, e2 in zip(full.envs, lean.envs):  # each copy's MjData follows either way
+            np.testing.assert_array_equal(e1.data.qpos, e2.data.qpos)
+            np.testing.assert_array_equal(e1.data.qvel, e2.data.qvel)
+            assert e1.data.time == e2.data.time and e1.steps == e2.steps
+    assert ends >= 6

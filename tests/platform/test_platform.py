@@ -161,6 +161,22 @@ def test_dqn_checkpoints_carry_the_replay_buffer(tmp_path):
         trainer.train(cfg)  # the folder holds a run
 
 
+def test_timings_say_where_the_run_went(tmp_path):
+    """``timings.json``: the phases of ``train`` in seconds, none negative, adding up to at
+    most the whole (the rest is Python between them)."""
+    from mjrescue.train import trainer
+
+    cfg = trainer.resolve_config("formation-smoke", tmp_path / "t", timesteps=400, seed=3,
+                                 eval_every=200, eval_episodes=1, progress=False,
+                                 env_overrides={"max_steps": 30})
+    trainer.train(cfg)
+    t = json.loads((tmp_path / "t" / "timings.json").read_text())
+    parts = ("setup_s", "learning_s", "evaluation_s", "checkpoints_s", "finish_s")
+    assert set(t) == set(parts) | {"run_s"}
+    assert all(t[k] >= 0 for k in t) and t["learning_s"] > 0 and t["evaluation_s"] > 0
+    assert sum(t[k] for k in parts) <= t["run_s"] + 1e-3
+
+
 def test_same_seed_same_run(tmp_path):
     from mjrescue.train import trainer
 

@@ -9,8 +9,9 @@ two compiled calls around the batched physics:
 - :func:`batch_controls`: the single env's :func:`~.kernels.controls_kernel`
   (finite check and box clipping of the actions, the study's Algorithm 2, the
   motor commands) for every copy, writing the rollout's control rows;
-- :func:`batch_post`: for every copy (in chunks on threads: it releases the GIL), the poses
-  the single env senses from (those of the state before the last physics step,
+- :func:`batch_post` (or :func:`batch_post_all`: the copies over numba's threads
+  with ``prange``, from :data:`PARALLEL_FROM` copies when the VecEnv has threads):
+  for every copy, the poses the single env senses from (those of the state before the last physics step,
   computed with MuJoCo's own arithmetic for the slide joints), then the single
   env's :func:`~.kernels.post_physics_kernel` (rays, behaviour vectors,
   touching, formation displacement, rewards, running sums, observations) on the
@@ -20,18 +21,18 @@ So each copy runs the very kernels of the single env on the same inputs, and
 ``tests/platform/test_batched.py`` checks the trajectories against single envs (equal to
 the bit where no contact is made; with contacts the cold-started solver, see
 :mod:`mjrescue.envs.batched`, agrees to its tolerance). What is left in Python is
-the VecEnv API: SB3's per-agent info dicts, episode ends and resets.
+the VecEnv API: SB3's per-agent info dicts (none with ``step_infos=False``), episode
+ends and resets.
 
 In formation every robot of a copy ends its episode at the same step (the group
 reaches the goal, or the time limit), so no slot ever sits idle. Between resets
 the copies' Python attributes (``behaviors``, ``travelled``, ...) are not kept up
-to date; their ``MjData`` is (``qpos``, ``qvel``, ``time``).
+to date; their ``MjData`` (``qpos``, ``qvel``, ``time``) and step count are.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
 import warnings
 
@@ -41,6 +42,7 @@ import numpy as np
 
 from ...base import (_BAD_WARNING_IDS, FAULT_LEFT_WORLD, FAULT_NONFINITE, expected_times,
                     outside_world)
+from ...calls import address_table, f64s
 from ..env import DISCRETE_FORCES, FormationParallelEnv
 from ..task import (B_F_CONTROL, B_INFO_F_BB, B_INFO_F_CONTROL, B_TOTAL, REWARD, STEP_TERMS,
                    episode_layout, episode_metrics, step_info)
@@ -49,7 +51,7 @@ from .kernels import controls_kernel, post_physics_kernel
 from .single import engine_reference
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-#: copies from which the post-physics kernel runs in chunks on threads
+#: copies from which the post-physics kernel spreads the copies over threads
 PARALLEL_FROM = 16
 
 
@@ -145,9 +147,41 @@ def batch_post(lo, hi, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0,
     """The post-physics step of copies ``lo`` to ``hi - 1`` (see the module doc);
     ``flags (K, 3)`` gets the physics fault's code (0: none, else ``FAULT_*`` of
     :mod:`mjrescue.envs.base`; ``bounds`` :func:`~mjrescue.envs.base.world_bounds`),
-    group at goal, last step. Releases the GIL:
-    :class:`FormationBatch` runs chunks of the copies on threads."""
+    group at goal, last step. :func:`batch_post_all` is the same over all copies on
+    threads."""
     for k in range(lo, hi):
+        _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
+                   agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
+                   steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
+                   beh, keeps, terms, obs, flags, bounds)
+
+
+@numba.njit(cache=True, nogil=True)
+def sync_copies(tab, final, qpos_at, nq, nv):
+    """Each copy's ``qpos`` and ``qvel`` (arrays ``k`` and ``K + k`` of the address
+    table ``tab``, :func:`~mjrescue.envs.calls.address_table`) from its row of the
+    rollout's ``final`` states (FULLPHYSICS: time, qpos, qvel, ...)."""
+    K = final.shape[0]
+    for k in range(K):
+        q = f64s(tab, k)
+        v = f64s(tab, K + k)
+        for j in range(nq):
+            q[j] = final[k, qpos_at + j]
+        for j in range(nv):
+            v[j] = final[k, qpos_at + nq + j]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def batch_post_all(final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
+                   agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
+                   steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
+                   beh, keeps, terms, obs, flags, bounds):
+    """:func:`batch_post` of every copy in one call, the copies spread over numba's
+    threads (``prange``; :func:`numba.set_num_threads` sets how many). Each copy reads
+    and writes only its own rows (the shared arguments are read-only: ``warn`` and its
+    ids are unused by the post-physics kernel without its physics check), so the
+    result is the serial loop's whatever the threads."""
+    for k in numba.prange(final.shape[0]):
         _post_copy(k, final, lag, qpos_at, nq, nv, t_expected, body_pos, qpos0, geom_pos,
                    agent_body, agent_geom, agent_qpos, gxpos0, gxmat0, xs, gxpos, active, ep,
                    steps, ints, floats, prm, dist, gid, pw, pnt, warn, warn_ids, warn_counts,
@@ -198,30 +232,25 @@ class FormationBatch:
         self.gxmat0 = np.zeros((K, m.ngeom, 9))
         self.xs = np.zeros((K, m.nbody, 3))
         self.pnt = np.zeros((K, 1, n, 3))
-        self.nthread = min(venv.nthread, K)  # chunks of at least one copy
+        # numba's threads for the post-physics step: at most the VecEnv's and numba's
+        self.nthread = max(1, min(venv.nthread, K, numba.config.NUMBA_NUM_THREADS))
         self.parallel = K >= PARALLEL_FROM and self.nthread > 1
-        self._executor = None
-        self._pool_pid = None
         # the physics check's arguments of post_physics_kernel, of the single env's types
         # (one compiled version); unused with check=False: the batch checks time and
         # finiteness itself, since rollout returns no warning counters
         self._warn = (np.zeros_like(e0._views().warnings), _BAD_WARNING_IDS[:0],
                       e0._warning_counts()[:0])
-
-    def _pool(self):
-        # a forked child inherits the executor but not its threads: make a new one there
-        if self._executor is None or self._pool_pid != os.getpid():
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._executor = ThreadPoolExecutor(self.nthread - 1,
-                                                thread_name_prefix="mjrescue-batch")
-            self._pool_pid = os.getpid()
-        return self._executor
+        # the copies' qpos and qvel as one table (sync_copies); the views it points into
+        # are kept here. Where the model's FULLPHYSICS state is more than time, qpos and
+        # qvel (actuator activations, history), each copy gets mj_setState instead
+        self._sync_fast = mujoco.mj_stateSize(m, _SPEC) == 1 + m.nq + m.nv
+        self._datas = [e.data for e in venv.envs]
+        self._sync_views = [d.qpos for d in self._datas] + [d.qvel for d in self._datas]
+        self._sync_tab = address_table(self._sync_views,
+                                       [np.dtype(np.float64)] * len(self._sync_views))
 
     def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
+        pass
 
     # -------------------------------------------------------------- episodes
     def load(self, k: int) -> None:
@@ -258,7 +287,7 @@ class FormationBatch:
         if bad_slot >= 0:
             k, i = divmod(bad_slot, n)
             raise ValueError(f"actions have NaN or infinite values (slot {bad_slot}: copy {k}, "
-                             f"agent {v.envs[k].possible_agents[i]!r})")
+                             f"agent {v.agents[i]!r})")
 
         m = v.model
         t_expected = expected_times(v._state0, v.frame_skip * m.opt.timestep)
@@ -273,22 +302,28 @@ class FormationBatch:
                 self.gxpos0, self.gxmat0, self.xs, v._gxpos, self.active, self.ep, self.steps,
                 self.ints, self.floats, self.prm, v._dist, v._gid, v._pow, self.pnt, wn, wi,
                 wc, self.beh, self.keeps, self.terms, self.obs, self.flags, self.bounds)
-        if self.parallel:  # chunks of the copies on threads (the kernel releases the GIL)
-            cuts = np.linspace(0, K, self.nthread + 1).astype(int)
-            pool = self._pool()
-            futures = [pool.submit(batch_post, cuts[j], cuts[j + 1], *args)
-                       for j in range(1, self.nthread)]
-            batch_post(0, cuts[1], *args)
-            for f in futures:
-                f.result()
+        if self.parallel:  # the copies spread over numba's threads, in one call
+            numba.set_num_threads(self.nthread)
+            batch_post_all(*args)
         else:
             batch_post(0, K, *args)
         v._state0[:] = final
-        codes = self.flags[:, 0].tolist()
-        bad, group, last = self.flags[:, 0] != 0, self.flags[:, 1] != 0, self.flags[:, 2] != 0
+        # every copy's MjData follows: qpos and qvel in one compiled call, time and the
+        # step count as attributes (mj_setState per copy cost more than the physics)
+        if self._sync_fast:
+            sync_copies(self._sync_tab, final, self.qpos_at, self.nq, self.nv)
+            for d, t in zip(self._datas, final[:, 0].tolist()):
+                d.time = t
+        else:
+            for d, row in zip(self._datas, final):
+                mujoco.mj_setState(m, d, row, _SPEC)
+        for e, st in zip(v.envs, self.steps.tolist()):
+            e.steps = st
+        flags = self.flags
+        bad, group, last = flags[:, 0] != 0, flags[:, 1] != 0, flags[:, 2] != 0
         last = last & ~bad
 
-        # sync the copies' data and bookkeeping, ParallelVecEnv's rules
+        # episode ends and the VecEnv's bookkeeping, ParallelVecEnv's rules
         N = v.num_envs
         terms = self.terms
         r = terms[..., REWARD]
@@ -298,41 +333,39 @@ class FormationBatch:
         dones = np.repeat(term | trunc, n)
         v._returns += r.reshape(N)
         v._lengths += 1
-        infos: list[dict] = []
-        # the per-agent info values as Python objects, converted once for all copies
-        # into flat lists (indexing numpy scalars or rows one by one cost more than the
-        # physics at 1024 copies, and nested lists feed the garbage collector); f_control
-        # and f_bb are row views of this step's own fresh copies
-        t = terms.reshape(N, -1).tolist()  # a row of task.STEP_TERMS per robot slot
-        f_ctl = list(np.array(self.beh[:, B_INFO_F_CONTROL]).reshape(N, 2))  # fresh: a view
-        f_bb = list(np.array(self.beh[:, B_INFO_F_BB]).reshape(N, 2))  # would change
-        l_bad, l_last, l_steps = bad.tolist(), last.tolist(), self.steps.tolist()
-        l_group = group.tolist()
-        envs = v.envs
-        set_state = mujoco.mj_setState
-        for k in range(K):
-            e = envs[k]
-            set_state(m, e.data, final[k], _SPEC)
-            if l_bad[k]:
-                err = e._left_world() if codes[k] == FAULT_LEFT_WORLD else None
-                err = err or (f"non-finite state or MuJoCo reset after a diverging step at "
-                              f"t={final[k, 0]:.3f}s")
-                warnings.warn(f"{type(e).__name__}: physics error, episode truncated: {err}",
-                              RuntimeWarning, stacklevel=3)
-                mujoco.mj_resetData(m, e.data)
-                mujoco.mj_forward(m, e.data)
-                for i in range(n):
-                    infos.append({"physics_error": err, "active": True})
-                self._end_copy(k, infos, term[k], trunc[k])
-                continue
-            e.steps = l_steps[k]
-            for s in range(k * n, k * n + n):
-                inf = step_info(t[s], f_bb[s], f_ctl[s])
+        if v.step_infos:
+            # the per-agent info values as Python objects, converted once for all copies
+            # into flat lists (indexing numpy scalars or rows one by one cost more than
+            # the physics at 1024 copies, and nested lists feed the garbage collector);
+            # f_control and f_bb are row views of this step's own fresh copies
+            t = terms.reshape(N, -1).tolist()  # a row of task.STEP_TERMS per robot slot
+            f_ctl = list(np.array(self.beh[:, B_INFO_F_CONTROL]).reshape(N, 2))  # fresh: a
+            f_bb = list(np.array(self.beh[:, B_INFO_F_BB]).reshape(N, 2))  # view would change
+            infos = [step_info(t[s], f_bb[s], f_ctl[s]) for s in range(N)]
+            for inf in infos:
                 inf["active"] = True
-                if l_last[k]:
-                    inf["episode_metrics"] = self._metrics(k, s - k * n, l_group[k])
-                infos.append(inf)
-            if l_last[k]:
+        else:
+            infos = [{} for _ in range(N)]
+        ended = np.flatnonzero(bad | last).tolist()
+        if ended:
+            codes = flags[:, 0].tolist()
+            envs = v.envs
+            for k in ended:
+                e = envs[k]
+                if codes[k] != 0:
+                    err = e._left_world() if codes[k] == FAULT_LEFT_WORLD else None
+                    err = err or (f"non-finite state or MuJoCo reset after a diverging step "
+                                  f"at t={final[k, 0]:.3f}s")
+                    warnings.warn(f"{type(e).__name__}: physics error, episode truncated: "
+                                  f"{err}", RuntimeWarning, stacklevel=3)
+                    mujoco.mj_resetData(m, e.data)
+                    mujoco.mj_forward(m, e.data)
+                    for s in range(k * n, k * n + n):
+                        infos[s] = {"physics_error": err, "active": True}
+                else:
+                    success = bool(group[k])
+                    for i in range(n):
+                        infos[k * n + i]["episode_metrics"] = self._metrics(k, i, success)
                 self._end_copy(k, infos, term[k], trunc[k])
         return v._obs.copy(), rews, dones, infos
 
