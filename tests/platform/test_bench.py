@@ -68,9 +68,15 @@ def test_mpe2_under_either_name(monkeypatch):
 def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
     monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
     m = bench.run(tmp_path, quick=True, sections=["train"])
-    for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s"):
+    for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s",
+                "train_ppo_learning_agent_steps_per_s", "train_readme_wall_s"):
         assert m[key] > 0, key
     assert m["train_ppo_batched"] == 1 and m["train_ppo_n_copies"] == 8
+    assert 0 < m["train_readme_outside_learning_share"] < 1
+    if m["train_chain_installed"]:  # the chain, interleaved: its rates and the ratios
+        for algo in ("ppo", "ddqn"):
+            assert m[f"train_{algo}_chain_agent_steps_per_s"] > 0
+            assert m[f"train_{algo}_vs_chain_ratio"] > 0
 
 
 def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_path,

@@ -9,7 +9,9 @@ module                 what
                        (its docstring), ``metrics.json``, ``bench.md``, the goals
 :mod:`.timing`         the measuring tools the sections share
 :mod:`.formation`      section ``formation``
-:mod:`.vecenv`         sections ``batched``, ``vmas``, ``ppo``, ``train``; the physics floor
+:mod:`.vecenv`         sections ``batched``, ``vmas``, ``ppo``; the physics floor
+:mod:`.peers`          section ``train``: ``mjrescue train`` against SB3 + SuperSuit
+:mod:`.interleave`     two checkouts' sections one after the other, merged (a before column)
 :mod:`.tasks`          sections ``tabular``, ``city``, ``render``
 :mod:`.doc`            ``docs/benchmarks.md`` from run folders
 :mod:`.repeats`        the ``formation`` section again in fresh processes (its spread)

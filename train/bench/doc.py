@@ -4,8 +4,10 @@
         [--before-run DIR --before-label "..."] [--repeats-run DIR ...] [--note "..."] \
         > docs/benchmarks.md
 
-``--before-run``: a run folder of the ``formation`` section measured on the code
-before the formation step was compiled (its figures go into a column of section 1).
+``--before-run``: a run folder of the bench (any of its sections) measured on the code
+before a change, the same day on the same machine (``python -m
+mjrescue.train.bench.interleave`` makes both folders, section by section in turn); its
+figures go into the before columns of the goals and of sections 1 to 3.
 
 Every number comes from the run folders (``metrics.json``, ``config.json``,
 ``profile_*.txt``); the prose around them says what was measured and, where a
@@ -19,10 +21,19 @@ import json
 from pathlib import Path
 from typing import NamedTuple
 
+from . import doc_train
+
 GOALS = {
-    "ratio_vs_mpe2": (">=", 5.0, "mpe2 simple_spread step / our formation parallel step"),
+    "ratio_vs_mpe2": (">=", 10.0, "mpe2 simple_spread step / our formation parallel step"),
     "env_overhead_ratio": ("<=", 1.08, "Formation-v0 step / raw physics + sensing"),
-    "ratio_vs_vmas_1024": (">=", 1.0, "our batched env-steps/s / VMAS navigation, 1024 envs"),
+    "ratio_vs_vmas_1024": (">=", 1.5, "our batched env-steps/s (as `mjrescue train` steps "
+                           "it) / VMAS navigation, 1024 envs"),
+    "train_ppo_vs_chain_ratio": (">=", 3.0, "`mjrescue train formation-exp2 --algo ppo` / "
+                                 "SB3 PPO + SuperSuit on MPE2, end to end, interleaved"),
+    "train_ddqn_vs_chain_ratio": (">=", 2.0, "`mjrescue train formation-exp7 --algo ddqn` / "
+                                  "SB3 DQN + SuperSuit on MPE2, end to end, interleaved"),
+    "train_readme_outside_learning_share": ("<=", 0.25, "the README's 30k-step PPO line: "
+                                            "share of its wall time outside learning"),
     "table2_full_s": ("<=", 10.0, "Table 2: 4 cells x 50 trials x 5000 episodes, all cores"),
     "city_300_cycles_s": ("<=", 0.3, "300 rescue cycles, 740 buildings"),
     "train_ppo_agent_steps_per_s": (">=", 6000.0, "`mjrescue train formation-exp2 --algo ppo`"
@@ -159,11 +170,15 @@ def _header(w, r: _Runs) -> None:
 
 
 def _goals(w, r: _Runs) -> None:
-    """The goals table: each goal's figure in the full and the quick run."""
+    """The goals table: each goal's figure in the full and the quick run (and before)."""
     g, q = r.m.get, r.q
+    bm, bg = _before(r.args)
     w("## Goals\n")
-    w("| goal | measured | target | met | quick run | met (quick) | what |")
-    w("|---|---|---|---|---|---|---|")
+    if bm:
+        w(f"Before: {r.args.before_label}.\n")
+    w("| goal | measured | target | met |" + (" before | met (before) |" if bm else "")
+      + " quick run | met (quick) | what |")
+    w("|---|---|---|---|" + ("---|---|" if bm else "") + "---|---|---|")
 
     def met(v, op, bound):
         if v is None:
@@ -171,14 +186,16 @@ def _goals(w, r: _Runs) -> None:
         return "yes" if (v >= bound if op == ">=" else v <= bound) else "**no**"
 
     for k, (op, bound, what) in GOALS.items():
-        v, vq = g(k), (q or {}).get(k)
+        v, vq, vb = g(k), (q or {}).get(k), bg(k)
         w(f"| `{k}` | {f(v) if v is not None else 'not measured'} | {op} {bound:g} | "
-          f"{met(v, op, bound)} | {f(vq) if vq is not None else '-'} | "
-          f"{met(vq, op, bound)} | {what} |")
+          f"{met(v, op, bound)} |"
+          + (f" {f(vb) if vb is not None else '-'} | {met(vb, op, bound)} |" if bm else "")
+          + f" {f(vq) if vq is not None else '-'} | {met(vq, op, bound)} | {what} |")
     if q:
         ok = q["wall_time_s"] <= 600
-        w(f"| `mjrescue bench --quick` wall time | - | <= 600 s | - | "
-          f"{f(q['wall_time_s'])} s | {'yes' if ok else '**no**'} | the whole quick suite |")
+        w("| `mjrescue bench --quick` wall time | - | <= 600 s | - |"
+          + (" - | - |" if bm else "")
+          + f" {f(q['wall_time_s'])} s | {'yes' if ok else '**no**'} | the whole quick suite |")
     w("")
 
 
@@ -313,11 +330,12 @@ def _formation_analysis(w, r: _Runs) -> None:
         w("```\n" + profile_head(run, "formation_parallel_step", 24) + "\n```\n")
         w("```\n" + profile_head(run, "formation_gym_step", 24) + "\n```\n")
         if mpe:
-            budget = mpe / 5.0
-            ok = g("ratio_vs_mpe2") >= 5.0
-            para = (f"For `ratio_vs_mpe2` >= 5 our whole step may take at most {f(budget)} us "
-                    f"(mpe2 / 5) where the physics and sensing alone take {f(raw)} us; it "
-                    f"takes {f(par)} us")
+            bound = GOALS["ratio_vs_mpe2"][1]
+            budget = mpe / bound
+            ok = g("ratio_vs_mpe2") >= bound
+            para = (f"For `ratio_vs_mpe2` >= {bound:g} our whole step may take at most "
+                    f"{f(budget)} us (mpe2 / {bound:g}) where the physics and sensing alone "
+                    f"take {f(raw)} us; it takes {f(par)} us")
             if ok:
                 para += f", so the goal is met with {f(budget - par)} us to spare. "
             else:
@@ -341,185 +359,6 @@ def _formation_analysis(w, r: _Runs) -> None:
             w(para + "\n")
         for folder in args.repeats_run:
             w(repeats_paragraph(Path(folder)))
-
-
-def _vecenv(w, r: _Runs) -> None:
-    """Section 2: the batched VecEnv against VMAS on the CPU, its table."""
-    g = r.m.get
-    w("## 2. Batched VecEnv against VMAS (CPU)\n")
-    w("`BatchedVecEnv` (`envs/batched.py`): one `mujoco.rollout` call (persistent thread pool, "
-      "nstep = frame skip, one thread per core) steps every copy; then every copy runs the "
-      "single env's own compiled task kernels (`controls_kernel` before the physics, "
-      "`post_physics_kernel` after it: rays, behaviour vectors, touching, rewards, running "
-      "sums, observations) on its rows of the batch's arrays, in chunks on threads (the "
-      "kernel releases the GIL; `envs/formation/engines/batch.py`). What stays in Python is SB3's "
-      "VecEnv API: a dict of 11 info values per robot, episode ends and resets, and syncing "
-      "each copy's `MjData`. Trajectories equal those of single envs to the bit where no "
-      "contact is made, and to 1e-9 with contacts (the rollout starts the solver cold; "
-      "`tests/platform/test_batched.py`). VMAS `navigation` (3 agents, 12 lidar rays, 2 substeps) "
-      "ran in its own process with torch at 1 thread and at one per core; the faster counts. "
-      "Zero actions for both (ours: the behaviour-based controller drives).\n")
-    w("| copies | ours env-steps/s | ours, physics alone | VMAS (1 thread) | VMAS (all cores) "
-      "| ours / VMAS |")
-    w("|---|---|---|---|---|---|")
-    cores = g("cpu_count", 2)
-    for n in (1, 64, 1024):
-        w(f"| {n} | {f(g(f'ours_batched_{n}_env_steps_per_s'))} | "
-          f"{f(g(f'ours_batched_{n}_physics_only_env_steps_per_s'))} | "
-          f"{f(g(f'vmas_{n}_threads1_env_steps_per_s'))} | "
-          f"{f(g(f'vmas_{n}_threads{cores}_env_steps_per_s'))} | "
-          f"{f(g(f'ratio_vs_vmas_{n}'))} |")
-    w("")
-
-
-def _vecenv_1024(w, r: _Runs) -> None:
-    """Section 2 continued: why not 1024 copies at VMAS's rate, the physics floor."""
-    g, run = r.m.get, r.run
-    cores = g("cpu_count", 2)
-    K = 1024
-    cpu_us = g(f"batched_{K}_mj_step_cpu_us")
-    if cpu_us:
-        vm = max(g(f"vmas_{K}_threads1_env_steps_per_s") or 0,
-                 g(f"vmas_{K}_threads{cores}_env_steps_per_s") or 0)
-        fs = 10
-        w(f"**Why not 1024 copies at VMAS's rate.** The physics alone bounds us: one `mj_step` "
-          f"of the formation scene costs {f(cpu_us)} us of CPU per copy (`getrusage` over the "
-          f"rollout threads, so not inflated by waiting for a core; "
-          f"{f(g(f'batched_{K}_mj_step_cpu_us_1thread'))} us with one thread: the threads do "
-          f"not contend), and an env step is {fs} of them, {f(fs * cpu_us)} us per copy. "
-          f"To match VMAS's {f(vm)} env-steps/s on {f(cores)} cores an env step could take "
-          f"{f(1e6 * cores / vm) if vm else 'n/a'} us of CPU per copy, physics, rays and task "
-          f"code together, i.e. at most {f(1e6 * cores / vm / fs) if vm else 'n/a'} us per "
-          f"`mj_step`: {f(cpu_us / (1e6 * cores / vm / fs)) if vm else 'n/a'} x less than "
-          "MuJoCo takes for this 6-dof scene, even with no task code at all (VMAS integrates "
-          "2 vectorized substeps of "
-          "point masses for all envs at once in torch; we integrate 10 `implicitfast` steps "
-          "with collision detection, contact constraints and actuators per copy). "
-          "Physics only, 1 thread against "
-          f"{f(cores)}: {f(g(f'ours_batched_{K}_physics_only_1thread_env_steps_per_s'))} "
-          f"against {f(g(f'ours_batched_{K}_physics_only_env_steps_per_s'))} env-steps/s; the "
-          f"wall time per `mj_step` x threads was "
-          f"{f(g(f'batched_{K}_mj_step_wall_us_per_thread'))} us against {f(cpu_us)} us of "
-          "CPU: the difference is time the rollout threads spent waiting for a core held by "
-          "other processes on this shared machine (with fully free cores the physics would "
-          f"reach about {f(1e6 * cores / (fs * cpu_us))} env-steps/s). Beside the "
-          f"physics, a batched step costs {f(g(f'batched_{K}_task_us_per_copy_step'))} us "
-          f"per copy (the compiled task kernels, SB3's per-agent info dicts, syncing each "
-          f"copy's `MjData`; it was 30.0 us with the numpy task code of the previous run, "
-          f"at 6185ef3) against {f(g(f'batched_{K}_physics_us_per_copy_step'))} us of "
-          "physics (wall).\n")
-        if g("floor_bare_robots_mj_step_cpu_us"):
-            w("**The floor: what MuJoCo itself allows here.** The same measurement (n copies "
-              "through `mujoco.rollout` on every core, as the batched env runs it: default "
-              "options, the full state recorded at every physics step; zero controls, no "
-              "contact, CPU time per `mj_step`) on the formation scene and on lighter scenes built from it by "
-              "the same builder, with the bound it sets at the default "
-              f"{f(g('floor_frame_skip'))} physics steps per env step and {f(g('floor_cores'))} "
-              "fully free cores, with no task code at all:\n")
-            w("| scene | bodies | geoms | CPU us per `mj_step` | physics env-steps/s (measured) "
-              "| bound, free cores | CPU us per `mj_step`, in place | bound, in place | VMAS |")
-            w("|---|---|---|---|---|---|---|---|---|")
-            for key, label in (("formation", "formation (14 mocap cylinders, 4 walls, 3 robots)"),
-                               ("no_obstacles", "no obstacles (4 walls, 3 robots)"),
-                               ("bare_robots", "bare robots (3 point masses, no walls)")):
-                w(f"| {label} | {f(g(f'floor_{key}_nbody'))} | {f(g(f'floor_{key}_ngeom'))} | "
-                  f"{f(g(f'floor_{key}_mj_step_cpu_us'))} | "
-                  f"{f(g(f'floor_{key}_physics_env_steps_per_s'))} | "
-                  f"{f(g(f'floor_{key}_bound_env_steps_per_s'))} | "
-                  f"{f(g(f'floor_{key}_mj_step_direct_cpu_us'))} | "
-                  f"{f(g(f'floor_{key}_direct_bound_env_steps_per_s'))} | {f(vm)} |")
-            bare = g("floor_bare_robots_bound_env_steps_per_s")
-            w("")
-            w(f"Even three bare point masses cost {f(g('floor_bare_robots_mj_step_cpu_us'))} us "
-              f"per `mj_step` through the rollout (stepped in place by "
-              f"`mj_step(model, data, {f(g('floor_frame_skip'))})` on one thread, no state "
-              f"copies: {f(g('floor_bare_robots_mj_step_direct_cpu_us'))} us, a bound of "
-              f"{f(g('floor_bare_robots_direct_bound_env_steps_per_s'))} env-steps/s), so at {f(g('floor_frame_skip'))} steps per "
-              f"env step {f(g('floor_cores'))} cores cannot pass {f(bare)} env-steps/s "
-              f"({f(bare / vm) if vm else 'n/a'} x VMAS) whatever the task code: at the default "
-              "physics split `ratio_vs_vmas_1024` >= 1 is out of MuJoCo's reach on this "
-              "machine. MuJoCo's cost is per copy (each copy is its own `mj_step` call "
-              "through the whole pipeline), VMAS's falls with the count (one torch operation "
-              "per stage for all envs); the rollout threads scale with cores, so a machine "
-              "with many cores narrows the gap, which this one cannot show.\n")
-        w("MuJoCo's own stage timers (`data.timer` of the rollout threads: wall time, so under "
-          "load they include preemption; the proportions are what counts) put collision "
-          "detection (broad + narrow phase over 21 collidable geoms in 18 bodies) and "
-          "kinematics first:\n")
-        w("```\n" + profile_head(run, f"batched_{K}_physics", 40) + "\n```\n")
-        w("What was tried and kept or left: the rollout already runs with a persistent "
-          "thread pool, preallocated state/control/output arrays (`envs/batched.py`) and "
-          "one `MjData` per thread; CPU time per `mj_step` is the same at 64 and 1024 "
-          "copies and with 1 or 2 threads (measured while preparing this run), so neither "
-          "state copies nor chunking is the cost. Contact filtering (walls and obstacles "
-          "never paired with each other, `contype`/`conaffinity`) changed neither the "
-          "broad-phase time nor the results: MuJoCo already prunes those body pairs. "
-          "Disabling the mid-phase (`mjDSBL_MIDPHASE`) saved about 7 % of an `mj_step` but "
-          "may reorder contacts of a robot touching two walls, so it is not the default "
-          "(the formation report is calibrated on the default dynamics). The task code is "
-          "compiled (the single env's kernels per copy, in chunks on threads), and the info "
-          "values are converted once per step into flat lists instead of per scalar or row.")
-        sub = g(f"ours_batched_{K}_substeps2_env_steps_per_s")
-        if sub:
-            w(f" An extra row, **not the goal's measure** (other dynamics, not calibrated): "
-              f"with VMAS's 2 substeps (2 MuJoCo steps of 0.05 s per env step, the same 0.1 s "
-              f"env step) {K} copies give {f(sub)} env-steps/s "
-              f"({f(g(f'ours_batched_{K}_substeps2_physics_only_env_steps_per_s'))} for the "
-              f"physics alone), {f(sub / vm) if vm else 'n/a'} x VMAS.")
-        w("")
-
-
-def _vecenv_profile(w, r: _Runs) -> None:
-    """Section 2 continued: the 64-copy profile, evacuation, torch's threads."""
-    g, run = r.m.get, r.run
-    cores = g("cpu_count", 2)
-    w("The profile of a 64-copy step:\n")
-    w("```\n" + profile_head(run, "batched_64_step", 16) + "\n```\n")
-    if g("evacuation_batched_64_env_steps_per_s"):
-        w(f"The physical evacuation scene (moving mocap threats; its task code runs per copy "
-          f"on the batched physics) at 64 copies: "
-          f"{f(g('evacuation_batched_64_env_steps_per_s'))} env-steps/s batched against "
-          f"{f(g('evacuation_parallel_64_env_steps_per_s'))} through `ParallelVecEnv`.\n")
-    v1 = g("vmas_1024_threads1_env_steps_per_s")
-    vc = g(f"vmas_1024_threads{cores}_env_steps_per_s")
-    if v1 and vc and vc < v1:
-        w("Torch with one thread per core was slower than with one thread in this run: its "
-          "worker threads wait on each other while other processes hold the cores, hence "
-          "both columns.\n")
-    else:
-        w("Both torch settings are shown because under load one thread per core can "
-          "collapse (its worker threads wait on each other while other processes hold the "
-          "cores); in this run it was the faster at 1024 copies.\n")
-
-
-def _training(w, r: _Runs) -> None:
-    """Section 2b (GPU) and section 3: PPO and `mjrescue train` throughput."""
-    g, args = r.m.get, r.args
-    gpu_section(w, Path(args.gpu_json))
-
-    w("## 3. SB3 PPO training throughput (Formation)\n")
-    w(f"PPO (`MlpPolicy`, n_steps per copy as in the bench, 2 epochs, torch 1 thread), "
-      f"{f(g('ppo_n_copies'))} copies x 3 robots = {3 * (g('ppo_n_copies') or 0)} "
-      "parameter-sharing slots, rollouts and updates included:\n")
-    w("| VecEnv | agent-steps/s |")
-    w("|---|---|")
-    w(f"| `ParallelVecEnv` (one env per copy) | {f(g('ppo_parallel_agent_steps_per_s'))} |")
-    w(f"| `BatchedVecEnv` | {f(g('ppo_batched_agent_steps_per_s'))} |")
-    w("")
-
-    if g("train_ppo_agent_steps_per_s") is not None:
-        w("End to end, `mjrescue train` on the formation presets (section `train`: the "
-          "preset's learner settings, checkpoints and greedy evaluations included, task "
-          "kernels compiled before the clock starts; PPO keeps 2048 env steps per update "
-          "with n_steps 256 per copy, the DQNs one gradient step per copy and VecEnv step, "
-          "the study's 3 transitions per gradient step):\n")
-        w("| run | copies | batched | agent-steps/s |")
-        w("|---|---|---|---|")
-        for key, what in (("ppo", "PPO, formation-exp2"), ("ddqn", "DDQN, formation-exp7")):
-            w(f"| {what} | {f(g(f'train_{key}_n_copies'))} | "
-              f"{'yes' if g(f'train_{key}_batched') else 'no'} | "
-              f"{f(g(f'train_{key}_agent_steps_per_s'))} |")
-        w("")
 
 
 def _tabular(w, r: _Runs) -> None:
@@ -663,38 +502,56 @@ def _changes(w, r: _Runs) -> None:
       "finiteness) in one compiled call on views of `data` made once (each access of a "
       "binding property builds a new array, 0.2-1 us); fast path for float action "
       "validation; no double copy in `positions()`.")
-    w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation/engines/batch.py`): `mujoco.rollout` "
-      "threads for the physics; every formation copy then runs the single env's compiled "
-      "task kernels on its rows of the batch's arrays, in chunks on threads (the numpy "
-      "step over copies it replaces cost 30 us per copy at 1024 copies), with the lag "
+    w("- **Batched VecEnv** (`envs/batched.py`, `envs/formation/engines/batch.py`): "
+      "`mujoco.rollout` for the physics (its thread pool from 32 copies, the calling "
+      "thread below, where the threads' hand-offs cost more than the work); every "
+      "formation copy then runs the single env's compiled task kernels on its rows of the "
+      "batch's arrays, all copies in one `prange` call over numba's threads, with the lag "
       "poses the single env senses from computed by MuJoCo's own arithmetic, so the "
       "trajectories are the single env's to the bit without contacts (to 1e-9 with: the "
-      "rollout starts the solver cold); SB3's info values come from flat "
-      "lists made once per step. Other tasks (the physical evacuation scene) run their own "
-      "hooks per copy on the batched physics, also matching single envs exactly.")
+      "rollout starts the solver cold); every copy's `qpos` and `qvel` written by one "
+      "compiled call (an `mj_setState` per copy cost more than its physics); the "
+      "per-robot step infos only where asked for (`step_infos`; the trainer does without). "
+      "Other tasks (the physical evacuation scene) run their own hooks per copy on the "
+      "batched physics, also matching single envs exactly.")
+    w("- **Training** (`train/trainer.py`, `train/evaluation.py`, `agents/ddqn.py`): greedy "
+      "evaluations step all their episodes side by side with one policy call per step for "
+      "every robot (`run_episodes`), the policy's `_predict` called directly in eval mode "
+      "(SB3's `predict` switched every module's mode on each call), rows padded to 8 so a "
+      "robot's action never depends on the rows beside it "
+      "(`tests/formation/test_batched_evaluation.py`); Double DQN draws a train call's "
+      "replay batches in one gather, the same values in the generator's order "
+      "(`tests/formation/test_ddqn_replay.py`); the learner is SB3's, and for a fixed seed "
+      "the trainer ends with the parameters it learned before this work, bit for bit "
+      "(`tests/platform/test_same_learning.py`). `timings.json` in each run folder says "
+      "where a run's time went.")
     w("- **Tabular Q-learning** (`agents/evacuation/tabular.py`): the lookup-table and moving-threat "
       "kernels of section 4.")
     w("- The fire model was already compiled by its author (numba); it was measured, not "
       "changed.\n")
 
     w("## Reproduce\n")
-    w("```\npip install -e \".[bench]\"      # mpe2, vmas (optional; skipped if missing)\n"
+    w("```\npip install -e \".[bench]\"      # mpe2, vmas, supersuit (optional; skipped if "
+      "missing)\n"
       "mjrescue bench --quick --out runs/bench-quick\n"
       "mjrescue bench --out runs/bench-full\n"
       "benchmarks/gpu_check.sh   # on a GPU machine: docs/results/gpu_check.json "
       "(section 2b)\n"
-      "benchmarks/bench_before.sh d2ec928 runs/bench-before-formation   # optional: "
-      "the formation section on the envs before the compiled step\n"
+      "python -m mjrescue.train.bench.interleave --other-python ../before/.venv/bin/python "
+      "--out runs/bench-full --other-out runs/bench-before   # optional: every section "
+      "alternately on this checkout and on another (the code before), for the before "
+      "columns\n"
       "python benchmarks/formation_repeats.py --runs 8 --out runs/formation-repeats"
       "   # optional: run-to-run spread (add --quick for the quick budget)\n"
       "python benchmarks/write_doc.py runs/bench-full --quick-run runs/bench-quick "
-      "[--before-run runs/bench-before-formation --before-label \"...\"] "
+      "[--before-run runs/bench-before --before-label \"...\"] "
       "[--repeats-run runs/formation-repeats] > docs/benchmarks.md\n```")
 
 
 #: The page's parts, in order: each writes its lines with ``w``
-SECTIONS = (_header, _goals, _formation, _formation_analysis, _vecenv, _vecenv_1024,
-            _vecenv_profile, _training, _tabular, _city, _render_memory, _changes)
+SECTIONS = (_header, _goals, _formation, _formation_analysis, doc_train.vecenv,
+            doc_train.vecenv_1024, doc_train.vecenv_profile, doc_train.training, _tabular,
+            _city, _render_memory, _changes)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -703,7 +560,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick-run", default=None)
     ap.add_argument("--note", default="")
     ap.add_argument("--before-run", default=None,
-                    help="run folder of the formation section on the code before")
+                    help="run folder of the bench (any of its sections) on the code "
+                         "before, e.g. the other folder of mjrescue.train.bench.interleave")
     ap.add_argument("--before-label", default="before",
                     help="what --before-run measured (code, time, load)")
     ap.add_argument("--repeats-run", action="append", default=[],

@@ -48,20 +48,29 @@ Sections and their keys (times are medians of repeated blocks):
     vectorized step; ``..._physics_only_...``: the ``mujoco.rollout`` call alone) and of
     VMAS ``navigation`` (3 agents, CPU; torch with 1 thread
     and with one per core, the faster counts) at 1, 64 and 1024 copies;
-    ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1). Also the physical
+    ``ratio_vs_vmas_1024`` = ours / VMAS at 1024 (goal >= 1.5; ours as the trainer
+    steps it, ``step_infos=False``; ``ours_batched_<n>_infos_env_steps_per_s`` and
+    ``ratio_vs_vmas_<n>_infos`` with every robot's per-step info). Also the physical
     evacuation scene at 64 copies through ``ParallelVecEnv`` and ``BatchedVecEnv``
     (``evacuation_<vecenv>_64_env_steps_per_s``; per-copy task hooks).
 ``ppo``
     SB3 PPO training throughput on Formation (agent-steps/s, rollouts and updates
     included) with ``ppo_n_copies`` copies through ``ParallelVecEnv`` and through
     ``BatchedVecEnv``.
-``train``
+``train``  (:mod:`.peers`)
     end-to-end ``mjrescue train`` throughput (agent-steps/s over the whole run: env
-    steps, updates, checkpoints and greedy evaluations; the task kernels compiled
-    before) of the formation presets as
-    registered (``BatchedVecEnv``, their ``n_copies``): PPO on ``formation-exp2``
-    (``train_ppo_agent_steps_per_s``, one update of 2048 env steps per ``--quick``
-    run, 3 full) and DDQN on ``formation-exp7`` (``train_ddqn_agent_steps_per_s``).
+    steps, updates, a checkpoint and two greedy evaluations; the task kernels compiled
+    before) of the formation presets as registered (``BatchedVecEnv``, their
+    ``n_copies``): PPO on ``formation-exp2`` (``train_ppo_agent_steps_per_s``, 4
+    updates of 2048 env steps per ``--quick`` run, 20 full) and DDQN on
+    ``formation-exp7`` (``train_ddqn_agent_steps_per_s``), each against the usual chain
+    with the same settings, SB3 on SuperSuit's vectorized MPE2 ``simple_spread`` (SB3
+    PPO, SB3 DQN), in interleaved rounds: ``train_<algo>_chain_agent_steps_per_s``,
+    ``train_<algo>_vs_chain_ratio`` (median over rounds of ours / the chain's; goals
+    PPO >= 3, DDQN >= 2), ``..._learning_...`` the same over the learning alone.
+    ``train_readme_...``: the README's line (``mjrescue train formation-exp2 --algo
+    ppo --timesteps 30000``) in a fresh process, its wall time and the share of it
+    outside learning (``train_readme_outside_learning_share``, goal <= 0.25).
 ``tabular``
     compiled Q-learning episodes/s per Table 2 cell (multi-agent evacuation, study 1), with the
     lookup-table kernel (the default for rooms without moving threats), the moving-threat
@@ -93,7 +102,8 @@ Sections and their keys (times are medians of repeated blocks):
 Every section adds ``peak_rss_mb_<section>`` (``ru_maxrss`` of its process: the
 interpreter and its imports included) and ``wall_s_<section>``. A comparison
 package that is not installed (``pip install mjrescue[bench]``) leaves its keys
-out, sets ``<package>installed`` = 0 and says so in ``bench.md``.
+out, sets ``<package>_installed`` = 0 (``train_chain_installed`` for SuperSuit and
+mpe2) and says so in ``bench.md``.
 """
 
 from __future__ import annotations
@@ -112,12 +122,16 @@ from pathlib import Path
 from ..runio import atomic_write_text, cpu_model, machine_description, provenance, write_json
 from .formation import bench_formation
 from .tasks import bench_city, bench_render, bench_tabular
-from .vecenv import VEC_COUNTS, bench_batched, bench_ppo, bench_train, bench_vmas
+from .peers import bench_train
+from .vecenv import VEC_COUNTS, bench_batched, bench_ppo, bench_vmas
 
 GOALS = {  # key: (comparison, bound)
-    "ratio_vs_mpe2": (">=", 5.0),
+    "ratio_vs_mpe2": (">=", 10.0),
     "env_overhead_ratio": ("<=", 1.08),
-    "ratio_vs_vmas_1024": (">=", 1.0),
+    "ratio_vs_vmas_1024": (">=", 1.5),
+    "train_ppo_vs_chain_ratio": (">=", 3.0),
+    "train_ddqn_vs_chain_ratio": (">=", 2.0),
+    "train_readme_outside_learning_share": ("<=", 0.25),
     "table2_full_s": ("<=", 10.0),
     "city_300_cycles_s": ("<=", 0.3),
     "city_scaling_2960_over_740": ("<=", 5.0),
@@ -266,6 +280,18 @@ def markdown(metrics: dict, quick: bool, sections: list[str], loads: dict[str, s
     return "\n".join(lines) + "\n"
 
 
+def derived(metrics: dict) -> dict:
+    """The ratios made from two sections' figures (``batched`` and ``vmas``)."""
+    out = {}
+    for n in VEC_COUNTS:
+        theirs = metrics.get(f"vmas_{n}_env_steps_per_s")
+        for tail in ("", "_infos"):
+            ours = metrics.get(f"ours_batched_{n}{tail}_env_steps_per_s")
+            if ours and theirs:
+                out[f"ratio_vs_vmas_{n}{tail}"] = ours / theirs
+    return out
+
+
 def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
         seed: int = 0) -> dict:
     """Run the suite (or ``sections`` of it); write metrics.json, bench.md, profiles."""
@@ -293,17 +319,15 @@ def run(out: str | Path, quick: bool = False, sections: list[str] | None = None,
         metrics.update(res["metrics"])
         for pname, text in res["profiles"].items():
             atomic_write_text(out / f"profile_{pname}.txt", text)
-    for n in VEC_COUNTS:
-        ours, theirs = metrics.get(f"ours_batched_{n}_env_steps_per_s"), \
-            metrics.get(f"vmas_{n}_env_steps_per_s")
-        if ours and theirs:
-            metrics[f"ratio_vs_vmas_{n}"] = ours / theirs
+    metrics.update(derived(metrics))
     gpu, gpu_text = gpu_check_figures()
     metrics.update(gpu)
     metrics["wall_time_s"] = round(time.time() - t0, 3)
     metrics["quick"] = int(bool(quick))
     metrics["cpu_count"] = os.cpu_count() or 1
-    missing = [p for p in ("mpe2", "vmas") if metrics.get(f"{p}installed") == 0]
+    missing = [p for p in ("mpe2", "vmas") if metrics.get(f"{p}_installed") == 0]
+    if metrics.get("train_chain_installed") == 0:
+        missing.append("supersuit")
     write_json(out / "metrics.json", metrics)
     write_json(out / "config.json", {"command": f"mjrescue bench{' --quick' if quick else ''} "
                                                 f"--out {out}",

@@ -1,6 +1,7 @@
-"""The bench's ``batched``, ``vmas``, ``ppo`` and ``train`` sections (their keys:
+"""The bench's ``batched``, ``vmas`` and ``ppo`` sections (their keys:
 :mod:`mjrescue.train.bench.suite`): many env copies per step, the physics floor MuJoCo
-itself allows, VMAS on the CPU, and training throughput."""
+itself allows, VMAS on the CPU, and SB3's PPO throughput on our VecEnvs (the ``train``
+section, ``mjrescue train`` against the usual chain: :mod:`.peers`)."""
 
 from __future__ import annotations
 
@@ -166,6 +167,15 @@ def physics_floor(env, n: int, steps: int) -> dict:
     return out
 
 
+def _lean(cls, make, n: int):
+    """The batched VecEnv as the trainer steps it (``step_infos=False``); a
+    ``BatchedVecEnv`` without that option (older code) as it is."""
+    try:
+        return cls(make, n, step_infos=False)
+    except TypeError:
+        return cls(make, n)
+
+
 def bench_batched(quick: bool, seed: int = 0) -> dict:
     from mjrescue.envs import formation_v0
     from mjrescue.envs.batched import BatchedVecEnv
@@ -174,19 +184,28 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
     profiles = {}
     for n in VEC_COUNTS:
         t0 = time.perf_counter()
-        venv = BatchedVecEnv(formation_v0.parallel_env, n)
+        venv = _lean(BatchedVecEnv, formation_v0.parallel_env, n)
         out[f"batched_{n}_build_s"] = time.perf_counter() - t0
-        venv.seed(seed)
-        venv.reset()
+        infos = BatchedVecEnv(formation_v0.parallel_env, n)  # every robot's step infos
         act = np.zeros((venv.num_envs, 2), np.float32)
+        for v in (venv, infos):
+            v.seed(seed)
+            v.reset()
+            v.step(act)
         work = 3000 if quick else 20000  # copy-steps per measurement
         steps = min(300 if quick else 1500, max(3, work // n))
-        venv.step(act)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            venv.step(act)
-        dt = time.perf_counter() - t0
-        out[f"ours_batched_{n}_env_steps_per_s"] = n * steps / dt
+        rounds = 3  # blocks of the two taking turns, medians (the same load for both)
+        block = max(1, steps // rounds)
+        times: dict = {"": [], "_infos": []}
+        for _ in range(rounds):
+            for tail, v in (("", venv), ("_infos", infos)):
+                t0 = time.perf_counter()
+                for _ in range(block):
+                    v.step(act)
+                times[tail].append((time.perf_counter() - t0) / block)
+        for tail, ts in times.items():
+            out[f"ours_batched_{n}{tail}_env_steps_per_s"] = n / float(np.median(ts))
+        infos.close()
         t0 = time.perf_counter()  # the physics alone: one mujoco.rollout call per step
         for _ in range(steps):
             venv.rollout_all()
@@ -205,7 +224,7 @@ def bench_batched(quick: bool, seed: int = 0) -> dict:
     # env step; the same formation task with 2 MuJoCo steps of 0.05 s (env dt 0.1 s as
     # by default), at the largest count.
     n = max(VEC_COUNTS)
-    venv = BatchedVecEnv(_formation_substeps(2, 0.05), n)
+    venv = _lean(BatchedVecEnv, _formation_substeps(2, 0.05), n)
     venv.seed(seed)
     venv.reset()
     act = np.zeros((venv.num_envs, 2), np.float32)
@@ -293,50 +312,4 @@ def bench_ppo(quick: bool, seed: int = 0) -> dict:
         venv.close()
     out["ppo_agent_steps_per_s"] = max(out["ppo_parallel_agent_steps_per_s"],
                                        out["ppo_batched_agent_steps_per_s"])
-    return {"metrics": out, "profiles": {}}
-
-
-def bench_train(quick: bool, seed: int = 0) -> dict:
-    import tempfile as _tempfile
-
-    from mjrescue.train import registry, trainer
-
-    from mjrescue.train.factory import make_parallel, make_train_vec
-
-    tiny = smoke()
-    out: dict = {}
-    for preset, disc in (("formation-exp2", False), ("formation-exp7", True)):
-        # compile the task kernels first (one-off, cached by numba): rates of training
-        p = registry.get_preset(preset)
-        kw = {"max_steps": 5, "discrete": disc}
-        venv = make_train_vec(p, 2, kw)
-        venv.reset()
-        for _ in range(3):
-            venv.step(np.array([venv.action_space.sample() for _ in range(venv.num_envs)]))
-        venv.close()
-        env = make_parallel(p, kw)
-        env.reset(seed=0)
-        env.step({a: env.action_space(a).sample() for a in env.agents})
-        env.close()
-    for key, preset, algo, steps in (
-            # budgets long enough that the run, not its start-up, is timed: 20 PPO
-            # updates (4 quick) and 8 000 gradient steps (2 000 quick)
-            ("ppo", "formation-exp2", "ppo", 24_576 if quick else 122_880),
-            ("ddqn", "formation-exp7", "ddqn", 6_000 if quick else 24_000)):
-        p = registry.get_preset(preset)
-        hp = ({"n_steps": 8} if algo == "ppo" else {"learning_starts": 48}) if tiny else {}
-        budget = 192 if tiny else steps
-        with _tempfile.TemporaryDirectory() as tmp:
-            cfg = trainer.resolve_config(
-                preset, Path(tmp) / "run", algo=algo, timesteps=budget, seed=seed,
-                eval_every=max(budget // 2, 1), eval_episodes=1, checkpoint_every=budget,
-                progress=False, hp_overrides=hp,
-                env_overrides={"max_steps": 30} if tiny else None)
-            t0 = time.perf_counter()
-            trainer.train(cfg)
-            dt = time.perf_counter() - t0
-            done = json.loads((Path(tmp) / "run" / "metrics.json").read_text())["timesteps"]
-        out[f"train_{key}_agent_steps_per_s"] = done / dt
-        out[f"train_{key}_n_copies"] = cfg.n_copies
-        out[f"train_{key}_batched"] = int(p.vec == "batched")
     return {"metrics": out, "profiles": {}}
