@@ -195,6 +195,27 @@ def training(w, r: "_Runs") -> None:
           + (f" {f(bg(f'{k}_agent_steps_per_s'))} | {f(bg(f'{k}_vs_chain_ratio'))} |"
              if bm else ""))
     w("")
+    lines = []
+    for key, name in (("ppo", "PPO"), ("ddqn", "DDQN")):
+        k = f"train_{key}"
+        ol, oe = g(f"{k}_learning_agent_steps_per_s"), g(f"{k}_ours_env_agent_steps_per_s")
+        cl, ce = g(f"{k}_chain_learning_agent_steps_per_s"), \
+            g(f"{k}_chain_env_agent_steps_per_s")
+        if not (ol and oe and cl and ce):
+            continue
+        own, chain_own = 1e6 * (1 / ol - 1 / oe), 1e6 * (1 / cl - 1 / ce)
+        lines.append(
+            f"{name}: the VecEnvs alone (random actions, interleaved) make {f(oe)} (ours) "
+            f"and {f(ce)} (the chain's) agent-steps/s, so the learner itself (SB3's "
+            f"rollout loop, forward passes, buffer and updates) costs about {f(own)} us "
+            f"per agent-step in ours and {f(chain_own)} us in the chain; with an env that "
+            f"cost nothing at all ours could reach {f((1 / cl) / (1 / ol - 1 / oe))} x the "
+            "chain in learning.")
+    if lines:
+        w("Where SB3's loop is the cost: " + " ".join(lines)
+          + " The DQN family's one gradient step per 3 transitions (8 per VecEnv step, each "
+          "a replay batch of 32, two forward passes and a backward pass through SB3 and "
+          "torch) is the same work in both, so past the env it bounds the DDQN ratio.\n")
     if g("train_readme_wall_s"):
         parts = (("interpreter start and imports", "start_s"), ("setup: env copies, learner",
                                                                 "setup_s"),

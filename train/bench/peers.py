@@ -143,6 +143,45 @@ def readme_line(tiny: bool = False) -> dict:
     return out
 
 
+def env_rates(steps: int, seed: int) -> dict:
+    """Agent-steps/s of the two VecEnvs alone under random actions, interleaved blocks
+    (medians of 3): the chain's SuperSuit ``simple_spread`` and our 8 batched formation
+    copies as the trainer steps them; what the learners' rates are made of beside SB3."""
+    from mjrescue.train import registry
+    from mjrescue.train.factory import make_train_vec
+    from mjrescue.train.formation_study import TRAIN_COPIES
+
+    out: dict = {}
+    for algo, preset, disc in (("ppo", "formation-exp2", False),
+                               ("ddqn", "formation-exp7", True)):
+        venvs = {"ours": make_train_vec(registry.get_preset(preset), TRAIN_COPIES,
+                                        {"discrete": disc})}
+        if installed("supersuit") and installed("mpe2"):
+            venvs["chain"] = chain_venv(TRAIN_COPIES, continuous=not disc)
+        rng = np.random.default_rng(seed)
+        acts = {}
+        for name, v in venvs.items():
+            v.seed(seed) if name == "ours" else None
+            v.reset()
+            sp = v.action_space
+            acts[name] = [np.array([sp.sample() for _ in range(v.num_envs)])
+                          for _ in range(8)] if disc else \
+                [rng.uniform(sp.low, sp.high, (v.num_envs, *sp.shape)).astype(np.float32)
+                 for _ in range(8)]
+        times: dict = {n: [] for n in venvs}
+        for _ in range(3):
+            for name, v in venvs.items():
+                t0 = time.perf_counter()
+                for i in range(steps):
+                    v.step(acts[name][i % 8])
+                times[name].append((time.perf_counter() - t0) / steps)
+        for name, v in venvs.items():
+            out[f"train_{algo}_{name}_env_agent_steps_per_s"] = \
+                v.num_envs / statistics.median(times[name])
+            v.close()
+    return out
+
+
 def bench_train(quick: bool, seed: int = 0) -> dict:
     from mjrescue.train import registry
     from mjrescue.train.factory import make_parallel, make_train_vec
@@ -199,6 +238,7 @@ def bench_train(quick: bool, seed: int = 0) -> dict:
             if learn:
                 out[f"{key}_vs_chain_learning_ratio"] = statistics.median(
                     a / b for a, b in zip(learn, c_learn))
+    out.update(env_rates(10 if tiny else (100 if quick else 300), seed))
     out.update(readme_line(tiny))
     return {"metrics": out, "profiles": _profiles(seed, tiny)}
 
