@@ -19,8 +19,8 @@ What changes against ``ParallelVecEnv`` is *how* a step runs:
    for all copies at once;
 2. **one** ``mujoco.rollout.rollout`` call advances all copies by ``frame_skip``
    physics steps (``nstep = frame_skip``; in C threads of a persistent thread pool,
-   one per core, from :attr:`BatchedVecEnv.THREADS_FROM` copies); controls, applied forces and mocap poses are held over
-   the step (``control_spec = mjSTATE_USER``);
+   one per core, from :attr:`BatchedVecEnv.THREADS_FROM` copies); controls, applied
+   forces and mocap poses are held over the step (``control_spec = mjSTATE_USER``);
 3. sensing, observations and rewards: formation copies run the single env's own
    compiled task kernels (rays through :func:`mjrescue.envs.sensing.cast_rays`,
    behaviours, rewards, observations) on their rows of the batch's arrays, in

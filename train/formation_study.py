@@ -324,10 +324,9 @@ def evaluate_formation(env_kwargs: dict, policy, episodes: int = 50, seed: int =
     SB3 model, a policy object (``reset(env)``, ``__call__(obs)``) or a plain
     callable ``obs -> actions``. With ``compare_fc`` the FC baseline runs on the
     same env settings and seeds and ``mean_reward_change`` /
-    ``iterations_to_goal_change`` (relative) are added.
+    ``iterations_to_goal_change`` (relative) are added. A trained model's episodes run
+    side by side (:func:`formation_episodes`).
     """
-    from mjrescue.envs.formation.env import FormationParallelEnv
-
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     pol = as_policy(policy)

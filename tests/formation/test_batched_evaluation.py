@@ -7,13 +7,16 @@ import math
 
 import numpy as np
 import pytest
-
 from mjrescue.envs.formation.env import FormationParallelEnv
 from mjrescue.train.evaluation import batches_rows, env_copies, run_episode, run_episodes
 from mjrescue.train.factory import SB3Policy, make_train_vec, new_model
-from mjrescue.train.formation_study import (env_kwargs_for, evaluate_formation,
-                                            formation_episodes, run_formation_episode,
-                                            summarize)
+from mjrescue.train.formation_study import (
+    env_kwargs_for,
+    evaluate_formation,
+    formation_episodes,
+    run_formation_episode,
+    summarize,
+)
 
 
 def _untrained(algo: str, exp: int, seed: int = 0):

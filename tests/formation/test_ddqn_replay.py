@@ -6,9 +6,8 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 import pytest
-from stable_baselines3.common.buffers import ReplayBuffer
-
 from mjrescue.agents.ddqn import replay_batches
+from stable_baselines3.common.buffers import ReplayBuffer
 
 
 def _buffer(fill: int, optimize: bool, size: int = 64) -> ReplayBuffer:

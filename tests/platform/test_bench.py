@@ -29,11 +29,11 @@ def test_bench_quick_smoke_writes_metrics_and_table(tmp_path, monkeypatch):
 
 
 def test_bench_markdown_reports_missing_packages_and_unmeasured_goals():
-    md = bench.markdown({"env_overhead_ratio": 1.2, "wall_time_s": 5.0, "vmas_installed": 0},
+    md = bench.markdown({"ratio_vs_mpe2": 8.0, "wall_time_s": 5.0, "vmas_installed": 0},
                         quick=True, sections=["formation"], loads={"formation": "1 1 1"},
                         missing=["vmas"])
     assert "vmas: not installed" in md
-    assert "| `env_overhead_ratio` | 1.2 | <= 1.08 | NO |" in md
+    assert "| `ratio_vs_mpe2` | 8 | >= 10 | NO |" in md
     assert "| `ratio_vs_vmas_1024` | not measured |" in md
 
 
@@ -187,5 +187,5 @@ def test_doc_writes_every_part_of_the_page_in_order(tmp_path):
              "## 5. ", "## 6. ", "## 7. ", "## What was done for speed", "## Reproduce"]
     at = [page.index("\n" + h) if h != "# Benchmarks" else page.index(h) for h in heads]
     assert at == sorted(at)
-    assert "| `env_overhead_ratio` | 1.05 | <= 1.08 | yes |" in page
+    assert "| `ratio_vs_mpe2` | 6.5 | >= 10 | **no** |" in page
     assert "| formation | 321 |" in page and "No GPU figures exist" in page

@@ -35,7 +35,6 @@ def machine() -> str:
     import platform
 
     import torch
-
     from mjrescue.train.runio import cpu_model
 
     return f"{cpu_model()} | {platform.machine()} | torch {torch.__version__} | " \

@@ -25,7 +25,6 @@ from . import doc_train
 
 GOALS = {
     "ratio_vs_mpe2": (">=", 10.0, "mpe2 simple_spread step / our formation parallel step"),
-    "env_overhead_ratio": ("<=", 1.08, "Formation-v0 step / raw physics + sensing"),
     "ratio_vs_vmas_1024": (">=", 1.5, "our batched env-steps/s (as `mjrescue train` steps "
                            "it) / VMAS navigation, 1024 envs"),
     "train_ppo_vs_chain_ratio": (">=", 3.0, "`mjrescue train formation-exp2 --algo ppo` / "

@@ -11,11 +11,11 @@ two compiled calls around the batched physics:
   motor commands) for every copy, writing the rollout's control rows;
 - :func:`batch_post` (or :func:`batch_post_all`: the copies over numba's threads
   with ``prange``, from :data:`PARALLEL_FROM` copies when the VecEnv has threads):
-  for every copy, the poses the single env senses from (those of the state before the last physics step,
-  computed with MuJoCo's own arithmetic for the slide joints), then the single
-  env's :func:`~.kernels.post_physics_kernel` (rays, behaviour vectors,
-  touching, formation displacement, rewards, running sums, observations) on the
-  copy's rows of the batch's arrays.
+  for every copy, the poses the single env senses from (those of the state before
+  the last physics step, computed with MuJoCo's own arithmetic for the slide joints),
+  then the single env's :func:`~.kernels.post_physics_kernel` (rays, behaviour
+  vectors, touching, formation displacement, rewards, running sums, observations) on
+  the copy's rows of the batch's arrays.
 
 So each copy runs the very kernels of the single env on the same inputs, and
 ``tests/platform/test_batched.py`` checks the trajectories against single envs (equal to
