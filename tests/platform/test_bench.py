@@ -29,11 +29,11 @@ def test_bench_quick_smoke_writes_metrics_and_table(tmp_path, monkeypatch):
 
 
 def test_bench_markdown_reports_missing_packages_and_unmeasured_goals():
-    md = bench.markdown({"env_overhead_ratio": 1.2, "wall_time_s": 5.0, "vmas_installed": 0},
+    md = bench.markdown({"ratio_vs_mpe2": 8.0, "wall_time_s": 5.0, "vmas_installed": 0},
                         quick=True, sections=["formation"], loads={"formation": "1 1 1"},
                         missing=["vmas"])
     assert "vmas: not installed" in md
-    assert "| `env_overhead_ratio` | 1.2 | <= 1.08 | NO |" in md
+    assert "| `ratio_vs_mpe2` | 8 | >= 10 | NO |" in md
     assert "| `ratio_vs_vmas_1024` | not measured |" in md
 
 
@@ -68,9 +68,15 @@ def test_mpe2_under_either_name(monkeypatch):
 def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
     monkeypatch.setenv("MJRESCUE_BENCH_SMOKE", "1")
     m = bench.run(tmp_path, quick=True, sections=["train"])
-    for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s"):
+    for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s",
+                "train_ppo_learning_agent_steps_per_s", "train_readme_wall_s"):
         assert m[key] > 0, key
     assert m["train_ppo_batched"] == 1 and m["train_ppo_n_copies"] == 8
+    assert 0 < m["train_readme_outside_learning_share"] < 1
+    if m["train_chain_installed"]:  # the chain, interleaved: its rates and the ratios
+        for algo in ("ppo", "ddqn"):
+            assert m[f"train_{algo}_chain_agent_steps_per_s"] > 0
+            assert m[f"train_{algo}_vs_chain_ratio"] > 0
 
 
 def test_formation_repeats_records_each_run_and_the_doc_writes_their_spread(tmp_path,
@@ -183,6 +189,6 @@ def test_doc_writes_every_part_of_the_page_in_order(tmp_path):
              "## Reproduce"]
     at = [page.index("\n" + h) if h != "# Benchmarks" else page.index(h) for h in heads]
     assert at == sorted(at)
-    assert "| `env_overhead_ratio` | 1.05 | <= 1.08 | yes |" in page
+    assert "| `ratio_vs_mpe2` | 6.5 | >= 10 | **no** |" in page
     assert "| formation | 321 |" in page and "No GPU figures exist" in page
     assert "No map figures exist" in page
