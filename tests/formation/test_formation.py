@@ -583,7 +583,7 @@ def test_action_use_counts_power_after_the_first_clip_and_do_nothing():
 
 
 def test_iqm_ci_is_a_stratified_bootstrap_around_the_interquartile_mean():
-    from mjrescue.train.reports.formation_findings import iqm_ci
+    from mjrescue.train.reports.stats import iqm_stratified_ci as iqm_ci
 
     x = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [100.0, 13.0]])
     m, lo, hi = iqm_ci(x, reps=500, seed=0)

@@ -57,6 +57,7 @@ from mjrescue.envs.evacuation.grid import EvacuationGridConfig, draw_grid, make_
 from mjrescue.models.evacuation.layouts import get_layout
 
 from ..sweep import run_trials
+from .stats import SIGNIFICANCE, convergence_test, levene_test, two_way_anova  # noqa: F401
 from .toolkit import ReportRun, Trial, fmt, pyplot
 
 
@@ -118,41 +119,8 @@ TABLE2_Q = QConfig(alpha=0.01, gamma=0.9)
 STUDY2_Q = QConfig(alpha=0.1, gamma=0.99)
 #: The "first" and "last" part of a trial's episodes: 1 / TAIL_DIVISOR of them.
 TAIL_DIVISOR = 10
-#: Significance level of the report's tests.
-SIGNIFICANCE = 0.05
 #: CSV style of every table of these reports: six significant digits, NaN empty.
 CSV = dict(float_format="%.6g", na_rep="")
-
-
-# ------------------------------------------------------------------ statistics
-def two_way_anova(df, dv: str, a: str = "environment", b: str = "condition",
-                  robust: str | None = None):
-    """Two-way between-subjects ANOVA with Type III sums of squares (statsmodels).
-
-    Sum-to-zero contrasts, so the Type III tests are the textbook (SPSS) ones;
-    ``robust="hc3"``: the tests with heteroscedasticity-robust covariance. Returns
-    a DataFrame indexed ``a``, ``b``, ``a:b``, ``Residual`` with ``sum_sq``, ``df``,
-    ``mean_sq``, ``F``, ``p``.
-    """
-    import statsmodels.api as sm
-    from statsmodels.formula.api import ols
-
-    model = ols(f"{dv} ~ C({a}, Sum) * C({b}, Sum)", data=df).fit()
-    table = sm.stats.anova_lm(model, typ=3, robust=robust)
-    rename = {f"C({a}, Sum)": a, f"C({b}, Sum)": b, f"C({a}, Sum):C({b}, Sum)": f"{a}:{b}"}
-    table = table.rename(index=rename).drop(index="Intercept")
-    table = table.rename(columns={"PR(>F)": "p"})
-    table["mean_sq"] = table["sum_sq"] / table["df"]
-    return table[["sum_sq", "df", "mean_sq", "F", "p"]]
-
-
-def levene_test(df, dv: str, by: tuple[str, ...] = ("environment", "condition")):
-    """Levene's test of equal variances over the cells of ``by`` (mean-centred, as SPSS)."""
-    from scipy import stats
-
-    groups = [g[dv].to_numpy() for _, g in df.groupby(list(by))]
-    res = stats.levene(*groups, center="mean")
-    return float(res.statistic), float(res.pvalue)
 
 
 # ------------------------------------------------------------------ running trials
@@ -519,22 +487,3 @@ def run_convergence(specs: dict, trials: int, episodes: int, checks: int, seed: 
             kernel_s=sum(r["kernel_s"] for r in mine), chunk=mine[0]["chunk"],
             block=mine[0]["block"], trials=trials, episodes=episodes)
     return out
-
-
-def convergence_test(a: dict, b: dict, budget: int, key: str = "converged_episode") -> dict:
-    """Episodes until the greedy route is optimal and stays so, condition ``a`` against
-    ``b`` over trials paired by seed: a trial that never settles counts as ``budget``
-    episodes plus one chunk (a lower bound on its true value). Wilcoxon signed-rank test
-    (two-sided, scipy) on the paired differences; with all differences zero, p = 1."""
-    from scipy import stats
-
-    def vals(c):
-        return np.array([r[key] if np.isfinite(r[key])
-                         else budget + c["chunk"] for r in c["rows"]], dtype=float)
-
-    x, y = vals(a), vals(b)
-    d = x - y
-    p = 1.0 if np.all(d == 0) else float(stats.wilcoxon(x, y).pvalue)
-    return dict(median_a=float(np.median(x)), median_b=float(np.median(y)),
-                mean_diff=float(d.mean()), a_faster=int((d < 0).sum()),
-                b_faster=int((d > 0).sum()), p=p)

@@ -36,6 +36,7 @@ from .evacuation import (
     convergence_test,
     run_convergence,
 )
+from .stats import holm
 from .toolkit import ReportRun, fmt, fmt_p, md_table, pyplot, study_report
 
 #: Airports: the study-2 learner with a learning rate decaying per episode, so the
@@ -204,8 +205,6 @@ def _airport_summary(r) -> dict:
 def _airport_tables(run: ReportRun, s: SimpleNamespace) -> tuple[list, list, list]:
     """``results.csv``, ``variants.csv``, ``curves.csv`` and ``tests.csv`` (Wilcoxon, Holm
     over the terminals); returns the rows of results, variants and tests."""
-    from statsmodels.stats.multitest import multipletests
-
     runs, vruns, conds, pick, variants = s.runs, s.vruns, s.conds, s.pick, s.variants
     trials, checks, episodes_main = s.trials, s.checks, s.episodes_main
     rows = [dict(layout=a, condition=c, sharing=CONDITION_SHARING[c],
@@ -235,9 +234,7 @@ def _airport_tables(run: ReportRun, s: SimpleNamespace) -> tuple[list, list, lis
     for a in AIRPORTS:
         t = convergence_test(runs[(a, "collab")], runs[(a, "independent")], episodes_main)
         tests.append(dict(layout=a, **t))
-    holm = multipletests([t["p"] for t in tests], method="holm")[1]
-    for t, ph in zip(tests, holm):
-        t["p_holm"] = float(ph)
+    holm(tests, mark=False)
     run.write_csv("tests.csv", tests, tuple(tests[0]), **CSV)
     return rows, vrows, tests
 

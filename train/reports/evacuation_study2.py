@@ -35,6 +35,7 @@ from .evacuation import (
     convergence_test,
     run_convergence,
 )
+from .stats import holm, wilcoxon_p
 from .toolkit import ReportRun, fmt, fmt_p, md_table, pyplot, study_report
 
 
@@ -141,9 +142,6 @@ def _study2_rows(runs: dict, trials: int, episodes: int, py_ms: float,
 def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
     """``tests.csv``: collab against independent per state (episodes until optimal and
     staying so, until settled; kernel ms per episode), Wilcoxon, Holm over all."""
-    from scipy import stats
-    from statsmodels.stats.multitest import multipletests
-
     tests = []
     for st in states:
         a, b = runs[(st, "collab")], runs[(st, "independent")]
@@ -157,10 +155,8 @@ def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
         tests.append(dict(state=st, measure="kernel ms per episode", median_a=float(np.median(ka)),
                           median_b=float(np.median(kb)), mean_diff=float(d.mean()),
                           a_faster=int((d < 0).sum()), b_faster=int((d > 0).sum()),
-                          p=1.0 if np.all(d == 0) else float(stats.wilcoxon(ka, kb).pvalue)))
-    holm = multipletests([t["p"] for t in tests], method="holm")[1]
-    for t, ph in zip(tests, holm):
-        t["p_holm"] = float(ph)
+                          p=wilcoxon_p(ka, kb)))
+    holm(tests, mark=False)
     return tests
 
 

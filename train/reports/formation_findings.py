@@ -14,6 +14,7 @@ import numpy as np
 
 from ..formation_study import METRICS
 from .formation_figures import plot_grid_curves, plot_seeds
+from .stats import iqm_stratified_ci
 from .formation_grid import BUDGET_CHECK_DDQN, BUDGET_CHECK_EXPS, GRID_BUDGET, GRID_SEEDS, PPO_RULE
 
 # ------------------------------------------------------------- the study's numbers
@@ -105,29 +106,6 @@ def summarize_seeds(rows: list[dict]) -> list[dict]:
         out.append(rec)
     return out
 
-
-def iqm_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0,
-           alpha: float = 0.05) -> tuple[float, float, float]:
-    """Interquartile mean over a (seeds x tasks) score matrix with a stratified
-    bootstrap CI (Agarwal et al. 2021, "Deep RL at the edge of the statistical
-    precipice"; the ``rliable`` package's ``aggregate_iqm`` with
-    ``StratifiedBootstrap``: seeds are resampled with replacement within each task).
-    Written out here (a dozen lines) rather than adding rliable, whose pinned
-    ``arch`` dependency does not install beside this project's numpy."""
-    from scipy import stats
-
-    x = np.asarray(scores, dtype=float)
-
-    def iqm(a):
-        return float(stats.trim_mean(a.reshape(-1), 0.25))
-
-    rng = np.random.default_rng(seed)
-    n = x.shape[0]
-    cols = np.arange(x.shape[1])[None, :]
-    # each task (column) resamples its own seeds (rows)
-    boots = [iqm(x[rng.integers(0, n, size=x.shape), cols]) for _ in range(reps)]
-    lo, hi = np.quantile(boots, [alpha / 2, 1 - alpha / 2])
-    return iqm(x), float(lo), float(hi)
 
 def grid_rows(rows, exp, algo):
     return [r for r in rows if r["experiment"] == exp and r["algorithm"] == algo
@@ -373,7 +351,7 @@ def aggregate_md(rows: list[dict], path: Path) -> list[str]:
             if not cols or n < 2:
                 continue
             mat = np.array([c[:n] for c in cols], dtype=float).T
-            m, lo, hi = iqm_ci(mat)
+            m, lo, hi = iqm_stratified_ci(mat)
             recs.append((world, algo, mat.shape, m, lo, hi))
     if recs:
         lines += ["Aggregate over experiments (Agarwal et al. 2021): interquartile mean of "

@@ -25,13 +25,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
-
 
 from ..presets import formation as _presets  # noqa: F401  (the presets, registered)
 from ..runio import atomic_write_text, read_json
 from .. import trainer
 from ..formation_study import evaluate_formation, experiment_env_kwargs
+from .stats import iqm_ci, wilcoxon_p
 from .toolkit import ReportRun, csv_text, fmt, md_table, pyplot, study_report
 
 EXPERIMENT = 2
@@ -105,19 +104,6 @@ def _scripted() -> list[dict]:
     return out
 
 
-def _iqm_ci(x: np.ndarray, seed: int) -> tuple[float, float, float]:
-    """The interquartile mean over seeds with a 95 % percentile-bootstrap CI (one task, so
-    the stratified bootstrap of ``rliable`` is the plain one over seeds)."""
-    x = np.asarray(x, float)
-    iqm = float(stats.trim_mean(x, 0.25))
-    if len(x) < 2 or np.ptp(x) == 0:
-        return iqm, iqm, iqm
-    res = stats.bootstrap((x,), lambda v, axis=-1: stats.trim_mean(v, 0.25, axis=axis),
-                          n_resamples=5000, confidence_level=0.95, method="percentile",
-                          random_state=np.random.default_rng(seed))
-    return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
-
-
 @study_report("formation-ppo-protocol", "formation study exp. 2: PPO under the study's "
               "protocol (one env, l=2048, shared trunk, clipped value), two entropy "
               "coefficients x 5 seeds, learning curves, beside scripted residuals")
@@ -178,7 +164,7 @@ def _summary(rows: list[dict], fc: dict, seed: int) -> tuple[list[dict], dict]:
         it = np.array([r["iterations_to_goal"] if r["success_rate"] == 1 else np.inf
                        for r in mine], float)
         rew = np.array([r["reward_vs_fc"] for r in mine], float)
-        iqm, lo, hi = _iqm_ci(rew, seed)
+        iqm, lo, hi = iqm_ci(rew, seed)
         s = {"candidate": label, "seeds": len(mine),
              "all_reach_goal": bool(np.all(np.isfinite(it))),
              "median_iterations": float(np.median(it)),
@@ -196,7 +182,7 @@ def _summary(rows: list[dict], fc: dict, seed: int) -> tuple[list[dict], dict]:
             for c in CANDIDATES)
     finite = np.isfinite(a) & np.isfinite(b)
     if finite.sum() >= 2 and np.any(a[finite] != b[finite]):
-        p = float(stats.wilcoxon(a[finite], b[finite]).pvalue)
+        p = wilcoxon_p(a[finite], b[finite])
     else:
         p = float("nan")
     metrics["candidates_wilcoxon_p"] = p

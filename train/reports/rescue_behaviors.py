@@ -33,6 +33,7 @@ from .rescue_behaviors_md import behaviors_md
 from .rescue_trials import (CSV, HIGHER_BETTER, LA_SEED0, PER_SCENARIO_COLS, PPO_SEED0,
                             Q_OFFLINE_SEED0, Q_ONLINE_SEED0, SUITE_CONTROLLERS, SUITE_LEARNED,
                             SUITE_SB3)
+from .stats import mean_quartiles
 from .toolkit import ReportRun, Trial, csv_text, pyplot, study_report
 
 
@@ -189,9 +190,8 @@ def _suite_learnt(r: dict, ckpt: str) -> dict:
 def _controller_stats(rows: list[dict]) -> dict:
     out = {}
     for k in ("fiery_buildings", "burned_civilians", "alive_civilians", "score_rsl21"):
-        v = np.array([r[k] for r in rows], float)
-        q1, med, q3 = np.percentile(v, [25, 50, 75])
-        out.update({f"{k}_mean": v.mean(), f"{k}_median": med, f"{k}_q1": q1, f"{k}_q3": q3})
+        m, q1, med, q3 = mean_quartiles([r[k] for r in rows])
+        out.update({f"{k}_mean": m, f"{k}_median": med, f"{k}_q1": q1, f"{k}_q3": q3})
     return out
 
 

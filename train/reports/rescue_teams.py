@@ -19,6 +19,7 @@ from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 from ..runio import atomic_write_text
 from . import rescue_trials as rt
 from .rescue_trials import CSV, DISCRIMINATING_SHARE, PER_SCENARIO_COLS
+from .stats import mean_quartiles
 from .toolkit import ReportRun, csv_text, fmt, fmt_p, md_table, pyplot, study_report
 
 #: Suite of the teams report (its own candidates, screened with police and ambulances on).
@@ -72,8 +73,7 @@ def run_teams(out_dir: Path, quick: bool = False, backend: str = "local", seed: 
     names = [n for n in TEAMS_CONTROLLERS if n in ev]
 
     def stat(n, k):
-        v = np.array([r[k] for r in ev[n]], float)
-        return v.mean(), *np.percentile(v, [25, 50, 75])
+        return mean_quartiles([r[k] for r in ev[n]])
 
     table = []
     for n in names:

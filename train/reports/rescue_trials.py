@@ -40,12 +40,11 @@ from mjrescue.envs.rescue.sim import RescueConfig, RescueSim
 
 from ..presets.rescue import SB3_SETTINGS
 from ..runio import save_model
+from .stats import BOOTSTRAP, MULTITEST, SIGNIFICANCE, holm, paired  # noqa: F401  (the reports' rt.*)
 from .toolkit import ReportRun, Trial, fmt, fmt_p, sha1_of
 
 #: Exploration of the online Q-learning phase (the seed: epsilon-greedy, 0.1).
 Q_ONLINE_EPSILON = 0.1
-#: Significance level of the Wilcoxon tests.
-SIGNIFICANCE = 0.05
 #: CSV style of every table of these reports: floats to 4 decimals, CRLF line ends.
 CSV = dict(float_format="%.4f", lineterminator="\r\n")
 
@@ -466,10 +465,6 @@ SUITE_LEARNED = ("qlearning", "automata", "qlearning-suite", "automata-suite", "
 SUITE_SB3 = ("ppo-suite", "dqn-suite")
 SUITE_CONTROLLERS = ("no-brigades", *BEHAVIORS, "random-target", "random-behavior",
                      *SUITE_LEARNED, "lookahead", "oracle")
-#: Bootstrap of the paired mean differences (scipy.stats.bootstrap, percentile method).
-BOOTSTRAP = dict(n_resamples=9999, confidence_level=0.95, method="percentile")
-#: Family-wise error control over every test of the report (statsmodels multipletests).
-MULTITEST = "holm"
 PER_SCENARIO_COLS = ["controller", "scenario", "fiery_buildings", "burning_buildings",
                      "burnt_out", "burned_civilians", "dead_civilians", "alive_civilians",
                      "civilian_hp_share", "score_rsl21", "score_legacy", "water_used"]
@@ -528,39 +523,6 @@ def build_suites(run: ReportRun, sim: RescueSim, B: dict, seed: int, parallel: b
 
 #: Measures where more is better (wins count ``x > y``); elsewhere fewer is better.
 HIGHER_BETTER = ("alive_civilians", "score_legacy", "score_rsl21", "civilian_hp_share")
-
-
-def paired(x, y, seed: int, higher_better: bool = False) -> dict:
-    """Paired comparison of ``x`` and ``y`` over the same scenarios: mean difference
-    ``x - y``, its bootstrap CI, a two-sided Wilcoxon signed-rank p, and the scenarios
-    where ``x`` is better (wins) or worse (losses)."""
-    from scipy.stats import bootstrap, wilcoxon
-
-    d = np.asarray(x, float) - np.asarray(y, float)
-    if np.all(d == d[0]):
-        lo = hi = float(d[0])
-        p = 1.0 if d[0] == 0 else 0.0
-    else:
-        ci = bootstrap((d,), np.mean, random_state=np.random.default_rng(seed), **BOOTSTRAP)
-        lo, hi = float(ci.confidence_interval.low), float(ci.confidence_interval.high)
-        p = float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue) \
-            if np.any(d != 0) else 1.0
-    better = d > 0 if higher_better else d < 0
-    worse = d < 0 if higher_better else d > 0
-    return {"mean_difference": float(d.mean()), "ci_low": lo, "ci_high": hi, "p": p,
-            "wins": int(better.sum()), "losses": int(worse.sum()), "n": len(d)}
-
-
-def holm(tests: list[dict]) -> None:
-    from statsmodels.stats.multitest import multipletests
-
-    if not tests:
-        return
-    rej, p_adj, _, _ = multipletests([t["p"] for t in tests], alpha=SIGNIFICANCE,
-                                     method=MULTITEST)
-    for t, r, pa in zip(tests, rej, p_adj):
-        t["p_holm"] = float(pa)
-        t["significant"] = bool(r)
 
 
 def test_row(t: dict) -> list:
