@@ -34,7 +34,9 @@ Run folder ``DIR``::
                        and at the end,
                        with ``replay_buffer_<steps>.npz`` for DQN-family learners and
                        ``vecnormalize_<steps>.npz`` and ``best_model_<steps>.zip``
-                       (the best model as it stood); ``latest.json`` names the newest
+                       (the best model as it stood), and ``evaluations_<steps>.json``
+                       (the rows of metrics.csv so far: a resume reads them there,
+                       under the checkpoint's checksums); ``latest.json`` names the newest
                        complete one with the SHA-256 of each of its files. Every file
                        is written to a temporary name and renamed, and ``latest.json``
                        last, so a kill at any moment leaves the previous checkpoint
@@ -265,6 +267,9 @@ class Run:
         name = f"rng_{tag}.json"
         write_json(self.ckpt_dir / name, rng_state(model))
         rec["rng"] = name
+        name = f"evaluations_{tag}.json"  # a resume reads these, not metrics.csv
+        write_json(self.ckpt_dir / name, self.rows, exact=True)
+        rec["evaluations"] = name
         buf = getattr(model, "ep_info_buffer", None)
         rec["ep_info"] = [{k: float(v) for k, v in e.items()
                            if isinstance(v, (int, float, np.number))} for e in (buf or [])]
@@ -386,6 +391,24 @@ class Run:
         set_rng_state(model, read_json(rng_path), rng_path)
         return model
 
+    def _evaluations(self, latest: dict) -> list[dict]:
+        """The evaluation rows as they stood at the checkpoint: its ``evaluations`` file
+        (under ``latest.json``'s checksums); a checkpoint of an older trainer, which
+        has none, reads them from ``metrics.csv`` (rows up to the checkpoint)."""
+        if not latest.get("evaluations"):
+            return [r for r in read_csv_rows(self.out / "metrics.csv")
+                    if isinstance(r.get("timesteps"), int)
+                    and r["timesteps"] <= int(latest["timesteps"])]
+        path = self.ckpt_dir / latest["evaluations"]
+        rows = read_json(path, exact=True)
+        if not (isinstance(rows, list) and all(
+                isinstance(r, dict) and isinstance(r.get("timesteps"), int)
+                and not isinstance(r["timesteps"], bool) for r in rows)):
+            raise RunError(f"{path} is not a list of evaluation rows with integer timesteps; "
+                           "the file is damaged: delete latest.json to restart the run, or "
+                           "rerun into a new --out")
+        return rows
+
     def _restore_best(self, latest: dict) -> None:
         """The best model as it stood at the checkpoint (a later one died with the kill)."""
         best_path = self.out / "best_model.zip"
@@ -459,9 +482,7 @@ class Run:
             self.resumed = True
             self.wall_before = float(latest.get("wall_time_s", 0.0))
             self.train_episodes = int(latest.get("train_episodes", 0))
-            self.rows = [r for r in read_csv_rows(self.out / "metrics.csv")
-                         if isinstance(r.get("timesteps"), int)
-                         and r["timesteps"] <= int(latest["timesteps"])]
+            self.rows = self._evaluations(latest)
             write_csv_rows(self.out / "metrics.csv", self.rows)
             self._restore_best(latest)
         else:
@@ -511,7 +532,8 @@ class Run:
 
 
 #: The files of a checkpoint, by their key in ``latest.json``.
-_CHECKPOINT_FILES = ("model", "replay_buffer", "vecnormalize", "best_model", "actions", "rng")
+_CHECKPOINT_FILES = ("model", "replay_buffer", "vecnormalize", "best_model", "actions", "rng",
+                     "evaluations")
 
 
 def _action_log(model) -> ActionLog:
