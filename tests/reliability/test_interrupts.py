@@ -102,8 +102,27 @@ def test_pool_workers_die_with_their_parent(tmp_path):
     assert not any(alive(p) for p in pids)
 
 
-def test_random_bytes_in_metrics_csv_named(trained, tmp_path, capsys):
+def test_random_bytes_in_metrics_csv_are_rewritten_from_the_checkpoint(trained, tmp_path):
+    """A resume reads the evaluations of its checkpoint, never metrics.csv, and writes
+    metrics.csv anew from them."""
+    from mjrescue.train.runio import read_csv_rows
+
     run = _copy(trained, tmp_path / "run")
+    before = read_csv_rows(run / "metrics.csv")
+    (run / "metrics.csv").write_bytes(b"\xff\xfe" + os.urandom(200))
+    rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
+    assert rc == 0
+    assert json.dumps(read_csv_rows(run / "metrics.csv")) == json.dumps(before)  # NaN alike
+
+
+def test_random_bytes_in_metrics_csv_named_for_an_older_checkpoint(trained, tmp_path, capsys):
+    """A checkpoint of an older trainer (no evaluations file) reads metrics.csv: a
+    damaged one gets one line."""
+    run = _copy(trained, tmp_path / "run")
+    path = run / "checkpoints" / "latest.json"
+    latest = json.loads(path.read_text())
+    latest["sha256"].pop(latest.pop("evaluations"))
+    path.write_text(json.dumps(latest))
     (run / "metrics.csv").write_bytes(b"\xff\xfe" + os.urandom(200))
     rc = main(["train", "formation-smoke", "--resume", "--out", str(run), "--no-progress"])
     err = capsys.readouterr().err.strip().splitlines()
