@@ -268,7 +268,10 @@ class Run:
         write_json(self.ckpt_dir / name, rng_state(model))
         rec["rng"] = name
         name = f"evaluations_{tag}.json"  # a resume reads these, not metrics.csv
-        write_json(self.ckpt_dir / name, self.rows, exact=True)
+        # each row as [key, value] pairs: the columns keep their order (write_json sorts
+        # the keys of objects)
+        write_json(self.ckpt_dir / name, [[[k, v] for k, v in r.items()] for r in self.rows],
+                   exact=True)
         rec["evaluations"] = name
         buf = getattr(model, "ep_info_buffer", None)
         rec["ep_info"] = [{k: float(v) for k, v in e.items()
@@ -400,10 +403,14 @@ class Run:
                     if isinstance(r.get("timesteps"), int)
                     and r["timesteps"] <= int(latest["timesteps"])]
         path = self.ckpt_dir / latest["evaluations"]
-        rows = read_json(path, exact=True)
-        if not (isinstance(rows, list) and all(
-                isinstance(r, dict) and isinstance(r.get("timesteps"), int)
-                and not isinstance(r["timesteps"], bool) for r in rows)):
+        data = read_json(path, exact=True)
+        try:
+            rows = [dict((str(k), v) for k, v in r) for r in data]
+        except (TypeError, ValueError):
+            rows = None
+        if not (isinstance(data, list) and rows is not None and all(
+                isinstance(r.get("timesteps"), int) and not isinstance(r["timesteps"], bool)
+                for r in rows)):
             raise RunError(f"{path} is not a list of evaluation rows with integer timesteps; "
                            "the file is damaged: delete latest.json to restart the run, or "
                            "rerun into a new --out")
@@ -512,15 +519,17 @@ class Run:
             model.learn(total_timesteps=remaining, callback=_make_callback(self),
                         reset_num_timesteps=latest is None, tb_log_name="run",
                         progress_bar=self.cfg.progress)
+        if not self.rows or self.rows[-1]["timesteps"] != int(model.num_timesteps):
+            self.evaluate(model, model.logger if remaining > 0 else None)
         if remaining > 0:
-            self.checkpoint(model)  # the final state, so --resume on a finished run is a no-op
+            # the final state with its final evaluation (and best model), so --resume on
+            # a finished run is a no-op
+            self.checkpoint(model)
         _atomic_binary(self.out / "model.zip", model.save)
         vn = find_vecnormalize(model.get_env())
         if vn is not None:
             _atomic_binary(self.out / VECNORMALIZE_FILE, lambda f: save_vecnormalize(vn, f))
         update_manifest(self.out, ["model.zip", VECNORMALIZE_FILE, "best_model.zip"])
-        if not self.rows or self.rows[-1]["timesteps"] != int(model.num_timesteps):
-            self.evaluate(model, model.logger if remaining > 0 else None)
         metrics = self.write_metrics(model)
         model.get_env().close()
         plot_curves(self.rows, self.out / "plots" / "evaluations.png", title=self.cfg.preset)
