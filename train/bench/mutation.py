@@ -3,6 +3,11 @@
     python benchmarks/mutation/run.py [--modules a,b] [--jobs 2] [--sample N] [--seed S]
     python benchmarks/mutation/run.py --rerun-survivors [--modules a,b]
     python benchmarks/mutation/run.py --report-only
+    python benchmarks/mutation/run.py --bugs
+
+``--bugs`` runs the one-line bugs of :data:`BUGS` instead (the classes of bug a
+reviewer of a study checks: each change's tests must pass without it and fail with it),
+into the JSON's ``bugs`` and the doc's table of them.
 
 The core modules, each with the test subset that is its specification, are
 :data:`MODULES`. For each module the script
@@ -71,8 +76,15 @@ class Module:
     why: str
     tests: tuple[str, ...]
     sample: int | None = None
-    functions: tuple[str, ...] | None = None
+    functions: tuple[str | None, ...] | None = None
+    """Score only the mutants inside these functions (by name, as cosmic-ray records
+    them; ``None``: the module-level code: constants, tables, registrations)."""
 
+
+#: The wiring test: every study preset built and read back.
+WIRING = "tests/platform/test_preset_wiring.py"
+#: The rescue rules' hand-built cases (scenarios and suites among them).
+RESCUE_RULES = "tests/rescue/test_rescue_rules.py"
 
 MODULES = (
     Module("config", "envs/config.py",
@@ -133,8 +145,167 @@ MODULES = (
             "tests/evacuation/test_evacuation_grid.py::test_kernel_learns_bfs_optimal_path_in_simple_room",
             "tests/evacuation/test_evacuation_grid.py::test_kernel_and_env_agree_on_the_greedy_path"),
            sample=20),
+    Module("stats", "train/reports/stats.py",
+           "the statistics every report prints: Type III ANOVA, Levene, Wilcoxon, the paired "
+           "bootstrap, Holm, the IQM and its bootstraps",
+           ("tests/platform/test_report_statistics.py",), sample=60),
+    Module("formation-study", "train/formation_study.py",
+           "the formation study's tables 3.1/3.2 and its PPO and DQN-family settings, which "
+           "the formation presets are made of (scored over the module-level tables and the "
+           "settings' functions)",
+           (WIRING,), sample=30,
+           functions=(None, "ppo_kwargs", "dqn_kwargs", "experiment_env_kwargs",
+                      "env_kwargs_for")),
+    Module("ddqn-study", "agents/ddqn.py",
+           "the study's DDQN settings (one hidden layer of 64 tanh, Baselines' deepq "
+           "defaults; scored over the module-level settings)",
+           (WIRING,), sample=20, functions=(None,)),
+    Module("presets-formation", "train/presets/formation.py",
+           "the formation presets: one per experiment of tables 3.1/3.2, with their learners "
+           "and env settings", (WIRING,), sample=25),
+    Module("presets-evacuation", "train/presets/evacuation.py",
+           "the physical evacuation presets and their PPO settings (scored over the presets, "
+           "not the evaluator)", (WIRING,), sample=20, functions=(None, "_evac_ppo_kwargs")),
+    Module("presets-rescue", "train/presets/rescue.py",
+           "the rescue city's PPO and DQN presets", (WIRING,), sample=20),
+    Module("factory", "train/factory.py",
+           "from a preset to the learner and its VecEnv, and a run folder back to a policy "
+           "(the checksummed, unpickling-free load)",
+           (WIRING, "tests/reliability/test_trust.py",
+            "tests/reliability/test_checksum_coverage.py",
+            "tests/reliability/test_cli_errors.py"), sample=30,
+           functions=("algo_class", "task_name", "make_parallel", "make_train_vec",
+                      "_pz_module", "_n_copies", "find_vecnormalize", "env_config_class",
+                      "hp_types", "parse_hp", "new_model", "run_settings", "zip_pickled_keys",
+                      "load_model", "reference_model", "load_policy", "save_vecnormalize",
+                      "load_vecnormalize", "__init__", "__call__", "reset")),
+    Module("physical", "envs/evacuation/physical.py",
+           "the physical evacuation env: the scene, the danger rules, the reward terms and "
+           "the episode metrics of the evacuation-physical report",
+           ("tests/evacuation/test_evacuation_physical.py",
+            "tests/platform/test_reward_terms.py::test_physical_evacuation_terms",
+            "tests/reliability/test_bounds.py", "tests/platform/test_dm_suite_mapping.py"),
+           sample=40),
+    Module("dm_suite", "envs/dm_suite.py",
+           "the dm_control suite view: which robot each row of an action, observation and "
+           "reward is", ("tests/platform/test_dm_suite.py",
+                         "tests/platform/test_dm_suite_mapping.py"), sample=40),
+    Module("trajectory", "envs/trajectory_io.py",
+           "the JuPedSim SQLite trajectory export PedPy reads (positions, orientation, the "
+           "walkable area)",
+           ("tests/evacuation/test_trajectory_export.py",
+            "tests/evacuation/test_evacuation_physical.py::"
+            "test_jupedsim_sqlite_trajectories_read_by_pedpy"), sample=40),
+    Module("scenarios", "envs/rescue/scenarios.py",
+           "the rescue scenarios: their seeded draws, the episodes' common random numbers, "
+           "the features the context selector reads", (RESCUE_RULES,), sample=40),
+    Module("suites", "train/reports/rescue_trials.py",
+           "the rescue reports' scenario suites: the screening rule (a quarter of the "
+           "ordinary buildings fire-damaged) and the split into evaluation, validation and "
+           "training suites (scored over those functions)",
+           (RESCUE_RULES,), sample=30, functions=("build_suites", "suite_trials", "by_key")),
 )
 BY_NAME = {m.name: m for m in MODULES}
+
+
+@dataclass(frozen=True)
+class Bug:
+    """A one-line bug of a class that matters: the text ``before`` (found exactly once in
+    ``path``) becomes ``after``; ``tests`` must pass without it and fail with it."""
+
+    what: str
+    path: str
+    before: str
+    after: str
+    tests: tuple[str, ...]
+
+
+_STATS_T = "tests/platform/test_report_statistics.py::"
+#: The classes of bug a reviewer of a study checks, each as a one-line change, with the
+#: tests that are to catch it (``--bugs`` runs them: clean, then with the bug).
+BUGS = (
+    Bug("Holm's adjusted p values on the wrong tests", "train/reports/stats.py",
+        "for t, r, pa in zip(tests, rej, p_adj):",
+        "for t, r, pa in zip(tests, rej[::-1], p_adj[::-1]):",
+        (_STATS_T + "test_holm_adjusts_each_test_on_its_own_row",)),
+    Bug("Holm's adjusted p values on the wrong tests (sorted)", "train/reports/stats.py",
+        "for t, r, pa in zip(tests, rej, p_adj):",
+        "for t, r, pa in zip(tests, rej, sorted(p_adj)):",
+        (_STATS_T + "test_holm_adjusts_each_test_on_its_own_row",)),
+    Bug("a bootstrap CI of one arm, not of the paired difference", "train/reports/stats.py",
+        "ci = bootstrap((d,), np.mean,",
+        "ci = bootstrap((np.asarray(x, float),), np.mean,",
+        (_STATS_T + "test_paired_bootstraps_the_differences_not_one_arm",)),
+    Bug("a Wilcoxon test in one direction (greater)", "train/reports/stats.py",
+        'alternative="two-sided"', 'alternative="greater"',
+        (_STATS_T + "test_wilcoxon_is_two_sided_both_ways",)),
+    Bug("a Wilcoxon test in one direction (less)", "train/reports/stats.py",
+        'alternative="two-sided"', 'alternative="less"',
+        (_STATS_T + "test_wilcoxon_is_two_sided_both_ways",)),
+    Bug("Levene's test centred on the median", "train/reports/stats.py",
+        'stats.levene(*groups, center="mean")', 'stats.levene(*groups, center="median")',
+        (_STATS_T + "test_levene_is_centred_on_the_cell_means_of_skewed_cells",)),
+    Bug("the ANOVA's Type II sums on unbalanced cells", "train/reports/stats.py",
+        "sm.stats.anova_lm(model, typ=3, robust=robust)",
+        "sm.stats.anova_lm(model, typ=2, robust=robust)",
+        (_STATS_T + "test_anova_is_type_iii_on_unbalanced_cells",)),
+    Bug("the ANOVA's Type III over treatment contrasts", "train/reports/stats.py",
+        'model = ols(f"{dv} ~ C({a}, Sum) * C({b}, Sum)", data=df).fit()',
+        'model = ols(f"{dv} ~ C({a}, Treatment) * C({b}, Treatment)", data=df).fit()',
+        (_STATS_T + "test_anova_is_type_iii_on_unbalanced_cells",)),
+    Bug("the formation study's PPO network with ReLU, not tanh", "train/formation_study.py",
+        "activation_fn=th.nn.Tanh))", "activation_fn=th.nn.ReLU))",
+        ("tests/platform/test_preset_wiring.py",)),
+    Bug("the study's DDQN hidden layer with ReLU, not tanh", "agents/ddqn.py",
+        "policy_kwargs=dict(net_arch=[64], activation_fn=th.nn.Tanh),",
+        "policy_kwargs=dict(net_arch=[64], activation_fn=th.nn.ReLU),",
+        ("tests/platform/test_preset_wiring.py",)),
+    Bug("the manifest stops covering config.json", "train/trainer.py",
+        'update_manifest(self.out, ["config.json"])', "update_manifest(self.out, [])",
+        ("tests/reliability/test_checksum_coverage.py",)),
+    Bug("a policy load stops checking config.json", "train/factory.py",
+        'names = [zip_path.name, "config.json"]', "names = [zip_path.name]",
+        ("tests/reliability/test_checksum_coverage.py",)),
+    Bug("the physical evacuation's exit reward in info but not paid",
+        "envs/evacuation/physical.py",
+        "r = float(r_prog + r_exit + r_death + c.k_step + r_near)",
+        "r = float(r_prog + r_death + c.k_step + r_near)",
+        ("tests/platform/test_reward_terms.py::test_physical_evacuation_terms",)),
+    Bug("the screening rule reading the burning, not the fiery, buildings",
+        "train/reports/rescue_trials.py",
+        'disc = [i for i, r in enumerate(base) if r["fiery_buildings"] >= threshold]',
+        'disc = [i for i, r in enumerate(base) if r["burning_buildings"] >= threshold]',
+        (RESCUE_RULES + "::test_screening_reads_the_fiery_buildings_the_report_names",)),
+    Bug("dm_suite's action rows mapped to the live robots", "envs/dm_suite.py",
+        "        for i, a in enumerate(self.agents):\n            if a not in self.par.agents:",
+        "        for i, a in enumerate(self.par.agents):\n            if a not in self.par.agents:",
+        ("tests/platform/test_dm_suite_mapping.py",)),
+    Bug("the exported trajectories' velocity with the wrong sign", "envs/trajectory_io.py",
+        "vel[1:] = pos[1:] - pos[:-1]", "vel[1:] = pos[:-1] - pos[1:]",
+        ("tests/evacuation/test_trajectory_export.py",)),
+    Bug("civilians hurt in buildings that no longer burn", "envs/rescue/sim.py",
+        "now = hurt & inside & (f >= 1) & (f <= 3)", "now = hurt & inside & (f >= 1)",
+        (RESCUE_RULES + "::test_fire_injuries_only_while_the_building_burns",)),
+    Bug("neighbor taking the farthest other brigade's target", "envs/rescue/behaviors.py",
+        "k = others[int(np.argmin(d))]", "k = others[int(np.argmax(d))]",
+        (RESCUE_RULES + "::test_neighbor_takes_the_target_of_the_nearest_other_brigade",)),
+    Bug("neighbor counting a brigade whose target no longer burns",
+        "envs/rescue/behaviors.py",
+        "if k != brigade and sim.br_target[k] >= 0 and sim.is_burning(sim.br_target[k])]",
+        "if k != brigade and sim.br_target[k] >= 0]",
+        (RESCUE_RULES + "::test_neighbor_takes_the_target_of_the_nearest_other_brigade",)),
+    Bug("L_RP's penalty only when a civilian burnt and the fires grew",
+        "agents/rescue/learners.py", "penalty = burnt or grew", "penalty = burnt and grew",
+        (RESCUE_RULES + "::test_lrp_learn_gives_the_seeds_reward_and_penalty",)),
+    Bug("L_RP's penalty when the fires did not shrink", "agents/rescue/learners.py",
+        'grew = len(sim.burning_idx) > before["burning"]',
+        'grew = len(sim.burning_idx) >= before["burning"]',
+        (RESCUE_RULES + "::test_lrp_learn_gives_the_seeds_reward_and_penalty",)),
+    Bug("L_RP's penalty step as the seed prints it (cases swapped)",
+        "agents/rescue/learners.py", "new[i] = (1 - self.b) * p[i]",
+        "new[i] = self.b / (r - 1) + (1 - self.b) * p[i]",
+        (RESCUE_RULES + "::test_lrp_learn_gives_the_seeds_reward_and_penalty",)),
+)
 
 
 # ------------------------------------------------------------------ statistics
@@ -391,6 +562,7 @@ def summarize(m: Module, base: Path) -> dict:
                          "before": " / ".join(minus), "after": " / ".join(plus)})
     lo, hi = clopper_pearson(len(killed), len(rows))
     return {"module": m.name, "path": m.path, "why": m.why, "tests": list(m.tests),
+            "functions": list(m.functions) if m.functions is not None else None,
             "counts": state["counts"], "sample_seed": state["seed"],
             "sample_size": state["sample"], "drawn": drawn,
             "not_compiling": drawn - len(rows), "tested": len(rows), "killed": len(killed),
@@ -399,6 +571,79 @@ def summarize(m: Module, base: Path) -> dict:
             "clopper_pearson95": [lo, hi], "passes": state["passes"],
             "wall_time_s": round(sum(p["wall_time_s"] for p in state["passes"]), 1),
             "survived": survived}
+
+
+# ----------------------------------------------------------------- one-line bugs
+def _pytest(tests: tuple[str, ...], tree: Path) -> tuple[int, float, str]:
+    """One run of ``tests`` in ``tree`` as the mutants' judge runs them: (rc, s, tail)."""
+    m = Module("bugs", "", "", tests)
+    t0 = time.time()
+    res = subprocess.run(test_command(m, tree), shell=True, cwd=tree, capture_output=True,
+                         text=True)
+    return res.returncode, time.time() - t0, res.stdout[-1500:]
+
+
+def run_bugs() -> dict:
+    """Each bug of :data:`BUGS` in a copy of the tree: its tests once clean (they must
+    pass), then with the one-line change (pytest's exit status 1, failing tests, counts
+    as caught), then the file restored byte for byte."""
+    base = ROOT / "runs" / "mutation" / "_bugs"
+    shutil.rmtree(base, ignore_errors=True)
+    tree = base / "tree"
+    make_copy(tree)
+    t_all = time.time()
+    clean: dict[tuple[str, ...], tuple[int, float]] = {}
+    rows = []
+    for bug in BUGS:
+        f = tree / bug.path
+        text = f.read_text()
+        if text.count(bug.before) != 1:
+            raise SystemExit(f"bug {bug.what!r}: {bug.path} holds {text.count(bug.before)} "
+                             f"copies of {bug.before!r}, not one; update BUGS")
+        if bug.tests not in clean:
+            rc, secs, tail = _pytest(bug.tests, tree)
+            if rc != 0:
+                raise SystemExit(f"bug {bug.what!r}: its tests fail without it:\n{tail}")
+            clean[bug.tests] = (rc, secs)
+        original = f.read_bytes()
+        line = text[:text.index(bug.before)].count("\n") + 1
+        try:
+            atomic_write_text(f, text.replace(bug.before, bug.after))
+            rc, secs, tail = _pytest(bug.tests, tree)
+        finally:
+            f.write_bytes(original)
+        if f.read_bytes() != (ROOT / bug.path).read_bytes():
+            raise SystemExit(f"{f} was not restored")
+        rows.append({"what": bug.what, "path": bug.path, "line": line,
+                     "before": bug.before.strip(), "after": bug.after.strip(),
+                     "tests": list(bug.tests), "clean_s": round(clean[bug.tests][1], 1),
+                     "rc": rc, "caught": rc == 1, "wall_time_s": round(secs, 1),
+                     "output_tail": tail[-400:]})
+        print(f"bug {bug.what}: {'caught' if rc == 1 else f'NOT caught (rc {rc})'}",
+              flush=True)
+    return {"rows": rows, "command": "python benchmarks/mutation/run.py "
+            + " ".join(sys.argv[1:]), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "machine": machine(), "wall_time_s": round(time.time() - t_all, 1)}
+
+
+def _bugs_section(bugs: dict | None) -> list[str]:
+    if not bugs:
+        return []
+    rows = bugs["rows"]
+    caught = sum(r["caught"] for r in rows)
+    L = ["## One-line bugs of the classes that matter", "",
+         "Each class of bug a reviewer of a study looks for, introduced as a one-line change "
+         "(`BUGS` in `benchmarks/mutation/run.py`'s module), its tests run once clean (they "
+         "pass) and once with the bug, the file then restored: "
+         f"`{bugs['command']}`, {bugs['date']}, {bugs['machine']}, {bugs['wall_time_s']:.0f} s "
+         f"in all. {caught} of {len(rows)} are caught (pytest fails).", "",
+         "| class of bug | where | the change | caught by | with the bug |", "|---|---|---|---|---|"]
+    for r in rows:
+        change = f"`{r['before']}` -> `{r['after']}`".replace("|", "\\|").replace("\n", " ")
+        tests = "<br>".join(f"`{t}`" for t in r["tests"])
+        out = "fails (caught)" if r["caught"] else f"NOT caught (exit status {r['rc']})"
+        L.append(f"| {r['what']} | `{r['path']}:{r['line']}` | {change} | {tests} | {out} |")
+    return L + [""]
 
 
 # --------------------------------------------------------------------- report
@@ -453,11 +698,17 @@ def write_doc(res: dict, path: Path) -> None:
           "tabular learner recompile for every mutant of their file (numba's cache is keyed "
           "by the file's time stamp), which adds the compile to each of their mutants; the "
           "tabular learner's kernels compile longest, hence its smaller sample.", "",
-          "Left out: the MuJoCo envs and kernels (their tests build scenes and step "
-          "physics, seconds to minutes per run), the report statistics and the trainers "
-          "(their tests train). `train/runio.py` is scored over its JSON and trust-boundary "
-          "functions; `provenance`, `git_commit` and `machine_description` only describe "
-          "the machine.", "",
+          "Left out: the formation and rescue envs and the MuJoCo kernels (their tests "
+          "step long episodes or compile, seconds to minutes per run), the reports' "
+          "plumbing and the trainers (their tests train). Scored over named functions "
+          "only: " + "; ".join(
+              f"`{r['path']}` over " + ", ".join(
+                  "its module-level code" if f is None else f"`{f}`"
+                  for f in BY_NAME[r["module"]].functions)
+              for r in mods if r["module"] in BY_NAME
+              and BY_NAME[r["module"]].functions is not None)
+          + " (of `train/runio.py`, `provenance`, `git_commit` and `machine_description` "
+          "are left out: they only describe the machine).", "",
           "## Score", "",
           f"`docs/mutation-results.json`, written by `benchmarks/mutation/run.py` on "
           f"{res['machine']}, shared with other work (the load averages below), in these "
@@ -490,7 +741,7 @@ def write_doc(res: dict, path: Path) -> None:
           _verdict_line(mods), "",
           "Population: cosmic-ray's mutants of the module less those inside function "
           "annotations (never evaluated: `from __future__ import annotations`) and, for "
-          "`train/runio.py`, those outside the scored functions. \"Not Python\": drawn "
+          "the modules scored over named functions, those outside them. \"Not Python\": drawn "
           "mutants whose code does not compile (cosmic-ray 8.9 also replaces the `/` and `*` "
           "markers of parameter lists), left out of the score.", "",
           "| module | cosmic-ray mutants | in annotations | outside the scored functions | "
@@ -507,6 +758,7 @@ def write_doc(res: dict, path: Path) -> None:
           "(a killed mutant stays killed: tests are only added); the passes and their "
           "wall times are in the JSON. A timeout (five times the unmutated run, at least "
           "60 s) counts as killed: the mutant made the tests hang.", "",
+          *_bugs_section(res.get("bugs")),
           "## Survivors, and why they are equivalent or harmless", ""]
     open_ = 0
     for r in mods:
@@ -549,6 +801,7 @@ def _save(out: Path, done: list[dict]) -> dict:
     old = {r["module"]: r for r in res.get("modules", []) if isinstance(r, dict)}
     old.update({r["module"]: r for r in done})
     res = {"modules": [old[m.name] for m in MODULES if m.name in old],
+           **({"bugs": bugs} if (bugs := res.get("bugs")) else {}),
            "cosmic_ray": cosmic_ray_version(), "machine": machine(),
            "command": "python benchmarks/mutation/run.py " + " ".join(sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
@@ -567,6 +820,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rerun-survivors", action="store_true")
     ap.add_argument("--extend", type=int, default=0,
                     help="add N more mutants of each module's population to its session")
+    ap.add_argument("--bugs", action="store_true",
+                    help="run the one-line bugs of BUGS (each against its tests) instead of "
+                         "mutants")
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation-results.json"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "mutation.md"))
     ap.add_argument("--report-only", action="store_true",
@@ -579,7 +835,13 @@ def main(argv: list[str] | None = None) -> int:
         if s not in BY_NAME:
             raise SystemExit(f"unknown module {s!r}; valid: {', '.join(BY_NAME)}")
     failed = []
-    if args.report_only:
+    if args.bugs:
+        bugs = run_bugs()
+        res = json.loads(out.read_text()) if out.exists() else {"modules": []}
+        res["bugs"] = bugs
+        atomic_write_text(out, json.dumps(res, indent=1) + "\n")
+        failed = [r["what"] for r in bugs["rows"] if not r["caught"]]
+    elif args.report_only:
         base = ROOT / "runs" / "mutation"
         done = [summarize(BY_NAME[n], base / n) for n in names
                 if (base / n / "state.json").exists()]
