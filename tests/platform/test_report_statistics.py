@@ -216,6 +216,9 @@ def test_paired_with_every_difference_the_same():
     assert (t["ci_low"], t["ci_high"], t["mean_difference"]) == (2.0, 2.0, 2.0)
     assert t["p"] == pytest.approx(2 / 64)  # all six ranks positive, exact
     assert (t["wins"], t["losses"]) == (0, 6)
+    one = st.paired([3.0], [1.0], seed=0, higher_better=True)  # a single scenario
+    assert (one["ci_low"], one["ci_high"], one["p"], one["wins"], one["n"]) == (
+        2.0, 2.0, pytest.approx(1.0), 1, 1)
     z = st.paired([1.0, 2.0], [1.0, 2.0], seed=0)
     assert (z["p"], z["ci_low"], z["ci_high"], z["wins"], z["losses"]) == (1.0, 0.0, 0.0, 0, 0)
 
@@ -280,6 +283,14 @@ def test_iqm_stratified_ci_resamples_seeds_within_each_task():
     assert lo <= wide[1] <= wide[2] <= hi
     same = np.tile([[0.5, 0.7]], (5, 1))
     assert st.iqm_stratified_ci(same, reps=50) == pytest.approx((0.6, 0.6, 0.6))
+
+
+def test_iqm_stratified_ci_defaults_are_the_reports_2000_resamples_of_seed_0():
+    """The report calls it with its defaults and prints "2000 resamples"."""
+    x = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [100.0, 13.0], [3.0, 9.0]])
+    assert st.iqm_stratified_ci(x) == st.iqm_stratified_ci(x, reps=2000, seed=0, alpha=0.05)
+    for other in (dict(reps=1999), dict(reps=2001), dict(seed=1)):
+        assert st.iqm_stratified_ci(x, **other) != st.iqm_stratified_ci(x), other
 
 
 def test_mean_quartiles():

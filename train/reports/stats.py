@@ -112,8 +112,8 @@ def paired(x, y, seed: int, higher_better: bool = False) -> dict:
     resampled as pairs, i.e. the bootstrap runs over the differences, generator
     ``default_rng(seed)``), the two-sided :func:`wilcoxon_p`, and the scenarios where
     ``x`` is better (wins) or worse (losses): larger with ``higher_better``, else
-    smaller. With every difference the same the CI is that difference (a bootstrap of a
-    constant has no spread; scipy refuses it)."""
+    smaller. With every difference the same the CI is that difference, taken directly
+    (the percentile bootstrap of a constant is that constant)."""
     from scipy.stats import bootstrap
 
     d = np.asarray(x, float) - np.asarray(y, float)
