@@ -180,6 +180,10 @@ def test_convergence_test_counts_a_trial_that_never_settles_as_budget_plus_a_chu
                                    for v in (10.0, np.inf)]}
     s2 = st.convergence_test(other, other, budget=500, key="settled_episode")
     assert s2["median_a"] == pytest.approx((10.0 + 550.0) / 2)
+    tie = {"chunk": 100, "rows": a["rows"] + [{"converged_episode": 700.0}]}
+    tb = {"chunk": 100, "rows": b["rows"] + [{"converged_episode": 700.0}]}
+    t3 = st.convergence_test(tie, tb, budget=1000)
+    assert (t3["a_faster"], t3["b_faster"]) == (5, 1)  # a tie counts for neither
     same = st.convergence_test(a, a, budget=1000)
     assert same["p"] == 1.0 and same["mean_diff"] == 0.0
 
@@ -209,6 +213,17 @@ def test_paired_bootstraps_the_differences_not_one_arm():
     assert (up["wins"], up["losses"]) == ((d > 0).sum(), (d < 0).sum())
     flip = st.paired(y, x, seed=11)
     assert flip["mean_difference"] == pytest.approx(-d.mean())
+
+
+def test_paired_bootstraps_whenever_the_differences_differ():
+    """Differences that rise from the first (each at least ``d[0]``) still vary: the
+    CI is the bootstrap's, not the first difference."""
+    d = np.array([0.5, 1.0, 2.0, 3.0, 3.5, 4.0])
+    t = st.paired(d + 10.0, np.full(6, 10.0), seed=2)
+    ref = sps.bootstrap((d,), np.mean, random_state=np.random.default_rng(2),
+                        **st.BOOTSTRAP).confidence_interval
+    assert (t["ci_low"], t["ci_high"]) == pytest.approx((ref.low, ref.high), rel=1e-12)
+    assert t["ci_low"] < t["ci_high"]
 
 
 def test_paired_with_every_difference_the_same():

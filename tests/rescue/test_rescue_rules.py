@@ -206,23 +206,26 @@ def test_draw_scenario_and_its_generators():
 
 
 def test_scenario_features_by_hand():
-    """Four buildings on a line: the features of :data:`FEATURES` computed by hand."""
-    n = 4
+    """Five buildings: the features of :data:`FEATURES` computed by hand, with a wooden
+    neighbour just inside the 40 m radius and one just outside it."""
     city = SimpleNamespace(
-        floors=np.array([1, 3, 2, 1]), material=np.array([0, 1, 0, 0]),
-        area=np.array([100.0, 200.0, 50.0, 400.0]), road_diameter=1000.0,
+        floors=np.array([1, 3, 2, 1, 1]), material=np.array([0, 1, 0, 0, 0]),
+        area=np.array([100.0, 200.0, 50.0, 400.0, 80.0]), road_diameter=1000.0,
         node_dist=np.array([[0.0, 100.0, 300.0], [100.0, 0.0, 200.0], [300.0, 200.0, 0.0]]),
-        station_node=0, access_node=np.array([1, 2, 1, 0]),
-        inflammable=np.array([True, True, True, False]),
-        bx=np.array([0.0, 30.0, 60.0, 300.0]), by=np.zeros(n))
-    f = scenario_features(city, [0, 1])
+        station_node=0, access_node=np.array([1, 2, 1, 0, 1]),
+        inflammable=np.array([True, True, True, False, True]),
+        bx=np.array([0.0, 30.0, 60.0, 300.0, 0.0]), by=np.array([0.0, 0.0, 0.0, 0.0, 39.5]))
+    f = scenario_features(city, [1, 4])
     assert len(f) == len(FEATURES)
-    span = 300.0
+    span = np.hypot(300.0, 39.5)
     want = [2 / 3, 1.0, 0.5,
-            np.mean(np.log1p([100.0, 600.0])) / np.log1p(3000.0),
-            0.1, 0.2,
-            # wooden inflammable neighbours within 40 m (not itself): 0 -> none (30 m is
-            # building 1, steel); 1 -> buildings 0 and 2; per 10
-            np.mean([0.0, 0.2]), 0.2,
-            30.0 / span]
+            np.mean(np.log1p([600.0, 80.0])) / np.log1p(3000.0),
+            0.1, 0.2,  # station to access nodes 2 and 1: 300 and 100 of 1000 m
+            # wooden inflammable buildings within 40 m, not itself, per 10: building 1 has
+            # 0 and 2 (30 m each); building 4 has 0 (39.5 m; 2 is 71.8 m away)
+            0.15, 0.2,
+            np.hypot(30.0, 39.5) / span]
     np.testing.assert_allclose(f, want, rtol=1e-12)
+    one = scenario_features(city, [0])
+    assert one[-1] == 0.0  # one ignition: no spread
+    assert one[6] == pytest.approx(0.1)  # building 4, 39.5 m away (1 is steel)
