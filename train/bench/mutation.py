@@ -277,8 +277,8 @@ BUGS = (
         'disc = [i for i, r in enumerate(base) if r["burning_buildings"] >= threshold]',
         (RESCUE_RULES + "::test_screening_reads_the_fiery_buildings_the_report_names",)),
     Bug("dm_suite's action rows mapped to the live robots", "envs/dm_suite.py",
-        "        for i, a in enumerate(self.agents):\n            if a not in self.par.agents:",
-        "        for i, a in enumerate(self.par.agents):\n            if a not in self.par.agents:",
+        "v = validate_action(self.par.action_space(a), action[i], a)",
+        "v = validate_action(self.par.action_space(a), action[self.par.agents.index(a)], a)",
         ("tests/platform/test_dm_suite_mapping.py",)),
     Bug("the exported trajectories' velocity with the wrong sign", "envs/trajectory_io.py",
         "vel[1:] = pos[1:] - pos[:-1]", "vel[1:] = pos[:-1] - pos[1:]",
@@ -592,6 +592,7 @@ def run_bugs() -> dict:
     tree = base / "tree"
     make_copy(tree)
     t_all = time.time()
+    load0 = os.getloadavg()[0]
     clean: dict[tuple[str, ...], tuple[int, float]] = {}
     rows = []
     for bug in BUGS:
@@ -623,7 +624,8 @@ def run_bugs() -> dict:
               flush=True)
     return {"rows": rows, "command": "python benchmarks/mutation/run.py "
             + " ".join(sys.argv[1:]), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "machine": machine(), "wall_time_s": round(time.time() - t_all, 1)}
+            "machine": machine(), "wall_time_s": round(time.time() - t_all, 1),
+            "load_average_1min": [round(load0, 1), round(os.getloadavg()[0], 1)]}
 
 
 def _bugs_section(bugs: dict | None) -> list[str]:
@@ -633,10 +635,13 @@ def _bugs_section(bugs: dict | None) -> list[str]:
     caught = sum(r["caught"] for r in rows)
     L = ["## One-line bugs of the classes that matter", "",
          "Each class of bug a reviewer of a study looks for, introduced as a one-line change "
-         "(`BUGS` in `benchmarks/mutation/run.py`'s module), its tests run once clean (they "
-         "pass) and once with the bug, the file then restored: "
-         f"`{bugs['command']}`, {bugs['date']}, {bugs['machine']}, {bugs['wall_time_s']:.0f} s "
-         f"in all. {caught} of {len(rows)} are caught (pytest fails).", "",
+         "(`BUGS` in `mjrescue.train.bench.mutation`) in a copy of the tree, its tests run "
+         "there once clean (they pass) and once with the bug, the file then restored: "
+         f"`{bugs['command']}`, {bugs['date']}, {bugs['machine']}, shared with other work "
+         + (f"(load average {bugs['load_average_1min'][0]}-{bugs['load_average_1min'][1]}), "
+            if bugs.get("load_average_1min") else "")
+         + f"{bugs['wall_time_s']:.0f} s in all. {caught} of {len(rows)} are caught "
+         "(pytest fails).", "",
          "| class of bug | where | the change | caught by | with the bug |", "|---|---|---|---|---|"]
     for r in rows:
         change = f"`{r['before']}` -> `{r['after']}`".replace("|", "\\|").replace("\n", " ")
