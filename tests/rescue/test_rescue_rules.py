@@ -154,14 +154,14 @@ def test_screening_reads_the_fiery_buildings_the_report_names():
                      "burnt_out": 100 - fiery[i]}
                     for i in (t.params["scenario"]["index"] for t in trials)]
 
-    B = dict(suite_eval=2, suite_val=1, suite_train=1, max_candidates=10, screen_batch=4,
+    B = dict(suite_eval=2, suite_val=2, suite_train=1, max_candidates=10, screen_batch=4,
              n_cycles=10)
     S = rt.build_suites(Run(), sim, B, seed=3, parallel=False)
     assert S["threshold"] == 25.0
     assert Run.calls == [[0, 1, 2, 3], [4, 5, 6, 7]]  # stops once the suites are full
     assert [sc["index"] for sc in S["eval"]] == [0, 2]
-    assert [sc["index"] for sc in S["val"]] == [4]
-    assert [sc["index"] for sc in S["train"]] == [5]
+    assert [sc["index"] for sc in S["val"]] == [4, 5]
+    assert [sc["index"] for sc in S["train"]] == [7]
     assert S["trivial"] == [1, 3, 6] and S["padded"] == 0
     assert [r["fiery_buildings"] for r in S["eval_base"]] == [30, 25]
     assert all(sc["suite_seed"] == rt.SUITE_SEED0 + 3 for sc in S["screened"])
