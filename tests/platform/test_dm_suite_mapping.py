@@ -63,3 +63,30 @@ def test_a_robot_that_left_second_keeps_the_others_rows():
     np.testing.assert_array_equal(sent["agent_2"], np.float32([-0.5, 0.0]))
     assert "agent_1" not in sent
     env.close()
+
+
+def test_specs_and_keyword_arguments():
+    """Domain and task may be named; a discrete task's actions are 0..4; the discount
+    spans [0, 1] (0 on an episode every robot ended); the physics view is built once per
+    MuJoCo data, not on every read."""
+    env = dm_suite.load(domain="evacuation", task="complex", seed=0)
+    assert env.par.config.layout == "complex"
+    d = env.discount_spec()
+    assert (d.minimum, d.maximum, d.shape) == (0.0, 1.0, ())
+    assert env.physics is env.physics
+    env.close()
+    disc = dm_suite.load("formation", discrete=True)
+    a = disc.action_spec()
+    assert (a.dtype, a.shape, int(a.minimum), int(a.maximum)) == (np.int64, (3,), 0, 4)
+    disc.close()
+
+
+def test_an_episode_every_robot_ended_has_discount_zero():
+    env = dm_suite.load("evacuation", "simple", seed=0)
+    env.reset()
+    for i in range(2):
+        _send_into_danger(env, i)
+    ts = env.step(np.zeros((2, 2)))
+    assert ts.last() and ts.discount == 0.0
+    env.discount_spec().validate(ts.discount)
+    env.close()
