@@ -160,6 +160,10 @@ def test_wilcoxon_is_two_sided_both_ways(d, p):
 def test_wilcoxon_without_differences_is_one():
     assert st.wilcoxon_p([3.0, 4.0], [3.0, 4.0]) == 1.0
     assert st.wilcoxon_p(np.zeros(5)) == 1.0
+    # every difference the same non-zero value is a difference, tested as scipy tests it
+    for v in (-1.0, 1.0, 2.5):
+        p = st.wilcoxon_p(np.full(6, v))
+        assert p == pytest.approx(sps.wilcoxon(np.full(6, v)).pvalue) and p < 0.05
 
 
 def test_convergence_test_counts_a_trial_that_never_settles_as_budget_plus_a_chunk():
