@@ -62,6 +62,7 @@ def test_anova_is_type_iii_on_unbalanced_cells():
     assert list(tab.index) == ["environment", "condition", "environment:condition", "Residual"]
     assert tab.loc["Residual", "sum_sq"] == pytest.approx(sse)
     assert tab.loc["Residual", "df"] == dfr
+    assert tab.loc["Residual", "mean_sq"] == pytest.approx(sse / dfr, rel=1e-12)
     for src in ("environment", "condition", "environment:condition"):
         ss = _sse(_design(df, drop=src)[0], y)[0] - sse
         f = ss / (sse / dfr)
