@@ -40,13 +40,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
-
 
 from ..presets import formation as _presets  # noqa: F401  (the presets, registered)
 from ..runio import atomic_write_text, read_json
 from .. import trainer
 from ..formation_study import evaluate_formation, experiment_env_kwargs
+from .stats import iqm_ci, wilcoxon_p
+from .stats import iqm_ci
 from .toolkit import ReportRun, csv_text, fmt, md_table, pyplot, study_report
 
 EXPERIMENT = 2
@@ -134,19 +134,6 @@ def _scripted() -> list[dict]:
                     "mean_reward": res["mean_reward"], "success_rate": res["success_rate"],
                     "obstacle_collision_frequency": res["obstacle_collision_frequency"]})
     return out
-
-
-def _iqm_ci(x: np.ndarray, seed: int) -> tuple[float, float, float]:
-    """The interquartile mean over seeds with a 95 % percentile-bootstrap CI (one task, so
-    the stratified bootstrap of ``rliable`` is the plain one over seeds)."""
-    x = np.asarray(x, float)
-    iqm = float(stats.trim_mean(x, 0.25))
-    if len(x) < 2 or np.ptp(x) == 0:
-        return iqm, iqm, iqm
-    res = stats.bootstrap((x,), lambda v, axis=-1: stats.trim_mean(v, 0.25, axis=axis),
-                          n_resamples=5000, confidence_level=0.95, method="percentile",
-                          random_state=np.random.default_rng(seed))
-    return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def _trials(run: ReportRun, B: dict, stage: str, labels, seeds) -> list:
@@ -237,7 +224,7 @@ def _summary_of(label: str, mine: list[dict], fc: dict, seed: int) -> dict:
     it = np.array([r["iterations_to_goal"] if r["success_rate"] == 1 else np.inf
                    for r in mine], float)
     rew = np.array([r["reward_vs_fc"] for r in mine], float)
-    iqm, lo, hi = _iqm_ci(rew, seed)
+    iqm, lo, hi = iqm_ci(rew, seed)
     s = {"candidate": label, "seeds": len(mine),
          "all_reach_goal": bool(np.all(np.isfinite(it))),
          "median_iterations": float(np.median(it)),
