@@ -25,7 +25,10 @@ def _untrained(algo: str, exp: int, seed: int = 0):
     from mjrescue.train import registry
 
     preset = registry.get_preset(f"formation-exp{exp}")
-    kw = env_kwargs_for(exp, algo, max_steps=40)
+    from mjrescue.envs.formation.env import VERSIONS
+    from mjrescue.train.formation_study import VERSION
+
+    kw = {**VERSIONS[VERSION], **env_kwargs_for(exp, algo, max_steps=40)}  # the presets' env
     venv = make_train_vec(preset, 1, {k: v for k, v in kw.items()
                                       if k in ("discrete", "max_steps")})
     try:
