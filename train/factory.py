@@ -552,6 +552,43 @@ def recorded_env_id(config) -> str | None:
     return env_id if isinstance(env_id, str) else None
 
 
+#: The classes a run's config.json may name in its learner settings, by their dotted
+#: names (``config_jsonable``'s form): read by name from this list, so nothing loaded
+#: from a file imports or runs code.
+NAMED_ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "Sigmoid", "GELU", "SiLU", "Identity")
+
+
+def recorded_algo_kwargs(train: dict, source) -> dict | None:
+    """The learner settings a run trained with (config.json's ``train.algo_kwargs``,
+    written when it started), with activation classes read back by name; None for a
+    run that did not record them. A run keeps its own settings when a preset changes
+    later (e.g. the formation study's PPO moving to one trunk)."""
+    from .runio import RunError
+
+    kw = train.get("algo_kwargs")
+    if not isinstance(kw, dict):
+        return None
+    names = {f"torch.nn.modules.activation.{n}": n for n in NAMED_ACTIVATIONS}
+    names.update({f"torch.nn.modules.linear.{n}": n for n in ("Identity",)})
+
+    def decode(v, key):
+        if isinstance(v, dict):
+            return {k: decode(x, k) for k, x in v.items()}
+        if isinstance(v, list):
+            return [decode(x, key) for x in v]
+        if key == "activation_fn" and isinstance(v, str):
+            if v not in names:
+                raise RunError(f"{source}: train.algo_kwargs names activation_fn {v!r}, "
+                               f"not one of torch.nn's {', '.join(NAMED_ACTIVATIONS)}; the "
+                               "file is damaged or not written by mjrescue")
+            import torch as th
+
+            return getattr(th.nn, names[v])
+        return v
+
+    return decode(kw, None)
+
+
 def run_settings(train: dict, source, env_id: str | None = None
                  ) -> tuple[registry.Preset, str, dict, dict]:
     """``(preset, algo, env_kwargs, algo_kwargs)`` of a run from config.json's ``train``
@@ -574,8 +611,10 @@ def run_settings(train: dict, source, env_id: str | None = None
     preset = registry.run_preset(train["preset"], env_id)
     algo = train["algo"]
     algo_class(algo)
-    algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
-    algo_kwargs.update(train.get("hp_overrides", {}))
+    algo_kwargs = recorded_algo_kwargs(train, source)
+    if algo_kwargs is None:  # a run folder from before the settings were recorded
+        algo_kwargs = copy.deepcopy(preset.algo_kwargs.get(algo, {}))
+        algo_kwargs.update(train.get("hp_overrides", {}))
     env_kwargs = {**preset.env_kwargs, **preset.algo_env_kwargs.get(algo, {}),
                   **train.get("env_overrides", {})}
     return preset, algo, env_kwargs, algo_kwargs

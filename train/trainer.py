@@ -73,6 +73,8 @@ agents and ``n_copies`` copies advances ``3 * n_copies`` timesteps per env step.
 
 from __future__ import annotations
 
+import dataclasses
+
 import os
 import sys
 import time
@@ -88,7 +90,7 @@ from .evaluation import evaluate_policy, record_video
 from .factory import (ALGOS, DISCRETE_ONLY, LR_SCHEDULES, OFF_POLICY, VECNORMALIZE_FILE,  # noqa: F401
                       LinearSchedule, SB3Policy, algo_class, config_fields, find_vecnormalize,
                       load_model, load_replay_buffer, load_vecnormalize, make_train_vec,
-                      new_model, parse_env_overrides, parse_hp, recorded_env_id,
+                      new_model, parse_env_overrides, parse_hp, recorded_algo_kwargs, recorded_env_id,
                       save_replay_buffer, save_vecnormalize)
 from .run_config import (normalize_flags, BASELINES_CHECK_EVERY, BASELINES_METRIC,  # noqa: F401
                          BEST_RULES,
@@ -639,7 +641,7 @@ def load_run_config(out: str | Path) -> TrainConfig:
     for key in ("env_overrides", "hp_overrides"):
         if not isinstance(t.get(key, {}), dict):
             raise RunError(f"--resume: {path}: train.{key} is not an object")
-    return resolve_config(
+    cfg = resolve_config(
         t["preset"], out, algo=t["algo"], timesteps=t["timesteps"], seed=t["seed"],
         n_copies=t["n_copies"], checkpoint_every=t["checkpoint_every"],
         eval_every=t["eval_every"], eval_episodes=t["eval_episodes"],
@@ -648,6 +650,8 @@ def load_run_config(out: str | Path) -> TrainConfig:
         best_metric=t.get("best_metric"), best_rule=str(t.get("best_rule", "eval")),
         env_overrides=t.get("env_overrides", {}),
         hp_overrides=t.get("hp_overrides", {}), env_id=recorded_env_id(data))
+    recorded = recorded_algo_kwargs(t, path)  # the run goes on with its own settings
+    return cfg if recorded is None else dataclasses.replace(cfg, algo_kwargs=recorded)
 
 
 def resume(out: str | Path, progress: bool | None = None, preset: str | None = None,

@@ -523,8 +523,9 @@ def test_presets_are_the_study_tables():
     assert p10.env_kwargs["discrete"] and p10.algo_kwargs["ddqn"]["policy_kwargs"] == {
         "net_arch": []}
     ppo = registry.get_preset("formation-exp2").algo_kwargs["ppo"]
-    # l = 2048 env steps per update: 256 steps of each of the 8 batched copies
-    assert (ppo["n_steps"] * registry.get_preset("formation-exp2").n_copies, ppo["n_epochs"],
+    # l = 2048 env steps per update: whole 2048-step segments of the one env PPO trains on
+    assert (ppo["n_steps"] * registry.get_preset("formation-exp2").algo_n_copies["ppo"],
+            ppo["n_epochs"],
             ppo["gae_lambda"], ppo["clip_range"], ppo["ent_coef"]) == (2048, 2, 1.0, 0.15, 0.1)
     assert "formation" in registry.REPORTS
     assert all(registry.get_preset(f"formation-exp{e}").env_id == "pz:formation_v1"
@@ -595,7 +596,7 @@ def test_interrupted_training_continues_from_its_checkpoint(tmp_path, monkeypatc
     from mjrescue.train.reports.formation_grid import train_run
 
     # the preset's batched VecEnv: 8 copies x 3 robots x 4 steps = 96 per rollout
-    kw = dict(hp={"n_steps": 4, "lr_schedule": "linear"}, checkpoint_every=96,
+    kw = dict(hp={"n_steps": 4, "lr_schedule": "linear"}, checkpoint_every=96, n_copies=8,
               eval_every=96, eval_episodes=1, best_metric="mean_reward",
               env_overrides={"max_steps": 30})
     calls = {"n": 0}

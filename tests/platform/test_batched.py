@@ -378,7 +378,7 @@ def test_batched_presets_keep_the_study_update_sizes():
 
     registry.load_all()
     p = registry.get_preset("formation-exp7")
-    venv = make_train_vec(p, p.n_copies, {"max_steps": 20})
+    venv = make_train_vec(p, p.algo_n_copies["ppo"], {"max_steps": 20})
     try:
         ppo = new_model("ppo", p.algo_kwargs["ppo"], venv, 0)
         assert ppo.n_steps * ppo.n_envs == 2048 * 3 and ppo.batch_size == 2048 * 3 // 4

@@ -71,7 +71,11 @@ def test_bench_train_section_writes_training_rates(tmp_path, monkeypatch):
     for key in ("train_ppo_agent_steps_per_s", "train_ddqn_agent_steps_per_s",
                 "train_ppo_learning_agent_steps_per_s", "train_readme_wall_s"):
         assert m[key] > 0, key
-    assert m["train_ppo_batched"] == 1 and m["train_ppo_n_copies"] == 8
+    from mjrescue.train import registry
+
+    exp2 = registry.get_preset("formation-exp2")  # the copies `mjrescue train` uses for PPO
+    assert m["train_ppo_batched"] == 1 and \
+        m["train_ppo_n_copies"] == exp2.algo_n_copies.get("ppo", exp2.n_copies)
     assert 0 < m["train_readme_outside_learning_share"] < 1
     if m["train_chain_installed"]:  # the chain, interleaved: its rates and the ratios
         for algo in ("ppo", "ddqn"):

@@ -8,11 +8,13 @@ Sources of the expected values (typed here, never imported from the code under t
 - formation: seed ``002`` (the formation thesis), section 3.6.1 (DDQN: lr 5e-4, gamma
   0.99, replay 50 000, batch 32, one hidden layer of 64 tanh, 5 actions), 3.6.2 (PPO:
   l = 2048, K = 2, lambda = 1, eps = 0.15, c1 = 0.5, c2 = 0.1, lr 5e-4, gamma 0.99, two
-  hidden layers of 64 tanh for the policy and for the value network, 2 continuous
-  outputs), 3.8 (DDQN with no hidden layer), tables 3.1 and 3.2; OpenAI Baselines'
+  hidden layers of 64 tanh, the policy and value networks "only had different output
+  layers": one trunk, 2 continuous outputs; PPO2 clips the value with the same eps),
+  3.8 (DDQN with no hidden layer), tables 3.1 and 3.2; OpenAI Baselines'
   ``deepq.learn`` defaults for what the thesis leaves to them (``shared/reference/
   formation.md``: learning_starts 1000, target update 500, exploration 0.1 to 0.02,
-  train_freq 1);
+  train_freq 1), counted in steps of the thesis' one 3-robot env, i.e. 3 transitions
+  (agent-steps) per step and gradient step: 3000 and 1500 agent-steps;
 - evacuation (physical layer): the study's simple room (10 x 10 m) and two
   collaborating agents (seed ``001``, ``shared/reference/evacuation.md``); the PPO
   settings are the preset's own, stated in its module (the study learns tabular);
@@ -45,7 +47,7 @@ THESIS_PPO = {"n_epochs": 2, "gae_lambda": 1.0, "clip_range": 0.15, "vf_coef": 0
               "ent_coef": 0.1, "learning_rate": 5e-4, "gamma": 0.99,
               "rollout_env_steps": 2048, "minibatches": 4}
 THESIS_DQN = {"learning_rate": 5e-4, "gamma": 0.99, "buffer_size": 50_000, "batch_size": 32,
-              "learning_starts": 1000, "target_update_interval": 500,
+              "learning_starts": 3 * 1000, "target_update_interval": 3 * 500,
               "exploration_fraction": 0.1, "exploration_final_eps": 0.02, "train_freq": 1}
 EVAC_PPO = {"n_steps": 256, "batch_size": 512, "n_epochs": 4, "learning_rate": 1e-4,
             "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.1, "ent_coef": 0.0,
@@ -144,11 +146,15 @@ def _check_formation(preset, venv, model, algo, expect, n_obs):
         t = THESIS_PPO
         assert isinstance(venv.action_space, gymnasium.spaces.Box)
         assert venv.action_space.shape == (2,)
+        # one trunk of two 64-unit tanh layers; policy and value differ in their outputs
+        assert model.policy.share_features_extractor
+        assert _layers(model.policy.features_extractor.net) == [("Flatten",)] + \
+            _tanh_mlp(n_obs, [64, 64])
         ext = model.policy.mlp_extractor
-        assert _layers(ext.policy_net) == _tanh_mlp(n_obs, [64, 64])
-        assert _layers(ext.value_net) == _tanh_mlp(n_obs, [64, 64])
+        assert _layers(ext.policy_net) == [] and _layers(ext.value_net) == []
         assert _layers([model.policy.action_net]) == [("Linear", 64, 2)]
         assert _layers([model.policy.value_net]) == [("Linear", 64, 1)]
+        assert model.clip_range_vf(1.0) == t["clip_range"]
         assert model.n_epochs == t["n_epochs"]
         assert model.gae_lambda == t["gae_lambda"]
         assert model.clip_range(1.0) == t["clip_range"]

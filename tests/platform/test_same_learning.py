@@ -46,9 +46,16 @@ def train_case(name: str, out: Path) -> dict[str, np.ndarray]:
     from mjrescue.train.factory import load_model
 
     preset, algo, steps, hp, env, every = CASES[name]
+    extra = {}
+    if preset.startswith("formation-exp"):
+        # the study presets as they were when the reference was recorded: formation_v0,
+        # PPO on the 8 batched copies with two separate networks, unscaled returns
+        extra = dict(env_id="pz:formation_v0", n_copies=8)
+        if algo == "ppo":
+            hp = {**hp, "shared_trunk": False, "clip_range_vf": None, "vec_normalize": False}
     cfg = trainer.resolve_config(preset, out, algo=algo, timesteps=steps, seed=3,
                                  eval_every=every, eval_episodes=3, checkpoint_every=every,
-                                 progress=False, hp_overrides=hp, env_overrides=env)
+                                 progress=False, hp_overrides=hp, env_overrides=env, **extra)
     trainer.train(cfg)
     model = load_model(algo, out / "model.zip", trust=True)
     return {f"{name}/{k}": v.detach().cpu().numpy().copy()

@@ -13,7 +13,7 @@ def _ratio(a, b):
 
 def vecenv(w, r: "_Runs") -> None:
     """Section 2: the batched VecEnv against VMAS on the CPU, its table."""
-    from .doc import _before, f, gpu_section, profile_head  # (doc imports this)
+    from .doc_common import _before, f, gpu_section, profile_head
 
     g = r.m.get
     bm, bg = _before(r.args)
@@ -59,7 +59,7 @@ def vecenv(w, r: "_Runs") -> None:
 
 def vecenv_1024(w, r: "_Runs") -> None:
     """Section 2 continued: 1024 copies, the task step against the physics, the floor."""
-    from .doc import _before, f, gpu_section, profile_head  # (doc imports this)
+    from .doc_common import _before, f, gpu_section, profile_head
 
     g, run = r.m.get, r.run
     bm, bg = _before(r.args)
@@ -126,7 +126,7 @@ def vecenv_1024(w, r: "_Runs") -> None:
 
 def vecenv_profile(w, r: "_Runs") -> None:
     """Section 2 continued: the 64-copy profile, evacuation, torch's threads."""
-    from .doc import _before, f, gpu_section, profile_head  # (doc imports this)
+    from .doc_common import _before, f, gpu_section, profile_head
 
     g, run = r.m.get, r.run
     cores = g("cpu_count", 2)
@@ -147,7 +147,7 @@ def vecenv_profile(w, r: "_Runs") -> None:
 
 def training(w, r: "_Runs") -> None:
     """Section 2b (GPU) and section 3: PPO, and ``mjrescue train`` against the chain."""
-    from .doc import _before, f, gpu_section, profile_head  # (doc imports this)
+    from .doc_common import _before, f, gpu_section, profile_head
 
     g, args, run = r.m.get, r.args, r.run
     bm, bg = _before(args)
