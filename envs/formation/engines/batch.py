@@ -33,6 +33,8 @@ to date; their ``MjData`` (``qpos``, ``qvel``, ``time``) and step count are.
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 import warnings
 
@@ -53,6 +55,19 @@ from .single import engine_reference
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 #: copies from which the post-physics kernel spreads the copies over threads
 PARALLEL_FROM = 16
+
+# numba's threading layer for batch_post_all, unless the user chose one: ``workqueue``
+# (numba's own). Its default on Linux, OpenMP (GNU), busy-waits for the other threads
+# of a parallel region, and on a machine whose cores other processes hold that wait
+# costs more than the work: at 64 copies, medians of 15 interleaved rounds under a
+# load average of 15 on 2 cores, 1449 us per copy-step with OpenMP against 224 us
+# serial and 102 us with workqueue (1024 copies: 197, 149 and 113 us). The layer is
+# process-wide and chosen at the first parallel call; nothing else in mjrescue runs
+# one. Workqueue is not safe to enter from two threads at once: _PARALLEL_LOCK
+# serializes the calls.
+if not os.environ.get("NUMBA_THREADING_LAYER") and numba.config.THREADING_LAYER == "default":
+    numba.config.THREADING_LAYER = "workqueue"
+_PARALLEL_LOCK = threading.Lock()
 
 
 def supported(env) -> bool:
@@ -303,8 +318,9 @@ class FormationBatch:
                 self.ints, self.floats, self.prm, v._dist, v._gid, v._pow, self.pnt, wn, wi,
                 wc, self.beh, self.keeps, self.terms, self.obs, self.flags, self.bounds)
         if self.parallel:  # the copies spread over numba's threads, in one call
-            numba.set_num_threads(self.nthread)
-            batch_post_all(*args)
+            with _PARALLEL_LOCK:
+                numba.set_num_threads(self.nthread)
+                batch_post_all(*args)
         else:
             batch_post(0, K, *args)
         v._state0[:] = final
