@@ -10,8 +10,9 @@ one run folder that ``benchmarks/write_doc.py`` reads (``--before-run`` for the 
 The other checkout runs its own code with its own ``mjrescue.train.bench`` (copy this
 package into it to measure the old code with the same bench). Each section still runs
 in its own fresh process (``mjrescue bench --sections NAME``); a merged folder has the
-union of the sections' ``metrics.json`` (and the ratios made across sections,
-:func:`~.suite.derived`), their profiles, and a ``config.json`` whose command names
+union of the ``metrics.json`` of every section its ``sections/`` holds (a rerun of some
+sections replaces theirs and keeps the others), the ratios made across sections
+(:func:`~.suite.derived`), their profiles, and a ``config.json`` whose command names
 this module and whose load averages are each section's own.
 """
 
@@ -83,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
             walls[t] += time.perf_counter() - t0
     q = " --quick" if args.quick else ""
     for t, (py, out) in enumerate(trees):
-        parts = [out / "sections" / n for n in names if (out / "sections" / n /
+        # every section the folder holds (a rerun of some sections keeps the others)
+        parts = [out / "sections" / n for n in SUITE if (out / "sections" / n /
                                                          "metrics.json").exists()]
         merge(parts, out, f"python -m mjrescue.train.bench.interleave{q} (sections of "
               f"`mjrescue bench{q}` with {py}, alternating with the other checkout)",
