@@ -189,3 +189,27 @@ def test_doc_writes_every_part_of_the_page_in_order(tmp_path):
     assert at == sorted(at)
     assert "| `ratio_vs_mpe2` | 6.5 | >= 10 | **no** |" in page
     assert "| formation | 321 |" in page and "No GPU figures exist" in page
+
+
+def test_interleave_merges_the_sections_of_a_checkout(tmp_path):
+    """``mjrescue.train.bench.interleave``: each checkout's section folders become one run
+    folder, with the ratio made across two sections and each section's own load."""
+    from mjrescue.train.bench.interleave import merge
+
+    parts = []
+    for name, m in (("batched", {"ours_batched_1024_env_steps_per_s": 300.0,
+                                 "wall_time_s": 2.0}),
+                    ("vmas", {"vmas_1024_env_steps_per_s": 100.0, "wall_time_s": 1.0})):
+        d = tmp_path / "sections" / name
+        d.mkdir(parents=True)
+        (d / "metrics.json").write_text(json.dumps(m))
+        (d / "config.json").write_text(json.dumps({"command": "x", "machine": "m",
+                                                   "load_average": {name: "1 2 3"}}))
+        (d / f"profile_{name}.txt").write_text("p")
+        parts.append(d)
+    m = merge(parts, tmp_path, "interleaved", "2026-01-01 00:00:00", 5.0)
+    assert m["ratio_vs_vmas_1024"] == 3.0 and m["wall_time_s"] == 5.0
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["load_average"] == {"batched": "1 2 3", "vmas": "1 2 3"}
+    assert cfg["sections"] == ["batched", "vmas"] and cfg["command"] == "interleaved"
+    assert (tmp_path / "profile_vmas.txt").exists()
