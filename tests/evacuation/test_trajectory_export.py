@@ -76,3 +76,50 @@ def test_bad_input_is_one_clear_error(tmp_path):
         write_jupedsim_sqlite(tmp_path / "x.sqlite", np.zeros((3, 2)), 10.0, "POLYGON EMPTY")
     with pytest.raises(ValueError, match="fps must be > 0"):
         write_jupedsim_sqlite(tmp_path / "x.sqlite", np.zeros((3, 1, 2)), 0.0, "POLYGON EMPTY")
+
+
+def test_walkable_area_point_by_point():
+    """A hand-built scene: a wall cuts a 2 m strip off the right (the smaller part is
+    dropped), a box, a box turned by 45 degrees, a circle and a static threat's core are
+    holes; a moving threat is not."""
+    from types import SimpleNamespace as NS
+
+    from shapely import wkt as swkt
+    from shapely.geometry import Point
+
+    still = NS(kind="static")
+    scene = NS(arena=NS(width=10.0, height=10.0),
+               walls=[NS(x0=8.0, y0=0.0, x1=8.0, y1=10.0, thickness=0.1)],
+               boxes=[NS(x=2.0, y=2.0, half_x=0.5, half_y=0.5, yaw=0.0),
+                      NS(x=2.0, y=5.0, half_x=0.5, half_y=0.5, yaw=np.pi / 4)],
+               circles=[NS(x=5.0, y=7.0, radius=1.0)],
+               threats=[NS(x=5.0, y=2.0, half_x=1.0, half_y=0.5, motion=still),
+                        NS(x=2.0, y=8.0, half_x=0.5, half_y=0.5, motion=NS(kind="path"))])
+    area = swkt.loads(walkable_area_wkt(scene))
+    assert area.geom_type == "Polygon"
+    holes = [(1.51, 1.51), (2.49, 2.49), (1.51, 2.49), (2.49, 1.51),  # the box's corners
+             (2.65, 5.0), (2.0, 5.65),                                # the turned box's tips
+             (5.0, 7.0), (5.0, 7.95),                                 # the circle
+             (4.05, 2.0), (5.95, 2.0), (5.0, 2.45), (5.0, 1.55),      # the threat's core
+             (8.0, 5.0), (9.0, 5.0)]                                  # the wall, the strip
+    free = [(1.45, 2.0), (2.55, 2.0), (2.0, 1.45), (2.0, 2.55),
+            (2.45, 5.45), (1.55, 4.55),                               # outside the diamond
+            (5.0, 8.05), (3.95, 2.0), (5.0, 2.55), (2.0, 8.0), (7.9, 5.0)]
+    for p in holes:
+        assert not area.contains(Point(p)), p
+    for p in free:
+        assert area.contains(Point(p)), p
+
+
+def test_geometry_hash_is_stable(tmp_path):
+    """The geometry's key is the first 8 bytes of its WKT's BLAKE2b, modulo 2^62 (the same
+    in every process, unlike Python's ``hash``)."""
+    import hashlib
+
+    wkt = "POLYGON ((0 0, 4 0, 4 3, 0 0))"
+    want = int.from_bytes(hashlib.blake2b(wkt.encode(), digest_size=8).digest(),
+                          "big") % (2 ** 62)
+    for k in range(2):
+        path = write_jupedsim_sqlite(tmp_path / f"h{k}.sqlite", np.zeros((2, 1, 2)), 10.0, wkt)
+        _, _, geo, frames = _rows(path)
+        assert geo == [(want, wkt)] and {h for _, h in frames} == {want}
