@@ -191,6 +191,7 @@ MODULES = (
            "the physical evacuation env: the scene, the danger rules, the reward terms and "
            "the episode metrics of the evacuation-physical report",
            ("tests/evacuation/test_evacuation_physical.py",
+            "tests/evacuation/test_physical_rules.py",
             "tests/platform/test_reward_terms.py::test_physical_evacuation_terms",
             "tests/reliability/test_bounds.py", "tests/platform/test_dm_suite_mapping.py"),
            sample=40),
