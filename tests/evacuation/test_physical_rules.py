@@ -100,3 +100,24 @@ def test_a_random_threat_starts_a_cell_clear_of_starts_and_exits():
                 break
         assert got == want and len(want) > 10
     env.close()
+
+
+def test_static_danger_is_the_core_and_a_one_cell_ring():
+    """The study: a threat of 2 x 3 cells, "one cell around it is the danger area"."""
+    env = EvacuationParallelEnv(layout="simple")
+    env.reset(seed=0)
+    (t,) = [t for t in env.scene.threats if t.motion.kind == "static"]
+    assert (2 * t.half_x, 2 * t.half_y, t.danger_margin) == (2.0, 3.0, 1.0)
+    np.testing.assert_allclose(env._danger_rects()[0],
+                               [t.x - 2.0, t.y - 2.5, t.x + 2.0, t.y + 2.5])
+    env.close()
+
+
+def test_episode_metrics_come_on_the_last_step_only():
+    env = EvacuationParallelEnv(layout="simple", max_steps=5)
+    env.reset(seed=0)
+    for k in range(1, 6):
+        _, _, term, trunc, info = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+        assert all(("episode_metrics" in i) == (k == 5) for i in info.values()), k
+    assert all(trunc.values()) and not any(term.values())
+    env.close()
