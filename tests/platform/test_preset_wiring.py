@@ -101,6 +101,11 @@ CASES = [*_formation_cases(),
          pytest.param("rescue-dqn", "dqn", dict(env=RESCUE_MAP, default=True), id="rescue-dqn")]
 
 
+#: The presets' default budgets (agent-steps) and env copies, as their modules state them.
+BUDGETS = {"formation": (300_000, 8, "batched"), "evacuation": (150_000, 4, "parallel"),
+           "rescue": (50_000, 1, "parallel")}
+
+
 def _built(name: str, algo: str):
     preset = registry.get_preset(name)
     cfg = resolve_config(name, "unused", algo=algo)
@@ -121,6 +126,9 @@ def test_every_study_preset_is_in_the_table():
 @pytest.mark.parametrize("name, algo, expect", CASES)
 def test_the_built_learner_and_env_are_the_studys(name, algo, expect):
     preset, cfg, venv, model = _built(name, algo)
+    steps, copies, vec = BUDGETS[name.split("-")[0]]
+    assert (preset.timesteps, cfg.timesteps, preset.n_copies, preset.vec) == (
+        steps, steps, copies, vec)
     try:
         env = venv.envs[0]
         config = env.config
