@@ -48,7 +48,7 @@ from mjrescue.models.builder import AgentSpec, build_scene, scene_xml
 from mjrescue.models.scene import Scene
 
 from .config import make_config
-from .rendering import Overlays, SceneRenderer
+from .rendering import HumanViewer, Overlays, SceneRenderer
 from .sensing import RaySensor
 
 _BAD_WARNINGS = (
@@ -140,7 +140,8 @@ class DataViews(NamedTuple):
 class PhysicalParallelEnv(ParallelEnv):
     """Common machinery of the MuJoCo point-mass tasks (see the module docstring)."""
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "base"}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 10,
+                                "name": "base"}
     config_cls: type = None  # set by subclasses
 
     #: physics step (s), physics steps per env step (dt = timestep * frame_skip) and
@@ -188,6 +189,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self._np_random = None
         self._np_random_seed = None
         self._renderer: SceneRenderer | None = None
+        self._viewer: HumanViewer | None = None
         self._parked = np.zeros((self.n, 2))
         self.left_at = np.full((self.n, 2), np.nan)
         """Where each robot stood when it left the episode (NaN while it is in it)."""
@@ -311,6 +313,8 @@ class PhysicalParallelEnv(ParallelEnv):
         self._sense()
         obs = self._observe_all()
         infos = {a: self._reset_info(self.agent_id[a]) for a in self.agents}
+        if self.render_mode == "human":
+            self._show()
         return obs, infos
 
     def _observe_all(self) -> dict[str, np.ndarray]:
@@ -339,7 +343,10 @@ class PhysicalParallelEnv(ParallelEnv):
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # frame_skip steps in one call
         if self.kinematics_after_step:
             mujoco.mj_kinematics(self.model, self.data)
-        return self._finish_step(self._physics_error())
+        out = self._finish_step(self._physics_error())
+        if self.render_mode == "human":
+            self._show()
+        return out
 
     # The two halves of ``step`` around the physics, shared with the batched
     # VecEnv (:mod:`mjrescue.envs.batched`), which steps many copies' physics in
@@ -477,10 +484,29 @@ class PhysicalParallelEnv(ParallelEnv):
 
     # -------------------------------------------------------------- rendering
     def render(self):
+        """``rgb_array``: the frame of the current state (:meth:`render_frame`);
+        ``human``: the state drawn in a window (:meth:`_show`, which ``reset`` and
+        ``step`` also call, as Gymnasium's ``human`` mode asks), returns None."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called with render_mode=None")
             return None
+        if self.render_mode == "human":
+            self._show()
+            return None
         return self.render_frame()
+
+    def _show(self) -> None:
+        """``render_mode="human"``: the current state, with the frames' overlays, in the
+        window (:class:`~mjrescue.envs.rendering.HumanViewer`, opened on first use)."""
+        if self._viewer is None:
+            self._viewer = HumanViewer(self.model, self.data,
+                                       camera=getattr(self.config, "render_camera", "top"),
+                                       fps=self.metadata["render_fps"])
+        ov = None
+        if getattr(self.config, "render_overlays", True):
+            ov = self._overlays() or Overlays()
+            self._trail_overlays(ov)
+        self._viewer.show(ov)
 
     def render_frame(self, camera: str | None = None, overlays: bool | None = None) -> np.ndarray:
         """An RGB frame ``(H, W, 3)`` uint8 of the current state."""
@@ -513,6 +539,9 @@ class PhysicalParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if getattr(self, "_viewer", None) is not None:
+            self._viewer.close()
+            self._viewer = None
 
 
 def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarray:

@@ -96,6 +96,138 @@ class SceneRenderer:
             pass
 
 
+HUMAN_HELP = (
+    "render_mode='human' opens a window through MuJoCo's viewer (GLFW), which found no "
+    "display ({why}). Run on a desktop, or under a virtual one (`xvfb-run -a python ...`, "
+    "Debian's xvfb package), or render frames with render_mode='rgb_array' "
+    "(mjrescue.envs.rendering.notebook_video shows them in a notebook)."
+)
+
+
+class HumanViewer:
+    """``render_mode="human"``: the scene in a window, MuJoCo's passive viewer
+    (``mujoco.viewer.launch_passive``), updated once per env step.
+
+    The window shows the env's ``MjData`` through the frames' camera (``top`` unless
+    the config names another), the same geom and site groups as the offscreen frames,
+    and the env's overlays (trails, sensor rings, routes) as scene geoms of the
+    viewer's ``user_scn``: dots as spheres, segments as lines (``mjv_connector``).
+    :meth:`show` waits until ``1 / fps`` s have passed since the last one, so an
+    episode plays at the speed of its videos (Gymnasium's MuJoCo envs also pace their
+    ``human`` frames to ``metadata["render_fps"]``). A window the user closed is left
+    closed and the episode goes on. The display is checked first
+    (:func:`display_problem`): MuJoCo's viewer ends the whole process when GLFW finds
+    none, so this raises a ``RuntimeError`` (:data:`HUMAN_HELP`) instead.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, camera: str = "top",
+                 fps: float = 10.0):
+        why = display_problem()
+        if why is not None:
+            raise RuntimeError(HUMAN_HELP.format(why=why))
+        import atexit
+        import threading
+
+        import mujoco.viewer
+
+        before = set(threading.enumerate())
+        self.viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False,
+                                                   show_right_ui=False)
+        self._threads = [th for th in threading.enumerate() if th not in before]
+        atexit.register(self.close)
+        self.period = 1.0 / float(fps)
+        self._last = None
+        with self.viewer.lock():
+            cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            if cam_id >= 0:
+                self.viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+                self.viewer.cam.fixedcamid = cam_id
+            for g in range(6):  # as SceneRenderer's frames
+                self.viewer.opt.geomgroup[g] = 1
+                self.viewer.opt.sitegroup[g] = 1 if g < 4 else 0
+
+    def is_running(self) -> bool:
+        return self.viewer is not None and self.viewer.is_running()
+
+    def show(self, overlays: Overlays | None = None) -> None:
+        """Draw the current state (and ``overlays``) in the window, paced to ``fps``."""
+        import time
+
+        if not self.is_running():
+            return
+        with self.viewer.lock():
+            scn = self.viewer.user_scn
+            scn.ngeom = 0
+            if overlays is not None:
+                _overlay_geoms(scn, overlays)
+        self.viewer.sync()
+        now = time.perf_counter()
+        if self._last is not None and now - self._last < self.period:
+            time.sleep(self.period - (now - self._last))
+        self._last = time.perf_counter()
+
+    def close(self) -> None:
+        """Close the window and wait for the viewer's thread to end: one still tearing
+        its window down when the interpreter exits crashes it (MuJoCo's GLFW adapter
+        after ``glfw.terminate``, google-deepmind/mujoco#790), so this also runs at
+        exit for a window never closed."""
+        v, self.viewer = getattr(self, "viewer", None), None
+        if v is not None:
+            v.close()
+            for th in getattr(self, "_threads", ()):
+                th.join(timeout=10.0)
+
+
+def display_problem() -> str | None:
+    """Why no window can open here, or None: ``DISPLAY`` (or ``WAYLAND_DISPLAY``) unset,
+    or an X display that Xlib's ``XOpenDisplay`` cannot open.
+
+    Asked of libX11 through ctypes, not of GLFW: initialising GLFW in this process
+    before MuJoCo's viewer does leaves the two at odds (the interpreter then crashes or
+    hangs at exit, seen with mujoco 4.2 under Xvfb)."""
+    import ctypes
+    import ctypes.util
+
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return None if os.environ.get("WAYLAND_DISPLAY") else \
+            "neither DISPLAY nor WAYLAND_DISPLAY is set"
+    lib = ctypes.util.find_library("X11")
+    if lib is None:
+        return None  # no Xlib to ask: GLFW finds out
+    x11 = ctypes.CDLL(lib)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        return f"DISPLAY={display!r} does not open"
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    x11.XCloseDisplay(handle)
+    return None
+
+
+def _overlay_geoms(scn: mujoco.MjvScene, ov: Overlays) -> None:
+    """``ov``'s dots and segments as geoms of ``scn`` (a viewer's ``user_scn``), as many as
+    it holds (``maxgeom``)."""
+    eye = np.eye(3).reshape(-1)
+    for p, rgba, size in ov.points:
+        if scn.ngeom >= scn.maxgeom:
+            return
+        mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
+                            np.array([size, 0.0, 0.0]), np.asarray(p, np.float64), eye,
+                            np.asarray(rgba, np.float32))
+        scn.ngeom += 1
+    for p0, p1, rgba in ov.segments:
+        if scn.ngeom >= scn.maxgeom:
+            return
+        g = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), eye,
+                            np.asarray(rgba, np.float32))
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, ov.line_px,
+                             np.asarray(p0, np.float64), np.asarray(p1, np.float64))
+        scn.ngeom += 1
+
+
 def project(cam: mujoco.MjvGLCamera, points, width: int, height: int
             ) -> tuple[np.ndarray, np.ndarray]:
     """World ``points`` (N, 3) to pixel coordinates (N, 2; x right, y down, as in the
@@ -354,3 +486,68 @@ def write_png(frame: np.ndarray, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         imageio.imwrite(tmp, np.asarray(frame, dtype=np.uint8), format="PNG")
     return path
+
+
+class NotebookVideo:
+    """Frames as an MP4 that a notebook shows inline (:func:`notebook_video`).
+
+    Jupyter displays any object with ``_repr_html_``: here an HTML5 ``<video>`` element
+    whose source is the MP4 itself, base64-encoded in the page (IPython's own
+    ``display.Video(..., embed=True)`` embeds a video the same way), so nothing outside the
+    notebook is needed to replay it. ``mp4`` holds the encoded bytes; :meth:`save`
+    writes them to a file.
+    """
+
+    def __init__(self, mp4: bytes, frames: int, fps: float, width: int, height: int):
+        self.mp4, self.frames, self.fps = mp4, frames, fps
+        self.width, self.height = width, height
+
+    def _repr_html_(self) -> str:
+        import base64
+
+        data = base64.b64encode(self.mp4).decode("ascii")
+        return (f'<video width="{self.width}" height="{self.height}" controls loop '
+                f'playsinline><source type="video/mp4" src="data:video/mp4;base64,{data}">'
+                "</video>")
+
+    def save(self, path: str | Path) -> Path:
+        from mjrescue.models.atomic import atomic_write_bytes
+
+        return atomic_write_bytes(Path(path), self.mp4)
+
+    def __repr__(self) -> str:
+        return (f"NotebookVideo({self.frames} frames at {self.fps:g} fps, "
+                f"{self.width}x{self.height}, {len(self.mp4):,} bytes of MP4)")
+
+
+def notebook_video(frames, fps: float = VIDEO_FPS) -> NotebookVideo:
+    """RGB uint8 frames (e.g. ``env.render()`` of a ``render_mode="rgb_array"`` env,
+    step by step) as a :class:`NotebookVideo`: the last expression of a notebook cell
+    plays inline::
+
+        env = formation_v0.parallel_env(render_mode="rgb_array")
+        obs, _ = env.reset(seed=0)
+        frames = [env.render()]
+        while env.agents:
+            obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+            frames.append(env.render())
+        notebook_video(frames)
+
+    Encoded by :func:`write_mp4` (H.264, checked frame count) into a temporary file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="mjrescue-video-") as tmp:
+        path = Path(tmp) / "video.mp4"
+        shape = None
+        count = 0
+
+        def counted():
+            nonlocal shape, count
+            for f in frames:
+                if f is not None:
+                    shape = np.asarray(f).shape
+                    count += 1
+                yield f
+
+        write_mp4(counted(), path, fps=fps)
+        return NotebookVideo(path.read_bytes(), count, float(fps), int(shape[1]), int(shape[0]))

@@ -51,8 +51,9 @@ class SingleAgentEnv(gymnasium.Env):
         # env's ``_step_agent``): the same outputs without the teammates' dicts. Taken
         # only for the default zero-action teammates; it returns None where it does
         # not cover a call, and the dict path (``_dict_step``) runs.
+        # A window (render_mode="human") is drawn by the parallel env's step.
         self._step_agent = getattr(parallel_env, "_step_agent", None) if teammates is None \
-            else None
+            and parallel_env.render_mode != "human" else None
 
     @property
     def _step_agent(self):

@@ -256,13 +256,15 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
         ``max_speed``, ``sensor_range``, ``guidance``, ``danger_rule``,
         ``threat_step_s``, ``start_jitter``, the reward weights ``k_*`` and
         ``near_band``, ``render_size``, ``render_camera``, ``render_overlays``; each
-        documented there); ``render_mode``: ``None`` or ``"rgb_array"``. Bad values
+        documented there); ``render_mode``: ``None``, ``"rgb_array"`` (``render()``
+        returns the frame) or ``"human"`` (a MuJoCo viewer window, drawn at every
+        ``reset`` and ``step``; needs a display). Bad values
         raise one ``ValueError`` naming the field.
 
     Version history: v0.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "evacuation_v0"}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10, "name": "evacuation_v0"}
     config_cls = EvacuationConfig
 
     # ------------------------------------------------------------ structure

@@ -70,7 +70,7 @@ class FormationTask(PhysicalParallelEnv):
     layouts of :mod:`.task`); :class:`FormationParallelEnv` is the env users make,
     this with the compiled step."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
     # one MuJoCo Euler step per iteration, as eq. 3.1 (docs/physics_split.md)
     timestep = PHYSICS_STEP
@@ -622,6 +622,11 @@ class FormationParallelEnv(CompiledStep, FormationTask):
     **Info** each step: the reward terms, ``collision``, ``reached_goal``,
     ``distance_to_goal``, ``formation_displacement`` (m), ``f_bb`` and
     ``f_control``.
+
+    **Rendering** (``render_mode``): ``"rgb_array"``, ``render()`` returns the frame
+    (``render_size``, camera ``render_camera``, overlays unless ``render_overlays`` is
+    False); ``"human"``, a MuJoCo viewer window drawn at every ``reset`` and ``step``
+    (:class:`~mjrescue.envs.rendering.HumanViewer`; needs a display).
 
     **Engines.** :class:`FormationTask` is the readable reference; the compiled single
     step, the batched C step and the Warp step (:mod:`mjrescue.envs.formation.engines`,

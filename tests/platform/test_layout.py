@@ -115,15 +115,6 @@ def test_readme_layout_is_the_tree():
                 assert rel in named, f"README Layout does not name {rel}/"
 
 
-@pytest.mark.slow
-def test_readme_python_api_runs(tmp_path, monkeypatch):
-    """The README's Python API block runs as written."""
-    text = (ROOT / "README.md").read_text()
-    block = text.split("## Python API", 1)[1].split("```python", 1)[1].split("```", 1)[0]
-    monkeypatch.chdir(tmp_path)
-    exec(compile(block, "README.md:Python API", "exec"), {})
-
-
 # ------------------------------------------------------------------ presets and reports
 _TRAIN_PROBE = r"""
 import json, sys

@@ -114,8 +114,12 @@ class CompiledStep:
         out = self._physics_and_task(fs, blk)
         if out is None:  # physics fault: the base's containment
             self._f_control = blk[B_F_CONTROL]
-            return super()._finish_step(self._physics_error_text(self._fault))
-        return self._step_outputs(fs, blk, fs.rows, *out)
+            result = super()._finish_step(self._physics_error_text(self._fault))
+        else:
+            result = self._step_outputs(fs, blk, fs.rows, *out)
+        if self.render_mode == "human":  # (the window of the base's step, see its render)
+            self._show()
+        return result
 
     def _step_agent(self, agent: str, action):
         """``step`` with ``agent`` acting ``action`` and every other robot the zero
