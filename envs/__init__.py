@@ -1,7 +1,11 @@
 """Gymnasium and PettingZoo environments of mjrescue.
 
 Importing this package registers the Gymnasium ids and fills
-:data:`PARALLEL_ENVS`, the PettingZoo modules the conformance suite iterates::
+:data:`PARALLEL_ENVS`, the PettingZoo modules the conformance suite iterates. The
+registrations name their entry points as strings and the task modules are imported on
+first use (``PARALLEL_ENVS[name]``, ``mjrescue.envs.formation_v0``, ``gym.make``), so
+the import itself costs Gymnasium and PettingZoo only (``mjrescue list`` reads the
+names without MuJoCo)::
 
     import gymnasium as gym
     import mjrescue.envs
@@ -17,21 +21,49 @@ Importing this package registers the Gymnasium ids and fills
 from __future__ import annotations
 
 import importlib
+from collections.abc import Iterator, Mapping
 
 import gymnasium
 import pettingzoo
 
 import mjrescue  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 
-from . import evacuation_grid_v0, evacuation_v0, formation_v0, rescue_city_v0
+#: The PettingZoo modules of this package, in registration order.
+_TASK_MODULES = ("formation_v0", "evacuation_grid_v0", "evacuation_v0", "rescue_city_v0")
+
+
+class _TaskModules(Mapping):
+    """name -> the imported ``mjrescue.envs.<name>`` module, imported on first access
+    (a dict of modules would import MuJoCo, SciPy and numba with this package)."""
+
+    def __init__(self, names):
+        self._names = tuple(names)
+
+    def __getitem__(self, name: str):
+        if name not in self._names:
+            raise KeyError(name)
+        return importlib.import_module(f"{__name__}.{name}")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __repr__(self) -> str:
+        return f"PARALLEL_ENVS({', '.join(self._names)})"
+
 
 #: PettingZoo modules (name -> module with ``parallel_env(**config)``).
-PARALLEL_ENVS: dict[str, object] = {
-    "formation_v0": formation_v0,
-    "evacuation_grid_v0": evacuation_grid_v0,
-    "evacuation_v0": evacuation_v0,
-    "rescue_city_v0": rescue_city_v0,
-}
+PARALLEL_ENVS: Mapping[str, object] = _TaskModules(_TASK_MODULES)
+
+
+def __getattr__(name: str):
+    """``mjrescue.envs.formation_v0`` and the other task modules, imported on first use
+    (PEP 562)."""
+    if name in _TASK_MODULES:
+        return PARALLEL_ENVS[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: Gymnasium ids registered by mjrescue (id -> entry point).
 GYM_IDS: dict[str, str] = {
@@ -59,7 +91,7 @@ PETTINGZOO_IDS: dict[str, str] = {
 SELF_CHECKED_IDS: frozenset[str] = frozenset({"mjrescue/Formation-v0", "mjrescue/Evacuation-v0"})
 
 #: Optional modules that register more envs when they exist (other tasks land
-#: here: each module appends to PARALLEL_ENVS / GYM_IDS on import).
+#: here: each module registers its own Gymnasium and PettingZoo ids on import).
 _OPTIONAL: list[str] = []
 
 for _mod in _OPTIONAL:

@@ -34,9 +34,26 @@ from . import registry
 from .runio import provenance, write_json
 
 
+def _where(args, default: str | Path, rerun: str) -> Path:
+    """The output path of a command, ``--out`` or ``default``, announced on the first
+    line of output (``rerun``: what running the command again without ``--out`` does
+    with it)."""
+    out = Path(args.out) if args.out is not None else Path(default)
+    note = "" if args.out is not None else f" (the default --out; {rerun})"
+    what = getattr(args, "preset", None) or getattr(args, "report", None)
+    print(f"mjrescue {args.command}{' ' + what if what else ''}: writing {out}{note}",
+          flush=True)
+    return out
+
+
 def _cmd_list(args) -> int:
-    registry.load_all()
+    """Everything by name, at once: the envs, presets and learners import no MuJoCo or
+    torch, and the reports and controllers are read off their modules' source
+    (:func:`~mjrescue.train.registry.declared_reports`)."""
     import mjrescue.envs as menvs
+
+    registry.load_presets()
+    reports = registry.declared_reports()
 
     print("Gymnasium ids:")
     for i in sorted(menvs.GYM_IDS):
@@ -49,13 +66,11 @@ def _cmd_list(args) -> int:
         p = registry.PRESETS[name]
         print(f"  {name:28s} {p.description}")
     print("Reports (mjrescue reproduce REPORT):")
-    for name in sorted(registry.REPORTS):
-        print(f"  {name:28s} {registry.REPORTS[name].description}")
-    from mjrescue.agents.controllers import load_all
-
+    for name in sorted(reports):
+        print(f"  {name:28s} {reports[name]}")
     from .factory import ALGOS
 
-    controllers = load_all()
+    controllers = registry.declared_controllers()
     print(f"Learners (mjrescue train --algo): {', '.join(ALGOS)}")
     print(f"Controllers (mjrescue evaluate|video --controller): "
           f"{', '.join(sorted(controllers))}")
@@ -66,7 +81,8 @@ def _cmd_reproduce(args) -> int:
     from .runio import writable_dir
 
     report = registry.get_report(args.report)
-    out = writable_dir(args.out or f"runs/{args.report}{'-quick' if args.quick else ''}",
+    out = writable_dir(_where(args, f"runs/{args.report}{'-quick' if args.quick else ''}",
+                              "a rerun keeps its finished trials and redoes the rest"),
                        "reproduce --out")
     out = registry.out_dir(out)
     t0 = time.time()
@@ -128,12 +144,17 @@ def _cmd_train(args) -> int:
         if args.set or args.hp:
             raise ValueError("--resume continues the run as configured; --set and --hp "
                              "cannot change it (train into a new --out instead)")
+        _where(args, args.out, "")
         metrics = trainer.resume(args.out, progress=not args.no_progress, preset=args.preset,
                                  algo=args.algo, timesteps=args.timesteps)
     else:
-        default_out = f"runs/train/{args.preset}-{args.algo or 'default'}-s{args.seed}"
+        from .runio import fresh_dir
+
+        algo = args.algo or registry.get_preset(args.preset).algo  # (an unknown name: here)
+        out = _where(args, fresh_dir(f"runs/train/{args.preset}-{algo}-s{args.seed}"),
+                     "a new numbered folder for each run")
         cfg = trainer.resolve_config(
-            args.preset, args.out or default_out,
+            args.preset, out,
             algo=args.algo, timesteps=args.timesteps, seed=args.seed, n_copies=args.n_copies,
             checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, normalize=True if args.normalize else None,
@@ -154,7 +175,9 @@ def _cmd_train(args) -> int:
 def _cmd_evaluate(args) -> int:
     from .evaluation import evaluate_command
 
-    out = args.out or f"runs/evaluate/{args.preset}-{args.controller or 'policy'}"
+    registry.get_preset(args.preset)
+    out = _where(args, f"runs/evaluate/{args.preset}-{args.controller or 'policy'}",
+                 "a rerun replaces its metrics.json")
     m = evaluate_command(args.preset, policy_path=args.policy, controller=args.controller,
                          episodes=args.episodes, seed=args.seed, out=out, algo=args.algo,
                          env_overrides=_env_set(args), trust=args.trust)
@@ -166,7 +189,13 @@ def _cmd_evaluate(args) -> int:
 def _cmd_export(args) -> int:
     from .evaluation import export_trajectories
 
-    paths = export_trajectories(args.preset, args.out, policy_path=args.policy,
+    from .runio import fresh_dir
+
+    registry.get_preset(args.preset)
+    out = _where(args, fresh_dir(f"runs/trajectories/{args.preset}-"
+                                 f"{args.controller or 'policy'}"),
+                 "a new numbered folder for each export")
+    paths = export_trajectories(args.preset, out, policy_path=args.policy,
                                 controller=args.controller, seed=args.seed,
                                 episodes=args.episodes, algo=args.algo,
                                 env_overrides=_env_set(args), trust=args.trust,
@@ -188,12 +217,15 @@ def _size(text: str) -> tuple[int, int]:
 def _cmd_video(args) -> int:
     from .evaluation import record_video
 
-    out = args.out or f"runs/video/{args.preset}-{args.controller or 'policy'}.mp4"
+    registry.get_preset(args.preset)
+    out = _where(args, f"runs/video/{args.preset}-{args.controller or 'policy'}.mp4",
+                 "a rerun replaces the video")
     path, m = record_video(args.preset, out, policy_path=args.policy, controller=args.controller,
                            seed=args.seed, algo=args.algo, env_overrides=_env_set(args),
                            trust=args.trust, max_steps=args.max_steps, fps=args.fps,
                            size=args.size, hud=not args.no_hud, progress=not args.no_progress)
-    print(f"video {args.preset}: {m['frames']} frames, return {m['mean_return']:.3g}; wrote {path}")
+    print(f"video {args.preset}: {m['frames']} frames ({m['end']}), return "
+          f"{m['mean_return']:.3g}; wrote {path}")
     return 0
 
 
@@ -206,7 +238,9 @@ def _cmd_sweep(args) -> int:
             raise ValueError(f"--grid expects KEY=V1,V2,..., got {item!r}")
         k, vals = item.split("=", 1)
         grid[k.strip()] = [_parse_value(v) for v in vals.split(",")]
-    out = args.out or f"runs/sweep/{args.preset}"
+    registry.get_preset(args.preset)
+    out = _where(args, f"runs/sweep/{args.preset}",
+                 "a rerun keeps its finished runs and redoes the rest")
     from .runio import writable_dir
 
     writable_dir(out, "sweep --out")
@@ -235,7 +269,7 @@ def _cmd_sweep(args) -> int:
 def _cmd_bench(args) -> int:
     from . import bench
 
-    out = Path(args.out)
+    out = _where(args, "runs/bench", "a rerun replaces its files")
     kw = {"sections": args.sections} if args.sections else {}
     m = bench.run(out, quick=args.quick, **kw)
     for k, v in m.items():
@@ -271,7 +305,7 @@ def _add_policy_args(s) -> None:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    run_demo(Path(args.out), quick=args.quick)
+    run_demo(_where(args, "runs/demo", "a rerun replaces its files"), quick=args.quick)
     return 0
 
 
@@ -287,10 +321,12 @@ class _Help(argparse.RawDescriptionHelpFormatter):
 
 
 class _Parser(argparse.ArgumentParser):
-    """Every subcommand: defaults in its help; its description falls back to its help."""
+    """Every subcommand: defaults in its help; its description falls back to its help;
+    no abbreviated options (``--timestep`` is not taken for ``--timesteps``)."""
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("formatter_class", _Help)
+        kwargs.setdefault("allow_abbrev", False)
         if kwargs.get("description") is None and kwargs.get("help"):
             kwargs["description"] = kwargs["help"][0].upper() + kwargs["help"][1:] + "."
         super().__init__(*args, **kwargs)
@@ -320,7 +356,7 @@ def _add_reproduce_command(sub) -> None:
                    help="where trials run: a local process pool or Ray")
     s.add_argument("--address", default=None, help="Ray address (auto or HOST:PORT)")
     s.add_argument("--seed", type=int, default=0, help="master seed; trial seeds derive from it")
-    s.add_argument("--out", default=None, help="output folder (default runs/REPORT)")
+    s.add_argument("--out", default=None, help="output folder (default runs/REPORT, runs/REPORT-quick with --quick)")
     s.epilog = "example: mjrescue reproduce evacuation-table-2 --quick --backend ray"
     s.set_defaults(func=_cmd_reproduce)
 
@@ -339,16 +375,20 @@ def _add_train_command(sub) -> None:
     s.add_argument("--timesteps", type=int, default=None,
                    help="total budget in agent-steps (default: the preset's)")
     s.add_argument("--seed", type=int, default=0, help="seed of learner, envs and evaluations")
-    s.add_argument("--out", default=None, help="run folder (default runs/train/PRESET-ALGO-sS)")
+    s.add_argument("--out", default=None,
+                   help="run folder (default runs/train/PRESET-ALGO-sS, numbered -2, -3, "
+                        "... when it holds an earlier run)")
     s.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint to its budget "
                         "(with --timesteps: to that new, larger budget; --algo, if given, "
                         "must be the run's)")
     s.add_argument("--n-copies", type=int, default=None, help="env copies (default: preset's)")
     s.add_argument("--checkpoint-every", type=int, default=None,
-                   help="agent-steps between checkpoints (default: budget / 10)")
+                   help="agent-steps between checkpoints (default: a tenth of the budget, "
+                        "rounded to whole rollouts)")
     s.add_argument("--eval-every", type=int, default=None,
-                   help="agent-steps between greedy evaluations (default: budget / 5)")
+                   help="agent-steps between greedy evaluations (default: a fifth of the "
+                        "budget, rounded to whole rollouts)")
     s.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
     s.add_argument("--normalize", action="store_true", help="VecNormalize the observations")
     s.add_argument("--best-metric", default=None,
@@ -378,7 +418,8 @@ def _add_evaluate_command(sub) -> None:
         epilog="example: mjrescue evaluate formation-smoke --controller zero --episodes 5 "
                "--out runs/eval")
     _add_episode_args(s, episodes=10)
-    s.add_argument("--out", default=None, help="output folder")
+    s.add_argument("--out", default=None,
+                   help="output folder (default runs/evaluate/PRESET-CONTROLLER)")
     s.set_defaults(func=_cmd_evaluate)
 
 
@@ -392,7 +433,8 @@ def _add_video_command(sub) -> None:
     s.add_argument("preset", help="preset name, see `mjrescue list`")
     _add_policy_args(s)
     s.add_argument("--seed", type=int, default=0, help="episode seed")
-    s.add_argument("--out", default=None, help="output file FILE.mp4")
+    s.add_argument("--out", default=None,
+                   help="output file FILE.mp4 (default runs/video/PRESET-CONTROLLER.mp4)")
     s.add_argument("--max-steps", type=int, default=None,
                    help="stop after this many env steps (default: the whole episode)")
     s.add_argument("--fps", type=float, default=None,
@@ -442,7 +484,7 @@ def _add_bench_command(sub) -> None:
                                    "when a section failed.",
                        epilog="example: mjrescue bench --quick --out runs/bench")
     s.add_argument("--quick", action="store_true", help="fewer steps")
-    s.add_argument("--out", default="runs/bench", help="output folder")
+    s.add_argument("--out", default=None, help="output folder (default runs/bench)")
     s.add_argument("--sections", nargs="*", default=None, choices=list(SUITE),
                    metavar="SECTION",
                    help=f"run only these sections of the suite: {', '.join(SUITE)} "
@@ -457,7 +499,7 @@ def _add_demo_command(sub) -> None:
                                    "episode.mp4), PPO against FC, evacuation collab vs "
                                    "independent, rescue behaviours; what `make demo` runs.",
                        epilog="example: mjrescue demo --out runs/demo")
-    s.add_argument("--out", default="runs/demo", help="output folder")
+    s.add_argument("--out", default=None, help="output folder (default runs/demo)")
     s.add_argument("--quick", action="store_true", help="shorter still")
     s.set_defaults(func=_cmd_demo)
 
@@ -474,7 +516,9 @@ def _add_export_command(sub) -> None:
         epilog="example: mjrescue export-trajectories evacuation-ppo --controller "
                "evac_guide --episodes 2 --out runs/traj")
     _add_episode_args(s, episodes=1)
-    s.add_argument("--out", default="runs/trajectories", help="output folder")
+    s.add_argument("--out", default=None,
+                   help="output folder (default runs/trajectories/PRESET-CONTROLLER, "
+                        "numbered -2, -3, ... when it holds an earlier export)")
     s.add_argument("--force", action="store_true",
                    help="overwrite the episodes of an earlier export in --out")
     s.set_defaults(func=_cmd_export)
@@ -485,6 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mjrescue",
         description="Formation control, evacuation and fire rescue on MuJoCo. "
                     "Start with `mjrescue list`, then `mjrescue demo`.",
+        allow_abbrev=False,
     )
     p.add_argument("--debug", action="store_true",
                    help="show the traceback of an error instead of one line")
@@ -518,6 +563,27 @@ def _quiet_closed_stdout() -> None:
         pass
 
 
+def _unknown_options(parser: argparse.ArgumentParser, args, extra: list[str]) -> None:
+    """argparse's "unrecognized arguments" error (exit 2), from the subcommand's parser
+    and with the closest option of that command for each unknown one (``--timestep``:
+    did you mean ``--timesteps``?). Python 3.14's ``suggest_on_error`` does this for
+    choices only, and only from 3.14 on."""
+    import difflib
+
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    cmd = sub.choices.get(getattr(args, "command", None), parser)
+    known = [s for p in dict.fromkeys((cmd, parser)) for a in p._actions
+             for s in a.option_strings if s.startswith("--")]
+    hints = []
+    for word in extra:
+        if word.startswith("-"):
+            close = difflib.get_close_matches(word.split("=", 1)[0], known, n=1, cutoff=0.6)
+            if close:
+                hints.append(f"{word.split('=', 1)[0]}: did you mean {close[0]}?")
+    cmd.error(f"unrecognized arguments: {' '.join(extra)}"
+              + (f" ({'; '.join(hints)})" if hints else ""))
+
+
 def _one_line(err: BaseException) -> str:
     text = " ".join(str(err).split())
     return text or type(err).__name__
@@ -529,7 +595,9 @@ def main(argv: list[str] | None = None) -> int:
     from .sweep import TrialError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        _unknown_options(parser, args, extra)
     if args.debug:
         return int(args.func(args) or 0)
     name = f"mjrescue {args.command}"

@@ -158,6 +158,7 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
     if out is not None:
         writable_dir(out, "evaluate --out")
     policy = make_policy(policy_path, controller, algo, trust)
+    check_controller_fits(controller, preset)
     if policy_path is not None:
         env = make_parallel(preset, env_overrides)
         try:
@@ -213,6 +214,7 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     writable_dir(out_file.parent, "video --out")
     preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
+    check_controller_fits(controller, preset)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
     try:
         check_policy_fits(policy, preset, env)
@@ -243,6 +245,12 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     try:  # every frame goes to the encoder as it is made (none is kept in memory)
         with mp4_writer(out_file, fps) as video:
             metrics = run_episode(env, policy, seed, video, max_steps=max_steps, frame=frame)
+        steps = int(metrics["mean_episode_len"])
+        metrics["end"] = episode_end(env, metrics, steps, _episode_limit(env), max_steps)
+        if bar is not None:  # the bar ends at 100 % of the steps run, and says why
+            bar.total = steps
+            bar.set_postfix_str(metrics["end"], refresh=False)
+            bar.update(steps - bar.n)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(
             f"interrupted; {out_file} was not written (the previous file, if any, is kept); "
@@ -255,9 +263,41 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     return out_file, metrics
 
 
+def episode_end(env, metrics: dict, steps: int, limit: int | None,
+                max_steps: int | None) -> str:
+    """Why an episode of ``steps`` env steps stopped, in words: cut by ``--max-steps``, at
+    the env's step limit, or because every agent finished before it (with what the
+    task's episode metrics say: the formation's group at the goal, robots evacuated)."""
+    if env.agents and max_steps is not None and steps >= max_steps:
+        return f"stopped by --max-steps {max_steps}"
+    if env.agents or (limit is not None and steps >= limit):
+        return f"time limit: {steps} steps" if limit is None else f"time limit: {limit} steps"
+    n = len(env.possible_agents)
+    detail = []
+    if metrics.get("success") == 1.0:
+        detail.append("the group reached the goal")
+    for key, word in (("evacuated", "evacuated"), ("died", "died")):
+        if key in metrics:
+            detail.append(f"{round(metrics[key] * n)} of {n} robots {word}")
+    why = f": {', '.join(detail)}" if detail else ""
+    return f"every agent finished at step {steps}" + (f" of {limit}" if limit else "") + why
+
+
 def _space_text(space) -> str:
     return f"{type(space).__name__}{tuple(space.shape) if space.shape else ''}" + (
         f"({space.n})" if hasattr(space, "n") else "")
+
+
+def check_controller_fits(controller: str | None, preset: registry.Preset) -> None:
+    """A scripted controller must drive the preset's task: else a one-line ``ValueError``
+    naming the preset and the controllers that fit it, before an env is built."""
+    if controller is None:
+        return
+    from mjrescue.agents.controllers import misfit
+
+    why = misfit(controller, task_name(preset))
+    if why is not None:
+        raise ValueError(f"--controller {controller} does not fit preset {preset.name!r}: {why}")
 
 
 def check_policy_fits(policy, preset: registry.Preset, env) -> None:
@@ -326,6 +366,7 @@ def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str |
                          "another --out")
     preset = registry.get_preset(preset_name)
     policy = make_policy(policy_path, controller, algo, trust)
+    check_controller_fits(controller, preset)
     env = make_parallel(preset, env_overrides)
     try:
         if not isinstance(env, PhysicalParallelEnv):

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from .evaluation import run_episode
-from .factory import ControllerPolicy, SB3Policy, load_policy
+# (the evaluation layer is imported where it is used: the presets import this module,
+# and listing them must not import SB3 and torch)
 
 ENV_ID = "pz:formation_v0"
 METRICS = ("success_rate", "path_ratio", "obstacle_collision_frequency",
@@ -122,6 +122,8 @@ def env_kwargs_for(exp: int, algo: str, **extra) -> dict:
 def as_policy(policy) -> Any:
     """A policy object (``reset(env)``, ``__call__(obs)``) from a controller name, a
     model path or run folder, an SB3 model, a policy object or a plain callable."""
+    from .factory import ControllerPolicy, SB3Policy, load_policy
+
     if isinstance(policy, (str, Path)):
         if str(policy).endswith(".zip") or Path(policy).is_dir():
             return load_policy(policy)
@@ -189,6 +191,8 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
         if step == 0 or (e.agents and e.steps % frame_every == 0):
             return e.render_frame()
         return None
+
+    from .evaluation import run_episode
 
     ep = run_episode(env, policy, seed, frames=frames, frame=frame, watch=watch)
     out = {k: ep[k] for k in EPISODE_METRICS}

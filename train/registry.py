@@ -14,6 +14,13 @@ there, no list to keep):
 
 Unknown names raise a ``ValueError`` that lists the valid ones.
 
+``mjrescue list`` must answer at once, so what it shows is found without importing the
+heavy modules: preset modules stay cheap to import (a learner's settings that hold
+torch classes are built on first read, :class:`LazyKwargs`), and the reports are read
+off their modules' source (:func:`declared_reports`: the literal name and description
+of each ``@study_report`` decorator), which ``tests/platform/test_cli_list.py`` holds
+to what importing them registers.
+
 A *task evaluator* computes a study's own metrics from whole greedy episodes
 (``fn(env_kwargs, policy, episodes, seed) -> dict``); the study's presets module
 registers it for its task (a PettingZoo module name such as ``formation_v0``), and
@@ -23,10 +30,12 @@ imports a report.
 
 from __future__ import annotations
 
+import ast
 import difflib
 import importlib
+import importlib.util
 import pkgutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +45,33 @@ from typing import Any
 VEC_KINDS = ("parallel", "batched")
 #: PettingZoo tasks that :class:`~mjrescue.envs.batched.BatchedVecEnv` steps.
 BATCHED_TASKS = frozenset({"formation_v0", "evacuation_v0"})
+
+
+class LazyKwargs(Mapping):
+    """A preset's learner settings, ``algo -> kwargs``, each built on first read.
+
+    ``LazyKwargs({"ppo": ppo_kwargs})`` holds the function and calls it once, when
+    ``["ppo"]`` (or ``.get``) first asks: settings that name torch classes (an
+    ``activation_fn``) then cost nothing until a run needs them, and listing the
+    presets imports no torch. The keys are known at once."""
+
+    def __init__(self, makers: Mapping[str, Callable[[], dict]]):
+        self._makers = dict(makers)
+        self._made: dict[str, dict] = {}
+
+    def __getitem__(self, algo: str) -> dict:
+        if algo not in self._made:
+            self._made[algo] = dict(self._makers[algo]())
+        return self._made[algo]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._makers)
+
+    def __len__(self) -> int:
+        return len(self._makers)
+
+    def __repr__(self) -> str:
+        return f"LazyKwargs({', '.join(self._makers)})"
 
 
 @dataclass(frozen=True)
@@ -49,8 +85,9 @@ class Preset:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     algo: str = "ppo"
     """Default learner: a key of the trainer's algorithm table."""
-    algo_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """Hyper-parameters per algorithm name (the study's values)."""
+    algo_kwargs: Mapping[str, dict[str, Any]] = field(default_factory=dict)
+    """Hyper-parameters per algorithm name (the study's values): a dict, or a
+    :class:`LazyKwargs` whose settings are built on first read."""
     algo_env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Env settings per algorithm name, over ``env_kwargs`` (e.g. the formation
     study's DQN family acts in its ``Discrete(5)`` residual: ``discrete=True``)."""
@@ -170,6 +207,75 @@ def load_reports() -> list[str]:
     presets; returns the report package's modules."""
     load_presets()
     return _import_all(REPORTS_PACKAGE)
+
+
+def _decorator_args(path: Path, decorator: str) -> list[tuple[list, dict] | None]:
+    """The literal arguments of every ``@decorator(...)`` in the source file ``path``:
+    ``(positional, keyword)`` per use, or None for a use whose arguments are not all
+    literals (an f-string, a name)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    out: list[tuple[list, dict] | None] = []
+    for node in ast.walk(tree):
+        for dec in getattr(node, "decorator_list", ()):
+            if isinstance(dec, ast.Call) and isinstance(dec.func, ast.Name) \
+                    and dec.func.id == decorator:
+                try:
+                    out.append(([ast.literal_eval(a) for a in dec.args],
+                                {k.arg: ast.literal_eval(k.value) for k in dec.keywords
+                                 if k.arg}))
+                except ValueError:
+                    out.append(None)
+    return out
+
+
+def declared(package: str, decorator: str) -> tuple[list[tuple[list, dict]], list[str]]:
+    """:func:`_decorator_args` over every module of ``package``, read from the source
+    files without importing them: the literal uses, and the modules (dotted names) with
+    a use that is not literal, which only importing them tells."""
+    spec = importlib.util.find_spec(package)
+    uses, opaque = [], []
+    for folder in spec.submodule_search_locations or ():
+        for path in sorted(Path(folder).rglob("*.py")):
+            found = _decorator_args(path, decorator)
+            uses += [u for u in found if u is not None]
+            if None in found:
+                rel = path.relative_to(folder).with_suffix("")
+                opaque.append(".".join((package, *rel.parts)))
+    return uses, opaque
+
+
+def declared_reports() -> dict[str, str]:
+    """Report name -> description, read off the ``@study_report("name", "description")``
+    decorators of :data:`REPORTS_PACKAGE`'s modules; a module whose decorator is not
+    literal is imported (after the presets) and its reports read from :data:`REPORTS`."""
+    uses, opaque = declared(REPORTS_PACKAGE, "study_report")
+    out = {args[0]: args[1] for args, _ in uses if len(args) >= 2}
+    if opaque:
+        load_presets()
+        for mod in opaque:
+            importlib.import_module(mod)
+        out.update({n: r.description for n, r in REPORTS.items() if n not in out})
+    return out
+
+
+#: The package whose modules register the scripted controllers
+#: (:func:`mjrescue.agents.controllers.register_controller`).
+CONTROLLERS_PACKAGE = "mjrescue.agents"
+
+
+def declared_controllers() -> dict[str, tuple[str, ...] | None]:
+    """Controller name -> the tasks it drives (None: every task), read off the
+    ``@register_controller("name", tasks=(...))`` decorators of
+    :data:`CONTROLLERS_PACKAGE` without importing it; a decorator that is not literal
+    imports the registry instead (:func:`mjrescue.agents.controllers.load_all`)."""
+    uses, opaque = declared(CONTROLLERS_PACKAGE, "register_controller")
+    if opaque:
+        from mjrescue.agents.controllers import CONTROLLER_TASKS, load_all
+
+        load_all()
+        return dict(CONTROLLER_TASKS)
+    return {args[0]: (tuple(kw["tasks"]) if kw.get("tasks") is not None else None)
+            for args, kw in uses if args}
 
 
 def load_all() -> None:

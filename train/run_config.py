@@ -36,12 +36,15 @@ class TrainConfig:
     """Seed of the learner, the env copies and the evaluation episodes."""
     n_copies: int = 1
     """Env copies in the training VecEnv."""
-    checkpoint_every: int = 10_000
-    """Agent-steps between checkpoints."""
+    checkpoint_every: int | None = None
+    """Agent-steps between checkpoints; None: a tenth of the budget, rounded to whole
+    rollouts (:func:`~mjrescue.train.trainer.default_schedule`, fixed when the learner is
+    built, before ``config.json`` is written)."""
     keep_checkpoints: int = 3
     """Newest checkpoints kept on disk (older ones are deleted)."""
-    eval_every: int = 10_000
-    """Agent-steps between greedy evaluations (each one a row of metrics.csv)."""
+    eval_every: int | None = None
+    """Agent-steps between greedy evaluations (each one a row of metrics.csv); None: a
+    fifth of the budget, rounded to whole rollouts (as ``checkpoint_every``)."""
     eval_episodes: int = 5
     """Greedy episodes per evaluation."""
     normalize: bool = False
@@ -88,6 +91,8 @@ class TrainConfig:
         for key in ("timesteps", "n_copies", "checkpoint_every", "eval_every",
                     "eval_episodes", "keep_checkpoints", "torch_threads"):
             v = getattr(self, key)
+            if v is None and key in ("checkpoint_every", "eval_every"):
+                continue  # (the default, rounded to rollouts at train time)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{key} must be an integer >= 1, got {v!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
@@ -124,9 +129,11 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
         preset=preset_name, out=str(out), algo=algo, timesteps=timesteps, seed=int(seed),
         # a given 0 stays 0 (and is refused by TrainConfig), never the default
         n_copies=_count(n_copies, preset.n_copies, "n_copies"),
-        checkpoint_every=_count(checkpoint_every, max(1, timesteps // 10), "checkpoint_every"),
+        # None: the defaults, a tenth and a fifth of the budget in whole rollouts, which
+        # only the built learner knows (trainer.default_schedule)
+        checkpoint_every=_count(checkpoint_every, None, "checkpoint_every"),
         keep_checkpoints=_count(keep_checkpoints, 3, "keep_checkpoints"),
-        eval_every=_count(eval_every, max(1, timesteps // 5), "eval_every"),
+        eval_every=_count(eval_every, None, "eval_every"),
         eval_episodes=_count(eval_episodes, 5, "eval_episodes"),
         normalize=bool(norm if normalize is None else normalize), progress=progress,
         video=bool(video), best_metric=best_metric, best_rule=best_rule,
@@ -137,11 +144,11 @@ def resolve_config(preset_name: str, out: str | Path, *, algo: str | None = None
     )
 
 
-def _count(value, default: int, name: str) -> int:
+def _count(value, default: int | None, name: str) -> int | None:
     """``value`` (``default`` when None) as an int, kept as given: a count that is not
     an integer is refused here, one below 1 by :class:`TrainConfig`."""
     if value is None:
-        return int(default)
+        return None if default is None else int(default)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or \
             (isinstance(value, float) and not value.is_integer()):
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

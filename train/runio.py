@@ -446,6 +446,19 @@ def writable_dir(path: str | Path, flag: str = "--out") -> Path:
     return path
 
 
+def fresh_dir(base: str | Path) -> Path:
+    """``base``, or else ``base-2``, ``base-3``, ...: the first that does not exist or is
+    an empty folder. The default ``--out`` of the commands that refuse an earlier run's
+    folder (``train``, ``export-trajectories``), so that running one twice without
+    ``--out`` gives two folders, as RL Baselines3 Zoo numbers its ``logs/<algo>/<env>_N``."""
+    base = Path(base)
+    path, k = base, 1
+    while path.exists() and not (path.is_dir() and not any(path.iterdir())):
+        k += 1
+        path = base.with_name(f"{base.name}-{k}")
+    return path
+
+
 # ------------------------------------------------------------ metrics.csv
 def read_csv_rows(path: Path) -> list[dict]:
     """The rows of a run's ``metrics.csv`` with numbers as numbers (none: empty)."""

@@ -119,6 +119,26 @@ def rollout_steps(model) -> int:
     return int(getattr(freq, "frequency", 1) or 1) * n_envs
 
 
+def default_schedule(cfg: TrainConfig, rollout: int) -> dict[str, int]:
+    """The intervals ``cfg`` leaves to the default (None): checkpoints every tenth and
+    evaluations every fifth of the budget, each rounded to the nearest whole number of
+    rollouts (at least one), since both run at rollout starts
+    (:func:`schedule_notes`): a default never falls between two of them."""
+    out = {}
+    for key, share in (("checkpoint_every", 10), ("eval_every", 5)):
+        if getattr(cfg, key) is None:
+            out[key] = rollout * max(1, round(cfg.timesteps / share / rollout))
+    return out
+
+
+def planned_timesteps(done: int, remaining: int, rollout: int) -> int:
+    """Where SB3's ``learn(remaining)`` stops when started at ``done``: it collects whole
+    rollouts while it is short of the budget (``OnPolicyAlgorithm.learn``: ``while
+    self.num_timesteps < total_timesteps``; the off-policy loop likewise in steps of
+    ``train_freq``), so the budget is rounded up to whole rollouts."""
+    return done + -(-remaining // rollout) * rollout
+
+
 def schedule_notes(cfg: TrainConfig, rollout: int) -> list[str]:
     """How the evaluation and checkpoint frequencies fall on rollout starts: one line
     for each that is not a multiple of the rollout (it then runs at the first rollout
@@ -169,6 +189,38 @@ def _make_callback(run: Run):
                 self.next_ckpt = (n // run.cfg.checkpoint_every + 1) * run.cfg.checkpoint_every
 
     return PlatformCallback()
+
+
+def _progress_callback(cfg: TrainConfig, planned: int, rollout: int):
+    """A tqdm bar over the agent-steps the learner will run (``planned``: the budget in
+    whole rollouts, :func:`planned_timesteps`), so it ends at 100 %; where the budget
+    was rounded up the bar's label says so. tqdm, as ``video`` and the sweeps: one
+    progress library (SB3's own ``progress_bar`` draws with rich, and its total is the
+    budget, which whole rollouts overrun)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class Progress(BaseCallback):
+        def _on_training_start(self) -> None:
+            start = int(self.model.num_timesteps)
+            label = f"train {cfg.preset}"
+            if planned != cfg.timesteps and planned > start:
+                label += f" (budget {cfg.timesteps:,} in whole rollouts of {rollout:,})"
+            self.bar = tqdm(total=planned, initial=start, desc=label, unit="step",
+                            unit_scale=False, dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(int(self.model.num_timesteps) - self.bar.n)
+            return True
+
+        def _on_training_end(self) -> None:
+            n = int(self.model.num_timesteps)
+            if n != self.bar.total:  # (a learner that stepped otherwise: end at 100 %)
+                self.bar.total = n
+            self.bar.update(n - self.bar.n)
+            self.bar.close()
+
+    return Progress()
 
 
 # ----------------------------------------------------------------- run
@@ -467,6 +519,9 @@ class Run:
         else:
             model = self._new_model(venv)
             self.rows = []
+        rollout = rollout_steps(model)
+        if sched := default_schedule(self.cfg, rollout):
+            self.cfg = replace(self.cfg, **sched)
         config = {"command": "train", "argv": sys.argv[1:],
                   "train": config_jsonable(asdict(self.cfg)),
                   "preset": {"name": self.preset.name, "env_id": self.preset.env_id,
@@ -485,12 +540,18 @@ class Run:
         update_manifest(self.out, ["config.json"])
         self.t_start = time.time()
         remaining = self.cfg.timesteps - int(model.num_timesteps)
-        for note in schedule_notes(self.cfg, rollout_steps(model)):
+        for note in schedule_notes(self.cfg, rollout):
             print(f"train: {note}", file=sys.stderr)
         if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=_make_callback(self),
-                        reset_num_timesteps=latest is None, tb_log_name="run",
-                        progress_bar=self.cfg.progress)
+            from stable_baselines3.common.callbacks import CallbackList
+
+            callbacks = [_make_callback(self)]
+            if self.cfg.progress:
+                callbacks.append(_progress_callback(
+                    self.cfg, planned_timesteps(int(model.num_timesteps), remaining, rollout),
+                    rollout))
+            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
+                        reset_num_timesteps=latest is None, tb_log_name="run")
         if remaining > 0:
             self.checkpoint(model)  # the final state, so --resume on a finished run is a no-op
         _atomic_binary(self.out / "model.zip", model.save)

@@ -24,7 +24,7 @@ from ..controllers import register_controller
 from .tabular import TabularQ
 
 
-@register_controller("evac_guide")
+@register_controller("evac_guide", tasks=("evacuation_v0",))
 def guide_controller(env):
     """Full speed along the guidance vector of the evacuation observation (an env
     built with ``guidance=False`` has no such vector: refused)."""

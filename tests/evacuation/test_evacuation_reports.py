@@ -124,7 +124,11 @@ def test_quick_report_writes_its_files(tmp_path, name, files):
         assert tuple(df.columns) == TABLE2_COLUMNS
         assert set(df.environment) == {"simple", "complex"}
         assert set(df.condition) == {"collab", "independent"}
-    text = (tmp_path / "report.md").read_text().lower()
+    text = (tmp_path / "report.md").read_text()
+    from mjrescue.train.reports.toolkit import template_slips
+
+    assert not template_slips(text), template_slips(text)  # no sentence with an empty slot
+    text = text.lower()
     assert "study" in text and "wall time" in text and "machine" in text
 
 
@@ -294,6 +298,78 @@ def test_interaction_from_grid_names_where_it_holds():
     md = _interaction_from_grid(rows, 10, best=0)
     assert "No point meets the exit rule and has all three" in md
     assert "does not single out" in md
+    # no point with all three: the sentence says so instead of "a median gain of n/a s"
+    assert ("Among the points meeting the exit rule, none has all three interactions at "
+            "p < 0.001; the 1 without them have a median gain of 2.00 s against 1.00 s") in md
+    rows = [pt(0.1, True, False, 1.0, 1.0, 2.0)]
+    md = _interaction_from_grid(rows, 10, best=0)
+    assert "No grid point meets the exit rule." in md
+    from mjrescue.train.reports.toolkit import template_slips
+
+    assert not template_slips(md)
+
+
+def test_which_settings_always_or_never_meet_the_target_in_words():
+    from mjrescue.train.reports.evacuation_table2 import _settings_sentence
+
+    assert _settings_sentence(["alpha 0.001"], []) == "No point meets the target with alpha 0.001."
+    assert _settings_sentence([], ["alpha 0.1", "alpha 0.5"]) == \
+        "Every point does with alpha 0.1, alpha 0.5."
+    assert _settings_sentence(["a"], ["b"]) == \
+        "No point meets the target with a; every point does with b."
+    assert _settings_sentence([], []) == \
+        "With every setting some grid points meet the target and some do not."
+
+
+def test_study2_marks_the_tests_that_cannot_inform():
+    """Both conditions censored in every trial (p = 1 by construction) and the kernel
+    time (machine noise) are shown, not tested, and left out of Holm's family."""
+    from mjrescue.train.reports.evacuation_study2 import (CENSORED_BOTH, TIMING_NOISE,
+                                                          _study2_tests)
+
+    nan = float("nan")
+
+    def cond(converged, settled, kernel):
+        return dict(chunk=100, rows=[dict(converged_episode=c, settled_episode=s,
+                                          kernel_ms_per_episode=k)
+                                     for c, s, k in zip(converged, settled, kernel)])
+
+    a = cond([nan] * 6, [100, 200, 300, 400, 500, 600], [1, 2, 3, 4, 5, 6])
+    b = cond([nan] * 6, [700, 800, 900, 1000, 1100, 1200], [2, 1, 4, 3, 6, 5])
+    tests = _study2_tests({("distances", "collab"): a, ("distances", "independent"): b},
+                          {"distances": ("collab", "independent")}, 1000)
+    by = {t["measure"]: t for t in tests}
+    assert by["episodes until optimal and staying so"]["read_as"] == CENSORED_BOTH
+    assert by["kernel ms per episode"]["read_as"] == TIMING_NOISE
+    settle = by["episodes until the greedy path settles"]
+    assert settle["read_as"] == "test" and settle["a_faster"] == 6
+    # one real test: its Holm p is its own p; the others have none
+    assert settle["p_holm"] == settle["p"] < 0.05
+    for t in (by["episodes until optimal and staying so"], by["kernel ms per episode"]):
+        assert t["p"] != t["p"] and t["p_holm"] != t["p_holm"]  # NaN: not tested
+
+
+def test_picked_settings_are_reported_on_trials_the_pick_never_saw():
+    """run_convergence / run_conditions with ``first_trial``: trial k keeps its seed and
+    key, so the main runs after a pick on trials 0..n-1 are trials n, n+1, ..."""
+    from mjrescue.train.reports.evacuation import (QConfig, _trial_seed, run_conditions,
+                                                    run_convergence)
+
+    q = QConfig(alpha=0.1, gamma=0.9)
+    out = run_convergence({"c": ("simple", "collab", q, {}, "rollout")}, 2, 40, 2, 0,
+                          workers=0, first_trial=3)["c"]
+    assert [r["trial"] for r in out["rows"]] == [3, 4]
+    assert [r["seed"] for r in out["rows"]] == [_trial_seed(0, 3), _trial_seed(0, 4)]
+    assert out["first_trial"] == 3
+    same = run_convergence({"c": ("simple", "collab", q, {}, "rollout")}, 5, 40, 2, 0,
+                           workers=0)["c"]
+    def untimed(row):
+        return {k: v for k, v in row.items() if not k.startswith("kernel_")}
+
+    assert untimed(same["rows"][3]) == untimed(out["rows"][0])  # trial 3 wherever it runs
+    done = run_conditions({"c": ("simple", "collab", q, {})}, 1, 20, 0, workers=0,
+                          first_trial=2)["c"]
+    assert done["first_trial"] == 2 and len(done["rows"]) == 1
 
 
 # ------------------------------------------------------------------ the physical evaluator

@@ -31,10 +31,11 @@ def test_ctrl_c_in_train_says_where_it_stands(tmp_path, monkeypatch, capsys):
                "--hp", "n_steps=32", "--set", "max_steps=20", "--no-progress", "--out",
                str(out)])
     lines = capsys.readouterr().err.strip().splitlines()
-    # the start's notes on how the frequencies fall on rollouts, then the Ctrl-C line
+    # the start's note on how the given checkpoint frequency falls on rollouts (the
+    # default evaluation frequency is whole rollouts), then the Ctrl-C line
     notes = [s for s in lines if " is not a multiple of the rollout " in s]
     err = [s for s in lines if s not in notes]
-    assert len(notes) == 2 and all(s.startswith("train: --") for s in notes)
+    assert len(notes) == 1 and notes[0].startswith("train: --checkpoint-every 64")
     assert rc == 130 and len(err) == 1
     assert "newest checkpoint is at 96 of 256" in err[0] and f"--resume --out {out}" in err[0]
     monkeypatch.setattr(trainer.Run, "checkpoint", real)

@@ -13,7 +13,7 @@ from __future__ import annotations
 from ..formation_study import (DISCRETE_ALGOS, DQN_BATCH_KWARGS, ENV_ID, PPO_N_STEPS, TABLE,
                                TRAIN_COPIES, dqn_kwargs, evaluate_formation,
                                experiment_env_kwargs, ppo_kwargs)
-from ..registry import Preset, register_evaluator, register_preset
+from ..registry import LazyKwargs, Preset, register_evaluator, register_preset
 
 register_evaluator("formation_v0", takes_names=True)(evaluate_formation)
 
@@ -21,14 +21,16 @@ for _exp in TABLE:
     _fo, _fs, _ka, _kg, _ko, _kf = TABLE[_exp]
     _world = ("fixed" if _fo else "random") + " obstacles, " + \
         ("fixed" if _fs else "random") + " start/goal"
+    # the learners' settings hold torch classes: built when a run first reads them
     if _exp >= 10:
-        _algos = {"ddqn": {**dqn_kwargs(hidden=False), **DQN_BATCH_KWARGS}}
+        _algos = LazyKwargs({"ddqn": lambda: {**dqn_kwargs(hidden=False), **DQN_BATCH_KWARGS}})
         _default = "ddqn"
         _what = "DDQN without hidden layer (table 3.2)"
     else:
-        _algos = {"ppo": {**ppo_kwargs(), "n_steps": PPO_N_STEPS, "n_minibatches": 4},
-                  "ddqn": {**dqn_kwargs(), **DQN_BATCH_KWARGS},
-                  "dqn": {**dqn_kwargs(), **DQN_BATCH_KWARGS}}
+        _algos = LazyKwargs({
+            "ppo": lambda: {**ppo_kwargs(), "n_steps": PPO_N_STEPS, "n_minibatches": 4},
+            "ddqn": lambda: {**dqn_kwargs(), **DQN_BATCH_KWARGS},
+            "dqn": lambda: {**dqn_kwargs(), **DQN_BATCH_KWARGS}})
         _default = "ppo"
         _what = "table 3.1"
     register_preset(Preset(

@@ -214,7 +214,8 @@ def condition_trial(params: dict, seed: int) -> dict:
 
 
 def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
-                   run: ReportRun | None = None, workers: int | None = None) -> dict:
+                   run: ReportRun | None = None, workers: int | None = None,
+                   first_trial: int = 0) -> dict:
     """All trials of several conditions as one sweep.
 
     ``specs``: name -> ``(layout, condition, qcfg, task_kwargs)``; returns name ->
@@ -222,11 +223,13 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
     backend (local pool or Ray) through its trial cache (:meth:`ReportRun.trials`;
     ``workers=0``: in this process); without, uncached on the local backend. Trial
     ``k`` of every condition keeps seed ``1000 * seed + k`` (common random numbers),
-    whatever the backend.
+    whatever the backend. The trials are ``first_trial, ..., first_trial + trials - 1``:
+    a report that picked its settings on trials ``0 .. n-1`` reports the pick on trials
+    from ``n`` on, which the pick never saw.
     """
     trial_list, owner = [], []
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
-        for k in range(trials):
+        for k in range(first_trial, first_trial + trials):
             params = dict(layout=layout, condition=condition, episodes=episodes, trial=k,
                           q=asdict(qcfg), task_kwargs=dict(task_kwargs))
             decay = "" if qcfg.alpha_decay == 1.0 else f"alpha_decay={qcfg.alpha_decay}/"
@@ -241,7 +244,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
                              desc="trials")
     out = {}
     for name, (layout, condition, qcfg, task_kwargs) in specs.items():
-        task = _trial_task(layout, task_kwargs, 0)
+        task = _trial_task(layout, task_kwargs, first_trial)
         mine = [r for r, o in zip(results, owner) if o == name]
         curve_time = np.zeros(episodes)
         curve_reward = np.zeros(episodes)
@@ -260,7 +263,7 @@ def run_conditions(specs: dict, trials: int, episodes: int, seed: int,
             curve_deaths=curve_deaths / trials, visits=visits,
             kernel_s=sum(r["kernel_s"] for r in mine),
             greedy_paths=[np.asarray(r["path"], dtype=np.int64) for r in mine],
-            trials=trials, episodes=episodes)
+            trials=trials, episodes=episodes, first_trial=first_trial)
     return out
 
 
@@ -486,14 +489,16 @@ def convergence_trial(params: dict, seed: int) -> dict:
 
 
 def run_convergence(specs: dict, trials: int, episodes: int, checks: int, seed: int,
-                    run: ReportRun | None = None, workers: int | None = None) -> dict:
+                    run: ReportRun | None = None, workers: int | None = None,
+                    first_trial: int = 0) -> dict:
     """``trials`` convergence trials (:func:`convergence_trial`) per spec, one sweep:
     ``specs``: name -> ``(layout, condition, qcfg, task_kwargs, route)``. Returns name ->
     dict(rows, routes (trials x checks), optimal, exits, reward (block means over trials),
-    visits, kernel_s, chunk, block, task)."""
+    visits, kernel_s, chunk, block, task). Trials ``first_trial, ...`` (as
+    :func:`run_conditions`)."""
     trial_list, owner = [], []
     for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
-        for k in range(trials):
+        for k in range(first_trial, first_trial + trials):
             params = dict(layout=layout, condition=condition, q=asdict(qcfg),
                           task_kwargs=dict(task_kwargs), episodes=episodes, checks=checks,
                           route=route, trial=k)
@@ -510,7 +515,8 @@ def run_convergence(specs: dict, trials: int, episodes: int, checks: int, seed: 
     for name, (layout, condition, qcfg, task_kwargs, route) in specs.items():
         mine = [r for r, o in zip(results, owner) if o == name]
         out[name] = dict(
-            layout=layout, condition=condition, task=_trial_task(layout, task_kwargs, 0),
+            layout=layout, condition=condition,
+            task=_trial_task(layout, task_kwargs, first_trial), first_trial=first_trial,
             rows=[r["row"] for r in mine], routes=np.array([r["route"] for r in mine]),
             optimal=np.array([r["optimal"] for r in mine]),
             exits=np.array([r["exits"] for r in mine]),

@@ -153,7 +153,10 @@ def run_airports(out_dir: Path, quick: bool = False, backend: str = "local", see
     pick_q, pick_tk, pick_f, pick_departs = AIRPORT_CANDIDATES[pick]
     specs = {(a, c): (a, c, pick_q, {**base, **pick_tk}, "out_of_sight")
              for a in AIRPORTS for c in conds}
-    runs = run_convergence(specs, trials, pick_f * episodes, checks, seed, run=run)
+    # the pick was made on trials 0 .. var_trials - 1: the main conditions run the trials
+    # after them, so every number of the first table is out of sample
+    runs = run_convergence(specs, trials, pick_f * episodes, checks, seed, run=run,
+                           first_trial=var_trials)
     episodes_main = pick_f * episodes
     variants = {v: (q, tk) for v, (q, tk, _, _) in AIRPORT_CANDIDATES.items()}
     s = SimpleNamespace(trials=trials, episodes=episodes, checks=checks, var_trials=var_trials,
@@ -292,7 +295,10 @@ def _airport_report(run: ReportRun, s: SimpleNamespace, rows, vrows, tests) -> l
                f"terminal x condition at the picked one, {first.n_agents} agents, at most "
                f"{max_steps} moves per episode, the greedy route checked {checks} times "
                f"per trial{' (QUICK run)' if quick else ''}",
-        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c: + 100003 c)",
+        seeds=f"trial k uses seed {_trial_seed(seed, 0)} + k (chunk c: + 100003 c); the "
+              f"candidates run trials 0-{var_trials - 1}, the main conditions at the pick "
+              f"trials {var_trials}-{var_trials + trials - 1}, none of which the pick was "
+              "made on (out of sample)",
         q=pick_q,
         task=f"terminals (check-in, security lanes, concourses, gate lounges) "
              f"{_rooms(tasks.values())}; {_rules(first)}")
@@ -380,8 +386,12 @@ episodes with the threat moving that reach the exit.
 {table}
 
 Collaborative greedy routes equal the BFS optimum in
-{", ".join(f"{fmt(v, pct=True)} ({a})" for a, v in share.items())} of trials: the target of
-{fmt(AIRPORT_TARGET, pct=True)} in every terminal {"is met" if met else "is **not** met"}.
+{", ".join(f"{fmt(v, pct=True)} ({a})" for a, v in share.items())} of trials
+{runs[(AIRPORTS[0], "collab")]["first_trial"]}-{runs[(AIRPORTS[0], "collab")]["first_trial"] + trials - 1},
+none of which the learner was picked on: the target of
+{fmt(AIRPORT_TARGET, pct=True)} in every terminal {"is met" if met else "is **not** met"}
+out of sample (on its own {var_trials} trials the pick reached
+{", ".join(f"{fmt(cand_share[pick][a], pct=True)} ({a})" for a in AIRPORTS)}).
 
 Episodes until the greedy route is the BFS optimum and stays so, collab against
 independent, paired by seed (Wilcoxon signed-rank; trials that never get there count as the
@@ -411,7 +421,8 @@ same rule over all {len(AIRPORT_CANDIDATES)}. Every candidate:
 {vtable}
 
 Picked: **{pick}** ({pick_note}); the first table of this report is that learner with {trials}
-trials per condition.
+trials per condition, trials {var_trials}-{var_trials + trials - 1}: new ones, so that the
+pick's numbers are not those it was picked for.
 
 **What is traced and what is guessed.** The study shows its three airport maps as
 pictures only; its text gives two agents, the exit at the upper right, a threat starting

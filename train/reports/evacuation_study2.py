@@ -138,10 +138,25 @@ def _study2_rows(runs: dict, trials: int, episodes: int, py_ms: float,
     return rows
 
 
+#: Why a comparison of ``tests.csv`` is shown but not tested (its ``read_as``).
+CENSORED_BOTH = ("not a test: no trial of either condition got there within the budget, so "
+                 "both sides are the same lower bound (p = 1 by construction)")
+TIMING_NOISE = ("not a test: per-trial kernel times on a shared machine follow its load, not "
+                "the condition (which condition is cheaper in more trials changes from one run "
+                "of the same code to the next)")
+
+
 def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
     """``tests.csv``: collab against independent per state (episodes until optimal and
-    staying so, until settled; kernel ms per episode), Wilcoxon, Holm over all."""
-    from scipy import stats
+    staying so, until settled; kernel ms per episode), Wilcoxon, Holm over the real tests.
+
+    Two kinds of comparison are uninformative by construction and are shown, with why
+    (``read_as``), but neither tested nor counted in Holm's family: a convergence measure
+    where every trial of both conditions is censored at the budget (both sides are the
+    budget plus one check: the differences are all zero), and the kernel time, whose
+    per-trial differences on a shared 2-core machine measure the machine's load (its sign
+    flipped between two runs of the same code, 14 and then 6 of 20 trials cheaper with
+    collab)."""
     from statsmodels.stats.multitest import multipletests
 
     tests = []
@@ -150,17 +165,25 @@ def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
         for key, what in (("converged_episode", "episodes until optimal and staying so"),
                           ("settled_episode", "episodes until the greedy path settles")):
             t = convergence_test(a, b, episodes, key)
-            tests.append(dict(state=st, measure=what, **t))
+            censored = not any(np.isfinite(x[key]) for c in (a, b) for x in c["rows"])
+            tests.append(dict(state=st, measure=what, **t,
+                              read_as=CENSORED_BOTH if censored else "test"))
         ka = [x["kernel_ms_per_episode"] for x in a["rows"]]
         kb = [x["kernel_ms_per_episode"] for x in b["rows"]]
         d = np.subtract(ka, kb)
         tests.append(dict(state=st, measure="kernel ms per episode", median_a=float(np.median(ka)),
                           median_b=float(np.median(kb)), mean_diff=float(d.mean()),
                           a_faster=int((d < 0).sum()), b_faster=int((d > 0).sum()),
-                          p=1.0 if np.all(d == 0) else float(stats.wilcoxon(ka, kb).pvalue)))
-    holm = multipletests([t["p"] for t in tests], method="holm")[1]
-    for t, ph in zip(tests, holm):
-        t["p_holm"] = float(ph)
+                          p=float("nan"), read_as=TIMING_NOISE))
+    real = [t for t in tests if t["read_as"] == "test"]
+    for t in tests:
+        if t["read_as"] != "test":
+            t["p"] = float("nan")
+        t["p_holm"] = float("nan")
+    if real:
+        holm = multipletests([t["p"] for t in real], method="holm")[1]
+        for t, ph in zip(real, holm):
+            t["p_holm"] = float(ph)
     return tests
 
 
@@ -221,24 +244,31 @@ def _study2_report(run: ReportRun, runs: dict, rows, tests, trials: int, episode
           r["optimum"], r["settled_share"], r["settled_median"], r["converged_share"],
           r["converged_median"], r["time_mean"], r["collisions_mean"], r["reward_mean"],
           r["kernel_ms_per_episode"], r["kernel_us_per_move"]] for r in rows])
+    real = [t for t in tests if t["read_as"] == "test"]
+    shown = [t for t in tests if t["read_as"] != "test"]
     ttable = md_table(["state", "measure", "collab median", "independent median",
                        "mean difference", "trials collab lower", "trials independent lower",
                        "p (Wilcoxon)", "p (Holm)"],
                       [[t["state"], t["measure"], t["median_a"], t["median_b"], t["mean_diff"],
-                        t["a_faster"], t["b_faster"], fmt_p(t["p"]), fmt_p(t["p_holm"])]
+                        t["a_faster"], t["b_faster"],
+                        *((fmt_p(t["p"]), fmt_p(t["p_holm"])) if t["read_as"] == "test"
+                          else ("not tested", "not tested"))]
                        for t in tests])
     get = {(r["state"], r["condition"]): r for r in rows}
     lo, hi = PAPER_STUDY2_MS_PER_EPISODE
     k = int(np.flatnonzero(task.mv_geom[:, 3] == 1)[0])
-    sig = [t for t in tests if t["p_holm"] < SIGNIFICANCE]
-    main_tests = [t for t in tests if t["state"] == "distances"]
+    sig = [t for t in real if t["p_holm"] < SIGNIFICANCE]
+    main_tests = [t for t in real if t["state"] == "distances"]
     finding = "; ".join(
-        f"{t['measure']}: collab median {fmt(t['median_a'], 4 if 'ms' in t['measure'] else 0)}"
-        f" vs independent {fmt(t['median_b'], 4 if 'ms' in t['measure'] else 0)} "
+        f"{t['measure']}: collab median {fmt(t['median_a'], 0)}"
+        f" vs independent {fmt(t['median_b'], 0)} "
         f"(Holm p = {fmt_p(t['p_holm'])}, "
         + ("collab faster" if t["p_holm"] < SIGNIFICANCE and t["mean_diff"] < 0 else
            "independent faster" if t["p_holm"] < SIGNIFICANCE else "no significant difference")
-        + ")" for t in main_tests)
+        + ")" for t in main_tests) or "no measure could be tested"
+    untested = " ".join(
+        f"{t['measure'][0].upper() + t['measure'][1:]} with the `{t['state']}` state: "
+        f"{t['read_as']}." for t in shown)
     text = f"""Conditions: `collab` = both agents update and act on one shared table (Algorithm 2),
 `independent` = the two agents move to the target separately, a table each (the study's
 "two agents moving to the target separately"), `summary` = own tables, act on the
@@ -254,12 +284,14 @@ interval in the tests (a lower bound).
 {table}
 
 Convergence speed, collab against independent, over trials paired by seed (Wilcoxon
-signed-rank, two-sided; Holm over the {len(tests)} tests of this report):
+signed-rank, two-sided; Holm over the {len(real)} tests of this report; the
+{len(shown)} rows marked "not tested" are uninformative by construction, as said below
+the table, and are shown for their medians only):
 
 {ttable}
 
-With the study's state: {finding}. {len(sig)} of {len(tests)} tests are significant at
-{fmt(SIGNIFICANCE, 2)} after Holm.
+With the study's state: {finding}. {len(sig)} of {len(real)} tests are significant at
+{fmt(SIGNIFICANCE, 2)} after Holm. {untested}
 
 **Compute time per episode.** The study: collaboration {fmt(PAPER_STUDY2_COLLAB_MS, 1)} ms,
 separate {fmt(PAPER_STUDY2_SEPARATE_MS, 1)} ms per episode ({lo:g}-{hi:g} ms overall) in its

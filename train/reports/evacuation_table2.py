@@ -115,15 +115,25 @@ def _interaction_from_grid(grid_rows: list[dict], grid_trials: int, best: int) -
     grows = bool(ok_sig) and bool(ok_other) and (
         np.median([grid_rows[i]["gain_complex"] for i in ok_sig])
         > np.median([r["gain_complex"] for r in ok_other]))
+    sig_pts = [grid_rows[i] for i in ok_sig]
+    p_txt = fmt(PAPER_TABLE3_P)
+    if sig_pts:
+        sig_txt = (f"the {len(sig_pts)} with all three interactions at p < {p_txt} have a "
+                   f"median gain of {med(sig_pts, 'gain_complex')} s in the complex room "
+                   f"against {med(sig_pts, 'gain_simple')} s in the simple one")
+    else:
+        sig_txt = f"none has all three interactions at p < {p_txt}"
+    if ok_other:
+        other_txt = (f"the {'other ' if sig_pts else ''}{len(ok_other)} "
+                     f"{'without them ' if not sig_pts else ''}have a median gain of "
+                     f"{med(ok_other, 'gain_complex')} s against {med(ok_other, 'gain_simple')} s")
+    else:
+        other_txt = "there are no others"
     gains_txt = (
-        f"Among the points meeting the exit rule, the {len(ok_sig)} with all three "
-        f"interactions at p < {fmt(PAPER_TABLE3_P)} have a median gain of "
-        f"{med([grid_rows[i] for i in ok_sig], 'gain_complex')} s in the complex room "
-        f"against {med([grid_rows[i] for i in ok_sig], 'gain_simple')} s in the simple one; "
-        f"the other {len(ok_other)} have {med(ok_other, 'gain_complex')} s against "
-        f"{med(ok_other, 'gain_simple')} s"
-        + (f", and all {len(ok_sig)} have alpha "
-           + " or ".join(str(a) for a in sig_alphas) if ok_sig else "")
+        (f"Among the points meeting the exit rule, {sig_txt}; {other_txt}"
+         + (f", and all {len(ok_sig)} have alpha "
+            + " or ".join(str(a) for a in sig_alphas) if ok_sig else "")
+         if sig_pts or ok_other else "No grid point meets the exit rule")
         + ". " + ("So the interaction shows where a learning rate leaves a lone agent still "
                   "learning the complex room when the budget ends and the shared table's "
                   "doubled experience still pays; where both conditions have learned it, "
@@ -229,7 +239,9 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     # 2. the picked point with the study's budget, the variants beside it
     specs = {("main", env, cond): point_spec(pick, env, cond)
              for env in envs for cond in main_conds + variant_conds}
-    done = run_conditions(specs, trials, episodes, seed, run=run)
+    # on trials the grid did not run (grid_trials, grid_trials + 1, ...): the point was
+    # picked on trials 0 .. grid_trials - 1, so these report it out of sample
+    done = run_conditions(specs, trials, episodes, seed, run=run, first_trial=grid_trials)
     runs = {(env, cond): done[("main", env, cond)]
             for env in envs for cond in main_conds + variant_conds}
     # 3. its sensitivity to the layout seed
@@ -307,6 +319,17 @@ def run_table2(out_dir: Path, quick: bool = False, backend: str = "local", seed:
     return metrics
 
 
+def _settings_sentence(never: list[str], always: list[str]) -> str:
+    """Which settings no grid point, and which every grid point, meets the target with;
+    each clause only where it has members."""
+    parts = ([f"no point meets the target with {', '.join(never)}"] if never else []) + \
+        ([f"every point does with {', '.join(always)}"] if always else [])
+    if not parts:
+        return "With every setting some grid points meet the target and some do not."
+    text = "; ".join(parts)
+    return text[0].upper() + text[1:] + "."
+
+
 def _table2_figures(run: ReportRun, runs, rows, envs, conds, grid_rows, best) -> list[str]:
     plt = pyplot()
     files = []
@@ -337,15 +360,26 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds, grid_rows, best) ->
              / (PAPER_TABLE2[(e, c)]["deaths_mean"] + DEATH_OFFSET) for i in order]
         axes[0].plot(t, mk, ms=3, label=f"{e} {c}")
         axes[1].plot(d, mk, ms=3, label=f"{e} {c}")
-    axes[2].plot([grid_rows[i]["score"] for i in order], "k.", ms=3)
+    axes[2].plot([grid_rows[i]["score"] for i in order], "k.", ms=3, label="grid point")
+    # the pick is the best-scoring point among those meeting the pick rule's conditions,
+    # not always rank 0: its rank is marked
+    rank = int(np.flatnonzero(order == best)[0])
+    for ax in axes:
+        ax.axvline(rank, color="tab:red", lw=0.8, ls="--")
+    axes[2].plot([rank], [grid_rows[best]["score"]], "*", color="tab:red", ms=10,
+                 label=f"the pick (point #{best}, rank {rank})")
     for ax in axes[:2]:
         ax.set_yscale("log")
         ax.axhline(1.0, color="k", lw=0.8)
     axes[0].axhspan(1 / TIME_FACTOR, TIME_FACTOR, color="g", alpha=0.15)
     axes[0].set_ylabel("time / study's")
     axes[1].set_ylabel(f"(deaths+{DEATH_OFFSET}) / study's")
-    axes[2].set_ylabel("score")
-    axes[2].set_xlabel("grid point, by score (0 = the pick)")
+    axes[2].set_ylabel("score (lower: nearer the study)")
+    axes[2].set_xlabel("grid points ranked by score (rank 0: the lowest score)")
+    from matplotlib.ticker import MaxNLocator
+
+    axes[2].xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[2].legend(fontsize=7)
     axes[0].legend(fontsize=7, ncol=4)
     axes[0].set_title(f"every grid point ({len(grid_rows)}): ours over the study's, per cell")
     fig.tight_layout()
@@ -363,7 +397,8 @@ def _table2_figures(run: ReportRun, runs, rows, envs, conds, grid_rows, best) ->
         axes[1, j].set_ylabel("deaths / episode")
         axes[1, j].set_xlabel("episode")
         axes[0, j].axhline(runs[(env, "collab")]["bfs"], color="k", lw=0.8, ls=":",
-                           label="BFS optimum (layout of trial 0)")
+                           label=f"BFS optimum (layout of trial "
+                                 f"{runs[(env, 'collab')]['first_trial']})")
     axes[0, 0].legend()
     fig.tight_layout()
     files.append(run.figure(fig, "learning_curves.png", dpi=120))
@@ -404,7 +439,9 @@ def _intro_section(run: ReportRun, trials, episodes, runs, points, best, grid_tr
                f"{len(seed_rows)} layout seeds x 4 cells x {seed_trials} trials"
                f"{' (QUICK run: not the study budget)' if run.quick else ''}",
         seeds=f"trial k of every condition and grid point uses seed {_trial_seed(run.seed, 0)}"
-              " + k (common random numbers)",
+              f" + k (common random numbers); the grid runs trials 0-{grid_trials - 1}, the "
+              f"picked point trials {grid_trials}-{grid_trials + trials - 1}, none of which the "
+              "pick was made on (out of sample)",
         q=q,
         task=f"EvacuationGrid layouts {_rooms(tasks.values())}; {_rules(tasks['simple'])}; "
              f"{threats_note}; collab = {CONDITION_AGENTS['collab']} agents on one shared "
@@ -542,9 +579,9 @@ time advantage larger in the complex room than in the simple one."""
     never = [f"alpha {_num(r[1])}, gamma {_num(r[2])} (`{r[0]}`)" for r in why if r[4] == 0]
     always = [f"alpha {_num(r[1])}, gamma {_num(r[2])} (`{r[0]}`)" for r in why
               if r[4] == r[3]]
-    why_note = (f"No point meets the target with {', '.join(never) or 'none'}; every point "
-                f"does with {', '.join(always) or 'none'}. Each greedy path is read off "
-                f"the trial's final table, after {episodes} episodes.")
+    why_note = " ".join([
+        _settings_sentence(never, always),
+        f"Each greedy path is read off the trial's final table, after {episodes} episodes."])
     cost = (f"Cost: the grid's kernels ran {fmt(grid_kernel, 1)} s "
             f"({fmt(grid_kernel / max(n_pts * 4 * grid_trials, 1), 3)} s per trial); the grid "
             f"took {fmt(grid_wall, 1)} s of wall time on this machine.")

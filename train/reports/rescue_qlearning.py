@@ -27,9 +27,10 @@ SEED_Q_READING = {"early_easiest_before": 6, "never_most_difficult": (6, 35),
                   "nearest_after": 35, "nothing_helps_after": 51}
 
 
+# The description is a literal (mjrescue list reads it without importing this module);
+# tests/platform/test_cli_list.py holds its two phase lengths to rt.budget(False).
 @study_report("rescue-qlearning", "rescue city (fire-brigade study): Q values per state after the "
-              f"offline ({rt.budget(False)['q_off']}) and online ({rt.budget(False)['q_on']}) "
-              "Q-learning phases (Figs. 7-8)")
+              "offline (50) and online (60) Q-learning phases (Figs. 7-8)")
 def run_qlearning(out_dir: Path, quick: bool = False, backend: str = "local", seed: int = 0,
                   address: str | None = None, run: ReportRun | None = None,
                   **_ignored) -> dict:

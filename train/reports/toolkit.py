@@ -36,7 +36,48 @@ from ..sweep import Trial, cache_path, load_cached, run_trials
 
 __all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "write_csv",
            "csv_text", "sha1_of", "pyplot", "save_plot", "load_average", "git_dirty",
-           "save_figure"]
+           "save_figure", "template_slips"]
+
+
+# ------------------------------------------------------------------ prose
+#: What a sentence filled from results shows when a slot came out empty: an undefined
+#: number with its unit after it ("a median gain of n/a s"), a list that was empty
+#: ("does with none."), Python's None or NaN, an unfilled format field, empty brackets,
+#: a space before punctuation or two in a row (an empty string between two words).
+SLIP_PATTERNS = {
+    "an undefined number with a unit": r"\b(?:n/a|nan|NaN|inf)\s+(?:s|ms|us|m|%|episodes?|moves?|steps?)\b",
+    "an empty list": r"\b(?:with|of|in|for|by|are|is|has|have|and) none\b[.;,)]",
+    "Python's None or NaN": r"(?<![`\w])(?:None|nan|NaN)(?![`\w])",
+    "an unfilled format field": r"\{[A-Za-z_][A-Za-z0-9_.]*(?:![rsa])?(?::[^{}]*)?\}",
+    "empty brackets": r"\(\s*\)|\[\s*\]",
+    "a space before punctuation": r"\w \s*[,.;:](?=\s|$)",
+    "two spaces in a sentence": r"\S {2,}\S",
+    "a doubled word": r"\b(the|a|of|and|in|to|is|with)\s+\1\b",
+}
+
+
+def template_slips(text: str) -> list[str]:
+    """The slips of :data:`SLIP_PATTERNS` in a report's prose, as ``"line N: what:
+    excerpt"``: the lines outside tables (``|``), code fences and inline code, headings
+    and image links, where sentences are built from format strings. Tables may show
+    ``n/a`` for an undefined cell; prose names the case instead."""
+    import re
+
+    out, fence = [], False
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.lstrip().startswith("```"):
+            fence = not fence
+            continue
+        s = line.strip()
+        if fence or not s or s.startswith(("|", "#", "![", "<")):
+            continue
+        s = re.sub(r"`[^`]*`", "`code`", s)  # names in code are not prose
+        s = re.sub(r"!?\[[^\]]*\]\([^)]*\)", "[link]", s)  # nor images and links
+        for what, pat in SLIP_PATTERNS.items():
+            m = re.search(pat, s)
+            if m:
+                out.append(f"line {n}: {what}: ...{s[max(0, m.start() - 30):m.end() + 30]}...")
+    return out
 
 
 # ------------------------------------------------------------------ numbers
