@@ -31,7 +31,8 @@ CONTROLLER_TASKS: dict[str, tuple[str, ...] | None] = {}
 
 #: The task modules that register controllers (imported by :func:`load_all`).
 CONTROLLER_MODULES: tuple[str, ...] = ("mjrescue.agents.formation.controllers",
-                                       "mjrescue.agents.evacuation.controllers")
+                                       "mjrescue.agents.evacuation.controllers",
+                                       "mjrescue.agents.rescue.controllers")
 
 
 def register_controller(name: str, tasks: tuple[str, ...] | None = None):

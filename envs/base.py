@@ -48,7 +48,7 @@ from mjrescue.models.builder import AgentSpec, build_scene, scene_xml
 from mjrescue.models.scene import Scene
 
 from .config import make_config
-from .rendering import HumanViewer, Overlays, SceneRenderer
+from .rendering import HumanViewer, Overlays, SceneRenderer, seen_colour
 from .sensing import RaySensor
 
 _BAD_WARNINGS = (
@@ -519,7 +519,46 @@ class PhysicalParallelEnv(ParallelEnv):
         if show:
             ov = self._overlays() or Overlays()
             self._trail_overlays(ov)
-        return self._renderer.render(self.data, camera=cam, overlays=ov)
+        frame = self._renderer.render(self.data, camera=cam, overlays=ov)
+        self._last_frame = frame  # (a reference: the legend reads its colours)
+        return frame
+
+    def legend(self) -> list:
+        """What the colours of this env's frames mean, as :func:`~mjrescue.envs.rendering.
+        draw_legend` items: the robots and the task's elements (:meth:`_legend_items`),
+        each scene element in the colour the last rendered frame shows it (lighting makes
+        a render lighter than the model's ``rgba``), the overlays in their own."""
+        items = []
+        for label, where, shape in self._legend_items():
+            if isinstance(where, str):  # a body, geom or site name: its colour as rendered
+                where = self._seen(where)
+            items.append((label, tuple(where), shape))
+        return items
+
+    def _seen(self, name: str) -> tuple[float, ...]:
+        """The rendered colour at the named body, geom or site (its model ``rgba`` when no
+        frame was rendered yet)."""
+        m, d = self.model, self.data
+        for kind, pos, rgba in ((mujoco.mjtObj.mjOBJ_SITE, d.site_xpos, m.site_rgba),
+                                (mujoco.mjtObj.mjOBJ_GEOM, d.geom_xpos, m.geom_rgba),
+                                (mujoco.mjtObj.mjOBJ_BODY, d.xpos, None)):
+            k = mujoco.mj_name2id(m, kind, name)
+            if k < 0:
+                continue
+            frame = getattr(self, "_last_frame", None)
+            if frame is not None and self._renderer is not None:
+                return seen_colour(frame, self._renderer, pos[k])
+            if rgba is not None:
+                return tuple(float(v) for v in rgba[k][:3])
+        raise KeyError(f"no body, geom or site named {name!r}")
+
+    def _legend_items(self) -> list:
+        """``(label, colour or element name, swatch)`` per legend line; the robots here,
+        tasks add theirs."""
+        g = self.index.agent_geom[0]
+        rgba = tuple(float(v) for v in self.model.geom_rgba[g][:3])
+        return [("robot (one colour each)", rgba, "disc"),
+                ("path so far", rgba, "dots")]
 
     def _trail_overlays(self, ov: Overlays, every: int = 2) -> None:
         """Trajectories so far: one dotted path per robot, in the robot's colour."""

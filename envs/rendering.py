@@ -377,6 +377,117 @@ def draw_hud(frame: np.ndarray, lines: list[str]) -> np.ndarray:
     return np.asarray(img)
 
 
+#: One entry of a frame's legend: label, colour (RGB or RGBA in [0, 1]) and how its
+#: swatch is drawn: ``disc`` (a robot, a goal), ``square`` (an area), ``line`` (an
+#: overlay segment), ``ring`` (a range circle) or ``dots`` (a trail).
+LegendItem = tuple[str, tuple[float, ...], str]
+
+
+def draw_legend(frame: np.ndarray, items: list[LegendItem], corner: str = "bottom-left"
+                ) -> np.ndarray:
+    """``items`` as a legend in a corner of ``frame`` (``bottom-left`` or
+    ``bottom-right``): a swatch and a label per line, white on a dark band, in the style
+    of :func:`draw_hud` (Pillow's default bitmap font)."""
+    if not items:
+        return frame
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    d = ImageDraw.Draw(img, "RGBA")
+    h, w = frame.shape[:2]
+    pad, step, sw = 4, 12, 12
+    width = sw + 4 + max(int(d.textlength(label)) for label, _, _ in items)
+    height = step * len(items)
+    x0 = pad + 2 if corner == "bottom-left" else w - width - 2 * pad - 2
+    y0 = h - height - 2 * pad - 2
+    d.rectangle([x0 - pad, y0 - pad, x0 + width + pad, y0 + height + pad - 2],
+                fill=(20, 20, 20, 220))
+    for k, (label, rgba, shape) in enumerate(items):
+        c = tuple(int(round(255 * float(v))) for v in tuple(rgba)[:3]) + (255,)
+        y = y0 + step * k
+        cx, cy = x0 + sw // 2, y + 5
+        edge = (150, 150, 150, 255)  # (so that black reads on the dark band)
+        if shape == "disc":
+            d.ellipse([cx - 4, cy - 4, cx + 4, cy + 4], fill=c, outline=edge)
+        elif shape == "square":
+            d.rectangle([x0, cy - 4, x0 + sw - 2, cy + 4], fill=c, outline=edge)
+        elif shape == "ring":
+            d.ellipse([cx - 5, cy - 5, cx + 5, cy + 5], outline=c, width=1)
+        elif shape == "dots":
+            for dx in (-4, 0, 4):
+                d.rectangle([cx + dx - 1, cy - 1, cx + dx + 1, cy + 1], fill=c)
+        else:  # line
+            d.line([x0, cy, x0 + sw - 2, cy], fill=c, width=2)
+        d.text((x0 + sw + 4, y), label, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
+#: Width (px) of the side panel a video frame gives its HUD and legend, so that
+#: neither covers the scene (:func:`compose_frame`).
+PANEL_WIDTH = 190
+
+
+def scene_size(size: tuple[int, int] = VIDEO_SIZE) -> tuple[int, int]:
+    """The scene's part of a ``size`` frame that carries a side panel."""
+    return max(16, int(size[0]) - PANEL_WIDTH), int(size[1])
+
+
+def content_box(frame: np.ndarray, dark: int = 8) -> tuple[int, int, int, int]:
+    """``(y0, y1, x0, x1)``: the frame without its empty margins (rows and columns whose
+    every pixel is darker than ``dark`` in all channels, the black a camera shows past
+    the scene), the whole frame when nothing is empty. Computed on a video's first
+    frame and kept for the rest, so the crop does not move."""
+    lit = np.asarray(frame).max(axis=2) >= dark
+    rows, cols = np.flatnonzero(lit.any(axis=1)), np.flatnonzero(lit.any(axis=0))
+    if not len(rows) or not len(cols):
+        return 0, frame.shape[0], 0, frame.shape[1]
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def compose_frame(scene: np.ndarray, size: tuple[int, int] = VIDEO_SIZE,
+                  hud: list[str] | None = None, legend: list[LegendItem] | None = None
+                  ) -> np.ndarray:
+    """A video frame of ``size``: the scene fitted into the left part
+    (:func:`scene_size`) and, on the right, a dark panel with the ``hud`` lines on top
+    and the ``legend`` below them (Pillow's default font), so that the text covers no
+    part of the scene. Without either, the scene fills the frame (:func:`fit_frame`)."""
+    if not hud and not legend:
+        return fit_frame(scene, size)
+    from PIL import Image, ImageDraw
+
+    w, h = int(size[0]), int(size[1])
+    sw, sh = scene_size(size)
+    out = np.zeros((h, w, 3), np.uint8)
+    out[:, :sw] = fit_frame(scene, (sw, sh))
+    out[:, sw:] = (24, 24, 24)
+    img = Image.fromarray(out)
+    d = ImageDraw.Draw(img)
+    x, y, step = sw + 8, 8, 12
+    for line in hud or ():
+        d.text((x, y), line, fill=(255, 255, 255))
+        y += step
+    out = np.asarray(img)
+    if legend:
+        panel = np.ascontiguousarray(out[:, sw:])
+        panel = draw_legend(panel, legend, corner="bottom-left")
+        out = out.copy()
+        out[:, sw:] = panel
+    return out
+
+
+def seen_colour(frame: np.ndarray, renderer: "SceneRenderer", xyz) -> tuple[float, float, float]:
+    """The colour ``frame`` shows at world point ``xyz`` (the median of a 5 x 5 patch
+    around its projection through the renderer's last camera): a legend swatch in the
+    colour the render gives an element (lighting makes it lighter than its ``rgba``)."""
+    h, w = frame.shape[:2]
+    (q,), _ = project(renderer.camera(), [xyz], w, h)
+    x, y = int(round(q[0])), int(round(q[1]))
+    patch = frame[max(0, y - 2):y + 3, max(0, x - 2):x + 3].reshape(-1, 3)
+    if not len(patch):
+        return (0.5, 0.5, 0.5)
+    return tuple(float(v) / 255.0 for v in np.median(patch, axis=0))
+
+
 #: The frame rates a video may have, frames per second (``mjrescue video --fps``):
 #: outside them ffmpeg cannot mux the stream (a rate of 1e-6 gives a duration beyond
 #: MP4's time base) or the video plays faster than any player shows.

@@ -428,7 +428,8 @@ def _add_video_command(sub) -> None:
     s = sub.add_parser(
         "video", help="render one episode of a policy or controller to MP4",
         description="Render one episode (seed SEED) of a trained policy or a scripted "
-                    "controller to an MP4, with a corner showing step, time and return.",
+                    "controller to an MP4, with a side panel showing the step, time, agents "
+                    "in play and return, and a legend of the scene's colours.",
         epilog="example: mjrescue video formation-smoke --controller random --out runs/ep.mp4")
     s.add_argument("preset", help="preset name, see `mjrescue list`")
     _add_policy_args(s)
@@ -442,7 +443,8 @@ def _add_video_command(sub) -> None:
     s.add_argument("--size", type=_size, default=None, metavar="WxH",
                    help="frame size, e.g. 640x480 (the default); frames are fitted, aspect kept")
     s.add_argument("--no-hud", action="store_true",
-                   help="leave out the step / time / return text in the corner")
+                   help="leave out the side panel (step, time, return, legend): the scene "
+                        "fills the frame")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_video)
 
@@ -495,9 +497,11 @@ def _add_bench_command(sub) -> None:
 def _add_demo_command(sub) -> None:
     """`mjrescue demo`."""
     s = sub.add_parser("demo", help="a few-minute tour of the suite",
-                       description="A few-minute tour: a formation episode (scene.png, "
-                                   "episode.mp4), PPO against FC, evacuation collab vs "
-                                   "independent, rescue behaviours; what `make demo` runs.",
+                       description="A few-minute tour in four parts: FC drives a formation "
+                                   "to the goal (scene.png, episode.mp4), a short PPO run "
+                                   "against FC, evacuation collab vs independent and robots "
+                                   "in the physical room, the rescue city's brigades; what "
+                                   "`make demo` runs.",
                        epilog="example: mjrescue demo --out runs/demo")
     s.add_argument("--out", default=None, help="output folder (default runs/demo)")
     s.add_argument("--quick", action="store_true", help="shorter still")

@@ -190,13 +190,17 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics.
 
     Every frame is fitted into ``size`` (default :data:`~mjrescue.envs.rendering.
-    VIDEO_SIZE`, aspect kept) and, with ``hud``, carries the step, the simulated time
-    and the agents' mean return so far; ``fps`` defaults to
+    VIDEO_SIZE`, aspect kept) and, with ``hud``, has a side panel
+    (:func:`~mjrescue.envs.rendering.compose_frame`) with the step, the simulated time,
+    the agents still in the episode and their mean return so far, and the env's legend
+    (what each colour is, :meth:`legend`, where the env has one), the scene trimmed of
+    the render's empty margins (:func:`~mjrescue.envs.rendering.content_box`) and
+    fitted beside the panel; ``fps`` defaults to
     :data:`~mjrescue.envs.rendering.VIDEO_FPS` for every task; ``max_steps`` cuts the
     episode short; ``progress`` shows a bar over the episode's steps; ``frame_every``
     keeps every n-th step's frame (the first and the last always)."""
-    from mjrescue.envs.rendering import (VIDEO_FPS, VIDEO_SIZE, check_fps, draw_hud, fit_frame,
-                                         mp4_writer)
+    from mjrescue.envs.rendering import (VIDEO_FPS, VIDEO_SIZE, check_fps, compose_frame,
+                                         content_box, fit_frame, mp4_writer)
 
     out_file = Path(out_file)
     if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
@@ -229,18 +233,35 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
 
         bar = tqdm(total=limit, desc=f"video {preset_name}", unit="step")
 
+    legend: list = []
+    box: list = []
+
     def frame(e, step, returns):
         if bar is not None and step:
             bar.update(1)
         if step % frame_every and e.agents and (max_steps is None or step < max_steps):
             return None  # a skipped step
-        img = fit_frame(e.render(), size)
+        scene = e.render()
         if not hud:
-            return img
+            return fit_frame(scene, size)
+        if step == 0:  # the scene's extent and its colours, as the first frame shows them
+            box[:] = content_box(scene)
+            if hasattr(e, "legend"):
+                legend[:] = e.legend()
+        y0, y1, x0, x1 = box
+        scene = scene[y0:y1, x0:x1]
         ret = float(np.mean(list(returns.values()))) if returns else 0.0
-        lines = [f"{preset_name}  step {step}" + (f"  t {step * dt:.1f} s" if dt else ""),
-                 f"agents {len(e.agents)}/{len(e.possible_agents)}  return {ret:+.3g}"]
-        return draw_hud(img, lines)
+        lines = [preset_name, f"step {step}" + (f" of {limit}" if limit else "")]
+        if dt:
+            lines.append(f"time {step * dt:.1f} s")
+        cycle = getattr(getattr(e, "sim", None), "cycle", None)
+        if isinstance(cycle, (int, np.integer)):  # the rescue city's clock
+            lines.append(f"cycle {int(cycle)} of {e.config.n_cycles}")
+        lines += [f"agents in play {len(e.agents)}/{len(e.possible_agents)}",
+                  f"mean return {ret:+.3g}"]
+        if not e.agents:
+            lines.append("episode over")
+        return compose_frame(scene, size, lines, legend)
 
     try:  # every frame goes to the encoder as it is made (none is kept in memory)
         with mp4_writer(out_file, fps) as video:
@@ -330,12 +351,16 @@ def _check_seed(seed, where: str = "--seed") -> int:
 
 
 def _episode_limit(env) -> int | None:
-    """The env's step limit (for a progress bar), when its config has one."""
+    """The env's step limit (for a progress bar), when its config has one: ``max_steps``,
+    or the rescue city's ``n_cycles`` in decision rounds of ``decision_period`` cycles
+    (one parallel step each)."""
     cfg = getattr(env, "config", None)
-    for key in ("max_steps", "n_cycles"):
-        v = getattr(cfg, key, None)
-        if isinstance(v, int):
-            return v
+    v = getattr(cfg, "max_steps", None)
+    if isinstance(v, int):
+        return v
+    v, period = getattr(cfg, "n_cycles", None), getattr(cfg, "decision_period", 1)
+    if isinstance(v, int) and isinstance(period, int) and period > 0:
+        return -(-v // period)
     return None
 
 

@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 import gymnasium
+import mujoco
 import numpy as np
 
 from mjrescue.models.evacuation.grid import distance_map
@@ -43,7 +44,7 @@ from mjrescue.models.evacuation.grid import DX, DY, rasterize, rect_fits
 from mjrescue.models.scene import AgentStart, Scene
 
 from ..base import PhysicalParallelEnv
-from ..rendering import Overlays
+from ..rendering import Overlays, seen_colour
 
 DANGER_RULES = ("death", "penalty")
 _START_OFFSETS = ((0.3, 0.3), (0.7, 0.7), (0.7, 0.3), (0.3, 0.7))
@@ -587,6 +588,26 @@ class EvacuationParallelEnv(PhysicalParallelEnv):
             _, target = self.geodesic(pos[i])
             ov.segment([*pos[i], z], [*target, z], (0.1, 0.8, 0.2, 0.8))
         return ov
+
+    def _legend_items(self) -> list:
+        items = super()._legend_items()
+        sc = self.scene
+        if sc.exits:
+            items.insert(1, ("exit", sc.exits[0].name, "square"))
+        if sc.threats:
+            th = sc.threats[0]
+            items.insert(2, ("threat", f"{th.name}/geom", "square"))
+            if th.danger_margin > 0:
+                # the danger ring is seen between the threat's edge and the ring's
+                k = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, th.name)
+                at = self.data.xpos[k] + np.array([th.half_x + th.danger_margin / 2, 0, 0])
+                frame = getattr(self, "_last_frame", None)
+                colour = seen_colour(frame, self._renderer, at) if (
+                    frame is not None and self._renderer is not None) else (1.0, 0.6, 0.2)
+                items.insert(3, ("danger zone (a death)", colour, "square"))
+        if self.config.guidance:
+            items.append(("route to exit (guidance)", (0.1, 0.8, 0.2), "line"))
+        return items
 
 
 def parallel_env(**kwargs) -> EvacuationParallelEnv:

@@ -490,6 +490,17 @@ class FormationTask(PhysicalParallelEnv):
             ov.segment([*pos[a], z], [*pos[b], z], (0.2, 0.4, 1.0, 0.8))
         return ov
 
+    def _legend_items(self) -> list:
+        items = super()._legend_items()
+        sc = self.scene
+        if sc.goals:
+            items.insert(1, ("goal", sc.goals[0].name, "disc"))
+        if sc.circles:
+            items.insert(2, ("obstacle", sc.circles[0].name, "disc"))
+        return items + [("sensor range", (0.6, 0.6, 0.6), "ring"),
+                        ("sensor: nearest hit", (1.0, 0.3, 0.1), "line"),
+                        ("formation line", (0.2, 0.4, 1.0), "line")]
+
 
 class FormationParallelEnv(CompiledStep, FormationTask):
     """Point-mass robots crossing a field of circular obstacles to a goal in formation.

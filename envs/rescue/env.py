@@ -69,7 +69,9 @@ Arguments
     ``render_mode="rgb_array"``: a top view of the MuJoCo scene of the city
     (model built once per map), buildings coloured by fieryness through
     ``model.geom_rgba`` (grey unburnt, yellow/orange/red burning, blue watered,
-    browns extinguished, black burnt out), brigades as white spheres.
+    browns extinguished, black burnt out, green those that cannot burn), brigades as
+    cyan spheres of 14 m radius (those on one road node side by side round it);
+    ``legend()`` lists the colours.
 
 Version history
     v0: first version.
@@ -104,6 +106,11 @@ FIERY_RGBA = np.array([
     [0.30, 0.22, 0.18, 1.0],  # 7 severe damage
     [0.08, 0.08, 0.08, 1.0],  # 8 burnt out
 ], dtype=np.float32)
+#: Buildings that cannot burn (``city.inflammable`` False).
+NONFLAMMABLE_RGBA = (0.25, 0.65, 0.30, 1.0)
+#: The fire brigades in rendered frames: radius (m) and colour.
+BRIGADE_DRAWN_RADIUS = 14.0
+BRIGADE_RGBA = (0.0, 0.85, 1.0, 1.0)
 
 
 def _behavior_action(action, who: str) -> int:
@@ -193,7 +200,28 @@ class _RescueCore:
             self._bgeom = np.array([
                 mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_GEOM, b.name)
                 for b in self.sim.city.scene.buildings])
+            # the brigades drawn large and in one colour of their own (their sphere only
+            # shows: the city's dynamics do not run through MuJoCo); a 6 m sphere over a
+            # city of a kilometre is a pixel or two
+            g = np.asarray(self._index.agent_geom)
+            self._model.geom_size[g, 0] = BRIGADE_DRAWN_RADIUS
+            self._model.geom_rgba[g] = BRIGADE_RGBA
         return self._model
+
+    def legend(self) -> list:
+        """What the colours of a rendered frame mean (:func:`~mjrescue.envs.rendering.
+        draw_legend` items): the buildings' fire states, the ones that cannot burn and
+        the fire brigades."""
+        f = FIERY_RGBA
+        return [("unburnt", tuple(f[0][:3]), "square"),
+                ("heating / burning", tuple(f[1][:3]), "square"),
+                ("burning hard", tuple(f[2][:3]), "square"),
+                ("inferno", tuple(f[3][:3]), "square"),
+                ("watered (put out)", tuple(f[4][:3]), "square"),
+                ("fire-damaged, out", tuple(f[6][:3]), "square"),
+                ("burnt out", tuple(f[8][:3]), "square"),
+                ("cannot burn", NONFLAMMABLE_RGBA[:3], "square"),
+                ("fire brigade", BRIGADE_RGBA[:3], "disc")]
 
     def _render_frame(self) -> np.ndarray:
         import mujoco
@@ -204,9 +232,16 @@ class _RescueCore:
         sim = self.sim
         f = sim.fieryness
         rgba = FIERY_RGBA[f].copy()
-        rgba[~sim.city.inflammable] = (0.25, 0.65, 0.30, 1.0)
+        rgba[~sim.city.inflammable] = NONFLAMMABLE_RGBA
         model.geom_rgba[self._bgeom] = rgba
-        xy = sim.city.node_xy[sim.br_node]
+        xy = sim.city.node_xy[sim.br_node].astype(np.float64)
+        # brigades on one road node are drawn side by side round it (else one sphere
+        # hides the others: all five leave the station together)
+        for node in np.unique(sim.br_node):
+            on = np.flatnonzero(sim.br_node == node)
+            if len(on) > 1:
+                a = 2 * np.pi * np.arange(len(on)) / len(on)
+                xy[on] += 1.2 * BRIGADE_DRAWN_RADIUS * np.stack([np.cos(a), np.sin(a)], 1)
         qadr = self._index.agent_qpos
         self._data.qpos[qadr[:, 0]] = xy[:, 0]
         self._data.qpos[qadr[:, 1]] = xy[:, 1]

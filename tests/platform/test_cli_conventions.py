@@ -107,7 +107,7 @@ def test_the_controller_registry_refuses_a_misfit_env():
         get_controller("bb", env)
     assert callable(get_controller("evac_guide", env)) and callable(get_controller("zero", env))
     env.close()
-    assert controllers_for("rescue_city_v0") == ["random", "zero"]
+    assert controllers_for("rescue_city_v0") == ["nearest", "random", "zero"]
 
 
 def test_default_intervals_are_whole_rollouts_and_do_not_warn(tmp_path, capsys):

@@ -369,7 +369,11 @@ def test_demo_goes_on_when_a_part_is_missing(tmp_path, monkeypatch, capsys):
     for f in ("scene.png", "episode.mp4", "metrics.json", "config.json"):
         assert (tmp_path / f).stat().st_size > 0
     printed = capsys.readouterr().out
-    assert "skipped: formation PPO vs FC" in printed and "episode.mp4" in printed
+    assert "skipped: formation PPO" in printed and "episode.mp4" in printed
+    # a status line per part, and its end
+    assert "demo [1/4] formation: FC drives three robots to the goal ..." in printed
+    assert "demo [1/4] formation: done in" in printed
+    assert "demo [2/4] formation PPO: skipped (ImportError: part not installed;" in printed
 
 
 def _video_meta(path) -> tuple[float, tuple[int, int], int]:
@@ -385,22 +389,33 @@ def _video_meta(path) -> tuple[float, tuple[int, int], int]:
 
 
 def test_demo_videos_share_the_video_defaults(tmp_path):
-    """The demo's three MP4s (scene, PPO episode, rescue city) all have ``mjrescue
-    video``'s fps and size, whatever the reports' own video settings are."""
-    from mjrescue.envs.rendering import VIDEO_FPS, VIDEO_SIZE
+    """The demo's four MP4s (formation with FC, the PPO episode, the physical evacuation,
+    the rescue city) all have ``mjrescue video``'s fps and size, whatever the reports'
+    own video settings are, and each its side panel with the HUD and a legend."""
+    import imageio.v2 as imageio
+
+    from mjrescue.envs.rendering import PANEL_WIDTH, VIDEO_FPS, VIDEO_SIZE
     from mjrescue.train import demo
 
     files = [demo.formation_scene_tour(tmp_path, 0, max_steps=12)["files"][1]]
     rl = demo.formation_rl_tour(tmp_path, quick=True, preset_name="formation-smoke",
                                 timesteps=384, env_overrides={"max_steps": 24})
     files.append(next(f for f in rl["files"] if str(f).endswith(".mp4")))
+    evac = demo.evacuation_tour(tmp_path, quick=True, max_steps=10)
+    files.append(next(f for f in evac["files"] if str(f).endswith(".mp4")))
     files += demo.rescue_tour(tmp_path, quick=True, n_cycles=12, n_buildings=60,
                               n_civilians=8)["files"]
     assert [Path(f).name for f in files] == ["episode.mp4", "ppo_episode.mp4",
-                                             "nearest_episode.mp4"]
+                                             "guide_episode.mp4", "nearest_episode.mp4"]
     metas = [_video_meta(f) for f in files]
     assert {(fps, size) for fps, size, _ in metas} == {(float(VIDEO_FPS), tuple(VIDEO_SIZE))}
     assert all(n >= 2 for _, _, n in metas)
+    for f in files:
+        frame = imageio.get_reader(str(f)).get_data(0)
+        panel = frame[:, -PANEL_WIDTH + 4:]
+        assert np.median(panel) < 40, f  # the dark side panel ...
+        assert (panel[:60] > 200).any(), f  # ... with the HUD's text on top
+        assert (panel[-200:] > 200).any(), f  # ... and the legend's at the bottom
 
 
 def test_corrupt_checkpoint_and_metrics_give_clear_errors(tmp_path):

@@ -706,8 +706,11 @@ def _table3_section(anova, robust, levene, rows, grid_rows, grid_trials, best) -
     lev_md = md_table(["DV", "Levene W", "p"],
                       [[dv, w, fmt_p(p)] for dv, (w, p) in levene.items()])
     lev_sig = [dv for dv, (_, p) in levene.items() if p < SIGNIFICANCE]
-    lev_note = (f"Levene's test is significant (p < {fmt(SIGNIFICANCE, 2)}) for "
-                f"{', '.join(lev_sig) or 'none'}; the study found it significant for all three "
+    lev_note = ((f"Levene's test is significant (p < {fmt(SIGNIFICANCE, 2)}) for "
+                 f"{', '.join(lev_sig)}" if lev_sig else
+                 f"Levene's test is significant (p < {fmt(SIGNIFICANCE, 2)}) for none of the "
+                 "three")
+                + "; the study found it significant for all three "
                 "and assumed unequal variances. The HC3 column repeats each test with "
                 "heteroscedasticity-robust (HC3) covariance, which does not assume equal "
                 "variances.")

@@ -14,10 +14,20 @@ from .formation_grid import GRID_BUDGET
 from .toolkit import pyplot, save_plot
 
 
+#: The map's colours: those the renders give the same things (the scene builder's goal
+#: site, ``models/builder.py``; the robots' tab10 palette), so a figure and a video of
+#: one episode read alike.
+GOAL_COLOUR = (0.1, 0.8, 0.2)
+OBSTACLE_COLOUR = (0.66, 0.66, 0.69)
+
+
 def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> Path:
-    """A trajectory map like the study's figure 4.1: gradient dotted paths, sensor
-    circles and formation links at a few instants, obstacles, borders, goal."""
-    from matplotlib.patches import Circle, Rectangle
+    """A trajectory map like the study's figure 4.1: each robot's path in its render
+    colour, fading in over time, sensor circles at the start and the end, formation links
+    at a few instants, obstacles, borders and the goal (green, as in the renders), with a
+    legend."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle, Patch, Rectangle
 
     from mjrescue.envs.formation.env import FormationConfig
 
@@ -26,32 +36,42 @@ def plot_trajectory(ep: dict, env_kwargs: dict, path: Path, title: str = "") -> 
     L = cfg.arena_size
     traj = ep["trajectory"]  # (T, n, 2)
     T, n, _ = traj.shape
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=4, ec="black"))
+    palette = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(6.8, 6))
+    ax.add_patch(Rectangle((0, 0), L, L, fill=False, lw=4, ec=(0.3, 0.3, 0.35)))
     for c in ep["circles"]:
-        ax.add_patch(Circle(c, cfg.obstacle_radius, color="black"))
-    ax.add_patch(Circle(ep["goal"], cfg.goal_radius, color="red", alpha=0.8))
-    cmaps = ["Blues", "Greens", "Purples", "Oranges", "Reds", "Greys"]
-    t = np.linspace(0.25, 1.0, T)
+        ax.add_patch(Circle(c, cfg.obstacle_radius, color=OBSTACLE_COLOUR))
+    ax.add_patch(Circle(ep["goal"], max(cfg.goal_radius, 0.15), color=GOAL_COLOUR, zorder=3))
+    t = np.linspace(0.15, 1.0, T)
     step = max(1, T // 150)
     for i in range(n):
-        ax.scatter(traj[::step, i, 0], traj[::step, i, 1], c=t[::step], cmap=cmaps[i % 6],
-                   s=4, vmin=0, vmax=1, lw=0)
+        rgba = np.tile(palette(i % 10), (len(t[::step]), 1))
+        rgba[:, 3] = t[::step]
+        ax.scatter(traj[::step, i, 0], traj[::step, i, 1], c=rgba, s=5, lw=0)
     for k in np.linspace(0, T - 1, 5).astype(int):
         p = traj[k]
-        ax.plot(p[:, 0], p[:, 1], "-", color="tab:blue", lw=0.8, alpha=0.7)
+        ax.plot(p[:, 0], p[:, 1], "-", color=(0.2, 0.4, 1.0), lw=0.8, alpha=0.7)
         for i in range(n):
-            ax.add_patch(Circle(p[i], cfg.agent_radius, color="tab:blue"))
+            ax.add_patch(Circle(p[i], cfg.agent_radius, color=palette(i % 10)))
             if k == T - 1 or k == 0:
                 ax.add_patch(Circle(p[i], cfg.agent_radius + cfg.sensor_range,
                                     color="gray", alpha=0.12))
+    handles = [Line2D([], [], ls="", marker="o", color=palette(i % 10),
+                      label=f"robot {i} and its path") for i in range(n)]
+    handles += [Line2D([], [], ls="", marker="o", ms=9, color=GOAL_COLOUR, label="goal"),
+                Patch(color=OBSTACLE_COLOUR, label="obstacle"),
+                Patch(color="gray", alpha=0.25, label="sensor range (start, end)"),
+                Line2D([], [], color=(0.2, 0.4, 1.0), label="formation line")]
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+              frameon=False, title="paths fade in with time;\nrobots at 5 instants",
+              title_fontsize=7)
     ax.set_xlim(-0.2, L + 0.2)
     ax.set_ylim(-0.2, L + 0.2)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.09, right=0.70, bottom=0.09, top=0.93)
     return save_plot(fig, path, dpi=110)
 
 
