@@ -48,7 +48,7 @@ from mjrescue.models.builder import AgentSpec, build_scene, scene_xml
 from mjrescue.models.scene import Scene
 
 from .config import make_config
-from .rendering import Overlays, SceneRenderer
+from .rendering import HumanViewer, Overlays, SceneRenderer, seen_colour
 from .sensing import RaySensor
 
 _BAD_WARNINGS = (
@@ -140,7 +140,8 @@ class DataViews(NamedTuple):
 class PhysicalParallelEnv(ParallelEnv):
     """Common machinery of the MuJoCo point-mass tasks (see the module docstring)."""
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "base"}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 10,
+                                "name": "base"}
     config_cls: type = None  # set by subclasses
 
     #: physics step (s), physics steps per env step (dt = timestep * frame_skip) and
@@ -188,6 +189,7 @@ class PhysicalParallelEnv(ParallelEnv):
         self._np_random = None
         self._np_random_seed = None
         self._renderer: SceneRenderer | None = None
+        self._viewer: HumanViewer | None = None
         self._parked = np.zeros((self.n, 2))
         self.left_at = np.full((self.n, 2), np.nan)
         """Where each robot stood when it left the episode (NaN while it is in it)."""
@@ -311,6 +313,8 @@ class PhysicalParallelEnv(ParallelEnv):
         self._sense()
         obs = self._observe_all()
         infos = {a: self._reset_info(self.agent_id[a]) for a in self.agents}
+        if self.render_mode == "human":
+            self._show()
         return obs, infos
 
     def _observe_all(self) -> dict[str, np.ndarray]:
@@ -339,7 +343,10 @@ class PhysicalParallelEnv(ParallelEnv):
         mujoco.mj_step(self.model, self.data, self.frame_skip)  # frame_skip steps in one call
         if self.kinematics_after_step:
             mujoco.mj_kinematics(self.model, self.data)
-        return self._finish_step(self._physics_error())
+        out = self._finish_step(self._physics_error())
+        if self.render_mode == "human":
+            self._show()
+        return out
 
     # The two halves of ``step`` around the physics, shared with the batched
     # VecEnv (:mod:`mjrescue.envs.batched`), which steps many copies' physics in
@@ -477,10 +484,29 @@ class PhysicalParallelEnv(ParallelEnv):
 
     # -------------------------------------------------------------- rendering
     def render(self):
+        """``rgb_array``: the frame of the current state (:meth:`render_frame`);
+        ``human``: the state drawn in a window (:meth:`_show`, which ``reset`` and
+        ``step`` also call, as Gymnasium's ``human`` mode asks), returns None."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called with render_mode=None")
             return None
+        if self.render_mode == "human":
+            self._show()
+            return None
         return self.render_frame()
+
+    def _show(self) -> None:
+        """``render_mode="human"``: the current state, with the frames' overlays, in the
+        window (:class:`~mjrescue.envs.rendering.HumanViewer`, opened on first use)."""
+        if self._viewer is None:
+            self._viewer = HumanViewer(self.model, self.data,
+                                       camera=getattr(self.config, "render_camera", "top"),
+                                       fps=self.metadata["render_fps"])
+        ov = None
+        if getattr(self.config, "render_overlays", True):
+            ov = self._overlays() or Overlays()
+            self._trail_overlays(ov)
+        self._viewer.show(ov)
 
     def render_frame(self, camera: str | None = None, overlays: bool | None = None) -> np.ndarray:
         """An RGB frame ``(H, W, 3)`` uint8 of the current state."""
@@ -493,7 +519,46 @@ class PhysicalParallelEnv(ParallelEnv):
         if show:
             ov = self._overlays() or Overlays()
             self._trail_overlays(ov)
-        return self._renderer.render(self.data, camera=cam, overlays=ov)
+        frame = self._renderer.render(self.data, camera=cam, overlays=ov)
+        self._last_frame = frame  # (a reference: the legend reads its colours)
+        return frame
+
+    def legend(self) -> list:
+        """What the colours of this env's frames mean, as :func:`~mjrescue.envs.rendering.
+        draw_legend` items: the robots and the task's elements (:meth:`_legend_items`),
+        each scene element in the colour the last rendered frame shows it (lighting makes
+        a render lighter than the model's ``rgba``), the overlays in their own."""
+        items = []
+        for label, where, shape in self._legend_items():
+            if isinstance(where, str):  # a body, geom or site name: its colour as rendered
+                where = self._seen(where)
+            items.append((label, tuple(where), shape))
+        return items
+
+    def _seen(self, name: str) -> tuple[float, ...]:
+        """The rendered colour at the named body, geom or site (its model ``rgba`` when no
+        frame was rendered yet)."""
+        m, d = self.model, self.data
+        for kind, pos, rgba in ((mujoco.mjtObj.mjOBJ_SITE, d.site_xpos, m.site_rgba),
+                                (mujoco.mjtObj.mjOBJ_GEOM, d.geom_xpos, m.geom_rgba),
+                                (mujoco.mjtObj.mjOBJ_BODY, d.xpos, None)):
+            k = mujoco.mj_name2id(m, kind, name)
+            if k < 0:
+                continue
+            frame = getattr(self, "_last_frame", None)
+            if frame is not None and self._renderer is not None:
+                return seen_colour(frame, self._renderer, pos[k])
+            if rgba is not None:
+                return tuple(float(v) for v in rgba[k][:3])
+        raise KeyError(f"no body, geom or site named {name!r}")
+
+    def _legend_items(self) -> list:
+        """``(label, colour or element name, swatch)`` per legend line; the robots here,
+        tasks add theirs."""
+        g = self.index.agent_geom[0]
+        rgba = tuple(float(v) for v in self.model.geom_rgba[g][:3])
+        return [("robot (one colour each)", rgba, "disc"),
+                ("path so far", rgba, "dots")]
 
     def _trail_overlays(self, ov: Overlays, every: int = 2) -> None:
         """Trajectories so far: one dotted path per robot, in the robot's colour."""
@@ -513,6 +578,9 @@ class PhysicalParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if getattr(self, "_viewer", None) is not None:
+            self._viewer.close()
+            self._viewer = None
 
 
 def validate_action(space: gymnasium.Space, action: Any, agent: str) -> np.ndarray:

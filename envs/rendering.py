@@ -96,6 +96,138 @@ class SceneRenderer:
             pass
 
 
+HUMAN_HELP = (
+    "render_mode='human' opens a window through MuJoCo's viewer (GLFW), which found no "
+    "display ({why}). Run on a desktop, or under a virtual one (`xvfb-run -a python ...`, "
+    "Debian's xvfb package), or render frames with render_mode='rgb_array' "
+    "(mjrescue.envs.rendering.notebook_video shows them in a notebook)."
+)
+
+
+class HumanViewer:
+    """``render_mode="human"``: the scene in a window, MuJoCo's passive viewer
+    (``mujoco.viewer.launch_passive``), updated once per env step.
+
+    The window shows the env's ``MjData`` through the frames' camera (``top`` unless
+    the config names another), the same geom and site groups as the offscreen frames,
+    and the env's overlays (trails, sensor rings, routes) as scene geoms of the
+    viewer's ``user_scn``: dots as spheres, segments as lines (``mjv_connector``).
+    :meth:`show` waits until ``1 / fps`` s have passed since the last one, so an
+    episode plays at the speed of its videos (Gymnasium's MuJoCo envs also pace their
+    ``human`` frames to ``metadata["render_fps"]``). A window the user closed is left
+    closed and the episode goes on. The display is checked first
+    (:func:`display_problem`): MuJoCo's viewer ends the whole process when GLFW finds
+    none, so this raises a ``RuntimeError`` (:data:`HUMAN_HELP`) instead.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, camera: str = "top",
+                 fps: float = 10.0):
+        why = display_problem()
+        if why is not None:
+            raise RuntimeError(HUMAN_HELP.format(why=why))
+        import atexit
+        import threading
+
+        import mujoco.viewer
+
+        before = set(threading.enumerate())
+        self.viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False,
+                                                   show_right_ui=False)
+        self._threads = [th for th in threading.enumerate() if th not in before]
+        atexit.register(self.close)
+        self.period = 1.0 / float(fps)
+        self._last = None
+        with self.viewer.lock():
+            cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            if cam_id >= 0:
+                self.viewer.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+                self.viewer.cam.fixedcamid = cam_id
+            for g in range(6):  # as SceneRenderer's frames
+                self.viewer.opt.geomgroup[g] = 1
+                self.viewer.opt.sitegroup[g] = 1 if g < 4 else 0
+
+    def is_running(self) -> bool:
+        return self.viewer is not None and self.viewer.is_running()
+
+    def show(self, overlays: Overlays | None = None) -> None:
+        """Draw the current state (and ``overlays``) in the window, paced to ``fps``."""
+        import time
+
+        if not self.is_running():
+            return
+        with self.viewer.lock():
+            scn = self.viewer.user_scn
+            scn.ngeom = 0
+            if overlays is not None:
+                _overlay_geoms(scn, overlays)
+        self.viewer.sync()
+        now = time.perf_counter()
+        if self._last is not None and now - self._last < self.period:
+            time.sleep(self.period - (now - self._last))
+        self._last = time.perf_counter()
+
+    def close(self) -> None:
+        """Close the window and wait for the viewer's thread to end: one still tearing
+        its window down when the interpreter exits crashes it (MuJoCo's GLFW adapter
+        after ``glfw.terminate``, google-deepmind/mujoco#790), so this also runs at
+        exit for a window never closed."""
+        v, self.viewer = getattr(self, "viewer", None), None
+        if v is not None:
+            v.close()
+            for th in getattr(self, "_threads", ()):
+                th.join(timeout=10.0)
+
+
+def display_problem() -> str | None:
+    """Why no window can open here, or None: ``DISPLAY`` (or ``WAYLAND_DISPLAY``) unset,
+    or an X display that Xlib's ``XOpenDisplay`` cannot open.
+
+    Asked of libX11 through ctypes, not of GLFW: initialising GLFW in this process
+    before MuJoCo's viewer does leaves the two at odds (the interpreter then crashes or
+    hangs at exit, seen with mujoco 4.2 under Xvfb)."""
+    import ctypes
+    import ctypes.util
+
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return None if os.environ.get("WAYLAND_DISPLAY") else \
+            "neither DISPLAY nor WAYLAND_DISPLAY is set"
+    lib = ctypes.util.find_library("X11")
+    if lib is None:
+        return None  # no Xlib to ask: GLFW finds out
+    x11 = ctypes.CDLL(lib)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        return f"DISPLAY={display!r} does not open"
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    x11.XCloseDisplay(handle)
+    return None
+
+
+def _overlay_geoms(scn: mujoco.MjvScene, ov: Overlays) -> None:
+    """``ov``'s dots and segments as geoms of ``scn`` (a viewer's ``user_scn``), as many as
+    it holds (``maxgeom``)."""
+    eye = np.eye(3).reshape(-1)
+    for p, rgba, size in ov.points:
+        if scn.ngeom >= scn.maxgeom:
+            return
+        mujoco.mjv_initGeom(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
+                            np.array([size, 0.0, 0.0]), np.asarray(p, np.float64), eye,
+                            np.asarray(rgba, np.float32))
+        scn.ngeom += 1
+    for p0, p1, rgba in ov.segments:
+        if scn.ngeom >= scn.maxgeom:
+            return
+        g = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), eye,
+                            np.asarray(rgba, np.float32))
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, ov.line_px,
+                             np.asarray(p0, np.float64), np.asarray(p1, np.float64))
+        scn.ngeom += 1
+
+
 def project(cam: mujoco.MjvGLCamera, points, width: int, height: int
             ) -> tuple[np.ndarray, np.ndarray]:
     """World ``points`` (N, 3) to pixel coordinates (N, 2; x right, y down, as in the
@@ -245,6 +377,117 @@ def draw_hud(frame: np.ndarray, lines: list[str]) -> np.ndarray:
     return np.asarray(img)
 
 
+#: One entry of a frame's legend: label, colour (RGB or RGBA in [0, 1]) and how its
+#: swatch is drawn: ``disc`` (a robot, a goal), ``square`` (an area), ``line`` (an
+#: overlay segment), ``ring`` (a range circle) or ``dots`` (a trail).
+LegendItem = tuple[str, tuple[float, ...], str]
+
+
+def draw_legend(frame: np.ndarray, items: list[LegendItem], corner: str = "bottom-left"
+                ) -> np.ndarray:
+    """``items`` as a legend in a corner of ``frame`` (``bottom-left`` or
+    ``bottom-right``): a swatch and a label per line, white on a dark band, in the style
+    of :func:`draw_hud` (Pillow's default bitmap font)."""
+    if not items:
+        return frame
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    d = ImageDraw.Draw(img, "RGBA")
+    h, w = frame.shape[:2]
+    pad, step, sw = 4, 12, 12
+    width = sw + 4 + max(int(d.textlength(label)) for label, _, _ in items)
+    height = step * len(items)
+    x0 = pad + 2 if corner == "bottom-left" else w - width - 2 * pad - 2
+    y0 = h - height - 2 * pad - 2
+    d.rectangle([x0 - pad, y0 - pad, x0 + width + pad, y0 + height + pad - 2],
+                fill=(20, 20, 20, 220))
+    for k, (label, rgba, shape) in enumerate(items):
+        c = tuple(int(round(255 * float(v))) for v in tuple(rgba)[:3]) + (255,)
+        y = y0 + step * k
+        cx, cy = x0 + sw // 2, y + 5
+        edge = (150, 150, 150, 255)  # (so that black reads on the dark band)
+        if shape == "disc":
+            d.ellipse([cx - 4, cy - 4, cx + 4, cy + 4], fill=c, outline=edge)
+        elif shape == "square":
+            d.rectangle([x0, cy - 4, x0 + sw - 2, cy + 4], fill=c, outline=edge)
+        elif shape == "ring":
+            d.ellipse([cx - 5, cy - 5, cx + 5, cy + 5], outline=c, width=1)
+        elif shape == "dots":
+            for dx in (-4, 0, 4):
+                d.rectangle([cx + dx - 1, cy - 1, cx + dx + 1, cy + 1], fill=c)
+        else:  # line
+            d.line([x0, cy, x0 + sw - 2, cy], fill=c, width=2)
+        d.text((x0 + sw + 4, y), label, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
+#: Width (px) of the side panel a video frame gives its HUD and legend, so that
+#: neither covers the scene (:func:`compose_frame`).
+PANEL_WIDTH = 190
+
+
+def scene_size(size: tuple[int, int] = VIDEO_SIZE) -> tuple[int, int]:
+    """The scene's part of a ``size`` frame that carries a side panel."""
+    return max(16, int(size[0]) - PANEL_WIDTH), int(size[1])
+
+
+def content_box(frame: np.ndarray, dark: int = 8) -> tuple[int, int, int, int]:
+    """``(y0, y1, x0, x1)``: the frame without its empty margins (rows and columns whose
+    every pixel is darker than ``dark`` in all channels, the black a camera shows past
+    the scene), the whole frame when nothing is empty. Computed on a video's first
+    frame and kept for the rest, so the crop does not move."""
+    lit = np.asarray(frame).max(axis=2) >= dark
+    rows, cols = np.flatnonzero(lit.any(axis=1)), np.flatnonzero(lit.any(axis=0))
+    if not len(rows) or not len(cols):
+        return 0, frame.shape[0], 0, frame.shape[1]
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def compose_frame(scene: np.ndarray, size: tuple[int, int] = VIDEO_SIZE,
+                  hud: list[str] | None = None, legend: list[LegendItem] | None = None
+                  ) -> np.ndarray:
+    """A video frame of ``size``: the scene fitted into the left part
+    (:func:`scene_size`) and, on the right, a dark panel with the ``hud`` lines on top
+    and the ``legend`` below them (Pillow's default font), so that the text covers no
+    part of the scene. Without either, the scene fills the frame (:func:`fit_frame`)."""
+    if not hud and not legend:
+        return fit_frame(scene, size)
+    from PIL import Image, ImageDraw
+
+    w, h = int(size[0]), int(size[1])
+    sw, sh = scene_size(size)
+    out = np.zeros((h, w, 3), np.uint8)
+    out[:, :sw] = fit_frame(scene, (sw, sh))
+    out[:, sw:] = (24, 24, 24)
+    img = Image.fromarray(out)
+    d = ImageDraw.Draw(img)
+    x, y, step = sw + 8, 8, 12
+    for line in hud or ():
+        d.text((x, y), line, fill=(255, 255, 255))
+        y += step
+    out = np.asarray(img)
+    if legend:
+        panel = np.ascontiguousarray(out[:, sw:])
+        panel = draw_legend(panel, legend, corner="bottom-left")
+        out = out.copy()
+        out[:, sw:] = panel
+    return out
+
+
+def seen_colour(frame: np.ndarray, renderer: "SceneRenderer", xyz) -> tuple[float, float, float]:
+    """The colour ``frame`` shows at world point ``xyz`` (the median of a 5 x 5 patch
+    around its projection through the renderer's last camera): a legend swatch in the
+    colour the render gives an element (lighting makes it lighter than its ``rgba``)."""
+    h, w = frame.shape[:2]
+    (q,), _ = project(renderer.camera(), [xyz], w, h)
+    x, y = int(round(q[0])), int(round(q[1]))
+    patch = frame[max(0, y - 2):y + 3, max(0, x - 2):x + 3].reshape(-1, 3)
+    if not len(patch):
+        return (0.5, 0.5, 0.5)
+    return tuple(float(v) / 255.0 for v in np.median(patch, axis=0))
+
+
 #: The frame rates a video may have, frames per second (``mjrescue video --fps``):
 #: outside them ffmpeg cannot mux the stream (a rate of 1e-6 gives a duration beyond
 #: MP4's time base) or the video plays faster than any player shows.
@@ -354,3 +597,68 @@ def write_png(frame: np.ndarray, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         imageio.imwrite(tmp, np.asarray(frame, dtype=np.uint8), format="PNG")
     return path
+
+
+class NotebookVideo:
+    """Frames as an MP4 that a notebook shows inline (:func:`notebook_video`).
+
+    Jupyter displays any object with ``_repr_html_``: here an HTML5 ``<video>`` element
+    whose source is the MP4 itself, base64-encoded in the page (IPython's own
+    ``display.Video(..., embed=True)`` embeds a video the same way), so nothing outside the
+    notebook is needed to replay it. ``mp4`` holds the encoded bytes; :meth:`save`
+    writes them to a file.
+    """
+
+    def __init__(self, mp4: bytes, frames: int, fps: float, width: int, height: int):
+        self.mp4, self.frames, self.fps = mp4, frames, fps
+        self.width, self.height = width, height
+
+    def _repr_html_(self) -> str:
+        import base64
+
+        data = base64.b64encode(self.mp4).decode("ascii")
+        return (f'<video width="{self.width}" height="{self.height}" controls loop '
+                f'playsinline><source type="video/mp4" src="data:video/mp4;base64,{data}">'
+                "</video>")
+
+    def save(self, path: str | Path) -> Path:
+        from mjrescue.models.atomic import atomic_write_bytes
+
+        return atomic_write_bytes(Path(path), self.mp4)
+
+    def __repr__(self) -> str:
+        return (f"NotebookVideo({self.frames} frames at {self.fps:g} fps, "
+                f"{self.width}x{self.height}, {len(self.mp4):,} bytes of MP4)")
+
+
+def notebook_video(frames, fps: float = VIDEO_FPS) -> NotebookVideo:
+    """RGB uint8 frames (e.g. ``env.render()`` of a ``render_mode="rgb_array"`` env,
+    step by step) as a :class:`NotebookVideo`: the last expression of a notebook cell
+    plays inline::
+
+        env = formation_v0.parallel_env(render_mode="rgb_array")
+        obs, _ = env.reset(seed=0)
+        frames = [env.render()]
+        while env.agents:
+            obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+            frames.append(env.render())
+        notebook_video(frames)
+
+    Encoded by :func:`write_mp4` (H.264, checked frame count) into a temporary file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="mjrescue-video-") as tmp:
+        path = Path(tmp) / "video.mp4"
+        shape = None
+        count = 0
+
+        def counted():
+            nonlocal shape, count
+            for f in frames:
+                if f is not None:
+                    shape = np.asarray(f).shape
+                    count += 1
+                yield f
+
+        write_mp4(counted(), path, fps=fps)
+        return NotebookVideo(path.read_bytes(), count, float(fps), int(shape[1]), int(shape[0]))

@@ -298,6 +298,7 @@ def evaluate_command(preset_name: str, *, policy_path: str | None = None,
         writable_dir(out, "evaluate --out")
     policy = make_policy(policy_path, controller, algo, trust)
     preset = preset_for_policy(preset, policy)
+    check_controller_fits(controller, preset)
     if policy_path is not None:
         env = make_parallel(preset, env_overrides)
         try:
@@ -330,13 +331,17 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     """One rendered episode as MP4 (``mjrescue video``); returns the path and its metrics.
 
     Every frame is fitted into ``size`` (default :data:`~mjrescue.envs.rendering.
-    VIDEO_SIZE`, aspect kept) and, with ``hud``, carries the step, the simulated time
-    and the agents' mean return so far; ``fps`` defaults to
+    VIDEO_SIZE`, aspect kept) and, with ``hud``, has a side panel
+    (:func:`~mjrescue.envs.rendering.compose_frame`) with the step, the simulated time,
+    the agents still in the episode and their mean return so far, and the env's legend
+    (what each colour is, :meth:`legend`, where the env has one), the scene trimmed of
+    the render's empty margins (:func:`~mjrescue.envs.rendering.content_box`) and
+    fitted beside the panel; ``fps`` defaults to
     :data:`~mjrescue.envs.rendering.VIDEO_FPS` for every task; ``max_steps`` cuts the
     episode short; ``progress`` shows a bar over the episode's steps; ``frame_every``
     keeps every n-th step's frame (the first and the last always)."""
-    from mjrescue.envs.rendering import (VIDEO_FPS, VIDEO_SIZE, check_fps, draw_hud, fit_frame,
-                                         mp4_writer)
+    from mjrescue.envs.rendering import (VIDEO_FPS, VIDEO_SIZE, check_fps, compose_frame,
+                                         content_box, fit_frame, mp4_writer)
 
     out_file = Path(out_file)
     if out_file.suffix.lower() != ".mp4" or out_file.is_dir():
@@ -354,6 +359,7 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
     writable_dir(out_file.parent, "video --out")
     policy = make_policy(policy_path, controller, algo, trust)
     preset = preset_for_policy(registry.get_preset(preset_name), policy)
+    check_controller_fits(controller, preset)
     env = make_parallel(preset, env_overrides, render_mode="rgb_array")
     try:
         check_policy_fits(policy, preset, env)
@@ -368,22 +374,45 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
 
         bar = tqdm(total=limit, desc=f"video {preset_name}", unit="step")
 
+    legend: list = []
+    box: list = []
+
     def frame(e, step, returns):
         if bar is not None and step:
             bar.update(1)
         if step % frame_every and e.agents and (max_steps is None or step < max_steps):
             return None  # a skipped step
-        img = fit_frame(e.render(), size)
+        scene = e.render()
         if not hud:
-            return img
+            return fit_frame(scene, size)
+        if step == 0:  # the scene's extent and its colours, as the first frame shows them
+            box[:] = content_box(scene)
+            if hasattr(e, "legend"):
+                legend[:] = e.legend()
+        y0, y1, x0, x1 = box
+        scene = scene[y0:y1, x0:x1]
         ret = float(np.mean(list(returns.values()))) if returns else 0.0
-        lines = [f"{preset_name}  step {step}" + (f"  t {step * dt:.1f} s" if dt else ""),
-                 f"agents {len(e.agents)}/{len(e.possible_agents)}  return {ret:+.3g}"]
-        return draw_hud(img, lines)
+        lines = [preset_name, f"step {step}" + (f" of {limit}" if limit else "")]
+        if dt:
+            lines.append(f"time {step * dt:.1f} s")
+        cycle = getattr(getattr(e, "sim", None), "cycle", None)
+        if isinstance(cycle, (int, np.integer)):  # the rescue city's clock
+            lines.append(f"cycle {int(cycle)} of {e.config.n_cycles}")
+        lines += [f"agents in play {len(e.agents)}/{len(e.possible_agents)}",
+                  f"mean return {ret:+.3g}"]
+        if not e.agents:
+            lines.append("episode over")
+        return compose_frame(scene, size, lines, legend)
 
     try:  # every frame goes to the encoder as it is made (none is kept in memory)
         with mp4_writer(out_file, fps) as video:
             metrics = run_episode(env, policy, seed, video, max_steps=max_steps, frame=frame)
+        steps = int(metrics["mean_episode_len"])
+        metrics["end"] = episode_end(env, metrics, steps, _episode_limit(env), max_steps)
+        if bar is not None:  # the bar ends at 100 % of the steps run, and says why
+            bar.total = steps
+            bar.set_postfix_str(metrics["end"], refresh=False)
+            bar.update(steps - bar.n)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(
             f"interrupted; {out_file} was not written (the previous file, if any, is kept); "
@@ -394,6 +423,26 @@ def record_video(preset_name: str, out_file: str | Path, *, policy_path: str | N
             bar.close()
     metrics["frames"] = video.frames
     return out_file, metrics
+
+
+def episode_end(env, metrics: dict, steps: int, limit: int | None,
+                max_steps: int | None) -> str:
+    """Why an episode of ``steps`` env steps stopped, in words: cut by ``--max-steps``, at
+    the env's step limit, or because every agent finished before it (with what the
+    task's episode metrics say: the formation's group at the goal, robots evacuated)."""
+    if env.agents and max_steps is not None and steps >= max_steps:
+        return f"stopped by --max-steps {max_steps}"
+    if env.agents or (limit is not None and steps >= limit):
+        return f"time limit: {steps} steps" if limit is None else f"time limit: {limit} steps"
+    n = len(env.possible_agents)
+    detail = []
+    if metrics.get("success") == 1.0:
+        detail.append("the group reached the goal")
+    for key, word in (("evacuated", "evacuated"), ("died", "died")):
+        if key in metrics:
+            detail.append(f"{round(metrics[key] * n)} of {n} robots {word}")
+    why = f": {', '.join(detail)}" if detail else ""
+    return f"every agent finished at step {steps}" + (f" of {limit}" if limit else "") + why
 
 
 def _space_text(space) -> str:
@@ -410,6 +459,16 @@ def preset_for_policy(preset: registry.Preset, policy) -> registry.Preset:
     if env_id and getattr(policy, "run_preset", None) == preset.name:
         return registry.run_preset(preset.name, env_id)
     return preset
+def check_controller_fits(controller: str | None, preset: registry.Preset) -> None:
+    """A scripted controller must drive the preset's task: else a one-line ``ValueError``
+    naming the preset and the controllers that fit it, before an env is built."""
+    if controller is None:
+        return
+    from mjrescue.agents.controllers import misfit
+
+    why = misfit(controller, task_name(preset))
+    if why is not None:
+        raise ValueError(f"--controller {controller} does not fit preset {preset.name!r}: {why}")
 
 
 def check_policy_fits(policy, preset: registry.Preset, env) -> None:
@@ -442,12 +501,16 @@ def _check_seed(seed, where: str = "--seed") -> int:
 
 
 def _episode_limit(env) -> int | None:
-    """The env's step limit (for a progress bar), when its config has one."""
+    """The env's step limit (for a progress bar), when its config has one: ``max_steps``,
+    or the rescue city's ``n_cycles`` in decision rounds of ``decision_period`` cycles
+    (one parallel step each)."""
     cfg = getattr(env, "config", None)
-    for key in ("max_steps", "n_cycles"):
-        v = getattr(cfg, key, None)
-        if isinstance(v, int):
-            return v
+    v = getattr(cfg, "max_steps", None)
+    if isinstance(v, int):
+        return v
+    v, period = getattr(cfg, "n_cycles", None), getattr(cfg, "decision_period", 1)
+    if isinstance(v, int) and isinstance(period, int) and period > 0:
+        return -(-v // period)
     return None
 
 
@@ -478,6 +541,7 @@ def export_trajectories(preset_name: str, out: str | Path, *, policy_path: str |
                          "another --out")
     policy = make_policy(policy_path, controller, algo, trust)
     preset = preset_for_policy(registry.get_preset(preset_name), policy)
+    check_controller_fits(controller, preset)
     env = make_parallel(preset, env_overrides)
     try:
         if not isinstance(env, PhysicalParallelEnv):

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .evaluation import batches_rows, env_copies, run_episode, run_episodes
-from .factory import ControllerPolicy, SB3Policy, load_policy
+# (the evaluation layer is imported where it is used: the presets import this module,
+# and listing them must not import SB3 and torch)
 
 #: The study's env version (the formation manual's version history): v1 observes the
 #: goal distance ("Every agent was aware of the relative distance to the goal", the
@@ -159,6 +159,8 @@ def env_kwargs_for(exp: int, algo: str, **extra) -> dict:
 def as_policy(policy) -> Any:
     """A policy object (``reset(env)``, ``__call__(obs)``) from a controller name, a
     model path or run folder, an SB3 model, a policy object or a plain callable."""
+    from .factory import ControllerPolicy, SB3Policy, load_policy
+
     if isinstance(policy, (str, Path)):
         if str(policy).endswith(".zip") or Path(policy).is_dir():
             return load_policy(policy)
@@ -220,12 +222,15 @@ def run_formation_episode(env, policy, seed: int, record: bool = False,
     run_episode`); per-episode metrics (and the trajectory when ``record``). ``frames``
     gets the frame after the reset and then every ``frame_every``-th step's while the
     episode runs."""
+    from .evaluation import run_episode
     watch = _EpisodeWatch(record)
 
     def frame(e, step, _returns):
         if step == 0 or (e.agents and e.steps % frame_every == 0):
             return e.render_frame()
         return None
+
+    from .evaluation import run_episode
 
     ep = run_episode(env, policy, seed, frames=frames, frame=frame, watch=watch)
     return _episode_result(env, ep, watch)
@@ -260,6 +265,7 @@ def formation_episodes(env_kwargs: dict, policy, seeds) -> list[dict]:
     policy call per step, for a policy that acts on rows (a trained model,
     :func:`mjrescue.train.evaluation.run_episodes`: the same results as one after the
     other), else one after the other on one env."""
+    from .evaluation import batches_rows, env_copies, run_episodes
     from mjrescue.envs.formation.env import FormationParallelEnv
 
     seeds = list(seeds)

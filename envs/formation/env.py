@@ -77,7 +77,7 @@ class FormationTask(PhysicalParallelEnv):
     layouts of :mod:`.task`); :class:`FormationParallelEnv` is the env users make,
     this with the compiled step."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "name": "formation_v0"}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10, "name": "formation_v0"}
     config_cls = FormationConfig
     # one MuJoCo Euler step per iteration, as eq. 3.1 (docs/physics_split.md)
     timestep = PHYSICS_STEP
@@ -528,6 +528,17 @@ class FormationTask(PhysicalParallelEnv):
             ov.segment([*pos[a], z], [*pos[b], z], (0.2, 0.4, 1.0, 0.8))
         return ov
 
+    def _legend_items(self) -> list:
+        items = super()._legend_items()
+        sc = self.scene
+        if sc.goals:
+            items.insert(1, ("goal", sc.goals[0].name, "disc"))
+        if sc.circles:
+            items.insert(2, ("obstacle", sc.circles[0].name, "disc"))
+        return items + [("sensor range", (0.6, 0.6, 0.6), "ring"),
+                        ("sensor: nearest hit", (1.0, 0.3, 0.1), "line"),
+                        ("formation line", (0.2, 0.4, 1.0), "line")]
+
 
 class FormationParallelEnv(CompiledStep, FormationTask):
     """Point-mass robots crossing a field of circular obstacles to a goal in formation.
@@ -673,6 +684,11 @@ class FormationParallelEnv(CompiledStep, FormationTask):
     **Info** each step: the reward terms, ``collision``, ``reached_goal``,
     ``distance_to_goal``, ``formation_displacement`` (m), ``f_bb`` and
     ``f_control``.
+
+    **Rendering** (``render_mode``): ``"rgb_array"``, ``render()`` returns the frame
+    (``render_size``, camera ``render_camera``, overlays unless ``render_overlays`` is
+    False); ``"human"``, a MuJoCo viewer window drawn at every ``reset`` and ``step``
+    (:class:`~mjrescue.envs.rendering.HumanViewer`; needs a display).
 
     **Engines.** :class:`FormationTask` is the readable reference; the compiled single
     step, the batched C step and the Warp step (:mod:`mjrescue.envs.formation.engines`,
