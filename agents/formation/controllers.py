@@ -16,7 +16,7 @@ from mjrescue.envs.formation.env import DISCRETE_FORCES
 from ..controllers import register_controller
 
 
-@register_controller("bb", tasks=("formation_v0",))
+@register_controller("bb", tasks=("formation_v0", "formation_v1"))
 def bb_controller(env):
     """The behavior-based formation controller alone (the study's FC baseline).
 
@@ -60,7 +60,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / n if n > 1e-12 else np.zeros_like(v)
 
 
-@register_controller("goal-quarter", tasks=("formation_v0",))
+@register_controller("goal-quarter", tasks=("formation_v0", "formation_v1"))
 def goal_quarter_controller(env):
     """F_rl = 0.25 x the unit vector from the robot to the goal (continuous actions)."""
     _residual_env(env, "goal-quarter")
@@ -77,7 +77,7 @@ def _bb_direction(env, i: int) -> np.ndarray:
     return _unit(np.asarray(env.behaviors["total"][i], float))
 
 
-@register_controller("bb-full", tasks=("formation_v0",))
+@register_controller("bb-full", tasks=("formation_v0", "formation_v1"))
 def bb_full_controller(env):
     """F_rl = unit(F_bb): FC's own direction at full force (continuous actions); for
     discrete actions, the move that pushes most along F_bb (do-nothing when F_bb is
@@ -97,7 +97,7 @@ def bb_full_controller(env):
     return act
 
 
-@register_controller("bb-full-cautious", tasks=("formation_v0",))
+@register_controller("bb-full-cautious", tasks=("formation_v0", "formation_v1"))
 def bb_full_cautious_controller(env):
     """As ``bb-full``, but no residual (do-nothing) while the robot's avoid-obstacle
     behaviour is active (an obstacle within its sphere of influence)."""

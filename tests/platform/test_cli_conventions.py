@@ -88,7 +88,7 @@ def test_a_controller_of_another_task_is_refused_with_those_that_fit(argv, tmp_p
     assert len(err) == 1
     if "bb" in argv:
         assert ("--controller bb does not fit preset 'evacuation-ppo': controller 'bb' "
-                "drives formation_v0, not evacuation_v0; controllers for evacuation_v0: "
+                "drives formation_v0, formation_v1, not evacuation_v0; controllers for evacuation_v0: "
                 "evac_guide, random, zero") in err[0]
     else:
         assert ("--controller evac_guide does not fit preset 'formation-smoke': controller "
@@ -102,8 +102,8 @@ def test_the_controller_registry_refuses_a_misfit_env():
     from mjrescue.envs import evacuation_v0
 
     env = evacuation_v0.parallel_env()
-    with pytest.raises(ValueError, match="controller 'bb' drives formation_v0, not "
-                                         "evacuation_v0"):
+    with pytest.raises(ValueError, match="controller 'bb' drives formation_v0, formation_v1, "
+                                         "not evacuation_v0"):
         get_controller("bb", env)
     assert callable(get_controller("evac_guide", env)) and callable(get_controller("zero", env))
     env.close()

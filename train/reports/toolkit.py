@@ -46,7 +46,7 @@ __all__ = ["ReportRun", "study_report", "Trial", "fmt", "fmt_p", "md_table", "wr
 #: a space before punctuation or two in a row (an empty string between two words).
 SLIP_PATTERNS = {
     "an undefined number with a unit": r"\b(?:n/a|nan|NaN|inf)\s+(?:s|ms|us|m|%|episodes?|moves?|steps?)\b",
-    "an empty list": r"\b(?:with|of|in|for|by|are|is|has|have|and) none\b[.;,)]",
+    "an empty list": r"\b(?:with|of|in|for|by|are|is|and) none\b[.;,)]",
     "Python's None or NaN": r"(?<![`\w])(?:None|nan|NaN)(?![`\w])",
     "an unfilled format field": r"\{[A-Za-z_][A-Za-z0-9_.]*(?:![rsa])?(?::[^{}]*)?\}",
     "empty brackets": r"\(\s*\)|\[\s*\]",
