@@ -442,8 +442,8 @@ route is given. Unguided PPO got all robots out in
 {fmt(PPO_TARGET, pct=True)} target), guided PPO in
 {fmt(g['all_evacuated_share_mean'], pct=True)} ({g['models_meeting_target']} of
 {g['seeds']}); the BFS route (`evac_guide`) takes {fmt(guide['evacuation_time_s'], 2)} s,
-unguided PPO {fmt(u['evacuation_time_s_mean'], 2)} s and guided PPO
-{fmt(g['evacuation_time_s_mean'], 2)} s (means of the models with episodes all out).
+unguided PPO {_seconds(u['evacuation_time_s_mean'])} and guided PPO
+{_seconds(g['evacuation_time_s_mean'])} (means of the models with episodes all out).
 
 The trainer's periodic evaluations ({eval_episodes} greedy episodes each; share of robots
 out at agent-steps):
@@ -539,3 +539,11 @@ def _physical_metrics(run: ReportRun, s: SimpleNamespace, rows, summary, cost) -
                   "time_in_danger_s"):
             metrics[f"{tag}_{k}"] = float(r[k])
     return metrics
+
+
+def _seconds(v) -> str:
+    """A mean evacuation time in seconds, or why there is none (no model had an episode
+    with every robot out)."""
+    if v is None or not np.isfinite(float(v)):
+        return "not measured (no model had every robot out)"
+    return f"{fmt(v, 2)} s"

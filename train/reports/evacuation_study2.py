@@ -158,8 +158,6 @@ def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
     per-trial differences on a shared 2-core machine measure the machine's load (its sign
     flipped between two runs of the same code, 14 and then 6 of 20 trials cheaper with
     collab)."""
-    from statsmodels.stats.multitest import multipletests
-
     tests = []
     for st in states:
         a, b = runs[(st, "collab")], runs[(st, "independent")]
@@ -181,10 +179,7 @@ def _study2_tests(runs: dict, states: dict, episodes: int) -> list[dict]:
         if t["read_as"] != "test":
             t["p"] = float("nan")
         t["p_holm"] = float("nan")
-    if real:
-        holm = multipletests([t["p"] for t in real], method="holm")[1]
-        for t, ph in zip(real, holm):
-            t["p_holm"] = float(ph)
+    holm(real, mark=False)  # one family: the real tests only
     return tests
 
 
